@@ -1,0 +1,41 @@
+# demokit: `make demo` runs the main job, `make test` runs every check.
+# Both set themselves up on a fresh machine with nothing but Python 3.11.
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+TASK   ?= mountaincar-rr
+DEMO_OUT ?= demo-out
+export SDL_VIDEODRIVER ?= dummy
+export SDL_AUDIODRIVER ?= dummy
+export MUJOCO_GL ?= egl
+
+.PHONY: setup test lint demo bench clean
+
+# torch 2.13.0 goes first: a CPU build of it is on this machine's disk, and the
+# project's range then installs nothing more.
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet -e ".[all,dev]"
+	touch $@
+
+setup: $(BIN)/.installed
+
+lint: setup
+	$(BIN)/ruff check demokit tests benchmarks
+	$(BIN)/ruff format --check demokit tests benchmarks
+	$(BIN)/mypy demokit
+
+test: lint
+	$(BIN)/pytest -n 2 -q
+
+demo: setup
+	$(BIN)/python -m demokit.demo --task $(TASK) --out $(DEMO_OUT)
+
+bench: setup
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
+
+clean:
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .mypy_cache .ruff_cache

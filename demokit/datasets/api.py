@@ -1,0 +1,255 @@
+"""The store's interface: a writer and a reader that every backend implements.
+
+Writer and reader are separate objects with clear ownership. A
+:class:`DatasetWriter` owns a dataset while it is open for appending (one
+writer at a time); it streams steps into one open :class:`EpisodeWriter` at a
+time, or adds whole :class:`~demokit.datasets.schema.Episode` objects. A
+:class:`DatasetReader` opens a finished dataset, lists its episodes from a
+cheap index (:class:`EpisodeInfo`, no arrays loaded), and loads episodes or
+flat training arrays on demand.
+
+Use :func:`demokit.datasets.open_dataset` and
+:func:`demokit.datasets.open_writer` rather than the backend classes.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from demokit.datasets.schema import Episode, EpisodeMetadata
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """One row of a dataset's episode index: what ranking needs, without arrays."""
+
+    metadata: EpisodeMetadata
+    length: int
+    proxy_return: float
+    true_return: float
+    checksum: str
+    #: Where the episode lives: a file name (mcap) or a group path (hdf5).
+    location: str = ""
+
+    @property
+    def episode_id(self) -> str:
+        return self.metadata.episode_id
+
+    @property
+    def implicit_return(self) -> float:
+        return self.true_return - self.proxy_return
+
+
+@dataclass(frozen=True)
+class FlatArrays:
+    """A dataset's episodes concatenated, with offsets.
+
+    Episode ``i`` has steps ``step_offsets[i]:step_offsets[i + 1]`` in every
+    per-step array and observations ``step_offsets[i] + i : step_offsets[i + 1] + i + 1``.
+    Arrays that were not asked for are absent from ``arrays``.
+    """
+
+    episode_ids: tuple[str, ...]
+    step_offsets: np.ndarray
+    arrays: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    def step_slice(self, i: int) -> slice:
+        return slice(int(self.step_offsets[i]), int(self.step_offsets[i + 1]))
+
+    def obs_slice(self, i: int) -> slice:
+        return slice(int(self.step_offsets[i]) + i, int(self.step_offsets[i + 1]) + i + 1)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One finding of :meth:`DatasetReader.verify`."""
+
+    kind: str  # "checksum", "truncated", "interrupted", "unreadable", "mismatch"
+    message: str
+    episode_id: str | None = None
+    location: str | None = None
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """The outcome of verifying a dataset."""
+
+    path: Path
+    checked: int
+    problems: tuple[Problem, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+class EpisodeWriter(abc.ABC):
+    """Streams the steps of one open episode into the store.
+
+    Used as a context manager: leaving the block normally finishes the episode
+    (status ``complete``) unless :meth:`finish` or :meth:`discard` was called;
+    leaving it with an exception discards it.
+    """
+
+    @abc.abstractmethod
+    def step(
+        self,
+        action: Any,
+        observation: Any,
+        proxy_reward: float,
+        true_reward: float,
+        terminated: bool,
+        truncated: bool,
+        channels: Mapping[str, Any] | None = None,
+        timestamp: float | None = None,
+    ) -> None:
+        """Append one step. ``timestamp`` defaults to ``time.time()``."""
+
+    @abc.abstractmethod
+    def finish(self, status: str = "complete", **metadata: Any) -> EpisodeInfo:
+        """Close the episode durably; ``metadata`` overrides fields (end_time, achieved_fps...)."""
+
+    @abc.abstractmethod
+    def discard(self) -> None:
+        """Drop the episode: nothing of it stays in the dataset."""
+
+    @property
+    @abc.abstractmethod
+    def num_steps(self) -> int:
+        """Steps written so far."""
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if not self.closed:
+            if exc_type is None:
+                self.finish()
+            else:
+                self.discard()
+
+    @property
+    @abc.abstractmethod
+    def closed(self) -> bool:
+        """True once finished or discarded."""
+
+
+class DatasetWriter(abc.ABC):
+    """Appends episodes of one task to a dataset it owns while open."""
+
+    path: Path
+    task_id: str
+
+    @abc.abstractmethod
+    def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
+        """Open a new episode starting from its reset observation."""
+
+    @abc.abstractmethod
+    def add_episode(self, episode: Episode) -> EpisodeInfo:
+        """Write a whole episode at once (import, convert)."""
+
+    @abc.abstractmethod
+    def episode_ids(self) -> set[str]:
+        """Ids already in the dataset (to skip re-imports and pick new ids)."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Make everything durable and release the dataset."""
+
+    def next_episode_id(self, prefix: str = "ep") -> str:
+        """The first free id of the form ``<prefix>-NNNNNN``."""
+        taken = self.episode_ids()
+        n = len(taken)
+        while f"{prefix}-{n:06d}" in taken:
+            n += 1
+        return f"{prefix}-{n:06d}"
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class DatasetReader(abc.ABC):
+    """Reads a dataset of one task, whatever its backend."""
+
+    path: Path
+    task_id: str
+    backend: str
+
+    @property
+    @abc.abstractmethod
+    def episodes(self) -> Sequence[EpisodeInfo]:
+        """The index, in storage order."""
+
+    @abc.abstractmethod
+    def load_episode(self, episode_id: str) -> Episode:
+        """Load one episode with all its arrays."""
+
+    @abc.abstractmethod
+    def load_arrays(
+        self,
+        names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
+        episode_ids: Sequence[str] | None = None,
+    ) -> FlatArrays:
+        """Concatenate the named arrays (schema arrays or ``channel:<name>``) of some episodes."""
+
+    @abc.abstractmethod
+    def verify(self) -> VerifyReport:
+        """Recompute checksums and report damaged, truncated and interrupted episodes."""
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    # Shared conveniences ----------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    @property
+    def episode_ids(self) -> list[str]:
+        return [e.episode_id for e in self.episodes]
+
+    def iter_episodes(self, episode_ids: Sequence[str] | None = None) -> Iterator[Episode]:
+        for eid in self.episode_ids if episode_ids is None else episode_ids:
+            yield self.load_episode(eid)
+
+    def fingerprint(self) -> str:
+        """A digest of the episode checksums, in sorted id order: equal data, equal print."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for info in sorted(self.episodes, key=lambda e: e.episode_id):
+            h.update(f"{info.episode_id}:{info.checksum};".encode())
+        return h.hexdigest()[:16]
+
+    def __enter__(self) -> DatasetReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

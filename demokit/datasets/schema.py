@@ -1,0 +1,227 @@
+"""The episode schema: the one definition of what an episode holds.
+
+An episode of ``T`` steps holds ``T + 1`` observations (the reset observation,
+then one after each step) and ``T`` rows of everything else. Both rewards are
+stored per step; returns are their sums. ``channels`` are named per-step arrays
+from which the rewards can be recomputed later (car position, ankle angle,
+bumper flag, ...). A discretised action keeps its index as the channel
+``action_index``.
+
+Every backend stores and returns exactly these objects, so code that reads a
+dataset never needs to know how it was stored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from demokit.errors import IntegrityError
+
+#: Version of the on-disk schema; written into every dataset.
+SCHEMA_VERSION = "1"
+
+#: How an episode ended up in the store.
+#: ``complete``: it ran to termination or truncation.
+#: ``ended_by_operator``: the operator stopped it early and chose to keep it.
+#: ``salvaged``: it was interrupted (crash, kill) and recovered up to its last flush.
+EpisodeStatus = Literal["complete", "ended_by_operator", "salvaged"]
+STATUSES: tuple[str, ...] = ("complete", "ended_by_operator", "salvaged")
+
+#: Names of the per-step arrays, in canonical order (observations has T + 1 rows).
+STEP_ARRAYS: tuple[str, ...] = (
+    "actions",
+    "proxy_rewards",
+    "true_rewards",
+    "terminated",
+    "truncated",
+    "timestamps",
+)
+
+
+@dataclass(frozen=True)
+class EpisodeMetadata:
+    """Everything about an episode that is not a per-step array.
+
+    Attributes:
+        episode_id: Unique within its dataset, e.g. ``"ep-000012"``.
+        task_id: The gymnasium id of the task, e.g. ``"demokit/MountainCarRR-v0"``.
+        task_kwargs: Keyword arguments the task was made with.
+        reward_version: The task's reward-definition version string.
+        seed: The reset seed, or ``None`` when unknown (imported data).
+        operator: A person's handle, ``scripted:<name>``, ``agc`` or ``policy:<name>``.
+        source: Where the episode came from, e.g. ``"record"``, ``"agc-v2"``.
+        start_time: Wall-clock start (seconds since the epoch).
+        end_time: Wall-clock end (seconds since the epoch).
+        target_fps: The frame rate aimed at, or ``None`` when uncapped.
+        achieved_fps: The frame rate achieved, or ``None`` when unknown.
+        status: One of :data:`STATUSES`.
+        keymap: The key bindings used, action name to key names (empty if none).
+        versions: Package versions that produced the episode.
+        extra: Free-form, JSON-serialisable details (source file, checksums, ...).
+    """
+
+    episode_id: str
+    task_id: str
+    task_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    reward_version: str = ""
+    seed: int | None = None
+    operator: str = "unknown"
+    source: str = "unknown"
+    start_time: float = 0.0
+    end_time: float = 0.0
+    target_fps: float | None = None
+    achieved_fps: float | None = None
+    status: str = "complete"
+    keymap: Mapping[str, Any] = field(default_factory=dict)
+    versions: Mapping[str, str] = field(default_factory=dict)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.episode_id:
+            raise IntegrityError("Expected a non-empty episode_id, got ''")
+        if self.status not in STATUSES:
+            raise IntegrityError(
+                f"Expected episode status in {STATUSES}, got {self.status!r} "
+                f"(episode {self.episode_id})"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable dict; :meth:`from_dict` inverts it exactly."""
+        return _jsonable(asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EpisodeMetadata:
+        """Build metadata from :meth:`to_dict` output, ignoring unknown keys."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+
+@dataclass(frozen=True, repr=False)
+class Episode:
+    """One reset-to-end run with its steps and metadata.
+
+    Arrays are validated on construction: a disagreement in length raises
+    :class:`~demokit.errors.IntegrityError` naming the array and the episode.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    proxy_rewards: np.ndarray
+    true_rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    timestamps: np.ndarray
+    metadata: EpisodeMetadata
+    channels: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        t = len(self.actions)
+        eid = self.metadata.episode_id
+        if len(self.observations) != t + 1:
+            raise IntegrityError(
+                f"Expected {t + 1} observations for {t} actions in episode {eid}, "
+                f"got {len(self.observations)}"
+            )
+        for name in STEP_ARRAYS[1:]:
+            n = len(getattr(self, name))
+            if n != t:
+                raise IntegrityError(f"Expected {t} rows of {name} in episode {eid}, got {n}")
+        for name, arr in self.channels.items():
+            if len(arr) != t:
+                raise IntegrityError(
+                    f"Expected {t} rows of channel {name!r} in episode {eid}, got {len(arr)}"
+                )
+
+    # Derived values -------------------------------------------------------
+    @property
+    def episode_id(self) -> str:
+        return self.metadata.episode_id
+
+    @property
+    def length(self) -> int:
+        """Number of steps ``T``."""
+        return len(self.actions)
+
+    @property
+    def proxy_return(self) -> float:
+        return float(np.sum(self.proxy_rewards, dtype=np.float64))
+
+    @property
+    def true_return(self) -> float:
+        return float(np.sum(self.true_rewards, dtype=np.float64))
+
+    @property
+    def implicit_rewards(self) -> np.ndarray:
+        """Per-step implicit reward ``I = U* − U``."""
+        true = np.asarray(self.true_rewards, np.float64)
+        return true - np.asarray(self.proxy_rewards, np.float64)
+
+    @property
+    def implicit_return(self) -> float:
+        return self.true_return - self.proxy_return
+
+    def checksum(self) -> str:
+        """SHA-256 of the content, see :func:`episode_checksum`."""
+        return episode_checksum(self)
+
+    def with_metadata(self, **changes: Any) -> Episode:
+        """A copy with some metadata fields replaced."""
+        return replace(self, metadata=replace(self.metadata, **changes))
+
+    def __repr__(self) -> str:
+        m = self.metadata
+        return (
+            f"Episode(id={m.episode_id!r}, task={m.task_id!r}, T={self.length}, "
+            f"obs={self.observations.shape}{self.observations.dtype}, "
+            f"proxy_return={self.proxy_return:.4g}, true_return={self.true_return:.4g}, "
+            f"status={m.status!r}, channels={sorted(self.channels)})"
+        )
+
+
+def episode_checksum(episode: Episode) -> str:
+    """SHA-256 over the arrays (dtype, shape, bytes) and the metadata.
+
+    The checksum covers every array and every metadata field except ``status``
+    and ``extra["checksum"]``, so salvaging (which changes the status) and storing
+    the checksum itself do not change it. Equal episodes in either backend have
+    equal checksums.
+    """
+    h = hashlib.sha256()
+
+    def add(name: str, arr: np.ndarray) -> None:
+        a = np.ascontiguousarray(arr)
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+
+    add("observations", episode.observations)
+    for name in STEP_ARRAYS:
+        add(name, getattr(episode, name))
+    for name in sorted(episode.channels):
+        add(f"channel:{name}", episode.channels[name])
+    meta = episode.metadata.to_dict()
+    meta.pop("status", None)
+    meta["extra"] = {k: v for k, v in meta.get("extra", {}).items() if k != "checksum"}
+    h.update(json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
+    return h.hexdigest()
+
+
+def _jsonable(value: Any) -> Any:
+    """Turn numpy scalars, tuples and mappings into plain JSON types."""
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
