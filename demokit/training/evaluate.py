@@ -1,0 +1,365 @@
+"""Evaluation: roll a policy out on its task and measure all three returns.
+
+:func:`evaluate` loads a policy file, makes its task with
+:func:`demokit.envs.make_task`, plays ``episodes`` seeded episodes (episode
+``i`` is reset with seed ``seed + i``), and records per episode the length and
+the proxy, true and implicit returns, summed from the ``info`` the task gives
+at every step. Aggregates are the mean and the standard error of the mean.
+The result is written next to the policy as ``<policy stem>.eval.json``
+(:func:`eval_path`).
+
+Policies that draw random actions are seeded too: when a policy has a
+``seed(int)`` method it is called with the episode's seed after each reset,
+so the same call gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.errors import ConfigError
+
+#: The per-episode quantities, in report order.
+RETURNS: tuple[str, ...] = ("proxy_return", "true_return", "implicit_return")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Settings of ``demokit eval``.
+
+    Attributes:
+        policies: Policy files to evaluate.
+        episodes: Episodes per policy.
+        seed: Seed of the first episode; episode ``i`` uses ``seed + i``.
+        task_kwargs: Task keyword arguments that override the policy's own
+            (``None`` plays the task as the policy was trained on it).
+        max_steps: Stop an episode after this many steps (counted as truncated);
+            ``None`` leaves it to the task's own time limit.
+        save: Write ``<policy stem>.eval.json`` next to each policy.
+        progress: Show a progress bar.
+    """
+
+    policies: Sequence[Path]
+    episodes: int = 10
+    seed: int = 0
+    task_kwargs: Mapping[str, Any] | None = None
+    max_steps: int | None = None
+    save: bool = True
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.policies:
+            raise ConfigError("Expected at least one policy file to evaluate, got none")
+        if self.episodes < 1:
+            raise ConfigError(f"Expected episodes >= 1, got {self.episodes}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ConfigError(f"Expected max_steps >= 1 or None, got {self.max_steps}")
+        object.__setattr__(self, "policies", tuple(Path(p) for p in self.policies))
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One evaluation episode."""
+
+    episode: int
+    seed: int
+    length: int
+    proxy_return: float
+    true_return: float
+    implicit_return: float
+    truncated: bool = False
+
+
+@dataclass(frozen=True)
+class Aggregate:
+    """Mean and standard error of the mean of one quantity (``sem`` is NaN for one episode)."""
+
+    mean: float
+    sem: float
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Aggregate:
+        a = np.asarray(values, np.float64)
+        sem = float(a.std(ddof=1) / math.sqrt(len(a))) if len(a) > 1 else math.nan
+        return cls(float(a.mean()), sem)
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """The outcome of evaluating one policy.
+
+    Attributes:
+        policy_path: The policy file.
+        kind: The policy's kind.
+        task_id: The task played.
+        task_kwargs: The task's keyword arguments as played.
+        seed: Seed of the first episode.
+        rows: One :class:`EpisodeResult` per episode.
+        aggregates: ``{"proxy_return": Aggregate, "true_return": ..., "implicit_return": ...,
+            "length": ...}``.
+        policy_info: What the policy file says about itself (q, rank_by, dataset
+            fingerprint...), when it says it.
+    """
+
+    policy_path: Path
+    kind: str
+    task_id: str
+    task_kwargs: Mapping[str, Any]
+    seed: int
+    rows: tuple[EpisodeResult, ...]
+    aggregates: Mapping[str, Aggregate] = field(default_factory=dict)
+    policy_info: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def episodes(self) -> int:
+        return len(self.rows)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable dict (NaN becomes ``None``)."""
+        return _jsonable(
+            {
+                "policy": str(self.policy_path),
+                "kind": self.kind,
+                "task_id": self.task_id,
+                "task_kwargs": dict(self.task_kwargs),
+                "seed": self.seed,
+                "episodes": self.episodes,
+                "aggregates": {k: asdict(v) for k, v in self.aggregates.items()},
+                "rows": [asdict(r) for r in self.rows],
+                "policy_info": dict(self.policy_info),
+            }
+        )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
+        """Inverse of :meth:`to_dict` (``None`` back to NaN)."""
+
+        def num(x: Any) -> float:
+            return math.nan if x is None else float(x)
+
+        return cls(
+            policy_path=Path(data["policy"]),
+            kind=str(data["kind"]),
+            task_id=str(data["task_id"]),
+            task_kwargs=dict(data.get("task_kwargs", {})),
+            seed=int(data["seed"]),
+            rows=tuple(EpisodeResult(**r) for r in data["rows"]),
+            aggregates={
+                k: Aggregate(num(v["mean"]), num(v["sem"]))
+                for k, v in data.get("aggregates", {}).items()
+            },
+            policy_info=dict(data.get("policy_info", {})),
+        )
+
+
+def eval_path(policy_path: str | os.PathLike[str]) -> Path:
+    """Where the evaluation of a policy is saved: ``dir/name.pt`` -> ``dir/name.eval.json``."""
+    return Path(policy_path).with_suffix(".eval.json")
+
+
+def load_eval(policy_path: str | os.PathLike[str]) -> EvalResult:
+    """Read the saved evaluation of a policy (see :func:`eval_path`)."""
+    p = eval_path(policy_path)
+    if not p.is_file():
+        raise ConfigError(
+            f"Expected an evaluation file {str(p)!r}, which does not exist; "
+            f"run: demokit eval {policy_path}"
+        )
+    return EvalResult.from_dict(json.loads(p.read_text()))
+
+
+def evaluate(
+    policy_path: str | os.PathLike[str],
+    episodes: int = 10,
+    seed: int = 0,
+    *,
+    task_kwargs: Mapping[str, Any] | None = None,
+    max_steps: int | None = None,
+    save: bool = True,
+    progress: bool = False,
+) -> EvalResult:
+    """Roll a policy out on its task and report its proxy, true and implicit returns.
+
+    Args:
+        policy_path: A policy file written by :func:`~demokit.training.policy.save_policy`.
+        episodes: How many episodes to play.
+        seed: Seed of the first episode; episode ``i`` is reset with ``seed + i``.
+        task_kwargs: Overrides of the task keyword arguments stored in the policy.
+        max_steps: Cut episodes after this many steps (``None``: the task's limit).
+        save: Write the result to :func:`eval_path` (atomically).
+        progress: Show a rich progress bar.
+
+    Returns:
+        The :class:`EvalResult`.
+    """
+    from demokit.training.policy import load_payload, load_policy
+
+    cfg = EvalConfig(
+        policies=[Path(policy_path)],
+        episodes=episodes,
+        seed=seed,
+        task_kwargs=task_kwargs,
+        max_steps=max_steps,
+        save=save,
+        progress=progress,
+    )
+    path = Path(policy_path)
+    payload = load_payload(path)
+    policy = load_policy(path)
+    kwargs = dict(payload.get("task_kwargs") or {})
+    kwargs.update(cfg.task_kwargs or {})
+    task_id = str(payload["task_id"])
+    rows = _rollouts(policy, task_id, kwargs, cfg, label=path.name)
+    result = EvalResult(
+        policy_path=path,
+        kind=str(payload["kind"]),
+        task_id=task_id,
+        task_kwargs=kwargs,
+        seed=seed,
+        rows=tuple(rows),
+        aggregates=_aggregates(rows),
+        policy_info=dict(payload.get("info") or {}),
+    )
+    if save:
+        _write_json(eval_path(path), result.to_dict())
+    return result
+
+
+def evaluate_many(config: EvalConfig) -> list[EvalResult]:
+    """Evaluate every policy of ``config`` (what ``demokit eval`` runs)."""
+    return [
+        evaluate(
+            p,
+            config.episodes,
+            config.seed,
+            task_kwargs=config.task_kwargs,
+            max_steps=config.max_steps,
+            save=config.save,
+            progress=config.progress,
+        )
+        for p in config.policies
+    ]
+
+
+def _rollouts(
+    policy: Any,
+    task_id: str,
+    task_kwargs: Mapping[str, Any],
+    cfg: EvalConfig,
+    label: str,
+) -> list[EpisodeResult]:
+    from demokit.envs import make_task
+
+    env = make_task(task_id, **dict(task_kwargs))
+    rows: list[EpisodeResult] = []
+    try:
+        with _progress(cfg.progress, f"eval {label}", cfg.episodes) as advance:
+            for i in range(cfg.episodes):
+                s = cfg.seed + i
+                obs, _info = env.reset(seed=s)
+                policy.reset()
+                if hasattr(policy, "seed"):
+                    policy.seed(s)
+                sums = dict.fromkeys(RETURNS, 0.0)
+                t = 0
+                cut = False
+                while True:
+                    obs, _r, terminated, truncated, info = env.step(policy.act(obs))
+                    t += 1
+                    sums["proxy_return"] += float(info["proxy_reward"])
+                    sums["true_return"] += float(info["true_reward"])
+                    sums["implicit_return"] += float(info["implicit_reward"])
+                    if terminated or truncated:
+                        cut = bool(truncated and not terminated)
+                        break
+                    if cfg.max_steps is not None and t >= cfg.max_steps:
+                        cut = True
+                        break
+                rows.append(EpisodeResult(i, s, t, truncated=cut, **sums))
+                advance()
+    finally:
+        env.close()
+    return rows
+
+
+def _aggregates(rows: Sequence[EpisodeResult]) -> dict[str, Aggregate]:
+    out = {name: Aggregate.of([getattr(r, name) for r in rows]) for name in RETURNS}
+    out["length"] = Aggregate.of([float(r.length) for r in rows])
+    return out
+
+
+class _progress:
+    """A rich progress bar as a context manager yielding ``advance()`` (or a no-op)."""
+
+    def __init__(self, enabled: bool, description: str, total: int) -> None:
+        self.enabled = enabled
+        self.description = description
+        self.total = total
+        self._bar: Any = None
+
+    def __enter__(self) -> Any:
+        if not self.enabled:
+            return lambda: None
+        from demokit.training._progress import make_progress
+
+        self._bar = make_progress()
+        self._bar.__enter__()
+        task = self._bar.add_task(self.description, total=self.total, status="")
+        return lambda: self._bar.advance(task)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=1, sort_keys=True)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "tolist"):  # tensors
+        return _jsonable(value.tolist())
+    return value
+
+
+__all__ = [
+    "RETURNS",
+    "Aggregate",
+    "EpisodeResult",
+    "EvalConfig",
+    "EvalResult",
+    "eval_path",
+    "evaluate",
+    "evaluate_many",
+    "load_eval",
+]
