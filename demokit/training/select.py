@@ -1,0 +1,288 @@
+"""Ranking and top-q selection: the q-quantilizer of Definition 3.
+
+The demonstrations' empirical distribution gives each of the ``N`` episodes
+weight ``1/N``. Ranked by return (the proxy by default), a q-quantilizer keeps
+the episodes above the threshold with weight ``1/(qN)`` each and gives the
+episode at the threshold whatever is left, so the weights sum to 1. Hence:
+
+- ``q = 1`` is the imitator: every episode, weight ``1/N``;
+- no episode ever gets more than ``(1/N)/q`` (Lemma 4);
+- when ``qN < 1`` the best episode alone is kept, with weight 1 (never nothing);
+- the kept episodes are always a prefix of the ranking, ``ceil(qN)`` long.
+
+Equivalently, walking down the ranking and filling a bucket of size ``q``
+with each episode's mass ``1/N``, episode ``i`` (0-based) gets
+``clip(q - i/N, 0, 1/N) / q``.
+
+Ties are broken deterministically: episodes are ranked by score, highest
+first, and among equal scores by episode id in ascending (lexicographic) order,
+so the episode with the smaller id ranks higher. The result never depends on
+the order of the input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from demokit.datasets.api import EpisodeInfo
+from demokit.errors import ConfigError
+
+RankBy = Literal["proxy", "true"]
+RANK_BY: tuple[str, ...] = ("proxy", "true")
+
+#: Slack when counting how many whole episodes fit in ``qN``: ``0.3 * 10`` is
+#: ``3.0000000000000004`` and ``0.29 * 100`` is ``28.999999999999996``; both mean
+#: a whole number of episodes.
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The episodes a q-quantilizer keeps, and their weights.
+
+    Attributes:
+        q: The leniency.
+        rank_by: ``"proxy"`` or ``"true"``: which return ranked the episodes.
+        n_total: Episodes ranked (``N``).
+        episode_ids: Kept episodes, best first.
+        weights: Their weights (sum 1), same order.
+        scores: Their returns under ``rank_by``, same order.
+        threshold: ``M_q`` of Definition 3: the return of the threshold
+            episode (for ``q = 1``, the lowest return).
+        threshold_episode: The id of the threshold episode. When ``qN`` is a
+            whole number it gets weight 0 and is not among the kept episodes.
+        threshold_weight: The threshold episode's weight (``1 - k/(qN)``).
+        proxy_returns: Proxy returns of the kept episodes, same order.
+        true_returns: True returns of the kept episodes, same order.
+    """
+
+    q: float
+    rank_by: str
+    n_total: int
+    episode_ids: tuple[str, ...]
+    weights: tuple[float, ...]
+    scores: tuple[float, ...]
+    threshold: float
+    threshold_episode: str
+    threshold_weight: float
+    proxy_returns: tuple[float, ...] = ()
+    true_returns: tuple[float, ...] = ()
+
+    @property
+    def kept(self) -> int:
+        """Number of episodes with a positive weight."""
+        return len(self.episode_ids)
+
+    def weight_of(self, episode_id: str) -> float:
+        """The weight of an episode (0 for one that is not kept)."""
+        return dict(zip(self.episode_ids, self.weights, strict=True)).get(episode_id, 0.0)
+
+    def as_dict(self) -> dict[str, float]:
+        """Episode id to weight, kept episodes only."""
+        return dict(zip(self.episode_ids, self.weights, strict=True))
+
+    def weighted_mean(self, values: Sequence[float]) -> float:
+        """The weighted mean of per-kept-episode ``values`` (same order as ``episode_ids``)."""
+        return float(np.dot(np.asarray(self.weights), np.asarray(values, np.float64)))
+
+    @property
+    def proxy_mean(self) -> float:
+        """Expected proxy return of an episode drawn from the selection."""
+        return self.weighted_mean(self.proxy_returns)
+
+    @property
+    def true_mean(self) -> float:
+        """Expected true return of an episode drawn from the selection."""
+        return self.weighted_mean(self.true_returns)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types, for policy files and JSON."""
+        return {
+            "q": self.q,
+            "rank_by": self.rank_by,
+            "n_total": self.n_total,
+            "episode_ids": list(self.episode_ids),
+            "weights": list(self.weights),
+            "scores": list(self.scores),
+            "threshold": self.threshold,
+            "threshold_episode": self.threshold_episode,
+            "threshold_weight": self.threshold_weight,
+            "proxy_returns": list(self.proxy_returns),
+            "true_returns": list(self.true_returns),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Selection:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            q=float(data["q"]),
+            rank_by=str(data["rank_by"]),
+            n_total=int(data["n_total"]),
+            episode_ids=tuple(str(e) for e in data["episode_ids"]),
+            weights=tuple(float(w) for w in data["weights"]),
+            scores=tuple(float(s) for s in data["scores"]),
+            threshold=float(data["threshold"]),
+            threshold_episode=str(data["threshold_episode"]),
+            threshold_weight=float(data["threshold_weight"]),
+            proxy_returns=tuple(float(s) for s in data.get("proxy_returns", ())),
+            true_returns=tuple(float(s) for s in data.get("true_returns", ())),
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"Selection(q={self.q:g}, rank_by={self.rank_by!r}, kept={self.kept}/{self.n_total}, "
+            f"threshold={self.threshold:.4g}, proxy_mean={self.proxy_mean:.4g})"
+        )
+
+
+def check_q(q: float) -> float:
+    """Validate a leniency: a finite number with ``0 < q <= 1``.
+
+    Raises:
+        ConfigError: Otherwise.
+    """
+    try:
+        value = float(q)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"Expected a leniency q with 0 < q <= 1, got {q!r}") from exc
+    if not (math.isfinite(value) and 0.0 < value <= 1.0):
+        raise ConfigError(
+            f"Expected a leniency q with 0 < q <= 1, got {q!r}; "
+            "use q = 1 for the imitator and e.g. q = 0.1 for the top 10%"
+        )
+    return value
+
+
+def rank_order(episode_ids: Sequence[str], scores: Sequence[float]) -> np.ndarray:
+    """Indices that sort episodes best first: score descending, then id ascending."""
+    s = np.asarray(scores, np.float64)
+    ids = np.asarray(list(episode_ids), dtype=object)
+    # np.lexsort sorts by the last key first; ids must be comparable strings.
+    return np.lexsort((ids.astype(str), -s))
+
+
+def quantile_weights(n: int, q: float) -> np.ndarray:
+    """The Definition 3 weights of ranks ``0..n-1`` (best first) for leniency ``q``.
+
+    >>> quantile_weights(4, 0.5).tolist()
+    [0.5, 0.5, 0.0, 0.0]
+    >>> [round(w, 3) for w in quantile_weights(4, 0.3)]
+    [0.833, 0.167, 0.0, 0.0]
+    """
+    q = check_q(q)
+    if n < 1:
+        raise ConfigError(f"Expected at least one episode to select from, got {n}")
+    w = np.zeros(n, np.float64)
+    if q >= 1.0:
+        w[:] = 1.0 / n
+        return w
+    qn = q * n
+    k = min(n, math.floor(qn + _EPS))  # whole episodes above the threshold
+    w[:k] = 1.0 / qn
+    if k < n:
+        w[k] = max(0.0, 1.0 - k / qn)
+    return w / w.sum()
+
+
+def quantilize_scores(
+    episode_ids: Sequence[str],
+    scores: Sequence[float],
+    q: float,
+    rank_by: str = "proxy",
+    proxy_returns: Sequence[float] | None = None,
+    true_returns: Sequence[float] | None = None,
+) -> Selection:
+    """Definition 3 on plain arrays: ids and their scores.
+
+    Args:
+        episode_ids: Unique episode ids.
+        scores: Their returns under ``rank_by``.
+        q: The leniency, ``0 < q <= 1``.
+        rank_by: Recorded in the selection.
+        proxy_returns: Optional proxy returns (default: ``scores``).
+        true_returns: Optional true returns (default: ``scores``).
+
+    Raises:
+        ConfigError: On a bad ``q``, no episodes, duplicate ids or non-finite scores.
+    """
+    q = check_q(q)
+    ids = [str(e) for e in episode_ids]
+    s = np.asarray(scores, np.float64)
+    if len(ids) != len(s):
+        raise ConfigError(f"Expected one score per episode, got {len(s)} for {len(ids)}")
+    if not ids:
+        raise ConfigError(
+            "Expected at least one episode to select from, got an empty dataset; "
+            "record or import episodes first"
+        )
+    if len(set(ids)) != len(ids):
+        raise ConfigError("Expected unique episode ids, got duplicates")
+    if not np.all(np.isfinite(s)):
+        bad = [ids[i] for i in np.flatnonzero(~np.isfinite(s))[:3]]
+        raise ConfigError(f"Expected finite returns to rank by, got NaN/inf in episodes {bad}")
+    proxy = np.asarray(s if proxy_returns is None else proxy_returns, np.float64)
+    true = np.asarray(s if true_returns is None else true_returns, np.float64)
+    order = rank_order(ids, s)
+    n = len(ids)
+    w = quantile_weights(n, q)
+    k = min(n, math.floor(q * n + _EPS)) if q < 1 else n
+    t = order[min(k, n - 1)] if q < 1 else order[-1]
+    keep = order[w > 0]
+    return Selection(
+        q=q,
+        rank_by=rank_by,
+        n_total=n,
+        episode_ids=tuple(ids[i] for i in keep),
+        weights=tuple(float(x) for x in w[w > 0]),
+        scores=tuple(float(s[i]) for i in keep),
+        threshold=float(s[t]),
+        threshold_episode=ids[t],
+        threshold_weight=float(w[min(k, n - 1)]) if q < 1 else 1.0 / n,
+        proxy_returns=tuple(float(proxy[i]) for i in keep),
+        true_returns=tuple(float(true[i]) for i in keep),
+    )
+
+
+def quantilize(infos: Sequence[EpisodeInfo], q: float, rank_by: str = "proxy") -> Selection:
+    """Select the top ``q`` of a dataset's episodes by return (Definition 3).
+
+    Args:
+        infos: The dataset's index (``DatasetReader.episodes``).
+        q: The leniency, ``0 < q <= 1``; ``q = 1`` is the imitator.
+        rank_by: ``"proxy"`` (the quantilizer) or ``"true"`` (for diagnosis only).
+
+    Returns:
+        The :class:`Selection`.
+
+    Raises:
+        ConfigError: On a bad ``q`` or ``rank_by``, or an empty index.
+    """
+    if rank_by not in RANK_BY:
+        raise ConfigError(f"Expected rank_by in {RANK_BY}, got {rank_by!r}")
+    proxy = [float(i.proxy_return) for i in infos]
+    true = [float(i.true_return) for i in infos]
+    return quantilize_scores(
+        [i.episode_id for i in infos],
+        proxy if rank_by == "proxy" else true,
+        q,
+        rank_by=rank_by,
+        proxy_returns=proxy,
+        true_returns=true,
+    )
+
+
+__all__ = [
+    "RANK_BY",
+    "RankBy",
+    "Selection",
+    "check_q",
+    "quantile_weights",
+    "quantilize",
+    "quantilize_scores",
+    "rank_order",
+]
