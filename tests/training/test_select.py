@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -101,7 +102,7 @@ def test_q1_is_the_imitator(scores: list[float]) -> None:
 def test_monotone_in_q(scores: list[float], qs: list[float]) -> None:
     infos = _infos(scores)
     sels = [quantilize(infos, q) for q in sorted(qs, reverse=True)]
-    for hi, lo in zip(sels, sels[1:], strict=False):
+    for hi, lo in itertools.pairwise(sels):
         assert set(lo.episode_ids) <= set(hi.episode_ids)  # kept set shrinks as q falls
         assert lo.proxy_mean >= hi.proxy_mean - 1e-6 * (1 + abs(hi.proxy_mean))
 
