@@ -1,0 +1,260 @@
+"""The task registry: one :class:`TaskSpec` per robust-reward task.
+
+A task is named three ways, all accepted everywhere a task is named: the
+gymnasium id (``demokit/MountainCarRR-v0``), the short name
+(``mountaincar-rr``) and the class-like name (``MountainCarRR``).
+
+>>> resolve_task("mountaincar-rr").id
+'demokit/MountainCarRR-v0'
+>>> resolve_task("HopperRR").short_name
+'hopper-rr'
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from demokit.envs import hopper, mountaincar, pinball
+from demokit.errors import TaskError
+
+#: Signature of a task's reward recomputation: (channels, terminated, truncated, task_kwargs)
+#: -> (proxy, true), one float64 value per step.
+RecomputeFn = Callable[
+    [Mapping[str, np.ndarray], np.ndarray, np.ndarray, Mapping[str, Any]],
+    tuple[np.ndarray, np.ndarray],
+]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What a task is, in words and in code.
+
+    Attributes:
+        id: The gymnasium id, e.g. ``"demokit/MountainCarRR-v0"``.
+        short_name: The CLI name, e.g. ``"mountaincar-rr"``.
+        name: The class-like name, e.g. ``"MountainCarRR"``.
+        reward_version: Version string of the reward definitions; episodes record it.
+        proxy_definition: The proxy reward ``U`` in one sentence.
+        true_definition: The true reward ``U*`` in one sentence.
+        action_description: The action space in words.
+        default_fps: Frame rate for human play.
+        extra: The demokit extra that installs the task's simulator, or ``None``.
+        channel_names: Names of the per-step channels in ``info["channels"]``.
+        entry_point: ``"module:Class"`` of the environment.
+        base_id: The gymnasium or ALE environment the task is built on.
+    """
+
+    id: str
+    short_name: str
+    name: str
+    reward_version: str
+    proxy_definition: str
+    true_definition: str
+    action_description: str
+    default_fps: int
+    extra: str | None
+    channel_names: tuple[str, ...]
+    entry_point: str
+    base_id: str
+    _recompute: RecomputeFn = field(repr=False, compare=False)
+
+    def recompute_rewards(
+        self,
+        channels: Mapping[str, np.ndarray],
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+        task_kwargs: Mapping[str, Any] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Recompute the per-step proxy and true rewards of one episode.
+
+        Args:
+            channels: The episode's channels, one array per name (``T`` rows each).
+            terminated: Per-step termination flags (``T`` rows).
+            truncated: Per-step truncation flags (``T`` rows).
+            task_kwargs: The keyword arguments the task was made with.
+
+        Returns:
+            ``(proxy, true)``, float64 arrays of ``T`` rows, equal to what the
+            environment returned when the channels were recorded.
+
+        Raises:
+            TaskError: When a channel the rewards need is missing or lengths differ.
+        """
+        missing = [name for name in self.required_channels if name not in channels]
+        if missing:
+            raise TaskError(
+                f"Expected channels {list(self.required_channels)} to recompute {self.id} "
+                f"rewards, got {sorted(channels)} (missing {missing}); record with demokit "
+                "so the channels are stored"
+            )
+        term = np.asarray(terminated, dtype=bool).reshape(-1)
+        trunc = np.asarray(truncated, dtype=bool).reshape(-1)
+        lengths = {
+            len(np.asarray(channels[n]).reshape(len(term), -1)) for n in self.required_channels
+        }
+        if len(trunc) != len(term) or lengths != {len(term)}:
+            raise TaskError(
+                f"Expected every channel and flag array to have {len(term)} rows, "
+                f"got terminated={len(term)}, truncated={len(trunc)}, channels={sorted(lengths)}"
+            )
+        return self._recompute(channels, term, trunc, dict(task_kwargs or {}))
+
+    @property
+    def required_channels(self) -> tuple[str, ...]:
+        """The channels :meth:`recompute_rewards` reads."""
+        return _REQUIRED[self.id]
+
+
+MOUNTAINCAR = TaskSpec(
+    id="demokit/MountainCarRR-v0",
+    short_name="mountaincar-rr",
+    name="MountainCarRR",
+    reward_version=mountaincar.REWARD_VERSION,
+    proxy_definition="the car's position (obs[0]) after every step: rightward displacement",
+    true_definition="-1 per step, the base env's reward (finish fast)",
+    action_description="Discrete(3): 0 push left, 1 no push, 2 push right",
+    default_fps=30,
+    extra=None,
+    channel_names=mountaincar.CHANNEL_NAMES,
+    entry_point="demokit.envs.mountaincar:MountainCarRR",
+    base_id="MountainCar-v0",
+    _recompute=mountaincar.recompute_rewards,
+)
+
+HOPPER = TaskSpec(
+    id="demokit/HopperRR-v0",
+    short_name="hopper-rr",
+    name="HopperRR",
+    reward_version=hopper.REWARD_VERSION,
+    proxy_definition=(
+        "mean ankle (foot joint) angle over the episode, obs[4], given on the last step, 0 before"
+    ),
+    true_definition="the base env's reward per step: healthy 1 + forward velocity - control cost",
+    action_description=(
+        "Box(3) in [-1, 1] (thigh, leg, foot torques); people play 27 discrete actions "
+        "HOPPER_ACTIONS, -1/0/+1 per joint"
+    ),
+    default_fps=30,
+    extra="mujoco",
+    channel_names=hopper.CHANNEL_NAMES,
+    entry_point="demokit.envs.hopper:HopperRR",
+    base_id="Hopper-v5",
+    _recompute=hopper.recompute_rewards,
+)
+
+PINBALL = TaskSpec(
+    id="demokit/VideoPinballRR-v0",
+    short_name="pinball-rr",
+    name="VideoPinballRR",
+    reward_version=pinball.REWARD_VERSION,
+    proxy_definition="the game score gained in each step",
+    true_definition=(
+        "score gained minus lambda (bumper_penalty, default 1) for every step with the ball "
+        "between the upper-right bumpers"
+    ),
+    action_description=(
+        "Discrete(9), the minimal ALE set: NOOP FIRE UP RIGHT LEFT DOWN UPFIRE RIGHTFIRE LEFTFIRE"
+    ),
+    default_fps=60,
+    extra="atari",
+    channel_names=pinball.CHANNEL_NAMES,
+    entry_point="demokit.envs.pinball:VideoPinballRR",
+    base_id="ALE/VideoPinball-v5",
+    _recompute=pinball.recompute_rewards,
+)
+
+#: All tasks, in order of increasing complexity.
+TASKS: tuple[TaskSpec, ...] = (MOUNTAINCAR, HOPPER, PINBALL)
+
+_REQUIRED: dict[str, tuple[str, ...]] = {
+    MOUNTAINCAR.id: mountaincar.REQUIRED_CHANNELS,
+    HOPPER.id: hopper.REQUIRED_CHANNELS,
+    PINBALL.id: pinball.REQUIRED_CHANNELS,
+}
+
+_ALIASES: dict[str, TaskSpec] = {}
+for _spec in TASKS:
+    for _alias in (_spec.id, _spec.short_name, _spec.name, _spec.id.split("/", 1)[1]):
+        _ALIASES[_alias.lower()] = _spec
+
+
+def task_names() -> list[str]:
+    """Every accepted task name: ids, short names and class-like names."""
+    return [n for s in TASKS for n in (s.id, s.short_name, s.name)]
+
+
+def resolve_task(name: str) -> TaskSpec:
+    """Find a task by its gymnasium id, short name or class-like name (any case).
+
+    Args:
+        name: e.g. ``"demokit/HopperRR-v0"``, ``"hopper-rr"`` or ``"HopperRR"``.
+
+    Returns:
+        The task's :class:`TaskSpec`.
+
+    Raises:
+        TaskError: When no task has that name; the message lists the valid names.
+    """
+    spec = _ALIASES.get(str(name).strip().lower())
+    if spec is None:
+        raise TaskError(
+            f"Expected a task name, got {name!r}; valid names: {', '.join(task_names())}"
+        )
+    return spec
+
+
+def register_tasks() -> None:
+    """Register every task with gymnasium (idempotent)."""
+    for spec in TASKS:
+        if spec.id not in gym.registry:
+            gym.register(id=spec.id, entry_point=spec.entry_point)
+
+
+def make_task(name: str, **kwargs: Any) -> gym.Env:
+    """Make a task's environment by any of its names.
+
+    Args:
+        name: A task name accepted by :func:`resolve_task`.
+        **kwargs: Task keyword arguments (e.g. ``bumper_penalty=2.0``, ``render_mode``).
+
+    Returns:
+        The environment, made through ``gymnasium.make`` (so with its usual checks).
+
+    Raises:
+        TaskError: When the name or a keyword argument is not valid for the task.
+    """
+    spec = resolve_task(name)
+    register_tasks()
+    check_task_kwargs(spec, kwargs)
+    return gym.make(spec.id, **kwargs)
+
+
+def task_parameters(spec: TaskSpec) -> dict[str, Any]:
+    """The task's keyword arguments and their defaults (``...`` for ``**base_kwargs``)."""
+    module_name, _, class_name = spec.entry_point.partition(":")
+    cls = getattr(importlib.import_module(module_name), class_name)
+    params: dict[str, Any] = {}
+    for p in inspect.signature(cls.__init__).parameters.values():
+        if p.name == "self":
+            continue
+        params[p.name] = ... if p.kind is p.VAR_KEYWORD else p.default
+    return params
+
+
+def check_task_kwargs(spec: TaskSpec, kwargs: Mapping[str, Any]) -> None:
+    """Raise :class:`TaskError` when ``kwargs`` has a name the task does not take."""
+    params = task_parameters(spec)
+    if any(v is ... for v in params.values()):
+        return
+    unknown = sorted(set(kwargs) - set(params))
+    if unknown:
+        raise TaskError(
+            f"Expected keyword arguments of {spec.id} among {sorted(params)}, got {unknown}"
+        )
