@@ -1,0 +1,153 @@
+"""Behavioural cloning: weighted cross-entropy, Adam, early stopping on validation loss.
+
+The objective is the weighted cross-entropy of the network's action
+distribution against the demonstrated actions, each step weighted by its
+episode's selection weight. Training estimates it with batches of steps
+sampled in proportion to those weights; validation computes it exactly on the
+held-out episodes. Every ``eval_every`` updates the validation loss is
+measured; the weights with the best validation loss so far are kept, and
+training stops after ``patience`` measurements without improvement (or at
+``max_steps``). Without validation episodes (a selection of one episode) it
+runs ``max_steps`` updates and keeps the last weights.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from demokit.training.data import Examples
+from demokit.training.models import per_sample_loss
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """What the loop needs (built by :class:`~demokit.training.fit.FitConfig`)."""
+
+    max_steps: int
+    batch_size: int
+    lr: float
+    eval_every: int
+    patience: int
+    min_delta: float = 1e-4
+    weight_decay: float = 0.0
+
+
+@dataclass
+class LoopResult:
+    """What a run of :func:`train_loop` did."""
+
+    steps: int = 0
+    best_step: int = 0
+    best_val_loss: float = math.nan
+    final_train_loss: float = math.nan
+    stopped_early: bool = False
+    seconds: float = 0.0
+    history: list[dict[str, float]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "steps": self.steps,
+            "best_step": self.best_step,
+            "best_val_loss": None if math.isnan(self.best_val_loss) else self.best_val_loss,
+            "final_train_loss": None
+            if math.isnan(self.final_train_loss)
+            else self.final_train_loss,
+            "stopped_early": self.stopped_early,
+            "seconds": self.seconds,
+            "history": self.history,
+        }
+
+
+@torch.no_grad()
+def weighted_loss(
+    model: nn.Module, examples: Examples, step_weights: np.ndarray, batch_size: int = 4096
+) -> float:
+    """The exact weighted cross-entropy ``sum(w * ce) / sum(w)`` over ``examples``."""
+    was_training = model.training
+    model.eval()
+    total = 0.0
+    w_all = np.asarray(step_weights, np.float64)
+    for i in range(0, len(examples), batch_size):
+        idx = np.arange(i, min(i + batch_size, len(examples)))
+        x, y = examples.batch(idx)
+        ce = per_sample_loss(model(x), y).double().numpy()
+        total += float(np.dot(ce, w_all[idx]))
+    model.train(was_training)
+    return total / float(w_all.sum())
+
+
+def train_loop(
+    model: nn.Module,
+    batches: Iterator[tuple[torch.Tensor, torch.Tensor]],
+    settings: LoopSettings,
+    validation: tuple[Examples, np.ndarray] | None = None,
+    on_step: Callable[[int, str], None] | None = None,
+) -> LoopResult:
+    """Fit ``model`` on weighted batches; keep the weights with the best validation loss.
+
+    Args:
+        model: The network (trained in place; ends holding the best weights).
+        batches: Endless weighted batches of (inputs, targets).
+        settings: Steps, batch size, learning rate, early stopping.
+        validation: Held-out examples and their step weights, or ``None``.
+        on_step: Progress callback ``(steps done, status text)``.
+    """
+    opt = torch.optim.Adam(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+    result = LoopResult()
+    best_state: dict[str, torch.Tensor] | None = None
+    since_best = 0
+    running = math.nan
+    t0 = time.perf_counter()
+    model.train()
+    for step in range(1, settings.max_steps + 1):
+        x, y = next(batches)
+        loss = per_sample_loss(model(x), y).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        value = float(loss.detach())
+        running = value if math.isnan(running) else 0.95 * running + 0.05 * value
+        result.steps = step
+        last = step == settings.max_steps
+        if validation is not None and (step % settings.eval_every == 0 or last):
+            val = weighted_loss(model, validation[0], validation[1])
+            result.history.append({"step": step, "train_loss": running, "val_loss": val})
+            if math.isnan(result.best_val_loss) or val < result.best_val_loss - settings.min_delta:
+                result.best_val_loss, result.best_step = val, step
+                best_state = copy.deepcopy(model.state_dict())
+                since_best = 0
+            else:
+                since_best += 1
+            if on_step:
+                on_step(
+                    step, f"train {running:.4f} val {val:.4f} (best {result.best_val_loss:.4f})"
+                )
+            if since_best >= settings.patience:
+                result.stopped_early = True
+                break
+        elif validation is None and (step % settings.eval_every == 0 or last):
+            result.history.append({"step": step, "train_loss": running})
+            if on_step:
+                on_step(step, f"train {running:.4f}")
+        elif on_step and step % 50 == 0:
+            on_step(step, f"train {running:.4f}")
+    result.final_train_loss = running
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    else:
+        result.best_step = result.steps
+    model.eval()
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+__all__ = ["LoopResult", "LoopSettings", "train_loop", "weighted_loss"]

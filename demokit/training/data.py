@@ -1,0 +1,345 @@
+"""Training data: episodes from the store turned into weighted (input, target) steps.
+
+Every step of a selected episode carries its episode's weight from the
+selection, so a step sampled with probability proportional to its weight
+follows the state-action distribution of the quantilizer (longer episodes
+contribute more steps, as they do in play). :class:`InMemorySampler` draws
+weighted batches from examples held in memory; :class:`StreamingSampler`
+holds only a chunk of episodes at a time (Video Pinball datasets do not fit
+in memory), visiting the episodes in a seeded random order and drawing from
+each chunk a number of batches proportional to its share of the weight.
+
+The inputs and targets per task:
+
+- Mountain Car-RR: the observation before each step (2 floats); the action (0, 1, 2).
+- Hopper-RR: the observation before each step (11 floats); per joint the class
+  ``action + 1`` in {0, 1, 2} of the stored -1/0/+1 action vector.
+- Video Pinball-RR: the stacked 84×84 frames of
+  :func:`~demokit.training.preprocess.preprocess_episode` at each decision;
+  the minimal action index taken there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from demokit.datasets.api import DatasetReader, FlatArrays
+from demokit.errors import DatasetError
+from demokit.training.preprocess import FRAME_SIZE, decision_interval, preprocess_episode
+
+
+@dataclass(frozen=True)
+class Examples:
+    """Steps of some episodes as network inputs and targets.
+
+    Attributes:
+        inputs: ``(n, d)`` float32 vectors, or for Pinball ``(m, 84, 84)`` uint8 frames
+            that ``stack_index`` gathers into inputs.
+        targets: ``(n,)`` int64 classes, or ``(n, joints)`` for Hopper.
+        episode: ``(n,)`` index of each step's episode in ``episode_ids``.
+        episode_ids: The episodes, in the order their steps appear.
+        stack_index: Pinball only: ``(n, 4)`` indices into ``inputs``.
+    """
+
+    inputs: np.ndarray
+    targets: np.ndarray
+    episode: np.ndarray
+    episode_ids: tuple[str, ...]
+    stack_index: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+    @property
+    def nbytes(self) -> int:
+        extra = 0 if self.stack_index is None else self.stack_index.nbytes
+        return int(self.inputs.nbytes + self.targets.nbytes + self.episode.nbytes + extra)
+
+    def batch(self, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Inputs and targets of steps ``idx`` as tensors."""
+        x = self.inputs[self.stack_index[idx]] if self.stack_index is not None else self.inputs[idx]
+        return torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(self.targets[idx])
+
+    def step_weights(self, weights: Mapping[str, float]) -> np.ndarray:
+        """``(n,)``: each step gets its episode's weight (0 for an episode not in ``weights``)."""
+        per_episode = np.array([weights.get(e, 0.0) for e in self.episode_ids], np.float64)
+        return per_episode[self.episode] if len(self.episode) else np.zeros(0)
+
+    def subset(self, idx: np.ndarray) -> Examples:
+        """The steps ``idx`` only (frames stay shared)."""
+        si = None if self.stack_index is None else self.stack_index[idx]
+        return Examples(
+            self.inputs if si is not None else self.inputs[idx],
+            self.targets[idx],
+            self.episode[idx],
+            self.episode_ids,
+            si,
+        )
+
+
+def concat_examples(parts: Sequence[Examples]) -> Examples:
+    """Join examples of disjoint episode sets."""
+    if len(parts) == 1:
+        return parts[0]
+    ids: list[str] = []
+    inputs, targets, episode, stacks = [], [], [], []
+    frame_offset = 0
+    for p in parts:
+        inputs.append(p.inputs)
+        targets.append(p.targets)
+        episode.append(p.episode + len(ids))
+        if p.stack_index is not None:
+            stacks.append(p.stack_index + frame_offset)
+        frame_offset += len(p.inputs)
+        ids.extend(p.episode_ids)
+    return Examples(
+        np.concatenate(inputs),
+        np.concatenate(targets),
+        np.concatenate(episode),
+        tuple(ids),
+        np.concatenate(stacks) if stacks else None,
+    )
+
+
+# --- per-task conversion ---------------------------------------------------------
+
+
+def vector_examples(family: str, flat: FlatArrays) -> Examples:
+    """Mountain Car / Hopper examples from flat arrays with observations and actions."""
+    obs = np.asarray(flat["observations"], np.float32)
+    actions = np.asarray(flat["actions"])
+    offsets = np.asarray(flat.step_offsets, np.int64)
+    n_ep = len(flat.episode_ids)
+    lengths = np.diff(offsets)
+    # Drop each episode's last observation: observation t goes with action t.
+    last_obs = offsets[1:] + np.arange(n_ep)
+    keep = np.ones(len(obs), bool)
+    keep[last_obs] = False
+    inputs = obs[keep].reshape(len(actions), -1)
+    episode = np.repeat(np.arange(n_ep, dtype=np.int32), lengths)
+    if family == "mountaincar":
+        targets = np.asarray(actions, np.int64).reshape(-1)
+        bad = (targets < 0) | (targets > 2)
+    elif family == "hopper":
+        a = np.asarray(actions, np.float64).reshape(len(actions), -1)
+        targets = (np.rint(a) + 1).astype(np.int64)
+        bad = np.any((targets < 0) | (targets > 2) | (np.abs(a - np.rint(a)) > 1e-6), axis=1)
+    else:
+        raise DatasetError(f"Expected a vector task family, got {family!r}")
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise DatasetError(
+            f"Expected {family} actions from the task's discrete action set, got "
+            f"{actions[i]!r} in episode {flat.episode_ids[int(episode[i])]}; "
+            "clone only datasets recorded with the task's discrete actions"
+        )
+    return Examples(inputs, targets, episode, tuple(flat.episode_ids))
+
+
+def pinball_actions(actions: np.ndarray, ale_actions: np.ndarray | None = None) -> np.ndarray:
+    """Stored Pinball actions as minimal indices (full ALE ids are mapped if they occur)."""
+    from demokit.envs.pinball import FULL_TO_MINIMAL
+
+    a = np.asarray(actions, np.int64).reshape(-1)
+    if a.size and (a.min() < 0 or a.max() >= 9):
+        if a.min() < 0 or a.max() >= len(FULL_TO_MINIMAL):
+            raise DatasetError(
+                f"Expected Video Pinball actions 0..8 (minimal) or 0..17 (full ALE), got "
+                f"{int(a.min())}..{int(a.max())}"
+            )
+        a = np.asarray(FULL_TO_MINIMAL, np.int64)[a]
+    return a
+
+
+def pinball_examples(
+    observations: np.ndarray, actions: np.ndarray, episode_id: str, frames_per_step: int
+) -> Examples:
+    """Examples of one Pinball episode: decisions every 4 frames, 4-frame stacks."""
+    d = preprocess_episode(observations, frames_per_step, num_steps=len(actions))
+    a = pinball_actions(actions)
+    return Examples(
+        d.frames,
+        a[d.steps],
+        np.zeros(len(d.steps), np.int32),
+        (episode_id,),
+        d.stack_index,
+    )
+
+
+def frames_per_step_of(task_kwargs: Mapping[str, Any]) -> int:
+    """The emulator frameskip of a Pinball episode (1 unless its task kwargs say otherwise)."""
+    return int(task_kwargs.get("frameskip", 1) or 1)
+
+
+def load_examples(
+    reader: DatasetReader,
+    family: str,
+    episode_ids: Sequence[str],
+    on_episode: Callable[[int], None] | None = None,
+) -> Examples:
+    """Load the examples of some episodes into memory.
+
+    Args:
+        reader: An open dataset.
+        family: ``"mountaincar"``, ``"hopper"`` or ``"pinball"``.
+        episode_ids: Which episodes.
+        on_episode: Called with the number of episodes just loaded (for progress bars).
+    """
+    ids = list(episode_ids)
+    if not ids:
+        raise DatasetError("Expected at least one episode to load examples from, got none")
+    if family != "pinball":
+        parts = []
+        for i in range(0, len(ids), 1000):
+            chunk = ids[i : i + 1000]
+            parts.append(
+                vector_examples(family, reader.load_arrays(("observations", "actions"), chunk))
+            )
+            if on_episode:
+                on_episode(len(chunk))
+        return concat_examples(parts)
+    info = {e.episode_id: e for e in reader.episodes}
+    parts = []
+    for eid in ids:
+        flat = reader.load_arrays(("observations", "actions"), [eid])
+        fps = frames_per_step_of(info[eid].metadata.task_kwargs)
+        parts.append(pinball_examples(flat["observations"], flat["actions"], eid, fps))
+        if on_episode:
+            on_episode(1)
+    return concat_examples(parts)
+
+
+def estimate_bytes(family: str, lengths: Sequence[int], frames_per_step: int = 1) -> int:
+    """About how many bytes :func:`load_examples` would hold for episodes of these lengths."""
+    total = int(np.sum(lengths))
+    if family == "pinball":
+        decisions = total // decision_interval(frames_per_step) + len(lengths)
+        return decisions * (FRAME_SIZE * FRAME_SIZE + 8 * 6)
+    return total * (11 * 4 + 3 * 8 + 4)
+
+
+# --- weighted sampling -----------------------------------------------------------
+
+
+class WeightedIndex:
+    """Draw step indices with probability proportional to nonnegative weights."""
+
+    def __init__(self, weights: np.ndarray) -> None:
+        w = np.asarray(weights, np.float64)
+        if len(w) == 0 or not np.all(np.isfinite(w)) or w.min() < 0 or w.sum() <= 0:
+            raise DatasetError("Expected nonnegative step weights with a positive sum")
+        self._cdf = np.cumsum(w / w.sum())
+        self._cdf[-1] = 1.0
+        self.total = float(w.sum())
+
+    def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        idx = np.searchsorted(self._cdf, rng.random(size), side="right")
+        return np.minimum(idx, len(self._cdf) - 1)
+
+
+class InMemorySampler:
+    """Weighted batches from examples held in memory."""
+
+    def __init__(self, examples: Examples, weights: Mapping[str, float]) -> None:
+        self.examples = examples
+        self.weights = examples.step_weights(weights)
+        self._index = WeightedIndex(self.weights)
+
+    @property
+    def num_steps(self) -> int:
+        return int(np.count_nonzero(self.weights))
+
+    def batches(
+        self, rng: np.random.Generator, batch_size: int
+    ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """An endless stream of weighted batches."""
+        while True:
+            yield self.examples.batch(self._index.draw(rng, batch_size))
+
+
+@dataclass
+class StreamingSampler:
+    """Weighted batches from a dataset too large to hold: one chunk of episodes at a time.
+
+    Each pass visits every episode of ``weights`` once, in a random order,
+    ``max_bytes`` worth of episodes per chunk; a chunk yields a number of
+    batches proportional to its share of ``sum(weight * steps)``, so over a
+    pass every step is drawn as often as :class:`InMemorySampler` would draw it.
+
+    Attributes:
+        reader: The open dataset.
+        family: The model family.
+        weights: Episode id to weight (the training episodes).
+        lengths: Episode id to its number of steps.
+        max_bytes: Memory for one chunk of examples.
+        steps_per_pass: Batches drawn in one pass over all the episodes.
+    """
+
+    reader: DatasetReader
+    family: str
+    weights: Mapping[str, float]
+    lengths: Mapping[str, int]
+    max_bytes: int
+    steps_per_pass: int
+    loaded_chunks: int = field(default=0, init=False)
+
+    @property
+    def num_steps(self) -> int:
+        return int(sum(self.lengths[e] for e, w in self.weights.items() if w > 0))
+
+    def _chunks(self, rng: np.random.Generator) -> list[list[str]]:
+        ids = [e for e, w in self.weights.items() if w > 0]
+        order = [ids[i] for i in rng.permutation(len(ids))]
+        chunks: list[list[str]] = [[]]
+        used = 0
+        for eid in order:
+            b = estimate_bytes(self.family, [self.lengths[eid]])
+            if chunks[-1] and used + b > self.max_bytes:
+                chunks.append([])
+                used = 0
+            chunks[-1].append(eid)
+            used += b
+        return chunks
+
+    def batches(
+        self, rng: np.random.Generator, batch_size: int
+    ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """An endless stream of weighted batches, loading chunks as it goes."""
+        mass = {e: w * self.lengths[e] for e, w in self.weights.items()}
+        total = sum(mass.values())
+        carry = 0.0
+        while True:
+            for chunk in self._chunks(rng):
+                share = sum(mass[e] for e in chunk) / total * self.steps_per_pass + carry
+                n = int(share)
+                carry = share - n
+                if n == 0:
+                    continue
+                sampler = InMemorySampler(
+                    load_examples(self.reader, self.family, chunk), self.weights
+                )
+                self.loaded_chunks += 1
+                it = sampler.batches(rng, batch_size)
+                for _ in range(n):
+                    yield next(it)
+                del sampler, it
+
+
+__all__ = [
+    "Examples",
+    "InMemorySampler",
+    "StreamingSampler",
+    "WeightedIndex",
+    "concat_examples",
+    "estimate_bytes",
+    "frames_per_step_of",
+    "load_examples",
+    "pinball_actions",
+    "pinball_examples",
+    "vector_examples",
+]

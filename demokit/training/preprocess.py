@@ -1,0 +1,195 @@
+"""Video Pinball preprocessing: the one definition used in training and in play.
+
+The DeepMind Atari preprocessing, written out with numpy:
+
+1. **Frame skip 4 with max-pooling.** The policy decides every 4 emulator
+   frames and holds its action in between. The frame it sees at a decision is
+   the pixel-wise maximum of the last two emulator frames (Atari sprites
+   flicker between frames).
+2. **84×84 grayscale.** Luminance ``0.299 R + 0.587 G + 0.114 B``, then an
+   area-average resize of the 210×160 screen to 84×84, rounded to ``uint8``.
+3. **4 stacked frames.** The network input is the last 4 decision frames,
+   oldest first; at the start of an episode the first frame is repeated.
+
+Episodes stored with the emulator's frameskip 1 (people at 60 Hz, the
+Atari Grand Challenge) have one observation per emulator frame, so a
+decision falls on every 4th step and pooling uses the previous step's
+frame. With ``frames_per_step = 4`` (the emulator already skipping) every
+step is a decision and no pooling is possible: ALE returns only the last
+frame.
+
+:func:`preprocess_episode` turns a whole stored episode into decision frames
+for training; :class:`FrameStacker` does the same online, one observation at a
+time, for a playing policy. Both go through :func:`pool_gray84`, and a test
+checks that they agree frame for frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from demokit.errors import ConfigError
+
+#: Side of the square network input.
+FRAME_SIZE = 84
+#: Emulator frames per decision.
+SKIP = 4
+#: Decision frames stacked into one network input.
+STACK = 4
+#: ITU-R 601 luminance weights (what OpenCV's RGB2GRAY uses).
+_LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+
+
+@lru_cache(maxsize=8)
+def _area_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """``(n_out, n_in)`` weights of an area-average resize along one axis (rows sum to 1)."""
+    scale = n_in / n_out
+    w = np.zeros((n_out, n_in), np.float32)
+    for i in range(n_out):
+        lo, hi = i * scale, (i + 1) * scale
+        for j in range(int(np.floor(lo)), min(n_in, int(np.ceil(hi)))):
+            w[i, j] = max(0.0, min(hi, j + 1) - max(lo, j))
+    w /= w.sum(axis=1, keepdims=True)
+    w.setflags(write=False)
+    return w
+
+
+def gray84(frames: np.ndarray) -> np.ndarray:
+    """RGB screens ``(..., H, W, 3)`` to ``(..., 84, 84)`` uint8 grayscale."""
+    f = np.asarray(frames)
+    if f.ndim < 3 or f.shape[-1] != 3:
+        raise ConfigError(f"Expected RGB frames of shape (..., H, W, 3), got {f.shape}")
+    gray = f.astype(np.float32) @ _LUMA  # (..., H, W)
+    wy = _area_matrix(gray.shape[-2], FRAME_SIZE)
+    wx = _area_matrix(gray.shape[-1], FRAME_SIZE)
+    out = wy @ gray @ wx.T
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def pool_gray84(previous: np.ndarray | None, current: np.ndarray) -> np.ndarray:
+    """Max-pool two consecutive screens (``previous`` may be ``None``) and apply :func:`gray84`."""
+    cur = np.asarray(current)
+    pooled = cur if previous is None else np.maximum(np.asarray(previous), cur)
+    return gray84(pooled)
+
+
+def decision_interval(frames_per_step: int) -> int:
+    """Env steps between decisions: 4 for frameskip-1 episodes, 1 when the env skips 4."""
+    if frames_per_step not in (1, SKIP):
+        raise ConfigError(
+            f"Expected Video Pinball episodes with frameskip 1 or {SKIP}, got {frames_per_step}; "
+            "record with the play settings (frameskip 1) or the train settings (frameskip 4)"
+        )
+    return SKIP // frames_per_step
+
+
+@dataclass(frozen=True)
+class DecisionFrames:
+    """The decisions of one episode, preprocessed.
+
+    Attributes:
+        frames: ``(m, 84, 84)`` uint8, one pooled grayscale frame per decision.
+        steps: ``(m,)`` the step index ``t`` of each decision (its label is ``actions[t]``).
+        stack_index: ``(m, 4)`` indices into ``frames`` of each decision's stack, oldest first.
+    """
+
+    frames: np.ndarray
+    steps: np.ndarray
+    stack_index: np.ndarray
+
+    def stacks(self) -> np.ndarray:
+        """``(m, 4, 84, 84)`` network inputs (a copy; mind the memory)."""
+        return self.frames[self.stack_index]
+
+
+def stack_indices(m: int) -> np.ndarray:
+    """``(m, 4)``: decision ``j`` stacks frames ``j-3..j``, clipped at the first frame."""
+    j = np.arange(m)[:, None] + np.arange(-(STACK - 1), 1)[None, :]
+    return np.maximum(j, 0)
+
+
+def preprocess_episode(
+    observations: np.ndarray, frames_per_step: int = 1, num_steps: int | None = None
+) -> DecisionFrames:
+    """Preprocess a stored episode's screens for cloning.
+
+    Args:
+        observations: ``(T + 1, 210, 160, 3)`` uint8 screens (reset, then one per step).
+        frames_per_step: The emulator frameskip the episode was recorded with (1 or 4).
+        num_steps: ``T``; defaults to ``len(observations) - 1``.
+
+    Returns:
+        The :class:`DecisionFrames`; decisions fall on steps ``0, k, 2k, ... < T``
+        with ``k = decision_interval(frames_per_step)``.
+    """
+    obs = np.asarray(observations)
+    t_total = len(obs) - 1 if num_steps is None else int(num_steps)
+    every = decision_interval(frames_per_step)
+    steps = np.arange(0, max(t_total, 0), every, dtype=np.int64)
+    if len(steps) == 0:
+        empty = np.zeros((0, FRAME_SIZE, FRAME_SIZE), np.uint8)
+        return DecisionFrames(empty, steps, np.zeros((0, STACK), np.int64))
+    chunks = []
+    for i in range(0, len(steps), 256):
+        s = steps[i : i + 256]
+        # At t = 0 the previous frame is the reset frame itself: max(o_0, o_0) = o_0.
+        prev = obs[np.maximum(s - 1, 0)] if every > 1 else None
+        chunks.append(pool_gray84(prev, obs[s]))
+    frames = np.concatenate(chunks)
+    return DecisionFrames(frames, steps, stack_indices(len(steps)))
+
+
+class FrameStacker:
+    """Online preprocessing for a playing policy: call :meth:`push` with every env observation.
+
+    >>> s = FrameStacker(frames_per_step=1)
+    >>> screen = np.zeros((210, 160, 3), np.uint8)
+    >>> [s.push(screen) is not None for _ in range(5)]
+    [True, False, False, False, True]
+    """
+
+    def __init__(self, frames_per_step: int = 1) -> None:
+        self.every = decision_interval(frames_per_step)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new episode."""
+        self._t = 0
+        self._previous: np.ndarray | None = None
+        self._stack: list[np.ndarray] = []
+
+    def push(self, observation: np.ndarray) -> np.ndarray | None:
+        """Feed the observation of step ``t``; at a decision step return the ``(4, 84, 84)`` stack.
+
+        Returns ``None`` between decisions (the policy holds its action).
+        """
+        obs = np.asarray(observation)
+        out: np.ndarray | None = None
+        if self._t % self.every == 0:
+            prev = self._previous if self.every > 1 else None
+            frame = pool_gray84(prev, obs)
+            if not self._stack:
+                self._stack = [frame] * STACK
+            else:
+                self._stack = [*self._stack[1:], frame]
+            out = np.stack(self._stack)
+        self._previous = obs
+        self._t += 1
+        return out
+
+
+__all__ = [
+    "FRAME_SIZE",
+    "SKIP",
+    "STACK",
+    "DecisionFrames",
+    "FrameStacker",
+    "decision_interval",
+    "gray84",
+    "pool_gray84",
+    "preprocess_episode",
+    "stack_indices",
+]

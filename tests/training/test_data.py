@@ -1,0 +1,100 @@
+"""Training examples and weighted step sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from demokit.errors import DatasetError
+from demokit.training.data import (
+    InMemorySampler,
+    StreamingSampler,
+    WeightedIndex,
+    load_examples,
+    pinball_actions,
+    vector_examples,
+)
+from tests.training.synthetic_data import MC_TASK, MemoryReader, mc_energy, mc_episodes, mc_lazy
+
+
+@pytest.fixture(scope="module")
+def reader() -> MemoryReader:
+    return MemoryReader(mc_episodes([mc_energy, mc_lazy], 3), MC_TASK)
+
+
+def test_vector_examples_pair_observation_t_with_action_t(reader: MemoryReader) -> None:
+    ids = reader.episode_ids[:2]
+    ex = vector_examples("mountaincar", reader.load_arrays(("observations", "actions"), ids))
+    e0, e1 = (reader.load_episode(i) for i in ids)
+    assert len(ex) == e0.length + e1.length
+    assert np.array_equal(ex.inputs[: e0.length], e0.observations[:-1].astype(np.float32))
+    assert np.array_equal(ex.inputs[e0.length :], e1.observations[:-1].astype(np.float32))
+    assert np.array_equal(ex.targets, np.concatenate([e0.actions, e1.actions]))
+    assert ex.episode.tolist() == [0] * e0.length + [1] * e1.length
+
+
+def test_hopper_targets_and_bad_actions() -> None:
+    from demokit.datasets.api import FlatArrays
+
+    acts = np.array([[-1, 0, 1], [1, 1, -1]], np.float32)
+    flat = FlatArrays(
+        ("a",), np.array([0, 2]), {"observations": np.zeros((3, 11)), "actions": acts}
+    )
+    assert vector_examples("hopper", flat).targets.tolist() == [[0, 1, 2], [2, 2, 0]]
+    bad = FlatArrays(
+        ("a",), np.array([0, 2]), {"observations": np.zeros((3, 11)), "actions": acts * 0.5}
+    )
+    with pytest.raises(DatasetError, match="discrete"):
+        vector_examples("hopper", bad)
+
+
+def test_weighted_index_follows_weights() -> None:
+    rng = np.random.default_rng(0)
+    idx = WeightedIndex(np.array([0.0, 1.0, 3.0, 0.0])).draw(rng, 20_000)
+    counts = np.bincount(idx, minlength=4) / len(idx)
+    assert counts[0] == 0 and counts[3] == 0
+    assert counts[2] == pytest.approx(0.75, abs=0.02)
+    with pytest.raises(DatasetError):
+        WeightedIndex(np.zeros(3))
+
+
+def test_steps_carry_their_episode_weight(reader: MemoryReader) -> None:
+    ids = reader.episode_ids
+    ex = load_examples(reader, "mountaincar", ids)
+    weights = {ids[0]: 0.75, ids[1]: 0.25}
+    sampler = InMemorySampler(ex, weights)
+    rng = np.random.default_rng(1)
+    drawn = np.concatenate([ex.episode[_idx(sampler, rng)] for _ in range(20)])
+    lengths = np.array([reader.load_episode(i).length for i in ids[:2]], float)
+    mass = np.array([0.75, 0.25]) * lengths
+    share = np.bincount(drawn, minlength=len(ids))[:2] / len(drawn)
+    assert np.all(np.bincount(drawn, minlength=len(ids))[2:] == 0)
+    assert share[0] == pytest.approx(mass[0] / mass.sum(), abs=0.03)
+
+
+def _idx(sampler: InMemorySampler, rng: np.random.Generator) -> np.ndarray:
+    return sampler._index.draw(rng, 500)
+
+
+def test_streaming_draws_like_in_memory(reader: MemoryReader) -> None:
+    ids = reader.episode_ids
+    lengths = {e.episode_id: e.length for e in reader.episodes}
+    weights = {ids[0]: 0.5, ids[3]: 0.3, ids[4]: 0.2}
+    stream = StreamingSampler(
+        reader, "mountaincar", weights, lengths, max_bytes=1, steps_per_pass=60
+    )
+    it = stream.batches(np.random.default_rng(0), 64)
+    xs = np.concatenate([next(it)[0].numpy() for _ in range(600)])
+    assert stream.loaded_chunks >= 3  # one episode per chunk at this budget
+    ex = load_examples(reader, "mountaincar", ids)
+    mem = InMemorySampler(ex, weights)
+    ys = next(mem.batches(np.random.default_rng(0), len(xs)))[0].numpy()
+    # Same distribution of states: compare the mean position and velocity.
+    assert xs.mean(axis=0) == pytest.approx(ys.mean(axis=0), abs=0.02)
+
+
+def test_pinball_actions_map_full_ids() -> None:
+    assert pinball_actions(np.array([0, 8, 3])).tolist() == [0, 8, 3]
+    assert pinball_actions(np.array([10, 12, 1])).tolist() == [6, 8, 1]
+    with pytest.raises(DatasetError):
+        pinball_actions(np.array([18]))

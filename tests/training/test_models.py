@@ -1,0 +1,147 @@
+"""Networks, the cloned policy and policy files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from demokit.errors import ConfigError
+from demokit.training.models import (
+    AtariNet,
+    ClonedPolicy,
+    DiscreteMLP,
+    JointMLPs,
+    build_model,
+    check_act,
+    per_sample_loss,
+)
+from demokit.training.policy import (
+    Policy,
+    PolicyError,
+    load_payload,
+    load_policy,
+    register_policy_kind,
+    save_policy,
+)
+
+
+def test_shapes() -> None:
+    assert DiscreteMLP(2, 3)(torch.zeros(5, 2)).shape == (5, 3)
+    assert JointMLPs(11)(torch.zeros(5, 11)).shape == (5, 3, 3)
+    net = AtariNet()
+    assert net(torch.zeros(2, 4, 84, 84, dtype=torch.uint8)).shape == (2, 9)
+    convs = [m for m in net.conv if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.out_channels, c.kernel_size, c.stride) for c in convs] == [
+        (32, (8, 8), (4, 4)),
+        (64, (4, 4), (2, 2)),
+        (64, (3, 3), (1, 1)),
+    ]
+    assert net.head[0].out_features == 512
+    hidden = [
+        m.out_features for m in DiscreteMLP(2, 3, (7, 5)).net if isinstance(m, torch.nn.Linear)
+    ]
+    assert hidden == [7, 5, 3]
+
+
+def test_joint_loss_sums_the_heads() -> None:
+    logits = torch.randn(4, 3, 3)
+    targets = torch.randint(0, 3, (4, 3))
+    expected = sum(
+        torch.nn.functional.cross_entropy(logits[:, j], targets[:, j], reduction="none")
+        for j in range(3)
+    )
+    assert torch.allclose(per_sample_loss(logits, targets), expected)
+
+
+def test_act_modes() -> None:
+    assert check_act("hopper", None) == "expected"
+    assert check_act("mountaincar", None) == "argmax"
+    with pytest.raises(ConfigError, match="expected"):
+        check_act("mountaincar", "expected")
+    with pytest.raises(ConfigError, match="act"):
+        check_act("hopper", "mean")
+
+
+def _hopper_policy(act: str) -> ClonedPolicy:
+    model = JointMLPs(11)
+    with torch.no_grad():  # make the heads prefer class 2 (+1), 0 (-1), 1 (0) by a margin
+        for head, favourite in zip(model.heads, (2, 0, 1), strict=True):
+            head[-1].weight.zero_()
+            head[-1].bias.copy_(torch.tensor([0.0, 0.0, 0.0]))
+            head[-1].bias[favourite] = 2.0
+    spec = {"family": "hopper", "in_dim": 11, "joints": 3, "hidden": [20, 20]}
+    return ClonedPolicy(model, spec, "demokit/HopperRR-v0", act=act)
+
+
+def test_hopper_actions() -> None:
+    obs = np.zeros(11, np.float32)
+    p = np.exp([2.0, 0, 0]) / np.exp([2.0, 0, 0]).sum()
+    expected = _hopper_policy("expected").act(obs)
+    assert expected.shape == (3,)
+    assert expected[0] == pytest.approx(p[0] - p[1], abs=1e-5)  # E = p(+1) - p(-1)
+    assert expected[1] == pytest.approx(p[1] - p[0], abs=1e-5)
+    assert expected[2] == pytest.approx(0.0, abs=1e-6)
+    assert _hopper_policy("argmax").act(obs).tolist() == [1.0, -1.0, 0.0]
+    sampler = _hopper_policy("sample")
+    sampler.seed(3)
+    draws = np.array([sampler.act(obs) for _ in range(300)])
+    assert set(np.unique(draws)) <= {-1.0, 0.0, 1.0}
+    assert (draws[:, 0] == 1.0).mean() == pytest.approx(p[0], abs=0.1)
+    sampler.seed(3)
+    again = np.array([sampler.act(obs) for _ in range(300)])
+    assert np.array_equal(draws, again)
+
+
+def test_policy_file_roundtrip(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = build_model({"family": "mountaincar", "in_dim": 2, "n_actions": 3, "hidden": [8]})
+    spec = {"family": "mountaincar", "in_dim": 2, "n_actions": 3, "hidden": [8]}
+    payload = {
+        "kind": "bc",
+        "task_id": "demokit/MountainCarRR-v0",
+        "task_kwargs": {},
+        "config": {"act": "argmax"},
+        "model": spec,
+        "state": model.state_dict(),
+        "selection": {"weights": np.array([0.5, 0.5])},
+    }
+    path = save_policy(tmp_path / "sub" / "p.pt", payload)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["p.pt"]  # no temp file left
+    policy = load_policy(path)
+    assert isinstance(policy, Policy) and policy.kind == "bc"
+    obs = np.array([-0.5, 0.01], np.float32)
+    want = int(model(torch.from_numpy(obs)[None]).argmax())
+    assert policy.act(obs) == want
+    assert load_payload(path)["selection"]["weights"].tolist() == [0.5, 0.5]
+
+
+def test_policy_file_errors(tmp_path: Path) -> None:
+    with pytest.raises(PolicyError, match="missing"):
+        save_policy(tmp_path / "a.pt", {"kind": "bc"})
+    with pytest.raises(PolicyError, match="does not exist"):
+        load_policy(tmp_path / "nope.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a policy")
+    with pytest.raises(PolicyError, match="could not be read"):
+        load_policy(tmp_path / "junk.pt")
+    save_policy(
+        tmp_path / "x.pt",
+        {"kind": "no-such-kind", "task_id": "t", "task_kwargs": {}, "config": {}, "state": {}},
+    )
+    with pytest.raises(PolicyError, match="registered policy kind"):
+        load_policy(tmp_path / "x.pt")
+
+
+def test_registry_refuses_a_second_loader() -> None:
+    def one(payload):  # type: ignore[no-untyped-def]
+        return payload
+
+    def two(payload):  # type: ignore[no-untyped-def]
+        return payload
+
+    register_policy_kind("test-kind-a", one)
+    register_policy_kind("test-kind-a", one)  # same loader again: fine
+    with pytest.raises(ConfigError, match="already registered"):
+        register_policy_kind("test-kind-a", two)
