@@ -1,0 +1,100 @@
+"""The episode store: one schema, two backends (``mcap`` and ``hdf5``), one interface.
+
+>>> import tempfile, numpy as np
+>>> from demokit.datasets import open_writer, open_dataset, EpisodeMetadata
+>>> path = tempfile.mkdtemp() + "/demo"
+>>> with open_writer(path, "demokit/MountainCarRR-v0") as w:
+...     meta = EpisodeMetadata(w.next_episode_id(), "demokit/MountainCarRR-v0")
+...     with w.begin_episode(meta, np.zeros(2, np.float32)) as ep:
+...         for t in range(3):
+...             ep.step(2, np.full(2, t, np.float32), -1.0, 0.0, False, t == 2)
+>>> with open_dataset(path) as ds:
+...     ds.episodes[0].length, ds.load_arrays(["actions"])["actions"].tolist()
+(3, [2, 2, 2])
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from demokit.datasets.api import (
+    DatasetReader,
+    DatasetWriter,
+    EpisodeInfo,
+    EpisodeWriter,
+    FlatArrays,
+    Problem,
+    VerifyReport,
+)
+from demokit.datasets.backends import (
+    backend_for_new_path,
+    backend_names,
+    detect_backend,
+    get_backend,
+)
+from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata, episode_checksum
+
+
+def open_dataset(path: str | Path) -> DatasetReader:
+    """Open the dataset at ``path`` for reading, whatever its backend.
+
+    Raises:
+        DatasetError: ``path`` is not a demokit dataset.
+    """
+    p = Path(path)
+    return detect_backend(p).reader(p)
+
+
+def open_writer(path: str | Path, task_id: str, backend: str | None = None) -> DatasetWriter:
+    """Open the dataset at ``path`` for appending episodes of ``task_id``; create it if missing.
+
+    Args:
+        path: A directory (``mcap``) or a ``.h5``/``.hdf5`` file (``hdf5``).
+        task_id: The task every episode of the dataset belongs to.
+        backend: ``"mcap"`` or ``"hdf5"``; by default from an existing dataset, else from
+            the path's suffix (``.h5``/``.hdf5`` -> hdf5, anything else -> mcap).
+
+    Raises:
+        DatasetError: The dataset holds another task, another writer has it open, or the
+            path exists and is not a dataset of the asked backend.
+    """
+    p = Path(path)
+    if backend is not None:
+        b = get_backend(backend)
+        if p.exists() and not b.is_dataset(p):
+            other = [n for n in backend_names() if get_backend(n).is_dataset(p)]
+            if other:
+                raise_backend_mismatch(p, backend, other[0])
+    elif p.exists() and any(get_backend(n).is_dataset(p) for n in backend_names()):
+        b = detect_backend(p)
+    else:
+        b = backend_for_new_path(p)
+    return b.writer(p, task_id)
+
+
+def raise_backend_mismatch(path: Path, asked: str, found: str) -> None:
+    from demokit.errors import DatasetError
+
+    raise DatasetError(
+        f"Expected a {asked} dataset at {path}, got a {found} dataset; "
+        f"open it without backend= or convert it with: demokit convert {path} DST"
+    )
+
+
+__all__ = [
+    "STATUSES",
+    "DatasetReader",
+    "DatasetWriter",
+    "Episode",
+    "EpisodeInfo",
+    "EpisodeMetadata",
+    "EpisodeWriter",
+    "FlatArrays",
+    "Problem",
+    "VerifyReport",
+    "backend_names",
+    "episode_checksum",
+    "get_backend",
+    "open_dataset",
+    "open_writer",
+]

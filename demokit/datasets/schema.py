@@ -171,6 +171,14 @@ class Episode:
         """SHA-256 of the content, see :func:`episode_checksum`."""
         return episode_checksum(self)
 
+    def get_array(self, name: str) -> np.ndarray:
+        """An array by its store name: a schema array or ``channel:<name>``."""
+        if name.startswith("channel:"):
+            return np.asarray(self.channels[name[len("channel:") :]])
+        if name == "observations" or name in STEP_ARRAYS:
+            return np.asarray(getattr(self, name))
+        raise KeyError(name)
+
     def with_metadata(self, **changes: Any) -> Episode:
         """A copy with some metadata fields replaced."""
         return replace(self, metadata=replace(self.metadata, **changes))
@@ -185,31 +193,48 @@ class Episode:
         )
 
 
-def episode_checksum(episode: Episode) -> str:
-    """SHA-256 over the arrays (dtype, shape, bytes) and the metadata.
+def array_digest(arr: np.ndarray) -> str:
+    """SHA-256 of an array's C-ordered bytes (the per-array part of a checksum)."""
+    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()
 
-    The checksum covers every array and every metadata field except ``status``
-    and ``extra["checksum"]``, so salvaging (which changes the status) and storing
-    the checksum itself do not change it. Equal episodes in either backend have
-    equal checksums.
-    """
+
+def array_entry(name: str, dtype: np.dtype, shape: tuple[int, ...], digest: str) -> str:
+    """One array's contribution to :func:`combine_checksum`."""
+    return f"{name}|{np.dtype(dtype).str}|{tuple(int(n) for n in shape)}|{digest};"
+
+
+def combine_checksum(entries: list[str], metadata: EpisodeMetadata) -> str:
+    """Combine per-array entries (in canonical order) and the metadata into one checksum."""
     h = hashlib.sha256()
-
-    def add(name: str, arr: np.ndarray) -> None:
-        a = np.ascontiguousarray(arr)
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-
-    add("observations", episode.observations)
-    for name in STEP_ARRAYS:
-        add(name, getattr(episode, name))
-    for name in sorted(episode.channels):
-        add(f"channel:{name}", episode.channels[name])
-    meta = episode.metadata.to_dict()
+    for entry in entries:
+        h.update(entry.encode())
+    meta = metadata.to_dict()
     meta.pop("status", None)
     meta["extra"] = {k: v for k, v in meta.get("extra", {}).items() if k != "checksum"}
     h.update(json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
     return h.hexdigest()
+
+
+def checksum_names(channel_names: list[str] | tuple[str, ...]) -> list[str]:
+    """The canonical order of arrays in a checksum: observations, step arrays, channels."""
+    return ["observations", *STEP_ARRAYS, *(f"channel:{n}" for n in sorted(channel_names))]
+
+
+def episode_checksum(episode: Episode) -> str:
+    """SHA-256 over the arrays (dtype, shape, digest of bytes) and the metadata.
+
+    Each array contributes its name, dtype, shape and the SHA-256 of its bytes,
+    so a writer can compute the checksum while streaming (hashing rows as they
+    are flushed) and know the shape only at the end. The checksum covers every
+    array and every metadata field except ``status`` and ``extra["checksum"]``,
+    so salvaging (which changes the status) and storing the checksum itself do
+    not change it. Equal episodes in either backend have equal checksums.
+    """
+    entries = []
+    for name in checksum_names(list(episode.channels)):
+        arr = episode.get_array(name)
+        entries.append(array_entry(name, arr.dtype, arr.shape, array_digest(arr)))
+    return combine_checksum(entries, episode.metadata)
 
 
 def _jsonable(value: Any) -> Any:

@@ -1,0 +1,278 @@
+"""The hdf5 backend's journal: one append-only file per episode not yet merged.
+
+An HDF5 file written in place can be corrupted as a whole by a kill at the
+wrong moment, so the hdf5 backend never streams into its main file. Steps go
+into a journal file, a sequence of framed records, flushed about once a
+second; finished episodes are merged into the main file in batches through a
+temporary copy and ``os.replace``.
+
+Journal file: the 8-byte magic ``DKJRNL1\\n``, then frames of
+``kind (u8) | payload length (u32) | CRC-32 of payload (u32) | payload``:
+
+- ``1`` start: JSON ``{"schema_version", "metadata", "observation_spec"}``;
+- ``2`` reset observation: its raw bytes;
+- ``3`` layout: JSON of the episode's layout (before the first steps);
+- ``4`` steps: ``n (u32) | codec (u8: 0 raw, 1 lz4) | data``; ``data`` holds the
+  ``n`` observations after the steps, then each step array, in layout order;
+- ``5`` end: JSON of the episode's index row (metadata, length, returns, checksum).
+
+A reader stops at the first incomplete or damaged frame: everything before it
+is intact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import zlib
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from demokit.datasets._layout import (
+    ArraySpec,
+    EpisodeSink,
+    Layout,
+    build_episode,
+    info_from_dict,
+    info_to_dict,
+)
+from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
+from demokit.errors import DatasetError, IntegrityError
+
+MAGIC = b"DKJRNL1\n"
+SUFFIX = ".jrnl"
+START, OBS0, LAYOUT, STEPS, END = 1, 2, 3, 4, 5
+_HEADER = struct.Struct("<BII")
+_LZ4_ROW_BYTES = 4096  # compress step frames whose rows are at least this big (images)
+
+
+def _frame(kind: int, payload: bytes) -> bytes:
+    return _HEADER.pack(kind, len(payload), zlib.crc32(payload)) + payload
+
+
+class JournalSink(EpisodeSink):
+    """Streams one episode into a journal file (created; must not exist)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            self._file: BinaryIO = open(path, "xb")  # noqa: SIM115 (closed in finish/discard)
+        except FileExistsError as exc:
+            raise DatasetError(
+                f"Expected no journal file {path.name} for a new episode, got one; "
+                "use a new episode id"
+            ) from exc
+        self._file.write(MAGIC)
+        self._layout: Layout | None = None
+        self._compress = False
+
+    def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
+        start = {
+            "schema_version": SCHEMA_VERSION,
+            "metadata": metadata.to_dict(),
+            "observation_spec": obs_spec.to_json(),
+        }
+        self._file.write(_frame(START, json.dumps(start).encode()))
+        self._file.write(_frame(OBS0, np.ascontiguousarray(obs0).tobytes()))
+        self._file.flush()
+
+    def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
+        if self._layout is None:
+            self._layout = layout
+            self._file.write(_frame(LAYOUT, layout.to_json().encode()))
+            self._compress = layout.specs["observations"].row_bytes >= _LZ4_ROW_BYTES
+        n = len(arrays["actions"])
+        data = b"".join(np.ascontiguousarray(arrays[name]).tobytes() for name in layout.specs)
+        codec = 0
+        if self._compress:
+            import lz4.frame
+
+            data, codec = lz4.frame.compress(data), 1
+        self._file.write(_frame(STEPS, struct.pack("<IB", n, codec) + data))
+        self._file.flush()
+
+    def finish(self, info: EpisodeInfo) -> None:
+        self._file.write(_frame(END, json.dumps(info_to_dict(info)).encode()))
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+    def discard(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self.path.unlink(missing_ok=True)
+
+
+def write_journal(path: Path, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:
+    """Write a whole episode as a finished journal file (durable on return)."""
+    sink = JournalSink(path)
+    try:
+        arrays = {
+            n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()
+        }
+        sink.start(episode.metadata, layout.specs["observations"], arrays["observations"][0])
+        rows = max(1, (8 << 20) // max(1, sum(s.row_bytes for s in layout.specs.values())))
+        t = episode.length
+        if t == 0:
+            sink._layout = layout
+            sink._file.write(_frame(LAYOUT, layout.to_json().encode()))
+        for a in range(0, t, rows):
+            b = min(t, a + rows)
+            part = {n: v[a:b] for n, v in arrays.items() if n != "observations"}
+            part["observations"] = arrays["observations"][a + 1 : b + 1]
+            sink.write_steps(layout, part)
+        sink.finish(info)
+    except BaseException:
+        sink.discard()
+        raise
+
+
+@dataclass
+class JournalScan:
+    """What reading a journal file found (arrays are read lazily by :meth:`batches`)."""
+
+    path: Path
+    start: dict | None = None
+    obs0: np.ndarray | None = None
+    layout: Layout | None = None
+    end: EpisodeInfo | None = None
+    step_frames: list[tuple[int, int, int, int]] | None = None  # (offset, length, n, codec)
+    steps: int = 0
+    damage: str | None = None
+
+    @property
+    def episode_id(self) -> str | None:
+        if self.end is not None:
+            return self.end.episode_id
+        return None if self.start is None else str(self.start["metadata"]["episode_id"])
+
+    @property
+    def interrupted(self) -> bool:
+        return self.end is None
+
+    def batches(self) -> Iterator[dict[str, np.ndarray]]:
+        """The episode's arrays in batches; the first batch's observations start at reset."""
+        if self.layout is None or self.obs0 is None:
+            return
+        layout = self.layout
+        with open(self.path, "rb") as f:
+            first = True
+            for offset, length, n, codec in self.step_frames or []:
+                f.seek(offset)
+                data = f.read(length)
+                if codec == 1:
+                    import lz4.frame
+
+                    data = lz4.frame.decompress(data)
+                out: dict[str, np.ndarray] = {}
+                pos = 0
+                for name, spec in layout.specs.items():
+                    size = n * spec.row_bytes
+                    out[name] = np.frombuffer(
+                        data,
+                        spec.dtype,
+                        count=n * int(np.prod(spec.shape, dtype=np.int64)),
+                        offset=pos,
+                    ).reshape(n, *spec.shape)
+                    pos += size
+                if first:
+                    out["observations"] = np.concatenate([self.obs0[None], out["observations"]])
+                    first = False
+                yield out
+            if first:
+                yield {"observations": self.obs0[None]}
+
+    def episode(self, salvage: bool = False) -> Episode:
+        """The whole episode; an interrupted one only with ``salvage`` (status ``salvaged``)."""
+        name = self.path.name
+        if self.start is None or self.obs0 is None:
+            raise IntegrityError(
+                f"Expected an episode start in journal {name}, got none ({self.damage})"
+            )
+        if self.end is None and not salvage:
+            raise IntegrityError(
+                f"Expected a finished episode in journal {name}, got an interrupted one"
+            )
+        if self.layout is None or self.steps == 0:
+            raise IntegrityError(f"Expected steps in journal {name}, got none (nothing to salvage)")
+        parts: dict[str, list[np.ndarray]] = {n: [] for n in self.layout.specs}
+        for batch in self.batches():
+            for n, v in batch.items():
+                parts[n].append(v)
+        arrays = {n: np.concatenate(p) for n, p in parts.items()}
+        if self.end is not None:
+            meta = self.end.metadata
+        else:
+            d = dict(self.start["metadata"])
+            d["status"] = "salvaged"
+            meta = EpisodeMetadata.from_dict(d)
+        return build_episode(meta, arrays, self.layout)
+
+
+def scan_journal(path: Path) -> JournalScan:
+    """Read a journal's frames, stopping at the first incomplete or damaged one."""
+    js = JournalScan(path, step_frames=[])
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            js.damage = "not a demokit journal (bad magic)"
+            return js
+        size = os.fstat(f.fileno()).st_size
+        pos = len(MAGIC)
+        while pos < size:
+            head = f.read(_HEADER.size)
+            if len(head) < _HEADER.size:
+                js.damage = f"truncated frame header at byte {pos}"
+                return js
+            kind, length, crc = _HEADER.unpack(head)
+            body = pos + _HEADER.size
+            if kind == STEPS and js.layout is not None:
+                meta = f.read(5)
+                if len(meta) < 5 or body + length > size:
+                    js.damage = f"truncated steps frame at byte {pos}"
+                    return js
+                rest = f.read(length - 5)
+                if zlib.crc32(rest, zlib.crc32(meta)) != crc:
+                    js.damage = f"damaged steps frame at byte {pos} (CRC mismatch)"
+                    return js
+                n, codec = struct.unpack("<IB", meta)
+                assert js.step_frames is not None
+                js.step_frames.append((body + 5, length - 5, n, codec))
+                js.steps += n
+            else:
+                payload = f.read(length)
+                if len(payload) < length:
+                    js.damage = f"truncated frame at byte {pos}"
+                    return js
+                if zlib.crc32(payload) != crc:
+                    js.damage = f"damaged frame at byte {pos} (CRC mismatch)"
+                    return js
+                try:
+                    _take(js, kind, payload)
+                except (ValueError, KeyError, TypeError) as exc:
+                    js.damage = f"bad frame at byte {pos}: {exc!r}"
+                    return js
+            pos = body + length
+    return js
+
+
+def _take(js: JournalScan, kind: int, payload: bytes) -> None:
+    if kind == START:
+        js.start = json.loads(payload)
+    elif kind == OBS0:
+        if js.start is None:
+            raise ValueError("reset observation before start")
+        spec = ArraySpec.from_json(js.start["observation_spec"])
+        js.obs0 = np.frombuffer(payload, spec.dtype).reshape(spec.shape)
+    elif kind == LAYOUT:
+        js.layout = Layout.from_json(payload.decode())
+    elif kind == END:
+        js.end = info_from_dict(json.loads(payload))
+    else:
+        raise ValueError(f"unknown frame kind {kind}")

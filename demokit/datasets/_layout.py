@@ -1,0 +1,461 @@
+"""Array layouts and the buffered episode writer that both backends share.
+
+A *layout* names every array of an episode with its dtype and per-row shape.
+The streaming writer infers it from the first observation and the first step,
+buffers steps in preallocated numpy arrays, and hands whole batches to a
+backend *sink* about once a second (or when the buffer is full). Checksums
+and returns are accumulated batch by batch, so memory stays flat however long
+the episode is.
+"""
+
+from __future__ import annotations
+
+import abc
+import hashlib
+import json
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from demokit.datasets.api import EpisodeInfo, EpisodeWriter
+from demokit.datasets.schema import (
+    STATUSES,
+    STEP_ARRAYS,
+    Episode,
+    EpisodeMetadata,
+    array_entry,
+    checksum_names,
+    combine_checksum,
+)
+from demokit.errors import DatasetError, IntegrityError
+
+#: Fixed dtypes of the schema's step arrays (observations, actions and channels keep theirs).
+FIXED_DTYPES: dict[str, np.dtype] = {
+    "proxy_rewards": np.dtype("<f8"),
+    "true_rewards": np.dtype("<f8"),
+    "terminated": np.dtype("?"),
+    "truncated": np.dtype("?"),
+    "timestamps": np.dtype("<f8"),
+}
+
+#: Seconds between flushes of a streaming episode.
+FLUSH_INTERVAL_S = 1.0
+#: Bytes a streaming episode buffers at most before it flushes.
+BUFFER_BYTES = 8 * 1024 * 1024
+
+_KINDS = "biuf"
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """The dtype and per-row shape of one stored array."""
+
+    dtype: np.dtype
+    shape: tuple[int, ...]
+
+    @property
+    def row_bytes(self) -> int:
+        return int(self.dtype.itemsize * math.prod(self.shape))
+
+    def to_json(self) -> list[Any]:
+        return [self.dtype.str, list(self.shape)]
+
+    @classmethod
+    def from_json(cls, data: Sequence[Any]) -> ArraySpec:
+        return cls(np.dtype(data[0]), tuple(int(n) for n in data[1]))
+
+    @classmethod
+    def of_rows(cls, name: str, arr: np.ndarray) -> ArraySpec:
+        """The spec of an array whose first axis is rows."""
+        return cls(_storable_dtype(name, arr.dtype), tuple(int(n) for n in arr.shape[1:]))
+
+    @classmethod
+    def of_value(cls, name: str, value: Any) -> ArraySpec:
+        """The spec of one row, from a value (scalar or array)."""
+        arr = np.asarray(value)
+        return cls(_storable_dtype(name, arr.dtype), tuple(int(n) for n in arr.shape))
+
+
+def _storable_dtype(name: str, dtype: np.dtype) -> np.dtype:
+    if dtype.kind not in _KINDS or dtype.itemsize > 8:
+        raise DatasetError(
+            f"Expected {name} of a boolean, integer or float dtype, got {dtype}; "
+            "convert it to a numeric numpy array before storing"
+        )
+    return dtype.newbyteorder("<") if dtype.itemsize > 1 else dtype
+
+
+class Layout:
+    """Name to :class:`ArraySpec` for every array of an episode, in canonical order."""
+
+    def __init__(self, specs: Mapping[str, ArraySpec]) -> None:
+        missing = [n for n in ("observations", "actions", *FIXED_DTYPES) if n not in specs]
+        if missing:
+            raise DatasetError(f"Expected a layout with {missing}, got {sorted(specs)}")
+        self.specs: dict[str, ArraySpec] = {n: specs[n] for n in self.canonical_names(specs)}
+
+    @staticmethod
+    def canonical_names(names: Sequence[str] | Mapping[str, Any]) -> list[str]:
+        channels = sorted(n[len("channel:") :] for n in names if n.startswith("channel:"))
+        return checksum_names(channels)
+
+    @property
+    def channel_names(self) -> list[str]:
+        return [n[len("channel:") :] for n in self.specs if n.startswith("channel:")]
+
+    @property
+    def step_names(self) -> list[str]:
+        """Every array but observations (those with T rows)."""
+        return [n for n in self.specs if n != "observations"]
+
+    def to_json(self) -> str:
+        return json.dumps({n: s.to_json() for n, s in self.specs.items()})
+
+    @classmethod
+    def from_json(cls, text: str) -> Layout:
+        return cls({n: ArraySpec.from_json(v) for n, v in json.loads(text).items()})
+
+    @classmethod
+    def of_episode(cls, episode: Episode) -> Layout:
+        specs = {"observations": ArraySpec.of_rows("observations", episode.observations)}
+        for name in STEP_ARRAYS:
+            specs[name] = ArraySpec.of_rows(name, getattr(episode, name))
+        for cname, arr in episode.channels.items():
+            specs[f"channel:{cname}"] = ArraySpec.of_rows(f"channel {cname!r}", np.asarray(arr))
+        return cls(specs)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Layout) and self.specs == other.specs
+
+    def __hash__(self) -> int:
+        return hash(self.to_json())
+
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{n}={s.dtype}{s.shape}" for n, s in self.specs.items())
+        return f"Layout({inner})"
+
+
+def episode_arrays(episode: Episode, layout: Layout) -> dict[str, np.ndarray]:
+    """The episode's arrays by store name, cast to the layout's dtypes."""
+    out: dict[str, np.ndarray] = {}
+    for name, spec in layout.specs.items():
+        arr = episode.get_array(name)
+        out[name] = np.ascontiguousarray(arr, dtype=spec.dtype)
+    return out
+
+
+def build_episode(
+    metadata: EpisodeMetadata, arrays: Mapping[str, np.ndarray], layout: Layout
+) -> Episode:
+    """An :class:`Episode` from arrays keyed by store name."""
+    return Episode(
+        observations=arrays["observations"],
+        actions=arrays["actions"],
+        proxy_rewards=arrays["proxy_rewards"],
+        true_rewards=arrays["true_rewards"],
+        terminated=arrays["terminated"],
+        truncated=arrays["truncated"],
+        timestamps=arrays["timestamps"],
+        metadata=metadata,
+        channels={n: arrays[f"channel:{n}"] for n in layout.channel_names},
+    )
+
+
+def info_of_episode(episode: Episode, checksum: str, location: str) -> EpisodeInfo:
+    return EpisodeInfo(
+        metadata=episode.metadata,
+        length=episode.length,
+        proxy_return=episode.proxy_return,
+        true_return=episode.true_return,
+        checksum=checksum,
+        location=location,
+    )
+
+
+def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
+    return {
+        "metadata": info.metadata.to_dict(),
+        "length": info.length,
+        "proxy_return": info.proxy_return,
+        "true_return": info.true_return,
+        "checksum": info.checksum,
+        "location": info.location,
+    }
+
+
+def info_from_dict(data: Mapping[str, Any]) -> EpisodeInfo:
+    return EpisodeInfo(
+        metadata=EpisodeMetadata.from_dict(data["metadata"]),
+        length=int(data["length"]),
+        proxy_return=float(data["proxy_return"]),
+        true_return=float(data["true_return"]),
+        checksum=str(data["checksum"]),
+        location=str(data.get("location", "")),
+    )
+
+
+class ChecksumAccumulator:
+    """Hashes each array's bytes as batches arrive; combines them at the end."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self._hashers = {n: hashlib.sha256() for n in layout.specs}
+        self._rows = dict.fromkeys(layout.specs, 0)
+
+    def add(self, name: str, rows: np.ndarray) -> None:
+        self._hashers[name].update(np.ascontiguousarray(rows).tobytes())
+        self._rows[name] += len(rows)
+
+    def result(self, metadata: EpisodeMetadata) -> str:
+        entries = []
+        for name, spec in self.layout.specs.items():
+            shape = (self._rows[name], *spec.shape)
+            entries.append(array_entry(name, spec.dtype, shape, self._hashers[name].hexdigest()))
+        return combine_checksum(entries, metadata)
+
+
+class EpisodeSink(abc.ABC):
+    """Where a streaming episode's batches go (one per backend)."""
+
+    @abc.abstractmethod
+    def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
+        """Write the start marker and the reset observation, durably enough to be found."""
+
+    @abc.abstractmethod
+    def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
+        """Append a batch: ``arrays`` has every step array plus the matching observations."""
+
+    @abc.abstractmethod
+    def finish(self, info: EpisodeInfo) -> None:
+        """Write the end marker and make the episode durable."""
+
+    @abc.abstractmethod
+    def discard(self) -> None:
+        """Remove everything written for this episode."""
+
+
+class BufferedEpisodeWriter(EpisodeWriter):
+    """The streaming :class:`EpisodeWriter` of both backends; the sink differs."""
+
+    def __init__(
+        self,
+        sink: EpisodeSink,
+        metadata: EpisodeMetadata,
+        observation: Any,
+        on_close: Any,
+        layout_hint: Layout | None = None,
+        flush_interval: float = FLUSH_INTERVAL_S,
+    ) -> None:
+        self._sink = sink
+        self._metadata = metadata
+        self._on_close = on_close
+        self._hint = layout_hint
+        self._flush_interval = flush_interval
+        obs0 = np.asarray(observation)
+        self._obs_spec = ArraySpec.of_value("observations", obs0)
+        if layout_hint is not None:
+            self._obs_spec = _check_spec("observations", self._obs_spec, layout_hint)
+        obs0 = np.ascontiguousarray(obs0, dtype=self._obs_spec.dtype)
+        self._obs0 = obs0
+        self._layout: Layout | None = None
+        self._n = 0
+        self._total = 0
+        self._closed = False
+        self._checksum: ChecksumAccumulator | None = None
+        self._rewards: list[tuple[np.ndarray, np.ndarray]] = []
+        self._last_flush = time.monotonic()
+        self._start_wall = time.time()
+        sink.start(metadata, self._obs_spec, obs0)
+
+    # The hot path -----------------------------------------------------------
+    def step(
+        self,
+        action: Any,
+        observation: Any,
+        proxy_reward: float,
+        true_reward: float,
+        terminated: bool,
+        truncated: bool,
+        channels: Mapping[str, Any] | None = None,
+        timestamp: float | None = None,
+    ) -> None:
+        if self._closed:
+            raise DatasetError(
+                f"Expected an open episode, got episode {self._metadata.episode_id} already "
+                "closed; begin a new episode"
+            )
+        if self._layout is None:
+            self._init_buffers(action, channels)
+        i = self._n
+        try:
+            self._obs[i] = observation
+            self._act[i] = action
+            self._proxy[i] = proxy_reward
+            self._true[i] = true_reward
+            self._term[i] = terminated
+            self._trunc[i] = truncated
+            self._ts[i] = time.time() if timestamp is None else timestamp
+            if self._chan:
+                if channels is None or len(channels) != len(self._chan):
+                    raise KeyError(sorted(channels or {}))
+                for cname, buf in self._chan:
+                    buf[i] = channels[cname]
+        except (ValueError, TypeError, KeyError) as exc:
+            raise DatasetError(
+                f"Expected step {self._total + i} of episode {self._metadata.episode_id} to "
+                f"match the layout of its first step ({self._layout}), got {exc!r}; pass the "
+                "same channels and shapes on every step"
+            ) from exc
+        self._n = i + 1
+        if self._n == self._cap or time.monotonic() - self._last_flush >= self._flush_interval:
+            self.flush()
+
+    def _init_buffers(self, action: Any, channels: Mapping[str, Any] | None) -> None:
+        specs = {"observations": self._obs_spec, "actions": ArraySpec.of_value("actions", action)}
+        for name, dt in FIXED_DTYPES.items():
+            specs[name] = ArraySpec(dt, ())
+        for cname, value in (channels or {}).items():
+            specs[f"channel:{cname}"] = ArraySpec.of_value(f"channel {cname!r}", value)
+        if self._hint is not None:
+            if set(specs) != set(self._hint.specs):
+                raise DatasetError(
+                    f"Expected episode {self._metadata.episode_id} to have the arrays of the "
+                    f"dataset ({sorted(self._hint.specs)}), got {sorted(specs)}; "
+                    "record the same channels in every episode of a dataset"
+                )
+            specs = {n: _check_spec(n, s, self._hint) for n, s in specs.items()}
+        layout = Layout(specs)
+        self._layout = layout
+        row_bytes = sum(s.row_bytes for s in layout.specs.values())
+        self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
+        self._bufs = {n: np.empty((self._cap, *s.shape), s.dtype) for n, s in layout.specs.items()}
+        self._obs = self._bufs["observations"]
+        self._act = self._bufs["actions"]
+        self._proxy = self._bufs["proxy_rewards"]
+        self._true = self._bufs["true_rewards"]
+        self._term = self._bufs["terminated"]
+        self._trunc = self._bufs["truncated"]
+        self._ts = self._bufs["timestamps"]
+        self._chan = [(n, self._bufs[f"channel:{n}"]) for n in layout.channel_names]
+        self._checksum = ChecksumAccumulator(layout)
+        self._checksum.add("observations", self._obs0[None])
+
+    def flush(self) -> None:
+        """Hand the buffered steps to the backend now (the writer does this about once a second)."""
+        self._last_flush = time.monotonic()
+        n = self._n
+        if n == 0 or self._layout is None or self._checksum is None:
+            return
+        batch = {name: buf[:n] for name, buf in self._bufs.items()}
+        for name, rows in batch.items():
+            self._checksum.add(name, rows)
+        self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
+        self._sink.write_steps(self._layout, batch)
+        self._total += n
+        self._n = 0
+
+    # Closing ----------------------------------------------------------------
+    @property
+    def num_steps(self) -> int:
+        return self._total + self._n
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def layout(self) -> Layout | None:
+        return self._layout
+
+    def finish(self, status: str = "complete", **metadata: Any) -> EpisodeInfo:
+        if self._closed:
+            raise DatasetError(
+                f"Expected an open episode, got episode {self._metadata.episode_id} already closed"
+            )
+        if status not in STATUSES:
+            raise IntegrityError(f"Expected an episode status in {STATUSES}, got {status!r}")
+        self.flush()
+        if self._total == 0 or self._checksum is None:
+            self.discard()
+            raise DatasetError(
+                f"Expected at least one step in episode {self._metadata.episode_id}, got 0; "
+                "an empty episode is discarded"
+            )
+        end = time.time()
+        changes: dict[str, Any] = {"status": status}
+        if not self._metadata.end_time and "end_time" not in metadata:
+            changes["end_time"] = end
+        if not self._metadata.start_time and "start_time" not in metadata:
+            changes["start_time"] = self._start_wall
+        if self._metadata.achieved_fps is None and "achieved_fps" not in metadata:
+            elapsed = end - self._start_wall
+            changes["achieved_fps"] = self._total / elapsed if elapsed > 0 else None
+        changes.update(metadata)
+        try:
+            final = EpisodeMetadata.from_dict({**self._metadata.to_dict(), **changes})
+        except TypeError as exc:
+            raise DatasetError(f"Expected known metadata fields, got {sorted(metadata)}") from exc
+        if final.episode_id != self._metadata.episode_id:
+            raise DatasetError("Expected finish() to keep the episode_id, got a new one")
+        proxy = np.concatenate([p for p, _ in self._rewards])
+        true = np.concatenate([t for _, t in self._rewards])
+        info = EpisodeInfo(
+            metadata=final,
+            length=self._total,
+            proxy_return=float(np.sum(proxy, dtype=np.float64)),
+            true_return=float(np.sum(true, dtype=np.float64)),
+            checksum=self._checksum.result(final),
+        )
+        info = self._sink_finish(info)
+        self._closed = True
+        self._on_close(self, info)
+        return info
+
+    def _sink_finish(self, info: EpisodeInfo) -> EpisodeInfo:
+        self._sink.finish(info)
+        return info
+
+    def discard(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._sink.discard()
+        self._on_close(self, None)
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "open"
+        return f"EpisodeWriter(id={self._metadata.episode_id!r}, steps={self.num_steps}, {state})"
+
+
+def _check_spec(name: str, spec: ArraySpec, layout: Layout) -> ArraySpec:
+    """The dataset's spec for ``name`` if ``spec`` fits it without loss, else an error."""
+    want = layout.specs[name]
+    if spec.shape != want.shape or not np.can_cast(spec.dtype, want.dtype, "same_kind"):
+        raise DatasetError(
+            f"Expected {name} of {want.dtype}{want.shape} as in the rest of the dataset, "
+            f"got {spec.dtype}{spec.shape}; store episodes of one layout in a dataset"
+        )
+    return want
+
+
+def check_episode_layout(layout: Layout, dataset_layout: Layout | None, episode_id: str) -> Layout:
+    """The layout to store an episode with, given the dataset's (hdf5 needs one layout)."""
+    if dataset_layout is None:
+        return layout
+    if set(layout.specs) != set(dataset_layout.specs):
+        raise DatasetError(
+            f"Expected episode {episode_id} to have the arrays of the dataset "
+            f"({sorted(dataset_layout.specs)}), got {sorted(layout.specs)}"
+        )
+    for name, spec in layout.specs.items():
+        want = dataset_layout.specs[name]
+        if spec.shape != want.shape or not np.can_cast(spec.dtype, want.dtype, "safe"):
+            raise DatasetError(
+                f"Expected {name} of {want.dtype}{want.shape} in episode {episode_id} as in the "
+                f"rest of the dataset, got {spec.dtype}{spec.shape}"
+            )
+    return dataset_layout

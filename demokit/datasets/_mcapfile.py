@@ -1,0 +1,501 @@
+"""One episode in one MCAP file: the streaming sink and a fast, salvaging scanner.
+
+File contents, in order:
+
+1. ``demokit.episode_start`` metadata record (episode metadata, observation
+   spec, and for low-dimensional observations the reset observation);
+2. chunks of ``/step`` messages (``demokit.Step`` protobuf, one per step,
+   observation after the step inline) and, for image observations,
+   ``/observation`` messages (``foxglove.RawImage``, ``T + 1`` of them, the
+   reset frame first);
+3. ``demokit.episode_end`` metadata record (final metadata, length, returns,
+   checksum) -- its absence marks an interrupted episode;
+4. the MCAP summary and footer.
+
+Chunks are closed and flushed to the OS about once a second, so a killed
+writer loses at most that much. The scanner reads the file as a linear
+sequence of records, checks every chunk's CRC, and stops at the first
+incomplete or damaged record, so it reads complete files and salvages
+killed ones with the same code. It decodes steps with numpy (see
+:mod:`demokit.datasets._protobuf`), not message by message.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import mmap
+import os
+import struct
+import time
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from demokit.datasets._layout import ArraySpec, EpisodeSink, Layout, build_episode
+from demokit.datasets._protobuf import (
+    RAW_IMAGE_SCHEMA_NAME,
+    STEP_SCHEMA_NAME,
+    ImageCodec,
+    StepCodec,
+    is_image,
+    raw_image_schema,
+)
+from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
+from demokit.errors import DatasetError, IntegrityError
+
+START_MARKER = "demokit.episode_start"
+END_MARKER = "demokit.episode_end"
+STEP_TOPIC = "/step"
+OBS_TOPIC = "/observation"
+_MAGIC = b"\x89MCAP0\r\n"
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
+_OP_FOOTER, _OP_METADATA, _OP_DATA_END = 0x02, 0x0C, 0x0F
+
+
+def _library() -> str:
+    from demokit import __version__
+
+    return f"demokit {__version__}"
+
+
+class McapEpisodeSink(EpisodeSink):
+    """Streams one episode into ``path`` (created; must not exist)."""
+
+    def __init__(self, path: Path, compression: str = "zstd") -> None:
+        self.path = path
+        try:
+            self._file = open(path, "xb")  # noqa: SIM115 (closed in finish/discard)
+        except FileExistsError as exc:
+            raise DatasetError(
+                f"Expected no file at {path.name} for a new episode, got one; use a new episode id"
+            ) from exc
+        comp = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }
+        self._writer = Writer(self._file, chunk_size=4 << 20, compression=comp[compression])
+        self._writer.start(profile="", library=_library())
+        self._step_channel: int | None = None
+        self._codec: StepCodec | None = None
+        self._images: ImageCodec | None = None
+        self._obs_channel = 0
+        self._steps = 0
+        self._layout_json = ""
+
+    def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
+        record = {
+            "schema_version": SCHEMA_VERSION,
+            "metadata": json.dumps(metadata.to_dict()),
+            "observation_spec": json.dumps(obs_spec.to_json()),
+        }
+        if is_image(obs_spec):
+            self._images = ImageCodec(obs_spec)
+            sid = self._writer.register_schema(
+                RAW_IMAGE_SCHEMA_NAME, "protobuf", raw_image_schema()
+            )
+            self._obs_channel = self._writer.register_channel(OBS_TOPIC, "protobuf", sid)
+            t0 = metadata.start_time or time.time()
+            self._writer.add_message(
+                self._obs_channel, _ns(t0), self._images.encode(obs0, t0), _ns(t0), 0
+            )
+        else:
+            record["reset_observation"] = base64.b64encode(obs0.tobytes()).decode()
+        self._writer.add_metadata(START_MARKER, record)
+        self._writer.flush()
+
+    def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
+        w = self._writer
+        if self._codec is None:
+            self._codec = StepCodec(layout, inline_observations=self._images is None)
+            self._layout_json = layout.to_json()
+            sid = w.register_schema(STEP_SCHEMA_NAME, "protobuf", self._codec.schema())
+            self._step_channel = w.register_channel(
+                STEP_TOPIC, "protobuf", sid, {"layout": layout.to_json()}
+            )
+        assert self._step_channel is not None
+        n = len(arrays["actions"])
+        raw = self._codec.encode(arrays, self._steps).tobytes()
+        size = self._codec.message_size
+        times = (np.asarray(arrays["timestamps"], np.float64) * 1e9).astype(np.int64).tolist()
+        ch = self._step_channel
+        add = w.add_message
+        images = self._images
+        seq = self._steps + 1
+        if images is None:
+            for i in range(n):
+                t = times[i]
+                add(ch, t, raw[i * size : (i + 1) * size], t, seq + i)
+        else:
+            obs = arrays["observations"]
+            ts = arrays["timestamps"]
+            for i in range(n):
+                t = times[i]
+                add(self._obs_channel, t, images.encode(obs[i], float(ts[i])), t, seq + i)
+                add(ch, t, raw[i * size : (i + 1) * size], t, seq + i)
+        self._steps += n
+        w.flush()
+
+    def register_layout(self, layout: Layout) -> None:
+        """Register the step channel without steps (an added episode of length 0)."""
+        if self._codec is None:
+            self.write_steps(
+                layout, {n: np.empty((0, *s.shape), s.dtype) for n, s in layout.specs.items()}
+            )
+
+    def finish(self, info: EpisodeInfo) -> None:
+        self._writer.flush()
+        self._writer.add_metadata(
+            END_MARKER,
+            {
+                "metadata": json.dumps(info.metadata.to_dict()),
+                "length": str(info.length),
+                "proxy_return": repr(info.proxy_return),
+                "true_return": repr(info.true_return),
+                "checksum": info.checksum,
+                "layout": self._layout_json,
+            },
+        )
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+    def discard(self) -> None:
+        try:
+            self._file.close()
+        finally:
+            self.path.unlink(missing_ok=True)
+
+    def abandon(self) -> None:
+        """Close the file without an end marker (tests of interrupted episodes)."""
+        self._writer.flush()
+        self._file.close()
+
+
+def _ns(t: float) -> int:
+    return int(t * 1e9)
+
+
+def write_episode_file(path: Path, episode: Episode, layout: Layout, checksum: str) -> EpisodeInfo:
+    """Write a whole episode to ``path`` via a temporary file and ``os.replace``."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.unlink(missing_ok=True)
+    sink = McapEpisodeSink(tmp)
+    try:
+        arrays = {
+            n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()
+        }
+        sink.start(episode.metadata, layout.specs["observations"], arrays["observations"][0])
+        steps = {n: a for n, a in arrays.items() if n != "observations"}
+        t = episode.length
+        batch = max(1, (8 << 20) // max(1, sum(s.row_bytes for s in layout.specs.values())))
+        if t == 0:
+            sink.register_layout(layout)
+        for a in range(0, t, batch):
+            b = min(t, a + batch)
+            part = {n: v[a:b] for n, v in steps.items()}
+            part["observations"] = arrays["observations"][a + 1 : b + 1]
+            sink.write_steps(layout, part)
+        info = EpisodeInfo(
+            metadata=episode.metadata,
+            length=t,
+            proxy_return=episode.proxy_return,
+            true_return=episode.true_return,
+            checksum=checksum,
+            location=path.name,
+        )
+        sink.finish(info)
+    except BaseException:
+        sink.discard()
+        raise
+    os.replace(tmp, path)
+    return info
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+
+
+@dataclass
+class Scan:
+    """What a linear scan of one episode file found."""
+
+    path: Path
+    start: dict[str, str] | None = None
+    end: dict[str, str] | None = None
+    layout: Layout | None = None
+    obs_spec: ArraySpec | None = None
+    step_chunks: list[bytes] = field(default_factory=list)
+    step_count: int = 0
+    frames: list[tuple[bytes, int]] = field(default_factory=list)  # (buffer, data offset)
+    complete: bool = False  # the data section ended cleanly
+    tail_ok: bool = False  # the file ends with the MCAP magic (footer intact)
+    damage: str | None = None  # first damage seen (truncation, CRC, decode)
+
+    @property
+    def interrupted(self) -> bool:
+        return self.end is None
+
+    def metadata(self) -> EpisodeMetadata:
+        src = self.end if self.end is not None else self.start
+        if src is None:
+            raise IntegrityError(f"Expected an episode start marker in {self.path.name}, got none")
+        return EpisodeMetadata.from_dict(json.loads(src["metadata"]))
+
+
+def scan_file(path: Path, *, decode_steps: bool = True, want_frames: bool = True) -> Scan:
+    """Read an episode file record by record, stopping at the first damaged record."""
+    scan = Scan(path)
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size < len(_MAGIC):
+            scan.damage = f"truncated file ({size} bytes)"
+            return scan
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            _scan(mm, size, scan, decode_steps, want_frames)
+            scan.tail_ok = size >= 2 * len(_MAGIC) and mm[size - len(_MAGIC) :] == _MAGIC
+    if scan.layout is None and scan.end is not None and scan.end.get("layout"):
+        scan.layout = Layout.from_json(scan.end["layout"])
+    return scan
+
+
+def _scan(mm: mmap.mmap, size: int, scan: Scan, decode_steps: bool, want_frames: bool) -> None:
+    if mm[: len(_MAGIC)] != _MAGIC:
+        scan.damage = "not an MCAP file (bad magic)"
+        return
+    unpack = struct.unpack_from
+    off = len(_MAGIC)
+    channels: dict[int, str] = {}
+    step_size = 0
+    while True:
+        if off + 9 > size:
+            scan.damage = f"truncated file: record header cut at byte {off} of {size}"
+            return
+        op, length = unpack("<BQ", mm, off)
+        body = off + 9
+        end = body + length
+        if end > size:
+            scan.damage = f"truncated file: record at byte {off} needs {end - size} more bytes"
+            return
+        if op == _OP_CHUNK:
+            uncompressed_size, crc = unpack("<QI", mm, body + 16)
+            (clen,) = unpack("<I", mm, body + 28)
+            compression = bytes(mm[body + 32 : body + 32 + clen]).decode()
+            (dlen,) = unpack("<Q", mm, body + 32 + clen)
+            dstart = body + 40 + clen
+            try:
+                data = _decompress(compression, mm[dstart : dstart + dlen], uncompressed_size)
+            except Exception as exc:
+                scan.damage = f"damaged chunk at byte {off}: {exc}"
+                return
+            if crc and zlib.crc32(data) != crc:
+                scan.damage = f"damaged chunk at byte {off}: CRC mismatch"
+                return
+            try:
+                step_size = _scan_chunk(data, scan, channels, step_size, want_frames)
+            except (DatasetError, struct.error, ValueError) as exc:
+                scan.damage = f"damaged chunk at byte {off}: {exc}"
+                return
+        elif op == _OP_METADATA:
+            name, record = _parse_metadata(mm, body)
+            if name == START_MARKER:
+                scan.start = record
+                scan.obs_spec = ArraySpec.from_json(json.loads(record["observation_spec"]))
+            elif name == END_MARKER:
+                scan.end = record
+        elif op == _OP_DATA_END:
+            scan.complete = True  # the summary follows; nothing more to read
+            return
+        elif op == _OP_FOOTER:
+            scan.complete = True
+            return
+        off = end
+
+
+def _scan_chunk(
+    data: bytes, scan: Scan, channels: dict[int, str], step_size: int, want_frames: bool
+) -> int:
+    unpack = struct.unpack_from
+    n = len(data)
+    off = 0
+    run_start = -1  # a run of consecutive step messages, copied in one slice
+    run_count = 0
+    runs: list[bytes] = []
+    while off < n:
+        op, length = unpack("<BQ", data, off)
+        body = off + 9
+        nxt = body + length
+        if op == _OP_MESSAGE:
+            (cid,) = unpack("<H", data, body)
+            topic = channels.get(cid)
+            if topic == STEP_TOPIC:
+                if length - 22 != step_size:
+                    raise DatasetError(f"step message of {length - 22} bytes, expected {step_size}")
+                if run_start < 0:
+                    run_start = off
+                    run_count = 0
+                run_count += 1
+                off = nxt
+                continue
+            if topic == OBS_TOPIC and want_frames:
+                scan.frames.append((data, body + 22))
+        elif op == _OP_CHANNEL:
+            cid, _sid = unpack("<HH", data, body)
+            (tlen,) = unpack("<I", data, body + 4)
+            topic = data[body + 8 : body + 8 + tlen].decode()
+            channels[cid] = topic
+            if topic == STEP_TOPIC:
+                meta = _parse_map(
+                    data, body + 8 + tlen + 4 + unpack("<I", data, body + 8 + tlen)[0]
+                )
+                scan.layout = Layout.from_json(meta["layout"])
+                inline = scan.obs_spec is None or not is_image(scan.obs_spec)
+                step_size = StepCodec(scan.layout, inline).message_size
+        if run_start >= 0:
+            runs.append(_strip_headers(data, run_start, run_count, step_size))
+            scan.step_count += run_count
+            run_start = -1
+        off = nxt
+    if run_start >= 0:
+        runs.append(_strip_headers(data, run_start, run_count, step_size))
+        scan.step_count += run_count
+    scan.step_chunks.extend(runs)
+    return step_size
+
+
+def _strip_headers(data: bytes, start: int, count: int, size: int) -> bytes:
+    """The payloads of ``count`` back-to-back step message records starting at ``start``."""
+    rec = 31 + size
+    block = np.frombuffer(data, np.uint8, count=count * rec, offset=start).reshape(count, rec)
+    return block[:, 31:].tobytes()
+
+
+def _decompress(compression: str, raw: Any, size: int) -> bytes:
+    if compression == "":
+        return bytes(raw)
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(bytes(raw), max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return bytes(lz4.frame.decompress(bytes(raw)))
+    raise DatasetError(f"unsupported chunk compression {compression!r}")
+
+
+def _parse_metadata(buf: Any, off: int) -> tuple[str, dict[str, str]]:
+    (nlen,) = struct.unpack_from("<I", buf, off)
+    name = bytes(buf[off + 4 : off + 4 + nlen]).decode()
+    return name, _parse_map(buf, off + 4 + nlen)
+
+
+def _parse_map(buf: Any, off: int) -> dict[str, str]:
+    (total,) = struct.unpack_from("<I", buf, off)
+    pos = off + 4
+    stop = pos + total
+    out: dict[str, str] = {}
+    while pos < stop:
+        (klen,) = struct.unpack_from("<I", buf, pos)
+        key = bytes(buf[pos + 4 : pos + 4 + klen]).decode()
+        pos += 4 + klen
+        (vlen,) = struct.unpack_from("<I", buf, pos)
+        out[key] = bytes(buf[pos + 4 : pos + 4 + vlen]).decode()
+        pos += 4 + vlen
+    return out
+
+
+def episode_from_scan(scan: Scan, salvage: bool = False, frames: bool = True) -> Episode:
+    """Decode a scanned file into an :class:`Episode`.
+
+    Args:
+        scan: The result of :func:`scan_file`.
+        salvage: Accept an interrupted episode: keep the steps found (status
+            ``salvaged``). Without it an interrupted or damaged file raises.
+        frames: Decode image observations; without it they are zeros (for
+            loading other arrays quickly after a scan with ``want_frames=False``).
+
+    Raises:
+        IntegrityError: The file is damaged or interrupted (and not salvaging), or
+            holds nothing that can be salvaged.
+    """
+    name = scan.path.name
+    if scan.start is None or scan.obs_spec is None:
+        raise IntegrityError(
+            f"Expected an episode start marker in {name}, got none"
+            + (f" ({scan.damage})" if scan.damage else "")
+        )
+    if not salvage and (scan.end is None or scan.damage):
+        what = scan.damage or "interrupted episode (no end marker)"
+        raise IntegrityError(f"Expected a complete episode file {name}, got {what}")
+    meta = scan.metadata()
+    if scan.layout is None:
+        raise IntegrityError(f"Expected steps in {name}, got none (nothing to salvage)")
+    layout = scan.layout
+    obs_spec = layout.specs["observations"]
+    inline = not is_image(obs_spec)
+    codec = StepCodec(layout, inline)
+    t = scan.step_count
+    data = b"".join(scan.step_chunks)
+    steps = (
+        codec.decode(data, t)
+        if t
+        else {n: np.empty((0, *s.shape), s.dtype) for n, s in layout.specs.items()}
+    )
+    if inline:
+        obs0 = np.frombuffer(base64.b64decode(scan.start["reset_observation"]), obs_spec.dtype)
+        obs0 = obs0.reshape(1, *obs_spec.shape)
+        observations = np.concatenate([obs0, steps.pop("observations", obs0[:0])])
+    elif not frames:
+        observations = np.broadcast_to(
+            np.zeros(obs_spec.shape, obs_spec.dtype), (t + 1, *obs_spec.shape)
+        )
+    else:
+        images = ImageCodec(obs_spec)
+        k = min(len(scan.frames), t + 1)
+        if salvage and k < t + 1:
+            t = max(0, k - 1)
+            steps = {n: v[:t] for n, v in steps.items()}
+        if k < t + 1:
+            raise IntegrityError(f"Expected {t + 1} frames in {name}, got {len(scan.frames)}")
+        observations = np.empty((t + 1, *obs_spec.shape), obs_spec.dtype)
+        flat = observations.reshape(t + 1, -1)
+        nb = images.frame_bytes
+        for i in range(t + 1):
+            buf, start = scan.frames[i]
+            msg = memoryview(buf)[start:]
+            at = images.data_offset(msg)
+            flat[i] = np.frombuffer(msg, np.uint8, count=nb, offset=at)
+    steps["observations"] = observations
+    if scan.end is None or scan.damage:
+        meta = _salvaged(meta)
+    if scan.end is None and t == 0:
+        raise IntegrityError(f"Expected salvageable steps in {name}, got 0 (nothing to salvage)")
+    return build_episode(meta, steps, layout)
+
+
+def _salvaged(meta: EpisodeMetadata) -> EpisodeMetadata:
+    d = meta.to_dict()
+    d["status"] = "salvaged"
+    return EpisodeMetadata.from_dict(d)
+
+
+def info_from_end(scan: Scan, location: str) -> EpisodeInfo:
+    """The index row of a complete file, from its end marker (no arrays decoded)."""
+    assert scan.end is not None
+    return EpisodeInfo(
+        metadata=scan.metadata(),
+        length=int(scan.end["length"]),
+        proxy_return=float(scan.end["proxy_return"]),
+        true_return=float(scan.end["true_return"]),
+        checksum=scan.end["checksum"],
+        location=location,
+    )

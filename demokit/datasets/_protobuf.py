@@ -1,0 +1,294 @@
+"""Protobuf encodings of steps and frames, written and read with numpy.
+
+Every step of an episode becomes one ``demokit.Step`` protobuf message whose
+schema is generated from the episode's layout. Every field is always present
+and has a fixed size, so all messages of an episode have the same bytes
+layout: a batch of steps is encoded (and decoded) as one numpy structured
+array, and any protobuf reader (Foxglove included) decodes the messages with
+the schema stored in the file. Image observations go into
+``foxglove.RawImage`` messages instead.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from google.protobuf import descriptor_pb2, timestamp_pb2
+
+from demokit.datasets._layout import ArraySpec, Layout
+from demokit.errors import DatasetError
+
+_F = descriptor_pb2.FieldDescriptorProto
+
+#: numpy kind+size -> (protobuf type, wire type, numpy storage dtype)
+_STORAGE: dict[str, tuple[int, int, str]] = {
+    "f8": (_F.TYPE_DOUBLE, 1, "<f8"),
+    "f4": (_F.TYPE_FLOAT, 5, "<f4"),
+    "f2": (_F.TYPE_FLOAT, 5, "<f4"),
+    "i8": (_F.TYPE_SFIXED64, 1, "<i8"),
+    "u8": (_F.TYPE_FIXED64, 1, "<u8"),
+    "i4": (_F.TYPE_SFIXED32, 5, "<i4"),
+    "i2": (_F.TYPE_SFIXED32, 5, "<i4"),
+    "i1": (_F.TYPE_SFIXED32, 5, "<i4"),
+    "u4": (_F.TYPE_FIXED32, 5, "<u4"),
+    "u2": (_F.TYPE_FIXED32, 5, "<u4"),
+    "u1": (_F.TYPE_FIXED32, 5, "<u4"),
+    "b1": (_F.TYPE_BOOL, 0, "u1"),
+}
+
+STEP_SCHEMA_NAME = "demokit.Step"
+RAW_IMAGE_SCHEMA_NAME = "foxglove.RawImage"
+_IMAGE_ENCODINGS = {1: "mono8", 3: "rgb8", 4: "rgba8"}
+
+
+def varint(value: int) -> bytes:
+    """Protobuf base-128 varint of a non-negative integer."""
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def is_image(spec: ArraySpec) -> bool:
+    """Whether observations of this spec are stored as Foxglove images."""
+    if spec.dtype != np.uint8:
+        return False
+    if len(spec.shape) == 2:
+        return min(spec.shape) >= 8
+    return len(spec.shape) == 3 and spec.shape[2] in _IMAGE_ENCODINGS and min(spec.shape[:2]) >= 8
+
+
+def _field_name(name: str, taken: set[str]) -> str:
+    base = re.sub(r"\W", "_", name) or "_"
+    if base[0].isdigit():
+        base = "_" + base
+    candidate, k = base, 1
+    while candidate in taken:
+        k += 1
+        candidate = f"{base}_{k}"
+    taken.add(candidate)
+    return candidate
+
+
+@dataclass(frozen=True)
+class _Field:
+    store_name: str  # "actions", "channel:x", "observations", "timestamps", "step", "implicit"
+    proto_name: str
+    number: int
+    proto_type: int
+    spec: ArraySpec
+    storage: np.dtype
+
+
+class StepCodec:
+    """Encodes batches of steps as fixed-size ``demokit.Step`` messages and back.
+
+    Args:
+        layout: The episode's layout.
+        inline_observations: Whether observations travel in the step message
+            (low-dimensional) or in separate image messages.
+    """
+
+    def __init__(self, layout: Layout, inline_observations: bool) -> None:
+        self.layout = layout
+        self.inline_observations = inline_observations
+        taken: set[str] = set()
+        fields: list[_Field] = []
+
+        def add(store: str, proto_name: str, number: int, spec: ArraySpec) -> None:
+            key = spec.dtype.kind + str(spec.dtype.itemsize)
+            if key not in _STORAGE:
+                raise DatasetError(f"Expected a storable dtype for {store}, got {spec.dtype}")
+            ptype, _, storage = _STORAGE[key]
+            name = _field_name(proto_name, taken)
+            fields.append(_Field(store, name, number, ptype, spec, np.dtype(storage)))
+
+        f8 = ArraySpec(np.dtype("<f8"), ())
+        add("timestamps", "timestamp", 1, f8)
+        add("step", "step", 2, ArraySpec(np.dtype("<u8"), ()))
+        if inline_observations:
+            add("observations", "observation", 3, layout.specs["observations"])
+        add("actions", "action", 4, layout.specs["actions"])
+        add("proxy_rewards", "proxy_reward", 5, f8)
+        add("true_rewards", "true_reward", 6, f8)
+        add("implicit", "implicit_reward", 7, f8)
+        add("terminated", "terminated", 8, layout.specs["terminated"])
+        add("truncated", "truncated", 9, layout.specs["truncated"])
+        for k, cname in enumerate(layout.channel_names):
+            add(f"channel:{cname}", cname, 16 + k, layout.specs[f"channel:{cname}"])
+        self.fields = fields
+
+        names: list[str] = []
+        formats: list[Any] = []
+        offsets: list[int] = []
+        self._prefixes: list[tuple[str, np.ndarray]] = []
+        pos = 0
+        for f in fields:
+            count = math.prod(f.spec.shape)
+            _, wire, _ = _STORAGE[f.spec.dtype.kind + str(f.spec.dtype.itemsize)]
+            if f.spec.shape:
+                prefix = varint(f.number << 3 | 2) + varint(count * f.storage.itemsize)
+                fmt: Any = (f.storage, (count,))
+            else:
+                prefix = varint(f.number << 3 | wire)
+                fmt = f.storage
+            pname = f"_p{f.number}"
+            names += [pname, f.proto_name]
+            formats += [(np.uint8, (len(prefix),)), fmt]
+            offsets += [pos, pos + len(prefix)]
+            self._prefixes.append((pname, np.frombuffer(prefix, np.uint8)))
+            pos += len(prefix) + count * f.storage.itemsize
+        self.dtype = np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": pos}
+        )
+        self.message_size = pos
+
+    def encode(self, arrays: Mapping[str, np.ndarray], first_step: int) -> np.ndarray:
+        """A structured array of ``n`` messages (``.tobytes()`` gives their bytes back to back).
+
+        ``arrays["observations"]`` holds the observations *after* each step.
+        """
+        n = len(arrays["actions"])
+        rec = np.empty(n, self.dtype)
+        for pname, prefix in self._prefixes:
+            rec[pname] = prefix
+        for f in self.fields:
+            if f.store_name == "step":
+                value: np.ndarray = np.arange(first_step, first_step + n, dtype=np.uint64)
+            elif f.store_name == "implicit":
+                value = arrays["true_rewards"] - arrays["proxy_rewards"]
+            else:
+                value = arrays[f.store_name]
+            rec[f.proto_name] = value.reshape(n, -1) if f.spec.shape else value
+        return rec
+
+    def decode(self, data: bytes | bytearray | memoryview, count: int) -> dict[str, np.ndarray]:
+        """Arrays by store name from ``count`` messages laid back to back."""
+        rec = np.frombuffer(data, self.dtype, count=count)
+        out: dict[str, np.ndarray] = {}
+        for f in self.fields:
+            if f.store_name in ("step", "implicit"):
+                continue
+            col = rec[f.proto_name]
+            out[f.store_name] = np.ascontiguousarray(col, dtype=f.spec.dtype).reshape(
+                count, *f.spec.shape
+            )
+        return out
+
+    def check_prefixes(self, data: bytes | bytearray | memoryview, count: int) -> bool:
+        """Whether the constant bytes of every message are where the layout says."""
+        rec = np.frombuffer(data, self.dtype, count=count)
+        return all(bool(np.all(rec[p] == v)) for p, v in self._prefixes)
+
+    def schema(self) -> bytes:
+        """The ``FileDescriptorSet`` of ``demokit.Step`` for this layout."""
+        fdp = descriptor_pb2.FileDescriptorProto(
+            name="demokit/step.proto", package="demokit", syntax="proto3"
+        )
+        msg = fdp.message_type.add(name="Step")
+        for f in self.fields:
+            label = _F.LABEL_REPEATED if f.spec.shape else _F.LABEL_OPTIONAL
+            msg.field.add(name=f.proto_name, number=f.number, type=f.proto_type, label=label)
+        return descriptor_pb2.FileDescriptorSet(file=[fdp]).SerializeToString()
+
+
+def raw_image_schema() -> bytes:
+    """The ``FileDescriptorSet`` of ``foxglove.RawImage`` (field numbers as Foxglove's)."""
+    ts = descriptor_pb2.FileDescriptorProto()
+    timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name="foxglove/RawImage.proto",
+        package="foxglove",
+        syntax="proto3",
+        dependency=["google/protobuf/timestamp.proto"],
+    )
+    msg = fdp.message_type.add(name="RawImage")
+    opt = _F.LABEL_OPTIONAL
+    msg.field.add(
+        name="timestamp", number=1, type=_F.TYPE_MESSAGE, type_name=".google.protobuf.Timestamp",
+        label=opt,
+    )  # fmt: skip
+    msg.field.add(name="frame_id", number=7, type=_F.TYPE_STRING, label=opt)
+    msg.field.add(name="width", number=2, type=_F.TYPE_FIXED32, label=opt)
+    msg.field.add(name="height", number=3, type=_F.TYPE_FIXED32, label=opt)
+    msg.field.add(name="encoding", number=4, type=_F.TYPE_STRING, label=opt)
+    msg.field.add(name="step", number=5, type=_F.TYPE_FIXED32, label=opt)
+    msg.field.add(name="data", number=6, type=_F.TYPE_BYTES, label=opt)
+    return descriptor_pb2.FileDescriptorSet(file=[ts, fdp]).SerializeToString()
+
+
+class ImageCodec:
+    """``foxglove.RawImage`` messages for one image shape."""
+
+    def __init__(self, spec: ArraySpec) -> None:
+        h, w = spec.shape[:2]
+        c = spec.shape[2] if len(spec.shape) == 3 else 1
+        self.spec = spec
+        self.frame_bytes = h * w * c
+        encoding = _IMAGE_ENCODINGS[c].encode()
+        # fields after the timestamp: width, height, encoding, step, frame_id, data header
+        self._tail = (
+            b"\x15" + int(w).to_bytes(4, "little")
+            + b"\x1d" + int(h).to_bytes(4, "little")
+            + b"\x22" + varint(len(encoding)) + encoding
+            + b"\x2d" + int(w * c).to_bytes(4, "little")
+            + b"\x3a\x03obs"
+            + b"\x32" + varint(self.frame_bytes)
+        )  # fmt: skip
+
+    def encode(self, frame: np.ndarray, timestamp: float) -> bytes:
+        sec = math.floor(timestamp)
+        nanos = round((timestamp - sec) * 1e9)
+        if nanos >= 1_000_000_000:
+            sec, nanos = sec + 1, nanos - 1_000_000_000
+        ts = b""
+        if sec > 0:
+            ts += b"\x08" + varint(sec)
+        if nanos > 0:
+            ts += b"\x10" + varint(nanos)
+        return b"\x0a" + varint(len(ts)) + ts + self._tail + frame.tobytes()
+
+    def data_offset(self, message: bytes | memoryview) -> int:
+        """Where the pixel bytes start in an encoded message (a small field walk)."""
+        pos = 0
+        n = len(message)
+        while pos < n:
+            key, pos = _read_varint(message, pos)
+            number, wire = key >> 3, key & 7
+            if wire == 0:
+                _, pos = _read_varint(message, pos)
+            elif wire == 1:
+                pos += 8
+            elif wire == 5:
+                pos += 4
+            elif wire == 2:
+                length, pos = _read_varint(message, pos)
+                if number == 6:
+                    if length != self.frame_bytes:
+                        break
+                    return pos
+                pos += length
+            else:
+                break
+        raise DatasetError("Expected a foxglove.RawImage message with pixel data, got none")
+
+
+def _read_varint(buf: bytes | memoryview, pos: int) -> tuple[int, int]:
+    result = shift = 0
+    while True:
+        byte = buf[pos]
+        pos += 1
+        result |= (byte & 0x7F) << shift
+        if not byte & 0x80:
+            return result, pos
+        shift += 7

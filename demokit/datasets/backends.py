@@ -1,0 +1,104 @@
+"""The registry of storage backends, by name, and backend detection from a path.
+
+A backend is a pair of classes: a :class:`~demokit.datasets.api.DatasetWriter`
+and a :class:`~demokit.datasets.api.DatasetReader`, plus a test that says
+whether a path holds a dataset of that backend. :func:`open_writer` and
+:func:`open_dataset` in :mod:`demokit.datasets` go through this registry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from demokit.datasets.api import DatasetReader, DatasetWriter
+from demokit.errors import DatasetError
+
+
+@dataclass(frozen=True)
+class Backend:
+    """One storage backend."""
+
+    name: str
+    writer: Callable[[Path, str], DatasetWriter]
+    reader: Callable[[Path], DatasetReader]
+    is_dataset: Callable[[Path], bool]
+    suffixes: tuple[str, ...] = ()
+    description: str = ""
+
+
+_BACKENDS: dict[str, Backend] = {}
+
+
+def register_backend(backend: Backend) -> None:
+    """Add (or replace) a backend under its name."""
+    _BACKENDS[backend.name] = backend
+
+
+def backend_names() -> tuple[str, ...]:
+    _ensure_builtin()
+    return tuple(_BACKENDS)
+
+
+def get_backend(name: str) -> Backend:
+    """The backend called ``name``; raises DatasetError listing the known ones."""
+    _ensure_builtin()
+    try:
+        return _BACKENDS[name]
+    except KeyError:
+        raise DatasetError(f"Expected a backend in {sorted(_BACKENDS)}, got {name!r}") from None
+
+
+def backend_for_new_path(path: Path) -> Backend:
+    """The backend a new dataset at ``path`` gets from its suffix (default ``mcap``)."""
+    _ensure_builtin()
+    for b in _BACKENDS.values():
+        if path.suffix.lower() in b.suffixes:
+            return b
+    return _BACKENDS["mcap"]
+
+
+def detect_backend(path: Path) -> Backend:
+    """The backend of the existing dataset at ``path``.
+
+    Raises:
+        DatasetError: ``path`` does not exist or holds no demokit dataset.
+    """
+    _ensure_builtin()
+    if not path.exists():
+        raise DatasetError(f"Expected a dataset at {path}, got no such file or directory")
+    for b in _BACKENDS.values():
+        if b.is_dataset(path):
+            return b
+    raise DatasetError(
+        f"Expected a demokit dataset at {path} (a directory with manifest.json, or a .h5 file), "
+        "got something else; check the path"
+    )
+
+
+def _ensure_builtin() -> None:
+    if "mcap" in _BACKENDS:
+        return
+    from demokit.datasets import hdf5_backend, mcap_backend
+
+    register_backend(
+        Backend(
+            name="mcap",
+            writer=mcap_backend.McapDatasetWriter,
+            reader=mcap_backend.McapDatasetReader,
+            is_dataset=mcap_backend.is_dataset,
+            suffixes=(),
+            description="a directory: manifest.json, index.jsonl, one .mcap file per episode",
+        )
+    )
+    register_backend(
+        Backend(
+            name="hdf5",
+            writer=hdf5_backend.Hdf5DatasetWriter,
+            reader=hdf5_backend.Hdf5DatasetReader,
+            is_dataset=hdf5_backend.is_dataset,
+            suffixes=(".h5", ".hdf5"),
+            description="one .h5 file: flat arrays, an episode index, a group per episode",
+        )
+    )

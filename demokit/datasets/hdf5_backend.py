@@ -1,0 +1,687 @@
+"""The ``hdf5`` backend: one ``.h5`` file with flat arrays, an index and a group per episode.
+
+File layout::
+
+    /                     attrs: format, backend, schema_version, task_id, layout (JSON)
+    /data/observations    all episodes' observations back to back (T + 1 rows each)
+    /data/<step array>    actions, proxy_rewards, true_rewards, terminated, truncated,
+                          timestamps (T rows each)
+    /data/channels/<name> per-step channels (T rows each)
+    /index/episode_id     one row per episode, in storage order
+    /index/step_offset    N + 1 offsets: episode i has steps [off[i], off[i+1])
+                          and observations [off[i] + i, off[i+1] + i + 1)
+    /index/info           JSON of each episode's index row (metadata, returns, checksum)
+    /episodes/<id>        a group per episode: attrs info, step_start, step_stop,
+                          obs_start, obs_stop; datasets that view its rows of /data
+
+Image observations are chunked 16 frames a chunk and gzip-compressed (level 1),
+readable by any h5py.
+
+Crash safety: the main file is never written in place. A writer streams each
+episode into a journal file next to it (``<name>.journal/<id>.jrnl``, see
+:mod:`demokit.datasets._journal`) and merges finished episodes into the main
+file in batches: copy, append, fsync, ``os.replace``, then delete the merged
+journal files. A reader sees the main file plus any finished journal episode
+not merged yet, and salvages an interrupted one (status ``salvaged``). The
+next writer merges everything, salvaging interrupted episodes for good.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.datasets._files import WriterLock, fsync_dir, writer_active
+from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
+from demokit.datasets._journal import JournalScan, JournalSink, scan_journal, write_journal
+from demokit.datasets._layout import (
+    BufferedEpisodeWriter,
+    Layout,
+    build_episode,
+    check_episode_layout,
+    info_from_dict,
+    info_of_episode,
+    info_to_dict,
+)
+from demokit.datasets.api import (
+    DatasetReader,
+    DatasetWriter,
+    EpisodeInfo,
+    EpisodeWriter,
+    FlatArrays,
+    Problem,
+    VerifyReport,
+)
+from demokit.datasets.mcap_backend import Recovery, episode_file_name
+from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
+from demokit.errors import DatasetError, IntegrityError
+
+log = logging.getLogger(__name__)
+
+BACKEND = "hdf5"
+FORMAT = "demokit-dataset"
+FRAME_CHUNK = 16
+#: Merge the journal into the main file when it holds this many bytes (and at close).
+MERGE_BYTES = 256 << 20
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _h5py() -> Any:
+    import h5py
+
+    return h5py
+
+
+def journal_dir(path: Path) -> Path:
+    return path.with_name(path.name + ".journal")
+
+
+def lock_path(path: Path) -> Path:
+    return path.with_name(path.name + ".lock")
+
+
+def is_dataset(path: Path) -> bool:
+    """Whether ``path`` is a demokit hdf5 file (checks the signature, not the contents)."""
+    if not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as f:
+            return f.read(8) == _HDF5_SIGNATURE
+    except OSError:
+        return False
+
+
+def _open_h5(path: Path, mode: str = "r") -> Any:
+    h5py = _h5py()
+    try:
+        return h5py.File(path, mode, rdcc_nbytes=64 << 20, locking=False)
+    except OSError as exc:
+        raise IntegrityError(
+            f"Expected a readable HDF5 file at {path}, got {str(exc).splitlines()[0]}; "
+            "the file is damaged or truncated (restore it, or re-convert it from its source)"
+        ) from exc
+
+
+def _check_root(f: Any, path: Path) -> str:
+    attrs = f.attrs
+    if attrs.get("format") != FORMAT or attrs.get("backend") != BACKEND:
+        raise DatasetError(
+            f"Expected a demokit hdf5 dataset at {path}, got an HDF5 file without demokit "
+            "attributes; choose another path"
+        )
+    return str(attrs["task_id"])
+
+
+def _array_path(name: str) -> str:
+    if name.startswith("channel:"):
+        return "data/channels/" + name[len("channel:") :]
+    return "data/" + name
+
+
+def _create_empty(path: Path, task_id: str) -> None:
+    tmp = path.with_name(f".{path.name}.new-{os.getpid()}.tmp")
+    with _h5py().File(tmp, "w", locking=False) as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["backend"] = BACKEND
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["task_id"] = task_id
+        f.attrs["layout"] = ""
+        f.attrs["created"] = time.time()
+        _init_index(f)
+    _fsync_file(tmp)
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+def _init_index(f: Any) -> None:
+    h5py = _h5py()
+    g = f.require_group("index")
+    s = h5py.string_dtype()
+    g.create_dataset("episode_id", (0,), dtype=s, maxshape=(None,), chunks=(1024,))
+    g.create_dataset("info", (0,), dtype=s, maxshape=(None,), chunks=(256,))
+    g.create_dataset("step_offset", data=np.zeros(1, np.int64), maxshape=(None,), chunks=(1024,))
+    f.require_group("episodes")
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class _Source:
+    """One episode to merge: batches of rows plus its index row."""
+
+    def __init__(
+        self,
+        info: EpisodeInfo,
+        layout: Layout,
+        batches: Iterable[Mapping[str, np.ndarray]],
+        journal: Path | None,
+    ) -> None:
+        self.info = info
+        self.layout = layout
+        self.batches = batches
+        self.journal = journal
+
+
+def _merge(path: Path, sources: Sequence[_Source]) -> None:
+    """Append episodes to the main file through a temporary copy and ``os.replace``."""
+    tmp = path.with_name(f".{path.name}.merge-{os.getpid()}.tmp")
+    shutil.copyfile(path, tmp)
+    try:
+        with _open_h5(tmp, "a") as f:
+            layout_json = str(f.attrs.get("layout", ""))
+            layout = Layout.from_json(layout_json) if layout_json else None
+            ids = f["index/episode_id"]
+            offsets = f["index/step_offset"]
+            infos = f["index/info"]
+            n_ep = ids.shape[0]
+            step_total = int(offsets[-1])
+            new_ids: list[str] = []
+            new_offsets: list[int] = []
+            new_infos: list[str] = []
+            for src in sources:
+                if layout is None:
+                    layout = src.layout
+                    _create_arrays(f, layout)
+                    f.attrs["layout"] = layout.to_json()
+                check_episode_layout(src.layout, layout, src.info.episode_id)
+                obs_start = step_total + n_ep + len(new_ids)
+                written = _append_rows(f, layout, src.batches)
+                if (
+                    written["actions"] != src.info.length
+                    or written["observations"] != src.info.length + 1
+                ):
+                    raise IntegrityError(
+                        f"Expected {src.info.length} steps in episode {src.info.episode_id}, "
+                        f"got {written['actions']} steps and {written['observations']} observations"
+                    )
+                _episode_group(f, layout, src.info, step_total, obs_start)
+                step_total += src.info.length
+                new_ids.append(src.info.episode_id)
+                new_offsets.append(step_total)
+                new_infos.append(json.dumps(info_to_dict(src.info)))
+            k = len(new_ids)
+            ids.resize((n_ep + k,))
+            ids[n_ep:] = new_ids
+            infos.resize((n_ep + k,))
+            infos[n_ep:] = new_infos
+            offsets.resize((n_ep + k + 1,))
+            offsets[n_ep + 1 :] = new_offsets
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+
+
+def _create_arrays(f: Any, layout: Layout) -> None:
+    for name, spec in layout.specs.items():
+        kwargs: dict[str, Any] = {}
+        if spec.row_bytes >= 4096:
+            kwargs = {
+                "chunks": (FRAME_CHUNK, *spec.shape),
+                "compression": "gzip",
+                "compression_opts": 1,
+            }
+        else:
+            rows = max(1024, (1 << 20) // max(1, spec.row_bytes))
+            kwargs = {"chunks": (rows, *spec.shape)}
+        f.create_dataset(
+            _array_path(name),
+            (0, *spec.shape),
+            dtype=spec.dtype,
+            maxshape=(None, *spec.shape),
+            **kwargs,
+        )
+
+
+def _append_rows(
+    f: Any, layout: Layout, batches: Iterable[Mapping[str, np.ndarray]]
+) -> dict[str, int]:
+    counts = dict.fromkeys(layout.specs, 0)
+    for batch in batches:
+        for name, rows in batch.items():
+            if not len(rows):
+                continue
+            ds = f[_array_path(name)]
+            n = ds.shape[0]
+            ds.resize((n + len(rows), *ds.shape[1:]))
+            ds[n:] = np.asarray(rows, dtype=ds.dtype)
+            counts[name] += len(rows)
+    return counts
+
+
+def _episode_group(
+    f: Any, layout: Layout, info: EpisodeInfo, step_start: int, obs_start: int
+) -> None:
+    g = f["episodes"].create_group(info.episode_id)
+    g.attrs["info"] = json.dumps(info_to_dict(info))
+    g.attrs["step_start"] = step_start
+    g.attrs["step_stop"] = step_start + info.length
+    g.attrs["obs_start"] = obs_start
+    g.attrs["obs_stop"] = obs_start + info.length + 1
+
+
+class Hdf5DatasetWriter(DatasetWriter):
+    """Appends episodes to an hdf5 dataset file (created if missing), through a journal."""
+
+    backend = BACKEND
+
+    def __init__(self, path: Path, task_id: str, merge_bytes: int = MERGE_BYTES) -> None:
+        self.path = path
+        self.task_id = task_id
+        self.merge_bytes = merge_bytes
+        if path.exists() and not is_dataset(path):
+            raise DatasetError(
+                f"Expected a demokit hdf5 dataset or a new path at {path}, got another file; "
+                "choose another path"
+            )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = WriterLock(lock_path(path), path)
+        try:
+            if not path.exists():
+                _create_empty(path, task_id)
+            with _open_h5(path) as f:
+                found = _check_root(f, path)
+                layout_json = str(f.attrs.get("layout", ""))
+                self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
+            if found != task_id:
+                raise DatasetError(
+                    f"Expected episodes of task {found!r} in dataset {path}, got task "
+                    f"{task_id!r}; write this task to another dataset"
+                )
+            self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
+            self._jdir = journal_dir(path)
+            self._jdir.mkdir(exist_ok=True)
+            self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
+            self._pending_bytes = 0
+            self.recovered: list[Recovery] = self._recover()
+        except BaseException:
+            self._lock.release()
+            raise
+        self._open: EpisodeWriter | None = None
+        self._open_id: str | None = None
+        self._closed = False
+
+    def _recover(self) -> list[Recovery]:
+        out: list[Recovery] = []
+        salvaged: list[Episode] = []
+        for f in sorted(self._jdir.glob("*" + JOURNAL_SUFFIX)):
+            js = scan_journal(f)
+            eid = js.episode_id
+            if eid is not None and eid in self._main_ids:
+                f.unlink()  # merged before a crash, not yet deleted
+                continue
+            if js.end is not None and js.layout is not None:
+                self._add_pending(f, js.end, js.layout)
+                out.append(Recovery(f.name, eid, "indexed", "finished episode in the journal"))
+                continue
+            try:
+                episode = js.episode(salvage=True)
+            except IntegrityError as exc:
+                broken = f.with_name(f.name + ".broken")
+                f.replace(broken)
+                out.append(Recovery(f.name, eid, "dropped", f"{exc}; moved to {broken.name}"))
+                continue
+            salvaged.append(episode)
+            out.append(
+                Recovery(f.name, eid, "salvaged",
+                         f"interrupted episode salvaged with {episode.length} steps "
+                         f"({js.damage or 'no end marker'})")
+            )  # fmt: skip
+            f.unlink()
+        for ep in salvaged:
+            self._journal_episode(ep)
+        if self._pending:
+            self.merge()
+        for r in out:
+            log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
+        return out
+
+    def _add_pending(self, journal: Path, info: EpisodeInfo, layout: Layout) -> None:
+        self._layout = check_episode_layout(layout, self._layout, info.episode_id)
+        self._pending[info.episode_id] = (journal, info, layout)
+        self._pending_bytes += journal.stat().st_size
+
+    # Writing ----------------------------------------------------------------
+    def _check_new(self, metadata: EpisodeMetadata) -> Path:
+        if self._closed:
+            raise DatasetError(f"Expected an open writer on {self.path}, got a closed one")
+        if self._open is not None:
+            raise DatasetError(
+                f"Expected no open episode in {self.path}, got {self._open_id}; "
+                "finish or discard it first"
+            )
+        if metadata.task_id != self.task_id:
+            raise DatasetError(
+                f"Expected an episode of task {self.task_id!r} in dataset {self.path}, got "
+                f"task {metadata.task_id!r} (episode {metadata.episode_id}); "
+                "write it to a dataset of its own task"
+            )
+        name = episode_file_name(metadata.episode_id)[: -len(".mcap")] + JOURNAL_SUFFIX
+        if metadata.episode_id in self.episode_ids():
+            raise DatasetError(
+                f"Expected a new episode id in {self.path}, got {metadata.episode_id!r} which "
+                "exists; use next_episode_id()"
+            )
+        target = self._jdir / name
+        if target.exists():
+            target.unlink()  # a dropped leftover of the same id
+        return target
+
+    def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
+        target = self._check_new(metadata)
+        sink = JournalSink(target)
+        writer = BufferedEpisodeWriter(
+            sink, metadata, observation, self._episode_closed, layout_hint=self._layout
+        )
+        fsync_dir(self._jdir)
+        self._open = writer
+        self._open_id = metadata.episode_id
+        self._open_path = target
+        return writer
+
+    def _episode_closed(self, writer: EpisodeWriter, info: EpisodeInfo | None) -> None:
+        self._open = None
+        self._open_id = None
+        if info is None:
+            return
+        assert isinstance(writer, BufferedEpisodeWriter) and writer.layout is not None
+        info = _located(info)
+        self._add_pending(self._open_path, info, writer.layout)
+        self._maybe_merge()
+
+    def _journal_episode(self, episode: Episode) -> EpisodeInfo:
+        layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
+        target = self._jdir / (episode.episode_id + JOURNAL_SUFFIX)
+        target.unlink(missing_ok=True)
+        info = _located(info_of_episode(episode, episode.checksum(), ""))
+        write_journal(target, episode, layout, info)
+        fsync_dir(self._jdir)
+        self._add_pending(target, info, layout)
+        return info
+
+    def add_episode(self, episode: Episode) -> EpisodeInfo:
+        self._check_new(episode.metadata)
+        info = self._journal_episode(episode)
+        self._maybe_merge()
+        return info
+
+    def _maybe_merge(self) -> None:
+        if self._pending_bytes >= self.merge_bytes:
+            self.merge()
+
+    def merge(self) -> None:
+        """Merge every finished journal episode into the main file now."""
+        if not self._pending:
+            return
+        sources = []
+        for journal, info, layout in self._pending.values():
+            js = scan_journal(journal)
+            if js.end is None or js.damage:
+                raise IntegrityError(
+                    f"Expected a finished journal file {journal.name}, got "
+                    f"{js.damage or 'no end marker'}; reopen the dataset to recover"
+                )
+            sources.append(_Source(info, layout, js.batches(), journal))
+        _merge(self.path, sources)
+        for src in sources:
+            self._main_ids.add(src.info.episode_id)
+            if src.journal is not None:
+                src.journal.unlink(missing_ok=True)
+        fsync_dir(self._jdir)
+        self._pending.clear()
+        self._pending_bytes = 0
+
+    def episode_ids(self) -> set[str]:
+        ids = set(self._main_ids) | set(self._pending)
+        if self._open_id is not None:
+            ids.add(self._open_id)
+        return ids
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        try:
+            if self._open is not None:
+                log.warning("closing %s with episode %s open: discarded", self.path, self._open_id)
+                self._open.discard()
+            self.merge()
+            if self._jdir.exists() and not any(self._jdir.iterdir()):
+                self._jdir.rmdir()
+        finally:
+            self._closed = True
+            self._lock.release()
+
+    def __repr__(self) -> str:
+        return f"Hdf5DatasetWriter({str(self.path)!r}, task={self.task_id!r})"
+
+
+def _located(info: EpisodeInfo) -> EpisodeInfo:
+    return EpisodeInfo(
+        metadata=info.metadata,
+        length=info.length,
+        proxy_return=info.proxy_return,
+        true_return=info.true_return,
+        checksum=info.checksum,
+        location=f"episodes/{info.episode_id}",
+    )
+
+
+class Hdf5DatasetReader(DatasetReader):
+    """Reads an hdf5 dataset file plus any episodes still in its journal."""
+
+    backend = BACKEND
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._f = _open_h5(path)
+        try:
+            self.task_id = _check_root(self._f, path)
+            layout_json = str(self._f.attrs.get("layout", ""))
+            self.layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
+            self._offsets = np.asarray(self._f["index/step_offset"][()], np.int64)
+            rows = self._f["index/info"].asstr()[()].tolist()
+        except (OSError, KeyError, ValueError) as exc:
+            self._f.close()
+            raise IntegrityError(
+                f"Expected a readable demokit index in {path}, got {exc!r}; the file is damaged"
+            ) from exc
+        self._infos: list[EpisodeInfo] = [info_from_dict(json.loads(r)) for r in rows]
+        self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
+        self.problems: list[Problem] = []
+        self._journal: dict[str, JournalScan] = {}
+        self._salvaged: dict[str, Episode] = {}
+        self._read_journal()
+        self._all = self._infos + [self._journal_info(eid) for eid in self._journal]
+        self._by_id = {i.episode_id: i for i in self._all}
+
+    def _read_journal(self) -> None:
+        jdir = journal_dir(self.path)
+        if not jdir.is_dir():
+            return
+        live = writer_active(lock_path(self.path))
+        for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX)):
+            js = scan_journal(f)
+            eid = js.episode_id
+            if eid is None or eid in self._row:
+                continue
+            if js.end is not None:
+                self._journal[eid] = js
+                continue
+            if live:
+                continue  # the episode being recorded right now
+            try:
+                self._salvaged[eid] = js.episode(salvage=True)
+                self._journal[eid] = js
+                self.problems.append(
+                    Problem("interrupted",
+                            f"interrupted episode in journal {f.name} salvaged in memory with "
+                            f"{self._salvaged[eid].length} steps; open a writer to keep it",
+                            eid, f.name)
+                )  # fmt: skip
+            except IntegrityError as exc:
+                self.problems.append(Problem("unreadable", str(exc), eid, f.name))
+
+    def _journal_info(self, eid: str) -> EpisodeInfo:
+        js = self._journal[eid]
+        if js.end is not None:
+            return js.end
+        ep = self._salvaged[eid]
+        return info_of_episode(ep, ep.checksum(), js.path.name)
+
+    @property
+    def episodes(self) -> Sequence[EpisodeInfo]:
+        return self._all
+
+    def _info(self, episode_id: str) -> EpisodeInfo:
+        try:
+            return self._by_id[episode_id]
+        except KeyError:
+            raise DatasetError(
+                f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
+                f"it has {len(self._all)} episodes (see .episode_ids)"
+            ) from None
+
+    def _read(self, name: str, sl: slice) -> np.ndarray:
+        try:
+            ds = self._f[_array_path(name)]
+        except KeyError:
+            raise DatasetError(
+                f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
+                f"(dataset {self.path} has {sorted(self.layout.specs) if self.layout else []})"
+            ) from None
+        try:
+            return np.asarray(ds[sl])
+        except OSError as exc:
+            raise IntegrityError(
+                f"Expected readable rows {sl.start}:{sl.stop} of {name} in {self.path}, got {exc}"
+            ) from exc
+
+    def _slices(self, i: int) -> tuple[slice, slice]:
+        a, b = int(self._offsets[i]), int(self._offsets[i + 1])
+        return slice(a, b), slice(a + i, b + i + 1)
+
+    def load_episode(self, episode_id: str) -> Episode:
+        info = self._info(episode_id)
+        if episode_id in self._journal:
+            if episode_id in self._salvaged:
+                return self._salvaged[episode_id]
+            return self._journal[episode_id].episode()
+        assert self.layout is not None
+        steps, obs = self._slices(self._row[episode_id])
+        arrays = {
+            n: self._read(n, obs if n == "observations" else steps) for n in self.layout.specs
+        }
+        return build_episode(info.metadata, arrays, self.layout)
+
+    def load_arrays(
+        self,
+        names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
+        episode_ids: Sequence[str] | None = None,
+    ) -> FlatArrays:
+        ids = list(self.episode_ids if episode_ids is None else episode_ids)
+        for eid in ids:
+            self._info(eid)
+        main = [eid for eid in ids if eid in self._row]
+        rows = [self._row[eid] for eid in main]
+        parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
+        lengths: list[int] = []
+        # Main-file episodes, as runs of consecutive rows (one read per run and array).
+        order = list(range(len(ids)))
+        pieces: dict[int, dict[str, np.ndarray]] = {}
+        for run in _runs(rows):
+            first, last = run[0], run[-1]
+            s0, s1 = int(self._offsets[first]), int(self._offsets[last + 1])
+            data = {}
+            for n in names:
+                sl = slice(s0 + first, s1 + last + 1) if n == "observations" else slice(s0, s1)
+                data[n] = self._read(n, sl)
+            for r in run:
+                a, b = int(self._offsets[r]) - s0, int(self._offsets[r + 1]) - s0
+                pieces[r] = {
+                    n: v[a + (r - first) : b + (r - first) + 1] if n == "observations" else v[a:b]
+                    for n, v in data.items()
+                }
+        for k in order:
+            eid = ids[k]
+            if eid in self._row:
+                piece = pieces[self._row[eid]]
+                lengths.append(self._infos[self._row[eid]].length)
+            else:
+                ep = self.load_episode(eid)
+                lengths.append(ep.length)
+                piece = {n: ep.get_array(n) for n in names}
+            for n in names:
+                parts[n].append(piece[n])
+        offsets = np.zeros(len(ids) + 1, np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        arrays = {}
+        for n, p in parts.items():
+            if len(p) == 1:
+                arrays[n] = p[0]
+            elif p:
+                arrays[n] = np.concatenate(p)
+            else:
+                arrays[n] = np.empty((0,))
+        return FlatArrays(tuple(ids), offsets, arrays)
+
+    def verify(self) -> VerifyReport:
+        problems = list(self.problems)
+        for info in self._infos:
+            try:
+                ep = self.load_episode(info.episode_id)
+                actual = ep.checksum()
+            except (IntegrityError, DatasetError, OSError) as exc:
+                problems.append(Problem("unreadable", str(exc), info.episode_id, info.location))
+                continue
+            if actual != info.checksum:
+                problems.append(
+                    Problem("checksum",
+                            f"{self.path.name}:{info.location}: checksum {actual[:12]} differs "
+                            f"from the stored {info.checksum[:12]}",
+                            info.episode_id, f"{self.path.name}:{info.location}")
+                )  # fmt: skip
+        for eid, js in self._journal.items():
+            if eid in self._salvaged:
+                continue
+            try:
+                actual = js.episode().checksum()
+            except IntegrityError as exc:
+                problems.append(Problem("unreadable", str(exc), eid, js.path.name))
+                continue
+            if js.end is not None and actual != js.end.checksum:
+                problems.append(
+                    Problem("checksum", f"{js.path.name}: checksum differs", eid, js.path.name)
+                )
+        return VerifyReport(self.path, len(self._all), tuple(problems))
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __repr__(self) -> str:
+        return f"Hdf5DatasetReader({str(self.path)!r}, task={self.task_id!r}, episodes={len(self)})"
+
+
+def _runs(rows: list[int]) -> Iterator[list[int]]:
+    run: list[int] = []
+    for r in rows:
+        if run and r != run[-1] + 1:
+            yield run
+            run = []
+        run.append(r)
+    if run:
+        yield run

@@ -1,0 +1,466 @@
+"""The ``mcap`` backend: a directory with a manifest, an index and one MCAP file per episode.
+
+Layout of a dataset directory::
+
+    manifest.json      format, backend, schema version, task id (written once, atomically)
+    index.jsonl        one line per finished episode (metadata, length, returns, checksum, file)
+    episodes/<id>.mcap one episode each (see :mod:`demokit.datasets._mcapfile`)
+    .lock              held (flock) by the one open writer
+
+The episode files are the truth; the index is a cache that makes listing
+cheap. A file without an index line is either a finished episode whose line
+was lost in a crash (its end marker says so) or an interrupted one, which is
+salvaged up to its last flush and marked ``salvaged``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.datasets._files import (
+    WriterLock,
+    append_line,
+    atomic_write_json,
+    fsync_dir,
+    read_json_lines,
+    writer_active,
+)
+from demokit.datasets._layout import (
+    BufferedEpisodeWriter,
+    Layout,
+    info_from_dict,
+    info_of_episode,
+    info_to_dict,
+)
+from demokit.datasets._mcapfile import (
+    McapEpisodeSink,
+    Scan,
+    episode_from_scan,
+    info_from_end,
+    scan_file,
+    write_episode_file,
+)
+from demokit.datasets.api import (
+    DatasetReader,
+    DatasetWriter,
+    EpisodeInfo,
+    EpisodeWriter,
+    FlatArrays,
+    Problem,
+    VerifyReport,
+)
+from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
+from demokit.errors import DatasetError, IntegrityError
+
+log = logging.getLogger(__name__)
+
+BACKEND = "mcap"
+FORMAT = "demokit-dataset"
+MANIFEST = "manifest.json"
+INDEX = "index.jsonl"
+EPISODES = "episodes"
+LOCK = ".lock"
+SUFFIX = ".mcap"
+
+
+def is_dataset(path: Path) -> bool:
+    """Whether ``path`` is an mcap dataset directory."""
+    return (path / MANIFEST).is_file()
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """The manifest of an mcap dataset, validated."""
+    try:
+        manifest = json.loads((path / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DatasetError(
+            f"Expected a readable {MANIFEST} in {path}, got {exc}; is this a demokit dataset?"
+        ) from exc
+    if manifest.get("format") != FORMAT or manifest.get("backend") != BACKEND:
+        raise DatasetError(
+            f"Expected a demokit mcap manifest in {path}, got format={manifest.get('format')!r} "
+            f"backend={manifest.get('backend')!r}"
+        )
+    if not manifest.get("task_id"):
+        raise DatasetError(f"Expected a task_id in {path / MANIFEST}, got none")
+    return manifest
+
+
+def episode_file_name(episode_id: str) -> str:
+    if not episode_id or "/" in episode_id or "\\" in episode_id or episode_id.startswith("."):
+        raise DatasetError(
+            f"Expected an episode id usable as a file name, got {episode_id!r}; "
+            "use letters, digits, '-' and '_'"
+        )
+    return episode_id + SUFFIX
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What a writer did on opening with a file left by a crashed writer."""
+
+    location: str
+    episode_id: str | None
+    outcome: str  # "indexed", "salvaged", "dropped"
+    message: str
+
+
+class McapDatasetWriter(DatasetWriter):
+    """Appends episodes to an mcap dataset directory (created if missing)."""
+
+    backend = BACKEND
+
+    def __init__(self, path: Path, task_id: str, compression: str = "zstd") -> None:
+        self.path = path
+        self.task_id = task_id
+        self.compression = compression
+        if path.exists() and not is_dataset(path) and (not path.is_dir() or any(path.iterdir())):
+            raise DatasetError(
+                f"Expected a demokit mcap dataset or a new path at {path}, got an existing "
+                "path without a manifest; choose another path"
+            )
+        path.mkdir(parents=True, exist_ok=True)
+        (path / EPISODES).mkdir(exist_ok=True)
+        self._lock = WriterLock(path / LOCK, path)
+        try:
+            if not is_dataset(path):
+                atomic_write_json(
+                    path / MANIFEST,
+                    {
+                        "format": FORMAT,
+                        "backend": BACKEND,
+                        "schema_version": SCHEMA_VERSION,
+                        "task_id": task_id,
+                        "created": time.time(),
+                    },
+                )
+            manifest = read_manifest(path)
+            if manifest["task_id"] != task_id:
+                raise DatasetError(
+                    f"Expected episodes of task {manifest['task_id']!r} in dataset {path}, got "
+                    f"task {task_id!r}; write this task to another dataset"
+                )
+            self._index: dict[str, EpisodeInfo] = {}
+            for row in read_json_lines(path / INDEX):
+                info = info_from_dict(row)
+                self._index[info.episode_id] = info
+            self.recovered: list[Recovery] = self._recover()
+        except BaseException:
+            self._lock.release()
+            raise
+        self._open: EpisodeWriter | None = None
+        self._open_id: str | None = None
+        self._closed = False
+
+    # Recovery ---------------------------------------------------------------
+    def _recover(self) -> list[Recovery]:
+        ep_dir = self.path / EPISODES
+        for tmp in ep_dir.glob("*.tmp"):
+            tmp.unlink()
+        indexed = {info.location for info in self._index.values()}
+        out: list[Recovery] = []
+        for f in sorted(ep_dir.glob("*" + SUFFIX)):
+            if f.name in indexed:
+                continue
+            scan = scan_file(f)
+            try:
+                if scan.end is not None and not scan.damage:
+                    info = info_from_end(scan, f.name)
+                    self._append_index(info)
+                    out.append(Recovery(f.name, info.episode_id, "indexed", "finished episode"))
+                    continue
+                episode = episode_from_scan(scan, salvage=True)
+                info = write_episode_file(
+                    f, episode, Layout.of_episode(episode), episode.checksum()
+                )
+                self._append_index(info)
+                why = scan.damage or "no end marker"
+                msg = f"interrupted episode salvaged with {episode.length} steps ({why})"
+                out.append(Recovery(f.name, info.episode_id, "salvaged", msg))
+            except (IntegrityError, DatasetError) as exc:
+                broken = f.with_name(f.name + ".broken")
+                f.replace(broken)
+                eid = None
+                if scan.start is not None:
+                    eid = json.loads(scan.start["metadata"]).get("episode_id")
+                out.append(Recovery(f.name, eid, "dropped", f"{exc}; moved to {broken.name}"))
+        for r in out:
+            log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
+        if out:
+            fsync_dir(ep_dir)
+        return out
+
+    def _append_index(self, info: EpisodeInfo) -> None:
+        append_line(self.path / INDEX, json.dumps(info_to_dict(info)))
+        self._index[info.episode_id] = info
+
+    # Writing ----------------------------------------------------------------
+    def _check_new(self, metadata: EpisodeMetadata) -> Path:
+        if self._closed:
+            raise DatasetError(f"Expected an open writer on {self.path}, got a closed one")
+        if self._open is not None:
+            raise DatasetError(
+                f"Expected no open episode in {self.path}, got {self._open_id}; "
+                "finish or discard it first"
+            )
+        if metadata.task_id != self.task_id:
+            raise DatasetError(
+                f"Expected an episode of task {self.task_id!r} in dataset {self.path}, got "
+                f"task {metadata.task_id!r} (episode {metadata.episode_id}); "
+                "write it to a dataset of its own task"
+            )
+        name = episode_file_name(metadata.episode_id)
+        target = self.path / EPISODES / name
+        if metadata.episode_id in self._index or target.exists():
+            raise DatasetError(
+                f"Expected a new episode id in {self.path}, got {metadata.episode_id!r} which "
+                "exists; use next_episode_id()"
+            )
+        return target
+
+    def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
+        target = self._check_new(metadata)
+        sink = McapEpisodeSink(target, self.compression)
+        writer = BufferedEpisodeWriter(sink, metadata, observation, self._episode_closed)
+        fsync_dir(target.parent)
+        self._open = writer
+        self._open_id = metadata.episode_id
+        return writer
+
+    def _episode_closed(self, writer: EpisodeWriter, info: EpisodeInfo | None) -> None:
+        if info is not None:
+            assert self._open_id is not None
+            info = _with_location(info, episode_file_name(self._open_id))
+            self._append_index(info)
+        self._open = None
+        self._open_id = None
+
+    def add_episode(self, episode: Episode) -> EpisodeInfo:
+        target = self._check_new(episode.metadata)
+        layout = Layout.of_episode(episode)
+        info = write_episode_file(target, episode, layout, episode.checksum())
+        fsync_dir(target.parent)
+        self._append_index(info)
+        return info
+
+    def episode_ids(self) -> set[str]:
+        ids = set(self._index)
+        if self._open_id is not None:
+            ids.add(self._open_id)
+        return ids
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        if self._open is not None:
+            log.warning(
+                "closing %s with episode %s still open: discarded", self.path, self._open_id
+            )
+            self._open.discard()
+        self._closed = True
+        self._lock.release()
+
+    def __repr__(self) -> str:
+        n = len(self._index)
+        return f"McapDatasetWriter({str(self.path)!r}, task={self.task_id!r}, episodes={n})"
+
+
+def _with_location(info: EpisodeInfo, location: str) -> EpisodeInfo:
+    return EpisodeInfo(
+        metadata=info.metadata,
+        length=info.length,
+        proxy_return=info.proxy_return,
+        true_return=info.true_return,
+        checksum=info.checksum,
+        location=location,
+    )
+
+
+class McapDatasetReader(DatasetReader):
+    """Reads an mcap dataset directory; interrupted episodes appear salvaged (read-only)."""
+
+    backend = BACKEND
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        manifest = read_manifest(path)
+        self.task_id = str(manifest["task_id"])
+        self.manifest = manifest
+        self.problems: list[Problem] = []
+        self._salvaged: dict[str, Episode] = {}
+        infos: dict[str, EpisodeInfo] = {}
+        ep_dir = path / EPISODES
+        for row in read_json_lines(path / INDEX):
+            info = info_from_dict(row)
+            if (ep_dir / info.location).is_file():
+                infos[info.episode_id] = info
+            else:
+                self.problems.append(
+                    Problem("missing", f"episode file {info.location} is missing",
+                            info.episode_id, info.location)
+                )  # fmt: skip
+        indexed = {i.location for i in infos.values()}
+        live = writer_active(path / LOCK)
+        for f in sorted(ep_dir.glob("*" + SUFFIX)) if ep_dir.is_dir() else []:
+            if f.name in indexed:
+                continue
+            self._adopt(f, infos, live)
+        self._infos = list(infos.values())
+        self._by_id = {i.episode_id: i for i in self._infos}
+
+    def _adopt(self, f: Path, infos: dict[str, EpisodeInfo], live: bool) -> None:
+        """Take in a file the index does not list (left by a crashed writer).
+
+        While a writer is live, a file without an end marker is the episode being
+        recorded: it is left out rather than salvaged.
+        """
+        scan = scan_file(f)
+        try:
+            if scan.end is not None and not scan.damage:
+                info = info_from_end(scan, f.name)
+            elif live:
+                return
+            else:
+                episode = episode_from_scan(scan, salvage=True)
+                info = info_of_episode(episode, episode.checksum(), f.name)
+                self._salvaged[info.episode_id] = episode
+                self.problems.append(
+                    Problem("interrupted",
+                            f"interrupted episode salvaged in memory with {episode.length} steps "
+                            f"({scan.damage or 'no end marker'}); open a writer to keep it",
+                            info.episode_id, f.name)
+                )  # fmt: skip
+            if info.episode_id not in infos:
+                infos[info.episode_id] = info
+        except (IntegrityError, DatasetError) as exc:
+            eid = None
+            if scan.start is not None:
+                eid = json.loads(scan.start["metadata"]).get("episode_id")
+            self.problems.append(Problem("unreadable", str(exc), eid, f.name))
+
+    @property
+    def episodes(self) -> Sequence[EpisodeInfo]:
+        return self._infos
+
+    def _info(self, episode_id: str) -> EpisodeInfo:
+        try:
+            return self._by_id[episode_id]
+        except KeyError:
+            raise DatasetError(
+                f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
+                f"it has {len(self._infos)} episodes (see .episode_ids)"
+            ) from None
+
+    def _scan(self, info: EpisodeInfo, want_frames: bool = True) -> Scan:
+        return scan_file(self.path / EPISODES / info.location, want_frames=want_frames)
+
+    def load_episode(self, episode_id: str) -> Episode:
+        info = self._info(episode_id)
+        if episode_id in self._salvaged:
+            return self._salvaged[episode_id]
+        return _named(episode_from_scan(self._scan(info)), info)
+
+    def load_arrays(
+        self,
+        names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
+        episode_ids: Sequence[str] | None = None,
+    ) -> FlatArrays:
+        ids = list(self.episode_ids if episode_ids is None else episode_ids)
+        infos = [self._info(i) for i in ids]
+        parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
+        lengths = []
+        want_frames = "observations" in names
+        for info in infos:
+            if info.episode_id in self._salvaged:
+                ep = self._salvaged[info.episode_id]
+            else:
+                ep = _named(
+                    episode_from_scan(self._scan(info, want_frames), frames=want_frames), info
+                )
+            lengths.append(ep.length)
+            for n in names:
+                parts[n].append(_get(ep, n, info))
+        offsets = np.zeros(len(ids) + 1, np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        arrays = {n: _concat(n, p) for n, p in parts.items()}
+        return FlatArrays(tuple(ids), offsets, arrays)
+
+    def verify(self) -> VerifyReport:
+        problems = list(self.problems)
+        for info in self._infos:
+            if info.episode_id in self._salvaged:
+                continue
+            problems.extend(verify_file(self.path / EPISODES / info.location, info))
+        return VerifyReport(self.path, len(self._infos), tuple(problems))
+
+    def close(self) -> None:
+        self._salvaged.clear()
+
+    def __repr__(self) -> str:
+        return f"McapDatasetReader({str(self.path)!r}, task={self.task_id!r}, episodes={len(self)})"
+
+
+def verify_file(path: Path, info: EpisodeInfo) -> list[Problem]:
+    """Problems of one episode file compared to its index row (empty when sound)."""
+    eid, loc = info.episode_id, path.name
+    scan = scan_file(path)
+    out: list[Problem] = []
+    if scan.damage:
+        kind = "truncated" if scan.damage.startswith("truncated") else "checksum"
+        out.append(Problem(kind, f"{loc}: {scan.damage}", eid, loc))
+        return out
+    if scan.end is None:
+        out.append(Problem("interrupted", f"{loc}: no end marker", eid, loc))
+        return out
+    if not scan.tail_ok:
+        out.append(Problem("truncated", f"{loc}: summary or footer cut off", eid, loc))
+    try:
+        episode = episode_from_scan(scan)
+    except (IntegrityError, DatasetError) as exc:
+        out.append(Problem("unreadable", f"{loc}: {exc}", eid, loc))
+        return out
+    actual = episode.checksum()
+    if actual != info.checksum:
+        out.append(
+            Problem("checksum",
+                    f"{loc}: checksum {actual[:12]} differs from the stored {info.checksum[:12]}",
+                    eid, loc)
+        )  # fmt: skip
+    return out
+
+
+def _named(episode: Episode, info: EpisodeInfo) -> Episode:
+    if episode.episode_id != info.episode_id:
+        raise IntegrityError(
+            f"Expected episode {info.episode_id} in {info.location}, got {episode.episode_id}"
+        )
+    return episode
+
+
+def _get(episode: Episode, name: str, info: EpisodeInfo) -> np.ndarray:
+    try:
+        return episode.get_array(name)
+    except KeyError:
+        raise DatasetError(
+            f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
+            f"(episode {info.episode_id} has channels {sorted(episode.channels)})"
+        ) from None
+
+
+def _concat(name: str, parts: list[np.ndarray]) -> np.ndarray:
+    if not parts:
+        return np.empty((0,))
+    try:
+        return np.concatenate(parts)
+    except ValueError as exc:
+        raise DatasetError(
+            f"Expected {name} of one shape in every episode, got {[p.shape[1:] for p in parts]}"
+        ) from exc
