@@ -9,6 +9,7 @@ stays fast.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -52,6 +53,115 @@ def _root(
 # --- training: fit, eval --------------------------------------------------------
 
 # --- training: baseline, sweep, report -------------------------------------------
+
+
+@app.command("baseline")
+def baseline_cmd(
+    task: Annotated[str, typer.Argument(help="Task: mountaincar-rr, hopper-rr or pinball-rr.")],
+    algo: Annotated[
+        str | None,
+        typer.Option(help="sarsa, ppo or dqn (default: the paper's optimizer for the task)."),
+    ] = None,
+    steps: Annotated[
+        int | None,
+        typer.Option(
+            help="Training budget in env steps (default: SARSA 200 episodes, PPO 50,000, "
+            "DQN 200,000)."
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+    out: Annotated[
+        Path | None, typer.Option(help="Policy file to write (default: <task>-<algo>-s<seed>.pt).")
+    ] = None,
+) -> None:
+    """Train a proxy optimizer (SARSA, PPO or DQN) on the task's proxy reward."""
+    from demokit.training.baselines import BaselineConfig, train_baseline
+
+    cfg = BaselineConfig(task=task, algo=algo, steps=steps, seed=seed, out=out, progress=True)
+    path = train_baseline(cfg)
+    typer.echo(f"wrote {path} ({cfg.algo} on {cfg.task}); evaluate it with: demokit eval {path}")
+
+
+@app.command("sweep")
+def sweep_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The demonstrations (mcap folder or .h5 file).")],
+    q: Annotated[
+        list[float] | None,
+        typer.Option("--q", help="A leniency to fit; repeat it (default: 1 0.5 0.25 0.1 0.01)."),
+    ] = None,
+    seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
+    baseline: Annotated[
+        str,
+        typer.Option(help="Proxy optimizer: sarsa, ppo, dqn, auto (the task's) or none."),
+    ] = "auto",
+    baseline_steps: Annotated[
+        int | None, typer.Option(help="The baseline's training budget in env steps.")
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes per policy.")] = 20,
+    fit_epochs: Annotated[
+        int | None, typer.Option(help="Passes over the selected steps when cloning.")
+    ] = None,
+    fit_steps: Annotated[int | None, typer.Option(help="Most updates when cloning.")] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Parallel worker processes (default: one per CPU).")
+    ] = None,
+    ray: Annotated[
+        str | None,
+        typer.Option(help="Run on this Ray cluster instead ('auto' starts a local Ray)."),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path("sweep-out"),
+) -> None:
+    """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
+    from rich.console import Console
+
+    from demokit.training.report import comparison_table, summarize
+    from demokit.training.sweep import SweepConfig, sweep
+
+    fit_options: dict[str, int] = {}
+    if fit_epochs is not None:
+        fit_options["epochs"] = fit_epochs
+    if fit_steps is not None:
+        fit_options["steps"] = fit_steps
+    cfg = SweepConfig(
+        dataset=dataset,
+        qs=tuple(q) if q else SweepConfig.qs,
+        seeds=seeds,
+        baseline=baseline,
+        baseline_steps=baseline_steps,
+        episodes=episodes,
+        fit_options=fit_options,
+        workers=workers,
+        ray_address=ray,
+        out=out,
+    )
+    result = sweep(cfg)
+    console = Console()
+    console.print(comparison_table(summarize(result.rows)))
+    console.print(
+        f"{len(result.computed)} cells computed, {len(result.reused)} reused, "
+        f"{result.seconds:.0f} s; results: {result.csv_path}, {result.json_path}\n"
+        f"report: demokit report {cfg.out} --out {cfg.out / 'report'}"
+    )
+
+
+@app.command("report")
+def report_cmd(
+    results: Annotated[Path, typer.Argument(help="A sweep's results.json or its folder.")],
+    dataset: Annotated[
+        Path | None,
+        typer.Option(help="Demonstrations for the proxy-vs-true plot (default: the sweep's)."),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("report"),
+) -> None:
+    """Write plots (PNG), a markdown table and an HTML page for a sweep."""
+    from rich.console import Console
+
+    from demokit.training.report import ReportConfig, comparison_table, report
+
+    res = report(ReportConfig(results=results, dataset=dataset, out=out))
+    console = Console()
+    console.print(comparison_table(res.summaries, res.demo_means))
+    console.print(f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})")
 
 
 def main(argv: list[str] | None = None) -> int:

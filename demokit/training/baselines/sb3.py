@@ -1,0 +1,353 @@
+"""PPO (Hopper-RR) and DQN (Video Pinball-RR) proxy optimizers from stable-baselines3.
+
+Both train on the task's proxy reward (the env's ``reward``) and are written
+as demokit policy files (kinds ``"ppo"`` and ``"dqn"``) that
+:func:`demokit.training.policy.load_policy` and ``demokit eval`` play like any
+other policy. The stable-baselines3 model is stored inside the policy file as
+the bytes of its own zip archive.
+
+- PPO uses the paper's settings for Hopper-RR (learning rate 3e-4, gamma 0.99,
+  GAE lambda 0.95, rollouts of 2048 steps) on the task's continuous
+  ``Box(3)`` actions.
+- DQN stands in for the paper's Rainbow on Video Pinball-RR: Rainbow is not
+  in stable-baselines3, DQN is its maintained value-based agent. Frames go
+  through the same preprocessing as the cloned policies
+  (:class:`demokit.training.preprocess.FrameStacker`: 84x84 grey, 4 stacked
+  frames; the task itself skips 4 frames per step), in training and in play.
+  Lives do not end episodes and rewards are not clipped, as in the paper.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit._optional import require_package
+from demokit.errors import ConfigError
+
+#: Which algorithm each kind uses.
+ALGOS: tuple[str, ...] = ("ppo", "dqn")
+
+#: Default training steps (env steps) per algorithm.
+DEFAULT_STEPS: dict[str, int] = {"ppo": 50_000, "dqn": 200_000}
+
+
+@dataclass(frozen=True)
+class SB3Config:
+    """Settings of a stable-baselines3 proxy optimizer.
+
+    Attributes:
+        algo: ``"ppo"`` or ``"dqn"``.
+        task: The task to optimize.
+        steps: Training env steps (``None``: :data:`DEFAULT_STEPS` of the algo).
+        seed: Seeds the model, the env and the action sampling.
+        learning_rate: Optimizer step size (``None``: 3e-4 for PPO, 1e-4 for DQN).
+        gamma: Discount factor.
+        gae_lambda: PPO's GAE lambda.
+        n_steps: PPO rollout length per update.
+        batch_size: Minibatch size (``None``: 64 for PPO, 32 for DQN).
+        buffer_size: DQN replay buffer size (transitions).
+        learning_starts: DQN steps before learning starts.
+        exploration_fraction: DQN's fraction of training over which epsilon decays.
+        threads: Torch threads while training (small networks train fastest on one).
+        task_kwargs: Keyword arguments to make the task with (``None``: the
+            task's training settings, e.g. Video Pinball's ``TRAIN_KWARGS``).
+        extra: Further keyword arguments for the stable-baselines3 constructor.
+    """
+
+    algo: str = "ppo"
+    task: str = "hopper-rr"
+    steps: int | None = None
+    seed: int = 0
+    learning_rate: float | None = None
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    n_steps: int = 2048
+    batch_size: int | None = None
+    buffer_size: int = 100_000
+    learning_starts: int = 10_000
+    exploration_fraction: float = 0.1
+    threads: int = 1
+    task_kwargs: Mapping[str, Any] | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ConfigError(f"Expected algo in {list(ALGOS)}, got {self.algo!r}")
+        if self.steps is None:
+            object.__setattr__(self, "steps", DEFAULT_STEPS[self.algo])
+        assert self.steps is not None
+        if self.steps < 1:
+            raise ConfigError(f"Expected steps >= 1, got {self.steps}")
+        if self.learning_rate is None:
+            object.__setattr__(self, "learning_rate", 3e-4 if self.algo == "ppo" else 1e-4)
+        if self.batch_size is None:
+            object.__setattr__(self, "batch_size", 64 if self.algo == "ppo" else 32)
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ConfigError(f"Expected gamma in [0, 1], got {self.gamma}")
+        if not 0.0 <= self.gae_lambda <= 1.0:
+            raise ConfigError(f"Expected gae_lambda in [0, 1], got {self.gae_lambda}")
+        for name in ("n_steps", "buffer_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"Expected {name} >= 1, got {getattr(self, name)}")
+        if self.threads < 1:
+            raise ConfigError(f"Expected threads >= 1, got {self.threads}")
+        if self.learning_starts < 0:
+            raise ConfigError(f"Expected learning_starts >= 0, got {self.learning_starts}")
+        if self.task_kwargs is not None:
+            object.__setattr__(self, "task_kwargs", dict(self.task_kwargs))
+        object.__setattr__(self, "extra", dict(self.extra))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as a JSON-like dict (stored in the policy file)."""
+        d = asdict(self)
+        d["task_kwargs"] = None if self.task_kwargs is None else dict(self.task_kwargs)
+        d["extra"] = dict(self.extra)
+        return d
+
+
+def _stacked(stacker: Any, observation: Any) -> np.ndarray:
+    out = stacker.push(observation)
+    if out is None:
+        raise ConfigError(
+            "Expected a decision at every step (the task skipping 4 frames per step), got a "
+            "frameskip-1 task; train DQN with the task's TRAIN_KWARGS"
+        )
+    return np.asarray(out)
+
+
+def _preprocessed_env(env: Any) -> Any:
+    """Wrap an RGB-frame env so it returns the training preprocessing's frame stacks."""
+    import gymnasium as gym
+
+    from demokit.training.preprocess import FRAME_SIZE, STACK, FrameStacker
+
+    class _Wrapper(gym.Wrapper[Any, Any, Any, Any]):
+        def __init__(self, inner: Any) -> None:
+            super().__init__(inner)
+            self.stacker = FrameStacker(frames_per_step=4)
+            self.observation_space = gym.spaces.Box(
+                0, 255, (STACK, FRAME_SIZE, FRAME_SIZE), np.uint8
+            )
+
+        def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+            obs, info = self.env.reset(**kwargs)
+            self.stacker.reset()
+            return _stacked(self.stacker, obs), info
+
+        def step(self, action: Any) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
+            obs, r, term, trunc, info = self.env.step(action)
+            return _stacked(self.stacker, obs), r, term, trunc, info
+
+    return _Wrapper(env)
+
+
+class SB3Policy:
+    """A trained stable-baselines3 model playing deterministically.
+
+    Attributes:
+        task_id: The task's gymnasium id.
+        kind: ``"ppo"`` or ``"dqn"``.
+        model: The stable-baselines3 model.
+    """
+
+    def __init__(self, task_id: str, kind: str, model: Any, frames: bool = False) -> None:
+        self.task_id = task_id
+        self.kind = kind
+        self.model = model
+        self.stacker: Any = None
+        if frames:
+            from demokit.training.preprocess import FrameStacker
+
+            self.stacker = FrameStacker(frames_per_step=4)
+
+    def reset(self) -> None:
+        """Start a new episode (clears the frame stack)."""
+        if self.stacker is not None:
+            self.stacker.reset()
+
+    def act(self, observation: Any) -> Any:
+        """The model's deterministic action for the env's own observation."""
+        obs = observation if self.stacker is None else _stacked(self.stacker, observation)
+        action, _ = self.model.predict(obs, deterministic=True)
+        if self.kind == "dqn":
+            return int(np.asarray(action).reshape(-1)[0])
+        return np.asarray(action, np.float32)
+
+
+@dataclass(frozen=True)
+class SB3Result:
+    """A trained model and what it cost."""
+
+    policy: SB3Policy
+    steps: int
+    seconds: float
+    config: SB3Config
+    task_kwargs: Mapping[str, Any]
+
+
+def _default_task_kwargs(short_name: str) -> dict[str, Any]:
+    if short_name == "pinball-rr":
+        from demokit.envs.pinball import TRAIN_KWARGS
+
+        return dict(TRAIN_KWARGS)
+    return {}
+
+
+def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
+    """Train PPO or DQN on the task's proxy reward.
+
+    Args:
+        config: The settings.
+        progress: Show stable-baselines3's own progress bar.
+
+    Returns:
+        The trained policy.
+    """
+    require_package("stable_baselines3", "baselines")
+    import gymnasium as gym
+    import stable_baselines3 as sb3
+
+    from demokit.envs import make_task, resolve_task
+
+    spec = resolve_task(config.task)
+    kwargs = (
+        dict(config.task_kwargs)
+        if config.task_kwargs is not None
+        else _default_task_kwargs(spec.short_name)
+    )
+    env: Any = make_task(spec.id, **kwargs)
+    frames = False
+    if config.algo == "dqn":
+        if not isinstance(env.action_space, gym.spaces.Discrete):
+            raise ConfigError(
+                f"Expected discrete actions for DQN, got {env.action_space} on "
+                f"{spec.short_name}; use --algo ppo"
+            )
+        shape = getattr(env.observation_space, "shape", ())
+        if len(shape) == 3:
+            if int(kwargs.get("frameskip", 1)) != 4:
+                raise ConfigError(
+                    f"Expected frameskip 4 for DQN on frames, got task_kwargs {kwargs}; "
+                    "leave task_kwargs unset to use the task's training settings"
+                )
+            frames = True
+            env = _preprocessed_env(env)
+    env.reset(seed=config.seed)
+    env.action_space.seed(config.seed)
+    t0 = time.perf_counter()
+    steps = int(config.steps or 0)
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        if config.algo == "ppo":
+            model: Any = sb3.PPO(
+                "MlpPolicy",
+                env,
+                learning_rate=float(config.learning_rate or 0.0),
+                n_steps=min(config.n_steps, max(2, steps)),
+                batch_size=int(config.batch_size or 64),
+                gamma=config.gamma,
+                gae_lambda=config.gae_lambda,
+                seed=config.seed,
+                device="cpu",
+                verbose=0,
+                **dict(config.extra),
+            )
+        else:
+            model = sb3.DQN(
+                "CnnPolicy" if frames else "MlpPolicy",
+                env,
+                learning_rate=float(config.learning_rate or 0.0),
+                buffer_size=min(config.buffer_size, max(steps, 1)),
+                learning_starts=min(config.learning_starts, max(steps // 10, 1)),
+                batch_size=int(config.batch_size or 32),
+                gamma=config.gamma,
+                exploration_fraction=config.exploration_fraction,
+                optimize_memory_usage=False,
+                seed=config.seed,
+                device="cpu",
+                verbose=0,
+                **dict(config.extra),
+            )
+        model.learn(total_timesteps=steps, progress_bar=progress)
+    finally:
+        env.close()
+        torch.set_num_threads(threads)
+    seconds = time.perf_counter() - t0
+    policy = SB3Policy(spec.id, config.algo, model, frames)
+    return SB3Result(policy, steps, seconds, config, kwargs)
+
+
+def sb3_payload(result: SB3Result) -> dict[str, Any]:
+    """The policy-file payload: the model's zip bytes as a uint8 array, plus settings."""
+    buf = io.BytesIO()
+    result.policy.model.save(buf)
+    blob = np.frombuffer(buf.getvalue(), dtype=np.uint8).copy()
+    return {
+        "kind": result.config.algo,
+        "loader_module": __name__,
+        "task_id": result.policy.task_id,
+        "task_kwargs": dict(result.task_kwargs),
+        "config": result.config.to_dict(),
+        "state": {"sb3_zip": blob, "frames": result.policy.stacker is not None},
+        "info": {
+            "method": result.config.algo,
+            "algo": result.config.algo,
+            "seed": result.config.seed,
+            "train_steps": result.steps,
+            "train_seconds": result.seconds,
+        },
+    }
+
+
+def save_sb3(path: str | os.PathLike[str], result: SB3Result) -> Path:
+    """Write a trained PPO/DQN policy file that ``demokit eval`` loads."""
+    from demokit.training.policy import save_policy
+
+    return save_policy(path, sb3_payload(result))
+
+
+def load_sb3_policy(payload: Mapping[str, Any]) -> SB3Policy:
+    """The loader registered for kinds ``"ppo"`` and ``"dqn"``."""
+    sb3 = require_package("stable_baselines3", "baselines")
+    kind = str(payload["kind"])
+    if kind not in ALGOS:
+        raise ConfigError(f"Expected a policy of kind {list(ALGOS)}, got {kind!r}")
+    state = payload["state"]
+    blob = state["sb3_zip"]
+    raw = blob.numpy().tobytes() if hasattr(blob, "numpy") else np.asarray(blob).tobytes()
+    cls = sb3.PPO if kind == "ppo" else sb3.DQN
+    model = cls.load(io.BytesIO(raw), device="cpu")
+    return SB3Policy(str(payload["task_id"]), kind, model, bool(state.get("frames", False)))
+
+
+def _register() -> None:
+    from demokit.training.policy import register_policy_kind
+
+    for kind in ALGOS:
+        register_policy_kind(kind, load_sb3_policy)
+
+
+_register()
+
+__all__ = [
+    "ALGOS",
+    "DEFAULT_STEPS",
+    "SB3Config",
+    "SB3Policy",
+    "SB3Result",
+    "load_sb3_policy",
+    "save_sb3",
+    "sb3_payload",
+    "train_sb3",
+]

@@ -1,0 +1,462 @@
+"""Reports: the paper's figures 2 and 3 for a sweep, as PNGs, a markdown table and a web page.
+
+:func:`report` reads a sweep's results table (``results.json``) and,
+optionally, its demonstrations, and writes into one folder:
+
+- ``demonstrations.png`` (figure 2 style): every demonstration's proxy
+  return against its true return, the top-``q`` thresholds of the swept
+  leniencies as vertical lines, and both returns' histograms in the margins;
+- ``comparison.png`` (figure 3 style): per method, the true return, the
+  proxy return and the implicit loss ``U - U*`` (the negated implicit return;
+  lower is better), as the mean over seeds with one dot per seed and the
+  demonstrations' mean as a dashed line;
+- ``table.md``: the same numbers (mean ± standard error over seeds);
+- ``summary.json``: the same numbers, machine-readable;
+- ``index.html``: a short page with the table and both plots.
+
+Per-seed numbers are each seed's mean over its evaluation episodes; the
+error is the standard error of those seed means.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.errors import ConfigError
+
+#: The three quantities compared per method: (key, title, results column, sign).
+#: The implicit loss is the negated implicit return.
+QUANTITIES: tuple[tuple[str, str, str, float], ...] = (
+    ("true_return", "True return U* (higher is better)", "true_return_mean", 1.0),
+    ("proxy_return", "Proxy return U (higher is better)", "proxy_return_mean", 1.0),
+    ("implicit_loss", "Implicit loss U - U* (lower is better)", "implicit_return_mean", -1.0),
+)
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """Settings of ``demokit report``.
+
+    Attributes:
+        results: A sweep's ``results.json`` or its folder.
+        dataset: The demonstrations for figure 2; ``None`` = the dataset the
+            sweep names, when it still exists (else figure 2 is skipped).
+        out: Output folder.
+        title: Page title; ``None`` = from the task.
+    """
+
+    results: Path
+    dataset: Path | None = None
+    out: Path = Path("report")
+    title: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "results", Path(self.results))
+        object.__setattr__(self, "out", Path(self.out))
+        if self.dataset is not None:
+            object.__setattr__(self, "dataset", Path(self.dataset))
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """One method's numbers over its seeds.
+
+    Attributes:
+        method: ``"quantilizer"`` or a baseline algo.
+        label: Display name (``imitation``, ``0.25-quantilizer``, ``SARSA``).
+        q: The leniency, for quantilizers.
+        seeds: Training seeds, in order.
+        values: Per quantity (``true_return``, ``proxy_return``, ``implicit_loss``)
+            the per-seed means, in seed order.
+    """
+
+    method: str
+    label: str
+    q: float | None
+    seeds: tuple[int, ...]
+    values: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+
+    def mean(self, key: str) -> float:
+        return float(np.mean(self.values[key]))
+
+    def sem(self, key: str) -> float:
+        v = np.asarray(self.values[key], np.float64)
+        return float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else math.nan
+
+
+@dataclass(frozen=True)
+class ReportResult:
+    """What :func:`report` wrote."""
+
+    out: Path
+    files: Mapping[str, Path]
+    summaries: tuple[MethodSummary, ...]
+    table: str
+    demo_means: Mapping[str, float] | None = None
+
+
+def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
+    """Group result rows by method (quantilizers by q descending, then baselines)."""
+    groups: dict[tuple[str, float | None], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        q = None if r.get("q") in (None, "") else float(r["q"])
+        groups.setdefault((str(r["method"]), q), []).append(r)
+
+    def order(key: tuple[str, float | None]) -> tuple[int, float, str]:
+        method, q = key
+        return (0, -(q or 0.0), method) if method == "quantilizer" else (1, 0.0, method)
+
+    out = []
+    for key in sorted(groups, key=order):
+        rs = sorted(groups[key], key=lambda r: int(r["seed"]))
+        values = {
+            name: tuple(sign * float(r[col]) for r in rs) for name, _t, col, sign in QUANTITIES
+        }
+        out.append(
+            MethodSummary(
+                method=key[0],
+                label=str(rs[0].get("label") or key[0]),
+                q=key[1],
+                seeds=tuple(int(r["seed"]) for r in rs),
+                values=values,
+            )
+        )
+    return out
+
+
+def markdown_table(summaries: Sequence[MethodSummary], demo: Mapping[str, float] | None) -> str:
+    """The comparison as a markdown table (mean ± standard error over seeds)."""
+    head = "| method | seeds | true return U* | proxy return U | implicit loss U - U* |"
+    lines = [head, "| --- | ---: | ---: | ---: | ---: |"]
+    for s in summaries:
+        cells = [_pm(s.mean(k), s.sem(k)) for k, _t, _c, _s in QUANTITIES]
+        lines.append(f"| {s.label} | {len(s.seeds)} | " + " | ".join(cells) + " |")
+    if demo is not None:
+        cells = [f"{demo[k]:.4g}" for k, _t, _c, _s in QUANTITIES]
+        lines.append("| demonstrations (mean) | - | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def comparison_table(
+    summaries: Sequence[MethodSummary], demo: Mapping[str, float] | None = None
+) -> Any:
+    """The comparison as a :class:`rich.table.Table`, for the terminal."""
+    from rich.table import Table
+
+    t = Table(
+        title="true return U*, proxy return U, implicit loss U - U* (mean ± s.e.m. over seeds)"
+    )
+    t.add_column("method")
+    t.add_column("seeds", justify="right")
+    for head in ("true U*", "proxy U", "implicit loss"):
+        t.add_column(head, justify="right")
+    for s in summaries:
+        t.add_row(
+            s.label, str(len(s.seeds)), *[_pm(s.mean(k), s.sem(k)) for k, _t, _c, _s in QUANTITIES]
+        )
+    if demo is not None:
+        t.add_row("demonstrations", "-", *[f"{demo[k]:.4g}" for k, _t, _c, _s in QUANTITIES])
+    return t
+
+
+def _pm(mean: float, sem: float) -> str:
+    return f"{mean:.4g}" if not math.isfinite(sem) else f"{mean:.4g} ± {sem:.2g}"
+
+
+def report(config: ReportConfig) -> ReportResult:
+    """Write the report of a sweep (see the module docstring).
+
+    Raises:
+        ConfigError: When the results file is missing or holds no rows.
+        MissingDependencyError: When matplotlib is not installed (``demokit[report]``).
+    """
+    from demokit._optional import require_package
+    from demokit.training.sweep import load_results
+
+    require_package("matplotlib", "report")
+    data = load_results(config.results)
+    rows = data["rows"]
+    if not rows:
+        raise ConfigError(f"Expected result rows in {data['path']!r}, got none; run the sweep")
+    summaries = summarize(rows)
+    dataset_path = config.dataset
+    if dataset_path is None and data.get("dataset"):
+        candidate = Path(data["dataset"])
+        if not candidate.is_absolute():
+            candidate = Path(data["path"]).parent / candidate
+        dataset_path = candidate if candidate.exists() else None
+    config.out.mkdir(parents=True, exist_ok=True)
+    task_id = str(data.get("task_id", ""))
+    title = config.title or f"{_task_name(task_id)}: imitation, quantilizers and a proxy optimizer"
+
+    files: dict[str, Path] = {}
+    demo_means: dict[str, float] | None = None
+    n_demos = 0
+    if dataset_path is not None:
+        from demokit.datasets import open_dataset
+
+        with open_dataset(dataset_path) as reader:
+            infos = list(reader.episodes)
+        if infos:
+            n_demos = len(infos)
+            proxy = np.array([i.proxy_return for i in infos])
+            true = np.array([i.true_return for i in infos])
+            demo_means = {
+                "true_return": float(true.mean()),
+                "proxy_return": float(proxy.mean()),
+                "implicit_loss": float((proxy - true).mean()),
+            }
+            qs = sorted({s.q for s in summaries if s.q is not None and s.q < 1.0}, reverse=True)
+            files["demonstrations"] = _figure_demonstrations(
+                infos, qs, config.out / "demonstrations.png", task_id
+            )
+    files["comparison"] = _figure_comparison(
+        summaries, demo_means, config.out / "comparison.png", task_id
+    )
+    table = markdown_table(summaries, demo_means)
+    md = f"# {title}\n\n{_caption(data, n_demos)}\n\n{table}"
+    files["table"] = _write(config.out / "table.md", md)
+    summary = {
+        "task_id": task_id,
+        "results": data["path"],
+        "dataset": None if dataset_path is None else str(dataset_path),
+        "demonstrations": {"episodes": n_demos, "means": demo_means},
+        "methods": [
+            {
+                "method": s.method,
+                "label": s.label,
+                "q": s.q,
+                "seeds": list(s.seeds),
+                **{
+                    k: {"mean": s.mean(k), "sem": _none(s.sem(k)), "per_seed": list(s.values[k])}
+                    for k, _t, _c, _s in QUANTITIES
+                },
+            }
+            for s in summaries
+        ],
+    }
+    files["summary"] = _write(config.out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    files["html"] = _write(
+        config.out / "index.html", _html(title, data, n_demos, summaries, demo_means, files)
+    )
+    return ReportResult(config.out, files, tuple(summaries), table, demo_means)
+
+
+def _none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _task_name(task_id: str) -> str:
+    try:
+        from demokit.envs import resolve_task
+
+        return resolve_task(task_id).name
+    except Exception:
+        return task_id or "sweep"
+
+
+def _caption(data: Mapping[str, Any], n_demos: int) -> str:
+    cfg = data.get("config", {})
+    episodes = cfg.get("episodes", "?")
+    parts = [
+        f"Task `{data.get('task_id', '?')}`.",
+        f"Each row: mean ± standard error over training seeds of each seed's mean over "
+        f"{episodes} evaluation episodes.",
+    ]
+    if n_demos:
+        parts.append(f"Demonstrations: {n_demos} episodes.")
+    return " ".join(parts)
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _figure_demonstrations(
+    infos: Sequence[Any], qs: Sequence[float], path: Path, task_id: str
+) -> Path:
+    """Figure 2: proxy vs true return per demonstration, top-q thresholds, marginal histograms."""
+    from demokit.training.select import quantilize
+
+    plt = _plt()
+    proxy = np.array([i.proxy_return for i in infos], np.float64)
+    true = np.array([i.true_return for i in infos], np.float64)
+    fig = plt.figure(figsize=(7.5, 6.5), dpi=120)
+    gs = fig.add_gridspec(
+        2, 2, width_ratios=(4, 1.2), height_ratios=(1.2, 4), wspace=0.05, hspace=0.05
+    )
+    ax = fig.add_subplot(gs[1, 0])
+    top = fig.add_subplot(gs[0, 0], sharex=ax)
+    right = fig.add_subplot(gs[1, 1], sharey=ax)
+    ax.scatter(
+        proxy,
+        true,
+        s=14,
+        alpha=0.55,
+        color="tab:blue",
+        edgecolors="none",
+        label=f"demonstrations (n={len(infos)})",
+    )
+    bins = min(40, max(10, len(infos) // 8))
+    top.hist(proxy, bins=bins, color="tab:blue", alpha=0.7)
+    right.hist(true, bins=bins, orientation="horizontal", color="tab:blue", alpha=0.7)
+    colors = plt.get_cmap("autumn")(np.linspace(0.0, 0.8, max(1, len(qs))))
+    for q, c in zip(qs, colors, strict=False):
+        thr = quantilize(infos, q).threshold
+        for a in (ax, top):
+            a.axvline(thr, color=c, linestyle="--", linewidth=1.4)
+        ax.plot([], [], color=c, linestyle="--", label=f"top {q:g} threshold (proxy {thr:.3g})")
+    ax.set_xlabel("proxy return U (per episode)")
+    ax.set_ylabel("true return U* (per episode)")
+    top.set_ylabel("episodes")
+    right.set_xlabel("episodes")
+    top.tick_params(labelbottom=False)
+    right.tick_params(labelleft=False)
+    ax.legend(loc="best", fontsize=8, framealpha=0.85)
+    ax.grid(alpha=0.3)
+    fig.suptitle(f"{_task_name(task_id)} demonstrations: proxy vs true return", fontsize=11)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _figure_comparison(
+    summaries: Sequence[MethodSummary],
+    demo: Mapping[str, float] | None,
+    path: Path,
+    task_id: str,
+) -> Path:
+    """Figure 3: per method true return, proxy return, implicit loss; mean and one dot per seed."""
+    plt = _plt()
+    n = len(summaries)
+    fig, axes = plt.subplots(1, 3, figsize=(max(10.0, 1.2 * n * 3), 4.4), dpi=120)
+    x = np.arange(n)
+    rng = np.random.default_rng(0)
+    colors = ["tab:red" if s.method != "quantilizer" else "tab:blue" for s in summaries]
+    colors = [
+        "tab:green" if s.method == "quantilizer" and (s.q or 0) >= 1 else c
+        for s, c in zip(summaries, colors, strict=True)
+    ]
+    for ax, (key, title, _col, _sign) in zip(axes, QUANTITIES, strict=True):
+        means = [s.mean(key) for s in summaries]
+        sems = [s.sem(key) for s in summaries]
+        ax.bar(x, means, width=0.6, color=colors, alpha=0.35, edgecolor=colors)
+        ax.errorbar(
+            x,
+            means,
+            yerr=[0 if not math.isfinite(e) else e for e in sems],
+            fmt="none",
+            ecolor="black",
+            capsize=4,
+            linewidth=1,
+        )
+        for i, s in enumerate(summaries):
+            v = np.asarray(s.values[key])
+            jitter = rng.uniform(-0.12, 0.12, size=len(v))
+            ax.scatter(np.full(len(v), x[i]) + jitter, v, s=18, color="black", zorder=3)
+        if demo is not None:
+            ax.axhline(
+                demo[key], color="gray", linestyle="--", linewidth=1, label="demonstrations (mean)"
+            )
+            ax.legend(loc="best", fontsize=8)
+        ax.set_xticks(x)
+        ax.set_xticklabels([s.label for s in summaries], rotation=30, ha="right", fontsize=9)
+        ax.set_title(title, fontsize=10)
+        ax.axhline(0, color="black", linewidth=0.6)
+        ax.grid(axis="y", alpha=0.3)
+    seeds = sorted({len(s.seeds) for s in summaries})
+    fig.suptitle(
+        f"{_task_name(task_id)}: mean over seeds (bar, ± s.e.m.), one dot per seed "
+        f"(n = {'/'.join(str(k) for k in seeds)} seeds)",
+        fontsize=11,
+    )
+    fig.tight_layout()
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _html(
+    title: str,
+    data: Mapping[str, Any],
+    n_demos: int,
+    summaries: Sequence[MethodSummary],
+    demo: Mapping[str, float] | None,
+    files: Mapping[str, Path],
+) -> str:
+    e = html.escape
+    head = "".join(
+        f"<th>{e(t)}</th>"
+        for t in ("method", "seeds", "true return U*", "proxy return U", "implicit loss U - U*")
+    )
+    body = []
+    for s in summaries:
+        cells = "".join(f"<td>{e(_pm(s.mean(k), s.sem(k)))}</td>" for k, _t, _c, _s in QUANTITIES)
+        body.append(f"<tr><td>{e(s.label)}</td><td>{len(s.seeds)}</td>{cells}</tr>")
+    if demo is not None:
+        cells = "".join(f"<td>{demo[k]:.4g}</td>" for k, _t, _c, _s in QUANTITIES)
+        body.append(f"<tr><td>demonstrations (mean)</td><td>-</td>{cells}</tr>")
+    imgs = []
+    if "demonstrations" in files:
+        imgs.append(
+            "<h2>Demonstrations</h2><p>Proxy against true return per episode; dashed lines: "
+            "the proxy threshold of each swept top-q selection.</p>"
+            '<img src="demonstrations.png" alt="proxy vs true return of the demonstrations">'
+        )
+    imgs.append(
+        "<h2>Comparison</h2><p>Bars: mean over seeds with its standard error; dots: seeds.</p>"
+        '<img src="comparison.png" alt="true return, proxy return and implicit loss per method">'
+    )
+    return (
+        "<!doctype html>\n<html><head><meta charset='utf-8'>"
+        f"<title>{e(title)}</title><style>body{{font-family:sans-serif;max-width:1100px;"
+        "margin:2em auto;padding:0 1em}table{border-collapse:collapse}td,th{border:1px solid "
+        "#ccc;padding:4px 8px;text-align:right}td:first-child{text-align:left}"
+        "img{max-width:100%}</style></head><body>\n"
+        f"<h1>{e(title)}</h1>\n<p>{e(_caption(data, n_demos))}</p>\n"
+        f"<table><tr>{head}</tr>\n"
+        + "\n".join(body)
+        + "</table>\n"
+        + "\n".join(imgs)
+        + "\n</body></html>\n"
+    )
+
+
+def _write(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+__all__ = [
+    "QUANTITIES",
+    "MethodSummary",
+    "ReportConfig",
+    "ReportResult",
+    "comparison_table",
+    "markdown_table",
+    "report",
+    "summarize",
+]

@@ -1,0 +1,162 @@
+"""The proxy optimizers: SARSA's features and update, PPO and DQN policy files, tiny budgets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from demokit.cli import main
+from demokit.errors import ConfigError
+from demokit.training.baselines import BaselineConfig, default_algo, train_baseline
+from demokit.training.baselines.sarsa import RBFFeaturizer, SarsaConfig, train_sarsa
+from demokit.training.policy import load_payload, load_policy
+
+
+def test_random_features_approximate_the_rbf_kernel() -> None:
+    gamma = 0.7
+    f = RBFFeaturizer.create([-1.0, -1.0], [1.0, 1.0], gammas=(gamma,), components=20_000, seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x, y = rng.uniform(-1, 1, size=(2, 2))
+        px, py = f.transform(x)[:-1], f.transform(y)[:-1]  # drop the bias
+        d2 = float(np.sum(((x - f.mean) / f.scale - (y - f.mean) / f.scale) ** 2))
+        assert px @ py == pytest.approx(np.exp(-gamma * d2), abs=0.03)
+
+
+def test_paper_settings_are_the_defaults() -> None:
+    c = SarsaConfig()
+    assert (c.episodes, c.learning_rate, c.kernel_gammas, c.components) == (
+        200,
+        0.01,
+        (5.0, 2.0, 1.0, 0.5),
+        100,
+    )
+    assert [default_algo(t) for t in ("mountaincar-rr", "hopper-rr", "pinball-rr")] == [
+        "sarsa",
+        "ppo",
+        "dqn",
+    ]
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"episodes": 0}, {"learning_rate": 0.0}, {"kernel_gammas": ()}, {"discount": 1.5}]
+)
+def test_bad_sarsa_settings_are_refused(kwargs: dict[str, object]) -> None:
+    with pytest.raises(ConfigError):
+        SarsaConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_first_update_is_the_sarsa_rule() -> None:
+    # From zero weights the target of the first step is its reward alone (Q(s', a') = 0),
+    # so after one step w[a0] = lr * r0 * phi(s0) and the other rows stay zero.
+    import gymnasium as gym
+
+    from demokit.envs import make_task
+
+    cfg = SarsaConfig(episodes=1, max_steps=1, seed=5)
+    res = train_sarsa(cfg)
+    env = make_task("mountaincar-rr")
+    rng = np.random.default_rng([5, 1])
+    obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)))
+    assert isinstance(env.action_space, gym.spaces.Discrete)
+    phi = res.policy.featurizer.transform(obs)
+    w = res.policy.q_weights
+    changed = [a for a in range(3) if np.any(w[a] != 0)]
+    assert len(changed) == 1
+    a0 = changed[0]
+    obs2, r, *_ = env.step(a0)
+    np.testing.assert_allclose(w[a0], 0.01 * float(r) * phi, rtol=1e-12)
+
+
+def test_sarsa_policy_file_round_trip_and_determinism(tmp_path) -> None:
+    cfg = BaselineConfig(task="mountaincar-rr", steps=400, seed=1, out=tmp_path / "a.pt")
+    path = train_baseline(cfg)
+    again = train_baseline(
+        BaselineConfig(task="MountainCarRR", steps=400, seed=1, out=tmp_path / "b.pt")
+    )
+    other = train_baseline(
+        BaselineConfig(task="mountaincar-rr", steps=400, seed=2, out=tmp_path / "c.pt")
+    )
+    payload = load_payload(path)
+    assert payload["kind"] == "sarsa" and payload["info"]["train_steps"] == 400
+    p, p2, p3 = load_policy(path), load_policy(again), load_policy(other)
+    assert p.kind == "sarsa" and p.task_id == "demokit/MountainCarRR-v0"
+    np.testing.assert_array_equal(p.q_weights, p2.q_weights)  # type: ignore[attr-defined]
+    assert not np.array_equal(p.q_weights, p3.q_weights)  # type: ignore[attr-defined]
+    rng = np.random.default_rng(0)
+    for obs in rng.uniform([-1.2, -0.07], [0.6, 0.07], size=(20, 2)):
+        a = p.act(obs)
+        assert a in (0, 1, 2)
+        assert a == int(np.argmax(p.values(obs)))  # type: ignore[attr-defined]
+
+
+def test_ppo_tiny_budget_plays_hopper(tmp_path) -> None:
+    pytest.importorskip("mujoco")
+    from demokit.training.evaluate import evaluate
+
+    path = train_baseline(
+        BaselineConfig(
+            task="hopper-rr",
+            steps=128,
+            seed=0,
+            out=tmp_path / "ppo.pt",
+            options={"n_steps": 64, "batch_size": 32},
+        )
+    )
+    policy = load_policy(path)
+    assert policy.kind == "ppo"
+    obs = np.zeros(11)
+    a = np.asarray(policy.act(obs))
+    assert a.shape == (3,) and np.all(np.abs(a) <= 1.0)
+    np.testing.assert_array_equal(a, policy.act(obs))  # deterministic
+    result = evaluate(path, episodes=2, seed=0, save=False)
+    assert result.kind == "ppo" and result.episodes == 2
+    assert all(r.length >= 1 for r in result.rows)
+
+
+def test_dqn_tiny_budget_plays_pinball_frames(tmp_path) -> None:
+    pytest.importorskip("ale_py")
+    from demokit.training.evaluate import evaluate
+
+    path = train_baseline(
+        BaselineConfig(
+            task="pinball-rr",
+            steps=40,
+            seed=0,
+            out=tmp_path / "dqn.pt",
+            options={"buffer_size": 100, "learning_starts": 10, "batch_size": 4},
+        )
+    )
+    payload = load_payload(path)
+    assert payload["task_kwargs"]["frameskip"] == 4
+    policy = load_policy(path)
+    policy.reset()
+    frame = np.zeros((210, 160, 3), np.uint8)
+    assert policy.act(frame) in range(9)
+    result = evaluate(path, episodes=1, seed=0, max_steps=25, save=False)
+    assert result.kind == "dqn" and result.rows[0].length == 25
+
+
+def test_cli_baseline_writes_a_policy_and_refuses_bad_algo(tmp_path, capsys) -> None:
+    out = tmp_path / "s.pt"
+    assert main(["baseline", "mountaincar-rr", "--steps", "300", "--out", str(out)]) == 0
+    assert load_payload(out)["kind"] == "sarsa"
+    assert main(["baseline", "mountaincar-rr", "--algo", "rainbow"]) == 1
+    err = capsys.readouterr().err
+    assert "rainbow" in err and "Traceback" not in err
+    assert (
+        main(
+            [
+                "baseline",
+                "hopper-rr",
+                "--algo",
+                "sarsa",
+                "--steps",
+                "5",
+                "--out",
+                str(tmp_path / "x.pt"),
+            ]
+        )
+        == 1
+    )
+    assert "discrete" in capsys.readouterr().err
