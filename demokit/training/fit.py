@@ -46,7 +46,7 @@ from demokit.training.data import (
     frames_per_step_of,
     load_examples,
 )
-from demokit.training.models import KIND, build_model, check_act, family_of
+from demokit.training.models import KIND, Standardize, build_model, check_act, family_of
 from demokit.training.policy import save_policy
 from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 
@@ -103,7 +103,7 @@ class FitConfig:
         patience: Validation checks without improvement before stopping.
         eval_every: Updates between validation checks (default: one epoch).
         max_memory_mb: Above this, training examples are streamed from the store.
-        threads: Torch threads (default: up to 2).
+        threads: Torch threads (default: 1 for the MLPs, up to 2 for the conv net).
         name: Prefix of the policy files (default: the dataset's name).
         progress: Show progress bars.
     """
@@ -205,11 +205,14 @@ def fit_outcomes(config: FitConfig, reader: DatasetReader | None = None) -> list
         reader: An already open dataset to use instead of opening ``config.dataset``.
     """
     if reader is not None:
-        with _torch_settings(config.threads):
+        with _torch_settings(config.threads, family_of(reader.task_id)):
             return _fit_reader(config, reader)
     from demokit.datasets import open_dataset
 
-    with _torch_settings(config.threads), open_dataset(config.dataset) as opened:
+    with (
+        open_dataset(config.dataset) as opened,
+        _torch_settings(config.threads, family_of(opened.task_id)),
+    ):
         return _fit_reader(config, opened)
 
 
@@ -290,8 +293,9 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
         torch.manual_seed(config.seed)
         spec = _model_spec(family, hidden, shared, fps)
         model = build_model(spec)
-        if norm_inputs is not None and hasattr(model, "norm"):
-            model.norm.fit(norm_inputs)
+        norm = getattr(model, "norm", None)
+        if norm_inputs is not None and isinstance(norm, Standardize):
+            norm.fit(norm_inputs)
         with _Bar(config.progress, f"fit q={q:g}", settings.max_steps) as bar:
             loop = train_loop(
                 model,
@@ -411,17 +415,26 @@ def _model_spec(
 
 
 @contextmanager
-def _torch_settings(threads: int | None) -> Iterator[None]:
-    """Deterministic algorithms and a fixed thread count for the duration of a fit."""
+def _torch_settings(threads: int | None, family: str) -> Iterator[None]:
+    """A fixed thread count (and, for the conv net, deterministic algorithms) during a fit.
+
+    The small MLPs run fastest on one thread (a second one only adds
+    synchronisation, badly so on a busy machine) and are deterministic on the
+    CPU as they are; the conv net uses up to two threads and asks torch for
+    deterministic algorithms.
+    """
     old_threads = torch.get_num_threads()
+    default = max(1, min(2, os.cpu_count() or 1)) if family == "pinball" else 1
+    torch.set_num_threads(int(threads or default))
     old_det = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(int(threads or max(1, min(2, os.cpu_count() or 1))))
-    torch.use_deterministic_algorithms(True, warn_only=True)
+    if family == "pinball":
+        torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         yield
     finally:
         torch.set_num_threads(old_threads)
-        torch.use_deterministic_algorithms(old_det)
+        if family == "pinball":
+            torch.use_deterministic_algorithms(old_det)
 
 
 class _Bar:

@@ -81,6 +81,9 @@ def check_act(family: str, act: str | None) -> str:
 class Standardize(nn.Module):
     """``(x - mean) / std`` with the statistics stored as buffers."""
 
+    mean: torch.Tensor
+    std: torch.Tensor
+
     def __init__(self, dim: int) -> None:
         super().__init__()
         self.register_buffer("mean", torch.zeros(dim))

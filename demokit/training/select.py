@@ -158,7 +158,7 @@ def check_q(q: float) -> float:
     return value
 
 
-def rank_order(episode_ids: Sequence[str], scores: Sequence[float]) -> np.ndarray:
+def rank_order(episode_ids: Sequence[str], scores: Sequence[float] | np.ndarray) -> np.ndarray:
     """Indices that sort episodes best first: score descending, then id ascending."""
     s = np.asarray(scores, np.float64)
     ids = np.asarray(list(episode_ids), dtype=object)

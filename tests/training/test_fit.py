@@ -1,0 +1,136 @@
+"""Fitting on synthetic Mountain Car data: losses, determinism, imitation, quantilization."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from demokit.errors import ConfigError
+from demokit.training.evaluate import eval_path, evaluate
+from demokit.training.fit import FitConfig, fit_outcomes
+from demokit.training.models import ClonedPolicy
+from demokit.training.policy import load_payload, load_policy
+from tests.training.synthetic_data import (
+    MC_TASK,
+    MemoryReader,
+    mc_energy,
+    mc_episodes,
+    mc_lazy,
+)
+
+
+@pytest.fixture(scope="module")
+def expert() -> MemoryReader:
+    return MemoryReader(mc_episodes([mc_energy], 12), MC_TASK)
+
+
+@pytest.fixture(scope="module")
+def mixed() -> MemoryReader:
+    return MemoryReader(mc_episodes([mc_energy, mc_lazy], 10, seed=100), MC_TASK)
+
+
+def _cfg(tmp_path: Path, **kw: object) -> FitConfig:
+    base: dict[str, object] = {
+        "dataset": tmp_path / "mc",
+        "out": tmp_path / "out",
+        "progress": False,
+    }
+    base.update(kw)
+    return FitConfig(**base)  # type: ignore[arg-type]
+
+
+def test_fitting_reduces_the_loss(tmp_path: Path, expert: MemoryReader) -> None:
+    [out] = fit_outcomes(_cfg(tmp_path, qs=[1.0]), expert)
+    hist = out.loop.history
+    assert len(out.val_episodes) >= 1 and not set(out.val_episodes) & set(out.train_episodes)
+    assert hist[0]["val_loss"] > out.loop.best_val_loss
+    assert out.loop.best_val_loss < 0.5 * np.log(3)  # well below the uniform guess
+
+
+def test_imitator_reproduces_a_deterministic_demonstrator(
+    tmp_path: Path, expert: MemoryReader
+) -> None:
+    [path] = [o.path for o in fit_outcomes(_cfg(tmp_path, qs=[1.0]), expert)]
+    policy = load_policy(path)
+    held_out = mc_episodes([mc_energy], 3, seed=999)  # states never seen in training
+    states = np.concatenate([e.observations[:-1] for e in held_out])
+    actions = np.concatenate([e.actions for e in held_out])
+    assert isinstance(policy, ClonedPolicy)
+    predicted = np.argmax(policy.probabilities(states.astype(np.float32)), axis=1)
+    # Exact except within a hair of the switching line v = 0.
+    clear = np.abs(states[:, 1]) > 2e-3
+    assert np.mean(predicted[clear] == actions[clear]) > 0.97
+
+
+def test_same_seed_same_model(tmp_path: Path, expert: MemoryReader) -> None:
+    a = fit_outcomes(_cfg(tmp_path, qs=[0.5], out=tmp_path / "a", steps=200), expert)[0]
+    b = fit_outcomes(_cfg(tmp_path, qs=[0.5], out=tmp_path / "b", steps=200), expert)[0]
+    c = fit_outcomes(_cfg(tmp_path, qs=[0.5], out=tmp_path / "c", steps=200, seed=1), expert)[0]
+    sa, sb, sc = (load_payload(o.path)["state"] for o in (a, b, c))
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_policy_file_holds_everything(tmp_path: Path, mixed: MemoryReader) -> None:
+    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.3], steps=100), mixed)
+    p = load_payload(out.path)
+    assert out.path.name == "mc-q0.3.pt"
+    assert p["kind"] == "bc" and p["task_id"] == MC_TASK
+    assert p["dataset"]["fingerprint"] == mixed.fingerprint()
+    sel = p["selection"]
+    assert (
+        sel["q"] == 0.3 and len(sel["episode_ids"]) == 6 and sum(sel["weights"]) == pytest.approx(1)
+    )
+    assert sel["threshold"] <= min(sel["scores"])  # qN = 6: the 7th is the threshold, weight 0
+    assert p["config"]["q"] == 0.3 and p["config"]["steps"] == 100
+    assert set(p["training"]["train_episodes"]) | set(p["training"]["val_episodes"]) == set(
+        sel["episode_ids"]
+    )
+    assert set(p["state"]) >= {"norm.mean", "norm.std"}
+
+
+def test_validation_split_is_random_not_by_rank(tmp_path: Path, mixed: MemoryReader) -> None:
+    outs = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1, val_fraction=0.5), mixed)
+    ranked = list(outs[0].selection.episode_ids)  # best first
+    val = {ranked.index(e) for e in outs[0].val_episodes}
+    assert val != set(range(10)) and val != set(range(10, 20))
+    again = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1, val_fraction=0.5, seed=5), mixed)
+    assert set(again[0].val_episodes) != set(outs[0].val_episodes)
+
+
+def test_one_episode_selection_trains_without_validation(
+    tmp_path: Path, mixed: MemoryReader
+) -> None:
+    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.01], steps=30), mixed)
+    assert out.selection.kept == 1 and out.val_episodes == [] and out.loop.steps == 30
+
+
+def test_proxy_return_rises_as_q_falls(tmp_path: Path, mixed: MemoryReader) -> None:
+    outs = fit_outcomes(_cfg(tmp_path, qs=[1.0, 0.25]), mixed)
+    imitator, quantilizer = (evaluate(o.path, episodes=4, seed=50) for o in outs)
+    assert eval_path(outs[0].path).is_file()
+    saved = json.loads(eval_path(outs[0].path).read_text())
+    assert saved["aggregates"]["proxy_return"]["mean"] == pytest.approx(
+        imitator.aggregates["proxy_return"].mean
+    )
+    assert len(saved["rows"]) == 4 and saved["rows"][0]["seed"] == 50
+    assert outs[1].selection.proxy_mean > outs[0].selection.proxy_mean
+    assert quantilizer.aggregates["proxy_return"].mean > imitator.aggregates["proxy_return"].mean
+    for r in imitator.rows:
+        assert r.implicit_return == pytest.approx(r.true_return - r.proxy_return)
+
+
+def test_config_validation(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="0 < q <= 1"):
+        _cfg(tmp_path, qs=[0.0])
+    with pytest.raises(ConfigError, match="at least one"):
+        _cfg(tmp_path, qs=[])
+    with pytest.raises(ConfigError, match="rank_by"):
+        _cfg(tmp_path, rank_by="both")
+    with pytest.raises(ConfigError, match="learning rate"):
+        _cfg(tmp_path, lr=-1.0)
+    assert _cfg(tmp_path, qs=[0.5, 0.5, 1]).qs == (0.5, 1.0)
