@@ -52,6 +52,117 @@ def _root(
 
 # --- training: fit, eval --------------------------------------------------------
 
+
+@app.command("fit")
+def fit_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The demonstrations (mcap folder or .h5 file).")],
+    q: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--q",
+            help="Leniency: keep the top q by proxy return; repeat for more "
+            "policies (default 0.25; 1 is the imitator).",
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the split, the weights and the batches.")] = 0,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Folder for the policy files (default: policies/ next to the dataset)."),
+    ] = None,
+    rank_by: Annotated[
+        str, typer.Option(help="Rank by the 'proxy' return, or by the 'true' one (diagnosis).")
+    ] = "proxy",
+    act: Annotated[
+        str | None,
+        typer.Option(
+            help="How the policy acts: expected (Hopper default), argmax (default "
+            "otherwise) or sample."
+        ),
+    ] = None,
+    epochs: Annotated[int | None, typer.Option(help="Most passes over the selected steps.")] = None,
+    steps: Annotated[
+        int | None, typer.Option(help="Most updates; overrides --epochs (Pinball: 10000).")
+    ] = None,
+    batch_size: Annotated[
+        int | None, typer.Option(help="Steps per update (default 256; Pinball 512).")
+    ] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate (default 1e-3).")] = None,
+    hidden: Annotated[
+        str | None,
+        typer.Option(help="Hidden layer sizes, e.g. 20,20 (Pinball: the linear width, 512)."),
+    ] = None,
+    val_fraction: Annotated[
+        float, typer.Option(help="Share of the selected episodes held out for validation.")
+    ] = 0.1,
+    patience: Annotated[
+        int | None, typer.Option(help="Validation checks without improvement before stopping.")
+    ] = None,
+    max_memory_mb: Annotated[
+        int, typer.Option(help="Above this, training steps are streamed from the store.")
+    ] = 2048,
+    threads: Annotated[int | None, typer.Option(help="Torch threads.")] = None,
+) -> None:
+    """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
+    from demokit.training.fit import FitConfig, fit_outcomes, summary_table
+
+    sizes = None
+    if hidden:
+        try:
+            sizes = tuple(int(h) for h in hidden.split(","))
+        except ValueError:
+            raise typer.BadParameter(f"expected sizes like 20,20, got {hidden!r}") from None
+    cfg = FitConfig(
+        dataset=dataset,
+        qs=tuple(q) if q else (0.25,),
+        seed=seed,
+        out=out,
+        rank_by=rank_by,
+        act=act,
+        epochs=epochs,
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        hidden=sizes,
+        val_fraction=val_fraction,
+        patience=patience,
+        max_memory_mb=max_memory_mb,
+        threads=threads,
+    )
+    from rich.console import Console
+
+    outcomes = fit_outcomes(cfg)
+    Console().print(summary_table(outcomes))
+    paths = " ".join(str(o.path) for o in outcomes)
+    typer.echo(f"evaluate with: demokit eval {paths}")
+
+
+@app.command("eval")
+def eval_cmd(
+    policies: Annotated[list[Path], typer.Argument(help="Policy files (.pt) to evaluate.")],
+    episodes: Annotated[int, typer.Option(help="Episodes per policy.")] = 10,
+    seed: Annotated[int, typer.Option(help="Seed of the first episode (then seed+1, ...).")] = 0,
+    max_steps: Annotated[
+        int | None, typer.Option(help="Cut episodes after this many steps.")
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
+    ] = False,
+) -> None:
+    """Roll policies out on their task; report proxy, true and implicit returns."""
+    from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
+
+    cfg = EvalConfig(policies=policies, episodes=episodes, seed=seed, max_steps=max_steps)
+    results = evaluate_many(cfg)
+    if as_json:
+        import json
+
+        typer.echo(json.dumps([r.to_dict() for r in results], indent=1))
+    else:
+        from rich.console import Console
+
+        Console().print(results_table(results))
+
+
 # --- training: baseline, sweep, report -------------------------------------------
 
 

@@ -291,6 +291,29 @@ def _rollouts(
     return rows
 
 
+def results_table(results: Sequence[EvalResult]) -> Any:
+    """A rich table: one row per policy, mean ± standard error of each return."""
+    from rich.table import Table
+
+    table = Table(title="evaluation (mean ± sem)")
+    for col in ("policy", "kind", "task", "episodes", "proxy", "true", "implicit", "length"):
+        table.add_column(col, justify="left" if col in ("policy", "kind", "task") else "right")
+
+    def cell(a: Aggregate) -> str:
+        return f"{a.mean:.4g}" if math.isnan(a.sem) else f"{a.mean:.4g} ± {a.sem:.2g}"
+
+    for r in results:
+        agg = r.aggregates
+        table.add_row(
+            r.policy_path.name,
+            r.kind,
+            r.task_id.split("/")[-1],
+            str(r.episodes),
+            *(cell(agg[k]) for k in (*RETURNS, "length")),
+        )
+    return table
+
+
 def _aggregates(rows: Sequence[EpisodeResult]) -> dict[str, Aggregate]:
     out = {name: Aggregate.of([getattr(r, name) for r in rows]) for name in RETURNS}
     out["length"] = Aggregate.of([float(r.length) for r in rows])
@@ -362,4 +385,5 @@ __all__ = [
     "evaluate",
     "evaluate_many",
     "load_eval",
+    "results_table",
 ]
