@@ -1,0 +1,194 @@
+"""Mapping Atari Grand Challenge screen colours to the emulator's.
+
+The Atari Grand Challenge screens were captured from javatari.js, whose NTSC
+palette differs from ALE's by a few levels per colour (for example
+(28, 56, 144) against ALE's (24, 59, 157)). A policy trained on those screens
+and run in ALE would see colours it never saw. :class:`PaletteMap` maps every
+screen colour to the nearest colour of ALE's palette, preferring the colours
+the game actually shows in ALE, so imported screens carry exactly the
+emulator's colours.
+
+:data:`NTSC_PALETTE` is ALE's palette as the installed ale-py renders it
+(palette index ``c`` -- the even values ``ale.getScreen()`` returns -- has the
+colour ``NTSC_PALETTE[c // 2]``); the tests check it against emulator frames.
+:data:`GAME_COLOURS` lists the palette indices each game shows in common play
+(seen in at least 2% of frames of 30,000 emulator frames of random play).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from demokit.errors import ConfigError
+
+# fmt: off
+_NTSC_HEX: tuple[int, ...] = (
+    0x000000, 0x4A4A4A, 0x6F6F6F, 0x8E8E8E, 0xAAAAAA, 0xC0C0C0, 0xD6D6D6, 0xECECEC,
+    0x484800, 0x69690F, 0x86861D, 0xA2A22A, 0xBBBB35, 0xD2D240, 0xE8E84A, 0xFCFC54,
+    0x7C2C00, 0x904811, 0xA26221, 0xB47A30, 0xC3903D, 0xD2A44A, 0xDFB755, 0xECC860,
+    0x901C00, 0xA33915, 0xB55328, 0xC66C3A, 0xD5824A, 0xE39759, 0xF0AA67, 0xFCBC74,
+    0x940000, 0xA71A1A, 0xB83232, 0xC84848, 0xD65C5C, 0xE46F6F, 0xF08080, 0xFC9090,
+    0x840064, 0x97197A, 0xA8308F, 0xB846A2, 0xC659B3, 0xD46CC3, 0xE07CD2, 0xEC8CE0,
+    0x500084, 0x68199A, 0x7D30AD, 0x9246C0, 0xA459D0, 0xB56CE0, 0xC57CEE, 0xD48CFC,
+    0x140090, 0x331AA3, 0x4E32B5, 0x6848C6, 0x7F5CD5, 0x956FE3, 0xA980F0, 0xBC90FC,
+    0x000094, 0x181AA7, 0x2D32B8, 0x4248C8, 0x545CD6, 0x656FE4, 0x7580F0, 0x8490FC,
+    0x001C88, 0x183B9D, 0x2D57B0, 0x4272C2, 0x548AD2, 0x65A0E1, 0x75B5EF, 0x84C8FC,
+    0x003064, 0x185080, 0x2D6D98, 0x4288B0, 0x54A0C5, 0x65B7D9, 0x75CCEB, 0x84E0FC,
+    0x004030, 0x18624E, 0x2D8169, 0x429E82, 0x54B899, 0x65D1AE, 0x75E7C2, 0x84FCD4,
+    0x004400, 0x1A661A, 0x328432, 0x48A048, 0x5CBA5C, 0x6FD26F, 0x80E880, 0x90FC90,
+    0x143C00, 0x355F18, 0x527E2D, 0x6E9C42, 0x87B754, 0x9ED065, 0xB4E775, 0xC8FC84,
+    0x303800, 0x505916, 0x6D762B, 0x88923E, 0xA0AB4F, 0xB7C25F, 0xCCD86E, 0xE0EC7C,
+    0x482C00, 0x694D14, 0x866A26, 0xA28638, 0xBB9F47, 0xD2B656, 0xE8CC63, 0xFCE070,
+)
+# fmt: on
+
+#: ALE's NTSC palette, (128, 3) uint8: palette index ``c`` has colour ``NTSC_PALETTE[c // 2]``.
+NTSC_PALETTE: np.ndarray = np.array(
+    [((v >> 16) & 255, (v >> 8) & 255, v & 255) for v in _NTSC_HEX], dtype=np.uint8
+)
+NTSC_PALETTE.setflags(write=False)
+
+#: Palette indices (even, as ``ale.getScreen()`` returns them) each game shows in common play.
+GAME_COLOURS: dict[str, tuple[int, ...]] = {
+    "pinball": (0, 14, 42, 66, 118, 248),
+    "spaceinvaders": (0, 6, 20, 52, 82, 196, 226, 246),
+    "qbert": (0, 26, 52, 102, 148, 184, 196, 254),
+    "mspacman": (0, 24, 38, 40, 42, 68, 70, 74, 88, 144, 150, 184),
+    "revenge": (0, 14, 70, 74, 76, 146, 182, 250, 252),
+}
+
+#: How far (Euclidean, in RGB levels) a screen colour may be from the ALE colour it maps to.
+DEFAULT_MAX_DISTANCE = 30.0
+
+#: A colour of the game's own is chosen over a nearer palette colour when at most this much
+#: farther (the game's colours are the likelier ones).
+PREFERENCE_MARGIN = 2.0
+
+_UNSEEN = np.uint16(0xFFFF)
+_PALETTE_F = NTSC_PALETTE.astype(np.float64)
+
+
+def palette_colours(indices: Sequence[int]) -> np.ndarray:
+    """The RGB colours, (K, 3) uint8, of ALE palette indices (even values 0..254)."""
+    idx = np.asarray(indices, dtype=np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() > 255):
+        raise ConfigError(f"Expected ALE palette indices in 0..255, got {idx.tolist()}")
+    return NTSC_PALETTE[idx // 2]
+
+
+@dataclass
+class PaletteMap:
+    """Maps screen colours to ALE colours, frame by frame, remembering what it has seen.
+
+    A colour maps to the nearest colour of ALE's palette, or to the nearest of
+    ``preferred`` (the game's own colours) when that is at most
+    :data:`PREFERENCE_MARGIN` farther; a colour farther than ``max_distance``
+    from its match stays as it is and is counted in :attr:`unmapped`. A
+    colour is *ambiguous* (counted in :attr:`ambiguous`) when another palette
+    colour lies less than 1.5 times as far as the chosen one. The mapping is
+    exact whenever each screen colour is nearer to its ALE colour than to any
+    other; for ALE's palette that holds for shifts of up to 6 levels per channel.
+
+    Args:
+        preferred: (K, 3) uint8 colours tried first.
+        max_distance: Largest accepted distance in RGB levels (> 0).
+
+    >>> pm = PaletteMap.for_game("pinball")
+    >>> frame = np.full((2, 2, 3), (28, 56, 144), np.uint8)  # AGC's colour of ALE's (24, 59, 157)
+    >>> pm.apply(frame)[0, 0].tolist()
+    [24, 59, 157]
+    """
+
+    preferred: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
+    max_distance: float = DEFAULT_MAX_DISTANCE
+    #: Screen colours (as ``0xRRGGBB``) that matched nothing and were kept.
+    unmapped: set[int] = field(default_factory=set, init=False)
+    #: Screen colours whose match was ambiguous.
+    ambiguous: set[int] = field(default_factory=set, init=False)
+
+    def __post_init__(self) -> None:
+        pref = np.asarray(self.preferred, dtype=np.uint8).reshape(-1, 3)
+        if not (np.isfinite(self.max_distance) and self.max_distance > 0):
+            raise ConfigError(f"Expected max_distance > 0, got {self.max_distance!r}")
+        self.preferred = pref
+        self._lut: np.ndarray | None = None
+        self._colours = np.zeros((0, 3), np.uint8)
+        self._seen: dict[int, int] = {}
+
+    @classmethod
+    def for_game(cls, game: str, max_distance: float = DEFAULT_MAX_DISTANCE) -> PaletteMap:
+        """The map for one of the dataset's games, preferring its :data:`GAME_COLOURS`."""
+        if game not in GAME_COLOURS:
+            raise ConfigError(f"Expected a game in {sorted(GAME_COLOURS)}, got {game!r}")
+        return cls(palette_colours(GAME_COLOURS[game]), max_distance)
+
+    def colour_for(self, rgb: Sequence[int]) -> tuple[int, int, int]:
+        """The ALE colour one screen colour maps to (itself when nothing is near)."""
+        c = np.asarray(rgb, dtype=np.float64).reshape(3)
+        d = np.sqrt(((_PALETTE_F - c) ** 2).sum(axis=1))
+        order = np.argsort(d, kind="stable")
+        choice = NTSC_PALETTE[order[0]]
+        best = float(d[order[0]])
+        if len(self.preferred):
+            dp = np.sqrt(((self.preferred.astype(np.float64) - c) ** 2).sum(axis=1))
+            j = int(np.argmin(dp))
+            if float(dp[j]) <= best + PREFERENCE_MARGIN:
+                choice, best = self.preferred[j], float(dp[j])
+        key = _key(rgb)
+        if best > self.max_distance:
+            self.unmapped.add(key)
+            r, g, b = (int(v) for v in c)
+            return r, g, b
+        others = d[(NTSC_PALETTE != choice).any(axis=1)]
+        if best > 0 and len(others) and float(others.min()) < 1.5 * best:
+            self.ambiguous.add(key)
+        r, g, b = (int(v) for v in choice)
+        return r, g, b
+
+    def apply(self, frame: np.ndarray) -> np.ndarray:
+        """Map every pixel of an (H, W, 3) uint8 frame; returns a new array."""
+        keys = (
+            (frame[..., 0].astype(np.uint32) << 16)
+            | (frame[..., 1].astype(np.uint32) << 8)
+            | frame[..., 2].astype(np.uint32)
+        )
+        if self._lut is None:
+            self._lut = np.full(1 << 24, _UNSEEN, dtype=np.uint16)
+        slots = self._lut[keys]
+        if (slots == _UNSEEN).any():
+            self._learn(np.unique(keys[slots == _UNSEEN]))
+            slots = self._lut[keys]
+        return np.take(self._colours, slots, axis=0)
+
+    def _learn(self, keys: np.ndarray) -> None:
+        assert self._lut is not None
+        new = []
+        for key in keys.tolist():
+            if len(self._seen) >= int(_UNSEEN):
+                raise ConfigError(
+                    f"Expected fewer than {int(_UNSEEN)} distinct screen colours, got more; "
+                    "these screens are not palette images: import them with --palette keep"
+                )
+            slot = len(self._colours) + len(new)
+            self._seen[key] = slot
+            self._lut[key] = slot
+            new.append(self.colour_for(((key >> 16) & 255, (key >> 8) & 255, key & 255)))
+        self._colours = np.concatenate([self._colours, np.asarray(new, np.uint8).reshape(-1, 3)])
+
+
+def _key(rgb: Sequence[int]) -> int:
+    r, g, b = (int(v) for v in rgb)
+    return (r << 16) | (g << 8) | b
+
+
+__all__ = [
+    "DEFAULT_MAX_DISTANCE",
+    "GAME_COLOURS",
+    "NTSC_PALETTE",
+    "PREFERENCE_MARGIN",
+    "PaletteMap",
+    "palette_colours",
+]

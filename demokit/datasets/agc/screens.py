@@ -1,0 +1,296 @@
+"""Atari Grand Challenge screens: listing, checking and decoding in parallel.
+
+Screen ``i`` of trajectory ``<id>`` is ``screens/<game>/<id>/<i>.png``, a
+160 x 210 8-bit RGB PNG. :func:`list_screens` checks that a trajectory's
+screens are present and numbered ``0..N-1``; :func:`decode_screens` reads a
+batch, checks every image's size and colour type, and optionally maps its
+colours to ALE's and computes the Video Pinball bumper flag.
+:class:`ScreenPipeline` runs batches in worker processes, a bounded number at
+a time, and returns them in order, so memory stays flat however long a
+trajectory is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import deque
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit._optional import require_package
+from demokit.datasets.agc.palette import PaletteMap
+from demokit.datasets.agc.parse import AGCProblemError
+
+#: Screen size as (height, width), and the array shape of one screen.
+SCREEN_HW: tuple[int, int] = (210, 160)
+SCREEN_SHAPE: tuple[int, int, int] = (210, 160, 3)
+#: Screens per batch handed to a worker.
+DEFAULT_BATCH = 128
+
+
+def list_screens(folder: Path, num_rows: int) -> list[Path]:
+    """The screens ``0.png .. (num_rows-1).png`` of one trajectory, checked for presence.
+
+    Args:
+        folder: The trajectory's screen folder.
+        num_rows: Rows of the trajectory file; one screen is expected per row.
+
+    Returns:
+        The paths in frame order.
+
+    Raises:
+        AGCProblemError: The folder is missing, the count differs from the row
+            count, or the numbering is not ``0..N-1``.
+    """
+    try:
+        names = [e.name for e in os.scandir(folder) if e.name.endswith(".png")]
+    except FileNotFoundError:
+        raise AGCProblemError(
+            "screens", folder, None, "screens missing: expected a folder of N.png screens"
+        ) from None
+    except OSError as exc:
+        raise AGCProblemError("screens", folder, None, f"cannot list the screens: {exc}") from None
+    numbers: set[int] = set()
+    for name in names:
+        stem = name[:-4]
+        if not stem.isdigit():
+            raise AGCProblemError(
+                "screens", folder / name, None, "expected screens named <frame>.png, got this name"
+            )
+        numbers.add(int(stem))
+    if len(numbers) != num_rows:
+        more = "rows than screens" if num_rows > len(numbers) else "screens than rows"
+        raise AGCProblemError(
+            "count",
+            folder,
+            None,
+            f"expected {num_rows} screens (one per row), got {len(numbers)} ({more})",
+        )
+    missing = [i for i in range(num_rows) if i not in numbers]
+    if missing:
+        first_from_one = min(numbers) == 1 and max(numbers) == num_rows
+        detail = (
+            f"expected screens numbered 0..{num_rows - 1}, got 1..{num_rows} "
+            "(early numbering from 1)"
+            if first_from_one
+            else f"expected screens numbered 0..{num_rows - 1}, screen {missing[0]}.png is missing"
+        )
+        raise AGCProblemError("screens", folder, None, detail)
+    return [folder / f"{i}.png" for i in range(num_rows)]
+
+
+@dataclass(frozen=True)
+class DecodeSpec:
+    """How a worker treats a batch: palette mapping and bumper detection."""
+
+    palette_game: str | None = None
+    bumper: bool = False
+    max_distance: float = 30.0
+
+
+@dataclass
+class Batch:
+    """One decoded batch: frames, optional bumper flags, a digest, palette findings."""
+
+    frames: np.ndarray
+    bumper: np.ndarray | None
+    sha256: str
+    unmapped: frozenset[int] = frozenset()
+    ambiguous: frozenset[int] = frozenset()
+
+
+_PALETTES: dict[tuple[str, float], PaletteMap] = {}
+
+
+def _palette(game: str, max_distance: float) -> PaletteMap:
+    # One map per process, so what it learnt is reused across batches.
+    key = (game, max_distance)
+    if key not in _PALETTES:
+        _PALETTES[key] = PaletteMap.for_game(game, max_distance)
+    return _PALETTES[key]
+
+
+def decode_screens(paths: Sequence[str | Path], spec: DecodeSpec = DecodeSpec()) -> Batch:
+    """Decode and check a batch of screens.
+
+    Args:
+        paths: PNG files, in frame order.
+        spec: Palette mapping and bumper detection to apply.
+
+    Returns:
+        The :class:`Batch`; ``frames`` has shape (len(paths), 210, 160, 3).
+
+    Raises:
+        AGCProblemError: A file is unreadable, not a PNG, not 160 x 210, or not RGB.
+    """
+    pil = require_package("PIL.Image", "agc")
+    out = np.empty((len(paths), *SCREEN_SHAPE), np.uint8)
+    digest = hashlib.sha256()
+    pm = _palette(spec.palette_game, spec.max_distance) if spec.palette_game else None
+    for i, path in enumerate(paths):
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read()
+        except OSError as exc:
+            raise AGCProblemError("png", path, None, f"cannot read the screen: {exc}") from None
+        digest.update(data)
+        out[i] = _decode_png(pil, data, path)
+        if pm is not None:
+            out[i] = pm.apply(out[i])
+    flags = None
+    if spec.bumper:
+        from demokit.envs.bumper import bumper_from_frames
+
+        flags = bumper_from_frames(out)
+    return Batch(
+        frames=out,
+        bumper=flags,
+        sha256=digest.hexdigest(),
+        unmapped=frozenset(pm.unmapped) if pm else frozenset(),
+        ambiguous=frozenset(pm.ambiguous) if pm else frozenset(),
+    )
+
+
+def _decode_png(pil: Any, data: bytes, path: str | Path) -> np.ndarray:
+    import io
+
+    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise AGCProblemError("png", path, None, "expected a PNG file, got other bytes")
+    try:
+        with pil.open(io.BytesIO(data)) as im:
+            size, mode = im.size, im.mode
+            if size != (SCREEN_HW[1], SCREEN_HW[0]):
+                hint = " (an uncropped 160x213 capture)" if size == (160, 213) else ""
+                raise AGCProblemError(
+                    "png", path, None, f"expected a 160x210 screen, got {size[0]}x{size[1]}{hint}"
+                )
+            if mode == "RGB":
+                return np.asarray(im)
+            if mode == "RGBA":
+                arr = np.asarray(im)
+                if (arr[..., 3] != 255).any():
+                    raise AGCProblemError(
+                        "png", path, None, "expected an opaque RGB screen, got transparent pixels"
+                    )
+                return arr[..., :3]
+            if mode == "P":
+                return np.asarray(im.convert("RGB"))
+            raise AGCProblemError("png", path, None, f"expected an 8-bit RGB screen, got mode {mode}")
+    except AGCProblemError:
+        raise
+    except Exception as exc:  # PIL raises many types on damaged files
+        raise AGCProblemError("png", path, None, f"cannot decode the PNG: {exc}") from None
+
+
+def _decode_job(paths: list[str], spec: DecodeSpec) -> Batch | AGCProblemError:
+    # Workers return the problem rather than raise it, so its fields survive pickling.
+    try:
+        return decode_screens(paths, spec)
+    except AGCProblemError as exc:
+        return exc
+
+
+@dataclass(frozen=True)
+class Job:
+    """The screens of one trajectory to decode, under a caller's key."""
+
+    key: Any
+    paths: Sequence[Path]
+    spec: DecodeSpec
+
+
+@dataclass
+class JobBatch:
+    """A decoded batch of a job: ``start`` is the first frame's index in the job."""
+
+    key: Any
+    start: int
+    last: bool
+    result: Batch | AGCProblemError
+
+
+class ScreenPipeline:
+    """Decodes the screens of many trajectories in worker processes, in order.
+
+    At most ``window`` batches are in flight at once, so memory is bounded by
+    ``window * batch_size`` frames whatever the trajectory lengths. With
+    ``workers == 1`` batches are decoded in the calling process.
+
+    Args:
+        workers: Worker processes (>= 1).
+        batch_size: Screens per batch (>= 1).
+        window: Batches in flight (default ``2 * workers + 1``).
+    """
+
+    def __init__(self, workers: int, batch_size: int = DEFAULT_BATCH, window: int | None = None):
+        self.workers = max(1, int(workers))
+        self.batch_size = max(1, int(batch_size))
+        self.window = max(1, int(window) if window else 2 * self.workers + 1)
+        self._pool: ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> ScreenPipeline:
+        if self.workers > 1:
+            import multiprocessing as mp
+
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def run(self, jobs: Iterable[Job]) -> Iterator[JobBatch]:
+        """Decode every job's screens; yields batches in job and frame order."""
+        pending: deque[tuple[Any, int, bool, Future[Any] | None, list[str], DecodeSpec]] = deque()
+
+        def batches() -> Iterator[tuple[Any, int, bool, list[str], DecodeSpec]]:
+            for job in jobs:
+                n = len(job.paths)
+                for start in range(0, n, self.batch_size):
+                    chunk = [str(p) for p in job.paths[start : start + self.batch_size]]
+                    yield job.key, start, start + self.batch_size >= n, chunk, job.spec
+
+        for key, start, last, chunk, spec in batches():
+            fut = self._pool.submit(_decode_job, chunk, spec) if self._pool else None
+            pending.append((key, start, last, fut, chunk, spec))
+            if len(pending) >= self.window:
+                yield self._collect(pending.popleft())
+        while pending:
+            yield self._collect(pending.popleft())
+
+    @staticmethod
+    def _collect(
+        item: tuple[Any, int, bool, Future[Any] | None, list[str], DecodeSpec],
+    ) -> JobBatch:
+        key, start, last, fut, chunk, spec = item
+        result = fut.result() if fut is not None else _decode_job(chunk, spec)
+        return JobBatch(key, start, last, result)
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+__all__ = [
+    "DEFAULT_BATCH",
+    "SCREEN_SHAPE",
+    "Batch",
+    "DecodeSpec",
+    "Job",
+    "JobBatch",
+    "ScreenPipeline",
+    "available_cores",
+    "decode_screens",
+    "list_screens",
+]
