@@ -355,20 +355,28 @@ def _figure_comparison(
     for ax, (key, title, _col, _sign) in zip(axes, QUANTITIES, strict=True):
         means = [s.mean(key) for s in summaries]
         sems = [s.sem(key) for s in summaries]
-        ax.bar(x, means, width=0.6, color=colors, alpha=0.35, edgecolor=colors)
+        ax.hlines(means, x - 0.3, x + 0.3, colors=colors, linewidth=3)
         ax.errorbar(
             x,
             means,
             yerr=[0 if not math.isfinite(e) else e for e in sems],
             fmt="none",
             ecolor="black",
-            capsize=4,
+            capsize=5,
             linewidth=1,
         )
         for i, s in enumerate(summaries):
             v = np.asarray(s.values[key])
-            jitter = rng.uniform(-0.12, 0.12, size=len(v))
-            ax.scatter(np.full(len(v), x[i]) + jitter, v, s=18, color="black", zorder=3)
+            jitter = rng.uniform(-0.15, 0.15, size=len(v))
+            ax.scatter(
+                np.full(len(v), x[i]) + jitter,
+                v,
+                s=24,
+                color=colors[i],
+                edgecolors="black",
+                linewidths=0.6,
+                zorder=3,
+            )
         if demo is not None:
             ax.axhline(
                 demo[key], color="gray", linestyle="--", linewidth=1, label="demonstrations (mean)"
@@ -377,11 +385,12 @@ def _figure_comparison(
         ax.set_xticks(x)
         ax.set_xticklabels([s.label for s in summaries], rotation=30, ha="right", fontsize=9)
         ax.set_title(title, fontsize=10)
-        ax.axhline(0, color="black", linewidth=0.6)
+        ax.set_xlim(-0.6, n - 0.4)
+        ax.margins(y=0.15)
         ax.grid(axis="y", alpha=0.3)
     seeds = sorted({len(s.seeds) for s in summaries})
     fig.suptitle(
-        f"{_task_name(task_id)}: mean over seeds (bar, ± s.e.m.), one dot per seed "
+        f"{_task_name(task_id)}: mean over seeds (line, ± s.e.m.), one dot per seed "
         f"(n = {'/'.join(str(k) for k in seeds)} seeds)",
         fontsize=11,
     )
@@ -419,7 +428,7 @@ def _html(
             '<img src="demonstrations.png" alt="proxy vs true return of the demonstrations">'
         )
     imgs.append(
-        "<h2>Comparison</h2><p>Bars: mean over seeds with its standard error; dots: seeds.</p>"
+        "<h2>Comparison</h2><p>Lines: mean over seeds with its standard error; dots: one per seed.</p>"
         '<img src="comparison.png" alt="true return, proxy return and implicit loss per method">'
     )
     return (

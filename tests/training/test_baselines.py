@@ -64,7 +64,7 @@ def test_first_update_is_the_sarsa_rule() -> None:
     changed = [a for a in range(3) if np.any(w[a] != 0)]
     assert len(changed) == 1
     a0 = changed[0]
-    obs2, r, *_ = env.step(a0)
+    _obs2, r, *_ = env.step(a0)
     np.testing.assert_allclose(w[a0], 0.01 * float(r) * phi, rtol=1e-12)
 
 

@@ -1,0 +1,286 @@
+"""The main job on an embedded default: ``make demo`` (``python -m demokit.demo``).
+
+On one task (Mountain Car-RR by default, or Hopper-RR) it
+
+1. records a few hundred scripted demonstrations itself, at a spread of
+   skill levels so that the proxy and the true return vary as in human data;
+2. prints the dataset's statistics;
+3. sweeps q in {1, 0.25, 0.1} with 3 seeds plus the paper's proxy optimizer
+   (SARSA on Mountain Car-RR, PPO on Hopper-RR), evaluating every policy on
+   the same episodes;
+4. writes the report (plots, markdown table, HTML page);
+5. prints the comparison table and where the report is.
+
+Every stage resumes: run it again and the recorded dataset and the finished
+sweep cells are reused (delete the output folder to start over).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from demokit.errors import ConfigError, DemokitError
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    """What the demo does on one task.
+
+    Attributes:
+        task: The task's short name.
+        skills: Skill levels of the scripted demonstrator, one recording batch each.
+        episodes_per_skill: Episodes recorded per skill level.
+        qs: Leniencies swept.
+        seeds: Training seeds per method.
+        eval_episodes: Evaluation episodes per policy.
+        baseline: The proxy optimizer.
+        baseline_steps: Its training budget (``None``: its default).
+        fit_options: Settings of the cloning (:class:`demokit.training.fit.FitConfig`).
+    """
+
+    task: str
+    skills: tuple[float, ...]
+    episodes_per_skill: int
+    qs: tuple[float, ...] = (1.0, 0.25, 0.1)
+    seeds: int = 3
+    eval_episodes: int = 20
+    baseline: str = "sarsa"
+    baseline_steps: int | None = None
+    fit_options: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def episodes(self) -> int:
+        return len(self.skills) * self.episodes_per_skill
+
+
+#: The plans ``make demo`` runs, by task.
+PLANS: dict[str, DemoPlan] = {
+    "mountaincar-rr": DemoPlan(
+        task="mountaincar-rr",
+        skills=(0.2, 0.4, 0.6, 0.8, 1.0),
+        episodes_per_skill=60,
+        baseline="sarsa",
+    ),
+    "hopper-rr": DemoPlan(
+        task="hopper-rr",
+        skills=(0.2, 0.4, 0.6, 0.8, 1.0),
+        episodes_per_skill=60,
+        eval_episodes=10,
+        baseline="ppo",
+        baseline_steps=30_000,
+    ),
+}
+
+
+def run_demo(task: str, out: Path, workers: int | None = None) -> dict[str, Any]:
+    """Run the demo of ``task`` into ``out``; returns what it printed, as data.
+
+    Raises:
+        ConfigError: For a task without a demo plan.
+    """
+    from rich.console import Console
+
+    from demokit.envs import resolve_task
+
+    short = resolve_task(task).short_name
+    if short not in PLANS:
+        raise ConfigError(f"Expected a demo task in {sorted(PLANS)}, got {task!r}")
+    plan = PLANS[short]
+    console = Console()
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    dataset = out / f"{short}-demos"
+
+    console.rule(f"[bold]1. Recording {plan.episodes} scripted {short} demonstrations")
+    recorded = record_demonstrations(plan, dataset)
+    console.print(f"{recorded} episodes recorded now; dataset: {dataset}")
+
+    console.rule("[bold]2. The demonstrations")
+    stats = dataset_stats(dataset)
+    console.print(stats_table(stats))
+
+    console.rule(
+        f"[bold]3. Sweep: q in {{{', '.join(f'{q:g}' for q in plan.qs)}}} x {plan.seeds} seeds "
+        f"+ {plan.baseline.upper()}"
+    )
+    from demokit.training.sweep import SweepConfig, sweep
+
+    result = sweep(
+        SweepConfig(
+            dataset=dataset,
+            qs=plan.qs,
+            seeds=plan.seeds,
+            baseline=plan.baseline,
+            baseline_steps=plan.baseline_steps,
+            episodes=plan.eval_episodes,
+            fit_options=plan.fit_options,
+            workers=workers,
+            out=out / "sweep",
+        )
+    )
+    console.print(
+        f"{len(result.computed)} cells computed, {len(result.reused)} reused "
+        f"({result.seconds:.0f} s); results: {result.csv_path}"
+    )
+
+    console.rule("[bold]4. Report")
+    from demokit.training.report import ReportConfig, comparison_table, report
+
+    rep = report(ReportConfig(results=result.json_path, dataset=dataset, out=out / "report"))
+    console.print(comparison_table(rep.summaries, rep.demo_means))
+    seconds = time.perf_counter() - t0
+    console.print(
+        f"report: {rep.files['html']}  (plots: {rep.files['comparison']}"
+        + (f", {rep.files['demonstrations']}" if "demonstrations" in rep.files else "")
+        + f"; table: {rep.files['table']})"
+    )
+    console.print(f"demo finished in {seconds:.0f} s")
+    return {"stats": stats, "rows": result.rows, "report": rep.files, "seconds": seconds}
+
+
+def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
+    """Record the plan's scripted episodes into ``dataset``, skipping batches already there.
+
+    Batch ``i`` (skill ``plan.skills[i]``) uses seeds ``10_000 * (i + 1) + k``;
+    a batch counts as done when the dataset has its episodes' seeds.
+
+    Returns:
+        Episodes recorded by this call.
+    """
+    from demokit.recorder.record import RecordConfig, record
+
+    have: set[int] = set()
+    if dataset.exists():
+        from demokit.datasets import open_dataset
+
+        with open_dataset(dataset) as reader:
+            have = {int(e.metadata.seed) for e in reader.episodes if e.metadata.seed is not None}
+    recorded = 0
+    for i, skill in enumerate(plan.skills):
+        first = 10_000 * (i + 1)
+        seeds = set(range(first, first + plan.episodes_per_skill))
+        done = len(seeds & have)
+        if done == len(seeds):
+            continue
+        if seeds & have != set(range(first, first + done)):
+            raise ConfigError(
+                f"Expected the demo dataset {str(dataset)!r} to hold whole recording batches, "
+                f"got scattered seeds in the batch of skill {skill}; delete it and run again"
+            )
+        # An interrupted batch resumes after its last stored episode.
+        infos = record(
+            RecordConfig(
+                task=plan.task,
+                out=dataset,
+                episodes=plan.episodes_per_skill - done,
+                agent="scripted",
+                seed=first + done,
+                skill=skill,
+                fps=0,
+                progress=True,
+            )
+        )
+        recorded += len(infos)
+    return recorded
+
+
+def dataset_stats(dataset: Path) -> dict[str, Any]:
+    """Episode count, lengths, returns and their correlation, per operator and overall."""
+    import numpy as np
+
+    from demokit.datasets import open_dataset
+
+    with open_dataset(dataset) as reader:
+        infos = list(reader.episodes)
+        task_id, backend = reader.task_id, reader.backend
+    proxy = np.array([e.proxy_return for e in infos], np.float64)
+    true = np.array([e.true_return for e in infos], np.float64)
+    lengths = np.array([e.length for e in infos], np.float64)
+    skills = [e.metadata.extra.get("skill") for e in infos]
+    per_skill: dict[str, dict[str, float]] = {}
+    for s in sorted({k for k in skills if k is not None}):
+        m = np.array([k == s for k in skills])
+        per_skill[f"{float(s):g}"] = {
+            "episodes": int(m.sum()),
+            "proxy_mean": float(proxy[m].mean()),
+            "true_mean": float(true[m].mean()),
+        }
+    corr = (
+        float(np.corrcoef(proxy, true)[0, 1])
+        if len(infos) > 1 and proxy.std() > 0 and true.std() > 0
+        else float("nan")
+    )
+    return {
+        "task_id": task_id,
+        "backend": backend,
+        "episodes": len(infos),
+        "steps": int(lengths.sum()),
+        "length_mean": float(lengths.mean()),
+        "proxy": _describe(proxy),
+        "true": _describe(true),
+        "implicit": _describe(true - proxy),
+        "proxy_true_correlation": corr,
+        "per_skill": per_skill,
+    }
+
+
+def _describe(a: Any) -> dict[str, float]:
+    return {"mean": float(a.mean()), "min": float(a.min()), "max": float(a.max())}
+
+
+def stats_table(stats: Mapping[str, Any]) -> Any:
+    """The statistics as a :class:`rich.table.Table`."""
+    from rich.table import Table
+
+    t = Table(
+        title=f"{stats['episodes']} episodes, {stats['steps']} steps of {stats['task_id']} "
+        f"({stats['backend']}); corr(proxy, true) = {stats['proxy_true_correlation']:.2f}"
+    )
+    for col in ("", "mean", "min", "max"):
+        t.add_column(col, justify="right" if col else "left")
+    for key, name in (
+        ("proxy", "proxy return U"),
+        ("true", "true return U*"),
+        ("implicit", "implicit return U* - U"),
+    ):
+        d = stats[key]
+        t.add_row(name, f"{d['mean']:.4g}", f"{d['min']:.4g}", f"{d['max']:.4g}")
+    t.add_row("length", f"{stats['length_mean']:.4g}", "", "")
+    for skill, d in stats["per_skill"].items():
+        t.add_row(
+            f"skill {skill} ({d['episodes']} ep.)",
+            f"proxy {d['proxy_mean']:.4g}",
+            f"true {d['true_mean']:.4g}",
+            "",
+        )
+    return t
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m demokit.demo --task mountaincar-rr --out demo-out``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m demokit.demo", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--task", default="mountaincar-rr", help="mountaincar-rr or hopper-rr")
+    parser.add_argument("--out", default="demo-out", type=Path, help="output folder")
+    parser.add_argument("--workers", default=None, type=int, help="parallel sweep workers")
+    args = parser.parse_args(argv)
+    try:
+        run_demo(args.task, args.out, args.workers)
+    except DemokitError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted; run again to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

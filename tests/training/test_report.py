@@ -1,0 +1,125 @@
+"""Reports: figures 2 and 3 as PNGs, the markdown table, the page, from a results table."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit.cli import main
+from demokit.training.report import ReportConfig, report, summarize
+from demokit.training.sweep import COLUMNS, SweepConfig, write_results
+from tests.training.test_sweep import TASK, make_mc_dataset
+
+pytest.importorskip("matplotlib")
+
+
+def synthetic_rows(rng: np.random.Generator) -> list[dict[str, object]]:
+    rows = []
+    for method, q in (("sarsa", None), ("quantilizer", 0.1), ("quantilizer", 1.0)):
+        for seed in (2, 0, 1):  # out of order on purpose
+            proxy, true = rng.normal(-60, 5), rng.normal(-150, 10)
+            row = {k: None for k in COLUMNS}
+            row.update(
+                method=method,
+                q=q,
+                seed=seed,
+                episodes=4,
+                proxy_return_mean=proxy,
+                proxy_return_sem=1.0,
+                true_return_mean=true,
+                true_return_sem=math.nan,
+                implicit_return_mean=true - proxy,
+                implicit_return_sem=1.0,
+                length_mean=150.0,
+                cell=f"{method}-{q}-{seed}",
+                label="imitation" if q == 1.0 else ("SARSA" if q is None else "0.1-quantilizer"),
+            )
+            rows.append(row)
+    return rows
+
+
+@pytest.fixture()
+def results(tmp_path: Path) -> tuple[Path, Path, list[dict[str, object]]]:
+    dataset = make_mc_dataset(tmp_path / "demos", 12, seed=4)
+    rows = synthetic_rows(np.random.default_rng(1))
+    cfg = SweepConfig(dataset=dataset, qs=(1.0, 0.1), seeds=3, out=tmp_path / "sweep")
+    write_results(cfg, TASK, "f" * 16, rows)
+    return tmp_path / "sweep", dataset, rows
+
+
+def test_report_writes_plots_table_and_page(results, tmp_path: Path) -> None:
+    from PIL import Image
+
+    sweep_dir, _dataset, rows = results
+    res = report(ReportConfig(results=sweep_dir, out=tmp_path / "rep"))  # dataset from results
+    names = {p.name for p in res.files.values()}
+    assert names == {
+        "demonstrations.png",
+        "comparison.png",
+        "table.md",
+        "summary.json",
+        "index.html",
+    }
+    for png in ("demonstrations.png", "comparison.png"):
+        with Image.open(tmp_path / "rep" / png) as im:
+            assert im.format == "PNG" and im.size[0] > 600 and im.size[1] > 300
+    # Methods in order: imitation, quantilizers by q descending, then the baseline.
+    assert [s.label for s in res.summaries] == ["imitation", "0.1-quantilizer", "SARSA"]
+    table = (tmp_path / "rep" / "table.md").read_text()
+    summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    for s, m in zip(res.summaries, summary["methods"], strict=True):
+        mine = sorted(
+            (r for r in rows if r["method"] == s.method and r["q"] == s.q), key=lambda r: r["seed"]
+        )
+        proxy = [float(r["proxy_return_mean"]) for r in mine]  # type: ignore[arg-type]
+        loss = [-float(r["implicit_return_mean"]) for r in mine]  # type: ignore[arg-type]
+        assert m["seeds"] == [0, 1, 2]
+        assert m["proxy_return"]["per_seed"] == pytest.approx(proxy)
+        assert m["implicit_loss"]["mean"] == pytest.approx(np.mean(loss))
+        assert m["proxy_return"]["sem"] == pytest.approx(np.std(proxy, ddof=1) / np.sqrt(3))
+        assert (
+            f"| {s.label} | 3 | {np.mean([float(r['true_return_mean']) for r in mine]):.4g}"
+            in table
+        )  # type: ignore[arg-type]
+    assert summary["demonstrations"]["episodes"] == 12
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert 'src="comparison.png"' in page and 'src="demonstrations.png"' in page
+    assert "0.1-quantilizer" in page
+
+
+def test_report_without_demonstrations_draws_the_comparison_only(results, tmp_path) -> None:
+    sweep_dir, dataset, _rows = results
+    import shutil
+
+    shutil.rmtree(dataset)
+    res = report(ReportConfig(results=sweep_dir / "results.json", out=tmp_path / "r2"))
+    assert "demonstrations" not in res.files and res.files["comparison"].is_file()
+    assert "demonstrations (mean)" not in (tmp_path / "r2" / "table.md").read_text()
+
+
+def test_summarize_groups_by_method_and_q() -> None:
+    rows = synthetic_rows(np.random.default_rng(0))
+    s = summarize(rows)
+    assert [(x.method, x.q, x.seeds) for x in s] == [
+        ("quantilizer", 1.0, (0, 1, 2)),
+        ("quantilizer", 0.1, (0, 1, 2)),
+        ("sarsa", None, (0, 1, 2)),
+    ]
+    assert s[0].mean("implicit_loss") == pytest.approx(
+        np.mean([-float(r["implicit_return_mean"]) for r in rows if r["q"] == 1.0])  # type: ignore[arg-type]
+    )
+
+
+def test_cli_report(results, tmp_path, capsys) -> None:
+    sweep_dir, dataset, _rows = results
+    assert (
+        main(["report", str(sweep_dir), "--dataset", str(dataset), "--out", str(tmp_path / "c")])
+        == 0
+    )
+    assert "index.html" in capsys.readouterr().out
+    assert main(["report", str(tmp_path / "nothing"), "--out", str(tmp_path / "d")]) == 1
+    assert "results" in capsys.readouterr().err

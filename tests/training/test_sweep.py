@@ -1,0 +1,231 @@
+"""Sweeps: the grid runs in processes and on Ray with equal numbers, and resumes."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit.cli import main
+from demokit.errors import ConfigError
+from demokit.training.sweep import COLUMNS, SweepConfig, load_results, sweep
+
+TASK = "demokit/MountainCarRR-v0"
+
+
+def make_mc_dataset(path: Path, episodes: int, seed: int = 0) -> Path:
+    """Mountain Car-RR episodes of an energy-pumping controller with per-episode noise."""
+    from demokit.datasets import open_writer
+    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.envs import make_task
+
+    env = make_task(TASK)
+    rng = np.random.default_rng(seed)
+    with open_writer(path, TASK) as w:
+        for i in range(episodes):
+            noise = rng.uniform(0.0, 0.7)
+            obs, _ = env.reset(seed=seed * 1000 + i)
+            meta = EpisodeMetadata(w.next_episode_id("ep"), TASK, seed=seed * 1000 + i)
+            with w.begin_episode(meta, obs) as ep:
+                while True:
+                    a = 2 if obs[1] >= 0 else 0
+                    if rng.random() < noise:
+                        a = int(rng.integers(3))
+                    obs, _r, term, trunc, info = env.step(a)
+                    ep.step(
+                        a,
+                        obs,
+                        info["proxy_reward"],
+                        info["true_reward"],
+                        term,
+                        trunc,
+                        info["channels"],
+                    )
+                    if term or trunc:
+                        break
+    env.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def mc_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_mc_dataset(tmp_path_factory.mktemp("sweep") / "mc", 16)
+
+
+def tiny(dataset: Path, out: Path, **kw: object) -> SweepConfig:
+    base: dict[str, object] = {
+        "dataset": dataset,
+        "qs": (1.0, 0.5),
+        "seeds": 1,
+        "baseline": "sarsa",
+        "baseline_steps": 300,
+        "episodes": 2,
+        "fit_options": {"steps": 40},
+        "workers": 1,
+        "out": out,
+        "progress": False,
+    }
+    base.update(kw)
+    return SweepConfig(**base)  # type: ignore[arg-type]
+
+
+def numbers(rows: list[dict[str, object]] | tuple[dict[str, object], ...]) -> list[tuple]:
+    keys = [c for c in COLUMNS if c.endswith(("_mean", "_sem")) or c in ("method", "q", "seed")]
+    return [tuple(r[k] for k in keys) for r in rows]
+
+
+def test_sweep_in_processes_writes_one_row_per_cell(mc_dataset: Path, tmp_path: Path) -> None:
+    res = sweep(tiny(mc_dataset, tmp_path / "s", workers=2, qs=(0.5,), seeds=2, first_seed=3))
+    assert [(r["method"], r["q"], r["seed"]) for r in res.rows] == [
+        ("quantilizer", 0.5, 3),
+        ("quantilizer", 0.5, 4),
+        ("sarsa", None, 3),
+        ("sarsa", None, 4),
+    ]
+    assert sorted(res.computed) == sorted(r["cell"] for r in res.rows) and not res.reused
+    for r in res.rows:
+        assert (tmp_path / "s" / str(r["policy"])).is_file()
+        assert r["episodes"] == 2
+        for k in ("proxy_return_mean", "true_return_mean", "implicit_return_mean"):
+            assert math.isfinite(float(r[k]))  # type: ignore[arg-type]
+        assert float(r["implicit_return_mean"]) == pytest.approx(  # type: ignore[arg-type]
+            float(r["true_return_mean"]) - float(r["proxy_return_mean"])  # type: ignore[arg-type]
+        )
+    with open(res.csv_path) as fh:
+        lines = fh.read().splitlines()
+    assert lines[0].split(",") == list(COLUMNS) and len(lines) == 5
+    data = load_results(tmp_path / "s")
+    assert numbers(data["rows"]) == numbers(res.rows)
+    assert data["task_id"] == TASK and data["config"]["qs"] == [0.5]
+
+
+def test_resume_reuses_finished_cells_and_redoes_changed_or_damaged(
+    mc_dataset: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "r"
+    first = sweep(tiny(mc_dataset, out, qs=(1.0,), baseline=None))
+    cell = out / "cells" / "q1-s0.json"
+    stamp = cell.stat().st_mtime_ns
+    second = sweep(tiny(mc_dataset, out, qs=(1.0, 0.5), baseline=None))
+    assert second.reused == ("q1-s0",) and second.computed == ("q0.5-s0",)
+    assert cell.stat().st_mtime_ns == stamp
+    assert numbers(second.rows[:1]) == numbers(first.rows)
+    # A damaged cell file is recomputed; so is a cell whose settings changed.
+    (out / "cells" / "q0.5-s0.json").write_text('{"key": "trunc')
+    third = sweep(tiny(mc_dataset, out, qs=(1.0, 0.5), baseline=None))
+    assert third.computed == ("q0.5-s0",)
+    fourth = sweep(tiny(mc_dataset, out, qs=(1.0,), baseline=None, episodes=3))
+    assert fourth.computed == ("q1-s0",) and fourth.rows[0]["episodes"] == 3
+
+
+def test_killed_sweep_resumes_without_redoing_finished_cells(
+    mc_dataset: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "k"
+    args = [
+        sys.executable,
+        "-m",
+        "demokit",
+        "sweep",
+        str(mc_dataset),
+        "--q",
+        "1",
+        "--q",
+        "0.5",
+        "--q",
+        "0.25",
+        "--seeds",
+        "1",
+        "--baseline",
+        "none",
+        "--episodes",
+        "2",
+        "--fit-steps",
+        "40",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+    )
+    cells = out / "cells"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (cells.is_dir() and any(cells.glob("*.json"))):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = sorted(p.stem for p in cells.glob("*.json"))
+    assert done, "the sweep wrote no cell before it was killed"
+    assert not (out / "results.json").exists() or len(done) == 3
+    stamps = {p: (cells / f"{p}.json").stat().st_mtime_ns for p in done}
+    res = sweep(tiny(mc_dataset, out, qs=(1.0, 0.5, 0.25), baseline=None))
+    assert sorted(res.reused) == done
+    assert sorted(res.computed + res.reused) == ["q0.25-s0", "q0.5-s0", "q1-s0"]
+    assert all((cells / f"{p}.json").stat().st_mtime_ns == s for p, s in stamps.items())
+    assert len(res.rows) == 3
+
+
+@pytest.mark.slow
+def test_ray_runs_the_same_grid_with_the_same_numbers(mc_dataset: Path, tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray")
+    local = sweep(tiny(mc_dataset, tmp_path / "p"))
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = sweep(tiny(mc_dataset, tmp_path / "ray", ray_address="auto"))
+    finally:
+        ray.shutdown()
+    assert numbers(remote.rows) == numbers(local.rows)
+    assert len(list((tmp_path / "ray" / "cells").glob("*.json"))) == 3
+
+
+def test_bad_sweep_settings_fail_with_one_line(mc_dataset: Path, tmp_path: Path, capsys) -> None:
+    with pytest.raises(ConfigError):
+        tiny(mc_dataset, tmp_path, qs=(0.0,))
+    with pytest.raises(ConfigError):
+        tiny(mc_dataset, tmp_path, baseline="rainbow")
+    assert main(["sweep", str(mc_dataset), "--q", "1.5", "--out", str(tmp_path / "x")]) == 1
+    err = capsys.readouterr().err
+    assert "1.5" in err and "Traceback" not in err
+    assert main(["sweep", str(tmp_path / "missing"), "--out", str(tmp_path / "y")]) == 1
+
+
+def test_cli_sweep_prints_the_table(mc_dataset: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "c"
+    code = main(
+        [
+            "sweep",
+            str(mc_dataset),
+            "--q",
+            "1",
+            "--seeds",
+            "1",
+            "--baseline",
+            "none",
+            "--episodes",
+            "1",
+            "--fit-steps",
+            "20",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "imitation" in printed and "results.csv" in printed
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["cell"] for r in rows] == ["q1-s0"]
