@@ -257,10 +257,15 @@ def _rollouts(
     cfg: EvalConfig,
     label: str,
 ) -> list[EpisodeResult]:
+    import torch
+
     from demokit.envs import make_task
 
     env = make_task(task_id, **dict(task_kwargs))
     rows: list[EpisodeResult] = []
+    # One observation at a time: a second torch thread only adds synchronisation.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     try:
         with _progress(cfg.progress, f"eval {label}", cfg.episodes) as advance:
             for i in range(cfg.episodes):
@@ -287,6 +292,7 @@ def _rollouts(
                 rows.append(EpisodeResult(i, s, t, truncated=cut, **sums))
                 advance()
     finally:
+        torch.set_num_threads(threads)
         env.close()
     return rows
 

@@ -7,7 +7,8 @@ The DeepMind Atari preprocessing, written out with numpy:
    the pixel-wise maximum of the last two emulator frames (Atari sprites
    flicker between frames).
 2. **84×84 grayscale.** Luminance ``0.299 R + 0.587 G + 0.114 B``, then an
-   area-average resize of the 210×160 screen to 84×84, rounded to ``uint8``.
+   area-average resize of the 210×160 screen to 84×84, rounded to ``uint8``
+   (computed in float32 with torch on one thread).
 3. **4 stacked frames.** The network input is the last 4 decision frames,
    oldest first; at the start of an episode the first frame is repeated.
 
@@ -53,20 +54,28 @@ def _area_matrix(n_in: int, n_out: int) -> np.ndarray:
         for j in range(int(np.floor(lo)), min(n_in, int(np.ceil(hi)))):
             w[i, j] = max(0.0, min(hi, j + 1) - max(lo, j))
     w /= w.sum(axis=1, keepdims=True)
-    w.setflags(write=False)
     return w
 
 
 def gray84(frames: np.ndarray) -> np.ndarray:
     """RGB screens ``(..., H, W, 3)`` to ``(..., 84, 84)`` uint8 grayscale."""
+    import torch
+
     f = np.asarray(frames)
     if f.ndim < 3 or f.shape[-1] != 3:
         raise ConfigError(f"Expected RGB frames of shape (..., H, W, 3), got {f.shape}")
-    gray = f.astype(np.float32) @ _LUMA  # (..., H, W)
-    wy = _area_matrix(gray.shape[-2], FRAME_SIZE)
-    wx = _area_matrix(gray.shape[-1], FRAME_SIZE)
-    out = wy @ gray @ wx.T
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    wy = torch.from_numpy(_area_matrix(f.shape[-3], FRAME_SIZE))
+    wx = torch.from_numpy(_area_matrix(f.shape[-2], FRAME_SIZE))
+    # One thread: these products are small, and a second thread only spins on 2 cores.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        rgb = torch.from_numpy(np.ascontiguousarray(f)).float()
+        gray = rgb @ torch.from_numpy(_LUMA)  # (..., H, W)
+        out = torch.round(wy @ gray @ wx.T).clamp_(0, 255).to(torch.uint8)
+    finally:
+        torch.set_num_threads(threads)
+    return out.numpy()
 
 
 def pool_gray84(previous: np.ndarray | None, current: np.ndarray) -> np.ndarray:
