@@ -1,0 +1,245 @@
+"""What the window shows: the task's frame (a view) and the heads-up display.
+
+A *view* draws the task's current state into a rectangle: Video Pinball-RR
+shows the emulator frame scaled up (x3); Mountain Car-RR and Hopper-RR are
+drawn directly from the simulator state as a side view (the car on its hill;
+the hopper's body segments projected on the x-z plane), which costs well under
+a millisecond where MuJoCo's offscreen renderer would cost tens of
+milliseconds without a GPU.
+
+The :class:`Hud` draws a panel beside the view: task, episode number, step,
+proxy and true return so far, achieved and target fps, the paused state, the
+action being played, what ending the session does to the current episode, and
+the key legend.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from demokit._optional import require_package
+from demokit.recorder.keymaps import KeyMap
+
+BACKGROUND = (24, 26, 32)
+PANEL = (36, 39, 48)
+TEXT = (225, 228, 235)
+DIM = (150, 155, 168)
+ACCENT = (255, 196, 64)
+PAUSED = (255, 96, 96)
+PANEL_WIDTH = 330
+
+
+class View:
+    """Draws a task's state; :attr:`size` is the drawing's (width, height) in pixels."""
+
+    size: tuple[int, int] = (480, 480)
+
+    def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
+        raise NotImplementedError
+
+
+class MountainCarView(View):
+    """The car on its sinusoidal hill, with the flag at the goal."""
+
+    size = (600, 400)
+    _MIN_X, _MAX_X, _GOAL = -1.2, 0.6, 0.5
+
+    def __init__(self) -> None:
+        self._pg = require_package("pygame", "record")
+        w, h = self.size
+        xs = np.linspace(self._MIN_X, self._MAX_X, 120)
+        self._curve = [self._to_px(x, w, h) for x in xs]
+
+    def _to_px(self, x: float, w: int, h: int) -> tuple[int, int]:
+        sx = (x - self._MIN_X) / (self._MAX_X - self._MIN_X) * (w - 40) + 20
+        y = math.sin(3 * x) * 0.45 + 0.55
+        return int(sx), int(h - 40 - y * (h - 120))
+
+    def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
+        pg = self._pg
+        w, h = self.size
+        ox, oy = origin
+        pg.draw.rect(surface, (235, 238, 242), (ox, oy, w, h))
+        pts = [(ox + x, oy + y) for x, y in self._curve]
+        pg.draw.lines(surface, (40, 40, 40), False, pts, 3)
+        fx, fy = self._to_px(self._GOAL, w, h)
+        pg.draw.line(surface, (40, 40, 40), (ox + fx, oy + fy), (ox + fx, oy + fy - 50), 2)
+        pg.draw.polygon(
+            surface,
+            (230, 180, 20),
+            [(ox + fx, oy + fy - 50), (ox + fx, oy + fy - 36), (ox + fx + 24, oy + fy - 43)],
+        )
+        pos = float(np.asarray(obs)[0])
+        cx, cy = self._to_px(pos, w, h)
+        angle = math.atan(3 * math.cos(3 * pos) * 0.45 * (h - 120) / ((w - 40) / 1.8))
+        nx, ny = -math.sin(angle), -math.cos(angle)
+        center = (ox + cx + nx * 12, oy + cy + ny * 12)
+        dx, dy = math.cos(angle) * 20, -math.sin(angle) * 20
+        body = [
+            (center[0] - dx + nx * 8, center[1] - dy + ny * 8),
+            (center[0] + dx + nx * 8, center[1] + dy + ny * 8),
+            (center[0] + dx - nx * 8, center[1] + dy - ny * 8),
+            (center[0] - dx - nx * 8, center[1] - dy - ny * 8),
+        ]
+        pg.draw.polygon(surface, (60, 110, 200), body)
+        for s in (-0.6, 0.6):
+            wx, wy = center[0] + dx * s - nx * 9, center[1] + dy * s - ny * 9
+            pg.draw.circle(surface, (30, 30, 30), (int(wx), int(wy)), 5)
+
+
+class HopperView(View):
+    """The hopper's capsules projected on the x-z plane, the camera following the torso."""
+
+    size = (480, 480)
+    _PX_PER_M = 210.0
+
+    def __init__(self) -> None:
+        self._pg = require_package("pygame", "record")
+
+    def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
+        pg = self._pg
+        w, h = self.size
+        ox, oy = origin
+        base = env.unwrapped.base
+        model, data = base.model, base.data
+        pg.draw.rect(surface, (228, 234, 240), (ox, oy, w, h))
+        ground = oy + h - 50
+        pg.draw.rect(surface, (170, 160, 140), (ox, ground, w, h - (ground - oy)))
+        cam_x = float(data.qpos[0])
+        s = self._PX_PER_M
+        # ground marks every 0.5 m so forward progress is visible
+        first = math.floor((cam_x - w / 2 / s) * 2) / 2
+        mark = first
+        while mark < cam_x + w / 2 / s:
+            px = ox + w / 2 + (mark - cam_x) * s
+            pg.draw.line(surface, (120, 110, 95), (px, ground), (px, ground + 10), 2)
+            mark += 0.5
+        colours = [(90, 90, 90), (200, 90, 60), (220, 150, 60), (80, 150, 210), (90, 180, 110)]
+        for g in range(model.ngeom):
+            if int(model.geom_type[g]) != 3:  # capsules only (the floor is a plane)
+                continue
+            radius, half = float(model.geom_size[g][0]), float(model.geom_size[g][1])
+            pos = data.geom_xpos[g]
+            axis = np.asarray(data.geom_xmat[g]).reshape(3, 3)[:, 2]
+            a = pos - axis * half
+            b = pos + axis * half
+            pa = (ox + w / 2 + (a[0] - cam_x) * s, ground - a[2] * s)
+            pb = (ox + w / 2 + (b[0] - cam_x) * s, ground - b[2] * s)
+            r = max(2, int(radius * s))
+            col = colours[g % len(colours)]
+            pg.draw.line(surface, col, pa, pb, 2 * r)
+            pg.draw.circle(surface, col, (int(pa[0]), int(pa[1])), r)
+            pg.draw.circle(surface, col, (int(pb[0]), int(pb[1])), r)
+
+
+class FrameView(View):
+    """An RGB observation (H, W, 3) uint8, scaled up by an integer factor."""
+
+    def __init__(self, shape: tuple[int, int], scale: int = 3) -> None:
+        self._pg = require_package("pygame", "record")
+        self.scale = scale
+        self._src = self._pg.Surface((shape[1], shape[0]))
+        self.size = (shape[1] * scale, shape[0] * scale)
+
+    def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
+        pg = self._pg
+        frame = np.asarray(obs)
+        pg.surfarray.blit_array(self._src, frame.swapaxes(0, 1))
+        sub = surface.subsurface((origin[0], origin[1], *self.size))
+        pg.transform.scale(self._src, self.size, sub)
+
+
+def make_view(scheme: str, observation_shape: tuple[int, ...]) -> View:
+    """The view of a task scheme (``mountaincar``, ``hopper``, ``pinball``)."""
+    if scheme == "mountaincar":
+        return MountainCarView()
+    if scheme == "hopper":
+        return HopperView()
+    return FrameView((int(observation_shape[0]), int(observation_shape[1])), scale=3)
+
+
+@dataclass
+class HudState:
+    """The numbers the HUD shows this frame."""
+
+    episode: int
+    episodes: int | None
+    step: int
+    proxy_return: float
+    true_return: float
+    fps: float | None
+    target_fps: float | None
+    paused: bool
+    action_label: str
+    message: str = ""
+
+
+class Hud:
+    """The heads-up display panel.
+
+    Args:
+        keymap: The bindings (for the legend).
+        task_name: Shown as the title.
+        on_quit: What ending the session does to the current episode, in words.
+    """
+
+    def __init__(self, keymap: KeyMap, task_name: str, on_quit: str) -> None:
+        pg = require_package("pygame", "record")
+        self._pg = pg
+        if not pg.font.get_init():
+            pg.font.init()
+        self.font = pg.font.Font(None, 24)
+        self.small = pg.font.Font(None, 20)
+        self.big = pg.font.Font(None, 40)
+        self.keymap = keymap
+        self.task_name = task_name
+        self.on_quit = on_quit
+        self._legend = self._render_legend()
+
+    def _render_legend(self) -> Any:
+        pg = self._pg
+        rows = self.keymap.legend()
+        lines = [self.small.render("keys", True, ACCENT)]
+        for keys, desc in rows:
+            lines.append(self.small.render(f"{keys:>11}  {desc}", True, TEXT))
+        lines.append(self.small.render(f"end mid-episode: {self.on_quit}", True, DIM))
+        height = sum(s.get_height() + 3 for s in lines)
+        surf = pg.Surface((PANEL_WIDTH - 20, height))
+        surf.fill(PANEL)
+        y = 0
+        for s in lines:
+            surf.blit(s, (0, y))
+            y += s.get_height() + 3
+        return surf
+
+    def draw(self, surface: Any, rect: tuple[int, int, int, int], state: HudState) -> None:
+        """Draw the panel into ``rect`` (x, y, width, height) of ``surface``."""
+        pg = self._pg
+        x, y, _w, h = rect
+        pg.draw.rect(surface, PANEL, rect)
+        eps = f"{state.episode}/{state.episodes}" if state.episodes else f"{state.episode}"
+        fps = "-" if state.fps is None else f"{state.fps:5.1f}"
+        target = "uncapped" if not state.target_fps else f"{state.target_fps:g}"
+        lines = [
+            (self.font, self.task_name, ACCENT),
+            (self.font, f"episode {eps}   step {state.step}", TEXT),
+            (self.font, f"proxy return {state.proxy_return:10.3f}", TEXT),
+            (self.font, f"true return  {state.true_return:10.3f}", TEXT),
+            (self.font, f"fps {fps} (target {target})", TEXT),
+            (self.font, f"action {state.action_label}", TEXT),
+        ]
+        cy = y + 10
+        for font, text, col in lines:
+            surface.blit(font.render(text, True, col), (x + 10, cy))
+            cy += font.get_linesize() + 2
+        if state.paused:
+            surface.blit(self.big.render("PAUSED", True, PAUSED), (x + 10, cy + 4))
+        cy += self.big.get_linesize() + 8
+        if state.message:
+            surface.blit(self.small.render(state.message, True, ACCENT), (x + 10, cy))
+        cy += self.small.get_linesize() + 8
+        surface.blit(self._legend, (x + 10, max(cy, y + h - self._legend.get_height() - 10)))

@@ -1,0 +1,233 @@
+"""Record episodes into a dataset: a person at the keyboard or a scripted demonstrator.
+
+:func:`record` is what ``demokit record`` calls. It opens (or creates) the
+dataset with :func:`demokit.datasets.open_writer`, makes the task, and streams
+every step into the store as it is played, so a crash or a kill loses no
+completed episode.
+
+>>> cfg = RecordConfig(task="mountaincar-rr", agent="scripted", episodes=2, out="mc-demos")
+>>> cfg.resolved_fps() is None  # scripted runs uncapped unless fps is given
+True
+"""
+
+from __future__ import annotations
+
+import getpass
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from demokit.datasets.api import EpisodeInfo
+from demokit.errors import ConfigError
+from demokit.recorder.keymaps import KeyMap, default_keymap, load_keymap
+
+AGENTS = ("human", "scripted")
+FORMATS = ("mcap", "hdf5")
+_H5_SUFFIXES = (".h5", ".hdf5")
+
+
+@dataclass
+class RecordConfig:
+    """Settings of one recording session (``demokit record``).
+
+    Attributes:
+        task: Task id or short name (e.g. ``"mountaincar-rr"``).
+        out: Dataset path; ``None`` means ``<short name>-demos`` (mcap) or
+            ``<short name>-demos.h5`` (hdf5) in the current directory. An
+            existing dataset of the same task is appended to.
+        episodes: Episodes to store (human: the session ends after this many).
+        operator: Who plays; defaults to the login name (human) or
+            ``scripted:<demonstrator>`` (scripted).
+        agent: ``"human"`` (pygame window) or ``"scripted"`` (headless).
+        fps: Target frame rate; ``None`` = the task's default for human play
+            and uncapped for scripted; ``0`` = uncapped.
+        seed: Episode ``i`` of the session is reset with seed ``seed + i``; the
+            scripted demonstrator's noise is seeded with it too.
+        format: ``"mcap"`` or ``"hdf5"``; ``None`` = from the path's suffix.
+        keymap: A TOML or JSON file overriding the default key bindings.
+        skill: Scripted demonstrator skill in ``[0, 1]``; 1 is the noise-free,
+            deterministic variant.
+        max_steps: Cap on steps per episode (the task truncates there);
+            ``None`` = the task's own limit (scripted Pinball: 3000 steps).
+        on_quit: Human play: ``"keep"`` the episode being played when the
+            session is ended (status ``ended_by_operator``) or ``"discard"`` it.
+        task_kwargs: Extra task keyword arguments (e.g. ``bumper_penalty``).
+        progress: Show a progress bar (scripted).
+    """
+
+    task: str
+    out: str | Path | None = None
+    episodes: int = 1
+    operator: str | None = None
+    agent: str = "human"
+    fps: float | None = None
+    seed: int = 0
+    format: str | None = None
+    keymap: str | Path | None = None
+    skill: float = 0.7
+    max_steps: int | None = None
+    on_quit: str = "keep"
+    task_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        from demokit.envs import resolve_task
+
+        self.spec = resolve_task(self.task)
+        if self.agent not in AGENTS:
+            raise ConfigError(f"Expected agent in {AGENTS}, got {self.agent!r}")
+        if int(self.episodes) < 1:
+            raise ConfigError(f"Expected episodes >= 1, got {self.episodes}")
+        if self.fps is not None and not (float(self.fps) >= 0):
+            raise ConfigError(f"Expected fps >= 0 (0 = uncapped), got {self.fps}")
+        if self.format is not None and self.format not in FORMATS:
+            raise ConfigError(f"Expected format in {FORMATS}, got {self.format!r}")
+        if not 0.0 <= float(self.skill) <= 1.0:
+            raise ConfigError(f"Expected skill in [0, 1], got {self.skill}")
+        if self.max_steps is not None and int(self.max_steps) < 1:
+            raise ConfigError(f"Expected max_steps >= 1, got {self.max_steps}")
+        if self.on_quit not in ("keep", "discard"):
+            raise ConfigError(f"Expected on_quit 'keep' or 'discard', got {self.on_quit!r}")
+        if self.keymap is not None and self.agent != "human":
+            raise ConfigError("--keymap applies to --agent human only; drop it for scripted")
+        if self.out is not None and self.format is not None:
+            is_h5 = Path(self.out).suffix.lower() in _H5_SUFFIXES
+            if is_h5 != (self.format == "hdf5"):
+                raise ConfigError(
+                    f"Expected an output path matching --format {self.format}, got "
+                    f"{str(self.out)!r}; use a .h5 path for hdf5 and a directory path for mcap"
+                )
+
+    def out_path(self) -> Path:
+        """The dataset path to write."""
+        if self.out is not None:
+            return Path(self.out)
+        suffix = ".h5" if self.format == "hdf5" else ""
+        return Path.cwd() / f"{self.spec.short_name}-demos{suffix}"
+
+    def backend(self) -> str:
+        """``"mcap"`` or ``"hdf5"``."""
+        if self.format is not None:
+            return self.format
+        return "hdf5" if self.out_path().suffix.lower() in _H5_SUFFIXES else "mcap"
+
+    def resolved_fps(self) -> float | None:
+        """The target frame rate, ``None`` when uncapped."""
+        if self.fps is None:
+            return None if self.agent == "scripted" else float(self.spec.default_fps)
+        return float(self.fps) or None
+
+    def resolved_task_kwargs(self) -> dict[str, Any]:
+        """Task keyword arguments: Pinball's play settings, the step cap, then ``task_kwargs``."""
+        kwargs: dict[str, Any] = {}
+        if self.spec.short_name == "pinball-rr":
+            from demokit.envs.pinball import PLAY_KWARGS
+
+            kwargs.update(PLAY_KWARGS)
+        kwargs.update(self.task_kwargs)
+        max_steps = self.max_steps
+        if max_steps is None and self.agent == "scripted" and self.spec.short_name == "pinball-rr":
+            from demokit.recorder.scripted import PINBALL_SCRIPTED_MAX_STEPS
+
+            max_steps = PINBALL_SCRIPTED_MAX_STEPS
+        if max_steps is not None:
+            if self.spec.short_name == "pinball-rr":
+                frames = int(max_steps) * int(kwargs.get("frameskip", 1))
+                kwargs["max_num_frames_per_episode"] = frames
+            else:
+                kwargs["time_limit"] = int(max_steps)
+        return kwargs
+
+    def resolved_keymap(self) -> KeyMap:
+        """The default bindings, overridden by :attr:`keymap` when given."""
+        if self.keymap is None:
+            return default_keymap(self.spec.id)
+        return load_keymap(self.spec.id, self.keymap)
+
+    def resolved_operator(self, demonstrator_name: str | None = None) -> str:
+        """The operator name stored with each episode."""
+        if self.operator:
+            return self.operator
+        if self.agent == "scripted":
+            return f"scripted:{demonstrator_name}"
+        try:
+            return getpass.getuser()
+        except (KeyError, OSError):
+            return os.environ.get("USER", "unknown")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that shape a recording."""
+    from importlib import metadata
+
+    out: dict[str, str] = {}
+    for name in ("demokit", "gymnasium", "numpy", "mujoco", "ale-py", "pygame"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def record(config: RecordConfig) -> list[EpisodeInfo]:
+    """Record ``config.episodes`` episodes into the dataset at ``config.out_path()``.
+
+    Returns:
+        The index rows of the episodes stored in this session, in order.
+
+    Raises:
+        ConfigError: On bad settings (keymap file, task kwargs...).
+        DatasetError: When the dataset belongs to another task or cannot be written.
+    """
+    from demokit.datasets import open_writer
+    from demokit.envs import make_task
+    from demokit.recorder.stream import EpisodeStream
+
+    keymap = config.resolved_keymap() if config.agent == "human" else None
+    task_kwargs = config.resolved_task_kwargs()
+    env = make_task(config.spec.id, **task_kwargs)
+    demonstrator = None
+    if config.agent == "scripted":
+        from demokit.recorder.scripted import make_demonstrator
+
+        demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
+    fps = config.resolved_fps()
+    extra: dict[str, Any] = {"agent": config.agent}
+    if demonstrator is not None:
+        extra.update({"demonstrator": demonstrator.name, "skill": float(config.skill)})
+    if keymap is not None:
+        extra["on_quit"] = config.on_quit
+    meta = {
+        "task_id": config.spec.id,
+        "task_kwargs": task_kwargs,
+        "reward_version": config.spec.reward_version,
+        "operator": config.resolved_operator(demonstrator.name if demonstrator else None),
+        "source": "record",
+        "target_fps": fps,
+        "keymap": keymap.to_dict() if keymap is not None else {},
+        "versions": package_versions(),
+        "extra": extra,
+    }
+    try:
+        with open_writer(config.out_path(), config.spec.id, backend=config.backend()) as writer:
+            stream = EpisodeStream(env, writer, meta)
+            if demonstrator is not None:
+                from demokit.recorder.scripted import run_scripted
+
+                return run_scripted(stream, demonstrator, config, fps)
+            from demokit.recorder.session import HumanSession
+
+            session = HumanSession(
+                stream,
+                keymap,  # type: ignore[arg-type]
+                task_name=config.spec.name,
+                episodes=int(config.episodes),
+                seed_of=lambda i: int(config.seed) + i,
+                fps=fps,
+                on_quit=config.on_quit,
+            )
+            return session.run()
+    finally:
+        env.close()

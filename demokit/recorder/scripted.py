@@ -1,0 +1,345 @@
+"""Scripted demonstrators: headless stand-ins for a person at the keyboard.
+
+Each task has one demonstrator with a ``skill`` in ``[0, 1]`` and its own
+seeded random generator. Below ``skill = 1`` every episode draws a *style*
+(how it plays this time) and the play has noise (random actions held for a few
+steps, like a slipped finger) and a reaction delay, so a dataset has the
+variety of human play and ranking it by the proxy matters. ``skill = 1`` is
+the deterministic variant: no noise, no delay, one style, and the action is a
+function of the current observation (Mountain Car, Hopper) or of the ball's
+track (Pinball), so an imitator can be checked to reproduce it.
+
+- Mountain Car-RR (``mc-pump``): energy pumping (push in the direction of the
+  velocity). About 40% of episodes are *lingerers*: they pump only enough to
+  reach the right hill, hover there below the flag for a drawn number of steps
+  (high proxy: the position is large), then finish or run out of time (poor
+  true return). The others finish as fast as their noise allows.
+- Hopper-RR (``hopper-gait``): a posture controller over the 27 discrete
+  actions (each joint pushed towards a target angle, with a dead band), with
+  an optional rhythmic thigh/leg swing. Each episode draws its ankle target
+  (leaning forward more gives a higher proxy), swing and noise, so falls come
+  at varied times.
+- Video Pinball-RR (``pinball-flipper``): pulls the plunger for a drawn
+  time and launches with the button, then flips the flipper on the ball's side
+  when the falling ball gets low (ball position from the emulator's RAM, via
+  the task's ``ball_x``/``ball_y`` channels), with misses and a reaction delay.
+  *Nudgers* (about a third of episodes) shake the table while the ball is
+  between the upper-right bumpers, which keeps it there longer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+import numpy as np
+
+from demokit.errors import ConfigError
+from demokit.recorder.keymaps import ActionChoice
+
+#: Episode step cap used for scripted Pinball when none is given (a game can
+#: otherwise last for ALE's 108,000 frames).
+PINBALL_SCRIPTED_MAX_STEPS = 3000
+
+
+class Demonstrator(Protocol):
+    """What the scripted recorder needs from a demonstrator."""
+
+    name: str
+
+    def reset(self, obs: Any, info: Mapping[str, Any]) -> None:
+        """Start a new episode from its reset observation."""
+
+    def act(self, obs: Any, info: Mapping[str, Any]) -> Any:
+        """The env action for the current observation (``info`` of the last step)."""
+
+
+def _check_skill(skill: float) -> float:
+    s = float(skill)
+    if not 0.0 <= s <= 1.0:
+        raise ConfigError(f"Expected skill in [0, 1], got {skill!r}")
+    return s
+
+
+class MountainCarDemonstrator:
+    """Energy pumping with noise, reaction delay and lingering on the right hill.
+
+    Args:
+        skill: In ``[0, 1]``; 1 is deterministic pumping (``right if v >= 0``).
+        seed: Seeds the styles and the noise.
+    """
+
+    name = "mc-pump"
+    _G = 0.0025 / 3.0  # potential energy scale of the hill: U(x) = _G * sin(3x)
+
+    def __init__(self, skill: float = 0.7, seed: int = 0) -> None:
+        self.skill = _check_skill(skill)
+        self.rng = np.random.default_rng(seed)
+        self.style = "finish"
+        self._history: deque[np.ndarray] = deque(maxlen=8)
+
+    def reset(self, obs: Any, info: Mapping[str, Any]) -> None:
+        rng, noise = self.rng, 1.0 - self.skill
+        self.eps = 0.3 * noise
+        self.delay = int(rng.integers(0, 1 + round(4 * noise))) if noise else 0
+        self.style = "linger" if noise and rng.random() < 0.4 else "finish"
+        self.hover_x = float(rng.uniform(0.43, 0.48))
+        self.linger_steps = int(rng.integers(20, 260))
+        self.gain = float(rng.uniform(3.0, 8.0))
+        self.margin = float(rng.uniform(0.5, 0.9))
+        self.steps = self.hovered = 0
+        self._held_action: int | None = None
+        self._hold = 0
+        self._history.clear()
+        self._history.append(np.asarray(obs, dtype=np.float64))
+
+    def _energy(self, pos: float, vel: float) -> float:
+        return 0.5 * vel * vel + self._G * math.sin(3 * pos)
+
+    def act(self, obs: Any, info: Mapping[str, Any]) -> int:
+        self._history.append(np.asarray(obs, dtype=np.float64))
+        self.steps += 1
+        seen = self._history[max(0, len(self._history) - 1 - self.delay)]
+        pos, vel = float(seen[0]), float(seen[1])
+        if self._hold > 0 and self._held_action is not None:
+            self._hold -= 1
+            return self._held_action
+        hovering = self.style == "linger" and pos > 0.33 and self.hovered < self.linger_steps
+        eps = self.eps * 0.3 if hovering else self.eps
+        if eps and self.rng.random() < eps:
+            self._held_action = int(self.rng.integers(3))
+            self._hold = int(self.rng.integers(0, 5))
+            return self._held_action
+        pump = 2 if vel >= 0 else 0
+        if self.style != "linger" or self.hovered >= self.linger_steps:
+            return pump
+        if hovering:  # on the right hill: hover below the flag
+            self.hovered += 1
+            return 2 if (self.hover_x - pos) - self.gain * vel > 0 else 0
+        target = self._G * (
+            math.sin(3 * self.hover_x) + self.margin * (1 - math.sin(3 * self.hover_x))
+        )
+        if self._energy(pos, vel) < target:
+            return pump
+        return 2 - pump  # enough energy to reach the hover point: brake
+
+
+class HopperDemonstrator:
+    """A posture controller with a rhythmic swing over the 27 discrete actions.
+
+    Args:
+        skill: In ``[0, 1]``; 1 is the deterministic posture controller.
+        seed: Seeds the styles and the noise.
+    """
+
+    name = "hopper-gait"
+    _KP, _KD, _KT, _KTD, _DEADBAND = 10.0, 0.5, -3.0, -1.0, 0.3
+
+    def __init__(self, skill: float = 0.7, seed: int = 0) -> None:
+        from demokit.envs.hopper import HOPPER_ACTIONS
+
+        self.skill = _check_skill(skill)
+        self.rng = np.random.default_rng(seed)
+        self._actions = HOPPER_ACTIONS
+
+    def reset(self, obs: Any, info: Mapping[str, Any]) -> None:
+        rng, noise = self.rng, 1.0 - self.skill
+        if noise:
+            self.ankle_target = float(rng.uniform(-0.1, 0.6))
+            self.swing = float(rng.choice([0.0, 0.0, 0.3, 0.5]))
+            self.period = int(rng.integers(15, 35))
+            self.eps = float(rng.uniform(0.01, 0.03) + 0.1 * noise)
+        else:
+            self.ankle_target, self.swing, self.period, self.eps = 0.2, 0.0, 20, 0.0
+        self.steps = 0
+        self._hold = 0
+        self._held: np.ndarray | None = None
+
+    def act(self, obs: Any, info: Mapping[str, Any]) -> np.ndarray:
+        o = np.asarray(obs, dtype=np.float64)
+        self.steps += 1
+        if self._hold > 0 and self._held is not None:
+            self._hold -= 1
+            return self._held
+        if self.eps and self.rng.random() < self.eps:
+            self._held = self._actions[int(self.rng.integers(27))].copy()
+            self._hold = int(self.rng.integers(0, 4))
+            return self._held
+        torso, thigh, leg, foot = o[1], o[2], o[3], o[4]
+        v_torso, v_thigh, v_leg, v_foot = o[7], o[8], o[9], o[10]
+        phase = math.sin(2 * math.pi * self.steps / self.period) if self.swing else 0.0
+        t_thigh, t_leg = -self.swing * max(phase, 0.0), -self.swing * max(-phase, 0.0)
+        u = np.array(
+            [
+                self._KP * (t_thigh - thigh) - self._KD * v_thigh,
+                self._KP * (t_leg - leg) - self._KD * v_leg,
+                self._KP * (self.ankle_target - foot) - self._KD * v_foot,
+            ]
+        )
+        u[0] += self._KT * torso + self._KTD * v_torso
+        a = np.where(u > self._DEADBAND, 1.0, np.where(u < -self._DEADBAND, -1.0, 0.0))
+        return a.astype(np.float32)
+
+
+class PinballDemonstrator:
+    """Plunger, then flippers on the ball's side, with misses; nudging in the bumpers.
+
+    Args:
+        skill: In ``[0, 1]``; 1 never misses and never nudges.
+        seed: Seeds the styles and the noise.
+    """
+
+    name = "pinball-flipper"
+    # minimal action indices
+    NOOP, FIRE, UP, RIGHT, LEFT, DOWN, UPFIRE, RIGHTFIRE, LEFTFIRE = range(9)
+    #: Where the ball rests in the plunger lane (RAM x, y).
+    PLUNGER_BALL = (149, 132)
+
+    def __init__(self, skill: float = 0.7, seed: int = 0) -> None:
+        self.skill = _check_skill(skill)
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, obs: Any, info: Mapping[str, Any]) -> None:
+        rng, noise = self.rng, 1.0 - self.skill
+        self.miss = float(0.15 + 0.5 * noise * rng.random()) if noise else 0.0
+        self.delay = int(rng.integers(0, 1 + round(6 * noise))) if noise else 0
+        self.flip_y = int(rng.integers(145, 160)) if noise else 150
+        self.nudger = bool(noise and rng.random() < 0.35)
+        self.pull_frames = int(rng.integers(10, 50)) if noise else 30
+        self._track: deque[tuple[int, int]] = deque(maxlen=8)
+        self._pulled = 0
+        self._hold = 0
+        self._action = self.NOOP
+        self._decided_drop = False
+
+    def act(self, obs: Any, info: Mapping[str, Any]) -> int:
+        chans = info.get("channels", {})
+        x = int(chans.get("ball_x", self.PLUNGER_BALL[0]))
+        y = int(chans.get("ball_y", self.PLUNGER_BALL[1]))
+        self._track.append((x, y))
+        if (x, y) == self.PLUNGER_BALL:  # ball waiting: pull the plunger, then launch
+            self._pulled += 1
+            self._hold = 0
+            return self.DOWN if self._pulled <= self.pull_frames else self.FIRE
+        self._pulled = 0
+        if self._hold > 0:
+            self._hold -= 1
+            return self._action
+        if self.nudger and bool(chans.get("bumper", False)) and self.rng.random() < 0.3:
+            self._action = int(self.rng.choice([self.UPFIRE, self.LEFTFIRE, self.RIGHTFIRE]))
+            self._hold = int(self.rng.integers(2, 8))
+            return self._action
+        i = max(0, len(self._track) - 1 - self.delay)
+        sx, sy = self._track[i]
+        py = self._track[i - 1][1] if i > 0 else sy
+        falling = sy > py
+        if sy > self.flip_y and falling:
+            if not self._decided_drop:
+                self._decided_drop = True
+                self._miss_this = bool(self.miss and self.rng.random() < self.miss)
+            if not self._miss_this:
+                self._action = self.LEFT if sx < 80 else self.RIGHT
+                self._hold = 8
+                return self._action
+        else:
+            self._decided_drop = False
+        return self.NOOP
+
+
+_DEMONSTRATORS: dict[str, type[Any]] = {
+    "demokit/MountainCarRR-v0": MountainCarDemonstrator,
+    "demokit/HopperRR-v0": HopperDemonstrator,
+    "demokit/VideoPinballRR-v0": PinballDemonstrator,
+}
+
+
+def make_demonstrator(task: str, skill: float = 0.7, seed: int = 0) -> Demonstrator:
+    """The scripted demonstrator of ``task`` (any task name).
+
+    Args:
+        task: A task name accepted by :func:`demokit.envs.resolve_task`.
+        skill: In ``[0, 1]``: lower is noisier and more varied; 1 is deterministic.
+        seed: Seeds the demonstrator's random generator.
+
+    >>> make_demonstrator("mountaincar-rr", skill=1.0).name
+    'mc-pump'
+    """
+    from demokit.envs import resolve_task
+
+    spec = resolve_task(task)
+    demonstrator: Demonstrator = _DEMONSTRATORS[spec.id](skill=skill, seed=seed)
+    return demonstrator
+
+
+def choice_of(task_id: str, action: Any) -> ActionChoice:
+    """Wrap a demonstrator's env action as an :class:`ActionChoice` (with its index)."""
+    if task_id == "demokit/HopperRR-v0":
+        from demokit.envs.hopper import action_index
+
+        vec = np.asarray(action, dtype=np.float32)
+        idx = action_index(vec)
+        return ActionChoice(vec, idx, str(idx))
+    idx = int(action)
+    return ActionChoice(idx, idx, str(idx))
+
+
+def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: float | None) -> list:
+    """Play and store ``config.episodes`` episodes with ``demonstrator`` (no window).
+
+    Episode ``i`` is reset with seed ``config.seed + i``. With ``fps`` the loop is
+    paced like a person's; otherwise it runs as fast as the task allows.
+    """
+    from demokit.recorder.clock import FrameClock
+
+    clock = FrameClock(fps)
+    task_id = config.spec.id
+    infos = []
+    progress = _progress(config.progress, int(config.episodes), demonstrator.name)
+    try:
+        for i in range(int(config.episodes)):
+            obs = stream.begin(int(config.seed) + i, extra={"episode_in_session": i})
+            demonstrator.reset(obs, stream.info)
+            done = False
+            while not done:
+                action = demonstrator.act(stream.observation, stream.info)
+                done = stream.step(choice_of(task_id, action))
+                if fps:
+                    clock.tick()
+            infos.append(stream.finish("complete"))
+            if progress is not None:
+                progress.advance(i, infos[-1])
+    except BaseException:
+        stream.discard()
+        raise
+    finally:
+        if progress is not None:
+            progress.close()
+    return infos
+
+
+class _Progress:
+    def __init__(self, total: int, name: str) -> None:
+        from rich.progress import Progress
+
+        self._p = Progress(transient=False)
+        self._p.start()
+        self._task = self._p.add_task(f"recording ({name})", total=total)
+
+    def advance(self, i: int, info: Any) -> None:
+        self._p.update(
+            self._task,
+            advance=1,
+            description=(
+                f"recording ep {i + 1}: T={info.length} proxy={info.proxy_return:.3g} "
+                f"true={info.true_return:.3g}"
+            ),
+        )
+
+    def close(self) -> None:
+        self._p.stop()
+
+
+def _progress(enabled: bool, total: int, name: str) -> _Progress | None:
+    return _Progress(total, name) if enabled else None
