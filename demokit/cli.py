@@ -44,6 +44,64 @@ def _root(
 
 # --- datasets: stats, convert, verify ------------------------------------------
 
+
+@app.command("stats")
+def stats_cmd(
+    path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Episodes, steps, operators, sources; length and return summaries; proxy/true correlation."""
+    import json
+
+    from demokit.datasets import open_dataset
+    from demokit.datasets.stats import dataset_stats, format_stats
+
+    with open_dataset(path) as ds:
+        stats = dataset_stats(ds)
+    typer.echo(json.dumps(stats) if as_json else format_stats(stats))
+
+
+@app.command("convert")
+def convert_cmd(
+    src: Annotated[Path, typer.Argument(help="The dataset to copy.")],
+    dst: Annotated[Path, typer.Argument(help="The new dataset (.h5/.hdf5 for hdf5).")],
+    fmt: Annotated[
+        str | None,
+        typer.Option("--format", help="mcap or hdf5 (default: from DST's suffix)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace DST if it exists.")] = False,
+) -> None:
+    """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress
+
+    from demokit.datasets.convert import ConvertConfig, convert
+
+    config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        transient=True,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("converting", total=None)
+        result = convert(config, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"converted {result.episodes} episodes ({result.steps} steps) to {result.dst} "
+        f"({result.backend}), fingerprint {result.fingerprint}"
+    )
+
+
+@app.command("verify")
+def verify_cmd(
+    path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+) -> None:
+    """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
+    from demokit.datasets.verify import format_report, verify_dataset
+
+    report = verify_dataset(path)
+    typer.echo(format_report(report))
+    if not report.ok:
+        raise typer.Exit(1)
+
+
 # --- envs: tasks ----------------------------------------------------------------
 
 # --- recorder: record -----------------------------------------------------------
@@ -278,7 +336,7 @@ def report_cmd(
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     try:
-        app(args=argv, standalone_mode=False)
+        rc = app(args=argv, standalone_mode=False)
     except DemokitError as exc:
         typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
         return 1
@@ -297,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
             exc.show()
             return exc.exit_code
         raise
-    return 0
+    return rc if isinstance(rc, int) else 0
 
 
 if __name__ == "__main__":

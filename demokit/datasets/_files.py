@@ -21,21 +21,33 @@ class WriterLock:
 
     def __init__(self, path: Path, dataset: Path) -> None:
         self.path = path
-        self._fd: int | None = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as exc:
-            os.close(self._fd)
-            self._fd = None
-            raise DatasetError(
-                f"Expected no other writer on dataset {dataset}, got one holding {path.name}; "
-                "close the other writer (recording, import, convert) first"
-            ) from exc
+        self._fd: int | None = None
+        while self._fd is None:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError as exc:
+                os.close(fd)
+                raise DatasetError(
+                    f"Expected no other writer on dataset {dataset}, got one holding "
+                    f"{path.name}; close the other writer (recording, import, convert) first"
+                ) from exc
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                self._fd = fd
+            else:  # the previous holder removed the file as we opened it: try again
+                os.close(fd)
         os.ftruncate(self._fd, 0)
         os.write(self._fd, f"{os.getpid()}\n".encode())
 
     def release(self) -> None:
+        """Remove the lock file and unlock (in that order, so no one locks a removed file)."""
         if self._fd is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
             fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = None

@@ -248,13 +248,13 @@ class BufferedEpisodeWriter(EpisodeWriter):
         observation: Any,
         on_close: Any,
         layout_hint: Layout | None = None,
-        flush_interval: float = FLUSH_INTERVAL_S,
+        flush_interval: float | None = None,
     ) -> None:
         self._sink = sink
         self._metadata = metadata
         self._on_close = on_close
         self._hint = layout_hint
-        self._flush_interval = flush_interval
+        self._flush_interval = FLUSH_INTERVAL_S if flush_interval is None else flush_interval
         obs0 = np.asarray(observation)
         self._obs_spec = ArraySpec.of_value("observations", obs0)
         if layout_hint is not None:

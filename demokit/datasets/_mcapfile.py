@@ -81,7 +81,9 @@ class McapEpisodeSink(EpisodeSink):
             "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE,
         }
-        self._writer = Writer(self._file, chunk_size=4 << 20, compression=comp[compression])
+        self._writer = Writer(
+            self._file, chunk_size=4 << 20, compression=comp[compression], enable_data_crcs=True
+        )
         self._writer.start(profile="", library=_library())
         self._step_channel: int | None = None
         self._codec: StepCodec | None = None
@@ -237,7 +239,10 @@ class Scan:
     step_count: int = 0
     frames: list[tuple[bytes, int]] = field(default_factory=list)  # (buffer, data offset)
     complete: bool = False  # the data section ended cleanly
+    data_end: int = 0  # where the summary section starts
     tail_ok: bool = False  # the file ends with the MCAP magic (footer intact)
+    #: Damage outside the decoded content (data-section or summary CRC, missing footer).
+    file_damage: str | None = None
     damage: str | None = None  # first damage seen (truncation, CRC, decode)
 
     @property
@@ -260,8 +265,13 @@ def scan_file(path: Path, *, decode_steps: bool = True, want_frames: bool = True
             scan.damage = f"truncated file ({size} bytes)"
             return scan
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            _scan(mm, size, scan, decode_steps, want_frames)
+            try:
+                _scan(mm, size, scan, decode_steps, want_frames)
+            except (struct.error, ValueError, KeyError, IndexError, TypeError, DatasetError) as exc:
+                scan.damage = scan.damage or f"damaged record: {exc!r}"
             scan.tail_ok = size >= 2 * len(_MAGIC) and mm[size - len(_MAGIC) :] == _MAGIC
+            if scan.complete and not scan.damage:
+                _check_summary(mm, size, scan)
     if scan.layout is None and scan.end is not None and scan.end.get("layout"):
         scan.layout = Layout.from_json(scan.end["layout"])
     return scan
@@ -307,17 +317,35 @@ def _scan(mm: mmap.mmap, size: int, scan: Scan, decode_steps: bool, want_frames:
         elif op == _OP_METADATA:
             name, record = _parse_metadata(mm, body)
             if name == START_MARKER:
-                scan.start = record
                 scan.obs_spec = ArraySpec.from_json(json.loads(record["observation_spec"]))
+                EpisodeMetadata.from_dict(json.loads(record["metadata"]))
+                scan.start = record
             elif name == END_MARKER:
+                EpisodeMetadata.from_dict(json.loads(record["metadata"]))
+                int(record["length"]), float(record["proxy_return"]), float(record["true_return"])
                 scan.end = record
         elif op == _OP_DATA_END:
             scan.complete = True  # the summary follows; nothing more to read
+            (crc,) = unpack("<I", mm, body)
+            if crc and zlib.crc32(mm[:off]) != crc:
+                scan.file_damage = "data section CRC mismatch (index or marker records damaged)"
+            scan.data_end = end
             return
         elif op == _OP_FOOTER:
             scan.complete = True
             return
         off = end
+
+
+def _check_summary(mm: mmap.mmap, size: int, scan: Scan) -> None:
+    """Check the footer and the summary CRC of a complete file."""
+    footer = size - len(_MAGIC) - 29
+    if not scan.tail_ok or footer < scan.data_end or mm[footer] != _OP_FOOTER:
+        scan.file_damage = scan.file_damage or "summary or footer cut off"
+        return
+    summary_start, _offsets, crc = struct.unpack_from("<QQI", mm, footer + 9)
+    if crc and summary_start and zlib.crc32(mm[summary_start : footer + 25]) != crc:
+        scan.file_damage = scan.file_damage or "summary CRC mismatch"
 
 
 def _scan_chunk(

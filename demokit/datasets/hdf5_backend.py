@@ -237,7 +237,7 @@ def _create_arrays(f: Any, layout: Layout) -> None:
                 "compression_opts": 1,
             }
         else:
-            rows = max(1024, (1 << 20) // max(1, spec.row_bytes))
+            rows = max(1024, (64 << 10) // max(1, spec.row_bytes))
             kwargs = {"chunks": (rows, *spec.shape)}
         f.create_dataset(
             _array_path(name),
@@ -517,7 +517,12 @@ class Hdf5DatasetReader(DatasetReader):
         for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX)):
             js = scan_journal(f)
             eid = js.episode_id
-            if eid is None or eid in self._row:
+            if eid is None:
+                self.problems.append(
+                    Problem("unreadable", f"journal {f.name}: {js.damage}", None, f.name)
+                )
+                continue
+            if eid in self._row:
                 continue
             if js.end is not None:
                 self._journal[eid] = js
@@ -583,6 +588,11 @@ class Hdf5DatasetReader(DatasetReader):
             return self._journal[episode_id].episode()
         assert self.layout is not None
         steps, obs = self._slices(self._row[episode_id])
+        if steps.stop - steps.start != info.length:
+            raise IntegrityError(
+                f"Expected {info.length} steps in episode {episode_id} of {self.path.name}, got "
+                f"{steps.stop - steps.start} in its index; the index is damaged"
+            )
         arrays = {
             n: self._read(n, obs if n == "observations" else steps) for n in self.layout.specs
         }
@@ -612,6 +622,12 @@ class Hdf5DatasetReader(DatasetReader):
                 data[n] = self._read(n, sl)
             for r in run:
                 a, b = int(self._offsets[r]) - s0, int(self._offsets[r + 1]) - s0
+                if b - a != self._infos[r].length:
+                    raise IntegrityError(
+                        f"Expected {self._infos[r].length} steps in episode "
+                        f"{self._infos[r].episode_id} of {self.path.name}, got {b - a} in its "
+                        "index; the index is damaged"
+                    )
                 pieces[r] = {
                     n: v[a + (r - first) : b + (r - first) + 1] if n == "observations" else v[a:b]
                     for n, v in data.items()

@@ -420,8 +420,9 @@ def verify_file(path: Path, info: EpisodeInfo) -> list[Problem]:
     if scan.end is None:
         out.append(Problem("interrupted", f"{loc}: no end marker", eid, loc))
         return out
-    if not scan.tail_ok:
-        out.append(Problem("truncated", f"{loc}: summary or footer cut off", eid, loc))
+    if scan.file_damage:
+        kind = "truncated" if "cut off" in scan.file_damage else "checksum"
+        out.append(Problem(kind, f"{loc}: {scan.file_damage}", eid, loc))
     try:
         episode = episode_from_scan(scan)
     except (IntegrityError, DatasetError) as exc:

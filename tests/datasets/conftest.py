@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from demokit.datasets import Episode, EpisodeMetadata
+from demokit.datasets import DatasetWriter, Episode, EpisodeInfo, EpisodeMetadata
 
 TASK = "demokit/MountainCarRR-v0"
 BACKENDS = ("mcap", "hdf5")
@@ -65,8 +66,11 @@ def make_episode(
     )
 
 
-def stream_episode(writer, episode: Episode) -> object:
-    """Write ``episode`` through the per-step API; returns the EpisodeInfo."""
+def stream_episode(writer: DatasetWriter, episode: Episode, pace: float = 0.0) -> EpisodeInfo:
+    """Write ``episode`` through the per-step API; returns the EpisodeInfo.
+
+    ``pace`` sleeps that many seconds every 10 steps (crash tests: spread the writing out).
+    """
     m = episode.metadata
     ep = writer.begin_episode(m, episode.observations[0])
     for t in range(episode.length):
@@ -80,6 +84,8 @@ def stream_episode(writer, episode: Episode) -> object:
             channels={k: v[t] for k, v in episode.channels.items()},
             timestamp=float(episode.timestamps[t]),
         )
+        if pace and t % 10 == 0:
+            time.sleep(pace)
     return ep.finish(status=m.status, end_time=m.end_time, achieved_fps=m.achieved_fps)
 
 

@@ -1,0 +1,40 @@
+"""A writer to be killed: streams synthetic episodes forever, reporting each finished one.
+
+Run as ``python -m tests.datasets.kill_writer BACKEND PATH``. Prints ``ready``
+once the dataset is open and ``done <episode id>`` (flushed) after each
+finished episode. Flushes every 20 ms so kills land between and during
+flushes; the hdf5 writer merges after every episode so kills land in merges too.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from demokit.datasets import _layout
+from demokit.datasets.hdf5_backend import Hdf5DatasetWriter
+from demokit.datasets.mcap_backend import McapDatasetWriter
+from tests.datasets.conftest import TASK, make_episode, stream_episode
+
+EPISODE_LENGTH = 300
+
+
+def main() -> None:
+    backend, path = sys.argv[1], Path(sys.argv[2])
+    _layout.FLUSH_INTERVAL_S = 0.02
+    writer = (
+        Hdf5DatasetWriter(path, TASK, merge_bytes=1)
+        if backend == "hdf5"
+        else McapDatasetWriter(path, TASK)
+    )
+    print("ready", flush=True)
+    k = len(writer.episode_ids())
+    while True:
+        episode = make_episode(f"ep-{k:06d}", length=EPISODE_LENGTH, seed=k)
+        stream_episode(writer, episode, pace=0.0005)
+        print(f"done {episode.episode_id}", flush=True)
+        k += 1
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""Converting between backends is lossless, atomic, and refuses to overwrite by default."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.convert import ConvertConfig, convert
+from demokit.errors import ConfigError, DatasetError
+from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
+
+
+def _mixed_episodes() -> list:
+    return [
+        make_episode("a", length=30, seed=1),
+        make_episode("b", length=1, seed=2, status="ended_by_operator"),
+        make_episode("c", length=45, seed=3, status="salvaged"),
+    ]
+
+
+@pytest.mark.parametrize("images", [False, True])
+def test_round_trip_is_lossless(tmp_path: Path, backend: str, images: bool) -> None:
+    shape, dtype = ((20, 12, 3), "uint8") if images else ((11,), "float64")
+    episodes = [
+        make_episode(f"e{i}", length=20 + i, seed=i, obs_shape=shape, obs_dtype=dtype)
+        for i in range(3)
+    ]
+    if not images:
+        episodes = _mixed_episodes()
+    src = tmp_path / ("src.h5" if backend == "hdf5" else "src")
+    with open_writer(src, TASK, backend=backend) as w:
+        stream_episode(w, episodes[0])
+        for ep in episodes[1:]:
+            w.add_episode(ep)
+    other = "mcap" if backend == "hdf5" else "hdf5"
+    mid = tmp_path / ("mid.h5" if other == "hdf5" else "mid")
+    back = tmp_path / ("back.h5" if backend == "hdf5" else "back")
+    calls: list[tuple[int, int]] = []
+    r1 = convert(ConvertConfig(src, mid), progress=lambda d, t: calls.append((d, t)))
+    assert r1.backend == other and r1.episodes == 3
+    assert calls[-1] == (3, 3)
+    r2 = convert(ConvertConfig(mid, back, backend=backend))
+    assert r1.fingerprint == r2.fingerprint
+    with open_dataset(src) as a, open_dataset(mid) as m, open_dataset(back) as b:
+        assert m.backend == other and b.backend == backend
+        assert a.episode_ids == m.episode_ids == b.episode_ids
+        assert a.fingerprint() == m.fingerprint() == b.fingerprint()
+        for eid in a.episode_ids:
+            orig = a.load_episode(eid)
+            assert_episodes_equal(m.load_episode(eid), orig)
+            assert_episodes_equal(b.load_episode(eid), orig)
+        for x, y in zip(a.episodes, b.episodes, strict=True):
+            assert x.metadata == y.metadata and x.checksum == y.checksum
+
+
+def test_existing_destination_needs_force(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src", tmp_path / "dst.h5"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    convert(ConvertConfig(src, dst))
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("b", seed=1))
+    with pytest.raises(DatasetError, match="--force"):
+        convert(ConvertConfig(src, dst))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["a"]  # untouched
+    convert(ConvertConfig(src, dst, force=True))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["a", "b"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst.h5", "src"]
+
+
+def test_failed_conversion_leaves_nothing(tmp_path: Path) -> None:
+    src = tmp_path / "src"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a", length=10))
+        w.add_episode(make_episode("b", length=10, seed=1, obs_shape=(3,)))  # another layout
+    with pytest.raises(DatasetError, match="observations"):
+        convert(ConvertConfig(src, tmp_path / "dst.h5"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["src"]
+
+
+def test_bad_arguments(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="--format"):
+        ConvertConfig(tmp_path / "a", tmp_path / "b", backend="csv")
+    with pytest.raises(DatasetError, match="Expected a dataset"):
+        convert(ConvertConfig(tmp_path / "missing", tmp_path / "b"))
+    src = tmp_path / "src"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with pytest.raises(DatasetError, match="other than SRC"):
+        convert(ConvertConfig(src, src, force=True))

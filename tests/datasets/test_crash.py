@@ -1,0 +1,101 @@
+"""Crash safety: SIGKILL a writing subprocess at random moments, then open the dataset.
+
+Every episode the writer reported finished must be there, complete and intact;
+the interrupted one is either salvaged (status ``salvaged``, its steps a prefix
+of what was written) or left out and reported. A writer opened afterwards makes
+the recovery durable and the dataset verifies clean.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit.datasets import open_dataset, open_writer
+from tests.datasets.conftest import TASK, make_episode
+from tests.datasets.kill_writer import EPISODE_LENGTH
+
+ROOT = Path(__file__).resolve().parents[2]
+TRIALS = 4
+
+
+def _run_and_kill(backend: str, path: Path, delay: float) -> list[str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.datasets.kill_writer", backend, str(path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    assert line.strip() == "ready", proc.stderr.read() if proc.stderr else line
+    time.sleep(delay)
+    os.kill(proc.pid, signal.SIGKILL)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, err
+    return [ln.split()[1] for ln in out.splitlines() if ln.startswith("done ")]
+
+
+def _check_prefix(episode_id: str, back: object) -> None:
+    """A salvaged episode holds exactly the first steps of what the writer streamed."""
+    k = int(episode_id.split("-")[1])
+    full = make_episode(episode_id, length=EPISODE_LENGTH, seed=k)
+    t = back.length  # type: ignore[attr-defined]
+    assert 0 < t <= EPISODE_LENGTH
+    np.testing.assert_array_equal(back.observations, full.observations[: t + 1])  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(back.actions, full.actions[:t])  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(back.true_rewards, full.true_rewards[:t])  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(back.channels["vec"], full.channels["vec"][:t])  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("trial", range(TRIALS))
+def test_sigkill_loses_no_finished_episode(tmp_path: Path, backend: str, trial: int) -> None:
+    rng = random.Random(f"{backend}-{trial}")
+    path = tmp_path / ("data.h5" if backend == "hdf5" else "data")
+    done: list[str] = []
+    salvaged_before: set[str] = set()
+    for _ in range(2):  # kill, then kill again while appending to the recovered dataset
+        done += _run_and_kill(backend, path, rng.uniform(0.2, 1.2))
+        with open_dataset(path) as ds:
+            ids = ds.episode_ids
+            assert set(done) <= set(ids), (done, ids)
+            for eid in done:
+                info = next(i for i in ds.episodes if i.episode_id == eid)
+                back = ds.load_episode(eid)
+                if eid in salvaged_before:
+                    assert info.metadata.status == "salvaged"
+                    _check_prefix(eid, back)
+                    continue
+                assert info.metadata.status == "complete"
+                k = int(eid.split("-")[1])
+                assert back.checksum() == make_episode(eid, EPISODE_LENGTH, seed=k).checksum()
+            extra = [i for i in ds.episodes if i.episode_id not in done]
+            assert len(extra) <= 1, extra
+            for info in extra:
+                if info.metadata.status == "salvaged":
+                    _check_prefix(info.episode_id, ds.load_episode(info.episode_id))
+                else:  # finished on disk just before the kill, report not printed yet
+                    assert info.metadata.status == "complete"
+            report = ds.verify()
+            salvaged = {i.episode_id for i in extra if i.metadata.status == "salvaged"}
+            assert {p.episode_id for p in report.problems if p.kind == "interrupted"} == salvaged
+            assert all(p.kind in ("interrupted", "unreadable") for p in report.problems)
+        with open_writer(path, TASK) as w:  # recovery makes it durable
+            assert set(done) <= w.episode_ids()
+        with open_dataset(path) as ds:
+            assert ds.verify().ok, ds.verify().problems
+            done = [i.episode_id for i in ds.episodes]
+            for info in ds.episodes:
+                if info.metadata.status == "salvaged":
+                    salvaged_before.add(info.episode_id)
+                    _check_prefix(info.episode_id, ds.load_episode(info.episode_id))
