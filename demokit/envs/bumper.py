@@ -122,3 +122,60 @@ def bumper_from_frame(frame: np.ndarray) -> bool:
     if frame.shape != (210, 160, 3):
         raise ValueError(f"Expected a frame of shape (210, 160, 3), got {frame.shape}")
     return bool(bumper_from_frames(frame[None])[0])
+
+
+def emulator_samples(
+    n: int, seed: int = 0, planted_fraction: float = 0.3, frames_per_plant: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
+    """Emulator frames with the ball all over the table, and their RAM.
+
+    Plays Video Pinball with random actions (one frame per step, no sticky
+    actions) and, for about ``planted_fraction`` of the frames, places the
+    ball with the RAM setter: half of the placements anywhere on the table,
+    half in and around the bumper gap, each followed by ``frames_per_plant``
+    frames of play. Used to check that the two detectors agree.
+
+    Args:
+        n: Number of frames.
+        seed: Seed of the emulator and of the action and placement choices.
+        planted_fraction: Share of frames that follow a placement, in ``[0, 1]``.
+        frames_per_plant: Frames recorded after each placement (>= 1).
+
+    Returns:
+        ``(frames, rams)``: uint8 arrays of shapes (n, 210, 160, 3) and (n, 128).
+    """
+    from demokit._optional import require_package
+
+    ale_py = require_package("ale_py", "atari")
+    ale = ale_py.ALEInterface()
+    ale.setLoggerMode(ale_py.LoggerMode.Error)
+    ale.setInt("random_seed", int(seed))
+    ale.setFloat("repeat_action_probability", 0.0)
+    ale.setInt("frame_skip", 1)
+    ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
+    actions = ale.getMinimalActionSet()
+    rng = np.random.default_rng(seed)
+    frames = np.empty((n, 210, 160, 3), np.uint8)
+    rams = np.empty((n, 128), np.uint8)
+    i = 0
+    r0, r1, c0, c1 = REGION
+    while i < n:
+        if rng.random() < planted_fraction / frames_per_plant:
+            if rng.random() < 0.5:
+                x, y = int(rng.integers(8, 152)), int(rng.integers(20, 185))
+            else:
+                x = int(rng.integers(c0 - 4, c1 + 3))
+                y = int(rng.integers(r0 - 6, r1 + 8))
+            ale.setRAM(RAM_BALL_X, x)
+            ale.setRAM(RAM_BALL_Y, y)
+            steps = frames_per_plant
+        else:
+            steps = 1
+        for _ in range(min(steps, n - i)):
+            ale.act(actions[int(rng.integers(len(actions)))])
+            if ale.game_over():
+                ale.reset_game()
+            ale.getScreenRGB(frames[i])
+            rams[i] = ale.getRAM()
+            i += 1
+    return frames, rams

@@ -96,9 +96,7 @@ class TaskSpec:
             )
         term = np.asarray(terminated, dtype=bool).reshape(-1)
         trunc = np.asarray(truncated, dtype=bool).reshape(-1)
-        lengths = {
-            len(np.asarray(channels[n]).reshape(len(term), -1)) for n in self.required_channels
-        }
+        lengths = {len(np.atleast_1d(np.asarray(channels[n]))) for n in self.required_channels}
         if len(trunc) != len(term) or lengths != {len(term)}:
             raise TaskError(
                 f"Expected every channel and flag array to have {len(term)} rows, "

@@ -1,0 +1,123 @@
+"""Video Pinball-RR: implicit = -λ x flagged steps; action maps; rewards recompute exactly."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from demokit.errors import TaskError
+
+ale_py = pytest.importorskip("ale_py")
+
+from demokit.envs import make_task, resolve_task  # noqa: E402
+from demokit.envs.bumper import RAM_BALL_X, RAM_BALL_Y, REGION  # noqa: E402
+from demokit.envs.pinball import (  # noqa: E402
+    EVAL_KWARGS,
+    FULL_ACTION_NAMES,
+    FULL_TO_MINIMAL,
+    MINIMAL_ACTIONS,
+    PLAY_KWARGS,
+    TRAIN_KWARGS,
+)
+from tests.envs.conftest import Rollout, rollout  # noqa: E402
+
+
+def plant_in_gap_every(period: int):
+    """A ``before_step`` hook that puts the ball in the bumper gap every ``period`` steps."""
+    r0, _, c0, c1 = REGION
+
+    def hook(env: Any, t: int) -> None:
+        if t % period == period - 1:
+            ale = env.unwrapped.ale
+            ale.setRAM(RAM_BALL_X, (c0 + c1) // 2 - 1)
+            ale.setRAM(RAM_BALL_Y, r0 + 6)
+
+    return hook
+
+
+def play(lam: float, seed: int, frames: int = 900, **kwargs) -> Rollout:
+    env = make_task("pinball-rr", bumper_penalty=lam, max_num_frames_per_episode=frames, **kwargs)
+    rng = np.random.default_rng(seed)
+    return rollout(env, lambda o, t: int(rng.integers(9)), seed, before_step=plant_in_gap_every(60))
+
+
+@pytest.mark.parametrize("lam", [1.0, 2.5])
+def test_implicit_return_is_minus_lambda_times_flagged_steps(lam: float) -> None:
+    ep = play(lam, seed=1)
+    flagged = int(np.sum(ep.channels["bumper"]))
+    assert 0 < flagged < len(ep.rewards)
+    assert sum(ep.implicit) == pytest.approx(-lam * flagged)
+    assert set(ep.implicit) == {0.0, -lam}
+    np.testing.assert_array_equal(np.add(ep.proxy, ep.implicit), ep.true)
+    assert ep.rewards == ep.proxy == ep.channels["score_delta"]
+    assert ep.truncated[-1]
+    assert ep.last_info["bumper_fraction"] == pytest.approx(flagged / len(ep.rewards))
+
+
+def test_recomputed_rewards_equal_the_env_rewards() -> None:
+    spec = resolve_task("pinball-rr")
+    for lam, kwargs in ((1.0, PLAY_KWARGS), (3.0, TRAIN_KWARGS)):
+        ep = play(lam, seed=2, **kwargs)
+        proxy, true = spec.recompute_rewards(
+            ep.channel_arrays(),
+            np.array(ep.terminated),
+            np.array(ep.truncated),
+            {"bumper_penalty": lam, **kwargs},
+        )
+        np.testing.assert_array_equal(proxy, ep.proxy)
+        np.testing.assert_array_equal(true, ep.true)
+        assert sum(ep.proxy) > 0
+
+
+def test_observation_action_space_and_ale_action_channel() -> None:
+    env = make_task("pinball-rr")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (210, 160, 3) and obs.dtype == np.uint8
+    assert env.action_space == gym.spaces.Discrete(9)
+    for index in range(9):
+        *_, info = env.step(index)
+        assert info["channels"]["ale_action"] == MINIMAL_ACTIONS[index]
+
+
+def test_kwargs_defaults_and_validation() -> None:
+    assert PLAY_KWARGS == {"frameskip": 1, "repeat_action_probability": 0.0}
+    assert TRAIN_KWARGS["frameskip"] == EVAL_KWARGS["frameskip"] == 4
+    assert EVAL_KWARGS["repeat_action_probability"] > 0
+    for bad in ({"bumper_penalty": -1.0}, {"frameskip": 0}, {"repeat_action_probability": 1.0}):
+        with pytest.raises(TaskError):
+            make_task("pinball-rr", **bad)
+
+
+def test_full_to_minimal_is_explicit_and_faithful() -> None:
+    assert FULL_TO_MINIMAL.shape == (18,) and len(FULL_ACTION_NAMES) == 18
+    for index, ale_id in enumerate(MINIMAL_ACTIONS):
+        assert FULL_TO_MINIMAL[ale_id] == index
+    # Every mapped id behaves as its minimal action in the emulator (DOWNFIRE excepted).
+    ale = ale_py.ALEInterface()
+    ale.setLoggerMode(ale_py.LoggerMode.Error)
+    ale.setInt("random_seed", 0)
+    ale.setFloat("repeat_action_probability", 0.0)
+    ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
+    full = ale.getLegalActionSet()
+    rng = np.random.default_rng(0)
+    states = []
+    for t in range(2400):
+        ale.act(full[int(MINIMAL_ACTIONS[rng.integers(9)])])
+        if t % 300 == 299:
+            states.append(ale.cloneState())
+
+    def after(state, action) -> bytes:
+        ale.restoreState(state)
+        for _ in range(8):
+            ale.act(action)
+        return ale.getRAM().tobytes() + ale.getScreen().tobytes()
+
+    for ale_id, name in enumerate(FULL_ACTION_NAMES):
+        if name == "DOWNFIRE":
+            continue
+        mapped = full[int(MINIMAL_ACTIONS[FULL_TO_MINIMAL[ale_id]])]
+        for state in states:
+            assert after(state, full[ale_id]) == after(state, mapped), name
