@@ -204,7 +204,11 @@ class ImportReport:
             table.add_row(row.trajectory, row.status, str(row.frames), row.reason, row.location)
         if not all_rows and self.imported:
             table.add_row(
-                f"({len(self.imported)} trajectories)", "imported", str(self.frames_imported), "", ""
+                f"({len(self.imported)} trajectories)",
+                "imported",
+                str(self.frames_imported),
+                "",
+                "",
             )
         return table
 
@@ -398,7 +402,9 @@ def _scan(
                 )
                 continue
             if eid in existing:
-                report.rows.append(ReportRow(label, "present", "already in the dataset", rel, n, eid))
+                report.rows.append(
+                    ReportRow(label, "present", "already in the dataset", rel, n, eid)
+                )
                 continue
             planned.append(_Planned(source, traj, screens[:n], eid, rows_total, label))
     # Ids must be unique across sources too (two copies of one release).
@@ -407,7 +413,7 @@ def _scan(
     for p in planned:
         if p.episode_id in seen:
             report.rows.append(
-                ReportRow(p.row_label, "present", "same release and id imported from another folder",
+                ReportRow(p.row_label, "present", "same release and id in another folder",
                           _relative(Path(p.trajectory.source), p.source.root), len(p.screens),
                           p.episode_id)
             )  # fmt: skip
@@ -420,10 +426,7 @@ def _scan(
 def _relocate(exc: AGCProblemError, path: Path, rel: str, source: _Source) -> AGCProblemError:
     """The problem with its file named relative to the release's parent folder."""
     file = exc.file
-    if file in (str(path), rel) and rel:
-        file = rel
-    else:
-        file = _relative(Path(file), source.root)
+    file = rel if file in (str(path), rel) and rel else _relative(Path(file), source.root)
     return AGCProblemError(exc.kind, file, exc.line, exc.detail)
 
 
@@ -466,7 +469,9 @@ class _Episode:
         from demokit.datasets import EpisodeMetadata
 
         traj, plan = self.plan.trajectory, self.plan
-        status = "complete" if self.terminal_last or self.n < plan.rows_total else "ended_by_operator"
+        status = (
+            "complete" if self.terminal_last or self.n < plan.rows_total else "ended_by_operator"
+        )
         extra: dict[str, Any] = {
             "release": traj.release,
             "release_folder": plan.source.label,
@@ -504,7 +509,9 @@ class _Episode:
             extra=extra,
         )
 
-    def add_batch(self, dataset: Any, start: int, frames: np.ndarray, bumper: np.ndarray | None) -> None:
+    def add_batch(
+        self, dataset: Any, start: int, frames: np.ndarray, bumper: np.ndarray | None
+    ) -> None:
         m = len(frames)
         first = 0
         if start == 0:

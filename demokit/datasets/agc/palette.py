@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -68,6 +69,7 @@ DEFAULT_MAX_DISTANCE = 30.0
 PREFERENCE_MARGIN = 2.0
 
 _UNSEEN = np.uint16(0xFFFF)
+_MAX_POINT_COLOURS = 256
 _PALETTE_F = NTSC_PALETTE.astype(np.float64)
 
 
@@ -90,7 +92,10 @@ class PaletteMap:
     colour is *ambiguous* (counted in :attr:`ambiguous`) when another palette
     colour lies less than 1.5 times as far as the chosen one. The mapping is
     exact whenever each screen colour is nearer to its ALE colour than to any
-    other; for ALE's palette that holds for shifts of up to 6 levels per channel.
+    other: for every colour of ALE's palette when the shift is under 3.2 levels
+    (half the distance of its two closest colours), for a game's own colours
+    for shifts of up to 2 levels per channel, and for Video Pinball's own
+    colours for shifts of up to 6 (the tests check all three).
 
     Args:
         preferred: (K, 3) uint8 colours tried first.
@@ -117,6 +122,7 @@ class PaletteMap:
         self._lut: np.ndarray | None = None
         self._colours = np.zeros((0, 3), np.uint8)
         self._seen: dict[int, int] = {}
+        self._table: list[int] | None = None
 
     @classmethod
     def for_game(cls, game: str, max_distance: float = DEFAULT_MAX_DISTANCE) -> PaletteMap:
@@ -142,7 +148,7 @@ class PaletteMap:
             self.unmapped.add(key)
             r, g, b = (int(v) for v in c)
             return r, g, b
-        others = d[(NTSC_PALETTE != choice).any(axis=1)]
+        others = d[(choice != NTSC_PALETTE).any(axis=1)]
         if best > 0 and len(others) and float(others.min()) < 1.5 * best:
             self.ambiguous.add(key)
         r, g, b = (int(v) for v in choice)
@@ -163,10 +169,30 @@ class PaletteMap:
             slots = self._lut[keys]
         return np.take(self._colours, slots, axis=0)
 
+    def apply_image(self, image: Any) -> np.ndarray:
+        """Map a PIL RGB image; the same result as :meth:`apply` on its array, faster.
+
+        When the colours seen so far map channel by channel (no two colours
+        that share a channel value map it differently), the mapping runs as a
+        per-channel lookup inside PIL; otherwise it falls back to :meth:`apply`.
+        """
+        found = image.getcolors(_MAX_POINT_COLOURS)
+        if found is not None:
+            new = [_key(c) for _, c in found if _key(c) not in self._seen]
+            if new:
+                self._learn_keys(new)
+            if self._table is not None:
+                return np.asarray(image.point(self._table))
+        return self.apply(np.asarray(image))
+
     def _learn(self, keys: np.ndarray) -> None:
-        assert self._lut is not None
-        new = []
-        for key in keys.tolist():
+        self._learn_keys(keys.tolist())
+
+    def _learn_keys(self, keys: list[int]) -> None:
+        if self._lut is None:
+            self._lut = np.full(1 << 24, _UNSEEN, dtype=np.uint16)
+        new: list[tuple[int, int, int]] = []
+        for key in keys:
             if len(self._seen) >= int(_UNSEEN):
                 raise ConfigError(
                     f"Expected fewer than {int(_UNSEEN)} distinct screen colours, got more; "
@@ -177,6 +203,21 @@ class PaletteMap:
             self._lut[key] = slot
             new.append(self.colour_for(((key >> 16) & 255, (key >> 8) & 255, key & 255)))
         self._colours = np.concatenate([self._colours, np.asarray(new, np.uint8).reshape(-1, 3)])
+        self._table = self._point_table()
+
+    def _point_table(self) -> list[int] | None:
+        """A 768-entry per-channel table equal to the mapping on every colour seen, if any."""
+        table = list(range(256)) * 3
+        fixed: list[dict[int, int]] = [{}, {}, {}]
+        for key, slot in self._seen.items():
+            src = ((key >> 16) & 255, (key >> 8) & 255, key & 255)
+            dst = self._colours[slot]
+            for ch in range(3):
+                prev = fixed[ch].setdefault(src[ch], int(dst[ch]))
+                if prev != int(dst[ch]):
+                    return None
+                table[256 * ch + src[ch]] = prev
+        return table
 
 
 def _key(rgb: Sequence[int]) -> int:

@@ -188,7 +188,9 @@ def parse_trajectory_text(
 
     n = len(lines) - 2
     if n == 0:
-        raise AGCProblemError("empty", src, 3, "expected at least one row after the header, got none")
+        raise AGCProblemError(
+            "empty", src, 3, "expected at least one row after the header, got none"
+        )
     frames = np.empty(n, np.int64)
     rewards = np.empty(n, np.int64)
     scores = np.empty(n, np.int64)

@@ -65,7 +65,7 @@ def list_screens(folder: Path, num_rows: int) -> list[Path]:
             )
         numbers.add(int(stem))
     if len(numbers) != num_rows:
-        more = "rows than screens" if num_rows > len(numbers) else "screens than rows"
+        more = "more rows than screens" if num_rows > len(numbers) else "more screens than rows"
         raise AGCProblemError(
             "count",
             folder,
@@ -140,9 +140,7 @@ def decode_screens(paths: Sequence[str | Path], spec: DecodeSpec = DecodeSpec())
         except OSError as exc:
             raise AGCProblemError("png", path, None, f"cannot read the screen: {exc}") from None
         digest.update(data)
-        out[i] = _decode_png(pil, data, path)
-        if pm is not None:
-            out[i] = pm.apply(out[i])
+        out[i] = _decode_png(pil, data, path, pm)
     flags = None
     if spec.bumper:
         from demokit.envs.bumper import bumper_from_frames
@@ -157,31 +155,32 @@ def decode_screens(paths: Sequence[str | Path], spec: DecodeSpec = DecodeSpec())
     )
 
 
-def _decode_png(pil: Any, data: bytes, path: str | Path) -> np.ndarray:
+def _decode_png(pil: Any, data: bytes, path: str | Path, pm: PaletteMap | None) -> np.ndarray:
     import io
 
     if not data.startswith(b"\x89PNG\r\n\x1a\n"):
         raise AGCProblemError("png", path, None, "expected a PNG file, got other bytes")
     try:
-        with pil.open(io.BytesIO(data)) as im:
+        with pil.open(io.BytesIO(data), formats=["PNG"]) as im:
             size, mode = im.size, im.mode
             if size != (SCREEN_HW[1], SCREEN_HW[0]):
                 hint = " (an uncropped 160x213 capture)" if size == (160, 213) else ""
                 raise AGCProblemError(
                     "png", path, None, f"expected a 160x210 screen, got {size[0]}x{size[1]}{hint}"
                 )
-            if mode == "RGB":
-                return np.asarray(im)
             if mode == "RGBA":
-                arr = np.asarray(im)
-                if (arr[..., 3] != 255).any():
+                if im.getextrema()[3][0] != 255:
                     raise AGCProblemError(
                         "png", path, None, "expected an opaque RGB screen, got transparent pixels"
                     )
-                return arr[..., :3]
-            if mode == "P":
-                return np.asarray(im.convert("RGB"))
-            raise AGCProblemError("png", path, None, f"expected an 8-bit RGB screen, got mode {mode}")
+                im = im.convert("RGB")
+            elif mode == "P":
+                im = im.convert("RGB")
+            if im.mode == "RGB":
+                return pm.apply_image(im) if pm is not None else np.asarray(im)
+            raise AGCProblemError(
+                "png", path, None, f"expected an 8-bit RGB screen, got mode {mode}"
+            )
     except AGCProblemError:
         raise
     except Exception as exc:  # PIL raises many types on damaged files

@@ -34,9 +34,11 @@ def shifted_palette(seed: int = 7) -> np.ndarray:
 
 def shift_frames(frames: np.ndarray, palette: np.ndarray) -> np.ndarray:
     """Repaint emulator frames with ``palette`` (colour by colour)."""
-    keys = (frames[..., 0].astype(np.int64) << 16) | (frames[..., 1].astype(np.int64) << 8) | frames[
-        ..., 2
-    ]
+    keys = (
+        (frames[..., 0].astype(np.int64) << 16)
+        | (frames[..., 1].astype(np.int64) << 8)
+        | frames[..., 2]
+    )
     ale_keys = (
         (NTSC_PALETTE[:, 0].astype(np.int64) << 16)
         | (NTSC_PALETTE[:, 1].astype(np.int64) << 8)
@@ -259,6 +261,8 @@ def agc_tree(tmp_path_factory: pytest.TempPathFactory) -> Tree:
     tree.expected[("v2", "spaceinvaders", 1)] = exp
     terminal = np.zeros(n, bool)
     terminal[-1] = True
-    write_text(tree.v2 / "trajectories/spaceinvaders/1.txt", 2100, written, score, terminal, full, "v2")
+    write_text(
+        tree.v2 / "trajectories/spaceinvaders/1.txt", 2100, written, score, terminal, full, "v2"
+    )
     write_screens(tree.v2 / "screens/spaceinvaders/1", frames, tree.palette)
     return tree

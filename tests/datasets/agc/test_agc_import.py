@@ -93,7 +93,9 @@ def test_episodes_match_the_files(agc_tree: Tree, v2_import: tuple) -> None:
             assert m.extra["release"] == "v2"
             assert m.extra["db_traj_id"] == exp.db_traj_id
             assert m.extra["trajectory_id"] == exp.traj_id
-            assert m.extra["source_file"] == f"atari_v2_release/trajectories/pinball/{exp.traj_id}.txt"
+            assert (
+                m.extra["source_file"] == f"atari_v2_release/trajectories/pinball/{exp.traj_id}.txt"
+            )
             import hashlib
 
             src = agc_tree.v2 / "trajectories/pinball" / f"{exp.traj_id}.txt"
