@@ -108,6 +108,78 @@ def verify_cmd(
 
 # --- datasets.agc: import-agc ---------------------------------------------------
 
+
+@app.command("import-agc")
+def import_agc_command(
+    root: Annotated[
+        str, typer.Argument(help="A release folder (trajectories/, screens/) or folders of them.")
+    ],
+    game: Annotated[
+        str, typer.Option(help="Game folder: pinball, spaceinvaders, qbert, mspacman, revenge.")
+    ] = "pinball",
+    out: Annotated[
+        str | None, typer.Option(help="Dataset to write (default agc-<game>; .h5 = hdf5).")
+    ] = None,
+    strict: Annotated[
+        bool, typer.Option("--strict", help="Stop at the first problem instead of skipping.")
+    ] = False,
+    max_frames: Annotated[
+        int | None, typer.Option(help="Keep at most N rows of each trajectory.")
+    ] = None,
+    min_score: Annotated[
+        float | None, typer.Option(help="Import only trajectories with a final score >= S.")
+    ] = None,
+    only_terminal: Annotated[
+        bool, typer.Option("--only-terminal", help="Import only trajectories that end the game.")
+    ] = False,
+    palette: Annotated[
+        str | None,
+        typer.Option(help="ale: map colours to the emulator's (pinball default); keep: as stored."),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Processes decoding screens (default: cores available).")
+    ] = None,
+    bumper_penalty: Annotated[
+        float | None, typer.Option(help="λ of Video Pinball's true reward (default: the task's).")
+    ] = None,
+    all_rows: Annotated[
+        bool, typer.Option("--all", help="List imported trajectories in the table too.")
+    ] = False,
+) -> None:
+    """Import Atari Grand Challenge trajectories into a dataset, checked, with both rewards."""
+    from pathlib import Path
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from demokit.datasets.agc import ImportConfig, import_agc
+
+    config = ImportConfig(
+        root=Path(root),
+        game=game,
+        out=Path(out) if out else None,
+        strict=strict,
+        max_frames=max_frames,
+        min_score=min_score,
+        only_terminal=only_terminal,
+        palette=palette,
+        workers=workers,
+        bumper_penalty=bumper_penalty,
+    )
+    console = Console(stderr=True)
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        "frames",
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(f"importing {config.game}", total=None)
+        report = import_agc(config, lambda done, n: bar.update(task, completed=done, total=n))
+    Console().print(report.table(all_rows=all_rows))
+
 # --- training: fit, eval --------------------------------------------------------
 
 
