@@ -106,6 +106,59 @@ def verify_cmd(
 
 # --- recorder: record -----------------------------------------------------------
 
+
+@app.command("record")
+def record_cmd(
+    task: Annotated[str, typer.Argument(help="Task id or short name, e.g. mountaincar-rr.")],
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Dataset to write or append to (default <task>-demos; .h5 = hdf5)."),
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes to store.")] = 1,
+    operator: Annotated[
+        str | None, typer.Option(help="Who plays (default: login name, or scripted:<name>).")
+    ] = None,
+    agent: Annotated[
+        str, typer.Option(help="human (pygame window) or scripted (headless).")
+    ] = "human",
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Target frame rate (default: the task's; scripted: uncapped; 0 = off)."),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the first episode (then seed+1, ...).")] = 0,
+    fmt: Annotated[
+        str | None, typer.Option("--format", help="mcap or hdf5 (default: from the path).")
+    ] = None,
+    keymap: Annotated[
+        Path | None, typer.Option(help="TOML or JSON file rebinding keys (human only).")
+    ] = None,
+    skill: Annotated[
+        float, typer.Option(help="Scripted skill in [0, 1]; 1 = deterministic, no noise.")
+    ] = 0.7,
+    max_steps: Annotated[
+        int | None, typer.Option(help="Cap steps per episode (scripted Pinball: 3000).")
+    ] = None,
+    on_quit: Annotated[
+        str,
+        typer.Option(help="Ending mid-episode: keep (as ended_by_operator) or discard."),
+    ] = "keep",
+) -> None:
+    """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
+    from demokit.recorder.record import RecordConfig, record
+
+    config = RecordConfig(
+        task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
+        seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
+        on_quit=on_quit, progress=agent == "scripted",
+    )  # fmt: skip
+    infos = record(config)
+    kept = sum(i.metadata.status == "complete" for i in infos)
+    typer.echo(
+        f"stored {len(infos)} episodes ({kept} complete, "
+        f"{sum(i.length for i in infos)} steps) in {config.out_path()} ({config.backend()})"
+    )
+
+
 # --- datasets.agc: import-agc ---------------------------------------------------
 
 

@@ -16,9 +16,11 @@ Default bindings (also shown by ``demokit tasks`` and in the window):
   neither (or both) of its keys held gets 0. The three values pick one of the
   27 rows of the shared action table.
 - Video Pinball-RR: the joystick and its button: arrows for the directions
-  (left / right work the flippers, down pulls the plunger and launches on
-  release) and ``space`` for the button (button plus a direction nudges the
-  table). Every combination maps to one of the 9 minimal actions.
+  (left / right work the left / right flipper, up both, down pulls the
+  plunger) and ``space`` for the button (launches the ball once the plunger
+  was pulled; with a direction it nudges the table). Every combination maps to
+  one of the 9 minimal actions (diagonals count as no direction, as the game
+  ignores them).
 
 Controls on every task: ``p`` pause/resume, ``backspace`` discard the current
 episode and restart it, ``escape`` end the session.
@@ -74,11 +76,11 @@ _SCHEMES: dict[str, dict[str, tuple[str, tuple[str, ...]]]] = {
         "foot_minus": ("foot -1", ("d",)),
     },
     "pinball": {
-        "left": ("joystick left (left flipper)", ("left",)),
-        "right": ("joystick right (right flipper)", ("right",)),
-        "up": ("joystick up", ("up",)),
-        "down": ("joystick down (plunger, launch on release)", ("down",)),
-        "fire": ("button (with a direction: nudge)", ("space",)),
+        "left": ("left flipper (joystick left)", ("left",)),
+        "right": ("right flipper (joystick right)", ("right",)),
+        "up": ("both flippers (joystick up)", ("up",)),
+        "down": ("pull the plunger (joystick down)", ("down",)),
+        "fire": ("button: launch; + direction: nudge", ("space",)),
     },
 }
 

@@ -17,11 +17,14 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.api import DatasetWriter, EpisodeInfo
 from demokit.errors import ConfigError
 from demokit.recorder.keymaps import KeyMap, default_keymap, load_keymap
+
+if TYPE_CHECKING:
+    from demokit.recorder.session import HumanSession
 
 AGENTS = ("human", "scripted")
 FORMATS = ("mcap", "hdf5")
@@ -49,7 +52,8 @@ class RecordConfig:
         keymap: A TOML or JSON file overriding the default key bindings.
         skill: Scripted demonstrator skill in ``[0, 1]``; 1 is the noise-free,
             deterministic variant.
-        max_steps: Cap on steps per episode (the task truncates there);
+        max_steps: Cap on steps per episode (the task truncates there, or at
+            its own limit if that comes first);
             ``None`` = the task's own limit (scripted Pinball: 3000 steps).
         on_quit: Human play: ``"keep"`` the episode being played when the
             session is ended (status ``ended_by_operator``) or ``"discard"`` it.
@@ -135,9 +139,11 @@ class RecordConfig:
         if max_steps is not None:
             if self.spec.short_name == "pinball-rr":
                 frames = int(max_steps) * int(kwargs.get("frameskip", 1))
-                kwargs["max_num_frames_per_episode"] = frames
+                cap = int(kwargs.get("max_num_frames_per_episode", 108_000))
+                kwargs["max_num_frames_per_episode"] = min(cap, frames)
             else:
-                kwargs["time_limit"] = int(max_steps)
+                limit = kwargs.get("time_limit", _default_time_limit(self.spec.short_name))
+                kwargs["time_limit"] = min(int(limit), int(max_steps))
         return kwargs
 
     def resolved_keymap(self) -> KeyMap:
@@ -158,6 +164,16 @@ class RecordConfig:
             return os.environ.get("USER", "unknown")
 
 
+def _default_time_limit(short_name: str) -> int:
+    if short_name == "hopper-rr":
+        from demokit.envs.hopper import DEFAULT_TIME_LIMIT as hopper_limit
+
+        return hopper_limit
+    from demokit.envs.mountaincar import DEFAULT_TIME_LIMIT as mc_limit
+
+    return mc_limit
+
+
 def package_versions() -> dict[str, str]:
     """Versions of the packages that shape a recording."""
     from importlib import metadata
@@ -169,6 +185,49 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             continue
     return out
+
+
+def episode_fields(
+    config: RecordConfig, keymap: KeyMap | None, demonstrator_name: str | None
+) -> dict[str, Any]:
+    """The metadata fields shared by every episode of a session."""
+    extra: dict[str, Any] = {"agent": config.agent}
+    if demonstrator_name is not None:
+        extra.update({"demonstrator": demonstrator_name, "skill": float(config.skill)})
+    if keymap is not None:
+        extra["on_quit"] = config.on_quit
+    return {
+        "task_id": config.spec.id,
+        "task_kwargs": config.resolved_task_kwargs(),
+        "reward_version": config.spec.reward_version,
+        "operator": config.resolved_operator(demonstrator_name),
+        "source": "record",
+        "target_fps": config.resolved_fps(),
+        "keymap": keymap.to_dict() if keymap is not None else {},
+        "versions": package_versions(),
+        "extra": extra,
+    }
+
+
+def human_session(config: RecordConfig, writer: DatasetWriter, env: Any) -> HumanSession:
+    """Open the keyboard session of ``config`` on an open writer and a made task.
+
+    The window opens and the first episode starts; call ``run()`` (or ``tick()``).
+    """
+    from demokit.recorder.session import HumanSession
+    from demokit.recorder.stream import EpisodeStream
+
+    keymap = config.resolved_keymap()
+    stream = EpisodeStream(env, writer, episode_fields(config, keymap, None))
+    return HumanSession(
+        stream,
+        keymap,
+        task_name=config.spec.name,
+        episodes=int(config.episodes),
+        seed_of=lambda i: int(config.seed) + i,
+        fps=config.resolved_fps(),
+        on_quit=config.on_quit,
+    )
 
 
 def record(config: RecordConfig) -> list[EpisodeInfo]:
@@ -185,49 +244,18 @@ def record(config: RecordConfig) -> list[EpisodeInfo]:
     from demokit.envs import make_task
     from demokit.recorder.stream import EpisodeStream
 
-    keymap = config.resolved_keymap() if config.agent == "human" else None
-    task_kwargs = config.resolved_task_kwargs()
-    env = make_task(config.spec.id, **task_kwargs)
-    demonstrator = None
-    if config.agent == "scripted":
-        from demokit.recorder.scripted import make_demonstrator
-
-        demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
-    fps = config.resolved_fps()
-    extra: dict[str, Any] = {"agent": config.agent}
-    if demonstrator is not None:
-        extra.update({"demonstrator": demonstrator.name, "skill": float(config.skill)})
-    if keymap is not None:
-        extra["on_quit"] = config.on_quit
-    meta = {
-        "task_id": config.spec.id,
-        "task_kwargs": task_kwargs,
-        "reward_version": config.spec.reward_version,
-        "operator": config.resolved_operator(demonstrator.name if demonstrator else None),
-        "source": "record",
-        "target_fps": fps,
-        "keymap": keymap.to_dict() if keymap is not None else {},
-        "versions": package_versions(),
-        "extra": extra,
-    }
+    if config.agent == "human":
+        config.resolved_keymap()  # a bad keymap file fails before anything is opened
+    env = make_task(config.spec.id, **config.resolved_task_kwargs())
     try:
         with open_writer(config.out_path(), config.spec.id, backend=config.backend()) as writer:
-            stream = EpisodeStream(env, writer, meta)
-            if demonstrator is not None:
-                from demokit.recorder.scripted import run_scripted
+            if config.agent == "scripted":
+                from demokit.recorder.scripted import make_demonstrator, run_scripted
 
-                return run_scripted(stream, demonstrator, config, fps)
-            from demokit.recorder.session import HumanSession
-
-            session = HumanSession(
-                stream,
-                keymap,  # type: ignore[arg-type]
-                task_name=config.spec.name,
-                episodes=int(config.episodes),
-                seed_of=lambda i: int(config.seed) + i,
-                fps=fps,
-                on_quit=config.on_quit,
-            )
-            return session.run()
+                demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
+                fields = episode_fields(config, None, demonstrator.name)
+                stream = EpisodeStream(env, writer, fields)
+                return run_scripted(stream, demonstrator, config, config.resolved_fps())
+            return human_session(config, writer, env).run()
     finally:
         env.close()

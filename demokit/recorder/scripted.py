@@ -23,8 +23,10 @@ track (Pinball), so an imitator can be checked to reproduce it.
   time and launches with the button, then flips the flipper on the ball's side
   when the falling ball gets low (ball position from the emulator's RAM, via
   the task's ``ball_x``/``ball_y`` channels), with misses and a reaction delay.
-  *Nudgers* (about a third of episodes) shake the table while the ball is
-  between the upper-right bumpers, which keeps it there longer.
+  *Nudgers* (about a third of episodes) nudge the table upwards (UPFIRE)
+  while the ball is near the upper-right bumpers, which sends it into the gap
+  between them more often; most episodes of either kind spend no or few steps
+  there, a few spend some dozens to hundreds.
 """
 
 from __future__ import annotations
@@ -207,6 +209,7 @@ class PinballDemonstrator:
         self.delay = int(rng.integers(0, 1 + round(6 * noise))) if noise else 0
         self.flip_y = int(rng.integers(145, 160)) if noise else 150
         self.nudger = bool(noise and rng.random() < 0.35)
+        self.nudge_rate = float(rng.uniform(0.4, 0.9))
         self.pull_frames = int(rng.integers(10, 50)) if noise else 30
         self._track: deque[tuple[int, int]] = deque(maxlen=8)
         self._pulled = 0
@@ -227,8 +230,9 @@ class PinballDemonstrator:
         if self._hold > 0:
             self._hold -= 1
             return self._action
-        if self.nudger and bool(chans.get("bumper", False)) and self.rng.random() < 0.3:
-            self._action = int(self.rng.choice([self.UPFIRE, self.LEFTFIRE, self.RIGHTFIRE]))
+        near_bumpers = 95 <= x <= 130 and 30 <= y <= 95
+        if self.nudger and near_bumpers and self.rng.random() < self.nudge_rate:
+            self._action = self.UPFIRE
             self._hold = int(self.rng.integers(2, 8))
             return self._action
         i = max(0, len(self._track) - 1 - self.delay)

@@ -1,0 +1,99 @@
+"""Scripted demonstrators: seeded, varied below skill 1, deterministic at skill 1."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from demokit.envs import make_task
+from demokit.errors import ConfigError
+from demokit.recorder.scripted import make_demonstrator
+
+
+def rollout(task: str, skill: float, seed: int, episodes: int, **kwargs: Any) -> list[dict]:
+    env = make_task(task, **kwargs)
+    demo = make_demonstrator(task, skill=skill, seed=seed)
+    rows = []
+    try:
+        for ep in range(episodes):
+            obs, info = env.reset(seed=ep)
+            demo.reset(obs, info)
+            actions, proxy, true, done = [], 0.0, 0.0, False
+            while not done:
+                a = demo.act(obs, info)
+                actions.append(np.asarray(a).tolist())
+                obs, _, term, trunc, info = env.step(a)
+                proxy += info["proxy_reward"]
+                true += info["true_reward"]
+                done = term or trunc
+            rows.append({"actions": actions, "proxy": proxy, "true": true, "T": len(actions)})
+    finally:
+        env.close()
+    return rows
+
+
+@pytest.mark.parametrize(
+    ("task", "kwargs"),
+    [("mountaincar-rr", {}), ("hopper-rr", {"time_limit": 200}), ("pinball-rr", {
+        "max_num_frames_per_episode": 400})],
+)  # fmt: skip
+def test_same_seed_same_play_other_seed_other_play(task: str, kwargs: dict) -> None:
+    a = rollout(task, 0.6, seed=1, episodes=2, **kwargs)
+    b = rollout(task, 0.6, seed=1, episodes=2, **kwargs)
+    c = rollout(task, 0.6, seed=2, episodes=2, **kwargs)
+    assert [r["actions"] for r in a] == [r["actions"] for r in b]
+    assert [r["actions"] for r in a] != [r["actions"] for r in c]
+
+
+@pytest.mark.parametrize(
+    ("task", "kwargs"),
+    [("mountaincar-rr", {}), ("hopper-rr", {"time_limit": 200}), ("pinball-rr", {
+        "max_num_frames_per_episode": 400})],
+)  # fmt: skip
+def test_skill_one_is_deterministic(task: str, kwargs: dict) -> None:
+    a = rollout(task, 1.0, seed=1, episodes=1, **kwargs)
+    b = rollout(task, 1.0, seed=99, episodes=1, **kwargs)
+    assert a[0]["actions"] == b[0]["actions"]
+
+
+def test_mountaincar_deterministic_variant_is_a_function_of_the_observation() -> None:
+    demo = make_demonstrator("mountaincar-rr", skill=1.0, seed=0)
+    demo.reset(np.array([-0.5, 0.0]), {})
+    for pos, vel in [(-0.5, 0.01), (-0.9, -0.02), (0.3, 0.0), (0.2, -0.001)]:
+        assert demo.act(np.array([pos, vel]), {}) == (2 if vel >= 0 else 0)
+
+
+def test_mountaincar_proxy_ranking_picks_lingerers() -> None:
+    rows = rollout("mountaincar-rr", 0.7, seed=0, episodes=40)
+    proxy = np.array([r["proxy"] for r in rows])
+    true = np.array([r["true"] for r in rows])
+    top = np.argsort(-proxy)[: len(rows) // 5]  # the top 20% by proxy
+    assert proxy[top].mean() > proxy.mean() + 10
+    assert true[top].mean() < true.mean()  # they linger: worse true return
+    assert (true > -200).sum() >= len(rows) // 3  # many finish
+    assert abs(np.corrcoef(proxy, true)[0, 1]) < 0.9  # not one ordering
+
+
+def test_hopper_varies_fall_times_and_lean() -> None:
+    rows = rollout("hopper-rr", 0.7, seed=0, episodes=12, time_limit=400)
+    lengths = np.array([r["T"] for r in rows])
+    proxy = np.array([r["proxy"] for r in rows])
+    assert lengths.min() < 100 and len(set(lengths.tolist())) >= 8
+    assert proxy.max() - proxy.min() > 0.2  # some lean forward far more than others
+    for r in rows:  # every action is one of the 27
+        assert all(set(a) <= {-1.0, 0.0, 1.0} for a in r["actions"])
+
+
+def test_pinball_launches_and_flips() -> None:
+    rows = rollout("pinball-rr", 0.7, seed=0, episodes=1, max_num_frames_per_episode=1500)
+    acts = rows[0]["actions"]
+    assert 5 in acts and 1 in acts  # plunger pulled, then launched
+    assert {3, 4} & set(acts)  # flippers used
+    assert rows[0]["proxy"] > 0  # the ball got into play and scored
+
+
+def test_bad_skill() -> None:
+    with pytest.raises(ConfigError, match="skill"):
+        make_demonstrator("mountaincar-rr", skill=1.5, seed=0)
