@@ -52,22 +52,25 @@ from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 
 #: Per-family defaults. Pinball: the paper's cloning settings (lr 1e-3, batch
 #: 512, 10,000 steps, linear 512). Mountain Car and Hopper: the paper's networks
-#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 30 epochs (at
-#: least 1,000 updates), validation every epoch (50 to 1,000 updates), patience 5.
+#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 20 epochs (at
+#: least 1,000 and at most 10,000 updates), validation every epoch (50 to 1,000
+#: updates), patience 5.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "mountaincar": {
         "lr": 1e-3,
         "batch_size": 256,
-        "epochs": 30,
+        "epochs": 20,
         "min_steps": 1000,
+        "max_steps": 10_000,
         "patience": 5,
         "hidden": (20, 20),
     },
     "hopper": {
         "lr": 1e-3,
         "batch_size": 256,
-        "epochs": 30,
+        "epochs": 20,
         "min_steps": 1000,
+        "max_steps": 10_000,
         "patience": 5,
         "hidden": (20, 20),
     },
@@ -256,7 +259,8 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
         elif config.epochs is not None:
             max_steps = int(config.epochs) * per_epoch
         elif "epochs" in defaults:
-            max_steps = max(int(defaults["epochs"]) * per_epoch, int(defaults["min_steps"]))
+            max_steps = int(defaults["epochs"]) * per_epoch
+            max_steps = min(max(max_steps, defaults["min_steps"]), defaults["max_steps"])
         else:
             max_steps = int(defaults["steps"])
         settings = LoopSettings(

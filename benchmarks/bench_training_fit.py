@@ -1,0 +1,196 @@
+"""Fit time of ``demokit fit`` on Mountain Car-RR and Hopper-RR datasets of the paper's size.
+
+Builds the datasets first (not timed): episodes of scripted agents of mixed
+skill played on the real tasks and written to an hdf5 dataset, 900 Mountain
+Car-RR episodes and 3,835 Hopper-RR episodes by default (the paper's counts).
+Then times :func:`demokit.training.fit.fit` for each q (loading, selection,
+training with validation and early stopping, writing the policy file).
+
+The baseline, measured in the same run, is a bare torch loop: the same
+network, optimizer, batch size and number of updates on tensors already in
+memory, with uniform sampling and no validation. ``ratio_to_bare_loop`` is
+what the whole fit costs relative to that.
+
+Run: ``python benchmarks/bench_training_fit.py [--task mountaincar|hopper|both]
+[--mc-episodes 900] [--hopper-episodes 3835] [--q 1 --q 0.25]``; prints one JSON
+object. Targets on a 2-core machine: 900 Mountain Car episodes in at most 30 s
+and 3,835 Hopper episodes in at most 3 minutes, per policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+MC_TASK = "demokit/MountainCarRR-v0"
+HOPPER_TASK = "demokit/HopperRR-v0"
+
+
+def _episode(env: Any, act: Any, eid: str, seed: int, task_id: str) -> Any:
+    from demokit.datasets.schema import Episode, EpisodeMetadata
+
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    o, a, p, t, te, tr = [obs], [], [], [], [], []
+    while True:
+        action = act(obs, rng)
+        obs, _r, term, trunc, info = env.step(action)
+        o.append(obs)
+        a.append(action)
+        p.append(info["proxy_reward"])
+        t.append(info["true_reward"])
+        te.append(term)
+        tr.append(trunc)
+        if term or trunc:
+            break
+    n = len(a)
+    return Episode(
+        observations=np.asarray(o, np.float32),
+        actions=np.asarray(a),
+        proxy_rewards=np.asarray(p),
+        true_rewards=np.asarray(t),
+        terminated=np.asarray(te),
+        truncated=np.asarray(tr),
+        timestamps=np.arange(n) / 30.0,
+        metadata=EpisodeMetadata(episode_id=eid, task_id=task_id, seed=seed, operator="bench"),
+    )
+
+
+def build_dataset(task: str, episodes: int, root: Path) -> tuple[Path, int]:
+    """Write ``episodes`` episodes of mixed-skill agents; returns the path and total steps."""
+    from demokit.datasets import open_writer
+    from demokit.envs import make_task
+
+    env = make_task(task)
+    if task == MC_TASK:
+
+        def agent(noise: float) -> Any:
+            def act(obs: np.ndarray, rng: np.random.Generator) -> int:
+                if rng.random() < noise:
+                    return int(rng.integers(3))
+                return 2 if obs[1] >= 0 else 0
+
+            return act
+
+    else:
+        from demokit.envs.hopper import HOPPER_ACTIONS
+
+        def agent(noise: float) -> Any:
+            lean = 4 * noise  # more skilled agents also lean less
+
+            def act(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+                u = rng.random()
+                if u < noise:
+                    return HOPPER_ACTIONS[int(rng.integers(27))].astype(np.float32)
+                if u < noise + lean:  # push the foot forward: raises the proxy
+                    return np.array([0.0, 0.0, 1.0], np.float32)
+                return np.zeros(3, np.float32)  # hold still: stands for a while
+
+            return act
+
+    noises = np.linspace(0.05, 0.8, 8) if task == MC_TASK else np.linspace(0.0, 0.1, 8)
+    path = root / f"{task.split('/')[-1]}.h5"
+    steps = 0
+    with open_writer(path, task, backend="hdf5") as w:
+        for i in range(episodes):
+            ep = _episode(env, agent(float(noises[i % 8])), f"ep-{i:06d}", i, task)
+            steps += ep.length
+            w.add_episode(ep)
+    env.close()
+    return path, steps
+
+
+def bare_loop(family: str, updates: int, batch: int, n_steps: int) -> float:
+    """Seconds for ``updates`` Adam steps of the family's network on in-memory tensors."""
+    import torch
+
+    from demokit.training.models import build_model, per_sample_loss
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    if family == "mountaincar":
+        model = build_model({"family": family, "in_dim": 2, "n_actions": 3, "hidden": [20, 20]})
+        x, y = torch.randn(n_steps, 2), torch.randint(0, 3, (n_steps,))
+    else:
+        model = build_model({"family": family, "in_dim": 11, "joints": 3, "hidden": [20, 20]})
+        x, y = torch.randn(n_steps, 11), torch.randint(0, 3, (n_steps, 3))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(0)
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        idx = torch.randint(0, n_steps, (batch,), generator=gen)
+        loss = per_sample_loss(model(x[idx]), y[idx]).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return time.perf_counter() - t0
+
+
+def bench(task: str, episodes: int, qs: list[float], root: Path) -> dict[str, Any]:
+    from demokit.training.fit import FitConfig, fit_outcomes
+
+    t0 = time.perf_counter()
+    path, steps = build_dataset(task, episodes, root)
+    build_s = time.perf_counter() - t0
+    family = "mountaincar" if task == MC_TASK else "hopper"
+    rows = []
+    for q in qs:
+        t1 = time.perf_counter()
+        [out] = fit_outcomes(FitConfig(path, qs=[q], out=root / "policies", progress=False))
+        fit_s = time.perf_counter() - t1
+        bare_s = bare_loop(family, out.loop.steps, 256, max(1, int(steps * q)))
+        rows.append(
+            {
+                "q": q,
+                "fit_seconds": round(fit_s, 2),
+                "updates": out.loop.steps,
+                "stopped_early": out.loop.stopped_early,
+                "kept_episodes": out.selection.kept,
+                "best_val_loss": round(out.loop.best_val_loss, 4),
+                "bare_loop_seconds": round(bare_s, 2),
+                "ratio_to_bare_loop": round(fit_s / bare_s, 2) if bare_s > 0 else None,
+            }
+        )
+    return {
+        "task": task,
+        "episodes": episodes,
+        "steps": steps,
+        "build_seconds": round(build_s, 1),
+        "fits": rows,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", choices=["mountaincar", "hopper", "both"], default="both")
+    ap.add_argument("--mc-episodes", type=int, default=900)
+    ap.add_argument("--hopper-episodes", type=int, default=3835)
+    ap.add_argument("--q", type=float, action="append", default=None)
+    args = ap.parse_args()
+    qs = args.q or [1.0, 0.25]
+    out: dict[str, Any] = {
+        "benchmark": "training_fit",
+        "python": platform.python_version(),
+        "cpus": __import__("os").cpu_count(),
+        "results": [],
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.task in ("mountaincar", "both"):
+            out["results"].append(bench(MC_TASK, args.mc_episodes, qs, Path(tmp)))
+        if args.task in ("hopper", "both"):
+            out["results"].append(bench(HOPPER_TASK, args.hopper_episodes, qs, Path(tmp)))
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
