@@ -12,8 +12,11 @@ Journal file: the 8-byte magic ``DKJRNL1\\n``, then frames of
 - ``1`` start: JSON ``{"schema_version", "metadata", "observation_spec"}``;
 - ``2`` reset observation: its raw bytes;
 - ``3`` layout: JSON of the episode's layout (before the first steps);
-- ``4`` steps: ``n (u32) | codec (u8: 0 raw, 1 lz4) | data``; ``data`` holds the
-  ``n`` observations after the steps, then each step array, in layout order;
+- ``4`` steps: ``n (u32) | codec (u8) | data``. Codec 0: ``data`` holds the ``n``
+  observations after the steps, then each step array, in layout order, raw.
+  Codec 2 (large observations such as frames): ``n`` u32 sizes, then each
+  observation deflate-compressed on its own (exactly an HDF5 gzip chunk of one
+  row, so merging copies it without compressing again), then the step arrays raw;
 - ``5`` end: JSON of the episode's index row (metadata, length, returns, checksum).
 
 A reader stops at the first incomplete or damaged frame: everything before it
@@ -23,13 +26,14 @@ is intact.
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -49,7 +53,10 @@ MAGIC = b"DKJRNL1\n"
 SUFFIX = ".jrnl"
 START, OBS0, LAYOUT, STEPS, END = 1, 2, 3, 4, 5
 _HEADER = struct.Struct("<BII")
-_LZ4_ROW_BYTES = 4096  # compress step frames whose rows are at least this big (images)
+#: Observations of at least this many bytes a row are deflated row by row (frames).
+COMPRESS_ROW_BYTES = 4096
+DEFLATE_LEVEL = 1
+RAW, ROWS_DEFLATED = 0, 2
 
 
 def _frame(kind: int, payload: bytes) -> bytes:
@@ -86,15 +93,17 @@ class JournalSink(EpisodeSink):
         if self._layout is None:
             self._layout = layout
             self._file.write(_frame(LAYOUT, layout.to_json().encode()))
-            self._compress = layout.specs["observations"].row_bytes >= _LZ4_ROW_BYTES
+            self._compress = layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES
         n = len(arrays["actions"])
-        data = b"".join(np.ascontiguousarray(arrays[name]).tobytes() for name in layout.specs)
-        codec = 0
         if self._compress:
-            import lz4.frame
-
-            data, codec = lz4.frame.compress(data), 1
-        self._file.write(_frame(STEPS, struct.pack("<IB", n, codec) + data))
+            rows = [zlib.compress(row.tobytes(), DEFLATE_LEVEL) for row in arrays["observations"]]
+            sizes = np.array([len(r) for r in rows], "<u4").tobytes()
+            rest = [np.ascontiguousarray(arrays[name]).tobytes() for name in layout.step_names]
+            head = struct.pack("<IB", n, ROWS_DEFLATED)
+            self._file.write(_frame(STEPS, b"".join([head, sizes, *rows, *rest])))
+        else:
+            data = [np.ascontiguousarray(arrays[name]).tobytes() for name in layout.specs]
+            self._file.write(_frame(STEPS, b"".join([struct.pack("<IB", n, RAW), *data])))
         self._file.flush()
 
     def finish(self, info: EpisodeInfo) -> None:
@@ -157,37 +166,65 @@ class JournalScan:
     def interrupted(self) -> bool:
         return self.end is None
 
-    def batches(self) -> Iterator[dict[str, np.ndarray]]:
-        """The episode's arrays in batches; the first batch's observations start at reset."""
+    def batches(self, deflated_rows: bool = False) -> Iterator[dict[str, Any]]:
+        """The episode's arrays in batches; the first batch's observations start at reset.
+
+        Args:
+            deflated_rows: Give deflated observations as a list of compressed rows
+                (the reset observation compressed too) instead of decompressing them.
+        """
         if self.layout is None or self.obs0 is None:
             return
         layout = self.layout
+        obs_spec = layout.specs["observations"]
+        first = True
         with open(self.path, "rb") as f:
-            first = True
             for offset, length, n, codec in self.step_frames or []:
                 f.seek(offset)
                 data = f.read(length)
-                if codec == 1:
-                    import lz4.frame
-
-                    data = lz4.frame.decompress(data)
-                out: dict[str, np.ndarray] = {}
+                out: dict[str, Any] = {}
                 pos = 0
-                for name, spec in layout.specs.items():
-                    size = n * spec.row_bytes
-                    out[name] = np.frombuffer(
-                        data,
-                        spec.dtype,
-                        count=n * int(np.prod(spec.shape, dtype=np.int64)),
-                        offset=pos,
-                    ).reshape(n, *spec.shape)
-                    pos += size
+                names = list(layout.specs)
+                if codec == ROWS_DEFLATED:
+                    sizes = np.frombuffer(data, "<u4", count=n).tolist()
+                    pos = 4 * n
+                    rows = []
+                    for size in sizes:
+                        rows.append(data[pos : pos + size])
+                        pos += size
+                    if deflated_rows:
+                        out["observations"] = rows
+                    else:
+                        obs = np.empty((n, *obs_spec.shape), obs_spec.dtype)
+                        flat = obs.reshape(n, -1).view(np.uint8)
+                        for i, r in enumerate(rows):
+                            flat[i] = np.frombuffer(zlib.decompress(r), np.uint8)
+                        out["observations"] = obs
+                    names = layout.step_names
+                elif codec != RAW:
+                    raise IntegrityError(
+                        f"Expected a known steps codec in {self.path.name}, got {codec}"
+                    )
+                for name in names:
+                    spec = layout.specs[name]
+                    count = n * math.prod(spec.shape)
+                    arr = np.frombuffer(data, spec.dtype, count=count, offset=pos)
+                    out[name] = arr.reshape(n, *spec.shape)
+                    pos += n * spec.row_bytes
                 if first:
-                    out["observations"] = np.concatenate([self.obs0[None], out["observations"]])
+                    out["observations"] = self._prepend_obs0(out["observations"], deflated_rows)
                     first = False
                 yield out
             if first:
-                yield {"observations": self.obs0[None]}
+                yield {"observations": self._prepend_obs0(None, deflated_rows)}
+
+    def _prepend_obs0(self, obs: Any, deflated_rows: bool) -> Any:
+        assert self.obs0 is not None and self.layout is not None
+        if deflated_rows and self.layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES:
+            return [zlib.compress(self.obs0.tobytes(), DEFLATE_LEVEL), *(obs or [])]
+        if obs is None:
+            return self.obs0[None]
+        return np.concatenate([self.obs0[None], obs])
 
     def episode(self, salvage: bool = False) -> Episode:
         """The whole episode; an interrupted one only with ``salvage`` (status ``salvaged``)."""

@@ -16,6 +16,7 @@ import json
 import math
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -269,6 +270,8 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._rewards: list[tuple[np.ndarray, np.ndarray]] = []
         self._last_flush = time.monotonic()
         self._start_wall = time.time()
+        self._executor: ThreadPoolExecutor | None = None
+        self._pending: Future[None] | None = None
         sink.start(metadata, self._obs_spec, obs0)
 
     # The hot path -----------------------------------------------------------
@@ -312,7 +315,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
             ) from exc
         self._n = i + 1
         if self._n == self._cap or time.monotonic() - self._last_flush >= self._flush_interval:
-            self.flush()
+            self._submit()
 
     def _init_buffers(self, action: Any, channels: Mapping[str, Any] | None) -> None:
         specs = {"observations": self._obs_spec, "actions": ArraySpec.of_value("actions", action)}
@@ -333,6 +336,12 @@ class BufferedEpisodeWriter(EpisodeWriter):
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
         self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
         self._bufs = {n: np.empty((self._cap, *s.shape), s.dtype) for n, s in layout.specs.items()}
+        self._bind_buffers()
+        self._checksum = ChecksumAccumulator(layout)
+        self._checksum.add("observations", self._obs0[None])
+
+    def _bind_buffers(self) -> None:
+        assert self._layout is not None
         self._obs = self._bufs["observations"]
         self._act = self._bufs["actions"]
         self._proxy = self._bufs["proxy_rewards"]
@@ -340,23 +349,53 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._term = self._bufs["terminated"]
         self._trunc = self._bufs["truncated"]
         self._ts = self._bufs["timestamps"]
-        self._chan = [(n, self._bufs[f"channel:{n}"]) for n in layout.channel_names]
-        self._checksum = ChecksumAccumulator(layout)
-        self._checksum.add("observations", self._obs0[None])
+        self._chan = [(n, self._bufs[f"channel:{n}"]) for n in self._layout.channel_names]
 
     def flush(self) -> None:
-        """Hand the buffered steps to the backend now (the writer does this about once a second)."""
+        """Hand the buffered steps to the backend and wait until it has written them.
+
+        The writer flushes on its own about once a second (or when its buffer is
+        full) without waiting: a background thread hashes, encodes, compresses
+        and writes the batch while the next one fills.
+        """
+        self._submit()
+        self._wait()
+
+    def _submit(self) -> None:
         self._last_flush = time.monotonic()
         n = self._n
-        if n == 0 or self._layout is None or self._checksum is None:
+        if n == 0 or self._layout is None:
             return
+        self._wait()  # at most one batch in flight: memory stays bounded
         batch = {name: buf[:n] for name, buf in self._bufs.items()}
-        for name, rows in batch.items():
-            self._checksum.add(name, rows)
-        self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
-        self._sink.write_steps(self._layout, batch)
+        self._pending = self._pool().submit(self._write_batch, self._layout, batch)
         self._total += n
         self._n = 0
+        self._bufs = {n: np.empty_like(b) for n, b in self._bufs.items()}
+        self._bind_buffers()
+
+    def _write_batch(self, layout: Layout, batch: dict[str, np.ndarray]) -> None:
+        assert self._checksum is not None
+        for name, rows in batch.items():
+            self._checksum.add(name, rows)
+        self._rewards.append((batch["proxy_rewards"], batch["true_rewards"]))
+        self._sink.write_steps(layout, batch)
+
+    def _pool(self) -> ThreadPoolExecutor:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="demokit-episode")
+        return self._executor
+
+    def _wait(self) -> None:
+        """Wait for the batch in flight; its error (disk full...) is raised here."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def _shutdown(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
 
     # Closing ----------------------------------------------------------------
     @property
@@ -378,7 +417,12 @@ class BufferedEpisodeWriter(EpisodeWriter):
             )
         if status not in STATUSES:
             raise IntegrityError(f"Expected an episode status in {STATUSES}, got {status!r}")
-        self.flush()
+        try:
+            self.flush()
+        except BaseException:
+            self.discard()
+            raise
+        self._shutdown()
         if self._total == 0 or self._checksum is None:
             self.discard()
             raise DatasetError(
@@ -423,8 +467,14 @@ class BufferedEpisodeWriter(EpisodeWriter):
         if self._closed:
             return
         self._closed = True
-        self._sink.discard()
-        self._on_close(self, None)
+        try:
+            self._wait()
+        except Exception:
+            pass
+        finally:
+            self._shutdown()
+            self._sink.discard()
+            self._on_close(self, None)
 
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"

@@ -14,8 +14,10 @@ File layout::
     /episodes/<id>        a group per episode: attrs info, step_start, step_stop,
                           obs_start, obs_stop; datasets that view its rows of /data
 
-Image observations are chunked 16 frames a chunk and gzip-compressed (level 1),
-readable by any h5py.
+Image observations (any observation of 4 KiB or more) are stored one frame a
+chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
+journal deflates each frame while recording, so merging copies the compressed
+chunks as they are.
 
 Crash safety: the main file is never written in place. A writer streams each
 episode into a journal file next to it (``<name>.journal/<id>.jrnl``, see
@@ -40,8 +42,14 @@ from typing import Any
 import numpy as np
 
 from demokit.datasets._files import WriterLock, fsync_dir, writer_active
+from demokit.datasets._journal import (
+    COMPRESS_ROW_BYTES,
+    JournalScan,
+    JournalSink,
+    scan_journal,
+    write_journal,
+)
 from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
-from demokit.datasets._journal import JournalScan, JournalSink, scan_journal, write_journal
 from demokit.datasets._layout import (
     BufferedEpisodeWriter,
     Layout,
@@ -68,7 +76,6 @@ log = logging.getLogger(__name__)
 
 BACKEND = "hdf5"
 FORMAT = "demokit-dataset"
-FRAME_CHUNK = 16
 #: Merge the journal into the main file when it holds this many bytes (and at close).
 MERGE_BYTES = 256 << 20
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
@@ -166,7 +173,7 @@ class _Source:
         self,
         info: EpisodeInfo,
         layout: Layout,
-        batches: Iterable[Mapping[str, np.ndarray]],
+        batches: Iterable[Mapping[str, Any]],
         journal: Path | None,
     ) -> None:
         self.info = info
@@ -230,12 +237,8 @@ def _merge(path: Path, sources: Sequence[_Source]) -> None:
 def _create_arrays(f: Any, layout: Layout) -> None:
     for name, spec in layout.specs.items():
         kwargs: dict[str, Any] = {}
-        if spec.row_bytes >= 4096:
-            kwargs = {
-                "chunks": (FRAME_CHUNK, *spec.shape),
-                "compression": "gzip",
-                "compression_opts": 1,
-            }
+        if spec.row_bytes >= COMPRESS_ROW_BYTES:
+            kwargs = {"chunks": (1, *spec.shape), "compression": "gzip", "compression_opts": 1}
         else:
             rows = max(1024, (64 << 10) // max(1, spec.row_bytes))
             kwargs = {"chunks": (rows, *spec.shape)}
@@ -248,9 +251,7 @@ def _create_arrays(f: Any, layout: Layout) -> None:
         )
 
 
-def _append_rows(
-    f: Any, layout: Layout, batches: Iterable[Mapping[str, np.ndarray]]
-) -> dict[str, int]:
+def _append_rows(f: Any, layout: Layout, batches: Iterable[Mapping[str, Any]]) -> dict[str, int]:
     counts = dict.fromkeys(layout.specs, 0)
     for batch in batches:
         for name, rows in batch.items():
@@ -259,7 +260,12 @@ def _append_rows(
             ds = f[_array_path(name)]
             n = ds.shape[0]
             ds.resize((n + len(rows), *ds.shape[1:]))
-            ds[n:] = np.asarray(rows, dtype=ds.dtype)
+            if isinstance(rows, list):  # deflated rows from the journal: chunks as they are
+                zeros = (0,) * (ds.ndim - 1)
+                for k, chunk in enumerate(rows):
+                    ds.id.write_direct_chunk((n + k, *zeros), chunk)
+            else:
+                ds[n:] = np.asarray(rows, dtype=ds.dtype)
             counts[name] += len(rows)
     return counts
 
@@ -436,7 +442,7 @@ class Hdf5DatasetWriter(DatasetWriter):
                     f"Expected a finished journal file {journal.name}, got "
                     f"{js.damage or 'no end marker'}; reopen the dataset to recover"
                 )
-            sources.append(_Source(info, layout, js.batches(), journal))
+            sources.append(_Source(info, layout, js.batches(deflated_rows=True), journal))
         _merge(self.path, sources)
         for src in sources:
             self._main_ids.add(src.info.episode_id)

@@ -1,6 +1,6 @@
 """A writer to be killed: streams synthetic episodes forever, reporting each finished one.
 
-Run as ``python -m tests.datasets.kill_writer BACKEND PATH``. Prints ``ready``
+Run as ``python -m tests.datasets.kill_writer BACKEND PATH [images]``. Prints ``ready``
 once the dataset is open and ``done <episode id>`` (flushed) after each
 finished episode. Flushes every 20 ms so kills land between and during
 flushes; the hdf5 writer merges after every episode so kills land in merges too.
@@ -11,16 +11,25 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from demokit.datasets import _layout
+from demokit.datasets import Episode, _layout
 from demokit.datasets.hdf5_backend import Hdf5DatasetWriter
 from demokit.datasets.mcap_backend import McapDatasetWriter
 from tests.datasets.conftest import TASK, make_episode, stream_episode
 
 EPISODE_LENGTH = 300
+#: Frames big enough for the compressed-frame paths of both backends.
+IMAGE = {"obs_shape": (48, 32, 3), "obs_dtype": "uint8"}
+
+
+def episode(k: int, images: bool) -> Episode:
+    """The ``k``-th episode the killed writer streams."""
+    kwargs = IMAGE if images else {}
+    return make_episode(f"ep-{k:06d}", length=EPISODE_LENGTH, seed=k, **kwargs)  # type: ignore[arg-type]
 
 
 def main() -> None:
     backend, path = sys.argv[1], Path(sys.argv[2])
+    images = sys.argv[3:] == ["images"]
     _layout.FLUSH_INTERVAL_S = 0.02
     writer = (
         Hdf5DatasetWriter(path, TASK, merge_bytes=1)
@@ -30,9 +39,9 @@ def main() -> None:
     print("ready", flush=True)
     k = len(writer.episode_ids())
     while True:
-        episode = make_episode(f"ep-{k:06d}", length=EPISODE_LENGTH, seed=k)
-        stream_episode(writer, episode, pace=0.0005)
-        print(f"done {episode.episode_id}", flush=True)
+        ep = episode(k, images)
+        stream_episode(writer, ep, pace=0.0005)
+        print(f"done {ep.episode_id}", flush=True)
         k += 1
 
 

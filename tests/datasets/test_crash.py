@@ -20,16 +20,17 @@ import numpy as np
 import pytest
 
 from demokit.datasets import open_dataset, open_writer
-from tests.datasets.conftest import TASK, make_episode
-from tests.datasets.kill_writer import EPISODE_LENGTH
+from tests.datasets.conftest import TASK
+from tests.datasets.kill_writer import EPISODE_LENGTH, episode
 
 ROOT = Path(__file__).resolve().parents[2]
 TRIALS = 4
 
 
-def _run_and_kill(backend: str, path: Path, delay: float) -> list[str]:
+def _run_and_kill(backend: str, path: Path, delay: float, images: bool) -> list[str]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.datasets.kill_writer", backend, str(path)],
+        [sys.executable, "-m", "tests.datasets.kill_writer", backend, str(path)]
+        + (["images"] if images else []),
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -45,10 +46,9 @@ def _run_and_kill(backend: str, path: Path, delay: float) -> list[str]:
     return [ln.split()[1] for ln in out.splitlines() if ln.startswith("done ")]
 
 
-def _check_prefix(episode_id: str, back: object) -> None:
+def _check_prefix(episode_id: str, back: object, images: bool) -> None:
     """A salvaged episode holds exactly the first steps of what the writer streamed."""
-    k = int(episode_id.split("-")[1])
-    full = make_episode(episode_id, length=EPISODE_LENGTH, seed=k)
+    full = episode(int(episode_id.split("-")[1]), images)
     t = back.length  # type: ignore[attr-defined]
     assert 0 < t <= EPISODE_LENGTH
     np.testing.assert_array_equal(back.observations, full.observations[: t + 1])  # type: ignore[attr-defined]
@@ -61,11 +61,12 @@ def _check_prefix(episode_id: str, back: object) -> None:
 @pytest.mark.parametrize("trial", range(TRIALS))
 def test_sigkill_loses_no_finished_episode(tmp_path: Path, backend: str, trial: int) -> None:
     rng = random.Random(f"{backend}-{trial}")
+    images = trial % 2 == 1  # odd trials stream frames (the compressed-frame paths)
     path = tmp_path / ("data.h5" if backend == "hdf5" else "data")
     done: list[str] = []
     salvaged_before: set[str] = set()
     for _ in range(2):  # kill, then kill again while appending to the recovered dataset
-        done += _run_and_kill(backend, path, rng.uniform(0.2, 1.2))
+        done += _run_and_kill(backend, path, rng.uniform(0.2, 1.2), images)
         with open_dataset(path) as ds:
             ids = ds.episode_ids
             assert set(done) <= set(ids), (done, ids)
@@ -74,16 +75,15 @@ def test_sigkill_loses_no_finished_episode(tmp_path: Path, backend: str, trial: 
                 back = ds.load_episode(eid)
                 if eid in salvaged_before:
                     assert info.metadata.status == "salvaged"
-                    _check_prefix(eid, back)
+                    _check_prefix(eid, back, images)
                     continue
                 assert info.metadata.status == "complete"
-                k = int(eid.split("-")[1])
-                assert back.checksum() == make_episode(eid, EPISODE_LENGTH, seed=k).checksum()
+                assert back.checksum() == episode(int(eid.split("-")[1]), images).checksum()
             extra = [i for i in ds.episodes if i.episode_id not in done]
             assert len(extra) <= 1, extra
             for info in extra:
                 if info.metadata.status == "salvaged":
-                    _check_prefix(info.episode_id, ds.load_episode(info.episode_id))
+                    _check_prefix(info.episode_id, ds.load_episode(info.episode_id), images)
                 else:  # finished on disk just before the kill, report not printed yet
                     assert info.metadata.status == "complete"
             report = ds.verify()
@@ -98,4 +98,4 @@ def test_sigkill_loses_no_finished_episode(tmp_path: Path, backend: str, trial: 
             for info in ds.episodes:
                 if info.metadata.status == "salvaged":
                     salvaged_before.add(info.episode_id)
-                    _check_prefix(info.episode_id, ds.load_episode(info.episode_id))
+                    _check_prefix(info.episode_id, ds.load_episode(info.episode_id), images)
