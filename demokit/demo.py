@@ -78,8 +78,16 @@ PLANS: dict[str, DemoPlan] = {
 }
 
 
-def run_demo(task: str, out: Path, workers: int | None = None) -> dict[str, Any]:
+def run_demo(
+    task: str, out: Path, workers: int | None = None, plan: DemoPlan | None = None
+) -> dict[str, Any]:
     """Run the demo of ``task`` into ``out``; returns what it printed, as data.
+
+    Args:
+        task: ``mountaincar-rr`` or ``hopper-rr`` (any task name).
+        out: Output folder (dataset, sweep, report).
+        workers: Parallel sweep workers (``None``: one per CPU).
+        plan: Replaces the task's :data:`PLANS` entry (smaller runs, tests).
 
     Raises:
         ConfigError: For a task without a demo plan.
@@ -89,9 +97,10 @@ def run_demo(task: str, out: Path, workers: int | None = None) -> dict[str, Any]
     from demokit.envs import resolve_task
 
     short = resolve_task(task).short_name
-    if short not in PLANS:
-        raise ConfigError(f"Expected a demo task in {sorted(PLANS)}, got {task!r}")
-    plan = PLANS[short]
+    if plan is None:
+        if short not in PLANS:
+            raise ConfigError(f"Expected a demo task in {sorted(PLANS)}, got {task!r}")
+        plan = PLANS[short]
     console = Console()
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -1,0 +1,47 @@
+"""``make demo``'s driver on a small plan: records, sweeps, reports, and resumes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from demokit.demo import PLANS, DemoPlan, main, run_demo
+
+
+def test_the_make_demo_plans_are_the_issue_s() -> None:
+    mc = PLANS["mountaincar-rr"]
+    assert mc.qs == (1.0, 0.25, 0.1) and mc.seeds == 3 and mc.baseline == "sarsa"
+    assert 200 <= mc.episodes <= 500
+    assert PLANS["hopper-rr"].baseline == "ppo"
+
+
+def test_demo_records_sweeps_reports_and_resumes(tmp_path: Path, capsys) -> None:
+    pytest.importorskip("demokit.recorder.scripted")
+    plan = DemoPlan(
+        task="mountaincar-rr",
+        skills=(0.3, 1.0),
+        episodes_per_skill=4,
+        qs=(1.0, 0.5),
+        seeds=1,
+        eval_episodes=2,
+        baseline="sarsa",
+        baseline_steps=300,
+        fit_options={"steps": 30},
+    )
+    first = run_demo("mountaincar-rr", tmp_path, workers=1, plan=plan)
+    assert first["stats"]["episodes"] == 8
+    assert set(first["stats"]["per_skill"]) == {"0.3", "1"}
+    assert [r["cell"] for r in first["rows"]] == ["q1-s0", "q0.5-s0", "sarsa-s0"]
+    for name in ("comparison.png", "demonstrations.png", "table.md", "index.html"):
+        assert (tmp_path / "report" / name).is_file()
+    printed = capsys.readouterr().out
+    assert "imitation" in printed and "SARSA" in printed and "index.html" in printed
+    again = run_demo("mountaincar-rr", tmp_path, workers=1, plan=plan)
+    assert again["stats"]["episodes"] == 8  # nothing recorded twice
+    assert "0 cells computed, 3 reused" in capsys.readouterr().out
+
+
+def test_demo_refuses_a_task_without_a_plan(tmp_path: Path, capsys) -> None:
+    assert main(["--task", "pinball-rr", "--out", str(tmp_path)]) == 1
+    assert "pinball-rr" in capsys.readouterr().err
