@@ -104,6 +104,51 @@ def verify_cmd(
 
 # --- envs: tasks ----------------------------------------------------------------
 
+
+def _task_keys(task_id: str) -> str:
+    """The task's default key map in one line, or a pointer to the recorder."""
+    try:
+        from demokit.recorder.keymaps import default_keymap
+    except ImportError:
+        return "see the recorder (demokit record --help)"
+    return default_keymap(task_id).describe()
+
+
+@app.command("tasks")
+def tasks_command(
+    task: Annotated[
+        str | None, typer.Argument(help="Show one task (id, short name or class-like name).")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+) -> None:
+    """List the tasks: proxy and true rewards, action spaces, default key maps."""
+    import json
+
+    from demokit.envs import TASKS, resolve_task
+
+    specs = [resolve_task(task)] if task else list(TASKS)
+    rows = [{**spec.describe(), "keys": _task_keys(spec.id)} for spec in specs]
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="demokit tasks", show_lines=True)
+    for column in ("task", "proxy reward U", "true reward U*", "actions", "default keys", "fps"):
+        table.add_column(column, overflow="fold")
+    for row in rows:
+        table.add_row(
+            f"{row['short_name']}\n{row['id']}\nbase {row['base']}",
+            row["proxy"],
+            row["true"],
+            row["actions"],
+            row["keys"],
+            str(row["default_fps"]),
+        )
+    Console().print(table)
+
+
 # --- recorder: record -----------------------------------------------------------
 
 
@@ -232,6 +277,7 @@ def import_agc_command(
         task = bar.add_task(f"importing {config.game}", total=None)
         report = import_agc(config, lambda done, n: bar.update(task, completed=done, total=n))
     Console().print(report.table(all_rows=all_rows))
+
 
 # --- training: fit, eval --------------------------------------------------------
 

@@ -104,6 +104,27 @@ class TaskSpec:
             )
         return self._recompute(channels, term, trunc, dict(task_kwargs or {}))
 
+    def describe(self) -> dict[str, Any]:
+        """The task in words, as JSON-serialisable fields (for tables and metadata)."""
+        return {
+            "id": self.id,
+            "short_name": self.short_name,
+            "name": self.name,
+            "base": self.base_id,
+            "reward_version": self.reward_version,
+            "proxy": self.proxy_definition,
+            "true": self.true_definition,
+            "actions": self.action_description,
+            "default_fps": self.default_fps,
+            "extra": self.extra,
+            "channels": list(self.channel_names),
+            "kwargs": {
+                k: (None if v is ... else v)
+                for k, v in task_parameters(self).items()
+                if k != "render_mode"
+            },
+        }
+
     @property
     def required_channels(self) -> tuple[str, ...]:
         """The channels :meth:`recompute_rewards` reads."""
