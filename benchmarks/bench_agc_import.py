@@ -106,8 +106,12 @@ def run_import(root: Path, out: Path, workers: int | None) -> dict[str, float]:
         "w = None if sys.argv[3] == 'auto' else int(sys.argv[3])\n"
         "r = import_agc(ImportConfig(root=Path(sys.argv[1]), out=Path(sys.argv[2]), workers=w))\n"
         "stop = True; th.join()\n"
+        "import resource\n"
+        "cpu = sum(getattr(resource.getrusage(w), f) for w in"
+        " (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN) for f in ('ru_utime', 'ru_stime'))\n"
         "assert not r.skipped, r.skipped\n"
         "print(json.dumps({'frames': r.frames_imported, 'seconds': r.seconds,"
+        " 'cpu_s': cpu,"
         " 'peak_main_mb': peak['main'] / 2**20, 'peak_total_mb': peak['total'] / 2**20}))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(HERE.parent))
@@ -130,6 +134,7 @@ def main() -> None:
     ap.add_argument("--long", type=int, default=24_000, help="frames of one long trajectory")
     ap.add_argument("--workers", type=int, default=None, help="default: cores available")
     args = ap.parse_args()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
         many = base / "many"
@@ -142,13 +147,15 @@ def main() -> None:
         png_kb = np.mean(
             [p.stat().st_size for p in list((many / "screens/pinball/0").iterdir())[:500]]
         )
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(json.dumps({
         "benchmark": "agc_import",
         "cores": cores,
         "frames": n,
         "png_kb": round(float(png_kb) / 1024, 2),
         "import_frames_per_s": round(result["frames_per_s"], 1),
+        "cpu_ms_per_frame": round(1e3 * result["cpu_s"] / result["frames"], 3),
+        "frames_per_s_if_cpu_bound_on_cores": round(cores * result["frames"] / result["cpu_s"], 1),
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "decode_only_frames_per_s": round(baseline, 1),
         "ratio_to_decode": round(result["frames_per_s"] / baseline, 3),
         "peak_main_mb": round(result["peak_main_mb"], 1),

@@ -361,6 +361,10 @@ def _scan(
                         "name", rel, None, "expected a trajectory file named <id>.txt"
                     )
                 traj = read_trajectory(path, game=game.folder)
+                if traj.num_rows < 2:
+                    raise AGCProblemError(
+                        "empty", rel, 3, "expected at least 2 rows (an episode needs 2 screens)"
+                    )
                 key = (traj.release, traj.db_traj_id)
                 if key in first_db:
                     raise AGCProblemError(
@@ -515,7 +519,7 @@ class _Episode:
         m = len(frames)
         first = 0
         if start == 0:
-            self.writer = dataset.begin_episode(self.metadata(), frames[0])
+            self.writer = dataset.begin_episode(self.metadata(), frames[0].copy())
             first = 1
         g = np.arange(start + first, start + m)  # row index of each step's screen
         if not len(g):

@@ -70,6 +70,8 @@ PREFERENCE_MARGIN = 2.0
 
 _UNSEEN = np.uint16(0xFFFF)
 _MAX_POINT_COLOURS = 256
+_MAX_TABLES = 4096
+_MISSING: Any = object()
 _PALETTE_F = NTSC_PALETTE.astype(np.float64)
 
 
@@ -122,7 +124,7 @@ class PaletteMap:
         self._lut: np.ndarray | None = None
         self._colours = np.zeros((0, 3), np.uint8)
         self._seen: dict[int, int] = {}
-        self._table: list[int] | None = None
+        self._tables: dict[frozenset[int], list[int] | None] = {}
 
     @classmethod
     def for_game(cls, game: str, max_distance: float = DEFAULT_MAX_DISTANCE) -> PaletteMap:
@@ -172,18 +174,26 @@ class PaletteMap:
     def apply_image(self, image: Any) -> np.ndarray:
         """Map a PIL RGB image; the same result as :meth:`apply` on its array, faster.
 
-        When the colours seen so far map channel by channel (no two colours
-        that share a channel value map it differently), the mapping runs as a
-        per-channel lookup inside PIL; otherwise it falls back to :meth:`apply`.
+        When the image's colours map channel by channel (no two of them that
+        share a channel value map it differently, as is usual for the handful
+        of colours of one screen), the mapping runs as a per-channel lookup
+        inside PIL; otherwise it falls back to :meth:`apply`.
         """
         found = image.getcolors(_MAX_POINT_COLOURS)
-        if found is not None:
-            new = [_key(c) for _, c in found if _key(c) not in self._seen]
+        if found is None:
+            return self.apply(np.asarray(image))
+        keys = frozenset(_key(c) for _, c in found)
+        table = self._tables.get(keys, _MISSING)
+        if table is _MISSING:
+            new = [k for k in keys if k not in self._seen]
             if new:
                 self._learn_keys(new)
-            if self._table is not None:
-                return np.asarray(image.point(self._table))
-        return self.apply(np.asarray(image))
+            table = self._point_table(keys)
+            if len(self._tables) < _MAX_TABLES:
+                self._tables[keys] = table
+        if table is None:
+            return self.apply(np.asarray(image))
+        return np.asarray(image.point(table))
 
     def _learn(self, keys: np.ndarray) -> None:
         self._learn_keys(keys.tolist())
@@ -203,15 +213,14 @@ class PaletteMap:
             self._lut[key] = slot
             new.append(self.colour_for(((key >> 16) & 255, (key >> 8) & 255, key & 255)))
         self._colours = np.concatenate([self._colours, np.asarray(new, np.uint8).reshape(-1, 3)])
-        self._table = self._point_table()
 
-    def _point_table(self) -> list[int] | None:
-        """A 768-entry per-channel table equal to the mapping on every colour seen, if any."""
+    def _point_table(self, keys: frozenset[int]) -> list[int] | None:
+        """A 768-entry per-channel table equal to the mapping on ``keys``, if there is one."""
         table = list(range(256)) * 3
         fixed: list[dict[int, int]] = [{}, {}, {}]
-        for key, slot in self._seen.items():
+        for key in keys:
             src = ((key >> 16) & 255, (key >> 8) & 255, key & 255)
-            dst = self._colours[slot]
+            dst = self._colours[self._seen[key]]
             for ch in range(3):
                 prev = fixed[ch].setdefault(src[ch], int(dst[ch]))
                 if prev != int(dst[ch]):

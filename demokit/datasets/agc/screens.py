@@ -12,6 +12,7 @@ trajectory is.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 from collections import deque
@@ -116,12 +117,16 @@ def _palette(game: str, max_distance: float) -> PaletteMap:
     return _PALETTES[key]
 
 
-def decode_screens(paths: Sequence[str | Path], spec: DecodeSpec = DecodeSpec()) -> Batch:
+def decode_screens(
+    paths: Sequence[str | Path], spec: DecodeSpec = DecodeSpec(), out: np.ndarray | None = None
+) -> Batch:
     """Decode and check a batch of screens.
 
     Args:
         paths: PNG files, in frame order.
         spec: Palette mapping and bumper detection to apply.
+        out: Where to write the frames, shape (len(paths), 210, 160, 3) uint8
+            (default: a new array).
 
     Returns:
         The :class:`Batch`; ``frames`` has shape (len(paths), 210, 160, 3).
@@ -129,8 +134,9 @@ def decode_screens(paths: Sequence[str | Path], spec: DecodeSpec = DecodeSpec())
     Raises:
         AGCProblemError: A file is unreadable, not a PNG, not 160 x 210, or not RGB.
     """
-    pil = require_package("PIL.Image", "agc")
-    out = np.empty((len(paths), *SCREEN_SHAPE), np.uint8)
+    pil = require_package("PIL.Image", "atari")
+    if out is None:
+        out = np.empty((len(paths), *SCREEN_SHAPE), np.uint8)
     digest = hashlib.sha256()
     pm = _palette(spec.palette_game, spec.max_distance) if spec.palette_game else None
     for i, path in enumerate(paths):
@@ -187,10 +193,30 @@ def _decode_png(pil: Any, data: bytes, path: str | Path, pm: PaletteMap | None) 
         raise AGCProblemError("png", path, None, f"cannot decode the PNG: {exc}") from None
 
 
-def _decode_job(paths: list[str], spec: DecodeSpec) -> Batch | AGCProblemError:
+_SLABS: dict[str, np.ndarray] = {}
+
+
+def _open_slab(path: str, slots: int, batch: int) -> np.ndarray:
+    """The shared frame buffer of a pipeline: (slots, batch, 210, 160, 3) uint8, memory-mapped."""
+    if path not in _SLABS:
+        _SLABS.clear()  # one pipeline at a time per process
+        _SLABS[path] = np.memmap(path, np.uint8, "r+", shape=(slots, batch, *SCREEN_SHAPE))
+    return _SLABS[path]
+
+
+def _decode_job(
+    paths: list[str], spec: DecodeSpec, slab: tuple[str, int, int, int] | None = None
+) -> Batch | AGCProblemError:
     # Workers return the problem rather than raise it, so its fields survive pickling.
+    # With a slab, frames go to the shared buffer and only the rest is sent back.
     try:
-        return decode_screens(paths, spec)
+        if slab is None:
+            return decode_screens(paths, spec)
+        path, slots, batch, slot = slab
+        buf = _open_slab(path, slots, batch)[slot, : len(paths)]
+        result = decode_screens(paths, spec, out=buf)
+        result.frames = np.empty((0, *SCREEN_SHAPE), np.uint8)
+        return result
     except AGCProblemError as exc:
         return exc
 
@@ -232,11 +258,29 @@ class ScreenPipeline:
         self.batch_size = max(1, int(batch_size))
         self.window = max(1, int(window) if window else 2 * self.workers + 1)
         self._pool: ProcessPoolExecutor | None = None
+        self._slab_path: str | None = None
+        self._slab: np.ndarray | None = None
+
+    @property
+    def slots(self) -> int:
+        """Frame buffers shared with the workers: those in flight plus the one being consumed."""
+        return self.window + 1
 
     def __enter__(self) -> ScreenPipeline:
         if self.workers > 1:
             import multiprocessing as mp
+            import tempfile
 
+            shm = "/dev/shm"
+            where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
+            fd, self._slab_path = tempfile.mkstemp(prefix="demokit-agc-", dir=where)
+            try:
+                os.ftruncate(fd, self.slots * self.batch_size * int(np.prod(SCREEN_SHAPE)))
+            finally:
+                os.close(fd)
+            self._slab = np.memmap(
+                self._slab_path, np.uint8, "r+", shape=(self.slots, self.batch_size, *SCREEN_SHAPE)
+            )
             self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
         return self
 
@@ -244,10 +288,22 @@ class ScreenPipeline:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+        self._slab = None
+        if self._slab_path is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(self._slab_path)
+            self._slab_path = None
 
     def run(self, jobs: Iterable[Job]) -> Iterator[JobBatch]:
-        """Decode every job's screens; yields batches in job and frame order."""
-        pending: deque[tuple[Any, int, bool, Future[Any] | None, list[str], DecodeSpec]] = deque()
+        """Decode every job's screens; yields batches in job and frame order.
+
+        A yielded batch's frames are valid until the next batch is asked for
+        (they may live in a buffer shared with the workers): copy what must
+        outlive that.
+        """
+        pending: deque[_Pending] = deque()
+        free: deque[int] = deque(range(self.slots))
+        held: int | None = None
 
         def batches() -> Iterator[tuple[Any, int, bool, list[str], DecodeSpec]]:
             for job in jobs:
@@ -256,21 +312,47 @@ class ScreenPipeline:
                     chunk = [str(p) for p in job.paths[start : start + self.batch_size]]
                     yield job.key, start, start + self.batch_size >= n, chunk, job.spec
 
-        for key, start, last, chunk, spec in batches():
-            fut = self._pool.submit(_decode_job, chunk, spec) if self._pool else None
-            pending.append((key, start, last, fut, chunk, spec))
-            if len(pending) >= self.window:
-                yield self._collect(pending.popleft())
-        while pending:
-            yield self._collect(pending.popleft())
+        def collect() -> JobBatch:
+            nonlocal held
+            item = pending.popleft()
+            if item.future is None:
+                result = _decode_job(item.chunk, item.spec)
+            else:
+                result = item.future.result()
+                if isinstance(result, Batch) and self._slab is not None:
+                    result.frames = self._slab[item.slot, : len(item.chunk)]
+            if held is not None:
+                free.append(held)
+            held = item.slot
+            return JobBatch(item.key, item.start, item.last, result)
 
-    @staticmethod
-    def _collect(
-        item: tuple[Any, int, bool, Future[Any] | None, list[str], DecodeSpec],
-    ) -> JobBatch:
-        key, start, last, fut, chunk, spec = item
-        result = fut.result() if fut is not None else _decode_job(chunk, spec)
-        return JobBatch(key, start, last, result)
+        for key, start, last, chunk, spec in batches():
+            if len(pending) >= self.window:
+                yield collect()
+            fut = None
+            slot = -1
+            if self._pool is not None:
+                if held is not None:
+                    free.append(held)
+                    held = None
+                slot = free.popleft()
+                assert self._slab_path is not None
+                slab = (self._slab_path, self.slots, self.batch_size, slot)
+                fut = self._pool.submit(_decode_job, chunk, spec, slab)
+            pending.append(_Pending(key, start, last, fut, chunk, spec, slot))
+        while pending:
+            yield collect()
+
+
+@dataclass
+class _Pending:
+    key: Any
+    start: int
+    last: bool
+    future: Future[Any] | None
+    chunk: list[str]
+    spec: DecodeSpec
+    slot: int
 
 
 def available_cores() -> int:

@@ -234,6 +234,10 @@ def agc_tree(tmp_path_factory: pytest.TempPathFactory) -> Tree:
     for i in reversed(range(20)):
         (scr / f"{i}.png").rename(scr / f"{i + 1}.png")
 
+    # a single row: no step to make an episode of
+    _, _, exp = add("v2", 15, 1, 1015, damage="empty")
+    exp.line = 3
+
     # --- first release: True/False, stray spaces, garbage in the reset rows ------------------
     txt, _, _ = add("v1", 0, 30, 1000)
     lines = txt.read_text().splitlines()
