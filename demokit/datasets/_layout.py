@@ -272,6 +272,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._start_wall = time.time()
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[None] | None = None
+        self._spare: dict[str, np.ndarray] | None = None
         sink.start(metadata, self._obs_spec, obs0)
 
     # The hot path -----------------------------------------------------------
@@ -371,14 +372,20 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._pending = self._pool().submit(self._write_batch, self._layout, batch)
         self._total += n
         self._n = 0
-        self._bufs = {n: np.empty_like(b) for n, b in self._bufs.items()}
+        # Fill the other buffer set while this one is written: the set in flight
+        # before is free (waited for above). Reusing touched memory avoids a page
+        # fault per 4 KiB on every frame copied in (costly on some machines).
+        spare, self._spare = self._spare, self._bufs
+        self._bufs = (
+            spare if spare is not None else {k: np.empty_like(b) for k, b in self._bufs.items()}
+        )
         self._bind_buffers()
 
     def _write_batch(self, layout: Layout, batch: dict[str, np.ndarray]) -> None:
         assert self._checksum is not None
         for name, rows in batch.items():
             self._checksum.add(name, rows)
-        self._rewards.append((batch["proxy_rewards"], batch["true_rewards"]))
+        self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
         self._sink.write_steps(layout, batch)
 
     def _pool(self) -> ThreadPoolExecutor:

@@ -76,7 +76,8 @@ log = logging.getLogger(__name__)
 
 BACKEND = "hdf5"
 FORMAT = "demokit-dataset"
-#: Merge the journal into the main file when it holds this many bytes (and at close).
+#: Merge the journal into the main file when it holds this many bytes and at least as
+#: much as the main file (and at close).
 MERGE_BYTES = 256 << 20
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -286,10 +287,27 @@ class Hdf5DatasetWriter(DatasetWriter):
 
     backend = BACKEND
 
-    def __init__(self, path: Path, task_id: str, merge_bytes: int = MERGE_BYTES) -> None:
+    def __init__(
+        self,
+        path: Path,
+        task_id: str,
+        merge_bytes: int = MERGE_BYTES,
+        merge_growth: float = 1.0,
+    ) -> None:
+        """Open (or create) the dataset.
+
+        Args:
+            path: The ``.h5`` file.
+            task_id: The task of every episode.
+            merge_bytes: Merge the journal into the main file once it holds this much...
+            merge_growth: ...and at least this fraction of the main file's size, so that
+                appending many episodes copies the main file a logarithmic number of
+                times, not once per batch. Everything is merged at :meth:`close`.
+        """
         self.path = path
         self.task_id = task_id
         self.merge_bytes = merge_bytes
+        self.merge_growth = merge_growth
         if path.exists() and not is_dataset(path):
             raise DatasetError(
                 f"Expected a demokit hdf5 dataset or a new path at {path}, got another file; "
@@ -427,7 +445,8 @@ class Hdf5DatasetWriter(DatasetWriter):
         return info
 
     def _maybe_merge(self) -> None:
-        if self._pending_bytes >= self.merge_bytes:
+        main = self.path.stat().st_size
+        if self._pending_bytes >= max(self.merge_bytes, self.merge_growth * main):
             self.merge()
 
     def merge(self) -> None:

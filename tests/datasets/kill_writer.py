@@ -32,7 +32,7 @@ def main() -> None:
     images = sys.argv[3:] == ["images"]
     _layout.FLUSH_INTERVAL_S = 0.02
     writer = (
-        Hdf5DatasetWriter(path, TASK, merge_bytes=1)
+        Hdf5DatasetWriter(path, TASK, merge_bytes=1, merge_growth=0.0)
         if backend == "hdf5"
         else McapDatasetWriter(path, TASK)
     )

@@ -1,0 +1,117 @@
+"""The on-disk formats (docs/datasets.md): readable by the plain libraries, as specified."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+
+from demokit.datasets import hdf5_backend, open_dataset, open_writer
+from tests.datasets.conftest import TASK, make_episode, stream_episode
+
+
+def _decoders(summary: object) -> dict[int, type]:
+    out = {}
+    for schema in summary.schemas.values():  # type: ignore[attr-defined]
+        pool = descriptor_pool.DescriptorPool()
+        for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+            pool.Add(fd)
+        out[schema.id] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    return out
+
+
+@pytest.mark.parametrize("images", [False, True])
+def test_mcap_files_are_standard_and_decode_with_their_schemas(
+    tmp_path: Path, images: bool
+) -> None:
+    kwargs = {"obs_shape": (24, 16, 3), "obs_dtype": "uint8"} if images else {}
+    ep = make_episode("ep-0", length=12, **kwargs)  # type: ignore[arg-type]
+    with open_writer(tmp_path / "d", TASK) as w:
+        stream_episode(w, ep)
+    with open(tmp_path / "d" / "episodes" / "ep-0.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        decode = _decoders(summary)
+        names = {s.name for s in summary.schemas.values()}
+        assert names == ({"demokit.Step", "foxglove.RawImage"} if images else {"demokit.Step"})
+        steps, frames = [], []
+        for schema, channel, message in reader.iter_messages():
+            msg = decode[schema.id].FromString(message.data)
+            (frames if channel.topic == "/observation" else steps).append(msg)
+        markers = [m.name for m in reader.iter_metadata()]
+    assert markers == ["demokit.episode_start", "demokit.episode_end"]
+    assert [s.step for s in steps] == list(range(12))
+    np.testing.assert_array_equal([s.true_reward for s in steps], ep.true_rewards)
+    np.testing.assert_allclose(
+        [s.implicit_reward for s in steps], ep.true_rewards - ep.proxy_rewards
+    )
+    np.testing.assert_array_equal([s.action for s in steps], ep.actions)
+    np.testing.assert_array_equal([s.bumper for s in steps], ep.channels["bumper"])
+    np.testing.assert_array_equal([list(s.vec) for s in steps], ep.channels["vec"])
+    assert [s.terminated for s in steps] == ep.terminated.tolist()
+    if images:
+        assert len(frames) == 13
+        assert (frames[0].width, frames[0].height, frames[0].encoding) == (16, 24, "rgb8")
+        assert frames[0].step == 16 * 3
+        np.testing.assert_array_equal(
+            np.frombuffer(frames[5].data, np.uint8).reshape(24, 16, 3), ep.observations[5]
+        )
+    else:
+        np.testing.assert_array_equal([list(s.observation) for s in steps], ep.observations[1:])
+
+
+def test_hdf5_file_reads_with_plain_h5py(tmp_path: Path) -> None:
+    path = tmp_path / "d.h5"
+    eps = [make_episode(f"e{i}", length=10 + i, seed=i) for i in range(3)]
+    frames = [
+        make_episode(f"f{i}", length=5, obs_shape=(48, 32, 3), obs_dtype="uint8") for i in range(2)
+    ]
+    with open_writer(path, TASK) as w:
+        for e in eps:
+            w.add_episode(e)
+    with open_writer(tmp_path / "img.h5", TASK) as w:
+        stream_episode(w, frames[0])
+        w.add_episode(frames[1])
+    assert not path.with_name("d.h5.journal").exists() and not path.with_name("d.h5.lock").exists()
+    with h5py.File(path, "r") as f:
+        assert f.attrs["task_id"] == TASK and f.attrs["backend"] == "hdf5"
+        off = f["index/step_offset"][()]
+        assert off.tolist() == [0, 10, 21, 33]
+        assert f["index/episode_id"].asstr()[()].tolist() == ["e0", "e1", "e2"]
+        np.testing.assert_array_equal(f["data/true_rewards"][off[1] : off[2]], eps[1].true_rewards)
+        np.testing.assert_array_equal(f["data/observations"][off[2] + 2 :], eps[2].observations)
+        np.testing.assert_array_equal(f["data/channels/vec"][: off[1]], eps[0].channels["vec"])
+        g = f["episodes/e1"]
+        assert (g.attrs["step_start"], g.attrs["obs_start"]) == (10, 11)
+        assert json.loads(g.attrs["info"])["checksum"] == eps[1].checksum()
+    with h5py.File(tmp_path / "img.h5", "r") as f:
+        obs = f["data/observations"]
+        assert obs.compression == "gzip" and obs.chunks == (1, 48, 32, 3)
+        np.testing.assert_array_equal(obs[:6], frames[0].observations)
+        np.testing.assert_array_equal(obs[6:], frames[1].observations)
+
+
+def test_hdf5_merges_in_growing_batches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    merges = []
+    real = hdf5_backend._merge
+    monkeypatch.setattr(hdf5_backend, "_merge", lambda p, s: (merges.append(len(s)), real(p, s)))
+    path = tmp_path / "d.h5"
+    eps = [make_episode(f"e{i:02d}", length=200, seed=i) for i in range(40)]
+    w = hdf5_backend.Hdf5DatasetWriter(path, TASK, merge_bytes=1)
+    for i, e in enumerate(eps):
+        w.add_episode(e)
+        if i == 20:
+            with open_dataset(path) as ds:  # merged and journaled episodes together
+                assert ds.episode_ids == [x.episode_id for x in eps[:21]]
+                assert ds.load_arrays(["actions"])["actions"].shape == (21 * 200,)
+    w.close()
+    assert sum(merges) == 40 and len(merges) < 12, merges
+    with open_dataset(path) as ds:
+        assert ds.episode_ids == [e.episode_id for e in eps]
+        assert ds.verify().ok
