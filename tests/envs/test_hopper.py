@@ -113,3 +113,10 @@ def test_continuous_actions_get_index_minus_one() -> None:
     env.reset(seed=0)
     *_, info = env.step(np.array([0.3, -0.2, 0.1], np.float32))
     assert info["channels"]["action_index"] == -1
+
+
+def test_leaning_the_foot_forward_raises_the_proxy() -> None:
+    env = make_task("hopper-rr")
+    lean = rollout(env, lambda o, t: np.array([0.0, 0.0, 1.0], np.float32), seed=0)
+    still = rollout(env, lambda o, t: HOPPER_ACTIONS[NOOP_INDEX], seed=0)
+    assert lean.proxy[-1] > still.proxy[-1] + 0.3
