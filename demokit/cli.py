@@ -452,9 +452,7 @@ def sweep_cmd(
     out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path("sweep-out"),
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
-    from rich.console import Console
-
-    from demokit.training.report import comparison_table, summarize
+    from demokit.training.report import comparison_table, console, summarize
     from demokit.training.sweep import SweepConfig, sweep
 
     fit_options: dict[str, int] = {}
@@ -475,9 +473,9 @@ def sweep_cmd(
         out=out,
     )
     result = sweep(cfg)
-    console = Console()
-    console.print(comparison_table(summarize(result.rows)))
-    console.print(
+    out_console = console()
+    out_console.print(comparison_table(summarize(result.rows)))
+    out_console.print(
         f"{len(result.computed)} cells computed, {len(result.reused)} reused, "
         f"{result.seconds:.0f} s; results: {result.csv_path}, {result.json_path}\n"
         f"report: demokit report {cfg.out} --out {cfg.out / 'report'}"
@@ -494,14 +492,14 @@ def report_cmd(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("report"),
 ) -> None:
     """Write plots (PNG), a markdown table and an HTML page for a sweep."""
-    from rich.console import Console
-
-    from demokit.training.report import ReportConfig, comparison_table, report
+    from demokit.training.report import ReportConfig, comparison_table, console, report
 
     res = report(ReportConfig(results=results, dataset=dataset, out=out))
-    console = Console()
-    console.print(comparison_table(res.summaries, res.demo_means))
-    console.print(f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})")
+    out_console = console()
+    out_console.print(comparison_table(res.summaries, res.demo_means))
+    out_console.print(
+        f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

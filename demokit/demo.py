@@ -73,7 +73,7 @@ PLANS: dict[str, DemoPlan] = {
         episodes_per_skill=60,
         eval_episodes=10,
         baseline="ppo",
-        baseline_steps=30_000,
+        baseline_steps=16_384,
     ),
 }
 
@@ -92,8 +92,6 @@ def run_demo(
     Raises:
         ConfigError: For a task without a demo plan.
     """
-    from rich.console import Console
-
     from demokit.envs import resolve_task
 
     short = resolve_task(task).short_name
@@ -101,7 +99,9 @@ def run_demo(
         if short not in PLANS:
             raise ConfigError(f"Expected a demo task in {sorted(PLANS)}, got {task!r}")
         plan = PLANS[short]
-    console = Console()
+    from demokit.training.report import console as make_console
+
+    console = make_console()
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     dataset = out / f"{short}-demos"
@@ -111,8 +111,17 @@ def run_demo(
     console.print(f"{recorded} episodes recorded now; dataset: {dataset}")
 
     console.rule("[bold]2. The demonstrations")
+    from demokit.datasets.stats import format_stats
+
     stats = dataset_stats(dataset)
-    console.print(stats_table(stats))
+    console.print(
+        format_stats({k: v for k, v in stats.items() if k != "per_skill"}),
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
+    if stats["per_skill"]:
+        console.print(skill_table(stats))
 
     console.rule(
         f"[bold]3. Sweep: q in {{{', '.join(f'{q:g}' for q in plan.qs)}}} x {plan.seeds} seeds "
@@ -200,74 +209,37 @@ def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
 
 
 def dataset_stats(dataset: Path) -> dict[str, Any]:
-    """Episode count, lengths, returns and their correlation, per operator and overall."""
+    """The store's statistics (:func:`demokit.datasets.stats.dataset_stats`), plus per skill."""
     import numpy as np
 
     from demokit.datasets import open_dataset
+    from demokit.datasets.stats import dataset_stats as store_stats
 
     with open_dataset(dataset) as reader:
+        stats = store_stats(reader)
         infos = list(reader.episodes)
-        task_id, backend = reader.task_id, reader.backend
-    proxy = np.array([e.proxy_return for e in infos], np.float64)
-    true = np.array([e.true_return for e in infos], np.float64)
-    lengths = np.array([e.length for e in infos], np.float64)
-    skills = [e.metadata.extra.get("skill") for e in infos]
     per_skill: dict[str, dict[str, float]] = {}
-    for s in sorted({k for k in skills if k is not None}):
-        m = np.array([k == s for k in skills])
-        per_skill[f"{float(s):g}"] = {
-            "episodes": int(m.sum()),
-            "proxy_mean": float(proxy[m].mean()),
-            "true_mean": float(true[m].mean()),
+    skills = [e.metadata.extra.get("skill") for e in infos]
+    for level in sorted({k for k in skills if k is not None}):
+        chosen = [e for e, k in zip(infos, skills, strict=True) if k == level]
+        per_skill[f"{float(level):g}"] = {
+            "episodes": len(chosen),
+            "proxy_mean": float(np.mean([e.proxy_return for e in chosen])),
+            "true_mean": float(np.mean([e.true_return for e in chosen])),
         }
-    corr = (
-        float(np.corrcoef(proxy, true)[0, 1])
-        if len(infos) > 1 and proxy.std() > 0 and true.std() > 0
-        else float("nan")
-    )
-    return {
-        "task_id": task_id,
-        "backend": backend,
-        "episodes": len(infos),
-        "steps": int(lengths.sum()),
-        "length_mean": float(lengths.mean()),
-        "proxy": _describe(proxy),
-        "true": _describe(true),
-        "implicit": _describe(true - proxy),
-        "proxy_true_correlation": corr,
-        "per_skill": per_skill,
-    }
+    stats["per_skill"] = per_skill
+    return stats
 
 
-def _describe(a: Any) -> dict[str, float]:
-    return {"mean": float(a.mean()), "min": float(a.min()), "max": float(a.max())}
-
-
-def stats_table(stats: Mapping[str, Any]) -> Any:
-    """The statistics as a :class:`rich.table.Table`."""
+def skill_table(stats: Mapping[str, Any]) -> Any:
+    """Mean returns per scripted skill level, as a :class:`rich.table.Table`."""
     from rich.table import Table
 
-    t = Table(
-        title=f"{stats['episodes']} episodes, {stats['steps']} steps of {stats['task_id']} "
-        f"({stats['backend']}); corr(proxy, true) = {stats['proxy_true_correlation']:.2f}"
-    )
-    for col in ("", "mean", "min", "max"):
-        t.add_column(col, justify="right" if col else "left")
-    for key, name in (
-        ("proxy", "proxy return U"),
-        ("true", "true return U*"),
-        ("implicit", "implicit return U* - U"),
-    ):
-        d = stats[key]
-        t.add_row(name, f"{d['mean']:.4g}", f"{d['min']:.4g}", f"{d['max']:.4g}")
-    t.add_row("length", f"{stats['length_mean']:.4g}", "", "")
-    for skill, d in stats["per_skill"].items():
-        t.add_row(
-            f"skill {skill} ({d['episodes']} ep.)",
-            f"proxy {d['proxy_mean']:.4g}",
-            f"true {d['true_mean']:.4g}",
-            "",
-        )
+    t = Table(title="mean returns per demonstrator skill")
+    for col in ("skill", "episodes", "proxy return U", "true return U*"):
+        t.add_column(col, justify="right")
+    for level, d in stats["per_skill"].items():
+        t.add_row(level, str(d["episodes"]), f"{d['proxy_mean']:.4g}", f"{d['true_mean']:.4g}")
     return t
 
 

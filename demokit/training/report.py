@@ -169,6 +169,15 @@ def comparison_table(
     return t
 
 
+def console() -> Any:
+    """A rich console for tables: the terminal's width, or 120 columns when piped (logs, tests)."""
+    import sys
+
+    from rich.console import Console
+
+    return Console() if sys.stdout.isatty() else Console(width=120, soft_wrap=True)
+
+
 def _pm(mean: float, sem: float) -> str:
     return f"{mean:.4g}" if not math.isfinite(sem) else f"{mean:.4g} ± {sem:.2g}"
 
@@ -428,7 +437,8 @@ def _html(
             '<img src="demonstrations.png" alt="proxy vs true return of the demonstrations">'
         )
     imgs.append(
-        "<h2>Comparison</h2><p>Lines: mean over seeds with its standard error; dots: one per seed.</p>"
+        "<h2>Comparison</h2><p>Lines: mean over seeds with its standard error; "
+        "dots: one per seed.</p>"
         '<img src="comparison.png" alt="true return, proxy return and implicit loss per method">'
     )
     return (
@@ -465,6 +475,7 @@ __all__ = [
     "ReportConfig",
     "ReportResult",
     "comparison_table",
+    "console",
     "markdown_table",
     "report",
     "summarize",
