@@ -119,9 +119,9 @@ class TaskSpec:
             "extra": self.extra,
             "channels": list(self.channel_names),
             "kwargs": {
-                k: (None if v is ... else v)
+                k: v
                 for k, v in task_parameters(self).items()
-                if k != "render_mode"
+                if k != "render_mode" and v is not ...
             },
         }
 
