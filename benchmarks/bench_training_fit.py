@@ -14,7 +14,9 @@ what the whole fit costs relative to that.
 Run: ``python benchmarks/bench_training_fit.py [--task mountaincar|hopper|both]
 [--mc-episodes 900] [--hopper-episodes 3835] [--q 1 --q 0.25]``; prints one JSON
 object. Targets on a 2-core machine: 900 Mountain Car episodes in at most 30 s
-and 3,835 Hopper episodes in at most 3 minutes, per policy.
+and 3,835 Hopper episodes in at most 3 minutes, per policy. The default run
+(Mountain Car) takes under a minute; ``--task hopper`` takes about four, most
+of it simulating the 3,835 episodes.
 """
 
 from __future__ import annotations
@@ -172,7 +174,7 @@ def bench(task: str, episodes: int, qs: list[float], root: Path) -> dict[str, An
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", choices=["mountaincar", "hopper", "both"], default="both")
+    ap.add_argument("--task", choices=["mountaincar", "hopper", "both"], default="mountaincar")
     ap.add_argument("--mc-episodes", type=int, default=900)
     ap.add_argument("--hopper-episodes", type=int, default=3835)
     ap.add_argument("--q", type=float, action="append", default=None)

@@ -327,7 +327,7 @@ def fit_cmd(
         int | None, typer.Option(help="Validation checks without improvement before stopping.")
     ] = None,
     max_memory_mb: Annotated[
-        int, typer.Option(help="Above this, training steps are streamed from the store.")
+        float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
     threads: Annotated[int | None, typer.Option(help="Torch threads.")] = None,
 ) -> None:

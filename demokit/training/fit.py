@@ -125,7 +125,7 @@ class FitConfig:
     val_fraction: float = 0.1
     patience: int | None = None
     eval_every: int | None = None
-    max_memory_mb: int = 2048
+    max_memory_mb: float = 2048
     threads: int | None = None
     name: str | None = None
     progress: bool = True
@@ -153,8 +153,8 @@ class FitConfig:
             if not hidden or min(hidden) < 1:
                 raise ConfigError(f"Expected positive hidden sizes, got {self.hidden}")
             object.__setattr__(self, "hidden", hidden)
-        if self.max_memory_mb < 1:
-            raise ConfigError(f"Expected max_memory_mb >= 1, got {self.max_memory_mb}")
+        if not self.max_memory_mb > 0:
+            raise ConfigError(f"Expected max_memory_mb > 0, got {self.max_memory_mb}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -282,7 +282,7 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
             norm_inputs = train_ex.inputs if family != "pinball" else None
         else:
             sampler = StreamingSampler(
-                reader, family, train_w, lengths, config.max_memory_mb * 2**20 // 2, per_epoch
+                reader, family, train_w, lengths, int(config.max_memory_mb * 2**19), per_epoch
             )
             norm_inputs = None
         validation = None
@@ -394,7 +394,7 @@ def _cap(
     used = 0
     for e in val_ids:
         b = estimate_bytes(family, [lengths[e]], fps)
-        if out and used + b > config.max_memory_mb * 2**20 // 4:
+        if out and used + b > config.max_memory_mb * 2**18:
             break
         out.append(e)
         used += b

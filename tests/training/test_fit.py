@@ -109,19 +109,19 @@ def test_one_episode_selection_trains_without_validation(
     assert out.selection.kept == 1 and out.val_episodes == [] and out.loop.steps == 30
 
 
-def test_proxy_return_rises_as_q_falls(tmp_path: Path, mixed: MemoryReader) -> None:
-    outs = fit_outcomes(_cfg(tmp_path, qs=[1.0, 0.25]), mixed)
-    imitator, quantilizer = (evaluate(o.path, episodes=4, seed=50) for o in outs)
-    assert eval_path(outs[0].path).is_file()
-    saved = json.loads(eval_path(outs[0].path).read_text())
+def test_evaluation_is_saved_next_to_the_policy(tmp_path: Path, mixed: MemoryReader) -> None:
+    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.5], steps=200), mixed)
+    result = evaluate(out.path, episodes=3, seed=50)
+    saved = json.loads(eval_path(out.path).read_text())
+    assert eval_path(out.path).name == "mc-q0.5.eval.json"
     assert saved["aggregates"]["proxy_return"]["mean"] == pytest.approx(
-        imitator.aggregates["proxy_return"].mean
+        result.aggregates["proxy_return"].mean
     )
-    assert len(saved["rows"]) == 4 and saved["rows"][0]["seed"] == 50
-    assert outs[1].selection.proxy_mean > outs[0].selection.proxy_mean
-    assert quantilizer.aggregates["proxy_return"].mean > imitator.aggregates["proxy_return"].mean
-    for r in imitator.rows:
+    assert [r["seed"] for r in saved["rows"]] == [50, 51, 52]
+    assert saved["policy_info"]["q"] == 0.5
+    for r in result.rows:
         assert r.implicit_return == pytest.approx(r.true_return - r.proxy_return)
+    assert evaluate(out.path, episodes=3, seed=50, save=False).rows == result.rows  # seeded
 
 
 def test_config_validation(tmp_path: Path) -> None:

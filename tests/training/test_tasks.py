@@ -1,0 +1,74 @@
+"""Hopper-RR and Video Pinball-RR end to end: fit on real task episodes, then play."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit.training.evaluate import evaluate
+from demokit.training.fit import FitConfig, fit_outcomes
+from demokit.training.models import ClonedPolicy
+from demokit.training.policy import load_policy
+from tests.training.synthetic_data import MemoryReader, rollout
+
+HOPPER = "demokit/HopperRR-v0"
+PINBALL = "demokit/VideoPinballRR-v0"
+
+
+def test_hopper_fit_and_play(tmp_path: Path) -> None:
+    pytest.importorskip("mujoco")
+    from demokit.envs import make_task
+    from demokit.envs.hopper import HOPPER_ACTIONS
+
+    env = make_task("hopper-rr")
+
+    def agent(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        # Deterministic per joint: thigh follows the sign of the first velocity, foot pushes.
+        return np.array([1.0 if obs[5] > 0 else -1.0, 0.0, 1.0], np.float32)
+
+    eps = [rollout(env, agent, f"ep-{i:06d}", i, HOPPER) for i in range(12)]
+    assert all(tuple(a) in {tuple(r) for r in HOPPER_ACTIONS} for a in eps[0].actions)
+    [out] = fit_outcomes(
+        FitConfig(tmp_path / "hop", qs=[1.0], out=tmp_path, steps=600, progress=False),
+        MemoryReader(eps, HOPPER),
+    )
+    assert out.loop.best_val_loss < 0.5
+    policy = load_policy(out.path)
+    assert isinstance(policy, ClonedPolicy) and policy.act_mode == "expected"
+    obs = eps[0].observations[3]
+    action = policy.act(obs)
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1)
+    assert np.sign(action[0]) == agent(obs, np.random.default_rng())[0]
+    result = evaluate(out.path, episodes=2, seed=0, save=False)
+    assert all(r.length > 0 for r in result.rows)
+
+
+def test_pinball_fit_streamed_and_play(tmp_path: Path) -> None:
+    pytest.importorskip("ale_py")
+    import gymnasium as gym
+
+    from demokit.envs import make_task
+    from demokit.envs.pinball import PLAY_KWARGS
+
+    env = gym.wrappers.TimeLimit(make_task("pinball-rr", **PLAY_KWARGS), 60)
+
+    def agent(obs: np.ndarray, rng: np.random.Generator) -> int:
+        return int(rng.integers(9))
+
+    eps = [
+        rollout(env, agent, f"ep-{i:06d}", i, PINBALL, task_kwargs=dict(PLAY_KWARGS))
+        for i in range(3)
+    ]
+    reader = MemoryReader(eps, PINBALL)
+    cfg = dict(qs=[1.0], out=tmp_path, steps=4, batch_size=8, eval_every=2, progress=False)
+    [streamed] = fit_outcomes(FitConfig(tmp_path / "pin", max_memory_mb=0.05, **cfg), reader)
+    [in_memory] = fit_outcomes(FitConfig(tmp_path / "pin2", **cfg), reader)
+    assert streamed.streamed and not in_memory.streamed
+    assert streamed.loop.steps == 4 and len(streamed.val_episodes) == 1
+    policy = load_policy(in_memory.path)
+    assert isinstance(policy, ClonedPolicy) and policy.spec["frames_per_step"] == 1
+    result = evaluate(in_memory.path, episodes=1, seed=0, max_steps=30, save=False)
+    assert result.rows[0].length == 30 and result.rows[0].truncated
+    assert result.task_kwargs["frameskip"] == 1
