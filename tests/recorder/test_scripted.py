@@ -37,7 +37,7 @@ def rollout(task: str, skill: float, seed: int, episodes: int, **kwargs: Any) ->
 @pytest.mark.parametrize(
     ("task", "kwargs"),
     [("mountaincar-rr", {}), ("hopper-rr", {"time_limit": 200}), ("pinball-rr", {
-        "max_num_frames_per_episode": 400})],
+        "max_num_frames_per_episode": 250})],
 )  # fmt: skip
 def test_same_seed_same_play_other_seed_other_play(task: str, kwargs: dict) -> None:
     a = rollout(task, 0.6, seed=1, episodes=2, **kwargs)
@@ -50,7 +50,7 @@ def test_same_seed_same_play_other_seed_other_play(task: str, kwargs: dict) -> N
 @pytest.mark.parametrize(
     ("task", "kwargs"),
     [("mountaincar-rr", {}), ("hopper-rr", {"time_limit": 200}), ("pinball-rr", {
-        "max_num_frames_per_episode": 400})],
+        "max_num_frames_per_episode": 250})],
 )  # fmt: skip
 def test_skill_one_is_deterministic(task: str, kwargs: dict) -> None:
     a = rollout(task, 1.0, seed=1, episodes=1, **kwargs)

@@ -1,0 +1,164 @@
+"""``demokit record`` end to end: scripted datasets that ``stats`` and ``verify`` accept; kills."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit.cli import main
+from demokit.datasets import Episode, open_dataset
+from demokit.envs import resolve_task
+from demokit.recorder.record import RecordConfig, record
+
+ROOT = Path(__file__).resolve().parents[2]
+TASKS = ("mountaincar-rr", "hopper-rr", "pinball-rr")
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
+@pytest.mark.parametrize("task", TASKS)
+def test_scripted_record_then_stats_and_verify(
+    tmp_path: Path, task: str, fmt: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / (f"{task}.h5" if fmt == "hdf5" else task)
+    cap = ["--max-steps", "150"] if task == "pinball-rr" else []
+    args = ["record", task, "--agent", "scripted", "--episodes", "2", "--out", str(out)]
+    assert main([*args, "--format", fmt, *cap]) == 0
+    assert "stored 2 episodes" in capsys.readouterr().out
+    assert main(["stats", str(out)]) == 0
+    stats = capsys.readouterr().out
+    assert "episodes   2" in stats and "scripted:" in stats
+    assert main(["verify", str(out)]) == 0
+    with open_dataset(out) as ds:
+        assert ds.backend == fmt and len(ds) == 2
+        assert [e.metadata.seed for e in ds.episodes] == [0, 1]
+        spec = resolve_task(task)
+        for ep in ds.iter_episodes():
+            proxy, true = spec.recompute_rewards(
+                ep.channels, ep.terminated, ep.truncated, ep.metadata.task_kwargs
+            )
+            np.testing.assert_allclose(proxy, ep.proxy_rewards)
+            np.testing.assert_allclose(true, ep.true_rewards)
+            assert ep.metadata.operator.startswith("scripted:")
+            assert ep.metadata.reward_version == spec.reward_version
+    # appending to the same dataset continues the ids
+    assert main([*args, "--format", fmt, "--episodes", "1", *cap]) == 0
+    with open_dataset(out) as ds:
+        assert len(ds) == 3
+
+
+def test_record_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["record", "no-such-task", "--agent", "scripted"]) == 1
+    assert "valid names" in capsys.readouterr().err
+    bad = tmp_path / "keys.toml"
+    bad.write_text('[actions]\nleft = "nokey"\n')
+    args = ["record", "mountaincar-rr", "--keymap", str(bad), "--out", str(tmp_path / "x")]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "'nokey'" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()  # nothing half-written
+    assert main(["record", "hopper-rr", "--agent", "scripted", "--skill", "2"]) == 1
+    assert main(["record", "hopper-rr", "--agent", "robot"]) == 1
+    out = tmp_path / "mc"
+    assert main(["record", "mountaincar-rr", "--agent", "scripted", "--out", str(out)]) == 0
+    assert main(["record", "hopper-rr", "--agent", "scripted", "--out", str(out)]) == 1
+    assert "task" in capsys.readouterr().err.lower()
+
+
+def test_default_out_path_and_fps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    cfg = RecordConfig(task="HopperRR", agent="scripted", format="hdf5")
+    assert cfg.out_path() == tmp_path / "hopper-rr-demos.h5"
+    assert RecordConfig(task="pinball-rr").resolved_fps() == 60.0
+    assert RecordConfig(task="pinball-rr", fps=0).resolved_fps() is None
+    assert RecordConfig(task="pinball-rr", agent="scripted").resolved_task_kwargs()[
+        "max_num_frames_per_episode"
+    ] == 3000
+    assert RecordConfig(task="mountaincar-rr", max_steps=500).resolved_task_kwargs() == {
+        "time_limit": 200
+    }
+
+
+def _spawn(out: Path, fmt: str) -> subprocess.Popen[str]:
+    args = ["record", "mountaincar-rr", "--agent", "scripted", "--episodes", "500"]
+    return subprocess.Popen(
+        [sys.executable, "-m", "demokit", *args, "--out", str(out), "--format", fmt,
+         "--fps", "500", "--seed", "5"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def _wait_for_episodes(out: Path, n: int, proc: subprocess.Popen[str]) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        if out.exists():
+            try:
+                with open_dataset(out) as ds:
+                    if len([e for e in ds.episodes if e.metadata.status == "complete"]) >= n:
+                        return
+            except Exception:  # the dataset is being created
+                pass
+        time.sleep(0.05)
+    raise AssertionError(f"no {n} episodes within 60 s")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
+def test_sigkill_keeps_every_completed_episode(tmp_path: Path, fmt: str) -> None:
+    rng = random.Random(fmt)
+    out = tmp_path / ("mc.h5" if fmt == "hdf5" else "mc")
+    for _ in range(2):  # kill, then kill again while appending
+        proc = _spawn(out, fmt)
+        with open_dataset(out) if out.exists() else _nullctx() as ds:
+            before = len(ds) if ds is not None else 0
+        _wait_for_episodes(out, before + 1, proc)
+        time.sleep(rng.uniform(0.0, 0.6))
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        assert proc.returncode == -signal.SIGKILL
+    with open_dataset(out) as ds:
+        complete = [e for e in ds.episodes if e.metadata.status == "complete"]
+        assert len(complete) >= 2
+        assert all(e.metadata.status in ("complete", "salvaged") for e in ds.episodes)
+        assert all(p.kind in ("interrupted", "unreadable") for p in ds.verify().problems)
+        episodes = {e.episode_id: ds.load_episode(e.episode_id) for e in complete}
+    # each completed episode is exactly what the same run records without a kill
+    def position(ep: Episode) -> int:
+        return int(ep.metadata.extra["episode_in_session"])
+
+    n = max(position(ep) for ep in episodes.values()) + 1
+    ref_out = tmp_path / ("ref.h5" if fmt == "hdf5" else "ref")
+    record(RecordConfig(task="mountaincar-rr", agent="scripted", episodes=n, seed=5, out=ref_out))
+    with open_dataset(ref_out) as ref:
+        want = [ref.load_episode(eid) for eid in ref.episode_ids]
+    for ep in episodes.values():
+        w = want[position(ep)]
+        assert ep.metadata.seed == w.metadata.seed
+        np.testing.assert_array_equal(ep.actions, w.actions)
+        np.testing.assert_array_equal(ep.observations, w.observations)
+        np.testing.assert_array_equal(ep.proxy_rewards, w.proxy_rewards)
+        np.testing.assert_array_equal(ep.channels["position"], w.channels["position"])
+    for ep in episodes.values():  # every kept step is whole and consistent
+        spec = resolve_task("mountaincar-rr")
+        proxy, _ = spec.recompute_rewards(ep.channels, ep.terminated, ep.truncated, {})
+        np.testing.assert_allclose(proxy, ep.proxy_rewards)
+        assert ep.terminated[-1] or ep.truncated[-1]
+    # recording again recovers the interrupted episode; then verify passes
+    assert main(["record", "mountaincar-rr", "--agent", "scripted", "--out", str(out)]) == 0
+    assert main(["verify", str(out)]) == 0
+
+
+class _nullctx:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
