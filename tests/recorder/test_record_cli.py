@@ -78,9 +78,8 @@ def test_default_out_path_and_fps(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     assert cfg.out_path() == tmp_path / "hopper-rr-demos.h5"
     assert RecordConfig(task="pinball-rr").resolved_fps() == 60.0
     assert RecordConfig(task="pinball-rr", fps=0).resolved_fps() is None
-    assert RecordConfig(task="pinball-rr", agent="scripted").resolved_task_kwargs()[
-        "max_num_frames_per_episode"
-    ] == 3000
+    pinball = RecordConfig(task="pinball-rr", agent="scripted").resolved_task_kwargs()
+    assert pinball["max_num_frames_per_episode"] == 3000
     assert RecordConfig(task="mountaincar-rr", max_steps=500).resolved_task_kwargs() == {
         "time_limit": 200
     }
@@ -130,6 +129,7 @@ def test_sigkill_keeps_every_completed_episode(tmp_path: Path, fmt: str) -> None
         assert all(e.metadata.status in ("complete", "salvaged") for e in ds.episodes)
         assert all(p.kind in ("interrupted", "unreadable") for p in ds.verify().problems)
         episodes = {e.episode_id: ds.load_episode(e.episode_id) for e in complete}
+
     # each completed episode is exactly what the same run records without a kill
     def position(ep: Episode) -> int:
         return int(ep.metadata.extra["episode_in_session"])
