@@ -53,6 +53,19 @@ class MountainCarView(View):
         w, h = self.size
         xs = np.linspace(self._MIN_X, self._MAX_X, 120)
         self._curve = [self._to_px(x, w, h) for x in xs]
+        self._background = self._draw_background()
+
+    def _draw_background(self) -> Any:
+        """The hill and the flag, drawn once (blitting is far cheaper than drawing)."""
+        pg = self._pg
+        w, h = self.size
+        bg = pg.Surface((w, h))
+        bg.fill((235, 238, 242))
+        pg.draw.lines(bg, (40, 40, 40), False, self._curve, 3)
+        fx, fy = self._to_px(self._GOAL, w, h)
+        pg.draw.line(bg, (40, 40, 40), (fx, fy), (fx, fy - 50), 2)
+        pg.draw.polygon(bg, (230, 180, 20), [(fx, fy - 50), (fx, fy - 36), (fx + 24, fy - 43)])
+        return bg
 
     def _to_px(self, x: float, w: int, h: int) -> tuple[int, int]:
         sx = (x - self._MIN_X) / (self._MAX_X - self._MIN_X) * (w - 40) + 20
@@ -63,16 +76,7 @@ class MountainCarView(View):
         pg = self._pg
         w, h = self.size
         ox, oy = origin
-        pg.draw.rect(surface, (235, 238, 242), (ox, oy, w, h))
-        pts = [(ox + x, oy + y) for x, y in self._curve]
-        pg.draw.lines(surface, (40, 40, 40), False, pts, 3)
-        fx, fy = self._to_px(self._GOAL, w, h)
-        pg.draw.line(surface, (40, 40, 40), (ox + fx, oy + fy), (ox + fx, oy + fy - 50), 2)
-        pg.draw.polygon(
-            surface,
-            (230, 180, 20),
-            [(ox + fx, oy + fy - 50), (ox + fx, oy + fy - 36), (ox + fx + 24, oy + fy - 43)],
-        )
+        surface.blit(self._background, (ox, oy))
         pos = float(np.asarray(obs)[0])
         cx, cy = self._to_px(pos, w, h)
         angle = math.atan(3 * math.cos(3 * pos) * 0.45 * (h - 120) / ((w - 40) / 1.8))
@@ -98,7 +102,12 @@ class HopperView(View):
     _PX_PER_M = 210.0
 
     def __init__(self) -> None:
-        self._pg = require_package("pygame", "record")
+        pg = require_package("pygame", "record")
+        self._pg = pg
+        w, h = self.size
+        self._background = pg.Surface((w, h))
+        self._background.fill((228, 234, 240))
+        pg.draw.rect(self._background, (170, 160, 140), (0, h - 50, w, 50))
 
     def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
         pg = self._pg
@@ -106,9 +115,8 @@ class HopperView(View):
         ox, oy = origin
         base = env.unwrapped.base
         model, data = base.model, base.data
-        pg.draw.rect(surface, (228, 234, 240), (ox, oy, w, h))
+        surface.blit(self._background, (ox, oy))
         ground = oy + h - 50
-        pg.draw.rect(surface, (170, 160, 140), (ox, ground, w, h - (ground - oy)))
         cam_x = float(data.qpos[0])
         s = self._PX_PER_M
         # ground marks every 0.5 m so forward progress is visible
@@ -199,6 +207,8 @@ class Hud:
         self.task_name = task_name
         self.on_quit = on_quit
         self._legend = self._render_legend()
+        self._panel: Any = None
+        self._text_cache: dict[tuple[int, str, tuple[int, int, int]], Any] = {}
 
     def _render_legend(self) -> Any:
         pg = self._pg
@@ -216,11 +226,24 @@ class Hud:
             y += s.get_height() + 3
         return surf
 
+    def _text(self, font: Any, text: str, colour: tuple[int, int, int]) -> Any:
+        """A rendered line, cached (most lines change rarely)."""
+        key = (id(font), text, colour)
+        surf = self._text_cache.get(key)
+        if surf is None:
+            if len(self._text_cache) > 512:
+                self._text_cache.clear()
+            surf = self._text_cache[key] = font.render(text, True, colour)
+        return surf
+
     def draw(self, surface: Any, rect: tuple[int, int, int, int], state: HudState) -> None:
         """Draw the panel into ``rect`` (x, y, width, height) of ``surface``."""
         pg = self._pg
-        x, y, _w, h = rect
-        pg.draw.rect(surface, PANEL, rect)
+        x, y, w, h = rect
+        if self._panel is None or self._panel.get_size() != (w, h):
+            self._panel = pg.Surface((w, h))
+            self._panel.fill(PANEL)
+        surface.blit(self._panel, (x, y))
         eps = f"{state.episode}/{state.episodes}" if state.episodes else f"{state.episode}"
         fps = "-" if state.fps is None else f"{state.fps:5.1f}"
         target = "uncapped" if not state.target_fps else f"{state.target_fps:g}"
@@ -234,7 +257,7 @@ class Hud:
         ]
         cy = y + 10
         for font, text, col in lines:
-            surface.blit(font.render(text, True, col), (x + 10, cy))
+            surface.blit(self._text(font, text, col), (x + 10, cy))
             cy += font.get_linesize() + 2
         if state.paused:
             surface.blit(self.big.render("PAUSED", True, PAUSED), (x + 10, cy + 4))

@@ -84,6 +84,7 @@ class HumanSession:
         vw, vh = self.view.size
         self.size = (vw + PANEL_WIDTH, max(vh, 520))
         self.screen = pg.display.set_mode(self.size)
+        self.screen.fill((24, 26, 32))  # once: view and panel redraw their own areas
         pg.display.set_caption(f"demokit record: {task_name}")
         self.hud = Hud(keymap, task_name, _ON_QUIT_WORDS[on_quit])
         self.draw()
@@ -169,7 +170,6 @@ class HumanSession:
     def draw(self) -> None:
         """Draw the view and the HUD and show them."""
         pg = self._pg
-        self.screen.fill((24, 26, 32))
         self.view.draw(self.screen, (0, 0), self.stream.env, self.stream.observation)
         vw = self.view.size[0]
         self.hud.draw(self.screen, (vw, 0, PANEL_WIDTH, self.size[1]), self.hud_state())
