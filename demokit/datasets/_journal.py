@@ -96,7 +96,12 @@ class JournalSink(EpisodeSink):
             self._compress = layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES
         n = len(arrays["actions"])
         if self._compress:
-            rows = [zlib.compress(row.tobytes(), DEFLATE_LEVEL) for row in arrays["observations"]]
+            obs = arrays["observations"]
+            if self.helpers is not None and n > 1:  # half the frames on a helper thread
+                half = self.helpers.submit(_deflate_rows, obs[n // 2 :])
+                rows = _deflate_rows(obs[: n // 2]) + half.result()
+            else:
+                rows = _deflate_rows(obs)
             sizes = np.array([len(r) for r in rows], "<u4").tobytes()
             rest = [np.ascontiguousarray(arrays[name]).tobytes() for name in layout.step_names]
             head = struct.pack("<IB", n, ROWS_DEFLATED)
@@ -117,6 +122,10 @@ class JournalSink(EpisodeSink):
             self._file.close()
         finally:
             self.path.unlink(missing_ok=True)
+
+
+def _deflate_rows(rows: np.ndarray) -> list[bytes]:
+    return [zlib.compress(row.tobytes(), DEFLATE_LEVEL) for row in rows]
 
 
 def write_journal(path: Path, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:

@@ -16,7 +16,7 @@ import json
 import math
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -222,6 +222,9 @@ class ChecksumAccumulator:
 class EpisodeSink(abc.ABC):
     """Where a streaming episode's batches go (one per backend)."""
 
+    #: Threads the sink may use to compress in parallel (set by the streaming writer).
+    helpers: Executor | None = None
+
     @abc.abstractmethod
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
         """Write the start marker and the reset observation, durably enough to be found."""
@@ -382,15 +385,28 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._bind_buffers()
 
     def _write_batch(self, layout: Layout, batch: dict[str, np.ndarray]) -> None:
+        """On the background thread: hash (on a helper thread) while the sink writes."""
+        hashed = self._pool().submit(self._hash_batch, batch)
+        try:
+            self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
+            self._sink.write_steps(layout, batch)
+        finally:
+            hashed.result()
+
+    def _hash_batch(self, batch: dict[str, np.ndarray]) -> None:
         assert self._checksum is not None
         for name, rows in batch.items():
             self._checksum.add(name, rows)
-        self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
-        self._sink.write_steps(layout, batch)
 
     def _pool(self) -> ThreadPoolExecutor:
+        """Three threads: the batch writer, the hasher, and a compression helper for the sink.
+
+        Hashing and compressing release the GIL, so on two cores they overlap
+        with each other and with the recording loop.
+        """
         if self._executor is None:
-            self._executor = ThreadPoolExecutor(1, thread_name_prefix="demokit-episode")
+            self._executor = ThreadPoolExecutor(3, thread_name_prefix="demokit-episode")
+            self._sink.helpers = self._executor
         return self._executor
 
     def _wait(self) -> None:
