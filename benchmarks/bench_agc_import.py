@@ -134,7 +134,9 @@ def main() -> None:
     ap.add_argument("--long", type=int, default=24_000, help="frames of one long trajectory")
     ap.add_argument("--workers", type=int, default=None, help="default: cores available")
     args = ap.parse_args()
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = (
+        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    )
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
         many = base / "many"

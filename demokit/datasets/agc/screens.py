@@ -15,6 +15,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import struct
+import zlib
 from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -164,8 +166,11 @@ def decode_screens(
 def _decode_png(pil: Any, data: bytes, path: str | Path, pm: PaletteMap | None) -> np.ndarray:
     import io
 
-    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+    if not data.startswith(_PNG_SIGNATURE):
         raise AGCProblemError("png", path, None, "expected a PNG file, got other bytes")
+    fast = _fast_rgb_png(pil, data)
+    if fast is not None:
+        return pm.apply_image(fast) if pm is not None else np.asarray(fast)
     try:
         with pil.open(io.BytesIO(data), formats=["PNG"]) as im:
             size, mode = im.size, im.mode
@@ -202,6 +207,54 @@ def _open_slab(path: str, slots: int, batch: int) -> np.ndarray:
         _SLABS.clear()  # one pipeline at a time per process
         _SLABS[path] = np.memmap(path, np.uint8, "r+", shape=(slots, batch, *SCREEN_SHAPE))
     return _SLABS[path]
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: IHDR of the screens the fast path decodes: 160 x 210, 8-bit RGB, no interlace.
+_SCREEN_IHDR = (160, 210, 8, 2, 0, 0, 0)
+
+
+def _fast_rgb_png(pil: Any, data: bytes) -> Any:
+    """Decode a plain 160 x 210 8-bit RGB PNG with PIL's zip decoder, skipping its
+    generic file handling; ``None`` when the file is anything else or anything
+    goes wrong, so that the caller takes the general (and checking) path."""
+    try:
+        pos, n = 8, len(data)
+        ihdr = None
+        idat: list[bytes] = []
+        ended = False
+        while pos + 12 <= n:
+            length, ctype = struct.unpack_from(">I4s", data, pos)
+            body = data[pos + 8 : pos + 8 + length]
+            if len(body) != length:
+                return None
+            (crc,) = struct.unpack_from(">I", data, pos + 8 + length)
+            if ctype in (b"IHDR", b"IDAT") and zlib.crc32(body, zlib.crc32(ctype)) != crc:
+                return None
+            if ctype == b"IHDR":
+                ihdr = struct.unpack(">IIBBBBB", body)
+            elif ctype == b"IDAT":
+                idat.append(body)
+            elif ctype == b"IEND":
+                ended = True
+                break
+            elif ctype[0] & 0x20 == 0:  # an unknown critical chunk (a palette...)
+                return None
+            pos += 12 + length
+        if not ended or ihdr != _SCREEN_IHDR or not idat:
+            return None
+        image = pil.new("RGB", (160, 210))
+        decoder = pil._getdecoder("RGB", "zip", ("RGB", 0))
+        try:
+            decoder.setimage(image.im, (0, 0, 160, 210))
+            consumed, err = decoder.decode(b"".join(idat))
+        finally:
+            decoder.cleanup()
+        if consumed >= 0 or err < 0:
+            return None
+        return image
+    except Exception:  # internal API changed, or odd bytes: the general path decides
+        return None
 
 
 def _decode_job(

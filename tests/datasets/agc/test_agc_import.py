@@ -254,3 +254,10 @@ def test_config_is_validated(tmp_path: Path) -> None:
         ImportConfig(root=tmp_path, game="qbert", bumper_penalty=2.0)
     with pytest.raises(AGCFormatError, match="trajectories/pinball"):
         import_agc(ImportConfig(root=tmp_path, out=tmp_path / "x"))
+
+
+def test_root_may_be_the_games_own_folder(agc_tree: Tree, tmp_path: Path) -> None:
+    report = _import(agc_tree.v2 / "trajectories" / "pinball", tmp_path / "g")
+    assert {r.episode_id for r in report.imported} == {
+        episode_id_for("v2", "pinball", e.traj_id) for e in agc_tree.clean("v2")
+    }

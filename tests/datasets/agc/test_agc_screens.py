@@ -1,0 +1,128 @@
+"""Screen listing, checked decoding (fast and general paths), the worker pipeline."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit.datasets.agc.parse import AGCProblemError
+from demokit.datasets.agc.screens import (
+    DecodeSpec,
+    Job,
+    ScreenPipeline,
+    _fast_rgb_png,
+    decode_screens,
+    list_screens,
+)
+
+Image = pytest.importorskip("PIL.Image")
+
+
+def _frames(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    colours = rng.integers(0, 256, (5, 3), dtype=np.uint8)
+    return colours[rng.integers(0, 5, (n, 210, 160))]
+
+
+def _save(folder: Path, frames: np.ndarray, **kw: object) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, f in enumerate(frames):
+        p = folder / f"{i}.png"
+        Image.fromarray(f).save(p, **kw)
+        paths.append(p)
+    return paths
+
+
+@pytest.mark.parametrize("level", [0, 1, 9])
+def test_fast_path_equals_pil(level: int) -> None:
+    for f in _frames(3, seed=level):
+        buf = io.BytesIO()
+        Image.fromarray(f).save(buf, format="PNG", compress_level=level)
+        fast = _fast_rgb_png(Image, buf.getvalue())
+        assert fast is not None
+        np.testing.assert_array_equal(np.asarray(fast), f)
+
+
+def test_fast_path_declines_what_it_does_not_handle() -> None:
+    f = _frames(1)[0]
+    buf = io.BytesIO()
+    Image.fromarray(f).convert("P").save(buf, format="PNG")
+    assert _fast_rgb_png(Image, buf.getvalue()) is None  # palette PNG
+    buf = io.BytesIO()
+    Image.fromarray(f).save(buf, format="PNG")
+    data = bytearray(buf.getvalue())
+    data[60] ^= 0xFF  # a flipped bit inside the image data: CRC mismatch
+    assert _fast_rgb_png(Image, bytes(data)) is None
+    assert _fast_rgb_png(Image, bytes(buf.getvalue()[:-30])) is None  # truncated
+
+
+def test_decode_accepts_rgb_palette_and_opaque_rgba(tmp_path: Path) -> None:
+    f = _frames(3)
+    paths = _save(tmp_path / "rgb", f[:1])
+    paths += [tmp_path / "p.png", tmp_path / "a.png"]
+    Image.fromarray(f[1]).convert("P", palette=Image.Palette.ADAPTIVE, colors=8).save(paths[1])
+    Image.fromarray(f[2]).convert("RGBA").save(paths[2])
+    batch = decode_screens(paths)
+    np.testing.assert_array_equal(batch.frames[0], f[0])
+    np.testing.assert_array_equal(batch.frames[2], f[2])
+    assert batch.frames.shape == (3, 210, 160, 3) and len(batch.sha256) == 64
+
+
+@pytest.mark.parametrize(
+    "make,words",
+    [
+        (lambda p: Image.new("RGB", (160, 213)).save(p), "160x213"),
+        (lambda p: Image.new("L", (160, 210)).save(p), "mode L"),
+        (lambda p: Image.new("RGBA", (160, 210), (1, 2, 3, 0)).save(p), "transparent"),
+        (lambda p: p.write_bytes(b"GIF89a...."), "expected a PNG"),
+        (lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40), "cannot decode"),
+    ],
+)
+def test_decode_rejects_bad_screens(tmp_path: Path, make, words: str) -> None:
+    good = _save(tmp_path, _frames(1))[0]
+    bad = tmp_path / "1.png"
+    make(bad)
+    with pytest.raises(AGCProblemError, match=words) as info:
+        decode_screens([good, bad])
+    assert info.value.kind == "png" and info.value.file == str(bad)
+
+
+def test_list_screens_checks(tmp_path: Path) -> None:
+    folder = tmp_path / "7"
+    with pytest.raises(AGCProblemError, match="screens missing") as info:
+        list_screens(folder, 3)
+    assert info.value.kind == "screens"
+    paths = _save(folder, _frames(3))
+    assert list_screens(folder, 3) == paths
+    with pytest.raises(AGCProblemError, match="more rows than screens") as info:
+        list_screens(folder, 4)
+    assert info.value.kind == "count"
+    with pytest.raises(AGCProblemError, match="more screens than rows"):
+        list_screens(folder, 2)
+    paths[1].rename(folder / "3.png")
+    with pytest.raises(AGCProblemError, match=r"1\.png is missing"):
+        list_screens(folder, 3)
+    (folder / "x.png").write_bytes(b"")
+    with pytest.raises(AGCProblemError, match=r"named <frame>\.png"):
+        list_screens(folder, 4)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_pipeline_returns_every_batch_in_order(tmp_path: Path, workers: int) -> None:
+    frames = {k: _frames(n, seed=k) for k, n in enumerate([7, 1, 12])}
+    paths = {k: _save(tmp_path / str(k), f) for k, f in frames.items()}
+    got: dict[int, list[np.ndarray]] = {k: [] for k in frames}
+    order = []
+    with ScreenPipeline(workers, batch_size=5, window=2) as pipe:
+        for b in pipe.run(Job(k, paths[k], DecodeSpec()) for k in frames):
+            assert not isinstance(b.result, AGCProblemError)
+            order.append((b.key, b.start, b.last))
+            got[b.key].append(b.result.frames.copy())
+    assert order == [(0, 0, False), (0, 5, True), (1, 0, True), (2, 0, False), (2, 5, False),
+                     (2, 10, True)]  # fmt: skip
+    for k, f in frames.items():
+        np.testing.assert_array_equal(np.concatenate(got[k]), f)
