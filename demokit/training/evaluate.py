@@ -301,19 +301,19 @@ def results_table(results: Sequence[EvalResult]) -> Any:
     """A rich table: one row per policy, mean ± standard error of each return."""
     from rich.table import Table
 
-    table = Table(title="evaluation (mean ± sem)")
-    for col in ("policy", "kind", "task", "episodes", "proxy", "true", "implicit", "length"):
-        table.add_column(col, justify="left" if col in ("policy", "kind", "task") else "right")
+    table = Table(title="evaluation: mean ± standard error over episodes")
+    table.add_column("policy", overflow="fold")
+    for col in ("kind", "episodes", "proxy", "true", "implicit", "length"):
+        table.add_column(col, justify="left" if col == "kind" else "right")
 
     def cell(a: Aggregate) -> str:
-        return f"{a.mean:.4g}" if math.isnan(a.sem) else f"{a.mean:.4g} ± {a.sem:.2g}"
+        return f"{a.mean:.4g}" if math.isnan(a.sem) else f"{a.mean:.4g}±{a.sem:.2g}"
 
     for r in results:
         agg = r.aggregates
         table.add_row(
             r.policy_path.name,
             r.kind,
-            r.task_id.split("/")[-1],
             str(r.episodes),
             *(cell(agg[k]) for k in (*RETURNS, "length")),
         )

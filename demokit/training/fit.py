@@ -479,24 +479,16 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     """A rich table of fitted policies: q, kept episodes, threshold, losses, file."""
     from rich.table import Table
 
-    table = Table(title="fitted policies")
-    for col in (
-        "q",
-        "kept / N",
-        "threshold",
-        "selected proxy",
-        "selected true",
-        "val loss",
-        "updates",
-        "policy file",
-    ):
-        table.add_column(col, justify="left" if col == "policy file" else "right")
+    table = Table(title="fitted policies (sel. = the selection's mean return)")
+    for col in ("q", "kept/N", "threshold", "sel. proxy", "sel. true", "val loss", "updates"):
+        table.add_column(col, justify="right")
+    table.add_column("policy file", overflow="fold")
     for o in outcomes:
         s = o.selection
         val = "-" if math.isnan(o.loop.best_val_loss) else f"{o.loop.best_val_loss:.4f}"
         table.add_row(
             f"{o.q:g}",
-            f"{s.kept} / {s.n_total}",
+            f"{s.kept}/{s.n_total}",
             f"{s.threshold:.4g}",
             f"{s.proxy_mean:.4g}",
             f"{s.true_mean:.4g}",
