@@ -428,6 +428,12 @@ def verify_file(path: Path, info: EpisodeInfo) -> list[Problem]:
     except (IntegrityError, DatasetError) as exc:
         out.append(Problem("unreadable", f"{loc}: {exc}", eid, loc))
         return out
+    if episode.length != info.length or episode.metadata != info.metadata:
+        out.append(
+            Problem("mismatch",
+                    f"{loc}: the index row (length {info.length}) disagrees with the file "
+                    f"(length {episode.length})", eid, loc)
+        )  # fmt: skip
     actual = episode.checksum()
     if actual != info.checksum:
         out.append(
@@ -442,6 +448,11 @@ def _named(episode: Episode, info: EpisodeInfo) -> Episode:
     if episode.episode_id != info.episode_id:
         raise IntegrityError(
             f"Expected episode {info.episode_id} in {info.location}, got {episode.episode_id}"
+        )
+    if episode.length != info.length:
+        raise IntegrityError(
+            f"Expected {info.length} steps in episode {info.episode_id} ({info.location}) as its "
+            f"index says, got {episode.length}; run demokit verify"
         )
     return episode
 

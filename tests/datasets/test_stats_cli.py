@@ -123,3 +123,25 @@ def test_verify_exits_1_on_a_bit_flip(dataset: Path, capsys: pytest.CaptureFixtu
     assert main(["stats", str(dataset)]) == 0  # the index still lists it: stats need no arrays
     capsys.readouterr()
     _one_line_error(capsys, ["convert", str(dataset), str(dataset.parent / "c.h5")])
+
+
+def test_tampered_lengths_give_one_line_errors(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import h5py
+
+    h5 = tmp_path / "t.h5"
+    assert main(["convert", str(dataset), str(h5)]) == 0
+    with h5py.File(h5, "a") as f:
+        f["index/step_offset"][2] += 1  # episodes 1 and 2 now disagree with their index rows
+    capsys.readouterr()
+    assert "index" in _one_line_error(capsys, ["convert", str(h5), str(tmp_path / "u")])
+    assert main(["verify", str(h5)]) == 1
+    lines = (dataset / "index.jsonl").read_text().splitlines()
+    row = json.loads(lines[0])
+    row["length"] += 5
+    (dataset / "index.jsonl").write_text("\n".join([json.dumps(row), *lines[1:]]) + "\n")
+    capsys.readouterr()
+    assert "ep-0" in _one_line_error(capsys, ["convert", str(dataset), str(tmp_path / "v.h5")])
+    assert main(["verify", str(dataset)]) == 1
+    assert "mismatch" in capsys.readouterr().out
