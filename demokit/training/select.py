@@ -171,7 +171,7 @@ def quantile_weights(n: int, q: float) -> np.ndarray:
 
     >>> quantile_weights(4, 0.5).tolist()
     [0.5, 0.5, 0.0, 0.0]
-    >>> [round(w, 3) for w in quantile_weights(4, 0.3)]
+    >>> [round(float(w), 3) for w in quantile_weights(4, 0.3)]
     [0.833, 0.167, 0.0, 0.0]
     """
     q = check_q(q)
