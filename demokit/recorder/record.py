@@ -244,8 +244,11 @@ def record(config: RecordConfig) -> list[EpisodeInfo]:
     from demokit.envs import make_task
     from demokit.recorder.stream import EpisodeStream
 
-    if config.agent == "human":
-        config.resolved_keymap()  # a bad keymap file fails before anything is opened
+    if config.agent == "human":  # a bad keymap or no display fails before anything is opened
+        from demokit.recorder.session import check_display
+
+        config.resolved_keymap()
+        check_display()
     env = make_task(config.spec.id, **config.resolved_task_kwargs())
     try:
         with open_writer(config.out_path(), config.spec.id, backend=config.backend()) as writer:

@@ -35,6 +35,22 @@ ON_QUIT = ("keep", "discard")
 _ON_QUIT_WORDS = {"keep": "kept as ended_by_operator", "discard": "discarded"}
 
 
+def check_display() -> None:
+    """Start pygame's display, or fail with a one-line error saying what to do.
+
+    Raises:
+        ConfigError: When no window can be opened (no display, bad SDL driver).
+    """
+    pg = require_package("pygame", "record")
+    try:
+        pg.display.init()
+    except pg.error as exc:
+        raise ConfigError(
+            f"Expected a display to open the recording window, got {exc}; "
+            "run on a desktop session, or record headless with --agent scripted"
+        ) from exc
+
+
 class HumanSession:
     """A keyboard recording session in a pygame window.
 
@@ -63,7 +79,6 @@ class HumanSession:
             raise ConfigError(f"Expected on_quit in {ON_QUIT}, got {on_quit!r}")
         pg = require_package("pygame", "record")
         self._pg = pg
-        pg.display.init()
         pg.font.init()
         self.stream = stream
         self.keymap = keymap
@@ -79,14 +94,16 @@ class HumanSession:
         self.frames = 0
         self.message = ""
         self.last_action = "-"
-        obs = stream.begin(seed_of(0), extra={"episode_in_session": 0})
-        self.view = make_view(keymap.scheme, tuple(getattr(obs, "shape", (2,))))
+        shape = tuple(getattr(stream.env.observation_space, "shape", None) or (2,))
+        self.view = make_view(keymap.scheme, shape)
         vw, vh = self.view.size
         self.size = (vw + PANEL_WIDTH, max(vh, 520))
+        check_display()
         self.screen = pg.display.set_mode(self.size)
         self.screen.fill((24, 26, 32))  # once: view and panel redraw their own areas
         pg.display.set_caption(f"demokit record: {task_name}")
         self.hud = Hud(keymap, task_name, _ON_QUIT_WORDS[on_quit])
+        stream.begin(seed_of(0), extra={"episode_in_session": 0})
         self.draw()
 
     # One frame -----------------------------------------------------------

@@ -162,3 +162,16 @@ class _nullctx:
 
     def __exit__(self, *exc: object) -> None:
         return None
+
+
+def test_no_display_is_a_one_line_error_and_writes_nothing(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["SDL_VIDEODRIVER"] = "x11"
+    out = tmp_path / "mc"
+    proc = subprocess.run(
+        [sys.executable, "-m", "demokit", "record", "mountaincar-rr", "--out", str(out)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 1
+    assert "--agent scripted" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
