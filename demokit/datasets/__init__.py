@@ -24,6 +24,7 @@ from demokit.datasets.api import (
     EpisodeWriter,
     FlatArrays,
     Problem,
+    Recovery,
     VerifyReport,
 )
 from demokit.datasets.backends import (
@@ -91,6 +92,7 @@ __all__ = [
     "EpisodeWriter",
     "FlatArrays",
     "Problem",
+    "Recovery",
     "VerifyReport",
     "backend_names",
     "episode_checksum",

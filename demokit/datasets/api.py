@@ -81,6 +81,16 @@ class Problem:
 
 
 @dataclass(frozen=True)
+class Recovery:
+    """What a writer did, on opening, with an episode a crashed writer left behind."""
+
+    location: str
+    episode_id: str | None
+    outcome: str  # "indexed" (finished, taken in), "salvaged", "dropped" (moved aside)
+    message: str
+
+
+@dataclass(frozen=True)
 class VerifyReport:
     """The outcome of verifying a dataset."""
 
@@ -123,6 +133,9 @@ class EpisodeWriter(abc.ABC):
     def discard(self) -> None:
         """Drop the episode: nothing of it stays in the dataset."""
 
+    def flush(self) -> None:  # noqa: B027 (optional for backends that write at once)
+        """Write the buffered steps now (writers also do it about once a second)."""
+
     @property
     @abc.abstractmethod
     def num_steps(self) -> int:
@@ -154,6 +167,9 @@ class DatasetWriter(abc.ABC):
 
     path: Path
     task_id: str
+    backend: str
+    #: What opening the dataset recovered from a crashed writer (empty normally).
+    recovered: Sequence[Recovery] = ()
 
     @abc.abstractmethod
     def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
@@ -197,6 +213,8 @@ class DatasetReader(abc.ABC):
     path: Path
     task_id: str
     backend: str
+    #: Problems found while opening (interrupted episodes salvaged in memory, unreadable files).
+    problems: Sequence[Problem] = ()
 
     @property
     @abc.abstractmethod

@@ -81,7 +81,7 @@ def convert(
                 raise DatasetError(
                     f"Expected DST not to exist, got {dst}; pass --force to replace it"
                 )
-        unreadable = [p for p in getattr(reader, "problems", []) if p.kind != "interrupted"]
+        unreadable = [p for p in reader.problems if p.kind != "interrupted"]
         if unreadable:
             p = unreadable[0]
             raise IntegrityError(

@@ -66,9 +66,10 @@ from demokit.datasets.api import (
     EpisodeWriter,
     FlatArrays,
     Problem,
+    Recovery,
     VerifyReport,
 )
-from demokit.datasets.mcap_backend import Recovery, episode_file_name
+from demokit.datasets.mcap_backend import episode_file_name
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
 

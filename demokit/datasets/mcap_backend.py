@@ -19,7 +19,6 @@ import json
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +54,7 @@ from demokit.datasets.api import (
     EpisodeWriter,
     FlatArrays,
     Problem,
+    Recovery,
     VerifyReport,
 )
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
@@ -101,16 +101,6 @@ def episode_file_name(episode_id: str) -> str:
             "use letters, digits, '-' and '_'"
         )
     return episode_id + SUFFIX
-
-
-@dataclass(frozen=True)
-class Recovery:
-    """What a writer did on opening with a file left by a crashed writer."""
-
-    location: str
-    episode_id: str | None
-    outcome: str  # "indexed", "salvaged", "dropped"
-    message: str
 
 
 class McapDatasetWriter(DatasetWriter):

@@ -192,7 +192,7 @@ def test_reader_sees_finished_episodes_while_writer_is_open(
         open_ep = w.begin_episode(rec.metadata, rec.observations[0])
         channels = {k: v[0] for k, v in rec.channels.items()}
         open_ep.step(1, rec.observations[1], 0.0, 0.0, False, False, channels=channels)
-        open_ep.flush()  # type: ignore[attr-defined]
+        open_ep.flush()
         with open_dataset(dataset_path) as ds:
             assert ds.episode_ids == ["first"]  # the open episode is not "interrupted"
         open_ep.finish()

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demokit.datasets import open_dataset, open_writer
+from demokit.datasets import Episode, open_dataset, open_writer
 from tests.datasets.conftest import TASK
 from tests.datasets.kill_writer import EPISODE_LENGTH, episode
 
@@ -46,15 +46,15 @@ def _run_and_kill(backend: str, path: Path, delay: float, images: bool) -> list[
     return [ln.split()[1] for ln in out.splitlines() if ln.startswith("done ")]
 
 
-def _check_prefix(episode_id: str, back: object, images: bool) -> None:
+def _check_prefix(episode_id: str, back: Episode, images: bool) -> None:
     """A salvaged episode holds exactly the first steps of what the writer streamed."""
     full = episode(int(episode_id.split("-")[1]), images)
-    t = back.length  # type: ignore[attr-defined]
+    t = back.length
     assert 0 < t <= EPISODE_LENGTH
-    np.testing.assert_array_equal(back.observations, full.observations[: t + 1])  # type: ignore[attr-defined]
-    np.testing.assert_array_equal(back.actions, full.actions[:t])  # type: ignore[attr-defined]
-    np.testing.assert_array_equal(back.true_rewards, full.true_rewards[:t])  # type: ignore[attr-defined]
-    np.testing.assert_array_equal(back.channels["vec"], full.channels["vec"][:t])  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(back.observations, full.observations[: t + 1])
+    np.testing.assert_array_equal(back.actions, full.actions[:t])
+    np.testing.assert_array_equal(back.true_rewards, full.true_rewards[:t])
+    np.testing.assert_array_equal(back.channels["vec"], full.channels["vec"][:t])
 
 
 @pytest.mark.slow

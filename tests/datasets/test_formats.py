@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -15,9 +16,9 @@ from demokit.datasets import hdf5_backend, open_dataset, open_writer
 from tests.datasets.conftest import TASK, make_episode, stream_episode
 
 
-def _decoders(summary: object) -> dict[int, type]:
+def _decoders(summary: Any) -> dict[int, Any]:
     out = {}
-    for schema in summary.schemas.values():  # type: ignore[attr-defined]
+    for schema in summary.schemas.values():
         pool = descriptor_pool.DescriptorPool()
         for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
             pool.Add(fd)
@@ -40,8 +41,10 @@ def test_mcap_files_are_standard_and_decode_with_their_schemas(
         decode = _decoders(summary)
         names = {s.name for s in summary.schemas.values()}
         assert names == ({"demokit.Step", "foxglove.RawImage"} if images else {"demokit.Step"})
-        steps, frames = [], []
+        steps: list[Any] = []
+        frames: list[Any] = []
         for schema, channel, message in reader.iter_messages():
+            assert schema is not None
             msg = decode[schema.id].FromString(message.data)
             (frames if channel.topic == "/observation" else steps).append(msg)
         markers = [m.name for m in reader.iter_metadata()]
@@ -100,7 +103,12 @@ def test_hdf5_file_reads_with_plain_h5py(tmp_path: Path) -> None:
 def test_hdf5_merges_in_growing_batches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     merges = []
     real = hdf5_backend._merge
-    monkeypatch.setattr(hdf5_backend, "_merge", lambda p, s: (merges.append(len(s)), real(p, s)))
+
+    def counting(path: Path, sources: Any) -> None:
+        merges.append(len(sources))
+        real(path, sources)
+
+    monkeypatch.setattr(hdf5_backend, "_merge", counting)
     path = tmp_path / "d.h5"
     eps = [make_episode(f"e{i:02d}", length=200, seed=i) for i in range(40)]
     w = hdf5_backend.Hdf5DatasetWriter(path, TASK, merge_bytes=1)

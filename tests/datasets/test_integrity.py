@@ -121,7 +121,7 @@ def test_interrupted_episode_is_salvaged_and_reported(tmp_path: Path, backend: s
                 float(full.timestamps[t]),
             )
             if t == 39:
-                ep.flush()  # type: ignore[attr-defined]
+                ep.flush()
         if backend == "hdf5":
             shutil.copy(path, copy)
             shutil.copytree(path.with_name(path.name + ".journal"), copy.with_name("c.h5.journal"))
@@ -137,7 +137,7 @@ def test_interrupted_episode_is_salvaged_and_reported(tmp_path: Path, backend: s
         report = ds.verify()
         assert [(p.kind, p.episode_id) for p in report.problems] == [("interrupted", "open")]
     with open_writer(copy, TASK) as w:
-        outcomes = {r.episode_id: r.outcome for r in w.recovered}  # type: ignore[attr-defined]
+        outcomes = {r.episode_id: r.outcome for r in w.recovered}
         assert outcomes["open"] == "salvaged"
     assert verify_dataset(copy).ok
     with open_dataset(copy) as ds:
@@ -197,7 +197,7 @@ def test_flipped_bytes_in_the_hdf5_journal_are_caught(tmp_path: Path) -> None:
                 {k: v[t] for k, v in full.channels.items()},
                 float(full.timestamps[t]),
             )
-        ep.flush()  # type: ignore[attr-defined]
+        ep.flush()
         journal = path.with_name("d.h5.journal") / "ep-0.jrnl"
         clean = journal.read_bytes()
         ep.discard()
