@@ -124,6 +124,17 @@ def test_evaluation_is_saved_next_to_the_policy(tmp_path: Path, mixed: MemoryRea
     assert evaluate(out.path, episodes=3, seed=50, save=False).rows == result.rows  # seeded
 
 
+def test_act_and_rank_by_are_kept(tmp_path: Path, mixed: MemoryReader) -> None:
+    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.2], steps=10, act="sample", rank_by="true"), mixed)
+    assert out.path.name == "mc-true-q0.2.pt"
+    policy = load_policy(out.path)
+    assert isinstance(policy, ClonedPolicy) and policy.act_mode == "sample"
+    true = sorted((e.true_return for e in mixed.episodes), reverse=True)
+    assert list(out.selection.scores) == true[:4]
+    with pytest.raises(ConfigError, match="expected"):
+        fit_outcomes(_cfg(tmp_path, qs=[0.2], steps=10, act="expected"), mixed)
+
+
 def test_config_validation(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="0 < q <= 1"):
         _cfg(tmp_path, qs=[0.0])
