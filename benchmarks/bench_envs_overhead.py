@@ -1,15 +1,19 @@
 """Stepping overhead of the task wrappers against their base environments.
 
 Each task is stepped with the same pre-drawn actions as its base env, in
-alternating blocks of 100 steps after a reset, within one run; the median
-per-step times are compared as a ratio. Times are CPU time of this process
-(``time.process_time``), which other work on a busy machine disturbs far less
-than wall time. Two comparisons per task:
+alternating blocks of 100 steps after a reset, within one run, and the
+overhead is the median of the per-block time ratios. Times are CPU time of
+this process (``time.process_time``), which other work on a busy machine
+disturbs far less than wall time. Two comparisons per task:
 
 - ``raw``: the task class against the base env class, both without
   gymnasium's ``make`` wrappers;
 - ``made``: ``gymnasium.make`` of the task against ``gymnasium.make`` of the
   base id (the base then has its ``TimeLimit``; the task keeps its own).
+
+For the ``raw`` rows it also reports ``wrapper_only_us_per_step``: the task's
+own work per step, timed with the base's step replaced by a stub, and that
+as a share of the base's step (``wrapper_only_overhead``).
 
 Targets: under 10% on Hopper and Pinball, under 25% on Mountain Car.
 
@@ -57,7 +61,12 @@ def compare(
     actions: list[Any],
     block: int,
 ) -> dict[str, float]:
-    """Median per-step times over alternating blocks of ``block`` steps, and their ratio."""
+    """Median per-step times over alternating blocks of ``block`` steps, and the overhead.
+
+    ``overhead`` is the median over blocks of (task time / base time of the
+    same block) - 1: each block pairs both envs on the same actions, back to
+    back, so slow drifts of a busy machine cancel.
+    """
     base, task = make_base(), make_task()
     blocks = [actions[i : i + block] for i in range(0, len(actions) - block + 1, block)]
     base_times, task_times = [], []
@@ -72,12 +81,40 @@ def compare(
     base.close()
     task.close()
     b, t = float(np.median(base_times)), float(np.median(task_times))
+    paired = np.asarray(task_times) / np.asarray(base_times)
     return {
         "base_us_per_step": round(b * 1e6, 3),
         "task_us_per_step": round(t * 1e6, 3),
-        "overhead": round(t / b - 1.0, 4),
+        "overhead": round(float(np.median(paired)) - 1.0, 4),
+        "overhead_of_medians": round(t / b - 1.0, 4),
         "blocks": len(blocks),
     }
+
+
+def wrapper_only(task: Any, action: Any, steps: int = 20_000) -> float:
+    """CPU microseconds per step that the task adds to its base's step.
+
+    The base's ``step`` is replaced by a stub returning one stored result, so
+    what is timed is the task's own work alone, free of the simulator's noise.
+    """
+    task.reset(seed=0)
+    task.time_limit = 10**9  # never truncate (Hopper would average its whole history)
+    obs, reward, _, _, info = task.base.step(action)
+
+    def stub(_: Any) -> tuple[Any, ...]:
+        return obs, reward, False, False, dict(info)
+
+    task.base.step = stub
+    start = time.process_time()
+    for _ in range(steps):
+        task.step(action)
+    with_task = time.process_time() - start
+    start = time.process_time()
+    for _ in range(steps):
+        stub(action)
+    alone = time.process_time() - start
+    task.close()
+    return round((with_task - alone) / steps * 1e6, 3)
 
 
 def main() -> None:
@@ -130,6 +167,14 @@ def main() -> None:
             atari(**TRAIN_KWARGS), lambda: VideoPinballRR(**TRAIN_KWARGS), pin_actions, BLOCK
         ),
     }
+    for key, make, action in (
+        ("mountaincar_raw", MountainCarRR, 2),
+        ("hopper_raw", HopperRR, HOPPER_ACTIONS[5]),
+        ("pinball_play_raw", lambda: VideoPinballRR(**PLAY_KWARGS), 3),
+    ):
+        us = wrapper_only(make(), action)
+        results[key]["wrapper_only_us_per_step"] = us
+        results[key]["wrapper_only_overhead"] = round(us / results[key]["base_us_per_step"], 4)
     targets = {"mountaincar": 0.25, "hopper": 0.10, "pinball": 0.10}
     results["targets"] = targets
     results["all_within_targets"] = all(

@@ -98,7 +98,10 @@ def action_index(vector: Any) -> int:
 def _lookup_index(vector: Any) -> int:
     """Index of ``vector`` in :data:`HOPPER_ACTIONS`, or -1 (fast, no errors)."""
     try:
-        key = tuple(float(x) for x in np.asarray(vector).reshape(-1).tolist())
+        if isinstance(vector, np.ndarray) and vector.shape == (3,):
+            key = tuple(vector.tolist())  # the fast path: one step's action array
+        else:
+            key = tuple(float(x) for x in np.asarray(vector).reshape(-1).tolist())
     except (TypeError, ValueError):
         return -1
     return _INDEX_OF.get(key, -1)
