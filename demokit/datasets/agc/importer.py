@@ -456,8 +456,9 @@ class _Episode:
         kwargs: dict[str, Any] = {"frameskip": 1, "repeat_action_probability": 0.0}
         if game.is_task:
             from demokit.envs import resolve_task
-            from demokit.envs.pinball import DEFAULT_BUMPER_PENALTY
+            from demokit.envs.pinball import DEFAULT_BUMPER_PENALTY, PLAY_KWARGS
 
+            kwargs = dict(PLAY_KWARGS)  # human play at 60 Hz, as the dataset was recorded
             self.task: Any = resolve_task(game.task_id)
             lam = config.bumper_penalty
             kwargs["bumper_penalty"] = float(DEFAULT_BUMPER_PENALTY if lam is None else lam)
