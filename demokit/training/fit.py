@@ -284,7 +284,11 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
             sampler = StreamingSampler(
                 reader, family, train_w, lengths, int(config.max_memory_mb * 2**19), per_epoch
             )
-            norm_inputs = None
+            norm_inputs = (  # standardise with as many training episodes as fit a quarter
+                load_examples(reader, family, _cap(train_ids, lengths, family, fps, config)).inputs
+                if family != "pinball"
+                else None
+            )
         validation = None
         if val_ids:
             val_ex = (

@@ -145,3 +145,10 @@ def test_config_validation(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="learning rate"):
         _cfg(tmp_path, lr=-1.0)
     assert _cfg(tmp_path, qs=[0.5, 0.5, 1]).qs == (0.5, 1.0)
+
+
+def test_streamed_fit_standardises_its_inputs(tmp_path: Path, mixed: MemoryReader) -> None:
+    [out] = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=20, max_memory_mb=0.01), mixed)
+    assert out.streamed
+    state = load_payload(out.path)["state"]
+    assert float(state["norm.std"][1]) < 0.1  # the velocity's spread, not the identity
