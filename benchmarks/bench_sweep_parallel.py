@@ -1,7 +1,7 @@
 """Sweep wall-clock time: worker processes against one process, on the same grid.
 
 Records a small Mountain Car-RR dataset with a noisy energy-pumping controller,
-then runs the same sweep (4 cloning cells and 2 SARSA cells, tiny budgets)
+then runs the same sweep (4 cloning cells and 2 SARSA cells, default budgets)
 with ``workers=1`` and ``workers=2`` into fresh folders, and a third time into
 the finished folder (resume: every cell reused). Prints one JSON object with
 the times and the ratios; the numbers of both runs must agree.
