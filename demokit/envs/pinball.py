@@ -53,10 +53,11 @@ MINIMAL_ACTION_NAMES: tuple[str, ...] = tuple(FULL_ACTION_NAMES[i] for i in MINI
 
 #: Full ALE id (0..17) -> minimal action index (0..8). The 9 minimal ids map to
 #: themselves. The game ignores diagonal joystick positions: on 40 emulator
-#: states spread over play, UPRIGHT/UPLEFT/DOWNRIGHT/DOWNLEFT left RAM and
-#: screen exactly as NOOP did, and the four diagonal+FIRE ids exactly as FIRE
-#: did, so they map to NOOP and FIRE. DOWNFIRE matched no minimal action
-#: exactly (it differed in 1 of the 40 states) and maps to DOWN, the plunger.
+#: states spread over play, each of the eight diagonal ids (with or without
+#: FIRE) left RAM and screen exactly as NOOP did (NOOP and FIRE were identical
+#: there too). Plain diagonals map to NOOP, diagonals with FIRE to FIRE (the
+#: button is kept). DOWNFIRE matched no minimal action exactly (it differed in
+#: 1 of the 40 states) and maps to DOWN, the plunger.
 FULL_TO_MINIMAL: np.ndarray = np.array(
     [0, 1, 2, 3, 4, 5, 0, 0, 0, 0, 6, 7, 8, 5, 1, 1, 1, 1], dtype=np.int64
 )
