@@ -44,6 +44,7 @@ from demokit.datasets._protobuf import (
     ImageCodec,
     StepCodec,
     is_image,
+    step_codec,
     raw_image_schema,
 )
 from demokit.datasets.api import EpisodeInfo
@@ -351,12 +352,10 @@ def _check_summary(mm: mmap.mmap, size: int, scan: Scan) -> None:
 def _scan_chunk(
     data: bytes, scan: Scan, channels: dict[int, str], step_size: int, want_frames: bool
 ) -> int:
+    """Walk one chunk's records; runs of step messages are taken many at a time."""
     unpack = struct.unpack_from
     n = len(data)
     off = 0
-    run_start = -1  # a run of consecutive step messages, copied in one slice
-    run_count = 0
-    runs: list[bytes] = []
     while off < n:
         op, length = unpack("<BQ", data, off)
         body = off + 9
@@ -367,11 +366,7 @@ def _scan_chunk(
             if topic == STEP_TOPIC:
                 if length - 22 != step_size:
                     raise DatasetError(f"step message of {length - 22} bytes, expected {step_size}")
-                if run_start < 0:
-                    run_start = off
-                    run_count = 0
-                run_count += 1
-                off = nxt
+                off += _take_step_run(data, off, cid, step_size, scan)
                 continue
             if topic == OBS_TOPIC and want_frames:
                 scan.frames.append((data, body + 22))
@@ -386,24 +381,29 @@ def _scan_chunk(
                 )
                 scan.layout = Layout.from_json(meta["layout"])
                 inline = scan.obs_spec is None or not is_image(scan.obs_spec)
-                step_size = StepCodec(scan.layout, inline).message_size
-        if run_start >= 0:
-            runs.append(_strip_headers(data, run_start, run_count, step_size))
-            scan.step_count += run_count
-            run_start = -1
+                step_size = step_codec(scan.layout, inline).message_size
         off = nxt
-    if run_start >= 0:
-        runs.append(_strip_headers(data, run_start, run_count, step_size))
-        scan.step_count += run_count
-    scan.step_chunks.extend(runs)
     return step_size
 
 
-def _strip_headers(data: bytes, start: int, count: int, size: int) -> bytes:
-    """The payloads of ``count`` back-to-back step message records starting at ``start``."""
+def _take_step_run(data: bytes, start: int, cid: int, size: int, scan: Scan) -> int:
+    """Take the run of step messages from ``start`` (same size, channel); returns its bytes.
+
+    Step messages all have one size, so the records that follow are checked
+    with numpy (opcode, length, channel id) instead of one by one.
+    """
     rec = 31 + size
-    block = np.frombuffer(data, np.uint8, count=count * rec, offset=start).reshape(count, rec)
-    return block[:, 31:].tobytes()
+    k = (len(data) - start) // rec
+    block = np.frombuffer(data, np.uint8, count=k * rec, offset=start).reshape(k, rec)
+    ok = (
+        (block[:, 0] == _OP_MESSAGE)
+        & (block[:, 1:9].view("<u8")[:, 0] == rec - 9)
+        & (block[:, 9:11].view("<u2")[:, 0] == cid)
+    )
+    m = k if bool(ok.all()) else int(np.argmin(ok))
+    scan.step_chunks.append(block[:m, 31:].tobytes())
+    scan.step_count += m
+    return m * rec
 
 
 def _decompress(compression: str, raw: Any, size: int) -> bytes:
@@ -470,7 +470,7 @@ def episode_from_scan(scan: Scan, salvage: bool = False, frames: bool = True) ->
     layout = scan.layout
     obs_spec = layout.specs["observations"]
     inline = not is_image(obs_spec)
-    codec = StepCodec(layout, inline)
+    codec = step_codec(layout, inline)
     t = scan.step_count
     data = b"".join(scan.step_chunks)
     steps = (

@@ -11,6 +11,7 @@ the schema stored in the file. Image observations go into
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Mapping
@@ -200,6 +201,12 @@ class StepCodec:
             label = _F.LABEL_REPEATED if f.spec.shape else _F.LABEL_OPTIONAL
             msg.field.add(name=f.proto_name, number=f.number, type=f.proto_type, label=label)
         return descriptor_pb2.FileDescriptorSet(file=[fdp]).SerializeToString()
+
+
+@functools.lru_cache(maxsize=64)
+def step_codec(layout: Layout, inline_observations: bool) -> StepCodec:
+    """A cached :class:`StepCodec` (reading many episodes of one layout builds it once)."""
+    return StepCodec(layout, inline_observations)
 
 
 def raw_image_schema() -> bytes:
