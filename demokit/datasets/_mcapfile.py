@@ -44,8 +44,8 @@ from demokit.datasets._protobuf import (
     ImageCodec,
     StepCodec,
     is_image,
-    step_codec,
     raw_image_schema,
+    step_codec,
 )
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
