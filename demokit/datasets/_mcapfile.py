@@ -393,14 +393,21 @@ def _take_step_run(data: bytes, start: int, cid: int, size: int, scan: Scan) -> 
     with numpy (opcode, length, channel id) instead of one by one.
     """
     rec = 31 + size
-    k = (len(data) - start) // rec
-    block = np.frombuffer(data, np.uint8, count=k * rec, offset=start).reshape(k, rec)
-    ok = (
-        (block[:, 0] == _OP_MESSAGE)
-        & (block[:, 1:9].view("<u8")[:, 0] == rec - 9)
-        & (block[:, 9:11].view("<u2")[:, 0] == cid)
-    )
-    m = k if bool(ok.all()) else int(np.argmin(ok))
+    total = (len(data) - start) // rec
+    block = np.frombuffer(data, np.uint8, count=total * rec, offset=start).reshape(total, rec)
+    m, probe = 0, 8  # probe growing windows: short runs (steps between frames) stay cheap
+    while m < total:
+        part = block[m : m + probe]
+        ok = (
+            (part[:, 0] == _OP_MESSAGE)
+            & (part[:, 1:9].view("<u8")[:, 0] == rec - 9)
+            & (part[:, 9:11].view("<u2")[:, 0] == cid)
+        )
+        if not bool(ok.all()):
+            m += int(np.argmin(ok))
+            break
+        m += len(part)
+        probe *= 8
     scan.step_chunks.append(block[:m, 31:].tobytes())
     scan.step_count += m
     return m * rec
