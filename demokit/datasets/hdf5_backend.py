@@ -12,7 +12,8 @@ File layout::
                           and observations [off[i] + i, off[i+1] + i + 1)
     /index/info           JSON of each episode's index row (metadata, returns, checksum)
     /episodes/<id>        a group per episode: attrs info, step_start, step_stop,
-                          obs_start, obs_stop; datasets that view its rows of /data
+                          obs_start, obs_stop, and virtual datasets (observations,
+                          actions, ..., channels/<name>) that view its rows of /data
 
 Image observations (any observation of 4 KiB or more) are stored one frame a
 chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
@@ -281,6 +282,17 @@ def _episode_group(
     g.attrs["step_stop"] = step_start + info.length
     g.attrs["obs_start"] = obs_start
     g.attrs["obs_stop"] = obs_start + info.length + 1
+    h5py = _h5py()
+    for name in layout.specs:
+        src = f[_array_path(name)]
+        a, b = (
+            (obs_start, obs_start + info.length + 1)
+            if name == "observations"
+            else (step_start, step_start + info.length)
+        )
+        view = h5py.VirtualLayout(shape=(b - a, *src.shape[1:]), dtype=src.dtype)
+        view[:] = h5py.VirtualSource(".", src.name, shape=src.shape)[a:b]
+        g.create_virtual_dataset(_array_path(name)[len("data/") :], view)
 
 
 class Hdf5DatasetWriter(DatasetWriter):

@@ -92,8 +92,18 @@ def test_hdf5_file_reads_with_plain_h5py(tmp_path: Path) -> None:
         np.testing.assert_array_equal(f["data/channels/vec"][: off[1]], eps[0].channels["vec"])
         g = f["episodes/e1"]
         assert (g.attrs["step_start"], g.attrs["obs_start"]) == (10, 11)
+        assert g["actions"].is_virtual
+        np.testing.assert_array_equal(g["observations"][()], eps[1].observations)
+        np.testing.assert_array_equal(g["true_rewards"][()], eps[1].true_rewards)
+        np.testing.assert_array_equal(g["channels/bumper"][()], eps[1].channels["bumper"])
         assert json.loads(g.attrs["info"])["checksum"] == eps[1].checksum()
+    moved = tmp_path / "elsewhere" / "renamed.h5"
+    moved.parent.mkdir()
+    path.rename(moved)  # the per-episode views refer to the file they are in, by any name
+    with h5py.File(moved, "r") as f:
+        np.testing.assert_array_equal(f["episodes/e2/actions"][()], eps[2].actions)
     with h5py.File(tmp_path / "img.h5", "r") as f:
+        np.testing.assert_array_equal(f["episodes/f1/observations"][()], frames[1].observations)
         obs = f["data/observations"]
         assert obs.compression == "gzip" and obs.chunks == (1, 48, 32, 3)
         np.testing.assert_array_equal(obs[:6], frames[0].observations)
