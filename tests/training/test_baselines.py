@@ -94,15 +94,8 @@ def test_ppo_tiny_budget_plays_hopper(tmp_path) -> None:
     pytest.importorskip("mujoco")
     from demokit.training.evaluate import evaluate
 
-    path = train_baseline(
-        BaselineConfig(
-            task="hopper-rr",
-            steps=128,
-            seed=0,
-            out=tmp_path / "ppo.pt",
-            options={"n_steps": 64, "batch_size": 32},
-        )
-    )
+    path = tmp_path / "ppo.pt"  # through the CLI, with its progress bar
+    assert main(["baseline", "hopper-rr", "--steps", "128", "--out", str(path)]) == 0
     policy = load_policy(path)
     assert policy.kind == "ppo"
     obs = np.zeros(11)

@@ -193,6 +193,40 @@ class SB3Result:
     task_kwargs: Mapping[str, Any]
 
 
+class _ProgressCallback:
+    """A rich progress bar over training steps, as a stable-baselines3 callback."""
+
+    @staticmethod
+    def make(enabled: bool, description: str, total: int) -> Any:
+        import contextlib
+
+        if not enabled:
+            return contextlib.nullcontext(None)
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        from demokit.training._progress import make_progress
+
+        class _Bar(BaseCallback):
+            def __init__(self) -> None:
+                super().__init__()
+                self.bar = make_progress()
+                self.task = self.bar.add_task(description, total=total, status="")
+
+            def __enter__(self) -> _Bar:
+                self.bar.__enter__()
+                return self
+
+            def __exit__(self, *exc: object) -> None:
+                self.bar.__exit__(None, None, None)
+
+            def _on_step(self) -> bool:
+                if self.num_timesteps % 256 == 0 or self.num_timesteps >= total:
+                    self.bar.update(self.task, completed=self.num_timesteps)
+                return True
+
+        return _Bar()
+
+
 def _default_task_kwargs(short_name: str) -> dict[str, Any]:
     if short_name == "pinball-rr":
         from demokit.envs.pinball import TRAIN_KWARGS
@@ -206,7 +240,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
 
     Args:
         config: The settings.
-        progress: Show stable-baselines3's own progress bar.
+        progress: Show a progress bar over training steps.
 
     Returns:
         The trained policy.
@@ -279,7 +313,8 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
                 verbose=0,
                 **dict(config.extra),
             )
-        model.learn(total_timesteps=steps, progress_bar=progress)
+        with _ProgressCallback.make(progress, f"{config.algo} {spec.short_name}", steps) as cb:
+            model.learn(total_timesteps=steps, callback=cb)
     finally:
         env.close()
         torch.set_num_threads(threads)
