@@ -526,6 +526,24 @@ class Hdf5DatasetReader(DatasetReader):
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self._f: Any = None
+        self._open()
+
+    def _open(self) -> None:
+        """Read the main file's index and the journal; again if a merge raced with us."""
+        for attempt in range(5):
+            try:
+                self._open_once()
+                return
+            except FileNotFoundError:  # a journal file merged away while we read
+                if attempt == 4:
+                    raise
+                time.sleep(0.05)
+
+    def _open_once(self) -> None:
+        path = self.path
+        if self._f is not None:
+            self._f.close()
         self._f = _open_h5(path)
         try:
             self.task_id = _check_root(self._f, path)
@@ -623,7 +641,11 @@ class Hdf5DatasetReader(DatasetReader):
         if episode_id in self._journal:
             if episode_id in self._salvaged:
                 return self._salvaged[episode_id]
-            return self._journal[episode_id].episode()
+            try:
+                return self._journal[episode_id].episode()
+            except FileNotFoundError:  # merged into the main file since we opened it
+                self._open()
+                return self.load_episode(episode_id)
         assert self.layout is not None
         steps, obs = self._slices(self._row[episode_id])
         if steps.stop - steps.start != info.length:

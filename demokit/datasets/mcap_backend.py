@@ -312,7 +312,10 @@ class McapDatasetReader(DatasetReader):
         While a writer is live, a file without an end marker is the episode being
         recorded: it is left out rather than salvaged.
         """
-        scan = scan_file(f)
+        try:
+            scan = scan_file(f)
+        except FileNotFoundError:  # an open episode discarded as we looked
+            return
         try:
             if scan.end is not None and not scan.damage:
                 info = info_from_end(scan, f.name)

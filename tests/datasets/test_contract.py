@@ -225,3 +225,15 @@ def test_not_a_dataset(tmp_path: Path) -> None:
         open_writer(tmp_path / "file.txt", TASK, backend="hdf5")
     with pytest.raises(DatasetError, match="backend"):
         open_writer(tmp_path / "new", TASK, backend="parquet")
+
+
+def test_hdf5_reader_follows_a_merge(tmp_path: Path) -> None:
+    """A reader opened before the writer merged its journal still loads every episode."""
+    path = tmp_path / "d.h5"
+    with open_writer(path, TASK) as w:
+        stream_episode(w, make_episode("a"))
+        with open_dataset(path) as ds:  # "a" still in the journal
+            assert ds.episode_ids == ["a"]
+            w.close()  # merges and removes the journal file
+            assert ds.load_episode("a").length == 50
+            assert ds.load_arrays(["actions"])["actions"].shape == (50,)
