@@ -41,6 +41,11 @@ import numpy as np
 from demokit.errors import ConfigError
 from demokit.recorder.keymaps import ActionChoice
 
+#: The ``keys_held`` channel of steps not played at the keyboard (a keyboard
+#: step stores a bit mask >= 0), so scripted and human episodes of one dataset
+#: have the same channels.
+NOT_FROM_KEYS: dict[str, int] = {"keys_held": -1}
+
 #: Episode step cap used for scripted Pinball when none is given (a game can
 #: otherwise last for ALE's 108,000 frames).
 PINBALL_SCRIPTED_MAX_STEPS = 3000
@@ -308,7 +313,7 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
             done = False
             while not done:
                 action = demonstrator.act(stream.observation, stream.info)
-                done = stream.step(choice_of(task_id, action))
+                done = stream.step(choice_of(task_id, action), NOT_FROM_KEYS)
                 if fps:
                     clock.tick()
             infos.append(stream.finish("complete"))

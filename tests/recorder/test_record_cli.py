@@ -175,3 +175,15 @@ def test_no_display_is_a_one_line_error_and_writes_nothing(tmp_path: Path) -> No
     assert proc.returncode == 1
     assert "--agent scripted" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
+def test_human_and_scripted_episodes_share_a_dataset(tmp_path: Path, fmt: str) -> None:
+    out = tmp_path / ("mix.h5" if fmt == "hdf5" else "mix")
+    record(RecordConfig(task="mountaincar-rr", out=out, fps=0, max_steps=5, operator="me"))
+    record(RecordConfig(task="mountaincar-rr", out=out, agent="scripted", max_steps=5))
+    with open_dataset(out) as ds:
+        keys = ds.load_arrays(["channel:keys_held"])["channel:keys_held"].reshape(-1)
+        assert [e.metadata.operator for e in ds.episodes] == ["me", "scripted:mc-pump"]
+    assert keys[:5].tolist() == [0] * 5  # nothing pressed at the keyboard
+    assert keys[5:].tolist() == [-1] * 5  # not played at the keyboard
