@@ -97,3 +97,16 @@ def test_pinball_launches_and_flips() -> None:
 def test_bad_skill() -> None:
     with pytest.raises(ConfigError, match="skill"):
         make_demonstrator("mountaincar-rr", skill=1.5, seed=0)
+
+
+def test_hopper_deterministic_variant_is_a_function_of_the_observation() -> None:
+    rng = np.random.default_rng(0)
+    observations = rng.normal(0.0, 0.3, size=(20, 11))
+    a = make_demonstrator("hopper-rr", skill=1.0, seed=0)
+    b = make_demonstrator("hopper-rr", skill=1.0, seed=5)
+    a.reset(observations[0], {})
+    b.reset(observations[0], {})
+    first = [a.act(o, {}).tolist() for o in observations]
+    second = [b.act(o, {}).tolist() for o in observations[::-1]][::-1]  # other order, history
+    assert first == second
+    assert len({tuple(x) for x in first}) > 1
