@@ -439,7 +439,8 @@ class Hdf5DatasetWriter(DatasetWriter):
         assert isinstance(writer, BufferedEpisodeWriter) and writer.layout is not None
         info = _located(info)
         self._add_pending(self._open_path, info, writer.layout)
-        self._maybe_merge()
+        # No merge here: a recording loop must not wait on one between episodes. The
+        # journal is as safe as the main file; close() (or merge()) folds it in.
 
     def _journal_episode(self, episode: Episode) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)

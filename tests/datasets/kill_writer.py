@@ -32,7 +32,7 @@ def main() -> None:
     images = sys.argv[3:] == ["images"]
     _layout.FLUSH_INTERVAL_S = 0.02
     writer = (
-        Hdf5DatasetWriter(path, TASK, merge_bytes=1, merge_growth=0.0)
+        Hdf5DatasetWriter(path, TASK)
         if backend == "hdf5"
         else McapDatasetWriter(path, TASK)
     )
@@ -41,6 +41,8 @@ def main() -> None:
     while True:
         ep = episode(k, images)
         stream_episode(writer, ep, pace=0.0005)
+        if isinstance(writer, Hdf5DatasetWriter):
+            writer.merge()  # kills land in merges too
         print(f"done {ep.episode_id}", flush=True)
         k += 1
 
