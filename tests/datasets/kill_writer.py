@@ -31,11 +31,7 @@ def main() -> None:
     backend, path = sys.argv[1], Path(sys.argv[2])
     images = sys.argv[3:] == ["images"]
     _layout.FLUSH_INTERVAL_S = 0.02
-    writer = (
-        Hdf5DatasetWriter(path, TASK)
-        if backend == "hdf5"
-        else McapDatasetWriter(path, TASK)
-    )
+    writer = Hdf5DatasetWriter(path, TASK) if backend == "hdf5" else McapDatasetWriter(path, TASK)
     print("ready", flush=True)
     k = len(writer.episode_ids())
     while True:
