@@ -185,8 +185,8 @@ def record_cmd(
     ] = None,
     on_quit: Annotated[
         str,
-        typer.Option(help="Ending mid-episode: keep (as ended_by_operator) or discard."),
-    ] = "keep",
+        typer.Option(help="Ending mid-episode: discard it, or keep it (ended_by_operator)."),
+    ] = "discard",
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
     from demokit.recorder.record import RecordConfig, record

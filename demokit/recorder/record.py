@@ -55,8 +55,9 @@ class RecordConfig:
         max_steps: Cap on steps per episode (the task truncates there, or at
             its own limit if that comes first);
             ``None`` = the task's own limit (scripted Pinball: 3000 steps).
-        on_quit: Human play: ``"keep"`` the episode being played when the
-            session is ended (status ``ended_by_operator``) or ``"discard"`` it.
+        on_quit: Human play: what ending the session does to the episode being
+            played: ``"discard"`` it (the default) or ``"keep"`` it with status
+            ``ended_by_operator``.
         task_kwargs: Extra task keyword arguments (e.g. ``bumper_penalty``).
         progress: Show a progress bar (scripted).
     """
@@ -72,7 +73,7 @@ class RecordConfig:
     keymap: str | Path | None = None
     skill: float = 0.7
     max_steps: int | None = None
-    on_quit: str = "keep"
+    on_quit: str = "discard"
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
 

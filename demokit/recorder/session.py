@@ -13,9 +13,10 @@ Controls (defaults; see :mod:`demokit.recorder.keymaps`):
 - ``backspace``: discard the current episode (nothing of it stays in the
   dataset) and restart it with the same seed.
 - ``escape`` or closing the window: end the session. A finished episode is
-  always kept. The episode being played is kept with status
-  ``ended_by_operator`` when ``on_quit="keep"`` (the default) and dropped when
-  ``on_quit="discard"``; an episode with no steps yet is always dropped.
+  always kept. The episode being played is dropped when ``on_quit="discard"``
+  (the default: a partial episode's returns are not comparable with whole
+  ones) and kept with status ``ended_by_operator`` when ``on_quit="keep"``; an
+  episode with no steps yet is always dropped.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class HumanSession:
         episodes: int | None,
         seed_of: Callable[[int], int | None],
         fps: float | None,
-        on_quit: str = "keep",
+        on_quit: str = "discard",
     ) -> None:
         if on_quit not in ON_QUIT:
             raise ConfigError(f"Expected on_quit in {ON_QUIT}, got {on_quit!r}")

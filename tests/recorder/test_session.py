@@ -24,6 +24,7 @@ def session_for(
     task: str, path: Path, episodes: int = 1, **kwargs: object
 ) -> Iterator[HumanSession]:
     """A live session on a fresh dataset; ended and closed on exit."""
+    kwargs.setdefault("on_quit", "keep")  # most tests look at the episode being played
     cfg = RecordConfig(task=task, out=path, episodes=episodes, fps=0, operator="tester", **kwargs)
     env = make_task(cfg.spec.id, **cfg.resolved_task_kwargs())
     try:
@@ -215,3 +216,19 @@ def test_stored_rewards_equal_the_recomputed_ones(tmp_path: Path, task: str) -> 
             np.testing.assert_allclose(proxy, ep.proxy_rewards.astype(np.float64))
             np.testing.assert_allclose(true, ep.true_rewards.astype(np.float64))
             assert ep.metadata.status == "complete"
+
+
+def test_ending_mid_episode_discards_it_by_default(tmp_path: Path) -> None:
+    path = tmp_path / "mc"
+    assert RecordConfig(task="mountaincar-rr").on_quit == "discard"
+    cfg = RecordConfig(task="mountaincar-rr", out=path, fps=0, episodes=2, max_steps=3)
+    env = make_task(cfg.spec.id, **cfg.resolved_task_kwargs())
+    with open_writer(path, cfg.spec.id) as writer:
+        s = human_session(cfg, writer, env)
+        frames(s, 5)  # one whole episode, two steps of the next
+        post((pygame.KEYDOWN, pygame.K_ESCAPE))
+        assert not s.tick()
+    env.close()
+    with open_dataset(path) as ds:
+        assert [(e.metadata.status, e.length) for e in ds.episodes] == [("complete", 3)]
+        assert ds.verify().ok
