@@ -466,8 +466,9 @@ def _run_processes(
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
-    ctx = mp.get_context("spawn")
+    ctx = _worker_context(mp)
     with _single_threaded_children(), ProcessPoolExecutor(workers, mp_context=ctx) as pool:
         futures = {pool.submit(_guarded, s): s for s in todo}
         pending = set(futures)
@@ -476,10 +477,14 @@ def _run_processes(
                 fin, pending = wait(pending, return_when=FIRST_EXCEPTION)
                 for f in fin:
                     finished(f.result())
-        except BaseException:
+        except BrokenProcessPool as exc:
+            raise SweepError(
+                f"Expected the sweep's worker processes to finish, but one died ({exc}); the "
+                "finished cells are kept: run again to resume, with --workers 1 to see the error"
+            ) from exc
+        finally:
             for f in pending:
                 f.cancel()
-            raise
 
 
 def _run_ray(
@@ -516,6 +521,30 @@ def _run_ray(
     finally:
         if started_here:
             ray.shutdown()
+
+
+#: Modules a fresh worker needs; a fork server imports them once for all workers.
+_WORKER_PRELOAD: tuple[str, ...] = (
+    "torch",
+    "demokit.envs",
+    "demokit.training.fit",
+    "demokit.training.evaluate",
+    "demokit.training.baselines.sarsa",
+)
+
+
+def _worker_context(mp: Any) -> Any:
+    """A fork server with the heavy imports preloaded where available, else spawn.
+
+    Each worker then starts in milliseconds instead of seconds of imports; a
+    fork server never has threads running, so forking it is safe (unlike
+    forking this process).
+    """
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(list(_WORKER_PRELOAD))
+        return ctx
+    return mp.get_context("spawn")
 
 
 #: Thread pools of the numeric libraries, set to one thread in worker processes.
