@@ -125,7 +125,7 @@ class JournalSink(EpisodeSink):
 
 
 def _deflate_rows(rows: np.ndarray) -> list[bytes]:
-    return [zlib.compress(row.tobytes(), DEFLATE_LEVEL) for row in rows]
+    return [zlib.compress(np.ascontiguousarray(row).data, DEFLATE_LEVEL) for row in rows]
 
 
 def write_journal(path: Path, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:

@@ -208,7 +208,7 @@ class ChecksumAccumulator:
         self._rows = dict.fromkeys(layout.specs, 0)
 
     def add(self, name: str, rows: np.ndarray) -> None:
-        self._hashers[name].update(np.ascontiguousarray(rows).tobytes())
+        self._hashers[name].update(np.ascontiguousarray(rows).data)  # no copy
         self._rows[name] += len(rows)
 
     def result(self, metadata: EpisodeMetadata) -> str:

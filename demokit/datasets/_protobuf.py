@@ -263,7 +263,9 @@ class ImageCodec:
             ts += b"\x08" + varint(sec)
         if nanos > 0:
             ts += b"\x10" + varint(nanos)
-        return b"\x0a" + varint(len(ts)) + ts + self._tail + frame.tobytes()
+        return b"".join(
+            (b"\x0a", varint(len(ts)), ts, self._tail, np.ascontiguousarray(frame).data)
+        )
 
     def data_offset(self, message: bytes | memoryview) -> int:
         """Where the pixel bytes start in an encoded message (a small field walk)."""
