@@ -447,7 +447,7 @@ def sweep_cmd(
     ] = None,
     ray: Annotated[
         str | None,
-        typer.Option(help="Run on this Ray cluster instead ('auto' starts a local Ray)."),
+        typer.Option(help="Run on this Ray cluster ('auto': this machine's, else a local one)."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path("sweep-out"),
 ) -> None:
