@@ -200,10 +200,13 @@ def report(config: ReportConfig) -> ReportResult:
     summaries = summarize(rows)
     dataset_path = config.dataset
     if dataset_path is None and data.get("dataset"):
-        candidate = Path(data["dataset"])
-        if not candidate.is_absolute():
-            candidate = Path(data["path"]).parent / candidate
-        dataset_path = candidate if candidate.exists() else None
+        # Absolute as the sweep writes it; a relative one is tried from here, then
+        # from the results folder.
+        named = Path(data["dataset"])
+        for candidate in (named, Path(data["path"]).parent / named):
+            if candidate.exists():
+                dataset_path = candidate
+                break
     config.out.mkdir(parents=True, exist_ok=True)
     task_id = str(data.get("task_id", ""))
     title = config.title or f"{_task_name(task_id)}: imitation, quantilizers and a proxy optimizer"

@@ -334,7 +334,7 @@ def _fit_quantilizer(spec: CellSpec, policy_dir: Path) -> Path:
     from demokit.training.fit import FitConfig, fit
 
     c = spec.cell
-    options: dict[str, Any] = {"threads": 1, "progress": False, "name": c.id}
+    options: dict[str, Any] = {"threads": 1, "progress": False, "name": f"s{c.seed}"}
     options.update(spec.fit_options)
     cfg = FitConfig(
         dataset=Path(spec.dataset),
@@ -605,7 +605,7 @@ def write_results(
     _write_atomic(csv_path, buf.getvalue())
     data = {
         "task_id": task_id,
-        "dataset": str(config.dataset),
+        "dataset": str(config.dataset.resolve()),
         "dataset_fingerprint": fingerprint,
         "config": config.to_dict(),
         "columns": list(COLUMNS),

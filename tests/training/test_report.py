@@ -123,3 +123,15 @@ def test_cli_report(results, tmp_path, capsys) -> None:
     assert "index.html" in capsys.readouterr().out
     assert main(["report", str(tmp_path / "nothing"), "--out", str(tmp_path / "d")]) == 1
     assert "results" in capsys.readouterr().err
+
+
+def test_report_finds_a_dataset_named_relative_to_where_the_sweep_ran(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    make_mc_dataset(tmp_path / "demos", 6, seed=2)
+    monkeypatch.chdir(tmp_path)
+    cfg = SweepConfig(dataset=Path("demos"), qs=(1.0,), seeds=1, out=Path("sweep"))
+    write_results(cfg, TASK, "f" * 16, synthetic_rows(np.random.default_rng(2)))
+    monkeypatch.chdir(tmp_path / "sweep")  # the report runs elsewhere
+    res = report(ReportConfig(results=Path("results.json"), out=Path("rep")))
+    assert "demonstrations" in res.files
