@@ -38,7 +38,13 @@ KIND = "sarsa"
 
 @dataclass(frozen=True)
 class SarsaConfig:
-    """Settings of the SARSA baseline (defaults: the paper's, see ``tasks.md``).
+    """Settings of the SARSA baseline.
+
+    The paper gives the kernels, the feature count, the learning rate and the
+    number of episodes; those are the defaults. It does not give the discount
+    or the exploration: the defaults are a discount of 0.99 and a greedy
+    policy on zero initial values (the proxy is negative in the valley, so
+    unvisited actions look better than visited ones there).
 
     Attributes:
         task: The task to optimize (any name :func:`demokit.envs.resolve_task` accepts).
