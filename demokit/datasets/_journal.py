@@ -89,11 +89,14 @@ class JournalSink(EpisodeSink):
         self._file.write(_frame(OBS0, np.ascontiguousarray(obs0).tobytes()))
         self._file.flush()
 
-    def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
+    def declare_layout(self, layout: Layout) -> None:
         if self._layout is None:
             self._layout = layout
             self._file.write(_frame(LAYOUT, layout.to_json().encode()))
             self._compress = layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES
+
+    def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
+        self.declare_layout(layout)
         n = len(arrays["actions"])
         if self._compress:
             obs = arrays["observations"]
@@ -139,8 +142,7 @@ def write_journal(path: Path, episode: Episode, layout: Layout, info: EpisodeInf
         rows = max(1, (8 << 20) // max(1, sum(s.row_bytes for s in layout.specs.values())))
         t = episode.length
         if t == 0:
-            sink._layout = layout
-            sink._file.write(_frame(LAYOUT, layout.to_json().encode()))
+            sink.declare_layout(layout)
         for a in range(0, t, rows):
             b = min(t, a + rows)
             part = {n: v[a:b] for n, v in arrays.items() if n != "observations"}

@@ -230,6 +230,10 @@ class EpisodeSink(abc.ABC):
         """Write the start marker and the reset observation, durably enough to be found."""
 
     @abc.abstractmethod
+    def declare_layout(self, layout: Layout) -> None:
+        """Record the layout of the steps (done by the first batch; needed for 0 steps)."""
+
+    @abc.abstractmethod
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
         """Append a batch: ``arrays`` has every step array plus the matching observations."""
 
@@ -477,13 +481,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
             true_return=float(np.sum(true, dtype=np.float64)),
             checksum=self._checksum.result(final),
         )
-        info = self._sink_finish(info)
+        self._sink.finish(info)
         self._closed = True
         self._on_close(self, info)
-        return info
-
-    def _sink_finish(self, info: EpisodeInfo) -> EpisodeInfo:
-        self._sink.finish(info)
         return info
 
     def discard(self) -> None:

@@ -146,12 +146,10 @@ class McapEpisodeSink(EpisodeSink):
         self._steps += n
         w.flush()
 
-    def register_layout(self, layout: Layout) -> None:
-        """Register the step channel without steps (an added episode of length 0)."""
+    def declare_layout(self, layout: Layout) -> None:
         if self._codec is None:
-            self.write_steps(
-                layout, {n: np.empty((0, *s.shape), s.dtype) for n, s in layout.specs.items()}
-            )
+            empty = {n: np.empty((0, *s.shape), s.dtype) for n, s in layout.specs.items()}
+            self.write_steps(layout, empty)
 
     def finish(self, info: EpisodeInfo) -> None:
         self._writer.flush()
@@ -177,11 +175,6 @@ class McapEpisodeSink(EpisodeSink):
         finally:
             self.path.unlink(missing_ok=True)
 
-    def abandon(self) -> None:
-        """Close the file without an end marker (tests of interrupted episodes)."""
-        self._writer.flush()
-        self._file.close()
-
 
 def _ns(t: float) -> int:
     return int(t * 1e9)
@@ -201,7 +194,7 @@ def write_episode_file(path: Path, episode: Episode, layout: Layout, checksum: s
         t = episode.length
         batch = max(1, (8 << 20) // max(1, sum(s.row_bytes for s in layout.specs.values())))
         if t == 0:
-            sink.register_layout(layout)
+            sink.declare_layout(layout)
         for a in range(0, t, batch):
             b = min(t, a + batch)
             part = {n: v[a:b] for n, v in steps.items()}
@@ -257,7 +250,7 @@ class Scan:
         return EpisodeMetadata.from_dict(json.loads(src["metadata"]))
 
 
-def scan_file(path: Path, *, decode_steps: bool = True, want_frames: bool = True) -> Scan:
+def scan_file(path: Path, *, want_frames: bool = True) -> Scan:
     """Read an episode file record by record, stopping at the first damaged record."""
     scan = Scan(path)
     with open(path, "rb") as f:
@@ -267,7 +260,7 @@ def scan_file(path: Path, *, decode_steps: bool = True, want_frames: bool = True
             return scan
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
             try:
-                _scan(mm, size, scan, decode_steps, want_frames)
+                _scan(mm, size, scan, want_frames)
             except (struct.error, ValueError, KeyError, IndexError, TypeError, DatasetError) as exc:
                 scan.damage = scan.damage or f"damaged record: {exc!r}"
             scan.tail_ok = size >= 2 * len(_MAGIC) and mm[size - len(_MAGIC) :] == _MAGIC
@@ -278,7 +271,7 @@ def scan_file(path: Path, *, decode_steps: bool = True, want_frames: bool = True
     return scan
 
 
-def _scan(mm: mmap.mmap, size: int, scan: Scan, decode_steps: bool, want_frames: bool) -> None:
+def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
     if mm[: len(_MAGIC)] != _MAGIC:
         scan.damage = "not an MCAP file (bad magic)"
         return

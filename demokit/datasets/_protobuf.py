@@ -170,7 +170,7 @@ class StepCodec:
                 value = arrays["true_rewards"] - arrays["proxy_rewards"]
             else:
                 value = arrays[f.store_name]
-            rec[f.proto_name] = value.reshape(n, -1) if f.spec.shape else value
+            rec[f.proto_name] = value.reshape(n, math.prod(f.spec.shape)) if f.spec.shape else value
         return rec
 
     def decode(self, data: bytes | bytearray | memoryview, count: int) -> dict[str, np.ndarray]:

@@ -237,3 +237,23 @@ def test_hdf5_reader_follows_a_merge(tmp_path: Path) -> None:
             w.close()  # merges and removes the journal file
             assert ds.load_episode("a").length == 50
             assert ds.load_arrays(["actions"])["actions"].shape == (50,)
+
+
+def test_an_added_episode_of_no_steps_round_trips(dataset_path: Path, backend: str) -> None:
+    empty = make_episode("empty", length=1)
+    empty = type(empty)(
+        **{
+            **{k: v[:0] for k, v in empty.__dict__.items() if isinstance(v, np.ndarray)},
+            "observations": empty.observations[:1],
+            "metadata": empty.metadata,
+            "channels": {k: v[:0] for k, v in empty.channels.items()},
+        }
+    )
+    with open_writer(dataset_path, TASK, backend=backend) as w:
+        w.add_episode(make_episode("full"))
+        w.add_episode(empty)
+    with open_dataset(dataset_path) as ds:
+        assert [e.length for e in ds.episodes] == [50, 0]
+        assert_episodes_equal(ds.load_episode("empty"), empty)
+        assert ds.load_arrays(["observations"])["observations"].shape == (52, 2)
+        assert ds.verify().ok
