@@ -65,7 +65,7 @@ def open_writer(path: str | Path, task_id: str, backend: str | None = None) -> D
         if p.exists() and not b.is_dataset(p):
             other = [n for n in backend_names() if get_backend(n).is_dataset(p)]
             if other:
-                raise_backend_mismatch(p, backend, other[0])
+                _raise_backend_mismatch(p, backend, other[0])
     elif p.exists() and any(get_backend(n).is_dataset(p) for n in backend_names()):
         b = detect_backend(p)
     else:
@@ -73,7 +73,7 @@ def open_writer(path: str | Path, task_id: str, backend: str | None = None) -> D
     return b.writer(p, task_id)
 
 
-def raise_backend_mismatch(path: Path, asked: str, found: str) -> None:
+def _raise_backend_mismatch(path: Path, asked: str, found: str) -> None:
     from demokit.errors import DatasetError
 
     raise DatasetError(

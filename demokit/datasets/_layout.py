@@ -101,6 +101,7 @@ class Layout:
 
     @staticmethod
     def canonical_names(names: Sequence[str] | Mapping[str, Any]) -> list[str]:
+        """Schema arrays in checksum order, then the channels of ``names`` by name."""
         channels = sorted(n[len("channel:") :] for n in names if n.startswith("channel:"))
         return checksum_names(channels)
 
@@ -122,6 +123,7 @@ class Layout:
 
     @classmethod
     def of_episode(cls, episode: Episode) -> Layout:
+        """The layout of an episode held in memory."""
         specs = {"observations": ArraySpec.of_rows("observations", episode.observations)}
         for name in STEP_ARRAYS:
             specs[name] = ArraySpec.of_rows(name, getattr(episode, name))
@@ -167,6 +169,7 @@ def build_episode(
 
 
 def info_of_episode(episode: Episode, checksum: str, location: str) -> EpisodeInfo:
+    """The index row of an episode held in memory."""
     return EpisodeInfo(
         metadata=episode.metadata,
         length=episode.length,
@@ -178,6 +181,7 @@ def info_of_episode(episode: Episode, checksum: str, location: str) -> EpisodeIn
 
 
 def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
+    """An index row as JSON-serialisable data (the mcap index line, the hdf5 info)."""
     return {
         "metadata": info.metadata.to_dict(),
         "length": info.length,
@@ -189,6 +193,7 @@ def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
 
 
 def info_from_dict(data: Mapping[str, Any]) -> EpisodeInfo:
+    """The inverse of :func:`info_to_dict`."""
     return EpisodeInfo(
         metadata=EpisodeMetadata.from_dict(data["metadata"]),
         length=int(data["length"]),

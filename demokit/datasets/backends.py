@@ -37,6 +37,7 @@ def register_backend(backend: Backend) -> None:
 
 
 def backend_names() -> tuple[str, ...]:
+    """The registered backend names (``mcap``, ``hdf5``)."""
     _ensure_builtin()
     return tuple(_BACKENDS)
 

@@ -46,6 +46,8 @@ class ConvertConfig:
 
 @dataclass(frozen=True)
 class ConvertResult:
+    """What :func:`convert` wrote."""
+
     src: Path
     dst: Path
     backend: str

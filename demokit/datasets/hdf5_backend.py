@@ -91,10 +91,12 @@ def _h5py() -> Any:
 
 
 def journal_dir(path: Path) -> Path:
+    """The journal folder next to a dataset file: ``NAME.h5.journal``."""
     return path.with_name(path.name + ".journal")
 
 
 def lock_path(path: Path) -> Path:
+    """The writer's lock file next to a dataset file: ``NAME.h5.lock``."""
     return path.with_name(path.name + ".lock")
 
 

@@ -95,6 +95,7 @@ def read_manifest(path: Path) -> dict[str, Any]:
 
 
 def episode_file_name(episode_id: str) -> str:
+    """``<id>.mcap``; refuses ids that are not plain file names."""
     if not episode_id or "/" in episode_id or "\\" in episode_id or episode_id.startswith("."):
         raise DatasetError(
             f"Expected an episode id usable as a file name, got {episode_id!r}; "
