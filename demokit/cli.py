@@ -94,9 +94,18 @@ def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
 ) -> None:
     """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress
+
     from demokit.datasets.verify import format_report, verify_dataset
 
-    report = verify_dataset(path)
+    with Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        transient=True,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("verifying", total=None)
+        report = verify_dataset(
+            path, lambda done, total: bar.update(task, completed=done, total=total)
+        )
     typer.echo(format_report(report))
     if not report.ok:
         raise typer.Exit(1)

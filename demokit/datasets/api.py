@@ -15,7 +15,7 @@ Use :func:`demokit.datasets.open_dataset` and
 from __future__ import annotations
 
 import abc
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -234,8 +234,11 @@ class DatasetReader(abc.ABC):
         """Concatenate the named arrays (schema arrays or ``channel:<name>``) of some episodes."""
 
     @abc.abstractmethod
-    def verify(self) -> VerifyReport:
-        """Recompute checksums and report damaged, truncated and interrupted episodes."""
+    def verify(self, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
+        """Recompute checksums and report damaged, truncated and interrupted episodes.
+
+        ``progress`` is called with (episodes checked, episodes in all) as it goes.
+        """
 
     @abc.abstractmethod
     def close(self) -> None: ...

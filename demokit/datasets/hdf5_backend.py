@@ -36,7 +36,7 @@ import logging
 import os
 import shutil
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -718,9 +718,11 @@ class Hdf5DatasetReader(DatasetReader):
                 arrays[n] = np.empty((0,))
         return FlatArrays(tuple(ids), offsets, arrays)
 
-    def verify(self) -> VerifyReport:
+    def verify(self, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
         problems = list(self.problems)
-        for info in self._infos:
+        for k, info in enumerate(self._infos):
+            if progress is not None:
+                progress(k, len(self._all))
             try:
                 ep = self.load_episode(info.episode_id)
                 actual = ep.checksum()
@@ -746,6 +748,8 @@ class Hdf5DatasetReader(DatasetReader):
                 problems.append(
                     Problem("checksum", f"{js.path.name}: checksum differs", eid, js.path.name)
                 )
+        if progress is not None:
+            progress(len(self._all), len(self._all))
         return VerifyReport(self.path, len(self._all), tuple(problems))
 
     def close(self) -> None:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -387,12 +387,13 @@ class McapDatasetReader(DatasetReader):
         arrays = {n: _concat(n, p) for n, p in parts.items()}
         return FlatArrays(tuple(ids), offsets, arrays)
 
-    def verify(self) -> VerifyReport:
+    def verify(self, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
         problems = list(self.problems)
-        for info in self._infos:
-            if info.episode_id in self._salvaged:
-                continue
-            problems.extend(verify_file(self.path / EPISODES / info.location, info))
+        for k, info in enumerate(self._infos):
+            if info.episode_id not in self._salvaged:
+                problems.extend(verify_file(self.path / EPISODES / info.location, info))
+            if progress is not None:
+                progress(k + 1, len(self._infos))
         return VerifyReport(self.path, len(self._infos), tuple(problems))
 
     def close(self) -> None:

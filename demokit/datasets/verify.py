@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from demokit.datasets.api import Problem, VerifyReport
 from demokit.errors import IntegrityError
 
 
-def verify_dataset(path: str | Path) -> VerifyReport:
+def verify_dataset(
+    path: str | Path, progress: Callable[[int, int], None] | None = None
+) -> VerifyReport:
     """Verify the dataset at ``path``; a file too damaged to open is one problem, not an error.
 
     Raises:
@@ -22,7 +25,7 @@ def verify_dataset(path: str | Path) -> VerifyReport:
     except IntegrityError as exc:
         return VerifyReport(p, 0, (Problem("unreadable", str(exc), None, p.name),))
     with reader:
-        return reader.verify()
+        return reader.verify(progress)
 
 
 def format_report(report: VerifyReport) -> str:
