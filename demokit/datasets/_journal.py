@@ -63,6 +63,17 @@ def _frame(kind: int, payload: bytes) -> bytes:
     return _HEADER.pack(kind, len(payload), zlib.crc32(payload)) + payload
 
 
+def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> None:
+    """Write one frame from parts (bytes-like), without joining them first."""
+    crc = 0
+    size = 0
+    for part in parts:
+        crc = zlib.crc32(part, crc)
+        size += memoryview(part).nbytes
+    file.write(_HEADER.pack(kind, size, crc))
+    file.writelines(parts)
+
+
 class JournalSink(EpisodeSink):
     """Streams one episode into a journal file (created; must not exist)."""
 
@@ -106,12 +117,12 @@ class JournalSink(EpisodeSink):
             else:
                 rows = _deflate_rows(obs)
             sizes = np.array([len(r) for r in rows], "<u4").tobytes()
-            rest = [np.ascontiguousarray(arrays[name]).tobytes() for name in layout.step_names]
+            rest = [np.ascontiguousarray(arrays[name]).data for name in layout.step_names]
             head = struct.pack("<IB", n, ROWS_DEFLATED)
-            self._file.write(_frame(STEPS, b"".join([head, sizes, *rows, *rest])))
+            _write_frame(self._file, STEPS, [head, sizes, *rows, *rest])
         else:
-            data = [np.ascontiguousarray(arrays[name]).tobytes() for name in layout.specs]
-            self._file.write(_frame(STEPS, b"".join([struct.pack("<IB", n, RAW), *data])))
+            data = [np.ascontiguousarray(arrays[name]).data for name in layout.specs]
+            _write_frame(self._file, STEPS, [struct.pack("<IB", n, RAW), *data])
         self._file.flush()
 
     def finish(self, info: EpisodeInfo) -> None:
