@@ -28,6 +28,8 @@ lint: setup
 	$(BIN)/ruff format --check demokit tests benchmarks
 	$(BIN)/mypy demokit
 
+# Two test workers share two cores: one BLAS thread each avoids oversubscription.
+test: export OPENBLAS_NUM_THREADS = 1
 test: lint
 	$(BIN)/pytest -n 2 -q
 

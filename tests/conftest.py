@@ -8,3 +8,5 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+# Two test workers share two cores; a BLAS thread pool each would oversubscribe them.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
