@@ -31,6 +31,7 @@ import os
 import struct
 import zlib
 from collections.abc import Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -145,6 +146,9 @@ def _deflate_rows(rows: np.ndarray) -> list[bytes]:
 def write_journal(path: Path, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:
     """Write a whole episode as a finished journal file (durable on return)."""
     sink = JournalSink(path)
+    big = layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES and episode.length > 1
+    helpers = ThreadPoolExecutor(1, thread_name_prefix="demokit-journal") if big else None
+    sink.helpers = helpers  # frames: deflate half of each batch beside this thread
     try:
         arrays = {
             n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()
@@ -163,6 +167,9 @@ def write_journal(path: Path, episode: Episode, layout: Layout, info: EpisodeInf
     except BaseException:
         sink.discard()
         raise
+    finally:
+        if helpers is not None:
+            helpers.shutdown()
 
 
 @dataclass

@@ -195,7 +195,7 @@ class Episode:
 
 def array_digest(arr: np.ndarray) -> str:
     """SHA-256 of an array's C-ordered bytes (the per-array part of a checksum)."""
-    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()
+    return hashlib.sha256(np.ascontiguousarray(arr).data).hexdigest()
 
 
 def array_entry(name: str, dtype: np.dtype, shape: tuple[int, ...], digest: str) -> str:
