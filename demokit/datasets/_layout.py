@@ -421,8 +421,15 @@ class BufferedEpisodeWriter(EpisodeWriter):
     def _wait(self) -> None:
         """Wait for the batch in flight; its error (disk full...) is raised here."""
         pending, self._pending = self._pending, None
-        if pending is not None:
+        if pending is None:
+            return
+        try:
             pending.result()
+        except OSError as exc:
+            raise DatasetError(
+                f"Expected to write the steps of episode {self._metadata.episode_id}, got "
+                f"{exc}; free disk space or check the dataset's folder, then record again"
+            ) from exc
 
     def _shutdown(self) -> None:
         if self._executor is not None:

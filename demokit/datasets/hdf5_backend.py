@@ -31,6 +31,7 @@ next writer merges everything, salvaging interrupted episodes for good.
 
 from __future__ import annotations
 
+import glob
 import json
 import logging
 import os
@@ -345,6 +346,8 @@ class Hdf5DatasetWriter(DatasetWriter):
             self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
             self._jdir = journal_dir(path)
             self._jdir.mkdir(exist_ok=True)
+            for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
+                leftover.unlink()
             self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
             self._pending_bytes = 0
             self.recovered: list[Recovery] = self._recover()

@@ -92,6 +92,7 @@ def test_sigkill_loses_no_finished_episode(tmp_path: Path, backend: str, trial: 
             assert all(p.kind in ("interrupted", "unreadable") for p in report.problems)
         with open_writer(path, TASK) as w:  # recovery makes it durable
             assert set(done) <= w.episode_ids()
+        assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
         with open_dataset(path) as ds:
             assert ds.verify().ok, ds.verify().problems
             done = [i.episode_id for i in ds.episodes]
