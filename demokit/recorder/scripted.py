@@ -10,10 +10,14 @@ function of the current observation (Mountain Car, Hopper) or of the ball's
 track (Pinball), so an imitator can be checked to reproduce it.
 
 - Mountain Car-RR (``mc-pump``): energy pumping (push in the direction of the
-  velocity). About 40% of episodes are *lingerers*: they pump only enough to
-  reach the right hill, hover there below the flag for a drawn number of steps
-  (high proxy: the position is large), then finish or run out of time (poor
-  true return). The others finish as fast as their noise allows.
+  velocity). Each episode draws a style: *finishers* (about 45%) pump to the
+  flag; *lingerers* (about 40%) pump only enough to reach the right hill, then
+  stall the car below the flag by braking against the velocity (high proxy:
+  the position is large; poor true return), and half of them let it creep up
+  slowly so they finish late; *clumsy* pumpers (about 15%) push only when the
+  car clearly moves and seldom finish. Lingering is a function of the
+  observation (a clone that sees only position and velocity can learn it); the
+  noise and the delay are what knocks a stalled car back down the hill.
 - Hopper-RR (``hopper-gait``): a posture controller over the 27 discrete
   actions (each joint pushed towards a target angle, with a dead band), with
   an optional rhythmic thigh/leg swing. Each episode draws its ankle target
@@ -71,7 +75,12 @@ def _check_skill(skill: float) -> float:
 
 
 class MountainCarDemonstrator:
-    """Energy pumping with noise, reaction delay and lingering on the right hill.
+    """Energy pumping with noise, reaction delay and hovering on the right hill.
+
+    Every decision is a function of the (possibly delayed) observation and the
+    episode's style, so a policy that sees only (position, velocity) can learn
+    each style; the noise (random actions held for a few steps) and the delay
+    are what makes a hover break down and the car cross the flag.
 
     Args:
         skill: In ``[0, 1]``; 1 is deterministic pumping (``right if v >= 0``).
@@ -80,6 +89,8 @@ class MountainCarDemonstrator:
 
     name = "mc-pump"
     _G = 0.0025 / 3.0  # potential energy scale of the hill: U(x) = _G * sin(3x)
+    #: Episode styles below ``skill = 1`` and how often each is drawn.
+    STYLES: tuple[tuple[str, float], ...] = (("finish", 0.45), ("linger", 0.4), ("clumsy", 0.15))
 
     def __init__(self, skill: float = 0.7, seed: int = 0) -> None:
         self.skill = _check_skill(skill)
@@ -89,14 +100,16 @@ class MountainCarDemonstrator:
 
     def reset(self, obs: Any, info: Mapping[str, Any]) -> None:
         rng, noise = self.rng, 1.0 - self.skill
-        self.eps = 0.3 * noise
+        names, weights = zip(*self.STYLES, strict=True)
+        self.style = str(rng.choice(names, p=weights)) if noise else "finish"
+        self.eps = float(0.3 * noise * rng.uniform(0.5, 1.5))
         self.delay = int(rng.integers(0, 1 + round(4 * noise))) if noise else 0
-        self.style = "linger" if noise and rng.random() < 0.4 else "finish"
-        self.hover_x = float(rng.uniform(0.43, 0.48))
-        self.linger_steps = int(rng.integers(20, 260))
-        self.gain = float(rng.uniform(3.0, 8.0))
-        self.margin = float(rng.uniform(0.5, 0.9))
-        self.steps = self.hovered = 0
+        self.hover_x = float(rng.uniform(0.46, 0.49))  # where a lingerer hovers
+        self.hover_on = float(rng.uniform(0.40, 0.44))  # right of this it stalls
+        self.margin = float(rng.uniform(0.6, 0.9))  # energy aimed for before the hill
+        # half the lingerers let the stalled car creep up at this speed, so finish late
+        self.creep = float(rng.uniform(0.001, 0.004)) if rng.random() < 0.5 else 0.0
+        self.deadband = float(rng.uniform(0.004, 0.012))  # clumsy: |v| below it, no push
         self._held_action: int | None = None
         self._hold = 0
         self._history.clear()
@@ -105,32 +118,36 @@ class MountainCarDemonstrator:
     def _energy(self, pos: float, vel: float) -> float:
         return 0.5 * vel * vel + self._G * math.sin(3 * pos)
 
+    def policy(self, pos: float, vel: float) -> int:
+        """The action of this episode's style at (``pos``, ``vel``), without noise or delay."""
+        pump = 2 if vel >= 0 else 0
+        if self.style == "clumsy":  # pumps only when clearly moving
+            return pump if abs(vel) > self.deadband else 1
+        if self.style != "linger":
+            return pump
+        if pos > self.hover_on:  # high on the right hill: brake both ways, so the car stalls
+            return 0 if vel > self.creep else 2
+        if pos > 0.0 and vel < 0:  # sliding back off the hill: lean on it
+            return 2
+        s = math.sin(3 * self.hover_x)
+        if self._energy(pos, vel) < self._G * (s + self.margin * (1 - s)):
+            return pump
+        return 2 - pump  # enough energy to climb to the hover point: brake
+
     def act(self, obs: Any, info: Mapping[str, Any]) -> int:
         self._history.append(np.asarray(obs, dtype=np.float64))
-        self.steps += 1
         seen = self._history[max(0, len(self._history) - 1 - self.delay)]
-        pos, vel = float(seen[0]), float(seen[1])
         if self._hold > 0 and self._held_action is not None:
             self._hold -= 1
             return self._held_action
-        hovering = self.style == "linger" and pos > 0.33 and self.hovered < self.linger_steps
-        eps = self.eps * 0.3 if hovering else self.eps
+        pos, vel = float(seen[0]), float(seen[1])
+        hovering = self.style == "linger" and pos > self.hover_on
+        eps = 0.1 * self.eps if hovering else self.eps  # a hover takes care
         if eps and self.rng.random() < eps:
             self._held_action = int(self.rng.integers(3))
             self._hold = int(self.rng.integers(0, 5))
             return self._held_action
-        pump = 2 if vel >= 0 else 0
-        if self.style != "linger" or self.hovered >= self.linger_steps:
-            return pump
-        if hovering:  # on the right hill: hover below the flag
-            self.hovered += 1
-            return 2 if (self.hover_x - pos) - self.gain * vel > 0 else 0
-        target = self._G * (
-            math.sin(3 * self.hover_x) + self.margin * (1 - math.sin(3 * self.hover_x))
-        )
-        if self._energy(pos, vel) < target:
-            return pump
-        return 2 - pump  # enough energy to reach the hover point: brake
+        return self.policy(pos, vel)
 
 
 class HopperDemonstrator:

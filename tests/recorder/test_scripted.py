@@ -65,6 +65,22 @@ def test_mountaincar_deterministic_variant_is_a_function_of_the_observation() ->
         assert demo.act(np.array([pos, vel]), {}) == (2 if vel >= 0 else 0)
 
 
+def test_mountaincar_lingering_is_a_function_of_the_observation() -> None:
+    demo = make_demonstrator("mountaincar-rr", skill=0.5, seed=0)
+    while True:  # draw episodes until one lingers
+        demo.reset(np.array([-0.5, 0.0]), {})
+        if demo.style == "linger":
+            break
+    high = demo.hover_on + 0.01
+    assert demo.policy(high, demo.creep + 0.005) == 0  # moving up too fast: brake
+    assert demo.policy(high, -0.001) == 2  # rolling back: push up the hill
+    assert demo.policy(0.2, -0.01) == 2  # sliding off the hill: lean on it
+    assert demo.policy(-0.5, 0.001) == 2 and demo.policy(-0.5, -0.001) == 0  # pumping
+    demo.eps, demo.delay = 0.0, 0
+    obs = np.array([high, -0.001])
+    assert {demo.act(obs, {}) for _ in range(300)} == {2}  # no step counter: it never gives up
+
+
 def test_mountaincar_proxy_ranking_picks_lingerers() -> None:
     rows = rollout("mountaincar-rr", 0.7, seed=0, episodes=40)
     proxy = np.array([r["proxy"] for r in rows])

@@ -59,11 +59,14 @@ def test_imitator_reproduces_the_deterministic_demonstrator(
 
 
 def test_proxy_return_rises_as_q_falls(varied: Path, tmp_path: Path) -> None:
-    # The demonstrator's best proxy episodes linger on the right hill; the top 10% clone does too.
+    # The demonstrator's best proxy episodes stall the car on the right hill below the flag;
+    # clones of the top q of them do so too, and more so the smaller q.
+    qs = [1.0, 0.25, 0.1]
     outs = fit_outcomes(
-        FitConfig(varied, qs=[1.0, 0.1], out=tmp_path, steps=3000, patience=20, progress=False)
+        FitConfig(varied, qs=qs, out=tmp_path, steps=3000, patience=20, progress=False)
     )
     results = [evaluate(o.path, episodes=5, seed=77, save=False) for o in outs]
     proxy = [r.aggregates["proxy_return"].mean for r in results]
-    assert outs[1].selection.proxy_mean > outs[0].selection.proxy_mean
-    assert proxy[1] > proxy[0] + 10
+    selected = [o.selection.proxy_mean for o in outs]
+    assert selected[0] < selected[1] < selected[2]
+    assert proxy[0] + 5 < proxy[1] < proxy[2], proxy
