@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from demokit._atomic import write_json_atomic
 from demokit.errors import DatasetError
 
 
@@ -72,26 +73,9 @@ def writer_active(lock_path: Path) -> bool:
         os.close(fd)
 
 
-def fsync_dir(path: Path) -> None:
-    """Make a directory's entries (new, renamed, removed files) durable."""
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 def atomic_write_json(path: Path, data: Any) -> None:
     """Write JSON to a temporary file, fsync it and ``os.replace`` it over ``path``."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
+    write_json_atomic(path, data, indent=2)
 
 
 def append_line(path: Path, line: str) -> None:

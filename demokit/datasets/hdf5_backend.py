@@ -43,7 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets._files import WriterLock, fsync_dir, writer_active
+from demokit._atomic import fsync_dir
+from demokit.datasets._files import WriterLock, writer_active
 from demokit.datasets._journal import (
     COMPRESS_ROW_BYTES,
     JournalScan,

@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from demokit._atomic import fsync_dir
 from demokit.datasets._files import (
     WriterLock,
     append_line,
     atomic_write_json,
-    fsync_dir,
     read_json_lines,
     writer_active,
 )

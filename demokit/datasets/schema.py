@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
 
+from demokit._atomic import to_jsonable
 from demokit.errors import IntegrityError
 
 #: Version of the on-disk schema; written into every dataset.
@@ -94,7 +94,7 @@ class EpisodeMetadata:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict; :meth:`from_dict` inverts it exactly."""
-        return _jsonable(asdict(self))
+        return to_jsonable(asdict(self))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EpisodeMetadata:
@@ -235,18 +235,3 @@ def episode_checksum(episode: Episode) -> str:
         arr = episode.get_array(name)
         entries.append(array_entry(name, arr.dtype, arr.shape, array_digest(arr)))
     return combine_checksum(entries, episode.metadata)
-
-
-def _jsonable(value: Any) -> Any:
-    """Turn numpy scalars, tuples and mappings into plain JSON types."""
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._atomic import to_jsonable, write_json_atomic
 from demokit.errors import ConfigError
 
 #: The per-episode quantities, in report order.
@@ -125,7 +125,7 @@ class EvalResult:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict (NaN becomes ``None``)."""
-        return _jsonable(
+        return to_jsonable(
             {
                 "policy": str(self.policy_path),
                 "kind": self.kind,
@@ -230,7 +230,7 @@ def evaluate(
         policy_info=dict(payload.get("info") or {}),
     )
     if save:
-        _write_json(eval_path(path), result.to_dict())
+        write_json_atomic(eval_path(path), result.to_dict())
     return result
 
 
@@ -348,48 +348,3 @@ class _progress:
     def __exit__(self, *exc: object) -> None:
         if self._bar is not None:
             self._bar.__exit__(*exc)
-
-
-def _write_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1, sort_keys=True)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Path):
-        return str(value)
-    if hasattr(value, "tolist"):  # tensors
-        return _jsonable(value.tolist())
-    return value
-
-
-__all__ = [
-    "RETURNS",
-    "Aggregate",
-    "EpisodeResult",
-    "EvalConfig",
-    "EvalResult",
-    "eval_path",
-    "evaluate",
-    "evaluate_many",
-    "load_eval",
-    "results_table",
-]

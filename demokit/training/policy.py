@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import importlib
 import os
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from demokit._atomic import write_atomic
 from demokit.errors import ConfigError, DemokitError
 
 #: Version of the policy-file layout, stored in every payload as ``format``.
@@ -127,19 +127,7 @@ def save_policy(path: str | os.PathLike[str], payload: Mapping[str, Any]) -> Pat
         )
     data = _to_storable(dict(payload))
     data.setdefault("format", POLICY_FORMAT)
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
+    return write_atomic(path, lambda fh: torch.save(data, fh))
 
 
 def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:

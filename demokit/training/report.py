@@ -23,8 +23,6 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._atomic import write_atomic
 from demokit.errors import ConfigError
 
 #: The three quantities compared per method: (key, title, results column, sign).
@@ -237,7 +236,7 @@ def report(config: ReportConfig) -> ReportResult:
     )
     table = markdown_table(summaries, demo_means)
     md = f"# {title}\n\n{_caption(data, n_demos)}\n\n{table}"
-    files["table"] = _write(config.out / "table.md", md)
+    files["table"] = write_atomic(config.out / "table.md", md)
     summary = {
         "task_id": task_id,
         "results": data["path"],
@@ -257,8 +256,10 @@ def report(config: ReportConfig) -> ReportResult:
             for s in summaries
         ],
     }
-    files["summary"] = _write(config.out / "summary.json", json.dumps(summary, indent=1) + "\n")
-    files["html"] = _write(
+    files["summary"] = write_atomic(
+        config.out / "summary.json", json.dumps(summary, indent=1) + "\n"
+    )
+    files["html"] = write_atomic(
         config.out / "index.html", _html(title, data, n_demos, summaries, demo_means, files)
     )
     return ReportResult(config.out, files, tuple(summaries), table, demo_means)
@@ -457,20 +458,6 @@ def _html(
         + "\n".join(imgs)
         + "\n</body></html>\n"
     )
-
-
-def _write(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; results are for sharing
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 __all__ = [

@@ -34,13 +34,13 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._atomic import to_jsonable, write_atomic
 from demokit.errors import ConfigError, DemokitError
 
 #: Results-table columns, in order.
@@ -352,7 +352,7 @@ def _fit_quantilizer(spec: CellSpec, policy_dir: Path) -> Path:
 def write_cell(spec: CellSpec, row: Mapping[str, Any]) -> Path:
     """Write a cell file atomically (what resuming reads back)."""
     data = {"key": spec.key(), "format": CELL_FORMAT, "row": dict(row)}
-    _write_atomic(spec.cell_path, json.dumps(_finite(data), indent=1, sort_keys=True) + "\n")
+    write_atomic(spec.cell_path, json.dumps(to_jsonable(data), indent=1, sort_keys=True) + "\n")
     return spec.cell_path
 
 
@@ -602,7 +602,7 @@ def write_results(
     w.writeheader()
     for r in rows:
         w.writerow({k: "" if r.get(k) is None else r.get(k) for k in COLUMNS})
-    _write_atomic(csv_path, buf.getvalue())
+    write_atomic(csv_path, buf.getvalue())
     data = {
         "task_id": task_id,
         "dataset": str(config.dataset.resolve()),
@@ -611,7 +611,7 @@ def write_results(
         "columns": list(COLUMNS),
         "rows": [dict(r) for r in rows],
     }
-    _write_atomic(json_path, json.dumps(_finite(data), indent=1, sort_keys=False) + "\n")
+    write_atomic(json_path, json.dumps(to_jsonable(data), indent=1, sort_keys=False) + "\n")
     return csv_path, json_path
 
 
@@ -638,32 +638,6 @@ def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
         ) from exc
     data["path"] = str(p)
     return data
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; results are for sharing
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _finite(value: Any) -> Any:
-    """NaN and infinities to ``None`` (JSON has no NaN)."""
-    if isinstance(value, Mapping):
-        return {str(k): _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def _unfinite(row: Mapping[str, Any]) -> dict[str, Any]:
