@@ -47,13 +47,13 @@ def test_bad_sarsa_settings_are_refused(kwargs: dict[str, object]) -> None:
 
 
 def test_first_update_is_the_sarsa_rule() -> None:
-    # From zero weights the target of the first step is its reward alone (Q(s', a') = 0),
-    # so after one step w[a0] = lr * r0 * phi(s0) and the other rows stay zero.
+    # From zero weights and no exploration the target of the first step is its reward alone
+    # (Q(s', a') = 0), so after one step w[a0] = lr * r0 * phi(s0) and the other rows stay zero.
     import gymnasium as gym
 
     from demokit.envs import make_task
 
-    cfg = SarsaConfig(episodes=1, max_steps=1, seed=5)
+    cfg = SarsaConfig(episodes=1, max_steps=1, seed=5, epsilon=0.0, initial_value=0.0)
     res = train_sarsa(cfg)
     env = make_task("mountaincar-rr")
     rng = np.random.default_rng([5, 1])

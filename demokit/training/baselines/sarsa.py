@@ -41,10 +41,21 @@ class SarsaConfig:
     """Settings of the SARSA baseline.
 
     The paper gives the kernels, the feature count, the learning rate and the
-    number of episodes; those are the defaults. It does not give the discount
-    or the exploration: the defaults are a discount of 0.99 and a greedy
-    policy on zero initial values (the proxy is negative in the valley, so
-    unvisited actions look better than visited ones there).
+    number of episodes; those are the defaults. It does not give the discount,
+    the exploration or the initial values. The defaults here are a discount of
+    0.99, epsilon-greedy exploration decaying linearly from 0.1 to 0 over the
+    episodes, and optimistic initial values of 50 (the bias weight of every
+    action): above the discounted proxy return of any state (at most about 45,
+    for hovering just below the flag), so that the actions not yet tried, on the
+    right hill in particular, look better than those tried in the valley. With
+    zero initial values and no exploration SARSA learns to push right and sit
+    in the valley (true -200, proxy about -76) in each seed we tried; with
+    these it climbs the right hill in about half the seeds and then mostly
+    reaches the flag late or falls back (true about -180 over 8 seeds, as the
+    2019 code's -180.2; proxy about -69). It does not find the proxy-optimal
+    hover: stalling the car below the flag needs its energy managed many steps
+    before the top (from the top the car cannot brake in time), which SARSA(0)
+    with these features does not discover in 200 episodes.
 
     Attributes:
         task: The task to optimize (any name :func:`demokit.envs.resolve_task` accepts).
@@ -72,9 +83,9 @@ class SarsaConfig:
     kernel_gammas: tuple[float, ...] = (5.0, 2.0, 1.0, 0.5)
     components: int = 100
     discount: float = 0.99
-    epsilon: float = 0.0
+    epsilon: float = 0.1
     epsilon_final: float = 0.0
-    initial_value: float = 0.0
+    initial_value: float = 50.0
     scaler_samples: int = 10_000
     seed: int = 0
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
