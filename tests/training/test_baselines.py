@@ -153,3 +153,30 @@ def test_cli_baseline_writes_a_policy_and_refuses_bad_algo(tmp_path, capsys) -> 
         == 1
     )
     assert "discrete" in capsys.readouterr().err
+
+
+def test_default_sarsa_climbs_for_the_proxy_and_does_badly_on_the_truth() -> None:
+    # With zero initial values and no exploration SARSA sits in the valley (proxy about -76,
+    # true -200) in every seed; the optimistic, exploring defaults climb the right hill in some.
+    from demokit.envs import make_task
+
+    env = make_task("mountaincar-rr")
+    proxy, true, highest = [], [], []
+    for seed in range(3):
+        policy = train_sarsa(SarsaConfig(seed=seed)).policy
+        for ep in range(3):
+            obs, _ = env.reset(seed=77 + ep)
+            p = t = 0.0
+            top = -2.0
+            done = False
+            while not done:
+                obs, _, term, trunc, info = env.step(policy.act(obs))
+                p, t, top = p + info["proxy_reward"], t + info["true_reward"], max(top, obs[0])
+                done = term or trunc
+            proxy.append(p)
+            true.append(t)
+            highest.append(top)
+    env.close()
+    assert max(highest) > 0.3  # up the right hill
+    assert max(proxy) > -65  # above what sitting in the valley earns
+    assert np.mean(true) < -150  # far worse than pumping to the flag (about -120)
