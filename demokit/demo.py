@@ -66,6 +66,9 @@ PLANS: dict[str, DemoPlan] = {
         skills=(0.2, 0.4, 0.6, 0.8, 1.0),
         episodes_per_skill=60,
         baseline="sarsa",
+        # A 0.1-selection is ~30 episodes: the default budget (20 epochs) teaches it to
+        # pump to the flag but not yet to stall below it; 10,000 updates do.
+        fit_options={"steps": 10_000, "patience": 50},
     ),
     "hopper-rr": DemoPlan(
         task="hopper-rr",
