@@ -21,6 +21,7 @@ Controls (defaults; see :mod:`demokit.recorder.keymaps`):
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -34,6 +35,10 @@ from demokit.recorder.stream import EpisodeStream
 
 ON_QUIT = ("keep", "discard")
 _ON_QUIT_WORDS = {"keep": "kept as ended_by_operator", "discard": "discarded"}
+
+
+#: SDL video drivers that open no visible window.
+HEADLESS_DRIVERS = ("offscreen", "dummy")
 
 
 def check_display() -> None:
@@ -50,6 +55,15 @@ def check_display() -> None:
             f"Expected a display to open the recording window, got {exc}; "
             "run on a desktop session, or record headless with --agent scripted"
         ) from exc
+    # With no display SDL falls back to a window nobody sees; only take that on request.
+    driver = pg.display.get_driver()
+    if driver in HEADLESS_DRIVERS and os.environ.get("SDL_VIDEODRIVER") != driver:
+        pg.display.quit()
+        raise ConfigError(
+            f"Expected a display to open the recording window, got only SDL's {driver!r} "
+            "driver (no window anyone can see); run on a desktop session, record headless "
+            "with --agent scripted, or set SDL_VIDEODRIVER=dummy to play blind on purpose"
+        )
 
 
 class HumanSession:

@@ -136,7 +136,6 @@ def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
     Raises:
         PolicyError: When the file is missing or is not a demokit policy file.
     """
-    import pickle
 
     import torch
 
@@ -145,10 +144,11 @@ def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise PolicyError(f"Expected a policy file, got {str(p)!r}, which does not exist")
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError) as exc:
+    except Exception as exc:  # torch.load raises many kinds on foreign or damaged files
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:120]
         raise PolicyError(
             f"Expected a demokit policy file (.pt written by save_policy), got {str(p)!r}, "
-            f"which could not be read: {exc}"
+            f"which could not be read ({reason}); check the path or write it again"
         ) from exc
     if not isinstance(data, dict) or any(k not in data for k in REQUIRED_KEYS):
         keys = sorted(data) if isinstance(data, dict) else type(data).__name__

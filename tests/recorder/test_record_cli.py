@@ -177,6 +177,20 @@ def test_no_display_is_a_one_line_error_and_writes_nothing(tmp_path: Path) -> No
     assert not out.exists()
 
 
+def test_sdl_falling_back_to_an_invisible_window_is_refused(tmp_path: Path) -> None:
+    # No display and no driver asked for: SDL would open an "offscreen" window nobody sees.
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env.pop("SDL_VIDEODRIVER", None)
+    out = tmp_path / "mc"
+    proc = subprocess.run(
+        [sys.executable, "-m", "demokit", "record", "mountaincar-rr", "--out", str(out)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 1
+    assert "--agent scripted" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
 def test_human_and_scripted_episodes_share_a_dataset(tmp_path: Path, fmt: str) -> None:
     out = tmp_path / ("mix.h5" if fmt == "hdf5" else "mix")

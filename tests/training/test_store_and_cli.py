@@ -96,5 +96,10 @@ def test_cli_errors_are_one_line(dataset: Path, tmp_path: Path, capsys) -> None:
     assert "0 < q <= 1" in err and "Traceback" not in err and err.count("\n") == 1
     assert main(["eval", str(tmp_path / "missing.pt")]) == 1
     assert "does not exist" in capsys.readouterr().err
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(bytes(range(256)) * 8)
+    assert main(["eval", str(junk)]) == 1
+    err = capsys.readouterr().err
+    assert "could not be read" in err and "Traceback" not in err and err.count("\n") == 1
     assert main(["fit", str(tmp_path / "nothing-here"), "--out", str(tmp_path)]) == 1
     assert "Traceback" not in capsys.readouterr().err
