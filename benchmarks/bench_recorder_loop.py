@@ -7,10 +7,11 @@ For each task, one JSON object reports:
   timestamp, the store writing in the background) divided by steps/s
   of the bare env loop (``env.step`` only), on the same actions: the scripted
   demonstrator's, replayed, so episodes have realistic lengths. The two run
-  side by side on two envs, alternating chunks of 500 steps, and each chunk
-  keeps its best time of 3 passes, so load from other processes mostly drifts
-  out. The issue asks for >= 0.9 on Hopper-RR, >= 0.8 on Video Pinball-RR
-  (frames stored) and >= 0.6 on Mountain Car-RR.
+  side by side on two envs, alternating chunks of 500 steps (a recorded chunk
+  timed until the store has written all its steps), and each chunk keeps its
+  best time of 3 passes, so load from other processes mostly drifts out. The
+  issue asks for >= 0.9 on Hopper-RR, >= 0.8 on Video Pinball-RR (frames
+  stored) and >= 0.6 on Mountain Car-RR.
   ``record_step_ratio_median`` is the ratio of the median single-step times
   (the steady state, without the per-episode set-up the store does on an
   episode's first step). ``record_ratio_with_episode_ends`` also counts opening and closing each
@@ -96,10 +97,12 @@ def _interleaved(
 
     Two envs play the same episodes side by side: a chunk of up to ``CHUNK`` steps
     on the bare env, then the same chunk recorded on the other one. The store
-    writes in the background and the writer blocks when its previous batch is
-    not written yet, so a chunk's time holds all but the last batch's writing;
-    that batch is drained, untimed, before the next bare chunk. Each chunk keeps
-    its best time over ``passes`` passes, so load from other processes drifts out.
+    writes in the background; a recorded chunk's time ends when the store has
+    written all of its steps (drained), so the next bare chunk runs on a quiet
+    writer and no writing is left out of the count, whatever the store's batch
+    size (the last batch's writing overlaps no stepping, so this errs against
+    the store). Each chunk keeps its best time over ``passes`` passes, so load
+    from other processes drifts out.
     """
     bare_env, rec_env = make_task(cfg.spec.id, **kwargs), make_task(cfg.spec.id, **kwargs)
     plans = [[choice_of(cfg.spec.id, a) for a in acts] for _, acts in episodes]
@@ -130,8 +133,8 @@ def _interleaved(
                         s0 = clock()
                         stream.step(choice)
                         rec_steps.append(clock() - s0)
+                    _drain(stream)  # timed: the store's work on this chunk's steps is its cost
                     t2 = clock()
-                    _drain(stream)  # untimed: the next bare chunk runs on a quiet writer
                     key = (e, c)
                     best_bare[key] = min(best_bare.get(key, np.inf), t1 - t0)
                     best_rec[key] = min(best_rec.get(key, np.inf), t2 - t1)

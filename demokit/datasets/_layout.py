@@ -14,6 +14,7 @@ import abc
 import hashlib
 import json
 import math
+import os
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
@@ -49,6 +50,18 @@ FLUSH_INTERVAL_S = 1.0
 BUFFER_BYTES = 8 * 1024 * 1024
 
 _KINDS = "biuf"
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+#: Whether a streaming episode hashes and compresses on helper threads beside its
+#: writer thread (with three cores or more: one stays with the recording loop).
+_PARALLEL = _cores() >= 3
 
 
 @dataclass(frozen=True)
@@ -394,10 +407,14 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._bind_buffers()
 
     def _write_batch(self, layout: Layout, batch: dict[str, np.ndarray]) -> None:
-        """On the background thread: hash (on a helper thread) while the sink writes."""
+        """On the background thread: hash (on a helper thread with cores to spare), write."""
+        self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
+        if not _PARALLEL:
+            self._hash_batch(batch)
+            self._sink.write_steps(layout, batch)
+            return
         hashed = self._pool().submit(self._hash_batch, batch)
         try:
-            self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
             self._sink.write_steps(layout, batch)
         finally:
             hashed.result()
@@ -408,14 +425,16 @@ class BufferedEpisodeWriter(EpisodeWriter):
             self._checksum.add(name, rows)
 
     def _pool(self) -> ThreadPoolExecutor:
-        """Three threads: the batch writer, the hasher, and a compression helper for the sink.
+        """The batch writer's thread, plus a hasher and a compression helper on 3+ cores.
 
-        Hashing and compressing release the GIL, so on two cores they overlap
-        with each other and with the recording loop.
+        Hashing and compressing release the GIL, so they run beside the
+        recording loop. On two cores one background thread does all of it: a
+        second one would take turns with the recording loop for the same core.
         """
         if self._executor is None:
-            self._executor = ThreadPoolExecutor(3, thread_name_prefix="demokit-episode")
-            self._sink.helpers = self._executor
+            workers = 3 if _PARALLEL else 1
+            self._executor = ThreadPoolExecutor(workers, thread_name_prefix="demokit-episode")
+            self._sink.helpers = self._executor if _PARALLEL else None
         return self._executor
 
     def _wait(self) -> None:

@@ -32,10 +32,9 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
 from demokit.datasets._layout import ArraySpec, EpisodeSink, Layout, build_episode
 from demokit.datasets._protobuf import (
@@ -66,8 +65,221 @@ def _library() -> str:
     return f"demokit {__version__}"
 
 
+_U8 = struct.Struct("<Q")
+_REC = struct.Struct("<BQ")
+#: zstd level of episode chunks: level 1 compresses Pinball frames about as well as
+#: level 3 (0.63 against 0.61 kB a frame) in well under half the time.
+ZSTD_LEVEL = 1
+
+
+def _str(value: str) -> bytes:
+    raw = value.encode()
+    return struct.pack("<I", len(raw)) + raw
+
+
+def _map(data: Mapping[str, str]) -> bytes:
+    body = b"".join(_str(k) + _str(v) for k, v in data.items())
+    return struct.pack("<I", len(body)) + body
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return _REC.pack(op, len(body)) + body
+
+
+class _McapWriter:
+    """A small MCAP writer for episode files: whole chunks built by the caller.
+
+    The ``mcap`` package's writer builds chunks message by message in Python;
+    here a batch of steps becomes one chunk whose records the sink lays out with
+    numpy, so a batch costs a few Python calls, one CRC, one compression and
+    one write (all three release the GIL). The file is a standard MCAP file:
+    header, data section (metadata records and chunks, each followed by its
+    message indexes), data end with the data-section CRC, summary (schemas,
+    channels, statistics, chunk and metadata indexes, summary offsets) with
+    its CRC, and footer.
+    """
+
+    def __init__(self, file: BinaryIO, compression: str) -> None:
+        if compression not in ("zstd", "lz4", "none"):
+            raise DatasetError(
+                f"Expected an mcap compression of zstd, lz4 or none, got {compression!r}"
+            )
+        self._file = file
+        self._compression = "" if compression == "none" else compression
+        self._zstd: Any = None
+        if compression == "zstd":
+            import zstandard
+
+            self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True)
+        self._pos = 0
+        self._crc = 0
+        self._schemas: list[bytes] = []
+        self._channels: list[bytes] = []
+        self._chunk_indexes: list[bytes] = []
+        self._metadata_indexes: list[bytes] = []
+        self._counts: dict[int, int] = {}
+        self._start_time: int | None = None
+        self._end_time = 0
+        self._metadata_count = 0
+        self._write(_MAGIC, _record(0x01, _str("") + _str(_library())))
+
+    def _write(self, *parts: Any) -> None:
+        for part in parts:
+            self._crc = zlib.crc32(part, self._crc)
+            self._pos += memoryview(part).nbytes
+        self._file.writelines(parts)
+
+    def schema(self, sid: int, name: str, data: bytes) -> bytes:
+        """The schema record (it goes into the next chunk and the summary)."""
+        rec = _record(
+            _OP_SCHEMA,
+            struct.pack("<H", sid) + _str(name) + _str("protobuf")
+            + struct.pack("<I", len(data)) + data,
+        )  # fmt: skip
+        self._schemas.append(rec)
+        return rec
+
+    def channel(self, cid: int, sid: int, topic: str, metadata: Mapping[str, str]) -> bytes:
+        """The channel record (it goes into the next chunk and the summary)."""
+        rec = _record(
+            _OP_CHANNEL,
+            struct.pack("<HH", cid, sid) + _str(topic) + _str("protobuf") + _map(metadata),
+        )
+        self._channels.append(rec)
+        self._counts.setdefault(cid, 0)
+        return rec
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        rec = _record(_OP_METADATA, _str(name) + _map(data))
+        self._metadata_indexes.append(
+            _record(0x0D, struct.pack("<QQ", self._pos, len(rec)) + _str(name))
+        )
+        self._metadata_count += 1
+        self._write(rec)
+
+    def add_chunk(
+        self, records: Any, times: Mapping[int, np.ndarray], offsets: Mapping[int, np.ndarray]
+    ) -> None:
+        """Write one chunk of ``records`` (a bytes-like) and its message indexes.
+
+        Args:
+            records: The chunk's records back to back (schemas, channels, messages).
+            times: Log times of each channel's messages, by channel id.
+            offsets: Where each of those messages starts in ``records``.
+        """
+        raw = memoryview(records).cast("B")
+        stamps = [t for t in times.values() if len(t)]
+        if not stamps:
+            return
+        start = int(min(int(t.min()) for t in stamps))
+        end = int(max(int(t.max()) for t in stamps))
+        # zstd frames carry a checksum of their content (XXH64, checked by every
+        # decompression), so zstd chunks skip the CRC (0: "not computed" in MCAP),
+        # which would cost more than compressing them.
+        crc = 0 if self._compression == "zstd" else zlib.crc32(raw)
+        if self._compression == "zstd":
+            data: Any = self._zstd.compress(raw)
+        elif self._compression == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.compress(raw)
+        else:
+            data = raw
+        comp = _str(self._compression)
+        head = struct.pack("<QQQI", start, end, len(raw), crc) + comp + _U8.pack(len(data))
+        chunk_start = self._pos
+        chunk_len = 9 + len(head) + len(data)
+        self._write(_REC.pack(_OP_CHUNK, len(head) + len(data)), head, data)
+        index_start = self._pos
+        index_offsets = {}
+        indexes = []
+        at = index_start
+        for cid, t in times.items():
+            if not len(t):
+                continue
+            pairs = np.empty((len(t), 2), "<u8")
+            pairs[:, 0] = t
+            pairs[:, 1] = offsets[cid]
+            body = struct.pack("<HI", cid, pairs.nbytes) + pairs.tobytes()
+            indexes.append(_record(0x07, body))
+            index_offsets[cid] = at
+            at += len(indexes[-1])
+            self._counts[cid] = self._counts.get(cid, 0) + len(t)
+        self._write(*indexes)
+        self._start_time = start if self._start_time is None else min(self._start_time, start)
+        self._end_time = max(self._end_time, end)
+        offsets_map = b"".join(struct.pack("<HQ", c, o) for c, o in index_offsets.items())
+        self._chunk_indexes.append(
+            _record(
+                0x08,
+                struct.pack("<QQQQ", start, end, chunk_start, chunk_len)
+                + struct.pack("<I", len(offsets_map))
+                + offsets_map
+                + _U8.pack(at - index_start)
+                + comp
+                + struct.pack("<QQ", len(data), len(raw)),
+            )
+        )
+
+    def finish(self) -> None:
+        """Write the data end, the summary and the footer (the file stays open)."""
+        self._write(_record(_OP_DATA_END, struct.pack("<I", self._crc)))
+        summary_start = self._pos
+        groups: list[tuple[int, list[bytes]]] = [
+            (_OP_SCHEMA, self._schemas),
+            (_OP_CHANNEL, self._channels),
+            (0x0B, [self._statistics()]),
+            (0x08, self._chunk_indexes),
+            (0x0D, self._metadata_indexes),
+        ]
+        parts: list[bytes] = []
+        offsets: list[bytes] = []
+        at = summary_start
+        for op, recs in groups:
+            if not recs:
+                continue
+            size = sum(len(r) for r in recs)
+            offsets.append(_record(0x0E, struct.pack("<BQQ", op, at, size)))
+            parts += recs
+            at += size
+        summary_offset_start = at
+        parts += offsets
+        summary = b"".join(parts)
+        tail = struct.pack("<BQQQ", _OP_FOOTER, 20, summary_start, summary_offset_start)
+        summary_crc = zlib.crc32(tail, zlib.crc32(summary))
+        self._file.write(summary)
+        self._file.write(tail + struct.pack("<I", summary_crc) + _MAGIC)
+
+    def _statistics(self) -> bytes:
+        counts = b"".join(struct.pack("<HQ", c, n) for c, n in self._counts.items())
+        body = (
+            struct.pack(
+                "<QHIIIIQQ",
+                sum(self._counts.values()),
+                len(self._schemas),
+                len(self._channels),
+                0,
+                self._metadata_count,
+                len(self._chunk_indexes),
+                self._start_time or 0,
+                self._end_time,
+            )
+            + struct.pack("<I", len(counts))
+            + counts
+        )
+        return _record(0x0B, body)
+
+
+_MSG = struct.Struct("<BQHIQQ")  # message record header: op, length, channel, sequence, times
+_MSG_HEAD = _MSG.size
+
+
 class McapEpisodeSink(EpisodeSink):
-    """Streams one episode into ``path`` (created; must not exist)."""
+    """Streams one episode into ``path`` (created; must not exist).
+
+    Each batch of steps becomes one chunk, closed and flushed to the OS before
+    :meth:`write_steps` returns.
+    """
 
     def __init__(self, path: Path, compression: str = "zstd") -> None:
         self.path = path
@@ -77,21 +289,22 @@ class McapEpisodeSink(EpisodeSink):
             raise DatasetError(
                 f"Expected no file at {path.name} for a new episode, got one; use a new episode id"
             ) from exc
-        comp = {
-            "zstd": CompressionType.ZSTD,
-            "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE,
-        }
-        self._writer = Writer(
-            self._file, chunk_size=4 << 20, compression=comp[compression], enable_data_crcs=True
-        )
-        self._writer.start(profile="", library=_library())
-        self._step_channel: int | None = None
+        try:
+            self._writer = _McapWriter(self._file, compression)
+        except BaseException:
+            self.discard()
+            raise
+        self._step_channel = 0
         self._codec: StepCodec | None = None
+        self._records: np.dtype | None = None
         self._images: ImageCodec | None = None
         self._obs_channel = 0
         self._steps = 0
         self._layout_json = ""
+        self._prefix = b""  # schema and channel records for the next chunk
+        self._chunk: np.ndarray | None = None
+        self._frame_dtype: np.dtype | None = None
+        self._step_record_at = 0
 
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
         record = {
@@ -99,60 +312,138 @@ class McapEpisodeSink(EpisodeSink):
             "metadata": json.dumps(metadata.to_dict()),
             "observation_spec": json.dumps(obs_spec.to_json()),
         }
+        w = self._writer
         if is_image(obs_spec):
             self._images = ImageCodec(obs_spec)
-            sid = self._writer.register_schema(
-                RAW_IMAGE_SCHEMA_NAME, "protobuf", raw_image_schema()
-            )
-            self._obs_channel = self._writer.register_channel(OBS_TOPIC, "protobuf", sid)
-            t0 = metadata.start_time or time.time()
-            self._writer.add_message(
-                self._obs_channel, _ns(t0), self._images.encode(obs0, t0), _ns(t0), 0
-            )
+            self._obs_channel = 1
         else:
             record["reset_observation"] = base64.b64encode(obs0.tobytes()).decode()
-        self._writer.add_metadata(START_MARKER, record)
-        self._writer.flush()
+        w.add_metadata(START_MARKER, record)
+        if self._images is not None:
+            prefix = w.schema(1, RAW_IMAGE_SCHEMA_NAME, raw_image_schema())
+            prefix += w.channel(1, 1, OBS_TOPIC, {})
+            t0 = metadata.start_time or time.time()
+            msg = self._images.encode(obs0, t0)
+            head = _MSG.pack(_OP_MESSAGE, 22 + len(msg), 1, 0, _ns(t0), _ns(t0))
+            w.add_chunk(prefix + head + msg, {1: np.array([_ns(t0)])}, {1: np.array([len(prefix)])})
+        self._file.flush()
+
+    def _declare(self, layout: Layout) -> None:
+        self._codec = StepCodec(layout, inline_observations=self._images is None)
+        self._layout_json = layout.to_json()
+        sid = self._obs_channel + 1
+        self._step_channel = sid
+        self._prefix = self._writer.schema(sid, STEP_SCHEMA_NAME, self._codec.schema())
+        self._prefix += self._writer.channel(sid, sid, STEP_TOPIC, {"layout": self._layout_json})
+        size = self._codec.message_size
+        self._records = np.dtype(
+            {
+                "names": ["op", "length", "channel", "sequence", "log_time", "publish_time",
+                          "data"],
+                "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8", (np.uint8, (size,))],
+                "offsets": [0, 1, 9, 11, 15, 23, _MSG_HEAD],
+                "itemsize": _MSG_HEAD + size,
+            }
+        )  # fmt: skip
 
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
-        w = self._writer
         if self._codec is None:
-            self._codec = StepCodec(layout, inline_observations=self._images is None)
-            self._layout_json = layout.to_json()
-            sid = w.register_schema(STEP_SCHEMA_NAME, "protobuf", self._codec.schema())
-            self._step_channel = w.register_channel(
-                STEP_TOPIC, "protobuf", sid, {"layout": layout.to_json()}
-            )
-        assert self._step_channel is not None
+            self._declare(layout)
+        assert self._codec is not None and self._records is not None
         n = len(arrays["actions"])
-        raw = self._codec.encode(arrays, self._steps).tobytes()
+        if n == 0:
+            return
         size = self._codec.message_size
-        times = (np.asarray(arrays["timestamps"], np.float64) * 1e9).astype(np.int64).tolist()
-        ch = self._step_channel
-        add = w.add_message
-        images = self._images
+        msgs = self._codec.encode(arrays, self._steps).view(np.uint8).reshape(n, size)
+        times = (np.asarray(arrays["timestamps"], np.float64) * 1e9).astype(np.int64)
         seq = self._steps + 1
+        prefix, self._prefix = self._prefix, b""
+        p = len(prefix)
+        step = self._step_channel
+        images = self._images
         if images is None:
-            for i in range(n):
-                t = times[i]
-                add(ch, t, raw[i * size : (i + 1) * size], t, seq + i)
+            buf = self._buffer(p + n * self._records.itemsize)
+            buf[:p] = np.frombuffer(prefix, np.uint8)
+            rec = buf[p:].view(self._records)
+            rec["op"] = _OP_MESSAGE
+            rec["length"] = self._records.itemsize - 9
+            rec["channel"] = step
+            rec["sequence"] = np.arange(seq, seq + n, dtype=np.uint32)
+            rec["log_time"] = times
+            rec["publish_time"] = times
+            rec["data"] = msgs
+            step_at = p + self._records.itemsize * np.arange(n, dtype=np.int64)
+            self._writer.add_chunk(buf, {step: times}, {step: step_at})
         else:
-            obs = arrays["observations"]
-            ts = arrays["timestamps"]
-            for i in range(n):
-                t = times[i]
-                add(self._obs_channel, t, images.encode(obs[i], float(ts[i])), t, seq + i)
-                add(ch, t, raw[i * size : (i + 1) * size], t, seq + i)
+            rec_dtype = self._frame_records(images)
+            buf = self._buffer(p + n * rec_dtype.itemsize)
+            buf[:p] = np.frombuffer(prefix, np.uint8)
+            rec = buf[p:].view(rec_dtype)
+            obs_ch = self._obs_channel
+            sequence = np.arange(seq, seq + n, dtype=np.uint32)
+            for part, channel in (("o", obs_ch), ("s", step)):
+                rec[f"{part}_op"] = _OP_MESSAGE
+                rec[f"{part}_channel"] = channel
+                rec[f"{part}_sequence"] = sequence
+                rec[f"{part}_log_time"] = times
+                rec[f"{part}_publish_time"] = times
+            split = self._step_record_at  # where the step's record starts in the pair
+            rec["o_length"] = split - 9
+            rec["s_length"] = rec_dtype.itemsize - split - 9
+            rec["o_head"] = images.heads(arrays["timestamps"])
+            rec["o_pix"] = np.ascontiguousarray(arrays["observations"]).reshape(n, -1)
+            rec["s_data"] = msgs
+            at = p + rec_dtype.itemsize * np.arange(n, dtype=np.int64)
+            self._writer.add_chunk(
+                buf,
+                {obs_ch: times, step: times},
+                {obs_ch: at, step: at + split},
+            )
         self._steps += n
-        w.flush()
+        self._file.flush()
+
+    def _frame_records(self, images: ImageCodec) -> np.dtype:
+        """The dtype of a frame's message record followed by its step's message record."""
+        if self._frame_dtype is None:
+            assert self._codec is not None
+            names: list[str] = []
+            formats: list[Any] = []
+            offsets: list[int] = []
+            pos = 0
+            for part, payload in (
+                ("o", [("head", images.head_size), ("pix", images.frame_bytes)]),
+                ("s", [("data", self._codec.message_size)]),
+            ):
+                fields: list[tuple[str, Any, int]] = [
+                    ("op", "u1", 1), ("length", "<u8", 8), ("channel", "<u2", 2),
+                    ("sequence", "<u4", 4), ("log_time", "<u8", 8), ("publish_time", "<u8", 8),
+                ]  # fmt: skip
+                fields += [(name, (np.uint8, (size,)), size) for name, size in payload]
+                for name, fmt, size in fields:
+                    names.append(f"{part}_{name}")
+                    formats.append(fmt)
+                    offsets.append(pos)
+                    pos += size
+            self._frame_dtype = np.dtype(
+                {"names": names, "formats": formats, "offsets": offsets, "itemsize": pos}
+            )
+            self._step_record_at = offsets[names.index("s_op")]
+        return self._frame_dtype
+
+    def _buffer(self, size: int) -> np.ndarray:
+        """``size`` bytes to lay a chunk out in, reused from batch to batch.
+
+        Reusing touched memory spares a page fault per 4 KiB of frames.
+        """
+        if self._chunk is None or len(self._chunk) < size:
+            self._chunk = np.empty(size, np.uint8)
+        return self._chunk[:size]
 
     def declare_layout(self, layout: Layout) -> None:
         if self._codec is None:
-            empty = {n: np.empty((0, *s.shape), s.dtype) for n, s in layout.specs.items()}
-            self.write_steps(layout, empty)
+            self._declare(layout)
 
     def finish(self, info: EpisodeInfo) -> None:
-        self._writer.flush()
         self._writer.add_metadata(
             END_MARKER,
             {

@@ -253,19 +253,42 @@ class ImageCodec:
             + b"\x32" + varint(self.frame_bytes)
         )  # fmt: skip
 
+    @property
+    def head_size(self) -> int:
+        """Bytes of a message before its pixels (the same for every frame)."""
+        return 2 + 12 + len(self._tail)
+
+    def heads(self, timestamps: np.ndarray) -> np.ndarray:
+        """The bytes before the pixels of each frame's message, one row per timestamp.
+
+        The timestamp's ``seconds`` and ``nanos`` are always written, as 5-byte
+        varints (padded with continuation bytes where the value is smaller, as
+        protobuf parsers accept), so every message of an episode has the same
+        size and a batch of them is laid out with numpy.
+        """
+        ts = np.asarray(timestamps, np.float64)
+        sec = np.floor(ts).astype(np.int64)
+        nanos = np.rint((ts - sec) * 1e9).astype(np.int64)
+        carry = nanos >= 1_000_000_000
+        sec += carry
+        nanos -= carry * 1_000_000_000
+        if len(ts) and (int(sec.min()) < 0 or int(sec.max()) >= 1 << 35):
+            raise DatasetError(
+                f"Expected frame timestamps in seconds since 1970, got {float(ts.min())} to "
+                f"{float(ts.max())}; store wall-clock times"
+            )
+        out = np.empty((len(ts), self.head_size), np.uint8)
+        out[:, 0], out[:, 1], out[:, 2], out[:, 8] = 0x0A, 12, 0x08, 0x10
+        for k in range(5):
+            more = 0x80 if k < 4 else 0
+            out[:, 3 + k] = (sec >> (7 * k)) & 0x7F | more
+            out[:, 9 + k] = (nanos >> (7 * k)) & 0x7F | more
+        out[:, 14:] = np.frombuffer(self._tail, np.uint8)
+        return out
+
     def encode(self, frame: np.ndarray, timestamp: float) -> bytes:
-        sec = math.floor(timestamp)
-        nanos = round((timestamp - sec) * 1e9)
-        if nanos >= 1_000_000_000:
-            sec, nanos = sec + 1, nanos - 1_000_000_000
-        ts = b""
-        if sec > 0:
-            ts += b"\x08" + varint(sec)
-        if nanos > 0:
-            ts += b"\x10" + varint(nanos)
-        return b"".join(
-            (b"\x0a", varint(len(ts)), ts, self._tail, np.ascontiguousarray(frame).data)
-        )
+        head = self.heads(np.array([timestamp]))[0].tobytes()
+        return head + np.ascontiguousarray(frame).tobytes()
 
     def data_offset(self, message: bytes | memoryview) -> int:
         """Where the pixel bytes start in an encoded message (a small field walk)."""
