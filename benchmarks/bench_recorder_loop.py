@@ -12,6 +12,8 @@ For each task, one JSON object reports:
   best time of 3 passes, so load from other processes mostly drifts out. The
   issue asks for >= 0.9 on Hopper-RR, >= 0.8 on Video Pinball-RR (frames
   stored) and >= 0.6 on Mountain Car-RR.
+  ``record_ratio_undrained`` leaves the drain out (the store's last batch of
+  each chunk is then not counted: the figure this benchmark gave before).
   ``record_step_ratio_median`` is the ratio of the median single-step times
   (the steady state, without the per-episode set-up the store does on an
   episode's first step). ``record_ratio_with_episode_ends`` also counts opening and closing each
@@ -108,6 +110,7 @@ def _interleaved(
     plans = [[choice_of(cfg.spec.id, a) for a in acts] for _, acts in episodes]
     best_bare: dict[tuple[int, int], float] = {}
     best_rec: dict[tuple[int, int], float] = {}
+    best_undrained: dict[tuple[int, int], float] = {}
     best_ends: dict[int, float] = {}
     bare_steps: list[float] = []
     rec_steps: list[float] = []
@@ -133,11 +136,13 @@ def _interleaved(
                         s0 = clock()
                         stream.step(choice)
                         rec_steps.append(clock() - s0)
+                    t2_undrained = clock()
                     _drain(stream)  # timed: the store's work on this chunk's steps is its cost
                     t2 = clock()
                     key = (e, c)
                     best_bare[key] = min(best_bare.get(key, np.inf), t1 - t0)
                     best_rec[key] = min(best_rec.get(key, np.inf), t2 - t1)
+                    best_undrained[key] = min(best_undrained.get(key, np.inf), t2_undrained - t1)
                 t0 = time.perf_counter()
                 stream.finish()
                 ends += time.perf_counter() - t0
@@ -150,6 +155,7 @@ def _interleaved(
         "bare": n / bare_s,
         "record": n / rec_s,
         "ratio": bare_s / rec_s,
+        "ratio_undrained": bare_s / sum(best_undrained.values()),
         "ratio_with_ends": bare_s / (rec_s + ends_s),
         "ends_ms": 1e3 * ends_s / len(episodes),
         "step_ratio_median": float(np.median(bare_steps) / np.median(rec_steps)),
@@ -196,6 +202,7 @@ def bench_task(task: str, steps: int, jitter_s: float, backend: str, tmp: Path) 
         "bare_steps_per_s": round(bare, 1),
         "record_steps_per_s": round(timed["record"], 1),
         "record_ratio": round(timed["ratio"], 3),
+        "record_ratio_undrained": round(timed["ratio_undrained"], 3),
         "record_step_ratio_median": round(timed["step_ratio_median"], 3),
         "bare_step_us_median": round(timed["bare_step_us_median"], 1),
         "record_step_us_median": round(timed["record_step_us_median"], 1),

@@ -242,6 +242,10 @@ class EpisodeSink(abc.ABC):
 
     #: Threads the sink may use to compress in parallel (set by the streaming writer).
     helpers: Executor | None = None
+    #: Whether, on two cores, one background thread should hash and write alone
+    #: (no hasher or compression helpers): right where the sink's own work is light
+    #: (mcap), wrong where it deflates frames (the hdf5 journal).
+    serial_on_few_cores: bool = False
 
     @abc.abstractmethod
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
@@ -298,6 +302,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._executor: ThreadPoolExecutor | None = None
         self._pending: Future[None] | None = None
         self._spare: dict[str, np.ndarray] | None = None
+        self._parallel = _PARALLEL or not sink.serial_on_few_cores
         sink.start(metadata, self._obs_spec, obs0)
 
     # The hot path -----------------------------------------------------------
@@ -409,7 +414,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
     def _write_batch(self, layout: Layout, batch: dict[str, np.ndarray]) -> None:
         """On the background thread: hash (on a helper thread with cores to spare), write."""
         self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
-        if not _PARALLEL:
+        if not self._parallel:
             self._hash_batch(batch)
             self._sink.write_steps(layout, batch)
             return
@@ -432,9 +437,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
         second one would take turns with the recording loop for the same core.
         """
         if self._executor is None:
-            workers = 3 if _PARALLEL else 1
+            workers = 3 if self._parallel else 1
             self._executor = ThreadPoolExecutor(workers, thread_name_prefix="demokit-episode")
-            self._sink.helpers = self._executor if _PARALLEL else None
+            self._sink.helpers = self._executor if self._parallel else None
         return self._executor
 
     def _wait(self) -> None:

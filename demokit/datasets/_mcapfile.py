@@ -281,6 +281,8 @@ class McapEpisodeSink(EpisodeSink):
     :meth:`write_steps` returns.
     """
 
+    serial_on_few_cores = True
+
     def __init__(self, path: Path, compression: str = "zstd") -> None:
         self.path = path
         try:
