@@ -1,4 +1,4 @@
-"""The one rich progress bar style used by fitting and evaluation."""
+"""The one rich progress bar of demokit's long-running work (record, import, convert, fit...)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,10 @@ from rich.progress import (
 
 
 def make_progress(transient: bool = False) -> Progress:
-    """A progress bar on stderr: description, bar, n/total, elapsed, remaining, status text."""
+    """A progress bar on stderr: description, bar, n/total, elapsed, remaining, status text.
+
+    Tasks must be added with a ``status`` field (``add_task(..., status="")``).
+    """
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),

@@ -72,16 +72,12 @@ def convert_cmd(
     force: Annotated[bool, typer.Option("--force", help="Replace DST if it exists.")] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress
-
+    from demokit._progress import make_progress
     from demokit.datasets.convert import ConvertConfig, convert
 
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
-    with Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        transient=True,
-    ) as bar:  # fmt: skip
-        task = bar.add_task("converting", total=None)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("converting", total=None, status="")
         result = convert(config, lambda done, total: bar.update(task, completed=done, total=total))
     typer.echo(
         f"converted {result.episodes} episodes ({result.steps} steps) to {result.dst} "
@@ -94,15 +90,11 @@ def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
 ) -> None:
     """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress
-
+    from demokit._progress import make_progress
     from demokit.datasets.verify import format_report, verify_dataset
 
-    with Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        transient=True,
-    ) as bar:  # fmt: skip
-        task = bar.add_task("verifying", total=None)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(
             path, lambda done, total: bar.update(task, completed=done, total=total)
         )
@@ -257,8 +249,8 @@ def import_agc_command(
     from pathlib import Path
 
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
+    from demokit._progress import make_progress
     from demokit.datasets.agc import ImportConfig, import_agc
 
     config = ImportConfig(
@@ -273,17 +265,8 @@ def import_agc_command(
         workers=workers,
         bumper_penalty=bumper_penalty,
     )
-    console = Console(stderr=True)
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        "frames",
-        TimeRemainingColumn(),
-        console=console,
-        transient=True,
-    ) as bar:
-        task = bar.add_task(f"importing {config.game}", total=None)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task(f"importing {config.game} (frames)", total=None, status="")
         report = import_agc(config, lambda done, n: bar.update(task, completed=done, total=n))
     Console().print(report.table(all_rows=all_rows))
 

@@ -347,11 +347,11 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
 
 class _Progress:
     def __init__(self, total: int, name: str) -> None:
-        from rich.progress import Progress
+        from demokit._progress import make_progress
 
-        self._p = Progress(transient=False)
+        self._p = make_progress()
         self._p.start()
-        self._task = self._p.add_task(f"recording ({name})", total=total)
+        self._task = self._p.add_task(f"recording ({name})", total=total, status="")
 
     def advance(self, i: int, info: Any) -> None:
         self._p.update(

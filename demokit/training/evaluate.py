@@ -338,7 +338,7 @@ class _progress:
     def __enter__(self) -> Any:
         if not self.enabled:
             return lambda: None
-        from demokit.training._progress import make_progress
+        from demokit._progress import make_progress
 
         self._bar = make_progress()
         self._bar.__enter__()

@@ -455,7 +455,7 @@ class _Bar:
 
     def __enter__(self) -> _Bar:
         if self.enabled:
-            from demokit.training._progress import make_progress
+            from demokit._progress import make_progress
 
             self._p = make_progress()
             self._p.__enter__()

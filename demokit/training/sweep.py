@@ -662,7 +662,7 @@ class _Bar:
     def __enter__(self) -> Callable[[Mapping[str, Any]], None]:
         if not self.enabled:
             return lambda row: None
-        from demokit.training._progress import make_progress
+        from demokit._progress import make_progress
 
         self._bar = make_progress()
         self._bar.__enter__()

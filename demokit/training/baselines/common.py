@@ -101,7 +101,7 @@ def _train_sarsa(config: BaselineConfig) -> Path:
     report: Callable[[int, int, float], None] | None = None
     bar: Any = None
     if config.progress:
-        from demokit.training._progress import make_progress
+        from demokit._progress import make_progress
 
         bar = make_progress()
         bar.__enter__()

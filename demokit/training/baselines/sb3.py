@@ -204,7 +204,7 @@ class _ProgressCallback:
             return contextlib.nullcontext(None)
         from stable_baselines3.common.callbacks import BaseCallback
 
-        from demokit.training._progress import make_progress
+        from demokit._progress import make_progress
 
         class _Bar(BaseCallback):
             def __init__(self) -> None:
