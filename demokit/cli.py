@@ -8,6 +8,7 @@ stays fast.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -293,6 +294,14 @@ def fit_cmd(
     rank_by: Annotated[
         str, typer.Option(help="Rank by the 'proxy' return, or by the 'true' one (diagnosis).")
     ] = "proxy",
+    status: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--status",
+            help="Episode statuses to rank and clone; repeat it (default: complete and "
+            "ended_by_operator, leaving out salvaged crash fragments).",
+        ),
+    ] = None,
     act: Annotated[
         str | None,
         typer.Option(
@@ -349,6 +358,8 @@ def fit_cmd(
         max_memory_mb=max_memory_mb,
         threads=threads,
     )
+    if status:
+        cfg = dataclasses.replace(cfg, statuses=tuple(status))
     from rich.console import Console
 
     outcomes = fit_outcomes(cfg)

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from demokit.datasets.api import DatasetReader, EpisodeInfo
+from demokit.datasets.schema import STATUSES
 from demokit.errors import ConfigError, DatasetError
 from demokit.training.bc import LoopResult, LoopSettings, train_loop
 from demokit.training.data import (
@@ -109,6 +110,10 @@ class FitConfig:
         threads: Torch threads (default: 1 for the MLPs, up to 2 for the conv net).
         name: Prefix of the policy files (default: the dataset's name).
         progress: Show progress bars.
+        statuses: Which episodes take part in ranking and cloning, by status. The
+            default leaves out ``salvaged`` ones: a crash fragment of a Mountain Car
+            episode has few (negative) proxy rewards and would top a proxy ranking.
+            ``ended_by_operator`` stays in (Atari Grand Challenge players who quit).
     """
 
     dataset: Path
@@ -129,6 +134,7 @@ class FitConfig:
     threads: int | None = None
     name: str | None = None
     progress: bool = True
+    statuses: Sequence[str] = ("complete", "ended_by_operator")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
@@ -155,12 +161,21 @@ class FitConfig:
             object.__setattr__(self, "hidden", hidden)
         if not self.max_memory_mb > 0:
             raise ConfigError(f"Expected max_memory_mb > 0, got {self.max_memory_mb}")
+        statuses = tuple(dict.fromkeys(self.statuses))
+        bad = [x for x in statuses if x not in STATUSES]
+        if not statuses or bad:
+            raise ConfigError(
+                f"Expected episode statuses from {list(STATUSES)}, got {list(self.statuses)}; "
+                "pass e.g. --status complete"
+            )
+        object.__setattr__(self, "statuses", statuses)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["dataset"] = str(self.dataset)
         d["out"] = None if self.out is None else str(self.out)
         d["qs"] = list(self.qs)
+        d["statuses"] = list(self.statuses)
         d["hidden"] = None if self.hidden is None else list(self.hidden)
         return d
 
@@ -222,11 +237,12 @@ def fit_outcomes(config: FitConfig, reader: DatasetReader | None = None) -> list
 def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
     family = family_of(reader.task_id)
     act = check_act(family, config.act)
-    infos = [e for e in reader.episodes if e.length > 0]
+    infos = [e for e in reader.episodes if e.length > 0 and e.metadata.status in config.statuses]
     if not infos:
         raise DatasetError(
-            f"Expected episodes with at least one step in {str(config.dataset)!r}, got "
-            f"{len(reader.episodes)} episodes and none with steps; record some first"
+            f"Expected episodes with at least one step and status in {list(config.statuses)} "
+            f"in {str(config.dataset)!r}, got {len(reader.episodes)} episodes and none such; "
+            "record some first, or widen --status"
         )
     task_kwargs = dict(infos[0].metadata.task_kwargs)
     fingerprint = reader.fingerprint()

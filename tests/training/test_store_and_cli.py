@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from demokit.cli import main
@@ -103,3 +105,31 @@ def test_cli_errors_are_one_line(dataset: Path, tmp_path: Path, capsys) -> None:
     assert "could not be read" in err and "Traceback" not in err and err.count("\n") == 1
     assert main(["fit", str(tmp_path / "nothing-here"), "--out", str(tmp_path)]) == 1
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_salvaged_episodes_stay_out_of_the_ranking_unless_asked(tmp_path: Path, episodes) -> None:  # type: ignore[no-untyped-def]
+    # A crash fragment: the best episode's first steps, salvaged, with the top proxy return.
+    best = max(episodes, key=lambda e: e.proxy_return)
+    k = 5
+    fragment = dataclasses.replace(
+        best,
+        observations=best.observations[: k + 1],
+        actions=best.actions[:k],
+        proxy_rewards=np.full(k, 10.0),
+        true_rewards=best.true_rewards[:k],
+        terminated=np.zeros(k, bool),
+        truncated=np.zeros(k, bool),
+        timestamps=best.timestamps[:k],
+        channels={n: a[:k] for n, a in best.channels.items()},
+        metadata=dataclasses.replace(best.metadata, episode_id="fragment", status="salvaged"),
+    )
+    path = tmp_path / "demos.h5"
+    with open_writer(path, MC_TASK) as w:
+        for e in [*episodes, fragment]:
+            w.add_episode(e)
+    common = {"dataset": path, "qs": (0.01,), "steps": 2, "progress": False}
+    (default,) = fit(FitConfig(**common, out=tmp_path / "a"))
+    assert load_payload(default)["selection"]["episode_ids"] == [best.episode_id]
+    (wide,) = fit(FitConfig(**common, out=tmp_path / "b", statuses=("complete", "salvaged")))
+    assert load_payload(wide)["selection"]["episode_ids"] == ["fragment"]
+    assert main(["fit", str(path), "--status", "salvaged", "--status", "bogus"]) == 1
