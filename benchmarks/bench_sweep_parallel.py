@@ -1,6 +1,6 @@
 """Sweep wall-clock time: worker processes against one process, on the same grid.
 
-Records a small Mountain Car-RR dataset with a noisy energy-pumping controller,
+Records a small Mountain Car-RR dataset with the scripted demonstrator,
 then runs the same sweep (4 cloning cells and 2 SARSA cells, default budgets)
 with ``workers=1`` and ``workers=2`` into fresh folders, and a third time into
 the finished folder (resume: every cell reused). Prints one JSON object with
@@ -17,40 +17,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 TASK = "demokit/MountainCarRR-v0"
 
 
 def make_dataset(path: Path, episodes: int) -> Path:
-    from demokit.datasets import open_writer
-    from demokit.datasets.schema import EpisodeMetadata
-    from demokit.envs import make_task
+    """Record ``episodes`` scripted Mountain Car-RR demonstrations into ``path``."""
+    from demokit.recorder import RecordConfig, record
 
-    env = make_task(TASK)
-    rng = np.random.default_rng(0)
-    with open_writer(path, TASK) as w:
-        for i in range(episodes):
-            noise = rng.uniform(0.0, 0.7)
-            obs, _ = env.reset(seed=i)
-            meta = EpisodeMetadata(w.next_episode_id("ep"), TASK, seed=i)
-            with w.begin_episode(meta, obs) as ep:
-                while True:
-                    a = 2 if obs[1] >= 0 else 0
-                    if rng.random() < noise:
-                        a = int(rng.integers(3))
-                    obs, _r, term, trunc, info = env.step(a)
-                    ep.step(
-                        a,
-                        obs,
-                        info["proxy_reward"],
-                        info["true_reward"],
-                        term,
-                        trunc,
-                        info["channels"],
-                    )
-                    if term or trunc:
-                        break
+    record(RecordConfig(task=TASK, agent="scripted", episodes=episodes, seed=0, out=path))
     return path
 
 

@@ -1,7 +1,7 @@
 """Fit time of ``demokit fit`` on Mountain Car-RR and Hopper-RR datasets of the paper's size.
 
-Builds the datasets first (not timed): episodes of scripted agents of mixed
-skill played on the real tasks and written to an hdf5 dataset, 900 Mountain
+Builds the datasets first (not timed): demokit's scripted demonstrators at 8
+skill levels, recorded on the real tasks into an hdf5 dataset, 900 Mountain
 Car-RR episodes and 3,835 Hopper-RR episodes by default (the paper's counts).
 Then times :func:`demokit.training.fit.fit` for each q (loading, selection,
 training with validation and early stopping, writing the policy file).
@@ -38,78 +38,21 @@ MC_TASK = "demokit/MountainCarRR-v0"
 HOPPER_TASK = "demokit/HopperRR-v0"
 
 
-def _episode(env: Any, act: Any, eid: str, seed: int, task_id: str) -> Any:
-    from demokit.datasets.schema import Episode, EpisodeMetadata
-
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    o, a, p, t, te, tr = [obs], [], [], [], [], []
-    while True:
-        action = act(obs, rng)
-        obs, _r, term, trunc, info = env.step(action)
-        o.append(obs)
-        a.append(action)
-        p.append(info["proxy_reward"])
-        t.append(info["true_reward"])
-        te.append(term)
-        tr.append(trunc)
-        if term or trunc:
-            break
-    n = len(a)
-    return Episode(
-        observations=np.asarray(o, np.float32),
-        actions=np.asarray(a),
-        proxy_rewards=np.asarray(p),
-        true_rewards=np.asarray(t),
-        terminated=np.asarray(te),
-        truncated=np.asarray(tr),
-        timestamps=np.arange(n) / 30.0,
-        metadata=EpisodeMetadata(episode_id=eid, task_id=task_id, seed=seed, operator="bench"),
-    )
-
-
 def build_dataset(task: str, episodes: int, root: Path) -> tuple[Path, int]:
-    """Write ``episodes`` episodes of mixed-skill agents; returns the path and total steps."""
-    from demokit.datasets import open_writer
-    from demokit.envs import make_task
+    """Record ``episodes`` scripted demonstrations at 8 skill levels; returns path and steps."""
+    from demokit.datasets import open_dataset
+    from demokit.recorder import RecordConfig, record
 
-    env = make_task(task)
-    if task == MC_TASK:
-
-        def agent(noise: float) -> Any:
-            def act(obs: np.ndarray, rng: np.random.Generator) -> int:
-                if rng.random() < noise:
-                    return int(rng.integers(3))
-                return 2 if obs[1] >= 0 else 0
-
-            return act
-
-    else:
-        from demokit.envs.hopper import HOPPER_ACTIONS
-
-        def agent(noise: float) -> Any:
-            lean = 4 * noise  # more skilled agents also lean less
-
-            def act(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-                u = rng.random()
-                if u < noise:
-                    return HOPPER_ACTIONS[int(rng.integers(27))].astype(np.float32)
-                if u < noise + lean:  # push the foot forward: raises the proxy
-                    return np.array([0.0, 0.0, 1.0], np.float32)
-                return np.zeros(3, np.float32)  # hold still: stands for a while
-
-            return act
-
-    noises = np.linspace(0.05, 0.8, 8) if task == MC_TASK else np.linspace(0.0, 0.1, 8)
     path = root / f"{task.split('/')[-1]}.h5"
-    steps = 0
-    with open_writer(path, task, backend="hdf5") as w:
-        for i in range(episodes):
-            ep = _episode(env, agent(float(noises[i % 8])), f"ep-{i:06d}", i, task)
-            steps += ep.length
-            w.add_episode(ep)
-    env.close()
-    return path, steps
+    skills = np.linspace(0.2, 0.9, 8)
+    for k, skill in enumerate(skills):
+        n = episodes // 8 + (1 if k < episodes % 8 else 0)
+        config = RecordConfig(
+            task=task, agent="scripted", episodes=n, seed=k * episodes, skill=float(skill), out=path
+        )
+        record(config)
+    with open_dataset(path) as ds:
+        return path, sum(e.length for e in ds.episodes)
 
 
 def bare_loop(family: str, updates: int, batch: int, n_steps: int) -> float:
