@@ -138,6 +138,9 @@ class JournalSink(EpisodeSink):
         finally:
             self.path.unlink(missing_ok=True)
 
+    def release(self) -> None:
+        self._file.close()
+
 
 def _deflate_rows(rows: np.ndarray) -> list[bytes]:
     return [zlib.compress(np.ascontiguousarray(row).data, DEFLATE_LEVEL) for row in rows]

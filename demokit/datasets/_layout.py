@@ -17,12 +17,19 @@ import math
 import os
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from demokit.datasets._workers import (
+    BatchStore,
+    ProcessWorker,
+    ThreadWorker,
+    buffer_sets,
+    use_process,
+)
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import (
     STATUSES,
@@ -267,6 +274,14 @@ class EpisodeSink(abc.ABC):
     def discard(self) -> None:
         """Remove everything written for this episode."""
 
+    @abc.abstractmethod
+    def release(self) -> None:
+        """Close this process's handle on the episode without writing to it.
+
+        Called in the recording process once a child process has taken the
+        episode over (the child keeps writing through its own copy).
+        """
+
 
 class BufferedEpisodeWriter(EpisodeWriter):
     """The streaming :class:`EpisodeWriter` of both backends; the sink differs."""
@@ -295,14 +310,12 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._n = 0
         self._total = 0
         self._closed = False
-        self._checksum: ChecksumAccumulator | None = None
-        self._rewards: list[tuple[np.ndarray, np.ndarray]] = []
         self._last_flush = time.monotonic()
         self._start_wall = time.time()
-        self._executor: ThreadPoolExecutor | None = None
-        self._pending: Future[None] | None = None
-        self._spare: dict[str, np.ndarray] | None = None
-        self._parallel = _PARALLEL or not sink.serial_on_few_cores
+        self._worker: ThreadWorker | ProcessWorker | None = None
+        self._sets: list[dict[str, np.ndarray]] = []
+        self._set = 0
+        self._memory: Any = None
         sink.start(metadata, self._obs_spec, obs0)
 
     # The hot path -----------------------------------------------------------
@@ -366,10 +379,17 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._layout = layout
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
         self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
-        self._bufs = {n: np.empty((self._cap, *s.shape), s.dtype) for n, s in layout.specs.items()}
+        checksum = ChecksumAccumulator(layout)
+        checksum.add("observations", self._obs0[None])
+        # Helper threads hash (and compress) beside the writing one, with cores to spare.
+        helpers = 2 if _PARALLEL or not self._sink.serial_on_few_cores else 0
+        store = BatchStore(self._sink, layout, checksum, helpers)
+        shared = use_process(self._obs_spec.row_bytes)
+        self._memory, self._sets = buffer_sets(layout.specs, self._cap, shared)
+        self._bufs = self._sets[0]
         self._bind_buffers()
-        self._checksum = ChecksumAccumulator(layout)
-        self._checksum.add("observations", self._obs0[None])
+        worker = ProcessWorker if shared else ThreadWorker
+        self._worker = worker(store, self._sets)
 
     def _bind_buffers(self) -> None:
         assert self._layout is not None
@@ -386,8 +406,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
         """Hand the buffered steps to the backend and wait until it has written them.
 
         The writer flushes on its own about once a second (or when its buffer is
-        full) without waiting: a background thread hashes, encodes, compresses
-        and writes the batch while the next one fills.
+        full) without waiting: a worker (a background thread, or a child process
+        for frames; see :mod:`demokit.datasets._workers`) hashes, encodes,
+        compresses and writes the batch while the next one fills.
         """
         self._submit()
         self._wait()
@@ -395,70 +416,30 @@ class BufferedEpisodeWriter(EpisodeWriter):
     def _submit(self) -> None:
         self._last_flush = time.monotonic()
         n = self._n
-        if n == 0 or self._layout is None:
+        if n == 0 or self._worker is None:
             return
         self._wait()  # at most one batch in flight: memory stays bounded
-        batch = {name: buf[:n] for name, buf in self._bufs.items()}
-        self._pending = self._pool().submit(self._write_batch, self._layout, batch)
+        self._worker.submit(self._set, n)
         self._total += n
         self._n = 0
-        # Fill the other buffer set while this one is written: the set in flight
-        # before is free (waited for above). Reusing touched memory avoids a page
+        # Fill the other buffer set while this one is written (the batch before
+        # it is done: waited for above). Reusing touched memory avoids a page
         # fault per 4 KiB on every frame copied in (costly on some machines).
-        spare, self._spare = self._spare, self._bufs
-        self._bufs = (
-            spare if spare is not None else {k: np.empty_like(b) for k, b in self._bufs.items()}
-        )
+        self._set ^= 1
+        self._bufs = self._sets[self._set]
         self._bind_buffers()
-
-    def _write_batch(self, layout: Layout, batch: dict[str, np.ndarray]) -> None:
-        """On the background thread: hash (on a helper thread with cores to spare), write."""
-        self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
-        if not self._parallel:
-            self._hash_batch(batch)
-            self._sink.write_steps(layout, batch)
-            return
-        hashed = self._pool().submit(self._hash_batch, batch)
-        try:
-            self._sink.write_steps(layout, batch)
-        finally:
-            hashed.result()
-
-    def _hash_batch(self, batch: dict[str, np.ndarray]) -> None:
-        assert self._checksum is not None
-        for name, rows in batch.items():
-            self._checksum.add(name, rows)
-
-    def _pool(self) -> ThreadPoolExecutor:
-        """The batch writer's thread, plus a hasher and a compression helper on 3+ cores.
-
-        Hashing and compressing release the GIL, so they run beside the
-        recording loop. On two cores one background thread does all of it: a
-        second one would take turns with the recording loop for the same core.
-        """
-        if self._executor is None:
-            workers = 3 if self._parallel else 1
-            self._executor = ThreadPoolExecutor(workers, thread_name_prefix="demokit-episode")
-            self._sink.helpers = self._executor if self._parallel else None
-        return self._executor
 
     def _wait(self) -> None:
         """Wait for the batch in flight; its error (disk full...) is raised here."""
-        pending, self._pending = self._pending, None
-        if pending is None:
+        if self._worker is None:
             return
         try:
-            pending.result()
+            self._worker.wait()
         except OSError as exc:
             raise DatasetError(
                 f"Expected to write the steps of episode {self._metadata.episode_id}, got "
                 f"{exc}; free disk space or check the dataset's folder, then record again"
             ) from exc
-
-    def _shutdown(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown(wait=True)
-            self._executor = None
 
     # Closing ----------------------------------------------------------------
     @property
@@ -485,8 +466,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
         except BaseException:
             self.discard()
             raise
-        self._shutdown()
-        if self._total == 0 or self._checksum is None:
+        if self._total == 0:
             self.discard()
             raise DatasetError(
                 f"Expected at least one step in episode {self._metadata.episode_id}, got 0; "
@@ -508,16 +488,13 @@ class BufferedEpisodeWriter(EpisodeWriter):
             raise DatasetError(f"Expected known metadata fields, got {sorted(metadata)}") from exc
         if final.episode_id != self._metadata.episode_id:
             raise DatasetError("Expected finish() to keep the episode_id, got a new one")
-        proxy = np.concatenate([p for p, _ in self._rewards])
-        true = np.concatenate([t for _, t in self._rewards])
-        info = EpisodeInfo(
-            metadata=final,
-            length=self._total,
-            proxy_return=float(np.sum(proxy, dtype=np.float64)),
-            true_return=float(np.sum(true, dtype=np.float64)),
-            checksum=self._checksum.result(final),
-        )
-        self._sink.finish(info)
+        assert self._worker is not None
+        worker, self._worker = self._worker, None
+        try:
+            info = worker.finish(final, self._total)
+        except BaseException:
+            worker.discard()  # the file stays as written: salvaged when next opened
+            raise
         self._closed = True
         self._on_close(self, info)
         return info
@@ -527,11 +504,10 @@ class BufferedEpisodeWriter(EpisodeWriter):
             return
         self._closed = True
         try:
-            self._wait()
-        except Exception:
-            pass
+            if self._worker is not None:
+                self._worker.discard()
+                self._worker = None
         finally:
-            self._shutdown()
             self._sink.discard()
             self._on_close(self, None)
 

@@ -468,6 +468,9 @@ class McapEpisodeSink(EpisodeSink):
         finally:
             self.path.unlink(missing_ok=True)
 
+    def release(self) -> None:
+        self._file.close()
+
 
 def _ns(t: float) -> int:
     return int(t * 1e9)

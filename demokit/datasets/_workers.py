@@ -1,0 +1,302 @@
+"""Where a streaming episode's batches are hashed, compressed and written.
+
+A streaming episode (:class:`demokit.datasets._layout.BufferedEpisodeWriter`)
+fills one set of buffers while the batch before it is written. The writing,
+:class:`BatchStore` (sum the rewards, hash every array, hand the batch to the
+backend's sink), runs in one of two workers:
+
+- :class:`ThreadWorker`, a background thread of the recording process. Its
+  heavy calls (hashing, compression, file writes) release the GIL, but each
+  of them has to take the GIL back from the recording loop, and the loop
+  loses a little at every hand-over: cheap for small steps, the largest cost
+  of recording when every step carries a frame.
+- :class:`ProcessWorker`, a child process forked when the episode's first
+  step arrives. The buffers are shared memory, so a batch is handed over as
+  two integers on a pipe, and the child's work takes nothing from the
+  recording loop's interpreter. Used for large observations (frames) where
+  ``os.fork`` is safe to use (Linux).
+
+Crash safety is the same for both: the episode file holds every batch written
+so far, so a killed recorder leaves a file that the next writer salvages. A
+child whose parent dies sees its pipe close, finishes nothing and exits; it
+holds the dataset's writer lock (inherited) until then, so no other writer
+touches the dataset while it may still be writing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import os
+import signal
+import sys
+from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from multiprocessing import Pipe
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.schema import EpisodeMetadata
+from demokit.errors import DatasetError
+
+#: Observations of at least this many bytes a row are written by a child process.
+PROCESS_ROW_BYTES = 16 * 1024
+#: Whether child processes may be used at all (``fork`` of a process that holds
+#: windows or system frameworks is only dependable on Linux).
+PROCESS_WORKERS = sys.platform.startswith("linux") and hasattr(os, "fork")
+
+Buffers = dict[str, np.ndarray]
+
+
+def use_process(obs_row_bytes: int) -> bool:
+    """Whether an episode with observations of this size is written by a child process."""
+    return PROCESS_WORKERS and obs_row_bytes >= PROCESS_ROW_BYTES
+
+
+def buffer_sets(specs: Mapping[str, Any], rows: int, shared: bool) -> tuple[Any, list[Buffers]]:
+    """Two sets of ``rows``-row buffers for the arrays in ``specs`` (name to ArraySpec).
+
+    With ``shared`` they live in one anonymous shared mapping (returned first,
+    to keep it alive), which a forked child sees as the parent writes it.
+    """
+    if not shared:
+        return None, [
+            {n: np.empty((rows, *s.shape), s.dtype) for n, s in specs.items()} for _ in range(2)
+        ]
+    sizes = {n: -(-rows * s.row_bytes // 64) * 64 for n, s in specs.items()}
+    memory = mmap.mmap(-1, max(1, 2 * sum(sizes.values())))
+    sets: list[Buffers] = []
+    offset = 0
+    for _ in range(2):
+        bufs: Buffers = {}
+        for n, s in specs.items():
+            bufs[n] = np.ndarray((rows, *s.shape), s.dtype, buffer=memory, offset=offset)
+            offset += sizes[n]
+        sets.append(bufs)
+    return memory, sets
+
+
+class BatchStore:
+    """Writes batches into a sink while summing rewards and hashing every array.
+
+    Args:
+        sink: The backend's :class:`~demokit.datasets._layout.EpisodeSink`.
+        layout: The episode's layout.
+        checksum: A :class:`~demokit.datasets._layout.ChecksumAccumulator` that
+            already holds the reset observation.
+        helpers: Threads to hash and compress on beside the writing one, or 0.
+    """
+
+    def __init__(self, sink: Any, layout: Any, checksum: Any, helpers: int) -> None:
+        self.sink = sink
+        self.layout = layout
+        self.checksum = checksum
+        self._helper_threads = helpers
+        self._helpers: ThreadPoolExecutor | None = None
+        self._rewards: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _pool(self) -> ThreadPoolExecutor | None:
+        if self._helpers is None and self._helper_threads:
+            self._helpers = ThreadPoolExecutor(
+                self._helper_threads, thread_name_prefix="demokit-episode"
+            )
+            self.sink.helpers = self._helpers
+        return self._helpers
+
+    def write(self, batch: Buffers) -> None:
+        """Hash (on a helper thread where there are some) and write one batch."""
+        self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
+        pool = self._pool()
+        if pool is None:
+            self._hash(batch)
+            self.sink.write_steps(self.layout, batch)
+            return
+        hashed = pool.submit(self._hash, batch)
+        try:
+            self.sink.write_steps(self.layout, batch)
+        finally:
+            hashed.result()
+
+    def _hash(self, batch: Buffers) -> None:
+        for name, rows in batch.items():
+            self.checksum.add(name, rows)
+
+    def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
+        """Close the episode in the sink (end marker, durable) and return its index row."""
+        self.close()
+        proxy = np.concatenate([p for p, _ in self._rewards])
+        true = np.concatenate([t for _, t in self._rewards])
+        info = EpisodeInfo(
+            metadata=metadata,
+            length=length,
+            proxy_return=float(np.sum(proxy, dtype=np.float64)),
+            true_return=float(np.sum(true, dtype=np.float64)),
+            checksum=self.checksum.result(metadata),
+        )
+        self.sink.finish(info)
+        return info
+
+    def close(self) -> None:
+        if self._helpers is not None:
+            self._helpers.shutdown(wait=True)
+            self._helpers = None
+
+
+class ThreadWorker:
+    """Writes each batch on one background thread of this process."""
+
+    def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
+        self._store = store
+        self._sets = sets
+        self._thread = ThreadPoolExecutor(1, thread_name_prefix="demokit-episode")
+        self._pending: Future[None] | None = None
+
+    def submit(self, which: int, rows: int) -> None:
+        """Start writing the first ``rows`` rows of buffer set ``which``."""
+        batch = {name: buf[:rows] for name, buf in self._sets[which].items()}
+        self._pending = self._thread.submit(self._store.write, batch)
+
+    def wait(self) -> None:
+        """Wait for the batch in flight; its error is raised here."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
+        self.wait()
+        self._thread.shutdown(wait=True)
+        return self._store.finish(metadata, length)
+
+    def discard(self) -> None:
+        try:
+            with contextlib.suppress(Exception):
+                self.wait()
+        finally:
+            self._thread.shutdown(wait=True)
+            self._store.close()
+
+
+class ProcessWorker:
+    """Writes each batch in a forked child process, from buffers in shared memory.
+
+    The parent keeps its copy of the sink only to remove the episode on
+    discard; everything else the sink does happens in the child.
+    """
+
+    def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
+        parent, child = Pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: serve until the episode ends or the parent goes
+            code = 1
+            try:
+                parent.close()
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the recorder's
+                code = _serve(child, store, sets)
+            finally:
+                os._exit(code)
+        child.close()
+        self._conn: Connection | None = parent
+        self._pid = pid
+        self._busy = False
+        store.sink.release()  # the child owns the episode file from here on
+
+    def _call(self, *message: Any) -> Any:
+        assert self._conn is not None
+        try:
+            self._conn.send(message)
+            self._busy = True
+            return self._reply()
+        except (OSError, EOFError) as exc:
+            raise self._died(exc) from exc
+
+    def _reply(self) -> Any:
+        assert self._conn is not None
+        try:
+            kind, value = self._conn.recv()
+        except (OSError, EOFError) as exc:
+            raise self._died(exc) from exc
+        finally:
+            self._busy = False
+        if kind == "oserror":
+            raise OSError(value)
+        if kind == "error":
+            raise DatasetError(
+                f"Expected the episode writer process to write its batch, got {value}; "
+                "the episode is kept up to the last batch written"
+            )
+        return value
+
+    def _died(self, exc: BaseException) -> DatasetError:
+        self._reap()
+        return DatasetError(
+            f"Expected the episode writer process (pid {self._pid}) to be running, got "
+            f"{type(exc).__name__}: it has died (killed?); the episode is kept up to its last "
+            "written batch and is salvaged when the dataset is next opened for writing"
+        )
+
+    def submit(self, which: int, rows: int) -> None:
+        """Start writing the first ``rows`` rows of buffer set ``which``."""
+        assert self._conn is not None
+        try:
+            self._conn.send(("batch", which, rows))
+        except OSError as exc:
+            raise self._died(exc) from exc
+        self._busy = True
+
+    def wait(self) -> None:
+        """Wait for the batch in flight; its error is raised here."""
+        if self._busy:
+            self._reply()
+
+    def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
+        self.wait()
+        info = self._call("finish", metadata, length)
+        self._reap()
+        assert isinstance(info, EpisodeInfo)
+        return info
+
+    def discard(self) -> None:
+        with contextlib.suppress(Exception):
+            self.wait()
+        if self._conn is not None:
+            with contextlib.suppress(OSError):
+                self._conn.send(("discard",))
+        self._reap()
+
+    def _reap(self) -> None:
+        """Close the pipe and collect the child (it exits once the pipe is closed)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        if self._pid:
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(self._pid, 0)
+            self._pid = 0
+
+
+def _serve(conn: Connection, store: BatchStore, sets: list[Buffers]) -> int:
+    """The child's loop: write batches until told to finish or discard, or the pipe closes."""
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return 1  # the recorder is gone: the file keeps what was written; salvage it later
+        op = message[0]
+        try:
+            if op == "batch":
+                _, which, rows = message
+                store.write({name: buf[:rows] for name, buf in sets[which].items()})
+                conn.send(("ok", None))
+            elif op == "finish":
+                conn.send(("ok", store.finish(message[1], message[2])))
+                return 0
+            else:  # discard
+                store.close()
+                return 0
+        except OSError as exc:
+            conn.send(("oserror", str(exc)))
+        except Exception as exc:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
