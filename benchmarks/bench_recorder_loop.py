@@ -2,23 +2,26 @@
 
 For each task, one JSON object reports:
 
-- ``record_ratio``: steps/s of the recording loop without an fps cap (env step,
-  then the step streamed into the store with both rewards, channels and a
-  timestamp, the store writing in the background) divided by steps/s
-  of the bare env loop (``env.step`` only), on the same actions: the scripted
-  demonstrator's, replayed, so episodes have realistic lengths. The two run
-  side by side on two envs, alternating chunks of 500 steps (a recorded chunk
-  timed until the store has written all its steps), and each chunk keeps its
-  best time of 3 passes, so load from other processes mostly drifts out. The
-  issue asks for >= 0.9 on Hopper-RR, >= 0.8 on Video Pinball-RR (frames
-  stored) and >= 0.6 on Mountain Car-RR.
-  ``record_ratio_undrained`` leaves the drain out (the store's last batch of
-  each chunk is then not counted: the figure this benchmark gave before).
-  ``record_step_ratio_median`` is the ratio of the median single-step times
-  (the steady state, without the per-episode set-up the store does on an
-  episode's first step). ``record_ratio_with_episode_ends`` also counts opening and closing each
-  episode, a cost per episode rather than per step (the store makes every
-  episode durable with fsync): ``episode_open_close_ms``.
+- ``record_ratio``: steps/s of the recording loop without an fps cap divided by
+  steps/s of the bare env loop (``env.step`` only), on the same actions: the
+  scripted demonstrator's, replayed, so episodes have realistic lengths. The
+  recording loop steps the env and streams every step into the store with
+  both rewards, channels and a timestamp while the store writes in the
+  background; its time also counts the flush each episode closes with, so no
+  writing is left out of the count. The two run side by side on two envs,
+  alternating chunks of 250 steps of the same episode (the store batching as
+  in use: no flush between chunks), so a change in the machine's speed hits
+  both alike (a batch the store is still writing may overlap the next bare
+  chunk, on the other core); each chunk keeps its best time of 5 passes, so
+  load from other processes mostly drifts out. The issue asks for
+  >= 0.9 on Hopper-RR, >= 0.8 on Video Pinball-RR (frames stored) and >= 0.6 on
+  Mountain Car-RR. ``record_ratio_undrained`` leaves out the flush at the end
+  of each episode. ``record_step_ratio_median`` is the ratio of the median
+  single-step times (the steady state).
+- ``record_ratio_with_episode_ends`` also counts resetting the task and
+  opening and closing each episode on both sides (the store makes every
+  episode durable with fsync): ``episode_open_close_ms`` is what the store adds
+  per episode, beyond the reset.
 - ``session_ratio``: the same for the keyboard session (events, keymap, view and
   HUD drawn to a headless window, store) against the bare env loop. Drawing is
   a fixed cost per frame, so this ratio is low where the env step is cheap; it
@@ -54,8 +57,6 @@ from demokit.recorder.scripted import choice_of, make_demonstrator
 from demokit.recorder.stream import EpisodeStream
 
 TASKS = ("mountaincar-rr", "hopper-rr", "pinball-rr")
-#: Steps per timed chunk (bare and recorded chunks alternate).
-CHUNK = 500
 
 
 def _episodes(task: str, steps: int, kwargs: dict[str, Any]) -> list[tuple[int, list[Any]]]:
@@ -81,11 +82,12 @@ def _episodes(task: str, steps: int, kwargs: dict[str, Any]) -> list[tuple[int, 
     return out
 
 
-def _drain(stream: EpisodeStream) -> None:
-    """Wait until the store has written every step handed to it so far."""
-    flush = getattr(stream.episode, "flush", None)
-    if flush is not None:
-        flush()
+#: Steps per timed chunk: bare and recorded chunks of an episode alternate.
+CHUNK = 250
+
+
+def _best(best: dict[Any, float], key: Any, seconds: float) -> None:
+    best[key] = min(best.get(key, np.inf), seconds)
 
 
 def _interleaved(
@@ -95,37 +97,38 @@ def _interleaved(
     tmp: Path,
     passes: int,
 ) -> dict[str, float]:
-    """Time bare and recorded stepping of the same actions, interleaved chunk by chunk.
+    """Time bare and recorded play of the same episodes, chunk by chunk.
 
-    Two envs play the same episodes side by side: a chunk of up to ``CHUNK`` steps
-    on the bare env, then the same chunk recorded on the other one. The store
-    writes in the background; a recorded chunk's time ends when the store has
-    written all of its steps (drained), so the next bare chunk runs on a quiet
-    writer and no writing is left out of the count, whatever the store's batch
-    size (the last batch's writing overlaps no stepping, so this errs against
-    the store). Each chunk keeps its best time over ``passes`` passes, so load
-    from other processes drifts out.
+    Two envs play the same episodes side by side: a chunk of up to ``CHUNK``
+    steps on the bare env, then the same chunk recorded on the other one, so a
+    change in the machine's speed hits both alike. The store batches as it
+    does in use (no flush between chunks); an episode's recorded time also
+    counts the flush that closing it starts with, so every step's writing is
+    counted. Each chunk, flush, reset, opening and closing keeps its best time
+    over ``passes`` passes.
     """
     bare_env, rec_env = make_task(cfg.spec.id, **kwargs), make_task(cfg.spec.id, **kwargs)
     plans = [[choice_of(cfg.spec.id, a) for a in acts] for _, acts in episodes]
-    best_bare: dict[tuple[int, int], float] = {}
-    best_rec: dict[tuple[int, int], float] = {}
-    best_undrained: dict[tuple[int, int], float] = {}
-    best_ends: dict[int, float] = {}
+    best: dict[str, dict[Any, float]] = {
+        k: {} for k in ("bare", "bare_reset", "rec", "drain", "begin", "finish")
+    }
     bare_steps: list[float] = []
     rec_steps: list[float] = []
     suffix = ".h5" if cfg.backend() == "hdf5" else ""
+    clock = time.perf_counter
     for p in range(passes):
         path = tmp / f"{cfg.spec.short_name}-pass{p}{suffix}"
         with open_writer(path, cfg.spec.id, backend=cfg.backend()) as w:
             stream = EpisodeStream(rec_env, w, episode_fields(cfg, None, "bench"))
             for e, (seed, acts) in enumerate(episodes):
+                t0 = clock()
                 bare_env.reset(seed=seed)
-                t0 = time.perf_counter()
+                t1 = clock()
                 stream.begin(seed)
-                ends = time.perf_counter() - t0
+                t2 = clock()
+                _best(best["bare_reset"], e, t1 - t0)
+                _best(best["begin"], e, t2 - t1)
                 for c in range(0, len(acts), CHUNK):
-                    clock = time.perf_counter
                     t0 = clock()
                     for a in acts[c : c + CHUNK]:
                         s0 = clock()
@@ -136,28 +139,30 @@ def _interleaved(
                         s0 = clock()
                         stream.step(choice)
                         rec_steps.append(clock() - s0)
-                    t2_undrained = clock()
-                    _drain(stream)  # timed: the store's work on this chunk's steps is its cost
                     t2 = clock()
-                    key = (e, c)
-                    best_bare[key] = min(best_bare.get(key, np.inf), t1 - t0)
-                    best_rec[key] = min(best_rec.get(key, np.inf), t2 - t1)
-                    best_undrained[key] = min(best_undrained.get(key, np.inf), t2_undrained - t1)
-                t0 = time.perf_counter()
-                stream.finish()
-                ends += time.perf_counter() - t0
-                best_ends[e] = min(best_ends.get(e, np.inf), ends)
+                    _best(best["bare"], (e, c), t1 - t0)
+                    _best(best["rec"], (e, c), t2 - t1)
+                assert stream.episode is not None
+                t0 = clock()
+                stream.episode.flush()  # the store's work on every step is the loop's cost
+                t1 = clock()
+                stream.finish()  # nothing left to write: end marker, fsync, index
+                t2 = clock()
+                _best(best["drain"], e, t1 - t0)
+                _best(best["finish"], e, t2 - t1)
     bare_env.close()
     rec_env.close()
     n = sum(len(acts) for _, acts in episodes)
-    bare_s, rec_s, ends_s = sum(best_bare.values()), sum(best_rec.values()), sum(best_ends.values())
+    total = {k: sum(v.values()) for k, v in best.items()}
+    rec = total["rec"] + total["drain"]
+    ends = total["begin"] + total["finish"]
     return {
-        "bare": n / bare_s,
-        "record": n / rec_s,
-        "ratio": bare_s / rec_s,
-        "ratio_undrained": bare_s / sum(best_undrained.values()),
-        "ratio_with_ends": bare_s / (rec_s + ends_s),
-        "ends_ms": 1e3 * ends_s / len(episodes),
+        "bare": n / total["bare"],
+        "record": n / rec,
+        "ratio": total["bare"] / rec,
+        "ratio_undrained": total["bare"] / total["rec"],
+        "ratio_with_ends": (total["bare"] + total["bare_reset"]) / (rec + ends),
+        "ends_ms": 1e3 * (ends - total["bare_reset"]) / len(episodes),
         "step_ratio_median": float(np.median(bare_steps) / np.median(rec_steps)),
         "bare_step_us_median": 1e6 * float(np.median(bare_steps)),
         "record_step_us_median": 1e6 * float(np.median(rec_steps)),
@@ -177,13 +182,15 @@ def _session(env: Any, cfg: RecordConfig, n: int, path: Path) -> tuple[float, di
     return frames / elapsed, stats
 
 
-def bench_task(task: str, steps: int, jitter_s: float, backend: str, tmp: Path) -> dict[str, Any]:
+def bench_task(
+    task: str, steps: int, jitter_s: float, backend: str, tmp: Path, passes: int = 5
+) -> dict[str, Any]:
     suffix = ".h5" if backend == "hdf5" else ""
     cfg = RecordConfig(task=task, agent="scripted", out=tmp / f"{task}-r{suffix}", format=backend)
     kwargs = cfg.resolved_task_kwargs()
     kwargs.pop("max_num_frames_per_episode", None)
     episodes = _episodes(task, steps, kwargs)
-    timed = _interleaved(cfg, kwargs, episodes, tmp, passes=3)
+    timed = _interleaved(cfg, kwargs, episodes, tmp, passes=passes)
     bare = timed["bare"]
     env = make_task(task, **kwargs)
     human = RecordConfig(

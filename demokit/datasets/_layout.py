@@ -118,6 +118,7 @@ class Layout:
         if missing:
             raise DatasetError(f"Expected a layout with {missing}, got {sorted(specs)}")
         self.specs: dict[str, ArraySpec] = {n: specs[n] for n in self.canonical_names(specs)}
+        self._json: str | None = None
 
     @staticmethod
     def canonical_names(names: Sequence[str] | Mapping[str, Any]) -> list[str]:
@@ -135,7 +136,9 @@ class Layout:
         return [n for n in self.specs if n != "observations"]
 
     def to_json(self) -> str:
-        return json.dumps({n: s.to_json() for n, s in self.specs.items()})
+        if self._json is None:
+            self._json = json.dumps({n: s.to_json() for n, s in self.specs.items()})
+        return self._json
 
     @classmethod
     def from_json(cls, text: str) -> Layout:
@@ -410,16 +413,26 @@ class BufferedEpisodeWriter(EpisodeWriter):
         for frames; see :mod:`demokit.datasets._workers`) hashes, encodes,
         compresses and writes the batch while the next one fills.
         """
-        self._submit()
-        self._wait()
+        self._submit(wait=True)
 
-    def _submit(self) -> None:
+    def _submit(self, wait: bool = False) -> None:
+        """Hand the buffered steps to the worker; with ``wait``, return once written."""
         self._last_flush = time.monotonic()
         n = self._n
-        if n == 0 or self._worker is None:
+        if self._worker is None:
             return
-        self._wait()  # at most one batch in flight: memory stays bounded
-        self._worker.submit(self._set, n)
+        if n == 0:
+            if wait:
+                self._wait()
+            return
+        try:
+            if wait:
+                self._worker.write_now(self._set, n)
+            else:
+                self._worker.wait()  # at most one batch in flight: memory stays bounded
+                self._worker.submit(self._set, n)
+        except OSError as exc:
+            raise self._write_error(exc) from exc
         self._total += n
         self._n = 0
         # Fill the other buffer set while this one is written (the batch before
@@ -436,10 +449,13 @@ class BufferedEpisodeWriter(EpisodeWriter):
         try:
             self._worker.wait()
         except OSError as exc:
-            raise DatasetError(
-                f"Expected to write the steps of episode {self._metadata.episode_id}, got "
-                f"{exc}; free disk space or check the dataset's folder, then record again"
-            ) from exc
+            raise self._write_error(exc) from exc
+
+    def _write_error(self, exc: OSError) -> DatasetError:
+        return DatasetError(
+            f"Expected to write the steps of episode {self._metadata.episode_id}, got "
+            f"{exc}; free disk space or check the dataset's folder, then record again"
+        )
 
     # Closing ----------------------------------------------------------------
     @property

@@ -27,6 +27,7 @@ import json
 import mmap
 import os
 import struct
+import threading
 import time
 import zlib
 from collections.abc import Mapping
@@ -72,6 +73,20 @@ _REC = struct.Struct("<BQ")
 ZSTD_LEVEL = 1
 
 
+_compressors = threading.local()
+
+
+def _zstd_compressor() -> Any:
+    """This thread's zstd compressor: one per thread, kept (a new one costs ~0.1 ms to warm)."""
+    compressor = getattr(_compressors, "zstd", None)
+    if compressor is None:
+        import zstandard
+
+        compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True)
+        _compressors.zstd = compressor
+    return compressor
+
+
 def _str(value: str) -> bytes:
     raw = value.encode()
     return struct.pack("<I", len(raw)) + raw
@@ -106,11 +121,6 @@ class _McapWriter:
             )
         self._file = file
         self._compression = "" if compression == "none" else compression
-        self._zstd: Any = None
-        if compression == "zstd":
-            import zstandard
-
-            self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True)
         self._pos = 0
         self._crc = 0
         self._schemas: list[bytes] = []
@@ -178,7 +188,7 @@ class _McapWriter:
         # which would cost more than compressing them.
         crc = 0 if self._compression == "zstd" else zlib.crc32(raw)
         if self._compression == "zstd":
-            data: Any = self._zstd.compress(raw)
+            data: Any = _zstd_compressor().compress(raw)
         elif self._compression == "lz4":
             import lz4.frame
 
@@ -331,11 +341,11 @@ class McapEpisodeSink(EpisodeSink):
         self._file.flush()
 
     def _declare(self, layout: Layout) -> None:
-        self._codec = StepCodec(layout, inline_observations=self._images is None)
+        self._codec = step_codec(layout, inline_observations=self._images is None)
         self._layout_json = layout.to_json()
         sid = self._obs_channel + 1
         self._step_channel = sid
-        self._prefix = self._writer.schema(sid, STEP_SCHEMA_NAME, self._codec.schema())
+        self._prefix = self._writer.schema(sid, STEP_SCHEMA_NAME, self._codec.schema)
         self._prefix += self._writer.channel(sid, sid, STEP_TOPIC, {"layout": self._layout_json})
         size = self._codec.message_size
         self._records = np.dtype(

@@ -191,6 +191,7 @@ class StepCodec:
         rec = np.frombuffer(data, self.dtype, count=count)
         return all(bool(np.all(rec[p] == v)) for p, v in self._prefixes)
 
+    @functools.cached_property
     def schema(self) -> bytes:
         """The ``FileDescriptorSet`` of ``demokit.Step`` for this layout."""
         fdp = descriptor_pb2.FileDescriptorProto(

@@ -67,7 +67,8 @@ def buffer_sets(specs: Mapping[str, Any], rows: int, shared: bool) -> tuple[Any,
             {n: np.empty((rows, *s.shape), s.dtype) for n, s in specs.items()} for _ in range(2)
         ]
     sizes = {n: -(-rows * s.row_bytes // 64) * 64 for n, s in specs.items()}
-    memory = mmap.mmap(-1, max(1, 2 * sum(sizes.values())))
+    flags = mmap.MAP_SHARED | getattr(mmap, "MAP_ANONYMOUS", 0) | getattr(mmap, "MAP_POPULATE", 0)
+    memory = mmap.mmap(-1, max(1, 2 * sum(sizes.values())), flags=flags)
     sets: list[Buffers] = []
     offset = 0
     for _ in range(2):
@@ -165,6 +166,11 @@ class ThreadWorker:
         if pending is not None:
             pending.result()
 
+    def write_now(self, which: int, rows: int) -> None:
+        """Write a batch and return when it is written (here: on the calling thread)."""
+        self.wait()
+        self._store.write({name: buf[:rows] for name, buf in self._sets[which].items()})
+
     def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
         self.wait()
         self._thread.shutdown(wait=True)
@@ -250,6 +256,12 @@ class ProcessWorker:
         """Wait for the batch in flight; its error is raised here."""
         if self._busy:
             self._reply()
+
+    def write_now(self, which: int, rows: int) -> None:
+        """Write a batch and return when it is written."""
+        self.wait()
+        self.submit(which, rows)
+        self.wait()
 
     def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
         self.wait()
