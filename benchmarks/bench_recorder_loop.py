@@ -18,6 +18,10 @@ For each task, one JSON object reports:
   Mountain Car-RR. ``record_ratio_undrained`` leaves out the flush at the end
   of each episode. ``record_step_ratio_median`` is the ratio of the median
   single-step times (the steady state).
+- ``writer``: where the store writes (a child process for frames, a
+  background thread otherwise); for frames, ``record_ratio_writer_thread`` is
+  the same measure with the store writing on a thread of the recording
+  process instead (the design it replaced), measured in the same run.
 - ``record_ratio_with_episode_ends`` also counts resetting the task and
   opening and closing each episode on both sides (the store makes every
   episode durable with fsync): ``episode_open_close_ms`` is what the store adds
@@ -50,7 +54,7 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 import numpy as np
 
-from demokit.datasets import open_writer
+from demokit.datasets import _workers, open_writer
 from demokit.envs import make_task
 from demokit.recorder.record import RecordConfig, episode_fields, human_session
 from demokit.recorder.scripted import choice_of, make_demonstrator
@@ -191,6 +195,14 @@ def bench_task(
     kwargs.pop("max_num_frames_per_episode", None)
     episodes = _episodes(task, steps, kwargs)
     timed = _interleaved(cfg, kwargs, episodes, tmp, passes=passes)
+    obs_bytes = int(np.asarray(make_task(task, **kwargs).observation_space.sample()).nbytes)
+    thread_ratio = None
+    if _workers.use_process(obs_bytes):  # the baseline: the same store, writing on a thread
+        _workers.PROCESS_WORKERS = False
+        try:
+            thread_ratio = round(_interleaved(cfg, kwargs, episodes, tmp, passes)["ratio"], 3)
+        finally:
+            _workers.PROCESS_WORKERS = True
     bare = timed["bare"]
     env = make_task(task, **kwargs)
     human = RecordConfig(
@@ -209,6 +221,8 @@ def bench_task(
         "bare_steps_per_s": round(bare, 1),
         "record_steps_per_s": round(timed["record"], 1),
         "record_ratio": round(timed["ratio"], 3),
+        "writer": "process" if thread_ratio is not None else "thread",
+        "record_ratio_writer_thread": thread_ratio,
         "record_ratio_undrained": round(timed["ratio_undrained"], 3),
         "record_step_ratio_median": round(timed["step_ratio_median"], 3),
         "bare_step_us_median": round(timed["bare_step_us_median"], 1),

@@ -6,29 +6,41 @@ import contextlib
 import fcntl
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
 from demokit._atomic import write_json_atomic
 from demokit.errors import DatasetError
 
+#: Seconds a new writer waits for the lock before it gives up.
+LOCK_GRACE_S = 2.0
+
 
 class WriterLock:
     """An exclusive ``flock`` on a lock file, held while a writer is open.
 
-    The kernel releases it when the process dies, so a crashed writer never
-    leaves a stale lock behind.
+    The kernel releases it when the last process holding it dies, so a crashed
+    writer never leaves a stale lock behind. A writer's child process (the one
+    that writes frames) holds it too, for the few milliseconds it needs to
+    notice that its recorder was killed; a new writer waits up to
+    ``LOCK_GRACE_S`` for a lock held like that before it reports the dataset
+    as in use.
     """
 
-    def __init__(self, path: Path, dataset: Path) -> None:
+    def __init__(self, path: Path, dataset: Path, grace_s: float | None = None) -> None:
         self.path = path
         self._fd: int | None = None
+        deadline = time.monotonic() + (LOCK_GRACE_S if grace_s is None else grace_s)
         while self._fd is None:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError as exc:
                 os.close(fd)
+                if time.monotonic() < deadline:  # a writer that is going away (see above)
+                    time.sleep(0.02)
+                    continue
                 raise DatasetError(
                     f"Expected no other writer on dataset {dataset}, got one holding "
                     f"{path.name}; close the other writer (recording, import, convert) first"

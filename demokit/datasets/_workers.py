@@ -194,15 +194,20 @@ class ProcessWorker:
 
     def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
         parent, child = Pipe()
+        # Ctrl-C reaches the whole process group, and it is the recorder's to handle:
+        # the child ignores it, and it is blocked until then so none slips in between.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         pid = os.fork()
         if pid == 0:  # the child: serve until the episode ends or the parent goes
             code = 1
             try:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
                 parent.close()
-                signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the recorder's
                 code = _serve(child, store, sets)
             finally:
                 os._exit(code)
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         child.close()
         self._conn: Connection | None = parent
         self._pid = pid
@@ -236,9 +241,10 @@ class ProcessWorker:
         return value
 
     def _died(self, exc: BaseException) -> DatasetError:
+        pid = self._pid
         self._reap()
         return DatasetError(
-            f"Expected the episode writer process (pid {self._pid}) to be running, got "
+            f"Expected the episode writer process (pid {pid}) to be running, got "
             f"{type(exc).__name__}: it has died (killed?); the episode is kept up to its last "
             "written batch and is salvaged when the dataset is next opened for writing"
         )

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from demokit.datasets import EpisodeMetadata, open_dataset, open_writer
+from demokit.datasets import EpisodeMetadata, _files, open_dataset, open_writer
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 
@@ -122,10 +123,15 @@ def test_other_task_is_refused(dataset_path: Path, backend: str) -> None:
         open_writer(dataset_path, "demokit/HopperRR-v0")
 
 
-def test_second_writer_is_refused(dataset_path: Path, backend: str) -> None:
+def test_second_writer_is_refused(
+    dataset_path: Path, backend: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(_files, "LOCK_GRACE_S", 0.1)
     with open_writer(dataset_path, TASK, backend=backend) as w:
+        t = time.monotonic()
         with pytest.raises(DatasetError, match="other writer"):
             open_writer(dataset_path, TASK)
+        assert time.monotonic() - t >= 0.1  # it waited for a writer going away first
         w.add_episode(make_episode("a"))
     with open_writer(dataset_path, TASK) as w:  # released on close
         assert w.episode_ids() == {"a"}
