@@ -84,9 +84,9 @@ class EpisodeStream:
         ts = time.time()
         proxy = float(info["proxy_reward"])
         true = float(info["true_reward"])
-        chans = dict(info.get("channels", {}))
+        chans = info.get("channels", {})
         if channels:
-            chans.update(channels)
+            chans = {**chans, **channels}
         action = choice.env_action
         if isinstance(action, np.ndarray):
             action = action.astype(np.float32, copy=False)
