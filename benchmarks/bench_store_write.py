@@ -2,8 +2,8 @@
 
 Streams one episode per case through ``begin_episode`` / ``step`` / ``finish``
 (closing the writer included, so the hdf5 merge is counted) and reports
-steps/s of wall time and per CPU second (``process_time``, all threads; less
-sensitive to other load on the machine). Cases: 2-float and 11-float
+steps/s of wall time and per CPU second (all threads, and the store's frame
+writer process; less sensitive to other load on the machine). Cases: 2-float and 11-float
 observations (Mountain Car, Hopper shapes) and 210x160x3 uint8 frames (Video
 Pinball; real emulator frames when ale-py is installed).
 
@@ -57,10 +57,16 @@ def pinball_frames(n: int) -> np.ndarray:
         return out
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and of its reaped children (the frame writer)."""
+    children = os.times()  # children's times are only known once reaped (10 ms ticks)
+    return time.process_time() + children.children_user + children.children_system
+
+
 def timed(fn: Any) -> tuple[float, float]:
-    w0, c0 = time.perf_counter(), time.process_time()
+    w0, c0 = time.perf_counter(), _cpu()
     fn()
-    return time.perf_counter() - w0, time.process_time() - c0
+    return time.perf_counter() - w0, _cpu() - c0
 
 
 def store_case(path: Path, observations: np.ndarray, n: int) -> tuple[float, float]:
