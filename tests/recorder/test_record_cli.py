@@ -85,11 +85,19 @@ def test_default_out_path_and_fps(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     }
 
 
-def _spawn(out: Path, fmt: str) -> subprocess.Popen[str]:
-    args = ["record", "mountaincar-rr", "--agent", "scripted", "--episodes", "500"]
+#: Per task: the options of the killed recording, the channel compared with a clean run.
+KILLED = {
+    "mountaincar-rr": (["--fps", "500"], {}, "position"),
+    # frames: written by the store's child process; short episodes so several finish
+    "pinball-rr": (["--fps", "0", "--max-steps", "150"], {"max_steps": 150}, "ball_x"),
+}
+
+
+def _spawn(out: Path, fmt: str, task: str) -> subprocess.Popen[str]:
+    args = ["record", task, "--agent", "scripted", "--episodes", "500", *KILLED[task][0]]
     return subprocess.Popen(
         [sys.executable, "-m", "demokit", *args, "--out", str(out), "--format", fmt,
-         "--fps", "500", "--seed", "5"],
+         "--seed", "5"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
 
@@ -111,11 +119,12 @@ def _wait_for_episodes(out: Path, n: int, proc: subprocess.Popen[str]) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
-def test_sigkill_keeps_every_completed_episode(tmp_path: Path, fmt: str) -> None:
-    rng = random.Random(fmt)
-    out = tmp_path / ("mc.h5" if fmt == "hdf5" else "mc")
+@pytest.mark.parametrize("task", sorted(KILLED))
+def test_sigkill_keeps_every_completed_episode(tmp_path: Path, fmt: str, task: str) -> None:
+    rng = random.Random(f"{task}-{fmt}")
+    out = tmp_path / ("data.h5" if fmt == "hdf5" else "data")
     for _ in range(2):  # kill, then kill again while appending
-        proc = _spawn(out, fmt)
+        proc = _spawn(out, fmt, task)
         with open_dataset(out) if out.exists() else _nullctx() as ds:
             before = len(ds) if ds is not None else 0
         _wait_for_episodes(out, before + 1, proc)
@@ -136,7 +145,8 @@ def test_sigkill_keeps_every_completed_episode(tmp_path: Path, fmt: str) -> None
 
     n = max(position(ep) for ep in episodes.values()) + 1
     ref_out = tmp_path / ("ref.h5" if fmt == "hdf5" else "ref")
-    record(RecordConfig(task="mountaincar-rr", agent="scripted", episodes=n, seed=5, out=ref_out))
+    _, options, channel = KILLED[task]
+    record(RecordConfig(task=task, agent="scripted", episodes=n, seed=5, out=ref_out, **options))
     with open_dataset(ref_out) as ref:
         want = [ref.load_episode(eid) for eid in ref.episode_ids]
     for ep in episodes.values():
@@ -145,14 +155,15 @@ def test_sigkill_keeps_every_completed_episode(tmp_path: Path, fmt: str) -> None
         np.testing.assert_array_equal(ep.actions, w.actions)
         np.testing.assert_array_equal(ep.observations, w.observations)
         np.testing.assert_array_equal(ep.proxy_rewards, w.proxy_rewards)
-        np.testing.assert_array_equal(ep.channels["position"], w.channels["position"])
+        np.testing.assert_array_equal(ep.channels[channel], w.channels[channel])
     for ep in episodes.values():  # every kept step is whole and consistent
-        spec = resolve_task("mountaincar-rr")
+        spec = resolve_task(task)
         proxy, _ = spec.recompute_rewards(ep.channels, ep.terminated, ep.truncated, {})
         np.testing.assert_allclose(proxy, ep.proxy_rewards)
         assert ep.terminated[-1] or ep.truncated[-1]
     # recording again recovers the interrupted episode; then verify passes
-    assert main(["record", "mountaincar-rr", "--agent", "scripted", "--out", str(out)]) == 0
+    again = ["record", task, "--agent", "scripted", "--out", str(out), *KILLED[task][0]]
+    assert main(again) == 0
     assert main(["verify", str(out)]) == 0
 
 
