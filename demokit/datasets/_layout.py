@@ -13,6 +13,7 @@ from __future__ import annotations
 import abc
 import hashlib
 import json
+import logging
 import math
 import os
 import time
@@ -41,6 +42,8 @@ from demokit.datasets.schema import (
     combine_checksum,
 )
 from demokit.errors import DatasetError, IntegrityError
+
+log = logging.getLogger(__name__)
 
 #: Fixed dtypes of the schema's step arrays (observations, actions and channels keep theirs).
 FIXED_DTYPES: dict[str, np.dtype] = {
@@ -396,8 +399,16 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._memory, self._sets = buffer_sets(layout.specs, self._cap, shared)
         self._bufs = self._sets[0]
         self._bind_buffers()
-        worker = ProcessWorker if shared else ThreadWorker
-        self._worker = worker(store, self._sets)
+        worker: ThreadWorker | ProcessWorker | None = None
+        if shared:
+            try:
+                worker = ProcessWorker(store, self._sets)
+            except OSError as exc:  # no fork (out of processes or memory): write on a thread
+                log.warning(
+                    "episode %s: no writer process (%s); writing it on a thread",
+                    self._metadata.episode_id, exc,
+                )  # fmt: skip
+        self._worker = worker or ThreadWorker(store, self._sets)
 
     def _bind_buffers(self) -> None:
         assert self._layout is not None
@@ -513,8 +524,11 @@ class BufferedEpisodeWriter(EpisodeWriter):
         worker, self._worker = self._worker, None
         try:
             info = worker.finish(final, self._total)
-        except BaseException:
+        except OSError as exc:
             worker.discard()  # the file stays as written: salvaged when next opened
+            raise self._write_error(exc) from exc
+        except BaseException:
+            worker.discard()
             raise
         self._closed = True
         self._on_close(self, info)

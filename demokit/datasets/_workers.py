@@ -197,7 +197,13 @@ class ProcessWorker:
         # Ctrl-C reaches the whole process group, and it is the recorder's to handle:
         # the child ignores it, and it is blocked until then so none slips in between.
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        pid = os.fork()
+        try:
+            pid = os.fork()
+        except BaseException:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+            parent.close()
+            child.close()
+            raise
         if pid == 0:  # the child: serve until the episode ends or the parent goes
             code = 1
             try:

@@ -143,3 +143,18 @@ def test_the_child_ignores_ctrl_c(tmp_path: Path) -> None:
         info = w.finish(status=m.status, end_time=m.end_time, achieved_fps=m.achieved_fps)
     assert info.length == 40 and info.checksum == ep.checksum()
     assert _reaped(pid)
+
+
+def test_no_fork_falls_back_to_a_thread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    def no_fork() -> int:
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(_workers.os, "fork", no_fork)
+    ep = make_episode("e", length=30, **FRAME)  # type: ignore[arg-type]
+    with open_writer(tmp_path / "data", TASK) as writer:
+        info = stream_episode(writer, ep)
+    assert info.checksum == ep.checksum()
+    assert "no writer process" in caplog.text
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())  # Ctrl-C works
