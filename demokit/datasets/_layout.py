@@ -524,15 +524,29 @@ class BufferedEpisodeWriter(EpisodeWriter):
         worker, self._worker = self._worker, None
         try:
             info = worker.finish(final, self._total)
-        except OSError as exc:
-            worker.discard()  # the file stays as written: salvaged when next opened
-            raise self._write_error(exc) from exc
-        except BaseException:
+        except BaseException as exc:
             worker.discard()
+            self._abandon()
+            if isinstance(exc, OSError):
+                raise DatasetError(
+                    f"Expected to close episode {self._metadata.episode_id}, got {exc}; its "
+                    "steps written so far are salvaged when the dataset is next opened for "
+                    "writing; free disk space or check the dataset's folder first"
+                ) from exc
             raise
         self._closed = True
         self._on_close(self, info)
         return info
+
+    def _abandon(self) -> None:
+        """Close without finishing or removing: the next writer salvages the file."""
+        self._closed = True
+        try:
+            self._sink.release()
+        except OSError:
+            pass
+        finally:
+            self._on_close(self, None)
 
     def discard(self) -> None:
         if self._closed:

@@ -221,13 +221,16 @@ class ProcessWorker:
         store.sink.release()  # the child owns the episode file from here on
 
     def _call(self, *message: Any) -> Any:
+        self._send(message)
+        return self._reply()
+
+    def _send(self, message: tuple[Any, ...]) -> None:
         assert self._conn is not None
         try:
             self._conn.send(message)
-            self._busy = True
-            return self._reply()
-        except (OSError, EOFError) as exc:
+        except OSError as exc:
             raise self._died(exc) from exc
+        self._busy = True
 
     def _reply(self) -> Any:
         assert self._conn is not None
@@ -238,10 +241,10 @@ class ProcessWorker:
         finally:
             self._busy = False
         if kind == "oserror":
-            raise OSError(value)
+            raise OSError(*value)
         if kind == "error":
             raise DatasetError(
-                f"Expected the episode writer process to write its batch, got {value}; "
+                f"Expected the episode writer process to write the episode, got {value}; "
                 "the episode is kept up to the last batch written"
             )
         return value
@@ -257,12 +260,7 @@ class ProcessWorker:
 
     def submit(self, which: int, rows: int) -> None:
         """Start writing the first ``rows`` rows of buffer set ``which``."""
-        assert self._conn is not None
-        try:
-            self._conn.send(("batch", which, rows))
-        except OSError as exc:
-            raise self._died(exc) from exc
-        self._busy = True
+        self._send(("batch", which, rows))
 
     def wait(self) -> None:
         """Wait for the batch in flight; its error is raised here."""
@@ -321,6 +319,6 @@ def _serve(conn: Connection, store: BatchStore, sets: list[Buffers]) -> int:
                 store.close()
                 return 0
         except OSError as exc:
-            conn.send(("oserror", str(exc)))
+            conn.send(("oserror", (exc.errno, exc.strerror or str(exc), exc.filename)))
         except Exception as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))

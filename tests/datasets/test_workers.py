@@ -10,10 +10,12 @@ import os
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from demokit.datasets import Episode, _workers, open_dataset, open_writer
+from demokit.datasets._journal import JournalSink
 from demokit.datasets._layout import BufferedEpisodeWriter
 from demokit.datasets._mcapfile import McapEpisodeSink
 from demokit.datasets.api import DatasetWriter
@@ -114,6 +116,31 @@ def test_a_write_error_in_the_child_reaches_the_recorder(
             w.flush()
         w.discard()
         assert _reaped(pid)
+
+
+@pytest.mark.parametrize("in_process", [True, False], ids=["process", "thread"])
+def test_a_write_error_while_closing_keeps_the_file_for_salvage(
+    tmp_path: Path, backend: str, in_process: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sink = JournalSink if backend == "hdf5" else McapEpisodeSink
+
+    def full(self: Any, info: object) -> None:
+        raise OSError(28, "No space left on device", str(self.path))
+
+    monkeypatch.setattr(_workers, "PROCESS_WORKERS", in_process)
+    monkeypatch.setattr(sink, "finish", full)
+    path = _path(tmp_path, backend)
+    with open_writer(path, TASK, backend=backend) as writer:
+        _, w = _open_frames_episode(writer, steps=40)
+        pid = _child_pid(w) if in_process else 0
+        with pytest.raises(DatasetError, match=r"No space left on device.*salvaged"):
+            w.finish()
+        assert not in_process or _reaped(pid)
+    monkeypatch.undo()
+    with open_writer(path, TASK) as writer:  # the next writer salvages what was written
+        assert [r.outcome for r in writer.recovered] == ["salvaged"]
+    with open_dataset(path) as ds:
+        assert [i.length for i in ds.episodes] == [40] and ds.verify().ok
 
 
 def test_a_killed_child_is_reported_and_the_dataset_stays_usable(tmp_path: Path) -> None:
