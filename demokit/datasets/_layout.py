@@ -58,10 +58,11 @@ FIXED_DTYPES: dict[str, np.dtype] = {
 FLUSH_INTERVAL_S = 1.0
 #: Bytes a streaming episode buffers at most before it flushes.
 BUFFER_BYTES = 8 * 1024 * 1024
-#: The same for an episode written by a child process (frames): smaller batches
-#: stay in the shared cache between the recorder writing them and the child
-#: reading them (a 100 KB frame copies in about 4 µs instead of 7).
-SHARED_BUFFER_BYTES = 4 * 1024 * 1024
+#: The same for an episode written by a child process (frames), whose four
+#: buffer sets (see ``ProcessWorker.SETS``) then take as much memory as the
+#: thread's two: more, smaller batches, so that a batch the child is late with
+#: does not stop the recording loop.
+SHARED_BUFFER_BYTES = 2 * 1024 * 1024
 
 _KINDS = "biuf"
 
@@ -396,7 +397,8 @@ class BufferedEpisodeWriter(EpisodeWriter):
         # Helper threads hash (and compress) beside the writing one, with cores to spare.
         helpers = 2 if _PARALLEL or not self._sink.serial_on_few_cores else 0
         store = BatchStore(self._sink, layout, checksum, helpers)
-        self._memory, self._sets = buffer_sets(layout.specs, self._cap, shared)
+        count = ProcessWorker.SETS if shared else ThreadWorker.SETS
+        self._memory, self._sets = buffer_sets(layout.specs, self._cap, shared, count)
         self._bufs = self._sets[0]
         self._bind_buffers()
         worker: ThreadWorker | ProcessWorker | None = None
@@ -441,20 +443,21 @@ class BufferedEpisodeWriter(EpisodeWriter):
             if wait:
                 self._wait()
             return
+        following = (self._set + 1) % len(self._sets)
         try:
             if wait:
                 self._worker.write_now(self._set, n)
             else:
-                self._worker.wait()  # at most one batch in flight: memory stays bounded
                 self._worker.submit(self._set, n)
+                self._worker.wait(following)  # a bounded number of sets: memory stays flat
         except OSError as exc:
             raise self._write_error(exc) from exc
         self._total += n
         self._n = 0
-        # Fill the other buffer set while this one is written (the batch before
-        # it is done: waited for above). Reusing touched memory avoids a page
-        # fault per 4 KiB on every frame copied in (costly on some machines).
-        self._set ^= 1
+        # Fill the next buffer set while this one is written (its own batch is
+        # written: waited for above). Reusing touched memory avoids a page fault
+        # per 4 KiB on every frame copied in (costly on some machines).
+        self._set = following
         self._bufs = self._sets[self._set]
         self._bind_buffers()
 

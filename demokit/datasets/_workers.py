@@ -30,6 +30,7 @@ import mmap
 import os
 import signal
 import sys
+from collections import deque
 from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from multiprocessing import Pipe
@@ -56,22 +57,24 @@ def use_process(obs_row_bytes: int) -> bool:
     return PROCESS_WORKERS and obs_row_bytes >= PROCESS_ROW_BYTES
 
 
-def buffer_sets(specs: Mapping[str, Any], rows: int, shared: bool) -> tuple[Any, list[Buffers]]:
-    """Two sets of ``rows``-row buffers for the arrays in ``specs`` (name to ArraySpec).
+def buffer_sets(
+    specs: Mapping[str, Any], rows: int, shared: bool, count: int = 2
+) -> tuple[Any, list[Buffers]]:
+    """``count`` sets of ``rows``-row buffers for the arrays in ``specs`` (name to ArraySpec).
 
     With ``shared`` they live in one anonymous shared mapping (returned first,
     to keep it alive), which a forked child sees as the parent writes it.
     """
     if not shared:
         return None, [
-            {n: np.empty((rows, *s.shape), s.dtype) for n, s in specs.items()} for _ in range(2)
+            {n: np.empty((rows, *s.shape), s.dtype) for n, s in specs.items()} for _ in range(count)
         ]
     sizes = {n: -(-rows * s.row_bytes // 64) * 64 for n, s in specs.items()}
     flags = mmap.MAP_SHARED | getattr(mmap, "MAP_ANONYMOUS", 0) | getattr(mmap, "MAP_POPULATE", 0)
-    memory = mmap.mmap(-1, max(1, 2 * sum(sizes.values())), flags=flags)
+    memory = mmap.mmap(-1, max(1, count * sum(sizes.values())), flags=flags)
     sets: list[Buffers] = []
     offset = 0
-    for _ in range(2):
+    for _ in range(count):
         bufs: Buffers = {}
         for n, s in specs.items():
             bufs[n] = np.ndarray((rows, *s.shape), s.dtype, buffer=memory, offset=offset)
@@ -149,25 +152,29 @@ class BatchStore:
 class ThreadWorker:
     """Writes each batch on one background thread of this process."""
 
+    #: Buffer sets: one filling while one is written.
+    SETS = 2
+
     def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
         self._store = store
         self._sets = sets
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="demokit-episode")
-        self._pending: Future[None] | None = None
+        self._pending: dict[int, Future[None]] = {}
 
     def submit(self, which: int, rows: int) -> None:
         """Start writing the first ``rows`` rows of buffer set ``which``."""
         batch = {name: buf[:rows] for name, buf in self._sets[which].items()}
-        self._pending = self._thread.submit(self._store.write, batch)
+        self._pending[which] = self._thread.submit(self._store.write, batch)
 
-    def wait(self) -> None:
-        """Wait for the batch in flight; its error is raised here."""
-        pending, self._pending = self._pending, None
-        if pending is not None:
-            pending.result()
+    def wait(self, which: int | None = None) -> None:
+        """Wait until set ``which`` (every set: None) is written; an error is raised here."""
+        for k in [which] if which is not None else list(self._pending):
+            pending = self._pending.pop(k, None)
+            if pending is not None:
+                pending.result()
 
     def write_now(self, which: int, rows: int) -> None:
-        """Write a batch and return when it is written (here: on the calling thread)."""
+        """Write a batch and return when all is written (here: on the calling thread)."""
         self.wait()
         self._store.write({name: buf[:rows] for name, buf in self._sets[which].items()})
 
@@ -189,8 +196,13 @@ class ProcessWorker:
     """Writes each batch in a forked child process, from buffers in shared memory.
 
     The parent keeps its copy of the sink only to remove the episode on
-    discard; everything else the sink does happens in the child.
+    discard; everything else the sink does happens in the child. Up to
+    ``SETS - 1`` batches may be in flight, so that a batch the child is slow
+    with (the machine busy for a moment) does not stop the recording loop.
     """
+
+    #: Buffer sets: one filling while up to three are written.
+    SETS = 4
 
     def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
         parent, child = Pipe()
@@ -217,7 +229,7 @@ class ProcessWorker:
         child.close()
         self._conn: Connection | None = parent
         self._pid = pid
-        self._busy = False
+        self._inflight: deque[int] = deque()  # sets sent, oldest first
         store.sink.release()  # the child owns the episode file from here on
 
     def _call(self, *message: Any) -> Any:
@@ -230,16 +242,15 @@ class ProcessWorker:
             self._conn.send(message)
         except OSError as exc:
             raise self._died(exc) from exc
-        self._busy = True
 
     def _reply(self) -> Any:
+        """The child's answer to the oldest message not answered yet."""
         assert self._conn is not None
         try:
             kind, value = self._conn.recv()
         except (OSError, EOFError) as exc:
+            self._inflight.clear()
             raise self._died(exc) from exc
-        finally:
-            self._busy = False
         if kind == "oserror":
             raise OSError(*value)
         if kind == "error":
@@ -261,15 +272,16 @@ class ProcessWorker:
     def submit(self, which: int, rows: int) -> None:
         """Start writing the first ``rows`` rows of buffer set ``which``."""
         self._send(("batch", which, rows))
+        self._inflight.append(which)
 
-    def wait(self) -> None:
-        """Wait for the batch in flight; its error is raised here."""
-        if self._busy:
+    def wait(self, which: int | None = None) -> None:
+        """Wait until set ``which`` (every set: None) is written; an error is raised here."""
+        while self._inflight and (which is None or which in self._inflight):
+            self._inflight.popleft()
             self._reply()
 
     def write_now(self, which: int, rows: int) -> None:
-        """Write a batch and return when it is written."""
-        self.wait()
+        """Write a batch and return when all is written."""
         self.submit(which, rows)
         self.wait()
 
