@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from demokit.datasets._workers import (
+    BUFFER_SETS,
     BatchStore,
     ProcessWorker,
     ThreadWorker,
@@ -58,11 +59,6 @@ FIXED_DTYPES: dict[str, np.dtype] = {
 FLUSH_INTERVAL_S = 1.0
 #: Bytes a streaming episode buffers at most before it flushes.
 BUFFER_BYTES = 8 * 1024 * 1024
-#: The same for an episode written by a child process (frames), whose four
-#: buffer sets (see ``ProcessWorker.SETS``) then take as much memory as the
-#: thread's two: more, smaller batches, so that a batch the child is late with
-#: does not stop the recording loop.
-SHARED_BUFFER_BYTES = 2 * 1024 * 1024
 
 _KINDS = "biuf"
 
@@ -390,15 +386,13 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._layout = layout
         shared = use_process(self._obs_spec.row_bytes)
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
-        limit = SHARED_BUFFER_BYTES if shared else BUFFER_BYTES
-        self._cap = int(max(16, min(1 << 17, limit // max(1, row_bytes))))
+        self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
         checksum = ChecksumAccumulator(layout)
         checksum.add("observations", self._obs0[None])
         # Helper threads hash (and compress) beside the writing one, with cores to spare.
         helpers = 2 if _PARALLEL or not self._sink.serial_on_few_cores else 0
         store = BatchStore(self._sink, layout, checksum, helpers)
-        count = ProcessWorker.SETS if shared else ThreadWorker.SETS
-        self._memory, self._sets = buffer_sets(layout.specs, self._cap, shared, count)
+        self._memory, self._sets = buffer_sets(layout.specs, self._cap, shared, BUFFER_SETS)
         self._bufs = self._sets[0]
         self._bind_buffers()
         worker: ThreadWorker | ProcessWorker | None = None

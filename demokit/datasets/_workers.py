@@ -49,6 +49,12 @@ PROCESS_ROW_BYTES = 16 * 1024
 #: windows or system frameworks is only dependable on Linux).
 PROCESS_WORKERS = sys.platform.startswith("linux") and hasattr(os, "fork")
 
+#: Buffer sets of a streaming episode: one filling while the other is written.
+#: More would let the child fall behind for a moment without stopping the
+#: recording loop; on two cores that made no difference that could be measured,
+#: and smaller batches cost the hdf5 journal throughput.
+BUFFER_SETS = 2
+
 Buffers = dict[str, np.ndarray]
 
 
@@ -152,9 +158,6 @@ class BatchStore:
 class ThreadWorker:
     """Writes each batch on one background thread of this process."""
 
-    #: Buffer sets: one filling while one is written.
-    SETS = 2
-
     def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
         self._store = store
         self._sets = sets
@@ -196,13 +199,10 @@ class ProcessWorker:
     """Writes each batch in a forked child process, from buffers in shared memory.
 
     The parent keeps its copy of the sink only to remove the episode on
-    discard; everything else the sink does happens in the child. Up to
-    ``SETS - 1`` batches may be in flight, so that a batch the child is slow
-    with (the machine busy for a moment) does not stop the recording loop.
+    discard; everything else the sink does happens in the child. Batches are
+    answered in order, so with more than two buffer sets several may be in
+    flight.
     """
-
-    #: Buffer sets: one filling while up to three are written.
-    SETS = 4
 
     def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
         parent, child = Pipe()
