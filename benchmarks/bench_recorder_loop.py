@@ -195,16 +195,16 @@ def bench_task(
     kwargs.pop("max_num_frames_per_episode", None)
     episodes = _episodes(task, steps, kwargs)
     timed = _interleaved(cfg, kwargs, episodes, tmp, passes=passes)
-    obs_bytes = int(np.asarray(make_task(task, **kwargs).observation_space.sample()).nbytes)
+    env = make_task(task, **kwargs)
     thread_ratio = None
-    if _workers.use_process(obs_bytes):  # the baseline: the same store, writing on a thread
-        _workers.PROCESS_WORKERS = False
-        try:
+    space = env.observation_space
+    if _workers.use_process(int(np.prod(space.shape)) * np.dtype(space.dtype).itemsize):
+        allowed, _workers.PROCESS_WORKERS = _workers.PROCESS_WORKERS, False
+        try:  # the baseline: the same store, writing on a thread
             thread_ratio = round(_interleaved(cfg, kwargs, episodes, tmp, passes)["ratio"], 3)
         finally:
-            _workers.PROCESS_WORKERS = True
+            _workers.PROCESS_WORKERS = allowed
     bare = timed["bare"]
-    env = make_task(task, **kwargs)
     human = RecordConfig(
         task=task, out=tmp / f"{task}-s{suffix}", fps=0, episodes=10**6, format=backend
     )

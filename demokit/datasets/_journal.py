@@ -48,7 +48,7 @@ from demokit.datasets._layout import (
 )
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
-from demokit.errors import DatasetError, IntegrityError
+from demokit.errors import IntegrityError
 
 MAGIC = b"DKJRNL1\n"
 SUFFIX = ".jrnl"
@@ -79,14 +79,7 @@ class JournalSink(EpisodeSink):
     """Streams one episode into a journal file (created; must not exist)."""
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        try:
-            self._file: BinaryIO = open(path, "xb")  # noqa: SIM115 (closed in finish/discard)
-        except FileExistsError as exc:
-            raise DatasetError(
-                f"Expected no journal file {path.name} for a new episode, got one; "
-                "use a new episode id"
-            ) from exc
+        super().__init__(path, "journal file")
         self._file.write(MAGIC)
         self._layout: Layout | None = None
         self._compress = False
@@ -130,15 +123,6 @@ class JournalSink(EpisodeSink):
         self._file.write(_frame(END, json.dumps(info_to_dict(info)).encode()))
         self._file.flush()
         os.fsync(self._file.fileno())
-        self._file.close()
-
-    def discard(self) -> None:
-        try:
-            self._file.close()
-        finally:
-            self.path.unlink(missing_ok=True)
-
-    def release(self) -> None:
         self._file.close()
 
 

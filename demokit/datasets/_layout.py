@@ -20,7 +20,8 @@ import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -252,7 +253,7 @@ class ChecksumAccumulator:
 
 
 class EpisodeSink(abc.ABC):
-    """Where a streaming episode's batches go (one per backend)."""
+    """Where a streaming episode's batches go: one new file (one sink per backend)."""
 
     #: Threads the sink may use to compress in parallel (set by the streaming writer).
     helpers: Executor | None = None
@@ -277,17 +278,31 @@ class EpisodeSink(abc.ABC):
     def finish(self, info: EpisodeInfo) -> None:
         """Write the end marker and make the episode durable."""
 
-    @abc.abstractmethod
+    def __init__(self, path: Path, what: str) -> None:
+        """Create the episode's file at ``path`` (it must not exist; ``what`` names it)."""
+        self.path = path
+        try:
+            self._file: BinaryIO = open(path, "xb")  # noqa: SIM115 (closed in finish/discard)
+        except FileExistsError as exc:
+            raise DatasetError(
+                f"Expected no {what} {path.name} for a new episode, got one; use a new episode id"
+            ) from exc
+
     def discard(self) -> None:
         """Remove everything written for this episode."""
+        try:
+            self._file.close()
+        finally:
+            self.path.unlink(missing_ok=True)
 
-    @abc.abstractmethod
     def release(self) -> None:
         """Close this process's handle on the episode without writing to it.
 
         Called in the recording process once a child process has taken the
-        episode over (the child keeps writing through its own copy).
+        episode over (the child keeps writing through its own copy), and when
+        closing fails, to leave the file for salvage.
         """
+        self._file.close()
 
 
 class BufferedEpisodeWriter(EpisodeWriter):

@@ -294,13 +294,7 @@ class McapEpisodeSink(EpisodeSink):
     serial_on_few_cores = True
 
     def __init__(self, path: Path, compression: str = "zstd") -> None:
-        self.path = path
-        try:
-            self._file = open(path, "xb")  # noqa: SIM115 (closed in finish/discard)
-        except FileExistsError as exc:
-            raise DatasetError(
-                f"Expected no file at {path.name} for a new episode, got one; use a new episode id"
-            ) from exc
+        super().__init__(path, "episode file")
         try:
             self._writer = _McapWriter(self._file, compression)
         except BaseException:
@@ -470,15 +464,6 @@ class McapEpisodeSink(EpisodeSink):
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
-        self._file.close()
-
-    def discard(self) -> None:
-        try:
-            self._file.close()
-        finally:
-            self.path.unlink(missing_ok=True)
-
-    def release(self) -> None:
         self._file.close()
 
 
