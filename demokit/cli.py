@@ -379,11 +379,17 @@ def eval_cmd(
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
     ] = False,
+    video: Annotated[
+        Path | None,
+        typer.Option(help="Folder to write every episode to as <policy>-seed<seed>.mp4."),
+    ] = None,
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
     from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
 
-    cfg = EvalConfig(policies=policies, episodes=episodes, seed=seed, max_steps=max_steps)
+    cfg = EvalConfig(
+        policies=policies, episodes=episodes, seed=seed, max_steps=max_steps, video_dir=video
+    )
     results = evaluate_many(cfg)
     if as_json:
         import json
@@ -502,6 +508,46 @@ def report_cmd(
     out_console.print(comparison_table(res.summaries, res.demo_means))
     out_console.print(
         f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"
+    )
+
+
+# --- viewer: video, replay, browse ----------------------------------------------
+
+
+@app.command("video")
+def video_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[str, typer.Option(help="The episode id (see: demokit stats --episodes).")],
+    out: Annotated[Path, typer.Option(help="The video file: .mp4 (H.264) or .gif.")],
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Playback rate (default: the rate it was played at, / --every)."),
+    ] = None,
+    every: Annotated[int, typer.Option(help="Keep every N-th frame (the last is kept).")] = 1,
+    scale: Annotated[
+        float, typer.Option(help="Frame size factor (1 = the recorder's view).")
+    ] = 1.0,
+    caption: Annotated[
+        bool, typer.Option(help="Show the id, step and both returns under the view.")
+    ] = True,
+) -> None:
+    """Write one stored episode as a video, headless.
+
+    Example: demokit video mc-demos --episode ep-000003 --out ep3.mp4
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.video import VideoConfig, video
+
+    cfg = VideoConfig(
+        dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
+        caption=caption,
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("encoding", total=None, status="")
+        res = video(cfg, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
+        f"{res.fps:g} fps ({res.method})"
     )
 
 

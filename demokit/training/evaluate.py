@@ -46,6 +46,8 @@ class EvalConfig:
             ``None`` leaves it to the task's own time limit.
         save: Write ``<policy stem>.eval.json`` next to each policy.
         progress: Show a progress bar.
+        video_dir: Also write every episode as ``<policy stem>-seed<seed>.mp4``
+            in this folder (drawn as the recorder draws the task), or ``None``.
     """
 
     policies: Sequence[Path]
@@ -55,6 +57,7 @@ class EvalConfig:
     max_steps: int | None = None
     save: bool = True
     progress: bool = True
+    video_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.policies:
@@ -64,6 +67,14 @@ class EvalConfig:
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"Expected max_steps >= 1 or None, got {self.max_steps}")
         object.__setattr__(self, "policies", tuple(Path(p) for p in self.policies))
+        if self.video_dir is not None:
+            vd = Path(self.video_dir)
+            if vd.exists() and not vd.is_dir():
+                raise ConfigError(
+                    f"Expected a folder for the videos, got the file {str(vd)!r}; "
+                    "pass a folder path to --video"
+                )
+            object.__setattr__(self, "video_dir", vd)
 
 
 @dataclass(frozen=True)
@@ -186,6 +197,7 @@ def evaluate(
     max_steps: int | None = None,
     save: bool = True,
     progress: bool = False,
+    video_dir: str | os.PathLike[str] | None = None,
 ) -> EvalResult:
     """Roll a policy out on its task and report its proxy, true and implicit returns.
 
@@ -197,6 +209,7 @@ def evaluate(
         max_steps: Cut episodes after this many steps (``None``: the task's limit).
         save: Write the result to :func:`eval_path` (atomically).
         progress: Show a rich progress bar.
+        video_dir: Write each episode as ``<policy stem>-seed<seed>.mp4`` in this folder.
 
     Returns:
         The :class:`EvalResult`.
@@ -211,6 +224,7 @@ def evaluate(
         max_steps=max_steps,
         save=save,
         progress=progress,
+        video_dir=None if video_dir is None else Path(video_dir),
     )
     path = Path(policy_path)
     payload = load_payload(path)
@@ -218,7 +232,7 @@ def evaluate(
     kwargs = dict(payload.get("task_kwargs") or {})
     kwargs.update(cfg.task_kwargs or {})
     task_id = str(payload["task_id"])
-    rows = _rollouts(policy, task_id, kwargs, cfg, label=path.name)
+    rows = _rollouts(policy, task_id, kwargs, cfg, label=path.name, stem=path.stem)
     result = EvalResult(
         policy_path=path,
         kind=str(payload["kind"]),
@@ -245,6 +259,7 @@ def evaluate_many(config: EvalConfig) -> list[EvalResult]:
             max_steps=config.max_steps,
             save=config.save,
             progress=config.progress,
+            video_dir=config.video_dir,
         )
         for p in config.policies
     ]
@@ -256,12 +271,14 @@ def _rollouts(
     task_kwargs: Mapping[str, Any],
     cfg: EvalConfig,
     label: str,
+    stem: str = "policy",
 ) -> list[EpisodeResult]:
     import torch
 
     from demokit.envs import make_task
 
     env = make_task(task_id, **dict(task_kwargs))
+    film = None if cfg.video_dir is None else _Film(env, task_id, cfg.video_dir, stem)
     rows: list[EpisodeResult] = []
     # One observation at a time: a second torch thread only adds synchronisation.
     threads = torch.get_num_threads()
@@ -277,12 +294,16 @@ def _rollouts(
                 sums = dict.fromkeys(RETURNS, 0.0)
                 t = 0
                 cut = False
+                if film is not None:
+                    film.begin(s, obs)
                 while True:
                     obs, _r, terminated, truncated, info = env.step(policy.act(obs))
                     t += 1
                     sums["proxy_return"] += float(info["proxy_reward"])
                     sums["true_return"] += float(info["true_reward"])
                     sums["implicit_return"] += float(info["implicit_reward"])
+                    if film is not None:
+                        film.frame(obs, t, sums)
                     if terminated or truncated:
                         cut = bool(truncated and not terminated)
                         break
@@ -290,11 +311,56 @@ def _rollouts(
                         cut = True
                         break
                 rows.append(EpisodeResult(i, s, t, truncated=cut, **sums))
+                if film is not None:
+                    film.end()
                 advance()
     finally:
+        if film is not None:
+            film.discard()
         torch.set_num_threads(threads)
         env.close()
     return rows
+
+
+class _Film:
+    """Evaluation episodes as MP4 files, one per episode, drawn from the live task."""
+
+    def __init__(self, env: Any, task_id: str, folder: Path, stem: str) -> None:
+        from demokit.envs import resolve_task
+        from demokit.viewer.render import ViewCanvas
+
+        self.env = env
+        self.folder = Path(folder)
+        self.stem = stem
+        self.fps = float(resolve_task(task_id).default_fps)
+        shape = tuple(getattr(env.observation_space, "shape", None) or (2,))
+        self.canvas = ViewCanvas(task_id, shape, caption=True)
+        self.sink: Any = None
+        self.seed = 0
+
+    def begin(self, seed: int, obs: Any) -> None:
+        from demokit.viewer.video import VideoSink
+
+        self.seed = seed
+        self.sink = VideoSink(self.folder / f"{self.stem}-seed{seed}.mp4", self.fps)
+        self.frame(obs, 0, dict.fromkeys(RETURNS, 0.0))
+
+    def frame(self, obs: Any, t: int, sums: Mapping[str, float]) -> None:
+        text = (
+            f"{self.stem} seed {self.seed}  step {t}  proxy {sums['proxy_return']:.4g}  "
+            f"true {sums['true_return']:.4g}"
+        )
+        self.sink.append(self.canvas.rgb(self.env, obs, text))
+
+    def end(self) -> None:
+        self.sink.close()
+        self.sink = None
+
+    def discard(self) -> None:
+        """Drop an unfinished video (an interrupted rollout)."""
+        if self.sink is not None:
+            self.sink.discard()
+            self.sink = None
 
 
 def results_table(results: Sequence[EvalResult]) -> Any:
