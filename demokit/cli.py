@@ -1,14 +1,17 @@
 """The ``demokit`` command line: parse, build a config, call the library.
 
 Nothing else happens here. Every :class:`~demokit.errors.DemokitError` is
-printed as one line on stderr with exit status 1, never as a traceback.
-Imports of heavy modules happen inside the commands, so ``demokit --help``
-stays fast.
+printed as one line on stderr with exit status 1, every command-line mistake
+as one line with status 2, never as a traceback; SIGTERM takes Ctrl-C's path
+(see :func:`main`). Imports of heavy modules happen inside the commands, so
+``demokit --help`` stays fast.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -24,6 +27,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click help: flags without a type, one [default: ...] style
 )
 
 
@@ -505,29 +509,86 @@ def report_cmd(
     )
 
 
+def _usage_error_line(exc: Exception) -> str:
+    """A click usage error as one line: what is wrong, the value seen, where help is."""
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    message = " ".join(message.split()).rstrip(".")  # click's messages may span lines
+    cause = exc.__cause__
+    errors = getattr(cause, "errors", None)  # typer's pydantic coercion keeps the value there
+    if callable(errors):
+        with contextlib.suppress(Exception):
+            message += f"; got {errors()[0]['input']!r}"
+    ctx = getattr(exc, "ctx", None)
+    if ctx is not None and ctx.command.get_help_option(ctx) is not None:
+        message += f" (see '{ctx.command_path} {ctx.help_option_names[0]}')"
+    return message
+
+
+def _invoke(args: list[str]) -> object:
+    """Run the app on ``args``, letting every exception reach :func:`main`.
+
+    ``app(...)`` would turn Ctrl-C into a silent exit status 130 before
+    :func:`main` could report it, so the click command is driven directly.
+    """
+    command = typer.main.get_command(app)
+    with command.make_context("demokit", args) as ctx:
+        return command.invoke(ctx)
+
+
+def _print_error(message: str) -> None:
+    """One line on stderr, never wrapped or cut (plain text, not rich)."""
+    typer.secho(f"error: {message}", err=True, fg=typer.colors.RED)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status.
+
+    Exit statuses: 0 success; 1 a :class:`~demokit.errors.DemokitError` (bad
+    data, a bad value, a path that cannot be written) or a check that failed
+    (``verify``); 2 a command-line usage mistake (unknown command or option,
+    missing or extra argument, a value of the wrong type); 130 Ctrl-C; 143
+    SIGTERM, which runs the same clean-up as Ctrl-C. Every error is one line on
+    stderr, without a traceback.
+    """
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+
+    from demokit._signals import EXIT_INTERRUPTED, Terminated, exit_status, sigterm_as_interrupt
+
     try:
-        rc = app(args=argv, standalone_mode=False)
+        with sigterm_as_interrupt():
+            rc = _invoke(sys.argv[1:] if argv is None else list(argv))
     except DemokitError as exc:
-        typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
+        _print_error(str(exc))
         return 1
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
     except typer.Abort:
         typer.echo("aborted", err=True)
-        return 130
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        return 130
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
-        raise
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        typer.echo("terminated (SIGTERM)" if terminated else "interrupted", err=True)
+        return exit_status(exc)
+    except NoArgsIsHelpError as exc:  # `demokit` alone: the help, as a usage mistake
+        exc.show()
+        return exc.exit_code
+    except ClickException as exc:
+        _print_error(_usage_error_line(exc))
+        return exc.exit_code
+    except BrokenPipeError:  # `demokit tasks | head -1`: the reader left, nothing to say
+        _silence_stdout()
+        return 1
+    except OSError as exc:  # the system refused something demokit did not check first
+        _print_error(f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc))
+        return 1
     return rc if isinstance(rc, int) else 0
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so Python's exit flush does not fail on a closed pipe."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 if __name__ == "__main__":

@@ -206,9 +206,11 @@ class ProcessWorker:
 
     def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
         parent, child = Pipe()
-        # Ctrl-C reaches the whole process group, and it is the recorder's to handle:
-        # the child ignores it, and it is blocked until then so none slips in between.
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        # Ctrl-C reaches the whole process group (and so may SIGTERM, from a job
+        # scheduler), and it is the recorder's to handle: the child ignores both, and
+        # they are blocked until then so none slips in between.
+        stops = {signal.SIGINT, signal.SIGTERM}
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
         try:
             pid = os.fork()
         except BaseException:
@@ -219,7 +221,8 @@ class ProcessWorker:
         if pid == 0:  # the child: serve until the episode ends or the parent goes
             code = 1
             try:
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                for stop in stops:
+                    signal.signal(stop, signal.SIG_IGN)
                 signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
                 parent.close()
                 code = _serve(child, store, sets)
