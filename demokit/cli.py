@@ -54,16 +54,31 @@ def _root(
 def stats_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    by: Annotated[
+        str | None,
+        typer.Option(help="Break down by operator, source, status or skill."),
+    ] = None,
+    q: Annotated[
+        list[float] | None,
+        typer.Option("--q", help="Add a top-q table row for this leniency; repeat it."),
+    ] = None,
+    episodes: Annotated[bool, typer.Option("--episodes", help="List every episode.")] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
+    ] = None,
 ) -> None:
-    """Episodes, steps, operators, sources; length and return summaries; proxy/true correlation."""
+    """Episodes, returns, how episodes ended, groups, top-q table, action and key usage.
+
+    Example: demokit stats mc-demos --by operator --q 1 --q 0.25 --q 0.1 --plot mc.png
+    """
     import json
 
-    from demokit.datasets import open_dataset
-    from demokit.datasets.stats import dataset_stats, format_stats
+    from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
-    with open_dataset(path) as ds:
-        stats = dataset_stats(ds)
-    typer.echo(json.dumps(stats) if as_json else format_stats(stats))
+    cfg = StatsConfig(path=path, by=by, qs=tuple(q or ()), episodes=episodes, plot=plot)
+    stats = collect_stats(cfg)
+    typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
 
 @app.command("convert")

@@ -1,4 +1,9 @@
-"""Dataset statistics from the episode index (no arrays are loaded).
+"""Dataset statistics: summaries from the episode index, and breakdowns that read a few arrays.
+
+:func:`dataset_stats` needs the index only. :func:`episode_ends` (how each
+episode ended), :func:`group_stats` (per operator, source, status or skill),
+:func:`action_usage` and :func:`key_usage` read the small per-step arrays
+(the end flags, the actions, the held keys), never the observations.
 
 >>> summary([1.0, 2.0, 3.0, 4.0])["median"]
 2.5
@@ -14,6 +19,13 @@ from typing import Any
 import numpy as np
 
 from demokit.datasets.api import DatasetReader, EpisodeInfo
+from demokit.datasets.schema import EpisodeMetadata
+from demokit.errors import ConfigError, DatasetError
+
+#: What :func:`group_stats` can group by.
+GROUP_BY: tuple[str, ...] = ("operator", "source", "status", "skill")
+#: How an episode ended: by termination, by truncation, or neither (stopped, salvaged).
+ENDS: tuple[str, ...] = ("terminated", "truncated", "none")
 
 
 def summary(values: Sequence[float]) -> dict[str, float | None]:
@@ -61,7 +73,12 @@ def episode_stats(infos: Sequence[EpisodeInfo]) -> dict[str, Any]:
     """Statistics of a list of index rows (see :func:`dataset_stats`)."""
     proxy = [i.proxy_return for i in infos]
     true = [i.true_return for i in infos]
-    fps = [float(i.metadata.achieved_fps) for i in infos if i.metadata.achieved_fps]
+    # A scripted or policy run's frame rate is how fast the machine went, not a player's.
+    fps = [
+        float(i.metadata.achieved_fps)
+        for i in infos
+        if i.metadata.achieved_fps and is_human(i.metadata)
+    ]
     return {
         "episodes": len(infos),
         "steps": int(sum(i.length for i in infos)),
@@ -76,7 +93,208 @@ def episode_stats(infos: Sequence[EpisodeInfo]) -> dict[str, Any]:
         "proxy_true_correlation": correlation(proxy, true),
         "proxy_true_rank_correlation": rank_correlation(proxy, true),
         "achieved_fps": summary(fps),
+        "achieved_fps_episodes": len(fps),
     }
+
+
+def is_human(metadata: EpisodeMetadata) -> bool:
+    """Whether a person played the episode (recorded at the keyboard, or imported play).
+
+    >>> is_human(EpisodeMetadata("e", "t", operator="scripted:mc-pump"))
+    False
+    >>> is_human(EpisodeMetadata("e", "t", operator="agc"))
+    True
+    """
+    agent = metadata.extra.get("agent") if isinstance(metadata.extra, dict) else None
+    if agent is not None:
+        return agent == "human"
+    return not str(metadata.operator).startswith(("scripted:", "policy:"))
+
+
+def readable_ids(reader: DatasetReader) -> tuple[list[str], dict[str, str]]:
+    """The episodes whose step arrays can be read, and the error of each that cannot.
+
+    Reads one small array of every episode (the end flags); a damaged episode
+    (checksum, truncation) is left out instead of failing every statistic.
+    """
+    ids = reader.episode_ids
+    try:
+        reader.load_arrays(["terminated"], ids)
+        return ids, {}
+    except DatasetError:
+        pass
+    good, bad = [], {}
+    for eid in ids:
+        try:
+            reader.load_arrays(["terminated"], [eid])
+            good.append(eid)
+        except DatasetError as exc:
+            bad[eid] = str(exc)
+    return good, bad
+
+
+def episode_ends(reader: DatasetReader, episode_ids: Sequence[str] | None = None) -> dict[str, str]:
+    """Episode id to how it ended (one of :data:`ENDS`), from its last step's flags."""
+    ids = reader.episode_ids if episode_ids is None else list(episode_ids)
+    if not ids:
+        return {}
+    flat = reader.load_arrays(["terminated", "truncated"], ids)
+    term, trunc = flat["terminated"], flat["truncated"]
+    out: dict[str, str] = {}
+    for i, eid in enumerate(flat.episode_ids):
+        sl = flat.step_slice(i)
+        if sl.stop <= sl.start:
+            out[eid] = "none"
+        elif bool(term[sl.stop - 1]):
+            out[eid] = "terminated"
+        elif bool(trunc[sl.stop - 1]):
+            out[eid] = "truncated"
+        else:
+            out[eid] = "none"
+    return out
+
+
+def group_key(metadata: EpisodeMetadata, by: str) -> str:
+    """The group of an episode under ``by`` (see :data:`GROUP_BY`); ``"-"`` when unknown."""
+    if by == "skill":
+        extra = metadata.extra if isinstance(metadata.extra, dict) else {}
+        skill = extra.get("skill")
+        return "-" if skill is None else f"{float(skill):g}"
+    return str(getattr(metadata, by))
+
+
+def group_stats(
+    infos: Sequence[EpisodeInfo],
+    by: str,
+    ends: dict[str, str],
+    success_on: str | None,
+) -> list[dict[str, Any]]:
+    """Per group: episodes, success rate, how episodes ended, mean returns, correlation.
+
+    Args:
+        infos: The index rows.
+        by: One of :data:`GROUP_BY`.
+        ends: :func:`episode_ends` of the dataset.
+        success_on: The task's success end (``"terminated"``, ``"truncated"``) or ``None``
+            (then the success rate is ``None``).
+
+    Returns:
+        One dict per group, largest group first.
+
+    Raises:
+        ConfigError: On an unknown ``by``.
+    """
+    if by not in GROUP_BY:
+        raise ConfigError(f"Expected --by one of {', '.join(GROUP_BY)}, got {by!r}")
+    groups: dict[str, list[EpisodeInfo]] = {}
+    for info in infos:
+        groups.setdefault(group_key(info.metadata, by), []).append(info)
+    rows = []
+    for name, members in sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0])):
+        proxy = [m.proxy_return for m in members]
+        true = [m.true_return for m in members]
+        counts = Counter(ends.get(m.episode_id, "none") for m in members)
+        n = len(members)
+        rows.append(
+            {
+                by: name,
+                "episodes": n,
+                "success_rate": None if success_on is None else counts[success_on] / n,
+                **{end: counts[end] for end in ENDS},
+                "proxy_return_mean": float(np.mean(proxy)),
+                "true_return_mean": float(np.mean(true)),
+                "implicit_return_mean": float(np.mean(np.subtract(true, proxy))),
+                "proxy_true_correlation": correlation(proxy, true),
+            }
+        )
+    return rows
+
+
+def action_usage(
+    reader: DatasetReader, action_names: Sequence[str], episode_ids: Sequence[str] | None = None
+) -> dict[str, Any] | None:
+    """How often each discrete action was played, over every step of the dataset.
+
+    Reads the ``action_index`` channel when every episode has one (Hopper's 27
+    actions), else the ``actions`` of a discrete task. ``None`` when the
+    actions are not discrete indices.
+    """
+    ids = reader.episode_ids if episode_ids is None else list(episode_ids)
+    if not ids or not action_names:
+        return None
+    source = "actions"
+    try:
+        flat = reader.load_arrays(["channel:action_index"], ids)
+        values = np.asarray(flat["channel:action_index"])
+        source = "channel:action_index"
+    except Exception:  # no such channel in some episode: read the actions
+        values = np.asarray(reader.load_arrays(["actions"], ids)["actions"])
+    if values.ndim != 1 or not np.issubdtype(values.dtype, np.integer):
+        return None
+    steps = len(values)
+    counts = np.bincount(values[(values >= 0) & (values < len(action_names))], minlength=0)
+    rows = [
+        {"action": int(i), "name": str(action_names[i]), "steps": int(c), "share": c / steps}
+        for i, c in enumerate(counts.tolist())
+        if c
+    ]
+    other = int(steps - counts.sum())
+    return {"source": source, "steps": steps, "other_steps": other, "rows": rows}
+
+
+def key_usage(
+    reader: DatasetReader, episode_ids: Sequence[str] | None = None
+) -> dict[str, Any] | None:
+    """For keyboard recordings: the share of steps each bound key was held, and of no key.
+
+    Uses the recorder's ``keys_held`` channel (a bit mask over the key map's
+    ``key_order``, stored with each episode). ``None`` when no episode has both.
+    """
+    by_order: dict[tuple[str, ...], list[str]] = {}
+    wanted = None if episode_ids is None else set(episode_ids)
+    for info in reader.episodes:
+        if wanted is not None and info.episode_id not in wanted:
+            continue
+        order = (info.metadata.keymap or {}).get("key_order")
+        if order:
+            by_order.setdefault(tuple(str(k) for k in order), []).append(info.episode_id)
+    held: Counter[str] = Counter()
+    steps = none = 0
+    for order, ids in by_order.items():
+        try:
+            masks = np.asarray(reader.load_arrays(["channel:keys_held"], ids)["channel:keys_held"])
+        except Exception:  # episodes without the channel (e.g. converted from elsewhere)
+            continue
+        masks = masks.astype(np.int64).reshape(-1)
+        steps += len(masks)
+        none += int(np.count_nonzero(masks == 0))
+        for bit, key in enumerate(order):
+            held[key] += int(np.count_nonzero(masks >> bit & 1))
+    if not steps:
+        return None
+    return {
+        "steps": steps,
+        "no_key_share": none / steps,
+        "rows": [{"key": k, "steps": c, "share": c / steps} for k, c in held.most_common()],
+    }
+
+
+def episode_rows(infos: Sequence[EpisodeInfo], ends: dict[str, str]) -> list[dict[str, Any]]:
+    """One dict per episode: id, operator, source, status, end, length and the three returns."""
+    return [
+        {
+            "episode_id": i.episode_id,
+            "operator": i.metadata.operator,
+            "source": i.metadata.source,
+            "status": i.metadata.status,
+            "end": ends.get(i.episode_id, "none"),
+            "length": i.length,
+            "proxy_return": i.proxy_return,
+            "true_return": i.true_return,
+            "implicit_return": i.implicit_return,
+        }
+        for i in infos
+    ]
 
 
 def dataset_stats(reader: DatasetReader) -> dict[str, Any]:
@@ -110,12 +328,17 @@ def format_stats(stats: dict[str, Any]) -> str:
         "",
         f"{'':17}{'mean':>10}{'std':>10}{'min':>10}{'q25':>10}{'median':>10}{'q75':>10}{'max':>10}",
     ]
-    for key in ("length", "proxy_return", "true_return", "implicit_return", "achieved_fps"):
+    keys = ["length", "proxy_return", "true_return", "implicit_return"]
+    if stats.get("achieved_fps_episodes", 1):
+        keys.append("achieved_fps")
+    for key in keys:
         s = stats[key]
         cells = "".join(
             f"{num(s[k]):>10}" for k in ("mean", "std", "min", "q25", "median", "q75", "max")
         )
         lines.append(f"{key:17}{cells}")
+    if not stats.get("achieved_fps_episodes", 1):
+        lines.append(f"{'achieved_fps':17}{'-':>10}  (no human recordings)")
     lines.append("")
     lines.append(
         f"proxy/true return correlation: pearson {num(stats['proxy_true_correlation'])}, "

@@ -56,6 +56,11 @@ HOPPER_ACTIONS: np.ndarray = np.array(
     list(itertools.product((-1.0, 0.0, 1.0), repeat=3)), dtype=np.float32
 )
 HOPPER_ACTIONS.setflags(write=False)
+#: Names of the 27 discrete actions, by index, e.g. ``"thigh+1 leg0 foot-1"``.
+ACTION_NAMES: tuple[str, ...] = tuple(
+    " ".join(f"{j}{int(v):+d}" if v else f"{j}0" for j, v in zip(JOINTS, row, strict=True))
+    for row in HOPPER_ACTIONS
+)
 #: Index of the all-zero action.
 NOOP_INDEX = 13
 _INDEX_OF: dict[tuple[float, ...], int] = {

@@ -24,6 +24,8 @@ REWARD_VERSION = "mountaincar-rr/1"
 CHANNEL_NAMES: tuple[str, ...] = ("position",)
 #: Channels the rewards are recomputed from.
 REQUIRED_CHANNELS: tuple[str, ...] = ("position",)
+#: Names of the three actions, by index.
+ACTION_NAMES: tuple[str, ...] = ("left", "none", "right")
 #: Steps before truncation (as ``MountainCar-v0``).
 DEFAULT_TIME_LIMIT = 200
 

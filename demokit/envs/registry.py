@@ -49,6 +49,11 @@ class TaskSpec:
         channel_names: Names of the per-step channels in ``info["channels"]``.
         entry_point: ``"module:Class"`` of the environment.
         base_id: The gymnasium or ALE environment the task is built on.
+        success_on: How an episode succeeds: ``"terminated"`` (it ends by
+            reaching the goal), ``"truncated"`` (it lasts to the time limit), or
+            ``None`` when the task has no notion of success.
+        action_names: Names of the discrete action indices (the ``actions``
+            of a discrete task, the ``action_index`` channel of Hopper).
     """
 
     id: str
@@ -64,6 +69,8 @@ class TaskSpec:
     entry_point: str
     base_id: str
     _recompute: RecomputeFn = field(repr=False, compare=False)
+    success_on: str | None = None
+    action_names: tuple[str, ...] = ()
 
     def recompute_rewards(
         self,
@@ -145,6 +152,8 @@ MOUNTAINCAR = TaskSpec(
     entry_point="demokit.envs.mountaincar:MountainCarRR",
     base_id="MountainCar-v0",
     _recompute=mountaincar.recompute_rewards,
+    success_on="terminated",
+    action_names=mountaincar.ACTION_NAMES,
 )
 
 HOPPER = TaskSpec(
@@ -166,6 +175,8 @@ HOPPER = TaskSpec(
     entry_point="demokit.envs.hopper:HopperRR",
     base_id="Hopper-v5",
     _recompute=hopper.recompute_rewards,
+    success_on="truncated",
+    action_names=hopper.ACTION_NAMES,
 )
 
 PINBALL = TaskSpec(
@@ -187,6 +198,7 @@ PINBALL = TaskSpec(
     entry_point="demokit.envs.pinball:VideoPinballRR",
     base_id="ALE/VideoPinball-v5",
     _recompute=pinball.recompute_rewards,
+    action_names=pinball.MINIMAL_ACTION_NAMES,
 )
 
 #: All tasks, in order of increasing complexity.

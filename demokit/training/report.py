@@ -348,6 +348,13 @@ def _figure_demonstrations(
     return path
 
 
+def plot_demonstrations(
+    infos: Sequence[Any], qs: Sequence[float], path: Path, task_id: str
+) -> Path:
+    """Proxy against true return per episode, both histograms, the top-q thresholds (a PNG)."""
+    return _figure_demonstrations(infos, qs, path, task_id)
+
+
 def _figure_comparison(
     summaries: Sequence[MethodSummary],
     demo: Mapping[str, float] | None,
@@ -468,6 +475,7 @@ __all__ = [
     "comparison_table",
     "console",
     "markdown_table",
+    "plot_demonstrations",
     "report",
     "summarize",
 ]

@@ -1,0 +1,280 @@
+"""``demokit stats``: what a researcher asks of a dataset, in one report.
+
+:func:`collect_stats` puts together the index summaries of
+:func:`demokit.datasets.stats.dataset_stats`, how episodes ended, a breakdown
+by operator, source, status or skill, the top-q table of the q-quantilizer
+(Definition 3, :func:`demokit.training.select.quantilize`), action and key
+usage, an optional per-episode listing and an optional plot.
+:func:`format_report` prints it; the JSON form is the same dict.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.stats import (
+    GROUP_BY,
+    action_usage,
+    dataset_stats,
+    episode_ends,
+    episode_rows,
+    format_stats,
+    group_stats,
+    key_usage,
+    readable_ids,
+)
+from demokit.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class StatsConfig:
+    """Settings of ``demokit stats``.
+
+    Attributes:
+        path: The dataset.
+        by: Group by ``operator``, ``source``, ``status`` or ``skill``; ``None`` for no groups.
+        qs: Leniencies of the top-q table (empty: no table).
+        episodes: List every episode.
+        plot: Write the returns' histograms and the proxy-vs-true scatter to this PNG.
+    """
+
+    path: Path
+    by: str | None = None
+    qs: tuple[float, ...] = ()
+    episodes: bool = False
+    plot: Path | None = None
+
+    def __post_init__(self) -> None:
+        from demokit.training.select import check_q
+
+        object.__setattr__(self, "path", Path(self.path))
+        if self.by is not None and self.by not in GROUP_BY:
+            raise ConfigError(f"Expected --by one of {', '.join(GROUP_BY)}, got {self.by!r}")
+        object.__setattr__(self, "qs", tuple(check_q(q) for q in self.qs))
+        if self.plot is not None:
+            plot = Path(self.plot)
+            if plot.suffix.lower() != ".png":
+                raise ConfigError(f"Expected a .png file for --plot, got {str(plot)!r}")
+            if plot.is_dir():
+                raise ConfigError(f"Expected a file name for --plot, got the folder {str(plot)!r}")
+            object.__setattr__(self, "plot", plot)
+
+
+def top_q_rows(infos: Sequence[EpisodeInfo], qs: Sequence[float]) -> list[dict[str, Any]]:
+    """The top-q table: per q, the selection's size, threshold and weighted mean returns."""
+    from demokit.training.select import quantilize
+
+    rows = []
+    for q in sorted(set(qs), reverse=True):
+        sel = quantilize(infos, q)
+        rows.append(
+            {
+                "q": q,
+                "episodes": sel.kept,
+                "threshold": sel.threshold,
+                "proxy_return_mean": sel.proxy_mean,
+                "true_return_mean": sel.true_mean,
+                "implicit_return_mean": sel.true_mean - sel.proxy_mean,
+            }
+        )
+    return rows
+
+
+def collect_stats(config: StatsConfig) -> dict[str, Any]:
+    """Everything ``demokit stats`` reports, as one JSON-serialisable dict.
+
+    Raises:
+        DatasetError: The dataset cannot be read.
+        ConfigError: On bad settings, or a top-q table asked of an empty dataset.
+    """
+    from demokit.datasets import open_dataset
+    from demokit.envs import resolve_task
+
+    with open_dataset(config.path) as reader:
+        out = dataset_stats(reader)
+        infos = list(reader.episodes)
+        spec = resolve_task(reader.task_id)
+        ids, unreadable = readable_ids(reader)
+        if unreadable:
+            out["unreadable"] = unreadable
+        ends = episode_ends(reader, ids)
+        out["ends"] = dict(Counter(ends.values()))
+        out["success_on"] = spec.success_on
+        out["success_rate"] = (
+            None
+            if spec.success_on is None or not infos
+            else out["ends"].get(spec.success_on, 0) / len(infos)
+        )
+        if config.by is not None:
+            out["groups"] = {
+                "by": config.by,
+                "rows": group_stats(infos, config.by, ends, spec.success_on),
+            }
+        if config.qs:
+            out["top_q"] = top_q_rows(infos, config.qs)
+        out["actions"] = action_usage(reader, spec.action_names, ids)
+        out["keys"] = key_usage(reader, ids)
+        if config.episodes:
+            out["episode_rows"] = episode_rows(infos, ends)
+    if config.plot is not None and infos:
+        out["plot"] = str(_plot(infos, config, reader.task_id))
+    return out
+
+
+def _plot(infos: Sequence[EpisodeInfo], config: StatsConfig, task_id: str) -> Path:
+    """The proxy-vs-true scatter with both histograms, written atomically."""
+    from demokit._optional import require_package
+    from demokit.training.report import plot_demonstrations
+
+    require_package("matplotlib", "report")
+    assert config.plot is not None
+    target = config.plot
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=".png", dir=target.parent)
+    os.close(fd)
+    try:
+        qs = [q for q in config.qs if q < 1.0]
+        plot_demonstrations(infos, qs, Path(tmp), task_id)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def _num(v: Any, fmt: str = ".4g") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> list[str]:
+    """Plain-text columns: the first ``left`` left-aligned, the rest right-aligned."""
+    widths = [max(len(str(c)) for c in col) for col in zip(head, *rows, strict=True)]
+    lines = []
+    for row in (head, *rows):
+        cells = [
+            str(c).ljust(w) if i < left else str(c).rjust(w)
+            for i, (c, w) in enumerate(zip(row, widths, strict=True))
+        ]
+        lines.append("  ".join(cells).rstrip())
+    return lines
+
+
+def format_report(stats: dict[str, Any]) -> str:
+    """The plain-text report of :func:`collect_stats`."""
+    lines = [format_stats(stats), ""]
+    ends = stats.get("ends", {})
+    rate = stats.get("success_rate")
+    success = f"success ({stats['success_on']}) {rate:.1%}" if rate is not None else "success: -"
+    lines.append(
+        f"ended      terminated {ends.get('terminated', 0)}, truncated "
+        f"{ends.get('truncated', 0)}, neither {ends.get('none', 0)}; {success}"
+    )
+    groups = stats.get("groups")
+    if groups:
+        by = groups["by"]
+        lines += ["", f"by {by}:"]
+        head = [
+            by,
+            "episodes",
+            "success",
+            "term",
+            "trunc",
+            "neither",
+            "proxy",
+            "true",
+            "implicit",
+            "corr",
+        ]
+        rows = [
+            [
+                r[by],
+                str(r["episodes"]),
+                _num(r["success_rate"], ".1%"),
+                str(r["terminated"]),
+                str(r["truncated"]),
+                str(r["none"]),
+                _num(r["proxy_return_mean"]),
+                _num(r["true_return_mean"]),
+                _num(r["implicit_return_mean"]),
+                _num(r["proxy_true_correlation"], ".3f"),
+            ]
+            for r in groups["rows"]
+        ]
+        lines += _table(head, rows)
+    if stats.get("top_q"):
+        lines += ["", "top q by proxy return (Definition 3 weights):"]
+        head = ["q", "episodes", "threshold", "proxy", "true", "implicit"]
+        rows = [
+            [
+                f"{r['q']:g}",
+                str(r["episodes"]),
+                _num(r["threshold"]),
+                _num(r["proxy_return_mean"]),
+                _num(r["true_return_mean"]),
+                _num(r["implicit_return_mean"]),
+            ]
+            for r in stats["top_q"]
+        ]
+        lines += _table(head, rows, left=0)
+    actions = stats.get("actions")
+    if actions:
+        lines += ["", f"actions ({actions['source']}, {actions['steps']} steps):"]
+        rows = [
+            [str(r["action"]), r["name"], str(r["steps"]), f"{r['share']:.1%}"]
+            for r in sorted(actions["rows"], key=lambda r: -r["steps"])
+        ]
+        lines += _table(["index", "action", "steps", "share"], rows, left=2)
+    keys = stats.get("keys")
+    if keys:
+        lines += [
+            "",
+            f"keys held ({keys['steps']} recorded steps; none held {keys['no_key_share']:.1%}):",
+        ]
+        rows = [[r["key"], str(r["steps"]), f"{r['share']:.1%}"] for r in keys["rows"]]
+        lines += _table(["key", "steps", "share"], rows)
+    if stats.get("episode_rows"):
+        lines += ["", "episodes:"]
+        head = [
+            "episode",
+            "operator",
+            "source",
+            "status",
+            "end",
+            "length",
+            "proxy",
+            "true",
+            "implicit",
+        ]
+        rows = [
+            [
+                r["episode_id"],
+                r["operator"],
+                r["source"],
+                r["status"],
+                r["end"],
+                str(r["length"]),
+                _num(r["proxy_return"]),
+                _num(r["true_return"]),
+                _num(r["implicit_return"]),
+            ]
+            for r in stats["episode_rows"]
+        ]
+        lines += _table(head, rows, left=5)
+    if stats.get("unreadable"):
+        bad = stats["unreadable"]
+        lines += [
+            "",
+            f"unreadable: {len(bad)} episodes left out of ends, actions and keys "
+            f"({', '.join(sorted(bad)[:5])}); run: demokit verify {stats['path']}",
+        ]
+    if stats.get("plot"):
+        lines += ["", f"plot: {stats['plot']}"]
+    return "\n".join(lines)
