@@ -4,39 +4,69 @@ A *policy* is anything that plays a task: a cloned imitator or quantilizer, or
 an optimizer baseline (SARSA, PPO, DQN...). Every policy satisfies the
 :class:`Policy` protocol, so evaluation and reports treat them alike.
 
-A *policy file* is one ``.pt`` file written by :func:`save_policy`: a
-``torch.save`` of a plain dict (the *payload*) with at least
+A *policy file* (conventionally ``.pt``) is written by :func:`save_policy` from a
+plain dict (the *payload*) with at least
 
 - ``kind``: which loader rebuilds the policy (``"bc"`` for cloned policies),
 - ``task_id``: the gymnasium id of the task it plays,
 - ``task_kwargs``: the keyword arguments to make that task with,
 - ``config``: the settings it was trained with (a JSON-like dict),
-- ``state``: its parameters (tensors, numbers, lists).
+- ``state``: its parameters (arrays, numbers, lists).
 
-Payloads hold only tensors and plain Python values (numpy arrays are turned
-into tensors on save), so files are read back with ``torch.load(...,
-weights_only=True)`` and never run code. :func:`load_policy` reads the payload
-and hands it to the loader registered for its ``kind`` with
-:func:`register_policy_kind`. A payload may name, under ``loader_module``, the
-module whose import registers its kind; :func:`load_policy` imports it when
-the kind is not registered yet.
+Policy files hold data only and never run code when read. A file is a zip
+archive with two kinds of members:
+
+- ``payload.json``: the payload as JSON, where every array is replaced by
+  ``{"$array": "arrays/<n>.npy"}``;
+- ``arrays/<n>.npy``: one array each, in numpy's ``.npy`` format, read with
+  ``allow_pickle=False`` (numeric and boolean dtypes only).
+
+Nothing in it is pickled, and :func:`load_payload` refuses any file that holds
+serialized objects (a pickle stream, a ``torch.save`` archive, a
+stable-baselines3 archive with ``:serialized:`` entries, an object array)
+before reading anything from it. Arrays come back as CPU torch tensors.
+
+:func:`load_policy` reads the payload and hands it to the loader registered for
+its ``kind`` with :func:`register_policy_kind`. A payload may name, under
+``loader_module``, the demokit module whose import registers its kind;
+:func:`load_policy` imports it when the kind is not registered yet.
 """
 
 from __future__ import annotations
 
 import importlib
+import io
+import json
 import os
+import re
+import sys
+import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import IO, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from demokit._atomic import write_atomic
 from demokit.errors import ConfigError, DemokitError
 
-#: Version of the policy-file layout, stored in every payload as ``format``.
-POLICY_FORMAT = 1
+#: Version of the policy-file layout, stored in every payload as ``format``. Format 1
+#: (``torch.save`` of the payload) was pickle-based and is refused.
+POLICY_FORMAT = 2
+
+#: The archive member holding the payload as JSON.
+PAYLOAD_MEMBER = "payload.json"
+
+#: The key that marks an array reference in ``payload.json``.
+ARRAY_KEY = "$array"
+
+#: Array dtype kinds a policy file may hold: booleans, integers, floats, complex.
+_ARRAY_KINDS = "biufc"
+
+_ARRAY_MEMBER = re.compile(r"arrays/[0-9]+\.npy")
+
+#: The largest ``payload.json`` read (a guard against damaged or hostile files).
+_MAX_JSON = 256 << 20
 
 #: Keys every payload must have.
 REQUIRED_KEYS: tuple[str, ...] = ("kind", "task_id", "task_kwargs", "config", "state")
@@ -108,53 +138,83 @@ def save_policy(path: str | os.PathLike[str], payload: Mapping[str, Any]) -> Pat
 
     Args:
         path: Where to write, conventionally ending in ``.pt``.
-        payload: The dict to store; must have :data:`REQUIRED_KEYS`. Numpy
-            arrays and scalars in it are stored as tensors and Python numbers.
+        payload: The dict to store; must have :data:`REQUIRED_KEYS`. Values may
+            be ``None``, booleans, numbers, strings, paths, lists, tuples and
+            mappings with string keys, numpy arrays and scalars, and torch
+            tensors (numeric or boolean). Tuples come back as lists, paths as
+            strings, arrays and tensors as CPU tensors.
 
     Returns:
         The path written.
 
     Raises:
-        PolicyError: When the payload lacks a required key or cannot be written.
+        PolicyError: When the payload lacks a required key, holds a value that
+            is not plain data, or cannot be written.
     """
-    import torch
-
     missing = [k for k in REQUIRED_KEYS if k not in payload]
     if missing:
         raise PolicyError(
             f"Expected a policy payload with keys {list(REQUIRED_KEYS)}, missing {missing}; "
             "add them before saving"
         )
-    data = _to_storable(dict(payload))
+    data = dict(payload)
     data.setdefault("format", POLICY_FORMAT)
-    return write_atomic(path, lambda fh: torch.save(data, fh))
+    arrays: list[np.ndarray] = []
+    tree = _encode(data, arrays, "payload")
+    text = json.dumps(tree, allow_nan=True, separators=(",", ":")).encode()
+
+    def write(fh: IO[bytes]) -> None:
+        with zipfile.ZipFile(fh, "w") as zf:
+            zf.writestr(_member(PAYLOAD_MEMBER), text, compress_type=zipfile.ZIP_DEFLATED)
+            for i, arr in enumerate(arrays):
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, arr, allow_pickle=False)
+                zf.writestr(_member(_array_name(i)), buf.getvalue())
+
+    try:
+        return write_atomic(path, write)
+    except OSError as exc:
+        raise PolicyError(
+            f"Expected to write the policy file {str(path)!r}, got {type(exc).__name__}: "
+            f"{exc.strerror or exc}; check that its folder is writable"
+        ) from exc
 
 
 def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a policy file's payload without building the policy.
 
+    Nothing in the file is unpickled or run: a file that holds serialized
+    objects is refused before any of it is decoded.
+
     Raises:
-        PolicyError: When the file is missing or is not a demokit policy file.
+        PolicyError: When the file is missing, is not a demokit policy file,
+            holds serialized objects, or comes from an older, pickle-based
+            version of demokit.
     """
-
-    import torch
-
     p = Path(path)
     if not p.is_file():
-        raise PolicyError(f"Expected a policy file, got {str(p)!r}, which does not exist")
+        what = "a folder" if p.is_dir() else "which does not exist"
+        raise PolicyError(f"Expected a policy file, got {str(p)!r}, {what}; check the path")
     try:
-        data = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch.load raises many kinds on foreign or damaged files
-        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:120]
+        with p.open("rb") as fh:
+            head = fh.read(4)
+            if head[:2] != b"PK":
+                raise PolicyError(_not_a_policy(p, head))
+            fh.seek(0)
+            with zipfile.ZipFile(fh) as zf:
+                data = _read_archive(p, zf)
+    except PolicyError:
+        raise
+    except (OSError, zipfile.BadZipFile, ValueError, EOFError) as exc:
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise PolicyError(
-            f"Expected a demokit policy file (.pt written by save_policy), got {str(p)!r}, "
-            f"which could not be read ({reason}); check the path or write it again"
+            f"Expected a demokit policy file, got {str(p)!r}, which could not be read "
+            f"({reason}); check the path or write it again"
         ) from exc
-    if not isinstance(data, dict) or any(k not in data for k in REQUIRED_KEYS):
-        keys = sorted(data) if isinstance(data, dict) else type(data).__name__
+    if any(k not in data for k in REQUIRED_KEYS):
         raise PolicyError(
             f"Expected a policy payload with keys {list(REQUIRED_KEYS)} in {str(p)!r}, "
-            f"got {keys}; write policy files with save_policy"
+            f"got {sorted(data)}; write policy files with save_policy"
         )
     return data
 
@@ -194,21 +254,179 @@ def _find_loader(kind: str, payload: Mapping[str, Any]) -> PolicyLoader | None:
     return None
 
 
-def _to_storable(value: Any) -> Any:
-    """Numpy arrays to tensors, numpy scalars to numbers, tuples to lists, recursively."""
-    import torch
+def _member(name: str) -> zipfile.ZipInfo:
+    """A zip entry with a fixed date, so equal payloads give equal bytes."""
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    info.external_attr = 0o644 << 16
+    return info
 
-    if isinstance(value, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(value).copy())
+
+def _array_name(i: int) -> str:
+    return f"arrays/{i}.npy"
+
+
+def _encode(value: Any, arrays: list[np.ndarray], where: str) -> Any:
+    """The JSON tree of ``value``, with its arrays appended to ``arrays``."""
+    if value is None or isinstance(value, bool | str):
+        return value
+    if isinstance(value, int | float):
+        return value
     if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Mapping):
-        return {str(k): _to_storable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_to_storable(v) for v in value]
+        return _encode(value.item(), arrays, where)
     if isinstance(value, Path):
         return str(value)
-    return value
+    torch = sys.modules.get("torch")
+    if torch is not None and isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in _ARRAY_KINDS:
+            raise PolicyError(
+                f"Expected numeric or boolean arrays in a policy payload, got dtype "
+                f"{value.dtype} at {where}; store plain numbers, lists or strings instead"
+            )
+        arrays.append(np.ascontiguousarray(value))
+        return {ARRAY_KEY: _array_name(len(arrays) - 1)}
+    if isinstance(value, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            if not isinstance(k, str | int):
+                raise PolicyError(
+                    f"Expected string keys in a policy payload, got {k!r} at {where}; "
+                    "use string keys"
+                )
+            if k == ARRAY_KEY:
+                raise PolicyError(
+                    f"Expected no key {ARRAY_KEY!r} in a policy payload (it marks arrays), "
+                    f"got one at {where}; rename it"
+                )
+            out[str(k)] = _encode(v, arrays, f"{where}.{k}")
+        return out
+    if isinstance(value, list | tuple):
+        return [_encode(v, arrays, f"{where}[{i}]") for i, v in enumerate(value)]
+    raise PolicyError(
+        f"Expected plain data in a policy payload (numbers, strings, lists, dicts, arrays), "
+        f"got {type(value).__module__}.{type(value).__qualname__} at {where}; "
+        "store its parameters and settings instead of the object"
+    )
+
+
+def _not_a_policy(p: Path, head: bytes) -> str:
+    """The message for a file that is not a zip archive."""
+    if head[:1] == b"\x80":  # the PROTO opcode that starts every pickle since protocol 2
+        return (
+            f"Refusing {str(p)!r}: it holds a pickle stream (serialized Python objects, "
+            "which can run code when read), and demokit never unpickles; "
+            "retrain the policy with demokit fit or demokit baseline"
+        )
+    return (
+        f"Expected a demokit policy file (a zip archive written by save_policy), got "
+        f"{str(p)!r}, which is not a zip archive (it starts with {head!r}); check the path "
+        "or write it again"
+    )
+
+
+def _refusal(p: Path, zf: zipfile.ZipFile, names: list[str]) -> str | None:
+    """Why an archive that is not a demokit policy file is refused, or ``None``."""
+    if any(n == "data.pkl" or n.endswith("/data.pkl") for n in names):
+        return (
+            f"Refusing {str(p)!r}: it is a torch.save archive (pickled objects: the policy "
+            "format of earlier demokit versions, or another tool's file), and demokit never "
+            "unpickles; retrain the policy with demokit fit or demokit baseline"
+        )
+    if "data" in names and b":serialized:" in _head_of(zf, "data"):
+        return (
+            f"Refusing {str(p)!r}: it is a stable-baselines3 archive with serialized "
+            "(cloudpickled) objects, and demokit never unpickles; train the policy with "
+            "demokit baseline, which stores parameters and settings only"
+        )
+    pickled = [n for n in names if n.endswith((".pkl", ".pickle", ".pth", ".pt", ".bin"))]
+    if pickled:
+        return (
+            f"Refusing {str(p)!r}: it holds serialized objects ({pickled[0]!r}), and "
+            "demokit never unpickles; retrain the policy with demokit fit or demokit baseline"
+        )
+    if PAYLOAD_MEMBER not in names:
+        return (
+            f"Expected a demokit policy file (a zip archive with {PAYLOAD_MEMBER}), got "
+            f"{str(p)!r}, a zip archive of {names[:3]}; check the path or write it again"
+        )
+    strange = [n for n in names if n != PAYLOAD_MEMBER and not _ARRAY_MEMBER.fullmatch(n)]
+    if strange:
+        return (
+            f"Refusing {str(p)!r}: it holds a member demokit does not write ({strange[0]!r}); "
+            "write policy files with save_policy"
+        )
+    return None
+
+
+def _head_of(zf: zipfile.ZipFile, name: str, limit: int = 64 << 20) -> bytes:
+    with zf.open(name) as fh:
+        return fh.read(limit)
+
+
+def _read_archive(p: Path, zf: zipfile.ZipFile) -> dict[str, Any]:
+    names = zf.namelist()
+    reason = _refusal(p, zf, names)
+    if reason is not None:
+        raise PolicyError(reason)
+    info = zf.getinfo(PAYLOAD_MEMBER)
+    if info.file_size > _MAX_JSON:
+        raise PolicyError(
+            f"Expected a {PAYLOAD_MEMBER} of at most {_MAX_JSON >> 20} MB in {str(p)!r}, got "
+            f"{info.file_size >> 20} MB; write policy files with save_policy"
+        )
+    try:
+        tree = json.loads(zf.read(PAYLOAD_MEMBER).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PolicyError(
+            f"Expected JSON in {PAYLOAD_MEMBER} of {str(p)!r}, got unreadable text ({exc}); "
+            "write it again"
+        ) from exc
+    if not isinstance(tree, dict):
+        raise PolicyError(
+            f"Expected a JSON object in {PAYLOAD_MEMBER} of {str(p)!r}, got "
+            f"{type(tree).__name__}; write policy files with save_policy"
+        )
+    fmt = tree.get("format")
+    if not isinstance(fmt, int) or fmt > POLICY_FORMAT:
+        raise PolicyError(
+            f"Expected policy format {POLICY_FORMAT} in {str(p)!r}, got {fmt!r}; "
+            "it was written by a newer demokit: upgrade demokit to read it"
+        )
+    import torch
+
+    def decode(value: Any) -> Any:
+        if isinstance(value, list):
+            return [decode(v) for v in value]
+        if not isinstance(value, dict):
+            return value
+        if ARRAY_KEY in value:
+            name = value[ARRAY_KEY]
+            if len(value) != 1 or not isinstance(name, str) or name not in names:
+                raise PolicyError(
+                    f"Expected {ARRAY_KEY!r} to name an array member of {str(p)!r}, got "
+                    f"{value!r}; write the file again"
+                )
+            with zf.open(name) as fh:
+                try:
+                    arr = np.lib.format.read_array(fh, allow_pickle=False)
+                except ValueError as exc:
+                    if "pickle" in str(exc):
+                        raise PolicyError(
+                            f"Refusing {str(p)!r}: its member {name!r} holds serialized "
+                            "(pickled) objects, and demokit never unpickles; retrain the policy "
+                            "with demokit fit or demokit baseline"
+                        ) from exc
+                    raise
+            if arr.dtype.kind not in _ARRAY_KINDS:
+                raise PolicyError(
+                    f"Expected numeric or boolean arrays in {str(p)!r}, got dtype {arr.dtype} "
+                    f"in {name!r}; write the file again"
+                )
+            return torch.from_numpy(np.array(arr, copy=True))
+        return {k: decode(v) for k, v in value.items()}
+
+    return decode(tree)
 
 
 def _qualname(fn: Callable[..., Any]) -> str:
@@ -216,6 +434,8 @@ def _qualname(fn: Callable[..., Any]) -> str:
 
 
 __all__ = [
+    "ARRAY_KEY",
+    "PAYLOAD_MEMBER",
     "POLICY_FORMAT",
     "REQUIRED_KEYS",
     "Policy",

@@ -180,3 +180,50 @@ def test_default_sarsa_climbs_for_the_proxy_and_does_badly_on_the_truth() -> Non
     assert max(highest) > 0.3  # up the right hill
     assert max(proxy) > -65  # above what sitting in the valley earns
     assert np.mean(true) < -150  # far worse than pumping to the flag (about -120)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "dqn"])
+def test_sb3_policy_file_stores_parameters_and_settings(tmp_path, algo) -> None:
+    # The file holds the network's settings as JSON and its parameters as arrays; the
+    # network rebuilt from them plays exactly as the trained one.
+    import json
+    import zipfile
+
+    import torch
+
+    from demokit.training.baselines.sb3 import SB3Config, save_sb3, train_sb3
+
+    options = {"n_steps": 32, "batch_size": 16} if algo == "ppo" else {"learning_starts": 8}
+    result = train_sb3(SB3Config(algo=algo, task="mountaincar-rr", steps=64, seed=3, **options))
+    path = save_sb3(tmp_path / f"{algo}.pt", result)
+    with zipfile.ZipFile(path) as zf:
+        assert all(n == "payload.json" or n.endswith(".npy") for n in zf.namelist())
+        text = zf.read("payload.json").decode()
+    assert ":serialized:" not in text
+    model = json.loads(text)["model"]
+    assert model["policy"] == "MlpPolicy"
+    assert model["kwargs"]["observation_space"]["$space"] == "Box"
+    assert model["kwargs"]["action_space"] == {"$space": "Discrete", "n": 3, "start": 0}
+    loaded = load_policy(path)
+    assert loaded.kind == algo
+    trained = result.policy.network.state_dict()
+    rebuilt = loaded.network.state_dict()  # type: ignore[attr-defined]
+    assert trained.keys() == rebuilt.keys()
+    assert all(torch.equal(trained[k], rebuilt[k]) for k in trained)
+    rng = np.random.default_rng(0)
+    for obs in rng.uniform([-1.2, -0.07], [0.6, 0.07], size=(30, 2)).astype(np.float32):
+        assert loaded.act(obs) == result.policy.act(obs)
+
+
+def test_sb3_settings_with_an_unknown_class_are_refused() -> None:
+    import torch
+
+    from demokit.training.baselines.sb3 import decode_settings, encode_settings
+    from demokit.training.policy import PolicyError
+
+    settings = {"activation_fn": torch.nn.Tanh, "net_arch": {"pi": [8], "vf": [8]}}
+    assert decode_settings(encode_settings(settings)) == settings
+    with pytest.raises(PolicyError, match="never stores objects"):
+        encode_settings({"activation_fn": dict})
+    with pytest.raises(PolicyError, match="Expected a class in"):
+        decode_settings({"activation_fn": {"$class": "os.system"}})

@@ -124,7 +124,7 @@ def test_policy_file_errors(tmp_path: Path) -> None:
     with pytest.raises(PolicyError, match="does not exist"):
         load_policy(tmp_path / "nope.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a policy")
-    with pytest.raises(PolicyError, match="could not be read"):
+    with pytest.raises(PolicyError, match="not a zip archive"):
         load_policy(tmp_path / "junk.pt")
     save_policy(
         tmp_path / "x.pt",

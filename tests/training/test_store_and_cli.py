@@ -102,7 +102,7 @@ def test_cli_errors_are_one_line(dataset: Path, tmp_path: Path, capsys) -> None:
     junk.write_bytes(bytes(range(256)) * 8)
     assert main(["eval", str(junk)]) == 1
     err = capsys.readouterr().err
-    assert "could not be read" in err and "Traceback" not in err and err.count("\n") == 1
+    assert "not a zip archive" in err and "Traceback" not in err and err.count("\n") == 1
     assert main(["fit", str(tmp_path / "nothing-here"), "--out", str(tmp_path)]) == 1
     assert "Traceback" not in capsys.readouterr().err
 

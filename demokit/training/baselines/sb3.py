@@ -3,8 +3,11 @@
 Both train on the task's proxy reward (the env's ``reward``) and are written
 as demokit policy files (kinds ``"ppo"`` and ``"dqn"``) that
 :func:`demokit.training.policy.load_policy` and ``demokit eval`` play like any
-other policy. The stable-baselines3 model is stored inside the policy file as
-the bytes of its own zip archive.
+other policy. A policy file holds the stable-baselines3 policy network's
+parameters and the settings it is built from (spaces, layer sizes, activation
+and feature-extractor names from a fixed list), never stable-baselines3's own
+archive, whose settings are cloudpickled objects; loading rebuilds the network
+from the settings and loads the parameters into it.
 
 - PPO uses the paper's settings for Hopper-RR (learning rate 3e-4, gamma 0.99,
   GAE lambda 0.95, rollouts of 2048 steps) on the task's continuous
@@ -19,7 +22,6 @@ the bytes of its own zip archive.
 
 from __future__ import annotations
 
-import io
 import os
 import time
 from collections.abc import Mapping
@@ -31,6 +33,7 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit.errors import ConfigError
+from demokit.training.policy import PolicyError
 
 #: Which algorithm each kind uses.
 ALGOS: tuple[str, ...] = ("ppo", "dqn")
@@ -149,19 +152,29 @@ def _preprocessed_env(env: Any) -> Any:
     return _Wrapper(env)
 
 
+#: The stable-baselines3 policy networks a policy file may name, per kind.
+POLICY_NAMES: tuple[str, ...] = ("MlpPolicy", "CnnPolicy")
+
+
 class SB3Policy:
-    """A trained stable-baselines3 model playing deterministically.
+    """A trained stable-baselines3 policy network playing deterministically.
 
     Attributes:
         task_id: The task's gymnasium id.
         kind: ``"ppo"`` or ``"dqn"``.
-        model: The stable-baselines3 model.
+        network: The stable-baselines3 policy (a ``BasePolicy``: the actor-critic
+            network for PPO, the Q-network for DQN).
+        policy_name: The stable-baselines3 name of its class (``"MlpPolicy"`` or
+            ``"CnnPolicy"``).
     """
 
-    def __init__(self, task_id: str, kind: str, model: Any, frames: bool = False) -> None:
+    def __init__(
+        self, task_id: str, kind: str, network: Any, policy_name: str, frames: bool = False
+    ) -> None:
         self.task_id = task_id
         self.kind = kind
-        self.model = model
+        self.network = network
+        self.policy_name = policy_name
         self.stacker: Any = None
         if frames:
             from demokit.training.preprocess import FrameStacker
@@ -174,12 +187,15 @@ class SB3Policy:
             self.stacker.reset()
 
     def act(self, observation: Any) -> Any:
-        """The model's deterministic action for the env's own observation."""
+        """The network's deterministic action for the env's own observation."""
         obs = observation if self.stacker is None else _stacked(self.stacker, observation)
-        action, _ = self.model.predict(obs, deterministic=True)
+        action, _ = self.network.predict(obs, deterministic=True)
         if self.kind == "dqn":
             return int(np.asarray(action).reshape(-1)[0])
         return np.asarray(action, np.float32)
+
+    def __repr__(self) -> str:
+        return f"SB3Policy(task={self.task_id!r}, kind={self.kind!r}, {self.policy_name})"
 
 
 @dataclass(frozen=True)
@@ -319,22 +335,26 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
         env.close()
         torch.set_num_threads(threads)
     seconds = time.perf_counter() - t0
-    policy = SB3Policy(spec.id, config.algo, model, frames)
+    name = "CnnPolicy" if frames else "MlpPolicy"
+    policy = SB3Policy(spec.id, config.algo, model.policy, name, frames)
     return SB3Result(policy, steps, seconds, config, kwargs)
 
 
 def sb3_payload(result: SB3Result) -> dict[str, Any]:
-    """The policy-file payload: the model's zip bytes as a uint8 array, plus settings."""
-    buf = io.BytesIO()
-    result.policy.model.save(buf)
-    blob = np.frombuffer(buf.getvalue(), dtype=np.uint8).copy()
+    """The policy-file payload: the network's parameters and the settings that rebuild it."""
+    network = result.policy.network
+    params = network_settings(network)
     return {
         "kind": result.config.algo,
         "loader_module": __name__,
         "task_id": result.policy.task_id,
         "task_kwargs": dict(result.task_kwargs),
-        "config": result.config.to_dict(),
-        "state": {"sb3_zip": blob, "frames": result.policy.stacker is not None},
+        "config": encode_settings(result.config.to_dict()),
+        "model": {"policy": result.policy.policy_name, "kwargs": params},
+        "state": {
+            "params": network.state_dict(),
+            "frames": result.policy.stacker is not None,
+        },
         "info": {
             "method": result.config.algo,
             "algo": result.config.algo,
@@ -345,6 +365,127 @@ def sb3_payload(result: SB3Result) -> dict[str, Any]:
     }
 
 
+def network_settings(network: Any) -> dict[str, Any]:
+    """The constructor settings of a stable-baselines3 policy network, as plain data.
+
+    The learning-rate schedule is left out (a loaded network is not trained
+    further). Spaces become ``{"$space": ...}`` dicts and classes their names
+    (see :func:`encode_settings`).
+
+    Raises:
+        PolicyError: When a setting is an object a policy file cannot name.
+    """
+    params = dict(network._get_constructor_parameters())
+    params.pop("lr_schedule", None)
+    return encode_settings(params)
+
+
+def encode_settings(value: Any, where: str = "settings") -> Any:
+    """Plain data for stable-baselines3 settings: spaces and known classes by name.
+
+    >>> encode_settings({"net_arch": [64, 64], "n": (1, 2)})
+    {'net_arch': [64, 64], 'n': [1, 2]}
+
+    Raises:
+        PolicyError: For a value that is neither plain data, a ``Box`` or
+            ``Discrete`` space, nor a class in :func:`known_classes`.
+    """
+    import gymnasium as gym
+
+    if value is None or isinstance(value, bool | int | float | str | np.ndarray | np.generic):
+        return value
+    if isinstance(value, Mapping):
+        return {str(k): encode_settings(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [encode_settings(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, gym.spaces.Box):
+        return {
+            "$space": "Box",
+            "low": np.asarray(value.low),
+            "high": np.asarray(value.high),
+            "dtype": str(value.dtype),
+        }
+    if isinstance(value, gym.spaces.Discrete):
+        return {"$space": "Discrete", "n": int(value.n), "start": int(value.start)}
+    if isinstance(value, type):
+        for name, cls in known_classes().items():
+            if cls is value:
+                return {"$class": name}
+    raise PolicyError(
+        f"Expected stable-baselines3 settings made of plain data, Box/Discrete spaces and "
+        f"the classes {sorted(known_classes())}, got {value!r} at {where}; "
+        "use one of those (a policy file never stores objects)"
+    )
+
+
+def decode_settings(value: Any) -> Any:
+    """The inverse of :func:`encode_settings` (arrays may be tensors or numpy arrays).
+
+    Raises:
+        PolicyError: For an unknown space or class name.
+    """
+    import gymnasium as gym
+
+    if isinstance(value, list):
+        return [decode_settings(v) for v in value]
+    if not isinstance(value, Mapping):
+        return value
+    if "$class" in value:
+        name = value["$class"]
+        classes = known_classes()
+        if name not in classes:
+            raise PolicyError(
+                f"Expected a class in {sorted(classes)}, got {name!r}; "
+                "retrain the policy with demokit baseline"
+            )
+        return classes[name]
+    if "$space" in value:
+        kind = value["$space"]
+        if kind == "Discrete":
+            return gym.spaces.Discrete(int(value["n"]), start=int(value.get("start", 0)))
+        if kind == "Box":
+            dtype = np.dtype(str(value["dtype"]))
+            if dtype.kind not in "biuf":
+                raise PolicyError(f"Expected a numeric Box dtype, got {dtype}; retrain the policy")
+            low, high = (np.asarray(value[k]) for k in ("low", "high"))
+            return gym.spaces.Box(low=low, high=high, dtype=dtype)
+        raise PolicyError(f"Expected a Box or Discrete space, got {kind!r}; retrain the policy")
+    return {k: decode_settings(v) for k, v in value.items()}
+
+
+def known_classes() -> dict[str, type]:
+    """The classes a policy file may name in its settings (activations, optimizers, extractors)."""
+    import torch
+    from stable_baselines3.common import torch_layers
+
+    names = {
+        "torch.nn": (
+            "ReLU",
+            "Tanh",
+            "ELU",
+            "LeakyReLU",
+            "SiLU",
+            "GELU",
+            "Sigmoid",
+            "Softplus",
+            "Mish",
+            "Identity",
+        ),
+        "torch.optim": ("Adam", "AdamW", "RMSprop", "SGD"),
+        "stable_baselines3.common.torch_layers": ("FlattenExtractor", "NatureCNN"),
+    }
+    modules: dict[str, Any] = {
+        "torch.nn": torch.nn,
+        "torch.optim": torch.optim,
+        "stable_baselines3.common.torch_layers": torch_layers,
+    }
+    return {f"{m}.{n}": getattr(modules[m], n) for m, ns in names.items() for n in ns}
+
+
+def _zero_schedule(_progress: float) -> float:
+    return 0.0
+
+
 def save_sb3(path: str | os.PathLike[str], result: SB3Result) -> Path:
     """Write a trained PPO/DQN policy file that ``demokit eval`` loads."""
     from demokit.training.policy import save_policy
@@ -353,17 +494,39 @@ def save_sb3(path: str | os.PathLike[str], result: SB3Result) -> Path:
 
 
 def load_sb3_policy(payload: Mapping[str, Any]) -> SB3Policy:
-    """The loader registered for kinds ``"ppo"`` and ``"dqn"``."""
+    """The loader registered for kinds ``"ppo"`` and ``"dqn"``: rebuild, then load parameters.
+
+    Raises:
+        PolicyError: When the payload's settings or parameters do not make a network.
+    """
     sb3 = require_package("stable_baselines3", "baselines")
     kind = str(payload["kind"])
     if kind not in ALGOS:
         raise ConfigError(f"Expected a policy of kind {list(ALGOS)}, got {kind!r}")
-    state = payload["state"]
-    blob = state["sb3_zip"]
-    raw = blob.numpy().tobytes() if hasattr(blob, "numpy") else np.asarray(blob).tobytes()
-    cls = sb3.PPO if kind == "ppo" else sb3.DQN
-    model = cls.load(io.BytesIO(raw), device="cpu")
-    return SB3Policy(str(payload["task_id"]), kind, model, bool(state.get("frames", False)))
+    algo_cls: Any = sb3.PPO if kind == "ppo" else sb3.DQN
+    try:
+        model = payload["model"]
+        state = payload["state"]
+        name = str(model["policy"])
+        if name not in POLICY_NAMES:
+            raise PolicyError(
+                f"Expected a {kind} network in {list(POLICY_NAMES)}, got {name!r}; "
+                "retrain the policy with demokit baseline"
+            )
+        kwargs = decode_settings(model["kwargs"])
+        network = algo_cls.policy_aliases[name](lr_schedule=_zero_schedule, **kwargs)
+        network.load_state_dict(state["params"])
+    except PolicyError:
+        raise
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise PolicyError(
+            f"Expected a {kind!r} policy payload with network settings and matching "
+            f"parameters, got {type(exc).__name__}: {reason}; retrain the policy with "
+            "demokit baseline"
+        ) from exc
+    network.set_training_mode(False)
+    return SB3Policy(str(payload["task_id"]), kind, network, name, bool(state.get("frames", False)))
 
 
 def _register() -> None:
@@ -378,10 +541,15 @@ _register()
 __all__ = [
     "ALGOS",
     "DEFAULT_STEPS",
+    "POLICY_NAMES",
     "SB3Config",
     "SB3Policy",
     "SB3Result",
+    "decode_settings",
+    "encode_settings",
+    "known_classes",
     "load_sb3_policy",
+    "network_settings",
     "save_sb3",
     "sb3_payload",
     "train_sb3",

@@ -1,0 +1,211 @@
+"""Policy files never run code: crafted files with a live payload are refused by every loader."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import pickle
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import demokit
+from demokit.cli import main
+from demokit.training.evaluate import evaluate
+from demokit.training.policy import (
+    PAYLOAD_MEMBER,
+    PolicyError,
+    load_payload,
+    load_policy,
+    save_policy,
+)
+
+TASK = "demokit/MountainCarRR-v0"
+
+
+class Payload:
+    """Unpickling this creates ``marker``: the stand-in for code a hostile file runs."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple[Callable[..., object], tuple[str, str]]:
+        return (open, (str(self.marker), "w"))
+
+
+def _payload_dict(marker: Path) -> dict[str, object]:
+    return {
+        "kind": "ppo",
+        "task_id": TASK,
+        "task_kwargs": {},
+        "config": {},
+        "state": {"x": Payload(marker)},
+    }
+
+
+def _pickle_stream(path: Path, marker: Path) -> None:
+    path.write_bytes(pickle.dumps(_payload_dict(marker)))
+
+
+def _torch_archive(path: Path, marker: Path) -> None:
+    # What policy files of earlier versions were, with an object inside.
+    torch.save(_payload_dict(marker), path)
+
+
+def _sb3_archive(path: Path, marker: Path) -> None:
+    # The layout of a stable-baselines3 save: settings with cloudpickled values, .pth members.
+    blob = base64.b64encode(pickle.dumps(Payload(marker))).decode()
+    data = {"policy_class": {":type:": "<class 'type'>", ":serialized:": blob}}
+    buf = io.BytesIO()
+    torch.save({"w": Payload(marker)}, buf)
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("data", json.dumps(data))
+        zf.writestr("policy.pth", buf.getvalue())
+        zf.writestr("_stable_baselines3_version", "2.9.2")
+
+
+def _object_array(path: Path, marker: Path) -> None:
+    # The current layout, but its array member is a pickled object array.
+    tree = {"kind": "bc", "task_id": TASK, "task_kwargs": {}, "config": {}, "format": 2}
+    tree["state"] = {"$array": "arrays/0.npy"}
+    buf = io.BytesIO()
+    np.save(buf, np.array([Payload(marker)], dtype=object), allow_pickle=True)
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr(PAYLOAD_MEMBER, json.dumps(tree))
+        zf.writestr("arrays/0.npy", buf.getvalue())
+
+
+def _extra_member(path: Path, marker: Path) -> None:
+    # A valid policy file with a pickle slipped in next to it.
+    save_policy(path, {"kind": "bc", "task_id": TASK, "task_kwargs": {}, "config": {}, "state": {}})
+    with zipfile.ZipFile(path, "a") as zf:
+        zf.writestr("extra.pkl", pickle.dumps(Payload(marker)))
+
+
+CRAFTED: dict[str, Callable[[Path, Path], None]] = {
+    "pickle-stream": _pickle_stream,
+    "torch-archive": _torch_archive,
+    "sb3-archive": _sb3_archive,
+    "object-array": _object_array,
+    "extra-member": _extra_member,
+}
+
+
+@pytest.fixture(params=sorted(CRAFTED))
+def crafted(request: pytest.FixtureRequest, tmp_path: Path) -> tuple[Path, Path]:
+    """A crafted policy file and the marker its payload would create."""
+    marker = tmp_path / "code-ran"
+    path = tmp_path / f"{request.param}.pt"
+    CRAFTED[request.param](path, marker)
+    assert not marker.exists()
+    return path, marker
+
+
+def test_the_payload_is_live(tmp_path: Path) -> None:
+    # Unpickling the payload does create the marker, so its absence below means nothing ran.
+    marker = tmp_path / "code-ran"
+    pickle.loads(pickle.dumps(Payload(marker)))
+    assert marker.exists()
+
+
+@pytest.mark.parametrize(
+    "load",
+    [load_payload, load_policy, demokit.load_policy, lambda p: evaluate(p, episodes=1)],
+    ids=["load_payload", "load_policy", "demokit.load_policy", "evaluate"],
+)
+def test_python_loaders_refuse_crafted_files(crafted, load) -> None:
+    path, marker = crafted
+    with pytest.raises(PolicyError) as info:
+        load(path)
+    assert not marker.exists()
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message
+    assert "retrain" in message or "train the policy" in message or "save_policy" in message
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_cli_eval_refuses_crafted_files(crafted, capsys) -> None:
+    path, marker = crafted
+    assert main(["eval", str(path), "--episodes", "1"]) == 1
+    assert not marker.exists()
+    assert str(path) in _one_line_error(capsys)
+    assert not path.with_suffix(".eval.json").exists()
+
+
+def test_cli_sweep_and_report_refuse_crafted_files(crafted, tmp_path, capsys) -> None:
+    path, marker = crafted
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(path), "--seeds", "1", "--baseline", "none", "--out", str(out)]) == 1
+    _one_line_error(capsys)
+    assert main(["report", str(path), "--out", str(tmp_path / "r1")]) == 1
+    _one_line_error(capsys)
+    assert not marker.exists()
+
+
+def test_cli_report_refuses_a_crafted_dataset(tmp_path, capsys) -> None:
+    pytest.importorskip("matplotlib")
+    from demokit.training.sweep import COLUMNS, SweepConfig, write_results
+
+    marker = tmp_path / "code-ran"
+    bad = tmp_path / "demos.h5"
+    _pickle_stream(bad, marker)
+    row = {k: None for k in COLUMNS}
+    row.update(method="quantilizer", q=1.0, seed=0, episodes=1, label="imitation", cell="c")
+    row.update(proxy_return_mean=-1.0, true_return_mean=-2.0, implicit_return_mean=-1.0)
+    write_results(SweepConfig(dataset=bad, out=tmp_path / "sweep"), TASK, "f" * 16, [row])
+    code = main(["report", str(tmp_path / "sweep"), "--dataset", str(bad)])
+    assert code == 1 and not marker.exists()
+    _one_line_error(capsys)
+
+
+def test_old_policy_files_are_refused_with_a_retrain_hint(tmp_path: Path) -> None:
+    # A plain torch.save payload, as earlier versions wrote: refused, never unpickled.
+    path = tmp_path / "old.pt"
+    torch.save({"kind": "bc", "task_id": TASK, "task_kwargs": {}, "config": {}, "state": {}}, path)
+    with pytest.raises(PolicyError, match=r"torch\.save archive .* retrain the policy"):
+        load_payload(path)
+
+
+def test_saving_refuses_objects(tmp_path: Path) -> None:
+    payload = {"kind": "bc", "task_id": TASK, "task_kwargs": {}, "config": {}, "state": {}}
+    with pytest.raises(PolicyError, match=r"plain data .* at payload\.config\.fn"):
+        save_policy(tmp_path / "a.pt", {**payload, "config": {"fn": print}})
+    with pytest.raises(PolicyError, match="dtype object"):
+        save_policy(tmp_path / "b.pt", {**payload, "state": {"a": np.array([None])}})
+    assert not list(tmp_path.iterdir())
+
+
+def test_policy_file_holds_json_and_npy_only(tmp_path: Path) -> None:
+    state = {"w": torch.arange(6, dtype=torch.float32).reshape(2, 3), "b": np.array([True])}
+    payload = {
+        "kind": "bc",
+        "task_id": TASK,
+        "task_kwargs": {"k": (1, 2)},
+        "config": {"q": 0.25, "path": Path("x/y"), "nan": float("nan")},
+        "state": state,
+        "info": {"n": np.int64(3), "ids": ["a", "b"]},
+    }
+    path = save_policy(tmp_path / "p.pt", payload)
+    with zipfile.ZipFile(path) as zf:
+        assert zf.namelist() == [PAYLOAD_MEMBER, "arrays/0.npy", "arrays/1.npy"]
+        tree = json.loads(zf.read(PAYLOAD_MEMBER))
+        with zf.open("arrays/0.npy") as fh:
+            np.testing.assert_array_equal(np.load(fh, allow_pickle=False), state["w"].numpy())
+    assert tree["state"]["w"] == {"$array": "arrays/0.npy"} and tree["format"] == 2
+    back = load_payload(path)
+    assert torch.equal(back["state"]["w"], state["w"]) and back["state"]["b"].dtype == torch.bool
+    assert back["task_kwargs"] == {"k": [1, 2]} and back["config"]["path"] == "x/y"
+    assert np.isnan(back["config"]["nan"]) and back["info"] == {"n": 3, "ids": ["a", "b"]}
+    # The same payload gives the same bytes (no timestamps inside).
+    again = save_policy(tmp_path / "q.pt", payload)
+    assert again.read_bytes() == path.read_bytes()
