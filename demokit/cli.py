@@ -70,7 +70,10 @@ def convert_cmd(
         str | None,
         typer.Option("--format", help="mcap or hdf5 (default: from DST's suffix)."),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace DST if it exists.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace DST if it is a demokit dataset (nothing else)."),
+    ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
     from demokit._progress import make_progress

@@ -102,6 +102,17 @@ def lock_path(path: Path) -> Path:
     return path.with_name(path.name + ".lock")
 
 
+def foreign_files(path: Path) -> list[Path]:
+    """Files in a dataset's journal folder that demokit did not write (sorted)."""
+    jdir = journal_dir(path)
+    if not jdir.exists():
+        return []
+    if not jdir.is_dir() or jdir.is_symlink():
+        return [jdir]
+    own = (JOURNAL_SUFFIX, JOURNAL_SUFFIX + ".broken", ".tmp")
+    return [p for p in sorted(jdir.iterdir()) if not (p.is_file() and p.name.endswith(own))]
+
+
 def is_dataset(path: Path) -> bool:
     """Whether ``path`` is a demokit hdf5 file (checks the signature, not the contents)."""
     if not path.is_file():

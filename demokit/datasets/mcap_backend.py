@@ -76,6 +76,31 @@ def is_dataset(path: Path) -> bool:
     return (path / MANIFEST).is_file()
 
 
+def foreign_files(path: Path) -> list[Path]:
+    """The files of an mcap dataset folder that demokit did not write (sorted).
+
+    demokit's own are the manifest, the index, the lock, their temporary files, and
+    under ``episodes/`` the episode files, their temporary files and the ``.broken``
+    files moved aside by recovery.
+    """
+    out: list[Path] = []
+    for p in sorted(path.iterdir()):
+        if p.name in (MANIFEST, INDEX, LOCK) and not p.is_dir():
+            continue
+        if p.name.startswith((f".{MANIFEST}.", f".{INDEX}.")) and p.name.endswith(".tmp"):
+            continue
+        if p.name.startswith(f"{MANIFEST}.damaged"):  # kept aside by verify --repair
+            continue
+        if p.name == EPISODES and p.is_dir() and not p.is_symlink():
+            for e in sorted(p.iterdir()):
+                if e.is_file() and e.name.endswith((SUFFIX, SUFFIX + ".broken", ".tmp")):
+                    continue
+                out.append(e)
+            continue
+        out.append(p)
+    return out
+
+
 def read_manifest(path: Path) -> dict[str, Any]:
     """The manifest of an mcap dataset, validated."""
     try:

@@ -92,3 +92,87 @@ def test_bad_arguments(tmp_path: Path) -> None:
         w.add_episode(make_episode("a"))
     with pytest.raises(DatasetError, match="other than SRC"):
         convert(ConvertConfig(src, src, force=True))
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def test_force_never_replaces_a_folder_of_user_files(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    src = runs / "alice.h5"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(runs / "bob.h5", TASK) as w:
+        w.add_episode(make_episode("b", seed=1))
+    (runs / "notes.txt").write_text("keep me")
+    before = _tree(runs)
+    with pytest.raises(DatasetError, match="holds"):
+        convert(ConvertConfig(src, runs, backend="mcap", force=True))
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(DatasetError, match=r"folder of other files.*notes\.txt"):
+        convert(ConvertConfig(src, other, backend="mcap", force=True))
+    plain = tmp_path / "plain.h5"
+    plain.write_text("not hdf5")
+    with pytest.raises(DatasetError, match="not one"):
+        convert(ConvertConfig(src, plain, force=True))
+    with pytest.raises(DatasetError, match="inside the dataset"):
+        convert(ConvertConfig(runs / "bob.h5", runs / "bob.h5" / "copy", force=True))
+    assert _tree(runs) == before
+    assert (other / "notes.txt").read_text() == "mine" and plain.read_text() == "not hdf5"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other", "plain.h5", "runs"]
+
+
+def test_force_refuses_a_dataset_holding_user_files(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src.h5", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+    (dst / "notes.txt").write_text("mine")
+    (dst / "episodes" / "plot.png").write_bytes(b"png")
+    with pytest.raises(DatasetError, match=r"2 other files.*notes\.txt"):
+        convert(ConvertConfig(src, dst, force=True))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["old"]
+    (dst / "notes.txt").unlink()
+    (dst / "episodes" / "plot.png").unlink()
+    convert(ConvertConfig(src, dst, force=True))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["a"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src.h5"]
+
+
+def test_force_replaces_an_hdf5_dataset_and_its_journal(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src", tmp_path / "dst.h5"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    journal = tmp_path / "dst.h5.journal"
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+        stream_episode(w, make_episode("pending", seed=4))
+        kept = (journal / "pending.jrnl").read_bytes()  # finished, not merged yet
+    journal.mkdir()
+    (journal / "pending.jrnl").write_bytes(kept)
+    with open_dataset(dst) as ds:
+        assert sorted(ds.episode_ids) == ["old", "pending"]
+    convert(ConvertConfig(src, dst, force=True))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["a"]
+    assert not journal.exists() and not (tmp_path / "dst.h5.lock").exists()
+    assert not [p for p in tmp_path.iterdir() if "replaced" in p.name]
+
+
+def test_force_waits_for_no_writer(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+        with pytest.raises(DatasetError, match="other writer"):
+            convert(ConvertConfig(src, dst, force=True))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["old"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src"]
