@@ -92,11 +92,23 @@ def convert_cmd(
 @app.command("verify")
 def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="First rebuild a missing or damaged manifest.json and index.jsonl from the "
+            "episode files, and take in what a crashed writer left.",
+        ),
+    ] = False,
 ) -> None:
     """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
     from demokit._progress import make_progress
     from demokit.datasets.verify import format_report, verify_dataset
 
+    if repair:
+        from demokit.datasets.repair import format_repair, repair_dataset
+
+        typer.echo(format_repair(repair_dataset(path)))
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(

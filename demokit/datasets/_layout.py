@@ -220,16 +220,66 @@ def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
     }
 
 
-def info_from_dict(data: Mapping[str, Any]) -> EpisodeInfo:
-    """The inverse of :func:`info_to_dict`."""
+def info_from_dict(data: Any) -> EpisodeInfo:
+    """The inverse of :func:`info_to_dict`; checks every field's type.
+
+    Raises:
+        IntegrityError: ``data`` is not an index row (wrong shape or types); the
+            message shows what was found.
+    """
+    if not isinstance(data, Mapping):
+        raise IntegrityError(f"Expected an index row (a JSON object), got {_short(data)}")
+    meta = data.get("metadata")
+    if not isinstance(meta, Mapping):
+        raise IntegrityError(
+            f"Expected an index row's metadata (a JSON object), got {_short(meta)}"
+        )
+    for key in ("episode_id", "task_id"):
+        if not isinstance(meta.get(key), str) or not meta.get(key):
+            raise IntegrityError(
+                f"Expected a non-empty string {key} in an index row's metadata, got "
+                f"{_short(meta.get(key))}"
+            )
+    length = data.get("length")
+    if not isinstance(length, int) or isinstance(length, bool) or length < 0:
+        raise IntegrityError(
+            f"Expected an index row's length (an integer >= 0), got {_short(length)} "
+            f"(episode {meta['episode_id']})"
+        )
+    for key in ("proxy_return", "true_return"):
+        value = data.get(key)
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            raise IntegrityError(
+                f"Expected an index row's {key} (a number), got {_short(value)} "
+                f"(episode {meta['episode_id']})"
+            )
+    for key in ("checksum", "location"):
+        value = data.get(key, "")
+        if not isinstance(value, str) or (key == "checksum" and not value):
+            raise IntegrityError(
+                f"Expected an index row's {key} (a string), got {_short(value)} "
+                f"(episode {meta['episode_id']})"
+            )
+    try:
+        metadata = EpisodeMetadata.from_dict(meta)
+    except (TypeError, ValueError) as exc:
+        raise IntegrityError(
+            f"Expected an index row's metadata fields, got {exc} (episode {meta['episode_id']})"
+        ) from None
     return EpisodeInfo(
-        metadata=EpisodeMetadata.from_dict(data["metadata"]),
-        length=int(data["length"]),
+        metadata=metadata,
+        length=length,
         proxy_return=float(data["proxy_return"]),
         true_return=float(data["true_return"]),
         checksum=str(data["checksum"]),
         location=str(data.get("location", "")),
     )
+
+
+def _short(value: Any, most: int = 60) -> str:
+    """``repr(value)`` cut to ``most`` characters, for error messages."""
+    text = repr(value)
+    return text if len(text) <= most else text[: most - 3] + "..."
 
 
 class ChecksumAccumulator:

@@ -72,6 +72,13 @@ def detect_backend(path: Path) -> Backend:
     for b in _BACKENDS.values():
         if b.is_dataset(path):
             return b
+    from demokit.datasets.repair import lost_manifest
+
+    if lost_manifest(path):
+        raise DatasetError(
+            f"Expected a demokit dataset at {path}, got a folder of episode files without its "
+            f"manifest.json; rebuild it with: demokit verify --repair {path}"
+        )
     raise DatasetError(
         f"Expected a demokit dataset at {path} (a directory with manifest.json, or a .h5 file), "
         "got something else; check the path"

@@ -73,7 +73,12 @@ from demokit.datasets.api import (
     VerifyReport,
 )
 from demokit.datasets.mcap_backend import episode_file_name
-from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
+from demokit.datasets.schema import (
+    SCHEMA_VERSION,
+    Episode,
+    EpisodeMetadata,
+    check_schema_version,
+)
 from demokit.errors import DatasetError, IntegrityError
 
 log = logging.getLogger(__name__)
@@ -142,7 +147,18 @@ def _check_root(f: Any, path: Path) -> str:
             f"Expected a demokit hdf5 dataset at {path}, got an HDF5 file without demokit "
             "attributes; choose another path"
         )
-    return str(attrs["task_id"])
+    version, task_id = (_plain(attrs.get(k)) for k in ("schema_version", "task_id"))
+    check_schema_version(version, str(path))
+    if not isinstance(task_id, str) or not task_id:
+        raise IntegrityError(f"Expected a task_id (a task name) in {path}, got {task_id!r}")
+    return task_id
+
+
+def _plain(value: Any) -> Any:
+    """An attribute as a plain Python value (bytes decoded, numpy scalars unwrapped)."""
+    if isinstance(value, bytes):
+        return value.decode(errors="replace")
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def _array_path(name: str) -> str:
@@ -574,7 +590,13 @@ class Hdf5DatasetReader(DatasetReader):
             raise IntegrityError(
                 f"Expected a readable demokit index in {path}, got {exc!r}; the file is damaged"
             ) from exc
-        self._infos: list[EpisodeInfo] = [info_from_dict(json.loads(r)) for r in rows]
+        try:
+            self._infos: list[EpisodeInfo] = [info_from_dict(json.loads(r)) for r in rows]
+        except (ValueError, IntegrityError) as exc:
+            self._f.close()
+            raise IntegrityError(
+                f"Expected index rows in {path}, got {exc}; the file is damaged"
+            ) from None
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
         self.problems: list[Problem] = []
         self._journal: dict[str, JournalScan] = {}

@@ -57,7 +57,7 @@ from demokit.datasets.api import (
     Recovery,
     VerifyReport,
 )
-from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
+from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata, check_schema_version
 from demokit.errors import DatasetError, IntegrityError
 
 log = logging.getLogger(__name__)
@@ -89,7 +89,7 @@ def foreign_files(path: Path) -> list[Path]:
             continue
         if p.name.startswith((f".{MANIFEST}.", f".{INDEX}.")) and p.name.endswith(".tmp"):
             continue
-        if p.name.startswith(f"{MANIFEST}.damaged"):  # kept aside by verify --repair
+        if p.name.startswith((f"{MANIFEST}.damaged", f"{INDEX}.damaged")):  # kept by repair
             continue
         if p.name == EPISODES and p.is_dir() and not p.is_symlink():
             for e in sorted(p.iterdir()):
@@ -102,21 +102,53 @@ def foreign_files(path: Path) -> list[Path]:
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
-    """The manifest of an mcap dataset, validated."""
+    """The manifest of an mcap dataset, validated.
+
+    Raises:
+        DatasetError: The manifest is unreadable, not a demokit manifest, of another
+            schema version, or without a task id (a string).
+    """
+    file = path / MANIFEST
+    repair = f"rebuild it from the episode files with: demokit verify --repair {path}"
     try:
-        manifest = json.loads((path / MANIFEST).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        manifest = json.loads(file.read_text())
+    except (OSError, ValueError) as exc:
         raise DatasetError(
-            f"Expected a readable {MANIFEST} in {path}, got {exc}; is this a demokit dataset?"
+            f"Expected a readable {MANIFEST} in {path}, got {exc}; {repair}"
         ) from exc
+    if not isinstance(manifest, dict):
+        raise DatasetError(
+            f"Expected a JSON object in {file}, got {type(manifest).__name__} "
+            f"{json.dumps(manifest)[:40]}; {repair}"
+        )
     if manifest.get("format") != FORMAT or manifest.get("backend") != BACKEND:
         raise DatasetError(
             f"Expected a demokit mcap manifest in {path}, got format={manifest.get('format')!r} "
-            f"backend={manifest.get('backend')!r}"
+            f"backend={manifest.get('backend')!r}; is this a demokit dataset?"
         )
-    if not manifest.get("task_id"):
-        raise DatasetError(f"Expected a task_id in {path / MANIFEST}, got none")
+    check_schema_version(manifest.get("schema_version"), str(file))
+    task_id = manifest.get("task_id")
+    if not isinstance(task_id, str) or not task_id:
+        raise DatasetError(f"Expected a task_id (a task name) in {file}, got {task_id!r}; {repair}")
     return manifest
+
+
+def read_index(path: Path) -> list[EpisodeInfo]:
+    """The rows of an mcap dataset's index (a torn last line is left out).
+
+    Raises:
+        IntegrityError: A row is not an index row (the message names it).
+    """
+    out = []
+    for k, row in enumerate(read_json_lines(path / INDEX), start=1):
+        try:
+            out.append(info_from_dict(row))
+        except IntegrityError as exc:
+            raise IntegrityError(
+                f"{exc} in row {k} of {path / INDEX}; rebuild the index from the episode "
+                f"files with: demokit verify --repair {path}"
+            ) from None
+    return out
 
 
 def episode_file_name(episode_id: str) -> str:
@@ -165,8 +197,7 @@ class McapDatasetWriter(DatasetWriter):
                     f"task {task_id!r}; write this task to another dataset"
                 )
             self._index: dict[str, EpisodeInfo] = {}
-            for row in read_json_lines(path / INDEX):
-                info = info_from_dict(row)
+            for info in read_index(path):
                 self._index[info.episode_id] = info
             self.recovered: list[Recovery] = self._recover()
         except BaseException:
@@ -314,8 +345,7 @@ class McapDatasetReader(DatasetReader):
         self._salvaged: dict[str, Episode] = {}
         infos: dict[str, EpisodeInfo] = {}
         ep_dir = path / EPISODES
-        for row in read_json_lines(path / INDEX):
-            info = info_from_dict(row)
+        for info in read_index(path):
             if (ep_dir / info.location).is_file():
                 infos[info.episode_id] = info
             else:

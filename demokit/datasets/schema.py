@@ -27,6 +27,22 @@ from demokit.errors import IntegrityError
 #: Version of the on-disk schema; written into every dataset.
 SCHEMA_VERSION = "1"
 
+
+def check_schema_version(value: Any, where: str) -> None:
+    """Refuse a dataset whose stored schema version is not :data:`SCHEMA_VERSION`.
+
+    Raises:
+        DatasetError: ``value`` differs (a newer or unknown schema, or not a string).
+    """
+    if value != SCHEMA_VERSION:
+        from demokit.errors import DatasetError
+
+        raise DatasetError(
+            f"Expected schema_version {SCHEMA_VERSION!r} in {where}, got {value!r}; this "
+            "dataset was written by another version of demokit: read it with that version"
+        )
+
+
 #: How an episode ended up in the store.
 #: ``complete``: it ran to termination or truncation.
 #: ``ended_by_operator``: the operator stopped it early and chose to keep it.

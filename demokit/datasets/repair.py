@@ -1,0 +1,249 @@
+"""Rebuild a dataset's own bookkeeping from its episode files (``demokit verify --repair``).
+
+The episode files are the truth; the manifest and the index are what demokit
+writes beside them. Repair rebuilds those from the episodes:
+
+- an mcap folder whose ``manifest.json`` is missing, unreadable or not a JSON
+  object (or has no task id) gets a new one, with the task its episodes name;
+- index rows that are not index rows, or that name a missing episode file, are
+  left out of a new ``index.jsonl``;
+- then the dataset is opened for writing, which takes in what a crashed writer
+  left: finished episodes without an index row, interrupted ones (salvaged),
+  and undecodable files (moved aside as ``.broken``). For an hdf5 file this
+  merges its journal.
+
+Repair touches only demokit's own files. A replaced manifest or index is kept
+beside the new one as ``<name>.damaged-<time>``; no episode file is deleted. A
+manifest of another tool, or of another schema version, is refused, not replaced.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from demokit._atomic import write_atomic
+from demokit.datasets._files import WriterLock, atomic_write_json, read_json_lines
+from demokit.datasets._layout import info_from_dict, info_to_dict
+from demokit.datasets._mcapfile import scan_file
+from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.mcap_backend import (
+    BACKEND,
+    EPISODES,
+    FORMAT,
+    INDEX,
+    LOCK,
+    MANIFEST,
+    SUFFIX,
+    McapDatasetWriter,
+    read_index,
+    read_manifest,
+)
+from demokit.datasets.schema import SCHEMA_VERSION
+from demokit.errors import DatasetError, IntegrityError
+
+
+@dataclass(frozen=True)
+class RepairReport:
+    """What :func:`repair_dataset` did: one line per change (empty when nothing was wrong)."""
+
+    path: Path
+    actions: tuple[str, ...] = ()
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.actions)
+
+
+def lost_manifest(path: Path) -> bool:
+    """Whether ``path`` is a folder of demokit episode files without its ``manifest.json``."""
+    episodes = path / EPISODES
+    if not path.is_dir() or (path / MANIFEST).exists() or not episodes.is_dir():
+        return False
+    return any(episodes.glob("*" + SUFFIX))
+
+
+def repair_dataset(path: str | Path) -> RepairReport:
+    """Rebuild the manifest and index of the dataset at ``path`` from its episode files.
+
+    Args:
+        path: An mcap dataset folder (also one that lost its manifest) or an ``.h5`` file.
+
+    Returns:
+        What was changed.
+
+    Raises:
+        DatasetError: ``path`` is no dataset, its manifest belongs to another tool or
+            schema version, its episodes name no task or several, or another writer
+            has it open.
+    """
+    from demokit.datasets import hdf5_backend
+
+    p = Path(path)
+    if hdf5_backend.is_dataset(p):
+        from demokit.datasets import open_dataset, open_writer
+
+        with open_dataset(p) as reader:
+            task_id = reader.task_id
+        with open_writer(p, task_id, backend="hdf5") as writer:
+            recovered = writer.recovered
+        return RepairReport(p, tuple(f"{r.location}: {r.outcome}: {r.message}" for r in recovered))
+    if not p.is_dir() or not ((p / MANIFEST).exists() or lost_manifest(p)):
+        raise DatasetError(
+            f"Expected a demokit dataset to repair at {p} (a folder with episodes/*.mcap, or "
+            "a .h5 file), got something else; check the path"
+        )
+    actions: list[str] = []
+    lock = WriterLock(p / LOCK, p)
+    try:
+        task_id = _repair_manifest(p, actions)
+        _repair_index(p, actions)
+    finally:
+        lock.release()
+    writer = McapDatasetWriter(p, task_id)
+    try:
+        for r in writer.recovered:
+            actions.append(f"{r.location}: {r.outcome}: {r.message}")
+    finally:
+        writer.close()
+    return RepairReport(p, tuple(actions))
+
+
+def _aside(file: Path) -> Path:
+    """Move a damaged file of demokit's aside (kept, never deleted); returns where."""
+    target = file.with_name(f"{file.name}.damaged-{time.strftime('%Y%m%dT%H%M%S')}")
+    k = 1
+    while target.exists():
+        target = file.with_name(f"{file.name}.damaged-{time.strftime('%Y%m%dT%H%M%S')}-{k}")
+        k += 1
+    file.replace(target)
+    return target
+
+
+def _repair_manifest(path: Path, actions: list[str]) -> str:
+    """The dataset's task id, after rebuilding a missing or damaged manifest."""
+    file = path / MANIFEST
+    why = "missing"
+    if file.exists():
+        try:
+            return str(read_manifest(path)["task_id"])
+        except DatasetError as exc:
+            why = str(exc).split(";")[0]
+            data = _json_or_none(file)
+            if isinstance(data, dict):
+                if data.get("format") not in (None, FORMAT) or data.get("backend") not in (
+                    None,
+                    BACKEND,
+                ):
+                    raise DatasetError(
+                        f"Expected a demokit manifest in {file}, got another tool's "
+                        f"(format={data.get('format')!r}); not replaced: repair refuses it"
+                    ) from None
+                if data.get("schema_version") not in (None, SCHEMA_VERSION):
+                    raise DatasetError(
+                        f"Expected schema_version {SCHEMA_VERSION!r} in {file}, got "
+                        f"{data.get('schema_version')!r}; not replaced: read the dataset with "
+                        "the demokit version that wrote it"
+                    ) from None
+    tasks, created = _episode_tasks(path)
+    if not tasks:
+        raise DatasetError(
+            f"Expected episode files in {path / EPISODES} to rebuild {MANIFEST} from, got none "
+            "readable; nothing was changed"
+        )
+    if len(tasks) > 1:
+        raise DatasetError(
+            f"Expected the episodes of {path} to name one task, got {sorted(tasks)}; nothing "
+            "was changed: move the episodes of each task to a dataset of their own"
+        )
+    task_id = next(iter(tasks))
+    kept = ""
+    if file.exists():
+        kept = f"; the old one is kept as {_aside(file).name}"
+    atomic_write_json(
+        file,
+        {
+            "format": FORMAT,
+            "backend": BACKEND,
+            "schema_version": SCHEMA_VERSION,
+            "task_id": task_id,
+            "created": created,
+            "repaired": time.time(),
+        },
+    )
+    actions.append(f"{MANIFEST}: rebuilt for task {task_id} ({why}){kept}")
+    return task_id
+
+
+def _json_or_none(file: Path) -> object:
+    try:
+        return json.loads(file.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _episode_tasks(path: Path) -> tuple[set[str], float]:
+    """The task ids the episode files name, and their earliest start time."""
+    tasks: set[str] = set()
+    created = time.time()
+    for f in sorted((path / EPISODES).glob("*" + SUFFIX)):
+        try:
+            scan = scan_file(f, want_frames=False)
+            meta = scan.metadata()
+        except (OSError, ValueError, KeyError, IntegrityError, DatasetError):
+            continue  # the writer moves it aside as .broken when it opens the dataset
+        tasks.add(meta.task_id)
+        if meta.start_time:
+            created = min(created, float(meta.start_time))
+    return tasks, created
+
+
+def _repair_index(path: Path, actions: list[str]) -> None:
+    """Leave out index rows that are damaged or name a missing episode file."""
+    file = path / INDEX
+    if not file.exists():
+        return
+    try:
+        rows = read_index(path)
+        damaged = 0
+    except IntegrityError:
+        rows, damaged = [], 0
+        for row in read_json_lines(file):
+            try:
+                rows.append(info_from_dict(row))
+            except IntegrityError:
+                damaged += 1
+    kept: list[EpisodeInfo] = []
+    missing = 0
+    for info in rows:
+        name = info.location
+        if not name or "/" in name or not (path / EPISODES / name).is_file():
+            missing += 1
+        else:
+            kept.append(info)
+    if not damaged and not missing:
+        return
+    old = _aside(file)
+    text = "".join(json.dumps(info_to_dict(info)) + "\n" for info in kept)
+    write_atomic(file, text)
+    parts = []
+    if damaged:
+        parts.append(f"{damaged} damaged rows")
+    if missing:
+        parts.append(f"{missing} rows of missing episode files")
+    actions.append(
+        f"{INDEX}: rebuilt without {' and '.join(parts)}, {len(kept)} rows kept; the old one "
+        f"is kept as {old.name}"
+    )
+
+
+def format_repair(report: RepairReport) -> str:
+    """One line per change, or a line saying there was nothing to repair."""
+    if not report.changed:
+        return f"repair: nothing to repair in {report.path}"
+    return "\n".join(f"repaired {line}" for line in report.actions)
+
+
+__all__ = ["RepairReport", "format_repair", "lost_manifest", "repair_dataset"]
