@@ -548,6 +548,30 @@ def report_cmd(
 # --- viewer: video, replay, browse ----------------------------------------------
 
 
+@app.command("replay")
+def replay_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[
+        list[str] | None,
+        typer.Option("--episode", help="An episode id to play; repeat it (default: all)."),
+    ] = None,
+    speed: Annotated[
+        float, typer.Option(help="Speed factor (1 = the rate it was played at).")
+    ] = 1.0,
+    paused: Annotated[bool, typer.Option("--paused", help="Start paused.")] = False,
+) -> None:
+    """Play stored episodes in the recorder's window, with both returns in the HUD.
+
+    Keys: space pause, left/right step, page up/down seek, n/b next/previous
+    episode, up/down speed, q quit.
+
+    Example: demokit replay mc-demos --episode ep-000003 --speed 0.5
+    """
+    from demokit.viewer.replay import ReplayConfig, replay
+
+    replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
+
+
 @app.command("video")
 def video_cmd(
     dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],

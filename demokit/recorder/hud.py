@@ -184,6 +184,8 @@ class HudState:
     paused: bool
     action_label: str
     message: str = ""
+    #: More lines under the message (replay: the step's rewards).
+    details: tuple[str, ...] = ()
 
 
 class Hud:
@@ -192,10 +194,18 @@ class Hud:
     Args:
         keymap: The bindings (for the legend).
         task_name: Shown as the title.
-        on_quit: What ending the session does to the current episode, in words.
+        on_quit: What ending the session does to the current episode, in words
+            (empty: not shown).
+        legend: (keys, what they do) rows to show instead of the key map's.
     """
 
-    def __init__(self, keymap: KeyMap, task_name: str, on_quit: str) -> None:
+    def __init__(
+        self,
+        keymap: KeyMap,
+        task_name: str,
+        on_quit: str,
+        legend: list[tuple[str, str]] | None = None,
+    ) -> None:
         pg = require_package("pygame", "record")
         self._pg = pg
         if not pg.font.get_init():
@@ -206,17 +216,18 @@ class Hud:
         self.keymap = keymap
         self.task_name = task_name
         self.on_quit = on_quit
+        self._rows = legend if legend is not None else keymap.legend()
         self._legend = self._render_legend()
         self._panel: Any = None
         self._text_cache: dict[tuple[int, str, tuple[int, int, int]], Any] = {}
 
     def _render_legend(self) -> Any:
         pg = self._pg
-        rows = self.keymap.legend()
         lines = [self.small.render("keys", True, ACCENT)]
-        for keys, desc in rows:
+        for keys, desc in self._rows:
             lines.append(self.small.render(f"{keys:>11}  {desc}", True, TEXT))
-        lines.append(self.small.render(f"end mid-episode: {self.on_quit}", True, DIM))
+        if self.on_quit:
+            lines.append(self.small.render(f"end mid-episode: {self.on_quit}", True, DIM))
         height = sum(s.get_height() + 3 for s in lines)
         surf = pg.Surface((PANEL_WIDTH - 20, height))
         surf.fill(PANEL)
@@ -265,4 +276,9 @@ class Hud:
         if state.message:
             surface.blit(self.small.render(state.message, True, ACCENT), (x + 10, cy))
         cy += self.small.get_linesize() + 8
+        for line in state.details:
+            surface.blit(self._text(self.font, line, TEXT), (x + 10, cy))
+            cy += self.font.get_linesize() + 2
+        if state.details:
+            cy += 6
         surface.blit(self._legend, (x + 10, max(cy, y + h - self._legend.get_height() - 10)))
