@@ -89,15 +89,39 @@ def convert_cmd(
 @app.command("verify")
 def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    rewards: Annotated[
+        bool,
+        typer.Option(
+            "--rewards/--no-rewards", help="Recompute every reward from the stored channels."
+        ),
+    ] = True,
+    replay: Annotated[
+        bool,
+        typer.Option("--replay", help="Re-simulate episodes from their seed and actions."),
+    ] = False,
+    workers: Annotated[
+        int | None, typer.Option(help="Replay processes (default: the CPUs available).")
+    ] = None,
 ) -> None:
-    """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
-    from demokit._progress import make_progress
-    from demokit.datasets.verify import format_report, verify_dataset
+    """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes.
 
+    Example: demokit verify runs/alice --replay
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.verify import VerifyConfig, format_report, verify_dataset
+
+    config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(
-            path, lambda done, total: bar.update(task, completed=done, total=total)
+            config.path,
+            lambda done, total: bar.update(task, completed=done, total=total),
+            rewards=config.rewards,
+            replay=config.replay,
+            workers=config.workers,
+            on_phase=lambda name: bar.update(
+                task, description=f"verifying: {name}", completed=0, total=None
+            ),
         )
     typer.echo(format_report(report))
     if not report.ok:
@@ -502,6 +526,44 @@ def report_cmd(
     out_console.print(comparison_table(res.summaries, res.demo_means))
     out_console.print(
         f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"
+    )
+
+
+@app.command("relabel")
+def relabel_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset whose rewards to recompute.")],
+    out: Annotated[Path, typer.Option(help="The new dataset (.h5/.hdf5 for hdf5).")],
+    bumper_penalty: Annotated[
+        float | None,
+        typer.Option(help="New λ of Video Pinball-RR's true reward (default: each episode's)."),
+    ] = None,
+    reward_version: Annotated[
+        str | None,
+        typer.Option(help="Reward definition to compute (default and only: the task's current)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Recompute proxy, true and implicit rewards from the stored channels into a new dataset.
+
+    Example: demokit relabel agc-pinball.h5 --out agc-pinball-l2.h5 --bumper-penalty 2
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.relabel import RelabelConfig, relabel
+
+    config = RelabelConfig(
+        src=dataset,
+        out=out,
+        bumper_penalty=bumper_penalty,
+        reward_version=reward_version,
+        force=force,
+    )
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("relabelling", total=None, status="")
+        result = relabel(config, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"relabelled {result.episodes} episodes ({result.steps} steps, {result.changed} with "
+        f"new returns) from {result.src} (fingerprint {result.source_fingerprint}) to "
+        f"{result.out} ({result.reward_version}), fingerprint {result.fingerprint}"
     )
 
 

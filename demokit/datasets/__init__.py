@@ -36,14 +36,22 @@ from demokit.datasets.backends import (
 from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata, episode_checksum
 
 
-def open_dataset(path: str | Path) -> DatasetReader:
+def open_dataset(path: str | Path, verify: bool = False) -> DatasetReader:
     """Open the dataset at ``path`` for reading, whatever its backend.
+
+    Args:
+        path: The dataset.
+        verify: Check every episode's checksum as it is loaded (the reader's
+            :attr:`~DatasetReader.verify_reads`): damage raises
+            :class:`~demokit.errors.IntegrityError` instead of reaching the caller.
 
     Raises:
         DatasetError: ``path`` is not a demokit dataset.
     """
     p = Path(path)
-    return detect_backend(p).reader(p)
+    reader = detect_backend(p).reader(p)
+    reader.verify_reads = bool(verify)
+    return reader
 
 
 def open_writer(path: str | Path, task_id: str, backend: str | None = None) -> DatasetWriter:

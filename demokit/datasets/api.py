@@ -74,7 +74,11 @@ class FlatArrays:
 class Problem:
     """One finding of :meth:`DatasetReader.verify`."""
 
-    kind: str  # "checksum", "truncated", "interrupted", "unreadable", "mismatch"
+    #: "checksum", "truncated", "interrupted", "unreadable", "mismatch" (index and file
+    #: disagree), "view" (an hdf5 episode group that does not show its rows), "reward"
+    #: (stored rewards that the channels do not give), "replay" (a re-simulation that
+    #: diverges from the stored steps)
+    kind: str
     message: str
     episode_id: str | None = None
     location: str | None = None
@@ -97,6 +101,9 @@ class VerifyReport:
     path: Path
     checked: int
     problems: tuple[Problem, ...] = ()
+    #: What was not checked, and why (unknown reward definitions, episodes that
+    #: cannot be replayed); notes are not problems.
+    notes: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -215,6 +222,9 @@ class DatasetReader(abc.ABC):
     backend: str
     #: Problems found while opening (interrupted episodes salvaged in memory, unreadable files).
     problems: Sequence[Problem] = ()
+    #: Whether :meth:`load_episode` and :meth:`load_arrays` check checksums when their
+    #: ``verify`` is left ``None`` (set by ``open_dataset(path, verify=True)``).
+    verify_reads: bool = False
 
     @property
     @abc.abstractmethod
@@ -222,16 +232,28 @@ class DatasetReader(abc.ABC):
         """The index, in storage order."""
 
     @abc.abstractmethod
-    def load_episode(self, episode_id: str) -> Episode:
-        """Load one episode with all its arrays."""
+    def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
+        """Load one episode with all its arrays.
+
+        Args:
+            episode_id: Which episode.
+            verify: Recompute its checksum and raise :class:`~demokit.errors.IntegrityError`
+                when it differs from the index (``None``: :attr:`verify_reads`).
+        """
 
     @abc.abstractmethod
     def load_arrays(
         self,
         names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
         episode_ids: Sequence[str] | None = None,
+        verify: bool | None = None,
     ) -> FlatArrays:
-        """Concatenate the named arrays (schema arrays or ``channel:<name>``) of some episodes."""
+        """Concatenate the named arrays (schema arrays or ``channel:<name>``) of some episodes.
+
+        With ``verify`` (``None``: :attr:`verify_reads`) every episode's arrays are read
+        in full and its checksum recomputed; a mismatch raises
+        :class:`~demokit.errors.IntegrityError` naming the episode.
+        """
 
     @abc.abstractmethod
     def verify(self, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
@@ -251,9 +273,27 @@ class DatasetReader(abc.ABC):
     def episode_ids(self) -> list[str]:
         return [e.episode_id for e in self.episodes]
 
-    def iter_episodes(self, episode_ids: Sequence[str] | None = None) -> Iterator[Episode]:
+    def iter_episodes(
+        self, episode_ids: Sequence[str] | None = None, verify: bool | None = None
+    ) -> Iterator[Episode]:
         for eid in self.episode_ids if episode_ids is None else episode_ids:
-            yield self.load_episode(eid)
+            yield self.load_episode(eid, verify=verify)
+
+    def _verifying(self, verify: bool | None) -> bool:
+        return self.verify_reads if verify is None else bool(verify)
+
+    def check_checksum(self, episode: Episode, info: EpisodeInfo) -> None:
+        """Raise :class:`~demokit.errors.IntegrityError` unless ``episode`` matches its index."""
+        actual = episode.checksum()
+        if actual != info.checksum:
+            from demokit.errors import IntegrityError
+
+            where = f"{self.path.name}:{info.location}" if info.location else self.path.name
+            raise IntegrityError(
+                f"Expected episode {info.episode_id} ({where}) to have its stored checksum "
+                f"{info.checksum[:12]}, got {actual[:12]}: the stored data is damaged; run: "
+                f"demokit verify {self.path}"
+            )
 
     def fingerprint(self) -> str:
         """A digest of the episode checksums, in sorted id order: equal data, equal print."""

@@ -34,6 +34,7 @@ from __future__ import annotations
 import glob
 import json
 import logging
+import math
 import os
 import shutil
 import time
@@ -74,7 +75,7 @@ from demokit.datasets.api import (
 )
 from demokit.datasets.mcap_backend import episode_file_name
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
-from demokit.errors import DatasetError, IntegrityError
+from demokit.errors import DatasetError, DemokitError, IntegrityError
 
 log = logging.getLogger(__name__)
 
@@ -241,7 +242,42 @@ def _merge(path: Path, sources: Sequence[_Source]) -> None:
     fsync_dir(path.parent)
 
 
+#: Attributes every dataset's arrays carry, whatever the task.
+SCHEMA_ATTRIBUTES: dict[str, dict[str, Any]] = {
+    "observations": {"description": "observation after each step; T + 1 rows an episode"},
+    "actions": {"description": "the action of each step"},
+    "proxy_rewards": {"description": "proxy (explicit) reward U of each step"},
+    "true_rewards": {"description": "true reward U* of each step"},
+    "terminated": {"description": "the step ended the episode (gymnasium's terminated)"},
+    "truncated": {"description": "the step cut the episode short (gymnasium's truncated)"},
+    "timestamps": {"description": "wall-clock time of each step", "units": "s since 1970 (UTC)"},
+}
+
+
+def array_attributes(task_id: str, layout: Layout) -> dict[str, dict[str, Any]]:
+    """The HDF5 attributes of each array of ``layout``: the schema's, then the task's.
+
+    Every array gets ``description`` (and ``rows_per_episode``); the task adds
+    ``units``, ``component_names`` and ``action_meanings`` where it defines them.
+    """
+    task: dict[str, dict[str, Any]] = {}
+    try:
+        from demokit.envs import resolve_task
+
+        task = resolve_task(task_id).array_attributes()
+    except DemokitError:
+        pass  # not a demokit task: the schema's descriptions only
+    out: dict[str, dict[str, Any]] = {}
+    for name in layout.specs:
+        attrs = dict(SCHEMA_ATTRIBUTES.get(name, {"description": "per-step channel " + name}))
+        attrs.update(task.get(name, {}))
+        attrs["rows_per_episode"] = "T + 1" if name == "observations" else "T"
+        out[name] = attrs
+    return out
+
+
 def _create_arrays(f: Any, layout: Layout) -> None:
+    described = array_attributes(str(f.attrs.get("task_id", "")), layout)
     for name, spec in layout.specs.items():
         kwargs: dict[str, Any] = {}
         if spec.row_bytes >= COMPRESS_ROW_BYTES:
@@ -249,13 +285,14 @@ def _create_arrays(f: Any, layout: Layout) -> None:
         else:
             rows = max(1024, (64 << 10) // max(1, spec.row_bytes))
             kwargs = {"chunks": (rows, *spec.shape)}
-        f.create_dataset(
+        ds = f.create_dataset(
             _array_path(name),
             (0, *spec.shape),
             dtype=spec.dtype,
             maxshape=(None, *spec.shape),
             **kwargs,
         )
+        ds.attrs.update(described[name])
 
 
 def _append_rows(f: Any, layout: Layout, batches: Iterable[Mapping[str, Any]]) -> dict[str, int]:
@@ -643,16 +680,19 @@ class Hdf5DatasetReader(DatasetReader):
         a, b = int(self._offsets[i]), int(self._offsets[i + 1])
         return slice(a, b), slice(a + i, b + i + 1)
 
-    def load_episode(self, episode_id: str) -> Episode:
+    def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
         info = self._info(episode_id)
         if episode_id in self._journal:
             if episode_id in self._salvaged:
                 return self._salvaged[episode_id]
             try:
-                return self._journal[episode_id].episode()
+                episode = self._journal[episode_id].episode()
             except FileNotFoundError:  # merged into the main file since we opened it
                 self._open()
-                return self.load_episode(episode_id)
+                return self.load_episode(episode_id, verify)
+            if self._verifying(verify):
+                self.check_checksum(episode, info)
+            return episode
         assert self.layout is not None
         steps, obs = self._slices(self._row[episode_id])
         if steps.stop - steps.start != info.length:
@@ -663,19 +703,27 @@ class Hdf5DatasetReader(DatasetReader):
         arrays = {
             n: self._read(n, obs if n == "observations" else steps) for n in self.layout.specs
         }
-        return build_episode(info.metadata, arrays, self.layout)
+        episode = build_episode(info.metadata, arrays, self.layout)
+        if self._verifying(verify):
+            self.check_checksum(episode, info)
+        return episode
 
     def load_arrays(
         self,
         names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
         episode_ids: Sequence[str] | None = None,
+        verify: bool | None = None,
     ) -> FlatArrays:
         ids = list(self.episode_ids if episode_ids is None else episode_ids)
         for eid in ids:
             self._info(eid)
+        check = self._verifying(verify)
+        asked = list(names)
+        if check and self.layout is not None:  # a checksum needs every array
+            names = [*asked, *(n for n in self.layout.specs if n not in asked)]
         main = [eid for eid in ids if eid in self._row]
         rows = [self._row[eid] for eid in main]
-        parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
+        parts: dict[str, list[np.ndarray]] = {n: [] for n in asked}
         lengths: list[int] = []
         # Main-file episodes, as runs of consecutive rows (one read per run and array).
         order = list(range(len(ids)))
@@ -699,16 +747,19 @@ class Hdf5DatasetReader(DatasetReader):
                     n: v[a + (r - first) : b + (r - first) + 1] if n == "observations" else v[a:b]
                     for n, v in data.items()
                 }
+                if check and self.layout is not None:
+                    info = self._infos[r]
+                    self.check_checksum(build_episode(info.metadata, pieces[r], self.layout), info)
         for k in order:
             eid = ids[k]
             if eid in self._row:
                 piece = pieces[self._row[eid]]
                 lengths.append(self._infos[self._row[eid]].length)
             else:
-                ep = self.load_episode(eid)
+                ep = self.load_episode(eid, verify=check)
                 lengths.append(ep.length)
-                piece = {n: ep.get_array(n) for n in names}
-            for n in names:
+                piece = {n: ep.get_array(n) for n in asked}
+            for n in asked:
                 parts[n].append(piece[n])
         offsets = np.zeros(len(ids) + 1, np.int64)
         np.cumsum(lengths, out=offsets[1:])
@@ -727,6 +778,7 @@ class Hdf5DatasetReader(DatasetReader):
         for k, info in enumerate(self._infos):
             if progress is not None:
                 progress(k, len(self._all))
+            problems.extend(self._check_group(k, info))
             try:
                 ep = self.load_episode(info.episode_id)
                 actual = ep.checksum()
@@ -755,6 +807,74 @@ class Hdf5DatasetReader(DatasetReader):
         if progress is not None:
             progress(len(self._all), len(self._all))
         return VerifyReport(self.path, len(self._all), tuple(problems))
+
+    def _check_group(self, row: int, info: EpisodeInfo) -> list[Problem]:
+        """Problems of an episode's group: attributes and views that disagree with the index."""
+        eid = info.episode_id
+        where = f"{self.path.name}:episodes/{eid}"
+
+        def problem(message: str) -> Problem:
+            return Problem("view", f"{where}: {message}", eid, where)
+
+        group = self._f.get(f"episodes/{eid}")
+        if group is None:
+            return [problem("no such group; the index lists the episode but its group is gone")]
+        steps, obs = self._slices(row)
+        want = {
+            "step_start": steps.start,
+            "step_stop": steps.stop,
+            "obs_start": obs.start,
+            "obs_stop": obs.stop,
+        }
+        out = []
+        for name, value in want.items():
+            got = group.attrs.get(name)
+            if got is None or int(got) != value:
+                out.append(problem(f"attribute {name} is {got}, the index gives {value}"))
+        try:
+            stored = json.loads(str(group.attrs.get("info", "")))
+        except ValueError:
+            stored = None
+        if stored != json.loads(json.dumps(info_to_dict(info))):
+            out.append(problem("attribute info differs from the index row"))
+        if self.layout is None:
+            return out
+        views = {f"data/{k}" for k in group if k != "channels"}
+        if "channels" in group:
+            views |= {f"data/channels/{k}" for k in group["channels"]}
+        expected = {_array_path(n) for n in self.layout.specs}
+        if views != expected:
+            out.append(problem(f"views {sorted(views ^ expected)} missing or unexpected"))
+        for name in self.layout.specs:
+            path = _array_path(name)
+            if path not in views:
+                continue
+            sl = obs if name == "observations" else steps
+            ds = group[path[len("data/") :]]
+            rows = sl.stop - sl.start
+            try:
+                maps = ds.virtual_sources() if ds.is_virtual else []
+            except RuntimeError:  # h5py cannot describe an empty selection
+                maps = []
+            ok = ds.shape[:1] == (rows,) and (len(maps) == 1 or (rows == 0 and not maps))
+            if ok and maps:
+                m = maps[0]
+                ok = m.file_name == "." and m.dset_name.lstrip("/") == path
+                points = m.src_space.get_select_npoints()
+                ok = ok and points == rows * math.prod(ds.shape[1:])
+                if ok and rows:
+                    lo, hi = m.src_space.get_select_bounds()
+                    ok = (lo[0], hi[0] + 1) == (sl.start, sl.stop)
+            if not ok:
+                bounds = f"{len(maps)} sources, {ds.shape[0]} rows"
+                if len(maps) == 1 and maps[0].src_space.get_select_npoints():
+                    lo, hi = maps[0].src_space.get_select_bounds()
+                    bounds = f"{maps[0].dset_name}[{lo[0]}:{hi[0] + 1}]"
+                out.append(
+                    problem(f"view {path[len('data/') :]} shows {bounds}, the index gives "
+                            f"/{path}[{sl.start}:{sl.stop}]")
+                )  # fmt: skip
+        return out
 
     def close(self) -> None:
         self._f.close()

@@ -356,22 +356,27 @@ class McapDatasetReader(DatasetReader):
     def _scan(self, info: EpisodeInfo, want_frames: bool = True) -> Scan:
         return scan_file(self.path / EPISODES / info.location, want_frames=want_frames)
 
-    def load_episode(self, episode_id: str) -> Episode:
+    def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
         info = self._info(episode_id)
         if episode_id in self._salvaged:
             return self._salvaged[episode_id]
-        return _named(episode_from_scan(self._scan(info)), info)
+        episode = _named(episode_from_scan(self._scan(info)), info)
+        if self._verifying(verify):
+            self.check_checksum(episode, info)
+        return episode
 
     def load_arrays(
         self,
         names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
         episode_ids: Sequence[str] | None = None,
+        verify: bool | None = None,
     ) -> FlatArrays:
         ids = list(self.episode_ids if episode_ids is None else episode_ids)
         infos = [self._info(i) for i in ids]
         parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
         lengths = []
-        want_frames = "observations" in names
+        check = self._verifying(verify)
+        want_frames = "observations" in names or check
         for info in infos:
             if info.episode_id in self._salvaged:
                 ep = self._salvaged[info.episode_id]
@@ -379,6 +384,8 @@ class McapDatasetReader(DatasetReader):
                 ep = _named(
                     episode_from_scan(self._scan(info, want_frames), frames=want_frames), info
                 )
+                if check:
+                    self.check_checksum(ep, info)
             lengths.append(ep.length)
             for n in names:
                 parts[n].append(_get(ep, n, info))

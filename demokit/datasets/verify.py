@@ -1,40 +1,271 @@
-"""Verify a dataset: checksums, truncated files, interrupted and damaged episodes."""
+"""Verify a dataset: checksums, files, hdf5 views, rewards and (optionally) a replay.
+
+Three checks, in order:
+
+1. **Storage** (:meth:`DatasetReader.verify`): every checksum, truncated and
+   interrupted files, index rows against files, hdf5 episode groups and views.
+2. **Rewards** (on by default): every episode's proxy and true rewards are
+   recomputed from its channels by the task's own reward code
+   (:meth:`demokit.envs.TaskSpec.recompute_rewards`) with the episode's own task
+   keyword arguments (so an imported episode is checked against the λ it was
+   imported with), and compared step by step.
+3. **Replay** (``replay=True``): episodes are re-simulated from their seed and
+   actions (:mod:`demokit.datasets.replay`).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from demokit.datasets.api import Problem, VerifyReport
-from demokit.errors import IntegrityError
+import numpy as np
+
+from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
+from demokit.errors import ConfigError, DatasetError, DemokitError, IntegrityError
+
+#: Stored and recomputed rewards agree when within ``atol + rtol * |recomputed|``.
+REWARD_RTOL = 1e-9
+REWARD_ATOL = 1e-9
+#: Mismatching steps named in one problem (the rest are counted).
+SHOWN_STEPS = 5
+#: Episodes whose small arrays are read at once by the reward check.
+_CHUNK = 500
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class VerifyConfig:
+    """What ``demokit verify`` checks.
+
+    Attributes:
+        path: The dataset.
+        rewards: Recompute every episode's rewards from its channels.
+        replay: Re-simulate episodes from their seed and actions.
+        workers: Processes for the replay (default: the CPUs available).
+    """
+
+    path: Path
+    rewards: bool = True
+    replay: bool = False
+    workers: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", Path(self.path))
+        if self.workers is not None and int(self.workers) < 1:
+            raise ConfigError(f"Expected --workers >= 1, got {self.workers}")
 
 
 def verify_dataset(
-    path: str | Path, progress: Callable[[int, int], None] | None = None
+    path: str | Path,
+    progress: Progress | None = None,
+    *,
+    rewards: bool = True,
+    replay: bool = False,
+    workers: int | None = None,
+    on_phase: Callable[[str], None] | None = None,
 ) -> VerifyReport:
     """Verify the dataset at ``path``; a file too damaged to open is one problem, not an error.
+
+    Args:
+        path: The dataset.
+        progress: Called with (episodes done, episodes in all) within each phase.
+        rewards: Recompute the rewards from the channels (see the module docstring).
+        replay: Re-simulate episodes from their seed and actions.
+        workers: Processes for the replay (default: the CPUs available).
+        on_phase: Called with the name of each phase as it starts ("checksums",
+            "rewards", "replay").
 
     Raises:
         DatasetError: ``path`` is not a dataset at all.
     """
     from demokit.datasets import open_dataset
 
-    p = Path(path)
+    config = VerifyConfig(Path(path), rewards=rewards, replay=replay, workers=workers)
+    p = config.path
     try:
         reader = open_dataset(p)
     except IntegrityError as exc:
         return VerifyReport(p, 0, (Problem("unreadable", str(exc), None, p.name),))
     with reader:
-        return reader.verify(progress)
+        if on_phase:
+            on_phase("checksums")
+        report = reader.verify(progress)
+        problems = list(report.problems)
+        notes = list(report.notes)
+        # Episodes the storage check could not read are not checked further.
+        skip = {q.episode_id for q in problems if q.kind in ("unreadable", "truncated")}
+        infos = [i for i in reader.episodes if i.episode_id not in skip]
+        if config.rewards:
+            if on_phase:
+                on_phase("rewards")
+            found, said = check_rewards(reader, infos, progress)
+            problems += found
+            notes += said
+        if config.replay:
+            from demokit.datasets.replay import replay_episodes
+
+            if on_phase:
+                on_phase("replay")
+            found, said = replay_episodes(reader, infos, config.workers, progress)
+            problems += found
+            notes += said
+    return VerifyReport(report.path, report.checked, tuple(problems), tuple(notes))
+
+
+def _task(task_id: str) -> Any:
+    from demokit.envs import resolve_task
+
+    try:
+        return resolve_task(task_id)
+    except DemokitError:
+        return None
+
+
+def check_rewards(
+    reader: DatasetReader,
+    infos: Sequence[EpisodeInfo] | None = None,
+    progress: Progress | None = None,
+) -> tuple[list[Problem], list[str]]:
+    """Recompute each episode's rewards from its channels and compare them with the stored ones.
+
+    An episode is checked against the definition it was stored with: its own
+    ``task_kwargs`` (λ of an import) and its ``reward_version``, which must be
+    the task's (or empty: written through the API without one). Episodes of a
+    task demokit does not define, or of a reward version it does not implement,
+    are not checked, and a note says so.
+
+    Args:
+        reader: An open dataset.
+        infos: The episodes to check (default: all).
+        progress: Called with (episodes done, episodes in all).
+
+    Returns:
+        ``(problems, notes)``: one ``reward`` problem per episode and reward that
+        differ (with the steps, stored and recomputed values), and what was skipped.
+    """
+    infos = list(reader.episodes if infos is None else infos)
+    spec = _task(reader.task_id)
+    if spec is None:
+        return [], [f"rewards not checked: {reader.task_id!r} is not a demokit task"]
+    problems: list[Problem] = []
+    other_versions: dict[str, int] = {}
+    todo: list[EpisodeInfo] = []
+    for info in infos:
+        version = info.metadata.reward_version
+        if version and version != spec.reward_version:
+            other_versions[version] = other_versions.get(version, 0) + 1
+        else:
+            todo.append(info)
+    notes = [
+        f"rewards not checked for {n} episodes of reward definition {v!r} (this demokit "
+        f"computes {spec.reward_version!r}); recompute them with demokit relabel"
+        for v, n in sorted(other_versions.items())
+    ]
+    channels = list(spec.required_channels)
+    done = len(infos) - len(todo)
+    if progress:
+        progress(done, len(infos))
+    layout = getattr(reader, "layout", None)  # hdf5: one layout for the dataset
+    missing = [c for c in channels if layout is not None and f"channel:{c}" not in layout.specs]
+    names = ["proxy_rewards", "true_rewards", "terminated", "truncated"]
+    names += [f"channel:{c}" for c in channels]
+    for start in range(0, len(todo), _CHUNK):
+        chunk = todo[start : start + _CHUNK]
+        if missing:
+            problems += [_missing(info, missing, channels) for info in chunk]
+            continue
+        try:
+            flats = [(chunk, reader.load_arrays(names, [i.episode_id for i in chunk], False))]
+        except DatasetError:  # an mcap episode without a channel: find it
+            flats = []
+            for info in chunk:
+                try:
+                    flats.append(([info], reader.load_arrays(names, [info.episode_id], False)))
+                except DatasetError:
+                    problems.append(_missing(info, None, channels))
+        for part, flat in flats:
+            for k, info in enumerate(part):
+                sl = flat.step_slice(k)
+                problems.extend(
+                    reward_problems(
+                        spec,
+                        info,
+                        {c: flat[f"channel:{c}"][sl] for c in channels},
+                        flat["terminated"][sl],
+                        flat["truncated"][sl],
+                        flat["proxy_rewards"][sl],
+                        flat["true_rewards"][sl],
+                    )
+                )
+        done += len(chunk)
+        if progress:
+            progress(done, len(infos))
+    return problems, notes
+
+
+def _missing(info: EpisodeInfo, missing: list[str] | None, needed: list[str]) -> Problem:
+    what = f"channels {missing} are" if missing else "a channel it needs is"
+    return Problem(
+        "reward",
+        f"cannot recompute the rewards: {what} not stored (the task needs {needed})",
+        info.episode_id,
+        info.location,
+    )
+
+
+def reward_problems(
+    spec: Any,
+    info: EpisodeInfo,
+    channels: dict[str, np.ndarray],
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    proxy: np.ndarray,
+    true: np.ndarray,
+) -> list[Problem]:
+    """The ``reward`` problems of one episode (none when its channels give its rewards)."""
+    try:
+        want_proxy, want_true = spec.recompute_rewards(
+            channels, terminated, truncated, info.metadata.task_kwargs
+        )
+    except DemokitError as exc:
+        return [Problem("reward", f"cannot recompute the rewards: {exc}", info.episode_id)]
+    out = []
+    for label, stored, wanted in (("proxy", proxy, want_proxy), ("true", true, want_true)):
+        stored = np.asarray(stored, np.float64)
+        wanted = np.asarray(wanted, np.float64)
+        bad = np.flatnonzero(
+            ~np.isclose(stored, wanted, rtol=REWARD_RTOL, atol=REWARD_ATOL, equal_nan=True)
+        )
+        if not len(bad):
+            continue
+        shown = ", ".join(
+            f"step {int(t)}: stored {stored[t]:.10g}, recomputed {wanted[t]:.10g}"
+            for t in bad[:SHOWN_STEPS]
+        )
+        more = f" (and {len(bad) - SHOWN_STEPS} more)" if len(bad) > SHOWN_STEPS else ""
+        out.append(
+            Problem(
+                "reward",
+                f"{label} reward differs from its channels at {len(bad)} of {len(stored)} "
+                f"steps; {shown}{more}",
+                info.episode_id,
+                info.location,
+            )
+        )
+    return out
 
 
 def format_report(report: VerifyReport) -> str:
-    """One line per problem, then a summary line."""
+    """One line per problem, the notes, then a summary line."""
     lines = []
     for p in report.problems:
         where = f" [{p.location}]" if p.location else ""
         eid = f"episode {p.episode_id}: " if p.episode_id else ""
         lines.append(f"{p.kind:12} {eid}{p.message}{where}")
+    lines.extend(f"{'note':12} {n}" for n in report.notes)
     damaged = len({p.episode_id or p.location for p in report.problems})
     if report.ok:
         lines.append(f"ok: {report.checked} episodes verified in {report.path}")
@@ -46,4 +277,12 @@ def format_report(report: VerifyReport) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["format_report", "verify_dataset"]
+__all__ = [
+    "REWARD_ATOL",
+    "REWARD_RTOL",
+    "VerifyConfig",
+    "check_rewards",
+    "format_report",
+    "reward_problems",
+    "verify_dataset",
+]

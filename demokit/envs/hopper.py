@@ -48,6 +48,32 @@ ANKLE_OBS_INDEX = 4
 DEFAULT_TIME_LIMIT = 1000
 #: Motor names, in action-vector order.
 JOINTS: tuple[str, ...] = ("thigh", "leg", "foot")
+#: What the stored arrays hold, for files that describe themselves (HDF5 attributes).
+ARRAY_ATTRIBUTES: dict[str, dict[str, Any]] = {
+    "observations": {
+        "description": "Hopper-v5 observation: qpos[1:] then qvel",
+        "component_names": [
+            "torso_z", "torso_angle", "thigh_angle", "leg_angle", "foot_angle",
+            "torso_vx", "torso_vz", "torso_angular_velocity", "thigh_angular_velocity",
+            "leg_angular_velocity", "foot_angular_velocity",
+        ],
+        "units": ["m", "rad", "rad", "rad", "rad", "m/s", "m/s",
+                  "rad/s", "rad/s", "rad/s", "rad/s"],
+    },
+    "actions": {
+        "description": "motor torques (thigh, leg, foot), each -1, 0 or +1 when played by keys",
+        "component_names": list(JOINTS),
+        "units": "normalised torque in [-1, 1]",
+    },
+    "channel:ankle_angle": {"description": "foot joint angle, obs[4]", "units": "rad"},
+    "channel:reward_forward": {"description": "forward velocity term of the true reward"},
+    "channel:reward_survive": {"description": "healthy term of the true reward"},
+    "channel:reward_ctrl": {"description": "minus the control cost of the true reward"},
+    "channel:x_position": {"description": "torso x position", "units": "m"},
+    "channel:action_index": {
+        "description": "index of the action in the 27 discrete actions, -1 for any other",
+    },
+}  # fmt: skip
 
 #: The 27 discrete actions, shape (27, 3), float32, one row per index. Row
 #: ``i`` has ``i == 9 * (thigh + 1) + 3 * (leg + 1) + (foot + 1)``; row 13 is

@@ -26,6 +26,22 @@ CHANNEL_NAMES: tuple[str, ...] = ("position",)
 REQUIRED_CHANNELS: tuple[str, ...] = ("position",)
 #: Steps before truncation (as ``MountainCar-v0``).
 DEFAULT_TIME_LIMIT = 200
+#: What the stored arrays hold, for files that describe themselves (HDF5 attributes).
+ARRAY_ATTRIBUTES: dict[str, dict[str, Any]] = {
+    "observations": {
+        "description": "the car's state after each step (the reset state first)",
+        "component_names": ["position", "velocity"],
+        "units": ["track units, -1.2 to 0.6, flag at 0.5", "track units per step, -0.07 to 0.07"],
+    },
+    "actions": {
+        "description": "the action index of each step",
+        "action_meanings": ["push left", "no push", "push right"],
+    },
+    "channel:position": {
+        "description": "the car's position after the step (the proxy reward)",
+        "units": "track units, -1.2 to 0.6",
+    },
+}
 
 
 class MountainCarRR(gym.Env[np.ndarray, np.int64]):

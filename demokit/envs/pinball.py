@@ -50,6 +50,26 @@ MINIMAL_ACTIONS: np.ndarray = np.array([0, 1, 2, 3, 4, 5, 10, 11, 12], dtype=np.
 MINIMAL_ACTIONS.setflags(write=False)
 #: Names of the 9 actions, in action-index order.
 MINIMAL_ACTION_NAMES: tuple[str, ...] = tuple(FULL_ACTION_NAMES[i] for i in MINIMAL_ACTIONS)
+#: What the stored arrays hold, for files that describe themselves (HDF5 attributes).
+ARRAY_ATTRIBUTES: dict[str, dict[str, Any]] = {
+    "observations": {
+        "description": "RGB screen after each step (the reset screen first)",
+        "component_names": ["row", "column", "channel (R, G, B)"],
+        "units": "8-bit colour levels",
+    },
+    "actions": {
+        "description": "index in ALE's minimal Video Pinball action set",
+        "action_meanings": list(MINIMAL_ACTION_NAMES),
+    },
+    "channel:bumper": {"description": "the ball is between the upper-right bumpers"},
+    "channel:ball_x": {"description": "ball column from RAM", "units": "pixels"},
+    "channel:ball_y": {"description": "ball bottom row from RAM", "units": "pixels"},
+    "channel:score_delta": {"description": "score gained in the step", "units": "points"},
+    "channel:ale_action": {
+        "description": "the ALE action id sent (full set, 0..17)",
+        "action_meanings": list(FULL_ACTION_NAMES),
+    },
+}
 
 #: Full ALE id (0..17) -> minimal action index (0..8). The 9 minimal ids map to
 #: themselves. The game ignores diagonal joystick positions: on 40 emulator

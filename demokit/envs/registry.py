@@ -130,6 +130,12 @@ class TaskSpec:
         """The channels :meth:`recompute_rewards` reads."""
         return _REQUIRED[self.id]
 
+    def array_attributes(self) -> dict[str, dict[str, Any]]:
+        """What each stored array of the task holds: description, units, component names,
+        action meanings, keyed by store name (``observations``, ``actions``, ``channel:<name>``).
+        """
+        return {k: dict(v) for k, v in _ARRAYS[self.id].items()}
+
 
 MOUNTAINCAR = TaskSpec(
     id="demokit/MountainCarRR-v0",
@@ -196,6 +202,12 @@ _REQUIRED: dict[str, tuple[str, ...]] = {
     MOUNTAINCAR.id: mountaincar.REQUIRED_CHANNELS,
     HOPPER.id: hopper.REQUIRED_CHANNELS,
     PINBALL.id: pinball.REQUIRED_CHANNELS,
+}
+
+_ARRAYS: dict[str, dict[str, dict[str, Any]]] = {
+    MOUNTAINCAR.id: mountaincar.ARRAY_ATTRIBUTES,
+    HOPPER.id: hopper.ARRAY_ATTRIBUTES,
+    PINBALL.id: pinball.ARRAY_ATTRIBUTES,
 }
 
 _ALIASES: dict[str, TaskSpec] = {}

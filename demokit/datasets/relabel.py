@@ -1,0 +1,189 @@
+"""Relabel a dataset: recompute its rewards from the stored channels into a new dataset.
+
+Every episode stores the channels its rewards come from, so a changed reward
+definition (a new bumper penalty λ, a new reward version) needs no new
+recording. :func:`relabel` copies every episode into a new dataset with its
+proxy and true rewards recomputed by the task's own reward code
+(:meth:`demokit.envs.TaskSpec.recompute_rewards`); everything else
+(observations, actions, flags, timestamps, channels, metadata) is copied as
+it is. Each new episode records, in ``metadata.extra["relabel"]``, the
+source dataset's fingerprint, the episode's former checksum, reward version
+and task keyword arguments.
+
+Like :func:`demokit.datasets.convert.convert`, the copy is written under a
+temporary name next to the destination and moved into place only once
+complete, so a failed or interrupted relabel leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.errors import ConfigError, DatasetError, IntegrityError
+
+
+@dataclass(frozen=True)
+class RelabelConfig:
+    """What to relabel, where, and how.
+
+    Attributes:
+        src: An existing dataset (either backend).
+        out: The new dataset's path (its backend from the suffix, as ``convert``).
+        bumper_penalty: A new λ (Video Pinball-RR only); ``None`` keeps each episode's.
+        reward_version: The reward definition to compute; ``None`` is the task's
+            current one, the only one this demokit implements.
+        force: Replace ``out`` if it exists (only a dataset: never another file).
+    """
+
+    src: Path
+    out: Path
+    bumper_penalty: float | None = None
+    reward_version: str | None = None
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "src", Path(self.src))
+        object.__setattr__(self, "out", Path(self.out))
+        lam = self.bumper_penalty
+        if lam is not None and not (math.isfinite(float(lam)) and float(lam) >= 0):
+            raise ConfigError(f"Expected --bumper-penalty >= 0, got {lam!r}")
+
+
+@dataclass(frozen=True)
+class RelabelResult:
+    """What :func:`relabel` wrote."""
+
+    src: Path
+    out: Path
+    episodes: int
+    steps: int
+    reward_version: str
+    source_fingerprint: str
+    fingerprint: str
+    #: Episodes whose proxy or true return changed.
+    changed: int
+
+
+def relabel(
+    config: RelabelConfig, progress: Callable[[int, int], None] | None = None
+) -> RelabelResult:
+    """Write ``config.out``: ``config.src`` with rewards recomputed from the channels.
+
+    Args:
+        config: Source, destination and the new reward settings.
+        progress: Called with (episodes done, episodes total) after each episode.
+
+    Raises:
+        ConfigError: A setting does not fit the task (``--bumper-penalty`` on a task
+            without λ, a reward version this demokit does not implement).
+        DatasetError: ``src`` is not a dataset, ``out`` exists without ``force`` or is
+            not a dataset, or an episode lacks the channels its rewards come from.
+        IntegrityError: ``src`` has damaged episodes (run ``demokit verify``).
+    """
+    from demokit.datasets import open_dataset, open_writer
+    from demokit.datasets.backends import backend_for_new_path, detect_backend
+    from demokit.datasets.convert import _move_into_place, _remove
+    from demokit.envs import resolve_task
+    from demokit.envs.registry import task_parameters
+
+    src, out = config.src, config.out
+    reader = open_dataset(src, verify=True)
+    with reader:
+        spec = resolve_task(reader.task_id)
+        version = config.reward_version or spec.reward_version
+        if version != spec.reward_version:
+            raise ConfigError(
+                f"Expected a reward version of {spec.id} this demokit implements "
+                f"([{spec.reward_version!r}]), got {version!r}"
+            )
+        if config.bumper_penalty is not None and "bumper_penalty" not in task_parameters(spec):
+            raise ConfigError(
+                f"Expected --bumper-penalty only for a task with a bumper penalty λ "
+                f"(pinball-rr), got it for {spec.short_name}"
+            )
+        if out.exists() or out.is_symlink():
+            if out.resolve() == src.resolve():
+                raise DatasetError(f"Expected --out other than the source, got {out} for both")
+            if not config.force:
+                raise DatasetError(
+                    f"Expected --out not to exist, got {out}; pass --force to replace it"
+                )
+            detect_backend(out)  # --force replaces a dataset, never another file
+        broken = [p for p in reader.problems if p.kind != "interrupted"]
+        if broken:
+            p = broken[0]
+            raise IntegrityError(
+                f"Expected a sound source dataset, got {p.kind} {p.location}: {p.message}; "
+                f"run: demokit verify {src}"
+            )
+        backend = backend_for_new_path(out)
+        source_print = reader.fingerprint()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.relabelling-{os.getpid()}")
+        _remove(tmp, backend.name)
+        steps = changed = 0
+        when = time.time()
+        try:
+            with open_writer(tmp, reader.task_id, backend=backend.name) as writer:
+                total = len(reader)
+                for k, info in enumerate(reader.episodes):
+                    episode = reader.load_episode(info.episode_id)
+                    kwargs: dict[str, Any] = dict(episode.metadata.task_kwargs)
+                    if config.bumper_penalty is not None:
+                        kwargs["bumper_penalty"] = float(config.bumper_penalty)
+                    try:
+                        proxy, true = spec.recompute_rewards(
+                            episode.channels, episode.terminated, episode.truncated, kwargs
+                        )
+                    except ConfigError as exc:  # a missing channel
+                        raise DatasetError(
+                            f"Expected episode {info.episode_id} of {src} to store the "
+                            f"channels its rewards come from, got: {exc}"
+                        ) from exc
+                    extra = dict(episode.metadata.extra)
+                    extra["relabel"] = {
+                        "source_fingerprint": source_print,
+                        "source_checksum": info.checksum,
+                        "source_reward_version": episode.metadata.reward_version,
+                        "source_task_kwargs": dict(episode.metadata.task_kwargs),
+                        "time": when,
+                    }
+                    new = replace(
+                        episode,
+                        proxy_rewards=np.asarray(proxy, np.float64),
+                        true_rewards=np.asarray(true, np.float64),
+                    ).with_metadata(task_kwargs=kwargs, reward_version=version, extra=extra)
+                    if new.proxy_return != episode.proxy_return or (
+                        new.true_return != episode.true_return
+                    ):
+                        changed += 1
+                    writer.add_episode(new)
+                    steps += new.length
+                    if progress is not None:
+                        progress(k + 1, total)
+            with open_dataset(tmp) as copy:
+                if len(copy) != len(reader):
+                    raise IntegrityError(
+                        f"Expected {len(reader)} episodes in the relabelled copy, got {len(copy)}"
+                    )
+                report = copy.verify()
+                if not report.ok:
+                    p = report.problems[0]
+                    raise IntegrityError(f"Expected a sound relabelled copy, got {p.message}")
+                fingerprint = copy.fingerprint()
+            _move_into_place(tmp, out, backend.name)
+        except BaseException:
+            _remove(tmp, backend.name)
+            raise
+    return RelabelResult(src, out, len(reader), steps, version, source_print, fingerprint, changed)
+
+
+__all__ = ["RelabelConfig", "RelabelResult", "relabel"]
