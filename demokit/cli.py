@@ -355,6 +355,10 @@ def fit_cmd(
         float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
     threads: Annotated[int | None, typer.Option(help="Torch threads.")] = None,
+    verify: Annotated[
+        bool,
+        typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
+    ] = True,
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
     from demokit.training.fit import FitConfig, fit_outcomes, summary_table
@@ -381,6 +385,7 @@ def fit_cmd(
         patience=patience,
         max_memory_mb=max_memory_mb,
         threads=threads,
+        verify=verify,
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))

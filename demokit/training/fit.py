@@ -110,6 +110,7 @@ class FitConfig:
         threads: Torch threads (default: 1 for the MLPs, up to 2 for the conv net).
         name: Prefix of the policy files (default: the dataset's name).
         progress: Show progress bars.
+        verify: Check every episode's checksum as it is read (damage stops the fit).
         statuses: Which episodes take part in ranking and cloning, by status. The
             default leaves out ``salvaged`` ones: a crash fragment of a Mountain Car
             episode has few (negative) proxy rewards and would top a proxy ranking.
@@ -134,6 +135,7 @@ class FitConfig:
     threads: int | None = None
     name: str | None = None
     progress: bool = True
+    verify: bool = True
     statuses: Sequence[str] = ("complete", "ended_by_operator")
 
     def __post_init__(self) -> None:
@@ -228,7 +230,7 @@ def fit_outcomes(config: FitConfig, reader: DatasetReader | None = None) -> list
     from demokit.datasets import open_dataset
 
     with (
-        open_dataset(config.dataset) as opened,
+        open_dataset(config.dataset, verify=config.verify) as opened,
         _torch_settings(config.threads, family_of(opened.task_id)),
     ):
         return _fit_reader(config, opened)

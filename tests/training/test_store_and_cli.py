@@ -133,3 +133,24 @@ def test_salvaged_episodes_stay_out_of_the_ranking_unless_asked(tmp_path: Path, 
     (wide,) = fit(FitConfig(**common, out=tmp_path / "b", statuses=("complete", "salvaged")))
     assert load_payload(wide)["selection"]["episode_ids"] == ["fragment"]
     assert main(["fit", str(path), "--status", "salvaged", "--status", "bogus"]) == 1
+
+
+def test_fit_refuses_damaged_data_unless_told(tmp_path: Path, episodes) -> None:  # type: ignore[no-untyped-def]
+    import h5py
+
+    from demokit.errors import IntegrityError
+
+    path = tmp_path / "d.h5"
+    with open_writer(path, MC_TASK) as w:
+        for e in episodes:
+            w.add_episode(e)
+    with h5py.File(path, "r+") as f:
+        f["data/observations"][5, 0] += 0.25
+    cfg = FitConfig(path, qs=[1.0], out=tmp_path / "p", steps=20, progress=False)
+    with pytest.raises(IntegrityError, match="stored checksum"):
+        fit(cfg)
+    assert not (tmp_path / "p").exists()
+    assert fit(dataclasses.replace(cfg, verify=False))[0].exists()
+    argv = ["fit", str(path), "--q", "1", "--steps", "20", "--out", str(tmp_path / "c")]
+    assert main(argv) == 1
+    assert main([*argv, "--no-verify"]) == 0
