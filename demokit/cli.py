@@ -1,14 +1,17 @@
 """The ``demokit`` command line: parse, build a config, call the library.
 
 Nothing else happens here. Every :class:`~demokit.errors.DemokitError` is
-printed as one line on stderr with exit status 1, never as a traceback.
-Imports of heavy modules happen inside the commands, so ``demokit --help``
-stays fast.
+printed as one line on stderr with exit status 1, every command-line mistake
+as one line with status 2, never as a traceback; SIGTERM takes Ctrl-C's path
+(see :func:`main`). Imports of heavy modules happen inside the commands, so
+``demokit --help`` stays fast.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -24,6 +27,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click help: flags without a type, one [default: ...] style
 )
 
 
@@ -70,7 +74,10 @@ def convert_cmd(
         str | None,
         typer.Option("--format", help="mcap or hdf5 (default: from DST's suffix)."),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace DST if it exists.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace DST if it is a demokit dataset (nothing else)."),
+    ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
     from demokit._progress import make_progress
@@ -102,6 +109,14 @@ def verify_cmd(
     workers: Annotated[
         int | None, typer.Option(help="Replay processes (default: the CPUs available).")
     ] = None,
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="First rebuild a missing or damaged manifest.json and index.jsonl from the "
+            "episode files, and take in what a crashed writer left.",
+        ),
+    ] = False,
 ) -> None:
     """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes.
 
@@ -111,6 +126,10 @@ def verify_cmd(
     from demokit.datasets.verify import VerifyConfig, format_report, verify_dataset
 
     config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
+    if repair:
+        from demokit.datasets.repair import format_repair, repair_dataset
+
+        typer.echo(format_repair(repair_dataset(path)))
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(
@@ -408,11 +427,17 @@ def eval_cmd(
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
     ] = False,
+    video: Annotated[
+        Path | None,
+        typer.Option(help="Folder to write every episode to as <policy>-seed<seed>.mp4."),
+    ] = None,
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
     from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
 
-    cfg = EvalConfig(policies=policies, episodes=episodes, seed=seed, max_steps=max_steps)
+    cfg = EvalConfig(
+        policies=policies, episodes=episodes, seed=seed, max_steps=max_steps, video_dir=video
+    )
     results = evaluate_many(cfg)
     if as_json:
         import json
@@ -572,29 +597,126 @@ def relabel_cmd(
     )
 
 
+# --- viewer: video, replay, browse ----------------------------------------------
+
+
+@app.command("video")
+def video_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[str, typer.Option(help="The episode id (see: demokit stats --episodes).")],
+    out: Annotated[Path, typer.Option(help="The video file: .mp4 (H.264) or .gif.")],
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Playback rate (default: the rate it was played at, / --every)."),
+    ] = None,
+    every: Annotated[int, typer.Option(help="Keep every N-th frame (the last is kept).")] = 1,
+    scale: Annotated[
+        float, typer.Option(help="Frame size factor (1 = the recorder's view).")
+    ] = 1.0,
+    caption: Annotated[
+        bool, typer.Option(help="Show the id, step and both returns under the view.")
+    ] = True,
+) -> None:
+    """Write one stored episode as a video, headless.
+
+    Example: demokit video mc-demos --episode ep-000003 --out ep3.mp4
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.video import VideoConfig, video
+
+    cfg = VideoConfig(
+        dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
+        caption=caption,
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("encoding", total=None, status="")
+        res = video(cfg, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
+        f"{res.fps:g} fps ({res.method})"
+    )
+
+
+def _usage_error_line(exc: Exception) -> str:
+    """A click usage error as one line: what is wrong, the value seen, where help is."""
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    message = " ".join(message.split()).rstrip(".")  # click's messages may span lines
+    cause = exc.__cause__
+    errors = getattr(cause, "errors", None)  # typer's pydantic coercion keeps the value there
+    if callable(errors):
+        with contextlib.suppress(Exception):
+            message += f"; got {errors()[0]['input']!r}"
+    ctx = getattr(exc, "ctx", None)
+    if ctx is not None and ctx.command.get_help_option(ctx) is not None:
+        message += f" (see '{ctx.command_path} {ctx.help_option_names[0]}')"
+    return message
+
+
+def _invoke(args: list[str]) -> object:
+    """Run the app on ``args``, letting every exception reach :func:`main`.
+
+    ``app(...)`` would turn Ctrl-C into a silent exit status 130 before
+    :func:`main` could report it, so the click command is driven directly.
+    """
+    command = typer.main.get_command(app)
+    with command.make_context("demokit", args) as ctx:
+        return command.invoke(ctx)
+
+
+def _print_error(message: str) -> None:
+    """One line on stderr, never wrapped or cut (plain text, not rich)."""
+    typer.secho(f"error: {message}", err=True, fg=typer.colors.RED)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status.
+
+    Exit statuses: 0 success; 1 a :class:`~demokit.errors.DemokitError` (bad
+    data, a bad value, a path that cannot be written) or a check that failed
+    (``verify``); 2 a command-line usage mistake (unknown command or option,
+    missing or extra argument, a value of the wrong type); 130 Ctrl-C; 143
+    SIGTERM, which runs the same clean-up as Ctrl-C. Every error is one line on
+    stderr, without a traceback.
+    """
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+
+    from demokit._signals import EXIT_INTERRUPTED, Terminated, exit_status, sigterm_as_interrupt
+
     try:
-        rc = app(args=argv, standalone_mode=False)
+        with sigterm_as_interrupt():
+            rc = _invoke(sys.argv[1:] if argv is None else list(argv))
     except DemokitError as exc:
-        typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
+        _print_error(str(exc))
         return 1
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
     except typer.Abort:
         typer.echo("aborted", err=True)
-        return 130
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        return 130
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
-        raise
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        typer.echo("terminated (SIGTERM)" if terminated else "interrupted", err=True)
+        return exit_status(exc)
+    except NoArgsIsHelpError as exc:  # `demokit` alone: the help, as a usage mistake
+        exc.show()
+        return exc.exit_code
+    except ClickException as exc:
+        _print_error(_usage_error_line(exc))
+        return exc.exit_code
+    except BrokenPipeError:  # `demokit tasks | head -1`: the reader left, nothing to say
+        _silence_stdout()
+        return 1
+    except OSError as exc:  # the system refused something demokit did not check first
+        _print_error(f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc))
+        return 1
     return rc if isinstance(rc, int) else 0
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so Python's exit flush does not fail on a closed pipe."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 if __name__ == "__main__":

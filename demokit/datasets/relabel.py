@@ -40,7 +40,8 @@ class RelabelConfig:
         bumper_penalty: A new λ (Video Pinball-RR only); ``None`` keeps each episode's.
         reward_version: The reward definition to compute; ``None`` is the task's
             current one, the only one this demokit implements.
-        force: Replace ``out`` if it exists (only a dataset: never another file).
+        force: Replace ``out`` if it exists (only a dataset of demokit's own files, as
+            ``convert --force``).
     """
 
     src: Path
@@ -89,8 +90,8 @@ def relabel(
         IntegrityError: ``src`` has damaged episodes (run ``demokit verify``).
     """
     from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets.backends import backend_for_new_path, detect_backend
-    from demokit.datasets.convert import _move_into_place, _remove
+    from demokit.datasets.backends import backend_for_new_path
+    from demokit.datasets.convert import _check_destination, _move_into_place, _remove
     from demokit.envs import resolve_task
     from demokit.envs.registry import task_parameters
 
@@ -109,14 +110,7 @@ def relabel(
                 f"Expected --bumper-penalty only for a task with a bumper penalty λ "
                 f"(pinball-rr), got it for {spec.short_name}"
             )
-        if out.exists() or out.is_symlink():
-            if out.resolve() == src.resolve():
-                raise DatasetError(f"Expected --out other than the source, got {out} for both")
-            if not config.force:
-                raise DatasetError(
-                    f"Expected --out not to exist, got {out}; pass --force to replace it"
-                )
-            detect_backend(out)  # --force replaces a dataset, never another file
+        _check_destination(src, out, config.force)
         broken = [p for p in reader.problems if p.kind != "interrupted"]
         if broken:
             p = broken[0]
@@ -179,7 +173,7 @@ def relabel(
                     p = report.problems[0]
                     raise IntegrityError(f"Expected a sound relabelled copy, got {p.message}")
                 fingerprint = copy.fingerprint()
-            _move_into_place(tmp, out, backend.name)
+            _move_into_place(tmp, src, out, backend.name, config.force)
         except BaseException:
             _remove(tmp, backend.name)
             raise

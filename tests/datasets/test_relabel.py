@@ -100,7 +100,7 @@ def test_relabel_refuses_what_does_not_fit(tmp_path: Path) -> None:
     other.write_text("mine")
     with pytest.raises(DatasetError, match="pass --force"):
         relabel(RelabelConfig(src, other))
-    with pytest.raises(DatasetError, match="Expected a demokit dataset"):
+    with pytest.raises(DatasetError, match="Expected DST to be a demokit dataset"):
         relabel(RelabelConfig(src, other, force=True))
     assert other.read_text() == "mine"
     assert not (tmp_path / "o").exists()
