@@ -562,7 +562,12 @@ def report_cmd(
 @app.command("relabel")
 def relabel_cmd(
     dataset: Annotated[Path, typer.Argument(help="The dataset whose rewards to recompute.")],
-    out: Annotated[Path, typer.Option(help="The new dataset (.h5/.hdf5 for hdf5).")],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="The new dataset (.h5/.hdf5 for hdf5; default: DATASET-relabelled, same format)."
+        ),
+    ] = None,
     bumper_penalty: Annotated[
         float | None,
         typer.Option(help="New λ of Video Pinball-RR's true reward (default: each episode's)."),

@@ -36,7 +36,8 @@ class RelabelConfig:
 
     Attributes:
         src: An existing dataset (either backend).
-        out: The new dataset's path (its backend from the suffix, as ``convert``).
+        out: The new dataset's path (its backend from the suffix, as ``convert``);
+            default ``<src>-relabelled`` next to the source, in the source's format.
         bumper_penalty: A new λ (Video Pinball-RR only); ``None`` keeps each episode's.
         reward_version: The reward definition to compute; ``None`` is the task's
             current one, the only one this demokit implements.
@@ -45,14 +46,22 @@ class RelabelConfig:
     """
 
     src: Path
-    out: Path
+    out: Path | None = None
     bumper_penalty: float | None = None
     reward_version: str | None = None
     force: bool = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "src", Path(self.src))
-        object.__setattr__(self, "out", Path(self.out))
+        src = Path(self.src)
+        object.__setattr__(self, "src", src)
+        if self.out is None:
+            stem, suffix = src.name, ""
+            for ext in (".h5", ".hdf5"):
+                if src.name.endswith(ext):
+                    stem, suffix = src.name[: -len(ext)], ext
+            object.__setattr__(self, "out", src.with_name(f"{stem}-relabelled{suffix}"))
+        else:
+            object.__setattr__(self, "out", Path(self.out))
         lam = self.bumper_penalty
         if lam is not None and not (math.isfinite(float(lam)) and float(lam) >= 0):
             raise ConfigError(f"Expected --bumper-penalty >= 0, got {lam!r}")
@@ -95,7 +104,7 @@ def relabel(
     from demokit.envs import resolve_task
     from demokit.envs.registry import task_parameters
 
-    src, out = config.src, config.out
+    src, out = config.src, Path(config.out or "")
     reader = open_dataset(src, verify=True)
     with reader:
         spec = resolve_task(reader.task_id)

@@ -132,3 +132,8 @@ def test_cli_relabel(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert "relabelled 1 episodes (20 steps, 1 with new returns)" in out
     assert main(["relabel", str(src), "--out", str(tmp_path / "x"), "--bumper-penalty", "2"]) == 1
     assert "error: Expected --bumper-penalty only" in capsys.readouterr().err
+
+
+def test_the_default_out_is_next_to_the_source(tmp_path: Path) -> None:
+    assert RelabelConfig(tmp_path / "a.h5").out == tmp_path / "a-relabelled.h5"
+    assert RelabelConfig(tmp_path / "runs").out == tmp_path / "runs-relabelled"
