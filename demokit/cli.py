@@ -681,6 +681,45 @@ def video_cmd(
     )
 
 
+@app.command("browse")
+def browse_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    out: Annotated[Path, typer.Option(help="Folder of the site (open its index.html).")],
+    q: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--q", help="Mark the top q by proxy return; repeat it (default 1 0.5 0.25 0.1)."
+        ),
+    ] = None,
+    previews: Annotated[
+        str,
+        typer.Option(help="Episodes given an animated preview, spread over the ranking, or 'all'."),
+    ] = "24",
+) -> None:
+    """Write a static HTML site of a dataset: sortable table, scatter, one page per episode.
+
+    Example: demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
+
+    cfg = BrowseConfig(
+        dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
+        previews=parse_previews(previews),
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("browse", total=None, status="")
+
+        def advance(stage: str, done: int, total: int) -> None:
+            bar.update(task, description=stage, completed=done, total=total)
+
+        res = browse(cfg, advance)
+    typer.echo(
+        f"wrote {res.index} ({res.episodes} episodes, {res.previews} previews); "
+        "open it in a browser"
+    )
+
+
 def _usage_error_line(exc: Exception) -> str:
     """A click usage error as one line: what is wrong, the value seen, where help is."""
     message = exc.format_message() if hasattr(exc, "format_message") else str(exc)

@@ -1,0 +1,127 @@
+"""``demokit browse``: the site's files, and the pages in a real headless Chromium."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from demokit.cli import main
+from demokit.datasets import open_dataset
+from demokit.errors import ConfigError
+from demokit.training.select import quantilize
+from demokit.viewer.browse import MARKER, BrowseConfig, browse, preview_sample
+from tests.viewer.chromium import Chromium, find_browser
+
+
+@pytest.fixture(scope="module")
+def site(mc_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("site") / "mc-site"
+    res = browse(BrowseConfig(mc_dataset, out, qs=(1.0, 0.5, 0.25), previews=2))
+    assert res.episodes == 4 and res.previews == 2
+    return out
+
+
+@pytest.fixture(scope="module")
+def chromium() -> Iterator[Chromium]:
+    exe = find_browser()
+    if exe is None:
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail("no Chromium found in CI; .ci/run installs the chromium package")
+        pytest.skip("no Chromium on this machine (install the chromium package to run this)")
+    browser = Chromium(exe)
+    yield browser
+    browser.close()
+
+
+def _data(site: Path) -> dict:  # type: ignore[type-arg]
+    text = (site / "data.js").read_text()
+    return json.loads(text[text.index("{") : text.rindex("}") + 1])
+
+
+def test_site_lists_every_episode_with_its_top_q_sets(site: Path, mc_dataset: Path) -> None:
+    data = _data(site)
+    with open_dataset(mc_dataset) as ds:
+        infos = list(ds.episodes)
+        fingerprint = ds.fingerprint()
+    assert [r["episode_id"] for r in data["episodes"]] == [i.episode_id for i in infos]
+    assert data["fingerprint"] == fingerprint and data["qs"] == [1.0, 0.5, 0.25]
+    for j, q in enumerate(data["qs"]):
+        kept = set(quantilize(infos, q).episode_ids)
+        assert {r["episode_id"] for r in data["episodes"] if r["top"][j]} == kept
+    pages = sorted(p.name for p in (site / "episodes").glob("*.html"))
+    assert pages == sorted(f"{i.episode_id}.html" for i in infos)
+    assert len(list((site / "episodes").glob("*.gif"))) == 2
+    assert "sampled: 2 of 4" in (site / "index.html").read_text()
+    assert json.loads((site / MARKER).read_text())["episodes"] == 4
+
+
+def test_preview_sample_spreads_over_the_ranking() -> None:
+    proxy = [float(x) for x in range(10)]
+    ids = [f"e{i}" for i in range(10)]
+    assert preview_sample(proxy, ids, 3) == [0, 5, 9]  # worst, rank 4 of 10, best
+    assert preview_sample(proxy, ids, None) == list(range(10))
+    assert preview_sample(proxy, ids, 0) == []
+
+
+def test_out_is_replaced_only_when_demokit_wrote_it(
+    mc_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "site"
+    argv = ["browse", str(mc_dataset), "--out", str(out), "--previews", "0"]
+    assert main(argv) == 0 and (out / "index.html").is_file()
+    assert main(argv) == 0  # its own site: replaced
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["site"]
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep")
+    capsys.readouterr()
+    assert main(["browse", str(mc_dataset), "--out", str(other)]) == 1
+    assert "other files" in capsys.readouterr().err and (other / "mine.txt").is_file()
+    assert main(["browse", str(mc_dataset), "--out", str(out), "--previews", "some"]) == 1
+    assert "'all'" in capsys.readouterr().err
+    with pytest.raises(ConfigError):
+        BrowseConfig(mc_dataset, out, qs=(0.0,))
+
+
+def test_pages_in_chromium(site: Path, mc_dataset: Path, chromium: Chromium) -> None:
+    with open_dataset(mc_dataset) as ds:
+        infos = list(ds.episodes)
+    chromium.open((site / "index.html").as_uri())
+    rows = "[...document.querySelectorAll('#rows tr')].map(tr => tr.dataset.episode)"
+    assert sorted(chromium.evaluate(rows)) == sorted(i.episode_id for i in infos)
+    assert chromium.evaluate("document.querySelectorAll('#scatter .point').length") == 4
+    by_proxy = [i.episode_id for i in sorted(infos, key=lambda i: -i.proxy_return)]
+    chromium.evaluate("document.querySelector('#head th[data-key=proxy_return]').click()")
+    assert chromium.evaluate(rows) == by_proxy
+    chromium.evaluate("document.querySelector('#head th[data-key=proxy_return]').click()")
+    assert chromium.evaluate(rows) == by_proxy[::-1]
+    chromium.evaluate(
+        "const f = document.getElementById('filter'); f.value = 'ep-000002';"
+        "f.dispatchEvent(new Event('input'))"
+    )
+    assert chromium.evaluate(rows) == ["ep-000002"]
+    target = infos[1].episode_id
+    box = chromium.evaluate(
+        f"(() => {{ const r = document.querySelector('.point[data-episode=\"{target}\"]')"
+        ".getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2]; })()"
+    )
+    chromium.click_at(*box)
+    chromium.wait_for("Page.loadEventFired")
+    assert chromium.evaluate("location.href").endswith(f"episodes/{target}.html")
+    assert chromium.evaluate("document.querySelector('h1').textContent") == target
+    assert chromium.evaluate("document.querySelectorAll('#proxy polyline').length") == 1
+    previews = {p.stem for p in (site / "episodes").glob("*.gif")}
+    with_preview = min(previews)
+    chromium.open((site / "episodes" / f"{with_preview}.html").as_uri())
+    assert chromium.evaluate("document.getElementById('preview').naturalWidth") > 0
+    without = next(i.episode_id for i in infos if i.episode_id not in previews)
+    chromium.open((site / "episodes" / f"{without}.html").as_uri())
+    assert "previews are sampled" in chromium.evaluate(
+        "document.getElementById('no-preview').textContent"
+    )
+    chromium.call("Runtime.evaluate", expression="0")  # collect what is still queued
+    assert chromium.errors == []
