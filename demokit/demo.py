@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._paths import check_output
 from demokit.errors import ConfigError, DemokitError
 
 
@@ -105,6 +106,7 @@ def run_demo(
     from demokit.training.report import console as make_console
 
     console = make_console()
+    check_output(out, "--out", folder=True)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     dataset = out / f"{short}-demos"

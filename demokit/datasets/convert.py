@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from demokit._paths import check_output
 from demokit.errors import ConfigError, DatasetError, IntegrityError
 
 
@@ -73,7 +74,7 @@ def convert(
     from demokit.datasets import open_dataset, open_writer
     from demokit.datasets.backends import backend_for_new_path, get_backend
 
-    src, dst = config.src, config.dst
+    src, dst = config.src, check_output(config.dst, "DST")
     reader = open_dataset(src)
     with reader:
         if dst.exists() or dst.is_symlink():

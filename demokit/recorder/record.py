@@ -241,10 +241,12 @@ def record(config: RecordConfig) -> list[EpisodeInfo]:
         ConfigError: On bad settings (keymap file, task kwargs...).
         DatasetError: When the dataset belongs to another task or cannot be written.
     """
+    from demokit._paths import check_output
     from demokit.datasets import open_writer
     from demokit.envs import make_task
     from demokit.recorder.stream import EpisodeStream
 
+    check_output(config.out_path(), "--out")
     if config.agent == "human":  # a bad keymap or no display fails before anything is opened
         from demokit.recorder.session import check_display
 

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import to_jsonable, write_json_atomic
+from demokit._paths import check_output
 from demokit.errors import ConfigError
 
 #: The per-episode quantities, in report order.
@@ -214,6 +215,8 @@ def evaluate(
     )
     path = Path(policy_path)
     payload = load_payload(path)
+    if save:
+        check_output(eval_path(path), "the evaluation file", folder=False)
     policy = load_policy(path)
     kwargs = dict(payload.get("task_kwargs") or {})
     kwargs.update(cfg.task_kwargs or {})
@@ -236,6 +239,9 @@ def evaluate(
 
 def evaluate_many(config: EvalConfig) -> list[EvalResult]:
     """Evaluate every policy of ``config`` (what ``demokit eval`` runs)."""
+    if config.save:  # every result can be written: found out before the first rollout
+        for p in config.policies:
+            check_output(eval_path(p), "the evaluation file", folder=False)
     return [
         evaluate(
             p,

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from demokit._paths import check_output
 from demokit.datasets.api import DatasetReader, EpisodeInfo
 from demokit.datasets.schema import STATUSES
 from demokit.errors import ConfigError, DatasetError
@@ -222,6 +223,7 @@ def fit_outcomes(config: FitConfig, reader: DatasetReader | None = None) -> list
         config: The fit settings.
         reader: An already open dataset to use instead of opening ``config.dataset``.
     """
+    check_output(config.output_dir(), "--out", folder=True)
     if reader is not None:
         with _torch_settings(config.threads, family_of(reader.task_id)):
             return _fit_reader(config, reader)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import textwrap
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -140,12 +141,17 @@ def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
     import torch
 
     p = Path(path)
+    if p.is_dir():
+        n = len(list(p.glob("*.pt")))
+        hint = f"give its {n} policy files: {p / '*.pt'}" if n else "it holds no .pt file"
+        raise PolicyError(f"Expected a policy file, got {str(p)!r}, which is a folder; {hint}")
     if not p.is_file():
         raise PolicyError(f"Expected a policy file, got {str(p)!r}, which does not exist")
     try:
         data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch.load raises many kinds on foreign or damaged files
-        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:120]
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        reason = textwrap.shorten(first, 160, placeholder=" ...")  # at a word, never mid-word
         raise PolicyError(
             f"Expected a demokit policy file (.pt written by save_policy), got {str(p)!r}, "
             f"which could not be read ({reason}); check the path or write it again"

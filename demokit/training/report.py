@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import write_atomic
+from demokit._paths import check_output
 from demokit.errors import ConfigError
 
 #: The three quantities compared per method: (key, title, results column, sign).
@@ -192,6 +193,7 @@ def report(config: ReportConfig) -> ReportResult:
     from demokit.training.sweep import load_results
 
     require_package("matplotlib", "report")
+    check_output(config.out, "--out", folder=True)
     data = load_results(config.results)
     rows = data["rows"]
     if not rows:

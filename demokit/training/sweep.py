@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import to_jsonable, write_atomic
+from demokit._paths import check_output
 from demokit.errors import ConfigError, DemokitError
 
 #: Results-table columns, in order.
@@ -389,6 +390,7 @@ def sweep(
     from demokit.datasets import open_dataset
 
     t0 = time.perf_counter()
+    check_output(config.out, "--out", folder=True)
     with open_dataset(config.dataset) as reader:
         task_id = reader.task_id
         fingerprint = reader.fingerprint()

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._paths import check_output
 from demokit.datasets.agc.games import (
     SCORE_REWARD_VERSION,
     GameInfo,
@@ -306,7 +307,7 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
     t0 = time.perf_counter()
     game = game_info(config.game)
     assert config.out is not None and config.workers is not None
-    out = config.out
+    out = check_output(config.out, "--out")
     report = ImportReport(out=out, game=game.folder, task_id=game.task_id)
 
     existing: set[str] = set()

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._paths import check_output
 from demokit.errors import ConfigError
 
 #: The baseline algorithms.
@@ -89,6 +90,7 @@ def train_baseline(config: BaselineConfig) -> Path:
     Returns:
         The policy file written (``config.out``).
     """
+    check_output(config.path, "--out", folder=False)
     if config.algo == "sarsa":
         return _train_sarsa(config)
     return _train_sb3(config)
