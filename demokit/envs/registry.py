@@ -12,6 +12,7 @@ gymnasium id (``demokit/MountainCarRR-v0``), the short name
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import inspect
 from collections.abc import Callable, Mapping
@@ -219,14 +220,45 @@ def resolve_task(name: str) -> TaskSpec:
         The task's :class:`TaskSpec`.
 
     Raises:
-        TaskError: When no task has that name; the message lists the valid names.
+        TaskError: When no task has that name; the message suggests the closest one
+            and lists the valid names.
+
+    >>> resolve_task("hoper-rr")
+    Traceback (most recent call last):
+    ...
+    demokit.errors.TaskError: Expected a task name, got 'hoper-rr'; did you mean 'hopper-rr'? \
+valid names: mountaincar-rr, hopper-rr, pinball-rr (or their gymnasium ids and class names, \
+e.g. demokit/HopperRR-v0, HopperRR)
     """
     spec = _ALIASES.get(str(name).strip().lower())
     if spec is None:
+        closest = suggest_task(name)
+        hint = f"did you mean {closest.short_name!r}? " if closest is not None else ""
         raise TaskError(
-            f"Expected a task name, got {name!r}; valid names: {', '.join(task_names())}"
+            f"Expected a task name, got {name!r}; {hint}valid names: "
+            f"{', '.join(s.short_name for s in TASKS)} (or their gymnasium ids and class "
+            "names, e.g. demokit/HopperRR-v0, HopperRR)"
         )
     return spec
+
+
+def suggest_task(name: str) -> TaskSpec | None:
+    """The task whose name is closest to a misspelt ``name``, or None if none is close.
+
+    >>> suggest_task("mountaincar").short_name
+    'mountaincar-rr'
+    >>> suggest_task("breakout") is None
+    True
+    """
+    key = str(name).strip().lower()
+    if not key:
+        return None
+    close = difflib.get_close_matches(key, list(_ALIASES), n=1, cutoff=0.6)
+    if close:
+        return _ALIASES[close[0]]
+    # a part of a name: "pinball", "hopper", "car"
+    within = {id(s): s for alias, s in _ALIASES.items() if len(key) >= 3 and key in alias}
+    return next(iter(within.values())) if len(within) == 1 else None
 
 
 def register_tasks() -> None:

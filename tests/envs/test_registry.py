@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import demokit.envs
-from demokit.envs import TASKS, make_task, resolve_task, task_names
+from demokit.envs import TASKS, make_task, resolve_task
+from demokit.envs.registry import suggest_task
 from demokit.errors import TaskError
 
 
@@ -22,9 +23,26 @@ def test_unknown_name_lists_the_valid_names() -> None:
     with pytest.raises(TaskError) as err:
         resolve_task("cartpole-rr")
     message = str(err.value)
-    assert "'cartpole-rr'" in message
-    for name in task_names():
-        assert name in message
+    assert "'cartpole-rr'" in message and "did you mean" not in message
+    for spec in TASKS:
+        assert spec.short_name in message
+
+
+@pytest.mark.parametrize(
+    ("typo", "closest"),
+    [
+        ("hoper-rr", "hopper-rr"),
+        ("mountaincar", "mountaincar-rr"),
+        ("MountainCarRR-v1", "mountaincar-rr"),
+        ("pinball", "pinball-rr"),
+        ("Hopper", "hopper-rr"),
+        ("demokit/VideoPinbalRR-v0", "pinball-rr"),
+    ],
+)
+def test_unknown_name_suggests_the_closest(typo: str, closest: str) -> None:
+    with pytest.raises(TaskError, match=f"did you mean '{closest}'"):
+        resolve_task(typo)
+    assert suggest_task("breakout") is None and suggest_task("") is None
 
 
 def test_spec_fields_match_the_contract() -> None:
