@@ -54,16 +54,31 @@ def _root(
 def stats_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    by: Annotated[
+        str | None,
+        typer.Option(help="Break down by operator, source, status or skill."),
+    ] = None,
+    q: Annotated[
+        list[float] | None,
+        typer.Option("--q", help="Add a top-q table row for this leniency; repeat it."),
+    ] = None,
+    episodes: Annotated[bool, typer.Option("--episodes", help="List every episode.")] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
+    ] = None,
 ) -> None:
-    """Episodes, steps, operators, sources; length and return summaries; proxy/true correlation."""
+    """Episodes, returns, how episodes ended, groups, top-q table, action and key usage.
+
+    Example: demokit stats mc-demos --by operator --q 1 --q 0.25 --q 0.1 --plot mc.png
+    """
     import json
 
-    from demokit.datasets import open_dataset
-    from demokit.datasets.stats import dataset_stats, format_stats
+    from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
-    with open_dataset(path) as ds:
-        stats = dataset_stats(ds)
-    typer.echo(json.dumps(stats) if as_json else format_stats(stats))
+    cfg = StatsConfig(path=path, by=by, qs=tuple(q or ()), episodes=episodes, plot=plot)
+    stats = collect_stats(cfg)
+    typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
 
 @app.command("convert")
@@ -74,7 +89,10 @@ def convert_cmd(
         str | None,
         typer.Option("--format", help="mcap or hdf5 (default: from DST's suffix)."),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace DST if it exists.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace DST if it is a demokit dataset (nothing else)."),
+    ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
     from demokit._progress import make_progress
@@ -93,11 +111,23 @@ def convert_cmd(
 @app.command("verify")
 def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="First rebuild a missing or damaged manifest.json and index.jsonl from the "
+            "episode files, and take in what a crashed writer left.",
+        ),
+    ] = False,
 ) -> None:
     """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
     from demokit._progress import make_progress
     from demokit.datasets.verify import format_report, verify_dataset
 
+    if repair:
+        from demokit.datasets.repair import format_repair, repair_dataset
+
+        typer.echo(format_repair(repair_dataset(path)))
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(
@@ -383,11 +413,17 @@ def eval_cmd(
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
     ] = False,
+    video: Annotated[
+        Path | None,
+        typer.Option(help="Folder to write every episode to as <policy>-seed<seed>.mp4."),
+    ] = None,
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
     from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
 
-    cfg = EvalConfig(policies=policies, episodes=episodes, seed=seed, max_steps=max_steps)
+    cfg = EvalConfig(
+        policies=policies, episodes=episodes, seed=seed, max_steps=max_steps, video_dir=video
+    )
     results = evaluate_many(cfg)
     if as_json:
         import json
@@ -506,6 +542,46 @@ def report_cmd(
     out_console.print(comparison_table(res.summaries, res.demo_means))
     out_console.print(
         f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"
+    )
+
+
+# --- viewer: video, replay, browse ----------------------------------------------
+
+
+@app.command("video")
+def video_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[str, typer.Option(help="The episode id (see: demokit stats --episodes).")],
+    out: Annotated[Path, typer.Option(help="The video file: .mp4 (H.264) or .gif.")],
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Playback rate (default: the rate it was played at, / --every)."),
+    ] = None,
+    every: Annotated[int, typer.Option(help="Keep every N-th frame (the last is kept).")] = 1,
+    scale: Annotated[
+        float, typer.Option(help="Frame size factor (1 = the recorder's view).")
+    ] = 1.0,
+    caption: Annotated[
+        bool, typer.Option(help="Show the id, step and both returns under the view.")
+    ] = True,
+) -> None:
+    """Write one stored episode as a video, headless.
+
+    Example: demokit video mc-demos --episode ep-000003 --out ep3.mp4
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.video import VideoConfig, video
+
+    cfg = VideoConfig(
+        dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
+        caption=caption,
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("encoding", total=None, status="")
+        res = video(cfg, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
+        f"{res.fps:g} fps ({res.method})"
     )
 
 
