@@ -46,8 +46,18 @@ def _numeric_option(command: Any) -> str | None:
     return None
 
 
+def _dummy(param: Any) -> str:
+    """A value of the parameter's type, so only the mistake under test is wrong."""
+    return "1" if _scalar_type(param) in (int, float) else "x"
+
+
 def _required_values(command: Any) -> list[str]:
-    return ["x" for p in _arguments(command) if p.required]
+    """Values for the required arguments, then the required options with a value each."""
+    values = [_dummy(p) for p in _arguments(command) if p.required]
+    for p in command.params:
+        if p.param_type_name == "option" and p.required:
+            values += [str(p.opts[0]), _dummy(p)]
+    return values
 
 
 def _cases() -> list[Any]:
@@ -56,7 +66,9 @@ def _cases() -> list[Any]:
     for name, command in COMMANDS.items():
         args = _arguments(command)
         if any(p.required for p in args):
-            cases.append(pytest.param([name], "missing argument", id=f"{name}-missing-argument"))
+            options = _required_values(command)[sum(p.required for p in args) :]
+            line = [name, *options]  # every argument left out
+            cases.append(pytest.param(line, "missing argument", id=f"{name}-missing-argument"))
         option = _numeric_option(command)
         if option is not None:
             line = [name, *_required_values(command), option, "abc"]
@@ -64,7 +76,8 @@ def _cases() -> list[Any]:
         line = [name, *_required_values(command), "--no-such-option"]
         cases.append(pytest.param(line, "--no-such-option", id=f"{name}-unknown-option"))
         if not any(p.nargs == -1 for p in args):  # a variadic argument takes any extra
-            line = [name, *("x" for _ in args), "surplus"]
+            options = _required_values(command)[sum(p.required for p in args) :]
+            line = [name, *(_dummy(p) for p in args), *options, "surplus"]
             cases.append(pytest.param(line, "surplus", id=f"{name}-extra-argument"))
     return cases
 
@@ -176,10 +189,15 @@ def test_sigterm_stops_a_long_command_like_ctrl_c(tmp_path: Path) -> None:
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     deadline = time.monotonic() + 60
-    while not out.exists() and time.monotonic() < deadline:
+    stored = 0
+    while stored == 0 and time.monotonic() < deadline:  # one episode in, the next running
         assert proc.poll() is None
-        time.sleep(0.05)
-    time.sleep(1.0)  # some episodes in, one of them running
+        time.sleep(0.1)
+        try:
+            with open_dataset(out) as ds:
+                stored = len(ds)
+        except Exception:  # not created yet, or being created
+            pass
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
