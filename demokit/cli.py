@@ -617,6 +617,83 @@ def relabel_cmd(
     )
 
 
+export_app = typer.Typer(
+    help="Write a dataset in another tool's format (minari).", no_args_is_help=True
+)
+import_app = typer.Typer(
+    help="Read another tool's dataset into a demokit dataset (minari).", no_args_is_help=True
+)
+app.add_typer(export_app, name="export")
+app.add_typer(import_app, name="import")
+
+
+@export_app.command("minari")
+def export_minari_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset to export.")],
+    dataset_id: Annotated[str, typer.Option("--id", help="The Minari id, NAMESPACE/NAME-vN.")],
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a Minari dataset demokit exported before.")
+    ] = False,
+) -> None:
+    """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos.
+
+    Example: demokit export minari mc-demos --id demokit/mountaincar-human-v0
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariExportConfig, export_minari
+
+    config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("exporting", total=None, status="")
+        res = export_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"exported {res.episodes} episodes ({res.steps} steps) to {res.path}; "
+        f"load it with: minari.load_dataset({res.dataset_id!r})"
+    )
+
+
+@import_app.command("minari")
+def import_minari_cmd(
+    dataset_id: Annotated[
+        str, typer.Argument(help="A Minari id (NAMESPACE/NAME-vN) or a Minari dataset folder.")
+    ],
+    out: Annotated[Path | None, typer.Option(help="The dataset to write (.h5 = hdf5).")] = None,
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles.
+
+    Example: demokit import minari demokit/mountaincar-human-v0 --out mc-back.h5
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariImportConfig, import_minari
+
+    target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
+    config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("importing", total=None, status="")
+        res = import_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"imported {res.episodes} episodes ({res.steps} steps) of {res.dataset_id} into "
+        f"{res.path}, fingerprint {res.fingerprint}"
+    )
+
+
 # --- viewer: video, replay, browse ----------------------------------------------
 
 
