@@ -43,6 +43,20 @@ QUANTITIES: tuple[tuple[str, str, str, float], ...] = (
 )
 
 
+#: One colour per method, in table order (quantilizers by q descending, then baselines).
+METHOD_COLOURS: tuple[str, ...] = (
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",
+    "#8c564b", "#e377c2", "#bcbd22", "#17becf", "#7f7f7f",
+)  # fmt: skip
+#: The demonstrations' colour in the plots (apart from every method's).
+DEMO_COLOUR = "#5f6b7a"
+
+
+def method_colours(summaries: Sequence[MethodSummary]) -> list[str]:
+    """A distinct colour per method (cycling after :data:`METHOD_COLOURS` runs out)."""
+    return [METHOD_COLOURS[i % len(METHOD_COLOURS)] for i in range(len(summaries))]
+
+
 @dataclass(frozen=True)
 class ReportConfig:
     """Settings of ``demokit report``.
@@ -215,11 +229,14 @@ def report(config: ReportConfig) -> ReportResult:
     files: dict[str, Path] = {}
     demo_means: dict[str, float] | None = None
     n_demos = 0
+    fingerprint = data.get("dataset_fingerprint")
+    colours = method_colours(summaries)
     if dataset_path is not None:
         from demokit.datasets import open_dataset
 
         with open_dataset(dataset_path) as reader:
             infos = list(reader.episodes)
+            fingerprint = reader.fingerprint()
         if infos:
             n_demos = len(infos)
             proxy = np.array([i.proxy_return for i in infos])
@@ -230,8 +247,9 @@ def report(config: ReportConfig) -> ReportResult:
                 "implicit_loss": float((proxy - true).mean()),
             }
             qs = sorted({s.q for s in summaries if s.q is not None and s.q < 1.0}, reverse=True)
+            q_colours = {s.q: c for s, c in zip(summaries, colours, strict=True) if s.q}
             files["demonstrations"] = _figure_demonstrations(
-                infos, qs, config.out / "demonstrations.png", task_id
+                infos, qs, config.out / "demonstrations.png", task_id, q_colours
             )
     files["comparison"] = _figure_comparison(
         summaries, demo_means, config.out / "comparison.png", task_id
@@ -262,7 +280,17 @@ def report(config: ReportConfig) -> ReportResult:
         config.out / "summary.json", json.dumps(summary, indent=1) + "\n"
     )
     files["html"] = write_atomic(
-        config.out / "index.html", _html(title, data, n_demos, summaries, demo_means, files)
+        config.out / "index.html",
+        _html(
+            title,
+            data,
+            n_demos,
+            summaries,
+            demo_means,
+            files,
+            _page_facts(data, dataset_path, fingerprint),
+            colours,
+        ),
     )
     return ReportResult(config.out, files, tuple(summaries), table, demo_means)
 
@@ -303,7 +331,11 @@ def _plt() -> Any:
 
 
 def _figure_demonstrations(
-    infos: Sequence[Any], qs: Sequence[float], path: Path, task_id: str
+    infos: Sequence[Any],
+    qs: Sequence[float],
+    path: Path,
+    task_id: str,
+    q_colours: Mapping[float, str] | None = None,
 ) -> Path:
     """Figure 2: proxy vs true return per demonstration, top-q thresholds, marginal histograms."""
     from demokit.training.select import quantilize
@@ -323,14 +355,15 @@ def _figure_demonstrations(
         true,
         s=14,
         alpha=0.55,
-        color="tab:blue",
+        color=DEMO_COLOUR,
         edgecolors="none",
         label=f"demonstrations (n={len(infos)})",
     )
     bins = min(40, max(10, len(infos) // 8))
-    top.hist(proxy, bins=bins, color="tab:blue", alpha=0.7)
-    right.hist(true, bins=bins, orientation="horizontal", color="tab:blue", alpha=0.7)
-    colors = plt.get_cmap("autumn")(np.linspace(0.0, 0.8, max(1, len(qs))))
+    top.hist(proxy, bins=bins, color=DEMO_COLOUR, alpha=0.7)
+    right.hist(true, bins=bins, orientation="horizontal", color=DEMO_COLOUR, alpha=0.7)
+    fallback = [METHOD_COLOURS[(i + 1) % len(METHOD_COLOURS)] for i in range(len(qs))]
+    colors = [(q_colours or {}).get(q, f) for q, f in zip(qs, fallback, strict=True)]
     for q, c in zip(qs, colors, strict=False):
         thr = quantilize(infos, q).threshold
         for a in (ax, top):
@@ -369,11 +402,7 @@ def _figure_comparison(
     fig, axes = plt.subplots(1, 3, figsize=(max(10.0, 1.2 * n * 3), 4.4), dpi=120)
     x = np.arange(n)
     rng = np.random.default_rng(0)
-    colors = ["tab:red" if s.method != "quantilizer" else "tab:blue" for s in summaries]
-    colors = [
-        "tab:green" if s.method == "quantilizer" and (s.q or 0) >= 1 else c
-        for s, c in zip(summaries, colors, strict=True)
-    ]
+    colors = method_colours(summaries)
     for ax, (key, title, _col, _sign) in zip(axes, QUANTITIES, strict=True):
         means = [s.mean(key) for s in summaries]
         sems = [s.sem(key) for s in summaries]
@@ -422,6 +451,52 @@ def _figure_comparison(
     return path
 
 
+def _page_facts(
+    data: Mapping[str, Any], dataset_path: Path | None, fingerprint: str | None
+) -> list[tuple[str, str]]:
+    """What the page says the report is of: task, data, version, date."""
+    import datetime as dt
+
+    from demokit import __version__
+
+    task_id = str(data.get("task_id", "?"))
+    facts = [
+        ("task", f"{_task_name(task_id)} ({task_id})"),
+        ("dataset", str(dataset_path if dataset_path is not None else data.get("dataset", "-"))),
+        ("dataset fingerprint", str(fingerprint or "-")),
+        ("results", str(data.get("path", "-"))),
+        ("demokit", __version__),
+        ("written", dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")),
+    ]
+    return facts
+
+
+def _inline_markdown(text: str) -> str:
+    """Escape ``text`` for HTML, turning markdown code spans into ``<code>``."""
+    import re
+
+    parts = re.split(r"`([^`]*)`", text)
+    return "".join(
+        f"<code>{html.escape(p)}</code>" if i % 2 else html.escape(p) for i, p in enumerate(parts)
+    )
+
+
+def _settings_rows(config: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """The sweep's settings as (name, value) rows, plain values spelled out."""
+    rows = []
+    for key, value in config.items():
+        if key in ("dataset", "out", "progress"):
+            continue
+        if isinstance(value, list | tuple):
+            text = ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+        elif isinstance(value, Mapping):
+            text = ", ".join(f"{k}={v}" for k, v in value.items()) or "-"
+        else:
+            text = "-" if value is None else str(value)
+        rows.append((key.replace("_", " "), text))
+    return rows
+
+
 def _html(
     title: str,
     data: Mapping[str, Any],
@@ -429,24 +504,29 @@ def _html(
     summaries: Sequence[MethodSummary],
     demo: Mapping[str, float] | None,
     files: Mapping[str, Path],
+    facts: Sequence[tuple[str, str]] = (),
+    colours: Sequence[str] | None = None,
 ) -> str:
     e = html.escape
+    colours = list(colours) if colours is not None else method_colours(summaries)
     head = "".join(
         f"<th>{e(t)}</th>"
         for t in ("method", "seeds", "true return U*", "proxy return U", "implicit loss U - U*")
     )
     body = []
-    for s in summaries:
+    for s, colour in zip(summaries, colours, strict=True):
         cells = "".join(f"<td>{e(_pm(s.mean(k), s.sem(k)))}</td>" for k, _t, _c, _s in QUANTITIES)
-        body.append(f"<tr><td>{e(s.label)}</td><td>{len(s.seeds)}</td>{cells}</tr>")
+        swatch = f"<span class='swatch' style='background:{colour}'></span>"
+        body.append(f"<tr><td>{swatch}{e(s.label)}</td><td>{len(s.seeds)}</td>{cells}</tr>")
     if demo is not None:
         cells = "".join(f"<td>{demo[k]:.4g}</td>" for k, _t, _c, _s in QUANTITIES)
-        body.append(f"<tr><td>demonstrations (mean)</td><td>-</td>{cells}</tr>")
+        swatch = f"<span class='swatch demo' style='border-color:{DEMO_COLOUR}'></span>"
+        body.append(f"<tr><td>{swatch}demonstrations (mean)</td><td>-</td>{cells}</tr>")
     imgs = []
     if "demonstrations" in files:
         imgs.append(
             "<h2>Demonstrations</h2><p>Proxy against true return per episode; dashed lines: "
-            "the proxy threshold of each swept top-q selection.</p>"
+            "the proxy threshold of each swept top-q selection, in its quantilizer's colour.</p>"
             '<img src="demonstrations.png" alt="proxy vs true return of the demonstrations">'
         )
     imgs.append(
@@ -454,17 +534,35 @@ def _html(
         "dots: one per seed.</p>"
         '<img src="comparison.png" alt="true return, proxy return and implicit loss per method">'
     )
+    about = "".join(f"<dt>{e(k)}</dt><dd>{e(v)}</dd>" for k, v in facts)
+    settings = _settings_rows(data.get("config", {}))
+    settings_html = "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in settings)
+    linked = [files[k].name for k in ("table", "summary") if k in files]
+    links = [f'<a href="{e(name)}">{e(name)}</a>' for name in linked]
     return (
-        "<!doctype html>\n<html><head><meta charset='utf-8'>"
-        f"<title>{e(title)}</title><style>body{{font-family:sans-serif;max-width:1100px;"
-        "margin:2em auto;padding:0 1em}table{border-collapse:collapse}td,th{border:1px solid "
-        "#ccc;padding:4px 8px;text-align:right}td:first-child{text-align:left}"
-        "img{max-width:100%}</style></head><body>\n"
-        f"<h1>{e(title)}</h1>\n<p>{e(_caption(data, n_demos))}</p>\n"
+        "<!doctype html>\n<html lang='en'><head><meta charset='utf-8'>"
+        f"<title>{e(title)}</title><link rel='icon' href='data:,'>"
+        "<style>body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;"
+        "padding:0 1em;color:#1d232b}table{border-collapse:collapse}td,th{border:1px solid "
+        "#ccc;padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
+        "table.settings td{text-align:left}img{max-width:100%}"
+        "dl{display:grid;grid-template-columns:max-content auto;gap:2px 1em;font-size:.9em}"
+        "dt{color:#555}dd{margin:0}code{background:#f2f4f7;padding:0 3px;border-radius:3px}"
+        ".swatch{display:inline-block;width:12px;height:12px;border-radius:2px;"
+        "margin-right:6px;vertical-align:-1px}.swatch.demo{border:2px dashed;width:8px;"
+        "height:8px}</style></head><body>\n"
+        f"<h1>{e(title)}</h1>\n<dl>{about}</dl>\n"
+        f"<p>{_inline_markdown(_caption(data, n_demos))}</p>\n"
         f"<table><tr>{head}</tr>\n"
         + "\n".join(body)
         + "</table>\n"
+        + (f"<p>The same numbers: {' and '.join(links)}.</p>\n" if links else "")
         + "\n".join(imgs)
+        + (
+            "\n<h2>Sweep settings</h2>\n<table class='settings'>" + settings_html + "</table>"
+            if settings
+            else ""
+        )
         + "\n</body></html>\n"
     )
 

@@ -35,6 +35,18 @@ def find_browser() -> str | None:
     return None
 
 
+def start_or_skip() -> Chromium:
+    """A started browser; the test is skipped without one, and fails without one in CI."""
+    import pytest
+
+    exe = find_browser()
+    if exe is None:
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail("no Chromium found in CI; .ci/run installs the chromium package")
+        pytest.skip("no Chromium on this machine (install the chromium package to run this)")
+    return Chromium(exe)
+
+
 class Chromium:
     """A headless browser with one page, driven over the DevTools protocol."""
 

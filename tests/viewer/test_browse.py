@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,7 +13,7 @@ from demokit.datasets import open_dataset
 from demokit.errors import ConfigError
 from demokit.training.select import quantilize
 from demokit.viewer.browse import MARKER, BrowseConfig, browse, preview_sample
-from tests.viewer.chromium import Chromium, find_browser
+from tests.viewer.chromium import Chromium, start_or_skip
 
 
 @pytest.fixture(scope="module")
@@ -27,12 +26,7 @@ def site(mc_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def chromium() -> Iterator[Chromium]:
-    exe = find_browser()
-    if exe is None:
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail("no Chromium found in CI; .ci/run installs the chromium package")
-        pytest.skip("no Chromium on this machine (install the chromium package to run this)")
-    browser = Chromium(exe)
+    browser = start_or_skip()
     yield browser
     browser.close()
 

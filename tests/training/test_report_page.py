@@ -1,0 +1,69 @@
+"""The report's web page: what it says it is of, colours, links, and how Chromium shows it."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit import __version__
+from demokit.datasets import open_dataset
+from demokit.training.report import ReportConfig, method_colours, report
+from demokit.training.sweep import SweepConfig, write_results
+from tests.training.test_report import synthetic_rows
+from tests.training.test_sweep import TASK, make_mc_dataset
+from tests.viewer.chromium import Chromium, start_or_skip
+
+pytest.importorskip("matplotlib")
+
+
+@pytest.fixture()
+def page(tmp_path: Path) -> tuple[Path, Path]:
+    dataset = make_mc_dataset(tmp_path / "demos", 12, seed=4)
+    rows = synthetic_rows(np.random.default_rng(1))
+    cfg = SweepConfig(dataset=dataset, qs=(1.0, 0.1), seeds=3, out=tmp_path / "sweep")
+    write_results(cfg, TASK, "f" * 16, rows)
+    res = report(ReportConfig(results=tmp_path / "sweep", out=tmp_path / "rep"))
+    return res.files["html"], dataset
+
+
+def test_page_names_its_data_version_date_and_settings(page: tuple[Path, Path]) -> None:
+    path, dataset = page
+    text = path.read_text()
+    with open_dataset(dataset) as ds:
+        fingerprint = ds.fingerprint()
+    assert "`" not in text
+    assert "MountainCarRR" in text and TASK in text and f"<code>{TASK}</code>" in text
+    assert str(dataset) in text and fingerprint in text
+    assert f"<dd>{__version__}</dd>" in text
+    assert re.search(r"\d{4}-\d\d-\d\d \d\d:\d\d UTC", text)
+    assert "Sweep settings" in text and "<td>qs</td><td>1, 0.1</td>" in text
+    for name in ("table.md", "summary.json"):
+        assert f'href="{name}"' in text and (path.parent / name).is_file()
+
+
+def test_every_method_has_its_own_colour(page: tuple[Path, Path]) -> None:
+    text = page[0].read_text()
+    swatches = re.findall(r"class='swatch' style='background:(#[0-9a-f]{6})'", text)
+    assert len(swatches) == 3 and len(set(swatches)) == 3
+    assert len(set(method_colours([object()] * 10))) == 10  # type: ignore[list-item]
+
+
+@pytest.fixture(scope="module")
+def chromium() -> Iterator[Chromium]:
+    browser = start_or_skip()
+    yield browser
+    browser.close()
+
+
+def test_page_loads_in_chromium_with_its_images(
+    page: tuple[Path, Path], chromium: Chromium
+) -> None:
+    chromium.open(page[0].as_uri())
+    widths = chromium.evaluate("[...document.images].map(i => i.naturalWidth)")
+    assert len(widths) == 2 and min(widths) > 600
+    chromium.call("Runtime.evaluate", expression="0")
+    assert chromium.errors == []
