@@ -69,13 +69,9 @@ class EvalConfig:
             raise ConfigError(f"Expected max_steps >= 1 or None, got {self.max_steps}")
         object.__setattr__(self, "policies", tuple(Path(p) for p in self.policies))
         if self.video_dir is not None:
-            vd = Path(self.video_dir)
-            if vd.exists() and not vd.is_dir():
-                raise ConfigError(
-                    f"Expected a folder for the videos, got the file {str(vd)!r}; "
-                    "pass a folder path to --video"
-                )
-            object.__setattr__(self, "video_dir", vd)
+            from demokit._paths import check_output
+
+            object.__setattr__(self, "video_dir", check_output(self.video_dir, "--video", True))
 
 
 @dataclass(frozen=True)

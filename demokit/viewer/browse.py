@@ -77,7 +77,9 @@ class BrowseConfig:
         from demokit.training.select import check_q
 
         object.__setattr__(self, "dataset", Path(self.dataset))
-        object.__setattr__(self, "out", Path(self.out))
+        from demokit._paths import check_output
+
+        object.__setattr__(self, "out", check_output(self.out, "--out", folder=True))
         qs = tuple(sorted({check_q(q) for q in self.qs}, reverse=True))
         if not qs:
             raise ConfigError("Expected at least one --q, got none")

@@ -62,9 +62,9 @@ class StatsConfig:
             plot = Path(self.plot)
             if plot.suffix.lower() != ".png":
                 raise ConfigError(f"Expected a .png file for --plot, got {str(plot)!r}")
-            if plot.is_dir():
-                raise ConfigError(f"Expected a file name for --plot, got the folder {str(plot)!r}")
-            object.__setattr__(self, "plot", plot)
+            from demokit._paths import check_output
+
+            object.__setattr__(self, "plot", check_output(plot, "--plot", folder=False))
 
 
 def top_q_rows(infos: Sequence[EpisodeInfo], qs: Sequence[float]) -> list[dict[str, Any]]:

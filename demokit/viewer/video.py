@@ -222,7 +222,9 @@ class VideoConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
-        object.__setattr__(self, "out", check_video_path(self.out))
+        from demokit._paths import check_output
+
+        object.__setattr__(self, "out", check_output(check_video_path(self.out), "--out", False))
         if self.fps is not None and not float(self.fps) > 0:
             raise ConfigError(f"Expected --fps > 0, got {self.fps}")
         if int(self.every) < 1:
