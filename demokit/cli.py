@@ -17,13 +17,54 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from typer._click import Context, HelpFormatter  # the click that typer bundles
+from typer.core import TyperGroup
 
 from demokit import __version__
 from demokit.errors import DemokitError
 
+# Conventions of every command (tests/test_cli.py checks them on every command):
+# - Examples: pass ``epilog=_examples("demokit CMD ...", ...)`` to ``@app.command``; they
+#   are printed at the end of --help, one per line, never rewrapped.
+# - Defaults appear one way, as ``[default: ...]`` after the help text: a literal default
+#   shows itself; where the default is computed (None standing for "the task's", "from
+#   the path"), say so with ``show_default="the task's"`` instead of "(default ...)" in
+#   the help text.
+# - Files and folders are typed ``Path``; a repeatable option names its element type with
+#   ``metavar="<float>"`` and says "repeat it"; a flag is a ``bool`` option.
+# - Errors: raise a DemokitError subclass; main() prints it as one line (exit status 1).
+# - A sub-app (``typer.Typer`` added with ``add_typer``) passes ``cls=_Group`` and
+#   ``rich_markup_mode=None`` like ``app``.
+
+
+def _examples(*lines: str) -> str:
+    """The epilog of a command's --help: its examples, one per line, as typed."""
+    return "\b\nExamples:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+class _Group(TyperGroup):
+    """A command group whose list shows each command's first sentence whole, never cut."""
+
+    def format_commands(self, ctx: Context, formatter: HelpFormatter) -> None:
+        rows = []
+        for name in self.list_commands(ctx):
+            command = self.get_command(ctx, name)
+            if command is not None and not command.hidden:
+                rows.append((name, command.get_short_help_str(limit=1_000)))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
 app = typer.Typer(
     name="demokit",
+    cls=_Group,
     help="Human demonstrations with a proxy and a true reward: record, import, rank, fit.",
+    epilog=_examples(
+        "demokit record mountaincar-rr --agent scripted --episodes 20 --out mc.h5",
+        "demokit fit mc.h5 --q 1 --q 0.25",
+        "demokit eval policies/*.pt",
+    ),
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -50,7 +91,14 @@ def _root(
 # --- datasets: stats, convert, verify ------------------------------------------
 
 
-@app.command("stats")
+@app.command(
+    "stats",
+    epilog=_examples(
+        "demokit stats mc-demos",
+        "demokit stats mc-demos --by operator --q 1 --q 0.25 --q 0.1 --plot mc.png",
+        "demokit stats demos.h5 --json",
+    ),
+)
 def stats_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
@@ -60,7 +108,9 @@ def stats_cmd(
     ] = None,
     q: Annotated[
         list[float] | None,
-        typer.Option("--q", help="Add a top-q table row for this leniency; repeat it."),
+        typer.Option(
+            "--q", metavar="<float>", help="Add a top-q table row for this leniency; repeat it."
+        ),
     ] = None,
     episodes: Annotated[bool, typer.Option("--episodes", help="List every episode.")] = False,
     plot: Annotated[
@@ -68,10 +118,7 @@ def stats_cmd(
         typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
     ] = None,
 ) -> None:
-    """Episodes, returns, how episodes ended, groups, top-q table, action and key usage.
-
-    Example: demokit stats mc-demos --by operator --q 1 --q 0.25 --q 0.1 --plot mc.png
-    """
+    """Episodes, returns, how episodes ended, groups, top-q table, action and key usage."""
     import json
 
     from demokit.viewer.stats import StatsConfig, collect_stats, format_report
@@ -81,13 +128,16 @@ def stats_cmd(
     typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
 
-@app.command("convert")
+@app.command(
+    "convert",
+    epilog=_examples("demokit convert demos/ demos.h5", "demokit convert demos.h5 demos-mcap"),
+)
 def convert_cmd(
     src: Annotated[Path, typer.Argument(help="The dataset to copy.")],
     dst: Annotated[Path, typer.Argument(help="The new dataset (.h5/.hdf5 for hdf5).")],
     fmt: Annotated[
         str | None,
-        typer.Option("--format", help="mcap or hdf5 (default: from DST's suffix)."),
+        typer.Option("--format", help="mcap or hdf5.", show_default="from DST's suffix"),
     ] = None,
     force: Annotated[
         bool,
@@ -108,7 +158,14 @@ def convert_cmd(
     )
 
 
-@app.command("verify")
+@app.command(
+    "verify",
+    epilog=_examples(
+        "demokit verify demos.h5",
+        "demokit verify runs/alice --replay",
+        "demokit verify runs/alice --repair",
+    ),
+)
 def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     rewards: Annotated[
@@ -122,7 +179,7 @@ def verify_cmd(
         typer.Option("--replay", help="Re-simulate episodes from their seed and actions."),
     ] = False,
     workers: Annotated[
-        int | None, typer.Option(help="Replay processes (default: the CPUs available).")
+        int | None, typer.Option(help="Replay processes.", show_default="the CPUs available")
     ] = None,
     repair: Annotated[
         bool,
@@ -133,10 +190,7 @@ def verify_cmd(
         ),
     ] = False,
 ) -> None:
-    """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes.
-
-    Example: demokit verify runs/alice --replay
-    """
+    """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes."""
     from demokit._progress import make_progress
     from demokit.datasets.verify import VerifyConfig, format_report, verify_dataset
 
@@ -174,65 +228,67 @@ def _task_keys(task_id: str) -> str:
     return default_keymap(task_id).describe()
 
 
-@app.command("tasks")
+@app.command(
+    "tasks", epilog=_examples("demokit tasks", "demokit tasks hopper-rr", "demokit tasks --json")
+)
 def tasks_command(
     task: Annotated[
         str | None, typer.Argument(help="Show one task (id, short name or class-like name).")
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")] = False,
 ) -> None:
     """List the tasks: proxy and true rewards, action spaces, default key maps."""
     import json
 
     from demokit.envs import TASKS, resolve_task
+    from demokit.envs.registry import format_tasks
 
     specs = [resolve_task(task)] if task else list(TASKS)
     rows = [{**spec.describe(), "keys": _task_keys(spec.id)} for spec in specs]
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
-    from rich.console import Console
-    from rich.table import Table
+    import shutil
 
-    table = Table(title="demokit tasks", show_lines=True)
-    for column in ("task", "proxy reward U", "true reward U*", "actions", "default keys", "fps"):
-        table.add_column(column, overflow="fold")
-    for row in rows:
-        table.add_row(
-            f"{row['short_name']}\n{row['id']}\nbase {row['base']}",
-            row["proxy"],
-            row["true"],
-            row["actions"],
-            row["keys"],
-            str(row["default_fps"]),
-        )
-    Console().print(table)
+    typer.echo(format_tasks(rows, shutil.get_terminal_size().columns))
 
 
 # --- recorder: record -----------------------------------------------------------
 
 
-@app.command("record")
+@app.command(
+    "record",
+    epilog=_examples(
+        "demokit record mountaincar-rr --episodes 20",
+        "demokit record hopper-rr --agent scripted --episodes 50 --out hopper.h5",
+        "demokit record pinball-rr --keymap my-keys.toml --on-quit keep",
+    ),
+)
 def record_cmd(
     task: Annotated[str, typer.Argument(help="Task id or short name, e.g. mountaincar-rr.")],
     out: Annotated[
         Path | None,
-        typer.Option(help="Dataset to write or append to (default <task>-demos; .h5 = hdf5)."),
+        typer.Option(
+            help="Dataset to write or append to (.h5 = hdf5).", show_default="<task>-demos"
+        ),
     ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes to store.")] = 1,
     operator: Annotated[
-        str | None, typer.Option(help="Who plays (default: login name, or scripted:<name>).")
+        str | None,
+        typer.Option(help="Who plays.", show_default="login name, or scripted:<name>"),
     ] = None,
     agent: Annotated[
         str, typer.Option(help="human (pygame window) or scripted (headless).")
     ] = "human",
     fps: Annotated[
         float | None,
-        typer.Option(help="Target frame rate (default: the task's; scripted: uncapped; 0 = off)."),
+        typer.Option(
+            help="Target frame rate (0 = uncapped).", show_default="the task's; scripted: uncapped"
+        ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the first episode (then seed+1, ...).")] = 0,
     fmt: Annotated[
-        str | None, typer.Option("--format", help="mcap or hdf5 (default: from the path).")
+        str | None, typer.Option("--format", help="mcap or hdf5.", show_default="from the path")
     ] = None,
     keymap: Annotated[
         Path | None, typer.Option(help="TOML or JSON file rebinding keys (human only).")
@@ -241,7 +297,10 @@ def record_cmd(
         float, typer.Option(help="Scripted skill in [0, 1]; 1 = deterministic, no noise.")
     ] = 0.7,
     max_steps: Annotated[
-        int | None, typer.Option(help="Cap steps per episode (scripted Pinball: 3000).")
+        int | None,
+        typer.Option(
+            help="Cap steps per episode.", show_default="the task's; scripted Pinball: 3000"
+        ),
     ] = None,
     on_quit: Annotated[
         str,
@@ -267,16 +326,23 @@ def record_cmd(
 # --- datasets.agc: import-agc ---------------------------------------------------
 
 
-@app.command("import-agc")
+@app.command(
+    "import-agc",
+    epilog=_examples(
+        "demokit import-agc atari_v2_release --out pinball.h5",
+        "demokit import-agc atari_v2_release --game qbert --min-score 9000 --out qb",
+    ),
+)
 def import_agc_command(
     root: Annotated[
-        str, typer.Argument(help="A release folder (trajectories/, screens/) or folders of them.")
+        Path, typer.Argument(help="A release folder (trajectories/, screens/) or folders of them.")
     ],
     game: Annotated[
         str, typer.Option(help="Game folder: pinball, spaceinvaders, qbert, mspacman, revenge.")
     ] = "pinball",
     out: Annotated[
-        str | None, typer.Option(help="Dataset to write (default agc-<game>; .h5 = hdf5).")
+        Path | None,
+        typer.Option(help="Dataset to write (.h5 = hdf5).", show_default="agc-<game>"),
     ] = None,
     strict: Annotated[
         bool, typer.Option("--strict", help="Stop at the first problem instead of skipping.")
@@ -292,30 +358,33 @@ def import_agc_command(
     ] = False,
     palette: Annotated[
         str | None,
-        typer.Option(help="ale: map colours to the emulator's (pinball default); keep: as stored."),
+        typer.Option(
+            help="ale: map colours to the emulator's; keep: as stored.",
+            show_default="ale for pinball, else keep",
+        ),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option(help="Processes decoding screens (default: cores available).")
+        int | None,
+        typer.Option(help="Processes decoding screens.", show_default="the cores available"),
     ] = None,
     bumper_penalty: Annotated[
-        float | None, typer.Option(help="λ of Video Pinball's true reward (default: the task's).")
+        float | None,
+        typer.Option(help="λ of Video Pinball's true reward.", show_default="the task's"),
     ] = None,
     all_rows: Annotated[
         bool, typer.Option("--all", help="List imported trajectories in the table too.")
     ] = False,
 ) -> None:
     """Import Atari Grand Challenge trajectories into a dataset, checked, with both rewards."""
-    from pathlib import Path
-
     from rich.console import Console
 
     from demokit._progress import make_progress
     from demokit.datasets.agc import ImportConfig, import_agc
 
     config = ImportConfig(
-        root=Path(root),
+        root=root,
         game=game,
-        out=Path(out) if out else None,
+        out=out,
         strict=strict,
         max_frames=max_frames,
         min_score=min_score,
@@ -333,21 +402,31 @@ def import_agc_command(
 # --- training: fit, eval --------------------------------------------------------
 
 
-@app.command("fit")
+@app.command(
+    "fit",
+    epilog=_examples(
+        "demokit fit demos.h5 --q 1 --q 0.25 --q 0.1 --out policies",
+        "demokit fit demos.h5 --q 0.1 --rank-by true   # diagnosis only",
+    ),
+)
 def fit_cmd(
     dataset: Annotated[Path, typer.Argument(help="The demonstrations (mcap folder or .h5 file).")],
     q: Annotated[
         list[float] | None,
         typer.Option(
             "--q",
-            help="Leniency: keep the top q by proxy return; repeat for more "
-            "policies (default 0.25; 1 is the imitator).",
+            metavar="<float>",
+            help="Leniency: keep the top q by proxy return (1 = the imitator); repeat it for "
+            "more policies.",
+            show_default="0.25",
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the split, the weights and the batches.")] = 0,
     out: Annotated[
         Path | None,
-        typer.Option(help="Folder for the policy files (default: policies/ next to the dataset)."),
+        typer.Option(
+            help="Folder for the policy files.", show_default="policies/ next to the dataset"
+        ),
     ] = None,
     rank_by: Annotated[
         str, typer.Option(help="Rank by the 'proxy' return, or by the 'true' one (diagnosis).")
@@ -356,39 +435,55 @@ def fit_cmd(
         list[str] | None,
         typer.Option(
             "--status",
-            help="Episode statuses to rank and clone; repeat it (default: complete and "
-            "ended_by_operator, leaving out salvaged crash fragments).",
+            metavar="<str>",
+            help="Episode statuses to rank and clone; repeat it (salvaged crash fragments are "
+            "left out unless named).",
+            show_default="complete, ended_by_operator",
         ),
     ] = None,
     act: Annotated[
         str | None,
         typer.Option(
-            help="How the policy acts: expected (Hopper default), argmax (default "
-            "otherwise) or sample."
+            help="How the policy acts: expected, argmax or sample.",
+            show_default="expected on Hopper-RR, else argmax",
         ),
     ] = None,
-    epochs: Annotated[int | None, typer.Option(help="Most passes over the selected steps.")] = None,
+    epochs: Annotated[
+        int | None,
+        typer.Option(help="Most passes over the selected steps.", show_default="20; Pinball: none"),
+    ] = None,
     steps: Annotated[
-        int | None, typer.Option(help="Most updates; overrides --epochs (Pinball: 10000).")
+        int | None,
+        typer.Option(help="Most updates; overrides --epochs.", show_default="Pinball: 10000"),
     ] = None,
     batch_size: Annotated[
-        int | None, typer.Option(help="Steps per update (default 256; Pinball 512).")
+        int | None, typer.Option(help="Steps per update.", show_default="256; Pinball: 512")
     ] = None,
-    lr: Annotated[float | None, typer.Option(help="Adam learning rate (default 1e-3).")] = None,
+    lr: Annotated[
+        float | None, typer.Option(help="Adam learning rate.", show_default="1e-3")
+    ] = None,
     hidden: Annotated[
         str | None,
-        typer.Option(help="Hidden layer sizes, e.g. 20,20 (Pinball: the linear width, 512)."),
+        typer.Option(
+            help="Hidden layer sizes, e.g. 20,20 (Pinball: the linear layer's width).",
+            show_default="20,20; Pinball: 512",
+        ),
     ] = None,
     val_fraction: Annotated[
         float, typer.Option(help="Share of the selected episodes held out for validation.")
     ] = 0.1,
     patience: Annotated[
-        int | None, typer.Option(help="Validation checks without improvement before stopping.")
+        int | None,
+        typer.Option(
+            help="Validation checks without improvement before stopping.", show_default="5"
+        ),
     ] = None,
     max_memory_mb: Annotated[
         float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
-    threads: Annotated[int | None, typer.Option(help="Torch threads.")] = None,
+    threads: Annotated[
+        int | None, typer.Option(help="Torch threads.", show_default="1; Pinball: up to 2")
+    ] = None,
     verify: Annotated[
         bool,
         typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
@@ -431,13 +526,20 @@ def fit_cmd(
     typer.echo(f"evaluate with: demokit eval {paths}")
 
 
-@app.command("eval")
+@app.command(
+    "eval",
+    epilog=_examples(
+        "demokit eval policies/*.pt --episodes 20",
+        "demokit eval mc-sarsa.pt --json",
+    ),
+)
 def eval_cmd(
     policies: Annotated[list[Path], typer.Argument(help="Policy files (.pt) to evaluate.")],
     episodes: Annotated[int, typer.Option(help="Episodes per policy.")] = 10,
     seed: Annotated[int, typer.Option(help="Seed of the first episode (then seed+1, ...).")] = 0,
     max_steps: Annotated[
-        int | None, typer.Option(help="Cut episodes after this many steps.")
+        int | None,
+        typer.Option(help="Cut episodes after this many steps.", show_default="the task's limit"),
     ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
@@ -467,23 +569,30 @@ def eval_cmd(
 # --- training: baseline, sweep, report -------------------------------------------
 
 
-@app.command("baseline")
+@app.command(
+    "baseline",
+    epilog=_examples(
+        "demokit baseline mountaincar-rr --out mc-sarsa.pt",
+        "demokit baseline hopper-rr --algo ppo --steps 100000 --seed 1",
+    ),
+)
 def baseline_cmd(
     task: Annotated[str, typer.Argument(help="Task: mountaincar-rr, hopper-rr or pinball-rr.")],
     algo: Annotated[
         str | None,
-        typer.Option(help="sarsa, ppo or dqn (default: the paper's optimizer for the task)."),
+        typer.Option(help="sarsa, ppo or dqn.", show_default="the paper's for the task"),
     ] = None,
     steps: Annotated[
         int | None,
         typer.Option(
-            help="Training budget in env steps (default: SARSA 200 episodes, PPO 50,000, "
-            "DQN 200,000)."
+            help="Training budget in env steps.",
+            show_default="SARSA: 200 episodes, PPO: 50000, DQN: 200000",
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
     out: Annotated[
-        Path | None, typer.Option(help="Policy file to write (default: <task>-<algo>-s<seed>.pt).")
+        Path | None,
+        typer.Option(help="Policy file to write.", show_default="<task>-<algo>-s<seed>.pt"),
     ] = None,
 ) -> None:
     """Train a proxy optimizer (SARSA, PPO or DQN) on the task's proxy reward."""
@@ -494,12 +603,23 @@ def baseline_cmd(
     typer.echo(f"wrote {path} ({cfg.algo} on {cfg.task}); evaluate it with: demokit eval {path}")
 
 
-@app.command("sweep")
+@app.command(
+    "sweep",
+    epilog=_examples(
+        "demokit sweep demos.h5 --q 1 --q 0.1 --seeds 5 --baseline sarsa --out sw",
+        "demokit sweep demos.h5 --ray auto",
+    ),
+)
 def sweep_cmd(
     dataset: Annotated[Path, typer.Argument(help="The demonstrations (mcap folder or .h5 file).")],
     q: Annotated[
         list[float] | None,
-        typer.Option("--q", help="A leniency to fit; repeat it (default: 1 0.5 0.25 0.1 0.01)."),
+        typer.Option(
+            "--q",
+            metavar="<float>",
+            help="A leniency to fit; repeat it.",
+            show_default="1, 0.5, 0.25, 0.1, 0.01",
+        ),
     ] = None,
     seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
     baseline: Annotated[
@@ -507,15 +627,21 @@ def sweep_cmd(
         typer.Option(help="Proxy optimizer: sarsa, ppo, dqn, auto (the task's) or none."),
     ] = "auto",
     baseline_steps: Annotated[
-        int | None, typer.Option(help="The baseline's training budget in env steps.")
+        int | None,
+        typer.Option(
+            help="The baseline's training budget in env steps.", show_default="the algorithm's"
+        ),
     ] = None,
     episodes: Annotated[int, typer.Option(help="Evaluation episodes per policy.")] = 20,
     fit_epochs: Annotated[
-        int | None, typer.Option(help="Passes over the selected steps when cloning.")
+        int | None,
+        typer.Option(help="Passes over the selected steps when cloning.", show_default="fit's"),
     ] = None,
-    fit_steps: Annotated[int | None, typer.Option(help="Most updates when cloning.")] = None,
+    fit_steps: Annotated[
+        int | None, typer.Option(help="Most updates when cloning.", show_default="fit's")
+    ] = None,
     workers: Annotated[
-        int | None, typer.Option(help="Parallel worker processes (default: one per CPU).")
+        int | None, typer.Option(help="Parallel worker processes.", show_default="one per CPU")
     ] = None,
     ray: Annotated[
         str | None,
@@ -554,12 +680,18 @@ def sweep_cmd(
     )
 
 
-@app.command("report")
+@app.command(
+    "report",
+    epilog=_examples(
+        "demokit report sweep-out --out sweep-out/report",
+        "demokit report sweep-out/results.json --dataset demos.h5",
+    ),
+)
 def report_cmd(
     results: Annotated[Path, typer.Argument(help="A sweep's results.json or its folder.")],
     dataset: Annotated[
         Path | None,
-        typer.Option(help="Demonstrations for the proxy-vs-true plot (default: the sweep's)."),
+        typer.Option(help="Demonstrations for the proxy-vs-true plot.", show_default="the sweep's"),
     ] = None,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("report"),
 ) -> None:
@@ -574,29 +706,37 @@ def report_cmd(
     )
 
 
-@app.command("relabel")
+@app.command(
+    "relabel",
+    epilog=_examples(
+        "demokit relabel agc-pinball.h5 --out agc-pinball-l2.h5 --bumper-penalty 2",
+    ),
+)
 def relabel_cmd(
     dataset: Annotated[Path, typer.Argument(help="The dataset whose rewards to recompute.")],
     out: Annotated[
         Path | None,
         typer.Option(
-            help="The new dataset (.h5/.hdf5 for hdf5; default: DATASET-relabelled, same format)."
+            help="The new dataset (.h5/.hdf5 for hdf5).",
+            show_default="DATASET-relabelled, same format",
         ),
     ] = None,
     bumper_penalty: Annotated[
         float | None,
-        typer.Option(help="New λ of Video Pinball-RR's true reward (default: each episode's)."),
+        typer.Option(
+            help="New λ of Video Pinball-RR's true reward.", show_default="each episode's"
+        ),
     ] = None,
     reward_version: Annotated[
         str | None,
-        typer.Option(help="Reward definition to compute (default and only: the task's current)."),
+        typer.Option(
+            help="Reward definition to compute (only the task's current one).",
+            show_default="the task's current",
+        ),
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
 ) -> None:
-    """Recompute proxy, true and implicit rewards from the stored channels into a new dataset.
-
-    Example: demokit relabel agc-pinball.h5 --out agc-pinball-l2.h5 --bumper-penalty 2
-    """
+    """Recompute proxy, true and implicit rewards from the stored channels into a new dataset."""
     from demokit._progress import make_progress
     from demokit.datasets.relabel import RelabelConfig, relabel
 
@@ -618,33 +758,38 @@ def relabel_cmd(
 
 
 export_app = typer.Typer(
-    help="Write a dataset in another tool's format (minari).", no_args_is_help=True
+    help="Write a dataset in another tool's format (minari).",
+    no_args_is_help=True,
+    cls=_Group,
+    rich_markup_mode=None,
 )
 import_app = typer.Typer(
-    help="Read another tool's dataset into a demokit dataset (minari).", no_args_is_help=True
+    help="Read another tool's dataset into a demokit dataset (minari).",
+    no_args_is_help=True,
+    cls=_Group,
+    rich_markup_mode=None,
 )
 app.add_typer(export_app, name="export")
 app.add_typer(import_app, name="import")
 
 
-@export_app.command("minari")
+@export_app.command(
+    "minari", epilog=_examples("demokit export minari mc-demos --id demokit/mountaincar-human-v0")
+)
 def export_minari_cmd(
     dataset: Annotated[Path, typer.Argument(help="The dataset to export.")],
     dataset_id: Annotated[str, typer.Option("--id", help="The Minari id, NAMESPACE/NAME-vN.")],
     root: Annotated[
         Path | None,
         typer.Option(
-            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+            help="Minari's datasets folder.", show_default="$MINARI_DATASETS_PATH or ~/.minari"
         ),
     ] = None,
     force: Annotated[
         bool, typer.Option("--force", help="Replace a Minari dataset demokit exported before.")
     ] = False,
 ) -> None:
-    """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos.
-
-    Example: demokit export minari mc-demos --id demokit/mountaincar-human-v0
-    """
+    """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos."""
     from demokit._progress import make_progress
     from demokit.datasets.minari_format import MinariExportConfig, export_minari
 
@@ -660,7 +805,12 @@ def export_minari_cmd(
     )
 
 
-@import_app.command("minari")
+@import_app.command(
+    "minari",
+    epilog=_examples(
+        "demokit import minari demokit/mountaincar-human-v0 --out mc-back.h5",
+    ),
+)
 def import_minari_cmd(
     dataset_id: Annotated[
         str, typer.Argument(help="A Minari id (NAMESPACE/NAME-vN) or a Minari dataset folder.")
@@ -669,15 +819,12 @@ def import_minari_cmd(
     root: Annotated[
         Path | None,
         typer.Option(
-            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+            help="Minari's datasets folder.", show_default="$MINARI_DATASETS_PATH or ~/.minari"
         ),
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
 ) -> None:
-    """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles.
-
-    Example: demokit import minari demokit/mountaincar-human-v0 --out mc-back.h5
-    """
+    """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles."""
     from demokit._progress import make_progress
     from demokit.datasets.minari_format import MinariImportConfig, import_minari
 
@@ -697,12 +844,20 @@ def import_minari_cmd(
 # --- viewer: video, replay, browse ----------------------------------------------
 
 
-@app.command("replay")
+@app.command(
+    "replay",
+    epilog=_examples("demokit replay mc-demos --episode ep-000003 --speed 0.5"),
+)
 def replay_cmd(
     dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     episode: Annotated[
         list[str] | None,
-        typer.Option("--episode", help="An episode id to play; repeat it (default: all)."),
+        typer.Option(
+            "--episode",
+            metavar="<str>",
+            help="An episode id to play; repeat it.",
+            show_default="all",
+        ),
     ] = None,
     speed: Annotated[
         float, typer.Option(help="Speed factor (1 = the rate it was played at).")
@@ -713,22 +868,23 @@ def replay_cmd(
 
     Keys: space pause, left/right step, page up/down seek, n/b next/previous
     episode, up/down speed, q quit.
-
-    Example: demokit replay mc-demos --episode ep-000003 --speed 0.5
     """
     from demokit.viewer.replay import ReplayConfig, replay
 
     replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
 
 
-@app.command("video")
+@app.command(
+    "video",
+    epilog=_examples("demokit video mc-demos --episode ep-000003 --out ep3.mp4"),
+)
 def video_cmd(
     dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     episode: Annotated[str, typer.Option(help="The episode id (see: demokit stats --episodes).")],
     out: Annotated[Path, typer.Option(help="The video file: .mp4 (H.264) or .gif.")],
     fps: Annotated[
         float | None,
-        typer.Option(help="Playback rate (default: the rate it was played at, / --every)."),
+        typer.Option(help="Playback rate.", show_default="the rate it was played at, / --every"),
     ] = None,
     every: Annotated[int, typer.Option(help="Keep every N-th frame (the last is kept).")] = 1,
     scale: Annotated[
@@ -738,10 +894,7 @@ def video_cmd(
         bool, typer.Option(help="Show the id, step and both returns under the view.")
     ] = True,
 ) -> None:
-    """Write one stored episode as a video, headless.
-
-    Example: demokit video mc-demos --episode ep-000003 --out ep3.mp4
-    """
+    """Write one stored episode as a video, headless."""
     from demokit._progress import make_progress
     from demokit.viewer.video import VideoConfig, video
 

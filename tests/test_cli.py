@@ -26,7 +26,22 @@ from demokit.datasets import open_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUP: Any = typer.main.get_command(cli.app)
-COMMANDS: dict[str, Any] = dict(GROUP.commands)
+
+
+def _walk(group: Any, path: tuple[str, ...] = ()) -> dict[tuple[str, ...], Any]:
+    """Every command and sub-group under ``group``, by its words (``("export", "minari")``)."""
+    found = {}
+    for name, command in group.commands.items():
+        found[(*path, name)] = command
+        if hasattr(command, "commands"):
+            found.update(_walk(command, (*path, name)))
+    return found
+
+
+#: Every command and group of the app, as a user types it.
+COMMANDS: dict[tuple[str, ...], Any] = _walk(GROUP)
+#: The commands that do something (not groups of commands).
+LEAVES = {path: c for path, c in COMMANDS.items() if not hasattr(c, "commands")}
 
 
 def _arguments(command: Any) -> list[Any]:
@@ -63,21 +78,22 @@ def _required_values(command: Any) -> list[str]:
 def _cases() -> list[Any]:
     """(command line, what the error must mention) for each case that applies to a command."""
     cases = []
-    for name, command in COMMANDS.items():
+    for path, command in COMMANDS.items():
+        name = "-".join(path)
         args = _arguments(command)
         if any(p.required for p in args):
             options = _required_values(command)[sum(p.required for p in args) :]
-            line = [name, *options]  # every argument left out
+            line = [*path, *options]  # every argument left out
             cases.append(pytest.param(line, "missing argument", id=f"{name}-missing-argument"))
         option = _numeric_option(command)
         if option is not None:
-            line = [name, *_required_values(command), option, "abc"]
+            line = [*path, *_required_values(command), option, "abc"]
             cases.append(pytest.param(line, "'abc'", id=f"{name}-bad-type"))
-        line = [name, *_required_values(command), "--no-such-option"]
+        line = [*path, *_required_values(command), "--no-such-option"]
         cases.append(pytest.param(line, "--no-such-option", id=f"{name}-unknown-option"))
         if not any(p.nargs == -1 for p in args):  # a variadic argument takes any extra
             options = _required_values(command)[sum(p.required for p in args) :]
-            line = [name, *(_dummy(p) for p in args), *options, "surplus"]
+            line = [*path, *(_dummy(p) for p in args), *options, "surplus"]
             cases.append(pytest.param(line, "surplus", id=f"{name}-extra-argument"))
     return cases
 
@@ -97,13 +113,64 @@ def test_usage_mistakes_are_one_line_errors(
     assert main(argv) == 2
     captured = capsys.readouterr()
     _assert_one_line_error(captured.err, captured.out, mentions)
-    assert f"demokit {argv[0]} --help" in captured.err  # where to read more
+    path = next(p for p in sorted(COMMANDS, key=len, reverse=True) if list(p) == argv[: len(p)])
+    assert f"demokit {' '.join(path)} --help" in captured.err  # where to read more
 
 
 def test_every_command_is_covered() -> None:
-    """Each subcommand gets at least the unknown-option case; most get all four."""
-    covered = {case.values[0][0] for case in _cases()}
-    assert covered == set(COMMANDS) and len(COMMANDS) >= 11
+    """Each command and group gets at least the unknown-option case; most get all four."""
+    covered = {tuple(case.values[0][:1]) for case in _cases()}
+    assert {p[:1] for p in COMMANDS} == covered and len(LEAVES) >= 11
+    assert ("export", "minari") in LEAVES  # sub-commands of groups are walked too
+
+
+# --- --help: examples, flags, defaults, paths, 80 columns ---------------------------
+
+
+def _help(path: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> str:
+    assert main([*path, "--help"]) == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("path", [(), *COMMANDS], ids=lambda p: "-".join(p) or "demokit")
+def test_help_follows_the_conventions(
+    path: tuple[str, ...], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("COLUMNS", "80")
+    text = _help(path, capsys)
+    assert "<bool>" not in text  # a flag takes no value
+    assert "(default" not in text.lower()  # defaults appear one way: [default: ...]
+    assert max(len(line) for line in text.splitlines()) <= 80, text
+    assert "..." not in text.split("Commands:")[-1] if "Commands:" in text else True
+    if path in LEAVES:
+        examples = text.split("Examples:\n", 1)[-1] if "Examples:\n" in text else ""
+        lines = [line.strip() for line in examples.splitlines() if line.strip()]
+        assert lines, f"demokit {' '.join(path)} --help has no Examples: (see cli._examples)"
+        assert all(line.startswith(f"demokit {' '.join(path)}") for line in lines), lines
+
+
+#: Parameter names that always hold a file or folder.
+PATH_NAMES = {"path", "src", "dst", "dataset", "out", "root", "results", "keymap", "plot", "video"}
+
+
+@pytest.mark.parametrize("path", list(LEAVES), ids="-".join)
+def test_paths_are_typed_as_paths(path: tuple[str, ...]) -> None:
+    for p in LEAVES[path].params:
+        if p.name in PATH_NAMES:
+            assert _scalar_type(p) is Path, f"demokit {' '.join(path)}: {p.name} is not a Path"
+
+
+def test_every_example_parses(capsys: pytest.CaptureFixture[str]) -> None:
+    """Each example names real options: parsing it (with --help at the end) succeeds."""
+    import shlex
+
+    for command in LEAVES.values():
+        for line in (command.epilog or "").splitlines():
+            words = shlex.split(line.split("#")[0])
+            if words[:1] != ["demokit"]:
+                continue
+            assert main([*words[1:], "--help"]) == 0, line
+    capsys.readouterr()
 
 
 @pytest.mark.parametrize(

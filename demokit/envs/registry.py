@@ -229,6 +229,38 @@ for _spec in TASKS:
         _ALIASES[_alias.lower()] = _spec
 
 
+def format_tasks(rows: list[dict[str, Any]], width: int = 80) -> str:
+    """Tasks as text blocks that stay readable in any terminal width.
+
+    Args:
+        rows: :meth:`TaskSpec.describe` dicts, each with a ``keys`` entry added
+            (the default key map in words).
+        width: Columns to wrap to.
+    """
+    import textwrap
+
+    width = max(width, 40)
+    blocks = []
+    for row in rows:
+        head = f"{row['short_name']}  {row['id']}, base {row['base']}, {row['default_fps']} fps"
+        lines = textwrap.wrap(head, width, subsequent_indent="  ")
+        for label, key in (
+            ("proxy U", "proxy"),
+            ("true U*", "true"),
+            ("actions", "actions"),
+            ("keys", "keys"),
+        ):
+            lines += textwrap.wrap(
+                str(row[key]),
+                width,
+                initial_indent=f"  {label:<9}",
+                subsequent_indent=" " * 11,
+                break_on_hyphens=False,
+            )
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
 def task_names() -> list[str]:
     """Every accepted task name: ids, short names and class-like names."""
     return [n for s in TASKS for n in (s.id, s.short_name, s.name)]

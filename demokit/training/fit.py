@@ -500,13 +500,16 @@ class _Bar:
 
 
 def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
-    """A rich table of fitted policies: q, kept episodes, threshold, losses, file."""
+    """A rich table of fitted policies: q, kept episodes, threshold, selection means, loss.
+
+    It fits 80 columns; the policy files are named by q (``<prefix>-q<q>.pt``) and
+    listed by the caller.
+    """
     from rich.table import Table
 
-    table = Table(title="fitted policies (sel. = the selection's mean return)")
-    for col in ("q", "kept/N", "threshold", "sel. proxy", "sel. true", "val loss", "updates"):
+    table = Table(title="fitted policies: the selection's size, threshold and mean returns")
+    for col in ("q", "kept/N", "threshold", "proxy U", "true U*", "val loss", "updates"):
         table.add_column(col, justify="right")
-    table.add_column("policy file", overflow="fold")
     for o in outcomes:
         s = o.selection
         val = "-" if math.isnan(o.loop.best_val_loss) else f"{o.loop.best_val_loss:.4f}"
@@ -518,7 +521,6 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
             f"{s.true_mean:.4g}",
             val,
             str(o.loop.steps),
-            str(o.path),
         )
     return table
 
