@@ -205,11 +205,15 @@ def bench_task(
         finally:
             _workers.PROCESS_WORKERS = allowed
     bare = timed["bare"]
+    # A countdown of a millisecond: each episode's wait for the player lasts about one frame.
     human = RecordConfig(
-        task=task, out=tmp / f"{task}-s{suffix}", fps=0, episodes=10**6, format=backend
-    )
+        task=task, out=tmp / f"{task}-s{suffix}", fps=0, episodes=10**6, format=backend,
+        countdown=1e-3,
+    )  # fmt: skip
     session_rate, _ = _session(env, human, min(steps, 1500), tmp / f"{task}-s{suffix}")
-    paced = RecordConfig(task=task, out=tmp / f"{task}-j{suffix}", episodes=10**6, format=backend)
+    paced = RecordConfig(
+        task=task, out=tmp / f"{task}-j{suffix}", episodes=10**6, format=backend, countdown=1e-3
+    )
     fps = paced.resolved_fps() or 30.0
     _, jitter = _session(env, paced, int(jitter_s * fps), tmp / f"{task}-j{suffix}")
     env.close()

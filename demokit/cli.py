@@ -223,21 +223,28 @@ def record_cmd(
         str,
         typer.Option(help="Ending mid-episode: discard it, or keep it (ended_by_operator)."),
     ] = "discard",
+    countdown: Annotated[
+        float | None,
+        typer.Option(
+            help="Human: seconds each episode waits for a key before it starts (default 3; "
+            "0 = wait for a key)."
+        ),
+    ] = None,
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
-    from demokit.recorder.record import RecordConfig, record
+    from demokit.recorder.record import RecordConfig, SessionSummary, record
 
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
         seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
-        on_quit=on_quit, progress=agent == "scripted",
+        on_quit=on_quit, countdown=countdown, progress=agent == "scripted",
     )  # fmt: skip
-    infos = record(config)
-    kept = sum(i.metadata.status == "complete" for i in infos)
-    typer.echo(
-        f"stored {len(infos)} episodes ({kept} complete, "
-        f"{sum(i.length for i in infos)} steps) in {config.out_path()} ({config.backend()})"
-    )
+    summary = SessionSummary()
+    try:
+        record(config, summary)
+    finally:
+        if summary.path is not None:  # the session ran (normally, or until Ctrl-C / SIGTERM)
+            typer.echo(summary.describe())
 
 
 # --- datasets.agc: import-agc ---------------------------------------------------

@@ -8,15 +8,19 @@ a millisecond where MuJoCo's offscreen renderer would cost tens of
 milliseconds without a GPU.
 
 The :class:`Hud` draws a panel beside the view: task, episode number, step,
-proxy and true return so far, achieved and target fps, the paused state, the
-action being played, what ending the session does to the current episode, and
-the key legend.
+proxy and true return so far (and, for a proxy paid only on the last step,
+what it would be now: Hopper-RR's mean ankle angle), achieved and target fps,
+the paused state, the action being played, what ending the session does to
+the current episode, and the key legend (naming the colour of each body
+segment on Hopper-RR). :meth:`Hud.draw_card` draws a card over the view: the
+start prompt and countdown, how the last episode ended, the quit question.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -31,12 +35,34 @@ DIM = (150, 155, 168)
 ACCENT = (255, 196, 64)
 PAUSED = (255, 96, 96)
 PANEL_WIDTH = 330
+CARD = (16, 18, 24)
+
+#: Colours of Hopper-RR's body segments, by MuJoCo geom name without ``_geom``.
+HOPPER_SEGMENTS: dict[str, tuple[int, int, int]] = {
+    "torso": (200, 90, 60),
+    "thigh": (220, 170, 40),
+    "leg": (80, 150, 210),
+    "foot": (90, 180, 110),
+}
+
+#: Per task scheme, a proxy paid on the last step only, as (channel whose running
+#: mean it is, label): the HUD shows that mean during the episode.
+PROXY_PREVIEWS: dict[str, tuple[str, str]] = {"hopper": ("ankle_angle", "mean ankle angle")}
+
+#: Per task scheme, what ``terminated`` means, for the end-of-episode card.
+TERMINATED_WORDS: dict[str, str] = {
+    "mountaincar": "the car reached the flag",
+    "hopper": "the hopper fell (unhealthy)",
+    "pinball": "game over",
+}
 
 
 class View:
     """Draws a task's state; :attr:`size` is the drawing's (width, height) in pixels."""
 
     size: tuple[int, int] = (480, 480)
+    #: Names of the parts drawn in their own colour (for the legend); empty when none.
+    segment_colours: Mapping[str, tuple[int, int, int]] = {}
 
     def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
         raise NotImplementedError
@@ -99,6 +125,7 @@ class HopperView(View):
     """The hopper's capsules projected on the x-z plane, the camera following the torso."""
 
     size = (480, 480)
+    segment_colours = HOPPER_SEGMENTS
     _PX_PER_M = 210.0
 
     def __init__(self) -> None:
@@ -126,10 +153,11 @@ class HopperView(View):
             px = ox + w / 2 + (mark - cam_x) * s
             pg.draw.line(surface, (120, 110, 95), (px, ground), (px, ground + 10), 2)
             mark += 0.5
-        colours = [(90, 90, 90), (200, 90, 60), (220, 150, 60), (80, 150, 210), (90, 180, 110)]
         for g in range(model.ngeom):
             if int(model.geom_type[g]) != 3:  # capsules only (the floor is a plane)
                 continue
+            name = str(model.geom(g).name).removesuffix("_geom")
+            col = self.segment_colours.get(name, (90, 90, 90))
             radius, half = float(model.geom_size[g][0]), float(model.geom_size[g][1])
             pos = data.geom_xpos[g]
             axis = np.asarray(data.geom_xmat[g]).reshape(3, 3)[:, 2]
@@ -138,7 +166,6 @@ class HopperView(View):
             pa = (ox + w / 2 + (a[0] - cam_x) * s, ground - a[2] * s)
             pb = (ox + w / 2 + (b[0] - cam_x) * s, ground - b[2] * s)
             r = max(2, int(radius * s))
-            col = colours[g % len(colours)]
             pg.draw.line(surface, col, pa, pb, 2 * r)
             pg.draw.circle(surface, col, (int(pa[0]), int(pa[1])), r)
             pg.draw.circle(surface, col, (int(pb[0]), int(pb[1])), r)
@@ -184,6 +211,22 @@ class HudState:
     paused: bool
     action_label: str
     message: str = ""
+    proxy_note: str = ""
+
+
+@dataclass
+class Card:
+    """A card drawn over the view: a title, a few lines, and what to press.
+
+    Attributes:
+        title: The first, large line.
+        lines: Lines below it.
+        prompt: The last line, in the accent colour.
+    """
+
+    title: str
+    lines: Sequence[str] = field(default_factory=list)
+    prompt: str = ""
 
 
 class Hud:
@@ -193,9 +236,17 @@ class Hud:
         keymap: The bindings (for the legend).
         task_name: Shown as the title.
         on_quit: What ending the session does to the current episode, in words.
+        colours: Part name to colour (a view's ``segment_colours``): legend rows
+            about a part get a swatch of its colour, and a row names them all.
     """
 
-    def __init__(self, keymap: KeyMap, task_name: str, on_quit: str) -> None:
+    def __init__(
+        self,
+        keymap: KeyMap,
+        task_name: str,
+        on_quit: str,
+        colours: Mapping[str, tuple[int, int, int]] | None = None,
+    ) -> None:
         pg = require_package("pygame", "record")
         self._pg = pg
         if not pg.font.get_init():
@@ -206,6 +257,7 @@ class Hud:
         self.keymap = keymap
         self.task_name = task_name
         self.on_quit = on_quit
+        self.colours = dict(colours or {})
         self._legend = self._render_legend()
         self._panel: Any = None
         self._text_cache: dict[tuple[int, str, tuple[int, int, int]], Any] = {}
@@ -213,17 +265,27 @@ class Hud:
     def _render_legend(self) -> Any:
         pg = self._pg
         rows = self.keymap.legend()
-        lines = [self.small.render("keys", True, ACCENT)]
+        swatch = 12
+        lines: list[tuple[Any, tuple[int, int, int] | None]] = [
+            (self.small.render("keys", True, ACCENT), None)
+        ]
         for keys, desc in rows:
-            lines.append(self.small.render(f"{keys:>11}  {desc}", True, TEXT))
-        lines.append(self.small.render(f"end mid-episode: {self.on_quit}", True, DIM))
-        height = sum(s.get_height() + 3 for s in lines)
+            colour = self.colours.get(desc.split(" ")[0])
+            lines.append((self.small.render(f"{keys:>11}  {desc}", True, TEXT), colour))
+        if self.colours:
+            lines.append((self.small.render("segments (colour in the view)", True, ACCENT), None))
+            for name, colour in self.colours.items():
+                lines.append((self.small.render(f"{'':>11}  {name}", True, TEXT), colour))
+        lines.append((self.small.render(f"end mid-episode: {self.on_quit}", True, DIM), None))
+        height = sum(s.get_height() + 3 for s, _ in lines)
         surf = pg.Surface((PANEL_WIDTH - 20, height))
         surf.fill(PANEL)
         y = 0
-        for s in lines:
-            surf.blit(s, (0, y))
-            y += s.get_height() + 3
+        for text, colour in lines:
+            surf.blit(text, (swatch + 6, y))
+            if colour is not None:
+                pg.draw.rect(surf, colour, (0, y + 1, swatch, swatch))
+            y += text.get_height() + 3
         return surf
 
     def _text(self, font: Any, text: str, colour: tuple[int, int, int]) -> Any:
@@ -252,6 +314,11 @@ class Hud:
             (self.font, f"episode {eps}   step {state.step}", TEXT),
             (self.font, f"proxy return {state.proxy_return:10.3f}", TEXT),
             (self.font, f"true return  {state.true_return:10.3f}", TEXT),
+            *(
+                [(self.small, f"  proxy paid at the end; {state.proxy_note}", ACCENT)]
+                if state.proxy_note
+                else []
+            ),
             (self.font, f"fps {fps} (target {target})", TEXT),
             (self.font, f"action {state.action_label}", TEXT),
         ]
@@ -266,3 +333,23 @@ class Hud:
             surface.blit(self.small.render(state.message, True, ACCENT), (x + 10, cy))
         cy += self.small.get_linesize() + 8
         surface.blit(self._legend, (x + 10, max(cy, y + h - self._legend.get_height() - 10)))
+
+    def draw_card(self, surface: Any, rect: tuple[int, int, int, int], card: Card) -> None:
+        """Draw ``card`` centred in ``rect`` (x, y, width, height), over what is there."""
+        pg = self._pg
+        x, y, w, h = rect
+        rows = [(self.big, card.title, ACCENT)]
+        rows += [(self.font, line, TEXT) for line in card.lines]
+        if card.prompt:
+            rows.append((self.font, card.prompt, ACCENT))
+        texts = [(font.render(text, True, col), font) for font, text, col in rows]
+        width = min(w - 20, max(t.get_width() for t, _ in texts) + 40)
+        height = sum(font.get_linesize() + 6 for _, font in texts) + 30
+        box = pg.Surface((width, height), pg.SRCALPHA)
+        box.fill((*CARD, 225))
+        pg.draw.rect(box, ACCENT, (0, 0, width, height), 2)
+        cy = 15
+        for text, font in texts:
+            box.blit(text, ((width - text.get_width()) // 2, cy))
+            cy += font.get_linesize() + 6
+        surface.blit(box, (x + (w - width) // 2, y + (h - height) // 2))

@@ -25,6 +25,7 @@ from demokit.recorder.keymaps import KeyMap, default_keymap, load_keymap
 
 if TYPE_CHECKING:
     from demokit.recorder.session import HumanSession
+    from demokit.recorder.stream import EpisodeStream
 
 AGENTS = ("human", "scripted")
 FORMATS = ("mcap", "hdf5")
@@ -58,6 +59,9 @@ class RecordConfig:
         on_quit: Human play: what ending the session does to the episode being
             played: ``"discard"`` it (the default) or ``"keep"`` it with status
             ``ended_by_operator``.
+        countdown: Human play: seconds each episode waits for a key before it
+            starts by itself; ``0`` = it waits for a key only; ``None`` = 3 s.
+            Scripted recording never waits.
         task_kwargs: Extra task keyword arguments (e.g. ``bumper_penalty``).
         progress: Show a progress bar (scripted).
     """
@@ -74,6 +78,7 @@ class RecordConfig:
     skill: float = 0.7
     max_steps: int | None = None
     on_quit: str = "discard"
+    countdown: float | None = None
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
 
@@ -97,6 +102,16 @@ class RecordConfig:
             raise ConfigError(f"Expected on_quit 'keep' or 'discard', got {self.on_quit!r}")
         if self.keymap is not None and self.agent != "human":
             raise ConfigError("--keymap applies to --agent human only; drop it for scripted")
+        if self.countdown is not None:
+            if self.agent != "human":
+                raise ConfigError(
+                    "--countdown applies to --agent human only (scripted recording never "
+                    "waits); drop it for scripted"
+                )
+            if not float(self.countdown) >= 0:
+                raise ConfigError(
+                    f"Expected --countdown >= 0 seconds (0 = wait for a key), got {self.countdown}"
+                )
         if self.out is not None and self.format is not None:
             is_h5 = Path(self.out).suffix.lower() in _H5_SUFFIXES
             if is_h5 != (self.format == "hdf5"):
@@ -146,6 +161,12 @@ class RecordConfig:
                 limit = kwargs.get("time_limit", _default_time_limit(self.spec.short_name))
                 kwargs["time_limit"] = min(int(limit), int(max_steps))
         return kwargs
+
+    def resolved_countdown(self) -> float:
+        """Seconds before an episode starts by itself (human play); 0 = a key only."""
+        from demokit.recorder.session import DEFAULT_COUNTDOWN_S
+
+        return DEFAULT_COUNTDOWN_S if self.countdown is None else float(self.countdown)
 
     def resolved_keymap(self) -> KeyMap:
         """The default bindings, overridden by :attr:`keymap` when given."""
@@ -210,10 +231,14 @@ def episode_fields(
     }
 
 
-def human_session(config: RecordConfig, writer: DatasetWriter, env: Any) -> HumanSession:
+def human_session(
+    config: RecordConfig, writer: DatasetWriter, env: Any, **options: Any
+) -> HumanSession:
     """Open the keyboard session of ``config`` on an open writer and a made task.
 
-    The window opens and the first episode starts; call ``run()`` (or ``tick()``).
+    The window opens and the first episode waits for the player; call ``run()``
+    (or ``tick()``). ``options`` go to :class:`~demokit.recorder.session.HumanSession`
+    (e.g. ``now``, the clock of the countdowns).
     """
     from demokit.recorder.session import HumanSession
     from demokit.recorder.stream import EpisodeStream
@@ -228,11 +253,60 @@ def human_session(config: RecordConfig, writer: DatasetWriter, env: Any) -> Huma
         seed_of=lambda i: int(config.seed) + i,
         fps=config.resolved_fps(),
         on_quit=config.on_quit,
+        countdown=config.resolved_countdown(),
+        **options,
     )
 
 
-def record(config: RecordConfig) -> list[EpisodeInfo]:
+@dataclass
+class SessionSummary:
+    """What a recording session did, filled in as it ends (normally, on Ctrl-C or SIGTERM).
+
+    Attributes:
+        path: The dataset.
+        backend: ``"mcap"`` or ``"hdf5"``.
+        kept: Index rows of the episodes stored in this session.
+        discarded: Episodes played and dropped (discarded with backspace,
+            ended mid-episode with ``on_quit="discard"``, interrupted).
+        in_dataset: Episodes in the dataset after the session.
+        interrupted: Whether the session was stopped by Ctrl-C or SIGTERM.
+    """
+
+    path: Path | None = None
+    backend: str = ""
+    kept: list[EpisodeInfo] = field(default_factory=list)
+    discarded: int = 0
+    in_dataset: int | None = None
+    interrupted: bool = False
+
+    def describe(self) -> str:
+        """One line for the terminal.
+
+        >>> SessionSummary(Path("mc-demos"), "mcap", discarded=1, in_dataset=4).describe()
+        'session: 0 episodes kept (0 steps), 1 discarded; 4 episodes in mc-demos (mcap)'
+        """
+        statuses: dict[str, int] = {}
+        for info in self.kept:
+            statuses[info.metadata.status] = statuses.get(info.metadata.status, 0) + 1
+        detail = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items()))
+        steps = sum(i.length for i in self.kept)
+        kept = f"{len(self.kept)} episodes kept ({detail + ', ' if detail else ''}{steps} steps)"
+        where = "?" if self.in_dataset is None else str(self.in_dataset)
+        head = "session interrupted" if self.interrupted else "session"
+        return (
+            f"{head}: {kept}, {self.discarded} discarded; {where} episodes in "
+            f"{self.path} ({self.backend})"
+        )
+
+
+def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[EpisodeInfo]:
     """Record ``config.episodes`` episodes into the dataset at ``config.out_path()``.
+
+    Args:
+        config: The settings.
+        summary: Filled in when the session ends, however it ends (also on
+            Ctrl-C and SIGTERM, which arrive as ``KeyboardInterrupt``), so a
+            caller can report what was kept and discarded.
 
     Returns:
         The index rows of the episodes stored in this session, in order.
@@ -243,23 +317,40 @@ def record(config: RecordConfig) -> list[EpisodeInfo]:
     """
     from demokit.datasets import open_writer
     from demokit.envs import make_task
-    from demokit.recorder.stream import EpisodeStream
 
     if config.agent == "human":  # a bad keymap or no display fails before anything is opened
         from demokit.recorder.session import check_display
 
         config.resolved_keymap()
         check_display()
+    from demokit.recorder.stream import EpisodeStream
+
     env = make_task(config.spec.id, **config.resolved_task_kwargs())
+    stream: EpisodeStream | None = None
     try:
         with open_writer(config.out_path(), config.spec.id, backend=config.backend()) as writer:
-            if config.agent == "scripted":
-                from demokit.recorder.scripted import make_demonstrator, run_scripted
+            try:
+                if config.agent == "scripted":
+                    from demokit.recorder.scripted import make_demonstrator, run_scripted
 
-                demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
-                fields = episode_fields(config, None, demonstrator.name)
-                stream = EpisodeStream(env, writer, fields)
-                return run_scripted(stream, demonstrator, config, config.resolved_fps())
-            return human_session(config, writer, env).run()
+                    demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
+                    fields = episode_fields(config, None, demonstrator.name)
+                    stream = EpisodeStream(env, writer, fields)
+                    return run_scripted(stream, demonstrator, config, config.resolved_fps())
+                session = human_session(config, writer, env)
+                stream = session.stream
+                return session.run()
+            except KeyboardInterrupt:
+                if summary is not None:
+                    summary.interrupted = True
+                raise
+            finally:
+                if summary is not None:
+                    summary.path, summary.backend = config.out_path(), config.backend()
+                    if stream is not None:
+                        stream.discard()  # idempotent; the runners already dropped it
+                        summary.kept = list(stream.kept)
+                        summary.discarded = stream.discarded
+                    summary.in_dataset = len(writer.episode_ids())
     finally:
         env.close()

@@ -24,6 +24,12 @@ from demokit.recorder.keymaps import ActionChoice
 class EpisodeStream:
     """Runs and stores episodes of one task, one at a time.
 
+    Attributes:
+        kept: Index rows of the episodes stored so far, in order.
+        discarded: How many episodes with steps were dropped.
+        terminated: Whether the last step ended the episode by the task's own
+            end condition (as opposed to a time-out).
+
     Args:
         env: The task's environment (from :func:`demokit.envs.make_task`).
         writer: The dataset writer episodes are streamed into.
@@ -46,6 +52,9 @@ class EpisodeStream:
         self.proxy_return = 0.0
         self.true_return = 0.0
         self.done = False
+        self.terminated = False
+        self.kept: list[EpisodeInfo] = []
+        self.discarded = 0
         self._last_ts: float | None = None
         self._active_s = 0.0
         self._intervals = 0
@@ -71,6 +80,7 @@ class EpisodeStream:
         self.steps = 0
         self.proxy_return = self.true_return = 0.0
         self.done = False
+        self.terminated = False
         self._last_ts = None
         self._active_s = 0.0
         self._intervals = 0
@@ -101,6 +111,7 @@ class EpisodeStream:
         self.steps += 1
         self.proxy_return += proxy
         self.true_return += true
+        self.terminated = bool(terminated)
         self.done = bool(terminated or truncated)
         return self.done
 
@@ -120,10 +131,17 @@ class EpisodeStream:
         if self.episode is None:
             raise RuntimeError("EpisodeStream.finish called without an open episode")
         ep, self.episode = self.episode, None
-        return ep.finish(status=status, end_time=time.time(), achieved_fps=self.achieved_fps)
+        info = ep.finish(status=status, end_time=time.time(), achieved_fps=self.achieved_fps)
+        self.kept.append(info)
+        return info
 
     def discard(self) -> None:
-        """Drop the open episode from the dataset (no-op when none is open)."""
+        """Drop the open episode from the dataset (no-op when none is open).
+
+        An episode with steps counts in :attr:`discarded`; one never played does not.
+        """
         if self.episode is not None:
             ep, self.episode = self.episode, None
             ep.discard()
+            if self.steps > 0:
+                self.discarded += 1

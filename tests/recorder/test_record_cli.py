@@ -31,7 +31,7 @@ def test_scripted_record_then_stats_and_verify(
     cap = ["--max-steps", "150"] if task == "pinball-rr" else []
     args = ["record", task, "--agent", "scripted", "--episodes", "2", "--out", str(out)]
     assert main([*args, "--format", fmt, *cap]) == 0
-    assert "stored 2 episodes" in capsys.readouterr().out
+    assert "session: 2 episodes kept (2 complete" in capsys.readouterr().out
     assert main(["stats", str(out)]) == 0
     stats = capsys.readouterr().out
     assert "episodes   2" in stats and "scripted:" in stats
@@ -205,10 +205,101 @@ def test_sdl_falling_back_to_an_invisible_window_is_refused(tmp_path: Path) -> N
 @pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
 def test_human_and_scripted_episodes_share_a_dataset(tmp_path: Path, fmt: str) -> None:
     out = tmp_path / ("mix.h5" if fmt == "hdf5" else "mix")
-    record(RecordConfig(task="mountaincar-rr", out=out, fps=0, max_steps=5, operator="me"))
+    cfg = RecordConfig(
+        task="mountaincar-rr", out=out, fps=0, max_steps=5, operator="me", countdown=1e-3
+    )
+    record(cfg)
     record(RecordConfig(task="mountaincar-rr", out=out, agent="scripted", max_steps=5))
     with open_dataset(out) as ds:
         keys = ds.load_arrays(["channel:keys_held"])["channel:keys_held"].reshape(-1)
         assert [e.metadata.operator for e in ds.episodes] == ["me", "scripted:mc-pump"]
     assert keys[:5].tolist() == [0] * 5  # nothing pressed at the keyboard
     assert keys[5:].tolist() == [-1] * 5  # not played at the keyboard
+
+
+def _interrupt_after(monkeypatch: pytest.MonkeyPatch, ticks: int) -> None:
+    """Each frame a key bound to nothing is pressed; frame ``ticks`` gets a Ctrl-C."""
+    import pygame
+
+    from demokit.recorder import session
+
+    monkeypatch.setattr(session, "CARD_LOCK_S", 0.0)
+    tick = session.HumanSession.tick
+    count = {"n": 0}
+
+    def tick_then_interrupt(self: session.HumanSession) -> bool:
+        count["n"] += 1
+        if count["n"] == ticks:
+            raise KeyboardInterrupt
+        pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_RETURN))
+        return tick(self)
+
+    monkeypatch.setattr(session.HumanSession, "tick", tick_then_interrupt)
+
+
+def test_ctrl_c_fills_the_session_summary(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from demokit.recorder.record import SessionSummary
+
+    # start, 3 steps (stored), start, 2 steps, Ctrl-C: one kept, one discarded
+    _interrupt_after(monkeypatch, 8)
+    out = tmp_path / "mc"
+    cfg = RecordConfig(task="mountaincar-rr", out=out, fps=0, episodes=3, max_steps=3, countdown=0)
+    summary = SessionSummary()
+    with pytest.raises(KeyboardInterrupt):
+        record(cfg, summary)
+    assert summary.interrupted and summary.discarded == 1 and summary.in_dataset == 1
+    assert [i.length for i in summary.kept] == [3]
+    assert summary.describe() == (
+        f"session interrupted: 1 episodes kept (1 complete, 3 steps), 1 discarded; "
+        f"1 episodes in {out} (mcap)"
+    )
+    with open_dataset(out) as ds:
+        assert [e.length for e in ds.episodes] == [3]
+
+
+def test_cli_prints_the_summary_on_ctrl_c(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _interrupt_after(monkeypatch, 6)
+    out = tmp_path / "mc.h5"
+    args = ["record", "mountaincar-rr", "--out", str(out), "--fps", "0", "--countdown", "0"]
+    assert main([*args, "--max-steps", "3", "--episodes", "2"]) == 130
+    captured = capsys.readouterr()
+    assert captured.out.strip() == (
+        f"session interrupted: 1 episodes kept (1 complete, 3 steps), 0 discarded; "
+        f"1 episodes in {out} (hdf5)"
+    )
+
+
+def test_scripted_recording_never_waits() -> None:
+    from demokit.errors import ConfigError
+
+    assert RecordConfig(task="mountaincar-rr", agent="scripted").countdown is None
+    with pytest.raises(ConfigError, match="--countdown applies to --agent human only"):
+        RecordConfig(task="mountaincar-rr", agent="scripted", countdown=3)
+    with pytest.raises(ConfigError, match="Expected --countdown >= 0"):
+        RecordConfig(task="mountaincar-rr", countdown=-1)
+
+
+@pytest.mark.parametrize("agent", ["human", "scripted"])
+def test_sigterm_prints_the_session_summary(tmp_path: Path, agent: str) -> None:
+    out = tmp_path / "mc"
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(ROOT)}
+    extra = ["--countdown", "0.05"] if agent == "human" else ["--fps", "300"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "demokit", "record", "mountaincar-rr", "--out", str(out),
+         "--agent", agent, "--episodes", "1000", "--max-steps", "40", *extra],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    _wait_for_episodes(out, 1, proc)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    assert "Traceback" not in stderr
+    line = stdout.strip().splitlines()[-1]
+    with open_dataset(out) as ds:
+        n = len(ds)
+        complete = sum(e.metadata.status == "complete" for e in ds.episodes)
+    assert n >= 1 and complete == n
+    assert line.startswith(f"session interrupted: {n} episodes kept ({n} complete, {40 * n} steps)")
+    assert line.endswith(f"; {n} episodes in {out} (mcap)")
