@@ -111,6 +111,19 @@ def convert_cmd(
 @app.command("verify")
 def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    rewards: Annotated[
+        bool,
+        typer.Option(
+            "--rewards/--no-rewards", help="Recompute every reward from the stored channels."
+        ),
+    ] = True,
+    replay: Annotated[
+        bool,
+        typer.Option("--replay", help="Re-simulate episodes from their seed and actions."),
+    ] = False,
+    workers: Annotated[
+        int | None, typer.Option(help="Replay processes (default: the CPUs available).")
+    ] = None,
     repair: Annotated[
         bool,
         typer.Option(
@@ -120,10 +133,14 @@ def verify_cmd(
         ),
     ] = False,
 ) -> None:
-    """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
-    from demokit._progress import make_progress
-    from demokit.datasets.verify import format_report, verify_dataset
+    """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes.
 
+    Example: demokit verify runs/alice --replay
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.verify import VerifyConfig, format_report, verify_dataset
+
+    config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
     if repair:
         from demokit.datasets.repair import format_repair, repair_dataset
 
@@ -131,7 +148,14 @@ def verify_cmd(
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(
-            path, lambda done, total: bar.update(task, completed=done, total=total)
+            config.path,
+            lambda done, total: bar.update(task, completed=done, total=total),
+            rewards=config.rewards,
+            replay=config.replay,
+            workers=config.workers,
+            on_phase=lambda name: bar.update(
+                task, description=f"verifying: {name}", completed=0, total=None
+            ),
         )
     typer.echo(format_report(report))
     if not report.ok:
@@ -372,6 +396,10 @@ def fit_cmd(
         float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
     threads: Annotated[int | None, typer.Option(help="Torch threads.")] = None,
+    verify: Annotated[
+        bool,
+        typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
+    ] = True,
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
     from demokit.training.fit import FitConfig, fit_outcomes, summary_table
@@ -398,6 +426,7 @@ def fit_cmd(
         patience=patience,
         max_memory_mb=max_memory_mb,
         threads=threads,
+        verify=verify,
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
@@ -552,7 +581,151 @@ def report_cmd(
     )
 
 
+@app.command("relabel")
+def relabel_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset whose rewards to recompute.")],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="The new dataset (.h5/.hdf5 for hdf5; default: DATASET-relabelled, same format)."
+        ),
+    ] = None,
+    bumper_penalty: Annotated[
+        float | None,
+        typer.Option(help="New λ of Video Pinball-RR's true reward (default: each episode's)."),
+    ] = None,
+    reward_version: Annotated[
+        str | None,
+        typer.Option(help="Reward definition to compute (default and only: the task's current)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Recompute proxy, true and implicit rewards from the stored channels into a new dataset.
+
+    Example: demokit relabel agc-pinball.h5 --out agc-pinball-l2.h5 --bumper-penalty 2
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.relabel import RelabelConfig, relabel
+
+    config = RelabelConfig(
+        src=dataset,
+        out=out,
+        bumper_penalty=bumper_penalty,
+        reward_version=reward_version,
+        force=force,
+    )
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("relabelling", total=None, status="")
+        result = relabel(config, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"relabelled {result.episodes} episodes ({result.steps} steps, {result.changed} with "
+        f"new returns) from {result.src} (fingerprint {result.source_fingerprint}) to "
+        f"{result.out} ({result.reward_version}), fingerprint {result.fingerprint}"
+    )
+
+
+export_app = typer.Typer(
+    help="Write a dataset in another tool's format (minari).", no_args_is_help=True
+)
+import_app = typer.Typer(
+    help="Read another tool's dataset into a demokit dataset (minari).", no_args_is_help=True
+)
+app.add_typer(export_app, name="export")
+app.add_typer(import_app, name="import")
+
+
+@export_app.command("minari")
+def export_minari_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset to export.")],
+    dataset_id: Annotated[str, typer.Option("--id", help="The Minari id, NAMESPACE/NAME-vN.")],
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a Minari dataset demokit exported before.")
+    ] = False,
+) -> None:
+    """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos.
+
+    Example: demokit export minari mc-demos --id demokit/mountaincar-human-v0
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariExportConfig, export_minari
+
+    config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("exporting", total=None, status="")
+        res = export_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"exported {res.episodes} episodes ({res.steps} steps) to {res.path}; "
+        f"load it with: minari.load_dataset({res.dataset_id!r})"
+    )
+
+
+@import_app.command("minari")
+def import_minari_cmd(
+    dataset_id: Annotated[
+        str, typer.Argument(help="A Minari id (NAMESPACE/NAME-vN) or a Minari dataset folder.")
+    ],
+    out: Annotated[Path | None, typer.Option(help="The dataset to write (.h5 = hdf5).")] = None,
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles.
+
+    Example: demokit import minari demokit/mountaincar-human-v0 --out mc-back.h5
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariImportConfig, import_minari
+
+    target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
+    config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("importing", total=None, status="")
+        res = import_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"imported {res.episodes} episodes ({res.steps} steps) of {res.dataset_id} into "
+        f"{res.path}, fingerprint {res.fingerprint}"
+    )
+
+
 # --- viewer: video, replay, browse ----------------------------------------------
+
+
+@app.command("replay")
+def replay_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[
+        list[str] | None,
+        typer.Option("--episode", help="An episode id to play; repeat it (default: all)."),
+    ] = None,
+    speed: Annotated[
+        float, typer.Option(help="Speed factor (1 = the rate it was played at).")
+    ] = 1.0,
+    paused: Annotated[bool, typer.Option("--paused", help="Start paused.")] = False,
+) -> None:
+    """Play stored episodes in the recorder's window, with both returns in the HUD.
+
+    Keys: space pause, left/right step, page up/down seek, n/b next/previous
+    episode, up/down speed, q quit.
+
+    Example: demokit replay mc-demos --episode ep-000003 --speed 0.5
+    """
+    from demokit.viewer.replay import ReplayConfig, replay
+
+    replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
 
 
 @app.command("video")

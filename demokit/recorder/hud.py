@@ -211,6 +211,8 @@ class HudState:
     paused: bool
     action_label: str
     message: str = ""
+    #: More lines under the message (replay: the step's rewards).
+    details: tuple[str, ...] = ()
     proxy_note: str = ""
 
 
@@ -235,9 +237,11 @@ class Hud:
     Args:
         keymap: The bindings (for the legend).
         task_name: Shown as the title.
-        on_quit: What ending the session does to the current episode, in words.
+        on_quit: What ending the session does to the current episode, in words
+            (empty: not shown).
         colours: Part name to colour (a view's ``segment_colours``): legend rows
             about a part get a swatch of its colour, and a row names them all.
+        legend: (keys, what they do) rows to show instead of the key map's.
     """
 
     def __init__(
@@ -246,6 +250,7 @@ class Hud:
         task_name: str,
         on_quit: str,
         colours: Mapping[str, tuple[int, int, int]] | None = None,
+        legend: list[tuple[str, str]] | None = None,
     ) -> None:
         pg = require_package("pygame", "record")
         self._pg = pg
@@ -258,25 +263,26 @@ class Hud:
         self.task_name = task_name
         self.on_quit = on_quit
         self.colours = dict(colours or {})
+        self._rows = legend if legend is not None else keymap.legend()
         self._legend = self._render_legend()
         self._panel: Any = None
         self._text_cache: dict[tuple[int, str, tuple[int, int, int]], Any] = {}
 
     def _render_legend(self) -> Any:
         pg = self._pg
-        rows = self.keymap.legend()
         swatch = 12
         lines: list[tuple[Any, tuple[int, int, int] | None]] = [
             (self.small.render("keys", True, ACCENT), None)
         ]
-        for keys, desc in rows:
+        for keys, desc in self._rows:
             colour = self.colours.get(desc.split(" ")[0])
             lines.append((self.small.render(f"{keys:>11}  {desc}", True, TEXT), colour))
         if self.colours:
             lines.append((self.small.render("segments (colour in the view)", True, ACCENT), None))
             for name, colour in self.colours.items():
                 lines.append((self.small.render(f"{'':>11}  {name}", True, TEXT), colour))
-        lines.append((self.small.render(f"end mid-episode: {self.on_quit}", True, DIM), None))
+        if self.on_quit:
+            lines.append((self.small.render(f"end mid-episode: {self.on_quit}", True, DIM), None))
         height = sum(s.get_height() + 3 for s, _ in lines)
         surf = pg.Surface((PANEL_WIDTH - 20, height))
         surf.fill(PANEL)
@@ -332,6 +338,11 @@ class Hud:
         if state.message:
             surface.blit(self.small.render(state.message, True, ACCENT), (x + 10, cy))
         cy += self.small.get_linesize() + 8
+        for line in state.details:
+            surface.blit(self._text(self.font, line, TEXT), (x + 10, cy))
+            cy += self.font.get_linesize() + 2
+        if state.details:
+            cy += 6
         surface.blit(self._legend, (x + 10, max(cy, y + h - self._legend.get_height() - 10)))
 
     def draw_card(self, surface: Any, rect: tuple[int, int, int, int], card: Card) -> None:
