@@ -309,8 +309,9 @@ def record_cmd(
     countdown: Annotated[
         float | None,
         typer.Option(
-            help="Human: seconds each episode waits for a key before it starts (default 3; "
-            "0 = wait for a key)."
+            help="Human: seconds each episode waits for a key before it starts (0 = wait "
+            "for a key).",
+            show_default="3",
         ),
     ] = None,
 ) -> None:
@@ -918,14 +919,19 @@ def video_cmd(
     )
 
 
-@app.command("browse")
+@app.command(
+    "browse", epilog=_examples("demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1")
+)
 def browse_cmd(
     dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     out: Annotated[Path, typer.Option(help="Folder of the site (open its index.html).")],
     q: Annotated[
         list[float] | None,
         typer.Option(
-            "--q", help="Mark the top q by proxy return; repeat it (default 1 0.5 0.25 0.1)."
+            "--q",
+            metavar="<float>",
+            help="Mark the top q by proxy return; repeat it.",
+            show_default="1, 0.5, 0.25, 0.1",
         ),
     ] = None,
     previews: Annotated[
@@ -933,10 +939,7 @@ def browse_cmd(
         typer.Option(help="Episodes given an animated preview, spread over the ranking, or 'all'."),
     ] = "24",
 ) -> None:
-    """Write a static HTML site of a dataset: sortable table, scatter, one page per episode.
-
-    Example: demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1
-    """
+    """Write a static HTML site of a dataset: sortable table, scatter, one page per episode."""
     from demokit._progress import make_progress
     from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
 

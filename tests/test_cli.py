@@ -139,6 +139,7 @@ def test_help_follows_the_conventions(
     monkeypatch.setenv("COLUMNS", "80")
     text = _help(path, capsys)
     assert "<bool>" not in text  # a flag takes no value
+    assert "Example:" not in text  # examples go in the epilog, cli._examples, not the docstring
     assert "(default" not in text.lower()  # defaults appear one way: [default: ...]
     assert max(len(line) for line in text.splitlines()) <= 80, text
     assert "..." not in text.split("Commands:")[-1] if "Commands:" in text else True
