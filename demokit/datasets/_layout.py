@@ -372,11 +372,11 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._on_close = on_close
         self._hint = layout_hint
         self._flush_interval = FLUSH_INTERVAL_S if flush_interval is None else flush_interval
-        obs0 = np.asarray(observation)
-        self._obs_spec = ArraySpec.of_value("observations", obs0)
-        if layout_hint is not None:
-            self._obs_spec = _check_spec("observations", self._obs_spec, layout_hint)
-        obs0 = np.ascontiguousarray(obs0, dtype=self._obs_spec.dtype)
+        try:
+            self._obs_spec, obs0 = _reset_observation(observation, layout_hint, metadata)
+        except BaseException:
+            sink.discard()  # nothing of a refused episode stays behind
+            raise
         self._obs0 = obs0
         self._layout: Layout | None = None
         self._n = 0
@@ -410,9 +410,12 @@ class BufferedEpisodeWriter(EpisodeWriter):
         if self._layout is None:
             self._init_buffers(action, channels)
         i = self._n
+        name = "observations"
         try:
-            self._obs[i] = observation
-            self._act[i] = action
+            self._obs_cast.put(self._obs, i, observation)
+            name = "actions"
+            self._act_cast.put(self._act, i, action)
+            name = "rewards, flags and timestamps"
             self._proxy[i] = proxy_reward
             self._true[i] = true_reward
             self._term[i] = terminated
@@ -421,9 +424,12 @@ class BufferedEpisodeWriter(EpisodeWriter):
             if self._chan:
                 if channels is None or len(channels) != len(self._chan):
                     raise KeyError(sorted(channels or {}))
-                for cname, buf in self._chan:
-                    buf[i] = channels[cname]
-        except (ValueError, TypeError, KeyError) as exc:
+                for cname, buf, cast in self._chan:
+                    name = f"channel {cname!r}"
+                    cast.put(buf, i, channels[cname])
+        except LossyCast as exc:
+            raise _lossy_error(name, self._total + i + 1, self._metadata.episode_id, exc) from None
+        except (ValueError, TypeError, KeyError, OverflowError) as exc:
             raise DatasetError(
                 f"Expected step {self._total + i} of episode {self._metadata.episode_id} to "
                 f"match the layout of its first step ({self._layout}), got {exc!r}; pass the "
@@ -437,8 +443,12 @@ class BufferedEpisodeWriter(EpisodeWriter):
         specs = {"observations": self._obs_spec, "actions": ArraySpec.of_value("actions", action)}
         for name, dt in FIXED_DTYPES.items():
             specs[name] = ArraySpec(dt, ())
+        weak = {"observations": False, "actions": _weak(action)}
+        for name in FIXED_DTYPES:
+            weak[name] = True
         for cname, value in (channels or {}).items():
             specs[f"channel:{cname}"] = ArraySpec.of_value(f"channel {cname!r}", value)
+            weak[f"channel:{cname}"] = _weak(value)
         if self._hint is not None:
             if set(specs) != set(self._hint.specs):
                 raise DatasetError(
@@ -446,9 +456,12 @@ class BufferedEpisodeWriter(EpisodeWriter):
                     f"dataset ({sorted(self._hint.specs)}), got {sorted(specs)}; "
                     "record the same channels in every episode of a dataset"
                 )
-            specs = {n: _check_spec(n, s, self._hint) for n, s in specs.items()}
+            specs = {n: _check_spec(n, s, self._hint, weak[n]) for n, s in specs.items()}
         layout = Layout(specs)
         self._layout = layout
+        self._obs_cast = SafeCast(layout.specs["observations"])
+        self._act_cast = SafeCast(layout.specs["actions"])
+        self._chan_casts = {n: SafeCast(layout.specs[f"channel:{n}"]) for n in layout.channel_names}
         shared = use_process(self._obs_spec.row_bytes)
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
         self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
@@ -480,7 +493,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._term = self._bufs["terminated"]
         self._trunc = self._bufs["truncated"]
         self._ts = self._bufs["timestamps"]
-        self._chan = [(n, self._bufs[f"channel:{n}"]) for n in self._layout.channel_names]
+        self._chan = [
+            (n, self._bufs[f"channel:{n}"], self._chan_casts[n]) for n in self._layout.channel_names
+        ]
 
     def flush(self) -> None:
         """Hand the buffered steps to the backend and wait until it has written them.
@@ -627,15 +642,130 @@ class BufferedEpisodeWriter(EpisodeWriter):
         return f"EpisodeWriter(id={self._metadata.episode_id!r}, steps={self.num_steps}, {state})"
 
 
-def _check_spec(name: str, spec: ArraySpec, layout: Layout) -> ArraySpec:
-    """The dataset's spec for ``name`` if ``spec`` fits it without loss, else an error."""
+def _check_spec(name: str, spec: ArraySpec, layout: Layout, weak: bool = False) -> ArraySpec:
+    """The dataset's spec for ``name`` if values of ``spec`` fit it without loss, else an error.
+
+    Values with a numpy dtype must cast to the dataset's under numpy's ``"safe"`` rule,
+    as :meth:`DatasetWriter.add_episode` requires. Plain Python numbers (``weak``) have
+    no dtype of their own: they are checked one by one as they are stored (see
+    :class:`SafeCast`).
+    """
     want = layout.specs[name]
-    if spec.shape != want.shape or not np.can_cast(spec.dtype, want.dtype, "same_kind"):
+    fits = np.can_cast(spec.dtype, want.dtype, "same_kind" if weak else "safe")
+    if spec.shape != want.shape or not fits:
         raise DatasetError(
             f"Expected {name} of {want.dtype}{want.shape} as in the rest of the dataset, "
             f"got {spec.dtype}{spec.shape}; store episodes of one layout in a dataset"
         )
     return want
+
+
+def _reset_observation(
+    observation: Any, hint: Layout | None, metadata: EpisodeMetadata
+) -> tuple[ArraySpec, np.ndarray]:
+    """The spec of an episode's observations and its reset observation stored under it."""
+    spec = ArraySpec.of_value("observations", observation)
+    if hint is not None:
+        spec = _check_spec("observations", spec, hint, _weak(observation))
+    obs0 = np.empty((1, *spec.shape), spec.dtype)
+    try:
+        SafeCast(spec).put(obs0, 0, observation)
+    except LossyCast as exc:
+        raise _lossy_error("observations", 0, metadata.episode_id, exc) from None
+    except (ValueError, TypeError) as exc:
+        raise DatasetError(
+            f"Expected a numeric reset observation for episode {metadata.episode_id}, got {exc}"
+        ) from None
+    return spec, obs0[0]
+
+
+def _weak(value: Any) -> bool:
+    """Whether ``value`` is a plain Python number or list (no numpy dtype of its own)."""
+    return not isinstance(value, np.ndarray | np.generic)
+
+
+class LossyCast(ValueError):
+    """A value that its stored dtype cannot hold exactly (internal to the streaming writer)."""
+
+
+class SafeCast:
+    """Stores values into rows of one dtype and shape under numpy's ``"safe"`` casting rule.
+
+    The rule of :meth:`DatasetWriter.add_episode`, applied to one value at a time:
+    an array or numpy scalar must have a dtype that casts safely (float64 into
+    float32 does not, int64 into int8 does not). A plain Python number is taken by
+    its value, as numpy takes it: an int must lie in the integer dtype's range, a
+    float must not overflow a float dtype to infinity, a bool fits every dtype.
+    Anything else raises :class:`LossyCast` (or ``ValueError`` for a wrong shape).
+
+    >>> import numpy as np
+    >>> buf = np.zeros((2,), np.int8)
+    >>> SafeCast(ArraySpec(np.dtype(np.int8), ())).put(buf, 0, 100)
+    >>> SafeCast(ArraySpec(np.dtype(np.int8), ())).put(buf, 1, 300)
+    Traceback (most recent call last):
+    ...
+    demokit.datasets._layout.LossyCast: 300 is out of the range of int8
+    """
+
+    __slots__ = ("dtype", "fmax", "hi", "kind", "lo", "shape")
+
+    def __init__(self, spec: ArraySpec) -> None:
+        self.dtype = spec.dtype
+        self.shape = spec.shape
+        self.kind = spec.dtype.kind
+        self.lo = self.hi = 0
+        self.fmax = math.inf
+        if self.kind in "iu":
+            info = np.iinfo(spec.dtype)
+            self.lo, self.hi = int(info.min), int(info.max)
+        elif self.kind == "f":
+            self.fmax = float(np.finfo(spec.dtype).max)
+
+    def put(self, buf: np.ndarray, i: int, value: Any) -> None:
+        """``buf[i] = value`` when ``value`` fits without loss."""
+        t = type(value)
+        if t is np.ndarray:
+            if value.dtype == self.dtype and value.shape == self.shape:
+                buf[i] = value
+                return
+        elif not self.shape and (t is int or t is float or t is bool):
+            self._put_number(buf, i, value)
+            return
+        elif isinstance(value, np.generic) and value.dtype == self.dtype and not self.shape:
+            buf[i] = value
+            return
+        shape = np.shape(value)
+        if shape != self.shape:
+            raise ValueError(f"shape {shape} for the stored shape {self.shape}")
+        arr = np.asarray(value)
+        if not np.can_cast(arr.dtype, self.dtype, "safe"):
+            raise LossyCast(f"{arr.dtype} does not cast safely to {self.dtype}")
+        buf[i] = arr
+
+    def _put_number(self, buf: np.ndarray, i: int, value: float | bool) -> None:
+        kind = self.kind
+        if type(value) is bool:
+            pass
+        elif kind in "iu":
+            if type(value) is float:
+                raise LossyCast(f"the float {value!r} does not fit the integer dtype {self.dtype}")
+            if not self.lo <= value <= self.hi:
+                raise LossyCast(f"{value} is out of the range of {self.dtype}")
+        elif kind == "f":
+            if abs(value) > self.fmax and not math.isinf(value):
+                raise LossyCast(f"{value!r} overflows {self.dtype} (largest {self.fmax:.4g})")
+        else:  # a bool array takes only bools
+            raise LossyCast(f"{value!r} is not a bool")
+        buf[i] = value
+
+
+def _lossy_error(name: str, step: int, episode_id: str, exc: LossyCast) -> DatasetError:
+    what = "the reset observation" if step == 0 else f"{name} of step {step}"
+    return DatasetError(
+        f"Expected {what} of episode {episode_id} to fit its stored dtype without "
+        f"loss, got {exc}; pass values of the episode's first dtype (cast them on purpose "
+        "if that is what you want)"
+    )
 
 
 def check_episode_layout(layout: Layout, dataset_layout: Layout | None, episode_id: str) -> Layout:

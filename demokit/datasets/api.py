@@ -15,7 +15,7 @@ Use :func:`demokit.datasets.open_dataset` and
 from __future__ import annotations
 
 import abc
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -182,6 +182,17 @@ class DatasetWriter(abc.ABC):
     @abc.abstractmethod
     def episode_ids(self) -> set[str]:
         """Ids already in the dataset (to skip re-imports and pick new ids)."""
+
+    @abc.abstractmethod
+    def remove_episodes(self, episode_ids: Iterable[str]) -> list[str]:
+        """Remove finished episodes from the dataset (an importer replacing its own).
+
+        A crash part-way leaves each episode either removed or as it was, never half
+        of one. Ids the dataset does not hold are ignored.
+
+        Returns:
+            The ids removed.
+        """
 
     @abc.abstractmethod
     def close(self) -> None:

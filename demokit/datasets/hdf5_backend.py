@@ -31,6 +31,7 @@ next writer merges everything, salvaging interrupted episodes for good.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import json
 import logging
@@ -326,6 +327,60 @@ def _episode_group(
         g.create_virtual_dataset(_array_path(name)[len("data/") :], view)
 
 
+def _rebuild_without(path: Path, remove: set[str]) -> None:
+    """Rewrite the main file without the episodes ``remove``: a new file, then ``os.replace``.
+
+    The kept episodes are copied in order; compressed frames are copied as they are.
+    """
+    tmp = path.with_name(f".{path.name}.rebuild-{os.getpid()}.tmp")
+    try:
+        with _open_h5(path) as old:
+            task_id = _check_root(old, path)
+            layout_json = str(old.attrs.get("layout", ""))
+            layout = Layout.from_json(layout_json) if layout_json else None
+            ids = old["index/episode_id"].asstr()[()].tolist()
+            offsets = np.asarray(old["index/step_offset"][()], np.int64)
+            infos = [info_from_dict(json.loads(r)) for r in old["index/info"].asstr()[()]]
+            _create_empty(tmp, task_id)
+            with _open_h5(tmp, "a") as f:
+                for key, value in old.attrs.items():
+                    if key != "layout":
+                        f.attrs[key] = value
+            sources = [
+                _Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)
+                for i, eid in enumerate(ids)
+                if eid not in remove and layout is not None
+            ]
+            _merge(tmp, sources)
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+
+
+def _episode_rows(f: Any, layout: Layout, offsets: np.ndarray, i: int) -> Iterator[dict[str, Any]]:
+    """Episode ``i``'s rows of the main file, array by array, in bounded batches."""
+    a, b = int(offsets[i]), int(offsets[i + 1])
+    for name, spec in layout.specs.items():
+        lo, hi = (a + i, b + i + 1) if name == "observations" else (a, b)
+        ds = f[_array_path(name)]
+        framed = ds.chunks == (1, *spec.shape) and ds.compression == "gzip"
+        step = 256 if framed else max(1024, (8 << 20) // max(1, spec.row_bytes))
+        zeros = (0,) * len(spec.shape)
+        for start in range(lo, hi, step):
+            stop = min(hi, start + step)
+            if not framed:
+                yield {name: ds[start:stop]}
+                continue
+            chunks = [ds.id.read_direct_chunk((r, *zeros)) for r in range(start, stop)]
+            if all(mask == 0 for mask, _ in chunks):
+                yield {name: [data for _, data in chunks]}
+            else:  # a chunk stored without its filter: decode and compress again
+                yield {name: ds[start:stop]}
+
+
 class Hdf5DatasetWriter(DatasetWriter):
     """Appends episodes to an hdf5 dataset file (created if missing), through a journal."""
 
@@ -517,6 +572,28 @@ class Hdf5DatasetWriter(DatasetWriter):
         fsync_dir(self._jdir)
         self._pending.clear()
         self._pending_bytes = 0
+
+    def remove_episodes(self, episode_ids: Iterable[str]) -> list[str]:
+        """Remove finished episodes: the main file is rewritten without them (a new file,
+        then ``os.replace``); episodes still in the journal lose their journal file."""
+        ids = [eid for eid in dict.fromkeys(episode_ids) if eid in self.episode_ids()]
+        if self._open_id in ids:
+            raise DatasetError(
+                f"Expected finished episodes to remove, got {self._open_id}, which is being "
+                "written; finish or discard it first"
+            )
+        main = {eid for eid in ids if eid in self._main_ids}
+        if main:
+            _rebuild_without(self.path, main)
+            self._main_ids -= main
+        for eid in ids:
+            if eid in self._pending:
+                journal, _, _ = self._pending.pop(eid)
+                with contextlib.suppress(FileNotFoundError):
+                    self._pending_bytes -= journal.stat().st_size
+                    journal.unlink()
+        fsync_dir(self._jdir)
+        return ids
 
     def episode_ids(self) -> set[str]:
         ids = set(self._main_ids) | set(self._pending)

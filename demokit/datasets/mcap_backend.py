@@ -18,13 +18,13 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from demokit._atomic import fsync_dir
+from demokit._atomic import fsync_dir, write_atomic
 from demokit.datasets._files import (
     WriterLock,
     append_line,
@@ -297,6 +297,28 @@ class McapDatasetWriter(DatasetWriter):
         fsync_dir(target.parent)
         self._append_index(info)
         return info
+
+    def remove_episodes(self, episode_ids: Iterable[str]) -> list[str]:
+        """Remove finished episodes: their index rows first (atomically), then their files.
+
+        A crash between the two leaves files without rows, which the next writer takes
+        in again from their end markers: the dataset as it was.
+        """
+        ids = [eid for eid in dict.fromkeys(episode_ids) if eid in self.episode_ids()]
+        if self._open_id in ids:
+            raise DatasetError(
+                f"Expected finished episodes to remove, got {self._open_id}, which is being "
+                "written; finish or discard it first"
+            )
+        if not ids:
+            return []
+        gone = set(ids)
+        keep = [info for eid, info in self._index.items() if eid not in gone]
+        write_atomic(self.path / INDEX, "".join(json.dumps(info_to_dict(i)) + "\n" for i in keep))
+        for eid in ids:
+            (self.path / EPISODES / self._index.pop(eid).location).unlink(missing_ok=True)
+        fsync_dir(self.path / EPISODES)
+        return ids
 
     def episode_ids(self) -> set[str]:
         ids = set(self._index)

@@ -198,15 +198,101 @@ def _decode_png(pil: Any, data: bytes, path: str | Path, pm: PaletteMap | None) 
         raise AGCProblemError("png", path, None, f"cannot decode the PNG: {exc}") from None
 
 
-_SLABS: dict[str, np.ndarray] = {}
+#: The frame buffer a worker shares with its pipeline (set by :func:`_worker_init`).
+_SLAB: np.ndarray | None = None
 
 
-def _open_slab(path: str, slots: int, batch: int) -> np.ndarray:
-    """The shared frame buffer of a pipeline: (slots, batch, 210, 160, 3) uint8, memory-mapped."""
-    if path not in _SLABS:
-        _SLABS.clear()  # one pipeline at a time per process
-        _SLABS[path] = np.memmap(path, np.uint8, "r+", shape=(slots, batch, *SCREEN_SHAPE))
-    return _SLABS[path]
+class _SharedFd:
+    """A file descriptor that travels to a spawned worker inside its start-up arguments.
+
+    Pickled while the worker is being spawned, it is duplicated into the child
+    (``multiprocessing.reduction.DupFd``); the child gets the descriptor's number.
+    The buffer therefore needs no name a worker could open, and none is left behind
+    whatever happens to the processes.
+    """
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def __reduce__(self) -> tuple[Any, tuple[Any]]:
+        from multiprocessing import reduction
+
+        return (_detach_fd, (reduction.DupFd(self.fd),))
+
+
+def _detach_fd(dup: Any) -> int:
+    return int(dup.detach())
+
+
+def _anonymous_file(size: int) -> int:
+    """A descriptor of ``size`` bytes of shared memory with no name in any folder."""
+    if hasattr(os, "memfd_create"):
+        fd = os.memfd_create("demokit-agc", os.MFD_CLOEXEC)
+    else:  # not Linux: a temporary file, unlinked at once
+        import tempfile
+
+        shm = "/dev/shm"
+        where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
+        fd, name = tempfile.mkstemp(prefix="demokit-agc-", dir=where)
+        os.unlink(name)
+    try:
+        os.ftruncate(fd, size)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _map_slab(fd: int, slots: int, batch: int) -> np.ndarray:
+    """The frame buffer of a pipeline: (slots, batch, 210, 160, 3) uint8, shared."""
+    import mmap
+
+    size = slots * batch * int(np.prod(SCREEN_SHAPE))
+    mm = mmap.mmap(fd, size)
+    return np.frombuffer(mm, np.uint8).reshape(slots, batch, *SCREEN_SHAPE)
+
+
+def _worker_init(parent: int, fd: Any, slots: int, batch: int) -> None:
+    """Start-up of a decoding worker: die with the parent, leave Ctrl-C to it, map the buffer.
+
+    The parent's Ctrl-C (or SIGTERM) ends the import; a worker that took the
+    terminal's SIGINT itself would break the pool mid-batch.
+    """
+    import signal
+
+    global _SLAB
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    _die_with(parent)
+    _SLAB = _map_slab(fd, slots, batch)
+    os.close(fd)
+
+
+def _die_with(parent: int) -> None:
+    """End this process when ``parent`` ends (at once on Linux; within a second elsewhere)."""
+    import signal
+    import threading
+    import time
+
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the line above
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="demokit-parent-watch", daemon=True).start()
+
+
+def _ping() -> int:
+    return os.getpid()
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -258,15 +344,14 @@ def _fast_rgb_png(pil: Any, data: bytes) -> Any:
 
 
 def _decode_job(
-    paths: list[str], spec: DecodeSpec, slab: tuple[str, int, int, int] | None = None
+    paths: list[str], spec: DecodeSpec, slot: int | None = None
 ) -> Batch | AGCProblemError:
     # Workers return the problem rather than raise it, so its fields survive pickling.
-    # With a slab, frames go to the shared buffer and only the rest is sent back.
+    # With a slot, frames go to the shared buffer and only the rest is sent back.
     try:
-        if slab is None:
+        if slot is None or _SLAB is None:
             return decode_screens(paths, spec)
-        path, slots, batch, slot = slab
-        buf = _open_slab(path, slots, batch)[slot, : len(paths)]
+        buf = _SLAB[slot, : len(paths)]
         result = decode_screens(paths, spec, out=buf)
         result.frames = np.empty((0, *SCREEN_SHAPE), np.uint8)
         return result
@@ -311,8 +396,8 @@ class ScreenPipeline:
         self.batch_size = max(1, int(batch_size))
         self.window = max(1, int(window) if window else 2 * self.workers + 1)
         self._pool: ProcessPoolExecutor | None = None
-        self._slab_path: str | None = None
         self._slab: np.ndarray | None = None
+        self._fd: int | None = None  # kept open: a worker started later gets it too
 
     @property
     def slots(self) -> int:
@@ -322,19 +407,29 @@ class ScreenPipeline:
     def __enter__(self) -> ScreenPipeline:
         if self.workers > 1:
             import multiprocessing as mp
-            import tempfile
+            import signal
 
-            shm = "/dev/shm"
-            where = shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else None
-            fd, self._slab_path = tempfile.mkstemp(prefix="demokit-agc-", dir=where)
+            size = self.slots * self.batch_size * int(np.prod(SCREEN_SHAPE))
+            self._fd = fd = _anonymous_file(size)
             try:
-                os.ftruncate(fd, self.slots * self.batch_size * int(np.prod(SCREEN_SHAPE)))
-            finally:
-                os.close(fd)
-            self._slab = np.memmap(
-                self._slab_path, np.uint8, "r+", shape=(self.slots, self.batch_size, *SCREEN_SHAPE)
-            )
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+                self._slab = _map_slab(fd, self.slots, self.batch_size)
+                self._pool = ProcessPoolExecutor(
+                    self.workers,
+                    mp_context=mp.get_context("spawn"),
+                    initializer=_worker_init,
+                    initargs=(os.getpid(), _SharedFd(fd), self.slots, self.batch_size),
+                )
+                # Start every worker now, with Ctrl-C blocked until each ignores it.
+                old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                try:
+                    pings = [self._pool.submit(_ping) for _ in range(self.workers)]
+                finally:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, old)
+                for ping in pings:
+                    self._result(ping)
+            except BaseException:
+                self.__exit__(None, None, None)
+                raise
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -342,10 +437,24 @@ class ScreenPipeline:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
         self._slab = None
-        if self._slab_path is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(self._slab_path)
-            self._slab_path = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def _result(self, future: Future[Any]) -> Any:
+        """A worker's result; a worker that died is a one-line DatasetError."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return future.result()
+        except BrokenProcessPool as exc:
+            from demokit.errors import DatasetError
+
+            raise DatasetError(
+                f"Expected the screen-decoding workers to keep running, got one that died "
+                f"({exc}; killed, or out of memory?); the episode being imported was not kept: "
+                "run the import again (with fewer --workers if memory is short)"
+            ) from None
 
     def run(self, jobs: Iterable[Job]) -> Iterator[JobBatch]:
         """Decode every job's screens; yields batches in job and frame order.
@@ -371,7 +480,7 @@ class ScreenPipeline:
             if item.future is None:
                 result = _decode_job(item.chunk, item.spec)
             else:
-                result = item.future.result()
+                result = self._result(item.future)
                 if isinstance(result, Batch) and self._slab is not None:
                     result.frames = self._slab[item.slot, : len(item.chunk)]
             if held is not None:
@@ -389,9 +498,7 @@ class ScreenPipeline:
                     free.append(held)
                     held = None
                 slot = free.popleft()
-                assert self._slab_path is not None
-                slab = (self._slab_path, self.slots, self.batch_size, slot)
-                fut = self._pool.submit(_decode_job, chunk, spec, slab)
+                fut = self._pool.submit(_decode_job, chunk, spec, slot)
             pending.append(_Pending(key, start, last, fut, chunk, spec, slot))
         while pending:
             yield collect()
