@@ -2,31 +2,81 @@
 
 from __future__ import annotations
 
+import math
 import sys
+import time
+from datetime import timedelta
+from typing import Any
 
 from rich.console import Console
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
 
 
-def make_progress(transient: bool = False) -> Progress:
+def make_progress(transient: bool = False, lines_every: float | None = None) -> Progress:
     """A progress bar on stderr: description, bar, n/total, elapsed, remaining, status text.
 
     Tasks must be added with a ``status`` field (``add_task(..., status="")``).
+
+    Args:
+        transient: Remove the bar when done.
+        lines_every: When stderr is not a terminal (a log file, a batch job), write a
+            plain progress line at most this often (seconds), and one at the end;
+            ``None``: nothing is shown there.
     """
-    return Progress(
+    columns = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         TextColumn("{task.fields[status]}"),
-        console=Console(file=sys.stderr),
-        transient=transient,
     )
+    console = Console(file=sys.stderr)
+    if lines_every is not None and not console.is_terminal:
+        return LineProgress(*columns, console=console, transient=True, every=lines_every)
+    return Progress(*columns, console=console, transient=transient)
+
+
+class LineProgress(Progress):
+    """A progress display for logs: one plain line per task every ``every`` seconds.
+
+    A line reads ``importing pinball (frames): 1200/5000 (24%), 0:00:40 elapsed,
+    about 0:02:07 left``.
+    """
+
+    def __init__(self, *columns: Any, every: float = 10.0, **kwargs: Any) -> None:
+        super().__init__(*columns, **kwargs)
+        self.every = every
+        self._written: dict[TaskID, float] = {}
+
+    def update(self, task_id: TaskID, **kwargs: Any) -> None:
+        super().update(task_id, **kwargs)
+        now = time.monotonic()
+        if now - self._written.get(task_id, -math.inf) >= self.every:
+            self._written[task_id] = now
+            self._line(task_id)
+
+    def stop(self) -> None:
+        for task_id in self._written:
+            self._line(task_id)
+        super().stop()
+
+    def _line(self, task_id: TaskID) -> None:
+        task = self._tasks[task_id]
+        done = f"{task.completed:.0f}"
+        if task.total:
+            done += f"/{task.total:.0f} ({100 * task.completed / task.total:.0f}%)"
+        elapsed = timedelta(seconds=int(task.elapsed or 0))
+        left = task.time_remaining
+        rest = f", about {timedelta(seconds=int(left))} left" if left and not task.finished else ""
+        status = f" {task.fields['status']}" if task.fields.get("status") else ""
+        sys.stderr.write(f"{task.description}: {done}, {elapsed} elapsed{rest}{status}\n")
+        sys.stderr.flush()

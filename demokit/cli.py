@@ -264,8 +264,19 @@ def import_agc_command(
     all_rows: Annotated[
         bool, typer.Option("--all", help="List imported trajectories in the table too.")
     ] = False,
+    limit: Annotated[
+        int | None,
+        typer.Option(help="Import only the first N trajectories that pass the checks."),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print a JSON summary instead of the table.")
+    ] = False,
 ) -> None:
-    """Import Atari Grand Challenge trajectories into a dataset, checked, with both rewards."""
+    """Import Atari Grand Challenge trajectories into a dataset, checked, with both rewards.
+
+    A re-run imports what is missing and replaces interrupted or different copies.
+    Exits with status 1 when nothing could be imported.
+    """
     from pathlib import Path
 
     from rich.console import Console
@@ -284,11 +295,25 @@ def import_agc_command(
         palette=palette,
         workers=workers,
         bumper_penalty=bumper_penalty,
+        limit=limit,
     )
-    with make_progress(transient=True) as bar:
+    with make_progress(transient=True, lines_every=10.0) as bar:
         task = bar.add_task(f"importing {config.game} (frames)", total=None, status="")
         report = import_agc(config, lambda done, n: bar.update(task, completed=done, total=n))
-    Console().print(report.table(all_rows=all_rows))
+    if as_json:
+        import json
+
+        typer.echo(json.dumps(report.to_dict(), indent=1))
+    else:
+        Console().print(report.table(all_rows=all_rows))
+    if not report.ok:
+        from demokit.errors import DatasetError
+
+        raise DatasetError(
+            f"Expected at least one trajectory imported into {report.out}, got none "
+            f"({len(report.skipped)} skipped, {len(report.by_status('filtered'))} filtered); "
+            "see the reasons above"
+        )
 
 
 # --- training: fit, eval --------------------------------------------------------

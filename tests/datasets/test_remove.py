@@ -13,9 +13,7 @@ from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, s
 
 
 @pytest.mark.parametrize("images", [False, True])
-def test_removed_episodes_are_gone_and_the_rest_unchanged(
-    dataset_path: Path, images: bool
-) -> None:
+def test_removed_episodes_are_gone_and_the_rest_unchanged(dataset_path: Path, images: bool) -> None:
     shape, dtype = ((24, 16, 3), "uint8") if images else ((2,), "float32")
     episodes = [
         make_episode(f"e{i}", length=10 + i, seed=i, obs_shape=shape, obs_dtype=dtype)

@@ -80,6 +80,9 @@ class ImportConfig:
         bumper_penalty: λ of Video Pinball's true reward (default: the task's).
         backend: ``"mcap"`` or ``"hdf5"`` (default: from ``out``).
         batch_size: Screens per decoding batch.
+        limit: Import only the first N trajectories (in release-folder and id order)
+            that pass the checks and filters; those already present count too, so a
+            re-run with a larger N imports the next ones.
     """
 
     root: Path
@@ -94,6 +97,7 @@ class ImportConfig:
     bumper_penalty: float | None = None
     backend: str | None = None
     batch_size: int = DEFAULT_BATCH
+    limit: int | None = None
 
     def __post_init__(self) -> None:
         self.root = Path(self.root)
@@ -126,6 +130,8 @@ class ImportConfig:
                 raise ConfigError(f"Expected bumper_penalty >= 0, got {self.bumper_penalty!r}")
         if int(self.batch_size) < 1:
             raise ConfigError(f"Expected batch_size >= 1, got {self.batch_size!r}")
+        if self.limit is not None and int(self.limit) < 1:
+            raise ConfigError(f"Expected --limit >= 1 (trajectories to import), got {self.limit!r}")
 
 
 @dataclass(frozen=True)
@@ -174,6 +180,42 @@ class ImportReport:
         return self.by_status("skipped")
 
     @property
+    def replaced(self) -> list[ReportRow]:
+        """Imported rows that replaced an incomplete or different copy of themselves."""
+        return [r for r in self.imported if r.reason.startswith("replaced")]
+
+    @property
+    def ok(self) -> bool:
+        """Whether the output holds any of the trajectories asked for (imported or present)."""
+        return bool(self.imported or self.by_status("present"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as JSON-serialisable data: counts, frames, speed and every row."""
+        return {
+            "out": str(self.out),
+            "game": self.game,
+            "task_id": self.task_id,
+            "ok": self.ok,
+            "counts": {s: len(self.by_status(s)) for s in ROW_STATUSES},
+            "replaced": len(self.replaced),
+            "frames_imported": self.frames_imported,
+            "seconds": round(self.seconds, 3),
+            "frames_per_second": round(self.frames_per_second, 1),
+            "rows": [
+                {
+                    "trajectory": r.trajectory,
+                    "status": r.status,
+                    "reason": r.reason,
+                    "location": r.location,
+                    "frames": r.frames,
+                    "episode_id": r.episode_id,
+                    "kind": r.kind,
+                }
+                for r in self.rows
+            ],
+        }
+
+    @property
     def frames_imported(self) -> int:
         return sum(r.frames for r in self.imported)
 
@@ -184,6 +226,8 @@ class ImportReport:
     def summary(self) -> str:
         """One line: counts per status, frames and speed."""
         counts = ", ".join(f"{len(self.by_status(s))} {s}" for s in ROW_STATUSES)
+        if self.replaced:
+            counts += f" ({len(self.replaced)} replacing incomplete or different copies)"
         return (
             f"{self.game} -> {self.out} ({self.task_id}): {counts}; "
             f"{self.frames_imported} frames in {self.seconds:.1f} s "
@@ -231,6 +275,7 @@ class _Planned:
     episode_id: str
     rows_total: int
     row_label: str
+    replaces: str = ""  # why the copy already in the dataset is replaced ("" when none)
 
 
 def find_sources(root: Path, game: str) -> list[_Source]:
@@ -309,35 +354,78 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
     out = config.out
     report = ImportReport(out=out, game=game.folder, task_id=game.task_id)
 
-    existing: set[str] = set()
+    existing: dict[str, Any] = {}
     if out.exists():
         from demokit.datasets import open_dataset
 
         with open_dataset(out) as reader:
-            existing = set(reader.episode_ids)
+            existing = {info.episode_id: info for info in reader.episodes}
     planned = _scan(config, game, existing, report)
 
     if not planned:
         report.seconds = time.perf_counter() - t0
+        report.rows.sort(key=_row_order)
         return report
     parent = out.parent if str(out.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
-    before = {p.name for p in parent.iterdir() if p.name.startswith(out.name)}
+    ours = [out, out.with_name(out.name + ".journal"), out.with_name(out.name + ".lock")]
+    before = {p for p in ours if p.exists() or p.is_symlink()}
     ok = False
     try:
         with open_writer(out, game.task_id, backend=config.backend) as writer:
+            writer.remove_episodes(p.episode_id for p in planned if p.replaces)
             _import_planned(config, game, planned, writer, report, progress)
         ok = True
     finally:
-        if not report.imported:
-            # Nothing was imported: leave no trace of a dataset this run created.
-            for p in parent.iterdir():
-                if p.name.startswith(out.name) and p.name not in before:
+        if not report.imported and out not in before:
+            # Nothing was imported: leave no trace of the dataset this run created.
+            for p in ours:
+                if p not in before and (p.exists() or p.is_symlink()):
                     shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
         if ok:
             report.seconds = time.perf_counter() - t0
     report.rows.sort(key=_row_order)
     return report
+
+
+def task_settings(config: ImportConfig, game: GameInfo) -> tuple[dict[str, Any], str]:
+    """The task kwargs and reward version an import stores with every episode."""
+    kwargs: dict[str, Any] = {"frameskip": 1, "repeat_action_probability": 0.0}
+    if game.is_task:
+        from demokit.envs import resolve_task
+        from demokit.envs.pinball import DEFAULT_BUMPER_PENALTY, PLAY_KWARGS
+
+        kwargs = dict(PLAY_KWARGS)  # human play at 60 Hz, as the dataset was recorded
+        lam = config.bumper_penalty
+        kwargs["bumper_penalty"] = float(DEFAULT_BUMPER_PENALTY if lam is None else lam)
+        return kwargs, str(resolve_task(game.task_id).reward_version)
+    kwargs["full_action_space"] = False
+    return kwargs, SCORE_REWARD_VERSION
+
+
+def _difference(info: Any, traj: Trajectory, n: int, config: ImportConfig, game: GameInfo) -> str:
+    """Why the stored copy of a trajectory is not the one this import would write ("" if it is).
+
+    A copy is present when it is complete (not salvaged, closed with its screens'
+    digest), has the rows asked for, comes from the same file (its SHA-256) and was
+    imported with the same palette, task settings and reward version.
+    """
+    from demokit._atomic import to_jsonable
+
+    meta = info.metadata
+    extra = meta.extra
+    kwargs, version = task_settings(config, game)
+    if meta.status == "salvaged" or "screens_sha256" not in extra:
+        return f"replaced an interrupted copy ({info.length} of {n - 1} steps)"
+    if info.length != n - 1 or extra.get("rows") != n:
+        return f"replaced a copy of {extra.get('rows')} rows by {n} rows"
+    if extra.get("source_sha256") != traj.sha256:
+        return "replaced a copy of another version of the trajectory file (SHA-256 differs)"
+    if extra.get("palette") != config.palette:
+        return f"replaced a copy with palette {extra.get('palette')!r} by {config.palette!r}"
+    if to_jsonable(meta.task_kwargs) != to_jsonable(kwargs) or meta.reward_version != version:
+        return "replaced a copy with other task settings or reward version"
+    return ""
 
 
 def _row_order(row: ReportRow) -> tuple[str, str, int, str]:
@@ -347,12 +435,17 @@ def _row_order(row: ReportRow) -> tuple[str, str, int, str]:
 
 
 def _scan(
-    config: ImportConfig, game: GameInfo, existing: set[str], report: ImportReport
+    config: ImportConfig, game: GameInfo, existing: dict[str, Any], report: ImportReport
 ) -> list[_Planned]:
     planned: list[_Planned] = []
+    accepted = 0
     for source in find_sources(config.root, game.folder):
+        if config.limit is not None and accepted >= config.limit:
+            break
         first_db: dict[tuple[str, int], str] = {}
         for traj_id, path in _trajectory_files(source.trajectories):
+            if config.limit is not None and accepted >= config.limit:
+                break
             label = f"{source.label}/{game.folder}/{path.stem}"
             rel = _relative(path, source.root)
             try:
@@ -405,12 +498,16 @@ def _scan(
                     )
                 )
                 continue
+            accepted += 1
+            replaces = ""
             if eid in existing:
-                report.rows.append(
-                    ReportRow(label, "present", "already in the dataset", rel, n, eid)
-                )
-                continue
-            planned.append(_Planned(source, traj, screens[:n], eid, rows_total, label))
+                replaces = _difference(existing[eid], traj, n, config, game)
+                if not replaces:
+                    report.rows.append(
+                        ReportRow(label, "present", "already in the dataset", rel, n, eid)
+                    )
+                    continue
+            planned.append(_Planned(source, traj, screens[:n], eid, rows_total, label, replaces))
     # Ids must be unique across sources too (two copies of one release).
     seen: set[str] = set()
     unique: list[_Planned] = []
@@ -453,20 +550,13 @@ class _Episode:
         self.unmapped: set[int] = set()
         self.ambiguous: set[int] = set()
         self.digests: list[str] = []
-        kwargs: dict[str, Any] = {"frameskip": 1, "repeat_action_probability": 0.0}
+        kwargs, self.reward_version = task_settings(config, game)
         if game.is_task:
             from demokit.envs import resolve_task
-            from demokit.envs.pinball import DEFAULT_BUMPER_PENALTY, PLAY_KWARGS
 
-            kwargs = dict(PLAY_KWARGS)  # human play at 60 Hz, as the dataset was recorded
             self.task: Any = resolve_task(game.task_id)
-            lam = config.bumper_penalty
-            kwargs["bumper_penalty"] = float(DEFAULT_BUMPER_PENALTY if lam is None else lam)
-            self.reward_version = self.task.reward_version
         else:
             self.task = None
-            kwargs["full_action_space"] = False
-            self.reward_version = SCORE_REWARD_VERSION
         self.task_kwargs = kwargs
 
     def metadata(self, extra_after: dict[str, Any] | None = None) -> Any:
@@ -625,11 +715,14 @@ def _import_planned(
                             f"{problem} (stopped by --strict; {len(report.imported)} "
                             "trajectories imported before it are complete in the output)"
                         ) from None
+                    removed = (
+                        f"; its earlier copy was removed ({plan.replaces})" if plan.replaces else ""
+                    )
                     report.rows.append(
                         ReportRow(
                             plan.row_label,
                             "skipped",
-                            problem.detail,
+                            problem.detail + removed,
                             problem.location,
                             len(plan.screens),
                             kind=problem.kind,
@@ -650,7 +743,7 @@ def _import_planned(
                 if batch.last:
                     current.finish()
                     report.rows.append(
-                        ReportRow(plan.row_label, "imported", "", _relative(
+                        ReportRow(plan.row_label, "imported", plan.replaces, _relative(
                             Path(plan.trajectory.source), plan.source.root),
                             len(plan.screens), plan.episode_id)
                     )  # fmt: skip

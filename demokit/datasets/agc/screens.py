@@ -441,6 +441,15 @@ class ScreenPipeline:
             os.close(self._fd)
             self._fd = None
 
+    def _submit(self, chunk: list[str], spec: DecodeSpec, slot: int) -> Future[Any]:
+        assert self._pool is not None
+        future: Future[Any] = Future()
+        try:
+            return self._pool.submit(_decode_job, chunk, spec, slot)
+        except RuntimeError as exc:  # BrokenProcessPool: a worker died
+            future.set_exception(exc)
+            return future
+
     def _result(self, future: Future[Any]) -> Any:
         """A worker's result; a worker that died is a one-line DatasetError."""
         from concurrent.futures.process import BrokenProcessPool
@@ -498,7 +507,7 @@ class ScreenPipeline:
                     free.append(held)
                     held = None
                 slot = free.popleft()
-                fut = self._pool.submit(_decode_job, chunk, spec, slot)
+                fut = self._submit(chunk, spec, slot)
             pending.append(_Pending(key, start, last, fut, chunk, spec, slot))
         while pending:
             yield collect()
