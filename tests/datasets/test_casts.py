@@ -53,11 +53,13 @@ def test_lossy_values_are_one_line_errors(
 
 
 def test_values_that_fit_keep_the_episode_layout(dataset_path: Path) -> None:
-    with open_writer(dataset_path, TASK) as w:
-        with w.begin_episode(EpisodeMetadata("a", TASK), OBS) as ep:
-            _step(ep, np.int8(1), chan=np.float32(0.5))
-            _step(ep, True, np.zeros(2, np.float16), chan=1)  # bool, float16 and int widen
-            _step(ep, np.int8(-3), chan=float("inf"), last=True)  # infinity stays infinite
+    with (
+        open_writer(dataset_path, TASK) as w,
+        w.begin_episode(EpisodeMetadata("a", TASK), OBS) as ep,
+    ):
+        _step(ep, np.int8(1), chan=np.float32(0.5))
+        _step(ep, True, np.zeros(2, np.float16), chan=1)  # bool, float16 and int widen
+        _step(ep, np.int8(-3), chan=float("inf"), last=True)  # infinity stays infinite
     with open_dataset(dataset_path) as ds:
         episode = ds.load_episode("a")
     assert episode.actions.tolist() == [1, 1, -3]
@@ -89,9 +91,11 @@ def test_an_hdf5_dataset_takes_python_numbers_of_its_dtypes(tmp_path: Path) -> N
             with pytest.raises(DatasetError, match="out of the range of int8"):
                 _step(ep, 300)
             _step(ep, 8, chan=0.75, last=True)
-        with pytest.raises(DatasetError, match="int8.*as in the rest of the dataset"):
-            with w.begin_episode(EpisodeMetadata("c", TASK), OBS) as ep:
-                _step(ep, np.int64(1))  # a numpy dtype must cast safely
+        with (
+            pytest.raises(DatasetError, match=r"int8.*as in the rest of the dataset"),
+            w.begin_episode(EpisodeMetadata("c", TASK), OBS) as ep,
+        ):
+            _step(ep, np.int64(1))  # a numpy dtype must cast safely
     with open_dataset(path) as ds:
         assert ds.episode_ids == ["a", "b"]
         assert ds.load_episode("b").actions.tolist() == [7, 8]
