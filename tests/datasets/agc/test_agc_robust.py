@@ -16,7 +16,7 @@ import pytest
 from demokit.cli import main
 from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.agc import ImportConfig, episode_id_for, import_agc
-from tests.datasets.agc.conftest import shifted_palette, write_screens, write_text
+from tests.datasets.agc.conftest import Tree, shifted_palette, write_screens, write_text
 
 pytest.importorskip("ale_py")
 
@@ -206,3 +206,20 @@ def test_cli_limit_json_lines_and_exit_status(
     assert not (tmp_path / "none").exists()
     assert main(["import-agc", str(long_tree), "--limit", "0"]) == 1
     assert "--limit >= 1" in capsys.readouterr().err
+
+
+def test_the_python_example_of_the_docs_runs_as_a_script(agc_tree: Tree, tmp_path: Path) -> None:
+    docs = (Path(__file__).parents[3] / "docs" / "agc.md").read_text()
+    code = docs.split("```python\n", 1)[1].split("```", 1)[0]
+    assert 'if __name__ == "__main__":' in code
+    out = tmp_path / "pinball.h5"
+    code = code.replace('"atari_v2_release"', repr(str(agc_tree.v2)))
+    code = code.replace('"pinball.h5"', repr(str(out)))
+    script = tmp_path / "example.py"
+    script.write_text(code)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, timeout=300)
+    assert done.returncode == 0, done.stderr.decode()
+    assert "3 imported" in done.stdout.decode()
+    with open_dataset(out) as ds:
+        assert len(ds) == 3
