@@ -54,16 +54,31 @@ def _root(
 def stats_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    by: Annotated[
+        str | None,
+        typer.Option(help="Break down by operator, source, status or skill."),
+    ] = None,
+    q: Annotated[
+        list[float] | None,
+        typer.Option("--q", help="Add a top-q table row for this leniency; repeat it."),
+    ] = None,
+    episodes: Annotated[bool, typer.Option("--episodes", help="List every episode.")] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
+    ] = None,
 ) -> None:
-    """Episodes, steps, operators, sources; length and return summaries; proxy/true correlation."""
+    """Episodes, returns, how episodes ended, groups, top-q table, action and key usage.
+
+    Example: demokit stats mc-demos --by operator --q 1 --q 0.25 --q 0.1 --plot mc.png
+    """
     import json
 
-    from demokit.datasets import open_dataset
-    from demokit.datasets.stats import dataset_stats, format_stats
+    from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
-    with open_dataset(path) as ds:
-        stats = dataset_stats(ds)
-    typer.echo(json.dumps(stats) if as_json else format_stats(stats))
+    cfg = StatsConfig(path=path, by=by, qs=tuple(q or ()), episodes=episodes, plot=plot)
+    stats = collect_stats(cfg)
+    typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
 
 @app.command("convert")
@@ -96,6 +111,19 @@ def convert_cmd(
 @app.command("verify")
 def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    rewards: Annotated[
+        bool,
+        typer.Option(
+            "--rewards/--no-rewards", help="Recompute every reward from the stored channels."
+        ),
+    ] = True,
+    replay: Annotated[
+        bool,
+        typer.Option("--replay", help="Re-simulate episodes from their seed and actions."),
+    ] = False,
+    workers: Annotated[
+        int | None, typer.Option(help="Replay processes (default: the CPUs available).")
+    ] = None,
     repair: Annotated[
         bool,
         typer.Option(
@@ -105,10 +133,14 @@ def verify_cmd(
         ),
     ] = False,
 ) -> None:
-    """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
-    from demokit._progress import make_progress
-    from demokit.datasets.verify import format_report, verify_dataset
+    """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes.
 
+    Example: demokit verify runs/alice --replay
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.verify import VerifyConfig, format_report, verify_dataset
+
+    config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
     if repair:
         from demokit.datasets.repair import format_repair, repair_dataset
 
@@ -116,7 +148,14 @@ def verify_cmd(
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(
-            path, lambda done, total: bar.update(task, completed=done, total=total)
+            config.path,
+            lambda done, total: bar.update(task, completed=done, total=total),
+            rewards=config.rewards,
+            replay=config.replay,
+            workers=config.workers,
+            on_phase=lambda name: bar.update(
+                task, description=f"verifying: {name}", completed=0, total=None
+            ),
         )
     typer.echo(format_report(report))
     if not report.ok:
@@ -208,21 +247,28 @@ def record_cmd(
         str,
         typer.Option(help="Ending mid-episode: discard it, or keep it (ended_by_operator)."),
     ] = "discard",
+    countdown: Annotated[
+        float | None,
+        typer.Option(
+            help="Human: seconds each episode waits for a key before it starts (default 3; "
+            "0 = wait for a key)."
+        ),
+    ] = None,
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
-    from demokit.recorder.record import RecordConfig, record
+    from demokit.recorder.record import RecordConfig, SessionSummary, record
 
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
         seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
-        on_quit=on_quit, progress=agent == "scripted",
+        on_quit=on_quit, countdown=countdown, progress=agent == "scripted",
     )  # fmt: skip
-    infos = record(config)
-    kept = sum(i.metadata.status == "complete" for i in infos)
-    typer.echo(
-        f"stored {len(infos)} episodes ({kept} complete, "
-        f"{sum(i.length for i in infos)} steps) in {config.out_path()} ({config.backend()})"
-    )
+    summary = SessionSummary()
+    try:
+        record(config, summary)
+    finally:
+        if summary.path is not None:  # the session ran (normally, or until Ctrl-C / SIGTERM)
+            typer.echo(summary.describe())
 
 
 # --- datasets.agc: import-agc ---------------------------------------------------
@@ -375,6 +421,10 @@ def fit_cmd(
         float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
     threads: Annotated[int | None, typer.Option(help="Torch threads.")] = None,
+    verify: Annotated[
+        bool,
+        typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
+    ] = True,
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
     from demokit.training.fit import FitConfig, fit_outcomes, summary_table
@@ -401,6 +451,7 @@ def fit_cmd(
         patience=patience,
         max_memory_mb=max_memory_mb,
         threads=threads,
+        verify=verify,
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
@@ -555,7 +606,151 @@ def report_cmd(
     )
 
 
+@app.command("relabel")
+def relabel_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset whose rewards to recompute.")],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="The new dataset (.h5/.hdf5 for hdf5; default: DATASET-relabelled, same format)."
+        ),
+    ] = None,
+    bumper_penalty: Annotated[
+        float | None,
+        typer.Option(help="New λ of Video Pinball-RR's true reward (default: each episode's)."),
+    ] = None,
+    reward_version: Annotated[
+        str | None,
+        typer.Option(help="Reward definition to compute (default and only: the task's current)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Recompute proxy, true and implicit rewards from the stored channels into a new dataset.
+
+    Example: demokit relabel agc-pinball.h5 --out agc-pinball-l2.h5 --bumper-penalty 2
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.relabel import RelabelConfig, relabel
+
+    config = RelabelConfig(
+        src=dataset,
+        out=out,
+        bumper_penalty=bumper_penalty,
+        reward_version=reward_version,
+        force=force,
+    )
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("relabelling", total=None, status="")
+        result = relabel(config, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"relabelled {result.episodes} episodes ({result.steps} steps, {result.changed} with "
+        f"new returns) from {result.src} (fingerprint {result.source_fingerprint}) to "
+        f"{result.out} ({result.reward_version}), fingerprint {result.fingerprint}"
+    )
+
+
+export_app = typer.Typer(
+    help="Write a dataset in another tool's format (minari).", no_args_is_help=True
+)
+import_app = typer.Typer(
+    help="Read another tool's dataset into a demokit dataset (minari).", no_args_is_help=True
+)
+app.add_typer(export_app, name="export")
+app.add_typer(import_app, name="import")
+
+
+@export_app.command("minari")
+def export_minari_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset to export.")],
+    dataset_id: Annotated[str, typer.Option("--id", help="The Minari id, NAMESPACE/NAME-vN.")],
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a Minari dataset demokit exported before.")
+    ] = False,
+) -> None:
+    """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos.
+
+    Example: demokit export minari mc-demos --id demokit/mountaincar-human-v0
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariExportConfig, export_minari
+
+    config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("exporting", total=None, status="")
+        res = export_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"exported {res.episodes} episodes ({res.steps} steps) to {res.path}; "
+        f"load it with: minari.load_dataset({res.dataset_id!r})"
+    )
+
+
+@import_app.command("minari")
+def import_minari_cmd(
+    dataset_id: Annotated[
+        str, typer.Argument(help="A Minari id (NAMESPACE/NAME-vN) or a Minari dataset folder.")
+    ],
+    out: Annotated[Path | None, typer.Option(help="The dataset to write (.h5 = hdf5).")] = None,
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles.
+
+    Example: demokit import minari demokit/mountaincar-human-v0 --out mc-back.h5
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariImportConfig, import_minari
+
+    target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
+    config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("importing", total=None, status="")
+        res = import_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"imported {res.episodes} episodes ({res.steps} steps) of {res.dataset_id} into "
+        f"{res.path}, fingerprint {res.fingerprint}"
+    )
+
+
 # --- viewer: video, replay, browse ----------------------------------------------
+
+
+@app.command("replay")
+def replay_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[
+        list[str] | None,
+        typer.Option("--episode", help="An episode id to play; repeat it (default: all)."),
+    ] = None,
+    speed: Annotated[
+        float, typer.Option(help="Speed factor (1 = the rate it was played at).")
+    ] = 1.0,
+    paused: Annotated[bool, typer.Option("--paused", help="Start paused.")] = False,
+) -> None:
+    """Play stored episodes in the recorder's window, with both returns in the HUD.
+
+    Keys: space pause, left/right step, page up/down seek, n/b next/previous
+    episode, up/down speed, q quit.
+
+    Example: demokit replay mc-demos --episode ep-000003 --speed 0.5
+    """
+    from demokit.viewer.replay import ReplayConfig, replay
+
+    replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
 
 
 @app.command("video")
@@ -592,6 +787,45 @@ def video_cmd(
     typer.echo(
         f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
         f"{res.fps:g} fps ({res.method})"
+    )
+
+
+@app.command("browse")
+def browse_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    out: Annotated[Path, typer.Option(help="Folder of the site (open its index.html).")],
+    q: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--q", help="Mark the top q by proxy return; repeat it (default 1 0.5 0.25 0.1)."
+        ),
+    ] = None,
+    previews: Annotated[
+        str,
+        typer.Option(help="Episodes given an animated preview, spread over the ranking, or 'all'."),
+    ] = "24",
+) -> None:
+    """Write a static HTML site of a dataset: sortable table, scatter, one page per episode.
+
+    Example: demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
+
+    cfg = BrowseConfig(
+        dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
+        previews=parse_previews(previews),
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("browse", total=None, status="")
+
+        def advance(stage: str, done: int, total: int) -> None:
+            bar.update(task, description=stage, completed=done, total=total)
+
+        res = browse(cfg, advance)
+    typer.echo(
+        f"wrote {res.index} ({res.episodes} episodes, {res.previews} previews); "
+        "open it in a browser"
     )
 
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import write_atomic
+from demokit._paths import check_output
 from demokit.errors import ConfigError
 
 #: The three quantities compared per method: (key, title, results column, sign).
@@ -192,6 +193,7 @@ def report(config: ReportConfig) -> ReportResult:
     from demokit.training.sweep import load_results
 
     require_package("matplotlib", "report")
+    check_output(config.out, "--out", folder=True)
     data = load_results(config.results)
     rows = data["rows"]
     if not rows:
@@ -348,6 +350,13 @@ def _figure_demonstrations(
     return path
 
 
+def plot_demonstrations(
+    infos: Sequence[Any], qs: Sequence[float], path: Path, task_id: str
+) -> Path:
+    """Proxy against true return per episode, both histograms, the top-q thresholds (a PNG)."""
+    return _figure_demonstrations(infos, qs, path, task_id)
+
+
 def _figure_comparison(
     summaries: Sequence[MethodSummary],
     demo: Mapping[str, float] | None,
@@ -468,6 +477,7 @@ __all__ = [
     "comparison_table",
     "console",
     "markdown_table",
+    "plot_demonstrations",
     "report",
     "summarize",
 ]
