@@ -118,11 +118,15 @@ def test_force_never_replaces_a_folder_of_user_files(tmp_path: Path) -> None:
     plain.write_text("not hdf5")
     with pytest.raises(DatasetError, match="not one"):
         convert(ConvertConfig(src, plain, force=True))
+    folder = tmp_path / "folder"
+    with open_writer(folder, TASK) as w:
+        w.add_episode(make_episode("f"))
     with pytest.raises(DatasetError, match="inside the dataset"):
-        convert(ConvertConfig(runs / "bob.h5", runs / "bob.h5" / "copy", force=True))
+        convert(ConvertConfig(folder, folder / "copy.h5", force=True))
     assert _tree(runs) == before
     assert (other / "notes.txt").read_text() == "mine" and plain.read_text() == "not hdf5"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["other", "plain.h5", "runs"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder", "other", "plain.h5", "runs"]
+    assert sorted(p.name for p in folder.iterdir()) == ["episodes", "index.jsonl", "manifest.json"]
 
 
 def test_force_refuses_a_dataset_holding_user_files(tmp_path: Path) -> None:
