@@ -86,6 +86,44 @@ class MountainCarRR(gym.Env[np.ndarray, np.int64]):
         self.base.close()
 
 
+def batch_step(
+    position: np.ndarray, velocity: np.ndarray, action: int | np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The base env's step for many states at once, with its own constants.
+
+    The same arithmetic as ``MountainCarEnv.step`` (float64, as the env keeps
+    its state), element-wise over arrays: push, gravity, clipping of velocity
+    and position, the stop at the left wall, and termination at the flag.
+    The proxy reward of the step is the new position.
+
+    Args:
+        position: Car positions.
+        velocity: Car velocities (same shape).
+        action: 0 push left, 1 no push, 2 push right; one for all or one per state.
+
+    Returns:
+        ``(position, velocity, terminated)`` after the step.
+
+    >>> p, v, done = batch_step(np.array([-0.5, 0.49]), np.array([0.0, 0.02]), 2)
+    >>> done.tolist()
+    [False, True]
+    """
+    env = _CONSTANTS
+    pos = np.asarray(position, np.float64)
+    vel = np.asarray(velocity, np.float64) + (
+        (np.asarray(action, np.float64) - 1.0) * env.force + np.cos(3 * pos) * (-env.gravity)
+    )
+    vel = np.clip(vel, -env.max_speed, env.max_speed)
+    pos = np.clip(pos + vel, env.min_position, env.max_position)
+    vel = np.where((pos == env.min_position) & (vel < 0), 0.0, vel)
+    terminated = (pos >= env.goal_position) & (vel >= env.goal_velocity)
+    return pos, vel, terminated
+
+
+#: The base env whose constants (force, gravity, bounds, goal) :func:`batch_step` uses.
+_CONSTANTS = MountainCarEnv()
+
+
 def recompute_rewards(
     channels: Mapping[str, np.ndarray],
     terminated: np.ndarray,
