@@ -142,8 +142,15 @@ def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise PolicyError(f"Expected a policy file, got {str(p)!r}, which does not exist")
+    from demokit.training.npzpolicy import is_npz_policy, read_npz_payload
+
     try:
-        data = torch.load(p, map_location="cpu", weights_only=True)
+        if is_npz_policy(p):
+            data = read_npz_payload(p)
+        else:
+            data = torch.load(p, map_location="cpu", weights_only=True)
+    except PolicyError:
+        raise
     except Exception as exc:  # torch.load raises many kinds on foreign or damaged files
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:120]
         raise PolicyError(
