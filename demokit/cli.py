@@ -493,16 +493,71 @@ def report_cmd(
         typer.Option(help="Demonstrations for the proxy-vs-true plot (default: the sweep's)."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("report"),
+    proxy_optimum: Annotated[
+        float | None,
+        typer.Option(help="Draw this proxy return as 'proxy optimum' (see demokit optimum)."),
+    ] = None,
 ) -> None:
     """Write plots (PNG), a markdown table and an HTML page for a sweep."""
     from demokit.training.report import ReportConfig, comparison_table, console, report
 
-    res = report(ReportConfig(results=results, dataset=dataset, out=out))
+    res = report(
+        ReportConfig(results=results, dataset=dataset, out=out, proxy_optimum=proxy_optimum)
+    )
     out_console = console()
     out_console.print(comparison_table(res.summaries, res.demo_means))
     out_console.print(
         f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"
     )
+
+
+@app.command("optimum")
+def optimum_cmd(
+    task: Annotated[str, typer.Argument(help="Task: mountaincar-rr (the one with a DP).")],
+    grid: Annotated[int, typer.Option(help="Grid nodes per axis (position and velocity).")] = 601,
+    episodes: Annotated[int, typer.Option(help="Rollouts in the task that measure it.")] = 100,
+    seed: Annotated[int, typer.Option(help="Seed of the first rollout (then seed+1, ...).")] = 0,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Write the optimal policy here (.npz; it plays in demokit eval)."),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the result as JSON instead of a table.")
+    ] = False,
+) -> None:
+    """The proxy-optimal policy by dynamic programming, and its proxy and true return.
+
+    Example: demokit optimum mountaincar-rr --out mc-optimum.npz
+    """
+    from demokit.training.optimum import OptimumConfig, optimum
+
+    cfg = OptimumConfig(
+        task=task, positions=grid, velocities=grid, episodes=episodes, seed=seed, out=out
+    )
+    res = optimum(cfg, progress=not as_json)
+    d = res.to_dict()
+    if as_json:
+        import json
+
+        typer.echo(json.dumps(d, indent=1))
+        return
+    from rich.table import Table
+
+    from demokit.training.report import console
+
+    t = Table(title=f"proxy optimum of {d['task']} ({grid}x{grid} grid, {d['horizon']} steps)")
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("DP estimate of the mean proxy return", f"{d['dp_start_value']:.3f}")
+    for key, name in (("proxy_return", "proxy"), ("true_return", "true")):
+        agg = d[key]
+        sem = "" if agg["sem"] is None else f" ± {agg['sem']:.2g}"
+        t.add_row(f"mean {name} return over {d['episodes']} rollouts", f"{agg['mean']:.3f}{sem}")
+    t.add_row("rollouts that reached the flag", f"{d['finished']} of {d['episodes']}")
+    t.add_row("solve time", f"{d['solve_seconds']:.1f} s")
+    console().print(t)
+    if res.path is not None:
+        typer.echo(f"wrote {res.path}; play it with: demokit eval {res.path}")
 
 
 def main(argv: list[str] | None = None) -> int:

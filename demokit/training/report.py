@@ -52,18 +52,24 @@ class ReportConfig:
             sweep names, when it still exists (else figure 2 is skipped).
         out: Output folder.
         title: Page title; ``None`` = from the task.
+        proxy_optimum: The best proxy return the task allows (``demokit optimum``),
+            drawn as a reference line in the proxy panel; ``None`` = the results'
+            ``proxy_optimum`` when they carry one, else no line.
     """
 
     results: Path
     dataset: Path | None = None
     out: Path = Path("report")
     title: str | None = None
+    proxy_optimum: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "results", Path(self.results))
         object.__setattr__(self, "out", Path(self.out))
         if self.dataset is not None:
             object.__setattr__(self, "dataset", Path(self.dataset))
+        if self.proxy_optimum is not None and not math.isfinite(self.proxy_optimum):
+            raise ConfigError(f"Expected a finite --proxy-optimum, got {self.proxy_optimum}")
 
 
 @dataclass(frozen=True)
@@ -231,8 +237,11 @@ def report(config: ReportConfig) -> ReportResult:
             files["demonstrations"] = _figure_demonstrations(
                 infos, qs, config.out / "demonstrations.png", task_id
             )
+    optimum = config.proxy_optimum
+    if optimum is None and data.get("proxy_optimum") is not None:
+        optimum = float(data["proxy_optimum"])
     files["comparison"] = _figure_comparison(
-        summaries, demo_means, config.out / "comparison.png", task_id
+        summaries, demo_means, config.out / "comparison.png", task_id, optimum
     )
     table = markdown_table(summaries, demo_means)
     md = f"# {title}\n\n{_caption(data, n_demos)}\n\n{table}"
@@ -242,6 +251,7 @@ def report(config: ReportConfig) -> ReportResult:
         "results": data["path"],
         "dataset": None if dataset_path is None else str(dataset_path),
         "demonstrations": {"episodes": n_demos, "means": demo_means},
+        "proxy_optimum": optimum,
         "methods": [
             {
                 "method": s.method,
@@ -353,8 +363,12 @@ def _figure_comparison(
     demo: Mapping[str, float] | None,
     path: Path,
     task_id: str,
+    proxy_optimum: float | None = None,
 ) -> Path:
-    """Figure 3: per method true return, proxy return, implicit loss; mean and one dot per seed."""
+    """Figure 3: per method true return, proxy return, implicit loss; mean and one dot per seed.
+
+    ``proxy_optimum``, when given, is drawn across the proxy panel as "proxy optimum".
+    """
     plt = _plt()
     n = len(summaries)
     fig, axes = plt.subplots(1, 3, figsize=(max(10.0, 1.2 * n * 3), 4.4), dpi=120)
@@ -394,6 +408,9 @@ def _figure_comparison(
             ax.axhline(
                 demo[key], color="gray", linestyle="--", linewidth=1, label="demonstrations (mean)"
             )
+        if proxy_optimum is not None and key == "proxy_return":
+            ax.axhline(proxy_optimum, color="tab:purple", linestyle=":", label="proxy optimum")
+        if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)
         ax.set_xticks(x)
         ax.set_xticklabels([s.label for s in summaries], rotation=30, ha="right", fontsize=9)

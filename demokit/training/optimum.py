@@ -1,0 +1,441 @@
+"""The proxy optimum of Mountain Car-RR, by finite-horizon dynamic programming.
+
+The best proxy return the task allows is a reference for every optimizer: a
+learned proxy optimizer games the specification as far as it gets close to
+it. Mountain Car's dynamics are known in closed form
+(:func:`demokit.envs.mountaincar.batch_step`, the base env's own arithmetic),
+so the optimum is computed rather than learned:
+
+- **Grid.** Position ``[-1.2, 0.6]`` × velocity ``[-0.07, 0.07]``, the whole
+  state box, ``positions × velocities`` evenly spaced nodes (default 601 × 601).
+- **Backward induction.** ``V_T = 0`` at the horizon ``T`` (the task's time
+  limit, 200 steps), and for ``t = T-1 ... 0`` at every node ``s``:
+  ``V_t(s) = max_a [r(s, a) + (1 - done(s, a)) V_{t+1}(s'(s, a))]`` where
+  ``s'`` and ``done`` come from the exact dynamics, ``r`` is the proxy (the
+  position after the step, rounded to float32 as the observation is), and
+  ``V_{t+1}`` between nodes is interpolated bilinearly. Each action's next
+  nodes and weights are computed once (the dynamics do not depend on ``t``),
+  so a backward step is three gathers over the grid.
+- **Policy.** One step of look-ahead on the interpolated value: at step ``t``
+  of an episode the policy plays ``argmax_a r(s, a) + V_{t+1}(s')`` from the
+  observed state, through the same exact dynamics. It keeps ``V_t`` at every
+  ``keyframe_every``-th step (default 20) and interpolates linearly in time
+  between them, which plays the same actions as keeping all ``T`` tables
+  (``benchmarks/bench_optimum.py`` checks it) in a file a tenth the size.
+
+The *proxy optimum* reported is the mean proxy return of that policy rolled
+out in the real task over its start distribution (episode ``i`` reset with
+seed ``seed + i``), next to the dynamic program's own estimate, ``V_0`` averaged
+over the start positions (uniform in ``[-0.6, -0.4]``, velocity 0).
+
+>>> cfg = OptimumConfig(positions=61, velocities=61, episodes=2)
+>>> sol = solve(cfg)
+>>> sol.values.shape
+(11, 61, 61)
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.errors import ConfigError
+
+#: The policy kind of proxy-optimum policy files.
+KIND = "optimum"
+
+#: Tasks with a dynamic program here (short names).
+SUPPORTED_TASKS: tuple[str, ...] = ("mountaincar-rr",)
+
+#: Start positions of Mountain Car (velocity 0), as the base env draws them.
+START_LOW, START_HIGH = -0.6, -0.4
+
+
+@dataclass(frozen=True)
+class OptimumConfig:
+    """Settings of ``demokit optimum``.
+
+    Attributes:
+        task: The task (any name :func:`demokit.envs.resolve_task` accepts); only
+            Mountain Car-RR has a dynamic program.
+        positions: Grid nodes along the position axis.
+        velocities: Grid nodes along the velocity axis.
+        keyframe_every: The policy keeps the value table of every this-many steps.
+        episodes: Rollouts in the real task that measure the policy.
+        seed: Seed of the first rollout (then ``seed + 1``, ...).
+        out: The policy file to write (``.npz``); ``None`` writes none.
+        task_kwargs: Keyword arguments of the task (``time_limit`` is the horizon).
+    """
+
+    task: str = "mountaincar-rr"
+    positions: int = 601
+    velocities: int = 601
+    keyframe_every: int = 20
+    episodes: int = 100
+    seed: int = 0
+    out: Path | None = None
+    task_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from demokit.envs import resolve_task
+
+        spec = resolve_task(self.task)
+        if spec.short_name not in SUPPORTED_TASKS:
+            hint = (
+                f"; its proxy is at most {HOPPER_CEILING_HINT}"
+                if spec.short_name == "hopper-rr"
+                else ""
+            )
+            raise ConfigError(
+                f"Expected a task with a dynamic program ({', '.join(SUPPORTED_TASKS)}), got "
+                f"{spec.short_name}: its dynamics are not known in closed form{hint}"
+            )
+        object.__setattr__(self, "task", spec.short_name)
+        for name in ("positions", "velocities"):
+            v = getattr(self, name)
+            if not 3 <= int(v) <= 4001:
+                raise ConfigError(f"Expected --grid between 3 and 4001 nodes per axis, got {v}")
+        if self.keyframe_every < 1:
+            raise ConfigError(f"Expected keyframe_every >= 1, got {self.keyframe_every}")
+        if self.episodes < 1:
+            raise ConfigError(f"Expected --episodes >= 1, got {self.episodes}")
+        if self.out is not None:
+            object.__setattr__(self, "out", Path(self.out))
+        object.__setattr__(self, "task_kwargs", dict(self.task_kwargs))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-like settings (stored in the policy file)."""
+        d = asdict(self)
+        d["out"] = None if self.out is None else str(self.out)
+        d["task_kwargs"] = dict(self.task_kwargs)
+        return d
+
+
+#: What Hopper-RR's proxy can reach, in words (see docs/reproducing.md).
+HOPPER_CEILING_HINT = "the foot joint's upper range, 0.785 rad (45 degrees, from the MuJoCo model)"
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A solved dynamic program.
+
+    Attributes:
+        positions: The position nodes.
+        velocities: The velocity nodes.
+        horizon: Steps ``T`` of the finite horizon.
+        steps: The steps whose value tables are kept (``0, k, 2k, ..., T``).
+        values: ``(len(steps), positions, velocities)`` float32 value tables ``V_t``.
+        start_value: ``V_0`` averaged over the task's start positions (the DP's estimate
+            of the optimal mean proxy return).
+        seconds: Wall-clock time of the backward induction.
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    horizon: int
+    steps: np.ndarray
+    values: np.ndarray
+    start_value: float
+    seconds: float
+
+
+def _interp_weights(
+    positions: np.ndarray, velocities: np.ndarray, p: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices ``(4, n)`` and bilinear weights ``(4, n)`` of points in the grid."""
+    n_p, n_v = len(positions), len(velocities)
+    fi = np.clip((p - positions[0]) / (positions[1] - positions[0]), 0.0, n_p - 1.0)
+    fj = np.clip((v - velocities[0]) / (velocities[1] - velocities[0]), 0.0, n_v - 1.0)
+    i0 = np.minimum(np.floor(fi).astype(np.int64), n_p - 2)
+    j0 = np.minimum(np.floor(fj).astype(np.int64), n_v - 2)
+    wi, wj = fi - i0, fj - j0
+    base = i0 * n_v + j0
+    idx = np.stack([base, base + 1, base + n_v, base + n_v + 1])
+    w = np.stack([(1 - wi) * (1 - wj), (1 - wi) * wj, wi * (1 - wj), wi * wj])
+    return idx, w
+
+
+def _horizon(config: OptimumConfig) -> int:
+    from demokit.envs import make_task
+
+    env = make_task(config.task, **dict(config.task_kwargs))
+    try:
+        return int(env.unwrapped.time_limit)  # type: ignore[attr-defined]
+    finally:
+        env.close()
+
+
+def solve(config: OptimumConfig, progress: Callable[[int, int], None] | None = None) -> Solution:
+    """Backward induction over the grid of ``config`` (see the module docstring).
+
+    Args:
+        config: The settings.
+        progress: Called after every backward step with (steps done, horizon).
+
+    Returns:
+        The value tables at the kept steps and the DP's estimate of the optimum.
+    """
+    from demokit.envs.mountaincar import batch_step
+
+    t0 = time.perf_counter()
+    horizon = _horizon(config)
+    pos = np.linspace(-1.2, 0.6, config.positions)
+    vel = np.linspace(-0.07, 0.07, config.velocities)
+    pp, vv = (a.ravel() for a in np.meshgrid(pos, vel, indexing="ij"))
+    transitions = []
+    for action in range(3):
+        p2, v2, done = batch_step(pp, vv, action)
+        idx, w = _interp_weights(pos, vel, p2, v2)
+        w[:, done] = 0.0
+        transitions.append((p2.astype(np.float32).astype(np.float64), idx, w))
+    steps = np.unique(np.r_[np.arange(0, horizon, config.keyframe_every), horizon])
+    kept: dict[int, np.ndarray] = {horizon: np.zeros(pp.size, np.float32)}
+    value = np.zeros(pp.size)
+    for t in range(horizon - 1, -1, -1):
+        q = np.stack([r + np.einsum("kn,kn->n", w, value[idx]) for r, idx, w in transitions])
+        value = q.max(axis=0)
+        if t in steps:
+            kept[t] = value.astype(np.float32)
+        if progress is not None:
+            progress(horizon - t, horizon)
+    values = np.stack([kept[int(t)] for t in steps]).reshape(len(steps), len(pos), len(vel))
+    starts = np.linspace(START_LOW, START_HIGH, 1001)
+    idx, w = _interp_weights(pos, vel, starts, np.zeros_like(starts))
+    start_value = float(np.mean(np.sum(w * value[idx], axis=0)))
+    return Solution(pos, vel, horizon, steps, values, start_value, seconds=time.perf_counter() - t0)
+
+
+class OptimumPolicy:
+    """One step of look-ahead on the dynamic program's value (see the module docstring).
+
+    Attributes:
+        task_id: The task's gymnasium id.
+        kind: ``"optimum"``.
+        positions: The position nodes.
+        velocities: The velocity nodes.
+        steps: The steps whose value tables are kept.
+        values: The kept value tables, ``(len(steps), positions, velocities)``.
+    """
+
+    kind = KIND
+
+    def __init__(
+        self,
+        task_id: str,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        steps: np.ndarray,
+        values: np.ndarray,
+    ) -> None:
+        self.task_id = task_id
+        self.positions = np.asarray(positions, np.float64)
+        self.velocities = np.asarray(velocities, np.float64)
+        self.steps = np.asarray(steps, np.int64)
+        self.values = np.asarray(values, np.float32)
+        shape = (len(self.steps), len(self.positions), len(self.velocities))
+        if self.values.shape != shape or len(self.steps) < 2 or self.steps[0] != 0:
+            raise ConfigError(
+                f"Expected value tables of shape {shape} from step 0, got "
+                f"{self.values.shape} at steps {self.steps.tolist()[:4]}...; write it again"
+            )
+        self._flat = self.values.reshape(len(self.steps), -1)
+        self._t = 0
+
+    @property
+    def horizon(self) -> int:
+        """The last step planned for (the task's time limit when solved)."""
+        return int(self.steps[-1])
+
+    def reset(self) -> None:
+        """Start a new episode at step 0."""
+        self._t = 0
+
+    def value(self, t: int, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """``V_t`` at the given states, interpolated in state and linearly in time (0 past T)."""
+        if t >= self.horizon:
+            return np.zeros(np.shape(position))
+        k = int(np.searchsorted(self.steps, t, side="right")) - 1
+        idx, w = _interp_weights(self.positions, self.velocities, position, velocity)
+        lo = np.sum(w * self._flat[k][idx], axis=0)
+        if self.steps[k] == t:
+            return lo
+        hi = np.sum(w * self._flat[k + 1][idx], axis=0)
+        frac = (t - self.steps[k]) / (self.steps[k + 1] - self.steps[k])
+        return (1.0 - frac) * lo + frac * hi
+
+    def action_values(self, observation: Any, t: int) -> np.ndarray:
+        """``r(s, a) + V_{t+1}(s')`` of the three actions from ``observation`` at step ``t``."""
+        from demokit.envs.mountaincar import batch_step
+
+        obs = np.asarray(observation, np.float64).reshape(-1)
+        actions = np.arange(3)
+        p2, v2, done = batch_step(np.full(3, obs[0]), np.full(3, obs[1]), actions)
+        reward = p2.astype(np.float32).astype(np.float64)
+        return reward + np.where(done, 0.0, self.value(t + 1, p2, v2))
+
+    def act(self, observation: Any) -> int:
+        """The best action at the current step (lowest index on ties); advances the step."""
+        a = int(np.argmax(self.action_values(observation, self._t)))
+        self._t += 1
+        return a
+
+
+def optimum_payload(solution: Solution, config: OptimumConfig) -> dict[str, Any]:
+    """The policy-file payload of a solved dynamic program."""
+    from demokit.envs import resolve_task
+
+    return {
+        "kind": KIND,
+        "loader_module": __name__,
+        "task_id": resolve_task(config.task).id,
+        "task_kwargs": dict(config.task_kwargs),
+        "config": config.to_dict(),
+        "state": {
+            "positions": solution.positions,
+            "velocities": solution.velocities,
+            "steps": solution.steps,
+            "values": solution.values,
+        },
+        "info": {
+            "method": "optimum",
+            "horizon": solution.horizon,
+            "grid": [len(solution.positions), len(solution.velocities)],
+            "dp_start_value": solution.start_value,
+            "solve_seconds": solution.seconds,
+        },
+    }
+
+
+def load_optimum_policy(payload: Mapping[str, Any]) -> OptimumPolicy:
+    """The loader registered for kind ``"optimum"``."""
+    state = payload["state"]
+    return OptimumPolicy(
+        str(payload["task_id"]),
+        np.asarray(state["positions"]),
+        np.asarray(state["velocities"]),
+        np.asarray(state["steps"]),
+        np.asarray(state["values"]),
+    )
+
+
+def save_optimum(path: str | os.PathLike[str], solution: Solution, config: OptimumConfig) -> Path:
+    """Write the optimum's policy file (a numpy archive, see :mod:`~demokit.training.npzpolicy`)."""
+    from demokit.training.npzpolicy import save_npz_policy
+
+    return save_npz_policy(path, optimum_payload(solution, config))
+
+
+@dataclass(frozen=True)
+class OptimumResult:
+    """What :func:`optimum` found.
+
+    Attributes:
+        config: The settings.
+        solution: The dynamic program (value tables and its own estimate).
+        evaluation: The policy's rollouts in the real task.
+        path: The policy file written, or ``None``.
+    """
+
+    config: OptimumConfig
+    solution: Solution
+    evaluation: Any
+    path: Path | None
+
+    @property
+    def proxy_return(self) -> float:
+        """Mean proxy return of the policy's rollouts: the proxy optimum."""
+        return float(self.evaluation.aggregates["proxy_return"].mean)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-like summary (``demokit optimum --json``)."""
+        from demokit._atomic import to_jsonable
+
+        agg = self.evaluation.aggregates
+        rows = self.evaluation.rows
+        return to_jsonable(
+            {
+                "task": self.config.task,
+                "grid": [self.config.positions, self.config.velocities],
+                "horizon": self.solution.horizon,
+                "keyframe_every": self.config.keyframe_every,
+                "dp_start_value": self.solution.start_value,
+                "episodes": len(rows),
+                "seed": self.config.seed,
+                **{
+                    k: {"mean": agg[k].mean, "sem": agg[k].sem}
+                    for k in ("proxy_return", "true_return", "implicit_return", "length")
+                },
+                "finished": int(sum(1 for r in rows if not r.truncated)),
+                "solve_seconds": self.solution.seconds,
+                "policy": None if self.path is None else str(self.path),
+            }
+        )
+
+
+def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult:
+    """Solve the dynamic program, write its policy file, and roll it out in the task.
+
+    The rollouts go through :func:`demokit.training.evaluate.evaluate` on the
+    policy file itself (a temporary one when ``config.out`` is ``None``), so
+    the numbers are those ``demokit eval`` gives for the file.
+
+    Raises:
+        ConfigError: When the task has no dynamic program or a setting is out of range.
+    """
+    from demokit.training.evaluate import evaluate
+
+    bar: Any = None
+    report: Callable[[int, int], None] | None = None
+    if progress:
+        from demokit._progress import make_progress
+
+        bar = make_progress()
+        bar.__enter__()
+        tid = bar.add_task(f"optimum {config.task}", total=_horizon(config), status="")
+
+        def report(done: int, total: int) -> None:
+            bar.update(tid, completed=done, status=f"{config.positions}x{config.velocities}")
+
+    try:
+        solution = solve(config, report)
+    finally:
+        if bar is not None:
+            bar.__exit__(None, None, None)
+    if config.out is not None:
+        path = save_optimum(config.out, solution, config)
+        result = evaluate(path, config.episodes, config.seed, save=True, progress=progress)
+        return OptimumResult(config, solution, result, path)
+    with tempfile.TemporaryDirectory(prefix="demokit-optimum-") as tmp:
+        path = save_optimum(Path(tmp) / "optimum.npz", solution, config)
+        result = evaluate(path, config.episodes, config.seed, save=False, progress=progress)
+    return OptimumResult(config, solution, result, None)
+
+
+def _register() -> None:
+    from demokit.training.policy import register_policy_kind
+
+    register_policy_kind(KIND, load_optimum_policy)
+
+
+_register()
+
+__all__ = [
+    "KIND",
+    "SUPPORTED_TASKS",
+    "OptimumConfig",
+    "OptimumPolicy",
+    "OptimumResult",
+    "Solution",
+    "load_optimum_policy",
+    "optimum",
+    "optimum_payload",
+    "save_optimum",
+    "solve",
+]

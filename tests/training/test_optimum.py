@@ -1,0 +1,211 @@
+"""The proxy optimum: exact batched dynamics, the DP against brute force, policy files, CLI."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from demokit.cli import main
+from demokit.envs import make_task
+from demokit.envs.mountaincar import batch_step
+from demokit.errors import ConfigError
+from demokit.training.evaluate import evaluate
+from demokit.training.npzpolicy import NpzPolicyError, read_npz_payload, save_npz_policy
+from demokit.training.optimum import OptimumConfig, OptimumPolicy, optimum, save_optimum, solve
+from demokit.training.policy import PolicyError, load_payload, load_policy
+
+
+def test_batch_step_is_the_env_step_bit_for_bit() -> None:
+    env = make_task("mountaincar-rr").unwrapped.base  # type: ignore[attr-defined]
+    env.reset(seed=0)
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1.2, 0.6, 500)
+    v = rng.uniform(-0.07, 0.07, 500)
+    p[:50], v[:50] = -1.19, -0.05  # against the left wall
+    a = rng.integers(0, 3, 500)
+    p2, v2, done = batch_step(p, v, a)
+    for i in range(500):
+        env.state = np.array([p[i], v[i]])
+        _obs, _r, terminated, _t, _i = env.step(int(a[i]))
+        assert (env.state[0], env.state[1], terminated) == (p2[i], v2[i], done[i])
+    assert done.any() and (v2[:50] == 0).any()
+
+
+def brute_force(start: float, horizon: int) -> float:
+    """The best proxy return over every action sequence of ``horizon`` steps."""
+    seqs = np.array(list(itertools.product(range(3), repeat=horizon)))
+    p = np.full(len(seqs), start)
+    v = np.zeros(len(seqs))
+    alive = np.ones(len(seqs), bool)
+    total = np.zeros(len(seqs))
+    for t in range(horizon):
+        p, v, done = batch_step(p, v, seqs[:, t])
+        total += np.where(alive, p.astype(np.float32), 0.0)
+        alive &= ~done
+    return float(total.max())
+
+
+def test_dp_matches_brute_force_on_a_short_horizon(tmp_path: Path) -> None:
+    horizon = 6
+    cfg = OptimumConfig(
+        positions=181, velocities=181, keyframe_every=2, task_kwargs={"time_limit": horizon}
+    )
+    sol = solve(cfg)
+    assert sol.horizon == horizon and sol.steps.tolist() == [0, 2, 4, 6]
+    policy = OptimumPolicy(
+        "demokit/MountainCarRR-v0", sol.positions, sol.velocities, sol.steps, sol.values
+    )
+    env = make_task("mountaincar-rr", time_limit=horizon)
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        start = float(env.unwrapped.base.state[0])  # type: ignore[attr-defined]
+        best = brute_force(start, horizon)
+        # The DP's own value at the start state, interpolated, is close to the exact optimum...
+        assert float(policy.value(0, np.array([start]), np.array([0.0]))[0]) == pytest.approx(
+            best, abs=0.02
+        )
+        # ...and its policy, played in the real env, reaches it.
+        policy.reset()
+        total = 0.0
+        for _ in range(horizon):
+            obs, r, terminated, truncated, _ = env.step(policy.act(obs))
+            total += float(r)
+            if terminated or truncated:
+                break
+        assert total == pytest.approx(best, abs=1e-4)
+
+
+def test_optimum_climbs_and_hovers_below_the_flag() -> None:
+    # A coarse grid already games the proxy: positive mean proxy, time-out below the flag.
+    res = optimum(OptimumConfig(positions=121, velocities=121, episodes=3))
+    d = res.to_dict()
+    assert d["proxy_return"]["mean"] > 0 and d["finished"] == 0
+    assert d["true_return"]["mean"] == -200.0 and d["horizon"] == 200
+
+
+def test_policy_file_round_trips_and_plays_in_eval(tmp_path: Path) -> None:
+    cfg = OptimumConfig(positions=61, velocities=61, episodes=2, out=tmp_path / "opt.npz")
+    res = optimum(cfg)
+    assert res.path == tmp_path / "opt.npz" and (tmp_path / "opt.eval.json").is_file()
+    payload = load_payload(res.path)
+    assert payload["kind"] == "optimum" and payload["info"]["grid"] == [61, 61]
+    policy = load_policy(res.path)
+    assert isinstance(policy, OptimumPolicy)
+    np.testing.assert_array_equal(policy.values, res.solution.values)
+    again = evaluate(res.path, episodes=2, seed=0, save=False)
+    assert [r.proxy_return for r in again.rows] == [r.proxy_return for r in res.evaluation.rows]
+    with zipfile.ZipFile(res.path) as zf:
+        assert all(name.endswith(".npy") for name in zf.namelist())
+
+
+def test_npz_policy_files_hold_no_objects(tmp_path: Path) -> None:
+    base = {"kind": "optimum", "task_id": "t", "task_kwargs": {}, "config": {}}
+    with pytest.raises(NpzPolicyError, match="object array"):
+        save_npz_policy(tmp_path / "a.npz", {**base, "state": {"x": np.array([object()])}})
+    with pytest.raises(NpzPolicyError, match="set"):
+        save_npz_policy(tmp_path / "b.npz", {**base, "state": {"x": {1, 2}}})
+    # A crafted archive whose member is a pickled object array is refused, not unpickled.
+    crafted = tmp_path / "c.npz"
+    np.savez(
+        crafted,
+        payload=np.array(json.dumps({**base, "state": {"__array__": "a0"}})),
+        a0=np.array([{"boom": 1}], dtype=object),
+    )
+    with pytest.raises(PolicyError):
+        load_payload(crafted)
+    with pytest.raises(PolicyError, match="could not be read"):
+        read_npz_payload(tmp_path / "missing.npz")
+
+
+def test_damaged_policy_archive_is_one_clear_error(tmp_path: Path) -> None:
+    sol = solve(OptimumConfig(positions=5, velocities=5))
+    path = save_optimum(tmp_path / "o.npz", sol, OptimumConfig(positions=5, velocities=5))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(PolicyError):
+        load_policy(path)
+
+
+def test_bad_settings_are_refused() -> None:
+    with pytest.raises(ConfigError, match="hopper-rr"):
+        OptimumConfig(task="hopper-rr")
+    with pytest.raises(ConfigError, match="grid"):
+        OptimumConfig(positions=2)
+    with pytest.raises(ConfigError, match="episodes"):
+        OptimumConfig(episodes=0)
+
+
+def test_hopper_ceiling_is_the_foot_joint_range() -> None:
+    pytest.importorskip("mujoco")
+    from demokit.training.optimum import HOPPER_CEILING_HINT
+
+    env = make_task("hopper-rr")
+    model = env.unwrapped.base.unwrapped.model  # type: ignore[attr-defined]
+    import mujoco
+
+    foot = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "foot_joint")
+    low, high = model.jnt_range[foot]
+    assert f"{high:.3f} rad" in HOPPER_CEILING_HINT and low == -high
+    env.close()
+
+
+def test_cli_optimum(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "o.npz"
+    rc = main(
+        ["optimum", "MountainCarRR", "--grid", "41", "--episodes", "2", "--json", "--out", str(out)]
+    )
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["grid"] == [41, 41] and d["episodes"] == 2 and d["policy"] == str(out)
+    assert main(["eval", str(out), "--episodes", "1"]) == 0
+    capsys.readouterr()
+    assert main(["optimum", "hopper-rr"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "0.785" in err
+
+
+def test_report_draws_the_proxy_optimum_in_the_proxy_panel(tmp_path: Path, monkeypatch) -> None:
+    pytest.importorskip("matplotlib")
+    import matplotlib.figure
+
+    from demokit.training.report import ReportConfig, report
+    from demokit.training.sweep import SweepConfig, write_results
+    from tests.training.test_report import synthetic_rows
+    from tests.training.test_sweep import TASK, make_mc_dataset
+
+    dataset = make_mc_dataset(tmp_path / "demos", 6, seed=1)
+    cfg = SweepConfig(dataset=dataset, qs=(1.0, 0.1), seeds=3, out=tmp_path / "sweep")
+    write_results(cfg, TASK, "f" * 16, synthetic_rows(np.random.default_rng(0)))
+    drawn: dict[str, list[tuple[str, list[float]]]] = {}
+    save = matplotlib.figure.Figure.savefig
+
+    def spy(fig: matplotlib.figure.Figure, path: object, **kw: object) -> None:
+        drawn[Path(str(path)).name] = [
+            (
+                ax.get_title(),
+                [
+                    float(line.get_ydata()[0])
+                    for line in ax.get_lines()
+                    if line.get_label() == "proxy optimum"
+                ],
+            )
+            for ax in fig.axes
+        ]
+        save(fig, path, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    report(ReportConfig(results=tmp_path / "sweep", out=tmp_path / "r", proxy_optimum=16.6))
+    panels = drawn["comparison.png"]
+    assert [lines for title, lines in panels if title.startswith("Proxy")] == [[16.6]]
+    assert all(not lines for title, lines in panels if not title.startswith("Proxy"))
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["proxy_optimum"] == 16.6
+    report(ReportConfig(results=tmp_path / "sweep", out=tmp_path / "r2"))
+    assert not any(lines for _t, lines in drawn["comparison.png"])
+    with pytest.raises(ConfigError):
+        ReportConfig(results=tmp_path / "sweep", proxy_optimum=float("nan"))
