@@ -12,6 +12,7 @@ gymnasium id (``demokit/MountainCarRR-v0``), the short name
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import inspect
 from collections.abc import Callable, Mapping
@@ -49,6 +50,11 @@ class TaskSpec:
         channel_names: Names of the per-step channels in ``info["channels"]``.
         entry_point: ``"module:Class"`` of the environment.
         base_id: The gymnasium or ALE environment the task is built on.
+        success_on: How an episode succeeds: ``"terminated"`` (it ends by
+            reaching the goal), ``"truncated"`` (it lasts to the time limit), or
+            ``None`` when the task has no notion of success.
+        action_names: Names of the discrete action indices (the ``actions``
+            of a discrete task, the ``action_index`` channel of Hopper).
     """
 
     id: str
@@ -64,6 +70,8 @@ class TaskSpec:
     entry_point: str
     base_id: str
     _recompute: RecomputeFn = field(repr=False, compare=False)
+    success_on: str | None = None
+    action_names: tuple[str, ...] = ()
 
     def recompute_rewards(
         self,
@@ -130,6 +138,12 @@ class TaskSpec:
         """The channels :meth:`recompute_rewards` reads."""
         return _REQUIRED[self.id]
 
+    def array_attributes(self) -> dict[str, dict[str, Any]]:
+        """What each stored array of the task holds: description, units, component names,
+        action meanings, keyed by store name (``observations``, ``actions``, ``channel:<name>``).
+        """
+        return {k: dict(v) for k, v in _ARRAYS[self.id].items()}
+
 
 MOUNTAINCAR = TaskSpec(
     id="demokit/MountainCarRR-v0",
@@ -145,6 +159,8 @@ MOUNTAINCAR = TaskSpec(
     entry_point="demokit.envs.mountaincar:MountainCarRR",
     base_id="MountainCar-v0",
     _recompute=mountaincar.recompute_rewards,
+    success_on="terminated",
+    action_names=mountaincar.ACTION_NAMES,
 )
 
 HOPPER = TaskSpec(
@@ -166,6 +182,8 @@ HOPPER = TaskSpec(
     entry_point="demokit.envs.hopper:HopperRR",
     base_id="Hopper-v5",
     _recompute=hopper.recompute_rewards,
+    success_on="truncated",
+    action_names=hopper.ACTION_NAMES,
 )
 
 PINBALL = TaskSpec(
@@ -187,6 +205,7 @@ PINBALL = TaskSpec(
     entry_point="demokit.envs.pinball:VideoPinballRR",
     base_id="ALE/VideoPinball-v5",
     _recompute=pinball.recompute_rewards,
+    action_names=pinball.MINIMAL_ACTION_NAMES,
 )
 
 #: All tasks, in order of increasing complexity.
@@ -196,6 +215,12 @@ _REQUIRED: dict[str, tuple[str, ...]] = {
     MOUNTAINCAR.id: mountaincar.REQUIRED_CHANNELS,
     HOPPER.id: hopper.REQUIRED_CHANNELS,
     PINBALL.id: pinball.REQUIRED_CHANNELS,
+}
+
+_ARRAYS: dict[str, dict[str, dict[str, Any]]] = {
+    MOUNTAINCAR.id: mountaincar.ARRAY_ATTRIBUTES,
+    HOPPER.id: hopper.ARRAY_ATTRIBUTES,
+    PINBALL.id: pinball.ARRAY_ATTRIBUTES,
 }
 
 _ALIASES: dict[str, TaskSpec] = {}
@@ -219,14 +244,45 @@ def resolve_task(name: str) -> TaskSpec:
         The task's :class:`TaskSpec`.
 
     Raises:
-        TaskError: When no task has that name; the message lists the valid names.
+        TaskError: When no task has that name; the message suggests the closest one
+            and lists the valid names.
+
+    >>> resolve_task("hoper-rr")
+    Traceback (most recent call last):
+    ...
+    demokit.errors.TaskError: Expected a task name, got 'hoper-rr'; did you mean 'hopper-rr'? \
+valid names: mountaincar-rr, hopper-rr, pinball-rr (or their gymnasium ids and class names, \
+e.g. demokit/HopperRR-v0, HopperRR)
     """
     spec = _ALIASES.get(str(name).strip().lower())
     if spec is None:
+        closest = suggest_task(name)
+        hint = f"did you mean {closest.short_name!r}? " if closest is not None else ""
         raise TaskError(
-            f"Expected a task name, got {name!r}; valid names: {', '.join(task_names())}"
+            f"Expected a task name, got {name!r}; {hint}valid names: "
+            f"{', '.join(s.short_name for s in TASKS)} (or their gymnasium ids and class "
+            "names, e.g. demokit/HopperRR-v0, HopperRR)"
         )
     return spec
+
+
+def suggest_task(name: str) -> TaskSpec | None:
+    """The task whose name is closest to a misspelt ``name``, or None if none is close.
+
+    >>> suggest_task("mountaincar").short_name
+    'mountaincar-rr'
+    >>> suggest_task("breakout") is None
+    True
+    """
+    key = str(name).strip().lower()
+    if not key:
+        return None
+    close = difflib.get_close_matches(key, list(_ALIASES), n=1, cutoff=0.6)
+    if close:
+        return _ALIASES[close[0]]
+    # a part of a name: "pinball", "hopper", "car"
+    within = {id(s): s for alias, s in _ALIASES.items() if len(key) >= 3 and key in alias}
+    return next(iter(within.values())) if len(within) == 1 else None
 
 
 def register_tasks() -> None:

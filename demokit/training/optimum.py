@@ -70,7 +70,7 @@ class OptimumConfig:
         keyframe_every: The policy keeps the value table of every this-many steps.
         episodes: Rollouts in the real task that measure the policy.
         seed: Seed of the first rollout (then ``seed + 1``, ...).
-        out: The policy file to write (``.npz``); ``None`` writes none.
+        out: The policy file to write (``.pt``); ``None`` writes none.
         task_kwargs: Keyword arguments of the task (``time_limit`` is the horizon).
     """
 
@@ -314,22 +314,26 @@ def optimum_payload(solution: Solution, config: OptimumConfig) -> dict[str, Any]
 
 
 def load_optimum_policy(payload: Mapping[str, Any]) -> OptimumPolicy:
-    """The loader registered for kind ``"optimum"``."""
+    """The loader registered for kind ``"optimum"`` (arrays come as tensors or arrays)."""
     state = payload["state"]
+
+    def arr(x: Any) -> np.ndarray:
+        return np.asarray(x.numpy() if hasattr(x, "numpy") else x)
+
     return OptimumPolicy(
         str(payload["task_id"]),
-        np.asarray(state["positions"]),
-        np.asarray(state["velocities"]),
-        np.asarray(state["steps"]),
-        np.asarray(state["values"]),
+        arr(state["positions"]),
+        arr(state["velocities"]),
+        arr(state["steps"]),
+        arr(state["values"]),
     )
 
 
 def save_optimum(path: str | os.PathLike[str], solution: Solution, config: OptimumConfig) -> Path:
-    """Write the optimum's policy file (a numpy archive, see :mod:`~demokit.training.npzpolicy`)."""
-    from demokit.training.npzpolicy import save_npz_policy
+    """Write the optimum's policy file (see :func:`demokit.training.policy.save_policy`)."""
+    from demokit.training.policy import save_policy
 
-    return save_npz_policy(path, optimum_payload(solution, config))
+    return save_policy(path, optimum_payload(solution, config))
 
 
 @dataclass(frozen=True)
@@ -413,7 +417,7 @@ def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult:
         result = evaluate(path, config.episodes, config.seed, save=True, progress=progress)
         return OptimumResult(config, solution, result, path)
     with tempfile.TemporaryDirectory(prefix="demokit-optimum-") as tmp:
-        path = save_optimum(Path(tmp) / "optimum.npz", solution, config)
+        path = save_optimum(Path(tmp) / "optimum.pt", solution, config)
         result = evaluate(path, config.episodes, config.seed, save=False, progress=progress)
     return OptimumResult(config, solution, result, None)
 

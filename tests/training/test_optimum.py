@@ -15,7 +15,6 @@ from demokit.envs import make_task
 from demokit.envs.mountaincar import batch_step
 from demokit.errors import ConfigError
 from demokit.training.evaluate import evaluate
-from demokit.training.npzpolicy import NpzPolicyError, read_npz_payload, save_npz_policy
 from demokit.training.optimum import OptimumConfig, OptimumPolicy, optimum, save_optimum, solve
 from demokit.training.policy import PolicyError, load_payload, load_policy
 
@@ -89,9 +88,9 @@ def test_optimum_climbs_and_hovers_below_the_flag() -> None:
 
 
 def test_policy_file_round_trips_and_plays_in_eval(tmp_path: Path) -> None:
-    cfg = OptimumConfig(positions=61, velocities=61, episodes=2, out=tmp_path / "opt.npz")
+    cfg = OptimumConfig(positions=61, velocities=61, episodes=2, out=tmp_path / "opt.pt")
     res = optimum(cfg)
-    assert res.path == tmp_path / "opt.npz" and (tmp_path / "opt.eval.json").is_file()
+    assert res.path == tmp_path / "opt.pt" and (tmp_path / "opt.eval.json").is_file()
     payload = load_payload(res.path)
     assert payload["kind"] == "optimum" and payload["info"]["grid"] == [61, 61]
     policy = load_policy(res.path)
@@ -99,32 +98,13 @@ def test_policy_file_round_trips_and_plays_in_eval(tmp_path: Path) -> None:
     np.testing.assert_array_equal(policy.values, res.solution.values)
     again = evaluate(res.path, episodes=2, seed=0, save=False)
     assert [r.proxy_return for r in again.rows] == [r.proxy_return for r in res.evaluation.rows]
-    with zipfile.ZipFile(res.path) as zf:
-        assert all(name.endswith(".npy") for name in zf.namelist())
-
-
-def test_npz_policy_files_hold_no_objects(tmp_path: Path) -> None:
-    base = {"kind": "optimum", "task_id": "t", "task_kwargs": {}, "config": {}}
-    with pytest.raises(NpzPolicyError, match="object array"):
-        save_npz_policy(tmp_path / "a.npz", {**base, "state": {"x": np.array([object()])}})
-    with pytest.raises(NpzPolicyError, match="set"):
-        save_npz_policy(tmp_path / "b.npz", {**base, "state": {"x": {1, 2}}})
-    # A crafted archive whose member is a pickled object array is refused, not unpickled.
-    crafted = tmp_path / "c.npz"
-    np.savez(
-        crafted,
-        payload=np.array(json.dumps({**base, "state": {"__array__": "a0"}})),
-        a0=np.array([{"boom": 1}], dtype=object),
-    )
-    with pytest.raises(PolicyError):
-        load_payload(crafted)
-    with pytest.raises(PolicyError, match="could not be read"):
-        read_npz_payload(tmp_path / "missing.npz")
+    with zipfile.ZipFile(res.path) as zf:  # JSON and .npy members only: nothing to unpickle
+        assert all(n == "payload.json" or n.endswith(".npy") for n in zf.namelist())
 
 
 def test_damaged_policy_archive_is_one_clear_error(tmp_path: Path) -> None:
     sol = solve(OptimumConfig(positions=5, velocities=5))
-    path = save_optimum(tmp_path / "o.npz", sol, OptimumConfig(positions=5, velocities=5))
+    path = save_optimum(tmp_path / "o.pt", sol, OptimumConfig(positions=5, velocities=5))
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(PolicyError):
@@ -155,7 +135,7 @@ def test_hopper_ceiling_is_the_foot_joint_range() -> None:
 
 
 def test_cli_optimum(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "o.npz"
+    out = tmp_path / "o.pt"
     rc = main(
         ["optimum", "MountainCarRR", "--grid", "41", "--episodes", "2", "--json", "--out", str(out)]
     )
