@@ -247,21 +247,28 @@ def record_cmd(
         str,
         typer.Option(help="Ending mid-episode: discard it, or keep it (ended_by_operator)."),
     ] = "discard",
+    countdown: Annotated[
+        float | None,
+        typer.Option(
+            help="Human: seconds each episode waits for a key before it starts (default 3; "
+            "0 = wait for a key)."
+        ),
+    ] = None,
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
-    from demokit.recorder.record import RecordConfig, record
+    from demokit.recorder.record import RecordConfig, SessionSummary, record
 
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
         seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
-        on_quit=on_quit, progress=agent == "scripted",
+        on_quit=on_quit, countdown=countdown, progress=agent == "scripted",
     )  # fmt: skip
-    infos = record(config)
-    kept = sum(i.metadata.status == "complete" for i in infos)
-    typer.echo(
-        f"stored {len(infos)} episodes ({kept} complete, "
-        f"{sum(i.length for i in infos)} steps) in {config.out_path()} ({config.backend()})"
-    )
+    summary = SessionSummary()
+    try:
+        record(config, summary)
+    finally:
+        if summary.path is not None:  # the session ran (normally, or until Ctrl-C / SIGTERM)
+            typer.echo(summary.describe())
 
 
 # --- datasets.agc: import-agc ---------------------------------------------------
@@ -303,8 +310,19 @@ def import_agc_command(
     all_rows: Annotated[
         bool, typer.Option("--all", help="List imported trajectories in the table too.")
     ] = False,
+    limit: Annotated[
+        int | None,
+        typer.Option(help="Import only the first N trajectories that pass the checks."),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print a JSON summary instead of the table.")
+    ] = False,
 ) -> None:
-    """Import Atari Grand Challenge trajectories into a dataset, checked, with both rewards."""
+    """Import Atari Grand Challenge trajectories into a dataset, checked, with both rewards.
+
+    A re-run imports what is missing and replaces interrupted or different copies.
+    Exits with status 1 when nothing could be imported.
+    """
     from pathlib import Path
 
     from rich.console import Console
@@ -323,11 +341,25 @@ def import_agc_command(
         palette=palette,
         workers=workers,
         bumper_penalty=bumper_penalty,
+        limit=limit,
     )
-    with make_progress(transient=True) as bar:
+    with make_progress(transient=True, lines_every=10.0) as bar:
         task = bar.add_task(f"importing {config.game} (frames)", total=None, status="")
         report = import_agc(config, lambda done, n: bar.update(task, completed=done, total=n))
-    Console().print(report.table(all_rows=all_rows))
+    if as_json:
+        import json
+
+        typer.echo(json.dumps(report.to_dict(), indent=1))
+    else:
+        Console().print(report.table(all_rows=all_rows))
+    if not report.ok:
+        from demokit.errors import DatasetError
+
+        raise DatasetError(
+            f"Expected at least one trajectory imported into {report.out}, got none "
+            f"({len(report.skipped)} skipped, {len(report.by_status('filtered'))} filtered); "
+            "see the reasons above"
+        )
 
 
 # --- training: fit, eval --------------------------------------------------------
@@ -810,6 +842,45 @@ def video_cmd(
     typer.echo(
         f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
         f"{res.fps:g} fps ({res.method})"
+    )
+
+
+@app.command("browse")
+def browse_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    out: Annotated[Path, typer.Option(help="Folder of the site (open its index.html).")],
+    q: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--q", help="Mark the top q by proxy return; repeat it (default 1 0.5 0.25 0.1)."
+        ),
+    ] = None,
+    previews: Annotated[
+        str,
+        typer.Option(help="Episodes given an animated preview, spread over the ranking, or 'all'."),
+    ] = "24",
+) -> None:
+    """Write a static HTML site of a dataset: sortable table, scatter, one page per episode.
+
+    Example: demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
+
+    cfg = BrowseConfig(
+        dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
+        previews=parse_previews(previews),
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("browse", total=None, status="")
+
+        def advance(stage: str, done: int, total: int) -> None:
+            bar.update(task, description=stage, completed=done, total=total)
+
+        res = browse(cfg, advance)
+    typer.echo(
+        f"wrote {res.index} ({res.episodes} episodes, {res.previews} previews); "
+        "open it in a browser"
     )
 
 
