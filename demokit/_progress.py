@@ -41,8 +41,12 @@ def make_progress(transient: bool = False, lines_every: float | None = None) -> 
     )
     console = Console(file=sys.stderr)
     if lines_every is not None and not console.is_terminal:
-        return LineProgress(*columns, console=console, transient=True, every=lines_every)
-    return Progress(*columns, console=console, transient=transient)
+        # it writes its own lines; rich's display stays off (no stray blank line at the end)
+        return LineProgress(*columns, console=console, every=lines_every, disable=True)
+    # A transient bar shows nothing in a log; disabled, it does not leave a blank line
+    # there either (ahead of an error message, say).
+    disable = transient and not console.is_terminal
+    return Progress(*columns, console=console, transient=transient, disable=disable)
 
 
 class LineProgress(Progress):

@@ -99,8 +99,8 @@ def _cases() -> list[Any]:
 
 
 def _assert_one_line_error(err: str, out: str, mentions: str) -> None:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
+    lines = err.splitlines()
+    assert len(lines) == 1, err  # not even a blank line left by a progress bar
     assert lines[0].startswith("error: "), err
     assert mentions.lower() in lines[0].lower(), err
     assert "Traceback" not in err and out == ""
@@ -274,3 +274,23 @@ def test_sigterm_stops_a_long_command_like_ctrl_c(tmp_path: Path) -> None:
     with open_dataset(out) as ds:  # closed properly: no interrupted episode left behind
         assert len(ds) >= 1
         assert ds.verify().ok
+
+
+# --- tables at 80 columns -----------------------------------------------------------
+
+
+def test_tasks_and_stats_fit_80_columns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("COLUMNS", "80")
+    monkeypatch.chdir(tmp_path)  # a short path in the stats header
+    out = Path("mc.h5")
+    record = ["record", "mountaincar-rr", "--agent", "scripted", "--episodes", "2"]
+    assert main([*record, "--out", str(out)]) == 0
+    capsys.readouterr()
+    for argv in (["tasks"], ["stats", str(out), "--by", "operator", "--q", "1", "--q", "0.5"]):
+        assert main(argv) == 0
+        text = capsys.readouterr().out
+        too_wide = [line for line in text.splitlines() if len(line) > 80]
+        assert not too_wide, too_wide
+        assert "…" not in text  # nothing cut off

@@ -86,7 +86,7 @@ def test_commands_refuse_an_output_under_a_file_before_any_work(
     monkeypatch.chdir(tmp_path)
     (tmp_path / "f").write_text("notes")
     assert main(argv) == 1
-    err = capsys.readouterr().err.strip()
+    err = capsys.readouterr().err
     # the output is named, not the missing input: it was checked first
     assert err.startswith("error: ") and len(err.splitlines()) == 1, err
     assert ("--out" in err or "DST" in err) and "'f'" in err, err

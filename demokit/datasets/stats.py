@@ -308,6 +308,24 @@ def dataset_stats(reader: DatasetReader) -> dict[str, Any]:
     return out
 
 
+def text_table(head: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> list[str]:
+    """Plain-text columns as narrow as their cells: the first ``left`` left-aligned, the
+    rest right-aligned, two spaces apart.
+
+    >>> text_table(["", "mean"], [["length", "154.3"], ["true_return", "-154.3"]])
+    ['               mean', 'length        154.3', 'true_return  -154.3']
+    """
+    widths = [max(len(str(c)) for c in col) for col in zip(head, *rows, strict=True)]
+    lines = []
+    for row in (head, *rows):
+        cells = [
+            str(c).ljust(w) if i < left else str(c).rjust(w)
+            for i, (c, w) in enumerate(zip(row, widths, strict=True))
+        ]
+        lines.append("  ".join(cells).rstrip())
+    return lines
+
+
 def format_stats(stats: dict[str, Any]) -> str:
     """A plain-text report of :func:`dataset_stats` output."""
 
@@ -326,19 +344,18 @@ def format_stats(stats: dict[str, Any]) -> str:
         f"sources    {counts(stats['sources'])}",
         f"statuses   {counts(stats['statuses'])}",
         "",
-        f"{'':17}{'mean':>10}{'std':>10}{'min':>10}{'q25':>10}{'median':>10}{'q75':>10}{'max':>10}",
     ]
+    columns = ("mean", "std", "min", "q25", "median", "q75", "max")
     keys = ["length", "proxy_return", "true_return", "implicit_return"]
     if stats.get("achieved_fps_episodes", 1):
         keys.append("achieved_fps")
-    for key in keys:
-        s = stats[key]
-        cells = "".join(
-            f"{num(s[k]):>10}" for k in ("mean", "std", "min", "q25", "median", "q75", "max")
-        )
-        lines.append(f"{key:17}{cells}")
+    rows = [[key, *(num(stats[key][k]) for k in columns)] for key in keys]
     if not stats.get("achieved_fps_episodes", 1):
-        lines.append(f"{'achieved_fps':17}{'-':>10}  (no human recordings)")
+        rows.append(["achieved_fps", "-", *[""] * (len(columns) - 1)])
+    table = text_table(["", *columns], rows)
+    if not stats.get("achieved_fps_episodes", 1):
+        table[-1] += "  (no human recordings)"
+    lines += table
     lines.append("")
     lines.append(
         f"proxy/true return correlation: pearson {num(stats['proxy_true_correlation'])}, "

@@ -29,6 +29,7 @@ from demokit.datasets.stats import (
     group_stats,
     key_usage,
     readable_ids,
+    text_table,
 )
 from demokit.errors import ConfigError
 
@@ -154,19 +155,6 @@ def _num(v: Any, fmt: str = ".4g") -> str:
     return "-" if v is None else format(v, fmt)
 
 
-def _table(head: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> list[str]:
-    """Plain-text columns: the first ``left`` left-aligned, the rest right-aligned."""
-    widths = [max(len(str(c)) for c in col) for col in zip(head, *rows, strict=True)]
-    lines = []
-    for row in (head, *rows):
-        cells = [
-            str(c).ljust(w) if i < left else str(c).rjust(w)
-            for i, (c, w) in enumerate(zip(row, widths, strict=True))
-        ]
-        lines.append("  ".join(cells).rstrip())
-    return lines
-
-
 def format_report(stats: dict[str, Any]) -> str:
     """The plain-text report of :func:`collect_stats`."""
     lines = [format_stats(stats), ""]
@@ -180,27 +168,14 @@ def format_report(stats: dict[str, Any]) -> str:
     groups = stats.get("groups")
     if groups:
         by = groups["by"]
-        lines += ["", f"by {by}:"]
-        head = [
-            by,
-            "episodes",
-            "success",
-            "term",
-            "trunc",
-            "neither",
-            "proxy",
-            "true",
-            "implicit",
-            "corr",
-        ]
+        lines += ["", f"by {by}: (ended = terminated/truncated/neither)"]
+        head = [by, "episodes", "success", "ended", "proxy", "true", "implicit", "corr"]
         rows = [
             [
                 r[by],
                 str(r["episodes"]),
                 _num(r["success_rate"], ".1%"),
-                str(r["terminated"]),
-                str(r["truncated"]),
-                str(r["none"]),
+                f"{r['terminated']}/{r['truncated']}/{r['none']}",
                 _num(r["proxy_return_mean"]),
                 _num(r["true_return_mean"]),
                 _num(r["implicit_return_mean"]),
@@ -208,7 +183,7 @@ def format_report(stats: dict[str, Any]) -> str:
             ]
             for r in groups["rows"]
         ]
-        lines += _table(head, rows)
+        lines += text_table(head, rows)
     if stats.get("top_q"):
         lines += ["", "top q by proxy return (Definition 3 weights):"]
         head = ["q", "episodes", "threshold", "proxy", "true", "implicit"]
@@ -223,7 +198,7 @@ def format_report(stats: dict[str, Any]) -> str:
             ]
             for r in stats["top_q"]
         ]
-        lines += _table(head, rows, left=0)
+        lines += text_table(head, rows, left=0)
     actions = stats.get("actions")
     if actions:
         lines += ["", f"actions ({actions['source']}, {actions['steps']} steps):"]
@@ -231,7 +206,7 @@ def format_report(stats: dict[str, Any]) -> str:
             [str(r["action"]), r["name"], str(r["steps"]), f"{r['share']:.1%}"]
             for r in sorted(actions["rows"], key=lambda r: -r["steps"])
         ]
-        lines += _table(["index", "action", "steps", "share"], rows, left=2)
+        lines += text_table(["index", "action", "steps", "share"], rows, left=2)
     keys = stats.get("keys")
     if keys:
         lines += [
@@ -239,7 +214,7 @@ def format_report(stats: dict[str, Any]) -> str:
             f"keys held ({keys['steps']} recorded steps; none held {keys['no_key_share']:.1%}):",
         ]
         rows = [[r["key"], str(r["steps"]), f"{r['share']:.1%}"] for r in keys["rows"]]
-        lines += _table(["key", "steps", "share"], rows)
+        lines += text_table(["key", "steps", "share"], rows)
     if stats.get("episode_rows"):
         lines += ["", "episodes:"]
         head = [
@@ -267,7 +242,7 @@ def format_report(stats: dict[str, Any]) -> str:
             ]
             for r in stats["episode_rows"]
         ]
-        lines += _table(head, rows, left=5)
+        lines += text_table(head, rows, left=5)
     if stats.get("unreadable"):
         bad = stats["unreadable"]
         lines += [
