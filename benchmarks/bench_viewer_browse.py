@@ -1,7 +1,8 @@
 """``demokit browse`` on a large Hopper-RR dataset: seconds to write the whole site.
 
 Records 40 scripted Hopper-RR episodes, then repeats them under new ids until
-the dataset holds ``--episodes`` (3,835 by default) in hdf5, and times
+the dataset holds ``--episodes`` (3,835 by default), in ``--backend`` (mcap
+by default: it is written fastest), and times
 :func:`demokit.viewer.browse.browse` with the default settings (every episode
 listed and given a page, 24 sampled previews).
 
@@ -34,7 +35,7 @@ def build(path: Path, count: int) -> int:
     from demokit.datasets import open_dataset, open_writer
     from demokit.recorder.record import RecordConfig, record
 
-    seed_path = path.with_name("seed.h5")
+    seed_path = path.with_name("seed")
     record(RecordConfig("hopper-rr", out=seed_path, agent="scripted", episodes=40, seed=0))
     with open_dataset(seed_path) as reader:
         seeds = [reader.load_episode(e) for e in reader.episode_ids]
@@ -54,10 +55,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=3835)
     parser.add_argument("--previews", type=int, default=24)
+    parser.add_argument("--backend", choices=("mcap", "hdf5"), default="mcap")
     args = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="bench-browse-"))
     try:
-        path = root / "hopper.h5"
+        path = root / ("hopper.h5" if args.backend == "hdf5" else "hopper")
         steps = build(path, args.episodes)
         t0 = time.perf_counter()
         with open_dataset(path) as reader:
@@ -79,6 +81,7 @@ def main() -> None:
             json.dumps(
                 {
                     "benchmark": "viewer_browse",
+                    "backend": args.backend,
                     "episodes": res.episodes,
                     "steps": steps,
                     "previews": res.previews,

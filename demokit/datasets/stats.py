@@ -1,7 +1,8 @@
 """Dataset statistics: summaries from the episode index, and breakdowns that read a few arrays.
 
-:func:`dataset_stats` needs the index only. :func:`episode_ends` (how each
-episode ended), :func:`group_stats` (per operator, source, status or skill),
+:func:`dataset_stats` needs the index only. :func:`load_readable` and
+:func:`episode_ends` (how each episode ended), :func:`group_stats` (per
+operator, source, status or skill),
 :func:`action_usage` and :func:`key_usage` read the small per-step arrays
 (the end flags, the actions, the held keys), never the observations.
 
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.api import DatasetReader, EpisodeInfo
+from demokit.datasets.api import DatasetReader, EpisodeInfo, FlatArrays
 from demokit.datasets.schema import EpisodeMetadata
 from demokit.errors import ConfigError, DatasetError
 
@@ -111,16 +112,20 @@ def is_human(metadata: EpisodeMetadata) -> bool:
     return not str(metadata.operator).startswith(("scripted:", "policy:"))
 
 
-def readable_ids(reader: DatasetReader) -> tuple[list[str], dict[str, str]]:
-    """The episodes whose step arrays can be read, and the error of each that cannot.
+def load_readable(
+    reader: DatasetReader, names: Sequence[str]
+) -> tuple[FlatArrays | None, dict[str, str]]:
+    """The named arrays of every episode that can be read, and the error of each that cannot.
 
-    Reads one small array of every episode (the end flags); a damaged episode
-    (checksum, truncation) is left out instead of failing every statistic.
+    One pass over the dataset when nothing is damaged; otherwise each episode
+    is tried alone and a damaged one (checksum, truncation) is left out instead
+    of failing every statistic. ``None`` when no episode can be read.
     """
     ids = reader.episode_ids
+    if not ids:
+        return None, {}
     try:
-        reader.load_arrays(["terminated"], ids)
-        return ids, {}
+        return reader.load_arrays(list(names), ids), {}
     except DatasetError:
         pass
     good, bad = [], {}
@@ -130,15 +135,16 @@ def readable_ids(reader: DatasetReader) -> tuple[list[str], dict[str, str]]:
             good.append(eid)
         except DatasetError as exc:
             bad[eid] = str(exc)
-    return good, bad
+    return (reader.load_arrays(list(names), good) if good else None), bad
 
 
-def episode_ends(reader: DatasetReader, episode_ids: Sequence[str] | None = None) -> dict[str, str]:
-    """Episode id to how it ended (one of :data:`ENDS`), from its last step's flags."""
-    ids = reader.episode_ids if episode_ids is None else list(episode_ids)
-    if not ids:
+def episode_ends(flat: FlatArrays | None) -> dict[str, str]:
+    """Episode id to how it ended (one of :data:`ENDS`), from its last step's flags.
+
+    ``flat`` holds the ``terminated`` and ``truncated`` arrays (:func:`load_readable`).
+    """
+    if flat is None:
         return {}
-    flat = reader.load_arrays(["terminated", "truncated"], ids)
     term, trunc = flat["terminated"], flat["truncated"]
     out: dict[str, str] = {}
     for i, eid in enumerate(flat.episode_ids):

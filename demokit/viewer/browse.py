@@ -204,7 +204,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
     """
     from demokit import __version__
     from demokit.datasets import open_dataset
-    from demokit.datasets.stats import episode_ends, readable_ids
+    from demokit.datasets.stats import episode_ends, load_readable
     from demokit.envs import resolve_task
     from demokit.errors import DatasetError
     from demokit.training.select import quantilize
@@ -221,8 +221,10 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
                     f"Expected episodes in {config.dataset}, got none; record some first"
                 )
             spec = resolve_task(reader.task_id)
-            ids, unreadable = readable_ids(reader)
-            ends = episode_ends(reader, ids)
+            names = ["terminated", "truncated", "proxy_rewards", "true_rewards"]
+            rewards, unreadable = load_readable(reader, names)  # one pass over the steps
+            ends = episode_ends(rewards)
+            ids = [] if rewards is None else list(rewards.episode_ids)
             fingerprint = reader.fingerprint()
             selections = [quantilize(infos, q) for q in config.qs]
             members = [set(s.episode_ids) for s in selections]
@@ -237,7 +239,6 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
             ]
             (tmp / "episodes").mkdir()
             made = _write_previews(reader, infos, slugs, sample, config, tmp, progress)
-            rewards = reader.load_arrays(["proxy_rewards", "true_rewards"], ids) if ids else None
             offsets = {} if rewards is None else {e: k for k, e in enumerate(rewards.episode_ids)}
             mode = (
                 "every episode"

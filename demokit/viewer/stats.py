@@ -28,7 +28,7 @@ from demokit.datasets.stats import (
     format_stats,
     group_stats,
     key_usage,
-    readable_ids,
+    load_readable,
     text_table,
 )
 from demokit.errors import ConfigError
@@ -102,10 +102,11 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
         out = dataset_stats(reader)
         infos = list(reader.episodes)
         spec = resolve_task(reader.task_id)
-        ids, unreadable = readable_ids(reader)
+        flat, unreadable = load_readable(reader, ["terminated", "truncated"])
         if unreadable:
             out["unreadable"] = unreadable
-        ends = episode_ends(reader, ids)
+        ends = episode_ends(flat)
+        ids = [] if flat is None else list(flat.episode_ids)
         out["ends"] = dict(Counter(ends.values()))
         out["success_on"] = spec.success_on
         out["success_rate"] = (

@@ -119,3 +119,28 @@ def test_pages_in_chromium(site: Path, mc_dataset: Path, chromium: Chromium) -> 
     )
     chromium.call("Runtime.evaluate", expression="0")  # collect what is still queued
     assert chromium.errors == []
+
+
+def test_a_damaged_episode_is_listed_and_named(mc_dataset: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from mcap.reader import make_reader
+
+    from demokit.viewer.stats import StatsConfig, collect_stats
+
+    copy = tmp_path / "mc"
+    shutil.copytree(mc_dataset, copy)
+    f = copy / "episodes" / "ep-000001.mcap"
+    with open(f, "rb") as fh:
+        chunk = make_reader(fh).get_summary().chunk_indexes[0]  # type: ignore[union-attr]
+    data = bytearray(f.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0x40
+    f.write_bytes(bytes(data))
+    stats = collect_stats(StatsConfig(copy, episodes=True))
+    assert list(stats["unreadable"]) == ["ep-000001"] and stats["episodes"] == 4
+    assert sum(stats["ends"].values()) == 3
+    res = browse(BrowseConfig(copy, tmp_path / "site", previews=None))
+    assert res.unreadable == ("ep-000001",) and res.previews == 3
+    page = (tmp_path / "site" / "episodes" / "ep-000001.html").read_text()
+    assert "could not be read" in page
+    assert [r["end"] for r in _data(tmp_path / "site")["episodes"]].count("unreadable") == 1
