@@ -321,7 +321,10 @@ class Hud:
             (self.font, f"proxy return {state.proxy_return:10.3f}", TEXT),
             (self.font, f"true return  {state.true_return:10.3f}", TEXT),
             *(
-                [(self.small, f"  proxy paid at the end; {state.proxy_note}", ACCENT)]
+                [
+                    (self.small, "  (paid on the last step; so far:)", DIM),
+                    (self.font, state.proxy_note, ACCENT),
+                ]
                 if state.proxy_note
                 else []
             ),

@@ -329,30 +329,44 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
 
     env = make_task(config.spec.id, **config.resolved_task_kwargs())
     stream: EpisodeStream | None = None
+    opened = False
     try:
         with open_writer(config.out_path(), config.spec.id, backend=config.backend()) as writer:
-            try:
-                if config.agent == "scripted":
-                    from demokit.recorder.scripted import make_demonstrator, run_scripted
+            opened = True
+            if config.agent == "scripted":
+                from demokit.recorder.scripted import make_demonstrator, run_scripted
 
-                    demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
-                    fields = episode_fields(config, None, demonstrator.name)
-                    stream = EpisodeStream(env, writer, fields)
-                    return run_scripted(stream, demonstrator, config, config.resolved_fps())
-                session = human_session(config, writer, env)
-                stream = session.stream
-                return session.run()
-            except KeyboardInterrupt:
-                if summary is not None:
-                    summary.interrupted = True
-                raise
-            finally:
-                if summary is not None:
-                    summary.path, summary.backend = config.out_path(), config.backend()
-                    if stream is not None:
-                        stream.discard()  # idempotent; the runners already dropped it
-                        summary.kept = list(stream.kept)
-                        summary.discarded = stream.discarded
-                    summary.in_dataset = len(writer.episode_ids())
+                demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
+                fields = episode_fields(config, None, demonstrator.name)
+                stream = EpisodeStream(env, writer, fields)
+                return run_scripted(stream, demonstrator, config, config.resolved_fps())
+            session = human_session(config, writer, env)
+            stream = session.stream
+            return session.run()
+    except KeyboardInterrupt:
+        if summary is not None:
+            summary.interrupted = True
+        raise
     finally:
         env.close()
+        if summary is not None and opened:
+            _fill_summary(summary, config, stream)
+
+
+def _fill_summary(
+    summary: SessionSummary, config: RecordConfig, stream: EpisodeStream | None
+) -> None:
+    """Fill ``summary`` from the dataset as it is after the writer closed (the truth on disk)."""
+    from demokit.datasets import open_dataset
+    from demokit.errors import DemokitError
+
+    summary.path, summary.backend = config.out_path(), config.backend()
+    begun = set(stream.begun) if stream is not None else set()
+    summary.discarded = stream.discarded if stream is not None else 0
+    try:
+        with open_dataset(summary.path) as ds:
+            summary.kept = [e for e in ds.episodes if e.episode_id in begun]
+            summary.in_dataset = len(ds)
+    except (DemokitError, OSError):  # unreadable now: say what the session itself saw
+        summary.kept = list(stream.kept) if stream is not None else []
+        summary.in_dataset = None

@@ -361,7 +361,7 @@ class HumanSession:
             return ""
         steps = self.stream.steps
         mean = self._preview_sum / steps if steps else 0.0
-        return f"{self._preview[1]} {mean:10.3f}"
+        return f"{self._preview[1]} {mean:8.3f}"
 
     def hud_state(self) -> HudState:
         """What the HUD shows now."""

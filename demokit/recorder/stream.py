@@ -26,6 +26,7 @@ class EpisodeStream:
 
     Attributes:
         kept: Index rows of the episodes stored so far, in order.
+        begun: Ids of every episode begun, in order (stored, discarded or open).
         discarded: How many episodes with steps were dropped.
         terminated: Whether the last step ended the episode by the task's own
             end condition (as opposed to a time-out).
@@ -54,6 +55,7 @@ class EpisodeStream:
         self.done = False
         self.terminated = False
         self.kept: list[EpisodeInfo] = []
+        self.begun: list[str] = []
         self.discarded = 0
         self._last_ts: float | None = None
         self._active_s = 0.0
@@ -75,6 +77,7 @@ class EpisodeStream:
             episode_id=self.episode_id, seed=seed, start_time=time.time(), **fields
         )
         self.episode = self.writer.begin_episode(meta, obs)
+        self.begun.append(self.episode_id)
         self.seed = seed
         self.observation, self.info = obs, info
         self.steps = 0

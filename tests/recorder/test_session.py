@@ -407,7 +407,7 @@ def test_escape_before_an_episode_starts_ends_at_once(tmp_path: Path) -> None:
 def test_hopper_hud_shows_the_running_mean_ankle_angle(tmp_path: Path) -> None:
     path = tmp_path / "hop"
     with session_for("hopper-rr", path) as s:
-        assert s.proxy_note() == f"mean ankle angle {0.0:10.3f}"
+        assert s.proxy_note() == f"mean ankle angle {0.0:8.3f}"
         post((pygame.KEYDOWN, pygame.K_e))
         frames(s, 12)
         state = s.hud_state()
@@ -416,7 +416,7 @@ def test_hopper_hud_shows_the_running_mean_ankle_angle(tmp_path: Path) -> None:
     with open_dataset(path) as ds:
         ep = ds.load_episode(ds.episode_ids[0])
     mean = float(np.mean(ep.channels["ankle_angle"].astype(np.float64)))
-    assert abs(mean) > 1e-3 and note == f"mean ankle angle {mean:10.3f}"
+    assert abs(mean) > 1e-3 and note == f"mean ankle angle {mean:8.3f}"
 
 
 def test_mountaincar_hud_has_no_proxy_note(tmp_path: Path) -> None:
