@@ -127,18 +127,42 @@ def _replay_job(job: tuple[str, list[str]]) -> tuple[int, list[dict[str, Any]]]:
     ]
 
 
+def _episodes(reader: DatasetReader, ids: Sequence[str]) -> Iterator[Episode | DemokitError]:
+    """The episodes, read with one read per array where the backend has one layout (hdf5)."""
+    from demokit.datasets._layout import build_episode
+
+    layout = getattr(reader, "layout", None)
+    if layout is not None:
+        try:
+            flat = reader.load_arrays(list(layout.specs), ids, verify=False)
+        except DemokitError:
+            pass  # find the episode that fails, one by one
+        else:
+            by_id = {i.episode_id: i for i in reader.episodes}
+            for k, eid in enumerate(ids):
+                sl, osl = flat.step_slice(k), flat.obs_slice(k)
+                arrays = {n: flat[n][osl if n == "observations" else sl] for n in layout.specs}
+                yield build_episode(by_id[eid].metadata, arrays, layout)
+            return
+    for eid in ids:
+        try:
+            yield reader.load_episode(eid, verify=False)
+        except DemokitError as exc:
+            yield exc
+
+
 def _replay_ids(reader: DatasetReader, ids: Sequence[str]) -> list[Problem]:
     out = []
     by_id = {i.episode_id: i for i in reader.episodes}
-    for eid in ids:
-        info = by_id[eid]
+    for eid, episode in zip(ids, _episodes(reader, ids), strict=True):
         try:
-            episode = reader.load_episode(eid)
+            if isinstance(episode, DemokitError):
+                raise episode
             message = replay_episode(episode)
         except DemokitError as exc:
             message = f"cannot replay: {exc}"
         if message is not None:
-            out.append(Problem("replay", message, eid, info.location))
+            out.append(Problem("replay", message, eid, by_id[eid].location))
     return out
 
 
@@ -154,22 +178,6 @@ def _env(task_id: str, task_kwargs: dict[str, Any]) -> Any:
     return env
 
 
-def simulate(episode: Episode) -> Iterator[tuple[Any, float, float, bool, bool]]:
-    """Yield (observation, proxy, true, terminated, truncated) of the replayed steps.
-
-    The first item is the reset observation (rewards 0, flags false).
-    """
-    m = episode.metadata
-    env = _env(m.task_id, dict(m.task_kwargs))
-    obs, _ = env.reset(seed=m.seed)
-    yield obs, 0.0, 0.0, False, False
-    for action in episode.actions:
-        obs, _, terminated, truncated, info = env.step(action)
-        yield obs, info["proxy_reward"], info["true_reward"], bool(terminated), bool(truncated)
-        if terminated or truncated:
-            return
-
-
 def replay_episode(episode: Episode) -> str | None:
     """Replay one episode; ``None`` when it repeats, else where and how it diverges."""
     from demokit.datasets.verify import REWARD_ATOL, REWARD_RTOL
@@ -181,17 +189,27 @@ def replay_episode(episode: Episode) -> str | None:
     true = np.zeros(t_max)
     term = np.zeros(t_max, bool)
     trunc = np.zeros(t_max, bool)
+    m = episode.metadata
+    env = _env(m.task_id, dict(m.task_kwargs))
+    obs, _ = env.reset(seed=m.seed)
+    if np.shape(obs) != stored_obs.shape[1:]:
+        return (
+            f"replay gives observations of shape {np.shape(obs)}, stored "
+            f"{stored_obs.shape[1:]}; the episode was not recorded with this task"
+        )
+    sim_obs[0] = obs
+    step = env.step
     n = 0
-    for k, (obs, p, u, te, tr) in enumerate(simulate(episode)):
-        if np.shape(obs) != stored_obs.shape[1:]:
-            return (
-                f"replay gives observations of shape {np.shape(obs)}, stored "
-                f"{stored_obs.shape[1:]}; the episode was not recorded with this task"
-            )
-        sim_obs[k] = obs
-        if k:
-            proxy[k - 1], true[k - 1], term[k - 1], trunc[k - 1] = p, u, te, tr
-        n = k
+    for action in episode.actions.tolist() if episode.actions.ndim == 1 else episode.actions:
+        obs, _, te, tr, info = step(action)
+        sim_obs[n + 1] = obs
+        proxy[n] = info["proxy_reward"]
+        true[n] = info["true_reward"]
+        term[n] = te
+        trunc[n] = tr
+        n += 1
+        if te or tr:
+            break
     # Observation k is after step k - 1: compare step by step, reset observation first.
     if np.issubdtype(stored_obs.dtype, np.floating):
         same_obs = np.isclose(sim_obs[: n + 1], stored_obs[: n + 1], OBS_RTOL, OBS_ATOL)
@@ -230,4 +248,4 @@ def replay_episode(episode: Episode) -> str | None:
     return None
 
 
-__all__ = ["replay_episode", "replay_episodes", "replayable", "simulate"]
+__all__ = ["replay_episode", "replay_episodes", "replayable"]

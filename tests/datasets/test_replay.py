@@ -85,3 +85,44 @@ def test_cli_replay(dataset_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert main(["verify", str(dataset_path), "--replay", "--workers", "1"]) == 0
     assert main(["verify", str(dataset_path), "--replay", "--workers", "0"]) == 1
     assert "Expected --workers >= 1, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGINT"])
+def test_replay_workers_die_with_the_command(tmp_path: Path, sig: str) -> None:
+    import contextlib
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    base = rollout(MC, 3000, seed=0, time_limit=10_000)  # random play: no flag reached
+    copies = [base.with_metadata(episode_id=f"ep-{k:06d}") for k in range(30)]
+    path = _write(tmp_path / "mc.h5", MC, copies)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    cmd = [sys.executable, "-m", "demokit", "verify", str(path), "--replay", "--workers", "2"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    parent = psutil.Process(proc.pid)
+    deadline = time.monotonic() + 60
+    workers: list[psutil.Process] = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        # Workers are forked by the fork server, a child of the command.
+        workers = []
+        for p in parent.children(recursive=True):
+            with contextlib.suppress(psutil.NoSuchProcess):
+                if p.ppid() != proc.pid:
+                    workers.append(p)
+        if len(workers) >= 2:
+            break
+        time.sleep(0.05)
+    assert len(workers) >= 2, "the replay finished before its workers were seen"
+    everyone = parent.children(recursive=True)
+    os.kill(proc.pid, getattr(signal, sig))
+    proc.communicate(timeout=30)
+    _, alive = psutil.wait_procs(everyone, timeout=15)
+    assert alive == []
+    if sig == "SIGINT":
+        assert proc.returncode == 130
