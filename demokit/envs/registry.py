@@ -12,6 +12,7 @@ gymnasium id (``demokit/MountainCarRR-v0``), the short name
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import inspect
 from collections.abc import Callable, Mapping
@@ -228,6 +229,38 @@ for _spec in TASKS:
         _ALIASES[_alias.lower()] = _spec
 
 
+def format_tasks(rows: list[dict[str, Any]], width: int = 80) -> str:
+    """Tasks as text blocks that stay readable in any terminal width.
+
+    Args:
+        rows: :meth:`TaskSpec.describe` dicts, each with a ``keys`` entry added
+            (the default key map in words).
+        width: Columns to wrap to.
+    """
+    import textwrap
+
+    width = max(width, 40)
+    blocks = []
+    for row in rows:
+        head = f"{row['short_name']}  {row['id']}, base {row['base']}, {row['default_fps']} fps"
+        lines = textwrap.wrap(head, width, subsequent_indent="  ")
+        for label, key in (
+            ("proxy U", "proxy"),
+            ("true U*", "true"),
+            ("actions", "actions"),
+            ("keys", "keys"),
+        ):
+            lines += textwrap.wrap(
+                str(row[key]),
+                width,
+                initial_indent=f"  {label:<9}",
+                subsequent_indent=" " * 11,
+                break_on_hyphens=False,
+            )
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
 def task_names() -> list[str]:
     """Every accepted task name: ids, short names and class-like names."""
     return [n for s in TASKS for n in (s.id, s.short_name, s.name)]
@@ -243,14 +276,45 @@ def resolve_task(name: str) -> TaskSpec:
         The task's :class:`TaskSpec`.
 
     Raises:
-        TaskError: When no task has that name; the message lists the valid names.
+        TaskError: When no task has that name; the message suggests the closest one
+            and lists the valid names.
+
+    >>> resolve_task("hoper-rr")
+    Traceback (most recent call last):
+    ...
+    demokit.errors.TaskError: Expected a task name, got 'hoper-rr'; did you mean 'hopper-rr'? \
+valid names: mountaincar-rr, hopper-rr, pinball-rr (or their gymnasium ids and class names, \
+e.g. demokit/HopperRR-v0, HopperRR)
     """
     spec = _ALIASES.get(str(name).strip().lower())
     if spec is None:
+        closest = suggest_task(name)
+        hint = f"did you mean {closest.short_name!r}? " if closest is not None else ""
         raise TaskError(
-            f"Expected a task name, got {name!r}; valid names: {', '.join(task_names())}"
+            f"Expected a task name, got {name!r}; {hint}valid names: "
+            f"{', '.join(s.short_name for s in TASKS)} (or their gymnasium ids and class "
+            "names, e.g. demokit/HopperRR-v0, HopperRR)"
         )
     return spec
+
+
+def suggest_task(name: str) -> TaskSpec | None:
+    """The task whose name is closest to a misspelt ``name``, or None if none is close.
+
+    >>> suggest_task("mountaincar").short_name
+    'mountaincar-rr'
+    >>> suggest_task("breakout") is None
+    True
+    """
+    key = str(name).strip().lower()
+    if not key:
+        return None
+    close = difflib.get_close_matches(key, list(_ALIASES), n=1, cutoff=0.6)
+    if close:
+        return _ALIASES[close[0]]
+    # a part of a name: "pinball", "hopper", "car"
+    within = {id(s): s for alias, s in _ALIASES.items() if len(key) >= 3 and key in alias}
+    return next(iter(within.values())) if len(within) == 1 else None
 
 
 def register_tasks() -> None:

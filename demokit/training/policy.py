@@ -192,9 +192,12 @@ def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
             version of demokit.
     """
     p = Path(path)
+    if p.is_dir():
+        n = len(list(p.glob("*.pt")))
+        hint = f"give its {n} policy files: {p / '*.pt'}" if n else "it holds no .pt file"
+        raise PolicyError(f"Expected a policy file, got {str(p)!r}, which is a folder; {hint}")
     if not p.is_file():
-        what = "a folder" if p.is_dir() else "which does not exist"
-        raise PolicyError(f"Expected a policy file, got {str(p)!r}, {what}; check the path")
+        raise PolicyError(f"Expected a policy file, got {str(p)!r}, which does not exist")
     try:
         with p.open("rb") as fh:
             head = fh.read(4)
