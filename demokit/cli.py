@@ -530,7 +530,9 @@ def fit_cmd(
         try:
             sizes = tuple(int(h) for h in hidden.split(","))
         except ValueError:
-            raise typer.BadParameter(f"expected sizes like 20,20, got {hidden!r}") from None
+            raise typer.BadParameter(
+                f"expected sizes like 20,20, got {hidden!r}", param_hint="'--hidden'"
+            ) from None
     cfg = FitConfig(
         dataset=dataset,
         qs=tuple(q) if q else (0.25,),
