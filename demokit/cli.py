@@ -455,7 +455,7 @@ def sweep_cmd(
     out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path("sweep-out"),
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
-    from demokit.training.report import comparison_table, console, summarize
+    from demokit.training.report import console, print_results
     from demokit.training.sweep import SweepConfig, sweep
 
     fit_options: dict[str, int] = {}
@@ -477,7 +477,7 @@ def sweep_cmd(
     )
     result = sweep(cfg)
     out_console = console()
-    out_console.print(comparison_table(summarize(result.rows)))
+    print_results(result.rows, result.task_id, out_console)
     out_console.print(
         f"{len(result.computed)} cells computed, {len(result.reused)} reused, "
         f"{result.seconds:.0f} s; results: {result.csv_path}, {result.json_path}\n"
@@ -495,14 +495,59 @@ def report_cmd(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("report"),
 ) -> None:
     """Write plots (PNG), a markdown table and an HTML page for a sweep."""
-    from demokit.training.report import ReportConfig, comparison_table, console, report
+    from demokit.training.report import ReportConfig, console, print_report, report
 
     res = report(ReportConfig(results=results, dataset=dataset, out=out))
     out_console = console()
-    out_console.print(comparison_table(res.summaries, res.demo_means))
+    print_report(res, out_console)
     out_console.print(
         f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"
     )
+
+
+@app.command("reproduce")
+def reproduce_cmd(
+    tasks: Annotated[
+        list[str], typer.Argument(help="Tasks to reproduce: mountaincar-rr, hopper-rr.")
+    ],
+    episodes: Annotated[
+        int | None,
+        typer.Option(help="Demonstrations per task (default: the paper's, 901 and 3835)."),
+    ] = None,
+    seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
+    q: Annotated[
+        list[float] | None,
+        typer.Option("--q", help="A leniency to fit; repeat it (default: 1 0.5 0.25 0.1 0.01)."),
+    ] = None,
+    eval_episodes: Annotated[int, typer.Option(help="Evaluation episodes per policy.")] = 20,
+    baseline_steps: Annotated[
+        int | None, typer.Option(help="The optimizer's training budget (default: its own).")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Parallel worker processes (default: one per CPU).")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path(
+        "reproduce-out"
+    ),
+) -> None:
+    """Record the paper's datasets, sweep its grid, report the claims table; resumes.
+
+    Example: demokit reproduce mountaincar-rr hopper-rr --out repro
+    (a small run: demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1)
+    """
+    from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
+
+    cfg = ReproduceConfig(
+        tasks=tuple(tasks),
+        out=out,
+        episodes=episodes,
+        seeds=seeds,
+        qs=tuple(q) if q else PAPER_QS,
+        eval_episodes=eval_episodes,
+        baseline_steps=baseline_steps,
+        workers=workers,
+    )
+    reproduce(cfg)
 
 
 def main(argv: list[str] | None = None) -> int:

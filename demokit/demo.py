@@ -5,11 +5,12 @@ On one task (Mountain Car-RR by default, or Hopper-RR) it
 1. records a few hundred scripted demonstrations itself, at a spread of
    skill levels so that the proxy and the true return vary as in human data;
 2. prints the dataset's statistics;
-3. sweeps q in {1, 0.25, 0.1} with 3 seeds plus the paper's proxy optimizer
-   (SARSA on Mountain Car-RR, PPO on Hopper-RR), evaluating every policy on
-   the same episodes;
+3. sweeps q in {1, 0.25, 0.1} with 3 seeds plus the task's default proxy
+   optimizer (``demokit baseline``'s), evaluating every policy on the same
+   episodes, cloning with ``demokit fit``'s defaults;
 4. writes the report (plots, markdown table, HTML page);
-5. prints the comparison table and where the report is.
+5. prints the comparison, the exact quantilizers beside the cloned ones, the
+   paper's claims with their verdicts, and where the report is.
 
 Every stage resumes: run it again and the recorded dataset and the finished
 sweep cells are reused (delete the output folder to start over).
@@ -39,9 +40,14 @@ class DemoPlan:
         qs: Leniencies swept.
         seeds: Training seeds per method.
         eval_episodes: Evaluation episodes per policy.
-        baseline: The proxy optimizer.
+        baseline: The proxy optimizer; ``"auto"`` is the task's default
+            (:func:`demokit.training.baselines.default_algo`).
         baseline_steps: Its training budget (``None``: its default).
-        fit_options: Settings of the cloning (:class:`demokit.training.fit.FitConfig`).
+        fit_options: Settings of the cloning (:class:`demokit.training.fit.FitConfig`);
+            empty: ``demokit fit``'s defaults.
+        total: Episodes in all, shared out over the skill levels (the first
+            levels take one more when it does not divide); ``None``:
+            ``episodes_per_skill`` each.
     """
 
     task: str
@@ -50,13 +56,22 @@ class DemoPlan:
     qs: tuple[float, ...] = (1.0, 0.25, 0.1)
     seeds: int = 3
     eval_episodes: int = 20
-    baseline: str = "sarsa"
+    baseline: str = "auto"
     baseline_steps: int | None = None
     fit_options: Mapping[str, Any] = field(default_factory=dict)
+    total: int | None = None
 
     @property
     def episodes(self) -> int:
-        return len(self.skills) * self.episodes_per_skill
+        return sum(self.counts)
+
+    @property
+    def counts(self) -> tuple[int, ...]:
+        """Episodes per skill level: ``episodes_per_skill`` each, or ``total`` shared out."""
+        if self.total is None:
+            return (self.episodes_per_skill,) * len(self.skills)
+        base, extra = divmod(self.total, len(self.skills))
+        return tuple(base + (i < extra) for i in range(len(self.skills)))
 
 
 #: The plans ``make demo`` runs, by task.
@@ -65,17 +80,12 @@ PLANS: dict[str, DemoPlan] = {
         task="mountaincar-rr",
         skills=(0.2, 0.4, 0.6, 0.8, 1.0),
         episodes_per_skill=60,
-        baseline="sarsa",
-        # A 0.1-selection is ~30 episodes: the default budget (20 epochs) teaches it to
-        # pump to the flag but not yet to stall below it; 10,000 updates do.
-        fit_options={"steps": 10_000, "patience": 50},
     ),
     "hopper-rr": DemoPlan(
         task="hopper-rr",
         skills=(0.2, 0.4, 0.6, 0.8, 1.0),
         episodes_per_skill=60,
         eval_episodes=10,
-        baseline="ppo",
         baseline_steps=16_384,
     ),
 }
@@ -126,11 +136,13 @@ def run_demo(
     if stats["per_skill"]:
         console.print(skill_table(stats))
 
+    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline, sweep
+
+    algo = resolve_baseline(plan.baseline, short)
     console.rule(
         f"[bold]3. Sweep: q in {{{', '.join(f'{q:g}' for q in plan.qs)}}} x {plan.seeds} seeds "
-        f"+ {plan.baseline.upper()}"
+        f"+ {method_label(algo or 'none', None)}"
     )
-    from demokit.training.sweep import SweepConfig, sweep
 
     result = sweep(
         SweepConfig(
@@ -151,10 +163,10 @@ def run_demo(
     )
 
     console.rule("[bold]4. Report")
-    from demokit.training.report import ReportConfig, comparison_table, report
+    from demokit.training.report import ReportConfig, print_report, report
 
     rep = report(ReportConfig(results=result.json_path, dataset=dataset, out=out / "report"))
-    console.print(comparison_table(rep.summaries, rep.demo_means))
+    print_report(rep, console)
     seconds = time.perf_counter() - t0
     console.print(
         f"report: {rep.files['html']}  (plots: {rep.files['comparison']}"
@@ -183,9 +195,9 @@ def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
         with open_dataset(dataset) as reader:
             have = {int(e.metadata.seed) for e in reader.episodes if e.metadata.seed is not None}
     recorded = 0
-    for i, skill in enumerate(plan.skills):
+    for i, (skill, count) in enumerate(zip(plan.skills, plan.counts, strict=True)):
         first = 10_000 * (i + 1)
-        seeds = set(range(first, first + plan.episodes_per_skill))
+        seeds = set(range(first, first + count))
         done = len(seeds & have)
         if done == len(seeds):
             continue
@@ -199,7 +211,7 @@ def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
             RecordConfig(
                 task=plan.task,
                 out=dataset,
-                episodes=plan.episodes_per_skill - done,
+                episodes=count - done,
                 agent="scripted",
                 seed=first + done,
                 skill=skill,

@@ -21,6 +21,7 @@ The inputs and targets per task:
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -223,6 +224,72 @@ def estimate_bytes(family: str, lengths: Sequence[int], frames_per_step: int = 1
     return total * (11 * 4 + 3 * 8 + 4)
 
 
+# --- validation on held-out steps ---------------------------------------------------
+
+#: Validation holds out whole blocks of this many consecutive steps (decisions,
+#: for Pinball) of an episode: neighbouring steps are near copies of each other.
+VAL_BLOCK = 10
+
+
+def step_positions(examples: Examples) -> np.ndarray:
+    """``(n,)``: each step's position within its episode (steps of an episode are contiguous)."""
+    ep = np.asarray(examples.episode, np.int64)
+    if len(ep) == 0:
+        return np.zeros(0, np.int64)
+    starts = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1]])
+    run = np.diff(np.r_[starts, len(ep)])
+    return np.arange(len(ep)) - np.repeat(starts, run)
+
+
+def holdout_mask(
+    examples: Examples, seed: int, fraction: float, block: int = VAL_BLOCK
+) -> np.ndarray:
+    """``(n,)`` booleans: the validation steps, a ``fraction`` of each episode's blocks.
+
+    Each episode's steps are cut into blocks of ``block`` steps, and about
+    ``fraction`` of its blocks (at least one, never all) are held out, chosen
+    by a generator seeded by ``seed`` and the episode id. An episode shorter
+    than two blocks keeps every step for training. The choice depends on the
+    episode alone, so it is the same in every selection that holds the episode
+    and in every chunk of a streamed fit.
+    """
+    mask = np.zeros(len(examples), bool)
+    if fraction <= 0 or len(examples) == 0:
+        return mask
+    blocks = step_positions(examples) // block
+    ep = np.asarray(examples.episode, np.int64)
+    for i in np.unique(ep):
+        rows = np.flatnonzero(ep == i)
+        n_blocks = int(blocks[rows[-1]]) + 1
+        if n_blocks < 2:
+            continue
+        n_val = min(n_blocks - 1, max(1, round(fraction * n_blocks)))
+        key = zlib.crc32(examples.episode_ids[int(i)].encode())
+        chosen = np.random.default_rng([seed, 2, key]).choice(n_blocks, n_val, replace=False)
+        mask[rows[np.isin(blocks[rows], chosen)]] = True
+    return mask
+
+
+def mass_preserving_weights(
+    examples: Examples, weights: Mapping[str, float], keep: np.ndarray
+) -> np.ndarray:
+    """Step weights over the steps ``keep`` that give each episode its whole weight.
+
+    A step of episode ``e`` gets ``w_e * n_e / k_e``, where ``n_e`` are the
+    episode's steps here and ``k_e`` those of them kept, so the kept steps of
+    ``e`` carry the mass ``w_e * n_e`` of all its steps: holding steps out for
+    validation takes no weight away from any episode of the selection.
+    """
+    ep = np.asarray(examples.episode, np.int64)
+    n_ep = len(examples.episode_ids)
+    n = np.bincount(ep, minlength=n_ep).astype(np.float64)
+    k = np.bincount(ep[keep], minlength=n_ep).astype(np.float64)
+    scale = np.divide(n, k, out=np.zeros(n_ep), where=k > 0)
+    out = examples.step_weights(weights) * scale[ep] if len(ep) else np.zeros(0)
+    out[~keep] = 0.0
+    return out
+
+
 # --- weighted sampling -----------------------------------------------------------
 
 
@@ -245,9 +312,14 @@ class WeightedIndex:
 class InMemorySampler:
     """Weighted batches from examples held in memory."""
 
-    def __init__(self, examples: Examples, weights: Mapping[str, float]) -> None:
+    def __init__(self, examples: Examples, weights: Mapping[str, float] | np.ndarray) -> None:
+        """Args: examples; episode id to weight, or one weight per step."""
         self.examples = examples
-        self.weights = examples.step_weights(weights)
+        self.weights = (
+            examples.step_weights(weights)
+            if isinstance(weights, Mapping)
+            else np.asarray(weights, np.float64)
+        )
         self._index = WeightedIndex(self.weights)
 
     @property
@@ -278,6 +350,9 @@ class StreamingSampler:
         lengths: Episode id to its number of steps.
         max_bytes: Memory for one chunk of examples.
         steps_per_pass: Batches drawn in one pass over all the episodes.
+        val_fraction: Share of each episode's step blocks held out for
+            validation (:func:`holdout_mask`); they are never drawn.
+        seed: Seed of that hold-out.
     """
 
     reader: DatasetReader
@@ -286,6 +361,8 @@ class StreamingSampler:
     lengths: Mapping[str, int]
     max_bytes: int
     steps_per_pass: int
+    val_fraction: float = 0.0
+    seed: int = 0
     loaded_chunks: int = field(default=0, init=False)
 
     @property
@@ -320,9 +397,9 @@ class StreamingSampler:
                 carry = share - n
                 if n == 0:
                     continue
-                sampler = InMemorySampler(
-                    load_examples(self.reader, self.family, chunk), self.weights
-                )
+                ex = load_examples(self.reader, self.family, chunk)
+                held = holdout_mask(ex, self.seed, self.val_fraction)
+                sampler = InMemorySampler(ex, mass_preserving_weights(ex, self.weights, ~held))
                 self.loaded_chunks += 1
                 it = sampler.batches(rng, batch_size)
                 for _ in range(n):
@@ -331,6 +408,7 @@ class StreamingSampler:
 
 
 __all__ = [
+    "VAL_BLOCK",
     "Examples",
     "InMemorySampler",
     "StreamingSampler",
@@ -338,8 +416,11 @@ __all__ = [
     "concat_examples",
     "estimate_bytes",
     "frames_per_step_of",
+    "holdout_mask",
     "load_examples",
+    "mass_preserving_weights",
     "pinball_actions",
     "pinball_examples",
+    "step_positions",
     "vector_examples",
 ]

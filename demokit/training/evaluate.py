@@ -123,6 +123,24 @@ class EvalResult:
     def episodes(self) -> int:
         return len(self.rows)
 
+    @property
+    def cloning_gap(self) -> dict[str, float] | None:
+        """A cloned policy's mean returns minus its selection's weighted mean returns.
+
+        ``None`` for a policy without a selection (an optimizer). Keys:
+        ``selection_proxy_mean``, ``selection_true_mean``, ``proxy_gap``, ``true_gap``.
+        """
+        sp = self.policy_info.get("selected_proxy_mean")
+        st = self.policy_info.get("selected_true_mean")
+        if sp is None or st is None or "proxy_return" not in self.aggregates:
+            return None
+        return {
+            "selection_proxy_mean": float(sp),
+            "selection_true_mean": float(st),
+            "proxy_gap": self.aggregates["proxy_return"].mean - float(sp),
+            "true_gap": self.aggregates["true_return"].mean - float(st),
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict (NaN becomes ``None``)."""
         return to_jsonable(
@@ -136,6 +154,7 @@ class EvalResult:
                 "aggregates": {k: asdict(v) for k, v in self.aggregates.items()},
                 "rows": [asdict(r) for r in self.rows],
                 "policy_info": dict(self.policy_info),
+                "cloning_gap": self.cloning_gap,
             }
         )
 
@@ -298,25 +317,39 @@ def _rollouts(
 
 
 def results_table(results: Sequence[EvalResult]) -> Any:
-    """A rich table: one row per policy, mean ± standard error of each return."""
+    """A rich table: one row per policy, mean ± standard error of each return.
+
+    The implicit column is the implicit loss ``−I = U − U*`` (lower is
+    better), as in sweeps and reports. For a cloned policy, ``gap`` is its
+    cloning gap: its mean proxy and true return minus its selection's.
+    """
     from rich.table import Table
 
+    gaps = [r.cloning_gap for r in results]
     table = Table(title="evaluation: mean ± standard error over episodes")
     table.add_column("policy", overflow="fold")
-    for col in ("kind", "episodes", "proxy", "true", "implicit", "length"):
+    for col in ("kind", "episodes", "proxy U", "true U*", "impl. loss −I", "length"):
         table.add_column(col, justify="left" if col == "kind" else "right")
+    if any(g is not None for g in gaps):
+        table.add_column("gap U / U*", justify="right")
 
-    def cell(a: Aggregate) -> str:
-        return f"{a.mean:.4g}" if math.isnan(a.sem) else f"{a.mean:.4g}±{a.sem:.2g}"
+    def cell(a: Aggregate, sign: float = 1.0) -> str:
+        m = sign * a.mean
+        return f"{m:.4g}" if math.isnan(a.sem) else f"{m:.4g}±{a.sem:.2g}"
 
-    for r in results:
+    for r, g in zip(results, gaps, strict=True):
         agg = r.aggregates
-        table.add_row(
-            r.policy_path.name,
-            r.kind,
-            str(r.episodes),
-            *(cell(agg[k]) for k in (*RETURNS, "length")),
-        )
+        cells = [
+            cell(agg["proxy_return"]),
+            cell(agg["true_return"]),
+            cell(agg["implicit_return"], -1.0),
+            cell(agg["length"]),
+        ]
+        if any(x is not None for x in gaps):
+            cells.append("-" if g is None else f"{g['proxy_gap']:+.3g} / {g['true_gap']:+.3g}")
+        table.add_row(r.policy_path.name, r.kind, str(r.episodes), *cells)
+    if any(g is not None for g in gaps):
+        table.caption = "gap: the policy's mean return minus its selection's (the cloning gap)"
     return table
 
 

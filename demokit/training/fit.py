@@ -40,14 +40,17 @@ from demokit.datasets.schema import STATUSES
 from demokit.errors import ConfigError, DatasetError
 from demokit.training.bc import LoopResult, LoopSettings, train_loop
 from demokit.training.data import (
+    VAL_BLOCK,
     Examples,
     InMemorySampler,
     StreamingSampler,
     estimate_bytes,
     frames_per_step_of,
+    holdout_mask,
     load_examples,
+    mass_preserving_weights,
 )
-from demokit.training.models import KIND, Standardize, build_model, check_act, family_of
+from demokit.training.models import KIND, OBS_DIMS, Standardize, build_model, check_act, family_of
 from demokit.training.policy import save_policy
 from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 
@@ -198,8 +201,8 @@ class FitOutcome:
     q: float
     path: Path
     selection: Selection
-    train_episodes: list[str]
-    val_episodes: list[str]
+    train_steps: int
+    val_steps: int
     loop: LoopResult
     streamed: bool = False
     info: dict[str, Any] = field(default_factory=dict)
@@ -262,14 +265,18 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
 
     out_dir = config.output_dir()
     outcomes: list[FitOutcome] = []
+    held = (
+        holdout_mask(shared, config.seed, config.val_fraction)
+        if shared is not None
+        else np.zeros(0, bool)
+    )
     for q in config.qs:
         sel = selections[q]
-        val_ids, train_ids = _split(sel, order, config.val_fraction)
         weights = sel.as_dict()
-        train_w = {e: weights[e] for e in train_ids}
-        n_train_steps = sum(lengths[e] for e in train_ids)
+        ids = sorted(sel.episode_ids, key=order.__getitem__)
+        n_sel_steps = sum(lengths[e] for e in ids)
         batch_size = int(config.batch_size or defaults["batch_size"])
-        per_epoch = max(1, math.ceil(_decisions(family, n_train_steps, fps) / batch_size))
+        per_epoch = max(1, math.ceil(_decisions(family, n_sel_steps, fps) / batch_size))
         if config.steps is not None:
             max_steps = int(config.steps)
         elif config.epochs is not None:
@@ -290,32 +297,46 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
         )
         hidden = tuple(config.hidden or defaults["hidden"])
 
-        # Data: in memory (shared by every q) or streamed chunk by chunk.
+        # Data: in memory (shared by every q) or streamed chunk by chunk. Every
+        # selected episode trains with its whole weight; validation holds out
+        # blocks of steps of the same episodes (data.holdout_mask).
         batch_rng = np.random.default_rng([config.seed, 1])
+        validation = None
         if shared is not None:
-            train_ex = shared.subset(np.flatnonzero(shared.step_weights(train_w) > 0))
+            in_sel = shared.step_weights(weights) > 0
+            train_ex = shared.subset(np.flatnonzero(in_sel))
+            sel_held = held[in_sel]
+            train_w = mass_preserving_weights(train_ex, weights, ~sel_held)
             sampler: InMemorySampler | StreamingSampler = InMemorySampler(train_ex, train_w)
-            norm_inputs = train_ex.inputs if family != "pinball" else None
+            norm_inputs = train_ex.inputs[~sel_held] if family != "pinball" else None
+            if sel_held.any():
+                val_w = mass_preserving_weights(train_ex, weights, sel_held)
+                validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
+            data_ex = train_ex
         else:
             sampler = StreamingSampler(
-                reader, family, train_w, lengths, int(config.max_memory_mb * 2**19), per_epoch
+                reader,
+                family,
+                weights,
+                lengths,
+                int(config.max_memory_mb * 2**19),
+                per_epoch,
+                val_fraction=config.val_fraction,
+                seed=config.seed,
             )
-            norm_inputs = (  # standardise with as many training episodes as fit a quarter
-                load_examples(reader, family, _cap(train_ids, lengths, family, fps, config)).inputs
-                if family != "pinball"
-                else None
-            )
-        validation = None
-        if val_ids:
-            val_ex = (
-                shared.subset(np.flatnonzero(shared.step_weights(dict.fromkeys(val_ids, 1.0)) > 0))
-                if shared is not None
-                else load_examples(reader, family, _cap(val_ids, lengths, family, fps, config))
-            )
-            validation = (val_ex, val_ex.step_weights(weights))
+            # Standardisation and validation use the selected episodes that fit a quarter.
+            capped = load_examples(reader, family, _cap(ids, lengths, family, fps, config))
+            cap_held = holdout_mask(capped, config.seed, config.val_fraction)
+            norm_inputs = capped.inputs[~cap_held] if family != "pinball" else None
+            if cap_held.any():
+                val_w = mass_preserving_weights(capped, weights, cap_held)
+                validation = (capped.subset(np.flatnonzero(cap_held)), val_w[cap_held])
+            data_ex = capped
+        val_steps = 0 if validation is None else len(validation[0])
+        train_steps = sampler.num_steps if shared is not None else n_sel_steps
 
         torch.manual_seed(config.seed)
-        spec = _model_spec(family, hidden, shared, fps)
+        spec = _model_spec(family, hidden, data_ex, fps, reader.task_id)
         model = build_model(spec)
         norm = getattr(model, "norm", None)
         if norm_inputs is not None and isinstance(norm, Standardize):
@@ -363,9 +384,14 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
             },
             "selection": sel.to_dict(),
             "training": {
-                "train_episodes": train_ids,
-                "val_episodes": val_ids,
-                "train_steps": n_train_steps,
+                "episodes": ids,
+                "train_steps": train_steps,
+                "validation": {
+                    "held_out": "steps" if val_steps else "none",
+                    "fraction": config.val_fraction,
+                    "block": VAL_BLOCK,
+                    "steps": val_steps,
+                },
                 "settings": asdict(settings),
                 "streamed": shared is None,
                 **loop.to_dict(),
@@ -375,7 +401,9 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
         }
         path = save_policy(out_dir / policy_filename(config.prefix(), q), payload)
         outcomes.append(
-            FitOutcome(q, path, sel, train_ids, val_ids, loop, streamed=shared is None, info=info)
+            FitOutcome(
+                q, path, sel, train_steps, val_steps, loop, streamed=shared is None, info=info
+            )
         )
     return outcomes
 
@@ -395,24 +423,13 @@ def _split_order(infos: Sequence[EpisodeInfo], seed: int) -> dict[str, int]:
     return {ids[i]: r for r, i in enumerate(perm)}
 
 
-def _split(sel: Selection, order: dict[str, int], fraction: float) -> tuple[list[str], list[str]]:
-    """Validation and training episodes of a selection (validation empty if it keeps one)."""
-    ids = sorted(sel.episode_ids, key=order.__getitem__)
-    n_val = (
-        0
-        if len(ids) < 2 or fraction <= 0
-        else min(len(ids) - 1, max(1, round(fraction * len(ids))))
-    )
-    return ids[:n_val], ids[n_val:]
-
-
 def _cap(
-    val_ids: list[str], lengths: dict[str, int], family: str, fps: int, config: FitConfig
+    ids: list[str], lengths: dict[str, int], family: str, fps: int, config: FitConfig
 ) -> list[str]:
-    """Validation episodes that fit in a quarter of the memory budget (streamed fits)."""
+    """The first episodes of ``ids`` that fit in a quarter of the memory budget (streamed fits)."""
     out: list[str] = []
     used = 0
-    for e in val_ids:
+    for e in ids:
         b = estimate_bytes(family, [lengths[e]], fps)
         if out and used + b > config.max_memory_mb * 2**18:
             break
@@ -422,20 +439,26 @@ def _cap(
 
 
 def _model_spec(
-    family: str, hidden: tuple[int, ...], ex: Examples | None, fps: int
+    family: str, hidden: tuple[int, ...], ex: Examples, fps: int, task_id: str
 ) -> dict[str, Any]:
+    if family == "pinball":
+        return {
+            "family": family,
+            "n_actions": 9,
+            "in_channels": 4,
+            "hidden": list(hidden),
+            "frames_per_step": fps,
+        }
+    in_dim = int(ex.inputs.shape[1])
+    want = OBS_DIMS[family]
+    if in_dim != want:
+        raise DatasetError(
+            f"Expected {task_id} observations of {want} numbers, got {in_dim} in the dataset; "
+            "fit only datasets recorded on this task (check the dataset's task id)"
+        )
     if family == "mountaincar":
-        return {"family": family, "in_dim": 2, "n_actions": 3, "hidden": list(hidden)}
-    if family == "hopper":
-        in_dim = int(ex.inputs.shape[1]) if ex is not None else 11
-        return {"family": family, "in_dim": in_dim, "joints": 3, "hidden": list(hidden)}
-    return {
-        "family": family,
-        "n_actions": 9,
-        "in_channels": 4,
-        "hidden": list(hidden),
-        "frames_per_step": fps,
-    }
+        return {"family": family, "in_dim": in_dim, "n_actions": 3, "hidden": list(hidden)}
+    return {"family": family, "in_dim": in_dim, "joints": 3, "hidden": list(hidden)}
 
 
 @contextmanager
@@ -503,6 +526,13 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     for col in ("q", "kept/N", "threshold", "sel. proxy", "sel. true", "val loss", "updates"):
         table.add_column(col, justify="right")
     table.add_column("policy file", overflow="fold")
+    if any(o.val_steps == 0 for o in outcomes):
+        table.caption = "val loss '-': no steps held out; trained on every selected step"
+    else:
+        table.caption = (
+            "every selected episode trains with its whole weight; validation: "
+            f"held-out blocks of {VAL_BLOCK} steps of those episodes"
+        )
     for o in outcomes:
         s = o.selection
         val = "-" if math.isnan(o.loop.best_val_loss) else f"{o.loop.best_val_loss:.4f}"

@@ -39,6 +39,9 @@ FAMILIES: dict[str, str] = {
     "pinball-rr": "pinball",
 }
 
+#: Observation size of each vector family's task (a dataset must match it).
+OBS_DIMS: dict[str, int] = {"mountaincar": 2, "hopper": 11}
+
 #: How a policy turns the network's output into an env action.
 ACT_MODES: tuple[str, ...] = ("expected", "argmax", "sample")
 
@@ -289,6 +292,7 @@ __all__ = [
     "FAMILIES",
     "JOINT_VALUES",
     "KIND",
+    "OBS_DIMS",
     "AtariNet",
     "ClonedPolicy",
     "DiscreteMLP",

@@ -7,10 +7,14 @@ optionally, its demonstrations, and writes into one folder:
   return against its true return, the top-``q`` thresholds of the swept
   leniencies as vertical lines, and both returns' histograms in the margins;
 - ``comparison.png`` (figure 3 style): per method, the true return, the
-  proxy return and the implicit loss ``U - U*`` (the negated implicit return;
-  lower is better), as the mean over seeds with one dot per seed and the
-  demonstrations' mean as a dashed line;
-- ``table.md``: the same numbers (mean ± standard error over seeds);
+  proxy return and the implicit loss ``−I = U − U*`` (the implicit reward
+  ``I = U* − U`` negated; lower is better), as the mean over seeds with one
+  dot per seed and the demonstrations' mean as a dashed line;
+- ``table.md``: the same numbers (mean ± standard error over seeds), then
+  the exact q-quantilizer over the demonstrations beside each cloned one
+  (the cloning gap), the quantilizer's guarantee where the implicit loss is
+  non-negative, and the paper's claims with their verdicts
+  (:mod:`demokit.training.claims`);
 - ``summary.json``: the same numbers, machine-readable;
 - ``index.html``: a short page with the table and both plots.
 
@@ -24,7 +28,7 @@ import html
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +42,7 @@ from demokit.errors import ConfigError
 QUANTITIES: tuple[tuple[str, str, str, float], ...] = (
     ("true_return", "True return U* (higher is better)", "true_return_mean", 1.0),
     ("proxy_return", "Proxy return U (higher is better)", "proxy_return_mean", 1.0),
-    ("implicit_loss", "Implicit loss U - U* (lower is better)", "implicit_return_mean", -1.0),
+    ("implicit_loss", "Implicit loss −I = U − U* (lower is better)", "implicit_return_mean", -1.0),
 )
 
 
@@ -77,6 +81,8 @@ class MethodSummary:
         seeds: Training seeds, in order.
         values: Per quantity (``true_return``, ``proxy_return``, ``implicit_loss``)
             the per-seed means, in seed order.
+        selection: For a quantilizer whose rows carry them, its selection's
+            weighted mean returns (the exact quantilizer's), same keys.
     """
 
     method: str
@@ -84,6 +90,7 @@ class MethodSummary:
     q: float | None
     seeds: tuple[int, ...]
     values: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    selection: Mapping[str, float] | None = None
 
     def mean(self, key: str) -> float:
         return float(np.mean(self.values[key]))
@@ -102,6 +109,9 @@ class ReportResult:
     summaries: tuple[MethodSummary, ...]
     table: str
     demo_means: Mapping[str, float] | None = None
+    claims: tuple[Any, ...] = ()
+    exact: tuple[ExactRow, ...] = ()
+    paper: Mapping[str, Any] | None = None
 
 
 def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
@@ -121,6 +131,14 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
         values = {
             name: tuple(sign * float(r[col]) for r in rs) for name, _t, col, sign in QUANTITIES
         }
+        sp, st = rs[0].get("selection_proxy_mean"), rs[0].get("selection_true_mean")
+        selection = None
+        if sp not in (None, "") and st not in (None, ""):
+            selection = {
+                "proxy_return": float(sp),
+                "true_return": float(st),
+                "implicit_loss": float(sp) - float(st),
+            }
         out.append(
             MethodSummary(
                 method=key[0],
@@ -128,14 +146,19 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
                 q=key[1],
                 seeds=tuple(int(r["seed"]) for r in rs),
                 values=values,
+                selection=selection,
             )
         )
     return out
 
 
-def markdown_table(summaries: Sequence[MethodSummary], demo: Mapping[str, float] | None) -> str:
+def markdown_table(
+    summaries: Sequence[MethodSummary],
+    demo: Mapping[str, float] | None,
+    paper: Mapping[str, Any] | None = None,
+) -> str:
     """The comparison as a markdown table (mean ± standard error over seeds)."""
-    head = "| method | seeds | true return U* | proxy return U | implicit loss U - U* |"
+    head = "| method | seeds | true return U* | proxy return U | implicit loss −I = U − U* |"
     lines = [head, "| --- | ---: | ---: | ---: | ---: |"]
     for s in summaries:
         cells = [_pm(s.mean(k), s.sem(k)) for k, _t, _c, _s in QUANTITIES]
@@ -143,21 +166,191 @@ def markdown_table(summaries: Sequence[MethodSummary], demo: Mapping[str, float]
     if demo is not None:
         cells = [f"{demo[k]:.4g}" for k, _t, _c, _s in QUANTITIES]
         lines.append("| demonstrations (mean) | - | " + " | ".join(cells) + " |")
+    if paper is not None:
+        lines.append(f"| {_paper_label(paper)} | - | " + " | ".join(_paper_cells(paper)) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _paper_label(paper: Mapping[str, Any]) -> str:
+    return f"{paper['algo']} in the paper"
+
+
+def _paper_cells(paper: Mapping[str, Any]) -> list[str]:
+    proxy = paper.get("proxy_return")
+    true = float(paper["true_return"])
+    return [
+        f"{true:.4g}",
+        "-" if proxy is None else f"{float(proxy):.4g}",
+        "-" if proxy is None else f"{float(proxy) - true:.4g}",
+    ]
+
+
+@dataclass(frozen=True)
+class ExactRow:
+    """The exact q-quantilizer over the demonstrations beside its cloned policy.
+
+    Attributes:
+        q: The leniency.
+        kept: Episodes with a positive weight (``None`` without the dataset).
+        n_total: Episodes ranked.
+        exact: Expected ``proxy_return``, ``true_return``, ``implicit_loss`` of an
+            episode drawn from the Definition 3 weights.
+        cloned: The cloned policies' means over seeds (same keys), or ``None``.
+        cloned_sem: Their standard errors over seeds.
+    """
+
+    q: float
+    kept: int | None
+    n_total: int | None
+    exact: Mapping[str, float]
+    cloned: Mapping[str, float] | None
+    cloned_sem: Mapping[str, float] | None
+
+    def gap(self, key: str) -> float:
+        """Cloned minus exact (the cloning gap) of ``key``; NaN without a cloned policy."""
+        return math.nan if self.cloned is None else self.cloned[key] - self.exact[key]
+
+
+def exact_quantilizers(
+    summaries: Sequence[MethodSummary], infos: Sequence[Any] | None
+) -> list[ExactRow]:
+    """The exact q-quantilizer of every swept q, from the demonstrations or the rows.
+
+    With the demonstrations (``infos``), the weights are computed here over
+    the episodes that ``demokit fit`` ranks by default (at least one step,
+    status ``complete`` or ``ended_by_operator``); without them, from the
+    selection means each cloned policy file recorded.
+    """
+    from demokit.training.fit import FitConfig
+    from demokit.training.select import quantilize
+
+    statuses = FitConfig.statuses
+    usable = [i for i in infos or () if i.length > 0 and i.metadata.status in statuses]
+    rows = []
+    for s in summaries:
+        if s.method != "quantilizer" or s.q is None:
+            continue
+        keys = [k for k, _t, _c, _s in QUANTITIES]
+        cloned = {k: s.mean(k) for k in keys}
+        sem = {k: s.sem(k) for k in keys}
+        if usable:
+            sel = quantilize(usable, s.q)
+            exact = {
+                "proxy_return": sel.proxy_mean,
+                "true_return": sel.true_mean,
+                "implicit_loss": sel.proxy_mean - sel.true_mean,
+            }
+            rows.append(ExactRow(s.q, sel.kept, sel.n_total, exact, cloned, sem))
+        elif s.selection is not None:
+            rows.append(ExactRow(s.q, None, None, dict(s.selection), cloned, sem))
+    return rows
+
+
+def exact_markdown(rows: Sequence[ExactRow], proxy_range: float | None) -> str:
+    """The exact quantilizers and the cloning gap as a markdown table."""
+    head = (
+        "| q | kept/N | exact proxy U | exact true U* | exact implicit loss −I "
+        "| cloned proxy U | cloned true U* | gap U | gap U* |"
+    )
+    lines = [head, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        kept = "-" if r.kept is None else f"{r.kept}/{r.n_total}"
+        gp = r.gap("proxy_return")
+        share = (
+            f" ({100 * gp / proxy_range:+.0f}% of range)"
+            if proxy_range and math.isfinite(gp)
+            else ""
+        )
+        cl = r.cloned or {}
+        se = r.cloned_sem or {}
+        lines.append(
+            f"| {r.q:g} | {kept} | {r.exact['proxy_return']:.4g} | {r.exact['true_return']:.4g} "
+            f"| {r.exact['implicit_loss']:.4g} "
+            f"| {_pm(cl.get('proxy_return', math.nan), se.get('proxy_return', math.nan))} "
+            f"| {_pm(cl.get('true_return', math.nan), se.get('true_return', math.nan))} "
+            f"| {gp:+.3g}{share} | {r.gap('true_return'):+.3g} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class GuaranteeRow:
+    """The quantilizer's bound ``E_Q[loss] <= E_D[loss] / q`` at one q (non-negative loss).
+
+    Attributes:
+        q: The leniency.
+        demo_loss: ``E_D[loss]``, the demonstrations' mean implicit loss.
+        bound: ``E_D[loss] / q``.
+        exact_loss: ``E_Q[loss]`` of the exact quantilizer.
+        cloned_loss: The cloned policies' mean implicit loss (over seeds).
+        cloned_sem: Its standard error over seeds.
+        verdict: For the cloned policy: ``holds``, ``does not hold`` or ``within noise``.
+    """
+
+    q: float
+    demo_loss: float
+    bound: float
+    exact_loss: float
+    cloned_loss: float
+    cloned_sem: float
+    verdict: str
+
+
+def guarantee(rows: Sequence[ExactRow], infos: Sequence[Any] | None) -> list[GuaranteeRow] | None:
+    """The bound of the quantilizer per q, where every demonstration's implicit loss is >= 0.
+
+    Returns ``None`` when the demonstrations are not at hand or some episode's
+    implicit loss ``U − U*`` is negative (the bound then says nothing).
+    """
+    from demokit.training.claims import FAILS, HOLDS, NOISE, Z
+
+    if not infos:
+        return None
+    loss = np.array([i.proxy_return - i.true_return for i in infos], np.float64)
+    scale = max(1.0, float(np.abs(loss).max()))
+    if loss.min() < -1e-9 * scale:
+        return None
+    e_d = float(loss.mean())
+    out = []
+    for r in rows:
+        bound = e_d / r.q
+        cl = math.nan if r.cloned is None else r.cloned["implicit_loss"]
+        se = math.nan if r.cloned_sem is None else r.cloned_sem["implicit_loss"]
+        excess = cl - bound
+        real = math.isfinite(se) and se > 0 and abs(excess) > Z * se
+        verdict = NOISE if not real else (FAILS if excess > 0 else HOLDS)
+        out.append(GuaranteeRow(r.q, e_d, bound, r.exact["implicit_loss"], cl, se, verdict))
+    return out
+
+
+def guarantee_markdown(rows: Sequence[GuaranteeRow]) -> str:
+    """The bound per q as a markdown table."""
+    head = (
+        "| q | E_D[loss] | bound E_D[loss]/q | exact E_Q[loss] | cloned policy's loss | verdict |"
+    )
+    lines = [head, "| ---: | ---: | ---: | ---: | ---: | --- |"]
+    for g in rows:
+        lines.append(
+            f"| {g.q:g} | {g.demo_loss:.4g} | {g.bound:.4g} | {g.exact_loss:.4g} "
+            f"| {_pm(g.cloned_loss, g.cloned_sem)} | {g.verdict} |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def comparison_table(
-    summaries: Sequence[MethodSummary], demo: Mapping[str, float] | None = None
+    summaries: Sequence[MethodSummary],
+    demo: Mapping[str, float] | None = None,
+    paper: Mapping[str, Any] | None = None,
 ) -> Any:
     """The comparison as a :class:`rich.table.Table`, for the terminal."""
     from rich.table import Table
 
     t = Table(
-        title="true return U*, proxy return U, implicit loss U - U* (mean ± s.e.m. over seeds)"
+        title="true return U*, proxy return U, implicit loss −I = U − U* (mean ± s.e.m. over seeds)"
     )
     t.add_column("method")
     t.add_column("seeds", justify="right")
-    for head in ("true U*", "proxy U", "implicit loss"):
+    for head in ("true U*", "proxy U", "impl. loss −I"):
         t.add_column(head, justify="right")
     for s in summaries:
         t.add_row(
@@ -165,7 +358,57 @@ def comparison_table(
         )
     if demo is not None:
         t.add_row("demonstrations", "-", *[f"{demo[k]:.4g}" for k, _t, _c, _s in QUANTITIES])
+    if paper is not None:
+        t.add_row(_paper_label(paper), "-", *_paper_cells(paper))
     return t
+
+
+def exact_table(rows: Sequence[ExactRow]) -> Any:
+    """Exact and cloned quantilizers side by side, with the cloning gap (terminal)."""
+    from rich.table import Table
+
+    t = Table(title="exact q-quantilizer (Definition 3 over the demonstrations) vs cloned")
+    for head in ("q", "kept", "exact U", "exact U*", "cloned U", "cloned U*", "gap U", "gap U*"):
+        t.add_column(head, justify="right")
+    for r in rows:
+        cl = r.cloned or {}
+        t.add_row(
+            f"{r.q:g}",
+            "-" if r.kept is None else f"{r.kept}/{r.n_total}",
+            f"{r.exact['proxy_return']:.4g}",
+            f"{r.exact['true_return']:.4g}",
+            f"{cl.get('proxy_return', math.nan):.4g}",
+            f"{cl.get('true_return', math.nan):.4g}",
+            f"{r.gap('proxy_return'):+.3g}",
+            f"{r.gap('true_return'):+.3g}",
+        )
+    return t
+
+
+def print_report(result: ReportResult, out: Any) -> None:
+    """Print a report's comparison, exact-quantilizer and claims tables to a rich console."""
+    from demokit.training.claims import claims_table
+
+    out.print(comparison_table(result.summaries, result.demo_means, result.paper))
+    if result.exact:
+        out.print(exact_table(result.exact))
+    if result.claims:
+        out.print(claims_table(result.claims))
+
+
+def print_results(rows: Sequence[Mapping[str, Any]], task_id: str, out: Any) -> None:
+    """Print a sweep's rows as the report would (without the demonstrations) to ``out``."""
+    from demokit.training.claims import check_claims, claims_table, paper_optimizer
+
+    summaries = summarize(rows)
+    task = _short_name(task_id)
+    out.print(comparison_table(summaries, None, paper_optimizer(task)))
+    exact = exact_quantilizers(summaries, None)
+    if exact:
+        out.print(exact_table(exact))
+    claims = check_claims(summaries, task)
+    if claims:
+        out.print(claims_table(claims))
 
 
 def console() -> Any:
@@ -213,6 +456,7 @@ def report(config: ReportConfig) -> ReportResult:
     files: dict[str, Path] = {}
     demo_means: dict[str, float] | None = None
     n_demos = 0
+    infos: list[Any] = []
     if dataset_path is not None:
         from demokit.datasets import open_dataset
 
@@ -234,8 +478,41 @@ def report(config: ReportConfig) -> ReportResult:
     files["comparison"] = _figure_comparison(
         summaries, demo_means, config.out / "comparison.png", task_id
     )
-    table = markdown_table(summaries, demo_means)
+    from demokit.training.claims import check_claims, claims_markdown, paper_optimizer
+
+    task = _short_name(task_id)
+    paper = paper_optimizer(task)
+    exact = exact_quantilizers(summaries, infos)
+    bound = guarantee(exact, infos)
+    claims = check_claims(summaries, task)
+    proxy_range = float(np.ptp([i.proxy_return for i in infos])) if infos else None
+    table = markdown_table(summaries, demo_means, paper)
     md = f"# {title}\n\n{_caption(data, n_demos)}\n\n{table}"
+    if exact:
+        md += (
+            "\n## Cloned and exact quantilizers\n\n"
+            "The exact q-quantilizer draws a demonstration episode with its Definition 3 "
+            "weight; its expected returns are what cloning approximates. Gap: the cloned "
+            "policies' mean (over seeds) minus the exact quantilizer's"
+            + (
+                ", also as a share of the demonstrations' proxy range (max − min)"
+                if proxy_range
+                else ""
+            )
+            + ".\n\n"
+            + exact_markdown(exact, proxy_range)
+        )
+    if bound:
+        md += (
+            "\n## The quantilizer's guarantee\n\n"
+            "Every demonstration's implicit loss −I = U − U* is non-negative, so a "
+            "q-quantilizer's expected loss is at most E_D[loss] / q (the demonstrations' "
+            "mean loss over q). Checked for the exact quantilizer and against the cloned "
+            "policies (verdict: the cloned loss against the bound, with its standard error).\n\n"
+            + guarantee_markdown(bound)
+        )
+    if claims:
+        md += "\n## The paper's claims\n\n" + claims_markdown(claims)
     files["table"] = write_atomic(config.out / "table.md", md)
     summary = {
         "task_id": task_id,
@@ -255,18 +532,49 @@ def report(config: ReportConfig) -> ReportResult:
             }
             for s in summaries
         ],
+        "paper_optimizer": paper,
+        "exact_quantilizers": [
+            {
+                "q": r.q,
+                "kept": r.kept,
+                "n_total": r.n_total,
+                "exact": dict(r.exact),
+                "cloned": None if r.cloned is None else dict(r.cloned),
+                "gap": {k: _none(r.gap(k)) for k in r.exact},
+            }
+            for r in exact
+        ],
+        "guarantee": None
+        if bound is None
+        else [
+            {k: _none(v) if isinstance(v, float) else v for k, v in asdict(g).items()}
+            for g in bound
+        ],
+        "claims": [c.to_dict() for c in claims],
     }
     files["summary"] = write_atomic(
         config.out / "summary.json", json.dumps(summary, indent=1) + "\n"
     )
     files["html"] = write_atomic(
-        config.out / "index.html", _html(title, data, n_demos, summaries, demo_means, files)
+        config.out / "index.html",
+        _html(title, data, n_demos, summaries, demo_means, files, md.split(table, 1)[-1]),
     )
-    return ReportResult(config.out, files, tuple(summaries), table, demo_means)
+    return ReportResult(
+        config.out, files, tuple(summaries), table, demo_means, tuple(claims), tuple(exact), paper
+    )
 
 
 def _none(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def _short_name(task_id: str) -> str:
+    try:
+        from demokit.envs import resolve_task
+
+        return resolve_task(task_id).short_name
+    except Exception:
+        return task_id
 
 
 def _task_name(task_id: str) -> str:
@@ -413,6 +721,35 @@ def _figure_comparison(
     return path
 
 
+def _md_sections_html(md: str) -> str:
+    """The report's extra markdown sections (headings, paragraphs, pipe tables) as HTML."""
+    e = html.escape
+    out: list[str] = []
+    rows: list[list[str]] = []
+
+    def flush() -> None:
+        if rows:
+            head = "".join(f"<th>{e(c)}</th>" for c in rows[0])
+            body = "".join(
+                "<tr>" + "".join(f"<td>{e(c.replace('**', ''))}</td>" for c in r) + "</tr>\n"
+                for r in rows[2:]
+            )
+            out.append(f"<table><tr>{head}</tr>\n{body}</table>")
+            rows.clear()
+
+    for line in md.splitlines():
+        if line.startswith("|"):
+            rows.append([c.strip() for c in line.strip().strip("|").split("|")])
+            continue
+        flush()
+        if line.startswith("## "):
+            out.append(f"<h2>{e(line[3:])}</h2>")
+        elif line.strip():
+            out.append(f"<p>{e(line)}</p>")
+    flush()
+    return "\n".join(out) + "\n"
+
+
 def _html(
     title: str,
     data: Mapping[str, Any],
@@ -420,11 +757,18 @@ def _html(
     summaries: Sequence[MethodSummary],
     demo: Mapping[str, float] | None,
     files: Mapping[str, Path],
+    extra_md: str = "",
 ) -> str:
     e = html.escape
     head = "".join(
         f"<th>{e(t)}</th>"
-        for t in ("method", "seeds", "true return U*", "proxy return U", "implicit loss U - U*")
+        for t in (
+            "method",
+            "seeds",
+            "true return U*",
+            "proxy return U",
+            "implicit loss −I = U − U*",
+        )
     )
     body = []
     for s in summaries:
@@ -455,6 +799,7 @@ def _html(
         f"<table><tr>{head}</tr>\n"
         + "\n".join(body)
         + "</table>\n"
+        + _md_sections_html(extra_md)
         + "\n".join(imgs)
         + "\n</body></html>\n"
     )
@@ -462,12 +807,21 @@ def _html(
 
 __all__ = [
     "QUANTITIES",
+    "ExactRow",
+    "GuaranteeRow",
     "MethodSummary",
     "ReportConfig",
     "ReportResult",
     "comparison_table",
     "console",
+    "exact_markdown",
+    "exact_quantilizers",
+    "exact_table",
+    "guarantee",
+    "guarantee_markdown",
     "markdown_table",
+    "print_report",
+    "print_results",
     "report",
     "summarize",
 ]

@@ -8,7 +8,9 @@ episode at the threshold whatever is left, so the weights sum to 1. Hence:
 - ``q = 1`` is the imitator: every episode, weight ``1/N``;
 - no episode ever gets more than ``(1/N)/q`` (Lemma 4);
 - when ``qN < 1`` the best episode alone is kept, with weight 1 (never nothing);
-- the kept episodes are always a prefix of the ranking, ``ceil(qN)`` long.
+- the kept episodes are always a prefix of the ranking, ``ceil(qN)`` long, where a
+  ``qN`` within 1e-9 of a whole number counts as that number (``0.07 * 100`` is
+  ``7.000000000000001``: 7 episodes, not an 8th with weight 1e-16).
 
 Equivalently, walking down the ranking and filling a bucket of size ``q``
 with each episode's mass ``1/N``, episode ``i`` (0-based) gets
@@ -182,11 +184,19 @@ def quantile_weights(n: int, q: float) -> np.ndarray:
         w[:] = 1.0 / n
         return w
     qn = q * n
-    k = min(n, math.floor(qn + _EPS))  # whole episodes above the threshold
+    k = _whole(qn, n)  # whole episodes above the threshold
     w[:k] = 1.0 / qn
     if k < n:
-        w[k] = max(0.0, 1.0 - k / qn)
+        rest = 1.0 - k / qn
+        # q*N just above a whole number (0.07 * 100 = 7.000000000000001) leaves
+        # a remainder of rounding only: that episode is not selected.
+        w[k] = rest if rest > _EPS else 0.0
     return w / w.sum()
+
+
+def _whole(qn: float, n: int) -> int:
+    """Whole episodes in ``qN``, forgiving rounding on either side of a whole number."""
+    return min(n, math.floor(qn + _EPS))
 
 
 def quantilize_scores(
@@ -230,7 +240,7 @@ def quantilize_scores(
     order = rank_order(ids, s)
     n = len(ids)
     w = quantile_weights(n, q)
-    k = min(n, math.floor(q * n + _EPS)) if q < 1 else n
+    k = _whole(q * n, n) if q < 1 else n
     t = order[min(k, n - 1)] if q < 1 else order[-1]
     keep = order[w > 0]
     return Selection(

@@ -56,6 +56,10 @@ COLUMNS: tuple[str, ...] = (
     "true_return_sem",
     "implicit_return_mean",
     "implicit_return_sem",
+    "selection_proxy_mean",
+    "selection_true_mean",
+    "proxy_gap",
+    "true_gap",
     "length_mean",
     "train_seconds",
     "eval_seconds",
@@ -63,8 +67,9 @@ COLUMNS: tuple[str, ...] = (
     "cell",
 )
 
-#: Version of the cell-file layout and of what a cell computes.
-CELL_FORMAT = 1
+#: Version of the cell-file layout and of what a cell computes (2: the
+#: selection's means and the cloning gap; cloning validates on held-out steps).
+CELL_FORMAT = 2
 
 
 class SweepError(DemokitError):
@@ -248,6 +253,7 @@ class SweepResult:
         computed: Ids of the cells computed in this run.
         reused: Ids of the cells read back from an earlier run.
         seconds: Wall-clock time of this run.
+        task_id: The dataset's task.
     """
 
     rows: tuple[dict[str, Any], ...]
@@ -256,6 +262,7 @@ class SweepResult:
     computed: tuple[str, ...]
     reused: tuple[str, ...]
     seconds: float
+    task_id: str = ""
 
 
 def build_grid(config: SweepConfig, task: str) -> list[Cell]:
@@ -324,6 +331,11 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     for name in ("proxy_return", "true_return", "implicit_return"):
         row[f"{name}_mean"] = agg[name].mean
         row[f"{name}_sem"] = agg[name].sem
+    gap = result.cloning_gap
+    row["selection_proxy_mean"] = None if gap is None else gap["selection_proxy_mean"]
+    row["selection_true_mean"] = None if gap is None else gap["selection_true_mean"]
+    row["proxy_gap"] = None if gap is None else gap["proxy_gap"]
+    row["true_gap"] = None if gap is None else gap["true_gap"]
     row = {k: row[k] for k in COLUMNS}
     write_cell(spec, row)
     return row
@@ -454,6 +466,7 @@ def sweep(
         computed=tuple(s.cell.id for s in todo),
         reused=tuple(reused),
         seconds=time.perf_counter() - t0,
+        task_id=task_id,
     )
 
 

@@ -46,7 +46,9 @@ def _cfg(tmp_path: Path, **kw: object) -> FitConfig:
 def test_fitting_reduces_the_loss(tmp_path: Path, expert: MemoryReader) -> None:
     [out] = fit_outcomes(_cfg(tmp_path, qs=[1.0]), expert)
     hist = out.loop.history
-    assert len(out.val_episodes) >= 1 and not set(out.val_episodes) & set(out.train_episodes)
+    assert out.val_steps >= 1 and out.train_steps + out.val_steps == sum(
+        e.length for e in expert.episodes
+    )
     assert hist[0]["val_loss"] > out.loop.best_val_loss
     assert out.loop.best_val_loss < 0.5 * np.log(3)  # well below the uniform guess
 
@@ -87,26 +89,61 @@ def test_policy_file_holds_everything(tmp_path: Path, mixed: MemoryReader) -> No
     )
     assert sel["threshold"] <= min(sel["scores"])  # qN = 6: the 7th is the threshold, weight 0
     assert p["config"]["q"] == 0.3 and p["config"]["steps"] == 100
-    assert set(p["training"]["train_episodes"]) | set(p["training"]["val_episodes"]) == set(
-        sel["episode_ids"]
-    )
+    assert set(p["training"]["episodes"]) == set(sel["episode_ids"])  # every one trains
+    assert p["training"]["validation"]["held_out"] == "steps"
+    assert p["info"]["selected_proxy_mean"] == pytest.approx(out.selection.proxy_mean)
     assert set(p["state"]) >= {"norm.mean", "norm.std"}
 
 
-def test_validation_split_is_random_not_by_rank(tmp_path: Path, mixed: MemoryReader) -> None:
-    outs = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1, val_fraction=0.5), mixed)
-    ranked = list(outs[0].selection.episode_ids)  # best first
-    val = {ranked.index(e) for e in outs[0].val_episodes}
-    assert val != set(range(10)) and val != set(range(10, 20))
-    again = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1, val_fraction=0.5, seed=5), mixed)
-    assert set(again[0].val_episodes) != set(outs[0].val_episodes)
-
-
-def test_one_episode_selection_trains_without_validation(
+def test_validation_holds_out_steps_of_every_selected_episode(
     tmp_path: Path, mixed: MemoryReader
 ) -> None:
-    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.01], steps=30), mixed)
-    assert out.selection.kept == 1 and out.val_episodes == [] and out.loop.steps == 30
+    from demokit.training.data import holdout_mask, load_examples, mass_preserving_weights
+
+    sel_ids = [e.episode_id for e in mixed.episodes][:5]
+    ex = load_examples(mixed, "mountaincar", sel_ids)
+    held = holdout_mask(ex, seed=0, fraction=0.1)
+    assert held.any() and not held.all()
+    for i in range(len(sel_ids)):  # each episode: some steps held out, most trained on
+        mine = ex.episode == i
+        assert 0 < held[mine].sum() < mine.sum()
+    weights = dict(zip(sel_ids, [0.4, 0.3, 0.2, 0.05, 0.05], strict=True))
+    train_w = mass_preserving_weights(ex, weights, ~held)
+    assert np.all(train_w[held] == 0)
+    for i, e in enumerate(sel_ids):  # no episode loses weight to the validation split
+        mine = ex.episode == i
+        assert train_w[mine].sum() == pytest.approx(weights[e] * mine.sum())
+    again = holdout_mask(load_examples(mixed, "mountaincar", sel_ids[2:]), 0, 0.1)
+    assert np.array_equal(again, held[ex.episode >= 2])  # the same blocks in any selection
+    assert not np.array_equal(holdout_mask(ex, seed=1, fraction=0.1), held)
+
+
+def test_small_selection_trains_on_every_episode(tmp_path: Path, mixed: MemoryReader) -> None:
+    [two] = fit_outcomes(_cfg(tmp_path, qs=[0.1], steps=30), mixed)  # 2 of 20 episodes
+    p = load_payload(two.path)
+    assert two.selection.kept == 2 and set(p["training"]["episodes"]) == set(
+        two.selection.episode_ids
+    )
+    assert two.val_steps > 0 and two.loop.history[-1]["val_loss"] > 0
+    [none] = fit_outcomes(_cfg(tmp_path, qs=[0.1], steps=30, val_fraction=0.0), mixed)
+    assert none.val_steps == 0 and none.loop.steps == 30
+    assert load_payload(none.path)["training"]["validation"]["held_out"] == "none"
+
+
+def test_wrong_observation_size_is_one_clear_error(tmp_path: Path) -> None:
+    import dataclasses
+
+    from demokit.errors import DatasetError
+
+    eps = mc_episodes([mc_energy], 3, seed=7)
+    pad = [np.hstack([e.observations, np.zeros((len(e.observations), 1))]) for e in eps]
+    wide = [dataclasses.replace(e, observations=o) for e, o in zip(eps, pad, strict=True)]
+    with pytest.raises(DatasetError, match="observations of 2 numbers, got 3"):
+        fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=5), MemoryReader(wide, MC_TASK))
+    with pytest.raises(DatasetError, match="observations of 2 numbers, got 3"):
+        fit_outcomes(
+            _cfg(tmp_path, qs=[1.0], steps=5, max_memory_mb=0.001), MemoryReader(wide, MC_TASK)
+        )
 
 
 def test_evaluation_is_saved_next_to_the_policy(tmp_path: Path, mixed: MemoryReader) -> None:

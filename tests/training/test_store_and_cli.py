@@ -56,7 +56,7 @@ def test_backends_agree(tmp_path: Path, episodes) -> None:  # type: ignore[no-un
         payloads.append(load_payload(p))
     a, b = payloads
     assert a["selection"] == b["selection"]
-    assert a["training"]["val_episodes"] == b["training"]["val_episodes"]
+    assert a["training"]["validation"] == b["training"]["validation"]
     assert all((a["state"][k] == b["state"][k]).all() for k in a["state"])
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from demokit.errors import DatasetError
 from demokit.training.evaluate import evaluate
 from demokit.training.fit import FitConfig, fit_outcomes
 from demokit.training.models import ClonedPolicy
@@ -44,6 +46,18 @@ def test_hopper_fit_and_play(tmp_path: Path) -> None:
     result = evaluate(out.path, episodes=2, seed=0, save=False)
     assert all(r.length > 0 for r in result.rows)
 
+    # Streamed: the network's input size comes from the data, and a dataset whose
+    # observations do not match the task is one clear error.
+    streamed = FitConfig(
+        tmp_path / "hop", qs=[1.0], out=tmp_path / "s", steps=5, max_memory_mb=0.01, progress=False
+    )
+    [s] = fit_outcomes(streamed, MemoryReader(eps, HOPPER))
+    assert s.streamed and load_policy(s.path).spec["in_dim"] == 11
+    pad = [np.hstack([e.observations, np.ones((len(e.observations), 1))]) for e in eps]
+    wide = [dataclasses.replace(e, observations=o) for e, o in zip(eps, pad, strict=True)]
+    with pytest.raises(DatasetError, match="observations of 11 numbers, got 12"):
+        fit_outcomes(streamed, MemoryReader(wide, HOPPER))
+
 
 def test_pinball_fit_streamed_and_play(tmp_path: Path) -> None:
     pytest.importorskip("ale_py")
@@ -66,7 +80,7 @@ def test_pinball_fit_streamed_and_play(tmp_path: Path) -> None:
     [streamed] = fit_outcomes(FitConfig(tmp_path / "pin", max_memory_mb=0.05, **cfg), reader)
     [in_memory] = fit_outcomes(FitConfig(tmp_path / "pin2", **cfg), reader)
     assert streamed.streamed and not in_memory.streamed
-    assert streamed.loop.steps == 4 and len(streamed.val_episodes) == 1
+    assert streamed.loop.steps == 4 and streamed.val_steps > 0
     policy = load_policy(in_memory.path)
     assert isinstance(policy, ClonedPolicy) and policy.spec["frames_per_step"] == 1
     result = evaluate(in_memory.path, episodes=1, seed=0, max_steps=30, save=False)

@@ -1,0 +1,193 @@
+"""``demokit reproduce``: the paper's comparison on Mountain Car-RR and Hopper-RR, end to end.
+
+For each task it
+
+1. records, or reuses, a dataset of the paper's size (901 Mountain Car-RR and
+   3,835 Hopper-RR episodes) from the task's scripted demonstrator, shared
+   out over five skill levels as ``make demo`` does
+   (:func:`demokit.demo.record_demonstrations`);
+2. sweeps q in {1, 0.5, 0.25, 0.1, 0.01} x 5 seeds plus the task's default
+   proxy optimizer x 5 seeds (:func:`demokit.training.sweep.sweep`, cloning
+   with ``demokit fit``'s defaults);
+3. writes the report with the exact quantilizers and the claims table
+   (:func:`demokit.training.report.report`) and prints its tables.
+
+Everything resumes: the recorded episodes and every finished sweep cell are
+reused, so an interrupted run continues where it stopped. Output, per task:
+``OUT/<task>/demos-<N>.h5``, ``OUT/<task>/sweep/`` and ``OUT/<task>/report/``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from demokit.errors import ConfigError
+
+#: The paper's dataset sizes, by task short name.
+PAPER_EPISODES: dict[str, int] = {"mountaincar-rr": 901, "hopper-rr": 3835}
+
+#: The paper's leniencies.
+PAPER_QS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.01)
+
+#: Skill levels of the scripted demonstrator the episodes are shared out over.
+SKILLS: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+
+#: Most episodes per skill level (each level's seeds lie in a block of 10,000).
+_MAX_PER_SKILL = 9_999
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """Settings of ``demokit reproduce``.
+
+    Attributes:
+        tasks: Task names (``mountaincar-rr``, ``hopper-rr``).
+        out: Output folder; one subfolder per task.
+        episodes: Demonstrations per task; ``None``: the paper's size.
+        seeds: Training seeds per method.
+        qs: Leniencies.
+        eval_episodes: Evaluation episodes per policy.
+        baseline_steps: The optimizer's budget; ``None``: its default.
+        workers: Parallel sweep workers (``None``: one per CPU).
+        fit_options: Settings of the cloning (empty: ``demokit fit``'s defaults).
+        progress: Show progress bars.
+    """
+
+    tasks: Sequence[str]
+    out: Path = Path("reproduce-out")
+    episodes: int | None = None
+    seeds: int = 5
+    qs: Sequence[float] = PAPER_QS
+    eval_episodes: int = 20
+    baseline_steps: int | None = None
+    workers: int | None = None
+    fit_options: Mapping[str, Any] = field(default_factory=dict)
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        from demokit.envs import resolve_task
+        from demokit.training.select import check_q
+
+        if not self.tasks:
+            raise ConfigError(
+                "Expected at least one task to reproduce, got none; "
+                f"pass e.g. {' '.join(PAPER_EPISODES)}"
+            )
+        tasks = []
+        for t in self.tasks:
+            short = resolve_task(t).short_name
+            if short not in PAPER_EPISODES:
+                raise ConfigError(
+                    f"Expected a task with a reproduction in {sorted(PAPER_EPISODES)}, got {t!r}; "
+                    "for other tasks run demokit sweep and demokit report"
+                )
+            tasks.append(short)
+        object.__setattr__(self, "tasks", tuple(dict.fromkeys(tasks)))
+        object.__setattr__(self, "out", Path(self.out))
+        if not self.qs:
+            raise ConfigError("Expected at least one --q, got none")
+        object.__setattr__(
+            self, "qs", tuple(sorted({check_q(float(q)) for q in self.qs}, reverse=True))
+        )
+        limit = _MAX_PER_SKILL * len(SKILLS)
+        if self.episodes is not None and not 1 <= self.episodes <= limit:
+            raise ConfigError(
+                f"Expected --episodes between 1 and {limit}, got {self.episodes}; "
+                "leave it out for the paper's size"
+            )
+        if self.seeds < 1:
+            raise ConfigError(f"Expected --seeds >= 1, got {self.seeds}")
+        if self.eval_episodes < 1:
+            raise ConfigError(f"Expected --eval-episodes >= 1, got {self.eval_episodes}")
+        object.__setattr__(self, "fit_options", dict(self.fit_options))
+
+    def episodes_of(self, task: str) -> int:
+        """Demonstrations recorded for ``task`` (short name)."""
+        return self.episodes if self.episodes is not None else PAPER_EPISODES[task]
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """What ``reproduce`` did for one task."""
+
+    task: str
+    dataset: Path
+    recorded: int
+    rows: tuple[dict[str, Any], ...]
+    report: Any
+    seconds: float
+    computed: int
+    reused: int
+
+
+def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskOutcome]:
+    """Run (or resume) the reproduction of every task of ``config``; print as it goes.
+
+    Args:
+        config: The settings.
+        console: A rich console to print to (default: :func:`demokit.training.report.console`).
+    """
+    from demokit.demo import DemoPlan, record_demonstrations
+    from demokit.training.report import ReportConfig, print_report, report
+    from demokit.training.report import console as make_console
+    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline, sweep
+
+    out = console or make_console()
+    outcomes = []
+    for task in config.tasks:
+        t0 = time.perf_counter()
+        n = config.episodes_of(task)
+        folder = config.out / task
+        folder.mkdir(parents=True, exist_ok=True)
+        dataset = folder / f"demos-{n}.h5"
+        algo = resolve_baseline("auto", task)
+        out.rule(f"[bold]{task}: {n} scripted demonstrations")
+        plan = DemoPlan(task=task, skills=SKILLS, episodes_per_skill=0, total=n)
+        recorded = record_demonstrations(plan, dataset)
+        out.print(f"{recorded} episodes recorded now, {n - recorded} reused; dataset: {dataset}")
+        out.rule(
+            f"[bold]{task}: q in {{{', '.join(f'{q:g}' for q in config.qs)}}} x "
+            f"{config.seeds} seeds + {method_label(algo or 'none', None)} x {config.seeds}"
+        )
+        result = sweep(
+            SweepConfig(
+                dataset=dataset,
+                qs=tuple(config.qs),
+                seeds=config.seeds,
+                baseline="auto",
+                baseline_steps=config.baseline_steps,
+                episodes=config.eval_episodes,
+                fit_options=config.fit_options,
+                workers=config.workers,
+                out=folder / "sweep",
+                progress=config.progress,
+            )
+        )
+        out.print(
+            f"{len(result.computed)} cells computed, {len(result.reused)} reused "
+            f"({result.seconds:.0f} s); results: {result.csv_path}"
+        )
+        rep = report(ReportConfig(results=result.json_path, dataset=dataset, out=folder / "report"))
+        print_report(rep, out)
+        seconds = time.perf_counter() - t0
+        out.print(f"report: {rep.files['html']} (table: {rep.files['table']}); {seconds:.0f} s")
+        outcomes.append(
+            TaskOutcome(
+                task,
+                dataset,
+                recorded,
+                result.rows,
+                rep,
+                seconds,
+                len(result.computed),
+                len(result.reused),
+            )
+        )
+    return outcomes
+
+
+__all__ = ["PAPER_EPISODES", "PAPER_QS", "SKILLS", "ReproduceConfig", "TaskOutcome", "reproduce"]
