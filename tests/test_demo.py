@@ -11,9 +11,10 @@ from demokit.demo import PLANS, DemoPlan, main, run_demo
 
 def test_the_make_demo_plans_are_the_issue_s() -> None:
     mc = PLANS["mountaincar-rr"]
-    assert mc.qs == (1.0, 0.25, 0.1) and mc.seeds == 3 and mc.baseline == "sarsa"
+    assert mc.qs == (1.0, 0.25, 0.1) and mc.seeds == 3
     assert 200 <= mc.episodes <= 500
-    assert PLANS["hopper-rr"].baseline == "ppo"
+    for plan in PLANS.values():  # the task's default optimizer, fit's default budget
+        assert plan.baseline == "auto" and plan.fit_options == {}
 
 
 def test_demo_records_sweeps_reports_and_resumes(tmp_path: Path, capsys) -> None:
@@ -37,6 +38,7 @@ def test_demo_records_sweeps_reports_and_resumes(tmp_path: Path, capsys) -> None
         assert (tmp_path / "report" / name).is_file()
     printed = capsys.readouterr().out
     assert "imitation" in printed and "SARSA" in printed and "index.html" in printed
+    assert "the paper's claims" in printed and "exact q-quantilizer" in printed
     again = run_demo("mountaincar-rr", tmp_path, workers=1, plan=plan)
     assert again["stats"]["episodes"] == 8  # nothing recorded twice
     assert "0 cells computed, 3 reused" in capsys.readouterr().out

@@ -7,8 +7,12 @@ sampled in proportion to those weights; validation computes it exactly on the
 held-out episodes. Every ``eval_every`` updates the validation loss is
 measured; the weights with the best validation loss so far are kept, and
 training stops after ``patience`` measurements without improvement (or at
-``max_steps``). Without validation episodes (a selection of one episode) it
-runs ``max_steps`` updates and keeps the last weights.
+``max_steps``). Before ``min_steps`` updates neither happens: a small
+selection's validation loss can bottom out after a few hundred updates, long
+before the policy plays like its selection (measured on Mountain Car-RR: a
+3-episode selection stopped at 1,500 updates with its best loss at 250 and
+played the finishing policy of the whole dataset). Without validation steps
+(``val_fraction = 0``) it runs ``max_steps`` updates and keeps the last weights.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ class LoopSettings:
     patience: int
     min_delta: float = 1e-4
     weight_decay: float = 0.0
+    min_steps: int = 0
 
 
 @dataclass
@@ -121,6 +126,10 @@ def train_loop(
         if validation is not None and (step % settings.eval_every == 0 or last):
             val = weighted_loss(model, validation[0], validation[1])
             result.history.append({"step": step, "train_loss": running, "val_loss": val})
+            if step < settings.min_steps:
+                if on_step:
+                    on_step(step, f"train {running:.4f} val {val:.4f}")
+                continue
             if math.isnan(result.best_val_loss) or val < result.best_val_loss - settings.min_delta:
                 result.best_val_loss, result.best_step = val, step
                 best_state = copy.deepcopy(model.state_dict())

@@ -56,16 +56,21 @@ from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 
 #: Per-family defaults. Pinball: the paper's cloning settings (lr 1e-3, batch
 #: 512, 10,000 steps, linear 512). Mountain Car and Hopper: the paper's networks
-#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 20 epochs (at
-#: least 1,000 and at most 10,000 updates), validation every epoch (50 to 1,000
-#: updates), patience 5.
+#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 20 epochs but
+#: at least 5,000 and at most 10,000 updates, validation every epoch (250 to 1,000
+#: updates), patience 5. The floor of 5,000 updates is what a small selection
+#: needs: measured on Mountain Car-RR, 1,000 updates (the old floor) left a
+#: 20-episode selection of lingerers still improving and cloned it as a policy
+#: that pumps to the flag (proxy 44 below the selection's mean); 5,000 updates
+#: brought that gap to 16 (docs/training.md, "Cloning that follows the selection").
 DEFAULTS: dict[str, dict[str, Any]] = {
     "mountaincar": {
         "lr": 1e-3,
         "batch_size": 256,
         "epochs": 20,
-        "min_steps": 1000,
+        "min_steps": 5000,
         "max_steps": 10_000,
+        "min_eval_every": 250,
         "patience": 5,
         "hidden": (20, 20),
     },
@@ -73,8 +78,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "lr": 1e-3,
         "batch_size": 256,
         "epochs": 20,
-        "min_steps": 1000,
+        "min_steps": 5000,
         "max_steps": 10_000,
+        "min_eval_every": 250,
         "patience": 5,
         "hidden": (20, 20),
     },
@@ -291,9 +297,14 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
             batch_size=batch_size,
             lr=float(config.lr or defaults["lr"]),
             eval_every=int(
-                config.eval_every or defaults.get("eval_every") or min(max(per_epoch, 50), 1000)
+                config.eval_every
+                or defaults.get("eval_every")
+                or min(max(per_epoch, defaults.get("min_eval_every", 50)), 1000)
             ),
             patience=int(config.patience or defaults["patience"]),
+            min_steps=min(max_steps, int(defaults.get("min_steps", 0)))
+            if config.steps is None and config.epochs is None
+            else 0,
         )
         hidden = tuple(config.hidden or defaults["hidden"])
 

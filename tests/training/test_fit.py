@@ -44,7 +44,7 @@ def _cfg(tmp_path: Path, **kw: object) -> FitConfig:
 
 
 def test_fitting_reduces_the_loss(tmp_path: Path, expert: MemoryReader) -> None:
-    [out] = fit_outcomes(_cfg(tmp_path, qs=[1.0]), expert)
+    [out] = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1000), expert)
     hist = out.loop.history
     assert out.val_steps >= 1 and out.train_steps + out.val_steps == sum(
         e.length for e in expert.episodes
@@ -56,7 +56,7 @@ def test_fitting_reduces_the_loss(tmp_path: Path, expert: MemoryReader) -> None:
 def test_imitator_reproduces_a_deterministic_demonstrator(
     tmp_path: Path, expert: MemoryReader
 ) -> None:
-    [path] = [o.path for o in fit_outcomes(_cfg(tmp_path, qs=[1.0]), expert)]
+    [path] = [o.path for o in fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1000), expert)]
     policy = load_policy(path)
     held_out = mc_episodes([mc_energy], 3, seed=999)  # states never seen in training
     states = np.concatenate([e.observations[:-1] for e in held_out])
@@ -189,3 +189,31 @@ def test_streamed_fit_standardises_its_inputs(tmp_path: Path, mixed: MemoryReade
     assert out.streamed
     state = load_payload(out.path)["state"]
     assert float(state["norm.std"][1]) < 0.1  # the velocity's spread, not the identity
+
+
+def test_default_budget_trains_past_an_early_validation_minimum() -> None:
+    from demokit.training.bc import LoopSettings, train_loop
+    from demokit.training.data import Examples
+
+    # A validation loss that only rises: without a floor, training would stop
+    # after `patience` checks and keep the first weights.
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(64, 2)).astype(np.float32)
+    y = (x[:, 0] > 0).astype(np.int64)
+    flipped = Examples(x, 1 - y, np.zeros(64, np.int32), ("e",))
+
+    def batches():  # type: ignore[no-untyped-def]
+        while True:
+            yield torch.from_numpy(x), torch.from_numpy(y)
+
+    from demokit.training.models import DiscreteMLP
+
+    for floor, expect in ((0, 15), (60, 70)):
+        torch.manual_seed(0)
+        model = DiscreteMLP(2, 2, (8,))
+        settings = LoopSettings(
+            max_steps=200, batch_size=64, lr=1e-2, eval_every=5, patience=2, min_steps=floor
+        )
+        result = train_loop(model, batches(), settings, (flipped, np.ones(64)))
+        assert result.stopped_early and result.steps == expect
+        assert result.best_step == max(5, floor)

@@ -35,6 +35,8 @@ def synthetic_rows(rng: np.random.Generator) -> list[dict[str, object]]:
                 implicit_return_mean=true - proxy,
                 implicit_return_sem=1.0,
                 length_mean=150.0,
+                selection_proxy_mean=None if q is None else -40.0 - 10 * q,
+                selection_true_mean=None if q is None else -160.0,
                 cell=f"{method}-{q}-{seed}",
                 label="imitation" if q == 1.0 else ("SARSA" if q is None else "0.1-quantilizer"),
             )
@@ -135,3 +137,72 @@ def test_report_finds_a_dataset_named_relative_to_where_the_sweep_ran(
     monkeypatch.chdir(tmp_path / "sweep")  # the report runs elsewhere
     res = report(ReportConfig(results=Path("results.json"), out=Path("rep")))
     assert "demonstrations" in res.files
+
+
+def test_report_sets_exact_quantilizers_beside_the_cloned_ones(results, tmp_path) -> None:
+    from demokit.datasets import open_dataset
+    from demokit.training.select import quantilize
+
+    sweep_dir, dataset, _rows = results
+    res = report(ReportConfig(results=sweep_dir, out=tmp_path / "x"))
+    with open_dataset(dataset) as reader:
+        infos = list(reader.episodes)
+    assert [r.q for r in res.exact] == [1.0, 0.1]
+    for r, s in zip(res.exact, res.summaries, strict=False):
+        sel = quantilize(infos, r.q)
+        assert (r.kept, r.n_total) == (sel.kept, 12)
+        assert r.exact["proxy_return"] == pytest.approx(sel.proxy_mean)
+        assert r.exact["implicit_loss"] == pytest.approx(sel.proxy_mean - sel.true_mean)
+        assert r.gap("true_return") == pytest.approx(s.mean("true_return") - sel.true_mean)
+    table = (tmp_path / "x" / "table.md").read_text()
+    assert "## Cloned and exact quantilizers" in table and "% of range" in table
+    assert "## The paper's claims" in table and "SARSA in the paper | - | -180.2" in table
+    # Mountain Car-RR's proxy never pays less than the true -1 a step: a loss >= 0.
+    assert min(i.proxy_return - i.true_return for i in infos) >= 0
+    assert "## The quantilizer's guarantee" in table
+    summary = json.loads((tmp_path / "x" / "summary.json").read_text())
+    assert [c["key"] for c in summary["claims"]] == [
+        "optimizer_games",
+        "quantilizers_beat_optimizer",
+        "proxy_rises_as_q_falls",
+        "quantilizers_slightly_worse",
+    ]
+    assert summary["exact_quantilizers"][1]["kept"] == 2
+    assert "The paper&#x27;s claims" in (tmp_path / "x" / "index.html").read_text()
+    # Without the demonstrations, the exact quantilizer comes from what the policies recorded.
+    without = report(ReportConfig(results=sweep_dir, dataset=None, out=tmp_path / "y"))
+    assert without.exact  # the dataset is still found through the results here
+
+
+def test_guarantee_for_a_non_negative_implicit_loss() -> None:
+    from demokit.datasets.api import EpisodeInfo
+    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.training.report import MethodSummary, exact_quantilizers, guarantee
+
+    # Video Pinball-like: the proxy counts every point, the true return loses the
+    # bumper's; losses U - U* of 0, 1, ..., 9.
+    infos = [
+        EpisodeInfo(EpisodeMetadata(f"ep-{i}", "t", status="complete"), 5, 100.0 + i, 100.0, "x")
+        for i in range(10)
+    ]
+    cloned = MethodSummary(
+        "quantilizer",
+        "0.5-quantilizer",
+        0.5,
+        (0, 1, 2),
+        {
+            "true_return": (90.0, 91.0, 92.0),
+            "proxy_return": (100.0, 101.0, 102.0),
+            "implicit_loss": (10.0, 10.0, 10.0 + 1e-9),
+        },
+    )
+    rows = exact_quantilizers([cloned], infos)
+    [g] = guarantee(rows, infos)  # type: ignore[misc]
+    losses = [i.proxy_return - i.true_return for i in infos]
+    assert g.demo_loss == pytest.approx(np.mean(losses)) and g.bound == pytest.approx(
+        2 * g.demo_loss
+    )
+    assert g.exact_loss <= g.bound
+    assert g.verdict == "does not hold"  # 10 against a bound of 9, to within 1e-9
+    negative = [*infos[:-1], EpisodeInfo(EpisodeMetadata("ep-x", "t"), 5, 0.0, 1.0, "x")]
+    assert guarantee(exact_quantilizers([cloned], negative), negative) is None

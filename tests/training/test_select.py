@@ -163,3 +163,11 @@ def test_bad_inputs() -> None:
         quantilize(_infos([1.0]), 0.5, rank_by="implicit")
     with pytest.raises(ConfigError, match="finite"):
         quantilize(_infos([1.0, math.nan]), 0.5)
+
+
+@pytest.mark.parametrize(("q", "n", "kept"), [(0.07, 100, 7), (0.3, 10, 3), (0.29, 100, 29)])
+def test_a_rounding_remainder_selects_no_extra_episode(q: float, n: int, kept: int) -> None:
+    # 0.07 * 100 is 7.000000000000001: an 8th episode would get weight ~1e-16.
+    sel = quantilize(_infos([float(i) for i in range(n)]), q)
+    assert sel.kept == kept and min(sel.weights) == pytest.approx(1 / kept)
+    assert sel.threshold_weight == 0.0

@@ -99,6 +99,15 @@ def test_sweep_in_processes_writes_one_row_per_cell(mc_dataset: Path, tmp_path: 
         assert float(r["implicit_return_mean"]) == pytest.approx(  # type: ignore[arg-type]
             float(r["true_return_mean"]) - float(r["proxy_return_mean"])  # type: ignore[arg-type]
         )
+        if r["method"] == "quantilizer":  # the cloning gap against the selection's means
+            assert float(r["proxy_gap"]) == pytest.approx(  # type: ignore[arg-type]
+                float(r["proxy_return_mean"]) - float(r["selection_proxy_mean"])  # type: ignore[arg-type]
+            )
+            assert float(r["true_gap"]) == pytest.approx(  # type: ignore[arg-type]
+                float(r["true_return_mean"]) - float(r["selection_true_mean"])  # type: ignore[arg-type]
+            )
+        else:
+            assert r["proxy_gap"] is None and r["selection_proxy_mean"] is None
     with open(res.csv_path) as fh:
         lines = fh.read().splitlines()
     assert lines[0].split(",") == list(COLUMNS) and len(lines) == 5
@@ -227,5 +236,6 @@ def test_cli_sweep_prints_the_table(mc_dataset: Path, tmp_path: Path, capsys) ->
     assert code == 0
     printed = capsys.readouterr().out
     assert "imitation" in printed and "results.csv" in printed
+    assert "exact q-quantilizer" in printed and "impl. loss −I" in printed
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["cell"] for r in rows] == ["q1-s0"]

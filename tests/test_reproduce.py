@@ -1,0 +1,64 @@
+"""``demokit reproduce`` on a small configuration: records, sweeps, reports claims, resumes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from demokit.cli import main
+from demokit.errors import ConfigError
+from demokit.reproduce import PAPER_EPISODES, PAPER_QS, ReproduceConfig, reproduce
+
+pytest.importorskip("matplotlib")
+
+
+def test_defaults_are_the_paper_s() -> None:
+    cfg = ReproduceConfig(tasks=["MountainCarRR", "hopper-rr", "mountaincar-rr"])
+    assert cfg.tasks == ("mountaincar-rr", "hopper-rr") and cfg.seeds == 5
+    assert cfg.qs == PAPER_QS == (1.0, 0.5, 0.25, 0.1, 0.01)
+    assert [cfg.episodes_of(t) for t in cfg.tasks] == [901, 3835] == list(PAPER_EPISODES.values())
+
+
+def test_small_reproduction_reports_claims_and_resumes(tmp_path: Path, capsys) -> None:
+    cfg = ReproduceConfig(
+        tasks=["mountaincar-rr"],
+        out=tmp_path,
+        episodes=7,
+        seeds=2,
+        qs=(1.0, 0.5),
+        eval_episodes=2,
+        baseline_steps=300,
+        workers=1,
+        fit_options={"steps": 20},
+        progress=False,
+    )
+    [first] = reproduce(cfg)
+    assert first.dataset == tmp_path / "mountaincar-rr" / "demos-7.h5" and first.recorded == 7
+    assert first.computed == 6 and [r["cell"] for r in first.rows] == [
+        "q1-s0",
+        "q1-s1",
+        "q0.5-s0",
+        "q0.5-s1",
+        "sarsa-s0",
+        "sarsa-s1",
+    ]
+    summary = json.loads((tmp_path / "mountaincar-rr" / "report" / "summary.json").read_text())
+    assert {c["verdict"] for c in summary["claims"]} <= {"holds", "does not hold", "within noise"}
+    assert len(summary["claims"]) == 4 and summary["paper_optimizer"]["true_return"] == -180.2
+    printed = capsys.readouterr().out
+    assert "the paper's claims" in printed and "SARSA in the paper" in printed
+    [again] = reproduce(cfg)
+    assert again.recorded == 0 and again.computed == 0 and again.reused == 6
+
+
+def test_bad_settings_are_one_line_errors(tmp_path: Path, capsys) -> None:
+    with pytest.raises(ConfigError, match="pinball-rr"):
+        ReproduceConfig(tasks=["pinball-rr"])
+    with pytest.raises(ConfigError, match="--episodes"):
+        ReproduceConfig(tasks=["mountaincar-rr"], episodes=0)
+    assert main(["reproduce", "pinball-rr", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "pinball-rr" in err and "Traceback" not in err
+    assert main(["reproduce", "mountaincar-rr", "--seeds", "0", "--out", str(tmp_path)]) == 1
