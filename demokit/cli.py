@@ -1,14 +1,17 @@
 """The ``demokit`` command line: parse, build a config, call the library.
 
 Nothing else happens here. Every :class:`~demokit.errors.DemokitError` is
-printed as one line on stderr with exit status 1, never as a traceback.
-Imports of heavy modules happen inside the commands, so ``demokit --help``
-stays fast.
+printed as one line on stderr with exit status 1, every command-line mistake
+as one line with status 2, never as a traceback; SIGTERM takes Ctrl-C's path
+(see :func:`main`). Imports of heavy modules happen inside the commands, so
+``demokit --help`` stays fast.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -24,6 +27,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click help: flags without a type, one [default: ...] style
 )
 
 
@@ -50,16 +54,31 @@ def _root(
 def stats_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    by: Annotated[
+        str | None,
+        typer.Option(help="Break down by operator, source, status or skill."),
+    ] = None,
+    q: Annotated[
+        list[float] | None,
+        typer.Option("--q", help="Add a top-q table row for this leniency; repeat it."),
+    ] = None,
+    episodes: Annotated[bool, typer.Option("--episodes", help="List every episode.")] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
+    ] = None,
 ) -> None:
-    """Episodes, steps, operators, sources; length and return summaries; proxy/true correlation."""
+    """Episodes, returns, how episodes ended, groups, top-q table, action and key usage.
+
+    Example: demokit stats mc-demos --by operator --q 1 --q 0.25 --q 0.1 --plot mc.png
+    """
     import json
 
-    from demokit.datasets import open_dataset
-    from demokit.datasets.stats import dataset_stats, format_stats
+    from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
-    with open_dataset(path) as ds:
-        stats = dataset_stats(ds)
-    typer.echo(json.dumps(stats) if as_json else format_stats(stats))
+    cfg = StatsConfig(path=path, by=by, qs=tuple(q or ()), episodes=episodes, plot=plot)
+    stats = collect_stats(cfg)
+    typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
 
 @app.command("convert")
@@ -70,7 +89,10 @@ def convert_cmd(
         str | None,
         typer.Option("--format", help="mcap or hdf5 (default: from DST's suffix)."),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace DST if it exists.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace DST if it is a demokit dataset (nothing else)."),
+    ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
     from demokit._progress import make_progress
@@ -89,15 +111,51 @@ def convert_cmd(
 @app.command("verify")
 def verify_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    rewards: Annotated[
+        bool,
+        typer.Option(
+            "--rewards/--no-rewards", help="Recompute every reward from the stored channels."
+        ),
+    ] = True,
+    replay: Annotated[
+        bool,
+        typer.Option("--replay", help="Re-simulate episodes from their seed and actions."),
+    ] = False,
+    workers: Annotated[
+        int | None, typer.Option(help="Replay processes (default: the CPUs available).")
+    ] = None,
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="First rebuild a missing or damaged manifest.json and index.jsonl from the "
+            "episode files, and take in what a crashed writer left.",
+        ),
+    ] = False,
 ) -> None:
-    """Recompute every checksum; report truncated files, interrupted and damaged episodes."""
-    from demokit._progress import make_progress
-    from demokit.datasets.verify import format_report, verify_dataset
+    """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes.
 
+    Example: demokit verify runs/alice --replay
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.verify import VerifyConfig, format_report, verify_dataset
+
+    config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
+    if repair:
+        from demokit.datasets.repair import format_repair, repair_dataset
+
+        typer.echo(format_repair(repair_dataset(path)))
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
         report = verify_dataset(
-            path, lambda done, total: bar.update(task, completed=done, total=total)
+            config.path,
+            lambda done, total: bar.update(task, completed=done, total=total),
+            rewards=config.rewards,
+            replay=config.replay,
+            workers=config.workers,
+            on_phase=lambda name: bar.update(
+                task, description=f"verifying: {name}", completed=0, total=None
+            ),
         )
     typer.echo(format_report(report))
     if not report.ok:
@@ -189,21 +247,28 @@ def record_cmd(
         str,
         typer.Option(help="Ending mid-episode: discard it, or keep it (ended_by_operator)."),
     ] = "discard",
+    countdown: Annotated[
+        float | None,
+        typer.Option(
+            help="Human: seconds each episode waits for a key before it starts (default 3; "
+            "0 = wait for a key)."
+        ),
+    ] = None,
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
-    from demokit.recorder.record import RecordConfig, record
+    from demokit.recorder.record import RecordConfig, SessionSummary, record
 
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
         seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
-        on_quit=on_quit, progress=agent == "scripted",
+        on_quit=on_quit, countdown=countdown, progress=agent == "scripted",
     )  # fmt: skip
-    infos = record(config)
-    kept = sum(i.metadata.status == "complete" for i in infos)
-    typer.echo(
-        f"stored {len(infos)} episodes ({kept} complete, "
-        f"{sum(i.length for i in infos)} steps) in {config.out_path()} ({config.backend()})"
-    )
+    summary = SessionSummary()
+    try:
+        record(config, summary)
+    finally:
+        if summary.path is not None:  # the session ran (normally, or until Ctrl-C / SIGTERM)
+            typer.echo(summary.describe())
 
 
 # --- datasets.agc: import-agc ---------------------------------------------------
@@ -331,6 +396,10 @@ def fit_cmd(
         float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
     threads: Annotated[int | None, typer.Option(help="Torch threads.")] = None,
+    verify: Annotated[
+        bool,
+        typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
+    ] = True,
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
     from demokit.training.fit import FitConfig, fit_outcomes, summary_table
@@ -357,6 +426,7 @@ def fit_cmd(
         patience=patience,
         max_memory_mb=max_memory_mb,
         threads=threads,
+        verify=verify,
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
@@ -379,11 +449,17 @@ def eval_cmd(
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
     ] = False,
+    video: Annotated[
+        Path | None,
+        typer.Option(help="Folder to write every episode to as <policy>-seed<seed>.mp4."),
+    ] = None,
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
     from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
 
-    cfg = EvalConfig(policies=policies, episodes=episodes, seed=seed, max_steps=max_steps)
+    cfg = EvalConfig(
+        policies=policies, episodes=episodes, seed=seed, max_steps=max_steps, video_dir=video
+    )
     results = evaluate_many(cfg)
     if as_json:
         import json
@@ -550,29 +626,309 @@ def reproduce_cmd(
     reproduce(cfg)
 
 
+@app.command("relabel")
+def relabel_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset whose rewards to recompute.")],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="The new dataset (.h5/.hdf5 for hdf5; default: DATASET-relabelled, same format)."
+        ),
+    ] = None,
+    bumper_penalty: Annotated[
+        float | None,
+        typer.Option(help="New λ of Video Pinball-RR's true reward (default: each episode's)."),
+    ] = None,
+    reward_version: Annotated[
+        str | None,
+        typer.Option(help="Reward definition to compute (default and only: the task's current)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Recompute proxy, true and implicit rewards from the stored channels into a new dataset.
+
+    Example: demokit relabel agc-pinball.h5 --out agc-pinball-l2.h5 --bumper-penalty 2
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.relabel import RelabelConfig, relabel
+
+    config = RelabelConfig(
+        src=dataset,
+        out=out,
+        bumper_penalty=bumper_penalty,
+        reward_version=reward_version,
+        force=force,
+    )
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("relabelling", total=None, status="")
+        result = relabel(config, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"relabelled {result.episodes} episodes ({result.steps} steps, {result.changed} with "
+        f"new returns) from {result.src} (fingerprint {result.source_fingerprint}) to "
+        f"{result.out} ({result.reward_version}), fingerprint {result.fingerprint}"
+    )
+
+
+export_app = typer.Typer(
+    help="Write a dataset in another tool's format (minari).", no_args_is_help=True
+)
+import_app = typer.Typer(
+    help="Read another tool's dataset into a demokit dataset (minari).", no_args_is_help=True
+)
+app.add_typer(export_app, name="export")
+app.add_typer(import_app, name="import")
+
+
+@export_app.command("minari")
+def export_minari_cmd(
+    dataset: Annotated[Path, typer.Argument(help="The dataset to export.")],
+    dataset_id: Annotated[str, typer.Option("--id", help="The Minari id, NAMESPACE/NAME-vN.")],
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a Minari dataset demokit exported before.")
+    ] = False,
+) -> None:
+    """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos.
+
+    Example: demokit export minari mc-demos --id demokit/mountaincar-human-v0
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariExportConfig, export_minari
+
+    config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("exporting", total=None, status="")
+        res = export_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"exported {res.episodes} episodes ({res.steps} steps) to {res.path}; "
+        f"load it with: minari.load_dataset({res.dataset_id!r})"
+    )
+
+
+@import_app.command("minari")
+def import_minari_cmd(
+    dataset_id: Annotated[
+        str, typer.Argument(help="A Minari id (NAMESPACE/NAME-vN) or a Minari dataset folder.")
+    ],
+    out: Annotated[Path | None, typer.Option(help="The dataset to write (.h5 = hdf5).")] = None,
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            help="Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari)."
+        ),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+) -> None:
+    """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles.
+
+    Example: demokit import minari demokit/mountaincar-human-v0 --out mc-back.h5
+    """
+    from demokit._progress import make_progress
+    from demokit.datasets.minari_format import MinariImportConfig, import_minari
+
+    target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
+    config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("importing", total=None, status="")
+        res = import_minari(
+            config, lambda done, total: bar.update(task, completed=done, total=total)
+        )
+    typer.echo(
+        f"imported {res.episodes} episodes ({res.steps} steps) of {res.dataset_id} into "
+        f"{res.path}, fingerprint {res.fingerprint}"
+    )
+
+
+# --- viewer: video, replay, browse ----------------------------------------------
+
+
+@app.command("replay")
+def replay_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[
+        list[str] | None,
+        typer.Option("--episode", help="An episode id to play; repeat it (default: all)."),
+    ] = None,
+    speed: Annotated[
+        float, typer.Option(help="Speed factor (1 = the rate it was played at).")
+    ] = 1.0,
+    paused: Annotated[bool, typer.Option("--paused", help="Start paused.")] = False,
+) -> None:
+    """Play stored episodes in the recorder's window, with both returns in the HUD.
+
+    Keys: space pause, left/right step, page up/down seek, n/b next/previous
+    episode, up/down speed, q quit.
+
+    Example: demokit replay mc-demos --episode ep-000003 --speed 0.5
+    """
+    from demokit.viewer.replay import ReplayConfig, replay
+
+    replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
+
+
+@app.command("video")
+def video_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[str, typer.Option(help="The episode id (see: demokit stats --episodes).")],
+    out: Annotated[Path, typer.Option(help="The video file: .mp4 (H.264) or .gif.")],
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Playback rate (default: the rate it was played at, / --every)."),
+    ] = None,
+    every: Annotated[int, typer.Option(help="Keep every N-th frame (the last is kept).")] = 1,
+    scale: Annotated[
+        float, typer.Option(help="Frame size factor (1 = the recorder's view).")
+    ] = 1.0,
+    caption: Annotated[
+        bool, typer.Option(help="Show the id, step and both returns under the view.")
+    ] = True,
+) -> None:
+    """Write one stored episode as a video, headless.
+
+    Example: demokit video mc-demos --episode ep-000003 --out ep3.mp4
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.video import VideoConfig, video
+
+    cfg = VideoConfig(
+        dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
+        caption=caption,
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("encoding", total=None, status="")
+        res = video(cfg, lambda done, total: bar.update(task, completed=done, total=total))
+    typer.echo(
+        f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
+        f"{res.fps:g} fps ({res.method})"
+    )
+
+
+@app.command("browse")
+def browse_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    out: Annotated[Path, typer.Option(help="Folder of the site (open its index.html).")],
+    q: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--q", help="Mark the top q by proxy return; repeat it (default 1 0.5 0.25 0.1)."
+        ),
+    ] = None,
+    previews: Annotated[
+        str,
+        typer.Option(help="Episodes given an animated preview, spread over the ranking, or 'all'."),
+    ] = "24",
+) -> None:
+    """Write a static HTML site of a dataset: sortable table, scatter, one page per episode.
+
+    Example: demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1
+    """
+    from demokit._progress import make_progress
+    from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
+
+    cfg = BrowseConfig(
+        dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
+        previews=parse_previews(previews),
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("browse", total=None, status="")
+
+        def advance(stage: str, done: int, total: int) -> None:
+            bar.update(task, description=stage, completed=done, total=total)
+
+        res = browse(cfg, advance)
+    typer.echo(
+        f"wrote {res.index} ({res.episodes} episodes, {res.previews} previews); "
+        "open it in a browser"
+    )
+
+
+def _usage_error_line(exc: Exception) -> str:
+    """A click usage error as one line: what is wrong, the value seen, where help is."""
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    message = " ".join(message.split()).rstrip(".")  # click's messages may span lines
+    cause = exc.__cause__
+    errors = getattr(cause, "errors", None)  # typer's pydantic coercion keeps the value there
+    if callable(errors):
+        with contextlib.suppress(Exception):
+            message += f"; got {errors()[0]['input']!r}"
+    ctx = getattr(exc, "ctx", None)
+    if ctx is not None and ctx.command.get_help_option(ctx) is not None:
+        message += f" (see '{ctx.command_path} {ctx.help_option_names[0]}')"
+    return message
+
+
+def _invoke(args: list[str]) -> object:
+    """Run the app on ``args``, letting every exception reach :func:`main`.
+
+    ``app(...)`` would turn Ctrl-C into a silent exit status 130 before
+    :func:`main` could report it, so the click command is driven directly.
+    """
+    command = typer.main.get_command(app)
+    with command.make_context("demokit", args) as ctx:
+        return command.invoke(ctx)
+
+
+def _print_error(message: str) -> None:
+    """One line on stderr, never wrapped or cut (plain text, not rich)."""
+    typer.secho(f"error: {message}", err=True, fg=typer.colors.RED)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit status."""
+    """Entry point of the console script; returns the exit status.
+
+    Exit statuses: 0 success; 1 a :class:`~demokit.errors.DemokitError` (bad
+    data, a bad value, a path that cannot be written) or a check that failed
+    (``verify``); 2 a command-line usage mistake (unknown command or option,
+    missing or extra argument, a value of the wrong type); 130 Ctrl-C; 143
+    SIGTERM, which runs the same clean-up as Ctrl-C. Every error is one line on
+    stderr, without a traceback.
+    """
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+
+    from demokit._signals import EXIT_INTERRUPTED, Terminated, exit_status, sigterm_as_interrupt
+
     try:
-        rc = app(args=argv, standalone_mode=False)
+        with sigterm_as_interrupt():
+            rc = _invoke(sys.argv[1:] if argv is None else list(argv))
     except DemokitError as exc:
-        typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
+        _print_error(str(exc))
         return 1
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
     except typer.Abort:
         typer.echo("aborted", err=True)
-        return 130
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        return 130
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
-        raise
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        typer.echo("terminated (SIGTERM)" if terminated else "interrupted", err=True)
+        return exit_status(exc)
+    except NoArgsIsHelpError as exc:  # `demokit` alone: the help, as a usage mistake
+        exc.show()
+        return exc.exit_code
+    except ClickException as exc:
+        _print_error(_usage_error_line(exc))
+        return exc.exit_code
+    except BrokenPipeError:  # `demokit tasks | head -1`: the reader left, nothing to say
+        _silence_stdout()
+        return 1
+    except OSError as exc:  # the system refused something demokit did not check first
+        _print_error(f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc))
+        return 1
     return rc if isinstance(rc, int) else 0
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so Python's exit flush does not fail on a closed pipe."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 if __name__ == "__main__":
