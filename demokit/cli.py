@@ -745,36 +745,45 @@ def report_cmd(
     )
 
 
-@app.command("reproduce")
+@app.command(
+    "reproduce",
+    epilog=_examples(
+        "demokit reproduce mountaincar-rr hopper-rr --out repro",
+        "demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1",
+    ),
+)
 def reproduce_cmd(
     tasks: Annotated[
         list[str], typer.Argument(help="Tasks to reproduce: mountaincar-rr, hopper-rr.")
     ],
     episodes: Annotated[
         int | None,
-        typer.Option(help="Demonstrations per task (default: the paper's, 901 and 3835)."),
+        typer.Option(help="Demonstrations per task.", show_default="the paper's: 901, 3835"),
     ] = None,
     seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
     q: Annotated[
         list[float] | None,
-        typer.Option("--q", help="A leniency to fit; repeat it (default: 1 0.5 0.25 0.1 0.01)."),
+        typer.Option(
+            "--q",
+            metavar="<float>",
+            help="A leniency to fit; repeat it.",
+            show_default="1, 0.5, 0.25, 0.1, 0.01",
+        ),
     ] = None,
     eval_episodes: Annotated[int, typer.Option(help="Evaluation episodes per policy.")] = 20,
     baseline_steps: Annotated[
-        int | None, typer.Option(help="The optimizer's training budget (default: its own).")
+        int | None,
+        typer.Option(help="The optimizer's training budget.", show_default="the optimizer's"),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option(help="Parallel worker processes (default: one per CPU).")
+        int | None,
+        typer.Option(help="Parallel worker processes.", show_default="one per CPU"),
     ] = None,
     out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path(
         "reproduce-out"
     ),
 ) -> None:
-    """Record the paper's datasets, sweep its grid, report the claims table; resumes.
-
-    Example: demokit reproduce mountaincar-rr hopper-rr --out repro
-    (a small run: demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1)
-    """
+    """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
     from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
 
     cfg = ReproduceConfig(
