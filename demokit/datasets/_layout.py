@@ -412,9 +412,18 @@ class BufferedEpisodeWriter(EpisodeWriter):
         i = self._n
         name = "observations"
         try:
-            self._obs_cast.put(self._obs, i, observation)
+            # The safe-cast rule (SafeCast), with its common cases inlined: this runs per step.
+            if (
+                type(observation) is not np.ndarray
+                or observation.dtype is not self._obs_dt
+                or observation.shape != self._obs_shape
+            ):
+                self._obs_cast.check(observation)
+            self._obs[i] = observation
             name = "actions"
-            self._act_cast.put(self._act, i, action)
+            if type(action) not in self._act_fast:
+                self._act_cast.check(action)
+            self._act[i] = action
             name = "rewards, flags and timestamps"
             self._proxy[i] = proxy_reward
             self._true[i] = true_reward
@@ -425,11 +434,18 @@ class BufferedEpisodeWriter(EpisodeWriter):
                 if channels is None or len(channels) != len(self._chan):
                     raise KeyError(sorted(channels or {}))
                 for cname, buf, cast in self._chan:
-                    name = f"channel {cname!r}"
-                    cast.put(buf, i, channels[cname])
+                    name = cname
+                    value = channels[cname]
+                    if type(value) not in cast.fast:
+                        cast.check(value)
+                    buf[i] = value
+        except OverflowError as exc:  # a Python int out of an integer dtype's range
+            raise _lossy_error(
+                name, self._total + i + 1, self._metadata.episode_id, LossyCast(str(exc))
+            ) from None
         except LossyCast as exc:
             raise _lossy_error(name, self._total + i + 1, self._metadata.episode_id, exc) from None
-        except (ValueError, TypeError, KeyError, OverflowError) as exc:
+        except (ValueError, TypeError, KeyError) as exc:
             raise DatasetError(
                 f"Expected step {self._total + i} of episode {self._metadata.episode_id} to "
                 f"match the layout of its first step ({self._layout}), got {exc!r}; pass the "
@@ -460,7 +476,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
         layout = Layout(specs)
         self._layout = layout
         self._obs_cast = SafeCast(layout.specs["observations"])
+        self._obs_dt, self._obs_shape = self._obs_cast.dtype, self._obs_cast.shape
         self._act_cast = SafeCast(layout.specs["actions"])
+        self._act_fast = self._act_cast.fast
         self._chan_casts = {n: SafeCast(layout.specs[f"channel:{n}"]) for n in layout.channel_names}
         shared = use_process(self._obs_spec.row_bytes)
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
@@ -689,7 +707,7 @@ class LossyCast(ValueError):
 
 
 class SafeCast:
-    """Stores values into rows of one dtype and shape under numpy's ``"safe"`` casting rule.
+    """Checks values for rows of one dtype and shape under numpy's ``"safe"`` casting rule.
 
     The rule of :meth:`DatasetWriter.add_episode`, applied to one value at a time:
     an array or numpy scalar must have a dtype that casts safely (float64 into
@@ -698,68 +716,86 @@ class SafeCast:
     float must not overflow a float dtype to infinity, a bool fits every dtype.
     Anything else raises :class:`LossyCast` (or ``ValueError`` for a wrong shape).
 
+    ``fast`` holds the Python types a row takes without any check (numpy itself
+    raises ``OverflowError`` for an int out of range), and ``dtype`` is the
+    canonical dtype object, so the streaming writer's hot path checks only
+    ``type(value) in fast`` or ``value.dtype is dtype``.
+
     >>> import numpy as np
     >>> buf = np.zeros((2,), np.int8)
     >>> SafeCast(ArraySpec(np.dtype(np.int8), ())).put(buf, 0, 100)
     >>> SafeCast(ArraySpec(np.dtype(np.int8), ())).put(buf, 1, 300)
     Traceback (most recent call last):
     ...
-    demokit.datasets._layout.LossyCast: 300 is out of the range of int8
+    demokit.datasets._layout.LossyCast: Python integer 300 out of bounds for int8
     """
 
-    __slots__ = ("dtype", "fmax", "hi", "kind", "lo", "shape")
+    __slots__ = ("dtype", "fast", "fmax", "hi", "kind", "lo", "shape")
 
     def __init__(self, spec: ArraySpec) -> None:
-        self.dtype = spec.dtype
+        self.dtype = np.dtype(spec.dtype.str)  # the builtin object arrays of this dtype share
         self.shape = spec.shape
         self.kind = spec.dtype.kind
         self.lo = self.hi = 0
         self.fmax = math.inf
-        if self.kind in "iu":
-            info = np.iinfo(spec.dtype)
-            self.lo, self.hi = int(info.min), int(info.max)
+        fast: set[type] = set()
+        if not self.shape:
+            fast.add(bool)
+            if self.kind in "iu":
+                info = np.iinfo(spec.dtype)
+                self.lo, self.hi = int(info.min), int(info.max)
+                fast.add(int)
+            elif self.kind == "f":
+                self.fmax = float(np.finfo(spec.dtype).max)
+                if spec.dtype.itemsize >= 8:
+                    fast |= {int, float}
         elif self.kind == "f":
             self.fmax = float(np.finfo(spec.dtype).max)
+        self.fast = frozenset(fast)
 
     def put(self, buf: np.ndarray, i: int, value: Any) -> None:
         """``buf[i] = value`` when ``value`` fits without loss."""
+        self.check(value)
+        try:
+            buf[i] = value
+        except OverflowError as exc:
+            raise LossyCast(str(exc)) from None
+
+    def check(self, value: Any) -> None:
+        """Raise :class:`LossyCast` (or ``ValueError``) unless ``value`` fits a row."""
         t = type(value)
-        if t is np.ndarray:
-            if value.dtype == self.dtype and value.shape == self.shape:
-                buf[i] = value
+        if t is np.ndarray or isinstance(value, np.generic):
+            if value.dtype is self.dtype and value.shape == self.shape:
                 return
         elif not self.shape and (t is int or t is float or t is bool):
-            self._put_number(buf, i, value)
-            return
-        elif isinstance(value, np.generic) and value.dtype == self.dtype and not self.shape:
-            buf[i] = value
+            self._check_number(value)
             return
         shape = np.shape(value)
         if shape != self.shape:
             raise ValueError(f"shape {shape} for the stored shape {self.shape}")
-        arr = np.asarray(value)
-        if not np.can_cast(arr.dtype, self.dtype, "safe"):
-            raise LossyCast(f"{arr.dtype} does not cast safely to {self.dtype}")
-        buf[i] = arr
+        dtype = np.asarray(value).dtype
+        if not np.can_cast(dtype, self.dtype, "safe"):
+            raise LossyCast(f"{dtype} does not cast safely to {self.dtype}")
 
-    def _put_number(self, buf: np.ndarray, i: int, value: float | bool) -> None:
+    def _check_number(self, value: float | bool) -> None:
         kind = self.kind
         if type(value) is bool:
-            pass
-        elif kind in "iu":
+            return
+        if kind in "iu":
             if type(value) is float:
                 raise LossyCast(f"the float {value!r} does not fit the integer dtype {self.dtype}")
             if not self.lo <= value <= self.hi:
-                raise LossyCast(f"{value} is out of the range of {self.dtype}")
+                raise LossyCast(f"Python integer {value} out of bounds for {self.dtype}")
         elif kind == "f":
             if abs(value) > self.fmax and not math.isinf(value):
                 raise LossyCast(f"{value!r} overflows {self.dtype} (largest {self.fmax:.4g})")
         else:  # a bool array takes only bools
             raise LossyCast(f"{value!r} is not a bool")
-        buf[i] = value
 
 
 def _lossy_error(name: str, step: int, episode_id: str, exc: LossyCast) -> DatasetError:
+    if name not in ("observations", "actions", "rewards, flags and timestamps"):
+        name = f"channel {name!r}"
     what = "the reset observation" if step == 0 else f"{name} of step {step}"
     return DatasetError(
         f"Expected {what} of episode {episode_id} to fit its stored dtype without "

@@ -25,8 +25,8 @@ def _step(ep: Any, action: Any = 1, obs: Any = OBS, chan: Any = 0.5, last: bool 
     [("obs", np.full(2, 3.3e39), "float64 does not cast safely to float32"),
      ("obs", np.ones(2), "float64 does not cast safely to float32"),
      ("obs", [1.0, 2.0], "float64 does not cast safely"),
-     ("action", 300, "300 is out of the range of int8"),
-     ("action", -129, "out of the range of int8"),
+     ("action", 300, "300 out of bounds for int8"),
+     ("action", -129, "out of bounds for int8"),
      ("action", np.int64(3), "int64 does not cast safely to int8"),
      ("action", 2.0, "does not fit the integer dtype int8"),
      ("chan", 3.3e39, "overflows float32"),
@@ -88,7 +88,7 @@ def test_an_hdf5_dataset_takes_python_numbers_of_its_dtypes(tmp_path: Path) -> N
             _step(ep, np.int8(1), chan=np.float32(0.5), last=True)
         with w.begin_episode(EpisodeMetadata("b", TASK), OBS) as ep:
             _step(ep, 7, chan=0.25)  # weak Python numbers take the dataset's int8 / float32
-            with pytest.raises(DatasetError, match="out of the range of int8"):
+            with pytest.raises(DatasetError, match="out of bounds for int8"):
                 _step(ep, 300)
             _step(ep, 8, chan=0.75, last=True)
         with (
