@@ -56,6 +56,10 @@ class LineProgress(Progress):
         super().__init__(*columns, **kwargs)
         self.every = every
         self._written: dict[TaskID, float] = {}
+        self._last: dict[TaskID, str] = {}
+
+    def start(self) -> None:
+        """No live display: lines only."""
 
     def update(self, task_id: TaskID, **kwargs: Any) -> None:
         super().update(task_id, **kwargs)
@@ -65,9 +69,9 @@ class LineProgress(Progress):
             self._line(task_id)
 
     def stop(self) -> None:
+        """Write each task's last state (unless that line was just written)."""
         for task_id in self._written:
             self._line(task_id)
-        super().stop()
 
     def _line(self, task_id: TaskID) -> None:
         task = self._tasks[task_id]
@@ -78,5 +82,8 @@ class LineProgress(Progress):
         left = task.time_remaining
         rest = f", about {timedelta(seconds=int(left))} left" if left and not task.finished else ""
         status = f" {task.fields['status']}" if task.fields.get("status") else ""
-        sys.stderr.write(f"{task.description}: {done}, {elapsed} elapsed{rest}{status}\n")
-        sys.stderr.flush()
+        line = f"{task.description}: {done}, {elapsed} elapsed{rest}{status}"
+        if self._last.get(task_id) != line:
+            self._last[task_id] = line
+            sys.stderr.write(line + "\n")
+            sys.stderr.flush()
