@@ -7,7 +7,10 @@ batch, checks every image's size and colour type, and optionally maps its
 colours to ALE's and computes the Video Pinball bumper flag.
 :class:`ScreenPipeline` runs batches in worker processes, a bounded number at
 a time, and returns them in order, so memory stays flat however long a
-trajectory is.
+trajectory is. The workers are spawned (``multiprocessing``'s ``spawn`` start
+method), write frames into one buffer shared through an anonymous memory
+descriptor (nothing in ``/dev/shm`` to leave behind), ignore Ctrl-C, and end
+with the process that started them, even when it is killed.
 """
 
 from __future__ import annotations
