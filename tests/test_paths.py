@@ -73,6 +73,9 @@ UNDER_A_FILE = {
     "baseline": ["baseline", "mountaincar-rr", "--out", "f/x.pt"],
     "sweep": ["sweep", "missing.h5", "--out", "f/sweep"],
     "report": ["report", "missing", "--out", "f/report"],
+    "relabel": ["relabel", "missing.h5", "--out", "f/relabelled.h5"],
+    "optimum": ["optimum", "mountaincar-rr", "--out", "f/optimum.pt"],
+    "import-minari": ["import", "minari", "missing/dataset-v0", "--out", "f/back.h5"],
 }
 
 

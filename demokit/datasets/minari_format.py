@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit._paths import check_output
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import ConfigError, DatasetError
 
@@ -221,7 +222,7 @@ def export_minari(
     from demokit import __version__
     from demokit.datasets import open_dataset
 
-    target = config.target
+    target = check_output(config.target, "--root")
     with open_dataset(config.dataset, verify=True) as reader:
         if not len(reader):
             raise DatasetError(f"Expected episodes to export in {config.dataset}, got none")
@@ -449,7 +450,7 @@ def import_minari(
     from demokit.datasets.backends import backend_for_new_path
     from demokit.datasets.convert import _check_destination, _move_into_place, _remove
 
-    src, out = config.source, config.out
+    src, out = config.source, check_output(config.out, "--out")
     meta, episodes, count = read_minari(src)
     _check_destination(src, out, config.force)
     task_id = str(meta.get("demokit_task_id") or _env_id(meta) or f"minari:{config.dataset_id}")

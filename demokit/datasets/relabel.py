@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._paths import check_output
 from demokit.errors import ConfigError, DatasetError, IntegrityError
 
 
@@ -104,7 +105,7 @@ def relabel(
     from demokit.envs import resolve_task
     from demokit.envs.registry import task_parameters
 
-    src, out = config.src, Path(config.out or "")
+    src, out = config.src, check_output(config.out or "", "--out")
     reader = open_dataset(src, verify=True)
     with reader:
         spec = resolve_task(reader.task_id)

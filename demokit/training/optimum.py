@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._paths import check_output
 from demokit.errors import ConfigError
 
 #: The policy kind of proxy-optimum policy files.
@@ -395,6 +396,8 @@ def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult:
     """
     from demokit.training.evaluate import evaluate
 
+    if config.out is not None:
+        check_output(config.out, "--out", folder=False)
     bar: Any = None
     report: Callable[[int, int], None] | None = None
     if progress:
