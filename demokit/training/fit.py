@@ -41,29 +41,37 @@ from demokit.datasets.schema import STATUSES
 from demokit.errors import ConfigError, DatasetError
 from demokit.training.bc import LoopResult, LoopSettings, train_loop
 from demokit.training.data import (
+    VAL_BLOCK,
     Examples,
     InMemorySampler,
     StreamingSampler,
     estimate_bytes,
     frames_per_step_of,
+    holdout_mask,
     load_examples,
+    mass_preserving_weights,
 )
-from demokit.training.models import KIND, Standardize, build_model, check_act, family_of
+from demokit.training.models import KIND, OBS_DIMS, Standardize, build_model, check_act, family_of
 from demokit.training.policy import save_policy
 from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 
 #: Per-family defaults. Pinball: the paper's cloning settings (lr 1e-3, batch
 #: 512, 10,000 steps, linear 512). Mountain Car and Hopper: the paper's networks
-#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 20 epochs (at
-#: least 1,000 and at most 10,000 updates), validation every epoch (50 to 1,000
-#: updates), patience 5.
+#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 20 epochs but
+#: at least 5,000 and at most 10,000 updates, validation every epoch (250 to 1,000
+#: updates), patience 5. The floor of 5,000 updates is what a small selection
+#: needs: measured on Mountain Car-RR, 1,000 updates (the old floor) left a
+#: 20-episode selection of lingerers still improving and cloned it as a policy
+#: that pumps to the flag (proxy 44 below the selection's mean); 5,000 updates
+#: brought that gap to 16 (docs/training.md, "Cloning that follows the selection").
 DEFAULTS: dict[str, dict[str, Any]] = {
     "mountaincar": {
         "lr": 1e-3,
         "batch_size": 256,
         "epochs": 20,
-        "min_steps": 1000,
+        "min_steps": 5000,
         "max_steps": 10_000,
+        "min_eval_every": 250,
         "patience": 5,
         "hidden": (20, 20),
     },
@@ -71,8 +79,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "lr": 1e-3,
         "batch_size": 256,
         "epochs": 20,
-        "min_steps": 1000,
+        "min_steps": 5000,
         "max_steps": 10_000,
+        "min_eval_every": 250,
         "patience": 5,
         "hidden": (20, 20),
     },
@@ -201,8 +210,8 @@ class FitOutcome:
     q: float
     path: Path
     selection: Selection
-    train_episodes: list[str]
-    val_episodes: list[str]
+    train_steps: int
+    val_steps: int
     loop: LoopResult
     streamed: bool = False
     info: dict[str, Any] = field(default_factory=dict)
@@ -266,14 +275,18 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
 
     out_dir = config.output_dir()
     outcomes: list[FitOutcome] = []
+    held = (
+        holdout_mask(shared, config.seed, config.val_fraction)
+        if shared is not None
+        else np.zeros(0, bool)
+    )
     for q in config.qs:
         sel = selections[q]
-        val_ids, train_ids = _split(sel, order, config.val_fraction)
         weights = sel.as_dict()
-        train_w = {e: weights[e] for e in train_ids}
-        n_train_steps = sum(lengths[e] for e in train_ids)
+        ids = sorted(sel.episode_ids, key=order.__getitem__)
+        n_sel_steps = sum(lengths[e] for e in ids)
         batch_size = int(config.batch_size or defaults["batch_size"])
-        per_epoch = max(1, math.ceil(_decisions(family, n_train_steps, fps) / batch_size))
+        per_epoch = max(1, math.ceil(_decisions(family, n_sel_steps, fps) / batch_size))
         if config.steps is not None:
             max_steps = int(config.steps)
         elif config.epochs is not None:
@@ -288,38 +301,57 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
             batch_size=batch_size,
             lr=float(config.lr or defaults["lr"]),
             eval_every=int(
-                config.eval_every or defaults.get("eval_every") or min(max(per_epoch, 50), 1000)
+                config.eval_every
+                or defaults.get("eval_every")
+                or min(max(per_epoch, defaults.get("min_eval_every", 50)), 1000)
             ),
             patience=int(config.patience or defaults["patience"]),
+            min_steps=min(max_steps, int(defaults.get("min_steps", 0)))
+            if config.steps is None and config.epochs is None
+            else 0,
         )
         hidden = tuple(config.hidden or defaults["hidden"])
 
-        # Data: in memory (shared by every q) or streamed chunk by chunk.
+        # Data: in memory (shared by every q) or streamed chunk by chunk. Every
+        # selected episode trains with its whole weight; validation holds out
+        # blocks of steps of the same episodes (data.holdout_mask).
         batch_rng = np.random.default_rng([config.seed, 1])
+        validation = None
         if shared is not None:
-            train_ex = shared.subset(np.flatnonzero(shared.step_weights(train_w) > 0))
+            in_sel = shared.step_weights(weights) > 0
+            train_ex = shared.subset(np.flatnonzero(in_sel))
+            sel_held = held[in_sel]
+            train_w = mass_preserving_weights(train_ex, weights, ~sel_held)
             sampler: InMemorySampler | StreamingSampler = InMemorySampler(train_ex, train_w)
-            norm_inputs = train_ex.inputs if family != "pinball" else None
+            norm_inputs = train_ex.inputs[~sel_held] if family != "pinball" else None
+            if sel_held.any():
+                val_w = mass_preserving_weights(train_ex, weights, sel_held)
+                validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
+            data_ex = train_ex
         else:
             sampler = StreamingSampler(
-                reader, family, train_w, lengths, int(config.max_memory_mb * 2**19), per_epoch
+                reader,
+                family,
+                weights,
+                lengths,
+                int(config.max_memory_mb * 2**19),
+                per_epoch,
+                val_fraction=config.val_fraction,
+                seed=config.seed,
             )
-            norm_inputs = (  # standardise with as many training episodes as fit a quarter
-                load_examples(reader, family, _cap(train_ids, lengths, family, fps, config)).inputs
-                if family != "pinball"
-                else None
-            )
-        validation = None
-        if val_ids:
-            val_ex = (
-                shared.subset(np.flatnonzero(shared.step_weights(dict.fromkeys(val_ids, 1.0)) > 0))
-                if shared is not None
-                else load_examples(reader, family, _cap(val_ids, lengths, family, fps, config))
-            )
-            validation = (val_ex, val_ex.step_weights(weights))
+            # Standardisation and validation use the selected episodes that fit a quarter.
+            capped = load_examples(reader, family, _cap(ids, lengths, family, fps, config))
+            cap_held = holdout_mask(capped, config.seed, config.val_fraction)
+            norm_inputs = capped.inputs[~cap_held] if family != "pinball" else None
+            if cap_held.any():
+                val_w = mass_preserving_weights(capped, weights, cap_held)
+                validation = (capped.subset(np.flatnonzero(cap_held)), val_w[cap_held])
+            data_ex = capped
+        val_steps = 0 if validation is None else len(validation[0])
+        train_steps = sampler.num_steps if shared is not None else n_sel_steps
 
         torch.manual_seed(config.seed)
-        spec = _model_spec(family, hidden, shared, fps)
+        spec = _model_spec(family, hidden, data_ex, fps, reader.task_id)
         model = build_model(spec)
         norm = getattr(model, "norm", None)
         if norm_inputs is not None and isinstance(norm, Standardize):
@@ -367,9 +399,14 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
             },
             "selection": sel.to_dict(),
             "training": {
-                "train_episodes": train_ids,
-                "val_episodes": val_ids,
-                "train_steps": n_train_steps,
+                "episodes": ids,
+                "train_steps": train_steps,
+                "validation": {
+                    "held_out": "steps" if val_steps else "none",
+                    "fraction": config.val_fraction,
+                    "block": VAL_BLOCK,
+                    "steps": val_steps,
+                },
                 "settings": asdict(settings),
                 "streamed": shared is None,
                 **loop.to_dict(),
@@ -379,7 +416,9 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
         }
         path = save_policy(out_dir / policy_filename(config.prefix(), q), payload)
         outcomes.append(
-            FitOutcome(q, path, sel, train_ids, val_ids, loop, streamed=shared is None, info=info)
+            FitOutcome(
+                q, path, sel, train_steps, val_steps, loop, streamed=shared is None, info=info
+            )
         )
     return outcomes
 
@@ -399,24 +438,13 @@ def _split_order(infos: Sequence[EpisodeInfo], seed: int) -> dict[str, int]:
     return {ids[i]: r for r, i in enumerate(perm)}
 
 
-def _split(sel: Selection, order: dict[str, int], fraction: float) -> tuple[list[str], list[str]]:
-    """Validation and training episodes of a selection (validation empty if it keeps one)."""
-    ids = sorted(sel.episode_ids, key=order.__getitem__)
-    n_val = (
-        0
-        if len(ids) < 2 or fraction <= 0
-        else min(len(ids) - 1, max(1, round(fraction * len(ids))))
-    )
-    return ids[:n_val], ids[n_val:]
-
-
 def _cap(
-    val_ids: list[str], lengths: dict[str, int], family: str, fps: int, config: FitConfig
+    ids: list[str], lengths: dict[str, int], family: str, fps: int, config: FitConfig
 ) -> list[str]:
-    """Validation episodes that fit in a quarter of the memory budget (streamed fits)."""
+    """The first episodes of ``ids`` that fit in a quarter of the memory budget (streamed fits)."""
     out: list[str] = []
     used = 0
-    for e in val_ids:
+    for e in ids:
         b = estimate_bytes(family, [lengths[e]], fps)
         if out and used + b > config.max_memory_mb * 2**18:
             break
@@ -426,20 +454,26 @@ def _cap(
 
 
 def _model_spec(
-    family: str, hidden: tuple[int, ...], ex: Examples | None, fps: int
+    family: str, hidden: tuple[int, ...], ex: Examples, fps: int, task_id: str
 ) -> dict[str, Any]:
+    if family == "pinball":
+        return {
+            "family": family,
+            "n_actions": 9,
+            "in_channels": 4,
+            "hidden": list(hidden),
+            "frames_per_step": fps,
+        }
+    in_dim = int(ex.inputs.shape[1])
+    want = OBS_DIMS[family]
+    if in_dim != want:
+        raise DatasetError(
+            f"Expected {task_id} observations of {want} numbers, got {in_dim} in the dataset; "
+            "fit only datasets recorded on this task (check the dataset's task id)"
+        )
     if family == "mountaincar":
-        return {"family": family, "in_dim": 2, "n_actions": 3, "hidden": list(hidden)}
-    if family == "hopper":
-        in_dim = int(ex.inputs.shape[1]) if ex is not None else 11
-        return {"family": family, "in_dim": in_dim, "joints": 3, "hidden": list(hidden)}
-    return {
-        "family": family,
-        "n_actions": 9,
-        "in_channels": 4,
-        "hidden": list(hidden),
-        "frames_per_step": fps,
-    }
+        return {"family": family, "in_dim": in_dim, "n_actions": 3, "hidden": list(hidden)}
+    return {"family": family, "in_dim": in_dim, "joints": 3, "hidden": list(hidden)}
 
 
 @contextmanager
@@ -510,6 +544,13 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     table = Table(title="fitted policies: the selection's size, threshold and mean returns")
     for col in ("q", "kept/N", "threshold", "proxy U", "true U*", "val loss", "updates"):
         table.add_column(col, justify="right")
+    if any(o.val_steps == 0 for o in outcomes):
+        table.caption = "val loss '-': no steps held out; trained on every selected step"
+    else:
+        table.caption = (
+            "every selected episode trains with its whole weight; validation: "
+            f"held-out blocks of {VAL_BLOCK} steps of those episodes"
+        )
     for o in outcomes:
         s = o.selection
         val = "-" if math.isnan(o.loop.best_val_loss) else f"{o.loop.best_val_loss:.4f}"
