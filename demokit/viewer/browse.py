@@ -327,18 +327,20 @@ def _write_previews(
     progress: Progress | None,
 ) -> set[int]:
     """Render the sampled previews as GIFs; returns the indices that got one."""
-    from demokit.viewer.render import EpisodeFrames
+    from demokit.viewer.render import EpisodeFrames, Simulators
     from demokit.viewer.video import write_video
 
     made: set[int] = set()
-    for done, k in enumerate(sample):
-        episode = reader.load_episode(infos[k].episode_id)
-        every = max(1, math.ceil((episode.length + 1) / PREVIEW_FRAMES))
-        with EpisodeFrames(episode, scale=config.preview_scale) as frames:
-            write_video(frames.iter_rgb(every), folder / "episodes" / f"{slugs[k]}.gif", 12.0)
-        made.add(k)
-        if progress is not None:
-            progress("previews", done + 1, len(sample))
+    with Simulators() as simulators:
+        for done, k in enumerate(sample):
+            episode = reader.load_episode(infos[k].episode_id)
+            every = max(1, math.ceil((episode.length + 1) / PREVIEW_FRAMES))
+            with EpisodeFrames(episode, config.preview_scale, simulators=simulators) as frames:
+                target = folder / "episodes" / f"{slugs[k]}.gif"
+                write_video(frames.iter_rgb(every), target, 12.0)
+            made.add(k)
+            if progress is not None:
+                progress("previews", done + 1, len(sample))
     return made
 
 

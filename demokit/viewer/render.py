@@ -58,14 +58,14 @@ class _StoredObservation(_State):
 class _HopperState(_State):
     """Hopper: MuJoCo positions rebuilt from the stored state (or re-simulated)."""
 
-    def __init__(self, episode: Episode) -> None:
-        from demokit.envs import make_task
-
+    def __init__(self, episode: Episode, simulators: Simulators | None = None) -> None:
         self._mujoco = require_package("mujoco", "mujoco")
         meta = episode.metadata
-        kwargs = {k: v for k, v in dict(meta.task_kwargs).items() if k != "render_mode"}
-        self.env = make_task(meta.task_id, **kwargs)
-        base = self.env.unwrapped.base  # type: ignore[attr-defined]
+        self._own = simulators is None
+        self.env = (Simulators() if simulators is None else simulators).get(
+            meta.task_id, meta.task_kwargs
+        )
+        base = self.env.unwrapped.base
         self._model, self._data = base.model, base.data
         obs = np.asarray(episode.observations, np.float64)
         n = len(obs)
@@ -109,7 +109,44 @@ class _HopperState(_State):
         return self.env, None
 
     def close(self) -> None:
-        self.env.close()
+        if self._own:
+            self.env.close()
+
+
+class Simulators:
+    """Tasks made once and lent to every episode drawn with the same settings.
+
+    Making Hopper-RR compiles its MuJoCo model; drawing many episodes (the
+    previews of ``demokit browse``) shares one per task and keyword arguments.
+    Close it to close them.
+    """
+
+    def __init__(self) -> None:
+        self._envs: dict[str, Any] = {}
+
+    def get(self, task_id: str, task_kwargs: Any) -> Any:
+        """The task made with ``task_kwargs`` (without ``render_mode``)."""
+        import json
+
+        from demokit.envs import make_task
+
+        kwargs = {k: v for k, v in dict(task_kwargs).items() if k != "render_mode"}
+        key = json.dumps([task_id, kwargs], sort_keys=True, default=str)
+        if key not in self._envs:
+            self._envs[key] = make_task(task_id, **kwargs)
+        return self._envs[key]
+
+    def close(self) -> None:
+        """Close every task made."""
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+    def __enter__(self) -> Simulators:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _same(simulated: Any, stored: Any) -> bool:
@@ -180,20 +217,29 @@ class EpisodeFrames:
         scale: Size factor of the frames (1 = the recorder window's view size).
         caption: Draw a strip under the view with the episode id, the step and
             the proxy and true return so far.
+        simulators: Tasks to borrow (Hopper's simulator) instead of making one.
 
     Use :meth:`draw` to draw into a pygame surface (replay), :meth:`rgb` or
     :meth:`iter_rgb` for ``(H, W, 3)`` uint8 arrays (video, previews). Close it
     (or use it as a context manager) to release Hopper's simulator.
     """
 
-    def __init__(self, episode: Episode, scale: float = 1.0, caption: bool = False) -> None:
+    def __init__(
+        self,
+        episode: Episode,
+        scale: float = 1.0,
+        caption: bool = False,
+        simulators: Simulators | None = None,
+    ) -> None:
         self.episode = episode
         shape = tuple(np.asarray(episode.observations).shape[1:])
         self.canvas = ViewCanvas(episode.metadata.task_id, shape, scale, caption)
         self.view = self.canvas.view
         self.size = self.canvas.size
         self.state: _State = (
-            _HopperState(episode) if self.canvas.scheme == "hopper" else _StoredObservation(episode)
+            _HopperState(episode, simulators)
+            if self.canvas.scheme == "hopper"
+            else _StoredObservation(episode)
         )
         self._proxy = np.concatenate([[0.0], np.cumsum(episode.proxy_rewards, dtype=np.float64)])
         self._true = np.concatenate([[0.0], np.cumsum(episode.true_rewards, dtype=np.float64)])

@@ -122,3 +122,19 @@ def test_eval_writes_one_video_per_episode(
     for f in files:
         frames = _mp4_frames(videos / f)
         assert len(frames) == 16 and frames[0].shape == (428, 600, 3)
+
+
+def test_hopper_frames_drawn_with_a_shared_simulator_are_the_same(hopper_dataset: Path) -> None:
+    from demokit.viewer.render import Simulators
+
+    with open_dataset(hopper_dataset) as ds:
+        episodes = [ds.load_episode(e) for e in ds.episode_ids]
+    alone = []
+    for ep in episodes:
+        with EpisodeFrames(ep) as frames:
+            alone.append(frames.rgb(ep.length // 2))
+    with Simulators() as sims:
+        for ep, expected in zip(episodes[::-1], alone[::-1], strict=True):
+            with EpisodeFrames(ep, simulators=sims) as frames:
+                assert np.array_equal(frames.rgb(ep.length // 2), expected)
+        assert len(sims._envs) == 1
