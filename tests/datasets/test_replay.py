@@ -126,3 +126,19 @@ def test_replay_workers_die_with_the_command(tmp_path: Path, sig: str) -> None:
     assert alive == []
     if sig == "SIGINT":
         assert proc.returncode == 130
+
+
+@pytest.mark.parametrize(
+    ("task", "kwargs"),
+    [("mountaincar-rr", {}), ("hopper-rr", {}), ("pinball-rr", {"frameskip": 4})],
+    ids=["mc", "hopper", "pinball"],
+)
+def test_every_task_verifies_with_rewards_and_replay(
+    tmp_path: Path, task: str, kwargs: dict[str, int]
+) -> None:
+    from demokit.envs import resolve_task
+
+    episodes = [rollout(task, 40, seed=s, **kwargs) for s in range(2)]
+    path = _write(tmp_path / "d.h5", resolve_task(task).id, episodes)
+    report = verify_dataset(path, replay=True, workers=1)
+    assert report.ok and report.notes == (), (report.problems, report.notes)
