@@ -44,7 +44,7 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit.datasets.schema import Episode, EpisodeMetadata
-from demokit.errors import ConfigError, DatasetError
+from demokit.errors import ConfigError, DatasetError, DemokitError
 
 #: Minari's file names (its hdf5 storage).
 METADATA_FILE = "metadata.json"
@@ -151,7 +151,7 @@ def _spaces(reader: Any, first: Episode) -> tuple[Any, Any, Any]:
             return env.observation_space, env.action_space, env.spec
         finally:
             env.close()
-    except Exception:  # not a demokit task, or its simulator is not installed
+    except (DemokitError, ImportError, gym.error.Error):  # not ours, or no simulator
         pass
     obs = first.observations
     info = np.finfo(obs.dtype) if obs.dtype.kind == "f" else np.iinfo(obs.dtype)
@@ -246,7 +246,7 @@ def export_minari(
             try:
                 described = resolve_task(reader.task_id).describe()
                 text = f"proxy reward U: {described['proxy']}; true reward U*: {described['true']}"
-            except Exception:
+            except DemokitError:
                 text = f"demonstrations of {reader.task_id}"
             storage.update_metadata(
                 {

@@ -8,7 +8,8 @@ proxy and true rewards recomputed by the task's own reward code
 (observations, actions, flags, timestamps, channels, metadata) is copied as
 it is. Each new episode records, in ``metadata.extra["relabel"]``, the
 source dataset's fingerprint, the episode's former checksum, reward version
-and task keyword arguments.
+and task keyword arguments (no clock time: relabelling the same data the same
+way gives the same fingerprint).
 
 Like :func:`demokit.datasets.convert.convert`, the copy is written under a
 temporary name next to the destination and moved into place only once
@@ -19,7 +20,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -133,7 +133,6 @@ def relabel(
         tmp = out.with_name(f".{out.name}.relabelling-{os.getpid()}")
         _remove(tmp, backend.name)
         steps = changed = 0
-        when = time.time()
         try:
             with open_writer(tmp, reader.task_id, backend=backend.name) as writer:
                 total = len(reader)
@@ -157,7 +156,6 @@ def relabel(
                         "source_checksum": info.checksum,
                         "source_reward_version": episode.metadata.reward_version,
                         "source_task_kwargs": dict(episode.metadata.task_kwargs),
-                        "time": when,
                     }
                     new = replace(
                         episode,

@@ -89,12 +89,14 @@ def replay_episodes(
     if progress:
         progress(0, len(todo))
     if n_workers == 1:
-        for chunk in chunks:
-            found = _replay_ids(reader, chunk)
-            problems += found
-            done += len(chunk)
-            if progress:
-                progress(done, len(todo))
+        try:
+            for chunk in chunks:
+                problems += _replay_ids(reader, chunk)
+                done += len(chunk)
+                if progress:
+                    progress(done, len(todo))
+        finally:
+            close_envs()
         return problems, notes
     ctx = worker_context(("demokit.datasets.replay",))
     pool = ctx.Pool(n_workers, initializer=die_with_parent)
@@ -164,6 +166,13 @@ def _replay_ids(reader: DatasetReader, ids: Sequence[str]) -> list[Problem]:
         if message is not None:
             out.append(Problem("replay", message, eid, by_id[eid].location))
     return out
+
+
+def close_envs() -> None:
+    """Close the environments this process kept for replays."""
+    while _ENVS:
+        _, env = _ENVS.popitem()
+        env.close()
 
 
 def _env(task_id: str, task_kwargs: dict[str, Any]) -> Any:
@@ -248,4 +257,4 @@ def replay_episode(episode: Episode) -> str | None:
     return None
 
 
-__all__ = ["replay_episode", "replay_episodes", "replayable"]
+__all__ = ["close_envs", "replay_episode", "replay_episodes", "replayable"]

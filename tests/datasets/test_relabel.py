@@ -137,3 +137,10 @@ def test_cli_relabel(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 def test_the_default_out_is_next_to_the_source(tmp_path: Path) -> None:
     assert RelabelConfig(tmp_path / "a.h5").out == tmp_path / "a-relabelled.h5"
     assert RelabelConfig(tmp_path / "runs").out == tmp_path / "runs-relabelled"
+
+
+def test_relabel_is_deterministic(tmp_path: Path) -> None:
+    src = _write(tmp_path / "src", MC, [_scrambled(rollout(MC, 20, seed=0), 0)])
+    a = relabel(RelabelConfig(src, tmp_path / "a.h5"))
+    b = relabel(RelabelConfig(src, tmp_path / "b"))
+    assert a.fingerprint == b.fingerprint != a.source_fingerprint
