@@ -530,7 +530,9 @@ def fit_cmd(
         try:
             sizes = tuple(int(h) for h in hidden.split(","))
         except ValueError:
-            raise typer.BadParameter(f"expected sizes like 20,20, got {hidden!r}") from None
+            raise typer.BadParameter(
+                f"expected sizes like 20,20, got {hidden!r}", param_hint="'--hidden'"
+            ) from None
     cfg = FitConfig(
         dataset=dataset,
         qs=tuple(q) if q else (0.25,),
@@ -683,7 +685,7 @@ def sweep_cmd(
     out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path("sweep-out"),
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
-    from demokit.training.report import comparison_table, console, summarize
+    from demokit.training.report import console, print_results
     from demokit.training.sweep import SweepConfig, sweep
 
     fit_options: dict[str, int] = {}
@@ -705,7 +707,7 @@ def sweep_cmd(
     )
     result = sweep(cfg)
     out_console = console()
-    out_console.print(comparison_table(summarize(result.rows)))
+    print_results(result.rows, result.task_id, out_console)
     out_console.print(
         f"{len(result.computed)} cells computed, {len(result.reused)} reused, "
         f"{result.seconds:.0f} s; results: {result.csv_path}, {result.json_path}\n"
@@ -733,18 +735,73 @@ def report_cmd(
     ] = None,
 ) -> None:
     """Write plots (PNG), a markdown table and an HTML page for a sweep."""
-    from demokit.training.report import ReportConfig, comparison_table, console, report
+    from demokit.training.report import ReportConfig, console, print_report, report
 
     res = report(
         ReportConfig(results=results, dataset=dataset, out=out, proxy_optimum=proxy_optimum)
     )
     out_console = console()
-    out_console.print(comparison_table(res.summaries, res.demo_means))
+    print_report(res, out_console)
     out_console.print(
         f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"
     )
 
 
+@app.command(
+    "reproduce",
+    epilog=_examples(
+        "demokit reproduce mountaincar-rr hopper-rr --out repro",
+        "demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1",
+    ),
+)
+def reproduce_cmd(
+    tasks: Annotated[
+        list[str], typer.Argument(help="Tasks to reproduce: mountaincar-rr, hopper-rr.")
+    ],
+    episodes: Annotated[
+        int | None,
+        typer.Option(help="Demonstrations per task.", show_default="the paper's: 901, 3835"),
+    ] = None,
+    seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
+    q: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--q",
+            metavar="<float>",
+            help="A leniency to fit; repeat it.",
+            show_default="1, 0.5, 0.25, 0.1, 0.01",
+        ),
+    ] = None,
+    eval_episodes: Annotated[int, typer.Option(help="Evaluation episodes per policy.")] = 20,
+    baseline_steps: Annotated[
+        int | None,
+        typer.Option(help="The optimizer's training budget.", show_default="the optimizer's"),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(help="Parallel worker processes.", show_default="one per CPU"),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path(
+        "reproduce-out"
+    ),
+) -> None:
+    """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
+    from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
+
+    cfg = ReproduceConfig(
+        tasks=tuple(tasks),
+        out=out,
+        episodes=episodes,
+        seeds=seeds,
+        qs=tuple(q) if q else PAPER_QS,
+        eval_episodes=eval_episodes,
+        baseline_steps=baseline_steps,
+        workers=workers,
+    )
+    reproduce(cfg)
+
+
+@app.command("relabel")
 @app.command("optimum", epilog=_examples("demokit optimum mountaincar-rr --out mc-optimum.pt"))
 def optimum_cmd(
     task: Annotated[str, typer.Argument(help="Task: mountaincar-rr (the one with a DP).")],
