@@ -1,0 +1,134 @@
+"""How closely cloning follows its selection on Mountain Car-RR: the cloning gap per q.
+
+Records two datasets with the scripted demonstrator (not timed):
+
+- ``demo``: ``make demo``'s 300 episodes (60 at each skill 0.2, 0.4, 0.6, 0.8, 1);
+- ``lingerers``: 200 episodes at skill 0.7 from seed 777000
+  (``demokit record mountaincar-rr --agent scripted --episodes 200 --seed 777000``),
+  whose top few percent by proxy are mostly lingerers stalled below the flag.
+
+Then, for each q and seed, fits one policy with ``demokit fit``'s defaults
+(or with ``--fit-steps N``), evaluates it on 20 episodes (seeds 100000...,
+as sweeps do) and prints one JSON object: per (dataset, q, seed) the
+selection's weighted mean proxy and true return, the policy's, the cloning gap
+(policy minus selection) and the gap as a share of the demonstrations' proxy
+range (max − min). ``within_15pct`` says whether the proxy gap is within 15%
+of the range.
+
+The numbers repeat bit for bit on one machine (every seed is explicit); the
+fit's floating point may differ in the last bits across CPUs, so a policy
+near a decision boundary can play differently elsewhere.
+
+Run: ``python benchmarks/bench_cloning_gap.py [--dataset demo|lingerers|both]
+[--q 1 --q 0.1] [--seeds 1] [--fit-steps N]``. Each fit takes about 15 s on
+an idle 2-core machine, so the default (2 datasets x 5 q x 1 seed) takes
+about 3 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def build(name: str, root: Path) -> Path:
+    """Record the named dataset into ``root``."""
+    if name == "demo":
+        from demokit.demo import PLANS, record_demonstrations
+
+        path = root / "demo"
+        record_demonstrations(PLANS["mountaincar-rr"], path)
+        return path
+    from demokit.recorder import RecordConfig, record
+
+    path = root / "lingerers.h5"
+    record(
+        RecordConfig(
+            task="mountaincar-rr", agent="scripted", episodes=200, seed=777000, out=path, fps=0
+        )
+    )
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--dataset", default="both", choices=("demo", "lingerers", "both"))
+    parser.add_argument("--q", type=float, action="append", default=None)
+    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--fit-steps", type=int, default=None)
+    args = parser.parse_args()
+    qs = args.q or [1.0, 0.5, 0.25, 0.1, 0.01]
+    names = ["demo", "lingerers"] if args.dataset == "both" else [args.dataset]
+
+    import numpy as np
+
+    from demokit.datasets import open_dataset
+    from demokit.training.evaluate import evaluate
+    from demokit.training.fit import FitConfig, fit_outcomes
+
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        for name in names:
+            path = build(name, root)
+            with open_dataset(path) as reader:
+                proxy = np.array([e.proxy_return for e in reader.episodes])
+            span = float(proxy.max() - proxy.min())
+            for seed in range(args.seeds):
+                for q in qs:
+                    t0 = time.perf_counter()
+                    options: dict[str, Any] = {"progress": False}
+                    if args.fit_steps is not None:
+                        options["steps"] = args.fit_steps
+                    [o] = fit_outcomes(
+                        FitConfig(path, qs=(q,), seed=seed, out=root / name, **options)
+                    )
+                    seconds = time.perf_counter() - t0
+                    result = evaluate(o.path, 20, 100_000, save=False)
+                    gap = result.cloning_gap
+                    assert gap is not None
+                    rows.append(
+                        {
+                            "dataset": name,
+                            "q": q,
+                            "seed": seed,
+                            "kept": o.selection.kept,
+                            "selection_proxy": round(gap["selection_proxy_mean"], 2),
+                            "policy_proxy": round(result.aggregates["proxy_return"].mean, 2),
+                            "proxy_gap": round(gap["proxy_gap"], 2),
+                            "proxy_gap_share": round(gap["proxy_gap"] / span, 3),
+                            "within_15pct": abs(gap["proxy_gap"]) <= 0.15 * span,
+                            "selection_true": round(gap["selection_true_mean"], 2),
+                            "policy_true": round(result.aggregates["true_return"].mean, 2),
+                            "true_gap": round(gap["true_gap"], 2),
+                            "updates": o.loop.steps,
+                            "fit_seconds": round(seconds, 1),
+                        }
+                    )
+                    print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    print(
+        json.dumps(
+            {
+                "benchmark": "cloning_gap",
+                "machine": platform.machine(),
+                "cpus": os.cpu_count(),
+                "load_average": os.getloadavg(),
+                "fit_steps": args.fit_steps,
+                "rows": rows,
+            },
+            indent=1,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
