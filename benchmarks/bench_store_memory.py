@@ -1,12 +1,11 @@
 """Memory while streaming one long frames episode (100,000 210x160x3 frames by default).
 
 Each backend runs in a fresh process that streams one episode through the
-per-step API, sampling its resident memory (with the store's frame writer
-process) every 10% of the steps, then closes the writer (the hdf5 merge
-included) and reports its peak RSS plus the writer process's. The
+per-step API, sampling its resident memory every 10% of the steps, then
+closes the writer (the hdf5 merge included) and reports its peak RSS. The
 baseline, measured the same way in the same run, is a process that imports
 the store and holds one frame pool, writing nothing: ``growth_mb`` is peak
-minus baseline. The issue's goal is a peak under 500 MB and flat samples.
+minus baseline. The goal is a peak under 500 MB and flat samples.
 
 Run: ``python benchmarks/bench_store_memory.py [--frames 100000] [--backends mcap,hdf5]``;
 prints one JSON object.
@@ -67,14 +66,9 @@ def child(backend: str, path: Path, frames: int) -> dict[str, Any]:
                     samples.append(round(rss_mb(), 1))
             ep.finish()
     wall = time.perf_counter() - t0
-    # KiB on Linux. The frame writer's child process (reaped by finish) counts too:
-    # the shared buffers are resident in both, so the sum is an upper bound.
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    writer = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     return {
-        "peak_rss_mb": round(peak + writer, 1),
-        "recorder_peak_rss_mb": round(peak, 1),
-        "writer_process_peak_rss_mb": round(writer, 1),
+        "peak_rss_mb": round(peak, 1),
         "rss_samples_mb": samples,
         "seconds": round(wall, 1),
     }

@@ -2,16 +2,16 @@
 
 Streams one episode per case through ``begin_episode`` / ``step`` / ``finish``
 (closing the writer included, so the hdf5 merge is counted) and reports
-steps/s of wall time and per CPU second (all threads, and the store's frame
-writer process; less sensitive to other load on the machine). Cases: 2-float and 11-float
-observations (Mountain Car, Hopper shapes) and 210x160x3 uint8 frames (Video
-Pinball; real emulator frames when ale-py is installed).
+steps/s of wall time and per CPU second (all threads; less sensitive to
+other load on the machine). Cases: 2-float and 11-float observations
+(Mountain Car, Hopper shapes) and 210x160x3 uint8 frames (Video Pinball; real
+emulator frames when ale-py is installed).
 
 Baselines measured in the same run on the same data: the bare libraries doing
 the least a store must do -- ``mcap.Writer.add_message`` of pre-packed step
 bytes (one message per step, zstd chunks), and ``h5py`` writing the
 pre-built arrays in one go (frames gzip-1 in 1-frame chunks). ``ratio`` is
-store/baseline; ``target`` is the issue's goal in steps/s.
+store/baseline; ``target`` is the goal in steps/s.
 
 Run: ``python benchmarks/bench_store_write.py [--steps 200000] [--frames 3000]``;
 prints one JSON object.
@@ -58,9 +58,8 @@ def pinball_frames(n: int) -> np.ndarray:
 
 
 def _cpu() -> float:
-    """CPU seconds of this process and of its reaped children (the frame writer)."""
-    children = os.times()  # children's times are only known once reaped (10 ms ticks)
-    return time.process_time() + children.children_user + children.children_system
+    """CPU seconds of this process, all its threads included."""
+    return time.process_time()
 
 
 def timed(fn: Any) -> tuple[float, float]:

@@ -21,11 +21,9 @@ class WriterLock:
     """An exclusive ``flock`` on a lock file, held while a writer is open.
 
     The kernel releases it when the last process holding it dies, so a crashed
-    writer never leaves a stale lock behind. A writer's child process (the one
-    that writes frames) holds it too, for the few milliseconds it needs to
-    notice that its recorder was killed; a new writer waits up to
-    ``LOCK_GRACE_S`` for a lock held like that before it reports the dataset
-    as in use.
+    writer never leaves a stale lock behind. A new writer waits up to
+    ``LOCK_GRACE_S`` for the lock (a writer that is just closing, or a recorder
+    that is just exiting, still holds it) before it reports the dataset as in use.
     """
 
     def __init__(self, path: Path, dataset: Path, grace_s: float | None = None) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import abc
 import hashlib
 import json
-import logging
 import math
 import os
 import time
@@ -25,14 +24,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from demokit.datasets._workers import (
-    BUFFER_SETS,
-    BatchStore,
-    ProcessWorker,
-    ThreadWorker,
-    buffer_sets,
-    use_process,
-)
+from demokit.datasets._workers import BatchStore, ThreadWorker, buffer_sets
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import (
     STATUSES,
@@ -44,8 +36,6 @@ from demokit.datasets.schema import (
     combine_checksum,
 )
 from demokit.errors import DatasetError, IntegrityError
-
-log = logging.getLogger(__name__)
 
 #: Fixed dtypes of the schema's step arrays (observations, actions and channels keep theirs).
 FIXED_DTYPES: dict[str, np.dtype] = {
@@ -346,11 +336,9 @@ class EpisodeSink(abc.ABC):
             self.path.unlink(missing_ok=True)
 
     def release(self) -> None:
-        """Close this process's handle on the episode without writing to it.
+        """Close the handle on the episode without writing to it.
 
-        Called in the recording process once a child process has taken the
-        episode over (the child keeps writing through its own copy), and when
-        closing fails, to leave the file for salvage.
+        Called when closing fails, to leave the file for the next writer to salvage.
         """
         self._file.close()
 
@@ -384,10 +372,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._closed = False
         self._last_flush = time.monotonic()
         self._start_wall = time.time()
-        self._worker: ThreadWorker | ProcessWorker | None = None
+        self._worker: ThreadWorker | None = None
         self._sets: list[dict[str, np.ndarray]] = []
         self._set = 0
-        self._memory: Any = None
         sink.start(metadata, self._obs_spec, obs0)
 
     # The hot path -----------------------------------------------------------
@@ -462,7 +449,6 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._obs_cast = SafeCast(layout.specs["observations"])
         self._act_cast = SafeCast(layout.specs["actions"])
         self._chan_casts = {n: SafeCast(layout.specs[f"channel:{n}"]) for n in layout.channel_names}
-        shared = use_process(self._obs_spec.row_bytes)
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
         self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
         checksum = ChecksumAccumulator(layout)
@@ -470,19 +456,10 @@ class BufferedEpisodeWriter(EpisodeWriter):
         # Helper threads hash (and compress) beside the writing one, with cores to spare.
         helpers = 2 if _PARALLEL or not self._sink.serial_on_few_cores else 0
         store = BatchStore(self._sink, layout, checksum, helpers)
-        self._memory, self._sets = buffer_sets(layout.specs, self._cap, shared, BUFFER_SETS)
+        self._sets = buffer_sets(layout.specs, self._cap)
         self._bufs = self._sets[0]
         self._bind_buffers()
-        worker: ThreadWorker | ProcessWorker | None = None
-        if shared:
-            try:
-                worker = ProcessWorker(store, self._sets)
-            except OSError as exc:  # no fork (out of processes or memory): write on a thread
-                log.warning(
-                    "episode %s: no writer process (%s); writing it on a thread",
-                    self._metadata.episode_id, exc,
-                )  # fmt: skip
-        self._worker = worker or ThreadWorker(store, self._sets)
+        self._worker = ThreadWorker(store, self._sets)
 
     def _bind_buffers(self) -> None:
         assert self._layout is not None
@@ -501,9 +478,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
         """Hand the buffered steps to the backend and wait until it has written them.
 
         The writer flushes on its own about once a second (or when its buffer is
-        full) without waiting: a worker (a background thread, or a child process
-        for frames; see :mod:`demokit.datasets._workers`) hashes, encodes,
-        compresses and writes the batch while the next one fills.
+        full) without waiting: a background thread (see
+        :mod:`demokit.datasets._workers`) hashes, encodes, compresses and
+        writes the batch while the next one fills.
         """
         self._submit(wait=True)
 

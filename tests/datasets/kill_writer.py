@@ -17,8 +17,7 @@ from demokit.datasets.mcap_backend import McapDatasetWriter
 from tests.datasets.conftest import TASK, make_episode, stream_episode
 
 EPISODE_LENGTH = 300
-#: Frames big enough for the compressed-frame paths of both backends and for the
-#: store's writer process (at least ``_workers.PROCESS_ROW_BYTES`` a row).
+#: Frames big enough for the compressed-frame paths of both backends.
 IMAGE = {"obs_shape": (96, 64, 3), "obs_dtype": "uint8"}
 
 

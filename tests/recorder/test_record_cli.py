@@ -88,7 +88,7 @@ def test_default_out_path_and_fps(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
 #: Per task: the options of the killed recording, the channel compared with a clean run.
 KILLED = {
     "mountaincar-rr": (["--fps", "500"], {}, "position"),
-    # frames: written by the store's child process; short episodes so several finish
+    # frames; short episodes so several finish
     "pinball-rr": (["--fps", "0", "--max-steps", "150"], {"max_steps": 150}, "ball_x"),
 }
 
