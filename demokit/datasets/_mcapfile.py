@@ -12,12 +12,17 @@ File contents, in order:
    checksum) -- its absence marks an interrupted episode;
 4. the MCAP summary and footer.
 
-Chunks are closed and flushed to the OS about once a second, so a killed
-writer loses at most that much. The scanner reads the file as a linear
-sequence of records, checks every chunk's CRC, and stops at the first
-incomplete or damaged record, so it reads complete files and salvages
-killed ones with the same code. It decodes steps with numpy (see
-:mod:`demokit.datasets._protobuf`), not message by message.
+Chunks are zstd-compressed, carry the CRC-32 of their uncompressed records
+(as MCAP defines it, so any MCAP reader that validates CRCs checks them), and
+are closed and flushed to the OS about once a second, so a killed writer
+loses at most that much. The scanner reads the file as a linear sequence of
+records, checks the CRC of every chunk that has one (files written before
+chunk CRCs have 0 there: "not computed"; zstd's own frame checksum still
+covers them), and stops at the first incomplete or damaged record, so it
+reads complete files and salvages killed ones with the same code. It decodes
+steps with numpy (see :mod:`demokit.datasets._protobuf`), not message by
+message. Opcodes come from the ``mcap`` library; the records are laid out
+here, a batch at a time.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+from mcap.opcode import Opcode
 
 from demokit.datasets._layout import ArraySpec, EpisodeSink, Layout, build_episode
 from demokit.datasets._protobuf import (
@@ -56,8 +62,16 @@ END_MARKER = "demokit.episode_end"
 STEP_TOPIC = "/step"
 OBS_TOPIC = "/observation"
 _MAGIC = b"\x89MCAP0\r\n"
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
-_OP_FOOTER, _OP_METADATA, _OP_DATA_END = 0x02, 0x0C, 0x0F
+_OP_HEADER, _OP_FOOTER = int(Opcode.HEADER), int(Opcode.FOOTER)
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = int(Opcode.SCHEMA), int(Opcode.CHANNEL), int(Opcode.MESSAGE)
+_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX = (
+    int(Opcode.CHUNK), int(Opcode.MESSAGE_INDEX), int(Opcode.CHUNK_INDEX)
+)  # fmt: skip
+_OP_STATISTICS, _OP_METADATA = int(Opcode.STATISTICS), int(Opcode.METADATA)
+_OP_METADATA_INDEX, _OP_SUMMARY_OFFSET = int(Opcode.METADATA_INDEX), int(Opcode.SUMMARY_OFFSET)
+_OP_DATA_END = int(Opcode.DATA_END)
+#: The only chunk compression written and read: zstd frames with their content checksum.
+COMPRESSION = "zstd"
 
 
 def _library() -> str:
@@ -106,21 +120,16 @@ class _McapWriter:
 
     The ``mcap`` package's writer builds chunks message by message in Python;
     here a batch of steps becomes one chunk whose records the sink lays out with
-    numpy, so a batch costs a few Python calls, one CRC, one compression and
-    one write (all three release the GIL). The file is a standard MCAP file:
+    numpy, so a batch costs a few Python calls, one CRC, one zstd compression
+    and one write (all three release the GIL). The file is a standard MCAP file:
     header, data section (metadata records and chunks, each followed by its
     message indexes), data end with the data-section CRC, summary (schemas,
     channels, statistics, chunk and metadata indexes, summary offsets) with
     its CRC, and footer.
     """
 
-    def __init__(self, file: BinaryIO, compression: str) -> None:
-        if compression not in ("zstd", "lz4", "none"):
-            raise DatasetError(
-                f"Expected an mcap compression of zstd, lz4 or none, got {compression!r}"
-            )
+    def __init__(self, file: BinaryIO) -> None:
         self._file = file
-        self._compression = "" if compression == "none" else compression
         self._pos = 0
         self._crc = 0
         self._schemas: list[bytes] = []
@@ -131,7 +140,7 @@ class _McapWriter:
         self._start_time: int | None = None
         self._end_time = 0
         self._metadata_count = 0
-        self._write(_MAGIC, _record(0x01, _str("") + _str(_library())))
+        self._write(_MAGIC, _record(_OP_HEADER, _str("") + _str(_library())))
 
     def _write(self, *parts: Any) -> None:
         for part in parts:
@@ -162,7 +171,7 @@ class _McapWriter:
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         rec = _record(_OP_METADATA, _str(name) + _map(data))
         self._metadata_indexes.append(
-            _record(0x0D, struct.pack("<QQ", self._pos, len(rec)) + _str(name))
+            _record(_OP_METADATA_INDEX, struct.pack("<QQ", self._pos, len(rec)) + _str(name))
         )
         self._metadata_count += 1
         self._write(rec)
@@ -183,19 +192,11 @@ class _McapWriter:
             return
         start = int(min(int(t.min()) for t in stamps))
         end = int(max(int(t.max()) for t in stamps))
-        # zstd frames carry a checksum of their content (XXH64, checked by every
-        # decompression), so zstd chunks skip the CRC (0: "not computed" in MCAP),
-        # which would cost more than compressing them.
-        crc = 0 if self._compression == "zstd" else zlib.crc32(raw)
-        if self._compression == "zstd":
-            data: Any = _zstd_compressor().compress(raw)
-        elif self._compression == "lz4":
-            import lz4.frame
-
-            data = lz4.frame.compress(raw)
-        else:
-            data = raw
-        comp = _str(self._compression)
+        # The chunk's CRC is the one MCAP readers check; zstd's own frame checksum
+        # (XXH64) is checked only by the decompressors that look at it.
+        crc = zlib.crc32(raw)
+        data = _zstd_compressor().compress(raw)
+        comp = _str(COMPRESSION)
         head = struct.pack("<QQQI", start, end, len(raw), crc) + comp + _U8.pack(len(data))
         chunk_start = self._pos
         chunk_len = 9 + len(head) + len(data)
@@ -211,7 +212,7 @@ class _McapWriter:
             pairs[:, 0] = t
             pairs[:, 1] = offsets[cid]
             body = struct.pack("<HI", cid, pairs.nbytes) + pairs.tobytes()
-            indexes.append(_record(0x07, body))
+            indexes.append(_record(_OP_MESSAGE_INDEX, body))
             index_offsets[cid] = at
             at += len(indexes[-1])
             self._counts[cid] = self._counts.get(cid, 0) + len(t)
@@ -221,7 +222,7 @@ class _McapWriter:
         offsets_map = b"".join(struct.pack("<HQ", c, o) for c, o in index_offsets.items())
         self._chunk_indexes.append(
             _record(
-                0x08,
+                _OP_CHUNK_INDEX,
                 struct.pack("<QQQQ", start, end, chunk_start, chunk_len)
                 + struct.pack("<I", len(offsets_map))
                 + offsets_map
@@ -238,9 +239,9 @@ class _McapWriter:
         groups: list[tuple[int, list[bytes]]] = [
             (_OP_SCHEMA, self._schemas),
             (_OP_CHANNEL, self._channels),
-            (0x0B, [self._statistics()]),
-            (0x08, self._chunk_indexes),
-            (0x0D, self._metadata_indexes),
+            (_OP_STATISTICS, [self._statistics()]),
+            (_OP_CHUNK_INDEX, self._chunk_indexes),
+            (_OP_METADATA_INDEX, self._metadata_indexes),
         ]
         parts: list[bytes] = []
         offsets: list[bytes] = []
@@ -249,7 +250,7 @@ class _McapWriter:
             if not recs:
                 continue
             size = sum(len(r) for r in recs)
-            offsets.append(_record(0x0E, struct.pack("<BQQ", op, at, size)))
+            offsets.append(_record(_OP_SUMMARY_OFFSET, struct.pack("<BQQ", op, at, size)))
             parts += recs
             at += size
         summary_offset_start = at
@@ -277,7 +278,7 @@ class _McapWriter:
             + struct.pack("<I", len(counts))
             + counts
         )
-        return _record(0x0B, body)
+        return _record(_OP_STATISTICS, body)
 
 
 _MSG = struct.Struct("<BQHIQQ")  # message record header: op, length, channel, sequence, times
@@ -293,10 +294,10 @@ class McapEpisodeSink(EpisodeSink):
 
     serial_on_few_cores = True
 
-    def __init__(self, path: Path, compression: str = "zstd") -> None:
+    def __init__(self, path: Path) -> None:
         super().__init__(path, "episode file")
         try:
-            self._writer = _McapWriter(self._file, compression)
+            self._writer = _McapWriter(self._file)
         except BaseException:
             self.discard()
             raise
@@ -698,17 +699,11 @@ def _take_step_run(data: bytes, start: int, cid: int, size: int, scan: Scan) -> 
 
 
 def _decompress(compression: str, raw: Any, size: int) -> bytes:
-    if compression == "":
-        return bytes(raw)
-    if compression == "zstd":
-        import zstandard
+    if compression != COMPRESSION:  # demokit writes zstd chunks only
+        raise DatasetError(f"unsupported chunk compression {compression!r}, expected zstd")
+    import zstandard
 
-        return zstandard.ZstdDecompressor().decompress(bytes(raw), max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return bytes(lz4.frame.decompress(bytes(raw)))
-    raise DatasetError(f"unsupported chunk compression {compression!r}")
+    return zstandard.ZstdDecompressor().decompress(bytes(raw), max_output_size=size)
 
 
 def _parse_metadata(buf: Any, off: int) -> tuple[str, dict[str, str]]:

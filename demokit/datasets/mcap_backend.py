@@ -166,10 +166,9 @@ class McapDatasetWriter(DatasetWriter):
 
     backend = BACKEND
 
-    def __init__(self, path: Path, task_id: str, compression: str = "zstd") -> None:
+    def __init__(self, path: Path, task_id: str) -> None:
         self.path = path
         self.task_id = task_id
-        self.compression = compression
         if path.exists() and not is_dataset(path) and (not path.is_dir() or any(path.iterdir())):
             raise DatasetError(
                 f"Expected a demokit mcap dataset or a new path at {path}, got an existing "
@@ -275,7 +274,7 @@ class McapDatasetWriter(DatasetWriter):
 
     def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
         target = self._check_new(metadata)
-        sink = McapEpisodeSink(target, self.compression)
+        sink = McapEpisodeSink(target)
         writer = BufferedEpisodeWriter(sink, metadata, observation, self._episode_closed)
         fsync_dir(target.parent)
         self._open = writer

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+import io
 import json
+import zlib
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
 import pytest
+import zstandard
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 
 from demokit.datasets import hdf5_backend, open_dataset, open_writer
 from tests.datasets.conftest import TASK, make_episode, stream_episode
@@ -67,6 +73,61 @@ def test_mcap_files_are_standard_and_decode_with_their_schemas(
         )
     else:
         np.testing.assert_array_equal([list(s.observation) for s in steps], ep.observations[1:])
+
+
+def _frames_episode_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """One 12-step frames episode, a chunk a step."""
+    monkeypatch.setattr("demokit.datasets._layout.FLUSH_INTERVAL_S", 0.0)
+    ep = make_episode("ep-0", length=12, obs_shape=(24, 16, 3), obs_dtype="uint8")
+    with open_writer(tmp_path / "d", TASK) as w:
+        stream_episode(w, ep)
+    return tmp_path / "d" / "episodes" / "ep-0.mcap"
+
+
+def _chunks(data: bytes) -> list[tuple[int, Chunk]]:
+    """Each chunk of an MCAP file with where its compressed records start."""
+    out = []
+    for record in StreamReader(io.BytesIO(data), emit_chunks=True).records:
+        if isinstance(record, Chunk):
+            out.append((data.index(record.data), record))
+    return out
+
+
+def test_mcap_chunks_carry_the_crc_mcap_readers_check(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = _frames_episode_file(tmp_path, monkeypatch).read_bytes()
+    chunks = _chunks(data)
+    assert len(chunks) >= 3
+    for _, chunk in chunks:
+        assert chunk.compression == "zstd"
+        stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+        assert size == chunk.uncompressed_size
+        assert chunk.uncompressed_crc == zlib.crc32(stream.read(size)) != 0
+    # Records that decompress cleanly but differ from what was written fail the CRC.
+    _, chunk = chunks[1]
+    stream, size = get_chunk_data_stream(chunk)
+    records = bytearray(stream.read(size))
+    records[size // 2] ^= 0x04
+    changed = dataclasses.replace(chunk, data=zstandard.compress(bytes(records)))
+    with pytest.raises(CRCValidationError):
+        get_chunk_data_stream(changed, validate_crc=True)
+    # The whole file validates with the mcap library's own checks.
+    assert sum(1 for _ in StreamReader(io.BytesIO(data), validate_crcs=True).records) > 0
+
+
+def test_a_bit_flip_in_a_compressed_chunk_fails_the_mcap_readers_checks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    clean = _frames_episode_file(tmp_path, monkeypatch).read_bytes()
+    rng = np.random.default_rng(2)
+    for start, chunk in _chunks(clean)[:6]:
+        for pos in start + rng.choice(len(chunk.data), 10, replace=False):
+            data = bytearray(clean)
+            data[pos] ^= 1 << int(rng.integers(8))
+            with pytest.raises((CRCValidationError, zstandard.ZstdError)):
+                for _ in StreamReader(io.BytesIO(bytes(data)), validate_crcs=True).records:
+                    pass
 
 
 def test_hdf5_file_reads_with_plain_h5py(tmp_path: Path) -> None:
