@@ -43,8 +43,9 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit._paths import check_output
 from demokit.datasets.schema import Episode, EpisodeMetadata
-from demokit.errors import ConfigError, DatasetError
+from demokit.errors import ConfigError, DatasetError, DemokitError
 
 #: Minari's file names (its hdf5 storage).
 METADATA_FILE = "metadata.json"
@@ -151,7 +152,7 @@ def _spaces(reader: Any, first: Episode) -> tuple[Any, Any, Any]:
             return env.observation_space, env.action_space, env.spec
         finally:
             env.close()
-    except Exception:  # not a demokit task, or its simulator is not installed
+    except (DemokitError, ImportError, gym.error.Error):  # not ours, or no simulator
         pass
     obs = first.observations
     info = np.finfo(obs.dtype) if obs.dtype.kind == "f" else np.iinfo(obs.dtype)
@@ -221,7 +222,7 @@ def export_minari(
     from demokit import __version__
     from demokit.datasets import open_dataset
 
-    target = config.target
+    target = check_output(config.target, "--root")
     with open_dataset(config.dataset, verify=True) as reader:
         if not len(reader):
             raise DatasetError(f"Expected episodes to export in {config.dataset}, got none")
@@ -246,7 +247,7 @@ def export_minari(
             try:
                 described = resolve_task(reader.task_id).describe()
                 text = f"proxy reward U: {described['proxy']}; true reward U*: {described['true']}"
-            except Exception:
+            except DemokitError:
                 text = f"demonstrations of {reader.task_id}"
             storage.update_metadata(
                 {
@@ -449,7 +450,7 @@ def import_minari(
     from demokit.datasets.backends import backend_for_new_path
     from demokit.datasets.convert import _check_destination, _move_into_place, _remove
 
-    src, out = config.source, config.out
+    src, out = config.source, check_output(config.out, "--out")
     meta, episodes, count = read_minari(src)
     _check_destination(src, out, config.force)
     task_id = str(meta.get("demokit_task_id") or _env_id(meta) or f"minari:{config.dataset_id}")

@@ -204,7 +204,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
     """
     from demokit import __version__
     from demokit.datasets import open_dataset
-    from demokit.datasets.stats import episode_ends, readable_ids
+    from demokit.datasets.stats import episode_ends, load_readable
     from demokit.envs import resolve_task
     from demokit.errors import DatasetError
     from demokit.training.select import quantilize
@@ -221,8 +221,10 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
                     f"Expected episodes in {config.dataset}, got none; record some first"
                 )
             spec = resolve_task(reader.task_id)
-            ids, unreadable = readable_ids(reader)
-            ends = episode_ends(reader, ids)
+            names = ["terminated", "truncated", "proxy_rewards", "true_rewards"]
+            rewards, unreadable = load_readable(reader, names)  # one pass over the steps
+            ends = episode_ends(rewards)
+            ids = [] if rewards is None else list(rewards.episode_ids)
             fingerprint = reader.fingerprint()
             selections = [quantilize(infos, q) for q in config.qs]
             members = [set(s.episode_ids) for s in selections]
@@ -237,7 +239,6 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
             ]
             (tmp / "episodes").mkdir()
             made = _write_previews(reader, infos, slugs, sample, config, tmp, progress)
-            rewards = reader.load_arrays(["proxy_rewards", "true_rewards"], ids) if ids else None
             offsets = {} if rewards is None else {e: k for k, e in enumerate(rewards.episode_ids)}
             mode = (
                 "every episode"
@@ -326,18 +327,20 @@ def _write_previews(
     progress: Progress | None,
 ) -> set[int]:
     """Render the sampled previews as GIFs; returns the indices that got one."""
-    from demokit.viewer.render import EpisodeFrames
+    from demokit.viewer.render import EpisodeFrames, Simulators
     from demokit.viewer.video import write_video
 
     made: set[int] = set()
-    for done, k in enumerate(sample):
-        episode = reader.load_episode(infos[k].episode_id)
-        every = max(1, math.ceil((episode.length + 1) / PREVIEW_FRAMES))
-        with EpisodeFrames(episode, scale=config.preview_scale) as frames:
-            write_video(frames.iter_rgb(every), folder / "episodes" / f"{slugs[k]}.gif", 12.0)
-        made.add(k)
-        if progress is not None:
-            progress("previews", done + 1, len(sample))
+    with Simulators() as simulators:
+        for done, k in enumerate(sample):
+            episode = reader.load_episode(infos[k].episode_id)
+            every = max(1, math.ceil((episode.length + 1) / PREVIEW_FRAMES))
+            with EpisodeFrames(episode, config.preview_scale, simulators=simulators) as frames:
+                target = folder / "episodes" / f"{slugs[k]}.gif"
+                write_video(frames.iter_rgb(every), target, 12.0)
+            made.add(k)
+            if progress is not None:
+                progress("previews", done + 1, len(sample))
     return made
 
 
