@@ -67,9 +67,10 @@ def check_output(path: str | os.PathLike[str], what: str, folder: bool | None = 
     while not place.exists() and not place.is_symlink() and place != place.parent:
         place = place.parent
     if not place.is_dir():
+        kind = "a file, not a folder" if place.is_file() else "not a folder"
         raise ConfigError(
-            f"Expected {what} in a folder, got {str(target)!r}, but {str(place)!r} is a file, "
-            f"not a folder; choose another {what}"
+            f"Expected {what} in a folder, got {str(target)!r}, but {str(place)!r} is {kind}; "
+            f"choose another {what}"
         )
     error = _can_create_in(place)
     if error is not None:

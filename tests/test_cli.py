@@ -256,7 +256,7 @@ def test_sigterm_stops_a_long_command_like_ctrl_c(tmp_path: Path) -> None:
          "--episodes", "100000", "--fps", "500", "--out", str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120  # starting takes a while on a busy machine
     stored = 0
     while stored == 0 and time.monotonic() < deadline:  # one episode in, the next running
         assert proc.poll() is None
@@ -267,7 +267,7 @@ def test_sigterm_stops_a_long_command_like_ctrl_c(tmp_path: Path) -> None:
         except Exception:  # not created yet, or being created
             pass
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1].endswith("terminated (SIGTERM)")

@@ -122,3 +122,9 @@ def test_eval_of_a_folder_says_it_is_a_folder(
     (tmp_path / "b.pt").write_bytes(b"")
     assert main(["eval", str(tmp_path)]) == 1
     assert f"give its 2 policy files: {tmp_path / '*.pt'}" in capsys.readouterr().err
+
+
+def test_a_dangling_link_on_the_way_is_not_a_folder(tmp_path: Path) -> None:
+    (tmp_path / "gone").symlink_to(tmp_path / "nowhere")
+    with pytest.raises(ConfigError, match=r"'.*gone' is not a folder"):
+        check_output(tmp_path / "gone" / "x.h5", "--out")
