@@ -190,16 +190,12 @@ def comparison_table(
 
 
 def console() -> Any:
-    """A rich console for tables: the terminal's width (or $COLUMNS), else 120 columns when
-    piped (logs, tests)."""
-    import os
+    """A rich console for tables: the terminal's width, or 120 columns when piped (logs, tests)."""
     import sys
 
     from rich.console import Console
 
-    if sys.stdout.isatty() or os.environ.get("COLUMNS"):
-        return Console()
-    return Console(width=120, soft_wrap=True)
+    return Console() if sys.stdout.isatty() else Console(width=120, soft_wrap=True)
 
 
 def _pm(mean: float, sem: float) -> str:
