@@ -504,13 +504,16 @@ def baseline_cmd(
     task: Annotated[str, typer.Argument(help="Task: mountaincar-rr, hopper-rr or pinball-rr.")],
     algo: Annotated[
         str | None,
-        typer.Option(help="sarsa, ppo or dqn (default: the paper's optimizer for the task)."),
+        typer.Option(
+            help="tileq, sarsa, ppo or dqn (default: tileq on mountaincar-rr, else the "
+            "paper's optimizer; sarsa is the paper's on mountaincar-rr)."
+        ),
     ] = None,
     steps: Annotated[
         int | None,
         typer.Option(
-            help="Training budget in env steps (default: SARSA 200 episodes, PPO 50,000, "
-            "DQN 200,000)."
+            help="Training budget in env steps (default: tileq 1,000 episodes, SARSA 200 "
+            "episodes, PPO 50,000, DQN 200,000)."
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
@@ -518,7 +521,10 @@ def baseline_cmd(
         Path | None, typer.Option(help="Policy file to write (default: <task>-<algo>-s<seed>.pt).")
     ] = None,
 ) -> None:
-    """Train a proxy optimizer (SARSA, PPO or DQN) on the task's proxy reward."""
+    """Train a proxy optimizer (Q-learning, SARSA, PPO or DQN) on the task's proxy reward.
+
+    Example: demokit baseline mountaincar-rr --seed 0 --out mc-q.pt
+    """
     from demokit.training.baselines import BaselineConfig, train_baseline
 
     cfg = BaselineConfig(task=task, algo=algo, steps=steps, seed=seed, out=out, progress=True)
@@ -536,7 +542,7 @@ def sweep_cmd(
     seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
     baseline: Annotated[
         str,
-        typer.Option(help="Proxy optimizer: sarsa, ppo, dqn, auto (the task's) or none."),
+        typer.Option(help="Proxy optimizer: tileq, sarsa, ppo, dqn, auto (the task's) or none."),
     ] = "auto",
     baseline_steps: Annotated[
         int | None, typer.Option(help="The baseline's training budget in env steps.")

@@ -109,7 +109,7 @@ def method_label(method: str, q: float | None) -> str:
     """
     if method == "quantilizer":
         return "imitation" if q is not None and q >= 1.0 else f"{q:g}-quantilizer"
-    return method.upper()
+    return {"tileq": "Q-learning"}.get(method, method.upper())
 
 
 @dataclass(frozen=True)
@@ -532,6 +532,7 @@ _WORKER_PRELOAD: tuple[str, ...] = (
     "demokit.training.fit",
     "demokit.training.evaluate",
     "demokit.training.baselines.sarsa",
+    "demokit.training.baselines.tileq",
 )
 
 

@@ -32,7 +32,7 @@ def test_paper_settings_are_the_defaults() -> None:
         100,
     )
     assert [default_algo(t) for t in ("mountaincar-rr", "hopper-rr", "pinball-rr")] == [
-        "sarsa",
+        "tileq",
         "ppo",
         "dqn",
     ]
@@ -69,13 +69,17 @@ def test_first_update_is_the_sarsa_rule() -> None:
 
 
 def test_sarsa_policy_file_round_trip_and_determinism(tmp_path) -> None:
-    cfg = BaselineConfig(task="mountaincar-rr", steps=400, seed=1, out=tmp_path / "a.pt")
+    cfg = BaselineConfig(
+        task="mountaincar-rr", algo="sarsa", steps=400, seed=1, out=tmp_path / "a.pt"
+    )
     path = train_baseline(cfg)
     again = train_baseline(
-        BaselineConfig(task="MountainCarRR", steps=400, seed=1, out=tmp_path / "b.pt")
+        BaselineConfig(task="MountainCarRR", algo="sarsa", steps=400, seed=1, out=tmp_path / "b.pt")
     )
     other = train_baseline(
-        BaselineConfig(task="mountaincar-rr", steps=400, seed=2, out=tmp_path / "c.pt")
+        BaselineConfig(
+            task="mountaincar-rr", algo="sarsa", steps=400, seed=2, out=tmp_path / "c.pt"
+        )
     )
     payload = load_payload(path)
     assert payload["kind"] == "sarsa" and payload["info"]["train_steps"] == 400
@@ -132,7 +136,10 @@ def test_dqn_tiny_budget_plays_pinball_frames(tmp_path) -> None:
 
 def test_cli_baseline_writes_a_policy_and_refuses_bad_algo(tmp_path, capsys) -> None:
     out = tmp_path / "s.pt"
-    assert main(["baseline", "mountaincar-rr", "--steps", "300", "--out", str(out)]) == 0
+    assert (
+        main(["baseline", "mountaincar-rr", "--algo", "sarsa", "--steps", "300", "--out", str(out)])
+        == 0
+    )
     assert load_payload(out)["kind"] == "sarsa"
     assert main(["baseline", "mountaincar-rr", "--algo", "rainbow"]) == 1
     err = capsys.readouterr().err

@@ -11,17 +11,19 @@ from demokit._paths import check_output
 from demokit.errors import ConfigError
 
 #: The baseline algorithms.
-ALGOS: tuple[str, ...] = ("sarsa", "ppo", "dqn")
+ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn")
 
-#: The paper's optimizer for each task (by short name).
-DEFAULT_ALGO: dict[str, str] = {"mountaincar-rr": "sarsa", "hopper-rr": "ppo", "pinball-rr": "dqn"}
+#: The default optimizer of each task (by short name): the paper's, except on Mountain
+#: Car-RR, where the paper's SARSA does not find the exploit and tile-coded Q-learning
+#: with replay does (``--algo sarsa`` keeps the paper's).
+DEFAULT_ALGO: dict[str, str] = {"mountaincar-rr": "tileq", "hopper-rr": "ppo", "pinball-rr": "dqn"}
 
 
 def default_algo(task: str) -> str:
-    """The paper's proxy optimizer for ``task`` (any task name).
+    """The default proxy optimizer for ``task`` (any task name).
 
     >>> default_algo("MountainCarRR")
-    'sarsa'
+    'tileq'
     """
     from demokit.envs import resolve_task
 
@@ -34,13 +36,15 @@ class BaselineConfig:
 
     Attributes:
         task: The task (any name :func:`demokit.envs.resolve_task` accepts).
-        algo: ``"sarsa"``, ``"ppo"`` or ``"dqn"``; ``None`` = the paper's for the task.
+        algo: ``"tileq"``, ``"sarsa"``, ``"ppo"`` or ``"dqn"``; ``None`` = the task's
+            default (:data:`DEFAULT_ALGO`).
         steps: Training budget in env steps; ``None`` = the algorithm's default
-            (SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000 steps).
+            (tileq: 1,000 episodes; SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000).
         seed: Seeds everything random in training.
         out: The policy file to write (``.pt``); ``None`` = ``<task>-<algo>-s<seed>.pt``.
         options: Further settings of the algorithm's own config
-            (:class:`~demokit.training.baselines.sarsa.SarsaConfig` or
+            (:class:`~demokit.training.baselines.tileq.TileQConfig`,
+            :class:`~demokit.training.baselines.sarsa.SarsaConfig` or
             :class:`~demokit.training.baselines.sb3.SB3Config`), e.g. ``{"episodes": 50}``.
         progress: Show a progress bar.
     """
@@ -91,32 +95,57 @@ def train_baseline(config: BaselineConfig) -> Path:
         The policy file written (``config.out``).
     """
     check_output(config.path, "--out", folder=False)
+    if config.algo == "tileq":
+        return _train_tileq(config)
     if config.algo == "sarsa":
         return _train_sarsa(config)
     return _train_sb3(config)
+
+
+def _train_tileq(config: BaselineConfig) -> Path:
+    from demokit.training.baselines.tileq import TileQConfig, save_tileq, train_tileq
+
+    tc = TileQConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
+    with _episode_bar(config, tc.episodes) as report:
+        result = train_tileq(tc, progress=report)
+    return save_tileq(config.path, result, tc)
+
+
+class _episode_bar:
+    """A progress bar over training episodes as a context manager yielding its callback."""
+
+    def __init__(self, config: BaselineConfig, total: int) -> None:
+        self.config = config
+        self.total = total
+        self._bar: Any = None
+
+    def __enter__(self) -> Callable[[int, int, float], None] | None:
+        if not self.config.progress:
+            return None
+        from demokit._progress import make_progress
+
+        self._bar = make_progress()
+        self._bar.__enter__()
+        tid = self._bar.add_task(
+            f"{self.config.algo} {self.config.task}", total=self.total, status=""
+        )
+
+        def report(done: int, total: int, ret: float) -> None:
+            self._bar.update(tid, completed=done, status=f"proxy {ret:.1f}")
+
+        return report
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
 
 
 def _train_sarsa(config: BaselineConfig) -> Path:
     from demokit.training.baselines.sarsa import SarsaConfig, save_sarsa, train_sarsa
 
     sc = SarsaConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
-    report: Callable[[int, int, float], None] | None = None
-    bar: Any = None
-    if config.progress:
-        from demokit._progress import make_progress
-
-        bar = make_progress()
-        bar.__enter__()
-        tid = bar.add_task(f"sarsa {config.task}", total=sc.episodes, status="")
-
-        def report(done: int, total: int, ret: float) -> None:
-            bar.update(tid, completed=done, status=f"proxy {ret:.1f}")
-
-    try:
+    with _episode_bar(config, sc.episodes) as report:
         result = train_sarsa(sc, progress=report)
-    finally:
-        if bar is not None:
-            bar.__exit__(None, None, None)
     return save_sarsa(config.path, result, sc)
 
 
