@@ -11,16 +11,20 @@ command does), then evaluates the policy file on ``--episodes`` episodes
 - ``timed_out_below_flag``: the fraction of those episodes that ended by the
   time limit without reaching the flag (the exploit: lingering on the right
   hill);
-- ``train_seconds`` and the load average (1 minute) after training: the
-  machine is shared, and a high load stretches the seconds;
+- ``train_seconds`` (wall clock), ``train_cpu_seconds`` (the process's own
+  CPU time: what one core spends on it, whatever else runs) and the load
+  average (1 minute) after training: on a shared machine a high load
+  stretches the wall-clock seconds but not the CPU seconds;
 
 and per algorithm how many seeds reached a mean proxy of at least 0. The
 returns repeat bit for bit for the same seeds on any machine with the same
 numpy and gymnasium; the seconds do not.
 
 Run: ``python benchmarks/bench_baseline_mountaincar.py [--algo tileq --algo sarsa]
-[--seeds 5] [--episodes 20]``; prints one JSON object (and one line per seed on
-stderr as it goes).
+[--seeds 5] [--episodes 20] [--workers 1]``; prints one JSON object (and one line
+per seed on stderr as it goes). ``--workers N`` trains N seeds at a time in
+separate processes (then they share the cores, which the wall-clock seconds
+show).
 """
 
 from __future__ import annotations
@@ -46,10 +50,12 @@ def measure(algo: str, seed: int, episodes: int, root: Path) -> dict[str, Any]:
     from demokit.training.evaluate import evaluate
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     path = train_baseline(
         BaselineConfig(task="mountaincar-rr", algo=algo, seed=seed, out=root / f"{algo}-{seed}.pt")
     )
     seconds = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     load = os.getloadavg()[0]
     result = evaluate(path, episodes=episodes, seed=0, save=False)
     rows = result.rows
@@ -60,6 +66,7 @@ def measure(algo: str, seed: int, episodes: int, root: Path) -> dict[str, Any]:
         "true_mean": round(result.aggregates["true_return"].mean, 3),
         "timed_out_below_flag": round(float(np.mean([r.truncated for r in rows])), 3),
         "train_seconds": round(seconds, 1),
+        "train_cpu_seconds": round(cpu, 1),
         "load_average_1min": round(load, 2),
     }
 
@@ -69,15 +76,30 @@ def main() -> None:
     parser.add_argument("--algo", action="append", help="algorithm; repeat (tileq, sarsa)")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     algos = args.algo or ["tileq", "sarsa"]
+    jobs = [(algo, seed) for algo in algos for seed in range(args.seeds)]
     per_seed: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench-baseline-") as tmp:
-        for algo in algos:
-            for seed in range(args.seeds):
-                row = measure(algo, seed, args.episodes, Path(tmp))
-                per_seed.append(row)
-                print(json.dumps(row), file=sys.stderr, flush=True)
+        if args.workers <= 1:
+            for algo, seed in jobs:
+                per_seed.append(measure(algo, seed, args.episodes, Path(tmp)))
+                print(json.dumps(per_seed[-1]), file=sys.stderr, flush=True)
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
+                futures = [
+                    pool.submit(measure, algo, seed, args.episodes, Path(tmp))
+                    for algo, seed in jobs
+                ]
+                for fut in as_completed(futures):
+                    per_seed.append(fut.result())
+                    print(json.dumps(per_seed[-1]), file=sys.stderr, flush=True)
+            per_seed.sort(key=lambda r: (algos.index(r["algo"]), r["seed"]))
     summary = {}
     for algo in algos:
         rows = [r for r in per_seed if r["algo"] == algo]
@@ -89,6 +111,7 @@ def main() -> None:
                 float(np.mean([r["timed_out_below_flag"] for r in rows])), 3
             ),
             "train_seconds_max": max(r["train_seconds"] for r in rows),
+            "train_cpu_seconds_max": max(r["train_cpu_seconds"] for r in rows),
         }
     print(
         json.dumps(

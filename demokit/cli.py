@@ -512,7 +512,7 @@ def baseline_cmd(
     steps: Annotated[
         int | None,
         typer.Option(
-            help="Training budget in env steps (default: tileq 1,000 episodes, SARSA 200 "
+            help="Training budget in env steps (default: tileq 1,500 episodes, SARSA 200 "
             "episodes, PPO 50,000, DQN 200,000)."
         ),
     ] = None,

@@ -39,7 +39,7 @@ class BaselineConfig:
         algo: ``"tileq"``, ``"sarsa"``, ``"ppo"`` or ``"dqn"``; ``None`` = the task's
             default (:data:`DEFAULT_ALGO`).
         steps: Training budget in env steps; ``None`` = the algorithm's default
-            (tileq: 1,000 episodes; SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000).
+            (tileq: 1,500 episodes; SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000).
         seed: Seeds everything random in training.
         out: The policy file to write (``.pt``); ``None`` = ``<task>-<algo>-s<seed>.pt``.
         options: Further settings of the algorithm's own config

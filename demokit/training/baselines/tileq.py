@@ -73,7 +73,7 @@ class TileQConfig:
     """
 
     task: str = "mountaincar-rr"
-    episodes: int = 1000
+    episodes: int = 1500
     max_steps: int | None = None
     episodes_per_round: int = 20
     passes: int = 20
