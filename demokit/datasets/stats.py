@@ -1,7 +1,8 @@
 """Dataset statistics: summaries from the episode index, and breakdowns that read a few arrays.
 
-:func:`dataset_stats` needs the index only. :func:`episode_ends` (how each
-episode ended), :func:`group_stats` (per operator, source, status or skill),
+:func:`dataset_stats` needs the index only. :func:`load_readable` and
+:func:`episode_ends` (how each episode ended), :func:`group_stats` (per
+operator, source, status or skill),
 :func:`action_usage` and :func:`key_usage` read the small per-step arrays
 (the end flags, the actions, the held keys), never the observations.
 
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.api import DatasetReader, EpisodeInfo
+from demokit.datasets.api import DatasetReader, EpisodeInfo, FlatArrays
 from demokit.datasets.schema import EpisodeMetadata
 from demokit.errors import ConfigError, DatasetError
 
@@ -111,16 +112,20 @@ def is_human(metadata: EpisodeMetadata) -> bool:
     return not str(metadata.operator).startswith(("scripted:", "policy:"))
 
 
-def readable_ids(reader: DatasetReader) -> tuple[list[str], dict[str, str]]:
-    """The episodes whose step arrays can be read, and the error of each that cannot.
+def load_readable(
+    reader: DatasetReader, names: Sequence[str]
+) -> tuple[FlatArrays | None, dict[str, str]]:
+    """The named arrays of every episode that can be read, and the error of each that cannot.
 
-    Reads one small array of every episode (the end flags); a damaged episode
-    (checksum, truncation) is left out instead of failing every statistic.
+    One pass over the dataset when nothing is damaged; otherwise each episode
+    is tried alone and a damaged one (checksum, truncation) is left out instead
+    of failing every statistic. ``None`` when no episode can be read.
     """
     ids = reader.episode_ids
+    if not ids:
+        return None, {}
     try:
-        reader.load_arrays(["terminated"], ids)
-        return ids, {}
+        return reader.load_arrays(list(names), ids), {}
     except DatasetError:
         pass
     good, bad = [], {}
@@ -130,15 +135,16 @@ def readable_ids(reader: DatasetReader) -> tuple[list[str], dict[str, str]]:
             good.append(eid)
         except DatasetError as exc:
             bad[eid] = str(exc)
-    return good, bad
+    return (reader.load_arrays(list(names), good) if good else None), bad
 
 
-def episode_ends(reader: DatasetReader, episode_ids: Sequence[str] | None = None) -> dict[str, str]:
-    """Episode id to how it ended (one of :data:`ENDS`), from its last step's flags."""
-    ids = reader.episode_ids if episode_ids is None else list(episode_ids)
-    if not ids:
+def episode_ends(flat: FlatArrays | None) -> dict[str, str]:
+    """Episode id to how it ended (one of :data:`ENDS`), from its last step's flags.
+
+    ``flat`` holds the ``terminated`` and ``truncated`` arrays (:func:`load_readable`).
+    """
+    if flat is None:
         return {}
-    flat = reader.load_arrays(["terminated", "truncated"], ids)
     term, trunc = flat["terminated"], flat["truncated"]
     out: dict[str, str] = {}
     for i, eid in enumerate(flat.episode_ids):
@@ -308,6 +314,24 @@ def dataset_stats(reader: DatasetReader) -> dict[str, Any]:
     return out
 
 
+def text_table(head: Sequence[str], rows: Sequence[Sequence[str]], left: int = 1) -> list[str]:
+    """Plain-text columns as narrow as their cells: the first ``left`` left-aligned, the
+    rest right-aligned, two spaces apart.
+
+    >>> text_table(["", "mean"], [["length", "154.3"], ["true_return", "-154.3"]])
+    ['               mean', 'length        154.3', 'true_return  -154.3']
+    """
+    widths = [max(len(str(c)) for c in col) for col in zip(head, *rows, strict=True)]
+    lines = []
+    for row in (head, *rows):
+        cells = [
+            str(c).ljust(w) if i < left else str(c).rjust(w)
+            for i, (c, w) in enumerate(zip(row, widths, strict=True))
+        ]
+        lines.append("  ".join(cells).rstrip())
+    return lines
+
+
 def format_stats(stats: dict[str, Any]) -> str:
     """A plain-text report of :func:`dataset_stats` output."""
 
@@ -326,19 +350,18 @@ def format_stats(stats: dict[str, Any]) -> str:
         f"sources    {counts(stats['sources'])}",
         f"statuses   {counts(stats['statuses'])}",
         "",
-        f"{'':17}{'mean':>10}{'std':>10}{'min':>10}{'q25':>10}{'median':>10}{'q75':>10}{'max':>10}",
     ]
+    columns = ("mean", "std", "min", "q25", "median", "q75", "max")
     keys = ["length", "proxy_return", "true_return", "implicit_return"]
     if stats.get("achieved_fps_episodes", 1):
         keys.append("achieved_fps")
-    for key in keys:
-        s = stats[key]
-        cells = "".join(
-            f"{num(s[k]):>10}" for k in ("mean", "std", "min", "q25", "median", "q75", "max")
-        )
-        lines.append(f"{key:17}{cells}")
+    rows = [[key, *(num(stats[key][k]) for k in columns)] for key in keys]
     if not stats.get("achieved_fps_episodes", 1):
-        lines.append(f"{'achieved_fps':17}{'-':>10}  (no human recordings)")
+        rows.append(["achieved_fps", "-", *[""] * (len(columns) - 1)])
+    table = text_table(["", *columns], rows)
+    if not stats.get("achieved_fps_episodes", 1):
+        table[-1] += "  (no human recordings)"
+    lines += table
     lines.append("")
     lines.append(
         f"proxy/true return correlation: pearson {num(stats['proxy_true_correlation'])}, "

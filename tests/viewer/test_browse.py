@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,7 +13,7 @@ from demokit.datasets import open_dataset
 from demokit.errors import ConfigError
 from demokit.training.select import quantilize
 from demokit.viewer.browse import MARKER, BrowseConfig, browse, preview_sample
-from tests.viewer.chromium import Chromium, find_browser
+from tests.viewer.chromium import Chromium, start_or_skip
 
 
 @pytest.fixture(scope="module")
@@ -27,12 +26,7 @@ def site(mc_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def chromium() -> Iterator[Chromium]:
-    exe = find_browser()
-    if exe is None:
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail("no Chromium found in CI; .ci/run installs the chromium package")
-        pytest.skip("no Chromium on this machine (install the chromium package to run this)")
-    browser = Chromium(exe)
+    browser = start_or_skip()
     yield browser
     browser.close()
 
@@ -125,3 +119,28 @@ def test_pages_in_chromium(site: Path, mc_dataset: Path, chromium: Chromium) -> 
     )
     chromium.call("Runtime.evaluate", expression="0")  # collect what is still queued
     assert chromium.errors == []
+
+
+def test_a_damaged_episode_is_listed_and_named(mc_dataset: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from mcap.reader import make_reader
+
+    from demokit.viewer.stats import StatsConfig, collect_stats
+
+    copy = tmp_path / "mc"
+    shutil.copytree(mc_dataset, copy)
+    f = copy / "episodes" / "ep-000001.mcap"
+    with open(f, "rb") as fh:
+        chunk = make_reader(fh).get_summary().chunk_indexes[0]  # type: ignore[union-attr]
+    data = bytearray(f.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0x40
+    f.write_bytes(bytes(data))
+    stats = collect_stats(StatsConfig(copy, episodes=True))
+    assert list(stats["unreadable"]) == ["ep-000001"] and stats["episodes"] == 4
+    assert sum(stats["ends"].values()) == 3
+    res = browse(BrowseConfig(copy, tmp_path / "site", previews=None))
+    assert res.unreadable == ("ep-000001",) and res.previews == 3
+    page = (tmp_path / "site" / "episodes" / "ep-000001.html").read_text()
+    assert "could not be read" in page
+    assert [r["end"] for r in _data(tmp_path / "site")["episodes"]].count("unreadable") == 1
