@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import io
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from demokit.datasets.agc import screens
 from demokit.datasets.agc.parse import AGCProblemError
 from demokit.datasets.agc.screens import (
     DecodeSpec,
@@ -58,6 +60,23 @@ def test_fast_path_declines_what_it_does_not_handle() -> None:
     data[60] ^= 0xFF  # a flipped bit inside the image data: CRC mismatch
     assert _fast_rgb_png(Image, bytes(data)) is None
     assert _fast_rgb_png(Image, bytes(buf.getvalue()[:-30])) is None  # truncated
+
+
+def test_without_pils_internal_decoder_the_public_api_decodes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    f = _frames(2, seed=4)
+    paths = _save(tmp_path / "rgb", f)
+    fast = decode_screens(paths)
+    # A Pillow whose internal decoder API changed: the fast path declines...
+    changed = types.SimpleNamespace(new=Image.new)  # no _getdecoder
+    assert _fast_rgb_png(changed, paths[0].read_bytes()) is None
+    # ...and every screen goes through Image.open, with the same pixels and digest.
+    monkeypatch.setattr(screens, "_fast_rgb_png", lambda pil, data: None)
+    general = decode_screens(paths)
+    np.testing.assert_array_equal(general.frames, f)
+    np.testing.assert_array_equal(fast.frames, f)
+    assert general.sha256 == fast.sha256
 
 
 def test_decode_accepts_rgb_palette_and_opaque_rgba(tmp_path: Path) -> None:
