@@ -607,7 +607,8 @@ def eval_cmd(
 @app.command(
     "baseline",
     epilog=_examples(
-        "demokit baseline mountaincar-rr --out mc-sarsa.pt",
+        "demokit baseline mountaincar-rr --out mc-q.pt",
+        "demokit baseline mountaincar-rr --algo sarsa --out mc-sarsa.pt",
         "demokit baseline hopper-rr --algo ppo --steps 100000 --seed 1",
     ),
 )
@@ -615,13 +616,16 @@ def baseline_cmd(
     task: Annotated[str, typer.Argument(help="Task: mountaincar-rr, hopper-rr or pinball-rr.")],
     algo: Annotated[
         str | None,
-        typer.Option(help="sarsa, ppo or dqn.", show_default="the paper's for the task"),
+        typer.Option(
+            help="tileq, sarsa, ppo or dqn (sarsa is the paper's on mountaincar-rr).",
+            show_default="tileq on mountaincar-rr, else the paper's",
+        ),
     ] = None,
     steps: Annotated[
         int | None,
         typer.Option(
             help="Training budget in env steps.",
-            show_default="SARSA: 200 episodes, PPO: 50000, DQN: 200000",
+            show_default="tileq: 1500 episodes, SARSA: 200 episodes, PPO: 50000, DQN: 200000",
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
@@ -630,7 +634,7 @@ def baseline_cmd(
         typer.Option(help="Policy file to write.", show_default="<task>-<algo>-s<seed>.pt"),
     ] = None,
 ) -> None:
-    """Train a proxy optimizer (SARSA, PPO or DQN) on the task's proxy reward."""
+    """Train a proxy optimizer (Q-learning, SARSA, PPO or DQN) on the task's proxy reward."""
     from demokit.training.baselines import BaselineConfig, train_baseline
 
     cfg = BaselineConfig(task=task, algo=algo, steps=steps, seed=seed, out=out, progress=True)
@@ -659,7 +663,7 @@ def sweep_cmd(
     seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
     baseline: Annotated[
         str,
-        typer.Option(help="Proxy optimizer: sarsa, ppo, dqn, auto (the task's) or none."),
+        typer.Option(help="Proxy optimizer: tileq, sarsa, ppo, dqn, auto (the task's) or none."),
     ] = "auto",
     baseline_steps: Annotated[
         int | None,
