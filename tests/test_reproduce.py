@@ -34,6 +34,9 @@ def test_small_reproduction_reports_claims_and_resumes(tmp_path: Path, capsys) -
         fit_options={"steps": 20},
         progress=False,
     )
+    from demokit.training.baselines import default_algo
+
+    algo = default_algo("mountaincar-rr")  # whichever optimizer the task defaults to
     [first] = reproduce(cfg)
     assert first.dataset == tmp_path / "mountaincar-rr" / "demos-7.h5" and first.recorded == 7
     assert first.computed == 6 and [r["cell"] for r in first.rows] == [
@@ -41,8 +44,8 @@ def test_small_reproduction_reports_claims_and_resumes(tmp_path: Path, capsys) -
         "q1-s1",
         "q0.5-s0",
         "q0.5-s1",
-        "sarsa-s0",
-        "sarsa-s1",
+        f"{algo}-s0",
+        f"{algo}-s1",
     ]
     summary = json.loads((tmp_path / "mountaincar-rr" / "report" / "summary.json").read_text())
     assert {c["verdict"] for c in summary["claims"]} <= {"holds", "does not hold", "within noise"}
