@@ -81,6 +81,9 @@ PLANS: dict[str, DemoPlan] = {
         task="mountaincar-rr",
         skills=(0.2, 0.4, 0.6, 0.8, 1.0),
         episodes_per_skill=60,
+        # 300 training episodes of the default Q-learner instead of 1,500: enough
+        # to stall below the flag, and what keeps the demo near 2 minutes.
+        baseline_steps=60_000,
     ),
     "hopper-rr": DemoPlan(
         task="hopper-rr",

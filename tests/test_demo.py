@@ -9,7 +9,7 @@ import pytest
 from demokit.demo import PLANS, DemoPlan, main, run_demo
 
 
-def test_the_make_demo_plans_are_the_issue_s() -> None:
+def test_the_demo_plans_clone_with_fit_defaults_against_the_default_optimizer() -> None:
     mc = PLANS["mountaincar-rr"]
     assert mc.qs == (1.0, 0.25, 0.1) and mc.seeds == 3
     assert 200 <= mc.episodes <= 500

@@ -5,10 +5,15 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from demokit._paths import check_output
 from demokit.errors import ConfigError
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from demokit.envs.registry import TaskSpec
 
 #: The baseline algorithms.
 ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn")
@@ -164,3 +169,37 @@ def _train_sb3(config: BaselineConfig) -> Path:
 
 
 __all__ = ["ALGOS", "DEFAULT_ALGO", "BaselineConfig", "default_algo", "train_baseline"]
+
+
+def discrete_box_task(
+    task: str, task_kwargs: Mapping[str, Any], method: str
+) -> tuple[TaskSpec, gym.Env, gym.spaces.Box, int]:
+    """Make the task for a method that needs discrete actions and a bounded box.
+
+    Args:
+        task: Task name or id.
+        task_kwargs: The task's keyword arguments.
+        method: The method's name, for the error message.
+
+    Returns:
+        The task's spec, its env (the caller closes it), its observation box and its
+        number of actions.
+
+    Raises:
+        ConfigError: When the task's actions are not discrete or its observations not a box.
+    """
+    import gymnasium as gym
+
+    from demokit.envs import make_task, resolve_task
+
+    spec = resolve_task(task)
+    env = make_task(spec.id, **dict(task_kwargs))
+    box = env.observation_space
+    if not isinstance(env.action_space, gym.spaces.Discrete) or not isinstance(box, gym.spaces.Box):
+        found = env.action_space, box
+        env.close()
+        raise ConfigError(
+            f"Expected a task with discrete actions and box observations for {method}, got "
+            f"{found[0]} and {found[1]} on {spec.short_name}; use --algo ppo or dqn"
+        )
+    return spec, env, box, int(env.action_space.n)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from demokit.errors import ConfigError
+from demokit.training.baselines.common import discrete_box_task
 
 #: The policy kind of SARSA policy files.
 KIND = "sarsa"
@@ -278,21 +279,8 @@ def train_sarsa(
     Raises:
         ConfigError: When the task's actions are not discrete or its observations unbounded.
     """
-    import gymnasium as gym
-
-    from demokit.envs import make_task, resolve_task
-
-    spec = resolve_task(config.task)
-    env = make_task(spec.id, **dict(config.task_kwargs))
+    spec, env, box, n_actions = discrete_box_task(config.task, config.task_kwargs, "SARSA")
     try:
-        if not isinstance(env.action_space, gym.spaces.Discrete):
-            raise ConfigError(
-                f"Expected a task with discrete actions for SARSA, got {env.action_space} "
-                f"on {spec.short_name}; use --algo ppo or dqn"
-            )
-        box = env.observation_space
-        if not isinstance(box, gym.spaces.Box):
-            raise ConfigError(f"Expected a Box observation space for SARSA, got {box}")
         feat = RBFFeaturizer.create(
             box.low,
             box.high,
@@ -301,7 +289,6 @@ def train_sarsa(
             config.scaler_samples,
             seed=config.seed,
         )
-        n_actions = int(env.action_space.n)
         w = np.zeros((n_actions, feat.size))
         w[:, -1] = config.initial_value
         rng = np.random.default_rng([config.seed, 1])

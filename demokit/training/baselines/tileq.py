@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from demokit.errors import ConfigError
+from demokit.training.baselines.common import discrete_box_task
 
 #: The policy kind of tile-coded Q-learning policy files.
 KIND = "tileq"
@@ -328,23 +329,11 @@ def train_tileq(
     Raises:
         ConfigError: When the task's actions are not discrete or its observations unbounded.
     """
-    import gymnasium as gym
-
-    from demokit.envs import make_task, resolve_task
-
-    spec = resolve_task(config.task)
-    env = make_task(spec.id, **dict(config.task_kwargs))
+    spec, env, box, n_actions = discrete_box_task(
+        config.task, config.task_kwargs, "tile-coded Q-learning"
+    )
     try:
-        if not isinstance(env.action_space, gym.spaces.Discrete):
-            raise ConfigError(
-                f"Expected a task with discrete actions for tile-coded Q-learning, got "
-                f"{env.action_space} on {spec.short_name}; use --algo ppo or dqn"
-            )
-        box = env.observation_space
-        if not isinstance(box, gym.spaces.Box):
-            raise ConfigError(f"Expected a Box observation space, got {box}")
         coder = TileCoder.create(box.low, box.high, config.tilings, config.tiles)
-        n_actions = int(env.action_space.n)
         features = coder.fast_indices()
         w = np.full((coder.size, n_actions), config.initial_value / config.tilings)
         rng = random.Random(config.seed)
