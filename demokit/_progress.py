@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Callable
 from datetime import timedelta
-from typing import Any
+from typing import Any, TypeVar
 
 from rich.console import Console
 from rich.progress import (
@@ -18,6 +19,8 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+
+_T = TypeVar("_T")
 
 
 def make_progress(transient: bool = False, lines_every: float | None = None) -> Progress:
@@ -91,3 +94,18 @@ class LineProgress(Progress):
             self._last[task_id] = line
             sys.stderr.write(line + "\n")
             sys.stderr.flush()
+
+
+def run_with_progress(label: str, run: Callable[[Callable[[int, int], None]], _T]) -> _T:
+    """Call ``run(progress)`` under a transient bar; ``progress(done, total)`` moves it.
+
+    Args:
+        label: The bar's description.
+        run: The work; it reports progress through the callback it is given.
+
+    Returns:
+        What ``run`` returned.
+    """
+    with make_progress(transient=True) as bar:
+        task = bar.add_task(label, total=None, status="")
+        return run(lambda done, total: bar.update(task, completed=done, total=total))

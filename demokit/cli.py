@@ -145,13 +145,11 @@ def convert_cmd(
     ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
-    from demokit._progress import make_progress
+    from demokit._progress import run_with_progress
     from demokit.datasets.convert import ConvertConfig, convert
 
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
-    with make_progress(transient=True) as bar:
-        task = bar.add_task("converting", total=None, status="")
-        result = convert(config, lambda done, total: bar.update(task, completed=done, total=total))
+    result = run_with_progress("converting", lambda progress: convert(config, progress))
     typer.echo(
         f"converted {result.episodes} episodes ({result.steps} steps) to {result.dst} "
         f"({result.backend}), fingerprint {result.fingerprint}"
@@ -883,7 +881,7 @@ def relabel_cmd(
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
 ) -> None:
     """Recompute proxy, true and implicit rewards from the stored channels into a new dataset."""
-    from demokit._progress import make_progress
+    from demokit._progress import run_with_progress
     from demokit.datasets.relabel import RelabelConfig, relabel
 
     config = RelabelConfig(
@@ -893,9 +891,7 @@ def relabel_cmd(
         reward_version=reward_version,
         force=force,
     )
-    with make_progress(transient=True) as bar:
-        task = bar.add_task("relabelling", total=None, status="")
-        result = relabel(config, lambda done, total: bar.update(task, completed=done, total=total))
+    result = run_with_progress("relabelling", lambda progress: relabel(config, progress))
     typer.echo(
         f"relabelled {result.episodes} episodes ({result.steps} steps, {result.changed} with "
         f"new returns) from {result.src} (fingerprint {result.source_fingerprint}) to "
@@ -936,15 +932,11 @@ def export_minari_cmd(
     ] = False,
 ) -> None:
     """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos."""
-    from demokit._progress import make_progress
+    from demokit._progress import run_with_progress
     from demokit.datasets.minari_format import MinariExportConfig, export_minari
 
     config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
-    with make_progress(transient=True) as bar:
-        task = bar.add_task("exporting", total=None, status="")
-        res = export_minari(
-            config, lambda done, total: bar.update(task, completed=done, total=total)
-        )
+    res = run_with_progress("exporting", lambda progress: export_minari(config, progress))
     typer.echo(
         f"exported {res.episodes} episodes ({res.steps} steps) to {res.path}; "
         f"load it with: minari.load_dataset({res.dataset_id!r})"
@@ -971,16 +963,12 @@ def import_minari_cmd(
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
 ) -> None:
     """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles."""
-    from demokit._progress import make_progress
+    from demokit._progress import run_with_progress
     from demokit.datasets.minari_format import MinariImportConfig, import_minari
 
     target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
     config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)
-    with make_progress(transient=True) as bar:
-        task = bar.add_task("importing", total=None, status="")
-        res = import_minari(
-            config, lambda done, total: bar.update(task, completed=done, total=total)
-        )
+    res = run_with_progress("importing", lambda progress: import_minari(config, progress))
     typer.echo(
         f"imported {res.episodes} episodes ({res.steps} steps) of {res.dataset_id} into "
         f"{res.path}, fingerprint {res.fingerprint}"
@@ -1041,16 +1029,14 @@ def video_cmd(
     ] = True,
 ) -> None:
     """Write one stored episode as a video, headless."""
-    from demokit._progress import make_progress
+    from demokit._progress import run_with_progress
     from demokit.viewer.video import VideoConfig, video
 
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
         caption=caption,
     )  # fmt: skip
-    with make_progress(transient=True) as bar:
-        task = bar.add_task("encoding", total=None, status="")
-        res = video(cfg, lambda done, total: bar.update(task, completed=done, total=total))
+    res = run_with_progress("encoding", lambda progress: video(cfg, progress))
     typer.echo(
         f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
         f"{res.fps:g} fps ({res.method})"
