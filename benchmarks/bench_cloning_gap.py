@@ -13,16 +13,21 @@ as sweeps do) and prints one JSON object: per (dataset, q, seed) the
 selection's weighted mean proxy and true return, the policy's, the cloning gap
 (policy minus selection) and the gap as a share of the demonstrations' proxy
 range (max − min). ``within_15pct`` says whether the proxy gap is within 15%
-of the range.
+of the range. The same fitted network is also played with ``--baseline-act``
+(default ``argmax``, the likeliest action: the default before cloned Mountain
+Car policies sampled), on the same episodes, as the baseline measured in the
+same run (``baseline_*`` fields). ``summary`` counts, per dataset and act
+mode, the cells with q >= 0.1 within 15%.
 
 The numbers repeat bit for bit on one machine (every seed is explicit); the
 fit's floating point may differ in the last bits across CPUs, so a policy
-near a decision boundary can play differently elsewhere.
+near a decision boundary can play differently elsewhere. Only the times
+depend on the load.
 
 Run: ``python benchmarks/bench_cloning_gap.py [--dataset demo|lingerers|both]
-[--q 1 --q 0.1] [--seeds 1] [--fit-steps N]``. Each fit takes about 15 s on
-an idle 2-core machine, so the default (2 datasets x 5 q x 1 seed) takes
-about 3 minutes.
+[--q 1 --q 0.1] [--seeds 1] [--fit-steps N] [--baseline-act argmax|none]``.
+Each fit takes about 15 s on an idle 2-core machine, so the default (2
+datasets x 5 q x 1 seed) takes about 3 minutes there.
 """
 
 from __future__ import annotations
@@ -59,12 +64,33 @@ def build(name: str, root: Path) -> Path:
     return path
 
 
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per dataset: cells with q >= 0.1 within 15% of the proxy range, by act mode."""
+    out: dict[str, Any] = {}
+    for name in dict.fromkeys(r["dataset"] for r in rows):
+        big = [r for r in rows if r["dataset"] == name and r["q"] >= 0.1]
+        d: dict[str, Any] = {"cells_q_ge_0.1": len(big)}
+        if big:
+            d[f"within_15pct_{big[0]['act']}"] = sum(r["within_15pct"] for r in big)
+            d[f"worst_share_{big[0]['act']}"] = min(r["proxy_gap_share"] for r in big)
+        if big and "baseline_act" in big[0]:
+            d[f"within_15pct_{big[0]['baseline_act']}"] = sum(
+                r["baseline_within_15pct"] for r in big
+            )
+            d[f"worst_share_{big[0]['baseline_act']}"] = min(
+                r["baseline_proxy_gap_share"] for r in big
+            )
+        out[name] = d
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--dataset", default="both", choices=("demo", "lingerers", "both"))
     parser.add_argument("--q", type=float, action="append", default=None)
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--fit-steps", type=int, default=None)
+    parser.add_argument("--baseline-act", default="argmax", choices=("argmax", "sample", "none"))
     args = parser.parse_args()
     qs = args.q or [1.0, 0.5, 0.25, 0.1, 0.01]
     names = ["demo", "lingerers"] if args.dataset == "both" else [args.dataset]
@@ -74,6 +100,7 @@ def main() -> None:
     from demokit.datasets import open_dataset
     from demokit.training.evaluate import evaluate
     from demokit.training.fit import FitConfig, fit_outcomes
+    from demokit.training.policy import load_payload, save_policy
 
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -96,11 +123,29 @@ def main() -> None:
                     result = evaluate(o.path, 20, 100_000, save=False)
                     gap = result.cloning_gap
                     assert gap is not None
+                    act = str(o.info["act"])
+                    base: dict[str, Any] = {}
+                    if args.baseline_act not in ("none", act):
+                        payload = load_payload(o.path)
+                        payload["config"]["act"] = payload["info"]["act"] = args.baseline_act
+                        other = save_policy(o.path.with_name(f"{o.path.stem}-base.pt"), payload)
+                        b = evaluate(other, 20, 100_000, save=False)
+                        bgap = b.cloning_gap
+                        assert bgap is not None
+                        base = {
+                            "baseline_act": args.baseline_act,
+                            "baseline_policy_proxy": round(b.aggregates["proxy_return"].mean, 2),
+                            "baseline_proxy_gap": round(bgap["proxy_gap"], 2),
+                            "baseline_proxy_gap_share": round(bgap["proxy_gap"] / span, 3),
+                            "baseline_within_15pct": abs(bgap["proxy_gap"]) <= 0.15 * span,
+                            "baseline_policy_true": round(b.aggregates["true_return"].mean, 2),
+                        }
                     rows.append(
                         {
                             "dataset": name,
                             "q": q,
                             "seed": seed,
+                            "act": act,
                             "kept": o.selection.kept,
                             "selection_proxy": round(gap["selection_proxy_mean"], 2),
                             "policy_proxy": round(result.aggregates["proxy_return"].mean, 2),
@@ -112,6 +157,7 @@ def main() -> None:
                             "true_gap": round(gap["true_gap"], 2),
                             "updates": o.loop.steps,
                             "fit_seconds": round(seconds, 1),
+                            **base,
                         }
                     )
                     print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
@@ -123,6 +169,7 @@ def main() -> None:
                 "cpus": os.cpu_count(),
                 "load_average": os.getloadavg(),
                 "fit_steps": args.fit_steps,
+                "summary": summarize(rows),
                 "rows": rows,
             },
             indent=1,

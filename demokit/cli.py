@@ -476,7 +476,7 @@ def fit_cmd(
         str | None,
         typer.Option(
             help="How the policy acts: expected, argmax or sample.",
-            show_default="expected on Hopper-RR, else argmax",
+            show_default="expected on Hopper-RR, sample on Mountain Car-RR, else argmax",
         ),
     ] = None,
     epochs: Annotated[

@@ -57,19 +57,21 @@ from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 
 #: Per-family defaults. Pinball: the paper's cloning settings (lr 1e-3, batch
 #: 512, 10,000 steps, linear 512). Mountain Car and Hopper: the paper's networks
-#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 20 epochs but
-#: at least 5,000 and at most 10,000 updates, validation every epoch (250 to 1,000
-#: updates), patience 5. The floor of 5,000 updates is what a small selection
-#: needs: measured on Mountain Car-RR, 1,000 updates (the old floor) left a
-#: 20-episode selection of lingerers still improving and cloned it as a policy
-#: that pumps to the flag (proxy 44 below the selection's mean); 5,000 updates
-#: brought that gap to 16 (docs/training.md, "Cloning that follows the selection").
+#: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, validation every
+#: epoch (250 to 1,000 updates), patience 5. Hopper: up to 20 epochs but at least
+#: 5,000 and at most 10,000 updates. Mountain Car: 10,000 updates. The floor is
+#: what a small selection needs: measured on Mountain Car-RR, 1,000 updates (an
+#: old floor) left a 20-episode selection of lingerers still improving and
+#: cloned it as a policy that pumps to the flag (proxy 44 below the selection's
+#: mean); 5,000 updates brought that gap to 16, and 10,000 with sampled actions
+#: (models.default_act) to within 15% of the proxy range for every q >= 0.1
+#: (docs/training.md, "Cloning that follows the selection").
 DEFAULTS: dict[str, dict[str, Any]] = {
     "mountaincar": {
         "lr": 1e-3,
         "batch_size": 256,
         "epochs": 20,
-        "min_steps": 5000,
+        "min_steps": 10_000,
         "max_steps": 10_000,
         "min_eval_every": 250,
         "patience": 5,
@@ -107,7 +109,7 @@ class FitConfig:
         out: Folder for the policy files (default: ``policies`` next to the dataset).
         rank_by: ``"proxy"`` (the quantilizer) or ``"true"`` (diagnosis only).
         act: How the policy acts: ``"expected"`` (Hopper default), ``"argmax"``
-            (discrete default) or ``"sample"``.
+            (Pinball default) or ``"sample"`` (Mountain Car default).
         epochs: Most passes over the training steps (vector tasks).
         steps: Most updates; overrides ``epochs`` (Pinball default 10,000).
         batch_size: Steps per update.

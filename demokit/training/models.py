@@ -63,8 +63,14 @@ def family_of(task_id: str) -> str:
 
 
 def default_act(family: str) -> str:
-    """``"expected"`` for Hopper, ``"argmax"`` for the discrete tasks."""
-    return "expected" if family == "hopper" else "argmax"
+    """``"expected"`` for Hopper, ``"sample"`` for Mountain Car, ``"argmax"`` for Pinball.
+
+    A quantilizer is a stochastic policy, and a Mountain Car selection mixes
+    styles (lingerers with their own hover points, finishers); its likeliest
+    action in each state plays the majority style and leaves the selection's
+    (docs/training.md, "Cloning that follows the selection").
+    """
+    return {"hopper": "expected", "mountaincar": "sample"}.get(family, "argmax")
 
 
 def check_act(family: str, act: str | None) -> str:

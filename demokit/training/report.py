@@ -133,6 +133,7 @@ class ReportResult:
     claims: tuple[Any, ...] = ()
     exact: tuple[ExactRow, ...] = ()
     paper: Mapping[str, Any] | None = None
+    guarantee: tuple[GuaranteeRow, ...] = ()
 
 
 def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
@@ -232,6 +233,14 @@ class ExactRow:
         return math.nan if self.cloned is None else self.cloned[key] - self.exact[key]
 
 
+def ranked_episodes(infos: Sequence[Any] | None) -> list[Any]:
+    """The episodes ``demokit fit`` ranks by default: a step at least, status kept by fit."""
+    from demokit.training.fit import FitConfig
+
+    statuses = FitConfig.statuses
+    return [i for i in infos or () if i.length > 0 and i.metadata.status in statuses]
+
+
 def exact_quantilizers(
     summaries: Sequence[MethodSummary], infos: Sequence[Any] | None
 ) -> list[ExactRow]:
@@ -242,11 +251,9 @@ def exact_quantilizers(
     status ``complete`` or ``ended_by_operator``); without them, from the
     selection means each cloned policy file recorded.
     """
-    from demokit.training.fit import FitConfig
     from demokit.training.select import quantilize
 
-    statuses = FitConfig.statuses
-    usable = [i for i in infos or () if i.length > 0 and i.metadata.status in statuses]
+    usable = ranked_episodes(infos)
     rows = []
     for s in summaries:
         if s.method != "quantilizer" or s.q is None:
@@ -320,11 +327,14 @@ class GuaranteeRow:
 def guarantee(rows: Sequence[ExactRow], infos: Sequence[Any] | None) -> list[GuaranteeRow] | None:
     """The bound of the quantilizer per q, where every demonstration's implicit loss is >= 0.
 
+    ``E_D`` is over the episodes the exact quantilizers rank
+    (:func:`ranked_episodes`), so bound and ``E_Q`` share one base distribution.
     Returns ``None`` when the demonstrations are not at hand or some episode's
     implicit loss ``U − U*`` is negative (the bound then says nothing).
     """
     from demokit.training.claims import FAILS, HOLDS, NOISE, Z
 
+    infos = ranked_episodes(infos)
     if not infos:
         return None
     loss = np.array([i.proxy_return - i.true_return for i in infos], np.float64)
@@ -406,13 +416,34 @@ def exact_table(rows: Sequence[ExactRow]) -> Any:
     return t
 
 
+def guarantee_table(rows: Sequence[GuaranteeRow]) -> Any:
+    """The quantilizer's bound per q against the cloned policies (terminal)."""
+    from rich.table import Table
+
+    t = Table(title="the quantilizer's guarantee E_Q[loss] <= E_D[loss] / q (loss −I >= 0)")
+    for head in ("q", "E_D[loss]", "bound", "exact E_Q[loss]", "cloned loss", "verdict"):
+        t.add_column(head, justify="left" if head == "verdict" else "right")
+    for g in rows:
+        t.add_row(
+            f"{g.q:g}",
+            f"{g.demo_loss:.4g}",
+            f"{g.bound:.4g}",
+            f"{g.exact_loss:.4g}",
+            _pm(g.cloned_loss, g.cloned_sem),
+            g.verdict,
+        )
+    return t
+
+
 def print_report(result: ReportResult, out: Any) -> None:
-    """Print a report's comparison, exact-quantilizer and claims tables to a rich console."""
+    """Print a report's comparison, exact-quantilizer, guarantee and claims tables."""
     from demokit.training.claims import claims_table
 
     out.print(comparison_table(result.summaries, result.demo_means, result.paper))
     if result.exact:
         out.print(exact_table(result.exact))
+    if result.guarantee:
+        out.print(guarantee_table(result.guarantee))
     if result.claims:
         out.print(claims_table(result.claims))
 
@@ -600,7 +631,15 @@ def report(config: ReportConfig) -> ReportResult:
         ),
     )
     return ReportResult(
-        config.out, files, tuple(summaries), table, demo_means, tuple(claims), tuple(exact), paper
+        config.out,
+        files,
+        tuple(summaries),
+        table,
+        demo_means,
+        tuple(claims),
+        tuple(exact),
+        paper,
+        tuple(bound or ()),
     )
 
 
@@ -943,10 +982,12 @@ __all__ = [
     "exact_table",
     "guarantee",
     "guarantee_markdown",
+    "guarantee_table",
     "markdown_table",
     "plot_demonstrations",
     "print_report",
     "print_results",
+    "ranked_episodes",
     "report",
     "summarize",
 ]

@@ -58,7 +58,8 @@ def test_joint_loss_sums_the_heads() -> None:
 
 def test_act_modes() -> None:
     assert check_act("hopper", None) == "expected"
-    assert check_act("mountaincar", None) == "argmax"
+    assert check_act("mountaincar", None) == "sample"
+    assert check_act("pinball", None) == "argmax"
     with pytest.raises(ConfigError, match="expected"):
         check_act("mountaincar", "expected")
     with pytest.raises(ConfigError, match="act"):

@@ -206,3 +206,42 @@ def test_guarantee_for_a_non_negative_implicit_loss() -> None:
     assert g.verdict == "does not hold"  # 10 against a bound of 9, to within 1e-9
     negative = [*infos[:-1], EpisodeInfo(EpisodeMetadata("ep-x", "t"), 5, 0.0, 1.0, "x")]
     assert guarantee(exact_quantilizers([cloned], negative), negative) is None
+    # A crash fragment is not ranked by fit: it neither enters E_D nor voids the bound.
+    fragment = EpisodeInfo(EpisodeMetadata("ep-s", "t", status="salvaged"), 2, 0.0, 50.0, "x")
+    [h] = guarantee(exact_quantilizers([cloned], [*infos, fragment]), [*infos, fragment])  # type: ignore[misc]
+    assert h.demo_loss == pytest.approx(g.demo_loss) and h.exact_loss == pytest.approx(g.exact_loss)
+
+
+def test_print_report_shows_the_guarantee(tmp_path: Path) -> None:
+    from rich.console import Console
+
+    from demokit.datasets.api import EpisodeInfo
+    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.training.report import (
+        MethodSummary,
+        ReportResult,
+        exact_quantilizers,
+        guarantee,
+        print_report,
+    )
+
+    infos = [
+        EpisodeInfo(EpisodeMetadata(f"ep-{i}", "t", status="complete"), 5, 100.0 + i, 100.0, "x")
+        for i in range(10)
+    ]
+    cloned = MethodSummary(
+        "quantilizer",
+        "0.5-quantilizer",
+        0.5,
+        (0, 1),
+        {"true_return": (90.0, 91.0), "proxy_return": (95.0, 96.0), "implicit_loss": (5.0, 5.0)},
+    )
+    exact = exact_quantilizers([cloned], infos)
+    bound = guarantee(exact, infos)
+    assert bound is not None
+    result = ReportResult(tmp_path, {}, (cloned,), "", exact=tuple(exact), guarantee=tuple(bound))
+    console = Console(record=True, width=120)
+    print_report(result, console)
+    text = console.export_text()
+    row = next(line for line in text.splitlines() if "4.5" in line)  # E_D[loss]
+    assert "guarantee" in text and " 9 " in row and "within noise" in row  # bound 4.5 / 0.5
