@@ -73,7 +73,7 @@ def main() -> None:
 
     from demokit.datasets import open_dataset
     from demokit.training.evaluate import evaluate
-    from demokit.training.fit import FitConfig, fit_outcomes
+    from demokit.training.fit import FitConfig, fit
 
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -89,9 +89,7 @@ def main() -> None:
                     options: dict[str, Any] = {"progress": False}
                     if args.fit_steps is not None:
                         options["steps"] = args.fit_steps
-                    [o] = fit_outcomes(
-                        FitConfig(path, qs=(q,), seed=seed, out=root / name, **options)
-                    )
+                    [o] = fit(FitConfig(path, qs=(q,), seed=seed, out=root / name, **options))
                     seconds = time.perf_counter() - t0
                     result = evaluate(o.path, 20, 100_000, save=False)
                     gap = result.cloning_gap

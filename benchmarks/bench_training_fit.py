@@ -82,7 +82,7 @@ def bare_loop(family: str, updates: int, batch: int, n_steps: int) -> float:
 
 
 def bench(task: str, episodes: int, qs: list[float], root: Path) -> dict[str, Any]:
-    from demokit.training.fit import FitConfig, fit_outcomes
+    from demokit.training.fit import FitConfig, fit
 
     t0 = time.perf_counter()
     path, steps = build_dataset(task, episodes, root)
@@ -91,7 +91,7 @@ def bench(task: str, episodes: int, qs: list[float], root: Path) -> dict[str, An
     rows = []
     for q in qs:
         t1 = time.perf_counter()
-        [out] = fit_outcomes(FitConfig(path, qs=[q], out=root / "policies", progress=False))
+        [out] = fit(FitConfig(path, qs=[q], out=root / "policies", progress=False))
         fit_s = time.perf_counter() - t1
         bare_s = bare_loop(family, out.loop.steps, 256, max(1, int(steps * q)))
         rows.append(

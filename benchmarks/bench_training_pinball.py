@@ -130,10 +130,10 @@ def build(path: Path, episodes: int, length: int) -> dict[str, Any]:
 
 
 def phase_fit(path: Path, batch: int, steps: int, max_memory_mb: int) -> dict[str, Any]:
-    from demokit.training.fit import FitConfig, fit_outcomes
+    from demokit.training.fit import FitConfig, fit
 
     t0 = time.perf_counter()
-    [out] = fit_outcomes(
+    [out] = fit(
         FitConfig(
             path,
             qs=[1.0],

@@ -96,6 +96,77 @@ class LineProgress(Progress):
             sys.stderr.flush()
 
 
+class Bar:
+    """One progress bar over one piece of work, or nothing when ``enabled`` is false.
+
+    A context manager; inside it, :meth:`advance`, :meth:`update` and
+    :meth:`finish` move the bar (and do nothing on a disabled bar), so the
+    work reports progress the same way whether a bar is shown or not.
+
+    >>> with Bar("counting", total=3, enabled=False) as bar:
+    ...     bar.advance()
+    ...     bar.update(3, status="done")
+
+    Args:
+        description: The bar's label.
+        total: The amount of work (``None``: not known yet).
+        enabled: Show the bar.
+        completed: Work already done when the bar starts (a resumed run).
+        transient: Remove the bar when done.
+        lines_every: See :func:`make_progress`.
+    """
+
+    def __init__(
+        self,
+        description: str,
+        total: float | None = None,
+        *,
+        enabled: bool = True,
+        completed: int = 0,
+        transient: bool = False,
+        lines_every: float | None = None,
+    ) -> None:
+        self._progress: Progress | None = (
+            make_progress(transient=transient, lines_every=lines_every) if enabled else None
+        )
+        self._description = description
+        self._total = total
+        self._completed = completed
+        self._task: TaskID | None = None
+
+    def __enter__(self) -> Bar:
+        if self._progress is not None:
+            self._progress.__enter__()
+            self._task = self._progress.add_task(
+                self._description, total=self._total, completed=self._completed, status=""
+            )
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(None, None, None)
+
+    def advance(self, n: float = 1, status: str | None = None) -> None:
+        """Count ``n`` more units of work done (and show ``status``, when given)."""
+        if self._progress is not None and self._task is not None:
+            fields: dict[str, Any] = {} if status is None else {"status": status}
+            self._progress.update(self._task, advance=n, **fields)
+
+    def update(
+        self, completed: float, status: str | None = None, total: float | None = None
+    ) -> None:
+        """Set the work done (and the status text, and the total, when given)."""
+        if self._progress is not None and self._task is not None:
+            fields: dict[str, Any] = {} if status is None else {"status": status}
+            if total is not None:
+                fields["total"] = total
+            self._progress.update(self._task, completed=completed, **fields)
+
+    def finish(self, completed: float) -> None:
+        """End at ``completed``, which becomes the total (work that stopped early)."""
+        self.update(completed, total=completed)
+
+
 def run_with_progress(label: str, run: Callable[[Callable[[int, int], None]], _T]) -> _T:
     """Call ``run(progress)`` under a transient bar; ``progress(done, total)`` moves it.
 
@@ -106,6 +177,5 @@ def run_with_progress(label: str, run: Callable[[Callable[[int, int], None]], _T
     Returns:
         What ``run`` returned.
     """
-    with make_progress(transient=True) as bar:
-        task = bar.add_task(label, total=None, status="")
-        return run(lambda done, total: bar.update(task, completed=done, total=total))
+    with Bar(label, transient=True) as bar:
+        return run(lambda done, total: bar.update(done, total=total))

@@ -521,7 +521,7 @@ def fit_cmd(
     ] = True,
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
-    from demokit.training.fit import FitConfig, fit_outcomes, summary_table
+    from demokit.training.fit import FitConfig, fit, summary_table
 
     sizes = None
     if hidden:
@@ -553,7 +553,7 @@ def fit_cmd(
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
     from rich.console import Console
 
-    outcomes = fit_outcomes(cfg)
+    outcomes = fit(cfg)
     Console().print(summary_table(outcomes))
     paths = " ".join(str(o.path) for o in outcomes)
     typer.echo(f"evaluate with: demokit eval {paths}")

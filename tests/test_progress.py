@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from demokit._progress import LineProgress, make_progress
+from demokit._progress import Bar, LineProgress, make_progress
 
 
 def test_lines_when_stderr_is_not_a_terminal(capsys: pytest.CaptureFixture[str]) -> None:
@@ -24,3 +24,19 @@ def test_no_lines_unless_asked(capsys: pytest.CaptureFixture[str]) -> None:
         task = bar.add_task("converting", total=2, status="")
         bar.update(task, completed=2)
     assert capsys.readouterr().err.strip() == ""
+
+
+def test_bar_counts_and_finishes_early(capsys: pytest.CaptureFixture[str]) -> None:
+    with Bar("fit", 10, lines_every=3600.0) as bar:
+        bar.advance(2)
+        bar.update(4, status="loss 0.5")
+        bar.finish(4)  # stopped early: the total becomes what was done
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[-1] == "fit: 4/4 (100%), 0:00:00 elapsed loss 0.5"
+
+
+def test_disabled_bar_shows_nothing(capsys: pytest.CaptureFixture[str]) -> None:
+    with Bar("fit", 10, enabled=False, lines_every=3600.0) as bar:
+        bar.advance()
+        bar.finish(1)
+    assert capsys.readouterr().err == ""

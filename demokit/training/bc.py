@@ -79,12 +79,13 @@ def weighted_loss(
     """The exact weighted cross-entropy ``sum(w * ce) / sum(w)`` over ``examples``."""
     was_training = model.training
     model.eval()
+    device = _device_of(model)
     total = 0.0
     w_all = np.asarray(step_weights, np.float64)
     for i in range(0, len(examples), batch_size):
         idx = np.arange(i, min(i + batch_size, len(examples)))
         x, y = examples.batch(idx)
-        ce = per_sample_loss(model(x), y).double().numpy()
+        ce = per_sample_loss(model(x.to(device)), y.to(device)).double().cpu().numpy()
         total += float(np.dot(ce, w_all[idx]))
     model.train(was_training)
     return total / float(w_all.sum())
@@ -99,6 +100,8 @@ def train_loop(
 ) -> LoopResult:
     """Fit ``model`` on weighted batches; keep the weights with the best validation loss.
 
+    Batches are moved to the device the model is on.
+
     Args:
         model: The network (trained in place; ends holding the best weights).
         batches: Endless weighted batches of (inputs, targets).
@@ -112,10 +115,11 @@ def train_loop(
     since_best = 0
     running = math.nan
     t0 = time.perf_counter()
+    device = _device_of(model)
     model.train()
     for step in range(1, settings.max_steps + 1):
         x, y = next(batches)
-        loss = per_sample_loss(model(x), y).mean()
+        loss = per_sample_loss(model(x.to(device)), y.to(device)).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -157,6 +161,11 @@ def train_loop(
     model.eval()
     result.seconds = time.perf_counter() - t0
     return result
+
+
+def _device_of(model: nn.Module) -> torch.device:
+    """The device of a network's parameters."""
+    return next(model.parameters()).device
 
 
 __all__ = ["LoopResult", "LoopSettings", "train_loop", "weighted_loss"]

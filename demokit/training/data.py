@@ -9,12 +9,14 @@ holds only a chunk of episodes at a time (Video Pinball datasets do not fit
 in memory), visiting the episodes in a seeded random order and drawing from
 each chunk a number of batches proportional to its share of the weight.
 
-The inputs and targets per task:
+The inputs and targets per model family (:mod:`demokit.training.models`,
+chosen by the task's spaces):
 
-- Mountain Car-RR: the observation before each step (2 floats); the action (0, 1, 2).
-- Hopper-RR: the observation before each step (11 floats); per joint the class
-  ``action + 1`` in {0, 1, 2} of the stored -1/0/+1 action vector.
-- Video Pinball-RR: the stacked 84×84 frames of
+- ``discrete_mlp`` (Mountain Car-RR): the observation before each step; the
+  action index.
+- ``joint_mlp`` (Hopper-RR): the observation before each step; per joint the
+  class ``action + 1`` in {0, 1, 2} of the stored -1/0/+1 action vector.
+- ``atari_cnn`` (Video Pinball-RR): the stacked 84×84 frames of
   :func:`~demokit.training.preprocess.preprocess_episode` at each decision;
   the minimal action index taken there.
 """
@@ -31,6 +33,7 @@ import torch
 
 from demokit.datasets.api import DatasetReader, FlatArrays
 from demokit.errors import DatasetError
+from demokit.training.models import ModelFamily
 from demokit.training.preprocess import FRAME_SIZE, decision_interval, preprocess_episode
 
 
@@ -107,11 +110,11 @@ def concat_examples(parts: Sequence[Examples]) -> Examples:
     )
 
 
-# --- per-task conversion ---------------------------------------------------------
+# --- per-family conversion -------------------------------------------------------
 
 
-def vector_examples(family: str, flat: FlatArrays) -> Examples:
-    """Mountain Car / Hopper examples from flat arrays with observations and actions."""
+def vector_examples(family: ModelFamily, flat: FlatArrays) -> Examples:
+    """Examples of a vector family from flat arrays with observations and actions."""
     obs = np.asarray(flat["observations"], np.float32)
     actions = np.asarray(flat["actions"])
     offsets = np.asarray(flat.step_offsets, np.int64)
@@ -123,19 +126,12 @@ def vector_examples(family: str, flat: FlatArrays) -> Examples:
     keep[last_obs] = False
     inputs = obs[keep].reshape(len(actions), -1)
     episode = np.repeat(np.arange(n_ep, dtype=np.int32), lengths)
-    if family == "mountaincar":
-        targets = np.asarray(actions, np.int64).reshape(-1)
-        bad = (targets < 0) | (targets > 2)
-    elif family == "hopper":
-        a = np.asarray(actions, np.float64).reshape(len(actions), -1)
-        targets = (np.rint(a) + 1).astype(np.int64)
-        bad = np.any((targets < 0) | (targets > 2) | (np.abs(a - np.rint(a)) > 1e-6), axis=1)
-    else:
-        raise DatasetError(f"Expected a vector task family, got {family!r}")
+    family.check_inputs(inputs, "the dataset")
+    targets, bad = family.targets(actions)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise DatasetError(
-            f"Expected {family} actions from the task's discrete action set, got "
+            f"Expected {family.name} actions from the task's discrete action set, got "
             f"{actions[i]!r} in episode {flat.episode_ids[int(episode[i])]}; "
             "clone only datasets recorded with the task's discrete actions"
         )
@@ -179,7 +175,7 @@ def frames_per_step_of(task_kwargs: Mapping[str, Any]) -> int:
 
 def load_examples(
     reader: DatasetReader,
-    family: str,
+    family: ModelFamily,
     episode_ids: Sequence[str],
     on_episode: Callable[[int], None] | None = None,
 ) -> Examples:
@@ -187,14 +183,14 @@ def load_examples(
 
     Args:
         reader: An open dataset.
-        family: ``"mountaincar"``, ``"hopper"`` or ``"pinball"``.
+        family: The task's model family.
         episode_ids: Which episodes.
         on_episode: Called with the number of episodes just loaded (for progress bars).
     """
     ids = list(episode_ids)
     if not ids:
         raise DatasetError("Expected at least one episode to load examples from, got none")
-    if family != "pinball":
+    if not family.frames:
         parts = []
         for i in range(0, len(ids), 1000):
             chunk = ids[i : i + 1000]
@@ -215,13 +211,22 @@ def load_examples(
     return concat_examples(parts)
 
 
-def estimate_bytes(family: str, lengths: Sequence[int], frames_per_step: int = 1) -> int:
+#: Bytes per step of vector examples, bounded for every vector task here: up
+#: to 11 float32 inputs, 3 int64 targets and the int32 episode index.
+VECTOR_STEP_BYTES = 11 * 4 + 3 * 8 + 4
+
+#: Bytes per decision of frame examples: one 84×84 frame, its stack indices,
+#: its target and its episode index.
+FRAME_DECISION_BYTES = FRAME_SIZE * FRAME_SIZE + 8 * 6
+
+
+def estimate_bytes(family: ModelFamily, lengths: Sequence[int], frames_per_step: int = 1) -> int:
     """About how many bytes :func:`load_examples` would hold for episodes of these lengths."""
     total = int(np.sum(lengths))
-    if family == "pinball":
+    if family.frames:
         decisions = total // decision_interval(frames_per_step) + len(lengths)
-        return decisions * (FRAME_SIZE * FRAME_SIZE + 8 * 6)
-    return total * (11 * 4 + 3 * 8 + 4)
+        return decisions * FRAME_DECISION_BYTES
+    return total * VECTOR_STEP_BYTES
 
 
 # --- validation on held-out steps ---------------------------------------------------
@@ -345,7 +350,7 @@ class StreamingSampler:
 
     Attributes:
         reader: The open dataset.
-        family: The model family.
+        family: The task's model family.
         weights: Episode id to weight (the training episodes).
         lengths: Episode id to its number of steps.
         max_bytes: Memory for one chunk of examples.
@@ -356,7 +361,7 @@ class StreamingSampler:
     """
 
     reader: DatasetReader
-    family: str
+    family: ModelFamily
     weights: Mapping[str, float]
     lengths: Mapping[str, int]
     max_bytes: int
@@ -408,7 +413,9 @@ class StreamingSampler:
 
 
 __all__ = [
+    "FRAME_DECISION_BYTES",
     "VAL_BLOCK",
+    "VECTOR_STEP_BYTES",
     "Examples",
     "InMemorySampler",
     "StreamingSampler",

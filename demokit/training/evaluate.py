@@ -27,6 +27,7 @@ import numpy as np
 
 from demokit._atomic import to_jsonable, write_json_atomic
 from demokit._paths import check_output
+from demokit._progress import Bar
 from demokit.errors import ConfigError
 
 #: The per-episode quantities, in report order.
@@ -305,7 +306,7 @@ def _rollouts(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        with _progress(cfg.progress, f"eval {label}", cfg.episodes) as advance:
+        with Bar(f"eval {label}", cfg.episodes, enabled=cfg.progress) as bar:
             for i in range(cfg.episodes):
                 s = cfg.seed + i
                 obs, _info = env.reset(seed=s)
@@ -334,7 +335,7 @@ def _rollouts(
                 rows.append(EpisodeResult(i, s, t, truncated=cut, **sums))
                 if film is not None:
                     film.end()
-                advance()
+                bar.advance()
     finally:
         if film is not None:
             film.discard()
@@ -425,27 +426,3 @@ def _aggregates(rows: Sequence[EpisodeResult]) -> dict[str, Aggregate]:
     out = {name: Aggregate.of([getattr(r, name) for r in rows]) for name in RETURNS}
     out["length"] = Aggregate.of([float(r.length) for r in rows])
     return out
-
-
-class _progress:
-    """A rich progress bar as a context manager yielding ``advance()`` (or a no-op)."""
-
-    def __init__(self, enabled: bool, description: str, total: int) -> None:
-        self.enabled = enabled
-        self.description = description
-        self.total = total
-        self._bar: Any = None
-
-    def __enter__(self) -> Any:
-        if not self.enabled:
-            return lambda: None
-        from demokit._progress import make_progress
-
-        self._bar = make_progress()
-        self._bar.__enter__()
-        task = self._bar.add_task(self.description, total=self.total, status="")
-        return lambda: self._bar.advance(task)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(*exc)

@@ -1,24 +1,26 @@
 """``demokit fit``: rank a dataset, select the top q, clone it, write a policy file per q.
 
-A fit reads top to bottom:
+:func:`fit` reads top to bottom, in four steps:
 
-1. open the dataset and rank its episodes (:func:`~demokit.training.select.quantilize`);
-2. split the selected episodes into training and validation episodes, at
-   random with the seed (never by rank): one seeded permutation of all the
-   dataset's episodes is drawn and the first ``val_fraction`` of each
-   selection, in that order, is held out, so a larger q's validation set
-   contains a smaller q's;
-3. load the steps of the training episodes (or stream them, when they do not
-   fit in ``max_memory_mb``), each weighted by its episode's weight;
-4. train the task's network (:mod:`demokit.training.models`) with weighted
+1. **resolve** (:func:`resolve`): pick the model family from the task's spaces
+   (:func:`~demokit.training.models.family_of`), keep the episodes that take
+   part, rank them and select the top q for every q
+   (:func:`~demokit.training.select.quantilize`), and decide whether their
+   steps fit in ``max_memory_mb``;
+2. **load** (:func:`load_steps`, then :func:`select_steps` per q): read the
+   selected episodes' steps once for every q (or, when they do not fit, stream
+   them chunk by chunk while training), each weighted by its episode's weight;
+   validation holds out blocks of steps of every selected episode
+   (:func:`~demokit.training.data.holdout_mask`), the same blocks in every q;
+3. **train** (:func:`train`): the family's network, with weighted
    cross-entropy and Adam, early-stopped on the validation loss
-   (:mod:`demokit.training.bc`);
-5. save one policy file per q holding the weights, the config, the dataset's
-   fingerprint and the selection.
+   (:func:`~demokit.training.bc.train_loop`);
+4. **save** (:func:`save`): one policy file per q holding the weights, the
+   config, the dataset's fingerprint and the selection.
 
-The same config and seed give the same policy files: every random choice
-draws from generators seeded by ``seed``, torch runs deterministic
-algorithms, and the thread count is fixed.
+The same config and seed give the same policy files on the same device: every
+random choice draws from generators seeded by ``seed``, torch runs
+deterministic algorithms, and the thread count is fixed.
 """
 
 from __future__ import annotations
@@ -27,15 +29,18 @@ import math
 import os
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from demokit._paths import check_output
+from demokit._processes import available_cpus
+from demokit._progress import Bar
 from demokit.datasets.api import DatasetReader, EpisodeInfo
 from demokit.datasets.schema import STATUSES
 from demokit.errors import ConfigError, DatasetError
@@ -51,12 +56,23 @@ from demokit.training.data import (
     load_examples,
     mass_preserving_weights,
 )
-from demokit.training.models import KIND, OBS_DIMS, Standardize, build_model, check_act, family_of
+from demokit.training.device import check_device, resolve_device
+from demokit.training.models import (
+    KIND,
+    ClonedPolicy,
+    ModelFamily,
+    Standardize,
+    build_model,
+    check_act,
+    family_of,
+)
 from demokit.training.policy import save_policy
 from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 
-#: Per-family defaults. Pinball: the paper's cloning settings (lr 1e-3, batch
-#: 512, 10,000 steps, linear 512). Mountain Car and Hopper: the paper's networks
+#: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
+#: ``atari_cnn`` (Video Pinball-RR): the paper's cloning settings (lr 1e-3, batch
+#: 512, 10,000 steps, linear 512). ``discrete_mlp`` and ``joint_mlp`` (Mountain
+#: Car-RR, Hopper-RR): the paper's networks
 #: (two hidden layers of 20); Adam at lr 1e-3, batches of 256, up to 20 epochs but
 #: at least 5,000 and at most 10,000 updates, validation every epoch (250 to 1,000
 #: updates), patience 5. The floor of 5,000 updates is what a small selection
@@ -65,7 +81,7 @@ from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 #: that pumps to the flag (proxy 44 below the selection's mean); 5,000 updates
 #: brought that gap to 16 (docs/training.md, "Cloning that follows the selection").
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "mountaincar": {
+    "discrete_mlp": {
         "lr": 1e-3,
         "batch_size": 256,
         "epochs": 20,
@@ -75,7 +91,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "patience": 5,
         "hidden": (20, 20),
     },
-    "hopper": {
+    "joint_mlp": {
         "lr": 1e-3,
         "batch_size": 256,
         "epochs": 20,
@@ -85,7 +101,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "patience": 5,
         "hidden": (20, 20),
     },
-    "pinball": {
+    "atari_cnn": {
         "lr": 1e-3,
         "batch_size": 512,
         "steps": 10_000,
@@ -113,11 +129,14 @@ class FitConfig:
         batch_size: Steps per update.
         lr: Adam's learning rate.
         hidden: Hidden layer sizes (Pinball: the width of the linear layer).
-        val_fraction: Share of the selected episodes held out for validation.
+        val_fraction: Share of each selected episode's blocks of steps held out for
+            validation (:func:`~demokit.training.data.holdout_mask`).
         patience: Validation checks without improvement before stopping.
         eval_every: Updates between validation checks (default: one epoch).
         max_memory_mb: Above this, training examples are streamed from the store.
         threads: Torch threads (default: 1 for the MLPs, up to 2 for the conv net).
+        device: ``"auto"`` (CUDA when torch sees a GPU, else the CPU), ``"cpu"`` or
+            ``"cuda"`` (:mod:`demokit.training.device`).
         name: Prefix of the policy files (default: the dataset's name).
         progress: Show progress bars.
         verify: Check every episode's checksum as it is read (damage stops the fit).
@@ -143,6 +162,7 @@ class FitConfig:
     eval_every: int | None = None
     max_memory_mb: float = 2048
     threads: int | None = None
+    device: str = "auto"
     name: str | None = None
     progress: bool = True
     verify: bool = True
@@ -181,6 +201,7 @@ class FitConfig:
                 "pass e.g. --status complete"
             )
         object.__setattr__(self, "statuses", statuses)
+        check_device(self.device)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -205,10 +226,24 @@ class FitConfig:
 
 @dataclass
 class FitOutcome:
-    """One fitted policy: where it went and how training went."""
+    """One fitted policy: the policy itself, its file, and how training went.
+
+    Attributes:
+        q: The leniency.
+        path: The policy file written.
+        policy: The fitted policy, ready to play (what :func:`load_policy` gives back
+            from ``path``, on the fit's device).
+        selection: The episodes the q-quantilizer kept, with their weights.
+        train_steps: Steps (decisions) it trained on.
+        val_steps: Steps held out for validation.
+        loop: The training record.
+        streamed: The steps were streamed from the store, not held in memory.
+        info: What the policy file says about itself under ``info``.
+    """
 
     q: float
     path: Path
+    policy: ClonedPolicy
     selection: Selection
     train_steps: int
     val_steps: int
@@ -222,32 +257,94 @@ def policy_filename(prefix: str, q: float) -> str:
     return f"{prefix}-q{q:g}.pt"
 
 
-def fit(config: FitConfig) -> list[Path]:
-    """Fit one policy per q of ``config``; return the policy files, in the order of ``qs``."""
-    return [o.path for o in fit_outcomes(config)]
+#: Bytes in a MiB (``max_memory_mb`` is in MiB).
+MIB = 2**20
+
+#: Share of ``max_memory_mb`` a streamed fit holds as one chunk of training steps.
+STREAM_CHUNK_SHARE = 1 / 2
+
+#: Share of ``max_memory_mb`` a streamed fit holds for standardisation and validation.
+STREAM_HELD_SHARE = 1 / 4
 
 
-def fit_outcomes(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutcome]:
-    """Like :func:`fit`, with the selection and training record of each policy.
+def fit(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutcome]:
+    """Fit one policy per q of ``config``: resolve, load, train, save.
 
     Args:
         config: The fit settings.
         reader: An already open dataset to use instead of opening ``config.dataset``.
+
+    Returns:
+        One :class:`FitOutcome` per q, in the order of ``config.qs``; each holds its
+        policy (``.policy``) and its file (``.path``).
     """
     check_output(config.output_dir(), "--out", folder=True)
-    if reader is not None:
-        with _torch_settings(config.threads, family_of(reader.task_id)):
-            return _fit_reader(config, reader)
-    from demokit.datasets import open_dataset
+    device = resolve_device(config.device)
+    with _opened(config, reader) as dataset:
+        plan = resolve(config, dataset, device)
+        with _torch_settings(config.threads, plan.family, device):
+            shared = load_steps(plan)
+            outcomes: list[FitOutcome] = []
+            for q in config.qs:
+                data = select_steps(plan, q, shared)
+                model, spec, loop = train(plan, data)
+                outcomes.append(save(plan, data, model, spec, loop))
+    return outcomes
 
-    with (
-        open_dataset(config.dataset, verify=config.verify) as opened,
-        _torch_settings(config.threads, family_of(opened.task_id)),
-    ):
-        return _fit_reader(config, opened)
+
+# --- 1. resolve ---------------------------------------------------------------------
 
 
-def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
+@dataclass(frozen=True)
+class FitPlan:
+    """What a fit decided before reading any step.
+
+    Attributes:
+        config: The settings.
+        reader: The open dataset.
+        family: The task's model family.
+        act: How the policies act.
+        device: Where training runs.
+        episodes: The episodes that take part (status and length).
+        lengths: Steps of each of them, by episode id.
+        order: Each episode's rank in the seeded permutation that orders the steps.
+        selections: The selection of every q.
+        task_kwargs: The task's keyword arguments (from the first episode).
+        frames_per_step: The emulator frameskip of frame episodes (else 1).
+        fingerprint: The dataset's fingerprint.
+        in_memory: The steps of every selection fit in ``max_memory_mb``.
+        union: The episodes of all selections, in ``order``.
+    """
+
+    config: FitConfig
+    reader: DatasetReader
+    family: ModelFamily
+    act: str
+    device: torch.device
+    episodes: tuple[EpisodeInfo, ...]
+    lengths: dict[str, int]
+    order: dict[str, int]
+    selections: dict[float, Selection]
+    task_kwargs: dict[str, Any]
+    frames_per_step: int
+    fingerprint: str
+    in_memory: bool
+    union: tuple[str, ...]
+
+    @property
+    def defaults(self) -> dict[str, Any]:
+        """The family's defaults (:data:`DEFAULTS`)."""
+        return DEFAULTS[self.family.name]
+
+
+def resolve(
+    config: FitConfig, reader: DatasetReader, device: torch.device | None = None
+) -> FitPlan:
+    """The family, the episodes, the selections and the memory plan of a fit.
+
+    Raises:
+        DatasetError: When no episode takes part.
+    """
     family = family_of(reader.task_id)
     act = check_act(family, config.act)
     infos = [e for e in reader.episodes if e.length > 0 and e.metadata.status in config.statuses]
@@ -258,177 +355,28 @@ def _fit_reader(config: FitConfig, reader: DatasetReader) -> list[FitOutcome]:
             "record some first, or widen --status"
         )
     task_kwargs = dict(infos[0].metadata.task_kwargs)
-    fingerprint = reader.fingerprint()
     lengths = {e.episode_id: e.length for e in infos}
-    defaults = DEFAULTS[family]
     order = _split_order(infos, config.seed)
-
     selections = {q: quantilize(infos, q, config.rank_by) for q in config.qs}
     union = sorted({e for s in selections.values() for e in s.episode_ids}, key=order.__getitem__)
     fps = frames_per_step_of(task_kwargs)
     need = estimate_bytes(family, [lengths[e] for e in union], fps)
-    in_memory = need <= config.max_memory_mb * 2**20
-    shared: Examples | None = None
-    if in_memory:
-        with _Bar(config.progress, "load episodes", len(union)) as bar:
-            shared = load_examples(reader, family, union, on_episode=bar.advance)
-
-    out_dir = config.output_dir()
-    outcomes: list[FitOutcome] = []
-    held = (
-        holdout_mask(shared, config.seed, config.val_fraction)
-        if shared is not None
-        else np.zeros(0, bool)
+    return FitPlan(
+        config=config,
+        reader=reader,
+        family=family,
+        act=act,
+        device=torch.device("cpu") if device is None else device,
+        episodes=tuple(infos),
+        lengths=lengths,
+        order=order,
+        selections=selections,
+        task_kwargs=task_kwargs,
+        frames_per_step=fps,
+        fingerprint=reader.fingerprint(),
+        in_memory=need <= config.max_memory_mb * MIB,
+        union=tuple(union),
     )
-    for q in config.qs:
-        sel = selections[q]
-        weights = sel.as_dict()
-        ids = sorted(sel.episode_ids, key=order.__getitem__)
-        n_sel_steps = sum(lengths[e] for e in ids)
-        batch_size = int(config.batch_size or defaults["batch_size"])
-        per_epoch = max(1, math.ceil(_decisions(family, n_sel_steps, fps) / batch_size))
-        if config.steps is not None:
-            max_steps = int(config.steps)
-        elif config.epochs is not None:
-            max_steps = int(config.epochs) * per_epoch
-        elif "epochs" in defaults:
-            max_steps = int(defaults["epochs"]) * per_epoch
-            max_steps = min(max(max_steps, defaults["min_steps"]), defaults["max_steps"])
-        else:
-            max_steps = int(defaults["steps"])
-        settings = LoopSettings(
-            max_steps=max_steps,
-            batch_size=batch_size,
-            lr=float(config.lr or defaults["lr"]),
-            eval_every=int(
-                config.eval_every
-                or defaults.get("eval_every")
-                or min(max(per_epoch, defaults.get("min_eval_every", 50)), 1000)
-            ),
-            patience=int(config.patience or defaults["patience"]),
-            min_steps=min(max_steps, int(defaults.get("min_steps", 0)))
-            if config.steps is None and config.epochs is None
-            else 0,
-        )
-        hidden = tuple(config.hidden or defaults["hidden"])
-
-        # Data: in memory (shared by every q) or streamed chunk by chunk. Every
-        # selected episode trains with its whole weight; validation holds out
-        # blocks of steps of the same episodes (data.holdout_mask).
-        batch_rng = np.random.default_rng([config.seed, 1])
-        validation = None
-        if shared is not None:
-            in_sel = shared.step_weights(weights) > 0
-            train_ex = shared.subset(np.flatnonzero(in_sel))
-            sel_held = held[in_sel]
-            train_w = mass_preserving_weights(train_ex, weights, ~sel_held)
-            sampler: InMemorySampler | StreamingSampler = InMemorySampler(train_ex, train_w)
-            norm_inputs = train_ex.inputs[~sel_held] if family != "pinball" else None
-            if sel_held.any():
-                val_w = mass_preserving_weights(train_ex, weights, sel_held)
-                validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
-            data_ex = train_ex
-        else:
-            sampler = StreamingSampler(
-                reader,
-                family,
-                weights,
-                lengths,
-                int(config.max_memory_mb * 2**19),
-                per_epoch,
-                val_fraction=config.val_fraction,
-                seed=config.seed,
-            )
-            # Standardisation and validation use the selected episodes that fit a quarter.
-            capped = load_examples(reader, family, _cap(ids, lengths, family, fps, config))
-            cap_held = holdout_mask(capped, config.seed, config.val_fraction)
-            norm_inputs = capped.inputs[~cap_held] if family != "pinball" else None
-            if cap_held.any():
-                val_w = mass_preserving_weights(capped, weights, cap_held)
-                validation = (capped.subset(np.flatnonzero(cap_held)), val_w[cap_held])
-            data_ex = capped
-        val_steps = 0 if validation is None else len(validation[0])
-        train_steps = sampler.num_steps if shared is not None else n_sel_steps
-
-        torch.manual_seed(config.seed)
-        spec = _model_spec(family, hidden, data_ex, fps, reader.task_id)
-        model = build_model(spec)
-        norm = getattr(model, "norm", None)
-        if norm_inputs is not None and isinstance(norm, Standardize):
-            norm.fit(norm_inputs)
-        with _Bar(config.progress, f"fit q={q:g}", settings.max_steps) as bar:
-            loop = train_loop(
-                model,
-                sampler.batches(batch_rng, settings.batch_size),
-                settings,
-                validation,
-                on_step=bar.update,
-            )
-            bar.finish(loop.steps)
-
-        info = {
-            "q": q,
-            "rank_by": config.rank_by,
-            "act": act,
-            "dataset": str(config.dataset),
-            "dataset_fingerprint": fingerprint,
-            "backend": reader.backend,
-            "n_total": sel.n_total,
-            "kept": sel.kept,
-            "threshold": sel.threshold,
-            "selected_proxy_mean": sel.proxy_mean,
-            "selected_true_mean": sel.true_mean,
-            "best_val_loss": loop.to_dict()["best_val_loss"],
-            "seed": config.seed,
-        }
-        payload = {
-            "kind": KIND,
-            "loader_module": "demokit.training.models",
-            "task_id": reader.task_id,
-            "task_kwargs": task_kwargs,
-            "config": {**config.to_dict(), "q": q, "act": act},
-            "model": spec,
-            "state": model.state_dict(),
-            "dataset": {
-                "path": str(config.dataset),
-                "fingerprint": fingerprint,
-                "backend": reader.backend,
-                "task_id": reader.task_id,
-                "episodes": len(infos),
-                "steps": int(sum(lengths.values())),
-            },
-            "selection": sel.to_dict(),
-            "training": {
-                "episodes": ids,
-                "train_steps": train_steps,
-                "validation": {
-                    "held_out": "steps" if val_steps else "none",
-                    "fraction": config.val_fraction,
-                    "block": VAL_BLOCK,
-                    "steps": val_steps,
-                },
-                "settings": asdict(settings),
-                "streamed": shared is None,
-                **loop.to_dict(),
-            },
-            "info": info,
-            "created": time.time(),
-        }
-        path = save_policy(out_dir / policy_filename(config.prefix(), q), payload)
-        outcomes.append(
-            FitOutcome(
-                q, path, sel, train_steps, val_steps, loop, streamed=shared is None, info=info
-            )
-        )
-    return outcomes
-
-
-def _decisions(family: str, steps: int, fps: int) -> int:
-    if family == "pinball":
-        from demokit.training.preprocess import decision_interval
-
-        return max(1, steps // decision_interval(fps))
-    return steps
 
 
 def _split_order(infos: Sequence[EpisodeInfo], seed: int) -> dict[str, int]:
@@ -438,99 +386,323 @@ def _split_order(infos: Sequence[EpisodeInfo], seed: int) -> dict[str, int]:
     return {ids[i]: r for r, i in enumerate(perm)}
 
 
-def _cap(
-    ids: list[str], lengths: dict[str, int], family: str, fps: int, config: FitConfig
-) -> list[str]:
-    """The first episodes of ``ids`` that fit in a quarter of the memory budget (streamed fits)."""
+# --- 2. load ------------------------------------------------------------------------
+
+
+@dataclass
+class TrainingData:
+    """One q's steps: a sampler of weighted training batches, and validation steps.
+
+    Attributes:
+        q: The leniency.
+        selection: Its selection.
+        episode_ids: The selected episodes, in the plan's order.
+        sampler: Draws the weighted training batches.
+        validation: Held-out steps and their weights, or ``None``.
+        norm_inputs: Training inputs to standardise vector inputs with (``None`` for frames).
+        train_steps: Steps (decisions) it trains on.
+        val_steps: Steps held out.
+        settings: The loop's settings for this q.
+        hidden: The network's hidden sizes.
+        streamed: The sampler streams from the store.
+    """
+
+    q: float
+    selection: Selection
+    episode_ids: list[str]
+    sampler: InMemorySampler | StreamingSampler
+    validation: tuple[Examples, np.ndarray] | None
+    norm_inputs: np.ndarray | None
+    train_steps: int
+    val_steps: int
+    settings: LoopSettings
+    hidden: tuple[int, ...]
+    streamed: bool
+
+
+@dataclass(frozen=True)
+class SharedSteps:
+    """The steps of every selected episode, held in memory for all q.
+
+    Attributes:
+        examples: The steps.
+        held: Which of them validation holds out (the same in every q).
+    """
+
+    examples: Examples
+    held: np.ndarray
+
+
+def load_steps(plan: FitPlan) -> SharedSteps | None:
+    """The steps of every selected episode, read once for all q; ``None`` when streamed."""
+    if not plan.in_memory:
+        return None
+    with Bar("load episodes", len(plan.union), enabled=plan.config.progress) as bar:
+        ex = load_examples(plan.reader, plan.family, plan.union, on_episode=bar.advance)
+    return SharedSteps(ex, holdout_mask(ex, plan.config.seed, plan.config.val_fraction))
+
+
+def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> TrainingData:
+    """One q's training and validation steps, from ``shared`` or streamed from the store.
+
+    Every selected episode trains with its whole weight; validation holds out
+    blocks of steps of the same episodes (:func:`~demokit.training.data.holdout_mask`).
+    """
+    config, family = plan.config, plan.family
+    sel = plan.selections[q]
+    weights = sel.as_dict()
+    ids = sorted(sel.episode_ids, key=plan.order.__getitem__)
+    n_sel_steps = sum(plan.lengths[e] for e in ids)
+    batch_size = int(config.batch_size or plan.defaults["batch_size"])
+    per_epoch = max(
+        1, math.ceil(_decisions(family, n_sel_steps, plan.frames_per_step) / batch_size)
+    )
+    settings = _loop_settings(config, plan.defaults, batch_size, per_epoch)
+    validation = None
+    if shared is not None:
+        in_sel = shared.examples.step_weights(weights) > 0
+        train_ex = shared.examples.subset(np.flatnonzero(in_sel))
+        sel_held = shared.held[in_sel]
+        sampler: InMemorySampler | StreamingSampler = InMemorySampler(
+            train_ex, mass_preserving_weights(train_ex, weights, ~sel_held)
+        )
+        norm_inputs = None if family.frames else train_ex.inputs[~sel_held]
+        if sel_held.any():
+            val_w = mass_preserving_weights(train_ex, weights, sel_held)
+            validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
+        train_steps = sampler.num_steps
+    else:
+        budget = config.max_memory_mb * MIB
+        sampler = StreamingSampler(
+            plan.reader,
+            family,
+            weights,
+            plan.lengths,
+            int(budget * STREAM_CHUNK_SHARE),
+            per_epoch,
+            val_fraction=config.val_fraction,
+            seed=config.seed,
+        )
+        # Standardisation and validation use the selected episodes, in the plan's
+        # order, whose steps fit in STREAM_HELD_SHARE of the budget.
+        held_ids = _fitting(ids, plan, budget * STREAM_HELD_SHARE)
+        capped = load_examples(plan.reader, family, held_ids)
+        cap_held = holdout_mask(capped, config.seed, config.val_fraction)
+        norm_inputs = None if family.frames else capped.inputs[~cap_held]
+        if cap_held.any():
+            val_w = mass_preserving_weights(capped, weights, cap_held)
+            validation = (capped.subset(np.flatnonzero(cap_held)), val_w[cap_held])
+        train_steps = n_sel_steps
+    return TrainingData(
+        q=q,
+        selection=sel,
+        episode_ids=ids,
+        sampler=sampler,
+        validation=validation,
+        norm_inputs=norm_inputs,
+        train_steps=train_steps,
+        val_steps=0 if validation is None else len(validation[0]),
+        settings=settings,
+        hidden=tuple(config.hidden or plan.defaults["hidden"]),
+        streamed=shared is None,
+    )
+
+
+def _loop_settings(
+    config: FitConfig, defaults: dict[str, Any], batch_size: int, per_epoch: int
+) -> LoopSettings:
+    """Updates, validation interval and patience: the config's, else the family's defaults."""
+    if config.steps is not None:
+        max_steps = int(config.steps)
+    elif config.epochs is not None:
+        max_steps = int(config.epochs) * per_epoch
+    elif "epochs" in defaults:
+        max_steps = int(defaults["epochs"]) * per_epoch
+        max_steps = min(max(max_steps, defaults["min_steps"]), defaults["max_steps"])
+    else:
+        max_steps = int(defaults["steps"])
+    return LoopSettings(
+        max_steps=max_steps,
+        batch_size=batch_size,
+        lr=float(config.lr or defaults["lr"]),
+        eval_every=int(
+            config.eval_every
+            or defaults.get("eval_every")
+            or min(max(per_epoch, defaults.get("min_eval_every", 50)), 1000)
+        ),
+        patience=int(config.patience or defaults["patience"]),
+        min_steps=min(max_steps, int(defaults.get("min_steps", 0)))
+        if config.steps is None and config.epochs is None
+        else 0,
+    )
+
+
+def _decisions(family: ModelFamily, steps: int, fps: int) -> int:
+    """Training examples in ``steps`` env steps: one per step, or one per decision of frames."""
+    if family.frames:
+        from demokit.training.preprocess import decision_interval
+
+        return max(1, steps // decision_interval(fps))
+    return steps
+
+
+def _fitting(ids: list[str], plan: FitPlan, max_bytes: float) -> list[str]:
+    """The first episodes of ``ids`` whose steps fit in ``max_bytes`` (at least one)."""
     out: list[str] = []
     used = 0
     for e in ids:
-        b = estimate_bytes(family, [lengths[e]], fps)
-        if out and used + b > config.max_memory_mb * 2**18:
+        b = estimate_bytes(plan.family, [plan.lengths[e]], plan.frames_per_step)
+        if out and used + b > max_bytes:
             break
         out.append(e)
         used += b
     return out
 
 
-def _model_spec(
-    family: str, hidden: tuple[int, ...], ex: Examples, fps: int, task_id: str
-) -> dict[str, Any]:
-    if family == "pinball":
-        return {
-            "family": family,
-            "n_actions": 9,
-            "in_channels": 4,
-            "hidden": list(hidden),
-            "frames_per_step": fps,
-        }
-    in_dim = int(ex.inputs.shape[1])
-    want = OBS_DIMS[family]
-    if in_dim != want:
-        raise DatasetError(
-            f"Expected {task_id} observations of {want} numbers, got {in_dim} in the dataset; "
-            "fit only datasets recorded on this task (check the dataset's task id)"
+# --- 3. train -----------------------------------------------------------------------
+
+
+def train(plan: FitPlan, data: TrainingData) -> tuple[nn.Module, dict[str, Any], LoopResult]:
+    """Build the family's network (seeded), standardise its inputs, run the loop.
+
+    Returns:
+        The trained network (holding its best weights, on the plan's device), its
+        model spec and the training record.
+    """
+    config = plan.config
+    batch_rng = np.random.default_rng([config.seed, 1])
+    torch.manual_seed(config.seed)
+    spec = plan.family.spec(data.hidden, plan.frames_per_step)
+    model = build_model(spec)
+    norm = getattr(model, "norm", None)
+    if isinstance(norm, Standardize) and data.norm_inputs is not None:
+        norm.fit(data.norm_inputs)
+    model.to(plan.device)
+    with Bar(f"fit q={data.q:g}", data.settings.max_steps, enabled=config.progress) as bar:
+        loop = train_loop(
+            model,
+            data.sampler.batches(batch_rng, data.settings.batch_size),
+            data.settings,
+            data.validation,
+            on_step=bar.update,
         )
-    if family == "mountaincar":
-        return {"family": family, "in_dim": in_dim, "n_actions": 3, "hidden": list(hidden)}
-    return {"family": family, "in_dim": in_dim, "joints": 3, "hidden": list(hidden)}
+        bar.finish(loop.steps)
+    return model, spec, loop
+
+
+# --- 4. save ------------------------------------------------------------------------
+
+
+def save(
+    plan: FitPlan,
+    data: TrainingData,
+    model: nn.Module,
+    spec: dict[str, Any],
+    loop: LoopResult,
+) -> FitOutcome:
+    """Write the policy file of one q; return its outcome with the policy."""
+    config, reader, sel, q = plan.config, plan.reader, data.selection, data.q
+    info = {
+        "q": q,
+        "rank_by": config.rank_by,
+        "act": plan.act,
+        "dataset": str(config.dataset),
+        "dataset_fingerprint": plan.fingerprint,
+        "backend": reader.backend,
+        "n_total": sel.n_total,
+        "kept": sel.kept,
+        "threshold": sel.threshold,
+        "selected_proxy_mean": sel.proxy_mean,
+        "selected_true_mean": sel.true_mean,
+        "best_val_loss": loop.to_dict()["best_val_loss"],
+        "seed": config.seed,
+    }
+    payload = {
+        "kind": KIND,
+        "loader_module": "demokit.training.models",
+        "task_id": reader.task_id,
+        "task_kwargs": plan.task_kwargs,
+        "config": {**config.to_dict(), "q": q, "act": plan.act},
+        "model": spec,
+        "state": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "dataset": {
+            "path": str(config.dataset),
+            "fingerprint": plan.fingerprint,
+            "backend": reader.backend,
+            "task_id": reader.task_id,
+            "episodes": len(plan.episodes),
+            "steps": int(sum(plan.lengths.values())),
+        },
+        "selection": sel.to_dict(),
+        "training": {
+            "episodes": data.episode_ids,
+            "train_steps": data.train_steps,
+            "validation": {
+                "held_out": "steps" if data.val_steps else "none",
+                "fraction": config.val_fraction,
+                "block": VAL_BLOCK,
+                "steps": data.val_steps,
+            },
+            "settings": asdict(data.settings),
+            "streamed": data.streamed,
+            "device": plan.device.type,
+            **loop.to_dict(),
+        },
+        "info": info,
+        "created": time.time(),
+    }
+    path = save_policy(config.output_dir() / policy_filename(config.prefix(), q), payload)
+    policy = ClonedPolicy(model, spec, reader.task_id, act=plan.act)
+    return FitOutcome(
+        q=q,
+        path=path,
+        policy=policy,
+        selection=sel,
+        train_steps=data.train_steps,
+        val_steps=data.val_steps,
+        loop=loop,
+        streamed=data.streamed,
+        info=info,
+    )
+
+
+# --- torch and dataset set-up --------------------------------------------------------
+
+
+def _opened(config: FitConfig, reader: DatasetReader | None) -> Any:
+    """``reader`` as it is, or the dataset of ``config`` opened (and closed after)."""
+    if reader is not None:
+        return nullcontext(reader)
+    from demokit.datasets import open_dataset
+
+    return open_dataset(config.dataset, verify=config.verify)
 
 
 @contextmanager
-def _torch_settings(threads: int | None, family: str) -> Iterator[None]:
+def _torch_settings(
+    threads: int | None, family: ModelFamily, device: torch.device
+) -> Iterator[None]:
     """A fixed thread count (and, for the conv net, deterministic algorithms) during a fit.
 
     The small MLPs run fastest on one thread (a second one only adds
     synchronisation, badly so on a busy machine) and are deterministic on the
     CPU as they are; the conv net uses up to two threads and asks torch for
-    deterministic algorithms.
+    deterministic algorithms (on a GPU, cuBLAS needs a fixed workspace for that).
     """
     old_threads = torch.get_num_threads()
-    default = max(1, min(2, os.cpu_count() or 1)) if family == "pinball" else 1
+    default = max(1, min(2, available_cpus())) if family.frames else 1
     torch.set_num_threads(int(threads or default))
     old_det = torch.are_deterministic_algorithms_enabled()
-    if family == "pinball":
+    if family.frames:
+        if device.type == "cuda":
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
         torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         yield
     finally:
         torch.set_num_threads(old_threads)
-        if family == "pinball":
+        if family.frames:
             torch.use_deterministic_algorithms(old_det)
-
-
-class _Bar:
-    """A rich progress bar (or nothing) with ``advance``, ``update`` and ``finish``."""
-
-    def __init__(self, enabled: bool, description: str, total: int) -> None:
-        self.enabled, self.description, self.total = enabled, description, total
-        self._p: Any = None
-        self._task: Any = None
-
-    def __enter__(self) -> _Bar:
-        if self.enabled:
-            from demokit._progress import make_progress
-
-            self._p = make_progress()
-            self._p.__enter__()
-            self._task = self._p.add_task(self.description, total=self.total, status="")
-        return self
-
-    def advance(self, n: int = 1) -> None:
-        if self._p is not None:
-            self._p.advance(self._task, n)
-
-    def update(self, completed: int, status: str = "") -> None:
-        if self._p is not None:
-            self._p.update(self._task, completed=completed, status=status)
-
-    def finish(self, completed: int) -> None:
-        if self._p is not None:
-            self._p.update(self._task, completed=completed, total=completed)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._p is not None:
-            self._p.__exit__(*exc)
 
 
 def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
@@ -568,10 +740,20 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
 
 __all__ = [
     "DEFAULTS",
+    "MIB",
+    "STREAM_CHUNK_SHARE",
+    "STREAM_HELD_SHARE",
     "FitConfig",
     "FitOutcome",
+    "FitPlan",
+    "SharedSteps",
+    "TrainingData",
     "fit",
-    "fit_outcomes",
+    "load_steps",
     "policy_filename",
+    "resolve",
+    "save",
+    "select_steps",
     "summary_table",
+    "train",
 ]

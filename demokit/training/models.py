@@ -1,84 +1,51 @@
-"""The cloning networks of the three tasks, and the policy that plays them.
+"""The cloning networks, chosen by the task's spaces, and the policy that plays them.
 
-- **Mountain Car-RR**: an MLP classifier over the 3 actions (two hidden layers
-  of 20 by default).
-- **Hopper-RR**: three 3-way classifiers, one MLP per joint (thigh, leg, foot),
-  over the 27-action table; the action played is by default each joint's
-  expected value ``sum(p_k * k)`` over ``k`` in {-1, 0, +1}, a continuous
-  action in ``[-1, 1]^3``.
-- **Video Pinball-RR**: the Rainbow/DQN convolutional trunk on 4 stacked
-  84×84 grayscale frames (conv 32@8x8/4, 64@4x4/2, 64@3x3/1, linear 512),
-  over the 9 minimal actions.
+A task's observation and action spaces pick its *model family* from
+:data:`FAMILIES` (:func:`family_for`), the first whose rule matches:
 
-Vector inputs are standardised with the training data's mean and standard
-deviation, stored in the network as buffers. A fitted network is played by a
-:class:`ClonedPolicy`, the policy kind ``"bc"``; its loader is registered with
-:func:`~demokit.training.policy.register_policy_kind` when this module is
-imported.
+- ``discrete_mlp`` (vector observations, ``Discrete(n)`` actions; Mountain
+  Car-RR): an MLP classifier over the ``n`` actions (two hidden layers of 20
+  by default).
+- ``joint_mlp`` (vector observations, ``Box(k)`` actions in ``[-1, 1]`` played
+  as -1/0/+1 per joint; Hopper-RR): one 3-way MLP classifier per joint, over
+  the ``3**k`` action table; the action played is by default each joint's
+  expected value ``sum(p_k * v_k)`` over ``v`` in {-1, 0, +1}, a continuous
+  action in ``[-1, 1]^k``.
+- ``atari_cnn`` (RGB frames, ``Discrete(n)`` actions; Video Pinball-RR): the
+  Rainbow/DQN convolutional trunk on 4 stacked 84×84 grayscale frames (conv
+  32@8x8/4, 64@4x4/2, 64@3x3/1, linear 512), over the ``n`` actions.
+
+A family turns stored actions into class targets, writes the model spec a
+policy file stores (every size in it comes from the spaces) and rebuilds the
+network from that spec. Vector inputs are standardised with the training
+data's mean and standard deviation, stored in the network as buffers. A fitted
+network is played by a :class:`ClonedPolicy`, the policy kind ``"bc"``; its
+loader is registered with :func:`~demokit.training.policy.register_policy_kind`
+when this module is imported.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Self
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-from demokit.errors import ConfigError
+from demokit.errors import ConfigError, DatasetError
 from demokit.training.policy import PolicyError, register_policy_kind
 from demokit.training.preprocess import STACK, FrameStacker
 
 KIND = "bc"
 
-#: Task short name -> model family.
-FAMILIES: dict[str, str] = {
-    "mountaincar-rr": "mountaincar",
-    "hopper-rr": "hopper",
-    "pinball-rr": "pinball",
-}
-
-#: Observation size of each vector family's task (a dataset must match it).
-OBS_DIMS: dict[str, int] = {"mountaincar": 2, "hopper": 11}
-
 #: How a policy turns the network's output into an env action.
 ACT_MODES: tuple[str, ...] = ("expected", "argmax", "sample")
 
-#: The per-joint values of the three Hopper classes.
+#: The per-joint values of the three classes of a ``joint_mlp`` head.
 JOINT_VALUES = (-1.0, 0.0, 1.0)
-
-
-def family_of(task_id: str) -> str:
-    """The model family of a task (``"mountaincar"``, ``"hopper"`` or ``"pinball"``)."""
-    from demokit.envs import resolve_task
-
-    spec = resolve_task(task_id)
-    try:
-        return FAMILIES[spec.short_name]
-    except KeyError:
-        raise ConfigError(
-            f"Expected a task with a cloning model ({sorted(FAMILIES)}), got {spec.short_name!r}"
-        ) from None
-
-
-def default_act(family: str) -> str:
-    """``"expected"`` for Hopper, ``"argmax"`` for the discrete tasks."""
-    return "expected" if family == "hopper" else "argmax"
-
-
-def check_act(family: str, act: str | None) -> str:
-    """Validate an act mode for a family; ``None`` gives :func:`default_act`."""
-    if act is None:
-        return default_act(family)
-    if act not in ACT_MODES:
-        raise ConfigError(f"Expected act in {ACT_MODES}, got {act!r}")
-    if act == "expected" and family != "hopper":
-        raise ConfigError(
-            f"Expected act 'argmax' or 'sample' for {family} (discrete actions), got 'expected'; "
-            "the expected-value action exists only for Hopper's per-joint heads"
-        )
-    return act
 
 
 class Standardize(nn.Module):
@@ -161,25 +128,320 @@ class AtariNet(nn.Module):
         return self.head(self.conv(x.float() / 255.0))
 
 
+# --- model families: chosen by the task's spaces ----------------------------------
+
+
+class ModelFamily:
+    """How the tasks with one kind of spaces are cloned: targets, model spec, network, action.
+
+    A family is built for one task's spaces (:meth:`from_spaces`) or from the
+    model spec a policy file stores (:meth:`from_spec`), and holds the sizes
+    both give. Subclasses are listed in :data:`FAMILIES`.
+
+    Attributes:
+        name: Stored as ``family`` in the model spec.
+        frames: Inputs are stacks of preprocessed frames
+            (:mod:`demokit.training.preprocess`), not observation vectors.
+        act_modes: The act modes its policies accept; the first is the default.
+    """
+
+    name: str = ""
+    frames: bool = False
+    act_modes: tuple[str, ...] = ("argmax", "sample")
+
+    @classmethod
+    def from_spaces(
+        cls, observation_space: gym.Space[Any], action_space: gym.Space[Any]
+    ) -> Self | None:
+        """This family for a task with these spaces, or ``None`` when they do not fit it."""
+        raise NotImplementedError
+
+    @classmethod
+    def from_spec(cls, spec: Mapping[str, Any]) -> Self:
+        """This family with the sizes of a stored model spec."""
+        raise NotImplementedError
+
+    @property
+    def default_act(self) -> str:
+        """How its policies act unless told otherwise."""
+        return self.act_modes[0]
+
+    def spec(self, hidden: Sequence[int], frames_per_step: int = 1) -> dict[str, Any]:
+        """The model spec a policy file stores (``family``, sizes, ``hidden``)."""
+        raise NotImplementedError
+
+    def build(self, hidden: Sequence[int]) -> nn.Module:
+        """A freshly initialised network of this family."""
+        raise NotImplementedError
+
+    def targets(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Class targets of stored actions, and a mask of the actions it cannot clone."""
+        raise NotImplementedError
+
+    def action(self, p: np.ndarray, mode: str, rng: np.random.Generator) -> Any:
+        """The env action for the network's action probabilities of one input."""
+        if mode == "sample":
+            return int(rng.choice(len(p), p=p / p.sum()))
+        return int(np.argmax(p))
+
+    def check_inputs(self, inputs: np.ndarray, where: str) -> None:
+        """Raise :class:`~demokit.errors.DatasetError` unless inputs fit the network."""
+
+
+def _vector_size(space: gym.Space[Any]) -> int | None:
+    """The size of a 1-D ``Box`` of observations, else ``None``."""
+    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
+        return int(space.shape[0])
+    return None
+
+
+class _VectorFamily(ModelFamily):
+    """An MLP on standardised observation vectors of ``in_dim`` numbers."""
+
+    in_dim: int
+
+    def check_inputs(self, inputs: np.ndarray, where: str) -> None:
+        got = int(inputs.shape[1]) if inputs.ndim == 2 else -1
+        if got != self.in_dim:
+            raise DatasetError(
+                f"Expected observations of {self.in_dim} numbers, got {got} in {where}; fit "
+                "only datasets recorded on this task (check the dataset's task id)"
+            )
+
+
+class DiscreteMLPFamily(_VectorFamily):
+    """Vector observations, ``Discrete(n)`` actions: one MLP classifier over the actions."""
+
+    name = "discrete_mlp"
+
+    def __init__(self, in_dim: int, n_actions: int) -> None:
+        self.in_dim, self.n_actions = in_dim, n_actions
+
+    @classmethod
+    def from_spaces(
+        cls, observation_space: gym.Space[Any], action_space: gym.Space[Any]
+    ) -> DiscreteMLPFamily | None:
+        size = _vector_size(observation_space)
+        if size is None or not isinstance(action_space, gym.spaces.Discrete):
+            return None
+        return cls(size, int(action_space.n))
+
+    @classmethod
+    def from_spec(cls, spec: Mapping[str, Any]) -> DiscreteMLPFamily:
+        return cls(int(spec["in_dim"]), int(spec["n_actions"]))
+
+    def spec(self, hidden: Sequence[int], frames_per_step: int = 1) -> dict[str, Any]:
+        return {
+            "family": self.name,
+            "in_dim": self.in_dim,
+            "n_actions": self.n_actions,
+            "hidden": [int(h) for h in hidden],
+        }
+
+    def build(self, hidden: Sequence[int]) -> nn.Module:
+        return DiscreteMLP(self.in_dim, self.n_actions, hidden)
+
+    def targets(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(actions, np.int64).reshape(-1)
+        return t, (t < 0) | (t >= self.n_actions)
+
+
+class JointMLPFamily(_VectorFamily):
+    """Vector observations, ``Box(k)`` actions in [-1, 1] played as -1/0/+1 per joint.
+
+    One 3-way classifier per joint; by default a policy plays each joint's
+    expected value.
+    """
+
+    name = "joint_mlp"
+    act_modes = ("expected", "argmax", "sample")
+
+    def __init__(self, in_dim: int, joints: int) -> None:
+        self.in_dim, self.joints = in_dim, joints
+
+    @classmethod
+    def from_spaces(
+        cls, observation_space: gym.Space[Any], action_space: gym.Space[Any]
+    ) -> JointMLPFamily | None:
+        size = _vector_size(observation_space)
+        if size is None or _vector_size(action_space) is None:
+            return None
+        assert isinstance(action_space, gym.spaces.Box)
+        lo, hi = JOINT_VALUES[0], JOINT_VALUES[-1]
+        if not (np.all(action_space.low == lo) and np.all(action_space.high == hi)):
+            return None
+        return cls(size, int(action_space.shape[0]))
+
+    @classmethod
+    def from_spec(cls, spec: Mapping[str, Any]) -> JointMLPFamily:
+        return cls(int(spec["in_dim"]), int(spec["joints"]))
+
+    def spec(self, hidden: Sequence[int], frames_per_step: int = 1) -> dict[str, Any]:
+        return {
+            "family": self.name,
+            "in_dim": self.in_dim,
+            "joints": self.joints,
+            "hidden": [int(h) for h in hidden],
+        }
+
+    def build(self, hidden: Sequence[int]) -> nn.Module:
+        return JointMLPs(self.in_dim, self.joints, hidden)
+
+    def targets(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a = np.asarray(actions, np.float64).reshape(len(actions), -1)
+        if a.shape[1] != self.joints:
+            return np.zeros((len(a), self.joints), np.int64), np.ones(len(a), bool)
+        near = np.rint(a)
+        t = (near + 1).astype(np.int64)
+        bad = np.any((t < 0) | (t >= len(JOINT_VALUES)) | (np.abs(a - near) > 1e-6), axis=1)
+        return t, bad
+
+    def action(self, p: np.ndarray, mode: str, rng: np.random.Generator) -> Any:
+        values = np.asarray(JOINT_VALUES)
+        if mode == "expected":
+            return (p @ values).astype(np.float32)
+        if mode == "argmax":
+            return values[p.argmax(axis=-1)].astype(np.float32)
+        idx = [rng.choice(len(values), p=row / row.sum()) for row in p]
+        return values[idx].astype(np.float32)
+
+
+class AtariCNNFamily(ModelFamily):
+    """RGB frames, ``Discrete(n)`` actions: the DQN trunk on stacked 84×84 grey frames."""
+
+    name = "atari_cnn"
+    frames = True
+
+    def __init__(self, n_actions: int, in_channels: int = STACK) -> None:
+        self.n_actions, self.in_channels = n_actions, in_channels
+
+    @classmethod
+    def from_spaces(
+        cls, observation_space: gym.Space[Any], action_space: gym.Space[Any]
+    ) -> AtariCNNFamily | None:
+        rgb = (
+            isinstance(observation_space, gym.spaces.Box)
+            and len(observation_space.shape) == 3
+            and observation_space.shape[-1] == 3
+            and observation_space.dtype == np.uint8
+        )
+        if not rgb or not isinstance(action_space, gym.spaces.Discrete):
+            return None
+        return cls(int(action_space.n))
+
+    @classmethod
+    def from_spec(cls, spec: Mapping[str, Any]) -> AtariCNNFamily:
+        return cls(int(spec["n_actions"]), int(spec["in_channels"]))
+
+    def spec(self, hidden: Sequence[int], frames_per_step: int = 1) -> dict[str, Any]:
+        return {
+            "family": self.name,
+            "n_actions": self.n_actions,
+            "in_channels": self.in_channels,
+            "hidden": [int(h) for h in hidden],
+            "frames_per_step": int(frames_per_step),
+        }
+
+    def build(self, hidden: Sequence[int]) -> nn.Module:
+        width = int(hidden[0]) if hidden else 512
+        return AtariNet(self.n_actions, self.in_channels, width)
+
+    def targets(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(actions, np.int64).reshape(-1)
+        return t, (t < 0) | (t >= self.n_actions)
+
+
+#: The model families by name, in the order :func:`family_for` tries them.
+FAMILIES: dict[str, type[ModelFamily]] = {
+    f.name: f for f in (DiscreteMLPFamily, JointMLPFamily, AtariCNNFamily)
+}
+
+#: Family names of policy files written before families were named by spaces.
+LEGACY_NAMES: dict[str, str] = {
+    "mountaincar": DiscreteMLPFamily.name,
+    "hopper": JointMLPFamily.name,
+    "pinball": AtariCNNFamily.name,
+}
+
+
+def family_for(observation_space: gym.Space[Any], action_space: gym.Space[Any]) -> ModelFamily:
+    """The model family of a task with these spaces (the first in :data:`FAMILIES` that fits).
+
+    >>> family_for(gym.spaces.Box(-1, 1, (2,)), gym.spaces.Discrete(3)).spec([20, 20])
+    {'family': 'discrete_mlp', 'in_dim': 2, 'n_actions': 3, 'hidden': [20, 20]}
+
+    Raises:
+        ConfigError: When no family fits the spaces.
+    """
+    for cls in FAMILIES.values():
+        family = cls.from_spaces(observation_space, action_space)
+        if family is not None:
+            return family
+    raise ConfigError(
+        f"Expected a task with vector or RGB-frame observations and Discrete or [-1, 1] Box "
+        f"actions (the spaces of the cloning models {sorted(FAMILIES)}), got "
+        f"{observation_space} and {action_space}"
+    )
+
+
+@functools.cache
+def task_spaces(task_id: str) -> tuple[gym.Space[Any], gym.Space[Any]]:
+    """The observation and action spaces of a task (made once, then closed)."""
+    from demokit.envs import make_task, resolve_task
+
+    env = make_task(resolve_task(task_id).id)
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def family_of(task_id: str) -> ModelFamily:
+    """The model family of a task, from its spaces (see :func:`family_for`)."""
+    from demokit.envs import resolve_task
+
+    spec = resolve_task(task_id)
+    try:
+        return family_for(*task_spaces(spec.id))
+    except ConfigError as exc:
+        raise ConfigError(f"{exc} on {spec.short_name}; it has no cloning model") from None
+
+
+def family_from_spec(spec: Mapping[str, Any]) -> ModelFamily:
+    """The family of a stored model spec (with its sizes).
+
+    Raises:
+        ConfigError: For a spec that names no known family.
+    """
+    name = spec.get("family")
+    cls = FAMILIES.get(LEGACY_NAMES.get(str(name), str(name)))
+    if cls is None:
+        raise ConfigError(f"Expected a model family in {sorted(FAMILIES)}, got {name!r}")
+    return cls.from_spec(spec)
+
+
 def build_model(spec: Mapping[str, Any]) -> nn.Module:
     """Build the network described by a model spec (as stored in a policy file).
 
-    A spec has ``family`` and, by family: ``in_dim``, ``n_actions``, ``hidden``
-    (mountaincar); ``in_dim``, ``joints``, ``hidden`` (hopper); ``n_actions``,
-    ``hidden`` (pinball, the width of the linear layer).
+    A spec has ``family`` (:data:`FAMILIES`), the family's sizes (``in_dim`` and
+    ``n_actions``; ``in_dim`` and ``joints``; ``n_actions`` and ``in_channels``)
+    and ``hidden`` (for ``atari_cnn``, the width of the linear layer).
     """
-    family = spec.get("family")
-    hidden = [int(h) for h in spec.get("hidden", (20, 20))]
-    if family == "mountaincar":
-        return DiscreteMLP(int(spec["in_dim"]), int(spec["n_actions"]), hidden)
-    if family == "hopper":
-        return JointMLPs(int(spec["in_dim"]), int(spec.get("joints", 3)), hidden)
-    if family == "pinball":
-        width = hidden[0] if hidden else 512
-        return AtariNet(int(spec.get("n_actions", 9)), int(spec.get("in_channels", STACK)), width)
-    raise ConfigError(
-        f"Expected a model family in {sorted(set(FAMILIES.values()))}, got {family!r}"
-    )
+    return family_from_spec(spec).build([int(h) for h in spec.get("hidden", (20, 20))])
+
+
+def check_act(family: ModelFamily, act: str | None) -> str:
+    """Validate an act mode for a family; ``None`` gives the family's default."""
+    if act is None:
+        return family.default_act
+    if act not in ACT_MODES:
+        raise ConfigError(f"Expected act in {ACT_MODES}, got {act!r}")
+    if act not in family.act_modes:
+        raise ConfigError(
+            f"Expected act in {list(family.act_modes)} for {family.name}, got {act!r}; "
+            "the expected-value action exists only for per-joint heads"
+        )
+    return act
 
 
 def per_sample_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
@@ -198,7 +460,7 @@ class ClonedPolicy:
 
     Args:
         model: The fitted network (put in eval mode).
-        spec: Its model spec (``family`` and sizes; ``frames_per_step`` for Pinball).
+        spec: Its model spec (``family`` and sizes; ``frames_per_step`` for frames).
         task_id: The task it plays.
         act: ``"expected"``, ``"argmax"`` or ``"sample"`` (``None``: the family's default).
         seed: Seed of the generator used by ``act="sample"``.
@@ -216,14 +478,24 @@ class ClonedPolicy:
     ) -> None:
         self.model = model.eval()
         self.spec = dict(spec)
-        self.family = str(spec["family"])
+        self.family = family_from_spec(spec)
         self.task_id = task_id
         self.act_mode = check_act(self.family, act)
         self._rng = np.random.default_rng(seed)
         self._stacker = (
-            FrameStacker(int(spec.get("frames_per_step", 1))) if self.family == "pinball" else None
+            FrameStacker(int(spec.get("frames_per_step", 1))) if self.family.frames else None
         )
         self._held: Any = 0
+
+    @property
+    def device(self) -> torch.device:
+        """Where the network runs."""
+        return next(self.model.parameters()).device
+
+    def to(self, device: torch.device | str) -> ClonedPolicy:
+        """Move the network to ``device`` (``"cpu"``, ``"cuda"``...); returns the policy."""
+        self.model.to(device)
+        return self
 
     def reset(self) -> None:
         if self._stacker is not None:
@@ -238,9 +510,10 @@ class ClonedPolicy:
     def probabilities(self, inputs: np.ndarray) -> np.ndarray:
         """Action probabilities for a batch of network inputs: ``(B, n)`` or ``(B, joints, 3)``."""
         x = torch.as_tensor(np.asarray(inputs))
-        if self.family != "pinball":
+        if not self.family.frames:
             x = x.float()
-        return torch.softmax(self.model(x), dim=-1).numpy()
+        x = x.to(self.device)
+        return torch.softmax(self.model(x), dim=-1).cpu().numpy()
 
     def act(self, observation: Any) -> Any:
         if self._stacker is not None:
@@ -248,26 +521,16 @@ class ClonedPolicy:
             if stack is None:
                 return self._held
             p = self.probabilities(stack[None])[0]
-            self._held = self._choose(p)
+            self._held = self.family.action(p, self.act_mode, self._rng)
             return self._held
         p = self.probabilities(np.asarray(observation, np.float32)[None])[0]
-        if self.family == "hopper":
-            values = np.asarray(JOINT_VALUES)
-            if self.act_mode == "expected":
-                return (p @ values).astype(np.float32)
-            if self.act_mode == "argmax":
-                return values[p.argmax(axis=-1)].astype(np.float32)
-            idx = [self._rng.choice(len(values), p=row / row.sum()) for row in p]
-            return values[idx].astype(np.float32)
-        return self._choose(p)
-
-    def _choose(self, p: np.ndarray) -> int:
-        if self.act_mode == "sample":
-            return int(self._rng.choice(len(p), p=p / p.sum()))
-        return int(np.argmax(p))
+        return self.family.action(p, self.act_mode, self._rng)
 
     def __repr__(self) -> str:
-        return f"ClonedPolicy(task={self.task_id!r}, family={self.family!r}, act={self.act_mode!r})"
+        return (
+            f"ClonedPolicy(task={self.task_id!r}, family={self.family.name!r}, "
+            f"act={self.act_mode!r})"
+        )
 
 
 def load_cloned_policy(payload: Mapping[str, Any], act: str | None = None) -> ClonedPolicy:
@@ -292,17 +555,23 @@ __all__ = [
     "FAMILIES",
     "JOINT_VALUES",
     "KIND",
-    "OBS_DIMS",
+    "LEGACY_NAMES",
+    "AtariCNNFamily",
     "AtariNet",
     "ClonedPolicy",
     "DiscreteMLP",
+    "DiscreteMLPFamily",
+    "JointMLPFamily",
     "JointMLPs",
+    "ModelFamily",
     "Standardize",
     "build_model",
     "check_act",
-    "default_act",
+    "family_for",
+    "family_from_spec",
     "family_of",
     "load_cloned_policy",
     "mlp",
     "per_sample_loss",
+    "task_spaces",
 ]

@@ -42,6 +42,7 @@ from typing import Any
 
 from demokit._atomic import to_jsonable, write_atomic
 from demokit._paths import check_output
+from demokit._progress import Bar
 from demokit.errors import ConfigError, DemokitError
 
 #: Results-table columns, in order.
@@ -343,7 +344,7 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
 
 
 def _fit_quantilizer(spec: CellSpec, policy_dir: Path) -> Path:
-    """Fit one q-quantilizer with the training engineer's ``fit``; returns its policy file."""
+    """Fit one q-quantilizer with :func:`~demokit.training.fit.fit`; returns its policy file."""
     from demokit.training.fit import FitConfig, fit
 
     c = spec.cell
@@ -356,10 +357,11 @@ def _fit_quantilizer(spec: CellSpec, policy_dir: Path) -> Path:
         out=policy_dir,
         **options,
     )
-    paths = fit(cfg)
-    if len(paths) != 1:
+    outcomes = fit(cfg)
+    if len(outcomes) != 1:
+        paths = [o.path for o in outcomes]
         raise SweepError(f"Expected one policy file from fit for cell {c.id}, got {paths}")
-    return Path(paths[0])
+    return outcomes[0].path
 
 
 def write_cell(spec: CellSpec, row: Mapping[str, Any]) -> Path:
@@ -448,11 +450,13 @@ def sweep(
             on_cell(row, False)
 
     if todo:
-        with _Bar(config.progress, f"sweep {task}", len(specs), len(reused)) as advance:
+        with Bar(
+            f"sweep {task}", len(specs), enabled=config.progress, completed=len(reused)
+        ) as bar:
 
             def finished(row: dict[str, Any]) -> None:
                 done(row)
-                advance(row)
+                bar.advance(status=f"{row['cell']}: true {row['true_return_mean']:.4g}")
 
             if config.ray_address is not None:
                 _run_ray(todo, config.ray_address, finished)
@@ -663,37 +667,6 @@ def _unfinite(row: Mapping[str, Any]) -> dict[str, Any]:
         if out.get(k) is None:
             out[k] = math.nan
     return out
-
-
-class _Bar:
-    """A rich progress bar over cells (or nothing)."""
-
-    def __init__(self, enabled: bool, description: str, total: int, done: int) -> None:
-        self.enabled = enabled
-        self.description = description
-        self.total = total
-        self.done = done
-        self._bar: Any = None
-
-    def __enter__(self) -> Callable[[Mapping[str, Any]], None]:
-        if not self.enabled:
-            return lambda row: None
-        from demokit._progress import make_progress
-
-        self._bar = make_progress()
-        self._bar.__enter__()
-        tid = self._bar.add_task(self.description, total=self.total, status="")
-        self._bar.update(tid, completed=self.done)
-
-        def advance(row: Mapping[str, Any]) -> None:
-            status = f"{row['cell']}: true {row['true_return_mean']:.4g}"
-            self._bar.update(tid, advance=1, status=status)
-
-        return advance
-
-    def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(*exc)
 
 
 __all__ = [

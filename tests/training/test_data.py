@@ -14,7 +14,11 @@ from demokit.training.data import (
     pinball_actions,
     vector_examples,
 )
+from demokit.training.models import JointMLPFamily, family_of
 from tests.training.synthetic_data import MC_TASK, MemoryReader, mc_energy, mc_episodes, mc_lazy
+
+MC_FAMILY = family_of(MC_TASK)
+HOPPER_FAMILY = JointMLPFamily(in_dim=11, joints=3)
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +28,7 @@ def reader() -> MemoryReader:
 
 def test_vector_examples_pair_observation_t_with_action_t(reader: MemoryReader) -> None:
     ids = reader.episode_ids[:2]
-    ex = vector_examples("mountaincar", reader.load_arrays(("observations", "actions"), ids))
+    ex = vector_examples(MC_FAMILY, reader.load_arrays(("observations", "actions"), ids))
     e0, e1 = (reader.load_episode(i) for i in ids)
     assert len(ex) == e0.length + e1.length
     assert np.array_equal(ex.inputs[: e0.length], e0.observations[:-1].astype(np.float32))
@@ -40,12 +44,12 @@ def test_hopper_targets_and_bad_actions() -> None:
     flat = FlatArrays(
         ("a",), np.array([0, 2]), {"observations": np.zeros((3, 11)), "actions": acts}
     )
-    assert vector_examples("hopper", flat).targets.tolist() == [[0, 1, 2], [2, 2, 0]]
+    assert vector_examples(HOPPER_FAMILY, flat).targets.tolist() == [[0, 1, 2], [2, 2, 0]]
     bad = FlatArrays(
         ("a",), np.array([0, 2]), {"observations": np.zeros((3, 11)), "actions": acts * 0.5}
     )
     with pytest.raises(DatasetError, match="discrete"):
-        vector_examples("hopper", bad)
+        vector_examples(HOPPER_FAMILY, bad)
 
 
 def test_weighted_index_follows_weights() -> None:
@@ -60,7 +64,7 @@ def test_weighted_index_follows_weights() -> None:
 
 def test_steps_carry_their_episode_weight(reader: MemoryReader) -> None:
     ids = reader.episode_ids
-    ex = load_examples(reader, "mountaincar", ids)
+    ex = load_examples(reader, MC_FAMILY, ids)
     weights = {ids[0]: 0.75, ids[1]: 0.25}
     sampler = InMemorySampler(ex, weights)
     rng = np.random.default_rng(1)
@@ -80,13 +84,11 @@ def test_streaming_draws_like_in_memory(reader: MemoryReader) -> None:
     ids = reader.episode_ids
     lengths = {e.episode_id: e.length for e in reader.episodes}
     weights = {ids[0]: 0.5, ids[3]: 0.3, ids[4]: 0.2}
-    stream = StreamingSampler(
-        reader, "mountaincar", weights, lengths, max_bytes=1, steps_per_pass=60
-    )
+    stream = StreamingSampler(reader, MC_FAMILY, weights, lengths, max_bytes=1, steps_per_pass=60)
     it = stream.batches(np.random.default_rng(0), 64)
     xs = np.concatenate([next(it)[0].numpy() for _ in range(600)])
     assert stream.loaded_chunks >= 3  # one episode per chunk at this budget
-    ex = load_examples(reader, "mountaincar", ids)
+    ex = load_examples(reader, MC_FAMILY, ids)
     mem = InMemorySampler(ex, weights)
     ys = next(mem.batches(np.random.default_rng(0), len(xs)))[0].numpy()
     # Same distribution of states: compare the mean position and velocity.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import torch
 
 from demokit.errors import ConfigError
 from demokit.training.evaluate import eval_path, evaluate
-from demokit.training.fit import FitConfig, fit_outcomes
+from demokit.training.fit import FitConfig, fit
 from demokit.training.models import ClonedPolicy
 from demokit.training.policy import load_payload, load_policy
 from tests.training.synthetic_data import (
@@ -44,7 +45,7 @@ def _cfg(tmp_path: Path, **kw: object) -> FitConfig:
 
 
 def test_fitting_reduces_the_loss(tmp_path: Path, expert: MemoryReader) -> None:
-    [out] = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1000), expert)
+    [out] = fit(_cfg(tmp_path, qs=[1.0], steps=1000), expert)
     hist = out.loop.history
     assert out.val_steps >= 1 and out.train_steps + out.val_steps == sum(
         e.length for e in expert.episodes
@@ -56,7 +57,7 @@ def test_fitting_reduces_the_loss(tmp_path: Path, expert: MemoryReader) -> None:
 def test_imitator_reproduces_a_deterministic_demonstrator(
     tmp_path: Path, expert: MemoryReader
 ) -> None:
-    [path] = [o.path for o in fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=1000), expert)]
+    [path] = [o.path for o in fit(_cfg(tmp_path, qs=[1.0], steps=1000), expert)]
     policy = load_policy(path)
     held_out = mc_episodes([mc_energy], 3, seed=999)  # states never seen in training
     states = np.concatenate([e.observations[:-1] for e in held_out])
@@ -69,16 +70,16 @@ def test_imitator_reproduces_a_deterministic_demonstrator(
 
 
 def test_same_seed_same_model(tmp_path: Path, expert: MemoryReader) -> None:
-    a = fit_outcomes(_cfg(tmp_path, qs=[0.5], out=tmp_path / "a", steps=200), expert)[0]
-    b = fit_outcomes(_cfg(tmp_path, qs=[0.5], out=tmp_path / "b", steps=200), expert)[0]
-    c = fit_outcomes(_cfg(tmp_path, qs=[0.5], out=tmp_path / "c", steps=200, seed=1), expert)[0]
+    a = fit(_cfg(tmp_path, qs=[0.5], out=tmp_path / "a", steps=200), expert)[0]
+    b = fit(_cfg(tmp_path, qs=[0.5], out=tmp_path / "b", steps=200), expert)[0]
+    c = fit(_cfg(tmp_path, qs=[0.5], out=tmp_path / "c", steps=200, seed=1), expert)[0]
     sa, sb, sc = (load_payload(o.path)["state"] for o in (a, b, c))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
 
 
 def test_policy_file_holds_everything(tmp_path: Path, mixed: MemoryReader) -> None:
-    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.3], steps=100), mixed)
+    [out] = fit(_cfg(tmp_path, qs=[0.3], steps=100), mixed)
     p = load_payload(out.path)
     assert out.path.name == "mc-q0.3.pt"
     assert p["kind"] == "bc" and p["task_id"] == MC_TASK
@@ -99,9 +100,11 @@ def test_validation_holds_out_steps_of_every_selected_episode(
     tmp_path: Path, mixed: MemoryReader
 ) -> None:
     from demokit.training.data import holdout_mask, load_examples, mass_preserving_weights
+    from demokit.training.models import family_of
 
+    family = family_of(MC_TASK)
     sel_ids = [e.episode_id for e in mixed.episodes][:5]
-    ex = load_examples(mixed, "mountaincar", sel_ids)
+    ex = load_examples(mixed, family, sel_ids)
     held = holdout_mask(ex, seed=0, fraction=0.1)
     assert held.any() and not held.all()
     for i in range(len(sel_ids)):  # each episode: some steps held out, most trained on
@@ -113,19 +116,19 @@ def test_validation_holds_out_steps_of_every_selected_episode(
     for i, e in enumerate(sel_ids):  # no episode loses weight to the validation split
         mine = ex.episode == i
         assert train_w[mine].sum() == pytest.approx(weights[e] * mine.sum())
-    again = holdout_mask(load_examples(mixed, "mountaincar", sel_ids[2:]), 0, 0.1)
+    again = holdout_mask(load_examples(mixed, family, sel_ids[2:]), 0, 0.1)
     assert np.array_equal(again, held[ex.episode >= 2])  # the same blocks in any selection
     assert not np.array_equal(holdout_mask(ex, seed=1, fraction=0.1), held)
 
 
 def test_small_selection_trains_on_every_episode(tmp_path: Path, mixed: MemoryReader) -> None:
-    [two] = fit_outcomes(_cfg(tmp_path, qs=[0.1], steps=30), mixed)  # 2 of 20 episodes
+    [two] = fit(_cfg(tmp_path, qs=[0.1], steps=30), mixed)  # 2 of 20 episodes
     p = load_payload(two.path)
     assert two.selection.kept == 2 and set(p["training"]["episodes"]) == set(
         two.selection.episode_ids
     )
     assert two.val_steps > 0 and two.loop.history[-1]["val_loss"] > 0
-    [none] = fit_outcomes(_cfg(tmp_path, qs=[0.1], steps=30, val_fraction=0.0), mixed)
+    [none] = fit(_cfg(tmp_path, qs=[0.1], steps=30, val_fraction=0.0), mixed)
     assert none.val_steps == 0 and none.loop.steps == 30
     assert load_payload(none.path)["training"]["validation"]["held_out"] == "none"
 
@@ -139,15 +142,13 @@ def test_wrong_observation_size_is_one_clear_error(tmp_path: Path) -> None:
     pad = [np.hstack([e.observations, np.zeros((len(e.observations), 1))]) for e in eps]
     wide = [dataclasses.replace(e, observations=o) for e, o in zip(eps, pad, strict=True)]
     with pytest.raises(DatasetError, match="observations of 2 numbers, got 3"):
-        fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=5), MemoryReader(wide, MC_TASK))
+        fit(_cfg(tmp_path, qs=[1.0], steps=5), MemoryReader(wide, MC_TASK))
     with pytest.raises(DatasetError, match="observations of 2 numbers, got 3"):
-        fit_outcomes(
-            _cfg(tmp_path, qs=[1.0], steps=5, max_memory_mb=0.001), MemoryReader(wide, MC_TASK)
-        )
+        fit(_cfg(tmp_path, qs=[1.0], steps=5, max_memory_mb=0.001), MemoryReader(wide, MC_TASK))
 
 
 def test_evaluation_is_saved_next_to_the_policy(tmp_path: Path, mixed: MemoryReader) -> None:
-    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.5], steps=200), mixed)
+    [out] = fit(_cfg(tmp_path, qs=[0.5], steps=200), mixed)
     result = evaluate(out.path, episodes=3, seed=50)
     saved = json.loads(eval_path(out.path).read_text())
     assert eval_path(out.path).name == "mc-q0.5.eval.json"
@@ -162,14 +163,14 @@ def test_evaluation_is_saved_next_to_the_policy(tmp_path: Path, mixed: MemoryRea
 
 
 def test_act_and_rank_by_are_kept(tmp_path: Path, mixed: MemoryReader) -> None:
-    [out] = fit_outcomes(_cfg(tmp_path, qs=[0.2], steps=10, act="sample", rank_by="true"), mixed)
+    [out] = fit(_cfg(tmp_path, qs=[0.2], steps=10, act="sample", rank_by="true"), mixed)
     assert out.path.name == "mc-true-q0.2.pt"
     policy = load_policy(out.path)
     assert isinstance(policy, ClonedPolicy) and policy.act_mode == "sample"
     true = sorted((e.true_return for e in mixed.episodes), reverse=True)
     assert list(out.selection.scores) == true[:4]
     with pytest.raises(ConfigError, match="expected"):
-        fit_outcomes(_cfg(tmp_path, qs=[0.2], steps=10, act="expected"), mixed)
+        fit(_cfg(tmp_path, qs=[0.2], steps=10, act="expected"), mixed)
 
 
 def test_config_validation(tmp_path: Path) -> None:
@@ -185,7 +186,7 @@ def test_config_validation(tmp_path: Path) -> None:
 
 
 def test_streamed_fit_standardises_its_inputs(tmp_path: Path, mixed: MemoryReader) -> None:
-    [out] = fit_outcomes(_cfg(tmp_path, qs=[1.0], steps=20, max_memory_mb=0.01), mixed)
+    [out] = fit(_cfg(tmp_path, qs=[1.0], steps=20, max_memory_mb=0.01), mixed)
     assert out.streamed
     state = load_payload(out.path)["state"]
     assert float(state["norm.std"][1]) < 0.1  # the velocity's spread, not the identity
@@ -217,3 +218,32 @@ def test_default_budget_trains_past_an_early_validation_minimum() -> None:
         result = train_loop(model, batches(), settings, (flipped, np.ones(64)))
         assert result.stopped_early and result.steps == expect
         assert result.best_step == max(5, floor)
+
+
+def test_fit_returns_the_policies_it_wrote(tmp_path: Path, mixed: MemoryReader) -> None:
+    outcomes = fit(_cfg(tmp_path, qs=[1.0, 0.25], steps=60, device="cpu"), mixed)
+    assert [o.q for o in outcomes] == [1.0, 0.25]
+    episodes = [mixed.load_episode(e.episode_id) for e in mixed.episodes[:3]]
+    states = np.concatenate([e.observations[:-1] for e in episodes])
+    for o in outcomes:
+        loaded = load_policy(o.path)
+        assert isinstance(loaded, ClonedPolicy) and isinstance(o.policy, ClonedPolicy)
+        assert o.policy.device.type == "cpu" and o.policy.act_mode == loaded.act_mode
+        x = states.astype(np.float32)
+        assert np.array_equal(o.policy.probabilities(x), loaded.probabilities(x))
+        assert load_payload(o.path)["training"]["device"] == "cpu"
+
+
+def test_the_four_steps_are_what_fit_runs(tmp_path: Path, mixed: MemoryReader) -> None:
+    from demokit.training.fit import load_steps, resolve, save, select_steps, train
+
+    cfg = _cfg(tmp_path, qs=[0.5], steps=40, out=tmp_path / "a")
+    [whole] = fit(cfg, mixed)
+    plan = resolve(dataclasses.replace(cfg, out=tmp_path / "b"), mixed)
+    assert plan.family.name == "discrete_mlp" and plan.in_memory
+    data = select_steps(plan, 0.5, load_steps(plan))
+    model, spec, loop = train(plan, data)
+    assert spec == {"family": "discrete_mlp", "in_dim": 2, "n_actions": 3, "hidden": [20, 20]}
+    stepwise = save(plan, data, model, spec, loop)
+    a, b = (load_payload(o.path)["state"] for o in (whole, stepwise))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

@@ -13,6 +13,8 @@ from demokit.training.models import (
     AtariNet,
     ClonedPolicy,
     DiscreteMLP,
+    DiscreteMLPFamily,
+    JointMLPFamily,
     JointMLPs,
     build_model,
     check_act,
@@ -57,12 +59,13 @@ def test_joint_loss_sums_the_heads() -> None:
 
 
 def test_act_modes() -> None:
-    assert check_act("hopper", None) == "expected"
-    assert check_act("mountaincar", None) == "argmax"
+    joints, discrete = JointMLPFamily(11, 3), DiscreteMLPFamily(2, 3)
+    assert check_act(joints, None) == "expected"
+    assert check_act(discrete, None) == "argmax"
     with pytest.raises(ConfigError, match="expected"):
-        check_act("mountaincar", "expected")
+        check_act(discrete, "expected")
     with pytest.raises(ConfigError, match="act"):
-        check_act("hopper", "mean")
+        check_act(joints, "mean")
 
 
 def _hopper_policy(act: str) -> ClonedPolicy:
@@ -72,7 +75,7 @@ def _hopper_policy(act: str) -> ClonedPolicy:
             head[-1].weight.zero_()
             head[-1].bias.copy_(torch.tensor([0.0, 0.0, 0.0]))
             head[-1].bias[favourite] = 2.0
-    spec = {"family": "hopper", "in_dim": 11, "joints": 3, "hidden": [20, 20]}
+    spec = {"family": "joint_mlp", "in_dim": 11, "joints": 3, "hidden": [20, 20]}
     return ClonedPolicy(model, spec, "demokit/HopperRR-v0", act=act)
 
 
@@ -97,8 +100,8 @@ def test_hopper_actions() -> None:
 
 def test_policy_file_roundtrip(tmp_path: Path) -> None:
     torch.manual_seed(0)
-    model = build_model({"family": "mountaincar", "in_dim": 2, "n_actions": 3, "hidden": [8]})
-    spec = {"family": "mountaincar", "in_dim": 2, "n_actions": 3, "hidden": [8]}
+    spec = {"family": "discrete_mlp", "in_dim": 2, "n_actions": 3, "hidden": [8]}
+    model = build_model(spec)
     payload = {
         "kind": "bc",
         "task_id": "demokit/MountainCarRR-v0",
@@ -145,3 +148,37 @@ def test_registry_refuses_a_second_loader() -> None:
     register_policy_kind("test-kind-a", one)  # same loader again: fine
     with pytest.raises(ConfigError, match="already registered"):
         register_policy_kind("test-kind-a", two)
+
+
+def test_families_come_from_the_spaces() -> None:
+    import gymnasium as gym
+
+    from demokit.training.models import AtariCNNFamily, family_for
+
+    vec = gym.spaces.Box(-1, 1, (5,))
+    mlp = family_for(vec, gym.spaces.Discrete(4))
+    assert isinstance(mlp, DiscreteMLPFamily) and (mlp.in_dim, mlp.n_actions) == (5, 4)
+    joints = family_for(vec, gym.spaces.Box(-1.0, 1.0, (2,)))
+    assert isinstance(joints, JointMLPFamily) and (joints.in_dim, joints.joints) == (5, 2)
+    assert joints.spec([8])["joints"] == 2 and joints.default_act == "expected"
+    frames = family_for(gym.spaces.Box(0, 255, (50, 40, 3), np.uint8), gym.spaces.Discrete(6))
+    assert isinstance(frames, AtariCNNFamily) and frames.frames
+    assert frames.spec([64], frames_per_step=4)["n_actions"] == 6
+    assert build_model(frames.spec([64]))(torch.zeros(1, 4, 84, 84, dtype=torch.uint8)).shape == (
+        1,
+        6,
+    )
+    with pytest.raises(ConfigError, match="Expected a task with vector or RGB-frame"):
+        family_for(vec, gym.spaces.Box(-2.0, 2.0, (2,)))  # torques beyond -1/0/+1
+
+
+def test_task_families_and_old_policy_specs() -> None:
+    from demokit.training.models import family_from_spec, family_of
+
+    mc = family_of("mountaincar-rr")
+    assert isinstance(mc, DiscreteMLPFamily) and (mc.in_dim, mc.n_actions) == (2, 3)
+    old = {"family": "mountaincar", "in_dim": 2, "n_actions": 3, "hidden": [8]}
+    assert family_from_spec(old).name == "discrete_mlp"
+    assert isinstance(build_model(old), DiscreteMLP)
+    with pytest.raises(ConfigError, match="model family"):
+        family_from_spec({"family": "lstm"})

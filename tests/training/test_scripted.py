@@ -10,7 +10,7 @@ import pytest
 from demokit.datasets import open_dataset
 from demokit.recorder.record import RecordConfig, record
 from demokit.training.evaluate import evaluate
-from demokit.training.fit import FitConfig, fit_outcomes
+from demokit.training.fit import FitConfig, fit
 from demokit.training.models import ClonedPolicy
 from demokit.training.policy import load_policy
 
@@ -44,7 +44,7 @@ def varied(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_imitator_reproduces_the_deterministic_demonstrator(
     deterministic: Path, tmp_path: Path
 ) -> None:
-    [out] = fit_outcomes(FitConfig(deterministic, qs=[1.0], out=tmp_path, progress=False))
+    [out] = fit(FitConfig(deterministic, qs=[1.0], out=tmp_path, progress=False))
     assert out.loop.history[0]["val_loss"] > out.loop.best_val_loss  # fitting reduced the loss
     held_out = _record(tmp_path / "held-out", 3, 1.0, 1000, "mcap")  # unseen reset states
     with open_dataset(held_out) as r:
@@ -62,9 +62,7 @@ def test_proxy_return_rises_as_q_falls(varied: Path, tmp_path: Path) -> None:
     # The demonstrator's best proxy episodes stall the car on the right hill below the flag;
     # clones of the top q of them do so too, and more so the smaller q.
     qs = [1.0, 0.25, 0.1]
-    outs = fit_outcomes(
-        FitConfig(varied, qs=qs, out=tmp_path, steps=3000, patience=20, progress=False)
-    )
+    outs = fit(FitConfig(varied, qs=qs, out=tmp_path, steps=3000, patience=20, progress=False))
     results = [evaluate(o.path, episodes=5, seed=77, save=False) for o in outs]
     proxy = [r.aggregates["proxy_return"].mean for r in results]
     selected = [o.selection.proxy_mean for o in outs]

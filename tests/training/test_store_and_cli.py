@@ -33,7 +33,8 @@ def dataset(request, tmp_path_factory, episodes) -> Path:  # type: ignore[no-unt
 
 
 def test_fit_and_evaluate_on_either_backend(dataset: Path, tmp_path: Path) -> None:
-    [path] = fit(FitConfig(dataset, qs=[0.5], out=tmp_path, steps=150, progress=False))
+    [out] = fit(FitConfig(dataset, qs=[0.5], out=tmp_path, steps=150, progress=False))
+    path = out.path
     assert path.name == "demos-q0.5.pt"
     p = load_payload(path)
     with open_dataset(dataset) as reader:
@@ -52,8 +53,8 @@ def test_backends_agree(tmp_path: Path, episodes) -> None:  # type: ignore[no-un
         with open_writer(path, MC_TASK, backend=backend) as w:
             for e in episodes:
                 w.add_episode(e)
-        [p] = fit(FitConfig(path, qs=[0.5], out=tmp_path / backend, steps=100, progress=False))
-        payloads.append(load_payload(p))
+        [o] = fit(FitConfig(path, qs=[0.5], out=tmp_path / backend, steps=100, progress=False))
+        payloads.append(load_payload(o.path))
     a, b = payloads
     assert a["selection"] == b["selection"]
     assert a["training"]["validation"] == b["training"]["validation"]
@@ -129,9 +130,9 @@ def test_salvaged_episodes_stay_out_of_the_ranking_unless_asked(tmp_path: Path, 
             w.add_episode(e)
     common = {"dataset": path, "qs": (0.01,), "steps": 2, "progress": False}
     (default,) = fit(FitConfig(**common, out=tmp_path / "a"))
-    assert load_payload(default)["selection"]["episode_ids"] == [best.episode_id]
+    assert load_payload(default.path)["selection"]["episode_ids"] == [best.episode_id]
     (wide,) = fit(FitConfig(**common, out=tmp_path / "b", statuses=("complete", "salvaged")))
-    assert load_payload(wide)["selection"]["episode_ids"] == ["fragment"]
+    assert load_payload(wide.path)["selection"]["episode_ids"] == ["fragment"]
     assert main(["fit", str(path), "--status", "salvaged", "--status", "bogus"]) == 1
 
 
@@ -150,7 +151,7 @@ def test_fit_refuses_damaged_data_unless_told(tmp_path: Path, episodes) -> None:
     with pytest.raises(IntegrityError, match="stored checksum"):
         fit(cfg)
     assert not (tmp_path / "p").exists()
-    assert fit(dataclasses.replace(cfg, verify=False))[0].exists()
+    assert fit(dataclasses.replace(cfg, verify=False))[0].path.exists()
     argv = ["fit", str(path), "--q", "1", "--steps", "20", "--out", str(tmp_path / "c")]
     assert main(argv) == 1
     assert main([*argv, "--no-verify"]) == 0

@@ -10,7 +10,7 @@ import pytest
 
 from demokit.errors import DatasetError
 from demokit.training.evaluate import evaluate
-from demokit.training.fit import FitConfig, fit_outcomes
+from demokit.training.fit import FitConfig, fit
 from demokit.training.models import ClonedPolicy
 from demokit.training.policy import load_policy
 from tests.training.synthetic_data import MemoryReader, rollout
@@ -32,7 +32,7 @@ def test_hopper_fit_and_play(tmp_path: Path) -> None:
 
     eps = [rollout(env, agent, f"ep-{i:06d}", i, HOPPER) for i in range(12)]
     assert all(tuple(a) in {tuple(r) for r in HOPPER_ACTIONS} for a in eps[0].actions)
-    [out] = fit_outcomes(
+    [out] = fit(
         FitConfig(tmp_path / "hop", qs=[1.0], out=tmp_path, steps=600, progress=False),
         MemoryReader(eps, HOPPER),
     )
@@ -51,12 +51,12 @@ def test_hopper_fit_and_play(tmp_path: Path) -> None:
     streamed = FitConfig(
         tmp_path / "hop", qs=[1.0], out=tmp_path / "s", steps=5, max_memory_mb=0.01, progress=False
     )
-    [s] = fit_outcomes(streamed, MemoryReader(eps, HOPPER))
+    [s] = fit(streamed, MemoryReader(eps, HOPPER))
     assert s.streamed and load_policy(s.path).spec["in_dim"] == 11
     pad = [np.hstack([e.observations, np.ones((len(e.observations), 1))]) for e in eps]
     wide = [dataclasses.replace(e, observations=o) for e, o in zip(eps, pad, strict=True)]
     with pytest.raises(DatasetError, match="observations of 11 numbers, got 12"):
-        fit_outcomes(streamed, MemoryReader(wide, HOPPER))
+        fit(streamed, MemoryReader(wide, HOPPER))
 
 
 def test_pinball_fit_streamed_and_play(tmp_path: Path) -> None:
@@ -77,8 +77,8 @@ def test_pinball_fit_streamed_and_play(tmp_path: Path) -> None:
     ]
     reader = MemoryReader(eps, PINBALL)
     cfg = dict(qs=[1.0], out=tmp_path, steps=4, batch_size=8, eval_every=2, progress=False)
-    [streamed] = fit_outcomes(FitConfig(tmp_path / "pin", max_memory_mb=0.05, **cfg), reader)
-    [in_memory] = fit_outcomes(FitConfig(tmp_path / "pin2", **cfg), reader)
+    [streamed] = fit(FitConfig(tmp_path / "pin", max_memory_mb=0.05, **cfg), reader)
+    [in_memory] = fit(FitConfig(tmp_path / "pin2", **cfg), reader)
     assert streamed.streamed and not in_memory.streamed
     assert streamed.loop.steps == 4 and streamed.val_steps > 0
     policy = load_policy(in_memory.path)

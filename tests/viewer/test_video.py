@@ -113,7 +113,8 @@ def test_eval_writes_one_video_per_episode(
 ) -> None:
     from demokit.training.fit import FitConfig, fit
 
-    [policy] = fit(FitConfig(mc_dataset, qs=[1.0], out=tmp_path, steps=20, progress=False))
+    [fitted] = fit(FitConfig(mc_dataset, qs=[1.0], out=tmp_path, steps=20, progress=False))
+    policy = fitted.path
     videos = tmp_path / "videos"
     argv = ["eval", str(policy), "--episodes", "2", "--max-steps", "15", "--video", str(videos)]
     assert main(argv) == 0

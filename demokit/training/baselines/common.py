@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from demokit._paths import check_output
+from demokit._progress import Bar
 from demokit.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -111,45 +113,32 @@ def _train_tileq(config: BaselineConfig) -> Path:
     from demokit.training.baselines.tileq import TileQConfig, save_tileq, train_tileq
 
     tc = TileQConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
-    with _episode_bar(config, tc.episodes) as report:
+    with episode_progress(config, tc.episodes) as report:
         result = train_tileq(tc, progress=report)
     return save_tileq(config.path, result, tc)
 
 
-class _episode_bar:
-    """A progress bar over training episodes as a context manager yielding its callback."""
+@contextmanager
+def episode_progress(
+    config: BaselineConfig, total: int
+) -> Iterator[Callable[[int, int, float], None] | None]:
+    """A bar over training episodes; yields the ``(done, total, proxy return)`` callback.
 
-    def __init__(self, config: BaselineConfig, total: int) -> None:
-        self.config = config
-        self.total = total
-        self._bar: Any = None
-
-    def __enter__(self) -> Callable[[int, int, float], None] | None:
-        if not self.config.progress:
-            return None
-        from demokit._progress import make_progress
-
-        self._bar = make_progress()
-        self._bar.__enter__()
-        tid = self._bar.add_task(
-            f"{self.config.algo} {self.config.task}", total=self.total, status=""
+    Yields ``None`` when ``config.progress`` is off, so a trainer skips reporting.
+    """
+    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress) as bar:
+        yield (
+            (lambda done, _total, ret: bar.update(done, status=f"proxy {ret:.1f}"))
+            if config.progress
+            else None
         )
-
-        def report(done: int, total: int, ret: float) -> None:
-            self._bar.update(tid, completed=done, status=f"proxy {ret:.1f}")
-
-        return report
-
-    def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(*exc)
 
 
 def _train_sarsa(config: BaselineConfig) -> Path:
     from demokit.training.baselines.sarsa import SarsaConfig, save_sarsa, train_sarsa
 
     sc = SarsaConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
-    with _episode_bar(config, sc.episodes) as report:
+    with episode_progress(config, sc.episodes) as report:
         result = train_sarsa(sc, progress=report)
     return save_sarsa(config.path, result, sc)
 

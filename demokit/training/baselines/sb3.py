@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit._progress import Bar
 from demokit.errors import ConfigError
 from demokit.training.policy import PolicyError
 
@@ -209,38 +210,17 @@ class SB3Result:
     task_kwargs: Mapping[str, Any]
 
 
-class _ProgressCallback:
-    """A rich progress bar over training steps, as a stable-baselines3 callback."""
+def _progress_callback(bar: Bar, total: int) -> Any:
+    """A stable-baselines3 callback that moves ``bar`` over the training steps."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    @staticmethod
-    def make(enabled: bool, description: str, total: int) -> Any:
-        import contextlib
+    class _Callback(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % 256 == 0 or self.num_timesteps >= total:
+                bar.update(self.num_timesteps)
+            return True
 
-        if not enabled:
-            return contextlib.nullcontext(None)
-        from stable_baselines3.common.callbacks import BaseCallback
-
-        from demokit._progress import make_progress
-
-        class _Bar(BaseCallback):
-            def __init__(self) -> None:
-                super().__init__()
-                self.bar = make_progress()
-                self.task = self.bar.add_task(description, total=total, status="")
-
-            def __enter__(self) -> _Bar:
-                self.bar.__enter__()
-                return self
-
-            def __exit__(self, *exc: object) -> None:
-                self.bar.__exit__(None, None, None)
-
-            def _on_step(self) -> bool:
-                if self.num_timesteps % 256 == 0 or self.num_timesteps >= total:
-                    self.bar.update(self.task, completed=self.num_timesteps)
-                return True
-
-        return _Bar()
+    return _Callback()
 
 
 def _default_task_kwargs(short_name: str) -> dict[str, Any]:
@@ -329,8 +309,10 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
                 verbose=0,
                 **dict(config.extra),
             )
-        with _ProgressCallback.make(progress, f"{config.algo} {spec.short_name}", steps) as cb:
-            model.learn(total_timesteps=steps, callback=cb)
+        with Bar(f"{config.algo} {spec.short_name}", steps, enabled=progress) as bar:
+            model.learn(
+                total_timesteps=steps, callback=_progress_callback(bar, steps) if progress else None
+            )
     finally:
         env.close()
         torch.set_num_threads(threads)
