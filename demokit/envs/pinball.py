@@ -71,15 +71,17 @@ ARRAY_ATTRIBUTES: dict[str, dict[str, Any]] = {
     },
 }
 
-#: Full ALE id (0..17) -> minimal action index (0..8). The 9 minimal ids map to
-#: themselves. The game ignores diagonal joystick positions: on 40 emulator
-#: states spread over play, each of the eight diagonal ids (with or without
-#: FIRE) left RAM and screen exactly as NOOP did (NOOP and FIRE were identical
-#: there too). Plain diagonals map to NOOP, diagonals with FIRE to FIRE (the
-#: button is kept). DOWNFIRE matched no minimal action exactly (it differed in
-#: 1 of the 40 states) and maps to DOWN, the plunger.
+#: Full ALE id (0..17) -> minimal action index (0..8), by what each id does in
+#: the emulator. The 9 minimal ids map to themselves. The game ignores
+#: diagonal joystick positions: from the same emulator states, each of the
+#: eight diagonal ids left RAM and screen exactly as NOOP did (those with FIRE
+#: exactly as FIRE). DOWNFIRE launches the ball: with the plunger pulled (DOWN
+#: held before) it does exactly what FIRE does, and DOWN, which keeps the ball
+#: on the plunger, never launches it; so it maps to FIRE. Only with the
+#: plunger at rest does DOWNFIRE differ from FIRE (it pulls and releases in
+#: one press, which no single minimal action does). The tests replay all of it.
 FULL_TO_MINIMAL: np.ndarray = np.array(
-    [0, 1, 2, 3, 4, 5, 0, 0, 0, 0, 6, 7, 8, 5, 1, 1, 1, 1], dtype=np.int64
+    [0, 1, 2, 3, 4, 5, 0, 0, 0, 0, 6, 7, 8, 1, 1, 1, 1, 1], dtype=np.int64
 )
 FULL_TO_MINIMAL.setflags(write=False)
 

@@ -95,29 +95,52 @@ def test_full_to_minimal_is_explicit_and_faithful() -> None:
     assert FULL_TO_MINIMAL.shape == (18,) and len(FULL_ACTION_NAMES) == 18
     for index, ale_id in enumerate(MINIMAL_ACTIONS):
         assert FULL_TO_MINIMAL[ale_id] == index
-    # Every mapped id behaves as its minimal action in the emulator (DOWNFIRE excepted).
+    # From the same emulator states, every full id behaves as the minimal action it
+    # maps to: same RAM and screen after holding it and then letting go.
     ale = ale_py.ALEInterface()
     ale.setLoggerMode(ale_py.LoggerMode.Error)
     ale.setInt("random_seed", 0)
     ale.setFloat("repeat_action_probability", 0.0)
     ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
     full = ale.getLegalActionSet()
+    at_rest = ale.cloneState()  # a new ball on the plunger, the plunger not pulled
+    pulled = []
+    for hold in (1, 5, 30):  # the plunger pulled by DOWN for a while
+        ale.restoreState(at_rest)
+        for _ in range(hold):
+            ale.act(full[5])
+        pulled.append(ale.cloneState())
+    ale.restoreState(at_rest)
     rng = np.random.default_rng(0)
-    states = []
+    in_play = []
     for t in range(2400):
         ale.act(full[int(MINIMAL_ACTIONS[rng.integers(9)])])
         if t % 300 == 299:
-            states.append(ale.cloneState())
+            in_play.append(ale.cloneState())
 
-    def after(state, action) -> bytes:
+    def after(state: Any, action: Any) -> bytes:
         ale.restoreState(state)
         for _ in range(8):
             ale.act(action)
+        for _ in range(30):
+            ale.act(full[0])
         return ale.getRAM().tobytes() + ale.getScreen().tobytes()
 
+    def ball_y(state: Any, action: Any) -> int:
+        after(state, action)
+        return int(ale.getRAM()[RAM_BALL_Y])
+
+    states = [at_rest, *pulled, *in_play]
+    outcome = [[after(state, full[a]) for a in range(18)] for state in states]
     for ale_id, name in enumerate(FULL_ACTION_NAMES):
-        if name == "DOWNFIRE":
-            continue
-        mapped = full[int(MINIMAL_ACTIONS[FULL_TO_MINIMAL[ale_id]])]
-        for state in states:
-            assert after(state, full[ale_id]) == after(state, mapped), name
+        mapped = int(MINIMAL_ACTIONS[FULL_TO_MINIMAL[ale_id]])
+        for k in range(1 if name == "DOWNFIRE" else 0, len(states)):
+            assert outcome[k][ale_id] == outcome[k][mapped], (name, k)
+    # DOWNFIRE launches the ball, DOWN keeps it on the plunger: mapping it to DOWN
+    # would turn every launch of a recording into a wait.
+    rest_y = ball_y(at_rest, full[0])
+    assert ball_y(at_rest, full[13]) != rest_y
+    for state in pulled:
+        assert ball_y(state, full[13]) != rest_y
+        assert ball_y(state, full[5]) == rest_y
+    assert all(row[13] != row[5] for row in outcome[1:4])

@@ -1,6 +1,7 @@
 """Importing Atari Grand Challenge trajectories into a demokit dataset.
 
-:func:`import_agc` runs in two phases. The *scan* reads every trajectory file
+:func:`import_agc` runs in two phases. The *scan*
+(:func:`~demokit.datasets.agc.scan.scan`) reads every trajectory file
 of the game, checks it (:func:`~demokit.datasets.agc.parse.read_trajectory`),
 checks that its screens are present (:func:`~demokit.datasets.agc.screens.list_screens`)
 and that its ``db traj id`` is not a duplicate, and applies the filters. The
@@ -25,311 +26,36 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from demokit._paths import check_output
-from demokit.datasets.agc.games import (
-    SCORE_REWARD_VERSION,
-    GameInfo,
-    action_table,
-    game_info,
+from demokit.datasets.agc.config import (
+    AGC_FPS,
+    ROW_STATUSES,
+    ImportConfig,
+    ImportReport,
+    ProgressFn,
+    ReportRow,
 )
-from demokit.datasets.agc.parse import AGCProblemError, Trajectory, read_trajectory
-from demokit.datasets.agc.screens import (
-    DEFAULT_BATCH,
-    DecodeSpec,
-    Job,
-    ScreenPipeline,
-    available_cores,
-    list_screens,
+from demokit.datasets.agc.games import GameInfo, action_table, game_info
+from demokit.datasets.agc.palette import PaletteMap, colour_of
+from demokit.datasets.agc.parse import AGCProblemError
+from demokit.datasets.agc.scan import (
+    Planned,
+    episode_id_for,
+    find_sources,
+    relative,
+    relocate,
+    row_order,
+    scan,
+    task_settings,
 )
-from demokit.errors import AGCFormatError, ConfigError
-
-#: Frame rate of the recordings (one row per emulator frame).
-AGC_FPS = 60.0
-#: Row statuses of an :class:`ImportReport`.
-ROW_STATUSES: tuple[str, ...] = ("imported", "present", "filtered", "skipped")
-
-#: Progress callback: (frames done, frames to do).
-ProgressFn = Callable[[int, int], None]
-
-
-@dataclass
-class ImportConfig:
-    """What :func:`import_agc` imports, and how.
-
-    Attributes:
-        root: A release folder (with ``trajectories/`` and ``screens/``), a
-            folder holding release folders, a game's ``trajectories/<game>``
-            folder, or a folder with ``trajectories/`` and ``screens/`` of one game.
-        game: The game to import (folder name, e.g. ``pinball``).
-        out: The dataset to write (default ``agc-<game>`` in the current folder);
-            a ``.h5`` path selects the hdf5 backend.
-        strict: Stop at the first problem instead of skipping the trajectory.
-        max_frames: Keep at most this many rows (and screens) of each trajectory.
-        min_score: Import only trajectories whose final score is at least this.
-        only_terminal: Import only trajectories whose last row is terminal.
-        palette: ``"ale"`` maps screen colours to the emulator's; ``"keep"``
-            stores them unchanged. Default: ``ale`` for Video Pinball, else ``keep``.
-        workers: Processes decoding screens (default: the cores available; 1 =
-            decode in this process).
-        bumper_penalty: λ of Video Pinball's true reward (default: the task's).
-        backend: ``"mcap"`` or ``"hdf5"`` (default: from ``out``).
-        batch_size: Screens per decoding batch.
-        limit: Import only the first N trajectories (in release-folder and id order)
-            that pass the checks and filters; those already present count too, so a
-            re-run with a larger N imports the next ones.
-    """
-
-    root: Path
-    game: str = "pinball"
-    out: Path | None = None
-    strict: bool = False
-    max_frames: int | None = None
-    min_score: float | None = None
-    only_terminal: bool = False
-    palette: str | None = None
-    workers: int | None = None
-    bumper_penalty: float | None = None
-    backend: str | None = None
-    batch_size: int = DEFAULT_BATCH
-    limit: int | None = None
-
-    def __post_init__(self) -> None:
-        self.root = Path(self.root)
-        info = game_info(self.game)
-        self.game = info.folder
-        if self.out is None:
-            self.out = Path(f"agc-{self.game}")
-        self.out = Path(self.out)
-        if self.palette is None:
-            self.palette = "ale" if self.game == "pinball" else "keep"
-        if self.palette not in ("ale", "keep"):
-            raise ConfigError(f"Expected palette 'ale' or 'keep', got {self.palette!r}")
-        if self.max_frames is not None and int(self.max_frames) < 2:
-            raise ConfigError(
-                f"Expected max_frames >= 2 (an episode needs two screens), got {self.max_frames!r}"
-            )
-        if self.min_score is not None and not np.isfinite(float(self.min_score)):
-            raise ConfigError(f"Expected a finite min_score, got {self.min_score!r}")
-        if self.workers is None:
-            self.workers = available_cores()
-        if int(self.workers) < 1:
-            raise ConfigError(f"Expected workers >= 1, got {self.workers!r}")
-        if self.bumper_penalty is not None:
-            if self.game != "pinball":
-                raise ConfigError(
-                    f"Expected --bumper-penalty only for pinball, got it for {self.game!r}"
-                )
-            lam = float(self.bumper_penalty)
-            if not (np.isfinite(lam) and lam >= 0):
-                raise ConfigError(f"Expected bumper_penalty >= 0, got {self.bumper_penalty!r}")
-        if int(self.batch_size) < 1:
-            raise ConfigError(f"Expected batch_size >= 1, got {self.batch_size!r}")
-        if self.limit is not None and int(self.limit) < 1:
-            raise ConfigError(f"Expected --limit >= 1 (trajectories to import), got {self.limit!r}")
-
-
-@dataclass(frozen=True)
-class ReportRow:
-    """What happened to one trajectory.
-
-    Attributes:
-        trajectory: ``<release folder>/<game>/<id>``.
-        status: One of :data:`ROW_STATUSES`.
-        reason: Why it was skipped or filtered ("" when imported).
-        location: ``file:line`` or the file where the problem was found.
-        frames: Rows imported (or that would have been).
-        episode_id: The episode it is stored as, when imported or present.
-        kind: The problem kind for skipped rows (see :class:`AGCProblemError`).
-    """
-
-    trajectory: str
-    status: str
-    reason: str = ""
-    location: str = ""
-    frames: int = 0
-    episode_id: str | None = None
-    kind: str = ""
-
-
-@dataclass
-class ImportReport:
-    """The outcome of :func:`import_agc`: one row per trajectory file found."""
-
-    out: Path
-    game: str
-    task_id: str
-    rows: list[ReportRow] = field(default_factory=list)
-    seconds: float = 0.0
-
-    def by_status(self, status: str) -> list[ReportRow]:
-        """The rows with one status."""
-        return [r for r in self.rows if r.status == status]
-
-    @property
-    def imported(self) -> list[ReportRow]:
-        return self.by_status("imported")
-
-    @property
-    def skipped(self) -> list[ReportRow]:
-        return self.by_status("skipped")
-
-    @property
-    def replaced(self) -> list[ReportRow]:
-        """Imported rows that replaced an incomplete or different copy of themselves."""
-        return [r for r in self.imported if r.reason.startswith("replaced")]
-
-    @property
-    def ok(self) -> bool:
-        """Whether the output holds any of the trajectories asked for (imported or present)."""
-        return bool(self.imported or self.by_status("present"))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The report as JSON-serialisable data: counts, frames, speed and every row."""
-        return {
-            "out": str(self.out),
-            "game": self.game,
-            "task_id": self.task_id,
-            "ok": self.ok,
-            "counts": {s: len(self.by_status(s)) for s in ROW_STATUSES},
-            "replaced": len(self.replaced),
-            "frames_imported": self.frames_imported,
-            "seconds": round(self.seconds, 3),
-            "frames_per_second": round(self.frames_per_second, 1),
-            "rows": [
-                {
-                    "trajectory": r.trajectory,
-                    "status": r.status,
-                    "reason": r.reason,
-                    "location": r.location,
-                    "frames": r.frames,
-                    "episode_id": r.episode_id,
-                    "kind": r.kind,
-                }
-                for r in self.rows
-            ],
-        }
-
-    @property
-    def frames_imported(self) -> int:
-        return sum(r.frames for r in self.imported)
-
-    @property
-    def frames_per_second(self) -> float:
-        return self.frames_imported / self.seconds if self.seconds > 0 else 0.0
-
-    def summary(self) -> str:
-        """One line: counts per status, frames and speed."""
-        counts = ", ".join(f"{len(self.by_status(s))} {s}" for s in ROW_STATUSES)
-        if self.replaced:
-            counts += f" ({len(self.replaced)} replacing incomplete or different copies)"
-        return (
-            f"{self.game} -> {self.out} ({self.task_id}): {counts}; "
-            f"{self.frames_imported} frames in {self.seconds:.1f} s "
-            f"({self.frames_per_second:.0f} frames/s)"
-        )
-
-    def table(self, all_rows: bool = False) -> Any:
-        """A :class:`rich.table.Table` of the trajectories (by default: not imported ones,
-        plus a count of the imported)."""
-        from rich.table import Table
-
-        table = Table(title=self.summary(), title_justify="left")
-        for col in ("trajectory", "status", "frames", "why", "where"):
-            table.add_column(col, overflow="fold")
-        for row in self.rows:
-            if row.status == "imported" and not all_rows:
-                continue
-            table.add_row(row.trajectory, row.status, str(row.frames), row.reason, row.location)
-        if not all_rows and self.imported:
-            table.add_row(
-                f"({len(self.imported)} trajectories)",
-                "imported",
-                str(self.frames_imported),
-                "",
-                "",
-            )
-        return table
-
-
-@dataclass(frozen=True)
-class _Source:
-    """One release folder's trajectories and screens of the game."""
-
-    label: str
-    root: Path
-    trajectories: Path
-    screens: Path
-
-
-@dataclass
-class _Planned:
-    source: _Source
-    trajectory: Trajectory
-    screens: list[Path]
-    episode_id: str
-    rows_total: int
-    row_label: str
-    replaces: str = ""  # why the copy already in the dataset is replaced ("" when none)
-
-
-def find_sources(root: Path, game: str) -> list[_Source]:
-    """The release folders under ``root`` that hold ``game`` (see :class:`ImportConfig`).
-
-    Raises:
-        AGCFormatError: Nothing of the game is found.
-    """
-    root = Path(root)
-
-    def release(r: Path) -> _Source | None:
-        t, s = r / "trajectories" / game, r / "screens" / game
-        if t.is_dir():
-            return _Source(r.name or str(r), r, t, s)
-        t, s = r / "trajectories", r / "screens"
-        if t.is_dir() and any(p.suffix == ".txt" for p in t.iterdir()):
-            return _Source(r.name or str(r), r, t, s)
-        return None
-
-    if root.name == game and root.parent.name in ("trajectories", "screens"):
-        found = release(root.parent.parent)
-        if found:
-            return [found]
-    own = release(root)
-    if own:
-        return [own]
-    if root.is_dir():
-        subs = [release(p) for p in sorted(root.iterdir()) if p.is_dir()]
-        found_subs = [s for s in subs if s is not None]
-        if found_subs:
-            return found_subs
-    raise AGCFormatError(
-        f"Expected {root} to hold trajectories/{game}/ and screens/{game}/ (a release folder) "
-        f"or release folders that do, got neither; point ROOT at the unpacked release"
-    )
-
-
-def _trajectory_files(folder: Path) -> list[tuple[int | None, Path]]:
-    files = [p for p in folder.iterdir() if p.suffix == ".txt" and p.is_file()]
-    numbered = [(int(p.stem) if p.stem.isdigit() else None, p) for p in files]
-    return sorted(numbered, key=lambda x: (x[0] is None, x[0] or 0, x[1].name))
-
-
-def episode_id_for(release: str, game: str, traj_id: int) -> str:
-    """The episode id of a trajectory, e.g. ``agc-v2-pinball-000123``."""
-    return f"agc-{release}-{game}-{traj_id:06d}"
-
-
-def _relative(path: Path, root: Path) -> str:
-    try:
-        return path.relative_to(root.parent).as_posix()
-    except ValueError:
-        return path.name
+from demokit.datasets.agc.screens import DecodeSpec, Job, ScreenPipeline
+from demokit.errors import AGCFormatError
 
 
 def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> ImportReport:
@@ -353,7 +79,13 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
     game = game_info(config.game)
     assert config.out is not None and config.workers is not None
     out = check_output(config.out, "--out")
-    report = ImportReport(out=out, game=game.folder, task_id=game.task_id)
+    report = ImportReport(
+        out=out,
+        game=game.folder,
+        task_id=game.task_id,
+        action_table=action_table(game).tolist(),
+        minimal_actions=list(game.minimal_actions),
+    )
 
     existing: dict[str, Any] = {}
     if out.exists():
@@ -361,11 +93,11 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
 
         with open_dataset(out) as reader:
             existing = {info.episode_id: info for info in reader.episodes}
-    planned = _scan(config, game, existing, report)
+    planned = scan(config, game, existing, report)
 
     if not planned:
         report.seconds = time.perf_counter() - t0
-        report.rows.sort(key=_row_order)
+        report.rows.sort(key=row_order)
         return report
     parent = out.parent if str(out.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
@@ -385,157 +117,14 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
                     shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
         if ok:
             report.seconds = time.perf_counter() - t0
-    report.rows.sort(key=_row_order)
+    report.rows.sort(key=row_order)
     return report
-
-
-def task_settings(config: ImportConfig, game: GameInfo) -> tuple[dict[str, Any], str]:
-    """The task kwargs and reward version an import stores with every episode."""
-    kwargs: dict[str, Any] = {"frameskip": 1, "repeat_action_probability": 0.0}
-    if game.is_task:
-        from demokit.envs import resolve_task
-        from demokit.envs.pinball import DEFAULT_BUMPER_PENALTY, PLAY_KWARGS
-
-        kwargs = dict(PLAY_KWARGS)  # human play at 60 Hz, as the dataset was recorded
-        lam = config.bumper_penalty
-        kwargs["bumper_penalty"] = float(DEFAULT_BUMPER_PENALTY if lam is None else lam)
-        return kwargs, str(resolve_task(game.task_id).reward_version)
-    kwargs["full_action_space"] = False
-    return kwargs, SCORE_REWARD_VERSION
-
-
-def _difference(info: Any, traj: Trajectory, n: int, config: ImportConfig, game: GameInfo) -> str:
-    """Why the stored copy of a trajectory is not the one this import would write ("" if it is).
-
-    A copy is present when it is complete (not salvaged, closed with its screens'
-    digest), has the rows asked for, comes from the same file (its SHA-256) and was
-    imported with the same palette, task settings and reward version.
-    """
-    from demokit._atomic import to_jsonable
-
-    meta = info.metadata
-    extra = meta.extra
-    kwargs, version = task_settings(config, game)
-    if meta.status == "salvaged" or "screens_sha256" not in extra:
-        return f"replaced an interrupted copy ({info.length} of {n - 1} steps)"
-    if info.length != n - 1 or extra.get("rows") != n:
-        return f"replaced a copy of {extra.get('rows')} rows by {n} rows"
-    if extra.get("source_sha256") != traj.sha256:
-        return "replaced a copy of another version of the trajectory file (SHA-256 differs)"
-    if extra.get("palette") != config.palette:
-        return f"replaced a copy with palette {extra.get('palette')!r} by {config.palette!r}"
-    if to_jsonable(meta.task_kwargs) != to_jsonable(kwargs) or meta.reward_version != version:
-        return "replaced a copy with other task settings or reward version"
-    return ""
-
-
-def _row_order(row: ReportRow) -> tuple[str, str, int, str]:
-    release, _, rest = row.trajectory.partition("/")
-    game, _, stem = rest.partition("/")
-    return (release, game, int(stem) if stem.isdigit() else -1, stem)
-
-
-def _scan(
-    config: ImportConfig, game: GameInfo, existing: dict[str, Any], report: ImportReport
-) -> list[_Planned]:
-    planned: list[_Planned] = []
-    accepted = 0
-    for source in find_sources(config.root, game.folder):
-        if config.limit is not None and accepted >= config.limit:
-            break
-        first_db: dict[tuple[str, int], str] = {}
-        for traj_id, path in _trajectory_files(source.trajectories):
-            if config.limit is not None and accepted >= config.limit:
-                break
-            label = f"{source.label}/{game.folder}/{path.stem}"
-            rel = _relative(path, source.root)
-            try:
-                if traj_id is None:
-                    raise AGCProblemError(
-                        "name", rel, None, "expected a trajectory file named <id>.txt"
-                    )
-                traj = read_trajectory(path, game=game.folder)
-                if traj.num_rows < 2:
-                    raise AGCProblemError(
-                        "empty", rel, 3, "expected at least 2 rows (an episode needs 2 screens)"
-                    )
-                key = (traj.release, traj.db_traj_id)
-                if key in first_db:
-                    raise AGCProblemError(
-                        "duplicate",
-                        rel,
-                        1,
-                        f"duplicate db traj id {traj.db_traj_id}: first seen in {first_db[key]}",
-                    )
-                first_db[key] = rel
-                screens = list_screens(source.screens / str(traj_id), traj.num_rows)
-            except AGCProblemError as exc:
-                problem = _relocate(exc, path, rel, source)
-                if config.strict:
-                    raise AGCFormatError(
-                        f"{problem} (stopped by --strict; nothing was imported)"
-                    ) from None
-                report.rows.append(
-                    ReportRow(label, "skipped", problem.detail, problem.location, kind=problem.kind)
-                )
-                continue
-            rows_total = traj.num_rows
-            n = rows_total if config.max_frames is None else min(rows_total, config.max_frames)
-            eid = episode_id_for(traj.release, game.folder, traj.traj_id)
-            if config.only_terminal and not traj.ends_terminal:
-                report.rows.append(
-                    ReportRow(label, "filtered", "last row is not terminal", rel, n, kind="filter")
-                )
-                continue
-            if config.min_score is not None and traj.final_score < config.min_score:
-                report.rows.append(
-                    ReportRow(
-                        label,
-                        "filtered",
-                        f"final score {traj.final_score} < {config.min_score:g}",
-                        rel,
-                        n,
-                        kind="filter",
-                    )
-                )
-                continue
-            accepted += 1
-            replaces = ""
-            if eid in existing:
-                replaces = _difference(existing[eid], traj, n, config, game)
-                if not replaces:
-                    report.rows.append(
-                        ReportRow(label, "present", "already in the dataset", rel, n, eid)
-                    )
-                    continue
-            planned.append(_Planned(source, traj, screens[:n], eid, rows_total, label, replaces))
-    # Ids must be unique across sources too (two copies of one release).
-    seen: set[str] = set()
-    unique: list[_Planned] = []
-    for p in planned:
-        if p.episode_id in seen:
-            report.rows.append(
-                ReportRow(p.row_label, "present", "same release and id in another folder",
-                          _relative(Path(p.trajectory.source), p.source.root), len(p.screens),
-                          p.episode_id)
-            )  # fmt: skip
-            continue
-        seen.add(p.episode_id)
-        unique.append(p)
-    return unique
-
-
-def _relocate(exc: AGCProblemError, path: Path, rel: str, source: _Source) -> AGCProblemError:
-    """The problem with its file named relative to the release's parent folder."""
-    file = exc.file
-    file = rel if file in (str(path), rel) and rel else _relative(Path(file), source.root)
-    return AGCProblemError(exc.kind, file, exc.line, exc.detail)
 
 
 class _Episode:
     """Streams one planned trajectory into the writer, batch by batch."""
 
-    def __init__(self, config: ImportConfig, game: GameInfo, plan: _Planned, table: np.ndarray):
+    def __init__(self, config: ImportConfig, game: GameInfo, plan: Planned, table: np.ndarray):
         self.plan = plan
         traj = plan.trajectory
         n = len(plan.screens)
@@ -574,7 +163,7 @@ class _Episode:
             "game": self.game.folder,
             "trajectory_id": traj.traj_id,
             "db_traj_id": traj.db_traj_id,
-            "source_file": _relative(Path(traj.source), plan.source.root),
+            "source_file": relative(Path(traj.source), plan.source.root),
             "source_sha256": traj.sha256,
             "rows": self.n,
             "rows_in_file": plan.rows_total,
@@ -674,7 +263,7 @@ class _Episode:
 def _import_planned(
     config: ImportConfig,
     game: GameInfo,
-    planned: list[_Planned],
+    planned: list[Planned],
     dataset: Any,
     report: ImportReport,
     progress: ProgressFn | None,
@@ -685,6 +274,7 @@ def _import_planned(
         bumper=game.is_task,
     )
     total = sum(len(p.screens) for p in planned)
+    palette = PaletteMap.for_game(game.folder, spec.max_distance) if spec.palette_game else None
     done = 0
     if progress:
         progress(0, total)
@@ -710,7 +300,7 @@ def _import_planned(
                 if isinstance(result, AGCProblemError):
                     current.discard()
                     failed.add(batch.key)
-                    problem = _relocate(result, Path(plan.trajectory.source), "", plan.source)
+                    problem = relocate(result, Path(plan.trajectory.source), "", plan.source)
                     if config.strict:
                         raise AGCFormatError(
                             f"{problem} (stopped by --strict; {len(report.imported)} "
@@ -743,8 +333,12 @@ def _import_planned(
                     progress(done, total)
                 if batch.last:
                     current.finish()
+                    report.add_actions(current.full[: current.n - 1])
+                    if palette is not None:
+                        flagged = sorted(current.unmapped | current.ambiguous)
+                        report.add_colours([palette.match(colour_of(c)) for c in flagged])
                     report.rows.append(
-                        ReportRow(plan.row_label, "imported", plan.replaces, _relative(
+                        ReportRow(plan.row_label, "imported", plan.replaces, relative(
                             Path(plan.trajectory.source), plan.source.root),
                             len(plan.screens), plan.episode_id)
                     )  # fmt: skip

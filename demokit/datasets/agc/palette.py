@@ -68,6 +68,12 @@ DEFAULT_MAX_DISTANCE = 30.0
 #: farther (the game's colours are the likelier ones).
 PREFERENCE_MARGIN = 2.0
 
+#: A mapping is *uncertain* when another palette colour lies less than this many times as far
+#: from the screen colour as the chosen one. With 2, an unflagged mapping can be wrong only
+#: if the screen colour moved by at least 2/3 of the distance between its true colour and
+#: the chosen one (see :class:`PaletteMap`).
+AMBIGUITY_RATIO = 2.0
+
 _UNSEEN = np.uint16(0xFFFF)
 _MAX_POINT_COLOURS = 256
 _MAX_TABLES = 4096
@@ -83,6 +89,51 @@ def palette_colours(indices: Sequence[int]) -> np.ndarray:
     return NTSC_PALETTE[idx // 2]
 
 
+@dataclass(frozen=True)
+class ColourMatch:
+    """How one screen colour maps to ALE's palette (colours as ``0xRRGGBB``).
+
+    Attributes:
+        screen: The screen colour.
+        ale: The ALE colour chosen.
+        distance: Euclidean distance between the two, in RGB levels.
+        runner_up: The nearest palette colour other than the chosen one.
+        runner_up_distance: Its distance from the screen colour.
+        status: ``"mapped"``, ``"uncertain"`` (the runner-up is less than
+            :data:`AMBIGUITY_RATIO` times as far) or ``"unmapped"`` (farther than
+            the map's ``max_distance``: the colour is kept).
+    """
+
+    screen: int
+    ale: int
+    distance: float
+    runner_up: int
+    runner_up_distance: float
+    status: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """The match as JSON-serialisable data, colours as ``#rrggbb``."""
+        return {
+            "screen": f"#{self.screen:06x}",
+            "ale": f"#{self.ale:06x}",
+            "distance": round(self.distance, 2),
+            "runner_up": f"#{self.runner_up:06x}",
+            "runner_up_distance": round(self.runner_up_distance, 2),
+            "status": self.status,
+        }
+
+    def describe(self) -> str:
+        """One line: ``#ecc95a -> #ecc860 (6.1 levels; #e8cc63 at 10.3)``."""
+        if self.status == "unmapped":
+            return (
+                f"#{self.screen:06x} kept (nearest #{self.ale:06x} at {self.distance:.1f} levels)"
+            )
+        return (
+            f"#{self.screen:06x} -> #{self.ale:06x} ({self.distance:.1f} levels; "
+            f"#{self.runner_up:06x} at {self.runner_up_distance:.1f})"
+        )
+
+
 @dataclass
 class PaletteMap:
     """Maps screen colours to ALE colours, frame by frame, remembering what it has seen.
@@ -90,14 +141,27 @@ class PaletteMap:
     A colour maps to the nearest colour of ALE's palette, or to the nearest of
     ``preferred`` (the game's own colours) when that is at most
     :data:`PREFERENCE_MARGIN` farther; a colour farther than ``max_distance``
-    from its match stays as it is and is counted in :attr:`unmapped`. A
-    colour is *ambiguous* (counted in :attr:`ambiguous`) when another palette
-    colour lies less than 1.5 times as far as the chosen one. The mapping is
-    exact whenever each screen colour is nearer to its ALE colour than to any
-    other: for every colour of ALE's palette when the shift is under 3.2 levels
-    (half the distance of its two closest colours), for a game's own colours
-    for shifts of up to 2 levels per channel, and for Video Pinball's own
-    colours for shifts of up to 6 (the tests check all three).
+    from its match stays as it is and is counted in :attr:`unmapped`.
+
+    A mapping is *uncertain* (the colour is counted in :attr:`ambiguous`)
+    when another palette colour lies less than :data:`AMBIGUITY_RATIO` (2)
+    times as far as the chosen one. The rule bounds what can go wrong
+    silently: if a screen colour that truly is ALE colour ``T`` is mapped,
+    unflagged, to ``N != T``, then ``T`` is at least twice as far as ``N``
+    (``d(T) >= 2 d(N)``), and since ``|T - N| <= d(T) + d(N)`` the colour moved
+    by ``d(T) >= 2/3 |T - N|``. ALE's colours are at least 13.1 levels apart
+    except one pair (#E8CC63 and #ECC860, 6.4 apart), so an unflagged mapping
+    is right for every shift under 8.7 levels, and under 4.2 for that pair.
+    (A shift larger than half the distance of two colours makes the wrong one
+    the nearer: no rule on the colour alone can then map it right, only say
+    that it is unsure. ALE's #E8CC63 moved by (+4, -3, -9) becomes #ECC95A,
+    6.1 from #ECC860 and 10.3 from #E8CC63: it maps to #ECC860, flagged.)
+
+    The mapping is exact whenever each screen colour is nearer to its ALE
+    colour than to any other: for every colour of ALE's palette when the shift
+    is under 3.2 levels (half the distance of its two closest colours), for a
+    game's own colours for shifts of up to 2 levels per channel, and for Video
+    Pinball's own colours for shifts of up to 6 (the tests check all three).
 
     Args:
         preferred: (K, 3) uint8 colours tried first.
@@ -124,6 +188,8 @@ class PaletteMap:
         self._lut: np.ndarray | None = None
         self._colours = np.zeros((0, 3), np.uint8)
         self._seen: dict[int, int] = {}
+        self._flagged_slots = np.zeros(0, bool)
+        self._recent: set[int] = set()
         self._tables: dict[frozenset[int], list[int] | None] = {}
 
     @classmethod
@@ -133,8 +199,8 @@ class PaletteMap:
             raise ConfigError(f"Expected a game in {sorted(GAME_COLOURS)}, got {game!r}")
         return cls(palette_colours(GAME_COLOURS[game]), max_distance)
 
-    def colour_for(self, rgb: Sequence[int]) -> tuple[int, int, int]:
-        """The ALE colour one screen colour maps to (itself when nothing is near)."""
+    def match(self, rgb: Sequence[int]) -> ColourMatch:
+        """How one screen colour maps, with its distance and runner-up (records nothing)."""
         c = np.asarray(rgb, dtype=np.float64).reshape(3)
         d = np.sqrt(((_PALETTE_F - c) ** 2).sum(axis=1))
         order = np.argsort(d, kind="stable")
@@ -145,16 +211,37 @@ class PaletteMap:
             j = int(np.argmin(dp))
             if float(dp[j]) <= best + PREFERENCE_MARGIN:
                 choice, best = self.preferred[j], float(dp[j])
-        key = _key(rgb)
+        others = np.flatnonzero((choice != NTSC_PALETTE).any(axis=1))
+        runner = int(others[np.argmin(d[others])])
+        runner_d = float(d[runner])
         if best > self.max_distance:
-            self.unmapped.add(key)
-            r, g, b = (int(v) for v in c)
+            status = "unmapped"
+        elif best > 0 and runner_d < AMBIGUITY_RATIO * best:
+            status = "uncertain"
+        else:
+            status = "mapped"
+        return ColourMatch(
+            screen=_key(rgb),
+            ale=_key(choice),
+            distance=best,
+            runner_up=_key(NTSC_PALETTE[runner]),
+            runner_up_distance=runner_d,
+            status=status,
+        )
+
+    def colour_for(self, rgb: Sequence[int]) -> tuple[int, int, int]:
+        """The ALE colour one screen colour maps to (itself when nothing is near).
+
+        Records the colour in :attr:`unmapped` or :attr:`ambiguous` when it is so.
+        """
+        m = self.match(rgb)
+        if m.status == "unmapped":
+            self.unmapped.add(m.screen)
+            r, g, b = (int(v) for v in rgb)
             return r, g, b
-        others = d[(choice != NTSC_PALETTE).any(axis=1)]
-        if best > 0 and len(others) and float(others.min()) < 1.5 * best:
-            self.ambiguous.add(key)
-        r, g, b = (int(v) for v in choice)
-        return r, g, b
+        if m.status == "uncertain":
+            self.ambiguous.add(m.screen)
+        return colour_of(m.ale)
 
     def apply(self, frame: np.ndarray) -> np.ndarray:
         """Map every pixel of an (H, W, 3) uint8 frame; returns a new array."""
@@ -169,7 +256,20 @@ class PaletteMap:
         if (slots == _UNSEEN).any():
             self._learn(np.unique(keys[slots == _UNSEEN]))
             slots = self._lut[keys]
+        if self.unmapped or self.ambiguous:
+            hit = self._flagged_slots[slots]
+            if hit.any():
+                self._recent.update(np.unique(keys[hit]).tolist())
         return np.take(self._colours, slots, axis=0)
+
+    def take_flagged(self) -> tuple[frozenset[int], frozenset[int]]:
+        """The unmapped and the ambiguous colours of the frames mapped since the last call.
+
+        :attr:`unmapped` and :attr:`ambiguous` hold every such colour the map has
+        learnt; this says which of them the recent frames showed (one episode's).
+        """
+        recent, self._recent = self._recent, set()
+        return frozenset(recent & self.unmapped), frozenset(recent & self.ambiguous)
 
     def apply_image(self, image: Any) -> np.ndarray:
         """Map a PIL RGB image; the same result as :meth:`apply` on its array, faster.
@@ -193,6 +293,8 @@ class PaletteMap:
                 self._tables[keys] = table
         if table is None:
             return self.apply(np.asarray(image))
+        if self.unmapped or self.ambiguous:
+            self._recent.update(keys & (self.unmapped | self.ambiguous))
         return np.asarray(image.point(table))
 
     def _learn(self, keys: np.ndarray) -> None:
@@ -211,8 +313,10 @@ class PaletteMap:
             slot = len(self._colours) + len(new)
             self._seen[key] = slot
             self._lut[key] = slot
-            new.append(self.colour_for(((key >> 16) & 255, (key >> 8) & 255, key & 255)))
+            new.append(self.colour_for(colour_of(key)))
         self._colours = np.concatenate([self._colours, np.asarray(new, np.uint8).reshape(-1, 3)])
+        flagged = self.unmapped | self.ambiguous
+        self._flagged_slots = np.array([k in flagged for k in self._seen], bool)
 
     def _point_table(self, keys: frozenset[int]) -> list[int] | None:
         """A 768-entry per-channel table equal to the mapping on ``keys``, if there is one."""
@@ -234,11 +338,19 @@ def _key(rgb: Sequence[int]) -> int:
     return (r << 16) | (g << 8) | b
 
 
+def colour_of(key: int) -> tuple[int, int, int]:
+    """The (R, G, B) of a colour written as ``0xRRGGBB``."""
+    return (key >> 16) & 255, (key >> 8) & 255, key & 255
+
+
 __all__ = [
+    "AMBIGUITY_RATIO",
     "DEFAULT_MAX_DISTANCE",
     "GAME_COLOURS",
     "NTSC_PALETTE",
     "PREFERENCE_MARGIN",
+    "ColourMatch",
     "PaletteMap",
+    "colour_of",
     "palette_colours",
 ]

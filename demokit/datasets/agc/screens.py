@@ -102,7 +102,8 @@ class DecodeSpec:
 
 @dataclass
 class Batch:
-    """One decoded batch: frames, optional bumper flags, a digest, palette findings."""
+    """One decoded batch: frames, optional bumper flags, a digest, and the colours of its
+    screens that matched nothing or whose mapping is uncertain."""
 
     frames: np.ndarray
     bumper: np.ndarray | None
@@ -144,6 +145,8 @@ def decode_screens(
         out = np.empty((len(paths), *SCREEN_SHAPE), np.uint8)
     digest = hashlib.sha256()
     pm = _palette(spec.palette_game, spec.max_distance) if spec.palette_game else None
+    if pm is not None:
+        pm.take_flagged()  # forget what an earlier (perhaps failed) batch left
     for i, path in enumerate(paths):
         try:
             with open(path, "rb") as fh:
@@ -152,6 +155,7 @@ def decode_screens(
             raise AGCProblemError("png", path, None, f"cannot read the screen: {exc}") from None
         digest.update(data)
         out[i] = _decode_png(pil, data, path, pm)
+    unmapped, ambiguous = pm.take_flagged() if pm is not None else (frozenset(), frozenset())
     flags = None
     if spec.bumper:
         from demokit.envs.bumper import bumper_from_frames
@@ -161,8 +165,8 @@ def decode_screens(
         frames=out,
         bumper=flags,
         sha256=digest.hexdigest(),
-        unmapped=frozenset(pm.unmapped) if pm else frozenset(),
-        ambiguous=frozenset(pm.ambiguous) if pm else frozenset(),
+        unmapped=unmapped,
+        ambiguous=ambiguous,
     )
 
 

@@ -270,3 +270,49 @@ def agc_tree(tmp_path_factory: pytest.TempPathFactory) -> Tree:
     )
     write_screens(tree.v2 / "screens/spaceinvaders/1", frames, tree.palette)
     return tree
+
+
+#: ALE's #E8CC63 moved by (+4, -3, -9): nearer to ALE's #ECC860 than to itself.
+QUIRK_SHIFTED = (0xEC, 0xC9, 0x5A)
+QUIRK_TRUE = (0xE8, 0xCC, 0x63)
+QUIRK_NEAREST = (0xEC, 0xC8, 0x60)
+
+
+@dataclass
+class Quirks:
+    """A one-trajectory release whose actions and colours are the awkward ones."""
+
+    root: Path
+    frames: np.ndarray  # the screens as written
+    actions: np.ndarray  # full ALE ids per row
+    patch: tuple[slice, slice]  # where the shifted colour is painted
+
+
+@pytest.fixture(scope="session")
+def agc_quirks(tmp_path_factory: pytest.TempPathFactory) -> Quirks:
+    """A Video Pinball trajectory with DOWNFIRE launches, diagonals and one shifted colour.
+
+    Every full action occurs; DOWNFIRE (13) occurs after DOWN, as a player pulls
+    the plunger and launches. Screens keep ALE's colours except a patch of
+    #ECC95A (ALE's #E8CC63 under a (+4, -3, -9) shift) in the top-left corner.
+    """
+    root = tmp_path_factory.mktemp("quirks") / "atari_v2_release"
+    n = 30
+    frames = _pinball_frames(n, seed=11).copy()
+    patch = (slice(0, 3), slice(0, 4))
+    frames[:, patch[0], patch[1]] = QUIRK_SHIFTED
+    actions = np.array([0, 5, 5, 5, 13, 13, *range(18), 13, 5, 13, 1, 9, 0], np.int64)
+    assert len(actions) == n
+    rewards = np.zeros(n, np.int64)
+    rewards[10], rewards[20] = 100, 1000
+    terminal = np.zeros(n, bool)
+    terminal[-1] = True
+    write_text(
+        root / "trajectories/pinball/0.txt", 4242, rewards, np.cumsum(rewards), terminal,
+        actions, "v2",
+    )  # fmt: skip
+    folder = root / "screens/pinball/0"
+    folder.mkdir(parents=True)
+    for i, frame in enumerate(frames):
+        PIL.fromarray(frame).save(folder / f"{i}.png", compress_level=1)
+    return Quirks(root, frames, actions, patch)
