@@ -186,6 +186,17 @@ def build_episode(
     )
 
 
+def array_of(episode: Episode, name: str, where: str) -> np.ndarray:
+    """``episode.get_array(name)``, or a DatasetError naming the arrays ``where`` has."""
+    try:
+        return episode.get_array(name)
+    except KeyError:
+        raise DatasetError(
+            f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
+            f"({where} has channels {sorted(episode.channels)})"
+        ) from None
+
+
 def info_of_episode(episode: Episode, checksum: str, location: str) -> EpisodeInfo:
     """The index row of an episode held in memory."""
     return EpisodeInfo(

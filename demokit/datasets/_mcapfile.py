@@ -813,3 +813,220 @@ def info_from_end(scan: Scan, location: str) -> EpisodeInfo:
         checksum=scan.end["checksum"],
         location=location,
     )
+
+
+# --------------------------------------------------------------------------------------
+# Reading a range of rows through the summary
+
+
+@dataclass(frozen=True)
+class _ChunkRef:
+    """Where one chunk lies in the file, and where its message indexes are."""
+
+    start: int
+    index_offsets: dict[int, int]
+
+
+def _summary_refs(mm: mmap.mmap, size: int) -> tuple[dict[int, str], str, list[_ChunkRef]] | None:
+    """Channels (id to topic), the step layout and the chunk references of a complete file.
+
+    ``None`` when the file has no intact summary (interrupted, damaged or cut off).
+    """
+    footer = size - len(_MAGIC) - 29
+    if footer < len(_MAGIC) or mm[size - len(_MAGIC) :] != _MAGIC or mm[footer] != _OP_FOOTER:
+        return None
+    summary_start, offsets_start, crc = struct.unpack_from("<QQI", mm, footer + 9)
+    if not summary_start or summary_start > footer:
+        return None
+    if crc and zlib.crc32(mm[summary_start : footer + 25]) != crc:
+        return None
+    stop = offsets_start or footer
+    unpack = struct.unpack_from
+    topics: dict[int, str] = {}
+    layout_json = ""
+    chunks: list[_ChunkRef] = []
+    off = summary_start
+    while off + 9 <= stop:
+        op, length = unpack("<BQ", mm, off)
+        body = off + 9
+        if op == _OP_CHANNEL:
+            cid, _sid = unpack("<HH", mm, body)
+            (tlen,) = unpack("<I", mm, body + 4)
+            topic = bytes(mm[body + 8 : body + 8 + tlen]).decode()
+            topics[cid] = topic
+            (elen,) = unpack("<I", mm, body + 8 + tlen)
+            if topic == STEP_TOPIC:
+                layout_json = _parse_map(mm, body + 12 + tlen + elen).get("layout", "")
+        elif op == _OP_CHUNK_INDEX:
+            chunk_start, _chunk_len, map_len = unpack("<QQI", mm, body + 16)
+            pairs = np.frombuffer(mm, np.dtype([("c", "<u2"), ("o", "<u8")]), map_len // 10,
+                                  body + 36)  # fmt: skip
+            index = {int(c): int(o) for c, o in zip(pairs["c"], pairs["o"], strict=True)}
+            chunks.append(_ChunkRef(int(chunk_start), index))
+        off = body + length
+    return topics, layout_json, chunks
+
+
+def _chunk_records(mm: mmap.mmap, at: int, path: Path) -> bytes:
+    """The uncompressed records of the chunk at ``at``, its CRC checked."""
+    op, _length = struct.unpack_from("<BQ", mm, at)
+    body = at + 9
+    if op != _OP_CHUNK:
+        raise IntegrityError(f"Expected a chunk at byte {at} of {path.name}, got opcode {op}")
+    uncompressed_size, crc = struct.unpack_from("<QI", mm, body + 16)
+    (clen,) = struct.unpack_from("<I", mm, body + 28)
+    compression = bytes(mm[body + 32 : body + 32 + clen]).decode()
+    (dlen,) = struct.unpack_from("<Q", mm, body + 32 + clen)
+    dstart = body + 40 + clen
+    try:
+        data = _decompress(compression, mm[dstart : dstart + dlen], uncompressed_size)
+    except Exception as exc:
+        raise IntegrityError(
+            f"Expected a readable chunk at byte {at} of {path.name}, got {exc}; "
+            "run: demokit verify on the dataset"
+        ) from None
+    if crc and zlib.crc32(data) != crc:
+        raise IntegrityError(
+            f"Expected chunk CRC {crc:08x} at byte {at} of {path.name}, got a mismatch: the "
+            "file is damaged; run: demokit verify on the dataset"
+        )
+    return data
+
+
+def _message_offsets(mm: mmap.mmap, at: int) -> np.ndarray:
+    """The offsets, in its chunk's records, of the messages a message index lists."""
+    (pairs_len,) = struct.unpack_from("<I", mm, at + 11)
+    pairs = np.frombuffer(mm, "<u8", pairs_len // 8, at + 15).reshape(-1, 2)
+    return np.sort(pairs[:, 1])
+
+
+def read_rows(path: Path, name: str, start: int, stop: int, rows: int) -> np.ndarray | None:
+    """Rows ``[start, stop)`` of one array of a complete episode file.
+
+    Only the chunks that hold those rows are decompressed, found through the
+    file's summary (chunk indexes and message indexes), so a few frames of a
+    long episode cost a chunk or two, not the episode.
+
+    Args:
+        path: The episode file.
+        name: ``"observations"``, a step array or ``"channel:<name>"``.
+        start: First row.
+        stop: One past the last row (``start <= stop <= rows``).
+        rows: Rows of the array in all (``T + 1`` for observations, else ``T``).
+
+    Returns:
+        The rows, or ``None`` when the file has no intact summary, or its
+        messages disagree with ``rows`` (the caller then reads it whole).
+
+    Raises:
+        DatasetError: ``name`` is not an array of the episode.
+        IntegrityError: A chunk that holds the rows is damaged.
+    """
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size < 2 * len(_MAGIC) + 29:
+            return None
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            try:
+                found = _summary_refs(mm, size)
+            except (struct.error, ValueError, UnicodeDecodeError):
+                return None
+            if found is None or not found[1]:
+                return None
+            topics, layout_json, chunks = found
+            layout = Layout.from_json(layout_json)
+            if name not in layout.specs:
+                raise DatasetError(
+                    f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
+                    f"(episode file {path.name} has {sorted(layout.specs)})"
+                )
+            spec = layout.specs[name]
+            obs_spec = layout.specs["observations"]
+            frames = is_image(obs_spec)
+            first = 0  # the row the first message holds
+            topic = STEP_TOPIC
+            if name == "observations":
+                if frames:
+                    topic = OBS_TOPIC
+                else:
+                    first = 1  # the reset observation lives in the start marker
+            out = np.empty((stop - start, *spec.shape), spec.dtype)
+            if start == stop:
+                return out
+            cids = [c for c, t in topics.items() if t == topic]
+            if len(cids) != 1:
+                return None
+            cid = cids[0]
+            if first and start == 0:
+                obs0 = _reset_observation(mm, path, obs_spec)
+                if obs0 is None:
+                    return None
+                out[0] = obs0
+            counts = [
+                struct.unpack_from("<I", mm, c.index_offsets[cid] + 11)[0] // 16
+                if cid in c.index_offsets
+                else 0
+                for c in chunks
+            ]
+            if sum(counts) + first != rows:
+                return None
+            codec = None if topic == OBS_TOPIC else step_codec(layout, not frames)
+            images = ImageCodec(obs_spec) if topic == OBS_TOPIC else None
+            lo = max(start, first) - first  # message range wanted
+            hi = stop - first
+            at = 0  # messages before this chunk
+            for ref, n in zip(chunks, counts, strict=True):
+                a, b = max(lo, at), min(hi, at + n)
+                if a < b:
+                    data = _chunk_records(mm, ref.start, path)
+                    offs = _message_offsets(mm, ref.index_offsets[cid])[a - at : b - at]
+                    dest = out[a + first - start : b + first - start]
+                    _copy_messages(data, offs, dest, name, codec, images)
+                at += n
+                if at >= hi:
+                    break
+            return out
+
+
+def _copy_messages(
+    data: bytes,
+    offsets: np.ndarray,
+    dest: np.ndarray,
+    name: str,
+    codec: StepCodec | None,
+    images: ImageCodec | None,
+) -> None:
+    """Copy the rows of the messages at ``offsets`` of a chunk's records into ``dest``."""
+    view = memoryview(data)
+    if images is not None:
+        flat = dest.reshape(len(dest), -1)
+        nb = images.frame_bytes
+        for k, o in enumerate(offsets.tolist()):
+            msg = view[o + _MSG_HEAD :]
+            flat[k] = np.frombuffer(msg, np.uint8, count=nb, offset=images.data_offset(msg))
+        return
+    assert codec is not None
+    size = codec.message_size
+    raw = np.frombuffer(data, np.uint8)
+    picked = raw[(offsets[:, None].astype(np.int64) + _MSG_HEAD) + np.arange(size)]
+    dest[:] = codec.decode(picked.tobytes(), len(offsets))[name]
+
+
+def _reset_observation(mm: mmap.mmap, path: Path, spec: ArraySpec) -> np.ndarray | None:
+    """The reset observation kept in the start marker (low-dimensional observations)."""
+    off = len(_MAGIC)
+    op, length = struct.unpack_from("<BQ", mm, off)
+    off += 9 + length  # the header record
+    op, length = struct.unpack_from("<BQ", mm, off)
+    if op != _OP_METADATA:
+        return None
+    name, record = _parse_metadata(mm, off + 9)
+    if name != START_MARKER or "reset_observation" not in record:
+        return None
+    raw = base64.b64decode(record["reset_observation"])
+    if len(raw) != spec.row_bytes:
+        raise IntegrityError(
+            f"Expected a reset observation of {spec.row_bytes} bytes in {path.name}, got "
+            f"{len(raw)}; run: demokit verify on the dataset"
+        )
+    return np.frombuffer(raw, spec.dtype).reshape(spec.shape)

@@ -252,6 +252,83 @@ class DatasetReader(abc.ABC):
                 when it differs from the index (``None``: :attr:`verify_reads`).
         """
 
+    def load_range(
+        self,
+        episode_id: str,
+        name: str = "observations",
+        start: int = 0,
+        stop: int | None = None,
+    ) -> np.ndarray:
+        """Rows ``[start, stop)`` of one array of one episode, without loading the rest.
+
+        Only the stored rows (hdf5) or chunks (mcap) that hold the range are read, so
+        a few frames of a long episode cost a few frames. Checksums cover whole
+        episodes and are not checked here (the CRCs of the mcap chunks read are);
+        use :meth:`load_episode` with ``verify=True`` for that.
+
+        Args:
+            episode_id: Which episode.
+            name: ``"observations"`` (``T + 1`` rows: the reset observation first), a
+                step array such as ``"actions"`` (``T`` rows) or ``"channel:<name>"``.
+            start: First row, ``0 <= start``.
+            stop: One past the last row, ``start <= stop <= rows``; ``None``: every row
+                from ``start``.
+
+        Returns:
+            An array of ``stop - start`` rows with the stored dtype and row shape.
+
+        Raises:
+            DatasetError: An unknown episode or array, or a range outside the rows.
+
+        >>> import tempfile, numpy as np
+        >>> from demokit.datasets import open_writer, open_dataset, EpisodeMetadata
+        >>> path = tempfile.mkdtemp() + "/demo"
+        >>> with open_writer(path, "demokit/MountainCarRR-v0") as w:
+        ...     meta = EpisodeMetadata("ep-000000", "demokit/MountainCarRR-v0")
+        ...     with w.begin_episode(meta, np.zeros(2, np.float32)) as ep:
+        ...         for t in range(5):
+        ...             ep.step(1, np.full(2, t + 1, np.float32), -1.0, 0.0, False, t == 4)
+        >>> with open_dataset(path) as ds:
+        ...     ds.load_range("ep-000000", "observations", 2, 4)[:, 0].tolist()
+        [2.0, 3.0]
+        """
+        info = self._info(episode_id)
+        rows = info.length + 1 if name == "observations" else info.length
+        first = 0 if start is None else start
+        last = rows if stop is None else stop
+        ints = all(isinstance(v, int | np.integer) and type(v) is not bool for v in (first, last))
+        if not ints or not 0 <= first <= last <= rows:
+            from demokit.errors import DatasetError
+
+            raise DatasetError(
+                f"Expected 0 <= start <= stop <= {rows} (the rows of {name} in episode "
+                f"{episode_id}), got start={start!r}, stop={stop!r}; pick a range inside the "
+                "episode"
+            )
+        return self._load_rows(info, name, int(first), int(last))
+
+    def _info(self, episode_id: str) -> EpisodeInfo:
+        """The index row of ``episode_id``; raises DatasetError for an unknown id."""
+        for info in self.episodes:
+            if info.episode_id == episode_id:
+                return info
+        from demokit.errors import DatasetError
+
+        raise DatasetError(
+            f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
+            f"it has {len(self.episodes)} episodes (see .episode_ids)"
+        )
+
+    def _load_rows(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
+        """Rows ``[start, stop)`` of array ``name`` of an episode (the range is checked).
+
+        This default loads the whole episode; the backends read only the range.
+        """
+        from demokit.datasets._layout import array_of
+
+        episode = self.load_episode(info.episode_id)
+        return array_of(episode, name, f"episode {info.episode_id} of {self.path}")[start:stop]
+
     @abc.abstractmethod
     def load_arrays(
         self,

@@ -58,6 +58,7 @@ from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
 from demokit.datasets._layout import (
     BufferedEpisodeWriter,
     Layout,
+    array_of,
     build_episode,
     check_episode_layout,
     info_from_dict,
@@ -817,6 +818,23 @@ class Hdf5DatasetReader(DatasetReader):
         if self._verifying(verify):
             self.check_checksum(episode, info)
         return episode
+
+    def _load_rows(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
+        eid = info.episode_id
+        if eid not in self._row:  # still in the journal: small, read whole
+            episode = self.load_episode(eid, verify=False)
+            return array_of(episode, name, f"episode {eid} of {self.path}")[start:stop]
+        row = self._row[eid]
+        steps, obs = self._slices(row)
+        if steps.stop - steps.start != info.length:
+            raise IntegrityError(
+                f"Expected {info.length} steps in episode {eid} of {self.path.name}, got "
+                f"{steps.stop - steps.start} in its index; the index is damaged"
+            )
+        if self.layout is None or name not in self.layout.specs:
+            self._read(name, slice(0, 0))  # raises the unknown-name error
+        base = obs.start if name == "observations" else steps.start
+        return self._read(name, slice(base + start, base + stop))
 
     def load_arrays(
         self,

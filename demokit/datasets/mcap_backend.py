@@ -35,6 +35,7 @@ from demokit.datasets._files import (
 from demokit.datasets._layout import (
     BufferedEpisodeWriter,
     Layout,
+    array_of,
     info_from_dict,
     info_of_episode,
     info_to_dict,
@@ -44,6 +45,7 @@ from demokit.datasets._mcapfile import (
     Scan,
     episode_from_scan,
     info_from_end,
+    read_rows,
     scan_file,
     write_episode_file,
 )
@@ -441,6 +443,17 @@ class McapDatasetReader(DatasetReader):
             self.check_checksum(episode, info)
         return episode
 
+    def _load_rows(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
+        eid = info.episode_id
+        if eid not in self._salvaged:
+            rows = info.length + 1 if name == "observations" else info.length
+            found = read_rows(self.path / EPISODES / info.location, name, start, stop, rows)
+            if found is not None:
+                return found
+        # An interrupted file, or one without its summary: read it whole.
+        episode = self.load_episode(eid, verify=False)
+        return array_of(episode, name, f"episode {eid} of {self.path}")[start:stop]
+
     def load_arrays(
         self,
         names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
@@ -464,7 +477,7 @@ class McapDatasetReader(DatasetReader):
                     self.check_checksum(ep, info)
             lengths.append(ep.length)
             for n in names:
-                parts[n].append(_get(ep, n, info))
+                parts[n].append(array_of(ep, n, f"episode {info.episode_id}"))
         offsets = np.zeros(len(ids) + 1, np.int64)
         np.cumsum(lengths, out=offsets[1:])
         arrays = {n: _concat(n, p) for n, p in parts.items()}
@@ -533,16 +546,6 @@ def _named(episode: Episode, info: EpisodeInfo) -> Episode:
             f"index says, got {episode.length}; run demokit verify"
         )
     return episode
-
-
-def _get(episode: Episode, name: str, info: EpisodeInfo) -> np.ndarray:
-    try:
-        return episode.get_array(name)
-    except KeyError:
-        raise DatasetError(
-            f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
-            f"(episode {info.episode_id} has channels {sorted(episode.channels)})"
-        ) from None
 
 
 def _concat(name: str, parts: list[np.ndarray]) -> np.ndarray:

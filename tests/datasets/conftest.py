@@ -66,10 +66,13 @@ def make_episode(
     )
 
 
-def stream_episode(writer: DatasetWriter, episode: Episode, pace: float = 0.0) -> EpisodeInfo:
+def stream_episode(
+    writer: DatasetWriter, episode: Episode, pace: float = 0.0, flush_every: int = 0
+) -> EpisodeInfo:
     """Write ``episode`` through the per-step API; returns the EpisodeInfo.
 
-    ``pace`` sleeps that many seconds every 10 steps (crash tests: spread the writing out).
+    ``pace`` sleeps that many seconds every 10 steps (crash tests: spread the writing out);
+    ``flush_every`` flushes after that many steps (many small batches: mcap chunks).
     """
     m = episode.metadata
     ep = writer.begin_episode(m, episode.observations[0])
@@ -86,6 +89,8 @@ def stream_episode(writer: DatasetWriter, episode: Episode, pace: float = 0.0) -
         )
         if pace and t % 10 == 0:
             time.sleep(pace)
+        if flush_every and (t + 1) % flush_every == 0:
+            ep.flush()
     return ep.finish(status=m.status, end_time=m.end_time, achieved_fps=m.achieved_fps)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -263,3 +264,91 @@ def test_an_added_episode_of_no_steps_round_trips(dataset_path: Path, backend: s
         assert_episodes_equal(ds.load_episode("empty"), empty)
         assert ds.load_arrays(["observations"])["observations"].shape == (52, 2)
         assert ds.verify().ok
+
+
+RANGE_NAMES = ("observations", "actions", "true_rewards", "timestamps", "channel:vec")
+
+
+@pytest.mark.parametrize("frames", [False, True], ids=["vectors", "frames"])
+def test_load_range_gives_the_rows_of_the_episode(
+    dataset_path: Path, backend: str, frames: bool
+) -> None:
+    shape, dtype = ((24, 16, 3), "uint8") if frames else ((2,), "float32")
+    streamed = make_episode("streamed", length=40, seed=1, obs_shape=shape, obs_dtype=dtype)
+    added = make_episode("added", length=25, seed=2, obs_shape=shape, obs_dtype=dtype)
+    with open_writer(dataset_path, TASK, backend=backend) as w:
+        stream_episode(w, streamed, flush_every=7)  # batches of 7 steps: ranges span them
+        w.add_episode(added)
+    with open_dataset(dataset_path) as ds:
+        for ep in (streamed, added):
+            for name in RANGE_NAMES:
+                full = ep.get_array(name)
+                rows = len(full)
+                for start, stop in [(0, 3), (5, 19), (rows - 4, rows), (6, 6), (0, rows)]:
+                    got = ds.load_range(ep.episode_id, name, start, stop)
+                    assert got.dtype == full.dtype and got.shape == full[start:stop].shape
+                    np.testing.assert_array_equal(got, full[start:stop], err_msg=name)
+                np.testing.assert_array_equal(ds.load_range(ep.episode_id, name, 9), full[9:])
+        assert ds.load_range("added").shape == (26, *shape)  # observations by default
+
+
+def test_load_range_refuses_what_is_not_in_the_episode(dataset_path: Path, backend: str) -> None:
+    with open_writer(dataset_path, TASK, backend=backend) as w:
+        w.add_episode(make_episode("e", length=10))
+    with open_dataset(dataset_path) as ds:
+        bad = [
+            ("e", "observations", -1, 3),
+            ("e", "observations", 0, 12),
+            ("e", "actions", 0, 11),
+            ("e", "actions", 6, 5),
+            ("e", "actions", 11, None),
+            ("e", "actions", 1.5, 3),
+            ("e", "channel:nope", 0, 1),
+            ("e", "channel:nope", 0, 0),
+            ("nope", "actions", 0, 1),
+        ]
+        for eid, name, start, stop in bad:
+            with pytest.raises(DatasetError) as err:
+                ds.load_range(eid, name, start, stop)  # type: ignore[arg-type]
+            assert "\n" not in str(err.value)
+            assert "Expected" in str(err.value)
+        assert ds.load_range("e", "observations", 0, 11).shape == (11, 2)
+        assert ds.load_range("e", "actions", 10, 10).shape == (0,)
+
+
+def test_load_range_of_an_episode_still_being_merged(dataset_path: Path, backend: str) -> None:
+    ep = make_episode("first", length=30)
+    with open_writer(dataset_path, TASK, backend=backend) as w:
+        stream_episode(w, ep)
+        with open_dataset(dataset_path) as ds:  # hdf5: the episode is still in the journal
+            np.testing.assert_array_equal(ds.load_range("first", "actions", 4, 9), ep.actions[4:9])
+
+
+def test_load_range_reads_only_the_rows_it_returns(dataset_path: Path, backend: str) -> None:
+    """A few frames of a long episode allocate a few frames (plus one mcap chunk), not all."""
+    import tracemalloc
+
+    length = 3000
+    rng = np.random.default_rng(0)
+    ep = make_episode("long", length=length, obs_shape=(48, 48, 3), obs_dtype="uint8")
+    frames = np.zeros((length + 1, 48, 48, 3), np.uint8)  # cheap to compress, one mark each
+    frames[:, 0, :4, 0] = rng.integers(0, 256, (length + 1, 4))
+    frames[:, 1, 0, 0] = np.arange(length + 1) % 256
+    ep = type(ep)(**{**ep.__dict__, "observations": frames})
+    with open_writer(dataset_path, TASK, backend=backend) as w:
+        w.add_episode(ep)
+    with open_dataset(dataset_path) as ds:
+
+        def peak(fn: Callable[[], np.ndarray]) -> tuple[int, np.ndarray]:
+            tracemalloc.start()
+            try:
+                out = fn()
+                return tracemalloc.get_traced_memory()[1], out
+            finally:
+                tracemalloc.stop()
+
+        whole, _ = peak(lambda: ds.load_episode("long").observations)
+        part, got = peak(lambda: ds.load_range("long", "observations", 2990, 3000))
+    np.testing.assert_array_equal(got, frames[2990:3000])
+    assert whole >= frames.nbytes
+    assert part < whole / 4, (part, whole)
