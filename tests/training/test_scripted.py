@@ -63,7 +63,7 @@ def test_proxy_return_rises_as_q_falls(varied: Path, tmp_path: Path) -> None:
     # clones of the top q of them do so too, and more so the smaller q.
     qs = [1.0, 0.25, 0.1]
     outs = fit(FitConfig(varied, qs=qs, out=tmp_path, steps=3000, patience=20, progress=False))
-    results = [evaluate(o.path, episodes=5, seed=77, save=False) for o in outs]
+    results = [evaluate(o.path, episodes=20, seed=77, save=False) for o in outs]
     proxy = [r.aggregates["proxy_return"].mean for r in results]
     selected = [o.selection.proxy_mean for o in outs]
     assert selected[0] < selected[1] < selected[2]
