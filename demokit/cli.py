@@ -432,12 +432,21 @@ def import_agc_command(
 
 # --- training: fit, eval --------------------------------------------------------
 
+#: ``--device`` of the training commands.
+_DeviceOption = Annotated[
+    str,
+    typer.Option(
+        help="Where torch runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda.",
+    ),
+]
+
 
 @app.command(
     "fit",
     epilog=_examples(
         "demokit fit demos.h5 --q 1 --q 0.25 --q 0.1 --out policies",
         "demokit fit demos.h5 --q 0.1 --rank-by true   # diagnosis only",
+        "demokit fit pinball-demos.h5 --q 1 --device cuda   # on a GPU",
     ),
 )
 def fit_cmd(
@@ -501,7 +510,8 @@ def fit_cmd(
         ),
     ] = None,
     val_fraction: Annotated[
-        float, typer.Option(help="Share of the selected episodes held out for validation.")
+        float,
+        typer.Option(help="Share of each selected episode's steps held out for validation."),
     ] = 0.1,
     patience: Annotated[
         int | None,
@@ -519,6 +529,7 @@ def fit_cmd(
         bool,
         typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
     ] = True,
+    device: _DeviceOption = "auto",
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
     from demokit.training.fit import FitConfig, fit, summary_table
@@ -548,6 +559,7 @@ def fit_cmd(
         max_memory_mb=max_memory_mb,
         threads=threads,
         verify=verify,
+        device=device,
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
@@ -581,12 +593,18 @@ def eval_cmd(
         Path | None,
         typer.Option(help="Folder to write every episode to as <policy>-seed<seed>.mp4."),
     ] = None,
+    device: _DeviceOption = "auto",
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
     from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
 
     cfg = EvalConfig(
-        policies=policies, episodes=episodes, seed=seed, max_steps=max_steps, video_dir=video
+        policies=policies,
+        episodes=episodes,
+        seed=seed,
+        max_steps=max_steps,
+        video_dir=video,
+        device=device,
     )
     results = evaluate_many(cfg)
     if as_json:
@@ -631,11 +649,14 @@ def baseline_cmd(
         Path | None,
         typer.Option(help="Policy file to write.", show_default="<task>-<algo>-s<seed>.pt"),
     ] = None,
+    device: _DeviceOption = "auto",
 ) -> None:
     """Train a proxy optimizer (Q-learning, SARSA, PPO or DQN) on the task's proxy reward."""
     from demokit.training.baselines import BaselineConfig, train_baseline
 
-    cfg = BaselineConfig(task=task, algo=algo, steps=steps, seed=seed, out=out, progress=True)
+    cfg = BaselineConfig(
+        task=task, algo=algo, steps=steps, seed=seed, out=out, progress=True, device=device
+    )
     path = train_baseline(cfg)
     typer.echo(f"wrote {path} ({cfg.algo} on {cfg.task}); evaluate it with: demokit eval {path}")
 
@@ -685,6 +706,7 @@ def sweep_cmd(
         typer.Option(help="Run on this Ray cluster ('auto': this machine's, else a local one)."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path("sweep-out"),
+    device: _DeviceOption = "auto",
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
     from demokit.training.report import console, print_results
@@ -705,6 +727,7 @@ def sweep_cmd(
         fit_options=fit_options,
         workers=workers,
         ray_address=ray,
+        device=device,
         out=out,
     )
     result = sweep(cfg)
@@ -786,6 +809,7 @@ def reproduce_cmd(
     out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path(
         "reproduce-out"
     ),
+    device: _DeviceOption = "auto",
 ) -> None:
     """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
     from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
@@ -799,6 +823,7 @@ def reproduce_cmd(
         eval_episodes=eval_episodes,
         baseline_steps=baseline_steps,
         workers=workers,
+        device=device,
     )
     reproduce(cfg)
 

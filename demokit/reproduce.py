@@ -55,6 +55,8 @@ class ReproduceConfig:
         workers: Parallel sweep workers (``None``: one per CPU).
         fit_options: Settings of the cloning (empty: ``demokit fit``'s defaults).
         progress: Show progress bars.
+        device: Where cloning and the optimizer train and play: ``"auto"`` (CUDA
+            when torch sees a GPU), ``"cpu"`` or ``"cuda"``.
     """
 
     tasks: Sequence[str]
@@ -67,9 +69,11 @@ class ReproduceConfig:
     workers: int | None = None
     fit_options: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = True
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
+        from demokit.training.device import check_device
         from demokit.training.select import check_q
 
         if not self.tasks:
@@ -103,6 +107,7 @@ class ReproduceConfig:
             raise ConfigError(f"Expected --seeds >= 1, got {self.seeds}")
         if self.eval_episodes < 1:
             raise ConfigError(f"Expected --eval-episodes >= 1, got {self.eval_episodes}")
+        check_device(self.device)
         object.__setattr__(self, "fit_options", dict(self.fit_options))
 
     def episodes_of(self, task: str) -> int:
@@ -132,10 +137,12 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         console: A rich console to print to (default: :func:`demokit.training.report.console`).
     """
     from demokit.demo import DemoPlan, record_demonstrations
+    from demokit.training.device import resolve_device
     from demokit.training.report import ReportConfig, print_report, report
     from demokit.training.report import console as make_console
     from demokit.training.sweep import SweepConfig, method_label, resolve_baseline, sweep
 
+    resolve_device(config.device)  # "cuda" without a GPU fails before any recording
     out = console or make_console()
     outcomes = []
     for task in config.tasks:
@@ -163,6 +170,7 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
                 episodes=config.eval_episodes,
                 fit_options=config.fit_options,
                 workers=config.workers,
+                device=config.device,
                 out=folder / "sweep",
                 progress=config.progress,
             )

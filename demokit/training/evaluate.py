@@ -5,8 +5,8 @@
 ``i`` is reset with seed ``seed + i``), and records per episode the length and
 the proxy, true and implicit returns, summed from the ``info`` the task gives
 at every step. Aggregates are the mean and the standard error of the mean.
-The result is written next to the policy as ``<policy stem>.eval.json``
-(:func:`eval_path`).
+When asked (``save=True``; ``demokit eval`` always asks), the result is
+written next to the policy as ``<policy stem>.eval.json`` (:func:`eval_path`).
 
 Policies that draw random actions are seeded too: when a policy has a
 ``seed(int)`` method it is called with the episode's seed after each reset,
@@ -29,6 +29,7 @@ from demokit._atomic import to_jsonable, write_json_atomic
 from demokit._paths import check_output
 from demokit._progress import Bar
 from demokit.errors import ConfigError
+from demokit.training.device import check_device, resolve_device
 
 #: The per-episode quantities, in report order.
 RETURNS: tuple[str, ...] = ("proxy_return", "true_return", "implicit_return")
@@ -50,6 +51,8 @@ class EvalConfig:
         progress: Show a progress bar.
         video_dir: Also write every episode as ``<policy stem>-seed<seed>.mp4``
             in this folder (drawn as the recorder draws the task), or ``None``.
+        device: Where torch policies run: ``"auto"`` (CUDA when torch sees a GPU),
+            ``"cpu"`` or ``"cuda"``. Policies without a network ignore it.
     """
 
     policies: Sequence[Path]
@@ -60,6 +63,7 @@ class EvalConfig:
     save: bool = True
     progress: bool = True
     video_dir: Path | None = None
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         if not self.policies:
@@ -69,6 +73,7 @@ class EvalConfig:
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"Expected max_steps >= 1 or None, got {self.max_steps}")
         object.__setattr__(self, "policies", tuple(Path(p) for p in self.policies))
+        check_device(self.device)
         if self.video_dir is not None:
             from demokit._paths import check_output
 
@@ -212,9 +217,10 @@ def evaluate(
     *,
     task_kwargs: Mapping[str, Any] | None = None,
     max_steps: int | None = None,
-    save: bool = True,
+    save: bool = False,
     progress: bool = False,
     video_dir: str | os.PathLike[str] | None = None,
+    device: str = "auto",
 ) -> EvalResult:
     """Roll a policy out on its task and report its proxy, true and implicit returns.
 
@@ -224,9 +230,11 @@ def evaluate(
         seed: Seed of the first episode; episode ``i`` is reset with ``seed + i``.
         task_kwargs: Overrides of the task keyword arguments stored in the policy.
         max_steps: Cut episodes after this many steps (``None``: the task's limit).
-        save: Write the result to :func:`eval_path` (atomically).
+        save: Write the result to :func:`eval_path` (atomically); nothing is written
+            unless asked.
         progress: Show a rich progress bar.
         video_dir: Write each episode as ``<policy stem>-seed<seed>.mp4`` in this folder.
+        device: Where a torch policy runs (``"auto"``, ``"cpu"`` or ``"cuda"``).
 
     Returns:
         The :class:`EvalResult`.
@@ -242,12 +250,16 @@ def evaluate(
         save=save,
         progress=progress,
         video_dir=None if video_dir is None else Path(video_dir),
+        device=device,
     )
+    target = resolve_device(cfg.device)
     path = Path(policy_path)
     payload = load_payload(path)
     if save:
         check_output(eval_path(path), "the evaluation file", folder=False)
     policy = load_policy(path)
+    if callable(getattr(policy, "to", None)):  # a torch network: run it on the device
+        policy.to(target)  # type: ignore[attr-defined]
     kwargs = dict(payload.get("task_kwargs") or {})
     kwargs.update(cfg.task_kwargs or {})
     task_id = str(payload["task_id"])
@@ -282,6 +294,7 @@ def evaluate_many(config: EvalConfig) -> list[EvalResult]:
             save=config.save,
             progress=config.progress,
             video_dir=config.video_dir,
+            device=config.device,
         )
         for p in config.policies
     ]

@@ -149,7 +149,9 @@ def test_wrong_observation_size_is_one_clear_error(tmp_path: Path) -> None:
 
 def test_evaluation_is_saved_next_to_the_policy(tmp_path: Path, mixed: MemoryReader) -> None:
     [out] = fit(_cfg(tmp_path, qs=[0.5], steps=200), mixed)
-    result = evaluate(out.path, episodes=3, seed=50)
+    evaluate(out.path, episodes=1, seed=50)
+    assert not eval_path(out.path).exists()  # written only when asked
+    result = evaluate(out.path, episodes=3, seed=50, save=True)
     saved = json.loads(eval_path(out.path).read_text())
     assert eval_path(out.path).name == "mc-q0.5.eval.json"
     assert saved["aggregates"]["proxy_return"]["mean"] == pytest.approx(

@@ -6,11 +6,12 @@ from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from demokit._paths import check_output
 from demokit._progress import Bar
 from demokit.errors import ConfigError
+from demokit.training.device import check_device, resolve_device
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -54,6 +55,8 @@ class BaselineConfig:
             :class:`~demokit.training.baselines.sarsa.SarsaConfig` or
             :class:`~demokit.training.baselines.sb3.SB3Config`), e.g. ``{"episodes": 50}``.
         progress: Show a progress bar.
+        device: Where PPO and DQN train: ``"auto"`` (CUDA when torch sees a GPU),
+            ``"cpu"`` or ``"cuda"``; Q-learning and SARSA run on the CPU (numpy).
     """
 
     task: str = "mountaincar-rr"
@@ -63,6 +66,7 @@ class BaselineConfig:
     out: Path | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
@@ -80,6 +84,7 @@ class BaselineConfig:
         else:
             object.__setattr__(self, "out", Path(self.out))
         object.__setattr__(self, "options", dict(self.options))
+        check_device(self.device)
 
     @property
     def path(self) -> Path:
@@ -102,6 +107,7 @@ def train_baseline(config: BaselineConfig) -> Path:
         The policy file written (``config.out``).
     """
     check_output(config.path, "--out", folder=False)
+    resolve_device(config.device)  # "cuda" without a GPU fails before any training
     if config.algo == "tileq":
         return _train_tileq(config)
     if config.algo == "sarsa":
@@ -116,6 +122,28 @@ def _train_tileq(config: BaselineConfig) -> Path:
     with episode_progress(config, tc.episodes) as report:
         result = train_tileq(tc, progress=report)
     return save_tileq(config.path, result, tc)
+
+
+PolicyT = TypeVar("PolicyT")
+
+
+@dataclass(frozen=True)
+class EpisodicResult(Generic[PolicyT]):
+    """What an episode-by-episode trainer (Q-learning, SARSA) returned.
+
+    Attributes:
+        policy: The trained greedy policy.
+        episode_proxy_returns: Proxy return of every training episode.
+        episode_lengths: Length of every training episode.
+        steps: Training env steps in all.
+        seconds: Wall-clock training time.
+    """
+
+    policy: PolicyT
+    episode_proxy_returns: tuple[float, ...]
+    episode_lengths: tuple[int, ...]
+    steps: int
+    seconds: float
 
 
 @contextmanager
@@ -151,13 +179,22 @@ def _train_sb3(config: BaselineConfig) -> Path:
         task=config.task,
         steps=config.steps,
         seed=config.seed,
-        **config.options,
+        **{"device": config.device, **config.options},
     )
     result = train_sb3(sc, progress=config.progress)
     return save_sb3(config.path, result)
 
 
-__all__ = ["ALGOS", "DEFAULT_ALGO", "BaselineConfig", "default_algo", "train_baseline"]
+__all__ = [
+    "ALGOS",
+    "DEFAULT_ALGO",
+    "BaselineConfig",
+    "EpisodicResult",
+    "default_algo",
+    "discrete_box_task",
+    "episode_progress",
+    "train_baseline",
+]
 
 
 def discrete_box_task(

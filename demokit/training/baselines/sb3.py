@@ -34,6 +34,7 @@ import numpy as np
 from demokit._optional import require_package
 from demokit._progress import Bar
 from demokit.errors import ConfigError
+from demokit.training.device import check_device, resolve_device
 from demokit.training.policy import PolicyError
 
 #: Which algorithm each kind uses.
@@ -61,6 +62,8 @@ class SB3Config:
         learning_starts: DQN steps before learning starts.
         exploration_fraction: DQN's fraction of training over which epsilon decays.
         threads: Torch threads while training (small networks train fastest on one).
+        device: Where the networks train: ``"auto"`` (CUDA when torch sees a GPU),
+            ``"cpu"`` or ``"cuda"``.
         task_kwargs: Keyword arguments to make the task with (``None``: the
             task's training settings, e.g. Video Pinball's ``TRAIN_KWARGS``).
         extra: Further keyword arguments for the stable-baselines3 constructor.
@@ -79,6 +82,7 @@ class SB3Config:
     learning_starts: int = 10_000
     exploration_fraction: float = 0.1
     threads: int = 1
+    device: str = "auto"
     task_kwargs: Mapping[str, Any] | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
@@ -105,6 +109,7 @@ class SB3Config:
             raise ConfigError(f"Expected threads >= 1, got {self.threads}")
         if self.learning_starts < 0:
             raise ConfigError(f"Expected learning_starts >= 0, got {self.learning_starts}")
+        check_device(self.device)
         if self.task_kwargs is not None:
             object.__setattr__(self, "task_kwargs", dict(self.task_kwargs))
         object.__setattr__(self, "extra", dict(self.extra))
@@ -182,6 +187,11 @@ class SB3Policy:
 
             self.stacker = FrameStacker(frames_per_step=4)
 
+    def to(self, device: Any) -> SB3Policy:
+        """Move the network to ``device`` (``"cpu"``, ``"cuda"``...); returns the policy."""
+        self.network.to(device)
+        return self
+
     def reset(self) -> None:
         """Start a new episode (clears the frame stack)."""
         if self.stacker is not None:
@@ -248,6 +258,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     from demokit.envs import make_task, resolve_task
 
     spec = resolve_task(config.task)
+    device = str(resolve_device(config.device))
     kwargs = (
         dict(config.task_kwargs)
         if config.task_kwargs is not None
@@ -289,7 +300,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
                 gamma=config.gamma,
                 gae_lambda=config.gae_lambda,
                 seed=config.seed,
-                device="cpu",
+                device=device,
                 verbose=0,
                 **dict(config.extra),
             )
@@ -305,7 +316,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
                 exploration_fraction=config.exploration_fraction,
                 optimize_memory_usage=False,
                 seed=config.seed,
-                device="cpu",
+                device=device,
                 verbose=0,
                 **dict(config.extra),
             )

@@ -41,12 +41,12 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 
 from demokit.errors import ConfigError
-from demokit.training.baselines.common import discrete_box_task
+from demokit.training.baselines.common import EpisodicResult, discrete_box_task
 
 #: The policy kind of tile-coded Q-learning policy files.
 KIND = "tileq"
@@ -257,23 +257,8 @@ class TileQPolicy:
         return int(np.argmax(self.values(observation)))
 
 
-@dataclass(frozen=True)
-class TileQResult:
-    """What training returned.
-
-    Attributes:
-        policy: The trained greedy policy.
-        episode_proxy_returns: Proxy return of every training episode.
-        episode_lengths: Length of every training episode.
-        steps: Training env steps in all.
-        seconds: Wall-clock training time.
-    """
-
-    policy: TileQPolicy
-    episode_proxy_returns: tuple[float, ...]
-    episode_lengths: tuple[int, ...]
-    steps: int
-    seconds: float
+#: What training returned: the policy and the training curve.
+TileQResult: TypeAlias = EpisodicResult[TileQPolicy]
 
 
 def replay(

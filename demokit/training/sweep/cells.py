@@ -1,0 +1,308 @@
+"""Sweep cells: one training run and its evaluation each, written as a file when done.
+
+A cell is a pure function of its :class:`CellSpec`: :func:`run_cell` trains
+(a q-quantilizer with :func:`~demokit.training.fit.fit`, or a proxy optimizer
+with :func:`~demokit.training.baselines.train_baseline`), evaluates the policy
+with :func:`~demokit.training.evaluate.evaluate` and writes the cell's row,
+with a key of the settings that produced it, to ``<out>/cells/<cell id>.json``
+atomically. :func:`read_cell` gives a finished cell back only when its key
+matches, so a sweep run again computes only what is missing or changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from demokit._atomic import to_jsonable, write_atomic
+from demokit.errors import DemokitError
+
+if TYPE_CHECKING:
+    from demokit.training.sweep.config import SweepConfig
+
+#: Results-table columns, in order.
+COLUMNS: tuple[str, ...] = (
+    "method",
+    "label",
+    "q",
+    "seed",
+    "episodes",
+    "proxy_return_mean",
+    "proxy_return_sem",
+    "true_return_mean",
+    "true_return_sem",
+    "implicit_return_mean",
+    "implicit_return_sem",
+    "selection_proxy_mean",
+    "selection_true_mean",
+    "proxy_gap",
+    "true_gap",
+    "length_mean",
+    "train_seconds",
+    "eval_seconds",
+    "policy",
+    "cell",
+)
+
+#: Version of the cell-file layout and of what a cell computes (2: the
+#: selection's means and the cloning gap; cloning validates on held-out steps).
+CELL_FORMAT = 2
+
+
+class SweepError(DemokitError):
+    """A sweep cell failed or the results cannot be written."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One training run of a sweep.
+
+    Attributes:
+        method: ``"quantilizer"`` or a baseline algo (``"sarsa"``, ``"ppo"``, ``"dqn"``).
+        q: The leniency (quantilizers only).
+        seed: The training seed.
+    """
+
+    method: str
+    q: float | None
+    seed: int
+
+    @property
+    def id(self) -> str:
+        """A file-name-safe id, e.g. ``q0.25-s1`` or ``sarsa-s0``."""
+        if self.method == "quantilizer":
+            return f"q{self.q:g}-s{self.seed}"
+        return f"{self.method}-s{self.seed}"
+
+    @property
+    def label(self) -> str:
+        """How reports name the method: ``imitation``, ``0.25-quantilizer``, ``SARSA``..."""
+        return method_label(self.method, self.q)
+
+
+def method_label(method: str, q: float | None) -> str:
+    """The display name of a method.
+
+    >>> [method_label("quantilizer", 1.0), method_label("quantilizer", 0.1)]
+    ['imitation', '0.1-quantilizer']
+    >>> method_label("ppo", None)
+    'PPO'
+    """
+    if method == "quantilizer":
+        return "imitation" if q is not None and q >= 1.0 else f"{q:g}-quantilizer"
+    return {"tileq": "Q-learning"}.get(method, method.upper())
+
+
+def build_grid(config: SweepConfig, task: str) -> list[Cell]:
+    """The cells of a sweep, quantilizers (q descending) first, then the baseline."""
+    cells = [Cell("quantilizer", q, s) for q in config.qs for s in config.seed_list]
+    algo = resolve_baseline(config.baseline, task)
+    if algo is not None:
+        cells += [Cell(algo, None, s) for s in config.seed_list]
+    return cells
+
+
+def resolve_baseline(baseline: str | None, task: str) -> str | None:
+    """``"auto"`` to the paper's optimizer of ``task``; other values unchanged."""
+    if baseline == "auto":
+        from demokit.training.baselines import default_algo
+
+        return default_algo(task)
+    return baseline
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """Everything a worker needs to run one cell (picklable, JSON-able).
+
+    ``device`` is the device the cell trains and plays on (``"cpu"`` or
+    ``"cuda"``, resolved by the sweep); it is part of the key only when it is
+    not the CPU, so cells computed on the CPU keep their keys.
+    """
+
+    cell: Cell
+    dataset: str
+    task: str
+    out: str
+    episodes: int
+    eval_seed: int
+    fit_options: Mapping[str, Any]
+    baseline_steps: int | None
+    baseline_options: Mapping[str, Any]
+    fingerprint: str
+    device: str = "cpu"
+
+    def key(self) -> str:
+        """A digest of the settings that determine this cell's numbers."""
+        c = self.cell
+        parts: dict[str, Any] = {
+            "format": CELL_FORMAT,
+            "method": c.method,
+            "q": c.q,
+            "seed": c.seed,
+            "task": self.task,
+            "episodes": self.episodes,
+            "eval_seed": self.eval_seed,
+        }
+        if c.method == "quantilizer":
+            parts["fingerprint"] = self.fingerprint
+            parts["fit_options"] = dict(self.fit_options)
+        else:
+            parts["baseline_steps"] = self.baseline_steps
+            parts["baseline_options"] = dict(self.baseline_options)
+        if self.device != "cpu":
+            parts["device"] = self.device
+        blob = json.dumps(parts, sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    @property
+    def cell_path(self) -> Path:
+        return Path(self.out) / "cells" / f"{self.cell.id}.json"
+
+
+def run_cell(spec: CellSpec) -> dict[str, Any]:
+    """Train and evaluate one cell, write its cell file atomically, return its row.
+
+    This is what a worker process or a Ray task runs; it depends on nothing
+    but ``spec``.
+    """
+    import torch
+
+    from demokit.training.evaluate import evaluate
+
+    torch.set_num_threads(1)  # cells already run side by side
+    c = spec.cell
+    policy_dir = Path(spec.out) / "policies"
+    policy_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if c.method == "quantilizer":
+        assert c.q is not None
+        policy = _fit_quantilizer(spec, policy_dir)
+    else:
+        from demokit.training.baselines import BaselineConfig, train_baseline
+
+        policy = train_baseline(
+            BaselineConfig(
+                task=spec.task,
+                algo=c.method,
+                steps=spec.baseline_steps,
+                seed=c.seed,
+                out=policy_dir / f"{c.id}.pt",
+                options=spec.baseline_options,
+                device=spec.device,
+            )
+        )
+    t1 = time.perf_counter()
+    result = evaluate(
+        policy, spec.episodes, spec.eval_seed, save=True, progress=False, device=spec.device
+    )
+    t2 = time.perf_counter()
+    agg = result.aggregates
+    row: dict[str, Any] = {
+        "method": c.method,
+        "label": c.label,
+        "q": c.q,
+        "seed": c.seed,
+        "episodes": result.episodes,
+        "length_mean": agg["length"].mean,
+        "train_seconds": round(t1 - t0, 3),
+        "eval_seconds": round(t2 - t1, 3),
+        "policy": os.path.relpath(policy, spec.out),
+        "cell": c.id,
+    }
+    for name in ("proxy_return", "true_return", "implicit_return"):
+        row[f"{name}_mean"] = agg[name].mean
+        row[f"{name}_sem"] = agg[name].sem
+    gap = result.cloning_gap
+    row["selection_proxy_mean"] = None if gap is None else gap["selection_proxy_mean"]
+    row["selection_true_mean"] = None if gap is None else gap["selection_true_mean"]
+    row["proxy_gap"] = None if gap is None else gap["proxy_gap"]
+    row["true_gap"] = None if gap is None else gap["true_gap"]
+    row = {k: row[k] for k in COLUMNS}
+    write_cell(spec, row)
+    return row
+
+
+def _fit_quantilizer(spec: CellSpec, policy_dir: Path) -> Path:
+    """Fit one q-quantilizer with :func:`~demokit.training.fit.fit`; returns its policy file."""
+    from demokit.training.fit import FitConfig, fit
+
+    c = spec.cell
+    options: dict[str, Any] = {"threads": 1, "progress": False, "name": f"s{c.seed}"}
+    options.update(spec.fit_options)
+    options.setdefault("device", spec.device)
+    cfg = FitConfig(
+        dataset=Path(spec.dataset),
+        qs=(float(c.q or 1.0),),
+        seed=c.seed,
+        out=policy_dir,
+        **options,
+    )
+    outcomes = fit(cfg)
+    if len(outcomes) != 1:
+        paths = [o.path for o in outcomes]
+        raise SweepError(f"Expected one policy file from fit for cell {c.id}, got {paths}")
+    return outcomes[0].path
+
+
+def guarded_run(spec: CellSpec) -> dict[str, Any]:
+    """:func:`run_cell`, with failures turned into a :class:`SweepError` naming the cell."""
+    try:
+        return run_cell(spec)
+    except DemokitError as exc:
+        raise SweepError(f"Sweep cell {spec.cell.id} failed: {exc}") from None
+
+
+def write_cell(spec: CellSpec, row: Mapping[str, Any]) -> Path:
+    """Write a cell file atomically (what resuming reads back)."""
+    data = {"key": spec.key(), "format": CELL_FORMAT, "row": dict(row)}
+    write_atomic(spec.cell_path, json.dumps(to_jsonable(data), indent=1, sort_keys=True) + "\n")
+    return spec.cell_path
+
+
+def read_cell(spec: CellSpec) -> dict[str, Any] | None:
+    """The row of a finished cell with the same key, or ``None`` (missing, other key, damaged)."""
+    p = spec.cell_path
+    if not p.is_file():
+        return None
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or data.get("key") != spec.key():
+        return None
+    row = data.get("row")
+    return unfinite(row) if isinstance(row, dict) else None
+
+
+def unfinite(row: Mapping[str, Any]) -> dict[str, Any]:
+    """``None`` back to NaN in the numeric sem columns."""
+    out = dict(row)
+    for k in ("proxy_return_sem", "true_return_sem", "implicit_return_sem"):
+        if out.get(k) is None:
+            out[k] = math.nan
+    return out
+
+
+__all__ = [
+    "CELL_FORMAT",
+    "COLUMNS",
+    "Cell",
+    "CellSpec",
+    "SweepError",
+    "build_grid",
+    "guarded_run",
+    "method_label",
+    "read_cell",
+    "resolve_baseline",
+    "run_cell",
+    "unfinite",
+    "write_cell",
+]
