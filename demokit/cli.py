@@ -1084,6 +1084,39 @@ def browse_cmd(
     )
 
 
+@app.command(
+    "cache",
+    epilog=_examples(
+        "demokit cache            # where the Pinball frame cache is and its size",
+        "demokit cache --clear    # remove its entries",
+        "DEMOKIT_CACHE_DIR=/scratch/demokit demokit fit pinball.h5 --q 1",
+    ),
+)
+def cache_cmd(
+    clear: Annotated[
+        bool, typer.Option("--clear", help="Remove the cache's entries (only files it wrote).")
+    ] = False,
+) -> None:
+    """Show (or clear) the cache of preprocessed Video Pinball frames that fits reuse.
+
+    Its folder is $DEMOKIT_CACHE_DIR/frames, else $XDG_CACHE_HOME/demokit/frames, else
+    ~/.cache/demokit/frames; DEMOKIT_CACHE_DIR=off turns it off.
+    """
+    from demokit.training.frame_cache import CACHE_ENV, default_cache
+
+    cache = default_cache()
+    if cache is None:
+        typer.echo(f"the frame cache is off ({CACHE_ENV}=off)")
+        return
+    usage = cache.clear() if clear else cache.usage()
+    what = "removed" if clear else "holds"
+    stray = f", {usage.stray_files} leftover temporary files" if usage.stray_files else ""
+    typer.echo(
+        f"{usage.root} {what} {usage.entries} episodes of frames "
+        f"({usage.size_bytes / 2**20:.1f} MiB){stray}"
+    )
+
+
 def _usage_error_line(exc: Exception) -> str:
     """A click usage error as one line: what is wrong, the value seen, where help is."""
     message = exc.format_message() if hasattr(exc, "format_message") else str(exc)

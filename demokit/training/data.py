@@ -204,15 +204,59 @@ def load_examples(
             if on_episode:
                 on_episode(len(chunk))
         return concat_examples(parts)
+    return pinball_cached_examples(reader, ids, on_episode)
+
+
+def pinball_cached_examples(
+    reader: DatasetReader,
+    episode_ids: Sequence[str],
+    on_episode: Callable[[int], None] | None = None,
+    cache: Any = "default",
+) -> Examples:
+    """Pinball examples of some episodes, through the on-disk frame cache.
+
+    Each episode is preprocessed once into
+    :class:`~demokit.training.frame_cache.FrameCache` (its screens read a block
+    at a time, never whole) and later loads copy its cached decision frames;
+    only the examples themselves are held in memory.
+
+    Args:
+        reader: An open Pinball dataset.
+        episode_ids: Which episodes.
+        on_episode: Called with 1 after each episode (for progress bars).
+        cache: A :class:`~demokit.training.frame_cache.FrameCache`, ``None`` (no
+            cache: preprocess at every load), or ``"default"`` (the user cache,
+            :func:`~demokit.training.frame_cache.default_cache`).
+    """
+    from demokit.training.frame_cache import default_cache, episode_frames
+    from demokit.training.preprocess import decision_steps, stack_indices
+
+    if isinstance(cache, str):
+        cache = default_cache()
     info = {e.episode_id: e for e in reader.episodes}
-    parts = []
-    for eid in ids:
-        flat = reader.load_arrays(("observations", "actions"), [eid])
-        fps = frames_per_step_of(info[eid].metadata.task_kwargs)
-        parts.append(pinball_examples(flat["observations"], flat["actions"], eid, fps))
+    ids = list(episode_ids)
+    fps = [frames_per_step_of(info[e].metadata.task_kwargs) for e in ids]
+    steps = [decision_steps(info[e].length, f) for e, f in zip(ids, fps, strict=True)]
+    offsets = np.cumsum([0] + [len(s) for s in steps])
+    inputs = np.empty((int(offsets[-1]), FRAME_SIZE, FRAME_SIZE), np.uint8)
+    targets, episode, stacks = [], [], []
+    for i, (eid, f, s) in enumerate(zip(ids, fps, steps, strict=True)):
+        frames = episode_frames(reader, eid, f, cache)
+        inputs[offsets[i] : offsets[i + 1]] = frames
+        del frames  # unmap the cache entry
+        actions = pinball_actions(reader.load_range(eid, "actions"))
+        targets.append(actions[s])
+        episode.append(np.full(len(s), i, np.int32))
+        stacks.append(stack_indices(len(s)) + offsets[i])
         if on_episode:
             on_episode(1)
-    return concat_examples(parts)
+    return Examples(
+        inputs,
+        np.concatenate(targets),
+        np.concatenate(episode),
+        tuple(ids),
+        np.concatenate(stacks),
+    )
 
 
 def estimate_bytes(family: str, lengths: Sequence[int], frames_per_step: int = 1) -> int:
@@ -420,6 +464,7 @@ __all__ = [
     "load_examples",
     "mass_preserving_weights",
     "pinball_actions",
+    "pinball_cached_examples",
     "pinball_examples",
     "step_positions",
     "vector_examples",

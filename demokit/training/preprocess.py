@@ -20,13 +20,16 @@ step is a decision and no pooling is possible: ALE returns only the last
 frame.
 
 :func:`preprocess_episode` turns a whole stored episode into decision frames
-for training; :class:`FrameStacker` does the same online, one observation at a
-time, for a playing policy. Both go through :func:`pool_gray84`, and a test
-checks that they agree frame for frame.
+for training, and :func:`decision_blocks` does the same a block of decisions at
+a time, reading only the screens it needs (the on-disk cache of
+:mod:`demokit.training.frame_cache` is built with it); :class:`FrameStacker`
+does the same online, one observation at a time, for a playing policy. All go
+through :func:`pool_gray84`, and a test checks that they agree frame for frame.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -40,6 +43,9 @@ FRAME_SIZE = 84
 SKIP = 4
 #: Decision frames stacked into one network input.
 STACK = 4
+#: Version of the preprocessing below; part of the key of every cached decision frame
+#: (:mod:`demokit.training.frame_cache`), so a change here must bump it.
+PREPROCESS_VERSION = "pinball-gray84-skip4-max2/1"
 #: ITU-R 601 luminance weights (what OpenCV's RGB2GRAY uses).
 _LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 
@@ -57,6 +63,11 @@ def _area_matrix(n_in: int, n_out: int) -> np.ndarray:
     return w
 
 
+#: Screens converted at once inside :func:`gray84`: small enough that the float copies
+#: stay in the CPU's caches (converting hundreds at once is several times slower).
+_GRAY_BATCH = 16
+
+
 def gray84(frames: np.ndarray) -> np.ndarray:
     """RGB screens ``(..., H, W, 3)`` to ``(..., 84, 84)`` uint8 grayscale."""
     import torch
@@ -64,18 +75,24 @@ def gray84(frames: np.ndarray) -> np.ndarray:
     f = np.asarray(frames)
     if f.ndim < 3 or f.shape[-1] != 3:
         raise ConfigError(f"Expected RGB frames of shape (..., H, W, 3), got {f.shape}")
+    lead = f.shape[:-3]
+    flat = f.reshape(-1, *f.shape[-3:])
     wy = torch.from_numpy(_area_matrix(f.shape[-3], FRAME_SIZE))
     wx = torch.from_numpy(_area_matrix(f.shape[-2], FRAME_SIZE))
+    luma = torch.from_numpy(_LUMA)
+    out = np.empty((len(flat), FRAME_SIZE, FRAME_SIZE), np.uint8)
     # One thread: these products are small, and a second thread only spins on 2 cores.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        rgb = torch.from_numpy(np.ascontiguousarray(f)).float()
-        gray = rgb @ torch.from_numpy(_LUMA)  # (..., H, W)
-        out = torch.round(wy @ gray @ wx.T).clamp_(0, 255).to(torch.uint8)
+        for i in range(0, len(flat), _GRAY_BATCH):
+            rgb = torch.from_numpy(np.ascontiguousarray(flat[i : i + _GRAY_BATCH])).float()
+            gray = rgb @ luma  # (n, H, W)
+            small = torch.round(wy @ gray @ wx.T).clamp_(0, 255).to(torch.uint8)
+            out[i : i + len(small)] = small.numpy()
     finally:
         torch.set_num_threads(threads)
-    return out.numpy()
+    return out.reshape(*lead, FRAME_SIZE, FRAME_SIZE)
 
 
 def pool_gray84(previous: np.ndarray | None, current: np.ndarray) -> np.ndarray:
@@ -120,6 +137,47 @@ def stack_indices(m: int) -> np.ndarray:
     return np.maximum(j, 0)
 
 
+def decision_steps(num_steps: int, frames_per_step: int = 1) -> np.ndarray:
+    """The step index of every decision of an episode of ``num_steps`` steps: ``0, k, 2k, ...``."""
+    every = decision_interval(frames_per_step)
+    return np.arange(0, max(int(num_steps), 0), every, dtype=np.int64)
+
+
+#: Decisions preprocessed per read of screens (at most 256 frames of 100 KB at frameskip 1).
+DECISION_BLOCK = 64
+
+
+def decision_blocks(
+    read: Callable[[int, int], np.ndarray],
+    num_steps: int,
+    frames_per_step: int = 1,
+    block: int = DECISION_BLOCK,
+) -> Iterator[np.ndarray]:
+    """Preprocess an episode's decisions a block at a time, reading only the screens needed.
+
+    Args:
+        read: ``read(start, stop)`` returns the screens ``[start, stop)`` of the
+            episode (``T + 1`` of them: the reset screen, then one per step).
+        num_steps: ``T``.
+        frames_per_step: The emulator frameskip the episode was recorded with (1 or 4).
+        block: Decisions per read.
+
+    Yields:
+        ``(n, 84, 84)`` uint8 decision frames, in order; together they are
+        :func:`preprocess_episode`'s ``frames``.
+    """
+    steps = decision_steps(num_steps, frames_per_step)
+    pool = decision_interval(frames_per_step) > 1
+    for i in range(0, len(steps), max(1, int(block))):
+        s = steps[i : i + block]
+        lo = max(int(s[0]) - 1, 0) if pool else int(s[0])
+        screens = np.asarray(read(lo, int(s[-1]) + 1))
+        cur = screens[s - lo]
+        # At t = 0 the previous frame is the reset frame itself: max(o_0, o_0) = o_0.
+        prev = screens[np.maximum(s - 1, lo) - lo] if pool else None
+        yield pool_gray84(prev, cur)
+
+
 def preprocess_episode(
     observations: np.ndarray, frames_per_step: int = 1, num_steps: int | None = None
 ) -> DecisionFrames:
@@ -136,18 +194,9 @@ def preprocess_episode(
     """
     obs = np.asarray(observations)
     t_total = len(obs) - 1 if num_steps is None else int(num_steps)
-    every = decision_interval(frames_per_step)
-    steps = np.arange(0, max(t_total, 0), every, dtype=np.int64)
-    if len(steps) == 0:
-        empty = np.zeros((0, FRAME_SIZE, FRAME_SIZE), np.uint8)
-        return DecisionFrames(empty, steps, np.zeros((0, STACK), np.int64))
-    chunks = []
-    for i in range(0, len(steps), 256):
-        s = steps[i : i + 256]
-        # At t = 0 the previous frame is the reset frame itself: max(o_0, o_0) = o_0.
-        prev = obs[np.maximum(s - 1, 0)] if every > 1 else None
-        chunks.append(pool_gray84(prev, obs[s]))
-    frames = np.concatenate(chunks)
+    steps = decision_steps(t_total, frames_per_step)
+    blocks = list(decision_blocks(lambda a, b: obs[a:b], t_total, frames_per_step))
+    frames = np.concatenate(blocks) if blocks else np.zeros((0, FRAME_SIZE, FRAME_SIZE), np.uint8)
     return DecisionFrames(frames, steps, stack_indices(len(steps)))
 
 
@@ -191,12 +240,16 @@ class FrameStacker:
 
 
 __all__ = [
+    "DECISION_BLOCK",
     "FRAME_SIZE",
+    "PREPROCESS_VERSION",
     "SKIP",
     "STACK",
     "DecisionFrames",
     "FrameStacker",
+    "decision_blocks",
     "decision_interval",
+    "decision_steps",
     "gray84",
     "pool_gray84",
     "preprocess_episode",
