@@ -1089,7 +1089,6 @@ def browse_cmd(
     epilog=_examples(
         "demokit cache            # where the Pinball frame cache is and its size",
         "demokit cache --clear    # remove its entries",
-        "DEMOKIT_CACHE_DIR=/scratch/demokit demokit fit pinball.h5 --q 1",
     ),
 )
 def cache_cmd(
