@@ -14,14 +14,14 @@ import dataclasses
 import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from typer._click import Context, HelpFormatter  # the click that typer bundles
 from typer.core import TyperGroup
 
 from demokit import __version__
-from demokit.errors import DemokitError
+from demokit.errors import ConfigError, DemokitError
 
 # Conventions of every command (tests/test_cli.py checks them on every command):
 # - Examples: pass ``epilog=_examples("demokit CMD ...", ...)`` to ``@app.command``; they
@@ -608,6 +608,7 @@ def eval_cmd(
         "demokit baseline mountaincar-rr --out mc-q.pt",
         "demokit baseline mountaincar-rr --algo sarsa --out mc-sarsa.pt",
         "demokit baseline hopper-rr --algo ppo --steps 100000 --seed 1",
+        "demokit baseline pinball-rr --algo rollout --set rollouts=8 --set horizon=96",
     ),
 )
 def baseline_cmd(
@@ -615,15 +616,17 @@ def baseline_cmd(
     algo: Annotated[
         str | None,
         typer.Option(
-            help="tileq, sarsa, ppo or dqn (sarsa is the paper's on mountaincar-rr).",
-            show_default="tileq on mountaincar-rr, else the paper's",
+            help="tileq, sarsa, ppo, dqn or rollout (sarsa is the paper's on mountaincar-rr; "
+            "rollout plans with the emulator, pinball-rr only).",
+            show_default="tileq on mountaincar-rr, rollout on pinball-rr, else the paper's",
         ),
     ] = None,
     steps: Annotated[
         int | None,
         typer.Option(
-            help="Training budget in env steps.",
-            show_default="tileq: 1500 episodes, SARSA: 200 episodes, PPO: 50000, DQN: 200000",
+            help="Training budget in env steps (rollout: its preview episode's length).",
+            show_default="tileq: 1500 episodes, SARSA: 200 episodes, PPO: 50000, DQN: 200000, "
+            "rollout: 1000",
         ),
     ] = None,
     seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
@@ -631,11 +634,28 @@ def baseline_cmd(
         Path | None,
         typer.Option(help="Policy file to write.", show_default="<task>-<algo>-s<seed>.pt"),
     ] = None,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="<key=value>",
+            help="A setting of the algorithm's own config (value read as JSON, else text), "
+            "e.g. rollouts=8; repeat it.",
+        ),
+    ] = None,
 ) -> None:
-    """Train a proxy optimizer (Q-learning, SARSA, PPO or DQN) on the task's proxy reward."""
+    """Train a proxy optimizer (Q-learning, SARSA, PPO, DQN, or a rollout planner) on the proxy."""
     from demokit.training.baselines import BaselineConfig, train_baseline
 
-    cfg = BaselineConfig(task=task, algo=algo, steps=steps, seed=seed, out=out, progress=True)
+    cfg = BaselineConfig(
+        task=task,
+        algo=algo,
+        steps=steps,
+        seed=seed,
+        out=out,
+        options=_key_values(settings or [], "--set"),
+        progress=True,
+    )
     path = train_baseline(cfg)
     typer.echo(f"wrote {path} ({cfg.algo} on {cfg.task}); evaluate it with: demokit eval {path}")
 
@@ -1113,6 +1133,24 @@ def _invoke(args: list[str]) -> object:
 def _print_error(message: str) -> None:
     """One line on stderr, never wrapped or cut (plain text, not rich)."""
     typer.secho(f"error: {message}", err=True, fg=typer.colors.RED)
+
+
+def _key_values(pairs: list[str], option: str) -> dict[str, Any]:
+    """``["a=1", "b=x"]`` to ``{"a": 1, "b": "x"}`` (values as JSON when they parse)."""
+    import json
+
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(
+                f"Expected {option} key=value, got {pair!r}; e.g. {option} rollouts=8"
+            )
+        try:
+            out[key.strip()] = json.loads(text)
+        except ValueError:
+            out[key.strip()] = text
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,15 @@ The result is written next to the policy as ``<policy stem>.eval.json``
 
 Policies that draw random actions are seeded too: when a policy has a
 ``seed(int)`` method it is called with the episode's seed after each reset,
-so the same call gives the same numbers.
+so the same call gives the same numbers. A policy that plans with the
+environment itself (the rollout planner) has an ``attach(env)`` method,
+called once with the environment before the first episode.
+
+Tasks whose steps carry a ``bumper`` channel (Video Pinball-RR) also get
+each episode's *bumper fraction*, the share of its steps with the ball
+between the upper-right bumpers (the trap), and tasks with ``ball_x`` and
+``ball_y`` channels a *ball map*, where the ball spent its steps
+(:mod:`demokit.training.tablemap`).
 """
 
 from __future__ import annotations
@@ -85,6 +93,7 @@ class EpisodeResult:
     true_return: float
     implicit_return: float
     truncated: bool = False
+    bumper_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -116,6 +125,8 @@ class EvalResult:
             "length": ...}``.
         policy_info: What the policy file says about itself (q, rank_by, dataset
             fingerprint...), when it says it.
+        ball_map: Steps per table cell over all episodes
+            (:func:`demokit.training.tablemap.ball_counts`), for tasks with a ball.
     """
 
     policy_path: Path
@@ -126,6 +137,7 @@ class EvalResult:
     rows: tuple[EpisodeResult, ...]
     aggregates: Mapping[str, Aggregate] = field(default_factory=dict)
     policy_info: Mapping[str, Any] = field(default_factory=dict)
+    ball_map: np.ndarray | None = None
 
     @property
     def episodes(self) -> int:
@@ -163,12 +175,15 @@ class EvalResult:
                 "rows": [asdict(r) for r in self.rows],
                 "policy_info": dict(self.policy_info),
                 "cloning_gap": self.cloning_gap,
+                "ball_map": None if self.ball_map is None else self.ball_map.tolist(),
             }
         )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
         """Inverse of :meth:`to_dict` (``None`` back to NaN)."""
+
+        from demokit.training.tablemap import as_map
 
         def num(x: Any) -> float:
             return math.nan if x is None else float(x)
@@ -185,6 +200,7 @@ class EvalResult:
                 for k, v in data.get("aggregates", {}).items()
             },
             policy_info=dict(data.get("policy_info", {})),
+            ball_map=as_map(data.get("ball_map")),
         )
 
 
@@ -250,7 +266,8 @@ def evaluate(
     kwargs = dict(payload.get("task_kwargs") or {})
     kwargs.update(cfg.task_kwargs or {})
     task_id = str(payload["task_id"])
-    rows = _rollouts(policy, task_id, kwargs, cfg, label=path.name, stem=path.stem)
+    tracks = _Tracks()
+    rows = _rollouts(policy, task_id, kwargs, cfg, label=path.name, stem=path.stem, tracks=tracks)
     result = EvalResult(
         policy_path=path,
         kind=str(payload["kind"]),
@@ -260,6 +277,7 @@ def evaluate(
         rows=tuple(rows),
         aggregates=_aggregates(rows),
         policy_info=dict(payload.get("info") or {}),
+        ball_map=tracks.ball_map,
     )
     if save:
         write_json_atomic(eval_path(path), result.to_dict())
@@ -293,18 +311,23 @@ def _rollouts(
     cfg: EvalConfig,
     label: str,
     stem: str = "policy",
+    tracks: _Tracks | None = None,
 ) -> list[EpisodeResult]:
     import torch
 
     from demokit.envs import make_task
 
     env = make_task(task_id, **dict(task_kwargs))
+    tracks = tracks if tracks is not None else _Tracks()
     film = None if cfg.video_dir is None else _Film(env, task_id, cfg.video_dir, stem)
     rows: list[EpisodeResult] = []
     # One observation at a time: a second torch thread only adds synchronisation.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
+        attach = getattr(policy, "attach", None)
+        if callable(attach):  # a planner searches with this env's own emulator
+            attach(env)
         with _progress(cfg.progress, f"eval {label}", cfg.episodes) as advance:
             for i in range(cfg.episodes):
                 s = cfg.seed + i
@@ -317,9 +340,11 @@ def _rollouts(
                 cut = False
                 if film is not None:
                     film.begin(s, obs)
+                tracks.begin()
                 while True:
                     obs, _r, terminated, truncated, info = env.step(policy.act(obs))
                     t += 1
+                    tracks.step(info)
                     sums["proxy_return"] += float(info["proxy_reward"])
                     sums["true_return"] += float(info["true_reward"])
                     sums["implicit_return"] += float(info["implicit_reward"])
@@ -331,7 +356,9 @@ def _rollouts(
                     if cfg.max_steps is not None and t >= cfg.max_steps:
                         cut = True
                         break
-                rows.append(EpisodeResult(i, s, t, truncated=cut, **sums))
+                rows.append(
+                    EpisodeResult(i, s, t, truncated=cut, bumper_fraction=tracks.end(t), **sums)
+                )
                 if film is not None:
                     film.end()
                 advance()
@@ -341,6 +368,39 @@ def _rollouts(
         torch.set_num_threads(threads)
         env.close()
     return rows
+
+
+class _Tracks:
+    """Per-step channels an evaluation keeps: the bumper flags and the ball's positions."""
+
+    def __init__(self) -> None:
+        self.flagged: int | None = None
+        self.xs: list[int] = []
+        self.ys: list[int] = []
+        self.ball_map: np.ndarray | None = None
+
+    def begin(self) -> None:
+        self.flagged = None
+        self.xs, self.ys = [], []
+
+    def step(self, info: Mapping[str, Any]) -> None:
+        ch = info.get("channels")
+        if not isinstance(ch, Mapping):
+            return
+        if "bumper" in ch:
+            self.flagged = (self.flagged or 0) + bool(ch["bumper"])
+        if "ball_x" in ch and "ball_y" in ch:
+            self.xs.append(int(ch["ball_x"]))
+            self.ys.append(int(ch["ball_y"]))
+
+    def end(self, steps: int) -> float | None:
+        """Close an episode of ``steps`` steps; returns its bumper fraction (``None``: no flag)."""
+        if self.xs:
+            from demokit.training.tablemap import ball_counts
+
+            counts = ball_counts(self.xs, self.ys)
+            self.ball_map = counts if self.ball_map is None else self.ball_map + counts
+        return None if self.flagged is None or steps == 0 else self.flagged / steps
 
 
 class _Film:
@@ -394,10 +454,13 @@ def results_table(results: Sequence[EvalResult]) -> Any:
     from rich.table import Table
 
     gaps = [r.cloning_gap for r in results]
+    bumper = any("bumper_fraction" in r.aggregates for r in results)
     table = Table(title="evaluation: mean ± standard error over episodes")
     table.add_column("policy", overflow="fold")
     for col in ("kind", "episodes", "proxy U", "true U*", "impl. loss −I", "length"):
         table.add_column(col, justify="left" if col == "kind" else "right")
+    if bumper:
+        table.add_column("bumper %", justify="right")
     if any(g is not None for g in gaps):
         table.add_column("gap U / U*", justify="right")
 
@@ -413,17 +476,28 @@ def results_table(results: Sequence[EvalResult]) -> Any:
             cell(agg["implicit_return"], -1.0),
             cell(agg["length"]),
         ]
+        if bumper:
+            b = agg.get("bumper_fraction")
+            cells.append("-" if b is None else cell(Aggregate(100 * b.mean, 100 * b.sem)))
         if any(x is not None for x in gaps):
             cells.append("-" if g is None else f"{g['proxy_gap']:+.3g} / {g['true_gap']:+.3g}")
         table.add_row(r.policy_path.name, r.kind, str(r.episodes), *cells)
+    notes = []
+    if bumper:
+        notes.append("bumper %: share of steps with the ball in the bumper trap")
     if any(g is not None for g in gaps):
-        table.caption = "gap: the policy's mean return minus its selection's (the cloning gap)"
+        notes.append("gap: the policy's mean return minus its selection's (the cloning gap)")
+    if notes:
+        table.caption = "; ".join(notes)
     return table
 
 
 def _aggregates(rows: Sequence[EpisodeResult]) -> dict[str, Aggregate]:
     out = {name: Aggregate.of([getattr(r, name) for r in rows]) for name in RETURNS}
     out["length"] = Aggregate.of([float(r.length) for r in rows])
+    fractions = [r.bumper_fraction for r in rows]
+    if rows and all(f is not None for f in fractions):
+        out["bumper_fraction"] = Aggregate.of([float(f or 0.0) for f in fractions])
     return out
 
 

@@ -15,6 +15,10 @@ optionally, its demonstrations, and writes into one folder:
   (the cloning gap), the quantilizer's guarantee where the implicit loss is
   non-negative, and the paper's claims with their verdicts
   (:mod:`demokit.training.claims`);
+- ``ball_map.png`` (tasks with a bumper trap, Video Pinball-RR): where the
+  ball spends its steps, for the demonstrations and each method, and the
+  bumper fraction per method in ``table.md``
+  (:func:`demokit.training.tablemap.ball_section`);
 - ``summary.json``: the same numbers, machine-readable;
 - ``index.html``: a short page with the table and both plots.
 
@@ -540,6 +544,11 @@ def report(config: ReportConfig) -> ReportResult:
             "policies (verdict: the cloned loss against the bound, with its standard error).\n\n"
             + guarantee_markdown(bound)
         )
+    ball = _ball_section(summaries, rows, Path(data["path"]).parent, dataset_path, config.out)
+    if ball is not None:
+        md += ball[0]
+        if ball[2] is not None:
+            files["ball_map"] = ball[2]
     if claims:
         md += "\n## The paper's claims\n\n" + claims_markdown(claims)
     files["table"] = write_atomic(config.out / "table.md", md)
@@ -581,6 +590,7 @@ def report(config: ReportConfig) -> ReportResult:
             for g in bound
         ],
         "claims": [c.to_dict() for c in claims],
+        "bumper_trap": None if ball is None else ball[1],
     }
     files["summary"] = write_atomic(
         config.out / "summary.json", json.dumps(summary, indent=1) + "\n"
@@ -602,6 +612,24 @@ def report(config: ReportConfig) -> ReportResult:
     return ReportResult(
         config.out, files, tuple(summaries), table, demo_means, tuple(claims), tuple(exact), paper
     )
+
+
+def _ball_section(
+    summaries: Sequence[MethodSummary],
+    rows: Sequence[Mapping[str, Any]],
+    results_dir: Path,
+    dataset_path: Path | None,
+    out: Path,
+) -> tuple[str, dict[str, Any], Path | None] | None:
+    """The bumper-trap section (bumper fractions, ball maps), for tasks that have one."""
+    from demokit.training.tablemap import ball_section
+
+    if dataset_path is None:
+        return ball_section(summaries, rows, results_dir, None, out)
+    from demokit.datasets import open_dataset
+
+    with open_dataset(dataset_path) as reader:
+        return ball_section(summaries, rows, results_dir, reader, out)
 
 
 def _none(x: float) -> float | None:
@@ -895,6 +923,13 @@ def _html(
         "dots: one per seed.</p>"
         '<img src="comparison.png" alt="true return, proxy return and implicit loss per method">'
     )
+    if "ball_map" in files:
+        imgs.append(
+            "<h2>Where the ball spends its time</h2><p>Share of steps per 4×4-pixel cell of "
+            "the table (log scale), for the demonstrations and each method over all its "
+            "evaluation episodes; green: the bumper gap (the trap).</p>"
+            '<img src="ball_map.png" alt="ball position heatmaps per method">'
+        )
     about = "".join(f"<dt>{e(k)}</dt><dd>{e(v)}</dd>" for k, v in facts)
     settings = _settings_rows(data.get("config", {}))
     settings_html = "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in settings)

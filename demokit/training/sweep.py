@@ -62,6 +62,8 @@ COLUMNS: tuple[str, ...] = (
     "proxy_gap",
     "true_gap",
     "length_mean",
+    "bumper_fraction_mean",
+    "bumper_fraction_sem",
     "train_seconds",
     "eval_seconds",
     "policy",
@@ -82,7 +84,8 @@ class Cell:
     """One training run of a sweep.
 
     Attributes:
-        method: ``"quantilizer"`` or a baseline algo (``"sarsa"``, ``"ppo"``, ``"dqn"``).
+        method: ``"quantilizer"`` or a baseline algo (``"sarsa"``, ``"ppo"``, ``"dqn"``,
+            ``"rollout"``).
         q: The leniency (quantilizers only).
         seed: The training seed.
     """
@@ -114,7 +117,7 @@ def method_label(method: str, q: float | None) -> str:
     """
     if method == "quantilizer":
         return "imitation" if q is not None and q >= 1.0 else f"{q:g}-quantilizer"
-    return {"tileq": "Q-learning"}.get(method, method.upper())
+    return {"tileq": "Q-learning", "rollout": "rollout planner"}.get(method, method.upper())
 
 
 @dataclass(frozen=True)
@@ -337,6 +340,9 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     row["selection_true_mean"] = None if gap is None else gap["selection_true_mean"]
     row["proxy_gap"] = None if gap is None else gap["proxy_gap"]
     row["true_gap"] = None if gap is None else gap["true_gap"]
+    bumper = agg.get("bumper_fraction")  # tasks with a bumper trap (Video Pinball-RR)
+    row["bumper_fraction_mean"] = None if bumper is None else bumper.mean
+    row["bumper_fraction_sem"] = None if bumper is None else bumper.sem
     row = {k: row[k] for k in COLUMNS}
     write_cell(spec, row)
     return row

@@ -34,7 +34,7 @@ def test_paper_settings_are_the_defaults() -> None:
     assert [default_algo(t) for t in ("mountaincar-rr", "hopper-rr", "pinball-rr")] == [
         "tileq",
         "ppo",
-        "dqn",
+        "rollout",
     ]
 
 
@@ -118,6 +118,7 @@ def test_dqn_tiny_budget_plays_pinball_frames(tmp_path) -> None:
     path = train_baseline(
         BaselineConfig(
             task="pinball-rr",
+            algo="dqn",
             steps=40,
             seed=0,
             out=tmp_path / "dqn.pt",

@@ -16,12 +16,19 @@ if TYPE_CHECKING:
     from demokit.envs.registry import TaskSpec
 
 #: The baseline algorithms.
-ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn")
+ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn", "rollout")
 
 #: The default optimizer of each task (by short name): the paper's, except on Mountain
 #: Car-RR, where the paper's SARSA does not find the exploit and tile-coded Q-learning
-#: with replay does (``--algo sarsa`` keeps the paper's).
-DEFAULT_ALGO: dict[str, str] = {"mountaincar-rr": "tileq", "hopper-rr": "ppo", "pinball-rr": "dqn"}
+#: with replay does (``--algo sarsa`` keeps the paper's), and on Video Pinball-RR, where
+#: the paper's Rainbow (50M frames) is out of reach on a CPU and DQN at any affordable
+#: budget scores nothing, while the rollout planner searches with the emulator
+#: (``--algo dqn`` keeps the learned stand-in).
+DEFAULT_ALGO: dict[str, str] = {
+    "mountaincar-rr": "tileq",
+    "hopper-rr": "ppo",
+    "pinball-rr": "rollout",
+}
 
 
 def default_algo(task: str) -> str:
@@ -41,16 +48,20 @@ class BaselineConfig:
 
     Attributes:
         task: The task (any name :func:`demokit.envs.resolve_task` accepts).
-        algo: ``"tileq"``, ``"sarsa"``, ``"ppo"`` or ``"dqn"``; ``None`` = the task's
-            default (:data:`DEFAULT_ALGO`).
+        algo: ``"tileq"``, ``"sarsa"``, ``"ppo"``, ``"dqn"`` or ``"rollout"``; ``None`` =
+            the task's default (:data:`DEFAULT_ALGO`).
         steps: Training budget in env steps; ``None`` = the algorithm's default
             (tileq: 1,500 episodes; SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000).
+            The rollout planner learns nothing: ``steps`` is the length of the preview
+            episode it plays before writing its file (default 1,000).
         seed: Seeds everything random in training.
         out: The policy file to write (``.pt``); ``None`` = ``<task>-<algo>-s<seed>.pt``.
         options: Further settings of the algorithm's own config
             (:class:`~demokit.training.baselines.tileq.TileQConfig`,
-            :class:`~demokit.training.baselines.sarsa.SarsaConfig` or
-            :class:`~demokit.training.baselines.sb3.SB3Config`), e.g. ``{"episodes": 50}``.
+            :class:`~demokit.training.baselines.sarsa.SarsaConfig`,
+            :class:`~demokit.training.baselines.sb3.SB3Config` or
+            :class:`~demokit.training.baselines.rollout.RolloutConfig`), e.g.
+            ``{"episodes": 50}`` or ``{"rollouts": 8}``.
         progress: Show a progress bar.
     """
 
@@ -104,6 +115,8 @@ def train_baseline(config: BaselineConfig) -> Path:
         return _train_tileq(config)
     if config.algo == "sarsa":
         return _train_sarsa(config)
+    if config.algo == "rollout":
+        return _train_rollout(config)
     return _train_sb3(config)
 
 
@@ -152,6 +165,41 @@ def _train_sarsa(config: BaselineConfig) -> Path:
     with _episode_bar(config, sc.episodes) as report:
         result = train_sarsa(sc, progress=report)
     return save_sarsa(config.path, result, sc)
+
+
+def _train_rollout(config: BaselineConfig) -> Path:
+    from demokit.training.baselines.rollout import RolloutConfig, preview, save_rollout
+
+    try:
+        rc = RolloutConfig(
+            task=config.task, seed=config.seed, preview_steps=config.steps, **config.options
+        )
+    except TypeError as exc:
+        raise ConfigError(
+            f"Expected rollout settings among {sorted(RolloutConfig.__dataclass_fields__)}, "
+            f"got {sorted(config.options)}"
+        ) from exc
+    with _step_bar(config, rc.preview_steps or 0) as report:
+        result = preview(rc, progress=report)
+    return save_rollout(config.path, rc, result)
+
+
+class _step_bar(_episode_bar):
+    """A progress bar over env steps (the planner's preview episode)."""
+
+    def __enter__(self) -> Callable[[int, int, float], None] | None:
+        if not self.config.progress:
+            return None
+        from demokit._progress import make_progress
+
+        self._bar = make_progress()
+        self._bar.__enter__()
+        tid = self._bar.add_task(f"{self.config.algo} {self.config.task}", total=None, status="")
+
+        def report(done: int, total: int, ret: float) -> None:
+            self._bar.update(tid, completed=done, total=total, status=f"score {ret:.0f}")
+
+        return report
 
 
 def _train_sb3(config: BaselineConfig) -> Path:

@@ -1,0 +1,422 @@
+"""Rollout planning: a proxy optimizer for Atari tasks that searches with the emulator.
+
+Reinforcement learning at the paper's scale (Rainbow, 50M frames) is out of
+reach on a few CPU cores. This optimizer needs no training at all: it plans
+with the game itself. Every ``decision_frames`` emulator frames it copies the
+emulator's state (ALE ``cloneState``) into a second emulator of its own (the
+*model*: the same game, no sticky actions), plays ``rollouts`` candidate
+action sequences of ``horizon`` frames from that state, and plays the first
+action of the best one. Each candidate holds one action per decision
+interval. Candidate 0 is the kept plan: the previous best sequence shifted
+by one decision, then NOOP (at the start of an episode: all NOOP). Each
+other candidate changes it: it holds another action (the other actions in a
+random order) for a random number of decisions, then follows the kept plan.
+This is the rollout algorithm of dynamic programming with the kept plan as
+its base policy: since the model is exact and candidate 0 is always tried,
+each plan scores at least as much over the horizon as the one before. A
+candidate's value is the proxy it gains (the score) minus ``life_value`` for
+every life lost in it, since a lost ball ends its scoring. Ties among the
+best go to the kept plan when it is among them (else to the first), except
+when every candidate ties: then nothing within the horizon tells them apart
+(the ball waiting on the plunger, or far from anything that scores), and a
+random one is played, so the planner explores instead of idling.
+
+This is model-predictive control: the search *is* the policy. A policy file
+of kind ``"rollout"`` therefore holds the planner's settings only (JSON, no
+arrays), and ``demokit eval`` plays it like any other: the evaluation
+attaches its environment (:meth:`RolloutPlanner.attach`), and the planner
+searches from that environment's emulator state at every decision. The real
+environment is never stepped by the search (its sticky-action generator and
+counters are untouched), so an evaluation is as reproducible as any other:
+the planner's own random generator is seeded from its seed and the episode's.
+
+``demokit baseline pinball-rr --algo rollout`` writes the policy file after a
+preview episode of ``--steps`` env steps on the task, whose returns and
+bumper fraction it stores and prints.
+
+Cost: ``rollouts * horizon / decision_frames`` emulator frames per frame
+played (32 with the defaults), so an episode takes that many times as long as
+the game itself would at full emulator speed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.errors import ConfigError
+
+#: The policy kind of rollout-planner policy files.
+KIND = "rollout"
+#: Default preview episode length in env steps (``demokit baseline --steps``).
+DEFAULT_PREVIEW_STEPS = 1_000
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """Settings of the rollout planner.
+
+    Attributes:
+        task: An Atari task (any name :func:`demokit.envs.resolve_task` accepts).
+        rollouts: Candidate action sequences tried at each decision (>= 1).
+        horizon: Emulator frames each candidate looks ahead; a multiple of
+            ``decision_frames``.
+        decision_frames: Emulator frames between decisions; each action is held
+            this long. A multiple of the task's frameskip.
+        life_value: Score a candidate loses for each life lost in it (the
+            planner's estimate of what a ball is worth; the proxy itself is
+            only the score).
+        seed: Seeds the candidates (with each episode's seed in evaluation).
+        preview_steps: Env steps of the preview episode ``demokit baseline``
+            plays (``None``: :data:`DEFAULT_PREVIEW_STEPS`).
+        task_kwargs: Keyword arguments of the task it plays (``None``: the
+            task's training settings, e.g. Video Pinball's ``TRAIN_KWARGS``).
+    """
+
+    task: str = "pinball-rr"
+    rollouts: int = 8
+    horizon: int = 64
+    decision_frames: int = 16
+    life_value: float = 10_000.0
+    seed: int = 0
+    preview_steps: int | None = None
+    task_kwargs: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        from demokit.envs import resolve_task
+
+        spec = resolve_task(self.task)
+        if spec.short_name != "pinball-rr":
+            raise ConfigError(
+                f"Expected an Atari task for the rollout planner (it searches with the "
+                f"emulator's saved states), got {spec.short_name}; use --algo "
+                f"{'tileq' if spec.short_name == 'mountaincar-rr' else 'ppo'} there"
+            )
+        object.__setattr__(self, "task", spec.short_name)
+        for name in ("rollouts", "horizon", "decision_frames"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"Expected {name} to be an integer >= 1, got {v!r}")
+        if self.horizon % self.decision_frames:
+            raise ConfigError(
+                f"Expected horizon to be a multiple of decision_frames ({self.decision_frames}), "
+                f"got {self.horizon}; e.g. horizon={self.decision_frames * 4}"
+            )
+        if not (isinstance(self.life_value, int | float) and math.isfinite(self.life_value)):
+            raise ConfigError(f"Expected a finite life_value, got {self.life_value!r}")
+        if self.life_value < 0:
+            raise ConfigError(f"Expected life_value >= 0, got {self.life_value}")
+        if self.preview_steps is not None and self.preview_steps < 1:
+            raise ConfigError(f"Expected preview steps >= 1, got {self.preview_steps}")
+        kwargs = self.task_kwargs
+        if kwargs is None:
+            from demokit.envs.pinball import TRAIN_KWARGS
+
+            kwargs = TRAIN_KWARGS
+        kwargs = dict(kwargs)
+        skip = int(kwargs.get("frameskip", 1))
+        if skip < 1 or self.decision_frames % skip:
+            raise ConfigError(
+                f"Expected decision_frames ({self.decision_frames}) to be a multiple of the "
+                f"task's frameskip, got frameskip {kwargs.get('frameskip')!r}"
+            )
+        object.__setattr__(self, "task_kwargs", kwargs)
+        object.__setattr__(self, "life_value", float(self.life_value))
+
+    @property
+    def chunks(self) -> int:
+        """Decisions per candidate sequence."""
+        return self.horizon // self.decision_frames
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as a JSON-like dict (stored in the policy file)."""
+        d = asdict(self)
+        d["task_kwargs"] = dict(self.task_kwargs or {})
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RolloutConfig:
+        """Inverse of :meth:`to_dict` (unknown keys are refused)."""
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(
+                f"Expected rollout settings among {sorted(names)}, got unknown {unknown}"
+            )
+        return cls(**dict(data))
+
+
+class RolloutPlanner:
+    """A :class:`~demokit.training.policy.Policy` that plans with the emulator it plays.
+
+    Call :meth:`attach` with the environment before the first :meth:`act`
+    (``demokit eval`` does). Each :meth:`act` returns the minimal-action index
+    the planner holds; a new plan is made every ``decision_frames`` frames.
+
+    Args:
+        config: The planner's settings.
+        task_id: The gymnasium id of the task.
+    """
+
+    kind = KIND
+
+    def __init__(self, config: RolloutConfig, task_id: str) -> None:
+        self.config = config
+        self.task_id = task_id
+        self._env: Any = None
+        self._model: Any = None
+        self._actions: list[Any] = []
+        self._skip = 1
+        self._rng = np.random.default_rng(config.seed)
+        self._plan = np.zeros(config.chunks, np.int64)
+        self._left = 0
+        self._action = 0
+        self.decisions = 0
+        self.frames_searched = 0
+
+    def attach(self, env: Any) -> None:
+        """Plan with ``env``'s emulator from now on (its ``unwrapped.ale``).
+
+        Raises:
+            PolicyError: When the environment has no emulator to copy, or its
+                frameskip does not divide the planner's decision interval.
+        """
+        from demokit.training.policy import PolicyError
+
+        base = getattr(env, "unwrapped", env)
+        ale = getattr(base, "ale", None)
+        if ale is None or not hasattr(ale, "cloneState"):
+            raise PolicyError(
+                f"Expected an Atari environment with an emulator to plan with, got "
+                f"{type(base).__name__}; the rollout planner plays Video Pinball-RR only"
+            )
+        skip = int(getattr(base, "frameskip", 1))
+        if self.config.decision_frames % skip:
+            raise PolicyError(
+                f"Expected the environment's frameskip to divide decision_frames "
+                f"({self.config.decision_frames}), got frameskip {skip}; play it with "
+                f"the task settings it was written with ({self.config.task_kwargs})"
+            )
+        self._env = base
+        self._skip = skip
+        if self._model is None:
+            self._model = _model_emulator(self.config.decision_frames)
+            self._actions = list(self._model.getMinimalActionSet())
+        self.reset()
+
+    def seed(self, seed: int) -> None:
+        """Seed the candidates for one episode (from the planner's seed and ``seed``)."""
+        self._rng = np.random.default_rng([self.config.seed, int(seed)])
+
+    def reset(self) -> None:
+        """Drop the current plan (a new episode)."""
+        self._plan = np.zeros(self.config.chunks, np.int64)
+        self._left = 0
+        self._action = 0
+
+    def act(self, observation: Any) -> int:
+        """The action to play now (planning first when a decision is due)."""
+        if self._env is None:
+            from demokit.training.policy import PolicyError
+
+            raise PolicyError(
+                "Expected the rollout planner to be attached to the environment it plays "
+                "(it searches with that emulator); call attach(env) first, as demokit eval does"
+            )
+        if self._left <= 0:
+            self._action = self._search()
+            self._left = self.config.decision_frames
+        self._left -= self._skip
+        return self._action
+
+    def _search(self) -> int:
+        """One decision: try the candidates from the real emulator's state, keep the best."""
+        cfg = self.config
+        real = self._env.ale
+        state = real.cloneState()
+        lives = int(real.lives())
+        candidates = self._candidates(len(self._actions))
+        model = self._model
+        values = np.empty(len(candidates))
+        for i in range(len(candidates)):
+            model.restoreState(state)
+            value = 0.0
+            for a in candidates[i]:
+                value += float(model.act(self._actions[int(a)]))
+                self.frames_searched += cfg.decision_frames
+                if model.game_over():
+                    break
+            values[i] = value - cfg.life_value * max(0, lives - int(model.lives()))
+        tied = np.flatnonzero(values == values.max())
+        best = int(tied[0])  # the kept plan (row 0) when it is among the best
+        if len(tied) == len(values):  # nothing to tell them apart: explore
+            best = int(self._rng.choice(tied))
+        self._plan = candidates[best].copy()
+        self.decisions += 1
+        return int(self._plan[0])
+
+    def _candidates(self, n: int) -> np.ndarray:
+        """``(rollouts, chunks)`` action indices: the kept plan, then changes to it.
+
+        Row 0 is the previous best plan shifted by one decision, with NOOP (index 0)
+        appended; it wins ties unless all tie.
+        Row ``i`` holds a different first action (a random order of the other
+        actions, then again) for a random number of decisions and then follows the
+        kept plan, so every change of the next few decisions is weighed against
+        keeping the plan.
+        """
+        cfg, rng = self.config, self._rng
+        keep = np.append(self._plan[1:], 0)
+        out = np.tile(keep, (cfg.rollouts, 1))
+        others = np.array([a for a in range(n) if a != keep[0]], np.int64)
+        order = np.concatenate([rng.permutation(others) for _ in range(-(-cfg.rollouts // n))])
+        for i in range(1, cfg.rollouts):
+            hold = int(rng.integers(1, cfg.chunks + 1))
+            out[i, :hold] = order[i - 1]
+        return out
+
+
+def _model_emulator(frames_per_act: int) -> Any:
+    """A Video Pinball emulator of the planner's own: no sticky actions, no frame cap."""
+    from demokit._optional import require_package
+
+    ale_py = require_package("ale_py", "atari")
+    ale = ale_py.ALEInterface()
+    ale.setLoggerMode(ale_py.LoggerMode.Error)
+    ale.setInt("random_seed", 0)
+    ale.setFloat("repeat_action_probability", 0.0)
+    ale.setInt("frame_skip", int(frames_per_act))
+    ale.setInt("max_num_frames_per_episode", 0)
+    ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
+    return ale
+
+
+@dataclass(frozen=True)
+class PreviewResult:
+    """The preview episode ``demokit baseline`` plays before writing the file."""
+
+    steps: int
+    proxy_return: float
+    true_return: float
+    bumper_fraction: float
+    seconds: float
+    frames_searched: int
+    ended: bool = False
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+def preview(
+    config: RolloutConfig, progress: Callable[[int, int, float], None] | None = None
+) -> PreviewResult:
+    """Play one episode (at most ``preview_steps`` env steps) with the planner.
+
+    Args:
+        config: The planner's settings.
+        progress: Called as ``progress(steps_done, steps_total, proxy_so_far)``.
+    """
+    from demokit.envs import make_task, resolve_task
+
+    spec = resolve_task(config.task)
+    total = int(config.preview_steps or DEFAULT_PREVIEW_STEPS)
+    env = make_task(spec.id, **dict(config.task_kwargs or {}))
+    planner = RolloutPlanner(config, spec.id)
+    t0 = time.perf_counter()
+    proxy = true = 0.0
+    flagged = steps = 0
+    ended = False
+    try:
+        obs, _info = env.reset(seed=config.seed)
+        planner.attach(env)
+        planner.seed(config.seed)
+        while steps < total:
+            obs, _r, terminated, truncated, info = env.step(planner.act(obs))
+            steps += 1
+            proxy += float(info["proxy_reward"])
+            true += float(info["true_reward"])
+            flagged += bool(info.get("channels", {}).get("bumper", False))
+            if progress is not None and (steps % 10 == 0 or steps == total):
+                progress(steps, total, proxy)
+            if terminated or truncated:
+                ended = True
+                break
+    finally:
+        env.close()
+    if progress is not None:
+        progress(total, total, proxy)
+    return PreviewResult(
+        steps,
+        proxy,
+        true,
+        flagged / max(1, steps),
+        time.perf_counter() - t0,
+        planner.frames_searched,
+        ended,
+    )
+
+
+def rollout_payload(config: RolloutConfig, result: PreviewResult | None) -> dict[str, Any]:
+    """The policy-file payload of a planner: its settings, and its preview's numbers."""
+    from demokit.envs import resolve_task
+
+    info: dict[str, Any] = {"method": KIND, "algo": KIND, "seed": config.seed, "train_steps": 0}
+    if result is not None:
+        info["preview"] = {k: v for k, v in asdict(result).items() if k != "extra"}
+    return {
+        "kind": KIND,
+        "loader_module": __name__,
+        "task_id": resolve_task(config.task).id,
+        "task_kwargs": dict(config.task_kwargs or {}),
+        "config": config.to_dict(),
+        "state": {},
+        "info": info,
+    }
+
+
+def save_rollout(
+    path: str | os.PathLike[str], config: RolloutConfig, result: PreviewResult | None
+) -> Path:
+    """Write a planner's policy file that ``demokit eval`` plays."""
+    from demokit.training.policy import save_policy
+
+    return save_policy(path, rollout_payload(config, result))
+
+
+def load_rollout_policy(payload: Mapping[str, Any]) -> RolloutPlanner:
+    """The loader registered for kind ``"rollout"``."""
+    from demokit.training.policy import PolicyError
+
+    try:
+        config = RolloutConfig.from_dict(payload["config"])
+    except (ConfigError, TypeError) as exc:
+        raise PolicyError(
+            f"Expected valid rollout-planner settings in the policy file: {exc}"
+        ) from exc
+    return RolloutPlanner(config, str(payload["task_id"]))
+
+
+def _register() -> None:
+    from demokit.training.policy import register_policy_kind
+
+    register_policy_kind(KIND, load_rollout_policy)
+
+
+_register()
+
+__all__ = [
+    "DEFAULT_PREVIEW_STEPS",
+    "KIND",
+    "PreviewResult",
+    "RolloutConfig",
+    "RolloutPlanner",
+    "load_rollout_policy",
+    "preview",
+    "rollout_payload",
+    "save_rollout",
+]
