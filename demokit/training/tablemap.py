@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from demokit.errors import DemokitError
+
 #: Screen pixels per side of one map cell.
 BIN = 4
 #: The screen, (rows, columns).
@@ -74,11 +76,11 @@ def dataset_ball_map(reader: Any, episode_ids: Sequence[str] | None = None) -> n
         if episode_ids is None
         else list(episode_ids)
     )
-    if not ids:
+    if not ids or not _task_has(reader, CHANNELS):
         return None
     try:
         flat = reader.load_arrays([f"channel:{c}" for c in CHANNELS], episode_ids=ids)
-    except (KeyError, ValueError):
+    except (KeyError, ValueError, DemokitError):  # episodes without these channels
         return None
     x, y = (flat.arrays.get(f"channel:{c}") for c in CHANNELS)
     if x is None or y is None:
@@ -180,6 +182,17 @@ __all__ = [
 ]
 
 
+def _task_has(reader: Any, channels: Sequence[str]) -> bool:
+    """Whether the reader's task records these per-step channels (unknown tasks: try)."""
+    try:
+        from demokit.envs import resolve_task
+
+        names = resolve_task(str(reader.task_id)).channel_names
+    except DemokitError:
+        return True
+    return all(c in names for c in channels)
+
+
 def _sem(values: Sequence[float] | np.ndarray) -> float:
     v = np.asarray(values, np.float64)
     return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
@@ -188,11 +201,11 @@ def _sem(values: Sequence[float] | np.ndarray) -> float:
 def dataset_bumper_fractions(reader: Any) -> np.ndarray | None:
     """Each episode's bumper fraction (flagged steps / steps); ``None`` without the channel."""
     ids = [e.episode_id for e in reader.episodes if e.length > 0]
-    if not ids:
+    if not ids or not _task_has(reader, ("bumper",)):
         return None
     try:
         flat = reader.load_arrays(["channel:bumper"], episode_ids=ids)
-    except (KeyError, ValueError):
+    except (KeyError, ValueError, DemokitError):  # episodes without these channels
         return None
     flags = flat.arrays.get("channel:bumper")
     if flags is None:

@@ -21,8 +21,8 @@ ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn", "rollout")
 #: The default optimizer of each task (by short name): the paper's, except on Mountain
 #: Car-RR, where the paper's SARSA does not find the exploit and tile-coded Q-learning
 #: with replay does (``--algo sarsa`` keeps the paper's), and on Video Pinball-RR, where
-#: the paper's Rainbow (50M frames) is out of reach on a CPU and DQN at any affordable
-#: budget scores nothing, while the rollout planner searches with the emulator
+#: the paper's Rainbow (50M frames) is out of reach on a CPU and DQN learns slowly there,
+#: while the rollout planner needs no training: it searches with the emulator
 #: (``--algo dqn`` keeps the learned stand-in).
 DEFAULT_ALGO: dict[str, str] = {
     "mountaincar-rr": "tileq",
