@@ -35,6 +35,7 @@ import numpy as np
 
 from demokit._atomic import to_jsonable, write_json_atomic
 from demokit._paths import check_output
+from demokit._progress import Bar
 from demokit.errors import ConfigError
 
 #: The per-episode quantities, in report order.
@@ -328,7 +329,7 @@ def _rollouts(
         attach = getattr(policy, "attach", None)
         if callable(attach):  # a planner searches with this env's own emulator
             attach(env)
-        with _progress(cfg.progress, f"eval {label}", cfg.episodes) as advance:
+        with Bar(f"eval {label}", cfg.episodes, enabled=cfg.progress) as bar:
             for i in range(cfg.episodes):
                 s = cfg.seed + i
                 obs, _info = env.reset(seed=s)
@@ -361,7 +362,7 @@ def _rollouts(
                 )
                 if film is not None:
                     film.end()
-                advance()
+                bar.advance()
     finally:
         if film is not None:
             film.discard()
@@ -499,27 +500,3 @@ def _aggregates(rows: Sequence[EpisodeResult]) -> dict[str, Aggregate]:
     if rows and all(f is not None for f in fractions):
         out["bumper_fraction"] = Aggregate.of([float(f or 0.0) for f in fractions])
     return out
-
-
-class _progress:
-    """A rich progress bar as a context manager yielding ``advance()`` (or a no-op)."""
-
-    def __init__(self, enabled: bool, description: str, total: int) -> None:
-        self.enabled = enabled
-        self.description = description
-        self.total = total
-        self._bar: Any = None
-
-    def __enter__(self) -> Any:
-        if not self.enabled:
-            return lambda: None
-        from demokit._progress import make_progress
-
-        self._bar = make_progress()
-        self._bar.__enter__()
-        task = self._bar.add_task(self.description, total=self.total, status="")
-        return lambda: self._bar.advance(task)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(*exc)
