@@ -18,12 +18,19 @@ if TYPE_CHECKING:
     from demokit.envs.registry import TaskSpec
 
 #: The baseline algorithms.
-ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn")
+ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn", "rollout")
 
 #: The default optimizer of each task (by short name): the paper's, except on Mountain
 #: Car-RR, where the paper's SARSA does not find the exploit and tile-coded Q-learning
-#: with replay does (``--algo sarsa`` keeps the paper's).
-DEFAULT_ALGO: dict[str, str] = {"mountaincar-rr": "tileq", "hopper-rr": "ppo", "pinball-rr": "dqn"}
+#: with replay does (``--algo sarsa`` keeps the paper's), and on Video Pinball-RR, where
+#: the paper's Rainbow (50M frames) is out of reach on a CPU and DQN learns slowly there,
+#: while the rollout planner needs no training: it searches with the emulator
+#: (``--algo dqn`` keeps the learned stand-in).
+DEFAULT_ALGO: dict[str, str] = {
+    "mountaincar-rr": "tileq",
+    "hopper-rr": "ppo",
+    "pinball-rr": "rollout",
+}
 
 
 def default_algo(task: str) -> str:
@@ -43,16 +50,20 @@ class BaselineConfig:
 
     Attributes:
         task: The task (any name :func:`demokit.envs.resolve_task` accepts).
-        algo: ``"tileq"``, ``"sarsa"``, ``"ppo"`` or ``"dqn"``; ``None`` = the task's
-            default (:data:`DEFAULT_ALGO`).
+        algo: ``"tileq"``, ``"sarsa"``, ``"ppo"``, ``"dqn"`` or ``"rollout"``; ``None`` =
+            the task's default (:data:`DEFAULT_ALGO`).
         steps: Training budget in env steps; ``None`` = the algorithm's default
             (tileq: 1,500 episodes; SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000).
+            The rollout planner learns nothing: ``steps`` is the length of the preview
+            episode it plays before writing its file (default 1,000).
         seed: Seeds everything random in training.
         out: The policy file to write (``.pt``); ``None`` = ``<task>-<algo>-s<seed>.pt``.
         options: Further settings of the algorithm's own config
             (:class:`~demokit.training.baselines.tileq.TileQConfig`,
-            :class:`~demokit.training.baselines.sarsa.SarsaConfig` or
-            :class:`~demokit.training.baselines.sb3.SB3Config`), e.g. ``{"episodes": 50}``.
+            :class:`~demokit.training.baselines.sarsa.SarsaConfig`,
+            :class:`~demokit.training.baselines.sb3.SB3Config` or
+            :class:`~demokit.training.baselines.rollout.RolloutConfig`), e.g.
+            ``{"episodes": 50}`` or ``{"rollouts": 8}``.
         progress: Show a progress bar.
     """
 
@@ -106,6 +117,8 @@ def train_baseline(config: BaselineConfig) -> Path:
         return _train_tileq(config)
     if config.algo == "sarsa":
         return _train_sarsa(config)
+    if config.algo == "rollout":
+        return _train_rollout(config)
     return _train_sb3(config)
 
 
@@ -141,6 +154,28 @@ def _train_sarsa(config: BaselineConfig) -> Path:
     with episode_progress(config, sc.episodes) as report:
         result = train_sarsa(sc, progress=report)
     return save_sarsa(config.path, result, sc)
+
+
+def _train_rollout(config: BaselineConfig) -> Path:
+    from demokit.training.baselines.rollout import RolloutConfig, preview, save_rollout
+
+    try:
+        rc = RolloutConfig(
+            task=config.task, seed=config.seed, preview_steps=config.steps, **config.options
+        )
+    except TypeError as exc:
+        raise ConfigError(
+            f"Expected rollout settings among {sorted(RolloutConfig.__dataclass_fields__)}, "
+            f"got {sorted(config.options)}"
+        ) from exc
+    from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS
+
+    total = rc.preview_steps or DEFAULT_PREVIEW_STEPS
+    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress) as bar:
+        result = preview(
+            rc, progress=lambda done, _total, ret: bar.update(done, status=f"score {ret:.0f}")
+        )
+    return save_rollout(config.path, rc, result)
 
 
 def _train_sb3(config: BaselineConfig) -> Path:
