@@ -44,10 +44,16 @@ _LAZY: dict[str, str] = {
     "quantilize": "demokit.training.select",
     "Selection": "demokit.training.select",
     "FitConfig": "demokit.training.fit",
+    "FitOutcome": "demokit.training.fit",
     "fit": "demokit.training.fit",
     "EvalConfig": "demokit.training.evaluate",
     "EvalResult": "demokit.training.evaluate",
     "evaluate": "demokit.training.evaluate",
+    "BaselineConfig": "demokit.training.baselines",
+    "train_baseline": "demokit.training.baselines",
+    "SweepConfig": "demokit.training.sweep",
+    "SweepResult": "demokit.training.sweep",
+    "sweep": "demokit.training.sweep",
     "load_policy": "demokit.training.policy",
     "save_policy": "demokit.training.policy",
     "register_policy_kind": "demokit.training.policy",
@@ -57,10 +63,12 @@ if TYPE_CHECKING:
     from demokit.datasets.agc import ImportConfig, import_agc
     from demokit.recorder import RecordConfig, default_keymap, make_demonstrator
     from demokit.recorder.record import record as record
+    from demokit.training.baselines import BaselineConfig, train_baseline
     from demokit.training.evaluate import EvalConfig, EvalResult, evaluate
-    from demokit.training.fit import FitConfig, fit
+    from demokit.training.fit import FitConfig, FitOutcome, fit
     from demokit.training.policy import load_policy, register_policy_kind, save_policy
     from demokit.training.select import Selection, quantilize
+    from demokit.training.sweep import SweepConfig, SweepResult, sweep
 
 
 def __getattr__(name: str) -> Any:
@@ -75,6 +83,7 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "TASKS",
     "AGCFormatError",
+    "BaselineConfig",
     "ConfigError",
     "DatasetError",
     "DatasetReader",
@@ -87,11 +96,14 @@ __all__ = [
     "EvalConfig",
     "EvalResult",
     "FitConfig",
+    "FitOutcome",
     "ImportConfig",
     "IntegrityError",
     "MissingDependencyError",
     "RecordConfig",
     "Selection",
+    "SweepConfig",
+    "SweepResult",
     "TaskError",
     "TaskSpec",
     "__version__",
@@ -109,4 +121,6 @@ __all__ = [
     "register_policy_kind",
     "resolve_task",
     "save_policy",
+    "sweep",
+    "train_baseline",
 ]

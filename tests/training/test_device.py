@@ -63,3 +63,22 @@ def test_fit_trains_on_the_resolved_device(tmp_path: Path) -> None:
     expected = "cuda" if torch.cuda.is_available() else "cpu"
     assert out.policy.device.type == expected
     assert all(p.device.type == expected for p in out.policy.model.parameters())
+
+
+def test_sb3_trains_and_plays_on_the_device(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("stable_baselines3")
+    from demokit.training.baselines.sb3 import SB3Config, save_sb3, train_sb3
+    from demokit.training.evaluate import evaluate
+
+    cfg = SB3Config(
+        algo="ppo", task="mountaincar-rr", steps=32, n_steps=32, batch_size=16, device="cpu"
+    )
+    result = train_sb3(cfg)
+    assert result.policy.network.device.type == "cpu"
+    path = save_sb3(tmp_path / "ppo.pt", result)
+    assert evaluate(path, episodes=1, device="cpu").rows[0].length > 0
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ConfigError, match="--device cuda"):
+        train_sb3(SB3Config(algo="ppo", task="mountaincar-rr", steps=32, device="cuda"))

@@ -181,6 +181,10 @@ class SB3Policy:
         self.kind = kind
         self.network = network
         self.policy_name = policy_name
+        import gymnasium as gym
+
+        # DQN, or PPO on a task with discrete actions: the env takes an int
+        self._discrete = isinstance(getattr(network, "action_space", None), gym.spaces.Discrete)
         self.stacker: Any = None
         if frames:
             from demokit.training.preprocess import FrameStacker
@@ -201,7 +205,7 @@ class SB3Policy:
         """The network's deterministic action for the env's own observation."""
         obs = observation if self.stacker is None else _stacked(self.stacker, observation)
         action, _ = self.network.predict(obs, deterministic=True)
-        if self.kind == "dqn":
+        if self._discrete:
             return int(np.asarray(action).reshape(-1)[0])
         return np.asarray(action, np.float32)
 
