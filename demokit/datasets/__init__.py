@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from demokit.datasets.api import (
     DatasetReader,
@@ -54,7 +55,9 @@ def open_dataset(path: str | Path, verify: bool = False) -> DatasetReader:
     return reader
 
 
-def open_writer(path: str | Path, task_id: str, backend: str | None = None) -> DatasetWriter:
+def open_writer(
+    path: str | Path, task_id: str, backend: str | None = None, **backend_options: Any
+) -> DatasetWriter:
     """Open the dataset at ``path`` for appending episodes of ``task_id``; create it if missing.
 
     Args:
@@ -62,10 +65,15 @@ def open_writer(path: str | Path, task_id: str, backend: str | None = None) -> D
         task_id: The task every episode of the dataset belongs to.
         backend: ``"mcap"`` or ``"hdf5"``; by default from an existing dataset, else from
             the path's suffix (``.h5``/``.hdf5`` -> hdf5, anything else -> mcap).
+        **backend_options: Passed to the backend's writer: ``compression_level`` (both:
+            zstd 1-22 for mcap chunks, gzip 0-9 for hdf5 frames; 1 by default), and for
+            hdf5 ``merge_bytes`` and ``merge_growth`` (see
+            :class:`~demokit.datasets.hdf5_backend.Hdf5DatasetWriter`).
 
     Raises:
-        DatasetError: The dataset holds another task, another writer has it open, or the
-            path exists and is not a dataset of the asked backend.
+        DatasetError: The dataset holds another task, another writer has it open, the
+            path exists and is not a dataset of the asked backend, or an option is one
+            the backend does not take (or out of its range).
     """
     p = Path(path)
     if backend is not None:
@@ -78,7 +86,7 @@ def open_writer(path: str | Path, task_id: str, backend: str | None = None) -> D
         b = detect_backend(p)
     else:
         b = backend_for_new_path(p)
-    return b.writer(p, task_id)
+    return b.open_writer(p, task_id, **backend_options)
 
 
 def _raise_backend_mismatch(path: Path, asked: str, found: str) -> None:

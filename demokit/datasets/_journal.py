@@ -78,8 +78,9 @@ def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> None:
 class JournalSink(EpisodeSink):
     """Streams one episode into a journal file (created; must not exist)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, level: int = DEFLATE_LEVEL) -> None:
         super().__init__(path, "journal file")
+        self._level = level
         self._file.write(MAGIC)
         self._layout: Layout | None = None
         self._compress = False
@@ -106,10 +107,10 @@ class JournalSink(EpisodeSink):
         if self._compress:
             obs = arrays["observations"]
             if self.helpers is not None and n > 1:  # half the frames on a helper thread
-                half = self.helpers.submit(_deflate_rows, obs[n // 2 :])
-                rows = _deflate_rows(obs[: n // 2]) + half.result()
+                half = self.helpers.submit(_deflate_rows, obs[n // 2 :], self._level)
+                rows = _deflate_rows(obs[: n // 2], self._level) + half.result()
             else:
-                rows = _deflate_rows(obs)
+                rows = _deflate_rows(obs, self._level)
             sizes = np.array([len(r) for r in rows], "<u4").tobytes()
             rest = [np.ascontiguousarray(arrays[name]).data for name in layout.step_names]
             head = struct.pack("<IB", n, ROWS_DEFLATED)
@@ -126,13 +127,15 @@ class JournalSink(EpisodeSink):
         self._file.close()
 
 
-def _deflate_rows(rows: np.ndarray) -> list[bytes]:
-    return [zlib.compress(np.ascontiguousarray(row).data, DEFLATE_LEVEL) for row in rows]
+def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
+    return [zlib.compress(np.ascontiguousarray(row).data, level) for row in rows]
 
 
-def write_journal(path: Path, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:
+def write_journal(
+    path: Path, episode: Episode, layout: Layout, info: EpisodeInfo, level: int = DEFLATE_LEVEL
+) -> None:
     """Write a whole episode as a finished journal file (durable on return)."""
-    sink = JournalSink(path)
+    sink = JournalSink(path, level)
     big = layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES and episode.length > 1
     helpers = ThreadPoolExecutor(1, thread_name_prefix="demokit-journal") if big else None
     sink.helpers = helpers  # frames: deflate half of each batch beside this thread

@@ -90,14 +90,16 @@ ZSTD_LEVEL = 1
 _compressors = threading.local()
 
 
-def _zstd_compressor() -> Any:
-    """This thread's zstd compressor: one per thread, kept (a new one costs ~0.1 ms to warm)."""
-    compressor = getattr(_compressors, "zstd", None)
+def _zstd_compressor(level: int = ZSTD_LEVEL) -> Any:
+    """This thread's zstd compressor of ``level``: kept (a new one costs ~0.1 ms to warm)."""
+    kept: dict[int, Any] | None = getattr(_compressors, "zstd", None)
+    if kept is None:
+        kept = _compressors.zstd = {}
+    compressor = kept.get(level)
     if compressor is None:
         import zstandard
 
-        compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL, write_checksum=True)
-        _compressors.zstd = compressor
+        compressor = kept[level] = zstandard.ZstdCompressor(level=level, write_checksum=True)
     return compressor
 
 
@@ -128,8 +130,9 @@ class _McapWriter:
     its CRC, and footer.
     """
 
-    def __init__(self, file: BinaryIO) -> None:
+    def __init__(self, file: BinaryIO, level: int = ZSTD_LEVEL) -> None:
         self._file = file
+        self._level = level
         self._pos = 0
         self._crc = 0
         self._schemas: list[bytes] = []
@@ -195,7 +198,7 @@ class _McapWriter:
         # The chunk's CRC is the one MCAP readers check; zstd's own frame checksum
         # (XXH64) is checked only by the decompressors that look at it.
         crc = zlib.crc32(raw)
-        data = _zstd_compressor().compress(raw)
+        data = _zstd_compressor(self._level).compress(raw)
         comp = _str(COMPRESSION)
         head = struct.pack("<QQQI", start, end, len(raw), crc) + comp + _U8.pack(len(data))
         chunk_start = self._pos
@@ -294,10 +297,10 @@ class McapEpisodeSink(EpisodeSink):
 
     serial_on_few_cores = True
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, level: int = ZSTD_LEVEL) -> None:
         super().__init__(path, "episode file")
         try:
-            self._writer = _McapWriter(self._file)
+            self._writer = _McapWriter(self._file, level)
         except BaseException:
             self.discard()
             raise
@@ -472,11 +475,13 @@ def _ns(t: float) -> int:
     return int(t * 1e9)
 
 
-def write_episode_file(path: Path, episode: Episode, layout: Layout, checksum: str) -> EpisodeInfo:
+def write_episode_file(
+    path: Path, episode: Episode, layout: Layout, checksum: str, level: int = ZSTD_LEVEL
+) -> EpisodeInfo:
     """Write a whole episode to ``path`` via a temporary file and ``os.replace``."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.unlink(missing_ok=True)
-    sink = McapEpisodeSink(tmp)
+    sink = McapEpisodeSink(tmp, level)
     try:
         arrays = {
             n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from demokit.datasets.api import DatasetReader, DatasetWriter
 from demokit.errors import DatasetError
@@ -21,11 +22,24 @@ class Backend:
     """One storage backend."""
 
     name: str
-    writer: Callable[[Path, str], DatasetWriter]
+    #: ``writer(path, task_id, **options)``; the options are those named in ``options``.
+    writer: Callable[..., DatasetWriter]
     reader: Callable[[Path], DatasetReader]
     is_dataset: Callable[[Path], bool]
     suffixes: tuple[str, ...] = ()
     description: str = ""
+    #: Keyword options the writer takes (compression level, ...).
+    options: tuple[str, ...] = ()
+
+    def open_writer(self, path: Path, task_id: str, **options: Any) -> DatasetWriter:
+        """A writer on ``path``; options the backend does not take are refused."""
+        unknown = sorted(set(options) - set(self.options))
+        if unknown:
+            raise DatasetError(
+                f"Expected writer options of the {self.name} backend in {sorted(self.options)}, "
+                f"got {', '.join(map(repr, unknown))}; check the spelling or leave them out"
+            )
+        return self.writer(path, task_id, **options)
 
 
 _BACKENDS: dict[str, Backend] = {}
@@ -98,6 +112,7 @@ def _ensure_builtin() -> None:
             is_dataset=mcap_backend.is_dataset,
             suffixes=(),
             description="a directory: manifest.json, index.jsonl, one .mcap file per episode",
+            options=mcap_backend.McapDatasetWriter.options,
         )
     )
     register_backend(
@@ -108,5 +123,6 @@ def _ensure_builtin() -> None:
             is_dataset=hdf5_backend.is_dataset,
             suffixes=(".h5", ".hdf5"),
             description="one .h5 file: flat arrays, an episode index, a group per episode",
+            options=hdf5_backend.Hdf5DatasetWriter.options,
         )
     )

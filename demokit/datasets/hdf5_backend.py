@@ -40,15 +40,17 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from demokit._atomic import fsync_dir
-from demokit.datasets._files import WriterLock, writer_active
+from demokit.datasets._files import writer_active
 from demokit.datasets._journal import (
     COMPRESS_ROW_BYTES,
+    DEFLATE_LEVEL,
     JournalScan,
     JournalSink,
     scan_journal,
@@ -56,7 +58,6 @@ from demokit.datasets._journal import (
 )
 from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
 from demokit.datasets._layout import (
-    BufferedEpisodeWriter,
     Layout,
     array_of,
     build_episode,
@@ -65,21 +66,19 @@ from demokit.datasets._layout import (
     info_of_episode,
     info_to_dict,
 )
+from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
     DatasetReader,
-    DatasetWriter,
     EpisodeInfo,
-    EpisodeWriter,
     FlatArrays,
     Problem,
     Recovery,
     VerifyReport,
 )
-from demokit.datasets.mcap_backend import episode_file_name
 from demokit.datasets.schema import (
     SCHEMA_VERSION,
     Episode,
-    EpisodeMetadata,
+    check_episode_id,
     check_schema_version,
 )
 from demokit.errors import DatasetError, DemokitError, IntegrityError
@@ -419,15 +418,18 @@ def _episode_rows(f: Any, layout: Layout, offsets: np.ndarray, i: int) -> Iterat
                 yield {name: ds[start:stop]}
 
 
-class Hdf5DatasetWriter(DatasetWriter):
+class Hdf5DatasetWriter(StoreWriter):
     """Appends episodes to an hdf5 dataset file (created if missing), through a journal."""
 
     backend = BACKEND
+    #: The options :func:`demokit.datasets.open_writer` passes on.
+    options = ("compression_level", "merge_bytes", "merge_growth")
 
     def __init__(
         self,
         path: Path,
         task_id: str,
+        compression_level: int = DEFLATE_LEVEL,
         merge_bytes: int = MERGE_BYTES,
         merge_growth: float = 1.0,
     ) -> None:
@@ -436,13 +438,14 @@ class Hdf5DatasetWriter(DatasetWriter):
         Args:
             path: The ``.h5`` file.
             task_id: The task of every episode.
+            compression_level: gzip level of frames (observations of 4 KiB or more a
+                row), 0 to 9; 1, the default, is fast.
             merge_bytes: Merge the journal into the main file once it holds this much...
             merge_growth: ...and at least this fraction of the main file's size, so that
                 appending many episodes copies the main file a logarithmic number of
                 times, not once per batch. Everything is merged at :meth:`close`.
         """
-        self.path = path
-        self.task_id = task_id
+        self.compression_level = check_level(BACKEND, compression_level, 0, 9)
         self.merge_bytes = merge_bytes
         self.merge_growth = merge_growth
         if path.exists() and not is_dataset(path):
@@ -451,33 +454,29 @@ class Hdf5DatasetWriter(DatasetWriter):
                 "choose another path"
             )
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = WriterLock(lock_path(path), path)
-        try:
-            if not path.exists():
-                _create_empty(path, task_id)
-            with _open_h5(path) as f:
-                found = _check_root(f, path)
-                layout_json = str(f.attrs.get("layout", ""))
-                self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
-            if found != task_id:
-                raise DatasetError(
-                    f"Expected episodes of task {found!r} in dataset {path}, got task "
-                    f"{task_id!r}; write this task to another dataset"
-                )
-            self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
-            self._jdir = journal_dir(path)
-            self._jdir.mkdir(exist_ok=True)
-            for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
-                leftover.unlink()
-            self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
-            self._pending_bytes = 0
-            self.recovered: list[Recovery] = self._recover()
-        except BaseException:
-            self._lock.release()
-            raise
-        self._open: EpisodeWriter | None = None
-        self._open_id: str | None = None
-        self._closed = False
+        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
+        self._pending_bytes = 0
+        super().__init__(path, task_id, lock_path(path))
+
+    def _open_store(self) -> None:
+        path, task_id = self.path, self.task_id
+        if not path.exists():
+            _create_empty(path, task_id)
+        with _open_h5(path) as f:
+            found = _check_root(f, path)
+            layout_json = str(f.attrs.get("layout", ""))
+            self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
+        if found != task_id:
+            raise DatasetError(
+                f"Expected episodes of task {found!r} in dataset {path}, got task "
+                f"{task_id!r}; write this task to another dataset"
+            )
+        self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
+        self._jdir = journal_dir(path)
+        self._jdir.mkdir(exist_ok=True)
+        for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
+            leftover.unlink()
+        self.recovered: list[Recovery] = self._recover()
 
     def _recover(self) -> list[Recovery]:
         out: list[Recovery] = []
@@ -507,7 +506,7 @@ class Hdf5DatasetWriter(DatasetWriter):
             )  # fmt: skip
             f.unlink()
         for ep in salvaged:
-            self._journal_episode(ep)
+            self._journal_episode(ep, self._target(ep.episode_id))
         if self._pending:
             self.merge()
         for r in out:
@@ -520,67 +519,35 @@ class Hdf5DatasetWriter(DatasetWriter):
         self._pending_bytes += journal.stat().st_size
 
     # Writing ----------------------------------------------------------------
-    def _check_new(self, metadata: EpisodeMetadata) -> Path:
-        if self._closed:
-            raise DatasetError(f"Expected an open writer on {self.path}, got a closed one")
-        if self._open is not None:
-            raise DatasetError(
-                f"Expected no open episode in {self.path}, got {self._open_id}; "
-                "finish or discard it first"
-            )
-        if metadata.task_id != self.task_id:
-            raise DatasetError(
-                f"Expected an episode of task {self.task_id!r} in dataset {self.path}, got "
-                f"task {metadata.task_id!r} (episode {metadata.episode_id}); "
-                "write it to a dataset of its own task"
-            )
-        name = episode_file_name(metadata.episode_id)[: -len(".mcap")] + JOURNAL_SUFFIX
-        if metadata.episode_id in self.episode_ids():
-            raise DatasetError(
-                f"Expected a new episode id in {self.path}, got {metadata.episode_id!r} which "
-                "exists; use next_episode_id()"
-            )
-        target = self._jdir / name
-        if target.exists():
-            target.unlink()  # a dropped leftover of the same id
+    def _finished_ids(self) -> set[str]:
+        return self._main_ids | set(self._pending)
+
+    def _target(self, episode_id: str) -> Path:
+        target = self._jdir / (check_episode_id(episode_id) + JOURNAL_SUFFIX)
+        target.unlink(missing_ok=True)  # a dropped leftover of the same id
         return target
 
-    def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
-        target = self._check_new(metadata)
-        sink = JournalSink(target)
-        writer = BufferedEpisodeWriter(
-            sink, metadata, observation, self._episode_closed, layout_hint=self._layout
-        )
-        fsync_dir(self._jdir)
-        self._open = writer
-        self._open_id = metadata.episode_id
-        self._open_path = target
-        return writer
+    def _sink(self, target: Path) -> JournalSink:
+        return JournalSink(target, self.compression_level)
 
-    def _episode_closed(self, writer: EpisodeWriter, info: EpisodeInfo | None) -> None:
-        self._open = None
-        self._open_id = None
-        if info is None:
-            return
-        assert isinstance(writer, BufferedEpisodeWriter) and writer.layout is not None
-        info = _located(info)
-        self._add_pending(self._open_path, info, writer.layout)
+    def _layout_hint(self) -> Layout | None:
+        return self._layout
+
+    def _keep(self, info: EpisodeInfo, target: Path, layout: Layout) -> None:
         # No merge here: a recording loop must not wait on one between episodes. The
         # journal is as safe as the main file; close() (or merge()) folds it in.
+        self._add_pending(target, _located(info), layout)
 
-    def _journal_episode(self, episode: Episode) -> EpisodeInfo:
+    def _journal_episode(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
-        target = self._jdir / (episode.episode_id + JOURNAL_SUFFIX)
-        target.unlink(missing_ok=True)
         info = _located(info_of_episode(episode, episode.checksum(), ""))
-        write_journal(target, episode, layout, info)
+        write_journal(target, episode, layout, info, self.compression_level)
         fsync_dir(self._jdir)
         self._add_pending(target, info, layout)
         return info
 
-    def add_episode(self, episode: Episode) -> EpisodeInfo:
-        self._check_new(episode.metadata)
-        info = self._journal_episode(episode)
+    def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
+        info = self._journal_episode(episode, target)
         self._maybe_merge()
         return info
 
@@ -611,61 +578,32 @@ class Hdf5DatasetWriter(DatasetWriter):
         self._pending.clear()
         self._pending_bytes = 0
 
-    def remove_episodes(self, episode_ids: Iterable[str]) -> list[str]:
+    def _remove(self, episode_ids: list[str]) -> None:
         """Remove finished episodes: the main file is rewritten without them (a new file,
         then ``os.replace``); episodes still in the journal lose their journal file."""
-        ids = [eid for eid in dict.fromkeys(episode_ids) if eid in self.episode_ids()]
-        if self._open_id in ids:
-            raise DatasetError(
-                f"Expected finished episodes to remove, got {self._open_id}, which is being "
-                "written; finish or discard it first"
-            )
-        main = {eid for eid in ids if eid in self._main_ids}
+        main = {eid for eid in episode_ids if eid in self._main_ids}
         if main:
             _rebuild_without(self.path, main)
             self._main_ids -= main
-        for eid in ids:
+        for eid in episode_ids:
             if eid in self._pending:
                 journal, _, _ = self._pending.pop(eid)
                 with contextlib.suppress(FileNotFoundError):
                     self._pending_bytes -= journal.stat().st_size
                     journal.unlink()
         fsync_dir(self._jdir)
-        return ids
 
-    def episode_ids(self) -> set[str]:
-        ids = set(self._main_ids) | set(self._pending)
-        if self._open_id is not None:
-            ids.add(self._open_id)
-        return ids
-
-    def close(self) -> None:
-        if self._closed:
-            return
-        try:
-            if self._open is not None:
-                log.warning("closing %s with episode %s open: discarded", self.path, self._open_id)
-                self._open.discard()
-            self.merge()
-            if self._jdir.exists() and not any(self._jdir.iterdir()):
-                self._jdir.rmdir()
-        finally:
-            self._closed = True
-            self._lock.release()
+    def _close_store(self) -> None:
+        self.merge()
+        if self._jdir.exists() and not any(self._jdir.iterdir()):
+            self._jdir.rmdir()
 
     def __repr__(self) -> str:
         return f"Hdf5DatasetWriter({str(self.path)!r}, task={self.task_id!r})"
 
 
 def _located(info: EpisodeInfo) -> EpisodeInfo:
-    return EpisodeInfo(
-        metadata=info.metadata,
-        length=info.length,
-        proxy_return=info.proxy_return,
-        true_return=info.true_return,
-        checksum=info.checksum,
-        location=f"episodes/{info.episode_id}",
-    )
+    return replace(info, location=f"episodes/{info.episode_id}")
 
 
 class Hdf5DatasetReader(DatasetReader):

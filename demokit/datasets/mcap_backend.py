@@ -18,7 +18,8 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,14 +27,12 @@ import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
 from demokit.datasets._files import (
-    WriterLock,
     append_line,
     atomic_write_json,
     read_json_lines,
     writer_active,
 )
 from demokit.datasets._layout import (
-    BufferedEpisodeWriter,
     Layout,
     array_of,
     info_from_dict,
@@ -41,6 +40,7 @@ from demokit.datasets._layout import (
     info_to_dict,
 )
 from demokit.datasets._mcapfile import (
+    ZSTD_LEVEL,
     McapEpisodeSink,
     Scan,
     episode_from_scan,
@@ -49,17 +49,21 @@ from demokit.datasets._mcapfile import (
     scan_file,
     write_episode_file,
 )
+from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
     DatasetReader,
-    DatasetWriter,
     EpisodeInfo,
-    EpisodeWriter,
     FlatArrays,
     Problem,
     Recovery,
     VerifyReport,
 )
-from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata, check_schema_version
+from demokit.datasets.schema import (
+    SCHEMA_VERSION,
+    Episode,
+    check_episode_id,
+    check_schema_version,
+)
 from demokit.errors import DatasetError, IntegrityError
 
 log = logging.getLogger(__name__)
@@ -154,23 +158,27 @@ def read_index(path: Path) -> list[EpisodeInfo]:
 
 
 def episode_file_name(episode_id: str) -> str:
-    """``<id>.mcap``; refuses ids that are not plain file names."""
-    if not episode_id or "/" in episode_id or "\\" in episode_id or episode_id.startswith("."):
-        raise DatasetError(
-            f"Expected an episode id usable as a file name, got {episode_id!r}; "
-            "use letters, digits, '-' and '_'"
-        )
-    return episode_id + SUFFIX
+    """``<id>.mcap``; ids are plain file names (see :func:`.schema.check_episode_id`)."""
+    return check_episode_id(episode_id) + SUFFIX
 
 
-class McapDatasetWriter(DatasetWriter):
+class McapDatasetWriter(StoreWriter):
     """Appends episodes to an mcap dataset directory (created if missing)."""
 
     backend = BACKEND
+    #: The options :func:`demokit.datasets.open_writer` passes on.
+    options = ("compression_level",)
 
-    def __init__(self, path: Path, task_id: str) -> None:
-        self.path = path
-        self.task_id = task_id
+    def __init__(self, path: Path, task_id: str, compression_level: int = ZSTD_LEVEL) -> None:
+        """Open (or create) the dataset.
+
+        Args:
+            path: The dataset directory.
+            task_id: The task of every episode.
+            compression_level: zstd level of the episode chunks, 1 (fast, the default)
+                to 22 (small).
+        """
+        self.compression_level = check_level(BACKEND, compression_level, 1, 22)
         if path.exists() and not is_dataset(path) and (not path.is_dir() or any(path.iterdir())):
             raise DatasetError(
                 f"Expected a demokit mcap dataset or a new path at {path}, got an existing "
@@ -178,35 +186,31 @@ class McapDatasetWriter(DatasetWriter):
             )
         path.mkdir(parents=True, exist_ok=True)
         (path / EPISODES).mkdir(exist_ok=True)
-        self._lock = WriterLock(path / LOCK, path)
-        try:
-            if not is_dataset(path):
-                atomic_write_json(
-                    path / MANIFEST,
-                    {
-                        "format": FORMAT,
-                        "backend": BACKEND,
-                        "schema_version": SCHEMA_VERSION,
-                        "task_id": task_id,
-                        "created": time.time(),
-                    },
-                )
-            manifest = read_manifest(path)
-            if manifest["task_id"] != task_id:
-                raise DatasetError(
-                    f"Expected episodes of task {manifest['task_id']!r} in dataset {path}, got "
-                    f"task {task_id!r}; write this task to another dataset"
-                )
-            self._index: dict[str, EpisodeInfo] = {}
-            for info in read_index(path):
-                self._index[info.episode_id] = info
-            self.recovered: list[Recovery] = self._recover()
-        except BaseException:
-            self._lock.release()
-            raise
-        self._open: EpisodeWriter | None = None
-        self._open_id: str | None = None
-        self._closed = False
+        self._index: dict[str, EpisodeInfo] = {}
+        super().__init__(path, task_id, path / LOCK)
+
+    def _open_store(self) -> None:
+        path, task_id = self.path, self.task_id
+        if not is_dataset(path):
+            atomic_write_json(
+                path / MANIFEST,
+                {
+                    "format": FORMAT,
+                    "backend": BACKEND,
+                    "schema_version": SCHEMA_VERSION,
+                    "task_id": task_id,
+                    "created": time.time(),
+                },
+            )
+        manifest = read_manifest(path)
+        if manifest["task_id"] != task_id:
+            raise DatasetError(
+                f"Expected episodes of task {manifest['task_id']!r} in dataset {path}, got "
+                f"task {task_id!r}; write this task to another dataset"
+            )
+        for info in read_index(path):
+            self._index[info.episode_id] = info
+        self.recovered: list[Recovery] = self._recover()
 
     # Recovery ---------------------------------------------------------------
     def _recover(self) -> list[Recovery]:
@@ -251,107 +255,46 @@ class McapDatasetWriter(DatasetWriter):
         self._index[info.episode_id] = info
 
     # Writing ----------------------------------------------------------------
-    def _check_new(self, metadata: EpisodeMetadata) -> Path:
-        if self._closed:
-            raise DatasetError(f"Expected an open writer on {self.path}, got a closed one")
-        if self._open is not None:
-            raise DatasetError(
-                f"Expected no open episode in {self.path}, got {self._open_id}; "
-                "finish or discard it first"
-            )
-        if metadata.task_id != self.task_id:
-            raise DatasetError(
-                f"Expected an episode of task {self.task_id!r} in dataset {self.path}, got "
-                f"task {metadata.task_id!r} (episode {metadata.episode_id}); "
-                "write it to a dataset of its own task"
-            )
-        name = episode_file_name(metadata.episode_id)
-        target = self.path / EPISODES / name
-        if metadata.episode_id in self._index or target.exists():
-            raise DatasetError(
-                f"Expected a new episode id in {self.path}, got {metadata.episode_id!r} which "
-                "exists; use next_episode_id()"
-            )
+    def _finished_ids(self) -> set[str]:
+        return set(self._index)
+
+    def _target(self, episode_id: str) -> Path:
+        target = self.path / EPISODES / episode_file_name(episode_id)
+        if target.exists():
+            raise self._exists(episode_id)
         return target
 
-    def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
-        target = self._check_new(metadata)
-        sink = McapEpisodeSink(target)
-        writer = BufferedEpisodeWriter(sink, metadata, observation, self._episode_closed)
-        fsync_dir(target.parent)
-        self._open = writer
-        self._open_id = metadata.episode_id
-        return writer
+    def _sink(self, target: Path) -> McapEpisodeSink:
+        return McapEpisodeSink(target, self.compression_level)
 
-    def _episode_closed(self, writer: EpisodeWriter, info: EpisodeInfo | None) -> None:
-        if info is not None:
-            assert self._open_id is not None
-            info = _with_location(info, episode_file_name(self._open_id))
-            self._append_index(info)
-        self._open = None
-        self._open_id = None
+    def _keep(self, info: EpisodeInfo, target: Path, layout: Layout) -> None:
+        self._append_index(replace(info, location=target.name))
 
-    def add_episode(self, episode: Episode) -> EpisodeInfo:
-        target = self._check_new(episode.metadata)
+    def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = Layout.of_episode(episode)
-        info = write_episode_file(target, episode, layout, episode.checksum())
+        info = write_episode_file(
+            target, episode, layout, episode.checksum(), self.compression_level
+        )
         fsync_dir(target.parent)
         self._append_index(info)
         return info
 
-    def remove_episodes(self, episode_ids: Iterable[str]) -> list[str]:
+    def _remove(self, episode_ids: list[str]) -> None:
         """Remove finished episodes: their index rows first (atomically), then their files.
 
         A crash between the two leaves files without rows, which the next writer takes
         in again from their end markers: the dataset as it was.
         """
-        ids = [eid for eid in dict.fromkeys(episode_ids) if eid in self.episode_ids()]
-        if self._open_id in ids:
-            raise DatasetError(
-                f"Expected finished episodes to remove, got {self._open_id}, which is being "
-                "written; finish or discard it first"
-            )
-        if not ids:
-            return []
-        gone = set(ids)
+        gone = set(episode_ids)
         keep = [info for eid, info in self._index.items() if eid not in gone]
         write_atomic(self.path / INDEX, "".join(json.dumps(info_to_dict(i)) + "\n" for i in keep))
-        for eid in ids:
+        for eid in episode_ids:
             (self.path / EPISODES / self._index.pop(eid).location).unlink(missing_ok=True)
         fsync_dir(self.path / EPISODES)
-        return ids
-
-    def episode_ids(self) -> set[str]:
-        ids = set(self._index)
-        if self._open_id is not None:
-            ids.add(self._open_id)
-        return ids
-
-    def close(self) -> None:
-        if self._closed:
-            return
-        if self._open is not None:
-            log.warning(
-                "closing %s with episode %s still open: discarded", self.path, self._open_id
-            )
-            self._open.discard()
-        self._closed = True
-        self._lock.release()
 
     def __repr__(self) -> str:
         n = len(self._index)
         return f"McapDatasetWriter({str(self.path)!r}, task={self.task_id!r}, episodes={n})"
-
-
-def _with_location(info: EpisodeInfo, location: str) -> EpisodeInfo:
-    return EpisodeInfo(
-        metadata=info.metadata,
-        length=info.length,
-        proxy_return=info.proxy_return,
-        true_return=info.true_return,
-        checksum=info.checksum,
-        location=location,
-    )
 
 
 class McapDatasetReader(DatasetReader):

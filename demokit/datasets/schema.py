@@ -61,12 +61,36 @@ STEP_ARRAYS: tuple[str, ...] = (
 )
 
 
+def check_episode_id(episode_id: Any) -> str:
+    """``episode_id`` if it can name an episode in every backend, else IntegrityError.
+
+    Ids become file names (mcap) and group names (hdf5): a non-empty string without
+    ``/`` or ``\\`` that does not start with ``.``.
+
+    >>> check_episode_id("ep-000012")
+    'ep-000012'
+    """
+    if (
+        not isinstance(episode_id, str)
+        or not episode_id
+        or "/" in episode_id
+        or "\\" in episode_id
+        or episode_id.startswith(".")
+    ):
+        raise IntegrityError(
+            f"Expected an episode id usable as a file name, got {episode_id!r}; "
+            "use letters, digits, '-' and '_'"
+        )
+    return episode_id
+
+
 @dataclass(frozen=True)
 class EpisodeMetadata:
     """Everything about an episode that is not a per-step array.
 
     Attributes:
-        episode_id: Unique within its dataset, e.g. ``"ep-000012"``.
+        episode_id: Unique within its dataset, e.g. ``"ep-000012"`` (see
+            :func:`check_episode_id`).
         task_id: The gymnasium id of the task, e.g. ``"demokit/MountainCarRR-v0"``.
         task_kwargs: Keyword arguments the task was made with.
         reward_version: The task's reward-definition version string.
@@ -100,8 +124,7 @@ class EpisodeMetadata:
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not self.episode_id:
-            raise IntegrityError("Expected a non-empty episode_id, got ''")
+        check_episode_id(self.episode_id)
         if self.status not in STATUSES:
             raise IntegrityError(
                 f"Expected episode status in {STATUSES}, got {self.status!r} "

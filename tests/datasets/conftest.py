@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 from demokit.datasets import DatasetWriter, Episode, EpisodeInfo, EpisodeMetadata
+from demokit.datasets.backends import backend_names, get_backend
 
 TASK = "demokit/MountainCarRR-v0"
-BACKENDS = ("mcap", "hdf5")
+#: Every registered backend: the contract tests run against each.
+BACKENDS = backend_names()
 
 
 def make_episode(
@@ -101,7 +103,8 @@ def backend(request: pytest.FixtureRequest) -> str:
 
 @pytest.fixture
 def dataset_path(tmp_path: Path, backend: str) -> Path:
-    return tmp_path / ("data.h5" if backend == "hdf5" else "data")
+    suffixes = get_backend(backend).suffixes
+    return tmp_path / ("data" + (suffixes[0] if suffixes else ""))
 
 
 @pytest.fixture

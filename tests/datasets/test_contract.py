@@ -352,3 +352,33 @@ def test_load_range_reads_only_the_rows_it_returns(dataset_path: Path, backend: 
     np.testing.assert_array_equal(got, frames[2990:3000])
     assert whole >= frames.nbytes
     assert part < whole / 4, (part, whole)
+
+
+def test_writer_options_reach_the_backend(dataset_path: Path, backend: str) -> None:
+    frames = make_episode("f", length=30, obs_shape=(48, 48, 3), obs_dtype="uint8")
+    frames = type(frames)(**{**frames.__dict__, "observations": frames.observations // 64})
+    sizes = {}
+    for level in (1, 9):
+        path = dataset_path.with_name(f"{dataset_path.name}-{level}{dataset_path.suffix}")
+        with open_writer(path, TASK, backend=backend, compression_level=level) as w:
+            assert w.compression_level == level  # type: ignore[attr-defined]
+            stream_episode(w, frames)
+        with open_dataset(path) as ds:
+            assert_episodes_equal(ds.load_episode("f"), frames)
+        sizes[level] = sum(p.stat().st_size for p in [path, *path.rglob("*")] if p.is_file())
+    assert sizes[9] < sizes[1]
+    for options in ({"compresion_level": 3}, {"compression_level": 99}, {"compression_level": "x"}):
+        with pytest.raises(DatasetError) as err:
+            open_writer(dataset_path, TASK, backend=backend, **options)
+        assert "\n" not in str(err.value) and "Expected" in str(err.value)
+    assert not dataset_path.exists()  # a refused option leaves nothing behind
+
+
+def test_episode_ids_that_cannot_name_a_file_are_refused(dataset_path: Path, backend: str) -> None:
+    for bad in ("", "a/b", ".hidden", "a\\b"):
+        with pytest.raises(DatasetError, match="usable as a file name"):
+            EpisodeMetadata(bad, TASK)
+    with open_writer(dataset_path, TASK, backend=backend) as w:
+        w.add_episode(make_episode("ok-1_a"))
+    with open_dataset(dataset_path) as ds:
+        assert ds.episode_ids == ["ok-1_a"]
