@@ -447,20 +447,14 @@ def import_minari(
             :func:`read_minari`), or ``out`` exists without ``force``.
     """
     from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets.backends import backend_for_new_path
-    from demokit.datasets.convert import _check_destination, _move_into_place, _remove
+    from demokit.datasets._destination import staged_dataset
 
     src, out = config.source, check_output(config.out, "--out")
     meta, episodes, count = read_minari(src)
-    _check_destination(src, out, config.force)
     task_id = str(meta.get("demokit_task_id") or _env_id(meta) or f"minari:{config.dataset_id}")
-    backend = backend_for_new_path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.importing-{os.getpid()}")
-    _remove(tmp, backend.name)
     steps = 0
-    try:
-        with open_writer(tmp, task_id, backend=backend.name) as writer:
+    with staged_dataset(src, out, config.force, "importing") as (tmp, name):
+        with open_writer(tmp, task_id, backend=name) as writer:
             for k, episode in enumerate(episodes):
                 writer.add_episode(episode)
                 steps += episode.length
@@ -471,10 +465,6 @@ def import_minari(
             if not report.ok:
                 raise DatasetError(f"Expected a sound import, got {report.problems[0].message}")
             fingerprint = copy.fingerprint()
-        _move_into_place(tmp, src, out, backend.name, config.force)
-    except BaseException:
-        _remove(tmp, backend.name)
-        raise
     return MinariResult(out, str(meta.get("dataset_id", config.dataset_id)), count, steps,
                         fingerprint)  # fmt: skip
 

@@ -19,7 +19,6 @@ complete, so a failed or interrupted relabel leaves nothing behind.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -100,8 +99,7 @@ def relabel(
         IntegrityError: ``src`` has damaged episodes (run ``demokit verify``).
     """
     from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets.backends import backend_for_new_path
-    from demokit.datasets.convert import _check_destination, _move_into_place, _remove
+    from demokit.datasets._destination import check_destination, staged_dataset
     from demokit.envs import resolve_task
     from demokit.envs.registry import task_parameters
 
@@ -120,7 +118,7 @@ def relabel(
                 f"Expected --bumper-penalty only for a task with a bumper penalty λ "
                 f"(pinball-rr), got it for {spec.short_name}"
             )
-        _check_destination(src, out, config.force)
+        check_destination(src, out, config.force)
         broken = [p for p in reader.problems if p.kind != "interrupted"]
         if broken:
             p = broken[0]
@@ -128,14 +126,10 @@ def relabel(
                 f"Expected a sound source dataset, got {p.kind} {p.location}: {p.message}; "
                 f"run: demokit verify {src}"
             )
-        backend = backend_for_new_path(out)
         source_print = reader.fingerprint()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.relabelling-{os.getpid()}")
-        _remove(tmp, backend.name)
         steps = changed = 0
-        try:
-            with open_writer(tmp, reader.task_id, backend=backend.name) as writer:
+        with staged_dataset(src, out, config.force, "relabelling") as (tmp, name):
+            with open_writer(tmp, reader.task_id, backend=name) as writer:
                 total = len(reader)
                 for k, info in enumerate(reader.episodes):
                     episode = reader.load_episode(info.episode_id)
@@ -181,10 +175,6 @@ def relabel(
                     p = report.problems[0]
                     raise IntegrityError(f"Expected a sound relabelled copy, got {p.message}")
                 fingerprint = copy.fingerprint()
-            _move_into_place(tmp, src, out, backend.name, config.force)
-        except BaseException:
-            _remove(tmp, backend.name)
-            raise
     return RelabelResult(src, out, len(reader), steps, version, source_print, fingerprint, changed)
 
 

@@ -1,0 +1,199 @@
+"""Writing a new dataset beside its destination and moving it into place when it is sound.
+
+``convert``, ``relabel`` and the Minari import all build a new dataset from a
+source: :func:`staged_dataset` checks the destination (never the source, never
+inside it, replaced only with ``force`` and only when it holds nothing but
+demokit's own files), hands out a temporary path beside it, moves the finished
+copy into place, and removes the copy if anything fails, so a failed or
+interrupted run never leaves a half-written destination.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+from demokit.errors import DatasetError
+
+
+@contextlib.contextmanager
+def staged_dataset(
+    src: Path, dst: Path, force: bool, what: str, backend: str | None = None
+) -> Iterator[tuple[Path, str]]:
+    """A temporary path to write the new dataset at, and its backend; moved to ``dst`` at the end.
+
+    Args:
+        src: The source (a dataset or a foreign folder), never replaced.
+        dst: The destination.
+        force: Replace an existing ``dst`` (a demokit dataset of demokit's files only).
+        what: A word for the temporary name (``converting``, ``importing``...).
+        backend: The new dataset's backend; ``None``: from ``dst``'s suffix.
+
+    Raises:
+        DatasetError: ``dst`` is ``src``, holds it or lies in it, exists without
+            ``force``, or is not a dataset of demokit's own files.
+    """
+    from demokit.datasets.backends import backend_for_new_path, get_backend
+
+    check_destination(src, dst, force)
+    name = (get_backend(backend) if backend else backend_for_new_path(dst)).name
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(f".{dst.name}.{what}-{os.getpid()}")
+    remove_dataset(tmp, name)
+    try:
+        yield tmp, name
+        move_into_place(tmp, src, dst, name, force)
+    except BaseException:
+        remove_dataset(tmp, name)
+        raise
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies under it (both resolved)."""
+    return path == folder or folder in path.parents
+
+
+def check_destination(src: Path, dst: Path, force: bool) -> None:
+    """Refuse a DST that is SRC, holds SRC, lies in SRC, or exists without ``force``.
+
+    With ``force``, DST must be a demokit dataset made only of demokit's own files
+    (or an empty folder): nothing else is ever replaced.
+    """
+    s, d = src.resolve(), dst.resolve()
+    if d == s:
+        raise DatasetError(f"Expected DST other than SRC, got {dst} for both")
+    if _inside(s, d):
+        raise DatasetError(
+            f"Expected DST outside SRC, got {dst}, which holds {src}; choose a new path for "
+            "the copy, e.g. a file or folder next to SRC"
+        )
+    if _inside(d, s):
+        raise DatasetError(
+            f"Expected DST outside SRC, got {dst}, inside the dataset {src}; choose a path "
+            "outside it"
+        )
+    if not (dst.exists() or dst.is_symlink()):
+        return
+    if not force:
+        raise DatasetError(f"Expected DST not to exist, got {dst}; pass --force to replace it")
+    _own_files(dst)
+
+
+def _own_files(dst: Path) -> tuple[str, list[Path]]:
+    """The backend of the dataset at ``dst`` and every path of it (for ``--force``).
+
+    Raises:
+        DatasetError: ``dst`` is not a demokit dataset (an empty folder is allowed), or
+            it holds files demokit did not write: they are named and nothing is removed.
+    """
+    from demokit.datasets import hdf5_backend, mcap_backend
+
+    if dst.is_symlink():
+        raise DatasetError(
+            f"Expected DST to be a demokit dataset to replace, got a symbolic link {dst}; "
+            "remove the link or choose another path"
+        )
+    if dst.is_dir():
+        entries = sorted(dst.iterdir())
+        if not entries:
+            return "mcap", []
+        if not mcap_backend.is_dataset(dst):
+            raise DatasetError(
+                f"Expected DST to be a demokit dataset to replace, got a folder of other files "
+                f"({_names(entries, dst)}); --force replaces only a dataset: choose a new path"
+            )
+        foreign = mcap_backend.foreign_files(dst)
+        backend = "mcap"
+    elif hdf5_backend.is_dataset(dst):
+        foreign = hdf5_backend.foreign_files(dst)
+        backend = "hdf5"
+    else:
+        raise DatasetError(
+            f"Expected DST to be a demokit dataset to replace, got the file {dst}, which is "
+            "not one; --force replaces only a dataset: choose a new path"
+        )
+    if foreign:
+        raise DatasetError(
+            f"Expected DST to hold only demokit's files, got {len(foreign)} other files in "
+            f"{dst} ({_names(foreign, dst)}); move them away or choose another path"
+        )
+    # The lock file stays: the replacing process holds it and removes it when done.
+    return backend, [dst, _sidecars(dst)[0]] if backend == "hdf5" else [dst]
+
+
+def _names(paths: list[Path], root: Path, most: int = 3) -> str:
+    shown = [p.relative_to(root).as_posix() if p != root else p.name for p in paths[:most]]
+    more = f" and {len(paths) - most} more" if len(paths) > most else ""
+    return ", ".join(shown) + more
+
+
+def _sidecars(path: Path) -> list[Path]:
+    """The journal folder and the lock file beside an hdf5 dataset."""
+    from demokit.datasets import hdf5_backend
+
+    return [hdf5_backend.journal_dir(path), hdf5_backend.lock_path(path)]
+
+
+def remove_dataset(path: Path, backend: str) -> None:
+    """Remove a copy this module wrote (``path`` and, for hdf5, its sidecars)."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+    if backend == "hdf5":
+        for side in _sidecars(path):
+            if side.is_dir():
+                shutil.rmtree(side)
+            else:
+                side.unlink(missing_ok=True)
+
+
+def _lock_path(dst: Path, backend: str) -> Path:
+    from demokit.datasets import hdf5_backend, mcap_backend
+
+    return hdf5_backend.lock_path(dst) if backend == "hdf5" else dst / mcap_backend.LOCK
+
+
+def move_into_place(tmp: Path, src: Path, dst: Path, backend: str, force: bool) -> None:
+    """Swap ``tmp`` in for ``dst``: the old dataset is moved aside first, removed last.
+
+    An existing ``dst`` is checked again (``force``, only demokit's files) while its
+    writer lock is held, so no recording or import is writing to it as it goes.
+    """
+    from demokit.datasets._files import WriterLock
+
+    if not (dst.exists() or dst.is_symlink()):
+        os.replace(tmp, dst)
+        return
+    check_destination(src, dst, force)
+    old_backend, members = _own_files(dst)
+    if not members:  # an empty folder
+        dst.rmdir()
+        os.replace(tmp, dst)
+        return
+    lock = WriterLock(_lock_path(dst, old_backend), dst)
+    moved: list[tuple[Path, Path]] = []
+    try:
+        _own_files(dst)  # nothing new appeared while we waited for the lock
+        for k, member in enumerate(members):
+            if member.exists():
+                aside = member.with_name(f".{member.name}.replaced-{os.getpid()}-{k}")
+                os.replace(member, aside)
+                moved.append((member, aside))
+        os.replace(tmp, dst)
+    except BaseException:
+        for member, aside in reversed(moved):
+            with contextlib.suppress(OSError):
+                os.replace(aside, member)
+        raise
+    finally:
+        lock.release()
+    for _, aside in moved:
+        with contextlib.suppress(OSError):
+            if aside.is_dir() and not aside.is_symlink():
+                shutil.rmtree(aside)
+            else:
+                aside.unlink()
