@@ -38,14 +38,9 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from demokit.datasets._layout import (
-    ArraySpec,
-    EpisodeSink,
-    Layout,
-    build_episode,
-    info_from_dict,
-    info_to_dict,
-)
+from demokit.datasets._index import info_from_dict, info_to_dict
+from demokit.datasets._specs import ArraySpec, Layout, build_episode
+from demokit.datasets._streaming import EpisodeSink
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
 from demokit.errors import IntegrityError
@@ -54,8 +49,6 @@ MAGIC = b"DKJRNL1\n"
 SUFFIX = ".jrnl"
 START, OBS0, LAYOUT, STEPS, END = 1, 2, 3, 4, 5
 _HEADER = struct.Struct("<BII")
-#: Observations of at least this many bytes a row are deflated row by row (frames).
-COMPRESS_ROW_BYTES = 4096
 DEFLATE_LEVEL = 1
 RAW, ROWS_DEFLATED = 0, 2
 
@@ -99,7 +92,7 @@ class JournalSink(EpisodeSink):
         if self._layout is None:
             self._layout = layout
             self._file.write(_frame(LAYOUT, layout.to_json().encode()))
-            self._compress = layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES
+            self._compress = layout.specs["observations"].is_frame
 
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
         self.declare_layout(layout)
@@ -136,7 +129,7 @@ def write_journal(
 ) -> None:
     """Write a whole episode as a finished journal file (durable on return)."""
     sink = JournalSink(path, level)
-    big = layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES and episode.length > 1
+    big = layout.specs["observations"].is_frame and episode.length > 1
     helpers = ThreadPoolExecutor(1, thread_name_prefix="demokit-journal") if big else None
     sink.helpers = helpers  # frames: deflate half of each batch beside this thread
     try:
@@ -239,7 +232,7 @@ class JournalScan:
 
     def _prepend_obs0(self, obs: Any, deflated_rows: bool) -> Any:
         assert self.obs0 is not None and self.layout is not None
-        if deflated_rows and self.layout.specs["observations"].row_bytes >= COMPRESS_ROW_BYTES:
+        if deflated_rows and self.layout.specs["observations"].is_frame:
             return [zlib.compress(self.obs0.tobytes(), DEFLATE_LEVEL), *(obs or [])]
         if obs is None:
             return self.obs0[None]

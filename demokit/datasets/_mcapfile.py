@@ -43,16 +43,16 @@ from typing import Any, BinaryIO
 import numpy as np
 from mcap.opcode import Opcode
 
-from demokit.datasets._layout import ArraySpec, EpisodeSink, Layout, build_episode
 from demokit.datasets._protobuf import (
     RAW_IMAGE_SCHEMA_NAME,
     STEP_SCHEMA_NAME,
     ImageCodec,
     StepCodec,
-    is_image,
     raw_image_schema,
     step_codec,
 )
+from demokit.datasets._specs import ArraySpec, Layout, build_episode
+from demokit.datasets._streaming import EpisodeSink
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
@@ -323,7 +323,7 @@ class McapEpisodeSink(EpisodeSink):
             "observation_spec": json.dumps(obs_spec.to_json()),
         }
         w = self._writer
-        if is_image(obs_spec):
+        if obs_spec.is_frame:
             self._images = ImageCodec(obs_spec)
             self._obs_channel = 1
         else:
@@ -670,7 +670,7 @@ def _scan_chunk(
                     data, body + 8 + tlen + 4 + unpack("<I", data, body + 8 + tlen)[0]
                 )
                 scan.layout = Layout.from_json(meta["layout"])
-                inline = scan.obs_spec is None or not is_image(scan.obs_spec)
+                inline = scan.obs_spec is None or not scan.obs_spec.is_frame
                 step_size = step_codec(scan.layout, inline).message_size
         off = nxt
     return step_size
@@ -760,7 +760,7 @@ def episode_from_scan(scan: Scan, salvage: bool = False, frames: bool = True) ->
         raise IntegrityError(f"Expected steps in {name}, got none (nothing to salvage)")
     layout = scan.layout
     obs_spec = layout.specs["observations"]
-    inline = not is_image(obs_spec)
+    inline = not obs_spec.is_frame
     codec = step_codec(layout, inline)
     t = scan.step_count
     data = b"".join(scan.step_chunks)
@@ -947,7 +947,7 @@ def read_rows(path: Path, name: str, start: int, stop: int, rows: int) -> np.nda
                 )
             spec = layout.specs[name]
             obs_spec = layout.specs["observations"]
-            frames = is_image(obs_spec)
+            frames = obs_spec.is_frame
             first = 0  # the row the first message holds
             topic = STEP_TOPIC
             if name == "observations":

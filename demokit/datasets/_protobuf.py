@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2, timestamp_pb2
 
-from demokit.datasets._layout import ArraySpec, Layout
+from demokit.datasets._specs import ArraySpec, Layout
 from demokit.errors import DatasetError
 
 _F = descriptor_pb2.FieldDescriptorProto
@@ -58,15 +58,6 @@ def varint(value: int) -> bytes:
         else:
             out.append(byte)
             return bytes(out)
-
-
-def is_image(spec: ArraySpec) -> bool:
-    """Whether observations of this spec are stored as Foxglove images."""
-    if spec.dtype != np.uint8:
-        return False
-    if len(spec.shape) == 2:
-        return min(spec.shape) >= 8
-    return len(spec.shape) == 3 and spec.shape[2] in _IMAGE_ENCODINGS and min(spec.shape[:2]) >= 8
 
 
 def _field_name(name: str, taken: set[str]) -> str:

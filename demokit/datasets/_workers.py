@@ -1,6 +1,6 @@
 """Where a streaming episode's batches are hashed, compressed and written.
 
-A streaming episode (:class:`demokit.datasets._layout.BufferedEpisodeWriter`)
+A streaming episode (:class:`demokit.datasets._streaming.BufferedEpisodeWriter`)
 fills one set of buffers while the batch before it is written.
 :class:`BatchStore` sums the rewards, hashes every array and hands the batch
 to the backend's sink; :class:`ThreadWorker` runs it on one background thread
@@ -47,9 +47,9 @@ class BatchStore:
     """Writes batches into a sink while summing rewards and hashing every array.
 
     Args:
-        sink: The backend's :class:`~demokit.datasets._layout.EpisodeSink`.
+        sink: The backend's :class:`~demokit.datasets._streaming.EpisodeSink`.
         layout: The episode's layout.
-        checksum: A :class:`~demokit.datasets._layout.ChecksumAccumulator` that
+        checksum: A :class:`~demokit.datasets._checksum.ChecksumAccumulator` that
             already holds the reset observation.
         helpers: Threads to hash and compress on beside the writing one, or 0.
     """

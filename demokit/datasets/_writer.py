@@ -18,7 +18,8 @@ from typing import Any
 
 from demokit._atomic import fsync_dir
 from demokit.datasets._files import WriterLock
-from demokit.datasets._layout import BufferedEpisodeWriter, EpisodeSink, Layout
+from demokit.datasets._specs import Layout
+from demokit.datasets._streaming import BufferedEpisodeWriter, EpisodeSink
 from demokit.datasets.api import DatasetWriter, EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import DatasetError

@@ -324,7 +324,7 @@ class DatasetReader(abc.ABC):
 
         This default loads the whole episode; the backends read only the range.
         """
-        from demokit.datasets._layout import array_of
+        from demokit.datasets._specs import array_of
 
         episode = self.load_episode(info.episode_id)
         return array_of(episode, name, f"episode {info.episode_id} of {self.path}")[start:stop]

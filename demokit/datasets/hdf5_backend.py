@@ -36,10 +36,8 @@ import glob
 import json
 import logging
 import math
-import os
-import shutil
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -48,8 +46,19 @@ import numpy as np
 
 from demokit._atomic import fsync_dir
 from demokit.datasets._files import writer_active
+from demokit.datasets._hdf5file import (
+    BACKEND,
+    array_path,
+    check_root,
+    create_empty,
+    is_dataset,
+    journal_dir,
+    lock_path,
+    open_h5,
+)
+from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
+from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
 from demokit.datasets._journal import (
-    COMPRESS_ROW_BYTES,
     DEFLATE_LEVEL,
     JournalScan,
     JournalSink,
@@ -57,15 +66,7 @@ from demokit.datasets._journal import (
     write_journal,
 )
 from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
-from demokit.datasets._layout import (
-    Layout,
-    array_of,
-    build_episode,
-    check_episode_layout,
-    info_from_dict,
-    info_of_episode,
-    info_to_dict,
-)
+from demokit.datasets._specs import Layout, array_of, build_episode, check_episode_layout
 from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
     DatasetReader,
@@ -76,37 +77,16 @@ from demokit.datasets.api import (
     VerifyReport,
 )
 from demokit.datasets.schema import (
-    SCHEMA_VERSION,
     Episode,
     check_episode_id,
-    check_schema_version,
 )
-from demokit.errors import DatasetError, DemokitError, IntegrityError
+from demokit.errors import DatasetError, IntegrityError
 
 log = logging.getLogger(__name__)
 
-BACKEND = "hdf5"
-FORMAT = "demokit-dataset"
 #: Merge the journal into the main file when it holds this many bytes and at least as
 #: much as the main file (and at close).
 MERGE_BYTES = 256 << 20
-_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
-
-
-def _h5py() -> Any:
-    import h5py
-
-    return h5py
-
-
-def journal_dir(path: Path) -> Path:
-    """The journal folder next to a dataset file: ``NAME.h5.journal``."""
-    return path.with_name(path.name + ".journal")
-
-
-def lock_path(path: Path) -> Path:
-    """The writer's lock file next to a dataset file: ``NAME.h5.lock``."""
-    return path.with_name(path.name + ".lock")
 
 
 def foreign_files(path: Path) -> list[Path]:
@@ -118,304 +98,6 @@ def foreign_files(path: Path) -> list[Path]:
         return [jdir]
     own = (JOURNAL_SUFFIX, JOURNAL_SUFFIX + ".broken", ".tmp")
     return [p for p in sorted(jdir.iterdir()) if not (p.is_file() and p.name.endswith(own))]
-
-
-def is_dataset(path: Path) -> bool:
-    """Whether ``path`` is a demokit hdf5 file (checks the signature, not the contents)."""
-    if not path.is_file():
-        return False
-    try:
-        with open(path, "rb") as f:
-            return f.read(8) == _HDF5_SIGNATURE
-    except OSError:
-        return False
-
-
-def _open_h5(path: Path, mode: str = "r") -> Any:
-    h5py = _h5py()
-    try:
-        return h5py.File(path, mode, rdcc_nbytes=64 << 20, locking=False)
-    except OSError as exc:
-        raise IntegrityError(
-            f"Expected a readable HDF5 file at {path}, got {str(exc).splitlines()[0]}; "
-            "the file is damaged or truncated (restore it, or re-convert it from its source)"
-        ) from exc
-
-
-def _check_root(f: Any, path: Path) -> str:
-    attrs = f.attrs
-    if attrs.get("format") != FORMAT or attrs.get("backend") != BACKEND:
-        raise DatasetError(
-            f"Expected a demokit hdf5 dataset at {path}, got an HDF5 file without demokit "
-            "attributes; choose another path"
-        )
-    version, task_id = (_plain(attrs.get(k)) for k in ("schema_version", "task_id"))
-    check_schema_version(version, str(path))
-    if not isinstance(task_id, str) or not task_id:
-        raise IntegrityError(f"Expected a task_id (a task name) in {path}, got {task_id!r}")
-    return task_id
-
-
-def _plain(value: Any) -> Any:
-    """An attribute as a plain Python value (bytes decoded, numpy scalars unwrapped)."""
-    if isinstance(value, bytes):
-        return value.decode(errors="replace")
-    return value.item() if isinstance(value, np.generic) else value
-
-
-def _array_path(name: str) -> str:
-    if name.startswith("channel:"):
-        return "data/channels/" + name[len("channel:") :]
-    return "data/" + name
-
-
-def _create_empty(path: Path, task_id: str) -> None:
-    tmp = path.with_name(f".{path.name}.new-{os.getpid()}.tmp")
-    with _h5py().File(tmp, "w", locking=False) as f:
-        f.attrs["format"] = FORMAT
-        f.attrs["backend"] = BACKEND
-        f.attrs["schema_version"] = SCHEMA_VERSION
-        f.attrs["task_id"] = task_id
-        f.attrs["layout"] = ""
-        f.attrs["created"] = time.time()
-        _init_index(f)
-    _fsync_file(tmp)
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
-
-
-def _init_index(f: Any) -> None:
-    h5py = _h5py()
-    g = f.require_group("index")
-    s = h5py.string_dtype()
-    g.create_dataset("episode_id", (0,), dtype=s, maxshape=(None,), chunks=(1024,))
-    g.create_dataset("info", (0,), dtype=s, maxshape=(None,), chunks=(256,))
-    g.create_dataset("step_offset", data=np.zeros(1, np.int64), maxshape=(None,), chunks=(1024,))
-    f.require_group("episodes")
-
-
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-class _Source:
-    """One episode to merge: batches of rows plus its index row."""
-
-    def __init__(
-        self,
-        info: EpisodeInfo,
-        layout: Layout,
-        batches: Iterable[Mapping[str, Any]],
-        journal: Path | None,
-    ) -> None:
-        self.info = info
-        self.layout = layout
-        self.batches = batches
-        self.journal = journal
-
-
-def _merge(path: Path, sources: Sequence[_Source]) -> None:
-    """Append episodes to the main file through a temporary copy and ``os.replace``."""
-    tmp = path.with_name(f".{path.name}.merge-{os.getpid()}.tmp")
-    shutil.copyfile(path, tmp)
-    try:
-        with _open_h5(tmp, "a") as f:
-            layout_json = str(f.attrs.get("layout", ""))
-            layout = Layout.from_json(layout_json) if layout_json else None
-            ids = f["index/episode_id"]
-            offsets = f["index/step_offset"]
-            infos = f["index/info"]
-            n_ep = ids.shape[0]
-            step_total = int(offsets[-1])
-            new_ids: list[str] = []
-            new_offsets: list[int] = []
-            new_infos: list[str] = []
-            for src in sources:
-                if layout is None:
-                    layout = src.layout
-                    _create_arrays(f, layout)
-                    f.attrs["layout"] = layout.to_json()
-                check_episode_layout(src.layout, layout, src.info.episode_id)
-                obs_start = step_total + n_ep + len(new_ids)
-                written = _append_rows(f, layout, src.batches)
-                if (
-                    written["actions"] != src.info.length
-                    or written["observations"] != src.info.length + 1
-                ):
-                    raise IntegrityError(
-                        f"Expected {src.info.length} steps in episode {src.info.episode_id}, "
-                        f"got {written['actions']} steps and {written['observations']} observations"
-                    )
-                _episode_group(f, layout, src.info, step_total, obs_start)
-                step_total += src.info.length
-                new_ids.append(src.info.episode_id)
-                new_offsets.append(step_total)
-                new_infos.append(json.dumps(info_to_dict(src.info)))
-            k = len(new_ids)
-            ids.resize((n_ep + k,))
-            ids[n_ep:] = new_ids
-            infos.resize((n_ep + k,))
-            infos[n_ep:] = new_infos
-            offsets.resize((n_ep + k + 1,))
-            offsets[n_ep + 1 :] = new_offsets
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
-
-
-#: Attributes every dataset's arrays carry, whatever the task.
-SCHEMA_ATTRIBUTES: dict[str, dict[str, Any]] = {
-    "observations": {"description": "observation after each step; T + 1 rows an episode"},
-    "actions": {"description": "the action of each step"},
-    "proxy_rewards": {"description": "proxy (explicit) reward U of each step"},
-    "true_rewards": {"description": "true reward U* of each step"},
-    "terminated": {"description": "the step ended the episode (gymnasium's terminated)"},
-    "truncated": {"description": "the step cut the episode short (gymnasium's truncated)"},
-    "timestamps": {"description": "wall-clock time of each step", "units": "s since 1970 (UTC)"},
-}
-
-
-def array_attributes(task_id: str, layout: Layout) -> dict[str, dict[str, Any]]:
-    """The HDF5 attributes of each array of ``layout``: the schema's, then the task's.
-
-    Every array gets ``description`` (and ``rows_per_episode``); the task adds
-    ``units``, ``component_names`` and ``action_meanings`` where it defines them.
-    """
-    task: dict[str, dict[str, Any]] = {}
-    try:
-        from demokit.envs import resolve_task
-
-        task = resolve_task(task_id).array_attributes()
-    except DemokitError:
-        pass  # not a demokit task: the schema's descriptions only
-    out: dict[str, dict[str, Any]] = {}
-    for name in layout.specs:
-        attrs = dict(SCHEMA_ATTRIBUTES.get(name, {"description": "per-step channel " + name}))
-        attrs.update(task.get(name, {}))
-        attrs["rows_per_episode"] = "T + 1" if name == "observations" else "T"
-        out[name] = attrs
-    return out
-
-
-def _create_arrays(f: Any, layout: Layout) -> None:
-    described = array_attributes(str(f.attrs.get("task_id", "")), layout)
-    for name, spec in layout.specs.items():
-        kwargs: dict[str, Any] = {}
-        if spec.row_bytes >= COMPRESS_ROW_BYTES:
-            kwargs = {"chunks": (1, *spec.shape), "compression": "gzip", "compression_opts": 1}
-        else:
-            rows = max(1024, (64 << 10) // max(1, spec.row_bytes))
-            kwargs = {"chunks": (rows, *spec.shape)}
-        ds = f.create_dataset(
-            _array_path(name),
-            (0, *spec.shape),
-            dtype=spec.dtype,
-            maxshape=(None, *spec.shape),
-            **kwargs,
-        )
-        ds.attrs.update(described[name])
-
-
-def _append_rows(f: Any, layout: Layout, batches: Iterable[Mapping[str, Any]]) -> dict[str, int]:
-    counts = dict.fromkeys(layout.specs, 0)
-    for batch in batches:
-        for name, rows in batch.items():
-            if not len(rows):
-                continue
-            ds = f[_array_path(name)]
-            n = ds.shape[0]
-            ds.resize((n + len(rows), *ds.shape[1:]))
-            if isinstance(rows, list):  # deflated rows from the journal: chunks as they are
-                zeros = (0,) * (ds.ndim - 1)
-                for k, chunk in enumerate(rows):
-                    ds.id.write_direct_chunk((n + k, *zeros), chunk)
-            else:
-                ds[n:] = np.asarray(rows, dtype=ds.dtype)
-            counts[name] += len(rows)
-    return counts
-
-
-def _episode_group(
-    f: Any, layout: Layout, info: EpisodeInfo, step_start: int, obs_start: int
-) -> None:
-    g = f["episodes"].create_group(info.episode_id)
-    g.attrs["info"] = json.dumps(info_to_dict(info))
-    g.attrs["step_start"] = step_start
-    g.attrs["step_stop"] = step_start + info.length
-    g.attrs["obs_start"] = obs_start
-    g.attrs["obs_stop"] = obs_start + info.length + 1
-    h5py = _h5py()
-    for name in layout.specs:
-        src = f[_array_path(name)]
-        a, b = (
-            (obs_start, obs_start + info.length + 1)
-            if name == "observations"
-            else (step_start, step_start + info.length)
-        )
-        view = h5py.VirtualLayout(shape=(b - a, *src.shape[1:]), dtype=src.dtype)
-        view[:] = h5py.VirtualSource(".", src.name, shape=src.shape)[a:b]
-        g.create_virtual_dataset(_array_path(name)[len("data/") :], view)
-
-
-def _rebuild_without(path: Path, remove: set[str]) -> None:
-    """Rewrite the main file without the episodes ``remove``: a new file, then ``os.replace``.
-
-    The kept episodes are copied in order; compressed frames are copied as they are.
-    """
-    tmp = path.with_name(f".{path.name}.rebuild-{os.getpid()}.tmp")
-    try:
-        with _open_h5(path) as old:
-            task_id = _check_root(old, path)
-            layout_json = str(old.attrs.get("layout", ""))
-            layout = Layout.from_json(layout_json) if layout_json else None
-            ids = old["index/episode_id"].asstr()[()].tolist()
-            offsets = np.asarray(old["index/step_offset"][()], np.int64)
-            infos = [info_from_dict(json.loads(r)) for r in old["index/info"].asstr()[()]]
-            _create_empty(tmp, task_id)
-            with _open_h5(tmp, "a") as f:
-                for key, value in old.attrs.items():
-                    if key != "layout":
-                        f.attrs[key] = value
-            sources = [
-                _Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)
-                for i, eid in enumerate(ids)
-                if eid not in remove and layout is not None
-            ]
-            _merge(tmp, sources)
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
-
-
-def _episode_rows(f: Any, layout: Layout, offsets: np.ndarray, i: int) -> Iterator[dict[str, Any]]:
-    """Episode ``i``'s rows of the main file, array by array, in bounded batches."""
-    a, b = int(offsets[i]), int(offsets[i + 1])
-    for name, spec in layout.specs.items():
-        lo, hi = (a + i, b + i + 1) if name == "observations" else (a, b)
-        ds = f[_array_path(name)]
-        framed = ds.chunks == (1, *spec.shape) and ds.compression == "gzip"
-        step = 256 if framed else max(1024, (8 << 20) // max(1, spec.row_bytes))
-        zeros = (0,) * len(spec.shape)
-        for start in range(lo, hi, step):
-            stop = min(hi, start + step)
-            if not framed:
-                yield {name: ds[start:stop]}
-                continue
-            chunks = [ds.id.read_direct_chunk((r, *zeros)) for r in range(start, stop)]
-            if all(mask == 0 for mask, _ in chunks):
-                yield {name: [data for _, data in chunks]}
-            else:  # a chunk stored without its filter: decode and compress again
-                yield {name: ds[start:stop]}
 
 
 class Hdf5DatasetWriter(StoreWriter):
@@ -461,9 +143,9 @@ class Hdf5DatasetWriter(StoreWriter):
     def _open_store(self) -> None:
         path, task_id = self.path, self.task_id
         if not path.exists():
-            _create_empty(path, task_id)
-        with _open_h5(path) as f:
-            found = _check_root(f, path)
+            create_empty(path, task_id)
+        with open_h5(path) as f:
+            found = check_root(f, path)
             layout_json = str(f.attrs.get("layout", ""))
             self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
         if found != task_id:
@@ -568,8 +250,8 @@ class Hdf5DatasetWriter(StoreWriter):
                     f"Expected a finished journal file {journal.name}, got "
                     f"{js.damage or 'no end marker'}; reopen the dataset to recover"
                 )
-            sources.append(_Source(info, layout, js.batches(deflated_rows=True), journal))
-        _merge(self.path, sources)
+            sources.append(Source(info, layout, js.batches(deflated_rows=True), journal))
+        merge_into(self.path, sources)
         for src in sources:
             self._main_ids.add(src.info.episode_id)
             if src.journal is not None:
@@ -583,7 +265,7 @@ class Hdf5DatasetWriter(StoreWriter):
         then ``os.replace``); episodes still in the journal lose their journal file."""
         main = {eid for eid in episode_ids if eid in self._main_ids}
         if main:
-            _rebuild_without(self.path, main)
+            rebuild_without(self.path, main)
             self._main_ids -= main
         for eid in episode_ids:
             if eid in self._pending:
@@ -631,9 +313,9 @@ class Hdf5DatasetReader(DatasetReader):
         path = self.path
         if self._f is not None:
             self._f.close()
-        self._f = _open_h5(path)
+        self._f = open_h5(path)
         try:
-            self.task_id = _check_root(self._f, path)
+            self.task_id = check_root(self._f, path)
             layout_json = str(self._f.attrs.get("layout", ""))
             self.layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
             self._offsets = np.asarray(self._f["index/step_offset"][()], np.int64)
@@ -712,7 +394,7 @@ class Hdf5DatasetReader(DatasetReader):
 
     def _read(self, name: str, sl: slice) -> np.ndarray:
         try:
-            ds = self._f[_array_path(name)]
+            ds = self._f[array_path(name)]
         except KeyError:
             raise DatasetError(
                 f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
@@ -908,11 +590,11 @@ class Hdf5DatasetReader(DatasetReader):
         views = {f"data/{k}" for k in group if k != "channels"}
         if "channels" in group:
             views |= {f"data/channels/{k}" for k in group["channels"]}
-        expected = {_array_path(n) for n in self.layout.specs}
+        expected = {array_path(n) for n in self.layout.specs}
         if views != expected:
             out.append(problem(f"views {sorted(views ^ expected)} missing or unexpected"))
         for name in self.layout.specs:
-            path = _array_path(name)
+            path = array_path(name)
             if path not in views:
                 continue
             sl = obs if name == "observations" else steps

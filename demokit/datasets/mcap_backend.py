@@ -32,13 +32,7 @@ from demokit.datasets._files import (
     read_json_lines,
     writer_active,
 )
-from demokit.datasets._layout import (
-    Layout,
-    array_of,
-    info_from_dict,
-    info_of_episode,
-    info_to_dict,
-)
+from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
 from demokit.datasets._mcapfile import (
     ZSTD_LEVEL,
     McapEpisodeSink,
@@ -49,6 +43,7 @@ from demokit.datasets._mcapfile import (
     scan_file,
     write_episode_file,
 )
+from demokit.datasets._specs import Layout, array_of
 from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
     DatasetReader,

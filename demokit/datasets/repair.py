@@ -26,7 +26,7 @@ from pathlib import Path
 
 from demokit._atomic import write_atomic
 from demokit.datasets._files import WriterLock, atomic_write_json, read_json_lines
-from demokit.datasets._layout import info_from_dict, info_to_dict
+from demokit.datasets._index import info_from_dict, info_to_dict
 from demokit.datasets._mcapfile import scan_file
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.mcap_backend import (

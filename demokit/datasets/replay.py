@@ -131,7 +131,7 @@ def _replay_job(job: tuple[str, list[str]]) -> tuple[int, list[dict[str, Any]]]:
 
 def _episodes(reader: DatasetReader, ids: Sequence[str]) -> Iterator[Episode | DemokitError]:
     """The episodes, read with one read per array where the backend has one layout (hdf5)."""
-    from demokit.datasets._layout import build_episode
+    from demokit.datasets._specs import build_episode
 
     layout = getattr(reader, "layout", None)
     if layout is not None:

@@ -24,7 +24,6 @@ algorithms, and the thread count is fixed.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -36,6 +35,7 @@ import numpy as np
 import torch
 
 from demokit._paths import check_output
+from demokit._processes import available_cpus
 from demokit.datasets.api import DatasetReader, EpisodeInfo
 from demokit.datasets.schema import STATUSES
 from demokit.errors import ConfigError, DatasetError
@@ -486,7 +486,7 @@ def _torch_settings(threads: int | None, family: str) -> Iterator[None]:
     deterministic algorithms.
     """
     old_threads = torch.get_num_threads()
-    default = max(1, min(2, os.cpu_count() or 1)) if family == "pinball" else 1
+    default = min(2, available_cpus()) if family == "pinball" else 1
     torch.set_num_threads(int(threads or default))
     old_det = torch.are_deterministic_algorithms_enabled()
     if family == "pinball":

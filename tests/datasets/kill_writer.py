@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from demokit.datasets import Episode, _layout
+from demokit.datasets import Episode, _streaming
 from demokit.datasets.hdf5_backend import Hdf5DatasetWriter
 from demokit.datasets.mcap_backend import McapDatasetWriter
 from tests.datasets.conftest import TASK, make_episode, stream_episode
@@ -30,7 +30,7 @@ def episode(k: int, images: bool) -> Episode:
 def main() -> None:
     backend, path = sys.argv[1], Path(sys.argv[2])
     images = sys.argv[3:] == ["images"]
-    _layout.FLUSH_INTERVAL_S = 0.02
+    _streaming.FLUSH_INTERVAL_S = 0.02
     writer = Hdf5DatasetWriter(path, TASK) if backend == "hdf5" else McapDatasetWriter(path, TASK)
     print("ready", flush=True)
     k = len(writer.episode_ids())

@@ -77,7 +77,7 @@ def test_mcap_files_are_standard_and_decode_with_their_schemas(
 
 def _frames_episode_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """One 12-step frames episode, a chunk a step."""
-    monkeypatch.setattr("demokit.datasets._layout.FLUSH_INTERVAL_S", 0.0)
+    monkeypatch.setattr("demokit.datasets._streaming.FLUSH_INTERVAL_S", 0.0)
     ep = make_episode("ep-0", length=12, obs_shape=(24, 16, 3), obs_dtype="uint8")
     with open_writer(tmp_path / "d", TASK) as w:
         stream_episode(w, ep)
@@ -173,13 +173,13 @@ def test_hdf5_file_reads_with_plain_h5py(tmp_path: Path) -> None:
 
 def test_hdf5_merges_in_growing_batches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     merges = []
-    real = hdf5_backend._merge
+    real = hdf5_backend.merge_into
 
     def counting(path: Path, sources: Any) -> None:
         merges.append(len(sources))
         real(path, sources)
 
-    monkeypatch.setattr(hdf5_backend, "_merge", counting)
+    monkeypatch.setattr(hdf5_backend, "merge_into", counting)
     path = tmp_path / "d.h5"
     eps = [make_episode(f"e{i:02d}", length=200, seed=i) for i in range(40)]
     w = hdf5_backend.Hdf5DatasetWriter(path, TASK, merge_bytes=1)

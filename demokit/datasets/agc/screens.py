@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit._processes import available_cpus as available_cores
 from demokit.datasets.agc.palette import PaletteMap
 from demokit.datasets.agc.parse import AGCProblemError
 
@@ -529,14 +530,6 @@ class _Pending:
     chunk: list[str]
     spec: DecodeSpec
     slot: int
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 __all__ = [

@@ -1,0 +1,35 @@
+"""Episode checksums accumulated batch by batch, as a streaming episode is written.
+
+The result equals :func:`demokit.datasets.schema.episode_checksum` of the
+whole episode: every array's bytes are hashed as its batches arrive, and the
+digests are combined with the metadata at the end.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from demokit.datasets._specs import Layout
+from demokit.datasets.schema import EpisodeMetadata, array_entry, combine_checksum
+
+
+class ChecksumAccumulator:
+    """Hashes each array's bytes as batches arrive; combines them at the end."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self._hashers = {n: hashlib.sha256() for n in layout.specs}
+        self._rows = dict.fromkeys(layout.specs, 0)
+
+    def add(self, name: str, rows: np.ndarray) -> None:
+        self._hashers[name].update(np.ascontiguousarray(rows).data)  # no copy
+        self._rows[name] += len(rows)
+
+    def result(self, metadata: EpisodeMetadata) -> str:
+        entries = []
+        for name, spec in self.layout.specs.items():
+            shape = (self._rows[name], *spec.shape)
+            entries.append(array_entry(name, spec.dtype, shape, self._hashers[name].hexdigest()))
+        return combine_checksum(entries, metadata)
