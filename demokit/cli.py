@@ -774,15 +774,17 @@ def report_cmd(
     epilog=_examples(
         "demokit reproduce mountaincar-rr hopper-rr --out repro",
         "demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1",
+        "demokit reproduce pinball-rr --out repro  # expects a GPU",
     ),
 )
 def reproduce_cmd(
     tasks: Annotated[
-        list[str], typer.Argument(help="Tasks to reproduce: mountaincar-rr, hopper-rr.")
+        list[str],
+        typer.Argument(help="Tasks to reproduce: mountaincar-rr, hopper-rr, pinball-rr (GPU)."),
     ],
     episodes: Annotated[
         int | None,
-        typer.Option(help="Demonstrations per task.", show_default="the paper's: 901, 3835"),
+        typer.Option(help="Demonstrations per task.", show_default="the paper's: 901, 3835, 380"),
     ] = None,
     seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
     q: Annotated[

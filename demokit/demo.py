@@ -1,14 +1,17 @@
 """The main job on an embedded default: ``make demo`` (``python -m demokit.demo``).
 
-On one task (Mountain Car-RR by default, or Hopper-RR) it
+On one task (Mountain Car-RR by default, Hopper-RR, or Video Pinball-RR) it
 
 1. records a few hundred scripted demonstrations itself, at a spread of
    skill levels so that the proxy and the true return vary as in human data;
 2. prints the dataset's statistics;
 3. sweeps q in {1, 0.25, 0.1} with 3 seeds plus the task's default proxy
    optimizer (``demokit baseline``'s), evaluating every policy on the same
-   episodes, cloning with ``demokit fit``'s defaults;
-4. writes the report (plots, markdown table, HTML page);
+   episodes, cloning with ``demokit fit``'s defaults (Video Pinball-RR: 2
+   seeds, a CPU budget of cloning updates, and short games, so that it stays
+   within 20 minutes on 2 cores; see ``docs/pinball.md``);
+4. writes the report (plots, markdown table, HTML page; for Video
+   Pinball-RR also the bumper fractions and where the ball spends its time);
 5. prints the comparison, the exact quantilizers beside the cloned ones, the
    paper's claims with their verdicts, and where the report is.
 
@@ -49,6 +52,10 @@ class DemoPlan:
         total: Episodes in all, shared out over the skill levels (the first
             levels take one more when it does not divide); ``None``:
             ``episodes_per_skill`` each.
+        max_steps: Step cap of each recorded episode (``None``: the recorder's
+            default); evaluation plays the same cap, since the policies play the
+            task as it was recorded.
+        baseline_options: Settings of the optimizer's own config (empty: its defaults).
     """
 
     task: str
@@ -61,6 +68,8 @@ class DemoPlan:
     baseline_steps: int | None = None
     fit_options: Mapping[str, Any] = field(default_factory=dict)
     total: int | None = None
+    max_steps: int | None = None
+    baseline_options: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def episodes(self) -> int:
@@ -74,6 +83,9 @@ class DemoPlan:
         base, extra = divmod(self.total, len(self.skills))
         return tuple(base + (i < extra) for i in range(len(self.skills)))
 
+
+#: Frames of a Video Pinball-RR game in the demo (recorded at one frame per step).
+PINBALL_DEMO_FRAMES = 1_500
 
 #: The plans ``make demo`` runs, by task.
 PLANS: dict[str, DemoPlan] = {
@@ -92,6 +104,28 @@ PLANS: dict[str, DemoPlan] = {
         eval_episodes=10,
         baseline_steps=16_384,
     ),
+    # Video Pinball-RR on 2 CPU cores in 20 minutes: 40 games of 1,500 frames
+    # (25 s of play at 60 Hz) from five skill levels, cloned with 300 updates of
+    # 32 decisions (the paper's 10,000 of 512 are a GPU budget: demokit reproduce
+    # pinball-rr), 2 seeds, and the rollout planner (its defaults) playing games of
+    # the same 1,500 frames, evaluated on 3 episodes per cell.
+    "pinball-rr": DemoPlan(
+        task="pinball-rr",
+        skills=(0.2, 0.4, 0.6, 0.8, 1.0),
+        episodes_per_skill=8,
+        seeds=2,
+        eval_episodes=3,
+        baseline_steps=25,
+        fit_options={"steps": 300, "batch_size": 32},
+        max_steps=PINBALL_DEMO_FRAMES,
+        baseline_options={
+            "task_kwargs": {
+                "frameskip": 4,
+                "repeat_action_probability": 0.0,
+                "max_num_frames_per_episode": PINBALL_DEMO_FRAMES,
+            },
+        },
+    ),
 }
 
 
@@ -101,7 +135,7 @@ def run_demo(
     """Run the demo of ``task`` into ``out``; returns what it printed, as data.
 
     Args:
-        task: ``mountaincar-rr`` or ``hopper-rr`` (any task name).
+        task: ``mountaincar-rr``, ``hopper-rr`` or ``pinball-rr`` (any task name).
         out: Output folder (dataset, sweep, report).
         workers: Parallel sweep workers (``None``: one per CPU).
         plan: Replaces the task's :data:`PLANS` entry (smaller runs, tests).
@@ -156,6 +190,7 @@ def run_demo(
             seeds=plan.seeds,
             baseline=plan.baseline,
             baseline_steps=plan.baseline_steps,
+            baseline_options=plan.baseline_options,
             episodes=plan.eval_episodes,
             fit_options=plan.fit_options,
             workers=workers,
@@ -221,6 +256,7 @@ def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
                 seed=first + done,
                 skill=skill,
                 fps=0,
+                max_steps=plan.max_steps,
                 progress=True,
             )
         )
@@ -268,7 +304,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m demokit.demo", description=__doc__.split("\n")[0]
     )
-    parser.add_argument("--task", default="mountaincar-rr", help="mountaincar-rr or hopper-rr")
+    parser.add_argument(
+        "--task", default="mountaincar-rr", help="mountaincar-rr, hopper-rr or pinball-rr"
+    )
     parser.add_argument("--out", default="demo-out", type=Path, help="output folder")
     parser.add_argument("--workers", default=None, type=int, help="parallel sweep workers")
     args = parser.parse_args(argv)

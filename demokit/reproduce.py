@@ -1,16 +1,23 @@
-"""``demokit reproduce``: the paper's comparison on Mountain Car-RR and Hopper-RR, end to end.
+"""``demokit reproduce``: the paper's comparison on its three tasks, end to end.
 
 For each task it
 
-1. records, or reuses, a dataset of the paper's size (901 Mountain Car-RR and
-   3,835 Hopper-RR episodes) from the task's scripted demonstrator, shared
-   out over five skill levels as ``make demo`` does
-   (:func:`demokit.demo.record_demonstrations`);
+1. records, or reuses, a dataset of the paper's size (901 Mountain Car-RR,
+   3,835 Hopper-RR and 380 Video Pinball-RR episodes) from the task's
+   scripted demonstrator, shared out over five skill levels as ``make demo``
+   does (:func:`demokit.demo.record_demonstrations`);
 2. sweeps q in {1, 0.5, 0.25, 0.1, 0.01} x 5 seeds plus the task's default
    proxy optimizer x 5 seeds (:func:`demokit.training.sweep.sweep`, cloning
    with ``demokit fit``'s defaults);
 3. writes the report with the exact quantilizers and the claims table
    (:func:`demokit.training.report.report`) and prints its tables.
+
+Video Pinball-RR clones with the paper's budget, which is ``demokit fit``'s
+default there: 10,000 updates of 512 decisions per cell, through the
+convolutional network. That is a GPU budget (on 2 CPU cores one cell takes
+hours), and the run says so before it starts. Its optimizer, the rollout
+planner, plays games of the recorded length (3,000 frames), as the cloned
+policies do.
 
 Everything resumes: the recorded episodes and every finished sweep cell are
 reused, so an interrupted run continues where it stopped. Output, per task:
@@ -28,7 +35,16 @@ from typing import Any
 from demokit.errors import ConfigError
 
 #: The paper's dataset sizes, by task short name.
-PAPER_EPISODES: dict[str, int] = {"mountaincar-rr": 901, "hopper-rr": 3835}
+PAPER_EPISODES: dict[str, int] = {"mountaincar-rr": 901, "hopper-rr": 3835, "pinball-rr": 380}
+
+#: What a task's reproduction expects of the machine, printed before it runs.
+EXPECTS: dict[str, str] = {
+    "pinball-rr": (
+        "Video Pinball-RR clones with the paper's budget, 10,000 updates at batch 512 per "
+        "cell through the convolutional network: expect to need a GPU (hours per cell on "
+        "a few CPU cores). For a CPU-sized run: make demo TASK=pinball-rr"
+    ),
+}
 
 #: The paper's leniencies.
 PAPER_QS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.01)
@@ -45,7 +61,7 @@ class ReproduceConfig:
     """Settings of ``demokit reproduce``.
 
     Attributes:
-        tasks: Task names (``mountaincar-rr``, ``hopper-rr``).
+        tasks: Task names (``mountaincar-rr``, ``hopper-rr``, ``pinball-rr``).
         out: Output folder; one subfolder per task.
         episodes: Demonstrations per task; ``None``: the paper's size.
         seeds: Training seeds per method.
@@ -145,6 +161,8 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         folder.mkdir(parents=True, exist_ok=True)
         dataset = folder / f"demos-{n}.h5"
         algo = resolve_baseline("auto", task)
+        if task in EXPECTS:
+            out.print(f"[bold yellow]note:[/] {EXPECTS[task]}")
         out.rule(f"[bold]{task}: {n} scripted demonstrations")
         plan = DemoPlan(task=task, skills=SKILLS, episodes_per_skill=0, total=n)
         recorded = record_demonstrations(plan, dataset)
@@ -160,6 +178,7 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
                 seeds=config.seeds,
                 baseline="auto",
                 baseline_steps=config.baseline_steps,
+                baseline_options=_baseline_options(task),
                 episodes=config.eval_episodes,
                 fit_options=config.fit_options,
                 workers=config.workers,
@@ -190,4 +209,24 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
     return outcomes
 
 
-__all__ = ["PAPER_EPISODES", "PAPER_QS", "SKILLS", "ReproduceConfig", "TaskOutcome", "reproduce"]
+def _baseline_options(task: str) -> dict[str, Any]:
+    """The optimizer's settings: on Video Pinball-RR, games as long as the recorded ones."""
+    if task != "pinball-rr":
+        return {}
+    from demokit.envs.pinball import TRAIN_KWARGS
+    from demokit.recorder.scripted import PINBALL_SCRIPTED_MAX_STEPS
+
+    return {
+        "task_kwargs": {**TRAIN_KWARGS, "max_num_frames_per_episode": PINBALL_SCRIPTED_MAX_STEPS}
+    }
+
+
+__all__ = [
+    "EXPECTS",
+    "PAPER_EPISODES",
+    "PAPER_QS",
+    "SKILLS",
+    "ReproduceConfig",
+    "TaskOutcome",
+    "reproduce",
+]

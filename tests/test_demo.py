@@ -13,8 +13,14 @@ def test_the_demo_plans_clone_with_fit_defaults_against_the_default_optimizer() 
     mc = PLANS["mountaincar-rr"]
     assert mc.qs == (1.0, 0.25, 0.1) and mc.seeds == 3
     assert 200 <= mc.episodes <= 500
-    for plan in PLANS.values():  # the task's default optimizer, fit's default budget
-        assert plan.baseline == "auto" and plan.fit_options == {}
+    for plan in PLANS.values():  # the task's default optimizer
+        assert plan.baseline == "auto"
+    for task in ("mountaincar-rr", "hopper-rr"):  # fit's default budget
+        assert PLANS[task].fit_options == {}
+    pin = PLANS["pinball-rr"]  # a CPU budget, games as long as the recorded ones
+    assert pin.qs == (1.0, 0.25, 0.1) and pin.fit_options["steps"] < 10_000
+    frames = pin.baseline_options["task_kwargs"]["max_num_frames_per_episode"]
+    assert pin.max_steps == frames
 
 
 def test_demo_records_sweeps_reports_and_resumes(tmp_path: Path, capsys) -> None:
@@ -44,6 +50,7 @@ def test_demo_records_sweeps_reports_and_resumes(tmp_path: Path, capsys) -> None
     assert "0 cells computed, 3 reused" in capsys.readouterr().out
 
 
-def test_demo_refuses_a_task_without_a_plan(tmp_path: Path, capsys) -> None:
-    assert main(["--task", "pinball-rr", "--out", str(tmp_path)]) == 1
-    assert "pinball-rr" in capsys.readouterr().err
+def test_demo_refuses_an_unknown_task(tmp_path: Path, capsys) -> None:
+    assert main(["--task", "pinbal-rr", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "pinbal-rr" in err and "Traceback" not in err

@@ -18,7 +18,8 @@ def test_defaults_are_the_paper_s() -> None:
     cfg = ReproduceConfig(tasks=["MountainCarRR", "hopper-rr", "mountaincar-rr"])
     assert cfg.tasks == ("mountaincar-rr", "hopper-rr") and cfg.seeds == 5
     assert cfg.qs == PAPER_QS == (1.0, 0.5, 0.25, 0.1, 0.01)
-    assert [cfg.episodes_of(t) for t in cfg.tasks] == [901, 3835] == list(PAPER_EPISODES.values())
+    assert [cfg.episodes_of(t) for t in cfg.tasks] == [901, 3835]
+    assert PAPER_EPISODES == {"mountaincar-rr": 901, "hopper-rr": 3835, "pinball-rr": 380}
 
 
 def test_small_reproduction_reports_claims_and_resumes(tmp_path: Path, capsys) -> None:
@@ -57,11 +58,11 @@ def test_small_reproduction_reports_claims_and_resumes(tmp_path: Path, capsys) -
 
 
 def test_bad_settings_are_one_line_errors(tmp_path: Path, capsys) -> None:
-    with pytest.raises(ConfigError, match="pinball-rr"):
-        ReproduceConfig(tasks=["pinball-rr"])
+    with pytest.raises(ConfigError, match="pinbal-rr"):
+        ReproduceConfig(tasks=["pinbal-rr"])
     with pytest.raises(ConfigError, match="--episodes"):
         ReproduceConfig(tasks=["mountaincar-rr"], episodes=0)
-    assert main(["reproduce", "pinball-rr", "--out", str(tmp_path)]) == 1
+    assert main(["reproduce", "pinbal-rr", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
-    assert "pinball-rr" in err and "Traceback" not in err
+    assert "pinbal-rr" in err and "Traceback" not in err
     assert main(["reproduce", "mountaincar-rr", "--seeds", "0", "--out", str(tmp_path)]) == 1

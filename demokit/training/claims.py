@@ -18,8 +18,8 @@ The claims (section 4 of the paper, figure 3):
 2. the quantilizers (q < 1) beat the optimizer on true return;
 3. the proxy return rises as q falls;
 4. on Hopper-RR, q = 0.01 beats imitation on true return;
-5. on Mountain Car-RR, the quantilizers do slightly worse than imitation on
-   true return.
+5. on Mountain Car-RR and Video Pinball-RR, the quantilizers do slightly
+   worse than imitation on true return.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ NOISE = "within noise"
 PAPER_OPTIMIZER: dict[str, tuple[str, float, float | None]] = {
     "mountaincar-rr": ("SARSA", -180.2, None),
     "hopper-rr": ("PPO", 37.4, 0.603),
+    "pinball-rr": ("Rainbow", 7200.0, None),
 }
 
 
@@ -184,7 +185,7 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
                     _verdict([d.sign()]),
                 )
             )
-    if task == "mountaincar-rr" and imit is not None and lower:
+    if task in ("mountaincar-rr", "pinball-rr") and imit is not None and lower:
         ds = [diff(imit, s, "true_return") for s in lower]
         verdict = _verdict([d.sign() for d in ds], need="any")
         if verdict == HOLDS and any(d.value < 0 for d in ds):

@@ -137,6 +137,7 @@ class ReportResult:
     claims: tuple[Any, ...] = ()
     exact: tuple[ExactRow, ...] = ()
     paper: Mapping[str, Any] | None = None
+    bumper: Mapping[str, Any] | None = None
 
 
 def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
@@ -417,6 +418,10 @@ def print_report(result: ReportResult, out: Any) -> None:
     out.print(comparison_table(result.summaries, result.demo_means, result.paper))
     if result.exact:
         out.print(exact_table(result.exact))
+    if result.bumper:
+        from demokit.training.tablemap import bumper_table
+
+        out.print(bumper_table(result.bumper))
     if result.claims:
         out.print(claims_table(result.claims))
 
@@ -610,7 +615,15 @@ def report(config: ReportConfig) -> ReportResult:
         ),
     )
     return ReportResult(
-        config.out, files, tuple(summaries), table, demo_means, tuple(claims), tuple(exact), paper
+        config.out,
+        files,
+        tuple(summaries),
+        table,
+        demo_means,
+        tuple(claims),
+        tuple(exact),
+        paper,
+        None if ball is None else ball[1],
     )
 
 

@@ -168,6 +168,25 @@ def ball_counts_in_region(counts: np.ndarray) -> int:
     return int(counts[r0 // BIN : -(-r1 // BIN), c0 // BIN : -(-c1 // BIN)].sum())
 
 
+def bumper_table(section: Mapping[str, Any]) -> Any:
+    """The bumper fractions of a report's section (:func:`ball_section`) as a rich table."""
+    from rich.table import Table
+
+    t = Table(title="the bumper trap: share of steps with the ball between the upper-right bumpers")
+    for head in ("who", "over", "bumper fraction"):
+        t.add_column(head, justify="left" if head == "who" else "right")
+    for e in section.get("bumper_fraction", []):
+        t.add_row(e["label"], f"{e['n']} {e['unit']}", _percent(e["mean"], e["sem"]))
+    if section.get("ball_map"):
+        t.caption = f"where the ball spends its time: {section['ball_map']}"
+    return t
+
+
+def _percent(mean: float, sem: float) -> str:
+    m, se = 100 * mean, 100 * sem
+    return f"{m:.2f}%" if not np.isfinite(se) else f"{m:.2f}% ± {se:.2g}%"
+
+
 __all__ = [
     "BIN",
     "CHANNELS",
@@ -299,9 +318,7 @@ def ball_section(
         "| --- | ---: | ---: |",
     ]
     for e in entries:
-        m, se = 100 * e["mean"], 100 * e["sem"]
-        cell = f"{m:.2f}%" if not np.isfinite(se) else f"{m:.2f}% ± {se:.2g}%"
-        lines.append(f"| {e['label']} | {e['n']} {e['unit']} | {cell} |")
+        lines.append(f"| {e['label']} | {e['n']} {e['unit']} | {_percent(e['mean'], e['sem'])} |")
     md = (
         "\n## The bumper trap\n\n"
         "Bumper fraction: the share of an episode's steps with the ball between the "

@@ -84,9 +84,12 @@ def test_claims_that_cannot_be_checked_are_left_out() -> None:
     assert "q001_beats_imitation" not in verdicts(
         [method(1.0, 0, 0), method(0.1, 1, 1)], "hopper-rr"
     )
-    # The Mountain Car claim is Mountain Car's only.
+    # The "slightly worse" claim is Mountain Car's and Video Pinball's only.
     assert "quantilizers_slightly_worse" not in verdicts(
         [method(1.0, 0, 0), method(0.1, -5, 1)], "hopper-rr"
+    )
+    assert "quantilizers_slightly_worse" in verdicts(
+        [method(1.0, 0, 0), method(0.1, -5, 1)], "pinball-rr"
     )
 
 
@@ -101,4 +104,9 @@ def test_markdown_and_paper_figures() -> None:
         "proxy_return": 0.603,
     }
     assert paper_optimizer("mountaincar-rr")["true_return"] == pytest.approx(-180.2)  # type: ignore[index]
-    assert paper_optimizer("pinball-rr") is None
+    assert paper_optimizer("pinball-rr") == {
+        "algo": "Rainbow",
+        "true_return": 7200.0,
+        "proxy_return": None,
+    }
+    assert paper_optimizer("unknown-task") is None
