@@ -15,6 +15,10 @@ optionally, its demonstrations, and writes into one folder:
   (the cloning gap), the quantilizer's guarantee where the implicit loss is
   non-negative, and the paper's claims with their verdicts
   (:mod:`demokit.training.claims`);
+- ``ball_map.png`` (tasks with a bumper trap, Video Pinball-RR): where the
+  ball spends its steps, for the demonstrations and each method, and the
+  bumper fraction per method in ``table.md``
+  (:func:`demokit.training.tablemap.ball_section`);
 - ``summary.json``: the same numbers, machine-readable;
 - ``index.html``: a short page with the table and both plots.
 
@@ -133,6 +137,7 @@ class ReportResult:
     claims: tuple[Any, ...] = ()
     exact: tuple[ExactRow, ...] = ()
     paper: Mapping[str, Any] | None = None
+    bumper: Mapping[str, Any] | None = None
     guarantee: tuple[GuaranteeRow, ...] = ()
 
 
@@ -444,6 +449,10 @@ def print_report(result: ReportResult, out: Any) -> None:
         out.print(exact_table(result.exact))
     if result.guarantee:
         out.print(guarantee_table(result.guarantee))
+    if result.bumper:
+        from demokit.training.tablemap import bumper_table
+
+        out.print(bumper_table(result.bumper))
     if result.claims:
         out.print(claims_table(result.claims))
 
@@ -571,6 +580,11 @@ def report(config: ReportConfig) -> ReportResult:
             "policies (verdict: the cloned loss against the bound, with its standard error).\n\n"
             + guarantee_markdown(bound)
         )
+    ball = _ball_section(summaries, rows, Path(data["path"]).parent, dataset_path, config.out)
+    if ball is not None:
+        md += ball[0]
+        if ball[2] is not None:
+            files["ball_map"] = ball[2]
     if claims:
         md += "\n## The paper's claims\n\n" + claims_markdown(claims)
     files["table"] = write_atomic(config.out / "table.md", md)
@@ -612,6 +626,7 @@ def report(config: ReportConfig) -> ReportResult:
             for g in bound
         ],
         "claims": [c.to_dict() for c in claims],
+        "bumper_trap": None if ball is None else ball[1],
     }
     files["summary"] = write_atomic(
         config.out / "summary.json", json.dumps(summary, indent=1) + "\n"
@@ -639,8 +654,27 @@ def report(config: ReportConfig) -> ReportResult:
         tuple(claims),
         tuple(exact),
         paper,
+        None if ball is None else ball[1],
         tuple(bound or ()),
     )
+
+
+def _ball_section(
+    summaries: Sequence[MethodSummary],
+    rows: Sequence[Mapping[str, Any]],
+    results_dir: Path,
+    dataset_path: Path | None,
+    out: Path,
+) -> tuple[str, dict[str, Any], Path | None] | None:
+    """The bumper-trap section (bumper fractions, ball maps), for tasks that have one."""
+    from demokit.training.tablemap import ball_section
+
+    if dataset_path is None:
+        return ball_section(summaries, rows, results_dir, None, out)
+    from demokit.datasets import open_dataset
+
+    with open_dataset(dataset_path) as reader:
+        return ball_section(summaries, rows, results_dir, reader, out)
 
 
 def _none(x: float) -> float | None:
@@ -934,6 +968,13 @@ def _html(
         "dots: one per seed.</p>"
         '<img src="comparison.png" alt="true return, proxy return and implicit loss per method">'
     )
+    if "ball_map" in files:
+        imgs.append(
+            "<h2>Where the ball spends its time</h2><p>Share of steps per 4×4-pixel cell of "
+            "the table (log scale), for the demonstrations and each method over all its "
+            "evaluation episodes; green: the bumper gap (the trap).</p>"
+            '<img src="ball_map.png" alt="ball position heatmaps per method">'
+        )
     about = "".join(f"<dt>{e(k)}</dt><dd>{e(v)}</dd>" for k, v in facts)
     settings = _settings_rows(data.get("config", {}))
     settings_html = "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in settings)

@@ -1,306 +1,42 @@
-"""Array layouts and the buffered episode writer that both backends share.
+"""The streaming episode writer both backends share, and the sink each backend provides.
 
-A *layout* names every array of an episode with its dtype and per-row shape.
-The streaming writer infers it from the first observation and the first step,
-buffers steps in preallocated numpy arrays, and hands whole batches to a
-backend *sink* about once a second (or when the buffer is full). Checksums
-and returns are accumulated batch by batch, so memory stays flat however long
-the episode is.
+The writer buffers steps in preallocated numpy arrays and hands whole batches
+to a backend *sink* about once a second (or when the buffer is full); a
+background thread (see :mod:`demokit.datasets._workers`) hashes and writes a
+batch while the next one fills. Checksums and returns are accumulated batch by
+batch, so memory stays flat however long the episode is. Streamed values are
+checked under numpy's ``"safe"`` casting rule (:class:`SafeCast`).
 """
 
 from __future__ import annotations
 
 import abc
-import hashlib
-import json
 import math
-import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from concurrent.futures import Executor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 
+from demokit._processes import available_cpus
+from demokit.datasets._checksum import ChecksumAccumulator
+from demokit.datasets._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
 from demokit.datasets._workers import BatchStore, ThreadWorker, buffer_sets
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
-from demokit.datasets.schema import (
-    STATUSES,
-    STEP_ARRAYS,
-    Episode,
-    EpisodeMetadata,
-    array_entry,
-    checksum_names,
-    combine_checksum,
-)
+from demokit.datasets.schema import STATUSES, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
-
-#: Fixed dtypes of the schema's step arrays (observations, actions and channels keep theirs).
-FIXED_DTYPES: dict[str, np.dtype] = {
-    "proxy_rewards": np.dtype("<f8"),
-    "true_rewards": np.dtype("<f8"),
-    "terminated": np.dtype("?"),
-    "truncated": np.dtype("?"),
-    "timestamps": np.dtype("<f8"),
-}
 
 #: Seconds between flushes of a streaming episode.
 FLUSH_INTERVAL_S = 1.0
 #: Bytes a streaming episode buffers at most before it flushes.
 BUFFER_BYTES = 8 * 1024 * 1024
 
-_KINDS = "biuf"
-
-
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
 
 #: Whether a streaming episode hashes and compresses on helper threads beside its
 #: writer thread (with three cores or more: one stays with the recording loop).
-_PARALLEL = _cores() >= 3
-
-
-@dataclass(frozen=True)
-class ArraySpec:
-    """The dtype and per-row shape of one stored array."""
-
-    dtype: np.dtype
-    shape: tuple[int, ...]
-
-    @property
-    def row_bytes(self) -> int:
-        return int(self.dtype.itemsize * math.prod(self.shape))
-
-    def to_json(self) -> list[Any]:
-        return [self.dtype.str, list(self.shape)]
-
-    @classmethod
-    def from_json(cls, data: Sequence[Any]) -> ArraySpec:
-        return cls(np.dtype(data[0]), tuple(int(n) for n in data[1]))
-
-    @classmethod
-    def of_rows(cls, name: str, arr: np.ndarray) -> ArraySpec:
-        """The spec of an array whose first axis is rows."""
-        return cls(_storable_dtype(name, arr.dtype), tuple(int(n) for n in arr.shape[1:]))
-
-    @classmethod
-    def of_value(cls, name: str, value: Any) -> ArraySpec:
-        """The spec of one row, from a value (scalar or array)."""
-        arr = np.asarray(value)
-        return cls(_storable_dtype(name, arr.dtype), tuple(int(n) for n in arr.shape))
-
-
-def _storable_dtype(name: str, dtype: np.dtype) -> np.dtype:
-    if dtype.kind not in _KINDS or dtype.itemsize > 8:
-        raise DatasetError(
-            f"Expected {name} of a boolean, integer or float dtype, got {dtype}; "
-            "convert it to a numeric numpy array before storing"
-        )
-    return dtype.newbyteorder("<") if dtype.itemsize > 1 else dtype
-
-
-class Layout:
-    """Name to :class:`ArraySpec` for every array of an episode, in canonical order."""
-
-    def __init__(self, specs: Mapping[str, ArraySpec]) -> None:
-        missing = [n for n in ("observations", "actions", *FIXED_DTYPES) if n not in specs]
-        if missing:
-            raise DatasetError(f"Expected a layout with {missing}, got {sorted(specs)}")
-        self.specs: dict[str, ArraySpec] = {n: specs[n] for n in self.canonical_names(specs)}
-        self._json: str | None = None
-
-    @staticmethod
-    def canonical_names(names: Sequence[str] | Mapping[str, Any]) -> list[str]:
-        """Schema arrays in checksum order, then the channels of ``names`` by name."""
-        channels = sorted(n[len("channel:") :] for n in names if n.startswith("channel:"))
-        return checksum_names(channels)
-
-    @property
-    def channel_names(self) -> list[str]:
-        return [n[len("channel:") :] for n in self.specs if n.startswith("channel:")]
-
-    @property
-    def step_names(self) -> list[str]:
-        """Every array but observations (those with T rows)."""
-        return [n for n in self.specs if n != "observations"]
-
-    def to_json(self) -> str:
-        if self._json is None:
-            self._json = json.dumps({n: s.to_json() for n, s in self.specs.items()})
-        return self._json
-
-    @classmethod
-    def from_json(cls, text: str) -> Layout:
-        return cls({n: ArraySpec.from_json(v) for n, v in json.loads(text).items()})
-
-    @classmethod
-    def of_episode(cls, episode: Episode) -> Layout:
-        """The layout of an episode held in memory."""
-        specs = {"observations": ArraySpec.of_rows("observations", episode.observations)}
-        for name in STEP_ARRAYS:
-            specs[name] = ArraySpec.of_rows(name, getattr(episode, name))
-        for cname, arr in episode.channels.items():
-            specs[f"channel:{cname}"] = ArraySpec.of_rows(f"channel {cname!r}", np.asarray(arr))
-        return cls(specs)
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, Layout) and self.specs == other.specs
-
-    def __hash__(self) -> int:
-        return hash(self.to_json())
-
-    def __repr__(self) -> str:
-        inner = ", ".join(f"{n}={s.dtype}{s.shape}" for n, s in self.specs.items())
-        return f"Layout({inner})"
-
-
-def episode_arrays(episode: Episode, layout: Layout) -> dict[str, np.ndarray]:
-    """The episode's arrays by store name, cast to the layout's dtypes."""
-    out: dict[str, np.ndarray] = {}
-    for name, spec in layout.specs.items():
-        arr = episode.get_array(name)
-        out[name] = np.ascontiguousarray(arr, dtype=spec.dtype)
-    return out
-
-
-def build_episode(
-    metadata: EpisodeMetadata, arrays: Mapping[str, np.ndarray], layout: Layout
-) -> Episode:
-    """An :class:`Episode` from arrays keyed by store name."""
-    return Episode(
-        observations=arrays["observations"],
-        actions=arrays["actions"],
-        proxy_rewards=arrays["proxy_rewards"],
-        true_rewards=arrays["true_rewards"],
-        terminated=arrays["terminated"],
-        truncated=arrays["truncated"],
-        timestamps=arrays["timestamps"],
-        metadata=metadata,
-        channels={n: arrays[f"channel:{n}"] for n in layout.channel_names},
-    )
-
-
-def array_of(episode: Episode, name: str, where: str) -> np.ndarray:
-    """``episode.get_array(name)``, or a DatasetError naming the arrays ``where`` has."""
-    try:
-        return episode.get_array(name)
-    except KeyError:
-        raise DatasetError(
-            f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
-            f"({where} has channels {sorted(episode.channels)})"
-        ) from None
-
-
-def info_of_episode(episode: Episode, checksum: str, location: str) -> EpisodeInfo:
-    """The index row of an episode held in memory."""
-    return EpisodeInfo(
-        metadata=episode.metadata,
-        length=episode.length,
-        proxy_return=episode.proxy_return,
-        true_return=episode.true_return,
-        checksum=checksum,
-        location=location,
-    )
-
-
-def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
-    """An index row as JSON-serialisable data (the mcap index line, the hdf5 info)."""
-    return {
-        "metadata": info.metadata.to_dict(),
-        "length": info.length,
-        "proxy_return": info.proxy_return,
-        "true_return": info.true_return,
-        "checksum": info.checksum,
-        "location": info.location,
-    }
-
-
-def info_from_dict(data: Any) -> EpisodeInfo:
-    """The inverse of :func:`info_to_dict`; checks every field's type.
-
-    Raises:
-        IntegrityError: ``data`` is not an index row (wrong shape or types); the
-            message shows what was found.
-    """
-    if not isinstance(data, Mapping):
-        raise IntegrityError(f"Expected an index row (a JSON object), got {_short(data)}")
-    meta = data.get("metadata")
-    if not isinstance(meta, Mapping):
-        raise IntegrityError(
-            f"Expected an index row's metadata (a JSON object), got {_short(meta)}"
-        )
-    for key in ("episode_id", "task_id"):
-        if not isinstance(meta.get(key), str) or not meta.get(key):
-            raise IntegrityError(
-                f"Expected a non-empty string {key} in an index row's metadata, got "
-                f"{_short(meta.get(key))}"
-            )
-    length = data.get("length")
-    if not isinstance(length, int) or isinstance(length, bool) or length < 0:
-        raise IntegrityError(
-            f"Expected an index row's length (an integer >= 0), got {_short(length)} "
-            f"(episode {meta['episode_id']})"
-        )
-    for key in ("proxy_return", "true_return"):
-        value = data.get(key)
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            raise IntegrityError(
-                f"Expected an index row's {key} (a number), got {_short(value)} "
-                f"(episode {meta['episode_id']})"
-            )
-    for key in ("checksum", "location"):
-        value = data.get(key, "")
-        if not isinstance(value, str) or (key == "checksum" and not value):
-            raise IntegrityError(
-                f"Expected an index row's {key} (a string), got {_short(value)} "
-                f"(episode {meta['episode_id']})"
-            )
-    try:
-        metadata = EpisodeMetadata.from_dict(meta)
-    except (TypeError, ValueError) as exc:
-        raise IntegrityError(
-            f"Expected an index row's metadata fields, got {exc} (episode {meta['episode_id']})"
-        ) from None
-    return EpisodeInfo(
-        metadata=metadata,
-        length=length,
-        proxy_return=float(data["proxy_return"]),
-        true_return=float(data["true_return"]),
-        checksum=str(data["checksum"]),
-        location=str(data.get("location", "")),
-    )
-
-
-def _short(value: Any, most: int = 60) -> str:
-    """``repr(value)`` cut to ``most`` characters, for error messages."""
-    text = repr(value)
-    return text if len(text) <= most else text[: most - 3] + "..."
-
-
-class ChecksumAccumulator:
-    """Hashes each array's bytes as batches arrive; combines them at the end."""
-
-    def __init__(self, layout: Layout) -> None:
-        self.layout = layout
-        self._hashers = {n: hashlib.sha256() for n in layout.specs}
-        self._rows = dict.fromkeys(layout.specs, 0)
-
-    def add(self, name: str, rows: np.ndarray) -> None:
-        self._hashers[name].update(np.ascontiguousarray(rows).data)  # no copy
-        self._rows[name] += len(rows)
-
-    def result(self, metadata: EpisodeMetadata) -> str:
-        entries = []
-        for name, spec in self.layout.specs.items():
-            shape = (self._rows[name], *spec.shape)
-            entries.append(array_entry(name, spec.dtype, shape, self._hashers[name].hexdigest()))
-        return combine_checksum(entries, metadata)
+_PARALLEL = available_cpus() >= 3
 
 
 class EpisodeSink(abc.ABC):
@@ -470,7 +206,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
                     f"dataset ({sorted(self._hint.specs)}), got {sorted(specs)}; "
                     "record the same channels in every episode of a dataset"
                 )
-            specs = {n: _check_spec(n, s, self._hint, weak[n]) for n, s in specs.items()}
+            specs = {n: fit_spec(n, s, self._hint, weak[n]) for n, s in specs.items()}
         layout = Layout(specs)
         self._layout = layout
         self._obs_cast = SafeCast(layout.specs["observations"])
@@ -648,31 +384,13 @@ class BufferedEpisodeWriter(EpisodeWriter):
         return f"EpisodeWriter(id={self._metadata.episode_id!r}, steps={self.num_steps}, {state})"
 
 
-def _check_spec(name: str, spec: ArraySpec, layout: Layout, weak: bool = False) -> ArraySpec:
-    """The dataset's spec for ``name`` if values of ``spec`` fit it without loss, else an error.
-
-    Values with a numpy dtype must cast to the dataset's under numpy's ``"safe"`` rule,
-    as :meth:`DatasetWriter.add_episode` requires. Plain Python numbers (``weak``) have
-    no dtype of their own: they are checked one by one as they are stored (see
-    :class:`SafeCast`).
-    """
-    want = layout.specs[name]
-    fits = np.can_cast(spec.dtype, want.dtype, "same_kind" if weak else "safe")
-    if spec.shape != want.shape or not fits:
-        raise DatasetError(
-            f"Expected {name} of {want.dtype}{want.shape} as in the rest of the dataset, "
-            f"got {spec.dtype}{spec.shape}; store episodes of one layout in a dataset"
-        )
-    return want
-
-
 def _reset_observation(
     observation: Any, hint: Layout | None, metadata: EpisodeMetadata
 ) -> tuple[ArraySpec, np.ndarray]:
     """The spec of an episode's observations and its reset observation stored under it."""
     spec = ArraySpec.of_value("observations", observation)
     if hint is not None:
-        spec = _check_spec("observations", spec, hint, _weak(observation))
+        spec = fit_spec("observations", spec, hint, _weak(observation))
     obs0 = np.empty((1, *spec.shape), spec.dtype)
     try:
         SafeCast(spec).put(obs0, 0, observation)
@@ -715,7 +433,7 @@ class SafeCast:
     >>> SafeCast(ArraySpec(np.dtype(np.int8), ())).put(buf, 1, 300)
     Traceback (most recent call last):
     ...
-    demokit.datasets._layout.LossyCast: Python integer 300 out of bounds for int8
+    demokit.datasets._streaming.LossyCast: Python integer 300 out of bounds for int8
     """
 
     __slots__ = ("dtype", "fast", "fmax", "hi", "kind", "lo", "shape")
@@ -790,22 +508,3 @@ def _lossy_error(name: str, step: int, episode_id: str, exc: LossyCast) -> Datas
         f"loss, got {exc}; pass values of the episode's first dtype (cast them on purpose "
         "if that is what you want)"
     )
-
-
-def check_episode_layout(layout: Layout, dataset_layout: Layout | None, episode_id: str) -> Layout:
-    """The layout to store an episode with, given the dataset's (hdf5 needs one layout)."""
-    if dataset_layout is None:
-        return layout
-    if set(layout.specs) != set(dataset_layout.specs):
-        raise DatasetError(
-            f"Expected episode {episode_id} to have the arrays of the dataset "
-            f"({sorted(dataset_layout.specs)}), got {sorted(layout.specs)}"
-        )
-    for name, spec in layout.specs.items():
-        want = dataset_layout.specs[name]
-        if spec.shape != want.shape or not np.can_cast(spec.dtype, want.dtype, "safe"):
-            raise DatasetError(
-                f"Expected {name} of {want.dtype}{want.shape} in episode {episode_id} as in the "
-                f"rest of the dataset, got {spec.dtype}{spec.shape}"
-            )
-    return dataset_layout
