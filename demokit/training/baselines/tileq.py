@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import math
 import os
-import random
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -69,6 +68,9 @@ class TileQConfig:
         discount: Discount factor.
         epsilon: Exploration rate of the epsilon-greedy play.
         initial_value: Initial value of every action in every state.
+        select_episodes: Greedy episodes, from fixed start states drawn once from the
+            seed, played after every replay; the values whose greedy play scored the best
+            mean proxy over them are kept (0 = keep the last values).
         seed: Seeds the exploration and the training resets.
         task_kwargs: Keyword arguments to make the task with.
     """
@@ -84,6 +86,7 @@ class TileQConfig:
     discount: float = 0.99
     epsilon: float = 0.05
     initial_value: float = 0.0
+    select_episodes: int = 20
     seed: int = 0
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
@@ -92,6 +95,8 @@ class TileQConfig:
             v = getattr(self, name)
             if int(v) < 1:
                 raise ConfigError(f"Expected {name} >= 1, got {v}")
+        if self.select_episodes < 0:
+            raise ConfigError(f"Expected select_episodes >= 0, got {self.select_episodes}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"Expected max_steps >= 1 or None, got {self.max_steps}")
         if not 0 < self.learning_rate <= 1:
@@ -265,8 +270,13 @@ class TileQResult:
         policy: The trained greedy policy.
         episode_proxy_returns: Proxy return of every training episode.
         episode_lengths: Length of every training episode.
-        steps: Training env steps in all.
+        steps: Training env steps (exploring episodes).
         seconds: Wall-clock training time.
+        select_steps: Env steps of the greedy episodes that chose the policy kept.
+        selected_round: The round (from 1) after whose replay the kept values were taken.
+        rounds: Rounds played.
+        selected_proxy: Mean proxy return of the kept policy over the selection episodes
+            (``None`` without selection).
     """
 
     policy: TileQPolicy
@@ -274,6 +284,10 @@ class TileQResult:
     episode_lengths: tuple[int, ...]
     steps: int
     seconds: float
+    select_steps: int = 0
+    selected_round: int = 0
+    rounds: int = 0
+    selected_proxy: float | None = None
 
 
 def replay(
@@ -285,6 +299,7 @@ def replay(
     step: float,
     discount: float,
     passes: int,
+    counts: np.ndarray | None = None,
 ) -> None:
     """Sweep the replay buffer ``passes`` times, updating ``w`` in place.
 
@@ -293,25 +308,174 @@ def replay(
     and moves every weight by ``step`` times the mean error of the transitions
     whose ``(cell, action)`` it is.
 
+    The buffer may hold each distinct transition once (the same cells, action,
+    next cells and flag), with ``counts`` saying how many times it was seen and
+    ``rewards`` holding the sum of their rewards: the update is then exactly
+    that of the buffer with every copy kept, at the cost of the distinct ones.
+
     Args:
         w: ``(cells, n_actions)`` weights, float64, updated in place.
         cols: ``(n, tilings)`` flat indices ``cell * n_actions + action`` of each transition.
         cols_next: ``(n, tilings)`` cells of each next observation.
-        rewards: ``(n,)`` rewards.
+        rewards: ``(n,)`` rewards (their sums, with ``counts``).
         live: ``(n,)`` 0 where the transition terminated, else 1.
         step: Step size per weight (``learning_rate / tilings``).
         discount: Discount factor.
         passes: Sweeps over the buffer.
+        counts: ``(n,)`` copies of each transition; ``None`` = one each.
     """
     flat_w = w.reshape(-1)  # a view: updates through it change w
     tilings = cols.shape[1]
-    hits = np.bincount(cols.ravel(), minlength=flat_w.size)
+    flat_cols = cols.ravel()
+    c = np.ones(len(rewards)) if counts is None else np.asarray(counts, np.float64)
+    hits = np.bincount(flat_cols, weights=np.repeat(c, tilings), minlength=flat_w.size)
     scale = step / np.maximum(hits, 1)
+    c_live = discount * live * c
     for _ in range(passes):
         best_next = w[cols_next].sum(axis=1).max(axis=1)
-        error = rewards + discount * live * best_next - flat_w[cols].sum(axis=1)
-        g = np.bincount(cols.ravel(), weights=np.repeat(error, tilings), minlength=flat_w.size)
+        error = rewards + c_live * best_next - c * flat_w[cols].sum(axis=1)
+        g = np.bincount(flat_cols, weights=np.repeat(error, tilings), minlength=flat_w.size)
         flat_w += scale * g
+
+
+def merge_transitions(
+    buffer: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    new: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fold new transitions into a buffer of distinct ones.
+
+    Args:
+        buffer: ``(cols, cols_next, live, counts, reward_sums)`` of distinct transitions.
+        new: ``(cols, cols_next, live, rewards)`` of transitions seen once each.
+
+    Returns:
+        The merged buffer, distinct rows sorted (deterministic for the same input).
+    """
+    cols, cols_next, live, counts, sums = buffer
+    n_cols, n_next, n_live, n_rewards = new
+    t = cols.shape[1]
+    key = np.concatenate(
+        [
+            np.concatenate([cols, n_cols]),
+            np.concatenate([cols_next, n_next]),
+            np.concatenate([live, n_live]).astype(np.int64)[:, None],
+        ],
+        axis=1,
+    )
+    rows, inverse = np.unique(key, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    m = len(rows)
+    c = np.bincount(inverse, weights=np.concatenate([counts, np.ones(len(n_rewards))]), minlength=m)
+    r = np.bincount(inverse, weights=np.concatenate([sums, n_rewards]), minlength=m)
+    return (
+        np.ascontiguousarray(rows[:, :t]),
+        np.ascontiguousarray(rows[:, t : 2 * t]),
+        rows[:, 2 * t].astype(np.float64),
+        c,
+        r,
+    )
+
+
+def greedy_actions(q: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+    """The greedy action of each row of action values ``q`` (``(n, n_actions)``).
+
+    Ties go to the lowest index without ``rng`` (as :meth:`TileQPolicy.act`), to a
+    uniformly random one of the tied actions with it.
+    """
+    if rng is None:
+        return np.argmax(q, axis=1)
+    tied = q == q.max(axis=1, keepdims=True)
+    return np.argmax(tied * (1.0 + rng.random(q.shape)), axis=1)
+
+
+@dataclass
+class _Played:
+    """Transitions and episode outcomes of one batch of episodes played in lockstep."""
+
+    obs: list[np.ndarray] = field(default_factory=list)
+    obs_next: list[np.ndarray] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    ended: list[bool] = field(default_factory=list)
+    returns: list[float] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+
+
+def play(
+    envs: Sequence[Any],
+    coder: TileCoder,
+    w: np.ndarray,
+    seeds: Sequence[int],
+    epsilon: float,
+    rng: np.random.Generator | None,
+    max_steps: int | None = None,
+    on_episode: Callable[[float], None] | None = None,
+) -> _Played:
+    """Play one episode per seed, all in lockstep, on the values ``w``.
+
+    Every step computes the action values of all running episodes at once,
+    then steps each episode's own env. With ``rng`` the play is epsilon-greedy
+    with random tie-breaking; without, it is the greedy policy of
+    :class:`TileQPolicy` exactly.
+
+    Args:
+        envs: At least ``len(seeds)`` envs of the task.
+        coder: The tile coder.
+        w: ``(coder.size, n_actions)`` weights.
+        seeds: Reset seed of each episode.
+        epsilon: Exploration rate (used with ``rng`` only).
+        rng: Exploration and tie-breaking; ``None`` = greedy, lowest index on ties.
+        max_steps: Stop after this many steps in all (episodes cut short count too).
+        on_episode: Called with the proxy return of every episode as it ends.
+
+    Returns:
+        The transitions and each episode's return and length.
+    """
+    n_actions = w.shape[1]
+    out = _Played()
+    obs = [np.asarray(envs[i].reset(seed=int(s))[0]) for i, s in enumerate(seeds)]
+    totals = [0.0] * len(seeds)
+    lengths = [0] * len(seeds)
+    running = list(range(len(seeds)))
+    steps = 0
+    while running:
+        if max_steps is not None:
+            running = running[: max(max_steps - steps, 0)]
+            if not running:
+                break
+        q = w[coder.batch_indices(np.stack([obs[i] for i in running]))].sum(axis=1)
+        acts = greedy_actions(q, rng)
+        if rng is not None and epsilon > 0:
+            explore = rng.random(len(running)) < epsilon
+            acts = np.where(explore, rng.integers(n_actions, size=len(running)), acts)
+        still = []
+        for i, a in zip(running, acts.tolist(), strict=True):
+            obs2, reward, terminated, truncated, _ = envs[i].step(a)
+            obs2 = np.asarray(obs2)
+            out.obs.append(obs[i])
+            out.obs_next.append(obs2)
+            out.actions.append(a)
+            out.rewards.append(float(reward))
+            out.ended.append(bool(terminated))
+            totals[i] += float(reward)
+            lengths[i] += 1
+            steps += 1
+            obs[i] = obs2
+            if terminated or truncated:
+                out.returns.append(totals[i])
+                out.lengths.append(lengths[i])
+                if on_episode is not None:
+                    on_episode(totals[i])
+            else:
+                still.append(i)
+        running = still
+    for i in running:  # cut short by max_steps
+        if lengths[i]:
+            out.returns.append(totals[i])
+            out.lengths.append(lengths[i])
+            if on_episode is not None:
+                on_episode(totals[i])
+    return out
 
 
 def train_tileq(
@@ -329,86 +493,82 @@ def train_tileq(
     Raises:
         ConfigError: When the task's actions are not discrete or its observations unbounded.
     """
+    from demokit.envs import make_task
+
     spec, env, box, n_actions = discrete_box_task(
         config.task, config.task_kwargs, "tile-coded Q-learning"
     )
+    width = max(config.episodes_per_round, config.select_episodes)
+    envs = [env] + [make_task(spec.id, **dict(config.task_kwargs)) for _ in range(width - 1)]
     try:
         coder = TileCoder.create(box.low, box.high, config.tilings, config.tiles)
-        features = coder.fast_indices()
         w = np.full((coder.size, n_actions), config.initial_value / config.tilings)
-        rng = random.Random(config.seed)
+        rng = np.random.default_rng(config.seed)
+        select_seeds = rng.integers(2**31 - 1, size=config.select_episodes).tolist()
         step = config.learning_rate / config.tilings
-        disc = config.discount
-        actions = range(n_actions)
         returns: list[float] = []
         lengths: list[int] = []
-        obs_now: list[Any] = []
-        obs_next: list[Any] = []
-        taken: list[int] = []
-        rewards: list[float] = []
-        ended: list[bool] = []
-        # Per-transition arrays of the replay buffer, grown after every round.
-        cols = np.zeros((0, config.tilings), np.int64)
-        cols_next = np.zeros((0, config.tilings), np.int64)
-        r_all = np.zeros(0)
-        live = np.zeros(0)
+        empty = np.zeros((0, config.tilings), np.int64)
+        # The replay buffer: distinct transitions with their counts and reward sums.
+        buffer = (empty, empty, np.zeros(0), np.zeros(0), np.zeros(0))
+        best_w, best_score, best_round, select_steps = w.copy(), -math.inf, 0, 0
         steps = 0
+        rounds = 0
         t0 = time.perf_counter()
-        ep = 0
-        while ep < config.episodes:
-            for _ in range(min(config.episodes_per_round, config.episodes - ep)):
-                obs, _ = env.reset(seed=rng.randrange(2**31 - 1))
-                total, n = 0.0, 0
-                while True:
-                    if config.epsilon > 0 and rng.random() < config.epsilon:
-                        a = rng.randrange(n_actions)
-                    else:
-                        q = w[features(obs)].sum(axis=0).tolist()
-                        top = max(q)
-                        best = [b for b in actions if q[b] == top]
-                        a = best[0] if len(best) == 1 else rng.choice(best)
-                    obs2, reward, terminated, truncated, _ = env.step(a)
-                    obs_now.append(obs)
-                    obs_next.append(obs2)
-                    taken.append(a)
-                    rewards.append(float(reward))
-                    ended.append(bool(terminated))
-                    total += float(reward)
-                    n += 1
-                    steps += 1
-                    obs = obs2
-                    budget_done = config.max_steps is not None and steps >= config.max_steps
-                    if terminated or truncated or budget_done:
-                        break
-                returns.append(total)
-                lengths.append(n)
-                ep += 1
-                if progress is not None:
-                    progress(ep, config.episodes, total)
-                if config.max_steps is not None and steps >= config.max_steps:
-                    break
+
+        def report(ret: float) -> None:
+            returns.append(ret)
+            if progress is not None:
+                progress(len(returns), config.episodes, ret)
+
+        while len(returns) < config.episodes and (
+            config.max_steps is None or steps < config.max_steps
+        ):
+            n = min(config.episodes_per_round, config.episodes - len(returns))
+            seeds = rng.integers(2**31 - 1, size=n).tolist()
+            left = None if config.max_steps is None else config.max_steps - steps
+            played = play(envs, coder, w, seeds, config.epsilon, rng, left, report)
+            lengths.extend(played.lengths)
+            steps += len(played.actions)
             # Replay: fold this round's transitions into the buffer, then sweep it.
-            acts = np.asarray(taken, np.int64)
-            cols = np.concatenate([cols, coder.batch_indices(np.asarray(obs_now)) * n_actions])
-            cols_next = np.concatenate([cols_next, coder.batch_indices(np.asarray(obs_next))])
-            r_all = np.concatenate([r_all, np.asarray(rewards)])
-            live = np.concatenate([live, 1.0 - np.asarray(ended, np.float64)])
-            if acts.size:
-                cols[-acts.size :] += acts[:, None]
-            obs_now.clear()
-            obs_next.clear()
-            taken.clear()
-            rewards.clear()
-            ended.clear()
-            replay(w, cols, cols_next, r_all, live, step, disc, config.passes)
-            if config.max_steps is not None and steps >= config.max_steps:
-                break
+            if played.actions:
+                acts = np.asarray(played.actions, np.int64)
+                buffer = merge_transitions(
+                    buffer,
+                    (
+                        coder.batch_indices(np.stack(played.obs)) * n_actions + acts[:, None],
+                        coder.batch_indices(np.stack(played.obs_next)),
+                        1.0 - np.asarray(played.ended, np.float64),
+                        np.asarray(played.rewards, np.float64),
+                    ),
+                )
+            b_cols, b_next, b_live, b_counts, b_sums = buffer
+            replay(
+                w, b_cols, b_next, b_sums, b_live, step, config.discount, config.passes, b_counts
+            )
+            rounds += 1
+            if config.select_episodes:
+                greedy = play(envs, coder, w, select_seeds, 0.0, None)
+                select_steps += len(greedy.actions)
+                score = float(np.mean(greedy.returns))
+                if score > best_score:
+                    best_w, best_score, best_round = w.copy(), score, rounds
         seconds = time.perf_counter() - t0
     finally:
-        env.close()
-    weights = w
+        for e in envs:
+            e.close()
+    if not config.select_episodes:
+        best_w, best_round = w, rounds
     return TileQResult(
-        TileQPolicy(spec.id, coder, weights), tuple(returns), tuple(lengths), steps, seconds
+        TileQPolicy(spec.id, coder, best_w),
+        tuple(returns),
+        tuple(lengths),
+        steps,
+        seconds,
+        select_steps=select_steps,
+        selected_round=best_round,
+        rounds=rounds,
+        selected_proxy=best_score if config.select_episodes else None,
     )
 
 
@@ -435,6 +595,10 @@ def tileq_payload(result: TileQResult, config: TileQConfig) -> dict[str, Any]:
             "train_steps": result.steps,
             "train_episodes": len(result.episode_lengths),
             "train_seconds": result.seconds,
+            "rounds": result.rounds,
+            "select_steps": result.select_steps,
+            "selected_round": result.selected_round,
+            "selected_proxy": result.selected_proxy,
             "train_proxy_returns": np.asarray(result.episode_proxy_returns, np.float64),
         },
     }
@@ -473,7 +637,10 @@ __all__ = [
     "TileQConfig",
     "TileQPolicy",
     "TileQResult",
+    "greedy_actions",
     "load_tileq_policy",
+    "merge_transitions",
+    "play",
     "replay",
     "save_tileq",
     "tileq_payload",
