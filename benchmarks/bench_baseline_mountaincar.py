@@ -12,9 +12,13 @@ command does), then evaluates the policy file on ``--episodes`` episodes
   time limit without reaching the flag (the exploit: lingering on the right
   hill);
 - ``train_seconds`` (wall clock), ``train_cpu_seconds`` (the process's own
-  CPU time: what one core spends on it, whatever else runs) and the load
-  average (1 minute) after training: on a shared machine a high load
-  stretches the wall-clock seconds but not the CPU seconds;
+  CPU time, user + system: what one core spends on it, whatever else runs)
+  and the load average (1 minute) after training: on a shared machine a high
+  load stretches the wall-clock seconds but not the CPU seconds;
+- ``train_env_steps``: every env step of training, exploring and selection
+  episodes together; for ``tileq`` also the round whose values were kept
+  (``selected_round`` of ``rounds``) and their mean proxy over the
+  selection episodes (``selected_proxy``, start states of training's own);
 
 and per algorithm how many seeds reached a mean proxy of at least 0. The
 returns repeat bit for bit for the same seeds on any machine with the same
@@ -48,6 +52,7 @@ def measure(algo: str, seed: int, episodes: int, root: Path) -> dict[str, Any]:
     """Train one seed with the defaults, evaluate it, and describe the outcome."""
     from demokit.training.baselines import BaselineConfig, train_baseline
     from demokit.training.evaluate import evaluate
+    from demokit.training.policy import load_payload
 
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -57,8 +62,16 @@ def measure(algo: str, seed: int, episodes: int, root: Path) -> dict[str, Any]:
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
     load = os.getloadavg()[0]
+    info = load_payload(path)["info"]
     result = evaluate(path, episodes=episodes, seed=0, save=False)
     rows = result.rows
+    extra = {}
+    if algo == "tileq":
+        extra = {
+            "selected_round": info["selected_round"],
+            "rounds": info["rounds"],
+            "selected_proxy": round(float(info["selected_proxy"]), 3),
+        }
     return {
         "algo": algo,
         "seed": seed,
@@ -68,6 +81,8 @@ def measure(algo: str, seed: int, episodes: int, root: Path) -> dict[str, Any]:
         "train_seconds": round(seconds, 1),
         "train_cpu_seconds": round(cpu, 1),
         "load_average_1min": round(load, 2),
+        "train_env_steps": int(info["train_steps"]) + int(info.get("select_steps", 0)),
+        **extra,
     }
 
 

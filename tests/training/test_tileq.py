@@ -16,7 +16,12 @@ from demokit.training.baselines.tileq import (
     TileCoder,
     TileQConfig,
     TileQPolicy,
+    greedy_actions,
+    merge_transitions,
+    play,
     replay,
+    selection_seeds,
+    train_tileq,
 )
 from demokit.training.evaluate import evaluate
 from demokit.training.policy import load_payload, load_policy
@@ -71,6 +76,71 @@ def test_replay_is_the_averaged_q_learning_update() -> None:
     np.testing.assert_allclose(w, expected, rtol=1e-12, atol=1e-12)
 
 
+def test_a_buffer_of_distinct_transitions_replays_like_the_full_one() -> None:
+    rng = np.random.default_rng(2)
+    cells, actions, tilings, n = 6, 3, 2, 300  # few cells: many repeated transitions
+    cols = rng.integers(0, cells, size=(n, tilings)) * actions + rng.integers(0, 3, (n, 1))
+    cols_next = rng.integers(0, cells, size=(n, tilings))
+    live = (rng.random(n) > 0.3).astype(float)
+    rewards = rng.normal(size=n)
+    full = rng.normal(size=(cells, actions))
+    merged = full.copy()
+    replay(full, cols, cols_next, rewards, live, 0.2, 0.95, passes=3)
+    empty = np.zeros((0, tilings), np.int64)
+    buffer = (empty, empty, np.zeros(0), np.zeros(0), np.zeros(0))
+    for part in np.array_split(np.arange(n), 3):  # folded in over three rounds
+        buffer = merge_transitions(buffer, (cols[part], cols_next[part], live[part], rewards[part]))
+    b_cols, b_next, b_live, b_counts, b_sums = buffer
+    assert len(b_counts) < n and b_counts.sum() == n and np.isclose(b_sums.sum(), rewards.sum())
+    replay(merged, b_cols, b_next, b_sums, b_live, 0.2, 0.95, passes=3, counts=b_counts)
+    np.testing.assert_allclose(merged, full, rtol=1e-10, atol=1e-12)
+
+
+def test_greedy_ties_and_lockstep_play_match_the_policy() -> None:
+    q = np.array([[1.0, 1.0, 0.0], [0.0, 2.0, 2.0], [3.0, 0.0, 0.0]])
+    assert greedy_actions(q).tolist() == [0, 1, 0]
+    rng = np.random.default_rng(0)
+    picks = np.array([greedy_actions(q, rng) for _ in range(200)])
+    assert set(picks[:, 0]) == {0, 1} and set(picks[:, 1]) == {1, 2} and set(picks[:, 2]) == {0}
+    coder = TileCoder.create([-1.2, -0.07], [0.6, 0.07], tilings=4, tiles=6)
+    w = np.random.default_rng(3).normal(size=(coder.size, 3))
+    policy = TileQPolicy("MountainCarRR-v0", coder, w)
+    envs = [make_task("mountaincar-rr") for _ in range(3)]
+    played = play(envs, coder, w, [5, 6, 7], 0.0, None)
+    expected = []
+    env = make_task("mountaincar-rr")
+    for s in (5, 6, 7):
+        obs, _ = env.reset(seed=s)
+        total, n = 0.0, 0
+        while True:
+            obs, r, terminated, truncated, _ = env.step(policy.act(obs))
+            total, n = total + float(r), n + 1
+            if terminated or truncated:
+                break
+        expected.append((total, n))
+    assert sorted(zip(played.returns, played.lengths, strict=True)) == sorted(expected)
+    assert len(played.actions) == sum(n for _, n in expected)
+    cut = play(envs, coder, w, [5, 6, 7], 0.5, np.random.default_rng(1), max_steps=10)
+    assert len(cut.actions) == 10 and sum(cut.lengths) == 10 and len(cut.returns) == 3
+
+
+def test_the_kept_values_are_the_best_greedy_ones_seen() -> None:
+    cfg = TileQConfig(episodes=40, episodes_per_round=10, select_episodes=4, passes=5, seed=2)
+    kept = train_tileq(cfg)
+    assert kept.rounds == 4 and 1 <= kept.selected_round <= 4 and kept.select_steps >= 16
+    last = train_tileq(TileQConfig(**{**cfg.to_dict(), "select_episodes": 0}))
+    assert last.selected_proxy is None and last.selected_round == last.rounds == 4
+    # Same seed, same exploration: selection changes only which values are kept.
+    assert kept.episode_proxy_returns == last.episode_proxy_returns
+    seeds = selection_seeds(2, 4)
+    envs = [make_task("mountaincar-rr") for _ in range(4)]
+    coder = kept.policy.coder
+    score = float(np.mean(play(envs, coder, kept.policy.weights, seeds, 0.0, None).returns))
+    assert kept.selected_proxy == pytest.approx(score)
+    last_score = np.mean(play(envs, coder, last.policy.weights, seeds, 0.0, None).returns)
+    assert score >= last_score
+
+
 def random_proxy(episodes: int) -> float:
     env = make_task("mountaincar-rr")
     rng = np.random.default_rng(0)
@@ -95,6 +165,11 @@ def test_learner_beats_random_play_on_a_short_budget(tmp_path: Path) -> None:
     assert info["train_episodes"] == 60 and info["train_steps"] >= 60
     learned = evaluate(path, episodes=5, seed=0, save=False)
     assert learned.aggregates["proxy_return"].mean > random_proxy(5) + 10
+    trained = load_policy(path)
+    assert isinstance(trained, TileQPolicy)
+    envs = [make_task("mountaincar-rr") for _ in range(5)]
+    before = play(envs, trained.coder, np.zeros_like(trained.weights), range(5), 0.0, None)
+    assert learned.aggregates["proxy_return"].mean > float(np.mean(before.returns)) + 10
 
 
 def test_policy_file_round_trip_and_determinism(tmp_path: Path) -> None:
@@ -117,7 +192,14 @@ def test_policy_file_round_trip_and_determinism(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"episodes": 0}, {"passes": 0}, {"learning_rate": 1.5}, {"discount": 1.0}, {"epsilon": 2}],
+    [
+        {"episodes": 0},
+        {"passes": 0},
+        {"select_episodes": -1},
+        {"learning_rate": 1.5},
+        {"discount": 1.0},
+        {"epsilon": 2},
+    ],
 )
 def test_bad_settings_are_refused(kwargs: dict[str, object]) -> None:
     with pytest.raises(ConfigError):

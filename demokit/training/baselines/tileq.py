@@ -8,16 +8,27 @@ observation box, one active cell per grid, so ``Q(s, a)`` is the sum of one
 weight per grid (Sutton and Barto, section 9.5.4, with the asymmetric offsets
 recommended there).
 
-Training alternates two phases, ``rounds`` times:
+Training alternates three phases, ``rounds`` times:
 
 1. **Play** ``episodes_per_round`` episodes epsilon-greedily on the current
-   values, keeping every transition ``(s, a, r, s', terminated)``.
+   values (all of them in lockstep: one vectorised value look-up per step for
+   the running episodes, then each episode's own ``env.step``), keeping every
+   transition ``(s, a, r, s', terminated)``.
 2. **Replay** every transition kept so far ``passes`` times: each pass moves
    each active weight by ``learning_rate / tilings`` times the mean, over the
    transitions that touch it, of the Q-learning error
    ``r + discount * max_a' Q(s', a') - Q(s, a)`` (no bootstrap after the flag;
    the bootstrap stays at the time limit, where the car's state is not
-   terminal). A pass is a few vectorised numpy operations over the buffer.
+   terminal). The buffer keeps each distinct transition once (the same
+   cells, action, next cells and flag) with its count and reward sum, which
+   gives the same update as keeping every copy, at the cost of the distinct
+   ones. A pass is a few vectorised numpy operations over the buffer.
+3. **Select**: play ``select_episodes`` greedy episodes from fixed start
+   states (drawn once from the seed, never the evaluation's) and keep the
+   values whose greedy play has the best mean proxy so far. Q-learning with
+   function approximation does not improve monotonically: its greedy policy
+   swings between a quick and a slow climb from one round to the next, and
+   the last values are often not the best ones met.
 
 Replaying the whole history makes the learner sample-efficient: the reward
 of hovering on the right hill, met in a few episodes, propagates back to the
@@ -84,7 +95,7 @@ class TileQConfig:
     tiles: int = 10
     learning_rate: float = 0.5
     discount: float = 0.99
-    epsilon: float = 0.05
+    epsilon: float = 0.1
     initial_value: float = 0.0
     select_episodes: int = 20
     seed: int = 0
@@ -437,12 +448,11 @@ def play(
     totals = [0.0] * len(seeds)
     lengths = [0] * len(seeds)
     running = list(range(len(seeds)))
+    finished: set[int] = set()
     steps = 0
-    while running:
+    while running and (max_steps is None or steps < max_steps):
         if max_steps is not None:
-            running = running[: max(max_steps - steps, 0)]
-            if not running:
-                break
+            running = running[: max_steps - steps]  # the budget ends inside this step
         q = w[coder.batch_indices(np.stack([obs[i] for i in running]))].sum(axis=1)
         acts = greedy_actions(q, rng)
         if rng is not None and epsilon > 0:
@@ -462,6 +472,7 @@ def play(
             steps += 1
             obs[i] = obs2
             if terminated or truncated:
+                finished.add(i)
                 out.returns.append(totals[i])
                 out.lengths.append(lengths[i])
                 if on_episode is not None:
@@ -469,13 +480,21 @@ def play(
             else:
                 still.append(i)
         running = still
-    for i in running:  # cut short by max_steps
-        if lengths[i]:
+    for i in range(len(seeds)):  # episodes cut short by max_steps
+        if lengths[i] and i not in finished:
             out.returns.append(totals[i])
             out.lengths.append(lengths[i])
             if on_episode is not None:
                 on_episode(totals[i])
     return out
+
+
+def selection_seeds(seed: int, n: int) -> list[int]:
+    """The reset seeds of the ``n`` selection episodes of training seed ``seed``.
+
+    Drawn from their own stream, so the exploration is the same whatever ``n``.
+    """
+    return np.random.default_rng([seed, 1]).integers(2**31 - 1, size=n).tolist()
 
 
 def train_tileq(
@@ -504,7 +523,7 @@ def train_tileq(
         coder = TileCoder.create(box.low, box.high, config.tilings, config.tiles)
         w = np.full((coder.size, n_actions), config.initial_value / config.tilings)
         rng = np.random.default_rng(config.seed)
-        select_seeds = rng.integers(2**31 - 1, size=config.select_episodes).tolist()
+        select_seeds = selection_seeds(config.seed, config.select_episodes)
         step = config.learning_rate / config.tilings
         returns: list[float] = []
         lengths: list[int] = []
@@ -643,6 +662,7 @@ __all__ = [
     "play",
     "replay",
     "save_tileq",
+    "selection_seeds",
     "tileq_payload",
     "train_tileq",
 ]
