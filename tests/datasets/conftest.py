@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 from demokit.datasets import DatasetWriter, Episode, EpisodeInfo, EpisodeMetadata
+from demokit.datasets.backends import backend_names, get_backend
 
 TASK = "demokit/MountainCarRR-v0"
-BACKENDS = ("mcap", "hdf5")
+#: Every registered backend: the contract tests run against each.
+BACKENDS = backend_names()
 
 
 def make_episode(
@@ -66,10 +68,13 @@ def make_episode(
     )
 
 
-def stream_episode(writer: DatasetWriter, episode: Episode, pace: float = 0.0) -> EpisodeInfo:
+def stream_episode(
+    writer: DatasetWriter, episode: Episode, pace: float = 0.0, flush_every: int = 0
+) -> EpisodeInfo:
     """Write ``episode`` through the per-step API; returns the EpisodeInfo.
 
-    ``pace`` sleeps that many seconds every 10 steps (crash tests: spread the writing out).
+    ``pace`` sleeps that many seconds every 10 steps (crash tests: spread the writing out);
+    ``flush_every`` flushes after that many steps (many small batches: mcap chunks).
     """
     m = episode.metadata
     ep = writer.begin_episode(m, episode.observations[0])
@@ -86,6 +91,8 @@ def stream_episode(writer: DatasetWriter, episode: Episode, pace: float = 0.0) -
         )
         if pace and t % 10 == 0:
             time.sleep(pace)
+        if flush_every and (t + 1) % flush_every == 0:
+            ep.flush()
     return ep.finish(status=m.status, end_time=m.end_time, achieved_fps=m.achieved_fps)
 
 
@@ -96,7 +103,8 @@ def backend(request: pytest.FixtureRequest) -> str:
 
 @pytest.fixture
 def dataset_path(tmp_path: Path, backend: str) -> Path:
-    return tmp_path / ("data.h5" if backend == "hdf5" else "data")
+    suffixes = get_backend(backend).suffixes
+    return tmp_path / ("data" + (suffixes[0] if suffixes else ""))
 
 
 @pytest.fixture

@@ -32,7 +32,9 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit._progress import Bar
 from demokit.errors import ConfigError
+from demokit.training.device import check_device, resolve_device
 from demokit.training.policy import PolicyError
 
 #: Which algorithm each kind uses.
@@ -60,6 +62,8 @@ class SB3Config:
         learning_starts: DQN steps before learning starts.
         exploration_fraction: DQN's fraction of training over which epsilon decays.
         threads: Torch threads while training (small networks train fastest on one).
+        device: Where the networks train: ``"auto"`` (CUDA when torch sees a GPU),
+            ``"cpu"`` or ``"cuda"``.
         task_kwargs: Keyword arguments to make the task with (``None``: the
             task's training settings, e.g. Video Pinball's ``TRAIN_KWARGS``).
         extra: Further keyword arguments for the stable-baselines3 constructor.
@@ -78,6 +82,7 @@ class SB3Config:
     learning_starts: int = 10_000
     exploration_fraction: float = 0.1
     threads: int = 1
+    device: str = "auto"
     task_kwargs: Mapping[str, Any] | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
@@ -104,6 +109,7 @@ class SB3Config:
             raise ConfigError(f"Expected threads >= 1, got {self.threads}")
         if self.learning_starts < 0:
             raise ConfigError(f"Expected learning_starts >= 0, got {self.learning_starts}")
+        check_device(self.device)
         if self.task_kwargs is not None:
             object.__setattr__(self, "task_kwargs", dict(self.task_kwargs))
         object.__setattr__(self, "extra", dict(self.extra))
@@ -181,6 +187,11 @@ class SB3Policy:
 
             self.stacker = FrameStacker(frames_per_step=4)
 
+    def to(self, device: Any) -> SB3Policy:
+        """Move the network to ``device`` (``"cpu"``, ``"cuda"``...); returns the policy."""
+        self.network.to(device)
+        return self
+
     def reset(self) -> None:
         """Start a new episode (clears the frame stack)."""
         if self.stacker is not None:
@@ -209,38 +220,17 @@ class SB3Result:
     task_kwargs: Mapping[str, Any]
 
 
-class _ProgressCallback:
-    """A rich progress bar over training steps, as a stable-baselines3 callback."""
+def _progress_callback(bar: Bar, total: int) -> Any:
+    """A stable-baselines3 callback that moves ``bar`` over the training steps."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    @staticmethod
-    def make(enabled: bool, description: str, total: int) -> Any:
-        import contextlib
+    class _Callback(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % 256 == 0 or self.num_timesteps >= total:
+                bar.update(self.num_timesteps)
+            return True
 
-        if not enabled:
-            return contextlib.nullcontext(None)
-        from stable_baselines3.common.callbacks import BaseCallback
-
-        from demokit._progress import make_progress
-
-        class _Bar(BaseCallback):
-            def __init__(self) -> None:
-                super().__init__()
-                self.bar = make_progress()
-                self.task = self.bar.add_task(description, total=total, status="")
-
-            def __enter__(self) -> _Bar:
-                self.bar.__enter__()
-                return self
-
-            def __exit__(self, *exc: object) -> None:
-                self.bar.__exit__(None, None, None)
-
-            def _on_step(self) -> bool:
-                if self.num_timesteps % 256 == 0 or self.num_timesteps >= total:
-                    self.bar.update(self.task, completed=self.num_timesteps)
-                return True
-
-        return _Bar()
+    return _Callback()
 
 
 def _default_task_kwargs(short_name: str) -> dict[str, Any]:
@@ -268,6 +258,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     from demokit.envs import make_task, resolve_task
 
     spec = resolve_task(config.task)
+    device = str(resolve_device(config.device))
     kwargs = (
         dict(config.task_kwargs)
         if config.task_kwargs is not None
@@ -309,7 +300,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
                 gamma=config.gamma,
                 gae_lambda=config.gae_lambda,
                 seed=config.seed,
-                device="cpu",
+                device=device,
                 verbose=0,
                 **dict(config.extra),
             )
@@ -325,12 +316,14 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
                 exploration_fraction=config.exploration_fraction,
                 optimize_memory_usage=False,
                 seed=config.seed,
-                device="cpu",
+                device=device,
                 verbose=0,
                 **dict(config.extra),
             )
-        with _ProgressCallback.make(progress, f"{config.algo} {spec.short_name}", steps) as cb:
-            model.learn(total_timesteps=steps, callback=cb)
+        with Bar(f"{config.algo} {spec.short_name}", steps, enabled=progress) as bar:
+            model.learn(
+                total_timesteps=steps, callback=_progress_callback(bar, steps) if progress else None
+            )
     finally:
         env.close()
         torch.set_num_threads(threads)

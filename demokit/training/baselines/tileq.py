@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from demokit.errors import ConfigError
-from demokit.training.baselines.common import discrete_box_task
+from demokit.training.baselines.common import EpisodicResult, discrete_box_task
 
 #: The policy kind of tile-coded Q-learning policy files.
 KIND = "tileq"
@@ -274,27 +274,18 @@ class TileQPolicy:
 
 
 @dataclass(frozen=True)
-class TileQResult:
-    """What training returned.
+class TileQResult(EpisodicResult[TileQPolicy]):
+    """What training returned: the policy, the training curve and how the policy was kept.
 
     Attributes:
-        policy: The trained greedy policy.
-        episode_proxy_returns: Proxy return of every training episode.
-        episode_lengths: Length of every training episode.
-        steps: Training env steps (exploring episodes).
-        seconds: Wall-clock training time.
-        select_steps: Env steps of the greedy episodes that chose the policy kept.
+        select_steps: Env steps of the greedy episodes that chose the policy kept
+            (``steps`` counts the exploring episodes' only).
         selected_round: The round (from 1) after whose replay the kept values were taken.
         rounds: Rounds played.
         selected_proxy: Mean proxy return of the kept policy over the selection episodes
             (``None`` without selection).
     """
 
-    policy: TileQPolicy
-    episode_proxy_returns: tuple[float, ...]
-    episode_lengths: tuple[int, ...]
-    steps: int
-    seconds: float
     select_steps: int = 0
     selected_round: int = 0
     rounds: int = 0
