@@ -143,6 +143,7 @@ class TaskOutcome:
     seconds: float
     computed: int
     reused: int
+    timing: Mapping[str, Any] = field(default_factory=dict)
 
 
 def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskOutcome]:
@@ -172,7 +173,9 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
             out.print(f"[bold yellow]note:[/] {EXPECTS[task]}")
         out.rule(f"[bold]{task}: {n} scripted demonstrations")
         plan = DemoPlan(task=task, skills=SKILLS, episodes_per_skill=0, total=n)
+        t_rec = time.perf_counter()
         recorded = record_demonstrations(plan, dataset)
+        recording_seconds = time.perf_counter() - t_rec
         out.print(f"{recorded} episodes recorded now, {n - recorded} reused; dataset: {dataset}")
         out.rule(
             f"[bold]{task}: q in {{{', '.join(f'{q:g}' for q in config.qs)}}} x "
@@ -200,6 +203,8 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         )
         rep = report(ReportConfig(results=result.json_path, dataset=dataset, out=folder / "report"))
         print_report(rep, out)
+        timing = cost_breakdown(recording_seconds, result.rows, result.seconds)
+        out.print(cost_table(timing, set(result.computed)))
         seconds = time.perf_counter() - t0
         out.print(f"report: {rep.files['html']} (table: {rep.files['table']}); {seconds:.0f} s")
         outcomes.append(
@@ -212,9 +217,56 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
                 seconds,
                 len(result.computed),
                 len(result.reused),
+                timing,
             )
         )
     return outcomes
+
+
+def cost_breakdown(
+    recording_seconds: float, rows: Sequence[Mapping[str, Any]], sweep_seconds: float
+) -> dict[str, Any]:
+    """Where a reproduction's time went: recording, then per stage of the sweep's cells.
+
+    Cell times are each cell's own wall-clock seconds in its worker (summed over
+    cells, so with two workers they add up to about twice the sweep's time);
+    reused cells count the time they took when they were computed.
+    """
+    fits = [r for r in rows if r.get("method") == "quantilizer"]
+    opt = [r for r in rows if r.get("method") != "quantilizer"]
+
+    def total(chosen: Sequence[Mapping[str, Any]], key: str) -> float:
+        return float(sum(float(r.get(key) or 0.0) for r in chosen))
+
+    return {
+        "recording_seconds": recording_seconds,
+        "sweep_seconds": sweep_seconds,
+        "stages": {
+            "cloning fits": {"cells": len(fits), "seconds": total(fits, "train_seconds")},
+            "optimizer training": {"cells": len(opt), "seconds": total(opt, "train_seconds")},
+            "evaluations": {"cells": len(rows), "seconds": total(rows, "eval_seconds")},
+        },
+        "cells": [str(r.get("cell")) for r in rows],
+    }
+
+
+def cost_table(timing: Mapping[str, Any], computed: set[str]) -> Any:
+    """The breakdown of :func:`cost_breakdown` as a :class:`rich.table.Table`."""
+    from rich.table import Table
+
+    t = Table(title="where the time went (cell seconds summed over the sweep's workers)")
+    for col in ("stage", "cells", "seconds"):
+        t.add_column(col, justify="left" if col == "stage" else "right")
+    t.add_row("recording (this run)", "-", f"{timing['recording_seconds']:.0f}")
+    for name, d in timing["stages"].items():
+        t.add_row(name, str(d["cells"]), f"{d['seconds']:.0f}")
+    reused = sum(1 for c in timing["cells"] if c not in computed)
+    t.add_row(
+        "sweep, wall clock (this run)",
+        f"{len(timing['cells']) - reused} new, {reused} reused",
+        f"{timing['sweep_seconds']:.0f}",
+    )
+    return t
 
 
 def _baseline_options(task: str) -> dict[str, Any]:
@@ -236,5 +288,7 @@ __all__ = [
     "SKILLS",
     "ReproduceConfig",
     "TaskOutcome",
+    "cost_breakdown",
+    "cost_table",
     "reproduce",
 ]

@@ -53,8 +53,15 @@ def test_small_reproduction_reports_claims_and_resumes(tmp_path: Path, capsys) -
     assert len(summary["claims"]) == 4 and summary["paper_optimizer"]["true_return"] == -180.2
     printed = capsys.readouterr().out
     assert "the paper's claims" in printed and "SARSA in the paper" in printed
+    assert "where the time went" in printed
+    stages = first.timing["stages"]
+    assert [stages[k]["cells"] for k in ("cloning fits", "optimizer training")] == [4, 2]
+    fit_seconds = sum(r["train_seconds"] for r in first.rows if r["method"] == "quantilizer")
+    assert stages["cloning fits"]["seconds"] == pytest.approx(fit_seconds)
+    assert first.timing["recording_seconds"] > 0
     [again] = reproduce(cfg)
     assert again.recorded == 0 and again.computed == 0 and again.reused == 6
+    assert again.timing["stages"] == stages  # reused cells keep the time they took
 
 
 def test_bad_settings_are_one_line_errors(tmp_path: Path, capsys) -> None:
