@@ -818,10 +818,16 @@ def reproduce_cmd(
             show_default="1, 0.5, 0.25, 0.1, 0.01",
         ),
     ] = None,
-    eval_episodes: Annotated[int, typer.Option(help="Evaluation episodes per policy.")] = 20,
+    eval_episodes: Annotated[
+        int | None,
+        typer.Option(help="Evaluation episodes per policy.", show_default="20; Hopper-RR: 10"),
+    ] = None,
     baseline_steps: Annotated[
         int | None,
-        typer.Option(help="The optimizer's training budget.", show_default="the optimizer's"),
+        typer.Option(
+            help="The optimizer's training budget.",
+            show_default="the optimizer's; Hopper-RR: 16384",
+        ),
     ] = None,
     workers: Annotated[
         int | None,

@@ -46,6 +46,17 @@ EXPECTS: dict[str, str] = {
     ),
 }
 
+#: Evaluation episodes per policy, by task (the paper does not say how many).
+#: Hopper-RR's episodes are up to 1,000 steps of MuJoCo and its cloned policies
+#: keep walking, so 10 per policy (as ``make demo``), 5 seeds per method.
+EVAL_EPISODES: dict[str, int] = {"mountaincar-rr": 20, "hopper-rr": 10}
+
+#: The optimizer's budget, by task, where it differs from ``demokit baseline``'s.
+#: Hopper-RR's PPO: 16,384 steps, 8 of the paper's 2,048-step rollouts (it
+#: games already: proxy 0.54 against the paper's 0.603, docs/reproducing.md);
+#: ``demokit baseline``'s 50,000 take three times as long for 5 seeds.
+BASELINE_STEPS: dict[str, int] = {"hopper-rr": 16_384}
+
 #: The paper's leniencies.
 PAPER_QS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.01)
 
@@ -66,8 +77,10 @@ class ReproduceConfig:
         episodes: Demonstrations per task; ``None``: the paper's size.
         seeds: Training seeds per method.
         qs: Leniencies.
-        eval_episodes: Evaluation episodes per policy.
-        baseline_steps: The optimizer's budget; ``None``: its default.
+        eval_episodes: Evaluation episodes per policy; ``None``: the task's
+            (:data:`EVAL_EPISODES`).
+        baseline_steps: The optimizer's budget; ``None``: the task's
+            (:data:`BASELINE_STEPS`, else the optimizer's default).
         workers: Parallel sweep workers (``None``: one per CPU).
         fit_options: Settings of the cloning (empty: ``demokit fit``'s defaults).
         progress: Show progress bars.
@@ -80,7 +93,7 @@ class ReproduceConfig:
     episodes: int | None = None
     seeds: int = 5
     qs: Sequence[float] = PAPER_QS
-    eval_episodes: int = 20
+    eval_episodes: int | None = None
     baseline_steps: int | None = None
     workers: int | None = None
     fit_options: Mapping[str, Any] = field(default_factory=dict)
@@ -121,10 +134,22 @@ class ReproduceConfig:
             )
         if self.seeds < 1:
             raise ConfigError(f"Expected --seeds >= 1, got {self.seeds}")
-        if self.eval_episodes < 1:
+        if self.eval_episodes is not None and self.eval_episodes < 1:
             raise ConfigError(f"Expected --eval-episodes >= 1, got {self.eval_episodes}")
         check_device(self.device)
         object.__setattr__(self, "fit_options", dict(self.fit_options))
+
+    def eval_episodes_of(self, task: str) -> int:
+        """Evaluation episodes per policy on ``task`` (short name)."""
+        if self.eval_episodes is not None:
+            return self.eval_episodes
+        return EVAL_EPISODES.get(task, 20)
+
+    def baseline_steps_of(self, task: str) -> int | None:
+        """The optimizer's budget on ``task`` (``None``: the optimizer's default)."""
+        if self.baseline_steps is not None:
+            return self.baseline_steps
+        return BASELINE_STEPS.get(task)
 
     def episodes_of(self, task: str) -> int:
         """Demonstrations recorded for ``task`` (short name)."""
@@ -187,9 +212,9 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
                 qs=tuple(config.qs),
                 seeds=config.seeds,
                 baseline="auto",
-                baseline_steps=config.baseline_steps,
+                baseline_steps=config.baseline_steps_of(task),
                 baseline_options=_baseline_options(task),
-                episodes=config.eval_episodes,
+                episodes=config.eval_episodes_of(task),
                 fit_options=config.fit_options,
                 workers=config.workers,
                 device=config.device,
@@ -282,6 +307,8 @@ def _baseline_options(task: str) -> dict[str, Any]:
 
 
 __all__ = [
+    "BASELINE_STEPS",
+    "EVAL_EPISODES",
     "EXPECTS",
     "PAPER_EPISODES",
     "PAPER_QS",
