@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import write_json_atomic
+from demokit.datasets._sync import Syncer
 from demokit.errors import DatasetError
 
 #: Seconds a new writer waits for the lock before it gives up.
@@ -88,12 +89,18 @@ def atomic_write_json(path: Path, data: Any) -> None:
     write_json_atomic(path, data, indent=2)
 
 
-def append_line(path: Path, line: str) -> None:
-    """Append one line and fsync; a torn last line is ignored by :func:`read_lines`."""
+def append_line(path: Path, line: str, syncer: Syncer | None = None) -> None:
+    """Append one line and fsync (now, or by ``syncer`` soon).
+
+    A torn last line is ignored by :func:`read_json_lines`.
+    """
     with open(path, "a") as f:
         f.write(line + "\n")
         f.flush()
-        os.fsync(f.fileno())
+        if syncer is None:
+            os.fsync(f.fileno())
+        else:
+            syncer.add_file(f.fileno())
 
 
 def read_json_lines(path: Path) -> list[dict[str, Any]]:

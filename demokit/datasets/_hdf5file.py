@@ -15,11 +15,15 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir
-from demokit.datasets.schema import SCHEMA_VERSION, check_schema_version
 from demokit.errors import DatasetError, IntegrityError
 
 BACKEND = "hdf5"
 FORMAT = "demokit-dataset"
+#: The version new hdf5 files get. ``"2"``: no group per episode (the index locates
+#: every episode's rows); ``"1"`` files also hold ``/episodes/<id>`` groups of views.
+FILE_VERSION = "2"
+#: The versions this demokit reads (and appends to, keeping their version).
+READABLE_VERSIONS = ("1", "2")
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
 
@@ -64,6 +68,7 @@ def open_h5(path: Path, mode: str = "r") -> Any:
 
 
 def check_root(f: Any, path: Path) -> str:
+    """The task id of a demokit hdf5 file, after checking its root attributes."""
     attrs = f.attrs
     if attrs.get("format") != FORMAT or attrs.get("backend") != BACKEND:
         raise DatasetError(
@@ -71,7 +76,11 @@ def check_root(f: Any, path: Path) -> str:
             "attributes; choose another path"
         )
     version, task_id = (plain(attrs.get(k)) for k in ("schema_version", "task_id"))
-    check_schema_version(version, str(path))
+    if version not in READABLE_VERSIONS:
+        raise DatasetError(
+            f"Expected schema_version in {list(READABLE_VERSIONS)} in {path}, got {version!r}; "
+            "this dataset was written by another version of demokit: read it with that version"
+        )
     if not isinstance(task_id, str) or not task_id:
         raise IntegrityError(f"Expected a task_id (a task name) in {path}, got {task_id!r}")
     return task_id
@@ -84,38 +93,48 @@ def plain(value: Any) -> Any:
     return value.item() if isinstance(value, np.generic) else value
 
 
+def file_version(f: Any) -> str:
+    """The schema version of an open (checked) dataset file: ``"1"`` or ``"2"``."""
+    return str(plain(f.attrs.get("schema_version")))
+
+
 def array_path(name: str) -> str:
+    """Where array ``name`` (``actions``, ``channel:<name>``...) lies in the file."""
     if name.startswith("channel:"):
         return "data/channels/" + name[len("channel:") :]
     return "data/" + name
 
 
-def create_empty(path: Path, task_id: str) -> None:
+def create_empty(path: Path, task_id: str, version: str = FILE_VERSION) -> None:
+    """A new dataset file without episodes (through a temporary file and ``os.replace``)."""
     tmp = path.with_name(f".{path.name}.new-{os.getpid()}.tmp")
     with h5py_module().File(tmp, "w", locking=False) as f:
         f.attrs["format"] = FORMAT
         f.attrs["backend"] = BACKEND
-        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["schema_version"] = version
         f.attrs["task_id"] = task_id
         f.attrs["layout"] = ""
         f.attrs["created"] = time.time()
-        init_index(f)
+        init_index(f, version)
     fsync_file(tmp)
     os.replace(tmp, path)
     fsync_dir(path.parent)
 
 
-def init_index(f: Any) -> None:
+def init_index(f: Any, version: str) -> None:
+    """The empty index datasets (and, in version 1 files, the episodes group)."""
     h5py = h5py_module()
     g = f.require_group("index")
     s = h5py.string_dtype()
     g.create_dataset("episode_id", (0,), dtype=s, maxshape=(None,), chunks=(1024,))
     g.create_dataset("info", (0,), dtype=s, maxshape=(None,), chunks=(256,))
     g.create_dataset("step_offset", data=np.zeros(1, np.int64), maxshape=(None,), chunks=(1024,))
-    f.require_group("episodes")
+    if version == "1":
+        f.require_group("episodes")
 
 
 def fsync_file(path: Path) -> None:
+    """fsync the file at ``path``."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)

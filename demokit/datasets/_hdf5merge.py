@@ -22,6 +22,7 @@ from demokit.datasets._hdf5file import (
     array_path,
     check_root,
     create_empty,
+    file_version,
     fsync_file,
     h5py_module,
     open_h5,
@@ -49,13 +50,22 @@ class Source:
 
 
 def merge_into(path: Path, sources: Sequence[Source]) -> None:
-    """Append episodes to the main file through a temporary copy and ``os.replace``."""
+    """Append episodes to the main file through a temporary copy and ``os.replace``.
+
+    The rows of all the episodes go into each flat array in a few large writes
+    (bounded by :data:`MERGE_WRITE_BYTES`), and the index in one write per
+    index array, so a merge costs a number of HDF5 calls that does not grow with
+    its episodes, except one per frame (frames are copied chunk by chunk, as the
+    journal compressed them). Version 1 files also get a group of views per
+    episode, as they always had.
+    """
     tmp = path.with_name(f".{path.name}.merge-{os.getpid()}.tmp")
     shutil.copyfile(path, tmp)
     try:
         with open_h5(tmp, "a") as f:
             layout_json = str(f.attrs.get("layout", ""))
             layout = Layout.from_json(layout_json) if layout_json else None
+            groups = file_version(f) == "1"
             ids = f["index/episode_id"]
             offsets = f["index/step_offset"]
             infos = f["index/info"]
@@ -64,14 +74,17 @@ def merge_into(path: Path, sources: Sequence[Source]) -> None:
             new_ids: list[str] = []
             new_offsets: list[int] = []
             new_infos: list[str] = []
+            rows: _Rows | None = None
             for src in sources:
                 if layout is None:
                     layout = src.layout
                     _create_arrays(f, layout)
                     f.attrs["layout"] = layout.to_json()
+                if rows is None:
+                    rows = _Rows(f, layout)
                 check_episode_layout(src.layout, layout, src.info.episode_id)
                 obs_start = step_total + n_ep + len(new_ids)
-                written = _append_rows(f, layout, src.batches)
+                written = rows.add(src.batches)
                 if (
                     written["actions"] != src.info.length
                     or written["observations"] != src.info.length + 1
@@ -80,11 +93,15 @@ def merge_into(path: Path, sources: Sequence[Source]) -> None:
                         f"Expected {src.info.length} steps in episode {src.info.episode_id}, "
                         f"got {written['actions']} steps and {written['observations']} observations"
                     )
-                _episode_group(f, layout, src.info, step_total, obs_start)
+                if groups:
+                    rows.flush()  # the views need the rows in place
+                    _episode_group(f, layout, src.info, step_total, obs_start)
                 step_total += src.info.length
                 new_ids.append(src.info.episode_id)
                 new_offsets.append(step_total)
                 new_infos.append(json.dumps(info_to_dict(src.info)))
+            if rows is not None:
+                rows.flush()
             k = len(new_ids)
             ids.resize((n_ep + k,))
             ids[n_ep:] = new_ids
@@ -98,6 +115,72 @@ def merge_into(path: Path, sources: Sequence[Source]) -> None:
         tmp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
+
+
+#: Bytes of rows a merge gathers before it writes them to the flat arrays.
+MERGE_WRITE_BYTES = 64 << 20
+
+
+class _Rows:
+    """Rows waiting to be appended to the flat arrays, written in large pieces."""
+
+    def __init__(self, f: Any, layout: Layout) -> None:
+        self._arrays = {name: f[array_path(name)] for name in layout.specs}
+        self._parts: dict[str, list[Any]] = {name: [] for name in layout.specs}
+        self._bytes = 0
+
+    def add(self, batches: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+        """Take one episode's batches; returns the rows it had of each array."""
+        counts = dict.fromkeys(self._parts, 0)
+        for batch in batches:
+            for name, part in batch.items():
+                if not len(part):
+                    continue
+                self._parts[name].append(part)
+                counts[name] += len(part)
+                self._bytes += sum(len(c) for c in part) if isinstance(part, list) else part.nbytes
+            if self._bytes >= MERGE_WRITE_BYTES:
+                self.flush()
+        return counts
+
+    def flush(self) -> None:
+        """Append every row taken so far: one resize and a few writes per array."""
+        for name, parts in self._parts.items():
+            if parts:
+                _append(self._arrays[name], parts)
+                parts.clear()
+        self._bytes = 0
+
+
+def _append(ds: Any, parts: list[Any]) -> None:
+    """Append ``parts`` (arrays of rows, or lists of deflated rows) to ``ds`` in order."""
+    n = ds.shape[0]
+    ds.resize((n + sum(len(p) for p in parts), *ds.shape[1:]))
+    framed = _framed(ds)
+    zeros = (0,) * (ds.ndim - 1)
+    pending: list[np.ndarray] = []
+
+    def write_pending() -> None:
+        nonlocal n
+        if pending:
+            block = pending[0] if len(pending) == 1 else np.concatenate(pending)
+            ds[n : n + len(block)] = np.asarray(block, dtype=ds.dtype)
+            n += len(block)
+            pending.clear()
+
+    for part in parts:
+        if not isinstance(part, list):
+            pending.append(part)
+            continue
+        if framed:  # deflated rows from the journal: written as the chunks they are
+            write_pending()
+            for chunk in part:
+                ds.id.write_direct_chunk((n, *zeros), chunk)
+                n += 1
+        else:  # a file whose arrays were made under another rule: inflate the rows
+            raw = [np.frombuffer(zlib.decompress(c), ds.dtype) for c in part]
+            pending.append(np.stack(raw).reshape(len(part), *ds.shape[1:]))
+    write_pending()
 
 
 #: Attributes every dataset's arrays carry, whatever the task.
@@ -153,30 +236,6 @@ def _create_arrays(f: Any, layout: Layout) -> None:
         ds.attrs.update(described[name])
 
 
-def _append_rows(f: Any, layout: Layout, batches: Iterable[Mapping[str, Any]]) -> dict[str, int]:
-    counts = dict.fromkeys(layout.specs, 0)
-    for batch in batches:
-        for name, rows in batch.items():
-            if not len(rows):
-                continue
-            ds = f[array_path(name)]
-            n = ds.shape[0]
-            ds.resize((n + len(rows), *ds.shape[1:]))
-            if isinstance(rows, list) and _framed(ds):  # deflated rows: chunks as they are
-                zeros = (0,) * (ds.ndim - 1)
-                for k, chunk in enumerate(rows):
-                    ds.id.write_direct_chunk((n + k, *zeros), chunk)
-            elif isinstance(rows, list):  # a file whose arrays were made under another rule
-                shape = ds.shape[1:]
-                ds[n:] = np.stack(
-                    [np.frombuffer(zlib.decompress(c), ds.dtype) for c in rows]
-                ).reshape(len(rows), *shape)
-            else:
-                ds[n:] = np.asarray(rows, dtype=ds.dtype)
-            counts[name] += len(rows)
-    return counts
-
-
 def _framed(ds: Any) -> bool:
     """Whether an array is stored one gzip-compressed row a chunk (as frames are)."""
     return ds.chunks == (1, *ds.shape[1:]) and ds.compression == "gzip"
@@ -218,7 +277,7 @@ def rebuild_without(path: Path, remove: set[str]) -> None:
             ids = old["index/episode_id"].asstr()[()].tolist()
             offsets = np.asarray(old["index/step_offset"][()], np.int64)
             infos = [info_from_dict(json.loads(r)) for r in old["index/info"].asstr()[()]]
-            create_empty(tmp, task_id)
+            create_empty(tmp, task_id, file_version(old))
             with open_h5(tmp, "a") as f:
                 for key, value in old.attrs.items():
                     if key != "layout":

@@ -41,6 +41,7 @@ import numpy as np
 from demokit.datasets._index import info_from_dict, info_to_dict
 from demokit.datasets._specs import ArraySpec, Layout, build_episode
 from demokit.datasets._streaming import EpisodeSink
+from demokit.datasets._sync import Syncer
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
 from demokit.errors import IntegrityError
@@ -115,9 +116,7 @@ class JournalSink(EpisodeSink):
 
     def finish(self, info: EpisodeInfo) -> None:
         self._file.write(_frame(END, json.dumps(info_to_dict(info)).encode()))
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        self.close_file()
 
 
 def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
@@ -125,10 +124,16 @@ def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
 
 
 def write_journal(
-    path: Path, episode: Episode, layout: Layout, info: EpisodeInfo, level: int = DEFLATE_LEVEL
+    path: Path,
+    episode: Episode,
+    layout: Layout,
+    info: EpisodeInfo,
+    level: int = DEFLATE_LEVEL,
+    syncer: Syncer | None = None,
 ) -> None:
-    """Write a whole episode as a finished journal file (durable on return)."""
+    """Write a whole episode as a finished journal file (on disk on return, or by ``syncer``)."""
     sink = JournalSink(path, level)
+    sink.syncer = syncer
     big = layout.specs["observations"].is_frame and episode.length > 1
     helpers = ThreadPoolExecutor(1, thread_name_prefix="demokit-journal") if big else None
     sink.helpers = helpers  # frames: deflate half of each batch beside this thread

@@ -53,6 +53,7 @@ from demokit.datasets._protobuf import (
 )
 from demokit.datasets._specs import ArraySpec, Layout, build_episode
 from demokit.datasets._streaming import EpisodeSink
+from demokit.datasets._sync import Syncer
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
@@ -466,9 +467,7 @@ class McapEpisodeSink(EpisodeSink):
             },
         )
         self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        self.close_file()
 
 
 def _ns(t: float) -> int:
@@ -476,12 +475,21 @@ def _ns(t: float) -> int:
 
 
 def write_episode_file(
-    path: Path, episode: Episode, layout: Layout, checksum: str, level: int = ZSTD_LEVEL
+    path: Path,
+    episode: Episode,
+    layout: Layout,
+    checksum: str,
+    level: int = ZSTD_LEVEL,
+    syncer: Syncer | None = None,
 ) -> EpisodeInfo:
-    """Write a whole episode to ``path`` via a temporary file and ``os.replace``."""
+    """Write a whole episode to ``path`` via a temporary file and ``os.replace``.
+
+    The file is on disk before it replaces ``path``, or, with ``syncer``, soon after.
+    """
     tmp = path.with_name(path.name + ".tmp")
     tmp.unlink(missing_ok=True)
     sink = McapEpisodeSink(tmp, level)
+    sink.syncer = syncer
     try:
         arrays = {
             n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()

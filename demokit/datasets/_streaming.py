@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import math
+import os
 import time
 from collections.abc import Mapping
 from concurrent.futures import Executor
@@ -23,6 +24,7 @@ import numpy as np
 from demokit._processes import available_cpus
 from demokit.datasets._checksum import ChecksumAccumulator
 from demokit.datasets._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
+from demokit.datasets._sync import Syncer
 from demokit.datasets._workers import BatchStore, ThreadWorker, buffer_sets
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import STATUSES, EpisodeMetadata
@@ -44,6 +46,8 @@ class EpisodeSink(abc.ABC):
 
     #: Threads the sink may use to compress in parallel (set by the streaming writer).
     helpers: Executor | None = None
+    #: Where the finished file is fsynced (set by the dataset writer); ``None``: at once.
+    syncer: Syncer | None = None
     #: Whether, on two cores, one background thread should hash and write alone
     #: (no hasher or compression helpers): right where the sink's own work is light
     #: (mcap), wrong where it deflates frames (the hdf5 journal).
@@ -74,6 +78,15 @@ class EpisodeSink(abc.ABC):
             raise DatasetError(
                 f"Expected no {what} {path.name} for a new episode, got one; use a new episode id"
             ) from exc
+
+    def close_file(self) -> None:
+        """Close the finished file: fsynced now, or by :attr:`syncer` soon."""
+        self._file.flush()
+        if self.syncer is None:
+            os.fsync(self._file.fileno())
+        else:
+            self.syncer.add_file(self._file.fileno())
+        self._file.close()
 
     def discard(self) -> None:
         """Remove everything written for this episode."""

@@ -33,6 +33,10 @@ from demokit.datasets.schema import EpisodeMetadata
 #: and smaller batches cost the hdf5 journal throughput.
 BUFFER_SETS = 2
 
+#: Batches smaller than this are hashed and written on one thread: starting helper
+#: threads would cost more than they save (a short episode is a batch of a few kB).
+HELPER_BYTES = 1 << 20
+
 Buffers = dict[str, np.ndarray]
 
 
@@ -73,7 +77,8 @@ class BatchStore:
     def write(self, batch: Buffers) -> None:
         """Hash (on a helper thread where there are some) and write one batch."""
         self._rewards.append((batch["proxy_rewards"].copy(), batch["true_rewards"].copy()))
-        pool = self._pool()
+        small = sum(a.nbytes for a in batch.values()) < HELPER_BYTES
+        pool = None if small else self._pool()
         if pool is None:
             self._hash(batch)
             self.sink.write_steps(self.layout, batch)

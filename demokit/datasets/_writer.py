@@ -16,10 +16,10 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from demokit._atomic import fsync_dir
 from demokit.datasets._files import WriterLock
 from demokit.datasets._specs import Layout
 from demokit.datasets._streaming import BufferedEpisodeWriter, EpisodeSink
+from demokit.datasets._sync import Syncer
 from demokit.datasets.api import DatasetWriter, EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import DatasetError
@@ -41,11 +41,18 @@ class StoreWriter(DatasetWriter):
         self._open_id: str | None = None
         self._open_path: Path | None = None
         self._closed = False
+        #: fsyncs finished files in the background (see :mod:`demokit.datasets._sync`).
+        self._syncer = Syncer()
         self._lock = WriterLock(lock_file, path)
         try:
             self._open_store()
         except BaseException:
-            self._lock.release()
+            try:
+                self._syncer.close()
+            except OSError:
+                pass  # the error that stopped the opening is the one to report
+            finally:
+                self._lock.release()
             raise
 
     # What a backend provides -------------------------------------------------
@@ -55,7 +62,11 @@ class StoreWriter(DatasetWriter):
 
     @abc.abstractmethod
     def _finished_ids(self) -> set[str]:
-        """Ids of the finished episodes."""
+        """Ids of the finished episodes (a new set)."""
+
+    @abc.abstractmethod
+    def _has(self, episode_id: str) -> bool:
+        """Whether ``episode_id`` is a finished episode (without building a set)."""
 
     @abc.abstractmethod
     def _target(self, episode_id: str) -> Path:
@@ -99,7 +110,7 @@ class StoreWriter(DatasetWriter):
                 f"task {metadata.task_id!r} (episode {metadata.episode_id}); "
                 "write it to a dataset of its own task"
             )
-        if metadata.episode_id in self._finished_ids():
+        if self._has(metadata.episode_id):
             raise self._exists(metadata.episode_id)
         return self._target(metadata.episode_id)
 
@@ -111,14 +122,16 @@ class StoreWriter(DatasetWriter):
 
     def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
         target = self._check_new(metadata)
+        sink = self._sink(target)
+        sink.syncer = self._syncer
         writer = BufferedEpisodeWriter(
-            self._sink(target),
+            sink,
             metadata,
             observation,
             self._episode_closed,
             layout_hint=self._layout_hint(),
         )
-        fsync_dir(target.parent)
+        self._syncer.add_dir(target.parent)
         self._open = writer
         self._open_id = metadata.episode_id
         self._open_path = target
@@ -138,10 +151,21 @@ class StoreWriter(DatasetWriter):
         return self._add(episode, self._check_new(episode.metadata))
 
     def episode_ids(self) -> set[str]:
-        ids = set(self._finished_ids())
+        ids = self._finished_ids()
         if self._open_id is not None:
             ids.add(self._open_id)
         return ids
+
+    def next_episode_id(self, prefix: str = "ep") -> str:
+        """The first free id of the form ``<prefix>-NNNNNN`` (from the count of episodes)."""
+        n = self._count() + (self._open_id is not None)
+        while self._has(f"{prefix}-{n:06d}") or f"{prefix}-{n:06d}" == self._open_id:
+            n += 1
+        return f"{prefix}-{n:06d}"
+
+    def _count(self) -> int:
+        """Finished episodes in all."""
+        return len(self._finished_ids())
 
     def remove_episodes(self, episode_ids: Iterable[str]) -> list[str]:
         finished = self._finished_ids()
@@ -166,9 +190,21 @@ class StoreWriter(DatasetWriter):
                 )
                 self._open.discard()
             self._close_store()
+            self._sync()
         finally:
             self._closed = True
+            self._syncer.close()
             self._lock.release()
+
+    def _sync(self) -> None:
+        """Wait until every finished file is on disk (a failed fsync: DatasetError)."""
+        try:
+            self._syncer.wait()
+        except OSError as exc:
+            raise DatasetError(
+                f"Expected the episodes written to {self.path} to reach the disk, got {exc}; "
+                "check the disk, then verify the dataset: demokit verify " + str(self.path)
+            ) from exc
 
 
 def check_level(backend: str, level: Any, lowest: int, highest: int) -> int:

@@ -51,6 +51,7 @@ from demokit.datasets._hdf5file import (
     array_path,
     check_root,
     create_empty,
+    file_version,
     is_dataset,
     journal_dir,
     lock_path,
@@ -204,6 +205,12 @@ class Hdf5DatasetWriter(StoreWriter):
     def _finished_ids(self) -> set[str]:
         return self._main_ids | set(self._pending)
 
+    def _has(self, episode_id: str) -> bool:
+        return episode_id in self._main_ids or episode_id in self._pending
+
+    def _count(self) -> int:
+        return len(self._main_ids) + len(self._pending)
+
     def _target(self, episode_id: str) -> Path:
         target = self._jdir / (check_episode_id(episode_id) + JOURNAL_SUFFIX)
         target.unlink(missing_ok=True)  # a dropped leftover of the same id
@@ -223,8 +230,8 @@ class Hdf5DatasetWriter(StoreWriter):
     def _journal_episode(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
         info = _located(info_of_episode(episode, episode.checksum(), ""))
-        write_journal(target, episode, layout, info, self.compression_level)
-        fsync_dir(self._jdir)
+        write_journal(target, episode, layout, info, self.compression_level, self._syncer)
+        self._syncer.add_dir(self._jdir)
         self._add_pending(target, info, layout)
         return info
 
@@ -254,9 +261,8 @@ class Hdf5DatasetWriter(StoreWriter):
         merge_into(self.path, sources)
         for src in sources:
             self._main_ids.add(src.info.episode_id)
-            if src.journal is not None:
-                src.journal.unlink(missing_ok=True)
-        fsync_dir(self._jdir)
+            if src.journal is not None:  # in the main file now: readers skip it till it goes
+                self._syncer.remove(src.journal)
         self._pending.clear()
         self._pending_bytes = 0
 
@@ -277,6 +283,7 @@ class Hdf5DatasetWriter(StoreWriter):
 
     def _close_store(self) -> None:
         self.merge()
+        self._sync()  # the merged journals removed
         if self._jdir.exists() and not any(self._jdir.iterdir()):
             self._jdir.rmdir()
 
@@ -316,6 +323,7 @@ class Hdf5DatasetReader(DatasetReader):
         self._f = open_h5(path)
         try:
             self.task_id = check_root(self._f, path)
+            self._groups = file_version(self._f) == "1"  # a group of views per episode
             layout_json = str(self._f.attrs.get("layout", ""))
             self.layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
             self._offsets = np.asarray(self._f["index/step_offset"][()], np.int64)
@@ -526,7 +534,8 @@ class Hdf5DatasetReader(DatasetReader):
         for k, info in enumerate(self._infos):
             if progress is not None:
                 progress(k, len(self._all))
-            problems.extend(self._check_group(k, info))
+            if self._groups:
+                problems.extend(self._check_group(k, info))
             try:
                 ep = self.load_episode(info.episode_id)
                 actual = ep.checksum()

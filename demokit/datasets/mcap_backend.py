@@ -246,12 +246,18 @@ class McapDatasetWriter(StoreWriter):
         return out
 
     def _append_index(self, info: EpisodeInfo) -> None:
-        append_line(self.path / INDEX, json.dumps(info_to_dict(info)))
+        append_line(self.path / INDEX, json.dumps(info_to_dict(info)), self._syncer)
         self._index[info.episode_id] = info
 
     # Writing ----------------------------------------------------------------
     def _finished_ids(self) -> set[str]:
         return set(self._index)
+
+    def _has(self, episode_id: str) -> bool:
+        return episode_id in self._index
+
+    def _count(self) -> int:
+        return len(self._index)
 
     def _target(self, episode_id: str) -> Path:
         target = self.path / EPISODES / episode_file_name(episode_id)
@@ -268,9 +274,9 @@ class McapDatasetWriter(StoreWriter):
     def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = Layout.of_episode(episode)
         info = write_episode_file(
-            target, episode, layout, episode.checksum(), self.compression_level
+            target, episode, layout, episode.checksum(), self.compression_level, self._syncer
         )
-        fsync_dir(target.parent)
+        self._syncer.add_dir(target.parent)
         self._append_index(info)
         return info
 

@@ -132,8 +132,16 @@ class EpisodeMetadata:
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-serialisable dict; :meth:`from_dict` inverts it exactly."""
-        return to_jsonable(asdict(self))
+        """A JSON-serialisable dict (a new one each call); :meth:`from_dict` inverts it exactly."""
+        return dict(json.loads(self.to_json()))
+
+    def to_json(self) -> str:
+        """:meth:`to_dict` as compact JSON, computed once (the metadata is frozen)."""
+        text: str | None = self.__dict__.get("_json")
+        if text is None:
+            text = json.dumps(to_jsonable(asdict(self)), separators=(",", ":"))
+            object.__setattr__(self, "_json", text)
+        return text
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EpisodeMetadata:

@@ -19,7 +19,9 @@ from mcap.records import Chunk
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 
 from demokit.datasets import hdf5_backend, open_dataset, open_writer
-from tests.datasets.conftest import TASK, make_episode, stream_episode
+from demokit.datasets._hdf5file import create_empty
+from demokit.errors import DatasetError
+from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 
 
 def _decoders(summary: Any) -> dict[int, Any]:
@@ -136,6 +138,7 @@ def test_hdf5_file_reads_with_plain_h5py(tmp_path: Path) -> None:
     frames = [
         make_episode(f"f{i}", length=5, obs_shape=(48, 32, 3), obs_dtype="uint8") for i in range(2)
     ]
+    create_empty(path, TASK, version="1")  # a file of schema 1: a group of views per episode
     with open_writer(path, TASK) as w:
         for e in eps:
             w.add_episode(e)
@@ -164,7 +167,9 @@ def test_hdf5_file_reads_with_plain_h5py(tmp_path: Path) -> None:
     with h5py.File(moved, "r") as f:
         np.testing.assert_array_equal(f["episodes/e2/actions"][()], eps[2].actions)
     with h5py.File(tmp_path / "img.h5", "r") as f:
-        np.testing.assert_array_equal(f["episodes/f1/observations"][()], frames[1].observations)
+        assert f.attrs["schema_version"] == "2" and "episodes" not in f  # the index locates rows
+        off = f["index/step_offset"][()]
+        np.testing.assert_array_equal(f["data/actions"][off[1] : off[2]], frames[1].actions)
         obs = f["data/observations"]
         assert obs.compression == "gzip" and obs.chunks == (1, 48, 32, 3)
         np.testing.assert_array_equal(obs[:6], frames[0].observations)
@@ -194,3 +199,29 @@ def test_hdf5_merges_in_growing_batches(tmp_path: Path, monkeypatch: pytest.Monk
     with open_dataset(path) as ds:
         assert ds.episode_ids == [e.episode_id for e in eps]
         assert ds.verify().ok
+
+
+def test_hdf5_files_of_schema_1_are_read_and_appended_to(tmp_path: Path) -> None:
+    path = tmp_path / "old.h5"
+    create_empty(path, TASK, version="1")
+    first = [make_episode(f"a{i}", length=12, seed=i) for i in range(2)]
+    later = [make_episode(f"b{i}", length=7, seed=10 + i) for i in range(3)]
+    with open_writer(path, TASK) as w:
+        for e in first:
+            w.add_episode(e)
+    with open_writer(path, TASK) as w:
+        stream_episode(w, later[0])
+        for e in later[1:]:
+            w.add_episode(e)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["schema_version"] == "1"  # it keeps its version and its groups
+        assert sorted(f["episodes"]) == ["a0", "a1", "b0", "b1", "b2"]
+        np.testing.assert_array_equal(f["episodes/b2/actions"][()], later[2].actions)
+    with open_dataset(path) as ds:
+        assert ds.verify().ok
+        for e in first + later:
+            assert_episodes_equal(ds.load_episode(e.episode_id), e)
+    with h5py.File(path, "r+") as f:
+        f.attrs["schema_version"] = "3"
+    with pytest.raises(DatasetError, match=r"schema_version in \['1', '2'\].*got '3'"):
+        open_dataset(path)

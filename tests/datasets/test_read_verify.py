@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from demokit.datasets import Episode, open_dataset, open_writer
+from demokit.datasets._hdf5file import create_empty
 from demokit.datasets.verify import verify_dataset
 from demokit.errors import IntegrityError
 from tests.datasets.rollouts import rollout
@@ -27,6 +28,14 @@ def _write(path: Path, task: str, episodes: list[Episode]) -> Path:
 @pytest.fixture
 def mc_h5(tmp_path: Path) -> Path:
     return _write(tmp_path / "mc.h5", MC, [rollout(MC, 40, seed=s) for s in range(3)])
+
+
+@pytest.fixture
+def mc_h5_groups(tmp_path: Path) -> Path:
+    """A schema-1 file: a group of views per episode, which verify checks."""
+    path = tmp_path / "mc1.h5"
+    create_empty(path, MC, version="1")
+    return _write(path, MC, [rollout(MC, 40, seed=s) for s in range(3)])
 
 
 def test_sound_data_reads_the_same_verified(dataset_path: Path) -> None:
@@ -55,7 +64,9 @@ def test_a_flipped_observation_is_refused(mc_h5: Path) -> None:
         ds.load_arrays(["observations"])
 
 
-def test_verify_reports_a_view_on_another_episode(mc_h5: Path) -> None:
+def test_verify_reports_a_view_on_another_episode(mc_h5_groups: Path) -> None:
+    mc_h5 = mc_h5_groups
+    assert verify_dataset(mc_h5).ok
     with h5py.File(mc_h5, "r+") as f:
         g = f["episodes/ep-000002"]
         src = f["data/actions"]
@@ -71,7 +82,8 @@ def test_verify_reports_a_view_on_another_episode(mc_h5: Path) -> None:
     )
 
 
-def test_verify_reports_group_attributes(mc_h5: Path) -> None:
+def test_verify_reports_group_attributes(mc_h5_groups: Path) -> None:
+    mc_h5 = mc_h5_groups
     with h5py.File(mc_h5, "r+") as f:
         f["episodes/ep-000001"].attrs["step_start"] = 0
         info = json.loads(f["episodes/ep-000000"].attrs["info"])
@@ -85,7 +97,8 @@ def test_verify_reports_group_attributes(mc_h5: Path) -> None:
     ]
 
 
-def test_verify_reports_a_missing_group(mc_h5: Path) -> None:
+def test_verify_reports_a_missing_group(mc_h5_groups: Path) -> None:
+    mc_h5 = mc_h5_groups
     with h5py.File(mc_h5, "r+") as f:
         del f["episodes/ep-000001"]
     [problem] = verify_dataset(mc_h5).problems

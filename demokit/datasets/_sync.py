@@ -1,0 +1,119 @@
+"""fsync on a background thread, so that writing an episode never waits for the disk.
+
+A finished episode is in the operating system as soon as its writer returns:
+a killed process loses none of it. Getting it onto the disk (``fsync``), which
+only a power cut or an operating-system crash needs, takes 1-10 ms a file on
+common disks, more than a whole short episode costs to write. A
+:class:`Syncer` takes a duplicate of each finished file's descriptor (so a
+rename or an unlink does not matter) and the folders that changed, fsyncs
+them on one background thread, and :meth:`Syncer.wait` returns once all of
+them are on disk. A writer waits for its syncer before it merges, replaces or
+closes anything.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from pathlib import Path
+
+from demokit._atomic import fsync_dir
+
+
+class Syncer:
+    """fsyncs (and removes) the files and folders handed to it, on one daemon thread."""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self._fds: list[int] = []
+        self._dirs: list[Path] = []
+        self._doomed: list[Path] = []
+        self._busy = False
+        self._error: OSError | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = False
+
+    def add_file(self, fd: int) -> None:
+        """fsync the open file ``fd`` soon; the syncer closes a duplicate of it when done."""
+        dup = os.dup(fd)
+        with self._cv:
+            self._fds.append(dup)
+            self._start()
+            self._cv.notify_all()
+
+    def add_dir(self, path: Path) -> None:
+        """fsync the folder ``path`` soon (a file was created, renamed or removed in it)."""
+        with self._cv:
+            if path not in self._dirs:
+                self._dirs.append(path)
+            self._start()
+            self._cv.notify_all()
+
+    def remove(self, path: Path) -> None:
+        """Remove ``path`` soon (a file nothing needs any more, such as a merged journal)."""
+        with self._cv:
+            self._doomed.append(path)
+            self._start()
+            self._cv.notify_all()
+
+    def _pending(self) -> bool:
+        return bool(self._fds or self._dirs or self._doomed)
+
+    def _start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="demokit-sync", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not (self._pending() or self._stop):
+                    self._cv.wait()
+                if self._stop and not self._pending():
+                    return
+                fds, self._fds = self._fds, []
+                dirs, self._dirs = self._dirs, []
+                doomed, self._doomed = self._doomed, []
+                self._busy = True
+            error: OSError | None = None
+            for fd in fds:
+                try:
+                    os.fsync(fd)
+                except OSError as exc:
+                    error = error or exc
+                finally:
+                    os.close(fd)
+            for p in doomed:
+                try:
+                    p.unlink(missing_ok=True)
+                except OSError as exc:
+                    error = error or exc
+            if doomed:
+                dirs = list(dict.fromkeys([*dirs, *(p.parent for p in doomed)]))
+            for d in dirs:
+                fsync_dir(d)  # (a folder removed since is no error)
+            with self._cv:
+                self._busy = False
+                self._error = self._error or error
+                self._cv.notify_all()
+
+    def wait(self) -> None:
+        """Return once everything handed over is on disk; raise the first fsync error."""
+        with self._cv:
+            while self._pending() or self._busy:
+                self._cv.wait()
+            error, self._error = self._error, None
+        if error is not None:
+            raise error
+
+    def close(self) -> None:
+        """Wait, then end the thread."""
+        try:
+            self.wait()
+        finally:
+            with self._cv:
+                self._stop = True
+                self._cv.notify_all()
+            if self._thread is not None:
+                self._thread.join()
+                self._thread = None
