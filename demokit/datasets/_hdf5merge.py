@@ -82,7 +82,8 @@ def merge_into(path: Path, sources: Sequence[Source]) -> None:
                     f.attrs["layout"] = layout.to_json()
                 if rows is None:
                     rows = _Rows(f, layout)
-                check_episode_layout(src.layout, layout, src.info.episode_id)
+                if src.layout is not layout and src.layout != layout:
+                    check_episode_layout(src.layout, layout, src.info.episode_id)
                 obs_start = step_total + n_ep + len(new_ids)
                 written = rows.add(src.batches)
                 if (

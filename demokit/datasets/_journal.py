@@ -54,12 +54,8 @@ DEFLATE_LEVEL = 1
 RAW, ROWS_DEFLATED = 0, 2
 
 
-def _frame(kind: int, payload: bytes) -> bytes:
-    return _HEADER.pack(kind, len(payload), zlib.crc32(payload)) + payload
-
-
-def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> None:
-    """Write one frame from parts (bytes-like), without joining them first."""
+def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> int:
+    """Write one frame from parts (bytes-like), without joining them first; returns its size."""
     crc = 0
     size = 0
     for part in parts:
@@ -67,6 +63,7 @@ def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> None:
         size += memoryview(part).nbytes
     file.write(_HEADER.pack(kind, size, crc))
     file.writelines(parts)
+    return _HEADER.size + size
 
 
 class JournalSink(EpisodeSink):
@@ -78,6 +75,16 @@ class JournalSink(EpisodeSink):
         self._file.write(MAGIC)
         self._layout: Layout | None = None
         self._compress = False
+        #: What a scan of the file would find, kept as it is written (a merge reads the
+        #: steps from it without scanning the file again); complete once finished.
+        self.scan = JournalScan(path, step_frames=[])
+        self._pos = len(MAGIC)
+
+    def _put(self, kind: int, parts: list[Any]) -> int:
+        """Write a frame; returns where its payload starts."""
+        body = self._pos + _HEADER.size
+        self._pos += _write_frame(self._file, kind, parts)
+        return body
 
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
         start = {
@@ -85,15 +92,18 @@ class JournalSink(EpisodeSink):
             "metadata": metadata.to_dict(),
             "observation_spec": obs_spec.to_json(),
         }
-        self._file.write(_frame(START, json.dumps(start).encode()))
-        self._file.write(_frame(OBS0, np.ascontiguousarray(obs0).tobytes()))
+        self._put(START, [json.dumps(start).encode()])
+        self._put(OBS0, [np.ascontiguousarray(obs0).tobytes()])
+        self.scan.start = start
+        self.scan.obs0 = np.array(obs0, copy=True)
         self._file.flush()
 
     def declare_layout(self, layout: Layout) -> None:
         if self._layout is None:
             self._layout = layout
-            self._file.write(_frame(LAYOUT, layout.to_json().encode()))
+            self._put(LAYOUT, [layout.to_json().encode()])
             self._compress = layout.specs["observations"].is_frame
+            self.scan.layout = layout
 
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
         self.declare_layout(layout)
@@ -107,16 +117,22 @@ class JournalSink(EpisodeSink):
                 rows = _deflate_rows(obs, self._level)
             sizes = np.array([len(r) for r in rows], "<u4").tobytes()
             rest = [np.ascontiguousarray(arrays[name]).data for name in layout.step_names]
-            head = struct.pack("<IB", n, ROWS_DEFLATED)
-            _write_frame(self._file, STEPS, [head, sizes, *rows, *rest])
+            parts = [struct.pack("<IB", n, ROWS_DEFLATED), sizes, *rows, *rest]
+            codec = ROWS_DEFLATED
         else:
             data = [np.ascontiguousarray(arrays[name]).data for name in layout.specs]
-            _write_frame(self._file, STEPS, [struct.pack("<IB", n, RAW), *data])
+            parts = [struct.pack("<IB", n, RAW), *data]
+            codec = RAW
+        body = self._put(STEPS, parts)
+        assert self.scan.step_frames is not None
+        self.scan.step_frames.append((body + 5, self._pos - body - 5, n, codec))
+        self.scan.steps += n
         self._file.flush()
 
     def finish(self, info: EpisodeInfo) -> None:
-        self._file.write(_frame(END, json.dumps(info_to_dict(info)).encode()))
+        self._put(END, [json.dumps(info_to_dict(info)).encode()])
         self.close_file()
+        self.scan.end = info
 
 
 def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
@@ -130,8 +146,12 @@ def write_journal(
     info: EpisodeInfo,
     level: int = DEFLATE_LEVEL,
     syncer: Syncer | None = None,
-) -> None:
-    """Write a whole episode as a finished journal file (on disk on return, or by ``syncer``)."""
+) -> JournalScan:
+    """Write a whole episode as a finished journal file (on disk on return, or by ``syncer``).
+
+    Returns:
+        What a scan of the new file finds (without reading it back).
+    """
     sink = JournalSink(path, level)
     sink.syncer = syncer
     big = layout.specs["observations"].is_frame and episode.length > 1
@@ -158,6 +178,7 @@ def write_journal(
     finally:
         if helpers is not None:
             helpers.shutdown()
+    return sink.scan
 
 
 @dataclass

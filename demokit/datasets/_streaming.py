@@ -67,7 +67,7 @@ class EpisodeSink(abc.ABC):
 
     @abc.abstractmethod
     def finish(self, info: EpisodeInfo) -> None:
-        """Write the end marker and make the episode durable."""
+        """Write the end marker and close the file (fsynced now or by :attr:`syncer`)."""
 
     def __init__(self, path: Path, what: str) -> None:
         """Create the episode's file at ``path`` (it must not exist; ``what`` names it)."""
@@ -85,7 +85,7 @@ class EpisodeSink(abc.ABC):
         if self.syncer is None:
             os.fsync(self._file.fileno())
         else:
-            self.syncer.add_file(self._file.fileno())
+            self.syncer.add_file(self._file.fileno(), self.path)
         self._file.close()
 
     def discard(self) -> None:

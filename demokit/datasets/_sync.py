@@ -13,11 +13,41 @@ closes anything.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import threading
 from pathlib import Path
 
 from demokit._atomic import fsync_dir
+
+#: With this many files to sync at once, one ``syncfs`` of their file system (Linux)
+#: replaces an ``fsync`` each: it writes the same data in one go.
+SYNCFS_FILES = 4
+
+
+def _libc_syncfs() -> object | None:
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        return getattr(libc, "syncfs", None)
+    except OSError:
+        return None
+
+
+_SYNCFS = _libc_syncfs()
+
+
+def _sync_files(fds: list[int]) -> None:
+    """fsync each file, or, for many, ``syncfs`` once per file system they are on."""
+    if len(fds) >= SYNCFS_FILES and _SYNCFS is not None:
+        by_device = {os.fstat(fd).st_dev: fd for fd in fds}
+        for fd in by_device.values():
+            if _SYNCFS(fd) != 0:  # type: ignore[operator]
+                err = ctypes.get_errno()
+                raise OSError(err, os.strerror(err))
+        return
+    for fd in fds:
+        os.fsync(fd)
 
 
 class Syncer:
@@ -25,7 +55,7 @@ class Syncer:
 
     def __init__(self) -> None:
         self._cv = threading.Condition()
-        self._fds: list[int] = []
+        self._fds: list[tuple[int, Path | None]] = []
         self._dirs: list[Path] = []
         self._doomed: list[Path] = []
         self._busy = False
@@ -33,11 +63,14 @@ class Syncer:
         self._thread: threading.Thread | None = None
         self._stop = False
 
-    def add_file(self, fd: int) -> None:
-        """fsync the open file ``fd`` soon; the syncer closes a duplicate of it when done."""
+    def add_file(self, fd: int, path: Path | None = None) -> None:
+        """fsync the open file ``fd`` soon; the syncer closes a duplicate of it when done.
+
+        ``path`` names the file for :meth:`forget`.
+        """
         dup = os.dup(fd)
         with self._cv:
-            self._fds.append(dup)
+            self._fds.append((dup, path))
             self._start()
             self._cv.notify_all()
 
@@ -48,6 +81,17 @@ class Syncer:
                 self._dirs.append(path)
             self._start()
             self._cv.notify_all()
+
+    def forget(self, paths: set[Path]) -> None:
+        """Skip the fsyncs still to do of these files (their content is on disk elsewhere)."""
+        with self._cv:
+            keep = []
+            for fd, path in self._fds:
+                if path is not None and path in paths:
+                    os.close(fd)
+                else:
+                    keep.append((fd, path))
+            self._fds = keep
 
     def remove(self, path: Path) -> None:
         """Remove ``path`` soon (a file nothing needs any more, such as a merged journal)."""
@@ -76,12 +120,12 @@ class Syncer:
                 doomed, self._doomed = self._doomed, []
                 self._busy = True
             error: OSError | None = None
-            for fd in fds:
-                try:
-                    os.fsync(fd)
-                except OSError as exc:
-                    error = error or exc
-                finally:
+            try:
+                _sync_files([fd for fd, _ in fds])
+            except OSError as exc:
+                error = exc
+            finally:
+                for fd, _ in fds:
                     os.close(fd)
             for p in doomed:
                 try:

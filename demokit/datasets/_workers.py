@@ -94,7 +94,7 @@ class BatchStore:
             self.checksum.add(name, rows)
 
     def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
-        """Close the episode in the sink (end marker, durable) and return its index row."""
+        """Close the episode in the sink (end marker, file closed) and return its index row."""
         self.close()
         proxy = np.concatenate([p for p, _ in self._rewards])
         true = np.concatenate([t for _, t in self._rewards])

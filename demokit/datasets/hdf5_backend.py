@@ -1,4 +1,4 @@
-"""The ``hdf5`` backend: one ``.h5`` file with flat arrays, an index and a group per episode.
+"""The ``hdf5`` backend: one ``.h5`` file with flat arrays and an episode index.
 
 File layout::
 
@@ -11,22 +11,24 @@ File layout::
     /index/step_offset    N + 1 offsets: episode i has steps [off[i], off[i+1])
                           and observations [off[i] + i, off[i+1] + i + 1)
     /index/info           JSON of each episode's index row (metadata, returns, checksum)
-    /episodes/<id>        a group per episode: attrs info, step_start, step_stop,
-                          obs_start, obs_stop, and virtual datasets (observations,
-                          actions, ..., channels/<name>) that view its rows of /data
+    /episodes/<id>        schema 1 files only: a group per episode (attrs info,
+                          step_start, step_stop, obs_start, obs_stop, and virtual
+                          datasets that view its rows of /data); new files are
+                          schema 2, without them (see :mod:`demokit.datasets._hdf5file`)
 
-Image observations (any observation of 4 KiB or more) are stored one frame a
-chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
+Frames (see :attr:`~demokit.datasets._specs.ArraySpec.is_frame`) are stored one frame
+a chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
 journal deflates each frame while recording, so merging copies the compressed
 chunks as they are.
 
 Crash safety: the main file is never written in place. A writer streams each
 episode into a journal file next to it (``<name>.journal/<id>.jrnl``, see
 :mod:`demokit.datasets._journal`) and merges finished episodes into the main
-file in batches: copy, append, fsync, ``os.replace``, then delete the merged
-journal files. A reader sees the main file plus any finished journal episode
-not merged yet, and salvages an interrupted one (status ``salvaged``). The
-next writer merges everything, salvaging interrupted episodes for good.
+file in batches (:mod:`demokit.datasets._hdf5merge`): copy, append, fsync,
+``os.replace``, then delete the merged journal files. A reader sees the main
+file plus any finished journal episode not merged yet, and salvages an
+interrupted one (status ``salvaged``). The next writer merges everything,
+salvaging interrupted episodes for good.
 """
 
 from __future__ import annotations
@@ -137,7 +139,10 @@ class Hdf5DatasetWriter(StoreWriter):
                 "choose another path"
             )
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
+        #: Finished episodes in the journal, not merged yet: their file, index row, layout,
+        #: and what is known of the file's frames (``None``: scan it when merging).
+        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout, JournalScan | None]] = {}
+        self._open_sink: JournalSink | None = None
         self._pending_bytes = 0
         super().__init__(path, task_id, lock_path(path))
 
@@ -196,9 +201,12 @@ class Hdf5DatasetWriter(StoreWriter):
             log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
         return out
 
-    def _add_pending(self, journal: Path, info: EpisodeInfo, layout: Layout) -> None:
-        self._layout = check_episode_layout(layout, self._layout, info.episode_id)
-        self._pending[info.episode_id] = (journal, info, layout)
+    def _add_pending(
+        self, journal: Path, info: EpisodeInfo, layout: Layout, scan: JournalScan | None = None
+    ) -> None:
+        if layout is not self._layout:
+            self._layout = check_episode_layout(layout, self._layout, info.episode_id)
+        self._pending[info.episode_id] = (journal, info, layout, scan)
         self._pending_bytes += journal.stat().st_size
 
     # Writing ----------------------------------------------------------------
@@ -217,7 +225,8 @@ class Hdf5DatasetWriter(StoreWriter):
         return target
 
     def _sink(self, target: Path) -> JournalSink:
-        return JournalSink(target, self.compression_level)
+        self._open_sink = JournalSink(target, self.compression_level)
+        return self._open_sink
 
     def _layout_hint(self) -> Layout | None:
         return self._layout
@@ -225,14 +234,15 @@ class Hdf5DatasetWriter(StoreWriter):
     def _keep(self, info: EpisodeInfo, target: Path, layout: Layout) -> None:
         # No merge here: a recording loop must not wait on one between episodes. The
         # journal is as safe as the main file; close() (or merge()) folds it in.
-        self._add_pending(target, _located(info), layout)
+        sink, self._open_sink = self._open_sink, None
+        self._add_pending(target, _located(info), layout, sink.scan if sink else None)
 
     def _journal_episode(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
         info = _located(info_of_episode(episode, episode.checksum(), ""))
-        write_journal(target, episode, layout, info, self.compression_level, self._syncer)
+        scan = write_journal(target, episode, layout, info, self.compression_level, self._syncer)
         self._syncer.add_dir(self._jdir)
-        self._add_pending(target, info, layout)
+        self._add_pending(target, info, layout, scan)
         return info
 
     def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
@@ -250,8 +260,8 @@ class Hdf5DatasetWriter(StoreWriter):
         if not self._pending:
             return
         sources = []
-        for journal, info, layout in self._pending.values():
-            js = scan_journal(journal)
+        for journal, info, layout, known in self._pending.values():
+            js = known or scan_journal(journal)
             if js.end is None or js.damage:
                 raise IntegrityError(
                     f"Expected a finished journal file {journal.name}, got "
@@ -259,6 +269,7 @@ class Hdf5DatasetWriter(StoreWriter):
                 )
             sources.append(Source(info, layout, js.batches(deflated_rows=True), journal))
         merge_into(self.path, sources)
+        self._syncer.forget({src.journal for src in sources if src.journal is not None})
         for src in sources:
             self._main_ids.add(src.info.episode_id)
             if src.journal is not None:  # in the main file now: readers skip it till it goes
@@ -275,7 +286,7 @@ class Hdf5DatasetWriter(StoreWriter):
             self._main_ids -= main
         for eid in episode_ids:
             if eid in self._pending:
-                journal, _, _ = self._pending.pop(eid)
+                journal = self._pending.pop(eid)[0]
                 with contextlib.suppress(FileNotFoundError):
                     self._pending_bytes -= journal.stat().st_size
                     journal.unlink()

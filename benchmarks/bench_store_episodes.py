@@ -1,0 +1,200 @@
+"""What short episodes cost the store: per episode, at close, and beside Minari on Hopper.
+
+Three measurements, in one run:
+
+- ``short``: ``--episodes`` episodes of 20 steps (11-float observations, 3-float
+  actions, one channel) streamed through ``begin_episode``/``step``/``finish``
+  into each backend; ms per episode while the writer is open, seconds to close
+  it (the hdf5 merge included) and ms per episode in all.
+- ``merge``: the hdf5 merge of ``--merge-episodes`` such episodes into files
+  that already hold 1x and 4x ``--episodes`` episodes; ms per merged episode
+  for each, and their ratio (1.0: the merge does not grow with the file).
+- ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
+  Hopper-v5 (about 22 steps each) in alternating rounds: the bare env loop, the
+  loop writing to demokit (mcap, hdf5), and the loop under Minari's
+  ``DataCollector`` with ``create_dataset`` at the end. ``ratio`` is the bare
+  loop's time over each one's (1.0: writing costs nothing); ``vs_minari`` is a
+  backend's ratio over Minari's (the target: at least 2).
+
+The load average is printed with the results: times vary across machines and
+with other load, the ratios less. Needs the ``mujoco`` and ``minari`` extras
+for the Hopper part (it is skipped, and says so, without them).
+
+Run: ``python benchmarks/bench_store_episodes.py [--episodes 3000] [--hopper-episodes 300]``;
+prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TASK = "demokit/bench-v0"
+STEPS = 20
+
+
+def write_short(path: Path, backend: str, first: int, count: int) -> tuple[float, float]:
+    """Stream ``count`` 20-step episodes; returns (seconds while open, seconds to close)."""
+    from demokit.datasets import EpisodeMetadata, open_writer
+
+    rng = np.random.default_rng(first)
+    obs = rng.normal(size=(STEPS + 1, 11))
+    act = rng.uniform(-1, 1, (STEPS, 3))
+    w = open_writer(path, TASK, backend=backend)
+    t0 = time.perf_counter()
+    for e in range(first, first + count):
+        ep = w.begin_episode(EpisodeMetadata(f"ep-{e:06d}", TASK), obs[0])
+        for t in range(STEPS):
+            ep.step(act[t], obs[t + 1], 1.0, 0.5, False, t == STEPS - 1, channels={"x": float(t)})
+        ep.finish()
+    t1 = time.perf_counter()
+    w.close()
+    return t1 - t0, time.perf_counter() - t1
+
+
+def short_case(tmp: Path, episodes: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for backend in ("mcap", "hdf5"):
+        path = tmp / ("short.h5" if backend == "hdf5" else "short")
+        open_s, close_s = write_short(path, backend, 0, episodes)
+        out[backend] = {
+            "episodes": episodes,
+            "ms_per_episode_open": round(1e3 * open_s / episodes, 3),
+            "close_s": round(close_s, 3),
+            "ms_per_episode_in_all": round(1e3 * (open_s + close_s) / episodes, 3),
+        }
+    return out
+
+
+def merge_case(tmp: Path, base: int, merged: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for scale in (1, 4):
+        path = tmp / f"merge-{scale}.h5"
+        write_short(path, "hdf5", 0, base * scale)
+        _, close_s = write_short(path, "hdf5", base * scale, merged)
+        out[f"file_of_{base * scale}_episodes"] = {
+            "file_mb": round(path.stat().st_size / 1e6, 2),
+            "ms_per_merged_episode": round(1e3 * close_s / merged, 3),
+        }
+    small, big = (v["ms_per_merged_episode"] for v in out.values())
+    out["growth_4x_file"] = round(big / small, 2) if small else None
+    return out
+
+
+def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
+    try:
+        import gymnasium as gym
+        import minari  # noqa: F401
+        from minari import DataCollector
+
+        gym.make("Hopper-v5").close()
+    except Exception as exc:  # the mujoco or minari extra is missing
+        return {"skipped": f"{type(exc).__name__}: {exc}"}
+    from demokit.datasets import EpisodeMetadata, open_writer
+
+    def loop(env: Any, seed: int, writer: Any = None) -> int:
+        steps = 0
+        env.action_space.seed(seed)
+        for k in range(episodes):
+            obs, _ = env.reset(seed=seed + k)
+            ep = None
+            if writer is not None:
+                meta = EpisodeMetadata(f"ep-{k:06d}", TASK, seed=seed + k)
+                ep = writer.begin_episode(meta, obs)
+            while True:
+                action = env.action_space.sample()
+                obs, reward, terminated, truncated, _ = env.step(action)
+                steps += 1
+                if ep is not None:
+                    ep.step(action, obs, float(reward), float(reward), terminated, truncated)
+                if terminated or truncated:
+                    break
+            if ep is not None:
+                ep.finish()
+        return steps
+
+    def bare() -> int:
+        env = gym.make("Hopper-v5")
+        try:
+            return loop(env, 0)
+        finally:
+            env.close()
+
+    def demokit(backend: str, k: int) -> int:
+        path = tmp / (f"hopper-{k}.h5" if backend == "hdf5" else f"hopper-{k}")
+        env = gym.make("Hopper-v5")
+        try:
+            with open_writer(path, TASK, backend=backend) as w:
+                return loop(env, 0, w)
+        finally:
+            env.close()
+
+    def with_minari(k: int) -> int:
+        os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari-{k}")
+        env = DataCollector(gym.make("Hopper-v5"))
+        try:
+            steps = loop(env, 0)
+            env.create_dataset(dataset_id=f"bench/hopper-{k}-v0", algorithm_name="random")
+            return steps
+        finally:
+            env.close()
+
+    times: dict[str, list[float]] = {"bare": [], "mcap": [], "hdf5": [], "minari": []}
+    steps = 0
+    for k in range(rounds):
+        for name in times:
+            t = time.perf_counter()
+            if name == "bare":
+                steps = bare()
+            elif name == "minari":
+                with_minari(k)
+            else:
+                demokit(name, k)
+            times[name].append(time.perf_counter() - t)
+    median = {name: statistics.median(v) for name, v in times.items()}
+    out: dict[str, Any] = {
+        "episodes": episodes,
+        "steps_per_episode": round(steps / episodes, 1),
+        "rounds": rounds,
+    }
+    for name, t in median.items():
+        out[name] = {"s": round(t, 3), "ratio": round(median["bare"] / t, 3)}
+    for name in ("mcap", "hdf5"):
+        out[name]["vs_minari"] = round(out[name]["ratio"] / out["minari"]["ratio"], 2)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=3000, help="episodes of the short case")
+    parser.add_argument("--merge-episodes", type=int, default=300, help="episodes merged")
+    parser.add_argument("--hopper-episodes", type=int, default=300)
+    parser.add_argument("--rounds", type=int, default=3, help="alternating Hopper rounds")
+    args = parser.parse_args()
+    load_before = os.getloadavg()[0]
+    tmp = Path(tempfile.mkdtemp(prefix="bench-store-episodes-"))
+    try:
+        results = {
+            "benchmark": "store_episodes",
+            "cpu_count": os.cpu_count(),
+            "short": short_case(tmp, args.episodes),
+            "merge": merge_case(tmp, args.episodes // 4, args.merge_episodes),
+            "hopper": hopper_case(tmp, args.hopper_episodes, args.rounds),
+            "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+        }
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
