@@ -11,8 +11,8 @@ Three measurements, in one run:
   for each, and their ratio (1.0: the merge does not grow with the file).
 - ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
   Hopper-v5 (about 22 steps each) in alternating rounds: the bare env loop, the
-  loop writing to demokit (mcap, hdf5), and the loop under Minari's
-  ``DataCollector`` with ``create_dataset`` at the end. ``ratio`` is the bare
+  loop writing to demokit (mcap, hdf5), and the loop keeping each episode
+  for Minari, which writes them all with ``create_dataset_from_buffers``. ``ratio`` is the bare
   loop's time over each one's (1.0: writing costs nothing); ``vs_minari`` is a
   backend's ratio over Minari's (the target: at least 2).
 
@@ -94,7 +94,6 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
     try:
         import gymnasium as gym
         import minari  # noqa: F401
-        from minari import DataCollector
 
         gym.make("Hopper-v5").close()
     except Exception as exc:  # the mujoco or minari extra is missing
@@ -122,44 +121,78 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
                 ep.finish()
         return steps
 
-    def bare() -> int:
-        env = gym.make("Hopper-v5")
-        try:
-            return loop(env, 0)
-        finally:
-            env.close()
+    def bare(env: Any, k: int) -> int:
+        return loop(env, 0)
 
-    def demokit(backend: str, k: int) -> int:
+    def demokit(backend: str, env: Any, k: int) -> int:
         path = tmp / (f"hopper-{k}.h5" if backend == "hdf5" else f"hopper-{k}")
-        env = gym.make("Hopper-v5")
-        try:
-            with open_writer(path, TASK, backend=backend) as w:
-                return loop(env, 0, w)
-        finally:
-            env.close()
+        with open_writer(path, TASK, backend=backend) as w:
+            return loop(env, 0, w)
 
-    def with_minari(k: int) -> int:
+    def with_minari(env: Any, k: int) -> int:
+        """The loop keeping each episode in lists, then Minari writing them all.
+
+        (Minari's ``DataCollector`` needs jax, which its ``create`` extra adds; its
+        buffers and ``create_dataset_from_buffers`` write the same files without.)
+        """
+        from minari import create_dataset_from_buffers
+        from minari.data_collector import EpisodeBuffer
+
         os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari-{k}")
-        env = DataCollector(gym.make("Hopper-v5"))
-        try:
-            steps = loop(env, 0)
-            env.create_dataset(dataset_id=f"bench/hopper-{k}-v0", algorithm_name="random")
-            return steps
-        finally:
-            env.close()
+        buffers = []
+        steps = 0
+        env.action_space.seed(0)
+        for e in range(episodes):
+            obs, _ = env.reset(seed=e)
+            observations, actions, rewards, terms, truncs = [obs], [], [], [], []
+            while True:
+                action = env.action_space.sample()
+                obs, reward, terminated, truncated, _ = env.step(action)
+                steps += 1
+                observations.append(obs)
+                actions.append(action)
+                rewards.append(reward)
+                terms.append(terminated)
+                truncs.append(truncated)
+                if terminated or truncated:
+                    break
+            buffers.append(
+                EpisodeBuffer(
+                    seed=e,
+                    observations=np.asarray(observations),
+                    actions=np.asarray(actions),
+                    rewards=np.asarray(rewards, np.float64),
+                    terminations=np.asarray(terms, bool),
+                    truncations=np.asarray(truncs, bool),
+                    infos={},
+                )
+            )
+        create_dataset_from_buffers(
+            f"bench/hopper-{k}-v0",
+            buffers,
+            env=env.spec,
+            eval_env=env.spec,
+            algorithm_name="random",
+            description="random actions",
+        )
+        return steps
 
     times: dict[str, list[float]] = {"bare": [], "mcap": [], "hdf5": [], "minari": []}
     steps = 0
-    for k in range(rounds):
-        for name in times:
-            t = time.perf_counter()
-            if name == "bare":
-                steps = bare()
-            elif name == "minari":
-                with_minari(k)
-            else:
-                demokit(name, k)
-            times[name].append(time.perf_counter() - t)
+    env = gym.make("Hopper-v5")  # made once: its start-up is no part of writing
+    try:
+        for k in range(rounds):
+            for name in times:
+                t = time.perf_counter()
+                if name == "bare":
+                    steps = bare(env, k)
+                elif name == "minari":
+                    with_minari(env, k)
+                else:
+                    demokit(name, env, k)
+                times[name].append(time.perf_counter() - t)
+    finally:
+        env.close()
     median = {name: statistics.median(v) for name, v in times.items()}
     out: dict[str, Any] = {
         "episodes": episodes,
