@@ -398,23 +398,13 @@ def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult:
 
     if config.out is not None:
         check_output(config.out, "--out", folder=False)
-    bar: Any = None
-    report: Callable[[int, int], None] | None = None
-    if progress:
-        from demokit._progress import make_progress
+    from demokit._progress import Bar
 
-        bar = make_progress()
-        bar.__enter__()
-        tid = bar.add_task(f"optimum {config.task}", total=_horizon(config), status="")
-
-        def report(done: int, total: int) -> None:
-            bar.update(tid, completed=done, status=f"{config.positions}x{config.velocities}")
-
-    try:
-        solution = solve(config, report)
-    finally:
-        if bar is not None:
-            bar.__exit__(None, None, None)
+    grid = f"{config.positions}x{config.velocities}"
+    with Bar(f"optimum {config.task}", _horizon(config), enabled=progress) as bar:
+        solution = solve(
+            config, (lambda done, _total: bar.update(done, status=grid)) if progress else None
+        )
     if config.out is not None:
         path = save_optimum(config.out, solution, config)
         result = evaluate(path, config.episodes, config.seed, save=True, progress=progress)
