@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -235,3 +237,14 @@ def test_sb3_settings_with_an_unknown_class_are_refused() -> None:
         encode_settings({"activation_fn": dict})
     with pytest.raises(PolicyError, match="Expected a class in"):
         decode_settings({"activation_fn": {"$class": "os.system"}})
+
+
+@pytest.mark.parametrize("algo", ["tileq", "sarsa", "ppo"])
+def test_unknown_algorithm_settings_are_one_line(algo: str, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = str(tmp_path / "b.pt")
+    argv = ["baseline", "mountaincar-rr", "--algo", algo, "--out", out]
+    assert main([*argv, "--set", "bogus=1"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "got ['bogus']" in err and "Traceback" not in err
+    assert main([*argv, "--set", "seed=3"]) == 1  # the seed has its own option
+    assert not (tmp_path / "b.pt").exists()

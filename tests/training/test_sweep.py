@@ -239,3 +239,23 @@ def test_cli_sweep_prints_the_table(mc_dataset: Path, tmp_path: Path, capsys) ->
     assert "exact q-quantilizer" in printed and "impl. loss −I" in printed
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["cell"] for r in rows] == ["q1-s0"]
+
+
+def test_a_failed_cell_stops_the_other_workers(mc_dataset: Path, tmp_path: Path) -> None:
+    import multiprocessing as mp
+
+    from demokit.training.sweep import SweepError
+
+    out = tmp_path / "f"
+    cfg = tiny(
+        mc_dataset,
+        out,
+        qs=(1.0,),
+        workers=2,
+        fit_options={"steps": 200_000, "val_fraction": 0.0},  # far longer than the failure
+        baseline_options={"bogus": 1},
+    )
+    with pytest.raises(SweepError, match="cell sarsa-s0 failed: Expected sarsa settings"):
+        sweep(cfg)
+    assert not (out / "cells" / "q1-s0.json").exists()  # stopped, not left to finish
+    assert mp.active_children() == []

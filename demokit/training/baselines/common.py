@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -128,15 +129,6 @@ def train_baseline(config: BaselineConfig) -> Path:
     return _train_sb3(config)
 
 
-def _train_tileq(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.tileq import TileQConfig, save_tileq, train_tileq
-
-    tc = TileQConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
-    with episode_progress(config, tc.episodes) as report:
-        result = train_tileq(tc, progress=report)
-    return save_tileq(config.path, result, tc)
-
-
 PolicyT = TypeVar("PolicyT")
 
 
@@ -175,10 +167,46 @@ def episode_progress(
         )
 
 
+ConfigT = TypeVar("ConfigT")
+
+
+def algo_config(
+    cls: type[ConfigT],
+    config: BaselineConfig,
+    fixed: Mapping[str, Any],
+    defaults: Mapping[str, Any] | None = None,
+) -> ConfigT:
+    """An algorithm's own config: ``fixed`` settings, ``defaults``, then ``config.options``.
+
+    Raises:
+        ConfigError: For an option the algorithm's config does not have, or one that
+            is set through the baseline's own fields (task, steps, seed).
+    """
+    allowed = sorted({f.name for f in dataclasses.fields(cls)} - set(fixed))  # type: ignore[arg-type]
+    unknown = sorted(set(config.options) - set(allowed))
+    if unknown:
+        raise ConfigError(
+            f"Expected {config.algo} settings among {allowed}, got {unknown}; "
+            "set the task, budget and seed with their own options"
+        )
+    return cls(**{**(defaults or {}), **config.options, **fixed})
+
+
+def _train_tileq(config: BaselineConfig) -> Path:
+    from demokit.training.baselines.tileq import TileQConfig, save_tileq, train_tileq
+
+    fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
+    tc = algo_config(TileQConfig, config, fixed)
+    with episode_progress(config, tc.episodes) as report:
+        result = train_tileq(tc, progress=report)
+    return save_tileq(config.path, result, tc)
+
+
 def _train_sarsa(config: BaselineConfig) -> Path:
     from demokit.training.baselines.sarsa import SarsaConfig, save_sarsa, train_sarsa
 
-    sc = SarsaConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
+    fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
+    sc = algo_config(SarsaConfig, config, fixed)
     with episode_progress(config, sc.episodes) as report:
         result = train_sarsa(sc, progress=report)
     return save_sarsa(config.path, result, sc)
@@ -187,15 +215,8 @@ def _train_sarsa(config: BaselineConfig) -> Path:
 def _train_rollout(config: BaselineConfig) -> Path:
     from demokit.training.baselines.rollout import RolloutConfig, preview, save_rollout
 
-    try:
-        rc = RolloutConfig(
-            task=config.task, seed=config.seed, preview_steps=config.steps, **config.options
-        )
-    except TypeError as exc:
-        raise ConfigError(
-            f"Expected rollout settings among {sorted(RolloutConfig.__dataclass_fields__)}, "
-            f"got {sorted(config.options)}"
-        ) from exc
+    fixed = {"task": config.task, "seed": config.seed, "preview_steps": config.steps}
+    rc = algo_config(RolloutConfig, config, fixed)
     from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS
 
     total = rc.preview_steps or DEFAULT_PREVIEW_STEPS
@@ -209,13 +230,8 @@ def _train_rollout(config: BaselineConfig) -> Path:
 def _train_sb3(config: BaselineConfig) -> Path:
     from demokit.training.baselines.sb3 import SB3Config, save_sb3, train_sb3
 
-    sc = SB3Config(
-        algo=str(config.algo),
-        task=config.task,
-        steps=config.steps,
-        seed=config.seed,
-        **{"device": config.device, **config.options},
-    )
+    fixed = {"algo": config.algo, "task": config.task, "steps": config.steps, "seed": config.seed}
+    sc = algo_config(SB3Config, config, fixed, defaults={"device": config.device})
     result = train_sb3(sc, progress=config.progress)
     return save_sb3(config.path, result)
 
@@ -225,6 +241,7 @@ __all__ = [
     "DEFAULT_ALGO",
     "BaselineConfig",
     "EpisodicResult",
+    "algo_config",
     "default_algo",
     "discrete_box_task",
     "episode_progress",
