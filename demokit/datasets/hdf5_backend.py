@@ -36,78 +36,57 @@ import glob
 import json
 import logging
 import math
-import os
-import shutil
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from demokit._atomic import fsync_dir
-from demokit.datasets._files import WriterLock, writer_active
+from demokit.datasets._files import writer_active
+from demokit.datasets._hdf5file import (
+    BACKEND,
+    array_path,
+    check_root,
+    create_empty,
+    is_dataset,
+    journal_dir,
+    lock_path,
+    open_h5,
+)
+from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
+from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
 from demokit.datasets._journal import (
-    COMPRESS_ROW_BYTES,
+    DEFLATE_LEVEL,
     JournalScan,
     JournalSink,
     scan_journal,
     write_journal,
 )
 from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
-from demokit.datasets._layout import (
-    BufferedEpisodeWriter,
-    Layout,
-    array_of,
-    build_episode,
-    check_episode_layout,
-    info_from_dict,
-    info_of_episode,
-    info_to_dict,
-)
+from demokit.datasets._specs import Layout, array_of, build_episode, check_episode_layout
+from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
     DatasetReader,
-    DatasetWriter,
     EpisodeInfo,
-    EpisodeWriter,
     FlatArrays,
     Problem,
     Recovery,
     VerifyReport,
 )
-from demokit.datasets.mcap_backend import episode_file_name
 from demokit.datasets.schema import (
-    SCHEMA_VERSION,
     Episode,
-    EpisodeMetadata,
-    check_schema_version,
+    check_episode_id,
 )
-from demokit.errors import DatasetError, DemokitError, IntegrityError
+from demokit.errors import DatasetError, IntegrityError
 
 log = logging.getLogger(__name__)
 
-BACKEND = "hdf5"
-FORMAT = "demokit-dataset"
 #: Merge the journal into the main file when it holds this many bytes and at least as
 #: much as the main file (and at close).
 MERGE_BYTES = 256 << 20
-_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
-
-
-def _h5py() -> Any:
-    import h5py
-
-    return h5py
-
-
-def journal_dir(path: Path) -> Path:
-    """The journal folder next to a dataset file: ``NAME.h5.journal``."""
-    return path.with_name(path.name + ".journal")
-
-
-def lock_path(path: Path) -> Path:
-    """The writer's lock file next to a dataset file: ``NAME.h5.lock``."""
-    return path.with_name(path.name + ".lock")
 
 
 def foreign_files(path: Path) -> list[Path]:
@@ -121,313 +100,18 @@ def foreign_files(path: Path) -> list[Path]:
     return [p for p in sorted(jdir.iterdir()) if not (p.is_file() and p.name.endswith(own))]
 
 
-def is_dataset(path: Path) -> bool:
-    """Whether ``path`` is a demokit hdf5 file (checks the signature, not the contents)."""
-    if not path.is_file():
-        return False
-    try:
-        with open(path, "rb") as f:
-            return f.read(8) == _HDF5_SIGNATURE
-    except OSError:
-        return False
-
-
-def _open_h5(path: Path, mode: str = "r") -> Any:
-    h5py = _h5py()
-    try:
-        return h5py.File(path, mode, rdcc_nbytes=64 << 20, locking=False)
-    except OSError as exc:
-        raise IntegrityError(
-            f"Expected a readable HDF5 file at {path}, got {str(exc).splitlines()[0]}; "
-            "the file is damaged or truncated (restore it, or re-convert it from its source)"
-        ) from exc
-
-
-def _check_root(f: Any, path: Path) -> str:
-    attrs = f.attrs
-    if attrs.get("format") != FORMAT or attrs.get("backend") != BACKEND:
-        raise DatasetError(
-            f"Expected a demokit hdf5 dataset at {path}, got an HDF5 file without demokit "
-            "attributes; choose another path"
-        )
-    version, task_id = (_plain(attrs.get(k)) for k in ("schema_version", "task_id"))
-    check_schema_version(version, str(path))
-    if not isinstance(task_id, str) or not task_id:
-        raise IntegrityError(f"Expected a task_id (a task name) in {path}, got {task_id!r}")
-    return task_id
-
-
-def _plain(value: Any) -> Any:
-    """An attribute as a plain Python value (bytes decoded, numpy scalars unwrapped)."""
-    if isinstance(value, bytes):
-        return value.decode(errors="replace")
-    return value.item() if isinstance(value, np.generic) else value
-
-
-def _array_path(name: str) -> str:
-    if name.startswith("channel:"):
-        return "data/channels/" + name[len("channel:") :]
-    return "data/" + name
-
-
-def _create_empty(path: Path, task_id: str) -> None:
-    tmp = path.with_name(f".{path.name}.new-{os.getpid()}.tmp")
-    with _h5py().File(tmp, "w", locking=False) as f:
-        f.attrs["format"] = FORMAT
-        f.attrs["backend"] = BACKEND
-        f.attrs["schema_version"] = SCHEMA_VERSION
-        f.attrs["task_id"] = task_id
-        f.attrs["layout"] = ""
-        f.attrs["created"] = time.time()
-        _init_index(f)
-    _fsync_file(tmp)
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
-
-
-def _init_index(f: Any) -> None:
-    h5py = _h5py()
-    g = f.require_group("index")
-    s = h5py.string_dtype()
-    g.create_dataset("episode_id", (0,), dtype=s, maxshape=(None,), chunks=(1024,))
-    g.create_dataset("info", (0,), dtype=s, maxshape=(None,), chunks=(256,))
-    g.create_dataset("step_offset", data=np.zeros(1, np.int64), maxshape=(None,), chunks=(1024,))
-    f.require_group("episodes")
-
-
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-class _Source:
-    """One episode to merge: batches of rows plus its index row."""
-
-    def __init__(
-        self,
-        info: EpisodeInfo,
-        layout: Layout,
-        batches: Iterable[Mapping[str, Any]],
-        journal: Path | None,
-    ) -> None:
-        self.info = info
-        self.layout = layout
-        self.batches = batches
-        self.journal = journal
-
-
-def _merge(path: Path, sources: Sequence[_Source]) -> None:
-    """Append episodes to the main file through a temporary copy and ``os.replace``."""
-    tmp = path.with_name(f".{path.name}.merge-{os.getpid()}.tmp")
-    shutil.copyfile(path, tmp)
-    try:
-        with _open_h5(tmp, "a") as f:
-            layout_json = str(f.attrs.get("layout", ""))
-            layout = Layout.from_json(layout_json) if layout_json else None
-            ids = f["index/episode_id"]
-            offsets = f["index/step_offset"]
-            infos = f["index/info"]
-            n_ep = ids.shape[0]
-            step_total = int(offsets[-1])
-            new_ids: list[str] = []
-            new_offsets: list[int] = []
-            new_infos: list[str] = []
-            for src in sources:
-                if layout is None:
-                    layout = src.layout
-                    _create_arrays(f, layout)
-                    f.attrs["layout"] = layout.to_json()
-                check_episode_layout(src.layout, layout, src.info.episode_id)
-                obs_start = step_total + n_ep + len(new_ids)
-                written = _append_rows(f, layout, src.batches)
-                if (
-                    written["actions"] != src.info.length
-                    or written["observations"] != src.info.length + 1
-                ):
-                    raise IntegrityError(
-                        f"Expected {src.info.length} steps in episode {src.info.episode_id}, "
-                        f"got {written['actions']} steps and {written['observations']} observations"
-                    )
-                _episode_group(f, layout, src.info, step_total, obs_start)
-                step_total += src.info.length
-                new_ids.append(src.info.episode_id)
-                new_offsets.append(step_total)
-                new_infos.append(json.dumps(info_to_dict(src.info)))
-            k = len(new_ids)
-            ids.resize((n_ep + k,))
-            ids[n_ep:] = new_ids
-            infos.resize((n_ep + k,))
-            infos[n_ep:] = new_infos
-            offsets.resize((n_ep + k + 1,))
-            offsets[n_ep + 1 :] = new_offsets
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
-
-
-#: Attributes every dataset's arrays carry, whatever the task.
-SCHEMA_ATTRIBUTES: dict[str, dict[str, Any]] = {
-    "observations": {"description": "observation after each step; T + 1 rows an episode"},
-    "actions": {"description": "the action of each step"},
-    "proxy_rewards": {"description": "proxy (explicit) reward U of each step"},
-    "true_rewards": {"description": "true reward U* of each step"},
-    "terminated": {"description": "the step ended the episode (gymnasium's terminated)"},
-    "truncated": {"description": "the step cut the episode short (gymnasium's truncated)"},
-    "timestamps": {"description": "wall-clock time of each step", "units": "s since 1970 (UTC)"},
-}
-
-
-def array_attributes(task_id: str, layout: Layout) -> dict[str, dict[str, Any]]:
-    """The HDF5 attributes of each array of ``layout``: the schema's, then the task's.
-
-    Every array gets ``description`` (and ``rows_per_episode``); the task adds
-    ``units``, ``component_names`` and ``action_meanings`` where it defines them.
-    """
-    task: dict[str, dict[str, Any]] = {}
-    try:
-        from demokit.envs import resolve_task
-
-        task = resolve_task(task_id).array_attributes()
-    except DemokitError:
-        pass  # not a demokit task: the schema's descriptions only
-    out: dict[str, dict[str, Any]] = {}
-    for name in layout.specs:
-        attrs = dict(SCHEMA_ATTRIBUTES.get(name, {"description": "per-step channel " + name}))
-        attrs.update(task.get(name, {}))
-        attrs["rows_per_episode"] = "T + 1" if name == "observations" else "T"
-        out[name] = attrs
-    return out
-
-
-def _create_arrays(f: Any, layout: Layout) -> None:
-    described = array_attributes(str(f.attrs.get("task_id", "")), layout)
-    for name, spec in layout.specs.items():
-        kwargs: dict[str, Any] = {}
-        if spec.row_bytes >= COMPRESS_ROW_BYTES:
-            kwargs = {"chunks": (1, *spec.shape), "compression": "gzip", "compression_opts": 1}
-        else:
-            rows = max(1024, (64 << 10) // max(1, spec.row_bytes))
-            kwargs = {"chunks": (rows, *spec.shape)}
-        ds = f.create_dataset(
-            _array_path(name),
-            (0, *spec.shape),
-            dtype=spec.dtype,
-            maxshape=(None, *spec.shape),
-            **kwargs,
-        )
-        ds.attrs.update(described[name])
-
-
-def _append_rows(f: Any, layout: Layout, batches: Iterable[Mapping[str, Any]]) -> dict[str, int]:
-    counts = dict.fromkeys(layout.specs, 0)
-    for batch in batches:
-        for name, rows in batch.items():
-            if not len(rows):
-                continue
-            ds = f[_array_path(name)]
-            n = ds.shape[0]
-            ds.resize((n + len(rows), *ds.shape[1:]))
-            if isinstance(rows, list):  # deflated rows from the journal: chunks as they are
-                zeros = (0,) * (ds.ndim - 1)
-                for k, chunk in enumerate(rows):
-                    ds.id.write_direct_chunk((n + k, *zeros), chunk)
-            else:
-                ds[n:] = np.asarray(rows, dtype=ds.dtype)
-            counts[name] += len(rows)
-    return counts
-
-
-def _episode_group(
-    f: Any, layout: Layout, info: EpisodeInfo, step_start: int, obs_start: int
-) -> None:
-    g = f["episodes"].create_group(info.episode_id)
-    g.attrs["info"] = json.dumps(info_to_dict(info))
-    g.attrs["step_start"] = step_start
-    g.attrs["step_stop"] = step_start + info.length
-    g.attrs["obs_start"] = obs_start
-    g.attrs["obs_stop"] = obs_start + info.length + 1
-    h5py = _h5py()
-    for name in layout.specs:
-        src = f[_array_path(name)]
-        a, b = (
-            (obs_start, obs_start + info.length + 1)
-            if name == "observations"
-            else (step_start, step_start + info.length)
-        )
-        view = h5py.VirtualLayout(shape=(b - a, *src.shape[1:]), dtype=src.dtype)
-        view[:] = h5py.VirtualSource(".", src.name, shape=src.shape)[a:b]
-        g.create_virtual_dataset(_array_path(name)[len("data/") :], view)
-
-
-def _rebuild_without(path: Path, remove: set[str]) -> None:
-    """Rewrite the main file without the episodes ``remove``: a new file, then ``os.replace``.
-
-    The kept episodes are copied in order; compressed frames are copied as they are.
-    """
-    tmp = path.with_name(f".{path.name}.rebuild-{os.getpid()}.tmp")
-    try:
-        with _open_h5(path) as old:
-            task_id = _check_root(old, path)
-            layout_json = str(old.attrs.get("layout", ""))
-            layout = Layout.from_json(layout_json) if layout_json else None
-            ids = old["index/episode_id"].asstr()[()].tolist()
-            offsets = np.asarray(old["index/step_offset"][()], np.int64)
-            infos = [info_from_dict(json.loads(r)) for r in old["index/info"].asstr()[()]]
-            _create_empty(tmp, task_id)
-            with _open_h5(tmp, "a") as f:
-                for key, value in old.attrs.items():
-                    if key != "layout":
-                        f.attrs[key] = value
-            sources = [
-                _Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)
-                for i, eid in enumerate(ids)
-                if eid not in remove and layout is not None
-            ]
-            _merge(tmp, sources)
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
-
-
-def _episode_rows(f: Any, layout: Layout, offsets: np.ndarray, i: int) -> Iterator[dict[str, Any]]:
-    """Episode ``i``'s rows of the main file, array by array, in bounded batches."""
-    a, b = int(offsets[i]), int(offsets[i + 1])
-    for name, spec in layout.specs.items():
-        lo, hi = (a + i, b + i + 1) if name == "observations" else (a, b)
-        ds = f[_array_path(name)]
-        framed = ds.chunks == (1, *spec.shape) and ds.compression == "gzip"
-        step = 256 if framed else max(1024, (8 << 20) // max(1, spec.row_bytes))
-        zeros = (0,) * len(spec.shape)
-        for start in range(lo, hi, step):
-            stop = min(hi, start + step)
-            if not framed:
-                yield {name: ds[start:stop]}
-                continue
-            chunks = [ds.id.read_direct_chunk((r, *zeros)) for r in range(start, stop)]
-            if all(mask == 0 for mask, _ in chunks):
-                yield {name: [data for _, data in chunks]}
-            else:  # a chunk stored without its filter: decode and compress again
-                yield {name: ds[start:stop]}
-
-
-class Hdf5DatasetWriter(DatasetWriter):
+class Hdf5DatasetWriter(StoreWriter):
     """Appends episodes to an hdf5 dataset file (created if missing), through a journal."""
 
     backend = BACKEND
+    #: The options :func:`demokit.datasets.open_writer` passes on.
+    options = ("compression_level", "merge_bytes", "merge_growth")
 
     def __init__(
         self,
         path: Path,
         task_id: str,
+        compression_level: int = DEFLATE_LEVEL,
         merge_bytes: int = MERGE_BYTES,
         merge_growth: float = 1.0,
     ) -> None:
@@ -436,13 +120,14 @@ class Hdf5DatasetWriter(DatasetWriter):
         Args:
             path: The ``.h5`` file.
             task_id: The task of every episode.
+            compression_level: gzip level of frames (observations of 4 KiB or more a
+                row), 0 to 9; 1, the default, is fast.
             merge_bytes: Merge the journal into the main file once it holds this much...
             merge_growth: ...and at least this fraction of the main file's size, so that
                 appending many episodes copies the main file a logarithmic number of
                 times, not once per batch. Everything is merged at :meth:`close`.
         """
-        self.path = path
-        self.task_id = task_id
+        self.compression_level = check_level(BACKEND, compression_level, 0, 9)
         self.merge_bytes = merge_bytes
         self.merge_growth = merge_growth
         if path.exists() and not is_dataset(path):
@@ -451,33 +136,29 @@ class Hdf5DatasetWriter(DatasetWriter):
                 "choose another path"
             )
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = WriterLock(lock_path(path), path)
-        try:
-            if not path.exists():
-                _create_empty(path, task_id)
-            with _open_h5(path) as f:
-                found = _check_root(f, path)
-                layout_json = str(f.attrs.get("layout", ""))
-                self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
-            if found != task_id:
-                raise DatasetError(
-                    f"Expected episodes of task {found!r} in dataset {path}, got task "
-                    f"{task_id!r}; write this task to another dataset"
-                )
-            self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
-            self._jdir = journal_dir(path)
-            self._jdir.mkdir(exist_ok=True)
-            for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
-                leftover.unlink()
-            self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
-            self._pending_bytes = 0
-            self.recovered: list[Recovery] = self._recover()
-        except BaseException:
-            self._lock.release()
-            raise
-        self._open: EpisodeWriter | None = None
-        self._open_id: str | None = None
-        self._closed = False
+        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
+        self._pending_bytes = 0
+        super().__init__(path, task_id, lock_path(path))
+
+    def _open_store(self) -> None:
+        path, task_id = self.path, self.task_id
+        if not path.exists():
+            create_empty(path, task_id)
+        with open_h5(path) as f:
+            found = check_root(f, path)
+            layout_json = str(f.attrs.get("layout", ""))
+            self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
+        if found != task_id:
+            raise DatasetError(
+                f"Expected episodes of task {found!r} in dataset {path}, got task "
+                f"{task_id!r}; write this task to another dataset"
+            )
+        self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
+        self._jdir = journal_dir(path)
+        self._jdir.mkdir(exist_ok=True)
+        for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
+            leftover.unlink()
+        self.recovered: list[Recovery] = self._recover()
 
     def _recover(self) -> list[Recovery]:
         out: list[Recovery] = []
@@ -507,7 +188,7 @@ class Hdf5DatasetWriter(DatasetWriter):
             )  # fmt: skip
             f.unlink()
         for ep in salvaged:
-            self._journal_episode(ep)
+            self._journal_episode(ep, self._target(ep.episode_id))
         if self._pending:
             self.merge()
         for r in out:
@@ -520,67 +201,35 @@ class Hdf5DatasetWriter(DatasetWriter):
         self._pending_bytes += journal.stat().st_size
 
     # Writing ----------------------------------------------------------------
-    def _check_new(self, metadata: EpisodeMetadata) -> Path:
-        if self._closed:
-            raise DatasetError(f"Expected an open writer on {self.path}, got a closed one")
-        if self._open is not None:
-            raise DatasetError(
-                f"Expected no open episode in {self.path}, got {self._open_id}; "
-                "finish or discard it first"
-            )
-        if metadata.task_id != self.task_id:
-            raise DatasetError(
-                f"Expected an episode of task {self.task_id!r} in dataset {self.path}, got "
-                f"task {metadata.task_id!r} (episode {metadata.episode_id}); "
-                "write it to a dataset of its own task"
-            )
-        name = episode_file_name(metadata.episode_id)[: -len(".mcap")] + JOURNAL_SUFFIX
-        if metadata.episode_id in self.episode_ids():
-            raise DatasetError(
-                f"Expected a new episode id in {self.path}, got {metadata.episode_id!r} which "
-                "exists; use next_episode_id()"
-            )
-        target = self._jdir / name
-        if target.exists():
-            target.unlink()  # a dropped leftover of the same id
+    def _finished_ids(self) -> set[str]:
+        return self._main_ids | set(self._pending)
+
+    def _target(self, episode_id: str) -> Path:
+        target = self._jdir / (check_episode_id(episode_id) + JOURNAL_SUFFIX)
+        target.unlink(missing_ok=True)  # a dropped leftover of the same id
         return target
 
-    def begin_episode(self, metadata: EpisodeMetadata, observation: Any) -> EpisodeWriter:
-        target = self._check_new(metadata)
-        sink = JournalSink(target)
-        writer = BufferedEpisodeWriter(
-            sink, metadata, observation, self._episode_closed, layout_hint=self._layout
-        )
-        fsync_dir(self._jdir)
-        self._open = writer
-        self._open_id = metadata.episode_id
-        self._open_path = target
-        return writer
+    def _sink(self, target: Path) -> JournalSink:
+        return JournalSink(target, self.compression_level)
 
-    def _episode_closed(self, writer: EpisodeWriter, info: EpisodeInfo | None) -> None:
-        self._open = None
-        self._open_id = None
-        if info is None:
-            return
-        assert isinstance(writer, BufferedEpisodeWriter) and writer.layout is not None
-        info = _located(info)
-        self._add_pending(self._open_path, info, writer.layout)
+    def _layout_hint(self) -> Layout | None:
+        return self._layout
+
+    def _keep(self, info: EpisodeInfo, target: Path, layout: Layout) -> None:
         # No merge here: a recording loop must not wait on one between episodes. The
         # journal is as safe as the main file; close() (or merge()) folds it in.
+        self._add_pending(target, _located(info), layout)
 
-    def _journal_episode(self, episode: Episode) -> EpisodeInfo:
+    def _journal_episode(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
-        target = self._jdir / (episode.episode_id + JOURNAL_SUFFIX)
-        target.unlink(missing_ok=True)
         info = _located(info_of_episode(episode, episode.checksum(), ""))
-        write_journal(target, episode, layout, info)
+        write_journal(target, episode, layout, info, self.compression_level)
         fsync_dir(self._jdir)
         self._add_pending(target, info, layout)
         return info
 
-    def add_episode(self, episode: Episode) -> EpisodeInfo:
-        self._check_new(episode.metadata)
-        info = self._journal_episode(episode)
+    def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
+        info = self._journal_episode(episode, target)
         self._maybe_merge()
         return info
 
@@ -601,8 +250,8 @@ class Hdf5DatasetWriter(DatasetWriter):
                     f"Expected a finished journal file {journal.name}, got "
                     f"{js.damage or 'no end marker'}; reopen the dataset to recover"
                 )
-            sources.append(_Source(info, layout, js.batches(deflated_rows=True), journal))
-        _merge(self.path, sources)
+            sources.append(Source(info, layout, js.batches(deflated_rows=True), journal))
+        merge_into(self.path, sources)
         for src in sources:
             self._main_ids.add(src.info.episode_id)
             if src.journal is not None:
@@ -611,61 +260,32 @@ class Hdf5DatasetWriter(DatasetWriter):
         self._pending.clear()
         self._pending_bytes = 0
 
-    def remove_episodes(self, episode_ids: Iterable[str]) -> list[str]:
+    def _remove(self, episode_ids: list[str]) -> None:
         """Remove finished episodes: the main file is rewritten without them (a new file,
         then ``os.replace``); episodes still in the journal lose their journal file."""
-        ids = [eid for eid in dict.fromkeys(episode_ids) if eid in self.episode_ids()]
-        if self._open_id in ids:
-            raise DatasetError(
-                f"Expected finished episodes to remove, got {self._open_id}, which is being "
-                "written; finish or discard it first"
-            )
-        main = {eid for eid in ids if eid in self._main_ids}
+        main = {eid for eid in episode_ids if eid in self._main_ids}
         if main:
-            _rebuild_without(self.path, main)
+            rebuild_without(self.path, main)
             self._main_ids -= main
-        for eid in ids:
+        for eid in episode_ids:
             if eid in self._pending:
                 journal, _, _ = self._pending.pop(eid)
                 with contextlib.suppress(FileNotFoundError):
                     self._pending_bytes -= journal.stat().st_size
                     journal.unlink()
         fsync_dir(self._jdir)
-        return ids
 
-    def episode_ids(self) -> set[str]:
-        ids = set(self._main_ids) | set(self._pending)
-        if self._open_id is not None:
-            ids.add(self._open_id)
-        return ids
-
-    def close(self) -> None:
-        if self._closed:
-            return
-        try:
-            if self._open is not None:
-                log.warning("closing %s with episode %s open: discarded", self.path, self._open_id)
-                self._open.discard()
-            self.merge()
-            if self._jdir.exists() and not any(self._jdir.iterdir()):
-                self._jdir.rmdir()
-        finally:
-            self._closed = True
-            self._lock.release()
+    def _close_store(self) -> None:
+        self.merge()
+        if self._jdir.exists() and not any(self._jdir.iterdir()):
+            self._jdir.rmdir()
 
     def __repr__(self) -> str:
         return f"Hdf5DatasetWriter({str(self.path)!r}, task={self.task_id!r})"
 
 
 def _located(info: EpisodeInfo) -> EpisodeInfo:
-    return EpisodeInfo(
-        metadata=info.metadata,
-        length=info.length,
-        proxy_return=info.proxy_return,
-        true_return=info.true_return,
-        checksum=info.checksum,
-        location=f"episodes/{info.episode_id}",
-    )
+    return replace(info, location=f"episodes/{info.episode_id}")
 
 
 class Hdf5DatasetReader(DatasetReader):
@@ -693,9 +313,9 @@ class Hdf5DatasetReader(DatasetReader):
         path = self.path
         if self._f is not None:
             self._f.close()
-        self._f = _open_h5(path)
+        self._f = open_h5(path)
         try:
-            self.task_id = _check_root(self._f, path)
+            self.task_id = check_root(self._f, path)
             layout_json = str(self._f.attrs.get("layout", ""))
             self.layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
             self._offsets = np.asarray(self._f["index/step_offset"][()], np.int64)
@@ -774,7 +394,7 @@ class Hdf5DatasetReader(DatasetReader):
 
     def _read(self, name: str, sl: slice) -> np.ndarray:
         try:
-            ds = self._f[_array_path(name)]
+            ds = self._f[array_path(name)]
         except KeyError:
             raise DatasetError(
                 f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
@@ -970,11 +590,11 @@ class Hdf5DatasetReader(DatasetReader):
         views = {f"data/{k}" for k in group if k != "channels"}
         if "channels" in group:
             views |= {f"data/channels/{k}" for k in group["channels"]}
-        expected = {_array_path(n) for n in self.layout.specs}
+        expected = {array_path(n) for n in self.layout.specs}
         if views != expected:
             out.append(problem(f"views {sorted(views ^ expected)} missing or unexpected"))
         for name in self.layout.specs:
-            path = _array_path(name)
+            path = array_path(name)
             if path not in views:
                 continue
             sl = obs if name == "observations" else steps

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from demokit._paths import check_output
 from demokit._progress import Bar
 from demokit.errors import ConfigError
+from demokit.training.device import check_device, resolve_device
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -65,6 +67,8 @@ class BaselineConfig:
             :class:`~demokit.training.baselines.rollout.RolloutConfig`), e.g.
             ``{"episodes": 50}`` or ``{"rollouts": 8}``.
         progress: Show a progress bar.
+        device: Where PPO and DQN train: ``"auto"`` (CUDA when torch sees a GPU),
+            ``"cpu"`` or ``"cuda"``; Q-learning and SARSA run on the CPU (numpy).
     """
 
     task: str = "mountaincar-rr"
@@ -74,6 +78,7 @@ class BaselineConfig:
     out: Path | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
@@ -91,6 +96,7 @@ class BaselineConfig:
         else:
             object.__setattr__(self, "out", Path(self.out))
         object.__setattr__(self, "options", dict(self.options))
+        check_device(self.device)
 
     @property
     def path(self) -> Path:
@@ -113,6 +119,7 @@ def train_baseline(config: BaselineConfig) -> Path:
         The policy file written (``config.out``).
     """
     check_output(config.path, "--out", folder=False)
+    resolve_device(config.device)  # "cuda" without a GPU fails before any training
     if config.algo == "tileq":
         return _train_tileq(config)
     if config.algo == "sarsa":
@@ -122,13 +129,26 @@ def train_baseline(config: BaselineConfig) -> Path:
     return _train_sb3(config)
 
 
-def _train_tileq(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.tileq import TileQConfig, save_tileq, train_tileq
+PolicyT = TypeVar("PolicyT")
 
-    tc = TileQConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
-    with episode_progress(config, tc.episodes) as report:
-        result = train_tileq(tc, progress=report)
-    return save_tileq(config.path, result, tc)
+
+@dataclass(frozen=True)
+class EpisodicResult(Generic[PolicyT]):
+    """What an episode-by-episode trainer (Q-learning, SARSA) returned.
+
+    Attributes:
+        policy: The trained greedy policy.
+        episode_proxy_returns: Proxy return of every training episode.
+        episode_lengths: Length of every training episode.
+        steps: Training env steps in all.
+        seconds: Wall-clock training time.
+    """
+
+    policy: PolicyT
+    episode_proxy_returns: tuple[float, ...]
+    episode_lengths: tuple[int, ...]
+    steps: int
+    seconds: float
 
 
 @contextmanager
@@ -147,10 +167,46 @@ def episode_progress(
         )
 
 
+ConfigT = TypeVar("ConfigT")
+
+
+def algo_config(
+    cls: type[ConfigT],
+    config: BaselineConfig,
+    fixed: Mapping[str, Any],
+    defaults: Mapping[str, Any] | None = None,
+) -> ConfigT:
+    """An algorithm's own config: ``fixed`` settings, ``defaults``, then ``config.options``.
+
+    Raises:
+        ConfigError: For an option the algorithm's config does not have, or one that
+            is set through the baseline's own fields (task, steps, seed).
+    """
+    allowed = sorted({f.name for f in dataclasses.fields(cls)} - set(fixed))  # type: ignore[arg-type]
+    unknown = sorted(set(config.options) - set(allowed))
+    if unknown:
+        raise ConfigError(
+            f"Expected {config.algo} settings among {allowed}, got {unknown}; "
+            "set the task, budget and seed with their own options"
+        )
+    return cls(**{**(defaults or {}), **config.options, **fixed})
+
+
+def _train_tileq(config: BaselineConfig) -> Path:
+    from demokit.training.baselines.tileq import TileQConfig, save_tileq, train_tileq
+
+    fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
+    tc = algo_config(TileQConfig, config, fixed)
+    with episode_progress(config, tc.episodes) as report:
+        result = train_tileq(tc, progress=report)
+    return save_tileq(config.path, result, tc)
+
+
 def _train_sarsa(config: BaselineConfig) -> Path:
     from demokit.training.baselines.sarsa import SarsaConfig, save_sarsa, train_sarsa
 
-    sc = SarsaConfig(task=config.task, max_steps=config.steps, seed=config.seed, **config.options)
+    fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
+    sc = algo_config(SarsaConfig, config, fixed)
     with episode_progress(config, sc.episodes) as report:
         result = train_sarsa(sc, progress=report)
     return save_sarsa(config.path, result, sc)
@@ -159,15 +215,8 @@ def _train_sarsa(config: BaselineConfig) -> Path:
 def _train_rollout(config: BaselineConfig) -> Path:
     from demokit.training.baselines.rollout import RolloutConfig, preview, save_rollout
 
-    try:
-        rc = RolloutConfig(
-            task=config.task, seed=config.seed, preview_steps=config.steps, **config.options
-        )
-    except TypeError as exc:
-        raise ConfigError(
-            f"Expected rollout settings among {sorted(RolloutConfig.__dataclass_fields__)}, "
-            f"got {sorted(config.options)}"
-        ) from exc
+    fixed = {"task": config.task, "seed": config.seed, "preview_steps": config.steps}
+    rc = algo_config(RolloutConfig, config, fixed)
     from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS
 
     total = rc.preview_steps or DEFAULT_PREVIEW_STEPS
@@ -181,18 +230,23 @@ def _train_rollout(config: BaselineConfig) -> Path:
 def _train_sb3(config: BaselineConfig) -> Path:
     from demokit.training.baselines.sb3 import SB3Config, save_sb3, train_sb3
 
-    sc = SB3Config(
-        algo=str(config.algo),
-        task=config.task,
-        steps=config.steps,
-        seed=config.seed,
-        **config.options,
-    )
+    fixed = {"algo": config.algo, "task": config.task, "steps": config.steps, "seed": config.seed}
+    sc = algo_config(SB3Config, config, fixed, defaults={"device": config.device})
     result = train_sb3(sc, progress=config.progress)
     return save_sb3(config.path, result)
 
 
-__all__ = ["ALGOS", "DEFAULT_ALGO", "BaselineConfig", "default_algo", "train_baseline"]
+__all__ = [
+    "ALGOS",
+    "DEFAULT_ALGO",
+    "BaselineConfig",
+    "EpisodicResult",
+    "algo_config",
+    "default_algo",
+    "discrete_box_task",
+    "episode_progress",
+    "train_baseline",
+]
 
 
 def discrete_box_task(
