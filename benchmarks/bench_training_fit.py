@@ -55,20 +55,19 @@ def build_dataset(task: str, episodes: int, root: Path) -> tuple[Path, int]:
         return path, sum(e.length for e in ds.episodes)
 
 
-def bare_loop(family: str, updates: int, batch: int, n_steps: int) -> float:
-    """Seconds for ``updates`` Adam steps of the family's network on in-memory tensors."""
+def bare_loop(task: str, updates: int, batch: int, n_steps: int) -> float:
+    """Seconds for ``updates`` Adam steps of the task's network on in-memory tensors."""
     import torch
 
-    from demokit.training.models import build_model, per_sample_loss
+    from demokit.training.models import JointMLPFamily, build_model, family_of, per_sample_loss
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    if family == "mountaincar":
-        model = build_model({"family": family, "in_dim": 2, "n_actions": 3, "hidden": [20, 20]})
-        x, y = torch.randn(n_steps, 2), torch.randint(0, 3, (n_steps,))
-    else:
-        model = build_model({"family": family, "in_dim": 11, "joints": 3, "hidden": [20, 20]})
-        x, y = torch.randn(n_steps, 11), torch.randint(0, 3, (n_steps, 3))
+    family = family_of(task)
+    model = build_model(family.spec([20, 20]))
+    d = int(family.in_dim)
+    heads = (family.joints,) if isinstance(family, JointMLPFamily) else ()
+    x, y = torch.randn(n_steps, d), torch.randint(0, 3, (n_steps, *heads))
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(0)
     t0 = time.perf_counter()
@@ -87,13 +86,12 @@ def bench(task: str, episodes: int, qs: list[float], root: Path) -> dict[str, An
     t0 = time.perf_counter()
     path, steps = build_dataset(task, episodes, root)
     build_s = time.perf_counter() - t0
-    family = "mountaincar" if task == MC_TASK else "hopper"
     rows = []
     for q in qs:
         t1 = time.perf_counter()
         [out] = fit(FitConfig(path, qs=[q], out=root / "policies", progress=False))
         fit_s = time.perf_counter() - t1
-        bare_s = bare_loop(family, out.loop.steps, 256, max(1, int(steps * q)))
+        bare_s = bare_loop(task, out.loop.steps, 256, max(1, int(steps * q)))
         rows.append(
             {
                 "q": q,

@@ -1,0 +1,22 @@
+"""Training: select the top q of the demonstrations, clone them, evaluate, compare.
+
+The public calls are exported from :mod:`demokit` (``demokit.fit``,
+``demokit.evaluate``, ``demokit.train_baseline``, ``demokit.sweep`` and their
+configs). The modules, in the order of the data flow:
+
+- :mod:`~demokit.training.select`: rank episodes and keep the top q (Definition 3).
+- :mod:`~demokit.training.models`: the model families, chosen by the task's
+  spaces, their networks and the cloned policy.
+- :mod:`~demokit.training.data`, :mod:`~demokit.training.preprocess`,
+  :mod:`~demokit.training.frame_cache`: weighted training steps, frames
+  preprocessed and cached.
+- :mod:`~demokit.training.bc`: the cloning loop; :mod:`~demokit.training.fit`:
+  ``demokit fit`` (resolve, load, train, save).
+- :mod:`~demokit.training.policy`: policy files and the registry of policy kinds.
+- :mod:`~demokit.training.evaluate`: rollouts and their returns.
+- :mod:`~demokit.training.baselines`: the proxy optimizers.
+- :mod:`~demokit.training.sweep`: grids of cells, their executors and results.
+- :mod:`~demokit.training.report`, :mod:`~demokit.training.claims`: tables,
+  plots and the paper's claims.
+- :mod:`~demokit.training.device`: ``--device auto|cpu|cuda``.
+"""
