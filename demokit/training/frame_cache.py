@@ -271,7 +271,8 @@ class FrameCache:
                 continue
             for p in sub.iterdir():
                 stem = p.name.split(".")[1] if p.name.startswith(".") else p.stem
-                if p.is_file() and len(stem) == 32 and stem.startswith(sub.name):
+                ours = p.suffix in (".npy", ".json") or p.name.endswith(".tmp")
+                if ours and p.is_file() and _is_key(stem) and stem.startswith(sub.name):
                     out.append(p)
         return out
 
@@ -301,6 +302,10 @@ class FrameCache:
         with contextlib.suppress(OSError):
             self.root.rmdir()
         return before
+
+
+def _is_key(text: str) -> bool:
+    return len(text) == 32 and all(c in "0123456789abcdef" for c in text)
 
 
 def _info(reader: Any, episode_id: str) -> Any:

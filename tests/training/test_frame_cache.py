@@ -202,12 +202,13 @@ def test_clear_removes_only_the_caches_files(dataset: Path, tmp_path: Path) -> N
     (npy.parent / f".{npy.stem}.abc.tmp").write_bytes(b"left by a crash")
     (root / "notes.txt").write_text("mine")
     (npy.parent / "other.npy").write_bytes(b"not ours")
+    (npy.parent / f"{npy.stem}.txt").write_bytes(b"not ours either")
     usage = cache.usage()
     assert usage.entries == 1 and usage.stray_files == 1
     removed = cache.clear()
     assert removed.entries == 1
     left = sorted(p.name for p in root.rglob("*") if p.is_file())
-    assert left == ["notes.txt", "other.npy"]
+    assert left == sorted(["notes.txt", "other.npy", f"{npy.stem}.txt"])
 
 
 def test_cache_folder_from_the_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
