@@ -10,6 +10,7 @@ import torch
 
 from demokit.errors import ConfigError
 from demokit.training.models import (
+    AtariCNNFamily,
     AtariNet,
     ClonedPolicy,
     DiscreteMLP,
@@ -61,7 +62,8 @@ def test_joint_loss_sums_the_heads() -> None:
 def test_act_modes() -> None:
     joints, discrete = JointMLPFamily(11, 3), DiscreteMLPFamily(2, 3)
     assert check_act(joints, None) == "expected"
-    assert check_act(discrete, None) == "argmax"
+    assert check_act(discrete, None) == "sample"
+    assert check_act(AtariCNNFamily(9, 4), None) == "argmax"
     with pytest.raises(ConfigError, match="expected"):
         check_act(discrete, "expected")
     with pytest.raises(ConfigError, match="act"):
