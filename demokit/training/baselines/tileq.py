@@ -95,7 +95,7 @@ class TileQConfig:
     tiles: int = 10
     learning_rate: float = 0.5
     discount: float = 0.99
-    epsilon: float = 0.1
+    epsilon: float = 0.2
     initial_value: float = 0.0
     select_episodes: int = 20
     seed: int = 0
