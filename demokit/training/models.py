@@ -213,6 +213,11 @@ class DiscreteMLPFamily(_VectorFamily):
     """Vector observations, ``Discrete(n)`` actions: one MLP classifier over the actions."""
 
     name = "discrete_mlp"
+    #: Sampling first: a quantilizer is a stochastic policy, and a Mountain Car
+    #: selection mixes styles (lingerers with their own hover points, finishers)
+    #: whose likeliest action per state plays the majority style, not the
+    #: selection (docs/training.md, "Cloning that follows the selection").
+    act_modes = ("sample", "argmax")
 
     def __init__(self, in_dim: int, n_actions: int) -> None:
         self.in_dim, self.n_actions = in_dim, n_actions
