@@ -11,14 +11,18 @@ Three measurements, in one run:
   for each, and their ratio (1.0: the merge does not grow with the file).
 - ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
   Hopper-v5 (about 22 steps each) in alternating rounds: the bare env loop, the
-  loop writing to demokit (mcap, hdf5), and the loop keeping each episode
-  for Minari, which writes them all with ``create_dataset_from_buffers``. ``ratio`` is the bare
-  loop's time over each one's (1.0: writing costs nothing); ``vs_minari`` is a
-  backend's ratio over Minari's (the target: at least 2).
+  loop writing to demokit (mcap, hdf5), the loop under Minari's
+  ``DataCollector`` with ``create_dataset`` at the end (``minari_collector``,
+  Minari's way to collect), and the loop keeping each episode in lists for
+  ``create_dataset_from_buffers`` (``minari_buffers``, its fastest way to write).
+  ``ratio`` is the bare loop's time over each one's (1.0: writing costs
+  nothing); ``vs_minari_*`` is a backend's ratio over that Minari way's (the
+  target: at least 2 against the collector).
 
 The load average is printed with the results: times vary across machines and
 with other load, the ratios less. Needs the ``mujoco`` and ``minari`` extras
-for the Hopper part (it is skipped, and says so, without them).
+for the Hopper part, and jax for ``DataCollector`` (the dev extra has them; the part is
+skipped, and says so, without them).
 
 Run: ``python benchmarks/bench_store_episodes.py [--episodes 3000] [--hopper-episodes 300]``;
 prints one JSON object.
@@ -93,6 +97,7 @@ def merge_case(tmp: Path, base: int, merged: int) -> dict[str, Any]:
 def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
     try:
         import gymnasium as gym
+        import jax  # noqa: F401 (Minari's DataCollector needs it)
         import minari  # noqa: F401
 
         gym.make("Hopper-v5").close()
@@ -129,16 +134,27 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
         with open_writer(path, TASK, backend=backend) as w:
             return loop(env, 0, w)
 
-    def with_minari(env: Any, k: int) -> int:
-        """The loop keeping each episode in lists, then Minari writing them all.
+    def minari_collector(env: Any, k: int) -> int:
+        """The loop under Minari's ``DataCollector``, then ``create_dataset``."""
+        from minari import DataCollector
 
-        (Minari's ``DataCollector`` needs jax, which its ``create`` extra adds; its
-        buffers and ``create_dataset_from_buffers`` write the same files without.)
-        """
+        os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari-collector-{k}")
+        collector = DataCollector(env)
+        steps = loop(collector, 0)
+        collector.create_dataset(
+            dataset_id=f"bench/hopper-{k}-v0",
+            eval_env=env.spec,
+            algorithm_name="random",
+            description="random actions",
+        )
+        return steps
+
+    def minari_buffers(env: Any, k: int) -> int:
+        """The loop keeping each episode in lists, then Minari writing them all."""
         from minari import create_dataset_from_buffers
         from minari.data_collector import EpisodeBuffer
 
-        os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari-{k}")
+        os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari-buffers-{k}")
         buffers = []
         steps = 0
         env.action_space.seed(0)
@@ -177,7 +193,8 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
         )
         return steps
 
-    times: dict[str, list[float]] = {"bare": [], "mcap": [], "hdf5": [], "minari": []}
+    names = ("bare", "mcap", "hdf5", "minari_collector", "minari_buffers")
+    times: dict[str, list[float]] = {name: [] for name in names}
     steps = 0
     env = gym.make("Hopper-v5")  # made once: its start-up is no part of writing
     try:
@@ -186,8 +203,10 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
                 t = time.perf_counter()
                 if name == "bare":
                     steps = bare(env, k)
-                elif name == "minari":
-                    with_minari(env, k)
+                elif name == "minari_collector":
+                    minari_collector(env, k)
+                elif name == "minari_buffers":
+                    minari_buffers(env, k)
                 else:
                     demokit(name, env, k)
                 times[name].append(time.perf_counter() - t)
@@ -202,7 +221,9 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
     for name, t in median.items():
         out[name] = {"s": round(t, 3), "ratio": round(median["bare"] / t, 3)}
     for name in ("mcap", "hdf5"):
-        out[name]["vs_minari"] = round(out[name]["ratio"] / out["minari"]["ratio"], 2)
+        for other in ("minari_collector", "minari_buffers"):
+            vs = out[name]["ratio"] / out[other]["ratio"]
+            out[name][f"vs_{other}"] = round(vs, 2)
     return out
 
 

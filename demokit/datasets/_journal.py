@@ -32,7 +32,7 @@ import struct
 import zlib
 from collections.abc import Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -158,23 +158,7 @@ def write_journal(
     helpers = ThreadPoolExecutor(1, thread_name_prefix="demokit-journal") if big else None
     sink.helpers = helpers  # frames: deflate half of each batch beside this thread
     try:
-        arrays = {
-            n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()
-        }
-        sink.start(episode.metadata, layout.specs["observations"], arrays["observations"][0])
-        rows = max(1, (8 << 20) // max(1, sum(s.row_bytes for s in layout.specs.values())))
-        t = episode.length
-        if t == 0:
-            sink.declare_layout(layout)
-        for a in range(0, t, rows):
-            b = min(t, a + rows)
-            part = {n: v[a:b] for n, v in arrays.items() if n != "observations"}
-            part["observations"] = arrays["observations"][a + 1 : b + 1]
-            sink.write_steps(layout, part)
-        sink.finish(info)
-    except BaseException:
-        sink.discard()
-        raise
+        sink.write_episode(episode, layout, info)
     finally:
         if helpers is not None:
             helpers.shutdown()
@@ -285,9 +269,7 @@ class JournalScan:
         if self.end is not None:
             meta = self.end.metadata
         else:
-            d = dict(self.start["metadata"])
-            d["status"] = "salvaged"
-            meta = EpisodeMetadata.from_dict(d)
+            meta = replace(EpisodeMetadata.from_dict(self.start["metadata"]), status="salvaged")
         return build_episode(meta, arrays, self.layout)
 
 

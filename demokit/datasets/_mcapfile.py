@@ -36,7 +36,7 @@ import threading
 import time
 import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -51,7 +51,7 @@ from demokit.datasets._protobuf import (
     raw_image_schema,
     step_codec,
 )
-from demokit.datasets._specs import ArraySpec, Layout, build_episode
+from demokit.datasets._specs import ArraySpec, Layout, build_episode, unknown_array
 from demokit.datasets._streaming import EpisodeSink
 from demokit.datasets._sync import Syncer
 from demokit.datasets.api import EpisodeInfo
@@ -490,33 +490,15 @@ def write_episode_file(
     tmp.unlink(missing_ok=True)
     sink = McapEpisodeSink(tmp, level)
     sink.syncer = syncer
-    try:
-        arrays = {
-            n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()
-        }
-        sink.start(episode.metadata, layout.specs["observations"], arrays["observations"][0])
-        steps = {n: a for n, a in arrays.items() if n != "observations"}
-        t = episode.length
-        batch = max(1, (8 << 20) // max(1, sum(s.row_bytes for s in layout.specs.values())))
-        if t == 0:
-            sink.declare_layout(layout)
-        for a in range(0, t, batch):
-            b = min(t, a + batch)
-            part = {n: v[a:b] for n, v in steps.items()}
-            part["observations"] = arrays["observations"][a + 1 : b + 1]
-            sink.write_steps(layout, part)
-        info = EpisodeInfo(
-            metadata=episode.metadata,
-            length=t,
-            proxy_return=episode.proxy_return,
-            true_return=episode.true_return,
-            checksum=checksum,
-            location=path.name,
-        )
-        sink.finish(info)
-    except BaseException:
-        sink.discard()
-        raise
+    info = EpisodeInfo(
+        metadata=episode.metadata,
+        length=episode.length,
+        proxy_return=episode.proxy_return,
+        true_return=episode.true_return,
+        checksum=checksum,
+        location=path.name,
+    )
+    sink.write_episode(episode, layout, info)
     os.replace(tmp, path)
     return info
 
@@ -803,16 +785,10 @@ def episode_from_scan(scan: Scan, salvage: bool = False, frames: bool = True) ->
             flat[i] = np.frombuffer(msg, np.uint8, count=nb, offset=at)
     steps["observations"] = observations
     if scan.end is None or scan.damage:
-        meta = _salvaged(meta)
+        meta = replace(meta, status="salvaged")
     if scan.end is None and t == 0:
         raise IntegrityError(f"Expected salvageable steps in {name}, got 0 (nothing to salvage)")
     return build_episode(meta, steps, layout)
-
-
-def _salvaged(meta: EpisodeMetadata) -> EpisodeMetadata:
-    d = meta.to_dict()
-    d["status"] = "salvaged"
-    return EpisodeMetadata.from_dict(d)
 
 
 def info_from_end(scan: Scan, location: str) -> EpisodeInfo:
@@ -949,10 +925,7 @@ def read_rows(path: Path, name: str, start: int, stop: int, rows: int) -> np.nda
             topics, layout_json, chunks = found
             layout = Layout.from_json(layout_json)
             if name not in layout.specs:
-                raise DatasetError(
-                    f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
-                    f"(episode file {path.name} has {sorted(layout.specs)})"
-                )
+                raise unknown_array(name, f"episode file {path.name}", list(layout.specs))
             spec = layout.specs[name]
             obs_spec = layout.specs["observations"]
             frames = obs_spec.is_frame

@@ -178,15 +178,21 @@ def build_episode(
     )
 
 
+def unknown_array(name: str, where: str, names: Sequence[str]) -> DatasetError:
+    """The error for an array name that ``where`` (holding arrays ``names``) lacks."""
+    return DatasetError(
+        f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
+        f"({where} has {sorted(names)})"
+    )
+
+
 def array_of(episode: Episode, name: str, where: str) -> np.ndarray:
     """``episode.get_array(name)``, or a DatasetError naming the arrays ``where`` has."""
     try:
         return episode.get_array(name)
     except KeyError:
-        raise DatasetError(
-            f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
-            f"({where} has channels {sorted(episode.channels)})"
-        ) from None
+        names = ["observations", *STEP_ARRAYS, *(f"channel:{c}" for c in episode.channels)]
+        raise unknown_array(name, where, names) from None
 
 
 def fit_spec(

@@ -27,7 +27,7 @@ from demokit.datasets._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
 from demokit.datasets._sync import Syncer
 from demokit.datasets._workers import BatchStore, ThreadWorker, buffer_sets
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
-from demokit.datasets.schema import STATUSES, EpisodeMetadata
+from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
 
 #: Seconds between flushes of a streaming episode.
@@ -94,6 +94,32 @@ class EpisodeSink(abc.ABC):
             self._file.close()
         finally:
             self.path.unlink(missing_ok=True)
+
+    def write_episode(self, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:
+        """Write a whole episode (import, convert) in batches of about :data:`BUFFER_BYTES`.
+
+        On an error the file is removed (nothing of the episode stays).
+        """
+        try:
+            arrays = {
+                n: np.ascontiguousarray(episode.get_array(n), s.dtype)
+                for n, s in layout.specs.items()
+            }
+            obs = arrays.pop("observations")
+            self.start(episode.metadata, layout.specs["observations"], obs[0])
+            t = episode.length
+            rows = max(1, BUFFER_BYTES // max(1, sum(s.row_bytes for s in layout.specs.values())))
+            if t == 0:
+                self.declare_layout(layout)
+            for a in range(0, t, rows):
+                b = min(t, a + rows)
+                part = {n: v[a:b] for n, v in arrays.items()}
+                part["observations"] = obs[a + 1 : b + 1]
+                self.write_steps(layout, part)
+            self.finish(info)
+        except BaseException:
+            self.discard()
+            raise
 
     def release(self) -> None:
         """Close the handle on the episode without writing to it.

@@ -309,15 +309,19 @@ class DatasetReader(abc.ABC):
 
     def _info(self, episode_id: str) -> EpisodeInfo:
         """The index row of ``episode_id``; raises DatasetError for an unknown id."""
-        for info in self.episodes:
-            if info.episode_id == episode_id:
-                return info
-        from demokit.errors import DatasetError
+        try:
+            return self._rows_by_id()[episode_id]
+        except KeyError:
+            from demokit.errors import DatasetError
 
-        raise DatasetError(
-            f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
-            f"it has {len(self.episodes)} episodes (see .episode_ids)"
-        )
+            raise DatasetError(
+                f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
+                f"it has {len(self.episodes)} episodes (see .episode_ids)"
+            ) from None
+
+    def _rows_by_id(self) -> Mapping[str, EpisodeInfo]:
+        """Episode id to index row (the backends keep one; this default builds it)."""
+        return {info.episode_id: info for info in self.episodes}
 
     def _load_rows(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
         """Rows ``[start, stop)`` of array ``name`` of an episode (the range is checked).

@@ -39,7 +39,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -69,7 +69,13 @@ from demokit.datasets._journal import (
     write_journal,
 )
 from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
-from demokit.datasets._specs import Layout, array_of, build_episode, check_episode_layout
+from demokit.datasets._specs import (
+    Layout,
+    array_of,
+    build_episode,
+    check_episode_layout,
+    unknown_array,
+)
 from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
     DatasetReader,
@@ -402,23 +408,15 @@ class Hdf5DatasetReader(DatasetReader):
     def episodes(self) -> Sequence[EpisodeInfo]:
         return self._all
 
-    def _info(self, episode_id: str) -> EpisodeInfo:
-        try:
-            return self._by_id[episode_id]
-        except KeyError:
-            raise DatasetError(
-                f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
-                f"it has {len(self._all)} episodes (see .episode_ids)"
-            ) from None
+    def _rows_by_id(self) -> Mapping[str, EpisodeInfo]:
+        return self._by_id
 
     def _read(self, name: str, sl: slice) -> np.ndarray:
         try:
             ds = self._f[array_path(name)]
         except KeyError:
-            raise DatasetError(
-                f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
-                f"(dataset {self.path} has {sorted(self.layout.specs) if self.layout else []})"
-            ) from None
+            names = list(self.layout.specs) if self.layout else []
+            raise unknown_array(name, f"dataset {self.path}", names) from None
         try:
             return np.asarray(ds[sl])
         except OSError as exc:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -366,14 +366,8 @@ class McapDatasetReader(DatasetReader):
     def episodes(self) -> Sequence[EpisodeInfo]:
         return self._infos
 
-    def _info(self, episode_id: str) -> EpisodeInfo:
-        try:
-            return self._by_id[episode_id]
-        except KeyError:
-            raise DatasetError(
-                f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
-                f"it has {len(self._infos)} episodes (see .episode_ids)"
-            ) from None
+    def _rows_by_id(self) -> Mapping[str, EpisodeInfo]:
+        return self._by_id
 
     def _scan(self, info: EpisodeInfo, want_frames: bool = True) -> Scan:
         return scan_file(self.path / EPISODES / info.location, want_frames=want_frames)
