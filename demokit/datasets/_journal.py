@@ -32,7 +32,7 @@ import struct
 import zlib
 from collections.abc import Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -41,6 +41,7 @@ import numpy as np
 from demokit.datasets._index import info_from_dict, info_to_dict
 from demokit.datasets._specs import ArraySpec, Layout, build_episode
 from demokit.datasets._streaming import EpisodeSink
+from demokit.datasets._sync import Syncer
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
 from demokit.errors import IntegrityError
@@ -53,12 +54,8 @@ DEFLATE_LEVEL = 1
 RAW, ROWS_DEFLATED = 0, 2
 
 
-def _frame(kind: int, payload: bytes) -> bytes:
-    return _HEADER.pack(kind, len(payload), zlib.crc32(payload)) + payload
-
-
-def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> None:
-    """Write one frame from parts (bytes-like), without joining them first."""
+def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> int:
+    """Write one frame from parts (bytes-like), without joining them first; returns its size."""
     crc = 0
     size = 0
     for part in parts:
@@ -66,6 +63,7 @@ def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> None:
         size += memoryview(part).nbytes
     file.write(_HEADER.pack(kind, size, crc))
     file.writelines(parts)
+    return _HEADER.size + size
 
 
 class JournalSink(EpisodeSink):
@@ -77,6 +75,16 @@ class JournalSink(EpisodeSink):
         self._file.write(MAGIC)
         self._layout: Layout | None = None
         self._compress = False
+        #: What a scan of the file would find, kept as it is written (a merge reads the
+        #: steps from it without scanning the file again); complete once finished.
+        self.scan = JournalScan(path, step_frames=[])
+        self._pos = len(MAGIC)
+
+    def _put(self, kind: int, parts: list[Any]) -> int:
+        """Write a frame; returns where its payload starts."""
+        body = self._pos + _HEADER.size
+        self._pos += _write_frame(self._file, kind, parts)
+        return body
 
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
         start = {
@@ -84,15 +92,18 @@ class JournalSink(EpisodeSink):
             "metadata": metadata.to_dict(),
             "observation_spec": obs_spec.to_json(),
         }
-        self._file.write(_frame(START, json.dumps(start).encode()))
-        self._file.write(_frame(OBS0, np.ascontiguousarray(obs0).tobytes()))
+        self._put(START, [json.dumps(start).encode()])
+        self._put(OBS0, [np.ascontiguousarray(obs0).tobytes()])
+        self.scan.start = start
+        self.scan.obs0 = np.array(obs0, copy=True)
         self._file.flush()
 
     def declare_layout(self, layout: Layout) -> None:
         if self._layout is None:
             self._layout = layout
-            self._file.write(_frame(LAYOUT, layout.to_json().encode()))
+            self._put(LAYOUT, [layout.to_json().encode()])
             self._compress = layout.specs["observations"].is_frame
+            self.scan.layout = layout
 
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
         self.declare_layout(layout)
@@ -106,18 +117,22 @@ class JournalSink(EpisodeSink):
                 rows = _deflate_rows(obs, self._level)
             sizes = np.array([len(r) for r in rows], "<u4").tobytes()
             rest = [np.ascontiguousarray(arrays[name]).data for name in layout.step_names]
-            head = struct.pack("<IB", n, ROWS_DEFLATED)
-            _write_frame(self._file, STEPS, [head, sizes, *rows, *rest])
+            parts = [struct.pack("<IB", n, ROWS_DEFLATED), sizes, *rows, *rest]
+            codec = ROWS_DEFLATED
         else:
             data = [np.ascontiguousarray(arrays[name]).data for name in layout.specs]
-            _write_frame(self._file, STEPS, [struct.pack("<IB", n, RAW), *data])
+            parts = [struct.pack("<IB", n, RAW), *data]
+            codec = RAW
+        body = self._put(STEPS, parts)
+        assert self.scan.step_frames is not None
+        self.scan.step_frames.append((body + 5, self._pos - body - 5, n, codec))
+        self.scan.steps += n
         self._file.flush()
 
     def finish(self, info: EpisodeInfo) -> None:
-        self._file.write(_frame(END, json.dumps(info_to_dict(info)).encode()))
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        self._put(END, [json.dumps(info_to_dict(info)).encode()])
+        self.close_file()
+        self.scan.end = info
 
 
 def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
@@ -125,34 +140,29 @@ def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
 
 
 def write_journal(
-    path: Path, episode: Episode, layout: Layout, info: EpisodeInfo, level: int = DEFLATE_LEVEL
-) -> None:
-    """Write a whole episode as a finished journal file (durable on return)."""
+    path: Path,
+    episode: Episode,
+    layout: Layout,
+    info: EpisodeInfo,
+    level: int = DEFLATE_LEVEL,
+    syncer: Syncer | None = None,
+) -> JournalScan:
+    """Write a whole episode as a finished journal file (on disk on return, or by ``syncer``).
+
+    Returns:
+        What a scan of the new file finds (without reading it back).
+    """
     sink = JournalSink(path, level)
+    sink.syncer = syncer
     big = layout.specs["observations"].is_frame and episode.length > 1
     helpers = ThreadPoolExecutor(1, thread_name_prefix="demokit-journal") if big else None
     sink.helpers = helpers  # frames: deflate half of each batch beside this thread
     try:
-        arrays = {
-            n: np.ascontiguousarray(episode.get_array(n), s.dtype) for n, s in layout.specs.items()
-        }
-        sink.start(episode.metadata, layout.specs["observations"], arrays["observations"][0])
-        rows = max(1, (8 << 20) // max(1, sum(s.row_bytes for s in layout.specs.values())))
-        t = episode.length
-        if t == 0:
-            sink.declare_layout(layout)
-        for a in range(0, t, rows):
-            b = min(t, a + rows)
-            part = {n: v[a:b] for n, v in arrays.items() if n != "observations"}
-            part["observations"] = arrays["observations"][a + 1 : b + 1]
-            sink.write_steps(layout, part)
-        sink.finish(info)
-    except BaseException:
-        sink.discard()
-        raise
+        sink.write_episode(episode, layout, info)
     finally:
         if helpers is not None:
             helpers.shutdown()
+    return sink.scan
 
 
 @dataclass
@@ -259,9 +269,7 @@ class JournalScan:
         if self.end is not None:
             meta = self.end.metadata
         else:
-            d = dict(self.start["metadata"])
-            d["status"] = "salvaged"
-            meta = EpisodeMetadata.from_dict(d)
+            meta = replace(EpisodeMetadata.from_dict(self.start["metadata"]), status="salvaged")
         return build_episode(meta, arrays, self.layout)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import math
+import os
 import time
 from collections.abc import Mapping
 from concurrent.futures import Executor
@@ -23,9 +24,10 @@ import numpy as np
 from demokit._processes import available_cpus
 from demokit.datasets._checksum import ChecksumAccumulator
 from demokit.datasets._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
+from demokit.datasets._sync import Syncer
 from demokit.datasets._workers import BatchStore, ThreadWorker, buffer_sets
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
-from demokit.datasets.schema import STATUSES, EpisodeMetadata
+from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
 
 #: Seconds between flushes of a streaming episode.
@@ -44,6 +46,8 @@ class EpisodeSink(abc.ABC):
 
     #: Threads the sink may use to compress in parallel (set by the streaming writer).
     helpers: Executor | None = None
+    #: Where the finished file is fsynced (set by the dataset writer); ``None``: at once.
+    syncer: Syncer | None = None
     #: Whether, on two cores, one background thread should hash and write alone
     #: (no hasher or compression helpers): right where the sink's own work is light
     #: (mcap), wrong where it deflates frames (the hdf5 journal).
@@ -63,7 +67,7 @@ class EpisodeSink(abc.ABC):
 
     @abc.abstractmethod
     def finish(self, info: EpisodeInfo) -> None:
-        """Write the end marker and make the episode durable."""
+        """Write the end marker and close the file (fsynced now or by :attr:`syncer`)."""
 
     def __init__(self, path: Path, what: str) -> None:
         """Create the episode's file at ``path`` (it must not exist; ``what`` names it)."""
@@ -75,12 +79,47 @@ class EpisodeSink(abc.ABC):
                 f"Expected no {what} {path.name} for a new episode, got one; use a new episode id"
             ) from exc
 
+    def close_file(self) -> None:
+        """Close the finished file: fsynced now, or by :attr:`syncer` soon."""
+        self._file.flush()
+        if self.syncer is None:
+            os.fsync(self._file.fileno())
+        else:
+            self.syncer.add_file(self._file.fileno(), self.path)
+        self._file.close()
+
     def discard(self) -> None:
         """Remove everything written for this episode."""
         try:
             self._file.close()
         finally:
             self.path.unlink(missing_ok=True)
+
+    def write_episode(self, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:
+        """Write a whole episode (import, convert) in batches of about :data:`BUFFER_BYTES`.
+
+        On an error the file is removed (nothing of the episode stays).
+        """
+        try:
+            arrays = {
+                n: np.ascontiguousarray(episode.get_array(n), s.dtype)
+                for n, s in layout.specs.items()
+            }
+            obs = arrays.pop("observations")
+            self.start(episode.metadata, layout.specs["observations"], obs[0])
+            t = episode.length
+            rows = max(1, BUFFER_BYTES // max(1, sum(s.row_bytes for s in layout.specs.values())))
+            if t == 0:
+                self.declare_layout(layout)
+            for a in range(0, t, rows):
+                b = min(t, a + rows)
+                part = {n: v[a:b] for n, v in arrays.items()}
+                part["observations"] = obs[a + 1 : b + 1]
+                self.write_steps(layout, part)
+            self.finish(info)
+        except BaseException:
+            self.discard()
+            raise
 
     def release(self) -> None:
         """Close the handle on the episode without writing to it.

@@ -1,4 +1,4 @@
-"""The ``hdf5`` backend: one ``.h5`` file with flat arrays, an index and a group per episode.
+"""The ``hdf5`` backend: one ``.h5`` file with flat arrays and an episode index.
 
 File layout::
 
@@ -11,22 +11,24 @@ File layout::
     /index/step_offset    N + 1 offsets: episode i has steps [off[i], off[i+1])
                           and observations [off[i] + i, off[i+1] + i + 1)
     /index/info           JSON of each episode's index row (metadata, returns, checksum)
-    /episodes/<id>        a group per episode: attrs info, step_start, step_stop,
-                          obs_start, obs_stop, and virtual datasets (observations,
-                          actions, ..., channels/<name>) that view its rows of /data
+    /episodes/<id>        schema 1 files only: a group per episode (attrs info,
+                          step_start, step_stop, obs_start, obs_stop, and virtual
+                          datasets that view its rows of /data); new files are
+                          schema 2, without them (see :mod:`demokit.datasets._hdf5file`)
 
-Image observations (any observation of 4 KiB or more) are stored one frame a
-chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
+Frames (see :attr:`~demokit.datasets._specs.ArraySpec.is_frame`) are stored one frame
+a chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
 journal deflates each frame while recording, so merging copies the compressed
 chunks as they are.
 
 Crash safety: the main file is never written in place. A writer streams each
 episode into a journal file next to it (``<name>.journal/<id>.jrnl``, see
 :mod:`demokit.datasets._journal`) and merges finished episodes into the main
-file in batches: copy, append, fsync, ``os.replace``, then delete the merged
-journal files. A reader sees the main file plus any finished journal episode
-not merged yet, and salvages an interrupted one (status ``salvaged``). The
-next writer merges everything, salvaging interrupted episodes for good.
+file in batches (:mod:`demokit.datasets._hdf5merge`): copy, append, fsync,
+``os.replace``, then delete the merged journal files. A reader sees the main
+file plus any finished journal episode not merged yet, and salvages an
+interrupted one (status ``salvaged``). The next writer merges everything,
+salvaging interrupted episodes for good.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -51,6 +53,7 @@ from demokit.datasets._hdf5file import (
     array_path,
     check_root,
     create_empty,
+    file_version,
     is_dataset,
     journal_dir,
     lock_path,
@@ -66,7 +69,13 @@ from demokit.datasets._journal import (
     write_journal,
 )
 from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
-from demokit.datasets._specs import Layout, array_of, build_episode, check_episode_layout
+from demokit.datasets._specs import (
+    Layout,
+    array_of,
+    build_episode,
+    check_episode_layout,
+    unknown_array,
+)
 from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
     DatasetReader,
@@ -136,7 +145,10 @@ class Hdf5DatasetWriter(StoreWriter):
                 "choose another path"
             )
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout]] = {}
+        #: Finished episodes in the journal, not merged yet: their file, index row, layout,
+        #: and what is known of the file's frames (``None``: scan it when merging).
+        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout, JournalScan | None]] = {}
+        self._open_sink: JournalSink | None = None
         self._pending_bytes = 0
         super().__init__(path, task_id, lock_path(path))
 
@@ -195,14 +207,23 @@ class Hdf5DatasetWriter(StoreWriter):
             log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
         return out
 
-    def _add_pending(self, journal: Path, info: EpisodeInfo, layout: Layout) -> None:
-        self._layout = check_episode_layout(layout, self._layout, info.episode_id)
-        self._pending[info.episode_id] = (journal, info, layout)
+    def _add_pending(
+        self, journal: Path, info: EpisodeInfo, layout: Layout, scan: JournalScan | None = None
+    ) -> None:
+        if layout is not self._layout:
+            self._layout = check_episode_layout(layout, self._layout, info.episode_id)
+        self._pending[info.episode_id] = (journal, info, layout, scan)
         self._pending_bytes += journal.stat().st_size
 
     # Writing ----------------------------------------------------------------
     def _finished_ids(self) -> set[str]:
         return self._main_ids | set(self._pending)
+
+    def _has(self, episode_id: str) -> bool:
+        return episode_id in self._main_ids or episode_id in self._pending
+
+    def _count(self) -> int:
+        return len(self._main_ids) + len(self._pending)
 
     def _target(self, episode_id: str) -> Path:
         target = self._jdir / (check_episode_id(episode_id) + JOURNAL_SUFFIX)
@@ -210,7 +231,8 @@ class Hdf5DatasetWriter(StoreWriter):
         return target
 
     def _sink(self, target: Path) -> JournalSink:
-        return JournalSink(target, self.compression_level)
+        self._open_sink = JournalSink(target, self.compression_level)
+        return self._open_sink
 
     def _layout_hint(self) -> Layout | None:
         return self._layout
@@ -218,14 +240,15 @@ class Hdf5DatasetWriter(StoreWriter):
     def _keep(self, info: EpisodeInfo, target: Path, layout: Layout) -> None:
         # No merge here: a recording loop must not wait on one between episodes. The
         # journal is as safe as the main file; close() (or merge()) folds it in.
-        self._add_pending(target, _located(info), layout)
+        sink, self._open_sink = self._open_sink, None
+        self._add_pending(target, _located(info), layout, sink.scan if sink else None)
 
     def _journal_episode(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
         info = _located(info_of_episode(episode, episode.checksum(), ""))
-        write_journal(target, episode, layout, info, self.compression_level)
-        fsync_dir(self._jdir)
-        self._add_pending(target, info, layout)
+        scan = write_journal(target, episode, layout, info, self.compression_level, self._syncer)
+        self._syncer.add_dir(self._jdir)
+        self._add_pending(target, info, layout, scan)
         return info
 
     def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
@@ -243,8 +266,8 @@ class Hdf5DatasetWriter(StoreWriter):
         if not self._pending:
             return
         sources = []
-        for journal, info, layout in self._pending.values():
-            js = scan_journal(journal)
+        for journal, info, layout, known in self._pending.values():
+            js = known or scan_journal(journal)
             if js.end is None or js.damage:
                 raise IntegrityError(
                     f"Expected a finished journal file {journal.name}, got "
@@ -252,11 +275,11 @@ class Hdf5DatasetWriter(StoreWriter):
                 )
             sources.append(Source(info, layout, js.batches(deflated_rows=True), journal))
         merge_into(self.path, sources)
+        self._syncer.forget({src.journal for src in sources if src.journal is not None})
         for src in sources:
             self._main_ids.add(src.info.episode_id)
-            if src.journal is not None:
-                src.journal.unlink(missing_ok=True)
-        fsync_dir(self._jdir)
+            if src.journal is not None:  # in the main file now: readers skip it till it goes
+                self._syncer.remove(src.journal)
         self._pending.clear()
         self._pending_bytes = 0
 
@@ -269,7 +292,7 @@ class Hdf5DatasetWriter(StoreWriter):
             self._main_ids -= main
         for eid in episode_ids:
             if eid in self._pending:
-                journal, _, _ = self._pending.pop(eid)
+                journal = self._pending.pop(eid)[0]
                 with contextlib.suppress(FileNotFoundError):
                     self._pending_bytes -= journal.stat().st_size
                     journal.unlink()
@@ -277,6 +300,7 @@ class Hdf5DatasetWriter(StoreWriter):
 
     def _close_store(self) -> None:
         self.merge()
+        self._sync()  # the merged journals removed
         if self._jdir.exists() and not any(self._jdir.iterdir()):
             self._jdir.rmdir()
 
@@ -316,6 +340,7 @@ class Hdf5DatasetReader(DatasetReader):
         self._f = open_h5(path)
         try:
             self.task_id = check_root(self._f, path)
+            self._groups = file_version(self._f) == "1"  # a group of views per episode
             layout_json = str(self._f.attrs.get("layout", ""))
             self.layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
             self._offsets = np.asarray(self._f["index/step_offset"][()], np.int64)
@@ -383,23 +408,15 @@ class Hdf5DatasetReader(DatasetReader):
     def episodes(self) -> Sequence[EpisodeInfo]:
         return self._all
 
-    def _info(self, episode_id: str) -> EpisodeInfo:
-        try:
-            return self._by_id[episode_id]
-        except KeyError:
-            raise DatasetError(
-                f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
-                f"it has {len(self._all)} episodes (see .episode_ids)"
-            ) from None
+    def _rows_by_id(self) -> Mapping[str, EpisodeInfo]:
+        return self._by_id
 
     def _read(self, name: str, sl: slice) -> np.ndarray:
         try:
             ds = self._f[array_path(name)]
         except KeyError:
-            raise DatasetError(
-                f"Expected an array name like 'actions' or 'channel:<name>', got {name!r} "
-                f"(dataset {self.path} has {sorted(self.layout.specs) if self.layout else []})"
-            ) from None
+            names = list(self.layout.specs) if self.layout else []
+            raise unknown_array(name, f"dataset {self.path}", names) from None
         try:
             return np.asarray(ds[sl])
         except OSError as exc:
@@ -526,7 +543,8 @@ class Hdf5DatasetReader(DatasetReader):
         for k, info in enumerate(self._infos):
             if progress is not None:
                 progress(k, len(self._all))
-            problems.extend(self._check_group(k, info))
+            if self._groups:
+                problems.extend(self._check_group(k, info))
             try:
                 ep = self.load_episode(info.episode_id)
                 actual = ep.checksum()

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -246,12 +246,18 @@ class McapDatasetWriter(StoreWriter):
         return out
 
     def _append_index(self, info: EpisodeInfo) -> None:
-        append_line(self.path / INDEX, json.dumps(info_to_dict(info)))
+        append_line(self.path / INDEX, json.dumps(info_to_dict(info)), self._syncer)
         self._index[info.episode_id] = info
 
     # Writing ----------------------------------------------------------------
     def _finished_ids(self) -> set[str]:
         return set(self._index)
+
+    def _has(self, episode_id: str) -> bool:
+        return episode_id in self._index
+
+    def _count(self) -> int:
+        return len(self._index)
 
     def _target(self, episode_id: str) -> Path:
         target = self.path / EPISODES / episode_file_name(episode_id)
@@ -268,9 +274,9 @@ class McapDatasetWriter(StoreWriter):
     def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = Layout.of_episode(episode)
         info = write_episode_file(
-            target, episode, layout, episode.checksum(), self.compression_level
+            target, episode, layout, episode.checksum(), self.compression_level, self._syncer
         )
-        fsync_dir(target.parent)
+        self._syncer.add_dir(target.parent)
         self._append_index(info)
         return info
 
@@ -360,14 +366,8 @@ class McapDatasetReader(DatasetReader):
     def episodes(self) -> Sequence[EpisodeInfo]:
         return self._infos
 
-    def _info(self, episode_id: str) -> EpisodeInfo:
-        try:
-            return self._by_id[episode_id]
-        except KeyError:
-            raise DatasetError(
-                f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
-                f"it has {len(self._infos)} episodes (see .episode_ids)"
-            ) from None
+    def _rows_by_id(self) -> Mapping[str, EpisodeInfo]:
+        return self._by_id
 
     def _scan(self, info: EpisodeInfo, want_frames: bool = True) -> Scan:
         return scan_file(self.path / EPISODES / info.location, want_frames=want_frames)
