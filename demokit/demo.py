@@ -210,7 +210,7 @@ def run_demo(
     seconds = time.perf_counter() - t0
     console.print(
         f"report: {rep.files['html']}  (plots: {rep.files['comparison']}"
-        + (f", {rep.files['demonstrations']}" if "demonstrations" in rep.files else "")
+        + "".join(f", {rep.files[k]}" for k in ("demonstrations", "ball_map") if k in rep.files)
         + f"; table: {rep.files['table']})"
     )
     console.print(f"demo finished in {seconds:.0f} s")

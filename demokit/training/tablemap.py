@@ -122,7 +122,7 @@ def plot_ball_maps(
     n = max(1, len(maps))
     cols = min(n, 5)
     rows = -(-n // cols)
-    fig = Figure(figsize=(2.3 * cols + 0.8, 3.3 * rows + 0.6))
+    fig = Figure(figsize=(2.4 * cols + 1.2, 3.4 * rows + 0.4), layout="constrained")
     axes = fig.subplots(rows, cols, squeeze=False)
     image = None
     r0, r1, c0, c1 = REGION
@@ -145,11 +145,11 @@ def plot_ball_maps(
         ax.add_patch(Rectangle((c0, r0), c1 - c0, r1 - r0, fill=False, ec="#39d353", lw=1.2))
         gap = ball_counts_in_region(counts) / total
         ax.set_title(label, fontsize=9)
-        ax.set_xlabel(f"{total:,} steps; {100 * gap:.1f}% in the gap's cells", fontsize=8)
+        ax.set_xlabel(f"{total:,} steps\n{100 * gap:.1f}% in the gap's cells", fontsize=8)
         ax.set_xticks([])
         ax.set_yticks([])
     if image is not None:
-        bar = fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.8)
+        bar = fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.7)
         bar.set_label("share of steps (log)")
     if title:
         fig.suptitle(title, fontsize=10)
