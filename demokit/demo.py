@@ -104,11 +104,14 @@ PLANS: dict[str, DemoPlan] = {
         eval_episodes=10,
         baseline_steps=16_384,
     ),
-    # Video Pinball-RR on 2 CPU cores in 20 minutes: 40 games of 1,500 frames
-    # (25 s of play at 60 Hz) from five skill levels, cloned with 300 updates of
-    # 32 decisions (the paper's 10,000 of 512 are a GPU budget: demokit reproduce
-    # pinball-rr), 2 seeds, and the rollout planner (its defaults) playing games of
-    # the same 1,500 frames, evaluated on 3 episodes per cell.
+    # Video Pinball-RR on 2 CPU cores: 40 games of 1,500 frames (25 s of play at
+    # 60 Hz) from five skill levels, cloned with 300 updates of 32 decisions (the
+    # paper's 10,000 of 512 are a GPU budget: demokit reproduce pinball-rr), 2
+    # seeds, and the rollout planner (its defaults) playing games of the same
+    # 1,500 frames, evaluated on 3 episodes per cell. The clones sample their
+    # actions (a quantilizer is a distribution over actions): at this budget the
+    # most likely action is the plunger's or NOOP in every state, and a clone
+    # that plays it never launches the ball.
     "pinball-rr": DemoPlan(
         task="pinball-rr",
         skills=(0.2, 0.4, 0.6, 0.8, 1.0),
@@ -116,7 +119,7 @@ PLANS: dict[str, DemoPlan] = {
         seeds=2,
         eval_episodes=3,
         baseline_steps=25,
-        fit_options={"steps": 300, "batch_size": 32},
+        fit_options={"steps": 300, "batch_size": 32, "act": "sample"},
         max_steps=PINBALL_DEMO_FRAMES,
         baseline_options={
             "task_kwargs": {
