@@ -849,7 +849,6 @@ def reproduce_cmd(
     reproduce(cfg)
 
 
-@app.command("relabel")
 @app.command("optimum", epilog=_examples("demokit optimum mountaincar-rr --out mc-optimum.pt"))
 def optimum_cmd(
     task: Annotated[str, typer.Argument(help="Task: mountaincar-rr (the one with a DP).")],
