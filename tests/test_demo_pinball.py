@@ -56,3 +56,4 @@ def test_pinball_demo_reports_bumper_fractions_ball_maps_and_the_guarantee(
     assert "## The bumper trap" in table and "## The quantilizer's guarantee" in table
     printed = capsys.readouterr().out
     assert "the bumper trap" in printed and "rollout planner" in printed
+    assert "the quantilizer's guarantee" in printed
