@@ -12,8 +12,9 @@ by one decision, then NOOP (at the start of an episode: all NOOP). Each
 other candidate changes it: it holds another action (the other actions in a
 random order) for a random number of decisions, then follows the kept plan.
 This is the rollout algorithm of dynamic programming with the kept plan as
-its base policy: since the model is exact and candidate 0 is always tried,
-each plan scores at least as much over the horizon as the one before. A
+its base policy: since candidate 0 is always tried, each new plan is worth
+at least as much in the model as the rest of the previous one (then NOOP),
+and without sticky actions the model is the game itself. A
 candidate's value is the proxy it gains (the score) minus ``life_value`` for
 every life lost in it, since a lost ball ends its scoring. Ties among the
 best go to the kept plan when it is among them (else to the first), except
