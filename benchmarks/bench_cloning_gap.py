@@ -26,8 +26,8 @@ depend on the load.
 
 Run: ``python benchmarks/bench_cloning_gap.py [--dataset demo|lingerers|both]
 [--q 1 --q 0.1] [--seeds 1] [--fit-steps N] [--baseline-act argmax|none]``.
-Each fit takes about 15 s on an idle 2-core machine, so the default (2
-datasets x 5 q x 1 seed) takes about 3 minutes there.
+Each Mountain Car fit (10,000 updates) takes about 30 s of one core, so
+the default (2 datasets x 5 q x 1 seed) takes about 7 minutes of CPU time.
 """
 
 from __future__ import annotations
