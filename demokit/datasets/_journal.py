@@ -1,13 +1,16 @@
-"""The hdf5 backend's journal: one append-only file per episode not yet merged.
+"""The hdf5 backend's journal: append-only segment files of episodes not yet merged.
 
 An HDF5 file written in place can be corrupted as a whole by a kill at the
 wrong moment, so the hdf5 backend never streams into its main file. Steps go
-into a journal file, a sequence of framed records, flushed about once a
-second; finished episodes are merged into the main file in batches through a
-temporary copy and ``os.replace``.
+into a journal *segment*, a file of framed records that holds one episode
+after another, flushed about once a second and at every episode's end;
+finished episodes are merged into the main file in batches (see
+:mod:`demokit.datasets._hdf5merge`), and then the segments are removed: a
+handful of files, however many episodes they held.
 
-Journal file: the 8-byte magic ``DKJRNL1\\n``, then frames of
-``kind (u8) | payload length (u32) | CRC-32 of payload (u32) | payload``:
+Segment: the 8-byte magic ``DKJRNL2\n``, then frames of
+``kind (u8) | payload length (u32) | CRC-32 of payload (u32) | payload``. Each
+episode is a run of frames from its start frame to its end frame:
 
 - ``1`` start: JSON ``{"schema_version", "metadata", "observation_spec"}``;
 - ``2`` reset observation: its raw bytes;
@@ -19,12 +22,16 @@ Journal file: the 8-byte magic ``DKJRNL1\\n``, then frames of
   row, so merging copies it without compressing again), then the step arrays raw;
 - ``5`` end: JSON of the episode's index row (metadata, length, returns, checksum).
 
-A reader stops at the first incomplete or damaged frame: everything before it
-is intact.
+A discarded episode is cut off the segment's end (it is always the last one).
+Files with the magic ``DKJRNL1\n`` (one episode a file, written by earlier
+versions) are read the same way. A reader stops at the first incomplete or
+damaged frame: everything before it is intact, and an episode without its end
+frame is interrupted (salvaged up to its last complete batch).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -46,8 +53,14 @@ from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
 from demokit.errors import IntegrityError
 
-MAGIC = b"DKJRNL1\n"
+#: The magic of a segment (episodes one after another).
+MAGIC = b"DKJRNL2\n"
+#: The magic of a one-episode journal file written by earlier versions (read).
+MAGIC_V1 = b"DKJRNL1\n"
 SUFFIX = ".jrnl"
+#: A writer starts a new segment once its current one holds this many bytes, so that
+#: a damaged frame (which ends what a scan of its segment can read) costs little.
+SEGMENT_BYTES = 64 << 20
 START, OBS0, LAYOUT, STEPS, END = 1, 2, 3, 4, 5
 _HEADER = struct.Struct("<BII")
 DEFLATE_LEVEL = 1
@@ -66,24 +79,60 @@ def _write_frame(file: BinaryIO, kind: int, parts: list[Any]) -> int:
     return _HEADER.size + size
 
 
-class JournalSink(EpisodeSink):
-    """Streams one episode into a journal file (created; must not exist)."""
+class Segment:
+    """A journal segment open for appending (created; the name must be free)."""
 
-    def __init__(self, path: Path, level: int = DEFLATE_LEVEL) -> None:
-        super().__init__(path, "journal file")
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.file: BinaryIO = open(path, "xb")  # noqa: SIM115 (closed by close())
+        self.file.write(MAGIC)
+        #: Bytes written so far (where the next frame starts).
+        self.pos = len(MAGIC)
+        #: False once an episode could not be finished or cut off: its steps stay at
+        #: the end of this segment for the next writer to salvage, so nothing follows.
+        self.usable = True
+
+    def close(self) -> None:
+        """Hand what is written to the operating system and close the file."""
+        if not self.file.closed:
+            try:
+                self.file.flush()
+            finally:
+                self.file.close()
+
+
+def create_segment(folder: Path) -> Segment:
+    """A new segment in ``folder``, named by the first free number (``000001.jrnl``, ...)."""
+    used = [p.stem for p in folder.glob("*" + SUFFIX)]
+    n = 1 + max((int(stem) for stem in used if stem.isdigit()), default=0)
+    while True:
+        try:
+            return Segment(folder / f"{n:06d}{SUFFIX}")
+        except FileExistsError:
+            n += 1
+
+
+class JournalSink(EpisodeSink):
+    """Streams one episode onto the end of a journal segment."""
+
+    def __init__(self, segment: Segment, level: int = DEFLATE_LEVEL) -> None:
+        # No super().__init__: the segment's file is open already and outlives the episode.
+        self.path = segment.path
+        self._segment = segment
+        self._file = segment.file
         self._level = level
-        self._file.write(MAGIC)
         self._layout: Layout | None = None
         self._compress = False
-        #: What a scan of the file would find, kept as it is written (a merge reads the
-        #: steps from it without scanning the file again); complete once finished.
-        self.scan = JournalScan(path, step_frames=[])
-        self._pos = len(MAGIC)
+        self._begin = segment.pos
+        #: What a scan of the segment would find of this episode, kept as it is written
+        #: (a merge reads the steps without scanning again); complete once finished.
+        self.scan = JournalScan(segment.path, step_frames=[], begin=segment.pos)
 
     def _put(self, kind: int, parts: list[Any]) -> int:
         """Write a frame; returns where its payload starts."""
-        body = self._pos + _HEADER.size
-        self._pos += _write_frame(self._file, kind, parts)
+        seg = self._segment
+        body = seg.pos + _HEADER.size
+        seg.pos += _write_frame(self._file, kind, parts)
         return body
 
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
@@ -96,7 +145,8 @@ class JournalSink(EpisodeSink):
         self._put(OBS0, [np.ascontiguousarray(obs0).tobytes()])
         self.scan.start = start
         self.scan.obs0 = np.array(obs0, copy=True)
-        self._file.flush()
+        # Not flushed yet: until its first steps are, there is nothing a crash could
+        # salvage of the episode (an episode needs one complete step).
 
     def declare_layout(self, layout: Layout) -> None:
         if self._layout is None:
@@ -125,14 +175,40 @@ class JournalSink(EpisodeSink):
             codec = RAW
         body = self._put(STEPS, parts)
         assert self.scan.step_frames is not None
-        self.scan.step_frames.append((body + 5, self._pos - body - 5, n, codec))
+        self.scan.step_frames.append((body + 5, self._segment.pos - body - 5, n, codec))
         self.scan.steps += n
         self._file.flush()
 
     def finish(self, info: EpisodeInfo) -> None:
         self._put(END, [json.dumps(info_to_dict(info)).encode()])
-        self.close_file()
+        self._file.flush()
+        if self.syncer is None:
+            os.fsync(self._file.fileno())
+        else:
+            self.syncer.add_file(self._file.fileno(), self.path)
         self.scan.end = info
+        self.scan.size = self._segment.pos - self._begin
+
+    def close_file(self) -> None:
+        self._file.flush()
+
+    def discard(self) -> None:
+        """Cut the episode off the end of the segment."""
+        seg = self._segment
+        try:
+            self._file.flush()
+            self._file.truncate(self._begin)
+            self._file.seek(self._begin)
+            seg.pos = self._begin
+        except OSError:
+            seg.usable = False  # the next episode goes to a new segment
+            raise
+
+    def release(self) -> None:
+        """Leave the episode as written for the next writer to salvage: nothing follows it."""
+        self._segment.usable = False
+        with contextlib.suppress(OSError):
+            self._file.flush()
 
 
 def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
@@ -140,19 +216,19 @@ def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:
 
 
 def write_journal(
-    path: Path,
+    segment: Segment,
     episode: Episode,
     layout: Layout,
     info: EpisodeInfo,
     level: int = DEFLATE_LEVEL,
     syncer: Syncer | None = None,
 ) -> JournalScan:
-    """Write a whole episode as a finished journal file (on disk on return, or by ``syncer``).
+    """Append a whole finished episode to a segment (on disk on return, or by ``syncer``).
 
     Returns:
-        What a scan of the new file finds (without reading it back).
+        What a scan of the segment finds of it (without reading it back).
     """
-    sink = JournalSink(path, level)
+    sink = JournalSink(segment, level)
     sink.syncer = syncer
     big = layout.specs["observations"].is_frame and episode.length > 1
     helpers = ThreadPoolExecutor(1, thread_name_prefix="demokit-journal") if big else None
@@ -167,7 +243,7 @@ def write_journal(
 
 @dataclass
 class JournalScan:
-    """What reading a journal file found (arrays are read lazily by :meth:`batches`)."""
+    """What reading one episode of a journal file found (arrays are read by :meth:`batches`)."""
 
     path: Path
     start: dict | None = None
@@ -177,6 +253,9 @@ class JournalScan:
     step_frames: list[tuple[int, int, int, int]] | None = None  # (offset, length, n, codec)
     steps: int = 0
     damage: str | None = None
+    #: Where the episode's frames start in the file, and how many bytes they take.
+    begin: int = 0
+    size: int = 0
 
     @property
     def episode_id(self) -> str | None:
@@ -273,31 +352,43 @@ class JournalScan:
         return build_episode(meta, arrays, self.layout)
 
 
-def scan_journal(path: Path) -> JournalScan:
-    """Read a journal's frames, stopping at the first incomplete or damaged one."""
-    js = JournalScan(path, step_frames=[])
+def scan_journal(path: Path) -> list[JournalScan]:
+    """Read a journal file's episodes, stopping at the first incomplete or damaged frame.
+
+    Returns:
+        One scan per episode, in file order; only the last one can be interrupted
+        or damaged. Damage outside any episode (a bad magic, a damaged start frame)
+        is a last scan without a start, whose ``damage`` says what was found.
+    """
+    out: list[JournalScan] = []
+    js: JournalScan | None = None
+
+    def fail(why: str) -> list[JournalScan]:
+        if js is None or js.end is not None:
+            out.append(JournalScan(path, damage=why, begin=pos))
+        else:
+            js.damage = why
+        return out
+
     with open(path, "rb") as f:
-        if f.read(len(MAGIC)) != MAGIC:
-            js.damage = "not a demokit journal (bad magic)"
-            return js
+        pos = 0
+        if f.read(len(MAGIC)) not in (MAGIC, MAGIC_V1):
+            return fail("not a demokit journal (bad magic)")
         size = os.fstat(f.fileno()).st_size
         pos = len(MAGIC)
         while pos < size:
             head = f.read(_HEADER.size)
             if len(head) < _HEADER.size:
-                js.damage = f"truncated frame header at byte {pos}"
-                return js
+                return fail(f"truncated frame header at byte {pos}")
             kind, length, crc = _HEADER.unpack(head)
             body = pos + _HEADER.size
-            if kind == STEPS and js.layout is not None:
+            if kind == STEPS and js is not None and js.layout is not None and js.end is None:
                 meta = f.read(5)
                 if len(meta) < 5 or body + length > size:
-                    js.damage = f"truncated steps frame at byte {pos}"
-                    return js
+                    return fail(f"truncated steps frame at byte {pos}")
                 rest = f.read(length - 5)
                 if zlib.crc32(rest, zlib.crc32(meta)) != crc:
-                    js.damage = f"damaged steps frame at byte {pos} (CRC mismatch)"
-                    return js
+                    return fail(f"damaged steps frame at byte {pos} (CRC mismatch)")
                 n, codec = struct.unpack("<IB", meta)
                 assert js.step_frames is not None
                 js.step_frames.append((body + 5, length - 5, n, codec))
@@ -305,18 +396,22 @@ def scan_journal(path: Path) -> JournalScan:
             else:
                 payload = f.read(length)
                 if len(payload) < length:
-                    js.damage = f"truncated frame at byte {pos}"
-                    return js
+                    return fail(f"truncated frame at byte {pos}")
                 if zlib.crc32(payload) != crc:
-                    js.damage = f"damaged frame at byte {pos} (CRC mismatch)"
-                    return js
+                    return fail(f"damaged frame at byte {pos} (CRC mismatch)")
+                if kind == START:  # a new episode (one cut off before it is interrupted)
+                    js = JournalScan(path, step_frames=[], begin=pos)
+                    out.append(js)
+                elif js is None or js.end is not None:
+                    return fail(f"bad frame at byte {pos}: kind {kind} outside an episode")
                 try:
                     _take(js, kind, payload)
                 except (ValueError, KeyError, TypeError) as exc:
-                    js.damage = f"bad frame at byte {pos}: {exc!r}"
-                    return js
+                    return fail(f"bad frame at byte {pos}: {exc!r}")
             pos = body + length
-    return js
+            if js is not None:
+                js.size = pos - js.begin
+    return out
 
 
 def _take(js: JournalScan, kind: int, payload: bytes) -> None:

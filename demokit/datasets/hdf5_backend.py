@@ -33,7 +33,6 @@ salvaging interrupted episodes for good.
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import json
 import logging
@@ -63,8 +62,11 @@ from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
 from demokit.datasets._journal import (
     DEFLATE_LEVEL,
+    SEGMENT_BYTES,
     JournalScan,
     JournalSink,
+    Segment,
+    create_segment,
     scan_journal,
     write_journal,
 )
@@ -145,11 +147,14 @@ class Hdf5DatasetWriter(StoreWriter):
                 "choose another path"
             )
         path.parent.mkdir(parents=True, exist_ok=True)
-        #: Finished episodes in the journal, not merged yet: their file, index row, layout,
-        #: and what is known of the file's frames (``None``: scan it when merging).
-        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout, JournalScan | None]] = {}
+        #: Finished episodes in the journal, not merged yet: their index row, layout and
+        #: where their frames lie in their segment.
+        self._pending: dict[str, tuple[EpisodeInfo, Layout, JournalScan]] = {}
         self._open_sink: JournalSink | None = None
         self._pending_bytes = 0
+        #: The segment new episodes go to, and every segment the next merge empties.
+        self._segment: Segment | None = None
+        self._segments: set[Path] = set()
         super().__init__(path, task_id, lock_path(path))
 
     def _open_store(self) -> None:
@@ -173,47 +178,54 @@ class Hdf5DatasetWriter(StoreWriter):
         self.recovered: list[Recovery] = self._recover()
 
     def _recover(self) -> list[Recovery]:
+        """Take in what the journal holds: finished episodes, interrupted ones salvaged."""
         out: list[Recovery] = []
-        salvaged: list[Episode] = []
+        scans: list[JournalScan] = []
+        broken: set[Path] = set()  # a segment with a part that cannot be salvaged
         for f in sorted(self._jdir.glob("*" + JOURNAL_SUFFIX)):
-            js = scan_journal(f)
-            eid = js.episode_id
-            if eid is not None and eid in self._main_ids:
-                f.unlink()  # merged before a crash, not yet deleted
-                continue
+            self._segments.add(f)
+            scans.extend(scan_journal(f))
+        finished = {js.episode_id for js in scans if js.end is not None}
+        salvaged: list[Episode] = []
+        for js in scans:
+            eid, name = js.episode_id, js.path.name
+            if eid is not None and (eid in self._main_ids or eid in self._pending):
+                continue  # merged before a crash, its segment not yet removed
             if js.end is not None and js.layout is not None:
-                self._add_pending(f, js.end, js.layout)
-                out.append(Recovery(f.name, eid, "indexed", "finished episode in the journal"))
+                self._add_pending(js.end, js.layout, js)
+                out.append(Recovery(name, eid, "indexed", "finished episode in the journal"))
                 continue
+            if eid is not None and eid in finished:
+                continue  # a cut-off try of an episode finished later: superseded
             try:
                 episode = js.episode(salvage=True)
             except IntegrityError as exc:
-                broken = f.with_name(f.name + ".broken")
-                f.replace(broken)
-                out.append(Recovery(f.name, eid, "dropped", f"{exc}; moved to {broken.name}"))
+                broken.add(js.path)
+                out.append(Recovery(name, eid, "dropped", f"{exc}; moved to {name}.broken"))
                 continue
             salvaged.append(episode)
             out.append(
-                Recovery(f.name, eid, "salvaged",
+                Recovery(name, eid, "salvaged",
                          f"interrupted episode salvaged with {episode.length} steps "
                          f"({js.damage or 'no end marker'})")
             )  # fmt: skip
-            f.unlink()
         for ep in salvaged:
-            self._journal_episode(ep, self._target(ep.episode_id))
-        if self._pending:
-            self.merge()
+            self._journal_episode(ep)
+        self._segments -= broken
+        self.merge()
+        for f in sorted(broken):  # its salvageable episodes are in the main file now
+            f.replace(f.with_name(f.name + ".broken"))
+        if broken:
+            fsync_dir(self._jdir)
         for r in out:
             log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
         return out
 
-    def _add_pending(
-        self, journal: Path, info: EpisodeInfo, layout: Layout, scan: JournalScan | None = None
-    ) -> None:
+    def _add_pending(self, info: EpisodeInfo, layout: Layout, scan: JournalScan) -> None:
         if layout is not self._layout:
             self._layout = check_episode_layout(layout, self._layout, info.episode_id)
-        self._pending[info.episode_id] = (journal, info, layout, scan)
-        self._pending_bytes += journal.stat().st_size
+        self._pending[info.episode_id] = (info, layout, scan)
+        self._pending_bytes += scan.size
 
     # Writing ----------------------------------------------------------------
     def _finished_ids(self) -> set[str]:
@@ -226,12 +238,28 @@ class Hdf5DatasetWriter(StoreWriter):
         return len(self._main_ids) + len(self._pending)
 
     def _target(self, episode_id: str) -> Path:
-        target = self._jdir / (check_episode_id(episode_id) + JOURNAL_SUFFIX)
-        target.unlink(missing_ok=True)  # a dropped leftover of the same id
-        return target
+        check_episode_id(episode_id)
+        return self._current_segment().path
+
+    def _current_segment(self) -> Segment:
+        """The segment a new episode goes to: a new one when none is open, or it is full."""
+        seg = self._segment
+        if seg is None or not seg.usable or seg.pos >= SEGMENT_BYTES:
+            self._close_segment()
+            seg = self._segment = create_segment(self._jdir)
+            self._segments.add(seg.path)
+            self._syncer.add_dir(self._jdir)
+        return seg
+
+    def _close_segment(self) -> None:
+        seg, self._segment = self._segment, None
+        if seg is not None:
+            seg.close()
+            if not seg.usable:  # it ends with an episode left for the next writer to salvage
+                self._segments.discard(seg.path)
 
     def _sink(self, target: Path) -> JournalSink:
-        self._open_sink = JournalSink(target, self.compression_level)
+        self._open_sink = JournalSink(self._current_segment(), self.compression_level)
         return self._open_sink
 
     def _layout_hint(self) -> Layout | None:
@@ -241,18 +269,19 @@ class Hdf5DatasetWriter(StoreWriter):
         # No merge here: a recording loop must not wait on one between episodes. The
         # journal is as safe as the main file; close() (or merge()) folds it in.
         sink, self._open_sink = self._open_sink, None
-        self._add_pending(target, _located(info), layout, sink.scan if sink else None)
+        assert sink is not None
+        self._add_pending(_located(info), layout, sink.scan)
 
-    def _journal_episode(self, episode: Episode, target: Path) -> EpisodeInfo:
+    def _journal_episode(self, episode: Episode) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
         info = _located(info_of_episode(episode, episode.checksum(), ""))
-        scan = write_journal(target, episode, layout, info, self.compression_level, self._syncer)
-        self._syncer.add_dir(self._jdir)
-        self._add_pending(target, info, layout, scan)
+        seg = self._current_segment()
+        scan = write_journal(seg, episode, layout, info, self.compression_level, self._syncer)
+        self._add_pending(info, layout, scan)
         return info
 
     def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
-        info = self._journal_episode(episode, target)
+        info = self._journal_episode(episode)
         self._maybe_merge()
         return info
 
@@ -262,45 +291,44 @@ class Hdf5DatasetWriter(StoreWriter):
             self.merge()
 
     def merge(self) -> None:
-        """Merge every finished journal episode into the main file now."""
-        if not self._pending:
-            return
-        sources = []
-        for journal, info, layout, known in self._pending.values():
-            js = known or scan_journal(journal)
-            if js.end is None or js.damage:
-                raise IntegrityError(
-                    f"Expected a finished journal file {journal.name}, got "
-                    f"{js.damage or 'no end marker'}; reopen the dataset to recover"
-                )
-            sources.append(Source(info, layout, js.batches(deflated_rows=True), journal))
-        merge_into(self.path, sources)
-        self._syncer.forget({src.journal for src in sources if src.journal is not None})
-        for src in sources:
-            self._main_ids.add(src.info.episode_id)
-            if src.journal is not None:  # in the main file now: readers skip it till it goes
-                self._syncer.remove(src.journal)
-        self._pending.clear()
-        self._pending_bytes = 0
+        """Merge every finished journal episode into the main file now.
+
+        The journal's segments are removed after it, but for the one that holds an
+        episode being recorded (removed by the next merge).
+        """
+        if self._open is None:
+            self._close_segment()
+        if self._pending:
+            sources = []
+            for info, layout, js in self._pending.values():
+                if js.end is None or js.damage:
+                    raise IntegrityError(
+                        f"Expected a finished episode in journal {js.path.name}, got "
+                        f"{js.damage or 'no end marker'}; reopen the dataset to recover"
+                    )
+                sources.append(Source(info, layout, js.batches(deflated_rows=True), js.path))
+            merge_into(self.path, sources)
+            self._main_ids.update(self._pending)
+            self._pending.clear()
+            self._pending_bytes = 0
+        doomed = self._segments - ({self._segment.path} if self._segment is not None else set())
+        if doomed:  # in the main file now: readers skip their episodes till they go
+            self._syncer.forget(doomed)
+            for seg in sorted(doomed):
+                self._syncer.remove(seg)
+            self._segments -= doomed
 
     def _remove(self, episode_ids: list[str]) -> None:
-        """Remove finished episodes: the main file is rewritten without them (a new file,
-        then ``os.replace``); episodes still in the journal lose their journal file."""
-        main = {eid for eid in episode_ids if eid in self._main_ids}
-        if main:
-            rebuild_without(self.path, main)
-            self._main_ids -= main
-        for eid in episode_ids:
-            if eid in self._pending:
-                journal = self._pending.pop(eid)[0]
-                with contextlib.suppress(FileNotFoundError):
-                    self._pending_bytes -= journal.stat().st_size
-                    journal.unlink()
-        fsync_dir(self._jdir)
+        """Remove finished episodes: the journal is merged, then the main file is rewritten
+        without them (a new file, then ``os.replace``)."""
+        if any(eid in self._pending for eid in episode_ids):
+            self.merge()
+        rebuild_without(self.path, set(episode_ids))
+        self._main_ids -= set(episode_ids)
 
     def _close_store(self) -> None:
         self.merge()
-        self._sync()  # the merged journals removed
+        self._sync()  # the merged segments removed
         if self._jdir.exists() and not any(self._jdir.iterdir()):
             self._jdir.rmdir()
 
@@ -370,12 +398,13 @@ class Hdf5DatasetReader(DatasetReader):
         if not jdir.is_dir():
             return
         live = writer_active(lock_path(self.path))
-        for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX)):
-            js = scan_journal(f)
-            eid = js.episode_id
+        scans = [js for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX)) for js in scan_journal(f)]
+        finished = {js.episode_id for js in scans if js.end is not None}
+        for js in scans:
+            eid, name = js.episode_id, js.path.name
             if eid is None:
                 self.problems.append(
-                    Problem("unreadable", f"journal {f.name}: {js.damage}", None, f.name)
+                    Problem("unreadable", f"journal {name}: {js.damage}", None, name)
                 )
                 continue
             if eid in self._row:
@@ -383,19 +412,19 @@ class Hdf5DatasetReader(DatasetReader):
             if js.end is not None:
                 self._journal[eid] = js
                 continue
-            if live:
-                continue  # the episode being recorded right now
+            if live or eid in finished:
+                continue  # the episode being recorded right now, or one superseded
             try:
                 self._salvaged[eid] = js.episode(salvage=True)
                 self._journal[eid] = js
                 self.problems.append(
                     Problem("interrupted",
-                            f"interrupted episode in journal {f.name} salvaged in memory with "
+                            f"interrupted episode in journal {name} salvaged in memory with "
                             f"{self._salvaged[eid].length} steps; open a writer to keep it",
-                            eid, f.name)
+                            eid, name)
                 )  # fmt: skip
             except IntegrityError as exc:
-                self.problems.append(Problem("unreadable", str(exc), eid, f.name))
+                self.problems.append(Problem("unreadable", str(exc), eid, name))
 
     def _journal_info(self, eid: str) -> EpisodeInfo:
         js = self._journal[eid]

@@ -157,9 +157,10 @@ def test_force_replaces_an_hdf5_dataset_and_its_journal(tmp_path: Path) -> None:
     with open_writer(dst, TASK) as w:
         w.add_episode(make_episode("old", seed=3))
         stream_episode(w, make_episode("pending", seed=4))
-        kept = (journal / "pending.jrnl").read_bytes()  # finished, not merged yet
+        (segment,) = journal.glob("*.jrnl")
+        kept = segment.read_bytes()  # "pending": finished, not merged yet
     journal.mkdir()
-    (journal / "pending.jrnl").write_bytes(kept)
+    segment.write_bytes(kept)
     with open_dataset(dst) as ds:
         assert sorted(ds.episode_ids) == ["old", "pending"]
     convert(ConvertConfig(src, dst, force=True))

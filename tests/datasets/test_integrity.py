@@ -198,7 +198,7 @@ def test_flipped_bytes_in_the_hdf5_journal_are_caught(tmp_path: Path) -> None:
                 float(full.timestamps[t]),
             )
         ep.flush()
-        journal = path.with_name("d.h5.journal") / "ep-0.jrnl"
+        (journal,) = path.with_name("d.h5.journal").glob("*.jrnl")
         clean = journal.read_bytes()
         ep.discard()
     journal.parent.mkdir()
@@ -210,6 +210,6 @@ def test_flipped_bytes_in_the_hdf5_journal_are_caught(tmp_path: Path) -> None:
         with open_dataset(path) as ds:  # never an exception: salvaged up to the damage, or reported
             report = ds.verify()
             assert [p.episode_id for p in report.problems] in (["ep-0"], [None]), pos
-            assert report.problems[0].location == "ep-0.jrnl"
+            assert report.problems[0].location == journal.name
             for info in ds.episodes:
                 assert info.metadata.status == "salvaged" and info.length <= 40

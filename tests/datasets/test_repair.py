@@ -165,7 +165,8 @@ def test_repair_takes_in_an_interrupted_hdf5_journal(tmp_path: Path) -> None:
             ep.step(int(episode.actions[t]), episode.observations[t + 1], -1.0, 0.0, False, False,
                     {k: v[t] for k, v in episode.channels.items()})  # fmt: skip
         ep.flush()
-        journal = (tmp_path / "x.h5.journal" / "c.jrnl").read_bytes()
+        (segment,) = (tmp_path / "x.h5.journal").glob("*.jrnl")
+        journal = segment.read_bytes()
         ep.discard()
     (tmp_path / "d.h5.journal").mkdir()
     (tmp_path / "d.h5.journal" / "c.jrnl").write_bytes(journal)
