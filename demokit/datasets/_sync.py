@@ -6,9 +6,12 @@ only a power cut or an operating-system crash needs, takes 1-10 ms a file on
 common disks, more than a whole short episode costs to write. A
 :class:`Syncer` takes a duplicate of each finished file's descriptor (so a
 rename or an unlink does not matter) and the folders that changed, fsyncs
-them on one background thread, and :meth:`Syncer.wait` returns once all of
-them are on disk. A writer waits for its syncer before it merges, replaces or
-closes anything.
+them on one background thread, at most one round every
+:data:`SYNC_INTERVAL_S` (each fsync makes the kernel write the file's pages
+out, and a write to a page being written out waits for it: fsyncing a file
+after every short episode made recording into it several times slower), and
+:meth:`Syncer.wait` returns once all of them are on disk. A writer waits for
+its syncer before it merges, replaces or closes anything.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import ctypes
 import ctypes.util
 import os
 import threading
+import time
 from pathlib import Path
 
 from demokit._atomic import fsync_dir
@@ -24,6 +28,8 @@ from demokit._atomic import fsync_dir
 #: With this many files to sync at once, one ``syncfs`` of their file system (Linux)
 #: replaces an ``fsync`` each: it writes the same data in one go.
 SYNCFS_FILES = 4
+#: Seconds between the starts of two rounds of fsyncs (unless someone waits for them).
+SYNC_INTERVAL_S = 0.5
 
 
 def _libc_syncfs() -> object | None:
@@ -62,15 +68,22 @@ class Syncer:
         self._error: OSError | None = None
         self._thread: threading.Thread | None = None
         self._stop = False
+        self._queued: set[Path] = set()  # the paths of self._fds
+        self._waiting = 0  # callers of wait(): sync now, whatever the interval
+        self._last_round = -SYNC_INTERVAL_S
 
     def add_file(self, fd: int, path: Path | None = None) -> None:
         """fsync the open file ``fd`` soon; the syncer closes a duplicate of it when done.
 
-        ``path`` names the file for :meth:`forget`.
+        ``path`` names the file for :meth:`forget`; a file already waiting under the
+        same path is not taken twice (one fsync covers every write before it).
         """
-        dup = os.dup(fd)
         with self._cv:
-            self._fds.append((dup, path))
+            if path is not None:
+                if path in self._queued:
+                    return
+                self._queued.add(path)
+            self._fds.append((os.dup(fd), path))
             self._start()
             self._cv.notify_all()
 
@@ -92,6 +105,7 @@ class Syncer:
                 else:
                     keep.append((fd, path))
             self._fds = keep
+            self._queued -= paths
 
     def remove(self, path: Path) -> None:
         """Remove ``path`` soon (a file nothing needs any more, such as a merged journal)."""
@@ -111,11 +125,18 @@ class Syncer:
     def _run(self) -> None:
         while True:
             with self._cv:
-                while not (self._pending() or self._stop):
-                    self._cv.wait()
-                if self._stop and not self._pending():
-                    return
+                while True:
+                    if self._stop and not self._pending():
+                        return
+                    if self._pending() and (self._stop or self._waiting):
+                        break
+                    early = self._last_round + SYNC_INTERVAL_S - time.monotonic()
+                    if self._pending() and early <= 0:
+                        break
+                    self._cv.wait(early if self._pending() else None)
+                self._last_round = time.monotonic()
                 fds, self._fds = self._fds, []
+                self._queued.clear()
                 dirs, self._dirs = self._dirs, []
                 doomed, self._doomed = self._doomed, []
                 self._busy = True
@@ -144,8 +165,13 @@ class Syncer:
     def wait(self) -> None:
         """Return once everything handed over is on disk; raise the first fsync error."""
         with self._cv:
-            while self._pending() or self._busy:
-                self._cv.wait()
+            self._waiting += 1
+            self._cv.notify_all()
+            try:
+                while self._pending() or self._busy:
+                    self._cv.wait()
+            finally:
+                self._waiting -= 1
             error, self._error = self._error, None
         if error is not None:
             raise error
