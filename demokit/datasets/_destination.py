@@ -121,7 +121,10 @@ def _own_files(dst: Path) -> tuple[str, list[Path]]:
             f"{dst} ({_names(foreign, dst)}); move them away or choose another path"
         )
     # The lock file stays: the replacing process holds it and removes it when done.
-    return backend, [dst, _sidecars(dst)[0]] if backend == "hdf5" else [dst]
+    if backend == "hdf5":
+        journal, _, undo = _sidecars(dst)
+        return backend, [dst, journal, undo]
+    return backend, [dst]
 
 
 def _names(paths: list[Path], root: Path, most: int = 3) -> str:
@@ -131,10 +134,11 @@ def _names(paths: list[Path], root: Path, most: int = 3) -> str:
 
 
 def _sidecars(path: Path) -> list[Path]:
-    """The journal folder and the lock file beside an hdf5 dataset."""
+    """The journal folder, the lock file and the undo file beside an hdf5 dataset."""
     from demokit.datasets import hdf5_backend
+    from demokit.datasets._hdf5undo import undo_path
 
-    return [hdf5_backend.journal_dir(path), hdf5_backend.lock_path(path)]
+    return [hdf5_backend.journal_dir(path), hdf5_backend.lock_path(path), undo_path(path)]
 
 
 def remove_dataset(path: Path, backend: str) -> None:

@@ -1,15 +1,17 @@
 """Merging finished journal episodes into the hdf5 main file, and rebuilding it without some.
 
-The main file is never written in place: a merge copies it, appends the
-episodes' rows to the flat arrays, their index rows and their episode groups,
-fsyncs the copy and ``os.replace``-s it over the main file.
+A merge appends the episodes' rows to the flat arrays, their index rows (and,
+in schema 1 files, their episode groups) to the main file in place, under an
+undo file (:mod:`demokit.datasets._hdf5undo`): a kill at any moment leaves the
+file as it was before the merge or as it is after it, and the merge costs what
+it appends, not the size of the file. Removing episodes writes a new file and
+``os.replace``-s it over the main file.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -27,6 +29,7 @@ from demokit.datasets._hdf5file import (
     h5py_module,
     open_h5,
 )
+from demokit.datasets._hdf5undo import append_in_place
 from demokit.datasets._index import info_from_dict, info_to_dict
 from demokit.datasets._specs import Layout, check_episode_layout
 from demokit.datasets.api import EpisodeInfo
@@ -50,7 +53,13 @@ class Source:
 
 
 def merge_into(path: Path, sources: Sequence[Source]) -> None:
-    """Append episodes to the main file through a temporary copy and ``os.replace``.
+    """Append episodes to the main file in place, durably (see the module docstring)."""
+    with append_in_place(path, rdcc_nbytes=64 << 20) as f:
+        append_sources(f, sources)
+
+
+def append_sources(f: Any, sources: Sequence[Source]) -> None:
+    """Append episodes to an open dataset file.
 
     The rows of all the episodes go into each flat array in a few large writes
     (bounded by :data:`MERGE_WRITE_BYTES`), and the index in one write per
@@ -59,63 +68,50 @@ def merge_into(path: Path, sources: Sequence[Source]) -> None:
     journal compressed them). Version 1 files also get a group of views per
     episode, as they always had.
     """
-    tmp = path.with_name(f".{path.name}.merge-{os.getpid()}.tmp")
-    shutil.copyfile(path, tmp)
-    try:
-        with open_h5(tmp, "a") as f:
-            layout_json = str(f.attrs.get("layout", ""))
-            layout = Layout.from_json(layout_json) if layout_json else None
-            groups = file_version(f) == "1"
-            ids = f["index/episode_id"]
-            offsets = f["index/step_offset"]
-            infos = f["index/info"]
-            n_ep = ids.shape[0]
-            step_total = int(offsets[-1])
-            new_ids: list[str] = []
-            new_offsets: list[int] = []
-            new_infos: list[str] = []
-            rows: _Rows | None = None
-            for src in sources:
-                if layout is None:
-                    layout = src.layout
-                    _create_arrays(f, layout)
-                    f.attrs["layout"] = layout.to_json()
-                if rows is None:
-                    rows = _Rows(f, layout)
-                if src.layout is not layout and src.layout != layout:
-                    check_episode_layout(src.layout, layout, src.info.episode_id)
-                obs_start = step_total + n_ep + len(new_ids)
-                written = rows.add(src.batches)
-                if (
-                    written["actions"] != src.info.length
-                    or written["observations"] != src.info.length + 1
-                ):
-                    raise IntegrityError(
-                        f"Expected {src.info.length} steps in episode {src.info.episode_id}, "
-                        f"got {written['actions']} steps and {written['observations']} observations"
-                    )
-                if groups:
-                    rows.flush()  # the views need the rows in place
-                    _episode_group(f, layout, src.info, step_total, obs_start)
-                step_total += src.info.length
-                new_ids.append(src.info.episode_id)
-                new_offsets.append(step_total)
-                new_infos.append(json.dumps(info_to_dict(src.info)))
-            if rows is not None:
-                rows.flush()
-            k = len(new_ids)
-            ids.resize((n_ep + k,))
-            ids[n_ep:] = new_ids
-            infos.resize((n_ep + k,))
-            infos[n_ep:] = new_infos
-            offsets.resize((n_ep + k + 1,))
-            offsets[n_ep + 1 :] = new_offsets
-        fsync_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
+    layout_json = str(f.attrs.get("layout", ""))
+    layout = Layout.from_json(layout_json) if layout_json else None
+    groups = file_version(f) == "1"
+    ids = f["index/episode_id"]
+    offsets = f["index/step_offset"]
+    infos = f["index/info"]
+    n_ep = ids.shape[0]
+    step_total = int(offsets[-1])
+    new_ids: list[str] = []
+    new_offsets: list[int] = []
+    new_infos: list[str] = []
+    rows: _Rows | None = None
+    for src in sources:
+        if layout is None:
+            layout = src.layout
+            _create_arrays(f, layout)
+            f.attrs["layout"] = layout.to_json()
+        if rows is None:
+            rows = _Rows(f, layout)
+        if src.layout is not layout and src.layout != layout:
+            check_episode_layout(src.layout, layout, src.info.episode_id)
+        obs_start = step_total + n_ep + len(new_ids)
+        written = rows.add(src.batches)
+        if written["actions"] != src.info.length or written["observations"] != src.info.length + 1:
+            raise IntegrityError(
+                f"Expected {src.info.length} steps in episode {src.info.episode_id}, "
+                f"got {written['actions']} steps and {written['observations']} observations"
+            )
+        if groups:
+            rows.flush()  # the views need the rows in place
+            _episode_group(f, layout, src.info, step_total, obs_start)
+        step_total += src.info.length
+        new_ids.append(src.info.episode_id)
+        new_offsets.append(step_total)
+        new_infos.append(json.dumps(info_to_dict(src.info)))
+    if rows is not None:
+        rows.flush()
+    k = len(new_ids)
+    ids.resize((n_ep + k,))
+    ids[n_ep:] = new_ids
+    infos.resize((n_ep + k,))
+    infos[n_ep:] = new_infos
+    offsets.resize((n_ep + k + 1,))
+    offsets[n_ep + 1 :] = new_offsets
 
 
 #: Bytes of rows a merge gathers before it writes them to the flat arrays.
@@ -279,16 +275,16 @@ def rebuild_without(path: Path, remove: set[str]) -> None:
             offsets = np.asarray(old["index/step_offset"][()], np.int64)
             infos = [info_from_dict(json.loads(r)) for r in old["index/info"].asstr()[()]]
             create_empty(tmp, task_id, file_version(old))
-            with open_h5(tmp, "a") as f:
-                for key, value in old.attrs.items():
-                    if key != "layout":
-                        f.attrs[key] = value
             sources = [
                 Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)
                 for i, eid in enumerate(ids)
                 if eid not in remove and layout is not None
             ]
-            merge_into(tmp, sources)
+            with open_h5(tmp, "a") as f:
+                for key, value in old.attrs.items():
+                    if key != "layout":
+                        f.attrs[key] = value
+                append_sources(f, sources)
         fsync_file(tmp)
         os.replace(tmp, path)
     except BaseException:

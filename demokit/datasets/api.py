@@ -90,7 +90,9 @@ class Recovery:
 
     location: str
     episode_id: str | None
-    outcome: str  # "indexed" (finished, taken in), "salvaged", "dropped" (moved aside)
+    #: "indexed" (finished, taken in), "salvaged", "dropped" (moved aside), or, for an
+    #: hdf5 file, "rolled back" (a merge cut off by the crash undone; episode_id None).
+    outcome: str
     message: str
 
 

@@ -37,11 +37,12 @@ import glob
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -59,6 +60,7 @@ from demokit.datasets._hdf5file import (
     open_h5,
 )
 from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
+from demokit.datasets._hdf5undo import open_as_before, roll_back, undo_path
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
 from demokit.datasets._journal import (
     DEFLATE_LEVEL,
@@ -161,6 +163,7 @@ class Hdf5DatasetWriter(StoreWriter):
         path, task_id = self.path, self.task_id
         if not path.exists():
             create_empty(path, task_id)
+        rolled_back = roll_back(path)  # a merge cut off by a kill: the file as before it
         with open_h5(path) as f:
             found = check_root(f, path)
             layout_json = str(f.attrs.get("layout", ""))
@@ -175,7 +178,13 @@ class Hdf5DatasetWriter(StoreWriter):
         self._jdir.mkdir(exist_ok=True)
         for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
             leftover.unlink()
-        self.recovered: list[Recovery] = self._recover()
+        undone = Recovery(undo_path(path).name, None, "rolled back",
+                          "a merge cut off by a crash was undone; its episodes are merged "
+                          "again from the journal")  # fmt: skip
+        self.recovered: list[Recovery] = [undone] if rolled_back else []
+        if rolled_back:
+            log.warning("recovered %s (%s): %s", undone.location, undone.outcome, undone.message)
+        self.recovered += self._recover()
 
     def _recover(self) -> list[Recovery]:
         """Take in what the journal holds: finished episodes, interrupted ones salvaged."""
@@ -348,6 +357,7 @@ class Hdf5DatasetReader(DatasetReader):
     def __init__(self, path: Path) -> None:
         self.path = path
         self._f: Any = None
+        self._view: Any = None
         self._open()
 
     def _open(self) -> None:
@@ -356,16 +366,37 @@ class Hdf5DatasetReader(DatasetReader):
             try:
                 self._open_once()
                 return
-            except FileNotFoundError:  # a journal file merged away while we read
+            except (FileNotFoundError, _FileChanged):  # a merge went on while we read
                 if attempt == 4:
-                    raise
+                    raise IntegrityError(
+                        f"Expected {self.path} to hold still while it is opened, got a writer "
+                        "merging into it again and again; open it again"
+                    ) from None
                 time.sleep(0.05)
 
     def _open_once(self) -> None:
         path = self.path
-        if self._f is not None:
-            self._f.close()
-        self._f = open_h5(path)
+        self.close()
+        undo = undo_path(path)
+        since = time.monotonic()
+        while undo.exists() and writer_active(lock_path(path)):  # a merge is under way
+            if time.monotonic() - since > MERGE_WAIT_S:
+                raise DatasetError(
+                    f"Expected the writer of {path} to finish its merge, got one still going "
+                    f"after {MERGE_WAIT_S:.0f} s; open the dataset again once it has"
+                )
+            time.sleep(0.02)
+        stamp = _stamp(path)
+        if undo.exists():  # a merge cut off by a kill: read the file as it was before it
+            try:
+                self._f, self._view = open_as_before(path, rdcc_nbytes=64 << 20)
+            except OSError as exc:
+                raise IntegrityError(
+                    f"Expected a readable HDF5 file at {path}, got {exc}; the file is damaged"
+                ) from exc
+        else:
+            self._f = open_h5(path)
+        self._stamp = stamp
         try:
             self.task_id = check_root(self._f, path)
             self._groups = file_version(self._f) == "1"  # a group of views per episode
@@ -385,6 +416,7 @@ class Hdf5DatasetReader(DatasetReader):
             raise IntegrityError(
                 f"Expected index rows in {path}, got {exc}; the file is damaged"
             ) from None
+        self._check_still()
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
         self.problems: list[Problem] = []
         self._journal: dict[str, JournalScan] = {}
@@ -440,33 +472,56 @@ class Hdf5DatasetReader(DatasetReader):
     def _rows_by_id(self) -> Mapping[str, EpisodeInfo]:
         return self._by_id
 
+    def _check_still(self) -> None:
+        """Raise _FileChanged if the main file changed since it was opened (a merge)."""
+        if _stamp(self.path) != self._stamp:
+            raise _FileChanged
+
+    def _following(self, call: Callable[[], _T]) -> _T:
+        """``call()``, opened again and repeated if a merge changed the file under it."""
+        for attempt in range(5):
+            try:
+                return call()
+            except (FileNotFoundError, _FileChanged):
+                if attempt == 4:
+                    raise IntegrityError(
+                        f"Expected {self.path} to hold still while it is read, got a writer "
+                        "merging into it again and again; read it again"
+                    ) from None
+                self._open()
+        raise AssertionError("unreachable")
+
     def _read(self, name: str, sl: slice) -> np.ndarray:
+        """Rows of an array of the main file (_FileChanged if a merge changed the file)."""
+        self._check_still()
         try:
             ds = self._f[array_path(name)]
         except KeyError:
             names = list(self.layout.specs) if self.layout else []
             raise unknown_array(name, f"dataset {self.path}", names) from None
         try:
-            return np.asarray(ds[sl])
+            rows = np.asarray(ds[sl])
         except OSError as exc:
+            self._check_still()  # (a merge, not damage)
             raise IntegrityError(
                 f"Expected readable rows {sl.start}:{sl.stop} of {name} in {self.path}, got {exc}"
             ) from exc
+        self._check_still()
+        return rows
 
     def _slices(self, i: int) -> tuple[slice, slice]:
         a, b = int(self._offsets[i]), int(self._offsets[i + 1])
         return slice(a, b), slice(a + i, b + i + 1)
 
     def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
+        return self._following(lambda: self._load_episode(episode_id, verify))
+
+    def _load_episode(self, episode_id: str, verify: bool | None) -> Episode:
         info = self._info(episode_id)
         if episode_id in self._journal:
             if episode_id in self._salvaged:
                 return self._salvaged[episode_id]
-            try:
-                episode = self._journal[episode_id].episode()
-            except FileNotFoundError:  # merged into the main file since we opened it
-                self._open()
-                return self.load_episode(episode_id, verify)
+            episode = self._journal[episode_id].episode()  # (gone: merged since we opened)
             if self._verifying(verify):
                 self.check_checksum(episode, info)
             return episode
@@ -486,9 +541,12 @@ class Hdf5DatasetReader(DatasetReader):
         return episode
 
     def _load_rows(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
+        return self._following(lambda: self._rows_of(info, name, start, stop))
+
+    def _rows_of(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
         eid = info.episode_id
         if eid not in self._row:  # still in the journal: small, read whole
-            episode = self.load_episode(eid, verify=False)
+            episode = self._load_episode(eid, verify=False)
             return array_of(episode, name, f"episode {eid} of {self.path}")[start:stop]
         row = self._row[eid]
         steps, obs = self._slices(row)
@@ -507,6 +565,11 @@ class Hdf5DatasetReader(DatasetReader):
         names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
         episode_ids: Sequence[str] | None = None,
         verify: bool | None = None,
+    ) -> FlatArrays:
+        return self._following(lambda: self._load_arrays(names, episode_ids, verify))
+
+    def _load_arrays(
+        self, names: Sequence[str], episode_ids: Sequence[str] | None, verify: bool | None
     ) -> FlatArrays:
         ids = list(self.episode_ids if episode_ids is None else episode_ids)
         for eid in ids:
@@ -550,7 +613,7 @@ class Hdf5DatasetReader(DatasetReader):
                 piece = pieces[self._row[eid]]
                 lengths.append(self._infos[self._row[eid]].length)
             else:
-                ep = self.load_episode(eid, verify=check)
+                ep = self._load_episode(eid, verify=check)
                 lengths.append(ep.length)
                 piece = {n: ep.get_array(n) for n in asked}
             for n in asked:
@@ -672,10 +735,31 @@ class Hdf5DatasetReader(DatasetReader):
         return out
 
     def close(self) -> None:
-        self._f.close()
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+        if self._view is not None:
+            self._view.close()
+            self._view = None
 
     def __repr__(self) -> str:
         return f"Hdf5DatasetReader({str(self.path)!r}, task={self.task_id!r}, episodes={len(self)})"
+
+
+#: Seconds a reader waits for a writer's merge to finish before it gives up.
+MERGE_WAIT_S = 60.0
+
+_T = TypeVar("_T")
+
+
+class _FileChanged(Exception):
+    """The main file changed under a reader (a writer merged into it): open it again."""
+
+
+def _stamp(path: Path) -> tuple[int, int, int]:
+    """What changes when a merge writes to the main file: inode, size, modification time."""
+    st = os.stat(path)
+    return st.st_ino, st.st_size, st.st_mtime_ns
 
 
 def _runs(rows: list[int]) -> Iterator[list[int]]:

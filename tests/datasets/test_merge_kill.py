@@ -1,0 +1,93 @@
+"""An hdf5 merge killed at each phase: the dataset opens, every finished episode is there.
+
+The merge appends to the main file in place under an undo file. A writer killed
+before, during or after writing its changed pages leaves a file that readers
+see as it was before the merge (plus the journal, which still holds the merged
+episodes), and that the next writer rolls back and merges again.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from demokit.datasets import hdf5_backend, open_dataset, open_writer
+from demokit.datasets._hdf5undo import undo_path
+from demokit.datasets.repair import repair_dataset
+from demokit.errors import DatasetError
+from tests.datasets.conftest import TASK, make_episode
+from tests.datasets.kill_merge import BEFORE, MERGED, episode_id
+
+ROOT = Path(__file__).resolve().parents[2]
+IDS = [episode_id(k) for k in range(BEFORE + MERGED)]
+
+
+def _start(path: Path, phase: str) -> subprocess.Popen[str]:
+    """The writer, stopped at ``phase`` of its merge (it has said so)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.datasets.kill_merge", str(path), phase],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    lines = []
+    while (line := proc.stdout.readline().strip()) != "stop":
+        assert line, proc.stderr.read() if proc.stderr else "no output"
+        lines.append(line)
+    assert lines == [f"done {eid}" for eid in IDS[BEFORE:]]
+    return proc
+
+
+def _kill(proc: subprocess.Popen[str]) -> None:
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+
+
+def _check_episodes(path: Path) -> None:
+    with open_dataset(path) as ds:
+        assert sorted(ds.episode_ids) == IDS
+        for k, eid in enumerate(IDS):
+            assert (
+                ds.load_episode(eid).checksum() == make_episode(eid, length=40, seed=k).checksum()
+            )
+        assert ds.load_arrays(["actions"])["actions"].shape == (40 * len(IDS),)
+        assert ds.verify().ok, ds.verify().problems
+
+
+@pytest.mark.parametrize("phase", ["append", "apply", "applied"])
+def test_a_merge_killed_at_any_phase_loses_nothing(tmp_path: Path, phase: str) -> None:
+    path = tmp_path / "d.h5"
+    _kill(_start(path, phase))
+    assert undo_path(path).exists()
+    _check_episodes(path)  # a reader: the file as before the merge, plus the journal
+    assert undo_path(path).exists()  # readers change nothing
+    report = repair_dataset(path)
+    assert any("rolled back" in a for a in report.actions), report.actions
+    assert not undo_path(path).exists() and not hdf5_backend.journal_dir(path).exists()
+    _check_episodes(path)
+    with open_writer(path, TASK) as w:  # and the file takes more episodes
+        w.add_episode(make_episode("more", length=40, seed=9))
+    with open_dataset(path) as ds:
+        assert len(ds) == len(IDS) + 1 and ds.verify().ok
+
+
+def test_a_reader_waits_for_a_merge_under_way(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "d.h5"
+    proc = _start(path, "apply")
+    try:
+        monkeypatch.setattr(hdf5_backend, "MERGE_WAIT_S", 0.2)
+        with pytest.raises(DatasetError, match="finish its merge"):
+            open_dataset(path)
+    finally:
+        _kill(proc)
+    _check_episodes(path)
