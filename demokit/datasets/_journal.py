@@ -177,7 +177,8 @@ class JournalSink(EpisodeSink):
         assert self.scan.step_frames is not None
         self.scan.step_frames.append((body + 5, self._segment.pos - body - 5, n, codec))
         self.scan.steps += n
-        self._file.flush()
+        if self.flush_steps:
+            self._file.flush()
 
     def finish(self, info: EpisodeInfo) -> None:
         self._put(END, [json.dumps(info_to_dict(info)).encode()])

@@ -25,7 +25,7 @@ from demokit._processes import available_cpus
 from demokit.datasets._checksum import ChecksumAccumulator
 from demokit.datasets._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
 from demokit.datasets._sync import Syncer
-from demokit.datasets._workers import BatchStore, ThreadWorker, buffer_sets
+from demokit.datasets._workers import BatchStore, BufferPool, ThreadWorker, buffer_sets
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
@@ -48,6 +48,9 @@ class EpisodeSink(abc.ABC):
     helpers: Executor | None = None
     #: Where the finished file is fsynced (set by the dataset writer); ``None``: at once.
     syncer: Syncer | None = None
+    #: Whether :meth:`write_steps` hands its batch to the operating system (flushes) at
+    #: once; ``False`` while an episode finishes, since :meth:`finish` flushes right after.
+    flush_steps: bool = True
     #: Whether, on two cores, one background thread should hash and write alone
     #: (no hasher or compression helpers): right where the sink's own work is light
     #: (mcap), wrong where it deflates frames (the hdf5 journal).
@@ -140,8 +143,10 @@ class BufferedEpisodeWriter(EpisodeWriter):
         on_close: Any,
         layout_hint: Layout | None = None,
         flush_interval: float | None = None,
+        buffers: BufferPool | None = None,
     ) -> None:
         self._sink = sink
+        self._pool = buffers
         self._metadata = metadata
         self._on_close = on_close
         self._hint = layout_hint
@@ -260,7 +265,11 @@ class BufferedEpisodeWriter(EpisodeWriter):
         # Helper threads hash (and compress) beside the writing one, with cores to spare.
         helpers = 2 if _PARALLEL or not self._sink.serial_on_few_cores else 0
         store = BatchStore(self._sink, layout, checksum, helpers)
-        self._sets = buffer_sets(layout.specs, self._cap)
+        self._sets = (
+            buffer_sets(layout.specs, self._cap)
+            if self._pool is None
+            else self._pool.take(layout.specs, self._cap)
+        )
         self._bufs = self._sets[0]
         self._bind_buffers()
         self._worker = ThreadWorker(store, self._sets)
@@ -351,6 +360,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
             )
         if status not in STATUSES:
             raise IntegrityError(f"Expected an episode status in {STATUSES}, got {status!r}")
+        self._sink.flush_steps = False  # finish() flushes the last batch with its end
         try:
             self.flush()
         except BaseException:
@@ -393,8 +403,15 @@ class BufferedEpisodeWriter(EpisodeWriter):
                 ) from exc
             raise
         self._closed = True
+        self._give_buffers()
         self._on_close(self, info)
         return info
+
+    def _give_buffers(self) -> None:
+        """Hand the buffer sets back to the pool (nothing of the episode is being written)."""
+        if self._pool is not None and self._layout is not None and self._sets:
+            self._pool.give(self._layout.specs, self._cap, self._sets)
+            self._sets = []
 
     def _abandon(self) -> None:
         """Close without finishing or removing: the next writer salvages the file."""
@@ -414,6 +431,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
             if self._worker is not None:
                 self._worker.discard()
                 self._worker = None
+                self._give_buffers()
         finally:
             self._sink.discard()
             self._on_close(self, None)

@@ -90,8 +90,9 @@ class Syncer:
     def add_dir(self, path: Path) -> None:
         """fsync the folder ``path`` soon (a file was created, renamed or removed in it)."""
         with self._cv:
-            if path not in self._dirs:
-                self._dirs.append(path)
+            if path in self._dirs:
+                return
+            self._dirs.append(path)
             self._start()
             self._cv.notify_all()
 

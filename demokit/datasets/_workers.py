@@ -47,6 +47,35 @@ def buffer_sets(specs: Mapping[str, Any], rows: int, count: int = BUFFER_SETS) -
     ]
 
 
+class BufferPool:
+    """The buffer sets of a dataset writer's last episode, for its next one of the same arrays.
+
+    Short episodes are common (a random Hopper episode is about 22 steps), and
+    allocating two sets of 8 MB buffers cost more than writing such an episode.
+    A writer has one open episode at a time, and an episode gives its sets back
+    only once nothing of it is being written.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple[Any, ...] | None = None
+        self._sets: list[Buffers] | None = None
+
+    @staticmethod
+    def _key_of(specs: Mapping[str, Any], rows: int) -> tuple[Any, ...]:
+        return rows, tuple((n, s.dtype.str, s.shape) for n, s in specs.items())
+
+    def take(self, specs: Mapping[str, Any], rows: int) -> list[Buffers]:
+        """Sets of ``rows``-row buffers for ``specs``: the kept ones if they fit, else new."""
+        sets, self._sets = self._sets, None
+        if sets is not None and self._key == self._key_of(specs, rows):
+            return sets
+        return buffer_sets(specs, rows)
+
+    def give(self, specs: Mapping[str, Any], rows: int, sets: list[Buffers]) -> None:
+        """Keep ``sets`` (nothing uses them any more) for the next episode."""
+        self._key, self._sets = self._key_of(specs, rows), sets
+
+
 class BatchStore:
     """Writes batches into a sink while summing rewards and hashing every array.
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -139,7 +139,9 @@ class EpisodeMetadata:
         """:meth:`to_dict` as compact JSON, computed once (the metadata is frozen)."""
         text: str | None = self.__dict__.get("_json")
         if text is None:
-            text = json.dumps(to_jsonable(asdict(self)), separators=(",", ":"))
+            # to_jsonable copies every mapping and list: no need for asdict's deep copy.
+            fields_ = {name: getattr(self, name) for name in _METADATA_FIELDS}
+            text = json.dumps(to_jsonable(fields_), separators=(",", ":"))
             object.__setattr__(self, "_json", text)
         return text
 
@@ -148,6 +150,9 @@ class EpisodeMetadata:
         """Build metadata from :meth:`to_dict` output, ignoring unknown keys."""
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
+
+
+_METADATA_FIELDS = tuple(f.name for f in fields(EpisodeMetadata))
 
 
 @dataclass(frozen=True, repr=False)
