@@ -14,6 +14,7 @@ import json
 import os
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -100,9 +101,11 @@ def append_sources(f: Any, sources: Sequence[Source]) -> None:
             rows.flush()  # the views need the rows in place
             _episode_group(f, layout, src.info, step_total, obs_start)
         step_total += src.info.length
+        k = len(new_ids)
         new_ids.append(src.info.episode_id)
         new_offsets.append(step_total)
-        new_infos.append(json.dumps(info_to_dict(src.info)))
+        row = src.info if groups else replace(src.info, location=f"index row {n_ep + k}")
+        new_infos.append(json.dumps(info_to_dict(row)))
     if rows is not None:
         rows.flush()
     k = len(new_ids)

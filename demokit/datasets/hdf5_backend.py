@@ -168,6 +168,7 @@ class Hdf5DatasetWriter(StoreWriter):
             found = check_root(f, path)
             layout_json = str(f.attrs.get("layout", ""))
             self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
+            self._groups = file_version(f) == "1"  # a group of views per episode
         if found != task_id:
             raise DatasetError(
                 f"Expected episodes of task {found!r} in dataset {path}, got task "
@@ -279,12 +280,12 @@ class Hdf5DatasetWriter(StoreWriter):
         # journal is as safe as the main file; close() (or merge()) folds it in.
         sink, self._open_sink = self._open_sink, None
         assert sink is not None
-        self._add_pending(_located(info), layout, sink.scan)
+        self._add_pending(self._located(info, target), layout, sink.scan)
 
     def _journal_episode(self, episode: Episode) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
-        info = _located(info_of_episode(episode, episode.checksum(), ""))
         seg = self._current_segment()
+        info = self._located(info_of_episode(episode, episode.checksum(), ""), seg.path)
         scan = write_journal(seg, episode, layout, info, self.compression_level, self._syncer)
         self._add_pending(info, layout, scan)
         return info
@@ -335,6 +336,12 @@ class Hdf5DatasetWriter(StoreWriter):
         rebuild_without(self.path, set(episode_ids))
         self._main_ids -= set(episode_ids)
 
+    def _located(self, info: EpisodeInfo, segment: Path) -> EpisodeInfo:
+        """The index row with its location: the episode's group in a schema 1 file, else its
+        journal segment (until the merge gives it its index row)."""
+        where = f"episodes/{info.episode_id}" if self._groups else segment.name
+        return replace(info, location=where)
+
     def _close_store(self) -> None:
         self.merge()
         self._sync()  # the merged segments removed
@@ -343,10 +350,6 @@ class Hdf5DatasetWriter(StoreWriter):
 
     def __repr__(self) -> str:
         return f"Hdf5DatasetWriter({str(self.path)!r}, task={self.task_id!r})"
-
-
-def _located(info: EpisodeInfo) -> EpisodeInfo:
-    return replace(info, location=f"episodes/{info.episode_id}")
 
 
 class Hdf5DatasetReader(DatasetReader):
@@ -419,6 +422,14 @@ class Hdf5DatasetReader(DatasetReader):
         self._check_still()
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
         self.problems: list[Problem] = []
+        if self._view is not None:
+            name = undo_path(path).name
+            self.problems.append(
+                Problem("interrupted",
+                        f"a merge into {path.name} was cut off by a crash ({name}); the file is "
+                        "read as it was before it, with the journal; open a writer or run "
+                        "demokit repair to roll it back for good", None, name)
+            )  # fmt: skip
         self._journal: dict[str, JournalScan] = {}
         self._salvaged: dict[str, Episode] = {}
         self._read_journal()
@@ -460,8 +471,8 @@ class Hdf5DatasetReader(DatasetReader):
 
     def _journal_info(self, eid: str) -> EpisodeInfo:
         js = self._journal[eid]
-        if js.end is not None:
-            return js.end
+        if js.end is not None:  # (v1 files: its group-to-be; else where it is now)
+            return js.end if js.end.location else replace(js.end, location=js.path.name)
         ep = self._salvaged[eid]
         return info_of_episode(ep, ep.checksum(), js.path.name)
 

@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 
-from demokit.datasets import hdf5_backend, open_dataset, open_writer
+from demokit.datasets import _hdf5undo, hdf5_backend, open_dataset, open_writer
 from demokit.datasets._hdf5file import create_empty
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
@@ -225,3 +225,70 @@ def test_hdf5_files_of_schema_1_are_read_and_appended_to(tmp_path: Path) -> None
         f.attrs["schema_version"] = "3"
     with pytest.raises(DatasetError, match=r"schema_version in \['1', '2'\].*got '3'"):
         open_dataset(path)
+
+
+def test_hdf5_episodes_say_where_they_are(tmp_path: Path) -> None:
+    path = tmp_path / "d.h5"
+    with open_writer(path, TASK) as w:
+        for i in range(3):
+            w.add_episode(make_episode(f"e{i}", length=5, seed=i))
+    with open_writer(path, TASK) as w:
+        stream_episode(w, make_episode("late", length=5, seed=7))
+        with open_dataset(path) as ds:  # in a journal segment until merged
+            assert ds.episodes[-1].location.endswith(".jrnl")
+    with open_dataset(path) as ds:
+        assert [i.location for i in ds.episodes] == [f"index row {k}" for k in range(4)]
+
+
+def test_hdf5_journal_keeps_many_episodes_a_segment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "d.h5"
+    monkeypatch.setattr(hdf5_backend, "SEGMENT_BYTES", 4000)
+    eps = [make_episode(f"e{i:02d}", length=30, seed=i) for i in range(12)]
+    with open_writer(path, TASK) as w:
+        for e in eps[:10]:
+            stream_episode(w, e)
+        cut = eps[10]
+        ep = w.begin_episode(cut.metadata, cut.observations[0])  # discarded: cut off
+        for t in range(5):
+            ep.step(int(cut.actions[t]), cut.observations[t + 1], 0.0, 0.0, False, False,
+                    {k: v[t] for k, v in cut.channels.items()})  # fmt: skip
+        ep.flush()
+        ep.discard()
+        w.add_episode(eps[11])
+        segments = sorted(hdf5_backend.journal_dir(path).glob("*.jrnl"))
+        assert 1 < len(segments) < 10  # rotated by size, not one per episode
+        with open_dataset(path) as ds:
+            assert ds.episode_ids == [e.episode_id for e in eps[:10]] + ["e11"]
+    assert not hdf5_backend.journal_dir(path).exists()
+    with open_dataset(path) as ds:
+        assert ds.episode_ids == [e.episode_id for e in eps[:10]] + ["e11"]
+        for e in eps[:10]:
+            assert ds.load_episode(e.episode_id).checksum() == e.checksum()
+        assert ds.verify().ok
+
+
+def test_hdf5_merge_changes_a_bounded_part_of_the_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The merge appends in place: what it must be able to undo does not grow with the file."""
+    undone: list[int] = []
+    real = _hdf5undo.PagedFile.commit
+
+    def counting(self: _hdf5undo.PagedFile, undo: Any, folder: Path) -> None:
+        undone.append(len(self.original))
+        real(self, undo, folder)
+
+    monkeypatch.setattr(_hdf5undo.PagedFile, "commit", counting)
+    path = tmp_path / "d.h5"
+    sizes = []
+    for batch in range(6):
+        with open_writer(path, TASK) as w:
+            for i in range(40):
+                w.add_episode(make_episode(f"b{batch}-{i}", length=300, seed=i))
+        sizes.append(path.stat().st_size)
+    assert sizes[-1] > 3 * sizes[0], sizes
+    assert max(undone[1:]) <= undone[1] + 4, undone  # pages of original bytes changed
+    with open_dataset(path) as ds:
+        assert len(ds) == 240 and ds.verify().ok

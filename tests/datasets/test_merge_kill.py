@@ -51,7 +51,7 @@ def _kill(proc: subprocess.Popen[str]) -> None:
     assert proc.returncode == -signal.SIGKILL
 
 
-def _check_episodes(path: Path) -> None:
+def _check_episodes(path: Path, cut_off: bool = False) -> None:
     with open_dataset(path) as ds:
         assert sorted(ds.episode_ids) == IDS
         for k, eid in enumerate(IDS):
@@ -59,7 +59,8 @@ def _check_episodes(path: Path) -> None:
                 ds.load_episode(eid).checksum() == make_episode(eid, length=40, seed=k).checksum()
             )
         assert ds.load_arrays(["actions"])["actions"].shape == (40 * len(IDS),)
-        assert ds.verify().ok, ds.verify().problems
+        problems = [(p.kind, p.location) for p in ds.verify().problems]
+        assert problems == ([("interrupted", "d.h5.undo")] if cut_off else []), problems
 
 
 @pytest.mark.parametrize("phase", ["append", "apply", "applied"])
@@ -67,7 +68,7 @@ def test_a_merge_killed_at_any_phase_loses_nothing(tmp_path: Path, phase: str) -
     path = tmp_path / "d.h5"
     _kill(_start(path, phase))
     assert undo_path(path).exists()
-    _check_episodes(path)  # a reader: the file as before the merge, plus the journal
+    _check_episodes(path, cut_off=True)  # a reader: the file as before, plus the journal
     assert undo_path(path).exists()  # readers change nothing
     report = repair_dataset(path)
     assert any("rolled back" in a for a in report.actions), report.actions
@@ -90,4 +91,4 @@ def test_a_reader_waits_for_a_merge_under_way(
             open_dataset(path)
     finally:
         _kill(proc)
-    _check_episodes(path)
+    _check_episodes(path, cut_off=True)
