@@ -889,6 +889,25 @@ def _message_offsets(mm: mmap.mmap, at: int) -> np.ndarray:
     return np.sort(pairs[:, 1])
 
 
+def read_layout(path: Path) -> Layout | None:
+    """The array layout of a complete episode file, from its summary alone.
+
+    ``None`` when the file has no intact summary (interrupted, damaged or cut off).
+    """
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size < 2 * len(_MAGIC) + 29:
+            return None
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            try:
+                found = _summary_refs(mm, size)
+            except (struct.error, ValueError, UnicodeDecodeError):
+                return None
+    if found is None or not found[1]:
+        return None
+    return Layout.from_json(found[1])
+
+
 def read_rows(path: Path, name: str, start: int, stop: int, rows: int) -> np.ndarray | None:
     """Rows ``[start, stop)`` of one array of a complete episode file.
 

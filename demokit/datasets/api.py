@@ -307,6 +307,25 @@ class DatasetReader(abc.ABC):
             )
         return self._load_rows(info, name, int(first), int(last))
 
+    def array_names(self, episode_id: str) -> list[str]:
+        """The store names of one episode's arrays, in checksum order.
+
+        ``observations``, the step arrays, then ``channel:<name>`` by name: what
+        :meth:`load_range` reads and what the episode's checksum covers.
+        """
+        info = self._info(episode_id)
+        layout = self._episode_layout(info)
+        if layout is not None:
+            return list(layout.specs)
+        from demokit.datasets.schema import checksum_names
+
+        return checksum_names(list(self.load_episode(episode_id, verify=False).channels))
+
+    def _episode_layout(self, info: EpisodeInfo) -> Any:
+        """The :class:`~demokit.datasets._specs.Layout` of an episode when known without
+        reading its arrays (this default: the dataset's ``layout`` attribute, if any)."""
+        return getattr(self, "layout", None)
+
     def _info(self, episode_id: str) -> EpisodeInfo:
         """The index row of ``episode_id``; raises DatasetError for an unknown id."""
         try:

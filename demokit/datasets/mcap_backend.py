@@ -39,6 +39,7 @@ from demokit.datasets._mcapfile import (
     Scan,
     episode_from_scan,
     info_from_end,
+    read_layout,
     read_rows,
     scan_file,
     write_episode_file,
@@ -391,6 +392,11 @@ class McapDatasetReader(DatasetReader):
         # An interrupted file, or one without its summary: read it whole.
         episode = self.load_episode(eid, verify=False)
         return array_of(episode, name, f"episode {eid} of {self.path}")[start:stop]
+
+    def _episode_layout(self, info: EpisodeInfo) -> Layout | None:
+        if info.episode_id in self._salvaged:
+            return Layout.of_episode(self._salvaged[info.episode_id])
+        return read_layout(self.path / EPISODES / info.location)
 
     def load_arrays(
         self,

@@ -55,6 +55,9 @@ class TaskSpec:
             ``None`` when the task has no notion of success.
         action_names: Names of the discrete action indices (the ``actions``
             of a discrete task, the ``action_index`` channel of Hopper).
+        train_kwargs: Keyword arguments an optimizer trains with when none are
+            given (Video Pinball-RR: frameskip 4, no sticky actions); empty when
+            the task's defaults serve.
     """
 
     id: str
@@ -72,6 +75,7 @@ class TaskSpec:
     _recompute: RecomputeFn = field(repr=False, compare=False)
     success_on: str | None = None
     action_names: tuple[str, ...] = ()
+    train_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
     def recompute_rewards(
         self,
@@ -206,6 +210,7 @@ PINBALL = TaskSpec(
     base_id="ALE/VideoPinball-v5",
     _recompute=pinball.recompute_rewards,
     action_names=pinball.MINIMAL_ACTION_NAMES,
+    train_kwargs=pinball.TRAIN_KWARGS,
 )
 
 #: All tasks, in order of increasing complexity.

@@ -72,11 +72,24 @@ class LoopResult:
         }
 
 
+#: Steps scored per forward pass of validation (vector inputs).
+EVAL_BATCH = 4096
+
+#: Decisions scored per forward pass of validation on frames: the conv net's
+#: activations for 4,096 stacks of frames take about a gigabyte.
+FRAME_EVAL_BATCH = 256
+
+
 @torch.no_grad()
 def weighted_loss(
-    model: nn.Module, examples: Examples, step_weights: np.ndarray, batch_size: int = 4096
+    model: nn.Module, examples: Examples, step_weights: np.ndarray, batch_size: int | None = None
 ) -> float:
-    """The exact weighted cross-entropy ``sum(w * ce) / sum(w)`` over ``examples``."""
+    """The exact weighted cross-entropy ``sum(w * ce) / sum(w)`` over ``examples``.
+
+    ``batch_size`` defaults to :data:`EVAL_BATCH`, or :data:`FRAME_EVAL_BATCH` for frames.
+    """
+    if batch_size is None:
+        batch_size = FRAME_EVAL_BATCH if examples.stack_index is not None else EVAL_BATCH
     was_training = model.training
     model.eval()
     device = _device_of(model)
@@ -168,4 +181,11 @@ def _device_of(model: nn.Module) -> torch.device:
     return next(model.parameters()).device
 
 
-__all__ = ["LoopResult", "LoopSettings", "train_loop", "weighted_loss"]
+__all__ = [
+    "EVAL_BATCH",
+    "FRAME_EVAL_BATCH",
+    "LoopResult",
+    "LoopSettings",
+    "train_loop",
+    "weighted_loss",
+]

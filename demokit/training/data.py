@@ -90,8 +90,11 @@ def concat_examples(parts: Sequence[Examples]) -> Examples:
     """Join examples of disjoint episode sets."""
     if len(parts) == 1:
         return parts[0]
+    from demokit.training.frame_cache import CachedFrames
+
     ids: list[str] = []
-    inputs, targets, episode, stacks = [], [], [], []
+    inputs: list[Any] = []
+    targets, episode, stacks = [], [], []
     frame_offset = 0
     for p in parts:
         inputs.append(p.inputs)
@@ -101,8 +104,15 @@ def concat_examples(parts: Sequence[Examples]) -> Examples:
             stacks.append(p.stack_index + frame_offset)
         frame_offset += len(p.inputs)
         ids.extend(p.episode_ids)
+    joined: Any
+    if all(isinstance(x, CachedFrames) for x in inputs):
+        joined = CachedFrames.concat(inputs)
+    else:
+        joined = np.concatenate(
+            [x[np.arange(len(x))] if isinstance(x, CachedFrames) else x for x in inputs]
+        )
     return Examples(
-        np.concatenate(inputs),
+        joined,
         np.concatenate(targets),
         np.concatenate(episode),
         tuple(ids),
@@ -138,27 +148,38 @@ def vector_examples(family: ModelFamily, flat: FlatArrays) -> Examples:
     return Examples(inputs, targets, episode, tuple(flat.episode_ids))
 
 
-def pinball_actions(actions: np.ndarray, ale_actions: np.ndarray | None = None) -> np.ndarray:
-    """Stored Pinball actions as minimal indices (full ALE ids are mapped if they occur)."""
+def pinball_actions(actions: np.ndarray, n_actions: int) -> np.ndarray:
+    """Stored Pinball actions as indices of the task's ``Discrete(n_actions)`` action space.
+
+    Indices ``0..n_actions - 1`` are kept; full ALE ids (up to 17, as the Atari
+    Grand Challenge stores them) are mapped to the minimal set when any occurs.
+
+    Raises:
+        DatasetError: For an action that is neither.
+    """
     from demokit.envs.pinball import FULL_TO_MINIMAL
 
     a = np.asarray(actions, np.int64).reshape(-1)
-    if a.size and (a.min() < 0 or a.max() >= 9):
+    if a.size and (a.min() < 0 or a.max() >= n_actions):
         if a.min() < 0 or a.max() >= len(FULL_TO_MINIMAL):
             raise DatasetError(
-                f"Expected Video Pinball actions 0..8 (minimal) or 0..17 (full ALE), got "
-                f"{int(a.min())}..{int(a.max())}"
+                f"Expected Video Pinball actions 0..{n_actions - 1} (minimal) or "
+                f"0..{len(FULL_TO_MINIMAL) - 1} (full ALE), got {int(a.min())}..{int(a.max())}"
             )
         a = np.asarray(FULL_TO_MINIMAL, np.int64)[a]
     return a
 
 
 def pinball_examples(
-    observations: np.ndarray, actions: np.ndarray, episode_id: str, frames_per_step: int
+    observations: np.ndarray,
+    actions: np.ndarray,
+    episode_id: str,
+    frames_per_step: int,
+    n_actions: int,
 ) -> Examples:
     """Examples of one Pinball episode: decisions every 4 frames, 4-frame stacks."""
     d = preprocess_episode(observations, frames_per_step, num_steps=len(actions))
-    a = pinball_actions(actions)
+    a = pinball_actions(actions, n_actions)
     return Examples(
         d.frames,
         a[d.steps],
@@ -178,15 +199,19 @@ def load_examples(
     family: ModelFamily,
     episode_ids: Sequence[str],
     on_episode: Callable[[int], None] | None = None,
+    verify: bool | None = None,
 ) -> Examples:
-    """Load the examples of some episodes into memory.
+    """Load the examples of some episodes (Pinball frames: through the frame cache).
 
     Args:
         reader: An open dataset.
         family: The task's model family.
         episode_ids: Which episodes.
         on_episode: Called with the number of episodes just loaded (for progress bars).
+        verify: Check what is read against the stored checksums (``None``: the
+            reader's :attr:`~demokit.datasets.api.DatasetReader.verify_reads`).
     """
+    check = reader.verify_reads if verify is None else bool(verify)
     ids = list(episode_ids)
     if not ids:
         raise DatasetError("Expected at least one episode to load examples from, got none")
@@ -194,13 +219,19 @@ def load_examples(
         parts = []
         for i in range(0, len(ids), 1000):
             chunk = ids[i : i + 1000]
-            parts.append(
-                vector_examples(family, reader.load_arrays(("observations", "actions"), chunk))
+            names = ("observations", "actions")
+            flat = (
+                reader.load_arrays(names, chunk)
+                if verify is None
+                else reader.load_arrays(names, chunk, verify=check)
             )
+            parts.append(vector_examples(family, flat))
             if on_episode:
                 on_episode(len(chunk))
         return concat_examples(parts)
-    return pinball_cached_examples(reader, ids, on_episode)
+    return pinball_cached_examples(
+        reader, ids, on_episode, verify=check, n_actions=_n_actions(family)
+    )
 
 
 def pinball_cached_examples(
@@ -208,13 +239,20 @@ def pinball_cached_examples(
     episode_ids: Sequence[str],
     on_episode: Callable[[int], None] | None = None,
     cache: Any = "default",
+    verify: bool = False,
+    workers: int | None = None,
+    n_actions: int | None = None,
 ) -> Examples:
     """Pinball examples of some episodes, through the on-disk frame cache.
 
     Each episode is preprocessed once into
     :class:`~demokit.training.frame_cache.FrameCache` (its screens read a block
-    at a time, never whole) and later loads copy its cached decision frames;
-    only the examples themselves are held in memory.
+    at a time, never whole; the missing episodes built side by side, one worker
+    process per CPU). The examples' inputs are then a
+    :class:`~demokit.training.frame_cache.CachedFrames` that reads the frames
+    of each batch from the cache: memory holds only the targets and indices,
+    whatever the number of episodes. With no cache, or one that cannot be
+    written, the frames are preprocessed into memory.
 
     Args:
         reader: An open Pinball dataset.
@@ -223,8 +261,13 @@ def pinball_cached_examples(
         cache: A :class:`~demokit.training.frame_cache.FrameCache`, ``None`` (no
             cache: preprocess at every load), or ``"default"`` (the user cache,
             :func:`~demokit.training.frame_cache.default_cache`).
+        verify: Check what is read: every episode whose screens are preprocessed
+            against its stored checksum, and the actions of the others against
+            their digest in the cache entry (:class:`~demokit.errors.IntegrityError`).
+        workers: Processes that build missing entries (default: one per CPU).
+        n_actions: Actions of the task's action space (default: from the task).
     """
-    from demokit.training.frame_cache import default_cache, episode_frames
+    from demokit.training.frame_cache import CachedFrames, _preprocess, default_cache
     from demokit.training.preprocess import decision_steps, stack_indices
 
     if isinstance(cache, str):
@@ -233,18 +276,46 @@ def pinball_cached_examples(
     ids = list(episode_ids)
     fps = [frames_per_step_of(info[e].metadata.task_kwargs) for e in ids]
     steps = [decision_steps(info[e].length, f) for e, f in zip(ids, fps, strict=True)]
+    if n_actions is None:
+        from demokit.training.models import family_of
+
+        n_actions = _n_actions(family_of(reader.task_id))
+    reported: set[str] = set()
+
+    def built(eid: str) -> None:
+        reported.add(eid)
+        if on_episode:
+            on_episode(1)
+
+    entries: list[Any] = [None] * len(ids)
+    if cache is not None:
+        cache.build(reader, list(zip(ids, fps, strict=True)), workers, built, verify)
+        entries = [cache.entry(reader, e, f, verify=verify) for e, f in zip(ids, fps, strict=True)]
     offsets = np.cumsum([0] + [len(s) for s in steps])
-    inputs = np.empty((int(offsets[-1]), FRAME_SIZE, FRAME_SIZE), np.uint8)
+    cached = cache is not None and all(
+        e is not None or len(s) == 0 for e, s in zip(entries, steps, strict=True)
+    )
+    inputs: Any
+    if cached:
+        inputs = CachedFrames([e for e in entries if e is not None])
+    else:
+        inputs = np.empty((int(offsets[-1]), FRAME_SIZE, FRAME_SIZE), np.uint8)
     targets, episode, stacks = [], [], []
     for i, (eid, f, s) in enumerate(zip(ids, fps, steps, strict=True)):
-        frames = episode_frames(reader, eid, f, cache)
-        inputs[offsets[i] : offsets[i + 1]] = frames
-        del frames  # unmap the cache entry
-        actions = pinball_actions(reader.load_range(eid, "actions"))
-        targets.append(actions[s])
+        entry = entries[i]
+        raw = np.asarray(reader.load_range(eid, "actions"))
+        if verify and entry is not None and entry.actions_sha256:
+            _check_actions(reader, eid, raw, entry.actions_sha256)
+        if not cached:
+            frames = entry.memmap() if entry is not None else None
+            if frames is None:
+                frames = _preprocess(reader, eid, f, None, verify)
+            inputs[offsets[i] : offsets[i + 1]] = frames
+            del frames  # unmap the cache entry
+        targets.append(pinball_actions(raw, n_actions)[s])
         episode.append(np.full(len(s), i, np.int32))
         stacks.append(stack_indices(len(s)) + offsets[i])
-        if on_episode:
+        if on_episode and eid not in reported:
             on_episode(1)
     return Examples(
         inputs,
@@ -255,21 +326,66 @@ def pinball_cached_examples(
     )
 
 
+def _n_actions(family: ModelFamily) -> int:
+    """The size of a frame family's ``Discrete`` action space (the task's)."""
+    n = getattr(family, "n_actions", None)
+    if n is None:
+        raise DatasetError(f"Expected a task with discrete actions, got model family {family.name}")
+    return int(n)
+
+
+def _check_actions(
+    reader: DatasetReader, episode_id: str, actions: np.ndarray, digest: str
+) -> None:
+    """Raise :class:`~demokit.errors.IntegrityError` when actions differ from the cache's digest."""
+    import hashlib
+
+    from demokit.errors import IntegrityError
+
+    if hashlib.sha256(np.ascontiguousarray(actions).data).hexdigest() != digest:
+        raise IntegrityError(
+            f"Expected the actions of episode {episode_id} of {reader.path} to be those its "
+            "frames were cached with, got different ones: the dataset is damaged; see "
+            f"`demokit verify {reader.path}`"
+        )
+
+
 #: Bytes per step of vector examples, bounded for every vector task here: up
 #: to 11 float32 inputs, 3 int64 targets and the int32 episode index.
 VECTOR_STEP_BYTES = 11 * 4 + 3 * 8 + 4
 
-#: Bytes per decision of frame examples: one 84×84 frame, its stack indices,
-#: its target and its episode index.
+#: Bytes per decision of frame examples held in memory: one 84×84 frame, its
+#: stack indices, its target and its episode index.
 FRAME_DECISION_BYTES = FRAME_SIZE * FRAME_SIZE + 8 * 6
 
+#: Bytes per decision of frame examples read from the frame cache: the frame
+#: stays on disk (:class:`~demokit.training.frame_cache.CachedFrames`).
+CACHED_DECISION_BYTES = 8 * 6
 
-def estimate_bytes(family: ModelFamily, lengths: Sequence[int], frames_per_step: int = 1) -> int:
-    """About how many bytes :func:`load_examples` would hold for episodes of these lengths."""
+
+def estimate_bytes(
+    family: ModelFamily,
+    lengths: Sequence[int],
+    frames_per_step: int = 1,
+    cached: bool | None = None,
+) -> int:
+    """About how many bytes :func:`load_examples` would hold for episodes of these lengths.
+
+    Args:
+        family: The task's model family.
+        lengths: Steps of each episode.
+        frames_per_step: The emulator frameskip of frame episodes.
+        cached: Frames are read from the frame cache rather than held (``None``:
+            when the cache is on, :func:`~demokit.training.frame_cache.default_cache_dir`).
+    """
     total = int(np.sum(lengths))
     if family.frames:
+        if cached is None:
+            from demokit.training.frame_cache import default_cache_dir
+
+            cached = default_cache_dir() is not None
         decisions = total // decision_interval(frames_per_step) + len(lengths)
-        return decisions * FRAME_DECISION_BYTES
+        return decisions * (CACHED_DECISION_BYTES if cached else FRAME_DECISION_BYTES)
     return total * VECTOR_STEP_BYTES
 
 
@@ -309,14 +425,31 @@ def holdout_mask(
     ep = np.asarray(examples.episode, np.int64)
     for i in np.unique(ep):
         rows = np.flatnonzero(ep == i)
-        n_blocks = int(blocks[rows[-1]]) + 1
-        if n_blocks < 2:
-            continue
-        n_val = min(n_blocks - 1, max(1, round(fraction * n_blocks)))
-        key = zlib.crc32(examples.episode_ids[int(i)].encode())
-        chosen = np.random.default_rng([seed, 2, key]).choice(n_blocks, n_val, replace=False)
-        mask[rows[np.isin(blocks[rows], chosen)]] = True
+        chosen = held_blocks(examples.episode_ids[int(i)], len(rows), seed, fraction, block)
+        if len(chosen):
+            mask[rows[np.isin(blocks[rows], chosen)]] = True
     return mask
+
+
+def held_blocks(
+    episode_id: str, rows: int, seed: int, fraction: float, block: int = VAL_BLOCK
+) -> np.ndarray:
+    """The blocks of an episode of ``rows`` steps that :func:`holdout_mask` holds out."""
+    n_blocks = -(-int(rows) // block)
+    if fraction <= 0 or n_blocks < 2:
+        return np.zeros(0, np.int64)
+    n_val = min(n_blocks - 1, max(1, round(fraction * n_blocks)))
+    key = zlib.crc32(episode_id.encode())
+    return np.random.default_rng([seed, 2, key]).choice(n_blocks, n_val, replace=False)
+
+
+def training_rows(
+    episode_id: str, rows: int, seed: int, fraction: float, block: int = VAL_BLOCK
+) -> int:
+    """Steps of an episode of ``rows`` steps left for training by :func:`holdout_mask`."""
+    chosen = held_blocks(episode_id, rows, seed, fraction, block)
+    sizes = np.minimum(block, int(rows) - chosen * block)
+    return int(rows) - int(sizes.sum())
 
 
 def mass_preserving_weights(
@@ -402,6 +535,8 @@ class StreamingSampler:
         val_fraction: Share of each episode's step blocks held out for
             validation (:func:`holdout_mask`); they are never drawn.
         seed: Seed of that hold-out.
+        frames_per_step: The emulator frameskip of frame episodes (their examples
+            are decisions, one every ``4 / frames_per_step`` steps).
     """
 
     reader: DatasetReader
@@ -412,11 +547,18 @@ class StreamingSampler:
     steps_per_pass: int
     val_fraction: float = 0.0
     seed: int = 0
+    frames_per_step: int = 1
     loaded_chunks: int = field(default=0, init=False)
 
     @property
     def num_steps(self) -> int:
-        return int(sum(self.lengths[e] for e, w in self.weights.items() if w > 0))
+        """Training examples (steps, or decisions of frames), the held-out ones excluded."""
+        every = decision_interval(self.frames_per_step) if self.family.frames else 1
+        return sum(
+            training_rows(e, -(-self.lengths[e] // every), self.seed, self.val_fraction)
+            for e, w in self.weights.items()
+            if w > 0
+        )
 
     def _chunks(self, rng: np.random.Generator) -> list[list[str]]:
         ids = [e for e, w in self.weights.items() if w > 0]
@@ -457,6 +599,7 @@ class StreamingSampler:
 
 
 __all__ = [
+    "CACHED_DECISION_BYTES",
     "FRAME_DECISION_BYTES",
     "VAL_BLOCK",
     "VECTOR_STEP_BYTES",
@@ -467,6 +610,7 @@ __all__ = [
     "concat_examples",
     "estimate_bytes",
     "frames_per_step_of",
+    "held_blocks",
     "holdout_mask",
     "load_examples",
     "mass_preserving_weights",
@@ -474,5 +618,6 @@ __all__ = [
     "pinball_cached_examples",
     "pinball_examples",
     "step_positions",
+    "training_rows",
     "vector_examples",
 ]

@@ -484,6 +484,7 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
             per_epoch,
             val_fraction=config.val_fraction,
             seed=config.seed,
+            frames_per_step=plan.frames_per_step,
         )
         # Standardisation and validation use the selected episodes, in the plan's
         # order, whose steps fit in STREAM_HELD_SHARE of the budget.
@@ -494,7 +495,7 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
         if cap_held.any():
             val_w = mass_preserving_weights(capped, weights, cap_held)
             validation = (capped.subset(np.flatnonzero(cap_held)), val_w[cap_held])
-        train_steps = n_sel_steps
+        train_steps = sampler.num_steps
     return TrainingData(
         q=q,
         selection=sel,

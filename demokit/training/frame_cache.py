@@ -37,10 +37,13 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import multiprocessing as mp
 import os
 import tempfile
+import time
 import zlib
-from collections.abc import Callable
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,7 +51,8 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir, write_json_atomic
-from demokit.errors import DatasetError
+from demokit._processes import available_cpus, die_with_parent, worker_context
+from demokit.errors import DatasetError, IntegrityError
 from demokit.training.preprocess import (
     DECISION_BLOCK,
     FRAME_SIZE,
@@ -90,8 +94,44 @@ class CacheUsage:
     stray_files: int
 
 
+@dataclass(frozen=True)
+class Entry:
+    """Where one complete cache entry keeps its frames: ``shape`` uint8 from byte ``offset``."""
+
+    path: Path
+    offset: int
+    shape: tuple[int, int, int]
+    #: SHA-256 of the episode's actions as read when the entry was built.
+    actions_sha256: str = ""
+    #: The episode was checked against its stored checksum when the entry was built.
+    verified: bool = False
+
+    def memmap(self) -> np.ndarray:
+        """The frames, memory-mapped read-only."""
+        return np.memmap(self.path, np.uint8, "r", self.offset, self.shape)
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What :meth:`FrameCache.build` did.
+
+    Attributes:
+        built: Entries preprocessed now (the others were found intact).
+        screens: Screens read to build them.
+        seconds: Wall-clock seconds of the build.
+        cpu_seconds: CPU seconds of the processes that built them (this one or the workers).
+        workers: Processes that built entries (1: this process).
+    """
+
+    built: int
+    screens: int
+    seconds: float
+    cpu_seconds: float
+    workers: int
+
+
 class FrameCache:
-    """Decision frames of episodes, preprocessed once and memory-mapped.
+    """Decision frames of episodes, preprocessed once and kept on disk.
 
     Args:
         root: The cache folder (created on first write).
@@ -128,50 +168,58 @@ class FrameCache:
         folder = self.root / key[:2]
         return folder / f"{key}.npy", folder / f"{key}.json"
 
-    def frames(
+    def _want(self, reader: Any, episode_id: str, frames_per_step: int) -> _Wanted:
+        info = _info(reader, episode_id)
+        steps = int(info.length)
+        key = self.key(episode_id, str(info.checksum), steps, frames_per_step)
+        shape = (len(decision_steps(steps, frames_per_step)), FRAME_SIZE, FRAME_SIZE)
+        return _Wanted(episode_id, frames_per_step, steps, key, shape, str(info.checksum))
+
+    def entry(
         self,
         reader: Any,
         episode_id: str,
         frames_per_step: int,
         on_block: Callable[[int], None] | None = None,
-    ) -> np.ndarray:
-        """The ``(m, 84, 84)`` uint8 decision frames of one episode, read-only and memory-mapped.
-
-        Built (and stored) when missing or damaged; reused otherwise.
+        verify: bool = False,
+    ) -> Entry | None:
+        """The complete entry of one episode, built when missing or damaged.
 
         Args:
             reader: The open dataset holding the episode.
             episode_id: Which episode.
             frames_per_step: Its emulator frameskip (1 or 4).
             on_block: Called with the number of screens read, while building.
+            verify: While building, check the episode against its stored checksum.
+
+        Returns:
+            The entry, or ``None`` when the episode has no decision or the cache
+            folder cannot be written (the caller then preprocesses in memory).
 
         Raises:
             DatasetError: The episode's screens are not 210×160 RGB.
+            IntegrityError: ``verify`` and the episode differs from its checksum.
         """
-        info = _info(reader, episode_id)
-        steps = int(info.length)
-        key = self.key(episode_id, str(info.checksum), steps, frames_per_step)
-        want = (len(decision_steps(steps, frames_per_step)), FRAME_SIZE, FRAME_SIZE)
-        if want[0] == 0:
-            return np.zeros(want, np.uint8)
-        npy, manifest = self._paths(key)
-        found = self._open(npy, manifest, key, want)
+        want = self._want(reader, episode_id, frames_per_step)
+        if want.shape[0] == 0:
+            return None
+        found = self._open(want, verify)
         if found is not None:
             return found
-        damaged = npy.exists() or manifest.exists()
+        npy, manifest = self._paths(want.key)
+        # Built unchecked and asked to check: built again (the same bytes), not damaged.
+        damaged = (npy.exists() or manifest.exists()) and (not verify or self._open(want) is None)
         try:
-            self._build(reader, episode_id, steps, frames_per_step, key, want, on_block)
+            self._build(reader, want, on_block, verify)
         except OSError as exc:  # a full disk, a read-only cache folder: preprocess in memory
             _warn_once(
                 f"the frame cache in {self.root} cannot be written ({exc}); "
                 f"preprocessing in memory instead (set {CACHE_ENV} to another folder)"
             )
-            read = _checked_reader(reader, episode_id, on_block)
-            blocks = decision_blocks(read, steps, frames_per_step, self.block)
-            return np.concatenate(list(blocks))
+            return None
         self.built += 1
         self.rebuilt += int(damaged)
-        found = self._open(npy, manifest, key, want)
+        found = self._open(want, verify)
         if found is None:  # written a moment ago: only damage from outside gets here
             raise DatasetError(
                 f"Expected the frame cache entry {npy} to read back as written, got a "
@@ -179,48 +227,168 @@ class FrameCache:
             )
         return found
 
-    def _open(
-        self, npy: Path, manifest: Path, key: str, want: tuple[int, int, int]
-    ) -> np.ndarray | None:
-        """The entry's frames when it is complete and intact, else ``None``."""
+    def frames(
+        self,
+        reader: Any,
+        episode_id: str,
+        frames_per_step: int,
+        on_block: Callable[[int], None] | None = None,
+        verify: bool = False,
+    ) -> np.ndarray:
+        """The ``(m, 84, 84)`` uint8 decision frames of one episode, read-only and memory-mapped.
+
+        Built (and stored) when missing or damaged; reused otherwise. When the
+        cache folder cannot be written they are preprocessed in memory.
+
+        Args:
+            reader: The open dataset holding the episode.
+            episode_id: Which episode.
+            frames_per_step: Its emulator frameskip (1 or 4).
+            on_block: Called with the number of screens read, while building.
+            verify: While building, check the episode against its stored checksum.
+
+        Raises:
+            DatasetError: The episode's screens are not 210×160 RGB.
+            IntegrityError: ``verify`` and the episode differs from its checksum.
+        """
+        found = self.entry(reader, episode_id, frames_per_step, on_block, verify)
+        if found is not None:
+            return found.memmap()
+        return _preprocess(reader, episode_id, frames_per_step, on_block, verify, self.block)
+
+    def _open(self, want: _Wanted, verified: bool = False) -> Entry | None:
+        """The entry when it is complete and intact (and, with ``verified``, was built
+        from an episode checked against its checksum), else ``None``.
+
+        The frames are checked against the manifest's CRC once per process and
+        file (a changed file is checked again), read with plain reads: nothing
+        stays mapped.
+        """
+        npy, manifest = self._paths(want.key)
         try:
             meta = json.loads(manifest.read_text())
-            st = os.stat(npy)
-            arr = np.load(npy, mmap_mode="r", allow_pickle=False)
+            with open(npy, "rb") as fh:
+                version = np.lib.format.read_magic(fh)
+                if version != (1, 0):
+                    return None
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                offset = fh.tell()
+                st = os.fstat(fh.fileno())
+                if (
+                    not isinstance(meta, dict)
+                    or meta.get("format") != MANIFEST_FORMAT
+                    or meta.get("key") != want.key
+                    or (verified and meta.get("verified") is not True)
+                    or tuple(meta.get("shape", ())) != want.shape
+                    or dtype != np.uint8
+                    or fortran
+                    or tuple(shape) != want.shape
+                    or st.st_size != offset + int(np.prod(want.shape))
+                ):
+                    return None
+                mark = (str(npy), st.st_ino, st.st_size, st.st_mtime_ns)
+                if mark not in _VERIFIED:
+                    if _crc_file(fh) != meta.get("crc32"):
+                        return None
+                    _VERIFIED.add(mark)
         except (OSError, ValueError, json.JSONDecodeError):
             return None
-        if (
-            not isinstance(meta, dict)
-            or meta.get("format") != MANIFEST_FORMAT
-            or meta.get("key") != key
-            or tuple(meta.get("shape", ())) != want
-            or arr.dtype != np.uint8
-            or arr.shape != want
-        ):
-            return None
-        mark = (str(npy), st.st_ino, st.st_size, st.st_mtime_ns)
-        if mark not in _VERIFIED:
-            if _crc(arr) != meta.get("crc32"):
-                return None
-            _VERIFIED.add(mark)
-        return arr
+        digest = str(meta.get("actions_sha256", ""))
+        return Entry(npy, offset, want.shape, digest, meta.get("verified") is True)
+
+    def build(
+        self,
+        reader: Any,
+        episodes: Sequence[tuple[str, int]],
+        workers: int | None = None,
+        on_episode: Callable[[str], None] | None = None,
+        verify: bool = False,
+    ) -> BuildReport:
+        """Build the missing (or damaged) entries of some episodes, one worker process per CPU.
+
+        Each worker builds whole episodes, the longest first, exactly as
+        :meth:`entry` does in this process (so the entries are the same bytes);
+        workers start through a fork server or spawn, die with this process, and
+        a Ctrl-C or kill leaves at most temporary files that no entry uses.
+
+        Args:
+            reader: The open dataset (workers open its path again).
+            episodes: ``(episode id, frames per step)`` of each episode.
+            workers: Processes (default: the CPUs available; 1, or running inside a
+                worker process already, builds here).
+            on_episode: Called in this process with each episode id as its entry is built.
+            verify: Check every episode built against its stored checksum.
+
+        Raises:
+            DatasetError: An episode's screens are not 210×160 RGB.
+            IntegrityError: ``verify`` and an episode differs from its checksum.
+        """
+        t0 = time.perf_counter()
+        todo = []
+        for eid, fps in episodes:
+            want = self._want(reader, eid, fps)
+            if want.shape[0] and self._open(want, verify) is None:
+                todo.append(want)
+        todo.sort(key=lambda w: -w.steps)
+        n = max(1, min(int(workers or available_cpus()), len(todo)))
+        if mp.parent_process() is not None or not self._writable() or not _reopenable(reader):
+            # A worker's work is already spread over the CPUs; no entry can be kept; or
+            # the dataset is not a store that workers can open again.
+            n = 1
+        screens = 0
+        cpu = 0.0
+        if n == 1:
+            c0 = time.process_time()
+            for w in todo:
+                if self.entry(reader, w.episode_id, w.frames_per_step, verify=verify) is None:
+                    break  # unwritable: the caller preprocesses in memory
+                screens += w.steps + 1
+                if on_episode:
+                    on_episode(w.episode_id)
+            cpu = time.process_time() - c0
+        else:
+            jobs = [(str(self.root), self.block, str(reader.path), verify, w) for w in todo]
+            ctx = worker_context(("demokit.training.frame_cache",))
+            pool = ctx.Pool(n, initializer=die_with_parent)
+            try:
+                for eid, built, rebuilt, used in pool.imap_unordered(_build_job, jobs):
+                    self.built += built
+                    self.rebuilt += rebuilt
+                    cpu += used
+                    screens += _steps_of(todo, eid) + 1
+                    if on_episode:
+                        on_episode(eid)
+                pool.close()
+            finally:
+                pool.terminate()
+                pool.join()
+        built = sum(1 for w in todo if self._open(w, verify) is not None)
+        return BuildReport(built, screens, time.perf_counter() - t0, cpu, n)
+
+    def _writable(self) -> bool:
+        """Whether entries can be written under :attr:`root` (it is created if need be)."""
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=self.root):
+                return True
+        except OSError:
+            return False
 
     def _build(
         self,
         reader: Any,
-        episode_id: str,
-        steps: int,
-        frames_per_step: int,
-        key: str,
-        want: tuple[int, int, int],
+        want: _Wanted,
         on_block: Callable[[int], None] | None,
+        verify: bool,
     ) -> None:
         # Stale files are replaced, never removed first: entries are deterministic, so
         # whichever of two processes building one entry replaces last writes the same
         # bytes, and a manifest never names frames other than its own for long.
+        key, steps = want.key, want.steps
         npy, manifest = self._paths(key)
         npy.parent.mkdir(parents=True, exist_ok=True)
-        read = _checked_reader(reader, episode_id, on_block)
+        read = _checked_reader(reader, want.episode_id, on_block)
+        hashed = _HashedScreens(read, steps + 1) if verify else None
 
         fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".tmp", dir=npy.parent)
         crc = 0
@@ -228,17 +396,22 @@ class FrameCache:
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.lib.format.write_array_header_1_0(
-                    fh, {"descr": "|u1", "fortran_order": False, "shape": want}
+                    fh, {"descr": "|u1", "fortran_order": False, "shape": want.shape}
                 )
-                for block in decision_blocks(read, steps, frames_per_step, self.block):
+                source = hashed.read if hashed is not None else read
+                for block in decision_blocks(source, steps, want.frames_per_step, self.block):
                     data = np.ascontiguousarray(block, np.uint8).tobytes()
                     crc = zlib.crc32(data, crc)
                     fh.write(data)
                     written += len(block)
-                if written != want[0]:
+                if written != want.shape[0]:
                     raise DatasetError(
-                        f"Expected {want[0]} decision frames of episode {episode_id}, got {written}"
+                        f"Expected {want.shape[0]} decision frames of episode "
+                        f"{want.episode_id}, got {written}"
                     )
+                if hashed is not None:
+                    check_episode(reader, want.episode_id, want.checksum, hashed)
+                actions = np.ascontiguousarray(reader.load_range(want.episode_id, "actions"))
                 fh.flush()
                 os.fsync(fh.fileno())
             os.chmod(tmp, 0o644)
@@ -252,12 +425,14 @@ class FrameCache:
             {
                 "format": MANIFEST_FORMAT,
                 "key": key,
-                "shape": list(want),
+                "shape": list(want.shape),
                 "crc32": crc,
-                "episode_id": episode_id,
+                "episode_id": want.episode_id,
                 "num_steps": steps,
-                "frames_per_step": frames_per_step,
+                "frames_per_step": want.frames_per_step,
                 "preprocess": PREPROCESS_VERSION,
+                "actions_sha256": hashlib.sha256(actions.data).hexdigest(),
+                "verified": verify,
             },
         )
 
@@ -304,6 +479,246 @@ class FrameCache:
         return before
 
 
+@dataclass(frozen=True)
+class _Wanted:
+    """One episode's entry as it should be: its key, shape and the episode's checksum."""
+
+    episode_id: str
+    frames_per_step: int
+    steps: int
+    key: str
+    shape: tuple[int, int, int]
+    checksum: str
+
+
+def _reopenable(reader: Any) -> bool:
+    """Whether worker processes can open ``reader``'s dataset again from its path."""
+    return getattr(reader, "backend", None) in ("mcap", "hdf5") and Path(reader.path).exists()
+
+
+def _steps_of(wanted: Sequence[_Wanted], episode_id: str) -> int:
+    return next(w.steps for w in wanted if w.episode_id == episode_id)
+
+
+#: Datasets a worker process has open, by path and verify flag (reused across its jobs).
+_READERS: dict[tuple[str, bool], Any] = {}
+
+
+def _build_job(job: tuple[str, int, str, bool, _Wanted]) -> tuple[str, int, int, float]:
+    """Worker side of :meth:`FrameCache.build`: build one entry; return its counts and CPU time."""
+    from demokit.datasets import open_dataset
+
+    root, block, path, verify, want = job
+    c0 = time.process_time()
+    reader = _READERS.get((path, verify))
+    if reader is None:
+        reader = _READERS[(path, verify)] = open_dataset(Path(path))
+    cache = FrameCache(root, block)
+    cache.entry(reader, want.episode_id, want.frames_per_step, verify=verify)
+    return want.episode_id, cache.built, cache.rebuilt, time.process_time() - c0
+
+
+class _HashedScreens:
+    """``read(start, stop)`` over an episode's screens that hashes every screen once, in order.
+
+    The decision blocks skip the screens between decisions that no frame uses;
+    those are read (and hashed) too, so that :meth:`finish` can give the
+    digest of all ``rows`` screens, as the episode's checksum has it.
+    """
+
+    def __init__(self, read: Callable[[int, int], np.ndarray], rows: int) -> None:
+        self._read = read
+        self.rows = rows
+        self._done = 0
+        self._hash = hashlib.sha256()
+        self.row_shape: tuple[int, ...] = SCREEN_SHAPE
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        if start > self._done:
+            self._hash_upto(start)
+        screens = np.asarray(self._read(start, stop))
+        if start <= self._done < stop:
+            self._hash.update(np.ascontiguousarray(screens[self._done - start :]).data)
+            self._done = stop
+        return screens
+
+    def _hash_upto(self, stop: int) -> None:
+        for lo in range(self._done, stop, 256):
+            hi = min(lo + 256, stop)
+            self._hash.update(np.ascontiguousarray(self._read(lo, hi)).data)
+        self._done = max(self._done, stop)
+
+    def digest(self) -> str:
+        """The SHA-256 of every screen (the rest is read now)."""
+        self._hash_upto(self.rows)
+        return self._hash.hexdigest()
+
+
+def check_episode(reader: Any, episode_id: str, checksum: str, screens: _HashedScreens) -> None:
+    """Check an episode against its stored checksum, its screens hashed as they were read.
+
+    The other arrays (actions, rewards, flags, channels: a few bytes per step)
+    are read whole; the screens never are.
+
+    Raises:
+        IntegrityError: The episode differs from ``checksum``.
+    """
+    from demokit.datasets.schema import array_entry, combine_checksum
+
+    info = _info(reader, episode_id)
+    entries = []
+    for name in reader.array_names(episode_id):
+        if name == "observations":
+            shape = (screens.rows, *screens.row_shape)
+            entries.append(array_entry(name, np.dtype(np.uint8), shape, screens.digest()))
+            continue
+        arr = np.ascontiguousarray(reader.load_range(episode_id, name))
+        entries.append(
+            array_entry(name, arr.dtype, arr.shape, hashlib.sha256(arr.data).hexdigest())
+        )
+    actual = combine_checksum(entries, info.metadata)
+    if actual != checksum:
+        raise IntegrityError(
+            f"Expected episode {episode_id} of {reader.path} to match its stored checksum "
+            f"{checksum[:12]}, got {actual[:12]}: the dataset is damaged; see `demokit verify "
+            f"{reader.path}`, or fit without --verify at your own risk"
+        )
+
+
+def _preprocess(
+    reader: Any,
+    episode_id: str,
+    frames_per_step: int,
+    on_block: Callable[[int], None] | None,
+    verify: bool,
+    block: int = DECISION_BLOCK,
+) -> np.ndarray:
+    """One episode's decision frames preprocessed in memory (no cache), a block at a time."""
+    info = _info(reader, episode_id)
+    steps = int(info.length)
+    read = _checked_reader(reader, episode_id, on_block)
+    hashed = _HashedScreens(read, steps + 1) if verify else None
+    source = hashed.read if hashed is not None else read
+    blocks = list(decision_blocks(source, steps, frames_per_step, block))
+    if hashed is not None:
+        check_episode(reader, episode_id, str(info.checksum), hashed)
+    if not blocks:
+        return np.zeros((0, FRAME_SIZE, FRAME_SIZE), np.uint8)
+    return np.concatenate(blocks)
+
+
+def _crc_file(fh: Any) -> int:
+    """CRC-32 of the rest of an open file, read 16 MB at a time."""
+    crc = 0
+    buf = bytearray(1 << 24)
+    view = memoryview(buf)
+    while True:
+        n = fh.readinto(buf)
+        if not n:
+            return crc
+        crc = zlib.crc32(view[:n], crc)
+
+
+#: Frames per positioned read when a run of consecutive frames is long.
+_MAX_RUN = 4096
+
+
+class CachedFrames:
+    """The decision frames of several episodes, read from their cache entries on demand.
+
+    Indexing with an integer array (for instance the ``(batch, 4)`` stack
+    indices of a batch) returns the frames as a new ``uint8`` array, read with
+    positioned reads (``os.preadv``): nothing is memory-mapped, so the frames a
+    fit has read leave its resident memory at once (the page cache keeps them,
+    shared and reclaimable). It holds file descriptors, at most
+    :attr:`max_open` at a time.
+
+    Args:
+        entries: The entries, in order; frame ``i`` of the whole is frame
+            ``i - offsets[k]`` of entry ``k``.
+        max_open: Most files kept open at once.
+    """
+
+    def __init__(self, entries: Sequence[Entry], max_open: int = 128) -> None:
+        self.entries = tuple(entries)
+        self.offsets = np.cumsum([0] + [e.shape[0] for e in self.entries]).astype(np.int64)
+        self.max_open = max(1, int(max_open))
+        self._fds: OrderedDict[int, int] = OrderedDict()
+        self._pid = os.getpid()
+
+    shape = property(lambda self: (int(self.offsets[-1]), FRAME_SIZE, FRAME_SIZE))
+    dtype = np.dtype(np.uint8)
+    #: Bytes held in memory (the frames stay on disk).
+    nbytes = 0
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    @staticmethod
+    def concat(parts: Sequence[CachedFrames]) -> CachedFrames:
+        """The frames of ``parts`` one after the other."""
+        return CachedFrames([e for p in parts for e in p.entries], max(p.max_open for p in parts))
+
+    def _fd(self, k: int) -> int:
+        if self._pid != os.getpid():  # descriptors are not shared with another process
+            self._fds.clear()
+            self._pid = os.getpid()
+        fd = self._fds.get(k)
+        if fd is None:
+            if len(self._fds) >= self.max_open:
+                _, old = self._fds.popitem(last=False)
+                os.close(old)
+            fd = self._fds[k] = os.open(self.entries[k].path, os.O_RDONLY)
+        else:
+            self._fds.move_to_end(k)
+        return fd
+
+    def __getitem__(self, index: Any) -> np.ndarray:
+        idx = np.asarray(index, np.int64)
+        flat = idx.reshape(-1)
+        total = len(self)
+        if flat.size and (flat.min() < 0 or flat.max() >= total):
+            raise IndexError(
+                f"Expected frame indices in [0, {total}), got {flat.min()}..{flat.max()}"
+            )
+        uniq, inverse = np.unique(flat, return_inverse=True)
+        out = np.empty((len(uniq), FRAME_SIZE, FRAME_SIZE), np.uint8)
+        frame = FRAME_SIZE * FRAME_SIZE
+        k_of = np.searchsorted(self.offsets, uniq, side="right") - 1
+        # Runs of consecutive frames of one entry: one read each.
+        cut = np.flatnonzero((np.diff(uniq) != 1) | (np.diff(k_of) != 0)) + 1
+        starts = np.r_[0, cut] if len(uniq) else np.zeros(0, np.int64)
+        stops = np.r_[cut, len(uniq)] if len(uniq) else np.zeros(0, np.int64)
+        for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
+            k = int(k_of[a])
+            first = int(uniq[a] - self.offsets[k])
+            for lo in range(a, b, _MAX_RUN):
+                hi = min(lo + _MAX_RUN, b)
+                dest = out[lo:hi].reshape(-1).data
+                at = self.entries[k].offset + (first + lo - a) * frame
+                got = os.preadv(self._fd(k), [dest], at)
+                if got != len(dest):
+                    raise DatasetError(
+                        f"Expected {len(dest)} bytes of frames at {at} in {self.entries[k].path}, "
+                        f"got {got}: the cache entry changed while in use; run the fit again"
+                    )
+        return out[inverse].reshape(*idx.shape, FRAME_SIZE, FRAME_SIZE)
+
+    def close(self) -> None:
+        """Close the open files (they reopen on the next read)."""
+        if self._pid == os.getpid():
+            for fd in self._fds.values():
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._fds.clear()
+
+    def __del__(self) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"CachedFrames({len(self.entries)} entries, {len(self)} frames)"
+
+
 def _is_key(text: str) -> bool:
     return len(text) == 32 and all(c in "0123456789abcdef" for c in text)
 
@@ -337,15 +752,6 @@ def _checked_reader(
     return read
 
 
-def _crc(arr: np.ndarray) -> int:
-    """CRC-32 of an array's bytes, read 16 MB at a time (no copy of a memory map)."""
-    crc = 0
-    rows = max(1, (1 << 24) // max(1, int(np.prod(arr.shape[1:]))))
-    for i in range(0, len(arr), rows):
-        crc = zlib.crc32(np.ascontiguousarray(arr[i : i + rows]).data, crc)
-    return crc
-
-
 _WARNED: set[str] = set()
 
 
@@ -363,18 +769,18 @@ def episode_frames(
     frames_per_step: int,
     cache: FrameCache | None,
     on_block: Callable[[int], None] | None = None,
+    verify: bool = False,
 ) -> np.ndarray:
     """One episode's ``(m, 84, 84)`` decision frames: from ``cache`` (memory-mapped), or,
-    with no cache, preprocessed now a block of screens at a time."""
+    with no cache, preprocessed now a block of screens at a time.
+
+    With ``verify``, an episode whose screens are read (to build its entry, or
+    with no cache) is checked against its stored checksum
+    (:class:`~demokit.errors.IntegrityError` when it differs).
+    """
     if cache is not None:
-        return cache.frames(reader, episode_id, frames_per_step, on_block)
-    steps = int(_info(reader, episode_id).length)
-    blocks = list(
-        decision_blocks(_checked_reader(reader, episode_id, on_block), steps, frames_per_step)
-    )
-    if not blocks:
-        return np.zeros((0, FRAME_SIZE, FRAME_SIZE), np.uint8)
-    return np.concatenate(blocks)
+        return cache.frames(reader, episode_id, frames_per_step, on_block, verify)
+    return _preprocess(reader, episode_id, frames_per_step, on_block, verify)
 
 
 def default_cache() -> FrameCache | None:
@@ -386,8 +792,12 @@ def default_cache() -> FrameCache | None:
 __all__ = [
     "CACHE_ENV",
     "MANIFEST_FORMAT",
+    "BuildReport",
     "CacheUsage",
+    "CachedFrames",
+    "Entry",
     "FrameCache",
+    "check_episode",
     "default_cache",
     "default_cache_dir",
     "episode_frames",

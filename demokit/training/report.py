@@ -337,7 +337,7 @@ def guarantee(rows: Sequence[ExactRow], infos: Sequence[Any] | None) -> list[Gua
     Returns ``None`` when the demonstrations are not at hand or some episode's
     implicit loss ``U − U*`` is negative (the bound then says nothing).
     """
-    from demokit.training.claims import FAILS, HOLDS, NOISE, Z
+    from demokit.training.claims import Z
 
     infos = ranked_episodes(infos)
     if not infos:
@@ -352,11 +352,25 @@ def guarantee(rows: Sequence[ExactRow], infos: Sequence[Any] | None) -> list[Gua
         bound = e_d / r.q
         cl = math.nan if r.cloned is None else r.cloned["implicit_loss"]
         se = math.nan if r.cloned_sem is None else r.cloned_sem["implicit_loss"]
-        excess = cl - bound
-        real = math.isfinite(se) and se > 0 and abs(excess) > Z * se
-        verdict = NOISE if not real else (FAILS if excess > 0 else HOLDS)
+        verdict = _bound_verdict(cl, se, bound, Z)
         out.append(GuaranteeRow(r.q, e_d, bound, r.exact["implicit_loss"], cl, se, verdict))
     return out
+
+
+def _bound_verdict(loss: float, sem: float, bound: float, z: float) -> str:
+    """``holds``, ``does not hold`` or ``within noise`` for a cloned loss against its bound.
+
+    The loss of every game is never negative, so a mean loss of exactly 0 (no
+    game lost anything) is at most any bound, whatever the number of seeds;
+    otherwise the excess over the bound must be more than ``z`` standard errors.
+    """
+    from demokit.training.claims import FAILS, HOLDS, NOISE
+
+    if loss == 0 and bound >= 0:
+        return HOLDS
+    excess = loss - bound
+    real = math.isfinite(sem) and sem > 0 and abs(excess) > z * sem
+    return NOISE if not real else (FAILS if excess > 0 else HOLDS)
 
 
 def guarantee_markdown(rows: Sequence[GuaranteeRow]) -> str:

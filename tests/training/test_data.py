@@ -96,7 +96,24 @@ def test_streaming_draws_like_in_memory(reader: MemoryReader) -> None:
 
 
 def test_pinball_actions_map_full_ids() -> None:
-    assert pinball_actions(np.array([0, 8, 3])).tolist() == [0, 8, 3]
-    assert pinball_actions(np.array([10, 12, 1])).tolist() == [6, 8, 1]
-    with pytest.raises(DatasetError):
-        pinball_actions(np.array([18]))
+    assert pinball_actions(np.array([0, 8, 3]), 9).tolist() == [0, 8, 3]
+    assert pinball_actions(np.array([10, 12, 1]), 9).tolist() == [6, 8, 1]
+    with pytest.raises(DatasetError, match=r"0\.\.8"):
+        pinball_actions(np.array([18]), 9)
+
+
+def test_training_rows_count_what_the_holdout_leaves() -> None:
+    from demokit.training.data import Examples, holdout_mask, training_rows
+
+    lengths = {"a": 5, "b": 20, "c": 37, "d": 101}
+    ex = Examples(
+        np.zeros((sum(lengths.values()), 1), np.float32),
+        np.zeros(sum(lengths.values()), np.int64),
+        np.repeat(np.arange(4, dtype=np.int32), list(lengths.values())),
+        tuple(lengths),
+    )
+    for seed, fraction in ((0, 0.1), (3, 0.5), (1, 0.0)):
+        held = holdout_mask(ex, seed, fraction)
+        for i, (eid, n) in enumerate(lengths.items()):
+            kept = int((~held[ex.episode == i]).sum())
+            assert training_rows(eid, n, seed, fraction) == kept

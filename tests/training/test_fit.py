@@ -190,6 +190,10 @@ def test_config_validation(tmp_path: Path) -> None:
 def test_streamed_fit_standardises_its_inputs(tmp_path: Path, mixed: MemoryReader) -> None:
     [out] = fit(_cfg(tmp_path, qs=[1.0], steps=20, max_memory_mb=0.01), mixed)
     assert out.streamed
+    # It trains on the same steps as a fit in memory, and says so.
+    [held] = fit(_cfg(tmp_path, qs=[1.0], steps=20, out=tmp_path / "mem"), mixed)
+    assert not held.streamed and out.train_steps == held.train_steps
+    assert load_payload(out.path)["training"]["train_steps"] == held.train_steps
     state = load_payload(out.path)["state"]
     assert float(state["norm.std"][1]) < 0.1  # the velocity's spread, not the identity
 

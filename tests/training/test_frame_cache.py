@@ -13,7 +13,7 @@ from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.training import frame_cache
 from demokit.training.data import concat_examples, pinball_cached_examples, pinball_examples
-from demokit.training.frame_cache import FrameCache, default_cache_dir
+from demokit.training.frame_cache import CachedFrames, FrameCache, default_cache_dir
 from demokit.training.preprocess import preprocess_episode
 
 TASK = "demokit/VideoPinballRR-v0"
@@ -168,19 +168,27 @@ def test_examples_through_the_cache_equal_the_in_memory_ones(dataset: Path, tmp_
                     ds.load_episode(e).actions,
                     e,
                     int(ds.load_episode(e).metadata.task_kwargs["frameskip"]),
+                    9,
                 )
                 for e in ids
             ]
         )
         for cache in (FrameCache(tmp_path / "frames"), None, FrameCache(tmp_path / "frames")):
-            got = pinball_cached_examples(RangeOnly(ds), ids, cache=cache)
+            got = pinball_cached_examples(RangeOnly(ds), ids, cache=cache, workers=1)
             assert got.episode_ids == want.episode_ids
-            np.testing.assert_array_equal(got.inputs, want.inputs)
+            everything = np.arange(len(want.inputs))
+            np.testing.assert_array_equal(got.inputs[everything], want.inputs)
             np.testing.assert_array_equal(got.targets, want.targets)
             np.testing.assert_array_equal(got.episode, want.episode)
             assert got.stack_index is not None and want.stack_index is not None
             np.testing.assert_array_equal(got.stack_index, want.stack_index)
-            assert got.inputs.flags.writeable  # a copy in memory, not the cache's map
+            # Batches gather the same stacks, read from the cache or held in memory.
+            idx = np.array([0, 5, 3, len(want) - 1, 5])
+            np.testing.assert_array_equal(got.batch(idx)[0].numpy(), want.batch(idx)[0].numpy())
+            if cache is None:
+                assert isinstance(got.inputs, np.ndarray)
+            else:  # read from the entries on demand: nothing of the frames held
+                assert isinstance(got.inputs, CachedFrames) and got.nbytes < len(want) * 100
 
 
 def test_an_unwritable_cache_falls_back_to_memory(dataset: Path, tmp_path: Path) -> None:
@@ -241,3 +249,87 @@ def test_cache_command_shows_and_clears(
     monkeypatch.setenv("DEMOKIT_CACHE_DIR", "off")
     assert main(["cache", "--clear"]) == 0
     assert "off" in capsys.readouterr().out
+
+
+def _entry_bytes(root: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(root.rglob("*.npy"))}
+
+
+def test_workers_build_the_same_entries_as_one_process(dataset: Path, tmp_path: Path) -> None:
+    with open_dataset(dataset) as ds:
+        wanted = [(e.episode_id, int(e.metadata.task_kwargs["frameskip"])) for e in ds.episodes]
+        serial = FrameCache(tmp_path / "one")
+        one = serial.build(ds, wanted, workers=1)
+        parallel = FrameCache(tmp_path / "two")
+        seen: list[str] = []
+        two = parallel.build(ds, wanted, workers=2, on_episode=seen.append)
+        assert (one.built, one.workers, two.built, two.workers) == (4, 1, 4, 2)
+        assert sorted(seen) == sorted(e for e, _ in wanted)
+        assert one.screens == two.screens == sum(e.length + 1 for e in ds.episodes)
+        assert parallel.built == 4 and two.cpu_seconds > 0
+        assert _entry_bytes(tmp_path / "one") == _entry_bytes(tmp_path / "two")
+        for p in ("one", "two"):  # manifests too, CRCs and digests included
+            texts = sorted(q.read_text() for q in (tmp_path / p).rglob("*.json"))
+            assert texts == sorted(q.read_text() for q in (tmp_path / "one").rglob("*.json"))
+        again = FrameCache(tmp_path / "two").build(ds, wanted, workers=2)
+        assert (again.built, again.screens) == (0, 0)
+
+
+def test_cached_frames_read_any_indices(dataset: Path, tmp_path: Path) -> None:
+    cache = FrameCache(tmp_path / "frames")
+    with open_dataset(dataset) as ds:
+        ids = ["ep-000002", "ep-000001", "ep-000000"]
+        entries = [cache.entry(ds, e, 1) for e in ids]
+        whole = np.concatenate([cache.frames(ds, e, 1) for e in ids])
+    frames = CachedFrames([e for e in entries if e is not None], max_open=1)
+    assert len(frames) == len(whole) and frames.shape == whole.shape
+    rng = np.random.default_rng(0)
+    for idx in (rng.integers(0, len(whole), (7, 4)), np.arange(len(whole)), np.array([3])):
+        np.testing.assert_array_equal(frames[idx], whole[idx])
+    both = CachedFrames.concat([frames, frames])
+    np.testing.assert_array_equal(both[np.array([0, len(whole)])], whole[[0, 0]])
+    with pytest.raises(IndexError, match="Expected frame indices"):
+        frames[np.array([len(whole)])]
+    frames.close()
+
+
+def _damage_screen(path: Path, row: int, tmp_path: Path) -> Path:
+    """A copy of the dataset with screen ``row`` of its first episode changed, index kept."""
+    import shutil
+
+    import h5py
+
+    out = tmp_path / "damaged.h5"
+    shutil.copy(path, out)
+    with h5py.File(out, "r+") as f:
+        data = f["data/observations"]
+        data[row] = 255 - np.asarray(data[row])
+    return out
+
+
+def test_verify_checks_the_screens_an_entry_is_built_from(dataset: Path, tmp_path: Path) -> None:
+    from demokit.errors import IntegrityError
+
+    with open_dataset(dataset) as ds:
+        cache = FrameCache(tmp_path / "frames")
+        for e in ds.episodes:  # an intact episode passes, with the cache or without
+            fps = int(e.metadata.task_kwargs["frameskip"])
+            np.testing.assert_array_equal(
+                cache.frames(ds, e.episode_id, fps, verify=True),
+                frame_cache.episode_frames(ds, e.episode_id, fps, None, verify=True),
+            )
+    # Screen 5 is none of the frames a decision uses (4 and 3, 8 and 7): only the
+    # episode's checksum sees it.
+    damaged = _damage_screen(dataset, 5, tmp_path)
+    with open_dataset(damaged) as ds:
+        bad = next(e for e in ds.episodes if e.episode_id == "ep-000000")
+        for cache in (FrameCache(tmp_path / "fresh"), None):
+            with pytest.raises(IntegrityError, match="stored checksum"):
+                frame_cache.episode_frames(ds, bad.episode_id, 1, cache, verify=True)
+        fresh = FrameCache(tmp_path / "fresh")
+        assert fresh.usage().entries == 0  # nothing kept of the damaged episode
+        frame_cache.episode_frames(ds, bad.episode_id, 1, fresh)  # unchecked: built
+        with pytest.raises(IntegrityError, match="stored checksum"):  # raised in a worker
+            pinball_cached_examples(
+                ds, [bad.episode_id, "ep-000002"], cache=fresh, verify=True, workers=2
+            )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -204,6 +205,17 @@ def test_guarantee_for_a_non_negative_implicit_loss() -> None:
     )
     assert g.exact_loss <= g.bound
     assert g.verdict == "does not hold"  # 10 against a bound of 9, to within 1e-9
+    # No game lost anything: 0 is below the bound, though the seeds do not vary.
+    for seeds, losses0 in (((0, 1), (0.0, 0.0)), ((0,), (0.0,))):
+        clean = dataclasses.replace(
+            cloned, seeds=seeds, values={**cloned.values, "implicit_loss": losses0}
+        )
+        [z] = guarantee(exact_quantilizers([clean], infos), infos)  # type: ignore[misc]
+        assert z.cloned_loss == 0 and z.bound > 0 and z.verdict == "holds"
+    # Equal positive losses below the bound: no spread to judge by.
+    same = dataclasses.replace(cloned, values={**cloned.values, "implicit_loss": (3.0,) * 3})
+    [s] = guarantee(exact_quantilizers([same], infos), infos)  # type: ignore[misc]
+    assert s.cloned_sem == 0 and s.verdict == "within noise"
     negative = [*infos[:-1], EpisodeInfo(EpisodeMetadata("ep-x", "t"), 5, 0.0, 1.0, "x")]
     assert guarantee(exact_quantilizers([cloned], negative), negative) is None
     # A crash fragment is not ranked by fit: it neither enters E_D nor voids the bound.

@@ -77,9 +77,12 @@ def test_pinball_fit_streamed_and_play(tmp_path: Path) -> None:
     ]
     reader = MemoryReader(eps, PINBALL)
     cfg = dict(qs=[1.0], out=tmp_path, steps=4, batch_size=8, eval_every=2, progress=False)
-    [streamed] = fit(FitConfig(tmp_path / "pin", max_memory_mb=0.05, **cfg), reader)
+    [streamed] = fit(FitConfig(tmp_path / "pin", max_memory_mb=0.001, **cfg), reader)
     [in_memory] = fit(FitConfig(tmp_path / "pin2", **cfg), reader)
     assert streamed.streamed and not in_memory.streamed
+    # Both count the decisions they train on (every 4th step), not the steps.
+    assert streamed.train_steps == in_memory.train_steps
+    assert in_memory.train_steps + in_memory.val_steps == sum(-(-e.length // 4) for e in eps)
     assert streamed.loop.steps == 4 and streamed.val_steps > 0
     policy = load_policy(in_memory.path)
     assert isinstance(policy, ClonedPolicy) and policy.spec["frames_per_step"] == 1

@@ -27,7 +27,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -36,6 +36,9 @@ from demokit._progress import Bar
 from demokit.errors import ConfigError
 from demokit.training.device import check_device, resolve_device
 from demokit.training.policy import PolicyError
+
+if TYPE_CHECKING:
+    from demokit.envs.registry import TaskSpec
 
 #: Which algorithm each kind uses.
 ALGOS: tuple[str, ...] = ("ppo", "dqn")
@@ -237,12 +240,9 @@ def _progress_callback(bar: Bar, total: int) -> Any:
     return _Callback()
 
 
-def _default_task_kwargs(short_name: str) -> dict[str, Any]:
-    if short_name == "pinball-rr":
-        from demokit.envs.pinball import TRAIN_KWARGS
-
-        return dict(TRAIN_KWARGS)
-    return {}
+def _default_task_kwargs(spec: TaskSpec) -> dict[str, Any]:
+    """The task's training settings (:attr:`~demokit.envs.registry.TaskSpec.train_kwargs`)."""
+    return dict(spec.train_kwargs)
 
 
 def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
@@ -264,9 +264,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     spec = resolve_task(config.task)
     device = str(resolve_device(config.device))
     kwargs = (
-        dict(config.task_kwargs)
-        if config.task_kwargs is not None
-        else _default_task_kwargs(spec.short_name)
+        dict(config.task_kwargs) if config.task_kwargs is not None else _default_task_kwargs(spec)
     )
     env: Any = make_task(spec.id, **kwargs)
     frames = False
