@@ -11,14 +11,18 @@ frames from random play, which each trajectory walks from its own offset.
 Phases, each in a fresh process so that its peak resident memory is its own:
 
 - ``build``: writes the dataset (mcap), a trajectory at a time, streamed;
-- ``cache``: preprocesses every episode into the frame cache
-  (:mod:`demokit.training.frame_cache`, built through ``load_range`` a block of
-  screens at a time): screens per second, wall and per CPU second;
+- ``cache_one``, ``cache_parallel``, ``cache_verify`` (``--cache-modes``):
+  preprocesses every episode into an empty frame cache
+  (:func:`demokit.training.frame_cache.build_dataset_cache`, through
+  ``load_range`` a block of screens at a time) in one process, in one worker
+  process per CPU, and in one per CPU checking every episode's checksum (what
+  ``fit`` does by default): screens per second, wall and per CPU second (the
+  workers' CPU time, their start-up excluded);
 - ``cache_warm``: the same again, every entry reused;
 - ``fit``: ``demokit.training.fit`` on the cached frames for two dataset sizes
   (the top half of the trajectories by score, ``q = 0.5``, which holds the
   full-length one, and all of them, ``q = 1``), with the default memory budget
-  and with a budget small enough that both sizes are streamed;
+  and with a budget small enough (``--stream-mb``, 1 MB) that both are streamed;
 - ``bare``: the conv net trained with Adam on random batches in memory, at
   ``--batch`` (512), with the fit's torch threads;
 - ``matmul``: the FLOP rate torch reaches on this CPU (float32 square matrix
@@ -32,6 +36,9 @@ every number here.
 
 Run: ``nice -n 10 python benchmarks/bench_pinball_scale.py [--scale 0.1]
 [--full-length 24000] [--steps 4] [--keep DIR]``; prints one JSON object.
+``--dataset PATH`` measures a Pinball dataset of your own (``make demo
+TASK=pinball-rr``'s, for instance) instead of building one; ``--no-fit`` times
+the cache alone.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -139,25 +147,25 @@ def phase_build(path: Path, scale: float, full_length: int) -> dict[str, Any]:
     }
 
 
-def phase_cache(path: Path) -> dict[str, Any]:
-    from demokit.datasets import open_dataset
-    from demokit.training.frame_cache import default_cache, episode_frames
+def phase_cache(path: Path, workers: int | None, verify: bool) -> dict[str, Any]:
+    from demokit.training.frame_cache import build_dataset_cache, default_cache
 
     cache = default_cache()
-    screens = 0
-    t0, c0 = time.perf_counter(), _cpu_s()
-    with open_dataset(path) as ds:
-        for info in ds.episodes:
-            episode_frames(ds, info.episode_id, 1, cache)
-            screens += info.length + 1
-    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
     assert cache is not None
+    t0, c0 = time.perf_counter(), _cpu_s()
+    rep = build_dataset_cache(path, workers=workers, verify=verify, progress=False, cache=cache)
+    wall, own = time.perf_counter() - t0, _cpu_s() - c0
+    assert rep is not None
+    # One process: its own CPU time; workers: theirs (their start-up excluded) and ours.
+    cpu = own + (rep.cpu_seconds if rep.workers > 1 else 0.0)
     return {
-        "screens": screens,
+        "workers": rep.workers,
+        "verify": verify,
+        "built": rep.built,
+        "screens": rep.screens,
         "seconds": wall,
-        "screens_per_second": screens / wall,
-        "screens_per_cpu_second": screens / cpu,
-        "built": cache.built,
+        "screens_per_second": rep.screens / wall,
+        "screens_per_cpu_second": rep.screens / cpu if cpu > 0 else None,
         "cache_mb": cache.usage().size_bytes / 2**20,
         "peak_rss_mb": _peak_mb(),
     }
@@ -184,6 +192,7 @@ def phase_fit(path: Path, q: float, batch: int, steps: int, max_memory_mb: int) 
         "q": q,
         "max_memory_mb": max_memory_mb,
         "trajectories": len(out.selection.episode_ids),
+        "val_decisions": out.val_steps,
         "train_decisions": out.train_steps,
         "streamed": out.streamed,
         "updates_per_second": out.loop.steps / out.loop.seconds,
@@ -257,17 +266,29 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--steps", type=int, default=4, help="updates per fit")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of the bare loop")
-    ap.add_argument("--stream-mb", type=int, default=256, help="budget of the streamed fits")
+    ap.add_argument("--stream-mb", type=float, default=1, help="budget of the streamed fits")
     ap.add_argument("--keep", type=Path, default=None, help="build the dataset here, keep it")
+    ap.add_argument(
+        "--dataset", type=Path, default=None, help="measure this Pinball dataset instead"
+    )
+    ap.add_argument(
+        "--cache-modes",
+        default="one,parallel,verify",
+        help="cold cache builds to time: one (1 process), parallel (1 per CPU), verify "
+        "(parallel, checksums checked)",
+    )
+    ap.add_argument("--no-fit", action="store_true", help="time the cache only")
+    ap.add_argument("--workers", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--verify", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--phase", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--path", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--q", type=float, default=1.0, help=argparse.SUPPRESS)
-    ap.add_argument("--max-memory-mb", type=int, default=2048, help=argparse.SUPPRESS)
+    ap.add_argument("--max-memory-mb", type=float, default=2048, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.phase:
         phases = {
             "build": lambda: phase_build(a.path, a.scale, a.full_length),
-            "cache": lambda: phase_cache(a.path),
+            "cache": lambda: phase_cache(a.path, a.workers, a.verify),
             "fit": lambda: phase_fit(a.path, a.q, a.batch, a.steps, a.max_memory_mb),
             "bare": lambda: phase_bare(a.batch, a.steps, a.threads),
             "flops": lambda: {"forward_flops": forward_flops()},
@@ -285,25 +306,42 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         base = a.keep or Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
-        path = base / "pinball"
-        env = dict(os.environ, PYTHONPATH=str(ROOT), DEMOKIT_CACHE_DIR=str(base / "cache"))
+        path = a.dataset or base / "pinball"
+
+        def env_for(name: str) -> dict[str, str]:
+            cache = str(base / f"cache-{name}")
+            return dict(os.environ, PYTHONPATH=str(ROOT), DEMOKIT_CACHE_DIR=cache)
+
+        env = env_for("parallel")
         common = ["--path", str(path), "--batch", str(a.batch), "--steps", str(a.steps)]
         if not path.exists():
             out["build"] = _run(
                 ["--phase", "build", *common, "--scale", str(a.scale),
                  "--full-length", str(a.full_length)], env,
             )  # fmt: skip
-        out["cache"] = _run(["--phase", "cache", *common], env)
+        modes = {
+            "one": ["--workers", "1"],
+            "parallel": [],
+            "verify": ["--verify"],
+        }
+        for mode in [m for m in a.cache_modes.split(",") if m]:
+            shutil.rmtree(base / f"cache-{mode}", ignore_errors=True)  # cold
+            out[f"cache_{mode}"] = _run(["--phase", "cache", *common, *modes[mode]], env_for(mode))
         out["cache_warm"] = _run(["--phase", "cache", *common], env)
-        out["fit"] = [
-            _run(["--phase", "fit", *common, "--q", str(q), "--max-memory-mb", str(mb)], env)
-            for mb in (2048, a.stream_mb)
-            for q in (0.5, 1.0)
-        ]
-        for t in sorted({1, a.threads}):
-            out[f"matmul_{t}"] = _run(["--phase", "matmul", "--threads", str(t)], env)
-        out["bare"] = _run(["--phase", "bare", *common, "--threads", str(a.threads)], env)
-        out["flops"] = _run(["--phase", "flops"], env)
+        if not a.no_fit:
+            out["fit"] = [
+                _run(["--phase", "fit", *common, "--q", str(q), "--max-memory-mb", str(mb)], env)
+                for mb in (2048, a.stream_mb)
+                for q in (0.5, 1.0)
+            ]
+            for t in sorted({1, a.threads}):
+                out[f"matmul_{t}"] = _run(["--phase", "matmul", "--threads", str(t)], env)
+            out["bare"] = _run(["--phase", "bare", *common, "--threads", str(a.threads)], env)
+            out["flops"] = _run(["--phase", "flops"], env)
+    if a.no_fit:
+        out["load_average_after"] = os.getloadavg()
+        print(json.dumps(out, indent=1))
+        return
     fwd = out["flops"].get("forward_flops")
     rate = out.get(f"matmul_{a.threads}", {}).get("gflops")
     if fwd and rate:

@@ -56,6 +56,9 @@ class DemoPlan:
             default); evaluation plays the same cap, since the policies play the
             task as it was recorded.
         baseline_options: Settings of the optimizer's own config (empty: its defaults).
+        cache_frames: Preprocess the demonstrations' frames into the frame cache
+            with every CPU before the sweep (Video Pinball-RR), rather than in
+            the sweep's first cells.
     """
 
     task: str
@@ -70,6 +73,7 @@ class DemoPlan:
     total: int | None = None
     max_steps: int | None = None
     baseline_options: Mapping[str, Any] = field(default_factory=dict)
+    cache_frames: bool = False
 
     @property
     def episodes(self) -> int:
@@ -121,6 +125,7 @@ PLANS: dict[str, DemoPlan] = {
         baseline_steps=25,
         fit_options={"steps": 300, "batch_size": 32, "act": "sample"},
         max_steps=PINBALL_DEMO_FRAMES,
+        cache_frames=True,
         baseline_options={
             "task_kwargs": {
                 "frameskip": 4,
@@ -177,6 +182,17 @@ def run_demo(
     )
     if stats["per_skill"]:
         console.print(skill_table(stats))
+
+    if plan.cache_frames:
+        from demokit.training.frame_cache import build_dataset_cache
+
+        built = build_dataset_cache(dataset)
+        if built is not None and built.built:
+            console.print(
+                f"{built.built} episodes preprocessed into the frame cache by {built.workers} "
+                f"processes: {built.screens} screens in {built.seconds:.0f} s "
+                f"({built.screens / max(built.seconds, 1e-9):.0f} screens/s)"
+            )
 
     from demokit.training.sweep import SweepConfig, method_label, resolve_baseline, sweep
 

@@ -608,9 +608,9 @@ def _preprocess(
 
 
 def _crc_file(fh: Any) -> int:
-    """CRC-32 of the rest of an open file, read 16 MB at a time."""
+    """CRC-32 of the rest of an open file, read 1 MB at a time."""
     crc = 0
-    buf = bytearray(1 << 24)
+    buf = bytearray(1 << 20)
     view = memoryview(buf)
     while True:
         n = fh.readinto(buf)
@@ -783,6 +783,48 @@ def episode_frames(
     return _preprocess(reader, episode_id, frames_per_step, on_block, verify)
 
 
+def build_dataset_cache(
+    dataset: str | os.PathLike[str],
+    statuses: Sequence[str] = ("complete", "ended_by_operator"),
+    workers: int | None = None,
+    verify: bool = True,
+    progress: bool = True,
+    cache: FrameCache | None = None,
+) -> BuildReport | None:
+    """Preprocess every episode of a Pinball dataset into the frame cache, ahead of fits.
+
+    What :func:`~demokit.training.fit.fit` would build on first use (a sweep's
+    first cells would each build the entries they need), built once with every
+    CPU: one worker process per CPU, the longest episodes first.
+
+    Args:
+        dataset: The dataset's path.
+        statuses: The episodes to preprocess, by status (``fit``'s default).
+        workers: Processes (default: one per available CPU).
+        verify: Check every episode against its stored checksum as it is read
+            (as ``fit`` does by default, so that its fits reuse the entries).
+        progress: Show a progress bar over the episodes.
+        cache: The cache (default: :func:`default_cache`).
+
+    Returns:
+        What was built, or ``None`` when the cache is off.
+    """
+    from demokit._progress import Bar
+    from demokit.datasets import open_dataset
+
+    cache = cache if cache is not None else default_cache()
+    if cache is None:
+        return None
+    with open_dataset(Path(dataset)) as reader:
+        wanted = [
+            (e.episode_id, int(e.metadata.task_kwargs.get("frameskip", 1) or 1))
+            for e in reader.episodes
+            if e.length > 0 and e.metadata.status in statuses
+        ]
+        with Bar("preprocess frames", len(wanted), enabled=progress) as bar:
+            return cache.build(reader, wanted, workers, lambda _eid: bar.advance(), verify)
+
+
 def default_cache() -> FrameCache | None:
     """The cache at :func:`default_cache_dir`, or ``None`` when it is off."""
     root = default_cache_dir()
@@ -797,6 +839,7 @@ __all__ = [
     "CachedFrames",
     "Entry",
     "FrameCache",
+    "build_dataset_cache",
     "check_episode",
     "default_cache",
     "default_cache_dir",
