@@ -168,7 +168,18 @@ def phase_cache(path: Path, workers: int | None, verify: bool) -> dict[str, Any]
         "screens_per_cpu_second": rep.screens / cpu if cpu > 0 else None,
         "cache_mb": cache.usage().size_bytes / 2**20,
         "peak_rss_mb": _peak_mb(),
+        **({"sha256_mb_per_second": _sha256_rate()} if verify else {}),
     }
+
+
+def _sha256_rate(size: int = 1 << 26) -> float:
+    """MB/s of SHA-256 on one core (what checking a checksum costs per byte of screens)."""
+    import hashlib
+
+    data = np.random.default_rng(0).integers(0, 256, size, np.uint8).tobytes()
+    t0 = time.perf_counter()
+    hashlib.sha256(data).hexdigest()
+    return size / 2**20 / (time.perf_counter() - t0)
 
 
 def phase_fit(path: Path, q: float, batch: int, steps: int, max_memory_mb: int) -> dict[str, Any]:

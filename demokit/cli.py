@@ -797,6 +797,7 @@ def report_cmd(
         "demokit reproduce mountaincar-rr hopper-rr --out repro",
         "demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1",
         "demokit reproduce pinball-rr --out repro  # expects a GPU",
+        "demokit reproduce pinball-rr --episodes 10 --seeds 1 --q 1 --fit-steps 50  # CPU-sized",
     ),
 )
 def reproduce_cmd(
@@ -837,6 +838,14 @@ def reproduce_cmd(
         "reproduce-out"
     ),
     device: _DeviceOption = "auto",
+    fit_steps: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Updates per cloning fit (a smaller run than the paper's).",
+            show_default="fit's; Video Pinball-RR: 10,000 at batch 512, a GPU budget",
+        ),
+    ] = None,
 ) -> None:
     """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
     from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
@@ -851,6 +860,7 @@ def reproduce_cmd(
         baseline_steps=baseline_steps,
         workers=workers,
         device=device,
+        fit_options={} if fit_steps is None else {"steps": fit_steps},
     )
     reproduce(cfg)
 

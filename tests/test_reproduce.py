@@ -78,3 +78,27 @@ def test_bad_settings_are_one_line_errors(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert "pinbal-rr" in err and "Traceback" not in err
     assert main(["reproduce", "mountaincar-rr", "--seeds", "0", "--out", str(tmp_path)]) == 1
+
+
+@pytest.mark.slow
+def test_a_small_pinball_reproduction_runs_end_to_end(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("ale_py")
+    from demokit.recorder import scripted
+
+    # Games of 240 frames, recorded and played: the run's shape, at a test's cost.
+    monkeypatch.setattr(scripted, "PINBALL_SCRIPTED_MAX_STEPS", 240)
+    args = ["reproduce", "pinball-rr", "--episodes", "3", "--seeds", "1", "--q", "1"]
+    args += ["--eval-episodes", "1", "--baseline-steps", "8", "--fit-steps", "2"]
+    args += ["--workers", "1", "--out", str(tmp_path)]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "expect to need a GPU" in printed and "Rainbow in the paper" in printed
+    summary = json.loads((tmp_path / "pinball-rr" / "report" / "summary.json").read_text())
+    rows = {m["method"]: m for m in summary["methods"]}
+    assert set(rows) == {"quantilizer", "rollout"}, rows
+    assert summary["bumper_trap"] and summary["guarantee"]
+    assert (tmp_path / "pinball-rr" / "sweep" / "cells" / "q1-s0.json").exists()
+    assert main(args) == 0  # resumes: nothing computed again
+    assert "0 cells computed, 2 reused" in capsys.readouterr().out

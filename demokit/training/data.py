@@ -261,9 +261,9 @@ def pinball_cached_examples(
         cache: A :class:`~demokit.training.frame_cache.FrameCache`, ``None`` (no
             cache: preprocess at every load), or ``"default"`` (the user cache,
             :func:`~demokit.training.frame_cache.default_cache`).
-        verify: Check what is read: every episode whose screens are preprocessed
-            against its stored checksum, and the actions of the others against
-            their digest in the cache entry (:class:`~demokit.errors.IntegrityError`).
+        verify: Use only entries built from episodes checked against their stored
+            checksums (others are built again, checked;
+            :class:`~demokit.errors.IntegrityError` for a damaged episode).
         workers: Processes that build missing entries (default: one per CPU).
         n_actions: Actions of the task's action space (default: from the task).
     """
@@ -303,9 +303,8 @@ def pinball_cached_examples(
     targets, episode, stacks = [], [], []
     for i, (eid, f, s) in enumerate(zip(ids, fps, steps, strict=True)):
         entry = entries[i]
-        raw = np.asarray(reader.load_range(eid, "actions"))
-        if verify and entry is not None and entry.actions_sha256:
-            _check_actions(reader, eid, raw, entry.actions_sha256)
+        kept = None if entry is None else entry.actions
+        raw = np.asarray(reader.load_range(eid, "actions")) if kept is None else kept
         if not cached:
             frames = entry.memmap() if entry is not None else None
             if frames is None:
@@ -332,22 +331,6 @@ def _n_actions(family: ModelFamily) -> int:
     if n is None:
         raise DatasetError(f"Expected a task with discrete actions, got model family {family.name}")
     return int(n)
-
-
-def _check_actions(
-    reader: DatasetReader, episode_id: str, actions: np.ndarray, digest: str
-) -> None:
-    """Raise :class:`~demokit.errors.IntegrityError` when actions differ from the cache's digest."""
-    import hashlib
-
-    from demokit.errors import IntegrityError
-
-    if hashlib.sha256(np.ascontiguousarray(actions).data).hexdigest() != digest:
-        raise IntegrityError(
-            f"Expected the actions of episode {episode_id} of {reader.path} to be those its "
-            "frames were cached with, got different ones: the dataset is damaged; see "
-            f"`demokit verify {reader.path}`"
-        )
 
 
 #: Bytes per step of vector examples, bounded for every vector task here: up

@@ -101,8 +101,8 @@ class Entry:
     path: Path
     offset: int
     shape: tuple[int, int, int]
-    #: SHA-256 of the episode's actions as read when the entry was built.
-    actions_sha256: str = ""
+    #: The episode's actions, as read when the entry was built (``None``: not kept).
+    actions: np.ndarray | None = None
     #: The episode was checked against its stored checksum when the entry was built.
     verified: bool = False
 
@@ -293,8 +293,8 @@ class FrameCache:
                     _VERIFIED.add(mark)
         except (OSError, ValueError, json.JSONDecodeError):
             return None
-        digest = str(meta.get("actions_sha256", ""))
-        return Entry(npy, offset, want.shape, digest, meta.get("verified") is True)
+        actions = _manifest_actions(meta, want.steps)
+        return Entry(npy, offset, want.shape, actions, meta.get("verified") is True)
 
     def build(
         self,
@@ -410,8 +410,11 @@ class FrameCache:
                         f"{want.episode_id}, got {written}"
                     )
                 if hashed is not None:
-                    check_episode(reader, want.episode_id, want.checksum, hashed)
-                actions = np.ascontiguousarray(reader.load_range(want.episode_id, "actions"))
+                    actions = check_episode(reader, want.episode_id, want.checksum, hashed)[
+                        "actions"
+                    ]
+                else:
+                    actions = np.ascontiguousarray(reader.load_range(want.episode_id, "actions"))
                 fh.flush()
                 os.fsync(fh.fileno())
             os.chmod(tmp, 0o644)
@@ -431,6 +434,8 @@ class FrameCache:
                 "num_steps": steps,
                 "frames_per_step": want.frames_per_step,
                 "preprocess": PREPROCESS_VERSION,
+                "actions": actions.tolist(),
+                "actions_dtype": actions.dtype.str,
                 "actions_sha256": hashlib.sha256(actions.data).hexdigest(),
                 "verified": verify,
             },
@@ -491,6 +496,18 @@ class _Wanted:
     checksum: str
 
 
+def _manifest_actions(meta: dict[str, Any], steps: int) -> np.ndarray | None:
+    """The actions a manifest keeps, when they are all there and match their digest."""
+    try:
+        actions = np.asarray(meta["actions"], np.dtype(str(meta["actions_dtype"])))
+    except (KeyError, TypeError, ValueError, OverflowError):
+        return None
+    if len(actions) != steps:
+        return None
+    data = np.ascontiguousarray(actions).data
+    return actions if hashlib.sha256(data).hexdigest() == meta.get("actions_sha256") else None
+
+
 def _reopenable(reader: Any) -> bool:
     """Whether worker processes can open ``reader``'s dataset again from its path."""
     return getattr(reader, "backend", None) in ("mcap", "hdf5") and Path(reader.path).exists()
@@ -522,8 +539,10 @@ class _HashedScreens:
     """``read(start, stop)`` over an episode's screens that hashes every screen once, in order.
 
     The decision blocks skip the screens between decisions that no frame uses;
-    those are read (and hashed) too, so that :meth:`finish` can give the
-    digest of all ``rows`` screens, as the episode's checksum has it.
+    a read that starts after the screens hashed so far reads from there instead
+    (one read: the stored chunks holding both are decompressed once), so that
+    :meth:`digest` gives the SHA-256 of all ``rows`` screens, as the episode's
+    checksum has it.
     """
 
     def __init__(self, read: Callable[[int, int], np.ndarray], rows: int) -> None:
@@ -534,31 +553,31 @@ class _HashedScreens:
         self.row_shape: tuple[int, ...] = SCREEN_SHAPE
 
     def read(self, start: int, stop: int) -> np.ndarray:
-        if start > self._done:
-            self._hash_upto(start)
-        screens = np.asarray(self._read(start, stop))
-        if start <= self._done < stop:
-            self._hash.update(np.ascontiguousarray(screens[self._done - start :]).data)
-            self._done = stop
-        return screens
-
-    def _hash_upto(self, stop: int) -> None:
-        for lo in range(self._done, stop, 256):
-            hi = min(lo + 256, stop)
-            self._hash.update(np.ascontiguousarray(self._read(lo, hi)).data)
-        self._done = max(self._done, stop)
+        if stop <= self._done:
+            return np.asarray(self._read(start, stop))
+        lo = min(start, self._done)
+        screens = np.asarray(self._read(lo, stop))
+        self._hash.update(np.ascontiguousarray(screens[self._done - lo :]).data)
+        self._done = stop
+        return screens[start - lo :]
 
     def digest(self) -> str:
         """The SHA-256 of every screen (the rest is read now)."""
-        self._hash_upto(self.rows)
+        for lo in range(self._done, self.rows, 256):
+            self.read(lo, min(lo + 256, self.rows))
         return self._hash.hexdigest()
 
 
-def check_episode(reader: Any, episode_id: str, checksum: str, screens: _HashedScreens) -> None:
+def check_episode(
+    reader: Any, episode_id: str, checksum: str, screens: _HashedScreens
+) -> dict[str, np.ndarray]:
     """Check an episode against its stored checksum, its screens hashed as they were read.
 
     The other arrays (actions, rewards, flags, channels: a few bytes per step)
-    are read whole; the screens never are.
+    are read whole, in one read; the screens never are.
+
+    Returns:
+        The other arrays, by store name.
 
     Raises:
         IntegrityError: The episode differs from ``checksum``.
@@ -566,13 +585,17 @@ def check_episode(reader: Any, episode_id: str, checksum: str, screens: _HashedS
     from demokit.datasets.schema import array_entry, combine_checksum
 
     info = _info(reader, episode_id)
+    names = reader.array_names(episode_id)
+    others = [n for n in names if n != "observations"]
+    flat = reader.load_arrays(others, [episode_id], verify=False)
+    arrays = {n: np.ascontiguousarray(flat[n]) for n in others}
     entries = []
-    for name in reader.array_names(episode_id):
+    for name in names:
         if name == "observations":
             shape = (screens.rows, *screens.row_shape)
             entries.append(array_entry(name, np.dtype(np.uint8), shape, screens.digest()))
             continue
-        arr = np.ascontiguousarray(reader.load_range(episode_id, name))
+        arr = arrays[name]
         entries.append(
             array_entry(name, arr.dtype, arr.shape, hashlib.sha256(arr.data).hexdigest())
         )
@@ -583,6 +606,7 @@ def check_episode(reader: Any, episode_id: str, checksum: str, screens: _HashedS
             f"{checksum[:12]}, got {actual[:12]}: the dataset is damaged; see `demokit verify "
             f"{reader.path}`, or fit without --verify at your own risk"
         )
+    return arrays
 
 
 def _preprocess(

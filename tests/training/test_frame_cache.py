@@ -333,3 +333,24 @@ def test_verify_checks_the_screens_an_entry_is_built_from(dataset: Path, tmp_pat
             pinball_cached_examples(
                 ds, [bad.episode_id, "ep-000002"], cache=fresh, verify=True, workers=2
             )
+
+
+def test_verify_reads_every_array_of_an_mcap_episode(dataset: Path, tmp_path: Path) -> None:
+    with open_dataset(dataset) as ds:
+        episodes = [ds.load_episode(e) for e in ds.episode_ids[:2]]
+        names = ds.array_names(episodes[0].episode_id)
+    path = tmp_path / "pinball-mcap"
+    with open_writer(path, TASK, backend="mcap") as w:
+        for ep in episodes:
+            w.add_episode(ep)
+    with open_dataset(path) as ds:
+        assert ds.array_names(episodes[0].episode_id) == names
+        assert names[0] == "observations" and "actions" in names
+        cache = FrameCache(tmp_path / "frames")
+        built = cache.build(ds, [(e.episode_id, 1) for e in episodes], workers=1, verify=True)
+        assert built.built == 2
+        for ep in episodes:
+            np.testing.assert_array_equal(
+                cache.frames(ds, ep.episode_id, 1, verify=True),
+                preprocess_episode(ep.observations, 1).frames,
+            )
