@@ -24,12 +24,19 @@ with more episodes appended), and any change to an episode or to the
 preprocessing misses the old entry.
 
 **Format.** Per entry, ``<key>.npy`` holds the ``(m, 84, 84)`` uint8 frames
-(plain ``.npy``, opened memory-mapped, never unpickled) and ``<key>.json`` its
-manifest: shape, CRC-32 of the frames and what the key was made of. Both are
-written to temporary files and ``os.replace``-d, frames first; an entry counts
-only when its manifest names frames of the right shape and CRC, so a crash at
-any moment leaves no half entry, and a damaged one (truncated, bit-flipped,
-a stray file) is detected on use and rebuilt.
+(plain ``.npy``, never unpickled) and ``<key>.json`` its manifest: shape,
+CRC-32 of the frames, what the key was made of, the episode's actions with
+their SHA-256, and whether the episode was checked against its checksum when
+the entry was built. Both are written to temporary files and
+``os.replace``-d, frames first; an entry counts only when its manifest names
+frames of the right shape and CRC, so a crash at any moment leaves no half
+entry, and a damaged one (truncated, bit-flipped, a stray file) is detected
+on use and rebuilt.
+
+**Building** (:meth:`FrameCache.build`) runs one worker process per CPU,
+each building whole episodes exactly as one process does (the same bytes).
+**Reading** (:class:`CachedFrames`) gathers a batch's frames with positioned
+reads, so a fit's resident memory does not grow with the frames it has read.
 """
 
 from __future__ import annotations
