@@ -253,9 +253,81 @@ def test_a_failed_cell_stops_the_other_workers(mc_dataset: Path, tmp_path: Path)
         qs=(1.0,),
         workers=2,
         fit_options={"steps": 200_000, "val_fraction": 0.0},  # far longer than the failure
-        baseline_options={"bogus": 1},
+        baseline_options={"task_kwargs": {"bogus": 1}},  # fails when the task is made
     )
-    with pytest.raises(SweepError, match="cell sarsa-s0 failed: Expected sarsa settings"):
+    with pytest.raises(SweepError, match="cell sarsa-s0 failed: Expected keyword arguments"):
         sweep(cfg)
     assert not (out / "cells" / "q1-s0.json").exists()  # stopped, not left to finish
     assert mp.active_children() == []
+
+
+def test_an_unknown_setting_fails_before_any_cell_runs(mc_dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "u"
+    with pytest.raises(ConfigError, match=r"Expected sarsa settings among .*got \['bogus'\]"):
+        sweep(tiny(mc_dataset, out, qs=(1.0,), baseline_options={"bogus": 1}))
+    assert not (out / "cells").exists()
+
+
+def test_resume_key_covers_demokits_own_fit_defaults(
+    mc_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from demokit.training import fit as fit_module
+    from demokit.training.policy import load_payload
+
+    short = {**fit_module.DEFAULTS["discrete_mlp"], "min_steps": 30, "max_steps": 30}
+    monkeypatch.setitem(fit_module.DEFAULTS, "discrete_mlp", short)
+    out = tmp_path / "d"
+    cfg = tiny(mc_dataset, out, qs=(0.5,), baseline=None, fit_options={})
+    first = sweep(cfg)
+    assert first.computed == ("q0.5-s0",)
+    stamp = (out / "cells" / "q0.5-s0.json").stat().st_mtime_ns
+    # Unchanged, or with a default passed explicitly: the same resolved settings.
+    assert sweep(cfg).reused == ("q0.5-s0",)
+    explicit = {"lr": short["lr"], "batch_size": short["batch_size"]}
+    assert sweep(tiny(mc_dataset, out, qs=(0.5,), baseline=None, fit_options=explicit)).reused
+    assert (out / "cells" / "q0.5-s0.json").stat().st_mtime_ns == stamp
+    # A new default learning rate, or a new default length: the cell is fitted again.
+    monkeypatch.setitem(fit_module.DEFAULTS, "discrete_mlp", {**short, "lr": 0.02})
+    changed = sweep(cfg)
+    assert changed.computed == ("q0.5-s0",)
+    policy = load_payload(out / str(changed.rows[0]["policy"]))
+    assert policy["training"]["settings"]["lr"] == 0.02
+    monkeypatch.setitem(
+        fit_module.DEFAULTS, "discrete_mlp", {**short, "lr": 0.02, "min_steps": 40, "max_steps": 40}
+    )
+    longer = sweep(cfg)
+    assert longer.computed == ("q0.5-s0",)
+    policy = load_payload(out / str(longer.rows[0]["policy"]))
+    assert policy["training"]["steps"] == 40
+    assert sweep(cfg).reused == ("q0.5-s0",)  # and reused from then on
+
+
+def test_resume_key_covers_the_optimizers_own_defaults(
+    mc_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from demokit.training.baselines import sb3
+    from demokit.training.sweep import Cell, CellSpec
+
+    def spec(method: str, task: str, **kw: object) -> CellSpec:
+        base: dict[str, object] = {
+            "cell": Cell(method, None, 0),
+            "dataset": str(mc_dataset),
+            "task": task,
+            "out": str(tmp_path),
+            "episodes": 2,
+            "eval_seed": 100_000,
+            "fit_options": {},
+            "baseline_steps": None,
+            "baseline_options": {},
+            "fingerprint": "f",
+        }
+        base.update(kw)
+        return CellSpec(**base)  # type: ignore[arg-type]
+
+    sarsa = spec("sarsa", "mountaincar-rr").key()
+    assert spec("sarsa", "mountaincar-rr", baseline_options={"episodes": 200}).key() == sarsa
+    assert spec("sarsa", "mountaincar-rr", baseline_options={"episodes": 100}).key() != sarsa
+    ppo = spec("ppo", "hopper-rr").key()
+    assert spec("ppo", "hopper-rr", baseline_steps=sb3.DEFAULT_STEPS["ppo"]).key() == ppo
+    monkeypatch.setitem(sb3.DEFAULT_STEPS, "ppo", sb3.DEFAULT_STEPS["ppo"] + 1)
+    assert spec("ppo", "hopper-rr").key() != ppo

@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
+from demokit._atomic import to_jsonable
 from demokit._paths import check_output
 from demokit._progress import Bar
 from demokit.errors import ConfigError
@@ -192,33 +193,69 @@ def algo_config(
     return cls(**{**(defaults or {}), **config.options, **fixed})
 
 
-def _train_tileq(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.tileq import TileQConfig, save_tileq, train_tileq
+def algo_settings(config: BaselineConfig) -> Any:
+    """The algorithm's own config for ``config``, every default applied (what it trains with).
 
-    fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
-    tc = algo_config(TileQConfig, config, fixed)
+    Raises:
+        ConfigError: For an option the algorithm's config does not have.
+    """
+    if config.algo == "tileq":
+        from demokit.training.baselines.tileq import TileQConfig
+
+        fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
+        return algo_config(TileQConfig, config, fixed)
+    if config.algo == "sarsa":
+        from demokit.training.baselines.sarsa import SarsaConfig
+
+        fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
+        return algo_config(SarsaConfig, config, fixed)
+    if config.algo == "rollout":
+        from demokit.training.baselines.rollout import RolloutConfig
+
+        fixed = {"task": config.task, "seed": config.seed, "preview_steps": config.steps}
+        return algo_config(RolloutConfig, config, fixed)
+    from demokit.training.baselines.sb3 import SB3Config
+
+    fixed = {"algo": config.algo, "task": config.task, "steps": config.steps, "seed": config.seed}
+    return algo_config(SB3Config, config, fixed, defaults={"device": config.device})
+
+
+def resolved_settings(config: BaselineConfig) -> dict[str, Any]:
+    """What decides the policy ``config`` trains: the algorithm's config, defaults applied.
+
+    A change to any setting, passed or one of the algorithm's defaults, changes
+    this dict: sweeps key their optimizer cells on it.
+    """
+    settings = to_jsonable(asdict(algo_settings(config)))
+    if config.algo == "rollout" and settings.get("preview_steps") is None:
+        from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS
+
+        settings["preview_steps"] = DEFAULT_PREVIEW_STEPS
+    return {"algo": config.algo, "settings": settings}
+
+
+def _train_tileq(config: BaselineConfig) -> Path:
+    from demokit.training.baselines.tileq import save_tileq, train_tileq
+
+    tc = algo_settings(config)
     with episode_progress(config, tc.episodes) as report:
         result = train_tileq(tc, progress=report)
     return save_tileq(config.path, result, tc)
 
 
 def _train_sarsa(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.sarsa import SarsaConfig, save_sarsa, train_sarsa
+    from demokit.training.baselines.sarsa import save_sarsa, train_sarsa
 
-    fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
-    sc = algo_config(SarsaConfig, config, fixed)
+    sc = algo_settings(config)
     with episode_progress(config, sc.episodes) as report:
         result = train_sarsa(sc, progress=report)
     return save_sarsa(config.path, result, sc)
 
 
 def _train_rollout(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.rollout import RolloutConfig, preview, save_rollout
+    from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS, preview, save_rollout
 
-    fixed = {"task": config.task, "seed": config.seed, "preview_steps": config.steps}
-    rc = algo_config(RolloutConfig, config, fixed)
-    from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS
-
+    rc = algo_settings(config)
     total = rc.preview_steps or DEFAULT_PREVIEW_STEPS
     with Bar(f"{config.algo} {config.task}", total, enabled=config.progress) as bar:
         result = preview(
@@ -228,10 +265,9 @@ def _train_rollout(config: BaselineConfig) -> Path:
 
 
 def _train_sb3(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.sb3 import SB3Config, save_sb3, train_sb3
+    from demokit.training.baselines.sb3 import save_sb3, train_sb3
 
-    fixed = {"algo": config.algo, "task": config.task, "steps": config.steps, "seed": config.seed}
-    sc = algo_config(SB3Config, config, fixed, defaults={"device": config.device})
+    sc = algo_settings(config)
     result = train_sb3(sc, progress=config.progress)
     return save_sb3(config.path, result)
 
@@ -242,9 +278,11 @@ __all__ = [
     "BaselineConfig",
     "EpisodicResult",
     "algo_config",
+    "algo_settings",
     "default_algo",
     "discrete_box_task",
     "episode_progress",
+    "resolved_settings",
     "train_baseline",
 ]
 

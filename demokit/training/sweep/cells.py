@@ -25,6 +25,8 @@ from demokit._atomic import to_jsonable, write_atomic
 from demokit.errors import DemokitError
 
 if TYPE_CHECKING:
+    from demokit.training.baselines import BaselineConfig
+    from demokit.training.fit import FitConfig
     from demokit.training.sweep.config import SweepConfig
 
 #: Results-table columns, in order.
@@ -155,15 +157,49 @@ class CellSpec:
             "eval_seed": self.eval_seed,
         }
         if c.method == "quantilizer":
+            from demokit.training.fit import resolved_settings
+
             parts["fingerprint"] = self.fingerprint
-            parts["fit_options"] = dict(self.fit_options)
+            parts["fit"] = resolved_settings(self.fit_config(), self.task)
         else:
-            parts["baseline_steps"] = self.baseline_steps
-            parts["baseline_options"] = dict(self.baseline_options)
+            from demokit.training.baselines.common import resolved_settings as baseline_settings
+
+            parts["baseline"] = baseline_settings(self.baseline_config())
         if self.device != "cpu":
             parts["device"] = self.device
         blob = json.dumps(parts, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+    def fit_config(self) -> FitConfig:
+        """The :class:`~demokit.training.fit.FitConfig` a quantilizer cell fits with."""
+        from demokit.training.fit import FitConfig
+
+        c = self.cell
+        options: dict[str, Any] = {"threads": 1, "progress": False, "name": f"s{c.seed}"}
+        options.update(self.fit_options)
+        options.setdefault("device", self.device)
+        return FitConfig(
+            dataset=Path(self.dataset),
+            qs=(float(c.q or 1.0),),
+            seed=c.seed,
+            out=Path(self.out) / "policies",
+            **options,
+        )
+
+    def baseline_config(self) -> BaselineConfig:
+        """The :class:`~demokit.training.baselines.BaselineConfig` an optimizer cell trains with."""
+        from demokit.training.baselines import BaselineConfig
+
+        c = self.cell
+        return BaselineConfig(
+            task=self.task,
+            algo=c.method,
+            steps=self.baseline_steps,
+            seed=c.seed,
+            out=Path(self.out) / "policies" / f"{c.id}.pt",
+            options=self.baseline_options,
+            device=self.device,
+        )
 
     @property
     def cell_path(self) -> Path:
@@ -186,22 +222,11 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     policy_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if c.method == "quantilizer":
-        assert c.q is not None
-        policy = _fit_quantilizer(spec, policy_dir)
+        policy = _fit_quantilizer(spec)
     else:
-        from demokit.training.baselines import BaselineConfig, train_baseline
+        from demokit.training.baselines import train_baseline
 
-        policy = train_baseline(
-            BaselineConfig(
-                task=spec.task,
-                algo=c.method,
-                steps=spec.baseline_steps,
-                seed=c.seed,
-                out=policy_dir / f"{c.id}.pt",
-                options=spec.baseline_options,
-                device=spec.device,
-            )
-        )
+        policy = train_baseline(spec.baseline_config())
     t1 = time.perf_counter()
     result = evaluate(
         policy, spec.episodes, spec.eval_seed, save=True, progress=False, device=spec.device
@@ -236,25 +261,14 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     return row
 
 
-def _fit_quantilizer(spec: CellSpec, policy_dir: Path) -> Path:
+def _fit_quantilizer(spec: CellSpec) -> Path:
     """Fit one q-quantilizer with :func:`~demokit.training.fit.fit`; returns its policy file."""
-    from demokit.training.fit import FitConfig, fit
+    from demokit.training.fit import fit
 
-    c = spec.cell
-    options: dict[str, Any] = {"threads": 1, "progress": False, "name": f"s{c.seed}"}
-    options.update(spec.fit_options)
-    options.setdefault("device", spec.device)
-    cfg = FitConfig(
-        dataset=Path(spec.dataset),
-        qs=(float(c.q or 1.0),),
-        seed=c.seed,
-        out=policy_dir,
-        **options,
-    )
-    outcomes = fit(cfg)
+    outcomes = fit(spec.fit_config())
     if len(outcomes) != 1:
         paths = [o.path for o in outcomes]
-        raise SweepError(f"Expected one policy file from fit for cell {c.id}, got {paths}")
+        raise SweepError(f"Expected one policy file from fit for cell {spec.cell.id}, got {paths}")
     return outcomes[0].path
 
 

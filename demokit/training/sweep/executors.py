@@ -25,8 +25,11 @@ from demokit.training.sweep.cells import CellSpec, SweepError, guarded_run, writ
 Finished = Callable[[dict[str, Any]], None]
 
 #: Modules a fresh worker needs; a fork server imports them once for all workers.
+#: (``torch._dynamo``: what torch's optimizers import when the first one is made,
+#: about 3 CPU seconds a process.)
 WORKER_PRELOAD: tuple[str, ...] = (
     "torch",
+    "torch._dynamo",
     "demokit.envs",
     "demokit.training.fit",
     "demokit.training.evaluate",
@@ -72,7 +75,7 @@ def run_processes(todo: Sequence[CellSpec], workers: int, finished: Finished) ->
         )
         done = False
         try:
-            pending = {pool.submit(guarded_run, s) for s in todo}
+            pending = {pool.submit(guarded_run, s) for s in longest_first(todo)}
             while pending:
                 fin, pending = wait(pending, return_when=FIRST_EXCEPTION)
                 for f in fin:
@@ -88,6 +91,17 @@ def run_processes(todo: Sequence[CellSpec], workers: int, finished: Finished) ->
                 pool.shutdown(wait=True)
             else:
                 _stop(pool)
+
+
+def longest_first(todo: Sequence[CellSpec]) -> list[CellSpec]:
+    """The cells in the order workers take them: the optimizers first, then the grid's order.
+
+    An optimizer's training is usually a sweep's longest cell (Mountain Car-RR's
+    Q-learning, Hopper-RR's PPO), and the grid lists the quantilizers by q
+    descending (the largest selections first): longest first, the workers end
+    close together instead of one finishing the optimizer's seeds alone.
+    """
+    return sorted(todo, key=lambda s: s.cell.method == "quantilizer")
 
 
 def _stop(pool: Any) -> None:
@@ -162,4 +176,11 @@ def run_ray(todo: Sequence[CellSpec], address: str, finished: Finished) -> None:
             ray.shutdown()
 
 
-__all__ = ["WORKER_PRELOAD", "run_cells", "run_here", "run_processes", "run_ray"]
+__all__ = [
+    "WORKER_PRELOAD",
+    "longest_first",
+    "run_cells",
+    "run_here",
+    "run_processes",
+    "run_ray",
+]
