@@ -494,13 +494,21 @@ def fit_cmd(
     ] = None,
     steps: Annotated[
         int | None,
-        typer.Option(help="Most updates; overrides --epochs.", show_default="Pinball: 10000"),
+        typer.Option(
+            help="Most updates; overrides --epochs.",
+            show_default="Mountain Car-RR: 500; Pinball: 10000",
+        ),
     ] = None,
     batch_size: Annotated[
-        int | None, typer.Option(help="Steps per update.", show_default="256; Pinball: 512")
+        int | None,
+        typer.Option(
+            help="Steps per update.",
+            show_default="4096 on Mountain Car-RR, 256 on Hopper-RR, 512 on Pinball",
+        ),
     ] = None,
     lr: Annotated[
-        float | None, typer.Option(help="Adam learning rate.", show_default="1e-3")
+        float | None,
+        typer.Option(help="Adam learning rate.", show_default="1e-2 on Mountain Car-RR, else 1e-3"),
     ] = None,
     hidden: Annotated[
         str | None,

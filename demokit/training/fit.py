@@ -25,6 +25,7 @@ deterministic algorithms, and the thread count is fixed.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -72,23 +73,26 @@ from demokit.training.select import RANK_BY, Selection, check_q, quantilize
 #: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
 #: ``atari_cnn`` (Video Pinball-RR): the paper's cloning settings (lr 1e-3, batch
 #: 512, 10,000 steps, linear 512). ``discrete_mlp`` and ``joint_mlp`` (Mountain
-#: Car-RR, Hopper-RR): the paper's networks (two hidden layers of 20); Adam at
-#: lr 1e-3, batches of 256, validation every epoch (250 to 1,000 updates),
-#: patience 5; ``joint_mlp``: up to 20 epochs but at least 5,000 and at most
-#: 10,000 updates; ``discrete_mlp``: 10,000 updates. The floor is what a small
-#: selection needs: measured on Mountain Car-RR, 1,000 updates (an old floor)
-#: left a 20-episode selection of lingerers still improving and cloned it as a
-#: policy that pumps to the flag (proxy 44 below the selection's mean); 5,000
-#: updates brought that gap to 16, and 10,000 with sampled actions
-#: (``DiscreteMLPFamily.act_modes``) within 15% of the proxy range for every
-#: q >= 0.1 (docs/training.md, "Cloning that follows the selection").
+#: Car-RR, Hopper-RR): the paper's networks (two hidden layers of 20), Adam,
+#: patience 5. ``joint_mlp``: lr 1e-3, batches of 256, validation every epoch
+#: (250 to 1,000 updates), up to 20 epochs but at least 5,000 and at most 10,000
+#: updates. ``discrete_mlp``: 500 updates of 4,096 steps at lr 1e-2. An update
+#: of this small network costs about the same at any batch up to a few
+#: thousand steps (Python and the optimizer, not arithmetic, take its time), so
+#: few large batches fit a selection as closely as many small ones in a tenth
+#: of the time: 10,000 updates of 256 at lr 1e-3 (the previous default, about
+#: 30 s of one core) and 500 of 4,096 at lr 1e-2 (about 3 s) both clone every
+#: q >= 0.1 within 15% of the proxy range of its selection on the benchmark's
+#: two datasets (docs/training.md, "Cloning that follows the selection"). The
+#: floor (``min_steps``) is what a small selection needs: its validation loss
+#: bottoms out long before the policy plays like it, so no early stop before it.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "discrete_mlp": {
-        "lr": 1e-3,
-        "batch_size": 256,
+        "lr": 1e-2,
+        "batch_size": 4096,
         "epochs": 20,
-        "min_steps": 10_000,
-        "max_steps": 10_000,
+        "min_steps": 500,
+        "max_steps": 500,
         "min_eval_every": 250,
         "patience": 5,
         "hidden": (20, 20),
@@ -292,6 +296,47 @@ def fit(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutco
                 model, spec, loop = train(plan, data)
                 outcomes.append(save(plan, data, model, spec, loop))
     return outcomes
+
+
+#: FitConfig fields that do not change a fit's numbers (where files go, what is shown;
+#: the dataset is identified by its fingerprint, not its path).
+_PRESENTATION_FIELDS = ("dataset", "out", "name", "progress", "verify")
+
+#: Settings whose default is one value of the family's (:data:`DEFAULTS`).
+_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience")
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_family(task_id: str) -> ModelFamily:
+    """:func:`~demokit.training.models.family_of`, once per task (it makes the task's env)."""
+    return family_of(task_id)
+
+
+def resolved_settings(config: FitConfig, task_id: str) -> dict[str, Any]:
+    """What decides the policies a fit of ``config`` on ``task_id`` writes, defaults applied.
+
+    The config's own settings (without paths, names and progress bars) with
+    the family's defaults (:data:`DEFAULTS`) filled in where it leaves them
+    ``None``, the family's rules for the length and the validation interval
+    (its remaining defaults), and the act mode and torch thread count as
+    :func:`fit` resolves them. A change to any of them, in the config
+    or in demokit's defaults, changes this dict: sweeps key their cells on it.
+
+    Raises:
+        ConfigError: For a task without a cloning model, or an act mode its family lacks.
+    """
+    family = _cached_family(task_id)
+    defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in DEFAULTS[family.name].items()}
+    settings = {k: v for k, v in config.to_dict().items() if k not in _PRESENTATION_FIELDS}
+    for name in _PLAIN_DEFAULTS:
+        if settings[name] is None:
+            settings[name] = defaults[name]
+        defaults.pop(name)
+    settings["act"] = check_act(family, config.act)
+    settings["threads"] = int(config.threads or default_threads(family))
+    # The length and the validation interval depend on the selection's size
+    # (epochs, floors, caps): the family's rules for them stay as they are.
+    return {"config": settings, "family": family.name, "defaults": defaults}
 
 
 # --- 1. resolve ---------------------------------------------------------------------
@@ -680,6 +725,11 @@ def _opened(config: FitConfig, reader: DatasetReader | None) -> Any:
     return open_dataset(config.dataset, verify=config.verify)
 
 
+def default_threads(family: ModelFamily) -> int:
+    """Torch threads of a fit that sets none: 1 for the MLPs, up to 2 for the conv net."""
+    return max(1, min(2, available_cpus())) if family.frames else 1
+
+
 @contextmanager
 def _torch_settings(
     threads: int | None, family: ModelFamily, device: torch.device
@@ -692,8 +742,7 @@ def _torch_settings(
     deterministic algorithms (on a GPU, cuBLAS needs a fixed workspace for that).
     """
     old_threads = torch.get_num_threads()
-    default = max(1, min(2, available_cpus())) if family.frames else 1
-    torch.set_num_threads(int(threads or default))
+    torch.set_num_threads(int(threads or default_threads(family)))
     old_det = torch.are_deterministic_algorithms_enabled()
     if family.frames:
         if device.type == "cuda":
@@ -750,10 +799,12 @@ __all__ = [
     "FitPlan",
     "SharedSteps",
     "TrainingData",
+    "default_threads",
     "fit",
     "load_steps",
     "policy_filename",
     "resolve",
+    "resolved_settings",
     "save",
     "select_steps",
     "summary_table",
