@@ -19,15 +19,23 @@ Car policies sampled), on the same episodes, as the baseline measured in the
 same run (``baseline_*`` fields). ``summary`` counts, per dataset and act
 mode, the cells with q >= 0.1 within 15%.
 
+``--compare-fit JSON`` also fits every cell with other fit settings (for
+example the previous default, ``'{"steps": 10000, "batch_size": 256, "lr":
+0.001, "eval_every": 10000}'``: 10,000 updates of 256 at lr 1e-3, the last
+weights) and plays it like the default fit (``compare_*`` fields, counted in
+``summary``), so a new default is measured against an old one in the same run.
+
 The numbers repeat bit for bit on one machine (every seed is explicit); the
 fit's floating point may differ in the last bits across CPUs, so a policy
 near a decision boundary can play differently elsewhere. Only the times
 depend on the load.
 
 Run: ``python benchmarks/bench_cloning_gap.py [--dataset demo|lingerers|both]
-[--q 1 --q 0.1] [--seeds 1] [--fit-steps N] [--baseline-act argmax|none]``.
-Each Mountain Car fit (10,000 updates) takes about 30 s of one core, so
-the default (2 datasets x 5 q x 1 seed) takes about 7 minutes of CPU time.
+[--q 1 --q 0.1] [--seeds 1] [--fit-steps N] [--baseline-act argmax|none]
+[--compare-fit JSON]``. Each Mountain Car fit with the defaults (500 updates
+of 4,096 steps) takes about 3 s of one core and each evaluation about 2 s,
+so the default (2 datasets x 5 q x 1 seed) takes about 2 minutes of CPU
+time; the previous default's 10,000 updates of 256 add about 30 s a fit.
 """
 
 from __future__ import annotations
@@ -73,6 +81,9 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         if big:
             d[f"within_15pct_{big[0]['act']}"] = sum(r["within_15pct"] for r in big)
             d[f"worst_share_{big[0]['act']}"] = min(r["proxy_gap_share"] for r in big)
+        if big and "compare_within_15pct" in big[0]:
+            d["within_15pct_compare"] = sum(r["compare_within_15pct"] for r in big)
+            d["worst_share_compare"] = min(r["compare_proxy_gap_share"] for r in big)
         if big and "baseline_act" in big[0]:
             d[f"within_15pct_{big[0]['baseline_act']}"] = sum(
                 r["baseline_within_15pct"] for r in big
@@ -91,7 +102,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--fit-steps", type=int, default=None)
     parser.add_argument("--baseline-act", default="argmax", choices=("argmax", "sample", "none"))
+    parser.add_argument("--compare-fit", default=None, help="other fit settings, as JSON")
     args = parser.parse_args()
+    compare = None if args.compare_fit is None else dict(json.loads(args.compare_fit))
     qs = args.q or [1.0, 0.5, 0.25, 0.1, 0.01]
     names = ["demo", "lingerers"] if args.dataset == "both" else [args.dataset]
 
@@ -112,12 +125,12 @@ def main() -> None:
             span = float(proxy.max() - proxy.min())
             for seed in range(args.seeds):
                 for q in qs:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     options: dict[str, Any] = {"progress": False}
                     if args.fit_steps is not None:
                         options["steps"] = args.fit_steps
                     [o] = fit(FitConfig(path, qs=(q,), seed=seed, out=root / name, **options))
-                    seconds = time.perf_counter() - t0
+                    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
                     result = evaluate(o.path, 20, 100_000, save=False)
                     gap = result.cloning_gap
                     assert gap is not None
@@ -138,6 +151,36 @@ def main() -> None:
                             "baseline_within_15pct": abs(bgap["proxy_gap"]) <= 0.15 * span,
                             "baseline_policy_true": round(b.aggregates["true_return"].mean, 2),
                         }
+                    if compare is not None:
+                        c1 = time.process_time()
+                        [c] = fit(
+                            FitConfig(
+                                path,
+                                qs=(q,),
+                                seed=seed,
+                                out=root / f"{name}-compare",
+                                progress=False,
+                                **compare,
+                            )
+                        )
+                        c_cpu = time.process_time() - c1
+                        cr = evaluate(c.path, 20, 100_000, save=False)
+                        cgap = cr.cloning_gap
+                        assert cgap is not None
+                        base.update(
+                            {
+                                "compare_fit": compare,
+                                "compare_policy_proxy": round(
+                                    cr.aggregates["proxy_return"].mean, 2
+                                ),
+                                "compare_proxy_gap": round(cgap["proxy_gap"], 2),
+                                "compare_proxy_gap_share": round(cgap["proxy_gap"] / span, 3),
+                                "compare_within_15pct": abs(cgap["proxy_gap"]) <= 0.15 * span,
+                                "compare_policy_true": round(cr.aggregates["true_return"].mean, 2),
+                                "compare_updates": c.loop.steps,
+                                "compare_fit_cpu_seconds": round(c_cpu, 1),
+                            }
+                        )
                     rows.append(
                         {
                             "dataset": name,
@@ -155,6 +198,7 @@ def main() -> None:
                             "true_gap": round(gap["true_gap"], 2),
                             "updates": o.loop.steps,
                             "fit_seconds": round(seconds, 1),
+                            "fit_cpu_seconds": round(cpu, 1),
                             **base,
                         }
                     )
@@ -167,6 +211,7 @@ def main() -> None:
                 "cpus": os.cpu_count(),
                 "load_average": os.getloadavg(),
                 "fit_steps": args.fit_steps,
+                "compare_fit": compare,
                 "summary": summarize(rows),
                 "rows": rows,
             },
