@@ -237,14 +237,23 @@ def test_fit_returns_the_policies_it_wrote(tmp_path: Path, mixed: MemoryReader) 
 
 
 def test_the_four_steps_are_what_fit_runs(tmp_path: Path, mixed: MemoryReader) -> None:
-    from demokit.training.fit import load_steps, resolve, save, select_steps, train
+    from demokit.training.fit import (
+        _torch_settings,
+        load_steps,
+        resolve,
+        save,
+        select_steps,
+        train,
+    )
 
     cfg = _cfg(tmp_path, qs=[0.5], steps=40, out=tmp_path / "a")
     [whole] = fit(cfg, mixed)
     plan = resolve(dataclasses.replace(cfg, out=tmp_path / "b"), mixed)
     assert plan.family.name == "discrete_mlp" and plan.in_memory
     data = select_steps(plan, 0.5, load_steps(plan))
-    model, spec, loop = train(plan, data)
+    # fit trains with a fixed thread count (a large batch's sums depend on it)
+    with _torch_settings(cfg.threads, plan.family, plan.device):
+        model, spec, loop = train(plan, data)
     assert spec == {"family": "discrete_mlp", "in_dim": 2, "n_actions": 3, "hidden": [20, 20]}
     stepwise = save(plan, data, model, spec, loop)
     a, b = (load_payload(o.path)["state"] for o in (whole, stepwise))

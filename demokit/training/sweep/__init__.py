@@ -101,6 +101,8 @@ def sweep(
         )
         for c in cells
     ]
+    for s in specs:  # the settings of every cell resolve (else one error before any runs)
+        s.key()
     rows: dict[str, dict[str, Any]] = {}
     reused: list[str] = []
     todo: list[CellSpec] = []
