@@ -31,7 +31,7 @@ from demokit.datasets._hdf5file import (
     open_h5,
 )
 from demokit.datasets._hdf5undo import append_in_place
-from demokit.datasets._index import info_from_dict, info_to_dict
+from demokit.datasets._index import info_from_dict, info_to_json
 from demokit.datasets._specs import Layout, check_episode_layout
 from demokit.datasets.api import EpisodeInfo
 from demokit.errors import DemokitError, IntegrityError
@@ -105,7 +105,7 @@ def append_sources(f: Any, sources: Sequence[Source]) -> None:
         new_ids.append(src.info.episode_id)
         new_offsets.append(step_total)
         row = src.info if groups else replace(src.info, location=f"index row {n_ep + k}")
-        new_infos.append(json.dumps(info_to_dict(row)))
+        new_infos.append(info_to_json(row))
     if rows is not None:
         rows.flush()
     k = len(new_ids)
@@ -245,7 +245,7 @@ def _episode_group(
     f: Any, layout: Layout, info: EpisodeInfo, step_start: int, obs_start: int
 ) -> None:
     g = f["episodes"].create_group(info.episode_id)
-    g.attrs["info"] = json.dumps(info_to_dict(info))
+    g.attrs["info"] = info_to_json(info)
     g.attrs["step_start"] = step_start
     g.attrs["step_stop"] = step_start + info.length
     g.attrs["obs_start"] = obs_start

@@ -45,7 +45,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from demokit.datasets._index import info_from_dict, info_to_dict
+from demokit.datasets._index import info_from_dict, info_to_json
 from demokit.datasets._specs import ArraySpec, Layout, build_episode
 from demokit.datasets._streaming import EpisodeSink
 from demokit.datasets._sync import Syncer
@@ -136,12 +136,13 @@ class JournalSink(EpisodeSink):
         return body
 
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
-        start = {
+        start: dict[str, Any] = {
             "schema_version": SCHEMA_VERSION,
-            "metadata": metadata.to_dict(),
             "observation_spec": obs_spec.to_json(),
         }
-        self._put(START, [json.dumps(start).encode()])
+        text = json.dumps(start)[:-1] + ', "metadata": ' + metadata.to_json() + "}"
+        start["metadata"] = metadata.plain()  # (what a scan would read back)
+        self._put(START, [text.encode()])
         self._put(OBS0, [np.ascontiguousarray(obs0).tobytes()])
         self.scan.start = start
         self.scan.obs0 = np.array(obs0, copy=True)
@@ -181,7 +182,7 @@ class JournalSink(EpisodeSink):
             self._file.flush()
 
     def finish(self, info: EpisodeInfo) -> None:
-        self._put(END, [json.dumps(info_to_dict(info)).encode()])
+        self._put(END, [info_to_json(info).encode()])
         self._file.flush()
         if self.syncer is None:
             os.fsync(self._file.fileno())

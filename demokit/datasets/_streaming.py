@@ -383,7 +383,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
             changes["achieved_fps"] = self._total / elapsed if elapsed > 0 else None
         changes.update(metadata)
         try:
-            final = EpisodeMetadata.from_dict({**self._metadata.to_dict(), **changes})
+            final = EpisodeMetadata.from_dict({**self._metadata.plain(), **changes})
         except TypeError as exc:
             raise DatasetError(f"Expected known metadata fields, got {sorted(metadata)}") from exc
         if final.episode_id != self._metadata.episode_id:

@@ -135,13 +135,20 @@ class EpisodeMetadata:
         """A JSON-serialisable dict (a new one each call); :meth:`from_dict` inverts it exactly."""
         return dict(json.loads(self.to_json()))
 
+    def plain(self) -> Mapping[str, Any]:
+        """:meth:`to_dict`'s content computed once and shared: read it, never change it."""
+        plain: dict[str, Any] | None = self.__dict__.get("_plain")
+        if plain is None:
+            # to_jsonable copies every mapping and list: no need for asdict's deep copy.
+            plain = to_jsonable({name: getattr(self, name) for name in _METADATA_FIELDS})
+            object.__setattr__(self, "_plain", plain)
+        return plain
+
     def to_json(self) -> str:
         """:meth:`to_dict` as compact JSON, computed once (the metadata is frozen)."""
         text: str | None = self.__dict__.get("_json")
         if text is None:
-            # to_jsonable copies every mapping and list: no need for asdict's deep copy.
-            fields_ = {name: getattr(self, name) for name in _METADATA_FIELDS}
-            text = json.dumps(to_jsonable(fields_), separators=(",", ":"))
+            text = json.dumps(self.plain(), separators=(",", ":"))
             object.__setattr__(self, "_json", text)
         return text
 
@@ -260,7 +267,7 @@ def combine_checksum(entries: list[str], metadata: EpisodeMetadata) -> str:
     h = hashlib.sha256()
     for entry in entries:
         h.update(entry.encode())
-    meta = metadata.to_dict()
+    meta = dict(metadata.plain())  # (a shallow copy: only its top level changes here)
     meta.pop("status", None)
     meta["extra"] = {k: v for k, v in meta.get("extra", {}).items() if k != "checksum"}
     h.update(json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
