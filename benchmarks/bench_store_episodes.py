@@ -6,9 +6,10 @@ Three measurements, in one run:
   actions, one channel) streamed through ``begin_episode``/``step``/``finish``
   into each backend; ms per episode while the writer is open, seconds to close
   it (the hdf5 merge included) and ms per episode in all.
-- ``merge``: the hdf5 merge of ``--merge-episodes`` such episodes into files
-  that already hold 1x and 4x ``--episodes`` episodes; ms per merged episode
-  for each, and their ratio (1.0: the merge does not grow with the file).
+- ``merge``: the hdf5 merge of ``--merge-episodes`` such episodes (closing the
+  writer that streamed them) into files that already hold 1/4, 1 and 4 times
+  ``--episodes`` episodes; ms per merged episode for each, and the ratios to the
+  smallest (1.0: the merge does not grow with the file).
 - ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
   Hopper-v5 (about 22 steps each) in alternating rounds: the bare env loop, the
   loop writing to demokit (mcap, hdf5), the loop under Minari's
@@ -81,7 +82,7 @@ def short_case(tmp: Path, episodes: int) -> dict[str, Any]:
 
 def merge_case(tmp: Path, base: int, merged: int) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for scale in (1, 4):
+    for scale in (1, 4, 16):
         path = tmp / f"merge-{scale}.h5"
         write_short(path, "hdf5", 0, base * scale)
         _, close_s = write_short(path, "hdf5", base * scale, merged)
@@ -89,8 +90,9 @@ def merge_case(tmp: Path, base: int, merged: int) -> dict[str, Any]:
             "file_mb": round(path.stat().st_size / 1e6, 2),
             "ms_per_merged_episode": round(1e3 * close_s / merged, 3),
         }
-    small, big = (v["ms_per_merged_episode"] for v in out.values())
+    small, big, bigger = (v["ms_per_merged_episode"] for v in out.values())
     out["growth_4x_file"] = round(big / small, 2) if small else None
+    out["growth_16x_file"] = round(bigger / small, 2) if small else None
     return out
 
 

@@ -269,19 +269,23 @@ class JournalScan:
     def interrupted(self) -> bool:
         return self.end is None
 
-    def batches(self, deflated_rows: bool = False) -> Iterator[dict[str, Any]]:
+    def batches(
+        self, deflated_rows: bool = False, file: BinaryIO | None = None
+    ) -> Iterator[dict[str, Any]]:
         """The episode's arrays in batches; the first batch's observations start at reset.
 
         Args:
             deflated_rows: Give deflated observations as a list of compressed rows
                 (the reset observation compressed too) instead of decompressing them.
+            file: The journal file, open for reading (a merge reads many episodes of
+                one segment); by default it is opened here.
         """
         if self.layout is None or self.obs0 is None:
             return
         layout = self.layout
         obs_spec = layout.specs["observations"]
         first = True
-        with open(self.path, "rb") as f:
+        with open(self.path, "rb") if file is None else contextlib.nullcontext(file) as f:
             for offset, length, n, codec in self.step_frames or []:
                 f.seek(offset)
                 data = f.read(length)

@@ -33,6 +33,7 @@ salvaging interrupted episodes for good.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import json
 import logging
@@ -42,7 +43,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, BinaryIO, TypeVar
 
 import numpy as np
 
@@ -309,15 +310,20 @@ class Hdf5DatasetWriter(StoreWriter):
         if self._open is None:
             self._close_segment()
         if self._pending:
-            sources = []
-            for info, layout, js in self._pending.values():
-                if js.end is None or js.damage:
-                    raise IntegrityError(
-                        f"Expected a finished episode in journal {js.path.name}, got "
-                        f"{js.damage or 'no end marker'}; reopen the dataset to recover"
-                    )
-                sources.append(Source(info, layout, js.batches(deflated_rows=True), js.path))
-            merge_into(self.path, sources)
+            with contextlib.ExitStack() as files:
+                opened: dict[Path, BinaryIO] = {}  # each segment read through one handle
+                sources = []
+                for info, layout, js in self._pending.values():
+                    if js.end is None or js.damage:
+                        raise IntegrityError(
+                            f"Expected a finished episode in journal {js.path.name}, got "
+                            f"{js.damage or 'no end marker'}; reopen the dataset to recover"
+                        )
+                    if js.path not in opened:
+                        opened[js.path] = files.enter_context(open(js.path, "rb"))
+                    batches = js.batches(deflated_rows=True, file=opened[js.path])
+                    sources.append(Source(info, layout, batches, js.path))
+                merge_into(self.path, sources)
             self._main_ids.update(self._pending)
             self._pending.clear()
             self._pending_bytes = 0
