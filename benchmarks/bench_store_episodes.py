@@ -8,8 +8,9 @@ Three measurements, in one run:
   it (the hdf5 merge included) and ms per episode in all.
 - ``merge``: the hdf5 merge of ``--merge-episodes`` such episodes (closing the
   writer that streamed them) into files that already hold 1/4, 1 and 4 times
-  ``--episodes`` episodes; ms per merged episode for each, and the ratios to the
-  smallest (1.0: the merge does not grow with the file).
+  ``--episodes`` episodes, ``--rounds`` times each, alternating; the median ms per
+  merged episode for each, and the ratios to the smallest (1.0: the merge does not
+  grow with the file). The files grow by the episodes merged in earlier rounds.
 - ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
   Hopper-v5 (about 22 steps each) in alternating rounds: the bare env loop, the
   loop writing to demokit (mcap, hdf5), the loop under Minari's
@@ -80,15 +81,23 @@ def short_case(tmp: Path, episodes: int) -> dict[str, Any]:
     return out
 
 
-def merge_case(tmp: Path, base: int, merged: int) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for scale in (1, 4, 16):
-        path = tmp / f"merge-{scale}.h5"
+def merge_case(tmp: Path, base: int, merged: int, rounds: int) -> dict[str, Any]:
+    """Merges of ``merged`` episodes into files of 1, 4 and 16 times ``base``, alternating."""
+    paths = {scale: tmp / f"merge-{scale}.h5" for scale in (1, 4, 16)}
+    for scale, path in paths.items():
         write_short(path, "hdf5", 0, base * scale)
-        _, close_s = write_short(path, "hdf5", base * scale, merged)
+    times: dict[int, list[float]] = {scale: [] for scale in paths}
+    first = base * 16
+    for _ in range(rounds):
+        for scale, path in paths.items():
+            _, close_s = write_short(path, "hdf5", first, merged)
+            times[scale].append(close_s)
+            first += merged
+    out: dict[str, Any] = {}
+    for scale, path in paths.items():
         out[f"file_of_{base * scale}_episodes"] = {
             "file_mb": round(path.stat().st_size / 1e6, 2),
-            "ms_per_merged_episode": round(1e3 * close_s / merged, 3),
+            "ms_per_merged_episode": round(1e3 * statistics.median(times[scale]) / merged, 3),
         }
     small, big, bigger = (v["ms_per_merged_episode"] for v in out.values())
     out["growth_4x_file"] = round(big / small, 2) if small else None
@@ -234,7 +243,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3000, help="episodes of the short case")
     parser.add_argument("--merge-episodes", type=int, default=300, help="episodes merged")
     parser.add_argument("--hopper-episodes", type=int, default=300)
-    parser.add_argument("--rounds", type=int, default=3, help="alternating Hopper rounds")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating Hopper and merge rounds")
     args = parser.parse_args()
     load_before = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench-store-episodes-"))
@@ -243,7 +252,7 @@ def main() -> None:
             "benchmark": "store_episodes",
             "cpu_count": os.cpu_count(),
             "short": short_case(tmp, args.episodes),
-            "merge": merge_case(tmp, args.episodes // 4, args.merge_episodes),
+            "merge": merge_case(tmp, args.episodes // 4, args.merge_episodes, args.rounds),
             "hopper": hopper_case(tmp, args.hopper_episodes, args.rounds),
             "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
         }

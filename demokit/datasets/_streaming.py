@@ -251,7 +251,9 @@ class BufferedEpisodeWriter(EpisodeWriter):
                     "record the same channels in every episode of a dataset"
                 )
             specs = {n: fit_spec(n, s, self._hint, weak[n]) for n, s in specs.items()}
-        layout = Layout(specs)
+        # The dataset's own layout object where it fits (its JSON is computed once).
+        hint = self._hint
+        layout = hint if hint is not None and specs == hint.specs else Layout(specs)
         self._layout = layout
         self._obs_cast = SafeCast(layout.specs["observations"])
         self._obs_dt, self._obs_shape = self._obs_cast.dtype, self._obs_cast.shape
@@ -383,7 +385,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
             changes["achieved_fps"] = self._total / elapsed if elapsed > 0 else None
         changes.update(metadata)
         try:
-            final = EpisodeMetadata.from_dict({**self._metadata.plain(), **changes})
+            final = self._metadata.updated(changes)
         except TypeError as exc:
             raise DatasetError(f"Expected known metadata fields, got {sorted(metadata)}") from exc
         if final.episode_id != self._metadata.episode_id:

@@ -152,6 +152,14 @@ class EpisodeMetadata:
             object.__setattr__(self, "_json", text)
         return text
 
+    def updated(self, changes: Mapping[str, Any]) -> EpisodeMetadata:
+        """``from_dict({**to_dict(), **changes})``, its plain form derived from this one's."""
+        known = {k: v for k, v in changes.items() if k in _METADATA_FIELDS}
+        plain = {**self.plain(), **{k: to_jsonable(v) for k, v in known.items()}}
+        out = EpisodeMetadata.from_dict({**self.plain(), **known})
+        object.__setattr__(out, "_plain", plain)
+        return out
+
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EpisodeMetadata:
         """Build metadata from :meth:`to_dict` output, ignoring unknown keys."""
