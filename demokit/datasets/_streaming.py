@@ -199,7 +199,11 @@ class BufferedEpisodeWriter(EpisodeWriter):
                 self._obs_cast.check(observation)
             self._obs[i] = observation
             name = "actions"
-            if type(action) not in self._act_fast:
+            if type(action) not in self._act_fast and (
+                type(action) is not np.ndarray
+                or action.dtype is not self._act_dt
+                or action.shape != self._act_shape
+            ):
                 self._act_cast.check(action)
             self._act[i] = action
             name = "rewards, flags and timestamps"
@@ -259,6 +263,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._obs_dt, self._obs_shape = self._obs_cast.dtype, self._obs_cast.shape
         self._act_cast = SafeCast(layout.specs["actions"])
         self._act_fast = self._act_cast.fast
+        self._act_dt, self._act_shape = self._act_cast.dtype, self._act_cast.shape
         self._chan_casts = {n: SafeCast(layout.specs[f"channel:{n}"]) for n in layout.channel_names}
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
         self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))

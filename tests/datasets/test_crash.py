@@ -88,11 +88,14 @@ def test_sigkill_loses_no_finished_episode(tmp_path: Path, backend: str, trial: 
                     assert info.metadata.status == "complete"
             report = ds.verify()
             salvaged = {i.episode_id for i in extra if i.metadata.status == "salvaged"}
-            assert {p.episode_id for p in report.problems if p.kind == "interrupted"} == salvaged
+            cut = [p for p in report.problems if p.kind == "interrupted" and p.episode_id]
+            assert {p.episode_id for p in cut} == salvaged
+            merge = [p for p in report.problems if p.kind == "interrupted" and not p.episode_id]
+            assert [p.location for p in merge] in ([], ["data.h5.undo"])  # a merge cut off
             assert all(p.kind in ("interrupted", "unreadable") for p in report.problems)
         with open_writer(path, TASK) as w:  # recovery makes it durable
             assert set(done) <= w.episode_ids()
-        assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
+        assert not [p for p in tmp_path.rglob("*") if p.name.endswith((".tmp", ".undo"))]
         with open_dataset(path) as ds:
             assert ds.verify().ok, ds.verify().problems
             done = [i.episode_id for i in ds.episodes]
