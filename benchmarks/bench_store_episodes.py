@@ -11,6 +11,8 @@ Three measurements, in one run:
   ``--episodes`` episodes, ``--rounds`` times each, alternating; the median ms per
   merged episode for each, and the ratios to the smallest (1.0: the merge does not
   grow with the file). The files grow by the episodes merged in earlier rounds.
+  ``undo_kb``: what each merge saved in its undo file (the original bytes of the
+  pages it changed before the file's old end).
 - ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
   Hopper-v5 (about 22 steps each) in alternating rounds: the bare env loop, the
   loop writing to demokit (mcap, hdf5), the loop under Minari's
@@ -83,14 +85,28 @@ def short_case(tmp: Path, episodes: int) -> dict[str, Any]:
 
 def merge_case(tmp: Path, base: int, merged: int, rounds: int) -> dict[str, Any]:
     """Merges of ``merged`` episodes into files of 1, 4 and 16 times ``base``, alternating."""
+    from demokit.datasets import _hdf5undo
+
     paths = {scale: tmp / f"merge-{scale}.h5" for scale in (1, 4, 16)}
     for scale, path in paths.items():
         write_short(path, "hdf5", 0, base * scale)
     times: dict[int, list[float]] = {scale: [] for scale in paths}
+    undo_kb: dict[int, list[int]] = {scale: [] for scale in paths}
+    commit = _hdf5undo.PagedFile.commit
     first = base * 16
     for _ in range(rounds):
         for scale, path in paths.items():
-            _, close_s = write_short(path, "hdf5", first, merged)
+            saved = undo_kb[scale]
+
+            def measured(self: Any, undo: Any, folder: Path, saved: list[int] = saved) -> None:
+                saved.append(sum(len(b) for b in self.original.values()) // 1024)
+                commit(self, undo, folder)
+
+            _hdf5undo.PagedFile.commit = measured  # type: ignore[method-assign]
+            try:
+                _, close_s = write_short(path, "hdf5", first, merged)
+            finally:
+                _hdf5undo.PagedFile.commit = commit  # type: ignore[method-assign]
             times[scale].append(close_s)
             first += merged
     out: dict[str, Any] = {}
@@ -98,6 +114,7 @@ def merge_case(tmp: Path, base: int, merged: int, rounds: int) -> dict[str, Any]
         out[f"file_of_{base * scale}_episodes"] = {
             "file_mb": round(path.stat().st_size / 1e6, 2),
             "ms_per_merged_episode": round(1e3 * statistics.median(times[scale]) / merged, 3),
+            "undo_kb": undo_kb[scale],
         }
     small, big, bigger = (v["ms_per_merged_episode"] for v in out.values())
     out["growth_4x_file"] = round(big / small, 2) if small else None
