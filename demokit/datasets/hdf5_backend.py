@@ -21,14 +21,17 @@ a chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
 journal deflates each frame while recording, so merging copies the compressed
 chunks as they are.
 
-Crash safety: the main file is never written in place. A writer streams each
-episode into a journal file next to it (``<name>.journal/<id>.jrnl``, see
+Crash safety: episodes never stream into the main file. A writer streams each
+episode onto the end of a journal segment next to it
+(``<name>.journal/NNNNNN.jrnl``, many episodes a segment, see
 :mod:`demokit.datasets._journal`) and merges finished episodes into the main
-file in batches (:mod:`demokit.datasets._hdf5merge`): copy, append, fsync,
-``os.replace``, then delete the merged journal files. A reader sees the main
-file plus any finished journal episode not merged yet, and salvages an
-interrupted one (status ``salvaged``). The next writer merges everything,
-salvaging interrupted episodes for good.
+file in batches (:mod:`demokit.datasets._hdf5merge`): appended in place under
+an undo file (:mod:`demokit.datasets._hdf5undo`), then the merged segments are
+removed. A reader sees the main file plus any finished journal episode not
+merged yet, and salvages an interrupted one (status ``salvaged``); after a
+merge cut off by a crash it reads the file as it was before it. The next
+writer rolls such a merge back and merges everything again, salvaging
+interrupted episodes for good.
 """
 
 from __future__ import annotations
