@@ -337,6 +337,8 @@ class FrameCache:
             if want.shape[0] and self._open(want, verify) is None:
                 todo.append(want)
         todo.sort(key=lambda w: -w.steps)
+        if not todo:
+            return BuildReport(0, 0, time.perf_counter() - t0, 0.0, 1)
         n = max(1, min(int(workers or available_cpus()), len(todo)))
         if mp.parent_process() is not None or not self._writable() or not _reopenable(reader):
             # A worker's work is already spread over the CPUs; no entry can be kept; or
@@ -356,7 +358,7 @@ class FrameCache:
         else:
             jobs = [(str(self.root), self.block, str(reader.path), verify, w) for w in todo]
             ctx = worker_context(("demokit.training.frame_cache",))
-            pool = ctx.Pool(n, initializer=die_with_parent)
+            pool = ctx.Pool(n, initializer=_start_worker)
             try:
                 for eid, built, rebuilt, used in pool.imap_unordered(_build_job, jobs):
                     self.built += built
@@ -522,6 +524,17 @@ def _reopenable(reader: Any) -> bool:
 
 def _steps_of(wanted: Sequence[_Wanted], episode_id: str) -> int:
     return next(w.steps for w in wanted if w.episode_id == episode_id)
+
+
+def _start_worker() -> None:
+    """Initializer of a build worker: dies with its parent, ignores Ctrl-C, and on the
+    parent's ``terminate`` (SIGTERM) exits through Python, so that the entry it was
+    writing removes its temporary file."""
+    import signal
+    import sys
+
+    die_with_parent()
+    signal.signal(signal.SIGTERM, lambda _sig, _frame: sys.exit(1))
 
 
 #: Datasets a worker process has open, by path and verify flag (reused across its jobs).
