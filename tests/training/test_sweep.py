@@ -265,6 +265,8 @@ def test_an_unknown_setting_fails_before_any_cell_runs(mc_dataset: Path, tmp_pat
     out = tmp_path / "u"
     with pytest.raises(ConfigError, match=r"Expected sarsa settings among .*got \['bogus'\]"):
         sweep(tiny(mc_dataset, out, qs=(1.0,), baseline_options={"bogus": 1}))
+    with pytest.raises(ConfigError, match=r"Expected fit settings among .*got \['seed', 'stepz'\]"):
+        sweep(tiny(mc_dataset, out, qs=(1.0,), fit_options={"stepz": 40, "seed": 3}))
     assert not (out / "cells").exists()
 
 

@@ -11,6 +11,7 @@ matches, so a sweep run again computes only what is missing or changed.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from demokit._atomic import to_jsonable, write_atomic
-from demokit.errors import DemokitError
+from demokit.errors import ConfigError, DemokitError
 
 if TYPE_CHECKING:
     from demokit.training.baselines import BaselineConfig
@@ -178,6 +179,14 @@ class CellSpec:
         options: dict[str, Any] = {"threads": 1, "progress": False, "name": f"s{c.seed}"}
         options.update(self.fit_options)
         options.setdefault("device", self.device)
+        fixed = {"dataset", "qs", "seed", "out"}
+        allowed = {f.name for f in dataclasses.fields(FitConfig)} - fixed
+        unknown = sorted(set(options) - allowed)
+        if unknown:
+            raise ConfigError(
+                f"Expected fit settings among {sorted(allowed)}, got {unknown}; "
+                "the sweep sets the dataset, q, seed and output folder itself"
+            )
         return FitConfig(
             dataset=Path(self.dataset),
             qs=(float(c.q or 1.0),),
