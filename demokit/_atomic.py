@@ -80,7 +80,12 @@ def to_jsonable(value: Any) -> Any:
     >>> to_jsonable({"a": np.float32(1.5), "b": (1, float("nan")), "c": np.arange(2)})
     {'a': 1.5, 'b': [1, None], 'c': [0, 1]}
     """
-    if isinstance(value, Mapping):
+    kind = type(value)
+    if kind is str or kind is int or kind is bool or value is None:  # the common cases first
+        return value
+    if kind is float:
+        return value if math.isfinite(value) else None
+    if kind is dict or isinstance(value, Mapping):
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [to_jsonable(v) for v in value]

@@ -7,6 +7,8 @@ row read back, so a damaged index gives a clear error, not a wrong row.
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -37,6 +39,22 @@ def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
         "checksum": info.checksum,
         "location": info.location,
     }
+
+
+def info_to_json(info: EpisodeInfo) -> str:
+    """:func:`info_to_dict` as one line of JSON, built around the metadata's cached JSON."""
+    dumps = json.dumps
+    return (
+        f'{{"metadata":{info.metadata.to_json()},"length":{int(info.length)},'
+        f'"proxy_return":{_number(info.proxy_return)},"true_return":{_number(info.true_return)},'
+        f'"checksum":{dumps(info.checksum)},"location":{dumps(info.location)}}}'
+    )
+
+
+def _number(value: float) -> str:
+    """A float as :func:`json.dumps` writes it (``NaN`` and ``Infinity`` included)."""
+    value = float(value)
+    return repr(value) if math.isfinite(value) else json.dumps(value)
 
 
 def info_from_dict(data: Any) -> EpisodeInfo:

@@ -28,6 +28,7 @@ here, a batch at a time.
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import mmap
 import os
@@ -118,6 +119,30 @@ def _record(op: int, body: bytes) -> bytes:
     return _REC.pack(op, len(body)) + body
 
 
+def _schema_record(sid: int, name: str, data: bytes) -> bytes:
+    body = struct.pack("<H", sid) + _str(name) + _str("protobuf")
+    return _record(_OP_SCHEMA, body + struct.pack("<I", len(data)) + data)
+
+
+def _channel_record(cid: int, sid: int, topic: str, metadata: Mapping[str, str]) -> bytes:
+    return _record(
+        _OP_CHANNEL, struct.pack("<HH", cid, sid) + _str(topic) + _str("protobuf") + _map(metadata)
+    )
+
+
+@functools.lru_cache(maxsize=1)
+def _head() -> bytes:
+    """The magic and the header record every file starts with."""
+    return _MAGIC + _record(_OP_HEADER, _str("") + _str(_library()))
+
+
+@functools.lru_cache(maxsize=1)
+def _image_declaration() -> tuple[bytes, bytes]:
+    """The schema and channel records of the ``/observation`` frames (channel 1)."""
+    schema = _schema_record(1, RAW_IMAGE_SCHEMA_NAME, raw_image_schema())
+    return schema, _channel_record(1, 1, OBS_TOPIC, {})
+
+
 class _McapWriter:
     """A small MCAP writer for episode files: whole chunks built by the caller.
 
@@ -144,7 +169,7 @@ class _McapWriter:
         self._start_time: int | None = None
         self._end_time = 0
         self._metadata_count = 0
-        self._write(_MAGIC, _record(_OP_HEADER, _str("") + _str(_library())))
+        self._write(_head())
 
     def _write(self, *parts: Any) -> None:
         for part in parts:
@@ -152,25 +177,18 @@ class _McapWriter:
             self._pos += memoryview(part).nbytes
         self._file.writelines(parts)
 
-    def schema(self, sid: int, name: str, data: bytes) -> bytes:
-        """The schema record (it goes into the next chunk and the summary)."""
-        rec = _record(
-            _OP_SCHEMA,
-            struct.pack("<H", sid) + _str(name) + _str("protobuf")
-            + struct.pack("<I", len(data)) + data,
-        )  # fmt: skip
-        self._schemas.append(rec)
-        return rec
+    def declare(self, schema: bytes, channel: bytes, cid: int) -> bytes:
+        """Take in a schema and a channel record; returns both, for the next chunk.
 
-    def channel(self, cid: int, sid: int, topic: str, metadata: Mapping[str, str]) -> bytes:
-        """The channel record (it goes into the next chunk and the summary)."""
-        rec = _record(
-            _OP_CHANNEL,
-            struct.pack("<HH", cid, sid) + _str(topic) + _str("protobuf") + _map(metadata),
-        )
-        self._channels.append(rec)
+        Args:
+            schema: A schema record (:func:`_schema_record`).
+            channel: The record of channel ``cid`` on that schema (:func:`_channel_record`).
+            cid: The channel's id.
+        """
+        self._schemas.append(schema)
+        self._channels.append(channel)
         self._counts.setdefault(cid, 0)
-        return rec
+        return schema + channel
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         rec = _record(_OP_METADATA, _str(name) + _map(data))
@@ -287,6 +305,54 @@ class _McapWriter:
 
 _MSG = struct.Struct("<BQHIQQ")  # message record header: op, length, channel, sequence, times
 _MSG_HEAD = _MSG.size
+#: The fields of a message record's header, as numpy lays them out ("." keeps them
+#: apart from the protobuf field names, which have none).
+_MSG_FIELDS: tuple[tuple[str, str, int], ...] = (
+    ("mcap.op", "u1", 0), ("mcap.length", "<u8", 1), ("mcap.channel", "<u2", 9),
+    ("mcap.sequence", "<u4", 11), ("mcap.log_time", "<u8", 15), ("mcap.publish_time", "<u8", 23),
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _StepRecords:
+    """How the step messages of one layout become message records (built once a layout).
+
+    Attributes:
+        dtype: A record: the message header's fields, then the codec's fields.
+        template: One record's bytes with everything constant set (opcode, length,
+            channel id, the protobuf keys and lengths).
+        schema: The step schema's record.
+        channel: The step channel's record (the layout in its metadata).
+    """
+
+    dtype: np.dtype
+    template: np.ndarray
+    schema: bytes
+    channel: bytes
+
+
+@functools.lru_cache(maxsize=64)
+def _step_records(codec: StepCodec, cid: int) -> _StepRecords:
+    """The :class:`_StepRecords` of ``codec``'s messages on channel ``cid``."""
+    fields = codec.dtype.fields
+    assert fields is not None
+    names = [n for n, _, _ in _MSG_FIELDS] + list(fields)
+    formats = [f for _, f, _ in _MSG_FIELDS] + [fields[n][0] for n in fields]
+    offsets = [o for _, _, o in _MSG_FIELDS] + [_MSG_HEAD + fields[n][1] for n in fields]
+    itemsize = _MSG_HEAD + codec.message_size
+    dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": itemsize})
+    row = np.zeros(1, dtype)
+    row["mcap.op"] = _OP_MESSAGE
+    row["mcap.length"] = itemsize - 9
+    row["mcap.channel"] = cid
+    row.view(np.uint8)[_MSG_HEAD:] = codec.template().view(np.uint8)
+    layout = {"layout": codec.layout.to_json()}
+    return _StepRecords(
+        dtype=dtype,
+        template=row.view(np.uint8),
+        schema=_schema_record(cid, STEP_SCHEMA_NAME, codec.schema),
+        channel=_channel_record(cid, cid, STEP_TOPIC, layout),
+    )
 
 
 class McapEpisodeSink(EpisodeSink):
@@ -307,7 +373,7 @@ class McapEpisodeSink(EpisodeSink):
             raise
         self._step_channel = 0
         self._codec: StepCodec | None = None
-        self._records: np.dtype | None = None
+        self._records: _StepRecords | None = None
         self._images: ImageCodec | None = None
         self._obs_channel = 0
         self._steps = 0
@@ -320,8 +386,8 @@ class McapEpisodeSink(EpisodeSink):
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
         record = {
             "schema_version": SCHEMA_VERSION,
-            "metadata": json.dumps(metadata.to_dict()),
-            "observation_spec": json.dumps(obs_spec.to_json()),
+            "metadata": metadata.to_json(),
+            "observation_spec": _spec_json(obs_spec),
         }
         w = self._writer
         if obs_spec.is_frame:
@@ -331,8 +397,7 @@ class McapEpisodeSink(EpisodeSink):
             record["reset_observation"] = base64.b64encode(obs0.tobytes()).decode()
         w.add_metadata(START_MARKER, record)
         if self._images is not None:
-            prefix = w.schema(1, RAW_IMAGE_SCHEMA_NAME, raw_image_schema())
-            prefix += w.channel(1, 1, OBS_TOPIC, {})
+            prefix = w.declare(*_image_declaration(), 1)
             t0 = metadata.start_time or time.time()
             msg = self._images.encode(obs0, t0)
             head = _MSG.pack(_OP_MESSAGE, 22 + len(msg), 1, 0, _ns(t0), _ns(t0))
@@ -341,21 +406,11 @@ class McapEpisodeSink(EpisodeSink):
 
     def _declare(self, layout: Layout) -> None:
         self._codec = step_codec(layout, inline_observations=self._images is None)
-        self._layout_json = layout.to_json()
+        self._layout_json = self._codec.layout.to_json()  # (an equal layout's, kept)
         sid = self._obs_channel + 1
         self._step_channel = sid
-        self._prefix = self._writer.schema(sid, STEP_SCHEMA_NAME, self._codec.schema)
-        self._prefix += self._writer.channel(sid, sid, STEP_TOPIC, {"layout": self._layout_json})
-        size = self._codec.message_size
-        self._records = np.dtype(
-            {
-                "names": ["op", "length", "channel", "sequence", "log_time", "publish_time",
-                          "data"],
-                "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8", (np.uint8, (size,))],
-                "offsets": [0, 1, 9, 11, 15, 23, _MSG_HEAD],
-                "itemsize": _MSG_HEAD + size,
-            }
-        )  # fmt: skip
+        self._records = _step_records(self._codec, sid)
+        self._prefix = self._writer.declare(self._records.schema, self._records.channel, sid)
 
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
         if self._codec is None:
@@ -364,8 +419,6 @@ class McapEpisodeSink(EpisodeSink):
         n = len(arrays["actions"])
         if n == 0:
             return
-        size = self._codec.message_size
-        msgs = self._codec.encode(arrays, self._steps).view(np.uint8).reshape(n, size)
         times = (np.asarray(arrays["timestamps"], np.float64) * 1e9).astype(np.int64)
         seq = self._steps + 1
         prefix, self._prefix = self._prefix, b""
@@ -373,19 +426,22 @@ class McapEpisodeSink(EpisodeSink):
         step = self._step_channel
         images = self._images
         if images is None:
-            buf = self._buffer(p + n * self._records.itemsize)
+            # Every record is the template with the step's values written over it.
+            plan = self._records
+            size = plan.dtype.itemsize
+            buf = self._buffer(p + n * size)
             buf[:p] = np.frombuffer(prefix, np.uint8)
-            rec = buf[p:].view(self._records)
-            rec["op"] = _OP_MESSAGE
-            rec["length"] = self._records.itemsize - 9
-            rec["channel"] = step
-            rec["sequence"] = np.arange(seq, seq + n, dtype=np.uint32)
-            rec["log_time"] = times
-            rec["publish_time"] = times
-            rec["data"] = msgs
-            step_at = p + self._records.itemsize * np.arange(n, dtype=np.int64)
+            buf[p:].reshape(n, size)[:] = plan.template
+            rec = buf[p:].view(plan.dtype)
+            rec["mcap.sequence"] = np.arange(seq, seq + n, dtype=np.uint32)
+            rec["mcap.log_time"] = times
+            rec["mcap.publish_time"] = times
+            self._codec.fill(rec, arrays, self._steps)
+            step_at = np.arange(p, p + n * size, size, dtype=np.int64)
             self._writer.add_chunk(buf, {step: times}, {step: step_at})
         else:
+            size = self._codec.message_size
+            msgs = self._codec.encode(arrays, self._steps).view(np.uint8).reshape(n, size)
             rec_dtype = self._frame_records(images)
             buf = self._buffer(p + n * rec_dtype.itemsize)
             buf[:p] = np.frombuffer(prefix, np.uint8)
@@ -458,7 +514,7 @@ class McapEpisodeSink(EpisodeSink):
         self._writer.add_metadata(
             END_MARKER,
             {
-                "metadata": json.dumps(info.metadata.to_dict()),
+                "metadata": info.metadata.to_json(),
                 "length": str(info.length),
                 "proxy_return": repr(info.proxy_return),
                 "true_return": repr(info.true_return),
@@ -468,6 +524,11 @@ class McapEpisodeSink(EpisodeSink):
         )
         self._writer.finish()
         self.close_file()
+
+
+@functools.lru_cache(maxsize=64)
+def _spec_json(spec: ArraySpec) -> str:
+    return json.dumps(spec.to_json())
 
 
 def _ns(t: float) -> int:
@@ -598,8 +659,13 @@ def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
         elif op == _OP_METADATA:
             name, record = _parse_metadata(mm, body)
             if name == START_MARKER:
-                scan.obs_spec = ArraySpec.from_json(json.loads(record["observation_spec"]))
+                spec = ArraySpec.from_json(json.loads(record["observation_spec"]))
+                if not spec.is_frame:  # the reset observation travels in the marker
+                    raw = base64.b64decode(record["reset_observation"], validate=True)
+                    if len(raw) != spec.row_bytes:
+                        raise ValueError(f"reset observation of {len(raw)} bytes")
                 EpisodeMetadata.from_dict(json.loads(record["metadata"]))
+                scan.obs_spec = spec
                 scan.start = record
             elif name == END_MARKER:
                 EpisodeMetadata.from_dict(json.loads(record["metadata"]))
@@ -625,7 +691,9 @@ def _check_summary(mm: mmap.mmap, size: int, scan: Scan) -> None:
         scan.file_damage = scan.file_damage or "summary or footer cut off"
         return
     summary_start, _offsets, crc = struct.unpack_from("<QQI", mm, footer + 9)
-    if crc and summary_start and zlib.crc32(mm[summary_start : footer + 25]) != crc:
+    if summary_start and summary_start != scan.data_end:  # it follows the data end record
+        scan.file_damage = scan.file_damage or "data end record or footer damaged"
+    elif crc and summary_start and zlib.crc32(mm[summary_start : footer + 25]) != crc:
         scan.file_damage = scan.file_damage or "summary CRC mismatch"
 
 

@@ -150,10 +150,26 @@ class StepCodec:
 
         ``arrays["observations"]`` holds the observations *after* each step.
         """
-        n = len(arrays["actions"])
-        rec = np.empty(n, self.dtype)
+        rec = np.empty(len(arrays["actions"]), self.dtype)
         for pname, prefix in self._prefixes:
             rec[pname] = prefix
+        self.fill(rec, arrays, first_step)
+        return rec
+
+    def template(self) -> np.ndarray:
+        """One message with its constant bytes (field keys and lengths) set, values zero."""
+        rec = np.zeros(1, self.dtype)
+        for pname, prefix in self._prefixes:
+            rec[pname] = prefix
+        return rec
+
+    def fill(self, rec: np.ndarray, arrays: Mapping[str, np.ndarray], first_step: int) -> None:
+        """Write the values of ``n`` steps into ``rec``, whose constant bytes are set.
+
+        ``rec`` is a structured array with this codec's value fields (its dtype,
+        or a wider record holding them, as the mcap sink lays out).
+        """
+        n = len(arrays["actions"])
         for f in self.fields:
             if f.store_name == "step":
                 value: np.ndarray = np.arange(first_step, first_step + n, dtype=np.uint64)
@@ -162,7 +178,6 @@ class StepCodec:
             else:
                 value = arrays[f.store_name]
             rec[f.proto_name] = value.reshape(n, math.prod(f.spec.shape)) if f.spec.shape else value
-        return rec
 
     def decode(self, data: bytes | bytearray | memoryview, count: int) -> dict[str, np.ndarray]:
         """Arrays by store name from ``count`` messages laid back to back."""

@@ -145,7 +145,7 @@ class Layout:
         return isinstance(other, Layout) and self.specs == other.specs
 
     def __hash__(self) -> int:
-        return hash(self.to_json())
+        return hash(tuple(self.specs.items()))  # (specs are in canonical order)
 
     def __repr__(self) -> str:
         inner = ", ".join(f"{n}={s.dtype}{s.shape}" for n, s in self.specs.items())

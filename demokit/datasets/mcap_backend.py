@@ -21,18 +21,13 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
-from demokit.datasets._files import (
-    append_line,
-    atomic_write_json,
-    read_json_lines,
-    writer_active,
-)
-from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
+from demokit.datasets._files import atomic_write_json, read_json_lines, writer_active
+from demokit.datasets._index import info_from_dict, info_of_episode, info_to_json
 from demokit.datasets._mcapfile import (
     ZSTD_LEVEL,
     McapEpisodeSink,
@@ -180,9 +175,16 @@ class McapDatasetWriter(StoreWriter):
                 "path without a manifest; choose another path"
             )
         path.mkdir(parents=True, exist_ok=True)
-        (path / EPISODES).mkdir(exist_ok=True)
+        self._episodes = path / EPISODES
+        self._episodes.mkdir(exist_ok=True)
         self._index: dict[str, EpisodeInfo] = {}
-        super().__init__(path, task_id, path / LOCK)
+        #: index.jsonl, open for appending while the writer is (see _append_index).
+        self._index_file: TextIO | None = None
+        try:
+            super().__init__(path, task_id, path / LOCK)
+        except BaseException:
+            self._close_index()
+            raise
 
     def _open_store(self) -> None:
         path, task_id = self.path, self.task_id
@@ -246,8 +248,29 @@ class McapDatasetWriter(StoreWriter):
         return out
 
     def _append_index(self, info: EpisodeInfo) -> None:
-        append_line(self.path / INDEX, json.dumps(info_to_dict(info)), self._syncer)
+        """Append the episode's row and have it fsynced (a torn last row is ignored).
+
+        The file stays open from row to row: opening it for every episode cost as
+        much as the rest of the row.
+        """
+        f = self._index_file
+        if f is None:
+            f = self._index_file = open(self.path / INDEX, "a")  # noqa: SIM115 (see _close_index)
+        f.write(info_to_json(info) + "\n")
+        f.flush()
+        self._syncer.add_file(f.fileno())
         self._index[info.episode_id] = info
+
+    def _close_index(self) -> None:
+        f, self._index_file = self._index_file, None
+        if f is not None:
+            f.close()
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self._close_index()
 
     # Writing ----------------------------------------------------------------
     def _finished_ids(self) -> set[str]:
@@ -260,10 +283,9 @@ class McapDatasetWriter(StoreWriter):
         return len(self._index)
 
     def _target(self, episode_id: str) -> Path:
-        target = self.path / EPISODES / episode_file_name(episode_id)
-        if target.exists():
-            raise self._exists(episode_id)
-        return target
+        # A file of that name without an index row (one left by a failed close) makes
+        # the sink's exclusive create fail with an error that names it.
+        return self._episodes / episode_file_name(episode_id)
 
     def _sink(self, target: Path) -> McapEpisodeSink:
         return McapEpisodeSink(target, self.compression_level)
@@ -288,7 +310,8 @@ class McapDatasetWriter(StoreWriter):
         """
         gone = set(episode_ids)
         keep = [info for eid, info in self._index.items() if eid not in gone]
-        write_atomic(self.path / INDEX, "".join(json.dumps(info_to_dict(i)) + "\n" for i in keep))
+        self._close_index()  # the new index replaces the file it appends to
+        write_atomic(self.path / INDEX, "".join(info_to_json(i) + "\n" for i in keep))
         for eid in episode_ids:
             (self.path / EPISODES / self._index.pop(eid).location).unlink(missing_ok=True)
         fsync_dir(self.path / EPISODES)

@@ -181,6 +181,27 @@ def test_every_flipped_byte_of_an_episode_file_is_caught(tmp_path: Path) -> None
     assert verify_dataset(path).ok
 
 
+@pytest.mark.parametrize(
+    ("find", "flip"),
+    [
+        (b"reset_observation", 0),  # the key of the reset observation in the start marker
+        (bytes([0x0F, 4, 0, 0, 0, 0, 0, 0, 0]), 1),  # the length of the data end record
+    ],
+)
+def test_a_flip_in_a_marker_or_the_data_end_is_caught(
+    tmp_path: Path, find: bytes, flip: int
+) -> None:
+    path = tmp_path / "d"
+    with open_writer(path, TASK) as w:
+        stream_episode(w, make_episode("ep-0", length=40))
+    f = path / "episodes" / "ep-0.mcap"
+    data = bytearray(f.read_bytes())
+    data[data.index(find) + flip] ^= 0x80
+    f.write_bytes(bytes(data))
+    report = verify_dataset(path)
+    assert [(p.kind, p.episode_id) for p in report.problems] == [("checksum", "ep-0")], report
+
+
 def test_flipped_bytes_in_the_hdf5_journal_are_caught(tmp_path: Path) -> None:
     path = tmp_path / "d.h5"
     full = make_episode("ep-0", length=40)
