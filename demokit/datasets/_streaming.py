@@ -25,7 +25,7 @@ from demokit._processes import available_cpus
 from demokit.datasets._checksum import ChecksumAccumulator
 from demokit.datasets._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
 from demokit.datasets._sync import Syncer
-from demokit.datasets._workers import BatchStore, BufferPool, ThreadWorker, buffer_sets
+from demokit.datasets._workers import BatchStore, ThreadWorker, buffer_sets
 from demokit.datasets.api import EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
@@ -140,10 +140,8 @@ class BufferedEpisodeWriter(EpisodeWriter):
         on_close: Any,
         layout_hint: Layout | None = None,
         flush_interval: float | None = None,
-        pool: BufferPool | None = None,
     ) -> None:
         self._sink = sink
-        self._pool = pool
         self._metadata = metadata
         self._on_close = on_close
         self._hint = layout_hint
@@ -262,10 +260,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
         # Helper threads hash (and compress) beside the writing one, with cores to spare.
         helpers = 2 if _PARALLEL or not self._sink.serial_on_few_cores else 0
         store = BatchStore(self._sink, layout, checksum, helpers)
-        if self._pool is None:
-            self._sets = buffer_sets(layout.specs, self._cap)
-        else:
-            self._sets = self._pool.take(layout.specs, self._cap)
+        self._sets = buffer_sets(layout.specs, self._cap)
         self._bufs = self._sets[0]
         self._bind_buffers()
         self._worker = ThreadWorker(store, self._sets)
@@ -398,8 +393,6 @@ class BufferedEpisodeWriter(EpisodeWriter):
                 ) from exc
             raise
         self._closed = True
-        if self._pool is not None and self._layout is not None:
-            self._pool.give(self._layout.specs, self._cap, self._sets)  # all written
         self._on_close(self, info)
         return info
 

@@ -8,9 +8,7 @@ common disks, more than a whole short episode costs to write. A
 rename or an unlink does not matter) and the folders that changed, fsyncs
 them on one background thread, and :meth:`Syncer.wait` returns once all of
 them are on disk. A writer waits for its syncer before it merges, replaces or
-closes anything. The thread gathers what arrives for :data:`GATHER_S` before
-it syncs: woken for every file, its hand-overs of the interpreter lock cost a
-short episode more than its write.
+closes anything.
 """
 
 from __future__ import annotations
@@ -19,7 +17,6 @@ import ctypes
 import ctypes.util
 import os
 import threading
-import time
 from pathlib import Path
 
 from demokit._atomic import fsync_dir
@@ -27,8 +24,6 @@ from demokit._atomic import fsync_dir
 #: With this many files to sync at once, one ``syncfs`` of their file system (Linux)
 #: replaces an ``fsync`` each: it writes the same data in one go.
 SYNCFS_FILES = 4
-#: Seconds the thread waits, once woken, for more to sync (a waiter cuts it short).
-GATHER_S = 0.1
 
 
 def _libc_syncfs() -> object | None:
@@ -67,8 +62,6 @@ class Syncer:
         self._error: OSError | None = None
         self._thread: threading.Thread | None = None
         self._stop = False
-        self._idle = False  # the thread waits for work (a new one needs a notify)
-        self._waiters = 0  # callers of wait(): no gathering while there are some
 
     def add_file(self, fd: int, path: Path | None = None) -> None:
         """fsync the open file ``fd`` soon; the syncer closes a duplicate of it when done.
@@ -78,14 +71,16 @@ class Syncer:
         dup = os.dup(fd)
         with self._cv:
             self._fds.append((dup, path))
-            self._wake()
+            self._start()
+            self._cv.notify_all()
 
     def add_dir(self, path: Path) -> None:
         """fsync the folder ``path`` soon (a file was created, renamed or removed in it)."""
         with self._cv:
             if path not in self._dirs:
                 self._dirs.append(path)
-            self._wake()
+            self._start()
+            self._cv.notify_all()
 
     def forget(self, paths: set[Path]) -> None:
         """Skip the fsyncs still to do of these files (their content is on disk elsewhere)."""
@@ -102,32 +97,22 @@ class Syncer:
         """Remove ``path`` soon (a file nothing needs any more, such as a merged journal)."""
         with self._cv:
             self._doomed.append(path)
-            self._wake()
+            self._start()
+            self._cv.notify_all()
 
     def _pending(self) -> bool:
         return bool(self._fds or self._dirs or self._doomed)
 
-    def _wake(self) -> None:
-        """Start the thread, or wake it if it waits for work (the lock is held)."""
+    def _start(self) -> None:
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="demokit-sync", daemon=True)
             self._thread.start()
-        elif self._idle:
-            self._cv.notify_all()
 
     def _run(self) -> None:
         while True:
             with self._cv:
-                self._idle = True
                 while not (self._pending() or self._stop):
                     self._cv.wait()
-                self._idle = False
-                deadline = time.monotonic() + GATHER_S
-                while not (self._stop or self._waiters):
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        break
-                    self._cv.wait(left)
                 if self._stop and not self._pending():
                     return
                 fds, self._fds = self._fds, []
@@ -159,13 +144,8 @@ class Syncer:
     def wait(self) -> None:
         """Return once everything handed over is on disk; raise the first fsync error."""
         with self._cv:
-            self._waiters += 1
-            self._cv.notify_all()  # cut the thread's gathering short
-            try:
-                while self._pending() or self._busy:
-                    self._cv.wait()
-            finally:
-                self._waiters -= 1
+            while self._pending() or self._busy:
+                self._cv.wait()
             error, self._error = self._error, None
         if error is not None:
             raise error

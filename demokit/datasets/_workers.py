@@ -47,34 +47,6 @@ def buffer_sets(specs: Mapping[str, Any], rows: int, count: int = BUFFER_SETS) -
     ]
 
 
-class BufferPool:
-    """The buffer sets of a dataset writer's last finished episode, kept for its next one.
-
-    A short episode touches a page or two of buffers sized for a second of steps;
-    allocating fresh ones for every episode (a ``mmap`` and ``munmap`` per array)
-    cost more than writing the episode. Sets are taken back only from an episode
-    whose batches are all written, so no one else holds them.
-    """
-
-    def __init__(self) -> None:
-        self._kept: tuple[tuple[Any, ...], list[Buffers]] | None = None
-
-    @staticmethod
-    def _key(specs: Mapping[str, Any], rows: int) -> tuple[Any, ...]:
-        return (rows, *((n, s.dtype.str, s.shape) for n, s in specs.items()))
-
-    def take(self, specs: Mapping[str, Any], rows: int) -> list[Buffers]:
-        """Sets of ``rows``-row buffers for ``specs``: the kept ones if they match."""
-        kept, self._kept = self._kept, None
-        if kept is not None and kept[0] == self._key(specs, rows):
-            return kept[1]
-        return buffer_sets(specs, rows)
-
-    def give(self, specs: Mapping[str, Any], rows: int, sets: list[Buffers]) -> None:
-        """Keep ``sets`` (nothing writes from them any more) for the next :meth:`take`."""
-        self._kept = (self._key(specs, rows), sets)
-
-
 class BatchStore:
     """Writes batches into a sink while summing rewards and hashing every array.
 

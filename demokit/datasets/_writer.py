@@ -20,7 +20,6 @@ from demokit.datasets._files import WriterLock
 from demokit.datasets._specs import Layout
 from demokit.datasets._streaming import BufferedEpisodeWriter, EpisodeSink
 from demokit.datasets._sync import Syncer
-from demokit.datasets._workers import BufferPool
 from demokit.datasets.api import DatasetWriter, EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import DatasetError
@@ -44,8 +43,6 @@ class StoreWriter(DatasetWriter):
         self._closed = False
         #: fsyncs finished files in the background (see :mod:`demokit.datasets._sync`).
         self._syncer = Syncer()
-        #: the last finished episode's buffers, for the next one.
-        self._buffers = BufferPool()
         self._lock = WriterLock(lock_file, path)
         try:
             self._open_store()
@@ -133,7 +130,6 @@ class StoreWriter(DatasetWriter):
             observation,
             self._episode_closed,
             layout_hint=self._layout_hint(),
-            pool=self._buffers,
         )
         self._syncer.add_dir(target.parent)
         self._open = writer

@@ -139,24 +139,15 @@ class EpisodeMetadata:
         """:meth:`to_dict` as compact JSON, computed once (the metadata is frozen)."""
         text: str | None = self.__dict__.get("_json")
         if text is None:
-            # A shallow dict of the fields: to_jsonable copies every container anyway,
-            # and asdict's deep copy cost more than the rest of writing a short episode.
-            shallow = {name: getattr(self, name) for name in _METADATA_FIELDS}
-            try:
-                text = json.dumps(to_jsonable(shallow), separators=(",", ":"))
-            except TypeError:  # a dataclass inside a field: asdict turns it into a dict
-                text = json.dumps(to_jsonable(asdict(self)), separators=(",", ":"))
+            text = json.dumps(to_jsonable(asdict(self)), separators=(",", ":"))
             object.__setattr__(self, "_json", text)
         return text
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EpisodeMetadata:
         """Build metadata from :meth:`to_dict` output, ignoring unknown keys."""
-        return cls(**{k: v for k, v in data.items() if k in _METADATA_FIELDS})
-
-
-#: The field names of :class:`EpisodeMetadata`, in order.
-_METADATA_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(EpisodeMetadata))
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})
 
 
 @dataclass(frozen=True, repr=False)

@@ -123,32 +123,3 @@ def test_a_write_error_while_closing_keeps_the_file_for_salvage(
         assert [r.outcome for r in writer.recovered] == ["salvaged"]
     with open_dataset(path) as ds:
         assert [i.length for i in ds.episodes] == [40] and ds.verify().ok
-
-
-def _stream(writer: DatasetWriter, ep: Episode, steps: int | None = None) -> BufferedEpisodeWriter:
-    w = writer.begin_episode(ep.metadata, ep.observations[0])
-    assert isinstance(w, BufferedEpisodeWriter)
-    for t in range(ep.length if steps is None else steps):
-        _step(w, ep, t)
-    return w
-
-
-def test_the_next_episode_reuses_the_buffers_and_stores_only_its_own_steps(
-    tmp_path: Path, backend: str
-) -> None:
-    long = make_episode("long", length=60, seed=1)
-    short, third = make_episode("short", length=5, seed=2), make_episode("third", length=9, seed=3)
-    with open_writer(_path(tmp_path, backend), TASK, backend=backend) as writer:
-        stream_episode(writer, long, flush_every=7)  # batches from both buffer sets
-        a = _stream(writer, short)  # in the long episode's buffers, rows 5 on still its
-        a.finish()
-        b = _stream(writer, make_episode("gone", seed=4), steps=3)
-        assert b._sets is a._sets  # taken back from a finished episode
-        b.discard()
-        c = _stream(writer, third)
-        assert c._sets is not a._sets  # never from a discarded one
-        c.finish()
-    with open_dataset(_path(tmp_path, backend)) as ds:
-        assert ds.episode_ids == ["long", "short", "third"]
-        for ep in (long, short, third):
-            assert_episodes_equal(ds.load_episode(ep.episode_id), ep)
