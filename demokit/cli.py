@@ -494,13 +494,21 @@ def fit_cmd(
     ] = None,
     steps: Annotated[
         int | None,
-        typer.Option(help="Most updates; overrides --epochs.", show_default="Pinball: 10000"),
+        typer.Option(
+            help="Most updates; overrides --epochs.",
+            show_default="Mountain Car-RR: 500; Pinball: 10000",
+        ),
     ] = None,
     batch_size: Annotated[
-        int | None, typer.Option(help="Steps per update.", show_default="256; Pinball: 512")
+        int | None,
+        typer.Option(
+            help="Steps per update.",
+            show_default="4096 on Mountain Car-RR, 256 on Hopper-RR, 512 on Pinball",
+        ),
     ] = None,
     lr: Annotated[
-        float | None, typer.Option(help="Adam learning rate.", show_default="1e-3")
+        float | None,
+        typer.Option(help="Adam learning rate.", show_default="1e-2 on Mountain Car-RR, else 1e-3"),
     ] = None,
     hidden: Annotated[
         str | None,
@@ -797,6 +805,7 @@ def report_cmd(
         "demokit reproduce mountaincar-rr hopper-rr --out repro",
         "demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1",
         "demokit reproduce pinball-rr --out repro  # expects a GPU",
+        "demokit reproduce pinball-rr --episodes 10 --seeds 1 --q 1 --fit-steps 50  # CPU-sized",
     ),
 )
 def reproduce_cmd(
@@ -837,6 +846,14 @@ def reproduce_cmd(
         "reproduce-out"
     ),
     device: _DeviceOption = "auto",
+    fit_steps: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="Updates per cloning fit (a smaller run than the paper's).",
+            show_default="fit's; Video Pinball-RR: 10,000 at batch 512, a GPU budget",
+        ),
+    ] = None,
 ) -> None:
     """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
     from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
@@ -851,6 +868,7 @@ def reproduce_cmd(
         baseline_steps=baseline_steps,
         workers=workers,
         device=device,
+        fit_options={} if fit_steps is None else {"steps": fit_steps},
     )
     reproduce(cfg)
 

@@ -33,16 +33,16 @@ salvaging interrupted episodes for good.
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -60,11 +60,15 @@ from demokit.datasets._hdf5file import (
     open_h5,
 )
 from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
+from demokit.datasets._hdf5undo import open_as_before, roll_back, undo_path
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
 from demokit.datasets._journal import (
     DEFLATE_LEVEL,
+    SEGMENT_BYTES,
     JournalScan,
     JournalSink,
+    Segment,
+    create_segment,
     scan_journal,
     write_journal,
 )
@@ -145,21 +149,26 @@ class Hdf5DatasetWriter(StoreWriter):
                 "choose another path"
             )
         path.parent.mkdir(parents=True, exist_ok=True)
-        #: Finished episodes in the journal, not merged yet: their file, index row, layout,
-        #: and what is known of the file's frames (``None``: scan it when merging).
-        self._pending: dict[str, tuple[Path, EpisodeInfo, Layout, JournalScan | None]] = {}
+        #: Finished episodes in the journal, not merged yet: their index row, layout and
+        #: where their frames lie in their segment.
+        self._pending: dict[str, tuple[EpisodeInfo, Layout, JournalScan]] = {}
         self._open_sink: JournalSink | None = None
         self._pending_bytes = 0
+        #: The segment new episodes go to, and every segment the next merge empties.
+        self._segment: Segment | None = None
+        self._segments: set[Path] = set()
         super().__init__(path, task_id, lock_path(path))
 
     def _open_store(self) -> None:
         path, task_id = self.path, self.task_id
         if not path.exists():
             create_empty(path, task_id)
+        rolled_back = roll_back(path)  # a merge cut off by a kill: the file as before it
         with open_h5(path) as f:
             found = check_root(f, path)
             layout_json = str(f.attrs.get("layout", ""))
             self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
+            self._groups = file_version(f) == "1"  # a group of views per episode
         if found != task_id:
             raise DatasetError(
                 f"Expected episodes of task {found!r} in dataset {path}, got task "
@@ -170,50 +179,63 @@ class Hdf5DatasetWriter(StoreWriter):
         self._jdir.mkdir(exist_ok=True)
         for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
             leftover.unlink()
-        self.recovered: list[Recovery] = self._recover()
+        undone = Recovery(undo_path(path).name, None, "rolled back",
+                          "a merge cut off by a crash was undone; its episodes are merged "
+                          "again from the journal")  # fmt: skip
+        self.recovered: list[Recovery] = [undone] if rolled_back else []
+        if rolled_back:
+            log.warning("recovered %s (%s): %s", undone.location, undone.outcome, undone.message)
+        self.recovered += self._recover()
 
     def _recover(self) -> list[Recovery]:
+        """Take in what the journal holds: finished episodes, interrupted ones salvaged."""
         out: list[Recovery] = []
-        salvaged: list[Episode] = []
+        scans: list[JournalScan] = []
+        broken: set[Path] = set()  # a segment with a part that cannot be salvaged
         for f in sorted(self._jdir.glob("*" + JOURNAL_SUFFIX)):
-            js = scan_journal(f)
-            eid = js.episode_id
-            if eid is not None and eid in self._main_ids:
-                f.unlink()  # merged before a crash, not yet deleted
-                continue
+            self._segments.add(f)
+            scans.extend(scan_journal(f))
+        finished = {js.episode_id for js in scans if js.end is not None}
+        salvaged: list[Episode] = []
+        for js in scans:
+            eid, name = js.episode_id, js.path.name
+            if eid is not None and (eid in self._main_ids or eid in self._pending):
+                continue  # merged before a crash, its segment not yet removed
             if js.end is not None and js.layout is not None:
-                self._add_pending(f, js.end, js.layout)
-                out.append(Recovery(f.name, eid, "indexed", "finished episode in the journal"))
+                self._add_pending(js.end, js.layout, js)
+                out.append(Recovery(name, eid, "indexed", "finished episode in the journal"))
                 continue
+            if eid is not None and eid in finished:
+                continue  # a cut-off try of an episode finished later: superseded
             try:
                 episode = js.episode(salvage=True)
             except IntegrityError as exc:
-                broken = f.with_name(f.name + ".broken")
-                f.replace(broken)
-                out.append(Recovery(f.name, eid, "dropped", f"{exc}; moved to {broken.name}"))
+                broken.add(js.path)
+                out.append(Recovery(name, eid, "dropped", f"{exc}; moved to {name}.broken"))
                 continue
             salvaged.append(episode)
             out.append(
-                Recovery(f.name, eid, "salvaged",
+                Recovery(name, eid, "salvaged",
                          f"interrupted episode salvaged with {episode.length} steps "
                          f"({js.damage or 'no end marker'})")
             )  # fmt: skip
-            f.unlink()
         for ep in salvaged:
-            self._journal_episode(ep, self._target(ep.episode_id))
-        if self._pending:
-            self.merge()
+            self._journal_episode(ep)
+        self._segments -= broken
+        self.merge()
+        for f in sorted(broken):  # its salvageable episodes are in the main file now
+            f.replace(f.with_name(f.name + ".broken"))
+        if broken:
+            fsync_dir(self._jdir)
         for r in out:
             log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
         return out
 
-    def _add_pending(
-        self, journal: Path, info: EpisodeInfo, layout: Layout, scan: JournalScan | None = None
-    ) -> None:
+    def _add_pending(self, info: EpisodeInfo, layout: Layout, scan: JournalScan) -> None:
         if layout is not self._layout:
             self._layout = check_episode_layout(layout, self._layout, info.episode_id)
-        self._pending[info.episode_id] = (journal, info, layout, scan)
-        self._pending_bytes += journal.stat().st_size
+        self._pending[info.episode_id] = (info, layout, scan)
+        self._pending_bytes += scan.size
 
     # Writing ----------------------------------------------------------------
     def _finished_ids(self) -> set[str]:
@@ -226,12 +248,28 @@ class Hdf5DatasetWriter(StoreWriter):
         return len(self._main_ids) + len(self._pending)
 
     def _target(self, episode_id: str) -> Path:
-        target = self._jdir / (check_episode_id(episode_id) + JOURNAL_SUFFIX)
-        target.unlink(missing_ok=True)  # a dropped leftover of the same id
-        return target
+        check_episode_id(episode_id)
+        return self._current_segment().path
+
+    def _current_segment(self) -> Segment:
+        """The segment a new episode goes to: a new one when none is open, or it is full."""
+        seg = self._segment
+        if seg is None or not seg.usable or seg.pos >= SEGMENT_BYTES:
+            self._close_segment()
+            seg = self._segment = create_segment(self._jdir)
+            self._segments.add(seg.path)
+            self._syncer.add_dir(self._jdir)
+        return seg
+
+    def _close_segment(self) -> None:
+        seg, self._segment = self._segment, None
+        if seg is not None:
+            seg.close()
+            if not seg.usable:  # it ends with an episode left for the next writer to salvage
+                self._segments.discard(seg.path)
 
     def _sink(self, target: Path) -> JournalSink:
-        self._open_sink = JournalSink(target, self.compression_level)
+        self._open_sink = JournalSink(self._current_segment(), self.compression_level)
         return self._open_sink
 
     def _layout_hint(self) -> Layout | None:
@@ -241,18 +279,19 @@ class Hdf5DatasetWriter(StoreWriter):
         # No merge here: a recording loop must not wait on one between episodes. The
         # journal is as safe as the main file; close() (or merge()) folds it in.
         sink, self._open_sink = self._open_sink, None
-        self._add_pending(target, _located(info), layout, sink.scan if sink else None)
+        assert sink is not None
+        self._add_pending(self._located(info, target), layout, sink.scan)
 
-    def _journal_episode(self, episode: Episode, target: Path) -> EpisodeInfo:
+    def _journal_episode(self, episode: Episode) -> EpisodeInfo:
         layout = check_episode_layout(Layout.of_episode(episode), self._layout, episode.episode_id)
-        info = _located(info_of_episode(episode, episode.checksum(), ""))
-        scan = write_journal(target, episode, layout, info, self.compression_level, self._syncer)
-        self._syncer.add_dir(self._jdir)
-        self._add_pending(target, info, layout, scan)
+        seg = self._current_segment()
+        info = self._located(info_of_episode(episode, episode.checksum(), ""), seg.path)
+        scan = write_journal(seg, episode, layout, info, self.compression_level, self._syncer)
+        self._add_pending(info, layout, scan)
         return info
 
     def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
-        info = self._journal_episode(episode, target)
+        info = self._journal_episode(episode)
         self._maybe_merge()
         return info
 
@@ -262,54 +301,55 @@ class Hdf5DatasetWriter(StoreWriter):
             self.merge()
 
     def merge(self) -> None:
-        """Merge every finished journal episode into the main file now."""
-        if not self._pending:
-            return
-        sources = []
-        for journal, info, layout, known in self._pending.values():
-            js = known or scan_journal(journal)
-            if js.end is None or js.damage:
-                raise IntegrityError(
-                    f"Expected a finished journal file {journal.name}, got "
-                    f"{js.damage or 'no end marker'}; reopen the dataset to recover"
-                )
-            sources.append(Source(info, layout, js.batches(deflated_rows=True), journal))
-        merge_into(self.path, sources)
-        self._syncer.forget({src.journal for src in sources if src.journal is not None})
-        for src in sources:
-            self._main_ids.add(src.info.episode_id)
-            if src.journal is not None:  # in the main file now: readers skip it till it goes
-                self._syncer.remove(src.journal)
-        self._pending.clear()
-        self._pending_bytes = 0
+        """Merge every finished journal episode into the main file now.
+
+        The journal's segments are removed after it, but for the one that holds an
+        episode being recorded (removed by the next merge).
+        """
+        if self._open is None:
+            self._close_segment()
+        if self._pending:
+            sources = []
+            for info, layout, js in self._pending.values():
+                if js.end is None or js.damage:
+                    raise IntegrityError(
+                        f"Expected a finished episode in journal {js.path.name}, got "
+                        f"{js.damage or 'no end marker'}; reopen the dataset to recover"
+                    )
+                sources.append(Source(info, layout, js.batches(deflated_rows=True), js.path))
+            merge_into(self.path, sources)
+            self._main_ids.update(self._pending)
+            self._pending.clear()
+            self._pending_bytes = 0
+        doomed = self._segments - ({self._segment.path} if self._segment is not None else set())
+        if doomed:  # in the main file now: readers skip their episodes till they go
+            self._syncer.forget(doomed)
+            for seg in sorted(doomed):
+                self._syncer.remove(seg)
+            self._segments -= doomed
 
     def _remove(self, episode_ids: list[str]) -> None:
-        """Remove finished episodes: the main file is rewritten without them (a new file,
-        then ``os.replace``); episodes still in the journal lose their journal file."""
-        main = {eid for eid in episode_ids if eid in self._main_ids}
-        if main:
-            rebuild_without(self.path, main)
-            self._main_ids -= main
-        for eid in episode_ids:
-            if eid in self._pending:
-                journal = self._pending.pop(eid)[0]
-                with contextlib.suppress(FileNotFoundError):
-                    self._pending_bytes -= journal.stat().st_size
-                    journal.unlink()
-        fsync_dir(self._jdir)
+        """Remove finished episodes: the journal is merged, then the main file is rewritten
+        without them (a new file, then ``os.replace``)."""
+        if any(eid in self._pending for eid in episode_ids):
+            self.merge()
+        rebuild_without(self.path, set(episode_ids))
+        self._main_ids -= set(episode_ids)
+
+    def _located(self, info: EpisodeInfo, segment: Path) -> EpisodeInfo:
+        """The index row with its location: the episode's group in a schema 1 file, else its
+        journal segment (until the merge gives it its index row)."""
+        where = f"episodes/{info.episode_id}" if self._groups else segment.name
+        return replace(info, location=where)
 
     def _close_store(self) -> None:
         self.merge()
-        self._sync()  # the merged journals removed
+        self._sync()  # the merged segments removed
         if self._jdir.exists() and not any(self._jdir.iterdir()):
             self._jdir.rmdir()
 
     def __repr__(self) -> str:
         return f"Hdf5DatasetWriter({str(self.path)!r}, task={self.task_id!r})"
-
-
-def _located(info: EpisodeInfo) -> EpisodeInfo:
-    return replace(info, location=f"episodes/{info.episode_id}")
 
 
 class Hdf5DatasetReader(DatasetReader):
@@ -320,6 +360,7 @@ class Hdf5DatasetReader(DatasetReader):
     def __init__(self, path: Path) -> None:
         self.path = path
         self._f: Any = None
+        self._view: Any = None
         self._open()
 
     def _open(self) -> None:
@@ -328,16 +369,37 @@ class Hdf5DatasetReader(DatasetReader):
             try:
                 self._open_once()
                 return
-            except FileNotFoundError:  # a journal file merged away while we read
+            except (FileNotFoundError, _FileChanged):  # a merge went on while we read
                 if attempt == 4:
-                    raise
+                    raise IntegrityError(
+                        f"Expected {self.path} to hold still while it is opened, got a writer "
+                        "merging into it again and again; open it again"
+                    ) from None
                 time.sleep(0.05)
 
     def _open_once(self) -> None:
         path = self.path
-        if self._f is not None:
-            self._f.close()
-        self._f = open_h5(path)
+        self.close()
+        undo = undo_path(path)
+        since = time.monotonic()
+        while undo.exists() and writer_active(lock_path(path)):  # a merge is under way
+            if time.monotonic() - since > MERGE_WAIT_S:
+                raise DatasetError(
+                    f"Expected the writer of {path} to finish its merge, got one still going "
+                    f"after {MERGE_WAIT_S:.0f} s; open the dataset again once it has"
+                )
+            time.sleep(0.02)
+        stamp = _stamp(path)
+        if undo.exists():  # a merge cut off by a kill: read the file as it was before it
+            try:
+                self._f, self._view = open_as_before(path, rdcc_nbytes=64 << 20)
+            except OSError as exc:
+                raise IntegrityError(
+                    f"Expected a readable HDF5 file at {path}, got {exc}; the file is damaged"
+                ) from exc
+        else:
+            self._f = open_h5(path)
+        self._stamp = stamp
         try:
             self.task_id = check_root(self._f, path)
             self._groups = file_version(self._f) == "1"  # a group of views per episode
@@ -357,8 +419,17 @@ class Hdf5DatasetReader(DatasetReader):
             raise IntegrityError(
                 f"Expected index rows in {path}, got {exc}; the file is damaged"
             ) from None
+        self._check_still()
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
         self.problems: list[Problem] = []
+        if self._view is not None:
+            name = undo_path(path).name
+            self.problems.append(
+                Problem("interrupted",
+                        f"a merge into {path.name} was cut off by a crash ({name}); the file is "
+                        "read as it was before it, with the journal; open a writer or run "
+                        "demokit repair to roll it back for good", None, name)
+            )  # fmt: skip
         self._journal: dict[str, JournalScan] = {}
         self._salvaged: dict[str, Episode] = {}
         self._read_journal()
@@ -370,12 +441,13 @@ class Hdf5DatasetReader(DatasetReader):
         if not jdir.is_dir():
             return
         live = writer_active(lock_path(self.path))
-        for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX)):
-            js = scan_journal(f)
-            eid = js.episode_id
+        scans = [js for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX)) for js in scan_journal(f)]
+        finished = {js.episode_id for js in scans if js.end is not None}
+        for js in scans:
+            eid, name = js.episode_id, js.path.name
             if eid is None:
                 self.problems.append(
-                    Problem("unreadable", f"journal {f.name}: {js.damage}", None, f.name)
+                    Problem("unreadable", f"journal {name}: {js.damage}", None, name)
                 )
                 continue
             if eid in self._row:
@@ -383,24 +455,24 @@ class Hdf5DatasetReader(DatasetReader):
             if js.end is not None:
                 self._journal[eid] = js
                 continue
-            if live:
-                continue  # the episode being recorded right now
+            if live or eid in finished:
+                continue  # the episode being recorded right now, or one superseded
             try:
                 self._salvaged[eid] = js.episode(salvage=True)
                 self._journal[eid] = js
                 self.problems.append(
                     Problem("interrupted",
-                            f"interrupted episode in journal {f.name} salvaged in memory with "
+                            f"interrupted episode in journal {name} salvaged in memory with "
                             f"{self._salvaged[eid].length} steps; open a writer to keep it",
-                            eid, f.name)
+                            eid, name)
                 )  # fmt: skip
             except IntegrityError as exc:
-                self.problems.append(Problem("unreadable", str(exc), eid, f.name))
+                self.problems.append(Problem("unreadable", str(exc), eid, name))
 
     def _journal_info(self, eid: str) -> EpisodeInfo:
         js = self._journal[eid]
-        if js.end is not None:
-            return js.end
+        if js.end is not None:  # (v1 files: its group-to-be; else where it is now)
+            return js.end if js.end.location else replace(js.end, location=js.path.name)
         ep = self._salvaged[eid]
         return info_of_episode(ep, ep.checksum(), js.path.name)
 
@@ -411,33 +483,56 @@ class Hdf5DatasetReader(DatasetReader):
     def _rows_by_id(self) -> Mapping[str, EpisodeInfo]:
         return self._by_id
 
+    def _check_still(self) -> None:
+        """Raise _FileChanged if the main file changed since it was opened (a merge)."""
+        if _stamp(self.path) != self._stamp:
+            raise _FileChanged
+
+    def _following(self, call: Callable[[], _T]) -> _T:
+        """``call()``, opened again and repeated if a merge changed the file under it."""
+        for attempt in range(5):
+            try:
+                return call()
+            except (FileNotFoundError, _FileChanged):
+                if attempt == 4:
+                    raise IntegrityError(
+                        f"Expected {self.path} to hold still while it is read, got a writer "
+                        "merging into it again and again; read it again"
+                    ) from None
+                self._open()
+        raise AssertionError("unreachable")
+
     def _read(self, name: str, sl: slice) -> np.ndarray:
+        """Rows of an array of the main file (_FileChanged if a merge changed the file)."""
+        self._check_still()
         try:
             ds = self._f[array_path(name)]
         except KeyError:
             names = list(self.layout.specs) if self.layout else []
             raise unknown_array(name, f"dataset {self.path}", names) from None
         try:
-            return np.asarray(ds[sl])
+            rows = np.asarray(ds[sl])
         except OSError as exc:
+            self._check_still()  # (a merge, not damage)
             raise IntegrityError(
                 f"Expected readable rows {sl.start}:{sl.stop} of {name} in {self.path}, got {exc}"
             ) from exc
+        self._check_still()
+        return rows
 
     def _slices(self, i: int) -> tuple[slice, slice]:
         a, b = int(self._offsets[i]), int(self._offsets[i + 1])
         return slice(a, b), slice(a + i, b + i + 1)
 
     def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
+        return self._following(lambda: self._load_episode(episode_id, verify))
+
+    def _load_episode(self, episode_id: str, verify: bool | None) -> Episode:
         info = self._info(episode_id)
         if episode_id in self._journal:
             if episode_id in self._salvaged:
                 return self._salvaged[episode_id]
-            try:
-                episode = self._journal[episode_id].episode()
-            except FileNotFoundError:  # merged into the main file since we opened it
-                self._open()
-                return self.load_episode(episode_id, verify)
+            episode = self._journal[episode_id].episode()  # (gone: merged since we opened)
             if self._verifying(verify):
                 self.check_checksum(episode, info)
             return episode
@@ -457,9 +552,12 @@ class Hdf5DatasetReader(DatasetReader):
         return episode
 
     def _load_rows(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
+        return self._following(lambda: self._rows_of(info, name, start, stop))
+
+    def _rows_of(self, info: EpisodeInfo, name: str, start: int, stop: int) -> np.ndarray:
         eid = info.episode_id
         if eid not in self._row:  # still in the journal: small, read whole
-            episode = self.load_episode(eid, verify=False)
+            episode = self._load_episode(eid, verify=False)
             return array_of(episode, name, f"episode {eid} of {self.path}")[start:stop]
         row = self._row[eid]
         steps, obs = self._slices(row)
@@ -478,6 +576,11 @@ class Hdf5DatasetReader(DatasetReader):
         names: Sequence[str] = ("observations", "actions", "proxy_rewards", "true_rewards"),
         episode_ids: Sequence[str] | None = None,
         verify: bool | None = None,
+    ) -> FlatArrays:
+        return self._following(lambda: self._load_arrays(names, episode_ids, verify))
+
+    def _load_arrays(
+        self, names: Sequence[str], episode_ids: Sequence[str] | None, verify: bool | None
     ) -> FlatArrays:
         ids = list(self.episode_ids if episode_ids is None else episode_ids)
         for eid in ids:
@@ -521,7 +624,7 @@ class Hdf5DatasetReader(DatasetReader):
                 piece = pieces[self._row[eid]]
                 lengths.append(self._infos[self._row[eid]].length)
             else:
-                ep = self.load_episode(eid, verify=check)
+                ep = self._load_episode(eid, verify=check)
                 lengths.append(ep.length)
                 piece = {n: ep.get_array(n) for n in asked}
             for n in asked:
@@ -643,10 +746,31 @@ class Hdf5DatasetReader(DatasetReader):
         return out
 
     def close(self) -> None:
-        self._f.close()
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+        if self._view is not None:
+            self._view.close()
+            self._view = None
 
     def __repr__(self) -> str:
         return f"Hdf5DatasetReader({str(self.path)!r}, task={self.task_id!r}, episodes={len(self)})"
+
+
+#: Seconds a reader waits for a writer's merge to finish before it gives up.
+MERGE_WAIT_S = 60.0
+
+_T = TypeVar("_T")
+
+
+class _FileChanged(Exception):
+    """The main file changed under a reader (a writer merged into it): open it again."""
+
+
+def _stamp(path: Path) -> tuple[int, int, int]:
+    """What changes when a merge writes to the main file: inode, size, modification time."""
+    st = os.stat(path)
+    return st.st_ino, st.st_size, st.st_mtime_ns
 
 
 def _runs(rows: list[int]) -> Iterator[list[int]]:
