@@ -359,7 +359,7 @@ class McapEpisodeSink(EpisodeSink):
     """Streams one episode into ``path`` (created; must not exist).
 
     Each batch of steps becomes one chunk, closed and flushed to the OS before
-    :meth:`write_steps` returns.
+    :meth:`write_steps` returns (the last one with the end marker, by :meth:`finish`).
     """
 
     serial_on_few_cores = True
@@ -467,7 +467,8 @@ class McapEpisodeSink(EpisodeSink):
                 {obs_ch: at, step: at + split},
             )
         self._steps += n
-        self._file.flush()
+        if self.flush_steps:  # (not while finishing: the end marker's flush follows)
+            self._file.flush()
 
     def _frame_records(self, images: ImageCodec) -> np.dtype:
         """The dtype of a frame's message record followed by its step's message record."""
