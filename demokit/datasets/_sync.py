@@ -83,18 +83,18 @@ class Syncer:
                 if path in self._queued:
                     return
                 self._queued.add(path)
+            idle = not self._pending()
             self._fds.append((os.dup(fd), path))
-            self._start()
-            self._cv.notify_all()
+            self._wake(idle)
 
     def add_dir(self, path: Path) -> None:
         """fsync the folder ``path`` soon (a file was created, renamed or removed in it)."""
         with self._cv:
             if path in self._dirs:
                 return
+            idle = not self._pending()
             self._dirs.append(path)
-            self._start()
-            self._cv.notify_all()
+            self._wake(idle)
 
     def forget(self, paths: set[Path]) -> None:
         """Skip the fsyncs still to do of these files (their content is on disk elsewhere)."""
@@ -111,17 +111,24 @@ class Syncer:
     def remove(self, path: Path) -> None:
         """Remove ``path`` soon (a file nothing needs any more, such as a merged journal)."""
         with self._cv:
+            idle = not self._pending()
             self._doomed.append(path)
-            self._start()
-            self._cv.notify_all()
+            self._wake(idle)
 
     def _pending(self) -> bool:
         return bool(self._fds or self._dirs or self._doomed)
 
-    def _start(self) -> None:
+    def _wake(self, idle: bool) -> None:
+        """Start the thread, or wake it if it had nothing to do (the lock is held).
+
+        With work pending it waits for its next round already: waking it for every
+        file cost the recording loop a hand-over of the interpreter lock each time.
+        """
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="demokit-sync", daemon=True)
             self._thread.start()
+        elif idle:
+            self._cv.notify_all()
 
     def _run(self) -> None:
         while True:
