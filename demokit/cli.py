@@ -805,7 +805,7 @@ def report_cmd(
         "demokit reproduce mountaincar-rr hopper-rr --out repro",
         "demokit reproduce mountaincar-rr --episodes 100 --seeds 2 --q 1 --q 0.1",
         "demokit reproduce pinball-rr --out repro  # expects a GPU",
-        "demokit reproduce pinball-rr --episodes 10 --seeds 1 --q 1 --fit-steps 50  # CPU-sized",
+        "demokit reproduce pinball-rr --episodes 10 --seeds 1 --q 1 --fit-steps 50",
     ),
 )
 def reproduce_cmd(
