@@ -31,17 +31,8 @@ def info_of_episode(episode: Episode, checksum: str, location: str) -> EpisodeIn
 
 def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
     """An index row as JSON-serialisable data (the mcap index line, the hdf5 info)."""
-    return {"metadata": info.metadata.to_dict(), **_rest(info)}
-
-
-def info_to_json(info: EpisodeInfo) -> str:
-    """:func:`info_to_dict` as JSON text, with the metadata's JSON computed once."""
-    return '{"metadata":' + info.metadata.to_json() + "," + json.dumps(_rest(info))[1:]
-
-
-def _rest(info: EpisodeInfo) -> dict[str, Any]:
-    """An index row's fields but its metadata."""
     return {
+        "metadata": info.metadata.to_dict(),
         "length": info.length,
         "proxy_return": info.proxy_return,
         "true_return": info.true_return,
