@@ -436,8 +436,8 @@ class Hdf5DatasetReader(DatasetReader):
             self.problems.append(
                 Problem("interrupted",
                         f"a merge into {path.name} was cut off by a crash ({name}); the file is "
-                        "read as it was before it, with the journal; open a writer or run "
-                        "demokit repair to roll it back for good", None, name)
+                        "read as it was before it, with the journal; run demokit verify "
+                        "--repair (or open a writer) to roll it back for good", None, name)
             )  # fmt: skip
         self._journal: dict[str, JournalScan] = {}
         self._salvaged: dict[str, Episode] = {}
