@@ -109,7 +109,7 @@ PLANS: dict[str, DemoPlan] = {
         baseline_steps=16_384,
     ),
     # Video Pinball-RR on 2 CPU cores: 40 games of 1,500 frames (25 s of play at
-    # 60 Hz) from five skill levels, cloned with 300 updates of 32 decisions (the
+    # 60 Hz) from five skill levels, cloned with 1,000 updates of 32 decisions (the
     # paper's 10,000 of 512 are a GPU budget: demokit reproduce pinball-rr), 2
     # seeds, and the rollout planner (its defaults) playing games of the same
     # 1,500 frames, evaluated on 3 episodes per cell. The clones sample their
@@ -123,7 +123,7 @@ PLANS: dict[str, DemoPlan] = {
         seeds=2,
         eval_episodes=3,
         baseline_steps=25,
-        fit_options={"steps": 300, "batch_size": 32, "act": "sample"},
+        fit_options={"steps": 1000, "batch_size": 32, "act": "sample"},
         max_steps=PINBALL_DEMO_FRAMES,
         cache_frames=True,
         baseline_options={

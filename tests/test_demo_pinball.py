@@ -29,6 +29,7 @@ def test_pinball_demo_reports_bumper_fractions_ball_maps_and_the_guarantee(
         baseline_steps=2,
         fit_options={"steps": 2, "batch_size": 4},
         max_steps=frames,
+        cache_frames=True,
         baseline_options={
             **base.baseline_options,
             "rollouts": 2,
@@ -55,5 +56,6 @@ def test_pinball_demo_reports_bumper_fractions_ball_maps_and_the_guarantee(
     table = (report / "table.md").read_text()
     assert "## The bumper trap" in table and "## The quantilizer's guarantee" in table
     printed = capsys.readouterr().out
+    assert "4 episodes preprocessed into the frame cache" in printed  # before the sweep
     assert "the bumper trap" in printed and "rollout planner" in printed
     assert "the quantilizer's guarantee" in printed
