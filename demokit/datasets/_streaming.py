@@ -199,7 +199,11 @@ class BufferedEpisodeWriter(EpisodeWriter):
                 self._obs_cast.check(observation)
             self._obs[i] = observation
             name = "actions"
-            if type(action) not in self._act_fast:
+            if type(action) not in self._act_fast and (
+                type(action) is not np.ndarray
+                or action.dtype is not self._act_dt
+                or action.shape != self._act_shape
+            ):
                 self._act_cast.check(action)
             self._act[i] = action
             name = "rewards, flags and timestamps"
@@ -251,12 +255,15 @@ class BufferedEpisodeWriter(EpisodeWriter):
                     "record the same channels in every episode of a dataset"
                 )
             specs = {n: fit_spec(n, s, self._hint, weak[n]) for n, s in specs.items()}
-        layout = Layout(specs)
+        # The dataset's own layout object where it fits (its JSON is computed once).
+        hint = self._hint
+        layout = hint if hint is not None and specs == hint.specs else Layout(specs)
         self._layout = layout
         self._obs_cast = SafeCast(layout.specs["observations"])
         self._obs_dt, self._obs_shape = self._obs_cast.dtype, self._obs_cast.shape
         self._act_cast = SafeCast(layout.specs["actions"])
         self._act_fast = self._act_cast.fast
+        self._act_dt, self._act_shape = self._act_cast.dtype, self._act_cast.shape
         self._chan_casts = {n: SafeCast(layout.specs[f"channel:{n}"]) for n in layout.channel_names}
         row_bytes = sum(s.row_bytes for s in layout.specs.values())
         self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
@@ -383,7 +390,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
             changes["achieved_fps"] = self._total / elapsed if elapsed > 0 else None
         changes.update(metadata)
         try:
-            final = EpisodeMetadata.from_dict({**self._metadata.to_dict(), **changes})
+            final = self._metadata.updated(changes)
         except TypeError as exc:
             raise DatasetError(f"Expected known metadata fields, got {sorted(metadata)}") from exc
         if final.episode_id != self._metadata.episode_id:

@@ -21,18 +21,22 @@ a chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
 journal deflates each frame while recording, so merging copies the compressed
 chunks as they are.
 
-Crash safety: the main file is never written in place. A writer streams each
-episode into a journal file next to it (``<name>.journal/<id>.jrnl``, see
+Crash safety: episodes never stream into the main file. A writer streams each
+episode onto the end of a journal segment next to it
+(``<name>.journal/NNNNNN.jrnl``, many episodes a segment, see
 :mod:`demokit.datasets._journal`) and merges finished episodes into the main
-file in batches (:mod:`demokit.datasets._hdf5merge`): copy, append, fsync,
-``os.replace``, then delete the merged journal files. A reader sees the main
-file plus any finished journal episode not merged yet, and salvages an
-interrupted one (status ``salvaged``). The next writer merges everything,
-salvaging interrupted episodes for good.
+file in batches (:mod:`demokit.datasets._hdf5merge`): appended in place under
+an undo file (:mod:`demokit.datasets._hdf5undo`), then the merged segments are
+removed. A reader sees the main file plus any finished journal episode not
+merged yet, and salvages an interrupted one (status ``salvaged``); after a
+merge cut off by a crash it reads the file as it was before it. The next
+writer rolls such a merge back and merges everything again, salvaging
+interrupted episodes for good.
 """
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import json
 import logging
@@ -42,7 +46,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, BinaryIO, TypeVar
 
 import numpy as np
 
@@ -309,15 +313,20 @@ class Hdf5DatasetWriter(StoreWriter):
         if self._open is None:
             self._close_segment()
         if self._pending:
-            sources = []
-            for info, layout, js in self._pending.values():
-                if js.end is None or js.damage:
-                    raise IntegrityError(
-                        f"Expected a finished episode in journal {js.path.name}, got "
-                        f"{js.damage or 'no end marker'}; reopen the dataset to recover"
-                    )
-                sources.append(Source(info, layout, js.batches(deflated_rows=True), js.path))
-            merge_into(self.path, sources)
+            with contextlib.ExitStack() as files:
+                opened: dict[Path, BinaryIO] = {}  # each segment read through one handle
+                sources = []
+                for info, layout, js in self._pending.values():
+                    if js.end is None or js.damage:
+                        raise IntegrityError(
+                            f"Expected a finished episode in journal {js.path.name}, got "
+                            f"{js.damage or 'no end marker'}; reopen the dataset to recover"
+                        )
+                    if js.path not in opened:
+                        opened[js.path] = files.enter_context(open(js.path, "rb"))
+                    batches = js.batches(deflated_rows=True, file=opened[js.path])
+                    sources.append(Source(info, layout, batches, js.path))
+                merge_into(self.path, sources)
             self._main_ids.update(self._pending)
             self._pending.clear()
             self._pending_bytes = 0
