@@ -28,6 +28,7 @@ here, a batch at a time.
 from __future__ import annotations
 
 import base64
+import contextlib
 import functools
 import json
 import mmap
@@ -36,7 +37,7 @@ import struct
 import threading
 import time
 import zlib
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -958,23 +959,35 @@ def _message_offsets(mm: mmap.mmap, at: int) -> np.ndarray:
     return np.sort(pairs[:, 1])
 
 
+@contextlib.contextmanager
+def _mapped_summary(
+    path: Path,
+) -> Iterator[tuple[mmap.mmap | None, tuple[dict[int, str], str, list[_ChunkRef]] | None]]:
+    """The file mapped for reading and its summary (:func:`_summary_refs`).
+
+    Yields ``(None, None)`` for a file too short to have one, and a ``None``
+    summary when it has no intact one or no step layout.
+    """
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size < 2 * len(_MAGIC) + 29:
+            yield None, None
+            return
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            try:
+                found = _summary_refs(mm, size)
+            except (struct.error, ValueError, UnicodeDecodeError):
+                found = None
+            yield mm, (found if found is not None and found[1] else None)
+
+
 def read_layout(path: Path) -> Layout | None:
     """The array layout of a complete episode file, from its summary alone.
 
     ``None`` when the file has no intact summary (interrupted, damaged or cut off).
     """
-    with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
-        if size < 2 * len(_MAGIC) + 29:
-            return None
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            try:
-                found = _summary_refs(mm, size)
-            except (struct.error, ValueError, UnicodeDecodeError):
-                return None
-    if found is None or not found[1]:
-        return None
-    return Layout.from_json(found[1])
+    with _mapped_summary(path) as (_, found):
+        return None if found is None else Layout.from_json(found[1])
 
 
 def read_rows(path: Path, name: str, start: int, stop: int, rows: int) -> np.ndarray | None:
@@ -999,67 +1012,59 @@ def read_rows(path: Path, name: str, start: int, stop: int, rows: int) -> np.nda
         DatasetError: ``name`` is not an array of the episode.
         IntegrityError: A chunk that holds the rows is damaged.
     """
-    with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
-        if size < 2 * len(_MAGIC) + 29:
+    with _mapped_summary(path) as (mm, found):
+        if mm is None or found is None:
             return None
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            try:
-                found = _summary_refs(mm, size)
-            except (struct.error, ValueError, UnicodeDecodeError):
-                return None
-            if found is None or not found[1]:
-                return None
-            topics, layout_json, chunks = found
-            layout = Layout.from_json(layout_json)
-            if name not in layout.specs:
-                raise unknown_array(name, f"episode file {path.name}", list(layout.specs))
-            spec = layout.specs[name]
-            obs_spec = layout.specs["observations"]
-            frames = obs_spec.is_frame
-            first = 0  # the row the first message holds
-            topic = STEP_TOPIC
-            if name == "observations":
-                if frames:
-                    topic = OBS_TOPIC
-                else:
-                    first = 1  # the reset observation lives in the start marker
-            out = np.empty((stop - start, *spec.shape), spec.dtype)
-            if start == stop:
-                return out
-            cids = [c for c, t in topics.items() if t == topic]
-            if len(cids) != 1:
-                return None
-            cid = cids[0]
-            if first and start == 0:
-                obs0 = _reset_observation(mm, path, obs_spec)
-                if obs0 is None:
-                    return None
-                out[0] = obs0
-            counts = [
-                struct.unpack_from("<I", mm, c.index_offsets[cid] + 11)[0] // 16
-                if cid in c.index_offsets
-                else 0
-                for c in chunks
-            ]
-            if sum(counts) + first != rows:
-                return None
-            codec = None if topic == OBS_TOPIC else step_codec(layout, not frames)
-            images = ImageCodec(obs_spec) if topic == OBS_TOPIC else None
-            lo = max(start, first) - first  # message range wanted
-            hi = stop - first
-            at = 0  # messages before this chunk
-            for ref, n in zip(chunks, counts, strict=True):
-                a, b = max(lo, at), min(hi, at + n)
-                if a < b:
-                    data = _chunk_records(mm, ref.start, path)
-                    offs = _message_offsets(mm, ref.index_offsets[cid])[a - at : b - at]
-                    dest = out[a + first - start : b + first - start]
-                    _copy_messages(data, offs, dest, name, codec, images)
-                at += n
-                if at >= hi:
-                    break
+        topics, layout_json, chunks = found
+        layout = Layout.from_json(layout_json)
+        if name not in layout.specs:
+            raise unknown_array(name, f"episode file {path.name}", list(layout.specs))
+        spec = layout.specs[name]
+        obs_spec = layout.specs["observations"]
+        frames = obs_spec.is_frame
+        first = 0  # the row the first message holds
+        topic = STEP_TOPIC
+        if name == "observations":
+            if frames:
+                topic = OBS_TOPIC
+            else:
+                first = 1  # the reset observation lives in the start marker
+        out = np.empty((stop - start, *spec.shape), spec.dtype)
+        if start == stop:
             return out
+        cids = [c for c, t in topics.items() if t == topic]
+        if len(cids) != 1:
+            return None
+        cid = cids[0]
+        if first and start == 0:
+            obs0 = _reset_observation(mm, path, obs_spec)
+            if obs0 is None:
+                return None
+            out[0] = obs0
+        counts = [
+            struct.unpack_from("<I", mm, c.index_offsets[cid] + 11)[0] // 16
+            if cid in c.index_offsets
+            else 0
+            for c in chunks
+        ]
+        if sum(counts) + first != rows:
+            return None
+        codec = None if topic == OBS_TOPIC else step_codec(layout, not frames)
+        images = ImageCodec(obs_spec) if topic == OBS_TOPIC else None
+        lo = max(start, first) - first  # message range wanted
+        hi = stop - first
+        at = 0  # messages before this chunk
+        for ref, n in zip(chunks, counts, strict=True):
+            a, b = max(lo, at), min(hi, at + n)
+            if a < b:
+                data = _chunk_records(mm, ref.start, path)
+                offs = _message_offsets(mm, ref.index_offsets[cid])[a - at : b - at]
+                dest = out[a + first - start : b + first - start]
+                _copy_messages(data, offs, dest, name, codec, images)
+            at += n
+            if at >= hi:
+                break
+        return out
 
 
 def _copy_messages(
