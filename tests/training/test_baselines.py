@@ -193,6 +193,21 @@ def test_default_sarsa_climbs_for_the_proxy_and_does_badly_on_the_truth() -> Non
 
 
 @pytest.mark.parametrize("algo", ["ppo", "dqn"])
+def test_sb3_training_leaves_nothing_in_the_temp_folder(tmp_path, monkeypatch, algo) -> None:
+    import tempfile
+
+    from demokit.training.baselines.sb3 import SB3Config, train_sb3
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    options = {"n_steps": 32, "batch_size": 16} if algo == "ppo" else {"learning_starts": 8}
+    train_sb3(SB3Config(algo=algo, task="mountaincar-rr", steps=64, seed=3, **options))
+    assert [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")] == []
+
+
+@pytest.mark.parametrize("algo", ["ppo", "dqn"])
 def test_sb3_policy_file_stores_parameters_and_settings(tmp_path, algo) -> None:
     # The file holds the network's settings as JSON and its parameters as arrays; the
     # network rebuilt from them plays exactly as the trained one.

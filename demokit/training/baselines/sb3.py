@@ -258,6 +258,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     require_package("stable_baselines3", "baselines")
     import gymnasium as gym
     import stable_baselines3 as sb3
+    from stable_baselines3.common.logger import Logger
 
     from demokit.envs import make_task, resolve_task
 
@@ -322,6 +323,9 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
                 verbose=0,
                 **dict(config.extra),
             )
+        # A logger with no outputs: the default one makes a folder in the temporary
+        # directory for every run, even with nothing to write into it.
+        model.set_logger(Logger(folder=None, output_formats=[]))
         with Bar(f"{config.algo} {spec.short_name}", steps, enabled=progress) as bar:
             model.learn(
                 total_timesteps=steps, callback=_progress_callback(bar, steps) if progress else None
