@@ -12,7 +12,7 @@ import hashlib
 import numpy as np
 
 from demokit.datasets._specs import Layout
-from demokit.datasets.schema import EpisodeMetadata, array_entry, combine_checksum
+from demokit.datasets.schema import EpisodeMetadata, combine_checksum
 
 
 class ChecksumAccumulator:
@@ -28,8 +28,9 @@ class ChecksumAccumulator:
         self._rows[name] += len(rows)
 
     def result(self, metadata: EpisodeMetadata) -> str:
-        entries = []
-        for name, spec in self.layout.specs.items():
-            shape = (self._rows[name], *spec.shape)
-            entries.append(array_entry(name, spec.dtype, shape, self._hashers[name].hexdigest()))
+        rows, hashers = self._rows, self._hashers
+        entries = [
+            f"{head}{rows[name]}{tail}{hashers[name].hexdigest()};"  # array_entry_parts' form
+            for name, head, tail in self.layout.entry_parts()
+        ]
         return combine_checksum(entries, metadata)

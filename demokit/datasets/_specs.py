@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.schema import STEP_ARRAYS, Episode, EpisodeMetadata, checksum_names
+from demokit.datasets.schema import (
+    STEP_ARRAYS,
+    Episode,
+    EpisodeMetadata,
+    array_entry_parts,
+    checksum_names,
+)
 from demokit.errors import DatasetError
 
 #: Fixed dtypes of the schema's step arrays (observations, actions and channels keep theirs).
@@ -106,6 +112,7 @@ class Layout:
             raise DatasetError(f"Expected a layout with {missing}, got {sorted(specs)}")
         self.specs: dict[str, ArraySpec] = {n: specs[n] for n in self.canonical_names(specs)}
         self._json: str | None = None
+        self._entry_parts: list[tuple[str, str, str]] | None = None
 
     @staticmethod
     def canonical_names(names: Sequence[str] | Mapping[str, Any]) -> list[str]:
@@ -126,6 +133,17 @@ class Layout:
         if self._json is None:
             self._json = json.dumps({n: s.to_json() for n, s in self.specs.items()})
         return self._json
+
+    def entry_parts(self) -> list[tuple[str, str, str]]:
+        """Each array's name with the head and tail of its checksum entry, computed once.
+
+        See :func:`~demokit.datasets.schema.array_entry_parts`.
+        """
+        if self._entry_parts is None:
+            self._entry_parts = [
+                (n, *array_entry_parts(n, s.dtype, s.shape)) for n, s in self.specs.items()
+            ]
+        return self._entry_parts
 
     @classmethod
     def from_json(cls, text: str) -> Layout:

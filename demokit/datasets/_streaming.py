@@ -144,9 +144,11 @@ class BufferedEpisodeWriter(EpisodeWriter):
         layout_hint: Layout | None = None,
         flush_interval: float | None = None,
         buffers: BufferPool | None = None,
+        plans: PlanCache | None = None,
     ) -> None:
         self._sink = sink
         self._pool = buffers
+        self._plans = plans
         self._metadata = metadata
         self._on_close = on_close
         self._hint = layout_hint
@@ -238,35 +240,28 @@ class BufferedEpisodeWriter(EpisodeWriter):
             self._submit()
 
     def _init_buffers(self, action: Any, channels: Mapping[str, Any] | None) -> None:
-        specs = {"observations": self._obs_spec, "actions": ArraySpec.of_value("actions", action)}
-        for name, dt in FIXED_DTYPES.items():
-            specs[name] = ArraySpec(dt, ())
-        weak = {"observations": False, "actions": _weak(action)}
-        for name in FIXED_DTYPES:
-            weak[name] = True
+        values = [
+            ("observations", self._obs_spec, False),
+            ("actions", ArraySpec.of_value("actions", action), _weak(action)),
+        ]
         for cname, value in (channels or {}).items():
-            specs[f"channel:{cname}"] = ArraySpec.of_value(f"channel {cname!r}", value)
-            weak[f"channel:{cname}"] = _weak(value)
-        if self._hint is not None:
-            if set(specs) != set(self._hint.specs):
-                raise DatasetError(
-                    f"Expected episode {self._metadata.episode_id} to have the arrays of the "
-                    f"dataset ({sorted(self._hint.specs)}), got {sorted(specs)}; "
-                    "record the same channels in every episode of a dataset"
-                )
-            specs = {n: fit_spec(n, s, self._hint, weak[n]) for n, s in specs.items()}
-        # The dataset's own layout object where it fits (its JSON is computed once).
-        hint = self._hint
-        layout = hint if hint is not None and specs == hint.specs else Layout(specs)
+            spec = ArraySpec.of_value(f"channel {cname!r}", value)
+            values.append((f"channel:{cname}", spec, _weak(value)))
+        key = tuple(values)
+        plan = None if self._plans is None else self._plans.get(key, self._hint)
+        if plan is None:
+            plan = StepPlan(key, self._hint, self._metadata.episode_id)
+            if self._plans is not None:
+                self._plans.put(plan)
+        layout = plan.layout
         self._layout = layout
-        self._obs_cast = SafeCast(layout.specs["observations"])
-        self._obs_dt, self._obs_shape = self._obs_cast.dtype, self._obs_cast.shape
-        self._act_cast = SafeCast(layout.specs["actions"])
-        self._act_fast = self._act_cast.fast
-        self._act_dt, self._act_shape = self._act_cast.dtype, self._act_cast.shape
-        self._chan_casts = {n: SafeCast(layout.specs[f"channel:{n}"]) for n in layout.channel_names}
-        row_bytes = sum(s.row_bytes for s in layout.specs.values())
-        self._cap = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
+        self._obs_cast = plan.obs_cast
+        self._obs_dt, self._obs_shape = plan.obs_cast.dtype, plan.obs_cast.shape
+        self._act_cast = plan.act_cast
+        self._act_fast = plan.act_cast.fast
+        self._act_dt, self._act_shape = plan.act_cast.dtype, plan.act_cast.shape
+        self._chan_casts = plan.chan_casts
+        self._cap = plan.rows
         checksum = ChecksumAccumulator(layout)
         checksum.add("observations", self._obs0[None])
         # Helper threads hash (and compress) beside the writing one, with cores to spare.
@@ -275,7 +270,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._sets = (
             buffer_sets(layout.specs, self._cap)
             if self._pool is None
-            else self._pool.take(layout.specs, self._cap)
+            else self._pool.take(layout, self._cap)
         )
         self._bufs = self._sets[0]
         self._bind_buffers()
@@ -290,9 +285,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
         self._term = self._bufs["terminated"]
         self._trunc = self._bufs["truncated"]
         self._ts = self._bufs["timestamps"]
-        self._chan = [
-            (n, self._bufs[f"channel:{n}"], self._chan_casts[n]) for n in self._layout.channel_names
-        ]
+        self._chan = [(n, self._bufs[f"channel:{n}"], cast) for n, cast in self._chan_casts]
 
     def flush(self) -> None:
         """Hand the buffered steps to the backend and wait until it has written them.
@@ -417,7 +410,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
     def _give_buffers(self) -> None:
         """Hand the buffer sets back to the pool (nothing of the episode is being written)."""
         if self._pool is not None and self._layout is not None and self._sets:
-            self._pool.give(self._layout.specs, self._cap, self._sets)
+            self._pool.give(self._layout, self._cap, self._sets)
             self._sets = []
 
     def _abandon(self) -> None:
@@ -446,6 +439,82 @@ class BufferedEpisodeWriter(EpisodeWriter):
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
         return f"EpisodeWriter(id={self._metadata.episode_id!r}, steps={self.num_steps}, {state})"
+
+
+class StepPlan:
+    """What an episode's first step makes of its values: the layout, the casts, the buffer rows.
+
+    All of it follows from :attr:`key` and the dataset's layout hint. The key has
+    a triple (array name, :class:`ArraySpec`, whether the value is a plain Python
+    one, see :func:`_weak`) for the reset observation (under the hint already),
+    the first action and each first channel value, in the order they came.
+    A writer's next episode whose first step has an equal key under the same hint
+    object takes the plan as it is (see :class:`PlanCache`): the same
+    :class:`Layout` object (its JSON and codecs are computed once) and the same
+    :class:`SafeCast` objects, which hold no state of an episode.
+
+    Raises:
+        DatasetError: The arrays do not fit the hint (other channels, a dtype that
+            does not cast safely to the dataset's, another shape).
+    """
+
+    __slots__ = ("act_cast", "chan_casts", "hint", "key", "layout", "obs_cast", "rows")
+
+    def __init__(
+        self, key: tuple[tuple[str, ArraySpec, bool], ...], hint: Layout | None, episode_id: str
+    ) -> None:
+        specs = {name: spec for name, spec, _ in key}
+        weak = {name: weak for name, _, weak in key}
+        for name, dt in FIXED_DTYPES.items():
+            specs[name] = ArraySpec(dt, ())
+            weak[name] = True
+        if hint is not None:
+            if set(specs) != set(hint.specs):
+                raise DatasetError(
+                    f"Expected episode {episode_id} to have the arrays of the "
+                    f"dataset ({sorted(hint.specs)}), got {sorted(specs)}; "
+                    "record the same channels in every episode of a dataset"
+                )
+            specs = {n: fit_spec(n, s, hint, weak[n]) for n, s in specs.items()}
+        #: The layout: the dataset's own object where it fits (its JSON is computed once).
+        self.layout = hint if hint is not None and specs == hint.specs else Layout(specs)
+        self.key = key
+        self.hint = hint
+        self.obs_cast = SafeCast(self.layout.specs["observations"])
+        self.act_cast = SafeCast(self.layout.specs["actions"])
+        #: Channel name and its cast, in the layout's order.
+        self.chan_casts = [
+            (n, SafeCast(self.layout.specs[f"channel:{n}"])) for n in self.layout.channel_names
+        ]
+        row_bytes = sum(s.row_bytes for s in self.layout.specs.values())
+        #: Rows of each buffer: about :data:`BUFFER_BYTES`, 16 at least.
+        self.rows = int(max(16, min(1 << 17, BUFFER_BYTES // max(1, row_bytes))))
+
+
+class PlanCache:
+    """The :class:`StepPlan` of a dataset writer's last episode, for its next ones.
+
+    Short episodes are common (a random Hopper episode is about 22 steps), and
+    deriving a layout and its casts afresh cost a tenth of writing one. A plan is
+    kept only once it was derived without error, so a key that hits is one that
+    passed every check under the same hint.
+    """
+
+    def __init__(self) -> None:
+        self._plan: StepPlan | None = None
+
+    def get(
+        self, key: tuple[tuple[str, ArraySpec, bool], ...], hint: Layout | None
+    ) -> StepPlan | None:
+        """The kept plan if it was made from an equal ``key`` under this ``hint`` object."""
+        plan = self._plan
+        if plan is not None and plan.hint is hint and plan.key == key:
+            return plan
+        return None
+
+    def put(self, plan: StepPlan) -> None:
+        """Keep ``plan`` (replacing the one kept)."""
+        self._plan = plan
 
 
 def _reset_observation(

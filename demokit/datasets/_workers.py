@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit.datasets._specs import Layout
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import EpisodeMetadata
 
@@ -53,27 +54,30 @@ class BufferPool:
     Short episodes are common (a random Hopper episode is about 22 steps), and
     allocating two sets of 8 MB buffers cost more than writing such an episode.
     A writer has one open episode at a time, and an episode gives its sets back
-    only once nothing of it is being written.
+    only once nothing of it is being written. Sets are kept with the layout they
+    were made for: the next episode of a writer usually has the very same layout
+    object (see :class:`~demokit.datasets._streaming.PlanCache`), else an equal one.
     """
 
     def __init__(self) -> None:
-        self._key: tuple[Any, ...] | None = None
+        self._layout: Layout | None = None
+        self._rows = 0
         self._sets: list[Buffers] | None = None
 
-    @staticmethod
-    def _key_of(specs: Mapping[str, Any], rows: int) -> tuple[Any, ...]:
-        return rows, tuple((n, s.dtype.str, s.shape) for n, s in specs.items())
-
-    def take(self, specs: Mapping[str, Any], rows: int) -> list[Buffers]:
-        """Sets of ``rows``-row buffers for ``specs``: the kept ones if they fit, else new."""
+    def take(self, layout: Layout, rows: int) -> list[Buffers]:
+        """Sets of ``rows``-row buffers for ``layout``: the kept ones if they fit, else new."""
         sets, self._sets = self._sets, None
-        if sets is not None and self._key == self._key_of(specs, rows):
+        if (
+            sets is not None
+            and rows == self._rows
+            and (layout is self._layout or layout == self._layout)
+        ):
             return sets
-        return buffer_sets(specs, rows)
+        return buffer_sets(layout.specs, rows)
 
-    def give(self, specs: Mapping[str, Any], rows: int, sets: list[Buffers]) -> None:
+    def give(self, layout: Layout, rows: int, sets: list[Buffers]) -> None:
         """Keep ``sets`` (nothing uses them any more) for the next episode."""
-        self._key, self._sets = self._key_of(specs, rows), sets
+        self._layout, self._rows, self._sets = layout, rows, sets
 
 
 class BatchStore:
@@ -125,8 +129,11 @@ class BatchStore:
     def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
         """Close the episode in the sink (end marker, file closed) and return its index row."""
         self.close()
-        proxy = np.concatenate([p for p, _ in self._rewards])
-        true = np.concatenate([t for _, t in self._rewards])
+        if len(self._rewards) == 1:  # a short episode: one batch
+            proxy, true = self._rewards[0]
+        else:
+            proxy = np.concatenate([p for p, _ in self._rewards])
+            true = np.concatenate([t for _, t in self._rewards])
         info = EpisodeInfo(
             metadata=metadata,
             length=length,
@@ -144,21 +151,29 @@ class BatchStore:
 
 
 class ThreadWorker:
-    """Writes each batch on one background thread of this process."""
+    """Writes each batch on one background thread of this process.
+
+    The thread starts with the first batch written in the background: a short
+    episode, written at once when it finishes (:meth:`write_now`), never starts one.
+    """
 
     def __init__(self, store: BatchStore, sets: list[Buffers]) -> None:
         self._store = store
         self._sets = sets
-        self._thread = ThreadPoolExecutor(1, thread_name_prefix="demokit-episode")
+        self._thread: ThreadPoolExecutor | None = None
         self._pending: dict[int, Future[None]] = {}
 
     def submit(self, which: int, rows: int) -> None:
         """Start writing the first ``rows`` rows of buffer set ``which``."""
+        if self._thread is None:
+            self._thread = ThreadPoolExecutor(1, thread_name_prefix="demokit-episode")
         batch = {name: buf[:rows] for name, buf in self._sets[which].items()}
         self._pending[which] = self._thread.submit(self._store.write, batch)
 
     def wait(self, which: int | None = None) -> None:
         """Wait until set ``which`` (every set: None) is written; an error is raised here."""
+        if not self._pending:
+            return
         for k in [which] if which is not None else list(self._pending):
             pending = self._pending.pop(k, None)
             if pending is not None:
@@ -171,7 +186,7 @@ class ThreadWorker:
 
     def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
         self.wait()
-        self._thread.shutdown(wait=True)
+        self._stop()
         return self._store.finish(metadata, length)
 
     def discard(self) -> None:
@@ -179,5 +194,11 @@ class ThreadWorker:
             with contextlib.suppress(Exception):
                 self.wait()
         finally:
-            self._thread.shutdown(wait=True)
+            self._stop()
             self._store.close()
+
+    def _stop(self) -> None:
+        """End the background thread (if it started), once what it was given is written."""
+        if self._thread is not None:
+            self._thread.shutdown(wait=True)
+            self._thread = None

@@ -18,7 +18,7 @@ from typing import Any
 
 from demokit.datasets._files import WriterLock
 from demokit.datasets._specs import Layout
-from demokit.datasets._streaming import BufferedEpisodeWriter, EpisodeSink
+from demokit.datasets._streaming import BufferedEpisodeWriter, EpisodeSink, PlanCache
 from demokit.datasets._sync import Syncer
 from demokit.datasets._workers import BufferPool
 from demokit.datasets.api import DatasetWriter, EpisodeInfo, EpisodeWriter
@@ -46,6 +46,8 @@ class StoreWriter(DatasetWriter):
         self._syncer = Syncer()
         #: One episode's buffers, reused by the next (see :class:`BufferPool`).
         self._buffers = BufferPool()
+        #: One episode's layout and casts, reused by the next (see :class:`PlanCache`).
+        self._plans = PlanCache()
         self._lock = WriterLock(lock_file, path)
         try:
             self._open_store()
@@ -134,6 +136,7 @@ class StoreWriter(DatasetWriter):
             self._episode_closed,
             layout_hint=self._layout_hint(),
             buffers=self._buffers,
+            plans=self._plans,
         )
         self._syncer.add_dir(target.parent)
         self._open = writer

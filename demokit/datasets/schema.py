@@ -148,7 +148,7 @@ class EpisodeMetadata:
         """:meth:`to_dict` as compact JSON, computed once (the metadata is frozen)."""
         text: str | None = self.__dict__.get("_json")
         if text is None:
-            text = json.dumps(self.plain(), separators=(",", ":"))
+            text = _COMPACT_JSON.encode(self.plain())
             object.__setattr__(self, "_json", text)
         return text
 
@@ -163,11 +163,13 @@ class EpisodeMetadata:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EpisodeMetadata:
         """Build metadata from :meth:`to_dict` output, ignoring unknown keys."""
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in known})
+        return cls(**{k: v for k, v in data.items() if k in _METADATA_FIELDS})
 
 
+#: The fields of :class:`EpisodeMetadata`, in order (the order of its JSON).
 _METADATA_FIELDS = tuple(f.name for f in fields(EpisodeMetadata))
+#: The compact JSON of :meth:`EpisodeMetadata.to_json` (one encoder, made once).
+_COMPACT_JSON = json.JSONEncoder(separators=(",", ":"))
 
 
 @dataclass(frozen=True, repr=False)
@@ -270,15 +272,32 @@ def array_entry(name: str, dtype: np.dtype, shape: tuple[int, ...], digest: str)
     return f"{name}|{np.dtype(dtype).str}|{tuple(int(n) for n in shape)}|{digest};"
 
 
+def array_entry_parts(name: str, dtype: np.dtype, row_shape: tuple[int, ...]) -> tuple[str, str]:
+    """:func:`array_entry` of a ``(rows, *row_shape)`` array, but for its rows and digest.
+
+    Returns ``(head, tail)`` with ``array_entry(name, dtype, (rows, *row_shape), digest)
+    == f"{head}{rows}{tail}{digest};"``: a streaming writer learns the rows only at
+    the end, and formats the rest once per layout.
+
+    >>> head, tail = array_entry_parts("actions", np.dtype("<f4"), (3,))
+    >>> f"{head}20{tail}ab;" == array_entry("actions", np.dtype("<f4"), (20, 3), "ab")
+    True
+    """
+    dims = "".join(f", {int(n)}" for n in row_shape) if row_shape else ","  # as tuples print
+    return f"{name}|{np.dtype(dtype).str}|(", f"{dims})|"
+
+
+#: The JSON of the metadata in a checksum (one encoder, made once).
+_CHECKSUM_JSON = json.JSONEncoder(sort_keys=True, separators=(",", ":"))
+
+
 def combine_checksum(entries: list[str], metadata: EpisodeMetadata) -> str:
     """Combine per-array entries (in canonical order) and the metadata into one checksum."""
-    h = hashlib.sha256()
-    for entry in entries:
-        h.update(entry.encode())
+    h = hashlib.sha256("".join(entries).encode())
     meta = dict(metadata.plain())  # (a shallow copy: only its top level changes here)
     meta.pop("status", None)
     meta["extra"] = {k: v for k, v in meta.get("extra", {}).items() if k != "checksum"}
-    h.update(json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
+    h.update(_CHECKSUM_JSON.encode(meta).encode())
     return h.hexdigest()
 
 
