@@ -1,8 +1,9 @@
-"""File helpers of the store: the writer lock, atomic replacement, durable appends."""
+"""File helpers of the store: the writer lock, atomic replacement, whole writes."""
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -11,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import write_json_atomic
-from demokit.datasets._sync import Syncer
 from demokit.errors import DatasetError
 
 #: Seconds a new writer waits for the lock before it gives up.
@@ -89,18 +89,25 @@ def atomic_write_json(path: Path, data: Any) -> None:
     write_json_atomic(path, data, indent=2)
 
 
-def append_line(path: Path, line: str, syncer: Syncer | None = None) -> None:
-    """Append one line and fsync (now, or by ``syncer`` soon).
+#: The most buffers one ``writev`` takes (POSIX guarantees 16; Linux takes 1,024).
+IOV_MAX = 1024
 
-    A torn last line is ignored by :func:`read_json_lines`.
-    """
-    with open(path, "a") as f:
-        f.write(line + "\n")
-        f.flush()
-        if syncer is None:
-            os.fsync(f.fileno())
+
+def write_all(fd: int, parts: list[Any]) -> None:
+    """Write ``parts`` (bytes-like) to ``fd`` in order: one ``writev`` unless it falls short."""
+    views = [memoryview(p).cast("B") for p in parts]
+    while views:
+        batch = views[:IOV_MAX]
+        done = os.writev(fd, batch)
+        if done == 0 and any(len(v) for v in batch):
+            raise OSError(errno.EIO, f"write to {fd} made no progress")
+        for k, v in enumerate(batch):
+            if done < len(v):
+                views = [v[done:], *views[k + 1 :]]
+                break
+            done -= len(v)
         else:
-            syncer.add_file(f.fileno())
+            views = views[len(batch) :]
 
 
 def read_json_lines(path: Path) -> list[dict[str, Any]]:

@@ -40,11 +40,12 @@ import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 from mcap.opcode import Opcode
 
+from demokit.datasets._files import write_all
 from demokit.datasets._protobuf import (
     RAW_IMAGE_SCHEMA_NAME,
     STEP_SCHEMA_NAME,
@@ -85,6 +86,7 @@ def _library() -> str:
 
 _U8 = struct.Struct("<Q")
 _REC = struct.Struct("<BQ")
+_COMP = struct.pack("<I", len(COMPRESSION)) + COMPRESSION.encode()  # the chunks' field
 #: zstd level of episode chunks: level 1 compresses Pinball frames about as well as
 #: level 3 (0.63 against 0.61 kB a frame) in well under half the time.
 ZSTD_LEVEL = 1
@@ -149,16 +151,18 @@ class _McapWriter:
 
     The ``mcap`` package's writer builds chunks message by message in Python;
     here a batch of steps becomes one chunk whose records the sink lays out with
-    numpy, so a batch costs a few Python calls, one CRC, one zstd compression
-    and one write (all three release the GIL). The file is a standard MCAP file:
+    numpy, so a batch costs a few Python calls, one CRC and one zstd compression
+    (both release the GIL). The writer only lays records out: :meth:`take` hands
+    what was laid out since the last call to the sink, which writes it to the
+    file in one system call. The file is a standard MCAP file:
     header, data section (metadata records and chunks, each followed by its
     message indexes), data end with the data-section CRC, summary (schemas,
     channels, statistics, chunk and metadata indexes, summary offsets) with
     its CRC, and footer.
     """
 
-    def __init__(self, file: BinaryIO, level: int = ZSTD_LEVEL) -> None:
-        self._file = file
+    def __init__(self, level: int = ZSTD_LEVEL) -> None:
+        self._parts: list[Any] = []
         self._level = level
         self._pos = 0
         self._crc = 0
@@ -176,7 +180,12 @@ class _McapWriter:
         for part in parts:
             self._crc = zlib.crc32(part, self._crc)
             self._pos += memoryview(part).nbytes
-        self._file.writelines(parts)
+        self._parts.extend(parts)
+
+    def take(self) -> list[Any]:
+        """The bytes laid out since the last call, in file order (bytes-like objects)."""
+        parts, self._parts = self._parts, []
+        return parts
 
     def declare(self, schema: bytes, channel: bytes, cid: int) -> bytes:
         """Take in a schema and a channel record; returns both, for the next chunk.
@@ -210,17 +219,16 @@ class _McapWriter:
             offsets: Where each of those messages starts in ``records``.
         """
         raw = memoryview(records).cast("B")
-        stamps = [t for t in times.values() if len(t)]
-        if not stamps:
+        spans = {cid: (int(t.min()), int(t.max())) for cid, t in times.items() if len(t)}
+        if not spans:
             return
-        start = int(min(int(t.min()) for t in stamps))
-        end = int(max(int(t.max()) for t in stamps))
+        start = min(a for a, _ in spans.values())
+        end = max(b for _, b in spans.values())
         # The chunk's CRC is the one MCAP readers check; zstd's own frame checksum
         # (XXH64) is checked only by the decompressors that look at it.
         crc = zlib.crc32(raw)
         data = _zstd_compressor(self._level).compress(raw)
-        comp = _str(COMPRESSION)
-        head = struct.pack("<QQQI", start, end, len(raw), crc) + comp + _U8.pack(len(data))
+        head = struct.pack("<QQQI", start, end, len(raw), crc) + _COMP + _U8.pack(len(data))
         chunk_start = self._pos
         chunk_len = 9 + len(head) + len(data)
         self._write(_REC.pack(_OP_CHUNK, len(head) + len(data)), head, data)
@@ -228,9 +236,8 @@ class _McapWriter:
         index_offsets = {}
         indexes = []
         at = index_start
-        for cid, t in times.items():
-            if not len(t):
-                continue
+        for cid in spans:
+            t = times[cid]
             pairs = np.empty((len(t), 2), "<u8")
             pairs[:, 0] = t
             pairs[:, 1] = offsets[cid]
@@ -250,13 +257,13 @@ class _McapWriter:
                 + struct.pack("<I", len(offsets_map))
                 + offsets_map
                 + _U8.pack(at - index_start)
-                + comp
+                + _COMP
                 + struct.pack("<QQ", len(data), len(raw)),
             )
         )
 
     def finish(self) -> None:
-        """Write the data end, the summary and the footer (the file stays open)."""
+        """Lay out the data end, the summary and the footer."""
         self._write(_record(_OP_DATA_END, struct.pack("<I", self._crc)))
         summary_start = self._pos
         groups: list[tuple[int, list[bytes]]] = [
@@ -281,8 +288,7 @@ class _McapWriter:
         summary = b"".join(parts)
         tail = struct.pack("<BQQQ", _OP_FOOTER, 20, summary_start, summary_offset_start)
         summary_crc = zlib.crc32(tail, zlib.crc32(summary))
-        self._file.write(summary)
-        self._file.write(tail + struct.pack("<I", summary_crc) + _MAGIC)
+        self._parts += (summary, tail + struct.pack("<I", summary_crc) + _MAGIC)
 
     def _statistics(self) -> bytes:
         counts = b"".join(struct.pack("<HQ", c, n) for c, n in self._counts.items())
@@ -356,22 +362,35 @@ def _step_records(codec: StepCodec, cid: int) -> _StepRecords:
     )
 
 
-class McapEpisodeSink(EpisodeSink):
-    """Streams one episode into ``path`` (created; must not exist).
+#: The layout the last episode declared, with its codec and records: the next one
+#: usually has the very same layout object, and looking it up costs a hash of it.
+_last_declared: tuple[Layout, bool, StepCodec, _StepRecords] | None = None
 
-    Each batch of steps becomes one chunk, closed and flushed to the OS before
-    :meth:`write_steps` returns (the last one with the end marker, by :meth:`finish`).
+
+class McapEpisodeSink(EpisodeSink):
+    """Streams one episode into ``path`` (created at once; it must not exist).
+
+    Each batch of steps becomes one chunk, handed to the OS before
+    :meth:`write_steps` returns (the last one with the end marker, by
+    :meth:`finish`). The start marker waits in memory for the first batch: until
+    a step is written there is nothing a crash could salvage of the episode. So
+    a short episode costs one ``write`` of the whole file.
     """
 
     serial_on_few_cores = True
 
     def __init__(self, path: Path, level: int = ZSTD_LEVEL) -> None:
-        super().__init__(path, "episode file")
+        # No super().__init__: the file is written through its descriptor, whole
+        # batches at a time (a buffered file object would add system calls).
+        self.path = path
         try:
-            self._writer = _McapWriter(self._file, level)
-        except BaseException:
-            self.discard()
-            raise
+            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+        except FileExistsError as exc:
+            raise DatasetError(
+                f"Expected no episode file {path.name} for a new episode, got one; "
+                "use a new episode id"
+            ) from exc
+        self._writer = _McapWriter(level)
         self._step_channel = 0
         self._codec: StepCodec | None = None
         self._records: _StepRecords | None = None
@@ -383,6 +402,10 @@ class McapEpisodeSink(EpisodeSink):
         self._chunk: np.ndarray | None = None
         self._frame_dtype: np.dtype | None = None
         self._step_record_at = 0
+
+    def _flush(self) -> None:
+        """Write what the MCAP writer laid out since the last flush."""
+        write_all(self._fd, self._writer.take())
 
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
         record = {
@@ -403,14 +426,20 @@ class McapEpisodeSink(EpisodeSink):
             msg = self._images.encode(obs0, t0)
             head = _MSG.pack(_OP_MESSAGE, 22 + len(msg), 1, 0, _ns(t0), _ns(t0))
             w.add_chunk(prefix + head + msg, {1: np.array([_ns(t0)])}, {1: np.array([len(prefix)])})
-        self._file.flush()
 
     def _declare(self, layout: Layout) -> None:
-        self._codec = step_codec(layout, inline_observations=self._images is None)
-        self._layout_json = self._codec.layout.to_json()  # (an equal layout's, kept)
+        global _last_declared
+        inline = self._images is None
         sid = self._obs_channel + 1
+        last = _last_declared
+        if last is not None and last[0] is layout and last[1] == inline:
+            self._codec, self._records = last[2], last[3]  # the previous episode's layout
+        else:
+            self._codec = step_codec(layout, inline_observations=inline)
+            self._records = _step_records(self._codec, sid)
+            _last_declared = (layout, inline, self._codec, self._records)
+        self._layout_json = self._codec.layout.to_json()  # (an equal layout's, kept)
         self._step_channel = sid
-        self._records = _step_records(self._codec, sid)
         self._prefix = self._writer.declare(self._records.schema, self._records.channel, sid)
 
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
@@ -469,7 +498,7 @@ class McapEpisodeSink(EpisodeSink):
             )
         self._steps += n
         if self.flush_steps:  # (not while finishing: the end marker's flush follows)
-            self._file.flush()
+            self._flush()
 
     def _frame_records(self, images: ImageCodec) -> np.dtype:
         """The dtype of a frame's message record followed by its step's message record."""
@@ -525,7 +554,36 @@ class McapEpisodeSink(EpisodeSink):
             },
         )
         self._writer.finish()
+        self._flush()
         self.close_file()
+
+    def close_file(self) -> None:
+        fd, self._fd = self._fd, -1
+        if self.syncer is None:
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        else:
+            self.syncer.add_file(fd, self.path, take=True)
+
+    def discard(self) -> None:
+        try:
+            self._close()
+        finally:
+            self.path.unlink(missing_ok=True)
+
+    def release(self) -> None:
+        """Write what is laid out and close the file, for the next writer to salvage."""
+        try:
+            self._flush()
+        finally:
+            self._close()
+
+    def _close(self) -> None:
+        fd, self._fd = self._fd, -1
+        if fd >= 0:
+            os.close(fd)
 
 
 @functools.lru_cache(maxsize=64)

@@ -72,19 +72,23 @@ class Syncer:
         self._waiting = 0  # callers of wait(): sync now, whatever the interval
         self._last_round = -SYNC_INTERVAL_S
 
-    def add_file(self, fd: int, path: Path | None = None) -> None:
+    def add_file(self, fd: int, path: Path | None = None, take: bool = False) -> None:
         """fsync the open file ``fd`` soon; the syncer closes a duplicate of it when done.
 
         ``path`` names the file for :meth:`forget`; a file already waiting under the
         same path is not taken twice (one fsync covers every write before it).
+        With ``take``, the syncer takes ``fd`` itself (the caller is done with the
+        file): it is closed once synced, which spares two system calls.
         """
         with self._cv:
             if path is not None:
                 if path in self._queued:
+                    if take:
+                        os.close(fd)
                     return
                 self._queued.add(path)
             idle = not self._pending()
-            self._fds.append((os.dup(fd), path))
+            self._fds.append((fd if take else os.dup(fd), path))
             self._wake(idle)
 
     def add_dir(self, path: Path) -> None:

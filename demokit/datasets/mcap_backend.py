@@ -17,16 +17,17 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
-from demokit.datasets._files import atomic_write_json, read_json_lines, writer_active
+from demokit.datasets._files import atomic_write_json, read_json_lines, write_all, writer_active
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_json
 from demokit.datasets._mcapfile import (
     ZSTD_LEVEL,
@@ -179,8 +180,9 @@ class McapDatasetWriter(StoreWriter):
         self._episodes = path / EPISODES
         self._episodes.mkdir(exist_ok=True)
         self._index: dict[str, EpisodeInfo] = {}
-        #: index.jsonl, open for appending while the writer is (see _append_index).
-        self._index_file: TextIO | None = None
+        #: The descriptor of index.jsonl, open for appending while the writer is (or -1).
+        self._index_fd = -1
+        self._index_path = path / INDEX
         try:
             super().__init__(path, task_id, path / LOCK)
         except BaseException:
@@ -252,20 +254,19 @@ class McapDatasetWriter(StoreWriter):
         """Append the episode's row and have it fsynced (a torn last row is ignored).
 
         The file stays open from row to row: opening it for every episode cost as
-        much as the rest of the row.
+        much as the rest of the row. Each row is one ``write`` of the whole line.
         """
-        f = self._index_file
-        if f is None:
-            f = self._index_file = open(self.path / INDEX, "a")  # noqa: SIM115 (see _close_index)
-        f.write(info_to_json(info) + "\n")
-        f.flush()
-        self._syncer.add_file(f.fileno())
+        if self._index_fd < 0:
+            flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC
+            self._index_fd = os.open(self._index_path, flags, 0o666)
+        write_all(self._index_fd, [(info_to_json(info) + "\n").encode()])
+        self._syncer.add_file(self._index_fd, self._index_path)
         self._index[info.episode_id] = info
 
     def _close_index(self) -> None:
-        f, self._index_file = self._index_file, None
-        if f is not None:
-            f.close()
+        fd, self._index_fd = self._index_fd, -1
+        if fd >= 0:
+            os.close(fd)
 
     def close(self) -> None:
         try:
@@ -312,6 +313,7 @@ class McapDatasetWriter(StoreWriter):
         gone = set(episode_ids)
         keep = [info for eid, info in self._index.items() if eid not in gone]
         self._close_index()  # the new index replaces the file it appends to
+        self._syncer.forget({self._index_path})  # (its rows are all in the new one)
         write_atomic(self.path / INDEX, "".join(info_to_json(i) + "\n" for i in keep))
         for eid in episode_ids:
             (self.path / EPISODES / self._index.pop(eid).location).unlink(missing_ok=True)

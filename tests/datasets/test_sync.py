@@ -61,3 +61,72 @@ def test_a_failed_fsync_fails_the_close(
         assert ds.episode_ids == ["a"]
     with open_writer(dataset_path, TASK) as w2:  # and the lock was released
         assert w2.episode_ids() == {"a"}
+
+
+def test_a_taken_descriptor_is_synced_and_closed_by_the_syncer(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    synced: list[int] = []
+    closed: list[int] = []
+    real_sync, real_close = _sync._sync_files, os.close
+
+    def recording(fds: list[int]) -> None:
+        synced.extend(fds)
+        real_sync(fds)
+
+    def closing(fd: int) -> None:
+        closed.append(fd)
+        real_close(fd)
+
+    monkeypatch.setattr(_sync, "_sync_files", recording)
+    monkeypatch.setattr(_sync.os, "close", closing)
+    syncer = Syncer()
+    first, second = tmp_path / "first", tmp_path / "second"
+    fd = os.open(first, os.O_WRONLY | os.O_CREAT)
+    os.write(fd, b"data")
+    with syncer._cv:  # queued twice under one path while the thread waits for the lock
+        syncer.add_file(fd, first, take=True)
+        again = os.open(first, os.O_WRONLY)
+        syncer.add_file(again, first, take=True)  # one fsync covers both: closed at once
+        assert closed == [again]
+    other = os.open(second, os.O_WRONLY | os.O_CREAT)
+    syncer.add_file(other, second)  # not taken: the syncer syncs and closes a duplicate
+    syncer.wait()
+    assert fd in synced and fd in closed  # the taken descriptor itself
+    assert os.fstat(other).st_size == 0  # still open: only its duplicate was closed
+    real_close(other)
+    syncer.close()
+
+
+def test_write_all_completes_writes_that_fall_short(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from demokit.datasets import _files
+
+    calls: list[int] = []
+
+    def short(fd: int, buffers: list[memoryview]) -> int:
+        calls.append(len(buffers))
+        return os.write(fd, b"".join(bytes(b) for b in buffers)[:6])  # at most 6 bytes a call
+
+    monkeypatch.setattr(_files.os, "writev", short)
+    parts = [b"header", bytearray(b"-body-" * 5), memoryview(b"tail"), b""]
+    path = tmp_path / "file"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT)
+    try:
+        _files.write_all(fd, parts)
+    finally:
+        os.close(fd)
+    assert path.read_bytes() == b"".join(bytes(p) for p in parts)
+    assert len(calls) > 5
+
+    def stuck(fd: int, buffers: list[memoryview]) -> int:
+        return 0
+
+    monkeypatch.setattr(_files.os, "writev", stuck)
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        with pytest.raises(OSError, match="no progress"):
+            _files.write_all(fd, [b"x"])
+    finally:
+        os.close(fd)
