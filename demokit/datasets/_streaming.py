@@ -11,6 +11,7 @@ checked under numpy's ``"safe"`` casting rule (:class:`SafeCast`).
 from __future__ import annotations
 
 import abc
+import functools
 import math
 import os
 import time
@@ -480,11 +481,11 @@ class StepPlan:
         self.layout = hint if hint is not None and specs == hint.specs else Layout(specs)
         self.key = key
         self.hint = hint
-        self.obs_cast = SafeCast(self.layout.specs["observations"])
-        self.act_cast = SafeCast(self.layout.specs["actions"])
+        self.obs_cast = safe_cast(self.layout.specs["observations"])
+        self.act_cast = safe_cast(self.layout.specs["actions"])
         #: Channel name and its cast, in the layout's order.
         self.chan_casts = [
-            (n, SafeCast(self.layout.specs[f"channel:{n}"])) for n in self.layout.channel_names
+            (n, safe_cast(self.layout.specs[f"channel:{n}"])) for n in self.layout.channel_names
         ]
         row_bytes = sum(s.row_bytes for s in self.layout.specs.values())
         #: Rows of each buffer: about :data:`BUFFER_BYTES`, 16 at least.
@@ -526,7 +527,7 @@ def _reset_observation(
         spec = fit_spec("observations", spec, hint, _weak(observation))
     obs0 = np.empty((1, *spec.shape), spec.dtype)
     try:
-        SafeCast(spec).put(obs0, 0, observation)
+        safe_cast(spec).put(obs0, 0, observation)
     except LossyCast as exc:
         raise _lossy_error("observations", 0, metadata.episode_id, exc) from None
     except (ValueError, TypeError) as exc:
@@ -630,6 +631,12 @@ class SafeCast:
                 raise LossyCast(f"{value!r} overflows {self.dtype} (largest {self.fmax:.4g})")
         else:  # a bool array takes only bools
             raise LossyCast(f"{value!r} is not a bool")
+
+
+@functools.lru_cache(maxsize=256)
+def safe_cast(spec: ArraySpec) -> SafeCast:
+    """The :class:`SafeCast` of ``spec``, made once: a cast holds no state of an episode."""
+    return SafeCast(spec)
 
 
 def _lossy_error(name: str, step: int, episode_id: str, exc: LossyCast) -> DatasetError:

@@ -137,8 +137,8 @@ class BatchStore:
         info = EpisodeInfo(
             metadata=metadata,
             length=length,
-            proxy_return=float(np.sum(proxy, dtype=np.float64)),
-            true_return=float(np.sum(true, dtype=np.float64)),
+            proxy_return=float(np.add.reduce(proxy, None, np.float64)),  # = Episode.proxy_return
+            true_return=float(np.add.reduce(true, None, np.float64)),
             checksum=self.checksum.result(metadata),
         )
         self.sink.finish(info)

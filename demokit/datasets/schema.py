@@ -156,7 +156,7 @@ class EpisodeMetadata:
         """``from_dict({**to_dict(), **changes})``, its plain form derived from this one's."""
         known = {k: v for k, v in changes.items() if k in _METADATA_FIELDS}
         plain = {**self.plain(), **{k: to_jsonable(v) for k, v in known.items()}}
-        out = EpisodeMetadata.from_dict({**self.plain(), **known})
+        out = EpisodeMetadata(**{**self.plain(), **known})  # (plain() has every field, no other)
         object.__setattr__(out, "_plain", plain)
         return out
 

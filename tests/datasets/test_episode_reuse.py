@@ -148,3 +148,15 @@ def test_the_accumulated_checksum_is_the_episode_checksum() -> None:
         acc.add(name, arr[3:])
     assert acc.result(ep.metadata) == episode_checksum(ep)
     assert layout.specs["observations"] == ArraySpec(np.dtype(np.uint8), (2, 3))
+
+
+def test_updated_metadata_is_from_dict_of_the_changed_dict() -> None:
+    meta = EpisodeMetadata(
+        "a", TASK, task_kwargs={"k": (1, np.float32(0.5))}, seed=3, extra={"n": np.int64(2)}
+    )
+    changes = {"status": "salvaged", "end_time": 12.5, "achieved_fps": np.float64(29.5)}
+    got = meta.updated({**changes, "unknown": 1})
+    want = EpisodeMetadata.from_dict({**meta.to_dict(), **changes})
+    assert got == want
+    assert got.to_json() == want.to_json()
+    assert got.to_dict() == want.to_dict()
