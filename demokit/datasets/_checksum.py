@@ -8,6 +8,7 @@ digests are combined with the metadata at the end.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -26,6 +27,13 @@ class ChecksumAccumulator:
     def add(self, name: str, rows: np.ndarray) -> None:
         self._hashers[name].update(np.ascontiguousarray(rows).data)  # no copy
         self._rows[name] += len(rows)
+
+    def add_batch(self, batch: Mapping[str, np.ndarray]) -> None:
+        """:meth:`add` for each array of ``batch`` (name to rows)."""
+        hashers, counts = self._hashers, self._rows
+        for name, rows in batch.items():
+            hashers[name].update(np.ascontiguousarray(rows).data)
+            counts[name] += len(rows)
 
     def result(self, metadata: EpisodeMetadata) -> str:
         rows, hashers = self._rows, self._hashers

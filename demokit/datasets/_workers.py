@@ -123,8 +123,7 @@ class BatchStore:
             hashed.result()
 
     def _hash(self, batch: Buffers) -> None:
-        for name, rows in batch.items():
-            self.checksum.add(name, rows)
+        self.checksum.add_batch(batch)
 
     def finish(self, metadata: EpisodeMetadata, length: int) -> EpisodeInfo:
         """Close the episode in the sink (end marker, file closed) and return its index row."""

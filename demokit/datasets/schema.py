@@ -140,7 +140,7 @@ class EpisodeMetadata:
         plain: dict[str, Any] | None = self.__dict__.get("_plain")
         if plain is None:
             # to_jsonable copies every mapping and list: no need for asdict's deep copy.
-            plain = to_jsonable({name: getattr(self, name) for name in _METADATA_FIELDS})
+            plain = {name: to_jsonable(getattr(self, name)) for name in _METADATA_FIELDS}
             object.__setattr__(self, "_plain", plain)
         return plain
 
@@ -168,8 +168,9 @@ class EpisodeMetadata:
 
 #: The fields of :class:`EpisodeMetadata`, in order (the order of its JSON).
 _METADATA_FIELDS = tuple(f.name for f in fields(EpisodeMetadata))
-#: The compact JSON of :meth:`EpisodeMetadata.to_json` (one encoder, made once).
-_COMPACT_JSON = json.JSONEncoder(separators=(",", ":"))
+#: The compact JSON of :meth:`EpisodeMetadata.to_json` (one encoder, made once; no check
+#: for cycles: a plain form is a tree, since to_jsonable copies every mapping and list).
+_COMPACT_JSON = json.JSONEncoder(separators=(",", ":"), check_circular=False)
 
 
 @dataclass(frozen=True, repr=False)
@@ -287,8 +288,8 @@ def array_entry_parts(name: str, dtype: np.dtype, row_shape: tuple[int, ...]) ->
     return f"{name}|{np.dtype(dtype).str}|(", f"{dims})|"
 
 
-#: The JSON of the metadata in a checksum (one encoder, made once).
-_CHECKSUM_JSON = json.JSONEncoder(sort_keys=True, separators=(",", ":"))
+#: The JSON of the metadata in a checksum (one encoder, made once; a tree, see _COMPACT_JSON).
+_CHECKSUM_JSON = json.JSONEncoder(sort_keys=True, separators=(",", ":"), check_circular=False)
 
 
 def combine_checksum(entries: list[str], metadata: EpisodeMetadata) -> str:
