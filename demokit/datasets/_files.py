@@ -8,6 +8,7 @@ import fcntl
 import json
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -89,25 +90,18 @@ def atomic_write_json(path: Path, data: Any) -> None:
     write_json_atomic(path, data, indent=2)
 
 
-#: The most buffers one ``writev`` takes (POSIX guarantees 16; Linux takes 1,024).
-IOV_MAX = 1024
+def write_all(fd: int, parts: Sequence[bytes]) -> None:
+    """Write ``parts`` to ``fd`` in order, in one ``write`` unless the system writes less.
 
-
-def write_all(fd: int, parts: list[Any]) -> None:
-    """Write ``parts`` (bytes-like) to ``fd`` in order: one ``writev`` unless it falls short."""
-    views = [memoryview(p).cast("B") for p in parts]
-    while views:
-        batch = views[:IOV_MAX]
-        done = os.writev(fd, batch)
-        if done == 0 and any(len(v) for v in batch):
-            raise OSError(errno.EIO, f"write to {fd} made no progress")
-        for k, v in enumerate(batch):
-            if done < len(v):
-                views = [v[done:], *views[k + 1 :]]
-                break
-            done -= len(v)
-        else:
-            views = views[len(batch) :]
+    Joining costs less than handing the parts to ``writev``: a part is a record
+    or a compressed chunk (a batch of frames compresses to a fraction of a MB).
+    """
+    view = memoryview(parts[0] if len(parts) == 1 else b"".join(parts))
+    while view:
+        done = os.write(fd, view)
+        if done == 0:
+            raise OSError(errno.EIO, f"write to descriptor {fd} made no progress")
+        view = view[done:]
 
 
 def read_json_lines(path: Path) -> list[dict[str, Any]]:

@@ -113,8 +113,14 @@ def _str(value: str) -> bytes:
     return struct.pack("<I", len(raw)) + raw
 
 
+@functools.lru_cache(maxsize=256)
+def _key(name: str) -> bytes:
+    """:func:`_str` of a map key or record name (a few, used over and over)."""
+    return _str(name)
+
+
 def _map(data: Mapping[str, str]) -> bytes:
-    body = b"".join(_str(k) + _str(v) for k, v in data.items())
+    body = b"".join([_key(k) + _str(v) for k, v in data.items()])
     return struct.pack("<I", len(body)) + body
 
 
@@ -162,7 +168,7 @@ class _McapWriter:
     """
 
     def __init__(self, level: int = ZSTD_LEVEL) -> None:
-        self._parts: list[Any] = []
+        self._parts: list[bytes] = []
         self._level = level
         self._pos = 0
         self._crc = 0
@@ -176,14 +182,16 @@ class _McapWriter:
         self._metadata_count = 0
         self._write(_head())
 
-    def _write(self, *parts: Any) -> None:
+    def _write(self, *parts: bytes) -> None:
+        crc = self._crc
         for part in parts:
-            self._crc = zlib.crc32(part, self._crc)
-            self._pos += memoryview(part).nbytes
+            crc = zlib.crc32(part, crc)
+            self._pos += len(part)
+        self._crc = crc
         self._parts.extend(parts)
 
-    def take(self) -> list[Any]:
-        """The bytes laid out since the last call, in file order (bytes-like objects)."""
+    def take(self) -> list[bytes]:
+        """The records laid out since the last call, in file order."""
         parts, self._parts = self._parts, []
         return parts
 
@@ -201,9 +209,9 @@ class _McapWriter:
         return schema + channel
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
-        rec = _record(_OP_METADATA, _str(name) + _map(data))
+        rec = _record(_OP_METADATA, _key(name) + _map(data))
         self._metadata_indexes.append(
-            _record(_OP_METADATA_INDEX, struct.pack("<QQ", self._pos, len(rec)) + _str(name))
+            _record(_OP_METADATA_INDEX, struct.pack("<QQ", self._pos, len(rec)) + _key(name))
         )
         self._metadata_count += 1
         self._write(rec)

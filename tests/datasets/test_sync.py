@@ -103,27 +103,26 @@ def test_write_all_completes_writes_that_fall_short(
 ) -> None:
     from demokit.datasets import _files
 
+    real = os.write
     calls: list[int] = []
 
-    def short(fd: int, buffers: list[memoryview]) -> int:
-        calls.append(len(buffers))
-        return os.write(fd, b"".join(bytes(b) for b in buffers)[:6])  # at most 6 bytes a call
+    def short(fd: int, data: memoryview) -> int:
+        calls.append(len(data))
+        return real(fd, data[:6])  # at most 6 bytes a call
 
-    monkeypatch.setattr(_files.os, "writev", short)
-    parts = [b"header", bytearray(b"-body-" * 5), memoryview(b"tail"), b""]
+    monkeypatch.setattr(_files.os, "write", short)
+    parts = [b"header", b"-body-" * 5, b"tail", b""]
     path = tmp_path / "file"
     fd = os.open(path, os.O_WRONLY | os.O_CREAT)
     try:
         _files.write_all(fd, parts)
+        _files.write_all(fd, [b"one part"])
     finally:
         os.close(fd)
-    assert path.read_bytes() == b"".join(bytes(p) for p in parts)
-    assert len(calls) > 5
+    assert path.read_bytes() == b"".join(parts) + b"one part"
+    assert calls[:3] == [40, 34, 28]  # each call goes on from where the last one stopped
 
-    def stuck(fd: int, buffers: list[memoryview]) -> int:
-        return 0
-
-    monkeypatch.setattr(_files.os, "writev", stuck)
+    monkeypatch.setattr(_files.os, "write", lambda fd, data: 0)
     fd = os.open(path, os.O_WRONLY)
     try:
         with pytest.raises(OSError, match="no progress"):
