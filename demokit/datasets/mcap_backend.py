@@ -222,6 +222,10 @@ class McapDatasetWriter(StoreWriter):
         for f in sorted(ep_dir.glob("*" + SUFFIX)):
             if f.name in indexed:
                 continue
+            if f.stat().st_size == 0:  # its writer stopped before its first steps were flushed
+                f.unlink()
+                out.append(Recovery(f.name, None, "dropped", "empty episode file: removed"))
+                continue
             scan = scan_file(f)
             try:
                 if scan.end is not None and not scan.damage:

@@ -103,3 +103,24 @@ def test_sigkill_loses_no_finished_episode(tmp_path: Path, backend: str, trial: 
                 if info.metadata.status == "salvaged":
                     salvaged_before.add(info.episode_id)
                     _check_prefix(info.episode_id, ds.load_episode(info.episode_id), images)
+
+
+def test_mcap_episode_files_without_steps_are_removed_and_unreadable_ones_kept(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "ds"
+    with open_writer(path, TASK, backend="mcap") as w:
+        ep = w.begin_episode(episode(0, False).metadata, np.zeros(4))
+        ep.step(np.zeros(2), np.ones(4), 1.0, 1.0, False, False)
+        # Killed here, its file would be empty: the start marker waits for the first batch.
+        assert (path / "episodes" / "ep-000000.mcap").stat().st_size == 0
+        ep.discard()
+    (path / "episodes" / "ep-000001.mcap").touch()  # what such a kill leaves
+    (path / "episodes" / "ep-000002.mcap").write_bytes(b"not an episode file")
+    with open_writer(path, TASK, backend="mcap") as w:
+        outcomes = {r.location: (r.outcome, r.message) for r in w.recovered}
+    assert outcomes["ep-000001.mcap"] == ("dropped", "empty episode file: removed")
+    assert outcomes["ep-000002.mcap"][0] == "dropped"
+    assert "moved to ep-000002.mcap.broken" in outcomes["ep-000002.mcap"][1]
+    names = sorted(p.name for p in (path / "episodes").iterdir())
+    assert names == ["ep-000002.mcap.broken"]
