@@ -21,7 +21,8 @@ Three measurements, in one run:
   ``create_dataset_from_buffers`` (``minari_buffers``, its fastest way to write).
   ``ratio`` is the bare loop's time over each one's (1.0: writing costs
   nothing); ``vs_minari_*`` is a backend's ratio over that Minari way's (the
-  target: at least 2 against the collector).
+  target: at least 2 against the collector), from the medians, and
+  ``vs_minari_collector_by_round`` the same for each round on its own.
 
 The load average is printed with the results: times vary across machines and
 with other load, the ratios less. Needs the ``mujoco`` and ``minari`` extras
@@ -252,6 +253,9 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
         for other in ("minari_collector", "minari_buffers"):
             vs = out[name]["ratio"] / out[other]["ratio"]
             out[name][f"vs_{other}"] = round(vs, 2)
+        # Round by round (the two ran a few seconds apart): how much the median hides.
+        paired = [m / t for m, t in zip(times["minari_collector"], times[name], strict=True)]
+        out[name]["vs_minari_collector_by_round"] = [round(v, 2) for v in paired]
     return out
 
 
