@@ -104,7 +104,11 @@ def _storable_dtype(name: str, dtype: np.dtype) -> np.dtype:
 
 
 class Layout:
-    """Name to :class:`ArraySpec` for every array of an episode, in canonical order."""
+    """Name to :class:`ArraySpec` for every array of an episode, in canonical order.
+
+    A layout does not change once made: its JSON, hash and checksum entry parts
+    are computed once.
+    """
 
     def __init__(self, specs: Mapping[str, ArraySpec]) -> None:
         missing = [n for n in ("observations", "actions", *FIXED_DTYPES) if n not in specs]
@@ -113,6 +117,7 @@ class Layout:
         self.specs: dict[str, ArraySpec] = {n: specs[n] for n in self.canonical_names(specs)}
         self._json: str | None = None
         self._entry_parts: list[tuple[str, str, str]] | None = None
+        self._hash: int | None = None
 
     @staticmethod
     def canonical_names(names: Sequence[str] | Mapping[str, Any]) -> list[str]:
@@ -163,7 +168,9 @@ class Layout:
         return isinstance(other, Layout) and self.specs == other.specs
 
     def __hash__(self) -> int:
-        return hash(tuple(self.specs.items()))  # (specs are in canonical order)
+        if self._hash is None:
+            self._hash = hash(tuple(self.specs.items()))  # (specs are in canonical order)
+        return self._hash
 
     def __repr__(self) -> str:
         inner = ", ".join(f"{n}={s.dtype}{s.shape}" for n, s in self.specs.items())
