@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._paths import check_output
 from demokit.errors import ConfigError
 
 #: The paper's dataset sizes, by task short name.
@@ -185,6 +186,7 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
     from demokit.training.sweep import SweepConfig, method_label, resolve_baseline, sweep
 
     resolve_device(config.device)  # "cuda" without a GPU fails before any recording
+    check_output(config.out, "--out", folder=True)  # so does an --out that cannot be written
     out = console or make_console()
     outcomes = []
     for task in config.tasks:

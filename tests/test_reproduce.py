@@ -78,6 +78,13 @@ def test_bad_settings_are_one_line_errors(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert "pinbal-rr" in err and "Traceback" not in err
     assert main(["reproduce", "mountaincar-rr", "--seeds", "0", "--out", str(tmp_path)]) == 1
+    capsys.readouterr()
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["reproduce", "mountaincar-rr", "--out", str(blocker / "out")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "a-file" in err and "choose another --out" in err and "\n" not in err
+    assert blocker.read_text() == ""  # nothing was recorded or created
 
 
 @pytest.mark.slow
