@@ -1,6 +1,6 @@
 """What short episodes cost the store: per episode, at close, and beside Minari on Hopper.
 
-Three measurements, in one run:
+Four measurements, in one run:
 
 - ``short``: ``--episodes`` episodes of 20 steps (11-float observations, 3-float
   actions, one channel) streamed through ``begin_episode``/``step``/``finish``
@@ -24,13 +24,19 @@ Three measurements, in one run:
   target: at least 2 against the collector), from the medians, and
   ``vs_minari_collector_by_round`` the same for each round on its own.
 
+- ``phases``: timers around ``begin_episode``, each ``step``, ``finish`` and
+  ``close``, ms per episode (medians of ``--rounds`` rounds of
+  ``--phase-episodes`` episodes), for Hopper episodes inside the env loop and
+  for the 20-step episodes alone: where a writer's time goes. It uses only the
+  public API, so it also times an older checkout (put it first on ``PYTHONPATH``).
+
 The load average is printed with the results: times vary across machines and
 with other load, the ratios less. Needs the ``mujoco`` and ``minari`` extras
 for the Hopper part, and jax for ``DataCollector`` (the dev extra has them; the part is
 skipped, and says so, without them).
 
-Run: ``python benchmarks/bench_store_episodes.py [--episodes 3000] [--hopper-episodes 300]``;
-prints one JSON object.
+Run: ``python benchmarks/bench_store_episodes.py [--episodes 3000] [--hopper-episodes 300]
+[--cases short,merge,hopper,phases]``; prints one JSON object.
 """
 
 from __future__ import annotations
@@ -259,24 +265,131 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
     return out
 
 
+def phases_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
+    """Where a writer's time goes: timers around each phase, in a Hopper loop and alone.
+
+    ``hopper``: ``episodes`` random-action Hopper-v5 episodes per round into each
+    backend (a new dataset a round), ms per episode spent in ``begin_episode``,
+    in ``step`` (all steps; ``step_us``: per step), in ``finish`` and in ``close``
+    (the hdf5 merge), medians of the rounds. ``alone``: the same for 20-step
+    episodes written with no env in between (the short case's episodes).
+    """
+    from demokit.datasets import EpisodeMetadata, open_writer
+
+    clock = time.perf_counter
+
+    def timed(backend: str, path: Path, make: Any) -> dict[str, float]:
+        spent = dict.fromkeys(("begin", "step", "finish", "close"), 0.0)
+        steps = 0
+        w = open_writer(path, TASK, backend=backend)
+        for k, (obs0, rollout) in enumerate(make()):
+            t = clock()
+            ep = w.begin_episode(EpisodeMetadata(f"ep-{k:06d}", TASK, seed=k), obs0)
+            spent["begin"] += clock() - t
+            for args in rollout:
+                t = clock()
+                ep.step(*args)
+                spent["step"] += clock() - t
+                steps += 1
+            t = clock()
+            ep.finish()
+            spent["finish"] += clock() - t
+        t = clock()
+        w.close()
+        spent["close"] += clock() - t
+        out = {name: 1e3 * v / episodes for name, v in spent.items()}
+        out["step_us"] = 1e6 * spent["step"] / max(1, steps)
+        return out
+
+    def short_episodes() -> Any:
+        rng = np.random.default_rng(0)
+        obs = rng.normal(size=(STEPS + 1, 11))
+        act = rng.uniform(-1, 1, (STEPS, 3))
+        for _ in range(episodes):
+            yield (
+                obs[0],
+                ((act[t], obs[t + 1], 1.0, 0.5, False, t == STEPS - 1) for t in range(STEPS)),
+            )
+
+    def hopper_episodes(env: Any) -> Any:
+        env.action_space.seed(0)
+        for k in range(episodes):
+            obs, _ = env.reset(seed=k)
+
+            def rollout() -> Any:
+                while True:
+                    action = env.action_space.sample()
+                    obs, reward, terminated, truncated, _ = env.step(action)
+                    yield action, obs, float(reward), float(reward), terminated, truncated
+                    if terminated or truncated:
+                        return
+
+            yield obs, rollout()
+
+    runs: dict[str, dict[str, list[dict[str, float]]]] = {"alone": {}, "hopper": {}}
+    env = None
+    try:
+        import gymnasium as gym
+
+        env = gym.make("Hopper-v5")
+    except Exception as exc:  # the mujoco extra is missing
+        runs.pop("hopper")
+        skipped = f"{type(exc).__name__}: {exc}"
+    for k in range(rounds):
+        for backend in ("mcap", "hdf5"):
+            for where in runs:
+                path = tmp / f"phases-{where}-{k}{'.h5' if backend == 'hdf5' else ''}"
+                make = short_episodes if where == "alone" else lambda: hopper_episodes(env)
+                runs[where].setdefault(backend, []).append(timed(backend, path, make))
+    if env is not None:
+        env.close()
+    out: dict[str, Any] = {"episodes": episodes, "rounds": rounds}
+    for where, by_backend in runs.items():
+        out[where] = {
+            backend: {
+                name: round(statistics.median(r[name] for r in rs), 3 if name != "step_us" else 1)
+                for name in rs[0]
+            }
+            for backend, rs in by_backend.items()
+        }
+        for backend in out[where].values():
+            phases = ("begin", "step", "finish", "close")
+            backend["in_all"] = round(sum(backend[name] for name in phases), 3)
+    if "hopper" not in runs:
+        out["hopper"] = {"skipped": skipped}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=3000, help="episodes of the short case")
     parser.add_argument("--merge-episodes", type=int, default=300, help="episodes merged")
     parser.add_argument("--hopper-episodes", type=int, default=300)
     parser.add_argument("--rounds", type=int, default=3, help="alternating Hopper and merge rounds")
+    parser.add_argument("--phase-episodes", type=int, default=200, help="episodes a phases round")
+    parser.add_argument(
+        "--cases",
+        default="short,merge,hopper,phases",
+        help="which measurements, comma-separated (default: all four)",
+    )
     args = parser.parse_args()
+    cases = set(args.cases.split(","))
+    unknown = cases - {"short", "merge", "hopper", "phases"}
+    if unknown:
+        parser.error(f"unknown case(s) {sorted(unknown)}; choose from short, merge, hopper, phases")
     load_before = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench-store-episodes-"))
     try:
-        results = {
-            "benchmark": "store_episodes",
-            "cpu_count": os.cpu_count(),
-            "short": short_case(tmp, args.episodes),
-            "merge": merge_case(tmp, args.episodes // 4, args.merge_episodes, args.rounds),
-            "hopper": hopper_case(tmp, args.hopper_episodes, args.rounds),
-            "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
-        }
+        results: dict[str, Any] = {"benchmark": "store_episodes", "cpu_count": os.cpu_count()}
+        if "short" in cases:
+            results["short"] = short_case(tmp, args.episodes)
+        if "merge" in cases:
+            results["merge"] = merge_case(tmp, args.episodes // 4, args.merge_episodes, args.rounds)
+        if "hopper" in cases:
+            results["hopper"] = hopper_case(tmp, args.hopper_episodes, args.rounds)
+        if "phases" in cases:
+            results["phases"] = phases_case(tmp, args.phase_episodes, args.rounds)
+        results["load_average_1min"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print(json.dumps(results, indent=2))
