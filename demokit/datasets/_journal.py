@@ -116,7 +116,7 @@ class JournalSink(EpisodeSink):
     """Streams one episode onto the end of a journal segment."""
 
     def __init__(self, segment: Segment, level: int = DEFLATE_LEVEL) -> None:
-        # No super().__init__: the segment's file is open already and outlives the episode.
+        # The segment's file is open already and outlives the episode.
         self.path = segment.path
         self._segment = segment
         self._file = segment.file
@@ -190,9 +190,6 @@ class JournalSink(EpisodeSink):
             self.syncer.add_file(self._file.fileno(), self.path)
         self.scan.end = info
         self.scan.size = self._segment.pos - self._begin
-
-    def close_file(self) -> None:
-        self._file.flush()
 
     def discard(self) -> None:
         """Cut the episode off the end of the segment."""

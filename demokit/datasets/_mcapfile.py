@@ -388,8 +388,8 @@ class McapEpisodeSink(EpisodeSink):
     serial_on_few_cores = True
 
     def __init__(self, path: Path, level: int = ZSTD_LEVEL) -> None:
-        # No super().__init__: the file is written through its descriptor, whole
-        # batches at a time (a buffered file object would add system calls).
+        # Written through its descriptor, whole batches at a time (a buffered file
+        # object would add system calls).
         self.path = path
         try:
             self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
@@ -563,9 +563,10 @@ class McapEpisodeSink(EpisodeSink):
         )
         self._writer.finish()
         self._flush()
-        self.close_file()
+        self._close_finished()
 
-    def close_file(self) -> None:
+    def _close_finished(self) -> None:
+        """Close the finished file: fsynced now, or by :attr:`syncer` soon."""
         fd, self._fd = self._fd, -1
         if self.syncer is None:
             try:

@@ -13,12 +13,11 @@ from __future__ import annotations
 import abc
 import functools
 import math
-import os
 import time
 from collections.abc import Mapping
 from concurrent.futures import Executor
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +43,9 @@ _PARALLEL = available_cpus() >= 3
 
 class EpisodeSink(abc.ABC):
     """Where a streaming episode's batches go: one new file (one sink per backend)."""
+
+    #: The file the episode is written to.
+    path: Path
 
     #: Threads the sink may use to compress in parallel (set by the streaming writer).
     helpers: Executor | None = None
@@ -73,31 +75,9 @@ class EpisodeSink(abc.ABC):
     def finish(self, info: EpisodeInfo) -> None:
         """Write the end marker and close the file (fsynced now or by :attr:`syncer`)."""
 
-    def __init__(self, path: Path, what: str) -> None:
-        """Create the episode's file at ``path`` (it must not exist; ``what`` names it)."""
-        self.path = path
-        try:
-            self._file: BinaryIO = open(path, "xb")  # noqa: SIM115 (closed in finish/discard)
-        except FileExistsError as exc:
-            raise DatasetError(
-                f"Expected no {what} {path.name} for a new episode, got one; use a new episode id"
-            ) from exc
-
-    def close_file(self) -> None:
-        """Close the finished file: fsynced now, or by :attr:`syncer` soon."""
-        self._file.flush()
-        if self.syncer is None:
-            os.fsync(self._file.fileno())
-        else:
-            self.syncer.add_file(self._file.fileno(), self.path)
-        self._file.close()
-
+    @abc.abstractmethod
     def discard(self) -> None:
         """Remove everything written for this episode."""
-        try:
-            self._file.close()
-        finally:
-            self.path.unlink(missing_ok=True)
 
     def write_episode(self, episode: Episode, layout: Layout, info: EpisodeInfo) -> None:
         """Write a whole episode (import, convert) in batches of about :data:`BUFFER_BYTES`.
@@ -125,12 +105,12 @@ class EpisodeSink(abc.ABC):
             self.discard()
             raise
 
+    @abc.abstractmethod
     def release(self) -> None:
-        """Close the handle on the episode without writing to it.
+        """Let go of the episode's file without finishing it.
 
         Called when closing fails, to leave the file for the next writer to salvage.
         """
-        self._file.close()
 
 
 class BufferedEpisodeWriter(EpisodeWriter):
