@@ -370,11 +370,6 @@ def _step_records(codec: StepCodec, cid: int) -> _StepRecords:
     )
 
 
-#: The layout the last episode declared, with its codec and records: the next one
-#: usually has the very same layout object, and looking it up costs a hash of it.
-_last_declared: tuple[Layout, bool, StepCodec, _StepRecords] | None = None
-
-
 class McapEpisodeSink(EpisodeSink):
     """Streams one episode into ``path`` (created at once; it must not exist).
 
@@ -436,16 +431,10 @@ class McapEpisodeSink(EpisodeSink):
             w.add_chunk(prefix + head + msg, {1: np.array([_ns(t0)])}, {1: np.array([len(prefix)])})
 
     def _declare(self, layout: Layout) -> None:
-        global _last_declared
-        inline = self._images is None
         sid = self._obs_channel + 1
-        last = _last_declared
-        if last is not None and last[0] is layout and last[1] == inline:
-            self._codec, self._records = last[2], last[3]  # the previous episode's layout
-        else:
-            self._codec = step_codec(layout, inline_observations=inline)
-            self._records = _step_records(self._codec, sid)
-            _last_declared = (layout, inline, self._codec, self._records)
+        # Both cached: a writer's episodes share one layout object, whose hash is kept.
+        self._codec = step_codec(layout, inline_observations=self._images is None)
+        self._records = _step_records(self._codec, sid)
         self._layout_json = self._codec.layout.to_json()  # (an equal layout's, kept)
         self._step_channel = sid
         self._prefix = self._writer.declare(self._records.schema, self._records.channel, sid)
