@@ -14,16 +14,22 @@ Four measurements, in one run:
   ``undo_kb``: what each merge saved in its undo file (the original bytes of the
   pages it changed before the file's old end).
 - ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
-  Hopper-v5 (about 22 steps each) in alternating rounds: the bare env loop, the
-  loop writing to demokit (mcap, hdf5), the loop under Minari's
-  ``DataCollector`` with ``create_dataset`` at the end (``minari_collector``,
-  Minari's way to collect), and the loop keeping each episode in lists for
-  ``create_dataset_from_buffers`` (``minari_buffers``, its fastest way to write).
-  ``ratio`` is the bare loop's time over each one's (1.0: writing costs
-  nothing); ``vs_minari_*`` is a backend's ratio over that Minari way's (the
-  target: at least 2 against the collector), from the medians, and
-  ``vs_minari_collector_by_round`` the same for each round on its own.
-
+  Hopper-v5 (about 23 steps each), collected six ways: the bare env loop
+  (``bare``), the loop writing to demokit (``mcap``, ``hdf5``), the loop
+  writing with :class:`FloorWriter` (``floor``: the least any writer of one
+  file per episode does, nothing checked and nothing fsynced, so no backend
+  can come closer to 1.0), the loop under Minari's ``DataCollector`` with
+  ``create_dataset`` at the end (``minari_collector``, Minari's way to
+  collect), and the loop keeping each episode in lists for
+  ``create_dataset_from_buffers`` (``minari_buffers``, its fastest way to
+  write). The ways take turns ``--block`` episodes at a time, in a new order
+  each turn, so the machine's drift falls on all of them alike. ``ratio`` is
+  the bare loop's time over each way's (1.0: writing costs nothing);
+  ``vs_minari_*`` is a way's ratio over that Minari way's (the target: at
+  least 2 against the collector), each from the whole times (start and end
+  included); ``vs_minari_collector_steps_by_quarter`` is the same from the
+  blocks alone, a quarter of them at a time: how far it moves within a run
+  (lower than the whole, since the collector's ``create_dataset`` is left out).
 - ``phases``: timers around ``begin_episode``, each ``step``, ``finish`` and
   ``close``, ms per episode (medians of ``--rounds`` rounds of
   ``--phase-episodes`` episodes), for Hopper episodes inside the env loop and
@@ -36,18 +42,21 @@ for the Hopper part, and jax for ``DataCollector`` (the dev extra has them; the 
 skipped, and says so, without them).
 
 Run: ``python benchmarks/bench_store_episodes.py [--episodes 3000] [--hopper-episodes 300]
-[--cases short,merge,hopper,phases]``; prints one JSON object.
+[--block 10] [--cases short,merge,hopper,phases]``; prints one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
+import base64
+import hashlib
 import json
 import os
 import shutil
 import statistics
 import tempfile
 import time
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -129,7 +138,91 @@ def merge_case(tmp: Path, base: int, merged: int, rounds: int) -> dict[str, Any]
     return out
 
 
-def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
+class FloorWriter:
+    """The least work of storing short episodes one file each, for the Hopper comparison.
+
+    Per step: the values stored into preallocated arrays. Per episode: a new
+    file (exclusive create), the metadata's JSON three times (start, end,
+    checksum), a SHA-256 digest of each array and one over them, the steps laid
+    out as fixed-size records, one CRC-32 and one zstd frame, one write of the
+    file and one line appended to an index. Nothing is checked, there is no
+    MCAP summary, no lock and no fsync: no real writer can do less, so its
+    ratio bounds what any backend can reach on the machine.
+    """
+
+    def __init__(self, path: Path, rows: int = 1024) -> None:
+        import zstandard
+
+        self.folder = path / "episodes"
+        self.folder.mkdir(parents=True)
+        self.index = os.open(path / "index.jsonl", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)
+        self.zstd = zstandard.ZstdCompressor(level=1, write_checksum=True)
+        self.encode = json.JSONEncoder(separators=(",", ":")).encode
+        self.canonical = json.JSONEncoder(separators=(",", ":"), sort_keys=True).encode
+        self.obs = np.empty((rows + 1, 11))
+        self.act = np.empty((rows, 3), np.float32)
+        self.scalars = [np.empty(rows), np.empty(rows), np.empty(rows, bool), np.empty(rows, bool)]
+        self.times = np.empty(rows)
+        self.records = np.zeros((rows, 160), np.uint8)
+
+    def begin_episode(self, metadata: Any, observation: np.ndarray) -> FloorWriter:
+        self.metadata = metadata
+        self.obs[0] = observation
+        self.n = 0
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+        self.fd = os.open(self.folder / f"{metadata.episode_id}.mcap", flags, 0o666)
+        return self
+
+    def step(
+        self, action: Any, obs: Any, proxy: float, true: float, term: bool, trunc: bool
+    ) -> None:
+        i = self.n
+        self.obs[i + 1] = obs
+        self.act[i] = action
+        p, t, ends, cuts = self.scalars
+        p[i], t[i], ends[i], cuts[i] = proxy, true, term, trunc
+        self.times[i] = time.time()
+        self.n = i + 1
+
+    def finish(self) -> None:
+        n = self.n
+        arrays: list[np.ndarray] = [self.obs[: n + 1], self.act[:n]]
+        arrays += [*(a[:n] for a in self.scalars), self.times[:n]]
+        digests = "".join(hashlib.sha256(a.data).hexdigest() for a in arrays)
+        start = self.encode(
+            {"metadata": self.metadata.to_json(), "reset": base64.b64encode(self.obs[0]).decode()}
+        )
+        final = {**self.metadata.plain(), "end_time": time.time()}
+        end = self.encode(final)
+        checksum = hashlib.sha256((digests + self.canonical(final)).encode()).hexdigest()
+        rec = self.records[:n]
+        rec[:, :88] = self.obs[1 : n + 1].view(np.uint8)
+        rec[:, 88:100] = self.act[:n].view(np.uint8)
+        for k, a in enumerate(self.scalars):
+            rec[:, 100 + 8 * k : 100 + 8 * k + a.itemsize] = a[:n, None].view(np.uint8)
+        rec[:, 132:140] = self.times[:n, None].view(np.uint8)
+        raw = rec.tobytes()
+        frame = self.zstd.compress(raw)
+        body = b"".join([start.encode(), frame, end.encode(), checksum.encode()])
+        os.write(self.fd, body + zlib.crc32(raw).to_bytes(4, "little"))
+        os.close(self.fd)
+        line = f'{{"metadata":{end},"length":{n},"checksum":"{checksum}"}}\n'
+        os.write(self.index, line.encode())
+
+    def close(self) -> None:
+        os.close(self.index)
+
+
+def hopper_case(tmp: Path, episodes: int, block: int) -> dict[str, Any]:
+    """The Hopper comparison: every way of collecting, interleaved ``block`` episodes at a time.
+
+    Each way runs the same episodes (reset seeds and action draws). The ways
+    take turns a block at a time, in a new order each turn, so that the
+    machine's drift (its speed moves by 10-25% from one minute to the next)
+    falls on all of them alike. A way's time is the sum of its blocks plus its
+    start and its end (opening and closing the writer, Minari's
+    ``create_dataset``).
+    """
     try:
         import gymnasium as gym
         import jax  # noqa: F401 (Minari's DataCollector needs it)
@@ -138,79 +231,103 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
         gym.make("Hopper-v5").close()
     except Exception as exc:  # the mujoco or minari extra is missing
         return {"skipped": f"{type(exc).__name__}: {exc}"}
+    from minari import DataCollector, create_dataset_from_buffers
+    from minari.data_collector import EpisodeBuffer
+
     from demokit.datasets import EpisodeMetadata, open_writer
 
-    def loop(env: Any, seed: int, writer: Any = None) -> int:
-        steps = 0
-        env.action_space.seed(seed)
-        for k in range(episodes):
-            obs, _ = env.reset(seed=seed + k)
+    env = gym.make("Hopper-v5")  # made once: its start-up is no part of writing
+    space: Any = env.action_space
+    low, high = space.low, space.high
+
+    class Way:
+        """One way of collecting: a start, one episode at a time, an end."""
+
+        def __init__(self) -> None:
+            self.draws = np.random.default_rng(0)  # the same actions for every way
+            self.steps = 0
+
+        def start(self) -> None:
+            pass
+
+        def episode(self, k: int) -> None:
+            self.run(env, k)
+
+        def run(self, stepper: Any, k: int, writer: Any = None, keep: bool = False) -> list[Any]:
+            """One episode through ``stepper`` (the env or a wrapper); its steps if ``keep``."""
+            obs, _ = stepper.reset(seed=k)
             ep = None
             if writer is not None:
-                meta = EpisodeMetadata(f"ep-{k:06d}", TASK, seed=seed + k)
-                ep = writer.begin_episode(meta, obs)
+                ep = writer.begin_episode(EpisodeMetadata(f"ep-{k:06d}", TASK, seed=k), obs)
+            kept = [obs]
             while True:
-                action = env.action_space.sample()
-                obs, reward, terminated, truncated, _ = env.step(action)
-                steps += 1
+                action = self.draws.uniform(low, high).astype(np.float32)
+                obs, reward, terminated, truncated, _ = stepper.step(action)
+                self.steps += 1
                 if ep is not None:
                     ep.step(action, obs, float(reward), float(reward), terminated, truncated)
+                if keep:
+                    kept.append((action, obs, reward, terminated, truncated))
                 if terminated or truncated:
                     break
             if ep is not None:
                 ep.finish()
-        return steps
+            return kept
 
-    def bare(env: Any, k: int) -> int:
-        return loop(env, 0)
+        def end(self) -> None:
+            pass
 
-    def demokit(backend: str, env: Any, k: int) -> int:
-        path = tmp / (f"hopper-{k}.h5" if backend == "hdf5" else f"hopper-{k}")
-        with open_writer(path, TASK, backend=backend) as w:
-            return loop(env, 0, w)
+    class Demokit(Way):
+        def __init__(self, backend: str) -> None:
+            super().__init__()
+            self.path = tmp / ("hopper.h5" if backend == "hdf5" else "hopper")
+            self.backend = backend
 
-    def minari_collector(env: Any, k: int) -> int:
-        """The loop under Minari's ``DataCollector``, then ``create_dataset``."""
-        from minari import DataCollector
+        def start(self) -> None:
+            self.writer: Any = open_writer(self.path, TASK, backend=self.backend)
 
-        os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari-collector-{k}")
-        collector = DataCollector(env)
-        steps = loop(collector, 0)
-        collector.create_dataset(
-            dataset_id=f"bench/hopper-{k}-v0",
-            eval_env=env.spec,
-            algorithm_name="random",
-            description="random actions",
-        )
-        return steps
+        def episode(self, k: int) -> None:
+            self.run(env, k, self.writer)
 
-    def minari_buffers(env: Any, k: int) -> int:
-        """The loop keeping each episode in lists, then Minari writing them all."""
-        from minari import create_dataset_from_buffers
-        from minari.data_collector import EpisodeBuffer
+        def end(self) -> None:
+            self.writer.close()
 
-        os.environ["MINARI_DATASETS_PATH"] = str(tmp / f"minari-buffers-{k}")
-        buffers = []
-        steps = 0
-        env.action_space.seed(0)
-        for e in range(episodes):
-            obs, _ = env.reset(seed=e)
-            observations, actions, rewards, terms, truncs = [obs], [], [], [], []
-            while True:
-                action = env.action_space.sample()
-                obs, reward, terminated, truncated, _ = env.step(action)
-                steps += 1
-                observations.append(obs)
-                actions.append(action)
-                rewards.append(reward)
-                terms.append(terminated)
-                truncs.append(truncated)
-                if terminated or truncated:
-                    break
-            buffers.append(
+    class Floor(Demokit):
+        def start(self) -> None:
+            self.writer = FloorWriter(tmp / "hopper-floor")
+
+    class Collector(Way):
+        """Minari's ``DataCollector`` around the env, then ``create_dataset``."""
+
+        def start(self) -> None:
+            os.environ["MINARI_DATASETS_PATH"] = str(tmp / "minari-collector")
+            self.collector = DataCollector(env)
+
+        def episode(self, k: int) -> None:
+            self.run(self.collector, k)
+
+        def end(self) -> None:
+            self.collector.create_dataset(
+                dataset_id="bench/hopper-collector-v0",
+                eval_env=env.spec,
+                algorithm_name="random",
+                description="random actions",
+            )
+
+    class Buffers(Way):
+        """Each episode kept in lists, then Minari's ``create_dataset_from_buffers``."""
+
+        def start(self) -> None:
+            os.environ["MINARI_DATASETS_PATH"] = str(tmp / "minari-buffers")
+            self.buffers: list[Any] = []
+
+        def episode(self, k: int) -> None:
+            first, *steps = self.run(env, k, keep=True)
+            actions, observations, rewards, terms, truncs = zip(*steps, strict=True)
+            self.buffers.append(
                 EpisodeBuffer(
-                    seed=e,
-                    observations=np.asarray(observations),
+                    seed=k,
+                    observations=np.asarray([first, *observations]),
                     actions=np.asarray(actions),
                     rewards=np.asarray(rewards, np.float64),
                     terminations=np.asarray(terms, bool),
@@ -218,50 +335,78 @@ def hopper_case(tmp: Path, episodes: int, rounds: int) -> dict[str, Any]:
                     infos={},
                 )
             )
-        create_dataset_from_buffers(
-            f"bench/hopper-{k}-v0",
-            buffers,
-            env=env.spec,
-            eval_env=env.spec,
-            algorithm_name="random",
-            description="random actions",
-        )
-        return steps
 
-    names = ("bare", "mcap", "hdf5", "minari_collector", "minari_buffers")
-    times: dict[str, list[float]] = {name: [] for name in names}
-    steps = 0
-    env = gym.make("Hopper-v5")  # made once: its start-up is no part of writing
+        def end(self) -> None:
+            create_dataset_from_buffers(
+                "bench/hopper-buffers-v0",
+                self.buffers,
+                env=env.spec,
+                eval_env=env.spec,
+                algorithm_name="random",
+                description="random actions",
+            )
+
+    ways: dict[str, Way] = {
+        "bare": Way(),
+        "mcap": Demokit("mcap"),
+        "hdf5": Demokit("hdf5"),
+        "floor": Floor("floor"),
+        "minari_collector": Collector(),
+        "minari_buffers": Buffers(),
+    }
+    names = list(ways)
+    spent = dict.fromkeys(names, 0.0)
+    by_block: dict[str, list[float]] = {name: [] for name in names}
+    clock = time.perf_counter
+    order = np.random.default_rng(1)
     try:
-        for k in range(rounds):
-            for name in times:
-                t = time.perf_counter()
-                if name == "bare":
-                    steps = bare(env, k)
-                elif name == "minari_collector":
-                    minari_collector(env, k)
-                elif name == "minari_buffers":
-                    minari_buffers(env, k)
-                else:
-                    demokit(name, env, k)
-                times[name].append(time.perf_counter() - t)
+        for k in range(10):  # the env warmed up first: its cold start is no way's cost
+            Way().episode(k)
+        for name in names:
+            t = clock()
+            ways[name].start()
+            spent[name] += clock() - t
+        for first in range(0, episodes, block):
+            for i in order.permutation(len(names)):
+                name = names[i]
+                way = ways[name]
+                t = clock()
+                for k in range(first, min(episodes, first + block)):
+                    way.episode(k)
+                took = clock() - t
+                spent[name] += took
+                by_block[name].append(took)
+        for name in names:
+            t = clock()
+            ways[name].end()
+            spent[name] += clock() - t
     finally:
         env.close()
-    median = {name: statistics.median(v) for name, v in times.items()}
+    steps = {name: way.steps for name, way in ways.items()}
+    assert len(set(steps.values())) == 1, steps  # every way ran the same episodes
     out: dict[str, Any] = {
         "episodes": episodes,
-        "steps_per_episode": round(steps / episodes, 1),
-        "rounds": rounds,
+        "steps_per_episode": round(steps["bare"] / episodes, 1),
+        "block": block,
     }
-    for name, t in median.items():
-        out[name] = {"s": round(t, 3), "ratio": round(median["bare"] / t, 3)}
-    for name in ("mcap", "hdf5"):
+    for name, t in spent.items():
+        out[name] = {"s": round(t, 3), "ratio": round(spent["bare"] / t, 3)}
+    # The steps alone, a quarter of the blocks at a time: how far the ratio moves.
+    quarters = np.array_split(np.arange(len(by_block["bare"])), 4)
+
+    def blocks(name: str, which: np.ndarray) -> float:
+        return sum(by_block[name][j] for j in which)
+
+    for name in ("mcap", "hdf5", "floor"):
         for other in ("minari_collector", "minari_buffers"):
-            vs = out[name]["ratio"] / out[other]["ratio"]
-            out[name][f"vs_{other}"] = round(vs, 2)
-        # Round by round (the two ran a few seconds apart): how much the median hides.
-        paired = [m / t for m, t in zip(times["minari_collector"], times[name], strict=True)]
-        out[name]["vs_minari_collector_by_round"] = [round(v, 2) for v in paired]
+            out[name][f"vs_{other}"] = round(spent[other] / spent[name], 2)
+        out[name]["vs_minari_collector_steps_by_quarter"] = [
+            round(
+                sum(by_block["minari_collector"][j] for j in q) / sum(by_block[name][j] for j in q),
+                2,
+            )
+            for q in quarters
+        ]
     return out
 
 
@@ -365,7 +510,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3000, help="episodes of the short case")
     parser.add_argument("--merge-episodes", type=int, default=300, help="episodes merged")
     parser.add_argument("--hopper-episodes", type=int, default=300)
-    parser.add_argument("--rounds", type=int, default=3, help="alternating Hopper and merge rounds")
+    parser.add_argument("--rounds", type=int, default=3, help="merge and phases rounds")
+    parser.add_argument(
+        "--block",
+        type=int,
+        default=10,
+        help="Hopper episodes a way runs before the next one's turn",
+    )
     parser.add_argument("--phase-episodes", type=int, default=200, help="episodes a phases round")
     parser.add_argument(
         "--cases",
@@ -386,7 +537,7 @@ def main() -> None:
         if "merge" in cases:
             results["merge"] = merge_case(tmp, args.episodes // 4, args.merge_episodes, args.rounds)
         if "hopper" in cases:
-            results["hopper"] = hopper_case(tmp, args.hopper_episodes, args.rounds)
+            results["hopper"] = hopper_case(tmp, args.hopper_episodes, args.block)
         if "phases" in cases:
             results["phases"] = phases_case(tmp, args.phase_episodes, args.rounds)
         results["load_average_1min"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
