@@ -11,7 +11,10 @@ Baselines measured in the same run on the same data: the bare libraries doing
 the least a store must do -- ``mcap.Writer.add_message`` of pre-packed step
 bytes (one message per step, zstd chunks), and ``h5py`` writing the
 pre-built arrays in one go (frames gzip-1 in 1-frame chunks). ``ratio`` is
-store/baseline; ``target`` is the goal in steps/s.
+store/baseline; ``target`` is the goal in steps/s. ``sha256_mb_per_s`` is the
+machine's SHA-256 speed on one thread: the store hashes every frame for the
+episode's checksum, so a 100.8 kB frame costs 100.8 kB at that speed, on
+whichever thread hashes it.
 
 Run: ``python benchmarks/bench_store_write.py [--steps 200000] [--frames 3000]``;
 prints one JSON object.
@@ -20,7 +23,9 @@ prints one JSON object.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import math
 import os
 import shutil
 import struct
@@ -135,6 +140,17 @@ def hdf5_baseline(path: Path, observations: np.ndarray, n: int) -> tuple[float, 
     return timed(run)
 
 
+def sha256_rate(megabytes: int = 64) -> int:
+    """MB/s of ``hashlib.sha256`` on one thread (the best of three)."""
+    data = np.random.default_rng(0).integers(0, 256, megabytes << 20, np.uint8).tobytes()
+    best = math.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        hashlib.sha256(data).digest()
+        best = min(best, time.perf_counter() - t)
+    return round(len(data) / best / 1e6)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=200_000, help="steps per low-dim case")
@@ -150,6 +166,9 @@ def main() -> None:
         "benchmark": "store_write",
         "cpu_count": os.cpu_count(),
         "load_average_1min": os.getloadavg()[0],
+        # Every array of an episode is hashed for its checksum; with frames this
+        # machine's SHA-256 speed bounds the write rate (one thread per array).
+        "sha256_mb_per_s": sha256_rate(),
     }
     tmp = Path(tempfile.mkdtemp(prefix="bench-store-"))
     try:
