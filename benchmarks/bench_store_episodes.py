@@ -17,8 +17,8 @@ Four measurements, in one run:
   Hopper-v5 (about 23 steps each), collected six ways: the bare env loop
   (``bare``), the loop writing to demokit (``mcap``, ``hdf5``), the loop
   writing with :class:`FloorWriter` (``floor``: the least any writer of one
-  file per episode does, nothing checked and nothing fsynced, so no backend
-  can come closer to 1.0), the loop under Minari's ``DataCollector`` with
+  file per episode does, as mcap does, with nothing checked and nothing
+  fsynced), the loop under Minari's ``DataCollector`` with
   ``create_dataset`` at the end (``minari_collector``, Minari's way to
   collect), and the loop keeping each episode in lists for
   ``create_dataset_from_buffers`` (``minari_buffers``, its fastest way to
@@ -146,8 +146,9 @@ class FloorWriter:
     checksum), a SHA-256 digest of each array and one over them, the steps laid
     out as fixed-size records, one CRC-32 and one zstd frame, one write of the
     file and one line appended to an index. Nothing is checked, there is no
-    MCAP summary, no lock and no fsync: no real writer can do less, so its
-    ratio bounds what any backend can reach on the machine.
+    MCAP summary, no lock and no fsync: a store that keeps each episode in a
+    file of its own cannot do less, so its ratio bounds what the mcap backend
+    can reach on the machine.
     """
 
     def __init__(self, path: Path, rows: int = 1024) -> None:
