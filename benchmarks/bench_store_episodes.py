@@ -529,6 +529,18 @@ def main() -> None:
     unknown = cases - {"short", "merge", "hopper", "phases"}
     if unknown:
         parser.error(f"unknown case(s) {sorted(unknown)}; choose from short, merge, hopper, phases")
+    for flag in (
+        "episodes",
+        "merge_episodes",
+        "hopper_episodes",
+        "rounds",
+        "phase_episodes",
+        "block",
+    ):
+        if getattr(args, flag) < 1:
+            parser.error(
+                f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}"
+            )
     load_before = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench-store-episodes-"))
     try:
