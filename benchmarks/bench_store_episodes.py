@@ -529,18 +529,11 @@ def main() -> None:
     unknown = cases - {"short", "merge", "hopper", "phases"}
     if unknown:
         parser.error(f"unknown case(s) {sorted(unknown)}; choose from short, merge, hopper, phases")
-    for flag in (
-        "episodes",
-        "merge_episodes",
-        "hopper_episodes",
-        "rounds",
-        "phase_episodes",
-        "block",
-    ):
-        if getattr(args, flag) < 1:
-            parser.error(
-                f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}"
-            )
+    counts = ("episodes", "merge_episodes", "hopper_episodes", "rounds", "phase_episodes", "block")
+    for name in counts:
+        value = getattr(args, name)
+        if value < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     load_before = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench-store-episodes-"))
     try:
