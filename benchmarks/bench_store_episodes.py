@@ -278,24 +278,21 @@ def hopper_case(tmp: Path, episodes: int, block: int) -> dict[str, Any]:
         def end(self) -> None:
             pass
 
-    class Demokit(Way):
-        def __init__(self, backend: str) -> None:
+    class Writing(Way):
+        """The loop writing each episode through ``make()``'s writer, closed at the end."""
+
+        def __init__(self, make: Any) -> None:
             super().__init__()
-            self.path = tmp / ("hopper.h5" if backend == "hdf5" else "hopper")
-            self.backend = backend
+            self.make = make
 
         def start(self) -> None:
-            self.writer: Any = open_writer(self.path, TASK, backend=self.backend)
+            self.writer = self.make()
 
         def episode(self, k: int) -> None:
             self.run(env, k, self.writer)
 
         def end(self) -> None:
             self.writer.close()
-
-    class Floor(Demokit):
-        def start(self) -> None:
-            self.writer = FloorWriter(tmp / "hopper-floor")
 
     class Collector(Way):
         """Minari's ``DataCollector`` around the env, then ``create_dataset``."""
@@ -349,9 +346,9 @@ def hopper_case(tmp: Path, episodes: int, block: int) -> dict[str, Any]:
 
     ways: dict[str, Way] = {
         "bare": Way(),
-        "mcap": Demokit("mcap"),
-        "hdf5": Demokit("hdf5"),
-        "floor": Floor("floor"),
+        "mcap": Writing(lambda: open_writer(tmp / "hopper", TASK, backend="mcap")),
+        "hdf5": Writing(lambda: open_writer(tmp / "hopper.h5", TASK, backend="hdf5")),
+        "floor": Writing(lambda: FloorWriter(tmp / "hopper-floor")),
         "minari_collector": Collector(),
         "minari_buffers": Buffers(),
     }

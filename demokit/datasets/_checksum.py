@@ -25,14 +25,14 @@ class ChecksumAccumulator:
         self._rows = dict.fromkeys(layout.specs, 0)
 
     def add(self, name: str, rows: np.ndarray) -> None:
-        self._hashers[name].update(np.ascontiguousarray(rows).data)  # no copy
-        self._rows[name] += len(rows)
+        """Hash the next ``rows`` of one array."""
+        self.add_batch({name: rows})
 
     def add_batch(self, batch: Mapping[str, np.ndarray]) -> None:
-        """:meth:`add` for each array of ``batch`` (name to rows)."""
+        """Hash the next rows of each array of ``batch`` (name to rows)."""
         hashers, counts = self._hashers, self._rows
         for name, rows in batch.items():
-            hashers[name].update(np.ascontiguousarray(rows).data)
+            hashers[name].update(np.ascontiguousarray(rows).data)  # no copy
             counts[name] += len(rows)
 
     def result(self, metadata: EpisodeMetadata) -> str:
