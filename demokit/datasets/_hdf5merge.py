@@ -14,7 +14,6 @@ import json
 import os
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -104,8 +103,7 @@ def append_sources(f: Any, sources: Sequence[Source]) -> None:
         k = len(new_ids)
         new_ids.append(src.info.episode_id)
         new_offsets.append(step_total)
-        row = src.info if groups else replace(src.info, location=f"index row {n_ep + k}")
-        new_infos.append(info_to_json(row))
+        new_infos.append(info_to_json(src.info, None if groups else f"index row {n_ep + k}"))
     if rows is not None:
         rows.flush()
     k = len(new_ids)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
+from json.encoder import encode_basestring_ascii
 from typing import Any
 
 from demokit.datasets.api import EpisodeInfo
@@ -41,13 +42,17 @@ def info_to_dict(info: EpisodeInfo) -> dict[str, Any]:
     }
 
 
-def info_to_json(info: EpisodeInfo) -> str:
-    """:func:`info_to_dict` as one line of JSON, built around the metadata's cached JSON."""
-    dumps = json.dumps
+def info_to_json(info: EpisodeInfo, location: str | None = None) -> str:
+    """:func:`info_to_dict` as one line of JSON, built around the metadata's cached JSON.
+
+    ``location`` replaces the row's own (a merge gives each episode its index row).
+    """
+    text = encode_basestring_ascii  # json.dumps of a str, without its per-call set-up
+    where = info.location if location is None else location
     return (
         f'{{"metadata":{info.metadata.to_json()},"length":{int(info.length)},'
         f'"proxy_return":{_number(info.proxy_return)},"true_return":{_number(info.true_return)},'
-        f'"checksum":{dumps(info.checksum)},"location":{dumps(info.location)}}}'
+        f'"checksum":{text(info.checksum)},"location":{text(where)}}}'
     )
 
 

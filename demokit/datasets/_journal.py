@@ -32,6 +32,7 @@ frame is interrupted (salvaged up to its last complete batch).
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
@@ -139,10 +140,9 @@ class JournalSink(EpisodeSink):
         start: dict[str, Any] = {
             "schema_version": SCHEMA_VERSION,
             "observation_spec": obs_spec.to_json(),
+            "metadata": metadata.plain(),  # (what a scan would read back)
         }
-        text = json.dumps(start)[:-1] + ', "metadata": ' + metadata.to_json() + "}"
-        start["metadata"] = metadata.plain()  # (what a scan would read back)
-        self._put(START, [text.encode()])
+        self._put(START, [_start_head(obs_spec), metadata.to_json().encode(), b"}"])
         self._put(OBS0, [np.ascontiguousarray(obs0).tobytes()])
         self.scan.start = start
         self.scan.obs0 = np.array(obs0, copy=True)
@@ -208,6 +208,13 @@ class JournalSink(EpisodeSink):
         self._segment.usable = False
         with contextlib.suppress(OSError):
             self._file.flush()
+
+
+@functools.lru_cache(maxsize=64)
+def _start_head(obs_spec: ArraySpec) -> bytes:
+    """A start frame's JSON up to its metadata, the same for every episode of a spec."""
+    head = {"schema_version": SCHEMA_VERSION, "observation_spec": obs_spec.to_json()}
+    return (json.dumps(head)[:-1] + ', "metadata": ').encode()
 
 
 def _deflate_rows(rows: np.ndarray, level: int) -> list[bytes]:

@@ -9,6 +9,7 @@ the first step; an hdf5 dataset holds one layout, an mcap file one per episode.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -51,8 +52,9 @@ class ArraySpec:
     dtype: np.dtype
     shape: tuple[int, ...]
 
-    @property
+    @functools.cached_property
     def row_bytes(self) -> int:
+        """Bytes of one row (computed once: merges and readers ask for it per batch)."""
         return int(self.dtype.itemsize * math.prod(self.shape))
 
     @property
