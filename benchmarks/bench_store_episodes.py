@@ -14,8 +14,10 @@ Four measurements, in one run:
   ``undo_kb``: what each merge saved in its undo file (the original bytes of the
   pages it changed before the file's old end).
 - ``hopper``: ``--hopper-episodes`` random-action episodes of gymnasium's
-  Hopper-v5 (about 23 steps each), collected six ways: the bare env loop
-  (``bare``), the loop writing to demokit (``mcap``, ``hdf5``), the loop
+  Hopper-v5 (about 23 steps each), collected seven ways: the bare env loop
+  (``bare``), the loop writing to demokit (``mcap``, ``hdf5``, and
+  ``mcap_twin``, a second mcap writer the same in every way, whose distance
+  from ``mcap`` is the comparison's own noise within a run), the loop
   writing with :class:`FloorWriter` (``floor``: the least any writer of one
   file per episode does, as mcap does, with nothing checked and nothing
   fsynced), the loop under Minari's ``DataCollector`` with
@@ -66,36 +68,123 @@ TASK = "demokit/bench-v0"
 STEPS = 20
 
 
-def write_short(path: Path, backend: str, first: int, count: int) -> tuple[float, float]:
-    """Stream ``count`` 20-step episodes; returns (seconds while open, seconds to close)."""
-    from demokit.datasets import EpisodeMetadata, open_writer
-
+def short_episode_arrays(first: int) -> tuple[np.ndarray, np.ndarray]:
+    """The observations (21 × 11) and actions (20 × 3) every short episode from ``first`` has."""
     rng = np.random.default_rng(first)
-    obs = rng.normal(size=(STEPS + 1, 11))
-    act = rng.uniform(-1, 1, (STEPS, 3))
-    w = open_writer(path, TASK, backend=backend)
-    t0 = time.perf_counter()
+    return rng.normal(size=(STEPS + 1, 11)), rng.uniform(-1, 1, (STEPS, 3))
+
+
+def stream_short(writer: Any, first: int, count: int, arrays: Any = None) -> None:
+    """Stream ``count`` 20-step episodes (ids from ``first``) into an open writer."""
+    from demokit.datasets import EpisodeMetadata
+
+    obs, act = short_episode_arrays(first) if arrays is None else arrays
     for e in range(first, first + count):
-        ep = w.begin_episode(EpisodeMetadata(f"ep-{e:06d}", TASK), obs[0])
+        ep = writer.begin_episode(EpisodeMetadata(f"ep-{e:06d}", TASK), obs[0])
         for t in range(STEPS):
             ep.step(act[t], obs[t + 1], 1.0, 0.5, False, t == STEPS - 1, channels={"x": float(t)})
         ep.finish()
+
+
+def write_short(path: Path, backend: str, first: int, count: int) -> tuple[float, float]:
+    """Stream ``count`` 20-step episodes; returns (seconds while open, seconds to close)."""
+    from demokit.datasets import open_writer
+
+    w = open_writer(path, TASK, backend=backend)
+    t0 = time.perf_counter()
+    stream_short(w, first, count)
     t1 = time.perf_counter()
     w.close()
     return t1 - t0, time.perf_counter() - t1
 
 
-def short_case(tmp: Path, episodes: int) -> dict[str, Any]:
+def minari_short(tmp: Path, episodes: int, name: str) -> float | None:
+    """Seconds Minari's ``create_dataset_from_buffers`` takes for the short episodes.
+
+    The buffers are built before the clock starts, so only Minari's writing is
+    timed (they have no channel: Minari stores the other seven arrays). ``None``
+    without the minari extra.
+    """
+    try:
+        import gymnasium as gym
+        from minari import create_dataset_from_buffers
+        from minari.data_collector import EpisodeBuffer
+    except ImportError:
+        return None
+    obs, act = short_episode_arrays(0)
+    buffers = [
+        EpisodeBuffer(
+            seed=e,
+            observations=obs.copy(),
+            actions=act.astype(np.float32),
+            rewards=np.ones(STEPS),
+            terminations=np.zeros(STEPS, bool),
+            truncations=np.arange(STEPS) == STEPS - 1,
+            infos={},
+        )
+        for e in range(episodes)
+    ]
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp / "minari-short")
+    spaces = {
+        "observation_space": gym.spaces.Box(-np.inf, np.inf, (11,), np.float64),
+        "action_space": gym.spaces.Box(-1.0, 1.0, (3,), np.float32),
+    }
+    t = time.perf_counter()
+    create_dataset_from_buffers(
+        f"bench/short-{name}-v0", buffers, algorithm_name="none", description="short", **spaces
+    )
+    return time.perf_counter() - t
+
+
+def short_case(tmp: Path, episodes: int, block: int = 100) -> dict[str, Any]:
+    """The short episodes into both backends, taking turns; Minari's writing as the baseline.
+
+    Both writers stay open and take turns ``block`` episodes at a time, in a new
+    order each turn (the machine's drift falls on both alike), then each is
+    closed. Minari's ``create_dataset_from_buffers`` of as many episodes runs
+    just before and just after, in the same run: its mean is the baseline,
+    ``vs_minari`` its ms an episode over a backend's in all (the issue's
+    target, at most 1 ms an hdf5 episode, was set against Minari's 1.3).
+    """
+    from demokit.datasets import open_writer
+
+    minari_short(tmp, 2, "warm")  # its first call imports and sets up what the others reuse
+    before = minari_short(tmp, episodes, "before")
+    paths = {"mcap": tmp / "short", "hdf5": tmp / "short.h5"}
+    writers = {b: open_writer(p, TASK, backend=b) for b, p in paths.items()}
+    arrays = short_episode_arrays(0)
+    spent = dict.fromkeys(writers, 0.0)
+    order = np.random.default_rng(2)
+    names = list(writers)
+    for first in range(0, episodes, block):
+        for i in order.permutation(len(names)):
+            t = time.perf_counter()
+            stream_short(writers[names[i]], first, min(block, episodes - first), arrays)
+            spent[names[i]] += time.perf_counter() - t
+    closing = {}
+    for name, w in writers.items():
+        t = time.perf_counter()
+        w.close()
+        closing[name] = time.perf_counter() - t
+    after = minari_short(tmp, episodes, "after")
     out: dict[str, Any] = {}
-    for backend in ("mcap", "hdf5"):
-        path = tmp / ("short.h5" if backend == "hdf5" else "short")
-        open_s, close_s = write_short(path, backend, 0, episodes)
-        out[backend] = {
-            "episodes": episodes,
-            "ms_per_episode_open": round(1e3 * open_s / episodes, 3),
-            "close_s": round(close_s, 3),
-            "ms_per_episode_in_all": round(1e3 * (open_s + close_s) / episodes, 3),
+    baseline = None
+    if before is not None and after is not None:
+        baseline = 1e3 * (before + after) / 2 / episodes
+        out["minari_ms_per_episode"] = {
+            "before": round(1e3 * before / episodes, 3),
+            "after": round(1e3 * after / episodes, 3),
         }
+    for name in names:
+        in_all = 1e3 * (spent[name] + closing[name]) / episodes
+        out[name] = {
+            "episodes": episodes,
+            "ms_per_episode_open": round(1e3 * spent[name] / episodes, 3),
+            "close_s": round(closing[name], 3),
+            "ms_per_episode_in_all": round(in_all, 3),
+        }
+        if baseline is not None:
+            out[name]["vs_minari"] = round(baseline / in_all, 2)
     return out
 
 
@@ -348,6 +437,9 @@ def hopper_case(tmp: Path, episodes: int, block: int) -> dict[str, Any]:
         "bare": Way(),
         "mcap": Writing(lambda: open_writer(tmp / "hopper", TASK, backend="mcap")),
         "hdf5": Writing(lambda: open_writer(tmp / "hopper.h5", TASK, backend="hdf5")),
+        # The same as "mcap" in every way: how far apart the two come out is the
+        # comparison's own noise within a run.
+        "mcap_twin": Writing(lambda: open_writer(tmp / "hopper-twin", TASK, backend="mcap")),
         "floor": Writing(lambda: FloorWriter(tmp / "hopper-floor")),
         "minari_collector": Collector(),
         "minari_buffers": Buffers(),
@@ -395,7 +487,7 @@ def hopper_case(tmp: Path, episodes: int, block: int) -> dict[str, Any]:
     def blocks(name: str, which: np.ndarray) -> float:
         return sum(by_block[name][j] for j in which)
 
-    for name in ("mcap", "hdf5", "floor"):
+    for name in ("mcap", "mcap_twin", "hdf5", "floor"):
         for other in ("minari_collector", "minari_buffers"):
             out[name][f"vs_{other}"] = round(spent[other] / spent[name], 2)
         out[name]["vs_minari_collector_steps_by_quarter"] = [
