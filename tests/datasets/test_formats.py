@@ -292,3 +292,40 @@ def test_hdf5_merge_changes_a_bounded_part_of_the_file(
     assert max(undone[1:]) <= undone[1] + 4, undone  # pages of original bytes changed
     with open_dataset(path) as ds:
         assert len(ds) == 240 and ds.verify().ok
+
+
+@pytest.mark.parametrize(
+    "location", ["ep-1.mcap", 'odd "name"\\ é ✓', ""], ids=["plain", "escaped", "empty"]
+)
+def test_index_row_json_is_what_json_writes_of_it(location: str) -> None:
+    from demokit.datasets._index import info_from_dict, info_to_dict, info_to_json
+    from demokit.datasets.api import EpisodeInfo
+    from demokit.datasets.schema import EpisodeMetadata
+
+    meta = EpisodeMetadata("ep-1", TASK, extra={"note": 'a "quoted" ✓'})
+    info = EpisodeInfo(meta, 20, 1.5, float("nan"), "ab" * 32, location)
+    text = info_to_json(info)
+    assert text == json.dumps(info_to_dict(info), separators=(",", ":"))
+    back = info_from_dict(json.loads(text))
+    assert (back.metadata, back.location, back.checksum) == (meta, location, info.checksum)
+    # A merge renames the row without copying it.
+    moved = json.loads(info_to_json(info, location="index row 7"))
+    assert moved["location"] == "index row 7" and moved["checksum"] == info.checksum
+
+
+def test_journal_start_frame_reads_back_for_every_episode(tmp_path: Path) -> None:
+    path = tmp_path / "d.h5"
+    episodes = [make_episode(f"ep-{i}", length=3 + i, seed=i) for i in range(3)]
+    w = open_writer(path, TASK, backend="hdf5")
+    for ep in episodes:
+        stream_episode(w, ep)
+    from demokit.datasets._journal import scan_journal
+
+    (segment,) = sorted((hdf5_backend.journal_dir(path)).glob("*.jrnl"))
+    starts = [scan.start for scan in scan_journal(segment)]
+    w.close()
+    assert [s["metadata"]["episode_id"] for s in starts] == ["ep-0", "ep-1", "ep-2"]
+    assert all(s["observation_spec"] == starts[0]["observation_spec"] for s in starts)
+    with open_dataset(path) as ds:
+        for ep in episodes:
+            assert_episodes_equal(ds.load_episode(ep.episode_id), ep)
