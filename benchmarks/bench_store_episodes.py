@@ -102,8 +102,9 @@ def minari_short(tmp: Path, episodes: int, name: str) -> float | None:
     """Seconds Minari's ``create_dataset_from_buffers`` takes for the short episodes.
 
     The buffers are built before the clock starts, so only Minari's writing is
-    timed (they have no channel: Minari stores the other seven arrays). ``None``
-    without the minari extra.
+    timed. Its episodes hold five arrays (observations, actions, one reward,
+    terminations, truncations) to demokit's eight (two rewards, timestamps and
+    a channel besides). ``None`` without the minari extra.
     """
     try:
         import gymnasium as gym
