@@ -483,7 +483,8 @@ def hopper_case(tmp: Path, episodes: int, block: int) -> dict[str, Any]:
     for name, t in spent.items():
         out[name] = {"s": round(t, 3), "ratio": round(spent["bare"] / t, 3)}
     # The steps alone, a quarter of the blocks at a time: how far the ratio moves.
-    quarters = np.array_split(np.arange(len(by_block["bare"])), 4)
+    turns = len(by_block["bare"])
+    quarters = np.array_split(np.arange(turns), min(4, turns))  # (none empty in a short run)
 
     def blocks(name: str, which: np.ndarray) -> float:
         return sum(by_block[name][j] for j in which)
@@ -492,11 +493,7 @@ def hopper_case(tmp: Path, episodes: int, block: int) -> dict[str, Any]:
         for other in ("minari_collector", "minari_buffers"):
             out[name][f"vs_{other}"] = round(spent[other] / spent[name], 2)
         out[name]["vs_minari_collector_steps_by_quarter"] = [
-            round(
-                sum(by_block["minari_collector"][j] for j in q) / sum(by_block[name][j] for j in q),
-                2,
-            )
-            for q in quarters
+            round(blocks("minari_collector", q) / blocks(name, q), 2) for q in quarters
         ]
     return out
 
