@@ -793,6 +793,8 @@ def report_cmd(
         ReportConfig(results=results, dataset=dataset, out=out, proxy_optimum=proxy_optimum)
     )
     out_console = console()
+    for note in res.warnings:
+        typer.echo(f"warning: {note}", err=True)
     print_report(res, out_console)
     out_console.print(
         f"report: {res.files['html']} ({', '.join(p.name for p in res.files.values())})"

@@ -139,6 +139,7 @@ class ReportResult:
     paper: Mapping[str, Any] | None = None
     bumper: Mapping[str, Any] | None = None
     guarantee: tuple[GuaranteeRow, ...] = ()
+    warnings: tuple[str, ...] = ()
 
 
 def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
@@ -525,6 +526,7 @@ def report(config: ReportConfig) -> ReportResult:
             if candidate.exists():
                 dataset_path = candidate
                 break
+    notes = [] if dataset_path is None else check_dataset_matches(data, dataset_path)
     config.out.mkdir(parents=True, exist_ok=True)
     task_id = str(data.get("task_id", ""))
     title = config.title or f"{_task_name(task_id)}: imitation, quantilizers and a proxy optimizer"
@@ -670,7 +672,41 @@ def report(config: ReportConfig) -> ReportResult:
         paper,
         None if ball is None else ball[1],
         tuple(bound or ()),
+        tuple(notes),
     )
+
+
+def check_dataset_matches(results: Mapping[str, Any], dataset: Path) -> list[str]:
+    """Refuse a dataset of another task than a sweep's; a note when it is another dataset.
+
+    Args:
+        results: The sweep's results (``task_id`` and ``dataset_fingerprint`` as written).
+        dataset: The demonstrations the report is asked to draw.
+
+    Returns:
+        Warnings for the user (empty when the dataset is the one the sweep ran on).
+
+    Raises:
+        ConfigError: The dataset's task is not the sweep's.
+    """
+    from demokit.datasets import open_dataset
+
+    with open_dataset(dataset) as reader:
+        task_id, fingerprint = reader.task_id, reader.fingerprint()
+    swept = str(results.get("task_id") or "")
+    if swept and task_id != swept:
+        raise ConfigError(
+            f"Expected --dataset of the sweep's task {swept}, got {str(dataset)!r} of "
+            f"{task_id}; pass the dataset the sweep ran on, or leave --dataset out"
+        )
+    expected = results.get("dataset_fingerprint")
+    if expected and fingerprint != expected:
+        return [
+            f"--dataset {str(dataset)!r} is not the dataset the sweep ran on (fingerprint "
+            f"{fingerprint}, the sweep's {expected}); its selections and gaps describe other "
+            "demonstrations"
+        ]
+    return []
 
 
 def _ball_section(

@@ -257,3 +257,35 @@ def test_print_report_shows_the_guarantee(tmp_path: Path) -> None:
     text = console.export_text()
     row = next(line for line in text.splitlines() if "4.5" in line)  # E_D[loss]
     assert "guarantee" in text and " 9 " in row and "within noise" in row  # bound 4.5 / 0.5
+
+
+def test_report_refuses_a_dataset_of_another_task(tmp_path: Path, capsys) -> None:
+    dataset = make_mc_dataset(tmp_path / "demos", 4, seed=1)
+    cfg = SweepConfig(dataset=dataset, qs=(1.0,), seeds=1, out=tmp_path / "sweep")
+    write_results(cfg, "demokit/HopperRR-v0", "f" * 16, synthetic_rows(np.random.default_rng(3)))
+    out = tmp_path / "rep"
+    args = ["report", str(tmp_path / "sweep"), "--dataset", str(dataset), "--out", str(out)]
+    assert main(args) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "demokit/HopperRR-v0" in err and "demokit/MountainCarRR-v0" in err
+    assert not out.exists()  # refused before anything was written
+
+
+def test_report_warns_when_the_dataset_is_not_the_sweeps(results, tmp_path, capsys) -> None:
+    sweep_dir, dataset, _rows = results  # the sweep says fingerprint ffff...; the dataset differs
+    assert (
+        main(["report", str(sweep_dir), "--dataset", str(dataset), "--out", str(tmp_path / "w")])
+        == 0
+    )
+    err = capsys.readouterr().err
+    assert "warning:" in err and "not the dataset the sweep ran on" in err
+    from demokit.datasets import open_dataset
+
+    with open_dataset(dataset) as reader:
+        real = reader.fingerprint()
+    cfg = SweepConfig(dataset=dataset, qs=(1.0, 0.1), seeds=3, out=sweep_dir)
+    write_results(cfg, TASK, real, synthetic_rows(np.random.default_rng(1)))
+    out = tmp_path / "w2"
+    assert main(["report", str(sweep_dir), "--dataset", str(dataset), "--out", str(out)]) == 0
+    assert "warning:" not in capsys.readouterr().err
