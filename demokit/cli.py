@@ -284,7 +284,13 @@ def record_cmd(
             help="Target frame rate (0 = uncapped).", show_default="the task's; scripted: uncapped"
         ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the first episode (then seed+1, ...).")] = 0,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            help="Seed of the first episode (then seed+1, ...).",
+            show_default="one above the dataset's highest; 0 for a new dataset",
+        ),
+    ] = None,
     fmt: Annotated[
         str | None, typer.Option("--format", help="mcap or hdf5.", show_default="from the path")
     ] = None,

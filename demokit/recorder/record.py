@@ -12,6 +12,8 @@ True
 
 from __future__ import annotations
 
+import dataclasses
+
 import getpass
 import os
 from collections.abc import Mapping
@@ -48,7 +50,9 @@ class RecordConfig:
         fps: Target frame rate; ``None`` = the task's default for human play
             and uncapped for scripted; ``0`` = uncapped.
         seed: Episode ``i`` of the session is reset with seed ``seed + i``; the
-            scripted demonstrator's noise is seeded with it too.
+            scripted demonstrator's noise is seeded with it too. ``None`` = one
+            above the highest seed already in the dataset (0 for a new one), so
+            an appended session never repeats an earlier episode's start state.
         format: ``"mcap"`` or ``"hdf5"``; ``None`` = from the path's suffix.
         keymap: A TOML or JSON file overriding the default key bindings.
         skill: Scripted demonstrator skill in ``[0, 1]``; 1 is the noise-free,
@@ -72,7 +76,7 @@ class RecordConfig:
     operator: str | None = None
     agent: str = "human"
     fps: float | None = None
-    seed: int = 0
+    seed: int | None = None
     format: str | None = None
     keymap: str | Path | None = None
     skill: float = 0.7
@@ -81,6 +85,13 @@ class RecordConfig:
     countdown: float | None = None
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
+
+    def first_seed(self) -> int:
+        """The reset seed of the session's first episode (``seed``; 0 when unset).
+
+        :func:`record` sets an unset ``seed`` from the dataset before it starts.
+        """
+        return 0 if self.seed is None else int(self.seed)
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
@@ -250,7 +261,7 @@ def human_session(
         keymap,
         task_name=config.spec.name,
         episodes=int(config.episodes),
-        seed_of=lambda i: int(config.seed) + i,
+        seed_of=lambda i: config.first_seed() + i,
         fps=config.resolved_fps(),
         on_quit=config.on_quit,
         countdown=config.resolved_countdown(),
@@ -320,6 +331,8 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
     from demokit.envs import make_task
 
     check_output(config.out_path(), "--out")
+    if config.seed is None:
+        config = dataclasses.replace(config, seed=first_free_seed(config.out_path()))
     if config.agent == "human":  # a bad keymap or no display fails before anything is opened
         from demokit.recorder.session import check_display
 
@@ -336,7 +349,7 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
             if config.agent == "scripted":
                 from demokit.recorder.scripted import make_demonstrator, run_scripted
 
-                demonstrator = make_demonstrator(config.spec.id, config.skill, config.seed)
+                demonstrator = make_demonstrator(config.spec.id, config.skill, config.first_seed())
                 fields = episode_fields(config, None, demonstrator.name)
                 stream = EpisodeStream(env, writer, fields)
                 return run_scripted(stream, demonstrator, config, config.resolved_fps())
@@ -351,6 +364,24 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
         env.close()
         if summary is not None and opened:
             _fill_summary(summary, config, stream)
+
+
+def first_free_seed(path: Path) -> int:
+    """One above the highest reset seed stored in the dataset at ``path``; 0 if none.
+
+    A dataset that cannot be read here is left to the writer, which says why.
+    """
+    from demokit.datasets import open_dataset
+    from demokit.errors import DemokitError
+
+    if not path.exists():
+        return 0
+    try:
+        with open_dataset(path) as ds:
+            seeds = [i.metadata.seed for i in ds.episodes if i.metadata.seed is not None]
+    except (DemokitError, OSError):
+        return 0
+    return max(seeds) + 1 if seeds else 0
 
 
 def _fill_summary(

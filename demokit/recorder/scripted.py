@@ -314,7 +314,7 @@ def choice_of(task_id: str, action: Any) -> ActionChoice:
 def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: float | None) -> list:
     """Play and store ``config.episodes`` episodes with ``demonstrator`` (no window).
 
-    Episode ``i`` is reset with seed ``config.seed + i``. With ``fps`` the loop is
+    Episode ``i`` is reset with seed ``config.first_seed() + i``. With ``fps`` the loop is
     paced like a person's; otherwise it runs as fast as the task allows.
     """
     from demokit.recorder.clock import FrameClock
@@ -325,7 +325,7 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
     progress = _progress(config.progress, int(config.episodes), demonstrator.name)
     try:
         for i in range(int(config.episodes)):
-            obs = stream.begin(int(config.seed) + i, extra={"episode_in_session": i})
+            obs = stream.begin(config.first_seed() + i, extra={"episode_in_session": i})
             demonstrator.reset(obs, stream.info)
             done = False
             while not done:

@@ -303,3 +303,21 @@ def test_sigterm_prints_the_session_summary(tmp_path: Path, agent: str) -> None:
     assert n >= 1 and complete == n
     assert line.startswith(f"session interrupted: {n} episodes kept ({n} complete, {40 * n} steps)")
     assert line.endswith(f"; {n} episodes in {out} (mcap)")
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
+def test_appending_continues_from_the_datasets_unused_seeds(
+    tmp_path: Path, fmt: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / ("dup.h5" if fmt == "hdf5" else "dup")
+    args = ["record", "mountaincar-rr", "--agent", "scripted", "--episodes", "3"]
+    args += ["--max-steps", "20", "--out", str(out)]
+    assert main(args) == 0
+    assert main(args) == 0  # the same command again appends new start states
+    assert main([*args, "--seed", "40"]) == 0  # an explicit seed is used as given
+    capsys.readouterr()
+    with open_dataset(out) as ds:
+        episodes = [ds.load_episode(eid) for eid in ds.episode_ids]
+    assert [ep.metadata.seed for ep in episodes] == [0, 1, 2, 3, 4, 5, 40, 41, 42]
+    starts = {ep.observations[0].tobytes() for ep in episodes[:6]}
+    assert len(starts) == 6  # no episode of the second session repeats one of the first
