@@ -13,7 +13,6 @@ True
 from __future__ import annotations
 
 import dataclasses
-
 import getpass
 import os
 from collections.abc import Mapping
