@@ -908,8 +908,7 @@ def optimum_cmd(
 
         typer.echo(json.dumps(d, indent=1))
         return
-    from rich.table import Table
-
+    from demokit._tables import Table
     from demokit.training.report import console
 
     t = Table(title=f"proxy optimum of {d['task']} ({grid}x{grid} grid, {d['horizon']} steps)")

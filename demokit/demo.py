@@ -308,7 +308,7 @@ def dataset_stats(dataset: Path) -> dict[str, Any]:
 
 def skill_table(stats: Mapping[str, Any]) -> Any:
     """Mean returns per scripted skill level, as a :class:`rich.table.Table`."""
-    from rich.table import Table
+    from demokit._tables import Table
 
     t = Table(title="mean returns per demonstrator skill")
     for col in ("skill", "episodes", "proxy return U", "true return U*"):

@@ -279,7 +279,7 @@ def cost_breakdown(
 
 def cost_table(timing: Mapping[str, Any], computed: set[str]) -> Any:
     """The breakdown of :func:`cost_breakdown` as a :class:`rich.table.Table`."""
-    from rich.table import Table
+    from demokit._tables import Table
 
     t = Table(title="where the time went (cell seconds summed over the sweep's workers)")
     for col in ("stage", "cells", "seconds"):

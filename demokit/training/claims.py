@@ -222,12 +222,12 @@ def claims_markdown(claims: Sequence[Claim]) -> str:
 
 def claims_table(claims: Sequence[Claim]) -> Any:
     """The claims as a :class:`rich.table.Table`."""
-    from rich.table import Table
+    from demokit._tables import Table
 
     t = Table(title=f"the paper's claims (real: more than {Z:g} s.e. from zero)")
     t.add_column("claim", ratio=3)
     t.add_column("evidence", ratio=4)
-    t.add_column("verdict", no_wrap=True)
+    t.add_column("verdict")
     for c in claims:
         t.add_row(c.text, c.evidence, c.verdict)
     return t

@@ -465,7 +465,7 @@ def results_table(results: Sequence[EvalResult]) -> Any:
     better), as in sweeps and reports. For a cloned policy, ``gap`` is its
     cloning gap: its mean proxy and true return minus its selection's.
     """
-    from rich.table import Table
+    from demokit._tables import Table
 
     gaps = [r.cloning_gap for r in results]
     bumper = any("bumper_fraction" in r.aggregates for r in results)

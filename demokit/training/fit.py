@@ -763,7 +763,7 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     It fits 80 columns; the policy files are named by q (``<prefix>-q<q>.pt``) and
     listed by the caller.
     """
-    from rich.table import Table
+    from demokit._tables import Table
 
     table = Table(title="fitted policies: the selection's size, threshold and mean returns")
     for col in ("q", "kept/N", "threshold", "proxy U", "true U*", "val loss", "updates"):

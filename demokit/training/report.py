@@ -394,7 +394,7 @@ def comparison_table(
     paper: Mapping[str, Any] | None = None,
 ) -> Any:
     """The comparison as a :class:`rich.table.Table`, for the terminal."""
-    from rich.table import Table
+    from demokit._tables import Table
 
     t = Table(
         title="true return U*, proxy return U, implicit loss −I = U − U* (mean ± s.e.m. over seeds)"
@@ -416,7 +416,7 @@ def comparison_table(
 
 def exact_table(rows: Sequence[ExactRow]) -> Any:
     """Exact and cloned quantilizers side by side, with the cloning gap (terminal)."""
-    from rich.table import Table
+    from demokit._tables import Table
 
     t = Table(title="exact q-quantilizer (Definition 3 over the demonstrations) vs cloned")
     for head in ("q", "kept", "exact U", "exact U*", "cloned U", "cloned U*", "gap U", "gap U*"):
@@ -438,7 +438,7 @@ def exact_table(rows: Sequence[ExactRow]) -> Any:
 
 def guarantee_table(rows: Sequence[GuaranteeRow]) -> Any:
     """The quantilizer's bound per q against the cloned policies (terminal)."""
-    from rich.table import Table
+    from demokit._tables import Table
 
     t = Table(title="the quantilizer's guarantee E_Q[loss] <= E_D[loss] / q (loss −I >= 0)")
     for head in ("q", "E_D[loss]", "bound", "exact E_Q[loss]", "cloned loss", "verdict"):

@@ -170,7 +170,7 @@ def ball_counts_in_region(counts: np.ndarray) -> int:
 
 def bumper_table(section: Mapping[str, Any]) -> Any:
     """The bumper fractions of a report's section (:func:`ball_section`) as a rich table."""
-    from rich.table import Table
+    from demokit._tables import Table
 
     t = Table(title="the bumper trap: share of steps with the ball between the upper-right bumpers")
     for head in ("who", "over", "bumper fraction"):

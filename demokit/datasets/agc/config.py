@@ -282,7 +282,7 @@ class ImportReport:
     def table(self, all_rows: bool = False) -> Any:
         """A :class:`rich.table.Table` of the trajectories (by default: not imported ones,
         plus a count of the imported)."""
-        from rich.table import Table
+        from demokit._tables import Table
 
         table = Table(title=self.summary(), title_justify="left")
         for col in ("trajectory", "status", "frames", "why", "where"):
