@@ -15,8 +15,11 @@ On one task (Mountain Car-RR by default, Hopper-RR, or Video Pinball-RR) it
 5. prints the comparison, the exact quantilizers beside the cloned ones, the
    paper's claims with their verdicts, and where the report is.
 
-Every stage resumes: run it again and the recorded dataset and the finished
-sweep cells are reused (delete the output folder to start over).
+Each task writes into its own folder, ``OUT/<task>/`` (``<task>-demos``,
+``sweep``, ``report``), so the demos of different tasks never overwrite each other.
+Every stage resumes: run it again, after any other task's demo or not, and
+the recorded dataset and the finished sweep cells are reused (delete the
+task's folder to start over).
 """
 
 from __future__ import annotations
@@ -144,7 +147,7 @@ def run_demo(
 
     Args:
         task: ``mountaincar-rr``, ``hopper-rr`` or ``pinball-rr`` (any task name).
-        out: Output folder (dataset, sweep, report).
+        out: Output folder; the task's dataset, sweep and report go into ``out/<task>/``.
         workers: Parallel sweep workers (``None``: one per CPU).
         plan: Replaces the task's :data:`PLANS` entry (smaller runs, tests).
 
@@ -162,6 +165,7 @@ def run_demo(
 
     console = make_console()
     check_output(out, "--out", folder=True)
+    out = out / short
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     dataset = out / f"{short}-demos"

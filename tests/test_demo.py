@@ -41,10 +41,27 @@ def test_demo_records_sweeps_reports_and_resumes(tmp_path: Path, capsys) -> None
     assert set(first["stats"]["per_skill"]) == {"0.3", "1"}
     assert [r["cell"] for r in first["rows"]] == ["q1-s0", "q0.5-s0", "sarsa-s0"]
     for name in ("comparison.png", "demonstrations.png", "table.md", "index.html"):
-        assert (tmp_path / "report" / name).is_file()
+        assert (tmp_path / "mountaincar-rr" / "report" / name).is_file()
     printed = capsys.readouterr().out
     assert "imitation" in printed and "SARSA" in printed and "index.html" in printed
     assert "the paper's claims" in printed and "exact q-quantilizer" in printed
+    # another task's demo into the same folder leaves this one's alone
+    hopper = DemoPlan(
+        task="hopper-rr",
+        skills=(1.0,),
+        episodes_per_skill=2,
+        qs=(1.0,),
+        seeds=1,
+        eval_episodes=1,
+        baseline_steps=64,
+        fit_options={"steps": 5},
+        max_steps=20,
+        baseline_options={"n_steps": 32, "batch_size": 32},
+    )
+    other = run_demo("hopper-rr", tmp_path, workers=1, plan=hopper)
+    assert (tmp_path / "hopper-rr" / "report" / "index.html").is_file()
+    assert other["report"]["html"] != first["report"]["html"]
+    capsys.readouterr()
     again = run_demo("mountaincar-rr", tmp_path, workers=1, plan=plan)
     assert again["stats"]["episodes"] == 8  # nothing recorded twice
     assert "0 cells computed, 3 reused" in capsys.readouterr().out

@@ -46,7 +46,7 @@ def test_pinball_demo_reports_bumper_fractions_ball_maps_and_the_guarantee(
     for r in out["rows"]:  # every policy played a game of the recorded length
         assert r["length_mean"] == (frames if r["method"] == "quantilizer" else frames // 4)
         assert 0.0 <= r["bumper_fraction_mean"] <= 1.0
-    report = tmp_path / "report"
+    report = tmp_path / "pinball-rr" / "report"
     assert (report / "ball_map.png").is_file()
     summary = json.loads((report / "summary.json").read_text())
     labels = [e["label"] for e in summary["bumper_trap"]["bumper_fraction"]]
