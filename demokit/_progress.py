@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable
 from datetime import timedelta
@@ -22,17 +23,22 @@ from rich.progress import (
 
 _T = TypeVar("_T")
 
+#: When stderr is not a terminal (nohup, a Slurm log, a pipe), a bar's progress line is
+#: written every this many seconds, the first once work has run this long.
+HEARTBEAT_SECONDS = 10.0
 
-def make_progress(transient: bool = False, lines_every: float | None = None) -> Progress:
+
+def make_progress(transient: bool = False, lines: bool = True) -> Progress:
     """A progress bar on stderr: description, bar, n/total, elapsed, remaining, status text.
 
     Tasks must be added with a ``status`` field (``add_task(..., status="")``).
 
     Args:
         transient: Remove the bar when done.
-        lines_every: When stderr is not a terminal (a log file, a batch job), write a
-            plain progress line at most this often (seconds), and one at the end;
-            ``None``: nothing is shown there.
+        lines: When stderr is not a terminal (a log file, a batch job), write a plain
+            progress line every :data:`HEARTBEAT_SECONDS`: the first once the work has
+            run that long, and the last state at the end if any line was written (work
+            shorter than that leaves no line); ``False``: nothing is shown there.
     """
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -43,9 +49,9 @@ def make_progress(transient: bool = False, lines_every: float | None = None) -> 
         TextColumn("{task.fields[status]}"),
     )
     console = Console(file=sys.stderr)
-    if lines_every is not None and not console.is_terminal:
+    if lines and not console.is_terminal:
         # it writes its own lines; rich's display stays off (no stray blank line at the end)
-        return LineProgress(*columns, console=console, every=lines_every, disable=True)
+        return LineProgress(*columns, console=console, every=HEARTBEAT_SECONDS, disable=True)
     # A transient bar shows nothing in a log; disabled, it does not leave a blank line
     # there either (ahead of an error message, say).
     disable = transient and not console.is_terminal
@@ -56,28 +62,55 @@ class LineProgress(Progress):
     """A progress display for logs: one plain line per task every ``every`` seconds.
 
     A line reads ``importing pinball (frames): 1200/5000 (24%), 0:00:40 elapsed,
-    about 0:02:07 left``.
+    about 0:02:07 left``. The first comes once a task has run ``every`` seconds,
+    so quick work writes nothing. A background thread writes the lines that fall
+    due while the work does not report (a sweep waiting for its cells).
     """
 
-    def __init__(self, *columns: Any, every: float = 10.0, **kwargs: Any) -> None:
+    def __init__(self, *columns: Any, every: float = HEARTBEAT_SECONDS, **kwargs: Any) -> None:
         super().__init__(*columns, **kwargs)
         self.every = every
+        self._started: dict[TaskID, float] = {}
         self._written: dict[TaskID, float] = {}
         self._last: dict[TaskID, str] = {}
+        self._stopping = threading.Event()
+        self._ticker: threading.Thread | None = None
+
+    def add_task(self, *args: Any, **kwargs: Any) -> TaskID:
+        task_id = super().add_task(*args, **kwargs)
+        self._started[task_id] = time.monotonic()
+        return task_id
 
     def start(self) -> None:
-        """No live display: lines only."""
+        """No live display: lines only, from the updates and from a heartbeat thread."""
+        if self._ticker is None:
+            self._ticker = threading.Thread(target=self._tick, name="progress-lines", daemon=True)
+            self._ticker.start()
+
+    def _tick(self) -> None:
+        while not self._stopping.wait(min(self.every, 1.0)):
+            self.heartbeat()
+
+    def heartbeat(self) -> None:
+        """Write the lines that are due (between updates of work that reports rarely)."""
+        for task_id in list(self._started):
+            self.update(task_id)
 
     def update(self, task_id: TaskID, **kwargs: Any) -> None:
         super().update(task_id, **kwargs)
         now = time.monotonic()
-        if now - self._written.get(task_id, -math.inf) >= self.every:
+        last = self._written.get(task_id, self._started.get(task_id, -math.inf))
+        if now - last >= self.every:
             self._written[task_id] = now
             self._line(task_id)
 
     def stop(self) -> None:
         """Write each task's last state (unless that line was just written)."""
-        for task_id in self._written:
+        self._stopping.set()
+        if self._ticker is not None:
+            self._ticker.join()
+            self._ticker = None
+        for task_id in list(self._written):
             self._line(task_id)
 
     def _line(self, task_id: TaskID) -> None:
@@ -113,7 +146,7 @@ class Bar:
         enabled: Show the bar.
         completed: Work already done when the bar starts (a resumed run).
         transient: Remove the bar when done.
-        lines_every: See :func:`make_progress`.
+        lines: See :func:`make_progress`.
     """
 
     def __init__(
@@ -124,10 +157,10 @@ class Bar:
         enabled: bool = True,
         completed: int = 0,
         transient: bool = False,
-        lines_every: float | None = None,
+        lines: bool = True,
     ) -> None:
         self._progress: Progress | None = (
-            make_progress(transient=transient, lines_every=lines_every) if enabled else None
+            make_progress(transient=transient, lines=lines) if enabled else None
         )
         self._description = description
         self._total = total

@@ -417,7 +417,7 @@ def import_agc_command(
         bumper_penalty=bumper_penalty,
         limit=limit,
     )
-    with make_progress(transient=True, lines_every=10.0) as bar:
+    with make_progress(transient=True) as bar:
         task = bar.add_task(f"importing {config.game} (frames)", total=None, status="")
         report = import_agc(config, lambda done, n: bar.update(task, completed=done, total=n))
     if as_json:

@@ -104,6 +104,11 @@ def weighted_loss(
     return total / float(w_all.sum())
 
 
+#: Progress is reported every 50 updates, or sooner when updates are slow (frames, CPU):
+#: at least this often, so the bar moves and its time-left estimate has samples.
+REPORT_SECONDS = 0.5
+
+
 def train_loop(
     model: nn.Module,
     batches: Iterator[tuple[torch.Tensor, torch.Tensor]],
@@ -127,7 +132,7 @@ def train_loop(
     best_state: dict[str, torch.Tensor] | None = None
     since_best = 0
     running = math.nan
-    t0 = time.perf_counter()
+    t0 = reported = time.perf_counter()
     device = _device_of(model)
     model.train()
     for step in range(1, settings.max_steps + 1):
@@ -164,8 +169,9 @@ def train_loop(
             result.history.append({"step": step, "train_loss": running})
             if on_step:
                 on_step(step, f"train {running:.4f}")
-        elif on_step and step % 50 == 0:
+        elif on_step and (step % 50 == 0 or time.perf_counter() - reported >= REPORT_SECONDS):
             on_step(step, f"train {running:.4f}")
+            reported = time.perf_counter()
     result.final_train_loss = running
     if best_state is not None:
         model.load_state_dict(best_state)

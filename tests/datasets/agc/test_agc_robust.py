@@ -187,11 +187,15 @@ def test_rerun_replaces_a_salvaged_or_shorter_copy(long_tree: Path, tmp_path: Pa
 
 
 def test_cli_limit_json_lines_and_exit_status(
-    long_tree: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    long_tree: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     out = tmp_path / "out"
     argv = ["import-agc", str(long_tree), "--out", str(out), "--workers", "1",
             "--max-frames", "20", "--limit", "1", "--json"]  # fmt: skip
+    monkeypatch.setattr("demokit._progress.HEARTBEAT_SECONDS", 0.0)  # a line at every update
     assert main(argv) == 0
     captured = capsys.readouterr()
     summary = json.loads(captured.out)
