@@ -22,6 +22,7 @@ from typer.core import TyperGroup
 
 from demokit import __version__
 from demokit.errors import ConfigError, DemokitError
+from demokit.training.evaluate import EVAL_SEED
 
 # Conventions of every command (tests/test_cli.py checks them on every command):
 # - Examples: pass ``epilog=_examples("demokit CMD ...", ...)`` to ``@app.command``; they
@@ -595,7 +596,9 @@ def fit_cmd(
 def eval_cmd(
     policies: Annotated[list[Path], typer.Argument(help="Policy files (.pt) to evaluate.")],
     episodes: Annotated[int, typer.Option(help="Episodes per policy.")] = 10,
-    seed: Annotated[int, typer.Option(help="Seed of the first episode (then seed+1, ...).")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the first episode (then seed+1, ...).")
+    ] = EVAL_SEED,
     max_steps: Annotated[
         int | None,
         typer.Option(help="Cut episodes after this many steps.", show_default="the task's limit"),
@@ -886,7 +889,9 @@ def optimum_cmd(
     task: Annotated[str, typer.Argument(help="Task: mountaincar-rr (the one with a DP).")],
     grid: Annotated[int, typer.Option(help="Grid nodes per axis (position and velocity).")] = 601,
     episodes: Annotated[int, typer.Option(help="Rollouts in the task that measure it.")] = 100,
-    seed: Annotated[int, typer.Option(help="Seed of the first rollout (then seed+1, ...).")] = 0,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the first rollout (then seed+1, ...).")
+    ] = EVAL_SEED,
     out: Annotated[
         Path | None,
         typer.Option(help="Write the optimal policy here (.pt; it plays in demokit eval)."),

@@ -43,6 +43,12 @@ from demokit.training.device import check_device, resolve_device
 RETURNS: tuple[str, ...] = ("proxy_return", "true_return", "implicit_return")
 
 
+#: The seed of the first evaluation episode in every command (eval, sweep, optimum,
+#: demo, reproduce). Recordings start at 0 (scripted batches at 10,000 a level), so
+#: a policy is never scored on the demonstrations' own start states by default.
+EVAL_SEED = 100_000
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     """Settings of ``demokit eval``.
@@ -65,7 +71,7 @@ class EvalConfig:
 
     policies: Sequence[Path]
     episodes: int = 10
-    seed: int = 0
+    seed: int = EVAL_SEED
     task_kwargs: Mapping[str, Any] | None = None
     max_steps: int | None = None
     save: bool = True
@@ -229,7 +235,7 @@ def load_eval(policy_path: str | os.PathLike[str]) -> EvalResult:
 def evaluate(
     policy_path: str | os.PathLike[str],
     episodes: int = 10,
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     *,
     task_kwargs: Mapping[str, Any] | None = None,
     max_steps: int | None = None,

@@ -48,6 +48,7 @@ import numpy as np
 
 from demokit._paths import check_output
 from demokit.errors import ConfigError
+from demokit.training.evaluate import EVAL_SEED
 
 #: The policy kind of proxy-optimum policy files.
 KIND = "optimum"
@@ -80,7 +81,7 @@ class OptimumConfig:
     velocities: int = 601
     keyframe_every: int = 20
     episodes: int = 100
-    seed: int = 0
+    seed: int = EVAL_SEED
     out: Path | None = None
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
 

@@ -96,7 +96,7 @@ def test_policy_file_round_trips_and_plays_in_eval(tmp_path: Path) -> None:
     policy = load_policy(res.path)
     assert isinstance(policy, OptimumPolicy)
     np.testing.assert_array_equal(policy.values, res.solution.values)
-    again = evaluate(res.path, episodes=2, seed=0, save=False)
+    again = evaluate(res.path, episodes=2, save=False)  # the same default start states
     assert [r.proxy_return for r in again.rows] == [r.proxy_return for r in res.evaluation.rows]
     with zipfile.ZipFile(res.path) as zf:  # JSON and .npy members only: nothing to unpickle
         assert all(n == "payload.json" or n.endswith(".npy") for n in zf.namelist())

@@ -9,6 +9,7 @@ from typing import Any
 
 from demokit.errors import ConfigError
 from demokit.training.device import check_device
+from demokit.training.evaluate import EVAL_SEED
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class SweepConfig:
     baseline_steps: int | None = None
     baseline_options: Mapping[str, Any] = field(default_factory=dict)
     episodes: int = 20
-    eval_seed: int = 100_000
+    eval_seed: int = EVAL_SEED
     fit_options: Mapping[str, Any] = field(default_factory=dict)
     workers: int | None = None
     ray_address: str | None = None
