@@ -1,10 +1,20 @@
-"""Worker processes that start safely and die with their parent.
+"""Worker processes that start safely and die with the command that started them.
 
 Workers start through a fork server (where the platform has one) or spawn,
-never by forking a process that may run threads. Each worker asks the kernel
-to kill it when its parent dies (Linux), so a killed command leaves no
-workers behind, and ignores Ctrl-C, which its parent handles (by terminating
-the pool).
+never by forking a process that may run threads. Each worker ignores Ctrl-C,
+which the command handles (by stopping its pool), and ends when the command
+ends, even when the command is killed with ``SIGKILL``.
+
+A forked worker's parent is the fork server, not the command, so the kernel's
+parent-death signal alone cannot tie it to the command: the fork server lives
+until its last worker exits, and the workers would live on under ``init``,
+the fork server and the resource tracker with them. Each worker therefore
+watches its *command*: ``multiprocessing`` hands every worker the read end of
+a pipe whose write end only the command holds (``parent_process().sentinel``),
+and the pipe reads end-of-file the moment the command is gone, however it
+ended. A thread of the worker waits on it and then stops the worker; with the
+workers gone the fork server and the resource tracker see their own pipes
+close and exit too.
 """
 
 from __future__ import annotations
@@ -14,10 +24,20 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Sequence
 from typing import Any
 
 _PR_SET_PDEATHSIG = 1
+
+#: Seconds a worker whose command has gone has to end through Python after its
+#: ``SIGTERM`` (a frame cache build worker removes its temporary file), before it
+#: is ended outright.
+STOP_GRACE = 5.0
+
+#: Exit status of a worker that ended because its command had gone.
+ORPHAN_EXIT = 1
 
 
 def available_cpus() -> int:
@@ -39,7 +59,12 @@ def worker_context(preload: Sequence[str] = ()) -> Any:
 
 
 def die_with_parent() -> None:
-    """Initializer of a worker: exit when the parent dies; leave Ctrl-C to the parent."""
+    """Initializer of every worker pool: end with the command; leave Ctrl-C to it.
+
+    Ignores SIGINT, sets one-thread BLAS pools, asks the kernel to kill the
+    worker when its parent process dies (Linux; with spawn that parent is the
+    command) and starts :func:`watch_command`.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
@@ -49,8 +74,35 @@ def die_with_parent() -> None:
 
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() == 1:  # the parent died before the request above
-        os._exit(1)
+    watch_command()
 
 
-__all__ = ["available_cpus", "die_with_parent", "worker_context"]
+def watch_command() -> None:
+    """In a worker: stop this process as soon as the command that started it has ended.
+
+    A daemon thread blocks on the command's sentinel (no polling); when the
+    command is gone it sends this process ``SIGTERM`` (the default action ends
+    it at once; a worker that handles it ends through its ``finally`` blocks)
+    and, should the process still run :data:`STOP_GRACE` seconds later, ends it.
+    Outside a ``multiprocessing`` worker it does nothing.
+    """
+    parent = mp.parent_process()
+    if parent is None or parent.sentinel is None:
+        return
+    if not parent.is_alive():  # gone before the worker started
+        os._exit(ORPHAN_EXIT)
+    threading.Thread(
+        target=_stop_when_gone, args=(parent.sentinel,), name="demokit-command-watch", daemon=True
+    ).start()
+
+
+def _stop_when_gone(sentinel: int) -> None:
+    from multiprocessing.connection import wait
+
+    wait([sentinel])
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(STOP_GRACE)
+    os._exit(ORPHAN_EXIT)
+
+
+__all__ = ["available_cpus", "die_with_parent", "watch_command", "worker_context"]

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._paths import check_output
+from demokit._signals import Terminated, exit_status, sigterm_as_interrupt
 from demokit.errors import ConfigError, DemokitError
 
 
@@ -330,13 +331,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", default=None, type=int, help="parallel sweep workers")
     args = parser.parse_args(argv)
     try:
-        run_demo(args.task, args.out, args.workers)
+        with sigterm_as_interrupt():  # SIGTERM (timeout, Slurm) cleans up as Ctrl-C does
+            run_demo(args.task, args.out, args.workers)
     except DemokitError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("interrupted; run again to resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(f"{how}; run again to resume", file=sys.stderr)
+        return exit_status(exc)
     return 0
 
 

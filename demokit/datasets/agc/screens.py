@@ -15,7 +15,6 @@ with the process that started them, even when it is killed.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 import struct
@@ -260,7 +259,7 @@ def _map_slab(fd: int, slots: int, batch: int) -> np.ndarray:
     return np.frombuffer(mm, np.uint8).reshape(slots, batch, *SCREEN_SHAPE)
 
 
-def _worker_init(parent: int, fd: Any, slots: int, batch: int) -> None:
+def _worker_init(fd: Any, slots: int, batch: int) -> None:
     """Start-up of a decoding worker: die with the parent, leave Ctrl-C to it, map the buffer.
 
     The parent's Ctrl-C (or SIGTERM) ends the import; a worker that took the
@@ -268,35 +267,13 @@ def _worker_init(parent: int, fd: Any, slots: int, batch: int) -> None:
     """
     import signal
 
+    from demokit._processes import die_with_parent
+
     global _SLAB
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent()
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    _die_with(parent)
     _SLAB = _map_slab(fd, slots, batch)
     os.close(fd)
-
-
-def _die_with(parent: int) -> None:
-    """End this process when ``parent`` ends (at once on Linux; within a second elsewhere)."""
-    import signal
-    import threading
-    import time
-
-    with contextlib.suppress(OSError, AttributeError):
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        pr_set_pdeathsig = 1
-        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent:  # the parent died before the line above
-        os._exit(1)
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="demokit-parent-watch", daemon=True).start()
 
 
 def _ping() -> int:
@@ -425,7 +402,7 @@ class ScreenPipeline:
                     self.workers,
                     mp_context=mp.get_context("spawn"),
                     initializer=_worker_init,
-                    initargs=(os.getpid(), _SharedFd(fd), self.slots, self.batch_size),
+                    initargs=(_SharedFd(fd), self.slots, self.batch_size),
                 )
                 # Start every worker now, with Ctrl-C blocked until each ignores it.
                 old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})

@@ -1,0 +1,82 @@
+"""Process trees read from ``/proc`` (Linux): who descends from a command, who still runs."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def _stat(pid: int) -> tuple[str, int] | None:
+    """A process's state letter and parent pid, or ``None`` when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields[0], int(fields[1])
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (children, their children, ...), by the parent links."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            stat = _stat(int(entry.name))
+            if stat is not None:
+                children.setdefault(stat[1], []).append(int(entry.name))
+    out: list[int] = []
+    todo = [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` exists and is not a zombie."""
+    stat = _stat(pid)
+    return stat is not None and stat[0] not in ("Z", "X")
+
+
+def command_line(pid: int) -> str:
+    try:
+        return (
+            Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        )
+    except OSError:
+        return "(gone)"
+
+
+def survivors(pids: list[int], within: float = 30.0) -> list[str]:
+    """The processes of ``pids`` still running after up to ``within`` seconds, described.
+
+    Returns as soon as none runs: the deadline only bounds a failing test.
+    """
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline and any(alive(p) for p in pids):
+        time.sleep(0.05)
+    return [f"{p}: {command_line(p)[:200]}" for p in pids if alive(p)]
+
+
+def wait_for_grandchildren(pid: int, count: int, within: float = 120.0) -> list[int]:
+    """Wait until ``pid`` has ``count`` descendants that are not its own children
+    (workers forked by a fork server); return all its descendants then."""
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline and alive(pid):
+        below = descendants(pid)
+        if sum(1 for p in below if (_stat(p) or ("", pid))[1] != pid) >= count:
+            return below
+        time.sleep(0.05)
+    raise AssertionError(f"process {pid} did not start {count} workers")
+
+
+def kill_all(pids: list[int]) -> None:
+    """SIGKILL those of ``pids`` still running (a failed test leaves nothing behind)."""
+    import contextlib
+    import os
+    import signal
+
+    for p in pids:
+        if alive(p):
+            with contextlib.suppress(OSError):
+                os.kill(p, signal.SIGKILL)
