@@ -80,3 +80,15 @@ def kill_all(pids: list[int]) -> None:
         if alive(p):
             with contextlib.suppress(OSError):
                 os.kill(p, signal.SIGKILL)
+
+
+def hold_a_file(path: str) -> None:
+    """A worker's job: keep ``path`` (a "temporary file") until the job ends, then remove it."""
+    import os
+
+    with open(path, "w") as fh:
+        fh.write(str(os.getpid()))
+    try:
+        time.sleep(600)
+    finally:
+        os.unlink(path)

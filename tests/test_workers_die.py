@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -119,3 +120,30 @@ def test_pool_workers_busy_in_a_task_end_with_their_killed_command(tmp_path: Pat
     proc = _start(["-c", script], tmp_path / "stderr")
     _stop_and_check(proc, signal.SIGKILL, workers=2)
     assert proc.returncode == -signal.SIGKILL
+
+
+def test_frame_cache_workers_of_a_killed_command_remove_their_temporary_files(
+    tmp_path: Path,
+) -> None:
+    """A build worker ends through Python (SIGTERM, then ``finally``), not with SIGKILL."""
+    files = [tmp_path / f"entry-{k}.tmp" for k in range(2)]
+    script = textwrap.dedent(
+        f"""
+        import time
+        from demokit._processes import worker_context
+        from demokit.training.frame_cache import _start_worker
+        from tests.processes import hold_a_file
+
+        pool = worker_context().Pool(2, initializer=_start_worker)
+        for path in {[str(f) for f in files]!r}:
+            pool.apply_async(hold_a_file, (path,))
+        time.sleep(600)
+        """
+    )
+    proc = _start(["-c", script], tmp_path / "stderr")
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not all(f.exists() for f in files):
+        time.sleep(0.05)
+    assert all(f.exists() for f in files), (tmp_path / "stderr").read_text()
+    _stop_and_check(proc, signal.SIGKILL, workers=2)
+    assert [f for f in files if f.exists()] == []

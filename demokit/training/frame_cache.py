@@ -527,9 +527,10 @@ def _steps_of(wanted: Sequence[_Wanted], episode_id: str) -> int:
 
 
 def _start_worker() -> None:
-    """Initializer of a build worker: dies with its parent, ignores Ctrl-C, and on the
-    parent's ``terminate`` (SIGTERM) exits through Python, so that the entry it was
-    writing removes its temporary file."""
+    """Initializer of a build worker: dies with the command, ignores Ctrl-C, and on
+    SIGTERM (the parent's ``terminate``, or its own watch once the command is gone:
+    :func:`~demokit._processes.watch_command`) exits through Python, so that the
+    entry it was writing removes its temporary file."""
     import signal
     import sys
 
