@@ -45,9 +45,15 @@ def _start(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
         )
 
 
-def _stop_and_check(proc: subprocess.Popen[bytes], sig: signal.Signals, workers: int) -> None:
+def _stop_and_check(
+    proc: subprocess.Popen[bytes], log: Path, sig: signal.Signals, workers: int
+) -> None:
     """Wait for ``workers`` workers, send ``sig`` and assert that no process is left."""
-    below = wait_for_grandchildren(proc.pid, workers)
+    try:
+        below = wait_for_grandchildren(proc.pid, workers)
+    except AssertionError as exc:
+        proc.kill()
+        raise AssertionError(f"{exc}: {log.read_text(errors='replace')[-2000:]}") from None
     try:
         assert len(below) >= workers + 1  # the workers and the fork server (and the tracker)
         os.kill(proc.pid, sig)
@@ -72,7 +78,7 @@ def test_a_stopped_sweep_leaves_no_process(
     out = tmp_path / "sweep"
     log = tmp_path / "stderr"
     proc = _start(["-m", "demokit", "sweep", str(dataset), *LONG_SWEEP, "--out", str(out)], log)
-    _stop_and_check(proc, sig, workers=2)
+    _stop_and_check(proc, log, sig, workers=2)
     assert not list((out / "cells").glob("*.json"))  # no cell finished, none after the kill
     if sig == signal.SIGTERM:
         err = log.read_text(errors="replace")
@@ -97,7 +103,7 @@ def test_the_demo_under_sigterm_cleans_up_and_says_so(tmp_path: Path) -> None:
     )
     log = tmp_path / "stderr"
     proc = _start(["-c", script], log)
-    _stop_and_check(proc, signal.SIGTERM, workers=2)
+    _stop_and_check(proc, log, signal.SIGTERM, workers=2)
     err = log.read_text(errors="replace")
     assert proc.returncode == 143, err
     assert err.rstrip().splitlines()[-1] == "terminated (SIGTERM); run again to resume", err
@@ -117,8 +123,9 @@ def test_pool_workers_busy_in_a_task_end_with_their_killed_command(tmp_path: Pat
         time.sleep(600)
         """
     )
-    proc = _start(["-c", script], tmp_path / "stderr")
-    _stop_and_check(proc, signal.SIGKILL, workers=2)
+    log = tmp_path / "stderr"
+    proc = _start(["-c", script], log)
+    _stop_and_check(proc, log, signal.SIGKILL, workers=2)
     assert proc.returncode == -signal.SIGKILL
 
 
@@ -140,10 +147,11 @@ def test_frame_cache_workers_of_a_killed_command_remove_their_temporary_files(
         time.sleep(600)
         """
     )
-    proc = _start(["-c", script], tmp_path / "stderr")
+    log = tmp_path / "stderr"
+    proc = _start(["-c", script], log)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not all(f.exists() for f in files):
         time.sleep(0.05)
-    assert all(f.exists() for f in files), (tmp_path / "stderr").read_text()
-    _stop_and_check(proc, signal.SIGKILL, workers=2)
+    assert all(f.exists() for f in files), log.read_text()
+    _stop_and_check(proc, log, signal.SIGKILL, workers=2)
     assert [f for f in files if f.exists()] == []
