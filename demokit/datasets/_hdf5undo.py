@@ -13,19 +13,35 @@ change to the bytes before it in memory pages. When h5py has closed the file:
 2. the changed pages are written over the file, which is fsynced;
 3. the undo file is removed (and the folder fsynced).
 
-The undo file's header (its magic and the original size) is written before
-the merge starts. A writer that finds an undo file (:func:`roll_back`) puts the
-file back as it was: with a commit record, it writes the original pages back,
-and in any case it truncates the file to its original size. Until step 2
+The undo file's header (its magic, the original size and what identifies the
+file, below) is written before the merge starts. A writer that finds an undo
+file (:func:`roll_back`) puts the file back as it was: with a commit record, it
+writes the original pages back, and in any case it truncates the file to its
+original size. Until step 2
 starts, the bytes before the original end are untouched; from step 1's end on,
 the undo file can restore them. So a kill (or a power cut) at any moment
 leaves either the file before the append (plus an undo file that restores it)
 or the file after it. What an append costs is the rows appended plus a few
 pages of metadata (a few dozen KiB), however large the file.
 
-Undo file: ``DKUNDO1\\n | original size (u64) | CRC-32 of it (u32)``, then records
-``offset (u64) | length (u32) | CRC-32 (u32) | original bytes``, then the commit
-record ``2**64 - 1 (u64) | record count (u32) | CRC-32 of the records (u32)``.
+The undo file is bound to the file it undoes. Its header records the file's
+inode and size and the CRC-32 of a few of its pages (the first, the last before
+the original end and some between) as they were when the merge started; each
+record also holds the CRC-32 of what the merge writes over the page. Before it
+changes anything, :func:`roll_back` checks that the file is still that one: the
+same inode, at least the original size, and every page it samples or restores
+holding what it held or what the merge wrote. A file that does not match (one
+restored from a backup after the merge was cut off, say) is never written: the
+writer refuses with :class:`StaleUndoError`, keeping both files, and readers
+read the file as it is and report the undo file.
+
+Undo file: ``DKUNDO2\\n``, then the header ``original size (u64) | device (u64) |
+inode (u64) | sample count (u32)``, the samples ``page (u64) | CRC-32 (u32)``, and
+the CRC-32 of the header and samples (u32); then records ``offset (u64) | length
+(u32) | CRC-32 of the original bytes (u32) | CRC-32 of the new bytes (u32) |
+original bytes``, then the commit record ``2**64 - 1 (u64) | record count (u32) |
+CRC-32 of the records (u32) | 0 (u32)``. Undo files of earlier versions
+(``DKUNDO1\\n``) name no file: they are refused the same way.
 """
 
 from __future__ import annotations
@@ -36,17 +52,46 @@ import os
 import struct
 import zlib
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from demokit._atomic import fsync_dir
+from demokit.errors import DatasetError
 
 #: The unit in which changes before the original end are kept and undone.
 PAGE = 4096
-MAGIC = b"DKUNDO1\n"
-_HEAD = struct.Struct("<QI")
-_REC = struct.Struct("<QII")
+MAGIC = b"DKUNDO2\n"
+#: The magic of undo files of earlier versions (which name no file: refused).
+MAGIC_V1 = b"DKUNDO1\n"
+_HEAD = struct.Struct("<QQQI")
+_SAMPLE = struct.Struct("<QI")
+_CRC = struct.Struct("<I")
+_REC = struct.Struct("<QIII")
 _COMMIT = (1 << 64) - 1
+#: Pages of the file whose CRC-32 the undo file's header records (at most).
+SAMPLES = 16
+
+
+class StaleUndoError(DatasetError):
+    """An undo file that does not belong to the file beside it (which is left as it is)."""
+
+
+@dataclass(frozen=True)
+class Undo:
+    """What an undo file holds (see the module docstring)."""
+
+    #: The file's size, device and inode when the merge started.
+    base: int
+    device: int
+    inode: int
+    #: CRC-32 of sampled pages as they were (page number to CRC).
+    samples: dict[int, int]
+    #: The original content of every changed page; None without a commit record (no
+    #: page was written over yet).
+    pages: dict[int, bytes] | None
+    #: CRC-32 of each changed page's new content (empty without a commit record).
+    new: dict[int, int]
 
 
 def undo_path(path: Path) -> Path:
@@ -176,11 +221,11 @@ class PagedFile(io.RawIOBase):
         ``undo`` is the open undo file, in ``folder``.
         """
         records = b"".join(
-            _REC.pack(p * PAGE, len(old), zlib.crc32(old)) + old
+            _REC.pack(p * PAGE, len(old), zlib.crc32(old), zlib.crc32(self.pages[p])) + old
             for p, old in sorted(self.original.items())
         )
         undo.write(records)
-        undo.write(_REC.pack(_COMMIT, len(self.original), zlib.crc32(records)))
+        undo.write(_REC.pack(_COMMIT, len(self.original), zlib.crc32(records), 0))
         undo.flush()
         os.fsync(undo.fileno())
         fsync_dir(folder)
@@ -209,10 +254,10 @@ def append_in_place(path: Path, **h5_options: Any) -> Iterator[Any]:
     undo = undo_path(path)
     fd = os.open(path, os.O_RDWR)
     try:
-        base = os.fstat(fd).st_size
         with open(undo, "xb") as u:
-            u.write(MAGIC + _HEAD.pack(base, zlib.crc32(struct.pack("<Q", base))))
+            u.write(_header(fd))
             u.flush()
+            base = os.fstat(fd).st_size
             paged = PagedFile(fd, base)
             try:
                 with h5py.File(paged, "r+", **h5_options) as f:
@@ -227,30 +272,125 @@ def append_in_place(path: Path, **h5_options: Any) -> Iterator[Any]:
         os.close(fd)
 
 
-def read_undo(path: Path) -> tuple[int | None, dict[int, bytes] | None]:
-    """What an undo file holds: the original size (None: unreadable header) and the
-    original pages (None: no commit record, so no page was changed)."""
-    data = undo_path(path).read_bytes()
-    head = len(MAGIC) + _HEAD.size
-    if len(data) < head or not data.startswith(MAGIC):
-        return None, None
-    base, crc = _HEAD.unpack_from(data, len(MAGIC))
-    if zlib.crc32(struct.pack("<Q", base)) != crc:
-        return None, None
-    pos = head
+def _page_size(page: int, base: int) -> int:
+    """Bytes of page ``page`` before the original end ``base``."""
+    return min(PAGE, base - page * PAGE)
+
+
+def _sampled_pages(base: int) -> list[int]:
+    """The pages whose CRC-32 an undo file records: the first, the last, some between."""
+    last = (base - 1) // PAGE
+    if last < 0:
+        return []
+    return sorted({round(k * last / (SAMPLES - 1)) for k in range(SAMPLES)})
+
+
+def _header(fd: int) -> bytes:
+    """An undo file's header for the file open as ``fd``, as it is now."""
+    st = os.fstat(fd)
+    base = st.st_size
+    samples = b"".join(
+        _SAMPLE.pack(p, zlib.crc32(os.pread(fd, _page_size(p, base), p * PAGE)))
+        for p in _sampled_pages(base)
+    )
+    body = _HEAD.pack(base, st.st_dev, st.st_ino, len(samples) // _SAMPLE.size) + samples
+    return MAGIC + body + _CRC.pack(zlib.crc32(body))
+
+
+def read_undo(path: Path) -> Undo | None:
+    """What the undo file beside ``path`` holds; None for one cut off while its header was
+    written (the merge had changed nothing then).
+
+    Raises:
+        StaleUndoError: It is not a demokit undo file, or one of an earlier version.
+    """
+    undo = undo_path(path)
+    if undo.is_symlink() or not undo.is_file():
+        raise _stale(path, "something that is not a file")
+    data = undo.read_bytes()
+    if data.startswith(MAGIC_V1):
+        raise _stale(path, "an undo file of an earlier demokit version, which names no file")
+    if not data.startswith(MAGIC):
+        if MAGIC.startswith(data):
+            return None  # cut off before its magic was written
+        raise _stale(path, "a file that is not a demokit undo file (bad magic)")
+    pos = len(MAGIC)
+    if len(data) < pos + _HEAD.size:
+        return None
+    base, device, inode, n = _HEAD.unpack_from(data, pos)
+    head = pos + _HEAD.size + n * _SAMPLE.size
+    if n > SAMPLES or len(data) < head + _CRC.size:
+        return None
+    if zlib.crc32(data[pos:head]) != _CRC.unpack_from(data, head)[0]:
+        return None  # a torn header: written before anything else, so nothing changed
+    samples = dict(_SAMPLE.unpack_from(data, pos + _HEAD.size + k * _SAMPLE.size) for k in range(n))
+    start = pos = head + _CRC.size
     pages: dict[int, bytes] = {}
+    new: dict[int, int] = {}
     while pos + _REC.size <= len(data):
-        offset, length, crc = _REC.unpack_from(data, pos)
+        offset, length, crc, after = _REC.unpack_from(data, pos)
         body = pos + _REC.size
         if offset == _COMMIT:
-            ok = length == len(pages) and zlib.crc32(data[head:pos]) == crc
-            return base, pages if ok else None
+            if length == len(pages) and zlib.crc32(data[start:pos]) == crc:
+                return Undo(base, device, inode, samples, pages, new)
+            break
         old = data[body : body + length]
-        if len(old) < length or zlib.crc32(old) != crc or offset % PAGE:
+        if (
+            len(old) < length
+            or zlib.crc32(old) != crc
+            or offset % PAGE
+            or offset >= base
+            or length != _page_size(offset // PAGE, base)
+        ):
             break
         pages[offset // PAGE] = old
+        new[offset // PAGE] = after
         pos = body + length
-    return base, None
+    return Undo(base, device, inode, samples, None, {})
+
+
+def _mismatch(undo: Undo, fd: int) -> str | None:
+    """Why the file open as ``fd`` is not the one ``undo`` undoes (None: it is)."""
+    st = os.fstat(fd)
+    if st.st_ino != undo.inode:
+        return f"another file in its place (inode {st.st_ino}, the undo file names {undo.inode})"
+    if st.st_size < undo.base:
+        return f"a file of {st.st_size} bytes, shorter than the {undo.base} it had"
+    expect: dict[int, set[int]] = {p: {crc} for p, crc in undo.samples.items()}
+    for p, old in (undo.pages or {}).items():
+        expect.setdefault(p, set()).update((zlib.crc32(old), undo.new[p]))
+    for p in sorted(expect):
+        size = _page_size(p, undo.base)
+        if size <= 0 or zlib.crc32(os.pread(fd, size, p * PAGE)) not in expect[p]:
+            return (
+                f"bytes {p * PAGE}-{p * PAGE + max(size, 0)} that hold neither what they "
+                "held before the merge nor what it wrote"
+            )
+    return None
+
+
+def _stale(path: Path, found: str) -> StaleUndoError:
+    undo = undo_path(path).name
+    return StaleUndoError(
+        f"Expected {undo} to undo a merge cut off in {path.name}, got {found}; {path.name} "
+        f"was replaced or restored since, so both are left as they are: if {path.name} is the "
+        f"file you want, move {undo} out of {path.parent}, then run `demokit verify {path}`"
+    )
+
+
+def bound_undo(path: Path, fd: int) -> Undo | None:
+    """The undo file beside ``path``, checked against the file open as ``fd``.
+
+    Returns:
+        What it holds, or None for one cut off while its header was written.
+
+    Raises:
+        StaleUndoError: It does not belong to that file (see the module docstring).
+    """
+    undo = read_undo(path)
+    if undo is not None and (why := _mismatch(undo, fd)) is not None:
+        raise _stale(path, why)
+    return undo
 
 
 def roll_back(path: Path) -> bool:
@@ -260,20 +400,23 @@ def roll_back(path: Path) -> bool:
     append had not begun to change the file before its original end: the undo file
     is removed, and bytes a killed append wrote past that end (if any) stay as
     unused space.
+
+    Raises:
+        StaleUndoError: The undo file does not belong to the file; neither is changed.
     """
     undo = undo_path(path)
-    if not undo.exists():
+    if not undo.exists() and not undo.is_symlink():
         return False
-    base, pages = read_undo(path)
-    if base is not None:
-        fd = os.open(path, os.O_RDWR)
-        try:
-            for p, old in sorted((pages or {}).items()):
+    fd = os.open(path, os.O_RDWR)
+    try:
+        found = bound_undo(path, fd)
+        if found is not None:
+            for p, old in sorted((found.pages or {}).items()):
                 os.pwrite(fd, old, p * PAGE)
-            os.ftruncate(fd, base)
+            os.ftruncate(fd, found.base)
             os.fsync(fd)
-        finally:
-            os.close(fd)
+    finally:
+        os.close(fd)
     undo.unlink()
     fsync_dir(path.parent)
     return True
@@ -284,12 +427,20 @@ def open_as_before(path: Path, **h5_options: Any) -> tuple[Any, PagedFile]:
 
     For readers, which must not change the file (the next writer rolls it back for
     good). Returns the read-only h5py File and the view under it: close both.
+
+    Raises:
+        StaleUndoError: The undo file does not belong to the file.
     """
     import h5py
 
-    base, pages = read_undo(path)
     fd = os.open(path, os.O_RDONLY)
-    paged = PagedFile(fd, os.fstat(fd).st_size if base is None else base, pages, False, True)
+    try:
+        undo = bound_undo(path, fd)
+    except BaseException:
+        os.close(fd)
+        raise
+    base = os.fstat(fd).st_size if undo is None else undo.base
+    paged = PagedFile(fd, base, None if undo is None else undo.pages, False, True)
     try:
         return h5py.File(paged, "r", **h5_options), paged
     except BaseException:

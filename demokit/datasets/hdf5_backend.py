@@ -64,7 +64,7 @@ from demokit.datasets._hdf5file import (
     open_h5,
 )
 from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
-from demokit.datasets._hdf5undo import open_as_before, roll_back, undo_path
+from demokit.datasets._hdf5undo import StaleUndoError, open_as_before, roll_back, undo_path
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
 from demokit.datasets._journal import (
     DEFLATE_LEVEL,
@@ -399,14 +399,18 @@ class Hdf5DatasetReader(DatasetReader):
                 )
             time.sleep(0.02)
         stamp = _stamp(path)
-        if undo.exists():  # a merge cut off by a kill: read the file as it was before it
+        stale: StaleUndoError | None = None
+        if undo.exists() or undo.is_symlink():  # a merge cut off: the file as it was before
             try:
                 self._f, self._view = open_as_before(path, rdcc_nbytes=64 << 20)
+            except StaleUndoError as exc:  # not this file's: read the file as it is
+                stale = exc
+                log.warning("%s", exc)
             except OSError as exc:
                 raise IntegrityError(
                     f"Expected a readable HDF5 file at {path}, got {exc}; the file is damaged"
                 ) from exc
-        else:
+        if self._f is None:
             self._f = open_h5(path)
         self._stamp = stamp
         try:
@@ -431,6 +435,8 @@ class Hdf5DatasetReader(DatasetReader):
         self._check_still()
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
         self.problems: list[Problem] = []
+        if stale is not None:
+            self.problems.append(Problem("mismatch", str(stale), None, undo.name))
         if self._view is not None:
             name = undo_path(path).name
             self.problems.append(

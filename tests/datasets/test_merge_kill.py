@@ -9,6 +9,7 @@ episodes), and that the next writer rolls back and merges again.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -16,8 +17,9 @@ from pathlib import Path
 
 import pytest
 
+from demokit.cli import main
 from demokit.datasets import hdf5_backend, open_dataset, open_writer
-from demokit.datasets._hdf5undo import undo_path
+from demokit.datasets._hdf5undo import MAGIC_V1, StaleUndoError, undo_path
 from demokit.datasets.repair import repair_dataset
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, make_episode
@@ -92,3 +94,70 @@ def test_a_reader_waits_for_a_merge_under_way(
     finally:
         _kill(proc)
     _check_episodes(path, cut_off=True)
+
+
+def _healthy_copy(folder: Path, episodes: int) -> Path:
+    """A healthy dataset of its own, larger than the one the merge was cut off in."""
+    folder.mkdir()
+    other = folder / "d.h5"
+    with open_writer(other, TASK) as w:
+        for k in range(episodes):
+            w.add_episode(make_episode(f"backup-{k}", length=40, seed=100 + k))
+    return other
+
+
+@pytest.mark.parametrize("restore", ["copied over", "moved in"])
+@pytest.mark.parametrize("phase", ["append", "apply"])
+def test_a_stale_undo_file_leaves_a_restored_file_untouched(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], phase: str, restore: str
+) -> None:
+    """A merge cut off, then the .h5 restored from a backup: nothing writes the backup."""
+    path = tmp_path / "d.h5"
+    _kill(_start(path, phase))
+    backup = _healthy_copy(tmp_path / "backup", 12)
+    assert backup.stat().st_size > path.stat().st_size  # (the stale undo would cut it)
+    if restore == "copied over":
+        shutil.copyfile(backup, path)  # the same inode, other bytes
+    else:
+        os.replace(backup, path)  # another file in its place
+    before = path.read_bytes()
+    undo_before = undo_path(path).read_bytes()
+
+    with open_dataset(path) as ds:  # a reader: the file as it is, and the undo file reported
+        assert {f"backup-{k}" for k in range(12)} <= set(ds.episode_ids)
+        problems = [(p.kind, p.location) for p in ds.verify().problems]
+        assert problems == [("mismatch", "d.h5.undo")], problems
+    with pytest.raises(StaleUndoError, match=r"was replaced or restored since.*move d\.h5\.undo"):
+        repair_dataset(path)
+    with pytest.raises(StaleUndoError, match="left as they are"):
+        open_writer(path, TASK)
+    capsys.readouterr()
+    record = ["record", "mountaincar-rr", "--agent", "scripted", "--episodes", "1"]
+    for argv in (
+        ["verify", str(path), "--repair"],
+        [*record, "--out", str(path)],
+        ["verify", str(path)],
+    ):
+        assert main(argv) == 1, argv
+        out, err = capsys.readouterr()
+        assert "Traceback" not in out + err and "d.h5.undo" in out + err, (argv, out, err)
+    assert path.read_bytes() == before  # untouched, and the undo file kept
+    assert undo_path(path).read_bytes() == undo_before
+
+    undo_path(path).rename(tmp_path / "kept.undo")  # what the message says to do
+    with open_writer(path, TASK) as w:
+        assert w.recovered and not any(r.outcome == "rolled back" for r in w.recovered)
+    with open_dataset(path) as ds:  # the backup's episodes, and the journal's merged in
+        assert set(ds.episode_ids) == {f"backup-{k}" for k in range(12)} | set(IDS)
+        assert ds.verify().ok
+
+
+def test_an_undo_file_of_an_earlier_version_is_refused(tmp_path: Path) -> None:
+    path = _healthy_copy(tmp_path / "set", 3)
+    undo_path(path).write_bytes(MAGIC_V1 + (4096).to_bytes(8, "little") + bytes(4))
+    before = path.read_bytes()
+    with pytest.raises(StaleUndoError, match="earlier demokit version"):
+        open_writer(path, TASK)
+    with open_dataset(path) as ds:
+        assert len(ds) == 3 and [p.kind for p in ds.verify().problems] == ["mismatch"]
+    assert path.read_bytes() == before and undo_path(path).exists()
