@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from demokit._atomic import fsync_dir
+from demokit._safe import parse_json_object
+from demokit.datasets._index import info_from_dict
+from demokit.datasets._specs import Layout
+from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.schema import check_episode_id
 from demokit.errors import DatasetError, IntegrityError
 
 BACKEND = "hdf5"
@@ -131,6 +137,136 @@ def init_index(f: Any, version: str) -> None:
     g.create_dataset("step_offset", data=np.zeros(1, np.int64), maxshape=(None,), chunks=(1024,))
     if version == "1":
         f.require_group("episodes")
+
+
+#: The most episodes an index may list (checked before its rows are read).
+MAX_EPISODES = 10_000_000
+
+
+def _damaged(path: Path, what: str, got: str) -> IntegrityError:
+    return IntegrityError(
+        f"Expected {what} in {path}, got {got}; the file is damaged: run "
+        f"`demokit verify --repair {path}`, or restore it from a backup"
+    )
+
+
+def read_layout(f: Any, path: Path) -> Layout | None:
+    """The layout the root attribute ``layout`` of a dataset file gives (None: no episodes
+    were stored yet), checked (:meth:`Layout.from_json`)."""
+    try:
+        value = plain(f.attrs.get("layout", ""))
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise _damaged(path, "a readable layout attribute", repr(exc)) from None
+    if isinstance(value, bytes | str) and not value:
+        return None
+    if not isinstance(value, str):
+        raise _damaged(path, "a layout attribute of JSON text", f"{type(value).__name__}")
+    return Layout.from_json(value, f"the layout attribute of {path}")
+
+
+@dataclass(frozen=True)
+class Index:
+    """The index of a dataset file, checked (:func:`read_index`)."""
+
+    episode_ids: list[str]
+    #: N + 1 offsets: episode i has steps ``[offsets[i], offsets[i + 1])``.
+    offsets: np.ndarray
+    #: The index rows; None when read without them.
+    infos: list[EpisodeInfo] | None
+
+
+def index_arrays(f: Any, path: Path) -> tuple[Any, Any, Any]:
+    """The index datasets ``episode_id``, ``step_offset`` and ``info`` of a dataset file,
+    after checking their presence, type and shape (cheap: nothing is read).
+
+    Raises:
+        IntegrityError: One is missing, not an array of its type, or their lengths
+            disagree (N ids, N rows, N + 1 offsets).
+    """
+    h5py = h5py_module()
+    found = []
+    for name, kind in (("episode_id", "strings"), ("step_offset", "integers"), ("info", "strings")):
+        try:
+            ds = f.get(f"index/{name}")
+        except (OSError, KeyError, TypeError, ValueError):
+            ds = None
+        if not isinstance(ds, h5py.Dataset):
+            raise _damaged(path, f"an index array /index/{name}", "none")
+        if kind == "strings":
+            ok = h5py.check_string_dtype(ds.dtype) is not None
+        else:
+            ok = ds.dtype.kind in "iu"
+        if ds.ndim != 1 or not ok:
+            raise _damaged(path, f"/index/{name} of {kind}", f"{ds.dtype} of shape {ds.shape}")
+        found.append(ds)
+    ids, offsets, infos = found
+    n = ids.shape[0]
+    if n > MAX_EPISODES or infos.shape[0] != n or offsets.shape[0] != n + 1:
+        raise _damaged(
+            path,
+            "N episode ids, N index rows and N + 1 step offsets",
+            f"{n}, {infos.shape[0]} and {offsets.shape[0]}",
+        )
+    return ids, offsets, infos
+
+
+def read_index(f: Any, path: Path, layout: Layout | None, with_infos: bool = True) -> Index:
+    """The index of an open dataset file, checked against itself and its arrays.
+
+    The offsets start at 0; each index row is one (:func:`info_from_dict`) and names
+    the episode id of its row; ids are valid and unique; every array of ``layout``
+    holds as many rows as the last offset gives (there are no episodes without a
+    layout). An episode whose offsets disagree with its row's length is found when
+    it is read (and by verify). ``with_infos=False`` skips reading the index rows.
+
+    Raises:
+        IntegrityError: Any of that does not hold (one line, saying what).
+    """
+    ids_ds, offsets_ds, infos_ds = index_arrays(f, path)
+    try:
+        ids = ids_ds.asstr()[()].tolist()
+        offsets = np.asarray(offsets_ds[()], np.int64)
+        rows = infos_ds.asstr()[()].tolist() if with_infos else None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise _damaged(path, "a readable index", repr(exc)) from None
+    n = len(ids)
+    if offsets[0] != 0:
+        raise _damaged(path, "step offsets that start at 0", str(offsets[0]))
+    for eid in ids:
+        try:
+            check_episode_id(eid)
+        except IntegrityError as exc:
+            raise _damaged(path, "valid episode ids in /index/episode_id", str(exc)) from None
+    if len(set(ids)) != n:
+        raise _damaged(path, "unique episode ids in /index/episode_id", "repeated ones")
+    infos = None
+    if rows is not None:
+        infos = []
+        for i, row in enumerate(rows):
+            where = f"row {i} of /index/info in {path}"
+            try:
+                info = info_from_dict(parse_json_object(row, where))
+            except IntegrityError as exc:
+                raise _damaged(path, f"an index row in {where}", str(exc)) from None
+            if info.episode_id != ids[i]:
+                raise _damaged(path, f"{where} to describe episode {ids[i]}", info.episode_id)
+            infos.append(info)
+    if layout is None and n:
+        raise _damaged(path, f"a layout attribute for its {n} episodes", "none")
+    steps = int(offsets[-1])
+    specs = layout.specs if layout is not None else {}
+    for name, spec in specs.items():
+        want = steps + n if name == "observations" else steps
+        try:
+            ds = f.get(array_path(name))
+        except (OSError, KeyError, TypeError, ValueError):
+            ds = None
+        if not isinstance(ds, h5py_module().Dataset) or ds.shape[1:] != spec.shape:
+            got = "none" if ds is None else f"{getattr(ds, 'shape', type(ds).__name__)}"
+            raise _damaged(path, f"an array /{array_path(name)} of rows {spec.shape}", got)
+        if ds.shape[0] != want:
+            raise _damaged(path, f"{want} rows in /{array_path(name)}", f"{ds.shape[0]}")
+    return Index(ids, offsets, infos)
 
 
 def fsync_file(path: Path) -> None:

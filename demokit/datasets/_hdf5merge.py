@@ -10,7 +10,6 @@ it appends, not the size of the file. Removing episodes writes a new file and
 
 from __future__ import annotations
 
-import json
 import os
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -27,10 +26,13 @@ from demokit.datasets._hdf5file import (
     file_version,
     fsync_file,
     h5py_module,
+    index_arrays,
     open_h5,
+    read_index,
+    read_layout,
 )
 from demokit.datasets._hdf5undo import append_in_place
-from demokit.datasets._index import info_from_dict, info_to_json
+from demokit.datasets._index import info_to_json
 from demokit.datasets._specs import Layout, check_episode_layout
 from demokit.datasets.api import EpisodeInfo
 from demokit.errors import DemokitError, IntegrityError
@@ -55,10 +57,10 @@ class Source:
 def merge_into(path: Path, sources: Sequence[Source]) -> None:
     """Append episodes to the main file in place, durably (see the module docstring)."""
     with append_in_place(path, rdcc_nbytes=64 << 20) as f:
-        append_sources(f, sources)
+        append_sources(f, sources, path)
 
 
-def append_sources(f: Any, sources: Sequence[Source]) -> None:
+def append_sources(f: Any, sources: Sequence[Source], path: Path) -> None:
     """Append episodes to an open dataset file.
 
     The rows of all the episodes go into each flat array in a few large writes
@@ -68,12 +70,9 @@ def append_sources(f: Any, sources: Sequence[Source]) -> None:
     journal compressed them). Version 1 files also get a group of views per
     episode, as they always had.
     """
-    layout_json = str(f.attrs.get("layout", ""))
-    layout = Layout.from_json(layout_json) if layout_json else None
+    layout = read_layout(f, path)
     groups = file_version(f) == "1"
-    ids = f["index/episode_id"]
-    offsets = f["index/step_offset"]
-    infos = f["index/info"]
+    ids, offsets, infos = index_arrays(f, path)  # (the writer checked the index on opening)
     n_ep = ids.shape[0]
     step_total = int(offsets[-1])
     new_ids: list[str] = []
@@ -270,11 +269,9 @@ def rebuild_without(path: Path, remove: set[str]) -> None:
     try:
         with open_h5(path) as old:
             task_id = check_root(old, path)
-            layout_json = str(old.attrs.get("layout", ""))
-            layout = Layout.from_json(layout_json) if layout_json else None
-            ids = old["index/episode_id"].asstr()[()].tolist()
-            offsets = np.asarray(old["index/step_offset"][()], np.int64)
-            infos = [info_from_dict(json.loads(r)) for r in old["index/info"].asstr()[()]]
+            layout = read_layout(old, path)
+            index = read_index(old, path, layout)
+            ids, offsets, infos = index.episode_ids, index.offsets, index.infos or []
             create_empty(tmp, task_id, file_version(old))
             sources = [
                 Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)
@@ -285,7 +282,7 @@ def rebuild_without(path: Path, remove: set[str]) -> None:
                 for key, value in old.attrs.items():
                     if key != "layout":
                         f.attrs[key] = value
-                append_sources(f, sources)
+                append_sources(f, sources, path)
         fsync_file(tmp)
         os.replace(tmp, path)
     except BaseException:

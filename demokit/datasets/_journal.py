@@ -46,13 +46,14 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from demokit._safe import parse_json_object
 from demokit.datasets._index import info_from_dict, info_to_json
 from demokit.datasets._specs import ArraySpec, Layout, build_episode
 from demokit.datasets._streaming import EpisodeSink
 from demokit.datasets._sync import Syncer
 from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata
-from demokit.errors import IntegrityError
+from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata, check_episode_id
+from demokit.errors import DemokitError, IntegrityError
 
 #: The magic of a segment (episodes one after another).
 MAGIC = b"DKJRNL2\n"
@@ -394,12 +395,15 @@ def scan_journal(path: Path) -> list[JournalScan]:
             body = pos + _HEADER.size
             if kind == STEPS and js is not None and js.layout is not None and js.end is None:
                 meta = f.read(5)
-                if len(meta) < 5 or body + length > size:
+                if length < 5 or len(meta) < 5 or body + length > size:
                     return fail(f"truncated steps frame at byte {pos}")
                 rest = f.read(length - 5)
                 if zlib.crc32(rest, zlib.crc32(meta)) != crc:
                     return fail(f"damaged steps frame at byte {pos} (CRC mismatch)")
                 n, codec = struct.unpack("<IB", meta)
+                why = _bad_steps(js.layout, n, codec, rest)
+                if why is not None:
+                    return fail(f"bad steps frame at byte {pos}: {why}")
                 assert js.step_frames is not None
                 js.step_frames.append((body + 5, length - 5, n, codec))
                 js.steps += n
@@ -415,7 +419,9 @@ def scan_journal(path: Path) -> list[JournalScan]:
                 elif js is None or js.end is not None:
                     return fail(f"bad frame at byte {pos}: kind {kind} outside an episode")
                 try:
-                    _take(js, kind, payload)
+                    _take(js, kind, payload, f"frame at byte {pos} of journal {path.name}")
+                except DemokitError as exc:
+                    return fail(f"bad frame at byte {pos}: {exc}")
                 except (ValueError, KeyError, TypeError) as exc:
                     return fail(f"bad frame at byte {pos}: {exc!r}")
             pos = body + length
@@ -424,17 +430,58 @@ def scan_journal(path: Path) -> list[JournalScan]:
     return out
 
 
-def _take(js: JournalScan, kind: int, payload: bytes) -> None:
+def _bad_steps(layout: Layout, n: int, codec: int, data: bytes) -> str | None:
+    """Why a steps frame's data cannot hold ``n`` steps of ``layout`` (None: it can)."""
+    step_bytes = sum(layout.specs[name].row_bytes for name in layout.step_names)
+    if codec == RAW:
+        want = n * (step_bytes + layout.specs["observations"].row_bytes)
+        return None if len(data) == want else f"{len(data)} bytes for {n} steps, not {want}"
+    if codec != ROWS_DEFLATED:
+        return f"unknown codec {codec}"
+    if len(data) < 4 * n:
+        return f"{len(data)} bytes for the sizes of {n} observations"
+    sizes = int(np.frombuffer(data, "<u4", count=n).sum(dtype=np.int64))
+    want = 4 * n + sizes + n * step_bytes
+    return None if len(data) == want else f"{len(data)} bytes for {n} steps, not {want}"
+
+
+def _take(js: JournalScan, kind: int, payload: bytes, what: str) -> None:
+    """Take one frame into ``js``, checked (``what`` says where it was read)."""
     if kind == START:
-        js.start = json.loads(payload)
+        start = parse_json_object(payload, what)
+        meta = start.get("metadata")
+        if not isinstance(meta, dict):
+            raise IntegrityError(
+                f"Expected an episode start in {what} with its metadata (a JSON object), got "
+                f"{type(meta).__name__}; the journal is damaged"
+            )
+        check_episode_id(meta.get("episode_id"))
+        EpisodeMetadata.from_dict(meta)  # (its fields checked)
+        ArraySpec.from_json(start.get("observation_spec"), f"the observation spec of {what}")
+        js.start = start
     elif kind == OBS0:
-        if js.start is None:
-            raise ValueError("reset observation before start")
+        if js.start is None or js.obs0 is not None:
+            raise ValueError("reset observation out of place")
         spec = ArraySpec.from_json(js.start["observation_spec"])
+        if len(payload) != spec.row_bytes:
+            raise ValueError(f"reset observation of {len(payload)} bytes, not {spec.row_bytes}")
         js.obs0 = np.frombuffer(payload, spec.dtype).reshape(spec.shape)
     elif kind == LAYOUT:
-        js.layout = Layout.from_json(payload.decode())
+        if js.start is None or js.layout is not None:
+            raise ValueError("layout out of place")
+        layout = Layout.from_json(payload, what)
+        if layout.specs["observations"] != ArraySpec.from_json(js.start["observation_spec"]):
+            raise ValueError("layout whose observations differ from the episode start's")
+        js.layout = layout
     elif kind == END:
-        js.end = info_from_dict(json.loads(payload))
+        if js.start is None:
+            raise ValueError("episode end without a start")
+        end = info_from_dict(parse_json_object(payload, what))
+        if end.episode_id != js.start["metadata"]["episode_id"] or end.length != js.steps:
+            raise ValueError(
+                f"end of episode {end.episode_id} of {end.length} steps after the start of "
+                f"{js.start['metadata']['episode_id']} and {js.steps} steps"
+            )
+        js.end = end
     else:
         raise ValueError(f"unknown frame kind {kind}")

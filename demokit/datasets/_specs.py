@@ -9,6 +9,7 @@ the first step; an hdf5 dataset holds one layout, an mcap file one per episode.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._safe import parse_json_object
 from demokit.datasets.schema import (
     STEP_ARRAYS,
     Episode,
@@ -25,7 +27,7 @@ from demokit.datasets.schema import (
     array_entry_parts,
     checksum_names,
 )
-from demokit.errors import DatasetError
+from demokit.errors import DatasetError, IntegrityError
 
 #: Fixed dtypes of the schema's step arrays (observations, actions and channels keep theirs).
 FIXED_DTYPES: dict[str, np.dtype] = {
@@ -37,6 +39,16 @@ FIXED_DTYPES: dict[str, np.dtype] = {
 }
 
 _KINDS = "biuf"
+#: The most sides a row of a stored array has, and the most bytes it holds (checked
+#: when a layout is read, before anything is allocated for it).
+MAX_DIMS = 8
+MAX_ROW_BYTES = 1 << 30
+
+
+def _short(value: Any) -> str:
+    """A value read from a file, for a message: its repr, cut to 80 characters."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 #: Channels a frame may have (grayscale, RGB, RGBA), last axis of an (H, W, C) array.
@@ -81,8 +93,44 @@ class ArraySpec:
         return [self.dtype.str, list(self.shape)]
 
     @classmethod
-    def from_json(cls, data: Sequence[Any]) -> ArraySpec:
-        return cls(np.dtype(data[0]), tuple(int(n) for n in data[1]))
+    def from_json(cls, data: Any, what: str = "an array spec") -> ArraySpec:
+        """The inverse of :meth:`to_json`, checked: a storable dtype and a row shape of
+        at most :data:`MAX_DIMS` sides whose row is at most :data:`MAX_ROW_BYTES`.
+
+        Raises:
+            IntegrityError: ``data`` is not such a spec (``what`` says where it was read).
+
+        >>> ArraySpec.from_json(["<f4", [2]])
+        ArraySpec(dtype=dtype('float32'), shape=(2,))
+        >>> ArraySpec.from_json(["|O", []], "layout of d.h5")
+        Traceback (most recent call last):
+        ...
+        demokit.errors.IntegrityError: Expected [dtype, [sides]] in layout of d.h5 with a ...
+        """
+        dtype: np.dtype | None = None
+        shape: list[int] = []
+        if isinstance(data, list | tuple) and len(data) == 2 and isinstance(data[0], str):
+            sides = data[1]
+            if (
+                isinstance(sides, list | tuple)
+                and len(sides) <= MAX_DIMS
+                and all(type(n) is int and 0 <= n <= MAX_ROW_BYTES for n in sides)
+            ):
+                shape = list(sides)
+                with contextlib.suppress(TypeError, ValueError):
+                    dtype = np.dtype(data[0])
+        if (
+            dtype is None
+            or dtype.kind not in _KINDS
+            or dtype.itemsize > 8
+            or dtype.itemsize * math.prod(shape) > MAX_ROW_BYTES
+        ):
+            raise IntegrityError(
+                f"Expected [dtype, [sides]] in {what} with a boolean, integer or float dtype "
+                f"and rows of at most {MAX_ROW_BYTES} bytes, got {_short(data)}; the file is "
+                "damaged or was not written by demokit"
+            )
+        return cls(dtype, tuple(shape))
 
     @classmethod
     def of_rows(cls, name: str, arr: np.ndarray) -> ArraySpec:
@@ -153,8 +201,30 @@ class Layout:
         return self._entry_parts
 
     @classmethod
-    def from_json(cls, text: str) -> Layout:
-        return cls({n: ArraySpec.from_json(v) for n, v in json.loads(text).items()})
+    def from_json(cls, text: str | bytes, what: str = "a layout") -> Layout:
+        """The inverse of :meth:`to_json`, checked (``what`` says where it was read).
+
+        Raises:
+            DatasetError: ``text`` is not JSON (see :func:`demokit._safe.parse_json`).
+            IntegrityError: It is not a layout: an object of array names (observations,
+                the step arrays, ``channel:<name>``) to specs (:meth:`ArraySpec.from_json`).
+        """
+        data = parse_json_object(text, what)
+        allowed = {"observations", *STEP_ARRAYS}
+        for name in data:
+            channel = name.startswith("channel:") and len(name) > len("channel:")
+            if name not in allowed and not channel:
+                raise IntegrityError(
+                    f"Expected array names like 'actions' or 'channel:<name>' in {what}, got "
+                    f"{_short(name)}; the file is damaged or was not written by demokit"
+                )
+        missing = [n for n in ("observations", *STEP_ARRAYS) if n not in data]
+        if missing:
+            raise IntegrityError(
+                f"Expected a layout with {missing} in {what}, got {sorted(data)}; the file is "
+                "damaged or was not written by demokit"
+            )
+        return cls({n: ArraySpec.from_json(v, f"{what} ({n})") for n, v in data.items()})
 
     @classmethod
     def of_episode(cls, episode: Episode) -> Layout:

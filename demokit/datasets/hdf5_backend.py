@@ -62,10 +62,12 @@ from demokit.datasets._hdf5file import (
     journal_dir,
     lock_path,
     open_h5,
+    read_index,
+    read_layout,
 )
 from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
 from demokit.datasets._hdf5undo import StaleUndoError, open_as_before, roll_back, undo_path
-from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
+from demokit.datasets._index import info_of_episode, info_to_dict
 from demokit.datasets._journal import (
     DEFLATE_LEVEL,
     SEGMENT_BYTES,
@@ -170,15 +172,15 @@ class Hdf5DatasetWriter(StoreWriter):
         rolled_back = roll_back(path)  # a merge cut off by a kill: the file as before it
         with open_h5(path) as f:
             found = check_root(f, path)
-            layout_json = str(f.attrs.get("layout", ""))
-            self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
+            self._layout: Layout | None = read_layout(f, path)
+            index = read_index(f, path, self._layout, with_infos=False)
+            self._main_ids = set(index.episode_ids)
             self._groups = file_version(f) == "1"  # a group of views per episode
         if found != task_id:
             raise DatasetError(
                 f"Expected episodes of task {found!r} in dataset {path}, got task "
                 f"{task_id!r}; write this task to another dataset"
             )
-        self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
         self._jdir = journal_dir(path)
         self._jdir.mkdir(exist_ok=True)
         for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
@@ -416,22 +418,19 @@ class Hdf5DatasetReader(DatasetReader):
         try:
             self.task_id = check_root(self._f, path)
             self._groups = file_version(self._f) == "1"  # a group of views per episode
-            layout_json = str(self._f.attrs.get("layout", ""))
-            self.layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
-            self._offsets = np.asarray(self._f["index/step_offset"][()], np.int64)
-            rows = self._f["index/info"].asstr()[()].tolist()
+            self.layout: Layout | None = read_layout(self._f, path)
+            index = read_index(self._f, path, self.layout)
+        except DatasetError:
+            self.close()
+            raise
         except (OSError, KeyError, ValueError) as exc:
-            self._f.close()
+            self.close()
             raise IntegrityError(
                 f"Expected a readable demokit index in {path}, got {exc!r}; the file is damaged"
             ) from exc
-        try:
-            self._infos: list[EpisodeInfo] = [info_from_dict(json.loads(r)) for r in rows]
-        except (ValueError, IntegrityError) as exc:
-            self._f.close()
-            raise IntegrityError(
-                f"Expected index rows in {path}, got {exc}; the file is damaged"
-            ) from None
+        self._offsets = index.offsets
+        assert index.infos is not None
+        self._infos: list[EpisodeInfo] = index.infos
         self._check_still()
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
         self.problems: list[Problem] = []
