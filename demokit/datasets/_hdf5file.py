@@ -8,6 +8,7 @@ described there.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 from demokit._atomic import fsync_dir
 from demokit._safe import parse_json_object
 from demokit.datasets._index import info_from_dict
-from demokit.datasets._specs import Layout
+from demokit.datasets._specs import ArraySpec, Layout
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.schema import check_episode_id
 from demokit.errors import DatasetError, IntegrityError
@@ -146,7 +147,8 @@ MAX_EPISODES = 10_000_000
 def _damaged(path: Path, what: str, got: str) -> IntegrityError:
     return IntegrityError(
         f"Expected {what} in {path}, got {got}; the file is damaged: run "
-        f"`demokit verify --repair {path}`, or restore it from a backup"
+        f"`demokit verify --repair {path}` (it rebuilds what the file allows), or restore "
+        "it from a backup"
     )
 
 
@@ -171,8 +173,8 @@ class Index:
     episode_ids: list[str]
     #: N + 1 offsets: episode i has steps ``[offsets[i], offsets[i + 1])``.
     offsets: np.ndarray
-    #: The index rows; None when read without them.
-    infos: list[EpisodeInfo] | None
+    #: The index rows.
+    infos: list[EpisodeInfo]
 
 
 def index_arrays(f: Any, path: Path) -> tuple[Any, Any, Any]:
@@ -210,14 +212,14 @@ def index_arrays(f: Any, path: Path) -> tuple[Any, Any, Any]:
     return ids, offsets, infos
 
 
-def read_index(f: Any, path: Path, layout: Layout | None, with_infos: bool = True) -> Index:
+def read_index(f: Any, path: Path, layout: Layout | None) -> Index:
     """The index of an open dataset file, checked against itself and its arrays.
 
     The offsets start at 0; each index row is one (:func:`info_from_dict`) and names
     the episode id of its row; ids are valid and unique; every array of ``layout``
     holds as many rows as the last offset gives (there are no episodes without a
     layout). An episode whose offsets disagree with its row's length is found when
-    it is read (and by verify). ``with_infos=False`` skips reading the index rows.
+    it is read (and by verify).
 
     Raises:
         IntegrityError: Any of that does not hold (one line, saying what).
@@ -226,7 +228,7 @@ def read_index(f: Any, path: Path, layout: Layout | None, with_infos: bool = Tru
     try:
         ids = ids_ds.asstr()[()].tolist()
         offsets = np.asarray(offsets_ds[()], np.int64)
-        rows = infos_ds.asstr()[()].tolist() if with_infos else None
+        rows = infos_ds.asstr()[()].tolist()
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise _damaged(path, "a readable index", repr(exc)) from None
     n = len(ids)
@@ -239,18 +241,16 @@ def read_index(f: Any, path: Path, layout: Layout | None, with_infos: bool = Tru
             raise _damaged(path, "valid episode ids in /index/episode_id", str(exc)) from None
     if len(set(ids)) != n:
         raise _damaged(path, "unique episode ids in /index/episode_id", "repeated ones")
-    infos = None
-    if rows is not None:
-        infos = []
-        for i, row in enumerate(rows):
-            where = f"row {i} of /index/info in {path}"
-            try:
-                info = info_from_dict(parse_json_object(row, where))
-            except IntegrityError as exc:
-                raise _damaged(path, f"an index row in {where}", str(exc)) from None
-            if info.episode_id != ids[i]:
-                raise _damaged(path, f"{where} to describe episode {ids[i]}", info.episode_id)
-            infos.append(info)
+    infos = []
+    for i, row in enumerate(rows):
+        where = f"row {i} of /index/info"
+        try:
+            info = info_from_dict(parse_json_object(row, f"{where} of {path}"))
+        except DatasetError as exc:
+            raise _damaged(path, f"an index row in {where}", str(exc)) from None
+        if info.episode_id != ids[i]:
+            raise _damaged(path, f"{where} to describe episode {ids[i]}", info.episode_id)
+        infos.append(info)
     if layout is None and n:
         raise _damaged(path, f"a layout attribute for its {n} episodes", "none")
     steps = int(offsets[-1])
@@ -267,6 +267,117 @@ def read_index(f: Any, path: Path, layout: Layout | None, with_infos: bool = Tru
         if ds.shape[0] != want:
             raise _damaged(path, f"{want} rows in /{array_path(name)}", f"{ds.shape[0]}")
     return Index(ids, offsets, infos)
+
+
+def layout_of_arrays(f: Any) -> Layout:
+    """The layout the arrays under ``/data`` have (their dtypes and row shapes)."""
+    h5py = h5py_module()
+    specs: dict[str, ArraySpec] = {}
+    data = f.get("data")
+    if isinstance(data, h5py.Group):
+        channels = data.get("channels")
+        found = [(n, data[n]) for n in data if n != "channels"]
+        if isinstance(channels, h5py.Group):
+            found += [(f"channel:{n}", channels[n]) for n in channels]
+        for name, ds in found:
+            if isinstance(ds, h5py.Dataset) and ds.ndim:
+                specs[name] = ArraySpec.from_json([ds.dtype.str, list(ds.shape[1:])], name)
+    return Layout(specs)
+
+
+def _rebuilt_index(f: Any, path: Path) -> tuple[list[str], list[int], list[str]]:
+    """Episode ids, step offsets and index rows from what outlives a damaged index: the
+    episode groups of a schema 1 file, else the index rows (``/index/info``)."""
+    h5py = h5py_module()
+    groups = f.get("episodes")
+    rows: list[str] = []
+    if file_version(f) == "1" and isinstance(groups, h5py.Group):
+        found = []
+        for eid in groups:
+            g = groups[eid]
+            text = plain(g.attrs.get("info", ""))
+            found.append((int(plain(g.attrs.get("step_start", -1))), str(text)))
+        rows = [text for _, text in sorted(found)]
+    else:
+        ds = f.get("index/info")
+        if isinstance(ds, h5py.Dataset) and ds.ndim == 1 and h5py.check_string_dtype(ds.dtype):
+            rows = ds.asstr()[()].tolist()
+    infos = []
+    for i, row in enumerate(rows):
+        where = f"index row {i} of {path}"
+        try:
+            infos.append(info_from_dict(parse_json_object(row, where)))
+        except DatasetError as exc:
+            raise _unrepairable(path, str(exc).split(";")[0]) from None
+    offsets = [0]
+    for info in infos:
+        offsets.append(offsets[-1] + info.length)
+    return [i.episode_id for i in infos], offsets, rows
+
+
+def _unrepairable(path: Path, why: str) -> IntegrityError:
+    return IntegrityError(
+        f"Expected an index that can be rebuilt from what {path} holds, got {why}; "
+        "restore the file from a backup, or convert it again from its source"
+    )
+
+
+def repair_index(path: Path) -> list[str]:
+    """Rebuild a dataset file's layout attribute and index arrays if they are damaged.
+
+    The layout comes from the arrays under ``/data``; the index from the episode
+    groups (schema 1) or the index rows. The repaired copy replaces the file only if
+    it passes :func:`read_index`; the caller holds the writer's lock.
+
+    Returns:
+        What was rebuilt (empty when nothing was wrong).
+
+    Raises:
+        IntegrityError: The index is damaged and cannot be rebuilt.
+    """
+    with open_h5(path) as f:
+        check_root(f, path)
+        try:
+            read_index(f, path, read_layout(f, path))
+            return []
+        except DatasetError as exc:
+            damage = str(exc).split(";")[0]
+    tmp = path.with_name(f".{path.name}.repair-{os.getpid()}.tmp")
+    try:
+        shutil.copyfile(path, tmp)
+        with h5py_module().File(tmp, "r+", locking=False) as f:
+            try:
+                layout = read_layout(f, path)
+            except DatasetError:
+                layout = None
+            ids, offsets, rows = _rebuilt_index(f, path)
+            if layout is None and (ids or f.get("data") is not None):
+                try:
+                    layout = layout_of_arrays(f)
+                except DatasetError as exc:
+                    raise _unrepairable(path, str(exc).split(";")[0]) from None
+                f.attrs["layout"] = layout.to_json()
+            if "index" in f:
+                del f["index"]
+            init_index(f, "2")  # (the groups, in a schema 1 file, stay as they are)
+            g = f["index"]
+            g["episode_id"].resize((len(ids),))
+            g["episode_id"][:] = ids
+            g["info"].resize((len(rows),))
+            g["info"][:] = rows
+            g["step_offset"].resize((len(offsets),))
+            g["step_offset"][:] = offsets
+            try:
+                read_index(f, path, layout)
+            except IntegrityError as exc:
+                raise _unrepairable(path, str(exc).split(";")[0]) from None
+        fsync_file(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+    return [f"{path.name}: rebuilt: {damage}; the index was rebuilt from the episodes' rows"]
 
 
 def fsync_file(path: Path) -> None:

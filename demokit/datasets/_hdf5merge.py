@@ -271,7 +271,7 @@ def rebuild_without(path: Path, remove: set[str]) -> None:
             task_id = check_root(old, path)
             layout = read_layout(old, path)
             index = read_index(old, path, layout)
-            ids, offsets, infos = index.episode_ids, index.offsets, index.infos or []
+            ids, offsets, infos = index.episode_ids, index.offsets, index.infos
             create_empty(tmp, task_id, file_version(old))
             sources = [
                 Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)

@@ -88,6 +88,7 @@ class Segment:
         self.path = path
         self.file: BinaryIO = open(path, "xb")  # noqa: SIM115 (closed by close())
         self.file.write(MAGIC)
+        self.file.flush()  # (a segment cut off now holds the magic: nothing, and demokit's)
         #: Bytes written so far (where the next frame starts).
         self.pos = len(MAGIC)
         #: False once an episode could not be finished or cut off: its steps stay at
@@ -363,13 +364,30 @@ class JournalScan:
         return build_episode(meta, arrays, self.layout)
 
 
+def _no_episode(head: bytes, size: int) -> bool:
+    """Whether a file of ``size`` bytes that starts with ``head`` is a segment cut off
+    before its first episode: empty, or (part of) the magic and nothing else."""
+    return size <= len(MAGIC) and (MAGIC.startswith(head) or MAGIC_V1.startswith(head))
+
+
+def holds_nothing(path: Path) -> bool:
+    """Whether the file at ``path`` is a journal segment without any episode (see
+    :func:`scan_journal`): removing it loses nothing."""
+    try:
+        with open(path, "rb") as f:
+            return _no_episode(f.read(len(MAGIC) + 1), os.fstat(f.fileno()).st_size)
+    except OSError:
+        return False
+
+
 def scan_journal(path: Path) -> list[JournalScan]:
     """Read a journal file's episodes, stopping at the first incomplete or damaged frame.
 
     Returns:
-        One scan per episode, in file order; only the last one can be interrupted
-        or damaged. Damage outside any episode (a bad magic, a damaged start frame)
-        is a last scan without a start, whose ``damage`` says what was found.
+        One scan per episode, in file order (none for a segment cut off before its
+        first episode); only the last one can be interrupted or damaged. Damage
+        outside any episode (a bad magic, a damaged start frame) is a last scan
+        without a start, whose ``damage`` says what was found.
     """
     out: list[JournalScan] = []
     js: JournalScan | None = None
@@ -383,9 +401,12 @@ def scan_journal(path: Path) -> list[JournalScan]:
 
     with open(path, "rb") as f:
         pos = 0
-        if f.read(len(MAGIC)) not in (MAGIC, MAGIC_V1):
-            return fail("not a demokit journal (bad magic)")
+        magic = f.read(len(MAGIC))
         size = os.fstat(f.fileno()).st_size
+        if _no_episode(magic, size):
+            return out  # cut off before its magic was written, or before its first episode
+        if magic not in (MAGIC, MAGIC_V1):
+            return fail("not a demokit journal (bad magic)")
         pos = len(MAGIC)
         while pos < size:
             head = f.read(_HEADER.size)

@@ -51,7 +51,7 @@ from typing import Any, BinaryIO, TypeVar
 import numpy as np
 
 from demokit._atomic import fsync_dir
-from demokit.datasets._files import writer_active
+from demokit.datasets._files import WriterLock, writer_active
 from demokit.datasets._hdf5file import (
     BACKEND,
     array_path,
@@ -64,6 +64,7 @@ from demokit.datasets._hdf5file import (
     open_h5,
     read_index,
     read_layout,
+    repair_index,
 )
 from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
 from demokit.datasets._hdf5undo import StaleUndoError, open_as_before, roll_back, undo_path
@@ -75,6 +76,7 @@ from demokit.datasets._journal import (
     JournalSink,
     Segment,
     create_segment,
+    holds_nothing,
     scan_journal,
     write_journal,
 )
@@ -117,6 +119,32 @@ def foreign_files(path: Path) -> list[Path]:
         return [jdir]
     own = (JOURNAL_SUFFIX, JOURNAL_SUFFIX + ".broken", ".tmp")
     return [p for p in sorted(jdir.iterdir()) if not (p.is_file() and p.name.endswith(own))]
+
+
+def repair_file(path: Path) -> list[str]:
+    """What ``verify --repair`` does to an hdf5 file before it opens a writer on it.
+
+    Under the writer's lock: a merge cut off by a crash is rolled back, and a damaged
+    layout attribute or index is rebuilt (:func:`~demokit.datasets._hdf5file.repair_index`).
+
+    Returns:
+        One line per change.
+
+    Raises:
+        DatasetError: The undo file does not belong to the file, or the index cannot be
+            rebuilt (nothing is changed then), or another writer has the dataset open.
+    """
+    lock = WriterLock(lock_path(path), path)
+    try:
+        actions = []
+        if roll_back(path):
+            actions.append(
+                f"{undo_path(path).name}: rolled back: a merge cut off by a crash was undone; "
+                "its episodes are merged again from the journal"
+            )
+        return actions + repair_index(path)
+    finally:
+        lock.release()
 
 
 class Hdf5DatasetWriter(StoreWriter):
@@ -173,7 +201,7 @@ class Hdf5DatasetWriter(StoreWriter):
         with open_h5(path) as f:
             found = check_root(f, path)
             self._layout: Layout | None = read_layout(f, path)
-            index = read_index(f, path, self._layout, with_infos=False)
+            index = read_index(f, path, self._layout)
             self._main_ids = set(index.episode_ids)
             self._groups = file_version(f) == "1"  # a group of views per episode
         if found != task_id:
@@ -231,7 +259,15 @@ class Hdf5DatasetWriter(StoreWriter):
         self.merge()
         for f in sorted(broken):  # its salvageable episodes are in the main file now
             f.replace(f.with_name(f.name + ".broken"))
-        if broken:
+        empty = [  # set aside by earlier versions, which did so with segments cut off empty
+            f
+            for f in sorted(self._jdir.glob("*" + JOURNAL_SUFFIX + ".broken"))
+            if f.name.split(".")[0].isdigit() and f.is_file() and holds_nothing(f)
+        ]
+        for f in empty:
+            f.unlink()
+            out.append(Recovery(f.name, None, "dropped", "empty journal segment removed"))
+        if broken or empty:
             fsync_dir(self._jdir)
         for r in out:
             log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
@@ -429,7 +465,6 @@ class Hdf5DatasetReader(DatasetReader):
                 f"Expected a readable demokit index in {path}, got {exc!r}; the file is damaged"
             ) from exc
         self._offsets = index.offsets
-        assert index.infos is not None
         self._infos: list[EpisodeInfo] = index.infos
         self._check_still()
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}

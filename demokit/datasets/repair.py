@@ -85,11 +85,13 @@ def repair_dataset(path: str | Path) -> RepairReport:
     if hdf5_backend.is_dataset(p):
         from demokit.datasets import open_dataset, open_writer
 
+        fixed = hdf5_backend.repair_file(p)  # a cut-off merge undone, a damaged index rebuilt
         with open_dataset(p) as reader:
             task_id = reader.task_id
         with open_writer(p, task_id, backend="hdf5") as writer:
             recovered = writer.recovered
-        return RepairReport(p, tuple(f"{r.location}: {r.outcome}: {r.message}" for r in recovered))
+        done = (f"{r.location}: {r.outcome}: {r.message}" for r in recovered)
+        return RepairReport(p, (*fixed, *done))
     if not p.is_dir() or not ((p / MANIFEST).exists() or lost_manifest(p)):
         raise DatasetError(
             f"Expected a demokit dataset to repair at {p} (a folder with episodes/*.mcap, or "
