@@ -327,7 +327,8 @@ def repair_index(path: Path) -> list[str]:
 
     The layout comes from the arrays under ``/data``; the index from the episode
     groups (schema 1) or the index rows. The repaired copy replaces the file only if
-    it passes :func:`read_index`; the caller holds the writer's lock.
+    it passes :func:`read_index`, and the damaged file is kept beside it as
+    ``NAME.h5.damaged-<time>``; the caller holds the writer's lock.
 
     Returns:
         What was rebuilt (empty when nothing was wrong).
@@ -372,12 +373,20 @@ def repair_index(path: Path) -> list[str]:
             except IntegrityError as exc:
                 raise _unrepairable(path, str(exc).split(";")[0]) from None
         fsync_file(tmp)
+        kept = path.with_name(f"{path.name}.damaged-{time.strftime('%Y%m%dT%H%M%S')}")
+        try:
+            os.link(path, kept)  # the damaged file kept beside, as repair keeps what it replaces
+        except OSError:
+            shutil.copyfile(path, kept)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
-    return [f"{path.name}: rebuilt: {damage}; the index was rebuilt from the episodes' rows"]
+    return [
+        f"{path.name}: rebuilt: {damage}; the index was rebuilt from the episodes' rows "
+        f"(the damaged file is kept as {kept.name})"
+    ]
 
 
 def fsync_file(path: Path) -> None:

@@ -145,6 +145,8 @@ def test_a_damaged_file_gives_one_line_and_repair_rebuilds_or_refuses(
         assert path.read_bytes() == before
         return
     assert code == 0, (out, err)
+    (kept,) = tmp_path.glob("d.h5.damaged-*")  # the damaged file kept beside
+    assert kept.read_bytes() == before
     with open_dataset(path) as ds:
         assert list(ds.episode_ids) == IDS and [i.checksum for i in ds.episodes] == checksums
         assert ds.verify().ok
