@@ -77,6 +77,13 @@ def _wrong_id(f: Any) -> None:
     f["index/episode_id"][1] = "ep-9"
 
 
+def _info_row(text: str) -> Callable[[Any], None]:
+    def damage(f: Any) -> None:
+        f["index/info"][1] = text
+
+    return damage
+
+
 GOOD_LAYOUT = Layout.of_episode(make_episode("x", length=2)).to_json()
 DAMAGE: dict[str, Callable[[Any], None]] = {
     "layout []": _attr("[]"),
@@ -100,6 +107,8 @@ DAMAGE: dict[str, Callable[[Any], None]] = {
     "info missing": _delete("index/info"),
     "info short": _resize("index/info", 2),
     "info 2-d": _replace("index/info", np.array([[b"{}"] * 2] * 3)),
+    "info row nested deep": _info_row("[" * 100_000 + "]" * 100_000),
+    "info row metadata 7": _info_row('{"metadata": 7}'),
     "an array missing": _delete("data/true_rewards"),
 }
 
@@ -110,7 +119,14 @@ def _one_line(text: str) -> None:
 
 
 #: What ``verify --repair`` cannot rebuild: the index rows of a schema 2 file, an array.
-UNREPAIRABLE = {"info missing", "info short", "info 2-d", "an array missing"}
+UNREPAIRABLE = {
+    "info missing",
+    "info short",
+    "info 2-d",
+    "info row nested deep",
+    "info row metadata 7",
+    "an array missing",
+}
 
 
 @pytest.mark.parametrize("case", sorted(DAMAGE))
