@@ -458,9 +458,11 @@ class Hdf5DatasetReader(DatasetReader):
             index = read_index(self._f, path, self.layout)
         except DatasetError:
             self.close()
+            self._check_still()  # (a merge under way, not damage: read again)
             raise
         except (OSError, KeyError, ValueError) as exc:
             self.close()
+            self._check_still()
             raise IntegrityError(
                 f"Expected a readable demokit index in {path}, got {exc!r}; the file is damaged"
             ) from exc
