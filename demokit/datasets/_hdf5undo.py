@@ -285,6 +285,13 @@ def _sampled_pages(base: int) -> list[int]:
     return sorted({round(k * last / (SAMPLES - 1)) for k in range(SAMPLES)})
 
 
+def _most_bytes(size: int) -> int:
+    """The most bytes an undo file of a file of ``size`` bytes holds."""
+    pages = -(-size // PAGE)
+    head = len(MAGIC) + _HEAD.size + SAMPLES * _SAMPLE.size + _CRC.size
+    return head + pages * (_REC.size + PAGE) + _REC.size
+
+
 def _header(fd: int) -> bytes:
     """An undo file's header for the file open as ``fd``, as it is now."""
     st = os.fstat(fd)
@@ -307,6 +314,9 @@ def read_undo(path: Path) -> Undo | None:
     undo = undo_path(path)
     if undo.is_symlink() or not undo.is_file():
         raise _stale(path, "something that is not a file")
+    size, most = undo.stat().st_size, _most_bytes(path.stat().st_size)
+    if size > most:  # (it holds at most every page of the file once)
+        raise _stale(path, f"{size} bytes, more than an undo file of it can hold ({most})")
     data = undo.read_bytes()
     if data.startswith(MAGIC_V1):
         raise _stale(path, "an undo file of an earlier demokit version, which names no file")

@@ -22,6 +22,8 @@ import pytest
 from demokit.cli import main
 from demokit.datasets import open_dataset, open_writer
 from demokit.datasets._hdf5file import journal_dir
+from demokit.datasets._hdf5undo import MAGIC as UNDO_MAGIC
+from demokit.datasets._hdf5undo import StaleUndoError, undo_path
 from demokit.datasets._index import info_of_episode
 from demokit.datasets._journal import MAGIC, START, STEPS, create_segment, write_journal
 from demokit.datasets._specs import Layout
@@ -262,3 +264,43 @@ def test_a_new_segment_holds_its_magic_at_once(tmp_path: Path) -> None:
         assert seg.path.read_bytes() == MAGIC  # a kill now leaves no empty file
     finally:
         seg.close()
+
+
+def _huge_undo(undo: Path) -> None:
+    with open(undo, "wb") as f:
+        f.write(UNDO_MAGIC)
+        f.truncate(64 << 20)  # (sparse: more than any undo file of the dataset holds)
+
+
+UNDO_FILES: dict[str, Callable[[Path], None]] = {
+    "a folder": lambda undo: undo.mkdir(),
+    "someone else's": lambda undo: undo.write_bytes(b"my notes\n"),
+    "too large": _huge_undo,
+}
+
+
+@pytest.mark.parametrize("case", sorted(UNDO_FILES))
+def test_an_undo_file_that_is_not_one_is_refused_and_kept(tmp_path: Path, case: str) -> None:
+    path = _dataset(tmp_path / "d.h5")
+    undo = undo_path(path)
+    UNDO_FILES[case](undo)
+    before = path.read_bytes()
+    with pytest.raises(StaleUndoError) as info:
+        open_writer(path, TASK)
+    _one_line(str(info.value))
+    with open_dataset(path) as ds:  # read as it is, the undo file reported
+        assert list(ds.episode_ids) == IDS
+        assert [p.kind for p in ds.verify().problems] == ["mismatch"]
+    assert path.read_bytes() == before and (undo.exists() or undo.is_dir())
+
+
+def test_an_undo_file_cut_off_in_its_header_is_removed(tmp_path: Path) -> None:
+    """Its merge had changed nothing: the writer removes it and goes on."""
+    path = _dataset(tmp_path / "d.h5")
+    undo_path(path).write_bytes(UNDO_MAGIC[:5])
+    with open_writer(path, TASK) as w:
+        assert [r.outcome for r in w.recovered] == ["rolled back"]
+        w.add_episode(make_episode("ep-3", length=20, seed=3))
+    assert not undo_path(path).exists()
+    with open_dataset(path) as ds:
+        assert len(ds) == 4 and ds.verify().ok
