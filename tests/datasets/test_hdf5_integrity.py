@@ -272,7 +272,7 @@ def _huge_undo(undo: Path) -> None:
         f.truncate(64 << 20)  # (sparse: more than any undo file of the dataset holds)
 
 
-UNDO_FILES: dict[str, Callable[[Path], None]] = {
+UNDO_FILES: dict[str, Callable[[Path], object]] = {
     "a folder": lambda undo: undo.mkdir(),
     "someone else's": lambda undo: undo.write_bytes(b"my notes\n"),
     "too large": _huge_undo,
