@@ -51,7 +51,7 @@ from typing import Any, BinaryIO, TypeVar
 import numpy as np
 
 from demokit._atomic import fsync_dir
-from demokit.datasets._files import writer_active
+from demokit.datasets._files import WriterLock, writer_active
 from demokit.datasets._hdf5file import (
     BACKEND,
     array_path,
@@ -62,10 +62,13 @@ from demokit.datasets._hdf5file import (
     journal_dir,
     lock_path,
     open_h5,
+    read_index,
+    read_layout,
+    repair_index,
 )
 from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
-from demokit.datasets._hdf5undo import open_as_before, roll_back, undo_path
-from demokit.datasets._index import info_from_dict, info_of_episode, info_to_dict
+from demokit.datasets._hdf5undo import StaleUndoError, open_as_before, roll_back, undo_path
+from demokit.datasets._index import info_of_episode, info_to_dict
 from demokit.datasets._journal import (
     DEFLATE_LEVEL,
     SEGMENT_BYTES,
@@ -73,6 +76,7 @@ from demokit.datasets._journal import (
     JournalSink,
     Segment,
     create_segment,
+    holds_nothing,
     scan_journal,
     write_journal,
 )
@@ -115,6 +119,32 @@ def foreign_files(path: Path) -> list[Path]:
         return [jdir]
     own = (JOURNAL_SUFFIX, JOURNAL_SUFFIX + ".broken", ".tmp")
     return [p for p in sorted(jdir.iterdir()) if not (p.is_file() and p.name.endswith(own))]
+
+
+def repair_file(path: Path) -> list[str]:
+    """What ``verify --repair`` does to an hdf5 file before it opens a writer on it.
+
+    Under the writer's lock: a merge cut off by a crash is rolled back, and a damaged
+    layout attribute or index is rebuilt (:func:`~demokit.datasets._hdf5file.repair_index`).
+
+    Returns:
+        One line per change.
+
+    Raises:
+        DatasetError: The undo file does not belong to the file, or the index cannot be
+            rebuilt (nothing is changed then), or another writer has the dataset open.
+    """
+    lock = WriterLock(lock_path(path), path)
+    try:
+        actions = []
+        if roll_back(path):
+            actions.append(
+                f"{undo_path(path).name}: rolled back: a merge cut off by a crash was undone; "
+                "its episodes are merged again from the journal"
+            )
+        return actions + repair_index(path)
+    finally:
+        lock.release()
 
 
 class Hdf5DatasetWriter(StoreWriter):
@@ -170,15 +200,15 @@ class Hdf5DatasetWriter(StoreWriter):
         rolled_back = roll_back(path)  # a merge cut off by a kill: the file as before it
         with open_h5(path) as f:
             found = check_root(f, path)
-            layout_json = str(f.attrs.get("layout", ""))
-            self._main_ids = set(f["index/episode_id"].asstr()[()].tolist())
+            self._layout: Layout | None = read_layout(f, path)
+            index = read_index(f, path, self._layout)
+            self._main_ids = set(index.episode_ids)
             self._groups = file_version(f) == "1"  # a group of views per episode
         if found != task_id:
             raise DatasetError(
                 f"Expected episodes of task {found!r} in dataset {path}, got task "
                 f"{task_id!r}; write this task to another dataset"
             )
-        self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
         self._jdir = journal_dir(path)
         self._jdir.mkdir(exist_ok=True)
         for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
@@ -229,7 +259,15 @@ class Hdf5DatasetWriter(StoreWriter):
         self.merge()
         for f in sorted(broken):  # its salvageable episodes are in the main file now
             f.replace(f.with_name(f.name + ".broken"))
-        if broken:
+        empty = [  # set aside by earlier versions, which did so with segments cut off empty
+            f
+            for f in sorted(self._jdir.glob("*" + JOURNAL_SUFFIX + ".broken"))
+            if f.name.split(".")[0].isdigit() and f.is_file() and holds_nothing(f)
+        ]
+        for f in empty:
+            f.unlink()
+            out.append(Recovery(f.name, None, "dropped", "empty journal segment removed"))
+        if broken or empty:
             fsync_dir(self._jdir)
         for r in out:
             log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
@@ -399,38 +437,42 @@ class Hdf5DatasetReader(DatasetReader):
                 )
             time.sleep(0.02)
         stamp = _stamp(path)
-        if undo.exists():  # a merge cut off by a kill: read the file as it was before it
+        stale: StaleUndoError | None = None
+        if undo.exists() or undo.is_symlink():  # a merge cut off: the file as it was before
             try:
                 self._f, self._view = open_as_before(path, rdcc_nbytes=64 << 20)
+            except StaleUndoError as exc:  # not this file's: read the file as it is
+                stale = exc
+                log.warning("%s", exc)
             except OSError as exc:
                 raise IntegrityError(
                     f"Expected a readable HDF5 file at {path}, got {exc}; the file is damaged"
                 ) from exc
-        else:
+        if self._f is None:
             self._f = open_h5(path)
         self._stamp = stamp
         try:
             self.task_id = check_root(self._f, path)
             self._groups = file_version(self._f) == "1"  # a group of views per episode
-            layout_json = str(self._f.attrs.get("layout", ""))
-            self.layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
-            self._offsets = np.asarray(self._f["index/step_offset"][()], np.int64)
-            rows = self._f["index/info"].asstr()[()].tolist()
+            self.layout: Layout | None = read_layout(self._f, path)
+            index = read_index(self._f, path, self.layout)
+        except DatasetError:
+            self.close()
+            self._check_still()  # (a merge under way, not damage: read again)
+            raise
         except (OSError, KeyError, ValueError) as exc:
-            self._f.close()
+            self.close()
+            self._check_still()
             raise IntegrityError(
                 f"Expected a readable demokit index in {path}, got {exc!r}; the file is damaged"
             ) from exc
-        try:
-            self._infos: list[EpisodeInfo] = [info_from_dict(json.loads(r)) for r in rows]
-        except (ValueError, IntegrityError) as exc:
-            self._f.close()
-            raise IntegrityError(
-                f"Expected index rows in {path}, got {exc}; the file is damaged"
-            ) from None
+        self._offsets = index.offsets
+        self._infos: list[EpisodeInfo] = index.infos
         self._check_still()
         self._row = {info.episode_id: i for i, info in enumerate(self._infos)}
         self.problems: list[Problem] = []
+        if stale is not None:
+            self.problems.append(Problem("mismatch", str(stale), None, undo.name))
         if self._view is not None:
             name = undo_path(path).name
             self.problems.append(
