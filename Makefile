@@ -10,7 +10,7 @@ export SDL_VIDEODRIVER ?= dummy
 export SDL_AUDIODRIVER ?= dummy
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test lint demo bench clean
+.PHONY: setup test lint lowest demo bench clean
 
 # torch 2.13.0 goes first: a CPU build of it is on this machine's disk, and the
 # project's range then installs nothing more.
@@ -28,9 +28,13 @@ lint: setup
 	$(BIN)/ruff format --check demokit tests benchmarks
 	$(BIN)/mypy demokit
 
+# The command line on the lowest versions pyproject.toml allows of typer, click and rich.
+lowest: setup
+	$(BIN)/python .ci/lowest_versions.py
+
 # Two test workers share two cores: one BLAS thread each avoids oversubscription.
 test: export OPENBLAS_NUM_THREADS = 1
-test: lint
+test: lint lowest
 	$(BIN)/pytest -n 2 -q
 
 demo: setup

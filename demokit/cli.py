@@ -14,11 +14,13 @@ import dataclasses
 import os
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from typer._click import Context, HelpFormatter  # the click that typer bundles
 from typer.core import TyperGroup
+
+if TYPE_CHECKING:  # for the type checker only: typer names no public home for these
+    from typer._click import Context, HelpFormatter
 
 from demokit import __version__
 from demokit.errors import ConfigError, DemokitError
@@ -1244,8 +1246,6 @@ def main(argv: list[str] | None = None) -> int:
     SIGTERM, which runs the same clean-up as Ctrl-C. Every error is one line on
     stderr, without a traceback.
     """
-    from typer._click.exceptions import ClickException, NoArgsIsHelpError
-
     from demokit._signals import EXIT_INTERRUPTED, Terminated, exit_status, sigterm_as_interrupt
 
     try:
@@ -1263,12 +1263,12 @@ def main(argv: list[str] | None = None) -> int:
         terminated = isinstance(exc, Terminated)
         typer.echo("terminated (SIGTERM)" if terminated else "interrupted", err=True)
         return exit_status(exc)
-    except NoArgsIsHelpError as exc:  # `demokit` alone: the help, as a usage mistake
-        exc.show()
-        return exc.exit_code
-    except ClickException as exc:
-        _print_error(_usage_error_line(exc))
-        return exc.exit_code
+    except _click_exception() as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # `demokit` alone: help, a usage mistake
+            exc.show()
+        else:
+            _print_error(_usage_error_line(exc))
+        return int(exc.exit_code)
     except BrokenPipeError:  # `demokit tasks | head -1`: the reader left, nothing to say
         _silence_stdout()
         return 1
@@ -1276,6 +1276,15 @@ def main(argv: list[str] | None = None) -> int:
         _print_error(f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc))
         return 1
     return rc if isinstance(rc, int) else 0
+
+
+def _click_exception() -> Any:
+    """The base of the usage errors of the click that typer runs on.
+
+    typer vendors its own copy of click from 0.26 and depended on the click package
+    before; its public ``typer.BadParameter`` is one of that click's usage errors in both.
+    """
+    return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
 
 
 def _silence_stdout() -> None:
