@@ -538,18 +538,73 @@ class ClonedPolicy:
         )
 
 
+#: The most hidden layers, and the widest one, a stored model spec may ask for.
+MAX_HIDDEN_LAYERS, MAX_HIDDEN_WIDTH = 16, 4096
+
+
+def check_spec(spec: Any, task_id: str) -> None:
+    """Check a stored model spec before building it: its family and sizes are the task's.
+
+    Raises:
+        PolicyError: When the spec is not a dict, names another family or other sizes
+            than the task's spaces give, or asks for hidden layers out of range.
+    """
+    if not isinstance(spec, Mapping):
+        raise PolicyError(
+            f"Expected a 'bc' policy payload with a model spec (a dict), got "
+            f"{type(spec).__name__}; refit the policy with demokit fit"
+        )
+    hidden = spec.get("hidden", [20, 20])
+    if (
+        not isinstance(hidden, list)
+        or not 1 <= len(hidden) <= MAX_HIDDEN_LAYERS
+        or not all(
+            isinstance(h, int) and not isinstance(h, bool) and 1 <= h <= MAX_HIDDEN_WIDTH
+            for h in hidden
+        )
+    ):
+        raise PolicyError(
+            f"Expected the model spec's hidden to be 1 to {MAX_HIDDEN_LAYERS} layer widths "
+            f"from 1 to {MAX_HIDDEN_WIDTH}, got {str(hidden)[:80]}; refit the policy with "
+            "demokit fit"
+        )
+    for key in ("in_channels", "frames_per_step"):
+        value = spec.get(key, 1)
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 64:
+            raise PolicyError(
+                f"Expected the model spec's {key} to be an integer from 1 to 64, got "
+                f"{str(value)[:80]}; refit the policy with demokit fit"
+            )
+    try:
+        want = family_of(task_id).spec(hidden)
+    except ConfigError as exc:
+        raise PolicyError(f"{exc}; a 'bc' policy cannot play it") from None
+    got = {**spec, "family": LEGACY_NAMES.get(str(spec.get("family")), spec.get("family"))}
+    sizes = [k for k in want if k not in ("hidden", "in_channels", "frames_per_step")]
+    if any(got.get(k) != want[k] for k in sizes):
+        raise PolicyError(
+            f"Expected a network for {task_id} ({', '.join(f'{k} {want[k]}' for k in sizes)}), "
+            f"got {', '.join(f'{k} {str(got.get(k))[:40]}' for k in sizes)}; the policy was "
+            "fitted on another task: evaluate it on that task, or refit it"
+        )
+
+
 def load_cloned_policy(payload: Mapping[str, Any], act: str | None = None) -> ClonedPolicy:
     """The loader of kind ``"bc"``: rebuild the network from a policy payload."""
     try:
         spec = payload["model"]
+        check_spec(spec, str(payload["task_id"]))
         model = build_model(spec)
         model.load_state_dict(payload["state"])
     except (KeyError, RuntimeError) as exc:
+        reason = " ".join(str(exc).split())[:300]  # torch's message spans lines
         raise PolicyError(
             f"Expected a 'bc' policy payload with a model spec and matching weights, got an "
-            f"error: {exc}; refit the policy with demokit fit"
+            f"error: {reason}; refit the policy with demokit fit"
         ) from exc
     mode = act if act is not None else payload.get("config", {}).get("act")
+    if mode is not None and not isinstance(mode, str):
+        raise PolicyError(f"Expected config.act to be one of {ACT_MODES}, got {str(mode)[:40]}")
     return ClonedPolicy(model, spec, str(payload["task_id"]), act=mode)
 
 

@@ -26,10 +26,17 @@ serialized objects (a pickle stream, a ``torch.save`` archive, a
 stable-baselines3 archive with ``:serialized:`` entries, an object array)
 before reading anything from it. Arrays come back as CPU torch tensors.
 
-:func:`load_policy` reads the payload and hands it to the loader registered for
-its ``kind`` with :func:`register_policy_kind`. A payload may name, under
-``loader_module``, the demokit module whose import registers its kind;
-:func:`load_policy` imports it when the kind is not registered yet.
+Every field is checked when the file is read, before anything is built from it:
+the types of the payload's fields (:data:`REQUIRED_KEYS` and the optional
+``model``, ``info``, ``loader_module``), the JSON's depth and size, and each
+array's header against its member's real size before the array is allocated.
+:func:`load_policy` then checks the task (a demokit task, keyword arguments it
+takes, of the types it takes) and hands the payload to the loader registered for
+its ``kind`` with :func:`register_policy_kind`. The kinds demokit ships are a
+fixed registry (:data:`BUILTIN_KINDS`, each the module whose import registers
+it); a payload's ``loader_module`` is checked against it and never imported.
+A loader that fails on a payload it cannot use gives one :class:`PolicyError`
+line.
 """
 
 from __future__ import annotations
@@ -37,8 +44,10 @@ from __future__ import annotations
 import importlib
 import io
 import json
+import math
 import os
 import re
+import stat
 import sys
 import zipfile
 from collections.abc import Callable, Mapping
@@ -48,7 +57,8 @@ from typing import IO, Any, Protocol, runtime_checkable
 import numpy as np
 
 from demokit._atomic import write_atomic
-from demokit.errors import ConfigError, DemokitError
+from demokit._safe import parse_json
+from demokit.errors import ConfigError, DatasetError, DemokitError
 
 #: Version of the policy-file layout, stored in every payload as ``format``. Format 1
 #: (``torch.save`` of the payload) was pickle-based and is refused.
@@ -67,6 +77,12 @@ _ARRAY_MEMBER = re.compile(r"arrays/[0-9]+\.npy")
 
 #: The largest ``payload.json`` read (a guard against damaged or hostile files).
 _MAX_JSON = 256 << 20
+
+#: The most bytes all array members of one policy file may hold together.
+_MAX_ARRAY_BYTES = 1 << 30
+
+#: The longest ``kind`` or ``task_id`` string read.
+_MAX_NAME = 200
 
 #: Keys every payload must have.
 REQUIRED_KEYS: tuple[str, ...] = ("kind", "task_id", "task_kwargs", "config", "state")
@@ -100,8 +116,28 @@ PolicyLoader = Callable[[Mapping[str, Any]], Policy]
 
 _LOADERS: dict[str, PolicyLoader] = {}
 
-#: Modules that register the kinds demokit itself ships, imported on demand.
-_BUILTIN_KIND_MODULES: dict[str, str] = {"bc": "demokit.training.models"}
+#: The kinds demokit ships, each with the module whose import registers its loader
+#: (imported on demand). The only modules a policy file can cause to be imported.
+BUILTIN_KINDS: Mapping[str, str] = {
+    "bc": "demokit.training.models",
+    "optimum": "demokit.training.optimum",
+    "sarsa": "demokit.training.baselines.sarsa",
+    "tileq": "demokit.training.baselines.tileq",
+    "rollout": "demokit.training.baselines.rollout",
+    "ppo": "demokit.training.baselines.sb3",
+    "dqn": "demokit.training.baselines.sb3",
+}
+
+#: What a loader may raise on a payload it cannot use (reported as one line).
+_LOADER_ERRORS = (
+    KeyError,
+    IndexError,
+    TypeError,
+    ValueError,
+    AttributeError,
+    RuntimeError,
+    OverflowError,
+)
 
 
 def register_policy_kind(kind: str, loader: PolicyLoader) -> None:
@@ -192,14 +228,8 @@ def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
             version of demokit.
     """
     p = Path(path)
-    if p.is_dir():
-        n = len(list(p.glob("*.pt")))
-        hint = f"give its {n} policy files: {p / '*.pt'}" if n else "it holds no .pt file"
-        raise PolicyError(f"Expected a policy file, got {str(p)!r}, which is a folder; {hint}")
-    if not p.is_file():
-        raise PolicyError(f"Expected a policy file, got {str(p)!r}, which does not exist")
     try:
-        with p.open("rb") as fh:
+        with _open_regular(p) as fh:
             head = fh.read(4)
             if head[:2] != b"PK":
                 raise PolicyError(_not_a_policy(p, head))
@@ -214,11 +244,7 @@ def load_payload(path: str | os.PathLike[str]) -> dict[str, Any]:
             f"Expected a demokit policy file, got {str(p)!r}, which could not be read "
             f"({reason}); check the path or write it again"
         ) from exc
-    if any(k not in data for k in REQUIRED_KEYS):
-        raise PolicyError(
-            f"Expected a policy payload with keys {list(REQUIRED_KEYS)} in {str(p)!r}, "
-            f"got {sorted(data)}; write policy files with save_policy"
-        )
+    _check_fields(p, data)
     return data
 
 
@@ -228,33 +254,156 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
     Raises:
         PolicyError: When the file cannot be read or its kind has no loader.
     """
-    payload = load_payload(path)
-    kind = str(payload["kind"])
-    loader = _find_loader(kind, payload)
-    if loader is None:
+    p = Path(path)
+    payload = load_payload(p)
+    kind = payload["kind"]
+    loader = _find_loader(p, kind, payload.get("loader_module"))
+    _check_task(p, payload["task_id"], payload["task_kwargs"])
+    try:
+        return loader(payload)
+    except DemokitError as exc:
+        message = " ".join(str(exc).split())
+        if str(p) in message and message == str(exc):
+            raise
+        raise PolicyError(f"{message} (in {str(p)!r})") from exc
+    except _LOADER_ERRORS as exc:
+        reason = " ".join(str(exc).split()) or type(exc).__name__
         raise PolicyError(
-            f"Expected a registered policy kind for {str(path)!r}, got {kind!r}; "
-            f"known kinds: {registered_kinds()}; import the module that registers it"
+            f"Expected a {kind!r} policy payload its loader can rebuild in {str(p)!r}, got "
+            f"{type(exc).__name__}: {reason[:300]}; write the policy again with demokit"
+        ) from exc
+
+
+def _find_loader(p: Path, kind: str, named: Any) -> PolicyLoader:
+    """The loader of ``kind``: registered, or registered by importing its built-in module.
+
+    ``named`` is the file's ``loader_module``: a built-in kind's must be its module;
+    it is never imported.
+    """
+    module = BUILTIN_KINDS.get(kind)
+    if named is not None and module is not None and named != module:
+        raise PolicyError(
+            f"Refusing {str(p)!r}: it names loader module {named!r} for policy kind "
+            f"{kind!r}, which demokit loads with {module}, and demokit imports no module "
+            "a file names; write the policy again with demokit"
         )
-    return loader(payload)
+    if kind not in _LOADERS and module is not None:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise PolicyError(
+                f"Expected module {module!r} to register policy kind {kind!r} for "
+                f"{str(p)!r}, but it could not be imported: {exc}"
+            ) from exc
+    loader = _LOADERS.get(kind)
+    if loader is None:
+        known = sorted(set(_LOADERS) | set(BUILTIN_KINDS))
+        raise PolicyError(
+            f"Expected a registered policy kind for {str(p)!r}, got {kind!r}; "
+            f"known kinds: {known}; import the module that registers it"
+        )
+    return loader
 
 
-def _find_loader(kind: str, payload: Mapping[str, Any]) -> PolicyLoader | None:
-    if kind in _LOADERS:
-        return _LOADERS[kind]
-    modules = [payload.get("loader_module"), _BUILTIN_KIND_MODULES.get(kind)]
-    for module in modules:
-        if isinstance(module, str) and module.startswith("demokit."):
-            try:
-                importlib.import_module(module)
-            except ImportError as exc:
-                raise PolicyError(
-                    f"Expected module {module!r} to register policy kind {kind!r}, "
-                    f"but it could not be imported: {exc}"
-                ) from exc
-            if kind in _LOADERS:
-                return _LOADERS[kind]
-    return None
+def _open_regular(p: Path) -> IO[bytes]:
+    """``p`` opened for reading, refused unless it is a regular file (not a device or pipe)."""
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        link = f", a symlink to {os.readlink(p)!r}," if p.is_symlink() else ""
+        raise PolicyError(
+            f"Expected a policy file, got {str(p)!r}{link} which does not exist"
+        ) from None
+    mode = os.fstat(fd).st_mode
+    if stat.S_ISREG(mode):
+        return os.fdopen(fd, "rb")
+    os.close(fd)
+    if stat.S_ISDIR(mode):
+        n = len(list(p.glob("*.pt")))
+        hint = f"give its {n} policy files: {p / '*.pt'}" if n else "it holds no .pt file"
+        raise PolicyError(f"Expected a policy file, got {str(p)!r}, which is a folder; {hint}")
+    what = (
+        "a character device"
+        if stat.S_ISCHR(mode)
+        else "a block device"
+        if stat.S_ISBLK(mode)
+        else "a named pipe"
+        if stat.S_ISFIFO(mode)
+        else "a socket"
+        if stat.S_ISSOCK(mode)
+        else "not a regular file"
+    )
+    target = f" (it leads to {os.path.realpath(p)!r})" if p.is_symlink() else ""
+    raise PolicyError(
+        f"Expected a policy file (a regular file), got {str(p)!r}, which is {what}{target}; "
+        "give the path of a .pt file"
+    )
+
+
+def _field_error(p: Path, field: str, expected: str, value: Any) -> PolicyError:
+    seen = repr(value) if isinstance(value, int | float | str) else type(value).__name__
+    return PolicyError(
+        f"Expected {field} to be {expected} in {str(p)!r}, got {seen[:120]}; "
+        "the file is damaged or was not written by demokit: write the policy again"
+    )
+
+
+def _check_fields(p: Path, data: dict[str, Any]) -> None:
+    """Check the types of a payload's fields (what every kind relies on)."""
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise PolicyError(
+            f"Expected a policy payload with keys {list(REQUIRED_KEYS)} in {str(p)!r}, "
+            f"got {sorted(data)}; write policy files with save_policy"
+        )
+    for field in ("kind", "task_id"):
+        value = data[field]
+        if (
+            not isinstance(value, str)
+            or not value
+            or len(value) > _MAX_NAME
+            or not value.isprintable()
+        ):
+            raise _field_error(
+                p, field, f"a printable string of 1 to {_MAX_NAME} characters", value
+            )
+    for field in ("task_kwargs", "config", "state", "model", "info"):
+        if field in data and not isinstance(data[field], dict):
+            if field in ("model", "info") and data[field] is None:
+                continue
+            raise _field_error(p, field, "an object (a JSON dict)", data[field])
+    named = data.get("loader_module")
+    if named is not None and not isinstance(named, str):
+        raise _field_error(p, "loader_module", "a module name", named)
+
+
+def _check_task(p: Path, task_id: str, kwargs: Mapping[str, Any]) -> None:
+    """The payload's task is a demokit task, with keyword arguments it takes."""
+    from demokit.envs.registry import check_task_kwargs, resolve_task, task_parameters
+
+    try:
+        spec = resolve_task(task_id)
+        check_task_kwargs(spec, kwargs)
+    except DemokitError as exc:
+        raise PolicyError(f"{exc} (in {str(p)!r}); write the policy again") from None
+    defaults = task_parameters(spec)
+    for name, value in kwargs.items():
+        default = defaults.get(name)
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**31
+        elif isinstance(default, float):
+            ok = (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+            )
+        else:
+            ok = value is None or isinstance(value, bool | int | float | str)
+        if not ok:
+            kind = "a JSON value" if default is None else type(default).__name__
+            raise _field_error(p, f"task_kwargs.{name}", f"{kind} (like {default!r})", value)
 
 
 def _member(name: str) -> zipfile.ZipInfo:
@@ -378,13 +527,19 @@ def _read_archive(p: Path, zf: zipfile.ZipFile) -> dict[str, Any]:
             f"Expected a {PAYLOAD_MEMBER} of at most {_MAX_JSON >> 20} MB in {str(p)!r}, got "
             f"{info.file_size >> 20} MB; write policy files with save_policy"
         )
-    try:
-        tree = json.loads(zf.read(PAYLOAD_MEMBER).decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    arrays = [zf.getinfo(n) for n in names if n != PAYLOAD_MEMBER]
+    total = sum(i.file_size for i in arrays)
+    if total > _MAX_ARRAY_BYTES:
         raise PolicyError(
-            f"Expected JSON in {PAYLOAD_MEMBER} of {str(p)!r}, got unreadable text ({exc}); "
-            "write it again"
-        ) from exc
+            f"Expected arrays of at most {_MAX_ARRAY_BYTES >> 20} MB in all in {str(p)!r}, "
+            f"got {total >> 20} MB; the file is damaged or was not written by demokit"
+        )
+    try:
+        tree = parse_json(
+            zf.read(PAYLOAD_MEMBER), f"{PAYLOAD_MEMBER} of {str(p)!r}", max_bytes=_MAX_JSON
+        )
+    except DatasetError as exc:
+        raise PolicyError(str(exc)) from None
     if not isinstance(tree, dict):
         raise PolicyError(
             f"Expected a JSON object in {PAYLOAD_MEMBER} of {str(p)!r}, got "
@@ -410,26 +565,42 @@ def _read_archive(p: Path, zf: zipfile.ZipFile) -> dict[str, Any]:
                     f"Expected {ARRAY_KEY!r} to name an array member of {str(p)!r}, got "
                     f"{value!r}; write the file again"
                 )
-            with zf.open(name) as fh:
-                try:
-                    arr = np.lib.format.read_array(fh, allow_pickle=False)
-                except ValueError as exc:
-                    if "pickle" in str(exc):
-                        raise PolicyError(
-                            f"Refusing {str(p)!r}: its member {name!r} holds serialized "
-                            "(pickled) objects, and demokit never unpickles; retrain the policy "
-                            "with demokit fit or demokit baseline"
-                        ) from exc
-                    raise
-            if arr.dtype.kind not in _ARRAY_KINDS:
-                raise PolicyError(
-                    f"Expected numeric or boolean arrays in {str(p)!r}, got dtype {arr.dtype} "
-                    f"in {name!r}; write the file again"
-                )
-            return torch.from_numpy(np.array(arr, copy=True))
+            return torch.from_numpy(_read_npy(p, zf, name))
         return {k: decode(v) for k, v in value.items()}
 
     return decode(tree)
+
+
+def _read_npy(p: Path, zf: zipfile.ZipFile, name: str) -> np.ndarray:
+    """One array member, its header checked against the member's size before allocation."""
+    size = zf.getinfo(name).file_size
+    with zf.open(name) as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        else:
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        if dtype.hasobject:
+            raise PolicyError(
+                f"Refusing {str(p)!r}: its member {name!r} holds serialized (pickled) "
+                "objects, and demokit never unpickles; retrain the policy with demokit fit "
+                "or demokit baseline"
+            )
+        if dtype.kind not in _ARRAY_KINDS or dtype.fields is not None or dtype.subdtype:
+            raise PolicyError(
+                f"Expected numeric or boolean arrays in {str(p)!r}, got dtype {dtype} "
+                f"in {name!r}; write the file again"
+            )
+        nbytes = math.prod(shape) * dtype.itemsize
+        if size - fh.tell() != nbytes:
+            raise PolicyError(
+                f"Expected {name!r} in {str(p)!r} to hold the {nbytes} bytes its header "
+                f"gives (shape {shape}, dtype {dtype}), got {size - fh.tell()}; the file is "
+                "damaged or was not written by demokit"
+            )
+        data = bytearray(fh.read(nbytes))
+    arr = np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+    return np.ascontiguousarray(arr.astype(dtype.newbyteorder("="), copy=False))
 
 
 def _qualname(fn: Callable[..., Any]) -> str:
@@ -438,6 +609,7 @@ def _qualname(fn: Callable[..., Any]) -> str:
 
 __all__ = [
     "ARRAY_KEY",
+    "BUILTIN_KINDS",
     "PAYLOAD_MEMBER",
     "POLICY_FORMAT",
     "REQUIRED_KEYS",

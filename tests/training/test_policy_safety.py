@@ -5,7 +5,9 @@ from __future__ import annotations
 import base64
 import io
 import json
+import os
 import pickle
+import sys
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -209,3 +211,193 @@ def test_policy_file_holds_json_and_npy_only(tmp_path: Path) -> None:
     # The same payload gives the same bytes (no timestamps inside).
     again = save_policy(tmp_path / "q.pt", payload)
     assert again.read_bytes() == path.read_bytes()
+
+
+# --- crafted payloads: every field is checked when read, each gives one line ------------
+
+HOPPER = "demokit/HopperRR-v0"
+
+
+def _valid_bc(path: Path) -> Path:
+    """A real (tiny) Mountain Car-RR cloned policy, as demokit fit writes one."""
+    from demokit.training.models import build_model
+
+    torch.manual_seed(0)
+    spec = {"family": "discrete_mlp", "in_dim": 2, "n_actions": 3, "hidden": [4]}
+    payload = {
+        "kind": "bc",
+        "loader_module": "demokit.training.models",
+        "task_id": TASK,
+        "task_kwargs": {},
+        "config": {"act": "argmax"},
+        "model": spec,
+        "state": build_model(spec).state_dict(),
+        "info": {"q": 1.0},
+    }
+    return save_policy(path, payload)
+
+
+def _rewrite(path: Path, edit: Callable[[dict, dict[str, bytes]], str | None]) -> None:
+    """Rewrite a policy file: ``edit`` changes its JSON tree and array members in place
+    (or returns the whole payload.json text)."""
+    with zipfile.ZipFile(path) as zf:
+        tree = json.loads(zf.read(PAYLOAD_MEMBER))
+        members = {n: zf.read(n) for n in zf.namelist() if n != PAYLOAD_MEMBER}
+    text = edit(tree, members)
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr(PAYLOAD_MEMBER, text if text is not None else json.dumps(tree))
+        for name, data in members.items():
+            zf.writestr(name, data)
+
+
+def _npy_header(shape: tuple[int, ...], descr: str = "<f4") -> bytes:
+    buf = io.BytesIO()
+    header = {"descr": descr, "fortran_order": False, "shape": shape}
+    np.lib.format.write_array_header_1_0(buf, header)
+    return buf.getvalue()
+
+
+def _set(key: str, value: object) -> Callable[[dict, dict[str, bytes]], None]:
+    def edit(tree: dict, members: dict[str, bytes]) -> None:
+        target = tree
+        *parents, last = key.split(".")
+        for k in parents:
+            target = target[k]
+        target[last] = value
+
+    return edit
+
+
+def _huge_array(tree: dict, members: dict[str, bytes]) -> None:
+    # A header claiming 1e11 floats (373 GiB) in front of 16 bytes.
+    members["arrays/0.npy"] = _npy_header((100_000_000_000,)) + bytes(16)
+
+
+def _short_array(tree: dict, members: dict[str, bytes]) -> None:
+    members["arrays/0.npy"] = _npy_header((10,)) + bytes(8)
+
+
+def _deep(tree: dict, members: dict[str, bytes]) -> str:
+    body = json.dumps(tree)[:-1]
+    return body + ', "config": {"x": ' + "[" * 100_000 + "]" * 100_000 + "}}"
+
+
+def _hopper_id(tree: dict, members: dict[str, bytes]) -> None:
+    pytest.importorskip("mujoco")
+    tree["task_id"] = HOPPER
+
+
+PAYLOADS: dict[str, Callable[[dict, dict[str, bytes]], str | None]] = {
+    "config-list": _set("config", []),
+    "model-list": _set("model", []),
+    "state-list": _set("state", []),
+    "state-values": _set("state", {"0.weight": "abc"}),
+    "hidden-abc": _set("model.hidden", "abc"),
+    "hidden-huge": _set("model.hidden", [1 << 30]),
+    "act-list": _set("config.act", [1]),
+    "kind-list": _set("kind", []),
+    "task-id-nul": _set("task_id", TASK + "\x00"),
+    "task-id-unknown": _set("task_id", "demokit/NoSuchTask-v0"),
+    "task-kwargs-int": _set("task_kwargs", 7),
+    "task-kwargs-name": _set("task_kwargs", {"bogus": 1}),
+    "task-kwargs-type": _set("task_kwargs", {"time_limit": "long"}),
+    "task-kwargs-huge": _set("task_kwargs", {"time_limit": 1e20}),
+    "info-list": _set("info", [1]),
+    "huge-array": _huge_array,
+    "short-array": _short_array,
+    "deep-nesting": _deep,
+    "mountaincar-net-on-hopper": _hopper_id,
+    "loader-module-main": _set("loader_module", "demokit.__main__"),
+    "unknown-kind-main": lambda tree, members: tree.update(
+        kind="nope", loader_module="demokit.__main__"
+    ),
+    "sarsa-empty-state": lambda tree, members: tree.update(
+        kind="sarsa", loader_module="demokit.training.baselines.sarsa", state={}
+    ),
+}
+
+
+@pytest.fixture(params=sorted(PAYLOADS))
+def crafted_payload(request: pytest.FixtureRequest, tmp_path: Path) -> Path:
+    path = _valid_bc(tmp_path / f"{request.param}.pt")
+    _rewrite(path, PAYLOADS[request.param])
+    return path
+
+
+def test_the_valid_policy_loads(tmp_path: Path) -> None:
+    # What each crafted case starts from loads and plays; rewriting it unchanged keeps that.
+    path = _valid_bc(tmp_path / "p.pt")
+    _rewrite(path, lambda tree, members: None)
+    assert load_policy(path).act(np.zeros(2, np.float32)) in (0, 1, 2)
+
+
+def test_crafted_payloads_give_one_line(crafted_payload: Path) -> None:
+    main_was_imported = "demokit.__main__" in sys.modules
+    with pytest.raises(PolicyError) as info:
+        load_policy(crafted_payload)
+    message = str(info.value)
+    assert "\n" not in message and str(crafted_payload) in message
+    assert ("demokit.__main__" in sys.modules) == main_was_imported  # nothing a file names ran
+
+
+def test_cli_eval_gives_one_line_on_crafted_payloads(crafted_payload: Path, capsys) -> None:
+    assert main(["eval", str(crafted_payload), "--episodes", "1"]) == 1
+    assert str(crafted_payload) in _one_line_error(capsys)
+
+
+def test_array_sizes_are_checked_before_allocation(tmp_path: Path) -> None:
+    path = _valid_bc(tmp_path / "p.pt")
+    _rewrite(path, _huge_array)
+    with pytest.raises(PolicyError, match=r"400000000000 bytes its header gives .* got 16"):
+        load_payload(path)
+
+
+def test_arrays_of_any_byte_order_and_layout_read_back(tmp_path: Path) -> None:
+    # Read without numpy's reader: big-endian and Fortran-ordered arrays keep their values.
+    path = _valid_bc(tmp_path / "p.pt")
+    value = np.arange(6, dtype=">f8").reshape(2, 3)
+
+    def edit(tree: dict, members: dict[str, bytes]) -> None:
+        buf = io.BytesIO()
+        np.save(buf, np.asfortranarray(value))
+        members["arrays/9.npy"] = buf.getvalue()
+        tree["info"] = {"a": {"$array": "arrays/9.npy"}}
+
+    _rewrite(path, edit)
+    back = load_payload(path)["info"]["a"]
+    assert back.tolist() == value.tolist() and back.dtype == torch.float64
+
+
+def test_a_loader_module_is_never_imported_from_a_file(tmp_path: Path) -> None:
+    from demokit.training.policy import BUILTIN_KINDS
+
+    path = _valid_bc(tmp_path / "p.pt")
+    _rewrite(path, _set("loader_module", "demokit.__main__"))
+    with pytest.raises(PolicyError, match=r"names loader module 'demokit.__main__'"):
+        load_policy(path)
+    # Every built-in kind's module registers that kind.
+    import importlib
+
+    from demokit.training.policy import registered_kinds
+
+    for kind, module in BUILTIN_KINDS.items():
+        if kind in ("ppo", "dqn") and importlib.util.find_spec("stable_baselines3") is None:
+            continue
+        importlib.import_module(module)
+        assert kind in registered_kinds()
+
+
+@pytest.mark.parametrize("special", ["/dev/zero", "fifo"])
+def test_eval_refuses_what_is_not_a_regular_file(special: str, tmp_path: Path, capsys) -> None:
+    link = tmp_path / "p.pt"
+    if special == "fifo":
+        os.mkfifo(link)
+        what = "a named pipe"
+    else:
+        link.symlink_to(special)
+        what = "a character device"
+    with pytest.raises(PolicyError, match=f"which is {what}"):
+        load_payload(link)
+    assert main(["eval", str(link), "--episodes", "1"]) == 1
+    err = _one_line_error(capsys)
+    assert what in err and "does not exist" not in err
