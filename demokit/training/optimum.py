@@ -316,6 +316,9 @@ def optimum_payload(solution: Solution, config: OptimumConfig) -> dict[str, Any]
 
 def load_optimum_policy(payload: Mapping[str, Any]) -> OptimumPolicy:
     """The loader registered for kind ``"optimum"`` (arrays come as tensors or arrays)."""
+    from demokit.training.policy import check_task_sizes
+
+    check_task_sizes(KIND, str(payload["task_id"]), 2, 3)  # Mountain Car's dynamics only
     state = payload["state"]
 
     def arr(x: Any) -> np.ndarray:

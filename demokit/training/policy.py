@@ -305,6 +305,38 @@ def _find_loader(p: Path, kind: str, named: Any) -> PolicyLoader:
     return loader
 
 
+def check_task_sizes(kind: str, task_id: str, inputs: int, actions: int | None) -> None:
+    """Refuse a policy whose input size or action count is not that of its task's spaces.
+
+    Args:
+        kind: The policy's kind, for the message.
+        task_id: The task the payload names.
+        inputs: How many numbers the policy reads from an observation.
+        actions: How many discrete actions it chooses among (``None``: continuous).
+
+    Raises:
+        PolicyError: When they differ from the task's (a policy trained on another task).
+    """
+    import gymnasium as gym
+
+    from demokit.training.models import task_spaces
+
+    observations, action_space = task_spaces(task_id)
+    want_inputs = math.prod(observations.shape or ())
+    discrete = isinstance(action_space, gym.spaces.Discrete)
+    want_actions = int(action_space.n) if discrete else None  # type: ignore[attr-defined]
+    if (inputs, actions) != (want_inputs, want_actions):
+
+        def sizes(n: int, a: int | None) -> str:
+            return f"{n} observation numbers and " + (f"{a} actions" if a else "continuous actions")
+
+        raise PolicyError(
+            f"Expected a {kind!r} policy for the spaces of {task_id} "
+            f"({sizes(want_inputs, want_actions)}), got one for {sizes(inputs, actions)}; "
+            "it was trained on another task: evaluate it there, or train it again"
+        )
+
+
 def _open_regular(p: Path) -> IO[bytes]:
     """``p`` opened for reading, refused unless it is a regular file (not a device or pipe)."""
     try:
@@ -616,6 +648,7 @@ __all__ = [
     "Policy",
     "PolicyError",
     "PolicyLoader",
+    "check_task_sizes",
     "load_payload",
     "load_policy",
     "register_policy_kind",

@@ -401,3 +401,49 @@ def test_eval_refuses_what_is_not_a_regular_file(special: str, tmp_path: Path, c
     assert main(["eval", str(link), "--episodes", "1"]) == 1
     err = _one_line_error(capsys)
     assert what in err and "does not exist" not in err
+
+
+@pytest.fixture(scope="module")
+def baseline_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Tiny trained Mountain Car-RR policies of the kinds that are not networks."""
+    from demokit.training.baselines import BaselineConfig, train_baseline
+    from demokit.training.optimum import OptimumConfig, optimum
+
+    out = tmp_path_factory.mktemp("baselines")
+    mc = "mountaincar-rr"
+    sarsa = BaselineConfig(task=mc, algo="sarsa", steps=200, seed=1, out=out / "sarsa.pt")
+    tileq = BaselineConfig(task=mc, algo="tileq", steps=200, seed=1, out=out / "tileq.pt")
+    best = optimum(OptimumConfig(positions=21, velocities=21, episodes=1, out=out / "opt.pt"))
+    assert best.path is not None
+    return {"sarsa": train_baseline(sarsa), "tileq": train_baseline(tileq), "optimum": best.path}
+
+
+@pytest.mark.parametrize("kind", ["sarsa", "tileq", "optimum"])
+def test_a_mountain_car_policy_under_the_hopper_id_is_one_line(
+    kind: str, baseline_files: dict[str, Path], tmp_path: Path, capsys
+) -> None:
+    pytest.importorskip("mujoco")
+    path = tmp_path / f"{kind}.pt"
+    path.write_bytes(baseline_files[kind].read_bytes())
+    assert load_policy(path).kind == kind  # as trained: it loads
+    _rewrite(path, _set("task_id", HOPPER))
+    with pytest.raises(PolicyError, match=r"spaces of demokit/HopperRR-v0 \(11 observation"):
+        load_policy(path)
+    assert main(["eval", str(path), "--episodes", "1"]) == 1
+    assert "trained on another task" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("kind", ["sarsa", "tileq", "optimum"])
+def test_damaged_baseline_state_is_one_line(
+    kind: str, baseline_files: dict[str, Path], tmp_path: Path
+) -> None:
+    for name, edit in {
+        "empty": _set("state", {}),
+        "strings": lambda tree, members: tree["state"].update(dict.fromkeys(tree["state"], "x")),
+    }.items():
+        path = tmp_path / f"{kind}-{name}.pt"
+        path.write_bytes(baseline_files[kind].read_bytes())
+        _rewrite(path, edit)
+        with pytest.raises(PolicyError) as info:
+            load_policy(path)
+        assert "\n" not in str(info.value) and str(path) in str(info.value)

@@ -354,12 +354,21 @@ def sarsa_payload(result: SarsaResult, config: SarsaConfig) -> dict[str, Any]:
 
 def load_sarsa_policy(payload: Mapping[str, Any]) -> SarsaPolicy:
     """The loader registered for kind ``"sarsa"``."""
+    from demokit.training.policy import PolicyError, check_task_sizes
+
     state = payload["state"]
     w = state["q_weights"]
-    w = w.numpy() if hasattr(w, "numpy") else np.asarray(w)
-    return SarsaPolicy(
-        str(payload["task_id"]), RBFFeaturizer.from_state(state["featurizer"]), np.asarray(w)
-    )
+    w = np.asarray(w.numpy() if hasattr(w, "numpy") else w)
+    featurizer = RBFFeaturizer.from_state(state["featurizer"])
+    dim, n = featurizer.weights.shape if featurizer.weights.ndim == 2 else (-1, -1)
+    shapes = (featurizer.mean.shape, featurizer.scale.shape, featurizer.offsets.shape, w.ndim)
+    if shapes != ((dim,), (dim,), (n,), 2) or w.shape[1] != featurizer.size:
+        raise PolicyError(
+            f"Expected a 'sarsa' feature map and Q weights of matching shapes, got weights "
+            f"{featurizer.weights.shape} and Q weights {w.shape}; train the policy again"
+        )
+    check_task_sizes(KIND, str(payload["task_id"]), dim, w.shape[0])
+    return SarsaPolicy(str(payload["task_id"]), featurizer, w)
 
 
 def save_sarsa(path: str | os.PathLike[str], result: SarsaResult, config: SarsaConfig) -> Path:

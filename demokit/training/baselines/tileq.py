@@ -621,9 +621,13 @@ def load_tileq_policy(payload: Mapping[str, Any]) -> TileQPolicy:
         state["low"], state["high"], int(state["tilings"]), int(state["tiles"])
     )
     w = state["weights"]
-    return TileQPolicy(
+    policy = TileQPolicy(
         str(payload["task_id"]), coder, np.asarray(w.numpy() if hasattr(w, "numpy") else w)
     )
+    from demokit.training.policy import check_task_sizes
+
+    check_task_sizes(KIND, policy.task_id, len(coder.low), policy.weights.shape[1])
+    return policy
 
 
 def save_tileq(path: str | os.PathLike[str], result: TileQResult, config: TileQConfig) -> Path:
