@@ -305,14 +305,18 @@ def _find_loader(p: Path, kind: str, named: Any) -> PolicyLoader:
     return loader
 
 
-def check_task_sizes(kind: str, task_id: str, inputs: int, actions: int | None) -> None:
-    """Refuse a policy whose input size or action count is not that of its task's spaces.
+def check_task_sizes(
+    kind: str, task_id: str, inputs: int | None, actions: int | tuple[int, ...]
+) -> None:
+    """Refuse a policy whose input size or actions are not those of its task's spaces.
 
     Args:
         kind: The policy's kind, for the message.
         task_id: The task the payload names.
-        inputs: How many numbers the policy reads from an observation.
-        actions: How many discrete actions it chooses among (``None``: continuous).
+        inputs: How many numbers the policy reads from an observation (``None``: it
+            reads frames, whatever their size).
+        actions: How many discrete actions it chooses among, or the shape of its
+            continuous action.
 
     Raises:
         PolicyError: When they differ from the task's (a policy trained on another task).
@@ -322,13 +326,17 @@ def check_task_sizes(kind: str, task_id: str, inputs: int, actions: int | None) 
     from demokit.training.models import task_spaces
 
     observations, action_space = task_spaces(task_id)
-    want_inputs = math.prod(observations.shape or ())
-    discrete = isinstance(action_space, gym.spaces.Discrete)
-    want_actions = int(action_space.n) if discrete else None  # type: ignore[attr-defined]
+    want_inputs = math.prod(observations.shape or ()) if inputs is not None else None
+    want_actions: int | tuple[int, ...] = (
+        int(action_space.n)
+        if isinstance(action_space, gym.spaces.Discrete)
+        else tuple(action_space.shape or ())
+    )
     if (inputs, actions) != (want_inputs, want_actions):
 
-        def sizes(n: int, a: int | None) -> str:
-            return f"{n} observation numbers and " + (f"{a} actions" if a else "continuous actions")
+        def sizes(n: int | None, a: int | tuple[int, ...]) -> str:
+            reads = "frames" if n is None else f"{n} observation numbers"
+            return f"{reads} and " + (f"{a} actions" if isinstance(a, int) else f"actions {a}")
 
         raise PolicyError(
             f"Expected a {kind!r} policy for the spaces of {task_id} "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import importlib.util
 import io
 import json
 import os
@@ -376,8 +377,6 @@ def test_a_loader_module_is_never_imported_from_a_file(tmp_path: Path) -> None:
     with pytest.raises(PolicyError, match=r"names loader module 'demokit.__main__'"):
         load_policy(path)
     # Every built-in kind's module registers that kind.
-    import importlib
-
     from demokit.training.policy import registered_kinds
 
     for kind, module in BUILTIN_KINDS.items():
@@ -415,14 +414,20 @@ def baseline_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     tileq = BaselineConfig(task=mc, algo="tileq", steps=200, seed=1, out=out / "tileq.pt")
     best = optimum(OptimumConfig(positions=21, velocities=21, episodes=1, out=out / "opt.pt"))
     assert best.path is not None
-    return {"sarsa": train_baseline(sarsa), "tileq": train_baseline(tileq), "optimum": best.path}
+    files = {"sarsa": train_baseline(sarsa), "tileq": train_baseline(tileq), "optimum": best.path}
+    if importlib.util.find_spec("stable_baselines3") is not None:
+        ppo = BaselineConfig(task=mc, algo="ppo", steps=64, seed=1, out=out / "ppo.pt")
+        files["ppo"] = train_baseline(ppo)
+    return files
 
 
-@pytest.mark.parametrize("kind", ["sarsa", "tileq", "optimum"])
+@pytest.mark.parametrize("kind", ["sarsa", "tileq", "optimum", "ppo"])
 def test_a_mountain_car_policy_under_the_hopper_id_is_one_line(
     kind: str, baseline_files: dict[str, Path], tmp_path: Path, capsys
 ) -> None:
     pytest.importorskip("mujoco")
+    if kind not in baseline_files:
+        pytest.skip(f"{kind} needs stable-baselines3")
     path = tmp_path / f"{kind}.pt"
     path.write_bytes(baseline_files[kind].read_bytes())
     assert load_policy(path).kind == kind  # as trained: it loads

@@ -524,8 +524,15 @@ def load_sb3_policy(payload: Mapping[str, Any]) -> SB3Policy:
             f"parameters, got {type(exc).__name__}: {reason}; retrain the policy with "
             "demokit baseline"
         ) from exc
+    from demokit.training.policy import check_task_sizes
+
+    frames = bool(state.get("frames", False))
+    space = network.action_space
+    actions = int(space.n) if hasattr(space, "n") else tuple(space.shape)
+    inputs = None if frames else int(np.prod(network.observation_space.shape))
+    check_task_sizes(kind, str(payload["task_id"]), inputs, actions)
     network.set_training_mode(False)
-    return SB3Policy(str(payload["task_id"]), kind, network, name, bool(state.get("frames", False)))
+    return SB3Policy(str(payload["task_id"]), kind, network, name, frames)
 
 
 def _register() -> None:
