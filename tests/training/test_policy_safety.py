@@ -452,3 +452,21 @@ def test_damaged_baseline_state_is_one_line(
         with pytest.raises(PolicyError) as info:
             load_policy(path)
         assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_demokit_eval_of_a_file_naming_the_cli_as_loader_is_one_line(tmp_path: Path) -> None:
+    # Importing demokit.__main__ would run the command line again and exit the process.
+    import subprocess
+
+    path = _valid_bc(tmp_path / "main.pt")
+    _rewrite(path, lambda tree, members: tree.update(loader_module="demokit.__main__"))
+    done = subprocess.run(
+        [sys.executable, "-m", "demokit", "eval", str(path), "--episodes", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(Path(demokit.__file__).parents[1])},
+    )
+    err = done.stderr.strip()
+    assert done.returncode == 1 and err.count("\n") == 0 and "names loader module" in err
+    assert not path.with_suffix(".eval.json").exists()
