@@ -31,6 +31,13 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit._processes import available_cpus as available_cores
+from demokit.datasets._images import (
+    PNG_SIGNATURE,
+    ImageError,
+    check_header,
+    max_encoded_bytes,
+    open_image,
+)
 from demokit.datasets.agc.palette import PaletteMap
 from demokit.datasets.agc.parse import AGCProblemError
 
@@ -39,6 +46,8 @@ SCREEN_HW: tuple[int, int] = (210, 160)
 SCREEN_SHAPE: tuple[int, int, int] = (210, 160, 3)
 #: Screens per batch handed to a worker.
 DEFAULT_BATCH = 128
+#: A longer screen file is refused unread (a real one is a few kB).
+_MAX_SCREEN_BYTES = max_encoded_bytes(SCREEN_HW[1], SCREEN_HW[0])
 
 
 def list_screens(folder: Path, num_rows: int) -> list[Path]:
@@ -151,9 +160,16 @@ def decode_screens(
     for i, path in enumerate(paths):
         try:
             with open(path, "rb") as fh:
-                data = fh.read()
+                data = fh.read(_MAX_SCREEN_BYTES + 1)
         except OSError as exc:
             raise AGCProblemError("png", path, None, f"cannot read the screen: {exc}") from None
+        if len(data) > _MAX_SCREEN_BYTES:
+            raise AGCProblemError(
+                "png",
+                path,
+                None,
+                f"expected a screen of at most {_MAX_SCREEN_BYTES} bytes, got a larger file",
+            )
         digest.update(data)
         out[i] = _decode_png(pil, data, path, pm)
     unmapped, ambiguous = pm.take_flagged() if pm is not None else (frozenset(), frozenset())
@@ -172,21 +188,25 @@ def decode_screens(
 
 
 def _decode_png(pil: Any, data: bytes, path: str | Path, pm: PaletteMap | None) -> np.ndarray:
-    import io
-
-    if not data.startswith(_PNG_SIGNATURE):
-        raise AGCProblemError("png", path, None, "expected a PNG file, got other bytes")
+    # The header is checked by demokit's own parse (PNG only, 160 x 210) before any decoder.
+    try:
+        check_header(data, ["PNG"], (SCREEN_HW[1], SCREEN_HW[0]))
+    except ImageError as exc:
+        if exc.size is None:
+            damaged = data.startswith(PNG_SIGNATURE)
+            detail = f"cannot decode the PNG: {exc}" if damaged else str(exc)
+            raise AGCProblemError("png", path, None, detail) from None
+        w, h = exc.size
+        hint = " (an uncropped 160x213 capture)" if exc.size == (160, 213) else ""
+        raise AGCProblemError(
+            "png", path, None, f"expected a 160x210 screen, got {w}x{h}{hint}"
+        ) from None
     fast = _fast_rgb_png(pil, data)
     if fast is not None:
         return pm.apply_image(fast) if pm is not None else np.asarray(fast)
     try:
-        with pil.open(io.BytesIO(data), formats=["PNG"]) as im:
-            size, mode = im.size, im.mode
-            if size != (SCREEN_HW[1], SCREEN_HW[0]):
-                hint = " (an uncropped 160x213 capture)" if size == (160, 213) else ""
-                raise AGCProblemError(
-                    "png", path, None, f"expected a 160x210 screen, got {size[0]}x{size[1]}{hint}"
-                )
+        with open_image(data, ["PNG"], (SCREEN_HW[1], SCREEN_HW[0])) as im:
+            mode = im.mode
             if mode == "RGBA":
                 if im.getextrema()[3][0] != 255:
                     raise AGCProblemError(
@@ -303,7 +323,6 @@ def _ping() -> int:
     return os.getpid()
 
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: IHDR of the screens the fast path decodes: 160 x 210, 8-bit RGB, no interlace.
 _SCREEN_IHDR = (160, 210, 8, 2, 0, 0, 0)
 
