@@ -907,7 +907,7 @@ def episode_from_scan(scan: Scan, salvage: bool = False, frames: bool = True) ->
         for i in range(t + 1):
             buf, start = scan.frames[i]
             msg = memoryview(buf)[start:]
-            at = images.data_offset(msg)
+            at = images.data_offset(msg, f"frame {i} of {name}")
             flat[i] = np.frombuffer(msg, np.uint8, count=nb, offset=at)
     steps["observations"] = observations
     if scan.end is None or scan.damage:
@@ -1116,7 +1116,7 @@ def read_rows(path: Path, name: str, start: int, stop: int, rows: int) -> np.nda
                 data = _chunk_records(mm, ref.start, path)
                 offs = _message_offsets(mm, ref.index_offsets[cid])[a - at : b - at]
                 dest = out[a + first - start : b + first - start]
-                _copy_messages(data, offs, dest, name, codec, images)
+                _copy_messages(data, offs, dest, name, codec, images, path.name)
             at += n
             if at >= hi:
                 break
@@ -1130,6 +1130,7 @@ def _copy_messages(
     name: str,
     codec: StepCodec | None,
     images: ImageCodec | None,
+    where: str = "an episode file",
 ) -> None:
     """Copy the rows of the messages at ``offsets`` of a chunk's records into ``dest``."""
     view = memoryview(data)
@@ -1138,7 +1139,8 @@ def _copy_messages(
         nb = images.frame_bytes
         for k, o in enumerate(offsets.tolist()):
             msg = view[o + _MSG_HEAD :]
-            flat[k] = np.frombuffer(msg, np.uint8, count=nb, offset=images.data_offset(msg))
+            at = images.data_offset(msg, f"a frame of {where}")
+            flat[k] = np.frombuffer(msg, np.uint8, count=nb, offset=at)
         return
     assert codec is not None
     size = codec.message_size

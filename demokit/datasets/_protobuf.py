@@ -249,7 +249,8 @@ class ImageCodec:
         c = spec.shape[2] if len(spec.shape) == 3 else 1
         self.spec = spec
         self.frame_bytes = h * w * c
-        encoding = _IMAGE_ENCODINGS[c].encode()
+        self.encoding = _IMAGE_ENCODINGS[c]
+        encoding = self.encoding.encode()
         # fields after the timestamp: width, height, encoding, step, frame_id, data header
         self._tail = (
             b"\x15" + int(w).to_bytes(4, "little")
@@ -297,29 +298,67 @@ class ImageCodec:
         head = self.heads(np.array([timestamp]))[0].tobytes()
         return head + np.ascontiguousarray(frame).tobytes()
 
-    def data_offset(self, message: bytes | memoryview) -> int:
-        """Where the pixel bytes start in an encoded message (a small field walk)."""
-        pos = 0
-        n = len(message)
-        while pos < n:
-            key, pos = _read_varint(message, pos)
-            number, wire = key >> 3, key & 7
-            if wire == 0:
-                _, pos = _read_varint(message, pos)
-            elif wire == 1:
-                pos += 8
-            elif wire == 5:
-                pos += 4
-            elif wire == 2:
-                length, pos = _read_varint(message, pos)
-                if number == 6:
-                    if length != self.frame_bytes:
-                        break
-                    return pos
-                pos += length
-            else:
-                break
-        raise DatasetError("Expected a foxglove.RawImage message with pixel data, got none")
+    def data_offset(self, message: bytes | memoryview, where: str = "an episode file") -> int:
+        """Where the pixel bytes start in an encoded message, after checking that it is a
+        raw frame of this codec's width, height and encoding.
+
+        The frames demokit writes all have the head :meth:`heads` makes, checked in one
+        comparison; any other message is walked field by field. Frames are stored raw:
+        a message of another encoding (``jpeg``, ``png``, anything) is refused, never
+        decoded.
+
+        Raises:
+            DatasetError: Not such a frame (another encoding or size, or damaged).
+        """
+        head = self.head_size
+        if message[:2] == b"\x0a\x0c" and message[14:head] == self._tail:
+            return head
+        found: dict[int, Any] = {}
+        data: tuple[int, int] | None = None
+        pos, n = 0, len(message)
+        try:
+            while pos < n:
+                key, pos = _read_varint(message, pos)
+                number, wire = key >> 3, key & 7
+                if wire == 0:
+                    _, pos = _read_varint(message, pos)
+                elif wire == 1:
+                    pos += 8
+                elif wire == 5:
+                    found[number] = int.from_bytes(message[pos : pos + 4], "little")
+                    pos += 4
+                elif wire == 2:
+                    length, pos = _read_varint(message, pos)
+                    if number == 4:
+                        found[4] = bytes(message[pos : pos + min(length, 64)])
+                        found[4] = found[4].decode("ascii", "replace")
+                    elif number == 6:
+                        data = (pos, length)
+                    pos += length
+                else:
+                    break
+        except IndexError:  # a varint cut off at the end
+            pass
+        h, w = self.spec.shape[:2]
+        encoding = self.encoding
+        if found.get(4) != encoding:
+            raise DatasetError(
+                f"Expected raw {encoding} frames (foxglove.RawImage) in {where}, got encoding "
+                f"{found.get(4, '')!r}; demokit stores frames unencoded and decodes no image "
+                "format from an episode file: the file is damaged or was not written by demokit"
+            )
+        if (found.get(2), found.get(3)) != (w, h):
+            raise DatasetError(
+                f"Expected {w}x{h} frames in {where}, got {found.get(2)}x{found.get(3)}; "
+                "the file is damaged or was not written by demokit"
+            )
+        if data is None or data[1] != self.frame_bytes or data[0] + data[1] > n:
+            got = "none" if data is None else f"{data[1]} (of which {max(0, n - data[0])} present)"
+            raise DatasetError(
+                f"Expected a frame of {self.frame_bytes} pixel bytes in {where}, got {got}; "
+                "the file is damaged or was not written by demokit"
+            )
+        return data[0]
 
 
 def _read_varint(buf: bytes | memoryview, pos: int) -> tuple[int, int]:
