@@ -83,7 +83,8 @@ class ImageError(DatasetError):
         """The one-line message for an image read from ``what``."""
         return (
             f"Expected {self.expected} in {what}, got {self.got}; "
-            "the file is damaged or was not written as a dataset of frames"
+            "the file is damaged or crafted: demokit decodes only frames of the format and size "
+            "the data can hold"
         )
 
 

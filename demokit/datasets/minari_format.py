@@ -30,7 +30,6 @@ no seed, source ``minari:<id>``.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import re
@@ -44,6 +43,8 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit._paths import check_output
+from demokit._safe import MAX_JSON_BYTES, parse_json, parse_json_object
+from demokit.datasets._images import MAX_IMAGE_PIXELS, ImageError, decode_image
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import ConfigError, DatasetError, DemokitError
 
@@ -293,8 +294,8 @@ def _check_target(target: Path, force: bool) -> None:
         )
     meta = target / "data" / METADATA_FILE
     try:
-        ours = "demokit_fingerprint" in json.loads(meta.read_text())
-    except (OSError, ValueError):
+        ours = "demokit_fingerprint" in parse_json_object(meta.read_bytes(), str(meta))
+    except (OSError, DatasetError):
         ours = False
     extra = sorted(p.name for p in target.iterdir() if p.name != "data")
     if target.is_symlink() or not ours or extra:
@@ -305,113 +306,332 @@ def _check_target(target: Path, force: bool) -> None:
 
 
 # --- import ----------------------------------------------------------------------
+#
+# Everything below reads a file someone else wrote: every field is checked for its
+# type and size when it is read, before anything is allocated from it, and every
+# refusal is one DatasetError line naming the field and the file.
+
+#: Groups of one episode each in Minari's data file: ``episode_0``, ``episode_1``, ...
+_EPISODE_RE = re.compile(r"episode_(0|[1-9][0-9]{0,8})")
+#: How deep ``infos`` groups may nest (Minari writes one level, demokit two).
+_MAX_INFO_DEPTH = 8
+#: The longest text field (a dataset or task id) read from Minari's metadata.
+_MAX_TEXT = 256
 
 
-def _numeric(name: str, ds: Any) -> np.ndarray:
-    """An HDF5 dataset as a numeric array; anything else (objects, strings) is refused."""
+def _refuse(what: str, expected: str, got: object) -> DatasetError:
+    return DatasetError(
+        f"Expected {expected} in {what}, got {got}; the Minari dataset is damaged or was "
+        "not written by Minari"
+    )
+
+
+def _max_array_bytes() -> int:
+    """The largest array read from a Minari file: half the machine's memory."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 2
+    except (AttributeError, OSError, ValueError):
+        return 8 << 30
+
+
+def _text(meta: dict[str, Any], key: str, what: str) -> str | None:
+    """A short printable string field of Minari's metadata, or ``None`` when absent."""
+    value = meta.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value or len(value) > _MAX_TEXT or not value.isprintable():
+        shown = repr(value) if isinstance(value, str) else type(value).__name__
+        raise _refuse(
+            f"{what} ({key})", f"printable text of 1 to {_MAX_TEXT} characters", shown[:80]
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class _Metadata:
+    """What the import takes from Minari's ``metadata.json``, checked."""
+
+    raw: dict[str, Any]
+    dataset_id: str
+    task_id: str
+    jpeg: bool
+    frame_shape: tuple[int, ...] | None
+
+
+def _read_metadata(path: Path) -> _Metadata:
+    meta_path = path / "data" / METADATA_FILE
+    try:
+        with open(meta_path, "rb") as fh:
+            data = fh.read(MAX_JSON_BYTES + 1)
+    except OSError as exc:
+        raise DatasetError(
+            f"Expected a Minari dataset at {path} (data/{METADATA_FILE}), got "
+            f"{exc.strerror or exc}; check the id or pass --root"
+        ) from None
+    what = str(meta_path)
+    meta = parse_json_object(data, what)
+    data_format = meta.get("data_format", "hdf5")
+    if data_format != "hdf5":
+        raise DatasetError(
+            f"Expected a Minari dataset in the hdf5 data format, got {data_format!r}; "
+            "demokit imports hdf5 only"
+        )
+    jpeg = meta.get("jpeg_encoding", True)
+    if not isinstance(jpeg, bool):
+        raise _refuse(f"{what} (jpeg_encoding)", "true or false", repr(jpeg)[:80])
+    dataset_id = _text(meta, "dataset_id", what) or path.name
+    env_id = None
+    if meta.get("env_spec") is not None:
+        spec = meta["env_spec"]
+        spec = parse_json(spec, f"{what} (env_spec)") if isinstance(spec, str) else spec
+        if isinstance(spec, dict):
+            env_id = _text(spec, "id", f"{what} (env_spec)")
+    task_id = _text(meta, "demokit_task_id", what) or env_id or f"minari:{dataset_id}"
+    return _Metadata(meta, dataset_id, task_id, jpeg, _frame_shape(meta, what))
+
+
+def _frame_shape(meta: dict[str, Any], what: str) -> tuple[int, ...] | None:
+    """The frame shape Minari's observation space declares (a uint8 image Box), if any."""
+    space = meta.get("observation_space")
+    if isinstance(space, str):
+        space = parse_json(space, f"{what} (observation_space)")
+    if not isinstance(space, dict) or space.get("type") != "Box" or space.get("dtype") != "uint8":
+        return None
+    shape = space.get("shape")
+    if (
+        not isinstance(shape, list)
+        or not all(isinstance(n, int) and not isinstance(n, bool) for n in shape)
+        or not (len(shape) == 2 or (len(shape) == 3 and shape[2] == 3))
+    ):
+        return None  # not an image space: its observations are numbers
+    h, w = shape[0], shape[1]
+    if not (h > 0 and w > 0 and h * w <= MAX_IMAGE_PIXELS):
+        raise _refuse(
+            f"{what} (observation_space)", f"a frame of 1 to {MAX_IMAGE_PIXELS} pixels", shape
+        )
+    return tuple(shape)
+
+
+def _member(g: Any, key: str, where: str, *, group: bool | None = False) -> Any:
+    """``g[key]`` of this file: missing members, links to other files and, with ``group``
+    ``False`` / ``True``, the wrong kind of member are refused."""
+    h5py = require_package("h5py", "minari")
+    link = g.get(key, getlink=True)
+    if link is None:
+        raise _refuse(where, f"a member {key!r}", "none")
+    if isinstance(link, h5py.ExternalLink):
+        raise _refuse(where, f"{key!r} stored in this file", f"a link to {link.filename!r}")
+    obj = g[key]
+    if group is not None and isinstance(obj, h5py.Group) != group:
+        kind = "a group" if isinstance(obj, h5py.Group) else "an array"
+        raise _refuse(where, f"{key!r} as {'a group' if group else 'an array'}", kind)
+    return obj
+
+
+def _check_storage(ds: Any, where: str) -> None:
+    """Arrays whose data lies in other files (external storage, virtual datasets) are refused:
+    reading them would read those files."""
+    if ds.external or ds.is_virtual:
+        raise _refuse(where, f"the data of {ds.name} in this file", "data stored in other files")
+
+
+def _numeric(name: str, ds: Any, rows: int | None = None) -> np.ndarray:
+    """An HDF5 dataset as a numeric array; anything else (objects, strings) is refused, and
+    so is one too large to hold, before it is read."""
     if ds.dtype.kind not in "biuf":
         raise DatasetError(
             f"Expected numbers in the Minari array {ds.name}, got dtype {ds.dtype}; "
             f"demokit imports numeric arrays only ({name})"
         )
+    _check_storage(ds, name)
+    if rows is not None and (not ds.shape or ds.shape[0] != rows):
+        raise _refuse(name, f"{rows} rows in {ds.name}", f"shape {ds.shape}")
+    nbytes = int(np.prod(ds.shape, dtype=np.float64) * ds.dtype.itemsize)
+    limit = _max_array_bytes()
+    if nbytes > limit:
+        raise _refuse(name, f"{ds.name} of at most {limit} bytes", f"{nbytes} (shape {ds.shape})")
     return np.asarray(ds[()])
 
 
-def _decode_frames(ds: Any) -> np.ndarray:
-    """JPEG-encoded frames (Minari's default for images) decoded with Pillow."""
-    pil = require_package("PIL.Image", "minari")
-    frames = [np.asarray(pil.open(io.BytesIO(bytes(np.asarray(row, np.uint8))))) for row in ds]
-    return np.stack(frames).astype(np.uint8)
+def _decode_frames(ds: Any, where: str, shape: tuple[int, ...] | None) -> np.ndarray:
+    """Minari's JPEG-encoded frames (its default for images), each checked before decoding:
+    a JPEG, of the observation space's size (or the first frame's), nothing else."""
+    h5py = require_package("h5py", "minari")
+    if h5py.check_vlen_dtype(ds.dtype) != np.dtype(np.uint8) or len(ds.shape) != 1:
+        raise _refuse(where, "JPEG frames (variable-length bytes)", f"dtype {ds.dtype}")
+    _check_storage(ds, where)
+    frames: np.ndarray | None = None
+    for i, row in enumerate(ds):
+        data = np.asarray(row, np.uint8).tobytes()
+        try:
+            frame = decode_image(data, ["JPEG"], shape, extra="minari")
+        except ImageError as exc:
+            raise DatasetError(exc.message(f"row {i} of {where}")) from None
+        if frames is None:
+            shape = frame.shape
+            nbytes = len(ds) * frame.nbytes
+            if nbytes > _max_array_bytes():
+                raise _refuse(where, f"frames of at most {_max_array_bytes()} bytes", nbytes)
+            frames = np.empty((len(ds), *shape), np.uint8)
+        frames[i] = frame
+    if frames is None:
+        raise _refuse(where, "at least one frame", "none")
+    return frames
 
 
-def _infos(group: Any) -> dict[str, Any]:
+def _infos(group: Any, where: str, rows: tuple[int, int], depth: int = 1) -> dict[str, Any]:
+    h5py = require_package("h5py", "minari")
+    if depth > _MAX_INFO_DEPTH:
+        raise _refuse(where, f"infos nested at most {_MAX_INFO_DEPTH} deep", "deeper")
     out: dict[str, Any] = {}
-    for key, value in group.items():
-        if hasattr(value, "keys"):
-            out[key] = _infos(value)
+    for key in group:
+        value = _member(group, key, where, group=None)
+        if isinstance(value, h5py.Group):
+            out[key] = _infos(value, where, rows, depth + 1)
         else:
-            out[key] = _numeric(f"infos/{key}", value)
+            arr = _numeric(f"{where} infos/{key}", value)
+            if not arr.shape or arr.shape[0] not in rows:
+                raise _refuse(where, f"{rows[1]} or {rows[0]} rows in {value.name}", arr.shape)
+            out[key] = arr
     return out
+
+
+def _seed(value: Any, where: str) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _refuse(f"{where} (seed)", "an integer seed", repr(value)[:80])
+    if not 0 <= int(value) < 2**64:
+        raise _refuse(f"{where} (seed)", "a seed in 0..2**64-1", int(value))
+    return int(value)
+
+
+def _demokit_metadata(value: Any, where: str) -> EpisodeMetadata:
+    what = f"{where} (demokit_metadata)"
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
+    if not isinstance(value, str | bytes):
+        raise _refuse(what, "JSON text", type(value).__name__)
+    fields = parse_json_object(value, what)
+    try:
+        return EpisodeMetadata.from_dict(fields)
+    except DemokitError as exc:
+        raise DatasetError(f"Expected demokit's episode metadata in {what}, got: {exc}") from None
+    except (TypeError, ValueError, AttributeError) as exc:  # a field of the wrong type
+        raise _refuse(
+            what, "demokit's episode metadata", f"fields it cannot hold ({exc})"
+        ) from None
 
 
 def read_minari(path: Path) -> tuple[dict[str, Any], Iterator[Episode], int]:
     """Read a Minari ``hdf5`` dataset's files: (its metadata, its episodes, how many).
 
+    Every field is checked as it is read (see the import's notes in
+    ``docs/reuse.md``); the task id the episodes carry is ``meta["demokit_task_id"]``
+    when given, else the environment spec's id, else ``minari:<dataset id>``.
+
     Raises:
         DatasetError: Not a Minari dataset, another data format, nested spaces,
-            or arrays that are not numbers.
+            arrays that are not numbers, frames that are not JPEG images of one size,
+            or any field of the wrong type or size.
     """
     h5py = require_package("h5py", "minari")
-    meta_path = path / "data" / METADATA_FILE
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, ValueError) as exc:
-        raise DatasetError(
-            f"Expected a Minari dataset at {path} (data/{METADATA_FILE}), got {exc}; "
-            "check the id or pass --root"
-        ) from exc
-    if not isinstance(meta, dict) or meta.get("data_format", "hdf5") != "hdf5":
-        found = meta.get("data_format") if isinstance(meta, dict) else type(meta).__name__
-        raise DatasetError(
-            f"Expected a Minari dataset in the hdf5 data format, got {found!r}; "
-            "demokit imports hdf5 only"
-        )
+    info = _read_metadata(path)
     data_file = path / "data" / DATA_FILE
     if not data_file.is_file():
         raise DatasetError(f"Expected {data_file}, got no such file")
-    jpeg = bool(meta.get("jpeg_encoding", True))
-    dataset_id = str(meta.get("dataset_id", path.name))
-    task_id = str(meta.get("demokit_task_id") or _env_id(meta) or f"minari:{dataset_id}")
-    with h5py.File(data_file, "r", locking=False) as f:
-        names = sorted((k for k in f if k.startswith("episode_")), key=lambda k: int(k[8:]))
+    try:
+        with h5py.File(data_file, "r", locking=False) as f:
+            keys = list(f)
+    except OSError as exc:
+        raise _refuse(str(data_file), "an HDF5 file", f"one it cannot open ({exc})") from None
+    names: list[tuple[int, str]] = []
+    for key in keys:
+        m = _EPISODE_RE.fullmatch(key)
+        if m is None:
+            if key.startswith("episode_"):
+                raise _refuse(str(data_file), "episode groups named episode_N", repr(key)[:80])
+            continue
+        names.append((int(m.group(1)), key))
+    names.sort()
     count = len(names)
 
     def episodes() -> Iterator[Episode]:
         with h5py.File(data_file, "r", locking=False) as f:
-            for name in names:
-                yield _episode(f[name], name, dataset_id, task_id, jpeg)
+            for number, name in names:
+                where = f"{name} of {data_file}"
+                try:
+                    episode = _episode(f, name, number, data_file, info)
+                except DemokitError:
+                    raise
+                except (OSError, KeyError, ValueError, TypeError) as exc:  # h5py on damage
+                    raise _refuse(
+                        where, "a readable episode", f"{type(exc).__name__}: {exc}"
+                    ) from None
+                yield episode
 
-    return meta, episodes(), count
+    return (
+        {**info.raw, "dataset_id": info.dataset_id, "demokit_task_id": info.task_id},
+        episodes(),
+        count,
+    )
 
 
-def _env_id(meta: dict[str, Any]) -> str | None:
-    try:
-        return str(json.loads(meta["env_spec"])["id"])
-    except (KeyError, TypeError, ValueError):
-        return None
-
-
-def _episode(g: Any, name: str, dataset_id: str, task_id: str, jpeg: bool) -> Episode:
+def _episode(f: Any, name: str, number: int, data_file: Path, info: _Metadata) -> Episode:
+    where = f"{name} of {data_file}"
+    g = _member(f, name, where, group=True)
     for key in ("observations", "actions"):
-        if not hasattr(g[key], "dtype"):
+        if isinstance(_member(g, key, where, group=None), require_package("h5py", "minari").Group):
             raise DatasetError(
                 f"Expected {key} of {name} as one array, got a group (Dict or Tuple space); "
                 "demokit imports Box and Discrete spaces only"
             )
+    rewards_ds = _member(g, "rewards", where)
+    if len(rewards_ds.shape) != 1:
+        raise _refuse(where, "rewards as one row per step", f"shape {rewards_ds.shape}")
+    t = rewards_ds.shape[0]
     obs_ds = g["observations"]
-    obs = _decode_frames(obs_ds) if jpeg and obs_ds.dtype.kind == "O" else _numeric(name, obs_ds)
-    actions = _numeric(name, g["actions"])
-    rewards = _numeric(name, g["rewards"]).astype(np.float64)
-    term = _numeric(name, g["terminations"]).astype(bool)
-    trunc = _numeric(name, g["truncations"]).astype(bool)
-    infos = _infos(g["infos"]) if "infos" in g else {}
-    attrs = dict(g.attrs)
-    t = len(rewards)
-    if "demokit_metadata" in attrs:
-        meta = EpisodeMetadata.from_dict(json.loads(str(attrs["demokit_metadata"])))
+    if info.jpeg and obs_ds.dtype.kind == "O":
+        if obs_ds.shape != (t + 1,):
+            raise _refuse(where, f"{t + 1} observations for {t} rewards", obs_ds.shape)
+        obs = _decode_frames(obs_ds, f"{name}/observations of {data_file}", info.frame_shape)
     else:
-        seed = attrs.get("seed")
+        obs = _numeric(where, obs_ds, t + 1)
+    actions = _numeric(where, g["actions"], t)
+    rewards = _numeric(where, rewards_ds, t).astype(np.float64)
+    term = _numeric(where, _member(g, "terminations", where), t).astype(bool)
+    trunc = _numeric(where, _member(g, "truncations", where), t).astype(bool)
+    infos = (
+        _infos(_member(g, "infos", where, group=True), where, (t + 1, t)) if "infos" in g else {}
+    )
+    try:
+        attrs = {k: g.attrs[k] for k in ("seed", "demokit_metadata") if k in g.attrs}
+    except (OSError, TypeError, ValueError) as exc:  # attributes of types h5py cannot read
+        raise _refuse(where, "readable attributes", str(exc)) from None
+    if "demokit_metadata" in attrs:
+        meta = _demokit_metadata(attrs["demokit_metadata"], where)
+    else:
         meta = EpisodeMetadata(
-            episode_id=f"ep-{int(name[8:]):06d}",
-            task_id=task_id,
-            seed=int(seed) if seed is not None else None,
+            episode_id=f"ep-{number:06d}",
+            task_id=info.task_id,
+            seed=_seed(attrs.get("seed"), where),
             operator="unknown",
-            source=f"minari:{dataset_id}",
+            source=f"minari:{info.dataset_id}",
             status="complete" if t and (term[-1] or trunc[-1]) else "ended_by_operator",
         )
     true = infos.get("true_reward")
     stamps = infos.get("timestamp")
     channels = infos.get("channels", {})
+    for key, value in (("true_reward", true), ("timestamp", stamps), ("channels", channels)):
+        if value is not None and isinstance(value, dict) != (key == "channels"):
+            kind = "a group" if isinstance(value, dict) else "an array"
+            raise _refuse(
+                where, f"infos/{key} as {'a group' if key == 'channels' else 'an array'}", kind
+            )
 
     def steps(arr: Any) -> np.ndarray:
         a = np.asarray(arr)
@@ -451,7 +671,7 @@ def import_minari(
 
     src, out = config.source, check_output(config.out, "--out")
     meta, episodes, count = read_minari(src)
-    task_id = str(meta.get("demokit_task_id") or _env_id(meta) or f"minari:{config.dataset_id}")
+    task_id = meta["demokit_task_id"]
     steps = 0
     with staged_dataset(src, out, config.force, "importing") as (tmp, name):
         with open_writer(tmp, task_id, backend=name) as writer:
@@ -465,8 +685,7 @@ def import_minari(
             if not report.ok:
                 raise DatasetError(f"Expected a sound import, got {report.problems[0].message}")
             fingerprint = copy.fingerprint()
-    return MinariResult(out, str(meta.get("dataset_id", config.dataset_id)), count, steps,
-                        fingerprint)  # fmt: skip
+    return MinariResult(out, meta["dataset_id"], count, steps, fingerprint)
 
 
 __all__ = [

@@ -19,6 +19,7 @@ from demokit.datasets.agc.screens import (
     decode_screens,
     list_screens,
 )
+from tests.datasets.minari_files import EPS, png_claiming
 
 Image = pytest.importorskip("PIL.Image")
 
@@ -99,6 +100,9 @@ def test_decode_accepts_rgb_palette_and_opaque_rgba(tmp_path: Path) -> None:
         (lambda p: Image.new("RGBA", (160, 210), (1, 2, 3, 0)).save(p), "transparent"),
         (lambda p: p.write_bytes(b"GIF89a...."), "expected a PNG"),
         (lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40), "cannot decode"),
+        (lambda p: p.write_bytes(EPS), "expected a PNG image, got PostScript"),
+        (lambda p: p.write_bytes(png_claiming(100_000, 100_000)), "got 100000x100000"),
+        (lambda p: p.write_bytes(png_claiming(160, 210) + bytes(2 << 20)), "at most"),
     ],
 )
 def test_decode_rejects_bad_screens(tmp_path: Path, make, words: str) -> None:
@@ -145,3 +149,30 @@ def test_pipeline_returns_every_batch_in_order(tmp_path: Path, workers: int) -> 
                      (2, 10, True)]  # fmt: skip
     for k, f in frames.items():
         np.testing.assert_array_equal(np.concatenate(got[k]), f)
+
+
+def test_crafted_screens_are_refused_before_pillow_and_gs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An EPS file named 1.png and a PNG header claiming 100000 x 100000 never reach a decoder:
+    Pillow opens and allocates nothing, and no ``gs`` runs."""
+    marker = tmp_path / "gs-ran"
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "gs").write_text(f"#!/bin/sh\necho ran >> '{marker}'\nexit 1\n")
+    (bin_dir / "gs").chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}:{__import__('os').environ['PATH']}")
+    eps, bomb = tmp_path / "0.png", tmp_path / "1.png"
+    eps.write_bytes(EPS)
+    bomb.write_bytes(png_claiming(100_000, 100_000))
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("Pillow was asked to open or allocate an image")
+
+    for name in ("open", "new", "frombuffer", "_getdecoder"):
+        monkeypatch.setattr(Image, name, refuse)
+    with pytest.raises(AGCProblemError, match="PostScript"):
+        decode_screens([eps])
+    with pytest.raises(AGCProblemError, match="expected a 160x210 screen, got 100000x100000"):
+        decode_screens([bomb])
+    assert not marker.exists()
