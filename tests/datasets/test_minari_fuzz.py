@@ -202,13 +202,21 @@ def fake_gs(tmp_path: Path) -> tuple[dict[str, str], Path]:
 
 
 def _import(src: Path, out: Path, env: dict[str, str], *extra: str) -> subprocess.CompletedProcess:
+    """``demokit import minari``: by id under ``--root`` for a folder ``ROOT/other/frames-v0``,
+    else by path."""
+    if src.parts[-2:] == ("other", "frames-v0"):
+        where = ["other/frames-v0", "--root", str(src.parents[1])]
+    else:
+        where = [str(src)]
     return subprocess.run(
-        [sys.executable, "-m", "demokit", "import", "minari", str(src), "--out", str(out), *extra],
+        [sys.executable, "-m", "demokit", "import", "minari", *where, "--out", str(out), *extra],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
 
 
-def test_the_untouched_folder_imports(tmp_path: Path, fake_gs: tuple[dict[str, str], Path]) -> None:
+def test_the_untouched_folder_imports_by_path(
+    tmp_path: Path, fake_gs: tuple[dict[str, str], Path]
+) -> None:
     env, marker = fake_gs
     src = build(tmp_path / "src")
     proc = _import(src, tmp_path / "out" / "back.h5", env)
@@ -229,7 +237,7 @@ def test_a_crafted_folder_is_refused_in_one_line(
     tmp_path: Path, fake_gs: tuple[dict[str, str], Path], case: str, mutate: Mutation, words: str
 ) -> None:
     env, marker = fake_gs
-    src = build(tmp_path / "src")
+    src = build(tmp_path / "minari" / "other" / "frames-v0")
     mutate(src)
     out_dir = tmp_path / "out"
     out_dir.mkdir()
@@ -247,11 +255,11 @@ def test_a_failed_import_leaves_an_existing_destination_as_it_was(
     tmp_path: Path, fake_gs: tuple[dict[str, str], Path], frame: bytes
 ) -> None:
     env, marker = fake_gs
-    good = build(tmp_path / "good")
+    good = build(tmp_path / "good" / "other" / "frames-v0")
     out = tmp_path / "out" / "back.h5"
     assert _import(good, out, env).returncode == 0
     before = {p.name for p in out.parent.iterdir()}, _tree(out)
-    bad = build(tmp_path / "bad")
+    bad = build(tmp_path / "bad" / "other" / "frames-v0")
     set_frame(bad, 1, 2, frame)
     proc = _import(bad, out, env, "--force")
     assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
