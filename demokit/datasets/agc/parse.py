@@ -175,7 +175,14 @@ def parse_trajectory_text(
         raise AGCProblemError(
             "header", src, 1, f"expected 'db traj id : N', got {_clip(lines[0])!r}"
         )
-    db_traj_id = int(match.group(1))
+    try:
+        db_traj_id = _int(match.group(1))
+    except ValueError:
+        db_traj_id = None
+    if db_traj_id is None or not -(2**63) <= db_traj_id < 2**63:
+        raise AGCProblemError(
+            "header", src, 1, f"expected a 64-bit integer db traj id, got {_clip(lines[0])!r}"
+        )
     if len(lines) < 2:
         raise AGCProblemError("header", src, 2, f"expected the header {','.join(HEADER)}, got EOF")
     header_line = lines[1].rstrip("\r")

@@ -173,3 +173,11 @@ def test_fuzz_damaged_valid_files_raise_only_our_error(data: st.DataObject) -> N
     # Whatever parses obeys the checks.
     assert t.frames.tolist() == list(range(t.num_rows))
     assert ((t.actions >= 0) & (t.actions < 18)).all()
+
+
+@pytest.mark.parametrize("db_id", ["9" * 5000, "99999999999999999999", "\u0663"])
+def test_a_db_traj_id_that_is_no_64_bit_integer_is_a_header_problem(db_id: str) -> None:
+    text = GOOD.replace(GOOD.split("\n", 1)[0], f"db traj id : {db_id}", 1)
+    with pytest.raises(AGCProblemError, match="64-bit integer db traj id") as info:
+        parse_trajectory_text(text)
+    assert (info.value.kind, info.value.line) == ("header", 1)
