@@ -21,8 +21,11 @@ numbers.
 
 Import (:func:`import_minari`) reads a Minari ``hdf5`` dataset's files
 itself, with ``json`` and ``h5py`` only: object and variable-length arrays
-are refused (nothing is ever unpickled), JPEG-encoded frames are decoded with
-Pillow. Episodes exported by demokit come back exactly (same arrays, same
+are refused (nothing is ever unpickled), every field is checked for its type
+and size as it is read, nothing is read from another file (external links,
+external storage), and JPEG-encoded frames are decoded through
+:mod:`demokit.datasets._images` (JPEG only, of the observation space's size,
+checked before decoding). Episodes exported by demokit come back exactly (same arrays, same
 metadata, same checksums); other Minari datasets become episodes whose proxy
 and true rewards are both Minari's ``rewards`` (they have one reward), with
 no seed, source ``minari:<id>``.
