@@ -182,3 +182,31 @@ def test_cli(mc: Path, root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
     assert "imported 3 episodes (120 steps)" in capsys.readouterr().out
     assert main(["export", "minari", str(mc), "--id", "bad id"]) == 1
     assert "error: Expected a Minari dataset id" in capsys.readouterr().err
+
+
+def test_a_minari_dataset_of_jpeg_frames(root: Path, tmp_path: Path) -> None:
+    """Minari's own JPEG encoding passes the frame checks and decodes to its frames."""
+    import gymnasium as gym
+    from minari.data_collector import EpisodeBuffer
+
+    rng = np.random.default_rng(0)
+    n = 5
+    frames = np.repeat(rng.integers(0, 256, (n + 1, 1, 1, 3), dtype=np.uint8), 40, 1)
+    frames = np.repeat(frames, 32, 2)  # flat colours: JPEG keeps them within a few levels
+    buffer = EpisodeBuffer(
+        observations=frames, actions=np.ones(n, np.int64), rewards=np.ones(n),
+        terminations=np.eye(1, n, n - 1, dtype=bool)[0], truncations=np.zeros(n, bool), seed=3,
+    )  # fmt: skip
+    space = gym.spaces.Box(0, 255, (40, 32, 3), np.uint8)
+    minari.create_dataset_from_buffers(
+        "other/frames-v1", [buffer], observation_space=space,
+        action_space=gym.spaces.Discrete(2), author="x", author_email="x", code_permalink="x",
+        algorithm_name="x", description="x", eval_env=None, jpeg_encoding=True,
+    )  # fmt: skip
+    with h5py.File(root / "other" / "frames-v1" / "data" / "main_data.hdf5", "r") as f:
+        assert f["episode_0/observations"].dtype.kind == "O"  # stored as JPEG bytes
+    res = import_minari(MinariImportConfig("other/frames-v1", tmp_path / "frames.h5"))
+    with open_dataset(res.path) as ds:
+        ep = ds.load_episode(ds.episode_ids[0])
+    assert ep.observations.shape == frames.shape and ep.metadata.seed == 3
+    assert np.abs(ep.observations.astype(int) - frames).max() <= 8
