@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping
 from json.encoder import encode_basestring_ascii
 from typing import Any
 
+import numpy as np
+
 from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.schema import Episode, EpisodeMetadata, short
 from demokit.errors import IntegrityError
 
 
@@ -62,63 +65,77 @@ def _number(value: float) -> str:
     return repr(value) if math.isfinite(value) else json.dumps(value)
 
 
+#: The most steps an index row may claim for one episode (a billion steps would be
+#: gigabytes of arrays); a larger length is damage, refused before anything is allocated.
+MAX_LENGTH = 10**9
+#: The longest ``location`` (a file name or an hdf5 group path).
+MAX_LOCATION_CHARS = 1000
+#: A checksum as :func:`.schema.episode_checksum` writes it.
+_CHECKSUM = re.compile(r"[0-9a-f]{64}")
+#: The largest integer that is still a float (a return must be one).
+_MAX_RETURN = float(np.finfo(np.float64).max)
+
+
 def info_from_dict(data: Any) -> EpisodeInfo:
-    """The inverse of :func:`info_to_dict`; checks every field's type.
+    """The inverse of :func:`info_to_dict`; checks every field's type, range and size.
+
+    The row's metadata is checked by :class:`~.schema.EpisodeMetadata`; the length
+    is an integer in ``[0, MAX_LENGTH]``; the returns are numbers (``NaN`` and
+    infinities included: they are what a sum of such rewards gives); the checksum
+    is 64 lowercase hex digits; the location a printable string.
 
     Raises:
-        IntegrityError: ``data`` is not an index row (wrong shape or types); the
-            message shows what was found.
+        IntegrityError: ``data`` is not an index row (wrong shape, types or ranges);
+            the message names the field and shows what was found.
     """
-    if not isinstance(data, Mapping):
-        raise IntegrityError(f"Expected an index row (a JSON object), got {_short(data)}")
+    if type(data) is not dict and not isinstance(data, Mapping):
+        raise IntegrityError(f"Expected an index row (a JSON object), got {short(data)}")
     meta = data.get("metadata")
-    if not isinstance(meta, Mapping):
-        raise IntegrityError(
-            f"Expected an index row's metadata (a JSON object), got {_short(meta)}"
-        )
-    for key in ("episode_id", "task_id"):
-        if not isinstance(meta.get(key), str) or not meta.get(key):
-            raise IntegrityError(
-                f"Expected a non-empty string {key} in an index row's metadata, got "
-                f"{_short(meta.get(key))}"
-            )
-    length = data.get("length")
-    if not isinstance(length, int) or isinstance(length, bool) or length < 0:
-        raise IntegrityError(
-            f"Expected an index row's length (an integer >= 0), got {_short(length)} "
-            f"(episode {meta['episode_id']})"
-        )
-    for key in ("proxy_return", "true_return"):
-        value = data.get(key)
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            raise IntegrityError(
-                f"Expected an index row's {key} (a number), got {_short(value)} "
-                f"(episode {meta['episode_id']})"
-            )
-    for key in ("checksum", "location"):
-        value = data.get(key, "")
-        if not isinstance(value, str) or (key == "checksum" and not value):
-            raise IntegrityError(
-                f"Expected an index row's {key} (a string), got {_short(value)} "
-                f"(episode {meta['episode_id']})"
-            )
     try:
         metadata = EpisodeMetadata.from_dict(meta)
-    except (TypeError, ValueError) as exc:
+    except IntegrityError as exc:
+        raise IntegrityError(f"{exc} in an index row") from None
+    except (TypeError, ValueError) as exc:  # (a check that missed a wrong type)
         raise IntegrityError(
-            f"Expected an index row's metadata fields, got {exc} (episode {meta['episode_id']})"
+            f"Expected an index row's metadata fields, got {short(meta)} ({exc})"
         ) from None
+    eid = metadata.episode_id
+    length = data.get("length")
+    if type(length) is not int or not 0 <= length <= MAX_LENGTH:
+        raise IntegrityError(
+            f"Expected an index row's length (an integer in [0, {MAX_LENGTH}]), got "
+            f"{short(length)} (episode {eid})"
+        )
+    returns = []
+    for key in ("proxy_return", "true_return"):
+        value: Any = data.get(key)
+        kind = type(value)
+        if not (kind is float or (kind is int and abs(value) <= _MAX_RETURN)):
+            raise IntegrityError(
+                f"Expected an index row's {key} (a number), got {short(value)} (episode {eid})"
+            )
+        returns.append(float(value))
+    checksum = data.get("checksum")
+    if type(checksum) is not str or not _CHECKSUM.fullmatch(checksum):
+        raise IntegrityError(
+            f"Expected an index row's checksum (64 hex digits), got {short(checksum)} "
+            f"(episode {eid})"
+        )
+    location = data.get("location", "")
+    if (
+        type(location) is not str
+        or len(location) > MAX_LOCATION_CHARS
+        or not location.isprintable()
+    ):
+        raise IntegrityError(
+            f"Expected an index row's location (a printable string of at most "
+            f"{MAX_LOCATION_CHARS} characters), got {short(location)} (episode {eid})"
+        )
     return EpisodeInfo(
         metadata=metadata,
         length=length,
-        proxy_return=float(data["proxy_return"]),
-        true_return=float(data["true_return"]),
-        checksum=str(data["checksum"]),
-        location=str(data.get("location", "")),
+        proxy_return=returns[0],
+        true_return=returns[1],
+        checksum=checksum,
+        location=location,
     )
-
-
-def _short(value: Any, most: int = 60) -> str:
-    """``repr(value)`` cut to ``most`` characters, for error messages."""
-    text = repr(value)
-    return text if len(text) <= most else text[: most - 3] + "..."

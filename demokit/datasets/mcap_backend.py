@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
+from demokit._safe import parse_json_object
 from demokit.datasets._files import atomic_write_json, read_json_lines, write_all, writer_active
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_json
 from demokit.datasets._mcapfile import (
@@ -54,7 +55,7 @@ from demokit.datasets.schema import (
     SCHEMA_VERSION,
     Episode,
     check_episode_id,
-    check_schema_version,
+    check_manifest,
 )
 from demokit.errors import DatasetError, IntegrityError
 
@@ -100,35 +101,26 @@ def foreign_files(path: Path) -> list[Path]:
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
-    """The manifest of an mcap dataset, validated.
+    """The manifest of an mcap dataset, validated (see :func:`.schema.check_manifest`).
 
     Raises:
-        DatasetError: The manifest is unreadable, not a demokit manifest, of another
-            schema version, or without a task id (a string).
+        DatasetError: The manifest is unreadable, not JSON (or too deep, too long), not
+            a demokit manifest, of another schema version, or has a field of the wrong
+            type (a task id that is not a task name, ...).
     """
     file = path / MANIFEST
     repair = f"rebuild it from the episode files with: demokit verify --repair {path}"
     try:
-        manifest = json.loads(file.read_text())
-    except (OSError, ValueError) as exc:
+        data = file.read_bytes()
+    except OSError as exc:
         raise DatasetError(
             f"Expected a readable {MANIFEST} in {path}, got {exc}; {repair}"
         ) from exc
-    if not isinstance(manifest, dict):
-        raise DatasetError(
-            f"Expected a JSON object in {file}, got {type(manifest).__name__} "
-            f"{json.dumps(manifest)[:40]}; {repair}"
-        )
-    if manifest.get("format") != FORMAT or manifest.get("backend") != BACKEND:
-        raise DatasetError(
-            f"Expected a demokit mcap manifest in {path}, got format={manifest.get('format')!r} "
-            f"backend={manifest.get('backend')!r}; is this a demokit dataset?"
-        )
-    check_schema_version(manifest.get("schema_version"), str(file))
-    task_id = manifest.get("task_id")
-    if not isinstance(task_id, str) or not task_id:
-        raise DatasetError(f"Expected a task_id (a task name) in {file}, got {task_id!r}; {repair}")
-    return manifest
+    try:
+        manifest = parse_json_object(data, str(file))
+    except DatasetError as exc:
+        raise DatasetError(f"{str(exc).split('; ')[0]}; {repair}") from None
+    return check_manifest(manifest, str(file), FORMAT, BACKEND, repair)
 
 
 def read_index(path: Path) -> list[EpisodeInfo]:

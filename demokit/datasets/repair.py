@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from demokit._atomic import write_atomic
+from demokit._safe import parse_json
 from demokit.datasets._files import WriterLock, atomic_write_json, read_json_lines
 from demokit.datasets._index import info_from_dict, info_to_dict
 from demokit.datasets._mcapfile import scan_file
@@ -179,8 +180,8 @@ def _repair_manifest(path: Path, actions: list[str]) -> str:
 
 def _json_or_none(file: Path) -> object:
     try:
-        return json.loads(file.read_text())
-    except (OSError, ValueError):
+        return parse_json(file.read_bytes(), str(file))
+    except (OSError, DatasetError):
         return None
 
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
@@ -38,9 +40,52 @@ def check_schema_version(value: Any, where: str) -> None:
         from demokit.errors import DatasetError
 
         raise DatasetError(
-            f"Expected schema_version {SCHEMA_VERSION!r} in {where}, got {value!r}; this "
+            f"Expected schema_version {SCHEMA_VERSION!r} in {where}, got {short(value)}; this "
             "dataset was written by another version of demokit: read it with that version"
         )
+
+
+def check_manifest(
+    manifest: dict[str, Any], where: str, fmt: str, backend: str, repair: str
+) -> dict[str, Any]:
+    """``manifest`` (a parsed JSON object) if its fields are a demokit manifest's, else one line.
+
+    A manifest holds ``format`` and ``backend`` (``fmt`` and ``backend``), the
+    ``schema_version`` (:data:`SCHEMA_VERSION`), the ``task_id`` (see
+    :func:`check_task_id`) and, optionally, the times ``created`` and ``repaired``
+    (finite numbers). Other fields are left alone.
+
+    Args:
+        manifest: The parsed manifest.
+        where: The manifest's file, for messages.
+        fmt: The format it must name.
+        backend: The backend it must name.
+        repair: What to do when a field is damaged (ends the message).
+
+    Raises:
+        DatasetError: A field is missing, of the wrong type or value.
+    """
+    from demokit.errors import DatasetError
+
+    if manifest.get("format") != fmt or manifest.get("backend") != backend:
+        raise DatasetError(
+            f"Expected a demokit {backend} manifest in {where}, got "
+            f"format={short(manifest.get('format'))} backend={short(manifest.get('backend'))}; "
+            "is this a demokit dataset?"
+        )
+    check_schema_version(manifest.get("schema_version"), where)
+    try:
+        check_task_id(manifest.get("task_id"), where)
+    except IntegrityError as exc:
+        raise DatasetError(f"{exc}; {repair}") from None
+    for key in ("created", "repaired"):
+        value = manifest.get(key)
+        if value is not None and (not _is_number(value) or not math.isfinite(value)):
+            raise DatasetError(
+                f"Expected {key} in {where} to be a finite number (seconds since the epoch), "
+                f"got {short(value)}; {repair}"
+            )
+    return manifest
 
 
 #: How an episode ended up in the store.
@@ -61,27 +106,69 @@ STEP_ARRAYS: tuple[str, ...] = (
 )
 
 
+#: The longest episode or task id (an id becomes a file name, and file names stop at 255 bytes).
+MAX_ID_CHARS = 200
+#: The longest operator, source or reward version.
+MAX_TEXT_CHARS = 1000
+#: Seeds are what gymnasium's ``reset`` takes: integers in ``[0, MAX_SEED]``.
+MAX_SEED = 2**64 - 1
+#: The largest frame rate (target or achieved) an episode can name.
+MAX_FPS = 1e9
+
+
+def short(value: Any, most: int = 60) -> str:
+    """``repr(value)`` cut to ``most`` characters, for error messages.
+
+    >>> short("x" * 100, 12)
+    "'xxxxxxxx..."
+    """
+    text = repr(value)
+    return text if len(text) <= most else text[: most - 3] + "..."
+
+
 def check_episode_id(episode_id: Any) -> str:
     """``episode_id`` if it can name an episode in every backend, else IntegrityError.
 
-    Ids become file names (mcap) and group names (hdf5): a non-empty string without
-    ``/`` or ``\\`` that does not start with ``.``.
+    Ids become file names (mcap) and group names (hdf5): a non-empty string of at
+    most :data:`MAX_ID_CHARS` printable characters without ``/`` or ``\\`` that
+    does not start with ``.``.
 
     >>> check_episode_id("ep-000012")
     'ep-000012'
     """
     if (
-        not isinstance(episode_id, str)
+        type(episode_id) is not str
         or not episode_id
+        or len(episode_id) > MAX_ID_CHARS
+        or not episode_id.isprintable()
         or "/" in episode_id
         or "\\" in episode_id
         or episode_id.startswith(".")
     ):
         raise IntegrityError(
-            f"Expected an episode id usable as a file name, got {episode_id!r}; "
+            f"Expected an episode id usable as a file name, got {short(episode_id)}; "
             "use letters, digits, '-' and '_'"
         )
     return episode_id
+
+
+def check_task_id(task_id: Any, where: str) -> str:
+    """``task_id`` if it can be a task's id: a non-empty printable string, else IntegrityError.
+
+    >>> check_task_id("demokit/HopperRR-v0", "example")
+    'demokit/HopperRR-v0'
+    """
+    if (
+        type(task_id) is not str
+        or not task_id
+        or len(task_id) > MAX_ID_CHARS
+        or not task_id.isprintable()
+    ):
+        raise IntegrityError(
+            f"Expected task_id (a task's id: a non-empty printable string of at most "
+            f"{MAX_ID_CHARS} characters) in {where}, got {short(task_id)}"
+        )
+    return task_id
 
 
 @dataclass(frozen=True)
@@ -124,12 +211,7 @@ class EpisodeMetadata:
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        check_episode_id(self.episode_id)
-        if self.status not in STATUSES:
-            raise IntegrityError(
-                f"Expected episode status in {STATUSES}, got {self.status!r} "
-                f"(episode {self.episode_id})"
-            )
+        check_metadata_fields(self)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict (a new one each call); :meth:`from_dict` inverts it exactly."""
@@ -161,13 +243,110 @@ class EpisodeMetadata:
         return out
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> EpisodeMetadata:
-        """Build metadata from :meth:`to_dict` output, ignoring unknown keys."""
+    def from_dict(cls, data: Any) -> EpisodeMetadata:
+        """Build metadata from :meth:`to_dict` output, ignoring unknown keys.
+
+        Every field is checked (see :func:`check_metadata_fields`), so metadata read
+        from a file is either right in type and range or refused with one line.
+
+        Raises:
+            IntegrityError: ``data`` is not a JSON object, lacks ``episode_id`` or
+                ``task_id``, or a field has the wrong type or is out of range.
+        """
+        if not isinstance(data, Mapping):
+            raise IntegrityError(
+                f"Expected an episode's metadata (a JSON object), got {short(data)}"
+            )
+        for key in ("episode_id", "task_id"):
+            if key not in data:
+                raise IntegrityError(
+                    f"Expected the field {key} in an episode's metadata, got none "
+                    f"(fields: {short(sorted(map(str, data)))})"
+                )
         return cls(**{k: v for k, v in data.items() if k in _METADATA_FIELDS})
 
 
 #: The fields of :class:`EpisodeMetadata`, in order (the order of its JSON).
 _METADATA_FIELDS = tuple(f.name for f in fields(EpisodeMetadata))
+
+
+def _is_number(value: Any) -> bool:
+    """A real number that is not a bool (JSON's int or float, or a numpy scalar)."""
+    kind = type(value)
+    if kind is float or kind is int:
+        return True
+    return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+
+
+def _is_mapping(value: Any) -> bool:
+    return type(value) is dict or isinstance(value, Mapping)
+
+
+def _field_error(name: str, expected: str, value: Any, episode_id: str) -> IntegrityError:
+    return IntegrityError(
+        f"Expected {name} in an episode's metadata to be {expected}, got {short(value)} "
+        f"(episode {episode_id})"
+    )
+
+
+def check_metadata_fields(meta: EpisodeMetadata) -> None:
+    """Check every field's type and range; an :class:`EpisodeMetadata` is checked when made.
+
+    Strings are printable and of bounded length (ids: :data:`MAX_ID_CHARS`, other
+    text: :data:`MAX_TEXT_CHARS`); times are finite numbers; frame rates are
+    ``None`` or in ``[0, MAX_FPS]``; the seed is ``None`` or an integer in
+    ``[0, MAX_SEED]``; ``task_kwargs``, ``keymap``, ``versions`` and ``extra`` are
+    mappings, ``versions`` of strings, ``keymap["key_order"]`` (when present) a
+    list of strings, ``extra["agent"]`` a string and ``extra["skill"]`` a number.
+
+    Raises:
+        IntegrityError: The first field that is wrong, its value and what was expected.
+    """
+    eid = check_episode_id(meta.episode_id)
+    check_task_id(meta.task_id, f"the metadata of episode {eid}")
+    for name in ("reward_version", "operator", "source"):
+        value = getattr(meta, name)
+        if type(value) is not str or len(value) > MAX_TEXT_CHARS or not value.isprintable():
+            raise _field_error(
+                name, f"a printable string of at most {MAX_TEXT_CHARS} characters", value, eid
+            )
+    if meta.status not in STATUSES:
+        raise _field_error("status", f"one of {', '.join(STATUSES)}", meta.status, eid)
+    seed = meta.seed
+    if seed is not None and (
+        isinstance(seed, bool | np.bool_)
+        or not isinstance(seed, numbers.Integral)
+        or not 0 <= seed <= MAX_SEED
+    ):
+        raise _field_error("seed", f"null or an integer in [0, {MAX_SEED}]", seed, eid)
+    for name in ("start_time", "end_time"):
+        value = getattr(meta, name)
+        if not _is_number(value) or not math.isfinite(value):
+            raise _field_error(name, "a finite number (seconds since the epoch)", value, eid)
+    for name in ("target_fps", "achieved_fps"):
+        value = getattr(meta, name)
+        if value is not None and (not _is_number(value) or not 0 <= value <= MAX_FPS):
+            raise _field_error(name, f"null or a number in [0, {MAX_FPS:g}]", value, eid)
+    for name in ("task_kwargs", "keymap", "versions", "extra"):
+        value = getattr(meta, name)
+        if not _is_mapping(value):
+            raise _field_error(name, "a JSON object", value, eid)
+    for key, value in meta.versions.items():
+        if type(value) is not str or len(value) > MAX_TEXT_CHARS:
+            raise _field_error(f"versions[{short(key)}]", "a version string", value, eid)
+    order = meta.keymap.get("key_order")
+    if order is not None and (
+        not isinstance(order, list | tuple) or not all(type(k) is str for k in order)
+    ):
+        raise _field_error("keymap['key_order']", "a list of key names", order, eid)
+    agent = meta.extra.get("agent")
+    if agent is not None and type(agent) is not str:
+        raise _field_error("extra['agent']", "a string", agent, eid)
+    skill = meta.extra.get("skill")
+    if skill is not None and (not _is_number(skill) or not math.isfinite(skill)):
+        raise _field_error("extra['skill']", "a finite number", skill, eid)
+
+
 #: The compact JSON of :meth:`EpisodeMetadata.to_json` (one encoder, made once; no check
 #: for cycles: a plain form is a tree, since to_jsonable copies every mapping and list).
 _COMPACT_JSON = json.JSONEncoder(separators=(",", ":"), check_circular=False)
