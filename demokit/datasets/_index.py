@@ -93,8 +93,6 @@ def info_from_dict(data: Any) -> EpisodeInfo:
     meta = data.get("metadata")
     try:
         metadata = EpisodeMetadata.from_dict(meta)
-    except IntegrityError as exc:
-        raise IntegrityError(f"{exc} in an index row") from None
     except (TypeError, ValueError) as exc:  # (a check that missed a wrong type)
         raise IntegrityError(
             f"Expected an index row's metadata fields, got {short(meta)} ({exc})"

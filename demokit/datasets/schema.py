@@ -146,8 +146,8 @@ def check_episode_id(episode_id: Any) -> str:
         or episode_id.startswith(".")
     ):
         raise IntegrityError(
-            f"Expected an episode id usable as a file name, got {short(episode_id)}; "
-            "use letters, digits, '-' and '_'"
+            "Expected an episode id usable as a file name (letters, digits, '-' and '_'), "
+            f"got {short(episode_id)}"
         )
     return episode_id
 
@@ -318,7 +318,7 @@ def check_metadata_fields(meta: EpisodeMetadata) -> None:
         or not isinstance(seed, numbers.Integral)
         or not 0 <= seed <= MAX_SEED
     ):
-        raise _field_error("seed", f"null or an integer in [0, {MAX_SEED}]", seed, eid)
+        raise _field_error("seed", "null or an integer in [0, 2**64 - 1]", seed, eid)
     for name in ("start_time", "end_time"):
         value = getattr(meta, name)
         if not _is_number(value) or not math.isfinite(value):
