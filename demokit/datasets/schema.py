@@ -313,10 +313,14 @@ def check_metadata_fields(meta: EpisodeMetadata) -> None:
     if meta.status not in STATUSES:
         raise _field_error("status", f"one of {', '.join(STATUSES)}", meta.status, eid)
     seed = meta.seed
-    if seed is not None and (
-        isinstance(seed, bool | np.bool_)
-        or not isinstance(seed, numbers.Integral)
-        or not 0 <= seed <= MAX_SEED
+    if (
+        seed is not None
+        and not (type(seed) is int and 0 <= seed <= MAX_SEED)
+        and (
+            isinstance(seed, bool | np.bool_)
+            or not isinstance(seed, numbers.Integral)
+            or not 0 <= seed <= MAX_SEED
+        )
     ):
         raise _field_error("seed", "null or an integer in [0, 2**64 - 1]", seed, eid)
     for name in ("start_time", "end_time"):
