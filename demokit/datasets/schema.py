@@ -112,7 +112,7 @@ MAX_ID_CHARS = 200
 MAX_TEXT_CHARS = 1000
 #: Seeds are what gymnasium's ``reset`` takes: integers in ``[0, MAX_SEED]``.
 MAX_SEED = 2**64 - 1
-#: The largest frame rate (target or achieved) an episode can name.
+#: The largest target frame rate an episode can name (a video is played at it).
 MAX_FPS = 1e9
 
 
@@ -293,11 +293,12 @@ def check_metadata_fields(meta: EpisodeMetadata) -> None:
     """Check every field's type and range; an :class:`EpisodeMetadata` is checked when made.
 
     Strings are printable and of bounded length (ids: :data:`MAX_ID_CHARS`, other
-    text: :data:`MAX_TEXT_CHARS`); times are finite numbers; frame rates are
-    ``None`` or in ``[0, MAX_FPS]``; the seed is ``None`` or an integer in
-    ``[0, MAX_SEED]``; ``task_kwargs``, ``keymap``, ``versions`` and ``extra`` are
-    mappings, ``versions`` of strings, ``keymap["key_order"]`` (when present) a
-    list of strings, ``extra["agent"]`` a string and ``extra["skill"]`` a number.
+    text: :data:`MAX_TEXT_CHARS`); times are finite numbers; the target frame rate is
+    ``None`` or in ``[0, MAX_FPS]``, the achieved one ``None`` or finite and ``>= 0``;
+    the seed is ``None`` or an integer in ``[0, MAX_SEED]``; ``task_kwargs``,
+    ``keymap``, ``versions`` and ``extra`` are mappings, ``versions`` of strings,
+    ``keymap["key_order"]`` (when present) a list of strings, ``extra["agent"]`` a
+    string and ``extra["skill"]`` a number.
 
     Raises:
         IntegrityError: The first field that is wrong, its value and what was expected.
@@ -327,10 +328,12 @@ def check_metadata_fields(meta: EpisodeMetadata) -> None:
         value = getattr(meta, name)
         if not _is_number(value) or not math.isfinite(value):
             raise _field_error(name, "a finite number (seconds since the epoch)", value, eid)
-    for name in ("target_fps", "achieved_fps"):
-        value = getattr(meta, name)
-        if value is not None and (not _is_number(value) or not 0 <= value <= MAX_FPS):
-            raise _field_error(name, f"null or a number in [0, {MAX_FPS:g}]", value, eid)
+    fps = meta.target_fps
+    if fps is not None and (not _is_number(fps) or not 0 <= fps <= MAX_FPS):
+        raise _field_error("target_fps", f"null or a number in [0, {MAX_FPS:g}]", fps, eid)
+    fps = meta.achieved_fps  # (measured: any finite rate a fast machine reaches)
+    if fps is not None and (not _is_number(fps) or not 0 <= fps < math.inf):
+        raise _field_error("achieved_fps", "null or a finite number >= 0", fps, eid)
     for name in ("task_kwargs", "keymap", "versions", "extra"):
         value = getattr(meta, name)
         if not _is_mapping(value):
