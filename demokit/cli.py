@@ -1136,16 +1136,20 @@ def browse_cmd(
     ] = None,
     previews: Annotated[
         str,
-        typer.Option(help="Episodes given an animated preview, spread over the ranking, or 'all'."),
-    ] = "24",
+        typer.Option(help="Episodes given frames, spread over the proxy ranking, or 'all'."),
+    ] = "all",
+    frames: Annotated[
+        int,
+        typer.Option(help="Most frames of one episode on its page (0: none; readouts stay exact)."),
+    ] = 32,
 ) -> None:
-    """Write a static HTML site of a dataset: sortable table, scatter, one page per episode."""
+    """Write a static HTML site of a dataset: table, scatter, an episode timeline per episode."""
     from demokit._progress import make_progress
     from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
 
     cfg = BrowseConfig(
         dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
-        previews=parse_previews(previews),
+        previews=parse_previews(previews), frames=frames,
     )  # fmt: skip
     with make_progress(transient=True) as bar:
         task = bar.add_task("browse", total=None, status="")
@@ -1155,7 +1159,7 @@ def browse_cmd(
 
         res = browse(cfg, advance)
     typer.echo(
-        f"wrote {res.index} ({res.episodes} episodes, {res.previews} previews); "
+        f"wrote {res.index} ({res.episodes} episodes, {res.previews} with frames); "
         "open it in a browser"
     )
 

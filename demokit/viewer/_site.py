@@ -28,6 +28,25 @@ svg text{font-size:11px;fill:#333}
 .note{background:#f6f7f9;border-left:3px solid #bbb;padding:.4em .8em;font-size:.9em}
 dl{display:grid;grid-template-columns:max-content auto;gap:2px 1em;font-size:.9em}
 dt{color:#555}dd{margin:0}
+.timeline{display:flex;flex-wrap:wrap;gap:1.2em;align-items:flex-start;margin:.6em 0}
+#frame{background-repeat:no-repeat;border:1px solid #ccc;background-color:#000}
+.controls{display:flex;align-items:center;gap:.6em;margin:.4em 0}
+#cursor{flex:1;min-width:14em}
+#readouts{width:auto;font-size:.8em;font-variant-numeric:tabular-nums}
+#readouts th,#readouts td{padding:1px 6px}
+.frame-box{min-width:14em}
+.frame-box .meta{font-size:.8em}
+#readouts th{background:none;cursor:default;position:static;text-align:left;color:#555;
+font-weight:normal}
+#readouts td{text-align:left}
+#readouts tr.group th{color:#1d232b;font-weight:600;padding-top:.5em}
+.plot{margin:.3em 0}
+.plot-title{font-size:.82em;color:#333;margin-left:64px}
+.plot-title span{margin-left:1em}
+.plot-area{position:relative;cursor:crosshair;user-select:none}
+.plot-area canvas{display:block;width:100%}
+.cursor{position:absolute;top:0;bottom:14px;width:0;border-left:1.5px solid #e4572e;
+pointer-events:none}
 """
 
 #: Colours of the top-q sets, from the smallest q (most selective) up; the rest is grey.
@@ -220,19 +239,262 @@ renderRows();
 
 EPISODE_JS = """
 const E = window.DEMOKIT_EPISODE;
-function curve(id, values, label, colour) {
-  const svg = document.getElementById(id);
-  const W = 360, H = 230, box = [62, 10, W - 76, H - 52];
-  svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
-  const steps = E.steps;
-  const xr = [0, Math.max(1, steps[steps.length - 1] || 1)];
-  const [sx, sy] = axes(svg, box, xr, range(values), "step", label);
-  const pts = values.map((v, i) => `${sx(steps[i]).toFixed(1)},${sy(v).toFixed(1)}`);
-  svg.appendChild(svgEl("polyline", {points: pts.join(" "), fill: "none", stroke: colour,
-    "stroke-width": 1.6}));
+const T = E.length;
+const LEFT = 64, RIGHT = 12, TOP = 6, BOTTOM = 18;
+let cursor = 0, timer = null;
+
+function resolveSeries() {
+  const rew = E.plots[0].series, ret = E.plots[1].series;
+  rew[2].values = rew[0].values.map((p, i) => {
+    const u = rew[1].values[i];
+    return p === null || u === null ? null : u - p;
+  });
+  for (let k = 0; k < 3; k++) {
+    const out = [0];
+    let sum = 0;
+    for (const v of rew[k].values) {
+      sum = v === null || sum === null ? null : sum + v;
+      out.push(sum);
+    }
+    ret[k].values = out;
+  }
 }
-const proxy = E.proxy_so_far, truth = E.true_so_far;
-curve("proxy", proxy, "proxy return so far", "#1f77b4");
-curve("true", truth, "true return so far", "#2ca02c");
-curve("implicit", truth.map((t, i) => t - proxy[i]), "implicit return so far", "#d62728");
+function valueAt(plot, s, t) {
+  if (plot.rows === "steps" && t >= T) return undefined;
+  return s.values[t];
+}
+function show(v) {
+  if (v === undefined) return "- (after the last step)";
+  if (v === null) return "not finite";
+  return String(v);
+}
+function actionName(plot, k, v) {
+  const names = E.action_names;
+  const named = (plot.id === "actions" && !E.action_index && plot.series.length === 1)
+    || plot.id === "channel-action_index";
+  if (!named || typeof v !== "number" || !Number.isInteger(v) || v < 0 || v >= names.length)
+    return null;
+  return names[v];
+}
+function nearestIndex(t) {
+  const kept = E.kept;
+  let lo = 0, hi = kept.length;
+  while (lo < hi) { const mid = (lo + hi) >> 1; if (kept[mid] < t) lo = mid + 1; else hi = mid; }
+  if (lo === 0) return 0;
+  if (lo === kept.length) return kept.length - 1;
+  return t - kept[lo - 1] <= kept[lo] - t ? lo - 1 : lo;
+}
+function xOf(area, t) {
+  const w = area.clientWidth - LEFT - RIGHT;
+  return LEFT + (T > 0 ? t / T : 0) * w;
+}
+function drawPlot(plot, area, canvas) {
+  const W = area.clientWidth, H = canvas.clientHeight, dpr = window.devicePixelRatio || 1;
+  canvas.width = Math.round(W * dpr); canvas.height = Math.round(H * dpr);
+  const g = canvas.getContext("2d");
+  g.setTransform(dpr, 0, 0, dpr, 0, 0);
+  g.clearRect(0, 0, W, H);
+  let lo = Infinity, hi = -Infinity;
+  for (const s of plot.series) for (const v of s.values) {
+    if (v === null) continue;
+    if (v < lo) lo = v;
+    if (v > hi) hi = v;
+  }
+  if (!isFinite(lo)) { lo = 0; hi = 1; }
+  if (plot.bool) { lo = 0; hi = 1; }
+  if (hi === lo) { const pad = Math.abs(hi) * 0.1 || 1; lo -= pad; hi += pad; }
+  const pw = W - LEFT - RIGHT, ph = H - TOP - BOTTOM;
+  const sy = v => TOP + ph - (v - lo) / (hi - lo) * ph;
+  g.fillStyle = "#fbfbfc"; g.fillRect(LEFT, TOP, pw, ph);
+  g.strokeStyle = "#ccc"; g.strokeRect(LEFT + 0.5, TOP + 0.5, pw, ph);
+  g.font = "11px system-ui, sans-serif"; g.fillStyle = "#333";
+  g.textAlign = "right"; g.textBaseline = "middle";
+  const yt = plot.bool ? [0, 1] : niceTicks(lo, hi, ph > 80 ? 4 : 2);
+  for (const t of yt) {
+    g.strokeStyle = "#eee"; g.beginPath(); g.moveTo(LEFT, sy(t)); g.lineTo(LEFT + pw, sy(t));
+    g.stroke(); g.fillText(fmt(t), LEFT - 5, sy(t));
+  }
+  g.textAlign = "center"; g.textBaseline = "top";
+  for (const t of niceTicks(0, Math.max(T, 1), 10)) {
+    if (t > T) continue;
+    g.fillText(fmt(t), xOf(area, t), TOP + ph + 3);
+  }
+  for (const s of plot.series) {
+    const vals = s.values, n = vals.length;
+    g.strokeStyle = s.colour; g.fillStyle = s.colour; g.lineWidth = 1.4;
+    if (plot.bool) {
+      g.globalAlpha = 0.55;
+      for (let i = 0; i < n; i++) {
+        if (!vals[i]) continue;
+        let j = i; while (j + 1 < n && vals[j + 1]) j++;
+        const x0 = xOf(area, i), x1 = Math.max(x0 + 1, xOf(area, j + 1));
+        g.fillRect(x0, TOP, x1 - x0, ph);
+        i = j;
+      }
+      g.globalAlpha = 1;
+      continue;
+    }
+    g.beginPath();
+    let pen = false;
+    if (n > 2 * pw) {  // many steps a pixel: each pixel column's lowest and highest value
+      const cols = Math.max(1, Math.floor(pw));
+      for (let c = 0; c < cols; c++) {
+        const a = Math.floor(c / cols * n), b = Math.max(a + 1, Math.floor((c + 1) / cols * n));
+        let mn = Infinity, mx = -Infinity;
+        for (let i = a; i < b && i < n; i++) {
+          const v = vals[i]; if (v === null) continue;
+          if (v < mn) mn = v; if (v > mx) mx = v;
+        }
+        if (!isFinite(mn)) { pen = false; continue; }
+        const x = LEFT + c + 0.5;
+        if (pen) g.lineTo(x, sy(mn)); else g.moveTo(x, sy(mn));
+        g.lineTo(x, sy(mx)); pen = true;
+      }
+    } else {
+      for (let i = 0; i < n; i++) {
+        const v = vals[i];
+        if (v === null) { pen = false; continue; }
+        const x = xOf(area, i), y = sy(v);
+        if (!pen) g.moveTo(x, y);
+        else if (plot.rows === "steps") g.lineTo(x, sy(vals[i - 1]));
+        g.lineTo(x, y); pen = true;
+        if (plot.rows === "steps" && i === n - 1) g.lineTo(xOf(area, i + 1), y);
+      }
+    }
+    g.stroke();
+  }
+}
+function buildPlots() {
+  const holder = document.getElementById("plots");
+  E.plots.forEach(plot => {
+    const box = document.createElement("div");
+    box.className = "plot"; box.id = "plot-" + plot.id;
+    const head = document.createElement("div");
+    head.className = "plot-title";
+    head.appendChild(document.createTextNode(plot.title));
+    if (plot.series.length > 1 || plot.bool) for (const s of plot.series) {
+      const item = document.createElement("span");
+      const sw = document.createElement("span");
+      sw.className = "swatch"; sw.style.background = s.colour;
+      item.appendChild(sw); item.appendChild(document.createTextNode(s.label));
+      head.appendChild(item);
+    }
+    const area = document.createElement("div");
+    area.className = "plot-area";
+    const canvas = document.createElement("canvas");
+    canvas.style.height = (plot.id === "rewards" || plot.id === "returns"
+      || plot.id === "observations" ? 120 : (plot.bool ? 44 : 80)) + "px";
+    const line = document.createElement("div");
+    line.className = "cursor";
+    area.appendChild(canvas); area.appendChild(line);
+    box.appendChild(head); box.appendChild(area);
+    holder.appendChild(box);
+    plot.area = area; plot.canvas = canvas; plot.line = line;
+    const pick = ev => {
+      const r = area.getBoundingClientRect(), w = r.width - LEFT - RIGHT;
+      setCursor(Math.round((ev.clientX - r.left - LEFT) / w * T));
+    };
+    area.addEventListener("mousedown", ev => { stop(); pick(ev); });
+    area.addEventListener("mousemove", ev => { if (ev.buttons === 1) pick(ev); });
+  });
+}
+function redraw() {
+  for (const p of E.plots) drawPlot(p, p.area, p.canvas);
+  placeLines();
+}
+function placeLines() {
+  for (const p of E.plots) p.line.style.left = xOf(p.area, cursor).toFixed(1) + "px";
+}
+const cells = [];
+function addRow(body, label, key, get) {
+  const tr = document.createElement("tr");
+  const th = document.createElement("th"); th.textContent = label;
+  const td = document.createElement("td"); td.dataset.key = key;
+  tr.appendChild(th); tr.appendChild(td); body.appendChild(tr);
+  cells.push([td, get]);
+}
+function addGroup(body, title) {
+  const tr = document.createElement("tr"); tr.className = "group";
+  const th = document.createElement("th"); th.colSpan = 2; th.textContent = title;
+  tr.appendChild(th); body.appendChild(tr);
+}
+function buildReadouts() {
+  const body = document.querySelector("#readouts tbody");
+  addRow(body, "step", "step", t => `${t} of ${T}`);
+  addRow(body, "frame shown", "frame",
+    t => E.kept.length ? `observation ${E.kept[nearestIndex(t)]} (nearest of ${E.kept.length} kept)`
+      : "none stored in this site");
+  E.plots.forEach(plot => {
+    addGroup(body, plot.title);
+    plot.series.forEach((s, k) => addRow(body, s.label, `${plot.id}:${k}`, t => {
+      const v = valueAt(plot, s, t), name = actionName(plot, k, v);
+      return name === null ? show(v) : `${name} (${v})`;
+    }));
+  });
+  addGroup(body, "end flags and time");
+  E.flags.forEach((s, k) => addRow(body, s.label, `flags:${k}`,
+    t => show(t < T ? s.values[t] : undefined)));
+}
+function setCursor(t, remember = true) {
+  t = Math.max(0, Math.min(T, Math.round(Number(t)) || 0));
+  cursor = t;
+  const slider = document.getElementById("cursor");
+  if (Number(slider.value) !== t) slider.value = String(t);
+  for (const [td, get] of cells) td.textContent = get(t);
+  const frame = document.getElementById("frame");
+  if (frame && E.sprite) {
+    const j = nearestIndex(t), c = E.sprite.columns;
+    const x = (j % c) * E.sprite.width, y = Math.floor(j / c) * E.sprite.height;
+    frame.style.backgroundPosition = `-${x}px -${y}px`;
+    frame.dataset.frame = String(E.kept[j]);
+  }
+  placeLines();
+  if (remember) history.replaceState(null, "", "#t=" + t);
+}
+function stop() {
+  if (timer !== null) { clearInterval(timer); timer = null; }
+  document.getElementById("play").textContent = "play";
+}
+function togglePlay() {
+  if (timer !== null) { stop(); return; }
+  if (cursor >= T) setCursor(0);
+  document.getElementById("play").textContent = "pause";
+  timer = setInterval(() => { if (cursor >= T) stop(); else setCursor(cursor + 1); },
+    1000 / (E.fps || 30));
+}
+function onKey(ev) {
+  if (ev.altKey || ev.ctrlKey || ev.metaKey) return;
+  const slider = document.getElementById("cursor");
+  const big = Math.max(1, Math.round(T / 10));
+  const moves = {ArrowRight: ev.shiftKey ? 10 : 1, ArrowLeft: ev.shiftKey ? -10 : -1,
+    PageDown: big, PageUp: -big};
+  if (ev.target === slider && ev.key in moves) return;  // the slider moves itself
+  if (ev.key in moves) setCursor(cursor + moves[ev.key]);
+  else if (ev.key === "Home") setCursor(0);
+  else if (ev.key === "End") setCursor(T);
+  else if (ev.key === " " && ev.target.tagName !== "BUTTON") togglePlay();
+  else return;
+  if (ev.key !== " ") stop();
+  ev.preventDefault();
+}
+function start() {
+  resolveSeries();
+  const frame = document.getElementById("frame");
+  if (frame && E.sprite) {
+    frame.style.width = E.sprite.width + "px"; frame.style.height = E.sprite.height + "px";
+    frame.style.backgroundImage = `url("${E.sprite.src}")`;
+  }
+  buildPlots();
+  buildReadouts();
+  const slider = document.getElementById("cursor");
+  slider.max = String(T);
+  slider.addEventListener("input", () => { stop(); setCursor(slider.value); });
+  document.getElementById("play").addEventListener("click", togglePlay);
+  document.addEventListener("keydown", onKey);
+  window.addEventListener("resize", redraw);
+  const m = /^#t=(\\d+)$/.exec(location.hash);
+  redraw();
+  setCursor(m ? Number(m[1]) : 0, false);
+}
+start();
 """

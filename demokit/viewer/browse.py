@@ -7,14 +7,19 @@ The site (``index.html`` and ``episodes/``) has:
   each ``--q``), sortable by any column and filtered by a search box;
 - the proxy-vs-true scatter with each top-q threshold as a dashed line; a
   click on a point opens that episode's page;
-- one page per episode with its metadata, its proxy, true and implicit return
-  over the steps, and an animated preview drawn as the recorder draws the task
-  (a GIF of :data:`PREVIEW_FRAMES` frames at most).
+- one page per episode with its metadata and a timeline: the frame, drawn as
+  the recorder draws the task, synced to plots of the observation, the action,
+  the proxy, true and implicit reward of each step and the returns so far, and
+  every channel, with a cursor (slider, a click on a plot, arrow keys) and
+  readouts of every stored value at the cursor (see
+  :mod:`demokit.viewer.timeline`).
 
-Previews are *sampled*: ``--previews N`` (default :data:`DEFAULT_PREVIEWS`)
-episodes spread evenly over the proxy ranking, best and worst included, get
-one; ``--previews all`` renders every episode. Each page says whether it has a
-preview and how to make one.
+Every page embeds its episode's per-step arrays whole, so the readouts are
+exact; the frames are subsampled: ``--frames N`` (default
+:data:`~demokit.viewer.timeline.DEFAULT_FRAMES`) at most per episode, in one
+JPEG sprite sheet, and the page shows the kept frame nearest the cursor.
+``--previews N`` limits the episodes that get frames to ``N`` spread evenly
+over the proxy ranking, best and worst included (default: all).
 
 The site is built in a temporary folder next to ``--out`` and then put in its
 place. An existing ``--out`` is replaced only when demokit wrote it (it holds
@@ -26,7 +31,6 @@ from __future__ import annotations
 import datetime as _dt
 import html
 import json
-import math
 import os
 import re
 import shutil
@@ -36,19 +40,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from demokit._atomic import fsync_dir
 from demokit.errors import ConfigError
+from demokit.viewer.timeline import DEFAULT_FRAMES
 
 #: The file that marks a folder as a site demokit wrote.
 MARKER = "demokit-browse.json"
-#: Episodes given a preview unless ``--previews`` says otherwise.
-DEFAULT_PREVIEWS = 24
-#: Most frames of one preview (longer episodes keep every k-th frame).
-PREVIEW_FRAMES = 48
-#: Most points of one reward curve (longer episodes keep every k-th step).
-CURVE_POINTS = 1000
+#: Most frames of one episode that ``--frames`` accepts.
+MAX_FRAMES = 1000
+#: Episodes given frames unless ``--previews`` says otherwise (``None``: all).
+DEFAULT_PREVIEWS: int | None = None
 #: Leniencies marked by default.
 DEFAULT_QS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1)
 
@@ -63,8 +64,9 @@ class BrowseConfig:
         dataset: The dataset.
         out: The site's folder.
         qs: Leniencies whose top-q sets the table and the scatter mark.
-        previews: How many episodes get an animated preview; ``None`` = all.
-        preview_scale: Size factor of the previews (1 = the recorder's view).
+        previews: How many episodes get frames; ``None`` = all.
+        preview_scale: Size factor of the frames (1 = the recorder's view).
+        frames: Most frames of one episode (0: none).
     """
 
     dataset: Path
@@ -72,6 +74,7 @@ class BrowseConfig:
     qs: tuple[float, ...] = DEFAULT_QS
     previews: int | None = DEFAULT_PREVIEWS
     preview_scale: float = 0.5
+    frames: int = DEFAULT_FRAMES
 
     def __post_init__(self) -> None:
         from demokit.training.select import check_q
@@ -86,6 +89,11 @@ class BrowseConfig:
         object.__setattr__(self, "qs", qs)
         if self.previews is not None and int(self.previews) < 0:
             raise ConfigError(f"Expected --previews >= 0 or 'all', got {self.previews}")
+        if isinstance(self.frames, bool) or not 0 <= int(self.frames) <= MAX_FRAMES:
+            raise ConfigError(
+                f"Expected --frames between 0 and {MAX_FRAMES} (frames per episode), got "
+                f"{self.frames}"
+            )
         if not 0 < float(self.preview_scale) <= 2:
             raise ConfigError(f"Expected a preview scale in (0, 2], got {self.preview_scale}")
 
@@ -181,22 +189,12 @@ def _page(title: str, body: str, scripts: Sequence[str], depth: int = 0) -> str:
     )
 
 
-def _downsample(values: np.ndarray, points: int) -> tuple[list[int], list[float]]:
-    """(steps, values) of a per-step array, keeping at most ``points`` (and the last)."""
-    n = len(values)
-    stride = max(1, math.ceil(n / points))
-    idx = list(range(0, n, stride))
-    if n and idx[-1] != n - 1:
-        idx.append(n - 1)
-    return idx, [float(values[i]) for i in idx]
-
-
 def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResult:
     """Write the site of ``config.dataset`` into ``config.out`` (see the module docstring).
 
     Args:
         config: The settings.
-        progress: Called with (stage, done, total) as pages and previews are written.
+        progress: Called with (stage, done, total) as episode pages are written.
 
     Raises:
         DatasetError: The dataset cannot be read, or has no episodes.
@@ -209,43 +207,34 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
     from demokit.errors import DatasetError
     from demokit.training.select import quantilize
     from demokit.viewer import _site
+    from demokit.viewer.render import Simulators
 
     check_out(config.out)
     config.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{config.out.name}.", dir=config.out.parent))
     try:
-        with open_dataset(config.dataset) as reader:
+        with open_dataset(config.dataset) as reader, Simulators() as simulators:
             infos = list(reader.episodes)
             if not infos:
                 raise DatasetError(
                     f"Expected episodes in {config.dataset}, got none; record some first"
                 )
             spec = resolve_task(reader.task_id)
-            names = ["terminated", "truncated", "proxy_rewards", "true_rewards"]
-            rewards, unreadable = load_readable(reader, names)  # one pass over the steps
-            ends = episode_ends(rewards)
-            ids = [] if rewards is None else list(rewards.episode_ids)
+            names = ["terminated", "truncated"]
+            flags, unreadable = load_readable(reader, names)  # one pass over the steps
+            ends = episode_ends(flags)
             fingerprint = reader.fingerprint()
             selections = [quantilize(infos, q) for q in config.qs]
             members = [set(s.episode_ids) for s in selections]
             taken: set[str] = set()
             slugs = [_slug(i.episode_id, taken) for i in infos]
             proxy = [i.proxy_return for i in infos]
-            good = set(ids)
-            sample = [
-                k
-                for k in preview_sample(proxy, [i.episode_id for i in infos], config.previews)
-                if infos[k].episode_id in good
-            ]
-            (tmp / "episodes").mkdir()
-            made = _write_previews(reader, infos, slugs, sample, config, tmp, progress)
-            offsets = {} if rewards is None else {e: k for k, e in enumerate(rewards.episode_ids)}
-            mode = (
-                "every episode"
-                if config.previews is None or len(made) == len(infos)
-                else f"sampled: {len(made)} of {len(infos)} episodes, spread evenly over "
-                "the proxy ranking"
+            sample = set(
+                preview_sample(proxy, [i.episode_id for i in infos], config.previews)
+                if config.frames > 0
+                else []
             )
+            (tmp / "episodes").mkdir()
             when = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
             meta = {
                 "task": spec.name,
@@ -254,7 +243,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
                 "fingerprint": fingerprint,
                 "version": __version__,
                 "date": when,
-                "previews": mode,
+                "previews": _frames_mode(config, len(sample), len(infos)),
             }
             rows = []
             for k, info in enumerate(infos):
@@ -275,20 +264,27 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
                         "page": f"episodes/{slugs[k]}.html",
                     }
                 )
-            total = len(infos)
+            total, made = len(infos), 0
             for k, info in enumerate(infos):
                 eid = info.episode_id
-                curves = None
-                if rewards is not None and eid in offsets:
-                    sl = rewards.step_slice(offsets[eid])
-                    curves = (rewards["proxy_rewards"][sl], rewards["true_rewards"][sl])
+                timeline = None
+                if eid not in unreadable:
+                    try:
+                        timeline = _timeline(
+                            reader, info, spec, k in sample, config, tmp / "episodes" / slugs[k],
+                            simulators,
+                        )  # fmt: skip
+                    except DatasetError as exc:
+                        unreadable[eid] = str(exc)
+                        rows[k]["end"] = "unreadable"
+                made += bool(timeline and timeline["kept"])
                 page = _episode_page(
-                    info, rows[k], curves, k, slugs, config, meta, k in made,
-                    unreadable.get(eid), spec.name,
+                    info, rows[k], timeline, k, slugs, config, meta, unreadable.get(eid),
+                    spec.name,
                 )  # fmt: skip
                 (tmp / "episodes" / f"{slugs[k]}.html").write_text(page, encoding="utf-8")
-                if progress is not None and (k % 50 == 0 or k + 1 == total):
-                    progress("pages", k + 1, total)
+                if progress is not None:
+                    progress("episodes", k + 1, total)
         q_order = sorted(range(len(config.qs)), key=lambda i: config.qs[i])
         colours = {i: _site.Q_COLOURS[r % len(_site.Q_COLOURS)] for r, i in enumerate(q_order)}
         data = {
@@ -306,42 +302,63 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
         (tmp / "episode.js").write_text(_site.EPISODE_JS, encoding="utf-8")
         (tmp / "data.js").write_text(f"window.DEMOKIT = {_script_json(data)};\n", "utf-8")
         (tmp / "index.html").write_text(_index_page(meta, len(infos), unreadable), "utf-8")
-        marker = {**meta, "episodes": len(infos), "previews_made": len(made)}
+        marker = {**meta, "episodes": len(infos), "previews_made": made}
         (tmp / MARKER).write_text(json.dumps(marker, indent=1) + "\n", encoding="utf-8")
         _put_in_place(tmp, config.out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return BrowseResult(
-        config.out, config.out / "index.html", len(infos), len(made), tuple(sorted(unreadable))
+        config.out, config.out / "index.html", len(infos), made, tuple(sorted(unreadable))
     )
 
 
-def _write_previews(
-    reader: Any,
-    infos: Sequence[Any],
-    slugs: Sequence[str],
-    sample: Sequence[int],
-    config: BrowseConfig,
-    folder: Path,
-    progress: Progress | None,
-) -> set[int]:
-    """Render the sampled previews as GIFs; returns the indices that got one."""
-    from demokit.viewer.render import EpisodeFrames, Simulators
-    from demokit.viewer.video import write_video
+def _frames_mode(config: BrowseConfig, with_frames: int, episodes: int) -> str:
+    """What the index and the pages say about the frames of the site."""
+    if config.frames <= 0 or with_frames == 0:
+        return "no frames (--frames 0 or --previews 0)"
+    most = f"at most {config.frames} frames per episode"
+    if with_frames >= episodes:
+        return f"every episode, {most}"
+    return (
+        f"sampled: {with_frames} of {episodes} episodes, spread evenly over the proxy "
+        f"ranking, {most}"
+    )
 
-    made: set[int] = set()
-    with Simulators() as simulators:
-        for done, k in enumerate(sample):
-            episode = reader.load_episode(infos[k].episode_id)
-            every = max(1, math.ceil((episode.length + 1) / PREVIEW_FRAMES))
-            with EpisodeFrames(episode, config.preview_scale, simulators=simulators) as frames:
-                target = folder / "episodes" / f"{slugs[k]}.gif"
-                write_video(frames.iter_rgb(every), target, 12.0)
-            made.add(k)
-            if progress is not None:
-                progress("previews", done + 1, len(sample))
-    return made
+
+def _timeline(
+    reader: Any,
+    info: Any,
+    spec: Any,
+    with_frames: bool,
+    config: BrowseConfig,
+    stem: Path,
+    simulators: Any,
+) -> dict[str, Any]:
+    """One episode's timeline data (and its sprite sheet, written next to its page)."""
+    from demokit.datasets._specs import array_of
+    from demokit.datasets.schema import checksum_names
+    from demokit.viewer import timeline as tl
+
+    eid = info.episode_id
+    first = reader.load_range(eid, "observations", 0, 1)
+    episode: Any = None
+    if tl.is_image(first.shape[1:]):  # stored frames: read only the arrays and frames used
+        names = [n for n in reader.array_names(eid) if n != "observations"]
+        flat = reader.load_arrays(names, [eid])
+        arrays = {n: flat[n] for n in names}
+    else:
+        episode = reader.load_episode(eid)
+        where = f"episode {eid} of {config.dataset}"
+        arrays = {n: array_of(episode, n, where) for n in checksum_names(list(episode.channels))}
+    kept = tl.frame_plan(info.length, config.frames) if with_frames else []
+    sprite = None
+    if kept:
+        images = tl.episode_frames(reader, episode, eid, kept, config.preview_scale, simulators)
+        sprite = tl.write_sprite(images, stem.with_suffix(".jpg"))
+    data = tl.step_data(arrays, spec.action_names, kept, sprite)
+    data["fps"] = float(info.metadata.target_fps or spec.default_fps)
+    return data
 
 
 def _put_in_place(tmp: Path, out: Path) -> None:
@@ -364,7 +381,7 @@ def _index_page(meta: dict[str, Any], n: int, unreadable: dict[str, str]) -> str
     e = html.escape
     bad = (
         f"<p class='note'>{len(unreadable)} episodes could not be read (listed, without "
-        f"curves or previews); check them with: demokit verify {e(meta['dataset'])}</p>"
+        f"timelines); check them with: demokit verify {e(meta['dataset'])}</p>"
         if unreadable
         else ""
     )
@@ -373,7 +390,7 @@ def _index_page(meta: dict[str, Any], n: int, unreadable: dict[str, str]) -> str
         f"<p class='meta'>dataset {e(meta['dataset'])} &middot; fingerprint "
         f"{e(meta['fingerprint'])} &middot; {n} episodes &middot; demokit "
         f"{e(meta['version'])} &middot; written {e(meta['date'])}</p>\n"
-        f"<p class='meta'>previews: {e(meta['previews'])}</p>\n{bad}"
+        f"<p class='meta'>frames: {e(meta['previews'])}</p>\n{bad}"
         "<h2>Proxy against true return</h2>\n"
         "<p class='meta'>One point per episode, coloured by the smallest top-q set it is "
         "in (ranked by proxy return, Definition 3); dashed lines: the proxy threshold "
@@ -390,12 +407,11 @@ def _index_page(meta: dict[str, Any], n: int, unreadable: dict[str, str]) -> str
 def _episode_page(
     info: Any,
     row: dict[str, Any],
-    curves: tuple[np.ndarray, np.ndarray] | None,
+    timeline: dict[str, Any] | None,
     k: int,
     slugs: Sequence[str],
     config: BrowseConfig,
     meta: dict[str, Any],
-    has_preview: bool,
     error: str | None,
     task_name: str,
 ) -> str:
@@ -426,42 +442,52 @@ def _episode_page(
         ("target / achieved fps", f"{_fps(m.target_fps)} / {_fps(achieved)}"),
     ]
     dl = "".join(f"<dt>{e(a)}</dt><dd>{e(str(b))}</dd>" for a, b in facts)
-    command = f"demokit video {meta['dataset']} --episode {eid} --out {slugs[k]}.gif"
-    if has_preview:
-        preview = (
-            f"<img id='preview' src='{e(slugs[k])}.gif' alt='animated preview of {e(eid)}'>"
-            f"<p class='meta'>preview: at most {PREVIEW_FRAMES} frames "
-            f"({e(meta['previews'])}); the whole episode: {e(command.replace('.gif', '.mp4'))}"
-            "</p>"
-        )
-    else:
-        preview = (
-            f"<p class='note' id='no-preview'>No preview for this episode: previews are "
-            f"{e(meta['previews'])}. Make one with: {e(command)}, or rerun browse with "
-            "--previews all.</p>"
-        )
-    scripts: list[str] = []
-    if curves is not None:
-        p_steps, p_vals = _downsample(np.cumsum(curves[0], dtype=np.float64), CURVE_POINTS)
-        _, t_vals = _downsample(np.cumsum(curves[1], dtype=np.float64), CURVE_POINTS)
-        data = {"steps": [s + 1 for s in p_steps], "proxy_so_far": p_vals, "true_so_far": t_vals}
-        scripts = [f"window.DEMOKIT_EPISODE = {_script_json(data)};", "common.js", "episode.js"]
-        stride = (
-            ""
-            if len(p_steps) >= info.length
-            else f" (every {math.ceil(info.length / CURVE_POINTS)}th step)"
-        )
-        charts = (
-            f"<h2>Returns over the episode{e(stride)}</h2><div class='charts'>"
-            "<svg id='proxy' width='360' height='230'></svg>"
-            "<svg id='true' width='360' height='230'></svg>"
-            "<svg id='implicit' width='360' height='230'></svg></div>"
-        )
-    else:
-        charts = f"<p class='note'>This episode could not be read: {e(error or 'unknown')}</p>"
-    body = (
+    video = f"demokit video {meta['dataset']} --episode {eid} --out {slugs[k]}.mp4"
+    head = (
         f"<p>{' &middot; '.join(nav)}</p>\n<h1>{e(eid)}</h1>\n"
         f"<p class='meta'>{e(task_name)} &middot; {e(meta['dataset'])}</p>\n"
-        f"<dl>{dl}</dl>\n{charts}\n<h2>Preview</h2>\n{preview}\n"
     )
+    if timeline is None:
+        body = (
+            f"{head}<p class='note'>This episode could not be read: {e(error or 'unknown')}"
+            f"</p>\n<dl>{dl}</dl>\n"
+        )
+        return _page(f"{eid}: {task_name}", body, [], depth=1)
+    kept = timeline["kept"]
+    if kept:
+        frame = (
+            f"<div id='frame' role='img' aria-label='frame of {e(eid)} at the cursor'></div>"
+            f"<img id='sprite' src='{e(timeline['sprite']['src'])}' alt='' hidden>"
+            f"<p class='meta'>{len(kept)} of {info.length + 1} frames kept (the one shown "
+            "is the nearest to the cursor); the readouts are exact at every step. "
+            f"Every frame: {e(video)}</p>"
+        )
+    else:
+        frame = (
+            f"<p class='note' id='no-frames'>No frames for this episode: frames are "
+            f"{e(meta['previews'])}. Rerun browse with --previews all, or make a video: "
+            f"{e(video)}</p>"
+        )
+    width = f" style='width:{int(timeline['sprite']['width'])}px'" if kept else ""
+    unplotted = (
+        f"<p class='meta'>Readouts only (too wide to plot): {e(', '.join(timeline['unplotted']))}"
+        "</p>"
+        if timeline["unplotted"]
+        else ""
+    )
+    body = (
+        f"{head}<div class='timeline'><div class='frame-box'{width}>{frame}</div>"
+        "<table id='readouts'><tbody></tbody></table>"
+        f"<dl>{dl}</dl></div>\n"
+        "<div class='controls'><button id='play' type='button'>play</button>"
+        f"<input id='cursor' type='range' min='0' max='{info.length}' value='0' step='1' "
+        "aria-label='step'></div>\n"
+        "<p class='meta'>Cursor position t: observation (and frame) t, and the step taken "
+        "from it: its action, rewards and channels; the returns are over the t steps "
+        "before. Move it with the slider, a click or drag on a plot, the arrow keys "
+        "(shift: 10 steps), page up and down (a tenth), home and end; space plays. "
+        f"A link to a step: this page's address with #t=STEP.</p>\n{unplotted}"
+        "<div id='plots'></div>\n"
+    )
+    scripts = [f"window.DEMOKIT_EPISODE = {_script_json(timeline)};", "common.js", "episode.js"]
     return _page(f"{eid}: {task_name}", body, scripts, depth=1)

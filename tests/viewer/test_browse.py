@@ -48,7 +48,7 @@ def test_site_lists_every_episode_with_its_top_q_sets(site: Path, mc_dataset: Pa
         assert {r["episode_id"] for r in data["episodes"] if r["top"][j]} == kept
     pages = sorted(p.name for p in (site / "episodes").glob("*.html"))
     assert pages == sorted(f"{i.episode_id}.html" for i in infos)
-    assert len(list((site / "episodes").glob("*.gif"))) == 2
+    assert len(list((site / "episodes").glob("*.jpg"))) == 2  # the sprite sheets
     assert "sampled: 2 of 4" in (site / "index.html").read_text()
     assert json.loads((site / MARKER).read_text())["episodes"] == 4
 
@@ -67,6 +67,7 @@ def test_out_is_replaced_only_when_demokit_wrote_it(
     out = tmp_path / "site"
     argv = ["browse", str(mc_dataset), "--out", str(out), "--previews", "0"]
     assert main(argv) == 0 and (out / "index.html").is_file()
+    assert not list((out / "episodes").glob("*.jpg"))  # --previews 0: no frames
     assert main(argv) == 0  # its own site: replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["site"]
     other = tmp_path / "notes"
@@ -77,6 +78,8 @@ def test_out_is_replaced_only_when_demokit_wrote_it(
     assert "other files" in capsys.readouterr().err and (other / "mine.txt").is_file()
     assert main(["browse", str(mc_dataset), "--out", str(out), "--previews", "some"]) == 1
     assert "'all'" in capsys.readouterr().err
+    assert main(["browse", str(mc_dataset), "--out", str(out), "--frames", "-1"]) == 1
+    assert "--frames between 0 and" in capsys.readouterr().err
     with pytest.raises(ConfigError):
         BrowseConfig(mc_dataset, out, qs=(0.0,))
 
@@ -107,16 +110,17 @@ def test_pages_in_chromium(site: Path, mc_dataset: Path, chromium: Chromium) -> 
     chromium.wait_for("Page.loadEventFired")
     assert chromium.evaluate("location.href").endswith(f"episodes/{target}.html")
     assert chromium.evaluate("document.querySelector('h1').textContent") == target
-    assert chromium.evaluate("document.querySelectorAll('#proxy polyline').length") == 1
-    previews = {p.stem for p in (site / "episodes").glob("*.gif")}
-    with_preview = min(previews)
-    chromium.open((site / "episodes" / f"{with_preview}.html").as_uri())
-    assert chromium.evaluate("document.getElementById('preview').naturalWidth") > 0
-    without = next(i.episode_id for i in infos if i.episode_id not in previews)
+    plots = "[...document.querySelectorAll('#plots .plot')].map(p => p.id)"
+    assert chromium.evaluate(plots)[:3] == ["plot-rewards", "plot-returns", "plot-observations"]
+    with_frames = {p.stem for p in (site / "episodes").glob("*.jpg")}
+    chromium.open((site / "episodes" / f"{min(with_frames)}.html").as_uri())
+    assert chromium.evaluate("document.getElementById('sprite').naturalWidth") > 0
+    without = next(i.episode_id for i in infos if i.episode_id not in with_frames)
     chromium.open((site / "episodes" / f"{without}.html").as_uri())
-    assert "previews are sampled" in chromium.evaluate(
-        "document.getElementById('no-preview').textContent"
+    assert "frames are sampled" in chromium.evaluate(
+        "document.getElementById('no-frames').textContent"
     )
+    assert chromium.evaluate("document.querySelector('td[data-key=\"rewards:0\"]').textContent")
     chromium.call("Runtime.evaluate", expression="0")  # collect what is still queued
     assert chromium.errors == []
 
@@ -142,5 +146,5 @@ def test_a_damaged_episode_is_listed_and_named(mc_dataset: Path, tmp_path: Path)
     res = browse(BrowseConfig(copy, tmp_path / "site", previews=None))
     assert res.unreadable == ("ep-000001",) and res.previews == 3
     page = (tmp_path / "site" / "episodes" / "ep-000001.html").read_text()
-    assert "could not be read" in page
+    assert "could not be read" in page and "DEMOKIT_EPISODE" not in page
     assert [r["end"] for r in _data(tmp_path / "site")["episodes"]].count("unreadable") == 1
