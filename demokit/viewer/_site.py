@@ -445,7 +445,7 @@ function setCursor(t, remember = true) {
   if (frame && E.sprite) {
     const j = nearestIndex(t), c = E.sprite.columns;
     const x = (j % c) * E.sprite.width, y = Math.floor(j / c) * E.sprite.height;
-    frame.style.backgroundPosition = `-${x}px -${y}px`;
+    frame.style.backgroundPosition = `${-x}px ${-y}px`;
     frame.dataset.frame = String(E.kept[j]);
   }
   placeLines();

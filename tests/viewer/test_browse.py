@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,7 +32,7 @@ def chromium() -> Iterator[Chromium]:
     browser.close()
 
 
-def _data(site: Path) -> dict:  # type: ignore[type-arg]
+def _data(site: Path) -> dict[str, Any]:
     text = (site / "data.js").read_text()
     return json.loads(text[text.index("{") : text.rindex("}") + 1])
 
