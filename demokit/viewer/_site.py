@@ -268,10 +268,9 @@ function show(v) {
   if (v === null) return "not finite";
   return String(v);
 }
-function actionName(plot, k, v) {
+function actionName(s, v) {
   const names = E.action_names;
-  const named = (plot.id === "actions" && !E.action_index && plot.series.length === 1)
-    || plot.id === "channel-action_index";
+  const named = (s.key === "actions" && !E.action_index) || s.key === "channel:action_index";
   if (!named || typeof v !== "number" || !Number.isInteger(v) || v < 0 || v >= names.length)
     return null;
   return names[v];
@@ -383,7 +382,7 @@ function buildPlots() {
     area.className = "plot-area";
     const canvas = document.createElement("canvas");
     canvas.style.height = (plot.id === "rewards" || plot.id === "returns"
-      || plot.id === "observations" ? 120 : (plot.bool ? 44 : 80)) + "px";
+      || plot.series.length > 3 ? 120 : (plot.bool ? 44 : 72)) + "px";
     const line = document.createElement("div");
     line.className = "cursor";
     area.appendChild(canvas); area.appendChild(line);
@@ -425,14 +424,15 @@ function buildReadouts() {
     t => E.kept.length ? `observation ${E.kept[nearestIndex(t)]} (nearest of ${E.kept.length} kept)`
       : "none stored in this site");
   E.plots.forEach(plot => {
-    addGroup(body, plot.title);
-    plot.series.forEach((s, k) => addRow(body, s.label, `${plot.id}:${k}`, t => {
-      const v = valueAt(plot, s, t), name = actionName(plot, k, v);
-      return name === null ? show(v) : `${name} (${v})`;
-    }));
+    if (plot.series.length > 1) addGroup(body, plot.title);
+    plot.series.forEach(s => addRow(body, plot.series.length > 1 ? s.label : plot.title, s.key,
+      t => {
+        const v = valueAt(plot, s, t), name = actionName(s, v);
+        return name === null ? show(v) : `${name} (${v})`;
+      }));
   });
   addGroup(body, "end flags and time");
-  E.flags.forEach((s, k) => addRow(body, s.label, `flags:${k}`,
+  E.flags.forEach(s => addRow(body, s.label, s.key,
     t => show(t < T ? s.values[t] : undefined)));
 }
 function setCursor(t, remember = true) {

@@ -42,7 +42,7 @@ from typing import Any
 
 from demokit._atomic import fsync_dir
 from demokit.errors import ConfigError
-from demokit.viewer.timeline import DEFAULT_FRAMES
+from demokit.viewer.timeline import DEFAULT_FRAMES, PLOT_WIDTH_LIMIT
 
 #: The file that marks a folder as a site demokit wrote.
 MARKER = "demokit-browse.json"
@@ -470,7 +470,8 @@ def _episode_page(
         )
     width = f" style='width:{int(timeline['sprite']['width'])}px'" if kept else ""
     unplotted = (
-        f"<p class='meta'>Readouts only (too wide to plot): {e(', '.join(timeline['unplotted']))}"
+        f"<p class='meta'>Not shown (more than {PLOT_WIDTH_LIMIT} values a step, or not "
+        f"numbers): {e(', '.join(timeline['unplotted']))}"
         "</p>"
         if timeline["unplotted"]
         else ""

@@ -31,8 +31,10 @@ from demokit._optional import require_package
 DEFAULT_FRAMES = 32
 #: JPEG quality of the sprite sheets.
 JPEG_QUALITY = 75
-#: Rows of one step with more values than this are readouts only, not plotted.
+#: Arrays with more values a step than this are left out of the page (named there).
 PLOT_WIDTH_LIMIT = 16
+#: Arrays with at most this many values a step get a plot for each (each its own scale).
+SPLIT_WIDTH = 3
 
 #: Colours of the lines of one plot, in order (the proxy, true, implicit order of
 #: the reward plots matches the report's and stats' reading of them).
@@ -85,16 +87,16 @@ def exact_values(values: np.ndarray) -> list[Any]:
     return [v if math.isfinite(v) else None for v in out]
 
 
-def _columns(name: str, values: np.ndarray, labels: Sequence[str] | None = None) -> list[Any]:
-    """The series of one array: one per value of a row (a row of ``n`` values gives ``n``)."""
+def _columns(key: str, label: str, values: np.ndarray) -> list[dict[str, Any]]:
+    """The series of one array, one per value of a row; a series' key names its readout."""
     arr = np.asarray(values)
-    rows = arr.reshape(len(arr), -1) if arr.ndim != 1 else arr.reshape(-1, 1)
-    width = rows.shape[1]
-    out = []
-    for j in range(width):
-        label = name if width == 1 else (labels[j] if labels else f"{name}[{j}]")
-        out.append({"label": label, "values": exact_values(rows[:, j])})
-    return out
+    rows = arr.reshape(len(arr), -1)
+    if rows.shape[1] == 1 and arr.ndim == 1:
+        return [{"key": key, "label": label, "values": exact_values(rows[:, 0])}]
+    return [
+        {"key": f"{key}[{j}]", "label": f"{label}[{j}]", "values": exact_values(rows[:, j])}
+        for j in range(rows.shape[1])
+    ]
 
 
 def is_image(observations_row_shape: Sequence[int]) -> bool:
@@ -119,83 +121,69 @@ def step_data(
         sprite: The sheet's file name, frame size and columns, or ``None``.
     """
     length = len(arrays["actions"])
+    rewards = {
+        "id": "rewards",
+        "title": "reward of the step",
+        "rows": "steps",
+        "series": [
+            {"key": "proxy_rewards", "label": "proxy U",
+             "values": exact_values(arrays["proxy_rewards"])},
+            {"key": "true_rewards", "label": "true U*",
+             "values": exact_values(arrays["true_rewards"])},
+            {"key": "implicit_rewards", "label": "implicit I", "derived": "implicit"},
+        ],
+    }  # fmt: skip
+    returns = {
+        "id": "returns",
+        "title": "return over the steps before",
+        "rows": "frames",
+        "series": [
+            {"key": "proxy_so_far", "label": "proxy U so far", "derived": "cumsum"},
+            {"key": "true_so_far", "label": "true U* so far", "derived": "cumsum"},
+            {"key": "implicit_so_far", "label": "implicit I so far", "derived": "cumsum"},
+        ],
+    }
+    flags: list[dict[str, Any]] = []
     plots: list[dict[str, Any]] = []
-    proxy = exact_values(arrays["proxy_rewards"])
-    true = exact_values(arrays["true_rewards"])
-    plots.append(
-        {
-            "id": "rewards",
-            "title": "reward of the step",
-            "rows": "steps",
-            "series": [
-                {"label": "proxy U", "values": proxy},
-                {"label": "true U*", "values": true},
-                {"label": "implicit I", "derived": "implicit"},
-            ],
-        }
-    )
-    plots.append(
-        {
-            "id": "returns",
-            "title": "return over the steps before",
-            "rows": "frames",
-            "series": [
-                {"label": "proxy U so far", "derived": "cumsum:0"},
-                {"label": "true U* so far", "derived": "cumsum:1"},
-                {"label": "implicit I so far", "derived": "cumsum:2"},
-            ],
-        }
-    )
     skipped: list[str] = []
+    named = [("actions", "action", "steps")]
     if "observations" in arrays:
-        _add(plots, skipped, "observations", "observation", "frames", arrays["observations"])
-    _add(plots, skipped, "actions", "action", "steps", arrays["actions"])
-    for key in sorted(k for k in arrays if k.startswith("channel:")):
-        name = key.split(":", 1)[1]
-        _add(plots, skipped, key, f"channel {name}", "steps", arrays[key])
+        named.insert(0, ("observations", "observation", "frames"))
+    named += [(k, k.split(":", 1)[1], "steps") for k in sorted(arrays) if k.startswith("channel:")]
+    for key, label, rows in named:
+        arr = np.asarray(arrays[key])
+        width = int(np.prod(arr.shape[1:], dtype=np.int64))
+        if width > PLOT_WIDTH_LIMIT or not (
+            np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_
+        ):
+            skipped.append(label)
+            continue
+        title = label if key in ("observations", "actions") else f"channel {label}"
+        series = _columns(key, label, arr)
+        group = [series] if len(series) > SPLIT_WIDTH else [[s] for s in series]
+        for part in group:
+            plot_id = key.replace(":", "-") + (part[0]["key"][len(key) :] if len(group) > 1 else "")
+            plot = {"id": plot_id, "rows": rows, "bool": arr.dtype == np.bool_, "series": part}
+            plot["title"] = title + (part[0]["key"][len(key) :] if len(group) > 1 else "")
+            (flags if plot["bool"] else plots).append(plot)
+    plots = [rewards, returns, *flags, *plots]  # event flags (Pinball's bumper) near the rewards
     for plot in plots:
         for k, s in enumerate(plot["series"]):
             s["colour"] = LINE_COLOURS[k % len(LINE_COLOURS)]
-    flags = [
-        {"label": "terminated", "values": exact_values(arrays["terminated"])},
-        {"label": "truncated", "values": exact_values(arrays["truncated"])},
-        {"label": "timestamp", "values": exact_values(arrays["timestamps"])},
+    ends = [
+        {"key": name, "label": name, "values": exact_values(arrays[name])}
+        for name in ("terminated", "truncated", "timestamps")
     ]
     return {
         "length": length,
         "plots": plots,
-        "flags": flags,
+        "flags": ends,
         "action_names": list(action_names),
         "action_index": "channel:action_index" in arrays,
         "kept": list(kept),
         "sprite": None if sprite is None else dict(sprite),
         "unplotted": skipped,
     }
-
-
-def _add(
-    plots: list[dict[str, Any]],
-    skipped: list[str],
-    key: str,
-    title: str,
-    rows: str,
-    values: np.ndarray,
-) -> None:
-    arr = np.asarray(values)
-    width = int(np.prod(arr.shape[1:], dtype=np.int64)) if arr.ndim > 1 else 1
-    if width > PLOT_WIDTH_LIMIT or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
-        skipped.append(title)
-        return
-    short = title.split(" ")[-1]
-    plots.append(
-        {
-            "id": key.replace(":", "-"),
-            "title": title,
-            "rows": rows,
-            "bool": arr.dtype == np.bool_,
-            "series": _columns(short, arr),
-        }
-    )
 
 
 def write_sprite(images: Sequence[np.ndarray], path: Path) -> dict[str, Any]:

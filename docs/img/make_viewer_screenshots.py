@@ -1,9 +1,11 @@
 """Regenerate the viewer screenshots in this folder: replay window, browse site, report page.
 
 Run from the repository root: ``python docs/img/make_viewer_screenshots.py``. It records
-40 scripted Mountain Car-RR and 8 Hopper-RR episodes in a temporary folder, runs a small
-sweep (about two minutes on two cores) and takes the page screenshots with headless
-Chromium (the ``chromium`` executable on PATH).
+40 scripted Mountain Car-RR, 8 Hopper-RR and one Video Pinball-RR episode in a temporary
+folder, runs a small sweep (about two minutes on two cores) and takes the page screenshots
+with headless Chromium (the ``chromium`` executable on PATH).
+``python docs/img/make_viewer_screenshots.py browse-episode`` makes only the three
+browse episode pages (``browse-episode-*.png``), in well under a minute.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -24,13 +27,14 @@ from demokit.viewer.replay import ReplaySession
 HERE = Path(__file__).resolve().parent
 
 
-def chromium_screenshot(page: Path, png: Path, width: int, height: int) -> None:
+def chromium_screenshot(page: Path, png: Path, width: int, height: int, fragment: str = "") -> None:
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:
         raise SystemExit("needs chromium on PATH")
+    url = page.resolve().as_uri() + fragment
     subprocess.run(
         [exe, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-         f"--window-size={width},{height}", f"--screenshot={png}", page.resolve().as_uri()],
+         f"--window-size={width},{height}", f"--screenshot={png}", url],
         check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
 
@@ -40,9 +44,55 @@ def run(*argv: str) -> None:
         raise SystemExit(f"demokit {' '.join(argv)} failed")
 
 
+def episode_page(dataset: str, site: str, index: int) -> Path:
+    """The page of the ``index``-th episode of ``dataset`` in its browse ``site``."""
+    with open_dataset(dataset) as reader:
+        name = reader.episode_ids[index]
+    return Path(site) / "episodes" / f"{name}.html"
+
+
+def browse_episode_pages() -> None:
+    """The timeline of one episode of each task (run inside the temporary folder)."""
+    run("record", "mountaincar-rr", "--agent", "scripted", "--episodes", "6", "--seed", "3",
+        "--out", "mc-demos")  # fmt: skip
+    run("browse", "mc-demos", "--out", "mc-site")
+    chromium_screenshot(
+        episode_page("mc-demos", "mc-site", 3),
+        HERE / "browse-episode-mountaincar.png",
+        1200,
+        1250,
+        "#t=70",
+    )
+    run("record", "hopper-rr", "--agent", "scripted", "--episodes", "2", "--seed", "1",
+        "--out", "hop-demos.h5")  # fmt: skip
+    run("browse", "hop-demos.h5", "--out", "hop-site")
+    chromium_screenshot(
+        episode_page("hop-demos.h5", "hop-site", 0),
+        HERE / "browse-episode-hopper.png",
+        1200,
+        1500,
+        "#t=30",
+    )
+    run("record", "pinball-rr", "--agent", "scripted", "--episodes", "1", "--seed", "2",
+        "--max-steps", "1200", "--out", "pin-demos")  # fmt: skip
+    run("browse", "pin-demos", "--out", "pin-site")
+    chromium_screenshot(
+        episode_page("pin-demos", "pin-site", 0),
+        HERE / "browse-episode-pinball.png",
+        1200,
+        1300,
+        "#t=400",
+    )
+
+
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         os.chdir(tmp)  # relative paths, so the pages name no folder of this machine
+        if sys.argv[1:] == ["browse-episode"]:
+            browse_episode_pages()
+            return
+        browse_episode_pages()
+        shutil.rmtree("mc-demos")
         run(
             "record",
             "hopper-rr",

@@ -112,7 +112,10 @@ def test_pages_in_chromium(site: Path, mc_dataset: Path, chromium: Chromium) -> 
     assert chromium.evaluate("location.href").endswith(f"episodes/{target}.html")
     assert chromium.evaluate("document.querySelector('h1').textContent") == target
     plots = "[...document.querySelectorAll('#plots .plot')].map(p => p.id)"
-    assert chromium.evaluate(plots)[:3] == ["plot-rewards", "plot-returns", "plot-observations"]
+    assert chromium.evaluate(plots) == [
+        "plot-rewards", "plot-returns", "plot-observations[0]", "plot-observations[1]",
+        "plot-actions", "plot-channel-keys_held", "plot-channel-position",
+    ]  # fmt: skip
     with_frames = {p.stem for p in (site / "episodes").glob("*.jpg")}
     chromium.open((site / "episodes" / f"{min(with_frames)}.html").as_uri())
     assert chromium.evaluate("document.getElementById('sprite').naturalWidth") > 0
@@ -121,7 +124,7 @@ def test_pages_in_chromium(site: Path, mc_dataset: Path, chromium: Chromium) -> 
     assert "frames are sampled" in chromium.evaluate(
         "document.getElementById('no-frames').textContent"
     )
-    assert chromium.evaluate("document.querySelector('td[data-key=\"rewards:0\"]').textContent")
+    assert chromium.evaluate("document.querySelector('td[data-key=\"proxy_rewards\"]').textContent")
     chromium.call("Runtime.evaluate", expression="0")  # collect what is still queued
     assert chromium.errors == []
 

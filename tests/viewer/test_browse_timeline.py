@@ -110,17 +110,17 @@ def test_cursor_moves_frame_and_readouts_mountaincar(
     def check(t: int) -> None:
         assert _cursor(chromium) == t and _readout(chromium, "step") == f"{t} of {ep.length}"
         assert _frame_state(chromium) == (nearest(data["kept"], t), _sprite_offset(data, t))
-        obs = np.array([float(_readout(chromium, f"observations:{j}")) for j in range(2)])
+        obs = np.array([float(_readout(chromium, f"observations[{j}]")) for j in range(2)])
         assert np.array_equal(obs.astype(np.float32), ep.observations[t])
-        assert float(_readout(chromium, "returns:0")) == proxy_so_far[t]
-        assert float(_readout(chromium, "returns:1")) == true_so_far[t]
-        assert float(_readout(chromium, "rewards:0")) == ep.proxy_rewards[t]
-        assert float(_readout(chromium, "rewards:1")) == ep.true_rewards[t]
-        implicit = float(_readout(chromium, "rewards:2"))
+        assert float(_readout(chromium, "proxy_so_far")) == proxy_so_far[t]
+        assert float(_readout(chromium, "true_so_far")) == true_so_far[t]
+        assert float(_readout(chromium, "proxy_rewards")) == ep.proxy_rewards[t]
+        assert float(_readout(chromium, "true_rewards")) == ep.true_rewards[t]
+        implicit = float(_readout(chromium, "implicit_rewards"))
         assert implicit == ep.true_rewards[t] - ep.proxy_rewards[t]
-        action = _readout(chromium, "actions:0")
+        action = _readout(chromium, "actions")
         assert action.endswith(f"({int(ep.actions[t])})")  # named: "left (0)"
-        position = float(_readout(chromium, "channel-position:0"))
+        position = float(_readout(chromium, "channel:position"))
         assert position == ep.channels["position"][t]
 
     check(0)
@@ -145,8 +145,8 @@ def test_cursor_moves_frame_and_readouts_mountaincar(
     chromium.click_at(x, y)
     check(target)
     _key(chromium, "End", 35)
-    assert _readout(chromium, "rewards:0").startswith("- (after the last step)")
-    assert float(_readout(chromium, "returns:0")) == proxy_so_far[-1]
+    assert _readout(chromium, "proxy_rewards").startswith("- (after the last step)")
+    assert float(_readout(chromium, "proxy_so_far")) == proxy_so_far[-1]
     assert chromium.evaluate("location.hash") == f"#t={ep.length}"
     chromium.open("about:blank")
     chromium.open(page.as_uri() + "#t=5")  # a link to a step
@@ -168,8 +168,10 @@ def test_pinball_page_shows_stored_frames_and_the_bumper_flag(
         ep = ds.load_episode("ep-000000")
     page = out / "episodes" / "ep-000000.html"
     data = _episode_data(page)
-    assert "observations" not in [p["id"] for p in data["plots"]]  # frames are not a vector
-    bumper = next(p for p in data["plots"] if p["id"] == "channel-bumper")
+    ids = [p["id"] for p in data["plots"]]
+    assert "observations" not in ids  # frames are not a vector
+    assert ids[:3] == ["rewards", "returns", "channel-bumper"]  # the flag beside the rewards
+    bumper = data["plots"][2]
     assert (
         bumper["bool"]
         and bumper["series"][0]["values"] == ep.channels["bumper"].astype(int).tolist()
@@ -198,12 +200,10 @@ def test_pinball_page_shows_stored_frames_and_the_bumper_flag(
         assert frame == nearest(data["kept"], t) and offset == _sprite_offset(data, t)
         seen.add(offset)
         if t < ep.length:
-            flag = _readout(chromium, "channel-bumper:0")
+            flag = _readout(chromium, "channel:bumper")
             assert flag == str(int(ep.channels["bumper"][t]))
-            assert float(_readout(chromium, "rewards:1")) == ep.true_rewards[t]
-            assert (
-                float(_readout(chromium, "channel-score_delta:0")) == ep.channels["score_delta"][t]
-            )
+            assert float(_readout(chromium, "true_rewards")) == ep.true_rewards[t]
+            assert float(_readout(chromium, "channel:score_delta")) == ep.channels["score_delta"][t]
     assert len(seen) == len(data["kept"])  # every kept frame was shown
     assert chromium.evaluate("document.querySelectorAll('#plots canvas').length") == len(
         data["plots"]
@@ -221,12 +221,13 @@ def test_hopper_frames_are_rendered_and_every_value_is_there(
     with open_dataset(hopper_dataset) as ds:
         ep = ds.load_episode(ds.episode_ids[0])
     data = _episode_data(out / "episodes" / f"{ep.episode_id}.html")
-    plots = {p["id"]: p for p in data["plots"]}
-    obs = np.array([s["values"] for s in plots["observations"]["series"]]).T
+    series = {s["key"]: s for p in data["plots"] for s in p["series"]}
+    obs = np.array([series[f"observations[{j}]"]["values"] for j in range(11)]).T
     assert np.array_equal(obs, ep.observations)
-    acts = np.array([s["values"] for s in plots["actions"]["series"]], np.float32).T
+    acts = np.array([series[f"actions[{j}]"]["values"] for j in range(3)], np.float32).T
     assert np.array_equal(acts, ep.actions)
-    assert {k for k in plots if k.startswith("channel-")} == {f"channel-{c}" for c in ep.channels}
+    assert {k for k in series if k.startswith("channel:")} == {f"channel:{c}" for c in ep.channels}
+    assert [p["id"] for p in data["plots"]][:3] == ["rewards", "returns", "observations"]
     assert data["action_index"] and data["action_names"][0]
     from PIL import Image
 
@@ -273,4 +274,4 @@ def test_dataset_strings_never_run_as_script(tmp_path: Path, chromium: Chromium)
     )
     assert f"channel {channel}" in titles
     _slide(chromium, 3)
-    assert _readout(chromium, f"channel-{channel}:0") == "3"
+    assert _readout(chromium, f"channel:{channel}") == "3"
