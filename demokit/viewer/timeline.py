@@ -121,7 +121,7 @@ def step_data(
         sprite: The sheet's file name, frame size and columns, or ``None``.
     """
     length = len(arrays["actions"])
-    rewards = {
+    rewards: dict[str, Any] = {
         "id": "rewards",
         "title": "reward of the step",
         "rows": "steps",
@@ -133,7 +133,7 @@ def step_data(
             {"key": "implicit_rewards", "label": "implicit I", "derived": "implicit"},
         ],
     }  # fmt: skip
-    returns = {
+    returns: dict[str, Any] = {
         "id": "returns",
         "title": "return over the steps before",
         "rows": "frames",
@@ -163,7 +163,12 @@ def step_data(
         group = [series] if len(series) > SPLIT_WIDTH else [[s] for s in series]
         for part in group:
             plot_id = key.replace(":", "-") + (part[0]["key"][len(key) :] if len(group) > 1 else "")
-            plot = {"id": plot_id, "rows": rows, "bool": arr.dtype == np.bool_, "series": part}
+            plot: dict[str, Any] = {
+                "id": plot_id,
+                "rows": rows,
+                "bool": arr.dtype == np.bool_,
+                "series": part,
+            }
             plot["title"] = title + (part[0]["key"][len(key) :] if len(group) > 1 else "")
             (flags if plot["bool"] else plots).append(plot)
     plots = [rewards, returns, *flags, *plots]  # event flags (Pinball's bumper) near the rewards
