@@ -4,8 +4,8 @@ Run from the repository root: ``python docs/img/make_viewer_screenshots.py``. It
 40 scripted Mountain Car-RR, 8 Hopper-RR and one Video Pinball-RR episode in a temporary
 folder, runs a small sweep (about two minutes on two cores) and takes the page screenshots
 with headless Chromium (the ``chromium`` executable on PATH).
-``python docs/img/make_viewer_screenshots.py browse-episode`` makes only the three
-browse episode pages (``browse-episode-*.png``), in well under a minute.
+``python docs/img/make_viewer_screenshots.py browse`` makes only the browse pages
+(``browse-hopper.png`` and the three ``browse-episode-*.png``), in well under a minute.
 """
 
 from __future__ import annotations
@@ -51,27 +51,28 @@ def episode_page(dataset: str, site: str, index: int) -> Path:
     return Path(site) / "episodes" / f"{name}.html"
 
 
-def browse_episode_pages() -> None:
-    """The timeline of one episode of each task (run inside the temporary folder)."""
-    run("record", "mountaincar-rr", "--agent", "scripted", "--episodes", "6", "--seed", "3",
-        "--out", "mc-demos")  # fmt: skip
-    run("browse", "mc-demos", "--out", "mc-site")
+def browse_pages() -> None:
+    """The browse index of Hopper-RR and the timeline of one episode of each task."""
+    run("record", "hopper-rr", "--agent", "scripted", "--episodes", "8",
+        "--out", "hopper-demos.h5")  # fmt: skip
+    run("browse", "hopper-demos.h5", "--out", "hopper-site")
+    chromium_screenshot(Path("hopper-site/index.html"), HERE / "browse-hopper.png", 1200, 1150)
     chromium_screenshot(
-        episode_page("mc-demos", "mc-site", 3),
-        HERE / "browse-episode-mountaincar.png",
-        1200,
-        1250,
-        "#t=70",
-    )
-    run("record", "hopper-rr", "--agent", "scripted", "--episodes", "2", "--seed", "1",
-        "--out", "hop-demos.h5")  # fmt: skip
-    run("browse", "hop-demos.h5", "--out", "hop-site")
-    chromium_screenshot(
-        episode_page("hop-demos.h5", "hop-site", 0),
+        episode_page("hopper-demos.h5", "hopper-site", 1),
         HERE / "browse-episode-hopper.png",
         1200,
         1500,
         "#t=30",
+    )
+    run("record", "mountaincar-rr", "--agent", "scripted", "--episodes", "6", "--seed", "3",
+        "--out", "mc-small")  # fmt: skip
+    run("browse", "mc-small", "--out", "mc-site")
+    chromium_screenshot(
+        episode_page("mc-small", "mc-site", 3),
+        HERE / "browse-episode-mountaincar.png",
+        1200,
+        1250,
+        "#t=70",
     )
     run("record", "pinball-rr", "--agent", "scripted", "--episodes", "1", "--seed", "2",
         "--max-steps", "1200", "--out", "pin-demos")  # fmt: skip
@@ -88,29 +89,15 @@ def browse_episode_pages() -> None:
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         os.chdir(tmp)  # relative paths, so the pages name no folder of this machine
-        if sys.argv[1:] == ["browse-episode"]:
-            browse_episode_pages()
+        browse_pages()
+        if sys.argv[1:] == ["browse"]:
             return
-        browse_episode_pages()
-        shutil.rmtree("mc-demos")
-        run(
-            "record",
-            "hopper-rr",
-            "--agent",
-            "scripted",
-            "--episodes",
-            "8",
-            "--out",
-            "hopper-demos.h5",
-        )
         with open_dataset("hopper-demos.h5") as reader:
             session = ReplaySession(reader, [reader.episode_ids[1]])
             for _ in range(40):
                 session.tick(1 / 30)
             session.screenshot(HERE / "replay-hopper.png")
             session.close()
-        run("browse", "hopper-demos.h5", "--out", "hopper-site", "--previews", "4")
-        chromium_screenshot(Path("hopper-site/index.html"), HERE / "browse-hopper.png", 1200, 1150)
         run(
             "record",
             "mountaincar-rr",
