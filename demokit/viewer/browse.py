@@ -338,6 +338,7 @@ def _timeline(
     """One episode's timeline data (and its sprite sheet, written next to its page)."""
     from demokit.datasets._specs import array_of
     from demokit.datasets.schema import checksum_names
+    from demokit.errors import DatasetError
     from demokit.viewer import timeline as tl
 
     eid = info.episode_id
@@ -352,12 +353,17 @@ def _timeline(
         where = f"episode {eid} of {config.dataset}"
         arrays = {n: array_of(episode, n, where) for n in checksum_names(list(episode.channels))}
     kept = tl.frame_plan(info.length, config.frames) if with_frames else []
-    sprite = None
+    sprite, problem = None, None
     if kept:
-        images = tl.episode_frames(reader, episode, eid, kept, config.preview_scale, simulators)
-        sprite = tl.write_sprite(images, stem.with_suffix(".jpg"))
+        try:
+            images = tl.episode_frames(reader, episode, eid, kept, config.preview_scale, simulators)
+        except DatasetError as exc:  # e.g. a Hopper episode whose state cannot be rebuilt
+            kept, problem = [], str(exc)
+        else:
+            sprite = tl.write_sprite(images, stem.with_suffix(".jpg"))
     data = tl.step_data(arrays, spec.action_names, kept, sprite)
     data["fps"] = float(info.metadata.target_fps or spec.default_fps)
+    data["frames_problem"] = problem
     return data
 
 
@@ -461,6 +467,11 @@ def _episode_page(
             f"<p class='meta'>{len(kept)} of {info.length + 1} frames kept (the one shown "
             "is the nearest to the cursor); the readouts are exact at every step. "
             f"Every frame: {e(video)}</p>"
+        )
+    elif timeline.get("frames_problem"):
+        frame = (
+            f"<p class='note' id='no-frames'>The frames of this episode cannot be drawn: "
+            f"{e(timeline['frames_problem'])}</p>"
         )
     else:
         frame = (

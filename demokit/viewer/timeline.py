@@ -90,7 +90,7 @@ def exact_values(values: np.ndarray) -> list[Any]:
 def _columns(key: str, label: str, values: np.ndarray) -> list[dict[str, Any]]:
     """The series of one array, one per value of a row; a series' key names its readout."""
     arr = np.asarray(values)
-    rows = arr.reshape(len(arr), -1)
+    rows = arr.reshape(len(arr), int(np.prod(arr.shape[1:], dtype=np.int64)))
     if rows.shape[1] == 1 and arr.ndim == 1:
         return [{"key": key, "label": label, "values": exact_values(rows[:, 0])}]
     return [

@@ -275,3 +275,52 @@ def test_dataset_strings_never_run_as_script(tmp_path: Path, chromium: Chromium)
     assert f"channel {channel}" in titles
     _slide(chromium, 3)
     assert _readout(chromium, f"channel:{channel}") == "3"
+
+
+def test_short_episodes_and_undrawable_frames(
+    hopper_dataset: Path, tmp_path: Path, chromium: Chromium
+) -> None:
+    path = tmp_path / "odd.h5"
+    with open_dataset(hopper_dataset) as ds:
+        ep = ds.load_episode(ds.episode_ids[0])
+        task = ds.task_id
+    channels = {k: v for k, v in ep.channels.items() if k != "x_position"}
+    blind = Episode(
+        ep.observations, ep.actions, ep.proxy_rewards, ep.true_rewards, ep.terminated,
+        ep.truncated, ep.timestamps, _meta(ep.metadata, "blind"), channels,
+    )  # fmt: skip
+    empty = Episode(
+        ep.observations[:1], ep.actions[:0], ep.proxy_rewards[:0], ep.true_rewards[:0],
+        ep.terminated[:0], ep.truncated[:0], ep.timestamps[:0],
+        _meta(ep.metadata, "empty", ep.metadata.seed), {k: v[:0] for k, v in channels.items()},
+    )  # fmt: skip
+    with open_writer(path, task) as w:
+        w.add_episode(blind)
+        w.add_episode(empty)
+    out = tmp_path / "site"
+    res = browse(BrowseConfig(path, out))
+    # neither stores x_position: the empty one is re-simulated from its seed, blind has none
+    assert res.unreadable == () and res.previews == 1
+    page = out / "episodes" / "blind.html"
+    data = _episode_data(page)
+    assert data["kept"] == [] and "x_position" in data["frames_problem"]
+    chromium.open(page.as_uri())
+    assert "cannot be drawn" in chromium.evaluate(
+        "document.getElementById('no-frames').textContent"
+    )
+    _slide(chromium, 4)
+    assert float(_readout(chromium, "true_rewards")) == ep.true_rewards[4]
+    chromium.open((out / "episodes" / "empty.html").as_uri())
+    assert _readout(chromium, "step") == "0 of 0"
+    assert _readout(chromium, "proxy_rewards") == "- (after the last step)"
+    assert _frame_state(chromium)[0] == 0
+    _key(chromium, "ArrowRight", 39)
+    assert _cursor(chromium) == 0
+    chromium.call("Runtime.evaluate", expression="0")
+    assert chromium.errors == []
+
+
+def _meta(meta: EpisodeMetadata, episode_id: str, seed: int | None = None) -> EpisodeMetadata:
+    import dataclasses
+
+    return dataclasses.replace(meta, episode_id=episode_id, seed=seed)
