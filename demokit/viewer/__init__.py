@@ -7,6 +7,7 @@ looks exactly as it looked while it was played.
 - :mod:`demokit.viewer.render`: the frames of a stored episode (offscreen);
 - :mod:`demokit.viewer.video`: MP4 and GIF files (``demokit video``, ``eval --video``);
 - :mod:`demokit.viewer.replay`: playback in the recorder's window (``demokit replay``);
-- :mod:`demokit.viewer.browse`: a static HTML site of a dataset (``demokit browse``);
+- :mod:`demokit.viewer.browse`: a static HTML site of a dataset (``demokit browse``),
+  with :mod:`demokit.viewer.timeline` for its episode pages;
 - :mod:`demokit.viewer.stats`: the report of ``demokit stats`` (groups, top-q table, usage).
 """

@@ -336,7 +336,6 @@ def _timeline(
     simulators: Any,
 ) -> dict[str, Any]:
     """One episode's timeline data (and its sprite sheet, written next to its page)."""
-    from demokit.datasets._specs import array_of
     from demokit.datasets.schema import checksum_names
     from demokit.errors import DatasetError
     from demokit.viewer import timeline as tl
@@ -350,8 +349,7 @@ def _timeline(
         arrays = {n: flat[n] for n in names}
     else:
         episode = reader.load_episode(eid)
-        where = f"episode {eid} of {config.dataset}"
-        arrays = {n: array_of(episode, n, where) for n in checksum_names(list(episode.channels))}
+        arrays = {n: episode.get_array(n) for n in checksum_names(list(episode.channels))}
     kept = tl.frame_plan(info.length, config.frames) if with_frames else []
     sprite, problem = None, None
     if kept:
