@@ -423,8 +423,14 @@ function buildReadouts() {
   addRow(body, "frame shown", "frame",
     t => E.kept.length ? `observation ${E.kept[nearestIndex(t)]} (nearest of ${E.kept.length} kept)`
       : "none stored in this site");
+  let grouped = true;
+  const kinds = [["observations", "observation"], ["actions", "action"], ["channel:", "channels"]]
+    .filter(([k]) => E.plots.some(p => p.series.length === 1 && p.series[0].key.startsWith(k)))
+    .map(([, name]) => name);
   E.plots.forEach(plot => {
     if (plot.series.length > 1) addGroup(body, plot.title);
+    else if (grouped) addGroup(body, kinds.join(", "));
+    grouped = plot.series.length > 1;
     plot.series.forEach(s => addRow(body, plot.series.length > 1 ? s.label : plot.title, s.key,
       t => {
         const v = valueAt(plot, s, t), name = actionName(s, v);
