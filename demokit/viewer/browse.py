@@ -92,7 +92,7 @@ class BrowseConfig:
         if isinstance(self.frames, bool) or not 0 <= int(self.frames) <= MAX_FRAMES:
             raise ConfigError(
                 f"Expected --frames between 0 and {MAX_FRAMES} (frames per episode), got "
-                f"{self.frames}"
+                f"{self.frames}; e.g. --frames 8 for a smaller site, 0 for none"
             )
         if not 0 < float(self.preview_scale) <= 2:
             raise ConfigError(f"Expected a preview scale in (0, 2], got {self.preview_scale}")
@@ -100,7 +100,7 @@ class BrowseConfig:
 
 @dataclass(frozen=True)
 class BrowseResult:
-    """What :func:`browse` wrote."""
+    """What :func:`browse` wrote (``previews``: how many episodes got frames)."""
 
     out: Path
     index: Path
