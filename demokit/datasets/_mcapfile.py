@@ -381,6 +381,10 @@ class McapEpisodeSink(EpisodeSink):
     """
 
     serial_on_few_cores = True
+    #: Write the start marker at once (a streamed episode: a file killed before its first
+    #: batch then still shows it is demokit's, so recovery may remove it; see
+    #: :func:`written_by_demokit`). A whole episode keeps its single write.
+    flush_start = False
 
     def __init__(self, path: Path, level: int = ZSTD_LEVEL) -> None:
         # Written through its descriptor, whole batches at a time (a buffered file
@@ -429,6 +433,8 @@ class McapEpisodeSink(EpisodeSink):
             msg = self._images.encode(obs0, t0)
             head = _MSG.pack(_OP_MESSAGE, 22 + len(msg), 1, 0, _ns(t0), _ns(t0))
             w.add_chunk(prefix + head + msg, {1: np.array([_ns(t0)])}, {1: np.array([len(prefix)])})
+        if self.flush_start:
+            self._flush()
 
     def _declare(self, layout: Layout) -> None:
         sid = self._obs_channel + 1
@@ -606,8 +612,9 @@ def write_episode_file(
     The file is on disk before it replaces ``path``, or, with ``syncer``, soon after.
     """
     tmp = path.with_name(path.name + ".tmp")
-    tmp.unlink(missing_ok=True)
-    sink = McapEpisodeSink(tmp, level)
+    if written_by_demokit(tmp, path.name):  # left by a killed write of this episode
+        tmp.unlink()
+    sink = McapEpisodeSink(tmp, level)  # any other file of that name is refused, kept
     sink.syncer = syncer
     info = EpisodeInfo(
         metadata=episode.metadata,
@@ -620,6 +627,26 @@ def write_episode_file(
     sink.write_episode(episode, layout, info)
     os.replace(tmp, path)
     return info
+
+
+def written_by_demokit(file: Path, name: str) -> bool:
+    """Whether ``file`` (a regular file, not a link) begins as demokit's episode file ``name``.
+
+    Its start marker must name the episode whose file name is ``name``: the proof
+    that a leftover (a ``.tmp`` of a cut-off write, a streamed file killed before
+    its first steps) is demokit's own before it is removed. An empty file proves
+    nothing and is kept.
+    """
+    if file.is_symlink() or not file.is_file():
+        return False
+    try:
+        scan = scan_file(file, want_frames=False)
+        if scan.start is None:
+            return False
+        episode_id = json.loads(scan.start["metadata"]).get("episode_id")
+        return isinstance(episode_id, str) and episode_id + ".mcap" == name
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return False
 
 
 # --------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
+from demokit._safe import inside
 from demokit.datasets._files import atomic_write_json, read_json_lines, write_all, writer_active
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_json
 from demokit.datasets._mcapfile import (
@@ -39,6 +40,7 @@ from demokit.datasets._mcapfile import (
     read_rows,
     scan_file,
     write_episode_file,
+    written_by_demokit,
 )
 from demokit.datasets._specs import Layout, array_of
 from demokit.datasets._writer import StoreWriter, check_level
@@ -149,6 +151,32 @@ def read_index(path: Path) -> list[EpisodeInfo]:
     return out
 
 
+def episode_path(path: Path, location: str, what: str) -> Path:
+    """The episode file at ``location`` (a name read from the index) of the dataset at ``path``.
+
+    Both the ``episodes/`` folder and the file must stay inside the dataset after
+    resolving symlinks: a crafted row (``../../victim.txt``, an absolute path, a link
+    to a file outside) is refused before anything is opened or removed.
+
+    Raises:
+        DatasetError: ``location`` leads outside the dataset's ``episodes/`` folder.
+    """
+    inside(path, EPISODES, f"the {EPISODES} folder of {path}")
+    return inside(path / EPISODES, location, what)
+
+
+def _row_path(path: Path, info: EpisodeInfo) -> Path:
+    """:func:`episode_path` of an index row."""
+    return episode_path(
+        path, info.location, f"the row of episode {info.episode_id} in {path / INDEX}"
+    )
+
+
+def _listed_path(path: Path, file: Path) -> Path:
+    """:func:`episode_path` of a file found in ``episodes/`` (a link must not lead out)."""
+    return episode_path(path, file.name, f"the episode file {EPISODES}/{file.name}")
+
+
 def episode_file_name(episode_id: str) -> str:
     """``<id>.mcap``; ids are plain file names (see :func:`.schema.check_episode_id`)."""
     return check_episode_id(episode_id) + SUFFIX
@@ -209,24 +237,38 @@ class McapDatasetWriter(StoreWriter):
                 f"task {task_id!r}; write this task to another dataset"
             )
         for info in read_index(path):
+            _row_path(path, info)  # a row naming a file outside is refused, never opened
             self._index[info.episode_id] = info
         self.recovered: list[Recovery] = self._recover()
 
     # Recovery ---------------------------------------------------------------
     def _recover(self) -> list[Recovery]:
         ep_dir = self.path / EPISODES
-        for tmp in ep_dir.glob("*.tmp"):
-            tmp.unlink()
-        indexed = {info.location for info in self._index.values()}
         out: list[Recovery] = []
+        for tmp in sorted(ep_dir.glob("*" + SUFFIX + ".tmp")):
+            # a whole-episode write cut off before its os.replace; only one that shows
+            # it is demokit's (its start marker names the episode of its name) is removed
+            if written_by_demokit(tmp, tmp.name.removesuffix(".tmp")):
+                tmp.unlink()
+        indexed = {info.location for info in self._index.values()}
         for f in sorted(ep_dir.glob("*" + SUFFIX)):
             if f.name in indexed:
                 continue
-            if f.stat().st_size == 0:  # its writer stopped before its first steps were flushed
-                f.unlink()
-                out.append(Recovery(f.name, None, "dropped", "empty episode file: removed"))
+            try:
+                _listed_path(self.path, f)
+            except DatasetError as exc:  # a link that leads outside: moved aside, not followed
+                broken = f.with_name(f.name + ".broken")
+                f.replace(broken)
+                out.append(Recovery(f.name, None, "dropped", f"{exc}; moved to {broken.name}"))
+                continue
+            if f.stat().st_size == 0:  # nothing in it says whose it is: it stays
                 continue
             scan = scan_file(f)
+            if scan.end is None and not scan.step_count and written_by_demokit(f, f.name):
+                # its writer stopped before its first steps were flushed
+                f.unlink()
+                out.append(Recovery(f.name, None, "dropped", "episode file without steps: removed"))
+                continue
             try:
                 if scan.end is not None and not scan.damage:
                     info = info_from_end(scan, f.name)
@@ -294,7 +336,9 @@ class McapDatasetWriter(StoreWriter):
         return self._episodes / episode_file_name(episode_id)
 
     def _sink(self, target: Path) -> McapEpisodeSink:
-        return McapEpisodeSink(target, self.compression_level)
+        sink = McapEpisodeSink(target, self.compression_level)
+        sink.flush_start = True  # a kill before the first steps leaves a file shown ours
+        return sink
 
     def _keep(self, info: EpisodeInfo, target: Path, layout: Layout) -> None:
         self._append_index(replace(info, location=target.name))
@@ -320,7 +364,7 @@ class McapDatasetWriter(StoreWriter):
         self._syncer.forget({self._index_path})  # (its rows are all in the new one)
         write_atomic(self.path / INDEX, "".join(info_to_json(i) + "\n" for i in keep))
         for eid in episode_ids:
-            (self.path / EPISODES / self._index.pop(eid).location).unlink(missing_ok=True)
+            _row_path(self.path, self._index.pop(eid)).unlink(missing_ok=True)
         fsync_dir(self.path / EPISODES)
 
     def __repr__(self) -> str:
@@ -343,7 +387,7 @@ class McapDatasetReader(DatasetReader):
         infos: dict[str, EpisodeInfo] = {}
         ep_dir = path / EPISODES
         for info in read_index(path):
-            if (ep_dir / info.location).is_file():
+            if _row_path(path, info).is_file():  # a row naming a file outside is refused
                 infos[info.episode_id] = info
             else:
                 self.problems.append(
@@ -355,6 +399,7 @@ class McapDatasetReader(DatasetReader):
         for f in sorted(ep_dir.glob("*" + SUFFIX)) if ep_dir.is_dir() else []:
             if f.name in indexed:
                 continue
+            _listed_path(path, f)  # a link leading outside is refused, not followed
             self._adopt(f, infos, live)
         self._infos = list(infos.values())
         self._by_id = {i.episode_id: i for i in self._infos}

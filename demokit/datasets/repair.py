@@ -38,6 +38,7 @@ from demokit.datasets.mcap_backend import (
     MANIFEST,
     SUFFIX,
     McapDatasetWriter,
+    episode_path,
     read_index,
     read_manifest,
 )
@@ -218,8 +219,12 @@ def _repair_index(path: Path, actions: list[str]) -> None:
     kept: list[EpisodeInfo] = []
     missing = 0
     for info in rows:
-        name = info.location
-        if not name or "/" in name or not (path / EPISODES / name).is_file():
+        try:  # a row naming a file outside the dataset is left out, the file never opened
+            file = episode_path(path, info.location, f"{INDEX} of {path}")
+        except DatasetError:
+            damaged += 1
+            continue
+        if "/" in info.location or not file.is_file():
             missing += 1
         else:
             kept.append(info)

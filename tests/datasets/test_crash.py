@@ -110,17 +110,22 @@ def test_mcap_episode_files_without_steps_are_removed_and_unreadable_ones_kept(
 ) -> None:
     path = tmp_path / "ds"
     with open_writer(path, TASK, backend="mcap") as w:
-        ep = w.begin_episode(episode(0, False).metadata, np.zeros(4))
+        ep = w.begin_episode(episode(1, False).metadata, np.zeros(4))
         ep.step(np.zeros(2), np.ones(4), 1.0, 1.0, False, False)
-        # Killed here, its file would be empty: the start marker waits for the first batch.
-        assert (path / "episodes" / "ep-000000.mcap").stat().st_size == 0
+        # Killed here, its file holds the start marker only: written at once, so the next
+        # writer can tell it is demokit's.
+        left = (path / "episodes" / "ep-000001.mcap").read_bytes()
+        assert left
         ep.discard()
-    (path / "episodes" / "ep-000001.mcap").touch()  # what such a kill leaves
+    (path / "episodes" / "ep-000001.mcap").write_bytes(left)  # what such a kill leaves
     (path / "episodes" / "ep-000002.mcap").write_bytes(b"not an episode file")
+    (path / "episodes" / "ep-000003.mcap").touch()  # nothing says whose: kept
+    (path / "episodes" / "ep-000004.mcap").write_bytes(left)  # names ep-000001: not its own
     with open_writer(path, TASK, backend="mcap") as w:
         outcomes = {r.location: (r.outcome, r.message) for r in w.recovered}
-    assert outcomes["ep-000001.mcap"] == ("dropped", "empty episode file: removed")
+    assert outcomes["ep-000001.mcap"] == ("dropped", "episode file without steps: removed")
     assert outcomes["ep-000002.mcap"][0] == "dropped"
     assert "moved to ep-000002.mcap.broken" in outcomes["ep-000002.mcap"][1]
+    assert "ep-000003.mcap" not in outcomes
     names = sorted(p.name for p in (path / "episodes").iterdir())
-    assert names == ["ep-000002.mcap.broken"]
+    assert names == ["ep-000002.mcap.broken", "ep-000003.mcap", "ep-000004.mcap.broken"]
