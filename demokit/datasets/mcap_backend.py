@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
@@ -76,28 +77,58 @@ def is_dataset(path: Path) -> bool:
     return (path / MANIFEST).is_file()
 
 
-def foreign_files(path: Path) -> list[Path]:
-    """The files of an mcap dataset folder that demokit did not write (sorted).
+#: The temporary file of an atomic write (:func:`demokit._atomic.write_atomic`).
+_ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl)\.[a-z0-9_]{8}\.tmp")
+#: A damaged manifest or index kept by repair (:func:`demokit.datasets.repair._aside`).
+_DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)?")
 
-    demokit's own are the manifest, the index, the lock, their temporary files, and
-    under ``episodes/`` the episode files, their temporary files and the ``.broken``
-    files moved aside by recovery.
+
+def foreign_files(path: Path) -> list[Path]:
+    """The files of an mcap dataset folder that demokit cannot show it wrote (sorted).
+
+    demokit's own are: the manifest, the index and the lock; the temporary files of
+    their atomic writes and the damaged copies repair keeps (by their exact names);
+    under ``episodes/`` the files the index names, the episode files (and their
+    ``.tmp`` files) whose start marker names the episode of their file name, and the
+    ``.broken`` files recovery moved aside. A link is never demokit's.
+
+    Raises:
+        DatasetError: An index row names a file outside the dataset.
     """
     out: list[Path] = []
     for p in sorted(path.iterdir()):
-        if p.name in (MANIFEST, INDEX, LOCK) and not p.is_dir():
-            continue
-        if p.name.startswith((f".{MANIFEST}.", f".{INDEX}.")) and p.name.endswith(".tmp"):
-            continue
-        if p.name.startswith((f"{MANIFEST}.damaged", f"{INDEX}.damaged")):  # kept by repair
+        plain = p.is_file() and not p.is_symlink()
+        if plain and (
+            p.name in (MANIFEST, INDEX, LOCK)
+            or _ATOMIC_TMP.fullmatch(p.name)
+            or _DAMAGED.fullmatch(p.name)
+        ):
             continue
         if p.name == EPISODES and p.is_dir() and not p.is_symlink():
-            for e in sorted(p.iterdir()):
-                if e.is_file() and e.name.endswith((SUFFIX, SUFFIX + ".broken", ".tmp")):
-                    continue
-                out.append(e)
+            out.extend(_foreign_episode_files(path))
             continue
         out.append(p)
+    return out
+
+
+def _foreign_episode_files(path: Path) -> list[Path]:
+    """:func:`foreign_files` under ``episodes/``."""
+    try:
+        rows = read_index(path)
+    except (IntegrityError, DatasetError):
+        rows = []  # a damaged index proves nothing: the files speak for themselves
+    named = {info.location for info in rows if _row_path(path, info)}
+    out: list[Path] = []
+    for e in sorted((path / EPISODES).iterdir()):
+        if e.is_symlink() or not e.is_file():
+            out.append(e)
+        elif e.name in named or e.name.endswith(SUFFIX + ".broken"):
+            continue
+        elif not (
+            e.name.endswith((SUFFIX, SUFFIX + ".tmp"))
+            and written_by_demokit(e, e.name.removesuffix(".tmp"))
+        ):
+            out.append(e)
     return out
 
 

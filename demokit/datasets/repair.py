@@ -220,11 +220,11 @@ def _repair_index(path: Path, actions: list[str]) -> None:
     missing = 0
     for info in rows:
         try:  # a row naming a file outside the dataset is left out, the file never opened
-            file = episode_path(path, info.location, f"{INDEX} of {path}")
+            episode = episode_path(path, info.location, f"{INDEX} of {path}")
         except DatasetError:
             damaged += 1
             continue
-        if "/" in info.location or not file.is_file():
+        if "/" in info.location or not episode.is_file():
             missing += 1
         else:
             kept.append(info)
