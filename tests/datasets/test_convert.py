@@ -149,6 +149,49 @@ def test_force_refuses_a_dataset_holding_user_files(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src.h5"]
 
 
+@pytest.mark.parametrize(
+    "name",
+    [
+        "episodes/notes.tmp",
+        "manifest.json.damaged-draft",
+        "episodes/my-own-recording.mcap",
+        "episodes/my-own-recording.mcap.tmp",
+        ".index.jsonl.notes.tmp",
+    ],
+)
+def test_force_refuses_user_files_named_like_demokits(tmp_path: Path, name: str) -> None:
+    src, dst = tmp_path / "src.h5", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+    (dst / name).write_bytes(b"the user's own")
+    with pytest.raises(DatasetError, match=r"1 other files") as err:
+        convert(ConvertConfig(src, dst, force=True))
+    assert name in str(err.value) and len(str(err.value).splitlines()) == 1
+    assert (dst / name).read_bytes() == b"the user's own"
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["old"]
+
+
+def test_force_replaces_demokits_own_leftovers(tmp_path: Path) -> None:
+    """An unindexed episode file, a cut-off write's .tmp and repair's damaged copy are ours."""
+    src, dst = tmp_path / "src.h5", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+        w.add_episode(make_episode("gone", seed=4))
+    episodes = dst / "episodes"
+    (episodes / "gone.mcap").rename(episodes / "gone.mcap.tmp")  # the write was cut off
+    (dst / "index.jsonl").write_text((dst / "index.jsonl").read_text().splitlines()[0] + "\n")
+    (dst / "manifest.json.damaged-20260101T000000").write_text("{")
+    convert(ConvertConfig(src, dst, force=True))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["a"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src.h5"]
+
+
 def test_force_replaces_an_hdf5_dataset_and_its_journal(tmp_path: Path) -> None:
     src, dst = tmp_path / "src", tmp_path / "dst.h5"
     with open_writer(src, TASK) as w:
