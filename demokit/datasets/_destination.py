@@ -6,17 +6,35 @@ inside it, replaced only with ``force`` and only when it holds nothing but
 demokit's own files), hands out a temporary path beside it, moves the finished
 copy into place, and removes the copy if anything fails, so a failed or
 interrupted run never leaves a half-written destination.
+
+A run that is killed cannot remove its copy. So before it writes anything it
+leaves a marker beside the destination (``.<dst>.<what>-<pid>-<token>.staging``,
+naming its process and a random token that is also in the copy's name); the
+next run onto the same destination removes the copies whose marker names a
+process that is gone, and puts back a dataset a killed swap had moved aside.
+A copy without such a marker is never removed.
 """
 
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
+import re
+import secrets
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
+from demokit._atomic import fsync_dir, write_json_atomic
+from demokit._safe import parse_json_object
 from demokit.errors import DatasetError
+
+#: The ``format`` of a staging marker.
+STAGING = "demokit-staging"
+_MARKER = re.compile(
+    r"\.(?P<dst>.+)\.(?P<what>[a-z]+)-(?P<pid>[0-9]+)-(?P<token>[0-9a-f]{16})\.staging"
+)
 
 
 @contextlib.contextmanager
@@ -41,14 +59,86 @@ def staged_dataset(
     check_destination(src, dst, force)
     name = (get_backend(backend) if backend else backend_for_new_path(dst)).name
     dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(f".{dst.name}.{what}-{os.getpid()}")
-    remove_dataset(tmp, name)
+    pid, token = os.getpid(), secrets.token_hex(8)
+    tmp = dst.with_name(f".{dst.name}.{what}-{pid}-{token}")
+    marker = tmp.with_name(tmp.name + ".staging")
+    write_json_atomic(
+        marker,
+        {"format": STAGING, "pid": pid, "started": _started(pid), "token": token, "backend": name},
+    )
     try:
         yield tmp, name
-        move_into_place(tmp, src, dst, name, force)
+        move_into_place(tmp, src, dst, name, force, token)
     except BaseException:
         remove_dataset(tmp, name)
         raise
+    finally:
+        marker.unlink(missing_ok=True)
+
+
+def _started(pid: int) -> int | None:
+    """When process ``pid`` started (clock ticks since boot), where the system says."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            fields = fh.read().rsplit(b")", 1)[1].split()
+        return int(fields[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _alive(pid: int, started: object) -> bool:
+    """Whether process ``pid`` (started at ``started``, if known) still runs."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    now = _started(pid)
+    return started is None or now is None or now == started
+
+
+def remove_leftovers(dst: Path) -> list[str]:
+    """Remove what killed runs onto ``dst`` left beside it; returns one line per marker.
+
+    Only a copy whose marker (see the module doc) names a process that is gone is
+    removed; a dataset a killed swap had moved aside is put back where ``dst`` is
+    missing, else removed. Anything else (a marker of a live run, a file that only
+    looks like a marker) is left alone.
+    """
+    out: list[str] = []
+    parent = dst.parent if str(dst.parent) else Path(".")
+    if not parent.is_dir():
+        return out
+    for marker in sorted(parent.glob(f".{glob.escape(dst.name)}.*.staging")):
+        found = _MARKER.fullmatch(marker.name)
+        if found is None or found["dst"] != dst.name or marker.is_symlink():
+            continue
+        try:
+            data = parse_json_object(marker.read_bytes()[: 1 << 16], str(marker))
+        except (OSError, DatasetError):
+            continue
+        pid, token, backend = int(found["pid"]), found["token"], data.get("backend")
+        if (
+            data.get("format") != STAGING
+            or data.get("pid") != pid
+            or data.get("token") != token
+            or backend not in ("mcap", "hdf5")
+            or _alive(pid, data.get("started"))
+        ):
+            continue
+        tag = f".replaced-{pid}-{token}-"
+        for aside in sorted(parent.glob(f".*{tag}*")):
+            member = parent / aside.name[1 : aside.name.rindex(tag)]
+            if not (member.exists() or member.is_symlink()):
+                os.replace(aside, member)  # the swap was cut off: the old dataset goes back
+            else:
+                _remove(aside)
+        remove_dataset(marker.with_name(marker.name.removesuffix(".staging")), str(backend))
+        marker.unlink()
+        fsync_dir(parent)
+        out.append(f"removed the copy left by killed process {pid} beside {dst}")
+    return out
 
 
 def _inside(path: Path, folder: Path) -> bool:
@@ -60,8 +150,10 @@ def check_destination(src: Path, dst: Path, force: bool) -> None:
     """Refuse a DST that is SRC, holds SRC, lies in SRC, or exists without ``force``.
 
     With ``force``, DST must be a demokit dataset made only of demokit's own files
-    (or an empty folder): nothing else is ever replaced.
+    (or an empty folder): nothing else is ever replaced. What killed runs onto DST
+    left beside it is taken back first (:func:`remove_leftovers`).
     """
+    remove_leftovers(dst)
     s, d = src.resolve(), dst.resolve()
     if d == s:
         raise DatasetError(f"Expected DST other than SRC, got {dst} for both")
@@ -141,18 +233,20 @@ def _sidecars(path: Path) -> list[Path]:
     return [hdf5_backend.journal_dir(path), hdf5_backend.lock_path(path), undo_path(path)]
 
 
-def remove_dataset(path: Path, backend: str) -> None:
-    """Remove a copy this module wrote (``path`` and, for hdf5, its sidecars)."""
+def _remove(path: Path) -> None:
+    """Remove a file, link or folder (a link is removed, never followed)."""
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path)
     elif path.exists() or path.is_symlink():
         path.unlink()
+
+
+def remove_dataset(path: Path, backend: str) -> None:
+    """Remove a copy this module wrote (``path`` and, for hdf5, its sidecars)."""
+    _remove(path)
     if backend == "hdf5":
         for side in _sidecars(path):
-            if side.is_dir():
-                shutil.rmtree(side)
-            else:
-                side.unlink(missing_ok=True)
+            _remove(side)
 
 
 def _lock_path(dst: Path, backend: str) -> Path:
@@ -161,7 +255,9 @@ def _lock_path(dst: Path, backend: str) -> Path:
     return hdf5_backend.lock_path(dst) if backend == "hdf5" else dst / mcap_backend.LOCK
 
 
-def move_into_place(tmp: Path, src: Path, dst: Path, backend: str, force: bool) -> None:
+def move_into_place(
+    tmp: Path, src: Path, dst: Path, backend: str, force: bool, token: str = ""
+) -> None:
     """Swap ``tmp`` in for ``dst``: the old dataset is moved aside first, removed last.
 
     An existing ``dst`` is checked again (``force``, only demokit's files) while its
@@ -184,7 +280,7 @@ def move_into_place(tmp: Path, src: Path, dst: Path, backend: str, force: bool) 
         _own_files(dst)  # nothing new appeared while we waited for the lock
         for k, member in enumerate(members):
             if member.exists():
-                aside = member.with_name(f".{member.name}.replaced-{os.getpid()}-{k}")
+                aside = member.with_name(f".{member.name}.replaced-{os.getpid()}-{token}-{k}")
                 os.replace(member, aside)
                 moved.append((member, aside))
         os.replace(tmp, dst)
@@ -197,7 +293,4 @@ def move_into_place(tmp: Path, src: Path, dst: Path, backend: str, force: bool) 
         lock.release()
     for _, aside in moved:
         with contextlib.suppress(OSError):
-            if aside.is_dir() and not aside.is_symlink():
-                shutil.rmtree(aside)
-            else:
-                aside.unlink()
+            _remove(aside)

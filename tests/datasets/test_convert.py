@@ -10,6 +10,7 @@ from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.convert import ConvertConfig, convert
 from demokit.errors import ConfigError, DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
+from tests.datasets.kill_copy import run_and_kill
 
 
 def _mixed_episodes() -> list:
@@ -224,3 +225,35 @@ def test_force_waits_for_no_writer(tmp_path: Path) -> None:
     with open_dataset(dst) as ds:
         assert ds.episode_ids == ["old"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src"]
+
+
+@pytest.mark.parametrize("to", ["dst", "dst.h5"])
+def test_a_killed_conversion_leaves_a_copy_the_next_run_removes(tmp_path: Path, to: str) -> None:
+    src, dst = tmp_path / "src", tmp_path / to
+    with open_writer(src, TASK) as w:
+        for i in range(3):
+            w.add_episode(make_episode(f"e{i}", length=10, seed=i))
+    (tmp_path / f".{to}.converting-12345").mkdir()  # not provably demokit's: kept
+    run_and_kill("convert", src, dst, "copying")
+    left = sorted(p.name for p in tmp_path.iterdir() if ".converting-" in p.name)
+    assert any(n.endswith(".staging") for n in left) and len(left) >= 3, left
+    convert(ConvertConfig(src, dst))
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted(["src", to, f".{to}.converting-12345"])
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["e0", "e1", "e2"]
+
+
+def test_a_conversion_killed_in_its_swap_puts_the_old_dataset_back(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("new"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=1))
+    run_and_kill("convert", src, dst, "swapping")
+    assert not dst.exists()  # moved aside, the copy not yet in place
+    with pytest.raises(DatasetError, match="--force"):  # the old one is back, and kept
+        convert(ConvertConfig(src, dst))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src"]
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["old"]

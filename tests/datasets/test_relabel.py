@@ -13,6 +13,7 @@ from demokit.datasets import Episode, open_dataset, open_writer
 from demokit.datasets.relabel import RelabelConfig, relabel
 from demokit.datasets.verify import verify_dataset
 from demokit.errors import ConfigError, DatasetError, IntegrityError
+from tests.datasets.kill_copy import run_and_kill
 from tests.datasets.rollouts import rollout
 
 MC = "demokit/MountainCarRR-v0"
@@ -144,3 +145,21 @@ def test_relabel_is_deterministic(tmp_path: Path) -> None:
     a = relabel(RelabelConfig(src, tmp_path / "a.h5"))
     b = relabel(RelabelConfig(src, tmp_path / "b"))
     assert a.fingerprint == b.fingerprint != a.source_fingerprint
+
+
+@pytest.mark.parametrize("moment", ["copying", "swapping"])
+def test_a_killed_relabel_leaves_nothing_the_next_run_keeps(tmp_path: Path, moment: str) -> None:
+    src = _write(tmp_path / "src", MC, [rollout(MC, 20, seed=s) for s in range(2)])
+    out = tmp_path / "out"
+    if moment == "swapping":
+        relabel(RelabelConfig(src, out))
+        with open_dataset(out) as ds:
+            before = ds.fingerprint()
+    run_and_kill("relabel", src, out, moment)
+    assert [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+    relabel(RelabelConfig(src, out, force=True))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "src"]
+    with open_dataset(out) as ds:
+        assert len(ds) == 2 and ds.verify().ok
+        if moment == "swapping":
+            assert ds.fingerprint() == before

@@ -1,0 +1,68 @@
+"""A ``convert`` or ``relabel`` run to be killed at a chosen moment.
+
+Run as ``python -m tests.datasets.kill_copy COMMAND SRC DST MOMENT`` with COMMAND
+``convert`` or ``relabel`` and MOMENT ``copying`` (after the first episode is
+written) or ``swapping`` (the old DST moved aside, the copy not yet in its place).
+Prints ``ready`` (flushed) at that moment, then waits to be killed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from demokit.datasets.convert import ConvertConfig, convert
+from demokit.datasets.relabel import RelabelConfig, relabel
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run_and_kill(command: str, src: Path, dst: Path, moment: str) -> None:
+    """Start this script, wait for its ``ready`` and SIGKILL it."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.datasets.kill_copy", command, str(src), str(dst), moment],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if line.strip() != "ready":
+        proc.kill()
+        raise AssertionError(proc.communicate(timeout=30)[1] or line)
+    os.kill(proc.pid, signal.SIGKILL)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, err
+
+
+def _wait() -> None:
+    print("ready", flush=True)
+    while True:
+        time.sleep(60)
+
+
+def main() -> None:
+    command, src, dst, moment = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4]
+    progress = (lambda done, total: _wait()) if moment == "copying" else None
+    if moment == "swapping":
+        replace = os.replace
+
+        def stopping_replace(a: object, b: object) -> None:
+            if Path(str(b)) == dst and Path(str(a)).parent == dst.parent:  # the copy in place
+                _wait()
+            replace(a, b)  # type: ignore[arg-type]
+
+        os.replace = stopping_replace  # type: ignore[assignment]
+    if command == "convert":
+        convert(ConvertConfig(src, dst, force=True), progress=progress)
+    else:
+        relabel(RelabelConfig(src, dst, force=True), progress=progress)
+
+
+if __name__ == "__main__":
+    main()
