@@ -8,12 +8,14 @@ writes the dataset refuses it with one line; the victim is neither read nor remo
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from demokit.cli import main
-from demokit.datasets import open_dataset, open_writer
+from demokit.datasets import mcap_backend, open_dataset, open_writer
 from demokit.datasets.convert import ConvertConfig, convert
 from demokit.datasets.repair import repair_dataset
 from demokit.errors import DatasetError
@@ -119,8 +121,17 @@ def test_append_and_removal_refuse(crafted: tuple[Path, Path]) -> None:
     assert sorted(p.name for p in path.iterdir()) == ["episodes", "index.jsonl", "manifest.json"]
 
 
-def test_record_appends_past_a_stray_link_without_following_it(tmp_path: Path) -> None:
+def test_record_appends_past_a_stray_link_without_following_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     victim = _victim(tmp_path)
+    scan = mcap_backend.scan_file
+
+    def scan_inside(file: Path, **kw: Any) -> Any:
+        assert Path(os.path.realpath(file)) != victim, "the victim was read"
+        return scan(file, **kw)
+
+    monkeypatch.setattr(mcap_backend, "scan_file", scan_inside)
     path = tmp_path / "ds"
     with open_writer(path, TASK, backend="mcap") as w:
         w.add_episode(make_episode("ep-0"))
