@@ -51,6 +51,7 @@ from typing import Any, BinaryIO, TypeVar
 import numpy as np
 
 from demokit._atomic import fsync_dir
+from demokit._safe import inside
 from demokit.datasets._files import writer_active
 from demokit.datasets._hdf5file import (
     BACKEND,
@@ -117,6 +118,14 @@ def foreign_files(path: Path) -> list[Path]:
     return [p for p in sorted(jdir.iterdir()) if not (p.is_file() and p.name.endswith(own))]
 
 
+def _segment(path: Path, file: Path) -> Path:
+    """A journal segment found in the journal folder of ``path``: it, and the folder, must
+    not lead elsewhere through a link (raises a one-line DatasetError)."""
+    jdir = journal_dir(path)
+    inside(jdir.parent, jdir.name, f"the journal folder of {path}")
+    return inside(jdir, file.name, f"the journal of {path}")
+
+
 class Hdf5DatasetWriter(StoreWriter):
     """Appends episodes to an hdf5 dataset file (created if missing), through a journal."""
 
@@ -180,6 +189,7 @@ class Hdf5DatasetWriter(StoreWriter):
             )
         self._layout: Layout | None = Layout.from_json(layout_json) if layout_json else None
         self._jdir = journal_dir(path)
+        inside(path.parent, self._jdir.name, f"the journal folder of {path}")  # not a link out
         self._jdir.mkdir(exist_ok=True)
         for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
             leftover.unlink()
@@ -197,6 +207,12 @@ class Hdf5DatasetWriter(StoreWriter):
         scans: list[JournalScan] = []
         broken: set[Path] = set()  # a segment with a part that cannot be salvaged
         for f in sorted(self._jdir.glob("*" + JOURNAL_SUFFIX)):
+            try:
+                _segment(self.path, f)
+            except DatasetError as exc:  # a link that leads elsewhere: moved aside, not read
+                f.replace(f.with_name(f.name + ".broken"))
+                out.append(Recovery(f.name, None, "dropped", f"{exc}; moved to {f.name}.broken"))
+                continue
             self._segments.add(f)
             scans.extend(scan_journal(f))
         finished = {js.episode_id for js in scans if js.end is not None}
@@ -450,7 +466,8 @@ class Hdf5DatasetReader(DatasetReader):
         if not jdir.is_dir():
             return
         live = writer_active(lock_path(self.path))
-        scans = [js for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX)) for js in scan_journal(f)]
+        files = [_segment(self.path, f) for f in sorted(jdir.glob("*" + JOURNAL_SUFFIX))]
+        scans = [js for f in files for js in scan_journal(f)]
         finished = {js.episode_id for js in scans if js.end is not None}
         for js in scans:
             eid, name = js.episode_id, js.path.name

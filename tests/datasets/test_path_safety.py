@@ -184,3 +184,50 @@ def test_episodes_folder_that_is_a_link_out_is_refused(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="inside the dataset"):
         open_writer(path, TASK, backend="mcap")
     assert (victim / "ep-0.mcap").is_file()
+
+
+def _hdf5_with_journal(tmp_path: Path) -> Path:
+    path = tmp_path / "data.h5"
+    with open_writer(path, TASK, backend="hdf5") as w:
+        w.add_episode(make_episode("ep-0"))
+    (tmp_path / "data.h5.journal").mkdir(exist_ok=True)
+    return path
+
+
+def test_hdf5_journal_link_out_is_refused_by_readers_and_moved_aside_by_writers(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from demokit.datasets import hdf5_backend
+
+    victim = _victim(tmp_path)
+    path = _hdf5_with_journal(tmp_path)
+    (tmp_path / "data.h5.journal" / "evil.jrnl").symlink_to(victim)
+    with pytest.raises(DatasetError, match="inside the dataset"):
+        open_dataset(path)
+    scan = hdf5_backend.scan_journal
+
+    def scan_inside(file: Path, *a: Any, **kw: Any) -> Any:
+        assert Path(os.path.realpath(file)) != victim, "the victim was read"
+        return scan(file, *a, **kw)
+
+    monkeypatch.setattr(hdf5_backend, "scan_journal", scan_inside)
+    with open_writer(path, TASK, backend="hdf5") as w:
+        assert [r.outcome for r in w.recovered] == ["dropped"]
+    assert (tmp_path / "data.h5.journal" / "evil.jrnl.broken").is_symlink()
+    _intact(victim)
+    with open_dataset(path) as ds:
+        assert ds.episode_ids == ["ep-0"] and ds.verify().ok
+
+
+def test_hdf5_journal_folder_that_is_a_link_out_is_refused(tmp_path: Path) -> None:
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "x.jrnl").write_bytes(b"not demokit's")
+    (tmp_path / "sub").mkdir()
+    path = _hdf5_with_journal(tmp_path / "sub")
+    (tmp_path / "sub" / "data.h5.journal").rmdir()
+    (tmp_path / "sub" / "data.h5.journal").symlink_to(elsewhere)
+    for opening in (lambda: open_dataset(path), lambda: open_writer(path, TASK, backend="hdf5")):
+        with pytest.raises(DatasetError, match="inside the dataset"):
+            opening()
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["x.jrnl"]
