@@ -247,7 +247,8 @@ def ball_section(
     Args:
         summaries: The report's method summaries (label, method, q), in table order.
         rows: The sweep's result rows (``bumper_fraction_mean`` per cell).
-        results_dir: The sweep folder (policy paths in the rows are relative to it).
+        results_dir: The sweep folder (policy paths in the rows are relative to it, and
+            must stay inside it: a row naming a file outside raises a DatasetError).
         reader: The demonstrations, open, or ``None``.
         out: The report folder; the ball maps go to ``out / "ball_map.png"``.
 
@@ -255,6 +256,7 @@ def ball_section(
         ``(markdown, summary, png)``, or ``None`` when neither the results nor the
         demonstrations have a bumper channel.
     """
+    from demokit._safe import inside
     from demokit.training.evaluate import eval_path
 
     entries: list[dict[str, Any]] = []
@@ -295,7 +297,11 @@ def ball_section(
         )
         total = None
         for r in mine:
-            p = eval_path(results_dir / str(r.get("policy") or ""))
+            policy = str(r.get("policy") or "")
+            if not policy:
+                continue
+            where = f"the policy of cell {r.get('cell')!r} in {results_dir / 'results.json'}"
+            p = inside(results_dir, str(eval_path(policy)), where)  # never a file outside
             try:
                 import json
 

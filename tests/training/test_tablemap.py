@@ -138,3 +138,25 @@ def test_report_section_gives_fractions_per_method_and_draws_the_maps(tmp_path: 
     # Without bumper channels anywhere there is no section.
     plain = [dict(r, bumper_fraction_mean=None) for r in rows]
     assert ball_section(summarize(plain), plain, sweep, None, tmp_path / "rep2") is None
+
+
+@pytest.mark.parametrize("how", ["dotdot", "absolute", "link"])
+def test_ball_section_reads_no_evaluation_outside_the_sweep(tmp_path: Path, how: str) -> None:
+    from demokit.errors import DatasetError
+    from demokit.training.report import summarize
+    from demokit.training.sweep import COLUMNS
+
+    sweep, outside = tmp_path / "sweep", tmp_path / "outside"
+    sweep.mkdir()
+    outside.mkdir()
+    ball = ball_counts([110], [60]).tolist()
+    (outside / "x.eval.json").write_text(json.dumps({"ball_map": ball}))
+    policy = {"dotdot": "../outside/x.pt", "absolute": str(outside / "x.pt")}.get(how, "x.pt")
+    if how == "link":
+        (sweep / "x.eval.json").symlink_to(outside / "x.eval.json")
+    row = {k: None for k in COLUMNS}
+    row.update(method="rollout", seed=0, label="rollout planner", bumper_fraction_mean=0.5,
+               proxy_return_mean=1.0, true_return_mean=1.0, implicit_return_mean=0.0,
+               policy=policy, cell="c")  # fmt: skip
+    with pytest.raises(DatasetError, match="inside the dataset"):
+        ball_section(summarize([row]), [row], sweep, None, tmp_path / "rep")
