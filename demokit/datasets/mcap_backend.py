@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import re
+import stat
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
@@ -117,7 +118,7 @@ def _foreign_episode_files(path: Path) -> list[Path]:
         rows = read_index(path)
     except (IntegrityError, DatasetError):
         rows = []  # a damaged index proves nothing: the files speak for themselves
-    named = {info.location for info in rows if _row_path(path, info)}
+    named = {info.location for info in rows if _row_path(path, info)}  # (folder: no link)
     out: list[Path] = []
     for e in sorted((path / EPISODES).iterdir()):
         if e.is_symlink() or not e.is_file():
@@ -192,20 +193,41 @@ def episode_path(path: Path, location: str, what: str) -> Path:
     Raises:
         DatasetError: ``location`` leads outside the dataset's ``episodes/`` folder.
     """
+    _check_folder(path)
+    return _entry(path, location, what)
+
+
+def _check_folder(path: Path) -> None:
+    """Refuse an ``episodes/`` folder that leads outside the dataset (a link)."""
     inside(path, EPISODES, f"the {EPISODES} folder of {path}")
-    return inside(path / EPISODES, location, what)
+
+
+def _entry(path: Path, name: str, what: str) -> Path:
+    """:func:`episode_path` once the folder is checked.
+
+    A plain name (no separator, not ``.``/``..``) whose entry is no link cannot lead
+    out of a checked folder: one ``lstat``. Anything else goes through ``inside``.
+    """
+    folder = path / EPISODES
+    if name and name not in (".", "..") and "/" not in name and "\x00" not in name:
+        try:
+            if not stat.S_ISLNK(os.lstat(folder / name).st_mode):
+                return folder / name
+        except FileNotFoundError:
+            return folder / name  # nothing there to follow
+        except OSError:
+            pass
+    return inside(folder, name, what)
 
 
 def _row_path(path: Path, info: EpisodeInfo) -> Path:
-    """:func:`episode_path` of an index row."""
-    return episode_path(
-        path, info.location, f"the row of episode {info.episode_id} in {path / INDEX}"
-    )
+    """:func:`episode_path` of an index row (the folder checked when the dataset opened)."""
+    return _entry(path, info.location, f"the row of episode {info.episode_id} in {path / INDEX}")
 
 
 def _listed_path(path: Path, file: Path) -> Path:
     """:func:`episode_path` of a file found in ``episodes/`` (a link must not lead out)."""
-    return episode_path(path, file.name, f"the episode file {EPISODES}/{file.name}")
+    return _entry(path, file.name, f"the episode file {EPISODES}/{file.name}")
 
 
 def episode_file_name(episode_id: str) -> str:
@@ -267,6 +289,7 @@ class McapDatasetWriter(StoreWriter):
                 f"Expected episodes of task {manifest['task_id']!r} in dataset {path}, got "
                 f"task {task_id!r}; write this task to another dataset"
             )
+        _check_folder(path)
         for info in read_index(path):
             _row_path(path, info)  # a row naming a file outside is refused, never opened
             self._index[info.episode_id] = info
@@ -394,6 +417,7 @@ class McapDatasetWriter(StoreWriter):
         self._close_index()  # the new index replaces the file it appends to
         self._syncer.forget({self._index_path})  # (its rows are all in the new one)
         write_atomic(self.path / INDEX, "".join(info_to_json(i) + "\n" for i in keep))
+        _check_folder(self.path)
         for eid in episode_ids:
             _row_path(self.path, self._index.pop(eid)).unlink(missing_ok=True)
         fsync_dir(self.path / EPISODES)
@@ -417,6 +441,7 @@ class McapDatasetReader(DatasetReader):
         self._salvaged: dict[str, Episode] = {}
         infos: dict[str, EpisodeInfo] = {}
         ep_dir = path / EPISODES
+        _check_folder(path)
         for info in read_index(path):
             if _row_path(path, info).is_file():  # a row naming a file outside is refused
                 infos[info.episode_id] = info
