@@ -375,9 +375,9 @@ class McapEpisodeSink(EpisodeSink):
 
     Each batch of steps becomes one chunk, handed to the OS before
     :meth:`write_steps` returns (the last one with the end marker, by
-    :meth:`finish`). The start marker waits in memory for the first batch: until
-    a step is written there is nothing a crash could salvage of the episode. So
-    a short episode costs one ``write`` of the whole file.
+    :meth:`finish`). The start marker waits in memory for the first batch (so a
+    whole episode costs one ``write`` of the file), unless :attr:`flush_start`
+    asks for it at once (a streamed episode, see there).
     """
 
     serial_on_few_cores = True
