@@ -220,7 +220,12 @@ def _own_files(dst: Path) -> tuple[str, list[Path]]:
 
 
 def _names(paths: list[Path], root: Path, most: int = 3) -> str:
-    shown = [p.relative_to(root).as_posix() if p != root else p.name for p in paths[:most]]
+    shown = [
+        p.relative_to(root).as_posix()
+        if root in p.parents
+        else p.relative_to(root.parent).as_posix()
+        for p in paths[:most]
+    ]  # an hdf5 dataset's journal lies beside it
     more = f" and {len(paths) - most} more" if len(paths) > most else ""
     return ", ".join(shown) + more
 

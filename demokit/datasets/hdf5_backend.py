@@ -42,6 +42,7 @@ import json
 import logging
 import math
 import os
+import re
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
@@ -114,8 +115,12 @@ def foreign_files(path: Path) -> list[Path]:
         return []
     if not jdir.is_dir() or jdir.is_symlink():
         return [jdir]
-    own = (JOURNAL_SUFFIX, JOURNAL_SUFFIX + ".broken", ".tmp")
-    return [p for p in sorted(jdir.iterdir()) if not (p.is_file() and p.name.endswith(own))]
+    own = re.compile(r"[0-9]+" + re.escape(JOURNAL_SUFFIX) + r"(\.broken)?")  # create_segment
+    return [
+        p
+        for p in sorted(jdir.iterdir())
+        if p.is_symlink() or not (p.is_file() and own.fullmatch(p.name))
+    ]
 
 
 def _segment(path: Path, file: Path) -> Path:

@@ -175,6 +175,20 @@ def test_force_refuses_user_files_named_like_demokits(tmp_path: Path, name: str)
         assert ds.episode_ids == ["old"]
 
 
+def test_force_refuses_a_user_file_in_an_hdf5_journal(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src", tmp_path / "dst.h5"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+    journal = tmp_path / "dst.h5.journal"
+    journal.mkdir(exist_ok=True)
+    (journal / "notes.tmp").write_text("mine")
+    with pytest.raises(DatasetError, match=r"notes\.tmp"):
+        convert(ConvertConfig(src, dst, force=True))
+    assert (journal / "notes.tmp").read_text() == "mine"
+
+
 def test_force_replaces_demokits_own_leftovers(tmp_path: Path) -> None:
     """An unindexed episode file, a cut-off write's .tmp and repair's damaged copy are ours."""
     src, dst = tmp_path / "src.h5", tmp_path / "dst"
