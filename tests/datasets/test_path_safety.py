@@ -121,6 +121,17 @@ def test_append_and_removal_refuse(crafted: tuple[Path, Path]) -> None:
     assert sorted(p.name for p in path.iterdir()) == ["episodes", "index.jsonl", "manifest.json"]
 
 
+@pytest.mark.parametrize("crafted", ["dotdot", "link"], indirect=True)
+def test_record_command_refuses_with_one_line(
+    crafted: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, victim = crafted
+    args = ["record", "mountaincar-rr", "--agent", "scripted", "--episodes", "1"]
+    assert main([*args, "--out", str(path)]) == 1
+    _one_line(capsys)
+    _intact(victim)
+
+
 def test_record_appends_past_a_stray_link_without_following_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
