@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
+import stat
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
@@ -27,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
-from demokit._safe import parse_json_object
+from demokit._safe import inside, parse_json_object
 from demokit.datasets._files import atomic_write_json, read_json_lines, write_all, writer_active
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_json
 from demokit.datasets._mcapfile import (
@@ -40,6 +42,7 @@ from demokit.datasets._mcapfile import (
     read_rows,
     scan_file,
     write_episode_file,
+    written_by_demokit,
 )
 from demokit.datasets._specs import Layout, array_of
 from demokit.datasets._writer import StoreWriter, check_level
@@ -75,28 +78,58 @@ def is_dataset(path: Path) -> bool:
     return (path / MANIFEST).is_file()
 
 
-def foreign_files(path: Path) -> list[Path]:
-    """The files of an mcap dataset folder that demokit did not write (sorted).
+#: The temporary file of an atomic write (:func:`demokit._atomic.write_atomic`).
+_ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl)\.[a-z0-9_]{8}\.tmp")
+#: A damaged manifest or index kept by repair (:func:`demokit.datasets.repair._aside`).
+_DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)?")
 
-    demokit's own are the manifest, the index, the lock, their temporary files, and
-    under ``episodes/`` the episode files, their temporary files and the ``.broken``
-    files moved aside by recovery.
+
+def foreign_files(path: Path) -> list[Path]:
+    """The files of an mcap dataset folder that demokit cannot show it wrote (sorted).
+
+    demokit's own are: the manifest, the index and the lock; the temporary files of
+    their atomic writes and the damaged copies repair keeps (by their exact names);
+    under ``episodes/`` the files the index names, the episode files (and their
+    ``.tmp`` files) whose start marker names the episode of their file name, and the
+    ``.broken`` files recovery moved aside. A link is never demokit's.
+
+    Raises:
+        DatasetError: An index row names a file outside the dataset.
     """
     out: list[Path] = []
     for p in sorted(path.iterdir()):
-        if p.name in (MANIFEST, INDEX, LOCK) and not p.is_dir():
-            continue
-        if p.name.startswith((f".{MANIFEST}.", f".{INDEX}.")) and p.name.endswith(".tmp"):
-            continue
-        if p.name.startswith((f"{MANIFEST}.damaged", f"{INDEX}.damaged")):  # kept by repair
+        plain = p.is_file() and not p.is_symlink()
+        if plain and (
+            p.name in (MANIFEST, INDEX, LOCK)
+            or _ATOMIC_TMP.fullmatch(p.name)
+            or _DAMAGED.fullmatch(p.name)
+        ):
             continue
         if p.name == EPISODES and p.is_dir() and not p.is_symlink():
-            for e in sorted(p.iterdir()):
-                if e.is_file() and e.name.endswith((SUFFIX, SUFFIX + ".broken", ".tmp")):
-                    continue
-                out.append(e)
+            out.extend(_foreign_episode_files(path))
             continue
         out.append(p)
+    return out
+
+
+def _foreign_episode_files(path: Path) -> list[Path]:
+    """:func:`foreign_files` under ``episodes/``."""
+    try:
+        rows = read_index(path)
+    except (IntegrityError, DatasetError):
+        rows = []  # a damaged index proves nothing: the files speak for themselves
+    named = {info.location for info in rows if _row_path(path, info)}  # (folder: no link)
+    out: list[Path] = []
+    for e in sorted((path / EPISODES).iterdir()):
+        if e.is_symlink() or not e.is_file():
+            out.append(e)
+        elif e.name in named or e.name.endswith(SUFFIX + ".broken"):
+            continue
+        elif not (
+            e.name.endswith((SUFFIX, SUFFIX + ".tmp"))
+            and written_by_demokit(e, e.name.removesuffix(".tmp"))
+        ):
+            out.append(e)
     return out
 
 
@@ -139,6 +172,53 @@ def read_index(path: Path) -> list[EpisodeInfo]:
                 f"files with: demokit verify --repair {path}"
             ) from None
     return out
+
+
+def episode_path(path: Path, location: str, what: str) -> Path:
+    """The episode file at ``location`` (a name read from the index) of the dataset at ``path``.
+
+    Both the ``episodes/`` folder and the file must stay inside the dataset after
+    resolving symlinks: a crafted row (``../../victim.txt``, an absolute path, a link
+    to a file outside) is refused before anything is opened or removed.
+
+    Raises:
+        DatasetError: ``location`` leads outside the dataset's ``episodes/`` folder.
+    """
+    _check_folder(path)
+    return _entry(path, location, what)
+
+
+def _check_folder(path: Path) -> None:
+    """Refuse an ``episodes/`` folder that leads outside the dataset (a link)."""
+    inside(path, EPISODES, f"the {EPISODES} folder of {path}")
+
+
+def _entry(path: Path, name: str, what: str) -> Path:
+    """:func:`episode_path` once the folder is checked.
+
+    A plain name (no separator, not ``.``/``..``) whose entry is no link cannot lead
+    out of a checked folder: one ``lstat``. Anything else goes through ``inside``.
+    """
+    folder = path / EPISODES
+    if name and name not in (".", "..") and "/" not in name and "\x00" not in name:
+        try:
+            if not stat.S_ISLNK(os.lstat(folder / name).st_mode):
+                return folder / name
+        except FileNotFoundError:
+            return folder / name  # nothing there to follow
+        except OSError:
+            pass
+    return inside(folder, name, what)
+
+
+def _row_path(path: Path, info: EpisodeInfo) -> Path:
+    """:func:`episode_path` of an index row (the folder checked when the dataset opened)."""
+    return _entry(path, info.location, f"the row of episode {info.episode_id} in {path / INDEX}")
+
+
+def _listed_path(path: Path, file: Path) -> Path:
+    """:func:`episode_path` of a file found in ``episodes/`` (a link must not lead out)."""
+    return _entry(path, file.name, f"the episode file {EPISODES}/{file.name}")
 
 
 def episode_file_name(episode_id: str) -> str:
@@ -200,25 +280,40 @@ class McapDatasetWriter(StoreWriter):
                 f"Expected episodes of task {manifest['task_id']!r} in dataset {path}, got "
                 f"task {task_id!r}; write this task to another dataset"
             )
+        _check_folder(path)
         for info in read_index(path):
+            _row_path(path, info)  # a row naming a file outside is refused, never opened
             self._index[info.episode_id] = info
         self.recovered: list[Recovery] = self._recover()
 
     # Recovery ---------------------------------------------------------------
     def _recover(self) -> list[Recovery]:
         ep_dir = self.path / EPISODES
-        for tmp in ep_dir.glob("*.tmp"):
-            tmp.unlink()
-        indexed = {info.location for info in self._index.values()}
         out: list[Recovery] = []
+        for tmp in sorted(ep_dir.glob("*" + SUFFIX + ".tmp")):
+            # a whole-episode write cut off before its os.replace; only one that shows
+            # it is demokit's (its start marker names the episode of its name) is removed
+            if written_by_demokit(tmp, tmp.name.removesuffix(".tmp")):
+                tmp.unlink()
+        indexed = {info.location for info in self._index.values()}
         for f in sorted(ep_dir.glob("*" + SUFFIX)):
             if f.name in indexed:
                 continue
-            if f.stat().st_size == 0:  # its writer stopped before its first steps were flushed
-                f.unlink()
-                out.append(Recovery(f.name, None, "dropped", "empty episode file: removed"))
+            try:
+                _listed_path(self.path, f)
+            except DatasetError as exc:  # a link that leads outside: moved aside, not followed
+                broken = f.with_name(f.name + ".broken")
+                f.replace(broken)
+                out.append(Recovery(f.name, None, "dropped", f"{exc}; moved to {broken.name}"))
+                continue
+            if f.stat().st_size == 0:  # nothing in it says whose it is: it stays
                 continue
             scan = scan_file(f)
+            if scan.end is None and not scan.step_count and written_by_demokit(f, f.name):
+                # its writer stopped before its first steps were flushed
+                f.unlink()
+                out.append(Recovery(f.name, None, "dropped", "episode file without steps: removed"))
+                continue
             try:
                 if scan.end is not None and not scan.damage:
                     info = info_from_end(scan, f.name)
@@ -286,7 +381,9 @@ class McapDatasetWriter(StoreWriter):
         return self._episodes / episode_file_name(episode_id)
 
     def _sink(self, target: Path) -> McapEpisodeSink:
-        return McapEpisodeSink(target, self.compression_level)
+        sink = McapEpisodeSink(target, self.compression_level)
+        sink.flush_start = True  # a kill before the first steps leaves a file shown ours
+        return sink
 
     def _keep(self, info: EpisodeInfo, target: Path, layout: Layout) -> None:
         self._append_index(replace(info, location=target.name))
@@ -311,8 +408,9 @@ class McapDatasetWriter(StoreWriter):
         self._close_index()  # the new index replaces the file it appends to
         self._syncer.forget({self._index_path})  # (its rows are all in the new one)
         write_atomic(self.path / INDEX, "".join(info_to_json(i) + "\n" for i in keep))
+        _check_folder(self.path)
         for eid in episode_ids:
-            (self.path / EPISODES / self._index.pop(eid).location).unlink(missing_ok=True)
+            _row_path(self.path, self._index.pop(eid)).unlink(missing_ok=True)
         fsync_dir(self.path / EPISODES)
 
     def __repr__(self) -> str:
@@ -334,8 +432,9 @@ class McapDatasetReader(DatasetReader):
         self._salvaged: dict[str, Episode] = {}
         infos: dict[str, EpisodeInfo] = {}
         ep_dir = path / EPISODES
+        _check_folder(path)
         for info in read_index(path):
-            if (ep_dir / info.location).is_file():
+            if _row_path(path, info).is_file():  # a row naming a file outside is refused
                 infos[info.episode_id] = info
             else:
                 self.problems.append(
@@ -347,6 +446,7 @@ class McapDatasetReader(DatasetReader):
         for f in sorted(ep_dir.glob("*" + SUFFIX)) if ep_dir.is_dir() else []:
             if f.name in indexed:
                 continue
+            _listed_path(path, f)  # a link leading outside is refused, not followed
             self._adopt(f, infos, live)
         self._infos = list(infos.values())
         self._by_id = {i.episode_id: i for i in self._infos}

@@ -10,6 +10,7 @@ from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.convert import ConvertConfig, convert
 from demokit.errors import ConfigError, DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
+from tests.datasets.kill_copy import run_and_kill
 
 
 def _mixed_episodes() -> list:
@@ -149,6 +150,63 @@ def test_force_refuses_a_dataset_holding_user_files(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src.h5"]
 
 
+@pytest.mark.parametrize(
+    "name",
+    [
+        "episodes/notes.tmp",
+        "manifest.json.damaged-draft",
+        "episodes/my-own-recording.mcap",
+        "episodes/my-own-recording.mcap.tmp",
+        ".index.jsonl.notes.tmp",
+    ],
+)
+def test_force_refuses_user_files_named_like_demokits(tmp_path: Path, name: str) -> None:
+    src, dst = tmp_path / "src.h5", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+    (dst / name).write_bytes(b"the user's own")
+    with pytest.raises(DatasetError, match=r"1 other files") as err:
+        convert(ConvertConfig(src, dst, force=True))
+    assert name in str(err.value) and len(str(err.value).splitlines()) == 1
+    assert (dst / name).read_bytes() == b"the user's own"
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["old"]
+
+
+def test_force_refuses_a_user_file_in_an_hdf5_journal(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src", tmp_path / "dst.h5"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+    journal = tmp_path / "dst.h5.journal"
+    journal.mkdir(exist_ok=True)
+    (journal / "notes.tmp").write_text("mine")
+    with pytest.raises(DatasetError, match=r"notes\.tmp"):
+        convert(ConvertConfig(src, dst, force=True))
+    assert (journal / "notes.tmp").read_text() == "mine"
+
+
+def test_force_replaces_demokits_own_leftovers(tmp_path: Path) -> None:
+    """An unindexed episode file, a cut-off write's .tmp and repair's damaged copy are ours."""
+    src, dst = tmp_path / "src.h5", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("a"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=3))
+        w.add_episode(make_episode("gone", seed=4))
+    episodes = dst / "episodes"
+    (episodes / "gone.mcap").rename(episodes / "gone.mcap.tmp")  # the write was cut off
+    (dst / "index.jsonl").write_text((dst / "index.jsonl").read_text().splitlines()[0] + "\n")
+    (dst / "manifest.json.damaged-20260101T000000").write_text("{")
+    convert(ConvertConfig(src, dst, force=True))
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["a"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src.h5"]
+
+
 def test_force_replaces_an_hdf5_dataset_and_its_journal(tmp_path: Path) -> None:
     src, dst = tmp_path / "src", tmp_path / "dst.h5"
     with open_writer(src, TASK) as w:
@@ -181,3 +239,35 @@ def test_force_waits_for_no_writer(tmp_path: Path) -> None:
     with open_dataset(dst) as ds:
         assert ds.episode_ids == ["old"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src"]
+
+
+@pytest.mark.parametrize("to", ["dst", "dst.h5"])
+def test_a_killed_conversion_leaves_a_copy_the_next_run_removes(tmp_path: Path, to: str) -> None:
+    src, dst = tmp_path / "src", tmp_path / to
+    with open_writer(src, TASK) as w:
+        for i in range(3):
+            w.add_episode(make_episode(f"e{i}", length=10, seed=i))
+    (tmp_path / f".{to}.converting-12345").mkdir()  # not provably demokit's: kept
+    run_and_kill("convert", src, dst, "copying")
+    left = sorted(p.name for p in tmp_path.iterdir() if ".converting-" in p.name)
+    assert any(n.endswith(".staging") for n in left) and len(left) >= 3, left
+    convert(ConvertConfig(src, dst))
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted(["src", to, f".{to}.converting-12345"])
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["e0", "e1", "e2"]
+
+
+def test_a_conversion_killed_in_its_swap_puts_the_old_dataset_back(tmp_path: Path) -> None:
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    with open_writer(src, TASK) as w:
+        w.add_episode(make_episode("new"))
+    with open_writer(dst, TASK) as w:
+        w.add_episode(make_episode("old", seed=1))
+    run_and_kill("convert", src, dst, "swapping")
+    assert not dst.exists()  # moved aside, the copy not yet in place
+    with pytest.raises(DatasetError, match="--force"):  # the old one is back, and kept
+        convert(ConvertConfig(src, dst))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dst", "src"]
+    with open_dataset(dst) as ds:
+        assert ds.episode_ids == ["old"]
