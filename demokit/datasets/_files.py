@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
-import json
 import os
 import time
 from collections.abc import Sequence
@@ -13,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import write_json_atomic
+from demokit._safe import parse_json
 from demokit.errors import DatasetError
 
 #: Seconds a new writer waits for the lock before it gives up.
@@ -104,17 +104,57 @@ def write_all(fd: int, parts: Sequence[bytes]) -> None:
         view = view[done:]
 
 
-def read_json_lines(path: Path) -> list[dict[str, Any]]:
-    """The JSON objects of a line file, skipping a torn (partly written) line."""
+def read_json_lines(path: Path) -> tuple[list[tuple[int, Any]], list[tuple[int, str]]]:
+    """Every line of a line file, parsed: ``(rows, bad)`` with 1-based line numbers.
+
+    ``rows`` holds the lines that are JSON (with their number); ``bad`` one message
+    per line that is not (invalid UTF-8, not JSON, too deep), naming the file and the
+    line. A last line without its newline is a write cut off by a crash: left out.
+    """
     if not path.exists():
-        return []
-    out = []
-    with open(path) as f:
-        for line in f:
-            if not line.endswith("\n"):
+        return [], []
+    rows: list[tuple[int, Any]] = []
+    bad: list[tuple[int, str]] = []
+    with open(path, "rb") as f:
+        for k, line in enumerate(f, start=1):
+            if not line.endswith(b"\n"):
                 break
             try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return out
+                rows.append((k, parse_json(line, f"line {k} of {path}")))
+            except DatasetError as exc:
+                bad.append((k, str(exc)))
+    return rows, bad
+
+
+def drop_torn_line(path: Path) -> bool:
+    """Cut a last line without its newline (a row cut off by a crash) off a line file.
+
+    Appending after it would join the next row to it. Call it only while holding
+    the writer lock. Returns whether a torn line was cut.
+    """
+    try:
+        with open(path, "rb+") as f:
+            size = f.seek(0, os.SEEK_END)
+            if size == 0:
+                return False
+            f.seek(size - 1)
+            if f.read(1) == b"\n":
+                return False
+            keep = 0
+            block = 1 << 16
+            pos = size
+            while pos > 0:  # find the last newline, reading backwards
+                start = max(0, pos - block)
+                f.seek(start)
+                data = f.read(pos - start)
+                at = data.rfind(b"\n")
+                if at >= 0:
+                    keep = start + at + 1
+                    break
+                pos = start
+            f.truncate(keep)
+            f.flush()
+            os.fsync(f.fileno())
+            return True
+    except FileNotFoundError:
+        return False

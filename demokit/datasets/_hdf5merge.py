@@ -261,10 +261,13 @@ def _episode_group(
         g.create_virtual_dataset(array_path(name)[len("data/") :], view)
 
 
-def rebuild_without(path: Path, remove: set[str]) -> None:
+def rebuild_without(
+    path: Path, remove: set[str], rows: Mapping[int, EpisodeInfo] | None = None
+) -> None:
     """Rewrite the main file without the episodes ``remove``: a new file, then ``os.replace``.
 
     The kept episodes are copied in order; compressed frames are copied as they are.
+    ``rows`` gives new index rows by row number (repair: rows rebuilt from their episodes).
     """
     tmp = path.with_name(f".{path.name}.rebuild-{os.getpid()}.tmp")
     try:
@@ -275,6 +278,7 @@ def rebuild_without(path: Path, remove: set[str]) -> None:
             ids = old["index/episode_id"].asstr()[()].tolist()
             offsets = np.asarray(old["index/step_offset"][()], np.int64)
             infos = [info_from_dict(json.loads(r)) for r in old["index/info"].asstr()[()]]
+            infos = [(rows or {}).get(k, info) for k, info in enumerate(infos)]
             create_empty(tmp, task_id, file_version(old))
             sources = [
                 Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)

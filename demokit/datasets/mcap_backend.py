@@ -27,7 +27,13 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
-from demokit.datasets._files import atomic_write_json, read_json_lines, write_all, writer_active
+from demokit.datasets._files import (
+    atomic_write_json,
+    drop_torn_line,
+    read_json_lines,
+    write_all,
+    writer_active,
+)
 from demokit.datasets._index import info_from_dict, info_of_episode, info_to_json
 from demokit.datasets._mcapfile import (
     ZSTD_LEVEL,
@@ -40,6 +46,7 @@ from demokit.datasets._mcapfile import (
     scan_file,
     write_episode_file,
 )
+from demokit.datasets._rowcheck import FIELDS, row_differences, row_problem
 from demokit.datasets._specs import Layout, array_of
 from demokit.datasets._writer import StoreWriter, check_level
 from demokit.datasets.api import (
@@ -135,18 +142,31 @@ def read_index(path: Path) -> list[EpisodeInfo]:
     """The rows of an mcap dataset's index (a torn last line is left out).
 
     Raises:
-        IntegrityError: A row is not an index row (the message names it).
+        IntegrityError: A line is not UTF-8 JSON, or not an index row (the message
+            names its line and says how to rebuild the index).
     """
-    out = []
-    for k, row in enumerate(read_json_lines(path / INDEX), start=1):
+    rows, bad = read_index_checked(path)
+    if bad:
+        raise IntegrityError(bad[0][1])
+    return rows
+
+
+def read_index_checked(path: Path) -> tuple[list[EpisodeInfo], list[tuple[int, str]]]:
+    """The sound rows of an mcap dataset's index, and ``(line, message)`` for each other line.
+
+    A message says what is wrong with the line and how to rebuild the index.
+    """
+    file = path / INDEX
+    repair = f"rebuild the index from the episode files with: demokit verify --repair {path}"
+    lines, bad = read_json_lines(file)
+    out: list[EpisodeInfo] = []
+    damaged = [(k, f"{message.split('; ')[0]}; {repair}") for k, message in bad]
+    for k, row in lines:
         try:
             out.append(info_from_dict(row))
         except IntegrityError as exc:
-            raise IntegrityError(
-                f"{exc} in row {k} of {path / INDEX}; rebuild the index from the episode "
-                f"files with: demokit verify --repair {path}"
-            ) from None
-    return out
+            damaged.append((k, f"{exc} in line {k} of {file}; {repair}"))
+    return out, sorted(damaged)
 
 
 def episode_file_name(episode_id: str) -> str:
@@ -208,6 +228,7 @@ class McapDatasetWriter(StoreWriter):
                 f"Expected episodes of task {manifest['task_id']!r} in dataset {path}, got "
                 f"task {task_id!r}; write this task to another dataset"
             )
+        drop_torn_line(path / INDEX)  # a row cut off by a crash: its episode is taken in again
         for info in read_index(path):
             self._index[info.episode_id] = info
         self.recovered: list[Recovery] = self._recover()
@@ -332,6 +353,8 @@ class McapDatasetReader(DatasetReader):
     """Reads an mcap dataset directory; interrupted episodes appear salvaged (read-only)."""
 
     backend = BACKEND
+    #: :meth:`verify` compares every field of each index row with its file.
+    verify_checks_rows = True
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -339,6 +362,8 @@ class McapDatasetReader(DatasetReader):
         self.task_id = str(manifest["task_id"])
         self.manifest = manifest
         self.problems: list[Problem] = []
+        #: Harmless findings of opening (for verify's notes).
+        self.notes: list[str] = []
         self._salvaged: dict[str, Episode] = {}
         infos: dict[str, EpisodeInfo] = {}
         ep_dir = path / EPISODES
@@ -366,8 +391,17 @@ class McapDatasetReader(DatasetReader):
         recorded: it is left out rather than salvaged.
         """
         try:
-            scan = scan_file(f)
+            empty = f.stat().st_size == 0
+            scan = None if empty else scan_file(f)
         except FileNotFoundError:  # an open episode discarded as we looked
+            return
+        if scan is None:
+            if not live:  # (while a writer is live: the episode it is starting)
+                self.notes.append(
+                    f"{EPISODES}/{f.name} is an empty file left by a recording that was "
+                    "interrupted before its first steps were written: harmless, no episode "
+                    "is lost; demokit verify --repair removes it"
+                )
             return
         try:
             if scan.end is not None and not scan.damage:
@@ -463,7 +497,7 @@ class McapDatasetReader(DatasetReader):
                 problems.extend(verify_file(self.path / EPISODES / info.location, info))
             if progress is not None:
                 progress(k + 1, len(self._infos))
-        return VerifyReport(self.path, len(self._infos), tuple(problems))
+        return VerifyReport(self.path, len(self._infos), tuple(problems), tuple(self.notes))
 
     def close(self) -> None:
         self._salvaged.clear()
@@ -492,19 +526,18 @@ def verify_file(path: Path, info: EpisodeInfo) -> list[Problem]:
     except (IntegrityError, DatasetError) as exc:
         out.append(Problem("unreadable", f"{loc}: {exc}", eid, loc))
         return out
-    if episode.length != info.length or episode.metadata != info.metadata:
-        out.append(
-            Problem("mismatch",
-                    f"{loc}: the index row (length {info.length}) disagrees with the file "
-                    f"(length {episode.length})", eid, loc)
-        )  # fmt: skip
     actual = episode.checksum()
-    if actual != info.checksum:
+    fields = FIELDS
+    if actual != info.checksum and actual != scan.end.get("checksum"):  # the data changed
         out.append(
             Problem("checksum",
                     f"{loc}: checksum {actual[:12]} differs from the stored {info.checksum[:12]}",
                     eid, loc)
         )  # fmt: skip
+        fields = tuple(f for f in FIELDS if f != "checksum")
+    found = row_differences(info, info_of_episode(episode, actual, loc), fields)
+    if found:
+        out.append(row_problem(info, found, loc))
     return out
 
 

@@ -24,10 +24,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from demokit._atomic import write_atomic
-from demokit.datasets._files import WriterLock, atomic_write_json, read_json_lines
-from demokit.datasets._index import info_from_dict, info_to_dict
-from demokit.datasets._mcapfile import scan_file
+from demokit._safe import parse_json
+from demokit.datasets._files import WriterLock, atomic_write_json
+from demokit.datasets._index import info_from_dict, info_to_json
+from demokit.datasets._mcapfile import info_from_end, scan_file
+from demokit.datasets._rowcheck import episode_return, row_differences
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.mcap_backend import (
     BACKEND,
@@ -38,7 +42,7 @@ from demokit.datasets.mcap_backend import (
     MANIFEST,
     SUFFIX,
     McapDatasetWriter,
-    read_index,
+    read_index_checked,
     read_manifest,
 )
 from demokit.datasets.schema import SCHEMA_VERSION
@@ -89,7 +93,8 @@ def repair_dataset(path: str | Path) -> RepairReport:
             task_id = reader.task_id
         with open_writer(p, task_id, backend="hdf5") as writer:
             recovered = writer.recovered
-        return RepairReport(p, tuple(f"{r.location}: {r.outcome}: {r.message}" for r in recovered))
+        done = [f"{r.location}: {r.outcome}: {r.message}" for r in recovered]
+        return RepairReport(p, tuple(done + _repair_hdf5_rows(p)))
     if not p.is_dir() or not ((p / MANIFEST).exists() or lost_manifest(p)):
         raise DatasetError(
             f"Expected a demokit dataset to repair at {p} (a folder with episodes/*.mcap, or "
@@ -201,42 +206,140 @@ def _episode_tasks(path: Path) -> tuple[set[str], float]:
 
 
 def _repair_index(path: Path, actions: list[str]) -> None:
-    """Leave out index rows that are damaged or name a missing episode file."""
+    """Leave out index lines that are damaged, name a missing episode file, or disagree
+    with their file's end marker; the writer then takes those files in again from their
+    end markers (the row the file gives)."""
     file = path / INDEX
     if not file.exists():
         return
-    try:
-        rows = read_index(path)
-        damaged = 0
-    except IntegrityError:
-        rows, damaged = [], 0
-        for row in read_json_lines(file):
-            try:
-                rows.append(info_from_dict(row))
-            except IntegrityError:
-                damaged += 1
+    rows, bad = read_index_checked(path)
     kept: list[EpisodeInfo] = []
     missing = 0
+    disagree: list[str] = []
     for info in rows:
         name = info.location
         if not name or "/" in name or not (path / EPISODES / name).is_file():
             missing += 1
+            continue
+        found = _disagreement(path / EPISODES / name, info)
+        if found:
+            disagree.append(f"{info.episode_id} ({'; '.join(found)})")
         else:
             kept.append(info)
-    if not damaged and not missing:
+    if not bad and not missing and not disagree:
         return
     old = _aside(file)
-    text = "".join(json.dumps(info_to_dict(info)) + "\n" for info in kept)
-    write_atomic(file, text)
+    write_atomic(file, "".join(info_to_json(info) + "\n" for info in kept))
     parts = []
-    if damaged:
-        parts.append(f"{damaged} damaged rows")
+    if bad:
+        lines = ", ".join(str(k) for k, _ in bad[:10]) + (" ..." if len(bad) > 10 else "")
+        parts.append(f"{len(bad)} damaged lines (line {lines})")
     if missing:
         parts.append(f"{missing} rows of missing episode files")
+    if disagree:
+        parts.append(
+            f"{len(disagree)} rows that disagreed with their episode files, taken in again "
+            f"from the files: {', '.join(disagree[:5])}" + (" ..." if len(disagree) > 5 else "")
+        )
     actions.append(
         f"{INDEX}: rebuilt without {' and '.join(parts)}, {len(kept)} rows kept; the old one "
         f"is kept as {old.name}"
     )
+
+
+def _disagreement(file: Path, info: EpisodeInfo) -> list[str]:
+    """How an index row differs from the row its file's end marker gives (empty: agrees, or
+    the file has no sound end marker to rebuild the row from)."""
+    try:
+        scan = scan_file(file, want_frames=False)
+        if scan.end is None or scan.damage:
+            return []
+        return row_differences(info, info_from_end(scan, file.name))
+    except (OSError, ValueError, KeyError, IntegrityError, DatasetError):
+        return []
+
+
+def _repair_hdf5_rows(path: Path) -> list[str]:
+    """Rebuild the rows of ``/index/info`` that disagree with their episodes' rows.
+
+    A row's length is its ``step_offset`` span, its returns the sums of its rewards,
+    its location its row. Only a row whose episode has the row's checksum (arrays
+    and metadata as stored) is rebuilt: the other rows' episodes are damaged, which
+    ``verify`` reports. The file is rewritten (a new file, then ``os.replace``).
+    """
+    from demokit.datasets import _hdf5file
+    from demokit.datasets._hdf5merge import rebuild_without
+    from demokit.datasets._specs import Layout, build_episode
+
+    fixes: dict[int, EpisodeInfo] = {}
+    said: list[str] = []
+    unsure: list[str] = []
+    lock = WriterLock(_hdf5file.lock_path(path), path)
+    try:
+        with _hdf5file.open_h5(path) as f:
+            layout_json = str(f.attrs.get("layout", ""))
+            if not layout_json:
+                return []
+            layout = Layout.from_json(layout_json)
+            groups = _hdf5file.file_version(f) == "1"
+            ids = f["index/episode_id"].asstr()[()].tolist()
+            offsets = np.asarray(f["index/step_offset"][()], np.int64)
+            texts = f["index/info"].asstr()[()].tolist()
+            proxy = np.asarray(f[_hdf5file.array_path("proxy_rewards")][()])
+            true = np.asarray(f[_hdf5file.array_path("true_rewards")][()])
+            if not (len(ids) == len(texts) == len(offsets) - 1):
+                return []  # (a damaged index: the reader refuses it, with its reason)
+            for k, text in enumerate(texts):
+                info = info_from_dict(parse_json(text, f"/index/info[{k}] of {path}"))
+                a, b = int(offsets[k]), int(offsets[k + 1])
+                where = f"episodes/{info.episode_id}" if groups else f"index row {k}"
+                actual = EpisodeInfo(
+                    info.metadata,
+                    b - a,
+                    episode_return(proxy[a:b]),
+                    episode_return(true[a:b]),
+                    info.checksum,
+                    where,
+                )
+                found = row_differences(info, actual)
+                if ids[k] != info.episode_id:
+                    found.append(f"/index/episode_id {ids[k]!r}, the row's {info.episode_id!r}")
+                if not found:
+                    continue
+                arrays = {
+                    n: f[_hdf5file.array_path(n)][a + k : b + k + 1]
+                    if n == "observations"
+                    else f[_hdf5file.array_path(n)][a:b]
+                    for n in layout.specs
+                }
+                try:
+                    same = build_episode(info.metadata, arrays, layout).checksum() == info.checksum
+                except (IntegrityError, DatasetError, ValueError):
+                    same = False
+                if same:
+                    fixes[k] = actual
+                    said.append(f"{info.episode_id} ({'; '.join(found)})")
+                else:
+                    unsure.append(info.episode_id)
+        if fixes:
+            rebuild_without(path, set(), fixes)
+    except (OSError, KeyError, ValueError, DatasetError):
+        return []  # (the reader reports a file this damaged)
+    finally:
+        lock.release()
+    out = []
+    if said:
+        out.append(
+            f"{path.name}: /index/info: {len(said)} rows rebuilt from their episodes: "
+            + ", ".join(said[:5])
+            + (" ..." if len(said) > 5 else "")
+        )
+    if unsure:
+        out.append(
+            f"{path.name}: /index/info: {len(unsure)} rows disagree with episodes whose "
+            f"checksum fails too, not rebuilt (the episodes are damaged): {', '.join(unsure[:5])}"
+        )
+    return out
 
 
 def format_repair(report: RepairReport) -> str:

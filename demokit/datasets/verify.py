@@ -1,22 +1,25 @@
 """Verify a dataset: checksums, files, hdf5 views, rewards and (optionally) a replay.
 
-Three checks, in order:
+Four checks, in order:
 
 1. **Storage** (:meth:`DatasetReader.verify`): every checksum, truncated and
    interrupted files, index rows against files, hdf5 episode groups and views.
-2. **Rewards** (on by default): every episode's proxy and true rewards are
+2. **Index** (:func:`index_problems`): every field of every index row against the
+   episode it summarises (task, length, returns, location; mcap rows field by
+   field against their files in the storage check).
+3. **Rewards** (on by default): every episode's proxy and true rewards are
    recomputed from its channels by the task's own reward code
    (:meth:`demokit.envs.TaskSpec.recompute_rewards`) with the episode's own task
    keyword arguments (so an imported episode is checked against the λ it was
    imported with), and compared step by step.
-3. **Replay** (``replay=True``): episodes are re-simulated from their seed and
+4. **Replay** (``replay=True``): episodes are re-simulated from their seed and
    actions (:mod:`demokit.datasets.replay`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -76,28 +79,31 @@ def verify_dataset(
         replay: Re-simulate episodes from their seed and actions.
         workers: Processes for the replay (default: the CPUs available).
         on_phase: Called with the name of each phase as it starts ("checksums",
-            "rewards", "replay").
+            "index", "rewards", "replay").
 
     Raises:
         DatasetError: ``path`` is not a dataset at all.
     """
-    from demokit.datasets import open_dataset
-
     config = VerifyConfig(Path(path), rewards=rewards, replay=replay, workers=workers)
     p = config.path
+    if on_phase:
+        on_phase("checksums")
     try:
-        reader = open_dataset(p)
+        reader, report = _storage(p, progress)
     except IntegrityError as exc:
-        return VerifyReport(p, 0, (Problem("unreadable", str(exc), None, p.name),))
+        return VerifyReport(p, 0, tuple(_unopened(p, exc)))
     with reader:
-        if on_phase:
-            on_phase("checksums")
-        report = reader.verify(progress)
         problems = list(report.problems)
         notes = list(report.notes)
         # Episodes the storage check could not read are not checked further.
         skip = {q.episode_id for q in problems if q.kind in ("unreadable", "truncated")}
         infos = [i for i in reader.episodes if i.episode_id not in skip]
+        if on_phase:
+            on_phase("index")
+        problems += index_problems(reader, infos, {q.episode_id for q in problems}, progress)
+        # A row of the wrong length cannot be read as its episode: not checked further.
+        skip = {q.episode_id for q in problems if q.kind == "mismatch" and "length " in q.message}
+        infos = [i for i in infos if i.episode_id not in skip]
         if config.rewards:
             if on_phase:
                 on_phase("rewards")
@@ -113,6 +119,121 @@ def verify_dataset(
             problems += found
             notes += said
     return VerifyReport(report.path, report.checked, tuple(problems), tuple(notes))
+
+
+def _unopened(path: Path, exc: IntegrityError) -> list[Problem]:
+    """The problems of a dataset too damaged to open: every bad index line of an mcap
+    folder (each named by its line), else the one error."""
+    from demokit.datasets import mcap_backend
+
+    if mcap_backend.is_dataset(path):
+        try:
+            _, bad = mcap_backend.read_index_checked(path)
+        except DatasetError:
+            bad = []
+        if bad:
+            return [
+                Problem("unreadable", message, None, f"{mcap_backend.INDEX}:{line}")
+                for line, message in bad
+            ]
+    return [Problem("unreadable", str(exc), None, path.name)]
+
+
+def _storage(path: Path, progress: Progress | None) -> tuple[DatasetReader, VerifyReport]:
+    """The open dataset and its storage check; while a writer merges, again till it holds still.
+
+    A writer that merges its journal into an hdf5 file removes the segments it
+    merged: a segment that vanished while it was read is not damage. The check is
+    repeated (a few times) while one of its problems names a journal segment that
+    is gone, and a note says that a writer is at work.
+    """
+    from demokit.datasets import open_dataset
+
+    for attempt in range(4):
+        reader = open_dataset(path)
+        try:
+            report = reader.verify(progress)
+        except BaseException:
+            reader.close()
+            raise
+        live = _writer_live(reader)
+        if not live or not any(_vanished(reader, q) for q in report.problems) or attempt == 3:
+            break
+        reader.close()
+    problems = [q for q in report.problems if not (live and _vanished(reader, q))]
+    notes = list(report.notes)
+    if live:
+        notes.append(
+            "a writer has the dataset open: the episode it is writing is not checked; "
+            "verify again once it has closed to check everything"
+        )
+    return reader, VerifyReport(report.path, report.checked, tuple(problems), tuple(notes))
+
+
+def _writer_live(reader: DatasetReader) -> bool:
+    from demokit.datasets import _hdf5file, mcap_backend
+    from demokit.datasets._files import writer_active
+
+    if reader.backend == _hdf5file.BACKEND:
+        return writer_active(_hdf5file.lock_path(reader.path))
+    return writer_active(reader.path / mcap_backend.LOCK)
+
+
+def _vanished(reader: DatasetReader, problem: Problem) -> bool:
+    """A problem of an hdf5 journal segment that a merge has removed since."""
+    from demokit.datasets import _hdf5file
+
+    loc = problem.location or ""
+    if reader.backend != _hdf5file.BACKEND or not loc.endswith((".jrnl", ".jrnl.broken")):
+        return False
+    return not (_hdf5file.journal_dir(reader.path) / loc).exists()
+
+
+def index_problems(
+    reader: DatasetReader,
+    infos: Sequence[EpisodeInfo],
+    reported: set[str | None] = frozenset(),  # type: ignore[assignment]
+    progress: Progress | None = None,
+) -> list[Problem]:
+    """Every index row against the episode it summarises, and against the dataset.
+
+    - the task of each episode is the dataset's (the manifest's, or the hdf5 file's);
+    - length and returns are the sums of the stored rewards (:func:`._rowcheck.check_rows`),
+      unless the backend's storage check compared them already (mcap: every field of
+      a row with its file);
+    - an hdf5 row's location is its row (``index row <k>``) or its group.
+
+    Metadata and checksum rows of hdf5 files are covered by the checksum, which is
+    computed with the row's metadata. Episodes in ``reported`` are not checked again.
+    """
+    from demokit.datasets import _hdf5file
+    from demokit.datasets._rowcheck import check_rows, row_differences, row_problem
+
+    out: list[Problem] = []
+    for info in infos:
+        if info.metadata.task_id != reader.task_id:
+            out.append(
+                Problem("mismatch",
+                        f"episode of task {info.metadata.task_id!r} in a dataset of task "
+                        f"{reader.task_id!r} (the manifest, or the hdf5 file's task_id, names "
+                        "another task than its episodes); move the episode to a dataset of its "
+                        "task, or rebuild the manifest with demokit verify --repair",
+                        info.episode_id, info.location)
+            )  # fmt: skip
+    todo = [i for i in infos if i.episode_id not in reported]
+    if not getattr(reader, "verify_checks_rows", False):
+        out += check_rows(reader, todo, progress)
+    if reader.backend == _hdf5file.BACKEND:
+        for k, info in enumerate(reader.episodes):
+            if info.episode_id in reported or info.location.endswith(".jrnl"):
+                continue  # (a journal episode: its row is its end marker's)
+            eid = info.episode_id
+            want = f"episodes/{eid}" if info.location.startswith("episodes/") else f"index row {k}"
+            actual = replace(info, location=want)
+            found = row_differences(info, actual, ("location",))
+            if found:
+                out.append(row_problem(info, found, f"{reader.path.name}:{want}"))
+    return out
 
 
 def _task(task_id: str) -> Any:
@@ -283,6 +404,7 @@ __all__ = [
     "VerifyConfig",
     "check_rewards",
     "format_report",
+    "index_problems",
     "reward_problems",
     "verify_dataset",
 ]

@@ -93,14 +93,14 @@ def test_damaged_index_row_is_one_error_and_repair_rebuilds_it(
     damaged = lines[0] + row + "\n" + lines[2]  # the row of ep-1 is replaced
     index.write_text(damaged)
     for opener in (lambda: open_dataset(mcap_dataset), lambda: open_writer(mcap_dataset, TASK)):
-        with pytest.raises(IntegrityError, match="row 2 of") as exc:
+        with pytest.raises(IntegrityError, match="line 2 of") as exc:
             opener()
         assert "demokit verify --repair" in _one_line(exc)
     report = verify_dataset(mcap_dataset)
     assert not report.ok and report.problems[0].kind == "unreadable"
     repaired = repair_dataset(mcap_dataset)
     assert repaired.changed
-    assert any("1 damaged rows" in a for a in repaired.actions)
+    assert any("1 damaged lines (line 2)" in a for a in repaired.actions)
     assert any("ep-1.mcap: indexed" in a for a in repaired.actions)  # from its end marker
     with open_dataset(mcap_dataset) as ds:
         assert sorted(ds.episode_ids) == ["ep-0", "ep-1", "ep-2"]
