@@ -21,7 +21,14 @@ from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem
 from demokit.errors import DatasetError, IntegrityError
 
 #: Every field of an index row, in the order differences are named.
-FIELDS: tuple[str, ...] = ("metadata", "length", "proxy_return", "true_return", "checksum", "location")
+FIELDS: tuple[str, ...] = (
+    "metadata",
+    "length",
+    "proxy_return",
+    "true_return",
+    "checksum",
+    "location",
+)
 #: The fields :func:`check_rows` compares (what ranking and step counts read).
 RANKED_FIELDS: tuple[str, ...] = ("length", "proxy_return", "true_return")
 #: Episodes whose rewards are read at once.

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit.datasets._rowcheck import check_rows, require_rows, row_differences, row_problem
 from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
 from demokit.errors import ConfigError, DatasetError, DemokitError, IntegrityError
 
@@ -207,7 +208,6 @@ def index_problems(
     computed with the row's metadata. Episodes in ``reported`` are not checked again.
     """
     from demokit.datasets import _hdf5file
-    from demokit.datasets._rowcheck import check_rows, row_differences, row_problem
 
     out: list[Problem] = []
     for info in infos:
@@ -403,8 +403,10 @@ __all__ = [
     "REWARD_RTOL",
     "VerifyConfig",
     "check_rewards",
+    "check_rows",
     "format_report",
     "index_problems",
+    "require_rows",
     "reward_problems",
     "verify_dataset",
 ]

@@ -68,7 +68,7 @@ from demokit.training.models import (
     family_of,
 )
 from demokit.training.policy import save_policy
-from demokit.training.select import RANK_BY, Selection, check_q, quantilize
+from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, quantilize
 
 #: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
 #: ``atari_cnn`` (Video Pinball-RR): the paper's cloning settings (lr 1e-3, batch
@@ -401,6 +401,7 @@ def resolve(
             f"in {str(config.dataset)!r}, got {len(reader.episodes)} episodes and none such; "
             "record some first, or widen --status"
         )
+    checked_rows(reader, infos, config.verify, "fit")  # what the selections rank
     task_kwargs = dict(infos[0].metadata.task_kwargs)
     lengths = {e.episode_id: e.length for e in infos}
     order = _split_order(infos, config.seed)

@@ -25,13 +25,14 @@ the order of the input.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
-from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.api import DatasetReader, EpisodeInfo
 from demokit.errors import ConfigError
 
 RankBy = Literal["proxy", "true"]
@@ -286,11 +287,38 @@ def quantilize(infos: Sequence[EpisodeInfo], q: float, rank_by: str = "proxy") -
     )
 
 
+def checked_rows(
+    reader: DatasetReader, infos: Sequence[EpisodeInfo], verify: bool, command: str
+) -> Sequence[EpisodeInfo]:
+    """The index rows a selection will rank, checked against their episodes.
+
+    Ranking reads each episode's return from its index row; a row that disagrees
+    with its episode ranks it wrongly. With ``verify`` every row's length and
+    returns are compared with the sums of its stored rewards (two small arrays
+    an episode, no frames) and a row that disagrees stops the command; without
+    it one line on stderr says the rows were used as stored.
+
+    Raises:
+        IntegrityError: A row's length or returns are not its episode's.
+    """
+    if verify:
+        from demokit.datasets.verify import require_rows
+
+        require_rows(reader, infos)
+    else:
+        sys.stderr.write(
+            f"note: {command}: the index rows' returns were not checked against the episodes "
+            f"(--no-verify); run demokit verify {reader.path} to check them\n"
+        )
+    return infos
+
+
 __all__ = [
     "RANK_BY",
     "RankBy",
     "Selection",
     "check_q",
+    "checked_rows",
     "quantile_weights",
     "quantilize",
     "quantilize_scores",

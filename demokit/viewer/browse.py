@@ -205,6 +205,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
     from demokit import __version__
     from demokit.datasets import open_dataset
     from demokit.datasets.stats import episode_ends, load_readable
+    from demokit.datasets.verify import require_rows
     from demokit.envs import resolve_task
     from demokit.errors import DatasetError
     from demokit.training.select import quantilize
@@ -226,6 +227,8 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
             ends = episode_ends(rewards)
             ids = [] if rewards is None else list(rewards.episode_ids)
             fingerprint = reader.fingerprint()
+            readable = set(ids)  # the returns ranked below are the episodes' (damaged: left out)
+            require_rows(reader, [i for i in infos if i.episode_id in readable])
             selections = [quantilize(infos, q) for q in config.qs]
             members = [set(s.episode_ids) for s in selections]
             taken: set[str] = set()

@@ -96,6 +96,7 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
         ConfigError: On bad settings, or a top-q table asked of an empty dataset.
     """
     from demokit.datasets import open_dataset
+    from demokit.datasets.verify import require_rows
     from demokit.envs import resolve_task
 
     with open_dataset(config.path) as reader:
@@ -120,6 +121,8 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
                 "rows": group_stats(infos, config.by, ends, spec.success_on),
             }
         if config.qs:
+            readable = set(ids)  # the returns ranked below are the episodes' (damaged: left out)
+            require_rows(reader, [i for i in infos if i.episode_id in readable])
             out["top_q"] = top_q_rows(infos, config.qs)
         out["actions"] = action_usage(reader, spec.action_names, ids)
         out["keys"] = key_usage(reader, ids)

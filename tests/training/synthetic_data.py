@@ -45,6 +45,7 @@ class MemoryReader(DatasetReader):
         self,
         names: Sequence[str] = ("observations", "actions"),
         episode_ids: Sequence[str] | None = None,
+        verify: bool | None = None,
     ) -> FlatArrays:
         ids = list(self._episodes) if episode_ids is None else list(episode_ids)
         eps = [self._episodes[i] for i in ids]
