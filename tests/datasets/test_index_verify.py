@@ -1,0 +1,247 @@
+"""Index rows are checked field by field against their episodes; a bad index line is one line.
+
+Every test damages one index row (or line) the way a flipped bit or a crash does,
+and checks that ``verify`` names it, that ``verify --repair`` rebuilds it, and
+that the reads which rank by return (fit, stats --q) refuse it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import pytest
+
+from demokit.cli import main
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.repair import repair_dataset
+from demokit.datasets.verify import check_rows, verify_dataset
+from demokit.errors import IntegrityError
+from tests.datasets.conftest import TASK, make_episode
+
+Edit = Callable[[str], str]
+
+
+def _dataset(path: Path, backend: str) -> Path:
+    with open_writer(path, TASK, backend=backend) as w:
+        for i in range(3):
+            w.add_episode(make_episode(f"ep-{i}", length=8 + i, seed=i))
+    return path
+
+
+@pytest.fixture
+def mcap(tmp_path: Path) -> Path:
+    return _dataset(tmp_path / "d", "mcap")
+
+
+@pytest.fixture
+def h5(tmp_path: Path) -> Path:
+    return _dataset(tmp_path / "d.h5", "hdf5")
+
+
+def _flip_digit(text: str, key: str) -> str:
+    """``text`` (one index row's JSON) with one bit of the first digit of ``key``'s value
+    flipped: a digit XOR 1 is another digit."""
+    at = text.index(f'"{key}":') + len(key) + 3
+    while not text[at].isdigit():
+        at += 1
+    return text[:at] + chr(ord(text[at]) ^ 0x01) + text[at + 1 :]
+
+
+def _edit_mcap_row(path: Path, line: int, edit: Edit) -> tuple[str, str]:
+    index = path / "index.jsonl"
+    lines = index.read_text().splitlines(keepends=True)
+    old = lines[line]
+    lines[line] = edit(old)
+    index.write_text("".join(lines))
+    return old, lines[line]
+
+
+def _edit_h5_row(path: Path, row: int, edit: Edit) -> tuple[str, str]:
+    with h5py.File(path, "a") as f:
+        old = f["index/info"].asstr()[row]
+        new = edit(old)
+        f["index/info"][row] = new
+    return old, new
+
+
+def _edit(path: Path, backend: str, row: int, edit: Edit) -> tuple[str, str]:
+    return (_edit_mcap_row if backend == "mcap" else _edit_h5_row)(path, row, edit)
+
+
+def _data(tmp_path: Path, backend: str) -> Path:
+    return _dataset(tmp_path / ("d.h5" if backend == "hdf5" else "d"), backend)
+
+
+@pytest.mark.parametrize("key", ["proxy_return", "true_return"])
+def test_a_flipped_return_digit_is_caught_and_repaired(
+    tmp_path: Path, backend: str, key: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _data(tmp_path, backend)
+    with open_dataset(path) as ds:
+        before = {i.episode_id: getattr(i, key) for i in ds.episodes}
+    _edit(path, backend, 1, lambda text: _flip_digit(text, key))
+    with open_dataset(path) as ds:
+        flipped = getattr(ds.episodes[1], key)
+    assert flipped != before["ep-1"]
+    report = verify_dataset(path)
+    [problem] = report.problems
+    assert (problem.kind, problem.episode_id) == ("mismatch", "ep-1")
+    assert f"{key} {flipped!r} in the index, {before['ep-1']!r} in the episode" in problem.message
+    assert main(["verify", str(path)]) == 1
+    assert f"{key} {flipped!r} in the index" in capsys.readouterr().out
+    repaired = repair_dataset(path)
+    assert repaired.changed and "ep-1" in " ".join(repaired.actions)
+    assert verify_dataset(path).ok
+    with open_dataset(path) as ds:
+        assert {i.episode_id: getattr(i, key) for i in ds.episodes} == before
+
+
+def test_a_row_of_the_wrong_length_is_repaired(tmp_path: Path, backend: str) -> None:
+    path = _data(tmp_path, backend)
+    _edit(path, backend, 1, lambda text: text.replace('"length":9', '"length":8'))
+    report = verify_dataset(path)
+    assert not report.ok
+    assert {p.episode_id for p in report.problems} == {"ep-1"}
+    assert any("length" in p.message or "steps" in p.message for p in report.problems)
+    repaired = repair_dataset(path)
+    assert repaired.changed
+    assert verify_dataset(path).ok
+    with open_dataset(path) as ds:
+        assert {i.episode_id: i.length for i in ds.episodes} == {"ep-0": 8, "ep-1": 9, "ep-2": 10}
+        assert ds.load_episode("ep-1").length == 9
+
+
+def test_metadata_that_differs_is_named(mcap: Path) -> None:
+    _edit_mcap_row(mcap, 0, lambda text: text.replace('"scripted:test"', '"scripted:tess"'))
+    [problem] = verify_dataset(mcap).problems
+    assert problem.kind == "mismatch" and problem.episode_id == "ep-0"
+    assert "metadata operator 'scripted:tess' in the index, 'scripted:test'" in problem.message
+    assert "length" not in problem.message
+    repair_dataset(mcap)
+    assert verify_dataset(mcap).ok
+
+
+def test_a_flipped_checksum_in_an_mcap_row_is_the_row_not_the_data(mcap: Path) -> None:
+    def flip(text: str) -> str:
+        at = text.index('"checksum":"') + len('"checksum":"')
+        return text[:at] + ("0" if text[at] != "0" else "1") + text[at + 1 :]
+
+    _edit_mcap_row(mcap, 2, flip)
+    [problem] = verify_dataset(mcap).problems
+    assert (problem.kind, problem.episode_id) == ("mismatch", "ep-2")
+    assert "checksum" in problem.message
+    repair_dataset(mcap)
+    assert verify_dataset(mcap).ok
+
+
+def test_a_wrong_hdf5_location_is_caught_and_repaired(h5: Path) -> None:
+    _edit_h5_row(h5, 1, lambda text: text.replace('"index row 1"', '"index row 7"'))
+    [problem] = verify_dataset(h5).problems
+    assert problem.kind == "mismatch" and problem.episode_id == "ep-1"
+    assert "location 'index row 7' in the index, 'index row 1'" in problem.message
+    repair_dataset(h5)
+    assert verify_dataset(h5).ok
+
+
+def test_check_rows_reads_only_rewards_and_names_the_row(h5: Path) -> None:
+    _edit_h5_row(h5, 1, lambda text: _flip_digit(text, "proxy_return"))
+    with open_dataset(h5) as ds:
+        [problem] = check_rows(ds)
+        assert problem.episode_id == "ep-1" and "proxy_return" in problem.message
+        assert check_rows(ds, [ds.episodes[0], ds.episodes[2]]) == []
+
+
+def test_a_non_utf8_byte_in_the_index_is_one_line_everywhere(
+    mcap: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    index = mcap / "index.jsonl"
+    lines = index.read_bytes().splitlines(keepends=True)
+    lines[1] = lines[1][:20] + b"\xff" + lines[1][21:]
+    index.write_bytes(b"".join(lines))
+    with pytest.raises(IntegrityError, match="line 2 of") as exc:
+        open_dataset(mcap)
+    assert "demokit verify --repair" in str(exc.value) and "\n" not in str(exc.value)
+    with pytest.raises(IntegrityError, match="verify --repair"):
+        open_writer(mcap, TASK)  # record appends through this: it refuses in one line
+    capsys.readouterr()
+    for args in (["stats", str(mcap)], ["stats", str(mcap), "--q", "0.5"]):
+        assert main(args) == 1
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+        assert "line 2" in err and "0xff" in err
+    report = verify_dataset(mcap)
+    [problem] = report.problems
+    assert problem.location == "index.jsonl:2" and "UTF-8" in problem.message
+    repaired = repair_dataset(mcap)
+    assert any("1 damaged lines (line 2)" in a for a in repaired.actions)
+    assert verify_dataset(mcap).ok
+    with open_dataset(mcap) as ds:
+        assert sorted(ds.episode_ids) == ["ep-0", "ep-1", "ep-2"]
+
+
+def test_an_index_line_that_is_not_json_is_reported(mcap: Path) -> None:
+    _edit_mcap_row(mcap, 1, lambda text: "not json at all\n")
+    [problem] = verify_dataset(mcap).problems
+    assert problem.location == "index.jsonl:2" and "not" in problem.message
+    repair_dataset(mcap)
+    assert verify_dataset(mcap).ok
+
+
+def test_a_torn_last_row_is_cut_before_the_next_row_is_appended(mcap: Path) -> None:
+    index = mcap / "index.jsonl"
+    lines = index.read_text().splitlines(keepends=True)
+    index.write_text(lines[0] + lines[1] + lines[2][:30])  # ep-2's row cut off by a crash
+    with open_dataset(mcap) as ds:
+        assert len(ds) == 3  # (ep-2 from its file's end marker)
+    with open_writer(mcap, TASK) as w:
+        w.add_episode(make_episode("ep-3", length=5, seed=3))
+    with open_dataset(mcap) as ds:
+        assert sorted(ds.episode_ids) == ["ep-0", "ep-1", "ep-2", "ep-3"]
+    assert verify_dataset(mcap).ok
+
+
+def test_a_manifest_of_another_task_than_its_episodes_fails_verify(mcap: Path) -> None:
+    manifest = json.loads((mcap / "manifest.json").read_text())
+    manifest["task_id"] = "demokit/HopperRR-v0"
+    (mcap / "manifest.json").write_text(json.dumps(manifest))
+    report = verify_dataset(mcap, rewards=False)
+    assert not report.ok
+    assert {p.episode_id for p in report.problems if "another task" in p.message} == {
+        "ep-0",
+        "ep-1",
+        "ep-2",
+    }
+
+
+def test_an_empty_episode_file_is_a_harmless_leftover(mcap: Path) -> None:
+    (mcap / "episodes" / "ep-9.mcap").write_bytes(b"")
+    report = verify_dataset(mcap)
+    assert report.ok
+    assert any("ep-9.mcap is an empty file" in n and "harmless" in n for n in report.notes)
+    repair_dataset(mcap)
+    assert not (mcap / "episodes" / "ep-9.mcap").exists()
+    assert not any("empty" in n for n in verify_dataset(mcap).notes)
+
+
+def test_fit_refuses_a_row_whose_return_disagrees(
+    tmp_path: Path, backend: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("torch")
+    from demokit.training.fit import FitConfig, resolve
+
+    path = _data(tmp_path, backend)
+    _edit(path, backend, 0, lambda text: _flip_digit(text, "proxy_return"))
+    config = FitConfig(dataset=path, out=tmp_path / "out", qs=(0.5,), progress=False)
+    with open_dataset(path) as ds, pytest.raises(IntegrityError, match="ep-0") as exc:
+        resolve(config, ds)
+    assert "proxy_return" in str(exc.value) and "verify --repair" in str(exc.value)
+    unchecked = FitConfig(
+        dataset=path, out=tmp_path / "out", qs=(0.5,), progress=False, verify=False
+    )
+    with open_dataset(path) as ds:
+        resolve(unchecked, ds)
+    err = capsys.readouterr().err
+    assert "not checked" in err and len(err.strip().splitlines()) == 1
