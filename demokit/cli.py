@@ -1273,7 +1273,12 @@ def main(argv: list[str] | None = None) -> int:
         _silence_stdout()
         return 1
     except OSError as exc:  # the system refused something demokit did not check first
-        _print_error(f"{exc.strerror or exc}: {exc.filename!r}" if exc.filename else str(exc))
+        import errno
+
+        where = f": {exc.filename!r}" if exc.filename else ""
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        hint = "; free space on that disk, then run demokit verify --repair on the dataset"
+        _print_error(f"{exc.strerror or exc}{where}{hint if full else ''}")
         return 1
     return rc if isinstance(rc, int) else 0
 

@@ -90,17 +90,25 @@ def atomic_write_json(path: Path, data: Any) -> None:
     write_json_atomic(path, data, indent=2)
 
 
-def write_all(fd: int, parts: Sequence[bytes]) -> None:
+def write_all(fd: int, parts: Sequence[bytes], path: Path | None = None) -> None:
     """Write ``parts`` to ``fd`` in order, in one ``write`` unless the system writes less.
 
     Joining costs less than handing the parts to ``writev``: a part is a record
     or a compressed chunk (a batch of frames compresses to a fraction of a MB).
+    An :class:`OSError` (a full disk) names ``path`` and says it was a write.
     """
     view = memoryview(parts[0] if len(parts) == 1 else b"".join(parts))
     while view:
-        done = os.write(fd, view)
+        try:
+            done = os.write(fd, view)
+        except OSError as exc:
+            if path is None or exc.filename is not None:
+                raise
+            raise OSError(
+                exc.errno, f"{exc.strerror} (writing {len(view)} bytes)", str(path)
+            ) from exc
         if done == 0:
-            raise OSError(errno.EIO, f"write to descriptor {fd} made no progress")
+            raise OSError(errno.EIO, f"write to descriptor {fd} made no progress", path)
         view = view[done:]
 
 

@@ -408,7 +408,7 @@ class McapEpisodeSink(EpisodeSink):
 
     def _flush(self) -> None:
         """Write what the MCAP writer laid out since the last flush."""
-        write_all(self._fd, self._writer.take())
+        write_all(self._fd, self._writer.take(), self.path)
 
     def start(self, metadata: EpisodeMetadata, obs_spec: ArraySpec, obs0: np.ndarray) -> None:
         record = {

@@ -284,7 +284,7 @@ class McapDatasetWriter(StoreWriter):
         if self._index_fd < 0:
             flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC
             self._index_fd = os.open(self._index_path, flags, 0o666)
-        write_all(self._index_fd, [(info_to_json(info) + "\n").encode()])
+        write_all(self._index_fd, [(info_to_json(info) + "\n").encode()], self._index_path)
         self._syncer.add_file(self._index_fd, self._index_path)
         self._index[info.episode_id] = info
 

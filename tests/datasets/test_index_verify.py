@@ -245,3 +245,36 @@ def test_fit_refuses_a_row_whose_return_disagrees(
         resolve(unchecked, ds)
     err = capsys.readouterr().err
     assert "not checked" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_full_disk_names_the_file_and_the_write(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import errno
+    import os
+
+    from demokit import cli
+    from demokit.datasets import _files
+
+    target = tmp_path / "index.jsonl"
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT)
+
+    def full(fd: int, data: object) -> int:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(_files.os, "write", full)
+    try:
+        with pytest.raises(OSError) as exc:
+            _files.write_all(fd, [b"row\n"], target)
+    finally:
+        monkeypatch.undo()
+        os.close(fd)
+    assert exc.value.filename == str(target) and "writing 4 bytes" in str(exc.value.strerror)
+
+    def invoke(args: list[str]) -> int:
+        raise exc.value
+
+    monkeypatch.setattr(cli, "_invoke", invoke)
+    assert cli.main(["record"]) == 1
+    [line] = capsys.readouterr().err.strip().splitlines()
+    assert str(target) in line and "writing" in line and "free space" in line
