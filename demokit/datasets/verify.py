@@ -154,6 +154,11 @@ def _storage(path: Path, progress: Progress | None) -> tuple[DatasetReader, Veri
         reader = open_dataset(path)
         try:
             report = reader.verify(progress)
+        except FileNotFoundError:  # a journal segment merged and removed as it was read
+            reader.close()
+            if attempt == 3 or not _writer_live(reader):
+                raise
+            continue
         except BaseException:
             reader.close()
             raise
@@ -163,6 +168,15 @@ def _storage(path: Path, progress: Progress | None) -> tuple[DatasetReader, Veri
         reader.close()
     problems = [q for q in report.problems if not (live and _vanished(reader, q))]
     notes = list(report.notes)
+    for q in [q for q in problems if _empty_segment(reader, q)]:
+        problems.remove(q)
+        notes.append(
+            f"journal segment {q.location} is empty (created for an episode whose first "
+            "steps were not written yet"
+            + (": the open writer's)" if live else ", by a recording that was interrupted)")
+            + "; harmless, no episode is lost"
+            + ("" if live else "; demokit verify --repair clears it")
+        )
     if live:
         notes.append(
             "a writer has the dataset open: the episode it is writing is not checked; "
@@ -178,6 +192,25 @@ def _writer_live(reader: DatasetReader) -> bool:
     if reader.backend == _hdf5file.BACKEND:
         return writer_active(_hdf5file.lock_path(reader.path))
     return writer_active(reader.path / mcap_backend.LOCK)
+
+
+def _empty_segment(reader: DatasetReader, problem: Problem) -> bool:
+    """An hdf5 journal segment that holds nothing yet: not even its whole magic (a segment
+    is created before its first episode's steps are written)."""
+    from demokit.datasets import _hdf5file
+    from demokit.datasets._journal import MAGIC
+
+    loc = problem.location or ""
+    if reader.backend != _hdf5file.BACKEND or problem.episode_id is not None:
+        return False
+    if not loc.endswith(".jrnl") or "/" in loc:
+        return False
+    try:
+        with open(_hdf5file.journal_dir(reader.path) / loc, "rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError:
+        return False
+    return len(head) < len(MAGIC) and MAGIC.startswith(head)
 
 
 def _vanished(reader: DatasetReader, problem: Problem) -> bool:

@@ -278,3 +278,19 @@ def test_a_full_disk_names_the_file_and_the_write(
     assert cli.main(["record"]) == 1
     [line] = capsys.readouterr().err.strip().splitlines()
     assert str(target) in line and "writing" in line and "free space" in line
+
+
+def test_an_empty_journal_segment_is_not_damage(h5: Path) -> None:
+    with open_writer(h5, TASK, backend="hdf5") as w:
+        episode = make_episode("ep-3", length=6, seed=3)
+        open_episode = w.begin_episode(episode.metadata, episode.observations[0])
+        report = verify_dataset(h5)  # the writer's new segment holds nothing yet
+        assert report.ok, report.problems
+        assert any("is empty" in n and "open writer" in n for n in report.notes)
+        open_episode.discard()
+    segment = h5.with_name(h5.name + ".journal") / "000009.jrnl"
+    segment.parent.mkdir(exist_ok=True)
+    segment.write_bytes(b"")  # what a kill leaves of a segment just created
+    report = verify_dataset(h5)
+    assert report.ok, report.problems
+    assert any("000009.jrnl is empty" in n and "interrupted" in n for n in report.notes)
