@@ -184,7 +184,7 @@ class Hdf5DatasetWriter(StoreWriter):
         for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
             leftover.unlink()
         undone = Recovery(undo_path(path).name, None, "rolled back",
-                          "a merge cut off by a crash was undone; its episodes are merged "
+                          "a merge that did not finish was undone; its episodes are merged "
                           "again from the journal")  # fmt: skip
         self.recovered: list[Recovery] = [undone] if rolled_back else []
         if rolled_back:
@@ -435,8 +435,9 @@ class Hdf5DatasetReader(DatasetReader):
             name = undo_path(path).name
             self.problems.append(
                 Problem("interrupted",
-                        f"a merge into {path.name} was cut off by a crash ({name}); the file is "
-                        "read as it was before it, with the journal; run demokit verify "
+                        f"a merge into {path.name} did not finish ({name}: a kill, a crash or "
+                        "a failed write such as a full disk); the file is read as it was "
+                        "before it, with the journal; run demokit verify "
                         "--repair (or open a writer) to roll it back for good", None, name)
             )  # fmt: skip
         self._journal: dict[str, JournalScan] = {}
