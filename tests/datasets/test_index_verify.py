@@ -294,3 +294,15 @@ def test_an_empty_journal_segment_is_not_damage(h5: Path) -> None:
     report = verify_dataset(h5)
     assert report.ok, report.problems
     assert any("000009.jrnl is empty" in n and "interrupted" in n for n in report.notes)
+
+
+def test_stats_q_refuses_a_row_whose_return_disagrees(
+    mcap: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _edit_mcap_row(mcap, 1, lambda text: _flip_digit(text, "proxy_return"))
+    assert main(["stats", str(mcap)]) == 0  # (no ranking: the index as stored)
+    capsys.readouterr()
+    assert main(["stats", str(mcap), "--q", "0.5"]) == 1
+    [line] = capsys.readouterr().err.strip().splitlines()
+    assert "ep-1" in line and "proxy_return -8.0 in the index, -9.0" in line
+    assert "verify --repair" in line
