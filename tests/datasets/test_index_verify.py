@@ -306,3 +306,14 @@ def test_stats_q_refuses_a_row_whose_return_disagrees(
     [line] = capsys.readouterr().err.strip().splitlines()
     assert "ep-1" in line and "proxy_return -8.0 in the index, -9.0" in line
     assert "verify --repair" in line
+
+
+def test_browse_refuses_a_row_whose_return_disagrees(h5: Path, tmp_path: Path) -> None:
+    pytest.importorskip("PIL")
+    from demokit.viewer.browse import BrowseConfig, browse
+
+    _edit_h5_row(h5, 1, lambda text: _flip_digit(text, "proxy_return"))
+    out = tmp_path / "site"
+    with pytest.raises(IntegrityError, match="ep-1.*proxy_return"):
+        browse(BrowseConfig(h5, out, qs=(1.0, 0.5), previews=0))
+    assert not out.exists()
