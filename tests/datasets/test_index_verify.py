@@ -314,6 +314,6 @@ def test_browse_refuses_a_row_whose_return_disagrees(h5: Path, tmp_path: Path) -
 
     _edit_h5_row(h5, 1, lambda text: _flip_digit(text, "proxy_return"))
     out = tmp_path / "site"
-    with pytest.raises(IntegrityError, match="ep-1.*proxy_return"):
+    with pytest.raises(IntegrityError, match=r"ep-1.*proxy_return"):
         browse(BrowseConfig(h5, out, qs=(1.0, 0.5), previews=0))
     assert not out.exists()
