@@ -260,10 +260,13 @@ def _episode_group(
         g.create_virtual_dataset(array_path(name)[len("data/") :], view)
 
 
-def rebuild_without(path: Path, remove: set[str]) -> None:
+def rebuild_without(
+    path: Path, remove: set[str], rows: Mapping[int, EpisodeInfo] | None = None
+) -> None:
     """Rewrite the main file without the episodes ``remove``: a new file, then ``os.replace``.
 
     The kept episodes are copied in order; compressed frames are copied as they are.
+    ``rows`` gives new index rows by row number (repair: rows rebuilt from their episodes).
     """
     tmp = path.with_name(f".{path.name}.rebuild-{os.getpid()}.tmp")
     try:
@@ -271,7 +274,8 @@ def rebuild_without(path: Path, remove: set[str]) -> None:
             task_id = check_root(old, path)
             layout = read_layout(old, path)
             index = read_index(old, path, layout)
-            ids, offsets, infos = index.episode_ids, index.offsets, index.infos
+            ids, offsets = index.episode_ids, index.offsets
+            infos = [(rows or {}).get(k, info) for k, info in enumerate(index.infos)]
             create_empty(tmp, task_id, file_version(old))
             sources = [
                 Source(infos[i], layout, _episode_rows(old, layout, offsets, i), None)
