@@ -225,7 +225,8 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
             flags, unreadable = load_readable(reader, names)  # one pass over the steps
             ends = episode_ends(flags)
             fingerprint = reader.fingerprint()
-            readable = set() if flags is None else set(flags.episode_ids)  # the returns ranked below are the episodes' (damaged: left out)
+            # the returns ranked below are checked against the episodes (damaged: left out)
+            readable = set() if flags is None else set(flags.episode_ids)
             require_rows(reader, [i for i in infos if i.episode_id in readable])
             selections = [quantilize(infos, q) for q in config.qs]
             members = [set(s.episode_ids) for s in selections]
