@@ -277,6 +277,10 @@ class Case:
     malform: Malform
     commands: tuple[str, ...]
     pinball: bool = False
+    #: A damaged journal segment holds no finished episode: readers read the dataset
+    #: without it (status 0, nothing changed), verify reports it (status 1), and the
+    #: next writer sets it aside as ``*.broken`` (its bytes kept) and goes on.
+    leftover: bool = False
 
 
 def _field_cases() -> list[tuple[str, str, str, Any, str | None]]:
@@ -363,10 +367,14 @@ def _cases() -> list[Any]:
         Case("hdf5-layout-obs-7", "hdf5", _h5_attr("layout", '{"observations": 7}'), STRUCTURE),
         Case("hdf5-layout-missing", "hdf5", _h5_attr("layout", None), STRUCTURE),
         Case("hdf5-attr-task_id-7", "hdf5", _h5_attr("task_id", 7), STRUCTURE),
-        Case("hdf5-journal-start-object", "hdf5", _journal_start(b"{}"), STRUCTURE),
-        Case("hdf5-journal-start-list", "hdf5", _journal_start(b"[]"), STRUCTURE),
+        Case("hdf5-journal-start-object", "hdf5", _journal_start(b"{}"), STRUCTURE, leftover=True),
+        Case("hdf5-journal-start-list", "hdf5", _journal_start(b"[]"), STRUCTURE, leftover=True),
         Case(
-            "hdf5-journal-start-metadata-7", "hdf5", _journal_start(b'{"metadata": 7}'), STRUCTURE
+            "hdf5-journal-start-metadata-7",
+            "hdf5",
+            _journal_start(b'{"metadata": 7}'),
+            STRUCTURE,
+            leftover=True,
         ),
     ]
     for name in ("episode_id", "step_offset", "info"):
@@ -437,6 +445,14 @@ def test_a_malformed_dataset_gives_one_line_and_changes_nothing(
         assert code in (0, 1), seen
         if code == 1 and lines:
             assert lines[-1].startswith("error: "), seen
+        return
+    if case.leftover and command != "verify" and code == 0:
+        after = _tree(work)
+        if command == "record":  # it appended, and set the segment aside with its bytes
+            segments = {v for k, v in before.items() if k.endswith(".jrnl")}
+            assert segments <= set(after.values()), seen
+        else:
+            assert after == before, seen
         return
     assert code == 1, seen
     if command == "verify" and not lines:

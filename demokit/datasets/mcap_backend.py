@@ -490,9 +490,10 @@ class McapDatasetReader(DatasetReader):
         if scan is None:
             if not live:  # (while a writer is live: the episode it is starting)
                 self.notes.append(
-                    f"{EPISODES}/{f.name} is an empty file left by a recording that was "
-                    "interrupted before its first steps were written: harmless, no episode "
-                    "is lost; demokit verify --repair removes it"
+                    f"{EPISODES}/{f.name} is an empty file: it holds no episode (a "
+                    "recording by an earlier version, interrupted before its first bytes, "
+                    "or not demokit's), so nothing is lost; demokit keeps what it cannot "
+                    "prove it wrote: delete it yourself"
                 )
             return
         try:

@@ -220,10 +220,11 @@ def test_an_empty_episode_file_is_a_harmless_leftover(mcap: Path) -> None:
     (mcap / "episodes" / "ep-9.mcap").write_bytes(b"")
     report = verify_dataset(mcap)
     assert report.ok
-    assert any("ep-9.mcap is an empty file" in n and "harmless" in n for n in report.notes)
-    repair_dataset(mcap)
-    assert not (mcap / "episodes" / "ep-9.mcap").exists()
-    assert not any("empty" in n for n in verify_dataset(mcap).notes)
+    assert any("ep-9.mcap is an empty file" in n and "nothing is lost" in n for n in report.notes)
+    repair_dataset(mcap)  # nothing proves the file is demokit's: it is kept, and still no alarm
+    assert (mcap / "episodes" / "ep-9.mcap").read_bytes() == b""
+    again = verify_dataset(mcap)
+    assert again.ok and any("delete it yourself" in n for n in again.notes)
 
 
 def test_fit_refuses_a_row_whose_return_disagrees(
@@ -284,16 +285,18 @@ def test_an_empty_journal_segment_is_not_damage(h5: Path) -> None:
     with open_writer(h5, TASK, backend="hdf5") as w:
         episode = make_episode("ep-3", length=6, seed=3)
         open_episode = w.begin_episode(episode.metadata, episode.observations[0])
-        report = verify_dataset(h5)  # the writer's new segment holds nothing yet
+        report = verify_dataset(h5)  # the writer's new segment holds no step yet
         assert report.ok, report.problems
-        assert any("is empty" in n and "open writer" in n for n in report.notes)
+        assert any("a writer has the dataset open" in n for n in report.notes)
         open_episode.discard()
     segment = h5.with_name(h5.name + ".journal") / "000009.jrnl"
     segment.parent.mkdir(exist_ok=True)
     segment.write_bytes(b"")  # what a kill leaves of a segment just created
     report = verify_dataset(h5)
-    assert report.ok, report.problems
-    assert any("000009.jrnl is empty" in n and "interrupted" in n for n in report.notes)
+    assert report.ok, report.problems  # no alarm: the segment holds no episode
+    with open_writer(h5, TASK, backend="hdf5"):
+        pass  # the next writer clears it
+    assert not segment.exists()
 
 
 def test_stats_q_refuses_a_row_whose_return_disagrees(

@@ -119,7 +119,7 @@ def test_eval_writes_one_video_per_episode(
     argv = ["eval", str(policy), "--episodes", "2", "--max-steps", "15", "--video", str(videos)]
     assert main(argv) == 0
     files = sorted(p.name for p in videos.iterdir())
-    assert files == [f"{policy.stem}-seed0.mp4", f"{policy.stem}-seed1.mp4"]
+    assert files == [f"{policy.stem}-seed100000.mp4", f"{policy.stem}-seed100001.mp4"]
     for f in files:
         frames = _mp4_frames(videos / f)
         assert len(frames) == 16 and frames[0].shape == (428, 600, 3)
