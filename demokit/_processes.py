@@ -26,7 +26,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 _PR_SET_PDEATHSIG = 1
@@ -91,9 +91,32 @@ def watch_command() -> None:
         return
     if not parent.is_alive():  # gone before the worker started
         os._exit(ORPHAN_EXIT)
-    threading.Thread(
-        target=_stop_when_gone, args=(parent.sentinel,), name="demokit-command-watch", daemon=True
-    ).start()
+    start_signal_free_thread(_stop_when_gone, (parent.sentinel,), "demokit-command-watch")
+
+
+def start_signal_free_thread(
+    target: Callable[..., Any], args: tuple[Any, ...], name: str
+) -> threading.Thread:
+    """Start a daemon thread that blocks every signal.
+
+    The kernel hands a signal sent to the process to any thread that does not
+    block it. Python runs its handlers in the main thread only, and only once
+    that thread runs Python code again: a signal taken by a helper thread while
+    the main thread waits in C (a pool worker waiting for a task on a semaphore)
+    is noted and never acted on, so a ``SIGTERM`` from ``Pool.terminate`` or a
+    Ctrl-C would hang. A thread started here blocks them all (it inherits the
+    mask set around its start), so every signal reaches the main thread.
+    """
+    thread = threading.Thread(target=target, args=args, name=name, daemon=True)
+    if not hasattr(signal, "pthread_sigmask"):
+        thread.start()
+        return thread
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, signal.valid_signals())
+    try:
+        thread.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    return thread
 
 
 def _stop_when_gone(sentinel: int) -> None:
@@ -105,4 +128,10 @@ def _stop_when_gone(sentinel: int) -> None:
     os._exit(ORPHAN_EXIT)
 
 
-__all__ = ["available_cpus", "die_with_parent", "watch_command", "worker_context"]
+__all__ = [
+    "available_cpus",
+    "die_with_parent",
+    "start_signal_free_thread",
+    "watch_command",
+    "worker_context",
+]

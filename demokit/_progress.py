@@ -21,6 +21,8 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from demokit._processes import start_signal_free_thread
+
 _T = TypeVar("_T")
 
 #: When stderr is not a terminal (nohup, a Slurm log, a pipe), a bar's progress line is
@@ -84,8 +86,7 @@ class LineProgress(Progress):
     def start(self) -> None:
         """No live display: lines only, from the updates and from a heartbeat thread."""
         if self._ticker is None:
-            self._ticker = threading.Thread(target=self._tick, name="progress-lines", daemon=True)
-            self._ticker.start()
+            self._ticker = start_signal_free_thread(self._tick, (), "progress-lines")
 
     def _tick(self) -> None:
         while not self._stopping.wait(min(self.every, 1.0)):

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from mcap.opcode import Opcode
 
+from demokit._safe import parse_json, parse_json_object
 from demokit.datasets._files import write_all
 from demokit.datasets._protobuf import (
     RAW_IMAGE_SCHEMA_NAME,
@@ -640,13 +641,22 @@ def written_by_demokit(file: Path, name: str) -> bool:
     if file.is_symlink() or not file.is_file():
         return False
     try:
-        scan = scan_file(file, want_frames=False)
-        if scan.start is None:
-            return False
-        episode_id = json.loads(scan.start["metadata"]).get("episode_id")
-        return isinstance(episode_id, str) and episode_id + ".mcap" == name
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        episode_id = start_episode_id(scan_file(file, want_frames=False))
+        return episode_id is not None and episode_id + ".mcap" == name
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, DatasetError):
         return False
+
+
+def start_episode_id(scan: Scan) -> str | None:
+    """The episode id a scanned file's start marker names (``None``: none, or unreadable)."""
+    if scan.start is None:
+        return None
+    try:
+        metadata = parse_json_object(scan.start["metadata"], f"the start marker of {scan.path}")
+    except (KeyError, DatasetError):
+        return None
+    episode_id = metadata.get("episode_id")
+    return episode_id if isinstance(episode_id, str) else None
 
 
 # --------------------------------------------------------------------------------------
@@ -680,7 +690,8 @@ class Scan:
         src = self.end if self.end is not None else self.start
         if src is None:
             raise IntegrityError(f"Expected an episode start marker in {self.path.name}, got none")
-        return EpisodeMetadata.from_dict(json.loads(src["metadata"]))
+        where = f"the {'end' if src is self.end else 'start'} marker of {self.path.name}"
+        return EpisodeMetadata.from_dict(parse_json_object(src["metadata"], where))
 
 
 def scan_file(path: Path, *, want_frames: bool = True) -> Scan:
@@ -744,16 +755,22 @@ def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
         elif op == _OP_METADATA:
             name, record = _parse_metadata(mm, body)
             if name == START_MARKER:
-                spec = ArraySpec.from_json(json.loads(record["observation_spec"]))
+                spec = ArraySpec.from_json(
+                    parse_json(record["observation_spec"], f"the start marker of {scan.path.name}")
+                )
                 if not spec.is_frame:  # the reset observation travels in the marker
                     raw = base64.b64decode(record["reset_observation"], validate=True)
                     if len(raw) != spec.row_bytes:
                         raise ValueError(f"reset observation of {len(raw)} bytes")
-                EpisodeMetadata.from_dict(json.loads(record["metadata"]))
+                EpisodeMetadata.from_dict(
+                    parse_json_object(record["metadata"], f"the start marker of {scan.path.name}")
+                )
                 scan.obs_spec = spec
                 scan.start = record
             elif name == END_MARKER:
-                EpisodeMetadata.from_dict(json.loads(record["metadata"]))
+                EpisodeMetadata.from_dict(
+                    parse_json_object(record["metadata"], f"the end marker of {scan.path.name}")
+                )
                 int(record["length"]), float(record["proxy_return"]), float(record["true_return"])
                 scan.end = record
         elif op == _OP_DATA_END:

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from demokit._atomic import fsync_dir
+from demokit._processes import start_signal_free_thread
 
 #: With this many files to sync at once, one ``syncfs`` of their file system (Linux)
 #: replaces an ``fsync`` each: it writes the same data in one go.
@@ -129,8 +130,7 @@ class Syncer:
         file cost the recording loop a hand-over of the interpreter lock each time.
         """
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="demokit-sync", daemon=True)
-            self._thread.start()
+            self._thread = start_signal_free_thread(self._run, (), "demokit-sync")
         elif idle:
             self._cv.notify_all()
 

@@ -52,7 +52,7 @@ from typing import Any, BinaryIO, TypeVar
 import numpy as np
 
 from demokit._atomic import fsync_dir
-from demokit._safe import inside
+from demokit._safe import inside, parse_json
 from demokit.datasets._files import WriterLock, writer_active
 from demokit.datasets._hdf5file import (
     BACKEND,
@@ -775,8 +775,8 @@ class Hdf5DatasetReader(DatasetReader):
             if got is None or int(got) != value:
                 out.append(problem(f"attribute {name} is {got}, the index gives {value}"))
         try:
-            stored = json.loads(str(group.attrs.get("info", "")))
-        except ValueError:
+            stored = parse_json(str(group.attrs.get("info", "")), f"{group.name} of {self.path}")
+        except DatasetError:
             stored = None
         if stored != json.loads(json.dumps(info_to_dict(info))):
             out.append(problem("attribute info differs from the index row"))

@@ -15,7 +15,6 @@ salvaged up to its last flush and marked ``salvaged``.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import re
@@ -47,6 +46,7 @@ from demokit.datasets._mcapfile import (
     read_layout,
     read_rows,
     scan_file,
+    start_episode_id,
     write_episode_file,
     written_by_demokit,
 )
@@ -352,9 +352,7 @@ class McapDatasetWriter(StoreWriter):
             except (IntegrityError, DatasetError) as exc:
                 broken = f.with_name(f.name + ".broken")
                 f.replace(broken)
-                eid = None
-                if scan.start is not None:
-                    eid = json.loads(scan.start["metadata"]).get("episode_id")
+                eid = start_episode_id(scan)
                 out.append(Recovery(f.name, eid, "dropped", f"{exc}; moved to {broken.name}"))
         for r in out:
             log.warning("recovered %s (%s): %s", r.location, r.outcome, r.message)
@@ -514,9 +512,7 @@ class McapDatasetReader(DatasetReader):
             if info.episode_id not in infos:
                 infos[info.episode_id] = info
         except (IntegrityError, DatasetError) as exc:
-            eid = None
-            if scan.start is not None:
-                eid = json.loads(scan.start["metadata"]).get("episode_id")
+            eid = start_episode_id(scan)
             self.problems.append(Problem("unreadable", str(exc), eid, f.name))
 
     @property

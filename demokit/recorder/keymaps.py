@@ -37,7 +37,6 @@ Bindings can be changed with a TOML or JSON file (see :func:`load_keymap`)::
 
 from __future__ import annotations
 
-import json
 import tomllib
 import warnings
 from collections.abc import Iterable, Mapping, Set
@@ -47,7 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from demokit.errors import ConfigError
+from demokit._safe import parse_json
+from demokit.errors import ConfigError, DatasetError
 
 #: The session controls, in legend order, with what they do.
 CONTROLS: dict[str, str] = {
@@ -364,16 +364,16 @@ def load_keymap(task_id: str, path: str | Path) -> KeyMap:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"Keymap file not found: {str(p)!r}; pass an existing .toml or .json")
-    text = p.read_text(encoding="utf-8")
+    raw = p.read_bytes()
     try:
         if p.suffix.lower() == ".json":
-            data = json.loads(text)
+            data = parse_json(raw, f"keymap file {p.name!r}")
         elif p.suffix.lower() == ".toml":
-            data = tomllib.loads(text)
+            data = tomllib.loads(raw.decode("utf-8"))
         else:
             raise ConfigError(f"Expected a .toml or .json keymap file, got {p.name!r}")
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"Cannot parse keymap file {p.name!r}: {exc}") from exc
+    except (DatasetError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as exc:
+        raise ConfigError(f"Cannot parse keymap file {p.name!r}: {exc}") from None
     if not isinstance(data, Mapping):
         raise ConfigError(f"Expected a table of bindings in {p.name!r}, got {type(data).__name__}")
     return keymap_from_mapping(task_id, data, source=p.name)

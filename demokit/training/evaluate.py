@@ -23,7 +23,6 @@ between the upper-right bumpers (the trap), and tasks with ``ball_x`` and
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -36,7 +35,8 @@ import numpy as np
 from demokit._atomic import to_jsonable, write_json_atomic
 from demokit._paths import check_output
 from demokit._progress import Bar
-from demokit.errors import ConfigError
+from demokit._safe import parse_json_object
+from demokit.errors import ConfigError, DatasetError
 from demokit.training.device import check_device, resolve_device
 
 #: The per-episode quantities, in report order.
@@ -229,7 +229,13 @@ def load_eval(policy_path: str | os.PathLike[str]) -> EvalResult:
             f"Expected an evaluation file {str(p)!r}, which does not exist; "
             f"run: demokit eval {policy_path}"
         )
-    return EvalResult.from_dict(json.loads(p.read_text()))
+    try:
+        return EvalResult.from_dict(parse_json_object(p.read_bytes(), str(p)))
+    except (OSError, DatasetError, KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(
+            f"Expected an evaluation file in {str(p)!r}, got an unreadable one ({exc}); "
+            f"run again: demokit eval {policy_path}"
+        ) from None
 
 
 def evaluate(

@@ -59,6 +59,7 @@ import numpy as np
 
 from demokit._atomic import fsync_dir, write_json_atomic
 from demokit._processes import available_cpus, die_with_parent, worker_context
+from demokit._safe import parse_json_object
 from demokit.errors import DatasetError, IntegrityError
 from demokit.training.preprocess import (
     DECISION_BLOCK,
@@ -273,7 +274,7 @@ class FrameCache:
         """
         npy, manifest = self._paths(want.key)
         try:
-            meta = json.loads(manifest.read_text())
+            meta = parse_json_object(manifest.read_bytes(), str(manifest))
             with open(npy, "rb") as fh:
                 version = np.lib.format.read_magic(fh)
                 if version != (1, 0):
@@ -298,8 +299,8 @@ class FrameCache:
                     if _crc_file(fh) != meta.get("crc32"):
                         return None
                     _VERIFIED.add(mark)
-        except (OSError, ValueError, json.JSONDecodeError):
-            return None
+        except (OSError, ValueError, DatasetError):
+            return None  # missing or damaged: the entry is built again
         actions = _manifest_actions(meta, want.steps)
         return Entry(npy, offset, want.shape, actions, meta.get("verified") is True)
 
@@ -508,7 +509,10 @@ class _Wanted:
 def _manifest_actions(meta: dict[str, Any], steps: int) -> np.ndarray | None:
     """The actions a manifest keeps, when they are all there and match their digest."""
     try:
-        actions = np.asarray(meta["actions"], np.dtype(str(meta["actions_dtype"])))
+        dtype = np.dtype(str(meta["actions_dtype"]))
+        if dtype.kind not in "iu" or not isinstance(meta["actions"], list):
+            return None
+        actions = np.asarray(meta["actions"], dtype)
     except (KeyError, TypeError, ValueError, OverflowError):
         return None
     if len(actions) != steps:

@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from demokit.errors import DemokitError
+from demokit._safe import parse_json_object
+from demokit.errors import DatasetError, DemokitError
 
 #: Screen pixels per side of one map cell.
 BIN = 4
@@ -303,10 +304,8 @@ def ball_section(
             where = f"the policy of cell {r.get('cell')!r} in {results_dir / 'results.json'}"
             p = inside(results_dir, str(eval_path(policy)), where)  # never a file outside
             try:
-                import json
-
-                m = as_map(json.loads(p.read_text()).get("ball_map"))
-            except (OSError, ValueError):
+                m = as_map(parse_json_object(p.read_bytes(), str(p)).get("ball_map"))
+            except (OSError, DatasetError, ValueError, TypeError):
                 m = None
             if m is not None:
                 total = m if total is None else total + m

@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from demokit._atomic import to_jsonable, write_atomic
-from demokit.errors import ConfigError, DemokitError
+from demokit._safe import parse_json
+from demokit.errors import ConfigError, DatasetError, DemokitError
 
 if TYPE_CHECKING:
     from demokit.training.baselines import BaselineConfig
@@ -302,9 +303,9 @@ def read_cell(spec: CellSpec) -> dict[str, Any] | None:
     if not p.is_file():
         return None
     try:
-        data = json.loads(p.read_text())
-    except (OSError, ValueError):
-        return None
+        data = parse_json(p.read_bytes(), str(p))
+    except (OSError, DatasetError):
+        return None  # damaged: the cell is computed again
     if not isinstance(data, dict) or data.get("key") != spec.key():
         return None
     row = data.get("row")

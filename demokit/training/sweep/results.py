@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from demokit._atomic import to_jsonable, write_atomic
-from demokit.errors import ConfigError
+from demokit._safe import parse_json_object
+from demokit.errors import ConfigError, DatasetError
 from demokit.training.sweep.cells import COLUMNS, unfinite
 
 if TYPE_CHECKING:
@@ -82,12 +83,12 @@ def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
             "run demokit sweep first"
         )
     try:
-        data = json.loads(p.read_text())
+        data = parse_json_object(p.read_bytes(), str(p))
         data["rows"] = [unfinite(r) for r in data["rows"]]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, DatasetError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise ConfigError(
             f"Expected a sweep results.json, got unreadable {str(p)!r}: {exc}"
-        ) from exc
+        ) from None
     data["path"] = str(p)
     return data
 
