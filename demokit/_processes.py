@@ -128,9 +128,33 @@ def _stop_when_gone(sentinel: int) -> None:
     os._exit(ORPHAN_EXIT)
 
 
+def process_started(pid: int) -> int | None:
+    """When process ``pid`` started (clock ticks since boot), where the system says."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            fields = fh.read().rsplit(b")", 1)[1].split()
+        return int(fields[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def process_alive(pid: int, started: object = None) -> bool:
+    """Whether process ``pid`` (started at ``started``, if known) still runs."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    now = process_started(pid)
+    return started is None or now is None or now == started
+
+
 __all__ = [
     "available_cpus",
     "die_with_parent",
+    "process_alive",
+    "process_started",
     "start_signal_free_thread",
     "watch_command",
     "worker_context",

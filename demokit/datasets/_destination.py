@@ -27,6 +27,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from demokit._atomic import fsync_dir, write_json_atomic
+from demokit._processes import process_alive, process_started
 from demokit._safe import parse_json_object
 from demokit.errors import DatasetError
 
@@ -64,7 +65,13 @@ def staged_dataset(
     marker = tmp.with_name(tmp.name + ".staging")
     write_json_atomic(
         marker,
-        {"format": STAGING, "pid": pid, "started": _started(pid), "token": token, "backend": name},
+        {
+            "format": STAGING,
+            "pid": pid,
+            "started": process_started(pid),
+            "token": token,
+            "backend": name,
+        },
     )
     try:
         yield tmp, name
@@ -74,28 +81,6 @@ def staged_dataset(
         raise
     finally:
         marker.unlink(missing_ok=True)
-
-
-def _started(pid: int) -> int | None:
-    """When process ``pid`` started (clock ticks since boot), where the system says."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as fh:
-            fields = fh.read().rsplit(b")", 1)[1].split()
-        return int(fields[19])
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-def _alive(pid: int, started: object) -> bool:
-    """Whether process ``pid`` (started at ``started``, if known) still runs."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass
-    now = _started(pid)
-    return started is None or now is None or now == started
 
 
 def remove_leftovers(dst: Path) -> list[str]:
@@ -124,7 +109,7 @@ def remove_leftovers(dst: Path) -> list[str]:
             or data.get("pid") != pid
             or data.get("token") != token
             or backend not in ("mcap", "hdf5")
-            or _alive(pid, data.get("started"))
+            or process_alive(pid, data.get("started"))
         ):
             continue
         tag = f".replaced-{pid}-{token}-"

@@ -7,7 +7,9 @@ described there.
 
 from __future__ import annotations
 
+import glob
 import os
+import re
 import shutil
 import time
 from dataclasses import dataclass
@@ -17,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir
+from demokit._processes import process_alive
 from demokit._safe import parse_json_object
 from demokit.datasets._index import info_from_dict
 from demokit.datasets._specs import ArraySpec, Layout
@@ -112,9 +115,33 @@ def array_path(name: str) -> str:
     return "data/" + name
 
 
+def temporary_path(path: Path, purpose: str) -> Path:
+    """Where this process writes a new version of the dataset file ``path`` before
+    ``os.replace``: ``.<name>.<purpose>-<pid>.tmp`` beside it (see :func:`leftovers`)."""
+    return path.with_name(f".{path.name}.{purpose}-{os.getpid()}.tmp")
+
+
+def leftovers(path: Path) -> list[Path]:
+    """The temporary files of :func:`temporary_path` beside ``path`` whose process is gone.
+
+    Only names demokit makes (``new``, ``rebuild``, ``repair``) count, and only plain
+    files whose process no longer runs: a user's file that merely looks alike (another
+    purpose, no pid) is left alone, and so is the file of a process still running.
+    """
+    pattern = re.compile(re.escape(f".{path.name}.") + r"(new|rebuild|repair)-([0-9]+)\.tmp")
+    out = []
+    for candidate in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        found = pattern.fullmatch(candidate.name)
+        if found is None or candidate.is_symlink() or not candidate.is_file():
+            continue
+        if not process_alive(int(found[2])):
+            out.append(candidate)
+    return sorted(out)
+
+
 def create_empty(path: Path, task_id: str, version: str = FILE_VERSION) -> None:
     """A new dataset file without episodes (through a temporary file and ``os.replace``)."""
-    tmp = path.with_name(f".{path.name}.new-{os.getpid()}.tmp")
+    tmp = temporary_path(path, "new")
     with h5py_module().File(tmp, "w", locking=False) as f:
         f.attrs["format"] = FORMAT
         f.attrs["backend"] = BACKEND
@@ -343,7 +370,7 @@ def repair_index(path: Path) -> list[str]:
             return []
         except DatasetError as exc:
             damage = str(exc).split(";")[0]
-    tmp = path.with_name(f".{path.name}.repair-{os.getpid()}.tmp")
+    tmp = temporary_path(path, "repair")
     try:
         shutil.copyfile(path, tmp)
         with h5py_module().File(tmp, "r+", locking=False) as f:

@@ -30,6 +30,7 @@ from demokit.datasets._hdf5file import (
     open_h5,
     read_index,
     read_layout,
+    temporary_path,
 )
 from demokit.datasets._hdf5undo import append_in_place
 from demokit.datasets._index import info_to_json
@@ -268,7 +269,7 @@ def rebuild_without(
     The kept episodes are copied in order; compressed frames are copied as they are.
     ``rows`` gives new index rows by row number (repair: rows rebuilt from their episodes).
     """
-    tmp = path.with_name(f".{path.name}.rebuild-{os.getpid()}.tmp")
+    tmp = temporary_path(path, "rebuild")
     try:
         with open_h5(path) as old:
             task_id = check_root(old, path)

@@ -37,7 +37,6 @@ interrupted episodes for good.
 from __future__ import annotations
 
 import contextlib
-import glob
 import json
 import logging
 import math
@@ -62,6 +61,7 @@ from demokit.datasets._hdf5file import (
     file_version,
     is_dataset,
     journal_dir,
+    leftovers,
     lock_path,
     open_h5,
     read_index,
@@ -226,7 +226,7 @@ class Hdf5DatasetWriter(StoreWriter):
         self._jdir = journal_dir(path)
         inside(path.parent, self._jdir.name, f"the journal folder of {path}")  # not a link out
         self._jdir.mkdir(exist_ok=True)
-        for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):  # killed merge
+        for leftover in leftovers(path):  # a killed rewrite's copy (its process is gone)
             leftover.unlink()
         undone = Recovery(undo_path(path).name, None, "rolled back",
                           "a merge that did not finish was undone; its episodes are merged "

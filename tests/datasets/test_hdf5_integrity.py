@@ -9,6 +9,7 @@ aside without stopping the repair.
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from collections.abc import Callable
@@ -304,3 +305,25 @@ def test_an_undo_file_cut_off_in_its_header_is_removed(tmp_path: Path) -> None:
     assert not undo_path(path).exists()
     with open_dataset(path) as ds:
         assert len(ds) == 4 and ds.verify().ok
+
+
+def test_a_writer_removes_only_the_copies_of_killed_rewrites(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    h5 = _dataset(tmp_path / "data.h5")
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    dead = int(gone.stdout)  # a process that has ended
+    killed = [h5.with_name(f".data.h5.{what}-{dead}.tmp") for what in ("rebuild", "repair", "new")]
+    kept = [
+        h5.with_name(f".data.h5.rebuild-{os.getpid()}.tmp"),  # a live process's
+        h5.with_name(".data.h5.my-notes.tmp"),  # a user's file that looks alike
+        h5.with_name(".data.h5.backup.tmp"),
+    ]
+    for p in killed + kept:
+        p.write_bytes(b"x")
+    with open_writer(h5, TASK, backend="hdf5"):
+        pass
+    assert not any(p.exists() for p in killed)
+    assert all(p.read_bytes() == b"x" for p in kept)
