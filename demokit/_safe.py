@@ -41,6 +41,16 @@ def _depth(value: Any) -> int:
     return deepest
 
 
+def short(value: Any, most: int = 60) -> str:
+    """``repr(value)`` cut to ``most`` characters, for error messages.
+
+    >>> short("x" * 100, 12)
+    "'xxxxxxxx..."
+    """
+    text = repr(value)
+    return text if len(text) <= most else text[: most - 3] + "..."
+
+
 def parse_json(
     data: str | bytes,
     what: str,

@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from demokit._safe import short
 from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import Episode, EpisodeMetadata, short
+from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import IntegrityError
 
 

@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 
+from demokit._safe import short
 from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem
 from demokit.errors import DatasetError, IntegrityError
 
@@ -66,13 +67,13 @@ def row_differences(
             for key in sorted(set(mine) | set(theirs)):
                 if not _same(mine.get(key), theirs.get(key)):
                     out.append(
-                        f"metadata {key} {_short(mine.get(key))} in the index, "
-                        f"{_short(theirs.get(key))} in the episode"
+                        f"metadata {key} {short(mine.get(key))} in the index, "
+                        f"{short(theirs.get(key))} in the episode"
                     )
             continue
         a, b = getattr(row, name), getattr(actual, name)
         if not _same(a, b):
-            out.append(f"{name} {_short(a)} in the index, {_short(b)} in the episode")
+            out.append(f"{name} {short(a)} in the index, {short(b)} in the episode")
     return out
 
 
@@ -170,11 +171,6 @@ def _compare(
                     yield info, found
         if progress:
             progress(min(start + _CHUNK, len(rows)), len(rows))
-
-
-def _short(value: object, most: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= most else text[: most - 3] + "..."
 
 
 __all__ = [

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from demokit._safe import parse_json_object
+from demokit._safe import parse_json_object, short
 from demokit.datasets.schema import (
     STEP_ARRAYS,
     Episode,
@@ -43,12 +43,6 @@ _KINDS = "biuf"
 #: when a layout is read, before anything is allocated for it).
 MAX_DIMS = 8
 MAX_ROW_BYTES = 1 << 30
-
-
-def _short(value: Any) -> str:
-    """A value read from a file, for a message: its repr, cut to 80 characters."""
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
 
 
 #: Channels a frame may have (grayscale, RGB, RGBA), last axis of an (H, W, C) array.
@@ -127,7 +121,7 @@ class ArraySpec:
         ):
             raise IntegrityError(
                 f"Expected [dtype, [sides]] in {what} with a boolean, integer or float dtype "
-                f"and rows of at most {MAX_ROW_BYTES} bytes, got {_short(data)}; the file is "
+                f"and rows of at most {MAX_ROW_BYTES} bytes, got {short(data)}; the file is "
                 "damaged or was not written by demokit"
             )
         return cls(dtype, tuple(shape))
@@ -216,7 +210,7 @@ class Layout:
             if name not in allowed and not channel:
                 raise IntegrityError(
                     f"Expected array names like 'actions' or 'channel:<name>' in {what}, got "
-                    f"{_short(name)}; the file is damaged or was not written by demokit"
+                    f"{short(name)}; the file is damaged or was not written by demokit"
                 )
         missing = [n for n in ("observations", *STEP_ARRAYS) if n not in data]
         if missing:

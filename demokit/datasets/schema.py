@@ -24,6 +24,7 @@ from typing import Any, Literal
 import numpy as np
 
 from demokit._atomic import to_jsonable
+from demokit._safe import short
 from demokit.errors import IntegrityError
 
 #: Version of the on-disk schema; written into every dataset.
@@ -114,16 +115,6 @@ MAX_TEXT_CHARS = 1000
 MAX_SEED = 2**64 - 1
 #: The largest target frame rate an episode can name (a video is played at it).
 MAX_FPS = 1e9
-
-
-def short(value: Any, most: int = 60) -> str:
-    """``repr(value)`` cut to ``most`` characters, for error messages.
-
-    >>> short("x" * 100, 12)
-    "'xxxxxxxx..."
-    """
-    text = repr(value)
-    return text if len(text) <= most else text[: most - 3] + "..."
 
 
 def check_episode_id(episode_id: Any) -> str:
