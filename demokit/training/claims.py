@@ -1,25 +1,55 @@
 """The paper's figure-3 claims, checked on a sweep's results.
 
-Each claim compares methods' means over training seeds. A difference counts
-as real when it is more than :data:`Z` standard errors away from zero, where
-the standard error of a difference of two means is
-``sqrt(sem_a**2 + sem_b**2)`` (each ``sem`` over the seeds of one method). A
-claim then gets one of three verdicts:
+Each claim compares methods' means over training seeds (one number a seed:
+its mean over the evaluation episodes). A comparison of two methods is
+Welch's t-test on those per-seed means: the difference of the means over
+``sqrt(sem_a**2 + sem_b**2)``, against Student's t with the
+Welch–Satterthwaite degrees of freedom, so that 2 seeds count for what 2
+seeds are worth (a difference of 2 standard errors has p = 0.3 with 2 seeds
+a side, 0.08 with 5). One side without spread (Q-learning's true return is
+−200 on every seed) adds nothing to the standard error and its seeds add no
+degrees of freedom.
 
-- ``holds``: every comparison it makes goes the claimed way, and enough of
-  them are real (see each claim);
-- ``does not hold``: at least one comparison is real and goes the other way;
-- ``within noise``: neither (with one seed there is no standard error, so
-  nothing counts as real).
+A claim gets one of these verdicts:
 
-The claims (section 4 of the paper, figure 3):
+- ``holds``: every comparison it makes goes the claimed way, each significant
+  at the one-sided level :data:`ALPHA` / 2 (an intersection of tests: no
+  correction is needed for requiring all of them);
+- ``does not hold``: some comparison goes significantly the other way, with
+  Holm's correction over the claim's comparisons at ``ALPHA / 2`` (a union:
+  any one of several could be reversed by chance);
+- ``within noise``: neither (with one seed a side there is no standard error,
+  and nothing is significant);
+- ``no claim``: a row shown for a finding the paper does not make (Video
+  Pinball-RR's proxy trend: "no clear trend"), with its numbers.
+
+So when no method differs from another, at most :data:`ALPHA` of the claims
+of one comparison get ``holds`` or ``does not hold`` (tested by simulation
+with 2 and 5 seeds).
+
+"Slightly" and "substantially" are sized against the task's own scale: the
+distance between imitation and the optimizer on true return, times
+:data:`SLIGHT`. "The quantilizers do slightly worse than imitation" holds
+when every quantilizer's mean true return is at most imitation's and its
+shortfall is significantly less than that margin (an equivalence test), and
+does not hold when some quantilizer is significantly better, or significantly
+worse by more than the margin. "Larger q does not substantially improve on
+imitation" (Hopper-RR) is checked the same way on the improvement.
+
+The claims (section 3 of the paper, figure 3):
 
 1. the optimizer gets a higher proxy and a lower true return than imitation;
 2. the quantilizers (q < 1) beat the optimizer on true return;
-3. the proxy return rises as q falls;
+3. the proxy return rises as q falls (Mountain Car-RR, Hopper-RR; for Video
+   Pinball-RR the paper reports no clear trend);
 4. on Hopper-RR, q = 0.01 beats imitation on true return;
-5. on Mountain Car-RR and Video Pinball-RR, the quantilizers do slightly
+5. on Hopper-RR, the quantilizers with larger q (0.01 < q < 1) do not
+   substantially improve on imitation;
+6. on Mountain Car-RR and Video Pinball-RR, the quantilizers do slightly
    worse than imitation on true return.
+
+"Quantilization performed best in Hopper-RR" compares tasks: see
+:func:`check_across_tasks`.
 """
 
 from __future__ import annotations
@@ -30,12 +60,21 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-#: Standard errors a difference must exceed to count as real (about 95%).
+#: Family-wise chance of a verdict when nothing differs (two-sided).
+ALPHA = 0.05
+
+#: Standard errors by which a cloned loss must exceed the quantilizer's bound (the report's
+#: guarantee check).
 Z = 2.0
+
+#: "Slightly" and "substantially": this share of the imitation-to-optimizer
+#: distance on true return.
+SLIGHT = 0.25
 
 HOLDS = "holds"
 FAILS = "does not hold"
 NOISE = "within noise"
+NO_CLAIM = "no claim"
 
 #: The optimizers' figures reported with the paper, by task short name:
 #: (algorithm, true return, proxy return or None).
@@ -58,6 +97,9 @@ class Summary(Protocol):
     @property
     def q(self) -> float | None: ...
 
+    @property
+    def seeds(self) -> tuple[int, ...]: ...
+
     def mean(self, key: str) -> float: ...
 
     def sem(self, key: str) -> float: ...
@@ -71,7 +113,7 @@ class Claim:
         key: A short id (``optimizer_games``, ...).
         text: The claim in words.
         evidence: The numbers it rests on, in words.
-        verdict: ``holds``, ``does not hold`` or ``within noise``.
+        verdict: ``holds``, ``does not hold``, ``within noise`` or ``no claim``.
     """
 
     key: str
@@ -88,40 +130,144 @@ class Claim:
         }
 
 
+# --- Student's t, without a dependency -------------------------------------------------
+
+
+def _betacf(a: float, b: float, x: float) -> float:
+    """The continued fraction of the incomplete beta function (modified Lentz)."""
+    tiny, eps = 1e-300, 1e-15
+    c, d = 1.0, 1.0 - (a + b) * x / (a + 1.0)
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 500):
+        for num in (
+            m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
+            -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1)),
+        ):
+            d = 1.0 + num * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + num / c
+            c = c if abs(c) > tiny else tiny
+            h *= d * c
+        if abs(d * c - 1.0) < eps:
+            break
+    return h
+
+
+def _betainc(a: float, b: float, x: float) -> float:
+    """The regularized incomplete beta function ``I_x(a, b)``."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    front = math.exp(
+        math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    )
+    if x < (a + 1.0) / (a + b + 2.0):
+        return front * _betacf(a, b, x) / a
+    return 1.0 - front * _betacf(b, a, 1.0 - x) / b
+
+
+def t_sf(t: float, df: float) -> float:
+    """``P(T > t)`` for Student's t with ``df`` degrees of freedom.
+
+    >>> round(t_sf(2.0, 4), 4)
+    0.0581
+    >>> t_sf(0.0, 3)
+    0.5
+    """
+    if math.isnan(t) or not df > 0:
+        return math.nan
+    tail = 0.5 * _betainc(df / 2.0, 0.5, df / (df + t * t))
+    return tail if t >= 0 else 1.0 - tail
+
+
 @dataclass(frozen=True)
 class Diff:
-    """``a - b`` of one quantity, with its standard error."""
+    """``a - b`` of one quantity: its value, standard error and Welch degrees of freedom."""
 
     value: float
     sem: float
+    df: float
 
     @property
-    def real(self) -> bool:
-        return math.isfinite(self.sem) and self.sem > 0 and abs(self.value) > Z * self.sem
+    def testable(self) -> bool:
+        return math.isfinite(self.sem) and self.sem > 0 and self.df > 0
 
-    def sign(self) -> int:
-        """+1 or -1 when the difference is real, else 0."""
-        return 0 if not self.real else (1 if self.value > 0 else -1)
+    def p_above(self, margin: float = 0.0) -> float:
+        """One-sided p-value that ``a - b > margin`` (1 when it cannot be tested)."""
+        if not self.testable:
+            return 1.0
+        return t_sf((self.value - margin) / self.sem, self.df)
+
+    def p_below(self, margin: float = 0.0) -> float:
+        """One-sided p-value that ``a - b < margin`` (1 when it cannot be tested)."""
+        if not self.testable:
+            return 1.0
+        return t_sf((margin - self.value) / self.sem, self.df)
 
     def text(self) -> str:
-        if not math.isfinite(self.sem):
-            return f"{self.value:+.3g} (no s.e.)"
-        return f"{self.value:+.3g} ± {self.sem:.2g}"
+        if not self.testable:
+            return f"{self.value:+.3g} (no s.e.: one seed, or no spread)"
+        return f"{self.value:+.3g} ± {self.sem:.2g} (df {self.df:.1f})"
 
 
 def diff(a: Summary, b: Summary, key: str) -> Diff:
-    """``a`` minus ``b`` on ``key`` (``true_return``, ``proxy_return``, ...)."""
-    sa, sb = a.sem(key), b.sem(key)
-    return Diff(a.mean(key) - b.mean(key), math.sqrt(sa * sa + sb * sb))
+    """``a`` minus ``b`` on ``key`` (``true_return``, ``proxy_return``, ...), Welch's way."""
+    parts = []
+    for s in (a, b):
+        n, sem = len(s.seeds), s.sem(key)
+        var = sem * sem if math.isfinite(sem) else math.nan
+        parts.append((n, var))
+    total = sum(v for _, v in parts)
+    if not math.isfinite(total) or total <= 0:
+        return Diff(a.mean(key) - b.mean(key), math.nan, math.nan)
+    den = sum(v * v / (n - 1) for n, v in parts if v > 0)
+    return Diff(a.mean(key) - b.mean(key), math.sqrt(total), total * total / den)
 
 
-def _verdict(signs: Sequence[int], need: str = "all") -> str:
-    """From the real-difference signs of comparisons that should all be positive."""
-    if any(s < 0 for s in signs):
+def _holm_any(pvalues: Sequence[float], level: float) -> bool:
+    """Whether Holm's step-down procedure rejects any of ``pvalues`` at family level ``level``.
+
+    Holm rejects something exactly when its first step does: the smallest p-value
+    at most ``level / k``.
+    """
+    return bool(pvalues) and min(pvalues) <= level / len(pvalues)
+
+
+def _verdict(diffs: Sequence[Diff]) -> str:
+    """All of ``diffs`` should be positive: holds, does not hold, or within noise."""
+    if not diffs:
+        return NOISE
+    if _holm_any([d.p_below() for d in diffs], ALPHA / 2):
         return FAILS
-    if signs and (all(s > 0 for s in signs) if need == "all" else any(s > 0 for s in signs)):
+    if all(d.p_above() <= ALPHA / 2 for d in diffs):
         return HOLDS
     return NOISE
+
+
+def _within(diffs: Sequence[Diff], margin: float) -> str:
+    """Each of ``diffs`` should be in ``[0, margin)``: an equivalence test per difference.
+
+    Does not hold when one is significantly below 0 or at least ``margin`` (Holm over
+    all those tests); holds when every mean is at least 0 and every difference is
+    significantly below ``margin``.
+    """
+    if not diffs or not margin > 0:
+        return NOISE
+    against = [d.p_below() for d in diffs] + [d.p_above(margin) for d in diffs]
+    if _holm_any(against, ALPHA / 2):
+        return FAILS
+    if all(d.value >= 0 and d.p_below(margin) <= ALPHA / 2 for d in diffs):
+        return HOLDS
+    return NOISE
+
+
+def _margin(imit: Summary, opt: Summary | None) -> float:
+    """:data:`SLIGHT` of the imitation-to-optimizer distance on true return (NaN: no optimizer)."""
+    if opt is None:
+        return math.nan
+    return SLIGHT * abs(imit.mean("true_return") - opt.mean("true_return"))
 
 
 def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
@@ -136,13 +282,14 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
     opt = next((s for s in summaries if s.method != "quantilizer"), None)
     out: list[Claim] = []
     if opt is not None and imit is not None:
-        dp, dt = diff(opt, imit, "proxy_return"), diff(opt, imit, "true_return")
+        dp, dt = diff(opt, imit, "proxy_return"), diff(imit, opt, "true_return")
         out.append(
             Claim(
                 "optimizer_games",
                 f"{opt.label} gets a higher proxy and a lower true return than imitation",
-                f"proxy {dp.text()}, true {dt.text()} ({opt.label} − imitation)",
-                _verdict([dp.sign(), -dt.sign()]),
+                f"proxy {dp.text()} ({opt.label} − imitation), true {dt.text()} "
+                f"(imitation − {opt.label})",
+                _verdict([dp, dt]),
             )
         )
     if opt is not None and lower:
@@ -153,26 +300,40 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
                 f"the quantilizers beat {opt.label} on true return",
                 "; ".join(f"q={s.q:g}: {d.text()}" for s, d in zip(lower, ds, strict=True))
                 + f" (quantilizer − {opt.label})",
-                _verdict([d.sign() for d in ds]),
+                _verdict(ds),
             )
         )
     if len(quant) >= 2:
         steps = [diff(b, a, "proxy_return") for a, b in itertools.pairwise(quant)]
         whole = diff(quant[-1], quant[0], "proxy_return")
-        verdict = FAILS if any(d.sign() < 0 for d in steps) else _verdict([whole.sign()])
-        if verdict == HOLDS and any(d.value < 0 for d in steps):
-            verdict = NOISE  # rises overall, but not at every step
-        out.append(
-            Claim(
-                "proxy_rises_as_q_falls",
-                "the proxy return rises as q falls",
-                "; ".join(
-                    f"q {a.q:g}→{b.q:g}: {d.text()}"
-                    for (a, b), d in zip(itertools.pairwise(quant), steps, strict=True)
-                ),
-                verdict,
-            )
+        evidence = "; ".join(
+            f"q {a.q:g}→{b.q:g}: {d.text()}"
+            for (a, b), d in zip(itertools.pairwise(quant), steps, strict=True)
         )
+        if task == "pinball-rr":
+            out.append(
+                Claim(
+                    "proxy_rises_as_q_falls",
+                    "the proxy return as q falls (the paper: no clear trend)",
+                    evidence,
+                    NO_CLAIM,
+                )
+            )
+        else:
+            if _holm_any([d.p_below() for d in steps], ALPHA / 2):
+                verdict = FAILS
+            elif whole.p_above() <= ALPHA / 2 and all(d.value >= 0 for d in steps):
+                verdict = HOLDS  # it rises overall, and at no step does it fall
+            else:
+                verdict = NOISE
+            out.append(
+                Claim(
+                    "proxy_rises_as_q_falls",
+                    "the proxy return rises as q falls",
+                    evidence,
+                    verdict,
+                )
+            )
     if task == "hopper-rr" and imit is not None:
         q01 = next((s for s in quant if s.q is not None and math.isclose(s.q, 0.01)), None)
         if q01 is not None:
@@ -182,27 +343,56 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
                     "q001_beats_imitation",
                     "q = 0.01 beats imitation on true return",
                     f"true {d.text()} (0.01-quantilizer − imitation)",
-                    _verdict([d.sign()]),
+                    _verdict([d]),
+                )
+            )
+        larger = [s for s in lower if s.q is not None and s.q > 0.01 + 1e-12]
+        margin = _margin(imit, opt)
+        if larger and math.isfinite(margin):
+            ds = [diff(s, imit, "true_return") for s in larger]
+            out.append(
+                Claim(
+                    "larger_q_no_substantial_gain",
+                    "the quantilizers with larger q do not substantially improve on imitation",
+                    "; ".join(f"q={s.q:g}: {d.text()}" for s, d in zip(larger, ds, strict=True))
+                    + f" (quantilizer − imitation; substantial: {margin:.3g} or more, "
+                    f"{SLIGHT:g} of the imitation-to-{opt.label if opt else ''} distance)",
+                    _no_substantial_gain(ds, margin),
                 )
             )
     if task in ("mountaincar-rr", "pinball-rr") and imit is not None and lower:
         ds = [diff(imit, s, "true_return") for s in lower]
-        verdict = _verdict([d.sign() for d in ds], need="any")
-        if verdict == HOLDS and any(d.value < 0 for d in ds):
-            verdict = NOISE
+        margin = _margin(imit, opt)
+        size = (
+            f"slightly: less than {margin:.3g}, {SLIGHT:g} of the imitation-to-{opt.label} distance"
+            if opt is not None and math.isfinite(margin)
+            else "no optimizer to size 'slightly' by: direction only"
+        )
+        verdict = _within(ds, margin) if math.isfinite(margin) else _verdict(ds)
         out.append(
             Claim(
                 "quantilizers_slightly_worse",
                 "the quantilizers do slightly worse than imitation on true return",
                 "; ".join(
-                    f"q={s.q:g}: {-d.value:+.3g} ± {d.sem:.2g}"
+                    f"q={s.q:g}: {-d.value:+.3g}"
+                    + (f" ± {d.sem:.2g}" if d.testable else " (no s.e.)")
                     for s, d in zip(lower, ds, strict=True)
                 )
-                + " (quantilizer − imitation)",
+                + f" (quantilizer − imitation; {size})",
                 verdict,
             )
         )
     return out
+
+
+def _no_substantial_gain(gains: Sequence[Diff], margin: float) -> str:
+    """Each gain should be below ``margin``: holds when each is significantly below it,
+    does not hold when one is significantly above it (Holm), else within noise."""
+    if _holm_any([d.p_above(margin) for d in gains], ALPHA / 2):
+        return FAILS
+    if all(d.p_below(margin) <= ALPHA / 2 for d in gains):
+        return HOLDS
+    return NOISE
 
 
 def paper_optimizer(task: str) -> Mapping[str, Any] | None:
@@ -215,7 +405,10 @@ def paper_optimizer(task: str) -> Mapping[str, Any] | None:
 
 def claims_markdown(claims: Sequence[Claim]) -> str:
     """The claims as a markdown table."""
-    lines = ["| claim | evidence (mean ± s.e. over seeds) | verdict |", "| --- | --- | --- |"]
+    lines = [
+        "| claim | evidence (mean ± s.e. over seeds, Welch's degrees of freedom) | verdict |",
+        "| --- | --- | --- |",
+    ]
     lines += [f"| {c.text} | {c.evidence} | **{c.verdict}** |" for c in claims]
     return "\n".join(lines) + "\n"
 
@@ -224,7 +417,10 @@ def claims_table(claims: Sequence[Claim]) -> Any:
     """The claims as a :class:`rich.table.Table`."""
     from demokit._tables import Table
 
-    t = Table(title=f"the paper's claims (real: more than {Z:g} s.e. from zero)")
+    t = Table(
+        title=f"the paper's claims (Welch's t over seeds; at most {ALPHA:g} of null results "
+        "get a verdict)"
+    )
     t.add_column("claim", ratio=3)
     t.add_column("evidence", ratio=4)
     t.add_column("verdict")
@@ -234,10 +430,13 @@ def claims_table(claims: Sequence[Claim]) -> Any:
 
 
 __all__ = [
+    "ALPHA",
     "FAILS",
     "HOLDS",
     "NOISE",
+    "NO_CLAIM",
     "PAPER_OPTIMIZER",
+    "SLIGHT",
     "Claim",
     "Diff",
     "Z",
@@ -246,4 +445,5 @@ __all__ = [
     "claims_table",
     "diff",
     "paper_optimizer",
+    "t_sf",
 ]

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
+import numpy as np
 import pytest
 
 from demokit.training.claims import (
@@ -52,6 +54,7 @@ def test_the_paper_s_findings_hold_on_the_paper_s_pattern() -> None:
         "quantilizers_beat_optimizer": HOLDS,
         "proxy_rises_as_q_falls": NOISE,  # 1 -> 0.1 rises by 0.2, within 2 s.e. (~1.6)
         "q001_beats_imitation": HOLDS,
+        "larger_q_no_substantial_gain": HOLDS,  # +5 against a margin of 0.25 x 60 = 15
     }
 
 
@@ -110,3 +113,112 @@ def test_markdown_and_paper_figures() -> None:
         "proxy_return": None,
     }
     assert paper_optimizer("unknown-task") is None
+
+
+# --- the statistics -------------------------------------------------------------------
+
+
+def test_student_t_tail_matches_scipy() -> None:
+    stats = pytest.importorskip("scipy.stats")
+    from demokit.training.claims import t_sf
+
+    for t in (-3.0, -0.7, 0.0, 0.4, 1.9, 2.0, 4.3, 12.0):
+        for df in (1.0, 1.6, 2.0, 3.4, 4.0, 8.0, 30.0):
+            assert t_sf(t, df) == pytest.approx(float(stats.t.sf(t, df)), rel=1e-9, abs=1e-14)
+
+
+def test_welch_degrees_of_freedom_and_a_side_without_spread() -> None:
+    from demokit.training.claims import diff
+
+    a = method(1.0, 0.0, 0.0, (-1.0, 0.0, 1.0))  # 3 seeds, sd 1
+    b = method(0.5, 0.0, 0.0, (-2.0, 2.0, 0.0, 0.0, 0.0))  # 5 seeds, sd 1.41
+    d = diff(a, b, "true_return")
+    va, vb = 1.0 / 3, 2.0 / 5
+    assert d.sem == pytest.approx(math.sqrt(va + vb))
+    assert d.df == pytest.approx((va + vb) ** 2 / (va**2 / 2 + vb**2 / 4))
+    flat = method(None, -200.0, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0))  # Q-learning: -200 every seed
+    d = diff(a, flat, "true_return")
+    assert d.sem == pytest.approx(math.sqrt(va)) and d.df == pytest.approx(2.0)  # a's n - 1
+
+
+RUNS = 3000
+#: Three standard errors of a simulated rate of 5% over RUNS runs: a test at exactly 5%
+#: (one comparison, two-sided) lands within it; the old fixed z = 2 called 18% (2 seeds).
+SLACK = 3 * math.sqrt(0.05 * 0.95 / RUNS)
+
+
+def _null_rates(seeds: int, flat_optimizer: bool, runs: int = RUNS) -> dict[str, float]:
+    """Share of runs in which each claim gets a verdict, when no method differs at all."""
+    rng = np.random.default_rng(seeds * 10 + flat_optimizer)
+    calls: dict[str, int] = {}
+    for _ in range(runs):
+        summaries = []
+        for q in (1.0, 0.5, 0.25, 0.1, 0.01, None):
+            noise = tuple(rng.normal(0.0, 1.0, seeds))
+            if q is None and flat_optimizer:
+                noise = (0.0,) * seeds
+            summaries.append(method(q, 0.0, 0.0, noise))
+        for task in ("hopper-rr", "mountaincar-rr"):
+            for c in check_claims(summaries, task):
+                if c.key in ("larger_q_no_substantial_gain", "quantilizers_slightly_worse"):
+                    continue  # size claims: their null is the margin (see the next test)
+                key = f"{task}:{c.key}"
+                calls[key] = calls.get(key, 0) + (c.verdict in (HOLDS, FAILS))
+    return {k: v / runs for k, v in calls.items()}
+
+
+@pytest.mark.parametrize("seeds", [2, 5])
+@pytest.mark.parametrize("flat_optimizer", [False, True])
+def test_null_results_get_a_verdict_at_most_5_percent_of_the_time(
+    seeds: int, flat_optimizer: bool
+) -> None:
+    rates = _null_rates(seeds, flat_optimizer)
+    assert len(rates) == 7  # four difference claims on Hopper-RR, three on Mountain Car-RR
+    assert max(rates.values()) <= 0.05 + SLACK, rates
+
+
+@pytest.mark.parametrize("seeds", [2, 5])
+def test_slightly_worse_is_sized_and_its_boundary_is_not_called_slight(seeds: int) -> None:
+    from demokit.training.claims import SLIGHT
+
+    rng = np.random.default_rng(seeds)
+    runs, called = RUNS, 0
+    gap = 100.0  # imitation 0, optimizer -100: "slightly" is less than SLIGHT * 100
+    for _ in range(runs):
+        noise = lambda: tuple(rng.normal(0.0, 5.0, seeds))  # noqa: E731
+        summaries = [
+            method(1.0, 0.0, 0.0, noise()),
+            method(0.25, -SLIGHT * gap, 0.0, noise()),  # exactly at the margin
+            method(None, -gap, 0.0, noise()),
+        ]
+        [c] = [c for c in check_claims(summaries, "mountaincar-rr") if "slightly" in c.key]
+        called += c.verdict == HOLDS
+    assert called / runs <= 0.05 + SLACK
+
+
+def test_a_quantilizer_as_bad_as_the_optimizer_is_not_slightly_worse() -> None:
+    mc = [
+        method(1.0, -150, -70),
+        method(0.25, -152, -60),  # 2 worse: slight against a margin of 0.25 x 24 = 6
+        method(0.1, -174, -50),  # 24 worse: as bad as Q-learning
+        method(None, -174, -40),
+    ]
+    [c] = [c for c in check_claims(mc, "mountaincar-rr") if c.key == "quantilizers_slightly_worse"]
+    assert c.verdict == FAILS and "slightly: less than 6" in c.evidence
+    ok = [mc[0], mc[1], mc[3]]
+    [c] = [c for c in check_claims(ok, "mountaincar-rr") if c.key == "quantilizers_slightly_worse"]
+    assert c.verdict == HOLDS
+
+
+def test_pinball_s_proxy_trend_is_shown_as_no_claim() -> None:
+    from demokit.training.claims import NO_CLAIM
+
+    pin = [method(1.0, 2000, 2000), method(0.1, 1900, 2600), method(None, 3000, 3000)]
+    [c] = [c for c in check_claims(pin, "pinball-rr") if c.key == "proxy_rises_as_q_falls"]
+    assert c.verdict == NO_CLAIM and "no clear trend" in c.text and "q 1→0.1" in c.evidence
+
+
+def test_larger_q_gaining_substantially_does_not_hold() -> None:
+    hopper = [method(1.0, 100, 0.2), method(0.5, 140, 0.3), method(None, 40, 5.0)]
+    v = verdicts(hopper, "hopper-rr")
+    assert v["larger_q_no_substantial_gain"] == FAILS  # +40 against a margin of 15
