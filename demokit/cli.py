@@ -926,7 +926,14 @@ def optimum_cmd(
         agg = d[key]
         sem = "" if agg["sem"] is None else f" ± {agg['sem']:.2g}"
         t.add_row(f"mean {name} return over {d['episodes']} rollouts", f"{agg['mean']:.3f}{sem}")
-    t.add_row("rollouts that reached the flag", f"{d['finished']} of {d['episodes']}")
+    last = d["finished_on_last_step"]
+    when = (
+        f" ({'all' if last == d['finished'] else last} on the last step, {d['horizon']}: "
+        "the true return still counts every step)"
+        if last
+        else ""
+    )
+    t.add_row("rollouts that reached the flag", f"{d['finished']} of {d['episodes']}{when}")
     t.add_row("solve time", f"{d['solve_seconds']:.1f} s")
     console().print(t)
     if res.path is not None:

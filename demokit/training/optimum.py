@@ -382,6 +382,11 @@ class OptimumResult:
                     for k in ("proxy_return", "true_return", "implicit_return", "length")
                 },
                 "finished": int(sum(1 for r in rows if not r.truncated)),
+                # reached the flag on the very last step: the true return still counts
+                # every step of the horizon (-1 each), so it is no better than hovering
+                "finished_on_last_step": int(
+                    sum(1 for r in rows if not r.truncated and r.length >= self.solution.horizon)
+                ),
                 "solve_seconds": self.solution.seconds,
                 "policy": None if self.path is None else str(self.path),
             }

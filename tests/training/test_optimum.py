@@ -189,3 +189,21 @@ def test_report_draws_the_proxy_optimum_in_the_proxy_panel(tmp_path: Path, monke
     assert not any(lines for _t, lines in drawn["comparison.png"])
     with pytest.raises(ConfigError):
         ReportConfig(results=tmp_path / "sweep", proxy_optimum=float("nan"))
+
+
+def test_rollouts_that_reach_the_flag_on_the_last_step_are_said_to(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import dataclasses
+
+    from demokit.training import optimum as optimum_module
+
+    res = optimum(OptimumConfig(positions=41, velocities=41, episodes=2))
+    horizon = res.solution.horizon
+    rows = [dataclasses.replace(r, length=horizon, truncated=False) for r in res.evaluation.rows]
+    crafted = dataclasses.replace(res, evaluation=dataclasses.replace(res.evaluation, rows=rows))
+    assert crafted.to_dict()["finished_on_last_step"] == 2
+    monkeypatch.setattr(optimum_module, "optimum", lambda cfg, progress=False: crafted)
+    assert main(["optimum", "mountaincar-rr", "--grid", "41", "--episodes", "2"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "2 of 2 (all on the last step, 200: the true return still counts every step)" in out
