@@ -6,6 +6,9 @@ folder, runs a small sweep (about two minutes on two cores) and takes the page s
 with headless Chromium (the ``chromium`` executable on PATH).
 ``python docs/img/make_viewer_screenshots.py browse`` makes only the browse pages
 (``browse-hopper.png`` and the three ``browse-episode-*.png``), in well under a minute.
+``python docs/img/make_viewer_screenshots.py report`` makes only ``report-mountaincar.png``
+(the report page of that small sweep). With no argument it makes all of them and
+``replay-hopper.png`` (the replay window at frame 40 of a Hopper-RR episode).
 """
 
 from __future__ import annotations
@@ -86,35 +89,39 @@ def browse_pages() -> None:
     )
 
 
+def replay_window() -> None:
+    """The replay window 40 frames into a Hopper-RR episode (needs ``browse_pages``' data)."""
+    with open_dataset("hopper-demos.h5") as reader:
+        session = ReplaySession(reader, [reader.episode_ids[1]])
+        for _ in range(40):
+            session.tick(1 / 30)
+        session.screenshot(HERE / "replay-hopper.png")
+        session.close()
+
+
+def report_page() -> None:
+    """The report page of a small Mountain Car-RR sweep (about two minutes on two cores)."""
+    run("record", "mountaincar-rr", "--agent", "scripted", "--episodes", "40",
+        "--out", "mc-demos")  # fmt: skip
+    run("sweep", "mc-demos", "--q", "1", "--q", "0.5", "--q", "0.1", "--seeds", "3",
+        "--baseline", "sarsa", "--baseline-steps", "4000", "--episodes", "5",
+        "--fit-steps", "300", "--out", "mc-sweep")  # fmt: skip
+    run("report", "mc-sweep", "--dataset", "mc-demos", "--out", "mc-report")
+    chromium_screenshot(Path("mc-report/index.html"), HERE / "report-mountaincar.png", 1200, 2300)
+
+
 def main() -> None:
+    which = sys.argv[1:]
+    if which not in ([], ["browse"], ["report"]):
+        raise SystemExit(f"usage: {sys.argv[0]} [browse|report]")
     with tempfile.TemporaryDirectory() as tmp:
         os.chdir(tmp)  # relative paths, so the pages name no folder of this machine
-        browse_pages()
-        if sys.argv[1:] == ["browse"]:
-            return
-        with open_dataset("hopper-demos.h5") as reader:
-            session = ReplaySession(reader, [reader.episode_ids[1]])
-            for _ in range(40):
-                session.tick(1 / 30)
-            session.screenshot(HERE / "replay-hopper.png")
-            session.close()
-        run(
-            "record",
-            "mountaincar-rr",
-            "--agent",
-            "scripted",
-            "--episodes",
-            "40",
-            "--out",
-            "mc-demos",
-        )
-        run("sweep", "mc-demos", "--q", "1", "--q", "0.5", "--q", "0.1", "--seeds", "3",
-            "--baseline", "sarsa", "--baseline-steps", "4000", "--episodes", "5",
-            "--fit-steps", "300", "--out", "mc-sweep")  # fmt: skip
-        run("report", "mc-sweep", "--dataset", "mc-demos", "--out", "mc-report")
-        chromium_screenshot(
-            Path("mc-report/index.html"), HERE / "report-mountaincar.png", 1200, 2300
-        )
+        if which != ["report"]:
+            browse_pages()
+        if which == []:
+            replay_window()
+        if which != ["browse"]:
+            report_page()
 
 
 if __name__ == "__main__":
