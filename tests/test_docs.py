@@ -86,7 +86,9 @@ def parse_marker(comment: str, where: str) -> tuple[list[str], str | None, dict[
             continue
         m = SKIP.match(part)
         if m is None:
-            raise DocError(f"{where}: expected 'setup=NAME' or 'skip [N,..] (reason)', got {part!r}")
+            raise DocError(
+                f"{where}: expected 'setup=NAME' or 'skip [N,..] (reason)', got {part!r}"
+            )
         reason = (m.group(2) or "").strip()
         if not reason:
             raise DocError(f"{where}: a skip needs its reason in parentheses: {part!r}")
@@ -114,7 +116,9 @@ def parse_blocks(path: Path, text: str | None = None) -> list[Block]:
             end += 1
         if end == len(lines):
             raise DocError(f"{path.name}:{i + 1}: the block is never closed")
-        body = "\n".join(ln[len(indent) :] if ln.startswith(indent) else ln for ln in lines[i + 1 : end])
+        body = "\n".join(
+            ln[len(indent) :] if ln.startswith(indent) else ln for ln in lines[i + 1 : end]
+        )
         block = Block(path, i + 1, lang, body + "\n")
         prev = i - 1
         while prev >= 0 and not lines[prev].strip():
@@ -145,15 +149,26 @@ def command_lines(text: str) -> list[str]:
 # -- prepared data ------------------------------------------------------------------------
 
 
-def cli(*argv: str) -> None:
+def cli(here: Path, *argv: str) -> None:
+    """``demokit ARGV`` run in ``here``, so the files it writes name relative paths."""
     from demokit.cli import main
 
-    if main(list(argv)) != 0:
-        raise AssertionError(f"fixture command failed: demokit {' '.join(argv)}")
+    back = Path.cwd()
+    os.chdir(here)
+    try:
+        if main(list(argv)) != 0:
+            raise AssertionError(f"fixture command failed: demokit {' '.join(argv)}")
+    finally:
+        os.chdir(back)
 
 
 def _agc_tree(here: Path) -> None:
-    from tests.datasets.agc.conftest import _pinball_frames, shifted_palette, write_screens, write_text
+    from tests.datasets.agc.conftest import (
+        _pinball_frames,
+        shifted_palette,
+        write_screens,
+        write_text,
+    )
 
     root = here / "atari_v2_release"
     frames = _pinball_frames(30, seed=3)
@@ -174,29 +189,29 @@ def _old_archive(here: Path) -> None:
 #: name (the file or folder it makes, relative to the block's folder): how to make it in
 #: a folder, and the names it needs there first.
 FIXTURES: dict[str, tuple[Callable[[Path], None], tuple[str, ...]]] = {
-    "demos": (lambda h: cli("record", "mountaincar-rr", "--agent", "scripted", "--episodes",
-                            "12", "--out", str(h / "demos")), ()),
-    "demos.h5": (lambda h: cli("convert", str(h / "demos"), str(h / "demos.h5")), ("demos",)),
-    "mc-demos": (lambda h: cli("record", "mountaincar-rr", "--agent", "scripted", "--episodes",
-                               "12", "--out", str(h / "mc-demos")), ()),
-    "policies": (lambda h: cli("fit", str(h / "demos.h5"), "--q", "1", "--q", "0.25", "--q",
-                               "0.1", "--steps", "30", "--out", str(h / "policies")),
+    "demos": (lambda h: cli(h, "record", "mountaincar-rr", "--agent", "scripted", "--episodes",
+                            "12", "--out", "demos"), ()),
+    "demos.h5": (lambda h: cli(h, "convert", "demos", "demos.h5"), ("demos",)),
+    "mc-demos": (lambda h: cli(h, "record", "mountaincar-rr", "--agent", "scripted", "--episodes",
+                               "12", "--out", "mc-demos"), ()),
+    "policies": (lambda h: cli(h, "fit", "demos.h5", "--q", "1", "--q", "0.25", "--q",
+                               "0.1", "--steps", "30", "--out", "policies"),
                  ("demos.h5",)),
-    "sweep-out": (lambda h: cli("sweep", str(h / "demos.h5"), "--q", "1", "--q", "0.1",
+    "sweep-out": (lambda h: cli(h, "sweep", "demos.h5", "--q", "1", "--q", "0.1",
                                 "--seeds", "1", "--baseline", "sarsa", "--baseline-steps",
                                 "2000", "--fit-steps", "30", "--episodes", "2", "--workers",
-                                "1", "--out", str(h / "sweep-out")), ("demos.h5",)),
-    "mc-sweep": (lambda h: cli("sweep", str(h / "mc-demos"), "--q", "1", "--q", "0.1",
+                                "1", "--out", "sweep-out"), ("demos.h5",)),
+    "mc-sweep": (lambda h: cli(h, "sweep", "mc-demos", "--q", "1", "--q", "0.1",
                                "--seeds", "1", "--baseline", "sarsa", "--baseline-steps",
                                "2000", "--fit-steps", "30", "--episodes", "2", "--workers",
-                               "1", "--out", str(h / "mc-sweep")), ("mc-demos",)),
-    "mc-q.pt": (lambda h: cli("baseline", "mountaincar-rr", "--steps", "2000", "--out",
-                              str(h / "mc-q.pt")), ()),
-    "pinball.h5": (lambda h: cli("import-agc", str(h / "atari_v2_release"), "--out",
-                                 str(h / "pinball.h5")), ("atari_v2_release",)),
+                               "1", "--out", "mc-sweep"), ("mc-demos",)),
+    "mc-q.pt": (lambda h: cli(h, "baseline", "mountaincar-rr", "--steps", "2000", "--out",
+                              "mc-q.pt"), ()),
+    "pinball.h5": (lambda h: cli(h, "import-agc", "atari_v2_release", "--out",
+                                 "pinball.h5"), ("atari_v2_release",)),
     "atari_v2_release": (_agc_tree, ()),
-    "agc-pinball.h5": (lambda h: cli("import-agc", str(h / "atari_v2_release"), "--out",
-                                     str(h / "agc-pinball.h5")), ("atari_v2_release",)),
+    "agc-pinball.h5": (lambda h: cli(h, "import-agc", "atari_v2_release", "--out",
+                                     "agc-pinball.h5"), ("atari_v2_release",)),
     "old.pt": (_old_archive, ()),
 }  # fmt: skip
 
@@ -250,7 +265,9 @@ def run_command(argv: list[str], line: str, where: str) -> tuple[int, str]:
             args += matches or [a]
         return main(args), ""
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    done = subprocess.run(["bash", "-c", line], env=env, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        ["bash", "-c", line], env=env, capture_output=True, text=True, timeout=120
+    )
     return done.returncode, done.stdout + done.stderr
 
 
@@ -265,7 +282,9 @@ def run_sh(block: Block) -> None:
                 parts.append([])
             else:
                 parts[-1].append(tok)
-        if any(p and p[0] == "demokit" for p in parts) and any(p and p[0] != "demokit" for p in parts):
+        if any(p and p[0] == "demokit" for p in parts) and any(
+            p and p[0] != "demokit" for p in parts
+        ):
             raise DocError(f"{block.where}: mixes demokit and other commands in {line!r}")
         if parts[0] and parts[0][0] == "demokit":
             for argv in parts:
@@ -294,7 +313,9 @@ def run_console(block: Block, capsys: pytest.CaptureFixture[str]) -> None:
         assert got == want, f"{block.where}: $ {command}\nexpected: {want}\ngot:      {got}"
 
 
-def run_file(path: Path, folder: Path, prepared: Prepared, capsys: pytest.CaptureFixture[str]) -> None:
+def run_file(
+    path: Path, folder: Path, prepared: Prepared, capsys: pytest.CaptureFixture[str]
+) -> None:
     namespace: dict[str, object] = {"__name__": "__main__"}
     for block in parse_blocks(path):
         if block.lang == "json":
@@ -306,7 +327,7 @@ def run_file(path: Path, folder: Path, prepared: Prepared, capsys: pytest.Captur
         for name in block.setup:
             prepared.place(name, folder)
         if block.lang == "python":
-            exec(compile(block.text, block.where, "exec"), namespace)  # noqa: S102
+            exec(compile(block.text, block.where, "exec"), namespace)
         elif block.lang == "sh":
             run_sh(block)
         else:
@@ -350,6 +371,7 @@ def test_a_skip_with_a_reason_is_kept() -> None:
     )  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", DOC_FILES, ids=lambda p: p.name)
 def test_doc_blocks_run(
     path: Path,
@@ -365,9 +387,25 @@ def test_doc_blocks_run(
 
 
 def test_every_image_is_made_by_a_script() -> None:
-    scripts = [p for p in ROOT.rglob("*.py") if ".venv" not in p.parts and "tests" not in p.parts]
+    scripts = [
+        p
+        for p in ROOT.rglob("*.py")
+        if not any(part.startswith(".") or part == "tests" for part in p.relative_to(ROOT).parts)
+    ]
     sources = "\n".join(p.read_text(errors="replace") for p in scripts)
     images = sorted((ROOT / "docs" / "img").glob("*.png"))
     assert images
     unnamed = [p.name for p in images if p.name not in sources]
     assert not unnamed, f"no script in the repository names {unnamed}: add the one that makes them"
+
+
+def test_every_image_a_doc_shows_is_there() -> None:
+    shown = [
+        (path.name, name)
+        for path in DOC_FILES
+        for name in re.findall(r"\]\((?:docs/)?img/([^)\s]+)\)", path.read_text())
+    ]
+    assert len(shown) >= len(list((ROOT / "docs" / "img").glob("*.png")))
+    img = ROOT / "docs" / "img"
+    missing = [f"{doc} shows img/{name}" for doc, name in shown if not (img / name).is_file()]
+    assert not missing, f"missing images: {missing}"

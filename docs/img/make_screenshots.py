@@ -14,7 +14,11 @@ a loaded machine (only the fps numbers differ).
 Pictures: ``record-<task>.png`` (play, with the HUD), and for Mountain Car-RR
 and Hopper-RR ``record-<task>-ready.png`` (the wait before an episode, with its
 countdown) and ``record-<task>-card.png`` (the end-of-episode card);
-``record-mountaincar-rr-confirm.png`` shows what escape asks mid-episode.
+``record-mountaincar-rr-confirm.png`` shows what escape asks mid-episode. That is:
+``record-mountaincar-rr.png``, ``record-mountaincar-rr-ready.png``,
+``record-mountaincar-rr-card.png``, ``record-mountaincar-rr-confirm.png``,
+``record-hopper-rr.png``, ``record-hopper-rr-ready.png``, ``record-hopper-rr-card.png``
+and ``record-pinball-rr.png``.
 """
 
 from __future__ import annotations
