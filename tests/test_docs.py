@@ -254,8 +254,8 @@ def prepared(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
 # -- running ------------------------------------------------------------------------------
 
 
-def run_command(argv: list[str], line: str, where: str) -> tuple[int, str]:
-    """One command line: ``demokit`` in this process, anything else in bash."""
+def run_command(argv: list[str], line: str) -> tuple[int, str]:
+    """One command: ``demokit`` ``argv`` in this process, else ``line`` in bash."""
     if argv and argv[0] == "demokit":
         from demokit.cli import main
 
@@ -288,10 +288,10 @@ def run_sh(block: Block) -> None:
             raise DocError(f"{block.where}: mixes demokit and other commands in {line!r}")
         if parts[0] and parts[0][0] == "demokit":
             for argv in parts:
-                rc, _ = run_command(argv, line, block.where)
+                rc, _ = run_command(argv, line)
                 assert rc == 0, f"{block.where}: line {n} exited {rc}: {' '.join(argv)}"
         else:
-            rc, out = run_command(tokens, line, block.where)
+            rc, out = run_command(tokens, line)
             assert rc == 0, f"{block.where}: line {n} exited {rc}: {line}\n{out}"
 
 
@@ -306,7 +306,7 @@ def run_console(block: Block, capsys: pytest.CaptureFixture[str]) -> None:
             raise DocError(f"{block.where}: a console block starts with a '$ ' command line")
     for command, expected in steps:
         capsys.readouterr()
-        _, out = run_command(shlex.split(command), command, block.where)
+        _, out = run_command(shlex.split(command), command)
         captured = capsys.readouterr()
         got = " ".join((captured.out + captured.err + out).split())
         want = " ".join(" ".join(expected).split())
