@@ -254,6 +254,11 @@ def prepared(tmp_path_factory: pytest.TempPathFactory) -> Prepared:
 # -- running ------------------------------------------------------------------------------
 
 
+def shell_path() -> str:
+    """PATH for bash: this Python's folder first, so ``python`` is this interpreter."""
+    return f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
+
+
 def run_command(argv: list[str], line: str) -> tuple[int, str]:
     """One command: ``demokit`` ``argv`` in this process, else ``line`` in bash."""
     if argv and argv[0] == "demokit":
@@ -264,14 +269,15 @@ def run_command(argv: list[str], line: str) -> tuple[int, str]:
             matches = sorted(glob.glob(a)) if any(c in a for c in "*?[") else []
             args += matches or [a]
         return main(args), ""
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    env = {**os.environ, "PATH": shell_path()}
     done = subprocess.run(
         ["bash", "-c", line], env=env, capture_output=True, text=True, timeout=120
     )
     return done.returncode, done.stdout + done.stderr
 
 
-def run_sh(block: Block) -> None:
+def run_sh(block: Block, missing: list[str]) -> None:
+    """Each command line of ``block``; a program this machine lacks goes into ``missing``."""
     for n, line in enumerate(command_lines(block.text), start=1):
         if n in block.skip_lines:
             continue
@@ -291,6 +297,11 @@ def run_sh(block: Block) -> None:
                 rc, _ = run_command(argv, line)
                 assert rc == 0, f"{block.where}: line {n} exited {rc}: {' '.join(argv)}"
         else:
+            programs = {seg.split()[0] for seg in re.split(r"\||&&", line) if seg.split()}
+            programs = {p for p in programs if shutil.which(p, path=shell_path()) is None}
+            if programs:
+                missing.append(f"{block.where} line {n} needs {', '.join(sorted(programs))}")
+                continue
             rc, out = run_command(tokens, line)
             assert rc == 0, f"{block.where}: line {n} exited {rc}: {line}\n{out}"
 
@@ -317,6 +328,7 @@ def run_file(
     path: Path, folder: Path, prepared: Prepared, capsys: pytest.CaptureFixture[str]
 ) -> None:
     namespace: dict[str, object] = {"__name__": "__main__"}
+    missing: list[str] = []
     for block in parse_blocks(path):
         if block.lang == "json":
             json.loads(block.text)
@@ -329,9 +341,14 @@ def run_file(
         if block.lang == "python":
             exec(compile(block.text, block.where, "exec"), namespace)
         elif block.lang == "sh":
-            run_sh(block)
+            run_sh(block, missing)
         else:
             run_console(block, capsys)
+    if missing:
+        message = f"every other block ran; not installed here: {'; '.join(missing)}"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(message)
+        pytest.skip(message)
 
 
 # -- the tests ----------------------------------------------------------------------------
