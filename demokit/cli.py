@@ -133,7 +133,11 @@ def stats_cmd(
 
 @app.command(
     "convert",
-    epilog=_examples("demokit convert demos/ demos.h5", "demokit convert demos.h5 demos-mcap"),
+    epilog=_examples(
+        "demokit convert demos/ demos.h5",
+        "demokit convert demos.h5 demos-mcap",
+        "demokit convert hopper.h5 hopper-foxglove --render",
+    ),
 )
 def convert_cmd(
     src: Annotated[Path, typer.Argument(help="The dataset to copy.")],
@@ -146,13 +150,26 @@ def convert_cmd(
         bool,
         typer.Option("--force", help="Replace DST if it is a demokit dataset (nothing else)."),
     ] = False,
+    render: Annotated[
+        bool,
+        typer.Option(
+            "--render",
+            help="mcap DST: add each episode's frames, drawn with the task's view, as a "
+            "/render topic (foxglove.CompressedImage, PNG) for Foxglove.",
+        ),
+    ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
     from demokit._progress import run_with_progress
     from demokit.datasets.convert import ConvertConfig, convert
 
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
-    result = run_with_progress("converting", lambda progress: convert(config, progress))
+    renderers = None
+    if render:
+        from demokit.viewer.topic import TopicRenderers
+
+        renderers = TopicRenderers
+    result = run_with_progress("converting", lambda progress: convert(config, progress, renderers))
     typer.echo(
         f"converted {result.episodes} episodes ({result.steps} steps) to {result.dst} "
         f"({result.backend}), fingerprint {result.fingerprint}"
@@ -321,6 +338,14 @@ def record_cmd(
             show_default="3",
         ),
     ] = None,
+    render: Annotated[
+        bool,
+        typer.Option(
+            "--render",
+            help="mcap: also store each episode's frames, drawn with the task's view, as a "
+            "/render topic (foxglove.CompressedImage, PNG) for Foxglove.",
+        ),
+    ] = False,
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
     from demokit.recorder.record import RecordConfig, SessionSummary, record
@@ -328,7 +353,7 @@ def record_cmd(
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
         seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
-        on_quit=on_quit, countdown=countdown, progress=agent == "scripted",
+        on_quit=on_quit, countdown=countdown, progress=agent == "scripted", render=render,
     )  # fmt: skip
     summary = SessionSummary()
     try:

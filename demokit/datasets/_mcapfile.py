@@ -8,6 +8,10 @@ File contents, in order:
    observation after the step inline) and, for image observations,
    ``/observation`` messages (``foxglove.RawImage``, ``T + 1`` of them, the
    reset frame first);
+   on request (:class:`FrameRenderer`), ``/render`` messages
+   (``foxglove.CompressedImage``, ``T + 1`` PNG or JPEG frames drawn with the
+   task's view, the reset frame first) that only Foxglove and other viewers
+   read: demokit's readers skip them, and :func:`render_problem` checks them;
 3. ``demokit.episode_end`` metadata record (final metadata, length, returns,
    checksum) -- its absence marks an interrupted episode;
 4. the MCAP summary and footer.
@@ -37,21 +41,27 @@ import struct
 import threading
 import time
 import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from mcap.opcode import Opcode
 
 from demokit._safe import parse_json, parse_json_object
 from demokit.datasets._files import write_all
+from demokit.datasets._images import ImageError, check_header, decode_image
 from demokit.datasets._protobuf import (
+    COMPRESSED_FORMATS,
+    COMPRESSED_IMAGE_SCHEMA_NAME,
     RAW_IMAGE_SCHEMA_NAME,
     STEP_SCHEMA_NAME,
     ImageCodec,
     StepCodec,
+    compressed_image_schema,
+    compressed_images,
+    parse_compressed_image,
     raw_image_schema,
     step_codec,
 )
@@ -66,6 +76,9 @@ START_MARKER = "demokit.episode_start"
 END_MARKER = "demokit.episode_end"
 STEP_TOPIC = "/step"
 OBS_TOPIC = "/observation"
+#: The rendered frames' topic (``foxglove.CompressedImage``), on its own channel and schema id.
+RENDER_TOPIC = "/render"
+_RENDER_CHANNEL = 3
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER = int(Opcode.HEADER), int(Opcode.FOOTER)
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = int(Opcode.SCHEMA), int(Opcode.CHANNEL), int(Opcode.MESSAGE)
@@ -151,6 +164,39 @@ def _image_declaration() -> tuple[bytes, bytes]:
     """The schema and channel records of the ``/observation`` frames (channel 1)."""
     schema = _schema_record(1, RAW_IMAGE_SCHEMA_NAME, raw_image_schema())
     return schema, _channel_record(1, 1, OBS_TOPIC, {})
+
+
+@functools.lru_cache(maxsize=1)
+def _render_declaration() -> tuple[bytes, bytes]:
+    """The schema and channel records of the ``/render`` frames."""
+    schema = _schema_record(
+        _RENDER_CHANNEL, COMPRESSED_IMAGE_SCHEMA_NAME, compressed_image_schema()
+    )
+    return schema, _channel_record(_RENDER_CHANNEL, _RENDER_CHANNEL, RENDER_TOPIC, {})
+
+
+class FrameRenderer(Protocol):
+    """Draws an episode's frames for the ``/render`` topic as it is written.
+
+    Attributes:
+        image_format: ``"png"`` or ``"jpeg"``: what :meth:`frames` returns.
+    """
+
+    image_format: str
+
+    def frames(self, arrays: Mapping[str, np.ndarray] | None) -> list[bytes]:
+        """The encoded frames of the observations not drawn yet: the reset observation's
+        on the first call, then one per step of ``arrays`` (a batch as
+        :meth:`McapEpisodeSink.write_steps` gets it; ``None``: no steps)."""
+        ...
+
+    def close(self) -> None:
+        """Release what drawing holds (a simulator)."""
+        ...
+
+
+#: Makes the renderer of one episode from its metadata and reset observation.
+RenderFactory = Callable[[EpisodeMetadata, np.ndarray], FrameRenderer]
 
 
 class _McapWriter:
@@ -387,7 +433,9 @@ class McapEpisodeSink(EpisodeSink):
     #: :func:`written_by_demokit`). A whole episode keeps its single write.
     flush_start = False
 
-    def __init__(self, path: Path, level: int = ZSTD_LEVEL) -> None:
+    def __init__(
+        self, path: Path, level: int = ZSTD_LEVEL, render: RenderFactory | None = None
+    ) -> None:
         # Written through its descriptor, whole batches at a time (a buffered file
         # object would add system calls).
         self.path = path
@@ -410,6 +458,10 @@ class McapEpisodeSink(EpisodeSink):
         self._chunk: np.ndarray | None = None
         self._frame_dtype: np.dtype | None = None
         self._step_record_at = 0
+        self._render = render
+        self._renderer: FrameRenderer | None = None
+        self._rendered = 0
+        self._t0 = 0.0
 
     def _flush(self) -> None:
         """Write what the MCAP writer laid out since the last flush."""
@@ -428,6 +480,16 @@ class McapEpisodeSink(EpisodeSink):
         else:
             record["reset_observation"] = base64.b64encode(obs0.tobytes()).decode()
         w.add_metadata(START_MARKER, record)
+        if self._render is not None:
+            if self._images is not None:
+                raise DatasetError(
+                    f"Expected a task without stored frames for a rendered topic, got "
+                    f"{metadata.task_id}, whose frames are already in {OBS_TOPIC}; "
+                    "record it without --render"
+                )
+            self._renderer = self._render(metadata, obs0)
+            self._t0 = metadata.start_time or time.time()
+            self._prefix = w.declare(*_render_declaration(), _RENDER_CHANNEL)
         if self._images is not None:
             prefix = w.declare(*_image_declaration(), 1)
             t0 = metadata.start_time or time.time()
@@ -444,7 +506,7 @@ class McapEpisodeSink(EpisodeSink):
         self._records = _step_records(self._codec, sid)
         self._layout_json = self._codec.layout.to_json()  # (an equal layout's, kept)
         self._step_channel = sid
-        self._prefix = self._writer.declare(self._records.schema, self._records.channel, sid)
+        self._prefix += self._writer.declare(self._records.schema, self._records.channel, sid)
 
     def write_steps(self, layout: Layout, arrays: Mapping[str, np.ndarray]) -> None:
         if self._codec is None:
@@ -472,7 +534,15 @@ class McapEpisodeSink(EpisodeSink):
             rec["mcap.publish_time"] = times
             self._codec.fill(rec, arrays, self._steps)
             step_at = np.arange(p, p + n * size, size, dtype=np.int64)
-            self._writer.add_chunk(buf, {step: times}, {step: step_at})
+            if self._renderer is None:
+                self._writer.add_chunk(buf, {step: times}, {step: step_at})
+            else:
+                records, rtimes, rat = self._render_records(arrays, p + n * size)
+                self._writer.add_chunk(
+                    b"".join([buf.data, *records]),
+                    {step: times, _RENDER_CHANNEL: rtimes},
+                    {step: step_at, _RENDER_CHANNEL: rat},
+                )
         else:
             size = self._codec.message_size
             msgs = self._codec.encode(arrays, self._steps).view(np.uint8).reshape(n, size)
@@ -503,6 +573,44 @@ class McapEpisodeSink(EpisodeSink):
         self._steps += n
         if self.flush_steps:  # (not while finishing: the end marker's flush follows)
             self._flush()
+
+    def _render_records(
+        self, arrays: Mapping[str, np.ndarray] | None, at: int
+    ) -> tuple[list[bytes], np.ndarray, np.ndarray]:
+        """The ``/render`` message records of the frames not drawn yet, laid from ``at``.
+
+        Returns the records, their log times and their offsets in the chunk.
+        """
+        assert self._renderer is not None
+        images = self._renderer.frames(arrays)
+        stamps = [] if self._rendered else [self._t0]
+        if arrays is not None:
+            stamps += np.asarray(arrays["timestamps"], np.float64).tolist()
+        if len(images) != len(stamps):
+            raise DatasetError(
+                f"Expected {len(stamps)} rendered frames for {self.path.name}, got {len(images)}"
+            )
+        messages = compressed_images(
+            images, self._renderer.image_format, np.asarray(stamps), "render"
+        )
+        times = np.array([_ns(t) for t in stamps], np.int64)
+        records: list[bytes] = []
+        offsets = np.empty(len(messages), np.int64)
+        for k, msg in enumerate(messages):
+            seq = self._rendered + k
+            records.append(
+                _MSG.pack(_OP_MESSAGE, 22 + len(msg), _RENDER_CHANNEL, seq, times[k], times[k])
+                + msg
+            )
+            offsets[k] = at
+            at += len(records[-1])
+        self._rendered += len(messages)
+        return records, times, offsets
+
+    def _close_renderer(self) -> None:
+        renderer, self._renderer = self._renderer, None
+        if renderer is not None:
+            renderer.close()
 
     def _frame_records(self, images: ImageCodec) -> np.dtype:
         """The dtype of a frame's message record followed by its step's message record."""
@@ -546,6 +654,18 @@ class McapEpisodeSink(EpisodeSink):
             self._declare(layout)
 
     def finish(self, info: EpisodeInfo) -> None:
+        if self._renderer is not None:
+            try:
+                if not self._rendered:  # no steps: the reset frame alone
+                    prefix, self._prefix = self._prefix, b""
+                    records, times, at = self._render_records(None, len(prefix))
+                    self._writer.add_chunk(
+                        b"".join([prefix, *records]),
+                        {_RENDER_CHANNEL: times},
+                        {_RENDER_CHANNEL: at},
+                    )
+            finally:
+                self._close_renderer()
         self._writer.add_metadata(
             END_MARKER,
             {
@@ -574,6 +694,7 @@ class McapEpisodeSink(EpisodeSink):
 
     def discard(self) -> None:
         try:
+            self._close_renderer()
             self._close()
         finally:
             self.path.unlink(missing_ok=True)
@@ -581,6 +702,7 @@ class McapEpisodeSink(EpisodeSink):
     def release(self) -> None:
         """Write what is laid out and close the file, for the next writer to salvage."""
         try:
+            self._close_renderer()
             self._flush()
         finally:
             self._close()
@@ -607,15 +729,17 @@ def write_episode_file(
     checksum: str,
     level: int = ZSTD_LEVEL,
     syncer: Syncer | None = None,
+    render: RenderFactory | None = None,
 ) -> EpisodeInfo:
     """Write a whole episode to ``path`` via a temporary file and ``os.replace``.
 
     The file is on disk before it replaces ``path``, or, with ``syncer``, soon after.
+    With ``render``, its frames are drawn into the ``/render`` topic too.
     """
     tmp = path.with_name(path.name + ".tmp")
     if written_by_demokit(tmp, path.name):  # left by a killed write of this episode
         tmp.unlink()
-    sink = McapEpisodeSink(tmp, level)  # any other file of that name is refused, kept
+    sink = McapEpisodeSink(tmp, level, render)  # any other file of that name is refused, kept
     sink.syncer = syncer
     info = EpisodeInfo(
         metadata=episode.metadata,
@@ -675,6 +799,12 @@ class Scan:
     step_chunks: list[bytes] = field(default_factory=list)
     step_count: int = 0
     frames: list[tuple[bytes, int]] = field(default_factory=list)  # (buffer, data offset)
+    #: Collect the ``/render`` messages (``scan_file(want_rendered=True)``).
+    want_rendered: bool = False
+    #: Schema names by id, and the ``/render`` channel's schema (``None``: no such channel).
+    schemas: dict[int, str] = field(default_factory=dict)
+    render_schema: str | None = None
+    rendered: list[memoryview] = field(default_factory=list)  # /render message payloads
     complete: bool = False  # the data section ended cleanly
     data_end: int = 0  # where the summary section starts
     tail_ok: bool = False  # the file ends with the MCAP magic (footer intact)
@@ -694,9 +824,12 @@ class Scan:
         return EpisodeMetadata.from_dict(parse_json_object(src["metadata"], where))
 
 
-def scan_file(path: Path, *, want_frames: bool = True) -> Scan:
-    """Read an episode file record by record, stopping at the first damaged record."""
-    scan = Scan(path)
+def scan_file(path: Path, *, want_frames: bool = True, want_rendered: bool = False) -> Scan:
+    """Read an episode file record by record, stopping at the first damaged record.
+
+    ``want_rendered`` keeps the ``/render`` messages (for :func:`render_problem`).
+    """
+    scan = Scan(path, want_rendered=want_rendered)
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
         if size < len(_MAGIC):
@@ -820,11 +953,19 @@ def _scan_chunk(
                 continue
             if topic == OBS_TOPIC and want_frames:
                 scan.frames.append((data, body + 22))
+            elif topic == RENDER_TOPIC and scan.want_rendered:
+                scan.rendered.append(memoryview(data)[body + 22 : nxt])
+        elif op == _OP_SCHEMA:
+            (sid,) = unpack("<H", data, body)
+            (nlen,) = unpack("<I", data, body + 2)
+            scan.schemas[sid] = data[body + 6 : body + 6 + nlen].decode("utf-8", "replace")
         elif op == _OP_CHANNEL:
-            cid, _sid = unpack("<HH", data, body)
+            cid, sid = unpack("<HH", data, body)
             (tlen,) = unpack("<I", data, body + 4)
             topic = data[body + 8 : body + 8 + tlen].decode()
             channels[cid] = topic
+            if topic == RENDER_TOPIC:
+                scan.render_schema = scan.schemas.get(sid, "")
             if topic == STEP_TOPIC:
                 meta = _parse_map(
                     data, body + 8 + tlen + 4 + unpack("<I", data, body + 8 + tlen)[0]
@@ -959,6 +1100,67 @@ def episode_from_scan(scan: Scan, salvage: bool = False, frames: bool = True) ->
     if scan.end is None and t == 0:
         raise IntegrityError(f"Expected salvageable steps in {name}, got 0 (nothing to salvage)")
     return build_episode(meta, steps, layout)
+
+
+def render_problem(scan: Scan, length: int) -> str | None:
+    """What is wrong with a scanned file's ``/render`` topic (``None``: sound, or none).
+
+    A sound topic has schema ``foxglove.CompressedImage`` and ``length + 1``
+    messages, each a PNG or JPEG image of its declared format, all of one size
+    (their headers read by :mod:`demokit.datasets._images`); the first and the
+    last are decoded.
+    """
+    if scan.render_schema is None:
+        return None
+    name = scan.path.name
+    if scan.render_schema != COMPRESSED_IMAGE_SCHEMA_NAME:
+        return (
+            f"Expected schema {COMPRESSED_IMAGE_SCHEMA_NAME} on {RENDER_TOPIC} in {name}, got "
+            f"{scan.render_schema[:64]!r}; the file was not written by demokit"
+        )
+    if len(scan.rendered) != length + 1:
+        return (
+            f"Expected {length + 1} {RENDER_TOPIC} frames in {name} (the reset frame and one "
+            f"per step), got {len(scan.rendered)}; convert the dataset again with --render"
+        )
+    size: tuple[int, int] | None = None
+    for k, message in enumerate(scan.rendered):
+        where = f"{RENDER_TOPIC} frame {k} of {name}"
+        try:
+            fmt, data, _ = parse_compressed_image(message, where)
+            _, width, height = check_header(data, [COMPRESSED_FORMATS[fmt]], size)
+            if k in (0, length):
+                decode_image(data, [COMPRESSED_FORMATS[fmt]], (height, width, 3), extra="video")
+        except ImageError as exc:
+            return exc.message(where)
+        except DatasetError as exc:
+            return str(exc)
+        size = (width, height)
+    return None
+
+
+def rendered_frames(path: Path) -> list[tuple[float, np.ndarray]]:
+    """The ``/render`` frames of an episode file, decoded: ``(time, (H, W, 3) uint8)`` each.
+
+    Every image goes through :func:`demokit.datasets._images.decode_image`.
+
+    Raises:
+        DatasetError: The file has no sound ``/render`` topic.
+    """
+    scan = scan_file(path, want_frames=False, want_rendered=True)
+    if scan.damage or scan.end is None:
+        raise DatasetError(
+            f"Expected a complete episode file at {path}, got {scan.damage or 'none'}"
+        )
+    length = int(scan.end["length"])
+    problem = render_problem(scan, length) if scan.render_schema else "no /render topic"
+    if problem is not None:
+        raise DatasetError(f"Expected rendered frames in {path}, got: {problem}")
+    out = []
+    for k, message in enumerate(scan.rendered):
+        fmt, data, stamp = parse_compressed_image(message, f"{RENDER_TOPIC} frame {k}")
+        out.append((stamp, decode_image(data, [COMPRESSED_FORMATS[fmt]], extra="video")))
+    return out
 
 
 def info_from_end(scan: Scan, location: str) -> EpisodeInfo:

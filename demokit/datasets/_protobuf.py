@@ -216,29 +216,193 @@ def step_codec(layout: Layout, inline_observations: bool) -> StepCodec:
     return StepCodec(layout, inline_observations)
 
 
-def raw_image_schema() -> bytes:
-    """The ``FileDescriptorSet`` of ``foxglove.RawImage`` (field numbers as Foxglove's)."""
+def _foxglove_schema(name: str, fields: list[tuple[str, int, int]]) -> bytes:
+    """The ``FileDescriptorSet`` of ``foxglove.<name>``: a timestamp (field 1), then ``fields``
+    (name, number, type), as Foxglove numbers them."""
     ts = descriptor_pb2.FileDescriptorProto()
     timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
     fdp = descriptor_pb2.FileDescriptorProto(
-        name="foxglove/RawImage.proto",
+        name=f"foxglove/{name}.proto",
         package="foxglove",
         syntax="proto3",
         dependency=["google/protobuf/timestamp.proto"],
     )
-    msg = fdp.message_type.add(name="RawImage")
+    msg = fdp.message_type.add(name=name)
     opt = _F.LABEL_OPTIONAL
     msg.field.add(
         name="timestamp", number=1, type=_F.TYPE_MESSAGE, type_name=".google.protobuf.Timestamp",
         label=opt,
     )  # fmt: skip
-    msg.field.add(name="frame_id", number=7, type=_F.TYPE_STRING, label=opt)
-    msg.field.add(name="width", number=2, type=_F.TYPE_FIXED32, label=opt)
-    msg.field.add(name="height", number=3, type=_F.TYPE_FIXED32, label=opt)
-    msg.field.add(name="encoding", number=4, type=_F.TYPE_STRING, label=opt)
-    msg.field.add(name="step", number=5, type=_F.TYPE_FIXED32, label=opt)
-    msg.field.add(name="data", number=6, type=_F.TYPE_BYTES, label=opt)
+    for field_name, number, ftype in fields:
+        msg.field.add(name=field_name, number=number, type=ftype, label=opt)
     return descriptor_pb2.FileDescriptorSet(file=[ts, fdp]).SerializeToString()
+
+
+def raw_image_schema() -> bytes:
+    """The ``FileDescriptorSet`` of ``foxglove.RawImage`` (field numbers as Foxglove's)."""
+    return _foxglove_schema(
+        "RawImage",
+        [
+            ("frame_id", 7, _F.TYPE_STRING),
+            ("width", 2, _F.TYPE_FIXED32),
+            ("height", 3, _F.TYPE_FIXED32),
+            ("encoding", 4, _F.TYPE_STRING),
+            ("step", 5, _F.TYPE_FIXED32),
+            ("data", 6, _F.TYPE_BYTES),
+        ],
+    )
+
+
+COMPRESSED_IMAGE_SCHEMA_NAME = "foxglove.CompressedImage"
+#: The ``format`` of a compressed image by the signature its bytes start with.
+COMPRESSED_FORMATS: dict[str, str] = {"png": "PNG", "jpeg": "JPEG"}
+
+
+def compressed_image_schema() -> bytes:
+    """The ``FileDescriptorSet`` of ``foxglove.CompressedImage`` (field numbers as Foxglove's)."""
+    return _foxglove_schema(
+        "CompressedImage",
+        [
+            ("frame_id", 4, _F.TYPE_STRING),
+            ("data", 2, _F.TYPE_BYTES),
+            ("format", 3, _F.TYPE_STRING),
+        ],
+    )
+
+
+def compressed_images(
+    images: list[bytes], image_format: str, timestamps: np.ndarray, frame_id: str
+) -> list[bytes]:
+    """``foxglove.CompressedImage`` messages of encoded ``images`` (one per timestamp).
+
+    Args:
+        images: The encoded images (``image_format``'s bytes).
+        image_format: ``"png"`` or ``"jpeg"``.
+        timestamps: Each image's time, in seconds since 1970.
+        frame_id: The frame the images show (Foxglove's ``frame_id``).
+    """
+    if image_format not in COMPRESSED_FORMATS:
+        raise DatasetError(
+            f"Expected an image format in {sorted(COMPRESSED_FORMATS)}, got {image_format!r}"
+        )
+    if len(images) != len(timestamps):
+        raise DatasetError(
+            f"Expected one timestamp per image, got {len(timestamps)} for {len(images)}"
+        )
+    tail = b"\x22" + varint(len(frame_id)) + frame_id.encode()
+    tail += b"\x1a" + varint(len(image_format)) + image_format.encode()
+    stamps = timestamp_fields(timestamps)
+    return [
+        b"".join((stamps[k].tobytes(), tail, b"\x12", varint(len(image)), image))
+        for k, image in enumerate(images)
+    ]
+
+
+def parse_compressed_image(
+    message: bytes | memoryview, where: str = "an episode file"
+) -> tuple[str, bytes, float]:
+    """The ``format``, image bytes and time of one ``foxglove.CompressedImage`` message.
+
+    Only the message's structure is read here; the image bytes are checked and
+    decoded by :mod:`demokit.datasets._images` alone.
+
+    Raises:
+        DatasetError: Not such a message (a field cut off, no image, a format other
+            than ``png`` or ``jpeg``).
+    """
+    fields = _walk(message, where)
+    image = fields.get(2)
+    fmt = fields.get(3)
+    if not isinstance(image, bytes) or not image:
+        raise DatasetError(
+            f"Expected image bytes (field 2) in a foxglove.CompressedImage message of {where}, "
+            "got none; the file is damaged or was not written by demokit"
+        )
+    name = fmt.decode("ascii", "replace") if isinstance(fmt, bytes) else ""
+    if name not in COMPRESSED_FORMATS:
+        raise DatasetError(
+            f"Expected format png or jpeg in a foxglove.CompressedImage message of {where}, got "
+            f"{name[:32]!r}; the file is damaged or was not written by demokit"
+        )
+    seconds = 0.0
+    stamp = fields.get(1)
+    if isinstance(stamp, bytes):
+        inner = _walk(stamp, where)
+        sec, nanos = inner.get(1, 0), inner.get(2, 0)
+        if isinstance(sec, int) and isinstance(nanos, int):
+            seconds = sec + nanos * 1e-9
+    return name, image, seconds
+
+
+def _walk(message: bytes | memoryview, where: str) -> dict[int, int | bytes]:
+    """The fields of a protobuf message by number (the last of a repeated one).
+
+    Varints and fixed-size fields become ints, length-delimited ones bytes.
+
+    Raises:
+        DatasetError: A field cut off, or of a wire type protobuf does not have.
+    """
+    found: dict[int, int | bytes] = {}
+    pos, n = 0, len(message)
+    try:
+        while pos < n:
+            key, pos = _read_varint(message, pos)
+            number, wire = key >> 3, key & 7
+            if wire == 0:
+                found[number], pos = _read_varint(message, pos)
+            elif wire in (1, 5):
+                size = 8 if wire == 1 else 4
+                if pos + size > n:
+                    raise IndexError
+                found[number] = int.from_bytes(message[pos : pos + size], "little")
+                pos += size
+            elif wire == 2:
+                length, pos = _read_varint(message, pos)
+                if pos + length > n:
+                    raise IndexError
+                found[number] = bytes(message[pos : pos + length])
+                pos += length
+            else:
+                raise DatasetError(
+                    f"Expected protobuf fields in a message of {where}, got wire type {wire}; "
+                    "the file is damaged or was not written by demokit"
+                )
+    except IndexError:
+        raise DatasetError(
+            f"Expected whole protobuf fields in a message of {where}, got one cut off at byte "
+            f"{pos} of {n}; the file is damaged or was not written by demokit"
+        ) from None
+    return found
+
+
+def timestamp_fields(timestamps: np.ndarray) -> np.ndarray:
+    """Field 1 (a ``google.protobuf.Timestamp``) of each time, 14 bytes a row.
+
+    The timestamp's ``seconds`` and ``nanos`` are always written, as 5-byte
+    varints (padded with continuation bytes where the value is smaller, as
+    protobuf parsers accept), so the field has one size whatever the time.
+
+    Raises:
+        DatasetError: A time before 1970 or too far ahead (not wall-clock seconds).
+    """
+    ts = np.asarray(timestamps, np.float64).reshape(-1)
+    sec = np.floor(ts).astype(np.int64)
+    nanos = np.rint((ts - sec) * 1e9).astype(np.int64)
+    carry = nanos >= 1_000_000_000
+    sec += carry
+    nanos -= carry * 1_000_000_000
+    if len(ts) and (int(sec.min()) < 0 or int(sec.max()) >= 1 << 35):
+        raise DatasetError(
+            f"Expected frame timestamps in seconds since 1970, got {float(ts.min())} to "
+            f"{float(ts.max())}; store wall-clock times"
+        )
+    out = np.empty((len(ts), 14), np.uint8)
+    out[:, 0], out[:, 1], out[:, 2], out[:, 8] = 0x0A, 12, 0x08, 0x10
+    for k in range(5):
+        more = 0x80 if k < 4 else 0
+        out[:, 3 + k] = (sec >> (7 * k)) & 0x7F | more
+        out[:, 9 + k] = (nanos >> (7 * k)) & 0x7F | more
+    return out
 
 
 class ImageCodec:
@@ -269,28 +433,13 @@ class ImageCodec:
     def heads(self, timestamps: np.ndarray) -> np.ndarray:
         """The bytes before the pixels of each frame's message, one row per timestamp.
 
-        The timestamp's ``seconds`` and ``nanos`` are always written, as 5-byte
-        varints (padded with continuation bytes where the value is smaller, as
-        protobuf parsers accept), so every message of an episode has the same
-        size and a batch of them is laid out with numpy.
+        The timestamp is :func:`timestamp_fields`' (always the same size), so every
+        message of an episode has the same size and a batch of them is laid out
+        with numpy.
         """
-        ts = np.asarray(timestamps, np.float64)
-        sec = np.floor(ts).astype(np.int64)
-        nanos = np.rint((ts - sec) * 1e9).astype(np.int64)
-        carry = nanos >= 1_000_000_000
-        sec += carry
-        nanos -= carry * 1_000_000_000
-        if len(ts) and (int(sec.min()) < 0 or int(sec.max()) >= 1 << 35):
-            raise DatasetError(
-                f"Expected frame timestamps in seconds since 1970, got {float(ts.min())} to "
-                f"{float(ts.max())}; store wall-clock times"
-            )
-        out = np.empty((len(ts), self.head_size), np.uint8)
-        out[:, 0], out[:, 1], out[:, 2], out[:, 8] = 0x0A, 12, 0x08, 0x10
-        for k in range(5):
-            more = 0x80 if k < 4 else 0
-            out[:, 3 + k] = (sec >> (7 * k)) & 0x7F | more
-            out[:, 9 + k] = (nanos >> (7 * k)) & 0x7F | more
+        stamps = timestamp_fields(timestamps)
+        out = np.empty((len(stamps), self.head_size), np.uint8)
+        out[:, :14] = stamps
         out[:, 14:] = np.frombuffer(self._tail, np.uint8)
         return out
 

@@ -77,7 +77,8 @@ class Problem:
     #: "checksum", "truncated", "interrupted", "unreadable", "mismatch" (index and file
     #: disagree), "view" (an hdf5 episode group that does not show its rows), "reward"
     #: (stored rewards that the channels do not give), "replay" (a re-simulation that
-    #: diverges from the stored steps)
+    #: diverges from the stored steps), "render" (an mcap file's ``/render`` topic that is
+    #: not well-formed; the episode's arrays are not affected)
     kind: str
     message: str
     episode_id: str | None = None

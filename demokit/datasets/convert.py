@@ -4,6 +4,11 @@ The copy is written next to the destination under a temporary name, checked
 (every episode's checksum, and the dataset fingerprint against the source),
 and only then moved into place, so a failed or interrupted conversion never
 leaves a half-written destination.
+
+An mcap destination can also get each episode's frames, drawn with the task's
+view, in a ``/render`` topic that Foxglove shows (``demokit convert --render``;
+the drawing is passed in, see :func:`convert`): the episodes' arrays, checksums
+and the fingerprint are the same as without it.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from demokit._paths import check_output
 from demokit.datasets._destination import check_destination, staged_dataset
@@ -57,19 +63,28 @@ class ConvertResult:
 
 
 def convert(
-    config: ConvertConfig, progress: Callable[[int, int], None] | None = None
+    config: ConvertConfig,
+    progress: Callable[[int, int], None] | None = None,
+    render: Callable[[str], Any] | None = None,
 ) -> ConvertResult:
     """Copy every episode of ``config.src`` into a new dataset at ``config.dst``.
 
     Args:
         config: Source, destination, backend and whether to overwrite.
         progress: Called with (episodes done, episodes total) after each episode.
+        render: For an mcap destination: called with the task id, gives the mcap
+            writer's ``render`` option (a
+            :data:`~demokit.datasets._mcapfile.RenderFactory`, closed at the end when
+            it has ``close``), which draws a ``/render`` topic into every episode file;
+            ``demokit convert --render`` passes
+            :class:`~demokit.viewer.topic.TopicRenderers`.
 
     Raises:
         DatasetError: ``src`` is not a dataset; ``dst`` exists without ``force``, or is not
             a dataset, or holds files demokit did not write; ``dst`` is ``src``, holds it or
             lies inside it.
         IntegrityError: ``src`` has damaged or unreadable episodes (run ``verify``).
+        ConfigError: ``render`` with an hdf5 destination.
     """
     from demokit.datasets import open_dataset, open_writer
 
@@ -86,14 +101,27 @@ def convert(
             )
         steps = 0
         with staged_dataset(src, dst, config.force, "converting", config.backend) as (tmp, name):
-            with open_writer(tmp, reader.task_id, backend=name) as writer:
-                total = len(reader)
-                for k, eid in enumerate(reader.episode_ids):
-                    episode = reader.load_episode(eid)
-                    writer.add_episode(episode)
-                    steps += episode.length
-                    if progress is not None:
-                        progress(k + 1, total)
+            options: dict[str, Any] = {}
+            if render is not None:
+                if name != "mcap":
+                    raise ConfigError(
+                        f"Expected an mcap destination for --render, got {str(dst)!r} ({name}); "
+                        "convert to a folder path, or drop --render"
+                    )
+                options["render"] = render(reader.task_id)
+            try:
+                with open_writer(tmp, reader.task_id, backend=name, **options) as writer:
+                    total = len(reader)
+                    for k, eid in enumerate(reader.episode_ids):
+                        episode = reader.load_episode(eid)
+                        writer.add_episode(episode)
+                        steps += episode.length
+                        if progress is not None:
+                            progress(k + 1, total)
+            finally:
+                close = getattr(options.get("render"), "close", None)
+                if close is not None:
+                    close()
             with open_dataset(tmp) as copy:
                 if copy.fingerprint() != reader.fingerprint():
                     raise IntegrityError(

@@ -40,11 +40,13 @@ from demokit.datasets._index import info_from_dict, info_of_episode, info_to_jso
 from demokit.datasets._mcapfile import (
     ZSTD_LEVEL,
     McapEpisodeSink,
+    RenderFactory,
     Scan,
     episode_from_scan,
     info_from_end,
     read_layout,
     read_rows,
+    render_problem,
     scan_file,
     start_episode_id,
     write_episode_file,
@@ -251,9 +253,15 @@ class McapDatasetWriter(StoreWriter):
 
     backend = BACKEND
     #: The options :func:`demokit.datasets.open_writer` passes on.
-    options = ("compression_level",)
+    options = ("compression_level", "render")
 
-    def __init__(self, path: Path, task_id: str, compression_level: int = ZSTD_LEVEL) -> None:
+    def __init__(
+        self,
+        path: Path,
+        task_id: str,
+        compression_level: int = ZSTD_LEVEL,
+        render: RenderFactory | None = None,
+    ) -> None:
         """Open (or create) the dataset.
 
         Args:
@@ -261,8 +269,12 @@ class McapDatasetWriter(StoreWriter):
             task_id: The task of every episode.
             compression_level: zstd level of the episode chunks, 1 (fast, the default)
                 to 22 (small).
+            render: Draws each episode's frames into a ``/render`` topic
+                (``foxglove.CompressedImage``) that demokit's readers skip; see
+                :class:`~demokit.datasets._mcapfile.FrameRenderer`.
         """
         self.compression_level = check_level(BACKEND, compression_level, 1, 22)
+        self.render = render
         if path.exists() and not is_dataset(path) and (not path.is_dir() or any(path.iterdir())):
             raise DatasetError(
                 f"Expected a demokit mcap dataset or a new path at {path}, got an existing "
@@ -400,7 +412,7 @@ class McapDatasetWriter(StoreWriter):
         return self._episodes / episode_file_name(episode_id)
 
     def _sink(self, target: Path) -> McapEpisodeSink:
-        sink = McapEpisodeSink(target, self.compression_level)
+        sink = McapEpisodeSink(target, self.compression_level, self.render)
         sink.flush_start = True  # a kill before the first steps leaves a file shown ours
         return sink
 
@@ -410,7 +422,13 @@ class McapDatasetWriter(StoreWriter):
     def _add(self, episode: Episode, target: Path) -> EpisodeInfo:
         layout = Layout.of_episode(episode)
         info = write_episode_file(
-            target, episode, layout, episode.checksum(), self.compression_level, self._syncer
+            target,
+            episode,
+            layout,
+            episode.checksum(),
+            self.compression_level,
+            self._syncer,
+            self.render,
         )
         self._syncer.add_dir(target.parent)
         self._append_index(info)
@@ -598,7 +616,7 @@ class McapDatasetReader(DatasetReader):
 def verify_file(path: Path, info: EpisodeInfo) -> list[Problem]:
     """Problems of one episode file compared to its index row (empty when sound)."""
     eid, loc = info.episode_id, path.name
-    scan = scan_file(path)
+    scan = scan_file(path, want_rendered=True)
     out: list[Problem] = []
     if scan.damage:
         kind = "truncated" if scan.damage.startswith("truncated") else "checksum"
@@ -627,6 +645,9 @@ def verify_file(path: Path, info: EpisodeInfo) -> list[Problem]:
     found = row_differences(info, info_of_episode(episode, actual, loc), fields)
     if found:
         out.append(row_problem(info, found, loc))
+    rendered = render_problem(scan, episode.length)
+    if rendered is not None:
+        out.append(Problem("render", f"{loc}: {rendered}", eid, loc))
     return out
 
 

@@ -67,6 +67,11 @@ class RecordConfig:
             Scripted recording never waits.
         task_kwargs: Extra task keyword arguments (e.g. ``bumper_penalty``).
         progress: Show a progress bar (scripted).
+        render: Store each episode's frames, drawn with the task's view, in a
+            ``/render`` topic (``foxglove.CompressedImage``, PNG, one a step) that
+            Foxglove shows; mcap only, and not for Video Pinball-RR, whose frames
+            are stored already. The steps, checksums and arrays are the same
+            without it.
     """
 
     task: str
@@ -84,6 +89,7 @@ class RecordConfig:
     countdown: float | None = None
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
+    render: bool = False
 
     def first_seed(self) -> int:
         """The reset seed of the session's first episode (``seed``; 0 when unset).
@@ -122,6 +128,12 @@ class RecordConfig:
                 raise ConfigError(
                     f"Expected --countdown >= 0 seconds (0 = wait for a key), got {self.countdown}"
                 )
+        if self.render and self.backend() != "mcap":
+            raise ConfigError(
+                f"Expected an mcap dataset for --render, got {str(self.out_path())!r} (hdf5); "
+                "record into a folder path, or convert to mcap later with "
+                "demokit convert SRC DST --render"
+            )
         if self.out is not None and self.format is not None:
             is_h5 = Path(self.out).suffix.lower() in _H5_SUFFIXES
             if is_h5 != (self.format == "hdf5"):
@@ -339,11 +351,18 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
         check_display()
     from demokit.recorder.stream import EpisodeStream
 
+    options: dict[str, Any] = {}
+    if config.render:
+        from demokit.viewer.topic import TopicRenderers
+
+        options["render"] = TopicRenderers(config.spec.id)
     env = make_task(config.spec.id, **config.resolved_task_kwargs())
     stream: EpisodeStream | None = None
     opened = False
     try:
-        with open_writer(config.out_path(), config.spec.id, backend=config.backend()) as writer:
+        with open_writer(
+            config.out_path(), config.spec.id, backend=config.backend(), **options
+        ) as writer:
             opened = True
             if config.agent == "scripted":
                 from demokit.recorder.scripted import make_demonstrator, run_scripted
@@ -361,6 +380,8 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
         raise
     finally:
         env.close()
+        if "render" in options:
+            options["render"].close()
         if summary is not None and opened:
             _fill_summary(summary, config, stream)
 
