@@ -70,6 +70,7 @@ def step_field(path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
     with open(path, "rb") as f:
         for schema, _channel, message in make_reader(f).iter_messages(topics=[STEP_TOPIC]):
             if step_class is None:
+                assert schema is not None
                 pool = descriptor_pool.DescriptorPool()
                 for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
                     pool.Add(fd)
@@ -152,11 +153,12 @@ def measure(work: Path) -> dict[str, Any]:
         seconds_render = record(task, rendered, "--render", episodes=3)
         frames = [f for file in episode_files(rendered) for _, f in rendered_frames(file)]
         formats: dict[str, Any] = {}
-        for name, options in (
+        choices: list[tuple[str, dict[str, Any]]] = [
             ("png", {"format": "PNG", "compress_level": 6}),
             ("png_level_1", {"format": "PNG", "compress_level": 1}),
             ("jpeg", {"format": "JPEG", "quality": 80}),
-        ):
+        ]
+        for name, options in choices:
             sizes = []
             start = time.perf_counter()
             for frame in frames:

@@ -256,3 +256,18 @@ def test_convert_render_to_hdf5_is_refused(
     err = capsys.readouterr().err
     assert "mcap destination" in err and "Traceback" not in err
     assert not (tmp_path / "out.h5").exists()
+
+
+def test_human_session_with_render(tmp_path: Path) -> None:
+    """The recorder's window and the topic's drawing share the process: both work."""
+    from demokit.recorder.record import RecordConfig, record
+
+    out = tmp_path / "human"
+    cfg = RecordConfig(
+        task="mountaincar-rr", out=out, fps=0, max_steps=5, countdown=1e-3, render=True
+    )
+    record(cfg)
+    assert main(["verify", str(out)]) == 0
+    with open_dataset(out) as ds:
+        info = ds.episodes[0]
+        _check_file(out / "episodes" / info.location, ds.load_episode(info.episode_id))
