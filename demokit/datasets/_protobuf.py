@@ -335,14 +335,42 @@ def parse_compressed_image(
 
 
 def _walk(message: bytes | memoryview, where: str) -> dict[int, int | bytes]:
-    """The fields of a protobuf message by number (the last of a repeated one).
-
-    Varints and fixed-size fields become ints, length-delimited ones bytes.
+    """The fields of a whole protobuf message by number (the last of a repeated one):
+    varints and fixed-size fields as ints, length-delimited ones as bytes.
 
     Raises:
         DatasetError: A field cut off, or of a wire type protobuf does not have.
     """
-    found: dict[int, int | bytes] = {}
+    fields, stop = _fields(message)
+    n = len(message)
+    if stop is None:
+        out: dict[int, int | bytes] = {}
+        for number, value in fields.items():
+            if isinstance(value, tuple):
+                start, length = value
+                if start + length > n:
+                    stop = f"field {number} cut off ({length} bytes from byte {start} of {n})"
+                    break
+                out[number] = bytes(message[start : start + length])
+            else:
+                out[number] = value
+        else:
+            return out
+    raise DatasetError(
+        f"Expected whole protobuf fields in a message of {where}, got {stop}; "
+        "the file is damaged or was not written by demokit"
+    )
+
+
+def _fields(message: bytes | memoryview) -> tuple[dict[int, int | tuple[int, int]], str | None]:
+    """Walk a protobuf message's fields: by number (the last of a repeated one), varints
+    and fixed-size fields as ints, length-delimited ones as ``(start, length)`` (not checked
+    against the message's end).
+
+    Returns the fields read and, where the walk stopped early, why (a field cut off, a
+    wire type protobuf does not have); ``None`` when it read to the end.
+    """
+    found: dict[int, int | tuple[int, int]] = {}
     pos, n = 0, len(message)
     try:
         while pos < n:
@@ -353,26 +381,18 @@ def _walk(message: bytes | memoryview, where: str) -> dict[int, int | bytes]:
             elif wire in (1, 5):
                 size = 8 if wire == 1 else 4
                 if pos + size > n:
-                    raise IndexError
+                    return found, f"field {number} cut off at byte {n}"
                 found[number] = int.from_bytes(message[pos : pos + size], "little")
                 pos += size
             elif wire == 2:
                 length, pos = _read_varint(message, pos)
-                if pos + length > n:
-                    raise IndexError
-                found[number] = bytes(message[pos : pos + length])
+                found[number] = (pos, length)
                 pos += length
             else:
-                raise DatasetError(
-                    f"Expected protobuf fields in a message of {where}, got wire type {wire}; "
-                    "the file is damaged or was not written by demokit"
-                )
-    except IndexError:
-        raise DatasetError(
-            f"Expected whole protobuf fields in a message of {where}, got one cut off at byte "
-            f"{pos} of {n}; the file is damaged or was not written by demokit"
-        ) from None
-    return found
+                return found, f"wire type {wire} at byte {pos}"
+    except IndexError:  # a varint cut off at the end
+        return found, f"a varint cut off at byte {n}"
+    return found, None
 
 
 def timestamp_fields(timestamps: np.ndarray) -> np.ndarray:
@@ -462,32 +482,16 @@ class ImageCodec:
         head = self.head_size
         if message[:2] == b"\x0a\x0c" and message[14:head] == self._tail:
             return head
-        found: dict[int, Any] = {}
-        data: tuple[int, int] | None = None
-        pos, n = 0, len(message)
-        try:
-            while pos < n:
-                key, pos = _read_varint(message, pos)
-                number, wire = key >> 3, key & 7
-                if wire == 0:
-                    _, pos = _read_varint(message, pos)
-                elif wire == 1:
-                    pos += 8
-                elif wire == 5:
-                    found[number] = int.from_bytes(message[pos : pos + 4], "little")
-                    pos += 4
-                elif wire == 2:
-                    length, pos = _read_varint(message, pos)
-                    if number == 4:
-                        found[4] = bytes(message[pos : pos + min(length, 64)])
-                        found[4] = found[4].decode("ascii", "replace")
-                    elif number == 6:
-                        data = (pos, length)
-                    pos += length
-                else:
-                    break
-        except IndexError:  # a varint cut off at the end
-            pass
+        fields, _ = _fields(message)  # a cut-off message is judged by what it holds
+        found: dict[int, Any] = {k: v for k, v in fields.items() if k in (2, 3)}
+        span = fields.get(4)
+        if isinstance(span, tuple):
+            found[4] = bytes(message[span[0] : span[0] + min(span[1], 64)])
+            found[4] = found[4].decode("ascii", "replace")
+        data = fields.get(6)
+        if not isinstance(data, tuple):
+            data = None
+        n = len(message)
         h, w = self.spec.shape[:2]
         encoding = self.encoding
         if found.get(4) != encoding:

@@ -271,3 +271,32 @@ def test_human_session_with_render(tmp_path: Path) -> None:
     with open_dataset(out) as ds:
         info = ds.episodes[0]
         _check_file(out / "episodes" / info.location, ds.load_episode(info.episode_id))
+
+
+def test_compressed_image_messages_match_protobuf() -> None:
+    """demokit's encoding parses with protobuf, and protobuf's own encoding parses back."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    from demokit.datasets._protobuf import (
+        compressed_image_schema,
+        compressed_images,
+        parse_compressed_image,
+    )
+    from demokit.errors import DatasetError
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(compressed_image_schema()).file:
+        pool.Add(fd)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("foxglove.CompressedImage"))
+    image = _png(16, 12)
+    (ours,) = compressed_images([image], "png", np.array([1_700_000_000.25]), "render")
+    msg = cls.FromString(ours)
+    assert (msg.data, msg.format, msg.frame_id) == (image, "png", "render")
+    assert (msg.timestamp.seconds, msg.timestamp.nanos) == (1_700_000_000, 250_000_000)
+    theirs = cls(data=image, format="png", frame_id="x")
+    theirs.timestamp.seconds, theirs.timestamp.nanos = 12, 500
+    assert parse_compressed_image(theirs.SerializeToString()) == ("png", image, 12 + 500e-9)
+    with pytest.raises(DatasetError, match="cut off"):
+        parse_compressed_image(ours[:-10])
+    with pytest.raises(DatasetError, match="format png or jpeg"):
+        parse_compressed_image(cls(data=image, format="gif").SerializeToString())
