@@ -51,7 +51,7 @@ def _read_topic(path: Path) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     classes: dict[int, Any] = {}
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             row: dict[str, Any] = {
                 "topic": channel.topic,
