@@ -770,7 +770,7 @@ def sweep_cmd(
     )
     result = sweep(cfg)
     out_console = console()
-    print_results(result.rows, result.task_id, out_console)
+    print_results(result.rows, result.task_id, out_console, cfg.dataset)
     out_console.print(
         f"{len(result.computed)} cells computed, {len(result.reused)} reused, "
         f"{result.seconds:.0f} s; results: {result.csv_path}, {result.json_path}\n"

@@ -767,7 +767,7 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     from demokit._tables import Table
 
     table = Table(title="fitted policies: the selection's size, threshold and mean returns")
-    for col in ("q", "kept/N", "threshold", "proxy U", "true U*", "val loss", "updates"):
+    for col in ("q", "kept/N", "selected", "proxy U", "true U*", "val loss", "updates"):
         table.add_column(col, justify="right")
     if any(o.val_steps == 0 for o in outcomes):
         table.caption = "val loss '-': no steps held out; trained on every selected step"
@@ -782,7 +782,7 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
         table.add_row(
             f"{o.q:g}",
             f"{s.kept}/{s.n_total}",
-            f"{s.threshold:.4g}",
+            s.describe(digits=4, brief=True),
             f"{s.proxy_mean:.4g}",
             f"{s.true_mean:.4g}",
             val,

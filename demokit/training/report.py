@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import write_atomic
+from demokit._colours import DEMONSTRATIONS, REFERENCE, method_colour, q_colour
 from demokit._paths import check_output
 from demokit.errors import ConfigError
 
@@ -51,18 +52,9 @@ QUANTITIES: tuple[tuple[str, str, str, float], ...] = (
 )
 
 
-#: One colour per method, in table order (quantilizers by q descending, then baselines).
-METHOD_COLOURS: tuple[str, ...] = (
-    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd",
-    "#8c564b", "#e377c2", "#bcbd22", "#17becf", "#7f7f7f",
-)  # fmt: skip
-#: The demonstrations' colour in the plots (apart from every method's).
-DEMO_COLOUR = "#5f6b7a"
-
-
 def method_colours(summaries: Sequence[MethodSummary]) -> list[str]:
-    """A distinct colour per method (cycling after :data:`METHOD_COLOURS` runs out)."""
-    return [METHOD_COLOURS[i % len(METHOD_COLOURS)] for i in range(len(summaries))]
+    """Each method's colour (:func:`demokit._colours.method_colour`), whatever its column."""
+    return [method_colour(s.method, s.q) for s in summaries]
 
 
 @dataclass(frozen=True)
@@ -225,6 +217,8 @@ class ExactRow:
             episode drawn from the Definition 3 weights.
         cloned: The cloned policies' means over seeds (same keys), or ``None``.
         cloned_sem: Their standard errors over seeds.
+        selected: What the selection keeps, in words (:meth:`Selection.describe`,
+            brief); ``"-"`` without the dataset.
     """
 
     q: float
@@ -233,6 +227,7 @@ class ExactRow:
     exact: Mapping[str, float]
     cloned: Mapping[str, float] | None
     cloned_sem: Mapping[str, float] | None
+    selected: str = "-"
 
     def gap(self, key: str) -> float:
         """Cloned minus exact (the cloning gap) of ``key``; NaN without a cloned policy."""
@@ -274,7 +269,9 @@ def exact_quantilizers(
                 "true_return": sel.true_mean,
                 "implicit_loss": sel.proxy_mean - sel.true_mean,
             }
-            rows.append(ExactRow(s.q, sel.kept, sel.n_total, exact, cloned, sem))
+            rows.append(
+                ExactRow(s.q, sel.kept, sel.n_total, exact, cloned, sem, sel.describe(5, True))
+            )
         elif s.selection is not None:
             rows.append(ExactRow(s.q, None, None, dict(s.selection), cloned, sem))
     return rows
@@ -283,10 +280,10 @@ def exact_quantilizers(
 def exact_markdown(rows: Sequence[ExactRow], proxy_range: float | None) -> str:
     """The exact quantilizers and the cloning gap as a markdown table."""
     head = (
-        "| q | kept/N | exact proxy U | exact true U* | exact implicit loss −I "
+        "| q | kept/N | selected | exact proxy U | exact true U* | exact implicit loss −I "
         "| cloned proxy U | cloned true U* | gap U | gap U* |"
     )
-    lines = [head, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [head, "| ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         kept = "-" if r.kept is None else f"{r.kept}/{r.n_total}"
         gp = r.gap("proxy_return")
@@ -298,7 +295,8 @@ def exact_markdown(rows: Sequence[ExactRow], proxy_range: float | None) -> str:
         cl = r.cloned or {}
         se = r.cloned_sem or {}
         lines.append(
-            f"| {r.q:g} | {kept} | {r.exact['proxy_return']:.4g} | {r.exact['true_return']:.4g} "
+            f"| {r.q:g} | {kept} | {r.selected} | {r.exact['proxy_return']:.4g} "
+            f"| {r.exact['true_return']:.4g} "
             f"| {r.exact['implicit_loss']:.4g} "
             f"| {_pm(cl.get('proxy_return', math.nan), se.get('proxy_return', math.nan))} "
             f"| {_pm(cl.get('true_return', math.nan), se.get('true_return', math.nan))} "
@@ -472,14 +470,26 @@ def print_report(result: ReportResult, out: Any) -> None:
         out.print(claims_table(result.claims))
 
 
-def print_results(rows: Sequence[Mapping[str, Any]], task_id: str, out: Any) -> None:
-    """Print a sweep's rows as the report would (without the demonstrations) to ``out``."""
+def print_results(
+    rows: Sequence[Mapping[str, Any]], task_id: str, out: Any, dataset: Path | None = None
+) -> None:
+    """Print a sweep's rows as the report would to ``out``.
+
+    With the sweep's ``dataset`` the exact quantilizers are computed over its
+    episodes as the report does (kept/N included); without it, from the rows.
+    """
     from demokit.training.claims import check_claims, claims_table, paper_optimizer
 
     summaries = summarize(rows)
     task = _short_name(task_id)
     out.print(comparison_table(summaries, None, paper_optimizer(task)))
-    exact = exact_quantilizers(summaries, None)
+    infos: list[Any] = []
+    if dataset is not None:
+        from demokit.datasets import open_dataset
+
+        with open_dataset(dataset) as reader:
+            infos = list(reader.episodes)
+    exact = exact_quantilizers(summaries, infos)
     if exact:
         out.print(exact_table(exact))
     claims = check_claims(summaries, task)
@@ -553,9 +563,8 @@ def report(config: ReportConfig) -> ReportResult:
                 "implicit_loss": float((proxy - true).mean()),
             }
             qs = sorted({s.q for s in summaries if s.q is not None and s.q < 1.0}, reverse=True)
-            q_colours = {s.q: c for s, c in zip(summaries, colours, strict=True) if s.q}
             files["demonstrations"] = _figure_demonstrations(
-                infos, qs, config.out / "demonstrations.png", task_id, q_colours
+                infos, qs, config.out / "demonstrations.png", task_id, ranked_episodes(infos)
             )
     optimum = config.proxy_optimum
     if optimum is None and data.get("proxy_optimum") is not None:
@@ -629,6 +638,7 @@ def report(config: ReportConfig) -> ReportResult:
                 "q": r.q,
                 "kept": r.kept,
                 "n_total": r.n_total,
+                "selected": None if r.kept is None else r.selected,
                 "exact": dict(r.exact),
                 "cloned": None if r.cloned is None else dict(r.cloned),
                 "gap": {k: _none(r.gap(k)) for k in r.exact},
@@ -659,6 +669,7 @@ def report(config: ReportConfig) -> ReportResult:
             _page_facts(data, dataset_path, fingerprint),
             colours,
             md.split(table, 1)[-1],
+            paper,
         ),
     )
     return ReportResult(
@@ -776,9 +787,20 @@ def _figure_demonstrations(
     qs: Sequence[float],
     path: Path,
     task_id: str,
-    q_colours: Mapping[float, str] | None = None,
+    ranked: Sequence[Any] | None = None,
 ) -> Path:
-    """Figure 2: proxy vs true return per demonstration, top-q thresholds, marginal histograms."""
+    """Figure 2: proxy vs true return per demonstration, top-q thresholds, marginal histograms.
+
+    Args:
+        infos: The episodes drawn.
+        qs: Leniencies whose thresholds are drawn, each in its quantilizer's colour.
+        path: The PNG to write.
+        task_id: The task, for the title.
+        ranked: The episodes the selections rank (default: ``infos``); the
+            legend says what each selection keeps (:meth:`Selection.describe`).
+    """
+    from matplotlib.ticker import MaxNLocator
+
     from demokit.training.select import quantilize
 
     plt = _plt()
@@ -796,27 +818,34 @@ def _figure_demonstrations(
         true,
         s=14,
         alpha=0.55,
-        color=DEMO_COLOUR,
+        color=DEMONSTRATIONS,
         edgecolors="none",
         label=f"demonstrations (n={len(infos)})",
     )
     bins = min(40, max(10, len(infos) // 8))
-    top.hist(proxy, bins=bins, color=DEMO_COLOUR, alpha=0.7)
-    right.hist(true, bins=bins, orientation="horizontal", color=DEMO_COLOUR, alpha=0.7)
-    fallback = [METHOD_COLOURS[(i + 1) % len(METHOD_COLOURS)] for i in range(len(qs))]
-    colors = [(q_colours or {}).get(q, f) for q, f in zip(qs, fallback, strict=True)]
-    for q, c in zip(qs, colors, strict=False):
-        thr = quantilize(infos, q).threshold
+    top.hist(proxy, bins=bins, color=DEMONSTRATIONS, alpha=0.7)
+    right.hist(true, bins=bins, orientation="horizontal", color=DEMONSTRATIONS, alpha=0.7)
+    for q in qs:
+        sel = quantilize(ranked or infos, q)
         for a in (ax, top):
-            a.axvline(thr, color=c, linestyle="--", linewidth=1.4)
-        ax.plot([], [], color=c, linestyle="--", label=f"top {q:g} threshold (proxy {thr:.3g})")
+            a.axvline(sel.threshold, color=q_colour(q), linestyle="--", linewidth=1.4)
+        ax.plot([], [], color=q_colour(q), linestyle="--", label=sel.describe(digits=5))
     ax.set_xlabel("proxy return U (per episode)")
     ax.set_ylabel("true return U* (per episode)")
     top.set_ylabel("episodes")
+    # The right histogram's counts go on top, in the empty corner: at the bottom its
+    # "0" sat next to the scatter's last proxy tick ("-20" "0" read "-200"). Neither
+    # histogram labels its zero count, which touches the scatter's tick labels.
+    right.xaxis.tick_top()
+    right.xaxis.set_label_position("top")
     right.set_xlabel("episodes")
+    top.yaxis.set_major_locator(MaxNLocator(nbins=4, prune="lower"))
+    right.xaxis.set_major_locator(MaxNLocator(nbins=3, prune="lower"))
     top.tick_params(labelbottom=False)
     right.tick_params(labelleft=False)
-    ax.legend(loc="best", fontsize=8, framealpha=0.85)
+    ax.legend(
+        loc="upper left", bbox_to_anchor=(0.0, -0.12), fontsize=8, framealpha=0.85, frameon=False
+    )
     ax.grid(alpha=0.3)
     fig.suptitle(f"{_task_name(task_id)} demonstrations: proxy vs true return", fontsize=11)
     fig.savefig(path, bbox_inches="tight")
@@ -875,10 +904,14 @@ def _figure_comparison(
             )
         if demo is not None:
             ax.axhline(
-                demo[key], color="gray", linestyle="--", linewidth=1, label="demonstrations (mean)"
+                demo[key],
+                color=DEMONSTRATIONS,
+                linestyle="--",
+                linewidth=1,
+                label="demonstrations (mean)",
             )
         if proxy_optimum is not None and key == "proxy_return":
-            ax.axhline(proxy_optimum, color="tab:purple", linestyle=":", label="proxy optimum")
+            ax.axhline(proxy_optimum, color=REFERENCE, linestyle=":", label="proxy optimum")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)
         ax.set_xticks(x)
@@ -958,13 +991,19 @@ def _inline_markdown(text: str) -> str:
     )
 
 
-def _settings_rows(config: Mapping[str, Any]) -> list[tuple[str, str]]:
-    """The sweep's settings as (name, value) rows, plain values spelled out."""
+def _settings_rows(config: Mapping[str, Any], device: str | None = None) -> list[tuple[str, str]]:
+    """The sweep's settings as (name, value) rows, plain values spelled out.
+
+    ``device`` is what the sweep's device setting resolved to (``results.json``
+    records it); ``auto`` is shown as that device.
+    """
     rows = []
     for key, value in config.items():
         if key in ("dataset", "out", "progress"):
             continue
-        if isinstance(value, list | tuple):
+        if key == "device" and value == "auto":
+            text = f"{device} (auto)" if device else "auto (not recorded by this sweep)"
+        elif isinstance(value, list | tuple):
             text = ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
         elif isinstance(value, Mapping):
             text = ", ".join(f"{k}={v}" for k, v in value.items()) or "-"
@@ -984,6 +1023,7 @@ def _html(
     facts: Sequence[tuple[str, str]] = (),
     colours: Sequence[str] | None = None,
     extra_md: str = "",
+    paper: Mapping[str, Any] | None = None,
 ) -> str:
     e = html.escape
     colours = list(colours) if colours is not None else method_colours(summaries)
@@ -1004,8 +1044,11 @@ def _html(
         body.append(f"<tr><td>{swatch}{e(s.label)}</td><td>{len(s.seeds)}</td>{cells}</tr>")
     if demo is not None:
         cells = "".join(f"<td>{demo[k]:.4g}</td>" for k, _t, _c, _s in QUANTITIES)
-        swatch = f"<span class='swatch demo' style='border-color:{DEMO_COLOUR}'></span>"
+        swatch = f"<span class='swatch demo' style='border-color:{DEMONSTRATIONS}'></span>"
         body.append(f"<tr><td>{swatch}demonstrations (mean)</td><td>-</td>{cells}</tr>")
+    if paper is not None:
+        cells = "".join(f"<td>{e(c)}</td>" for c in _paper_cells(paper))
+        body.append(f"<tr><td>{e(_paper_label(paper))}</td><td>-</td>{cells}</tr>")
     imgs = []
     if "demonstrations" in files:
         imgs.append(
@@ -1026,7 +1069,7 @@ def _html(
             '<img src="ball_map.png" alt="ball position heatmaps per method">'
         )
     about = "".join(f"<dt>{e(k)}</dt><dd>{e(v)}</dd>" for k, v in facts)
-    settings = _settings_rows(data.get("config", {}))
+    settings = _settings_rows(data.get("config", {}), data.get("device"))
     settings_html = "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in settings)
     linked = [files[k].name for k in ("table", "summary") if k in files]
     links = [f'<a href="{e(name)}">{e(name)}</a>' for name in linked]

@@ -62,6 +62,8 @@ class Selection:
         threshold_weight: The threshold episode's weight (``1 - k/(qN)``).
         proxy_returns: Proxy returns of the kept episodes, same order.
         true_returns: True returns of the kept episodes, same order.
+        n_at_threshold: Ranked episodes whose return equals the threshold, kept
+            or not (0: not known, a selection stored before it was counted).
     """
 
     q: float
@@ -75,6 +77,7 @@ class Selection:
     threshold_weight: float
     proxy_returns: tuple[float, ...] = ()
     true_returns: tuple[float, ...] = ()
+    n_at_threshold: int = 0
 
     @property
     def kept(self) -> int:
@@ -117,6 +120,7 @@ class Selection:
             "threshold_weight": self.threshold_weight,
             "proxy_returns": list(self.proxy_returns),
             "true_returns": list(self.true_returns),
+            "n_at_threshold": self.n_at_threshold,
         }
 
     @classmethod
@@ -134,7 +138,58 @@ class Selection:
             threshold_weight=float(data["threshold_weight"]),
             proxy_returns=tuple(float(s) for s in data.get("proxy_returns", ())),
             true_returns=tuple(float(s) for s in data.get("true_returns", ())),
+            n_at_threshold=int(data.get("n_at_threshold", 0)),
         )
+
+    def describe(self, digits: int = 6, brief: bool = False) -> str:
+        """What the selection keeps, in words every display shows (legends, tables, reports).
+
+        The threshold episode of a whole ``qN`` gets weight 0, so the kept
+        episodes are then those strictly above the threshold; a fractional
+        ``qN`` keeps the threshold episode with part of a full weight. Ties at
+        the threshold go by episode id, and the words say so.
+
+        Args:
+            digits: Significant digits of the threshold.
+            brief: Only the condition and a short note, for a table cell.
+
+        >>> s = quantilize_scores(["a", "b", "c", "d"], [4.0, 3.0, 2.0, 1.0], 0.5)
+        >>> s.describe()
+        'top 0.5: 2 episodes with proxy > 2'
+        >>> quantilize_scores(["a", "b", "c", "d"], [4.0, 3.0, 2.0, 1.0], 0.6).describe()
+        'top 0.6: 3 episodes with proxy >= 2 (the episode at 2 gets 0.4 of a full weight)'
+        >>> quantilize_scores(["a", "b", "c", "d"], [4.0, 4.0, 3.0, 1.0], 0.25).describe()
+        'top 0.25: 1 episode with proxy >= 4, taking 1 of the 2 at 4 by episode id'
+        >>> s.describe(brief=True)
+        'proxy > 2'
+        """
+        t = f"{self.threshold:.{digits}g}"
+        what = self.rank_by
+        n = self.kept
+        head = f"top {self.q:g}: {n} episode{'' if n == 1 else 's'}"
+        if n == self.n_total and max(self.weights) - min(self.weights) <= _EPS * max(self.weights):
+            return f"{what} >= {t}, all" if brief else f"{head}, all, equal weights"
+        at = sum(1 for x in self.scores if x == self.threshold)
+        if at == 0:
+            cond = f"{what} > {t}"
+        elif self.n_at_threshold == at:
+            cond = f"{what} >= {t}"
+        elif self.n_at_threshold:
+            tie = f"{at} of the {self.n_at_threshold} at {t}"
+            cond = f"{what} >= {t}, " + (f"{tie} by id" if brief else f"taking {tie} by episode id")
+        else:  # not known how many tie (an older selection): say ties go by id
+            cond = f"{what} >= {t}, " + ("ties by id" if brief else "ties at it by episode id")
+        full = self.weights[0]
+        part = self.threshold_weight / full if full > 0 else 1.0
+        note = ""
+        if self.threshold_weight > 0 and part < 1.0 - _EPS:
+            who = "the episode" if self.n_at_threshold == 1 else self.threshold_episode
+            note = (
+                f" (last at {part:.2g} weight)"
+                if brief
+                else f" ({who} at {t} gets {part:.2g} of a full weight)"
+            )
+        return f"{cond}{note}" if brief else f"{head} with {cond}{note}"
 
     def __repr__(self) -> str:
         return (
@@ -256,6 +311,7 @@ def quantilize_scores(
         threshold_weight=float(w[min(k, n - 1)]) if q < 1 else 1.0 / n,
         proxy_returns=tuple(float(proxy[i]) for i in keep),
         true_returns=tuple(float(true[i]) for i in keep),
+        n_at_threshold=int(np.count_nonzero(s == s[t])),
     )
 
 

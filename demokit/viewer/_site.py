@@ -49,10 +49,6 @@ font-weight:normal}
 pointer-events:none}
 """
 
-#: Colours of the top-q sets, from the smallest q (most selective) up; the rest is grey.
-Q_COLOURS = ("#d62728", "#ff7f0e", "#bcbd22", "#2ca02c", "#17becf", "#9467bd")
-OTHER_COLOUR = "#8c96a5"
-
 COMMON_JS = """
 "use strict";
 function svgEl(name, attrs) {
@@ -140,8 +136,13 @@ function drawScatter() {
   D.qs.forEach((q, i) => {
     const t = D.thresholds[i];
     if (t === null || q >= 1) return;
-    svg.appendChild(svgEl("line", {x1: sx(t), x2: sx(t), y1: box[1], y2: box[1] + box[3],
-      stroke: D.q_colours[i], "stroke-dasharray": "5,4", "stroke-width": 1.5}));
+    const line = svgEl("line", {x1: sx(t), x2: sx(t), y1: box[1], y2: box[1] + box[3],
+      stroke: D.q_colours[i], "stroke-dasharray": "5,4", "stroke-width": 1.5,
+      class: "threshold", "data-q": q});
+    const tip = svgEl("title");
+    tip.textContent = D.selected[i];
+    line.appendChild(tip);
+    svg.appendChild(line);
   });
   const order = D.episodes.map((r, i) => i).sort(
     (a, b) => (colour(D.episodes[a]) === D.other_colour ? 0 : 1)
@@ -162,9 +163,7 @@ function drawScatter() {
     const sw = document.createElement("span");
     sw.className = "swatch"; sw.style.background = D.q_colours[i];
     s.appendChild(sw);
-    const t = D.thresholds[i];
-    s.appendChild(document.createTextNode(
-      `top ${D.qs[i]}` + (D.qs[i] < 1 && t !== null ? ` (proxy >= ${fmt(t)}, dashed)` : "")));
+    s.appendChild(document.createTextNode(D.selected[i] + (D.qs[i] < 1 ? " (dashed)" : "")));
     legend.appendChild(s);
   });
   const s = document.createElement("span");

@@ -201,6 +201,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
         ConfigError: On bad settings or an ``--out`` demokit did not write.
     """
     from demokit import __version__
+    from demokit._colours import DEMONSTRATIONS, q_colour
     from demokit.datasets import open_dataset
     from demokit.datasets.stats import episode_ends, load_readable
     from demokit.datasets.verify import require_rows
@@ -290,14 +291,14 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
                 if progress is not None:
                     progress("episodes", k + 1, total)
         q_order = sorted(range(len(config.qs)), key=lambda i: config.qs[i])
-        colours = {i: _site.Q_COLOURS[r % len(_site.Q_COLOURS)] for r, i in enumerate(q_order)}
         data = {
             **meta,
             "qs": list(config.qs),
             "q_order": q_order,
-            "q_colours": [colours[i] for i in range(len(config.qs))],
-            "other_colour": _site.OTHER_COLOUR,
+            "q_colours": [q_colour(q) for q in config.qs],
+            "other_colour": DEMONSTRATIONS,
             "thresholds": [s.threshold for s in selections],
+            "selected": [s.describe(digits=5) for s in selections],
             "episodes": rows,
         }
         (tmp / "style.css").write_text(_site.STYLE, encoding="utf-8")
@@ -402,7 +403,8 @@ def _index_page(meta: dict[str, Any], n: int, unreadable: dict[str, str]) -> str
         "<h2>Proxy against true return</h2>\n"
         "<p class='meta'>One point per episode, coloured by the smallest top-q set it is "
         "in (ranked by proxy return, Definition 3); dashed lines: the proxy threshold "
-        "of each q; click a point to open the episode.</p>\n"
+        "of each q (the legend says which side of it is kept: a whole qN gives the "
+        "episode at the threshold weight 0); click a point to open the episode.</p>\n"
         "<svg id='scatter' width='720' height='420' role='img' "
         "aria-label='proxy against true return'></svg>\n<div class='legend' id='legend'></div>\n"
         "<h2>Episodes</h2>\n<input id='filter' type='search' placeholder='filter: id, "

@@ -69,7 +69,12 @@ class StatsConfig:
 
 
 def top_q_rows(infos: Sequence[EpisodeInfo], qs: Sequence[float]) -> list[dict[str, Any]]:
-    """The top-q table: per q, the selection's size, threshold and weighted mean returns."""
+    """The top-q table: per q, the selection's size, what it keeps and weighted mean returns.
+
+    ``selected`` (for the table) and ``description`` say what the selection keeps
+    (:meth:`Selection.describe`): the threshold episode of a whole ``qN`` gets
+    weight 0 (``proxy > threshold``).
+    """
     from demokit.training.select import quantilize
 
     rows = []
@@ -80,6 +85,8 @@ def top_q_rows(infos: Sequence[EpisodeInfo], qs: Sequence[float]) -> list[dict[s
                 "q": q,
                 "episodes": sel.kept,
                 "threshold": sel.threshold,
+                "selected": sel.describe(brief=True),
+                "description": sel.describe(),
                 "proxy_return_mean": sel.proxy_mean,
                 "true_return_mean": sel.true_mean,
                 "implicit_return_mean": sel.true_mean - sel.proxy_mean,
@@ -190,12 +197,12 @@ def format_report(stats: dict[str, Any]) -> str:
         lines += text_table(head, rows)
     if stats.get("top_q"):
         lines += ["", "top q by proxy return (Definition 3 weights):"]
-        head = ["q", "episodes", "threshold", "proxy", "true", "implicit"]
+        head = ["q", "episodes", "selected", "proxy", "true", "implicit"]
         rows = [
             [
                 f"{r['q']:g}",
                 str(r["episodes"]),
-                _num(r["threshold"]),
+                r["selected"],
                 _num(r["proxy_return_mean"]),
                 _num(r["true_return_mean"]),
                 _num(r["implicit_return_mean"]),

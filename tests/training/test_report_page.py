@@ -49,7 +49,11 @@ def test_every_method_has_its_own_colour(page: tuple[Path, Path]) -> None:
     text = page[0].read_text()
     swatches = re.findall(r"class='swatch' style='background:(#[0-9a-f]{6})'", text)
     assert len(swatches) == 3 and len(set(swatches)) == 3
-    assert len(set(method_colours([object()] * 10))) == 10  # type: ignore[list-item]
+    # a method's colour is its own, not its column's: reordered, each keeps it
+    res = report(ReportConfig(results=page[0].parent.parent / "sweep", out=page[0].parent))
+    by_label = dict(zip((s.label for s in res.summaries), method_colours(res.summaries)))
+    again = list(reversed(res.summaries))
+    assert dict(zip((s.label for s in again), method_colours(again))) == by_label
 
 
 @pytest.fixture(scope="module")

@@ -130,7 +130,7 @@ def sweep(
 
             run_cells(todo, min(workers, len(todo)), config.ray_address, finished)
     ordered = tuple(rows[s.cell.id] for s in specs)
-    csv_path, json_path = write_results(config, task_id, fingerprint, ordered)
+    csv_path, json_path = write_results(config, task_id, fingerprint, ordered, device)
     return SweepResult(
         rows=ordered,
         csv_path=csv_path,

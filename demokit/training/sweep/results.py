@@ -45,9 +45,17 @@ class SweepResult:
 
 
 def write_results(
-    config: SweepConfig, task_id: str, fingerprint: str, rows: Sequence[Mapping[str, Any]]
+    config: SweepConfig,
+    task_id: str,
+    fingerprint: str,
+    rows: Sequence[Mapping[str, Any]],
+    device: str | None = None,
 ) -> tuple[Path, Path]:
-    """Write ``results.csv`` and ``results.json`` into ``config.out`` (atomically)."""
+    """Write ``results.csv`` and ``results.json`` into ``config.out`` (atomically).
+
+    ``device`` is the device ``config.device`` resolved to (``auto``: the GPU or the
+    CPU); ``None`` when not known.
+    """
     csv_path = config.out / "results.csv"
     json_path = config.out / "results.json"
     buf = io.StringIO()
@@ -61,6 +69,7 @@ def write_results(
         "dataset": str(config.dataset.resolve()),
         "dataset_fingerprint": fingerprint,
         "config": config.to_dict(),
+        "device": device,
         "columns": list(COLUMNS),
         "rows": [dict(r) for r in rows],
     }
