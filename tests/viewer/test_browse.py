@@ -152,3 +152,38 @@ def test_a_damaged_episode_is_listed_and_named(mc_dataset: Path, tmp_path: Path)
     page = (tmp_path / "site" / "episodes" / "ep-000001.html").read_text()
     assert "could not be read" in page and "DEMOKIT_EPISODE" not in page
     assert [r["end"] for r in _data(tmp_path / "site")["episodes"]].count("unreadable") == 1
+
+
+def test_legend_and_lines_say_what_each_top_q_set_keeps(
+    site: Path, mc_dataset: Path, chromium: Chromium
+) -> None:
+    from demokit._colours import DEMONSTRATIONS, q_colour
+
+    with open_dataset(mc_dataset) as ds:
+        infos = list(ds.episodes)
+    data = _data(site)
+    sels = [quantilize(infos, q) for q in data["qs"]]
+    assert data["selected"] == [s.describe(digits=5) for s in sels]
+    assert data["q_colours"] == [q_colour(q) for q in data["qs"]]
+    assert data["other_colour"] == DEMONSTRATIONS
+    half = sels[1]  # qN = 2, whole: the threshold episode is not kept, and the words say so
+    assert half.weight_of(half.threshold_episode) == 0
+    assert f"2 episodes with proxy > {half.threshold:.5g}" in data["selected"][1]
+    chromium.open((site / "index.html").as_uri())
+    legend = chromium.evaluate(
+        "[...document.querySelectorAll('#legend > span')].map(s => s.textContent)"
+    )
+    assert legend[:3] == [
+        data["selected"][i] + (" (dashed)" if data["qs"][i] < 1 else "") for i in data["q_order"]
+    ]
+    assert ">=" not in legend[1] or "taking" in legend[1]  # no ">=" that the weights deny
+    titles = chromium.evaluate(
+        "[...document.querySelectorAll('#scatter line.threshold')].map(l => l.textContent)"
+    )
+    assert titles == data["selected"][1:]  # one dashed line per q < 1
+
+
+def test_a_fractional_top_q_names_the_part_weight(mc_dataset: Path, tmp_path: Path) -> None:
+    browse(BrowseConfig(mc_dataset, tmp_path / "s", qs=(0.3,), previews=0))
+    text = _data(tmp_path / "s")["selected"][0]  # qN = 1.2: the 2nd episode at 0.2 of a weight
+    assert text.startswith("top 0.3: 2 episodes with proxy >= ") and "0.2 of a full weight" in text

@@ -11,7 +11,7 @@ import pytest
 from demokit.cli import main
 from demokit.datasets import Episode, EpisodeMetadata, open_dataset, open_writer
 from demokit.training.select import quantilize
-from demokit.viewer.stats import StatsConfig, collect_stats
+from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
 MC = "demokit/MountainCarRR-v0"
 
@@ -167,3 +167,21 @@ def test_bad_options_are_one_line_errors(
     assert main(["stats", str(mixed[0]), *argv]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err and words in err
+
+
+def test_top_q_table_says_what_each_selection_keeps(mixed: tuple[Path, list[Episode]]) -> None:
+    path, _eps = mixed
+    with open_dataset(path) as ds:
+        infos = list(ds.episodes)
+    qs = (1.0, 0.5, 0.4)  # of 5 episodes
+    stats = collect_stats(StatsConfig(path, qs=qs))
+    for row, q in zip(stats["top_q"], sorted(qs, reverse=True), strict=True):
+        sel = quantilize(infos, q)
+        assert row["selected"] == sel.describe(brief=True)
+        assert row["description"] == sel.describe()
+    text = format_report(stats)
+    assert "selected" in text and stats["top_q"][1]["selected"] in text
+    whole = quantilize(infos, 0.4)  # qN = 2: the threshold episode gets weight 0
+    assert whole.weight_of(whole.threshold_episode) == 0 and whole.n_at_threshold == 1
+    assert stats["top_q"][2]["selected"] == f"proxy > {whole.threshold:.6g}"
+    assert "0.5 of a full weight" in stats["top_q"][1]["description"]  # qN = 2.5
