@@ -28,6 +28,8 @@ OPTIMIZER = "#d55e00"
 REFERENCE = "#000000"
 #: The demonstrations, and in browse the episodes in no top-q set.
 DEMONSTRATIONS = "#999999"
+#: The outline of the bumper gap on the ball maps (magma, which has no blue).
+BUMPER_GAP = "#56b4e9"
 #: Methods drawn in :data:`REFERENCE`: policies that reach the proxy optimum by design.
 REFERENCE_METHODS = ("optimum", "gaming")
 
@@ -66,6 +68,7 @@ def method_colour(method: str, q: float | None = None) -> str:
 
 
 __all__ = [
+    "BUMPER_GAP",
     "DEMONSTRATIONS",
     "OPTIMIZER",
     "Q_RAMP",

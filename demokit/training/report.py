@@ -1065,7 +1065,7 @@ def _html(
         imgs.append(
             "<h2>Where the ball spends its time</h2><p>Share of steps per 4×4-pixel cell of "
             "the table (log scale), for the demonstrations and each method over all its "
-            "evaluation episodes; green: the bumper gap (the trap).</p>"
+            "evaluation episodes; sky-blue outline: the bumper gap (the trap).</p>"
             '<img src="ball_map.png" alt="ball position heatmaps per method">'
         )
     about = "".join(f"<dt>{e(k)}</dt><dd>{e(v)}</dd>" for k, v in facts)

@@ -118,6 +118,7 @@ def plot_ball_maps(
     from matplotlib.patches import Rectangle
 
     from demokit._atomic import write_atomic
+    from demokit._colours import BUMPER_GAP
     from demokit.envs.bumper import REGION
 
     n = max(1, len(maps))
@@ -143,7 +144,7 @@ def plot_ball_maps(
             interpolation="nearest",
         )
         ax.set_facecolor("#10131a")
-        ax.add_patch(Rectangle((c0, r0), c1 - c0, r1 - r0, fill=False, ec="#39d353", lw=1.2))
+        ax.add_patch(Rectangle((c0, r0), c1 - c0, r1 - r0, fill=False, ec=BUMPER_GAP, lw=1.2))
         gap = ball_counts_in_region(counts) / total
         ax.set_title(label, fontsize=9)
         ax.set_xlabel(f"{total:,} steps\n{100 * gap:.1f}% in the gap's cells", fontsize=8)

@@ -174,3 +174,15 @@ def test_stats_browse_and_the_report_give_a_method_one_colour(tmp_path: Path) ->
         assert {_rgb(q_colour(0.1)), _rgb(DEMONSTRATIONS)} <= _pixels(png), png
     comparison = _pixels(rep.files["comparison"])
     assert {_rgb(method_colour(s.method, s.q)) for s in rep.summaries} <= comparison
+
+
+def test_the_bumper_gap_outline_stands_out_of_the_ball_maps_colour_map() -> None:
+    matplotlib = pytest.importorskip("matplotlib")
+    from matplotlib.colors import to_hex
+
+    from demokit._colours import BUMPER_GAP
+
+    magma = [to_hex(matplotlib.colormaps["magma"](i / 50)) for i in range(51)]
+    for vision in SIMULATE:
+        gap = lab(BUMPER_GAP, vision)
+        assert min(ciede2000(gap, lab(c, vision)) for c in magma) >= 15, vision
