@@ -759,16 +759,16 @@ def _torch_settings(
 
 
 def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
-    """A rich table of fitted policies: q, kept episodes, threshold, selection means, loss.
+    """A rich table of fitted policies: q, kept episodes, what they are, selection means, loss.
 
     It fits 80 columns; the policy files are named by q (``<prefix>-q<q>.pt``) and
     listed by the caller.
     """
     from demokit._tables import Table
 
-    table = Table(title="fitted policies: the selection's size, threshold and mean returns")
+    table = Table(title="fitted policies: the selection's size, what it keeps, mean returns")
     for col in ("q", "kept/N", "selected", "proxy U", "true U*", "val loss", "updates"):
-        table.add_column(col, justify="right")
+        table.add_column(col, justify="left" if col == "selected" else "right")
     if any(o.val_steps == 0 for o in outcomes):
         table.caption = "val loss '-': no steps held out; trained on every selected step"
     else:

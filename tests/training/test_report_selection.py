@@ -95,3 +95,26 @@ def test_a_selection_stored_before_ties_were_counted_still_says_ties_go_by_id() 
     del data["n_at_threshold"]
     old = Selection.from_dict(data)
     assert old.describe() == "top 0.5: 2 episodes with proxy >= 5, ties at it by episode id"
+
+
+def test_fits_table_says_what_each_selection_keeps() -> None:
+    from types import SimpleNamespace
+
+    from rich.console import Console
+
+    from demokit.training.fit import summary_table
+
+    scores = [float(x) for x in range(10, 0, -1)]
+    outcomes = [
+        SimpleNamespace(
+            q=q,
+            selection=quantilize_scores(IDS, scores, q),
+            loop=SimpleNamespace(best_val_loss=0.5, steps=10),
+            val_steps=1,
+        )
+        for q in (0.3, 0.34)
+    ]
+    console = Console(record=True, width=160)
+    console.print(summary_table(outcomes))  # type: ignore[arg-type]
+    text = console.export_text()
+    assert "proxy > 7" in text and "proxy >= 7 (last at 0.4 weight)" in text
