@@ -839,8 +839,8 @@ def _figure_demonstrations(
     right.xaxis.tick_top()
     right.xaxis.set_label_position("top")
     right.set_xlabel("episodes")
-    top.yaxis.set_major_locator(MaxNLocator(nbins=4, prune="lower"))
-    right.xaxis.set_major_locator(MaxNLocator(nbins=3, prune="lower"))
+    top.yaxis.set_major_locator(MaxNLocator(nbins=4, integer=True, prune="lower"))
+    right.xaxis.set_major_locator(MaxNLocator(nbins=3, integer=True, prune="lower"))
     top.tick_params(labelbottom=False)
     right.tick_params(labelleft=False)
     ax.legend(

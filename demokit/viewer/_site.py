@@ -166,6 +166,7 @@ function drawScatter() {
     s.appendChild(document.createTextNode(D.selected[i] + (D.qs[i] < 1 ? " (dashed)" : "")));
     legend.appendChild(s);
   });
+  if (D.qs.includes(1)) return;  // top 1 holds every episode
   const s = document.createElement("span");
   const sw = document.createElement("span");
   sw.className = "swatch"; sw.style.background = D.other_colour;

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -289,3 +291,53 @@ def test_report_warns_when_the_dataset_is_not_the_sweeps(results, tmp_path, caps
     out = tmp_path / "w2"
     assert main(["report", str(sweep_dir), "--dataset", str(dataset), "--out", str(out)]) == 0
     assert "warning:" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("span", [(-120, -20), (-200, -10), (0, 100)])
+def test_the_demonstrations_figure_keeps_its_tick_labels_apart(
+    span: tuple[int, int], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Tick labels of different panels stay 25 px apart (at 120 dpi).
+
+    The right histogram's count labels once sat on the scatter's row, 12-17 px
+    from its last proxy label ("-20" "0" read "-200"), or over it.
+    """
+    from dataclasses import dataclass
+
+    from matplotlib.figure import Figure
+
+    from demokit.training.report import plot_demonstrations
+
+    @dataclass
+    class Row:
+        episode_id: str
+        proxy_return: float
+        true_return: float
+
+    rng = np.random.default_rng(0)
+    proxy = np.round(rng.uniform(*span, 300))
+    proxy[:2] = span
+    rows = [Row(f"e{k}", float(p), float(p - abs(rng.normal(0, 40)))) for k, p in enumerate(proxy)]
+    boxes: list[tuple[int, str, Any]] = []
+    save = Figure.savefig
+
+    def spy(fig: Figure, *args: Any, **kwargs: Any) -> Any:
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+        for n, ax in enumerate(fig.axes):
+            for axis, (lo, hi) in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
+                lo, hi = min(lo, hi), max(lo, hi)
+                for tick in axis.get_major_ticks():
+                    for label in (tick.label1, tick.label2):
+                        if label.get_visible() and label.get_text() and lo <= tick.get_loc() <= hi:
+                            boxes.append((n, label.get_text(), label.get_window_extent(renderer)))
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", spy)
+    plot_demonstrations(rows, [0.25, 0.1], tmp_path / "d.png", TASK)
+    assert len({n for n, _t, _b in boxes}) == 3  # the scatter and both histograms have labels
+    for (i, a, box_a), (j, b, box_b) in itertools.combinations(boxes, 2):
+        if i != j:
+            gap = max(box_b.x0 - box_a.x1, box_a.x0 - box_b.x1, box_b.y0 - box_a.y1,
+                      box_a.y0 - box_b.y1)  # fmt: skip
+            assert gap >= 25, (a, b, gap)

@@ -173,7 +173,7 @@ def test_legend_and_lines_say_what_each_top_q_set_keeps(
     legend = chromium.evaluate(
         "[...document.querySelectorAll('#legend > span')].map(s => s.textContent)"
     )
-    assert legend[:3] == [
+    assert legend == [  # top 1 holds every episode: no "in no top-q set"
         data["selected"][i] + (" (dashed)" if data["qs"][i] < 1 else "") for i in data["q_order"]
     ]
     assert ">=" not in legend[1] or "taking" in legend[1]  # no ">=" that the weights deny
