@@ -354,7 +354,7 @@ def _rollouts(
         attach = getattr(policy, "attach", None)
         if callable(attach):  # a planner searches with this env's own emulator
             attach(env)
-        with Bar(f"eval {label}", cfg.episodes, enabled=cfg.progress) as bar:
+        with Bar(f"eval {label}", cfg.episodes, enabled=cfg.progress, stage="eval") as bar:
             for i in range(cfg.episodes):
                 s = cfg.seed + i
                 obs, _info = env.reset(seed=s)

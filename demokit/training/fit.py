@@ -485,7 +485,7 @@ def load_steps(plan: FitPlan) -> SharedSteps | None:
     """The steps of every selected episode, read once for all q; ``None`` when streamed."""
     if not plan.in_memory:
         return None
-    with Bar("load episodes", len(plan.union), enabled=plan.config.progress) as bar:
+    with Bar("load episodes", len(plan.union), enabled=plan.config.progress, stage="load") as bar:
         ex = load_examples(plan.reader, plan.family, plan.union, on_episode=bar.advance)
     return SharedSteps(ex, holdout_mask(ex, plan.config.seed, plan.config.val_fraction))
 
@@ -627,7 +627,9 @@ def train(plan: FitPlan, data: TrainingData) -> tuple[nn.Module, dict[str, Any],
     if isinstance(norm, Standardize) and data.norm_inputs is not None:
         norm.fit(data.norm_inputs)
     model.to(plan.device)
-    with Bar(f"fit q={data.q:g}", data.settings.max_steps, enabled=config.progress) as bar:
+    with Bar(
+        f"fit q={data.q:g}", data.settings.max_steps, enabled=config.progress, stage="fit"
+    ) as bar:
         loop = train_loop(
             model,
             data.sampler.batches(batch_rng, data.settings.batch_size),

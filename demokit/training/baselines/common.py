@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from demokit._atomic import to_jsonable
 from demokit._paths import check_output
-from demokit._progress import Bar
+from demokit._progress import Bar, stages_reported
 from demokit.errors import ConfigError
 from demokit.training.device import check_device, resolve_device
 
@@ -158,12 +158,13 @@ def episode_progress(
 ) -> Iterator[Callable[[int, int, float], None] | None]:
     """A bar over training episodes; yields the ``(done, total, proxy return)`` callback.
 
-    Yields ``None`` when ``config.progress`` is off, so a trainer skips reporting.
+    Yields ``None`` when ``config.progress`` is off and no stages are reported
+    (:func:`~demokit._progress.report_stages`), so a trainer skips reporting.
     """
-    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress) as bar:
+    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress, stage="train") as bar:
         yield (
             (lambda done, _total, ret: bar.update(done, status=f"proxy {ret:.1f}"))
-            if config.progress
+            if config.progress or stages_reported()
             else None
         )
 
@@ -257,7 +258,7 @@ def _train_rollout(config: BaselineConfig) -> Path:
 
     rc = algo_settings(config)
     total = rc.preview_steps or DEFAULT_PREVIEW_STEPS
-    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress) as bar:
+    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress, stage="train") as bar:
         result = preview(
             rc, progress=lambda done, _total, ret: bar.update(done, status=f"score {ret:.0f}")
         )

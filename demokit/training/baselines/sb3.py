@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from demokit._optional import require_package
-from demokit._progress import Bar
+from demokit._progress import Bar, stages_reported
 from demokit.errors import ConfigError
 from demokit.training.device import check_device, resolve_device
 from demokit.training.policy import PolicyError
@@ -326,9 +326,11 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
         # A logger with no outputs: the default one makes a folder in the temporary
         # directory for every run, even with nothing to write into it.
         model.set_logger(Logger(folder=None, output_formats=[]))
-        with Bar(f"{config.algo} {spec.short_name}", steps, enabled=progress) as bar:
+        with Bar(f"{config.algo} {spec.short_name}", steps, enabled=progress, stage="train") as bar:
+            # the callback only reads the step count: training is the same with or without it
+            report = progress or stages_reported()
             model.learn(
-                total_timesteps=steps, callback=_progress_callback(bar, steps) if progress else None
+                total_timesteps=steps, callback=_progress_callback(bar, steps) if report else None
             )
     finally:
         env.close()

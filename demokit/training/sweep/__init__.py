@@ -24,6 +24,10 @@ more q values or seeds) reuses every cell whose file exists with the same
 key and computes only the rest. The table of all cells is written to
 ``<out>/results.csv`` and ``<out>/results.json`` (one row per (method, q,
 seed), see :data:`COLUMNS`; :mod:`~demokit.training.sweep.results`).
+
+While cells run, each writes its stage to ``<out>/cells/<cell id>.status``
+(:mod:`~demokit.training.sweep.status`), and the sweep shows them: a row per
+running cell under its bar (``q0.25-s1: fit 340/1000``), on its lines in a log.
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from demokit.training.sweep.cells import (
 from demokit.training.sweep.config import SweepConfig
 from demokit.training.sweep.executors import run_cells
 from demokit.training.sweep.results import SweepResult, load_results, write_results
+from demokit.training.sweep.status import StatusWatcher
 
 
 def sweep(
@@ -118,15 +123,17 @@ def sweep(
 
     if todo:
         workers = config.workers or min(available_cpus(), len(todo))
-        with Bar(
-            f"sweep {task}", len(specs), enabled=config.progress, completed=len(reused)
-        ) as bar:
+        with (
+            Bar(f"sweep {task}", len(specs), enabled=config.progress, completed=len(reused)) as bar,
+            StatusWatcher(config.out, [s.cell.id for s in todo], bar.rows) as watcher,
+        ):
 
             def finished(row: dict[str, Any]) -> None:
                 rows[str(row["cell"])] = row
                 if on_cell is not None:
                     on_cell(row, False)
                 bar.advance(status=f"{row['cell']}: true {row['true_return_mean']:.4g}")
+                watcher.finished(str(row["cell"]))
 
             run_cells(todo, min(workers, len(todo)), config.ray_address, finished)
     ordered = tuple(rows[s.cell.id] for s in specs)

@@ -283,9 +283,16 @@ def _fit_quantilizer(spec: CellSpec) -> Path:
 
 
 def guarded_run(spec: CellSpec) -> dict[str, Any]:
-    """:func:`run_cell`, with failures turned into a :class:`SweepError` naming the cell."""
+    """:func:`run_cell`, with failures turned into a :class:`SweepError` naming the cell.
+
+    While it runs, the cell's stage is in its status file
+    (:mod:`~demokit.training.sweep.status`), which the sweep shows.
+    """
+    from demokit.training.sweep.status import reporting
+
     try:
-        return run_cell(spec)
+        with reporting(spec.out, spec.cell.id):
+            return run_cell(spec)
     except DemokitError as exc:
         raise SweepError(f"Sweep cell {spec.cell.id} failed: {exc}") from None
 
