@@ -249,3 +249,30 @@ def test_a_sweep_logs_its_running_cells_and_stages_to_a_file(
         "sarsa-s0.json",
     ]  # no status file left
     assert all(json.loads(p.read_text())["row"]["cell"] == p.stem for p in cells.glob("*.json"))
+
+
+@pytest.mark.parametrize(("task", "algo"), [("mountaincar-rr", "sarsa"), ("hopper-rr", "ppo")])
+def test_reporting_stages_does_not_change_what_an_optimizer_learns(
+    tmp_path: Path, task: str, algo: str
+) -> None:
+    import numpy as np
+
+    from demokit.training.baselines import BaselineConfig, train_baseline
+    from demokit.training.policy import load_policy
+
+    if algo == "ppo":
+        pytest.importorskip("mujoco")
+    steps = {"sarsa": 400, "ppo": 512}[algo]  # PPO: past two of its callback's reports
+
+    def config(name: str) -> BaselineConfig:
+        return BaselineConfig(task=task, algo=algo, steps=steps, seed=0, out=tmp_path / name)
+
+    plain = train_baseline(config("a.pt"))
+    calls: list[tuple[str, float, float | None]] = []
+    with report_stages(lambda *a: calls.append(a)):
+        reported = train_baseline(config("b.pt"))
+    assert calls and {c[0] for c in calls} == {"train"} and calls[-1][1] > 0
+    a, b = load_policy(plain), load_policy(reported)
+    dim = {"sarsa": 2, "ppo": 11}[algo]
+    for obs in np.random.default_rng(0).uniform(-0.05, 0.05, size=(20, dim)):
+        np.testing.assert_array_equal(np.asarray(a.act(obs)), np.asarray(b.act(obs)))
