@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -194,6 +195,25 @@ def test_heartbeat_interval_from_the_environment(monkeypatch: pytest.MonkeyPatch
         monkeypatch.setenv(HEARTBEAT_VARIABLE, bad)
         with pytest.raises(ConfigError, match=f"{HEARTBEAT_VARIABLE}.*got '{bad}'"):
             heartbeat_seconds()
+
+
+def test_a_sweep_in_this_process_shows_its_running_cell(
+    mc_dataset: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from demokit.training.sweep import sweep
+    from tests.training.test_sweep import tiny
+
+    monkeypatch.setattr("demokit._progress.HEARTBEAT_SECONDS", 0.0)  # a line at every change
+    monkeypatch.setattr("demokit.training.sweep.status.STATUS_SECONDS", 0.02)
+    cfg = tiny(mc_dataset, tmp_path / "s", qs=(1.0,), baseline=None, progress=True)
+    sweep(dataclasses.replace(cfg, fit_options={"steps": 600, "val_fraction": 0.0}))
+    lines = capsys.readouterr().err.splitlines()
+    assert any(re.search(r"^sweep mountaincar-rr: 0/1 .* q1-s0: fit \d+/600$", x) for x in lines)
+    assert re.search(r"^sweep mountaincar-rr: 1/1 .* q1-s0: true -?\d+(\.\d+)?$", lines[-1])
+    assert [p.name for p in (tmp_path / "s" / "cells").iterdir()] == ["q1-s0.json"]
 
 
 # --- a real sweep, its stderr to a file ----------------------------------------------------
