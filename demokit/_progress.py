@@ -81,7 +81,11 @@ def report_stages(sink: StageSink) -> Iterator[None]:
 
 
 def stages_reported() -> bool:
-    """Whether :func:`report_stages` is in effect (work may then skip progress bookkeeping)."""
+    """Whether :func:`report_stages` is in effect.
+
+    Work that skips its progress reporting when no bar is shown (to save the
+    calls) reports while this is true, so a sweep cell's stage stays known.
+    """
     return _stage_sink is not None
 
 

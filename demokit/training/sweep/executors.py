@@ -3,7 +3,9 @@
 Every executor runs :func:`~demokit.training.sweep.cells.guarded_run` on each
 cell spec and calls ``finished(row)`` in this process as each cell ends, in
 the order they end. Cells are pure functions of their specs, so every
-executor gives the same numbers for the same seeds.
+executor gives the same numbers for the same seeds. While a cell runs, its
+stage is in a status file the sweep reads (:mod:`~demokit.training.sweep.status`),
+whichever executor runs it.
 
 Worker processes start through :mod:`demokit._processes` (a fork server
 with the heavy imports preloaded, or spawn), die with this process, and are
