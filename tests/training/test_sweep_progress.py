@@ -219,36 +219,43 @@ def test_a_sweep_in_this_process_shows_its_running_cell(
 # --- a real sweep, its stderr to a file ----------------------------------------------------
 
 
+#: A sweep with two workers whose cloning fits run all their 2000 updates (no early
+#: stop): long enough to be seen running on any machine, the sweep reading the cells'
+#: status files every 0.05 s.
+SWEEP_SCRIPT = """
+import sys
+from pathlib import Path
+
+import demokit.training.sweep.status as status
+from demokit.training.sweep import SweepConfig, sweep
+
+status.STATUS_SECONDS = 0.05
+
+if __name__ == "__main__":
+    sweep(
+        SweepConfig(
+            dataset=Path(sys.argv[1]),
+            qs=(1.0, 0.5),
+            seeds=1,
+            baseline="sarsa",
+            baseline_steps=300,
+            episodes=2,
+            fit_options={"steps": 2000, "val_fraction": 0.0},
+            workers=2,
+            out=Path(sys.argv[2]),
+        )
+    )
+"""
+
+
 def test_a_sweep_logs_its_running_cells_and_stages_to_a_file(
     mc_dataset: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "s"
     log = tmp_path / "sweep.log"
-    args = [
-        sys.executable,
-        "-m",
-        "demokit",
-        "sweep",
-        str(mc_dataset),
-        "--q",
-        "1",
-        "--q",
-        "0.5",
-        "--seeds",
-        "1",
-        "--baseline",
-        "sarsa",
-        "--baseline-steps",
-        "300",
-        "--episodes",
-        "2",
-        "--fit-steps",
-        "3000",  # a few seconds a cell: long enough to be seen running
-        "--workers",
-        "2",
-        "--out",
-        str(out),
-    ]
+    script = tmp_path / "run_sweep.py"
+    script.write_text(SWEEP_SCRIPT)
+    args = [sys.executable, str(script), str(mc_dataset), str(out)]
     env = {**os.environ, HEARTBEAT_VARIABLE: "0.2", "OPENBLAS_NUM_THREADS": "1"}
     with log.open("w") as err:
         proc = subprocess.run(args, stdout=subprocess.DEVNULL, stderr=err, env=env, timeout=600)
@@ -256,11 +263,11 @@ def test_a_sweep_logs_its_running_cells_and_stages_to_a_file(
     assert proc.returncode == 0, text
     running = re.compile(
         r"^sweep mountaincar-rr: [0-2]/3 \(\d+%\), .*"  # the sweep not done yet
-        r"\b(q1-s0|q0\.5-s0|sarsa-s0): (start|load \d+/\d+|fit \d+/3000|train \d+/\d+|eval \d/2)"
+        r"\b(q1-s0|q0\.5-s0|sarsa-s0): (start|load \d+/\d+|fit \d+/2000|train \d+/\d+|eval \d/2)"
     )
     lines = [line for line in text.splitlines() if running.search(line)]
     assert lines, text
-    assert any(re.search(r"q(1|0\.5)-s0: fit \d+/3000", line) for line in lines), text
+    assert any(re.search(r"q(1|0\.5)-s0: fit \d+/2000", line) for line in lines), text
     assert any(line.startswith("sweep mountaincar-rr: 3/3 (100%)") for line in text.splitlines())
     cells = out / "cells"
     assert sorted(p.name for p in cells.iterdir()) == [
