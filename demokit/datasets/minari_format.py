@@ -673,6 +673,14 @@ def import_minari(
     from demokit.datasets._destination import staged_dataset
 
     src, out = config.source, check_output(config.out, "--out")
+    if not src.exists():
+        folder = minari_root(config.root)
+        raise DatasetError(
+            f"Expected the Minari dataset {config.dataset_id!r} on disk, got no folder "
+            f"{str(src)!r} (Minari's data folder is {str(folder)!r}: --root, else "
+            "$MINARI_DATASETS_PATH, else ~/.minari/datasets); download it first with "
+            f"'minari download {config.dataset_id}', or pass --root or the dataset's folder"
+        )
     meta, episodes, count = read_minari(src)
     task_id = meta["demokit_task_id"]
     steps = 0

@@ -50,6 +50,16 @@ def find_sources(root: Path, game: str) -> list[Source]:
         AGCFormatError: Nothing of the game is found.
     """
     root = Path(root)
+    if not root.exists():
+        raise AGCFormatError(
+            f"Expected ROOT to be an Atari Grand Challenge release folder, got {str(root)!r}, "
+            "which does not exist; point ROOT at the unpacked release (trajectories/, screens/)"
+        )
+    if not root.is_dir():
+        raise AGCFormatError(
+            f"Expected ROOT to be an Atari Grand Challenge release folder, got {str(root)!r}, "
+            "which is a file, not a folder; unpack the release and point ROOT at its folder"
+        )
 
     def release(r: Path) -> Source | None:
         t, s = r / "trajectories" / game, r / "screens" / game

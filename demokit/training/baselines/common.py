@@ -36,6 +36,64 @@ DEFAULT_ALGO: dict[str, str] = {
 }
 
 
+def accepted_algos(
+    action_space: gym.Space[Any], observation_space: gym.Space[Any], base_id: str
+) -> tuple[str, ...]:
+    """The algorithms (in :data:`ALGOS` order) that train on a task with these spaces.
+
+    Tile-coded Q-learning and SARSA need discrete actions and an observation box,
+    DQN discrete actions, PPO nothing; the rollout planner searches with the Atari
+    emulator's saved states.
+
+    Args:
+        action_space: The task's action space.
+        observation_space: The task's observation space.
+        base_id: The environment the task is built on (``"ALE/..."`` for an Atari one).
+    """
+    import gymnasium as gym
+
+    discrete = isinstance(action_space, gym.spaces.Discrete)
+    box = isinstance(observation_space, gym.spaces.Box)
+    ok = {
+        "tileq": discrete and box,
+        "sarsa": discrete and box,
+        "ppo": True,
+        "dqn": discrete,
+        "rollout": base_id.startswith("ALE/"),
+    }
+    return tuple(algo for algo in ALGOS if ok[algo])
+
+
+def task_algos(task: str) -> tuple[str, ...]:
+    """The algorithms that train on ``task`` (any task name), by its spaces.
+
+    Makes the task once to read them: call it on the way to an error message.
+
+    >>> task_algos("hopper-rr")
+    ('ppo',)
+    """
+    from demokit.envs import make_task, resolve_task
+
+    spec = resolve_task(task)
+    env = make_task(spec.id)
+    try:
+        return accepted_algos(env.action_space, env.observation_space, spec.base_id)
+    finally:
+        env.close()
+
+
+def algo_hint(algos: tuple[str, ...], refused: str) -> str:
+    """``"use --algo ppo or dqn"``: the algorithms of ``algos`` other than ``refused``.
+
+    >>> algo_hint(("tileq", "sarsa", "ppo", "dqn"), "tileq")
+    'use --algo sarsa, ppo or dqn'
+    """
+    others = [a for a in algos if a != refused]
+    if len(others) <= 1:
+        return "use --algo " + "".join(others)
+    return "use --algo " + ", ".join(others[:-1]) + " or " + others[-1]
+
+
 def default_algo(task: str) -> str:
     """The default proxy optimizer for ``task`` (any task name).
 
@@ -277,7 +335,10 @@ __all__ = [
     "DEFAULT_ALGO",
     "BaselineConfig",
     "EpisodicResult",
+    "accepted_algos",
     "algo_config",
+    "algo_hint",
+    "task_algos",
     "algo_settings",
     "default_algo",
     "discrete_box_task",
@@ -285,6 +346,10 @@ __all__ = [
     "resolved_settings",
     "train_baseline",
 ]
+
+
+#: The ``--algo`` name of each method that calls :func:`discrete_box_task`.
+_ALGO_OF_METHOD = {"tile-coded Q-learning": "tileq", "SARSA": "sarsa"}
 
 
 def discrete_box_task(
@@ -313,9 +378,11 @@ def discrete_box_task(
     box = env.observation_space
     if not isinstance(env.action_space, gym.spaces.Discrete) or not isinstance(box, gym.spaces.Box):
         found = env.action_space, box
+        algos = accepted_algos(*found, spec.base_id)
         env.close()
         raise ConfigError(
             f"Expected a task with discrete actions and box observations for {method}, got "
-            f"{found[0]} and {found[1]} on {spec.short_name}; use --algo ppo or dqn"
+            f"{found[0]} and {found[1]} on {spec.short_name}; "
+            f"{algo_hint(algos, _ALGO_OF_METHOD[method])}"
         )
     return spec, env, box, int(env.action_space.n)

@@ -95,10 +95,12 @@ class RolloutConfig:
 
         spec = resolve_task(self.task)
         if spec.short_name != "pinball-rr":
+            from demokit.training.baselines.common import algo_hint, task_algos
+
             raise ConfigError(
                 f"Expected an Atari task for the rollout planner (it searches with the "
-                f"emulator's saved states), got {spec.short_name}; use --algo "
-                f"{'tileq' if spec.short_name == 'mountaincar-rr' else 'ppo'} there"
+                f"emulator's saved states), got {spec.short_name}; "
+                f"{algo_hint(task_algos(spec.id), 'rollout')} there"
             )
         object.__setattr__(self, "task", spec.short_name)
         for name in ("rollouts", "horizon", "decision_frames"):

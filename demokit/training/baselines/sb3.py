@@ -271,9 +271,13 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     frames = False
     if config.algo == "dqn":
         if not isinstance(env.action_space, gym.spaces.Discrete):
+            from demokit.training.baselines.common import accepted_algos, algo_hint
+
+            algos = accepted_algos(env.action_space, env.observation_space, spec.base_id)
             raise ConfigError(
                 f"Expected discrete actions for DQN, got {env.action_space} on "
-                f"{spec.short_name}; use --algo ppo"
+                f"{spec.short_name}; "
+                f"{algo_hint(algos, 'dqn')}"
             )
         shape = getattr(env.observation_space, "shape", ())
         if len(shape) == 3:

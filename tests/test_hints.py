@@ -1,0 +1,77 @@
+"""Error messages that say what to do next, checked through the command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from demokit.cli import main
+
+
+def _error(capsys: pytest.CaptureFixture[str], *args: str) -> str:
+    """Run ``demokit ARGS``, expect exit status 1, return its one error line."""
+    assert main(list(args)) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize("algo", ["tileq", "sarsa", "dqn"])
+def test_baseline_suggests_only_what_hopper_accepts(
+    algo: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    pytest.importorskip("mujoco")
+    pytest.importorskip("stable_baselines3")
+    err = _error(capsys, "baseline", "hopper-rr", "--algo", algo, "--out", str(tmp_path / "p.pt"))
+    assert err.endswith("use --algo ppo")
+
+
+def test_rollout_on_mountaincar_suggests_its_algorithms(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    err = _error(capsys, "baseline", "mountaincar-rr", "--algo", "rollout")
+    assert "use --algo tileq, sarsa, ppo or dqn there" in err
+
+
+def test_accepted_algos_follow_the_spaces() -> None:
+    import gymnasium as gym
+
+    from demokit.training.baselines.common import accepted_algos
+
+    box = gym.spaces.Box(-1, 1, (3,))
+    assert accepted_algos(box, box, "Hopper-v5") == ("ppo",)
+    assert accepted_algos(gym.spaces.Discrete(3), box, "MountainCar-v0") == (
+        "tileq",
+        "sarsa",
+        "ppo",
+        "dqn",
+    )
+    assert "rollout" in accepted_algos(gym.spaces.Discrete(9), box, "ALE/VideoPinball-v5")
+
+
+def test_import_agc_says_the_folder_does_not_exist(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    missing = tmp_path / "nothere"
+    err = _error(capsys, "import-agc", str(missing), "--out", str(tmp_path / "o.h5"))
+    assert "does not exist" in err and str(missing) in err
+
+
+def test_import_agc_says_a_file_is_not_a_folder(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    file = tmp_path / "release.tar"
+    file.write_bytes(b"x")
+    err = _error(capsys, "import-agc", str(file), "--out", str(tmp_path / "o.h5"))
+    assert "is a file, not a folder" in err
+
+
+def test_import_minari_names_download_and_the_data_folder(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("h5py")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    err = _error(capsys, "import", "minari", "demokit/absent-v0", "--out", str(tmp_path / "o.h5"))
+    assert "minari download demokit/absent-v0" in err
+    assert str(tmp_path / "minari") in err
