@@ -338,12 +338,12 @@ __all__ = [
     "accepted_algos",
     "algo_config",
     "algo_hint",
-    "task_algos",
     "algo_settings",
     "default_algo",
     "discrete_box_task",
     "episode_progress",
     "resolved_settings",
+    "task_algos",
     "train_baseline",
 ]
 
