@@ -106,8 +106,13 @@ def stats_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     by: Annotated[
-        str | None,
-        typer.Option(help="Break down by operator, source, status or skill."),
+        list[str] | None,
+        typer.Option(
+            "--by",
+            metavar="<str>",
+            help="Break down by operator, source, status or skill; repeat it for one row per "
+            "combination (--by source --by status).",
+        ),
     ] = None,
     q: Annotated[
         list[float] | None,
@@ -120,13 +125,20 @@ def stats_cmd(
         Path | None,
         typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
     ] = None,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace the --plot file even if demokit did not write it."),
+    ] = False,
 ) -> None:
     """Episodes, returns, how episodes ended, groups, top-q table, action and key usage."""
     import json
 
     from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
-    cfg = StatsConfig(path=path, by=by, qs=tuple(q or ()), episodes=episodes, plot=plot)
+    cfg = StatsConfig(
+        path=path, by=tuple(by or ()), qs=tuple(q or ()), episodes=episodes, plot=plot,
+        force=force,
+    )  # fmt: skip
     stats = collect_stats(cfg)
     typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
@@ -1110,6 +1122,10 @@ def video_cmd(
     caption: Annotated[
         bool, typer.Option(help="Show the id, step and both returns under the view.")
     ] = True,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace OUT even if demokit did not write it."),
+    ] = False,
 ) -> None:
     """Write one stored episode as a video, headless."""
     from demokit._progress import run_with_progress
@@ -1117,7 +1133,7 @@ def video_cmd(
 
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
-        caption=caption,
+        caption=caption, force=force,
     )  # fmt: skip
     res = run_with_progress("encoding", lambda progress: video(cfg, progress))
     typer.echo(

@@ -171,7 +171,7 @@ def group_key(metadata: EpisodeMetadata, by: str) -> str:
 
 def group_stats(
     infos: Sequence[EpisodeInfo],
-    by: str,
+    by: str | Sequence[str],
     ends: dict[str, str],
     success_on: str | None,
 ) -> list[dict[str, Any]]:
@@ -179,7 +179,9 @@ def group_stats(
 
     Args:
         infos: The index rows.
-        by: One of :data:`GROUP_BY`.
+        by: One of :data:`GROUP_BY`, or several: then a group is each combination of
+            their values that occurs (``("source", "status")``: one row per source and
+            status), and each row holds every key.
         ends: :func:`episode_ends` of the dataset.
         success_on: The task's success end (``"terminated"``, ``"truncated"``) or ``None``
             (then the success rate is ``None``).
@@ -190,20 +192,22 @@ def group_stats(
     Raises:
         ConfigError: On an unknown ``by``.
     """
-    if by not in GROUP_BY:
-        raise ConfigError(f"Expected --by one of {', '.join(GROUP_BY)}, got {by!r}")
-    groups: dict[str, list[EpisodeInfo]] = {}
+    keys = (by,) if isinstance(by, str) else tuple(by)
+    for key in keys:
+        if key not in GROUP_BY:
+            raise ConfigError(f"Expected --by one of {', '.join(GROUP_BY)}, got {key!r}")
+    groups: dict[tuple[str, ...], list[EpisodeInfo]] = {}
     for info in infos:
-        groups.setdefault(group_key(info.metadata, by), []).append(info)
+        groups.setdefault(tuple(group_key(info.metadata, k) for k in keys), []).append(info)
     rows = []
-    for name, members in sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0])):
+    for names, members in sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0])):
         proxy = [m.proxy_return for m in members]
         true = [m.true_return for m in members]
         counts = Counter(ends.get(m.episode_id, "none") for m in members)
         n = len(members)
         rows.append(
             {
-                by: name,
+                **dict(zip(keys, names, strict=True)),
                 "episodes": n,
                 "success_rate": None if success_on is None else counts[success_on] / n,
                 **{end: counts[end] for end in ENDS},

@@ -89,9 +89,12 @@ class EvalConfig:
         object.__setattr__(self, "policies", tuple(Path(p) for p in self.policies))
         check_device(self.device)
         if self.video_dir is not None:
-            from demokit._paths import check_output
+            from demokit._paths import check_output_folder
 
-            object.__setattr__(self, "video_dir", check_output(self.video_dir, "--video", True))
+            folder = check_output_folder(
+                self.video_dir, "--video", "eval --video", VIDEO_FILES, marked=True
+            )
+            object.__setattr__(self, "video_dir", folder)
 
 
 @dataclass(frozen=True)
@@ -427,6 +430,10 @@ class _Tracks:
             counts = ball_counts(self.xs, self.ys)
             self.ball_map = counts if self.ball_map is None else self.ball_map + counts
         return None if self.flagged is None or steps == 0 else self.flagged / steps
+
+
+#: The names of the files ``eval --video`` writes in its folder.
+VIDEO_FILES = ("*-seed*.mp4",)
 
 
 class _Film:

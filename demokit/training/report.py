@@ -39,8 +39,13 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import write_atomic
-from demokit._paths import check_output
+from demokit._paths import FILE_MARK, check_output_folder, mark_output_folder
 from demokit.errors import ConfigError
+
+#: The files a report writes in its folder: a folder of only these is a report's.
+REPORT_FILES = (
+    "demonstrations.png", "comparison.png", "table.md", "summary.json", "index.html",
+)  # fmt: skip
 
 #: The three quantities compared per method: (key, title, results column, sign).
 #: The implicit loss is the negated implicit return.
@@ -511,7 +516,7 @@ def report(config: ReportConfig) -> ReportResult:
     from demokit.training.sweep import load_results
 
     require_package("matplotlib", "report")
-    check_output(config.out, "--out", folder=True)
+    check_output_folder(config.out, "--out", "report", REPORT_FILES)
     data = load_results(config.results)
     rows = data["rows"]
     if not rows:
@@ -528,6 +533,7 @@ def report(config: ReportConfig) -> ReportResult:
                 break
     notes = [] if dataset_path is None else check_dataset_matches(data, dataset_path)
     config.out.mkdir(parents=True, exist_ok=True)
+    mark_output_folder(config.out, "report")
     task_id = str(data.get("task_id", ""))
     title = config.title or f"{_task_name(task_id)}: imitation, quantilizers and a proxy optimizer"
 
@@ -819,7 +825,7 @@ def _figure_demonstrations(
     ax.legend(loc="best", fontsize=8, framealpha=0.85)
     ax.grid(alpha=0.3)
     fig.suptitle(f"{_task_name(task_id)} demonstrations: proxy vs true return", fontsize=11)
-    fig.savefig(path, bbox_inches="tight")
+    fig.savefig(path, bbox_inches="tight", metadata={"Comment": FILE_MARK})
     plt.close(fig)
     return path
 
@@ -894,7 +900,7 @@ def _figure_comparison(
         fontsize=11,
     )
     fig.tight_layout()
-    fig.savefig(path, bbox_inches="tight")
+    fig.savefig(path, bbox_inches="tight", metadata={"Comment": FILE_MARK})
     plt.close(fig)
     return path
 

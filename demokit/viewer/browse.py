@@ -127,15 +127,9 @@ def parse_previews(text: str) -> int | None:
 
 def check_out(out: Path) -> None:
     """Refuse an ``--out`` that exists and was not written by ``demokit browse``."""
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise ConfigError(f"Expected a folder for --out, got the file {str(out)!r}")
-    if any(out.iterdir()) and not (out / MARKER).is_file():
-        raise ConfigError(
-            f"Expected --out to be a new folder or a site demokit browse wrote, got "
-            f"{str(out)!r}, which holds other files; choose another folder"
-        )
+    from demokit._paths import check_output_folder
+
+    check_output_folder(out, "--out", "browse", marker=MARKER)
 
 
 def preview_sample(proxy: Sequence[float], ids: Sequence[str], count: int | None) -> list[int]:

@@ -40,32 +40,40 @@ class StatsConfig:
 
     Attributes:
         path: The dataset.
-        by: Group by ``operator``, ``source``, ``status`` or ``skill``; ``None`` for no groups.
+        by: Group by ``operator``, ``source``, ``status`` or ``skill``, or by several
+            (one row per combination that occurs); empty or ``None`` for no groups.
         qs: Leniencies of the top-q table (empty: no table).
         episodes: List every episode.
         plot: Write the returns' histograms and the proxy-vs-true scatter to this PNG.
+        force: Replace ``plot`` even if demokit did not write it (see :mod:`demokit._paths`).
     """
 
     path: Path
-    by: str | None = None
+    by: str | tuple[str, ...] | None = None
     qs: tuple[float, ...] = ()
     episodes: bool = False
     plot: Path | None = None
+    force: bool = False
 
     def __post_init__(self) -> None:
         from demokit.training.select import check_q
 
         object.__setattr__(self, "path", Path(self.path))
-        if self.by is not None and self.by not in GROUP_BY:
-            raise ConfigError(f"Expected --by one of {', '.join(GROUP_BY)}, got {self.by!r}")
+        by = (self.by,) if isinstance(self.by, str) else tuple(self.by or ())
+        for key in by:
+            if key not in GROUP_BY:
+                raise ConfigError(f"Expected --by one of {', '.join(GROUP_BY)}, got {key!r}")
+        if len(set(by)) != len(by):
+            raise ConfigError(f"Expected each --by once, got {list(by)}")
+        object.__setattr__(self, "by", by)
         object.__setattr__(self, "qs", tuple(check_q(q) for q in self.qs))
         if self.plot is not None:
             plot = Path(self.plot)
             if plot.suffix.lower() != ".png":
                 raise ConfigError(f"Expected a .png file for --plot, got {str(plot)!r}")
-            from demokit._paths import check_output
+            from demokit._paths import check_output_file
 
-            object.__setattr__(self, "plot", check_output(plot, "--plot", folder=False))
+            object.__setattr__(self, "plot", check_output_file(plot, "--plot", self.force))
 
 
 def top_q_rows(infos: Sequence[EpisodeInfo], qs: Sequence[float]) -> list[dict[str, Any]]:
@@ -115,9 +123,9 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
             if spec.success_on is None or not infos
             else out["ends"].get(spec.success_on, 0) / len(infos)
         )
-        if config.by is not None:
+        if config.by:
             out["groups"] = {
-                "by": config.by,
+                "by": list(config.by),
                 "rows": group_stats(infos, config.by, ends, spec.success_on),
             }
         if config.qs:
@@ -172,11 +180,11 @@ def format_report(stats: dict[str, Any]) -> str:
     groups = stats.get("groups")
     if groups:
         by = groups["by"]
-        lines += ["", f"by {by}: (ended = terminated/truncated/neither)"]
-        head = [by, "episodes", "success", "ended", "proxy", "true", "implicit", "corr"]
+        lines += ["", f"by {' and '.join(by)}: (ended = terminated/truncated/neither)"]
+        head = [*by, "episodes", "success", "ended", "proxy", "true", "implicit", "corr"]
         rows = [
             [
-                r[by],
+                *(r[k] for k in by),
                 str(r["episodes"]),
                 _num(r["success_rate"], ".1%"),
                 f"{r['terminated']}/{r['truncated']}/{r['none']}",

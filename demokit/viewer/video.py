@@ -24,6 +24,7 @@ import numpy as np
 
 from demokit._atomic import fsync_dir
 from demokit._optional import require_package
+from demokit._paths import FILE_MARK
 from demokit.errors import ConfigError
 
 #: Most frames of one GIF (Pillow holds them all in memory before writing).
@@ -95,6 +96,7 @@ class VideoSink:
                     macro_block_size=2,
                     quality=7,
                     ffmpeg_log_level="error",
+                    output_params=["-metadata", f"comment={FILE_MARK}"],
                 )
         except BaseException:
             self._tmp.unlink(missing_ok=True)
@@ -134,6 +136,7 @@ class VideoSink:
                     duration=max(20, round(1000.0 / self.fps)),
                     loop=0,
                     optimize=False,
+                    comment=FILE_MARK.encode(),
                 )
                 self._images.clear()
             else:
@@ -210,6 +213,8 @@ class VideoConfig:
         every: Keep every ``every``-th frame (the last frame is always kept).
         scale: Size factor of the frames (1 = the recorder window's view).
         caption: Draw the id, step and returns so far under the view.
+        force: Replace ``out`` even if demokit did not write it (a video demokit wrote
+            is replaced without it; see :mod:`demokit._paths`).
     """
 
     dataset: Path
@@ -219,12 +224,14 @@ class VideoConfig:
     every: int = 1
     scale: float = 1.0
     caption: bool = True
+    force: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
-        from demokit._paths import check_output
+        from demokit._paths import check_output_file
 
-        object.__setattr__(self, "out", check_output(check_video_path(self.out), "--out", False))
+        out = check_output_file(check_video_path(self.out), "--out", self.force)
+        object.__setattr__(self, "out", out)
         if self.fps is not None and not float(self.fps) > 0:
             raise ConfigError(f"Expected --fps > 0, got {self.fps}")
         if int(self.every) < 1:
