@@ -428,7 +428,44 @@ def format_report(report: VerifyReport) -> str:
             f"damaged: {len(report.problems)} problems in {damaged} episodes or files of "
             f"{report.path} ({report.checked} episodes checked)"
         )
+        lines.append(next_step(report))
     return "\n".join(lines)
+
+
+def next_step(report: VerifyReport) -> str:
+    """What to do about a damaged dataset, in one line: remove the damaged episodes, repair.
+
+    No command removes episodes: the line says how (the writer's ``remove_episodes``,
+    or deleting an mcap episode's file), then ``demokit verify --repair``, which
+    rebuilds the index from the episodes left.
+    """
+    path = str(report.path)
+    ids = sorted({p.episode_id for p in report.problems if p.episode_id})
+    repair = f"demokit verify --repair {path}"
+    if not ids:
+        return f"next: {repair} (rebuilds what can be rebuilt), then verify again"
+    task = _task_of(report.path) or "TASK"
+    return (
+        f"next: remove the damaged episodes, then run {repair}; no command removes "
+        f"episodes: in Python, with demokit.open_writer({path!r}, {task!r}) as w: "
+        f"w.remove_episodes({ids!r})"
+        + ("" if _is_hdf5(report.path) else "; or delete their files from episodes/")
+    )
+
+
+def _is_hdf5(path: Path) -> bool:
+    return path.suffix.lower() in (".h5", ".hdf5")
+
+
+def _task_of(path: Path) -> str | None:
+    """The dataset's task id, if it can still be opened."""
+    from demokit.datasets import open_dataset
+
+    try:
+        with open_dataset(path) as reader:
+            return str(reader.task_id)
+    except Exception:  # a dataset too damaged to open: the line names TASK instead
+        return None
 
 
 __all__ = [
@@ -439,6 +476,7 @@ __all__ = [
     "check_rows",
     "format_report",
     "index_problems",
+    "next_step",
     "require_rows",
     "reward_problems",
     "verify_dataset",
