@@ -75,3 +75,18 @@ def test_import_minari_names_download_and_the_data_folder(
     err = _error(capsys, "import", "minari", "demokit/absent-v0", "--out", str(tmp_path / "o.h5"))
     assert "minari download demokit/absent-v0" in err
     assert str(tmp_path / "minari") in err
+
+
+def test_a_human_session_on_the_dummy_driver_warns_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    from demokit.recorder import session
+
+    monkeypatch.setattr(session.HumanSession, "run", lambda self: None)  # no play: the start
+    out = tmp_path / "mc"
+    main(["record", "mountaincar-rr", "--out", str(out), "--countdown", "0", "--max-steps", "2"])
+    err = capsys.readouterr().err
+    warnings = [line for line in err.splitlines() if line.startswith("warning: SDL_VIDEODRIVER")]
+    assert len(warnings) == 1 and "--agent scripted" in warnings[0]

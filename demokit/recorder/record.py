@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import getpass
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -294,19 +295,27 @@ class SessionSummary:
 
         >>> SessionSummary(Path("mc-demos"), "mcap", discarded=1, in_dataset=4).describe()
         'session: 0 episodes kept (0 steps), 1 discarded; 4 episodes in mc-demos (mcap)'
+        >>> SessionSummary(Path("mc-demos"), "mcap", in_dataset=1).describe()
+        'session: 0 episodes kept (0 steps), 0 discarded; 1 episode in mc-demos (mcap)'
         """
         statuses: dict[str, int] = {}
         for info in self.kept:
             statuses[info.metadata.status] = statuses.get(info.metadata.status, 0) + 1
         detail = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items()))
         steps = sum(i.length for i in self.kept)
-        kept = f"{len(self.kept)} episodes kept ({detail + ', ' if detail else ''}{steps} steps)"
-        where = "?" if self.in_dataset is None else str(self.in_dataset)
+        kept = (
+            f"{_episodes(len(self.kept))} kept ({detail + ', ' if detail else ''}"
+            f"{steps} step{'' if steps == 1 else 's'})"
+        )
+        where = "? episodes" if self.in_dataset is None else _episodes(self.in_dataset)
         head = "session interrupted" if self.interrupted else "session"
         return (
-            f"{head}: {kept}, {self.discarded} discarded; {where} episodes in "
-            f"{self.path} ({self.backend})"
+            f"{head}: {kept}, {self.discarded} discarded; {where} in {self.path} ({self.backend})"
         )
+
+
+def _episodes(n: int) -> str:
+    return f"{n} episode" if n == 1 else f"{n} episodes"
 
 
 def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[EpisodeInfo]:
@@ -333,10 +342,12 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
     if config.seed is None:
         config = dataclasses.replace(config, seed=first_free_seed(config.out_path()))
     if config.agent == "human":  # a bad keymap or no display fails before anything is opened
-        from demokit.recorder.session import check_display
+        from demokit.recorder.session import blind_warning, check_display
 
         config.resolved_keymap()
-        check_display()
+        warning = blind_warning(check_display())
+        if warning is not None:
+            print(warning, file=sys.stderr, flush=True)
     from demokit.recorder.stream import EpisodeStream
 
     env = make_task(config.spec.id, **config.resolved_task_kwargs())

@@ -105,8 +105,12 @@ class EpisodeEnd:
 HEADLESS_DRIVERS = ("offscreen", "dummy")
 
 
-def check_display() -> None:
+def check_display() -> str:
     """Start pygame's display, or fail with a one-line error saying what to do.
+
+    Returns:
+        SDL's video driver: one of :data:`HEADLESS_DRIVERS` only when
+        ``SDL_VIDEODRIVER`` asks for it (see :func:`blind_warning`).
 
     Raises:
         ConfigError: When no window can be opened (no display, bad SDL driver).
@@ -128,6 +132,22 @@ def check_display() -> None:
             "driver (no window anyone can see); run on a desktop session, record headless "
             "with --agent scripted, or set SDL_VIDEODRIVER=dummy to play blind on purpose"
         )
+    return str(driver)
+
+
+def blind_warning(driver: str) -> str | None:
+    """The one-line warning of a human session on a driver that opens no window, or None.
+
+    >>> blind_warning("x11") is None
+    True
+    """
+    if driver not in HEADLESS_DRIVERS:
+        return None
+    return (
+        f"warning: SDL_VIDEODRIVER={driver}: the recording window is invisible and no key "
+        "reaches it, so every step is stored as played with no key held; record "
+        "headless data with --agent scripted instead"
+    )
 
 
 class HumanSession:

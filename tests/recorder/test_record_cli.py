@@ -250,8 +250,8 @@ def test_ctrl_c_fills_the_session_summary(tmp_path: Path, monkeypatch: pytest.Mo
     assert summary.interrupted and summary.discarded == 1 and summary.in_dataset == 1
     assert [i.length for i in summary.kept] == [3]
     assert summary.describe() == (
-        f"session interrupted: 1 episodes kept (1 complete, 3 steps), 1 discarded; "
-        f"1 episodes in {out} (mcap)"
+        f"session interrupted: 1 episode kept (1 complete, 3 steps), 1 discarded; "
+        f"1 episode in {out} (mcap)"
     )
     with open_dataset(out) as ds:
         assert [e.length for e in ds.episodes] == [3]
@@ -266,8 +266,8 @@ def test_cli_prints_the_summary_on_ctrl_c(
     assert main([*args, "--max-steps", "3", "--episodes", "2"]) == 130
     captured = capsys.readouterr()
     assert captured.out.strip() == (
-        f"session interrupted: 1 episodes kept (1 complete, 3 steps), 0 discarded; "
-        f"1 episodes in {out} (hdf5)"
+        f"session interrupted: 1 episode kept (1 complete, 3 steps), 0 discarded; "
+        f"1 episode in {out} (hdf5)"
     )
 
 
@@ -301,8 +301,11 @@ def test_sigterm_prints_the_session_summary(tmp_path: Path, agent: str) -> None:
         n = len(ds)
         complete = sum(e.metadata.status == "complete" for e in ds.episodes)
     assert n >= 1 and complete == n
-    assert line.startswith(f"session interrupted: {n} episodes kept ({n} complete, {40 * n} steps)")
-    assert line.endswith(f"; {n} episodes in {out} (mcap)")
+    episodes = f"{n} episode" + ("" if n == 1 else "s")
+    assert line.startswith(f"session interrupted: {episodes} kept ({n} complete, {40 * n} steps)")
+    assert line.endswith(f"; {episodes} in {out} (mcap)")
+    if agent == "human":  # on the dummy driver the player sees nothing: one line says so
+        assert "warning: SDL_VIDEODRIVER=dummy: the recording window is invisible" in stderr
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "hdf5"])
