@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 if TYPE_CHECKING:  # for the type checker only: typer names no public home for these
     from typer._click import Context, HelpFormatter
@@ -57,6 +57,24 @@ class _Group(TyperGroup):
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)
+
+
+class _Command(TyperCommand):
+    """A command whose usage line names its arguments as click does: ``PATH``, ``[TASK]``.
+
+    (typer's own usage line shows a required argument as ``{path}``.)
+    """
+
+    def collect_usage_pieces(self, ctx: Context) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if param.param_type_name != "argument":
+                pieces.extend(param.get_usage_pieces(ctx))
+                continue
+            name = str(param.metavar or param.name).upper()
+            name = name if param.required else f"[{name}]"
+            pieces.append(name + ("..." if param.nargs != 1 else ""))
+        return pieces
 
 
 app = typer.Typer(
@@ -1217,6 +1235,12 @@ def cache_cmd(
         f"{usage.root} {what} {usage.entries} episodes of frames "
         f"({usage.size_bytes / 2**20:.1f} MiB){stray}"
     )
+
+
+for _app in (app, export_app, import_app):  # every command's usage line, the one way
+    for _info in _app.registered_commands:
+        if _info.cls in (None, TyperCommand):
+            _info.cls = _Command
 
 
 def _usage_error_line(exc: Exception) -> str:

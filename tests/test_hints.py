@@ -90,3 +90,30 @@ def test_a_human_session_on_the_dummy_driver_warns_once(
     err = capsys.readouterr().err
     warnings = [line for line in err.splitlines() if line.startswith("warning: SDL_VIDEODRIVER")]
     assert len(warnings) == 1 and "--agent scripted" in warnings[0]
+
+
+@pytest.mark.parametrize(
+    ("words", "usage"),
+    [
+        (["stats"], "Usage: demokit stats [OPTIONS] PATH"),
+        (["convert"], "Usage: demokit convert [OPTIONS] SRC DST"),
+        (["tasks"], "Usage: demokit tasks [OPTIONS] [TASK]"),
+        (["eval"], "Usage: demokit eval [OPTIONS] POLICIES..."),
+        (["import", "minari"], "Usage: demokit import minari [OPTIONS] DATASET_ID"),
+    ],
+)
+def test_usage_lines_name_arguments_without_braces(
+    words: list[str], usage: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main([*words, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0] == usage and "{" not in out.splitlines()[0]
+
+
+def test_no_usage_line_has_braces(capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.test_cli import LEAVES
+
+    for path in LEAVES:
+        assert main([*path, "--help"]) == 0
+        first = capsys.readouterr().out.splitlines()[0]
+        assert first.startswith(f"Usage: demokit {' '.join(path)} ") and "{" not in first, first
