@@ -133,6 +133,8 @@ class VideoPinballRR(gym.Env[np.ndarray, np.int64]):
                 f"Expected repeat_action_probability in [0, 1), got {repeat_action_probability!r}"
             )
         ale_py = require_package("ale_py", "atari")
+        # ALE prints its banner from C++ on stderr when the ROM loads; only errors, please.
+        ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)
         self.base = ale_py.env.AtariEnv(
             game="video_pinball",
             obs_type="rgb",
