@@ -117,3 +117,25 @@ def test_no_usage_line_has_braces(capsys: pytest.CaptureFixture[str]) -> None:
         assert main([*path, "--help"]) == 0
         first = capsys.readouterr().out.splitlines()[0]
         assert first.startswith(f"Usage: demokit {' '.join(path)} ") and "{" not in first, first
+
+
+def test_no_display_error_comes_without_wayland_noise(tmp_path: Path) -> None:
+    """No display and no XDG_RUNTIME_DIR: demokit's one error line, and nothing of SDL's."""
+    pytest.importorskip("pygame")
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in os.environ.items() if k not in ("XDG_RUNTIME_DIR", "DISPLAY")}
+    env.pop("SDL_VIDEODRIVER", None)
+    env.pop("WAYLAND_DISPLAY", None)
+    env.update(PYTHONPATH=str(root), SDL_AUDIODRIVER="dummy", PYGAME_HIDE_SUPPORT_PROMPT="1")
+    done = subprocess.run(
+        [sys.executable, "-m", "demokit", "record", "mountaincar-rr", "--out", str(tmp_path / "d")],
+        cwd=root, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 1
+    assert "XDG_RUNTIME_DIR" not in done.stderr
+    [line] = done.stderr.strip().splitlines()
+    assert line.startswith("error: Expected a display")

@@ -42,6 +42,7 @@ Controls (defaults; see :mod:`demokit.recorder.keymaps`):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -116,6 +117,7 @@ def check_display() -> str:
         ConfigError: When no window can be opened (no display, bad SDL driver).
     """
     pg = require_package("pygame", "record")
+    _private_runtime_dir()
     try:
         pg.display.init()
     except pg.error as exc:
@@ -133,6 +135,33 @@ def check_display() -> str:
             "with --agent scripted, or set SDL_VIDEODRIVER=dummy to play blind on purpose"
         )
     return str(driver)
+
+
+def _private_runtime_dir() -> None:
+    """Give this process a private, empty ``XDG_RUNTIME_DIR`` when it has no usable one.
+
+    SDL probes Wayland while it looks for a display, and libwayland prints "error:
+    XDG_RUNTIME_DIR is invalid or not set" on stderr when the variable is unset or not
+    an absolute folder: noise before demokit's own message. No Wayland server can be
+    reached without that folder anyway (unless ``WAYLAND_DISPLAY`` is a full path), so
+    an empty one of our own changes nothing but the noise; it is removed at exit.
+    """
+    import atexit
+    import tempfile
+
+    current = os.environ.get("XDG_RUNTIME_DIR", "")
+    if (current.startswith("/") and os.path.isdir(current)) or os.environ.get(
+        "WAYLAND_DISPLAY", ""
+    ).startswith("/"):
+        return
+    folder = tempfile.mkdtemp(prefix="demokit-runtime-")  # mode 0700, as the spec asks
+    os.environ["XDG_RUNTIME_DIR"] = folder
+    atexit.register(_remove_empty_folder, folder)
+
+
+def _remove_empty_folder(folder: str) -> None:
+    with contextlib.suppress(OSError):
+        os.rmdir(folder)
 
 
 def blind_warning(driver: str) -> str | None:
