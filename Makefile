@@ -15,10 +15,15 @@ export MUJOCO_GL ?= egl
 # torch 2.13.0 goes first: a CPU build of it is on this machine's disk, and the
 # project's range then installs nothing more.
 $(BIN)/.installed: pyproject.toml
+	@echo "setup 1/4: the virtual environment $(VENV)"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	@echo "setup 2/4: upgrading pip"
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	@echo "setup 3/4: installing torch 2.13.0 (the largest package)"
 	$(BIN)/python -m pip install --quiet torch==2.13.0
+	@echo "setup 4/4: installing demokit and its extras (.[all,dev])"
 	$(BIN)/python -m pip install --quiet -e ".[all,dev]"
+	@echo "setup done: $(VENV) is ready"
 	touch $@
 
 setup: $(BIN)/.installed
