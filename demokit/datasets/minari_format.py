@@ -676,10 +676,10 @@ def import_minari(
     if not src.exists():
         folder = minari_root(config.root)
         raise DatasetError(
-            f"Expected the Minari dataset {config.dataset_id!r} on disk, got no folder "
-            f"{str(src)!r} (Minari's data folder is {str(folder)!r}: --root, else "
-            "$MINARI_DATASETS_PATH, else ~/.minari/datasets); download it first with "
-            f"'minari download {config.dataset_id}', or pass --root or the dataset's folder"
+            f"Expected a Minari dataset at {src}, got no such folder (Minari's data folder "
+            f"is {folder}: --root, else $MINARI_DATASETS_PATH, else ~/.minari/datasets); "
+            f"download it first with 'minari download {config.dataset_id}', or pass --root "
+            "or the dataset's folder"
         )
     meta, episodes, count = read_minari(src)
     task_id = meta["demokit_task_id"]
