@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 if TYPE_CHECKING:  # for the type checker only: typer names no public home for these
     from typer._click import Context, HelpFormatter
@@ -57,6 +57,24 @@ class _Group(TyperGroup):
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)
+
+
+class _Command(TyperCommand):
+    """A command whose usage line names its arguments as click does: ``PATH``, ``[TASK]``.
+
+    (typer's own usage line shows a required argument as ``{path}``.)
+    """
+
+    def collect_usage_pieces(self, ctx: Context) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if param.param_type_name != "argument":
+                pieces.extend(param.get_usage_pieces(ctx))
+                continue
+            name = str(param.metavar or param.name).upper()
+            name = name if param.required else f"[{name}]"
+            pieces.append(name + ("..." if param.nargs != 1 else ""))
+        return pieces
 
 
 app = typer.Typer(
@@ -106,8 +124,13 @@ def stats_cmd(
     path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     by: Annotated[
-        str | None,
-        typer.Option(help="Break down by operator, source, status or skill."),
+        list[str] | None,
+        typer.Option(
+            "--by",
+            metavar="<str>",
+            help="Break down by operator, source, status or skill; repeat it for one row per "
+            "combination (--by source --by status).",
+        ),
     ] = None,
     q: Annotated[
         list[float] | None,
@@ -120,13 +143,20 @@ def stats_cmd(
         Path | None,
         typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
     ] = None,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace the --plot file even if demokit did not write it."),
+    ] = False,
 ) -> None:
     """Episodes, returns, how episodes ended, groups, top-q table, action and key usage."""
     import json
 
     from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
-    cfg = StatsConfig(path=path, by=by, qs=tuple(q or ()), episodes=episodes, plot=plot)
+    cfg = StatsConfig(
+        path=path, by=tuple(by or ()), qs=tuple(q or ()), episodes=episodes, plot=plot,
+        force=force,
+    )  # fmt: skip
     stats = collect_stats(cfg)
     typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
@@ -1142,6 +1172,10 @@ def video_cmd(
     caption: Annotated[
         bool, typer.Option(help="Show the id, step and both returns under the view.")
     ] = True,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace OUT even if demokit did not write it."),
+    ] = False,
 ) -> None:
     """Write one stored episode as a video, headless."""
     from demokit._progress import run_with_progress
@@ -1149,7 +1183,7 @@ def video_cmd(
 
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
-        caption=caption,
+        caption=caption, force=force,
     )  # fmt: skip
     res = run_with_progress("encoding", lambda progress: video(cfg, progress))
     typer.echo(
@@ -1233,6 +1267,12 @@ def cache_cmd(
         f"{usage.root} {what} {usage.entries} episodes of frames "
         f"({usage.size_bytes / 2**20:.1f} MiB){stray}"
     )
+
+
+for _app in (app, export_app, import_app):  # every command's usage line, the one way
+    for _info in _app.registered_commands:
+        if _info.cls in (None, TyperCommand):
+            _info.cls = _Command
 
 
 def _usage_error_line(exc: Exception) -> str:

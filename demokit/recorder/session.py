@@ -42,6 +42,7 @@ Controls (defaults; see :mod:`demokit.recorder.keymaps`):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -105,13 +106,18 @@ class EpisodeEnd:
 HEADLESS_DRIVERS = ("offscreen", "dummy")
 
 
-def check_display() -> None:
+def check_display() -> str:
     """Start pygame's display, or fail with a one-line error saying what to do.
+
+    Returns:
+        SDL's video driver: one of :data:`HEADLESS_DRIVERS` only when
+        ``SDL_VIDEODRIVER`` asks for it (see :func:`blind_warning`).
 
     Raises:
         ConfigError: When no window can be opened (no display, bad SDL driver).
     """
     pg = require_package("pygame", "record")
+    _private_runtime_dir()
     try:
         pg.display.init()
     except pg.error as exc:
@@ -128,6 +134,49 @@ def check_display() -> None:
             "driver (no window anyone can see); run on a desktop session, record headless "
             "with --agent scripted, or set SDL_VIDEODRIVER=dummy to play blind on purpose"
         )
+    return str(driver)
+
+
+def _private_runtime_dir() -> None:
+    """Give this process a private, empty ``XDG_RUNTIME_DIR`` when it has no usable one.
+
+    SDL probes Wayland while it looks for a display, and libwayland prints "error:
+    XDG_RUNTIME_DIR is invalid or not set" on stderr when the variable is unset or not
+    an absolute folder: noise before demokit's own message. No Wayland server can be
+    reached without that folder anyway (unless ``WAYLAND_DISPLAY`` is a full path), so
+    an empty one of our own changes nothing but the noise; it is removed at exit.
+    """
+    import atexit
+    import tempfile
+
+    current = os.environ.get("XDG_RUNTIME_DIR", "")
+    if (current.startswith("/") and os.path.isdir(current)) or os.environ.get(
+        "WAYLAND_DISPLAY", ""
+    ).startswith("/"):
+        return
+    folder = tempfile.mkdtemp(prefix="demokit-runtime-")  # mode 0700, as the spec asks
+    os.environ["XDG_RUNTIME_DIR"] = folder
+    atexit.register(_remove_empty_folder, folder)
+
+
+def _remove_empty_folder(folder: str) -> None:
+    with contextlib.suppress(OSError):
+        os.rmdir(folder)
+
+
+def blind_warning(driver: str) -> str | None:
+    """The one-line warning of a human session on a driver that opens no window, or None.
+
+    >>> blind_warning("x11") is None
+    True
+    """
+    if driver not in HEADLESS_DRIVERS:
+        return None
+    return (
+        f"warning: SDL_VIDEODRIVER={driver}: the recording window is invisible and no key "
+        "reaches it, so every step is stored as played with no key held; record "
+        "headless data with --agent scripted instead"
+    )
 
 
 class HumanSession:
