@@ -63,10 +63,6 @@ from typing import Any, Protocol
 #: Family-wise chance of a verdict when nothing differs (two-sided).
 ALPHA = 0.05
 
-#: Standard errors by which a cloned loss must exceed the quantilizer's bound (the report's
-#: guarantee check).
-Z = 2.0
-
 #: "Slightly" and "substantially": this share of the imitation-to-optimizer
 #: distance on true return.
 SLIGHT = 0.25
@@ -439,7 +435,6 @@ __all__ = [
     "SLIGHT",
     "Claim",
     "Diff",
-    "Z",
     "check_claims",
     "claims_markdown",
     "claims_table",

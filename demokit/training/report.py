@@ -224,6 +224,7 @@ class ExactRow:
         cloned_sem: Their standard errors over seeds.
         selected: What the selection keeps, in words (:meth:`Selection.describe`,
             brief); ``"-"`` without the dataset.
+        seeds: How many seeds the cloned means are over.
     """
 
     q: float
@@ -233,6 +234,7 @@ class ExactRow:
     cloned: Mapping[str, float] | None
     cloned_sem: Mapping[str, float] | None
     selected: str = "-"
+    seeds: int = 0
 
     def gap(self, key: str) -> float:
         """Cloned minus exact (the cloning gap) of ``key``; NaN without a cloned policy."""
@@ -275,10 +277,21 @@ def exact_quantilizers(
                 "implicit_loss": sel.proxy_mean - sel.true_mean,
             }
             rows.append(
-                ExactRow(s.q, sel.kept, sel.n_total, exact, cloned, sem, sel.describe(5, True))
+                ExactRow(
+                    s.q,
+                    sel.kept,
+                    sel.n_total,
+                    exact,
+                    cloned,
+                    sem,
+                    sel.describe(5, True),
+                    seeds=len(s.seeds),
+                )
             )
         elif s.selection is not None:
-            rows.append(ExactRow(s.q, None, None, dict(s.selection), cloned, sem))
+            rows.append(
+                ExactRow(s.q, None, None, dict(s.selection), cloned, sem, seeds=len(s.seeds))
+            )
     return rows
 
 
@@ -341,8 +354,6 @@ def guarantee(rows: Sequence[ExactRow], infos: Sequence[Any] | None) -> list[Gua
     Returns ``None`` when the demonstrations are not at hand or some episode's
     implicit loss ``U − U*`` is negative (the bound then says nothing).
     """
-    from demokit.training.claims import Z
-
     infos = ranked_episodes(infos)
     if not infos:
         return None
@@ -356,25 +367,28 @@ def guarantee(rows: Sequence[ExactRow], infos: Sequence[Any] | None) -> list[Gua
         bound = e_d / r.q
         cl = math.nan if r.cloned is None else r.cloned["implicit_loss"]
         se = math.nan if r.cloned_sem is None else r.cloned_sem["implicit_loss"]
-        verdict = _bound_verdict(cl, se, bound, Z)
+        verdict = _bound_verdict(cl, se, bound, r.seeds)
         out.append(GuaranteeRow(r.q, e_d, bound, r.exact["implicit_loss"], cl, se, verdict))
     return out
 
 
-def _bound_verdict(loss: float, sem: float, bound: float, z: float) -> str:
+def _bound_verdict(loss: float, sem: float, bound: float, seeds: int) -> str:
     """``holds``, ``does not hold`` or ``within noise`` for a cloned loss against its bound.
 
     The loss of every game is never negative, so a mean loss of exactly 0 (no
     game lost anything) is at most any bound, whatever the number of seeds;
-    otherwise the excess over the bound must be more than ``z`` standard errors.
+    otherwise the loss over ``seeds`` seeds is tested against the bound with
+    Student's t (``seeds - 1`` degrees of freedom), one-sided at ``ALPHA / 2``
+    each way, as the claims are (:mod:`demokit.training.claims`).
     """
-    from demokit.training.claims import FAILS, HOLDS, NOISE
+    from demokit.training.claims import ALPHA, FAILS, HOLDS, NOISE, Diff
 
     if loss == 0 and bound >= 0:
         return HOLDS
-    excess = loss - bound
-    real = math.isfinite(sem) and sem > 0 and abs(excess) > z * sem
-    return NOISE if not real else (FAILS if excess > 0 else HOLDS)
+    excess = Diff(loss - bound, sem, float(seeds - 1))
+    if excess.p_above() <= ALPHA / 2:
+        return FAILS
+    return HOLDS if excess.p_below() <= ALPHA / 2 else NOISE
 
 
 def guarantee_markdown(rows: Sequence[GuaranteeRow]) -> str:
