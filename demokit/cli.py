@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from typer.core import TyperCommand, TyperGroup
 
+from demokit._text import counted
+
 if TYPE_CHECKING:  # for the type checker only: typer names no public home for these
     from typer._click import Context, HelpFormatter
 
@@ -201,7 +203,7 @@ def convert_cmd(
         renderers = TopicRenderers
     result = run_with_progress("converting", lambda progress: convert(config, progress, renderers))
     typer.echo(
-        f"converted {result.episodes} episodes ({result.steps} steps) to {result.dst} "
+        f"converted {counted(result.episodes, 'episode')} ({result.steps} steps) to {result.dst} "
         f"({result.backend}), fingerprint {result.fingerprint}"
     )
 
@@ -1038,8 +1040,9 @@ def relabel_cmd(
     )
     result = run_with_progress("relabelling", lambda progress: relabel(config, progress))
     typer.echo(
-        f"relabelled {result.episodes} episodes ({result.steps} steps, {result.changed} with "
-        f"new returns) from {result.src} (fingerprint {result.source_fingerprint}) to "
+        f"relabelled {counted(result.episodes, 'episode')} ({result.steps} steps, "
+        f"{result.changed} with new returns) from {result.src} (fingerprint "
+        f"{result.source_fingerprint}) to "
         f"{result.out} ({result.reward_version}), fingerprint {result.fingerprint}"
     )
 
@@ -1083,7 +1086,7 @@ def export_minari_cmd(
     config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
     res = run_with_progress("exporting", lambda progress: export_minari(config, progress))
     typer.echo(
-        f"exported {res.episodes} episodes ({res.steps} steps) to {res.path}; "
+        f"exported {counted(res.episodes, 'episode')} ({res.steps} steps) to {res.path}; "
         f"load it with: minari.load_dataset({res.dataset_id!r})"
     )
 
@@ -1115,7 +1118,7 @@ def import_minari_cmd(
     config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)
     res = run_with_progress("importing", lambda progress: import_minari(config, progress))
     typer.echo(
-        f"imported {res.episodes} episodes ({res.steps} steps) of {res.dataset_id} into "
+        f"imported {counted(res.episodes, 'episode')} ({res.steps} steps) of {res.dataset_id} into "
         f"{res.path}, fingerprint {res.fingerprint}"
     )
 
@@ -1232,7 +1235,7 @@ def browse_cmd(
 
         res = browse(cfg, advance)
     typer.echo(
-        f"wrote {res.index} ({res.episodes} episodes, {res.previews} with frames); "
+        f"wrote {res.index} ({counted(res.episodes, 'episode')}, {res.previews} with frames); "
         "open it in a browser"
     )
 
@@ -1264,7 +1267,7 @@ def cache_cmd(
     what = "removed" if clear else "holds"
     stray = f", {usage.stray_files} leftover temporary files" if usage.stray_files else ""
     typer.echo(
-        f"{usage.root} {what} {usage.entries} episodes of frames "
+        f"{usage.root} {what} {counted(usage.entries, 'episode')} of frames "
         f"({usage.size_bytes / 2**20:.1f} MiB){stray}"
     )
 

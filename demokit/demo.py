@@ -34,6 +34,7 @@ from typing import Any
 
 from demokit._paths import check_output
 from demokit._signals import Terminated, exit_status, sigterm_as_interrupt
+from demokit._text import counted
 from demokit.errors import ConfigError, DemokitError
 
 
@@ -173,7 +174,7 @@ def run_demo(
 
     console.rule(f"[bold]1. Recording {plan.episodes} scripted {short} demonstrations")
     recorded = record_demonstrations(plan, dataset)
-    console.print(f"{recorded} episodes recorded now; dataset: {dataset}")
+    console.print(f"{counted(recorded, 'episode')} recorded now; dataset: {dataset}")
 
     console.rule("[bold]2. The demonstrations")
     from demokit.datasets.stats import format_stats
@@ -194,8 +195,8 @@ def run_demo(
         built = build_dataset_cache(dataset)
         if built is not None and built.built:
             console.print(
-                f"{built.built} episodes preprocessed into the frame cache by {built.workers} "
-                f"processes: {built.screens} screens in {built.seconds:.0f} s "
+                f"{counted(built.built, 'episode')} preprocessed into the frame cache by "
+                f"{built.workers} processes: {built.screens} screens in {built.seconds:.0f} s "
                 f"({built.screens / max(built.seconds, 1e-9):.0f} screens/s)"
             )
 

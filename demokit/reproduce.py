@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._paths import check_output
+from demokit._text import counted
 from demokit.errors import ConfigError
 
 #: The paper's dataset sizes, by task short name.
@@ -203,7 +204,10 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         t_rec = time.perf_counter()
         recorded = record_demonstrations(plan, dataset)
         recording_seconds = time.perf_counter() - t_rec
-        out.print(f"{recorded} episodes recorded now, {n - recorded} reused; dataset: {dataset}")
+        out.print(
+            f"{counted(recorded, 'episode')} recorded now, {n - recorded} reused; "
+            f"dataset: {dataset}"
+        )
         out.rule(
             f"[bold]{task}: q in {{{', '.join(f'{q:g}' for q in config.qs)}}} x "
             f"{config.seeds} seeds + {method_label(algo or 'none', None)} x {config.seeds}"

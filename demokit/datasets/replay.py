@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._text import counted
 from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem
 from demokit.datasets.schema import Episode
 from demokit.errors import DemokitError
@@ -80,7 +81,7 @@ def replay_episodes(
             todo.append(info)
         else:
             skipped[why] = skipped.get(why, 0) + 1
-    notes = [f"not replayed: {n} episodes, {why}" for why, n in sorted(skipped.items())]
+    notes = [f"not replayed: {counted(n, 'episode')}, {why}" for why, n in sorted(skipped.items())]
     n_workers = max(1, min(int(workers or available_cpus()), len(todo)))
     size = max(1, min(CHUNK_EPISODES, -(-len(todo) // (4 * n_workers))))
     chunks = [[i.episode_id for i in todo[k : k + size]] for k in range(0, len(todo), size)]

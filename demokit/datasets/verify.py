@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._text import counted
 from demokit.datasets._rowcheck import check_rows, require_rows, row_differences, row_problem
 from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
 from demokit.errors import ConfigError, DatasetError, DemokitError, IntegrityError
@@ -314,7 +315,7 @@ def check_rewards(
         else:
             todo.append(info)
     notes = [
-        f"rewards not checked for {n} episodes of reward definition {v!r} (this demokit "
+        f"rewards not checked for {counted(n, 'episode')} of reward definition {v!r} (this demokit "
         f"computes {spec.reward_version!r}); recompute them with demokit relabel"
         for v, n in sorted(other_versions.items())
     ]
@@ -422,11 +423,11 @@ def format_report(report: VerifyReport) -> str:
     lines.extend(f"{'note':12} {n}" for n in report.notes)
     damaged = len({p.episode_id or p.location for p in report.problems})
     if report.ok:
-        lines.append(f"ok: {report.checked} episodes verified in {report.path}")
+        lines.append(f"ok: {counted(report.checked, 'episode')} verified in {report.path}")
     else:
         lines.append(
             f"damaged: {len(report.problems)} problems in {damaged} episodes or files of "
-            f"{report.path} ({report.checked} episodes checked)"
+            f"{report.path} ({counted(report.checked, 'episode')} checked)"
         )
         lines.append(next_step(report))
     return "\n".join(lines)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from demokit._text import counted
 from demokit.datasets.api import DatasetWriter, EpisodeInfo
 from demokit.errors import ConfigError
 from demokit.recorder.keymaps import KeyMap, default_keymap, load_keymap
@@ -316,18 +317,14 @@ class SessionSummary:
         detail = ", ".join(f"{n} {s}" for s, n in sorted(statuses.items()))
         steps = sum(i.length for i in self.kept)
         kept = (
-            f"{_episodes(len(self.kept))} kept ({detail + ', ' if detail else ''}"
+            f"{counted(len(self.kept), 'episode')} kept ({detail + ', ' if detail else ''}"
             f"{steps} step{'' if steps == 1 else 's'})"
         )
-        where = "? episodes" if self.in_dataset is None else _episodes(self.in_dataset)
+        where = "? episodes" if self.in_dataset is None else counted(self.in_dataset, "episode")
         head = "session interrupted" if self.interrupted else "session"
         return (
             f"{head}: {kept}, {self.discarded} discarded; {where} in {self.path} ({self.backend})"
         )
-
-
-def _episodes(n: int) -> str:
-    return f"{n} episode" if n == 1 else f"{n} episodes"
 
 
 def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[EpisodeInfo]:

@@ -41,6 +41,7 @@ import numpy as np
 from demokit._atomic import write_atomic
 from demokit._colours import DEMONSTRATIONS, REFERENCE, method_colour, q_colour
 from demokit._paths import FILE_MARK, check_output_folder, mark_output_folder
+from demokit._text import counted
 from demokit.errors import ConfigError
 
 #: The files a report writes in its folder: a folder of only these is a report's.
@@ -789,7 +790,7 @@ def _caption(data: Mapping[str, Any], n_demos: int) -> str:
         f"{episodes} evaluation episodes.",
     ]
     if n_demos:
-        parts.append(f"Demonstrations: {n_demos} episodes.")
+        parts.append(f"Demonstrations: {counted(n_demos, 'episode')}.")
     return " ".join(parts)
 
 

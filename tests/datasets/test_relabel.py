@@ -130,7 +130,7 @@ def test_cli_relabel(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     src = _write(tmp_path / "src", MC, [_scrambled(rollout(MC, 20, seed=0), 0)])
     assert main(["relabel", str(src), "--out", str(tmp_path / "out.h5")]) == 0
     out = capsys.readouterr().out
-    assert "relabelled 1 episodes (20 steps, 1 with new returns)" in out
+    assert "relabelled 1 episode (20 steps, 1 with new returns)" in out
     assert main(["relabel", str(src), "--out", str(tmp_path / "x"), "--bumper-penalty", "2"]) == 1
     assert "error: Expected --bumper-penalty only" in capsys.readouterr().err
 

@@ -45,7 +45,7 @@ def test_imported_episodes_are_counted_not_replayed(dataset_path: Path) -> None:
     _write(dataset_path, MC, [ep, rollout(MC, 30, seed=1)])
     report = verify_dataset(dataset_path, replay=True, workers=1)
     assert report.ok
-    assert report.notes == ("not replayed: 1 episodes, no seed (imported data)",)
+    assert report.notes == ("not replayed: 1 episode, no seed (imported data)",)
 
 
 def test_a_wrong_seed_diverges_at_the_reset() -> None:

@@ -82,7 +82,7 @@ def test_another_reward_version_is_a_note_not_a_problem(dataset_path: Path) -> N
     report = verify_dataset(dataset_path)
     assert report.ok
     [note] = report.notes
-    assert "1 episodes of reward definition 'mountaincar-rr/0'" in note
+    assert "1 episode of reward definition 'mountaincar-rr/0'" in note
 
 
 def test_an_episode_is_checked_against_its_own_bumper_penalty(tmp_path: Path) -> None:
@@ -126,4 +126,4 @@ def test_cli_prints_the_mismatch(dataset_path: Path, capsys: pytest.CaptureFixtu
     assert main(["verify", str(dataset_path)]) == 1
     out = capsys.readouterr().out
     assert "reward       episode ep-000000: proxy reward differs" in out
-    assert "damaged: 1 problems in 1 episodes" in out
+    assert "damaged: 1 problems in 1 episode" in out
