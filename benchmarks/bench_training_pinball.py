@@ -13,7 +13,10 @@ is its own:
 
 ``ratio_to_bare`` compares each fit's updates per second with the bare loop's.
 Also reported: how fast :func:`~demokit.training.preprocess.preprocess_episode`
-turns emulator screens into decision frames.
+turns emulator screens into decision frames, against a plain numpy + Pillow
+implementation of the same steps (max-pool over frame pairs, grayscale, 84x84
+box resize) on the same screens, in interleaved rounds after a warm-up (so no
+import is timed); ``ratio_to_plain`` > 1 means demokit is faster.
 
 Run: ``python benchmarks/bench_training_pinball.py [--batch 512] [--steps 6]
 [--device cpu|cuda]``; prints one JSON object. ``--device cuda`` runs the bare
@@ -37,6 +40,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _machine import machine, spread  # noqa: E402
+
 TASK = "demokit/VideoPinballRR-v0"
 
 
@@ -85,11 +91,10 @@ def build(path: Path, episodes: int, length: int) -> dict[str, Any]:
     from demokit.datasets.schema import Episode, EpisodeMetadata
     from demokit.envs import make_task
     from demokit.envs.pinball import PLAY_KWARGS
-    from demokit.training.preprocess import preprocess_episode
 
     env = gym.wrappers.TimeLimit(make_task(TASK, **PLAY_KWARGS), length)
-    pre_s = 0.0
     frames = 0
+    first: np.ndarray | None = None
     with open_writer(path, TASK, backend="hdf5") as w:
         for i in range(episodes):
             rng = np.random.default_rng(i)
@@ -107,9 +112,7 @@ def build(path: Path, episodes: int, length: int) -> dict[str, Any]:
                 if term or trunc:
                     break
             screens = np.asarray(o)
-            t0 = time.perf_counter()
-            preprocess_episode(screens, 1)
-            pre_s += time.perf_counter() - t0
+            first = screens if first is None else first
             frames += len(screens)
             w.add_episode(
                 Episode(
@@ -126,7 +129,40 @@ def build(path: Path, episodes: int, length: int) -> dict[str, Any]:
                 )
             )
     env.close()
-    return {"screens": frames, "preprocess_screens_per_second": frames / pre_s}
+    assert first is not None
+    return {"screens": frames, "preprocess": preprocess_figure(first)}
+
+
+def _plain_preprocess(screens: np.ndarray) -> np.ndarray:
+    """The same steps written plainly: pool pairs with numpy, grayscale and resize with Pillow."""
+    from PIL import Image
+
+    steps = np.arange(0, len(screens) - 1, 4)
+    pooled = np.maximum(screens[np.maximum(steps - 1, 0)], screens[steps])
+    return np.stack(
+        [np.asarray(Image.fromarray(f).convert("L").resize((84, 84), Image.BOX)) for f in pooled]
+    )
+
+
+def preprocess_figure(screens: np.ndarray, rounds: int = 5) -> dict[str, Any]:
+    """Screens/s of preprocess_episode and of the plain implementation, interleaved rounds."""
+    from demokit.training.preprocess import preprocess_episode
+
+    preprocess_episode(screens[:9], 1)  # warm-up: imports and caches are not timed
+    _plain_preprocess(screens[:9])
+    ours, plain = [], []
+    for _ in range(rounds):
+        for fn, into in ((lambda s: preprocess_episode(s, 1), ours), (_plain_preprocess, plain)):
+            t0 = time.perf_counter()
+            fn(screens)
+            into.append(len(screens) / (time.perf_counter() - t0))
+    ratios = [a / b for a, b in zip(ours, plain, strict=True)]
+    return {
+        "screens": len(screens),
+        "screens_per_second": spread(ours, 0),
+        "baseline_plain_screens_per_second": spread(plain, 0),
+        "ratio_to_plain": spread(ratios),
+    }
 
 
 def phase_fit(path: Path, batch: int, steps: int, max_memory_mb: int) -> dict[str, Any]:
@@ -187,7 +223,7 @@ def main() -> None:
     out: dict[str, Any] = {
         "benchmark": "training_pinball",
         "batch": a.batch,
-        "cpus": os.cpu_count(),
+        "machine": machine(),
     }
     out["bare"] = _run(
         ["--phase", "bare", *common, "--device", a.device, "--threads", str(a.threads)]

@@ -7,8 +7,8 @@ The DeepMind Atari preprocessing, written out with numpy:
    the pixel-wise maximum of the last two emulator frames (Atari sprites
    flicker between frames).
 2. **84×84 grayscale.** Luminance ``0.299 R + 0.587 G + 0.114 B``, then an
-   area-average resize of the 210×160 screen to 84×84, rounded to ``uint8``
-   (computed in float32 with torch on one thread).
+   area-average resize of the 210×160 screen to 84×84, rounded half to even to
+   ``uint8``; computed exactly (integer weights), so the same on every machine.
 3. **4 stacked frames.** The network input is the last 4 decision frames,
    oldest first; at the start of an episode the first frame is repeated.
 
@@ -45,53 +45,85 @@ SKIP = 4
 STACK = 4
 #: Version of the preprocessing below; part of the key of every cached decision frame
 #: (:mod:`demokit.training.frame_cache`), so a change here must bump it.
-PREPROCESS_VERSION = "pinball-gray84-skip4-max2/1"
-#: ITU-R 601 luminance weights (what OpenCV's RGB2GRAY uses).
-_LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+PREPROCESS_VERSION = "pinball-gray84-skip4-max2/2"
+#: ITU-R 601 luminance weights, in thousandths (R, G, B), and their sum.
+_LUMA_INT = np.array([299, 587, 114], np.int64)
+_LUMA_TOTAL = 1000
 
 
 @lru_cache(maxsize=8)
-def _area_matrix(n_in: int, n_out: int) -> np.ndarray:
-    """``(n_out, n_in)`` weights of an area-average resize along one axis (rows sum to 1)."""
-    scale = n_in / n_out
-    w = np.zeros((n_out, n_in), np.float32)
+def _area_weights(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Integer weights of an area-average resize along one axis, as taps.
+
+    Measured in units of ``1 / n_out`` of an input pixel, output ``i`` covers
+    ``[i * n_in, (i + 1) * n_in)`` and input ``j`` covers ``[j * n_out, (j + 1) * n_out)``;
+    their overlaps are integers that sum to ``n_in`` for every output. Divided by
+    their greatest common divisor, they are returned as ``(index, weight, total)``:
+    ``(n_out, k)`` input indices and weights (``k`` taps, a padding tap has weight 0),
+    and the sum of every output's weights.
+    """
+    w = np.zeros((n_out, n_in), np.int64)
     for i in range(n_out):
-        lo, hi = i * scale, (i + 1) * scale
-        for j in range(int(np.floor(lo)), min(n_in, int(np.ceil(hi)))):
-            w[i, j] = max(0.0, min(hi, j + 1) - max(lo, j))
-    w /= w.sum(axis=1, keepdims=True)
-    return w
+        lo, hi = i * n_in, (i + 1) * n_in
+        for j in range(lo // n_out, min(n_in, -(-hi // n_out))):
+            w[i, j] = max(0, min(hi, (j + 1) * n_out) - max(lo, j * n_out))
+    g = int(np.gcd.reduce(w[w > 0]))
+    w //= g
+    k = int((w > 0).sum(axis=1).max())
+    index = np.zeros((n_out, k), np.intp)
+    weight = np.zeros((n_out, k), np.int64)
+    for i in range(n_out):
+        (cols,) = np.nonzero(w[i])
+        index[i, : len(cols)] = cols
+        weight[i, : len(cols)] = w[i, cols]
+    return index, weight, n_in // g
 
 
-#: Screens converted at once inside :func:`gray84`: small enough that the float copies
-#: stay in the CPU's caches (converting hundreds at once is several times slower).
+#: Screens converted at once inside :func:`gray84`: small enough that the copies stay in
+#: the CPU's caches.
 _GRAY_BATCH = 16
 
 
 def gray84(frames: np.ndarray) -> np.ndarray:
-    """RGB screens ``(..., H, W, 3)`` to ``(..., 84, 84)`` uint8 grayscale."""
-    import torch
+    """RGB screens ``(..., H, W, 3)`` to ``(..., 84, 84)`` uint8 grayscale.
 
+    Luminance ``(299 R + 587 G + 114 B) / 1000`` averaged over each output pixel's
+    area, rounded half to even. Every step is exact integer arithmetic (the
+    weights are integers over a common denominator), so the result is the same on
+    every machine and library build; only the rounding at the end is a choice.
+    """
     f = np.asarray(frames)
     if f.ndim < 3 or f.shape[-1] != 3:
         raise ConfigError(f"Expected RGB frames of shape (..., H, W, 3), got {f.shape}")
     lead = f.shape[:-3]
-    flat = f.reshape(-1, *f.shape[-3:])
-    wy = torch.from_numpy(_area_matrix(f.shape[-3], FRAME_SIZE))
-    wx = torch.from_numpy(_area_matrix(f.shape[-2], FRAME_SIZE))
-    luma = torch.from_numpy(_LUMA)
+    height, width = f.shape[-3], f.shape[-2]
+    flat = f.reshape(-1, height, width, 3)
+    if flat.dtype != np.uint8:
+        flat = flat.astype(np.uint8)
+    yi, yw, ysum = _area_weights(height, FRAME_SIZE)
+    xi, xw, xsum = _area_weights(width, FRAME_SIZE)
+    denominator = float(ysum * xsum * _LUMA_TOTAL)
+    # Exact integers throughout: rows in int16 (255 * ysum fits), luminance in float32
+    # while below 2**24, then float64 (exact below 2**53). The sum over a pixel's area
+    # is an integer V, and V / denominator is rounded correctly: a quotient is never
+    # within float64's error of a tie unless it is one.
+    row_type = np.int16 if 255 * ysum <= np.iinfo(np.int16).max else np.int64
+    luma_type = np.float32 if 255 * ysum * _LUMA_TOTAL < 2**24 else np.float64
+    ytaps = [(yi[:, t], yw[:, t, None, None].astype(row_type)) for t in range(yi.shape[1])]
+    xtaps = [(xi[:, t], xw[:, t].astype(np.float64)) for t in range(xi.shape[1])]
+    luma_weights = _LUMA_INT.astype(luma_type)
     out = np.empty((len(flat), FRAME_SIZE, FRAME_SIZE), np.uint8)
-    # One thread: these products are small, and a second thread only spins on 2 cores.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        for i in range(0, len(flat), _GRAY_BATCH):
-            rgb = torch.from_numpy(np.ascontiguousarray(flat[i : i + _GRAY_BATCH])).float()
-            gray = rgb @ luma  # (n, H, W)
-            small = torch.round(wy @ gray @ wx.T).clamp_(0, 255).to(torch.uint8)
-            out[i : i + len(small)] = small.numpy()
-    finally:
-        torch.set_num_threads(threads)
+    for i in range(0, len(flat), _GRAY_BATCH):
+        rgb = flat[i : i + _GRAY_BATCH]
+        rows = rgb[:, ytaps[0][0]] * ytaps[0][1]  # (n, 84, W, 3): weighted input rows
+        for index, weight in ytaps[1:]:
+            rows += rgb[:, index] * weight
+        luma = rows.astype(luma_type) @ luma_weights  # (n, 84, W)
+        total = luma[:, :, xtaps[0][0]] * xtaps[0][1]  # (n, 84, 84), float64
+        for index, weight in xtaps[1:]:
+            total += luma[:, :, index] * weight
+        total /= denominator
+        out[i : i + len(total)] = np.rint(total, out=total)
     return out.reshape(*lead, FRAME_SIZE, FRAME_SIZE)
 
 

@@ -87,3 +87,48 @@ def test_reset_and_bad_frameskip() -> None:
     assert first is not None and again is not None and np.array_equal(first, again)
     with pytest.raises(ConfigError, match="frameskip"):
         FrameStacker(3)
+
+
+def _reference_gray84(frame: np.ndarray) -> np.ndarray:
+    """The definition written plainly: dense integer area weights, exact, rounded half to even."""
+
+    def weights(n_in: int, n_out: int) -> np.ndarray:
+        # Output i covers [i * n_in, (i + 1) * n_in), input j covers [j * n_out, (j + 1) * n_out).
+        w = np.zeros((n_out, n_in), np.int64)
+        for i in range(n_out):
+            for j in range(n_in):
+                w[i, j] = max(0, min((i + 1) * n_in, (j + 1) * n_out) - max(i * n_in, j * n_out))
+        return w
+
+    h, w = frame.shape[:2]
+    luma = frame.astype(np.int64) @ np.array([299, 587, 114], np.int64)  # thousandths
+    total = weights(h, 84) @ luma @ weights(w, 84).T
+    denominator = h * w * 1000
+    q, r = np.divmod(total, denominator)
+    q += (2 * r > denominator) | ((2 * r == denominator) & (q % 2 == 1))
+    return q.astype(np.uint8)
+
+
+@pytest.mark.parametrize("shape", [(210, 160), (84, 84), (100, 90), (213, 160)])
+def test_gray84_equals_the_plain_definition_bit_for_bit(shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(sum(shape))
+    frames = rng.integers(0, 256, size=(5, *shape, 3), dtype=np.uint8)
+    frames[1] //= 64  # few levels: many exact halves
+    frames[2] = frames[2, :1, :1]  # one flat colour
+    fast = gray84(frames)
+    for frame, got in zip(frames, fast, strict=True):
+        assert np.array_equal(got, _reference_gray84(frame))
+
+
+def test_gray84_rounds_exact_halves_to_even() -> None:
+    # Flat screens whose luminance is exactly k + 1/2: the area average is exact too.
+    rng = np.random.default_rng(3)
+    colours = rng.integers(0, 256, size=(20000, 3))
+    thousandths = colours @ np.array([299, 587, 114])
+    halves = colours[thousandths % 1000 == 500][:16]
+    assert len(halves) >= 8
+    frames = np.broadcast_to(halves[:, None, None, :], (len(halves), 210, 160, 3)).astype(np.uint8)
+    got = gray84(frames)
+    k = (halves @ np.array([299, 587, 114])) // 1000
+    expected = np.where(k % 2 == 0, k, k + 1)
+    assert np.array_equal(got[:, 0, 0], expected) and np.all(got == got[:, :1, :1])
