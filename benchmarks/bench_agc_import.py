@@ -1,38 +1,72 @@
-"""End-to-end speed and peak memory of ``demokit import-agc``.
+"""End-to-end speed and peak memory of ``demokit import-agc``, against decoding alone.
 
 Builds a synthetic Video Pinball release from real emulator frames (screens
-repainted with a shifted palette, as the javatari captures are), then imports
-it in a fresh process and reports frames/s and peak resident memory. The
-baseline, measured in the same run on the same files, is decoding the PNGs
-alone in one process; ``ratio_to_decode`` says how the whole import (decode,
-palette mapping, bumper flag, rewards, writing the dataset) compares.
+repainted with a shifted palette, as the javatari captures are, and encoded as
+the release's PNGs are: about 7 KB each, see :func:`release_png`), then, in
+interleaved rounds on the same files:
 
-Run: ``python benchmarks/bench_agc_import.py [--frames 12000] [--long 24000]``;
-prints one JSON object. ``--long`` imports one trajectory of that many frames
-to show that memory does not grow with trajectory length.
+- the baseline: decoding every PNG with Pillow (``Image.open`` + ``np.asarray``)
+  in this process, its CPU time per frame;
+- the import with 1 worker (decoding in the importing process) in a fresh
+  process: CPU time per frame of the import call (itself and its workers) and
+  frames/s;
+- the import with 2 workers: frames/s.
+
+``cpu_ratio_to_decode`` is the import's CPU per frame over the bare decode's
+(the whole import: checks, decode, palette mapping, bumper flag, rewards,
+writing the dataset); ``speedup_2_workers`` is 2 workers' frames/s over 1
+worker's. Each is given as the median, lowest and highest of the rounds, with
+the machine and its load average.
+
+Run: ``python benchmarks/bench_agc_import.py [--frames 12000] [--rounds 3]
+[--long 24000]``; prints one JSON object. ``--long`` imports one trajectory of
+that many frames to show that memory does not grow with trajectory length
+(0 skips it).
 """
 
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
+import struct
 import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from _machine import machine, spread  # noqa: E402
+
+
+def _chunk(kind: bytes, body: bytes) -> bytes:
+    return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+
+def release_png(frame: np.ndarray) -> bytes:
+    """A screen encoded as the release's PNGs are: 8-bit RGB, every row Sub-filtered,
+    deflated with run-length matching at level 1. Emulator frames come out at about
+    7 KB, in the release's 5-9 KB (the encoder's defaults, level 6 with adaptive
+    filters, give about 1.2 KB: too little work for the decoder)."""
+    h, w, _ = frame.shape
+    rows = frame.reshape(h, w * 3).astype(np.int16)
+    sub = rows.copy()
+    sub[:, 3:] = (rows[:, 3:] - rows[:, :-3]) % 256
+    raw = np.concatenate([np.ones((h, 1), np.uint8), sub.astype(np.uint8)], axis=1).tobytes()
+    z = zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_RLE)
+    idat = z.compress(raw) + z.flush()
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    chunks = _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", idat) + _chunk(b"IEND", b"")
+    return b"\x89PNG\r\n\x1a\n" + chunks
 
 
 def make_release(root: Path, lengths: list[int], seed: int = 0) -> int:
     """Write trajectories of the given lengths; returns the number of frames."""
-    from PIL import Image
-
     from demokit.datasets.agc.palette import NTSC_PALETTE
     from demokit.envs.bumper import emulator_samples
 
@@ -48,11 +82,7 @@ def make_release(root: Path, lengths: list[int], seed: int = 0) -> int:
     pk |= NTSC_PALETTE[:, 2]
     order = np.argsort(pk)
     pool = shifted[order][np.searchsorted(pk[order], keys)]
-    pngs = []
-    for f in pool:
-        buf = io.BytesIO()
-        Image.fromarray(f).save(buf, format="PNG", compress_level=6)
-        pngs.append(buf.getvalue())
+    pngs = [release_png(f) for f in pool]
     total = 0
     for tid, n in enumerate(lengths):
         tdir = root / "trajectories/pinball"
@@ -73,16 +103,16 @@ def make_release(root: Path, lengths: list[int], seed: int = 0) -> int:
     return total
 
 
-def decode_baseline(root: Path, limit: int) -> float:
-    """Frames/s of decoding the PNGs alone, in one process."""
+def decode_baseline(root: Path) -> float:
+    """CPU seconds per frame of decoding every PNG alone, in this process."""
     from PIL import Image
 
-    paths = sorted((root / "screens/pinball").glob("*/*.png"))[:limit]
-    t = time.perf_counter()
+    paths = sorted((root / "screens/pinball").glob("*/*.png"))
+    t = time.process_time()
     for p in paths:
         with Image.open(p) as im:
             np.asarray(im)
-    return len(paths) / (time.perf_counter() - t)
+    return (time.process_time() - t) / len(paths)
 
 
 def run_import(root: Path, out: Path, workers: int | None) -> dict[str, float]:
@@ -103,12 +133,15 @@ def run_import(root: Path, out: Path, workers: int | None) -> dict[str, float]:
         "        peak['main'] = max(peak['main'], m); peak['total'] = max(peak['total'], t)\n"
         "        time.sleep(0.02)\n"
         "th = threading.Thread(target=watch, daemon=True); th.start()\n"
-        "w = None if sys.argv[3] == 'auto' else int(sys.argv[3])\n"
-        "r = import_agc(ImportConfig(root=Path(sys.argv[1]), out=Path(sys.argv[2]), workers=w))\n"
-        "stop = True; th.join()\n"
         "import resource\n"
-        "cpu = sum(getattr(resource.getrusage(w), f) for w in"
+        "def cpu():\n"
+        "    return sum(getattr(resource.getrusage(w), f) for w in"
         " (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN) for f in ('ru_utime', 'ru_stime'))\n"
+        "w = None if sys.argv[3] == 'auto' else int(sys.argv[3])\n"
+        "cpu0 = cpu()\n"
+        "r = import_agc(ImportConfig(root=Path(sys.argv[1]), out=Path(sys.argv[2]), workers=w))\n"
+        "cpu = cpu() - cpu0\n"
+        "stop = True; th.join()\n"
         "assert not r.skipped, r.skipped\n"
         "print(json.dumps({'frames': r.frames_imported, 'seconds': r.seconds,"
         " 'cpu_s': cpu,"
@@ -131,43 +164,50 @@ def run_import(root: Path, out: Path, workers: int | None) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=12_000, help="frames in 6 trajectories")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds")
     ap.add_argument("--long", type=int, default=24_000, help="frames of one long trajectory")
-    ap.add_argument("--workers", type=int, default=None, help="default: cores available")
     args = ap.parse_args()
-    cores = (
-        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    )
+    decode, cpu1, fps1, fps2, one, two = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
         many = base / "many"
         n = make_release(many, [args.frames // 6] * 6)
-        baseline = decode_baseline(many, 3000)
-        result = run_import(many, base / "out-many", args.workers)
-        long_root = base / "long"
-        make_release(long_root, [args.long], seed=1)
-        long = run_import(long_root, base / "out-long", args.workers)
-        png_kb = np.mean(
-            [p.stat().st_size for p in list((many / "screens/pinball/0").iterdir())[:500]]
-        )
-    print(json.dumps({
+        png_kb = np.mean([p.stat().st_size for p in (many / "screens/pinball/0").iterdir()])
+        for r in range(args.rounds):
+            decode.append(decode_baseline(many))
+            one.append(run_import(many, base / f"out-1-{r}", 1))
+            two.append(run_import(many, base / f"out-2-{r}", 2))
+            cpu1.append(one[-1]["cpu_s"] / one[-1]["frames"])
+            fps1.append(one[-1]["frames_per_s"])
+            fps2.append(two[-1]["frames_per_s"])
+        long = None
+        if args.long:
+            long_root = base / "long"
+            make_release(long_root, [args.long], seed=1)
+            long = run_import(long_root, base / "out-long", None)
+    out = {
         "benchmark": "agc_import",
-        "cores": cores,
+        "machine": machine(),
         "frames": n,
         "png_kb": round(float(png_kb) / 1024, 2),
-        "import_frames_per_s": round(result["frames_per_s"], 1),
-        "cpu_ms_per_frame": round(1e3 * result["cpu_s"] / result["frames"], 3),
-        "frames_per_s_if_cpu_bound_on_cores": round(cores * result["frames"] / result["cpu_s"], 1),
-        "load_average_1min": round(os.getloadavg()[0], 2),
-        "decode_only_frames_per_s": round(baseline, 1),
-        "ratio_to_decode": round(result["frames_per_s"] / baseline, 3),
-        "peak_main_mb": round(result["peak_main_mb"], 1),
-        "peak_total_mb": round(result["peak_total_mb"], 1),
-        "long_trajectory_frames": args.long,
-        "long_frames_per_s": round(long["frames_per_s"], 1),
-        "long_peak_main_mb": round(long["peak_main_mb"], 1),
-        "long_peak_total_mb": round(long["peak_total_mb"], 1),
-        "target_frames_per_s": 1500,
-    }))  # fmt: skip
+        "baseline_decode_cpu_ms_per_frame": spread([1e3 * x for x in decode]),
+        "import_1_worker_cpu_ms_per_frame": spread([1e3 * x for x in cpu1]),
+        "cpu_ratio_to_decode": spread([a / b for a, b in zip(cpu1, decode, strict=True)]),
+        "import_1_worker_frames_per_s": spread(fps1, 1),
+        "import_2_workers_frames_per_s": spread(fps2, 1),
+        "import_2_workers_cpu_ms_per_frame": spread([1e3 * t["cpu_s"] / t["frames"] for t in two]),
+        "speedup_2_workers": spread([a / b for a, b in zip(fps2, fps1, strict=True)]),
+        "peak_main_mb": round(max(t["peak_main_mb"] for t in one + two), 1),
+        "peak_total_mb": round(max(t["peak_total_mb"] for t in one + two), 1),
+    }
+    if long is not None:
+        out.update({
+            "long_trajectory_frames": args.long,
+            "long_frames_per_s": round(long["frames_per_s"], 1),
+            "long_peak_main_mb": round(long["peak_main_mb"], 1),
+            "long_peak_total_mb": round(long["peak_total_mb"], 1),
+        })  # fmt: skip
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

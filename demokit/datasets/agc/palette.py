@@ -295,7 +295,7 @@ class PaletteMap:
             return self.apply(np.asarray(image))
         if self.unmapped or self.ambiguous:
             self._recent.update(keys & (self.unmapped | self.ambiguous))
-        return np.asarray(image.point(table))
+        return np.asarray(_point(image, table))
 
     def _learn(self, keys: np.ndarray) -> None:
         self._learn_keys(keys.tolist())
@@ -331,6 +331,17 @@ class PaletteMap:
                     return None
                 table[256 * ch + src[ch]] = prev
         return table
+
+
+def _point(image: Any, table: list[int]) -> Any:
+    """``image.point(table)`` for a table of ints in 0..255, without Pillow re-rounding every
+    entry on every call (768 calls of ``round`` per screen cost more than the lookup itself);
+    through the public method when Pillow's internals differ."""
+    try:
+        image.load()
+        return image._new(image.im.point(table, None))
+    except (AttributeError, TypeError):
+        return image.point(table)
 
 
 def _key(rgb: Sequence[int]) -> int:

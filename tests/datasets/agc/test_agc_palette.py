@@ -111,6 +111,45 @@ def test_image_path_equals_array_path() -> None:
         np.testing.assert_array_equal(a, b)
 
 
+def test_table_lookup_skips_pillows_per_call_rounding(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Image.point rounds all 768 entries on every call, which cost more than the lookup:
+    # the mapping goes to Pillow's core directly, and through Image.point only when the
+    # core is not there, with the same pixels either way.
+    from PIL import Image
+
+    rng = np.random.default_rng(2)
+    shifted = np.clip(NTSC_PALETTE.astype(int) + rng.integers(-4, 5, (128, 3)), 0, 255)
+    f = shifted.astype(np.uint8)[np.where(rng.random((210, 160)) < 0.5, 0, 7)]
+    expected = PaletteMap.for_game("pinball").apply(f)
+    public = Image.Image.point
+    calls = []
+
+    def counted(self: Image.Image, *args: object, **kwargs: object) -> Image.Image:
+        calls.append(1)
+        return public(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Image.Image, "point", counted)
+    pm = PaletteMap.for_game("pinball")
+    np.testing.assert_array_equal(pm.apply_image(Image.fromarray(f)), expected)
+    assert calls == []
+
+    class Public:  # an image that offers Pillow's public methods only
+        def __init__(self, image: Image.Image) -> None:
+            self.image = image
+
+        def getcolors(self, n: int) -> object:
+            return self.image.getcolors(n)
+
+        def load(self) -> None:
+            self.image.load()
+
+        def point(self, table: list[int]) -> Image.Image:
+            return self.image.point(table)
+
+    np.testing.assert_array_equal(pm.apply_image(Public(Image.fromarray(f))), expected)
+    assert calls == [1]
+
+
 def test_bad_settings() -> None:
     with pytest.raises(ConfigError):
         PaletteMap.for_game("pong")
