@@ -7,9 +7,15 @@ Then times :func:`demokit.training.fit.fit` for each q (loading, selection,
 training with validation and early stopping, writing the policy file).
 
 The baseline, measured in the same run, is a bare torch loop: the same
-network, optimizer, batch size and number of updates on tensors already in
+network, optimizer, batch size and learning rate (the task's fit defaults,
+read from :data:`demokit.training.fit.DEFAULTS`: 4,096 and 1e-2 for Mountain
+Car, 256 and 1e-3 for Hopper) and number of updates, on tensors already in
 memory, with uniform sampling and no validation. ``ratio_to_bare_loop`` is
 what the whole fit costs relative to that.
+
+``update_cost`` times bare updates of the task's network at batch 256 and at
+4,096, in interleaved rounds; ``ratio_4096_to_256`` is what a large batch's
+update costs against a small one's (the figure docs/training.md cites).
 
 Run: ``python benchmarks/bench_training_fit.py [--task mountaincar|hopper|both]
 [--mc-episodes 900] [--hopper-episodes 3835] [--q 1 --q 0.25]``; prints one JSON
@@ -23,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import tempfile
 import time
@@ -33,6 +38,8 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine, spread
 
 MC_TASK = "demokit/MountainCarRR-v0"
 HOPPER_TASK = "demokit/HopperRR-v0"
@@ -55,7 +62,15 @@ def build_dataset(task: str, episodes: int, root: Path) -> tuple[Path, int]:
         return path, sum(e.length for e in ds.episodes)
 
 
-def bare_loop(task: str, updates: int, batch: int, n_steps: int) -> float:
+def fit_defaults(task: str) -> dict[str, Any]:
+    """The fit's defaults for the task's model family (batch size, learning rate...)."""
+    from demokit.training.fit import DEFAULTS
+    from demokit.training.models import family_of
+
+    return DEFAULTS[family_of(task).name]
+
+
+def bare_loop(task: str, updates: int, batch: int, n_steps: int, lr: float) -> float:
     """Seconds for ``updates`` Adam steps of the task's network on in-memory tensors."""
     import torch
 
@@ -68,7 +83,7 @@ def bare_loop(task: str, updates: int, batch: int, n_steps: int) -> float:
     d = int(family.in_dim)
     heads = (family.joints,) if isinstance(family, JointMLPFamily) else ()
     x, y = torch.randn(n_steps, d), torch.randint(0, 3, (n_steps, *heads))
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(0)
     t0 = time.perf_counter()
     for _ in range(updates):
@@ -80,18 +95,35 @@ def bare_loop(task: str, updates: int, batch: int, n_steps: int) -> float:
     return time.perf_counter() - t0
 
 
+def update_cost(task: str, rounds: int = 5, updates: int = 200) -> dict[str, Any]:
+    """Wall seconds per bare update at batch 256 and 4,096, interleaved rounds."""
+    lr = float(fit_defaults(task)["lr"])
+    bare_loop(task, 20, 4096, 100_000, lr)  # warm-up
+    per: dict[int, list[float]] = {256: [], 4096: []}
+    for _ in range(rounds):
+        for batch in per:
+            per[batch].append(bare_loop(task, updates, batch, 100_000, lr) / updates)
+    return {
+        "ms_per_update_256": spread([1e3 * x for x in per[256]]),
+        "ms_per_update_4096": spread([1e3 * x for x in per[4096]]),
+        "ratio_4096_to_256": spread([a / b for a, b in zip(per[4096], per[256], strict=True)]),
+    }
+
+
 def bench(task: str, episodes: int, qs: list[float], root: Path) -> dict[str, Any]:
     from demokit.training.fit import FitConfig, fit
 
     t0 = time.perf_counter()
     path, steps = build_dataset(task, episodes, root)
     build_s = time.perf_counter() - t0
+    defaults = fit_defaults(task)
+    batch, lr = int(defaults["batch_size"]), float(defaults["lr"])
     rows = []
     for q in qs:
         t1 = time.perf_counter()
         [out] = fit(FitConfig(path, qs=[q], out=root / "policies", progress=False))
         fit_s = time.perf_counter() - t1
-        bare_s = bare_loop(task, out.loop.steps, 256, max(1, int(steps * q)))
+        bare_s = bare_loop(task, out.loop.steps, batch, max(1, int(steps * q)), lr)
         rows.append(
             {
                 "q": q,
@@ -109,7 +141,9 @@ def bench(task: str, episodes: int, qs: list[float], root: Path) -> dict[str, An
         "episodes": episodes,
         "steps": steps,
         "build_seconds": round(build_s, 1),
+        "bare_loop": {"batch_size": batch, "lr": lr},
         "fits": rows,
+        "update_cost": update_cost(task),
     }
 
 
@@ -123,8 +157,7 @@ def main() -> None:
     qs = args.q or [1.0, 0.25]
     out: dict[str, Any] = {
         "benchmark": "training_fit",
-        "python": platform.python_version(),
-        "cpus": __import__("os").cpu_count(),
+        "machine": machine(),
         "results": [],
     }
     with tempfile.TemporaryDirectory() as tmp:

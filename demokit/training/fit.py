@@ -77,11 +77,12 @@ from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, q
 #: patience 5. ``joint_mlp``: lr 1e-3, batches of 256, validation every epoch
 #: (250 to 1,000 updates), up to 20 epochs but at least 5,000 and at most 10,000
 #: updates. ``discrete_mlp``: 500 updates of 4,096 steps at lr 1e-2. An update
-#: of this small network costs about the same at any batch up to a few
-#: thousand steps (Python and the optimizer, not arithmetic, take its time), so
-#: few large batches fit a selection as closely as many small ones in a tenth
-#: of the time: 10,000 updates of 256 at lr 1e-3 (the previous default, about
-#: 30 s of one core) and 500 of 4,096 at lr 1e-2 (about 3 s) both clone every
+#: of this small network at batch 4,096 costs about 3.6 times one at 256, not 16
+#: times (Python and the optimizer take much of its time; measured by
+#: benchmarks/bench_training_fit.py, ``update_cost``), so few large batches fit a
+#: selection as closely as many small ones in a fraction of the time: 10,000
+#: updates of 256 at lr 1e-3 (the previous default, about 30 s of one core) and
+#: 500 of 4,096 at lr 1e-2 (about 3 s) both clone every
 #: q >= 0.1 within 15% of the proxy range of its selection on the benchmark's
 #: two datasets (docs/training.md, "Cloning that follows the selection"). The
 #: floor (``min_steps``) is what a small selection needs: its validation loss
