@@ -540,7 +540,7 @@ def fit_cmd(
         float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
     threads: Annotated[
-        int | None, typer.Option(help="Torch threads.", show_default="1; Pinball: up to 2")
+        int | None, typer.Option(help="Torch threads.", show_default="1")
     ] = None,
     verify: Annotated[
         bool,

@@ -40,7 +40,6 @@ import torch
 from torch import nn
 
 from demokit._paths import check_output
-from demokit._processes import available_cpus
 from demokit._progress import Bar
 from demokit.datasets.api import DatasetReader, EpisodeInfo
 from demokit.datasets.schema import STATUSES
@@ -141,7 +140,7 @@ class FitConfig:
         patience: Validation checks without improvement before stopping.
         eval_every: Updates between validation checks (default: one epoch).
         max_memory_mb: Above this, training examples are streamed from the store.
-        threads: Torch threads (default: 1 for the MLPs, up to 2 for the conv net).
+        threads: Torch threads (default: 1, see :func:`default_threads`).
         device: ``"auto"`` (CUDA when torch sees a GPU, else the CPU), ``"cpu"`` or
             ``"cuda"`` (:mod:`demokit.training.device`).
         name: Prefix of the policy files (default: the dataset's name).
@@ -729,8 +728,16 @@ def _opened(config: FitConfig, reader: DatasetReader | None) -> Any:
 
 
 def default_threads(family: ModelFamily) -> int:
-    """Torch threads of a fit that sets none: 1 for the MLPs, up to 2 for the conv net."""
-    return max(1, min(2, available_cpus())) if family.frames else 1
+    """Torch threads of a fit that sets none: 1, for every family.
+
+    The small MLPs are fastest on one. For the conv net it was chosen by
+    measurement (benchmarks/bench_cnn_threads.py, docs/training.md): on two
+    shared cores a second thread made an update at batch 512 about half as fast
+    and one at batch 32 a tenth as fast, and never faster in any round; pass
+    ``threads=2`` (``--threads 2``) on cores of its own.
+    """
+    del family
+    return 1
 
 
 @contextmanager
@@ -741,8 +748,8 @@ def _torch_settings(
 
     The small MLPs run fastest on one thread (a second one only adds
     synchronisation, badly so on a busy machine) and are deterministic on the
-    CPU as they are; the conv net uses up to two threads and asks torch for
-    deterministic algorithms (on a GPU, cuBLAS needs a fixed workspace for that).
+    CPU as they are; the conv net asks torch for deterministic algorithms (on a
+    GPU, cuBLAS needs a fixed workspace for that).
     """
     old_threads = torch.get_num_threads()
     torch.set_num_threads(int(threads or default_threads(family)))

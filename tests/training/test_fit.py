@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pytest
@@ -262,3 +264,17 @@ def test_the_four_steps_are_what_fit_runs(tmp_path: Path, mixed: MemoryReader) -
     stepwise = save(plan, data, model, spec, loop)
     a, b = (load_payload(o.path)["state"] for o in (whole, stepwise))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_every_family_fits_on_one_thread_by_default(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Chosen by measurement (benchmarks/bench_cnn_threads.py): a second thread slowed the
+    # conv net's updates on two shared cores, so the default is 1 whatever the CPU count.
+    from demokit.training.fit import default_threads
+    from demokit.training.models import FAMILIES, ModelFamily
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)), raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    families = {name: cast(ModelFamily, f) for name, f in FAMILIES.items()}
+    assert {name: default_threads(f) for name, f in families.items()} == {
+        name: 1 for name in FAMILIES
+    }
