@@ -22,7 +22,9 @@ For each task, one JSON object reports:
 - ``record_ratio_with_episode_ends`` also counts resetting the task and
   opening and closing each episode on both sides (the store makes every
   episode durable with fsync): ``episode_open_close_ms`` is what the store adds
-  per episode, beyond the reset.
+  per episode, beyond the reset: the time of opening it less that of a reset of
+  the same env with the same seed just before, plus closing it (``reset_ms`` is
+  that reset).
 - ``session_ratio``: the same for the keyboard session (events, keymap, view and
   HUD drawn to a headless window, store) against the bare env loop. Drawing is
   a fixed cost per frame, so this ratio is low where the env step is cheap; it
@@ -39,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -56,6 +59,9 @@ from demokit.envs import make_task
 from demokit.recorder.record import RecordConfig, episode_fields, human_session
 from demokit.recorder.scripted import choice_of, make_demonstrator
 from demokit.recorder.stream import EpisodeStream
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine as describe_machine
 
 TASKS = ("mountaincar-rr", "hopper-rr", "pinball-rr")
 
@@ -111,7 +117,7 @@ def _interleaved(
     bare_env, rec_env = make_task(cfg.spec.id, **kwargs), make_task(cfg.spec.id, **kwargs)
     plans = [[choice_of(cfg.spec.id, a) for a in acts] for _, acts in episodes]
     best: dict[str, dict[Any, float]] = {
-        k: {} for k in ("bare", "bare_reset", "rec", "drain", "begin", "finish")
+        k: {} for k in ("bare", "bare_reset", "rec_reset", "rec", "drain", "begin", "finish")
     }
     bare_steps: list[float] = []
     rec_steps: list[float] = []
@@ -125,10 +131,13 @@ def _interleaved(
                 t0 = clock()
                 bare_env.reset(seed=seed)
                 t1 = clock()
-                stream.begin(seed)
+                rec_env.reset(seed=seed)  # the reset that begin repeats, timed on its own
                 t2 = clock()
+                stream.begin(seed)
+                t3 = clock()
                 _best(best["bare_reset"], e, t1 - t0)
-                _best(best["begin"], e, t2 - t1)
+                _best(best["rec_reset"], e, t2 - t1)
+                _best(best["begin"], e, t3 - t2)
                 for c in range(0, len(acts), CHUNK):
                     t0 = clock()
                     for a in acts[c : c + CHUNK]:
@@ -163,7 +172,11 @@ def _interleaved(
         "ratio": total["bare"] / rec,
         "ratio_undrained": total["bare"] / total["rec"],
         "ratio_with_ends": (total["bare"] + total["bare_reset"]) / (rec + ends),
-        "ends_ms": 1e3 * (ends - total["bare_reset"]) / len(episodes),
+        # What the store adds: opening less the same env's reset just before it, and closing.
+        # (Set against the other env's reset, the writer thread's work after a close and a
+        # reset's own spread made it come out negative.)
+        "ends_ms": 1e3 * (ends - total["rec_reset"]) / len(episodes),
+        "reset_ms": 1e3 * total["rec_reset"] / len(episodes),
         "step_ratio_median": float(np.median(bare_steps) / np.median(rec_steps)),
         "bare_step_us_median": 1e6 * float(np.median(bare_steps)),
         "record_step_us_median": 1e6 * float(np.median(rec_steps)),
@@ -220,6 +233,7 @@ def bench_task(
         "record_step_us_median": round(timed["record_step_us_median"], 1),
         "record_ratio_with_episode_ends": round(timed["ratio_with_ends"], 3),
         "episode_open_close_ms": round(timed["ends_ms"], 2),
+        "reset_ms": round(timed["reset_ms"], 2),
         "session_steps_per_s": round(session_rate, 1),
         "session_ratio": round(session_rate / bare, 3),
         "jitter": {k: (round(v, 3) if isinstance(v, float) else v) for k, v in jitter.items()},
@@ -239,8 +253,7 @@ def main() -> None:
         results = [
             bench_task(t, args.steps, args.jitter_s, args.backend, Path(tmp)) for t in args.tasks
         ]
-    machine = {"cpus": os.cpu_count(), "loadavg_1m_before": round(load_before, 2),
-               "loadavg_1m_after": round(os.getloadavg()[0], 2)}  # fmt: skip
+    machine = {**describe_machine(), "loadavg_1m_before": round(load_before, 2)}
     print(json.dumps({"benchmark": "recorder_loop", "machine": machine, "results": results}))
 
 

@@ -26,15 +26,18 @@ import argparse
 import hashlib
 import json
 import math
-import os
 import shutil
 import struct
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 TASK = "demokit/bench-v0"
 TARGETS = {
@@ -164,8 +167,7 @@ def main() -> None:
     }
     results: dict[str, Any] = {
         "benchmark": "store_write",
-        "cpu_count": os.cpu_count(),
-        "load_average_1min": os.getloadavg()[0],
+        "machine": machine(),
         # Every array of an episode is hashed for its checksum; with frames this
         # machine's SHA-256 speed bounds the write rate (one thread per array).
         "sha256_mb_per_s": sha256_rate(),
