@@ -251,7 +251,13 @@ class PaletteMap:
             | frame[..., 2].astype(np.uint32)
         )
         if self._lut is None:
+            # A table of every 24-bit colour (32 MB), made on the first frame that needs it:
+            # screens that take the per-channel path (the usual case) never do.
             self._lut = np.full(1 << 24, _UNSEEN, dtype=np.uint16)
+            if self._seen:
+                self._lut[np.fromiter(self._seen, np.int64)] = np.fromiter(
+                    self._seen.values(), np.uint16
+                )
         slots = self._lut[keys]
         if (slots == _UNSEEN).any():
             self._learn(np.unique(keys[slots == _UNSEEN]))
@@ -301,8 +307,6 @@ class PaletteMap:
         self._learn_keys(keys.tolist())
 
     def _learn_keys(self, keys: list[int]) -> None:
-        if self._lut is None:
-            self._lut = np.full(1 << 24, _UNSEEN, dtype=np.uint16)
         new: list[tuple[int, int, int]] = []
         for key in keys:
             if len(self._seen) >= int(_UNSEEN):
@@ -312,7 +316,8 @@ class PaletteMap:
                 )
             slot = len(self._colours) + len(new)
             self._seen[key] = slot
-            self._lut[key] = slot
+            if self._lut is not None:
+                self._lut[key] = slot
             new.append(self.colour_for(colour_of(key)))
         self._colours = np.concatenate([self._colours, np.asarray(new, np.uint8).reshape(-1, 3)])
         flagged = self.unmapped | self.ambiguous

@@ -150,6 +150,23 @@ def test_table_lookup_skips_pillows_per_call_rounding(monkeypatch: pytest.Monkey
     assert calls == [1]
 
 
+def test_per_channel_screens_need_no_table_of_every_colour() -> None:
+    # The 32 MB table of all 24-bit colours is made only when a screen needs the array
+    # path, and then holds what the per-channel path learnt before.
+    from PIL import Image
+
+    rng = np.random.default_rng(3)
+    shifted = np.clip(NTSC_PALETTE.astype(int) + rng.integers(-4, 5, (128, 3)), 0, 255)
+    few = shifted.astype(np.uint8)[np.where(rng.random((210, 160)) < 0.5, 0, 7)]
+    many = shifted.astype(np.uint8)[rng.integers(0, 128, (210, 160))]
+    pm = PaletteMap.for_game("pinball")
+    pm.apply_image(Image.fromarray(few))
+    assert pm._lut is None
+    np.testing.assert_array_equal(pm.apply(few), PaletteMap.for_game("pinball").apply(few))
+    np.testing.assert_array_equal(pm.apply(many), PaletteMap.for_game("pinball").apply(many))
+    assert pm._lut is not None
+
+
 def test_bad_settings() -> None:
     with pytest.raises(ConfigError):
         PaletteMap.for_game("pong")
