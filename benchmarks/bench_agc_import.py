@@ -10,13 +10,17 @@ interleaved rounds on the same files:
 - the import with 1 worker (decoding in the importing process) in a fresh
   process: CPU time per frame of the import call (itself and its workers) and
   frames/s;
-- the import with 2 workers: frames/s.
+- the import with 2 workers: frames/s;
+- ``parallel_ceiling``: how much faster two CPU-bound processes run than one
+  doing both shares, just before; on a machine whose second core is busy with
+  other work this drops toward 1, and so does any 2-worker speedup.
 
 ``cpu_ratio_to_decode`` is the import's CPU per frame over the bare decode's
 (the whole import: checks, decode, palette mapping, bumper flag, rewards,
 writing the dataset); ``speedup_2_workers`` is 2 workers' frames/s over 1
-worker's. Each is given as the median, lowest and highest of the rounds, with
-the machine and its load average.
+worker's, and ``speedup_2_workers_of_ceiling`` that over the ceiling. Each
+is given as the median, lowest and highest of the rounds, with the machine
+and its load average.
 
 Run: ``python benchmarks/bench_agc_import.py [--frames 12000] [--rounds 3]
 [--long 24000]``; prints one JSON object. ``--long`` imports one trajectory of
@@ -115,6 +119,26 @@ def decode_baseline(root: Path) -> float:
     return (time.process_time() - t) / len(paths)
 
 
+_SPIN = "import time\nt = time.process_time()\nwhile time.process_time() - t < {s}: pass\n"
+
+
+def parallel_ceiling(seconds: float = 0.5) -> float:
+    """How much faster 2 CPU-bound processes finish than 1 doing both shares, right now.
+
+    On 2 idle cores this is 2; when other work holds a core it drops toward 1,
+    and no 2-worker import can beat it.
+    """
+
+    def wall(n: int, each: float) -> float:
+        t = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", _SPIN.format(s=each)]) for _ in range(n)]
+        for proc in procs:
+            proc.wait()
+        return time.perf_counter() - t
+
+    return wall(1, 2 * seconds) / wall(2, seconds)
+
+
 def run_import(root: Path, out: Path, workers: int | None) -> dict[str, float]:
     """Import in a fresh process; its frames/s and peak memory (itself and its workers)."""
     code = (
@@ -167,7 +191,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds")
     ap.add_argument("--long", type=int, default=24_000, help="frames of one long trajectory")
     args = ap.parse_args()
-    decode, cpu1, fps1, fps2, one, two = [], [], [], [], [], []
+    decode, cpu1, fps1, fps2, one, two, ceiling = [], [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
         many = base / "many"
@@ -176,6 +200,7 @@ def main() -> None:
         for r in range(args.rounds):
             decode.append(decode_baseline(many))
             one.append(run_import(many, base / f"out-1-{r}", 1))
+            ceiling.append(parallel_ceiling())
             two.append(run_import(many, base / f"out-2-{r}", 2))
             cpu1.append(one[-1]["cpu_s"] / one[-1]["frames"])
             fps1.append(one[-1]["frames_per_s"])
@@ -197,6 +222,10 @@ def main() -> None:
         "import_2_workers_frames_per_s": spread(fps2, 1),
         "import_2_workers_cpu_ms_per_frame": spread([1e3 * t["cpu_s"] / t["frames"] for t in two]),
         "speedup_2_workers": spread([a / b for a, b in zip(fps2, fps1, strict=True)]),
+        "parallel_ceiling": spread(ceiling),
+        "speedup_2_workers_of_ceiling": spread(
+            [a / b / c for a, b, c in zip(fps2, fps1, ceiling, strict=True)]
+        ),
         "peak_main_mb": round(max(t["peak_main_mb"] for t in one + two), 1),
         "peak_total_mb": round(max(t["peak_total_mb"] for t in one + two), 1),
     }
