@@ -3,10 +3,11 @@
 The importer decodes plain 160x210 8-bit RGB screens by handing the PNG's
 image data straight to Pillow's zip decoder (``_fast_rgb_png``, CRC-checked),
 and every other PNG through ``PIL.Image.open``. This times both on the same
-synthetic screens (a dark field with a few bright bands, like the game's),
-alternating passes and keeping each one's best, so load from other
-processes mostly drifts out; ``speedup`` is public / fast. Both must return
-the same pixels, which is checked first.
+screens (real emulator frames encoded as the release's PNGs are, about 7 KB:
+``bench_agc_import.release_png``), alternating passes and keeping each one's
+best, so load from other processes mostly drifts out; ``speedup`` is public /
+fast (the baseline is the public path). Both must return the same pixels,
+which is checked first.
 
 Run: ``python benchmarks/bench_agc_decode.py [--screens N] [--passes P]``; prints one
 JSON object.
@@ -17,27 +18,26 @@ from __future__ import annotations
 import argparse
 import io
 import json
-import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 from demokit.datasets.agc.screens import _fast_rgb_png
 
 
 def _screens(n: int) -> list[bytes]:
-    rng = np.random.default_rng(0)
-    out = []
-    for _ in range(n):
-        frame = np.zeros((210, 160, 3), np.uint8)
-        for _ in range(6):
-            y, x = int(rng.integers(0, 200)), int(rng.integers(0, 120))
-            frame[y : y + 8, x : x + 40] = rng.integers(0, 256, 3, dtype=np.uint8)
-        buf = io.BytesIO()
-        Image.fromarray(frame).save(buf, format="PNG")
-        out.append(buf.getvalue())
-    return out
+    from bench_agc_import import release_png
+
+    from demokit.envs.bumper import emulator_samples
+
+    frames, _ = emulator_samples(n, seed=0)
+    return [release_png(f) for f in frames]
 
 
 def _public(data: bytes) -> np.ndarray:
@@ -70,7 +70,8 @@ def main() -> None:
                 "benchmark": "agc_decode",
                 "screens": a.screens,
                 "passes": a.passes,
-                "load_average_1min": os.getloadavg()[0],
+                "machine": machine(),
+                "png_kb": round(sum(map(len, screens)) / len(screens) / 1024, 2),
                 "public_us_per_screen": round(best["public"] * 1e6, 1),
                 "fast_us_per_screen": round(best["fast"] * 1e6, 1),
                 "speedup": round(best["public"] / best["fast"], 2),
