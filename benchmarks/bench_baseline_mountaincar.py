@@ -45,6 +45,9 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
@@ -136,8 +139,8 @@ def main() -> None:
                 "per_seed": per_seed,
                 "summary": summary,
                 "load_average": [round(x, 2) for x in os.getloadavg()],
-                "cpus": os.cpu_count(),
-                "machine": platform.machine(),
+                "machine": machine(),
+                "arch": platform.machine(),
                 "when": time.strftime("%Y-%m-%d %H:%M:%S"),
             },
             indent=1,

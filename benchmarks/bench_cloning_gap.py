@@ -50,6 +50,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
@@ -207,8 +210,8 @@ def main() -> None:
         json.dumps(
             {
                 "benchmark": "cloning_gap",
-                "machine": platform.machine(),
-                "cpus": os.cpu_count(),
+                "arch": platform.machine(),
+                "machine": machine(),
                 "load_average": os.getloadavg(),
                 "fit_steps": args.fit_steps,
                 "compare_fit": compare,

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +27,9 @@ from demokit.envs.bumper import (
     bumper_from_rams,
     emulator_samples,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 #: Frames drawn per emulator run.
 CHUNK = 2_000
@@ -95,6 +100,7 @@ def main() -> None:
                 "target_agreement": 0.99,
                 "meets_target": bool(np.mean(from_ram == from_frames) >= 0.99),
                 "seed": args.seed,
+                "machine": machine(),
             },
             indent=2,
         )

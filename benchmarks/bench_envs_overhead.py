@@ -26,14 +26,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 #: Steps per timed block, between resets (below every task's time limit).
 BLOCK = 100
@@ -183,6 +188,7 @@ def main() -> None:
         if isinstance(v, dict) and "overhead" in v
     )
     results["settings"] = {"steps": n, "block": BLOCK}
+    results["machine"] = machine()
     print(json.dumps(results, indent=2))
 
 

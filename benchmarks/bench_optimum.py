@@ -41,6 +41,9 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
@@ -138,8 +141,8 @@ def main() -> None:
                 "episodes": args.episodes,
                 "runs": runs,
                 "load_average": [round(x, 2) for x in os.getloadavg()],
-                "cpus": os.cpu_count(),
-                "machine": platform.machine(),
+                "machine": machine(),
+                "arch": platform.machine(),
                 "numpy": np.__version__,
                 "when": time.strftime("%Y-%m-%d %H:%M:%S"),
             },

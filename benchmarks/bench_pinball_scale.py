@@ -57,6 +57,9 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 TASK = "demokit/VideoPinballRR-v0"
@@ -311,7 +314,7 @@ def main() -> None:
         "benchmark": "pinball_scale",
         "scale": a.scale,
         "batch": a.batch,
-        "cpus": os.cpu_count(),
+        "machine": machine(),
         "load_average_before": os.getloadavg(),
     }
     with tempfile.TemporaryDirectory() as tmp:

@@ -29,14 +29,19 @@ import hashlib
 import json
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from demokit.envs import make_task
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 WINDOWS = 12
 BUFFER = np.random.default_rng(0).integers(0, 255, size=32 << 20, dtype=np.uint8).tobytes()
@@ -124,7 +129,7 @@ def main() -> None:
         json.dumps(
             {
                 "benchmark": "recorder_contention",
-                "cpus": os.cpu_count(),
+                "machine": machine(),
                 "load_average_1min": round(os.getloadavg()[0], 2),
                 "window_steps": a.window,
                 "bare_steps_per_s": round(bare),

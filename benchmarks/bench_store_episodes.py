@@ -56,6 +56,7 @@ import json
 import os
 import shutil
 import statistics
+import sys
 import tempfile
 import time
 import zlib
@@ -63,6 +64,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 TASK = "demokit/bench-v0"
 STEPS = 20
@@ -624,7 +628,7 @@ def main() -> None:
     load_before = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="bench-store-episodes-"))
     try:
-        results: dict[str, Any] = {"benchmark": "store_episodes", "cpu_count": os.cpu_count()}
+        results: dict[str, Any] = {"benchmark": "store_episodes", "machine": machine()}
         if "short" in cases:
             results["short"] = short_case(tmp, args.episodes)
         if "merge" in cases:

@@ -27,6 +27,9 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
+
 TASK = "demokit/bench-v0"
 LIMIT_MB = 500
 
@@ -88,7 +91,7 @@ def main() -> None:
     results: dict[str, Any] = {
         "benchmark": "store_memory",
         "frames": args.frames,
-        "cpu_count": os.cpu_count(),
+        "machine": machine(),
         "load_average_1min": os.getloadavg()[0],
     }
     try:

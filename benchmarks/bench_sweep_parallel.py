@@ -12,10 +12,13 @@ Run: ``python benchmarks/bench_sweep_parallel.py``
 from __future__ import annotations
 
 import json
-import os
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 TASK = "demokit/MountainCarRR-v0"
 
@@ -66,7 +69,7 @@ def main() -> None:
             {
                 "benchmark": "sweep_parallel",
                 "cells": len(one.rows),
-                "cpus": os.cpu_count(),
+                "machine": machine(),
                 "seconds_workers_1": round(t_one, 2),
                 "seconds_workers_2": round(t_two, 2),
                 "speedup_2_over_1": round(t_one / t_two, 2),

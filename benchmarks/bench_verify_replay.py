@@ -22,11 +22,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 TASK = "demokit/MountainCarRR-v0"
 
@@ -123,6 +127,7 @@ def main() -> None:
                 "ratio": round(steps / wall / bare, 3),
                 "target_steps_per_s": 5000,
                 "load_average": [round(x, 2) for x in os.getloadavg()],
+                "machine": machine(),
             }
         )
     )

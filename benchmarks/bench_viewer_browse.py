@@ -21,9 +21,13 @@ import argparse
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -92,7 +96,7 @@ def main() -> None:
                     "site_megabytes": round(size / 1e6, 1),
                     "frames_megabytes": round(frames / 1e6, 1),
                     "load_average_1min": os.getloadavg()[0],
-                    "cpu_count": os.cpu_count(),
+                    "machine": machine(),
                 },
                 indent=2,
             )

@@ -15,9 +15,13 @@ import argparse
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -62,7 +66,7 @@ def main() -> None:
                     row[f"{suffix}_kilobytes"] = round(target.stat().st_size / 1e3, 1)
             out[task] = row
         out["load_average_1min"] = os.getloadavg()[0]
-        out["cpu_count"] = os.cpu_count()
+        out["machine"] = machine()
         print(json.dumps(out, indent=2))
     finally:
         shutil.rmtree(root, ignore_errors=True)
