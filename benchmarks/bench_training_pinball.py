@@ -206,7 +206,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--steps", type=int, default=6)
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="the fit's default too")
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--length", type=int, default=2000)
     ap.add_argument("--phase", default=None, help=argparse.SUPPRESS)
