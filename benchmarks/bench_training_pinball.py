@@ -140,7 +140,10 @@ def _plain_preprocess(screens: np.ndarray) -> np.ndarray:
     steps = np.arange(0, len(screens) - 1, 4)
     pooled = np.maximum(screens[np.maximum(steps - 1, 0)], screens[steps])
     return np.stack(
-        [np.asarray(Image.fromarray(f).convert("L").resize((84, 84), Image.BOX)) for f in pooled]
+        [
+            np.asarray(Image.fromarray(f).convert("L").resize((84, 84), Image.Resampling.BOX))
+            for f in pooled
+        ]
     )
 
 
@@ -150,7 +153,8 @@ def preprocess_figure(screens: np.ndarray, rounds: int = 5) -> dict[str, Any]:
 
     preprocess_episode(screens[:9], 1)  # warm-up: imports and caches are not timed
     _plain_preprocess(screens[:9])
-    ours, plain = [], []
+    ours: list[float] = []
+    plain: list[float] = []
     for _ in range(rounds):
         for fn, into in ((lambda s: preprocess_episode(s, 1), ours), (_plain_preprocess, plain)):
             t0 = time.perf_counter()

@@ -539,9 +539,7 @@ def fit_cmd(
     max_memory_mb: Annotated[
         float, typer.Option(help="Above this, training steps are streamed from the store.")
     ] = 2048,
-    threads: Annotated[
-        int | None, typer.Option(help="Torch threads.", show_default="1")
-    ] = None,
+    threads: Annotated[int | None, typer.Option(help="Torch threads.", show_default="1")] = None,
     verify: Annotated[
         bool,
         typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
