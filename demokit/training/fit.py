@@ -732,9 +732,11 @@ def default_threads(family: ModelFamily) -> int:
 
     The small MLPs are fastest on one. For the conv net it was chosen by
     measurement (benchmarks/bench_cnn_threads.py, docs/training.md): on two
-    shared cores a second thread made an update at batch 512 about half as fast
-    and one at batch 32 a tenth as fast, and never faster in any round; pass
-    ``threads=2`` (``--threads 2``) on cores of its own.
+    cores shared with other work a second thread made an update at batch 512
+    about half as fast (and one at batch 32 a tenth), and gained about a
+    quarter when a core was nearly free; the count is part of what makes a fit
+    reproducible, so it does not follow the load. Pass ``threads=2``
+    (``--threads 2``) on cores of the fit's own.
     """
     del family
     return 1
