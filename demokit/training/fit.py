@@ -76,8 +76,8 @@ from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, q
 #: patience 5. ``joint_mlp``: lr 1e-3, batches of 256, validation every epoch
 #: (250 to 1,000 updates), up to 20 epochs but at least 5,000 and at most 10,000
 #: updates. ``discrete_mlp``: 500 updates of 4,096 steps at lr 1e-2. An update
-#: of this small network at batch 4,096 costs about 3.6 times one at 256, not 16
-#: times (Python and the optimizer take much of its time; measured by
+#: of this small network at batch 4,096 costs about 3 times one at 256, not 16
+#: times (2.8-3.6x; Python and the optimizer take much of its time; measured by
 #: benchmarks/bench_training_fit.py, ``update_cost``), so few large batches fit a
 #: selection as closely as many small ones in a fraction of the time: 10,000
 #: updates of 256 at lr 1e-3 (the previous default, about 30 s of one core) and
