@@ -40,7 +40,6 @@ import torch
 from torch import nn
 
 from demokit._paths import check_output
-from demokit._processes import available_cpus
 from demokit._progress import Bar
 from demokit.datasets.api import DatasetReader, EpisodeInfo
 from demokit.datasets.schema import STATUSES
@@ -77,11 +76,12 @@ from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, q
 #: patience 5. ``joint_mlp``: lr 1e-3, batches of 256, validation every epoch
 #: (250 to 1,000 updates), up to 20 epochs but at least 5,000 and at most 10,000
 #: updates. ``discrete_mlp``: 500 updates of 4,096 steps at lr 1e-2. An update
-#: of this small network costs about the same at any batch up to a few
-#: thousand steps (Python and the optimizer, not arithmetic, take its time), so
-#: few large batches fit a selection as closely as many small ones in a tenth
-#: of the time: 10,000 updates of 256 at lr 1e-3 (the previous default, about
-#: 30 s of one core) and 500 of 4,096 at lr 1e-2 (about 3 s) both clone every
+#: of this small network at batch 4,096 costs about 3 times one at 256, not 16
+#: times (2.8-3.6x; Python and the optimizer take much of its time; measured by
+#: benchmarks/bench_training_fit.py, ``update_cost``), so few large batches fit a
+#: selection as closely as many small ones in a fraction of the time: 10,000
+#: updates of 256 at lr 1e-3 (the previous default, about 30 s of one core) and
+#: 500 of 4,096 at lr 1e-2 (about 3 s) both clone every
 #: q >= 0.1 within 15% of the proxy range of its selection on the benchmark's
 #: two datasets (docs/training.md, "Cloning that follows the selection"). The
 #: floor (``min_steps``) is what a small selection needs: its validation loss
@@ -140,7 +140,7 @@ class FitConfig:
         patience: Validation checks without improvement before stopping.
         eval_every: Updates between validation checks (default: one epoch).
         max_memory_mb: Above this, training examples are streamed from the store.
-        threads: Torch threads (default: 1 for the MLPs, up to 2 for the conv net).
+        threads: Torch threads (default: 1, see :func:`default_threads`).
         device: ``"auto"`` (CUDA when torch sees a GPU, else the CPU), ``"cpu"`` or
             ``"cuda"`` (:mod:`demokit.training.device`).
         name: Prefix of the policy files (default: the dataset's name).
@@ -730,8 +730,18 @@ def _opened(config: FitConfig, reader: DatasetReader | None) -> Any:
 
 
 def default_threads(family: ModelFamily) -> int:
-    """Torch threads of a fit that sets none: 1 for the MLPs, up to 2 for the conv net."""
-    return max(1, min(2, available_cpus())) if family.frames else 1
+    """Torch threads of a fit that sets none: 1, for every family.
+
+    The small MLPs are fastest on one. For the conv net it was chosen by
+    measurement (benchmarks/bench_cnn_threads.py, docs/training.md): on two
+    cores shared with other work a second thread made an update at batch 512
+    about half as fast (and one at batch 32 a tenth), and gained about a
+    quarter when a core was nearly free; the count is part of what makes a fit
+    reproducible, so it does not follow the load. Pass ``threads=2``
+    (``--threads 2``) on cores of the fit's own.
+    """
+    del family
+    return 1
 
 
 @contextmanager
@@ -742,8 +752,8 @@ def _torch_settings(
 
     The small MLPs run fastest on one thread (a second one only adds
     synchronisation, badly so on a busy machine) and are deterministic on the
-    CPU as they are; the conv net uses up to two threads and asks torch for
-    deterministic algorithms (on a GPU, cuBLAS needs a fixed workspace for that).
+    CPU as they are; the conv net asks torch for deterministic algorithms (on a
+    GPU, cuBLAS needs a fixed workspace for that).
     """
     old_threads = torch.get_num_threads()
     torch.set_num_threads(int(threads or default_threads(family)))
