@@ -94,7 +94,13 @@ def parse_json(
             f"Expected JSON in {what}, got text that is not ({reason}); "
             "the file is damaged or was not written by demokit"
         ) from None
-    if isinstance(value, list | dict) and _depth(value) > max_depth:
+    # Each level opens a bracket: text with fewer brackets than the limit is shallow enough
+    # (brackets inside strings only make the count an overestimate), and counting is cheap.
+    if (
+        isinstance(value, list | dict)
+        and text.count("[") + text.count("{") > max_depth
+        and _depth(value) > max_depth
+    ):
         raise DatasetError(
             f"Expected JSON nested at most {max_depth} deep in {what}, got deeper; "
             "the file is damaged or was not written by demokit"

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from demokit.datasets._specs import Layout
-from demokit.datasets.schema import EpisodeMetadata, combine_checksum
+from demokit.datasets.schema import EpisodeMetadata, array_entry, combine_checksum
 
 
 class ChecksumAccumulator:
@@ -42,3 +42,25 @@ class ChecksumAccumulator:
             for name, head, tail in self.layout.entry_parts()
         ]
         return combine_checksum(entries, metadata)
+
+
+def arrays_checksum(
+    layout: Layout, arrays: Mapping[str, np.ndarray], metadata: EpisodeMetadata
+) -> str:
+    """:func:`~demokit.datasets.schema.episode_checksum` of arrays that follow ``layout``.
+
+    ``arrays`` holds every array of the layout, each of the layout's dtype and row
+    shape (decoded from a file or read from the columns cache). The entries' text
+    is the layout's, computed once, so a short episode costs a hash per array.
+    """
+    entries = []
+    specs = layout.specs
+    for name, head, tail in layout.entry_parts():
+        rows = arrays[name]
+        digest = hashlib.sha256(np.ascontiguousarray(rows).data).hexdigest()
+        spec = specs[name]
+        if rows.dtype == spec.dtype and rows.shape[1:] == spec.shape:
+            entries.append(f"{head}{len(rows)}{tail}{digest};")
+        else:  # (not the layout's: the entry of what it is)
+            entries.append(array_entry(name, rows.dtype, rows.shape, digest))
+    return combine_checksum(entries, metadata)

@@ -681,12 +681,19 @@ class Scan:
     #: Damage outside the decoded content (data-section or summary CRC, missing footer).
     file_damage: str | None = None
     damage: str | None = None  # first damage seen (truncation, CRC, decode)
+    #: The metadata of the start and end markers, parsed and checked by the scan.
+    start_metadata: EpisodeMetadata | None = None
+    end_metadata: EpisodeMetadata | None = None
 
     @property
     def interrupted(self) -> bool:
         return self.end is None
 
     def metadata(self) -> EpisodeMetadata:
+        if self.end is not None and self.end_metadata is not None:
+            return self.end_metadata
+        if self.end is None and self.start is not None and self.start_metadata is not None:
+            return self.start_metadata
         src = self.end if self.end is not None else self.start
         if src is None:
             raise IntegrityError(f"Expected an episode start marker in {self.path.name}, got none")
@@ -702,7 +709,8 @@ def scan_file(path: Path, *, want_frames: bool = True) -> Scan:
         if size < len(_MAGIC):
             scan.damage = f"truncated file ({size} bytes)"
             return scan
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        with _contents(f, size) as mm:
+            size = len(mm)  # (what was read, should the file have changed since)
             try:
                 _scan(mm, size, scan, want_frames)
             except (struct.error, ValueError, KeyError, IndexError, TypeError, DatasetError) as exc:
@@ -711,11 +719,25 @@ def scan_file(path: Path, *, want_frames: bool = True) -> Scan:
             if scan.complete and not scan.damage:
                 _check_summary(mm, size, scan)
     if scan.layout is None and scan.end is not None and scan.end.get("layout"):
-        scan.layout = Layout.from_json(scan.end["layout"])
+        scan.layout = _layout_of(scan.end["layout"], f"the end marker of {path.name}")
     return scan
 
 
-def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
+#: Files up to this size are read whole (cheaper than mapping a short episode's file).
+_READ_WHOLE = 16 * 1024 * 1024
+
+
+@contextlib.contextmanager
+def _contents(f: Any, size: int) -> Iterator[Any]:
+    """The bytes of the open file ``f``: read whole when small, else mapped."""
+    if size <= _READ_WHOLE:
+        yield f.read()
+        return
+    with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        yield mm
+
+
+def _scan(mm: Any, size: int, scan: Scan, want_frames: bool) -> None:
     if mm[: len(_MAGIC)] != _MAGIC:
         scan.damage = "not an MCAP file (bad magic)"
         return
@@ -740,7 +762,9 @@ def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
             (dlen,) = unpack("<Q", mm, body + 32 + clen)
             dstart = body + 40 + clen
             try:
-                data = _decompress(compression, mm[dstart : dstart + dlen], uncompressed_size)
+                data = _decompress(
+                    compression, memoryview(mm)[dstart : dstart + dlen], uncompressed_size
+                )
             except Exception as exc:
                 scan.damage = f"damaged chunk at byte {off}: {exc}"
                 return
@@ -755,20 +779,18 @@ def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
         elif op == _OP_METADATA:
             name, record = _parse_metadata(mm, body)
             if name == START_MARKER:
-                spec = ArraySpec.from_json(
-                    parse_json(record["observation_spec"], f"the start marker of {scan.path.name}")
-                )
+                spec = _spec_of(record["observation_spec"], f"the start marker of {scan.path.name}")
                 if not spec.is_frame:  # the reset observation travels in the marker
                     raw = base64.b64decode(record["reset_observation"], validate=True)
                     if len(raw) != spec.row_bytes:
                         raise ValueError(f"reset observation of {len(raw)} bytes")
-                EpisodeMetadata.from_dict(
+                scan.start_metadata = EpisodeMetadata.from_dict(
                     parse_json_object(record["metadata"], f"the start marker of {scan.path.name}")
                 )
                 scan.obs_spec = spec
                 scan.start = record
             elif name == END_MARKER:
-                EpisodeMetadata.from_dict(
+                scan.end_metadata = EpisodeMetadata.from_dict(
                     parse_json_object(record["metadata"], f"the end marker of {scan.path.name}")
                 )
                 int(record["length"]), float(record["proxy_return"]), float(record["true_return"])
@@ -776,7 +798,7 @@ def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
         elif op == _OP_DATA_END:
             scan.complete = True  # the summary follows; nothing more to read
             (crc,) = unpack("<I", mm, body)
-            if crc and zlib.crc32(mm[:off]) != crc:
+            if crc and zlib.crc32(memoryview(mm)[:off]) != crc:
                 scan.file_damage = "data section CRC mismatch (index or marker records damaged)"
             scan.data_end = end
             return
@@ -786,7 +808,7 @@ def _scan(mm: mmap.mmap, size: int, scan: Scan, want_frames: bool) -> None:
         off = end
 
 
-def _check_summary(mm: mmap.mmap, size: int, scan: Scan) -> None:
+def _check_summary(mm: Any, size: int, scan: Scan) -> None:
     """Check the footer and the summary CRC of a complete file."""
     footer = size - len(_MAGIC) - 29
     if not scan.tail_ok or footer < scan.data_end or mm[footer] != _OP_FOOTER:
@@ -795,7 +817,7 @@ def _check_summary(mm: mmap.mmap, size: int, scan: Scan) -> None:
     summary_start, _offsets, crc = struct.unpack_from("<QQI", mm, footer + 9)
     if summary_start and summary_start != scan.data_end:  # it follows the data end record
         scan.file_damage = scan.file_damage or "data end record or footer damaged"
-    elif crc and summary_start and zlib.crc32(mm[summary_start : footer + 25]) != crc:
+    elif crc and summary_start and zlib.crc32(memoryview(mm)[summary_start : footer + 25]) != crc:
         scan.file_damage = scan.file_damage or "summary CRC mismatch"
 
 
@@ -829,7 +851,7 @@ def _scan_chunk(
                 meta = _parse_map(
                     data, body + 8 + tlen + 4 + unpack("<I", data, body + 8 + tlen)[0]
                 )
-                scan.layout = Layout.from_json(meta["layout"])
+                scan.layout = _layout_of(meta["layout"], f"the step channel of {scan.path.name}")
                 inline = scan.obs_spec is None or not scan.obs_spec.is_frame
                 step_size = step_codec(scan.layout, inline).message_size
         off = nxt
@@ -863,12 +885,51 @@ def _take_step_run(data: bytes, start: int, cid: int, size: int, scan: Scan) -> 
     return m * rec
 
 
+#: Layouts and observation specs parsed from file text, by that text (every episode
+#: of a dataset has the same ones; both objects are immutable). Only text that
+#: parsed and passed its checks is kept; a refused one raises each time.
+_PARSED: dict[tuple[str, str], Any] = {}
+_PARSED_MAX = 256
+
+
+def _layout_of(text: str, what: str) -> Layout:
+    """:meth:`Layout.from_json` of ``text``, parsed once per distinct text."""
+    found = _PARSED.get(("layout", text))
+    if found is None:
+        found = Layout.from_json(text, what)
+        _keep_parsed(("layout", text), found)
+    return found
+
+
+def _spec_of(text: str, what: str) -> ArraySpec:
+    """:meth:`ArraySpec.from_json` of the JSON ``text``, parsed once per distinct text."""
+    found = _PARSED.get(("spec", text))
+    if found is None:
+        found = ArraySpec.from_json(parse_json(text, what), what)
+        _keep_parsed(("spec", text), found)
+    return found
+
+
+def _keep_parsed(key: tuple[str, str], value: Any) -> None:
+    if len(_PARSED) >= _PARSED_MAX:
+        _PARSED.clear()
+    _PARSED[key] = value
+
+
 def _decompress(compression: str, raw: Any, size: int) -> bytes:
     if compression != COMPRESSION:  # demokit writes zstd chunks only
         raise DatasetError(f"unsupported chunk compression {compression!r}, expected zstd")
-    import zstandard
+    return _zstd_decompressor().decompress(raw, max_output_size=size)
 
-    return zstandard.ZstdDecompressor().decompress(bytes(raw), max_output_size=size)
+
+def _zstd_decompressor() -> Any:
+    """This thread's zstd decompressor: kept (a new one costs more than a short chunk)."""
+    kept = getattr(_compressors, "unzstd", None)
+    if kept is None:
+        import zstandard
+
+        kept = _compressors.unzstd = zstandard.ZstdDecompressor()
+    return kept
 
 
 def _parse_metadata(buf: Any, off: int) -> tuple[str, dict[str, str]]:

@@ -29,6 +29,9 @@ import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
 from demokit._safe import inside, parse_json_object
+from demokit.datasets import _columns
+from demokit.datasets._checksum import arrays_checksum
+from demokit.datasets._columns import Identity
 from demokit.datasets._files import (
     atomic_write_json,
     drop_torn_line,
@@ -236,6 +239,29 @@ def _row_path(path: Path, info: EpisodeInfo) -> Path:
     return _entry(path, info.location, f"the row of episode {info.episode_id} in {path / INDEX}")
 
 
+def _row_file(path: Path, folder: str, info: EpisodeInfo) -> bool:
+    """Whether an index row's episode file is there (``Path.is_file`` of :func:`_row_path`).
+
+    ``folder`` is the dataset's checked ``episodes/`` folder with a trailing separator.
+    A plain name whose entry is a regular file takes one ``lstat``; anything else
+    (a link, a name with a separator) goes through :func:`_row_path`.
+
+    Raises:
+        DatasetError: The row names a file outside the dataset.
+    """
+    name = info.location
+    if name and name not in (".", "..") and "/" not in name and "\x00" not in name:
+        try:
+            mode = os.lstat(folder + name).st_mode
+        except FileNotFoundError:
+            return False
+        except OSError:
+            mode = stat.S_IFLNK  # (checked the slow way)
+        if not stat.S_ISLNK(mode):
+            return stat.S_ISREG(mode)
+    return _row_path(path, info).is_file()
+
+
 def _listed_path(path: Path, file: Path) -> Path:
     """:func:`episode_path` of a file found in ``episodes/`` (a link must not lead out)."""
     return _entry(path, file.name, f"the episode file {EPISODES}/{file.name}")
@@ -437,6 +463,49 @@ class McapDatasetWriter(StoreWriter):
         return f"McapDatasetWriter({str(self.path)!r}, task={self.task_id!r}, episodes={n})"
 
 
+class _CacheCheck:
+    """Which episodes the columns cache holds as they are now (each checked once)."""
+
+    def __init__(
+        self, columns: _columns.Columns | None, folder: str, skip: Mapping[str, Any]
+    ) -> None:
+        self.columns = columns
+        self.folder = folder
+        self._skip = skip  # episodes never taken from the cache (salvaged in memory)
+        self._found: dict[str, int] = {}
+
+    def position(self, info: EpisodeInfo) -> int:
+        """The episode's place in the cache, or -1 unless it holds it for ``info`` and its file."""
+        eid = info.episode_id
+        found = self._found.get(eid)
+        if found is None:
+            found = self._found[eid] = self._look(info)
+        return found
+
+    def _look(self, info: EpisodeInfo) -> int:
+        columns = self.columns
+        k = -1 if columns is None else columns.position.get(info.episode_id, -1)
+        if k < 0 or info.episode_id in self._skip:
+            return -1
+        assert columns is not None
+        e = columns.entries[k]
+        if (e.location, e.checksum, e.length) != (info.location, info.checksum, info.length):
+            return -1
+        # (the name is the index row's, checked when the dataset opened)
+        if _columns.identity(self.folder + info.location) != e.identity:
+            return -1
+        return k
+
+    def holds_all(self, infos: Sequence[EpisodeInfo]) -> bool:
+        """Whether the cache holds every one of ``infos`` as it is now."""
+        return all(self.position(info) >= 0 for info in infos)
+
+    def in_order(self, ids: Sequence[str]) -> bool:
+        """Whether ``ids`` are the cache's episodes, all of them, in its order."""
+        columns = self.columns
+        return columns is not None and ids == [e.episode_id for e in columns.entries]
+
+
 class McapDatasetReader(DatasetReader):
     """Reads an mcap dataset directory; interrupted episodes appear salvaged (read-only)."""
 
@@ -456,8 +525,9 @@ class McapDatasetReader(DatasetReader):
         infos: dict[str, EpisodeInfo] = {}
         ep_dir = path / EPISODES
         _check_folder(path)
+        folder = os.path.join(path, EPISODES, "")
         for info in read_index(path):
-            if _row_path(path, info).is_file():  # a row naming a file outside is refused
+            if _row_file(path, folder, info):  # a row naming a file outside is refused
                 infos[info.episode_id] = info
             else:
                 self.problems.append(
@@ -466,9 +536,12 @@ class McapDatasetReader(DatasetReader):
                 )  # fmt: skip
         indexed = {i.location for i in infos.values()}
         live = writer_active(path / LOCK)
-        for f in sorted(ep_dir.glob("*" + SUFFIX)) if ep_dir.is_dir() else []:
-            if f.name in indexed:
+        listed = os.listdir(ep_dir) if ep_dir.is_dir() else []
+        listed = sorted(n for n in listed if n.endswith(SUFFIX))
+        for name in listed:
+            if name in indexed:
                 continue
+            f = ep_dir / name
             _listed_path(path, f)  # a link leading outside is refused, not followed
             self._adopt(f, infos, live)
         self._infos = list(infos.values())
@@ -556,28 +629,114 @@ class McapDatasetReader(DatasetReader):
         episode_ids: Sequence[str] | None = None,
         verify: bool | None = None,
     ) -> FlatArrays:
+        """See :meth:`DatasetReader.load_arrays`.
+
+        A plain read takes each episode from the columns cache (:mod:`._columns`)
+        when the cache holds it for the episode's index row and its file as it is
+        now; a verified one reads every episode file. Episodes read from their
+        files whose arrays match their checksum are then written into the cache.
+        """
         ids = list(self.episode_ids if episode_ids is None else episode_ids)
         infos = [self._info(i) for i in ids]
+        check = self._verifying(verify)
+        columns = None if check else _columns.read_columns(self.path)
+        if columns is not None and not all(n in columns.layout.specs for n in names):
+            columns = None  # (an unknown name is refused by the episode files' path)
+        folder = os.path.join(self.path, EPISODES, "")
+        cached = _CacheCheck(columns, folder, self._salvaged)
         parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
         lengths = []
-        check = self._verifying(verify)
+        fresh: dict[str, tuple[Identity | None, Episode, Layout | None]] = {}
+        if columns is not None and cached.in_order(ids) and cached.holds_all(infos):
+            arrays = {n: columns.arrays[n] for n in names}  # every episode, in the cache's order
+            return FlatArrays(tuple(ids), columns.offsets.copy(), arrays)
         want_frames = "observations" in names or check
+        # Plain reads of a folder this process may write fill the cache in.
+        building = not check and os.access(self.path, os.W_OK)
         for info in infos:
-            if info.episode_id in self._salvaged:
-                ep = self._salvaged[info.episode_id]
+            eid = info.episode_id
+            k = cached.position(info)
+            if k >= 0:
+                assert columns is not None
+                lengths.append(info.length)
+                for n in names:
+                    parts[n].append(columns.rows(k, n))
+                continue
+            if eid in self._salvaged:
+                ep = self._salvaged[eid]
             else:
-                ep = _named(
-                    episode_from_scan(self._scan(info, want_frames), frames=want_frames), info
-                )
+                before = _columns.identity(folder + info.location)
+                scan = self._scan(info, want_frames)
+                ep = _named(episode_from_scan(scan, frames=want_frames), info)
                 if check:
-                    self.check_checksum(ep, info)
+                    self._check_arrays(ep, scan.layout, info)
+                elif (
+                    building
+                    and scan.layout is not None
+                    and not scan.layout.specs["observations"].is_frame
+                ):
+                    fresh[eid] = (before, ep, scan.layout)
             lengths.append(ep.length)
             for n in names:
-                parts[n].append(array_of(ep, n, f"episode {info.episode_id}"))
+                parts[n].append(array_of(ep, n, f"episode {eid}"))
         offsets = np.zeros(len(ids) + 1, np.int64)
         np.cumsum(lengths, out=offsets[1:])
         arrays = {n: _concat(n, p) for n, p in parts.items()}
+        if fresh:
+            self._update_columns(columns, cached, fresh)
         return FlatArrays(tuple(ids), offsets, arrays)
+
+    def _check_arrays(self, episode: Episode, layout: Layout | None, info: EpisodeInfo) -> None:
+        """:meth:`check_checksum` of an episode decoded from its file under ``layout``."""
+        if layout is None:
+            self.check_checksum(episode, info)
+            return
+        arrays = {n: array_of(episode, n, info.episode_id) for n in layout.specs}
+        if arrays_checksum(layout, arrays, episode.metadata) != info.checksum:
+            self.check_checksum(episode, info)  # (raises, naming both checksums)
+
+    def _update_columns(
+        self,
+        columns: _columns.Columns | None,
+        cached: _CacheCheck,
+        fresh: Mapping[str, tuple[Identity | None, Episode, Layout | None]],
+    ) -> None:
+        """Write the columns cache anew when episodes read from their files can go in it.
+
+        It then holds, in index order, every episode it held that is still valid and
+        every one just read whose file did not change while it was read and whose
+        arrays match its checksum.
+        """
+        layout = None if columns is None else columns.layout
+        folder = cached.folder
+        keep: list[tuple[_columns.Entry, Mapping[str, np.ndarray]]] = []
+        added = 0
+        for info in self._infos:
+            eid = info.episode_id
+            if eid in self._salvaged:
+                continue
+            if eid in fresh:
+                before, ep, ep_layout = fresh[eid]
+                if ep_layout is None or ep_layout.specs["observations"].is_frame:
+                    continue
+                if layout is None:
+                    layout = ep_layout
+                if ep_layout != layout or before is None:
+                    continue
+                arrays = {n: array_of(ep, n, eid) for n in layout.specs}
+                if arrays_checksum(layout, arrays, ep.metadata) != info.checksum:
+                    continue  # (damaged: never cached; a verified read names it)
+                if _columns.identity(folder + info.location) != before:
+                    continue  # changed while it was read
+                entry = _columns.Entry(eid, info.location, info.checksum, info.length, before)
+                keep.append((entry, arrays))
+                added += 1
+            elif columns is not None and layout == columns.layout:
+                k = cached.position(info)
+                if k >= 0:
+                    keep.append((columns.entries[k], columns.episode_arrays(k)))
+        if added and layout is not None:
+            _columns.write_columns(self.path, layout, keep)
 
     def verify(self, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
         problems = list(self.problems)
