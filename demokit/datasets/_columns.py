@@ -16,8 +16,15 @@ writes (bad magic, CRC, JSON, field, sizes that do not add up) makes the whole
 cache ignored. No path is read from the cache: a file name in it is only
 compared with the index row's, which the reader has checked already. Only
 episodes whose decoded arrays matched their index checksum are written into
-it, and it is replaced atomically (a kill while it is written leaves the old
-one or none). ``verify`` checks its arrays against the episodes' checksums.
+it, with the SHA-256 of their file's bytes, and it is replaced atomically (a
+kill while it is written leaves the old one or none).
+
+A verified read (``verify=True``) takes an episode from the cache only when the
+SHA-256 of its file's bytes, read now, equals the one recorded (the file is the
+one whose decoded arrays matched the checksum) and the cached arrays, hashed
+with the index row's metadata, give the episode's checksum again; otherwise it
+decodes the file and checks that, as without the cache. ``verify`` checks the
+cached arrays against the episodes' checksums.
 
 Layout of ``columns.cache``::
 
@@ -26,7 +33,8 @@ Layout of ``columns.cache``::
     crc        4 bytes  little-endian: CRC-32 of the header
     header     UTF-8 JSON object: {"version": 1, "layout": <layout JSON text>,
                "data_crc": <CRC-32 of the data>, "episodes": [[episode id, file
-               name, checksum, length, size, mtime_ns, ctime_ns, inode], ...]}
+               name, checksum, length, size, mtime_ns, ctime_ns, inode, SHA-256 of
+               the file's bytes], ...]}
     padding    zeros up to a multiple of 64 bytes
     data       per array of the layout, in its order: the rows of every episode
                back to back (observations T + 1 rows each, the others T), each
@@ -35,6 +43,7 @@ Layout of ``columns.cache``::
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import stat
@@ -66,6 +75,15 @@ _MAX_INT = 1 << 62
 Identity = tuple[int, int, int, int]
 
 
+def file_digest(path: str) -> str | None:
+    """SHA-256 of the bytes of the file at ``path`` (``None``: unreadable)."""
+    try:
+        with open(path, "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    except OSError:
+        return None
+
+
 def identity(path: str) -> Identity | None:
     """The identity of the regular file at ``path`` (``None``: missing or not a file)."""
     try:
@@ -86,9 +104,13 @@ class Entry:
     checksum: str
     length: int
     identity: Identity
+    #: SHA-256 of the episode file's bytes when its decoded arrays matched ``checksum``.
+    digest: str
 
     def to_json(self) -> list[Any]:
-        return [self.episode_id, self.location, self.checksum, self.length, *self.identity]
+        return [
+            self.episode_id, self.location, self.checksum, self.length, *self.identity, self.digest
+        ]  # fmt: skip
 
 
 def _pad(n: int) -> int:
@@ -206,15 +228,15 @@ def _parse(buf: bytearray, size: int, file: Path) -> Columns:
 
 def _entry(row: Any) -> Entry:
     """One episode row of the header, every field checked."""
-    if not isinstance(row, list) or len(row) != 8:
+    if not isinstance(row, list) or len(row) != 9:
         raise IntegrityError(f"episode row {str(row)[:60]}")
-    eid, location, checksum, *numbers = row
-    if not (isinstance(eid, str) and isinstance(location, str) and isinstance(checksum, str)):
+    eid, location, checksum, *numbers, digest = row
+    if not all(isinstance(v, str) for v in (eid, location, checksum, digest)):
         raise IntegrityError(f"episode row {str(row)[:60]}")
     if not all(type(n) is int and 0 <= n < _MAX_INT for n in numbers):
         raise IntegrityError(f"episode row {str(row)[:60]}")
     length, size, mtime, ctime, inode = numbers
-    return Entry(eid, location, checksum, length, (size, mtime, ctime, inode))
+    return Entry(eid, location, checksum, length, (size, mtime, ctime, inode), digest)
 
 
 def write_columns(

@@ -684,6 +684,8 @@ class Scan:
     #: The metadata of the start and end markers, parsed and checked by the scan.
     start_metadata: EpisodeMetadata | None = None
     end_metadata: EpisodeMetadata | None = None
+    #: The metadata the end marker is expected to hold (see :func:`scan_file`).
+    expect: EpisodeMetadata | None = field(default=None, repr=False)
 
     @property
     def interrupted(self) -> bool:
@@ -701,9 +703,19 @@ class Scan:
         return EpisodeMetadata.from_dict(parse_json_object(src["metadata"], where))
 
 
-def scan_file(path: Path, *, want_frames: bool = True) -> Scan:
-    """Read an episode file record by record, stopping at the first damaged record."""
-    scan = Scan(path)
+def scan_file(
+    path: Path, *, want_frames: bool = True, expect: EpisodeMetadata | None = None
+) -> Scan:
+    """Read an episode file record by record, stopping at the first damaged record.
+
+    Args:
+        path: The episode file.
+        want_frames: Keep the image observations' messages.
+        expect: The metadata the file's end marker should hold (its index row's):
+            an end marker whose metadata is its exact JSON text is taken as that
+            (checked already) rather than parsed again.
+    """
+    scan = Scan(path, expect=expect)
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
         if size < len(_MAGIC):
@@ -790,9 +802,14 @@ def _scan(mm: Any, size: int, scan: Scan, want_frames: bool) -> None:
                 scan.obs_spec = spec
                 scan.start = record
             elif name == END_MARKER:
-                scan.end_metadata = EpisodeMetadata.from_dict(
-                    parse_json_object(record["metadata"], f"the end marker of {scan.path.name}")
-                )
+                text = record["metadata"]
+                expect = scan.expect
+                if expect is not None and text == expect.to_json():
+                    scan.end_metadata = expect  # (from_dict of its to_json is an equal one)
+                else:
+                    scan.end_metadata = EpisodeMetadata.from_dict(
+                        parse_json_object(text, f"the end marker of {scan.path.name}")
+                    )
                 int(record["length"]), float(record["proxy_return"]), float(record["true_return"])
                 scan.end = record
         elif op == _OP_DATA_END:
@@ -868,6 +885,8 @@ def _take_step_run(data: bytes, start: int, cid: int, size: int, scan: Scan) -> 
     total = (len(data) - start) // rec
     block = np.frombuffer(data, np.uint8, count=total * rec, offset=start).reshape(total, rec)
     m, probe = 0, 8  # probe growing windows: short runs (steps between frames) stay cheap
+    if scan.obs_spec is not None and not scan.obs_spec.is_frame:
+        probe = total  # (a chunk of steps only: one check of all of them)
     while m < total:
         part = block[m : m + probe]
         ok = (

@@ -4,6 +4,8 @@ Layout of a dataset directory::
 
     manifest.json      format, backend, schema version, task id (written once, atomically)
     index.jsonl        one line per finished episode (metadata, length, returns, checksum, file)
+    columns.cache      every episode's arrays in one file, for fast reads (a checked cache,
+                       written by reads; see :mod:`demokit.datasets._columns`)
     episodes/<id>.mcap one episode each (see :mod:`demokit.datasets._mcapfile`)
     .lock              held (flock) by the one open writer
 
@@ -89,7 +91,7 @@ def is_dataset(path: Path) -> bool:
 
 
 #: The temporary file of an atomic write (:func:`demokit._atomic.write_atomic`).
-_ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl)\.[a-z0-9_]{8}\.tmp")
+_ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl|columns\.cache)\.[a-z0-9_]{8}\.tmp")
 #: A damaged manifest or index kept by repair (:func:`demokit.datasets.repair._aside`).
 _DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)?")
 
@@ -97,9 +99,9 @@ _DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)
 def foreign_files(path: Path) -> list[Path]:
     """The files of an mcap dataset folder that demokit cannot show it wrote (sorted).
 
-    demokit's own are: the manifest, the index and the lock; the temporary files of
-    their atomic writes and the damaged copies repair keeps (by their exact names);
-    under ``episodes/`` the files the index names, the episode files (and their
+    demokit's own are: the manifest, the index, the lock and the columns cache; the
+    temporary files of their atomic writes and the damaged copies repair keeps (by
+    their exact names); under ``episodes/`` the files the index names, the episode files (and their
     ``.tmp`` files) whose start marker names the episode of their file name, and the
     ``.broken`` files recovery moved aside. A link is never demokit's.
 
@@ -110,7 +112,7 @@ def foreign_files(path: Path) -> list[Path]:
     for p in sorted(path.iterdir()):
         plain = p.is_file() and not p.is_symlink()
         if plain and (
-            p.name in (MANIFEST, INDEX, LOCK)
+            p.name in (MANIFEST, INDEX, LOCK, _columns.NAME)
             or _ATOMIC_TMP.fullmatch(p.name)
             or _DAMAGED.fullmatch(p.name)
         ):
@@ -463,14 +465,26 @@ class McapDatasetWriter(StoreWriter):
         return f"McapDatasetWriter({str(self.path)!r}, task={self.task_id!r}, episodes={n})"
 
 
+def _cacheable(layout: Layout) -> bool:
+    """Whether episodes of ``layout`` go in the columns cache (not frames: they are large)."""
+    return not layout.specs["observations"].is_frame
+
+
 class _CacheCheck:
     """Which episodes the columns cache holds as they are now (each checked once)."""
 
     def __init__(
-        self, columns: _columns.Columns | None, folder: str, skip: Mapping[str, Any]
+        self,
+        columns: _columns.Columns | None,
+        folder: str,
+        skip: Mapping[str, Any],
+        verified: bool = False,
     ) -> None:
         self.columns = columns
         self.folder = folder
+        #: Also require the file's SHA-256 to be the recorded one and the cached arrays
+        #: to give the episode's checksum (a verified read).
+        self.verified = verified
         self._skip = skip  # episodes never taken from the cache (salvaged in memory)
         self._found: dict[str, int] = {}
 
@@ -492,8 +506,15 @@ class _CacheCheck:
         if (e.location, e.checksum, e.length) != (info.location, info.checksum, info.length):
             return -1
         # (the name is the index row's, checked when the dataset opened)
-        if _columns.identity(self.folder + info.location) != e.identity:
+        file = self.folder + info.location
+        if _columns.identity(file) != e.identity:
             return -1
+        if self.verified and (
+            _columns.file_digest(file) != e.digest
+            or arrays_checksum(columns.layout, columns.episode_arrays(k), info.metadata)
+            != info.checksum
+        ):
+            return -1  # (its file is then decoded and checked, as without a cache)
         return k
 
     def holds_all(self, infos: Sequence[EpisodeInfo]) -> bool:
@@ -596,7 +617,9 @@ class McapDatasetReader(DatasetReader):
         return self._by_id
 
     def _scan(self, info: EpisodeInfo, want_frames: bool = True) -> Scan:
-        return scan_file(self.path / EPISODES / info.location, want_frames=want_frames)
+        return scan_file(
+            self.path / EPISODES / info.location, want_frames=want_frames, expect=info.metadata
+        )
 
     def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
         info = self._info(episode_id)
@@ -631,28 +654,29 @@ class McapDatasetReader(DatasetReader):
     ) -> FlatArrays:
         """See :meth:`DatasetReader.load_arrays`.
 
-        A plain read takes each episode from the columns cache (:mod:`._columns`)
-        when the cache holds it for the episode's index row and its file as it is
-        now; a verified one reads every episode file. Episodes read from their
-        files whose arrays match their checksum are then written into the cache.
+        A read takes each episode from the columns cache (:mod:`._columns`) when
+        the cache holds it for the episode's index row and its file as it is now; a
+        verified read also reads the file and requires its SHA-256 to be the one
+        recorded, and the cached arrays to give the episode's checksum. Other
+        episodes are read from their files; those whose arrays match their checksum
+        are then written into the cache.
         """
         ids = list(self.episode_ids if episode_ids is None else episode_ids)
         infos = [self._info(i) for i in ids]
         check = self._verifying(verify)
-        columns = None if check else _columns.read_columns(self.path)
+        columns = _columns.read_columns(self.path)
         if columns is not None and not all(n in columns.layout.specs for n in names):
             columns = None  # (an unknown name is refused by the episode files' path)
         folder = os.path.join(self.path, EPISODES, "")
-        cached = _CacheCheck(columns, folder, self._salvaged)
-        parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
-        lengths = []
-        fresh: dict[str, tuple[Identity | None, Episode, Layout | None]] = {}
+        cached = _CacheCheck(columns, folder, self._salvaged, check)
         if columns is not None and cached.in_order(ids) and cached.holds_all(infos):
             arrays = {n: columns.arrays[n] for n in names}  # every episode, in the cache's order
             return FlatArrays(tuple(ids), columns.offsets.copy(), arrays)
+        parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
+        lengths = []
+        fresh: dict[str, tuple[Identity, Episode, Layout]] = {}
         want_frames = "observations" in names or check
-        # Plain reads of a folder this process may write fill the cache in.
-        building = not check and os.access(self.path, os.W_OK)
+        building = os.access(self.path, os.W_OK)  # (reads fill the cache in where they may)
         for info in infos:
             eid = info.episode_id
             k = cached.position(info)
@@ -665,17 +689,14 @@ class McapDatasetReader(DatasetReader):
             if eid in self._salvaged:
                 ep = self._salvaged[eid]
             else:
-                before = _columns.identity(folder + info.location)
+                before = _columns.identity(folder + info.location) if building else None
                 scan = self._scan(info, want_frames)
                 ep = _named(episode_from_scan(scan, frames=want_frames), info)
                 if check:
                     self._check_arrays(ep, scan.layout, info)
-                elif (
-                    building
-                    and scan.layout is not None
-                    and not scan.layout.specs["observations"].is_frame
-                ):
-                    fresh[eid] = (before, ep, scan.layout)
+                layout = scan.layout
+                if before is not None and layout is not None and _cacheable(layout):
+                    fresh[eid] = (before, ep, layout)
             lengths.append(ep.length)
             for n in names:
                 parts[n].append(array_of(ep, n, f"episode {eid}"))
@@ -699,13 +720,13 @@ class McapDatasetReader(DatasetReader):
         self,
         columns: _columns.Columns | None,
         cached: _CacheCheck,
-        fresh: Mapping[str, tuple[Identity | None, Episode, Layout | None]],
+        fresh: Mapping[str, tuple[Identity, Episode, Layout]],
     ) -> None:
         """Write the columns cache anew when episodes read from their files can go in it.
 
         It then holds, in index order, every episode it held that is still valid and
         every one just read whose file did not change while it was read and whose
-        arrays match its checksum.
+        arrays match its checksum, with the SHA-256 of the file's bytes.
         """
         layout = None if columns is None else columns.layout
         folder = cached.folder
@@ -717,18 +738,19 @@ class McapDatasetReader(DatasetReader):
                 continue
             if eid in fresh:
                 before, ep, ep_layout = fresh[eid]
-                if ep_layout is None or ep_layout.specs["observations"].is_frame:
-                    continue
-                if layout is None:
-                    layout = ep_layout
-                if ep_layout != layout or before is None:
+                layout = ep_layout if layout is None else layout
+                if ep_layout != layout:
                     continue
                 arrays = {n: array_of(ep, n, eid) for n in layout.specs}
                 if arrays_checksum(layout, arrays, ep.metadata) != info.checksum:
                     continue  # (damaged: never cached; a verified read names it)
-                if _columns.identity(folder + info.location) != before:
+                file = folder + info.location
+                digest = _columns.file_digest(file)
+                if digest is None or _columns.identity(file) != before:
                     continue  # changed while it was read
-                entry = _columns.Entry(eid, info.location, info.checksum, info.length, before)
+                entry = _columns.Entry(
+                    eid, info.location, info.checksum, info.length, before, digest
+                )
                 keep.append((entry, arrays))
                 added += 1
             elif columns is not None and layout == columns.layout:
@@ -745,7 +767,30 @@ class McapDatasetReader(DatasetReader):
                 problems.extend(verify_file(self.path / EPISODES / info.location, info))
             if progress is not None:
                 progress(k + 1, len(self._infos))
+        problems.extend(self._verify_columns())
         return VerifyReport(self.path, len(self._infos), tuple(problems), tuple(self.notes))
+
+    def _verify_columns(self) -> list[Problem]:
+        """Problems of the columns cache: arrays it would serve that miss their checksum."""
+        columns = _columns.read_columns(self.path)
+        if columns is None:
+            return []
+        cached = _CacheCheck(columns, os.path.join(self.path, EPISODES, ""), self._salvaged)
+        out = []
+        for info in self._infos:
+            k = cached.position(info)
+            if k < 0:
+                continue
+            arrays = columns.episode_arrays(k)
+            if arrays_checksum(columns.layout, arrays, info.metadata) != info.checksum:
+                out.append(
+                    Problem("checksum",
+                            f"{_columns.NAME}: the arrays it holds for episode {info.episode_id} "
+                            f"do not give its checksum {info.checksum[:12]}; delete "
+                            f"{self.path / _columns.NAME} (a cache: the next read writes it anew)",
+                            info.episode_id, _columns.NAME)
+                )  # fmt: skip
+        return out
 
     def close(self) -> None:
         self._salvaged.clear()
