@@ -235,6 +235,10 @@ def _entry(row: Any) -> Entry:
         raise IntegrityError(f"episode row {str(row)[:60]}")
     if not all(type(n) is int and 0 <= n < _MAX_INT for n in numbers):
         raise IntegrityError(f"episode row {str(row)[:60]}")
+    if location in ("", ".", "..") or "/" in location or "\x00" in location:
+        # (never opened: only compared with the index row's; but a cache that names
+        # anything other than a plain file name is not one demokit wrote)
+        raise IntegrityError(f"episode file name {location[:60]!r}")
     length, size, mtime, ctime, inode = numbers
     return Entry(eid, location, checksum, length, (size, mtime, ctime, inode), digest)
 
