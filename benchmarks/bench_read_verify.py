@@ -9,6 +9,11 @@ then times, in one run, alternating rounds of:
 - ``verified``: the same with ``verify=True`` (every array of each episode
   read and its SHA-256 checksum recomputed).
 
+For mcap both come from the columns cache that the first read writes (a
+verified read also hashes each episode file's bytes, see the format spec in
+docs/datasets.md); ``mountaincar_mcap_files`` removes the cache before each
+read, so every episode file is decoded (and the cache written again).
+
 Reports the median seconds of each and their ratio per dataset. CPU time
 (``time.process_time``) is used, which other work on a busy machine disturbs
 less than wall time; the load average is printed.
@@ -60,6 +65,8 @@ def write(path: Path, episodes: int, length: int, frames: bool) -> None:
 def timed(path: Path, verify: bool) -> float:
     from demokit.datasets import open_dataset
 
+    if path.name == "mc_files":
+        (path / "columns.cache").unlink(missing_ok=True)
     with open_dataset(path) as ds:
         start = time.process_time()
         ds.load_arrays(["observations", "actions"], verify=verify)
@@ -76,6 +83,7 @@ def main() -> None:
         sets = {
             "mountaincar_hdf5": (Path(tmp) / "mc.h5", args.episodes, 200, False),
             "mountaincar_mcap": (Path(tmp) / "mc", args.episodes, 200, False),
+            "mountaincar_mcap_files": (Path(tmp) / "mc_files", args.episodes, 200, False),
             "frames_hdf5": (Path(tmp) / "frames.h5", 4, 250, True),
         }
         for name, (path, n, length, frames) in sets.items():

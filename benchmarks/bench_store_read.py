@@ -3,7 +3,9 @@
 Builds low-dimensional datasets (11-float observations, 200 episodes of 1,000
 steps by default) in both backends and times ``open_dataset`` +
 ``load_arrays(["observations", "actions", "proxy_rewards", "true_rewards"])``,
-reporting steps/s. Also times reading a frames dataset (210x160x3 uint8).
+reporting steps/s (for mcap, read from the columns cache an earlier read wrote;
+``first_read_steps_per_s``: with the cache removed before each read, which then
+writes it). Also times reading a frames dataset (210x160x3 uint8; never cached).
 
 Baselines in the same run: ``np.concatenate`` of the same arrays already in
 memory (the copy any loader makes) and, for hdf5, ``h5py`` reading the flat
@@ -106,7 +108,17 @@ def main() -> None:
                         assert len(flat["actions"]) == steps
 
                 t = best_of(load)
-                row: dict[str, Any] = {
+                row: dict[str, Any] = {}
+                if backend == "mcap":  # the read that writes the columns cache, and the next
+                    cache = path / "columns.cache"
+
+                    def cold(load: Any = load, cache: Path = cache) -> None:
+                        cache.unlink(missing_ok=True)
+                        load()
+
+                    row["first_read_steps_per_s"] = round(steps / best_of(cold))
+                    load()
+                row |= {
                     "steps": steps,
                     "episodes": len(eps),
                     "steps_per_s": round(steps / t),
