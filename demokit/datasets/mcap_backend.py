@@ -482,8 +482,7 @@ class _CacheCheck:
     ) -> None:
         self.columns = columns
         self.folder = folder
-        #: Also require the file's SHA-256 to be the recorded one and the cached arrays
-        #: to give the episode's checksum (a verified read).
+        #: Also require the file's SHA-256 to be the recorded one (a verified read).
         self.verified = verified
         self._skip = skip  # episodes never taken from the cache (salvaged in memory)
         self._found: dict[str, int] = {}
@@ -497,6 +496,25 @@ class _CacheCheck:
         return found
 
     def _look(self, info: EpisodeInfo) -> int:
+        k = self.listed(info)
+        if k < 0:
+            return -1
+        columns = self.columns
+        assert columns is not None
+        if self.verified and _columns.file_digest(self.folder + info.location) != (
+            columns.entries[k].digest
+        ):
+            return -1  # (its file is then decoded and checked, as without a cache)
+        # The arrays must give the episode's checksum with its row's metadata: a cache
+        # crafted to pass the other checks is still never served.
+        if arrays_checksum(columns.layout, columns.episode_arrays(k), info.metadata) != (
+            info.checksum
+        ):
+            return -1
+        return k
+
+    def listed(self, info: EpisodeInfo) -> int:
+        """The episode's place in the cache if it lists it for ``info`` and its file, or -1."""
         columns = self.columns
         k = -1 if columns is None else columns.position.get(info.episode_id, -1)
         if k < 0 or info.episode_id in self._skip:
@@ -506,15 +524,8 @@ class _CacheCheck:
         if (e.location, e.checksum, e.length) != (info.location, info.checksum, info.length):
             return -1
         # (the name is the index row's, checked when the dataset opened)
-        file = self.folder + info.location
-        if _columns.identity(file) != e.identity:
+        if _columns.identity(self.folder + info.location) != e.identity:
             return -1
-        if self.verified and (
-            _columns.file_digest(file) != e.digest
-            or arrays_checksum(columns.layout, columns.episode_arrays(k), info.metadata)
-            != info.checksum
-        ):
-            return -1  # (its file is then decoded and checked, as without a cache)
         return k
 
     def holds_all(self, infos: Sequence[EpisodeInfo]) -> bool:
@@ -655,9 +666,9 @@ class McapDatasetReader(DatasetReader):
         """See :meth:`DatasetReader.load_arrays`.
 
         A read takes each episode from the columns cache (:mod:`._columns`) when
-        the cache holds it for the episode's index row and its file as it is now; a
-        verified read also reads the file and requires its SHA-256 to be the one
-        recorded, and the cached arrays to give the episode's checksum. Other
+        the cache holds it for the episode's index row and its file as it is now,
+        and the cached arrays give the episode's checksum; a verified read also
+        reads the file and requires its SHA-256 to be the one recorded. Other
         episodes are read from their files; those whose arrays match their checksum
         are then written into the cache.
         """
@@ -767,30 +778,23 @@ class McapDatasetReader(DatasetReader):
                 problems.extend(verify_file(self.path / EPISODES / info.location, info))
             if progress is not None:
                 progress(k + 1, len(self._infos))
-        problems.extend(self._verify_columns())
-        return VerifyReport(self.path, len(self._infos), tuple(problems), tuple(self.notes))
+        notes = (*self.notes, *self._verify_columns())
+        return VerifyReport(self.path, len(self._infos), tuple(problems), notes)
 
-    def _verify_columns(self) -> list[Problem]:
-        """Problems of the columns cache: arrays it would serve that miss their checksum."""
+    def _verify_columns(self) -> list[str]:
+        """Notes on the columns cache: arrays it lists that miss their checksum (never served)."""
         columns = _columns.read_columns(self.path)
         if columns is None:
             return []
         cached = _CacheCheck(columns, os.path.join(self.path, EPISODES, ""), self._salvaged)
-        out = []
-        for info in self._infos:
-            k = cached.position(info)
-            if k < 0:
-                continue
-            arrays = columns.episode_arrays(k)
-            if arrays_checksum(columns.layout, arrays, info.metadata) != info.checksum:
-                out.append(
-                    Problem("checksum",
-                            f"{_columns.NAME}: the arrays it holds for episode {info.episode_id} "
-                            f"do not give its checksum {info.checksum[:12]}; delete "
-                            f"{self.path / _columns.NAME} (a cache: the next read writes it anew)",
-                            info.episode_id, _columns.NAME)
-                )  # fmt: skip
-        return out
+        bad = [i.episode_id for i in self._infos if cached.listed(i) >= 0 > cached.position(i)]
+        if not bad:
+            return []
+        return [
+            f"{_columns.NAME} holds arrays of {len(bad)} episode(s) that do not give their "
+            f"checksum ({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}); a read never "
+            "serves them and writes the cache anew"
+        ]
 
     def close(self) -> None:
         self._salvaged.clear()

@@ -123,11 +123,14 @@ def test_a_new_episode_is_added_to_the_cache(mc: Path, monkeypatch: pytest.Monke
     assert columns is not None and [e.episode_id for e in columns.entries][-1] == "ep-9"
 
 
-def test_crafted_arrays_are_found_by_verify_and_never_served_to_a_verified_read(
-    mc: Path,
+@pytest.mark.parametrize("verify", [False, True])
+def test_crafted_arrays_are_never_served(
+    mc: Path, verify: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """A cache rewritten with other arrays (valid CRCs, the files' identities) is not used."""
     with open_dataset(mc) as ds:
         ds.load_arrays(["actions"])
+        expected = _expected(mc, "actions", list(ds.episode_ids))
 
     def change(episodes: list) -> None:
         episodes[1][1]["actions"][:] = 7
@@ -135,14 +138,15 @@ def test_crafted_arrays_are_found_by_verify_and_never_served_to_a_verified_read(
     _craft(mc, change)
     with open_dataset(mc) as ds:
         report = ds.verify()
-        assert [(p.kind, p.episode_id, p.location) for p in report.problems] == [
-            ("checksum", "ep-1", _columns.NAME)
-        ]
-        verified = ds.load_arrays(["actions"], verify=True)
-    assert np.array_equal(verified["actions"], _expected(mc, "actions", ds.episode_ids))
-    with open_dataset(mc) as ds:  # the verified read wrote the cache anew, sound
-        assert ds.verify().ok
-        assert np.array_equal(ds.load_arrays(["actions"])["actions"], verified["actions"])
+    assert report.ok and any("ep-1" in note and _columns.NAME in note for note in report.notes)
+    seen = _files_read(monkeypatch)
+    with open_dataset(mc) as ds:
+        flat = ds.load_arrays(["actions"], verify=verify)
+    assert np.array_equal(flat["actions"], expected)
+    assert seen == ["ep-1"]
+    with open_dataset(mc) as ds:  # the read wrote the cache anew, sound
+        assert not any(_columns.NAME in note for note in ds.verify().notes)
+        assert np.array_equal(ds.load_arrays(["actions"])["actions"], expected)
 
 
 def test_a_damaged_file_fails_a_verified_read_even_with_the_cache(mc: Path) -> None:
