@@ -9,22 +9,23 @@ truth: the episode files are.
 Every use is checked. The file's header and data carry CRC-32s; each of its
 episodes names the index row it was built for (episode id, file name, checksum,
 length) and the identity of the episode file it was read from (size,
-modification and change times in ns, inode). An episode is taken from the cache
-only when all of these equal the index row and the file as it is now; any
-other episode is read from its file. A header that is not what this module
-writes (bad magic, CRC, JSON, field, sizes that do not add up) makes the whole
-cache ignored. No path is read from the cache: a file name in it is only
-compared with the index row's, which the reader has checked already. Only
-episodes whose decoded arrays matched their index checksum are written into
-it, with the SHA-256 of their file's bytes, and it is replaced atomically (a
-kill while it is written leaves the old one or none).
+modification and change times in ns, inode). The reader takes an episode from
+the cache only when all of these equal the index row and the file as it is now
+and the cached arrays, hashed with the row's metadata, give the episode's
+checksum (so a cache crafted with valid CRCs serves nothing the index does not
+vouch for); any other episode is read from its file. A header that is not what
+this module writes (bad magic, CRC, JSON, field, sizes that do not add up)
+makes the whole cache ignored. No path is read from the cache: a file name in
+it must be a plain name and is only compared with the index row's, which the
+reader has checked already. Only episodes whose decoded arrays matched their
+index checksum are written into it, with the SHA-256 of their file's bytes,
+and it is replaced atomically (a kill while it is written leaves the old one
+or none).
 
-A verified read (``verify=True``) takes an episode from the cache only when the
-SHA-256 of its file's bytes, read now, equals the one recorded (the file is the
-one whose decoded arrays matched the checksum) and the cached arrays, hashed
-with the index row's metadata, give the episode's checksum again; otherwise it
-decodes the file and checks that, as without the cache. ``verify`` checks the
-cached arrays against the episodes' checksums.
+A verified read (``verify=True``) also requires the SHA-256 of the episode
+file's bytes, read now, to equal the one recorded (the file is the one whose
+decoded arrays matched the checksum); otherwise it decodes the file and checks
+it, as without the cache.
 
 Layout of ``columns.cache``::
 
