@@ -4,6 +4,8 @@ Layout of a dataset directory::
 
     manifest.json      format, backend, schema version, task id (written once, atomically)
     index.jsonl        one line per finished episode (metadata, length, returns, checksum, file)
+    columns.cache      every episode's arrays in one file, for fast reads (a checked cache,
+                       written by reads; see :mod:`demokit.datasets._columns`)
     episodes/<id>.mcap one episode each (see :mod:`demokit.datasets._mcapfile`)
     .lock              held (flock) by the one open writer
 
@@ -29,6 +31,9 @@ import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
 from demokit._safe import inside, parse_json_object
+from demokit.datasets import _columns
+from demokit.datasets._checksum import arrays_checksum
+from demokit.datasets._columns import Identity
 from demokit.datasets._files import (
     atomic_write_json,
     drop_torn_line,
@@ -88,7 +93,7 @@ def is_dataset(path: Path) -> bool:
 
 
 #: The temporary file of an atomic write (:func:`demokit._atomic.write_atomic`).
-_ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl)\.[a-z0-9_]{8}\.tmp")
+_ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl|columns\.cache)\.[a-z0-9_]{8}\.tmp")
 #: A damaged manifest or index kept by repair (:func:`demokit.datasets.repair._aside`).
 _DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)?")
 
@@ -96,9 +101,9 @@ _DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)
 def foreign_files(path: Path) -> list[Path]:
     """The files of an mcap dataset folder that demokit cannot show it wrote (sorted).
 
-    demokit's own are: the manifest, the index and the lock; the temporary files of
-    their atomic writes and the damaged copies repair keeps (by their exact names);
-    under ``episodes/`` the files the index names, the episode files (and their
+    demokit's own are: the manifest, the index, the lock and the columns cache; the
+    temporary files of their atomic writes and the damaged copies repair keeps (by
+    their exact names); under ``episodes/`` the files the index names, the episode files (and their
     ``.tmp`` files) whose start marker names the episode of their file name, and the
     ``.broken`` files recovery moved aside. A link is never demokit's.
 
@@ -109,7 +114,7 @@ def foreign_files(path: Path) -> list[Path]:
     for p in sorted(path.iterdir()):
         plain = p.is_file() and not p.is_symlink()
         if plain and (
-            p.name in (MANIFEST, INDEX, LOCK)
+            p.name in (MANIFEST, INDEX, LOCK, _columns.NAME)
             or _ATOMIC_TMP.fullmatch(p.name)
             or _DAMAGED.fullmatch(p.name)
         ):
@@ -236,6 +241,29 @@ def _entry(path: Path, name: str, what: str) -> Path:
 def _row_path(path: Path, info: EpisodeInfo) -> Path:
     """:func:`episode_path` of an index row (the folder checked when the dataset opened)."""
     return _entry(path, info.location, f"the row of episode {info.episode_id} in {path / INDEX}")
+
+
+def _row_file(path: Path, folder: str, info: EpisodeInfo) -> bool:
+    """Whether an index row's episode file is there (``Path.is_file`` of :func:`_row_path`).
+
+    ``folder`` is the dataset's checked ``episodes/`` folder with a trailing separator.
+    A plain name whose entry is a regular file takes one ``lstat``; anything else
+    (a link, a name with a separator) goes through :func:`_row_path`.
+
+    Raises:
+        DatasetError: The row names a file outside the dataset.
+    """
+    name = info.location
+    if name and name not in (".", "..") and "/" not in name and "\x00" not in name:
+        try:
+            mode = os.lstat(folder + name).st_mode
+        except FileNotFoundError:
+            return False
+        except OSError:
+            mode = stat.S_IFLNK  # (checked the slow way)
+        if not stat.S_ISLNK(mode):
+            return stat.S_ISREG(mode)
+    return _row_path(path, info).is_file()
 
 
 def _listed_path(path: Path, file: Path) -> Path:
@@ -455,6 +483,79 @@ class McapDatasetWriter(StoreWriter):
         return f"McapDatasetWriter({str(self.path)!r}, task={self.task_id!r}, episodes={n})"
 
 
+def _cacheable(layout: Layout) -> bool:
+    """Whether episodes of ``layout`` go in the columns cache (not frames: they are large)."""
+    return not layout.specs["observations"].is_frame
+
+
+class _CacheCheck:
+    """Which episodes the columns cache holds as they are now (each checked once)."""
+
+    def __init__(
+        self,
+        columns: _columns.Columns | None,
+        folder: str,
+        skip: Mapping[str, Any],
+        verified: bool = False,
+    ) -> None:
+        self.columns = columns
+        self.folder = folder
+        #: Also require the file's SHA-256 to be the recorded one (a verified read).
+        self.verified = verified
+        self._skip = skip  # episodes never taken from the cache (salvaged in memory)
+        self._found: dict[str, int] = {}
+
+    def position(self, info: EpisodeInfo) -> int:
+        """The episode's place in the cache, or -1 unless it holds it for ``info`` and its file."""
+        eid = info.episode_id
+        found = self._found.get(eid)
+        if found is None:
+            found = self._found[eid] = self._look(info)
+        return found
+
+    def _look(self, info: EpisodeInfo) -> int:
+        k = self.listed(info)
+        if k < 0:
+            return -1
+        columns = self.columns
+        assert columns is not None
+        if self.verified and _columns.file_digest(self.folder + info.location) != (
+            columns.entries[k].digest
+        ):
+            return -1  # (its file is then decoded and checked, as without a cache)
+        # The arrays must give the episode's checksum with its row's metadata: a cache
+        # crafted to pass the other checks is still never served.
+        if arrays_checksum(columns.layout, columns.episode_arrays(k), info.metadata) != (
+            info.checksum
+        ):
+            return -1
+        return k
+
+    def listed(self, info: EpisodeInfo) -> int:
+        """The episode's place in the cache if it lists it for ``info`` and its file, or -1."""
+        columns = self.columns
+        k = -1 if columns is None else columns.position.get(info.episode_id, -1)
+        if k < 0 or info.episode_id in self._skip:
+            return -1
+        assert columns is not None
+        e = columns.entries[k]
+        if (e.location, e.checksum, e.length) != (info.location, info.checksum, info.length):
+            return -1
+        # (the name is the index row's, checked when the dataset opened)
+        if _columns.identity(self.folder + info.location) != e.identity:
+            return -1
+        return k
+
+    def holds_all(self, infos: Sequence[EpisodeInfo]) -> bool:
+        """Whether the cache holds every one of ``infos`` as it is now."""
+        return all(self.position(info) >= 0 for info in infos)
+
+    def in_order(self, ids: Sequence[str]) -> bool:
+        """Whether ``ids`` are the cache's episodes, all of them, in its order."""
+        columns = self.columns
+        return columns is not None and ids == [e.episode_id for e in columns.entries]
+
+
 class McapDatasetReader(DatasetReader):
     """Reads an mcap dataset directory; interrupted episodes appear salvaged (read-only)."""
 
@@ -474,8 +575,9 @@ class McapDatasetReader(DatasetReader):
         infos: dict[str, EpisodeInfo] = {}
         ep_dir = path / EPISODES
         _check_folder(path)
+        folder = os.path.join(path, EPISODES, "")
         for info in read_index(path):
-            if _row_path(path, info).is_file():  # a row naming a file outside is refused
+            if _row_file(path, folder, info):  # a row naming a file outside is refused
                 infos[info.episode_id] = info
             else:
                 self.problems.append(
@@ -484,9 +586,12 @@ class McapDatasetReader(DatasetReader):
                 )  # fmt: skip
         indexed = {i.location for i in infos.values()}
         live = writer_active(path / LOCK)
-        for f in sorted(ep_dir.glob("*" + SUFFIX)) if ep_dir.is_dir() else []:
-            if f.name in indexed:
+        listed = os.listdir(ep_dir) if ep_dir.is_dir() else []
+        listed = sorted(n for n in listed if n.endswith(SUFFIX))
+        for name in listed:
+            if name in indexed:
                 continue
+            f = ep_dir / name
             _listed_path(path, f)  # a link leading outside is refused, not followed
             self._adopt(f, infos, live)
         self._infos = list(infos.values())
@@ -541,7 +646,9 @@ class McapDatasetReader(DatasetReader):
         return self._by_id
 
     def _scan(self, info: EpisodeInfo, want_frames: bool = True) -> Scan:
-        return scan_file(self.path / EPISODES / info.location, want_frames=want_frames)
+        return scan_file(
+            self.path / EPISODES / info.location, want_frames=want_frames, expect=info.metadata
+        )
 
     def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
         info = self._info(episode_id)
@@ -574,28 +681,113 @@ class McapDatasetReader(DatasetReader):
         episode_ids: Sequence[str] | None = None,
         verify: bool | None = None,
     ) -> FlatArrays:
+        """See :meth:`DatasetReader.load_arrays`.
+
+        A read takes each episode from the columns cache (:mod:`._columns`) when
+        the cache holds it for the episode's index row and its file as it is now,
+        and the cached arrays give the episode's checksum; a verified read also
+        reads the file and requires its SHA-256 to be the one recorded. Other
+        episodes are read from their files; those whose arrays match their checksum
+        are then written into the cache.
+        """
         ids = list(self.episode_ids if episode_ids is None else episode_ids)
         infos = [self._info(i) for i in ids]
+        check = self._verifying(verify)
+        columns = _columns.read_columns(self.path)
+        if columns is not None and not all(n in columns.layout.specs for n in names):
+            columns = None  # (an unknown name is refused by the episode files' path)
+        folder = os.path.join(self.path, EPISODES, "")
+        cached = _CacheCheck(columns, folder, self._salvaged, check)
+        if columns is not None and cached.in_order(ids) and cached.holds_all(infos):
+            arrays = {n: columns.arrays[n] for n in names}  # every episode, in the cache's order
+            return FlatArrays(tuple(ids), columns.offsets.copy(), arrays)
         parts: dict[str, list[np.ndarray]] = {n: [] for n in names}
         lengths = []
-        check = self._verifying(verify)
+        fresh: dict[str, tuple[Identity, Episode, Layout]] = {}
         want_frames = "observations" in names or check
+        building = os.access(self.path, os.W_OK)  # (reads fill the cache in where they may)
         for info in infos:
-            if info.episode_id in self._salvaged:
-                ep = self._salvaged[info.episode_id]
+            eid = info.episode_id
+            k = cached.position(info)
+            if k >= 0:
+                assert columns is not None
+                lengths.append(info.length)
+                for n in names:
+                    parts[n].append(columns.rows(k, n))
+                continue
+            if eid in self._salvaged:
+                ep = self._salvaged[eid]
             else:
-                ep = _named(
-                    episode_from_scan(self._scan(info, want_frames), frames=want_frames), info
-                )
+                before = _columns.identity(folder + info.location) if building else None
+                scan = self._scan(info, want_frames)
+                ep = _named(episode_from_scan(scan, frames=want_frames), info)
                 if check:
-                    self.check_checksum(ep, info)
+                    self._check_arrays(ep, scan.layout, info)
+                layout = scan.layout
+                if before is not None and layout is not None and _cacheable(layout):
+                    fresh[eid] = (before, ep, layout)
             lengths.append(ep.length)
             for n in names:
-                parts[n].append(array_of(ep, n, f"episode {info.episode_id}"))
+                parts[n].append(array_of(ep, n, f"episode {eid}"))
         offsets = np.zeros(len(ids) + 1, np.int64)
         np.cumsum(lengths, out=offsets[1:])
         arrays = {n: _concat(n, p) for n, p in parts.items()}
+        if fresh:
+            self._update_columns(columns, cached, fresh)
         return FlatArrays(tuple(ids), offsets, arrays)
+
+    def _check_arrays(self, episode: Episode, layout: Layout | None, info: EpisodeInfo) -> None:
+        """:meth:`check_checksum` of an episode decoded from its file under ``layout``."""
+        if layout is None:
+            self.check_checksum(episode, info)
+            return
+        arrays = {n: array_of(episode, n, info.episode_id) for n in layout.specs}
+        if arrays_checksum(layout, arrays, episode.metadata) != info.checksum:
+            self.check_checksum(episode, info)  # (raises, naming both checksums)
+
+    def _update_columns(
+        self,
+        columns: _columns.Columns | None,
+        cached: _CacheCheck,
+        fresh: Mapping[str, tuple[Identity, Episode, Layout]],
+    ) -> None:
+        """Write the columns cache anew when episodes read from their files can go in it.
+
+        It then holds, in index order, every episode it held that is still valid and
+        every one just read whose file did not change while it was read and whose
+        arrays match its checksum, with the SHA-256 of the file's bytes.
+        """
+        layout = None if columns is None else columns.layout
+        folder = cached.folder
+        keep: list[tuple[_columns.Entry, Mapping[str, np.ndarray]]] = []
+        added = 0
+        for info in self._infos:
+            eid = info.episode_id
+            if eid in self._salvaged:
+                continue
+            if eid in fresh:
+                before, ep, ep_layout = fresh[eid]
+                layout = ep_layout if layout is None else layout
+                if ep_layout != layout:
+                    continue
+                arrays = {n: array_of(ep, n, eid) for n in layout.specs}
+                if arrays_checksum(layout, arrays, ep.metadata) != info.checksum:
+                    continue  # (damaged: never cached; a verified read names it)
+                file = folder + info.location
+                digest = _columns.file_digest(file)
+                if digest is None or _columns.identity(file) != before:
+                    continue  # changed while it was read
+                entry = _columns.Entry(
+                    eid, info.location, info.checksum, info.length, before, digest
+                )
+                keep.append((entry, arrays))
+                added += 1
+            elif columns is not None and layout == columns.layout:
+                k = cached.position(info)
+                if k >= 0:
+                    keep.append((columns.entries[k], columns.episode_arrays(k)))
+        if added and layout is not None:
+            _columns.write_columns(self.path, layout, keep)
 
     def verify(self, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
         problems = list(self.problems)
@@ -604,7 +796,23 @@ class McapDatasetReader(DatasetReader):
                 problems.extend(verify_file(self.path / EPISODES / info.location, info))
             if progress is not None:
                 progress(k + 1, len(self._infos))
-        return VerifyReport(self.path, len(self._infos), tuple(problems), tuple(self.notes))
+        notes = (*self.notes, *self._verify_columns())
+        return VerifyReport(self.path, len(self._infos), tuple(problems), notes)
+
+    def _verify_columns(self) -> list[str]:
+        """Notes on the columns cache: arrays it lists that miss their checksum (never served)."""
+        columns = _columns.read_columns(self.path)
+        if columns is None:
+            return []
+        cached = _CacheCheck(columns, os.path.join(self.path, EPISODES, ""), self._salvaged)
+        bad = [i.episode_id for i in self._infos if cached.listed(i) >= 0 > cached.position(i)]
+        if not bad:
+            return []
+        return [
+            f"{_columns.NAME} holds arrays of {len(bad)} episode(s) that do not give their "
+            f"checksum ({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}); a read never "
+            "serves them and writes the cache anew"
+        ]
 
     def close(self) -> None:
         self._salvaged.clear()
