@@ -24,6 +24,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _cnn import cnn_update
 from _machine import machine, spread
 
 #: Forward FLOPs per sample: conv 32@8x8/4, 64@4x4/2, 64@3x3/1, linear 512, output 9.
@@ -47,23 +48,7 @@ def matmul_gflops(seconds: float = 0.5) -> float:
 
 
 def updates_per_s(batch: int, seconds: float) -> float:
-    import torch
-
-    from demokit.training.models import AtariNet, per_sample_loss
-
-    torch.manual_seed(0)
-    net = AtariNet()
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    x = torch.randint(0, 256, (batch, 4, 84, 84), dtype=torch.uint8)
-    y = torch.randint(0, 9, (batch,))
-
-    def one() -> None:
-        loss = per_sample_loss(net(x), y).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-
-    one()  # warm-up
+    one = cnn_update(batch)
     n, t0 = 0, time.perf_counter()
     while n < 2 or time.perf_counter() - t0 < seconds:
         one()

@@ -41,6 +41,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+from _cnn import cnn_update  # noqa: E402
 from _machine import machine, spread  # noqa: E402
 
 TASK = "demokit/VideoPinballRR-v0"
@@ -53,22 +54,8 @@ def _peak_mb() -> float:
 def phase_bare(batch: int, steps: int, device: str, threads: int) -> dict[str, Any]:
     import torch
 
-    from demokit.training.models import AtariNet, per_sample_loss
-
     torch.set_num_threads(threads)
-    torch.manual_seed(0)
-    net = AtariNet().to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    x = torch.randint(0, 256, (batch, 4, 84, 84), dtype=torch.uint8, device=device)
-    y = torch.randint(0, 9, (batch,), device=device)
-
-    def one() -> None:
-        loss = per_sample_loss(net(x), y).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-
-    one()  # warm-up
+    one = cnn_update(batch, device)
     if device == "cuda":
         torch.cuda.synchronize()
     t0 = time.perf_counter()
