@@ -5,10 +5,10 @@ one or more of these names (each runs the command it names in a temporary folder
 copies the report's plots here; the minutes are those measured on two cores, see
 docs/reproducing.md and docs/pinball.md):
 
-- ``demo-mountaincar``: ``python -m demokit.demo --task mountaincar-rr`` (about
+- ``demo-mountaincar``: ``python -m demokit.demo --task mountaincar-rr`` (12 s to
   1 minute) makes ``demo-mountaincar-demonstrations.png`` and
   ``demo-mountaincar-comparison.png``.
-- ``demo-hopper``: ``python -m demokit.demo --task hopper-rr`` (about 5 minutes)
+- ``demo-hopper``: ``python -m demokit.demo --task hopper-rr`` (36 s to 5 minutes)
   makes ``demo-hopper-demonstrations.png`` and ``demo-hopper-comparison.png``.
 - ``demo-pinball``: ``python -m demokit.demo --task pinball-rr`` (10 to 25 minutes)
   makes ``demo-pinball-ball-map-1000.png``, the ball map of its clones' 1,000 updates.
