@@ -92,3 +92,33 @@ def hold_a_file(path: str) -> None:
         time.sleep(600)
     finally:
         os.unlink(path)
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def kill_when_ready(module: str, args: list[str], delay: float = 0.0) -> str:
+    """Run ``python -m module args`` from the repository root, wait for its ``ready`` line,
+    SIGKILL it ``delay`` seconds later, and return what it printed after ``ready``."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", module, *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if line.strip() != "ready":
+        proc.kill()
+        raise AssertionError(proc.communicate(timeout=30)[1] or line)
+    time.sleep(delay)
+    os.kill(proc.pid, signal.SIGKILL)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, err
+    return out

@@ -166,9 +166,18 @@ class StoreWriter(DatasetWriter):
     def next_episode_id(self, prefix: str = "ep") -> str:
         """The first free id of the form ``<prefix>-NNNNNN`` (from the count of episodes)."""
         n = self._count() + (self._open_id is not None)
-        while self._has(f"{prefix}-{n:06d}") or f"{prefix}-{n:06d}" == self._open_id:
+        while (
+            self._has(f"{prefix}-{n:06d}")
+            or f"{prefix}-{n:06d}" == self._open_id
+            or self._name_taken(f"{prefix}-{n:06d}")
+        ):
             n += 1
         return f"{prefix}-{n:06d}"
+
+    def _name_taken(self, episode_id: str) -> bool:
+        """Whether a file the backend would create for ``episode_id`` is there already
+        (a leftover kept because nothing proves it is demokit's). None by default."""
+        return False
 
     def _count(self) -> int:
         """Finished episodes in all."""

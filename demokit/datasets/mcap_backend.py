@@ -283,6 +283,12 @@ class McapDatasetWriter(StoreWriter):
     #: The options :func:`demokit.datasets.open_writer` passes on.
     options = ("compression_level", "render")
 
+    def _name_taken(self, episode_id: str) -> bool:
+        """An episode file (or its cut-off ``.tmp``) of that id is in ``episodes/``: a new
+        id goes past it rather than fail on it."""
+        base = self.path / EPISODES / episode_file_name(episode_id)
+        return any(os.path.lexists(f"{base}{end}") for end in ("", ".tmp"))
+
     def __init__(
         self,
         path: Path,

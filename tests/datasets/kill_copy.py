@@ -9,35 +9,20 @@ Prints ``ready`` (flushed) at that moment, then waits to be killed.
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from demokit.datasets.convert import ConvertConfig, convert
 from demokit.datasets.relabel import RelabelConfig, relabel
+from tests.processes import kill_when_ready
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def run_and_kill(command: str, src: Path, dst: Path, moment: str) -> None:
     """Start this script, wait for its ``ready`` and SIGKILL it."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.datasets.kill_copy", command, str(src), str(dst), moment],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    if line.strip() != "ready":
-        proc.kill()
-        raise AssertionError(proc.communicate(timeout=30)[1] or line)
-    os.kill(proc.pid, signal.SIGKILL)
-    _, err = proc.communicate(timeout=30)
-    assert proc.returncode == -signal.SIGKILL, err
+    kill_when_ready("tests.datasets.kill_copy", [command, str(src), str(dst), moment])
 
 
 def _wait() -> None:

@@ -8,12 +8,7 @@ the recovery durable and the dataset verifies clean.
 
 from __future__ import annotations
 
-import os
 import random
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,27 +17,15 @@ import pytest
 from demokit.datasets import Episode, open_dataset, open_writer
 from tests.datasets.conftest import TASK
 from tests.datasets.kill_writer import EPISODE_LENGTH, episode
+from tests.processes import kill_when_ready
 
 ROOT = Path(__file__).resolve().parents[2]
 TRIALS = 4
 
 
 def _run_and_kill(backend: str, path: Path, delay: float, images: bool) -> list[str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.datasets.kill_writer", backend, str(path)]
-        + (["images"] if images else []),
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    assert line.strip() == "ready", proc.stderr.read() if proc.stderr else line
-    time.sleep(delay)
-    os.kill(proc.pid, signal.SIGKILL)
-    out, err = proc.communicate(timeout=30)
-    assert proc.returncode == -signal.SIGKILL, err
+    args = [backend, str(path)] + (["images"] if images else [])
+    out = kill_when_ready("tests.datasets.kill_writer", args, delay)
     return [ln.split()[1] for ln in out.splitlines() if ln.startswith("done ")]
 
 

@@ -320,3 +320,17 @@ def test_browse_refuses_a_row_whose_return_disagrees(h5: Path, tmp_path: Path) -
     with pytest.raises(IntegrityError, match=r"ep-1.*proxy_return"):
         browse(BrowseConfig(h5, out, qs=(1.0, 0.5), previews=0))
     assert not out.exists()
+
+
+def test_a_new_episode_goes_past_a_kept_leftover_file(mcap: Path) -> None:
+    # an empty file of the next id (a kill just after it was created, before its first
+    # bytes): kept, since nothing proves it is demokit's, and the next id goes past it
+    with open_dataset(mcap) as ds:
+        n = len(ds)
+    leftover = mcap / "episodes" / f"ep-{n:06d}.mcap"
+    leftover.write_bytes(b"")
+    with open_writer(mcap, TASK, backend="mcap") as w:
+        new_id = w.next_episode_id()
+        w.add_episode(make_episode(new_id, length=4, seed=9))
+    assert new_id == f"ep-{n + 1:06d}" and leftover.read_bytes() == b""
+    assert verify_dataset(mcap).ok
