@@ -90,11 +90,7 @@ class OptimumConfig:
 
         spec = resolve_task(self.task)
         if spec.short_name not in SUPPORTED_TASKS:
-            hint = (
-                f"; its proxy is at most {HOPPER_CEILING_HINT}"
-                if spec.short_name == "hopper-rr"
-                else ""
-            )
+            hint = f"; {HOPPER_CEILING_HINT}" if spec.short_name == "hopper-rr" else ""
             raise ConfigError(
                 f"Expected a task with a dynamic program ({', '.join(SUPPORTED_TASKS)}), got "
                 f"{spec.short_name}: its dynamics are not known in closed form{hint}"
@@ -120,8 +116,12 @@ class OptimumConfig:
         return d
 
 
-#: What Hopper-RR's proxy can reach, in words (see docs/reproducing.md).
-HOPPER_CEILING_HINT = "the foot joint's upper range, 0.785 rad (45 degrees, from the MuJoCo model)"
+#: What is known of Hopper-RR's proxy optimum, in words (see docs/training.md).
+HOPPER_CEILING_HINT = (
+    "no optimum is known: holding foot+1 alone gives a proxy of about 0.739 (the foot "
+    "joint's 0.785 rad range is a soft limit; steps reach 0.89), more than PPO's; see "
+    "python benchmarks/bench_hopper_constant.py"
+)
 
 
 @dataclass(frozen=True)

@@ -146,7 +146,7 @@ def test_cli_optimum(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     capsys.readouterr()
     assert main(["optimum", "hopper-rr"]) == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "0.785" in err
+    assert err.count("\n") == 1 and "0.739" in err and "bench_hopper_constant" in err
 
 
 def test_report_draws_the_proxy_optimum_in_the_proxy_panel(tmp_path: Path, monkeypatch) -> None:
