@@ -13,7 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from demokit.datasets._specs import Layout
-from demokit.datasets.schema import EpisodeMetadata, array_entry, combine_checksum
+from demokit.datasets.schema import EpisodeMetadata, array_digest, array_entry, combine_checksum
 
 
 class ChecksumAccumulator:
@@ -57,7 +57,7 @@ def arrays_checksum(
     specs = layout.specs
     for name, head, tail in layout.entry_parts():
         rows = arrays[name]
-        digest = hashlib.sha256(np.ascontiguousarray(rows).data).hexdigest()
+        digest = array_digest(rows)
         spec = specs[name]
         if rows.dtype == spec.dtype and rows.shape[1:] == spec.shape:
             entries.append(f"{head}{len(rows)}{tail}{digest};")
