@@ -17,8 +17,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
-
+from demokit._version import __version__
 from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.api import DatasetReader, DatasetWriter, EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import Episode, EpisodeMetadata

@@ -7,6 +7,21 @@ from types import ModuleType
 
 from demokit.errors import MissingDependencyError
 
+#: The demokit extra that installs each optional package, by its top-level module.
+EXTRAS: dict[str, str] = {
+    "torch": "train",
+    "stable_baselines3": "baselines",
+    "pygame": "record",
+    "mujoco": "mujoco",
+    "ale_py": "atari",
+    "PIL": "atari",
+    "matplotlib": "report",
+    "imageio": "video",
+    "imageio_ffmpeg": "video",
+    "minari": "minari",
+    "ray": "ray",
+}
+
 
 def require_package(module: str, extra: str) -> ModuleType:
     """Import ``module`` or say which demokit extra provides it.
@@ -31,3 +46,20 @@ def require_package(module: str, extra: str) -> ModuleType:
             f"Expected the optional package {module!r} to be importable, got {exc}; "
             f"install it with: pip install 'demokit[{extra}]'"
         ) from exc
+
+
+def missing_extra(exc: ImportError) -> MissingDependencyError | None:
+    """The one-line error for an optional package found missing, ``None`` for any other.
+
+    >>> str(missing_extra(ModuleNotFoundError("No module named 'torch'", name="torch")))[-28:]
+    "pip install 'demokit[train]'"
+    >>> missing_extra(ModuleNotFoundError("No module named 'nope'", name="nope")) is None
+    True
+    """
+    top = (getattr(exc, "name", None) or "").partition(".")[0]
+    if top not in EXTRAS:
+        return None
+    return MissingDependencyError(
+        f"Expected the optional package {top!r} to be importable, got it missing; "
+        f"install it with: pip install 'demokit[{EXTRAS[top]}]'"
+    )

@@ -19,12 +19,13 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from typer.core import TyperCommand, TyperGroup
 
+from demokit._optional import missing_extra
 from demokit._text import counted
 
 if TYPE_CHECKING:  # for the type checker only: typer names no public home for these
     from typer._click import Context, HelpFormatter
 
-from demokit import __version__
+from demokit._version import __version__
 from demokit.errors import ConfigError, DemokitError
 from demokit.training.evaluate import EVAL_SEED
 
@@ -1342,6 +1343,12 @@ def main(argv: list[str] | None = None) -> int:
             rc = _invoke(sys.argv[1:] if argv is None else list(argv))
     except DemokitError as exc:
         _print_error(str(exc))
+        return 1
+    except ImportError as exc:  # an optional package that a command imports is missing
+        missing = missing_extra(exc)
+        if missing is None:
+            raise
+        _print_error(str(missing))
         return 1
     except typer.Exit as exc:
         return int(exc.exit_code or 0)

@@ -32,6 +32,7 @@ from demokit.datasets.backends import (
     backend_for_new_path,
     backend_names,
     detect_backend,
+    existing_backend,
     get_backend,
 )
 from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata, episode_checksum
@@ -76,16 +77,13 @@ def open_writer(
             the backend does not take (or out of its range).
     """
     p = Path(path)
+    found = existing_backend(p)
     if backend is not None:
         b = get_backend(backend)
-        if p.exists() and not b.is_dataset(p):
-            other = [n for n in backend_names() if get_backend(n).is_dataset(p)]
-            if other:
-                _raise_backend_mismatch(p, backend, other[0])
-    elif p.exists() and any(get_backend(n).is_dataset(p) for n in backend_names()):
-        b = detect_backend(p)
+        if found is not None and found is not b:
+            _raise_backend_mismatch(p, backend, found.name)
     else:
-        b = backend_for_new_path(p)
+        b = found or backend_for_new_path(p)
     return b.open_writer(p, task_id, **backend_options)
 
 

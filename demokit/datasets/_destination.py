@@ -29,6 +29,7 @@ from pathlib import Path
 from demokit._atomic import fsync_dir, write_json_atomic
 from demokit._processes import process_alive, process_started
 from demokit._safe import parse_json_object
+from demokit.datasets.backends import backend_names, existing_backend, get_backend
 from demokit.errors import DatasetError
 
 #: The ``format`` of a staging marker.
@@ -108,7 +109,7 @@ def remove_leftovers(dst: Path) -> list[str]:
             data.get("format") != STAGING
             or data.get("pid") != pid
             or data.get("token") != token
-            or backend not in ("mcap", "hdf5")
+            or backend not in backend_names()
             or process_alive(pid, data.get("started"))
         ):
             continue
@@ -166,42 +167,32 @@ def _own_files(dst: Path) -> tuple[str, list[Path]]:
         DatasetError: ``dst`` is not a demokit dataset (an empty folder is allowed), or
             it holds files demokit did not write: they are named and nothing is removed.
     """
-    from demokit.datasets import hdf5_backend, mcap_backend
-
     if dst.is_symlink():
         raise DatasetError(
             f"Expected DST to be a demokit dataset to replace, got a symbolic link {dst}; "
             "remove the link or choose another path"
         )
-    if dst.is_dir():
-        entries = sorted(dst.iterdir())
-        if not entries:
-            return "mcap", []
-        if not mcap_backend.is_dataset(dst):
-            raise DatasetError(
-                f"Expected DST to be a demokit dataset to replace, got a folder of other files "
-                f"({_names(entries, dst)}); --force replaces only a dataset: choose a new path"
-            )
-        foreign = mcap_backend.foreign_files(dst)
-        backend = "mcap"
-    elif hdf5_backend.is_dataset(dst):
-        foreign = hdf5_backend.foreign_files(dst)
-        backend = "hdf5"
-    else:
-        raise DatasetError(
-            f"Expected DST to be a demokit dataset to replace, got the file {dst}, which is "
-            "not one; --force replaces only a dataset: choose a new path"
+    if dst.is_dir() and not any(dst.iterdir()):
+        return "mcap", []
+    backend = existing_backend(dst)
+    if backend is None:
+        what = (
+            f"a folder of other files ({_names(sorted(dst.iterdir()), dst)})"
+            if dst.is_dir()
+            else f"the file {dst}, which is not one"
         )
+        raise DatasetError(
+            f"Expected DST to be a demokit dataset to replace, got {what}; --force replaces "
+            "only a dataset: choose a new path"
+        )
+    foreign = backend.foreign_files(dst)
     if foreign:
         raise DatasetError(
             f"Expected DST to hold only demokit's files, got {len(foreign)} other files in "
             f"{dst} ({_names(foreign, dst)}); move them away or choose another path"
         )
     # The lock file stays: the replacing process holds it and removes it when done.
-    if backend == "hdf5":
-        journal, _, undo = _sidecars(dst)
-        return backend, [dst, journal, undo]
-    return backend, [dst]
+    return backend.name, backend.members(dst)
 
 
 def _names(paths: list[Path], root: Path, most: int = 3) -> str:
@@ -215,14 +206,6 @@ def _names(paths: list[Path], root: Path, most: int = 3) -> str:
     return ", ".join(shown) + more
 
 
-def _sidecars(path: Path) -> list[Path]:
-    """The journal folder, the lock file and the undo file beside an hdf5 dataset."""
-    from demokit.datasets import hdf5_backend
-    from demokit.datasets._hdf5undo import undo_path
-
-    return [hdf5_backend.journal_dir(path), hdf5_backend.lock_path(path), undo_path(path)]
-
-
 def _remove(path: Path) -> None:
     """Remove a file, link or folder (a link is removed, never followed)."""
     if path.is_dir() and not path.is_symlink():
@@ -232,17 +215,10 @@ def _remove(path: Path) -> None:
 
 
 def remove_dataset(path: Path, backend: str) -> None:
-    """Remove a copy this module wrote (``path`` and, for hdf5, its sidecars)."""
-    _remove(path)
-    if backend == "hdf5":
-        for side in _sidecars(path):
-            _remove(side)
-
-
-def _lock_path(dst: Path, backend: str) -> Path:
-    from demokit.datasets import hdf5_backend, mcap_backend
-
-    return hdf5_backend.lock_path(dst) if backend == "hdf5" else dst / mcap_backend.LOCK
+    """Remove a copy this module wrote: every member of it and its lock file."""
+    b = get_backend(backend)
+    for member in [*b.members(path), b.lock_path(path)]:
+        _remove(member)
 
 
 def move_into_place(
@@ -264,7 +240,7 @@ def move_into_place(
         dst.rmdir()
         os.replace(tmp, dst)
         return
-    lock = WriterLock(_lock_path(dst, old_backend), dst)
+    lock = WriterLock(get_backend(old_backend).lock_path(dst), dst)
     moved: list[tuple[Path, Path]] = []
     try:
         _own_files(dst)  # nothing new appeared while we waited for the lock

@@ -50,6 +50,7 @@ import numpy as np
 from mcap.opcode import Opcode
 
 from demokit._safe import parse_json, parse_json_object
+from demokit._version import __version__
 from demokit.datasets._files import write_all
 from demokit.datasets._images import ImageError, check_header, decode_image
 from demokit.datasets._protobuf import (
@@ -93,8 +94,6 @@ COMPRESSION = "zstd"
 
 
 def _library() -> str:
-    from demokit import __version__
-
     return f"demokit {__version__}"
 
 

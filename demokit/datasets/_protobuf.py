@@ -192,11 +192,6 @@ class StepCodec:
             )
         return out
 
-    def check_prefixes(self, data: bytes | bytearray | memoryview, count: int) -> bool:
-        """Whether the constant bytes of every message are where the layout says."""
-        rec = np.frombuffer(data, self.dtype, count=count)
-        return all(bool(np.all(rec[p] == v)) for p, v in self._prefixes)
-
     @functools.cached_property
     def schema(self) -> bytes:
         """The ``FileDescriptorSet`` of ``demokit.Step`` for this layout."""

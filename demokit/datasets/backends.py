@@ -30,6 +30,13 @@ class Backend:
     description: str = ""
     #: Keyword options the writer takes (compression level, ...).
     options: tuple[str, ...] = ()
+    #: ``members(path)``: every path the dataset at ``path`` is made of, the lock file
+    #: aside (what replacing it with ``--force`` moves away); the path itself by default.
+    members: Callable[[Path], list[Path]] = lambda path: [path]
+    #: ``foreign_files(path)``: files in the dataset that demokit cannot show it wrote.
+    foreign_files: Callable[[Path], list[Path]] = lambda path: []
+    #: ``lock_path(path)``: the writer lock of the dataset at ``path``.
+    lock_path: Callable[[Path], Path] = lambda path: path.with_name(f".{path.name}.lock")
 
     def open_writer(self, path: Path, task_id: str, **options: Any) -> DatasetWriter:
         """A writer on ``path``; options the backend does not take are refused."""
@@ -74,6 +81,14 @@ def backend_for_new_path(path: Path) -> Backend:
     return _BACKENDS["mcap"]
 
 
+def existing_backend(path: Path) -> Backend | None:
+    """The backend of the dataset at ``path``, ``None`` when nothing there is a dataset."""
+    _ensure_builtin()
+    if not path.exists():
+        return None
+    return next((b for b in _BACKENDS.values() if b.is_dataset(path)), None)
+
+
 def detect_backend(path: Path) -> Backend:
     """The backend of the existing dataset at ``path``.
 
@@ -113,6 +128,8 @@ def _ensure_builtin() -> None:
             suffixes=(),
             description="a directory: manifest.json, index.jsonl, one .mcap file per episode",
             options=mcap_backend.McapDatasetWriter.options,
+            foreign_files=mcap_backend.foreign_files,
+            lock_path=mcap_backend.lock_path,
         )
     )
     register_backend(
@@ -124,5 +141,8 @@ def _ensure_builtin() -> None:
             suffixes=(".h5", ".hdf5"),
             description="one .h5 file: flat arrays, an episode index, a group per episode",
             options=hdf5_backend.Hdf5DatasetWriter.options,
+            members=hdf5_backend.members,
+            foreign_files=hdf5_backend.foreign_files,
+            lock_path=hdf5_backend.lock_path,
         )
     )

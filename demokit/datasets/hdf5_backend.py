@@ -112,6 +112,11 @@ log = logging.getLogger(__name__)
 MERGE_BYTES = 256 << 20
 
 
+def members(path: Path) -> list[Path]:
+    """The file, its journal folder and its undo file (the lock file aside)."""
+    return [path, journal_dir(path), undo_path(path)]
+
+
 def foreign_files(path: Path) -> list[Path]:
     """Files in a dataset's journal folder that demokit did not write (sorted)."""
     jdir = journal_dir(path)

@@ -98,6 +98,11 @@ _ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl|columns\.cache)\.[a-z0
 _DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)?")
 
 
+def lock_path(path: Path) -> Path:
+    """The writer lock of the dataset folder ``path``."""
+    return path / LOCK
+
+
 def foreign_files(path: Path) -> list[Path]:
     """The files of an mcap dataset folder that demokit cannot show it wrote (sorted).
 
@@ -322,7 +327,7 @@ class McapDatasetWriter(StoreWriter):
         self._index_fd = -1
         self._index_path = path / INDEX
         try:
-            super().__init__(path, task_id, path / LOCK)
+            super().__init__(path, task_id, lock_path(path))
         except BaseException:
             self._close_index()
             raise
@@ -591,7 +596,7 @@ class McapDatasetReader(DatasetReader):
                             info.episode_id, info.location)
                 )  # fmt: skip
         indexed = {i.location for i in infos.values()}
-        live = writer_active(path / LOCK)
+        live = writer_active(lock_path(path))
         listed = os.listdir(ep_dir) if ep_dir.is_dir() else []
         listed = sorted(n for n in listed if n.endswith(SUFFIX))
         for name in listed:

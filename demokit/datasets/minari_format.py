@@ -47,6 +47,7 @@ import numpy as np
 from demokit._optional import require_package
 from demokit._paths import check_output
 from demokit._safe import MAX_JSON_BYTES, parse_json, parse_json_object
+from demokit._version import __version__
 from demokit.datasets._images import MAX_IMAGE_PIXELS, ImageError, decode_image
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import ConfigError, DatasetError, DemokitError
@@ -223,7 +224,6 @@ def export_minari(
     minari = require_package("minari", "minari")
     from minari.dataset.minari_storage import MinariStorage
 
-    from demokit import __version__
     from demokit.datasets import open_dataset
 
     target = check_output(config.target, "--root")

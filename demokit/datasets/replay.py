@@ -31,7 +31,7 @@ import numpy as np
 
 from demokit._text import counted
 from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem
-from demokit.datasets.schema import Episode
+from demokit.datasets.schema import REWARD_ATOL, REWARD_RTOL, Episode
 from demokit.errors import DemokitError
 
 #: Float observations agree within ``atol + rtol * |stored|``.
@@ -190,8 +190,6 @@ def _env(task_id: str, task_kwargs: dict[str, Any]) -> Any:
 
 def replay_episode(episode: Episode) -> str | None:
     """Replay one episode; ``None`` when it repeats, else where and how it diverges."""
-    from demokit.datasets.verify import REWARD_ATOL, REWARD_RTOL
-
     t_max = episode.length
     stored_obs = episode.observations
     sim_obs = np.empty_like(stored_obs)

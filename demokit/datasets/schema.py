@@ -107,6 +107,9 @@ STEP_ARRAYS: tuple[str, ...] = (
 )
 
 
+#: Stored and recomputed (or replayed) rewards agree when within ``atol + rtol * |recomputed|``.
+REWARD_RTOL = 1e-9
+REWARD_ATOL = 1e-9
 #: The longest episode or task id (an id becomes a file name, and file names stop at 255 bytes).
 MAX_ID_CHARS = 200
 #: The longest operator, source or reward version.

@@ -28,11 +28,9 @@ import numpy as np
 from demokit._text import counted
 from demokit.datasets._rowcheck import check_rows, require_rows, row_differences, row_problem
 from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
+from demokit.datasets.schema import REWARD_ATOL, REWARD_RTOL
 from demokit.errors import ConfigError, DatasetError, DemokitError, IntegrityError
 
-#: Stored and recomputed rewards agree when within ``atol + rtol * |recomputed|``.
-REWARD_RTOL = 1e-9
-REWARD_ATOL = 1e-9
 #: Mismatching steps named in one problem (the rest are counted).
 SHOWN_STEPS = 5
 #: Episodes whose small arrays are read at once by the reward check.
@@ -187,12 +185,10 @@ def _storage(path: Path, progress: Progress | None) -> tuple[DatasetReader, Veri
 
 
 def _writer_live(reader: DatasetReader) -> bool:
-    from demokit.datasets import _hdf5file, mcap_backend
     from demokit.datasets._files import writer_active
+    from demokit.datasets.backends import get_backend
 
-    if reader.backend == _hdf5file.BACKEND:
-        return writer_active(_hdf5file.lock_path(reader.path))
-    return writer_active(reader.path / mcap_backend.LOCK)
+    return writer_active(get_backend(reader.backend).lock_path(reader.path))
 
 
 def _empty_segment(reader: DatasetReader, problem: Problem) -> bool:

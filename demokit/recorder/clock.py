@@ -60,11 +60,6 @@ class FrameClock:
         self._deadline: float | None = None
         self.frame_times: list[float] = []
 
-    def restart(self) -> None:
-        """Forget the schedule (after a pause); the next tick starts a new one."""
-        self._last = None
-        self._deadline = None
-
     def tick(self) -> float:
         """Wait for the next frame deadline; return the frame time just measured (0 at first)."""
         now = time.perf_counter()

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from demokit._text import counted
 from demokit.datasets.api import DatasetWriter, EpisodeInfo
+from demokit.datasets.backends import backend_for_new_path, existing_backend
 from demokit.errors import ConfigError
 from demokit.recorder.keymaps import KeyMap, default_keymap, load_keymap
 
@@ -32,7 +33,6 @@ if TYPE_CHECKING:
 
 AGENTS = ("human", "scripted")
 FORMATS = ("mcap", "hdf5")
-_H5_SUFFIXES = (".h5", ".hdf5")
 
 
 @dataclass
@@ -137,8 +137,13 @@ class RecordConfig:
                 "demokit convert SRC DST --render"
             )
         if self.out is not None and self.format is not None:
-            is_h5 = Path(self.out).suffix.lower() in _H5_SUFFIXES
-            if is_h5 != (self.format == "hdf5"):
+            found = existing_backend(Path(self.out))
+            if found is not None and found.name != self.format:
+                raise ConfigError(
+                    f"Expected a {self.format} dataset at {str(self.out)!r} for --format "
+                    f"{self.format}, got a {found.name} dataset; drop --format to append to it"
+                )
+            if found is None and backend_for_new_path(Path(self.out)).name != self.format:
                 raise ConfigError(
                     f"Expected an output path matching --format {self.format}, got "
                     f"{str(self.out)!r}; use a .h5 path for hdf5 and a directory path for mcap"
@@ -152,10 +157,11 @@ class RecordConfig:
         return Path.cwd() / f"{self.spec.short_name}-demos{suffix}"
 
     def backend(self) -> str:
-        """``"mcap"`` or ``"hdf5"``."""
+        """``"mcap"`` or ``"hdf5"``: ``format``, else the dataset's, else from the suffix."""
         if self.format is not None:
             return self.format
-        return "hdf5" if self.out_path().suffix.lower() in _H5_SUFFIXES else "mcap"
+        path = self.out_path()
+        return (existing_backend(path) or backend_for_new_path(path)).name
 
     def resolved_fps(self) -> float | None:
         """The target frame rate, ``None`` when uncapped."""

@@ -76,9 +76,6 @@ DEFAULT_COUNTDOWN_S = 3.0
 #: Seconds after an episode ends during which keys do not skip its card.
 CARD_LOCK_S = 0.6
 
-#: The session's phases, in the order an episode goes through them.
-PHASES = ("ready", "play", "confirm", "finished")
-
 
 @dataclass(frozen=True)
 class EpisodeEnd:

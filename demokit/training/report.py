@@ -42,6 +42,7 @@ from demokit._atomic import write_atomic
 from demokit._colours import DEMONSTRATIONS, REFERENCE, method_colour, q_colour
 from demokit._paths import FILE_MARK, check_output_folder, mark_output_folder
 from demokit._text import counted
+from demokit._version import __version__
 from demokit.errors import ConfigError
 
 #: The files a report writes in its folder: a folder of only these is a report's.
@@ -987,8 +988,6 @@ def _page_facts(
 ) -> list[tuple[str, str]]:
     """What the page says the report is of: task, data, version, date."""
     import datetime as dt
-
-    from demokit import __version__
 
     task_id = str(data.get("task_id", "?"))
     facts = [

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import fsync_dir
+from demokit._version import __version__
 from demokit.errors import ConfigError
 from demokit.viewer.timeline import DEFAULT_FRAMES, PLOT_WIDTH_LIMIT
 
@@ -194,7 +195,6 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
         DatasetError: The dataset cannot be read, or has no episodes.
         ConfigError: On bad settings or an ``--out`` demokit did not write.
     """
-    from demokit import __version__
     from demokit._colours import DEMONSTRATIONS, q_colour
     from demokit.datasets import open_dataset
     from demokit.datasets.stats import episode_ends, load_readable

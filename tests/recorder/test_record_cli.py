@@ -72,6 +72,27 @@ def test_record_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "task" in capsys.readouterr().err.lower()
 
 
+def test_record_appends_to_a_suffixless_hdf5_dataset(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A dataset's backend comes from the dataset itself, as open_writer finds it."""
+    src, dst = tmp_path / "mc", tmp_path / "converted"
+    args = ["record", "mountaincar-rr", "--agent", "scripted", "--episodes", "1"]
+    assert main([*args, "--out", str(src)]) == 0
+    assert main(["convert", str(src), str(dst), "--format", "hdf5"]) == 0
+    assert dst.is_file()  # no suffix, yet an hdf5 file
+    for extra in ([], ["--format", "hdf5"]):
+        assert main([*args, "--out", str(dst), *extra]) == 0
+    assert "(hdf5)" in capsys.readouterr().out
+    with open_dataset(dst) as ds:
+        assert ds.backend == "hdf5" and len(ds) == 3
+    assert main([*args, "--out", str(dst), "--format", "mcap"]) == 1
+    err = capsys.readouterr().err
+    assert "got a hdf5 dataset" in err and "drop --format" in err
+    with open_dataset(dst) as ds:
+        assert len(ds) == 3
+
+
 def test_default_out_path_and_fps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     cfg = RecordConfig(task="HopperRR", agent="scripted", format="hdf5")

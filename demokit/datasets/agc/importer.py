@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from demokit._paths import check_output
+from demokit._version import __version__
 from demokit.datasets.agc.config import (
     AGC_FPS,
     ROW_STATUSES,
@@ -150,7 +151,6 @@ class _Episode:
         self.task_kwargs = kwargs
 
     def metadata(self, extra_after: dict[str, Any] | None = None) -> Any:
-        from demokit import __version__
         from demokit.datasets import EpisodeMetadata
 
         traj, plan = self.plan.trajectory, self.plan
