@@ -101,7 +101,7 @@ def detect_backend(path: Path) -> Backend:
     for b in _BACKENDS.values():
         if b.is_dataset(path):
             return b
-    from demokit.datasets.repair import lost_manifest
+    from demokit.datasets.mcap_backend import lost_manifest
 
     if lost_manifest(path):
         raise DatasetError(

@@ -98,6 +98,14 @@ _ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl|columns\.cache)\.[a-z0
 _DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)?")
 
 
+def lost_manifest(path: Path) -> bool:
+    """Whether ``path`` is a folder of demokit episode files without its ``manifest.json``."""
+    episodes = path / EPISODES
+    if not path.is_dir() or (path / MANIFEST).exists() or not episodes.is_dir():
+        return False
+    return any(episodes.glob("*" + SUFFIX))
+
+
 def lock_path(path: Path) -> Path:
     """The writer lock of the dataset folder ``path``."""
     return path / LOCK

@@ -42,6 +42,7 @@ from demokit.datasets.mcap_backend import (
     SUFFIX,
     McapDatasetWriter,
     episode_path,
+    lost_manifest,
     read_index_checked,
     read_manifest,
 )
@@ -59,14 +60,6 @@ class RepairReport:
     @property
     def changed(self) -> bool:
         return bool(self.actions)
-
-
-def lost_manifest(path: Path) -> bool:
-    """Whether ``path`` is a folder of demokit episode files without its ``manifest.json``."""
-    episodes = path / EPISODES
-    if not path.is_dir() or (path / MANIFEST).exists() or not episodes.is_dir():
-        return False
-    return any(episodes.glob("*" + SUFFIX))
 
 
 def repair_dataset(path: str | Path) -> RepairReport:

@@ -24,6 +24,7 @@ from demokit.envs.registry import (
     register_tasks,
     resolve_task,
     task_names,
+    task_spaces,
 )
 
 register_tasks()
@@ -38,4 +39,5 @@ __all__ = [
     "register_tasks",
     "resolve_task",
     "task_names",
+    "task_spaces",
 ]

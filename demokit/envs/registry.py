@@ -348,6 +348,15 @@ def make_task(name: str, **kwargs: Any) -> gym.Env:
     return gym.make(spec.id, **kwargs)
 
 
+def task_spaces(name: str) -> tuple[gym.Space[Any], gym.Space[Any]]:
+    """The observation and action spaces of a task (any task name; made once, then closed)."""
+    env = make_task(resolve_task(name).id)
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
 def task_parameters(spec: TaskSpec) -> dict[str, Any]:
     """The task's keyword arguments and their defaults (``...`` for ``**base_kwargs``)."""
     module_name, _, class_name = spec.entry_point.partition(":")

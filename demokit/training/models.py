@@ -390,20 +390,9 @@ def family_for(observation_space: gym.Space[Any], action_space: gym.Space[Any]) 
 
 
 @functools.cache
-def task_spaces(task_id: str) -> tuple[gym.Space[Any], gym.Space[Any]]:
-    """The observation and action spaces of a task (made once, then closed)."""
-    from demokit.envs import make_task, resolve_task
-
-    env = make_task(resolve_task(task_id).id)
-    try:
-        return env.observation_space, env.action_space
-    finally:
-        env.close()
-
-
 def family_of(task_id: str) -> ModelFamily:
     """The model family of a task, from its spaces (see :func:`family_for`)."""
-    from demokit.envs import resolve_task
+    from demokit.envs import resolve_task, task_spaces
 
     spec = resolve_task(task_id)
     try:
@@ -633,5 +622,4 @@ __all__ = [
     "load_cloned_policy",
     "mlp",
     "per_sample_loss",
-    "task_spaces",
 ]

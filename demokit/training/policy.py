@@ -323,7 +323,7 @@ def check_task_sizes(
     """
     import gymnasium as gym
 
-    from demokit.training.models import task_spaces
+    from demokit.envs import task_spaces  # importing the tasks registers them: only when needed
 
     observations, action_space = task_spaces(task_id)
     want_inputs = math.prod(observations.shape or ()) if inputs is not None else None
