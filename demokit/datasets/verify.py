@@ -13,7 +13,7 @@ Four checks, in order:
    keyword arguments (so an imported episode is checked against the λ it was
    imported with), and compared step by step.
 4. **Replay** (``replay=True``): episodes are re-simulated from their seed and
-   actions (:mod:`demokit.datasets.replay`).
+   actions (:mod:`demokit.datasets.replay_check`).
 """
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def verify_dataset(
             problems += found
             notes += said
         if config.replay:
-            from demokit.datasets.replay import replay_episodes
+            from demokit.datasets.replay_check import replay_episodes
 
             if on_phase:
                 on_phase("replay")

@@ -197,7 +197,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
     """
     from demokit._colours import DEMONSTRATIONS, q_colour
     from demokit.datasets import open_dataset
-    from demokit.datasets.stats import episode_ends, load_readable
+    from demokit.datasets.summary import episode_ends, load_readable
     from demokit.datasets.verify import require_rows
     from demokit.envs import resolve_task
     from demokit.errors import DatasetError
@@ -419,7 +419,7 @@ def _episode_page(
     error: str | None,
     task_name: str,
 ) -> str:
-    from demokit.datasets.stats import is_human
+    from demokit.datasets.summary import is_human
 
     e = html.escape
     m = info.metadata

@@ -244,7 +244,7 @@ class ReplaySession:
         from demokit.recorder.hud import PANEL_WIDTH, Hud
         from demokit.recorder.keymaps import default_keymap
         from demokit.recorder.session import check_display
-        from demokit.viewer.select import check_episode_ids
+        from demokit.viewer.episode_ids import check_episode_ids
         from demokit.viewer.video import played_fps
 
         pg = require_package("pygame", "record")

@@ -1,7 +1,7 @@
 """``demokit stats``: what a researcher asks of a dataset, in one report.
 
 :func:`collect_stats` puts together the index summaries of
-:func:`demokit.datasets.stats.dataset_stats`, how episodes ended, a breakdown
+:func:`demokit.datasets.summary.dataset_stats`, how episodes ended, a breakdown
 by operator, source, status or skill, the top-q table of the q-quantilizer
 (Definition 3, :func:`demokit.training.select.quantilize`), action and key
 usage, an optional per-episode listing and an optional plot.
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.stats import (
+from demokit.datasets.summary import (
     GROUP_BY,
     action_usage,
     dataset_stats,

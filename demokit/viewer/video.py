@@ -268,8 +268,8 @@ def video(config: VideoConfig, progress: Callable[[int, int], None] | None = Non
         ConfigError: On bad settings.
     """
     from demokit.datasets import open_dataset
+    from demokit.viewer.episode_ids import load_named_episode
     from demokit.viewer.render import EpisodeFrames, frame_indices
-    from demokit.viewer.select import load_named_episode
 
     with open_dataset(config.dataset) as reader:
         episode = load_named_episode(reader, config.episode)

@@ -9,7 +9,7 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import Episode, open_writer
-from demokit.datasets.replay import replay_episode
+from demokit.datasets.replay_check import replay_episode
 from demokit.datasets.verify import verify_dataset
 from tests.datasets.rollouts import rollout
 

@@ -8,7 +8,7 @@ import pytest
 
 from demokit.cli import main
 from demokit.errors import DatasetError
-from demokit.viewer.select import check_episode_ids
+from demokit.viewer.episode_ids import check_episode_ids
 
 
 class _Reader:

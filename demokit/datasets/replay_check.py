@@ -99,7 +99,7 @@ def replay_episodes(
         finally:
             close_envs()
         return problems, notes
-    ctx = worker_context(("demokit.datasets.replay",))
+    ctx = worker_context(("demokit.datasets.replay_check",))
     pool = ctx.Pool(n_workers, initializer=die_with_parent)
     try:
         jobs = [(str(reader.path), chunk) for chunk in chunks]
