@@ -61,8 +61,8 @@ def test_first_update_is_the_sarsa_rule() -> None:
     rng = np.random.default_rng([5, 1])
     obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)))
     assert isinstance(env.action_space, gym.spaces.Discrete)
-    phi = res.policy.featurizer.transform(obs)
-    w = res.policy.q_weights
+    phi = res.policy.features.transform(obs)
+    w = res.policy.weights
     changed = [a for a in range(3) if np.any(w[a] != 0)]
     assert len(changed) == 1
     a0 = changed[0]
@@ -87,8 +87,8 @@ def test_sarsa_policy_file_round_trip_and_determinism(tmp_path) -> None:
     assert payload["kind"] == "sarsa" and payload["info"]["train_steps"] == 400
     p, p2, p3 = load_policy(path), load_policy(again), load_policy(other)
     assert p.kind == "sarsa" and p.task_id == "demokit/MountainCarRR-v0"
-    np.testing.assert_array_equal(p.q_weights, p2.q_weights)  # type: ignore[attr-defined]
-    assert not np.array_equal(p.q_weights, p3.q_weights)  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(p.weights, p2.weights)  # type: ignore[attr-defined]
+    assert not np.array_equal(p.weights, p3.weights)  # type: ignore[attr-defined]
     rng = np.random.default_rng(0)
     for obs in rng.uniform([-1.2, -0.07], [0.6, 0.07], size=(20, 2)):
         a = p.act(obs)

@@ -12,29 +12,35 @@ from demokit.cli import main
 from demokit.envs import make_task
 from demokit.errors import ConfigError
 from demokit.training.baselines import BaselineConfig, default_algo, train_baseline
+from demokit.training.baselines.linear_q import LinearQPolicy
 from demokit.training.baselines.tileq import (
     TileCoder,
     TileQConfig,
-    TileQPolicy,
     greedy_actions,
     merge_transitions,
     play,
     replay,
     selection_seeds,
+    tile_policy,
     train_tileq,
 )
 from demokit.training.evaluate import evaluate
 from demokit.training.policy import load_payload, load_policy
 
 
-def test_three_ways_of_coding_agree_and_cells_are_distinct_per_tiling() -> None:
+def test_one_and_many_observations_code_alike_and_cells_are_distinct_per_tiling() -> None:
     coder = TileCoder.create([-1.2, -0.07], [0.6, 0.07], tilings=8, tiles=10)
     rng = np.random.default_rng(0)
     obs = rng.uniform([-1.3, -0.08], [0.7, 0.08], size=(300, 2)).astype(np.float32)
-    fast = coder.fast_indices()
     batch = coder.batch_indices(obs)
     for i in range(len(obs)):
-        assert batch[i].tolist() == coder.indices(obs[i]) == fast(obs[i])
+        assert batch[i].tolist() == coder.indices(obs[i])
+    # Each tiling's cell along a dimension is floor(scaled position + its offset).
+    x = np.clip((obs.astype(np.float64) - coder.low) / np.subtract(coder.high, coder.low), 0, 1)
+    offsets = (np.arange(8)[:, None] * np.array([1, 3]) % 8) / 8
+    cells = np.minimum((x[:, None, :] * 10 + offsets).astype(int), 10)
+    expected = cells[..., 0] * 11 + cells[..., 1] + np.arange(8) * coder.cells_per_tiling
+    assert (batch == expected).all()
     per_tiling = batch // coder.cells_per_tiling
     assert (per_tiling == np.arange(8)).all() and batch.max() < coder.size
     # Nearby points share most cells, far ones none.
@@ -104,7 +110,7 @@ def test_greedy_ties_and_lockstep_play_match_the_policy() -> None:
     assert set(picks[:, 0]) == {0, 1} and set(picks[:, 1]) == {1, 2} and set(picks[:, 2]) == {0}
     coder = TileCoder.create([-1.2, -0.07], [0.6, 0.07], tilings=4, tiles=6)
     w = np.random.default_rng(3).normal(size=(coder.size, 3))
-    policy = TileQPolicy("MountainCarRR-v0", coder, w)
+    policy = tile_policy("MountainCarRR-v0", coder, w)
     envs = [make_task("mountaincar-rr") for _ in range(3)]
     played = play(envs, coder, w, [5, 6, 7], 0.0, None)
     expected = []
@@ -134,7 +140,7 @@ def test_the_kept_values_are_the_best_greedy_ones_seen() -> None:
     assert kept.episode_proxy_returns == last.episode_proxy_returns
     seeds = selection_seeds(2, 4)
     envs = [make_task("mountaincar-rr") for _ in range(4)]
-    coder = kept.policy.coder
+    coder = kept.policy.features
     score = float(np.mean(play(envs, coder, kept.policy.weights, seeds, 0.0, None).returns))
     assert kept.selected_proxy == pytest.approx(score)
     last_score = np.mean(play(envs, coder, last.policy.weights, seeds, 0.0, None).returns)
@@ -166,9 +172,9 @@ def test_learner_beats_random_play_on_a_short_budget(tmp_path: Path) -> None:
     learned = evaluate(path, episodes=5, seed=0, save=False)
     assert learned.aggregates["proxy_return"].mean > random_proxy(5) + 10
     trained = load_policy(path)
-    assert isinstance(trained, TileQPolicy)
+    assert isinstance(trained, LinearQPolicy) and trained.kind == "tileq"
     envs = [make_task("mountaincar-rr") for _ in range(5)]
-    before = play(envs, trained.coder, np.zeros_like(trained.weights), range(5), 0.0, None)
+    before = play(envs, trained.features, np.zeros_like(trained.weights), range(5), 0.0, None)
     assert learned.aggregates["proxy_return"].mean > float(np.mean(before.returns)) + 10
 
 
@@ -183,7 +189,7 @@ def test_policy_file_round_trip_and_determinism(tmp_path: Path) -> None:
     payload = load_payload(a)
     assert payload["kind"] == "tileq" and payload["info"]["train_steps"] == 300
     pa, pb = load_policy(a), load_policy(b)
-    assert isinstance(pa, TileQPolicy) and isinstance(pb, TileQPolicy)
+    assert isinstance(pa, LinearQPolicy) and isinstance(pb, LinearQPolicy)
     np.testing.assert_array_equal(pa.weights, pb.weights)
     assert np.any(pa.weights != 0)
     ra, rb = (evaluate(p, episodes=2, seed=0, save=False) for p in (a, b))

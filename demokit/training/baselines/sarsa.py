@@ -32,6 +32,7 @@ import numpy as np
 
 from demokit.errors import ConfigError
 from demokit.training.baselines.common import EpisodicResult, discrete_box_task
+from demokit.training.baselines.linear_q import LinearQPolicy
 
 #: The policy kind of SARSA policy files.
 KIND = "sarsa"
@@ -190,6 +191,10 @@ class RBFFeaturizer:
         phi[-1] = 1.0
         return phi
 
+    def values(self, weights: np.ndarray, observation: Any) -> np.ndarray:
+        """Action values under ``(n_actions, size)`` weights."""
+        return weights @ self.transform(observation)
+
     def state(self) -> dict[str, Any]:
         """The arrays, for a policy file."""
         return {
@@ -216,37 +221,8 @@ class RBFFeaturizer:
         )
 
 
-class SarsaPolicy:
-    """The greedy policy of trained SARSA action values.
-
-    Attributes:
-        task_id: The task's gymnasium id.
-        kind: ``"sarsa"``.
-        featurizer: The observation features.
-        q_weights: ``(n_actions, featurizer.size)`` linear action-value weights.
-    """
-
-    kind = KIND
-
-    def __init__(self, task_id: str, featurizer: RBFFeaturizer, q_weights: np.ndarray) -> None:
-        self.task_id = task_id
-        self.featurizer = featurizer
-        self.q_weights = np.asarray(q_weights, np.float64)
-
-    def reset(self) -> None:
-        """SARSA's greedy policy keeps no per-episode state."""
-
-    def values(self, observation: Any) -> np.ndarray:
-        """The action values of ``observation``."""
-        return self.q_weights @ self.featurizer.transform(observation)
-
-    def act(self, observation: Any) -> int:
-        """The greedy action (lowest index on ties)."""
-        return int(np.argmax(self.values(observation)))
-
-
 #: What training returned: the policy and the training curve.
-SarsaResult: TypeAlias = EpisodicResult[SarsaPolicy]
+SarsaResult: TypeAlias = EpisodicResult[LinearQPolicy[RBFFeaturizer]]
 
 
 def train_sarsa(
@@ -324,7 +300,7 @@ def train_sarsa(
         seconds = time.perf_counter() - t0
     finally:
         env.close()
-    policy = SarsaPolicy(spec.id, feat, w)
+    policy = LinearQPolicy(spec.id, KIND, feat, w)
     return SarsaResult(policy, tuple(returns), tuple(lengths), steps, seconds)
 
 
@@ -337,8 +313,8 @@ def sarsa_payload(result: SarsaResult, config: SarsaConfig) -> dict[str, Any]:
         "task_kwargs": dict(config.task_kwargs),
         "config": config.to_dict(),
         "state": {
-            "featurizer": result.policy.featurizer.state(),
-            "q_weights": result.policy.q_weights,
+            "featurizer": result.policy.features.state(),
+            "q_weights": result.policy.weights,
         },
         "info": {
             "method": "sarsa",
@@ -352,7 +328,7 @@ def sarsa_payload(result: SarsaResult, config: SarsaConfig) -> dict[str, Any]:
     }
 
 
-def load_sarsa_policy(payload: Mapping[str, Any]) -> SarsaPolicy:
+def load_sarsa_policy(payload: Mapping[str, Any]) -> LinearQPolicy[RBFFeaturizer]:
     """The loader registered for kind ``"sarsa"``."""
     from demokit.training.policy import PolicyError, check_task_sizes
 
@@ -368,7 +344,7 @@ def load_sarsa_policy(payload: Mapping[str, Any]) -> SarsaPolicy:
             f"{featurizer.weights.shape} and Q weights {w.shape}; train the policy again"
         )
     check_task_sizes(KIND, str(payload["task_id"]), dim, w.shape[0])
-    return SarsaPolicy(str(payload["task_id"]), featurizer, w)
+    return LinearQPolicy(str(payload["task_id"]), KIND, featurizer, w)
 
 
 def save_sarsa(path: str | os.PathLike[str], result: SarsaResult, config: SarsaConfig) -> Path:
@@ -390,7 +366,6 @@ __all__ = [
     "KIND",
     "RBFFeaturizer",
     "SarsaConfig",
-    "SarsaPolicy",
     "SarsaResult",
     "load_sarsa_policy",
     "sarsa_payload",

@@ -57,6 +57,7 @@ import numpy as np
 
 from demokit.errors import ConfigError
 from demokit.training.baselines.common import EpisodicResult, discrete_box_task
+from demokit.training.baselines.linear_q import LinearQPolicy
 
 #: The policy kind of tile-coded Q-learning policy files.
 KIND = "tileq"
@@ -180,6 +181,7 @@ class TileCoder:
         x = np.clip((np.asarray(observations, np.float64) - lo) / (hi - lo) * self.tiles, 0, None)
         x = np.minimum(x, float(self.tiles))
         k = np.arange(self.tilings)
+        # Offsets 1, 3, 5, ... tilings-ths of a cell per dimension (asymmetric).
         shifts = (k[:, None] * (2 * np.arange(len(self.low))[None, :] + 1) % self.tilings) / (
             self.tilings
         )
@@ -189,92 +191,17 @@ class TileCoder:
             flat = flat * (self.tiles + 1) + cells[..., d]
         return flat + k[None, :] * self.cells_per_tiling
 
-    def fast_indices(self) -> Callable[[Any], list[int]]:
-        """:meth:`indices` as a closure over precomputed constants (for training loops)."""
-        dims = len(self.low)
-        n = self.tiles + 1
-        lows = self.low
-        scales = tuple(self.tiles / (hi - lo) for lo, hi in zip(self.low, self.high, strict=True))
-        top = float(self.tiles)
-        shifts = [
-            [(k * (2 * d + 1) % self.tilings) / self.tilings for d in range(dims)]
-            for k in range(self.tilings)
-        ]
-        bases = [k * self.cells_per_tiling for k in range(self.tilings)]
-        tiles = self.tiles
-
-        def indices(observation: Any) -> list[int]:
-            x = [
-                min(max((float(v) - lo) * sc, 0.0), top)
-                for v, lo, sc in zip(observation, lows, scales, strict=True)
-            ]
-            out = []
-            for base, shift in zip(bases, shifts, strict=True):
-                flat = 0
-                for xd, sd in zip(x, shift, strict=True):
-                    flat = flat * n + min(int(xd + sd), tiles)
-                out.append(base + flat)
-            return out
-
-        return indices
-
     def indices(self, observation: Any) -> list[int]:
         """The active cell of each tiling, as flat indices into ``size`` weights."""
-        dims = len(self.low)
-        x = [
-            (min(max(float(v), lo), hi) - lo) / (hi - lo) * self.tiles
-            for v, lo, hi in zip(
-                np.asarray(observation, np.float64).reshape(-1), self.low, self.high, strict=True
-            )
-        ]
-        n = self.tiles + 1
-        out = []
-        for k in range(self.tilings):
-            flat = 0
-            for d in range(dims):
-                # Offsets 1, 3, 5, ... tilings-ths of a cell per dimension (asymmetric).
-                shift = (k * (2 * d + 1) % self.tilings) / self.tilings
-                flat = flat * n + min(int(x[d] + shift), self.tiles)
-            out.append(k * self.cells_per_tiling + flat)
-        return out
+        return self.batch_indices(np.asarray(observation, np.float64).reshape(1, -1))[0].tolist()
 
-
-class TileQPolicy:
-    """The greedy policy of tile-coded action values.
-
-    Attributes:
-        task_id: The task's gymnasium id.
-        kind: ``"tileq"``.
-        coder: The tile coder.
-        weights: ``(coder.size, n_actions)`` weights; ``Q(s, a)`` sums the active rows.
-    """
-
-    kind = KIND
-
-    def __init__(self, task_id: str, coder: TileCoder, weights: np.ndarray) -> None:
-        self.task_id = task_id
-        self.coder = coder
-        self.weights = np.asarray(weights, np.float64)
-        if self.weights.ndim != 2 or self.weights.shape[0] != coder.size:
-            raise ConfigError(
-                f"Expected weights of shape ({coder.size}, n_actions), got "
-                f"{self.weights.shape}; write the policy file again"
-            )
-
-    def reset(self) -> None:
-        """The greedy policy keeps no per-episode state."""
-
-    def values(self, observation: Any) -> np.ndarray:
-        """The action values of ``observation``."""
-        return self.weights[self.coder.indices(observation)].sum(axis=0)
-
-    def act(self, observation: Any) -> int:
-        """The greedy action (lowest index on ties)."""
-        return int(np.argmax(self.values(observation)))
+    def values(self, weights: np.ndarray, observation: Any) -> np.ndarray:
+        """Action values under ``(size, n_actions)`` weights: the sum of the active rows."""
+        return weights[self.indices(observation)].sum(axis=0)
 
 
 @dataclass(frozen=True)
-class TileQResult(EpisodicResult[TileQPolicy]):
+class TileQResult(EpisodicResult[LinearQPolicy[TileCoder]]):
     """What training returned: the policy, the training curve and how the policy was kept.
 
     Attributes:
@@ -381,7 +308,7 @@ def merge_transitions(
 def greedy_actions(q: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
     """The greedy action of each row of action values ``q`` (``(n, n_actions)``).
 
-    Ties go to the lowest index without ``rng`` (as :meth:`TileQPolicy.act`), to a
+    Ties go to the lowest index without ``rng`` (as the policy's ``act``), to a
     uniformly random one of the tied actions with it.
     """
     if rng is None:
@@ -418,7 +345,7 @@ def play(
     Every step computes the action values of all running episodes at once,
     then steps each episode's own env. With ``rng`` the play is epsilon-greedy
     with random tie-breaking; without, it is the greedy policy of
-    :class:`TileQPolicy` exactly.
+    :class:`~demokit.training.baselines.linear_q.LinearQPolicy` exactly.
 
     Args:
         envs: At least ``len(seeds)`` envs of the task.
@@ -570,7 +497,7 @@ def train_tileq(
     if not config.select_episodes:
         best_w, best_round = w, rounds
     return TileQResult(
-        TileQPolicy(spec.id, coder, best_w),
+        tile_policy(spec.id, coder, best_w),
         tuple(returns),
         tuple(lengths),
         steps,
@@ -584,7 +511,7 @@ def train_tileq(
 
 def tileq_payload(result: TileQResult, config: TileQConfig) -> dict[str, Any]:
     """The policy-file payload of a trained policy (arrays and JSON values only)."""
-    coder = result.policy.coder
+    coder = result.policy.features
     return {
         "kind": KIND,
         "loader_module": __name__,
@@ -614,14 +541,25 @@ def tileq_payload(result: TileQResult, config: TileQConfig) -> dict[str, Any]:
     }
 
 
-def load_tileq_policy(payload: Mapping[str, Any]) -> TileQPolicy:
+def tile_policy(task_id: str, coder: TileCoder, weights: np.ndarray) -> LinearQPolicy[TileCoder]:
+    """The greedy policy of ``(coder.size, n_actions)`` tile weights (their shape is checked)."""
+    w = np.asarray(weights, np.float64)
+    if w.ndim != 2 or w.shape[0] != coder.size:
+        raise ConfigError(
+            f"Expected weights of shape ({coder.size}, n_actions), got {w.shape}; write the "
+            "policy file again"
+        )
+    return LinearQPolicy(task_id, KIND, coder, w)
+
+
+def load_tileq_policy(payload: Mapping[str, Any]) -> LinearQPolicy[TileCoder]:
     """The loader registered for kind ``"tileq"``."""
     state = payload["state"]
     coder = TileCoder.create(
         state["low"], state["high"], int(state["tilings"]), int(state["tiles"])
     )
     w = state["weights"]
-    policy = TileQPolicy(
+    policy = tile_policy(
         str(payload["task_id"]), coder, np.asarray(w.numpy() if hasattr(w, "numpy") else w)
     )
     from demokit.training.policy import check_task_sizes
@@ -649,7 +587,6 @@ __all__ = [
     "KIND",
     "TileCoder",
     "TileQConfig",
-    "TileQPolicy",
     "TileQResult",
     "greedy_actions",
     "load_tileq_policy",
@@ -658,6 +595,7 @@ __all__ = [
     "replay",
     "save_tileq",
     "selection_seeds",
+    "tile_policy",
     "tileq_payload",
     "train_tileq",
 ]
