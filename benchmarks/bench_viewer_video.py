@@ -31,8 +31,8 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 def main() -> None:
     from demokit.datasets import open_dataset
     from demokit.recorder.record import RecordConfig, record
-    from demokit.viewer.render import EpisodeFrames
-    from demokit.viewer.video import write_video
+    from demokit.views.frames import EpisodeFrames
+    from demokit.views.video import write_video
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=400)

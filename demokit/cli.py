@@ -199,7 +199,7 @@ def convert_cmd(
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
     renderers = None
     if render:
-        from demokit.viewer.topic import TopicRenderers
+        from demokit.views.topic import TopicRenderers
 
         renderers = TopicRenderers
     result = run_with_progress("converting", lambda progress: convert(config, progress, renderers))
@@ -273,7 +273,7 @@ def verify_cmd(
 def _task_keys(task_id: str) -> str:
     """The task's default key map in one line, or a pointer to the recorder."""
     try:
-        from demokit.recorder.keymaps import default_keymap
+        from demokit.views.keymaps import default_keymap
     except ImportError:
         return "see the recorder (demokit record --help)"
     return default_keymap(task_id).describe()
@@ -1181,7 +1181,7 @@ def video_cmd(
 ) -> None:
     """Write one stored episode as a video, headless."""
     from demokit._progress import run_with_progress
-    from demokit.viewer.video import VideoConfig, video
+    from demokit.views.video import VideoConfig, video
 
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,

@@ -37,7 +37,7 @@ def test_a_crafted_evaluation_file_is_one_line(tmp_path: Path, content: bytes) -
 
 @pytest.mark.parametrize("content", BAD[:2], ids=["deep", "not-utf8"])
 def test_a_crafted_keymap_file_is_one_line(tmp_path: Path, content: bytes) -> None:
-    from demokit.recorder.keymaps import load_keymap
+    from demokit.views.keymaps import load_keymap
 
     path = tmp_path / "keys.json"
     path.write_bytes(content)

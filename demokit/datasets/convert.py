@@ -77,7 +77,7 @@ def convert(
             :data:`~demokit.datasets._mcapfile.RenderFactory`, closed at the end when
             it has ``close``), which draws a ``/render`` topic into every episode file;
             ``demokit convert --render`` passes
-            :class:`~demokit.viewer.topic.TopicRenderers`.
+            :class:`~demokit.views.topic.TopicRenderers`.
 
     Raises:
         DatasetError: ``src`` is not a dataset; ``dst`` exists without ``force``, or is not

@@ -25,7 +25,7 @@ from demokit._text import counted
 from demokit.datasets.api import DatasetWriter, EpisodeInfo
 from demokit.datasets.backends import backend_for_new_path, existing_backend
 from demokit.errors import ConfigError
-from demokit.recorder.keymaps import KeyMap, default_keymap, load_keymap
+from demokit.views.keymaps import KeyMap, default_keymap, load_keymap
 
 if TYPE_CHECKING:
     from demokit.recorder.session import HumanSession
@@ -367,7 +367,7 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
 
     options: dict[str, Any] = {}
     if config.render:
-        from demokit.viewer.topic import TopicRenderers
+        from demokit.views.topic import TopicRenderers
 
         options["render"] = TopicRenderers(config.spec.id)
     env = make_task(config.spec.id, **config.resolved_task_kwargs())

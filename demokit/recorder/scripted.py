@@ -43,7 +43,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from demokit.errors import ConfigError
-from demokit.recorder.keymaps import ActionChoice
+from demokit.views.keymaps import ActionChoice
 
 #: The ``keys_held`` channel of steps not played at the keyboard (a keyboard
 #: step stores a bit mask >= 0), so scripted and human episodes of one dataset

@@ -25,7 +25,7 @@ A session moves through these phases (:attr:`HumanSession.phase`):
 - ``"finished"``: every episode asked for is stored; the last card shows
   until a key is pressed or the countdown ends, then the session ends.
 
-Controls (defaults; see :mod:`demokit.recorder.keymaps`):
+Controls (defaults; see :mod:`demokit.views.keymaps`):
 
 - ``p``: pause / resume. While paused nothing is stepped or stored, the
   countdown stops, and the paused time does not count towards the achieved
@@ -54,7 +54,8 @@ from demokit._optional import require_package
 from demokit.datasets.api import EpisodeInfo
 from demokit.errors import ConfigError
 from demokit.recorder.clock import FrameClock
-from demokit.recorder.hud import (
+from demokit.recorder.stream import EpisodeStream
+from demokit.views.hud import (
     PANEL_WIDTH,
     PROXY_PREVIEWS,
     TERMINATED_WORDS,
@@ -63,8 +64,7 @@ from demokit.recorder.hud import (
     HudState,
     make_view,
 )
-from demokit.recorder.keymaps import KeyMap, KeyState
-from demokit.recorder.stream import EpisodeStream
+from demokit.views.keymaps import KeyMap, KeyState
 
 ON_QUIT = ("keep", "discard")
 _ON_QUIT_WORDS = {"keep": "kept as ended_by_operator", "discard": "discarded"}

@@ -18,7 +18,7 @@ import numpy as np
 
 from demokit.datasets.api import DatasetWriter, EpisodeInfo, EpisodeWriter
 from demokit.datasets.schema import EpisodeMetadata
-from demokit.recorder.keymaps import ActionChoice
+from demokit.views.keymaps import ActionChoice
 
 
 class EpisodeStream:

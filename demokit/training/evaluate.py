@@ -441,7 +441,7 @@ class _Film:
 
     def __init__(self, env: Any, task_id: str, folder: Path, stem: str) -> None:
         from demokit.envs import resolve_task
-        from demokit.viewer.render import ViewCanvas
+        from demokit.views.frames import ViewCanvas
 
         self.env = env
         self.folder = Path(folder)
@@ -453,7 +453,7 @@ class _Film:
         self.seed = 0
 
     def begin(self, seed: int, obs: Any) -> None:
-        from demokit.viewer.video import VideoSink
+        from demokit.views.video import VideoSink
 
         self.seed = seed
         self.sink = VideoSink(self.folder / f"{self.stem}-seed{seed}.mp4", self.fps)

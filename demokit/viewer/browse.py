@@ -203,7 +203,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
     from demokit.errors import DatasetError
     from demokit.training.select import quantilize
     from demokit.viewer import _site
-    from demokit.viewer.render import Simulators
+    from demokit.views.frames import Simulators
 
     check_out(config.out)
     config.out.parent.mkdir(parents=True, exist_ok=True)

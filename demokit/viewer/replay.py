@@ -1,7 +1,7 @@
 """``demokit replay``: stored episodes played back in the recorder's window.
 
-The window is the recorder's: the task's view (:mod:`demokit.recorder.hud`,
-drawn by :class:`~demokit.viewer.render.EpisodeFrames` from what the dataset
+The window is the recorder's: the task's view (:mod:`demokit.views.hud`,
+drawn by :class:`~demokit.views.frames.EpisodeFrames` from what the dataset
 stores) and the HUD panel, which shows the episode, the step, the proxy and
 true return so far, the step's proxy, true and implicit reward, and the
 action played.
@@ -239,13 +239,13 @@ class ReplaySession:
     def __init__(
         self, reader: Any, episode_ids: Sequence[str], speed: float = 1.0, paused: bool = False
     ) -> None:
+        from demokit.datasets.episode_ids import check_episode_ids
         from demokit.envs import resolve_task
         from demokit.recorder.clock import FrameClock
-        from demokit.recorder.hud import PANEL_WIDTH, Hud
-        from demokit.recorder.keymaps import default_keymap
         from demokit.recorder.session import check_display
-        from demokit.viewer.episode_ids import check_episode_ids
-        from demokit.viewer.video import played_fps
+        from demokit.views.hud import PANEL_WIDTH, Hud
+        from demokit.views.keymaps import default_keymap
+        from demokit.views.video import played_fps
 
         pg = require_package("pygame", "record")
         self._pg = pg
@@ -276,7 +276,7 @@ class ReplaySession:
         self.draw()
 
     def _load(self, index: int) -> None:
-        from demokit.viewer.render import EpisodeFrames
+        from demokit.views.frames import EpisodeFrames
 
         if index == self._loaded:
             return
@@ -287,7 +287,7 @@ class ReplaySession:
 
     @property
     def frames(self) -> Any:
-        """The :class:`~demokit.viewer.render.EpisodeFrames` of the episode shown."""
+        """The :class:`~demokit.views.frames.EpisodeFrames` of the episode shown."""
         return self._frames
 
     def tick(self, seconds: float | None = None) -> bool:
@@ -319,7 +319,7 @@ class ReplaySession:
 
     def hud_state(self) -> Any:
         """What the panel shows now."""
-        from demokit.recorder.hud import HudState
+        from demokit.views.hud import HudState
 
         st = self.state
         ep = self._frames.episode

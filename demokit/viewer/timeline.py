@@ -49,7 +49,7 @@ def frame_plan(length: int, frames: int) -> list[int]:
 
     The first and the last frame are kept (one frame: the first); ``frames == 0`` keeps none.
     """
-    from demokit.viewer.render import frame_indices
+    from demokit.views.frames import frame_indices
 
     if frames <= 0:
         return []
@@ -222,7 +222,7 @@ def episode_frames(
     Args:
         reader: The dataset.
         episode: The loaded episode when its observations are a vector (drawn with
-            :class:`~demokit.viewer.render.EpisodeFrames`, which rebuilds Hopper's
+            :class:`~demokit.views.frames.EpisodeFrames`, which rebuilds Hopper's
             state), or ``None`` when they are stored frames: then only the kept
             rows are read.
         episode_id: Its id.
@@ -230,7 +230,7 @@ def episode_frames(
         scale: Size factor (1 = the recorder's view).
         simulators: Tasks to borrow.
     """
-    from demokit.viewer.render import EpisodeFrames, ViewCanvas
+    from demokit.views.frames import EpisodeFrames, ViewCanvas
 
     if episode is not None:
         with EpisodeFrames(episode, scale, simulators=simulators) as frames:

@@ -25,8 +25,8 @@ from .conftest import make_episode, stream_episode
 pytest.importorskip("pygame")
 pytest.importorskip("PIL.Image")
 
-from demokit.viewer.render import EpisodeFrames
-from demokit.viewer.topic import TopicRenderers, encode_png
+from demokit.views.frames import EpisodeFrames
+from demokit.views.topic import TopicRenderers, encode_png
 
 #: A steady clock, so a recording made twice stores the same times (and checksums).
 NOW = 1_700_000_000.0

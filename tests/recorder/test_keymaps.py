@@ -12,7 +12,7 @@ import pytest
 from demokit.envs.hopper import HOPPER_ACTIONS
 from demokit.envs.pinball import MINIMAL_ACTION_NAMES, MINIMAL_ACTIONS
 from demokit.errors import ConfigError, TaskError
-from demokit.recorder.keymaps import KeyState, default_keymap, keymap_from_mapping, load_keymap
+from demokit.views.keymaps import KeyState, default_keymap, keymap_from_mapping, load_keymap
 
 MC, HOP, PB = "mountaincar-rr", "hopper-rr", "pinball-rr"
 

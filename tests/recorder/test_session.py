@@ -426,7 +426,7 @@ def test_mountaincar_hud_has_no_proxy_note(tmp_path: Path) -> None:
 
 
 def test_hopper_legend_names_the_segment_colours(tmp_path: Path) -> None:
-    from demokit.recorder.hud import HOPPER_SEGMENTS
+    from demokit.views.hud import HOPPER_SEGMENTS
 
     with session_for("hopper-rr", tmp_path / "hop") as s:
         frames(s, 1)

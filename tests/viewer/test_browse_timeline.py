@@ -160,7 +160,7 @@ def test_pinball_page_shows_stored_frames_and_the_bumper_flag(
 ) -> None:
     from PIL import Image
 
-    from demokit.viewer.render import ViewCanvas
+    from demokit.views.frames import ViewCanvas
 
     out = tmp_path / "site"
     browse(BrowseConfig(pinball_dataset, out, frames=5))

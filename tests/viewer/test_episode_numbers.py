@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from demokit.cli import main
+from demokit.datasets.episode_ids import check_episode_ids
 from demokit.errors import DatasetError
-from demokit.viewer.episode_ids import check_episode_ids
 
 
 class _Reader:

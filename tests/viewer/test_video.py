@@ -12,8 +12,8 @@ import pytest
 from demokit.cli import main
 from demokit.datasets import open_dataset
 from demokit.errors import ConfigError, DatasetError
-from demokit.viewer.render import EpisodeFrames, frame_indices
-from demokit.viewer.video import VideoConfig, VideoSink, video, write_video
+from demokit.views.frames import EpisodeFrames, frame_indices
+from demokit.views.video import VideoConfig, VideoSink, video, write_video
 
 
 def _mp4_frames(path: Path) -> list[np.ndarray]:
@@ -126,7 +126,7 @@ def test_eval_writes_one_video_per_episode(
 
 
 def test_hopper_frames_drawn_with_a_shared_simulator_are_the_same(hopper_dataset: Path) -> None:
-    from demokit.viewer.render import Simulators
+    from demokit.views.frames import Simulators
 
     with open_dataset(hopper_dataset) as ds:
         episodes = [ds.load_episode(e) for e in ds.episode_ids]

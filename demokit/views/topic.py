@@ -2,7 +2,7 @@
 
 ``demokit record --render`` and ``demokit convert --render`` hand
 :class:`TopicRenderers` to the mcap writer: each episode's frames are drawn
-with the task's view (:class:`~demokit.viewer.render.EpisodeFrames`, as
+with the task's view (:class:`~demokit.views.frames.EpisodeFrames`, as
 ``demokit video`` draws them), a batch of steps at a time, encoded as PNG and
 stored as ``foxglove.CompressedImage`` messages beside the steps (see
 :mod:`demokit.datasets._mcapfile`). One frame per observation: the reset
@@ -25,7 +25,7 @@ import numpy as np
 from demokit._optional import require_package
 from demokit.datasets.schema import Episode, EpisodeMetadata
 from demokit.errors import ConfigError
-from demokit.viewer.render import EpisodeFrames, Simulators
+from demokit.views.frames import EpisodeFrames, Simulators
 
 #: The encoding of the rendered frames (``foxglove.CompressedImage.format``).
 IMAGE_FORMAT = "png"
@@ -48,7 +48,7 @@ def check_renderable(task_id: str) -> None:
         ConfigError: On such a task.
         MissingDependencyError: Without pygame or Pillow (``demokit[video]``).
     """
-    from demokit.recorder.keymaps import default_keymap
+    from demokit.views.keymaps import default_keymap
 
     if default_keymap(task_id).scheme == "pinball":
         raise ConfigError(

@@ -6,7 +6,7 @@ Pillow. The file appears complete or not at all: frames go to a temporary
 file in the same folder, which replaces the target only once encoding ended.
 
 :func:`video` is ``demokit video``: one stored episode, drawn with
-:class:`~demokit.viewer.render.EpisodeFrames`, one video frame per kept
+:class:`~demokit.views.frames.EpisodeFrames`, one video frame per kept
 observation (the reset frame and one per step).
 """
 
@@ -268,8 +268,8 @@ def video(config: VideoConfig, progress: Callable[[int, int], None] | None = Non
         ConfigError: On bad settings.
     """
     from demokit.datasets import open_dataset
-    from demokit.viewer.episode_ids import load_named_episode
-    from demokit.viewer.render import EpisodeFrames, frame_indices
+    from demokit.datasets.episode_ids import load_named_episode
+    from demokit.views.frames import EpisodeFrames, frame_indices
 
     with open_dataset(config.dataset) as reader:
         episode = load_named_episode(reader, config.episode)

@@ -174,8 +174,8 @@ class ViewCanvas:
         scale: float = 1.0,
         caption: bool = False,
     ) -> None:
-        from demokit.recorder.hud import make_view
-        from demokit.recorder.keymaps import default_keymap
+        from demokit.views.hud import make_view
+        from demokit.views.keymaps import default_keymap
 
         if not scale > 0:
             raise DatasetError(f"Expected a frame scale > 0, got {scale}")

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
-from demokit.recorder.keymaps import KeyMap
+from demokit.views.keymaps import KeyMap
 
 BACKGROUND = (24, 26, 32)
 PANEL = (36, 39, 48)
