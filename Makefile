@@ -32,6 +32,7 @@ lint: setup
 	$(BIN)/ruff check demokit tests benchmarks
 	$(BIN)/ruff format --check demokit tests benchmarks
 	$(BIN)/mypy demokit
+	$(BIN)/lint-imports --no-cache
 
 # The command line on the lowest versions pyproject.toml allows of typer, click and rich.
 lowest: setup
