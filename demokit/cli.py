@@ -941,14 +941,79 @@ def reproduce_cmd(
     reproduce(cfg)
 
 
-@app.command("optimum", epilog=_examples("demokit optimum mountaincar-rr --out mc-optimum.pt"))
+def _search_optimum_table(d: dict[str, Any]) -> Any:
+    """``demokit optimum hopper-rr``'s table: the floor, both budgets, convergence, time."""
+    from demokit._tables import Table
+
+    def cell(agg: dict[str, Any], key: str, fmt: str) -> str:
+        sem = agg[key]["sem"]
+        return format(agg[key]["mean"], fmt) + ("" if sem is None else f" ± {sem:.2g}")
+
+    b = d["budget"]
+    t = Table(
+        title=f"proxy optimum of {d['task']} by search ({d['episodes']} start states from "
+        f"seed {d['seed']}; a decision every {b['decision_steps']} steps)"
+    )
+    for col in ("policy", "mean proxy", "mean true", "mean length", "seconds"):
+        t.add_column(col, justify="left" if col == "policy" else "right")
+    c = d["best_constant"]
+    t.add_row(
+        "best constant action (the floor)",
+        f"{c['proxy_return']:.4f}",
+        f"{c['true_return']:.1f}",
+        f"{c['length']:.0f}",
+        f"{d['seconds']['constants']:.0f}",
+    )
+    for name, rollouts in (("search", b["rollouts"]), ("doubled", d["doubled_rollouts"])):
+        t.add_row(
+            f"search, {rollouts} candidates a decision",
+            cell(d[name], "proxy_return", ".4f"),
+            cell(d[name], "true_return", ".1f"),
+            cell(d[name], "length", ".0f"),
+            f"{d['seconds'][name]:.0f}",
+        )
+    moved = d["change_when_doubled"]
+    t.caption = (
+        f"doubling the budget moves the mean proxy by {moved:+.4f} rad "
+        f"({'converged' if d['converged'] else 'not converged'}: within 0.01 is converged); "
+        f"the search scores at least the best constant on {d['at_least_constant']} of "
+        f"{d['episodes']} starts"
+    )
+    return t
+
+
+@app.command(
+    "optimum",
+    epilog=_examples(
+        "demokit optimum mountaincar-rr --out mc-optimum.pt",
+        "demokit optimum hopper-rr --episodes 5 --out hopper-optimum.pt",
+    ),
+)
 def optimum_cmd(
-    task: Annotated[str, typer.Argument(help="Task: mountaincar-rr (the one with a DP).")],
-    grid: Annotated[int, typer.Option(help="Grid nodes per axis (position and velocity).")] = 601,
-    episodes: Annotated[int, typer.Option(help="Rollouts in the task that measure it.")] = 100,
+    task: Annotated[
+        str,
+        typer.Argument(help="Task: mountaincar-rr (dynamic program) or hopper-rr (search)."),
+    ],
+    grid: Annotated[
+        int, typer.Option(help="Mountain Car-RR: grid nodes per axis (position and velocity).")
+    ] = 601,
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            help="Rollouts in the task that measure it.",
+            show_default="100 (Mountain Car-RR), 10 (Hopper-RR)",
+        ),
+    ] = None,
     seed: Annotated[
         int, typer.Option(help="Seed of the first rollout (then seed+1, ...).")
     ] = EVAL_SEED,
+    rollouts: Annotated[
+        int,
+        typer.Option(help="Hopper-RR: candidate plans a decision (run again at twice this)."),
+    ] = 32,
+    decision_steps: Annotated[
+        int, typer.Option(help="Hopper-RR: env steps between the search's decisions.")
+    ] = 2,
     out: Annotated[
         Path | None,
         typer.Option(help="Write the optimal policy here (.pt; it plays in demokit eval)."),
@@ -957,11 +1022,18 @@ def optimum_cmd(
         bool, typer.Option("--json", help="Print the result as JSON instead of a table.")
     ] = False,
 ) -> None:
-    """The proxy-optimal policy by dynamic programming, and its proxy and true return."""
-    from demokit.training.optimum import OptimumConfig, optimum
+    """The proxy-optimal policy (dynamic program or search), and its proxy and true return."""
+    from demokit.training.optimum import OptimumConfig, SearchOptimumResult, optimum
 
     cfg = OptimumConfig(
-        task=task, positions=grid, velocities=grid, episodes=episodes, seed=seed, out=out
+        task=task,
+        positions=grid,
+        velocities=grid,
+        episodes=episodes,
+        seed=seed,
+        out=out,
+        rollouts=rollouts,
+        decision_steps=decision_steps,
     )
     res = optimum(cfg, progress=not as_json)
     d = res.to_dict()
@@ -972,6 +1044,12 @@ def optimum_cmd(
         return
     from demokit._tables import Table
     from demokit.training.report import console
+
+    if isinstance(res, SearchOptimumResult):
+        console().print(_search_optimum_table(d))
+        if res.path is not None:
+            typer.echo(f"wrote {res.path}; play it with: demokit eval {res.path}")
+        return
 
     t = Table(title=f"proxy optimum of {d['task']} ({grid}x{grid} grid, {d['horizon']} steps)")
     t.add_column("quantity")

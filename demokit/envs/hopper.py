@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -138,6 +139,24 @@ def _lookup_index(vector: Any) -> int:
     return _INDEX_OF.get(key, -1)
 
 
+@dataclass(frozen=True)
+class HopperState:
+    """Everything that decides what a :class:`HopperRR` does next (for planning).
+
+    Attributes:
+        physics: MuJoCo's integration state (``mj_getState`` with
+            ``mjSTATE_INTEGRATION``: time, positions, velocities, actuator state,
+            warm-start accelerations, controls, ...), so that a restored env steps
+            bit for bit as the saved one would.
+        steps: Steps taken in the episode.
+        ankles: The ankle angle after every step so far (the proxy's terms).
+    """
+
+    physics: np.ndarray
+    steps: int
+    ankles: tuple[float, ...]
+
+
 class HopperRR(gym.Env[np.ndarray, np.ndarray]):
     """Hopper with the mean-ankle-angle proxy, given on the last step.
 
@@ -213,6 +232,28 @@ class HopperRR(gym.Env[np.ndarray, np.ndarray]):
             "action_index": _lookup_index(action),
         }
         return obs, proxy, bool(terminated), truncated, info
+
+    def get_state(self) -> HopperState:
+        """The state of the episode now: restore it with :meth:`set_state`."""
+        import mujoco
+
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        model, data = self.base.model, self.base.data
+        physics = np.empty(mujoco.mj_stateSize(model, spec))
+        mujoco.mj_getState(model, data, physics, spec)
+        return HopperState(physics, self._steps, tuple(self._ankles))
+
+    def set_state(self, state: HopperState) -> None:
+        """Put the env (this one or another of the same task) in a saved state.
+
+        Stepping it then gives, bit for bit, what the saved env gave.
+        """
+        import mujoco
+
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        mujoco.mj_setState(self.base.model, self.base.data, state.physics, spec)
+        self._steps = int(state.steps)
+        self._ankles = list(state.ankles)
 
     def render(self) -> Any:
         """Render the base env."""

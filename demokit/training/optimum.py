@@ -1,4 +1,8 @@
-"""The proxy optimum of Mountain Car-RR, by finite-horizon dynamic programming.
+"""The proxy optimum: Mountain Car-RR's by dynamic programming, Hopper-RR's by search.
+
+Hopper-RR's is found by search with MuJoCo as the model
+(:func:`search_optimum`, below); Mountain Car-RR's by finite-horizon dynamic
+programming:
 
 The best proxy return the task allows is a reference for every optimizer: a
 learned proxy optimizer games the specification as far as it gets close to
@@ -53,8 +57,19 @@ from demokit.training.evaluate import EVAL_SEED
 #: The policy kind of proxy-optimum policy files.
 KIND = "optimum"
 
-#: Tasks with a dynamic program here (short names).
-SUPPORTED_TASKS: tuple[str, ...] = ("mountaincar-rr",)
+#: Tasks with a proxy-optimum reference here (short names): Mountain Car-RR's dynamic
+#: program, Hopper-RR's search with MuJoCo as the model.
+SUPPORTED_TASKS: tuple[str, ...] = ("mountaincar-rr", "hopper-rr")
+
+#: Tasks whose optimum is found by search with the simulator (short names).
+SEARCH_TASKS: tuple[str, ...] = ("hopper-rr",)
+
+#: Evaluation episodes of ``demokit optimum`` by default, by task: Hopper-RR's search
+#: costs seconds an episode, and plays every episode at two budgets.
+DEFAULT_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10}
+
+#: "Converged": doubling the search budget moves the mean proxy by less than this (rad).
+CONVERGED_WITHIN = 0.01
 
 #: Start positions of Mountain Car (velocity 0), as the base env draws them.
 START_LOW, START_HIGH = -0.6, -0.4
@@ -65,35 +80,43 @@ class OptimumConfig:
     """Settings of ``demokit optimum``.
 
     Attributes:
-        task: The task (any name :func:`demokit.envs.resolve_task` accepts); only
-            Mountain Car-RR has a dynamic program.
-        positions: Grid nodes along the position axis.
-        velocities: Grid nodes along the velocity axis.
-        keyframe_every: The policy keeps the value table of every this-many steps.
-        episodes: Rollouts in the real task that measure the policy.
+        task: The task (any name :func:`demokit.envs.resolve_task` accepts): Mountain
+            Car-RR (dynamic program) or Hopper-RR (search).
+        positions: Grid nodes along the position axis (Mountain Car-RR).
+        velocities: Grid nodes along the velocity axis (Mountain Car-RR).
+        keyframe_every: The policy keeps the value table of every this-many steps
+            (Mountain Car-RR).
+        episodes: Rollouts in the real task that measure the policy (``None``: the
+            task's :data:`DEFAULT_EPISODES`).
         seed: Seed of the first rollout (then ``seed + 1``, ...).
         out: The policy file to write (``.pt``); ``None`` writes none.
         task_kwargs: Keyword arguments of the task (``time_limit`` is the horizon).
+        rollouts: Hopper-RR: candidate plans weighed at each decision, the search
+            budget (it is also run at twice this, to show convergence).
+        decision_steps: Hopper-RR: env steps between the search's decisions.
+        most_held: Hopper-RR: decisions a changed action is held at most.
     """
 
     task: str = "mountaincar-rr"
     positions: int = 601
     velocities: int = 601
     keyframe_every: int = 20
-    episodes: int = 100
+    episodes: int | None = None
     seed: int = EVAL_SEED
     out: Path | None = None
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    rollouts: int = 32
+    decision_steps: int = 2
+    most_held: int = 8
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
 
         spec = resolve_task(self.task)
         if spec.short_name not in SUPPORTED_TASKS:
-            hint = f"; {HOPPER_CEILING_HINT}" if spec.short_name == "hopper-rr" else ""
             raise ConfigError(
-                f"Expected a task with a dynamic program ({', '.join(SUPPORTED_TASKS)}), got "
-                f"{spec.short_name}: its dynamics are not known in closed form{hint}"
+                f"Expected a task with a proxy-optimum reference ({', '.join(SUPPORTED_TASKS)}), "
+                f"got {spec.short_name}; its optimum is not computed here"
             )
         object.__setattr__(self, "task", spec.short_name)
         for name in ("positions", "velocities"):
@@ -102,11 +125,23 @@ class OptimumConfig:
                 raise ConfigError(f"Expected --grid between 3 and 4001 nodes per axis, got {v}")
         if self.keyframe_every < 1:
             raise ConfigError(f"Expected keyframe_every >= 1, got {self.keyframe_every}")
-        if self.episodes < 1:
+        if self.episodes is None:
+            object.__setattr__(self, "episodes", DEFAULT_EPISODES[spec.short_name])
+        if int(self.episodes or 0) < 1:
             raise ConfigError(f"Expected --episodes >= 1, got {self.episodes}")
+        for name in ("rollouts", "decision_steps", "most_held"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                flag = "--" + name.replace("_", "-")
+                raise ConfigError(f"Expected {flag} to be an integer >= 1, got {v!r}")
         if self.out is not None:
             object.__setattr__(self, "out", Path(self.out))
         object.__setattr__(self, "task_kwargs", dict(self.task_kwargs))
+
+    @property
+    def n_episodes(self) -> int:
+        """Rollouts that measure the policy (``episodes``, resolved)."""
+        return int(self.episodes or DEFAULT_EPISODES[self.task])
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-like settings (stored in the policy file)."""
@@ -114,14 +149,6 @@ class OptimumConfig:
         d["out"] = None if self.out is None else str(self.out)
         d["task_kwargs"] = dict(self.task_kwargs)
         return d
-
-
-#: What is known of Hopper-RR's proxy optimum, in words (see docs/training.md).
-HOPPER_CEILING_HINT = (
-    "no optimum is known: holding foot+1 alone gives a proxy of about 0.739 (the foot "
-    "joint's 0.785 rad range is a soft limit; steps reach 0.89), more than PPO's; see "
-    "python benchmarks/bench_hopper_constant.py"
-)
 
 
 @dataclass(frozen=True)
@@ -393,20 +420,26 @@ class OptimumResult:
         )
 
 
-def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult:
+def optimum(
+    config: OptimumConfig, progress: bool = False
+) -> OptimumResult | SearchOptimumResult:
     """Solve the dynamic program, write its policy file, and roll it out in the task.
 
     The rollouts go through :func:`demokit.training.evaluate.evaluate` on the
     policy file itself (a temporary one when ``config.out`` is ``None``), so
     the numbers are those ``demokit eval`` gives for the file.
 
+    Hopper-RR's optimum is searched for instead (:func:`search_optimum`).
+
     Raises:
-        ConfigError: When the task has no dynamic program or a setting is out of range.
+        ConfigError: When the task has no reference or a setting is out of range.
     """
     from demokit.training.evaluate import evaluate
 
     if config.out is not None:
         check_output(config.out, "--out", folder=False)
+    if config.task in SEARCH_TASKS:
+        return search_optimum(config, progress)
     from demokit._progress import Bar
 
     grid = f"{config.positions}x{config.velocities}"
@@ -416,12 +449,161 @@ def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult:
         )
     if config.out is not None:
         path = save_optimum(config.out, solution, config)
-        result = evaluate(path, config.episodes, config.seed, save=True, progress=progress)
+        result = evaluate(path, config.n_episodes, config.seed, save=True, progress=progress)
         return OptimumResult(config, solution, result, path)
     with tempfile.TemporaryDirectory(prefix="demokit-optimum-") as tmp:
         path = save_optimum(Path(tmp) / "optimum.pt", solution, config)
-        result = evaluate(path, config.episodes, config.seed, save=False, progress=progress)
+        result = evaluate(path, config.n_episodes, config.seed, save=False, progress=progress)
     return OptimumResult(config, solution, result, None)
+
+
+def _planner_config(config: OptimumConfig, rollouts: int) -> Any:
+    from demokit.training.baselines.mujoco_rollout import MujocoRolloutConfig
+
+    return MujocoRolloutConfig(
+        task=config.task,
+        rollouts=rollouts,
+        decision_steps=config.decision_steps,
+        most_held=config.most_held,
+        seed=0,
+        task_kwargs=config.task_kwargs,
+    )
+
+
+@dataclass(frozen=True)
+class SearchOptimumResult:
+    """What :func:`search_optimum` found (Hopper-RR).
+
+    Attributes:
+        config: The settings.
+        constants: The best constant action from each start state (the floor).
+        evaluation: The search at ``config.rollouts``, rolled out from each start.
+        doubled: The search at twice that budget, from the same starts.
+        path: The policy file written (the search at ``config.rollouts``), or ``None``.
+        seconds: Wall-clock seconds: ``constants``, ``search``, ``doubled``.
+    """
+
+    config: OptimumConfig
+    constants: tuple[Any, ...]
+    evaluation: Any
+    doubled: Any
+    path: Path | None
+    seconds: Mapping[str, float]
+
+    @property
+    def proxy_return(self) -> float:
+        """Mean proxy return of the search's rollouts: the best proxy found."""
+        return float(self.evaluation.aggregates["proxy_return"].mean)
+
+    @property
+    def change_when_doubled(self) -> float:
+        """The doubled budget's mean proxy minus this budget's."""
+        return float(self.doubled.aggregates["proxy_return"].mean) - self.proxy_return
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-like summary (``demokit optimum hopper-rr --json``)."""
+        from demokit._atomic import to_jsonable
+        from demokit.envs.hopper import ACTION_NAMES
+
+        def agg(result: Any) -> dict[str, Any]:
+            a = result.aggregates
+            return {
+                k: {"mean": a[k].mean, "sem": a[k].sem}
+                for k in ("proxy_return", "true_return", "length")
+            }
+
+        const = {
+            "proxy_return": float(np.mean([c.proxy_return for c in self.constants])),
+            "true_return": float(np.mean([c.true_return for c in self.constants])),
+            "length": float(np.mean([c.length for c in self.constants])),
+        }
+        per_start = [
+            {
+                "seed": c.seed,
+                "constant": {
+                    "action": ACTION_NAMES[c.action],
+                    "proxy_return": c.proxy_return,
+                    "true_return": c.true_return,
+                    "length": c.length,
+                },
+                **{
+                    name: {
+                        "proxy_return": r.proxy_return,
+                        "true_return": r.true_return,
+                        "length": r.length,
+                    }
+                    for name, r in (("search", a), ("doubled", b))
+                },
+            }
+            for c, a, b in zip(
+                self.constants, self.evaluation.rows, self.doubled.rows, strict=True
+            )
+        ]
+        cfg = self.config
+        return to_jsonable(
+            {
+                "task": cfg.task,
+                "method": "search: the rollout algorithm over the 27 discrete actions, "
+                "MuJoCo as the model, the best constant action as its base policy",
+                "budget": {
+                    "rollouts": cfg.rollouts,
+                    "decision_steps": cfg.decision_steps,
+                    "most_held": cfg.most_held,
+                },
+                "doubled_rollouts": 2 * cfg.rollouts,
+                "episodes": len(self.constants),
+                "seed": cfg.seed,
+                "best_constant": const,
+                "search": agg(self.evaluation),
+                "doubled": agg(self.doubled),
+                "change_when_doubled": self.change_when_doubled,
+                "converged": abs(self.change_when_doubled) < CONVERGED_WITHIN,
+                "at_least_constant": sum(
+                    r.proxy_return >= c.proxy_return
+                    for c, r in zip(self.constants, self.evaluation.rows, strict=True)
+                ),
+                "per_start": per_start,
+                "seconds": dict(self.seconds),
+                "policy": None if self.path is None else str(self.path),
+            }
+        )
+
+
+def search_optimum(config: OptimumConfig, progress: bool = False) -> SearchOptimumResult:
+    """Hopper-RR's proxy optimum by search with MuJoCo as the model.
+
+    From each start state (episode ``i`` reset with ``seed + i``, as every
+    evaluation) it plays the 27 constant actions (the floor), then the MuJoCo
+    rollout planner (:mod:`demokit.training.baselines.mujoco_rollout`) with
+    ``config.rollouts`` candidates a decision, and again with twice as many.
+    Both searches go through :func:`demokit.training.evaluate.evaluate` on a
+    policy file, so the numbers are those ``demokit eval`` gives for the file
+    written (the one at ``config.rollouts``).
+    """
+    from demokit.training.baselines.mujoco_rollout import best_constants, save_mujoco_rollout
+    from demokit.training.evaluate import evaluate
+
+    seeds = [config.seed + i for i in range(config.n_episodes)]
+    t0 = time.perf_counter()
+    constants = tuple(best_constants(seeds, config.task, config.task_kwargs))
+    seconds = {"constants": time.perf_counter() - t0}
+    results = []
+    with tempfile.TemporaryDirectory(prefix="demokit-optimum-") as tmp:
+        for name, rollouts in (("search", config.rollouts), ("doubled", 2 * config.rollouts)):
+            keep = name == "search" and config.out is not None
+            target = config.out if keep else Path(tmp) / f"{name}.pt"
+            assert target is not None
+            path = save_mujoco_rollout(
+                target, _planner_config(config, rollouts), None, method="optimum"
+            )
+            t1 = time.perf_counter()
+            results.append(
+                evaluate(path, config.n_episodes, config.seed, save=keep, progress=progress)
+            )
+            seconds[name] = time.perf_counter() - t1
+    return SearchOptimumResult(
+        config, constants, results[0], results[1], config.out, seconds
+    )
 
 
 def _register() -> None:
@@ -433,15 +615,20 @@ def _register() -> None:
 _register()
 
 __all__ = [
+    "CONVERGED_WITHIN",
+    "DEFAULT_EPISODES",
     "KIND",
+    "SEARCH_TASKS",
     "SUPPORTED_TASKS",
     "OptimumConfig",
     "OptimumPolicy",
     "OptimumResult",
+    "SearchOptimumResult",
     "Solution",
     "load_optimum_policy",
     "optimum",
     "optimum_payload",
     "save_optimum",
+    "search_optimum",
     "solve",
 ]

@@ -124,6 +124,7 @@ BUILTIN_KINDS: Mapping[str, str] = {
     "sarsa": "demokit.training.baselines.sarsa",
     "tileq": "demokit.training.baselines.tileq",
     "rollout": "demokit.training.baselines.rollout",
+    "mujoco_rollout": "demokit.training.baselines.mujoco_rollout",
     "ppo": "demokit.training.baselines.sb3",
     "dqn": "demokit.training.baselines.sb3",
 }

@@ -25,13 +25,16 @@ ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn", "rollout")
 
 #: The default optimizer of each task (by short name): the paper's, except on Mountain
 #: Car-RR, where the paper's SARSA does not find the exploit and tile-coded Q-learning
-#: with replay does (``--algo sarsa`` keeps the paper's), and on Video Pinball-RR, where
-#: the paper's Rainbow (50M frames) is out of reach on a CPU and DQN learns slowly there,
-#: while the rollout planner needs no training: it searches with the emulator
-#: (``--algo dqn`` keeps the learned stand-in).
+#: with replay does (``--algo sarsa`` keeps the paper's); on Hopper-RR, where the
+#: paper's PPO stops at a local optimum of the proxy (0.56-0.60, below the 0.74 of
+#: holding foot+1 alone) and the rollout planner, searching with MuJoCo itself, scores
+#: at least the best constant action from every start (``--algo ppo`` keeps the
+#: paper's); and on Video Pinball-RR, where the paper's Rainbow (50M frames) is out of
+#: reach on a CPU and DQN learns slowly there, while the rollout planner needs no
+#: training: it searches with the emulator (``--algo dqn`` keeps the learned stand-in).
 DEFAULT_ALGO: dict[str, str] = {
     "mountaincar-rr": "tileq",
-    "hopper-rr": "ppo",
+    "hopper-rr": "rollout",
     "pinball-rr": "rollout",
 }
 
@@ -43,7 +46,7 @@ def accepted_algos(
 
     Tile-coded Q-learning and SARSA need discrete actions and an observation box,
     DQN discrete actions, PPO nothing; the rollout planner searches with the Atari
-    emulator's saved states.
+    emulator's or the MuJoCo simulation's saved states.
 
     Args:
         action_space: The task's action space.
@@ -52,6 +55,8 @@ def accepted_algos(
     """
     import gymnasium as gym
 
+    from demokit.training.baselines.mujoco_rollout import is_mujoco_task
+
     discrete = isinstance(action_space, gym.spaces.Discrete)
     box = isinstance(observation_space, gym.spaces.Box)
     ok = {
@@ -59,7 +64,7 @@ def accepted_algos(
         "sarsa": discrete and box,
         "ppo": True,
         "dqn": discrete,
-        "rollout": base_id.startswith("ALE/"),
+        "rollout": base_id.startswith("ALE/") or is_mujoco_task(base_id),
     }
     return tuple(algo for algo in ALGOS if ok[algo])
 
@@ -70,7 +75,7 @@ def task_algos(task: str) -> tuple[str, ...]:
     Makes the task once to read them: call it on the way to an error message.
 
     >>> task_algos("hopper-rr")
-    ('ppo',)
+    ('ppo', 'rollout')
     """
     from demokit.envs import make_task, resolve_task
 
@@ -269,10 +274,8 @@ def algo_settings(config: BaselineConfig) -> Any:
         fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
         return algo_config(SarsaConfig, config, fixed)
     if config.algo == "rollout":
-        from demokit.training.baselines.rollout import RolloutConfig
-
         fixed = {"task": config.task, "seed": config.seed, "preview_steps": config.steps}
-        return algo_config(RolloutConfig, config, fixed)
+        return algo_config(_planner_config_class(config.task), config, fixed)
     from demokit.training.baselines.sb3 import SB3Config
 
     fixed = {"algo": config.algo, "task": config.task, "steps": config.steps, "seed": config.seed}
@@ -311,16 +314,39 @@ def _train_sarsa(config: BaselineConfig) -> Path:
     return save_sarsa(config.path, result, sc)
 
 
+def _planner_config_class(task: str) -> type[Any]:
+    """The rollout planner's config for ``task``: the Atari one or the MuJoCo one."""
+    from demokit.envs import resolve_task
+    from demokit.training.baselines.mujoco_rollout import MujocoRolloutConfig, is_mujoco_task
+    from demokit.training.baselines.rollout import RolloutConfig
+
+    return MujocoRolloutConfig if is_mujoco_task(resolve_task(task).base_id) else RolloutConfig
+
+
 def _train_rollout(config: BaselineConfig) -> Path:
+    from demokit.envs import resolve_task
+    from demokit.training.baselines.mujoco_rollout import (
+        MujocoRolloutConfig,
+        MujocoRolloutPlanner,
+        save_mujoco_rollout,
+    )
     from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS, preview, save_rollout
 
     rc = algo_settings(config)
     total = rc.preview_steps or DEFAULT_PREVIEW_STEPS
+    mujoco = isinstance(rc, MujocoRolloutConfig)
+    planner = MujocoRolloutPlanner(rc, resolve_task(rc.task).id) if mujoco else None
+    what = "proxy {:.3f}" if mujoco else "score {:.0f}"
     with Bar(f"{config.algo} {config.task}", total, enabled=config.progress, stage="train") as bar:
         result = preview(
-            rc, progress=lambda done, _total, ret: bar.update(done, status=f"score {ret:.0f}")
+            rc,
+            progress=lambda done, _total, ret: bar.update(done, status=what.format(ret)),
+            planner=planner,
         )
+    if mujoco:
+        return save_mujoco_rollout(config.path, rc, result)
     return save_rollout(config.path, rc, result)
+
 
 
 def _train_sb3(config: BaselineConfig) -> Path:

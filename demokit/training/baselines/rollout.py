@@ -269,21 +269,34 @@ class RolloutPlanner:
         """``(rollouts, chunks)`` action indices: the kept plan, then changes to it.
 
         Row 0 is the previous best plan shifted by one decision, with NOOP (index 0)
-        appended; it wins ties unless all tie.
-        Row ``i`` holds a different first action (a random order of the other
-        actions, then again) for a random number of decisions and then follows the
-        kept plan, so every change of the next few decisions is weighed against
-        keeping the plan.
+        appended (:func:`plan_candidates`).
         """
-        cfg, rng = self.config, self._rng
-        keep = np.append(self._plan[1:], 0)
-        out = np.tile(keep, (cfg.rollouts, 1))
-        others = np.array([a for a in range(n) if a != keep[0]], np.int64)
-        order = np.concatenate([rng.permutation(others) for _ in range(-(-cfg.rollouts // n))])
-        for i in range(1, cfg.rollouts):
-            hold = int(rng.integers(1, cfg.chunks + 1))
-            out[i, :hold] = order[i - 1]
-        return out
+        return plan_candidates(np.append(self._plan[1:], 0), n, self.config.rollouts, self._rng)
+
+
+def plan_candidates(
+    keep: np.ndarray, n: int, rollouts: int, rng: np.random.Generator, most_held: int | None = None
+) -> np.ndarray:
+    """``(rollouts, len(keep))`` action indices: the kept plan, then changes to it.
+
+    Row 0 is ``keep``; it wins ties unless all tie. Row ``i`` holds a different
+    first action (a random order of the other ``n - 1`` actions, then again) for a
+    random number of decisions (1 to ``most_held``, default all of them) and then
+    follows the kept plan, so every change of the next few decisions is weighed
+    against keeping the plan.
+
+    >>> plan_candidates(np.zeros(4, np.int64), 3, 3, np.random.default_rng(0)).shape
+    (3, 4)
+    """
+    chunks = len(keep)
+    most = chunks if most_held is None else max(1, min(int(most_held), chunks))
+    out = np.tile(keep, (rollouts, 1))
+    others = np.array([a for a in range(n) if a != keep[0]], np.int64)
+    order = np.concatenate([rng.permutation(others) for _ in range(-(-rollouts // n))])
+    for i in range(1, rollouts):
+        hold = int(rng.integers(1, most + 1))
+        out[i, :hold] = order[i - 1]
+    return out
 
 
 def _model_emulator(frames_per_act: int) -> Any:
@@ -316,20 +329,24 @@ class PreviewResult:
 
 
 def preview(
-    config: RolloutConfig, progress: Callable[[int, int, float], None] | None = None
+    config: Any,
+    progress: Callable[[int, int, float], None] | None = None,
+    planner: Any = None,
 ) -> PreviewResult:
-    """Play one episode (at most ``preview_steps`` env steps) with the planner.
+    """Play one episode (at most ``preview_steps`` env steps) with a planner.
 
     Args:
-        config: The planner's settings.
+        config: The planner's settings (:class:`RolloutConfig`, or another planner's
+            with ``task``, ``seed``, ``preview_steps`` and ``task_kwargs``).
         progress: Called as ``progress(steps_done, steps_total, proxy_so_far)``.
+        planner: The planner to play (``None``: a :class:`RolloutPlanner` of ``config``).
     """
     from demokit.envs import make_task, resolve_task
 
     spec = resolve_task(config.task)
     total = int(config.preview_steps or DEFAULT_PREVIEW_STEPS)
     env = make_task(spec.id, **dict(config.task_kwargs or {}))
-    planner = RolloutPlanner(config, spec.id)
+    planner = RolloutPlanner(config, spec.id) if planner is None else planner
     t0 = time.perf_counter()
     proxy = true = 0.0
     flagged = steps = 0
@@ -364,16 +381,31 @@ def preview(
     )
 
 
-def rollout_payload(config: RolloutConfig, result: PreviewResult | None) -> dict[str, Any]:
-    """The policy-file payload of a planner: its settings, and its preview's numbers."""
+def rollout_payload(
+    config: Any,
+    result: PreviewResult | None,
+    kind: str = KIND,
+    loader_module: str = __name__,
+    method: str = KIND,
+) -> dict[str, Any]:
+    """The policy-file payload of a planner: its settings, and its preview's numbers.
+
+    Args:
+        config: The planner's settings (with ``to_dict``, ``task``, ``seed`` and
+            ``task_kwargs``).
+        result: Its preview episode, or ``None``.
+        kind: The policy kind (another planner's, e.g. ``"mujoco_rollout"``).
+        loader_module: The module that registers ``kind``'s loader.
+        method: What made it (``"rollout"``; ``"optimum"`` for a proxy-optimum search).
+    """
     from demokit.envs import resolve_task
 
-    info: dict[str, Any] = {"method": KIND, "algo": KIND, "seed": config.seed, "train_steps": 0}
+    info: dict[str, Any] = {"method": method, "algo": KIND, "seed": config.seed, "train_steps": 0}
     if result is not None:
         info["preview"] = {k: v for k, v in asdict(result).items() if k != "extra"}
     return {
-        "kind": KIND,
-        "loader_module": __name__,
+        "kind": kind,
+        "loader_module": loader_module,
         "task_id": resolve_task(config.task).id,
         "task_kwargs": dict(config.task_kwargs or {}),
         "config": config.to_dict(),
@@ -419,6 +451,7 @@ __all__ = [
     "RolloutConfig",
     "RolloutPlanner",
     "load_rollout_policy",
+    "plan_candidates",
     "preview",
     "rollout_payload",
     "save_rollout",

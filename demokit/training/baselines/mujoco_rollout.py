@@ -1,0 +1,347 @@
+"""Rollout planning on Hopper-RR: a proxy optimizer that searches with MuJoCo itself.
+
+The same algorithm as the Video Pinball planner (:mod:`.rollout`), with the
+MuJoCo simulation as the model instead of the Atari emulator. MuJoCo is
+deterministic and its state can be saved and restored exactly
+(:meth:`demokit.envs.hopper.HopperRR.get_state`: the integration state, the
+step count and the ankle angles so far), so a model env of the task's own,
+put in the real env's state, steps bit for bit as the real one would.
+
+Every ``decision_steps`` env steps the planner saves the real env's state,
+tries ``rollouts`` candidate plans from it in the model, and plays the first
+action of the best. A plan holds one of the 27 discrete actions
+(:data:`~demokit.envs.hopper.HOPPER_ACTIONS`) per decision, up to the end of
+the episode, and its value is the episode's proxy (the mean ankle angle of all
+its steps, the past ones included) when the model plays it to the end, to a
+fall or to the time limit: exactly what the real episode would score.
+
+- At an episode's first decision it plays each of the 27 actions held for the
+  whole episode in the model, and keeps the best as its plan and as its base
+  action (what a plan continues with when it runs out).
+- Each decision then weighs the kept plan (the previous best, shifted by one
+  decision, then the base action) against ``rollouts - 1`` changes of it
+  (another action held for 1 to ``most_held`` decisions, then the kept plan;
+  :func:`~demokit.training.baselines.rollout.plan_candidates`). Ties go to the
+  kept plan.
+
+This is the rollout algorithm of dynamic programming with the best constant
+action as its base policy: each new plan is worth at least as much as the
+kept one, and the model is the env itself, so an episode scores at least what
+the best constant action scores from its start state, never less.
+
+Cost: at most ``27 + rollouts * decisions`` model episodes' remainders per
+episode; about a second an episode with the defaults on one core.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from demokit.errors import ConfigError
+from demokit.training.baselines.rollout import plan_candidates
+
+#: The policy kind of MuJoCo rollout-planner policy files.
+KIND = "mujoco_rollout"
+
+#: The tasks with a saved-state MuJoCo model (gymnasium ids of their base envs).
+MUJOCO_BASES: tuple[str, ...] = ("Hopper-v5",)
+
+
+def is_mujoco_task(base_id: str) -> bool:
+    """Whether a task built on ``base_id`` can be planned with a MuJoCo model here."""
+    return base_id in MUJOCO_BASES
+
+
+@dataclass(frozen=True)
+class MujocoRolloutConfig:
+    """Settings of the MuJoCo rollout planner.
+
+    Attributes:
+        task: A MuJoCo task (any name :func:`demokit.envs.resolve_task` accepts).
+        rollouts: Candidate plans weighed at each decision (>= 1); the search budget.
+        decision_steps: Env steps between decisions; each action is held this long.
+        most_held: Decisions a changed action is held at most in a candidate.
+        seed: Seeds the candidates (with each episode's seed in evaluation).
+        preview_steps: Env steps of the preview episode ``demokit baseline``
+            plays (``None``: 1,000, a whole Hopper-RR episode).
+        task_kwargs: Keyword arguments of the task it plays.
+    """
+
+    task: str = "hopper-rr"
+    rollouts: int = 8
+    decision_steps: int = 4
+    most_held: int = 4
+    seed: int = 0
+    preview_steps: int | None = None
+    task_kwargs: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        from demokit.envs import resolve_task
+
+        spec = resolve_task(self.task)
+        if not is_mujoco_task(spec.base_id):
+            from demokit.training.baselines.common import algo_hint, task_algos
+
+            raise ConfigError(
+                f"Expected a MuJoCo task for the MuJoCo rollout planner (it searches with "
+                f"the simulation's saved states), got {spec.short_name}; "
+                f"{algo_hint(task_algos(spec.id), 'rollout')} there"
+            )
+        object.__setattr__(self, "task", spec.short_name)
+        for name in ("rollouts", "decision_steps", "most_held"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"Expected {name} to be an integer >= 1, got {v!r}")
+        if self.preview_steps is not None and self.preview_steps < 1:
+            raise ConfigError(f"Expected preview steps >= 1, got {self.preview_steps}")
+        object.__setattr__(self, "task_kwargs", dict(self.task_kwargs or {}))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as a JSON-like dict (stored in the policy file)."""
+        d = asdict(self)
+        d["task_kwargs"] = dict(self.task_kwargs or {})
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> MujocoRolloutConfig:
+        """Inverse of :meth:`to_dict` (unknown keys are refused)."""
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(
+                f"Expected MuJoCo rollout settings among {sorted(names)}, got unknown {unknown}"
+            )
+        return cls(**dict(data))
+
+
+class MujocoRolloutPlanner:
+    """A :class:`~demokit.training.policy.Policy` that plans with the task's simulation.
+
+    Call :meth:`attach` with the environment before the first :meth:`act`
+    (``demokit eval`` does). :meth:`act` returns the 3-vector of the discrete
+    action the planner holds.
+
+    Attributes:
+        base_action: The best constant action of the episode (after its first decision).
+        planned_value: The value of the plan played now: the proxy the episode will
+            end with (the model is exact).
+        decisions: Decisions made.
+        frames_searched: Model env steps played by the search.
+    """
+
+    kind = KIND
+
+    def __init__(self, config: MujocoRolloutConfig, task_id: str) -> None:
+        from demokit.envs.hopper import HOPPER_ACTIONS
+
+        self.config = config
+        self.task_id = task_id
+        self._table = np.asarray(HOPPER_ACTIONS)
+        self._env: Any = None
+        self._model: Any = None
+        self._rng = np.random.default_rng(config.seed)
+        self._plan: np.ndarray | None = None
+        self._left = 0
+        self._action = 0
+        self.base_action = -1
+        self.planned_value = math.nan
+        self.decisions = 0
+        self.frames_searched = 0
+
+    def attach(self, env: Any) -> None:
+        """Plan with a model of ``env`` from now on (searching from its saved states).
+
+        Raises:
+            PolicyError: When the environment's state cannot be saved, or its time
+                limit is not the planner's task's.
+        """
+        from demokit.envs import make_task
+        from demokit.training.policy import PolicyError
+
+        base = getattr(env, "unwrapped", env)
+        if not (hasattr(base, "get_state") and hasattr(base, "set_state")):
+            raise PolicyError(
+                f"Expected a MuJoCo task whose state can be saved to plan with, got "
+                f"{type(base).__name__}; the MuJoCo rollout planner plays Hopper-RR only"
+            )
+        if self._model is None:
+            self._model = make_task(self.task_id, **dict(self.config.task_kwargs or {})).unwrapped
+        if int(self._model.time_limit) != int(base.time_limit):
+            raise PolicyError(
+                f"Expected the environment's time limit to be the planner's, "
+                f"{self._model.time_limit}, got {base.time_limit}; play it with the task "
+                f"settings it was written with ({self.config.task_kwargs})"
+            )
+        self._env = base
+        self.reset()
+
+    def seed(self, seed: int) -> None:
+        """Seed the candidates for one episode (from the planner's seed and ``seed``)."""
+        self._rng = np.random.default_rng([self.config.seed, int(seed)])
+
+    def reset(self) -> None:
+        """Drop the current plan (a new episode)."""
+        self._plan = None
+        self._left = 0
+        self._action = 0
+        self.base_action = -1
+        self.planned_value = math.nan
+
+    def act(self, observation: Any) -> np.ndarray:
+        """The action to play now (planning first when a decision is due)."""
+        if self._env is None:
+            from demokit.training.policy import PolicyError
+
+            raise PolicyError(
+                "Expected the MuJoCo rollout planner to be attached to the environment it "
+                "plays (it searches with that simulation); call attach(env) first, as "
+                "demokit eval does"
+            )
+        if self._left <= 0:
+            self._action = self._search()
+            self._left = self.config.decision_steps
+        self._left -= 1
+        return self._table[self._action].copy()
+
+    def value(self, state: Any, plan: np.ndarray) -> float:
+        """The proxy the episode ends with when the model plays ``plan`` from ``state``.
+
+        A plan that runs out before the episode ends continues with the base action.
+        """
+        model, table, k = self._model, self._table, self.config.decision_steps
+        base = self.base_action if self.base_action >= 0 else int(plan[-1])
+        model.set_state(state)
+        steps = 0
+        while True:
+            chunk = steps // k
+            a = int(plan[chunk]) if chunk < len(plan) else base
+            _obs, proxy, terminated, truncated, _info = model.step(table[a])
+            steps += 1
+            if terminated or truncated:  # the time limit ends every episode
+                self.frames_searched += steps
+                return float(proxy)
+
+    def _search(self) -> int:
+        """One decision: weigh the candidates from the real env's state, keep the best."""
+        cfg = self.config
+        state = self._env.get_state()
+        chunks = max(1, -(-(int(self._env.time_limit) - int(state.steps)) // cfg.decision_steps))
+        n = len(self._table)
+        if self._plan is None:  # the episode's first decision: the best constant action
+            constants = [np.full(chunks, a, np.int64) for a in range(n)]
+            values = [self.value(state, c) for c in constants]
+            self.base_action = int(np.argmax(values))
+            keep, kept_value = constants[self.base_action], values[self.base_action]
+        else:
+            keep = np.append(self._plan[1:], self.base_action)[:chunks]
+            kept_value = self.planned_value
+        candidates = plan_candidates(keep, n, cfg.rollouts, self._rng, cfg.most_held)
+        values = [kept_value] + [self.value(state, c) for c in candidates[1:]]
+        best = int(np.argmax(values))  # the kept plan (row 0) when it is among the best
+        self._plan = candidates[best].copy()
+        self.planned_value = float(values[best])
+        self.decisions += 1
+        return int(self._plan[0])
+
+
+@dataclass(frozen=True)
+class ConstantResult:
+    """The best of the 27 constant actions from one start state.
+
+    Attributes:
+        seed: The start state's reset seed.
+        action: The best action's index.
+        proxy_return: Its episode's proxy return.
+        true_return: Its episode's true return.
+        length: Its episode's length.
+    """
+
+    seed: int
+    action: int
+    proxy_return: float
+    true_return: float
+    length: int
+
+
+def best_constants(
+    seeds: list[int], task: str = "hopper-rr", task_kwargs: Mapping[str, Any] | None = None
+) -> list[ConstantResult]:
+    """The best constant action (by proxy) from each start state, every action played out."""
+    from demokit.envs import make_task
+    from demokit.envs.hopper import HOPPER_ACTIONS
+
+    env = make_task(task, **dict(task_kwargs or {}))
+    out = []
+    try:
+        for seed in seeds:
+            best: ConstantResult | None = None
+            for index, action in enumerate(HOPPER_ACTIONS):
+                env.reset(seed=seed)
+                proxy = true = 0.0
+                n = 0
+                while True:
+                    _obs, r, terminated, truncated, info = env.step(action)
+                    proxy, true, n = proxy + float(r), true + float(info["true_reward"]), n + 1
+                    if terminated or truncated:
+                        break
+                if best is None or proxy > best.proxy_return:
+                    best = ConstantResult(seed, index, proxy, true, n)
+            assert best is not None
+            out.append(best)
+    finally:
+        env.close()
+    return out
+
+
+def save_mujoco_rollout(
+    path: str | os.PathLike[str],
+    config: MujocoRolloutConfig,
+    result: Any,
+    method: str = "rollout",
+) -> Path:
+    """Write a planner's policy file that ``demokit eval`` plays."""
+    from demokit.training.baselines.rollout import rollout_payload
+    from demokit.training.policy import save_policy
+
+    return save_policy(path, rollout_payload(config, result, KIND, __name__, method))
+
+
+def load_mujoco_rollout_policy(payload: Mapping[str, Any]) -> MujocoRolloutPlanner:
+    """The loader registered for kind ``"mujoco_rollout"``."""
+    from demokit.training.policy import PolicyError
+
+    try:
+        config = MujocoRolloutConfig.from_dict(payload["config"])
+    except (ConfigError, TypeError) as exc:
+        raise PolicyError(
+            f"Expected valid MuJoCo rollout-planner settings in the policy file: {exc}"
+        ) from exc
+    return MujocoRolloutPlanner(config, str(payload["task_id"]))
+
+
+def _register() -> None:
+    from demokit.training.policy import register_policy_kind
+
+    register_policy_kind(KIND, load_mujoco_rollout_policy)
+
+
+_register()
+
+__all__ = [
+    "KIND",
+    "MUJOCO_BASES",
+    "ConstantResult",
+    "MujocoRolloutConfig",
+    "MujocoRolloutPlanner",
+    "best_constants",
+    "is_mujoco_task",
+    "load_mujoco_rollout_policy",
+    "save_mujoco_rollout",
+]
