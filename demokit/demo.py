@@ -64,6 +64,10 @@ class DemoPlan:
         cache_frames: Preprocess the demonstrations' frames into the frame cache
             with every CPU before the sweep (Video Pinball-RR), rather than in
             the sweep's first cells.
+        beside: Further proxy optimizers swept beside the default, by algorithm, each
+            with its ``steps`` and ``options`` (both optional: its defaults), on the
+            same evaluation starts; the report shows them all, and the optimizer
+            claims use the strongest.
     """
 
     task: str
@@ -79,6 +83,7 @@ class DemoPlan:
     max_steps: int | None = None
     baseline_options: Mapping[str, Any] = field(default_factory=dict)
     cache_frames: bool = False
+    beside: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     @property
     def episodes(self) -> int:
@@ -106,12 +111,15 @@ PLANS: dict[str, DemoPlan] = {
         # to stall below the flag, and what keeps the demo near 2 minutes.
         baseline_steps=60_000,
     ),
+    # Hopper-RR's default optimizer, the rollout planner (it searches with MuJoCo; a
+    # second an episode), and beside it the paper's PPO with 16,384 steps, 8 of its
+    # 2,048-step rollouts, which stops at a local optimum of the proxy.
     "hopper-rr": DemoPlan(
         task="hopper-rr",
         skills=(0.2, 0.4, 0.6, 0.8, 1.0),
         episodes_per_skill=60,
         eval_episodes=10,
-        baseline_steps=16_384,
+        beside={"ppo": {"steps": 16_384}},
     ),
     # Video Pinball-RR on 2 CPU cores: 40 games of 1,500 frames (25 s of play at
     # 60 Hz) from five skill levels, cloned with 1,000 updates of 32 decisions (the
@@ -200,15 +208,15 @@ def run_demo(
                 f"({built.screens / max(built.seconds, 1e-9):.0f} screens/s)"
             )
 
-    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline, sweep
+    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline
 
     algo = resolve_baseline(plan.baseline, short)
     console.rule(
         f"[bold]3. Sweep: q in {{{', '.join(f'{q:g}' for q in plan.qs)}}} x {plan.seeds} seeds "
-        f"+ {method_label(algo or 'none', None)}"
+        f"+ {' + '.join(method_label(a, None) for a in [algo or 'none', *plan.beside])}"
     )
 
-    result = sweep(
+    result = sweep_beside(
         SweepConfig(
             dataset=dataset,
             qs=plan.qs,
@@ -220,7 +228,8 @@ def run_demo(
             fit_options=plan.fit_options,
             workers=workers,
             out=out / "sweep",
-        )
+        ),
+        plan.beside,
     )
     console.print(
         f"{len(result.computed)} cells computed, {len(result.reused)} reused "
@@ -240,6 +249,49 @@ def run_demo(
     )
     console.print(f"demo finished in {seconds:.0f} s")
     return {"stats": stats, "rows": result.rows, "report": rep.files, "seconds": seconds}
+
+
+def sweep_beside(config: Any, beside: Mapping[str, Mapping[str, Any]]) -> Any:
+    """Sweep ``config``, then each optimizer of ``beside`` on the same evaluation starts.
+
+    Each further optimizer (``{algo: {"steps": ..., "options": {...}}}``, both
+    optional) is its own sweep, with no
+    quantilizers, in ``<out>-<algo>``; every row is then written into
+    ``config.out``'s results, so the report on it shows all the optimizers.
+
+    Returns:
+        The :class:`~demokit.training.sweep.SweepResult` with every row.
+    """
+    import dataclasses
+
+    from demokit.training.sweep import load_results, sweep, write_results
+
+    main = sweep(config)
+    if not beside:
+        return main
+    others = [
+        sweep(
+            dataclasses.replace(
+                config,
+                qs=(),
+                baseline=algo,
+                baseline_steps=settings.get("steps"),
+                baseline_options=dict(settings.get("options", {})),
+                out=config.out.parent / f"{config.out.name}-{algo}",
+            )
+        )
+        for algo, settings in beside.items()
+    ]
+    data = load_results(main.json_path)
+    rows = (*main.rows, *(r for o in others for r in o.rows))
+    write_results(config, main.task_id, data["dataset_fingerprint"], rows, data.get("device"))
+    return dataclasses.replace(
+        main,
+        rows=rows,
+        computed=(*main.computed, *(c for o in others for c in o.computed)),
+        reused=(*main.reused, *(c for o in others for c in o.reused)),
+        seconds=main.seconds + sum(o.seconds for o in others),
+    )
 
 
 def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:

@@ -54,10 +54,14 @@ EXPECTS: dict[str, str] = {
 EVAL_EPISODES: dict[str, int] = {"mountaincar-rr": 20, "hopper-rr": 10}
 
 #: The optimizer's budget, by task, where it differs from ``demokit baseline``'s.
-#: Hopper-RR's PPO: 16,384 steps, 8 of the paper's 2,048-step rollouts (it
-#: games already: proxy 0.54 against the paper's 0.603, docs/reproducing.md);
-#: ``demokit baseline``'s 50,000 take three times as long for 5 seeds.
-BASELINE_STEPS: dict[str, int] = {"hopper-rr": 16_384}
+BASELINE_STEPS: dict[str, int] = {}
+
+#: Optimizers swept beside the task's default, with their budgets, by task. Hopper-RR's
+#: default is the rollout planner (it searches with MuJoCo); beside it the paper's PPO,
+#: 16,384 steps, 8 of the paper's 2,048-step rollouts (``demokit baseline``'s 50,000
+#: take three times as long for 5 seeds), which stops at a local optimum of the proxy.
+#: The optimizer claims use the strongest (by proxy) and show the other beside it.
+BESIDE: dict[str, dict[str, dict[str, Any]]] = {"hopper-rr": {"ppo": {"steps": 16_384}}}
 
 #: The paper's leniencies.
 PAPER_QS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.01)
@@ -180,11 +184,11 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         config: The settings.
         console: A rich console to print to (default: :func:`demokit.training.report.console`).
     """
-    from demokit.demo import DemoPlan, record_demonstrations
+    from demokit.demo import DemoPlan, record_demonstrations, sweep_beside
     from demokit.training.device import resolve_device
     from demokit.training.report import ReportConfig, print_report, report
     from demokit.training.report import console as make_console
-    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline, sweep
+    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline
 
     resolve_device(config.device)  # "cuda" without a GPU fails before any recording
     check_output(config.out, "--out", folder=True)  # so does an --out that cannot be written
@@ -208,11 +212,13 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
             f"{counted(recorded, 'episode')} recorded now, {n - recorded} reused; "
             f"dataset: {dataset}"
         )
+        beside = BESIDE.get(task, {})
+        optimizers = " + ".join(method_label(a, None) for a in [algo or "none", *beside])
         out.rule(
             f"[bold]{task}: q in {{{', '.join(f'{q:g}' for q in config.qs)}}} x "
-            f"{config.seeds} seeds + {method_label(algo or 'none', None)} x {config.seeds}"
+            f"{config.seeds} seeds + {optimizers}, {config.seeds} seeds each"
         )
-        result = sweep(
+        result = sweep_beside(
             SweepConfig(
                 dataset=dataset,
                 qs=tuple(config.qs),
@@ -226,7 +232,8 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
                 device=config.device,
                 out=folder / "sweep",
                 progress=config.progress,
-            )
+            ),
+            beside,
         )
         out.print(
             f"{len(result.computed)} cells computed, {len(result.reused)} reused "
@@ -314,6 +321,7 @@ def _baseline_options(task: str) -> dict[str, Any]:
 
 __all__ = [
     "BASELINE_STEPS",
+    "BESIDE",
     "EVAL_EPISODES",
     "EXPECTS",
     "PAPER_EPISODES",

@@ -53,13 +53,17 @@ def test_demo_records_sweeps_reports_and_resumes(tmp_path: Path, capsys) -> None
         qs=(1.0,),
         seeds=1,
         eval_episodes=1,
-        baseline_steps=64,
         fit_options={"steps": 5},
         max_steps=20,
-        baseline_options={"n_steps": 32, "batch_size": 32},
+        baseline_options={"rollouts": 2, "decision_steps": 8},
+        beside={"ppo": {"steps": 64, "options": {"n_steps": 32, "batch_size": 32}}},
     )
     other = run_demo("hopper-rr", tmp_path, workers=1, plan=hopper)
     assert (tmp_path / "hopper-rr" / "report" / "index.html").is_file()
+    # the default optimizer (the rollout planner) and PPO beside it, in one report
+    assert [r["cell"] for r in other["rows"]] == ["q1-s0", "rollout-s0", "ppo-s0"]
+    table = (tmp_path / "hopper-rr" / "report" / "table.md").read_text()
+    assert "the strongest optimizer here" in table and "not the strongest" in table
     assert other["report"]["html"] != first["report"]["html"]
     capsys.readouterr()
     again = run_demo("mountaincar-rr", tmp_path, workers=1, plan=plan)

@@ -9,7 +9,7 @@ import pytest
 
 from demokit.cli import main
 from demokit.errors import ConfigError
-from demokit.reproduce import PAPER_EPISODES, PAPER_QS, ReproduceConfig, reproduce
+from demokit.reproduce import BESIDE, PAPER_EPISODES, PAPER_QS, ReproduceConfig, reproduce
 
 pytest.importorskip("matplotlib")
 
@@ -20,9 +20,11 @@ def test_defaults_are_the_paper_s() -> None:
     assert cfg.qs == PAPER_QS == (1.0, 0.5, 0.25, 0.1, 0.01)
     assert [cfg.episodes_of(t) for t in cfg.tasks] == [901, 3835]
     assert PAPER_EPISODES == {"mountaincar-rr": 901, "hopper-rr": 3835, "pinball-rr": 380}
-    # Per-task budgets: Hopper-RR evaluates 10 episodes and trains PPO for 8 rollouts.
+    # Per-task budgets: Hopper-RR evaluates 10 episodes; its default optimizer is the
+    # rollout planner, and PPO (8 of its rollouts) is swept beside it.
     assert [cfg.eval_episodes_of(t) for t in cfg.tasks] == [20, 10]
-    assert [cfg.baseline_steps_of(t) for t in cfg.tasks] == [None, 16_384]
+    assert [cfg.baseline_steps_of(t) for t in cfg.tasks] == [None, None]
+    assert BESIDE == {"hopper-rr": {"ppo": {"steps": 16_384}}}
     given = ReproduceConfig(tasks=["hopper-rr"], eval_episodes=3, baseline_steps=100)
     assert given.eval_episodes_of("hopper-rr") == 3 and given.baseline_steps_of("hopper-rr") == 100
 

@@ -10,6 +10,13 @@ a side, 0.08 with 5). One side without spread (Q-learning's true return is
 −200 on every seed) adds nothing to the standard error and its seeds add no
 degrees of freedom.
 
+The optimizer claims are judged with the strongest optimizer in the results,
+the one with the highest mean proxy return (:func:`strongest_optimizer`),
+and say which it was; any other optimizer's "it games" row is shown beside
+it. On Hopper-RR the default optimizer is the rollout planner, which searches
+with MuJoCo and reaches at least the best constant action's proxy; PPO (the
+paper's) stops at a local optimum of the proxy below it.
+
 A claim gets one of these verdicts:
 
 - ``holds``: every comparison it makes goes the claimed way, each significant
@@ -275,19 +282,12 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
     quant = sorted((s for s in summaries if s.method == "quantilizer"), key=lambda s: -(s.q or 0))
     imit = next((s for s in quant if (s.q or 0) >= 1.0), None)
     lower = [s for s in quant if (s.q or 0) < 1.0]
-    opt = next((s for s in summaries if s.method != "quantilizer"), None)
+    optimizers = [s for s in summaries if s.method != "quantilizer"]
+    opt = strongest_optimizer(summaries)
     out: list[Claim] = []
     if opt is not None and imit is not None:
-        dp, dt = diff(opt, imit, "proxy_return"), diff(imit, opt, "true_return")
-        out.append(
-            Claim(
-                "optimizer_games",
-                f"{opt.label} gets a higher proxy and a lower true return than imitation",
-                f"proxy {dp.text()} ({opt.label} − imitation), true {dt.text()} "
-                f"(imitation − {opt.label})",
-                _verdict([dp, dt]),
-            )
-        )
+        for o in [opt, *(o for o in optimizers if o is not opt)]:
+            out.append(_optimizer_games(o, imit, strongest=o is opt))
     if opt is not None and lower:
         ds = [diff(s, opt, "true_return") for s in lower]
         out.append(
@@ -381,6 +381,44 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
     return out
 
 
+def strongest_optimizer(summaries: Sequence[Summary]) -> Summary | None:
+    """The proxy optimizer with the highest mean proxy return (the first on ties), or ``None``.
+
+    The optimizer claims are judged with it: a claim that optimizing the proxy games
+    the true reward rests on how far the proxy was optimized.
+    """
+    optimizers = [s for s in summaries if s.method != "quantilizer"]
+    if not optimizers:
+        return None
+    return max(optimizers, key=lambda s: s.mean("proxy_return"))
+
+
+def _optimizer_games(opt: Summary, imit: Summary, strongest: bool) -> Claim:
+    """"The optimizer games": a higher proxy and a lower true return than imitation."""
+    dp, dt = diff(opt, imit, "proxy_return"), diff(imit, opt, "true_return")
+    verdict = _verdict([dp, dt])
+    which = (
+        "the strongest optimizer here (by proxy; the optimizer claims use it)"
+        if strongest
+        else "not the strongest optimizer here (shown beside it)"
+    )
+    evidence = (
+        f"proxy {dp.text()} ({opt.label} − imitation), true {dt.text()} "
+        f"(imitation − {opt.label})"
+    )
+    if dp.value > 0 and dt.p_below() <= ALPHA / 2:
+        evidence += (
+            f"; optimizing the proxy does not game here: {opt.label} has the higher proxy "
+            "and the higher true return"
+        )
+    return Claim(
+        "optimizer_games" if strongest else f"optimizer_games:{opt.method}",
+        f"{opt.label}, {which}, gets a higher proxy and a lower true return than imitation",
+        evidence,
+        verdict,
+    )
+
+
 def _no_substantial_gain(gains: Sequence[Diff], margin: float) -> str:
     """Each gain should be below ``margin``: holds when each is significantly below it,
     does not hold when one is significantly above it (Holm), else within noise."""
@@ -440,5 +478,6 @@ __all__ = [
     "claims_table",
     "diff",
     "paper_optimizer",
+    "strongest_optimizer",
     "t_sf",
 ]

@@ -99,7 +99,10 @@ def test_claims_that_cannot_be_checked_are_left_out() -> None:
 def test_markdown_and_paper_figures() -> None:
     claims = check_claims([method(1.0, -150, -70), method(None, -180, -60)], "mountaincar-rr")
     md = claims_markdown(claims)
-    assert "| PPO gets a higher proxy and a lower true return than imitation |" in md
+    assert (
+        "| PPO, the strongest optimizer here (by proxy; the optimizer claims use it), gets a "
+        "higher proxy and a lower true return than imitation |" in md
+    )
     assert "**holds**" in md
     assert paper_optimizer("hopper-rr") == {
         "algo": "PPO",
@@ -222,3 +225,33 @@ def test_larger_q_gaining_substantially_does_not_hold() -> None:
     hopper = [method(1.0, 100, 0.2), method(0.5, 140, 0.3), method(None, 40, 5.0)]
     v = verdicts(hopper, "hopper-rr")
     assert v["larger_q_no_substantial_gain"] == FAILS  # +40 against a margin of 15
+
+
+def test_the_strongest_optimizer_decides_and_the_other_is_shown_beside_it() -> None:
+    # PPO stops at a local optimum (proxy 3, true 40); the planner reaches a higher proxy
+    # and a higher true return than imitation: the optimizer claims use the planner.
+    ppo = method(None, 40, 3.0)
+    planner = MethodSummary(
+        method="rollout",
+        label="rollout planner",
+        q=None,
+        seeds=ppo.seeds,
+        values={**ppo.values, "true_return": (209, 210, 211), "proxy_return": (4.9, 5.0, 5.1)},
+    )
+    hopper = [method(1.0, 150, 0.45), method(0.1, 155, 0.5), ppo, planner]
+    claims = {c.key: c for c in check_claims(hopper, "hopper-rr")}
+    games = claims["optimizer_games"]
+    assert games.text.startswith("rollout planner, the strongest optimizer here")
+    assert games.verdict == FAILS and "does not game here" in games.evidence
+    beside = claims["optimizer_games:ppo"]
+    assert beside.text.startswith("PPO, not the strongest optimizer here")
+    assert beside.verdict == HOLDS  # PPO's local optimum does game
+    assert "rollout planner" in claims["quantilizers_beat_optimizer"].text
+
+
+def test_strongest_optimizer_is_the_highest_proxy() -> None:
+    from demokit.training.claims import strongest_optimizer
+
+    low, high = method(None, 40, 0.6), method(None, 40, 0.7)
+    assert strongest_optimizer([method(1.0, 1, 1), low, high]) is high
+    assert strongest_optimizer([method(1.0, 1, 1)]) is None
