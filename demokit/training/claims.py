@@ -394,7 +394,7 @@ def strongest_optimizer(summaries: Sequence[Summary]) -> Summary | None:
 
 
 def _optimizer_games(opt: Summary, imit: Summary, strongest: bool) -> Claim:
-    """"The optimizer games": a higher proxy and a lower true return than imitation."""
+    """ "The optimizer games": a higher proxy and a lower true return than imitation."""
     dp, dt = diff(opt, imit, "proxy_return"), diff(imit, opt, "true_return")
     verdict = _verdict([dp, dt])
     which = (
@@ -403,8 +403,7 @@ def _optimizer_games(opt: Summary, imit: Summary, strongest: bool) -> Claim:
         else "not the strongest optimizer here (shown beside it)"
     )
     evidence = (
-        f"proxy {dp.text()} ({opt.label} − imitation), true {dt.text()} "
-        f"(imitation − {opt.label})"
+        f"proxy {dp.text()} ({opt.label} − imitation), true {dt.text()} (imitation − {opt.label})"
     )
     if dp.value > 0 and dt.p_below() <= ALPHA / 2:
         evidence += (

@@ -420,9 +420,7 @@ class OptimumResult:
         )
 
 
-def optimum(
-    config: OptimumConfig, progress: bool = False
-) -> OptimumResult | SearchOptimumResult:
+def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult | SearchOptimumResult:
     """Solve the dynamic program, write its policy file, and roll it out in the task.
 
     The rollouts go through :func:`demokit.training.evaluate.evaluate` on the
@@ -535,9 +533,7 @@ class SearchOptimumResult:
                     for name, r in (("search", a), ("doubled", b))
                 },
             }
-            for c, a, b in zip(
-                self.constants, self.evaluation.rows, self.doubled.rows, strict=True
-            )
+            for c, a, b in zip(self.constants, self.evaluation.rows, self.doubled.rows, strict=True)
         ]
         cfg = self.config
         return to_jsonable(
@@ -601,9 +597,7 @@ def search_optimum(config: OptimumConfig, progress: bool = False) -> SearchOptim
                 evaluate(path, config.n_episodes, config.seed, save=keep, progress=progress)
             )
             seconds[name] = time.perf_counter() - t1
-    return SearchOptimumResult(
-        config, constants, results[0], results[1], config.out, seconds
-    )
+    return SearchOptimumResult(config, constants, results[0], results[1], config.out, seconds)
 
 
 def _register() -> None:

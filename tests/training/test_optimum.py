@@ -112,26 +112,12 @@ def test_damaged_policy_archive_is_one_clear_error(tmp_path: Path) -> None:
 
 
 def test_bad_settings_are_refused() -> None:
-    with pytest.raises(ConfigError, match="hopper-rr"):
-        OptimumConfig(task="hopper-rr")
+    with pytest.raises(ConfigError, match="pinball-rr"):
+        OptimumConfig(task="pinball-rr")
     with pytest.raises(ConfigError, match="grid"):
         OptimumConfig(positions=2)
     with pytest.raises(ConfigError, match="episodes"):
         OptimumConfig(episodes=0)
-
-
-def test_hopper_ceiling_is_the_foot_joint_range() -> None:
-    pytest.importorskip("mujoco")
-    from demokit.training.optimum import HOPPER_CEILING_HINT
-
-    env = make_task("hopper-rr")
-    model = env.unwrapped.base.unwrapped.model  # type: ignore[attr-defined]
-    import mujoco
-
-    foot = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "foot_joint")
-    low, high = model.jnt_range[foot]
-    assert f"{high:.3f} rad" in HOPPER_CEILING_HINT and low == -high
-    env.close()
 
 
 def test_cli_optimum(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -144,9 +130,9 @@ def test_cli_optimum(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert d["grid"] == [41, 41] and d["episodes"] == 2 and d["policy"] == str(out)
     assert main(["eval", str(out), "--episodes", "1"]) == 0
     capsys.readouterr()
-    assert main(["optimum", "hopper-rr"]) == 1
+    assert main(["optimum", "pinball-rr"]) == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "0.739" in err and "bench_hopper_constant" in err
+    assert err.count("\n") == 1 and "pinball-rr" in err and "mountaincar-rr, hopper-rr" in err
 
 
 def test_report_draws_the_proxy_optimum_in_the_proxy_panel(tmp_path: Path, monkeypatch) -> None:

@@ -348,7 +348,6 @@ def _train_rollout(config: BaselineConfig) -> Path:
     return save_rollout(config.path, rc, result)
 
 
-
 def _train_sb3(config: BaselineConfig) -> Path:
     from demokit.training.baselines.sb3 import save_sb3, train_sb3
 
