@@ -903,7 +903,7 @@ def reproduce_cmd(
         int | None,
         typer.Option(
             help="The optimizer's training budget.",
-            show_default="the optimizer's; Hopper-RR: 16384",
+            show_default="the optimizer's",
         ),
     ] = None,
     workers: Annotated[

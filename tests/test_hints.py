@@ -24,7 +24,7 @@ def test_baseline_suggests_only_what_hopper_accepts(
     pytest.importorskip("mujoco")
     pytest.importorskip("stable_baselines3")
     err = _error(capsys, "baseline", "hopper-rr", "--algo", algo, "--out", str(tmp_path / "p.pt"))
-    assert err.endswith("use --algo ppo")
+    assert err.endswith("use --algo ppo or rollout")
 
 
 def test_rollout_on_mountaincar_suggests_its_algorithms(
@@ -40,7 +40,7 @@ def test_accepted_algos_follow_the_spaces() -> None:
     from demokit.training.baselines.common import accepted_algos
 
     box = gym.spaces.Box(-1, 1, (3,))
-    assert accepted_algos(box, box, "Hopper-v5") == ("ppo",)
+    assert accepted_algos(box, box, "Hopper-v5") == ("ppo", "rollout")  # MuJoCo's saved states
     assert accepted_algos(gym.spaces.Discrete(3), box, "MountainCar-v0") == (
         "tileq",
         "sarsa",

@@ -35,7 +35,7 @@ def test_paper_settings_are_the_defaults() -> None:
     )
     assert [default_algo(t) for t in ("mountaincar-rr", "hopper-rr", "pinball-rr")] == [
         "tileq",
-        "ppo",
+        "rollout",
         "rollout",
     ]
 
@@ -101,7 +101,8 @@ def test_ppo_tiny_budget_plays_hopper(tmp_path) -> None:
     from demokit.training.evaluate import evaluate
 
     path = tmp_path / "ppo.pt"  # through the CLI, with its progress bar
-    assert main(["baseline", "hopper-rr", "--steps", "128", "--out", str(path)]) == 0
+    args = ["baseline", "hopper-rr", "--algo", "ppo", "--steps", "128", "--out", str(path)]
+    assert main(args) == 0
     policy = load_policy(path)
     assert policy.kind == "ppo"
     obs = np.zeros(11)
