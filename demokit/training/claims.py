@@ -55,8 +55,8 @@ The claims (section 3 of the paper, figure 3):
 6. on Mountain Car-RR and Video Pinball-RR, the quantilizers do slightly
    worse than imitation on true return.
 
-"Quantilization performed best in Hopper-RR" compares tasks: see
-:func:`check_across_tasks`.
+"Quantilization performed best in Hopper-RR" compares tasks, whose returns
+have no common scale; it is not checked here (each report holds one task).
 """
 
 from __future__ import annotations
