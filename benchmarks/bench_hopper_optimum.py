@@ -10,6 +10,8 @@ Measured in one run, from the same start states (``--episodes`` seeds from
   training seeds, each evaluated on the same starts: its mean proxy against the
   best constant's, and the CPU seconds a seed took (writing the file and
   evaluating it);
+- with ``--box``, the same search over the torque box ``[-1, 1]^3`` instead of
+  the 27 discrete actions, reported separately;
 - with ``--ppo-seeds N``, the paper's PPO (``--algo ppo``, ``--ppo-steps``) the
   same way.
 
@@ -68,6 +70,7 @@ def main() -> None:
     ap.add_argument("--rollouts", type=int, default=32, help="the search's budget")
     ap.add_argument("--ppo-seeds", type=int, default=0, help="seeds of the paper's PPO")
     ap.add_argument("--ppo-steps", type=int, default=50_000)
+    ap.add_argument("--box", action="store_true", help="also search the torque box")
     args = ap.parse_args()
     load = os.getloadavg()
     t0 = time.perf_counter()
@@ -76,6 +79,16 @@ def main() -> None:
     floor_proxy = float(np.mean([c.proxy_return for c in floor]))
     opt = optimum(OptimumConfig(task="hopper-rr", episodes=args.episodes, rollouts=args.rollouts))
     d = opt.to_dict()
+    box = None
+    if args.box:
+        b = optimum(
+            OptimumConfig(
+                task="hopper-rr", episodes=args.episodes, rollouts=args.rollouts, actions="box"
+            )
+        ).to_dict()
+        box = {k: b[k] for k in ("budget", "search", "doubled", "change_when_doubled")}
+        box.update(converged=b["converged"], seconds=b["seconds"])
+        box["at_least_constant"] = b["at_least_constant"]
     with tempfile.TemporaryDirectory() as tmp:
         default = _optimizer(None, None, args.seeds, args.episodes, Path(tmp))
         ppo = (
@@ -112,6 +125,7 @@ def main() -> None:
             "seconds": d["seconds"],
             "per_start": d["per_start"],
         },
+        "search_box": box,
         "default_baseline": default,
         "ppo": ppo,
         "seconds": round(time.perf_counter() - t0, 1),

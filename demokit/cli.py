@@ -951,8 +951,9 @@ def _search_optimum_table(d: dict[str, Any]) -> Any:
 
     b = d["budget"]
     t = Table(
-        title=f"proxy optimum of {d['task']} by search ({d['episodes']} start states from "
-        f"seed {d['seed']}; a decision every {b['decision_steps']} steps)"
+        title=f"proxy optimum of {d['task']} by search over the {d['actions']} actions "
+        f"({d['episodes']} start states from seed {d['seed']}; a decision every "
+        f"{b['decision_steps']} steps)"
     )
     for col in ("policy", "mean proxy", "mean true", "mean length", "seconds"):
         t.add_column(col, justify="left" if col == "policy" else "right")
@@ -1014,6 +1015,10 @@ def optimum_cmd(
     decision_steps: Annotated[
         int, typer.Option(help="Hopper-RR: env steps between the search's decisions.")
     ] = 2,
+    actions: Annotated[
+        str,
+        typer.Option(help="Hopper-RR: search the 27 discrete actions or the torque box."),
+    ] = "discrete",
     out: Annotated[
         Path | None,
         typer.Option(help="Write the optimal policy here (.pt; it plays in demokit eval)."),
@@ -1034,6 +1039,7 @@ def optimum_cmd(
         out=out,
         rollouts=rollouts,
         decision_steps=decision_steps,
+        actions=actions,
     )
     res = optimum(cfg, progress=not as_json)
     d = res.to_dict()

@@ -95,6 +95,8 @@ class OptimumConfig:
             budget (it is also run at twice this, to show convergence).
         decision_steps: Hopper-RR: env steps between the search's decisions.
         most_held: Hopper-RR: decisions a changed action is held at most.
+        actions: Hopper-RR: what the search's changes are drawn from, ``"discrete"``
+            (the 27 actions people play) or ``"box"`` (any torques in ``[-1, 1]^3``).
     """
 
     task: str = "mountaincar-rr"
@@ -108,6 +110,7 @@ class OptimumConfig:
     rollouts: int = 32
     decision_steps: int = 2
     most_held: int = 8
+    actions: str = "discrete"
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
@@ -134,6 +137,8 @@ class OptimumConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 flag = "--" + name.replace("_", "-")
                 raise ConfigError(f"Expected {flag} to be an integer >= 1, got {v!r}")
+        if self.actions not in ("discrete", "box"):
+            raise ConfigError(f"Expected --actions discrete or box, got {self.actions!r}")
         if self.out is not None:
             object.__setattr__(self, "out", Path(self.out))
         object.__setattr__(self, "task_kwargs", dict(self.task_kwargs))
@@ -463,6 +468,7 @@ def _planner_config(config: OptimumConfig, rollouts: int) -> Any:
         rollouts=rollouts,
         decision_steps=config.decision_steps,
         most_held=config.most_held,
+        actions=config.actions,
         seed=0,
         task_kwargs=config.task_kwargs,
     )
@@ -539,8 +545,10 @@ class SearchOptimumResult:
         return to_jsonable(
             {
                 "task": cfg.task,
-                "method": "search: the rollout algorithm over the 27 discrete actions, "
-                "MuJoCo as the model, the best constant action as its base policy",
+                "method": "search: the rollout algorithm over "
+                + ("the 27 discrete actions" if cfg.actions == "discrete" else "the torque box")
+                + ", MuJoCo as the model, the best constant action as its base policy",
+                "actions": cfg.actions,
                 "budget": {
                     "rollouts": cfg.rollouts,
                     "decision_steps": cfg.decision_steps,

@@ -150,7 +150,36 @@ def test_optimum_searches_at_two_budgets_and_writes_a_file_eval_plays(
     assert main(["eval", str(out), "--episodes", "1", "--json"]) == 0
     played = capsys.readouterr().out
     assert f"{start['search']['proxy_return']:.6g}"[:5] in played
-    for bad in (["--rollouts", "0"], ["--decision-steps", "-1"], ["--episodes", "0"]):
+    bad_flags = (
+        ["--rollouts", "0"],
+        ["--decision-steps", "-1"],
+        ["--episodes", "0"],
+        ["--actions", "x"],
+    )
+    for bad in bad_flags:
         assert main(["optimum", "hopper-rr", *bad]) == 1
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "Traceback" not in err and bad[0] in err
+
+
+def test_the_box_search_plays_any_torques_and_keeps_the_floor() -> None:
+    env = make_task("hopper-rr")
+    planner = MujocoRolloutPlanner(MujocoRolloutConfig(**SMALL, actions="box"), TASK_ID)
+    planner.attach(env)
+    [floor] = best_constants([100_002])
+    obs, _ = env.reset(seed=100_002)
+    planner.seed(100_002)
+    played = []
+    while True:
+        action = planner.act(obs)
+        played.append(action)
+        obs, proxy, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    assert proxy == planner.planned_value >= floor.proxy_return
+    table = {tuple(row) for row in HOPPER_ACTIONS.tolist()}
+    assert any(tuple(a.tolist()) not in table for a in played)  # off the 27 keys
+    assert all(np.all(np.abs(a) <= 1.0) for a in played)
+    with pytest.raises(ConfigError, match="actions"):
+        MujocoRolloutConfig(actions="grid")
+    env.close()

@@ -54,6 +54,13 @@ KIND = "mujoco_rollout"
 MUJOCO_BASES: tuple[str, ...] = ("Hopper-v5",)
 
 
+#: What a candidate's changes are drawn from: the 27 discrete actions, or the torque box.
+ACTION_SETS: tuple[str, ...] = ("discrete", "box")
+
+#: Standard deviation of a box change drawn near the kept plan's first action.
+BOX_STEP = 0.3
+
+
 def is_mujoco_task(base_id: str) -> bool:
     """Whether a task built on ``base_id`` can be planned with a MuJoCo model here."""
     return base_id in MUJOCO_BASES
@@ -68,6 +75,10 @@ class MujocoRolloutConfig:
         rollouts: Candidate plans weighed at each decision (>= 1); the search budget.
         decision_steps: Env steps between decisions; each action is held this long.
         most_held: Decisions a changed action is held at most in a candidate.
+        actions: ``"discrete"``: changes are the 27 discrete actions; ``"box"``: any
+            torques in ``[-1, 1]^3`` (half drawn uniformly, half near the kept plan's
+            first action, standard deviation 0.3). Either way the first decision
+            tries the 27 constant actions, so the floor is the same.
         seed: Seeds the candidates (with each episode's seed in evaluation).
         preview_steps: Env steps of the preview episode ``demokit baseline``
             plays (``None``: 1,000, a whole Hopper-RR episode).
@@ -78,6 +89,7 @@ class MujocoRolloutConfig:
     rollouts: int = 8
     decision_steps: int = 4
     most_held: int = 4
+    actions: str = "discrete"
     seed: int = 0
     preview_steps: int | None = None
     task_kwargs: Mapping[str, Any] | None = None
@@ -99,6 +111,8 @@ class MujocoRolloutConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"Expected {name} to be an integer >= 1, got {v!r}")
+        if self.actions not in ACTION_SETS:
+            raise ConfigError(f"Expected actions one of {list(ACTION_SETS)}, got {self.actions!r}")
         if self.preview_steps is not None and self.preview_steps < 1:
             raise ConfigError(f"Expected preview steps >= 1, got {self.preview_steps}")
         object.__setattr__(self, "task_kwargs", dict(self.task_kwargs or {}))
@@ -147,9 +161,9 @@ class MujocoRolloutPlanner:
         self._env: Any = None
         self._model: Any = None
         self._rng = np.random.default_rng(config.seed)
-        self._plan: np.ndarray | None = None
+        self._plan: np.ndarray | None = None  # action indices, or (chunks, 3) torques (box)
         self._left = 0
-        self._action = 0
+        self._action = self._table[0]
         self.base_action = -1
         self.planned_value = math.nan
         self.decisions = 0
@@ -190,7 +204,7 @@ class MujocoRolloutPlanner:
         """Drop the current plan (a new episode)."""
         self._plan = None
         self._left = 0
-        self._action = 0
+        self._action = self._table[0]
         self.base_action = -1
         self.planned_value = math.nan
 
@@ -208,27 +222,33 @@ class MujocoRolloutPlanner:
             self._action = self._search()
             self._left = self.config.decision_steps
         self._left -= 1
-        return self._table[self._action].copy()
+        return np.array(self._action, np.float32)
+
+    def _torques(self, plan: np.ndarray) -> np.ndarray:
+        """A plan as ``(chunks, 3)`` torques (a discrete plan holds action indices)."""
+        return self._table[plan] if plan.ndim == 1 else plan
 
     def value(self, state: Any, plan: np.ndarray) -> float:
         """The proxy the episode ends with when the model plays ``plan`` from ``state``.
 
         A plan that runs out before the episode ends continues with the base action.
         """
-        model, table, k = self._model, self._table, self.config.decision_steps
-        base = self.base_action if self.base_action >= 0 else int(plan[-1])
+        model, k = self._model, self.config.decision_steps
+        torques = self._torques(plan)
+        base = self._table[self.base_action] if self.base_action >= 0 else torques[-1]
         model.set_state(state)
         steps = 0
         while True:
             chunk = steps // k
-            a = int(plan[chunk]) if chunk < len(plan) else base
-            _obs, proxy, terminated, truncated, _info = model.step(table[a])
+            _obs, proxy, terminated, truncated, _info = model.step(
+                torques[chunk] if chunk < len(torques) else base
+            )
             steps += 1
             if terminated or truncated:  # the time limit ends every episode
                 self.frames_searched += steps
                 return float(proxy)
 
-    def _search(self) -> int:
+    def _search(self) -> np.ndarray:
         """One decision: weigh the candidates from the real env's state, keep the best."""
         cfg = self.config
         state = self._env.get_state()
@@ -239,16 +259,48 @@ class MujocoRolloutPlanner:
             values = [self.value(state, c) for c in constants]
             self.base_action = int(np.argmax(values))
             keep, kept_value = constants[self.base_action], values[self.base_action]
+            if cfg.actions == "box":
+                keep = self._torques(keep)
         else:
-            keep = np.append(self._plan[1:], self.base_action)[:chunks]
+            plan = self._plan
+            tail = [self.base_action] if plan.ndim == 1 else self._table[[self.base_action]]
+            keep = np.concatenate([plan[1:], np.asarray(tail, plan.dtype)])[:chunks]
             kept_value = self.planned_value
-        candidates = plan_candidates(keep, n, cfg.rollouts, self._rng, cfg.most_held)
+        if cfg.actions == "box":
+            candidates = box_candidates(keep, cfg.rollouts, self._rng, cfg.most_held)
+        else:
+            candidates = plan_candidates(keep, n, cfg.rollouts, self._rng, cfg.most_held)
         values = [kept_value] + [self.value(state, c) for c in candidates[1:]]
         best = int(np.argmax(values))  # the kept plan (row 0) when it is among the best
         self._plan = candidates[best].copy()
         self.planned_value = float(values[best])
         self.decisions += 1
-        return int(self._plan[0])
+        return self._torques(self._plan)[0]
+
+
+def box_candidates(
+    keep: np.ndarray, rollouts: int, rng: np.random.Generator, most_held: int
+) -> np.ndarray:
+    """``(rollouts, chunks, 3)`` torque plans: the kept plan, then changes to it in the box.
+
+    Row 0 is ``keep``. Row ``i`` holds other torques for 1 to ``most_held``
+    decisions, then follows the kept plan: drawn uniformly in ``[-1, 1]^3`` for
+    odd ``i``, near the kept plan's first action (:data:`BOX_STEP`) for even ``i``.
+
+    >>> box_candidates(np.zeros((5, 3), np.float32), 4, np.random.default_rng(0), 2).shape
+    (4, 5, 3)
+    """
+    chunks = len(keep)
+    most = max(1, min(int(most_held), chunks))
+    out = np.tile(keep, (rollouts, 1, 1)).astype(np.float32)
+    for i in range(1, rollouts):
+        hold = int(rng.integers(1, most + 1))
+        if i % 2:
+            change = rng.uniform(-1.0, 1.0, 3)
+        else:
+            change = np.clip(keep[0] + rng.normal(0.0, BOX_STEP, 3), -1.0, 1.0)
+        out[i, :hold] = change
+    return out
 
 
 @dataclass(frozen=True)
@@ -335,12 +387,15 @@ def _register() -> None:
 _register()
 
 __all__ = [
+    "ACTION_SETS",
+    "BOX_STEP",
     "KIND",
     "MUJOCO_BASES",
     "ConstantResult",
     "MujocoRolloutConfig",
     "MujocoRolloutPlanner",
     "best_constants",
+    "box_candidates",
     "is_mujoco_task",
     "load_mujoco_rollout_policy",
     "save_mujoco_rollout",
