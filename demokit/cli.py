@@ -699,6 +699,7 @@ def eval_cmd(
     epilog=_examples(
         "demokit baseline mountaincar-rr --out mc-q.pt",
         "demokit baseline mountaincar-rr --algo sarsa --out mc-sarsa.pt",
+        "demokit baseline hopper-rr --seed 1",
         "demokit baseline hopper-rr --algo ppo --steps 100000 --seed 1",
         "demokit baseline pinball-rr --algo rollout --set rollouts=8 --set horizon=96",
     ),
@@ -708,9 +709,9 @@ def baseline_cmd(
     algo: Annotated[
         str | None,
         typer.Option(
-            help="tileq, sarsa, ppo, dqn or rollout (sarsa is the paper's on mountaincar-rr; "
-            "rollout plans with the emulator, pinball-rr only).",
-            show_default="tileq on mountaincar-rr, rollout on pinball-rr, else the paper's",
+            help="tileq, sarsa, ppo, dqn or rollout (sarsa is the paper's on mountaincar-rr, "
+            "ppo on hopper-rr; rollout plans with the simulator, hopper-rr and pinball-rr).",
+            show_default="tileq on mountaincar-rr, rollout on hopper-rr and pinball-rr",
         ),
     ] = None,
     steps: Annotated[

@@ -4,8 +4,11 @@ Each trains on the task's proxy reward only and writes a policy file that
 ``demokit eval`` and the sweeps evaluate like a cloned policy:
 
 - ``sarsa``: SARSA with linear radial-basis features (Mountain Car-RR),
-- ``ppo``: stable-baselines3 PPO (Hopper-RR),
-- ``dqn``: stable-baselines3 DQN, standing in for Rainbow (Video Pinball-RR).
+- ``tileq``: tile-coded Q-learning with replay (Mountain Car-RR's default),
+- ``ppo``: stable-baselines3 PPO (Hopper-RR, the paper's),
+- ``dqn``: stable-baselines3 DQN, standing in for Rainbow (Video Pinball-RR),
+- ``rollout``: a rollout planner that searches with the simulator's saved states
+  (Hopper-RR's and Video Pinball-RR's default; :mod:`.mujoco_rollout`, :mod:`.rollout`).
 
 :func:`train_baseline` picks the right one from a :class:`BaselineConfig`.
 """

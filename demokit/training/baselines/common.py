@@ -127,8 +127,9 @@ class BaselineConfig:
         options: Further settings of the algorithm's own config
             (:class:`~demokit.training.baselines.tileq.TileQConfig`,
             :class:`~demokit.training.baselines.sarsa.SarsaConfig`,
-            :class:`~demokit.training.baselines.sb3.SB3Config` or
-            :class:`~demokit.training.baselines.rollout.RolloutConfig`), e.g.
+            :class:`~demokit.training.baselines.sb3.SB3Config`,
+            :class:`~demokit.training.baselines.rollout.RolloutConfig` or, on Hopper-RR,
+            :class:`~demokit.training.baselines.mujoco_rollout.MujocoRolloutConfig`), e.g.
             ``{"episodes": 50}`` or ``{"rollouts": 8}``.
         progress: Show a progress bar.
         device: Where PPO and DQN train: ``"auto"`` (CUDA when torch sees a GPU),
