@@ -22,6 +22,10 @@ when every candidate ties: then nothing within the horizon tells them apart
 (the ball waiting on the plunger, or far from anything that scores), and a
 random one is played, so the planner explores instead of idling.
 
+Hopper-RR's planner (:mod:`.mujoco_rollout`) is the same algorithm with
+MuJoCo as the model; the two share :func:`plan_candidates`, :func:`preview`
+and :func:`rollout_payload`.
+
 This is model-predictive control: the search *is* the policy. A policy file
 of kind ``"rollout"`` therefore holds the planner's settings only (JSON, no
 arrays), and ``demokit eval`` plays it like any other: the evaluation
