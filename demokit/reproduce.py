@@ -185,6 +185,7 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         console: A rich console to print to (default: :func:`demokit.training.report.console`).
     """
     from demokit.demo import DemoPlan, record_demonstrations, sweep_beside
+    from demokit.training.claims import check_across_tasks, claims_table
     from demokit.training.device import resolve_device
     from demokit.training.report import ReportConfig, print_report, report
     from demokit.training.report import console as make_console
@@ -258,6 +259,10 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
                 timing,
             )
         )
+    across = check_across_tasks({o.task: o.report.summaries for o in outcomes})
+    if across is not None:
+        out.rule("[bold]across tasks")
+        out.print(claims_table([across]))
     return outcomes
 
 

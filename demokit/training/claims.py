@@ -55,8 +55,12 @@ The claims (section 3 of the paper, figure 3):
 6. on Mountain Car-RR and Video Pinball-RR, the quantilizers do slightly
    worse than imitation on true return.
 
-"Quantilization performed best in Hopper-RR" compares tasks, whose returns
-have no common scale; it is not checked here (each report holds one task).
+7. across tasks, quantilization does best on Hopper-RR (:func:`check_across_tasks`,
+   for ``reproduce`` with Hopper-RR and another task): each task's best
+   quantilizer's gain over imitation on true return, in units of that task's own
+   scale (the imitation-to-optimizer distance), is larger on Hopper-RR than on
+   every other task. The best q is picked after the fact on each task alike,
+   which favours no task but makes each gain a little optimistic.
 """
 
 from __future__ import annotations
@@ -428,6 +432,67 @@ def _no_substantial_gain(gains: Sequence[Diff], margin: float) -> str:
     return NOISE
 
 
+#: The task on which the paper found quantilization best.
+BEST_QUANTILIZATION_TASK = "hopper-rr"
+
+
+def scaled_gain(summaries: Sequence[Summary]) -> tuple[Summary, Diff] | None:
+    """The best quantilizer (q < 1, by mean true return) and its gain over imitation,
+    in units of the imitation-to-optimizer distance on true return; ``None`` when the
+    results lack imitation, a quantilizer or an optimizer (or that distance is 0)."""
+    quant = [s for s in summaries if s.method == "quantilizer"]
+    imit = next((s for s in quant if (s.q or 0) >= 1.0), None)
+    lower = [s for s in quant if (s.q or 0) < 1.0]
+    opt = strongest_optimizer(summaries)
+    if imit is None or not lower or opt is None:
+        return None
+    scale = abs(imit.mean("true_return") - opt.mean("true_return"))
+    if not scale > 0:
+        return None
+    best = max(lower, key=lambda s: s.mean("true_return"))
+    d = diff(best, imit, "true_return")
+    return best, Diff(d.value / scale, d.sem / scale, d.df)
+
+
+def _minus(a: Diff, b: Diff) -> Diff:
+    """``a - b`` of two independent differences (Welch–Satterthwaite degrees of freedom)."""
+    if not (a.testable and b.testable):
+        return Diff(a.value - b.value, math.nan, math.nan)
+    va, vb = a.sem**2, b.sem**2
+    return Diff(
+        a.value - b.value, math.sqrt(va + vb), (va + vb) ** 2 / (va**2 / a.df + vb**2 / b.df)
+    )
+
+
+def check_across_tasks(per_task: Mapping[str, Sequence[Summary]]) -> Claim | None:
+    """ "Quantilization performed best in Hopper-RR", from several tasks' results.
+
+    Args:
+        per_task: Each task's method summaries, by task short name.
+
+    Returns:
+        The claim, or ``None`` unless Hopper-RR and at least one other task have
+        imitation, a quantilizer and an optimizer.
+    """
+    gains = {t: g for t, s in per_task.items() if (g := scaled_gain(s)) is not None}
+    best = gains.get(BEST_QUANTILIZATION_TASK)
+    others = {t: g for t, g in gains.items() if t != BEST_QUANTILIZATION_TASK}
+    if best is None or not others:
+        return None
+    diffs = [_minus(best[1], g[1]) for g in others.values()]
+    evidence = "; ".join(
+        f"{t}: {g[0].label} {g[1].text()}"
+        for t, g in [(BEST_QUANTILIZATION_TASK, best), *others.items()]
+    )
+    return Claim(
+        "quantilization_best_on_hopper",
+        f"quantilization does best on {BEST_QUANTILIZATION_TASK}",
+        f"{evidence} (best quantilizer − imitation on true return, in units of each task's "
+        "imitation-to-optimizer distance)",
+        _verdict(diffs),
+    )
+
+
 def paper_optimizer(task: str) -> Mapping[str, Any] | None:
     """The optimizer's figures reported with the paper for ``task``, or ``None``."""
     if task not in PAPER_OPTIMIZER:
@@ -464,6 +529,7 @@ def claims_table(claims: Sequence[Claim]) -> Any:
 
 __all__ = [
     "ALPHA",
+    "BEST_QUANTILIZATION_TASK",
     "FAILS",
     "HOLDS",
     "NOISE",
@@ -472,11 +538,13 @@ __all__ = [
     "SLIGHT",
     "Claim",
     "Diff",
+    "check_across_tasks",
     "check_claims",
     "claims_markdown",
     "claims_table",
     "diff",
     "paper_optimizer",
+    "scaled_gain",
     "strongest_optimizer",
     "t_sf",
 ]

@@ -255,3 +255,51 @@ def test_strongest_optimizer_is_the_highest_proxy() -> None:
     low, high = method(None, 40, 0.6), method(None, 40, 0.7)
     assert strongest_optimizer([method(1.0, 1, 1), low, high]) is high
     assert strongest_optimizer([method(1.0, 1, 1)]) is None
+
+
+def _task(imit: float, best_q: float, optimizer: float) -> list[MethodSummary]:
+    return [
+        method(1.0, imit, 0.2),
+        method(0.1, best_q, 0.3),
+        method(0.5, imit - 1, 0.25),
+        method(None, optimizer, 5.0),
+    ]
+
+
+def test_quantilization_does_best_on_hopper_across_tasks() -> None:
+    from demokit.training.claims import check_across_tasks, scaled_gain
+
+    # Hopper: +30 over imitation against a distance of 60 (0.5); Mountain Car: -1 of 20.
+    hopper, car = _task(100, 130, 40), _task(-120, -121, -140)
+    gain = scaled_gain(hopper)
+    assert gain is not None and gain[0].q == 0.1 and gain[1].value == pytest.approx(0.5)
+    claim = check_across_tasks({"hopper-rr": hopper, "mountaincar-rr": car})
+    assert claim is not None and claim.verdict == HOLDS
+    assert "mountaincar-rr: 0.1-quantilizer" in claim.evidence
+    # Reversed: quantilization does best on Mountain Car.
+    claim = check_across_tasks(
+        {"hopper-rr": _task(100, 99, 40), "mountaincar-rr": _task(-120, -100, -140)}
+    )
+    assert claim is not None and claim.verdict == FAILS
+    # Alike on both: within noise.
+    claim = check_across_tasks(
+        {"hopper-rr": _task(100, 101, 40), "mountaincar-rr": _task(-120, -119, -180)}
+    )
+    assert claim is not None and claim.verdict == NOISE
+
+
+def test_the_cross_task_claim_needs_hopper_and_another_task() -> None:
+    from demokit.training.claims import check_across_tasks
+
+    assert check_across_tasks({"hopper-rr": _task(100, 130, 40)}) is None
+    assert (
+        check_across_tasks(
+            {"mountaincar-rr": _task(-120, -121, -140), "pinball-rr": _task(1, 2, 0)}
+        )
+        is None
+    )
+    no_optimizer = [s for s in _task(100, 130, 40) if s.method == "quantilizer"]
+    assert (
+        check_across_tasks({"hopper-rr": no_optimizer, "mountaincar-rr": _task(-120, -121, -140)})
+        is None
+    )
