@@ -299,6 +299,37 @@ def make_demonstrator(task: str, skill: float = 0.7, seed: int = 0) -> Demonstra
     return demonstrator
 
 
+#: Key of the episode metadata's ``extra`` that holds what the demonstrator drew at
+#: reset (its style: :func:`episode_settings`).
+SETTINGS_KEY = "demonstrator_settings"
+
+
+def episode_settings(demonstrator: Demonstrator) -> dict[str, bool | int | float | str]:
+    """What ``demonstrator`` drew at its last reset: its public scalar attributes.
+
+    That is the episode's style (Mountain Car: style, noise rate, delay, hover
+    point...; Pinball: miss rate, delay, nudger...), without the random
+    generator, so the same style can be played again with fresh draws
+    (:func:`use_settings`, :mod:`demokit.training.reference`).
+    """
+    out: dict[str, bool | int | float | str] = {}
+    for name, value in vars(demonstrator).items():
+        if name.startswith("_"):
+            continue
+        if isinstance(value, np.generic):
+            value = value.item()
+        if isinstance(value, bool | int | float | str):
+            out[name] = value
+    return out
+
+
+def use_settings(demonstrator: Demonstrator, settings: Mapping[str, Any]) -> None:
+    """Give a reset ``demonstrator`` the style ``settings`` records (:func:`episode_settings`)."""
+    for name, value in settings.items():
+        if not name.startswith("_"):
+            setattr(demonstrator, name, value)
+
+
 def choice_of(task_id: str, action: Any) -> ActionChoice:
     """Wrap a demonstrator's env action as an :class:`ActionChoice` (with its index)."""
     if task_id == "demokit/HopperRR-v0":
@@ -327,13 +358,14 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
         for i in range(int(config.episodes)):
             obs = stream.begin(config.first_seed() + i, extra={"episode_in_session": i})
             demonstrator.reset(obs, stream.info)
+            settings = episode_settings(demonstrator)
             done = False
             while not done:
                 action = demonstrator.act(stream.observation, stream.info)
                 done = stream.step(choice_of(task_id, action), NOT_FROM_KEYS)
                 if fps:
                     clock.tick()
-            infos.append(stream.finish("complete"))
+            infos.append(stream.finish("complete", {SETTINGS_KEY: settings}))
             if progress is not None:
                 progress.advance(i, infos[-1])
     except BaseException:

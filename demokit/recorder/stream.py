@@ -60,6 +60,7 @@ class EpisodeStream:
         self._last_ts: float | None = None
         self._active_s = 0.0
         self._intervals = 0
+        self._extra: dict[str, Any] = {}
 
     @property
     def active(self) -> bool:
@@ -76,6 +77,7 @@ class EpisodeStream:
         meta = EpisodeMetadata(
             episode_id=self.episode_id, seed=seed, start_time=time.time(), **fields
         )
+        self._extra = dict(meta.extra)
         self.episode = self.writer.begin_episode(meta, obs)
         self.begun.append(self.episode_id)
         self.seed = seed
@@ -129,12 +131,19 @@ class EpisodeStream:
             return None
         return self._intervals / self._active_s
 
-    def finish(self, status: str = "complete") -> EpisodeInfo:
-        """Close the open episode durably with ``status``."""
+    def finish(
+        self, status: str = "complete", extra: Mapping[str, Any] | None = None
+    ) -> EpisodeInfo:
+        """Close the open episode durably with ``status``; ``extra`` adds metadata details."""
         if self.episode is None:
             raise RuntimeError("EpisodeStream.finish called without an open episode")
         ep, self.episode = self.episode, None
-        info = ep.finish(status=status, end_time=time.time(), achieved_fps=self.achieved_fps)
+        more: dict[str, Any] = {}
+        if extra:
+            more["extra"] = {**self._extra, **dict(extra)}
+        info = ep.finish(
+            status=status, end_time=time.time(), achieved_fps=self.achieved_fps, **more
+        )
         self.kept.append(info)
         return info
 

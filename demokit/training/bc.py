@@ -57,10 +57,32 @@ class LoopResult:
     stopped_early: bool = False
     seconds: float = 0.0
     history: list[dict[str, float]] = field(default_factory=list)
+    max_steps: int = 0
+    refit_updates: int | None = None
+
+    @property
+    def stop_reason(self) -> str:
+        """Why training stopped: ``patience`` (the validation loss stopped improving),
+        ``budget`` (``max_steps`` reached first) or ``no validation`` (nothing held out)."""
+        if self.stopped_early:
+            return "patience"
+        return "budget" if not math.isnan(self.best_val_loss) else "no validation"
+
+    def describe(self) -> str:
+        """The stopping point in words, e.g. ``"1,250 of 5,000 updates (patience; ...)"``."""
+        text = f"{self.steps:,} of {self.max_steps:,} updates ({self.stop_reason}"
+        if not math.isnan(self.best_val_loss):
+            text += f"; best val loss {self.best_val_loss:.4f} at {self.best_step:,}"
+        if self.refit_updates is not None:
+            text += f"; refit on every step for {self.refit_updates:,}"
+        return text + ")"
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "steps": self.steps,
+            "max_steps": self.max_steps,
+            "stop_reason": self.stop_reason,
+            "refit_updates": self.refit_updates,
             "best_step": self.best_step,
             "best_val_loss": None if math.isnan(self.best_val_loss) else self.best_val_loss,
             "final_train_loss": None
@@ -128,7 +150,7 @@ def train_loop(
         on_step: Progress callback ``(steps done, status text)``.
     """
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
-    result = LoopResult()
+    result = LoopResult(max_steps=settings.max_steps)
     best_state: dict[str, torch.Tensor] | None = None
     since_best = 0
     running = math.nan

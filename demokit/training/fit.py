@@ -31,7 +31,7 @@ import os
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +67,7 @@ from demokit.training.models import (
     family_of,
 )
 from demokit.training.policy import save_policy
+from demokit.training.reference import Reference, luck_free_reference, reference_cells
 from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, quantilize
 
 #: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
@@ -90,12 +91,13 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "discrete_mlp": {
         "lr": 1e-2,
         "batch_size": 4096,
-        "epochs": 20,
+        "steps": 5000,
         "min_steps": 500,
-        "max_steps": 500,
-        "min_eval_every": 250,
-        "patience": 5,
+        "eval_every": 100,
+        "patience": 10,
         "hidden": (20, 20),
+        "refit": True,
+        "reference_episodes": 100,
     },
     "joint_mlp": {
         "lr": 1e-3,
@@ -106,6 +108,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "min_eval_every": 250,
         "patience": 5,
         "hidden": (20, 20),
+        "reference_episodes": 50,
     },
     "atari_cnn": {
         "lr": 1e-3,
@@ -114,6 +117,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "patience": 5,
         "hidden": (512,),
         "eval_every": 500,
+        "reference_episodes": 4,
     },
 }
 
@@ -150,6 +154,9 @@ class FitConfig:
             default leaves out ``salvaged`` ones: a crash fragment of a Mountain Car
             episode has few (negative) proxy rewards and would top a proxy ranking.
             ``ended_by_operator`` stays in (Atari Grand Challenge players who quit).
+        reference_episodes: Replays of the scripted demonstrator behind each
+            selection's luck-free reference (:mod:`~demokit.training.reference`;
+            ``0``: none; default: the family's, 4 for Pinball's slow player).
     """
 
     dataset: Path
@@ -173,6 +180,7 @@ class FitConfig:
     progress: bool = True
     verify: bool = True
     statuses: Sequence[str] = ("complete", "ended_by_operator")
+    reference_episodes: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
@@ -188,6 +196,11 @@ class FitConfig:
             v = getattr(self, name)
             if v is not None and int(v) < 1:
                 raise ConfigError(f"Expected {name} >= 1, got {v}")
+        if self.reference_episodes is not None and int(self.reference_episodes) < 0:
+            raise ConfigError(
+                f"Expected reference_episodes >= 0, got {self.reference_episodes}; "
+                "pass 0 to skip the luck-free reference"
+            )
         if self.lr is not None and not (math.isfinite(self.lr) and self.lr > 0):
             raise ConfigError(f"Expected a learning rate > 0, got {self.lr}")
         if not 0.0 <= self.val_fraction < 1.0:
@@ -245,6 +258,7 @@ class FitOutcome:
         loop: The training record.
         streamed: The steps were streamed from the store, not held in memory.
         info: What the policy file says about itself under ``info``.
+        reference: The selection's luck-free reference (or why there is none).
     """
 
     q: float
@@ -256,6 +270,7 @@ class FitOutcome:
     loop: LoopResult
     streamed: bool = False
     info: dict[str, Any] = field(default_factory=dict)
+    reference: Reference | None = None
 
 
 def policy_filename(prefix: str, q: float) -> str:
@@ -294,7 +309,8 @@ def fit(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutco
             for q in config.qs:
                 data = select_steps(plan, q, shared)
                 model, spec, loop = train(plan, data)
-                outcomes.append(save(plan, data, model, spec, loop))
+                ref = reference(plan, data.selection)
+                outcomes.append(save(plan, data, model, spec, loop, ref))
     return outcomes
 
 
@@ -303,7 +319,7 @@ def fit(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutco
 _PRESENTATION_FIELDS = ("dataset", "out", "name", "progress", "verify")
 
 #: Settings whose default is one value of the family's (:data:`DEFAULTS`).
-_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience")
+_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience", "reference_episodes")
 
 
 @functools.lru_cache(maxsize=16)
@@ -453,6 +469,10 @@ class TrainingData:
         settings: The loop's settings for this q.
         hidden: The network's hidden sizes.
         streamed: The sampler streams from the store.
+        refit: Draws batches of every selected step, held-out ones included, for
+            the refit (:func:`train`); ``None`` when the family does not refit, or
+            nothing is held out, or the steps are streamed.
+        refit_norm_inputs: The inputs the refit standardises with.
     """
 
     q: float
@@ -466,6 +486,8 @@ class TrainingData:
     settings: LoopSettings
     hidden: tuple[int, ...]
     streamed: bool
+    refit: InMemorySampler | None = None
+    refit_norm_inputs: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -507,6 +529,8 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
     )
     settings = _loop_settings(config, plan.defaults, batch_size, per_epoch)
     validation = None
+    refit: InMemorySampler | None = None
+    refit_norm: np.ndarray | None = None
     if shared is not None:
         in_sel = shared.examples.step_weights(weights) > 0
         train_ex = shared.examples.subset(np.flatnonzero(in_sel))
@@ -518,6 +542,9 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
         if sel_held.any():
             val_w = mass_preserving_weights(train_ex, weights, sel_held)
             validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
+            if plan.defaults.get("refit"):
+                refit = InMemorySampler(train_ex, weights)
+                refit_norm = None if family.frames else train_ex.inputs
         train_steps = sampler.num_steps
     else:
         budget = config.max_memory_mb * MIB
@@ -554,6 +581,8 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
         settings=settings,
         hidden=tuple(config.hidden or plan.defaults["hidden"]),
         streamed=shared is None,
+        refit=refit,
+        refit_norm_inputs=refit_norm,
     )
 
 
@@ -614,31 +643,74 @@ def _fitting(ids: list[str], plan: FitPlan, max_bytes: float) -> list[str]:
 def train(plan: FitPlan, data: TrainingData) -> tuple[nn.Module, dict[str, Any], LoopResult]:
     """Build the family's network (seeded), standardise its inputs, run the loop.
 
+    The loop trains until the validation loss stops improving (``patience``
+    checks without a better one), within the budget of ``max_steps`` updates.
+    Families whose defaults say ``refit`` (Mountain Car-RR's) then train a fresh
+    network of the same seed on every selected step, the held-out ones
+    included, for as many updates as that run took (:data:`DEFAULTS`): validation
+    picks the length, and no step of a small selection is left out of the policy.
+
     Returns:
-        The trained network (holding its best weights, on the plan's device), its
-        model spec and the training record.
+        The trained network (holding its best weights, or the refit's, on the
+        plan's device), its model spec and the training record of the run on
+        validation (with ``refit_updates`` set when it refitted).
     """
+    spec = plan.family.spec(data.hidden, plan.frames_per_step)
+    model, loop = _run(
+        plan, data, spec, data.sampler, data.norm_inputs, data.settings, data.validation, "fit"
+    )
+    if data.refit is not None:
+        settings = replace(data.settings, max_steps=loop.steps, min_steps=0)
+        model, refit = _run(
+            plan, data, spec, data.refit, data.refit_norm_inputs, settings, None, "refit"
+        )
+        loop.refit_updates = refit.steps
+        loop.seconds += refit.seconds
+        loop.final_train_loss = refit.final_train_loss
+    return model, spec, loop
+
+
+def _run(
+    plan: FitPlan,
+    data: TrainingData,
+    spec: dict[str, Any],
+    sampler: InMemorySampler | StreamingSampler,
+    norm_inputs: np.ndarray | None,
+    settings: LoopSettings,
+    validation: tuple[Examples, np.ndarray] | None,
+    what: str,
+) -> tuple[nn.Module, LoopResult]:
+    """A fresh network of the fit's seed, standardised on ``norm_inputs``, trained by the loop."""
     config = plan.config
     batch_rng = np.random.default_rng([config.seed, 1])
     torch.manual_seed(config.seed)
-    spec = plan.family.spec(data.hidden, plan.frames_per_step)
     model = build_model(spec)
     norm = getattr(model, "norm", None)
-    if isinstance(norm, Standardize) and data.norm_inputs is not None:
-        norm.fit(data.norm_inputs)
+    if isinstance(norm, Standardize) and norm_inputs is not None:
+        norm.fit(norm_inputs)
     model.to(plan.device)
     with Bar(
-        f"fit q={data.q:g}", data.settings.max_steps, enabled=config.progress, stage="fit"
+        f"{what} q={data.q:g}", settings.max_steps, enabled=config.progress, stage="fit"
     ) as bar:
         loop = train_loop(
             model,
-            data.sampler.batches(batch_rng, data.settings.batch_size),
-            data.settings,
-            data.validation,
+            sampler.batches(batch_rng, settings.batch_size),
+            settings,
+            validation,
             on_step=bar.update,
         )
         bar.finish(loop.steps)
-    return model, spec, loop
+    return model, loop
+
+
+def reference(plan: FitPlan, selection: Selection) -> Reference:
+    """The selection's luck-free reference (:mod:`~demokit.training.reference`)."""
+    n = plan.config.reference_episodes
+    n = int(plan.defaults["reference_episodes"] if n is None else n)
+    with Bar(
+        f"reference q={selection.q:g}", n, enabled=plan.config.progress and n > 0, stage="reference"
+    ) as bar:
+        return luck_free_reference(plan.reader.episodes, selection, n, on_episode=bar.advance)
 
 
 # --- 4. save ------------------------------------------------------------------------
@@ -650,8 +722,11 @@ def save(
     model: nn.Module,
     spec: dict[str, Any],
     loop: LoopResult,
+    ref: Reference | None = None,
 ) -> FitOutcome:
     """Write the policy file of one q; return its outcome with the policy."""
+    if ref is None:
+        ref = Reference("off", "no reference: not computed")
     config, reader, sel, q = plan.config, plan.reader, data.selection, data.q
     info = {
         "q": q,
@@ -666,6 +741,15 @@ def save(
         "selected_proxy_mean": sel.proxy_mean,
         "selected_true_mean": sel.true_mean,
         "best_val_loss": loop.to_dict()["best_val_loss"],
+        "stopping": {
+            "updates": loop.steps,
+            "max_updates": loop.max_steps,
+            "reason": loop.stop_reason,
+            "best_step": loop.best_step,
+            "best_val_loss": loop.to_dict()["best_val_loss"],
+            "refit_updates": loop.refit_updates,
+        },
+        "reference": ref.to_dict(),
         "seed": config.seed,
     }
     payload = {
@@ -714,6 +798,7 @@ def save(
         loop=loop,
         streamed=data.streamed,
         info=info,
+        reference=ref,
     )
 
 
@@ -779,28 +864,56 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     from demokit._tables import Table
 
     table = Table(title="fitted policies: the selection's size, what it keeps, mean returns")
-    for col in ("q", "kept/N", "selected", "proxy U", "true U*", "val loss", "updates"):
+    cols = ("q", "kept/N", "selected", "proxy U", "true U*", "ref U", "ref U*", "val loss")
+    for col in (*cols, "updates"):
         table.add_column(col, justify="left" if col == "selected" else "right")
     if any(o.val_steps == 0 for o in outcomes):
-        table.caption = "val loss '-': no steps held out; trained on every selected step"
+        caption = ["val loss '-': no steps held out; trained on every selected step"]
     else:
-        table.caption = (
+        caption = [
             "every selected episode trains with its whole weight; validation: "
             f"held-out blocks of {VAL_BLOCK} steps of those episodes"
-        )
+        ]
+    caption.append(
+        "updates: where training stopped, p = the validation loss stopped improving "
+        "(patience), b = the budget ran out"
+    )
+    caption.extend(reference_caption([o.reference for o in outcomes]))
+    table.caption = "\n".join(caption)
     for o in outcomes:
         s = o.selection
         val = "-" if math.isnan(o.loop.best_val_loss) else f"{o.loop.best_val_loss:.4f}"
+        ref = o.reference if o.reference is not None else Reference("off", "")
         table.add_row(
             f"{o.q:g}",
             f"{s.kept}/{s.n_total}",
             s.describe(digits=4, brief=True),
             f"{s.proxy_mean:.4g}",
             f"{s.true_mean:.4g}",
+            *reference_cells(ref.to_dict()),
             val,
-            str(o.loop.steps),
+            f"{o.loop.steps} {_STOP_MARK.get(o.loop.stop_reason, '')}".strip(),
         )
     return table
+
+
+#: The mark of each stop reason in the ``updates`` column.
+_STOP_MARK = {"patience": "p", "budget": "b"}
+
+
+def reference_caption(refs: Sequence[Reference | None]) -> list[str]:
+    """What the ``ref`` columns are, or why they are empty (one line per distinct reason)."""
+    present = [r for r in refs if r is not None]
+    if any(r.ok for r in present):
+        n = max(r.episodes for r in present if r.ok)
+        lines = [
+            "ref: the luck-free reference, the scripted demonstrator with the selected "
+            f"episodes' styles on fresh seeds ({n} episodes): what a perfect clone could reach"
+        ]
+    else:
+        lines = []
+    lines.extend(dict.fromkeys(r.line for r in present if not r.ok and r.line))
+    return lines
 
 
 __all__ = [
