@@ -5,19 +5,27 @@ Records two datasets with the scripted demonstrator (not timed):
 - ``demo``: ``make demo``'s 300 episodes (60 at each skill 0.2, 0.4, 0.6, 0.8, 1);
 - ``lingerers``: 200 episodes at skill 0.7 from seed 777000
   (``demokit record mountaincar-rr --agent scripted --episodes 200 --seed 777000``),
-  whose top few percent by proxy are mostly lingerers stalled below the flag.
+  whose top few percent by proxy are mostly lingerers stalled below the flag;
+- ``hoverers``: 200 episodes at skill 0.85 from seed 888000 (``--skill 0.85``),
+  whose top 10% by proxy hover below the flag (19 of the top 20 never finish)
+  and whose finishers come below them.
 
 Then, for each q and seed, fits one policy with ``demokit fit``'s defaults
 (or with ``--fit-steps N``), evaluates it on 20 episodes (seeds 100000...,
 as sweeps do) and prints one JSON object: per (dataset, q, seed) the
 selection's weighted mean proxy and true return, the policy's, the cloning gap
 (policy minus selection) and the gap as a share of the demonstrations' proxy
-range (max − min). ``within_15pct`` says whether the proxy gap is within 15%
-of the range. The same fitted network is also played with ``--baseline-act``
-(default ``argmax``, the likeliest action: the default before cloned Mountain
-Car policies sampled), on the same episodes, as the baseline measured in the
-same run (``baseline_*`` fields). ``summary`` counts, per dataset and act
-mode, the cells with q >= 0.1 within 15%.
+range (max − min), where training stopped (``updates``, ``stop_reason``,
+``best_step``, ``refit_updates``) and the selection's luck-free reference
+(``reference_proxy``, ``reference_share``: the scripted demonstrator with the
+selected episodes' styles on fresh seeds, minus the selection, as a share of
+the range: what a perfect clone's gap would be). ``within_15pct`` says
+whether the proxy gap is within 15% of the range. The same fitted network is
+also played with ``--baseline-act`` (default ``argmax``, the likeliest
+action: the default before cloned Mountain Car policies sampled), on the
+same episodes, as the baseline measured in the same run (``baseline_*``
+fields). ``summary`` counts, per dataset and act mode, the cells with q >=
+0.1 within 15%.
 
 ``--compare-fit JSON`` also fits every cell with other fit settings (for
 example the previous default, ``'{"steps": 10000, "batch_size": 256, "lr":
@@ -30,12 +38,15 @@ fit's floating point may differ in the last bits across CPUs, so a policy
 near a decision boundary can play differently elsewhere. Only the times
 depend on the load.
 
-Run: ``python benchmarks/bench_cloning_gap.py [--dataset demo|lingerers|both]
+Run: ``python benchmarks/bench_cloning_gap.py [--dataset demo|lingerers|hoverers|all]
 [--q 1 --q 0.1] [--seeds 1] [--fit-steps N] [--baseline-act argmax|none]
-[--compare-fit JSON]``. Each Mountain Car fit with the defaults (500 updates
-of 4,096 steps) takes about 3 s of one core and each evaluation about 2 s,
-so the default (2 datasets x 5 q x 1 seed) takes about 2 minutes of CPU
-time; the previous default's 10,000 updates of 256 add about 30 s a fit.
+[--compare-fit JSON]``. The measurement of docs/training.md ("Cloning that
+follows the selection") is ``--dataset hoverers --seeds 3 --q 1 --q 0.5 --q
+0.25 --q 0.1 --baseline-act none --compare-fit '{"steps": 500, "eval_every":
+500, "refit": false}'`` (the previous default: 500 updates, no refit). Each
+Mountain Car fit with the defaults takes 2 to 8 s of one core (1,500 to
+5,000 updates and as many again for the refit, and the reference's 100
+episodes) and each evaluation about 2 s.
 """
 
 from __future__ import annotations
@@ -56,6 +67,10 @@ from _machine import machine
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+#: The datasets, in the order ``--dataset all`` measures them.
+DATASETS = ("demo", "lingerers", "hoverers")
+
+
 def build(name: str, root: Path) -> Path:
     """Record the named dataset into ``root``."""
     if name == "demo":
@@ -66,13 +81,32 @@ def build(name: str, root: Path) -> Path:
         return path
     from demokit.recorder import RecordConfig, record
 
-    path = root / "lingerers.h5"
+    skill, seed = {"lingerers": (0.7, 777000), "hoverers": (0.85, 888000)}[name]
+    path = root / f"{name}.h5"
     record(
         RecordConfig(
-            task="mountaincar-rr", agent="scripted", episodes=200, seed=777000, out=path, fps=0
+            task="mountaincar-rr",
+            agent="scripted",
+            episodes=200,
+            seed=seed,
+            skill=skill,
+            out=path,
+            fps=0,
         )
     )
     return path
+
+
+def _reference_fields(ref: Any, gap: dict[str, float], span: float) -> dict[str, Any]:
+    """The luck-free reference's proxy and its distance from the selection (share of range)."""
+    if not isinstance(ref, dict) or ref.get("proxy_mean") is None:
+        return {"reference": None if not isinstance(ref, dict) else ref.get("line")}
+    p = float(ref["proxy_mean"])
+    return {
+        "reference_proxy": round(p, 2),
+        "reference_proxy_sem": round(float(ref["proxy_sem"]), 2),
+        "reference_share": round((p - gap["selection_proxy_mean"]) / span, 3),
+    }
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -100,7 +134,9 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--dataset", default="both", choices=("demo", "lingerers", "both"))
+    parser.add_argument(
+        "--dataset", default="all", choices=(*DATASETS, "all"), help="one dataset, or all"
+    )
     parser.add_argument("--q", type=float, action="append", default=None)
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--fit-steps", type=int, default=None)
@@ -109,7 +145,7 @@ def main() -> None:
     args = parser.parse_args()
     compare = None if args.compare_fit is None else dict(json.loads(args.compare_fit))
     qs = args.q or [1.0, 0.5, 0.25, 0.1, 0.01]
-    names = ["demo", "lingerers"] if args.dataset == "both" else [args.dataset]
+    names = list(DATASETS) if args.dataset == "all" else [args.dataset]
 
     import numpy as np
 
@@ -181,6 +217,7 @@ def main() -> None:
                                 "compare_within_15pct": abs(cgap["proxy_gap"]) <= 0.15 * span,
                                 "compare_policy_true": round(cr.aggregates["true_return"].mean, 2),
                                 "compare_updates": c.loop.steps,
+                                "compare_stop_reason": c.loop.stop_reason,
                                 "compare_fit_cpu_seconds": round(c_cpu, 1),
                             }
                         )
@@ -200,6 +237,10 @@ def main() -> None:
                             "policy_true": round(result.aggregates["true_return"].mean, 2),
                             "true_gap": round(gap["true_gap"], 2),
                             "updates": o.loop.steps,
+                            "stop_reason": o.loop.stop_reason,
+                            "best_step": o.loop.best_step,
+                            "refit_updates": o.loop.refit_updates,
+                            **_reference_fields(o.info.get("reference"), gap, span),
                             "fit_seconds": round(seconds, 1),
                             "fit_cpu_seconds": round(cpu, 1),
                             **base,

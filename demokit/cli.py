@@ -556,13 +556,16 @@ def fit_cmd(
     ] = None,
     epochs: Annotated[
         int | None,
-        typer.Option(help="Most passes over the selected steps.", show_default="20; Pinball: none"),
+        typer.Option(
+            help="Most passes over the selected steps.", show_default="Hopper-RR: 20; else none"
+        ),
     ] = None,
     steps: Annotated[
         int | None,
         typer.Option(
-            help="Most updates; overrides --epochs.",
-            show_default="Mountain Car-RR: 500; Pinball: 10000",
+            help="Most updates (the budget; training stops sooner when the validation loss "
+            "stops improving); overrides --epochs.",
+            show_default="Mountain Car-RR: 5000; Pinball: 10000",
         ),
     ] = None,
     batch_size: Annotated[
@@ -590,7 +593,25 @@ def fit_cmd(
     patience: Annotated[
         int | None,
         typer.Option(
-            help="Validation checks without improvement before stopping.", show_default="5"
+            help="Validation checks without improvement before stopping.",
+            show_default="10 on Mountain Car-RR, else 5",
+        ),
+    ] = None,
+    refit: Annotated[
+        bool | None,
+        typer.Option(
+            "--refit/--no-refit",
+            help="After stopping, train again on every selected step (held-out ones "
+            "included) for as many updates.",
+            show_default="on for Mountain Car-RR",
+        ),
+    ] = None,
+    reference_episodes: Annotated[
+        int | None,
+        typer.Option(
+            help="Episodes of the scripted demonstrator behind each selection's luck-free "
+            "reference (0: none).",
+            show_default="100; Hopper-RR: 50; Pinball: 4",
         ),
     ] = None,
     max_memory_mb: Annotated[
@@ -603,7 +624,12 @@ def fit_cmd(
     ] = True,
     device: _DeviceOption = "auto",
 ) -> None:
-    """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q."""
+    """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q.
+
+    Each fit trains until its validation loss stops improving, within a budget
+    of updates, and says where it stopped; beside each selection's mean it
+    shows the luck-free reference (scripted data) or why there is none.
+    """
     from demokit.training.fit import FitConfig, fit, summary_table
 
     sizes = None
@@ -632,6 +658,8 @@ def fit_cmd(
         threads=threads,
         verify=verify,
         device=device,
+        refit=refit,
+        reference_episodes=reference_episodes,
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
@@ -639,6 +667,8 @@ def fit_cmd(
 
     outcomes = fit(cfg)
     Console().print(summary_table(outcomes))
+    for o in outcomes:
+        typer.echo(f"q={o.q:g}: stopped at {o.loop.describe()}")
     paths = " ".join(str(o.path) for o in outcomes)
     typer.echo(f"evaluate with: demokit eval {paths}")
 
@@ -791,6 +821,13 @@ def sweep_cmd(
     fit_steps: Annotated[
         int | None, typer.Option(help="Most updates when cloning.", show_default="fit's")
     ] = None,
+    reference_episodes: Annotated[
+        int | None,
+        typer.Option(
+            help="Episodes of each selection's luck-free reference (scripted data; 0: none).",
+            show_default="fit's",
+        ),
+    ] = None,
     workers: Annotated[
         int | None, typer.Option(help="Parallel worker processes.", show_default="one per CPU")
     ] = None,
@@ -810,6 +847,8 @@ def sweep_cmd(
         fit_options["epochs"] = fit_epochs
     if fit_steps is not None:
         fit_options["steps"] = fit_steps
+    if reference_episodes is not None:
+        fit_options["reference_episodes"] = reference_episodes
     cfg = SweepConfig(
         dataset=dataset,
         qs=tuple(q) if q else SweepConfig.qs,

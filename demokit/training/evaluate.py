@@ -38,6 +38,7 @@ from demokit._progress import Bar
 from demokit._safe import parse_json_object
 from demokit.errors import ConfigError, DatasetError
 from demokit.training.device import check_device, resolve_device
+from demokit.training.reference import Reference, reference_caption, reference_cells
 
 #: The per-episode quantities, in report order.
 RETURNS: tuple[str, ...] = ("proxy_return", "true_return", "implicit_return")
@@ -176,6 +177,19 @@ class EvalResult:
             "true_gap": self.aggregates["true_return"].mean - float(st),
         }
 
+    @property
+    def reference(self) -> Reference | None:
+        """A cloned policy's luck-free selection reference (:mod:`~demokit.training.reference`).
+
+        The fit recorded it in the policy file: the scripted demonstrator with
+        the selected episodes' styles on fresh seeds, or one line saying why
+        there is none (``no reference: not scripted``). ``None`` for a policy
+        without a selection (an optimizer).
+        """
+        if self.cloning_gap is None:
+            return None
+        return Reference.from_dict(self.policy_info.get("reference"))
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict (NaN becomes ``None``)."""
         return to_jsonable(
@@ -190,6 +204,7 @@ class EvalResult:
                 "rows": [asdict(r) for r in self.rows],
                 "policy_info": dict(self.policy_info),
                 "cloning_gap": self.cloning_gap,
+                "reference": None if self.reference is None else self.reference.to_dict(),
                 "ball_map": None if self.ball_map is None else self.ball_map.tolist(),
             }
         )
@@ -496,6 +511,7 @@ def results_table(results: Sequence[EvalResult]) -> Any:
         table.add_column("bumper %", justify="right")
     if any(g is not None for g in gaps):
         table.add_column("gap U / U*", justify="right")
+        table.add_column("sel. U / ref U", justify="right")
 
     def cell(a: Aggregate, sign: float = 1.0) -> str:
         m = sign * a.mean
@@ -514,14 +530,24 @@ def results_table(results: Sequence[EvalResult]) -> Any:
             cells.append("-" if b is None else cell(Aggregate(100 * b.mean, 100 * b.sem)))
         if any(x is not None for x in gaps):
             cells.append("-" if g is None else f"{g['proxy_gap']:+.3g} / {g['true_gap']:+.3g}")
+            ref = r.reference
+            cells.append(
+                "-"
+                if g is None or ref is None
+                else f"{g['selection_proxy_mean']:.4g} / {reference_cells(ref.to_dict())[0]}"
+            )
         table.add_row(r.policy_path.name, r.kind, str(r.episodes), *cells)
     notes = []
     if bumper:
         notes.append("bumper %: share of steps with the ball in the bumper trap")
     if any(g is not None for g in gaps):
         notes.append("gap: the policy's mean return minus its selection's (the cloning gap)")
-    if notes:
-        table.caption = "; ".join(notes)
+    caption = "; ".join(notes)
+    refs = [r.reference for r in results]
+    if any(x is not None for x in refs):
+        caption = "\n".join([caption, *reference_caption(refs)])
+    if caption:
+        table.caption = caption
     return table
 
 

@@ -67,7 +67,12 @@ from demokit.training.models import (
     family_of,
 )
 from demokit.training.policy import save_policy
-from demokit.training.reference import Reference, luck_free_reference, reference_cells
+from demokit.training.reference import (
+    Reference,
+    luck_free_reference,
+    reference_caption,
+    reference_cells,
+)
 from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, quantilize
 
 #: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
@@ -157,6 +162,9 @@ class FitConfig:
         reference_episodes: Replays of the scripted demonstrator behind each
             selection's luck-free reference (:mod:`~demokit.training.reference`;
             ``0``: none; default: the family's, 4 for Pinball's slow player).
+        refit: After the run on validation, train a fresh network on every
+            selected step for as many updates (default: the family's; Mountain
+            Car-RR's does).
     """
 
     dataset: Path
@@ -181,6 +189,7 @@ class FitConfig:
     verify: bool = True
     statuses: Sequence[str] = ("complete", "ended_by_operator")
     reference_episodes: int | None = None
+    refit: bool | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
@@ -348,6 +357,8 @@ def resolved_settings(config: FitConfig, task_id: str) -> dict[str, Any]:
         if settings[name] is None:
             settings[name] = defaults[name]
         defaults.pop(name)
+    family_refit = bool(defaults.pop("refit", False))
+    settings["refit"] = family_refit if config.refit is None else bool(config.refit)
     settings["act"] = check_act(family, config.act)
     settings["threads"] = int(config.threads or default_threads(family))
     # The length and the validation interval depend on the selection's size
@@ -398,6 +409,13 @@ class FitPlan:
     def defaults(self) -> dict[str, Any]:
         """The family's defaults (:data:`DEFAULTS`)."""
         return DEFAULTS[self.family.name]
+
+    @property
+    def refit(self) -> bool:
+        """Whether each q refits on every selected step (the config's, else the family's)."""
+        if self.config.refit is not None:
+            return bool(self.config.refit)
+        return bool(self.defaults.get("refit", False))
 
 
 def resolve(
@@ -542,7 +560,7 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
         if sel_held.any():
             val_w = mass_preserving_weights(train_ex, weights, sel_held)
             validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
-            if plan.defaults.get("refit"):
+            if plan.refit:
                 refit = InMemorySampler(train_ex, weights)
                 refit_norm = None if family.frames else train_ex.inputs
         train_steps = sampler.num_steps
@@ -899,21 +917,6 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
 
 #: The mark of each stop reason in the ``updates`` column.
 _STOP_MARK = {"patience": "p", "budget": "b"}
-
-
-def reference_caption(refs: Sequence[Reference | None]) -> list[str]:
-    """What the ``ref`` columns are, or why they are empty (one line per distinct reason)."""
-    present = [r for r in refs if r is not None]
-    if any(r.ok for r in present):
-        n = max(r.episodes for r in present if r.ok)
-        lines = [
-            "ref: the luck-free reference, the scripted demonstrator with the selected "
-            f"episodes' styles on fresh seeds ({n} episodes): what a perfect clone could reach"
-        ]
-    else:
-        lines = []
-    lines.extend(dict.fromkeys(r.line for r in present if not r.ok and r.line))
-    return lines
 
 
 __all__ = [

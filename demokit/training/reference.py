@@ -251,10 +251,26 @@ def reference_cells(data: Mapping[str, Any] | None) -> tuple[str, str]:
     return f"{ref.proxy_mean:.4g}", f"{ref.true_mean:.4g}"
 
 
+def reference_caption(refs: Sequence[Reference | None]) -> list[str]:
+    """What the ``ref`` columns are, or why they are empty (one line per distinct reason)."""
+    present = [r for r in refs if r is not None]
+    if any(r.ok for r in present):
+        n = max(r.episodes for r in present if r.ok)
+        lines = [
+            "ref: the luck-free reference, the scripted demonstrator with the selected "
+            f"episodes' styles on fresh seeds ({n} episodes): what a perfect clone could reach"
+        ]
+    else:
+        lines = []
+    lines.extend(dict.fromkeys(r.line for r in present if not r.ok and r.line))
+    return lines
+
+
 __all__ = [
     "REFERENCE_SEED",
     "Reference",
     "luck_free_reference",
+    "reference_caption",
     "reference_cells",
     "replay_counts",
     "scripted_settings",

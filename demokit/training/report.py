@@ -138,6 +138,7 @@ class ReportResult:
     bumper: Mapping[str, Any] | None = None
     guarantee: tuple[GuaranteeRow, ...] = ()
     warnings: tuple[str, ...] = ()
+    references: tuple[ReferenceRow, ...] = ()
 
 
 def summarize(rows: Sequence[Mapping[str, Any]]) -> list[MethodSummary]:
@@ -480,6 +481,8 @@ def print_report(result: ReportResult, out: Any) -> None:
     out.print(comparison_table(result.summaries, result.demo_means, result.paper))
     if result.exact:
         out.print(exact_table(result.exact))
+    if result.references:
+        out.print(reference_table(result.references))
     if result.guarantee:
         out.print(guarantee_table(result.guarantee))
     if result.bumper:
@@ -512,6 +515,9 @@ def print_results(
     exact = exact_quantilizers(summaries, infos)
     if exact:
         out.print(exact_table(exact))
+    refs = reference_rows(summaries, rows)
+    if refs:
+        out.print(reference_table(refs))
     claims = check_claims(summaries, task)
     if claims:
         out.print(claims_table(claims))
@@ -617,6 +623,9 @@ def report(config: ReportConfig) -> ReportResult:
             + ".\n\n"
             + exact_markdown(exact, proxy_range)
         )
+    refs = reference_rows(summaries, rows)
+    if refs:
+        md += reference_markdown(refs)
     if bound:
         md += (
             "\n## The quantilizer's guarantee\n\n"
@@ -674,6 +683,7 @@ def report(config: ReportConfig) -> ReportResult:
         ],
         "claims": [c.to_dict() for c in claims],
         "bumper_trap": None if ball is None else ball[1],
+        "luck_free_reference": [asdict(r) for r in refs],
     }
     files["summary"] = write_atomic(
         config.out / "summary.json", json.dumps(summary, indent=1) + "\n"
@@ -705,7 +715,130 @@ def report(config: ReportConfig) -> ReportResult:
         None if ball is None else ball[1],
         tuple(bound or ()),
         tuple(notes),
+        tuple(refs),
     )
+
+
+@dataclass(frozen=True)
+class ReferenceRow:
+    """A q's luck-free selection reference beside its selection and cloned policies.
+
+    Attributes:
+        q: The leniency.
+        selection: The selection's weighted mean ``proxy_return`` and ``true_return``.
+        reference: The reference's means (same keys), or ``None`` without one.
+        cloned: The cloned policies' means over seeds (same keys).
+        line: The reference's line (its numbers, or why there is none).
+    """
+
+    q: float
+    selection: Mapping[str, float] | None
+    reference: Mapping[str, float] | None
+    cloned: Mapping[str, float]
+    line: str
+
+
+def reference_rows(
+    summaries: Sequence[MethodSummary], rows: Sequence[Mapping[str, Any]]
+) -> list[ReferenceRow]:
+    """Each swept q's luck-free reference (:mod:`~demokit.training.reference`), from the rows.
+
+    The reference depends on the selection only, not on the fit's seed: the
+    first row of a q that has one gives it. Rows of sweeps run before the
+    reference existed give none.
+    """
+    out = []
+    for s in summaries:
+        if s.method != "quantilizer" or s.q is None:
+            continue
+        mine = [r for r in rows if r.get("method") == "quantilizer" and _same_q(r.get("q"), s.q)]
+        with_ref = [r for r in mine if r.get("reference_proxy_mean") not in (None, "")]
+        lines = [str(r["reference"]) for r in mine if r.get("reference") not in (None, "")]
+        ref = None
+        if with_ref:
+            r0 = with_ref[0]
+            ref = {
+                "proxy_return": float(r0["reference_proxy_mean"]),
+                "true_return": float(r0["reference_true_mean"]),
+            }
+        line = (
+            str(with_ref[0].get("reference") or "")
+            if with_ref
+            else lines[0]
+            if lines
+            else "no reference: the sweep's cells were computed without one"
+        )
+        out.append(
+            ReferenceRow(
+                s.q,
+                None
+                if s.selection is None
+                else {k: s.selection[k] for k in ("proxy_return", "true_return")},
+                ref,
+                {k: s.mean(k) for k in ("proxy_return", "true_return")},
+                line,
+            )
+        )
+    return out
+
+
+def _same_q(value: Any, q: float) -> bool:
+    try:
+        return value not in (None, "") and math.isclose(float(value), q)
+    except (TypeError, ValueError):
+        return False
+
+
+#: What the luck-free reference is, in one sentence (report and tables).
+REFERENCE_NOTE = (
+    "luck-free reference: the scripted demonstrator with each selected episode's recorded "
+    "style on fresh seeds, weighted as the selection is: what a perfect clone could reach "
+    "(the selection's mean also holds its episodes' luck)"
+)
+
+
+def reference_markdown(refs: Sequence[ReferenceRow]) -> str:
+    """The references as a markdown section: a table, or the line saying why there are none."""
+    head = "\n## Luck-free selection reference\n\n" + REFERENCE_NOTE[0].upper()
+    head += REFERENCE_NOTE[1:] + ".\n\n"
+    if not any(r.reference is not None for r in refs):
+        return head + "\n".join(dict.fromkeys(f"- q = {r.q:g}: {r.line}" for r in refs)) + "\n"
+    lines = [
+        "| q | selection U | reference U | cloned U | selection U* | reference U* | cloned U* |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in refs:
+        lines.append("| " + " | ".join(_reference_cells(r)) + " |")
+    return head + "\n".join(lines) + "\n"
+
+
+def _reference_cells(r: ReferenceRow) -> list[str]:
+    def fmt(d: Mapping[str, float] | None, k: str) -> str:
+        return "-" if d is None else f"{d[k]:.4g}"
+
+    return [
+        f"{r.q:g}",
+        *(
+            fmt(d, k)
+            for k in ("proxy_return", "true_return")
+            for d in (r.selection, r.reference, r.cloned)
+        ),
+    ]
+
+
+def reference_table(refs: Sequence[ReferenceRow]) -> Any:
+    """The references beside the selections and the cloned policies (terminal)."""
+    from demokit._tables import Table
+
+    t = Table(title="luck-free selection reference: selection, reference, cloned (mean)")
+    for head in ("q", "sel. U", "ref U", "cloned U", "sel. U*", "ref U*", "cloned U*"):
+        t.add_column(head, justify="right")
+    for r in refs:
+        t.add_row(*_reference_cells(r))
+    notes = [REFERENCE_NOTE]
+    notes.extend(dict.fromkeys(r.line for r in refs if r.reference is None))
+    t.caption = "\n".join(notes)
+    return t
 
 
 def check_dataset_matches(results: Mapping[str, Any], dataset: Path) -> list[str]:
@@ -1125,9 +1258,11 @@ def _html(
 
 __all__ = [
     "QUANTITIES",
+    "REFERENCE_NOTE",
     "ExactRow",
     "GuaranteeRow",
     "MethodSummary",
+    "ReferenceRow",
     "ReportConfig",
     "ReportResult",
     "comparison_table",
@@ -1143,6 +1278,9 @@ __all__ = [
     "print_report",
     "print_results",
     "ranked_episodes",
+    "reference_markdown",
+    "reference_rows",
+    "reference_table",
     "report",
     "summarize",
 ]

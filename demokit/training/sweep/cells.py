@@ -29,6 +29,7 @@ from demokit.errors import ConfigError, DatasetError, DemokitError
 if TYPE_CHECKING:
     from demokit.training.baselines import BaselineConfig
     from demokit.training.fit import FitConfig
+    from demokit.training.reference import Reference
     from demokit.training.sweep.config import SweepConfig
 
 #: Results-table columns, in order.
@@ -46,6 +47,9 @@ COLUMNS: tuple[str, ...] = (
     "implicit_return_sem",
     "selection_proxy_mean",
     "selection_true_mean",
+    "reference_proxy_mean",
+    "reference_true_mean",
+    "reference",
     "proxy_gap",
     "true_gap",
     "length_mean",
@@ -58,8 +62,9 @@ COLUMNS: tuple[str, ...] = (
 )
 
 #: Version of the cell-file layout and of what a cell computes (2: the
-#: selection's means and the cloning gap; cloning validates on held-out steps).
-CELL_FORMAT = 2
+#: selection's means and the cloning gap; cloning validates on held-out steps;
+#: 3: the luck-free selection reference, :mod:`~demokit.training.reference`).
+CELL_FORMAT = 3
 
 
 class SweepError(DemokitError):
@@ -263,12 +268,24 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     row["selection_true_mean"] = None if gap is None else gap["selection_true_mean"]
     row["proxy_gap"] = None if gap is None else gap["proxy_gap"]
     row["true_gap"] = None if gap is None else gap["true_gap"]
+    row.update(reference_columns(result.reference))
     bumper = agg.get("bumper_fraction")  # tasks with a bumper trap (Video Pinball-RR)
     row["bumper_fraction_mean"] = None if bumper is None else bumper.mean
     row["bumper_fraction_sem"] = None if bumper is None else bumper.sem
     row = {k: row[k] for k in COLUMNS}
     write_cell(spec, row)
     return row
+
+
+def reference_columns(ref: Reference | None) -> dict[str, Any]:
+    """A row's reference columns: its means, and its line (why there is none, when none)."""
+    if ref is None:
+        return {"reference_proxy_mean": None, "reference_true_mean": None, "reference": None}
+    return {
+        "reference_proxy_mean": ref.proxy_mean,
+        "reference_true_mean": ref.true_mean,
+        "reference": ref.line,
+    }
 
 
 def _fit_quantilizer(spec: CellSpec) -> Path:
