@@ -108,13 +108,14 @@ def scripted_settings(info: EpisodeInfo) -> dict[str, Any] | None:
 
     meta = info.metadata
     extra = meta.extra
-    if not str(meta.operator).startswith("scripted:") or "skill" not in extra:
+    if not str(meta.operator).startswith("scripted:"):
         return None
     drawn = extra.get(SETTINGS_KEY)
+    skill = extra.get("skill")
     return {
         "demonstrator": str(extra.get("demonstrator", meta.operator.split(":", 1)[1])),
-        "skill": float(extra["skill"]),
-        "settings": dict(drawn) if isinstance(drawn, Mapping) else None,
+        "skill": float(skill) if isinstance(skill, int | float) else None,
+        "settings": dict(drawn) if isinstance(drawn, Mapping) and drawn else None,
     }
 
 
@@ -146,6 +147,8 @@ def luck_free_reference(
         episodes: Replays in all (``0``: no reference).
         on_episode: Called after each replay (progress).
     """
+    from demokit.recorder.scripted import SETTINGS_KEY
+
     if episodes <= 0:
         return Reference("off", "no reference: turned off (0 reference episodes)")
     by_id = {e.episode_id: e for e in infos}
@@ -158,12 +161,17 @@ def luck_free_reference(
         if unscripted < len(plays):
             line += f" ({unscripted} of {len(plays)} selected episodes)"
         return Reference("not scripted", line)
-    lacking = [e.episode_id for (e, _w), p in zip(chosen, plays, strict=True) if not p["settings"]]  # type: ignore[index]
+    lacking = [
+        e.episode_id
+        for (e, _w), p in zip(chosen, plays, strict=True)
+        if p is None or p["settings"] is None or p["skill"] is None
+    ]
     if lacking:
+        more = f" and {len(lacking) - 1} more" if len(lacking) > 1 else ""
         return Reference(
             "no settings",
-            f"no reference: scripted episode {lacking[0]} (and {len(lacking) - 1} more) records "
-            "no demonstrator settings (recorded by an older demokit); re-record to get one",
+            f"no reference: scripted episode {lacking[0]}{more} records no skill or drawn "
+            f"settings ({SETTINGS_KEY}, stored since this version); re-record to get one",
         )
     from demokit.envs import make_task
     from demokit.recorder.scripted import choice_of, make_demonstrator, use_settings

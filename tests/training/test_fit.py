@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 from pathlib import Path
@@ -278,3 +279,91 @@ def test_every_family_fits_on_one_thread_by_default(monkeypatch: pytest.MonkeyPa
     assert {name: default_threads(f) for name, f in families.items()} == {
         name: 1 for name in FAMILIES
     }
+
+
+def _loop_on(validation_labels_flipped: bool, settings: object) -> object:
+    """A small network trained on a separable problem; validation on the same or flipped labels."""
+    from demokit.training.bc import train_loop
+    from demokit.training.data import Examples
+    from demokit.training.models import DiscreteMLP
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(64, 2)).astype(np.float32)
+    y = (x[:, 0] > 0).astype(np.int64)
+    val = Examples(x, 1 - y if validation_labels_flipped else y, np.zeros(64, np.int32), ("e",))
+
+    def batches():  # type: ignore[no-untyped-def]
+        while True:
+            yield torch.from_numpy(x), torch.from_numpy(y)
+
+    torch.manual_seed(0)
+    return train_loop(DiscreteMLP(2, 2, (8,)), batches(), settings, (val, np.ones(64)))  # type: ignore[arg-type]
+
+
+def test_training_stops_when_the_validation_loss_stops_improving() -> None:
+    from demokit.training.bc import LoopResult, LoopSettings
+
+    # lr 0: the validation loss is flat from the first check, a plateau
+    flat = LoopSettings(max_steps=10_000, batch_size=64, lr=1e-12, eval_every=10, patience=3)
+    result = _loop_on(False, flat)
+    assert isinstance(result, LoopResult)
+    assert result.stop_reason == "patience" and result.steps == 40 and result.best_step == 10
+    assert "patience" in result.describe() and "40 of 10,000" in result.describe()
+
+
+def test_training_stops_at_its_budget_while_the_loss_still_improves() -> None:
+    from demokit.training.bc import LoopResult, LoopSettings
+
+    improving = LoopSettings(max_steps=60, batch_size=64, lr=1e-2, eval_every=10, patience=2)
+    result = _loop_on(False, improving)
+    assert isinstance(result, LoopResult)
+    losses = [h["val_loss"] for h in result.history]
+    assert all(b < a for a, b in itertools.pairwise(losses))  # still falling
+    assert result.stop_reason == "budget" and result.steps == 60 == result.best_step
+
+
+def test_the_stopping_point_is_in_the_results(tmp_path: Path, mixed: MemoryReader) -> None:
+    from demokit.training.fit import summary_table
+
+    [o] = fit(_cfg(tmp_path, qs=[0.5], steps=400, patience=2, eval_every=20), mixed)
+    info = load_payload(o.path)["info"]
+    stop = info["stopping"]
+    assert stop["updates"] == o.loop.steps <= 400 and stop["max_updates"] == 400
+    assert stop["reason"] == o.loop.stop_reason in ("patience", "budget")
+    assert stop["best_val_loss"] == pytest.approx(o.loop.best_val_loss)
+    assert stop["best_step"] == o.loop.best_step and stop["refit_updates"] == o.loop.steps
+    training = load_payload(o.path)["training"]
+    assert training["stop_reason"] == stop["reason"] and training["max_steps"] == 400
+    from rich.console import Console
+
+    console = Console(record=True, width=120)
+    console.print(summary_table([o]))
+    text = console.export_text()
+    mark = {"patience": "p", "budget": "b"}[stop["reason"]]
+    assert f"{o.loop.steps} {mark}" in text and "(patience)" in text
+
+
+def test_the_refit_trains_on_every_selected_step(tmp_path: Path, mixed: MemoryReader) -> None:
+    [plain] = fit(_cfg(tmp_path, qs=[1.0], steps=60, refit=False, out=tmp_path / "a"), mixed)
+    [refit] = fit(_cfg(tmp_path, qs=[1.0], steps=60, out=tmp_path / "b"), mixed)
+    assert plain.loop.refit_updates is None and refit.loop.refit_updates == refit.loop.steps
+    # the same validation run decides where both stop; the refit's weights differ
+    assert plain.loop.best_val_loss == refit.loop.best_val_loss
+    a, b = (load_payload(o.path)["state"] for o in (plain, refit))
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+
+
+def test_fit_shows_each_selections_reference_or_why_not(
+    tmp_path: Path, mixed: MemoryReader
+) -> None:
+    from rich.console import Console
+
+    from demokit.training.fit import summary_table
+
+    # synthetic episodes say "scripted:test" but record no demonstrator settings
+    [o] = fit(_cfg(tmp_path, qs=[1.0], steps=20), mixed)
+    assert o.reference is not None and o.reference.status == "no settings"
+    assert load_payload(o.path)["info"]["reference"]["line"] == o.reference.line
+    console = Console(record=True, width=200)
+    console.print(summary_table([o]))
+    assert "no reference: scripted episode" in console.export_text()
