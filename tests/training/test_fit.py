@@ -6,6 +6,7 @@ import dataclasses
 import itertools
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import cast
 
@@ -14,6 +15,7 @@ import pytest
 import torch
 
 from demokit.errors import ConfigError
+from demokit.training.bc import LoopResult, LoopSettings
 from demokit.training.evaluate import eval_path, evaluate
 from demokit.training.fit import FitConfig, fit
 from demokit.training.models import ClonedPolicy
@@ -281,8 +283,8 @@ def test_every_family_fits_on_one_thread_by_default(monkeypatch: pytest.MonkeyPa
     }
 
 
-def _loop_on(validation_labels_flipped: bool, settings: object) -> object:
-    """A small network trained on a separable problem; validation on the same or flipped labels."""
+def _loop_on(validation_labels_flipped: bool, settings: LoopSettings) -> LoopResult:
+    """A small network trained on a separable problem; validated on its labels or flipped ones."""
     from demokit.training.bc import train_loop
     from demokit.training.data import Examples
     from demokit.training.models import DiscreteMLP
@@ -292,31 +294,25 @@ def _loop_on(validation_labels_flipped: bool, settings: object) -> object:
     y = (x[:, 0] > 0).astype(np.int64)
     val = Examples(x, 1 - y if validation_labels_flipped else y, np.zeros(64, np.int32), ("e",))
 
-    def batches():  # type: ignore[no-untyped-def]
+    def batches() -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         while True:
             yield torch.from_numpy(x), torch.from_numpy(y)
 
     torch.manual_seed(0)
-    return train_loop(DiscreteMLP(2, 2, (8,)), batches(), settings, (val, np.ones(64)))  # type: ignore[arg-type]
+    return train_loop(DiscreteMLP(2, 2, (8,)), batches(), settings, (val, np.ones(64)))
 
 
 def test_training_stops_when_the_validation_loss_stops_improving() -> None:
-    from demokit.training.bc import LoopResult, LoopSettings
-
     # lr 0: the validation loss is flat from the first check, a plateau
     flat = LoopSettings(max_steps=10_000, batch_size=64, lr=1e-12, eval_every=10, patience=3)
     result = _loop_on(False, flat)
-    assert isinstance(result, LoopResult)
     assert result.stop_reason == "patience" and result.steps == 40 and result.best_step == 10
     assert "patience" in result.describe() and "40 of 10,000" in result.describe()
 
 
 def test_training_stops_at_its_budget_while_the_loss_still_improves() -> None:
-    from demokit.training.bc import LoopResult, LoopSettings
-
     improving = LoopSettings(max_steps=60, batch_size=64, lr=1e-2, eval_every=10, patience=2)
     result = _loop_on(False, improving)
-    assert isinstance(result, LoopResult)
     losses = [h["val_loss"] for h in result.history]
     assert all(b < a for a, b in itertools.pairwise(losses))  # still falling
     assert result.stop_reason == "budget" and result.steps == 60 == result.best_step

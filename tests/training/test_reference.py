@@ -116,3 +116,73 @@ def test_a_reference_survives_its_round_trip() -> None:
     ref = Reference("ok", "line", -30.0, -190.0, 1.5, 2.0, 4, (1, 2, 3, 4))
     assert Reference.from_dict(ref.to_dict()) == ref
     assert Reference.from_dict(None).line.startswith("no reference")
+
+
+def test_fit_and_eval_show_the_reference_beside_the_selection(
+    scripted: Path, tmp_path: Path
+) -> None:
+    from rich.console import Console
+
+    from demokit.training.evaluate import evaluate, results_table
+    from demokit.training.fit import FitConfig, fit, summary_table
+
+    cfg = FitConfig(
+        scripted, qs=(0.5,), steps=30, reference_episodes=4, out=tmp_path, progress=False
+    )
+    [o] = fit(cfg)
+    ref = o.reference
+    assert ref is not None and ref.ok and ref.episodes == 4 and ref.proxy_mean is not None
+    assert o.info["reference"] == ref.to_dict()
+    console = Console(record=True, width=200)
+    console.print(summary_table([o]))
+    assert f"{ref.proxy_mean:.4g}" in console.export_text()
+    result = evaluate(o.path, 1, 100_000, save=False, progress=False)
+    assert result.reference == ref and result.to_dict()["reference"] == ref.to_dict()
+    console = Console(record=True, width=200)
+    console.print(results_table([result]))
+    text = console.export_text()
+    assert f"{o.selection.proxy_mean:.4g} / {ref.proxy_mean:.4g}" in text and "luck-free" in text
+
+
+def test_sweep_rows_and_the_report_carry_the_reference() -> None:
+    from rich.console import Console
+
+    from demokit.training.report import (
+        reference_markdown,
+        reference_rows,
+        reference_table,
+        summarize,
+    )
+    from demokit.training.sweep.cells import COLUMNS, reference_columns
+
+    ref = Reference("ok", "luck-free reference ...", -40.0, -190.0, 2.0, 1.0, 4, (1, 2, 3, 4))
+    base = {k: None for k in COLUMNS}
+    rows = []
+    for seed in (0, 1):
+        row = {
+            **base,
+            "method": "quantilizer",
+            "label": "0.25-quantilizer",
+            "q": 0.25,
+            "seed": seed,
+            "proxy_return_mean": -45.0 - seed,
+            "true_return_mean": -185.0,
+            "implicit_return_mean": -140.0,
+            "selection_proxy_mean": -30.0,
+            "selection_true_mean": -195.0,
+            **reference_columns(ref),
+        }
+        rows.append(row)
+    [r] = reference_rows(summarize(rows), rows)
+    assert r.reference == {"proxy_return": -40.0, "true_return": -190.0}
+    assert r.selection == {"proxy_return": -30.0, "true_return": -195.0}
+    md = reference_markdown([r])
+    assert "| 0.25 | -30 | -40 | -45.5 | -195 | -190 | -185 |" in md
+    console = Console(record=True, width=160)
+    console.print(reference_table([r]))
+    assert "-40" in console.export_text()
+    # rows of data without a script: the line, not a number
+    none = reference_columns(Reference("not scripted", "no reference: not scripted"))
+    rows = [{**row, **none} for row in rows]
+    [r] = reference_rows(summarize(rows), rows)
+    assert r.reference is None and "no reference: not scripted" in reference_markdown([r])

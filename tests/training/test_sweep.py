@@ -237,8 +237,12 @@ def test_cli_sweep_prints_the_table(mc_dataset: Path, tmp_path: Path, capsys) ->
     printed = capsys.readouterr().out
     assert "imitation" in printed and "results.csv" in printed
     assert "exact q-quantilizer" in printed and "impl. loss −I" in printed
+    # the fixture's episodes are not scripted: the reference says so, in its table
+    assert "no reference: not scripted" in printed
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["cell"] for r in rows] == ["q1-s0"]
+    assert rows[0]["reference"] == "no reference: not scripted"
+    assert rows[0]["reference_proxy_mean"] is None
 
 
 def test_a_failed_cell_stops_the_other_workers(mc_dataset: Path, tmp_path: Path) -> None:
