@@ -4,15 +4,17 @@ The objective is the weighted cross-entropy of the network's action
 distribution against the demonstrated actions, each step weighted by its
 episode's selection weight. Training estimates it with batches of steps
 sampled in proportion to those weights; validation computes it exactly on the
-held-out episodes. Every ``eval_every`` updates the validation loss is
+held-out steps. Every ``eval_every`` updates the validation loss is
 measured; the weights with the best validation loss so far are kept, and
-training stops after ``patience`` measurements without improvement (or at
-``max_steps``). Before ``min_steps`` updates neither happens: a small
+training stops after ``patience`` measurements without improvement
+(:attr:`LoopResult.stop_reason` ``"patience"``) or at ``max_steps`` (the
+budget, ``"budget"``). Before ``min_steps`` updates neither happens: a small
 selection's validation loss can bottom out after a few hundred updates, long
 before the policy plays like its selection (measured on Mountain Car-RR: a
 3-episode selection stopped at 1,500 updates with its best loss at 250 and
 played the finishing policy of the whole dataset). Without validation steps
-(``val_fraction = 0``) it runs ``max_steps`` updates and keeps the last weights.
+(``val_fraction = 0``, or a refit) it runs ``max_steps`` updates and keeps the
+last weights (``"no validation"``).
 """
 
 from __future__ import annotations

@@ -13,10 +13,14 @@
    validation holds out blocks of steps of every selected episode
    (:func:`~demokit.training.data.holdout_mask`), the same blocks in every q;
 3. **train** (:func:`train`): the family's network, with weighted
-   cross-entropy and Adam, early-stopped on the validation loss
-   (:func:`~demokit.training.bc.train_loop`);
+   cross-entropy and Adam, until the validation loss stops improving within a
+   budget of updates (:func:`~demokit.training.bc.train_loop`), then, for
+   families that refit (Mountain Car-RR), a fresh network on every selected
+   step for as many updates; and the selection's luck-free reference
+   (:func:`reference`, :mod:`~demokit.training.reference`);
 4. **save** (:func:`save`): one policy file per q holding the weights, the
-   config, the dataset's fingerprint and the selection.
+   config, the dataset's fingerprint, the selection, where training stopped
+   and the reference.
 
 The same config and seed give the same policy files on the same device: every
 random choice draws from generators seeded by ``seed``, torch runs
@@ -76,22 +80,26 @@ from demokit.training.reference import (
 from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, quantilize
 
 #: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
+#: Every family trains until its validation loss stops improving (``patience``
+#: checks without a better loss), within a budget of updates.
 #: ``atari_cnn`` (Video Pinball-RR): the paper's cloning settings (lr 1e-3, batch
-#: 512, 10,000 steps, linear 512). ``discrete_mlp`` and ``joint_mlp`` (Mountain
-#: Car-RR, Hopper-RR): the paper's networks (two hidden layers of 20), Adam,
-#: patience 5. ``joint_mlp``: lr 1e-3, batches of 256, validation every epoch
-#: (250 to 1,000 updates), up to 20 epochs but at least 5,000 and at most 10,000
-#: updates. ``discrete_mlp``: 500 updates of 4,096 steps at lr 1e-2. An update
-#: of this small network at batch 4,096 costs about 3 times one at 256, not 16
-#: times (2.8-3.6x; Python and the optimizer take much of its time; measured by
-#: benchmarks/bench_training_fit.py, ``update_cost``), so few large batches fit a
-#: selection as closely as many small ones in a fraction of the time: 10,000
-#: updates of 256 at lr 1e-3 (the previous default, about 30 s of one core) and
-#: 500 of 4,096 at lr 1e-2 (about 3 s) both clone every
-#: q >= 0.1 within 15% of the proxy range of its selection on the benchmark's
-#: two datasets (docs/training.md, "Cloning that follows the selection"). The
-#: floor (``min_steps``) is what a small selection needs: its validation loss
-#: bottoms out long before the policy plays like it, so no early stop before it.
+#: 512, a budget of 10,000 updates, linear 512), checked every 500 updates.
+#: ``discrete_mlp`` and ``joint_mlp`` (Mountain Car-RR, Hopper-RR): the paper's
+#: networks (two hidden layers of 20), Adam. ``joint_mlp``: lr 1e-3, batches of
+#: 256, validation every epoch (250 to 1,000 updates), patience 5, up to 20
+#: epochs but at least 5,000 and at most 10,000 updates. ``discrete_mlp``:
+#: batches of 4,096 at lr 1e-2 (an update of this small network at 4,096 costs
+#: about 3 times one at 256, not 16 times: benchmarks/bench_training_fit.py,
+#: ``update_cost``), a budget of 5,000 updates, checks every 100, patience 10,
+#: no stop before 500; then ``refit``: a fresh network of the same seed trains
+#: on every selected step, the held-out ones included, for as many updates as
+#: that run took. Validation decides the length; the refit keeps the held-out
+#: blocks, which a small selection of hoverers cannot spare, in the policy.
+#: Chosen on benchmarks/bench_cloning_gap.py's ``hoverers`` dataset (3 seeds):
+#: every q >= 0.1 within 15% of the proxy range, against 7 of 12 cells with the
+#: previous fixed 500 updates (docs/training.md, "Cloning that follows the
+#: selection"). ``reference_episodes``: the luck-free reference's episodes
+#: (:mod:`~demokit.training.reference`), few for Pinball's slow scripted player.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "discrete_mlp": {
         "lr": 1e-2,
@@ -139,8 +147,9 @@ class FitConfig:
         rank_by: ``"proxy"`` (the quantilizer) or ``"true"`` (diagnosis only).
         act: How the policy acts: ``"expected"`` (Hopper default), ``"argmax"``
             (Pinball default) or ``"sample"`` (Mountain Car default).
-        epochs: Most passes over the training steps (vector tasks).
-        steps: Most updates; overrides ``epochs`` (Pinball default 10,000).
+        epochs: Most passes over the training steps (Hopper-RR's budget).
+        steps: Most updates (the budget); overrides ``epochs`` and the family's
+            floor (Mountain Car-RR default 5,000, Pinball 10,000).
         batch_size: Steps per update.
         lr: Adam's learning rate.
         hidden: Hidden layer sizes (Pinball: the width of the linear layer).
