@@ -280,7 +280,7 @@ def test_resume_key_covers_demokits_own_fit_defaults(
     from demokit.training import fit as fit_module
     from demokit.training.policy import load_payload
 
-    short = {**fit_module.DEFAULTS["discrete_mlp"], "min_steps": 30, "max_steps": 30}
+    short = {**fit_module.DEFAULTS["discrete_mlp"], "min_steps": 30, "steps": 30}
     monkeypatch.setitem(fit_module.DEFAULTS, "discrete_mlp", short)
     out = tmp_path / "d"
     cfg = tiny(mc_dataset, out, qs=(0.5,), baseline=None, fit_options={})
@@ -299,7 +299,7 @@ def test_resume_key_covers_demokits_own_fit_defaults(
     policy = load_payload(out / str(changed.rows[0]["policy"]))
     assert policy["training"]["settings"]["lr"] == 0.02
     monkeypatch.setitem(
-        fit_module.DEFAULTS, "discrete_mlp", {**short, "lr": 0.02, "min_steps": 40, "max_steps": 40}
+        fit_module.DEFAULTS, "discrete_mlp", {**short, "lr": 0.02, "min_steps": 40, "steps": 40}
     )
     longer = sweep(cfg)
     assert longer.computed == ("q0.5-s0",)
