@@ -4,15 +4,17 @@ The objective is the weighted cross-entropy of the network's action
 distribution against the demonstrated actions, each step weighted by its
 episode's selection weight. Training estimates it with batches of steps
 sampled in proportion to those weights; validation computes it exactly on the
-held-out episodes. Every ``eval_every`` updates the validation loss is
+held-out steps. Every ``eval_every`` updates the validation loss is
 measured; the weights with the best validation loss so far are kept, and
-training stops after ``patience`` measurements without improvement (or at
-``max_steps``). Before ``min_steps`` updates neither happens: a small
+training stops after ``patience`` measurements without improvement
+(:attr:`LoopResult.stop_reason` ``"patience"``) or at ``max_steps`` (the
+budget, ``"budget"``). Before ``min_steps`` updates neither happens: a small
 selection's validation loss can bottom out after a few hundred updates, long
 before the policy plays like its selection (measured on Mountain Car-RR: a
 3-episode selection stopped at 1,500 updates with its best loss at 250 and
 played the finishing policy of the whole dataset). Without validation steps
-(``val_fraction = 0``) it runs ``max_steps`` updates and keeps the last weights.
+(``val_fraction = 0``, or a refit) it runs ``max_steps`` updates and keeps the
+last weights (``"no validation"``).
 """
 
 from __future__ import annotations
@@ -57,10 +59,32 @@ class LoopResult:
     stopped_early: bool = False
     seconds: float = 0.0
     history: list[dict[str, float]] = field(default_factory=list)
+    max_steps: int = 0
+    refit_updates: int | None = None
+
+    @property
+    def stop_reason(self) -> str:
+        """Why training stopped: ``patience`` (the validation loss stopped improving),
+        ``budget`` (``max_steps`` reached first) or ``no validation`` (nothing held out)."""
+        if self.stopped_early:
+            return "patience"
+        return "budget" if not math.isnan(self.best_val_loss) else "no validation"
+
+    def describe(self) -> str:
+        """The stopping point in words, e.g. ``"1,250 of 5,000 updates (patience; ...)"``."""
+        text = f"{self.steps:,} of {self.max_steps:,} updates ({self.stop_reason}"
+        if not math.isnan(self.best_val_loss):
+            text += f"; best val loss {self.best_val_loss:.4f} at {self.best_step:,}"
+        if self.refit_updates is not None:
+            text += f"; refit on every step for {self.refit_updates:,}"
+        return text + ")"
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "steps": self.steps,
+            "max_steps": self.max_steps,
+            "stop_reason": self.stop_reason,
+            "refit_updates": self.refit_updates,
             "best_step": self.best_step,
             "best_val_loss": None if math.isnan(self.best_val_loss) else self.best_val_loss,
             "final_train_loss": None
@@ -128,7 +152,7 @@ def train_loop(
         on_step: Progress callback ``(steps done, status text)``.
     """
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
-    result = LoopResult()
+    result = LoopResult(max_steps=settings.max_steps)
     best_state: dict[str, torch.Tensor] | None = None
     since_best = 0
     running = math.nan

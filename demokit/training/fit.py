@@ -13,10 +13,14 @@
    validation holds out blocks of steps of every selected episode
    (:func:`~demokit.training.data.holdout_mask`), the same blocks in every q;
 3. **train** (:func:`train`): the family's network, with weighted
-   cross-entropy and Adam, early-stopped on the validation loss
-   (:func:`~demokit.training.bc.train_loop`);
+   cross-entropy and Adam, until the validation loss stops improving within a
+   budget of updates (:func:`~demokit.training.bc.train_loop`), then, for
+   families that refit (Mountain Car-RR), a fresh network on every selected
+   step for as many updates; and the selection's luck-free reference
+   (:func:`reference`, :mod:`~demokit.training.reference`);
 4. **save** (:func:`save`): one policy file per q holding the weights, the
-   config, the dataset's fingerprint and the selection.
+   config, the dataset's fingerprint, the selection, where training stopped
+   and the reference.
 
 The same config and seed give the same policy files on the same device: every
 random choice draws from generators seeded by ``seed``, torch runs
@@ -31,7 +35,7 @@ import os
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,35 +71,46 @@ from demokit.training.models import (
     family_of,
 )
 from demokit.training.policy import save_policy
+from demokit.training.reference import (
+    Reference,
+    luck_free_reference,
+    reference_caption,
+    reference_cells,
+)
 from demokit.training.select import RANK_BY, Selection, check_q, checked_rows, quantilize
 
 #: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
+#: Every family trains until its validation loss stops improving (``patience``
+#: checks without a better loss), within a budget of updates.
 #: ``atari_cnn`` (Video Pinball-RR): the paper's cloning settings (lr 1e-3, batch
-#: 512, 10,000 steps, linear 512). ``discrete_mlp`` and ``joint_mlp`` (Mountain
-#: Car-RR, Hopper-RR): the paper's networks (two hidden layers of 20), Adam,
-#: patience 5. ``joint_mlp``: lr 1e-3, batches of 256, validation every epoch
-#: (250 to 1,000 updates), up to 20 epochs but at least 5,000 and at most 10,000
-#: updates. ``discrete_mlp``: 500 updates of 4,096 steps at lr 1e-2. An update
-#: of this small network at batch 4,096 costs about 3 times one at 256, not 16
-#: times (2.8-3.6x; Python and the optimizer take much of its time; measured by
-#: benchmarks/bench_training_fit.py, ``update_cost``), so few large batches fit a
-#: selection as closely as many small ones in a fraction of the time: 10,000
-#: updates of 256 at lr 1e-3 (the previous default, about 30 s of one core) and
-#: 500 of 4,096 at lr 1e-2 (about 3 s) both clone every
-#: q >= 0.1 within 15% of the proxy range of its selection on the benchmark's
-#: two datasets (docs/training.md, "Cloning that follows the selection"). The
-#: floor (``min_steps``) is what a small selection needs: its validation loss
-#: bottoms out long before the policy plays like it, so no early stop before it.
+#: 512, a budget of 10,000 updates, linear 512), checked every 500 updates.
+#: ``discrete_mlp`` and ``joint_mlp`` (Mountain Car-RR, Hopper-RR): the paper's
+#: networks (two hidden layers of 20), Adam. ``joint_mlp``: lr 1e-3, batches of
+#: 256, validation every epoch (250 to 1,000 updates), patience 5, up to 20
+#: epochs but at least 5,000 and at most 10,000 updates. ``discrete_mlp``:
+#: batches of 4,096 at lr 1e-2 (an update of this small network at 4,096 costs
+#: about 3 times one at 256, not 16 times: benchmarks/bench_training_fit.py,
+#: ``update_cost``), a budget of 5,000 updates, checks every 100, patience 10,
+#: no stop before 500; then ``refit``: a fresh network of the same seed trains
+#: on every selected step, the held-out ones included, for as many updates as
+#: that run took. Validation decides the length; the refit keeps the held-out
+#: blocks, which a small selection of hoverers cannot spare, in the policy.
+#: Chosen on benchmarks/bench_cloning_gap.py's ``hoverers`` dataset (3 seeds):
+#: every q >= 0.1 within 15% of the proxy range, against 7 of 12 cells with the
+#: previous fixed 500 updates (docs/training.md, "Cloning that follows the
+#: selection"). ``reference_episodes``: the luck-free reference's episodes
+#: (:mod:`~demokit.training.reference`), few for Pinball's slow scripted player.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "discrete_mlp": {
         "lr": 1e-2,
         "batch_size": 4096,
-        "epochs": 20,
+        "steps": 5000,
         "min_steps": 500,
-        "max_steps": 500,
-        "min_eval_every": 250,
-        "patience": 5,
+        "eval_every": 100,
+        "patience": 10,
         "hidden": (20, 20),
+        "refit": True,
+        "reference_episodes": 100,
     },
     "joint_mlp": {
         "lr": 1e-3,
@@ -106,6 +121,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "min_eval_every": 250,
         "patience": 5,
         "hidden": (20, 20),
+        "reference_episodes": 50,
     },
     "atari_cnn": {
         "lr": 1e-3,
@@ -114,6 +130,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "patience": 5,
         "hidden": (512,),
         "eval_every": 500,
+        "reference_episodes": 4,
     },
 }
 
@@ -130,8 +147,9 @@ class FitConfig:
         rank_by: ``"proxy"`` (the quantilizer) or ``"true"`` (diagnosis only).
         act: How the policy acts: ``"expected"`` (Hopper default), ``"argmax"``
             (Pinball default) or ``"sample"`` (Mountain Car default).
-        epochs: Most passes over the training steps (vector tasks).
-        steps: Most updates; overrides ``epochs`` (Pinball default 10,000).
+        epochs: Most passes over the training steps (Hopper-RR's budget).
+        steps: Most updates (the budget); overrides ``epochs`` and the family's
+            floor (Mountain Car-RR default 5,000, Pinball 10,000).
         batch_size: Steps per update.
         lr: Adam's learning rate.
         hidden: Hidden layer sizes (Pinball: the width of the linear layer).
@@ -150,6 +168,12 @@ class FitConfig:
             default leaves out ``salvaged`` ones: a crash fragment of a Mountain Car
             episode has few (negative) proxy rewards and would top a proxy ranking.
             ``ended_by_operator`` stays in (Atari Grand Challenge players who quit).
+        reference_episodes: Replays of the scripted demonstrator behind each
+            selection's luck-free reference (:mod:`~demokit.training.reference`;
+            ``0``: none; default: the family's, 4 for Pinball's slow player).
+        refit: After the run on validation, train a fresh network on every
+            selected step for as many updates (default: the family's; Mountain
+            Car-RR's does).
     """
 
     dataset: Path
@@ -173,6 +197,8 @@ class FitConfig:
     progress: bool = True
     verify: bool = True
     statuses: Sequence[str] = ("complete", "ended_by_operator")
+    reference_episodes: int | None = None
+    refit: bool | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
@@ -188,6 +214,11 @@ class FitConfig:
             v = getattr(self, name)
             if v is not None and int(v) < 1:
                 raise ConfigError(f"Expected {name} >= 1, got {v}")
+        if self.reference_episodes is not None and int(self.reference_episodes) < 0:
+            raise ConfigError(
+                f"Expected reference_episodes >= 0, got {self.reference_episodes}; "
+                "pass 0 to skip the luck-free reference"
+            )
         if self.lr is not None and not (math.isfinite(self.lr) and self.lr > 0):
             raise ConfigError(f"Expected a learning rate > 0, got {self.lr}")
         if not 0.0 <= self.val_fraction < 1.0:
@@ -245,6 +276,7 @@ class FitOutcome:
         loop: The training record.
         streamed: The steps were streamed from the store, not held in memory.
         info: What the policy file says about itself under ``info``.
+        reference: The selection's luck-free reference (or why there is none).
     """
 
     q: float
@@ -256,6 +288,7 @@ class FitOutcome:
     loop: LoopResult
     streamed: bool = False
     info: dict[str, Any] = field(default_factory=dict)
+    reference: Reference | None = None
 
 
 def policy_filename(prefix: str, q: float) -> str:
@@ -294,7 +327,8 @@ def fit(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutco
             for q in config.qs:
                 data = select_steps(plan, q, shared)
                 model, spec, loop = train(plan, data)
-                outcomes.append(save(plan, data, model, spec, loop))
+                ref = reference(plan, data.selection)
+                outcomes.append(save(plan, data, model, spec, loop, ref))
     return outcomes
 
 
@@ -303,7 +337,7 @@ def fit(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutco
 _PRESENTATION_FIELDS = ("dataset", "out", "name", "progress", "verify")
 
 #: Settings whose default is one value of the family's (:data:`DEFAULTS`).
-_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience")
+_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience", "reference_episodes")
 
 
 @functools.lru_cache(maxsize=16)
@@ -332,6 +366,8 @@ def resolved_settings(config: FitConfig, task_id: str) -> dict[str, Any]:
         if settings[name] is None:
             settings[name] = defaults[name]
         defaults.pop(name)
+    family_refit = bool(defaults.pop("refit", False))
+    settings["refit"] = family_refit if config.refit is None else bool(config.refit)
     settings["act"] = check_act(family, config.act)
     settings["threads"] = int(config.threads or default_threads(family))
     # The length and the validation interval depend on the selection's size
@@ -382,6 +418,13 @@ class FitPlan:
     def defaults(self) -> dict[str, Any]:
         """The family's defaults (:data:`DEFAULTS`)."""
         return DEFAULTS[self.family.name]
+
+    @property
+    def refit(self) -> bool:
+        """Whether each q refits on every selected step (the config's, else the family's)."""
+        if self.config.refit is not None:
+            return bool(self.config.refit)
+        return bool(self.defaults.get("refit", False))
 
 
 def resolve(
@@ -453,6 +496,10 @@ class TrainingData:
         settings: The loop's settings for this q.
         hidden: The network's hidden sizes.
         streamed: The sampler streams from the store.
+        refit: Draws batches of every selected step, held-out ones included, for
+            the refit (:func:`train`); ``None`` when the family does not refit, or
+            nothing is held out, or the steps are streamed.
+        refit_norm_inputs: The inputs the refit standardises with.
     """
 
     q: float
@@ -466,6 +513,8 @@ class TrainingData:
     settings: LoopSettings
     hidden: tuple[int, ...]
     streamed: bool
+    refit: InMemorySampler | None = None
+    refit_norm_inputs: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -507,6 +556,8 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
     )
     settings = _loop_settings(config, plan.defaults, batch_size, per_epoch)
     validation = None
+    refit: InMemorySampler | None = None
+    refit_norm: np.ndarray | None = None
     if shared is not None:
         in_sel = shared.examples.step_weights(weights) > 0
         train_ex = shared.examples.subset(np.flatnonzero(in_sel))
@@ -518,6 +569,9 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
         if sel_held.any():
             val_w = mass_preserving_weights(train_ex, weights, sel_held)
             validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
+            if plan.refit:
+                refit = InMemorySampler(train_ex, weights)
+                refit_norm = None if family.frames else train_ex.inputs
         train_steps = sampler.num_steps
     else:
         budget = config.max_memory_mb * MIB
@@ -554,6 +608,8 @@ def select_steps(plan: FitPlan, q: float, shared: SharedSteps | None) -> Trainin
         settings=settings,
         hidden=tuple(config.hidden or plan.defaults["hidden"]),
         streamed=shared is None,
+        refit=refit,
+        refit_norm_inputs=refit_norm,
     )
 
 
@@ -614,31 +670,74 @@ def _fitting(ids: list[str], plan: FitPlan, max_bytes: float) -> list[str]:
 def train(plan: FitPlan, data: TrainingData) -> tuple[nn.Module, dict[str, Any], LoopResult]:
     """Build the family's network (seeded), standardise its inputs, run the loop.
 
+    The loop trains until the validation loss stops improving (``patience``
+    checks without a better one), within the budget of ``max_steps`` updates.
+    Families whose defaults say ``refit`` (Mountain Car-RR's) then train a fresh
+    network of the same seed on every selected step, the held-out ones
+    included, for as many updates as that run took (:data:`DEFAULTS`): validation
+    picks the length, and no step of a small selection is left out of the policy.
+
     Returns:
-        The trained network (holding its best weights, on the plan's device), its
-        model spec and the training record.
+        The trained network (holding its best weights, or the refit's, on the
+        plan's device), its model spec and the training record of the run on
+        validation (with ``refit_updates`` set when it refitted).
     """
+    spec = plan.family.spec(data.hidden, plan.frames_per_step)
+    model, loop = _run(
+        plan, data, spec, data.sampler, data.norm_inputs, data.settings, data.validation, "fit"
+    )
+    if data.refit is not None:
+        settings = replace(data.settings, max_steps=loop.steps, min_steps=0)
+        model, refit = _run(
+            plan, data, spec, data.refit, data.refit_norm_inputs, settings, None, "refit"
+        )
+        loop.refit_updates = refit.steps
+        loop.seconds += refit.seconds
+        loop.final_train_loss = refit.final_train_loss
+    return model, spec, loop
+
+
+def _run(
+    plan: FitPlan,
+    data: TrainingData,
+    spec: dict[str, Any],
+    sampler: InMemorySampler | StreamingSampler,
+    norm_inputs: np.ndarray | None,
+    settings: LoopSettings,
+    validation: tuple[Examples, np.ndarray] | None,
+    what: str,
+) -> tuple[nn.Module, LoopResult]:
+    """A fresh network of the fit's seed, standardised on ``norm_inputs``, trained by the loop."""
     config = plan.config
     batch_rng = np.random.default_rng([config.seed, 1])
     torch.manual_seed(config.seed)
-    spec = plan.family.spec(data.hidden, plan.frames_per_step)
     model = build_model(spec)
     norm = getattr(model, "norm", None)
-    if isinstance(norm, Standardize) and data.norm_inputs is not None:
-        norm.fit(data.norm_inputs)
+    if isinstance(norm, Standardize) and norm_inputs is not None:
+        norm.fit(norm_inputs)
     model.to(plan.device)
     with Bar(
-        f"fit q={data.q:g}", data.settings.max_steps, enabled=config.progress, stage="fit"
+        f"{what} q={data.q:g}", settings.max_steps, enabled=config.progress, stage="fit"
     ) as bar:
         loop = train_loop(
             model,
-            data.sampler.batches(batch_rng, data.settings.batch_size),
-            data.settings,
-            data.validation,
+            sampler.batches(batch_rng, settings.batch_size),
+            settings,
+            validation,
             on_step=bar.update,
         )
         bar.finish(loop.steps)
-    return model, spec, loop
+    return model, loop
+
+
+def reference(plan: FitPlan, selection: Selection) -> Reference:
+    """The selection's luck-free reference (:mod:`~demokit.training.reference`)."""
+    n = plan.config.reference_episodes
+    n = int(plan.defaults["reference_episodes"] if n is None else n)
+    with Bar(
+        f"reference q={selection.q:g}", n, enabled=plan.config.progress and n > 0, stage="reference"
+    ) as bar:
+        return luck_free_reference(plan.reader.episodes, selection, n, on_episode=bar.advance)
 
 
 # --- 4. save ------------------------------------------------------------------------
@@ -650,8 +749,11 @@ def save(
     model: nn.Module,
     spec: dict[str, Any],
     loop: LoopResult,
+    ref: Reference | None = None,
 ) -> FitOutcome:
     """Write the policy file of one q; return its outcome with the policy."""
+    if ref is None:
+        ref = Reference("off", "no reference: not computed")
     config, reader, sel, q = plan.config, plan.reader, data.selection, data.q
     info = {
         "q": q,
@@ -666,6 +768,15 @@ def save(
         "selected_proxy_mean": sel.proxy_mean,
         "selected_true_mean": sel.true_mean,
         "best_val_loss": loop.to_dict()["best_val_loss"],
+        "stopping": {
+            "updates": loop.steps,
+            "max_updates": loop.max_steps,
+            "reason": loop.stop_reason,
+            "best_step": loop.best_step,
+            "best_val_loss": loop.to_dict()["best_val_loss"],
+            "refit_updates": loop.refit_updates,
+        },
+        "reference": ref.to_dict(),
         "seed": config.seed,
     }
     payload = {
@@ -714,6 +825,7 @@ def save(
         loop=loop,
         streamed=data.streamed,
         info=info,
+        reference=ref,
     )
 
 
@@ -779,28 +891,41 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     from demokit._tables import Table
 
     table = Table(title="fitted policies: the selection's size, what it keeps, mean returns")
-    for col in ("q", "kept/N", "selected", "proxy U", "true U*", "val loss", "updates"):
+    cols = ("q", "kept/N", "selected", "proxy U", "true U*", "ref U", "ref U*", "val loss")
+    for col in (*cols, "updates"):
         table.add_column(col, justify="left" if col == "selected" else "right")
     if any(o.val_steps == 0 for o in outcomes):
-        table.caption = "val loss '-': no steps held out; trained on every selected step"
+        caption = ["val loss '-': no steps held out; trained on every selected step"]
     else:
-        table.caption = (
+        caption = [
             "every selected episode trains with its whole weight; validation: "
             f"held-out blocks of {VAL_BLOCK} steps of those episodes"
-        )
+        ]
+    caption.append(
+        "updates: where training stopped, p = the validation loss stopped improving "
+        "(patience), b = the budget ran out"
+    )
+    caption.extend(reference_caption([o.reference for o in outcomes]))
+    table.caption = "\n".join(caption)
     for o in outcomes:
         s = o.selection
         val = "-" if math.isnan(o.loop.best_val_loss) else f"{o.loop.best_val_loss:.4f}"
+        ref = o.reference if o.reference is not None else Reference("off", "")
         table.add_row(
             f"{o.q:g}",
             f"{s.kept}/{s.n_total}",
             s.describe(digits=4, brief=True),
             f"{s.proxy_mean:.4g}",
             f"{s.true_mean:.4g}",
+            *reference_cells(ref.to_dict()),
             val,
-            str(o.loop.steps),
+            f"{o.loop.steps} {_STOP_MARK.get(o.loop.stop_reason, '')}".strip(),
         )
     return table
+
+
+#: The mark of each stop reason in the ``updates`` column.
+_STOP_MARK = {"patience": "p", "budget": "b"}
 
 
 __all__ = [

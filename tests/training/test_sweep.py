@@ -237,8 +237,12 @@ def test_cli_sweep_prints_the_table(mc_dataset: Path, tmp_path: Path, capsys) ->
     printed = capsys.readouterr().out
     assert "imitation" in printed and "results.csv" in printed
     assert "exact q-quantilizer" in printed and "impl. loss −I" in printed
+    # the fixture's episodes are not scripted: the reference says so, in its table
+    assert "no reference: not scripted" in printed
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["cell"] for r in rows] == ["q1-s0"]
+    assert rows[0]["reference"] == "no reference: not scripted"
+    assert rows[0]["reference_proxy_mean"] is None
 
 
 def test_a_failed_cell_stops_the_other_workers(mc_dataset: Path, tmp_path: Path) -> None:
@@ -276,7 +280,7 @@ def test_resume_key_covers_demokits_own_fit_defaults(
     from demokit.training import fit as fit_module
     from demokit.training.policy import load_payload
 
-    short = {**fit_module.DEFAULTS["discrete_mlp"], "min_steps": 30, "max_steps": 30}
+    short = {**fit_module.DEFAULTS["discrete_mlp"], "min_steps": 30, "steps": 30}
     monkeypatch.setitem(fit_module.DEFAULTS, "discrete_mlp", short)
     out = tmp_path / "d"
     cfg = tiny(mc_dataset, out, qs=(0.5,), baseline=None, fit_options={})
@@ -295,7 +299,7 @@ def test_resume_key_covers_demokits_own_fit_defaults(
     policy = load_payload(out / str(changed.rows[0]["policy"]))
     assert policy["training"]["settings"]["lr"] == 0.02
     monkeypatch.setitem(
-        fit_module.DEFAULTS, "discrete_mlp", {**short, "lr": 0.02, "min_steps": 40, "max_steps": 40}
+        fit_module.DEFAULTS, "discrete_mlp", {**short, "lr": 0.02, "min_steps": 40, "steps": 40}
     )
     longer = sweep(cfg)
     assert longer.computed == ("q0.5-s0",)
