@@ -109,8 +109,9 @@ def test_fits_table_says_what_each_selection_keeps() -> None:
         SimpleNamespace(
             q=q,
             selection=quantilize_scores(IDS, scores, q),
-            loop=SimpleNamespace(best_val_loss=0.5, steps=10),
+            loop=SimpleNamespace(best_val_loss=0.5, steps=10, stop_reason="patience"),
             val_steps=1,
+            reference=None,
         )
         for q in (0.3, 0.34)
     ]
