@@ -11,11 +11,16 @@ Each trains on the task's proxy reward only and writes a policy file that
   (Hopper-RR's and Video Pinball-RR's default; :mod:`.mujoco_rollout`, :mod:`.rollout`).
 
 :func:`train_baseline` picks the right one from a :class:`BaselineConfig`.
+
+Three floors: :mod:`.common` (what the algorithms share; it imports none of them),
+the algorithm modules (each declares its registry entry), and :mod:`.registry`
+(imports them all: the config, the entry point). Importing any module of this
+package imports the registry first, so every entry is installed before one runs.
 """
 
 from __future__ import annotations
 
-from demokit.training.baselines.common import (
+from demokit.training.baselines.registry import (
     ALGOS,
     DEFAULT_ALGO,
     BaselineConfig,

@@ -1,27 +1,27 @@
-"""One entry point for every proxy optimizer: a config, a task, a policy file."""
+"""The base of the proxy optimizers: what every algorithm shares, below them all.
+
+It imports no algorithm. Each algorithm module declares one :class:`Algorithm`
+entry (its name, config, the tasks it accepts, train, save, load, policy kinds);
+:mod:`demokit.training.baselines.registry` imports them all and installs the
+entries here (:func:`install_algorithms`), so :func:`accepted_algos` can name
+every algorithm that trains on a task.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
-from demokit._atomic import to_jsonable
-from demokit._paths import check_output
 from demokit._progress import Bar, stages_reported
 from demokit.errors import ConfigError
-from demokit.training.device import check_device, resolve_device
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
     from demokit.envs.registry import TaskSpec
-
-#: The baseline algorithms.
-ALGOS: tuple[str, ...] = ("tileq", "sarsa", "ppo", "dqn", "rollout")
 
 #: The default optimizer of each task (by short name): the paper's, except on Mountain
 #: Car-RR, where the paper's SARSA does not find the exploit and tile-coded Q-learning
@@ -38,11 +38,92 @@ DEFAULT_ALGO: dict[str, str] = {
     "pinball-rr": "rollout",
 }
 
+#: Which spaces an algorithm trains on: ``(action space, observation space) -> bool``.
+SpacesTest = Callable[["gym.Space[Any]", "gym.Space[Any]"], bool]
+
+
+def any_spaces(_action_space: gym.Space[Any], _observation_space: gym.Space[Any]) -> bool:
+    """Any spaces (PPO, the rollout planners)."""
+    return True
+
+
+def discrete_actions(action_space: gym.Space[Any], _observation_space: gym.Space[Any]) -> bool:
+    """Discrete actions (DQN)."""
+    import gymnasium as gym  # late: gymnasium costs start-up time, and this runs on errors
+
+    return isinstance(action_space, gym.spaces.Discrete)
+
+
+def discrete_box(action_space: gym.Space[Any], observation_space: gym.Space[Any]) -> bool:
+    """Discrete actions and an observation box (tile-coded Q-learning, SARSA)."""
+    import gymnasium as gym  # late: gymnasium costs start-up time, and this runs on errors
+
+    return isinstance(action_space, gym.spaces.Discrete) and isinstance(
+        observation_space, gym.spaces.Box
+    )
+
+
+def any_base(_base_id: str) -> bool:
+    """Any environment a task is built on."""
+    return True
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """One registry entry: everything ``demokit baseline`` needs to know of an algorithm.
+
+    Several entries may share a ``name`` (the rollout planner's Atari and MuJoCo
+    variants): an entry is picked for a task by ``bases``, the first one otherwise
+    (whose config then says which algorithms the task takes).
+
+    Attributes:
+        name: The ``--algo`` name.
+        config: The algorithm's own config class (a frozen dataclass).
+        train: ``train(settings, progress) -> result``; ``progress`` shows a bar.
+        save: ``save(path, result, settings) -> path``: writes the policy file.
+        load: Reads a policy file's payload back into a policy.
+        kinds: The policy kinds its files carry.
+        spaces: Which action and observation spaces it trains on.
+        bases: Which environments a task may be built on (its ``base_id``).
+        steps_field: The field of ``config`` that ``--steps`` sets.
+        fixed: Further fields it sets itself (e.g. ``{"algo": "ppo"}``).
+        takes_device: Whether ``config`` has a ``device`` (``--device`` is its default).
+        unset: Values that settings left ``None`` resolve to (what sweeps key on).
+    """
+
+    name: str
+    config: type[Any]
+    train: Callable[[Any, bool], Any]
+    save: Callable[[Path, Any, Any], Path]
+    load: Callable[[Mapping[str, Any]], Any]
+    kinds: tuple[str, ...]
+    spaces: SpacesTest = any_spaces
+    bases: Callable[[str], bool] = any_base
+    steps_field: str = "max_steps"
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+    takes_device: bool = False
+    unset: Mapping[str, Any] = field(default_factory=dict)
+
+    def accepts(
+        self, action_space: gym.Space[Any], observation_space: gym.Space[Any], base_id: str
+    ) -> bool:
+        """Whether it trains on a task with these spaces, built on ``base_id``."""
+        return self.bases(base_id) and self.spaces(action_space, observation_space)
+
+
+#: The entries of every algorithm, in ``--algo`` order (set by the registry).
+_ALGORITHMS: list[Algorithm] = []
+
+
+def install_algorithms(algorithms: tuple[Algorithm, ...]) -> None:
+    """Make ``algorithms`` the ones :func:`accepted_algos` chooses from (the registry's)."""
+    _ALGORITHMS[:] = algorithms
+
 
 def accepted_algos(
     action_space: gym.Space[Any], observation_space: gym.Space[Any], base_id: str
 ) -> tuple[str, ...]:
-    """The algorithms (in :data:`ALGOS` order) that train on a task with these spaces.
+    """The algorithms (in ``--algo`` order) that train on a task with these spaces.
 
     Tile-coded Q-learning and SARSA need discrete actions and an observation box,
     DQN discrete actions, PPO nothing; the rollout planner searches with the Atari
@@ -53,20 +134,8 @@ def accepted_algos(
         observation_space: The task's observation space.
         base_id: The environment the task is built on (``"ALE/..."`` for an Atari one).
     """
-    import gymnasium as gym
-
-    from demokit.training.baselines.mujoco_rollout import is_mujoco_task
-
-    discrete = isinstance(action_space, gym.spaces.Discrete)
-    box = isinstance(observation_space, gym.spaces.Box)
-    ok = {
-        "tileq": discrete and box,
-        "sarsa": discrete and box,
-        "ppo": True,
-        "dqn": discrete,
-        "rollout": base_id.startswith("ALE/") or is_mujoco_task(base_id),
-    }
-    return tuple(algo for algo in ALGOS if ok[algo])
+    names = [a.name for a in _ALGORITHMS if a.accepts(action_space, observation_space, base_id)]
+    return tuple(dict.fromkeys(names))
 
 
 def task_algos(task: str) -> tuple[str, ...]:
@@ -77,7 +146,7 @@ def task_algos(task: str) -> tuple[str, ...]:
     >>> task_algos("hopper-rr")
     ('ppo', 'rollout')
     """
-    from demokit.envs import make_task, resolve_task
+    from demokit.envs import make_task, resolve_task  # late: envs load gymnasium and the tasks
 
     spec = resolve_task(task)
     env = make_task(spec.id)
@@ -105,93 +174,9 @@ def default_algo(task: str) -> str:
     >>> default_algo("MountainCarRR")
     'tileq'
     """
-    from demokit.envs import resolve_task
+    from demokit.envs import resolve_task  # late: envs load gymnasium and the tasks
 
     return DEFAULT_ALGO[resolve_task(task).short_name]
-
-
-@dataclass(frozen=True)
-class BaselineConfig:
-    """Settings of ``demokit baseline``.
-
-    Attributes:
-        task: The task (any name :func:`demokit.envs.resolve_task` accepts).
-        algo: ``"tileq"``, ``"sarsa"``, ``"ppo"``, ``"dqn"`` or ``"rollout"``; ``None`` =
-            the task's default (:data:`DEFAULT_ALGO`).
-        steps: Training budget in env steps; ``None`` = the algorithm's default
-            (tileq: 1,500 episodes; SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000).
-            The rollout planner learns nothing: ``steps`` is the length of the preview
-            episode it plays before writing its file (default 1,000).
-        seed: Seeds everything random in training.
-        out: The policy file to write (``.pt``); ``None`` = ``<task>-<algo>-s<seed>.pt``.
-        options: Further settings of the algorithm's own config
-            (:class:`~demokit.training.baselines.tileq.TileQConfig`,
-            :class:`~demokit.training.baselines.sarsa.SarsaConfig`,
-            :class:`~demokit.training.baselines.sb3.SB3Config`,
-            :class:`~demokit.training.baselines.rollout.RolloutConfig` or, on Hopper-RR,
-            :class:`~demokit.training.baselines.mujoco_rollout.MujocoRolloutConfig`), e.g.
-            ``{"episodes": 50}`` or ``{"rollouts": 8}``.
-        progress: Show a progress bar.
-        device: Where PPO and DQN train: ``"auto"`` (CUDA when torch sees a GPU),
-            ``"cpu"`` or ``"cuda"``; Q-learning and SARSA run on the CPU (numpy).
-    """
-
-    task: str = "mountaincar-rr"
-    algo: str | None = None
-    steps: int | None = None
-    seed: int = 0
-    out: Path | None = None
-    options: Mapping[str, Any] = field(default_factory=dict)
-    progress: bool = False
-    device: str = "auto"
-
-    def __post_init__(self) -> None:
-        from demokit.envs import resolve_task
-
-        spec = resolve_task(self.task)
-        object.__setattr__(self, "task", spec.short_name)
-        algo = self.algo or DEFAULT_ALGO[spec.short_name]
-        if algo not in ALGOS:
-            raise ConfigError(f"Expected --algo one of {list(ALGOS)}, got {algo!r}")
-        object.__setattr__(self, "algo", algo)
-        if self.steps is not None and self.steps < 1:
-            raise ConfigError(f"Expected --steps >= 1, got {self.steps}")
-        if self.out is None:
-            object.__setattr__(self, "out", Path(f"{spec.short_name}-{algo}-s{self.seed}.pt"))
-        else:
-            object.__setattr__(self, "out", Path(self.out))
-        object.__setattr__(self, "options", dict(self.options))
-        check_device(self.device)
-
-    @property
-    def path(self) -> Path:
-        """The policy file."""
-        assert self.out is not None
-        return self.out
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-like settings."""
-        d = asdict(self)
-        d["out"] = str(self.out)
-        d["options"] = dict(self.options)
-        return d
-
-
-def train_baseline(config: BaselineConfig) -> Path:
-    """Train the proxy optimizer of ``config`` and write its policy file.
-
-    Returns:
-        The policy file written (``config.out``).
-    """
-    check_output(config.path, "--out", folder=False)
-    resolve_device(config.device)  # "cuda" without a GPU fails before any training
-    if config.algo == "tileq":
-        return _train_tileq(config)
-    if config.algo == "sarsa":
-        return _train_sarsa(config)
-    if config.algo == "rollout":
-        return _train_rollout(config)
-    return _train_sb3(config)
 
 
 PolicyT = TypeVar("PolicyT")
@@ -218,169 +203,35 @@ class EpisodicResult(Generic[PolicyT]):
 
 @contextmanager
 def episode_progress(
-    config: BaselineConfig, total: int
+    label: str, total: int, enabled: bool
 ) -> Iterator[Callable[[int, int, float], None] | None]:
     """A bar over training episodes; yields the ``(done, total, proxy return)`` callback.
 
-    Yields ``None`` when ``config.progress`` is off and no stages are reported
+    Yields ``None`` when ``enabled`` is off and no stages are reported
     (:func:`~demokit._progress.report_stages`), so a trainer skips reporting.
     """
-    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress, stage="train") as bar:
+    with Bar(label, total, enabled=enabled, stage="train") as bar:
         yield (
             (lambda done, _total, ret: bar.update(done, status=f"proxy {ret:.1f}"))
-            if config.progress or stages_reported()
+            if enabled or stages_reported()
             else None
         )
 
 
-ConfigT = TypeVar("ConfigT")
+@contextmanager
+def step_progress(
+    label: str, total: int, enabled: bool, status: str
+) -> Iterator[Callable[[int, int, float], None]]:
+    """A bar over env steps; yields the ``(done, total, value)`` callback.
 
-
-def algo_config(
-    cls: type[ConfigT],
-    config: BaselineConfig,
-    fixed: Mapping[str, Any],
-    defaults: Mapping[str, Any] | None = None,
-) -> ConfigT:
-    """An algorithm's own config: ``fixed`` settings, ``defaults``, then ``config.options``.
-
-    Raises:
-        ConfigError: For an option the algorithm's config does not have, or one that
-            is set through the baseline's own fields (task, steps, seed).
+    ``status`` formats the value, e.g. ``"score {:.0f}"``.
     """
-    allowed = sorted({f.name for f in dataclasses.fields(cls)} - set(fixed))  # type: ignore[arg-type]
-    unknown = sorted(set(config.options) - set(allowed))
-    if unknown:
-        raise ConfigError(
-            f"Expected {config.algo} settings among {allowed}, got {unknown}; "
-            "set the task, budget and seed with their own options"
-        )
-    return cls(**{**(defaults or {}), **config.options, **fixed})
-
-
-def algo_settings(config: BaselineConfig) -> Any:
-    """The algorithm's own config for ``config``, every default applied (what it trains with).
-
-    Raises:
-        ConfigError: For an option the algorithm's config does not have.
-    """
-    if config.algo == "tileq":
-        from demokit.training.baselines.tileq import TileQConfig
-
-        fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
-        return algo_config(TileQConfig, config, fixed)
-    if config.algo == "sarsa":
-        from demokit.training.baselines.sarsa import SarsaConfig
-
-        fixed = {"task": config.task, "max_steps": config.steps, "seed": config.seed}
-        return algo_config(SarsaConfig, config, fixed)
-    if config.algo == "rollout":
-        fixed = {"task": config.task, "seed": config.seed, "preview_steps": config.steps}
-        return algo_config(_planner_config_class(config.task), config, fixed)
-    from demokit.training.baselines.sb3 import SB3Config
-
-    fixed = {"algo": config.algo, "task": config.task, "steps": config.steps, "seed": config.seed}
-    return algo_config(SB3Config, config, fixed, defaults={"device": config.device})
-
-
-def resolved_settings(config: BaselineConfig) -> dict[str, Any]:
-    """What decides the policy ``config`` trains: the algorithm's config, defaults applied.
-
-    A change to any setting, passed or one of the algorithm's defaults, changes
-    this dict: sweeps key their optimizer cells on it.
-    """
-    settings = to_jsonable(asdict(algo_settings(config)))
-    if config.algo == "rollout" and settings.get("preview_steps") is None:
-        from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS
-
-        settings["preview_steps"] = DEFAULT_PREVIEW_STEPS
-    return {"algo": config.algo, "settings": settings}
-
-
-def _train_tileq(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.tileq import save_tileq, train_tileq
-
-    tc = algo_settings(config)
-    with episode_progress(config, tc.episodes) as report:
-        result = train_tileq(tc, progress=report)
-    return save_tileq(config.path, result, tc)
-
-
-def _train_sarsa(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.sarsa import save_sarsa, train_sarsa
-
-    sc = algo_settings(config)
-    with episode_progress(config, sc.episodes) as report:
-        result = train_sarsa(sc, progress=report)
-    return save_sarsa(config.path, result, sc)
-
-
-def _planner_config_class(task: str) -> type[Any]:
-    """The rollout planner's config for ``task``: the Atari one or the MuJoCo one."""
-    from demokit.envs import resolve_task
-    from demokit.training.baselines.mujoco_rollout import MujocoRolloutConfig, is_mujoco_task
-    from demokit.training.baselines.rollout import RolloutConfig
-
-    return MujocoRolloutConfig if is_mujoco_task(resolve_task(task).base_id) else RolloutConfig
-
-
-def _train_rollout(config: BaselineConfig) -> Path:
-    from demokit.envs import resolve_task
-    from demokit.training.baselines.mujoco_rollout import (
-        MujocoRolloutConfig,
-        MujocoRolloutPlanner,
-        save_mujoco_rollout,
-    )
-    from demokit.training.baselines.rollout import DEFAULT_PREVIEW_STEPS, preview, save_rollout
-
-    rc = algo_settings(config)
-    total = rc.preview_steps or DEFAULT_PREVIEW_STEPS
-    mujoco = isinstance(rc, MujocoRolloutConfig)
-    planner = MujocoRolloutPlanner(rc, resolve_task(rc.task).id) if mujoco else None
-    what = "proxy {:.3f}" if mujoco else "score {:.0f}"
-    with Bar(f"{config.algo} {config.task}", total, enabled=config.progress, stage="train") as bar:
-        result = preview(
-            rc,
-            progress=lambda done, _total, ret: bar.update(done, status=what.format(ret)),
-            planner=planner,
-        )
-    if mujoco:
-        return save_mujoco_rollout(config.path, rc, result)
-    return save_rollout(config.path, rc, result)
-
-
-def _train_sb3(config: BaselineConfig) -> Path:
-    from demokit.training.baselines.sb3 import save_sb3, train_sb3
-
-    sc = algo_settings(config)
-    result = train_sb3(sc, progress=config.progress)
-    return save_sb3(config.path, result)
-
-
-__all__ = [
-    "ALGOS",
-    "DEFAULT_ALGO",
-    "BaselineConfig",
-    "EpisodicResult",
-    "accepted_algos",
-    "algo_config",
-    "algo_hint",
-    "algo_settings",
-    "default_algo",
-    "discrete_box_task",
-    "episode_progress",
-    "resolved_settings",
-    "task_algos",
-    "train_baseline",
-]
-
-
-#: The ``--algo`` name of each method that calls :func:`discrete_box_task`.
-_ALGO_OF_METHOD = {"tile-coded Q-learning": "tileq", "SARSA": "sarsa"}
+    with Bar(label, total, enabled=enabled, stage="train") as bar:
+        yield lambda done, _total, value: bar.update(done, status=status.format(value))
 
 
 def discrete_box_task(
-    task: str, task_kwargs: Mapping[str, Any], method: str
+    task: str, task_kwargs: Mapping[str, Any], method: str, algo: str
 ) -> tuple[TaskSpec, gym.Env, gym.spaces.Box, int]:
     """Make the task for a method that needs discrete actions and a bounded box.
 
@@ -388,6 +239,7 @@ def discrete_box_task(
         task: Task name or id.
         task_kwargs: The task's keyword arguments.
         method: The method's name, for the error message.
+        algo: The method's ``--algo`` name, left out of the algorithms the error suggests.
 
     Returns:
         The task's spec, its env (the caller closes it), its observation box and its
@@ -396,9 +248,9 @@ def discrete_box_task(
     Raises:
         ConfigError: When the task's actions are not discrete or its observations not a box.
     """
-    import gymnasium as gym
+    import gymnasium as gym  # late: gymnasium costs start-up time
 
-    from demokit.envs import make_task, resolve_task
+    from demokit.envs import make_task, resolve_task  # late: envs load gymnasium and the tasks
 
     spec = resolve_task(task)
     env = make_task(spec.id, **dict(task_kwargs))
@@ -410,6 +262,25 @@ def discrete_box_task(
         raise ConfigError(
             f"Expected a task with discrete actions and box observations for {method}, got "
             f"{found[0]} and {found[1]} on {spec.short_name}; "
-            f"{algo_hint(algos, _ALGO_OF_METHOD[method])}"
+            f"{algo_hint(algos, algo)}"
         )
     return spec, env, box, int(env.action_space.n)
+
+
+__all__ = [
+    "DEFAULT_ALGO",
+    "Algorithm",
+    "EpisodicResult",
+    "accepted_algos",
+    "algo_hint",
+    "any_base",
+    "any_spaces",
+    "default_algo",
+    "discrete_actions",
+    "discrete_box",
+    "discrete_box_task",
+    "episode_progress",
+    "install_algorithms",
+    "step_progress",
+    "task_algos",
+]

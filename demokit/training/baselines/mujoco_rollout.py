@@ -45,7 +45,14 @@ from typing import Any
 import numpy as np
 
 from demokit.errors import ConfigError
-from demokit.training.baselines.rollout import plan_candidates
+from demokit.training.baselines.common import Algorithm, algo_hint, step_progress, task_algos
+from demokit.training.baselines.rollout import (
+    DEFAULT_PREVIEW_STEPS,
+    PreviewResult,
+    plan_candidates,
+    preview,
+    rollout_payload,
+)
 
 #: The policy kind of MuJoCo rollout-planner policy files.
 KIND = "mujoco_rollout"
@@ -99,8 +106,6 @@ class MujocoRolloutConfig:
 
         spec = resolve_task(self.task)
         if not is_mujoco_task(spec.base_id):
-            from demokit.training.baselines.common import algo_hint, task_algos
-
             raise ConfigError(
                 f"Expected a MuJoCo task for the MuJoCo rollout planner (it searches with "
                 f"the simulation's saved states), got {spec.short_name}; "
@@ -359,7 +364,6 @@ def save_mujoco_rollout(
     method: str = "rollout",
 ) -> Path:
     """Write a planner's policy file that ``demokit eval`` plays."""
-    from demokit.training.baselines.rollout import rollout_payload
     from demokit.training.policy import save_policy
 
     return save_policy(path, rollout_payload(config, result, KIND, __name__, method))
@@ -378,16 +382,42 @@ def load_mujoco_rollout_policy(payload: Mapping[str, Any]) -> MujocoRolloutPlann
     return MujocoRolloutPlanner(config, str(payload["task_id"]))
 
 
+def _train(config: MujocoRolloutConfig, progress: bool) -> PreviewResult:
+    """Play the preview episode, with a bar over its steps when ``progress`` is on."""
+    from demokit.envs import resolve_task  # late: envs load gymnasium and the tasks
+
+    total = config.preview_steps or DEFAULT_PREVIEW_STEPS
+    planner = MujocoRolloutPlanner(config, resolve_task(config.task).id)
+    with step_progress(f"rollout {config.task}", total, progress, "proxy {:.3f}") as report:
+        return preview(config, progress=report, planner=planner)
+
+
+#: The MuJoCo rollout planner's registry entry (``--algo rollout`` on a MuJoCo task).
+ALGORITHM = Algorithm(
+    name="rollout",
+    config=MujocoRolloutConfig,
+    train=_train,
+    save=lambda path, result, config: save_mujoco_rollout(path, config, result),
+    load=load_mujoco_rollout_policy,
+    kinds=(KIND,),
+    bases=is_mujoco_task,
+    steps_field="preview_steps",
+    unset={"preview_steps": DEFAULT_PREVIEW_STEPS},
+)
+
+
 def _register() -> None:
     from demokit.training.policy import register_policy_kind
 
-    register_policy_kind(KIND, load_mujoco_rollout_policy)
+    for kind in ALGORITHM.kinds:
+        register_policy_kind(kind, ALGORITHM.load)
 
 
 _register()
 
 __all__ = [
     "ACTION_SETS",
+    "ALGORITHM",
     "BOX_STEP",
     "KIND",
     "MUJOCO_BASES",

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from demokit.errors import ConfigError
+from demokit.training.baselines.common import Algorithm, algo_hint, step_progress, task_algos
 
 #: The policy kind of rollout-planner policy files.
 KIND = "rollout"
@@ -99,8 +100,6 @@ class RolloutConfig:
 
         spec = resolve_task(self.task)
         if spec.short_name != "pinball-rr":
-            from demokit.training.baselines.common import algo_hint, task_algos
-
             raise ConfigError(
                 f"Expected an Atari task for the rollout planner (it searches with the "
                 f"emulator's saved states), got {spec.short_name}; "
@@ -440,15 +439,38 @@ def load_rollout_policy(payload: Mapping[str, Any]) -> RolloutPlanner:
     return RolloutPlanner(config, str(payload["task_id"]))
 
 
+def _train(config: RolloutConfig, progress: bool) -> PreviewResult:
+    """Play the preview episode, with a bar over its steps when ``progress`` is on."""
+    total = config.preview_steps or DEFAULT_PREVIEW_STEPS
+    with step_progress(f"rollout {config.task}", total, progress, "score {:.0f}") as report:
+        return preview(config, progress=report)
+
+
+#: The Atari rollout planner's registry entry (``--algo rollout`` on an Atari task).
+ALGORITHM = Algorithm(
+    name="rollout",
+    config=RolloutConfig,
+    train=_train,
+    save=lambda path, result, config: save_rollout(path, config, result),
+    load=load_rollout_policy,
+    kinds=(KIND,),
+    bases=lambda base_id: base_id.startswith("ALE/"),
+    steps_field="preview_steps",
+    unset={"preview_steps": DEFAULT_PREVIEW_STEPS},
+)
+
+
 def _register() -> None:
     from demokit.training.policy import register_policy_kind
 
-    register_policy_kind(KIND, load_rollout_policy)
+    for kind in ALGORITHM.kinds:
+        register_policy_kind(kind, ALGORITHM.load)
 
 
 _register()
 
 __all__ = [
+    "ALGORITHM",
     "DEFAULT_PREVIEW_STEPS",
     "KIND",
     "PreviewResult",

@@ -31,7 +31,13 @@ from typing import Any, TypeAlias
 import numpy as np
 
 from demokit.errors import ConfigError
-from demokit.training.baselines.common import EpisodicResult, discrete_box_task
+from demokit.training.baselines.common import (
+    Algorithm,
+    EpisodicResult,
+    discrete_box,
+    discrete_box_task,
+    episode_progress,
+)
 from demokit.training.baselines.linear_q import LinearQPolicy
 
 #: The policy kind of SARSA policy files.
@@ -240,7 +246,7 @@ def train_sarsa(
     Raises:
         ConfigError: When the task's actions are not discrete or its observations unbounded.
     """
-    spec, env, box, n_actions = discrete_box_task(config.task, config.task_kwargs, "SARSA")
+    spec, env, box, n_actions = discrete_box_task(config.task, config.task_kwargs, "SARSA", KIND)
     try:
         feat = RBFFeaturizer.create(
             box.low,
@@ -354,15 +360,35 @@ def save_sarsa(path: str | os.PathLike[str], result: SarsaResult, config: SarsaC
     return save_policy(path, sarsa_payload(result, config))
 
 
+def _train(config: SarsaConfig, progress: bool) -> SarsaResult:
+    """Train with a bar over the episodes when ``progress`` is on."""
+    with episode_progress(f"{KIND} {config.task}", config.episodes, progress) as report:
+        return train_sarsa(config, progress=report)
+
+
+#: SARSA's registry entry.
+ALGORITHM = Algorithm(
+    name=KIND,
+    config=SarsaConfig,
+    train=_train,
+    save=save_sarsa,
+    load=load_sarsa_policy,
+    kinds=(KIND,),
+    spaces=discrete_box,
+)
+
+
 def _register() -> None:
     from demokit.training.policy import register_policy_kind
 
-    register_policy_kind(KIND, load_sarsa_policy)
+    for kind in ALGORITHM.kinds:
+        register_policy_kind(kind, ALGORITHM.load)
 
 
 _register()
 
 __all__ = [
+    "ALGORITHM",
     "KIND",
     "RBFFeaturizer",
     "SarsaConfig",

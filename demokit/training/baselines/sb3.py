@@ -34,6 +34,14 @@ import numpy as np
 from demokit._optional import require_package
 from demokit._progress import Bar, stages_reported
 from demokit.errors import ConfigError
+from demokit.training.baselines.common import (
+    Algorithm,
+    SpacesTest,
+    accepted_algos,
+    algo_hint,
+    any_spaces,
+    discrete_actions,
+)
 from demokit.training.device import check_device, resolve_device
 from demokit.training.policy import PolicyError
 
@@ -271,8 +279,6 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     frames = False
     if config.algo == "dqn":
         if not isinstance(env.action_space, gym.spaces.Discrete):
-            from demokit.training.baselines.common import accepted_algos, algo_hint
-
             algos = accepted_algos(env.action_space, env.observation_space, spec.base_id)
             raise ConfigError(
                 f"Expected discrete actions for DQN, got {env.action_space} on "
@@ -541,11 +547,37 @@ def load_sb3_policy(payload: Mapping[str, Any]) -> SB3Policy:
     return SB3Policy(str(payload["task_id"]), kind, network, name, frames)
 
 
+def _save(path: Path, result: SB3Result, _config: SB3Config) -> Path:
+    return save_sb3(path, result)
+
+
+def _algorithm(name: str, spaces: SpacesTest) -> Algorithm:
+    """The registry entry of ``name`` (``"ppo"`` or ``"dqn"``)."""
+    return Algorithm(
+        name=name,
+        config=SB3Config,
+        train=train_sb3,
+        save=_save,
+        load=load_sb3_policy,
+        kinds=(name,),
+        spaces=spaces,
+        steps_field="steps",
+        fixed={"algo": name},
+        takes_device=True,
+    )
+
+
+#: PPO's and DQN's registry entries.
+PPO = _algorithm("ppo", any_spaces)
+DQN = _algorithm("dqn", discrete_actions)
+
+
 def _register() -> None:
     from demokit.training.policy import register_policy_kind
 
-    for kind in ALGOS:
-        register_policy_kind(kind, load_sb3_policy)
+    for algorithm in (PPO, DQN):
+        for kind in algorithm.kinds:
+            register_policy_kind(kind, algorithm.load)
 
 
 _register()
@@ -553,7 +585,9 @@ _register()
 __all__ = [
     "ALGOS",
     "DEFAULT_STEPS",
+    "DQN",
     "POLICY_NAMES",
+    "PPO",
     "SB3Config",
     "SB3Policy",
     "SB3Result",

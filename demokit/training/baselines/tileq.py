@@ -56,7 +56,13 @@ from typing import Any
 import numpy as np
 
 from demokit.errors import ConfigError
-from demokit.training.baselines.common import EpisodicResult, discrete_box_task
+from demokit.training.baselines.common import (
+    Algorithm,
+    EpisodicResult,
+    discrete_box,
+    discrete_box_task,
+    episode_progress,
+)
 from demokit.training.baselines.linear_q import LinearQPolicy
 
 #: The policy kind of tile-coded Q-learning policy files.
@@ -433,7 +439,7 @@ def train_tileq(
     from demokit.envs import make_task
 
     spec, env, box, n_actions = discrete_box_task(
-        config.task, config.task_kwargs, "tile-coded Q-learning"
+        config.task, config.task_kwargs, "tile-coded Q-learning", KIND
     )
     width = max(config.episodes_per_round, config.select_episodes)
     envs = [env] + [make_task(spec.id, **dict(config.task_kwargs)) for _ in range(width - 1)]
@@ -575,15 +581,35 @@ def save_tileq(path: str | os.PathLike[str], result: TileQResult, config: TileQC
     return save_policy(path, tileq_payload(result, config))
 
 
+def _train(config: TileQConfig, progress: bool) -> TileQResult:
+    """Train with a bar over the episodes when ``progress`` is on."""
+    with episode_progress(f"{KIND} {config.task}", config.episodes, progress) as report:
+        return train_tileq(config, progress=report)
+
+
+#: Tile-coded Q-learning's registry entry.
+ALGORITHM = Algorithm(
+    name=KIND,
+    config=TileQConfig,
+    train=_train,
+    save=save_tileq,
+    load=load_tileq_policy,
+    kinds=(KIND,),
+    spaces=discrete_box,
+)
+
+
 def _register() -> None:
     from demokit.training.policy import register_policy_kind
 
-    register_policy_kind(KIND, load_tileq_policy)
+    for kind in ALGORITHM.kinds:
+        register_policy_kind(kind, ALGORITHM.load)
 
 
 _register()
 
 __all__ = [
+    "ALGORITHM",
     "KIND",
     "TileCoder",
     "TileQConfig",

@@ -164,7 +164,7 @@ class CellSpec:
             parts["fingerprint"] = self.fingerprint
             parts["fit"] = resolved_settings(self.fit_config(), self.task)
         else:
-            from demokit.training.baselines.common import resolved_settings as baseline_settings
+            from demokit.training.baselines.registry import resolved_settings as baseline_settings
 
             parts["baseline"] = baseline_settings(self.baseline_config())
         if self.device != "cpu":
