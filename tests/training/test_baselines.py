@@ -264,3 +264,25 @@ def test_unknown_algorithm_settings_are_one_line(algo: str, tmp_path: Path, caps
     assert "\n" not in err and "got ['bogus']" in err and "Traceback" not in err
     assert main([*argv, "--set", "seed=3"]) == 1  # the seed has its own option
     assert not (tmp_path / "b.pt").exists()
+
+
+def test_each_algorithm_entry_loads_its_own_policy_kinds() -> None:
+    import importlib
+
+    from demokit.training.baselines.registry import ALGORITHMS, ALGOS
+    from demokit.training.policy import BUILTIN_KINDS
+
+    assert ALGOS == ("tileq", "sarsa", "ppo", "dqn", "rollout")  # the --algo order
+    for entry in ALGORITHMS:
+        for kind in entry.kinds:  # the module a policy file of this kind imports declares it
+            module = importlib.import_module(BUILTIN_KINDS[kind])
+            assert entry in vars(module).values(), (entry.name, kind)
+
+
+def test_the_rollout_variant_follows_the_task() -> None:
+    from demokit.training.baselines.mujoco_rollout import MujocoRolloutConfig
+    from demokit.training.baselines.registry import algo_settings
+    from demokit.training.baselines.rollout import RolloutConfig
+
+    assert isinstance(algo_settings(BaselineConfig("hopper-rr", "rollout")), MujocoRolloutConfig)
+    assert isinstance(algo_settings(BaselineConfig("pinball-rr", "rollout")), RolloutConfig)
