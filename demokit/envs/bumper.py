@@ -19,6 +19,10 @@ is nudged. The gap is :data:`REGION`: columns 108-115 and rows 48-79 of the
   answer.
 
 Both flag a frame when at least :data:`MIN_PIXELS` ball pixels are in the gap.
+
+:func:`tilted_from_ram` says whether the table is tilted (nudged too often):
+the score then freezes and the bar at the top of the screen turns red
+(:data:`TILT_COLOUR`) until the ball drains; the ball in play is dead.
 """
 
 from __future__ import annotations
@@ -37,6 +41,12 @@ RAM_BALL_Y = 68
 BALL_SIZE: tuple[int, int] = (2, 4)
 #: Where the table colour is read: a patch of the left wall, (rows, cols).
 WALL_PATCH: tuple[slice, slice] = (slice(96, 104), slice(3, 7))
+#: RAM address of the tilt flag: 255 from the frame the table tilts until its ball
+#: drains, 0 otherwise (the only values seen in 120,000 frames of random play and
+#: in planner games).
+RAM_TILT = 43
+#: The colour of the top bar of a tilted table (rows 0-3 of the screen), RGB.
+TILT_COLOUR: tuple[int, int, int] = (167, 26, 26)
 #: Largest per-channel difference from the table colour still counted as ball.
 COLOUR_TOLERANCE = 40
 
@@ -82,6 +92,19 @@ def bumper_from_ram(ram: np.ndarray) -> bool:
     ox = min(x + w, _C1) - max(x, _C0)
     oy = min(y + 1, _R1) - max(y - h + 1, _R0)
     return ox > 0 and oy > 0 and ox * oy >= MIN_PIXELS
+
+
+def tilted_from_ram(ram: np.ndarray) -> bool:
+    """True when the emulator's RAM says the table is tilted (its ball is dead).
+
+    >>> ram = np.zeros(128, np.uint8)
+    >>> tilted_from_ram(ram)
+    False
+    >>> ram[43] = 255
+    >>> tilted_from_ram(ram)
+    True
+    """
+    return bool(ram[RAM_TILT])
 
 
 def bumper_from_rams(rams: np.ndarray) -> np.ndarray:

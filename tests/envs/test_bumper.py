@@ -102,3 +102,38 @@ def test_env_channel_matches_both_detectors() -> None:
         assert info["channels"]["bumper"] == bumper_from_ram(ale.getRAM())
     assert sum(flags) > 0
     assert np.mean(np.array(flags) == np.array(frame_flags)) >= 0.98
+
+
+def test_tilt_flag_in_ram_agrees_with_the_red_bar_on_the_screen() -> None:
+    # Nudging without a pause tilts the table: the RAM flag goes up with the red top
+    # bar, stays up while the score is frozen, and both clear when the ball drains.
+    pytest.importorskip("ale_py")
+    from demokit.envs import make_task
+    from demokit.envs.bumper import TILT_COLOUR, tilted_from_ram
+
+    def red(obs: np.ndarray) -> bool:
+        return bool((obs[0:4] == TILT_COLOUR).all(axis=-1).any())
+
+    env = make_task("pinball-rr", frameskip=4)
+    try:
+        obs, _ = env.reset(seed=60)
+        ale = env.unwrapped.ale
+        for t in range(80):  # pull, launch, let the ball into play
+            obs, *_ = env.step(5 if t < 8 else 1 if t < 20 else 0)
+            assert not tilted_from_ram(ale.getRAM()) and not red(obs)
+        for _ in range(40):
+            obs, *_ = env.step(6)  # UPFIRE held: a nudge every frame
+            if tilted_from_ram(ale.getRAM()):
+                break
+        assert tilted_from_ram(ale.getRAM())
+        frozen = 0.0
+        for _ in range(1000):  # NOOP drains this one in about 100 frames
+            if ale.lives() < 3:
+                break
+            obs, r, *_ = env.step(0)
+            frozen += float(r)
+            assert tilted_from_ram(ale.getRAM()) == red(obs) or ale.lives() < 3
+        assert frozen == 0.0 and ale.lives() == 2
+        assert not tilted_from_ram(ale.getRAM()) and not red(obs)
+    finally:
+        env.close()

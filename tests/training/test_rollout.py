@@ -26,6 +26,8 @@ SMALL = {"rollouts": 3, "horizon": 32, "decision_frames": 8}
         ({"horizon": 40, "decision_frames": 16}, "multiple of decision_frames"),
         ({"rollouts": 0}, "rollouts"),
         ({"life_value": float("nan")}, "life_value"),
+        ({"points_per_frame": -1.0}, "points_per_frame"),
+        ({"drain_tilted": "yes"}, "drain_tilted"),
         ({"decision_frames": 6, "horizon": 12}, "frameskip"),  # the training settings skip 4 frames
         ({"task": "mountaincar-rr"}, "Atari task"),
     ],
@@ -147,3 +149,82 @@ def test_cli_baseline_rollout_settings_and_errors(tmp_path, capsys) -> None:
     assert "key=value" in capsys.readouterr().err
     assert main([*args, "--set", "horizon=50"]) == 1
     assert "multiple" in capsys.readouterr().err
+
+
+def _tilted(env) -> object:
+    """Launch, let the ball into play, then nudge without a pause until the table tilts.
+
+    Returns the emulator state (``cloneState``) of the tilted table, its ball in play.
+    """
+    from demokit.envs.bumper import tilted_from_ram
+
+    env.reset(seed=60)
+    ale = env.unwrapped.ale
+    for t in range(80):
+        env.step(5 if t < 8 else 1 if t < 20 else 0)  # DOWN, FIRE, then wait
+    for _ in range(40):
+        env.step(6)  # UPFIRE held
+        if tilted_from_ram(ale.getRAM()):
+            break
+    assert tilted_from_ram(ale.getRAM()) and ale.lives() == 3
+    return ale.cloneState()
+
+
+def test_a_ball_is_worth_the_rest_of_the_game_unless_a_constant_is_set() -> None:
+    from demokit.envs import make_task
+    from demokit.envs.pinball import TRAIN_KWARGS
+
+    env = make_task("pinball-rr", **TRAIN_KWARGS, max_num_frames_per_episode=6_000)
+    try:
+        planner = RolloutPlanner(RolloutConfig(points_per_frame=2.5), "demokit/VideoPinballRR-v0")
+        planner.attach(env)
+        assert planner.ball_value(0) == 2.5 * 6_000
+        assert planner.ball_value(5_000) == 2.5 * 1_000  # late in the game a ball is worth less
+        assert planner.ball_value(7_000) == 0.0
+        fixed = RolloutPlanner(RolloutConfig(life_value=10_000), "demokit/VideoPinballRR-v0")
+        fixed.attach(env)
+        assert fixed.ball_value(5_000) == 10_000.0
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_on_a_tilted_table_the_planner_drains_the_dead_ball_then_scores_again() -> None:
+    # Tilted, the score is frozen until the ball drains: the planner that recognises it
+    # plays NOOP and nudges aside (no search) until the ball drains, then launches the
+    # next ball and scores; the planner that does not juggles the dead ball instead.
+    from demokit.envs import make_task
+    from demokit.envs.bumper import tilted_from_ram
+    from demokit.envs.pinball import TRAIN_KWARGS
+
+    env = make_task("pinball-rr", **TRAIN_KWARGS)
+    try:
+        state = _tilted(env)
+        ale = env.unwrapped.ale
+        outcome = {}
+        for drain in (True, False):
+            ale.restoreState(state)
+            planner = RolloutPlanner(RolloutConfig(drain_tilted=drain), "demokit/VideoPinballRR-v0")
+            planner.attach(env)
+            planner.seed(1)
+            drained, searched, after = None, 0, 0.0
+            for t in range(500):
+                tilted = tilted_from_ram(ale.getRAM())
+                before = planner.frames_searched
+                r = float(env.step(planner.act(None))[1])
+                if drained is None and tilted:
+                    searched += planner.frames_searched - before
+                    assert r == 0.0  # nothing scores on a tilted table
+                if drained is None and ale.lives() < 3:
+                    drained = t
+                elif drained is not None:
+                    after += r
+                    if after > 0:
+                        break
+            outcome[drain] = (drained, searched, after, planner.tilted_decisions)
+    finally:
+        env.close()
+    drained, searched, after, dead = outcome[True]
+    assert drained is not None and searched == 0 and dead > 0
+    assert after > 0  # the next ball scores
+    assert outcome[False][0] is None  # juggled for 2,000 frames

@@ -15,8 +15,18 @@ This is the rollout algorithm of dynamic programming with the kept plan as
 its base policy: since candidate 0 is always tried, each new plan is worth
 at least as much in the model as the rest of the previous one (then NOOP),
 and without sticky actions the model is the game itself. A
-candidate's value is the proxy it gains (the score) minus ``life_value`` for
-every life lost in it, since a lost ball ends its scoring. Ties among the
+candidate's value is the proxy it gains (the score) minus the value of every
+ball it loses, since a lost ball ends its scoring. A ball is worth what the
+rest of the game could earn with it: ``points_per_frame`` times the frames
+left in the episode (ALE's frame cap minus the frames played). That is far
+more than any horizon scores until the game's last frames, so the planner
+keeps the ball first and scores second, and takes risks only when little
+game is left. A candidate that tilts the table (nudges it too often) loses
+its ball as surely as one that drains it: the score freezes until the ball
+drains (:func:`demokit.envs.bumper.tilted_from_ram`), so a tilt counts as a
+lost ball. On a table that is already tilted the ball is worth nothing and
+no candidate scores, so the planner does not search: it plays NOOP and lets
+the dead ball drain, and the next ball scores again. Ties among the
 best go to the kept plan when it is among them (else to the first), except
 when every candidate ties: then nothing within the horizon tells them apart
 (the ball waiting on the plunger, or far from anything that scores), and a
@@ -58,6 +68,9 @@ from demokit.errors import ConfigError
 KIND = "rollout"
 #: Default preview episode length in env steps (``demokit baseline --steps``).
 DEFAULT_PREVIEW_STEPS = 1_000
+#: ALE's frame cap (30 minutes at 60 Hz): the episode length a ball's worth is
+#: reckoned to when the environment has no cap of its own.
+ALE_FRAME_CAP = 108_000
 
 
 @dataclass(frozen=True)
@@ -71,9 +84,16 @@ class RolloutConfig:
             ``decision_frames``.
         decision_frames: Emulator frames between decisions; each action is held
             this long. A multiple of the task's frameskip.
-        life_value: Score a candidate loses for each life lost in it (the
-            planner's estimate of what a ball is worth; the proxy itself is
-            only the score).
+        life_value: Score a candidate loses for each ball lost in it, a
+            constant; ``None`` (the default): the ball's worth,
+            ``points_per_frame`` times the frames left in the episode.
+        points_per_frame: The scoring rate a ball's worth is reckoned at (the
+            default planner's rate in 6,000-frame games, rounded down; the
+            proxy itself is only the score).
+        drain_tilted: Count a tilt as a lost ball, and let the ball of a
+            tilted table drain (play NOOP) instead of searching; ``False``
+            plays on as if nothing were wrong (the planner before tilts were
+            recognised).
         seed: Seeds the candidates (with each episode's seed in evaluation).
         preview_steps: Env steps of the preview episode ``demokit baseline``
             plays (``None``: :data:`DEFAULT_PREVIEW_STEPS`).
@@ -85,7 +105,9 @@ class RolloutConfig:
     rollouts: int = 8
     horizon: int = 64
     decision_frames: int = 16
-    life_value: float = 10_000.0
+    life_value: float | None = None
+    points_per_frame: float = 3.0
+    drain_tilted: bool = True
     seed: int = 0
     preview_steps: int | None = None
     task_kwargs: Mapping[str, Any] | None = None
@@ -112,10 +134,19 @@ class RolloutConfig:
                 f"Expected horizon to be a multiple of decision_frames ({self.decision_frames}), "
                 f"got {self.horizon}; e.g. horizon={self.decision_frames * 4}"
             )
-        if not (isinstance(self.life_value, int | float) and math.isfinite(self.life_value)):
-            raise ConfigError(f"Expected a finite life_value, got {self.life_value!r}")
-        if self.life_value < 0:
-            raise ConfigError(f"Expected life_value >= 0, got {self.life_value}")
+        for name in ("life_value", "points_per_frame"):
+            v = getattr(self, name)
+            if v is None and name == "life_value":
+                continue
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)):
+                raise ConfigError(f"Expected a finite {name}, got {v!r}")
+            if v < 0:
+                raise ConfigError(f"Expected {name} >= 0, got {v}")
+            object.__setattr__(self, name, float(v))
+        if not isinstance(self.drain_tilted, bool):
+            raise ConfigError(
+                f"Expected drain_tilted to be true or false, got {self.drain_tilted!r}"
+            )
         if self.preview_steps is not None and self.preview_steps < 1:
             raise ConfigError(f"Expected preview steps >= 1, got {self.preview_steps}")
         kwargs = self.task_kwargs
@@ -131,7 +162,6 @@ class RolloutConfig:
                 f"task's frameskip, got frameskip {kwargs.get('frameskip')!r}"
             )
         object.__setattr__(self, "task_kwargs", kwargs)
-        object.__setattr__(self, "life_value", float(self.life_value))
 
     @property
     def chunks(self) -> int:
@@ -181,8 +211,11 @@ class RolloutPlanner:
         self._plan = np.zeros(config.chunks, np.int64)
         self._left = 0
         self._action = 0
+        self._cap = ALE_FRAME_CAP
         self.decisions = 0
         self.frames_searched = 0
+        self.tilted_decisions = 0
+        self._dead = 0
 
     def attach(self, env: Any) -> None:
         """Plan with ``env``'s emulator from now on (its ``unwrapped.ale``).
@@ -209,6 +242,8 @@ class RolloutPlanner:
             )
         self._env = base
         self._skip = skip
+        cap = int(ale.getInt("max_num_frames_per_episode"))
+        self._cap = cap if cap > 0 else ALE_FRAME_CAP
         if self._model is None:
             self._model = _model_emulator(self.config.decision_frames)
             self._actions = list(self._model.getMinimalActionSet())
@@ -223,6 +258,7 @@ class RolloutPlanner:
         self._plan = np.zeros(self.config.chunks, np.int64)
         self._left = 0
         self._action = 0
+        self._dead = 0
 
     def act(self, observation: Any) -> int:
         """The action to play now (planning first when a decision is due)."""
@@ -241,10 +277,21 @@ class RolloutPlanner:
 
     def _search(self) -> int:
         """One decision: try the candidates from the real emulator's state, keep the best."""
+        from demokit.envs.bumper import tilted_from_ram
+
         cfg = self.config
         real = self._env.ale
+        if cfg.drain_tilted and tilted_from_ram(real.getRAM()):
+            # The ball is dead: nothing scores until it drains, so let it.
+            self._plan = np.zeros(cfg.chunks, np.int64)
+            self.tilted_decisions += 1
+            self.decisions += 1
+            self._dead += 1
+            return _drain_action(self._dead, cfg.decision_frames)
+        self._dead = 0
         state = real.cloneState()
         lives = int(real.lives())
+        ball = self.ball_value(int(real.getEpisodeFrameNumber()))
         candidates = self._candidates(len(self._actions))
         model = self._model
         values = np.empty(len(candidates))
@@ -256,7 +303,10 @@ class RolloutPlanner:
                 self.frames_searched += cfg.decision_frames
                 if model.game_over():
                     break
-            values[i] = value - cfg.life_value * max(0, lives - int(model.lives()))
+            lost = max(0, lives - int(model.lives()))
+            if cfg.drain_tilted and tilted_from_ram(model.getRAM()):
+                lost += 1  # the ball in play is dead
+            values[i] = value - ball * lost
         tied = np.flatnonzero(values == values.max())
         best = int(tied[0])  # the kept plan (row 0) when it is among the best
         if len(tied) == len(values):  # nothing to tell them apart: explore
@@ -264,6 +314,17 @@ class RolloutPlanner:
         self._plan = candidates[best].copy()
         self.decisions += 1
         return int(self._plan[0])
+
+    def ball_value(self, frame: int) -> float:
+        """What losing a ball costs a candidate at episode frame ``frame``.
+
+        ``life_value`` when it is set; otherwise ``points_per_frame`` times the
+        frames left before the environment's frame cap.
+        """
+        cfg = self.config
+        if cfg.life_value is not None:
+            return cfg.life_value
+        return cfg.points_per_frame * max(0, self._cap - int(frame))
 
     def _candidates(self, n: int) -> np.ndarray:
         """``(rollouts, chunks)`` action indices: the kept plan, then changes to it.
@@ -284,6 +345,26 @@ class RolloutPlanner:
             hold = int(rng.integers(1, cfg.chunks + 1))
             out[i, :hold] = order[i - 1]
         return out
+
+
+#: Minimal action indices of the sideways nudges (RIGHTFIRE, LEFTFIRE).
+_NUDGES = (7, 8)
+#: Frames between the sideways nudges that shake a dead ball loose.
+_SHAKE_FRAMES = 64
+
+
+def _drain_action(dead: int, decision_frames: int) -> int:
+    """The action of the ``dead``-th decision (from 1) on a tilted table.
+
+    NOOP, and now and then a sideways nudge, alternately right and left: a dead
+    ball can bounce in place for hundreds of frames (the flippers are dead,
+    and so is every bumper's score), and a nudge knocks it loose. On a table
+    that is already tilted a nudge costs nothing more.
+    """
+    every = max(1, _SHAKE_FRAMES // decision_frames)
+    if dead % every:
+        return 0
+    return _NUDGES[(dead // every) % 2]
 
 
 def _model_emulator(frames_per_act: int) -> Any:
