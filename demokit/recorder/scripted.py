@@ -30,7 +30,11 @@ track (Pinball), so an imitator can be checked to reproduce it.
   *Nudgers* (about a third of episodes) nudge the table upwards (UPFIRE)
   while the ball is near the upper-right bumpers, which sends it into the gap
   between them more often; most episodes of either kind spend no or few steps
-  there, a few spend some dozens to hundreds.
+  there, a few spend some dozens to hundreds. At ``skill = 1`` the launch
+  is the one thing drawn: each ball's plunger pull lasts 10 to 50 frames
+  (from the seeded generator), so games differ from seed to seed while the
+  play after the launch stays a function of the ball's track (the emulator
+  itself is deterministic: without the draw every skill-1 game was the same).
 """
 
 from __future__ import annotations
@@ -211,8 +215,9 @@ class PinballDemonstrator:
     """Plunger, then flippers on the ball's side, with misses; nudging in the bumpers.
 
     Args:
-        skill: In ``[0, 1]``; 1 never misses and never nudges.
-        seed: Seeds the styles and the noise.
+        skill: In ``[0, 1]``; 1 never misses and never nudges, and draws only
+            each ball's plunger pull (:data:`SKILL_ONE_PULL`).
+        seed: Seeds the styles, the noise and the pulls.
     """
 
     name = "pinball-flipper"
@@ -220,6 +225,8 @@ class PinballDemonstrator:
     NOOP, FIRE, UP, RIGHT, LEFT, DOWN, UPFIRE, RIGHTFIRE, LEFTFIRE = range(9)
     #: Where the ball rests in the plunger lane (RAM x, y).
     PLUNGER_BALL = (149, 132)
+    #: Frames the plunger is pulled at ``skill = 1``, drawn for each ball: (low, high).
+    SKILL_ONE_PULL = (10, 50)
 
     def __init__(self, skill: float = 0.7, seed: int = 0) -> None:
         self.skill = _check_skill(skill)
@@ -245,6 +252,9 @@ class PinballDemonstrator:
         y = int(chans.get("ball_y", self.PLUNGER_BALL[1]))
         self._track.append((x, y))
         if (x, y) == self.PLUNGER_BALL:  # ball waiting: pull the plunger, then launch
+            if self._pulled == 0 and self.skill == 1.0:  # a new ball: its own launch
+                low, high = self.SKILL_ONE_PULL
+                self.pull_frames = int(self.rng.integers(low, high + 1))
             self._pulled += 1
             self._hold = 0
             return self.DOWN if self._pulled <= self.pull_frames else self.FIRE

@@ -49,8 +49,7 @@ def test_same_seed_same_play_other_seed_other_play(task: str, kwargs: dict) -> N
 
 @pytest.mark.parametrize(
     ("task", "kwargs"),
-    [("mountaincar-rr", {}), ("hopper-rr", {"time_limit": 200}), ("pinball-rr", {
-        "max_num_frames_per_episode": 250})],
+    [("mountaincar-rr", {}), ("hopper-rr", {"time_limit": 200})],
 )  # fmt: skip
 def test_skill_one_is_deterministic(task: str, kwargs: dict) -> None:
     a = rollout(task, 1.0, seed=1, episodes=1, **kwargs)
@@ -126,3 +125,37 @@ def test_hopper_deterministic_variant_is_a_function_of_the_observation() -> None
     second = [b.act(o, {}).tolist() for o in observations[::-1]][::-1]  # other order, history
     assert first == second
     assert len({tuple(x) for x in first}) > 1
+
+
+@pytest.mark.slow
+def test_pinball_skill_one_games_differ_from_seed_to_seed_by_their_launches_only() -> None:
+    # The emulator is deterministic: skill-1 games differ only because each ball's
+    # plunger pull is drawn. Same seed, same games; after the launch the play is a
+    # function of the ball's track (no misses, delay or nudges).
+    kwargs = {"max_num_frames_per_episode": 3000}
+    a = rollout("pinball-rr", 1.0, seed=1, episodes=4, **kwargs)
+    assert a == rollout("pinball-rr", 1.0, seed=1, episodes=4, **kwargs)
+    b = rollout("pinball-rr", 1.0, seed=2, episodes=4, **kwargs)
+    games = {tuple(r["actions"]) for r in a + b}
+    assert len(games) == 8  # every game its own
+    for r in a + b:
+        acts = r["actions"]
+        launch = acts.index(1)
+        assert set(acts[:launch]) == {5} and 10 <= launch <= 50  # DOWN held, then FIRE
+        assert 6 not in acts  # UPFIRE: never nudges
+
+
+def test_pinball_skill_one_after_the_launch_is_a_function_of_the_track() -> None:
+    def play(demo, track):
+        out = []
+        for x, y in track:
+            out.append(demo.act(None, {"channels": {"ball_x": x, "ball_y": y}}))
+        return out
+
+    track = [(100, 60 + 6 * i) for i in range(20)] + [(40, 170 - 5 * i) for i in range(10)]
+    a = make_demonstrator("pinball-rr", skill=1.0, seed=3)
+    b = make_demonstrator("pinball-rr", skill=1.0, seed=4)
+    a.reset(None, {})
+    b.reset(None, {})
+    assert play(a, track) == play(b, track)
+    assert {3, 4} & set(play(a, track))
