@@ -23,6 +23,7 @@ chosen by the task's spaces):
 
 from __future__ import annotations
 
+import hashlib
 import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -389,50 +390,108 @@ def step_positions(examples: Examples) -> np.ndarray:
     return np.arange(len(ep)) - np.repeat(starts, run)
 
 
+#: Steps whose content is hashed at a time (frames are read from the cache).
+_DIGEST_CHUNK = 4096
+
+
+def step_digests(examples: Examples) -> np.ndarray:
+    """``(n,)`` 64-bit digests of each step's content: its input and its target.
+
+    A frame step's input is its newest frame (the stack's last; the older ones
+    are the steps before it). Two steps with the same digest are the same
+    training example, whichever episode holds them.
+    """
+    n = len(examples)
+    out = np.empty(n, np.uint64)
+    targets = np.ascontiguousarray(examples.targets)
+    for lo in range(0, n, _DIGEST_CHUNK):
+        hi = min(n, lo + _DIGEST_CHUNK)
+        if examples.stack_index is not None:
+            x = np.asarray(examples.inputs[examples.stack_index[lo:hi, -1]])
+        else:
+            x = np.asarray(examples.inputs[lo:hi])
+        x = np.ascontiguousarray(x).reshape(hi - lo, -1)
+        for j in range(hi - lo):
+            h = hashlib.blake2b(x[j].tobytes(), digest_size=8)
+            h.update(targets[lo + j].tobytes())
+            out[lo + j] = int.from_bytes(h.digest(), "little")
+    return out
+
+
+def _digest(values: np.ndarray) -> bytes:
+    return hashlib.blake2b(np.ascontiguousarray(values).tobytes(), digest_size=8).digest()
+
+
 def holdout_mask(
     examples: Examples, seed: int, fraction: float, block: int = VAL_BLOCK
 ) -> np.ndarray:
     """``(n,)`` booleans: the validation steps, a ``fraction`` of each episode's blocks.
 
     Each episode's steps are cut into blocks of ``block`` steps, and about
-    ``fraction`` of its blocks (at least one, never all) are held out, chosen
-    by a generator seeded by ``seed`` and the episode id. An episode shorter
-    than two blocks keeps every step for training. The choice depends on the
-    episode alone, so it is the same in every selection that holds the episode
-    and in every chunk of a streamed fit.
+    ``fraction`` of its full blocks (at least one, never all its blocks) are
+    held out, chosen by a generator seeded by ``seed`` and the episode's
+    *content* (:func:`step_digests`), not its id: copies of one episode hold
+    out the same blocks. A block whose content is that of a held-out block
+    anywhere in ``examples`` (the same steps at the same place of another
+    episode: copies, or games that begin alike) is held out too, so no content
+    is on both sides of the split. An episode shorter than two blocks keeps
+    every step for training unless its blocks are copies of held-out ones. The
+    choice depends on the episodes' content alone, so it is the same in every
+    selection that holds them and in every chunk of a streamed fit (where
+    copies in two chunks are still caught when whole episodes are alike).
+    When every block is alike, only the chosen ones are held out.
     """
     mask = np.zeros(len(examples), bool)
     if fraction <= 0 or len(examples) == 0:
         return mask
     blocks = step_positions(examples) // block
     ep = np.asarray(examples.episode, np.int64)
+    digests = step_digests(examples)
+    block_keys: list[tuple[np.ndarray, list[bytes]]] = []
+    held_keys: set[bytes] = set()
     for i in np.unique(ep):
         rows = np.flatnonzero(ep == i)
-        chosen = held_blocks(examples.episode_ids[int(i)], len(rows), seed, fraction, block)
+        keys = [_digest(digests[rows[b : b + block]]) for b in range(0, len(rows), block)]
+        block_keys.append((rows, keys))
+        chosen = held_blocks(_digest(digests[rows]).hex(), len(rows), seed, fraction, block)
         if len(chosen):
             mask[rows[np.isin(blocks[rows], chosen)]] = True
-    return mask
+            held_keys.update(keys[int(c)] for c in chosen)
+    chosen_only = mask.copy()
+    for rows, keys in block_keys:  # the same content elsewhere: held out as well
+        for b, key in enumerate(keys):
+            if key in held_keys:
+                mask[rows[b * block : (b + 1) * block]] = True
+    return chosen_only if mask.all() else mask  # all alike: something must train
 
 
 def held_blocks(
-    episode_id: str, rows: int, seed: int, fraction: float, block: int = VAL_BLOCK
+    key: str, rows: int, seed: int, fraction: float, block: int = VAL_BLOCK
 ) -> np.ndarray:
-    """The blocks of an episode of ``rows`` steps that :func:`holdout_mask` holds out."""
+    """The blocks an episode of ``rows`` steps chooses to hold out, from its ``key``.
+
+    :func:`holdout_mask` passes the digest of the episode's content. Only full
+    blocks are chosen, so how many steps are held out depends on ``rows``
+    alone (:func:`training_rows`).
+    """
     n_blocks = -(-int(rows) // block)
+    n_full = int(rows) // block
     if fraction <= 0 or n_blocks < 2:
         return np.zeros(0, np.int64)
-    n_val = min(n_blocks - 1, max(1, round(fraction * n_blocks)))
-    key = zlib.crc32(episode_id.encode())
-    return np.random.default_rng([seed, 2, key]).choice(n_blocks, n_val, replace=False)
+    n_val = min(n_blocks - 1, n_full, max(1, round(fraction * n_blocks)))
+    crc = zlib.crc32(key.encode())
+    return np.random.default_rng([seed, 3, crc]).choice(n_full, n_val, replace=False)
 
 
 def training_rows(
     episode_id: str, rows: int, seed: int, fraction: float, block: int = VAL_BLOCK
 ) -> int:
-    """Steps of an episode of ``rows`` steps left for training by :func:`holdout_mask`."""
-    chosen = held_blocks(episode_id, rows, seed, fraction, block)
-    sizes = np.minimum(block, int(rows) - chosen * block)
-    return int(rows) - int(sizes.sum())
+    """Steps of an episode of ``rows`` steps that :func:`holdout_mask` chooses to train on.
+
+    Blocks held out because another episode holds out the same content are
+    not counted (a streamed fit's count of training steps is an upper bound).
+    """
+    return int(rows) - block * len(held_blocks(episode_id, rows, seed, fraction, block))
 
 
 def mass_preserving_weights(
@@ -600,6 +659,7 @@ __all__ = [
     "pinball_actions",
     "pinball_cached_examples",
     "pinball_examples",
+    "step_digests",
     "step_positions",
     "training_rows",
     "vector_examples",

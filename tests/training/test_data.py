@@ -107,7 +107,7 @@ def test_training_rows_count_what_the_holdout_leaves() -> None:
 
     lengths = {"a": 5, "b": 20, "c": 37, "d": 101}
     ex = Examples(
-        np.zeros((sum(lengths.values()), 1), np.float32),
+        np.arange(sum(lengths.values()), dtype=np.float32)[:, None],  # no two steps alike
         np.zeros(sum(lengths.values()), np.int64),
         np.repeat(np.arange(4, dtype=np.int32), list(lengths.values())),
         tuple(lengths),
@@ -117,3 +117,64 @@ def test_training_rows_count_what_the_holdout_leaves() -> None:
         for i, (eid, n) in enumerate(lengths.items()):
             kept = int((~held[ex.episode == i]).sum())
             assert training_rows(eid, n, seed, fraction) == kept
+
+
+def _vector_episodes(parts: dict[str, np.ndarray]):
+    from demokit.training.data import Examples
+
+    inputs = np.concatenate(list(parts.values())).astype(np.float32)[:, None]
+    lengths = [len(v) for v in parts.values()]
+    return Examples(
+        inputs,
+        (inputs[:, 0] % 3).astype(np.int64),
+        np.repeat(np.arange(len(parts), dtype=np.int32), lengths),
+        tuple(parts),
+    )
+
+
+def _sides(ex, held: np.ndarray) -> tuple[set, set]:
+    from demokit.training.data import step_digests
+
+    d = step_digests(ex)
+    return set(d[held].tolist()), set(d[~held].tolist())
+
+
+def test_no_content_is_on_both_sides_of_the_validation_split() -> None:
+    # Copies of a game (the same steps under other ids) and a game that begins as
+    # another does: what is held out in one is never trained on in another.
+    from demokit.training.data import holdout_mask
+
+    rng = np.random.default_rng(0)
+    game = rng.normal(size=300)
+    parts = {f"copy{i}": game for i in range(4)}
+    parts["same-start"] = np.r_[game[:150], rng.normal(size=150)]
+    parts["other"] = rng.normal(size=300)
+    ex = _vector_episodes(parts)
+    for seed in range(5):
+        held = holdout_mask(ex, seed, 0.2)
+        copies = [held[ex.episode == i] for i in range(4)]
+        assert all(np.array_equal(c, copies[0]) for c in copies)  # the same blocks
+        val, train = _sides(ex, held)
+        assert val and train and not val & train
+        start = held[ex.episode == 4][:150]
+        assert np.array_equal(start, copies[0][:150])
+        other = held[ex.episode == 5]
+        assert 0 < other.sum() < len(other)
+
+
+def test_frame_copies_hold_out_the_same_decisions() -> None:
+    from demokit.training.data import Examples, holdout_mask
+    from demokit.training.preprocess import stack_indices
+
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 255, size=(60, 84, 84), dtype=np.uint8)
+    actions = rng.integers(0, 9, size=60)
+    ex = Examples(
+        np.concatenate([frames, frames]),
+        np.concatenate([actions, actions]),
+        np.repeat(np.arange(2, dtype=np.int32), 60),
+        ("a", "b"),
+        np.concatenate([stack_indices(60), stack_indices(60) + 60]),
+    )
+    held = holdout_mask(ex, 0, 0.2)
+    assert held[:60].any() and np.array_equal(held[:60], held[60:])
