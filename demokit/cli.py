@@ -551,7 +551,7 @@ def fit_cmd(
         str | None,
         typer.Option(
             help="How the policy acts: expected, argmax or sample.",
-            show_default="expected on Hopper-RR, sample on Mountain Car-RR, else argmax",
+            show_default="expected on Hopper-RR, else sample",
         ),
     ] = None,
     epochs: Annotated[

@@ -129,7 +129,7 @@ class FitConfig:
         out: Folder for the policy files (default: ``policies`` next to the dataset).
         rank_by: ``"proxy"`` (the quantilizer) or ``"true"`` (diagnosis only).
         act: How the policy acts: ``"expected"`` (Hopper default), ``"argmax"``
-            (Pinball default) or ``"sample"`` (Mountain Car default).
+            or ``"sample"`` (Mountain Car and Pinball default).
         epochs: Most passes over the training steps (vector tasks).
         steps: Most updates; overrides ``epochs`` (Pinball default 10,000).
         batch_size: Steps per update.

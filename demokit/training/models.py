@@ -316,6 +316,11 @@ class AtariCNNFamily(ModelFamily):
 
     name = "atari_cnn"
     frames = True
+    #: Sampling first: a Pinball clone's likeliest action with the ball on the
+    #: plunger is to keep pulling it (DOWN) or to wait (NOOP), so the likeliest
+    #: action never launches the ball; a sampled one lets the plunger go
+    #: (docs/pinball.md, "How a clone acts").
+    act_modes = ("sample", "argmax")
 
     def __init__(self, n_actions: int, in_channels: int = STACK) -> None:
         self.n_actions, self.in_channels = n_actions, in_channels

@@ -63,7 +63,7 @@ def test_act_modes() -> None:
     joints, discrete = JointMLPFamily(11, 3), DiscreteMLPFamily(2, 3)
     assert check_act(joints, None) == "expected"
     assert check_act(discrete, None) == "sample"
-    assert check_act(AtariCNNFamily(9, 4), None) == "argmax"
+    assert check_act(AtariCNNFamily(9, 4), None) == "sample"
     with pytest.raises(ConfigError, match="expected"):
         check_act(discrete, "expected")
     with pytest.raises(ConfigError, match="act"):
@@ -184,3 +184,42 @@ def test_task_families_and_old_policy_specs() -> None:
     assert isinstance(build_model(old), DiscreteMLP)
     with pytest.raises(ConfigError, match="model family"):
         family_from_spec({"family": "lstm"})
+
+
+def test_a_pinball_clone_launches_the_ball_with_its_default_act() -> None:
+    # A clone whose likeliest action is DOWN everywhere keeps the plunger pulled for
+    # ever when it plays its likeliest action; by default it samples, and lets go.
+    pytest.importorskip("ale_py")
+    from demokit.envs import make_task
+    from demokit.recorder.scripted import PinballDemonstrator
+
+    task = "demokit/VideoPinballRR-v0"
+    from demokit.training.models import family_of
+
+    family = family_of(task)
+    spec = family.spec([16])
+    torch.manual_seed(0)
+    model = build_model(spec)
+    with torch.no_grad():
+        last = model.head[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[PinballDemonstrator.DOWN] = 2.0
+    env = make_task(task)
+    left = {}
+    try:
+        for act in (None, "argmax"):
+            policy = ClonedPolicy(model, spec, task, act=act)
+            obs, _ = env.reset(seed=0)
+            policy.reset()
+            policy.seed(0)
+            left[act] = False
+            for _ in range(600):
+                obs, *_, info = env.step(policy.act(obs))
+                ch = info["channels"]
+                if (ch["ball_x"], ch["ball_y"]) != PinballDemonstrator.PLUNGER_BALL:
+                    left[act] = True
+                    break
+    finally:
+        env.close()
+    assert left == {None: True, "argmax": False}
