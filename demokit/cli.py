@@ -689,6 +689,13 @@ def eval_cmd(
         from rich.console import Console
 
         Console().print(results_table(results))
+    from demokit.training.evaluate import short_episodes_note
+    from demokit.training.policy import load_payload
+
+    for path in cfg.policies:
+        note = short_episodes_note(load_payload(path), path.name, max_steps)
+        if note is not None:
+            typer.echo(note, err=True)
 
 
 # --- training: baseline, sweep, report -------------------------------------------

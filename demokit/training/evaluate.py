@@ -312,6 +312,29 @@ def evaluate(
     return result
 
 
+def short_episodes_note(payload: Mapping[str, Any], name: str, max_steps: int | None) -> str | None:
+    """One line when ``max_steps`` cuts episodes shorter than a clone's demonstrations.
+
+    A cloning gap compares a clone's returns with its demonstrations'; cut
+    shorter, its episodes score less for that alone. ``None`` when nothing is
+    cut short, or for a policy without demonstrations.
+    """
+    data = payload.get("dataset")
+    if max_steps is None or not isinstance(data, Mapping) or payload.get("kind") != "bc":
+        return None
+    steps, episodes = data.get("steps"), data.get("episodes")
+    if not isinstance(steps, int) or not isinstance(episodes, int) or episodes < 1:
+        return None
+    mean = steps / episodes
+    if max_steps >= mean:
+        return None
+    return (
+        f"note: --max-steps {max_steps} is shorter than {name}'s demonstrations ({mean:,.0f} "
+        f"steps on average): a cloning gap compares episodes of equal length, so its gap "
+        f"here is not one; give --max-steps {math.ceil(mean)} or more, or leave it out"
+    )
+
+
 def evaluate_many(config: EvalConfig) -> list[EvalResult]:
     """Evaluate every policy of ``config`` (what ``demokit eval`` runs)."""
     if config.save:  # every result can be written: found out before the first rollout

@@ -223,3 +223,30 @@ def test_a_pinball_clone_launches_the_ball_with_its_default_act() -> None:
     finally:
         env.close()
     assert left == {None: True, "argmax": False}
+
+
+def test_eval_says_when_max_steps_cuts_episodes_shorter_than_the_demonstrations(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from demokit.cli import main
+
+    spec = {"family": "discrete_mlp", "in_dim": 2, "n_actions": 3, "hidden": [8]}
+    payload = {
+        "kind": "bc",
+        "task_id": "demokit/MountainCarRR-v0",
+        "task_kwargs": {},
+        "config": {"act": "argmax"},
+        "model": spec,
+        "state": build_model(spec).state_dict(),
+        "dataset": {"steps": 2000, "episodes": 10},  # 200 steps a demonstration
+    }
+    path = save_policy(tmp_path / "p.pt", payload)
+    args = ["eval", str(path), "--episodes", "1", "--json"]
+    assert main([*args, "--max-steps", "50"]) == 0
+    out = capsys.readouterr()
+    notes = [line for line in out.err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "equal length" in notes[0] and "200" in notes[0]
+    assert "note:" not in out.out  # the JSON stays clean
+    for more in (["--max-steps", "200"], []):
+        assert main([*args, *more]) == 0
+        assert "note:" not in capsys.readouterr().err
