@@ -434,8 +434,11 @@ def holdout_mask(
     out the same blocks. A block whose content is that of a held-out block
     anywhere in ``examples`` (the same steps at the same place of another
     episode: copies, or games that begin alike) is held out too, so no content
-    is on both sides of the split. An episode shorter than two blocks keeps
-    every step for training unless its blocks are copies of held-out ones. The
+    is on both sides of the split. (A lone step alike to one elsewhere, not
+    a whole block, can still be on both sides: the ball waiting on the
+    plunger looks the same in every game.) An episode shorter than two blocks
+    keeps every step for training unless its blocks are copies of held-out
+    ones. The
     choice depends on the episodes' content alone, so it is the same in every
     selection that holds them and in every chunk of a streamed fit (where
     copies in two chunks are still caught when whole episodes are alike).
