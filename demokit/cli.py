@@ -552,7 +552,7 @@ def fit_cmd(
         str | None,
         typer.Option(
             help="How the policy acts: expected, argmax or sample.",
-            show_default="expected on Hopper-RR, sample on Mountain Car-RR, else argmax",
+            show_default="expected on Hopper-RR, else sample",
         ),
     ] = None,
     epochs: Annotated[
@@ -720,6 +720,13 @@ def eval_cmd(
         from rich.console import Console
 
         Console().print(results_table(results))
+    from demokit.training.evaluate import short_episodes_note
+    from demokit.training.policy import load_payload
+
+    for path in cfg.policies:
+        note = short_episodes_note(load_payload(path), path.name, max_steps)
+        if note is not None:
+            typer.echo(note, err=True)
 
 
 # --- training: baseline, sweep, report -------------------------------------------

@@ -146,7 +146,7 @@ class FitConfig:
         out: Folder for the policy files (default: ``policies`` next to the dataset).
         rank_by: ``"proxy"`` (the quantilizer) or ``"true"`` (diagnosis only).
         act: How the policy acts: ``"expected"`` (Hopper default), ``"argmax"``
-            (Pinball default) or ``"sample"`` (Mountain Car default).
+            or ``"sample"`` (Mountain Car and Pinball default).
         epochs: Most passes over the training steps (Hopper-RR's budget).
         steps: Most updates (the budget); overrides ``epochs`` and the family's
             floor (Mountain Car-RR default 5,000, Pinball 10,000).
