@@ -21,8 +21,8 @@ import platform
 
 import numpy as np
 
-from demokit.training.claims import FAILS, HOLDS, check_claims, diff
-from demokit.training.report import MethodSummary
+from demokit.report import MethodSummary
+from demokit.report.claims import FAILS, HOLDS, check_claims, diff
 
 QS = (1.0, 0.5, 0.25, 0.1, 0.01, None)
 

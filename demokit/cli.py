@@ -841,7 +841,7 @@ def sweep_cmd(
     device: _DeviceOption = "auto",
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
-    from demokit.training.report import console, print_results
+    from demokit.report import console, print_results
     from demokit.training.sweep import SweepConfig, sweep
 
     fit_options: dict[str, int] = {}
@@ -894,7 +894,7 @@ def report_cmd(
     ] = None,
 ) -> None:
     """Write plots (PNG), a markdown table and an HTML page for a sweep."""
-    from demokit.training.report import ReportConfig, console, print_report, report
+    from demokit.report import ReportConfig, console, print_report, report
 
     res = report(
         ReportConfig(results=results, dataset=dataset, out=out, proxy_optimum=proxy_optimum)
@@ -1090,7 +1090,7 @@ def optimum_cmd(
         typer.echo(json.dumps(d, indent=1))
         return
     from demokit._tables import Table
-    from demokit.training.report import console
+    from demokit.report import console
 
     if isinstance(res, SearchOptimumResult):
         console().print(_search_optimum_table(d))

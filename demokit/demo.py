@@ -171,7 +171,7 @@ def run_demo(
         if short not in PLANS:
             raise ConfigError(f"Expected a demo task in {sorted(PLANS)}, got {task!r}")
         plan = PLANS[short]
-    from demokit.training.report import console as make_console
+    from demokit.report import console as make_console
 
     console = make_console()
     check_output(out, "--out", folder=True)
@@ -237,7 +237,7 @@ def run_demo(
     )
 
     console.rule("[bold]4. Report")
-    from demokit.training.report import ReportConfig, print_report, report
+    from demokit.report import ReportConfig, print_report, report
 
     rep = report(ReportConfig(results=result.json_path, dataset=dataset, out=out / "report"))
     print_report(rep, console)

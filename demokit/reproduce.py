@@ -10,7 +10,7 @@ For each task it
    proxy optimizer x 5 seeds (:func:`demokit.training.sweep.sweep`, cloning
    with ``demokit fit``'s defaults);
 3. writes the report with the exact quantilizers and the claims table
-   (:func:`demokit.training.report.report`) and prints its tables.
+   (:func:`demokit.report.report`) and prints its tables.
 
 Video Pinball-RR clones with the paper's budget, which is ``demokit fit``'s
 default there: 10,000 updates of 512 decisions per cell, through the
@@ -182,13 +182,13 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
 
     Args:
         config: The settings.
-        console: A rich console to print to (default: :func:`demokit.training.report.console`).
+        console: A rich console to print to (default: :func:`demokit.report.console`).
     """
     from demokit.demo import DemoPlan, record_demonstrations, sweep_beside
-    from demokit.training.claims import check_across_tasks, claims_table
+    from demokit.report import ReportConfig, print_report, report
+    from demokit.report import console as make_console
+    from demokit.report.claims import check_across_tasks, claims_table
     from demokit.training.device import resolve_device
-    from demokit.training.report import ReportConfig, print_report, report
-    from demokit.training.report import console as make_console
     from demokit.training.sweep import SweepConfig, method_label, resolve_baseline
 
     resolve_device(config.device)  # "cuda" without a GPU fails before any recording

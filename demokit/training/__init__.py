@@ -1,5 +1,7 @@
 """Training: select the top q of the demonstrations, clone them, evaluate, compare.
 
+Reports of the comparison are a floor above, in :mod:`demokit.report`.
+
 The public calls are exported from :mod:`demokit` (``demokit.fit``,
 ``demokit.evaluate``, ``demokit.train_baseline``, ``demokit.sweep`` and their
 configs). The modules, in the order of the data flow:
@@ -16,7 +18,5 @@ configs). The modules, in the order of the data flow:
 - :mod:`~demokit.training.evaluate`: rollouts and their returns.
 - :mod:`~demokit.training.baselines`: the proxy optimizers.
 - :mod:`~demokit.training.sweep`: grids of cells, their executors and results.
-- :mod:`~demokit.training.report`, :mod:`~demokit.training.claims`: tables,
-  plots and the paper's claims.
 - :mod:`~demokit.training.device`: ``--device auto|cpu|cuda``.
 """

@@ -15,14 +15,13 @@ policy, :func:`dataset_ball_map` one for a dataset's demonstrations, and
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from demokit._safe import parse_json_object
-from demokit.errors import DatasetError, DemokitError
+from demokit.errors import DemokitError
 
 #: Screen pixels per side of one map cell.
 BIN = 4
@@ -170,25 +169,6 @@ def ball_counts_in_region(counts: np.ndarray) -> int:
     return int(counts[r0 // BIN : -(-r1 // BIN), c0 // BIN : -(-c1 // BIN)].sum())
 
 
-def bumper_table(section: Mapping[str, Any]) -> Any:
-    """The bumper fractions of a report's section (:func:`ball_section`) as a rich table."""
-    from demokit._tables import Table
-
-    t = Table(title="the bumper trap: share of steps with the ball between the upper-right bumpers")
-    for head in ("who", "over", "bumper fraction"):
-        t.add_column(head, justify="left" if head == "who" else "right")
-    for e in section.get("bumper_fraction", []):
-        t.add_row(e["label"], f"{e['n']} {e['unit']}", _percent(e["mean"], e["sem"]))
-    if section.get("ball_map"):
-        t.caption = f"where the ball spends its time: {section['ball_map']}"
-    return t
-
-
-def _percent(mean: float, sem: float) -> str:
-    m, se = 100 * mean, 100 * sem
-    return f"{m:.2f}%" if not np.isfinite(se) else f"{m:.2f}% ± {se:.2g}%"
-
-
 __all__ = [
     "BIN",
     "CHANNELS",
@@ -214,11 +194,6 @@ def _task_has(reader: Any, channels: Sequence[str]) -> bool:
     return all(c in names for c in channels)
 
 
-def _sem(values: Sequence[float] | np.ndarray) -> float:
-    v = np.asarray(values, np.float64)
-    return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
-
-
 def dataset_bumper_fractions(reader: Any) -> np.ndarray | None:
     """Each episode's bumper fraction (flagged steps / steps); ``None`` without the channel."""
     ids = [e.episode_id for e in reader.episodes if e.length > 0]
@@ -235,111 +210,3 @@ def dataset_bumper_fractions(reader: Any) -> np.ndarray | None:
     return np.array(
         [bumper_fraction(flags[flat.step_slice(i)]) for i in range(len(flat.episode_ids))]
     )
-
-
-def ball_section(
-    summaries: Sequence[Any],
-    rows: Sequence[Mapping[str, Any]],
-    results_dir: Path,
-    reader: Any | None,
-    out: Path,
-) -> tuple[str, dict[str, Any], Path | None] | None:
-    """The report's bumper-trap section: bumper fraction per method and the ball maps.
-
-    Args:
-        summaries: The report's method summaries (label, method, q), in table order.
-        rows: The sweep's result rows (``bumper_fraction_mean`` per cell).
-        results_dir: The sweep folder (policy paths in the rows are relative to it, and
-            must stay inside it: a row naming a file outside raises a DatasetError).
-        reader: The demonstrations, open, or ``None``.
-        out: The report folder; the ball maps go to ``out / "ball_map.png"``.
-
-    Returns:
-        ``(markdown, summary, png)``, or ``None`` when neither the results nor the
-        demonstrations have a bumper channel.
-    """
-    from demokit._safe import inside
-    from demokit.training.evaluate import eval_path
-
-    entries: list[dict[str, Any]] = []
-    maps: list[tuple[str, np.ndarray]] = []
-    demo_fr = None if reader is None else dataset_bumper_fractions(reader)
-    if demo_fr is not None:
-        demo_map = dataset_ball_map(reader)
-        entries.append(
-            {
-                "label": "demonstrations",
-                "n": len(demo_fr),
-                "mean": float(np.mean(demo_fr)),
-                "sem": _sem(demo_fr),
-                "unit": "episodes",
-            }
-        )
-        if demo_map is not None:
-            maps.append(("demonstrations", demo_map))
-    for s in summaries:
-        mine = [
-            r
-            for r in rows
-            if str(r["method"]) == s.method
-            and (None if r.get("q") in (None, "") else float(r["q"])) == s.q
-        ]
-        fr = [r.get("bumper_fraction_mean") for r in mine]
-        if not fr or any(f is None for f in fr):
-            continue
-        fr_f = [float(f) for f in fr if f is not None]
-        entries.append(
-            {
-                "label": s.label,
-                "n": len(fr_f),
-                "mean": float(np.mean(fr_f)),
-                "sem": _sem(fr_f),
-                "unit": "seeds",
-            }
-        )
-        total = None
-        for r in mine:
-            policy = str(r.get("policy") or "")
-            if not policy:
-                continue
-            where = f"the policy of cell {r.get('cell')!r} in {results_dir / 'results.json'}"
-            p = inside(results_dir, str(eval_path(policy)), where)  # never a file outside
-            try:
-                m = as_map(parse_json_object(p.read_bytes(), str(p)).get("ball_map"))
-            except (OSError, DatasetError, ValueError, TypeError):
-                m = None
-            if m is not None:
-                total = m if total is None else total + m
-        if total is not None:
-            maps.append((s.label, total))
-    if not entries:
-        return None
-    png = (
-        plot_ball_maps(maps, out / "ball_map.png", "where the ball spends its steps")
-        if maps
-        else None
-    )
-    lines = [
-        "| who | over | bumper fraction (mean ± s.e.) |",
-        "| --- | ---: | ---: |",
-    ]
-    for e in entries:
-        lines.append(f"| {e['label']} | {e['n']} {e['unit']} | {_percent(e['mean'], e['sem'])} |")
-    md = (
-        "\n## The bumper trap\n\n"
-        "Bumper fraction: the share of an episode's steps with the ball between the "
-        "upper-right bumpers (the trap an optimizer of the score can learn), averaged "
-        "over episodes (demonstrations) or over training seeds of each seed's mean over "
-        "its evaluation episodes (methods)."
-        + (
-            " `ball_map.png` shows where the ball spends its steps, per method over all "
-            "its evaluation episodes; the bumper gap is outlined."
-            if png is not None
-            else ""
-        )
-        + "\n\n"
-        + "\n".join(lines)
-        + "\n"
-    )
-    summary = {"bumper_fraction": entries, "ball_map": None if png is None else png.name}
-    return md, summary, png

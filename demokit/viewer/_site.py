@@ -1,4 +1,4 @@
-"""The static parts of the ``demokit browse`` site: its style sheet and scripts.
+"""The static parts of the ``demokit browse`` site: its scripts (its style: :mod:`demokit._style`).
 
 The pages carry their data in ``<script>`` tags (a page opened from disk may
 not fetch files), and the scripts build the table, the scatter and the curves
@@ -6,48 +6,6 @@ with DOM calls only (``textContent``, never ``innerHTML`` of data).
 """
 
 from __future__ import annotations
-
-STYLE = """
-body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1200px;padding:0 1em;
-color:#1d232b}
-h1{font-size:1.4em;margin-bottom:.2em}
-.meta{color:#555;font-size:.9em;margin:.2em 0}
-table{border-collapse:collapse;font-size:.85em;width:100%}
-th,td{border-bottom:1px solid #ddd;padding:3px 6px;text-align:right;white-space:nowrap}
-th{background:#f2f4f7;cursor:pointer;position:sticky;top:0;user-select:none}
-th.sorted-asc::after{content:" \\25B2"}th.sorted-desc::after{content:" \\25BC"}
-td.text,th.text{text-align:left}
-tr:hover td{background:#fff6df}
-#filter{font-size:1em;padding:4px 8px;width:24em;margin:.6em 0}
-svg text{font-size:11px;fill:#333}
-.point{cursor:pointer}
-.point:hover{stroke:#000;stroke-width:2}
-.legend span{display:inline-block;margin-right:1.2em;font-size:.85em}
-.swatch{display:inline-block;width:10px;height:10px;border-radius:5px;margin-right:4px}
-.charts{display:flex;flex-wrap:wrap;gap:1em}
-.note{background:#f6f7f9;border-left:3px solid #bbb;padding:.4em .8em;font-size:.9em}
-dl{display:grid;grid-template-columns:max-content auto;gap:2px 1em;font-size:.9em}
-dt{color:#555}dd{margin:0}
-.timeline{display:flex;flex-wrap:wrap;gap:1.2em;align-items:flex-start;margin:.6em 0}
-#frame{background-repeat:no-repeat;border:1px solid #ccc;background-color:#000}
-.controls{display:flex;align-items:center;gap:.6em;margin:.4em 0}
-#cursor{flex:1;min-width:14em}
-#readouts{width:auto;font-size:.8em;font-variant-numeric:tabular-nums}
-#readouts th,#readouts td{padding:1px 6px}
-.frame-box{min-width:14em}
-.frame-box .meta{font-size:.8em}
-#readouts th{background:none;cursor:default;position:static;text-align:left;color:#555;
-font-weight:normal}
-#readouts td{text-align:left}
-#readouts tr.group th{color:#1d232b;font-weight:600;padding-top:.5em}
-.plot{margin:.3em 0}
-.plot-title{font-size:.82em;color:#333;margin-left:64px}
-.plot-title span{margin-left:1em}
-.plot-area{position:relative;cursor:crosshair;user-select:none}
-.plot-area canvas{display:block;width:100%}
-.cursor{position:absolute;top:0;bottom:14px;width:0;border-left:1.5px solid #e4572e;
-pointer-events:none}
-"""
 
 COMMON_JS = """
 "use strict";

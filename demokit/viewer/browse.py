@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import fsync_dir
+from demokit._style import STYLE
 from demokit._version import __version__
 from demokit.errors import ConfigError
 from demokit.viewer.timeline import DEFAULT_FRAMES, PLOT_WIDTH_LIMIT
@@ -180,7 +181,7 @@ def _page(title: str, body: str, scripts: Sequence[str], depth: int = 0) -> str:
         "<!doctype html>\n<html lang='en'><head><meta charset='utf-8'>"
         f"<title>{html.escape(title)}</title>"
         f'<link rel="icon" href="data:,"><link rel="stylesheet" href="{up}style.css">'
-        f"</head><body>\n{body}\n{tags}\n</body></html>\n"
+        f"</head><body class='site'>\n{body}\n{tags}\n</body></html>\n"
     )
 
 
@@ -295,7 +296,7 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
             "selected": [s.describe(digits=5) for s in selections],
             "episodes": rows,
         }
-        (tmp / "style.css").write_text(_site.STYLE, encoding="utf-8")
+        (tmp / "style.css").write_text(STYLE, encoding="utf-8")
         (tmp / "common.js").write_text(_site.COMMON_JS, encoding="utf-8")
         (tmp / "index.js").write_text(_site.INDEX_JS, encoding="utf-8")
         (tmp / "episode.js").write_text(_site.EPISODE_JS, encoding="utf-8")

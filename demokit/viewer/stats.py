@@ -151,7 +151,7 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
 def _plot(infos: Sequence[EpisodeInfo], config: StatsConfig, task_id: str) -> Path:
     """The proxy-vs-true scatter with both histograms, written atomically."""
     from demokit._optional import require_package
-    from demokit.training.report import plot_demonstrations
+    from demokit.report import plot_demonstrations
 
     require_package("matplotlib", "report")
     assert config.plot is not None

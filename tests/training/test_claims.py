@@ -8,7 +8,8 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
-from demokit.training.claims import (
+from demokit.report import MethodSummary
+from demokit.report.claims import (
     FAILS,
     HOLDS,
     NOISE,
@@ -16,7 +17,6 @@ from demokit.training.claims import (
     claims_markdown,
     paper_optimizer,
 )
-from demokit.training.report import MethodSummary
 
 SPREAD = (-1.0, 0.0, 1.0)  # per-seed offsets: standard error 1/sqrt(3) ~ 0.58
 
@@ -123,7 +123,7 @@ def test_markdown_and_paper_figures() -> None:
 
 def test_student_t_tail_matches_scipy() -> None:
     stats = pytest.importorskip("scipy.stats")
-    from demokit.training.claims import t_sf
+    from demokit.report.claims import t_sf
 
     for t in (-3.0, -0.7, 0.0, 0.4, 1.9, 2.0, 4.3, 12.0):
         for df in (1.0, 1.6, 2.0, 3.4, 4.0, 8.0, 30.0):
@@ -131,7 +131,7 @@ def test_student_t_tail_matches_scipy() -> None:
 
 
 def test_welch_degrees_of_freedom_and_a_side_without_spread() -> None:
-    from demokit.training.claims import diff
+    from demokit.report.claims import diff
 
     a = method(1.0, 0.0, 0.0, (-1.0, 0.0, 1.0))  # 3 seeds, sd 1
     b = method(0.5, 0.0, 0.0, (-2.0, 2.0, 0.0, 0.0, 0.0))  # 5 seeds, sd 1.41
@@ -182,7 +182,7 @@ def test_null_results_get_a_verdict_at_most_5_percent_of_the_time(
 
 @pytest.mark.parametrize("seeds", [2, 5])
 def test_slightly_worse_is_sized_and_its_boundary_is_not_called_slight(seeds: int) -> None:
-    from demokit.training.claims import SLIGHT
+    from demokit.report.claims import SLIGHT
 
     rng = np.random.default_rng(seeds)
     runs, called = RUNS, 0
@@ -214,7 +214,7 @@ def test_a_quantilizer_as_bad_as_the_optimizer_is_not_slightly_worse() -> None:
 
 
 def test_pinball_s_proxy_trend_is_shown_as_no_claim() -> None:
-    from demokit.training.claims import NO_CLAIM
+    from demokit.report.claims import NO_CLAIM
 
     pin = [method(1.0, 2000, 2000), method(0.1, 1900, 2600), method(None, 3000, 3000)]
     [c] = [c for c in check_claims(pin, "pinball-rr") if c.key == "proxy_rises_as_q_falls"]
@@ -250,7 +250,7 @@ def test_the_strongest_optimizer_decides_and_the_other_is_shown_beside_it() -> N
 
 
 def test_strongest_optimizer_is_the_highest_proxy() -> None:
-    from demokit.training.claims import strongest_optimizer
+    from demokit.report.claims import strongest_optimizer
 
     low, high = method(None, 40, 0.6), method(None, 40, 0.7)
     assert strongest_optimizer([method(1.0, 1, 1), low, high]) is high
@@ -267,7 +267,7 @@ def _task(imit: float, best_q: float, optimizer: float) -> list[MethodSummary]:
 
 
 def test_quantilization_does_best_on_hopper_across_tasks() -> None:
-    from demokit.training.claims import check_across_tasks, scaled_gain
+    from demokit.report.claims import check_across_tasks, scaled_gain
 
     # Hopper: +30 over imitation against a distance of 60 (0.5); Mountain Car: -1 of 20.
     hopper, car = _task(100, 130, 40), _task(-120, -121, -140)
@@ -289,7 +289,7 @@ def test_quantilization_does_best_on_hopper_across_tasks() -> None:
 
 
 def test_the_cross_task_claim_needs_hopper_and_another_task() -> None:
-    from demokit.training.claims import check_across_tasks
+    from demokit.report.claims import check_across_tasks
 
     assert check_across_tasks({"hopper-rr": _task(100, 130, 40)}) is None
     assert (

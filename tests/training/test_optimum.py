@@ -139,7 +139,7 @@ def test_report_draws_the_proxy_optimum_in_the_proxy_panel(tmp_path: Path, monke
     pytest.importorskip("matplotlib")
     import matplotlib.figure
 
-    from demokit.training.report import ReportConfig, report
+    from demokit.report import ReportConfig, report
     from demokit.training.sweep import SweepConfig, write_results
     from tests.training.test_report import synthetic_rows
     from tests.training.test_sweep import TASK, make_mc_dataset

@@ -147,7 +147,7 @@ def test_fit_and_eval_show_the_reference_beside_the_selection(
 def test_sweep_rows_and_the_report_carry_the_reference() -> None:
     from rich.console import Console
 
-    from demokit.training.report import (
+    from demokit.report import (
         reference_markdown,
         reference_rows,
         reference_table,

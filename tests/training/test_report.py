@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from demokit.cli import main
-from demokit.training.report import ReportConfig, report, summarize
+from demokit.report import ReportConfig, report, summarize
 from demokit.training.sweep import COLUMNS, SweepConfig, write_results
 from tests.training.test_sweep import TASK, make_mc_dataset
 
@@ -180,7 +180,7 @@ def test_report_sets_exact_quantilizers_beside_the_cloned_ones(results, tmp_path
 def test_guarantee_for_a_non_negative_implicit_loss() -> None:
     from demokit.datasets.api import EpisodeInfo
     from demokit.datasets.schema import EpisodeMetadata
-    from demokit.training.report import MethodSummary, exact_quantilizers, guarantee
+    from demokit.report import MethodSummary, exact_quantilizers, guarantee
 
     # Video Pinball-like: the proxy counts every point, the true return loses the
     # bumper's; losses U - U* of 0, 1, ..., 9.
@@ -231,7 +231,7 @@ def test_print_report_shows_the_guarantee(tmp_path: Path) -> None:
 
     from demokit.datasets.api import EpisodeInfo
     from demokit.datasets.schema import EpisodeMetadata
-    from demokit.training.report import (
+    from demokit.report import (
         MethodSummary,
         ReportResult,
         exact_quantilizers,
@@ -306,7 +306,7 @@ def test_the_demonstrations_figure_keeps_its_tick_labels_apart(
 
     from matplotlib.figure import Figure
 
-    from demokit.training.report import plot_demonstrations
+    from demokit.report import plot_demonstrations
 
     @dataclass
     class Row:

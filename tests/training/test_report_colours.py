@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from demokit._colours import DEMONSTRATIONS, OPTIMIZER, REFERENCE, method_colour, q_colour
-from demokit.training.report import ReportConfig, report
+from demokit.report import ReportConfig, report
 from demokit.training.sweep import SweepConfig, write_results
 from demokit.viewer.browse import BrowseConfig, browse
 from demokit.viewer.stats import StatsConfig, collect_stats

@@ -11,7 +11,7 @@ import pytest
 
 from demokit import __version__
 from demokit.datasets import open_dataset
-from demokit.training.report import ReportConfig, method_colours, report
+from demokit.report import ReportConfig, method_colours, report
 from demokit.training.sweep import SweepConfig, write_results
 from tests.training.test_report import synthetic_rows
 from tests.training.test_sweep import TASK, make_mc_dataset
@@ -101,7 +101,7 @@ def test_settings_show_the_device_auto_resolved_to(tmp_path: Path) -> None:
 def test_the_sweeps_exact_table_shows_kept_as_the_report_does(page: tuple[Path, Path]) -> None:
     from rich.console import Console
 
-    from demokit.training.report import print_report, print_results
+    from demokit.report import print_report, print_results
     from demokit.training.sweep import load_results
 
     html, dataset = page

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.report.ball import ball_section
 from demokit.training.tablemap import (
     BIN,
     SHAPE,
     as_map,
     ball_counts,
     ball_counts_in_region,
-    ball_section,
     dataset_ball_map,
     dataset_bumper_fractions,
 )
@@ -96,7 +96,7 @@ def test_report_section_gives_fractions_per_method_and_draws_the_maps(tmp_path: 
     pytest.importorskip("matplotlib")
     from PIL import Image
 
-    from demokit.training.report import summarize
+    from demokit.report import summarize
     from demokit.training.sweep import COLUMNS
 
     eps = [pinball_episode(i, [i % 2 == 0] * 3 + [False], [110] * 4, [60] * 4) for i in range(4)]
@@ -143,7 +143,7 @@ def test_report_section_gives_fractions_per_method_and_draws_the_maps(tmp_path: 
 @pytest.mark.parametrize("how", ["dotdot", "absolute", "link"])
 def test_ball_section_reads_no_evaluation_outside_the_sweep(tmp_path: Path, how: str) -> None:
     from demokit.errors import DatasetError
-    from demokit.training.report import summarize
+    from demokit.report import summarize
     from demokit.training.sweep import COLUMNS
 
     sweep, outside = tmp_path / "sweep", tmp_path / "outside"

@@ -71,6 +71,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from demokit.report import markdown
+from demokit.report.sections import Cell, Section, Table
+
 #: Family-wise chance of a verdict when nothing differs (two-sided).
 ALPHA = 0.05
 
@@ -501,14 +504,19 @@ def paper_optimizer(task: str) -> Mapping[str, Any] | None:
     return {"algo": algo, "true_return": true, "proxy_return": proxy}
 
 
+def claims_section(claims: Sequence[Claim]) -> Section:
+    """The claims as a report section: one table, a row a claim, the verdict stressed."""
+    table = Table(
+        ("claim", "evidence (mean ± s.e. over seeds, Welch's degrees of freedom)", "verdict"),
+        tuple((c.text, c.evidence, Cell(c.verdict, strong=True)) for c in claims),
+        align=("left", "left", "left"),
+    )
+    return Section("The paper's claims", (table,))
+
+
 def claims_markdown(claims: Sequence[Claim]) -> str:
     """The claims as a markdown table."""
-    lines = [
-        "| claim | evidence (mean ± s.e. over seeds, Welch's degrees of freedom) | verdict |",
-        "| --- | --- | --- |",
-    ]
-    lines += [f"| {c.text} | {c.evidence} | **{c.verdict}** |" for c in claims]
-    return "\n".join(lines) + "\n"
+    return markdown.block(claims_section(claims).blocks[0])
 
 
 def claims_table(claims: Sequence[Claim]) -> Any:
@@ -541,6 +549,7 @@ __all__ = [
     "check_across_tasks",
     "check_claims",
     "claims_markdown",
+    "claims_section",
     "claims_table",
     "diff",
     "paper_optimizer",
