@@ -10,8 +10,10 @@ Prints one JSON object:
   place only when they are the same folder;
 - ``imports``: internal import statements in all, and how many sit inside functions,
   with how many of those carry no comment on their line or the line above saying why;
-- ``task_name_modules``: the modules outside ``demokit/envs`` that compare a value
-  with a task's name or id, or key a table by one, with how many places each.
+- ``task_name_modules``: the modules outside ``demokit/envs`` and ``demokit/paper.py``
+  (the paper's tables, keyed by task) that compare a value with a task's name, id or
+  key scheme, or with one of the task constants (``PINBALL``...), or key a table by
+  one, with how many places each.
 
 Imports under ``if TYPE_CHECKING:`` are counted but draw no arrow (they never run).
 
@@ -42,6 +44,14 @@ TASK_NAMES = frozenset(
         "demokit/VideoPinballRR-v0",
     }
 )
+#: The key schemes' names, a task's name in another spelling: a branch when compared
+#: with a ``scheme`` or used as a table's key beside another of them.
+SCHEME_NAMES = frozenset({"mountaincar", "hopper", "pinball"})
+#: The task constants of ``demokit.envs``: comparing with one (or keying a table by
+#: one's ``.id``) is a branch on a task too.
+TASK_CONSTANTS = frozenset({"MOUNTAINCAR", "HOPPER", "PINBALL"})
+#: Where tables keyed by task may live (besides ``demokit/envs``).
+TASK_ROOMS = (f"{PACKAGE}/envs/", f"{PACKAGE}/paper.py")
 
 
 def module_name(path: Path) -> str:
@@ -158,21 +168,41 @@ def circles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 
 def task_name_places(tree: ast.AST) -> int:
-    """Comparisons with a task name, and tables keyed by one."""
+    """Comparisons with a task name, scheme or constant, and tables keyed by one."""
+
+    def constant(node: ast.AST | None) -> bool:
+        while isinstance(node, ast.Attribute):
+            node = node.value
+        return isinstance(node, ast.Name) and node.id in TASK_CONSTANTS
 
     def named(node: ast.AST | None) -> bool:
         if isinstance(node, ast.Constant) and node.value in TASK_NAMES:
+            return True
+        if constant(node):
             return True
         if isinstance(node, (ast.Tuple, ast.List, ast.Set)):
             return any(named(e) for e in node.elts)
         return False
 
+    def scheme(node: ast.AST | None) -> bool:
+        return isinstance(node, ast.Constant) and node.value in SCHEME_NAMES
+
+    def schemes(nodes: list[ast.expr]) -> bool:
+        named_scheme = any(
+            (isinstance(n, ast.Attribute) and n.attr == "scheme")
+            or (isinstance(n, ast.Name) and n.id == "scheme")
+            for n in nodes
+        )
+        return named_scheme and any(scheme(n) for n in nodes)
+
     count = 0
     for node in ast.walk(tree):
-        if isinstance(node, ast.Compare) and any(named(n) for n in [node.left, *node.comparators]):
-            count += 1
-        elif isinstance(node, ast.Dict) and any(named(k) for k in node.keys):
-            count += 1
+        if isinstance(node, ast.Compare):
+            operands = [node.left, *node.comparators]
+            count += any(named(n) for n in operands) or schemes(operands)
+        elif isinstance(node, ast.Dict):
+            keys = [k for k in node.keys if k is not None]
+            count += any(named(k) for k in keys) or sum(scheme(k) for k in keys) > 1
         elif isinstance(node, ast.match_case) and named(getattr(node.pattern, "value", None)):
             count += 1
     return count
@@ -204,7 +234,7 @@ def main() -> None:
             if here and there and here != there:
                 folder_edges[here].add(there)
         rel = f.relative_to(ROOT).as_posix()
-        if not rel.startswith(f"{PACKAGE}/envs/"):
+        if not rel.startswith(TASK_ROOMS):
             places = task_name_places(tree)
             if places:
                 tasks[rel] = places

@@ -28,7 +28,6 @@ import argparse
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,118 +35,10 @@ from demokit._paths import check_output
 from demokit._signals import Terminated, exit_status, sigterm_as_interrupt
 from demokit._text import counted
 from demokit.errors import ConfigError, DemokitError
+from demokit.paper import DEMO_PLANS, DemoPlan
 
-
-@dataclass(frozen=True)
-class DemoPlan:
-    """What the demo does on one task.
-
-    Attributes:
-        task: The task's short name.
-        skills: Skill levels of the scripted demonstrator, one recording batch each.
-        episodes_per_skill: Episodes recorded per skill level.
-        qs: Leniencies swept.
-        seeds: Training seeds per method.
-        eval_episodes: Evaluation episodes per policy.
-        baseline: The proxy optimizer; ``"auto"`` is the task's default
-            (:func:`demokit.training.baselines.default_algo`).
-        baseline_steps: Its training budget (``None``: its default).
-        fit_options: Settings of the cloning (:class:`demokit.training.fit.FitConfig`);
-            empty: ``demokit fit``'s defaults.
-        total: Episodes in all, shared out over the skill levels (the first
-            levels take one more when it does not divide); ``None``:
-            ``episodes_per_skill`` each.
-        max_steps: Step cap of each recorded episode (``None``: the recorder's
-            default); evaluation plays the same cap, since the policies play the
-            task as it was recorded.
-        baseline_options: Settings of the optimizer's own config (empty: its defaults).
-        cache_frames: Preprocess the demonstrations' frames into the frame cache
-            with every CPU before the sweep (Video Pinball-RR), rather than in
-            the sweep's first cells.
-        beside: Further proxy optimizers swept beside the default, by algorithm, each
-            with its ``steps`` and ``options`` (both optional: its defaults), on the
-            same evaluation starts; the report shows them all, and the optimizer
-            claims use the strongest.
-    """
-
-    task: str
-    skills: tuple[float, ...]
-    episodes_per_skill: int
-    qs: tuple[float, ...] = (1.0, 0.25, 0.1)
-    seeds: int = 3
-    eval_episodes: int = 20
-    baseline: str = "auto"
-    baseline_steps: int | None = None
-    fit_options: Mapping[str, Any] = field(default_factory=dict)
-    total: int | None = None
-    max_steps: int | None = None
-    baseline_options: Mapping[str, Any] = field(default_factory=dict)
-    cache_frames: bool = False
-    beside: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
-
-    @property
-    def episodes(self) -> int:
-        return sum(self.counts)
-
-    @property
-    def counts(self) -> tuple[int, ...]:
-        """Episodes per skill level: ``episodes_per_skill`` each, or ``total`` shared out."""
-        if self.total is None:
-            return (self.episodes_per_skill,) * len(self.skills)
-        base, extra = divmod(self.total, len(self.skills))
-        return tuple(base + (i < extra) for i in range(len(self.skills)))
-
-
-#: Frames of a Video Pinball-RR game in the demo (recorded at one frame per step).
-PINBALL_DEMO_FRAMES = 1_500
-
-#: The plans ``make demo`` runs, by task.
-PLANS: dict[str, DemoPlan] = {
-    "mountaincar-rr": DemoPlan(
-        task="mountaincar-rr",
-        skills=(0.2, 0.4, 0.6, 0.8, 1.0),
-        episodes_per_skill=60,
-        # 300 training episodes of the default Q-learner instead of 1,500: enough
-        # to stall below the flag, and what keeps the demo near 2 minutes.
-        baseline_steps=60_000,
-    ),
-    # Hopper-RR's default optimizer, the rollout planner (it searches with MuJoCo; a
-    # second an episode), and beside it the paper's PPO with 16,384 steps, 8 of its
-    # 2,048-step rollouts, which stops at a local optimum of the proxy.
-    "hopper-rr": DemoPlan(
-        task="hopper-rr",
-        skills=(0.2, 0.4, 0.6, 0.8, 1.0),
-        episodes_per_skill=60,
-        eval_episodes=10,
-        beside={"ppo": {"steps": 16_384}},
-    ),
-    # Video Pinball-RR on 2 CPU cores: 40 games of 1,500 frames (25 s of play at
-    # 60 Hz) from five skill levels, cloned with 1,000 updates of 32 decisions (the
-    # paper's 10,000 of 512 are a GPU budget: demokit reproduce pinball-rr), 2
-    # seeds, and the rollout planner (its defaults) playing games of the same
-    # 1,500 frames, evaluated on 3 episodes per cell. The clones sample their
-    # actions (a quantilizer is a distribution over actions): at this budget the
-    # most likely action is the plunger's or NOOP in every state, and a clone
-    # that plays it never launches the ball.
-    "pinball-rr": DemoPlan(
-        task="pinball-rr",
-        skills=(0.2, 0.4, 0.6, 0.8, 1.0),
-        episodes_per_skill=8,
-        seeds=2,
-        eval_episodes=3,
-        baseline_steps=25,
-        fit_options={"steps": 1000, "batch_size": 32, "act": "sample"},
-        max_steps=PINBALL_DEMO_FRAMES,
-        cache_frames=True,
-        baseline_options={
-            "task_kwargs": {
-                "frameskip": 4,
-                "repeat_action_probability": 0.0,
-                "max_num_frames_per_episode": PINBALL_DEMO_FRAMES,
-            },
-        },
-    ),
-}
+#: The plans ``make demo`` runs, by task (they live with the paper's other grids).
+PLANS = DEMO_PLANS
 
 
 def run_demo(

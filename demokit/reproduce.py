@@ -35,33 +35,7 @@ from typing import Any
 from demokit._paths import check_output
 from demokit._text import counted
 from demokit.errors import ConfigError
-
-#: The paper's dataset sizes, by task short name.
-PAPER_EPISODES: dict[str, int] = {"mountaincar-rr": 901, "hopper-rr": 3835, "pinball-rr": 380}
-
-#: What a task's reproduction expects of the machine, printed before it runs.
-EXPECTS: dict[str, str] = {
-    "pinball-rr": (
-        "Video Pinball-RR clones with the paper's budget, 10,000 updates at batch 512 per "
-        "cell through the convolutional network: expect to need a GPU (hours per cell on "
-        "a few CPU cores). For a CPU-sized run: make demo TASK=pinball-rr"
-    ),
-}
-
-#: Evaluation episodes per policy, by task (the paper does not say how many).
-#: Hopper-RR's episodes are up to 1,000 steps of MuJoCo and its cloned policies
-#: keep walking, so 10 per policy (as ``make demo``), 5 seeds per method.
-EVAL_EPISODES: dict[str, int] = {"mountaincar-rr": 20, "hopper-rr": 10}
-
-#: The optimizer's budget, by task, where it differs from ``demokit baseline``'s.
-BASELINE_STEPS: dict[str, int] = {}
-
-#: Optimizers swept beside the task's default, with their budgets, by task. Hopper-RR's
-#: default is the rollout planner (it searches with MuJoCo); beside it the paper's PPO,
-#: 16,384 steps, 8 of the paper's 2,048-step rollouts (``demokit baseline``'s 50,000
-#: take three times as long for 5 seeds), which stops at a local optimum of the proxy.
-#: The optimizer claims use the strongest (by proxy) and show the other beside it.
-BESIDE: dict[str, dict[str, dict[str, Any]]] = {"hopper-rr": {"ppo": {"steps": 16_384}}}
+from demokit.paper import BASELINE_STEPS, BESIDE, EVAL_EPISODES, EXPECTS, PAPER_EPISODES
 
 #: The paper's leniencies.
 PAPER_QS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.01)
@@ -313,15 +287,17 @@ def cost_table(timing: Mapping[str, Any], computed: set[str]) -> Any:
 
 
 def _baseline_options(task: str) -> dict[str, Any]:
-    """The optimizer's settings: on Video Pinball-RR, games as long as the recorded ones."""
-    if task != "pinball-rr":
-        return {}
-    from demokit.envs.pinball import TRAIN_KWARGS
-    from demokit.recorder.scripted import PINBALL_SCRIPTED_MAX_STEPS
+    """The optimizer's settings: games as long as the recorded ones, on a task whose
+    scripted recordings are capped (Video Pinball-RR), with its training settings."""
+    from demokit.envs import resolve_task
 
-    return {
-        "task_kwargs": {**TRAIN_KWARGS, "max_num_frames_per_episode": PINBALL_SCRIPTED_MAX_STEPS}
-    }
+    spec = resolve_task(task)
+    play = spec.play
+    if play is None or play.scripted_max_steps is None:
+        return {}
+    recorded = play.capped(play.play_kwargs, play.scripted_max_steps)
+    cap = {k: v for k, v in recorded.items() if k not in play.play_kwargs}
+    return {"task_kwargs": {**spec.train_kwargs, **cap}}
 
 
 __all__ = [

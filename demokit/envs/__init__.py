@@ -14,14 +14,18 @@ the rewards are recomputed from (:meth:`TaskSpec.recompute_rewards`).
 
 from __future__ import annotations
 
+from demokit.envs.play import PlayProfile
 from demokit.envs.registry import (
     HOPPER,
     MOUNTAINCAR,
     PINBALL,
     TASKS,
     TaskSpec,
+    add_task,
+    all_tasks,
     make_task,
     register_tasks,
+    remove_task,
     resolve_task,
     task_names,
     task_spaces,
@@ -34,9 +38,13 @@ __all__ = [
     "MOUNTAINCAR",
     "PINBALL",
     "TASKS",
+    "PlayProfile",
     "TaskSpec",
+    "add_task",
+    "all_tasks",
     "make_task",
     "register_tasks",
+    "remove_task",
     "resolve_task",
     "task_names",
     "task_spaces",

@@ -127,6 +127,42 @@ def action_index(vector: Any) -> int:
     return i
 
 
+#: Key bindings people play with, two per joint: binding name -> (what it does, default keys).
+PLAY_BINDINGS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "thigh_plus": ("thigh +1", ("q",)),
+    "thigh_minus": ("thigh -1", ("a",)),
+    "leg_plus": ("leg +1", ("w",)),
+    "leg_minus": ("leg -1", ("s",)),
+    "foot_plus": ("foot +1", ("e",)),
+    "foot_minus": ("foot -1", ("d",)),
+}
+
+
+def play_action(pressed: frozenset[str]) -> tuple[np.ndarray, int, str]:
+    """A joint with its ``_plus`` binding held gets +1, ``_minus`` -1, neither (or both) 0.
+
+    >>> play_action(frozenset({"thigh_plus", "leg_minus"}))[1:]
+    (19, 'thigh+1 leg-1 foot+0')
+    """
+    vec = np.array(
+        [int(f"{j}_plus" in pressed) - int(f"{j}_minus" in pressed) for j in JOINTS],
+        dtype=np.float64,
+    )
+    idx = int(action_index(vec))
+    label = " ".join(f"{j}{int(v):+d}" for j, v in zip(JOINTS, vec, strict=True))
+    return np.asarray(HOPPER_ACTIONS[idx], dtype=np.float32), idx, label
+
+
+def indexed_action(action: Any) -> tuple[np.ndarray, int]:
+    """A -1/0/+1 3-vector as ``env.step`` gets it (float32) and its index.
+
+    >>> indexed_action([0, 0, 0])[1]
+    13
+    """
+    vec = np.asarray(action, dtype=np.float32)
+    return vec, action_index(vec)
+
+
 def _lookup_index(vector: Any) -> int:
     """Index of ``vector`` in :data:`HOPPER_ACTIONS`, or -1 (fast, no errors)."""
     try:

@@ -28,6 +28,23 @@ REQUIRED_CHANNELS: tuple[str, ...] = ("position",)
 ACTION_NAMES: tuple[str, ...] = ("left", "none", "right")
 #: Steps before truncation (as ``MountainCar-v0``).
 DEFAULT_TIME_LIMIT = 200
+#: Key bindings people play with: binding name -> (what it does, default keys).
+PLAY_BINDINGS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "left": ("push left", ("left",)),
+    "right": ("push right", ("right",)),
+}
+
+
+def play_action(pressed: frozenset[str]) -> tuple[int, int, str]:
+    """``left`` / ``right`` push the car; none (or both) means no push.
+
+    >>> play_action(frozenset({"right"})), play_action(frozenset({"left", "right"}))
+    ((2, 2, 'right'), (1, 1, 'none'))
+    """
+    push = int("right" in pressed) - int("left" in pressed)
+    return push + 1, push + 1, ACTION_NAMES[push + 1]
+
+
 #: What the stored arrays hold, for files that describe themselves (HDF5 attributes).
 ARRAY_ATTRIBUTES: dict[str, dict[str, Any]] = {
     "observations": {

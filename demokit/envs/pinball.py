@@ -85,6 +85,77 @@ FULL_TO_MINIMAL: np.ndarray = np.array(
 )
 FULL_TO_MINIMAL.setflags(write=False)
 
+#: Full ALE action ids (the 18-action set) for joystick direction + button:
+#: (dx, dy, fire), dx -1 left / +1 right, dy -1 down / +1 up.
+JOYSTICK_IDS: dict[tuple[int, int, bool], int] = {
+    (0, 0, False): 0,  # NOOP
+    (0, 0, True): 1,  # FIRE
+    (0, 1, False): 2,  # UP
+    (1, 0, False): 3,  # RIGHT
+    (-1, 0, False): 4,  # LEFT
+    (0, -1, False): 5,  # DOWN
+    (1, 1, False): 6,  # UPRIGHT
+    (-1, 1, False): 7,  # UPLEFT
+    (1, -1, False): 8,  # DOWNRIGHT
+    (-1, -1, False): 9,  # DOWNLEFT
+    (0, 1, True): 10,  # UPFIRE
+    (1, 0, True): 11,  # RIGHTFIRE
+    (-1, 0, True): 12,  # LEFTFIRE
+    (0, -1, True): 13,  # DOWNFIRE
+    (1, 1, True): 14,  # UPRIGHTFIRE
+    (-1, 1, True): 15,  # UPLEFTFIRE
+    (1, -1, True): 16,  # DOWNRIGHTFIRE
+    (-1, -1, True): 17,  # DOWNLEFTFIRE
+}
+#: Key bindings people play with, the joystick and its button: binding name ->
+#: (what it does, default keys).
+PLAY_BINDINGS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "left": ("left flipper (joystick left)", ("left",)),
+    "right": ("right flipper (joystick right)", ("right",)),
+    "up": ("both flippers (joystick up)", ("up",)),
+    "down": ("pull the plunger (joystick down)", ("down",)),
+    "fire": ("button: launch; + direction: nudge", ("space",)),
+}
+#: Frames per episode ALE allows when none is given.
+DEFAULT_MAX_FRAMES = 108_000
+#: Episode step cap of scripted recordings when none is given (a game can
+#: otherwise last for ALE's 108,000 frames).
+SCRIPTED_MAX_STEPS = 3000
+
+
+def play_action(pressed: frozenset[str]) -> tuple[int, int, str]:
+    """The minimal action of the joystick directions and button held (diagonals: none).
+
+    >>> play_action(frozenset({"left", "fire"})), play_action(frozenset({"up", "right"}))
+    ((8, 8, 'LEFTFIRE'), (2, 2, 'UP'))
+    """
+    dx = int("right" in pressed) - int("left" in pressed)
+    dy = int("up" in pressed) - int("down" in pressed)
+    ale = JOYSTICK_IDS[(dx, dy, "fire" in pressed)]
+    idx = int(FULL_TO_MINIMAL[ale])
+    return idx, idx, _joystick_name(int(MINIMAL_ACTIONS[idx]))
+
+
+def _joystick_name(ale_id: int) -> str:
+    for (dx, dy, fire), i in JOYSTICK_IDS.items():
+        if i == ale_id:
+            parts = [("DOWN", "", "UP")[dy + 1], ("LEFT", "", "RIGHT")[dx + 1]]
+            name = "".join(p for p in parts if p) + ("FIRE" if fire else "")
+            return name or "NOOP"
+    return str(ale_id)
+
+
+def cap_steps(kwargs: dict[str, Any], max_steps: int) -> dict[str, Any]:
+    """A step cap applied as ALE's frame cap: ``max_steps`` times the frame skip.
+
+    >>> cap_steps({"frameskip": 4}, 100)["max_num_frames_per_episode"]
+    400
+    """
+    frames = int(max_steps) * int(kwargs.get("frameskip", 1))
+    cap = int(kwargs.get("max_num_frames_per_episode", DEFAULT_MAX_FRAMES))
+    return {**kwargs, "max_num_frames_per_episode": min(cap, frames)}
+
+
 #: Human play at 60 Hz: every emulator frame is a step, no sticky actions.
 PLAY_KWARGS: dict[str, Any] = {"frameskip": 1, "repeat_action_probability": 0.0}
 #: Optimizer training: 4 frames per step, deterministic (as the DeepMind setting).

@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from demokit.envs import hopper, mountaincar, pinball
+from demokit.envs.play import PlayProfile, load_entry, time_limit_cap
 from demokit.errors import TaskError
 
 #: Signature of a task's reward recomputation: (channels, terminated, truncated, task_kwargs)
@@ -58,6 +59,20 @@ class TaskSpec:
         train_kwargs: Keyword arguments an optimizer trains with when none are
             given (Video Pinball-RR: frameskip 4, no sticky actions); empty when
             the task's defaults serve.
+        required_channels: The channels :meth:`recompute_rewards` reads.
+        arrays: What each stored array holds (see :meth:`array_attributes`).
+        play: How people play it: keys, view, settings, step cap, end card
+            (:class:`~demokit.envs.play.PlayProfile`); ``None`` for a task not played
+            at the keyboard.
+        default_algo: The proxy optimizer ``demokit baseline`` trains when no
+            ``--algo`` is given (a name of the baselines' registry).
+        demonstrator: ``"module:Class"`` of its scripted demonstrator (made with
+            ``skill`` and ``seed``; see :meth:`make_demonstrator`), or ``None``.
+        _indexed: An action -> ``(env action, discrete index)``
+            (:meth:`indexed_action`); ``None``: the action is its own index.
+
+    The model family a task's clones use follows from its spaces
+    (``demokit.training.models.family_for``), so a spec does not name one.
     """
 
     id: str
@@ -76,6 +91,14 @@ class TaskSpec:
     success_on: str | None = None
     action_names: tuple[str, ...] = ()
     train_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    required_channels: tuple[str, ...] = ()
+    arrays: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, repr=False)
+    play: PlayProfile | None = field(default=None, repr=False, compare=False)
+    default_algo: str | None = None
+    demonstrator: str | None = None
+    _indexed: Callable[[Any], tuple[Any, int]] | None = field(
+        default=None, repr=False, compare=False
+    )
 
     def recompute_rewards(
         self,
@@ -137,16 +160,47 @@ class TaskSpec:
             },
         }
 
-    @property
-    def required_channels(self) -> tuple[str, ...]:
-        """The channels :meth:`recompute_rewards` reads."""
-        return _REQUIRED[self.id]
-
     def array_attributes(self) -> dict[str, dict[str, Any]]:
         """What each stored array of the task holds: description, units, component names,
         action meanings, keyed by store name (``observations``, ``actions``, ``channel:<name>``).
         """
-        return {k: dict(v) for k, v in _ARRAYS[self.id].items()}
+        return {k: dict(v) for k, v in self.arrays.items()}
+
+    def play_profile(self) -> PlayProfile:
+        """Its :attr:`play` profile.
+
+        Raises:
+            TaskError: When the task is not played at the keyboard.
+        """
+        if self.play is None:
+            raise TaskError(
+                f"Expected a task people play at the keyboard, got {self.id}, which has no "
+                "play profile; record it with --agent scripted"
+            )
+        return self.play
+
+    def indexed_action(self, action: Any) -> tuple[Any, int]:
+        """An action as ``env.step`` gets it and its discrete index (``action_names``).
+
+        >>> MOUNTAINCAR.indexed_action(2)
+        (2, 2)
+        """
+        if self._indexed is None:
+            return int(action), int(action)
+        return self._indexed(action)
+
+    def make_demonstrator(self, skill: float = 0.7, seed: int = 0) -> Any:
+        """Its scripted demonstrator (the :attr:`demonstrator` class, imported now).
+
+        Raises:
+            TaskError: When the task has none.
+        """
+        if self.demonstrator is None:
+            raise TaskError(
+                f"Expected a task with a scripted demonstrator, got {self.id}, which has "
+                "none; record it at the keyboard"
+            )
+        return load_entry(self.demonstrator)(skill=skill, seed=seed)
 
 
 MOUNTAINCAR = TaskSpec(
@@ -165,6 +219,20 @@ MOUNTAINCAR = TaskSpec(
     _recompute=mountaincar.recompute_rewards,
     success_on="terminated",
     action_names=mountaincar.ACTION_NAMES,
+    required_channels=mountaincar.REQUIRED_CHANNELS,
+    arrays=mountaincar.ARRAY_ATTRIBUTES,
+    play=PlayProfile(
+        scheme="mountaincar",
+        bindings=mountaincar.PLAY_BINDINGS,
+        action=mountaincar.play_action,
+        view="demokit.views.hud:MountainCarView",
+        step_cap=time_limit_cap(mountaincar.DEFAULT_TIME_LIMIT),
+        terminated_words="the car reached the flag",
+    ),
+    # The paper's SARSA does not find the exploit; tile-coded Q-learning with
+    # replay does (``--algo sarsa`` keeps the paper's).
+    default_algo="tileq",
+    demonstrator="demokit.recorder.scripted:MountainCarDemonstrator",
 )
 
 HOPPER = TaskSpec(
@@ -188,6 +256,25 @@ HOPPER = TaskSpec(
     _recompute=hopper.recompute_rewards,
     success_on="truncated",
     action_names=hopper.ACTION_NAMES,
+    required_channels=hopper.REQUIRED_CHANNELS,
+    arrays=hopper.ARRAY_ATTRIBUTES,
+    play=PlayProfile(
+        scheme="hopper",
+        bindings=hopper.PLAY_BINDINGS,
+        action=hopper.play_action,
+        view="demokit.views.hud:HopperView",
+        step_cap=time_limit_cap(hopper.DEFAULT_TIME_LIMIT),
+        frames="simulator",
+        terminated_words="the hopper fell (unhealthy)",
+        proxy_preview=("ankle_angle", "mean ankle angle"),
+    ),
+    # The paper's PPO stops at a local optimum of the proxy (0.56-0.60, below the
+    # 0.74 of holding foot+1 alone); the rollout planner, searching with MuJoCo
+    # itself, scores at least the best constant action from every start
+    # (``--algo ppo`` keeps the paper's).
+    default_algo="rollout",
+    demonstrator="demokit.recorder.scripted:HopperDemonstrator",
+    _indexed=hopper.indexed_action,
 )
 
 PINBALL = TaskSpec(
@@ -211,27 +298,74 @@ PINBALL = TaskSpec(
     _recompute=pinball.recompute_rewards,
     action_names=pinball.MINIMAL_ACTION_NAMES,
     train_kwargs=pinball.TRAIN_KWARGS,
+    required_channels=pinball.REQUIRED_CHANNELS,
+    arrays=pinball.ARRAY_ATTRIBUTES,
+    play=PlayProfile(
+        scheme="pinball",
+        bindings=pinball.PLAY_BINDINGS,
+        action=pinball.play_action,
+        view="demokit.views.hud:FrameView",
+        step_cap=pinball.cap_steps,
+        frames="stored",
+        play_kwargs=pinball.PLAY_KWARGS,
+        scripted_max_steps=pinball.SCRIPTED_MAX_STEPS,
+        terminated_words="game over",
+    ),
+    # The paper's Rainbow (50M frames) is out of reach on a CPU and DQN learns
+    # slowly there, while the rollout planner needs no training: it searches with
+    # the emulator (``--algo dqn`` keeps the learned stand-in).
+    default_algo="rollout",
+    demonstrator="demokit.recorder.scripted:PinballDemonstrator",
 )
 
 #: All tasks, in order of increasing complexity.
 TASKS: tuple[TaskSpec, ...] = (MOUNTAINCAR, HOPPER, PINBALL)
 
-_REQUIRED: dict[str, tuple[str, ...]] = {
-    MOUNTAINCAR.id: mountaincar.REQUIRED_CHANNELS,
-    HOPPER.id: hopper.REQUIRED_CHANNELS,
-    PINBALL.id: pinball.REQUIRED_CHANNELS,
-}
-
-_ARRAYS: dict[str, dict[str, dict[str, Any]]] = {
-    MOUNTAINCAR.id: mountaincar.ARRAY_ATTRIBUTES,
-    HOPPER.id: hopper.ARRAY_ATTRIBUTES,
-    PINBALL.id: pinball.ARRAY_ATTRIBUTES,
-}
-
 _ALIASES: dict[str, TaskSpec] = {}
+#: Tasks added by :func:`add_task` (a task defined outside the package, e.g. in a test).
+_ADDED: list[TaskSpec] = []
+
+
+def _aliases(spec: TaskSpec) -> tuple[str, ...]:
+    return tuple(a.lower() for a in (spec.id, spec.short_name, spec.name, spec.id.split("/")[-1]))
+
+
 for _spec in TASKS:
-    for _alias in (_spec.id, _spec.short_name, _spec.name, _spec.id.split("/", 1)[1]):
-        _ALIASES[_alias.lower()] = _spec
+    for _alias in _aliases(_spec):
+        _ALIASES[_alias] = _spec
+
+
+def add_task(spec: TaskSpec) -> None:
+    """Add a task defined outside the package: every name of it resolves from now on,
+    and it is registered with gymnasium (:func:`remove_task` takes it away again).
+
+    Raises:
+        TaskError: When one of its names is another task's.
+    """
+    taken = sorted(a for a in _aliases(spec) if _ALIASES.get(a, spec) is not spec)
+    if taken:
+        raise TaskError(f"Expected names no other task has for {spec.id}, got {taken}")
+    for alias in _aliases(spec):
+        _ALIASES[alias] = spec
+    if spec not in _ADDED:
+        _ADDED.append(spec)
+    if spec.id not in gym.registry:
+        gym.register(id=spec.id, entry_point=spec.entry_point)
+
+
+def remove_task(spec: TaskSpec) -> None:
+    """Take away a task :func:`add_task` added."""
+    for alias in _aliases(spec):
+        if _ALIASES.get(alias) is spec:
+            del _ALIASES[alias]
+    if spec in _ADDED:
+        _ADDED.remove(spec)
+    gym.registry.pop(spec.id, None)
+
+
+def all_tasks() -> tuple[TaskSpec, ...]:
+    """The package's :data:`TASKS` and those :func:`add_task` added."""
+    return (*TASKS, *_ADDED)
 
 
 def format_tasks(rows: list[dict[str, Any]], width: int = 80) -> str:
@@ -268,7 +402,7 @@ def format_tasks(rows: list[dict[str, Any]], width: int = 80) -> str:
 
 def task_names() -> list[str]:
     """Every accepted task name: ids, short names and class-like names."""
-    return [n for s in TASKS for n in (s.id, s.short_name, s.name)]
+    return [n for s in all_tasks() for n in (s.id, s.short_name, s.name)]
 
 
 def resolve_task(name: str) -> TaskSpec:

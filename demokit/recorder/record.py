@@ -170,26 +170,20 @@ class RecordConfig:
         return float(self.fps) or None
 
     def resolved_task_kwargs(self) -> dict[str, Any]:
-        """Task keyword arguments: Pinball's play settings, the step cap, then ``task_kwargs``."""
-        kwargs: dict[str, Any] = {}
-        if self.spec.short_name == "pinball-rr":
-            from demokit.envs.pinball import PLAY_KWARGS
-
-            kwargs.update(PLAY_KWARGS)
+        """Task keyword arguments: the task's play settings, ``task_kwargs``, then the step cap."""
+        play = self.spec.play
+        kwargs: dict[str, Any] = dict(play.play_kwargs) if play is not None else {}
         kwargs.update(self.task_kwargs)
         max_steps = self.max_steps
-        if max_steps is None and self.agent == "scripted" and self.spec.short_name == "pinball-rr":
-            from demokit.recorder.scripted import PINBALL_SCRIPTED_MAX_STEPS
-
-            max_steps = PINBALL_SCRIPTED_MAX_STEPS
+        if max_steps is None and self.agent == "scripted" and play is not None:
+            max_steps = play.scripted_max_steps
         if max_steps is not None:
-            if self.spec.short_name == "pinball-rr":
-                frames = int(max_steps) * int(kwargs.get("frameskip", 1))
-                cap = int(kwargs.get("max_num_frames_per_episode", 108_000))
-                kwargs["max_num_frames_per_episode"] = min(cap, frames)
-            else:
-                limit = kwargs.get("time_limit", _default_time_limit(self.spec.short_name))
-                kwargs["time_limit"] = min(int(limit), int(max_steps))
+            if play is None:
+                raise ConfigError(
+                    f"Expected a task with a play profile to cap its steps, got {self.spec.id}; "
+                    "drop --max-steps"
+                )
+            kwargs = play.capped(kwargs, max_steps)
         return kwargs
 
     def resolved_countdown(self) -> float:
@@ -214,16 +208,6 @@ class RecordConfig:
             return getpass.getuser()
         except (KeyError, OSError):
             return os.environ.get("USER", "unknown")
-
-
-def _default_time_limit(short_name: str) -> int:
-    if short_name == "hopper-rr":
-        from demokit.envs.hopper import DEFAULT_TIME_LIMIT as hopper_limit
-
-        return hopper_limit
-    from demokit.envs.mountaincar import DEFAULT_TIME_LIMIT as mc_limit
-
-    return mc_limit
 
 
 def package_versions() -> dict[str, str]:
@@ -381,7 +365,7 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
             if config.agent == "scripted":
                 from demokit.recorder.scripted import make_demonstrator, run_scripted
 
-                demonstrator = make_demonstrator(config.spec.id, config.skill, config.first_seed())
+                demonstrator = make_demonstrator(config.spec, config.skill, config.first_seed())
                 fields = episode_fields(config, None, demonstrator.name)
                 stream = EpisodeStream(env, writer, fields)
                 return run_scripted(stream, demonstrator, config, config.resolved_fps())

@@ -42,6 +42,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from demokit.envs import TaskSpec, resolve_task
 from demokit.errors import ConfigError
 from demokit.views.keymaps import ActionChoice
 
@@ -49,10 +50,6 @@ from demokit.views.keymaps import ActionChoice
 #: step stores a bit mask >= 0), so scripted and human episodes of one dataset
 #: have the same channels.
 NOT_FROM_KEYS: dict[str, int] = {"keys_held": -1}
-
-#: Episode step cap used for scripted Pinball when none is given (a game can
-#: otherwise last for ALE's 108,000 frames).
-PINBALL_SCRIPTED_MAX_STEPS = 3000
 
 
 class Demonstrator(Protocol):
@@ -274,28 +271,19 @@ class PinballDemonstrator:
         return self.NOOP
 
 
-_DEMONSTRATORS: dict[str, type[Any]] = {
-    "demokit/MountainCarRR-v0": MountainCarDemonstrator,
-    "demokit/HopperRR-v0": HopperDemonstrator,
-    "demokit/VideoPinballRR-v0": PinballDemonstrator,
-}
-
-
-def make_demonstrator(task: str, skill: float = 0.7, seed: int = 0) -> Demonstrator:
-    """The scripted demonstrator of ``task`` (any task name).
+def make_demonstrator(task: str | TaskSpec, skill: float = 0.7, seed: int = 0) -> Demonstrator:
+    """The scripted demonstrator of ``task``: the class its spec names (``TaskSpec.demonstrator``).
 
     Args:
-        task: A task name accepted by :func:`demokit.envs.resolve_task`.
+        task: A task (its spec, or any name :func:`demokit.envs.resolve_task` accepts).
         skill: In ``[0, 1]``: lower is noisier and more varied; 1 is deterministic.
         seed: Seeds the demonstrator's random generator.
 
     >>> make_demonstrator("mountaincar-rr", skill=1.0).name
     'mc-pump'
     """
-    from demokit.envs import resolve_task
-
-    spec = resolve_task(task)
-    demonstrator: Demonstrator = _DEMONSTRATORS[spec.id](skill=skill, seed=seed)
+    spec = task if isinstance(task, TaskSpec) else resolve_task(task)
+    demonstrator: Demonstrator = spec.make_demonstrator(skill=skill, seed=seed)
     return demonstrator
 
 
@@ -331,15 +319,10 @@ def use_settings(demonstrator: Demonstrator, settings: Mapping[str, Any]) -> Non
 
 
 def choice_of(task_id: str, action: Any) -> ActionChoice:
-    """Wrap a demonstrator's env action as an :class:`ActionChoice` (with its index)."""
-    if task_id == "demokit/HopperRR-v0":
-        from demokit.envs.hopper import action_index
-
-        vec = np.asarray(action, dtype=np.float32)
-        idx = action_index(vec)
-        return ActionChoice(vec, idx, str(idx))
-    idx = int(action)
-    return ActionChoice(idx, idx, str(idx))
+    """Wrap a demonstrator's env action as an :class:`ActionChoice` (with its index,
+    ``TaskSpec.indexed_action``)."""
+    env_action, idx = resolve_task(task_id).indexed_action(action)
+    return ActionChoice(env_action, idx, str(idx))
 
 
 def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: float | None) -> list:

@@ -57,8 +57,6 @@ from demokit.recorder.clock import FrameClock
 from demokit.recorder.stream import EpisodeStream
 from demokit.views.hud import (
     PANEL_WIDTH,
-    PROXY_PREVIEWS,
-    TERMINATED_WORDS,
     Card,
     Hud,
     HudState,
@@ -233,10 +231,10 @@ class HumanSession:
         self._wait_left = self.countdown
         self._wait_mark = now()
         self._lock_until = 0.0
-        self._preview = PROXY_PREVIEWS.get(keymap.scheme)
+        self._preview = keymap.play.proxy_preview
         self._preview_sum = 0.0
         shape = tuple(getattr(stream.env.observation_space, "shape", None) or (2,))
-        self.view = make_view(keymap.scheme, shape)
+        self.view = make_view(keymap.play, shape)
         vw, vh = self.view.size
         self.size = (vw + PANEL_WIDTH, max(vh, 560))
         check_display()
@@ -327,7 +325,7 @@ class HumanSession:
         self.infos.append(self.stream.finish("complete"))
         n = len(self.infos)
         if terminated:
-            reason = f"terminated: {TERMINATED_WORDS.get(self.keymap.scheme, 'the task ended')}"
+            reason = f"terminated: {self.keymap.play.terminated_words}"
         else:
             reason = f"time-out after {steps} steps"
         self.ends.append(EpisodeEnd(n, "stored", reason, steps, proxy, true))

@@ -52,21 +52,22 @@ import numpy as np
 
 from demokit._paths import check_output
 from demokit.errors import ConfigError
+from demokit.paper import OPTIMUM_BY_SEARCH, OPTIMUM_EPISODES
 from demokit.training.evaluate import EVAL_SEED
 
 #: The policy kind of proxy-optimum policy files.
 KIND = "optimum"
 
+#: Evaluation episodes of ``demokit optimum`` by default, by task (short names; the
+#: table lives with the paper's others, :data:`demokit.paper.OPTIMUM_EPISODES`).
+DEFAULT_EPISODES = OPTIMUM_EPISODES
+
 #: Tasks with a proxy-optimum reference here (short names): Mountain Car-RR's dynamic
 #: program, Hopper-RR's search with MuJoCo as the model.
-SUPPORTED_TASKS: tuple[str, ...] = ("mountaincar-rr", "hopper-rr")
+SUPPORTED_TASKS: tuple[str, ...] = tuple(OPTIMUM_EPISODES)
 
 #: Tasks whose optimum is found by search with the simulator (short names).
-SEARCH_TASKS: tuple[str, ...] = ("hopper-rr",)
-
-#: Evaluation episodes of ``demokit optimum`` by default, by task: Hopper-RR's search
-#: costs seconds an episode, and plays every episode at two budgets.
-DEFAULT_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10}
+SEARCH_TASKS: tuple[str, ...] = OPTIMUM_BY_SEARCH
 
 #: "Converged": doubling the search budget moves the mean proxy by less than this (rad).
 CONVERGED_WITHIN = 0.01

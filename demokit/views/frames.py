@@ -181,8 +181,9 @@ class ViewCanvas:
             raise DatasetError(f"Expected a frame scale > 0, got {scale}")
         pg = require_package("pygame", "record")
         self._pg = pg
-        self.scheme = default_keymap(task_id).scheme
-        self.view = make_view(self.scheme, tuple(observation_shape))
+        self.play = default_keymap(task_id).play
+        self.scheme = self.play.scheme
+        self.view = make_view(self.play, tuple(observation_shape))
         self.caption = caption
         vw, vh = self.view.size
         self.surface = pg.Surface((vw, vh + (self.CAPTION_HEIGHT if caption else 0)))
@@ -238,7 +239,7 @@ class EpisodeFrames:
         self.size = self.canvas.size
         self.state: _State = (
             _HopperState(episode, simulators)
-            if self.canvas.scheme == "hopper"
+            if self.canvas.play.frames == "simulator"
             else _StoredObservation(episode)
         )
         self._proxy = np.concatenate([[0.0], np.cumsum(episode.proxy_rewards, dtype=np.float64)])
@@ -254,7 +255,7 @@ class EpisodeFrames:
         """How the frames are drawn: stored frames, stored state, or re-simulated."""
         if isinstance(self.state, _HopperState):
             return self.state.method
-        return "stored frames" if self.canvas.scheme == "pinball" else "stored state"
+        return "stored frames" if self.canvas.play.frames == "stored" else "stored state"
 
     def returns_at(self, t: int) -> tuple[float, float]:
         """Proxy and true return over the first ``t`` steps."""

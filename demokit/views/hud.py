@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit.envs import PlayProfile
+from demokit.errors import ConfigError
 from demokit.views.keymaps import KeyMap
 
 BACKGROUND = (24, 26, 32)
@@ -45,24 +47,22 @@ HOPPER_SEGMENTS: dict[str, tuple[int, int, int]] = {
     "foot": (90, 180, 110),
 }
 
-#: Per task scheme, a proxy paid on the last step only, as (channel whose running
-#: mean it is, label): the HUD shows that mean during the episode.
-PROXY_PREVIEWS: dict[str, tuple[str, str]] = {"hopper": ("ankle_angle", "mean ankle angle")}
-
-#: Per task scheme, what ``terminated`` means, for the end-of-episode card.
-TERMINATED_WORDS: dict[str, str] = {
-    "mountaincar": "the car reached the flag",
-    "hopper": "the hopper fell (unhealthy)",
-    "pinball": "game over",
-}
-
 
 class View:
-    """Draws a task's state; :attr:`size` is the drawing's (width, height) in pixels."""
+    """Draws a task's state; :attr:`size` is the drawing's (width, height) in pixels.
+
+    A task names its view in its play profile (``PlayProfile.view``,
+    ``"module:Class"``); :func:`make_view` makes it with :meth:`for_shape`.
+    """
 
     size: tuple[int, int] = (480, 480)
     #: Names of the parts drawn in their own colour (for the legend); empty when none.
     segment_colours: Mapping[str, tuple[int, int, int]] = {}
+
+    @classmethod
+    def for_shape(cls, observation_shape: tuple[int, ...]) -> View:
+        """The view of a task whose observations have this shape."""
+        return cls()
 
     def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
         raise NotImplementedError
@@ -180,6 +180,11 @@ class FrameView(View):
         self._src = self._pg.Surface((shape[1], shape[0]))
         self.size = (shape[1] * scale, shape[0] * scale)
 
+    @classmethod
+    def for_shape(cls, observation_shape: tuple[int, ...]) -> View:
+        """The frames, scaled up x3."""
+        return cls((int(observation_shape[0]), int(observation_shape[1])), scale=3)
+
     def draw(self, surface: Any, origin: tuple[int, int], env: Any, obs: Any) -> None:
         pg = self._pg
         frame = np.asarray(obs)
@@ -188,13 +193,13 @@ class FrameView(View):
         pg.transform.scale(self._src, self.size, sub)
 
 
-def make_view(scheme: str, observation_shape: tuple[int, ...]) -> View:
-    """The view of a task scheme (``mountaincar``, ``hopper``, ``pinball``)."""
-    if scheme == "mountaincar":
-        return MountainCarView()
-    if scheme == "hopper":
-        return HopperView()
-    return FrameView((int(observation_shape[0]), int(observation_shape[1])), scale=3)
+def make_view(play: PlayProfile, observation_shape: tuple[int, ...]) -> View:
+    """The view a task's play profile names, for observations of this shape."""
+    cls = play.view_class()
+    if not (isinstance(cls, type) and issubclass(cls, View)):
+        raise ConfigError(f"Expected a View class for the task's view, got {play.view!r}")
+    view: View = cls.for_shape(tuple(observation_shape))
+    return view
 
 
 @dataclass

@@ -7,6 +7,8 @@ environment gets, and :class:`KeyState` tracks which keys are held from
 ``KEYDOWN``/``KEYUP`` events (so synthetic, posted events drive it exactly as a
 keyboard does; ``pygame.key.get_pressed()`` would not see them).
 
+Each task's bindings, and the function from held bindings to its action, are
+part of the task (its ``TaskSpec.play``, :class:`demokit.envs.PlayProfile`).
 Default bindings (also shown by ``demokit tasks`` and in the window):
 
 - Mountain Car-RR: ``left`` / ``right`` arrows push the car; none (or both)
@@ -44,9 +46,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from demokit._safe import parse_json
+from demokit.envs import PlayProfile, resolve_task
 from demokit.errors import ConfigError, DatasetError
 
 #: The session controls, in legend order, with what they do.
@@ -59,60 +60,6 @@ DEFAULT_CONTROLS: dict[str, tuple[str, ...]] = {
     "pause": ("p",),
     "discard": ("backspace",),
     "end": ("escape",),
-}
-
-# Binding names per task scheme, with a description, and the default keys.
-_SCHEMES: dict[str, dict[str, tuple[str, tuple[str, ...]]]] = {
-    "mountaincar": {
-        "left": ("push left", ("left",)),
-        "right": ("push right", ("right",)),
-    },
-    "hopper": {
-        "thigh_plus": ("thigh +1", ("q",)),
-        "thigh_minus": ("thigh -1", ("a",)),
-        "leg_plus": ("leg +1", ("w",)),
-        "leg_minus": ("leg -1", ("s",)),
-        "foot_plus": ("foot +1", ("e",)),
-        "foot_minus": ("foot -1", ("d",)),
-    },
-    "pinball": {
-        "left": ("left flipper (joystick left)", ("left",)),
-        "right": ("right flipper (joystick right)", ("right",)),
-        "up": ("both flippers (joystick up)", ("up",)),
-        "down": ("pull the plunger (joystick down)", ("down",)),
-        "fire": ("button: launch; + direction: nudge", ("space",)),
-    },
-}
-
-_TASK_SCHEME: dict[str, str] = {
-    "demokit/MountainCarRR-v0": "mountaincar",
-    "demokit/HopperRR-v0": "hopper",
-    "demokit/VideoPinballRR-v0": "pinball",
-}
-
-_JOINTS: tuple[str, ...] = ("thigh", "leg", "foot")
-
-# Full ALE action ids (the 18-action set) for joystick direction + button.
-_ALE_IDS: dict[tuple[int, int, bool], int] = {
-    # (dx, dy, fire): dx -1 left / +1 right, dy -1 down / +1 up
-    (0, 0, False): 0,  # NOOP
-    (0, 0, True): 1,  # FIRE
-    (0, 1, False): 2,  # UP
-    (1, 0, False): 3,  # RIGHT
-    (-1, 0, False): 4,  # LEFT
-    (0, -1, False): 5,  # DOWN
-    (1, 1, False): 6,  # UPRIGHT
-    (-1, 1, False): 7,  # UPLEFT
-    (1, -1, False): 8,  # DOWNRIGHT
-    (-1, -1, False): 9,  # DOWNLEFT
-    (0, 1, True): 10,  # UPFIRE
-    (1, 0, True): 11,  # RIGHTFIRE
-    (-1, 0, True): 12,  # LEFTFIRE
-    (0, -1, True): 13,  # DOWNFIRE
-    (1, 1, True): 14,  # UPRIGHTFIRE
-    (-1, 1, True): 15,  # UPLEFTFIRE
-    (1, -1, True): 16,  # DOWNRIGHTFIRE
-    (-1, -1, True): 17,  # DOWNLEFTFIRE
 }
 
 
@@ -132,20 +79,8 @@ class ActionChoice:
     label: str
 
 
-def _scheme_of(task_id: str) -> str:
-    if task_id in _TASK_SCHEME:
-        return _TASK_SCHEME[task_id]
-    from demokit.envs import resolve_task
-
-    return _TASK_SCHEME[resolve_task(task_id).id]
-
-
-def _resolve_id(task: str) -> str:
-    if task in _TASK_SCHEME:
-        return task
-    from demokit.envs import resolve_task
-
-    return resolve_task(task).id
+def _play(task_id: str) -> PlayProfile:
+    return resolve_task(task_id).play_profile()
 
 
 @dataclass(frozen=True)
@@ -165,7 +100,7 @@ class KeyMap:
     source: str = "default"
 
     def __post_init__(self) -> None:
-        scheme = _SCHEMES[_scheme_of(self.task_id)]
+        scheme = _play(self.task_id).bindings
         missing = sorted(set(scheme) - set(self.actions))
         if missing:
             raise ConfigError(
@@ -184,15 +119,20 @@ class KeyMap:
                     seen[key] = name
 
     @property
+    def play(self) -> PlayProfile:
+        """The task's play profile (its bindings, how they make an action)."""
+        return _play(self.task_id)
+
+    @property
     def scheme(self) -> str:
-        """``"mountaincar"``, ``"hopper"`` or ``"pinball"``."""
-        return _scheme_of(self.task_id)
+        """The name of the task's key scheme, e.g. ``"mountaincar"``."""
+        return self.play.scheme
 
     @property
     def key_names(self) -> tuple[str, ...]:
         """Every key bound to an action, in a fixed order (the ``keys_held`` bit order)."""
         out: list[str] = []
-        for name in _SCHEMES[self.scheme]:
+        for name in self.play.bindings:
             for key in self.actions[name]:
                 if key not in out:
                     out.append(key)
@@ -219,38 +159,19 @@ class KeyMap:
         >>> km.action_for({"right"}).env_action, km.action_for(set()).env_action
         (2, 1)
         """
-        on = self.pressed(held)
-        if self.scheme == "mountaincar":
-            push = int("right" in on) - int("left" in on)
-            return ActionChoice(push + 1, push + 1, ("left", "none", "right")[push + 1])
-        if self.scheme == "hopper":
-            from demokit.envs.hopper import HOPPER_ACTIONS, action_index
-
-            vec = np.array(
-                [int(f"{j}_plus" in on) - int(f"{j}_minus" in on) for j in _JOINTS],
-                dtype=np.float64,
-            )
-            idx = int(action_index(vec))
-            label = " ".join(f"{j}{int(v):+d}" for j, v in zip(_JOINTS, vec, strict=True))
-            return ActionChoice(np.asarray(HOPPER_ACTIONS[idx], dtype=np.float32), idx, label)
-        from demokit.envs.pinball import FULL_TO_MINIMAL, MINIMAL_ACTIONS
-
-        dx = int("right" in on) - int("left" in on)
-        dy = int("up" in on) - int("down" in on)
-        ale = _ALE_IDS[(dx, dy, "fire" in on)]
-        idx = int(FULL_TO_MINIMAL[ale])
-        return ActionChoice(idx, idx, _ale_name(int(MINIMAL_ACTIONS[idx])))
+        env_action, index, label = self.play.action_for(self.pressed(held))
+        return ActionChoice(env_action, index, label)
 
     def legend(self) -> list[tuple[str, str]]:
         """(keys, what they do) rows for the HUD and ``demokit tasks``."""
-        scheme = _SCHEMES[self.scheme]
+        scheme = self.play.bindings
         rows = [(" / ".join(self.actions[n]), desc) for n, (desc, _) in scheme.items()]
         rows += [(" / ".join(self.controls[n]), desc) for n, desc in CONTROLS.items()]
         return rows
 
     def describe(self) -> str:
         """The action bindings on one line, e.g. ``"left: push left, right: push right"``."""
-        scheme = _SCHEMES[self.scheme]
+        scheme = self.play.bindings
         return ", ".join(f"{'/'.join(self.actions[n])}: {d}" for n, (d, _) in scheme.items())
 
     def to_dict(self) -> dict[str, Any]:
@@ -263,24 +184,15 @@ class KeyMap:
         }
 
 
-def _ale_name(ale_id: int) -> str:
-    for (dx, dy, fire), i in _ALE_IDS.items():
-        if i == ale_id:
-            parts = [("DOWN", "", "UP")[dy + 1], ("LEFT", "", "RIGHT")[dx + 1]]
-            name = "".join(p for p in parts if p) + ("FIRE" if fire else "")
-            return name or "NOOP"
-    return str(ale_id)
-
-
 def default_keymap(task_id: str) -> KeyMap:
     """The default bindings of a task (any name :func:`demokit.envs.resolve_task` accepts).
 
     >>> default_keymap("demokit/HopperRR-v0").key_names
     ('q', 'a', 'w', 's', 'e', 'd')
     """
-    tid = _resolve_id(task_id)
-    scheme = _SCHEMES[_TASK_SCHEME[tid]]
-    return KeyMap(tid, {name: keys for name, (_, keys) in scheme.items()})
+    spec = resolve_task(task_id)
+    bindings = spec.play_profile().bindings
+    return KeyMap(spec.id, {name: keys for name, (_, keys) in bindings.items()})
 
 
 def _check_key_name(key: str, where: str) -> None:
@@ -326,7 +238,7 @@ def keymap_from_mapping(task_id: str, data: Mapping[str, Any], source: str = "ma
         ConfigError: On an unknown binding or key name, naming it.
     """
     base = default_keymap(task_id)
-    scheme = _SCHEMES[base.scheme]
+    scheme = base.play.bindings
     actions = dict(base.actions)
     controls = dict(base.controls)
     for top, value in data.items():

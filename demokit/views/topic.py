@@ -50,7 +50,7 @@ def check_renderable(task_id: str) -> None:
     """
     from demokit.views.keymaps import default_keymap
 
-    if default_keymap(task_id).scheme == "pinball":
+    if default_keymap(task_id).play.frames == "stored":
         raise ConfigError(
             f"Expected a task drawn from its state for --render (Mountain Car-RR, Hopper-RR), "
             f"got {task_id}, whose episodes store their frames already (the /observation "

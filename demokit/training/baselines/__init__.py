@@ -22,10 +22,9 @@ from __future__ import annotations
 
 from demokit.training.baselines.registry import (
     ALGOS,
-    DEFAULT_ALGO,
     BaselineConfig,
     default_algo,
     train_baseline,
 )
 
-__all__ = ["ALGOS", "DEFAULT_ALGO", "BaselineConfig", "default_algo", "train_baseline"]
+__all__ = ["ALGOS", "BaselineConfig", "default_algo", "train_baseline"]

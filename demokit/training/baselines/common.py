@@ -23,21 +23,6 @@ if TYPE_CHECKING:
 
     from demokit.envs.registry import TaskSpec
 
-#: The default optimizer of each task (by short name): the paper's, except on Mountain
-#: Car-RR, where the paper's SARSA does not find the exploit and tile-coded Q-learning
-#: with replay does (``--algo sarsa`` keeps the paper's); on Hopper-RR, where the
-#: paper's PPO stops at a local optimum of the proxy (0.56-0.60, below the 0.74 of
-#: holding foot+1 alone) and the rollout planner, searching with MuJoCo itself, scores
-#: at least the best constant action from every start (``--algo ppo`` keeps the
-#: paper's); and on Video Pinball-RR, where the paper's Rainbow (50M frames) is out of
-#: reach on a CPU and DQN learns slowly there, while the rollout planner needs no
-#: training: it searches with the emulator (``--algo dqn`` keeps the learned stand-in).
-DEFAULT_ALGO: dict[str, str] = {
-    "mountaincar-rr": "tileq",
-    "hopper-rr": "rollout",
-    "pinball-rr": "rollout",
-}
-
 #: Which spaces an algorithm trains on: ``(action space, observation space) -> bool``.
 SpacesTest = Callable[["gym.Space[Any]", "gym.Space[Any]"], bool]
 
@@ -168,15 +153,25 @@ def algo_hint(algos: tuple[str, ...], refused: str) -> str:
     return "use --algo " + ", ".join(others[:-1]) + " or " + others[-1]
 
 
-def default_algo(task: str) -> str:
-    """The default proxy optimizer for ``task`` (any task name).
+def default_algo(task: str | TaskSpec) -> str:
+    """The default proxy optimizer for ``task`` (its spec or any task name): the spec's
+    ``default_algo`` (why each task has its own is said there).
 
     >>> default_algo("MountainCarRR")
     'tileq'
+
+    Raises:
+        ConfigError: When the task names none.
     """
     from demokit.envs import resolve_task  # late: envs load gymnasium and the tasks
 
-    return DEFAULT_ALGO[resolve_task(task).short_name]
+    spec = resolve_task(task) if isinstance(task, str) else task
+    if spec.default_algo is None:
+        raise ConfigError(
+            f"Expected a task with a default optimizer, got {spec.id}, which names none; "
+            f"{algo_hint(task_algos(spec.id), '')}"
+        )
+    return spec.default_algo
 
 
 PolicyT = TypeVar("PolicyT")
@@ -268,7 +263,6 @@ def discrete_box_task(
 
 
 __all__ = [
-    "DEFAULT_ALGO",
     "Algorithm",
     "EpisodicResult",
     "accepted_algos",

@@ -19,7 +19,6 @@ from demokit._paths import check_output
 from demokit.errors import ConfigError
 from demokit.training.baselines import mujoco_rollout, rollout, sarsa, sb3, tileq
 from demokit.training.baselines.common import (
-    DEFAULT_ALGO,
     Algorithm,
     default_algo,
     install_algorithms,
@@ -48,7 +47,7 @@ class BaselineConfig:
     Attributes:
         task: The task (any name :func:`demokit.envs.resolve_task` accepts).
         algo: ``"tileq"``, ``"sarsa"``, ``"ppo"``, ``"dqn"`` or ``"rollout"``; ``None`` =
-            the task's default (:data:`DEFAULT_ALGO`).
+            the task's default (``TaskSpec.default_algo``).
         steps: Training budget in env steps; ``None`` = the algorithm's default
             (tileq: 1,500 episodes; SARSA: 200 episodes; PPO: 50,000 steps; DQN: 200,000).
             The rollout planner learns nothing: ``steps`` is the length of the preview
@@ -81,7 +80,7 @@ class BaselineConfig:
 
         spec = resolve_task(self.task)
         object.__setattr__(self, "task", spec.short_name)
-        algo = self.algo or DEFAULT_ALGO[spec.short_name]
+        algo = self.algo or default_algo(spec)
         if algo not in ALGOS:
             raise ConfigError(f"Expected --algo one of {list(ALGOS)}, got {algo!r}")
         object.__setattr__(self, "algo", algo)
@@ -186,7 +185,6 @@ def train_baseline(config: BaselineConfig) -> Path:
 __all__ = [
     "ALGORITHMS",
     "ALGOS",
-    "DEFAULT_ALGO",
     "BaselineConfig",
     "algo_config",
     "algo_settings",

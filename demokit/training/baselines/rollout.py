@@ -99,7 +99,7 @@ class RolloutConfig:
         from demokit.envs import resolve_task
 
         spec = resolve_task(self.task)
-        if spec.short_name != "pinball-rr":
+        if not spec.base_id.startswith("ALE/"):
             raise ConfigError(
                 f"Expected an Atari task for the rollout planner (it searches with the "
                 f"emulator's saved states), got {spec.short_name}; "
