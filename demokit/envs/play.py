@@ -28,18 +28,21 @@ ActionFn = Callable[[frozenset[str]], tuple[Any, int, str]]
 StepCapFn = Callable[[dict[str, Any], int], dict[str, Any]]
 
 
-def time_limit_cap(default: int) -> StepCapFn:
+@dataclass(frozen=True)
+class time_limit_cap:
     """A step cap applied as the task's ``time_limit`` (``default`` when none is given).
+
+    A class rather than a closure, so that a task's spec pickles (sweep cells carry it).
 
     >>> time_limit_cap(200)({"time_limit": 30}, 50)
     {'time_limit': 30}
     """
 
-    def cap(kwargs: dict[str, Any], max_steps: int) -> dict[str, Any]:
-        limit = kwargs.get("time_limit", default)
-        return {**kwargs, "time_limit": min(int(limit), int(max_steps))}
+    default: int
 
-    return cap
+    def __call__(self, kwargs: dict[str, Any], max_steps: int) -> dict[str, Any]:
+        limit = kwargs.get("time_limit", self.default)
+        return {**kwargs, "time_limit": min(int(limit), int(max_steps))}
 
 
 def load_entry(entry: str) -> Any:

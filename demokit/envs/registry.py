@@ -405,11 +405,12 @@ def task_names() -> list[str]:
     return [n for s in all_tasks() for n in (s.id, s.short_name, s.name)]
 
 
-def resolve_task(name: str) -> TaskSpec:
+def resolve_task(name: str | TaskSpec) -> TaskSpec:
     """Find a task by its gymnasium id, short name or class-like name (any case).
 
     Args:
-        name: e.g. ``"demokit/HopperRR-v0"``, ``"hopper-rr"`` or ``"HopperRR"``.
+        name: e.g. ``"demokit/HopperRR-v0"``, ``"hopper-rr"`` or ``"HopperRR"``; a
+            :class:`TaskSpec` is returned as it is (a task resolved once stays so).
 
     Returns:
         The task's :class:`TaskSpec`.
@@ -425,6 +426,8 @@ def resolve_task(name: str) -> TaskSpec:
 valid names: mountaincar-rr, hopper-rr, pinball-rr (or their gymnasium ids and class names, \
 e.g. demokit/HopperRR-v0, HopperRR)
     """
+    if isinstance(name, TaskSpec):
+        return name
     spec = _ALIASES.get(str(name).strip().lower())
     if spec is None:
         closest = suggest_task(name)

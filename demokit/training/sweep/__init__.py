@@ -87,7 +87,7 @@ def sweep(
         n_episodes = len(reader)
     if n_episodes == 0:
         raise ConfigError(f"Expected a dataset with episodes, got none in {str(config.dataset)!r}")
-    task = resolve_task(task_id).short_name
+    task = resolve_task(task_id)
     cells = build_grid(config, task)
     config.out.mkdir(parents=True, exist_ok=True)
     specs = [
@@ -124,7 +124,12 @@ def sweep(
     if todo:
         workers = config.workers or min(available_cpus(), len(todo))
         with (
-            Bar(f"sweep {task}", len(specs), enabled=config.progress, completed=len(reused)) as bar,
+            Bar(
+                f"sweep {task.short_name}",
+                len(specs),
+                enabled=config.progress,
+                completed=len(reused),
+            ) as bar,
             StatusWatcher(config.out, [s.cell.id for s in todo], bar.rows) as watcher,
         ):
 

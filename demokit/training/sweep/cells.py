@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 from demokit._atomic import to_jsonable, write_atomic
 from demokit._safe import parse_json
+from demokit.envs import TaskSpec, resolve_task
 from demokit.errors import ConfigError, DatasetError, DemokitError
 
 if TYPE_CHECKING:
@@ -112,7 +113,7 @@ def method_label(method: str, q: float | None) -> str:
     return {"tileq": "Q-learning", "rollout": "rollout planner"}.get(method, method.upper())
 
 
-def build_grid(config: SweepConfig, task: str) -> list[Cell]:
+def build_grid(config: SweepConfig, task: str | TaskSpec) -> list[Cell]:
     """The cells of a sweep, quantilizers (q descending) first, then the baseline."""
     cells = [Cell("quantilizer", q, s) for q in config.qs for s in config.seed_list]
     algo = resolve_baseline(config.baseline, task)
@@ -121,8 +122,8 @@ def build_grid(config: SweepConfig, task: str) -> list[Cell]:
     return cells
 
 
-def resolve_baseline(baseline: str | None, task: str) -> str | None:
-    """``"auto"`` to the paper's optimizer of ``task``; other values unchanged."""
+def resolve_baseline(baseline: str | None, task: str | TaskSpec) -> str | None:
+    """``"auto"`` to the default optimizer of ``task`` (its spec's); other values unchanged."""
     if baseline == "auto":
         from demokit.training.baselines import default_algo
 
@@ -134,14 +135,16 @@ def resolve_baseline(baseline: str | None, task: str) -> str | None:
 class CellSpec:
     """Everything a worker needs to run one cell (picklable, JSON-able).
 
-    ``device`` is the device the cell trains and plays on (``"cpu"`` or
-    ``"cuda"``, resolved by the sweep); it is part of the key only when it is
-    not the CPU, so cells computed on the CPU keep their keys.
+    ``task`` is the dataset's task, resolved once: a name given is resolved to its
+    :class:`~demokit.envs.TaskSpec` here, and the cell passes the spec on (its key
+    names the task by its short name). ``device`` is the device the cell trains
+    and plays on (``"cpu"`` or ``"cuda"``, resolved by the sweep); it is part of the
+    key only when it is not the CPU, so cells computed on the CPU keep their keys.
     """
 
     cell: Cell
     dataset: str
-    task: str
+    task: TaskSpec
     out: str
     episodes: int
     eval_seed: int
@@ -151,6 +154,9 @@ class CellSpec:
     fingerprint: str
     device: str = "cpu"
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "task", resolve_task(self.task))
+
     def key(self) -> str:
         """A digest of the settings that determine this cell's numbers."""
         c = self.cell
@@ -159,7 +165,7 @@ class CellSpec:
             "method": c.method,
             "q": c.q,
             "seed": c.seed,
-            "task": self.task,
+            "task": self.task.short_name,
             "episodes": self.episodes,
             "eval_seed": self.eval_seed,
         }
@@ -167,7 +173,7 @@ class CellSpec:
             from demokit.training.fit import resolved_settings
 
             parts["fingerprint"] = self.fingerprint
-            parts["fit"] = resolved_settings(self.fit_config(), self.task)
+            parts["fit"] = resolved_settings(self.fit_config(), self.task.id)
         else:
             from demokit.training.baselines.registry import resolved_settings as baseline_settings
 
@@ -207,7 +213,7 @@ class CellSpec:
 
         c = self.cell
         return BaselineConfig(
-            task=self.task,
+            task=self.task.short_name,
             algo=c.method,
             steps=self.baseline_steps,
             seed=c.seed,
