@@ -173,13 +173,12 @@ def test_a_fourth_task_records_fits_evaluates_and_reports(
         assert reader.task_id == linewalk.id and len(reader) == 12
         assert reader.load_episode(reader.episode_ids[0]).metadata.operator == "scripted:walker"
 
-    result = sweep(
-        SweepConfig(
-            dataset=dataset, qs=(1.0, 0.5), seeds=1, baseline="auto", baseline_steps=200,
-            episodes=3, fit_options={"steps": 30}, workers=1, device="cpu",
-            out=tmp_path / "sweep", progress=False,
-        )  # fmt: skip
-    )
+    settings = SweepConfig(
+        dataset=dataset, qs=(1.0, 0.5), seeds=1, baseline="auto", baseline_steps=200,
+        episodes=3, fit_options={"steps": 30}, workers=1, device="cpu",
+        out=tmp_path / "sweep", progress=False,
+    )  # fmt: skip
+    result = sweep(settings)
     assert {r["method"] for r in result.rows} == {"quantilizer", "tileq"}
     assert all(r["episodes"] == 3 for r in result.rows)
 

@@ -94,10 +94,10 @@ def test_a_small_pinball_reproduction_runs_end_to_end(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     pytest.importorskip("ale_py")
-    from demokit.recorder import scripted
+    from demokit.envs import PINBALL
 
     # Games of 240 frames, recorded and played: the run's shape, at a test's cost.
-    monkeypatch.setattr(scripted, "PINBALL_SCRIPTED_MAX_STEPS", 240)
+    monkeypatch.setitem(vars(PINBALL.play), "scripted_max_steps", 240)
     args = ["reproduce", "pinball-rr", "--episodes", "3", "--seeds", "1", "--q", "1"]
     args += ["--eval-episodes", "1", "--baseline-steps", "8", "--fit-steps", "2"]
     args += ["--workers", "1", "--out", str(tmp_path)]

@@ -47,3 +47,34 @@ def test_structure_of_a_small_package(tmp_path: Path) -> None:
         "inside_functions_without_a_comment": 1,
     }
     assert report["task_name_modules"] == {"count": 1, "places": {"demokit/b/three.py": 1}}
+
+
+def test_task_branches_hidden_behind_schemes_and_constants_are_counted(tmp_path: Path) -> None:
+    files = {
+        "demokit/__init__.py": "",
+        "demokit/views.py": (
+            "WORDS = {'mountaincar': 'flag', 'hopper': 'fell'}\n"
+            "def view(scheme):\n"
+            "    return 1 if scheme == 'hopper' else 2\n"
+        ),
+        "demokit/keys.py": "def f(keymap):\n    return keymap.scheme == 'pinball'\n",
+        "demokit/algos.py": (
+            "from demokit.envs import PINBALL\n"
+            "TABLE = {PINBALL.id: 'rollout'}\n"
+            "def g(spec):\n"
+            "    return spec is PINBALL\n"
+        ),
+        "demokit/games.py": "def h(game):\n    return game == 'pinball'\n",  # not a scheme
+        "demokit/paper.py": "EPISODES = {'hopper-rr': 3835}\n",
+        "demokit/envs/__init__.py": "PINBALL = None\n",
+    }
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), str(tmp_path)], capture_output=True, text=True, check=True
+    )
+    assert json.loads(out.stdout)["task_name_modules"] == {
+        "count": 3,
+        "places": {"demokit/algos.py": 2, "demokit/keys.py": 1, "demokit/views.py": 2},
+    }

@@ -127,7 +127,7 @@ def play_action(pressed: frozenset[str]) -> tuple[int, int, str]:
     """The minimal action of the joystick directions and button held (diagonals: none).
 
     >>> play_action(frozenset({"left", "fire"})), play_action(frozenset({"up", "right"}))
-    ((8, 8, 'LEFTFIRE'), (2, 2, 'UP'))
+    ((8, 8, 'LEFTFIRE'), (0, 0, 'NOOP'))
     """
     dx = int("right" in pressed) - int("left" in pressed)
     dy = int("up" in pressed) - int("down" in pressed)
