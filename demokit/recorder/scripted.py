@@ -318,7 +318,7 @@ def use_settings(demonstrator: Demonstrator, settings: Mapping[str, Any]) -> Non
             setattr(demonstrator, name, value)
 
 
-def choice_of(task_id: str, action: Any) -> ActionChoice:
+def choice_of(task_id: str | TaskSpec, action: Any) -> ActionChoice:
     """Wrap a demonstrator's env action as an :class:`ActionChoice` (with its index,
     ``TaskSpec.indexed_action``)."""
     env_action, idx = resolve_task(task_id).indexed_action(action)
@@ -334,7 +334,7 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
     from demokit.recorder.clock import FrameClock
 
     clock = FrameClock(fps)
-    task_id = config.spec.id
+    task = config.spec
     infos = []
     progress = _progress(config.progress, int(config.episodes), demonstrator.name)
     try:
@@ -345,7 +345,7 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
             done = False
             while not done:
                 action = demonstrator.act(stream.observation, stream.info)
-                done = stream.step(choice_of(task_id, action), NOT_FROM_KEYS)
+                done = stream.step(choice_of(task, action), NOT_FROM_KEYS)
                 if fps:
                     clock.tick()
             infos.append(stream.finish("complete", {SETTINGS_KEY: settings}))

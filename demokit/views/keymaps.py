@@ -79,7 +79,7 @@ class ActionChoice:
     label: str
 
 
-def _play(task_id: str) -> PlayProfile:
+def _play_of(task_id: str) -> PlayProfile:
     return resolve_task(task_id).play_profile()
 
 
@@ -98,9 +98,12 @@ class KeyMap:
     actions: Mapping[str, tuple[str, ...]]
     controls: Mapping[str, tuple[str, ...]] = field(default_factory=lambda: dict(DEFAULT_CONTROLS))
     source: str = "default"
+    _play: PlayProfile | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        scheme = _play(self.task_id).bindings
+        play = _play_of(self.task_id)
+        object.__setattr__(self, "_play", play)  # resolved once: action_for runs every frame
+        scheme = play.bindings
         missing = sorted(set(scheme) - set(self.actions))
         if missing:
             raise ConfigError(
@@ -121,7 +124,8 @@ class KeyMap:
     @property
     def play(self) -> PlayProfile:
         """The task's play profile (its bindings, how they make an action)."""
-        return _play(self.task_id)
+        assert self._play is not None  # set by __post_init__
+        return self._play
 
     @property
     def scheme(self) -> str:
