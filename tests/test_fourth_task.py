@@ -144,6 +144,19 @@ def test_the_task_resolves_and_plays_by_its_spec_alone(linewalk: TaskSpec) -> No
     assert config.resolved_task_kwargs() == {"time_limit": 5}
 
 
+def test_a_task_may_not_take_another_tasks_name(linewalk: TaskSpec) -> None:
+    import dataclasses
+
+    from demokit.errors import TaskError
+
+    clash = dataclasses.replace(
+        linewalk, id="demokit-test/OtherRR-v0", short_name="hopper-rr", name="OtherRR"
+    )
+    with pytest.raises(TaskError, match=r"Expected names no other task has .* \['hopper-rr'\]"):
+        add_task(clash)
+    assert resolve_task("hopper-rr").id == "demokit/HopperRR-v0"
+
+
 def test_the_task_is_gone_after_its_test(linewalk: TaskSpec) -> None:
     from demokit.errors import TaskError
 

@@ -344,7 +344,9 @@ def add_task(spec: TaskSpec) -> None:
     """
     taken = sorted(a for a in _aliases(spec) if _ALIASES.get(a, spec) is not spec)
     if taken:
-        raise TaskError(f"Expected names no other task has for {spec.id}, got {taken}")
+        raise TaskError(
+            f"Expected names no other task has for {spec.id}, got {taken}; give it its own"
+        )
     for alias in _aliases(spec):
         _ALIASES[alias] = spec
     if spec not in _ADDED:
@@ -434,7 +436,7 @@ e.g. demokit/HopperRR-v0, HopperRR)
         hint = f"did you mean {closest.short_name!r}? " if closest is not None else ""
         raise TaskError(
             f"Expected a task name, got {name!r}; {hint}valid names: "
-            f"{', '.join(s.short_name for s in TASKS)} (or their gymnasium ids and class "
+            f"{', '.join(s.short_name for s in all_tasks())} (or their gymnasium ids and class "
             "names, e.g. demokit/HopperRR-v0, HopperRR)"
         )
     return spec
