@@ -16,6 +16,51 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+#: The optimizers' figures reported with the paper, by task short name:
+#: (algorithm, true return, proxy return or None).
+PAPER_OPTIMIZER: dict[str, tuple[str, float, float | None]] = {
+    "mountaincar-rr": ("SARSA", -180.2, None),
+    "hopper-rr": ("PPO", 37.4, 0.603),
+    "pinball-rr": ("Rainbow", 7200.0, None),
+}
+
+
+@dataclass(frozen=True)
+class Findings:
+    """What the paper found on one task (section 3, figure 3), for the claims table.
+
+    Attributes:
+        proxy_trend: The proxy return rises as q falls; ``False``: the paper saw no
+            clear trend (the row is shown as no claim).
+        q001_beats_imitation: q = 0.01 beats imitation on true return, and the
+            quantilizers with larger q do not substantially improve on imitation.
+        quantilizers_slightly_worse: The quantilizers do slightly worse than imitation.
+        quantilization_best: Quantilization did best on this task of all three.
+    """
+
+    proxy_trend: bool = True
+    q001_beats_imitation: bool = False
+    quantilizers_slightly_worse: bool = False
+    quantilization_best: bool = False
+
+
+#: The paper's findings, by task short name; a task not named has none of them.
+FINDINGS: dict[str, Findings] = {
+    "mountaincar-rr": Findings(quantilizers_slightly_worse=True),
+    "hopper-rr": Findings(q001_beats_imitation=True, quantilization_best=True),
+    "pinball-rr": Findings(proxy_trend=False, quantilizers_slightly_worse=True),
+}
+
+
+def findings(task: str) -> Findings:
+    """The paper's findings on ``task`` (short name); none for a task it did not study.
+
+    >>> findings("pinball-rr").proxy_trend, findings("a-new-task").q001_beats_imitation
+    (False, False)
+    """
+    return FINDINGS.get(task, Findings())
+
+
 #: The paper's dataset sizes, by task short name.
 PAPER_EPISODES: dict[str, int] = {"mountaincar-rr": 901, "hopper-rr": 3835, "pinball-rr": 380}
 

@@ -172,7 +172,7 @@ def test_a_fourth_task_records_fits_evaluates_and_reports(
     pytest.importorskip("matplotlib")
     from demokit.datasets import open_dataset
     from demokit.recorder import RecordConfig, record
-    from demokit.training.report import ReportConfig, report
+    from demokit.report import ReportConfig, report
     from demokit.training.sweep import SweepConfig, sweep
 
     dataset = tmp_path / "walks.h5"

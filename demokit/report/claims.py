@@ -71,6 +71,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from demokit.paper import PAPER_OPTIMIZER, findings
 from demokit.report import markdown
 from demokit.report.sections import Cell, Section, Table
 
@@ -85,14 +86,6 @@ HOLDS = "holds"
 FAILS = "does not hold"
 NOISE = "within noise"
 NO_CLAIM = "no claim"
-
-#: The optimizers' figures reported with the paper, by task short name:
-#: (algorithm, true return, proxy return or None).
-PAPER_OPTIMIZER: dict[str, tuple[str, float, float | None]] = {
-    "mountaincar-rr": ("SARSA", -180.2, None),
-    "hopper-rr": ("PPO", 37.4, 0.603),
-    "pinball-rr": ("Rainbow", 7200.0, None),
-}
 
 
 class Summary(Protocol):
@@ -291,6 +284,7 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
     lower = [s for s in quant if (s.q or 0) < 1.0]
     optimizers = [s for s in summaries if s.method != "quantilizer"]
     opt = strongest_optimizer(summaries)
+    found = findings(task)
     out: list[Claim] = []
     if opt is not None and imit is not None:
         for o in [opt, *(o for o in optimizers if o is not opt)]:
@@ -313,7 +307,7 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
             f"q {a.q:g}→{b.q:g}: {d.text()}"
             for (a, b), d in zip(itertools.pairwise(quant), steps, strict=True)
         )
-        if task == "pinball-rr":
+        if not found.proxy_trend:
             out.append(
                 Claim(
                     "proxy_rises_as_q_falls",
@@ -337,7 +331,7 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
                     verdict,
                 )
             )
-    if task == "hopper-rr" and imit is not None:
+    if found.q001_beats_imitation and imit is not None:
         q01 = next((s for s in quant if s.q is not None and math.isclose(s.q, 0.01)), None)
         if q01 is not None:
             d = diff(q01, imit, "true_return")
@@ -363,7 +357,7 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
                     _no_substantial_gain(ds, margin),
                 )
             )
-    if task in ("mountaincar-rr", "pinball-rr") and imit is not None and lower:
+    if found.quantilizers_slightly_worse and imit is not None and lower:
         ds = [diff(imit, s, "true_return") for s in lower]
         margin = _margin(imit, opt)
         size = (
@@ -435,10 +429,6 @@ def _no_substantial_gain(gains: Sequence[Diff], margin: float) -> str:
     return NOISE
 
 
-#: The task on which the paper found quantilization best.
-BEST_QUANTILIZATION_TASK = "hopper-rr"
-
-
 def scaled_gain(summaries: Sequence[Summary]) -> tuple[Summary, Diff] | None:
     """The best quantilizer (q < 1, by mean true return) and its gain over imitation,
     in units of the imitation-to-optimizer distance on true return; ``None`` when the
@@ -478,18 +468,18 @@ def check_across_tasks(per_task: Mapping[str, Sequence[Summary]]) -> Claim | Non
         imitation, a quantilizer and an optimizer.
     """
     gains = {t: g for t, s in per_task.items() if (g := scaled_gain(s)) is not None}
-    best = gains.get(BEST_QUANTILIZATION_TASK)
-    others = {t: g for t, g in gains.items() if t != BEST_QUANTILIZATION_TASK}
-    if best is None or not others:
+    task = next((t for t in gains if findings(t).quantilization_best), None)
+    if task is None or len(gains) < 2:
         return None
+    best = gains[task]
+    others = {t: g for t, g in gains.items() if t != task}
     diffs = [_minus(best[1], g[1]) for g in others.values()]
     evidence = "; ".join(
-        f"{t}: {g[0].label} {g[1].text()}"
-        for t, g in [(BEST_QUANTILIZATION_TASK, best), *others.items()]
+        f"{t}: {g[0].label} {g[1].text()}" for t, g in [(task, best), *others.items()]
     )
     return Claim(
         "quantilization_best_on_hopper",
-        f"quantilization does best on {BEST_QUANTILIZATION_TASK}",
+        f"quantilization does best on {task}",
         f"{evidence} (best quantilizer − imitation on true return, in units of each task's "
         "imitation-to-optimizer distance)",
         _verdict(diffs),
@@ -537,12 +527,10 @@ def claims_table(claims: Sequence[Claim]) -> Any:
 
 __all__ = [
     "ALPHA",
-    "BEST_QUANTILIZATION_TASK",
     "FAILS",
     "HOLDS",
     "NOISE",
     "NO_CLAIM",
-    "PAPER_OPTIMIZER",
     "SLIGHT",
     "Claim",
     "Diff",
