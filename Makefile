@@ -44,7 +44,7 @@ test: lint lowest
 	$(BIN)/pytest -n 2 -q
 
 demo: setup
-	$(BIN)/python -m demokit.demo --task $(TASK) --out $(DEMO_OUT)
+	$(BIN)/demokit demo --task $(TASK) --out $(DEMO_OUT)
 
 bench: setup
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done

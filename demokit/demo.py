@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._options import field_of, setting
 from demokit._paths import check_output
 from demokit._signals import Terminated, exit_status, sigterm_as_interrupt
 from demokit._text import counted
@@ -96,6 +97,15 @@ class DemoPlan:
             return (self.episodes_per_skill,) * len(self.skills)
         base, extra = divmod(self.total, len(self.skills))
         return tuple(base + (i < extra) for i in range(len(self.skills)))
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The options of ``demokit demo`` (and ``python -m demokit.demo``)."""
+
+    task: str = setting("mountaincar-rr", help="mountaincar-rr, hopper-rr or pinball-rr.")
+    out: Path = setting(Path("demo-out"), help="Output folder; each task writes OUT/<task>/.")
+    workers: int | None = setting(None, help="Parallel sweep workers.", shown="one per CPU")
 
 
 #: Frames of a Video Pinball-RR game in the demo (recorded at one frame per step).
@@ -377,15 +387,16 @@ def skill_table(stats: Mapping[str, Any]) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m demokit.demo --task mountaincar-rr --out demo-out``."""
+    """``python -m demokit.demo --task mountaincar-rr --out demo-out`` (``demokit demo``'s
+    options, :class:`DemoConfig`, without the command line's other commands)."""
     parser = argparse.ArgumentParser(
         prog="python -m demokit.demo", description=__doc__.split("\n")[0]
     )
-    parser.add_argument(
-        "--task", default="mountaincar-rr", help="mountaincar-rr, hopper-rr or pinball-rr"
-    )
-    parser.add_argument("--out", default="demo-out", type=Path, help="output folder")
-    parser.add_argument("--workers", default=None, type=int, help="parallel sweep workers")
+    for name, kind in (("task", str), ("out", Path), ("workers", int)):
+        field = field_of(DemoConfig, name)
+        parser.add_argument(
+            f"--{name}", default=field.default, type=kind, help=field.metadata["help"]
+        )
     args = parser.parse_args(argv)
     try:
         with sigterm_as_interrupt():  # SIGTERM (timeout, Slurm) cleans up as Ctrl-C does

@@ -1,0 +1,159 @@
+"""Commands that show datasets: replay, video, browse, and the frame cache."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from demokit._text import counted
+from demokit.cli._app import app, examples
+
+# --- viewer: video, replay, browse ----------------------------------------------
+
+
+@app.command(
+    "replay",
+    epilog=examples("demokit replay mc-demos --episode ep-000003 --speed 0.5"),
+)
+def replay_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--episode",
+            metavar="<str>",
+            help="An episode id to play; repeat it.",
+            show_default="all",
+        ),
+    ] = None,
+    speed: Annotated[
+        float, typer.Option(help="Speed factor (1 = the rate it was played at).")
+    ] = 1.0,
+    paused: Annotated[bool, typer.Option("--paused", help="Start paused.")] = False,
+) -> None:
+    """Play stored episodes in the recorder's window, with both returns in the HUD.
+
+    Keys: space pause, left/right step, page up/down seek, n/b next/previous
+    episode, up/down speed, q quit.
+    """
+    from demokit.viewer.replay import ReplayConfig, replay
+
+    replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
+
+
+@app.command(
+    "video",
+    epilog=examples("demokit video mc-demos --episode ep-000003 --out ep3.mp4"),
+)
+def video_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    episode: Annotated[str, typer.Option(help="The episode id (see: demokit stats --episodes).")],
+    out: Annotated[Path, typer.Option(help="The video file: .mp4 (H.264) or .gif.")],
+    fps: Annotated[
+        float | None,
+        typer.Option(help="Playback rate.", show_default="the rate it was played at, / --every"),
+    ] = None,
+    every: Annotated[int, typer.Option(help="Keep every N-th frame (the last is kept).")] = 1,
+    scale: Annotated[
+        float, typer.Option(help="Frame size factor (1 = the recorder's view).")
+    ] = 1.0,
+    caption: Annotated[
+        bool, typer.Option(help="Show the id, step and both returns under the view.")
+    ] = True,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace OUT even if demokit did not write it."),
+    ] = False,
+) -> None:
+    """Write one stored episode as a video, headless."""
+    from demokit._progress import run_with_progress
+    from demokit.views.video import VideoConfig, video
+
+    cfg = VideoConfig(
+        dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
+        caption=caption, force=force,
+    )  # fmt: skip
+    res = run_with_progress("encoding", lambda progress: video(cfg, progress))
+    typer.echo(
+        f"wrote {res.path}: {res.frames} frames of {res.size[0]}x{res.size[1]} at "
+        f"{res.fps:g} fps ({res.method})"
+    )
+
+
+@app.command(
+    "browse", epilog=examples("demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1")
+)
+def browse_cmd(
+    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    out: Annotated[Path, typer.Option(help="Folder of the site (open its index.html).")],
+    q: Annotated[
+        list[float] | None,
+        typer.Option(
+            "--q",
+            metavar="<float>",
+            help="Mark the top q by proxy return; repeat it.",
+            show_default="1, 0.5, 0.25, 0.1",
+        ),
+    ] = None,
+    previews: Annotated[
+        str,
+        typer.Option(help="Episodes given frames, spread over the proxy ranking, or 'all'."),
+    ] = "all",
+    frames: Annotated[
+        int,
+        typer.Option(help="Most frames of one episode on its page (0: none; readouts stay exact)."),
+    ] = 32,
+) -> None:
+    """Write a static HTML site of a dataset: table, scatter, an episode timeline per episode."""
+    from demokit._progress import make_progress
+    from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
+
+    cfg = BrowseConfig(
+        dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
+        previews=parse_previews(previews), frames=frames,
+    )  # fmt: skip
+    with make_progress(transient=True) as bar:
+        task = bar.add_task("browse", total=None, status="")
+
+        def advance(stage: str, done: int, total: int) -> None:
+            bar.update(task, description=stage, completed=done, total=total)
+
+        res = browse(cfg, advance)
+    typer.echo(
+        f"wrote {res.index} ({counted(res.episodes, 'episode')}, {res.previews} with frames); "
+        "open it in a browser"
+    )
+
+
+@app.command(
+    "cache",
+    epilog=examples(
+        "demokit cache            # where the Pinball frame cache is and its size",
+        "demokit cache --clear    # remove its entries",
+    ),
+)
+def cache_cmd(
+    clear: Annotated[
+        bool, typer.Option("--clear", help="Remove the cache's entries (only files it wrote).")
+    ] = False,
+) -> None:
+    """Show (or clear) the cache of preprocessed Video Pinball frames that fits reuse.
+
+    Its folder is $DEMOKIT_CACHE_DIR/frames, else $XDG_CACHE_HOME/demokit/frames, else
+    ~/.cache/demokit/frames; DEMOKIT_CACHE_DIR=off turns it off.
+    """
+    from demokit.training.frame_cache import CACHE_ENV, default_cache
+
+    cache = default_cache()
+    if cache is None:
+        typer.echo(f"the frame cache is off ({CACHE_ENV}=off)")
+        return
+    usage = cache.clear() if clear else cache.usage()
+    what = "removed" if clear else "holds"
+    stray = f", {usage.stray_files} leftover temporary files" if usage.stray_files else ""
+    typer.echo(
+        f"{usage.root} {what} {counted(usage.entries, 'episode')} of frames "
+        f"({usage.size_bytes / 2**20:.1f} MiB){stray}"
+    )
