@@ -11,9 +11,10 @@ import dataclasses
 from typing import Any
 
 
-def setting(default: Any, *, help: str, shown: str | None = None) -> Any:
-    """A dataclass field with ``default``, its ``help`` and, where the default is computed
-    (``None`` standing for "the task's"), ``shown``: the words ``--help`` gives as default.
+def setting(default: Any = dataclasses.MISSING, *, help: str, shown: str | None = None) -> Any:
+    """A dataclass field with ``default`` (none: a required field), its ``help`` and, where
+    the default is computed (``None`` standing for "the task's"), ``shown``: the words
+    ``--help`` gives as the default.
 
     >>> import dataclasses
     >>> @dataclasses.dataclass(frozen=True)

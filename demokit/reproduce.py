@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit._text import counted
 from demokit.errors import ConfigError
@@ -94,14 +95,24 @@ class ReproduceConfig:
             when torch sees a GPU), ``"cpu"`` or ``"cuda"``.
     """
 
-    tasks: Sequence[str]
-    out: Path = Path("reproduce-out")
-    episodes: int | None = None
-    seeds: int = 5
-    qs: Sequence[float] = PAPER_QS
-    eval_episodes: int | None = None
-    baseline_steps: int | None = None
-    workers: int | None = None
+    tasks: Sequence[str] = setting(
+        help="Tasks to reproduce: mountaincar-rr, hopper-rr, pinball-rr (GPU)."
+    )
+    out: Path = setting(Path("reproduce-out"), help="Output folder; rerun to resume.")
+    episodes: int | None = setting(
+        None, help="Demonstrations per task.", shown="the paper's: 901, 3835, 380"
+    )
+    seeds: int = setting(5, help="Training seeds per method.")
+    qs: Sequence[float] = setting(
+        PAPER_QS, help="A leniency to fit; repeat it.", shown="1, 0.5, 0.25, 0.1, 0.01"
+    )
+    eval_episodes: int | None = setting(
+        None, help="Evaluation episodes per policy.", shown="20; Hopper-RR: 10"
+    )
+    baseline_steps: int | None = setting(
+        None, help="The optimizer's training budget.", shown="the optimizer's"
+    )
+    workers: int | None = setting(None, help="Parallel worker processes.", shown="one per CPU")
     fit_options: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = True
     device: str = "auto"

@@ -30,7 +30,10 @@ from demokit.errors import DemokitError
 
 __all__ = ["app", "main"]
 
-for _app in (app, *(group.typer_instance for group in app.registered_groups)):
+for _app in (
+    app,
+    *(group.typer_instance for group in app.registered_groups if group.typer_instance),
+):
     for _info in _app.registered_commands:  # every command's usage line, the one way
         if _info.cls in (None, TyperCommand):
             _info.cls = Command

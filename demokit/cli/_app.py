@@ -134,8 +134,9 @@ def _shown(config: type, name: str) -> str | bool:
     field = field_of(config, name)
     if "shown" in field.metadata:
         return str(field.metadata["shown"])
-    if isinstance(field.default, tuple):
-        return ", ".join(format(v, "g") if isinstance(v, float) else str(v) for v in field.default)
+    if isinstance(field.default, tuple):  # an empty one shows nothing, as None does
+        values = (format(v, "g") if isinstance(v, float) else str(v) for v in field.default)
+        return ", ".join(values) or False
     return True
 
 

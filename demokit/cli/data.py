@@ -8,7 +8,21 @@ from typing import Annotated
 import typer
 
 from demokit._text import counted
-from demokit.cli._app import Group, app, examples
+from demokit.cli._app import Group, app, argument, default, examples, option
+from demokit.datasets.agc.config import ImportConfig
+from demokit.datasets.convert import ConvertConfig, convert
+from demokit.datasets.minari_format import (
+    MinariExportConfig,
+    MinariImportConfig,
+    export_minari,
+    import_minari,
+)
+from demokit.datasets.relabel import RelabelConfig, relabel
+from demokit.datasets.verify import VerifyConfig, verify_dataset
+from demokit.datasets.verify import format_report as verify_report
+from demokit.recorder.record import RecordConfig, SessionSummary, record
+from demokit.viewer.stats import StatsConfig, collect_stats
+from demokit.viewer.stats import format_report as stats_report
 
 # --- datasets: stats, convert, verify ------------------------------------------
 
@@ -22,44 +36,25 @@ from demokit.cli._app import Group, app, examples
     ),
 )
 def stats_cmd(
-    path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    path: Annotated[Path, argument(StatsConfig, "path")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    by: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--by",
-            metavar="<str>",
-            help="Break down by operator, source, status or skill; repeat it for one row per "
-            "combination (--by source --by status).",
-        ),
-    ] = None,
-    q: Annotated[
-        list[float] | None,
-        typer.Option(
-            "--q", metavar="<float>", help="Add a top-q table row for this leniency; repeat it."
-        ),
-    ] = None,
-    episodes: Annotated[bool, typer.Option("--episodes", help="List every episode.")] = False,
-    plot: Annotated[
-        Path | None,
-        typer.Option(help="Write return histograms and the proxy-vs-true scatter to this PNG."),
-    ] = None,
-    force: Annotated[
-        bool,
-        typer.Option("--force", help="Replace the --plot file even if demokit did not write it."),
-    ] = False,
+    by: Annotated[list[str] | None, option(StatsConfig, "by", "--by", metavar="<str>")] = None,
+    q: Annotated[list[float] | None, option(StatsConfig, "qs", "--q", metavar="<float>")] = None,
+    episodes: Annotated[bool, option(StatsConfig, "episodes", "--episodes")] = default(
+        StatsConfig, "episodes"
+    ),
+    plot: Annotated[Path | None, option(StatsConfig, "plot")] = None,
+    force: Annotated[bool, option(StatsConfig, "force", "--force")] = default(StatsConfig, "force"),
 ) -> None:
     """Episodes, returns, how episodes ended, groups, top-q table, action and key usage."""
     import json
-
-    from demokit.viewer.stats import StatsConfig, collect_stats, format_report
 
     cfg = StatsConfig(
         path=path, by=tuple(by or ()), qs=tuple(q or ()), episodes=episodes, plot=plot,
         force=force,
     )  # fmt: skip
     stats = collect_stats(cfg)
-    typer.echo(json.dumps(stats) if as_json else format_report(stats))
+    typer.echo(json.dumps(stats) if as_json else stats_report(stats))
 
 
 @app.command(
@@ -71,16 +66,12 @@ def stats_cmd(
     ),
 )
 def convert_cmd(
-    src: Annotated[Path, typer.Argument(help="The dataset to copy.")],
-    dst: Annotated[Path, typer.Argument(help="The new dataset (.h5/.hdf5 for hdf5).")],
-    fmt: Annotated[
-        str | None,
-        typer.Option("--format", help="mcap or hdf5.", show_default="from DST's suffix"),
-    ] = None,
-    force: Annotated[
-        bool,
-        typer.Option("--force", help="Replace DST if it is a demokit dataset (nothing else)."),
-    ] = False,
+    src: Annotated[Path, argument(ConvertConfig, "src")],
+    dst: Annotated[Path, argument(ConvertConfig, "dst")],
+    fmt: Annotated[str | None, option(ConvertConfig, "backend", "--format")] = None,
+    force: Annotated[bool, option(ConvertConfig, "force", "--force")] = default(
+        ConvertConfig, "force"
+    ),
     render: Annotated[
         bool,
         typer.Option(
@@ -92,7 +83,6 @@ def convert_cmd(
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
     from demokit._progress import run_with_progress
-    from demokit.datasets.convert import ConvertConfig, convert
 
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
     renderers = None
@@ -116,20 +106,14 @@ def convert_cmd(
     ),
 )
 def verify_cmd(
-    path: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
-    rewards: Annotated[
-        bool,
-        typer.Option(
-            "--rewards/--no-rewards", help="Recompute every reward from the stored channels."
-        ),
-    ] = True,
-    replay: Annotated[
-        bool,
-        typer.Option("--replay", help="Re-simulate episodes from their seed and actions."),
-    ] = False,
-    workers: Annotated[
-        int | None, typer.Option(help="Replay processes.", show_default="the CPUs available")
-    ] = None,
+    path: Annotated[Path, argument(VerifyConfig, "path")],
+    rewards: Annotated[bool, option(VerifyConfig, "rewards", "--rewards/--no-rewards")] = default(
+        VerifyConfig, "rewards"
+    ),
+    replay: Annotated[bool, option(VerifyConfig, "replay", "--replay")] = default(
+        VerifyConfig, "replay"
+    ),
+    workers: Annotated[int | None, option(VerifyConfig, "workers")] = None,
     repair: Annotated[
         bool,
         typer.Option(
@@ -141,7 +125,6 @@ def verify_cmd(
 ) -> None:
     """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes."""
     from demokit._progress import make_progress
-    from demokit.datasets.verify import VerifyConfig, format_report, verify_dataset
 
     config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
     if repair:
@@ -160,7 +143,7 @@ def verify_cmd(
                 task, description=f"verifying: {name}", completed=0, total=None
             ),
         )
-    typer.echo(format_report(report))
+    typer.echo(verify_report(report))
     if not report.ok:
         raise typer.Exit(1)
 
@@ -214,72 +197,24 @@ def tasks_command(
     ),
 )
 def record_cmd(
-    task: Annotated[str, typer.Argument(help="Task id or short name, e.g. mountaincar-rr.")],
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            help="Dataset to write or append to (.h5 = hdf5).", show_default="<task>-demos"
-        ),
-    ] = None,
-    episodes: Annotated[int, typer.Option(help="Episodes to store.")] = 1,
-    operator: Annotated[
-        str | None,
-        typer.Option(help="Who plays.", show_default="login name, or scripted:<name>"),
-    ] = None,
-    agent: Annotated[
-        str, typer.Option(help="human (pygame window) or scripted (headless).")
-    ] = "human",
-    fps: Annotated[
-        float | None,
-        typer.Option(
-            help="Target frame rate (0 = uncapped).", show_default="the task's; scripted: uncapped"
-        ),
-    ] = None,
-    seed: Annotated[
-        int | None,
-        typer.Option(
-            help="Seed of the first episode (then seed+1, ...).",
-            show_default="one above the dataset's highest; 0 for a new dataset",
-        ),
-    ] = None,
-    fmt: Annotated[
-        str | None, typer.Option("--format", help="mcap or hdf5.", show_default="from the path")
-    ] = None,
-    keymap: Annotated[
-        Path | None, typer.Option(help="TOML or JSON file rebinding keys (human only).")
-    ] = None,
-    skill: Annotated[
-        float, typer.Option(help="Scripted skill in [0, 1]; 1 = deterministic, no noise.")
-    ] = 0.7,
-    max_steps: Annotated[
-        int | None,
-        typer.Option(
-            help="Cap steps per episode.", show_default="the task's; scripted Pinball: 3000"
-        ),
-    ] = None,
-    on_quit: Annotated[
-        str,
-        typer.Option(help="Ending mid-episode: discard it, or keep it (ended_by_operator)."),
-    ] = "discard",
-    countdown: Annotated[
-        float | None,
-        typer.Option(
-            help="Human: seconds each episode waits for a key before it starts (0 = wait "
-            "for a key).",
-            show_default="3",
-        ),
-    ] = None,
-    render: Annotated[
-        bool,
-        typer.Option(
-            "--render",
-            help="mcap: also store each episode's frames, drawn with the task's view, as a "
-            "/render topic (foxglove.CompressedImage, PNG) for Foxglove.",
-        ),
-    ] = False,
+    task: Annotated[str, argument(RecordConfig, "task")],
+    out: Annotated[Path | None, option(RecordConfig, "out")] = None,
+    episodes: Annotated[int, option(RecordConfig, "episodes")] = default(RecordConfig, "episodes"),
+    operator: Annotated[str | None, option(RecordConfig, "operator")] = None,
+    agent: Annotated[str, option(RecordConfig, "agent")] = default(RecordConfig, "agent"),
+    fps: Annotated[float | None, option(RecordConfig, "fps")] = None,
+    seed: Annotated[int | None, option(RecordConfig, "seed")] = None,
+    fmt: Annotated[str | None, option(RecordConfig, "format", "--format")] = None,
+    keymap: Annotated[Path | None, option(RecordConfig, "keymap")] = None,
+    skill: Annotated[float, option(RecordConfig, "skill")] = default(RecordConfig, "skill"),
+    max_steps: Annotated[int | None, option(RecordConfig, "max_steps")] = None,
+    on_quit: Annotated[str, option(RecordConfig, "on_quit")] = default(RecordConfig, "on_quit"),
+    countdown: Annotated[float | None, option(RecordConfig, "countdown")] = None,
+    render: Annotated[bool, option(RecordConfig, "render", "--render")] = default(
+        RecordConfig, "render"
+    ),
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
-    from demokit.recorder.record import RecordConfig, SessionSummary, record
 
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
@@ -305,50 +240,24 @@ def record_cmd(
     ),
 )
 def import_agc_command(
-    root: Annotated[
-        Path, typer.Argument(help="A release folder (trajectories/, screens/) or folders of them.")
-    ],
-    game: Annotated[
-        str, typer.Option(help="Game folder: pinball, spaceinvaders, qbert, mspacman, revenge.")
-    ] = "pinball",
-    out: Annotated[
-        Path | None,
-        typer.Option(help="Dataset to write (.h5 = hdf5).", show_default="agc-<game>"),
-    ] = None,
-    strict: Annotated[
-        bool, typer.Option("--strict", help="Stop at the first problem instead of skipping.")
-    ] = False,
-    max_frames: Annotated[
-        int | None, typer.Option(help="Keep at most N rows of each trajectory.")
-    ] = None,
-    min_score: Annotated[
-        float | None, typer.Option(help="Import only trajectories with a final score >= S.")
-    ] = None,
+    root: Annotated[Path, argument(ImportConfig, "root")],
+    game: Annotated[str, option(ImportConfig, "game")] = default(ImportConfig, "game"),
+    out: Annotated[Path | None, option(ImportConfig, "out")] = None,
+    strict: Annotated[bool, option(ImportConfig, "strict", "--strict")] = default(
+        ImportConfig, "strict"
+    ),
+    max_frames: Annotated[int | None, option(ImportConfig, "max_frames")] = None,
+    min_score: Annotated[float | None, option(ImportConfig, "min_score")] = None,
     only_terminal: Annotated[
-        bool, typer.Option("--only-terminal", help="Import only trajectories that end the game.")
-    ] = False,
-    palette: Annotated[
-        str | None,
-        typer.Option(
-            help="ale: map colours to the emulator's; keep: as stored.",
-            show_default="ale for pinball, else keep",
-        ),
-    ] = None,
-    workers: Annotated[
-        int | None,
-        typer.Option(help="Processes decoding screens.", show_default="the cores available"),
-    ] = None,
-    bumper_penalty: Annotated[
-        float | None,
-        typer.Option(help="λ of Video Pinball's true reward.", show_default="the task's"),
-    ] = None,
+        bool, option(ImportConfig, "only_terminal", "--only-terminal")
+    ] = default(ImportConfig, "only_terminal"),
+    palette: Annotated[str | None, option(ImportConfig, "palette")] = None,
+    workers: Annotated[int | None, option(ImportConfig, "workers")] = None,
+    bumper_penalty: Annotated[float | None, option(ImportConfig, "bumper_penalty")] = None,
     all_rows: Annotated[
         bool, typer.Option("--all", help="List imported trajectories in the table too.")
     ] = False,
-    limit: Annotated[
-        int | None,
-        typer.Option(help="Import only the first N trajectories that pass the checks."),
-    ] = None,
+    limit: Annotated[int | None, option(ImportConfig, "limit")] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print a JSON summary instead of the table.")
     ] = False,
@@ -361,7 +270,7 @@ def import_agc_command(
     from rich.console import Console
 
     from demokit._progress import make_progress
-    from demokit.datasets.agc import ImportConfig, import_agc
+    from demokit.datasets.agc import import_agc
 
     config = ImportConfig(
         root=root,
@@ -402,32 +311,16 @@ def import_agc_command(
     ),
 )
 def relabel_cmd(
-    dataset: Annotated[Path, typer.Argument(help="The dataset whose rewards to recompute.")],
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            help="The new dataset (.h5/.hdf5 for hdf5).",
-            show_default="DATASET-relabelled, same format",
-        ),
-    ] = None,
-    bumper_penalty: Annotated[
-        float | None,
-        typer.Option(
-            help="New λ of Video Pinball-RR's true reward.", show_default="each episode's"
-        ),
-    ] = None,
-    reward_version: Annotated[
-        str | None,
-        typer.Option(
-            help="Reward definition to compute (only the task's current one).",
-            show_default="the task's current",
-        ),
-    ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+    dataset: Annotated[Path, argument(RelabelConfig, "src")],
+    out: Annotated[Path | None, option(RelabelConfig, "out")] = None,
+    bumper_penalty: Annotated[float | None, option(RelabelConfig, "bumper_penalty")] = None,
+    reward_version: Annotated[str | None, option(RelabelConfig, "reward_version")] = None,
+    force: Annotated[bool, option(RelabelConfig, "force", "--force")] = default(
+        RelabelConfig, "force"
+    ),
 ) -> None:
     """Recompute proxy, true and implicit rewards from the stored channels into a new dataset."""
     from demokit._progress import run_with_progress
-    from demokit.datasets.relabel import RelabelConfig, relabel
 
     config = RelabelConfig(
         src=dataset,
@@ -465,21 +358,15 @@ app.add_typer(import_app, name="import")
     "minari", epilog=examples("demokit export minari mc-demos --id demokit/mountaincar-human-v0")
 )
 def export_minari_cmd(
-    dataset: Annotated[Path, typer.Argument(help="The dataset to export.")],
-    dataset_id: Annotated[str, typer.Option("--id", help="The Minari id, NAMESPACE/NAME-vN.")],
-    root: Annotated[
-        Path | None,
-        typer.Option(
-            help="Minari's datasets folder.", show_default="$MINARI_DATASETS_PATH or ~/.minari"
-        ),
-    ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Replace a Minari dataset demokit exported before.")
-    ] = False,
+    dataset: Annotated[Path, argument(MinariExportConfig, "dataset")],
+    dataset_id: Annotated[str, option(MinariExportConfig, "dataset_id", "--id")],
+    root: Annotated[Path | None, option(MinariExportConfig, "root")] = None,
+    force: Annotated[bool, option(MinariExportConfig, "force", "--force")] = default(
+        MinariExportConfig, "force"
+    ),
 ) -> None:
     """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos."""
     from demokit._progress import run_with_progress
-    from demokit.datasets.minari_format import MinariExportConfig, export_minari
 
     config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
     res = run_with_progress("exporting", lambda progress: export_minari(config, progress))
@@ -496,21 +383,15 @@ def export_minari_cmd(
     ),
 )
 def import_minari_cmd(
-    dataset_id: Annotated[
-        str, typer.Argument(help="A Minari id (NAMESPACE/NAME-vN) or a Minari dataset folder.")
-    ],
-    out: Annotated[Path | None, typer.Option(help="The dataset to write (.h5 = hdf5).")] = None,
-    root: Annotated[
-        Path | None,
-        typer.Option(
-            help="Minari's datasets folder.", show_default="$MINARI_DATASETS_PATH or ~/.minari"
-        ),
-    ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it is a dataset.")] = False,
+    dataset_id: Annotated[str, argument(MinariImportConfig, "dataset_id")],
+    out: Annotated[Path | None, option(MinariImportConfig, "out")] = None,
+    root: Annotated[Path | None, option(MinariImportConfig, "root")] = None,
+    force: Annotated[bool, option(MinariImportConfig, "force", "--force")] = default(
+        MinariImportConfig, "force"
+    ),
 ) -> None:
     """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles."""
     from demokit._progress import run_with_progress
-    from demokit.datasets.minari_format import MinariImportConfig, import_minari
 
     target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
     config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)

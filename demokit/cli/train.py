@@ -8,8 +8,13 @@ from typing import Annotated, Any
 
 import typer
 
-from demokit.cli._app import DeviceOption, app, examples, key_values
-from demokit.training.evaluate import EVAL_SEED
+from demokit.cli._app import DeviceOption, app, argument, default, examples, key_values, option
+from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
+from demokit.training.baselines.registry import BaselineConfig
+from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
+from demokit.training.fit_config import FitConfig
+from demokit.training.optimum import OptimumConfig, SearchOptimumResult, optimum
+from demokit.training.sweep.config import SweepConfig
 
 # --- training: fit, eval --------------------------------------------------------
 
@@ -23,112 +28,33 @@ from demokit.training.evaluate import EVAL_SEED
     ),
 )
 def fit_cmd(
-    dataset: Annotated[Path, typer.Argument(help="The demonstrations (mcap folder or .h5 file).")],
-    q: Annotated[
-        list[float] | None,
-        typer.Option(
-            "--q",
-            metavar="<float>",
-            help="Leniency: keep the top q by proxy return (1 = the imitator); repeat it for "
-            "more policies.",
-            show_default="0.25",
-        ),
-    ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the split, the weights and the batches.")] = 0,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            help="Folder for the policy files.", show_default="policies/ next to the dataset"
-        ),
-    ] = None,
-    rank_by: Annotated[
-        str, typer.Option(help="Rank by the 'proxy' return, or by the 'true' one (diagnosis).")
-    ] = "proxy",
+    dataset: Annotated[Path, argument(FitConfig, "dataset")],
+    q: Annotated[list[float] | None, option(FitConfig, "qs", "--q", metavar="<float>")] = None,
+    seed: Annotated[int, option(FitConfig, "seed")] = default(FitConfig, "seed"),
+    out: Annotated[Path | None, option(FitConfig, "out")] = None,
+    rank_by: Annotated[str, option(FitConfig, "rank_by")] = default(FitConfig, "rank_by"),
     status: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--status",
-            metavar="<str>",
-            help="Episode statuses to rank and clone; repeat it (salvaged crash fragments are "
-            "left out unless named).",
-            show_default="complete, ended_by_operator",
-        ),
+        list[str] | None, option(FitConfig, "statuses", "--status", metavar="<str>")
     ] = None,
-    act: Annotated[
-        str | None,
-        typer.Option(
-            help="How the policy acts: expected, argmax or sample.",
-            show_default="expected on Hopper-RR, sample on Mountain Car-RR, else argmax",
-        ),
-    ] = None,
-    epochs: Annotated[
-        int | None,
-        typer.Option(
-            help="Most passes over the selected steps.", show_default="Hopper-RR: 20; else none"
-        ),
-    ] = None,
-    steps: Annotated[
-        int | None,
-        typer.Option(
-            help="Most updates (the budget; training stops sooner when the validation loss "
-            "stops improving); overrides --epochs.",
-            show_default="Mountain Car-RR: 5000; Pinball: 10000",
-        ),
-    ] = None,
-    batch_size: Annotated[
-        int | None,
-        typer.Option(
-            help="Steps per update.",
-            show_default="4096 on Mountain Car-RR, 256 on Hopper-RR, 512 on Pinball",
-        ),
-    ] = None,
-    lr: Annotated[
-        float | None,
-        typer.Option(help="Adam learning rate.", show_default="1e-2 on Mountain Car-RR, else 1e-3"),
-    ] = None,
-    hidden: Annotated[
-        str | None,
-        typer.Option(
-            help="Hidden layer sizes, e.g. 20,20 (Pinball: the linear layer's width).",
-            show_default="20,20; Pinball: 512",
-        ),
-    ] = None,
-    val_fraction: Annotated[
-        float,
-        typer.Option(help="Share of each selected episode's steps held out for validation."),
-    ] = 0.1,
-    patience: Annotated[
-        int | None,
-        typer.Option(
-            help="Validation checks without improvement before stopping.",
-            show_default="10 on Mountain Car-RR, else 5",
-        ),
-    ] = None,
-    refit: Annotated[
-        bool | None,
-        typer.Option(
-            "--refit/--no-refit",
-            help="After stopping, train again on every selected step (held-out ones "
-            "included) for as many updates.",
-            show_default="on for Mountain Car-RR",
-        ),
-    ] = None,
-    reference_episodes: Annotated[
-        int | None,
-        typer.Option(
-            help="Episodes of the scripted demonstrator behind each selection's luck-free "
-            "reference (0: none).",
-            show_default="100; Hopper-RR: 50; Pinball: 4",
-        ),
-    ] = None,
-    max_memory_mb: Annotated[
-        float, typer.Option(help="Above this, training steps are streamed from the store.")
-    ] = 2048,
-    threads: Annotated[int | None, typer.Option(help="Torch threads.", show_default="1")] = None,
-    verify: Annotated[
-        bool,
-        typer.Option("--verify/--no-verify", help="Check each episode's checksum as it is read."),
-    ] = True,
+    act: Annotated[str | None, option(FitConfig, "act")] = None,
+    epochs: Annotated[int | None, option(FitConfig, "epochs")] = None,
+    steps: Annotated[int | None, option(FitConfig, "steps")] = None,
+    batch_size: Annotated[int | None, option(FitConfig, "batch_size")] = None,
+    lr: Annotated[float | None, option(FitConfig, "lr")] = None,
+    hidden: Annotated[str | None, option(FitConfig, "hidden")] = None,
+    val_fraction: Annotated[float, option(FitConfig, "val_fraction")] = default(
+        FitConfig, "val_fraction"
+    ),
+    patience: Annotated[int | None, option(FitConfig, "patience")] = None,
+    refit: Annotated[bool | None, option(FitConfig, "refit", "--refit/--no-refit")] = None,
+    reference_episodes: Annotated[int | None, option(FitConfig, "reference_episodes")] = None,
+    max_memory_mb: Annotated[float, option(FitConfig, "max_memory_mb")] = default(
+        FitConfig, "max_memory_mb"
+    ),
+    threads: Annotated[int | None, option(FitConfig, "threads")] = None,
+    verify: Annotated[bool, option(FitConfig, "verify", "--verify/--no-verify")] = default(
+        FitConfig, "verify"
+    ),
     device: DeviceOption = "auto",
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q.
@@ -137,7 +63,7 @@ def fit_cmd(
     of updates, and says where it stopped; beside each selection's mean it
     shows the luck-free reference (scripted data) or why there is none.
     """
-    from demokit.training.fit import FitConfig, fit, summary_table
+    from demokit.training.fit import fit, summary_table
 
     sizes = None
     if hidden:
@@ -149,7 +75,7 @@ def fit_cmd(
             ) from None
     cfg = FitConfig(
         dataset=dataset,
-        qs=tuple(q) if q else (0.25,),
+        qs=tuple(q) if q else default(FitConfig, "qs"),
         seed=seed,
         out=out,
         rank_by=rank_by,
@@ -188,26 +114,17 @@ def fit_cmd(
     ),
 )
 def eval_cmd(
-    policies: Annotated[list[Path], typer.Argument(help="Policy files (.pt) to evaluate.")],
-    episodes: Annotated[int, typer.Option(help="Episodes per policy.")] = 10,
-    seed: Annotated[
-        int, typer.Option(help="Seed of the first episode (then seed+1, ...).")
-    ] = EVAL_SEED,
-    max_steps: Annotated[
-        int | None,
-        typer.Option(help="Cut episodes after this many steps.", show_default="the task's limit"),
-    ] = None,
+    policies: Annotated[list[Path], argument(EvalConfig, "policies")],
+    episodes: Annotated[int, option(EvalConfig, "episodes")] = default(EvalConfig, "episodes"),
+    seed: Annotated[int, option(EvalConfig, "seed")] = default(EvalConfig, "seed"),
+    max_steps: Annotated[int | None, option(EvalConfig, "max_steps")] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
     ] = False,
-    video: Annotated[
-        Path | None,
-        typer.Option(help="Folder to write every episode to as <policy>-seed<seed>.mp4."),
-    ] = None,
+    video: Annotated[Path | None, option(EvalConfig, "video_dir")] = None,
     device: DeviceOption = "auto",
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
-    from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
 
     cfg = EvalConfig(
         policies=policies,
@@ -242,28 +159,11 @@ def eval_cmd(
     ),
 )
 def baseline_cmd(
-    task: Annotated[str, typer.Argument(help="Task: mountaincar-rr, hopper-rr or pinball-rr.")],
-    algo: Annotated[
-        str | None,
-        typer.Option(
-            help="tileq, sarsa, ppo, dqn or rollout (sarsa is the paper's on mountaincar-rr, "
-            "ppo on hopper-rr; rollout plans with the simulator, hopper-rr and pinball-rr).",
-            show_default="tileq on mountaincar-rr, rollout on hopper-rr and pinball-rr",
-        ),
-    ] = None,
-    steps: Annotated[
-        int | None,
-        typer.Option(
-            help="Training budget in env steps (rollout: its preview episode's length).",
-            show_default="tileq: 1500 episodes, SARSA: 200 episodes, PPO: 50000, DQN: 200000, "
-            "rollout: 1000",
-        ),
-    ] = None,
-    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
-    out: Annotated[
-        Path | None,
-        typer.Option(help="Policy file to write.", show_default="<task>-<algo>-s<seed>.pt"),
-    ] = None,
+    task: Annotated[str, argument(BaselineConfig, "task")],
+    algo: Annotated[str | None, option(BaselineConfig, "algo")] = None,
+    steps: Annotated[int | None, option(BaselineConfig, "steps")] = None,
+    seed: Annotated[int, option(BaselineConfig, "seed")] = default(BaselineConfig, "seed"),
+    out: Annotated[Path | None, option(BaselineConfig, "out")] = None,
     settings: Annotated[
         list[str] | None,
         typer.Option(
@@ -276,7 +176,7 @@ def baseline_cmd(
     device: DeviceOption = "auto",
 ) -> None:
     """Train a proxy optimizer (Q-learning, SARSA, PPO, DQN, or a rollout planner) on the proxy."""
-    from demokit.training.baselines import BaselineConfig, train_baseline
+    from demokit.training.baselines import train_baseline
 
     cfg = BaselineConfig(
         task=task,
@@ -300,28 +200,12 @@ def baseline_cmd(
     ),
 )
 def sweep_cmd(
-    dataset: Annotated[Path, typer.Argument(help="The demonstrations (mcap folder or .h5 file).")],
-    q: Annotated[
-        list[float] | None,
-        typer.Option(
-            "--q",
-            metavar="<float>",
-            help="A leniency to fit; repeat it.",
-            show_default="1, 0.5, 0.25, 0.1, 0.01",
-        ),
-    ] = None,
-    seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
-    baseline: Annotated[
-        str,
-        typer.Option(help="Proxy optimizer: tileq, sarsa, ppo, dqn, auto (the task's) or none."),
-    ] = "auto",
-    baseline_steps: Annotated[
-        int | None,
-        typer.Option(
-            help="The baseline's training budget in env steps.", show_default="the algorithm's"
-        ),
-    ] = None,
-    episodes: Annotated[int, typer.Option(help="Evaluation episodes per policy.")] = 20,
+    dataset: Annotated[Path, argument(SweepConfig, "dataset")],
+    q: Annotated[list[float] | None, option(SweepConfig, "qs", "--q", metavar="<float>")] = None,
+    seeds: Annotated[int, option(SweepConfig, "seeds")] = default(SweepConfig, "seeds"),
+    baseline: Annotated[str, option(SweepConfig, "baseline")] = default(SweepConfig, "baseline"),
+    baseline_steps: Annotated[int | None, option(SweepConfig, "baseline_steps")] = None,
+    episodes: Annotated[int, option(SweepConfig, "episodes")] = default(SweepConfig, "episodes"),
     fit_epochs: Annotated[
         int | None,
         typer.Option(help="Passes over the selected steps when cloning.", show_default="fit's"),
@@ -336,19 +220,14 @@ def sweep_cmd(
             show_default="fit's",
         ),
     ] = None,
-    workers: Annotated[
-        int | None, typer.Option(help="Parallel worker processes.", show_default="one per CPU")
-    ] = None,
-    ray: Annotated[
-        str | None,
-        typer.Option(help="Run on this Ray cluster ('auto': this machine's, else a local one)."),
-    ] = None,
-    out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path("sweep-out"),
+    workers: Annotated[int | None, option(SweepConfig, "workers")] = None,
+    ray: Annotated[str | None, option(SweepConfig, "ray_address")] = None,
+    out: Annotated[Path, option(SweepConfig, "out")] = default(SweepConfig, "out"),
     device: DeviceOption = "auto",
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
     from demokit.training.report import console, print_results
-    from demokit.training.sweep import SweepConfig, sweep
+    from demokit.training.sweep import sweep
 
     fit_options: dict[str, int] = {}
     if fit_epochs is not None:
@@ -424,42 +303,16 @@ def report_cmd(
     ),
 )
 def reproduce_cmd(
-    tasks: Annotated[
-        list[str],
-        typer.Argument(help="Tasks to reproduce: mountaincar-rr, hopper-rr, pinball-rr (GPU)."),
-    ],
-    episodes: Annotated[
-        int | None,
-        typer.Option(help="Demonstrations per task.", show_default="the paper's: 901, 3835, 380"),
-    ] = None,
-    seeds: Annotated[int, typer.Option(help="Training seeds per method.")] = 5,
+    tasks: Annotated[list[str], argument(ReproduceConfig, "tasks")],
+    episodes: Annotated[int | None, option(ReproduceConfig, "episodes")] = None,
+    seeds: Annotated[int, option(ReproduceConfig, "seeds")] = default(ReproduceConfig, "seeds"),
     q: Annotated[
-        list[float] | None,
-        typer.Option(
-            "--q",
-            metavar="<float>",
-            help="A leniency to fit; repeat it.",
-            show_default="1, 0.5, 0.25, 0.1, 0.01",
-        ),
+        list[float] | None, option(ReproduceConfig, "qs", "--q", metavar="<float>")
     ] = None,
-    eval_episodes: Annotated[
-        int | None,
-        typer.Option(help="Evaluation episodes per policy.", show_default="20; Hopper-RR: 10"),
-    ] = None,
-    baseline_steps: Annotated[
-        int | None,
-        typer.Option(
-            help="The optimizer's training budget.",
-            show_default="the optimizer's",
-        ),
-    ] = None,
-    workers: Annotated[
-        int | None,
-        typer.Option(help="Parallel worker processes.", show_default="one per CPU"),
-    ] = None,
-    out: Annotated[Path, typer.Option(help="Output folder; rerun to resume.")] = Path(
-        "reproduce-out"
-    ),
+    eval_episodes: Annotated[int | None, option(ReproduceConfig, "eval_episodes")] = None,
+    baseline_steps: Annotated[int | None, option(ReproduceConfig, "baseline_steps")] = None,
+    workers: Annotated[int | None, option(ReproduceConfig, "workers")] = None,
+    out: Annotated[Path, option(ReproduceConfig, "out")] = default(ReproduceConfig, "out"),
     device: DeviceOption = "auto",
     fit_steps: Annotated[
         int | None,
@@ -471,7 +324,6 @@ def reproduce_cmd(
     ] = None,
 ) -> None:
     """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
-    from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
 
     cfg = ReproduceConfig(
         tasks=tuple(tasks),
@@ -538,44 +390,23 @@ def _search_optimum_table(d: dict[str, Any]) -> Any:
     ),
 )
 def optimum_cmd(
-    task: Annotated[
-        str,
-        typer.Argument(help="Task: mountaincar-rr (dynamic program) or hopper-rr (search)."),
-    ],
-    grid: Annotated[
-        int, typer.Option(help="Mountain Car-RR: grid nodes per axis (position and velocity).")
-    ] = 601,
-    episodes: Annotated[
-        int | None,
-        typer.Option(
-            help="Rollouts in the task that measure it.",
-            show_default="100 (Mountain Car-RR), 10 (Hopper-RR)",
-        ),
-    ] = None,
-    seed: Annotated[
-        int, typer.Option(help="Seed of the first rollout (then seed+1, ...).")
-    ] = EVAL_SEED,
-    rollouts: Annotated[
-        int,
-        typer.Option(help="Hopper-RR: candidate plans a decision (run again at twice this)."),
-    ] = 32,
-    decision_steps: Annotated[
-        int, typer.Option(help="Hopper-RR: env steps between the search's decisions.")
-    ] = 2,
-    actions: Annotated[
-        str,
-        typer.Option(help="Hopper-RR: search the 27 discrete actions or the torque box."),
-    ] = "discrete",
-    out: Annotated[
-        Path | None,
-        typer.Option(help="Write the optimal policy here (.pt; it plays in demokit eval)."),
-    ] = None,
+    task: Annotated[str, argument(OptimumConfig, "task")],
+    grid: Annotated[int, option(OptimumConfig, "positions")] = default(OptimumConfig, "positions"),
+    episodes: Annotated[int | None, option(OptimumConfig, "episodes")] = None,
+    seed: Annotated[int, option(OptimumConfig, "seed")] = default(OptimumConfig, "seed"),
+    rollouts: Annotated[int, option(OptimumConfig, "rollouts")] = default(
+        OptimumConfig, "rollouts"
+    ),
+    decision_steps: Annotated[int, option(OptimumConfig, "decision_steps")] = default(
+        OptimumConfig, "decision_steps"
+    ),
+    actions: Annotated[str, option(OptimumConfig, "actions")] = default(OptimumConfig, "actions"),
+    out: Annotated[Path | None, option(OptimumConfig, "out")] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the result as JSON instead of a table.")
     ] = False,
 ) -> None:
     """The proxy-optimal policy (dynamic program or search), and its proxy and true return."""
-    from demokit.training.optimum import OptimumConfig, SearchOptimumResult, optimum
 
     cfg = OptimumConfig(
         task=task,

@@ -8,7 +8,10 @@ from typing import Annotated
 import typer
 
 from demokit._text import counted
-from demokit.cli._app import app, examples
+from demokit.cli._app import app, argument, default, examples, option
+from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
+from demokit.viewer.replay import ReplayConfig, replay
+from demokit.views.video import VideoConfig, video
 
 # --- viewer: video, replay, browse ----------------------------------------------
 
@@ -18,27 +21,20 @@ from demokit.cli._app import app, examples
     epilog=examples("demokit replay mc-demos --episode ep-000003 --speed 0.5"),
 )
 def replay_cmd(
-    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
+    dataset: Annotated[Path, argument(ReplayConfig, "dataset")],
     episode: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--episode",
-            metavar="<str>",
-            help="An episode id to play; repeat it.",
-            show_default="all",
-        ),
+        list[str] | None, option(ReplayConfig, "episodes", "--episode", metavar="<str>")
     ] = None,
-    speed: Annotated[
-        float, typer.Option(help="Speed factor (1 = the rate it was played at).")
-    ] = 1.0,
-    paused: Annotated[bool, typer.Option("--paused", help="Start paused.")] = False,
+    speed: Annotated[float, option(ReplayConfig, "speed")] = default(ReplayConfig, "speed"),
+    paused: Annotated[bool, option(ReplayConfig, "paused", "--paused")] = default(
+        ReplayConfig, "paused"
+    ),
 ) -> None:
     """Play stored episodes in the recorder's window, with both returns in the HUD.
 
     Keys: space pause, left/right step, page up/down seek, n/b next/previous
     episode, up/down speed, q quit.
     """
-    from demokit.viewer.replay import ReplayConfig, replay
 
     replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
 
@@ -48,28 +44,17 @@ def replay_cmd(
     epilog=examples("demokit video mc-demos --episode ep-000003 --out ep3.mp4"),
 )
 def video_cmd(
-    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
-    episode: Annotated[str, typer.Option(help="The episode id (see: demokit stats --episodes).")],
-    out: Annotated[Path, typer.Option(help="The video file: .mp4 (H.264) or .gif.")],
-    fps: Annotated[
-        float | None,
-        typer.Option(help="Playback rate.", show_default="the rate it was played at, / --every"),
-    ] = None,
-    every: Annotated[int, typer.Option(help="Keep every N-th frame (the last is kept).")] = 1,
-    scale: Annotated[
-        float, typer.Option(help="Frame size factor (1 = the recorder's view).")
-    ] = 1.0,
-    caption: Annotated[
-        bool, typer.Option(help="Show the id, step and both returns under the view.")
-    ] = True,
-    force: Annotated[
-        bool,
-        typer.Option("--force", help="Replace OUT even if demokit did not write it."),
-    ] = False,
+    dataset: Annotated[Path, argument(VideoConfig, "dataset")],
+    episode: Annotated[str, option(VideoConfig, "episode")],
+    out: Annotated[Path, option(VideoConfig, "out")],
+    fps: Annotated[float | None, option(VideoConfig, "fps")] = None,
+    every: Annotated[int, option(VideoConfig, "every")] = default(VideoConfig, "every"),
+    scale: Annotated[float, option(VideoConfig, "scale")] = default(VideoConfig, "scale"),
+    caption: Annotated[bool, option(VideoConfig, "caption")] = default(VideoConfig, "caption"),
+    force: Annotated[bool, option(VideoConfig, "force", "--force")] = default(VideoConfig, "force"),
 ) -> None:
     """Write one stored episode as a video, headless."""
     from demokit._progress import run_with_progress
-    from demokit.views.video import VideoConfig, video
 
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
@@ -86,29 +71,14 @@ def video_cmd(
     "browse", epilog=examples("demokit browse hopper-demos.h5 --out hopper-site --q 1 --q 0.1")
 )
 def browse_cmd(
-    dataset: Annotated[Path, typer.Argument(help="A dataset: an mcap directory or a .h5 file.")],
-    out: Annotated[Path, typer.Option(help="Folder of the site (open its index.html).")],
-    q: Annotated[
-        list[float] | None,
-        typer.Option(
-            "--q",
-            metavar="<float>",
-            help="Mark the top q by proxy return; repeat it.",
-            show_default="1, 0.5, 0.25, 0.1",
-        ),
-    ] = None,
-    previews: Annotated[
-        str,
-        typer.Option(help="Episodes given frames, spread over the proxy ranking, or 'all'."),
-    ] = "all",
-    frames: Annotated[
-        int,
-        typer.Option(help="Most frames of one episode on its page (0: none; readouts stay exact)."),
-    ] = 32,
+    dataset: Annotated[Path, argument(BrowseConfig, "dataset")],
+    out: Annotated[Path, option(BrowseConfig, "out")],
+    q: Annotated[list[float] | None, option(BrowseConfig, "qs", "--q", metavar="<float>")] = None,
+    previews: Annotated[str, option(BrowseConfig, "previews")] = "all",
+    frames: Annotated[int, option(BrowseConfig, "frames")] = 32,
 ) -> None:
     """Write a static HTML site of a dataset: table, scatter, an episode timeline per episode."""
     from demokit._progress import make_progress
-    from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
 
     cfg = BrowseConfig(
         dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit.datasets._destination import check_destination, staged_dataset
 from demokit.errors import ConfigError, IntegrityError
@@ -36,10 +37,10 @@ class ConvertConfig:
             (or an empty folder); anything else is refused, never deleted.
     """
 
-    src: Path
-    dst: Path
-    backend: str | None = None
-    force: bool = False
+    src: Path = setting(help="The dataset to copy.")
+    dst: Path = setting(help="The new dataset (.h5/.hdf5 for hdf5).")
+    backend: str | None = setting(None, help="mcap or hdf5.", shown="from DST's suffix")
+    force: bool = setting(False, help="Replace DST if it is a demokit dataset (nothing else).")
 
     def __post_init__(self) -> None:
         from demokit.datasets.backends import backend_names

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit._safe import MAX_JSON_BYTES, parse_json, parse_json_object
 from demokit._version import __version__
@@ -88,10 +89,12 @@ class MinariExportConfig:
         description: Minari's ``description`` (default: the task's rewards in words).
     """
 
-    dataset: Path
-    dataset_id: str
-    root: Path | None = None
-    force: bool = False
+    dataset: Path = setting(help="The dataset to export.")
+    dataset_id: str = setting(help="The Minari id, NAMESPACE/NAME-vN.")
+    root: Path | None = setting(
+        None, help="Minari's datasets folder.", shown="$MINARI_DATASETS_PATH or ~/.minari"
+    )
+    force: bool = setting(False, help="Replace a Minari dataset demokit exported before.")
     description: str | None = None
 
     def __post_init__(self) -> None:
@@ -115,10 +118,12 @@ class MinariImportConfig:
         force: Replace ``out`` if it is a demokit dataset.
     """
 
-    dataset_id: str
-    out: Path
-    root: Path | None = None
-    force: bool = False
+    dataset_id: str = setting(help="A Minari id (NAMESPACE/NAME-vN) or a Minari dataset folder.")
+    out: Path = setting(help="The dataset to write (.h5 = hdf5).")
+    root: Path | None = setting(
+        None, help="Minari's datasets folder.", shown="$MINARI_DATASETS_PATH or ~/.minari"
+    )
+    force: bool = setting(False, help="Replace OUT if it is a dataset.")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out", Path(self.out))

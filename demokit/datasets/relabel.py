@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit.errors import ConfigError, DatasetError, IntegrityError
 
@@ -45,11 +46,19 @@ class RelabelConfig:
             ``convert --force``).
     """
 
-    src: Path
-    out: Path | None = None
-    bumper_penalty: float | None = None
-    reward_version: str | None = None
-    force: bool = False
+    src: Path = setting(help="The dataset whose rewards to recompute.")
+    out: Path | None = setting(
+        None, help="The new dataset (.h5/.hdf5 for hdf5).", shown="DATASET-relabelled, same format"
+    )
+    bumper_penalty: float | None = setting(
+        None, help="New λ of Video Pinball-RR's true reward.", shown="each episode's"
+    )
+    reward_version: str | None = setting(
+        None,
+        help="Reward definition to compute (only the task's current one).",
+        shown="the task's current",
+    )
+    force: bool = setting(False, help="Replace OUT if it is a dataset.")
 
     def __post_init__(self) -> None:
         src = Path(self.src)

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._options import setting
 from demokit._text import counted
 from demokit.datasets._rowcheck import check_rows, require_rows, row_differences, row_problem
 from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
@@ -50,10 +51,10 @@ class VerifyConfig:
         workers: Processes for the replay (default: the CPUs available).
     """
 
-    path: Path
-    rewards: bool = True
-    replay: bool = False
-    workers: int | None = None
+    path: Path = setting(help="A dataset: an mcap directory or a .h5 file.")
+    rewards: bool = setting(True, help="Recompute every reward from the stored channels.")
+    replay: bool = setting(False, help="Re-simulate episodes from their seed and actions.")
+    workers: int | None = setting(None, help="Replay processes.", shown="the CPUs available")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path", Path(self.path))

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from demokit._options import setting
 from demokit._text import counted
 from demokit.datasets.api import DatasetWriter, EpisodeInfo
 from demokit.datasets.backends import backend_for_new_path, existing_backend
@@ -76,22 +77,44 @@ class RecordConfig:
             without it.
     """
 
-    task: str
-    out: str | Path | None = None
-    episodes: int = 1
-    operator: str | None = None
-    agent: str = "human"
-    fps: float | None = None
-    seed: int | None = None
-    format: str | None = None
-    keymap: str | Path | None = None
-    skill: float = 0.7
-    max_steps: int | None = None
-    on_quit: str = "discard"
-    countdown: float | None = None
+    task: str = setting(help="Task id or short name, e.g. mountaincar-rr.")
+    out: str | Path | None = setting(
+        None, help="Dataset to write or append to (.h5 = hdf5).", shown="<task>-demos"
+    )
+    episodes: int = setting(1, help="Episodes to store.")
+    operator: str | None = setting(None, help="Who plays.", shown="login name, or scripted:<name>")
+    agent: str = setting("human", help="human (pygame window) or scripted (headless).")
+    fps: float | None = setting(
+        None, help="Target frame rate (0 = uncapped).", shown="the task's; scripted: uncapped"
+    )
+    seed: int | None = setting(
+        None,
+        help="Seed of the first episode (then seed+1, ...).",
+        shown="one above the dataset's highest; 0 for a new dataset",
+    )
+    format: str | None = setting(None, help="mcap or hdf5.", shown="from the path")
+    keymap: str | Path | None = setting(None, help="TOML or JSON file rebinding keys (human only).")
+    skill: float = setting(0.7, help="Scripted skill in [0, 1]; 1 = deterministic, no noise.")
+    max_steps: int | None = setting(
+        None, help="Cap steps per episode.", shown="the task's; scripted Pinball: 3000"
+    )
+    on_quit: str = setting(
+        "discard", help="Ending mid-episode: discard it, or keep it (ended_by_operator)."
+    )
+    countdown: float | None = setting(
+        None,
+        help=("Human: seconds each episode waits for a key before it starts (0 = wait for a key)."),
+        shown="3",
+    )
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
-    render: bool = False
+    render: bool = setting(
+        False,
+        help=(
+            "mcap: also store each episode's frames, drawn with the task's view, as a"
+            " /render topic (foxglove.CompressedImage, PNG) for Foxglove."
+        ),
+    )
 
     def first_seed(self) -> int:
         """The reset seed of the session's first episode (``seed``; 0 when unset).

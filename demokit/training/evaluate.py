@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import to_jsonable, write_json_atomic
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit._progress import Bar
 from demokit._safe import parse_json_object
@@ -70,14 +71,18 @@ class EvalConfig:
             ``"cpu"`` or ``"cuda"``. Policies without a network ignore it.
     """
 
-    policies: Sequence[Path]
-    episodes: int = 10
-    seed: int = EVAL_SEED
+    policies: Sequence[Path] = setting(help="Policy files (.pt) to evaluate.")
+    episodes: int = setting(10, help="Episodes per policy.")
+    seed: int = setting(EVAL_SEED, help="Seed of the first episode (then seed+1, ...).")
     task_kwargs: Mapping[str, Any] | None = None
-    max_steps: int | None = None
+    max_steps: int | None = setting(
+        None, help="Cut episodes after this many steps.", shown="the task's limit"
+    )
     save: bool = True
     progress: bool = True
-    video_dir: Path | None = None
+    video_dir: Path | None = setting(
+        None, help="Folder to write every episode to as <policy>-seed<seed>.mp4."
+    )
     device: str = "auto"
 
     def __post_init__(self) -> None:

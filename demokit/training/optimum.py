@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit.errors import ConfigError
 from demokit.training.evaluate import EVAL_SEED
@@ -99,18 +100,32 @@ class OptimumConfig:
             (the 27 actions people play) or ``"box"`` (any torques in ``[-1, 1]^3``).
     """
 
-    task: str = "mountaincar-rr"
-    positions: int = 601
+    task: str = setting(
+        "mountaincar-rr", help="Task: mountaincar-rr (dynamic program) or hopper-rr (search)."
+    )
+    positions: int = setting(
+        601, help="Mountain Car-RR: grid nodes per axis (position and velocity)."
+    )
     velocities: int = 601
     keyframe_every: int = 20
-    episodes: int | None = None
-    seed: int = EVAL_SEED
-    out: Path | None = None
+    episodes: int | None = setting(
+        None,
+        help="Rollouts in the task that measure it.",
+        shown="100 (Mountain Car-RR), 10 (Hopper-RR)",
+    )
+    seed: int = setting(EVAL_SEED, help="Seed of the first rollout (then seed+1, ...).")
+    out: Path | None = setting(
+        None, help="Write the optimal policy here (.pt; it plays in demokit eval)."
+    )
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)
-    rollouts: int = 32
-    decision_steps: int = 2
+    rollouts: int = setting(
+        32, help="Hopper-RR: candidate plans a decision (run again at twice this)."
+    )
+    decision_steps: int = setting(2, help="Hopper-RR: env steps between the search's decisions.")
     most_held: int = 8
-    actions: str = "discrete"
+    actions: str = setting(
+        "discrete", help="Hopper-RR: search the 27 discrete actions or the torque box."
+    )
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import fsync_dir
+from demokit._options import setting
 from demokit._version import __version__
 from demokit.errors import ConfigError
 from demokit.viewer.timeline import DEFAULT_FRAMES, PLOT_WIDTH_LIMIT
@@ -70,12 +71,19 @@ class BrowseConfig:
         frames: Most frames of one episode (0: none).
     """
 
-    dataset: Path
-    out: Path
-    qs: tuple[float, ...] = DEFAULT_QS
-    previews: int | None = DEFAULT_PREVIEWS
+    dataset: Path = setting(help="A dataset: an mcap directory or a .h5 file.")
+    out: Path = setting(help="Folder of the site (open its index.html).")
+    qs: tuple[float, ...] = setting(
+        DEFAULT_QS, help="Mark the top q by proxy return; repeat it.", shown="1, 0.5, 0.25, 0.1"
+    )
+    previews: int | None = setting(
+        DEFAULT_PREVIEWS, help="Episodes given frames, spread over the proxy ranking, or 'all'."
+    )
     preview_scale: float = 0.5
-    frames: int = DEFAULT_FRAMES
+    frames: int = setting(
+        DEFAULT_FRAMES,
+        help="Most frames of one episode on its page (0: none; readouts stay exact).",
+    )
 
     def __post_init__(self) -> None:
         from demokit.training.select import check_q

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit._options import setting
 from demokit.errors import ConfigError
 
 #: Command name -> (keys, what it does), in legend order.
@@ -215,10 +216,10 @@ class ReplayConfig:
         paused: Start paused.
     """
 
-    dataset: Path
-    episodes: tuple[str, ...] = ()
-    speed: float = 1.0
-    paused: bool = False
+    dataset: Path = setting(help="A dataset: an mcap directory or a .h5 file.")
+    episodes: tuple[str, ...] = setting((), help="An episode id to play; repeat it.", shown="all")
+    speed: float = setting(1.0, help="Speed factor (1 = the rate it was played at).")
+    paused: bool = setting(False, help="Start paused.")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))

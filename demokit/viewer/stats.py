@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from demokit._options import setting
 from demokit.datasets.api import EpisodeInfo
 from demokit.datasets.summary import (
     GROUP_BY,
@@ -48,12 +49,20 @@ class StatsConfig:
         force: Replace ``plot`` even if demokit did not write it (see :mod:`demokit._paths`).
     """
 
-    path: Path
-    by: str | tuple[str, ...] | None = None
-    qs: tuple[float, ...] = ()
-    episodes: bool = False
-    plot: Path | None = None
-    force: bool = False
+    path: Path = setting(help="A dataset: an mcap directory or a .h5 file.")
+    by: str | tuple[str, ...] | None = setting(
+        None,
+        help=(
+            "Break down by operator, source, status or skill; repeat it for one row "
+            "per combination (--by source --by status)."
+        ),
+    )
+    qs: tuple[float, ...] = setting((), help="Add a top-q table row for this leniency; repeat it.")
+    episodes: bool = setting(False, help="List every episode.")
+    plot: Path | None = setting(
+        None, help="Write return histograms and the proxy-vs-true scatter to this PNG."
+    )
+    force: bool = setting(False, help="Replace the --plot file even if demokit did not write it.")
 
     def __post_init__(self) -> None:
         from demokit.training.select import check_q

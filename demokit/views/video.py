@@ -24,6 +24,7 @@ import numpy as np
 
 from demokit._atomic import fsync_dir
 from demokit._optional import require_package
+from demokit._options import setting
 from demokit._paths import FILE_MARK
 from demokit.errors import ConfigError
 
@@ -217,14 +218,16 @@ class VideoConfig:
             is replaced without it; see :mod:`demokit._paths`).
     """
 
-    dataset: Path
-    episode: str
-    out: Path
-    fps: float | None = None
-    every: int = 1
-    scale: float = 1.0
-    caption: bool = True
-    force: bool = False
+    dataset: Path = setting(help="A dataset: an mcap directory or a .h5 file.")
+    episode: str = setting(help="The episode id (see: demokit stats --episodes).")
+    out: Path = setting(help="The video file: .mp4 (H.264) or .gif.")
+    fps: float | None = setting(
+        None, help="Playback rate.", shown="the rate it was played at, / --every"
+    )
+    every: int = setting(1, help="Keep every N-th frame (the last is kept).")
+    scale: float = setting(1.0, help="Frame size factor (1 = the recorder's view).")
+    caption: bool = setting(True, help="Show the id, step and both returns under the view.")
+    force: bool = setting(False, help="Replace OUT even if demokit did not write it.")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit._options import setting
 from demokit.datasets.agc.games import FULL_ACTION_NAMES, game_info
 from demokit.datasets.agc.palette import ColourMatch
 from demokit.datasets.agc.parse import NUM_FULL_ACTIONS
@@ -57,19 +58,33 @@ class ImportConfig:
             re-run with a larger N imports the next ones.
     """
 
-    root: Path
-    game: str = "pinball"
-    out: Path | None = None
-    strict: bool = False
-    max_frames: int | None = None
-    min_score: float | None = None
-    only_terminal: bool = False
-    palette: str | None = None
-    workers: int | None = None
-    bumper_penalty: float | None = None
+    root: Path = setting(help="A release folder (trajectories/, screens/) or folders of them.")
+    game: str = setting(
+        "pinball", help="Game folder: pinball, spaceinvaders, qbert, mspacman, revenge."
+    )
+    out: Path | None = setting(None, help="Dataset to write (.h5 = hdf5).", shown="agc-<game>")
+    strict: bool = setting(False, help="Stop at the first problem instead of skipping.")
+    max_frames: int | None = setting(None, help="Keep at most N rows of each trajectory.")
+    min_score: float | None = setting(
+        None, help="Import only trajectories with a final score >= S."
+    )
+    only_terminal: bool = setting(False, help="Import only trajectories that end the game.")
+    palette: str | None = setting(
+        None,
+        help="ale: map colours to the emulator's; keep: as stored.",
+        shown="ale for pinball, else keep",
+    )
+    workers: int | None = setting(
+        None, help="Processes decoding screens.", shown="the cores available"
+    )
+    bumper_penalty: float | None = setting(
+        None, help="λ of Video Pinball's true reward.", shown="the task's"
+    )
     backend: str | None = None
     batch_size: int = DEFAULT_BATCH
-    limit: int | None = None
+    limit: int | None = setting(
+        None, help="Import only the first N trajectories that pass the checks."
+    )
 
     def __post_init__(self) -> None:
         self.root = Path(self.root)

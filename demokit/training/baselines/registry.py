@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import to_jsonable
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit.errors import ConfigError
 from demokit.training.baselines import mujoco_rollout, rollout, sarsa, sb3, tileq
@@ -67,11 +68,23 @@ class BaselineConfig:
             ``"cpu"`` or ``"cuda"``; Q-learning and SARSA run on the CPU (numpy).
     """
 
-    task: str = "mountaincar-rr"
-    algo: str | None = None
-    steps: int | None = None
-    seed: int = 0
-    out: Path | None = None
+    task: str = setting("mountaincar-rr", help="Task: mountaincar-rr, hopper-rr or pinball-rr.")
+    algo: str | None = setting(
+        None,
+        help=(
+            "tileq, sarsa, ppo, dqn or rollout (sarsa is the paper's on "
+            "mountaincar-rr, ppo on hopper-rr; rollout plans with the simulator, "
+            "hopper-rr and pinball-rr)."
+        ),
+        shown="tileq on mountaincar-rr, rollout on hopper-rr and pinball-rr",
+    )
+    steps: int | None = setting(
+        None,
+        help="Training budget in env steps (rollout: its preview episode's length).",
+        shown="tileq: 1500 episodes, SARSA: 200 episodes, PPO: 50000, DQN: 200000, rollout: 1000",
+    )
+    seed: int = setting(0, help="Training seed.")
+    out: Path | None = setting(None, help="Policy file to write.", shown="<task>-<algo>-s<seed>.pt")
     options: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = False
     device: str = "auto"

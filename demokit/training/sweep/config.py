@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._options import setting
 from demokit.errors import ConfigError
 from demokit.training.device import check_device
 from demokit.training.evaluate import EVAL_SEED
@@ -39,20 +40,30 @@ class SweepConfig:
         progress: Show a progress bar.
     """
 
-    dataset: Path
-    qs: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.01)
-    seeds: int = 5
+    dataset: Path = setting(help="The demonstrations (mcap folder or .h5 file).")
+    qs: tuple[float, ...] = setting(
+        (1.0, 0.5, 0.25, 0.1, 0.01),
+        help="A leniency to fit; repeat it.",
+        shown="1, 0.5, 0.25, 0.1, 0.01",
+    )
+    seeds: int = setting(5, help="Training seeds per method.")
     first_seed: int = 0
-    baseline: str | None = "auto"
-    baseline_steps: int | None = None
+    baseline: str | None = setting(
+        "auto", help="Proxy optimizer: tileq, sarsa, ppo, dqn, auto (the task's) or none."
+    )
+    baseline_steps: int | None = setting(
+        None, help="The baseline's training budget in env steps.", shown="the algorithm's"
+    )
     baseline_options: Mapping[str, Any] = field(default_factory=dict)
-    episodes: int = 20
+    episodes: int = setting(20, help="Evaluation episodes per policy.")
     eval_seed: int = EVAL_SEED
     fit_options: Mapping[str, Any] = field(default_factory=dict)
-    workers: int | None = None
-    ray_address: str | None = None
+    workers: int | None = setting(None, help="Parallel worker processes.", shown="one per CPU")
+    ray_address: str | None = setting(
+        None, help="Run on this Ray cluster ('auto': this machine's, else a local one)."
+    )
     device: str = "auto"
-    out: Path = Path("sweep-out")
+    out: Path = setting(Path("sweep-out"), help="Output folder; rerun to resume.")
     progress: bool = True
 
     def __post_init__(self) -> None:
