@@ -11,10 +11,17 @@ import dataclasses
 from typing import Any
 
 
-def setting(default: Any = dataclasses.MISSING, *, help: str, shown: str | None = None) -> Any:
+def setting(
+    default: Any = dataclasses.MISSING,
+    *,
+    help: str,
+    shown: str | None = None,
+    factory: Any = dataclasses.MISSING,
+) -> Any:
     """A dataclass field with ``default`` (none: a required field), its ``help`` and, where
     the default is computed (``None`` standing for "the task's"), ``shown``: the words
-    ``--help`` gives as the default.
+    ``--help`` gives as the default; ``factory`` makes a mutable default, as
+    ``dataclasses.field(default_factory=...)`` does.
 
     >>> import dataclasses
     >>> @dataclasses.dataclass(frozen=True)
@@ -24,7 +31,7 @@ def setting(default: Any = dataclasses.MISSING, *, help: str, shown: str | None 
     (0, 'The seed.')
     """
     metadata = {"help": help} if shown is None else {"help": help, "shown": shown}
-    return dataclasses.field(default=default, metadata=metadata)
+    return dataclasses.field(default=default, default_factory=factory, metadata=metadata)
 
 
 def field_of(config: type, name: str) -> dataclasses.Field[Any]:

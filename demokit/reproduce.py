@@ -36,6 +36,7 @@ from demokit._options import setting
 from demokit._paths import check_output
 from demokit._text import counted
 from demokit.errors import ConfigError
+from demokit.training.device import device_setting
 
 #: The paper's dataset sizes, by task short name.
 PAPER_EPISODES: dict[str, int] = {"mountaincar-rr": 901, "hopper-rr": 3835, "pinball-rr": 380}
@@ -115,7 +116,7 @@ class ReproduceConfig:
     workers: int | None = setting(None, help="Parallel worker processes.", shown="one per CPU")
     fit_options: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = True
-    device: str = "auto"
+    device: str = device_setting()
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task

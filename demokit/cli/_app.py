@@ -101,15 +101,6 @@ def _root(
     """demokit: demonstrations with more than one reward."""
 
 
-#: ``--device`` of the training commands.
-DeviceOption = Annotated[
-    str,
-    typer.Option(
-        help="Where torch runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda.",
-    ),
-]
-
-
 def key_values(pairs: list[str], option: str) -> dict[str, Any]:
     """``["a=1", "b=x"]`` to ``{"a": 1, "b": "x"}`` (values as JSON when they parse)."""
     import json

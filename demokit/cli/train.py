@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from demokit.cli._app import DeviceOption, app, argument, default, examples, key_values, option
+from demokit.cli._app import app, argument, default, examples, key_values, option
 from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
 from demokit.training.baselines.registry import BaselineConfig
 from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
@@ -55,7 +55,7 @@ def fit_cmd(
     verify: Annotated[bool, option(FitConfig, "verify", "--verify/--no-verify")] = default(
         FitConfig, "verify"
     ),
-    device: DeviceOption = "auto",
+    device: Annotated[str, option(FitConfig, "device")] = default(FitConfig, "device"),
 ) -> None:
     """Rank a dataset by the proxy, keep the top q, clone it; one policy file per q.
 
@@ -122,7 +122,7 @@ def eval_cmd(
         bool, typer.Option("--json", help="Print the results as JSON instead of a table.")
     ] = False,
     video: Annotated[Path | None, option(EvalConfig, "video_dir")] = None,
-    device: DeviceOption = "auto",
+    device: Annotated[str, option(EvalConfig, "device")] = default(EvalConfig, "device"),
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
 
@@ -165,15 +165,9 @@ def baseline_cmd(
     seed: Annotated[int, option(BaselineConfig, "seed")] = default(BaselineConfig, "seed"),
     out: Annotated[Path | None, option(BaselineConfig, "out")] = None,
     settings: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--set",
-            metavar="<key=value>",
-            help="A setting of the algorithm's own config (value read as JSON, else text), "
-            "e.g. rollouts=8; repeat it.",
-        ),
+        list[str] | None, option(BaselineConfig, "options", "--set", metavar="<key=value>")
     ] = None,
-    device: DeviceOption = "auto",
+    device: Annotated[str, option(BaselineConfig, "device")] = default(BaselineConfig, "device"),
 ) -> None:
     """Train a proxy optimizer (Q-learning, SARSA, PPO, DQN, or a rollout planner) on the proxy."""
     from demokit.training.baselines import train_baseline
@@ -223,7 +217,7 @@ def sweep_cmd(
     workers: Annotated[int | None, option(SweepConfig, "workers")] = None,
     ray: Annotated[str | None, option(SweepConfig, "ray_address")] = None,
     out: Annotated[Path, option(SweepConfig, "out")] = default(SweepConfig, "out"),
-    device: DeviceOption = "auto",
+    device: Annotated[str, option(SweepConfig, "device")] = default(SweepConfig, "device"),
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
     from demokit.training.report import console, print_results
@@ -313,7 +307,7 @@ def reproduce_cmd(
     baseline_steps: Annotated[int | None, option(ReproduceConfig, "baseline_steps")] = None,
     workers: Annotated[int | None, option(ReproduceConfig, "workers")] = None,
     out: Annotated[Path, option(ReproduceConfig, "out")] = default(ReproduceConfig, "out"),
-    device: DeviceOption = "auto",
+    device: Annotated[str, option(ReproduceConfig, "device")] = default(ReproduceConfig, "device"),
     fit_steps: Annotated[
         int | None,
         typer.Option(

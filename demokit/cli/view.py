@@ -75,7 +75,7 @@ def browse_cmd(
     out: Annotated[Path, option(BrowseConfig, "out")],
     q: Annotated[list[float] | None, option(BrowseConfig, "qs", "--q", metavar="<float>")] = None,
     previews: Annotated[str, option(BrowseConfig, "previews")] = "all",
-    frames: Annotated[int, option(BrowseConfig, "frames")] = 32,
+    frames: Annotated[int, option(BrowseConfig, "frames")] = default(BrowseConfig, "frames"),
 ) -> None:
     """Write a static HTML site of a dataset: table, scatter, an episode timeline per episode."""
     from demokit._progress import make_progress

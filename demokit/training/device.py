@@ -11,8 +11,9 @@ device(type='cpu')
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+from demokit._options import setting
 from demokit.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -20,6 +21,14 @@ if TYPE_CHECKING:
 
 #: The device names a config accepts.
 DEVICES: tuple[str, ...] = ("auto", "cpu", "cuda")
+
+
+def device_setting() -> Any:
+    """The ``device`` field of every config that trains or evaluates: its default and help."""
+    return setting(
+        "auto",
+        help="Where torch runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda.",
+    )
 
 
 def check_device(name: str) -> str:

@@ -38,7 +38,7 @@ from demokit._paths import check_output
 from demokit._progress import Bar
 from demokit._safe import parse_json_object
 from demokit.errors import ConfigError, DatasetError
-from demokit.training.device import check_device, resolve_device
+from demokit.training.device import check_device, device_setting, resolve_device
 from demokit.training.reference import Reference, reference_caption, reference_cells
 
 #: The per-episode quantities, in report order.
@@ -83,7 +83,7 @@ class EvalConfig:
     video_dir: Path | None = setting(
         None, help="Folder to write every episode to as <policy>-seed<seed>.mp4."
     )
-    device: str = "auto"
+    device: str = device_setting()
 
     def __post_init__(self) -> None:
         if not self.policies:

@@ -15,7 +15,7 @@ from typing import Any
 from demokit._options import setting
 from demokit.datasets.schema import STATUSES
 from demokit.errors import ConfigError
-from demokit.training.device import check_device
+from demokit.training.device import check_device, device_setting
 from demokit.training.select import RANK_BY, check_q
 
 #: Defaults per model family (:data:`~demokit.training.models.FAMILIES`).
@@ -173,7 +173,7 @@ class FitConfig:
         2048, help="Above this, training steps are streamed from the store."
     )
     threads: int | None = setting(None, help="Torch threads.", shown="1")
-    device: str = "auto"
+    device: str = device_setting()
     name: str | None = None
     progress: bool = True
     verify: bool = setting(True, help="Check each episode's checksum as it is read.")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from demokit.training.baselines.common import (
     default_algo,
     install_algorithms,
 )
-from demokit.training.device import check_device, resolve_device
+from demokit.training.device import check_device, device_setting, resolve_device
 
 #: Every algorithm's entry, in ``--algo`` order (variants of one name together).
 ALGORITHMS: tuple[Algorithm, ...] = (
@@ -85,9 +85,13 @@ class BaselineConfig:
     )
     seed: int = setting(0, help="Training seed.")
     out: Path | None = setting(None, help="Policy file to write.", shown="<task>-<algo>-s<seed>.pt")
-    options: Mapping[str, Any] = field(default_factory=dict)
+    options: Mapping[str, Any] = setting(
+        factory=dict,
+        help="A setting of the algorithm's own config (value read as JSON, else text), "
+        "e.g. rollouts=8; repeat it.",
+    )
     progress: bool = False
-    device: str = "auto"
+    device: str = device_setting()
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task  # late: envs load gymnasium and the tasks

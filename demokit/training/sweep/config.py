@@ -9,7 +9,7 @@ from typing import Any
 
 from demokit._options import setting
 from demokit.errors import ConfigError
-from demokit.training.device import check_device
+from demokit.training.device import check_device, device_setting
 from demokit.training.evaluate import EVAL_SEED
 
 
@@ -62,7 +62,7 @@ class SweepConfig:
     ray_address: str | None = setting(
         None, help="Run on this Ray cluster ('auto': this machine's, else a local one)."
     )
-    device: str = "auto"
+    device: str = device_setting()
     out: Path = setting(Path("sweep-out"), help="Output folder; rerun to resume.")
     progress: bool = True
 
