@@ -10,19 +10,12 @@ import typer
 from demokit._text import counted
 from demokit.cli._app import Group, app, argument, default, examples, option
 from demokit.datasets.agc.config import ImportConfig
-from demokit.datasets.convert import ConvertConfig, convert
-from demokit.datasets.minari_format import (
-    MinariExportConfig,
-    MinariImportConfig,
-    export_minari,
-    import_minari,
-)
-from demokit.datasets.relabel import RelabelConfig, relabel
-from demokit.datasets.verify import VerifyConfig, verify_dataset
-from demokit.datasets.verify import format_report as verify_report
-from demokit.recorder.record import RecordConfig, SessionSummary, record
-from demokit.viewer.stats import StatsConfig, collect_stats
-from demokit.viewer.stats import format_report as stats_report
+from demokit.datasets.convert import ConvertConfig
+from demokit.datasets.minari_format import MinariExportConfig, MinariImportConfig
+from demokit.datasets.relabel import RelabelConfig
+from demokit.datasets.verify import VerifyConfig
+from demokit.recorder.record import RecordConfig
+from demokit.viewer.stats import StatsConfig
 
 # --- datasets: stats, convert, verify ------------------------------------------
 
@@ -47,14 +40,17 @@ def stats_cmd(
     force: Annotated[bool, option(StatsConfig, "force", "--force")] = default(StatsConfig, "force"),
 ) -> None:
     """Episodes, returns, how episodes ended, groups, top-q table, action and key usage."""
+
     import json
+
+    from demokit.viewer.stats import collect_stats, format_report
 
     cfg = StatsConfig(
         path=path, by=tuple(by or ()), qs=tuple(q or ()), episodes=episodes, plot=plot,
         force=force,
     )  # fmt: skip
     stats = collect_stats(cfg)
-    typer.echo(json.dumps(stats) if as_json else stats_report(stats))
+    typer.echo(json.dumps(stats) if as_json else format_report(stats))
 
 
 @app.command(
@@ -82,7 +78,9 @@ def convert_cmd(
     ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
+
     from demokit._progress import run_with_progress
+    from demokit.datasets.convert import convert
 
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
     renderers = None
@@ -124,7 +122,9 @@ def verify_cmd(
     ] = False,
 ) -> None:
     """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes."""
+
     from demokit._progress import make_progress
+    from demokit.datasets.verify import format_report, verify_dataset
 
     config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
     if repair:
@@ -143,7 +143,7 @@ def verify_cmd(
                 task, description=f"verifying: {name}", completed=0, total=None
             ),
         )
-    typer.echo(verify_report(report))
+    typer.echo(format_report(report))
     if not report.ok:
         raise typer.Exit(1)
 
@@ -215,6 +215,8 @@ def record_cmd(
     ),
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
+
+    from demokit.recorder.record import SessionSummary, record
 
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
@@ -320,7 +322,9 @@ def relabel_cmd(
     ),
 ) -> None:
     """Recompute proxy, true and implicit rewards from the stored channels into a new dataset."""
+
     from demokit._progress import run_with_progress
+    from demokit.datasets.relabel import relabel
 
     config = RelabelConfig(
         src=dataset,
@@ -366,7 +370,9 @@ def export_minari_cmd(
     ),
 ) -> None:
     """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos."""
+
     from demokit._progress import run_with_progress
+    from demokit.datasets.minari_format import export_minari
 
     config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
     res = run_with_progress("exporting", lambda progress: export_minari(config, progress))
@@ -391,7 +397,9 @@ def import_minari_cmd(
     ),
 ) -> None:
     """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles."""
+
     from demokit._progress import run_with_progress
+    from demokit.datasets.minari_format import import_minari
 
     target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
     config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)

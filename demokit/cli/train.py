@@ -9,11 +9,11 @@ from typing import Annotated, Any
 import typer
 
 from demokit.cli._app import app, argument, default, examples, key_values, option
-from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
+from demokit.reproduce import ReproduceConfig
 from demokit.training.baselines.registry import BaselineConfig
-from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
+from demokit.training.evaluate import EvalConfig
 from demokit.training.fit_config import FitConfig
-from demokit.training.optimum import OptimumConfig, SearchOptimumResult, optimum
+from demokit.training.optimum import OptimumConfig
 from demokit.training.sweep.config import SweepConfig
 
 # --- training: fit, eval --------------------------------------------------------
@@ -125,6 +125,8 @@ def eval_cmd(
     device: Annotated[str, option(EvalConfig, "device")] = default(EvalConfig, "device"),
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
+
+    from demokit.training.evaluate import evaluate_many, results_table
 
     cfg = EvalConfig(
         policies=policies,
@@ -319,6 +321,8 @@ def reproduce_cmd(
 ) -> None:
     """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
 
+    from demokit.reproduce import PAPER_QS, reproduce
+
     cfg = ReproduceConfig(
         tasks=tuple(tasks),
         out=out,
@@ -401,6 +405,8 @@ def optimum_cmd(
     ] = False,
 ) -> None:
     """The proxy-optimal policy (dynamic program or search), and its proxy and true return."""
+
+    from demokit.training.optimum import SearchOptimumResult, optimum
 
     cfg = OptimumConfig(
         task=task,

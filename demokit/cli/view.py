@@ -9,9 +9,9 @@ import typer
 
 from demokit._text import counted
 from demokit.cli._app import app, argument, default, examples, option
-from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
-from demokit.viewer.replay import ReplayConfig, replay
-from demokit.views.video import VideoConfig, video
+from demokit.viewer.browse import BrowseConfig
+from demokit.viewer.replay import ReplayConfig
+from demokit.views.video import VideoConfig
 
 # --- viewer: video, replay, browse ----------------------------------------------
 
@@ -36,6 +36,8 @@ def replay_cmd(
     episode, up/down speed, q quit.
     """
 
+    from demokit.viewer.replay import replay
+
     replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
 
 
@@ -54,7 +56,9 @@ def video_cmd(
     force: Annotated[bool, option(VideoConfig, "force", "--force")] = default(VideoConfig, "force"),
 ) -> None:
     """Write one stored episode as a video, headless."""
+
     from demokit._progress import run_with_progress
+    from demokit.views.video import video
 
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
@@ -78,7 +82,9 @@ def browse_cmd(
     frames: Annotated[int, option(BrowseConfig, "frames")] = default(BrowseConfig, "frames"),
 ) -> None:
     """Write a static HTML site of a dataset: table, scatter, an episode timeline per episode."""
+
     from demokit._progress import make_progress
+    from demokit.viewer.browse import DEFAULT_QS, browse, parse_previews
 
     cfg = BrowseConfig(
         dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
