@@ -99,15 +99,6 @@ class DemoPlan:
         return tuple(base + (i < extra) for i in range(len(self.skills)))
 
 
-@dataclass(frozen=True)
-class DemoConfig:
-    """The options of ``demokit demo`` (and ``python -m demokit.demo``)."""
-
-    task: str = setting("mountaincar-rr", help="mountaincar-rr, hopper-rr or pinball-rr.")
-    out: Path = setting(Path("demo-out"), help="Output folder; each task writes OUT/<task>/.")
-    workers: int | None = setting(None, help="Parallel sweep workers.", shown="one per CPU")
-
-
 #: Frames of a Video Pinball-RR game in the demo (recorded at one frame per step).
 PINBALL_DEMO_FRAMES = 1_500
 
@@ -384,6 +375,15 @@ def skill_table(stats: Mapping[str, Any]) -> Any:
     for level, d in stats["per_skill"].items():
         t.add_row(level, str(d["episodes"]), f"{d['proxy_mean']:.4g}", f"{d['true_mean']:.4g}")
     return t
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The options of ``demokit demo`` (and ``python -m demokit.demo``)."""
+
+    task: str = setting("mountaincar-rr", help="mountaincar-rr, hopper-rr or pinball-rr.")
+    out: Path = setting(Path("demo-out"), help="Output folder; each task writes OUT/<task>/.")
+    workers: int | None = setting(None, help="Parallel sweep workers.", shown="one per CPU")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
