@@ -3,8 +3,9 @@
 Nothing else happens here. Every :class:`~demokit.errors.DemokitError` is
 printed as one line on stderr with exit status 1, every command-line mistake
 as one line with status 2, never as a traceback; SIGTERM takes Ctrl-C's path
-(see :func:`main`). Imports of heavy modules happen inside the commands, so
-``demokit --help`` stays fast.
+(see :func:`main`). A command imports late (inside it, with a comment saying
+why) only what is heavy or optional, such as torch for ``fit``, so ``demokit
+--help`` stays fast and the dataset commands run without the train extra.
 
 The package: :mod:`~demokit.cli._app` holds the app, its conventions and the
 option helpers that read each option's default and help from the config
@@ -16,6 +17,7 @@ dataclass it fills; one module per group of commands registers them
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import sys
 from typing import Any
@@ -24,6 +26,7 @@ import typer
 from typer.core import TyperCommand
 
 from demokit._optional import missing_extra
+from demokit._signals import EXIT_INTERRUPTED, Terminated, exit_status, sigterm_as_interrupt
 from demokit.cli import data, demo, train, view  # noqa: F401  (each registers its commands)
 from demokit.cli._app import Command, app
 from demokit.errors import DemokitError
@@ -80,8 +83,6 @@ def main(argv: list[str] | None = None) -> int:
     SIGTERM, which runs the same clean-up as Ctrl-C. Every error is one line on
     stderr, without a traceback.
     """
-    from demokit._signals import EXIT_INTERRUPTED, Terminated, exit_status, sigterm_as_interrupt
-
     try:
         with sigterm_as_interrupt():
             rc = _invoke(sys.argv[1:] if argv is None else list(argv))
@@ -113,8 +114,6 @@ def main(argv: list[str] | None = None) -> int:
         _silence_stdout()
         return 1
     except OSError as exc:  # the system refused something demokit did not check first
-        import errno
-
         where = f": {exc.filename!r}" if exc.filename else ""
         full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
         hint = "; free space on that disk, then run demokit verify --repair on the dataset"

@@ -2,20 +2,36 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Console
 
+from demokit._progress import make_progress, run_with_progress
 from demokit._text import counted
 from demokit.cli._app import Group, app, argument, default, examples, option
+from demokit.datasets.agc import import_agc
 from demokit.datasets.agc.config import ImportConfig
-from demokit.datasets.convert import ConvertConfig
-from demokit.datasets.minari_format import MinariExportConfig, MinariImportConfig
-from demokit.datasets.relabel import RelabelConfig
-from demokit.datasets.verify import VerifyConfig
-from demokit.recorder.record import RecordConfig
-from demokit.viewer.stats import StatsConfig
+from demokit.datasets.convert import ConvertConfig, convert
+from demokit.datasets.minari_format import (
+    MinariExportConfig,
+    MinariImportConfig,
+    export_minari,
+    import_minari,
+)
+from demokit.datasets.relabel import RelabelConfig, relabel
+from demokit.datasets.repair import format_repair, repair_dataset
+from demokit.datasets.verify import VerifyConfig, verify_dataset
+from demokit.datasets.verify import format_report as verify_report
+from demokit.envs import TASKS, resolve_task
+from demokit.envs.registry import format_tasks
+from demokit.errors import DatasetError
+from demokit.recorder.record import RecordConfig, SessionSummary, record
+from demokit.viewer.stats import StatsConfig, collect_stats
+from demokit.viewer.stats import format_report as stats_report
 
 # --- datasets: stats, convert, verify ------------------------------------------
 
@@ -41,16 +57,12 @@ def stats_cmd(
 ) -> None:
     """Episodes, returns, how episodes ended, groups, top-q table, action and key usage."""
 
-    import json
-
-    from demokit.viewer.stats import collect_stats, format_report
-
     cfg = StatsConfig(
         path=path, by=tuple(by or ()), qs=tuple(q or ()), episodes=episodes, plot=plot,
         force=force,
     )  # fmt: skip
     stats = collect_stats(cfg)
-    typer.echo(json.dumps(stats) if as_json else format_report(stats))
+    typer.echo(json.dumps(stats) if as_json else stats_report(stats))
 
 
 @app.command(
@@ -79,12 +91,10 @@ def convert_cmd(
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
 
-    from demokit._progress import run_with_progress
-    from demokit.datasets.convert import convert
-
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
     renderers = None
     if render:
+        # late: only --render draws frames, with the tasks' views
         from demokit.views.topic import TopicRenderers
 
         renderers = TopicRenderers
@@ -123,13 +133,8 @@ def verify_cmd(
 ) -> None:
     """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes."""
 
-    from demokit._progress import make_progress
-    from demokit.datasets.verify import format_report, verify_dataset
-
     config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
     if repair:
-        from demokit.datasets.repair import format_repair, repair_dataset
-
         typer.echo(format_repair(repair_dataset(path)))
     with make_progress(transient=True) as bar:
         task = bar.add_task("verifying", total=None, status="")
@@ -143,7 +148,7 @@ def verify_cmd(
                 task, description=f"verifying: {name}", completed=0, total=None
             ),
         )
-    typer.echo(format_report(report))
+    typer.echo(verify_report(report))
     if not report.ok:
         raise typer.Exit(1)
 
@@ -154,6 +159,7 @@ def verify_cmd(
 def _task_keys(task_id: str) -> str:
     """The task's default key map in one line, or a pointer to the recorder."""
     try:
+        # late: an ImportError (an optional package missing) falls back to a pointer
         from demokit.views.keymaps import default_keymap
     except ImportError:
         return "see the recorder (demokit record --help)"
@@ -170,17 +176,12 @@ def tasks_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")] = False,
 ) -> None:
     """List the tasks: proxy and true rewards, action spaces, default key maps."""
-    import json
-
-    from demokit.envs import TASKS, resolve_task
-    from demokit.envs.registry import format_tasks
 
     specs = [resolve_task(task)] if task else list(TASKS)
     rows = [{**spec.describe(), "keys": _task_keys(spec.id)} for spec in specs]
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
-    import shutil
 
     typer.echo(format_tasks(rows, shutil.get_terminal_size().columns))
 
@@ -215,8 +216,6 @@ def record_cmd(
     ),
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
-
-    from demokit.recorder.record import SessionSummary, record
 
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
@@ -269,10 +268,6 @@ def import_agc_command(
     A re-run imports what is missing and replaces interrupted or different copies.
     Exits with status 1 when nothing could be imported.
     """
-    from rich.console import Console
-
-    from demokit._progress import make_progress
-    from demokit.datasets.agc import import_agc
 
     config = ImportConfig(
         root=root,
@@ -291,14 +286,10 @@ def import_agc_command(
         task = bar.add_task(f"importing {config.game} (frames)", total=None, status="")
         report = import_agc(config, lambda done, n: bar.update(task, completed=done, total=n))
     if as_json:
-        import json
-
         typer.echo(json.dumps(report.to_dict(), indent=1))
     else:
         Console().print(report.table(all_rows=all_rows))
     if not report.ok:
-        from demokit.errors import DatasetError
-
         raise DatasetError(
             f"Expected at least one trajectory imported into {report.out}, got none "
             f"({len(report.skipped)} skipped, {len(report.by_status('filtered'))} filtered); "
@@ -322,9 +313,6 @@ def relabel_cmd(
     ),
 ) -> None:
     """Recompute proxy, true and implicit rewards from the stored channels into a new dataset."""
-
-    from demokit._progress import run_with_progress
-    from demokit.datasets.relabel import relabel
 
     config = RelabelConfig(
         src=dataset,
@@ -371,9 +359,6 @@ def export_minari_cmd(
 ) -> None:
     """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos."""
 
-    from demokit._progress import run_with_progress
-    from demokit.datasets.minari_format import export_minari
-
     config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
     res = run_with_progress("exporting", lambda progress: export_minari(config, progress))
     typer.echo(
@@ -397,9 +382,6 @@ def import_minari_cmd(
     ),
 ) -> None:
     """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles."""
-
-    from demokit._progress import run_with_progress
-    from demokit.datasets.minari_format import import_minari
 
     target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
     config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 from demokit.cli._app import app, default, examples, option
-from demokit.demo import DemoConfig
+from demokit.demo import DemoConfig, run_demo
 
 
 @app.command(
@@ -23,6 +23,5 @@ def demo_cmd(
     workers: Annotated[int | None, option(DemoConfig, "workers")] = None,
 ) -> None:
     """Record scripted demonstrations, sweep q, report: the main job; rerun to resume."""
-    from demokit.demo import run_demo
 
     run_demo(task, out, workers)

@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.console import Console
 
+import demokit.training.optimum as optimum_module
+from demokit._tables import Table
 from demokit.cli._app import app, argument, default, examples, key_values, option
-from demokit.reproduce import ReproduceConfig
+from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
+from demokit.training.baselines import train_baseline
 from demokit.training.baselines.registry import BaselineConfig
-from demokit.training.evaluate import EvalConfig
+from demokit.training.evaluate import EvalConfig, evaluate_many, results_table
 from demokit.training.fit_config import FitConfig
-from demokit.training.optimum import OptimumConfig
+from demokit.training.optimum import OptimumConfig, SearchOptimumResult
+from demokit.training.sweep import sweep
 from demokit.training.sweep.config import SweepConfig
 
 # --- training: fit, eval --------------------------------------------------------
@@ -63,6 +69,7 @@ def fit_cmd(
     of updates, and says where it stopped; beside each selection's mean it
     shows the luck-free reference (scripted data) or why there is none.
     """
+    # late: it imports torch (the train extra); fit --help runs without it
     from demokit.training.fit import fit, summary_table
 
     sizes = None
@@ -96,7 +103,6 @@ def fit_cmd(
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
-    from rich.console import Console
 
     outcomes = fit(cfg)
     Console().print(summary_table(outcomes))
@@ -126,8 +132,6 @@ def eval_cmd(
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
 
-    from demokit.training.evaluate import evaluate_many, results_table
-
     cfg = EvalConfig(
         policies=policies,
         episodes=episodes,
@@ -138,12 +142,8 @@ def eval_cmd(
     )
     results = evaluate_many(cfg)
     if as_json:
-        import json
-
         typer.echo(json.dumps([r.to_dict() for r in results], indent=1))
     else:
-        from rich.console import Console
-
         Console().print(results_table(results))
 
 
@@ -172,7 +172,6 @@ def baseline_cmd(
     device: Annotated[str, option(BaselineConfig, "device")] = default(BaselineConfig, "device"),
 ) -> None:
     """Train a proxy optimizer (Q-learning, SARSA, PPO, DQN, or a rollout planner) on the proxy."""
-    from demokit.training.baselines import train_baseline
 
     cfg = BaselineConfig(
         task=task,
@@ -222,8 +221,8 @@ def sweep_cmd(
     device: Annotated[str, option(SweepConfig, "device")] = default(SweepConfig, "device"),
 ) -> None:
     """Fit and evaluate every (q, seed) and a proxy optimizer; write one results table."""
+    # late: the report's modules load only for the commands that print one
     from demokit.training.report import console, print_results
-    from demokit.training.sweep import sweep
 
     fit_options: dict[str, int] = {}
     if fit_epochs is not None:
@@ -275,6 +274,7 @@ def report_cmd(
     ] = None,
 ) -> None:
     """Write plots (PNG), a markdown table and an HTML page for a sweep."""
+    # late: the report's modules load only for the commands that print one
     from demokit.training.report import ReportConfig, console, print_report, report
 
     res = report(
@@ -321,8 +321,6 @@ def reproduce_cmd(
 ) -> None:
     """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
 
-    from demokit.reproduce import PAPER_QS, reproduce
-
     cfg = ReproduceConfig(
         tasks=tuple(tasks),
         out=out,
@@ -340,7 +338,6 @@ def reproduce_cmd(
 
 def _search_optimum_table(d: dict[str, Any]) -> Any:
     """``demokit optimum hopper-rr``'s table: the floor, both budgets, convergence, time."""
-    from demokit._tables import Table
 
     def cell(agg: dict[str, Any], key: str, fmt: str) -> str:
         sem = agg[key]["sem"]
@@ -406,8 +403,6 @@ def optimum_cmd(
 ) -> None:
     """The proxy-optimal policy (dynamic program or search), and its proxy and true return."""
 
-    from demokit.training.optimum import SearchOptimumResult, optimum
-
     cfg = OptimumConfig(
         task=task,
         positions=grid,
@@ -419,14 +414,12 @@ def optimum_cmd(
         decision_steps=decision_steps,
         actions=actions,
     )
-    res = optimum(cfg, progress=not as_json)
+    res = optimum_module.optimum(cfg, progress=not as_json)
     d = res.to_dict()
     if as_json:
-        import json
-
         typer.echo(json.dumps(d, indent=1))
         return
-    from demokit._tables import Table
+    # late: the report's modules load only for the commands that print one
     from demokit.training.report import console
 
     if isinstance(res, SearchOptimumResult):

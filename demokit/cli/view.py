@@ -7,11 +7,13 @@ from typing import Annotated
 
 import typer
 
+from demokit._progress import make_progress, run_with_progress
 from demokit._text import counted
 from demokit.cli._app import app, argument, default, examples, option
-from demokit.viewer.browse import BrowseConfig
-from demokit.viewer.replay import ReplayConfig
-from demokit.views.video import VideoConfig
+from demokit.training.frame_cache import CACHE_ENV, default_cache
+from demokit.viewer.browse import DEFAULT_QS, BrowseConfig, browse, parse_previews
+from demokit.viewer.replay import ReplayConfig, replay
+from demokit.views.video import VideoConfig, video
 
 # --- viewer: video, replay, browse ----------------------------------------------
 
@@ -36,8 +38,6 @@ def replay_cmd(
     episode, up/down speed, q quit.
     """
 
-    from demokit.viewer.replay import replay
-
     replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
 
 
@@ -56,9 +56,6 @@ def video_cmd(
     force: Annotated[bool, option(VideoConfig, "force", "--force")] = default(VideoConfig, "force"),
 ) -> None:
     """Write one stored episode as a video, headless."""
-
-    from demokit._progress import run_with_progress
-    from demokit.views.video import video
 
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
@@ -82,9 +79,6 @@ def browse_cmd(
     frames: Annotated[int, option(BrowseConfig, "frames")] = default(BrowseConfig, "frames"),
 ) -> None:
     """Write a static HTML site of a dataset: table, scatter, an episode timeline per episode."""
-
-    from demokit._progress import make_progress
-    from demokit.viewer.browse import DEFAULT_QS, browse, parse_previews
 
     cfg = BrowseConfig(
         dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
@@ -120,7 +114,6 @@ def cache_cmd(
     Its folder is $DEMOKIT_CACHE_DIR/frames, else $XDG_CACHE_HOME/demokit/frames, else
     ~/.cache/demokit/frames; DEMOKIT_CACHE_DIR=off turns it off.
     """
-    from demokit.training.frame_cache import CACHE_ENV, default_cache
 
     cache = default_cache()
     if cache is None:
