@@ -56,7 +56,6 @@ def stats_cmd(
     force: Annotated[bool, option(StatsConfig, "force", "--force")] = default(StatsConfig, "force"),
 ) -> None:
     """Episodes, returns, how episodes ended, groups, top-q table, action and key usage."""
-
     cfg = StatsConfig(
         path=path, by=tuple(by or ()), qs=tuple(q or ()), episodes=episodes, plot=plot,
         force=force,
@@ -90,7 +89,6 @@ def convert_cmd(
     ] = False,
 ) -> None:
     """Copy a dataset into the other backend, losslessly (checked before DST appears)."""
-
     config = ConvertConfig(src=src, dst=dst, backend=fmt, force=force)
     renderers = None
     if render:
@@ -132,7 +130,6 @@ def verify_cmd(
     ] = False,
 ) -> None:
     """Check checksums, files, hdf5 views and rewards; with --replay, re-simulate episodes."""
-
     config = VerifyConfig(path, rewards=rewards, replay=replay, workers=workers)
     if repair:
         typer.echo(format_repair(repair_dataset(path)))
@@ -176,7 +173,6 @@ def tasks_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")] = False,
 ) -> None:
     """List the tasks: proxy and true rewards, action spaces, default key maps."""
-
     specs = [resolve_task(task)] if task else list(TASKS)
     rows = [{**spec.describe(), "keys": _task_keys(spec.id)} for spec in specs]
     if as_json:
@@ -216,7 +212,6 @@ def record_cmd(
     ),
 ) -> None:
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
-
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
         seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
@@ -268,7 +263,6 @@ def import_agc_command(
     A re-run imports what is missing and replaces interrupted or different copies.
     Exits with status 1 when nothing could be imported.
     """
-
     config = ImportConfig(
         root=root,
         game=game,
@@ -313,7 +307,6 @@ def relabel_cmd(
     ),
 ) -> None:
     """Recompute proxy, true and implicit rewards from the stored channels into a new dataset."""
-
     config = RelabelConfig(
         src=dataset,
         out=out,
@@ -358,7 +351,6 @@ def export_minari_cmd(
     ),
 ) -> None:
     """Export a dataset to Minari: the proxy as the reward, true and implicit rewards in infos."""
-
     config = MinariExportConfig(dataset=dataset, dataset_id=dataset_id, root=root, force=force)
     res = run_with_progress("exporting", lambda progress: export_minari(config, progress))
     typer.echo(
@@ -382,7 +374,6 @@ def import_minari_cmd(
     ),
 ) -> None:
     """Import a Minari dataset (hdf5 format) into a demokit dataset, reading no pickles."""
-
     target = out or Path(dataset_id.rstrip("/").replace("/", "-"))
     config = MinariImportConfig(dataset_id=dataset_id, out=target, root=root, force=force)
     res = run_with_progress("importing", lambda progress: import_minari(config, progress))

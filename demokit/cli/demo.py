@@ -23,5 +23,4 @@ def demo_cmd(
     workers: Annotated[int | None, option(DemoConfig, "workers")] = None,
 ) -> None:
     """Record scripted demonstrations, sweep q, report: the main job; rerun to resume."""
-
     run_demo(task, out, workers)

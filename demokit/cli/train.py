@@ -131,7 +131,6 @@ def eval_cmd(
     device: Annotated[str, option(EvalConfig, "device")] = default(EvalConfig, "device"),
 ) -> None:
     """Roll policies out on their task; report proxy, true and implicit returns."""
-
     cfg = EvalConfig(
         policies=policies,
         episodes=episodes,
@@ -172,7 +171,6 @@ def baseline_cmd(
     device: Annotated[str, option(BaselineConfig, "device")] = default(BaselineConfig, "device"),
 ) -> None:
     """Train a proxy optimizer (Q-learning, SARSA, PPO, DQN, or a rollout planner) on the proxy."""
-
     cfg = BaselineConfig(
         task=task,
         algo=algo,
@@ -320,7 +318,6 @@ def reproduce_cmd(
     ] = None,
 ) -> None:
     """Record the paper's datasets, sweep its grid, report the claims table; resumes."""
-
     cfg = ReproduceConfig(
         tasks=tuple(tasks),
         out=out,
@@ -402,7 +399,6 @@ def optimum_cmd(
     ] = False,
 ) -> None:
     """The proxy-optimal policy (dynamic program or search), and its proxy and true return."""
-
     cfg = OptimumConfig(
         task=task,
         positions=grid,

@@ -37,7 +37,6 @@ def replay_cmd(
     Keys: space pause, left/right step, page up/down seek, n/b next/previous
     episode, up/down speed, q quit.
     """
-
     replay(ReplayConfig(dataset=dataset, episodes=tuple(episode or ()), speed=speed, paused=paused))
 
 
@@ -56,7 +55,6 @@ def video_cmd(
     force: Annotated[bool, option(VideoConfig, "force", "--force")] = default(VideoConfig, "force"),
 ) -> None:
     """Write one stored episode as a video, headless."""
-
     cfg = VideoConfig(
         dataset=dataset, episode=episode, out=out, fps=fps, every=every, scale=scale,
         caption=caption, force=force,
@@ -79,7 +77,6 @@ def browse_cmd(
     frames: Annotated[int, option(BrowseConfig, "frames")] = default(BrowseConfig, "frames"),
 ) -> None:
     """Write a static HTML site of a dataset: table, scatter, an episode timeline per episode."""
-
     cfg = BrowseConfig(
         dataset=dataset, out=out, qs=tuple(q) if q else DEFAULT_QS,
         previews=parse_previews(previews), frames=frames,
@@ -114,7 +111,6 @@ def cache_cmd(
     Its folder is $DEMOKIT_CACHE_DIR/frames, else $XDG_CACHE_HOME/demokit/frames, else
     ~/.cache/demokit/frames; DEMOKIT_CACHE_DIR=off turns it off.
     """
-
     cache = default_cache()
     if cache is None:
         typer.echo(f"the frame cache is off ({CACHE_ENV}=off)")
