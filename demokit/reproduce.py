@@ -104,9 +104,7 @@ class ReproduceConfig:
         None, help="Demonstrations per task.", shown="the paper's: 901, 3835, 380"
     )
     seeds: int = setting(5, help="Training seeds per method.")
-    qs: Sequence[float] = setting(
-        PAPER_QS, help="A leniency to fit; repeat it.", shown="1, 0.5, 0.25, 0.1, 0.01"
-    )
+    qs: Sequence[float] = setting(PAPER_QS, help="A leniency to fit; repeat it.")
     eval_episodes: int | None = setting(
         None, help="Evaluation episodes per policy.", shown="20; Hopper-RR: 10"
     )

@@ -103,7 +103,7 @@ class RecordConfig:
     )
     countdown: float | None = setting(
         None,
-        help=("Human: seconds each episode waits for a key before it starts (0 = wait for a key)."),
+        help="Human: seconds each episode waits for a key before it starts (0 = wait for a key).",
         shown="3",
     )
     task_kwargs: Mapping[str, Any] = field(default_factory=dict)

@@ -122,7 +122,6 @@ class FitConfig:
             "Leniency: keep the top q by proxy return (1 = the imitator); repeat it "
             "for more policies."
         ),
-        shown="0.25",
     )
     seed: int = setting(0, help="Seed of the split, the weights and the batches.")
     out: Path | None = setting(
@@ -183,7 +182,6 @@ class FitConfig:
             "Episode statuses to rank and clone; repeat it (salvaged crash fragments "
             "are left out unless named)."
         ),
-        shown="complete, ended_by_operator",
     )
     reference_episodes: int | None = setting(
         None,

@@ -73,9 +73,7 @@ class BrowseConfig:
 
     dataset: Path = setting(help="A dataset: an mcap directory or a .h5 file.")
     out: Path = setting(help="Folder of the site (open its index.html).")
-    qs: tuple[float, ...] = setting(
-        DEFAULT_QS, help="Mark the top q by proxy return; repeat it.", shown="1, 0.5, 0.25, 0.1"
-    )
+    qs: tuple[float, ...] = setting(DEFAULT_QS, help="Mark the top q by proxy return; repeat it.")
     previews: int | None = setting(
         DEFAULT_PREVIEWS, help="Episodes given frames, spread over the proxy ranking, or 'all'."
     )

@@ -44,7 +44,6 @@ class SweepConfig:
     qs: tuple[float, ...] = setting(
         (1.0, 0.5, 0.25, 0.1, 0.01),
         help="A leniency to fit; repeat it.",
-        shown="1, 0.5, 0.25, 0.1, 0.01",
     )
     seeds: int = setting(5, help="Training seeds per method.")
     first_seed: int = 0
