@@ -33,11 +33,12 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import to_jsonable, write_json_atomic
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit._progress import Bar
 from demokit._safe import parse_json_object
 from demokit.errors import ConfigError, DatasetError
-from demokit.training.device import check_device, resolve_device
+from demokit.training.device import check_device, device_setting, resolve_device
 from demokit.training.reference import Reference, reference_caption, reference_cells
 
 #: The per-episode quantities, in report order.
@@ -70,15 +71,19 @@ class EvalConfig:
             ``"cpu"`` or ``"cuda"``. Policies without a network ignore it.
     """
 
-    policies: Sequence[Path]
-    episodes: int = 10
-    seed: int = EVAL_SEED
+    policies: Sequence[Path] = setting(help="Policy files (.pt) to evaluate.")
+    episodes: int = setting(10, help="Episodes per policy.")
+    seed: int = setting(EVAL_SEED, help="Seed of the first episode (then seed+1, ...).")
     task_kwargs: Mapping[str, Any] | None = None
-    max_steps: int | None = None
+    max_steps: int | None = setting(
+        None, help="Cut episodes after this many steps.", shown="the task's limit"
+    )
     save: bool = True
     progress: bool = True
-    video_dir: Path | None = None
-    device: str = "auto"
+    video_dir: Path | None = setting(
+        None, help="Folder to write every episode to as <policy>-seed<seed>.mp4."
+    )
+    device: str = device_setting()
 
     def __post_init__(self) -> None:
         if not self.policies:

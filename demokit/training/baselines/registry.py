@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from demokit._atomic import to_jsonable
+from demokit._options import setting
 from demokit._paths import check_output
 from demokit.errors import ConfigError
 from demokit.training.baselines import mujoco_rollout, rollout, sarsa, sb3, tileq
@@ -23,7 +24,7 @@ from demokit.training.baselines.common import (
     default_algo,
     install_algorithms,
 )
-from demokit.training.device import check_device, resolve_device
+from demokit.training.device import check_device, device_setting, resolve_device
 
 #: Every algorithm's entry, in ``--algo`` order (variants of one name together).
 ALGORITHMS: tuple[Algorithm, ...] = (
@@ -66,14 +67,30 @@ class BaselineConfig:
             ``"cpu"`` or ``"cuda"``; Q-learning and SARSA run on the CPU (numpy).
     """
 
-    task: str = "mountaincar-rr"
-    algo: str | None = None
-    steps: int | None = None
-    seed: int = 0
-    out: Path | None = None
-    options: Mapping[str, Any] = field(default_factory=dict)
+    task: str = setting("mountaincar-rr", help="Task: mountaincar-rr, hopper-rr or pinball-rr.")
+    algo: str | None = setting(
+        None,
+        help=(
+            "tileq, sarsa, ppo, dqn or rollout (sarsa is the paper's on "
+            "mountaincar-rr, ppo on hopper-rr; rollout plans with the simulator, "
+            "hopper-rr and pinball-rr)."
+        ),
+        shown="tileq on mountaincar-rr, rollout on hopper-rr and pinball-rr",
+    )
+    steps: int | None = setting(
+        None,
+        help="Training budget in env steps (rollout: its preview episode's length).",
+        shown="tileq: 1500 episodes, SARSA: 200 episodes, PPO: 50000, DQN: 200000, rollout: 1000",
+    )
+    seed: int = setting(0, help="Training seed.")
+    out: Path | None = setting(None, help="Policy file to write.", shown="<task>-<algo>-s<seed>.pt")
+    options: Mapping[str, Any] = setting(
+        factory=dict,
+        help="A setting of the algorithm's own config (value read as JSON, else text), "
+        "e.g. rollouts=8; repeat it.",
+    )
     progress: bool = False
-    device: str = "auto"
+    device: str = device_setting()
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task  # late: envs load gymnasium and the tasks
