@@ -13,6 +13,7 @@ from rich.console import Console
 import demokit.training.optimum as optimum_module
 from demokit._tables import Table
 from demokit.cli._app import app, argument, default, examples, key_values, option
+from demokit.report.page import ReportConfig
 from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
 from demokit.training.baselines import train_baseline
 from demokit.training.baselines.registry import BaselineConfig
@@ -270,20 +271,14 @@ def sweep_cmd(
     ),
 )
 def report_cmd(
-    results: Annotated[Path, typer.Argument(help="A sweep's results.json or its folder.")],
-    dataset: Annotated[
-        Path | None,
-        typer.Option(help="Demonstrations for the proxy-vs-true plot.", show_default="the sweep's"),
-    ] = None,
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("report"),
-    proxy_optimum: Annotated[
-        float | None,
-        typer.Option(help="Draw this proxy return as 'proxy optimum' (see demokit optimum)."),
-    ] = None,
+    results: Annotated[Path, argument(ReportConfig, "results")],
+    dataset: Annotated[Path | None, option(ReportConfig, "dataset")] = None,
+    out: Annotated[Path, option(ReportConfig, "out")] = default(ReportConfig, "out"),
+    proxy_optimum: Annotated[float | None, option(ReportConfig, "proxy_optimum")] = None,
 ) -> None:
     """Write plots (PNG), a markdown table and an HTML page for a sweep."""
     # late: the report's modules load only for the commands that print one
-    from demokit.report import ReportConfig, console, print_report, report
+    from demokit.report import console, print_report, report
 
     res = report(
         ReportConfig(results=results, dataset=dataset, out=out, proxy_optimum=proxy_optimum)

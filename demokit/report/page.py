@@ -36,6 +36,7 @@ import numpy as np
 
 from demokit._atomic import write_atomic
 from demokit._optional import require_package
+from demokit._options import setting
 from demokit._paths import check_output_folder, mark_output_folder
 from demokit._text import counted
 from demokit._version import __version__
@@ -91,11 +92,15 @@ class ReportConfig:
             ``proxy_optimum`` when they carry one, else no line.
     """
 
-    results: Path
-    dataset: Path | None = None
-    out: Path = Path("report")
-    title: str | None = None
-    proxy_optimum: float | None = None
+    results: Path = setting(help="A sweep's results.json or its folder.")
+    dataset: Path | None = setting(
+        None, help="Demonstrations for the proxy-vs-true plot.", shown="the sweep's"
+    )
+    out: Path = setting(Path("report"), help="Output folder.")
+    title: str | None = setting(None, help="Page title.", shown="from the task")
+    proxy_optimum: float | None = setting(
+        None, help="Draw this proxy return as 'proxy optimum' (see demokit optimum)."
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "results", Path(self.results))
