@@ -15,6 +15,15 @@ interleaved rounds on the same files:
   doing both shares, just before; on a machine whose second core is busy with
   other work this drops toward 1, and so does any 2-worker speedup.
 
+``import_1_worker_split_ms_per_frame`` splits one worker's CPU per frame into
+its main thread (checks, decoding, the steps handed to the writer) and the
+other threads (the writer's hashing, compression and writes);
+``import_2_workers_split_ms_per_frame`` splits two workers' into the
+importing process and the workers (their start-up included).
+``speedup_2_workers_cpu_bound`` is what the cores allow: 2 workers need their
+CPU per frame on the ``parallel_ceiling`` cores, so they cannot beat
+``ceiling * (1 worker's seconds per frame) / (2 workers' CPU per frame)``.
+
 ``cpu_ratio_to_decode`` is the import's CPU per frame over the bare decode's
 (the whole import: checks, decode, palette mapping, bumper flag, rewards,
 writing the dataset); ``speedup_2_workers`` is 2 workers' frames/s over 1
@@ -161,14 +170,19 @@ def run_import(root: Path, out: Path, workers: int | None) -> dict[str, float]:
         "def cpu():\n"
         "    return sum(getattr(resource.getrusage(w), f) for w in"
         " (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN) for f in ('ru_utime', 'ru_stime'))\n"
+        "def own(who):\n"
+        "    u = resource.getrusage(who); return u.ru_utime + u.ru_stime\n"
         "w = None if sys.argv[3] == 'auto' else int(sys.argv[3])\n"
-        "cpu0 = cpu()\n"
+        "cpu0, own0, kids0, main0 = cpu(), own(resource.RUSAGE_SELF),"
+        " own(resource.RUSAGE_CHILDREN), time.thread_time()\n"
         "r = import_agc(ImportConfig(root=Path(sys.argv[1]), out=Path(sys.argv[2]), workers=w))\n"
-        "cpu = cpu() - cpu0\n"
+        "main = time.thread_time() - main0\n"
+        "cpu, own, kids = cpu() - cpu0, own(resource.RUSAGE_SELF) - own0,"
+        " own(resource.RUSAGE_CHILDREN) - kids0\n"
         "stop = True; th.join()\n"
         "assert not r.skipped, r.skipped\n"
         "print(json.dumps({'frames': r.frames_imported, 'seconds': r.seconds,"
-        " 'cpu_s': cpu,"
+        " 'cpu_s': cpu, 'main_thread_s': main, 'process_s': own, 'workers_s': kids,"
         " 'peak_main_mb': peak['main'] / 2**20, 'peak_total_mb': peak['total'] / 2**20}))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(HERE.parent))
@@ -191,6 +205,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds")
     ap.add_argument("--long", type=int, default=24_000, help="frames of one long trajectory")
     args = ap.parse_args()
+    load_before = [round(x, 2) for x in os.getloadavg()]
     decode, cpu1, fps1, fps2, one, two, ceiling = [], [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
@@ -213,6 +228,7 @@ def main() -> None:
     out = {
         "benchmark": "agc_import",
         "machine": machine(),
+        "load_average_before": load_before,
         "frames": n,
         "png_kb": round(float(png_kb) / 1024, 2),
         "baseline_decode_cpu_ms_per_frame": spread([1e3 * x for x in decode]),
@@ -222,6 +238,27 @@ def main() -> None:
         "import_2_workers_frames_per_s": spread(fps2, 1),
         "import_2_workers_cpu_ms_per_frame": spread([1e3 * t["cpu_s"] / t["frames"] for t in two]),
         "speedup_2_workers": spread([a / b for a, b in zip(fps2, fps1, strict=True)]),
+        # Where the CPU goes: one worker decodes on the main thread while the writer
+        # hashes and compresses on its own; two workers decode in their processes.
+        "import_1_worker_split_ms_per_frame": {
+            "main_thread": spread([1e3 * t["main_thread_s"] / t["frames"] for t in one])["median"],
+            "other_threads": spread(
+                [1e3 * (t["process_s"] - t["main_thread_s"]) / t["frames"] for t in one]
+            )["median"],
+        },
+        "import_2_workers_split_ms_per_frame": {
+            part: spread([1e3 * t[key] / t["frames"] for t in two])["median"]
+            for part, key in (("importing_process", "process_s"), ("workers", "workers_s"))
+        },
+        "import_1_worker_cores_busy": spread([t["cpu_s"] / t["seconds"] for t in one], 2),
+        # What the cores allow: 2 workers need their CPU per frame on the cores the
+        # ceiling shows, so their speed-up over 1 worker is at most this.
+        "speedup_2_workers_cpu_bound": spread(
+            [
+                c * (a["seconds"] / a["frames"]) / (b["cpu_s"] / b["frames"])
+                for a, b, c in zip(one, two, ceiling, strict=True)
+            ]
+        ),
         "parallel_ceiling": spread(ceiling),
         "speedup_2_workers_of_ceiling": spread(
             [a / b / c for a, b, c in zip(fps2, fps1, ceiling, strict=True)]

@@ -73,8 +73,6 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
             message names the file and line), or ROOT holds nothing of the game.
         DatasetError: The output is a dataset of another task.
     """
-    from demokit.datasets import open_writer
-
     t0 = time.perf_counter()
     game = game_info(config.game)
     assert config.out is not None and config.workers is not None
@@ -87,38 +85,49 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
         minimal_actions=list(game.minimal_actions),
     )
 
-    existing: dict[str, Any] = {}
-    if out.exists():
-        from demokit.datasets import open_dataset
+    # The decoding workers start up (imports, tables) while the trajectories are scanned.
+    with ScreenPipeline(int(config.workers or 1), batch_size=config.batch_size) as pipeline:
+        existing: dict[str, Any] = {}
+        if out.exists():
+            from demokit.datasets import open_dataset
 
-        with open_dataset(out) as reader:
-            existing = {info.episode_id: info for info in reader.episodes}
-    planned = scan(config, game, existing, report)
+            with open_dataset(out) as reader:
+                existing = {info.episode_id: info for info in reader.episodes}
+        planned = scan(config, game, existing, report)
+        if planned:
+            _import_all(config, game, out, planned, pipeline, report, progress)
+    report.seconds = time.perf_counter() - t0
+    report.rows.sort(key=row_order)
+    return report
 
-    if not planned:
-        report.seconds = time.perf_counter() - t0
-        report.rows.sort(key=row_order)
-        return report
+
+def _import_all(
+    config: ImportConfig,
+    game: GameInfo,
+    out: Path,
+    planned: list[Planned],
+    pipeline: ScreenPipeline,
+    report: ImportReport,
+    progress: ProgressFn | None,
+) -> None:
+    """Write the planned trajectories into ``out``; a dataset this run created and
+    nothing was imported into is removed again."""
+    from demokit.datasets import open_writer
+
     parent = out.parent if str(out.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
     ours = [out, out.with_name(out.name + ".journal"), out.with_name(out.name + ".lock")]
     before = {p for p in ours if p.exists() or p.is_symlink()}
-    ok = False
     try:
         with open_writer(out, game.task_id, backend=config.backend) as writer:
             writer.remove_episodes(p.episode_id for p in planned if p.replaces)
-            _import_planned(config, game, planned, writer, report, progress)
-        ok = True
+            _import_planned(config, game, planned, writer, report, progress, pipeline)
     finally:
         if not report.imported and out not in before:
             # Nothing was imported: leave no trace of the dataset this run created.
             for p in ours:
                 if p not in before and (p.exists() or p.is_symlink()):
                     shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-        if ok:
-            report.seconds = time.perf_counter() - t0
-    report.rows.sort(key=row_order)
-    return report
 
 
 class _Episode:
@@ -267,6 +276,7 @@ def _import_planned(
     dataset: Any,
     report: ImportReport,
     progress: ProgressFn | None,
+    pipeline: ScreenPipeline,
 ) -> None:
     table = action_table(game)
     spec = DecodeSpec(
@@ -286,63 +296,61 @@ def _import_planned(
 
     current: _Episode | None = None
     failed: set[int] = set()
-    pipeline = ScreenPipeline(int(config.workers or 1), batch_size=config.batch_size)
     try:
-        with pipeline:
-            for batch in pipeline.run(jobs()):
-                plan = by_key[batch.key]
-                if batch.key in failed:
-                    continue
-                if batch.start == 0:
-                    current = _Episode(config, game, plan, table)
-                assert current is not None
-                result = batch.result
-                if isinstance(result, AGCProblemError):
-                    current.discard()
-                    failed.add(batch.key)
-                    problem = relocate(result, Path(plan.trajectory.source), "", plan.source)
-                    if config.strict:
-                        raise AGCFormatError(
-                            f"{problem} (stopped by --strict; {len(report.imported)} "
-                            "trajectories imported before it are complete in the output)"
-                        ) from None
-                    removed = (
-                        f"; its earlier copy was removed ({plan.replaces})" if plan.replaces else ""
+        for batch in pipeline.run(jobs()):
+            plan = by_key[batch.key]
+            if batch.key in failed:
+                continue
+            if batch.start == 0:
+                current = _Episode(config, game, plan, table)
+            assert current is not None
+            result = batch.result
+            if isinstance(result, AGCProblemError):
+                current.discard()
+                failed.add(batch.key)
+                problem = relocate(result, Path(plan.trajectory.source), "", plan.source)
+                if config.strict:
+                    raise AGCFormatError(
+                        f"{problem} (stopped by --strict; {len(report.imported)} "
+                        "trajectories imported before it are complete in the output)"
+                    ) from None
+                removed = (
+                    f"; its earlier copy was removed ({plan.replaces})" if plan.replaces else ""
+                )
+                report.rows.append(
+                    ReportRow(
+                        plan.row_label,
+                        "skipped",
+                        problem.detail + removed,
+                        problem.location,
+                        len(plan.screens),
+                        kind=problem.kind,
                     )
-                    report.rows.append(
-                        ReportRow(
-                            plan.row_label,
-                            "skipped",
-                            problem.detail + removed,
-                            problem.location,
-                            len(plan.screens),
-                            kind=problem.kind,
-                        )
-                    )
-                    done += len(plan.screens) - batch.start
-                    if progress:
-                        progress(done, total)
-                    current = None
-                    continue
-                current.add_batch(dataset, batch.start, result.frames, result.bumper)
-                current.digests.append(result.sha256)
-                current.unmapped |= result.unmapped
-                current.ambiguous |= result.ambiguous
-                done += len(result.frames)
+                )
+                done += len(plan.screens) - batch.start
                 if progress:
                     progress(done, total)
-                if batch.last:
-                    current.finish()
-                    report.add_actions(current.full[: current.n - 1])
-                    if palette is not None:
-                        flagged = sorted(current.unmapped | current.ambiguous)
-                        report.add_colours([palette.match(colour_of(c)) for c in flagged])
-                    report.rows.append(
-                        ReportRow(plan.row_label, "imported", plan.replaces, relative(
-                            Path(plan.trajectory.source), plan.source.root),
-                            len(plan.screens), plan.episode_id)
-                    )  # fmt: skip
-                    current = None
+                current = None
+                continue
+            current.add_batch(dataset, batch.start, result.frames, result.bumper)
+            current.digests.append(result.sha256)
+            current.unmapped |= result.unmapped
+            current.ambiguous |= result.ambiguous
+            done += len(result.frames)
+            if progress:
+                progress(done, total)
+            if batch.last:
+                current.finish()
+                report.add_actions(current.full[: current.n - 1])
+                if palette is not None:
+                    flagged = sorted(current.unmapped | current.ambiguous)
+                    report.add_colours([palette.match(colour_of(c)) for c in flagged])
+                report.rows.append(
+                    ReportRow(plan.row_label, "imported", plan.replaces, relative(
+                        Path(plan.trajectory.source), plan.source.root),
+                        len(plan.screens), plan.episode_id)
+                )  # fmt: skip
+                current = None
     except BaseException:
         if current is not None:
             current.discard()

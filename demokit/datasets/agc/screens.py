@@ -402,6 +402,7 @@ class ScreenPipeline:
         self._pool: ProcessPoolExecutor | None = None
         self._slab: np.ndarray | None = None
         self._fd: int | None = None  # kept open: a worker started later gets it too
+        self._pings: list[Future[Any]] = []  # the workers' start-up, waited for by run()
 
     @property
     def slots(self) -> int:
@@ -423,20 +424,27 @@ class ScreenPipeline:
                     initializer=_worker_init,
                     initargs=(_SharedFd(fd), self.slots, self.batch_size),
                 )
-                # Start every worker now, with Ctrl-C blocked until each ignores it.
+                # Start every worker now, with Ctrl-C blocked until each ignores it. They
+                # start up (imports, tables) while the caller goes on (a scan): the
+                # first run() waits for them.
                 old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 try:
-                    pings = [self._pool.submit(_ping) for _ in range(self.workers)]
+                    self._pings = [self._pool.submit(_ping) for _ in range(self.workers)]
                 finally:
                     signal.pthread_sigmask(signal.SIG_SETMASK, old)
-                for ping in pings:
-                    self._result(ping)
             except BaseException:
                 self.__exit__(None, None, None)
                 raise
         return self
 
+    def _wait_started(self) -> None:
+        """Wait until every worker has started (a worker that died: DatasetError)."""
+        pings, self._pings = self._pings, []
+        for ping in pings:
+            self._result(ping)
+
     def __exit__(self, *exc: object) -> None:
+        self._pings = []
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
@@ -476,6 +484,7 @@ class ScreenPipeline:
         (they may live in a buffer shared with the workers): copy what must
         outlive that.
         """
+        self._wait_started()
         pending: deque[_Pending] = deque()
         free: deque[int] = deque(range(self.slots))
         held: int | None = None
