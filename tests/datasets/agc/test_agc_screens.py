@@ -19,6 +19,7 @@ from demokit.datasets.agc.screens import (
     decode_screens,
     list_screens,
 )
+from tests.datasets.agc.conftest import Tree
 from tests.datasets.minari_files import EPS, png_claiming
 
 Image = pytest.importorskip("PIL.Image")
@@ -176,3 +177,52 @@ def test_crafted_screens_are_refused_before_pillow_and_gs(
     with pytest.raises(AGCProblemError, match="expected a 160x210 screen, got 100000x100000"):
         decode_screens([bomb])
     assert not marker.exists()
+
+
+def test_pipeline_workers_start_while_the_caller_goes_on(tmp_path: Path) -> None:
+    """Entering the pipeline spawns the workers without waiting for their start-up (the
+    importer scans meanwhile); a worker that died before the first batch is a one-line
+    DatasetError from run()."""
+    import os
+    import signal
+
+    from demokit.errors import DatasetError
+
+    paths = _save(tmp_path / "0", _frames(3))
+    with ScreenPipeline(2, batch_size=2) as pipe:
+        assert pipe._pool is not None and len(pipe._pings) == 2
+        assert len(pipe._pool._processes) == 2  # spawned, start-up under way
+        got = [b.result.frames.copy() for b in pipe.run([Job(0, paths, DecodeSpec())])]
+    np.testing.assert_array_equal(np.concatenate(got), _frames(3))
+    with ScreenPipeline(2, batch_size=2) as pipe:
+        assert pipe._pool is not None
+        os.kill(next(iter(pipe._pool._processes)), signal.SIGKILL)
+        with pytest.raises(DatasetError, match="decoding workers to keep running"):
+            list(pipe.run([Job(0, paths, DecodeSpec())]))
+
+
+def test_import_scans_while_the_workers_start(
+    agc_tree: Tree, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The importer enters the pipeline (spawning its workers) before the scan."""
+    from demokit.datasets.agc import ImportConfig, import_agc, importer
+
+    seen: list[bool] = []
+    real_scan = importer.scan
+    entered: list[ScreenPipeline] = []
+    real_enter = ScreenPipeline.__enter__
+
+    def enter(self: ScreenPipeline) -> ScreenPipeline:
+        entered.append(self)
+        return real_enter(self)
+
+    def scan(*args: object, **kwargs: object) -> object:
+        seen.append(bool(entered) and entered[0]._pool is not None)
+        return real_scan(*args, **kwargs)
+
+    monkeypatch.setattr(ScreenPipeline, "__enter__", enter)
+    monkeypatch.setattr(importer, "scan", scan)
+    report = import_agc(
+        ImportConfig(root=agc_tree.v2, out=tmp_path / "out", workers=2, batch_size=16, limit=1)
+    )
+    assert seen == [True] and report.imported
