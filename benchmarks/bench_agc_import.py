@@ -19,7 +19,9 @@ interleaved rounds on the same files:
 its main thread (checks, decoding, the steps handed to the writer) and the
 other threads (the writer's hashing, compression and writes);
 ``import_2_workers_split_ms_per_frame`` splits two workers' into the
-importing process and the workers (their start-up included).
+importing process and the workers (their start-up included;
+``workers_startup_cpu_s_for_2`` is what two workers take to start and decode
+one screen each).
 ``speedup_2_workers_cpu_bound`` is what the cores allow: 2 workers need their
 CPU per frame on the ``parallel_ceiling`` cores, so they cannot beat
 ``ceiling * (1 worker's seconds per frame) / (2 workers' CPU per frame)``.
@@ -199,6 +201,28 @@ def run_import(root: Path, out: Path, workers: int | None) -> dict[str, float]:
     return data
 
 
+def worker_startup(root: Path) -> float:
+    """CPU seconds two decoding workers take to start and decode one screen each."""
+    code = (
+        "import resource, sys\n"
+        "from pathlib import Path\n"
+        "from demokit.datasets.agc.screens import DecodeSpec, Job, ScreenPipeline\n"
+        "if __name__ == '__main__':\n"
+        "    p = sorted(Path(sys.argv[1]).glob('screens/pinball/*/0.png'))[:2]\n"
+        "    spec = DecodeSpec(palette_game='pinball', bumper=True)\n"
+        "    with ScreenPipeline(2, batch_size=1) as pipe:\n"
+        "        for _ in pipe.run([Job(0, p, spec)]):\n"
+        "            pass\n"
+        "    u = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
+        "    print(u.ru_utime + u.ru_stime)\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent))
+    res = subprocess.run(
+        [sys.executable, "-c", code, str(root)], capture_output=True, text=True, env=env, check=True
+    )
+    return float(res.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=12_000, help="frames in 6 trajectories")
@@ -207,6 +231,7 @@ def main() -> None:
     args = ap.parse_args()
     load_before = [round(x, 2) for x in os.getloadavg()]
     decode, cpu1, fps1, fps2, one, two, ceiling = [], [], [], [], [], [], []
+    startup: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
         many = base / "many"
@@ -217,6 +242,7 @@ def main() -> None:
             one.append(run_import(many, base / f"out-1-{r}", 1))
             ceiling.append(parallel_ceiling())
             two.append(run_import(many, base / f"out-2-{r}", 2))
+            startup.append(worker_startup(many))
             cpu1.append(one[-1]["cpu_s"] / one[-1]["frames"])
             fps1.append(one[-1]["frames_per_s"])
             fps2.append(two[-1]["frames_per_s"])
@@ -250,6 +276,7 @@ def main() -> None:
             part: spread([1e3 * t[key] / t["frames"] for t in two])["median"]
             for part, key in (("importing_process", "process_s"), ("workers", "workers_s"))
         },
+        "workers_startup_cpu_s_for_2": spread(startup),
         "import_1_worker_cores_busy": spread([t["cpu_s"] / t["seconds"] for t in one], 2),
         # What the cores allow: 2 workers need their CPU per frame on the cores the
         # ceiling shows, so their speed-up over 1 worker is at most this.
