@@ -207,15 +207,32 @@ def test_filters(agc_tree: Tree, tmp_path: Path) -> None:
     }
 
 
-def test_parallel_decoding_gives_the_same_episodes(agc_tree: Tree, tmp_path: Path) -> None:
-    _import(agc_tree.v2, tmp_path / "one", workers=1)
-    _import(agc_tree.v2, tmp_path / "two", workers=2, batch_size=16)
-    with open_dataset(tmp_path / "one") as a, open_dataset(tmp_path / "two") as b:
-        assert a.episode_ids == b.episode_ids
+@pytest.mark.parametrize("backend", ["mcap", "hdf5"])
+def test_parallel_decoding_gives_the_same_episodes(
+    agc_tree: Tree, tmp_path: Path, backend: str
+) -> None:
+    """1 and 2 workers store the same bytes: every array and its digest, the screens'
+    digest (a digest of the batches' digests: the same batch size), and a dataset that
+    verifies."""
+    from demokit.datasets.schema import array_digest
+
+    suffix = ".h5" if backend == "hdf5" else ""
+    one, two = tmp_path / f"one{suffix}", tmp_path / f"two{suffix}"
+    _import(agc_tree.v2, one, workers=1, batch_size=16, backend=backend)
+    _import(agc_tree.v2, two, workers=2, batch_size=16, backend=backend)
+    with open_dataset(one) as a, open_dataset(two) as b:
+        assert a.episode_ids == b.episode_ids and a.episode_ids
+        assert a.verify().ok and b.verify().ok
         for eid in a.episode_ids:
             x, y = a.load_episode(eid), b.load_episode(eid)
-            for name in ("observations", "actions", "proxy_rewards", "true_rewards"):
-                np.testing.assert_array_equal(getattr(x, name), getattr(y, name))
+            names = ["observations", "actions", "proxy_rewards", "true_rewards", "terminated"]
+            names += ["truncated", *(f"channel:{c}" for c in x.channels)]
+            assert sorted(x.channels) == sorted(y.channels)
+            for name in names:
+                np.testing.assert_array_equal(x.get_array(name), y.get_array(name))
+                assert array_digest(x.get_array(name)) == array_digest(y.get_array(name))
+            extra_a, extra_b = x.metadata.extra, y.metadata.extra
+            assert extra_a["screens_sha256"] == extra_b["screens_sha256"]
 
 
 @pytest.mark.parametrize("game", ["spaceinvaders", "qbert", "mspacman", "revenge"])
