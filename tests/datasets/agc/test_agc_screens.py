@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import types
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -192,7 +193,10 @@ def test_pipeline_workers_start_while_the_caller_goes_on(tmp_path: Path) -> None
     with ScreenPipeline(2, batch_size=2) as pipe:
         assert pipe._pool is not None and len(pipe._pings) == 2
         assert len(pipe._pool._processes) == 2  # spawned, start-up under way
-        got = [b.result.frames.copy() for b in pipe.run([Job(0, paths, DecodeSpec())])]
+        got = []
+        for b in pipe.run([Job(0, paths, DecodeSpec())]):
+            assert not isinstance(b.result, AGCProblemError)
+            got.append(b.result.frames.copy())
     np.testing.assert_array_equal(np.concatenate(got), _frames(3))
     with ScreenPipeline(2, batch_size=2) as pipe:
         assert pipe._pool is not None
@@ -216,7 +220,7 @@ def test_import_scans_while_the_workers_start(
         entered.append(self)
         return real_enter(self)
 
-    def scan(*args: object, **kwargs: object) -> object:
+    def scan(*args: Any, **kwargs: Any) -> Any:
         seen.append(bool(entered) and entered[0]._pool is not None)
         return real_scan(*args, **kwargs)
 
