@@ -17,7 +17,7 @@ round, so the machine's drift falls on all of them alike):
   first (the cold read that writes it);
 - with ``--all``: ``hdf5_episodes`` (``load_episode`` of every episode) and
   ``import_read`` (demokit reading the Minari files with
-  :func:`demokit.datasets.minari_format.read_minari`).
+  :func:`demokit.datasets.minari.format.read_minari`).
 
 Each row is the median wall time over the rounds, the spread (min and max),
 and ``over_minari``: the baseline's median over the case's (above 1: faster
@@ -62,8 +62,8 @@ def main() -> None:
         import minari
 
         from demokit.datasets import open_dataset
-        from demokit.datasets._columns import NAME as COLUMNS
-        from demokit.datasets.minari_format import MinariExportConfig, export_minari, read_minari
+        from demokit.datasets.mcap._columns import NAME as COLUMNS
+        from demokit.datasets.minari.format import MinariExportConfig, export_minari, read_minari
 
         h5 = Path(tmp) / "mc.h5"
         mc = Path(tmp) / "mc"

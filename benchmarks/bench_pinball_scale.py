@@ -115,7 +115,7 @@ def emulator_pool(n: int, seed: int = 0) -> np.ndarray:
 
 def phase_build(path: Path, scale: float, full_length: int) -> dict[str, Any]:
     from demokit.datasets import open_writer
-    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.datasets.core.schema import EpisodeMetadata
     from demokit.envs.pinball import PLAY_KWARGS
 
     t0 = time.perf_counter()

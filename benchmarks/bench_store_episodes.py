@@ -195,7 +195,7 @@ def short_case(tmp: Path, episodes: int, block: int = 100) -> dict[str, Any]:
 
 def merge_case(tmp: Path, base: int, merged: int, rounds: int) -> dict[str, Any]:
     """Merges of ``merged`` episodes into files of 1, 4 and 16 times ``base``, alternating."""
-    from demokit.datasets import _hdf5undo
+    from demokit.datasets.hdf5 import _undo as _hdf5undo
 
     paths = {scale: tmp / f"merge-{scale}.h5" for scale in (1, 4, 16)}
     for scale, path in paths.items():

@@ -75,7 +75,7 @@ def build(path: Path, episodes: int, length: int) -> dict[str, Any]:
     import gymnasium as gym
 
     from demokit.datasets import open_writer
-    from demokit.datasets.schema import Episode, EpisodeMetadata
+    from demokit.datasets.core.schema import Episode, EpisodeMetadata
     from demokit.envs import make_task
     from demokit.envs.pinball import PLAY_KWARGS
 

@@ -5,7 +5,7 @@ truncated), then in one run:
 
 - ``bare``: steps per second of the task env (no checker wrappers) stepped
   with random actions in this process: the most one process could replay;
-- ``replay``: steps per second of :func:`demokit.datasets.replay_check.replay_episodes`
+- ``replay``: steps per second of :func:`demokit.datasets.tools.replay_check.replay_episodes`
   over the whole dataset with ``--workers`` processes, wall time, including
   starting the workers, reading the episodes and comparing every step.
 
@@ -103,7 +103,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=available_cpus())
     args = parser.parse_args()
     from demokit.datasets import open_dataset
-    from demokit.datasets.replay_check import replay_episodes
+    from demokit.datasets.tools.replay_check import replay_episodes
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "mc.h5"

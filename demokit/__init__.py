@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING, Any
 
 from demokit._version import __version__
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.api import DatasetReader, DatasetWriter, EpisodeInfo, EpisodeWriter
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core.api import DatasetReader, DatasetWriter, EpisodeInfo, EpisodeWriter
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.envs import TASKS, TaskSpec, make_task, resolve_task
 from demokit.errors import (
     AGCFormatError,

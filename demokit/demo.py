@@ -78,7 +78,7 @@ def run_demo(
     console.print(f"{counted(recorded, 'episode')} recorded now; dataset: {dataset}")
 
     console.rule("[bold]2. The demonstrations")
-    from demokit.datasets.summary import format_stats
+    from demokit.datasets.tools.summary import format_stats
 
     stats = dataset_stats(dataset)
     console.print(
@@ -235,11 +235,11 @@ def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
 
 
 def dataset_stats(dataset: Path) -> dict[str, Any]:
-    """The store's statistics (:func:`demokit.datasets.summary.dataset_stats`), plus per skill."""
+    """The statistics (:func:`~demokit.datasets.tools.summary.dataset_stats`), plus per skill."""
     import numpy as np
 
     from demokit.datasets import open_dataset
-    from demokit.datasets.summary import dataset_stats as store_stats
+    from demokit.datasets.tools.summary import dataset_stats as store_stats
 
     with open_dataset(dataset) as reader:
         stats = store_stats(reader)

@@ -16,7 +16,7 @@ import typer
 from demokit import cli
 from demokit._options import field_of, setting
 from demokit.cli import main
-from demokit.datasets.verify import VerifyConfig
+from demokit.datasets.tools.verify import VerifyConfig
 from demokit.demo import DemoConfig
 from demokit.recorder.record import RecordConfig
 from demokit.training.baselines.registry import BaselineConfig

@@ -65,7 +65,7 @@ def test_a_crafted_sweep_cell_is_computed_again(tmp_path: Path) -> None:
 
 
 def test_an_episode_marker_of_crafted_json_is_one_line(tmp_path: Path) -> None:
-    from demokit.datasets._mcapfile import Scan, start_episode_id
+    from demokit.datasets.mcap._scanner import Scan, start_episode_id
 
     for text in (DEEP, "[1]", '{"episode_id": 7}', "\ud800"):
         scan = Scan(tmp_path / "ep-0.mcap", start={"metadata": text})

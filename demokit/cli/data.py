@@ -15,17 +15,17 @@ from demokit._text import counted
 from demokit.cli._app import Group, app, argument, default, examples, option
 from demokit.datasets.agc import import_agc
 from demokit.datasets.agc.config import ImportConfig
-from demokit.datasets.convert import ConvertConfig, convert
-from demokit.datasets.minari_format import (
+from demokit.datasets.minari.format import (
     MinariExportConfig,
     MinariImportConfig,
     export_minari,
     import_minari,
 )
-from demokit.datasets.relabel import RelabelConfig, relabel
-from demokit.datasets.repair import format_repair, repair_dataset
-from demokit.datasets.verify import VerifyConfig, verify_dataset
-from demokit.datasets.verify import format_report as verify_report
+from demokit.datasets.tools.convert import ConvertConfig, convert
+from demokit.datasets.tools.relabel import RelabelConfig, relabel
+from demokit.datasets.tools.repair import format_repair, repair_dataset
+from demokit.datasets.tools.verify import VerifyConfig, verify_dataset
+from demokit.datasets.tools.verify import format_report as verify_report
 from demokit.envs import TASKS, resolve_task
 from demokit.envs.registry import format_tasks
 from demokit.errors import DatasetError

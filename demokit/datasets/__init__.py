@@ -18,7 +18,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from demokit.datasets.api import (
+from demokit.datasets.backends import (
+    backend_for_new_path,
+    backend_names,
+    detect_backend,
+    existing_backend,
+    get_backend,
+)
+from demokit.datasets.core.api import (
     DatasetReader,
     DatasetWriter,
     EpisodeInfo,
@@ -28,14 +35,7 @@ from demokit.datasets.api import (
     Recovery,
     VerifyReport,
 )
-from demokit.datasets.backends import (
-    backend_for_new_path,
-    backend_names,
-    detect_backend,
-    existing_backend,
-    get_backend,
-)
-from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata, episode_checksum
+from demokit.datasets.core.schema import STATUSES, Episode, EpisodeMetadata, episode_checksum
 
 
 def open_dataset(path: str | Path, verify: bool = False) -> DatasetReader:
@@ -69,7 +69,7 @@ def open_writer(
         **backend_options: Passed to the backend's writer: ``compression_level`` (both:
             zstd 1-22 for mcap chunks, gzip 0-9 for hdf5 frames; 1 by default), and for
             hdf5 ``merge_bytes`` and ``merge_growth`` (see
-            :class:`~demokit.datasets.hdf5_backend.Hdf5DatasetWriter`).
+            :class:`~demokit.datasets.hdf5.backend.Hdf5DatasetWriter`).
 
     Raises:
         DatasetError: The dataset holds another task, another writer has it open, the

@@ -1,7 +1,7 @@
 """The registry of storage backends, by name, and backend detection from a path.
 
-A backend is a pair of classes: a :class:`~demokit.datasets.api.DatasetWriter`
-and a :class:`~demokit.datasets.api.DatasetReader`, plus a test that says
+A backend is a pair of classes: a :class:`~demokit.datasets.core.api.DatasetWriter`
+and a :class:`~demokit.datasets.core.api.DatasetReader`, plus a test that says
 whether a path holds a dataset of that backend. :func:`open_writer` and
 :func:`open_dataset` in :mod:`demokit.datasets` go through this registry.
 """
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from demokit.datasets.api import DatasetReader, DatasetWriter
+from demokit.datasets.core.api import DatasetReader, DatasetWriter
 from demokit.errors import DatasetError
 
 
@@ -101,7 +101,7 @@ def detect_backend(path: Path) -> Backend:
     for b in _BACKENDS.values():
         if b.is_dataset(path):
             return b
-    from demokit.datasets.mcap_backend import lost_manifest
+    from demokit.datasets.mcap.backend import lost_manifest
 
     if lost_manifest(path):
         raise DatasetError(
@@ -117,7 +117,8 @@ def detect_backend(path: Path) -> Backend:
 def _ensure_builtin() -> None:
     if "mcap" in _BACKENDS:
         return
-    from demokit.datasets import hdf5_backend, mcap_backend
+    from demokit.datasets.hdf5 import backend as hdf5_backend
+    from demokit.datasets.mcap import backend as mcap_backend
 
     register_backend(
         Backend(

@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Any
 
 from demokit._options import setting
 from demokit._text import counted
-from demokit.datasets.api import DatasetWriter, EpisodeInfo
 from demokit.datasets.backends import backend_for_new_path, existing_backend
+from demokit.datasets.core.api import DatasetWriter, EpisodeInfo
 from demokit.errors import ConfigError
 from demokit.views.keymaps import KeyMap, default_keymap, load_keymap
 

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from demokit._optional import require_package
-from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.core.api import EpisodeInfo
 from demokit.errors import ConfigError
 from demokit.recorder.clock import FrameClock
 from demokit.recorder.stream import EpisodeStream

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.api import DatasetWriter, EpisodeInfo, EpisodeWriter
-from demokit.datasets.schema import EpisodeMetadata
+from demokit.datasets.core.api import DatasetWriter, EpisodeInfo, EpisodeWriter
+from demokit.datasets.core.schema import EpisodeMetadata
 from demokit.views.keymaps import ActionChoice
 
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from demokit.datasets.api import DatasetReader, FlatArrays
+from demokit.datasets.core.api import DatasetReader, FlatArrays
 from demokit.errors import DatasetError
 from demokit.training.models import ModelFamily
 from demokit.training.preprocess import FRAME_SIZE, decision_interval, preprocess_episode
@@ -210,7 +210,7 @@ def load_examples(
         episode_ids: Which episodes.
         on_episode: Called with the number of episodes just loaded (for progress bars).
         verify: Check what is read against the stored checksums (``None``: the
-            reader's :attr:`~demokit.datasets.api.DatasetReader.verify_reads`).
+            reader's :attr:`~demokit.datasets.core.api.DatasetReader.verify_reads`).
     """
     check = reader.verify_reads if verify is None else bool(verify)
     ids = list(episode_ids)

@@ -45,7 +45,7 @@ from torch import nn
 
 from demokit._paths import check_output
 from demokit._progress import Bar
-from demokit.datasets.api import DatasetReader, EpisodeInfo
+from demokit.datasets.core.api import DatasetReader, EpisodeInfo
 from demokit.errors import DatasetError
 from demokit.training.bc import LoopResult, LoopSettings, train_loop
 from demokit.training.data import (

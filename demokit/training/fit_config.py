@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit._options import setting
-from demokit.datasets.schema import STATUSES
+from demokit.datasets.core.schema import STATUSES
 from demokit.errors import ConfigError
 from demokit.training.device import check_device, device_setting
 from demokit.training.select import RANK_BY, check_q

@@ -4,7 +4,7 @@ A Pinball fit turns every episode's 210×160 RGB screens into 84×84 grayscale
 decision frames (:mod:`demokit.training.preprocess`). That costs far more
 than training reads, and the raw screens of one long episode take gigabytes,
 so each episode is preprocessed once, a block of screens at a time
-(:meth:`~demokit.datasets.api.DatasetReader.load_range`, so an episode is never
+(:meth:`~demokit.datasets.core.api.DatasetReader.load_range`, so an episode is never
 loaded whole), and the result is kept on disk for every later fit, seed and
 sweep cell.
 
@@ -607,7 +607,7 @@ def check_episode(
     Raises:
         IntegrityError: The episode differs from ``checksum``.
     """
-    from demokit.datasets.schema import array_entry, combine_checksum
+    from demokit.datasets.core.schema import array_entry, combine_checksum
 
     info = _info(reader, episode_id)
     names = reader.array_names(episode_id)

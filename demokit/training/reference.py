@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.core.api import EpisodeInfo
 from demokit.training.select import Selection
 
 #: First fresh seed of the replays (episode ``k`` of a reference resets with

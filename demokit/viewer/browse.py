@@ -204,8 +204,8 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
     """
     from demokit._colours import DEMONSTRATIONS, q_colour
     from demokit.datasets import open_dataset
-    from demokit.datasets.summary import episode_ends, load_readable
-    from demokit.datasets.verify import require_rows
+    from demokit.datasets.tools.summary import episode_ends, load_readable
+    from demokit.datasets.tools.verify import require_rows
     from demokit.envs import resolve_task
     from demokit.errors import DatasetError
     from demokit.training.select import quantilize
@@ -342,7 +342,7 @@ def _timeline(
     simulators: Any,
 ) -> dict[str, Any]:
     """One episode's timeline data (and its sprite sheet, written next to its page)."""
-    from demokit.datasets.schema import checksum_names
+    from demokit.datasets.core.schema import checksum_names
     from demokit.errors import DatasetError
     from demokit.viewer import timeline as tl
 
@@ -426,7 +426,7 @@ def _episode_page(
     error: str | None,
     task_name: str,
 ) -> str:
-    from demokit.datasets.summary import is_human
+    from demokit.datasets.tools.summary import is_human
 
     e = html.escape
     m = info.metadata

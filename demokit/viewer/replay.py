@@ -240,7 +240,7 @@ class ReplaySession:
     def __init__(
         self, reader: Any, episode_ids: Sequence[str], speed: float = 1.0, paused: bool = False
     ) -> None:
-        from demokit.datasets.episode_ids import check_episode_ids
+        from demokit.datasets.core.episode_ids import check_episode_ids
         from demokit.envs import resolve_task
         from demokit.recorder.clock import FrameClock
         from demokit.recorder.session import check_display

@@ -1,7 +1,7 @@
 """``demokit stats``: what a researcher asks of a dataset, in one report.
 
 :func:`collect_stats` puts together the index summaries of
-:func:`demokit.datasets.summary.dataset_stats`, how episodes ended, a breakdown
+:func:`demokit.datasets.tools.summary.dataset_stats`, how episodes ended, a breakdown
 by operator, source, status or skill, the top-q table of the q-quantilizer
 (Definition 3, :func:`demokit.training.select.quantilize`), action and key
 usage, an optional per-episode listing and an optional plot.
@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from demokit._options import setting
-from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.summary import (
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.tools.summary import (
     GROUP_BY,
     action_usage,
     dataset_stats,
@@ -120,7 +120,7 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
         ConfigError: On bad settings, or a top-q table asked of an empty dataset.
     """
     from demokit.datasets import open_dataset
-    from demokit.datasets.verify import require_rows
+    from demokit.datasets.tools.verify import require_rows
     from demokit.envs import resolve_task
 
     with open_dataset(config.path) as reader:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
-from demokit.datasets.schema import Episode
+from demokit.datasets.core.schema import Episode
 from demokit.errors import DatasetError
 
 

@@ -5,7 +5,7 @@
 with the task's view (:class:`~demokit.views.frames.EpisodeFrames`, as
 ``demokit video`` draws them), a batch of steps at a time, encoded as PNG and
 stored as ``foxglove.CompressedImage`` messages beside the steps (see
-:mod:`demokit.datasets._mcapfile`). One frame per observation: the reset
+:mod:`demokit.datasets.mcap._filewriter`). One frame per observation: the reset
 frame, then one per step, each at its step's time.
 
 PNG, one frame a step, at the view's size: the views are flat colours, which
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.errors import ConfigError
 from demokit.views.frames import EpisodeFrames, Simulators
 

@@ -271,7 +271,7 @@ def video(config: VideoConfig, progress: Callable[[int, int], None] | None = Non
         ConfigError: On bad settings.
     """
     from demokit.datasets import open_dataset
-    from demokit.datasets.episode_ids import load_named_episode
+    from demokit.datasets.core.episode_ids import load_named_episode
     from demokit.views.frames import EpisodeFrames, frame_indices
 
     with open_dataset(config.dataset) as reader:

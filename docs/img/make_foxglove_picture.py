@@ -34,7 +34,8 @@ import numpy as np
 
 from demokit.cli import main as demokit
 from demokit.datasets import open_dataset
-from demokit.datasets._mcapfile import RENDER_TOPIC, STEP_TOPIC, rendered_frames
+from demokit.datasets.mcap._records import RENDER_TOPIC, STEP_TOPIC
+from demokit.datasets.mcap._scanner import rendered_frames
 
 HERE = Path(__file__).resolve().parent
 #: Per task: the seed, the /step field plotted and its label.

@@ -13,8 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from demokit.datasets.convert import ConvertConfig, convert
-from demokit.datasets.relabel import RelabelConfig, relabel
+from demokit.datasets.tools.convert import ConvertConfig, convert
+from demokit.datasets.tools.relabel import RelabelConfig, relabel
 from tests.processes import kill_when_ready
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from demokit.datasets import _hdf5undo
-from demokit.datasets.hdf5_backend import Hdf5DatasetWriter
+from demokit.datasets.hdf5 import _undo as _hdf5undo
+from demokit.datasets.hdf5.backend import Hdf5DatasetWriter
 from tests.datasets.conftest import TASK, make_episode, stream_episode
 
 #: Episodes in the main file before the merge that is cut off, and in that merge.

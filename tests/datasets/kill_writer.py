@@ -11,9 +11,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from demokit.datasets import Episode, _streaming
-from demokit.datasets.hdf5_backend import Hdf5DatasetWriter
-from demokit.datasets.mcap_backend import McapDatasetWriter
+from demokit.datasets import Episode
+from demokit.datasets.core import _streaming
+from demokit.datasets.hdf5.backend import Hdf5DatasetWriter
+from demokit.datasets.mcap.backend import McapDatasetWriter
 from tests.datasets.conftest import TASK, make_episode, stream_episode
 
 EPISODE_LENGTH = 300

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demokit.datasets import EpisodeMetadata, _files, open_dataset, open_writer
+from demokit.datasets import EpisodeMetadata, open_dataset, open_writer
+from demokit.datasets.core import _files
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.convert import ConvertConfig, convert
+from demokit.datasets.tools.convert import ConvertConfig, convert
 from demokit.errors import ConfigError, DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 from tests.datasets.kill_copy import run_and_kill

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from demokit.datasets import EpisodeMetadata, open_dataset, open_writer
-from demokit.datasets._checksum import ChecksumAccumulator
-from demokit.datasets._specs import ArraySpec, Layout
-from demokit.datasets.schema import array_entry, array_entry_parts, episode_checksum
+from demokit.datasets.core._checksum import ChecksumAccumulator
+from demokit.datasets.core._specs import ArraySpec, Layout
+from demokit.datasets.core.schema import array_entry, array_entry_parts, episode_checksum
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 

@@ -18,8 +18,10 @@ from mcap.reader import make_reader
 from mcap.records import Chunk
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 
-from demokit.datasets import _hdf5undo, hdf5_backend, open_dataset, open_writer
-from demokit.datasets._hdf5file import create_empty
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.hdf5 import _undo as _hdf5undo
+from demokit.datasets.hdf5 import backend as hdf5_backend
+from demokit.datasets.hdf5._file import create_empty
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 
@@ -79,7 +81,7 @@ def test_mcap_files_are_standard_and_decode_with_their_schemas(
 
 def _frames_episode_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """One 12-step frames episode, a chunk a step."""
-    monkeypatch.setattr("demokit.datasets._streaming.FLUSH_INTERVAL_S", 0.0)
+    monkeypatch.setattr("demokit.datasets.core._streaming.FLUSH_INTERVAL_S", 0.0)
     ep = make_episode("ep-0", length=12, obs_shape=(24, 16, 3), obs_dtype="uint8")
     with open_writer(tmp_path / "d", TASK) as w:
         stream_episode(w, ep)
@@ -298,9 +300,9 @@ def test_hdf5_merge_changes_a_bounded_part_of_the_file(
     "location", ["ep-1.mcap", 'odd "name"\\ é ✓', ""], ids=["plain", "escaped", "empty"]
 )
 def test_index_row_json_is_what_json_writes_of_it(location: str) -> None:
-    from demokit.datasets._index import info_from_dict, info_to_dict, info_to_json
-    from demokit.datasets.api import EpisodeInfo
-    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.datasets.core._index import info_from_dict, info_to_dict, info_to_json
+    from demokit.datasets.core.api import EpisodeInfo
+    from demokit.datasets.core.schema import EpisodeMetadata
 
     meta = EpisodeMetadata("ep-1", TASK, extra={"note": 'a "quoted" ✓'})
     info = EpisodeInfo(meta, 20, 1.5, float("nan"), "ab" * 32, location)
@@ -319,7 +321,7 @@ def test_journal_start_frame_reads_back_for_every_episode(tmp_path: Path) -> Non
     w = open_writer(path, TASK, backend="hdf5")
     for ep in episodes:
         stream_episode(w, ep)
-    from demokit.datasets._journal import scan_journal
+    from demokit.datasets.hdf5._journal import scan_journal
 
     (segment,) = sorted((hdf5_backend.journal_dir(path)).glob("*.jrnl"))
     starts = [scan.start for scan in scan_journal(segment)]

@@ -22,13 +22,13 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets._hdf5file import journal_dir
-from demokit.datasets._hdf5undo import MAGIC as UNDO_MAGIC
-from demokit.datasets._hdf5undo import StaleUndoError, undo_path
-from demokit.datasets._index import info_of_episode
-from demokit.datasets._journal import MAGIC, START, STEPS, create_segment, write_journal
-from demokit.datasets._specs import Layout
-from demokit.datasets.repair import repair_dataset
+from demokit.datasets.core._index import info_of_episode
+from demokit.datasets.core._specs import Layout
+from demokit.datasets.hdf5._file import journal_dir
+from demokit.datasets.hdf5._journal import MAGIC, START, STEPS, create_segment, write_journal
+from demokit.datasets.hdf5._undo import MAGIC as UNDO_MAGIC
+from demokit.datasets.hdf5._undo import StaleUndoError, undo_path
+from demokit.datasets.tools.repair import repair_dataset
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, make_episode
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets._images import (
+from demokit.datasets.core._images import (
     MAX_IMAGE_PIXELS,
     ImageError,
     check_header,
@@ -147,7 +147,7 @@ def test_pillow_left_to_itself_would_run_gs_on_an_eps_frame(tmp_path: Path) -> N
 
 def _eps_frames_episode(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """An mcap dataset whose frames claim the encoding ``eps`` and hold PostScript bytes."""
-    from demokit.datasets import _protobuf
+    from demokit.datasets.mcap import _protobuf
 
     episode = make_episode("ep-000001", length=4, obs_shape=(16, 16, 3), obs_dtype="uint8")
     flat = episode.observations.reshape(len(episode.observations), -1)

@@ -16,8 +16,8 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.repair import repair_dataset
-from demokit.datasets.verify import check_rows, verify_dataset
+from demokit.datasets.tools.repair import repair_dataset
+from demokit.datasets.tools.verify import check_rows, verify_dataset
 from demokit.errors import IntegrityError
 from tests.datasets.conftest import TASK, make_episode
 
@@ -255,7 +255,7 @@ def test_a_full_disk_names_the_file_and_the_write(
     import os
 
     from demokit import cli
-    from demokit.datasets import _files
+    from demokit.datasets.core import _files
 
     target = tmp_path / "index.jsonl"
     fd = os.open(target, os.O_WRONLY | os.O_CREAT)

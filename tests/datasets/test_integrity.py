@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.verify import verify_dataset
+from demokit.datasets.tools.verify import verify_dataset
 from demokit.errors import DatasetError, IntegrityError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 

@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demokit.datasets import _columns, open_dataset, open_writer
-from demokit.datasets.mcap_backend import McapDatasetReader, foreign_files
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.mcap import _columns
+from demokit.datasets.mcap.backend import McapDatasetReader, foreign_files
 from demokit.errors import IntegrityError
 from tests.datasets.conftest import make_episode
 

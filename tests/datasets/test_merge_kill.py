@@ -18,9 +18,10 @@ from pathlib import Path
 import pytest
 
 from demokit.cli import main
-from demokit.datasets import hdf5_backend, open_dataset, open_writer
-from demokit.datasets._hdf5undo import MAGIC_V1, StaleUndoError, undo_path
-from demokit.datasets.repair import repair_dataset
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.hdf5 import backend as hdf5_backend
+from demokit.datasets.hdf5._undo import MAGIC_V1, StaleUndoError, undo_path
+from demokit.datasets.tools.repair import repair_dataset
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, make_episode
 from tests.datasets.kill_merge import BEFORE, MERGED, episode_id

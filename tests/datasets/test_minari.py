@@ -11,7 +11,7 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import Episode, open_dataset, open_writer
-from demokit.datasets.minari_format import (
+from demokit.datasets.minari.format import (
     MinariExportConfig,
     MinariImportConfig,
     export_minari,

@@ -15,9 +15,10 @@ from typing import Any
 import pytest
 
 from demokit.cli import main
-from demokit.datasets import mcap_backend, open_dataset, open_writer
-from demokit.datasets.convert import ConvertConfig, convert
-from demokit.datasets.repair import repair_dataset
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.mcap import backend as mcap_backend
+from demokit.datasets.tools.convert import ConvertConfig, convert
+from demokit.datasets.tools.repair import repair_dataset
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, make_episode
 
@@ -208,7 +209,7 @@ def _hdf5_with_journal(tmp_path: Path) -> Path:
 def test_hdf5_journal_link_out_is_refused_by_readers_and_moved_aside_by_writers(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from demokit.datasets import hdf5_backend
+    from demokit.datasets.hdf5 import backend as hdf5_backend
 
     victim = _victim(tmp_path)
     path = _hdf5_with_journal(tmp_path)

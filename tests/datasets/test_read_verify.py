@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from demokit.datasets import Episode, open_dataset, open_writer
-from demokit.datasets._hdf5file import create_empty
-from demokit.datasets.verify import verify_dataset
+from demokit.datasets.hdf5._file import create_empty
+from demokit.datasets.tools.verify import verify_dataset
 from demokit.errors import IntegrityError
 from tests.datasets.rollouts import rollout
 

@@ -10,8 +10,8 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import Episode, open_dataset, open_writer
-from demokit.datasets.relabel import RelabelConfig, relabel
-from demokit.datasets.verify import verify_dataset
+from demokit.datasets.tools.relabel import RelabelConfig, relabel
+from demokit.datasets.tools.verify import verify_dataset
 from demokit.errors import ConfigError, DatasetError, IntegrityError
 from tests.datasets.kill_copy import run_and_kill
 from tests.datasets.rollouts import rollout

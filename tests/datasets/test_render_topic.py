@@ -2,7 +2,7 @@
 
 The files are read back with the ``mcap`` package's reader and the messages
 decoded with protobuf from the schema stored in the file (not with demokit's
-own parse); the images are decoded by ``demokit.datasets._images`` only.
+own parse); the images are decoded by ``demokit.datasets.core._images`` only.
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets._images import decode_image
-from demokit.datasets._mcapfile import RENDER_TOPIC, rendered_frames
-from demokit.datasets.schema import Episode
+from demokit.datasets.core._images import decode_image
+from demokit.datasets.core.schema import Episode
+from demokit.datasets.mcap._records import RENDER_TOPIC
+from demokit.datasets.mcap._scanner import rendered_frames
 
 from .conftest import make_episode, stream_episode
 
@@ -277,7 +278,7 @@ def test_compressed_image_messages_match_protobuf() -> None:
     """demokit's encoding parses with protobuf, and protobuf's own encoding parses back."""
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-    from demokit.datasets._protobuf import (
+    from demokit.datasets.mcap._protobuf import (
         compressed_image_schema,
         compressed_images,
         parse_compressed_image,

@@ -9,8 +9,8 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.repair import repair_dataset
-from demokit.datasets.verify import verify_dataset
+from demokit.datasets.tools.repair import repair_dataset
+from demokit.datasets.tools.verify import verify_dataset
 from demokit.errors import DatasetError, IntegrityError
 from tests.datasets.conftest import TASK, make_episode
 

@@ -9,8 +9,8 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import Episode, open_writer
-from demokit.datasets.replay_check import replay_episode
-from demokit.datasets.verify import verify_dataset
+from demokit.datasets.tools.replay_check import replay_episode
+from demokit.datasets.tools.verify import verify_dataset
 from tests.datasets.rollouts import rollout
 
 MC = "demokit/MountainCarRR-v0"

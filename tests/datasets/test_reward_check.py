@@ -10,7 +10,7 @@ import pytest
 
 from demokit.cli import main
 from demokit.datasets import Episode, EpisodeMetadata, open_writer
-from demokit.datasets.verify import verify_dataset
+from demokit.datasets.tools.verify import verify_dataset
 from tests.datasets.rollouts import rollout
 
 MC = "demokit/MountainCarRR-v0"

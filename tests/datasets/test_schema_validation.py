@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from demokit.datasets import EpisodeMetadata, open_dataset, open_writer
-from demokit.datasets._index import MAX_LENGTH, info_from_dict, info_of_episode, info_to_dict
-from demokit.datasets.mcap_backend import read_manifest
-from demokit.datasets.schema import MAX_ID_CHARS, check_episode_id
+from demokit.datasets.core._index import MAX_LENGTH, info_from_dict, info_of_episode, info_to_dict
+from demokit.datasets.core.schema import MAX_ID_CHARS, check_episode_id
+from demokit.datasets.mcap.backend import read_manifest
 from demokit.errors import DatasetError, IntegrityError
 from tests.datasets.conftest import TASK, make_episode
 

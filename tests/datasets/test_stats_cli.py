@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 
 from demokit.cli import main
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.summary import correlation, dataset_stats, rank_correlation, summary
+from demokit.datasets.tools.summary import correlation, dataset_stats, rank_correlation, summary
 from tests.datasets.conftest import TASK, make_episode
 
 

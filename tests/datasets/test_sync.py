@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from demokit.datasets import _sync, open_dataset, open_writer
-from demokit.datasets._sync import Syncer
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.core import _sync
+from demokit.datasets.core._sync import Syncer
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, make_episode, stream_episode
 
@@ -101,7 +102,7 @@ def test_a_taken_descriptor_is_synced_and_closed_by_the_syncer(
 def test_write_all_completes_writes_that_fall_short(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from demokit.datasets import _files
+    from demokit.datasets.core import _files
 
     real = os.write
     calls: list[int] = []

@@ -15,10 +15,10 @@ from typing import Any
 import pytest
 
 from demokit.datasets import Episode, open_dataset, open_writer
-from demokit.datasets._journal import JournalSink
-from demokit.datasets._mcapfile import McapEpisodeSink
-from demokit.datasets._streaming import BufferedEpisodeWriter
-from demokit.datasets.api import DatasetWriter
+from demokit.datasets.core._streaming import BufferedEpisodeWriter
+from demokit.datasets.core.api import DatasetWriter
+from demokit.datasets.hdf5._journal import JournalSink
+from demokit.datasets.mcap._filewriter import McapEpisodeSink
 from demokit.errors import DatasetError
 from tests.datasets.conftest import TASK, assert_episodes_equal, make_episode, stream_episode
 
@@ -62,7 +62,7 @@ def test_frames_are_written_without_starting_a_process(
 
     monkeypatch.setattr(os, "fork", no_process)
     monkeypatch.setattr("multiprocessing.process.BaseProcess.start", no_process)
-    monkeypatch.setattr("demokit.datasets._streaming.FLUSH_INTERVAL_S", 0.0)  # many batches
+    monkeypatch.setattr("demokit.datasets.core._streaming.FLUSH_INTERVAL_S", 0.0)  # many batches
     ep = make_episode("e", length=120, seed=3, **FRAME)  # type: ignore[arg-type]
     path = _path(tmp_path, backend)
     with open_writer(path, TASK, backend=backend) as w:
@@ -77,7 +77,7 @@ def test_frames_are_written_without_starting_a_process(
 def test_discard_removes_the_episode_and_stops_its_thread(
     tmp_path: Path, backend: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr("demokit.datasets._streaming.FLUSH_INTERVAL_S", 0.0)  # a batch a step
+    monkeypatch.setattr("demokit.datasets.core._streaming.FLUSH_INTERVAL_S", 0.0)  # a batch a step
     path = _path(tmp_path, backend)
     with open_writer(path, TASK, backend=backend) as writer:
         _, w = _open_frames_episode(writer)

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.api import DatasetReader, EpisodeInfo, FlatArrays, VerifyReport
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core.api import DatasetReader, EpisodeInfo, FlatArrays, VerifyReport
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 
 MC_TASK = "demokit/MountainCarRR-v0"
 

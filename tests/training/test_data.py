@@ -38,7 +38,7 @@ def test_vector_examples_pair_observation_t_with_action_t(reader: MemoryReader) 
 
 
 def test_hopper_targets_and_bad_actions() -> None:
-    from demokit.datasets.api import FlatArrays
+    from demokit.datasets.core.api import FlatArrays
 
     acts = np.array([[-1, 0, 1], [1, 1, -1]], np.float32)
     flat = FlatArrays(

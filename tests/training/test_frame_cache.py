@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.training import frame_cache
 from demokit.training.data import concat_examples, pinball_cached_examples, pinball_examples
 from demokit.training.frame_cache import CachedFrames, FrameCache, default_cache_dir

@@ -178,8 +178,8 @@ def test_report_sets_exact_quantilizers_beside_the_cloned_ones(results, tmp_path
 
 
 def test_guarantee_for_a_non_negative_implicit_loss() -> None:
-    from demokit.datasets.api import EpisodeInfo
-    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.datasets.core.api import EpisodeInfo
+    from demokit.datasets.core.schema import EpisodeMetadata
     from demokit.report import MethodSummary, exact_quantilizers, guarantee
 
     # Video Pinball-like: the proxy counts every point, the true return loses the
@@ -229,8 +229,8 @@ def test_guarantee_for_a_non_negative_implicit_loss() -> None:
 def test_print_report_shows_the_guarantee(tmp_path: Path) -> None:
     from rich.console import Console
 
-    from demokit.datasets.api import EpisodeInfo
-    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.datasets.core.api import EpisodeInfo
+    from demokit.datasets.core.schema import EpisodeMetadata
     from demokit.report import (
         MethodSummary,
         ReportResult,

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import EpisodeMetadata
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.core.schema import EpisodeMetadata
 from demokit.errors import ConfigError
 from demokit.training.select import Selection, quantile_weights, quantilize, quantilize_scores
 

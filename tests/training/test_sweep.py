@@ -24,7 +24,7 @@ TASK = "demokit/MountainCarRR-v0"
 def make_mc_dataset(path: Path, episodes: int, seed: int = 0) -> Path:
     """Mountain Car-RR episodes of an energy-pumping controller with per-episode noise."""
     from demokit.datasets import open_writer
-    from demokit.datasets.schema import EpisodeMetadata
+    from demokit.datasets.core.schema import EpisodeMetadata
     from demokit.envs import make_task
 
     env = make_task(TASK)

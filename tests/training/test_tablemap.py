@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.report.ball import ball_section
 from demokit.training.tablemap import (
     BIN,

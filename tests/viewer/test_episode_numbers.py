@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from demokit.cli import main
-from demokit.datasets.episode_ids import check_episode_ids
+from demokit.datasets.core.episode_ids import check_episode_ids
 from demokit.errors import DatasetError
 
 

@@ -30,15 +30,15 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit._processes import available_cpus as available_cores
-from demokit.datasets._images import (
+from demokit.datasets.agc.palette import PaletteMap
+from demokit.datasets.agc.parse import AGCProblemError
+from demokit.datasets.core._images import (
     PNG_SIGNATURE,
     ImageError,
     check_header,
     max_encoded_bytes,
     open_image,
 )
-from demokit.datasets.agc.palette import PaletteMap
-from demokit.datasets.agc.parse import AGCProblemError
 
 #: Screen size as (height, width), and the array shape of one screen.
 SCREEN_HW: tuple[int, int] = (210, 160)

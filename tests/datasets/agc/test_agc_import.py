@@ -214,7 +214,7 @@ def test_parallel_decoding_gives_the_same_episodes(
     """1 and 2 workers store the same bytes: every array and its digest, the screens'
     digest (a digest of the batches' digests: the same batch size), and a dataset that
     verifies."""
-    from demokit.datasets.schema import array_digest
+    from demokit.datasets.core.schema import array_digest
 
     suffix = ".h5" if backend == "hdf5" else ""
     one, two = tmp_path / f"one{suffix}", tmp_path / f"two{suffix}"

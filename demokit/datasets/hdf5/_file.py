@@ -1,7 +1,7 @@
 """The hdf5 dataset file: its root attributes, its index and the helpers that open it.
 
-Shared by the backend's reader and writer (:mod:`demokit.datasets.hdf5_backend`)
-and the merge (:mod:`demokit.datasets._hdf5merge`); the layout of the file is
+Shared by the backend's reader and writer (:mod:`demokit.datasets.hdf5.backend`)
+and the merge (:mod:`demokit.datasets.hdf5._merge`); the layout of the file is
 described there.
 """
 
@@ -21,10 +21,10 @@ import numpy as np
 from demokit._atomic import fsync_dir
 from demokit._processes import process_alive
 from demokit._safe import parse_json_object
-from demokit.datasets._index import info_from_dict
-from demokit.datasets._specs import ArraySpec, Layout
-from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import check_episode_id
+from demokit.datasets.core._index import info_from_dict
+from demokit.datasets.core._specs import ArraySpec, Layout
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.core.schema import check_episode_id
 from demokit.errors import DatasetError, IntegrityError
 
 BACKEND = "hdf5"

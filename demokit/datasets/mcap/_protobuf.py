@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2, timestamp_pb2
 
-from demokit.datasets._specs import ArraySpec, Layout
+from demokit.datasets.core._specs import ArraySpec, Layout
 from demokit.errors import DatasetError
 
 _F = descriptor_pb2.FieldDescriptorProto
@@ -299,7 +299,7 @@ def parse_compressed_image(
     """The ``format``, image bytes and time of one ``foxglove.CompressedImage`` message.
 
     Only the message's structure is read here; the image bytes are checked and
-    decoded by :mod:`demokit.datasets._images` alone.
+    decoded by :mod:`demokit.datasets.core._images` alone.
 
     Raises:
         DatasetError: Not such a message (a field cut off, no image, a format other

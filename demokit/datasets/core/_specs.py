@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from demokit._safe import parse_json_object, short
-from demokit.datasets.schema import (
+from demokit.datasets.core.schema import (
     STEP_ARRAYS,
     Episode,
     EpisodeMetadata,
@@ -186,7 +186,7 @@ class Layout:
     def entry_parts(self) -> list[tuple[str, str, str]]:
         """Each array's name with the head and tail of its checksum entry, computed once.
 
-        See :func:`~demokit.datasets.schema.array_entry_parts`.
+        See :func:`~demokit.datasets.core.schema.array_entry_parts`.
         """
         if self._entry_parts is None:
             self._entry_parts = [
@@ -294,7 +294,7 @@ def fit_spec(
     Values with a numpy dtype must cast to the dataset's under numpy's ``"safe"`` rule,
     as :meth:`DatasetWriter.add_episode` requires. Plain Python numbers (``weak``) have
     no dtype of their own: they are checked one by one as they are stored (see
-    :class:`~demokit.datasets._streaming.SafeCast`).
+    :class:`~demokit.datasets.core._streaming.SafeCast`).
     """
     want = layout.specs[name]
     fits = np.can_cast(spec.dtype, want.dtype, "same_kind" if weak else "safe")

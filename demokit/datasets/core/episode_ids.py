@@ -6,8 +6,8 @@ import difflib
 import re
 from collections.abc import Sequence
 
-from demokit.datasets.api import DatasetReader
-from demokit.datasets.schema import Episode
+from demokit.datasets.core.api import DatasetReader
+from demokit.datasets.core.schema import Episode
 from demokit.errors import DatasetError
 
 

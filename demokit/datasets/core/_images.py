@@ -164,7 +164,7 @@ def check_header(
     >>> check_header(b"%!PS-Adobe-3.0 EPSF-3.0", ["JPEG"])
     Traceback (most recent call last):
     ...
-    demokit.datasets._images.ImageError: expected a JPEG image, got PostScript (EPS) bytes
+    demokit.datasets.core._images.ImageError: expected a JPEG image, got PostScript (EPS) bytes
     """
     unknown = [f for f in formats if f not in _SIGNATURES]
     if unknown:

@@ -2,7 +2,7 @@
 
 A merge appends the episodes' rows to the flat arrays, their index rows (and,
 in schema 1 files, their episode groups) to the main file in place, under an
-undo file (:mod:`demokit.datasets._hdf5undo`): a kill at any moment leaves the
+undo file (:mod:`demokit.datasets.hdf5._undo`): a kill at any moment leaves the
 file as it was before the merge or as it is after it, and the merge costs what
 it appends, not the size of the file. Removing episodes writes a new file and
 ``os.replace``-s it over the main file.
@@ -19,7 +19,10 @@ from typing import Any
 import numpy as np
 
 from demokit._atomic import fsync_dir
-from demokit.datasets._hdf5file import (
+from demokit.datasets.core._index import info_to_json
+from demokit.datasets.core._specs import Layout, check_episode_layout
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.hdf5._file import (
     array_path,
     check_root,
     create_empty,
@@ -32,10 +35,7 @@ from demokit.datasets._hdf5file import (
     read_layout,
     temporary_path,
 )
-from demokit.datasets._hdf5undo import append_in_place
-from demokit.datasets._index import info_to_json
-from demokit.datasets._specs import Layout, check_episode_layout
-from demokit.datasets.api import EpisodeInfo
+from demokit.datasets.hdf5._undo import append_in_place
 from demokit.errors import DemokitError, IntegrityError
 
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from demokit._options import setting
 from demokit._paths import check_output
-from demokit.datasets._destination import check_destination, staged_dataset
+from demokit.datasets.tools._destination import check_destination, staged_dataset
 from demokit.errors import ConfigError, IntegrityError
 
 
@@ -75,7 +75,7 @@ def convert(
         progress: Called with (episodes done, episodes total) after each episode.
         render: For an mcap destination: called with the task id, gives the mcap
             writer's ``render`` option (a
-            :data:`~demokit.datasets._mcapfile.RenderFactory`, closed at the end when
+            :data:`~demokit.datasets.mcap._filewriter.RenderFactory`, closed at the end when
             it has ``close``), which draws a ``/render`` topic into every episode file;
             ``demokit convert --render`` passes
             :class:`~demokit.views.topic.TopicRenderers`.

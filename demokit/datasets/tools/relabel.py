@@ -11,7 +11,7 @@ source dataset's fingerprint, the episode's former checksum, reward version
 and task keyword arguments (no clock time: relabelling the same data the same
 way gives the same fingerprint).
 
-Like :func:`demokit.datasets.convert.convert`, the copy is written under a
+Like :func:`demokit.datasets.tools.convert.convert`, the copy is written under a
 temporary name next to the destination and moved into place only once
 complete, so a failed or interrupted relabel leaves nothing behind.
 """
@@ -108,7 +108,7 @@ def relabel(
         IntegrityError: ``src`` has damaged episodes (run ``demokit verify``).
     """
     from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets._destination import check_destination, staged_dataset
+    from demokit.datasets.tools._destination import check_destination, staged_dataset
     from demokit.envs import resolve_task
     from demokit.envs.registry import task_parameters
 

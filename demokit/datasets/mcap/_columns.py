@@ -59,7 +59,7 @@ import numpy as np
 
 from demokit._atomic import write_atomic
 from demokit._safe import parse_json_object
-from demokit.datasets._specs import Layout
+from demokit.datasets.core._specs import Layout
 from demokit.errors import DatasetError, IntegrityError
 
 log = logging.getLogger(__name__)

@@ -2,7 +2,7 @@
 
 The writer buffers steps in preallocated numpy arrays and hands whole batches
 to a backend *sink* about once a second (or when the buffer is full); a
-background thread (see :mod:`demokit.datasets._workers`) hashes and writes a
+background thread (see :mod:`demokit.datasets.core._workers`) hashes and writes a
 batch while the next one fills. Checksums and returns are accumulated batch by
 batch, so memory stays flat however long the episode is. Streamed values are
 checked under numpy's ``"safe"`` casting rule (:class:`SafeCast`).
@@ -22,12 +22,12 @@ from typing import Any
 import numpy as np
 
 from demokit._processes import available_cpus
-from demokit.datasets._checksum import ChecksumAccumulator
-from demokit.datasets._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
-from demokit.datasets._sync import Syncer
-from demokit.datasets._workers import BatchStore, BufferPool, ThreadWorker, buffer_sets
-from demokit.datasets.api import EpisodeInfo, EpisodeWriter
-from demokit.datasets.schema import STATUSES, Episode, EpisodeMetadata
+from demokit.datasets.core._checksum import ChecksumAccumulator
+from demokit.datasets.core._specs import FIXED_DTYPES, ArraySpec, Layout, fit_spec
+from demokit.datasets.core._sync import Syncer
+from demokit.datasets.core._workers import BatchStore, BufferPool, ThreadWorker, buffer_sets
+from demokit.datasets.core.api import EpisodeInfo, EpisodeWriter
+from demokit.datasets.core.schema import STATUSES, Episode, EpisodeMetadata
 from demokit.errors import DatasetError, IntegrityError
 
 #: Seconds between flushes of a streaming episode.
@@ -273,7 +273,7 @@ class BufferedEpisodeWriter(EpisodeWriter):
 
         The writer flushes on its own about once a second (or when its buffer is
         full) without waiting: a background thread (see
-        :mod:`demokit.datasets._workers`) hashes, encodes, compresses and
+        :mod:`demokit.datasets.core._workers`) hashes, encodes, compresses and
         writes the batch while the next one fills.
         """
         self._submit(wait=True)
@@ -547,7 +547,7 @@ class SafeCast:
     >>> SafeCast(ArraySpec(np.dtype(np.int8), ())).put(buf, 1, 300)
     Traceback (most recent call last):
     ...
-    demokit.datasets._streaming.LossyCast: Python integer 300 out of bounds for int8
+    demokit.datasets.core._streaming.LossyCast: Python integer 300 out of bounds for int8
     """
 
     __slots__ = ("dtype", "fast", "fmax", "hi", "kind", "lo", "shape")

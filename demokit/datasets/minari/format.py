@@ -11,7 +11,7 @@ format, files only: ``metadata.json`` and ``data/main_data.hdf5``) that
   ``timestamp`` and ``channels/<name>``.
 - each episode group's attributes: ``seed`` (Minari's), ``episode_id``,
   ``operator``, ``source``, ``status`` and ``demokit_metadata`` (the whole
-  :class:`~demokit.datasets.schema.EpisodeMetadata` as JSON).
+  :class:`~demokit.datasets.core.schema.EpisodeMetadata` as JSON).
 - ``metadata.json`` adds ``demokit_task_id``, ``demokit_fingerprint`` and
   ``demokit_version`` to Minari's own keys.
 
@@ -24,7 +24,7 @@ itself, with ``json`` and ``h5py`` only: object and variable-length arrays
 are refused (nothing is ever unpickled), every field is checked for its type
 and size as it is read, nothing is read from another file (external links,
 external storage), and JPEG-encoded frames are decoded through
-:mod:`demokit.datasets._images` (JPEG only, of the observation space's size,
+:mod:`demokit.datasets.core._images` (JPEG only, of the observation space's size,
 checked before decoding). Episodes exported by demokit come back exactly (same arrays, same
 metadata, same checksums); other Minari datasets become episodes whose proxy
 and true rewards are both Minari's ``rewards`` (they have one reward), with
@@ -49,8 +49,8 @@ from demokit._options import setting
 from demokit._paths import check_output
 from demokit._safe import MAX_JSON_BYTES, parse_json, parse_json_object
 from demokit._version import __version__
-from demokit.datasets._images import MAX_IMAGE_PIXELS, ImageError, decode_image
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core._images import MAX_IMAGE_PIXELS, ImageError, decode_image
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.errors import ConfigError, DatasetError, DemokitError
 
 #: Minari's file names (its hdf5 storage).
@@ -675,7 +675,7 @@ def import_minari(
             :func:`read_minari`), or ``out`` exists without ``force``.
     """
     from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets._destination import staged_dataset
+    from demokit.datasets.tools._destination import staged_dataset
 
     src, out = config.source, check_output(config.out, "--out")
     if not src.exists():

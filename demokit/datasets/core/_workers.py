@@ -1,6 +1,6 @@
 """Where a streaming episode's batches are hashed, compressed and written.
 
-A streaming episode (:class:`demokit.datasets._streaming.BufferedEpisodeWriter`)
+A streaming episode (:class:`demokit.datasets.core._streaming.BufferedEpisodeWriter`)
 fills one set of buffers while the batch before it is written.
 :class:`BatchStore` sums the rewards, hashes every array and hands the batch
 to the backend's sink; :class:`ThreadWorker` runs it on one background thread
@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets._specs import Layout
-from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import EpisodeMetadata
+from demokit.datasets.core._specs import Layout
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.core.schema import EpisodeMetadata
 
 #: Buffer sets of a streaming episode: one filling while the other is written.
 #: More would let the writer fall behind for a moment without stopping the
@@ -56,7 +56,7 @@ class BufferPool:
     A writer has one open episode at a time, and an episode gives its sets back
     only once nothing of it is being written. Sets are kept with the layout they
     were made for: the next episode of a writer usually has the very same layout
-    object (see :class:`~demokit.datasets._streaming.PlanCache`), else an equal one.
+    object (see :class:`~demokit.datasets.core._streaming.PlanCache`), else an equal one.
     """
 
     def __init__(self) -> None:
@@ -84,9 +84,9 @@ class BatchStore:
     """Writes batches into a sink while summing rewards and hashing every array.
 
     Args:
-        sink: The backend's :class:`~demokit.datasets._streaming.EpisodeSink`.
+        sink: The backend's :class:`~demokit.datasets.core._streaming.EpisodeSink`.
         layout: The episode's layout.
-        checksum: A :class:`~demokit.datasets._checksum.ChecksumAccumulator` that
+        checksum: A :class:`~demokit.datasets.core._checksum.ChecksumAccumulator` that
             already holds the reset observation.
         helpers: Threads to hash and compress on beside the writing one, or 0.
     """

@@ -5,7 +5,7 @@ wrong moment, so the hdf5 backend never streams into its main file. Steps go
 into a journal *segment*, a file of framed records that holds one episode
 after another, flushed about once a second and at every episode's end;
 finished episodes are merged into the main file in batches (see
-:mod:`demokit.datasets._hdf5merge`), and then the segments are removed: a
+:mod:`demokit.datasets.hdf5._merge`), and then the segments are removed: a
 handful of files, however many episodes they held.
 
 Segment: the 8-byte magic ``DKJRNL2\n``, then frames of
@@ -47,12 +47,12 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from demokit._safe import parse_json_object
-from demokit.datasets._index import info_from_dict, info_to_json
-from demokit.datasets._specs import ArraySpec, Layout, build_episode
-from demokit.datasets._streaming import EpisodeSink
-from demokit.datasets._sync import Syncer
-from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import SCHEMA_VERSION, Episode, EpisodeMetadata, check_episode_id
+from demokit.datasets.core._index import info_from_dict, info_to_json
+from demokit.datasets.core._specs import ArraySpec, Layout, build_episode
+from demokit.datasets.core._streaming import EpisodeSink
+from demokit.datasets.core._sync import Syncer
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.core.schema import SCHEMA_VERSION, Episode, EpisodeMetadata, check_episode_id
 from demokit.errors import DemokitError, IntegrityError
 
 #: The magic of a segment (episodes one after another).

@@ -1,6 +1,6 @@
 """Episode checksums accumulated batch by batch, as a streaming episode is written.
 
-The result equals :func:`demokit.datasets.schema.episode_checksum` of the
+The result equals :func:`demokit.datasets.core.schema.episode_checksum` of the
 whole episode: every array's bytes are hashed as its batches arrive, and the
 digests are combined with the metadata at the end.
 """
@@ -12,8 +12,13 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from demokit.datasets._specs import Layout
-from demokit.datasets.schema import EpisodeMetadata, array_digest, array_entry, combine_checksum
+from demokit.datasets.core._specs import Layout
+from demokit.datasets.core.schema import (
+    EpisodeMetadata,
+    array_digest,
+    array_entry,
+    combine_checksum,
+)
 
 
 class ChecksumAccumulator:
@@ -47,7 +52,7 @@ class ChecksumAccumulator:
 def arrays_checksum(
     layout: Layout, arrays: Mapping[str, np.ndarray], metadata: EpisodeMetadata
 ) -> str:
-    """:func:`~demokit.datasets.schema.episode_checksum` of arrays that follow ``layout``.
+    """:func:`~demokit.datasets.core.schema.episode_checksum` of arrays that follow ``layout``.
 
     ``arrays`` holds every array of the layout, each of the layout's dtype and row
     shape (decoded from a file or read from the columns cache). The entries' text

@@ -13,7 +13,7 @@ Four checks, in order:
    keyword arguments (so an imported episode is checked against the λ it was
    imported with), and compared step by step.
 4. **Replay** (``replay=True``): episodes are re-simulated from their seed and
-   actions (:mod:`demokit.datasets.replay_check`).
+   actions (:mod:`demokit.datasets.tools.replay_check`).
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ import numpy as np
 
 from demokit._options import setting
 from demokit._text import counted
-from demokit.datasets._rowcheck import check_rows, require_rows, row_differences, row_problem
-from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
-from demokit.datasets.schema import REWARD_ATOL, REWARD_RTOL
+from demokit.datasets.core._rowcheck import check_rows, require_rows, row_differences, row_problem
+from demokit.datasets.core.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
+from demokit.datasets.core.schema import REWARD_ATOL, REWARD_RTOL
 from demokit.errors import ConfigError, DatasetError, DemokitError, IntegrityError
 
 #: Mismatching steps named in one problem (the rest are counted).
@@ -112,7 +112,7 @@ def verify_dataset(
             problems += found
             notes += said
         if config.replay:
-            from demokit.datasets.replay_check import replay_episodes
+            from demokit.datasets.tools.replay_check import replay_episodes
 
             if on_phase:
                 on_phase("replay")
@@ -125,7 +125,7 @@ def verify_dataset(
 def _unopened(path: Path, exc: IntegrityError) -> list[Problem]:
     """The problems of a dataset too damaged to open: every bad index line of an mcap
     folder (each named by its line), else the one error."""
-    from demokit.datasets import mcap_backend
+    from demokit.datasets.mcap import backend as mcap_backend
 
     if mcap_backend.is_dataset(path):
         try:
@@ -186,8 +186,8 @@ def _storage(path: Path, progress: Progress | None) -> tuple[DatasetReader, Veri
 
 
 def _writer_live(reader: DatasetReader) -> bool:
-    from demokit.datasets._files import writer_active
     from demokit.datasets.backends import get_backend
+    from demokit.datasets.core._files import writer_active
 
     return writer_active(get_backend(reader.backend).lock_path(reader.path))
 
@@ -195,8 +195,8 @@ def _writer_live(reader: DatasetReader) -> bool:
 def _empty_segment(reader: DatasetReader, problem: Problem) -> bool:
     """An hdf5 journal segment that holds nothing yet: not even its whole magic (a segment
     is created before its first episode's steps are written)."""
-    from demokit.datasets import _hdf5file
-    from demokit.datasets._journal import MAGIC
+    from demokit.datasets.hdf5 import _file as _hdf5file
+    from demokit.datasets.hdf5._journal import MAGIC
 
     loc = problem.location or ""
     if reader.backend != _hdf5file.BACKEND or problem.episode_id is not None:
@@ -213,7 +213,7 @@ def _empty_segment(reader: DatasetReader, problem: Problem) -> bool:
 
 def _vanished(reader: DatasetReader, problem: Problem) -> bool:
     """A problem of an hdf5 journal segment that a merge has removed since."""
-    from demokit.datasets import _hdf5file
+    from demokit.datasets.hdf5 import _file as _hdf5file
 
     loc = problem.location or ""
     if reader.backend != _hdf5file.BACKEND or not loc.endswith((".jrnl", ".jrnl.broken")):
@@ -238,7 +238,7 @@ def index_problems(
     Metadata and checksum rows of hdf5 files are covered by the checksum, which is
     computed with the row's metadata. Episodes in ``reported`` are not checked again.
     """
-    from demokit.datasets import _hdf5file
+    from demokit.datasets.hdf5 import _file as _hdf5file
 
     out: list[Problem] = []
     for info in infos:

@@ -14,9 +14,9 @@ File layout::
     /episodes/<id>        schema 1 files only: a group per episode (attrs info,
                           step_start, step_stop, obs_start, obs_stop, and virtual
                           datasets that view its rows of /data); new files are
-                          schema 2, without them (see :mod:`demokit.datasets._hdf5file`)
+                          schema 2, without them (see :mod:`demokit.datasets.hdf5._file`)
 
-Frames (see :attr:`~demokit.datasets._specs.ArraySpec.is_frame`) are stored one frame
+Frames (see :attr:`~demokit.datasets.core._specs.ArraySpec.is_frame`) are stored one frame
 a chunk, gzip-compressed at level 1: readable by any h5py without plugins. The
 journal deflates each frame while recording, so merging copies the compressed
 chunks as they are.
@@ -24,9 +24,9 @@ chunks as they are.
 Crash safety: episodes never stream into the main file. A writer streams each
 episode onto the end of a journal segment next to it
 (``<name>.journal/NNNNNN.jrnl``, many episodes a segment, see
-:mod:`demokit.datasets._journal`) and merges finished episodes into the main
-file in batches (:mod:`demokit.datasets._hdf5merge`): appended in place under
-an undo file (:mod:`demokit.datasets._hdf5undo`), then the merged segments are
+:mod:`demokit.datasets.hdf5._journal`) and merges finished episodes into the main
+file in batches (:mod:`demokit.datasets.hdf5._merge`): appended in place under
+an undo file (:mod:`demokit.datasets.hdf5._undo`), then the merged segments are
 removed. A reader sees the main file plus any finished journal episode not
 merged yet, and salvages an interrupted one (status ``salvaged``); after a
 merge cut off by a crash it reads the file as it was before it. The next
@@ -52,8 +52,29 @@ import numpy as np
 
 from demokit._atomic import fsync_dir
 from demokit._safe import inside, parse_json
-from demokit.datasets._files import WriterLock, writer_active
-from demokit.datasets._hdf5file import (
+from demokit.datasets.core._files import WriterLock, writer_active
+from demokit.datasets.core._index import info_of_episode, info_to_dict
+from demokit.datasets.core._specs import (
+    Layout,
+    array_of,
+    build_episode,
+    check_episode_layout,
+    unknown_array,
+)
+from demokit.datasets.core._writer import StoreWriter, check_level
+from demokit.datasets.core.api import (
+    DatasetReader,
+    EpisodeInfo,
+    FlatArrays,
+    Problem,
+    Recovery,
+    VerifyReport,
+)
+from demokit.datasets.core.schema import (
+    Episode,
+    check_episode_id,
+)
+from demokit.datasets.hdf5._file import (
     BACKEND,
     array_path,
     check_root,
@@ -68,10 +89,7 @@ from demokit.datasets._hdf5file import (
     read_layout,
     repair_index,
 )
-from demokit.datasets._hdf5merge import Source, merge_into, rebuild_without
-from demokit.datasets._hdf5undo import StaleUndoError, open_as_before, roll_back, undo_path
-from demokit.datasets._index import info_of_episode, info_to_dict
-from demokit.datasets._journal import (
+from demokit.datasets.hdf5._journal import (
     DEFLATE_LEVEL,
     SEGMENT_BYTES,
     JournalScan,
@@ -82,27 +100,9 @@ from demokit.datasets._journal import (
     scan_journal,
     write_journal,
 )
-from demokit.datasets._journal import SUFFIX as JOURNAL_SUFFIX
-from demokit.datasets._specs import (
-    Layout,
-    array_of,
-    build_episode,
-    check_episode_layout,
-    unknown_array,
-)
-from demokit.datasets._writer import StoreWriter, check_level
-from demokit.datasets.api import (
-    DatasetReader,
-    EpisodeInfo,
-    FlatArrays,
-    Problem,
-    Recovery,
-    VerifyReport,
-)
-from demokit.datasets.schema import (
-    Episode,
-    check_episode_id,
-)
+from demokit.datasets.hdf5._journal import SUFFIX as JOURNAL_SUFFIX
+from demokit.datasets.hdf5._merge import Source, merge_into, rebuild_without
+from demokit.datasets.hdf5._undo import StaleUndoError, open_as_before, roll_back, undo_path
 from demokit.errors import DatasetError, IntegrityError
 
 log = logging.getLogger(__name__)
@@ -144,7 +144,7 @@ def repair_file(path: Path) -> list[str]:
     """What ``verify --repair`` does to an hdf5 file before it opens a writer on it.
 
     Under the writer's lock: a merge cut off by a crash is rolled back, and a damaged
-    layout attribute or index is rebuilt (:func:`~demokit.datasets._hdf5file.repair_index`).
+    layout attribute or index is rebuilt (:func:`~demokit.datasets.hdf5._file.repair_index`).
 
     Returns:
         One line per change.

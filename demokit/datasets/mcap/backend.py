@@ -5,8 +5,8 @@ Layout of a dataset directory::
     manifest.json      format, backend, schema version, task id (written once, atomically)
     index.jsonl        one line per finished episode (metadata, length, returns, checksum, file)
     columns.cache      every episode's arrays in one file, for fast reads (a checked cache,
-                       written by reads; see :mod:`demokit.datasets._columns`)
-    episodes/<id>.mcap one episode each (see :mod:`demokit.datasets._mcapfile`)
+                       written by reads; see :mod:`demokit.datasets.mcap._columns`)
+    episodes/<id>.mcap one episode each (see :mod:`demokit.datasets.mcap._filewriter`)
     .lock              held (flock) by the one open writer
 
 The episode files are the truth; the index is a cache that makes listing
@@ -31,21 +31,37 @@ import numpy as np
 
 from demokit._atomic import fsync_dir, write_atomic
 from demokit._safe import inside, parse_json_object
-from demokit.datasets import _columns
-from demokit.datasets._checksum import arrays_checksum
-from demokit.datasets._columns import Identity
-from demokit.datasets._files import (
+from demokit.datasets.core._checksum import arrays_checksum
+from demokit.datasets.core._files import (
     atomic_write_json,
     drop_torn_line,
     read_json_lines,
     write_all,
     writer_active,
 )
-from demokit.datasets._index import info_from_dict, info_of_episode, info_to_json
-from demokit.datasets._mcapfile import (
-    ZSTD_LEVEL,
-    McapEpisodeSink,
-    RenderFactory,
+from demokit.datasets.core._index import info_from_dict, info_of_episode, info_to_json
+from demokit.datasets.core._rowcheck import FIELDS, row_differences, row_problem
+from demokit.datasets.core._specs import Layout, array_of
+from demokit.datasets.core._writer import StoreWriter, check_level
+from demokit.datasets.core.api import (
+    DatasetReader,
+    EpisodeInfo,
+    FlatArrays,
+    Problem,
+    Recovery,
+    VerifyReport,
+)
+from demokit.datasets.core.schema import (
+    SCHEMA_VERSION,
+    Episode,
+    check_episode_id,
+    check_manifest,
+)
+from demokit.datasets.mcap import _columns
+from demokit.datasets.mcap._columns import Identity
+from demokit.datasets.mcap._filewriter import McapEpisodeSink, RenderFactory, write_episode_file
+from demokit.datasets.mcap._records import ZSTD_LEVEL
+from demokit.datasets.mcap._scanner import (
     Scan,
     episode_from_scan,
     info_from_end,
@@ -54,25 +70,7 @@ from demokit.datasets._mcapfile import (
     render_problem,
     scan_file,
     start_episode_id,
-    write_episode_file,
     written_by_demokit,
-)
-from demokit.datasets._rowcheck import FIELDS, row_differences, row_problem
-from demokit.datasets._specs import Layout, array_of
-from demokit.datasets._writer import StoreWriter, check_level
-from demokit.datasets.api import (
-    DatasetReader,
-    EpisodeInfo,
-    FlatArrays,
-    Problem,
-    Recovery,
-    VerifyReport,
-)
-from demokit.datasets.schema import (
-    SCHEMA_VERSION,
-    Episode,
-    check_episode_id,
-    check_manifest,
 )
 from demokit.errors import DatasetError, IntegrityError
 
@@ -94,7 +92,7 @@ def is_dataset(path: Path) -> bool:
 
 #: The temporary file of an atomic write (:func:`demokit._atomic.write_atomic`).
 _ATOMIC_TMP = re.compile(r"\.(manifest\.json|index\.jsonl|columns\.cache)\.[a-z0-9_]{8}\.tmp")
-#: A damaged manifest or index kept by repair (:func:`demokit.datasets.repair._aside`).
+#: A damaged manifest or index kept by repair (:func:`demokit.datasets.tools.repair._aside`).
 _DAMAGED = re.compile(r"(manifest\.json|index\.jsonl)\.damaged-\d{8}T\d{6}(-\d+)?")
 
 
@@ -318,7 +316,7 @@ class McapDatasetWriter(StoreWriter):
                 to 22 (small).
             render: Draws each episode's frames into a ``/render`` topic
                 (``foxglove.CompressedImage``) that demokit's readers skip; see
-                :class:`~demokit.datasets._mcapfile.FrameRenderer`.
+                :class:`~demokit.datasets.mcap._filewriter.FrameRenderer`.
         """
         self.compression_level = check_level(BACKEND, compression_level, 1, 22)
         self.render = render

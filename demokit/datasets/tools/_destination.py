@@ -229,7 +229,7 @@ def move_into_place(
     An existing ``dst`` is checked again (``force``, only demokit's files) while its
     writer lock is held, so no recording or import is writing to it as it goes.
     """
-    from demokit.datasets._files import WriterLock
+    from demokit.datasets.core._files import WriterLock
 
     if not (dst.exists() or dst.is_symlink()):
         os.replace(tmp, dst)

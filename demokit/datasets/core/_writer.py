@@ -16,20 +16,20 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from demokit.datasets._files import WriterLock
-from demokit.datasets._specs import Layout
-from demokit.datasets._streaming import BufferedEpisodeWriter, EpisodeSink, PlanCache
-from demokit.datasets._sync import Syncer
-from demokit.datasets._workers import BufferPool
-from demokit.datasets.api import DatasetWriter, EpisodeInfo, EpisodeWriter
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core._files import WriterLock
+from demokit.datasets.core._specs import Layout
+from demokit.datasets.core._streaming import BufferedEpisodeWriter, EpisodeSink, PlanCache
+from demokit.datasets.core._sync import Syncer
+from demokit.datasets.core._workers import BufferPool
+from demokit.datasets.core.api import DatasetWriter, EpisodeInfo, EpisodeWriter
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.errors import DatasetError
 
 log = logging.getLogger(__name__)
 
 
 class StoreWriter(DatasetWriter):
-    """A :class:`~demokit.datasets.api.DatasetWriter` with the parts every backend shares.
+    """A :class:`~demokit.datasets.core.api.DatasetWriter` with the parts every backend shares.
 
     Subclasses check the path, then call ``super().__init__``, which takes the
     lock and calls :meth:`_open_store` (releasing the lock if that fails).
@@ -42,7 +42,7 @@ class StoreWriter(DatasetWriter):
         self._open_id: str | None = None
         self._open_path: Path | None = None
         self._closed = False
-        #: fsyncs finished files in the background (see :mod:`demokit.datasets._sync`).
+        #: fsyncs finished files in the background (see :mod:`demokit.datasets.core._sync`).
         self._syncer = Syncer()
         #: One episode's buffers, reused by the next (see :class:`BufferPool`).
         self._buffers = BufferPool()

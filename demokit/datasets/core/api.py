@@ -3,7 +3,7 @@
 Writer and reader are separate objects with clear ownership. A
 :class:`DatasetWriter` owns a dataset while it is open for appending (one
 writer at a time); it streams steps into one open :class:`EpisodeWriter` at a
-time, or adds whole :class:`~demokit.datasets.schema.Episode` objects. A
+time, or adds whole :class:`~demokit.datasets.core.schema.Episode` objects. A
 :class:`DatasetReader` opens a finished dataset, lists its episodes from a
 cheap index (:class:`EpisodeInfo`, no arrays loaded), and loads episodes or
 flat training arrays on demand.
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 
 
 @dataclass(frozen=True)
@@ -320,12 +320,12 @@ class DatasetReader(abc.ABC):
         layout = self._episode_layout(info)
         if layout is not None:
             return list(layout.specs)
-        from demokit.datasets.schema import checksum_names
+        from demokit.datasets.core.schema import checksum_names
 
         return checksum_names(list(self.load_episode(episode_id, verify=False).channels))
 
     def _episode_layout(self, info: EpisodeInfo) -> Any:
-        """The :class:`~demokit.datasets._specs.Layout` of an episode when known without
+        """The :class:`~demokit.datasets.core._specs.Layout` of an episode when known without
         reading its arrays (this default: the dataset's ``layout`` attribute, if any)."""
         return getattr(self, "layout", None)
 
@@ -350,7 +350,7 @@ class DatasetReader(abc.ABC):
 
         This default loads the whole episode; the backends read only the range.
         """
-        from demokit.datasets._specs import array_of
+        from demokit.datasets.core._specs import array_of
 
         episode = self.load_episode(info.episode_id)
         return array_of(episode, name, f"episode {info.episode_id} of {self.path}")[start:stop]

@@ -27,12 +27,13 @@ import numpy as np
 
 from demokit._atomic import write_atomic
 from demokit._safe import parse_json
-from demokit.datasets._files import WriterLock, atomic_write_json
-from demokit.datasets._index import info_to_json
-from demokit.datasets._mcapfile import info_from_end, scan_file
-from demokit.datasets._rowcheck import episode_return, row_differences
-from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.mcap_backend import (
+from demokit.datasets.core._files import WriterLock, atomic_write_json
+from demokit.datasets.core._index import info_to_json
+from demokit.datasets.core._rowcheck import episode_return, row_differences
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.core.schema import SCHEMA_VERSION
+from demokit.datasets.mcap._scanner import info_from_end, scan_file
+from demokit.datasets.mcap.backend import (
     BACKEND,
     EPISODES,
     FORMAT,
@@ -46,7 +47,6 @@ from demokit.datasets.mcap_backend import (
     read_index_checked,
     read_manifest,
 )
-from demokit.datasets.schema import SCHEMA_VERSION
 from demokit.errors import DatasetError, IntegrityError
 
 
@@ -76,7 +76,7 @@ def repair_dataset(path: str | Path) -> RepairReport:
             schema version, its episodes name no task or several, or another writer
             has it open.
     """
-    from demokit.datasets import hdf5_backend
+    from demokit.datasets.hdf5 import backend as hdf5_backend
 
     p = Path(path)
     if hdf5_backend.is_dataset(p):
@@ -267,9 +267,9 @@ def _repair_hdf5_rows(path: Path) -> list[str]:
     and metadata as stored) is rebuilt: the other rows' episodes are damaged, which
     ``verify`` reports. The file is rewritten (a new file, then ``os.replace``).
     """
-    from demokit.datasets import _hdf5file
-    from demokit.datasets._hdf5merge import rebuild_without
-    from demokit.datasets._specs import build_episode
+    from demokit.datasets.core._specs import build_episode
+    from demokit.datasets.hdf5 import _file as _hdf5file
+    from demokit.datasets.hdf5._merge import rebuild_without
 
     fixes: dict[int, EpisodeInfo] = {}
     said: list[str] = []

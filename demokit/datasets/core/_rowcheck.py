@@ -1,6 +1,6 @@
 """Index rows checked against the episodes they summarise.
 
-An index row (:class:`~demokit.datasets.api.EpisodeInfo`) repeats what its
+An index row (:class:`~demokit.datasets.core.api.EpisodeInfo`) repeats what its
 episode holds: its metadata, its length, its returns (the sums of its reward
 arrays), its checksum and where it is stored. Ranking reads the returns from
 the index alone, so a row that disagrees with its episode ranks the episode
@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 
 from demokit._safe import short
-from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem
+from demokit.datasets.core.api import DatasetReader, EpisodeInfo, Problem
 from demokit.errors import DatasetError, IntegrityError
 
 #: Every field of an index row, in the order differences are named.

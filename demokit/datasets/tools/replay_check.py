@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from demokit._text import counted
-from demokit.datasets.api import DatasetReader, EpisodeInfo, Problem
-from demokit.datasets.schema import REWARD_ATOL, REWARD_RTOL, Episode
+from demokit.datasets.core.api import DatasetReader, EpisodeInfo, Problem
+from demokit.datasets.core.schema import REWARD_ATOL, REWARD_RTOL, Episode
 from demokit.errors import DemokitError
 
 #: Float observations agree within ``atol + rtol * |stored|``.
@@ -99,7 +99,7 @@ def replay_episodes(
         finally:
             close_envs()
         return problems, notes
-    ctx = worker_context(("demokit.datasets.replay_check",))
+    ctx = worker_context(("demokit.datasets.tools.replay_check",))
     pool = ctx.Pool(n_workers, initializer=die_with_parent)
     try:
         jobs = [(str(reader.path), chunk) for chunk in chunks]
@@ -132,7 +132,7 @@ def _replay_job(job: tuple[str, list[str]]) -> tuple[int, list[dict[str, Any]]]:
 
 def _episodes(reader: DatasetReader, ids: Sequence[str]) -> Iterator[Episode | DemokitError]:
     """The episodes, read with one read per array where the backend has one layout (hdf5)."""
-    from demokit.datasets._specs import build_episode
+    from demokit.datasets.core._specs import build_episode
 
     layout = getattr(reader, "layout", None)
     if layout is not None:

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.api import DatasetReader, EpisodeInfo, FlatArrays
-from demokit.datasets.schema import EpisodeMetadata
+from demokit.datasets.core.api import DatasetReader, EpisodeInfo, FlatArrays
+from demokit.datasets.core.schema import EpisodeMetadata
 from demokit.errors import ConfigError, DatasetError
 
 #: What :func:`group_stats` can group by.

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from demokit._safe import short
-from demokit.datasets.api import EpisodeInfo
-from demokit.datasets.schema import Episode, EpisodeMetadata
+from demokit.datasets.core.api import EpisodeInfo
+from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.errors import IntegrityError
 
 
