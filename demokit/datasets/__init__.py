@@ -36,6 +36,7 @@ from demokit.datasets.core.api import (
     VerifyReport,
 )
 from demokit.datasets.core.schema import STATUSES, Episode, EpisodeMetadata, episode_checksum
+from demokit.errors import DatasetError
 
 
 def open_dataset(path: str | Path, verify: bool = False) -> DatasetReader:
@@ -88,7 +89,6 @@ def open_writer(
 
 
 def _raise_backend_mismatch(path: Path, asked: str, found: str) -> None:
-    from demokit.errors import DatasetError
 
     raise DatasetError(
         f"Expected a {asked} dataset at {path}, got a {found} dataset; "

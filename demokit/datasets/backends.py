@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from demokit.datasets.core.api import DatasetReader, DatasetWriter
+from demokit.datasets.mcap import backend as mcap_backend
 from demokit.errors import DatasetError
 
 
@@ -101,9 +102,7 @@ def detect_backend(path: Path) -> Backend:
     for b in _BACKENDS.values():
         if b.is_dataset(path):
             return b
-    from demokit.datasets.mcap.backend import lost_manifest
-
-    if lost_manifest(path):
+    if mcap_backend.lost_manifest(path):
         raise DatasetError(
             f"Expected a demokit dataset at {path}, got a folder of episode files without its "
             f"manifest.json; rebuild it with: demokit verify --repair {path}"
@@ -117,8 +116,7 @@ def detect_backend(path: Path) -> Backend:
 def _ensure_builtin() -> None:
     if "mcap" in _BACKENDS:
         return
-    from demokit.datasets.hdf5 import backend as hdf5_backend
-    from demokit.datasets.mcap import backend as mcap_backend
+    from demokit.datasets.hdf5 import backend as hdf5_backend  # late: start-up of demokit --help
 
     register_backend(
         Backend(

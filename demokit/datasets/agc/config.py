@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from demokit._options import setting
+from demokit._tables import Table
 from demokit.datasets.agc.games import FULL_ACTION_NAMES, game_info
 from demokit.datasets.agc.palette import ColourMatch
 from demokit.datasets.agc.parse import NUM_FULL_ACTIONS
@@ -297,7 +298,6 @@ class ImportReport:
     def table(self, all_rows: bool = False) -> Any:
         """A :class:`rich.table.Table` of the trajectories (by default: not imported ones,
         plus a count of the imported)."""
-        from demokit._tables import Table
 
         table = Table(title=self.summary(), title_justify="left")
         for col in ("trajectory", "status", "frames", "why", "where"):

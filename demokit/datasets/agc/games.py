@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from demokit.datasets.agc.parse import GAMES, NUM_FULL_ACTIONS
+from demokit.envs.pinball import FULL_TO_MINIMAL, MINIMAL_ACTIONS
 from demokit.errors import ConfigError
 
 #: Full ALE action names, by id.
@@ -146,8 +147,6 @@ def full_to_minimal(minimal_actions: Sequence[int]) -> np.ndarray:
 def action_table(game: GameInfo) -> np.ndarray:
     """The full-id -> minimal-index table used for ``game``'s episodes."""
     if game.folder == "pinball":
-        from demokit.envs.pinball import FULL_TO_MINIMAL, MINIMAL_ACTIONS
-
         if tuple(int(a) for a in MINIMAL_ACTIONS) != game.minimal_actions:
             raise ConfigError(
                 f"Expected Video Pinball's minimal set {game.minimal_actions}, got "

@@ -34,6 +34,7 @@ import numpy as np
 
 from demokit._paths import check_output
 from demokit._version import __version__
+from demokit.datasets import EpisodeMetadata, open_dataset, open_writer
 from demokit.datasets.agc.config import (
     AGC_FPS,
     ROW_STATUSES,
@@ -56,6 +57,7 @@ from demokit.datasets.agc.scan import (
     task_settings,
 )
 from demokit.datasets.agc.screens import DecodeSpec, Job, ScreenPipeline
+from demokit.envs import resolve_task
 from demokit.errors import AGCFormatError
 
 
@@ -90,8 +92,6 @@ def import_agc(config: ImportConfig, progress: ProgressFn | None = None) -> Impo
     with ScreenPipeline(int(config.workers or 1), batch_size=config.batch_size) as pipeline:
         existing: dict[str, Any] = {}
         if out.exists():
-            from demokit.datasets import open_dataset
-
             with open_dataset(out) as reader:
                 existing = {info.episode_id: info for info in reader.episodes}
         planned = scan(config, game, existing, report)
@@ -113,7 +113,6 @@ def _import_all(
 ) -> None:
     """Write the planned trajectories into ``out``; a dataset this run created and
     nothing was imported into is removed again."""
-    from demokit.datasets import open_writer
 
     parent = out.parent if str(out.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
@@ -152,15 +151,12 @@ class _Episode:
         self.digests: list[str] = []
         kwargs, self.reward_version = task_settings(config, game)
         if game.is_task:
-            from demokit.envs import resolve_task
-
             self.task: Any = resolve_task(game.task_id)
         else:
             self.task = None
         self.task_kwargs = kwargs
 
     def metadata(self, extra_after: dict[str, Any] | None = None) -> Any:
-        from demokit.datasets import EpisodeMetadata
 
         traj, plan = self.plan.trajectory, self.plan
         status = (

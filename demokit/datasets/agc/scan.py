@@ -15,10 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from demokit._atomic import to_jsonable
 from demokit.datasets.agc.config import ImportConfig, ImportReport, ReportRow
 from demokit.datasets.agc.games import SCORE_REWARD_VERSION, GameInfo, action_table
 from demokit.datasets.agc.parse import AGCProblemError, Trajectory, read_trajectory
 from demokit.datasets.agc.screens import list_screens
+from demokit.envs import resolve_task
+from demokit.envs.pinball import DEFAULT_BUMPER_PENALTY, PLAY_KWARGS
 from demokit.errors import AGCFormatError
 
 
@@ -110,9 +113,6 @@ def task_settings(config: ImportConfig, game: GameInfo) -> tuple[dict[str, Any],
     """The task kwargs and reward version an import stores with every episode."""
     kwargs: dict[str, Any] = {"frameskip": 1, "repeat_action_probability": 0.0}
     if game.is_task:
-        from demokit.envs import resolve_task
-        from demokit.envs.pinball import DEFAULT_BUMPER_PENALTY, PLAY_KWARGS
-
         kwargs = dict(PLAY_KWARGS)  # human play at 60 Hz, as the dataset was recorded
         lam = config.bumper_penalty
         kwargs["bumper_penalty"] = float(DEFAULT_BUMPER_PENALTY if lam is None else lam)
@@ -128,7 +128,6 @@ def difference(info: Any, traj: Trajectory, n: int, config: ImportConfig, game: 
     digest), has the rows asked for, comes from the same file (its SHA-256) and was
     imported with the same palette, action table, task settings and reward version.
     """
-    from demokit._atomic import to_jsonable
 
     meta = info.metadata
     extra = meta.extra

@@ -30,6 +30,7 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit._processes import available_cpus as available_cores
+from demokit._processes import die_with_parent
 from demokit.datasets.agc.palette import PaletteMap
 from demokit.datasets.agc.parse import AGCProblemError
 from demokit.datasets.core._images import (
@@ -39,6 +40,8 @@ from demokit.datasets.core._images import (
     max_encoded_bytes,
     open_image,
 )
+from demokit.envs.bumper import bumper_from_frames
+from demokit.errors import DatasetError
 
 #: Screen size as (height, width), and the array shape of one screen.
 SCREEN_HW: tuple[int, int] = (210, 160)
@@ -174,8 +177,6 @@ def decode_screens(
     unmapped, ambiguous = pm.take_flagged() if pm is not None else (frozenset(), frozenset())
     flags = None
     if spec.bumper:
-        from demokit.envs.bumper import bumper_from_frames
-
         flags = bumper_from_frames(out)
     return Batch(
         frames=out,
@@ -286,8 +287,6 @@ def _worker_init(fd: Any, slots: int, batch: int) -> None:
     terminal's SIGINT itself would break the pool mid-batch.
     """
     import signal
-
-    from demokit._processes import die_with_parent
 
     global _SLAB
     die_with_parent()
@@ -469,8 +468,6 @@ class ScreenPipeline:
         try:
             return future.result()
         except BrokenProcessPool as exc:
-            from demokit.errors import DatasetError
-
             raise DatasetError(
                 f"Expected the screen-decoding workers to keep running, got one that died "
                 f"({exc}; killed, or out of memory?); the episode being imported was not kept: "

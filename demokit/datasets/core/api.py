@@ -23,7 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from demokit.datasets.core.schema import Episode, EpisodeMetadata
+from demokit.datasets.core._specs import array_of
+from demokit.datasets.core.schema import Episode, EpisodeMetadata, checksum_names
+from demokit.errors import DatasetError, IntegrityError
 
 
 @dataclass(frozen=True)
@@ -301,8 +303,6 @@ class DatasetReader(abc.ABC):
         last = rows if stop is None else stop
         ints = all(isinstance(v, int | np.integer) and type(v) is not bool for v in (first, last))
         if not ints or not 0 <= first <= last <= rows:
-            from demokit.errors import DatasetError
-
             raise DatasetError(
                 f"Expected 0 <= start <= stop <= {rows} (the rows of {name} in episode "
                 f"{episode_id}), got start={start!r}, stop={stop!r}; pick a range inside the "
@@ -320,7 +320,6 @@ class DatasetReader(abc.ABC):
         layout = self._episode_layout(info)
         if layout is not None:
             return list(layout.specs)
-        from demokit.datasets.core.schema import checksum_names
 
         return checksum_names(list(self.load_episode(episode_id, verify=False).channels))
 
@@ -334,8 +333,6 @@ class DatasetReader(abc.ABC):
         try:
             return self._rows_by_id()[episode_id]
         except KeyError:
-            from demokit.errors import DatasetError
-
             raise DatasetError(
                 f"Expected an episode id of dataset {self.path}, got {episode_id!r}; "
                 f"it has {len(self.episodes)} episodes (see .episode_ids)"
@@ -350,7 +347,6 @@ class DatasetReader(abc.ABC):
 
         This default loads the whole episode; the backends read only the range.
         """
-        from demokit.datasets.core._specs import array_of
 
         episode = self.load_episode(info.episode_id)
         return array_of(episode, name, f"episode {info.episode_id} of {self.path}")[start:stop]
@@ -400,8 +396,6 @@ class DatasetReader(abc.ABC):
         """Raise :class:`~demokit.errors.IntegrityError` unless ``episode`` matches its index."""
         actual = episode.checksum()
         if actual != info.checksum:
-            from demokit.errors import IntegrityError
-
             where = f"{self.path.name}:{info.location}" if info.location else self.path.name
             raise IntegrityError(
                 f"Expected episode {info.episode_id} ({where}) to have its stored checksum "

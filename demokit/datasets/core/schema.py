@@ -25,7 +25,7 @@ import numpy as np
 
 from demokit._atomic import to_jsonable
 from demokit._safe import short
-from demokit.errors import IntegrityError
+from demokit.errors import DatasetError, IntegrityError
 
 #: Version of the on-disk schema; written into every dataset.
 SCHEMA_VERSION = "1"
@@ -38,8 +38,6 @@ def check_schema_version(value: Any, where: str) -> None:
         DatasetError: ``value`` differs (a newer or unknown schema, or not a string).
     """
     if value != SCHEMA_VERSION:
-        from demokit.errors import DatasetError
-
         raise DatasetError(
             f"Expected schema_version {SCHEMA_VERSION!r} in {where}, got {short(value)}; this "
             "dataset was written by another version of demokit: read it with that version"
@@ -66,7 +64,6 @@ def check_manifest(
     Raises:
         DatasetError: A field is missing, of the wrong type or value.
     """
-    from demokit.errors import DatasetError
 
     if manifest.get("format") != fmt or manifest.get("backend") != backend:
         raise DatasetError(

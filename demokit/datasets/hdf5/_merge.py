@@ -10,6 +10,7 @@ it appends, not the size of the file. Removing episodes writes a new file and
 
 from __future__ import annotations
 
+import contextlib
 import os
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -36,6 +37,7 @@ from demokit.datasets.hdf5._file import (
     temporary_path,
 )
 from demokit.datasets.hdf5._undo import append_in_place
+from demokit.envs import resolve_task
 from demokit.errors import DemokitError, IntegrityError
 
 
@@ -200,12 +202,8 @@ def array_attributes(task_id: str, layout: Layout) -> dict[str, dict[str, Any]]:
     ``units``, ``component_names`` and ``action_meanings`` where it defines them.
     """
     task: dict[str, dict[str, Any]] = {}
-    try:
-        from demokit.envs import resolve_task
-
+    with contextlib.suppress(DemokitError):  # not a demokit task: the schema's descriptions only
         task = resolve_task(task_id).array_attributes()
-    except DemokitError:
-        pass  # not a demokit task: the schema's descriptions only
     out: dict[str, dict[str, Any]] = {}
     for name in layout.specs:
         attrs = dict(SCHEMA_ATTRIBUTES.get(name, {"description": "per-step channel " + name}))

@@ -49,8 +49,11 @@ from demokit._options import setting
 from demokit._paths import check_output
 from demokit._safe import MAX_JSON_BYTES, parse_json, parse_json_object
 from demokit._version import __version__
+from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.core._images import MAX_IMAGE_PIXELS, ImageError, decode_image
 from demokit.datasets.core.schema import Episode, EpisodeMetadata
+from demokit.datasets.tools._destination import staged_dataset
+from demokit.envs import make_task, resolve_task
 from demokit.errors import ConfigError, DatasetError, DemokitError
 
 #: Minari's file names (its hdf5 storage).
@@ -155,8 +158,6 @@ def _spaces(reader: Any, first: Episode) -> tuple[Any, Any, Any]:
     import gymnasium as gym
 
     try:
-        from demokit.envs import make_task
-
         env = make_task(reader.task_id, **dict(first.metadata.task_kwargs))
         try:
             return env.observation_space, env.action_space, env.spec
@@ -229,8 +230,6 @@ def export_minari(
     minari = require_package("minari", "minari")
     from minari.dataset.minari_storage import MinariStorage
 
-    from demokit.datasets import open_dataset
-
     target = check_output(config.target, "--root")
     with open_dataset(config.dataset, verify=True) as reader:
         if not len(reader):
@@ -251,7 +250,6 @@ def export_minari(
                 data_format="hdf5",
                 jpeg_encoding=False,
             )
-            from demokit.envs import resolve_task
 
             try:
                 described = resolve_task(reader.task_id).describe()
@@ -674,8 +672,6 @@ def import_minari(
         DatasetError: No such Minari dataset, an unsupported one (see
             :func:`read_minari`), or ``out`` exists without ``force``.
     """
-    from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets.tools._destination import staged_dataset
 
     src, out = config.source, check_output(config.out, "--out")
     if not src.exists():

@@ -29,7 +29,13 @@ from pathlib import Path
 from demokit._atomic import fsync_dir, write_json_atomic
 from demokit._processes import process_alive, process_started
 from demokit._safe import parse_json_object
-from demokit.datasets.backends import backend_names, existing_backend, get_backend
+from demokit.datasets.backends import (
+    backend_for_new_path,
+    backend_names,
+    existing_backend,
+    get_backend,
+)
+from demokit.datasets.core._files import WriterLock
 from demokit.errors import DatasetError
 
 #: The ``format`` of a staging marker.
@@ -56,7 +62,6 @@ def staged_dataset(
         DatasetError: ``dst`` is ``src``, holds it or lies in it, exists without
             ``force``, or is not a dataset of demokit's own files.
     """
-    from demokit.datasets.backends import backend_for_new_path, get_backend
 
     check_destination(src, dst, force)
     name = (get_backend(backend) if backend else backend_for_new_path(dst)).name
@@ -229,7 +234,6 @@ def move_into_place(
     An existing ``dst`` is checked again (``force``, only demokit's files) while its
     writer lock is held, so no recording or import is writing to it as it goes.
     """
-    from demokit.datasets.core._files import WriterLock
 
     if not (dst.exists() or dst.is_symlink()):
         os.replace(tmp, dst)

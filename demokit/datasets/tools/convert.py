@@ -20,6 +20,8 @@ from typing import Any
 
 from demokit._options import setting
 from demokit._paths import check_output
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.backends import backend_names
 from demokit.datasets.tools._destination import check_destination, staged_dataset
 from demokit.errors import ConfigError, IntegrityError
 
@@ -43,7 +45,6 @@ class ConvertConfig:
     force: bool = setting(False, help="Replace DST if it is a demokit dataset (nothing else).")
 
     def __post_init__(self) -> None:
-        from demokit.datasets.backends import backend_names
 
         object.__setattr__(self, "src", Path(self.src))
         object.__setattr__(self, "dst", Path(self.dst))
@@ -87,7 +88,6 @@ def convert(
         IntegrityError: ``src`` has damaged or unreadable episodes (run ``verify``).
         ConfigError: ``render`` with an hdf5 destination.
     """
-    from demokit.datasets import open_dataset, open_writer
 
     src, dst = config.src, check_output(config.dst, "DST")
     reader = open_dataset(src)

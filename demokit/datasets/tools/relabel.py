@@ -28,6 +28,10 @@ import numpy as np
 
 from demokit._options import setting
 from demokit._paths import check_output
+from demokit.datasets import open_dataset, open_writer
+from demokit.datasets.tools._destination import check_destination, staged_dataset
+from demokit.envs import resolve_task
+from demokit.envs.registry import task_parameters
 from demokit.errors import ConfigError, DatasetError, IntegrityError
 
 
@@ -107,10 +111,6 @@ def relabel(
             not a dataset, or an episode lacks the channels its rewards come from.
         IntegrityError: ``src`` has damaged episodes (run ``demokit verify``).
     """
-    from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets.tools._destination import check_destination, staged_dataset
-    from demokit.envs import resolve_task
-    from demokit.envs.registry import task_parameters
 
     src, out = config.src, check_output(config.out or "", "--out")
     reader = open_dataset(src, verify=True)

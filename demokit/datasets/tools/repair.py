@@ -27,9 +27,11 @@ import numpy as np
 
 from demokit._atomic import write_atomic
 from demokit._safe import parse_json
+from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.core._files import WriterLock, atomic_write_json
 from demokit.datasets.core._index import info_to_json
 from demokit.datasets.core._rowcheck import episode_return, row_differences
+from demokit.datasets.core._specs import build_episode
 from demokit.datasets.core.api import EpisodeInfo
 from demokit.datasets.core.schema import SCHEMA_VERSION
 from demokit.datasets.mcap._scanner import info_from_end, scan_file
@@ -76,12 +78,10 @@ def repair_dataset(path: str | Path) -> RepairReport:
             schema version, its episodes name no task or several, or another writer
             has it open.
     """
-    from demokit.datasets.hdf5 import backend as hdf5_backend
+    from demokit.datasets.hdf5 import backend as hdf5_backend  # late: start-up of demokit --help
 
     p = Path(path)
     if hdf5_backend.is_dataset(p):
-        from demokit.datasets import open_dataset, open_writer
-
         fixed = hdf5_backend.repair_file(p)  # a cut-off merge undone, a damaged index rebuilt
         with open_dataset(p) as reader:
             task_id = reader.task_id
@@ -267,9 +267,8 @@ def _repair_hdf5_rows(path: Path) -> list[str]:
     and metadata as stored) is rebuilt: the other rows' episodes are damaged, which
     ``verify`` reports. The file is rewritten (a new file, then ``os.replace``).
     """
-    from demokit.datasets.core._specs import build_episode
-    from demokit.datasets.hdf5 import _file as _hdf5file
-    from demokit.datasets.hdf5._merge import rebuild_without
+    from demokit.datasets.hdf5 import _file as _hdf5file  # late: start-up of demokit --help
+    from demokit.datasets.hdf5._merge import rebuild_without  # late: start-up of demokit --help
 
     fixes: dict[int, EpisodeInfo] = {}
     said: list[str] = []

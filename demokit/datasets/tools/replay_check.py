@@ -29,9 +29,13 @@ from typing import Any
 
 import numpy as np
 
+from demokit._processes import available_cpus, die_with_parent, worker_context
 from demokit._text import counted
+from demokit.datasets import open_dataset
+from demokit.datasets.core._specs import build_episode
 from demokit.datasets.core.api import DatasetReader, EpisodeInfo, Problem
 from demokit.datasets.core.schema import REWARD_ATOL, REWARD_RTOL, Episode
+from demokit.envs import TASKS, make_task
 from demokit.errors import DemokitError
 
 #: Float observations agree within ``atol + rtol * |stored|``.
@@ -68,8 +72,6 @@ def replay_episodes(
         workers: Processes (default: the CPUs available; 1 replays in this process).
         progress: Called with (episodes done, episodes to replay).
     """
-    from demokit._processes import available_cpus, die_with_parent, worker_context
-    from demokit.envs import TASKS
 
     infos = list(reader.episodes if infos is None else infos)
     ids = [s.id for s in TASKS]
@@ -119,7 +121,6 @@ def replay_episodes(
 
 def _replay_job(job: tuple[str, list[str]]) -> tuple[int, list[dict[str, Any]]]:
     """Worker side: replay some episodes of the dataset at ``path``."""
-    from demokit.datasets import open_dataset
 
     path, ids = job
     with open_dataset(Path(path)) as reader:
@@ -132,7 +133,6 @@ def _replay_job(job: tuple[str, list[str]]) -> tuple[int, list[dict[str, Any]]]:
 
 def _episodes(reader: DatasetReader, ids: Sequence[str]) -> Iterator[Episode | DemokitError]:
     """The episodes, read with one read per array where the backend has one layout (hdf5)."""
-    from demokit.datasets.core._specs import build_episode
 
     layout = getattr(reader, "layout", None)
     if layout is not None:
@@ -178,7 +178,6 @@ def close_envs() -> None:
 
 def _env(task_id: str, task_kwargs: dict[str, Any]) -> Any:
     """One environment per task and keyword arguments, kept for the worker's life."""
-    from demokit.envs import make_task
 
     key = json.dumps([task_id, task_kwargs], sort_keys=True, default=str)
     env = _ENVS.get(key)

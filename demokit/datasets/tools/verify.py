@@ -27,9 +27,15 @@ import numpy as np
 
 from demokit._options import setting
 from demokit._text import counted
+from demokit.datasets import open_dataset
+from demokit.datasets.backends import get_backend
+from demokit.datasets.core._files import writer_active
 from demokit.datasets.core._rowcheck import check_rows, require_rows, row_differences, row_problem
 from demokit.datasets.core.api import DatasetReader, EpisodeInfo, Problem, VerifyReport
 from demokit.datasets.core.schema import REWARD_ATOL, REWARD_RTOL
+from demokit.datasets.mcap import backend as mcap_backend
+from demokit.datasets.tools.replay_check import replay_episodes
+from demokit.envs import resolve_task
 from demokit.errors import ConfigError, DatasetError, DemokitError, IntegrityError
 
 #: Mismatching steps named in one problem (the rest are counted).
@@ -112,8 +118,6 @@ def verify_dataset(
             problems += found
             notes += said
         if config.replay:
-            from demokit.datasets.tools.replay_check import replay_episodes
-
             if on_phase:
                 on_phase("replay")
             found, said = replay_episodes(reader, infos, config.workers, progress)
@@ -125,8 +129,6 @@ def verify_dataset(
 def _unopened(path: Path, exc: IntegrityError) -> list[Problem]:
     """The problems of a dataset too damaged to open: every bad index line of an mcap
     folder (each named by its line), else the one error."""
-    from demokit.datasets.mcap import backend as mcap_backend
-
     if mcap_backend.is_dataset(path):
         try:
             _, bad = mcap_backend.read_index_checked(path)
@@ -148,8 +150,6 @@ def _storage(path: Path, progress: Progress | None) -> tuple[DatasetReader, Veri
     repeated (a few times) while one of its problems names a journal segment that
     is gone, and a note says that a writer is at work.
     """
-    from demokit.datasets import open_dataset
-
     for attempt in range(4):
         reader = open_dataset(path)
         try:
@@ -186,17 +186,14 @@ def _storage(path: Path, progress: Progress | None) -> tuple[DatasetReader, Veri
 
 
 def _writer_live(reader: DatasetReader) -> bool:
-    from demokit.datasets.backends import get_backend
-    from demokit.datasets.core._files import writer_active
-
     return writer_active(get_backend(reader.backend).lock_path(reader.path))
 
 
 def _empty_segment(reader: DatasetReader, problem: Problem) -> bool:
     """An hdf5 journal segment that holds nothing yet: not even its whole magic (a segment
     is created before its first episode's steps are written)."""
-    from demokit.datasets.hdf5 import _file as _hdf5file
-    from demokit.datasets.hdf5._journal import MAGIC
+    from demokit.datasets.hdf5 import _file as _hdf5file  # late: start-up of demokit --help
+    from demokit.datasets.hdf5._journal import MAGIC  # late: start-up of demokit --help
 
     loc = problem.location or ""
     if reader.backend != _hdf5file.BACKEND or problem.episode_id is not None:
@@ -213,7 +210,7 @@ def _empty_segment(reader: DatasetReader, problem: Problem) -> bool:
 
 def _vanished(reader: DatasetReader, problem: Problem) -> bool:
     """A problem of an hdf5 journal segment that a merge has removed since."""
-    from demokit.datasets.hdf5 import _file as _hdf5file
+    from demokit.datasets.hdf5 import _file as _hdf5file  # late: start-up of demokit --help
 
     loc = problem.location or ""
     if reader.backend != _hdf5file.BACKEND or not loc.endswith((".jrnl", ".jrnl.broken")):
@@ -238,7 +235,7 @@ def index_problems(
     Metadata and checksum rows of hdf5 files are covered by the checksum, which is
     computed with the row's metadata. Episodes in ``reported`` are not checked again.
     """
-    from demokit.datasets.hdf5 import _file as _hdf5file
+    from demokit.datasets.hdf5 import _file as _hdf5file  # late: start-up of demokit --help
 
     out: list[Problem] = []
     for info in infos:
@@ -268,8 +265,6 @@ def index_problems(
 
 
 def _task(task_id: str) -> Any:
-    from demokit.envs import resolve_task
-
     try:
         return resolve_task(task_id)
     except DemokitError:
@@ -457,8 +452,6 @@ def _is_hdf5(path: Path) -> bool:
 
 def _task_of(path: Path) -> str | None:
     """The dataset's task id, if it can still be opened."""
-    from demokit.datasets import open_dataset
-
     try:
         with open_dataset(path) as reader:
             return str(reader.task_id)
