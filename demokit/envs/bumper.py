@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from demokit._optional import require_package
+
 #: The bumper gap as (row_start, row_stop, col_start, col_stop), half-open, in
 #: the 210 x 160 screen.
 REGION: tuple[int, int, int, int] = (48, 80, 108, 116)
@@ -167,8 +169,6 @@ def emulator_samples(
     Returns:
         ``(frames, rams)``: uint8 arrays of shapes (n, 210, 160, 3) and (n, 128).
     """
-    from demokit._optional import require_package
-
     ale_py = require_package("ale_py", "atari")
     ale = ale_py.ALEInterface()
     ale.setLoggerMode(ale_py.LoggerMode.Error)

@@ -222,7 +222,7 @@ class HopperRR(gym.Env[np.ndarray, np.ndarray]):
         if int(time_limit) < 1:
             raise TaskError(f"Expected time_limit >= 1, got {time_limit}")
         require_package("mujoco", "mujoco")
-        from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
+        from gymnasium.envs.mujoco.hopper_v5 import HopperEnv  # late: mujoco is optional
 
         try:
             self.base = HopperEnv(render_mode=render_mode, **base_kwargs)
@@ -271,7 +271,7 @@ class HopperRR(gym.Env[np.ndarray, np.ndarray]):
 
     def get_state(self) -> HopperState:
         """The state of the episode now: restore it with :meth:`set_state`."""
-        import mujoco
+        import mujoco  # late: mujoco is optional
 
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         model, data = self.base.model, self.base.data
@@ -284,7 +284,7 @@ class HopperRR(gym.Env[np.ndarray, np.ndarray]):
 
         Stepping it then gives, bit for bit, what the saved env gave.
         """
-        import mujoco
+        import mujoco  # late: mujoco is optional
 
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         mujoco.mj_setState(self.base.model, self.base.data, state.physics, spec)

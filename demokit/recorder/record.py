@@ -22,11 +22,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from demokit._options import setting
+from demokit._paths import check_output
 from demokit._text import counted
+from demokit.datasets import open_dataset, open_writer
 from demokit.datasets.backends import backend_for_new_path, existing_backend
 from demokit.datasets.core.api import DatasetWriter, EpisodeInfo
-from demokit.errors import ConfigError
+from demokit.envs import make_task, resolve_task
+from demokit.errors import ConfigError, DemokitError
+from demokit.recorder.scripted import make_demonstrator, run_scripted
+from demokit.recorder.session import DEFAULT_COUNTDOWN_S, HumanSession, blind_warning, check_display
+from demokit.recorder.stream import EpisodeStream
 from demokit.views.keymaps import KeyMap, default_keymap, load_keymap
+from demokit.views.topic import TopicRenderers
 
 if TYPE_CHECKING:
     from demokit.recorder.session import HumanSession
@@ -124,8 +131,6 @@ class RecordConfig:
         return 0 if self.seed is None else int(self.seed)
 
     def __post_init__(self) -> None:
-        from demokit.envs import resolve_task
-
         self.spec = resolve_task(self.task)
         if self.agent not in AGENTS:
             raise ConfigError(f"Expected agent in {AGENTS}, got {self.agent!r}")
@@ -211,8 +216,6 @@ class RecordConfig:
 
     def resolved_countdown(self) -> float:
         """Seconds before an episode starts by itself (human play); 0 = a key only."""
-        from demokit.recorder.session import DEFAULT_COUNTDOWN_S
-
         return DEFAULT_COUNTDOWN_S if self.countdown is None else float(self.countdown)
 
     def resolved_keymap(self) -> KeyMap:
@@ -277,9 +280,6 @@ def human_session(
     (or ``tick()``). ``options`` go to :class:`~demokit.recorder.session.HumanSession`
     (e.g. ``now``, the clock of the countdowns).
     """
-    from demokit.recorder.session import HumanSession
-    from demokit.recorder.stream import EpisodeStream
-
     keymap = config.resolved_keymap()
     stream = EpisodeStream(env, writer, episode_fields(config, keymap, None))
     return HumanSession(
@@ -356,26 +356,17 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
         ConfigError: On bad settings (keymap file, task kwargs...).
         DatasetError: When the dataset belongs to another task or cannot be written.
     """
-    from demokit._paths import check_output
-    from demokit.datasets import open_writer
-    from demokit.envs import make_task
-
     check_output(config.out_path(), "--out")
     if config.seed is None:
         config = dataclasses.replace(config, seed=first_free_seed(config.out_path()))
     if config.agent == "human":  # a bad keymap or no display fails before anything is opened
-        from demokit.recorder.session import blind_warning, check_display
-
         config.resolved_keymap()
         warning = blind_warning(check_display())
         if warning is not None:
             print(warning, file=sys.stderr, flush=True)
-    from demokit.recorder.stream import EpisodeStream
 
     options: dict[str, Any] = {}
     if config.render:
-        from demokit.views.topic import TopicRenderers
-
         options["render"] = TopicRenderers(config.spec.id)
     env = make_task(config.spec.id, **config.resolved_task_kwargs())
     stream: EpisodeStream | None = None
@@ -386,8 +377,6 @@ def record(config: RecordConfig, summary: SessionSummary | None = None) -> list[
         ) as writer:
             opened = True
             if config.agent == "scripted":
-                from demokit.recorder.scripted import make_demonstrator, run_scripted
-
                 demonstrator = make_demonstrator(config.spec, config.skill, config.first_seed())
                 fields = episode_fields(config, None, demonstrator.name)
                 stream = EpisodeStream(env, writer, fields)
@@ -412,9 +401,6 @@ def first_free_seed(path: Path) -> int:
 
     A dataset that cannot be read here is left to the writer, which says why.
     """
-    from demokit.datasets import open_dataset
-    from demokit.errors import DemokitError
-
     if not path.exists():
         return 0
     try:
@@ -429,9 +415,6 @@ def _fill_summary(
     summary: SessionSummary, config: RecordConfig, stream: EpisodeStream | None
 ) -> None:
     """Fill ``summary`` from the dataset as it is after the writer closed (the truth on disk)."""
-    from demokit.datasets import open_dataset
-    from demokit.errors import DemokitError
-
     summary.path, summary.backend = config.out_path(), config.backend()
     begun = set(stream.begun) if stream is not None else set()
     summary.discarded = stream.discarded if stream is not None else 0

@@ -46,8 +46,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from demokit._progress import make_progress
 from demokit.envs import TaskSpec, resolve_task
+from demokit.envs.hopper import HOPPER_ACTIONS
 from demokit.errors import ConfigError
+from demokit.recorder.clock import FrameClock
 from demokit.views.keymaps import ActionChoice
 
 #: The ``keys_held`` channel of steps not played at the keyboard (a keyboard
@@ -163,8 +166,6 @@ class HopperDemonstrator:
     _KP, _KD, _KT, _KTD, _DEADBAND = 10.0, 0.5, -3.0, -1.0, 0.3
 
     def __init__(self, skill: float = 0.7, seed: int = 0) -> None:
-        from demokit.envs.hopper import HOPPER_ACTIONS
-
         self.skill = _check_skill(skill)
         self.rng = np.random.default_rng(seed)
         self._actions = HOPPER_ACTIONS
@@ -341,8 +342,6 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
     Episode ``i`` is reset with seed ``config.first_seed() + i``. With ``fps`` the loop is
     paced like a person's; otherwise it runs as fast as the task allows.
     """
-    from demokit.recorder.clock import FrameClock
-
     clock = FrameClock(fps)
     task = config.spec
     infos = []
@@ -372,8 +371,6 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
 
 class _Progress:
     def __init__(self, total: int, name: str) -> None:
-        from demokit._progress import make_progress
-
         self._p = make_progress()
         self._p.start()
         self._task = self._p.add_task(f"recording ({name})", total=total, status="")

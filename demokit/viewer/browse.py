@@ -40,12 +40,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from demokit._atomic import fsync_dir
+from demokit._atomic import fsync_dir, to_jsonable
+from demokit._colours import DEMONSTRATIONS, q_colour
 from demokit._options import setting
+from demokit._paths import check_output, check_output_folder
 from demokit._style import STYLE
 from demokit._version import __version__
-from demokit.errors import ConfigError
+from demokit.datasets import open_dataset
+from demokit.datasets.core.schema import checksum_names
+from demokit.datasets.tools.summary import episode_ends, is_human, load_readable
+from demokit.datasets.tools.verify import require_rows
+from demokit.envs import resolve_task
+from demokit.errors import ConfigError, DatasetError
+from demokit.training.select import check_q, quantilize, rank_order
+from demokit.viewer import _site
+from demokit.viewer import timeline as tl
 from demokit.viewer.timeline import DEFAULT_FRAMES, PLOT_WIDTH_LIMIT
+from demokit.views.frames import Simulators
 
 #: The file that marks a folder as a site demokit wrote.
 MARKER = "demokit-browse.json"
@@ -85,10 +96,7 @@ class BrowseConfig:
     )
 
     def __post_init__(self) -> None:
-        from demokit.training.select import check_q
-
         object.__setattr__(self, "dataset", Path(self.dataset))
-        from demokit._paths import check_output
 
         object.__setattr__(self, "out", check_output(self.out, "--out", folder=True))
         qs = tuple(sorted({check_q(q) for q in self.qs}, reverse=True))
@@ -135,8 +143,6 @@ def parse_previews(text: str) -> int | None:
 
 def check_out(out: Path) -> None:
     """Refuse an ``--out`` that exists and was not written by ``demokit browse``."""
-    from demokit._paths import check_output_folder
-
     check_output_folder(out, "--out", "browse", marker=MARKER)
 
 
@@ -146,8 +152,6 @@ def preview_sample(proxy: Sequence[float], ids: Sequence[str], count: int | None
     >>> preview_sample([5.0, 1.0, 3.0, 4.0, 2.0], list("abcde"), 3)
     [0, 1, 2]
     """
-    from demokit.training.select import rank_order
-
     n = len(ids)
     if count is None or count >= n:
         return list(range(n))
@@ -171,8 +175,6 @@ def _slug(episode_id: str, taken: set[str]) -> str:
 
 def _script_json(data: Any) -> str:
     """JSON safe inside a ``<script>`` element."""
-    from demokit._atomic import to_jsonable
-
     text = json.dumps(to_jsonable(data), separators=(",", ":"), allow_nan=False)
     return text.replace("</", "<\\/").replace("<!--", "<\\!--")
 
@@ -202,16 +204,6 @@ def browse(config: BrowseConfig, progress: Progress | None = None) -> BrowseResu
         DatasetError: The dataset cannot be read, or has no episodes.
         ConfigError: On bad settings or an ``--out`` demokit did not write.
     """
-    from demokit._colours import DEMONSTRATIONS, q_colour
-    from demokit.datasets import open_dataset
-    from demokit.datasets.tools.summary import episode_ends, load_readable
-    from demokit.datasets.tools.verify import require_rows
-    from demokit.envs import resolve_task
-    from demokit.errors import DatasetError
-    from demokit.training.select import quantilize
-    from demokit.viewer import _site
-    from demokit.views.frames import Simulators
-
     check_out(config.out)
     config.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{config.out.name}.", dir=config.out.parent))
@@ -342,10 +334,6 @@ def _timeline(
     simulators: Any,
 ) -> dict[str, Any]:
     """One episode's timeline data (and its sprite sheet, written next to its page)."""
-    from demokit.datasets.core.schema import checksum_names
-    from demokit.errors import DatasetError
-    from demokit.viewer import timeline as tl
-
     eid = info.episode_id
     first = reader.load_range(eid, "observations", 0, 1)
     episode: Any = None
@@ -426,8 +414,6 @@ def _episode_page(
     error: str | None,
     task_name: str,
 ) -> str:
-    from demokit.datasets.tools.summary import is_human
-
     e = html.escape
     m = info.metadata
     eid = info.episode_id

@@ -30,7 +30,16 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit._options import setting
+from demokit.datasets import open_dataset
+from demokit.datasets.core.episode_ids import check_episode_ids
+from demokit.envs import resolve_task
 from demokit.errors import ConfigError
+from demokit.recorder.clock import FrameClock
+from demokit.recorder.session import check_display
+from demokit.views.frames import EpisodeFrames
+from demokit.views.hud import PANEL_WIDTH, Hud, HudState
+from demokit.views.keymaps import default_keymap
+from demokit.views.video import played_fps
 
 #: Command name -> (keys, what it does), in legend order.
 CONTROLS: dict[str, tuple[tuple[str, ...], str]] = {
@@ -240,14 +249,6 @@ class ReplaySession:
     def __init__(
         self, reader: Any, episode_ids: Sequence[str], speed: float = 1.0, paused: bool = False
     ) -> None:
-        from demokit.datasets.core.episode_ids import check_episode_ids
-        from demokit.envs import resolve_task
-        from demokit.recorder.clock import FrameClock
-        from demokit.recorder.session import check_display
-        from demokit.views.hud import PANEL_WIDTH, Hud
-        from demokit.views.keymaps import default_keymap
-        from demokit.views.video import played_fps
-
         pg = require_package("pygame", "record")
         self._pg = pg
         self.reader = reader
@@ -277,8 +278,6 @@ class ReplaySession:
         self.draw()
 
     def _load(self, index: int) -> None:
-        from demokit.views.frames import EpisodeFrames
-
         if index == self._loaded:
             return
         if self._frames is not None:
@@ -320,8 +319,6 @@ class ReplaySession:
 
     def hud_state(self) -> Any:
         """What the panel shows now."""
-        from demokit.views.hud import HudState
-
         st = self.state
         ep = self._frames.episode
         t = st.frame
@@ -392,7 +389,5 @@ def replay(config: ReplayConfig) -> None:
         DatasetError: The dataset cannot be read or an id is not in it.
         ConfigError: No display (the message says what to do), or bad settings.
     """
-    from demokit.datasets import open_dataset
-
     with open_dataset(config.dataset) as reader:
         ReplaySession(reader, config.episodes, config.speed, config.paused).run()

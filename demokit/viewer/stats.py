@@ -18,7 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from demokit._optional import require_package
 from demokit._options import setting
+from demokit._paths import check_output_file
+from demokit.datasets import open_dataset
 from demokit.datasets.core.api import EpisodeInfo
 from demokit.datasets.tools.summary import (
     GROUP_BY,
@@ -32,7 +35,11 @@ from demokit.datasets.tools.summary import (
     load_readable,
     text_table,
 )
+from demokit.datasets.tools.verify import require_rows
+from demokit.envs import resolve_task
 from demokit.errors import ConfigError
+from demokit.report import plot_demonstrations
+from demokit.training.select import check_q, quantilize
 
 
 @dataclass(frozen=True)
@@ -65,8 +72,6 @@ class StatsConfig:
     force: bool = setting(False, help="Replace the --plot file even if demokit did not write it.")
 
     def __post_init__(self) -> None:
-        from demokit.training.select import check_q
-
         object.__setattr__(self, "path", Path(self.path))
         by = (self.by,) if isinstance(self.by, str) else tuple(self.by or ())
         for key in by:
@@ -80,7 +85,6 @@ class StatsConfig:
             plot = Path(self.plot)
             if plot.suffix.lower() != ".png":
                 raise ConfigError(f"Expected a .png file for --plot, got {str(plot)!r}")
-            from demokit._paths import check_output_file
 
             object.__setattr__(self, "plot", check_output_file(plot, "--plot", self.force))
 
@@ -92,8 +96,6 @@ def top_q_rows(infos: Sequence[EpisodeInfo], qs: Sequence[float]) -> list[dict[s
     (:meth:`Selection.describe`): the threshold episode of a whole ``qN`` gets
     weight 0 (``proxy > threshold``).
     """
-    from demokit.training.select import quantilize
-
     rows = []
     for q in sorted(set(qs), reverse=True):
         sel = quantilize(infos, q)
@@ -119,10 +121,6 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
         DatasetError: The dataset cannot be read.
         ConfigError: On bad settings, or a top-q table asked of an empty dataset.
     """
-    from demokit.datasets import open_dataset
-    from demokit.datasets.tools.verify import require_rows
-    from demokit.envs import resolve_task
-
     with open_dataset(config.path) as reader:
         out = dataset_stats(reader)
         infos = list(reader.episodes)
@@ -159,9 +157,6 @@ def collect_stats(config: StatsConfig) -> dict[str, Any]:
 
 def _plot(infos: Sequence[EpisodeInfo], config: StatsConfig, task_id: str) -> Path:
     """The proxy-vs-true scatter with both histograms, written atomically."""
-    from demokit._optional import require_package
-    from demokit.report import plot_demonstrations
-
     require_package("matplotlib", "report")
     assert config.plot is not None
     target = config.plot

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from demokit._optional import require_package
+from demokit.views.frames import EpisodeFrames, ViewCanvas, frame_indices
 
 #: Most frames of one episode in its sprite sheet, unless ``--frames`` says otherwise.
 DEFAULT_FRAMES = 32
@@ -49,8 +50,6 @@ def frame_plan(length: int, frames: int) -> list[int]:
 
     The first and the last frame are kept (one frame: the first); ``frames == 0`` keeps none.
     """
-    from demokit.views.frames import frame_indices
-
     if frames <= 0:
         return []
     if frames == 1 or length == 0:
@@ -230,8 +229,6 @@ def episode_frames(
         scale: Size factor (1 = the recorder's view).
         simulators: Tasks to borrow.
     """
-    from demokit.views.frames import EpisodeFrames, ViewCanvas
-
     if episode is not None:
         with EpisodeFrames(episode, scale, simulators=simulators) as frames:
             return [frames.rgb(t) for t in kept]

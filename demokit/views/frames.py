@@ -27,7 +27,10 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit.datasets.core.schema import Episode
+from demokit.envs import make_task
 from demokit.errors import DatasetError
+from demokit.views.hud import make_view
+from demokit.views.keymaps import default_keymap
 
 
 def frame_count(length: int) -> int:
@@ -128,8 +131,6 @@ class Simulators:
         """The task made with ``task_kwargs`` (without ``render_mode``)."""
         import json
 
-        from demokit.envs import make_task
-
         kwargs = {k: v for k, v in dict(task_kwargs).items() if k != "render_mode"}
         key = json.dumps([task_id, kwargs], sort_keys=True, default=str)
         if key not in self._envs:
@@ -174,9 +175,6 @@ class ViewCanvas:
         scale: float = 1.0,
         caption: bool = False,
     ) -> None:
-        from demokit.views.hud import make_view
-        from demokit.views.keymaps import default_keymap
-
         if not scale > 0:
             raise DatasetError(f"Expected a frame scale > 0, got {scale}")
         pg = require_package("pygame", "record")

@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._optional import require_package
 from demokit._safe import parse_json
 from demokit.envs import PlayProfile, resolve_task
 from demokit.errors import ConfigError, DatasetError
@@ -201,7 +202,7 @@ def default_keymap(task_id: str) -> KeyMap:
 
 def _check_key_name(key: str, where: str) -> None:
     try:
-        import pygame
+        import pygame  # late: pygame is optional
     except ImportError:  # without pygame there is nothing to check names against
         return
     with warnings.catch_warnings():
@@ -304,8 +305,6 @@ class KeyState:
     """
 
     def __init__(self, keymap: KeyMap) -> None:
-        from demokit._optional import require_package
-
         pygame = require_package("pygame", "record")
         self._pg = pygame
         self.keymap = keymap

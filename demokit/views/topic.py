@@ -26,6 +26,7 @@ from demokit._optional import require_package
 from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.errors import ConfigError
 from demokit.views.frames import EpisodeFrames, Simulators
+from demokit.views.keymaps import default_keymap
 
 #: The encoding of the rendered frames (``foxglove.CompressedImage.format``).
 IMAGE_FORMAT = "png"
@@ -48,8 +49,6 @@ def check_renderable(task_id: str) -> None:
         ConfigError: On such a task.
         MissingDependencyError: Without pygame or Pillow (``demokit[video]``).
     """
-    from demokit.views.keymaps import default_keymap
-
     if default_keymap(task_id).play.frames == "stored":
         raise ConfigError(
             f"Expected a task drawn from its state for --render (Mountain Car-RR, Hopper-RR), "

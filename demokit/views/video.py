@@ -25,8 +25,12 @@ import numpy as np
 from demokit._atomic import fsync_dir
 from demokit._optional import require_package
 from demokit._options import setting
-from demokit._paths import FILE_MARK
+from demokit._paths import FILE_MARK, check_output_file
+from demokit.datasets import open_dataset
+from demokit.datasets.core.episode_ids import load_named_episode
+from demokit.envs import resolve_task
 from demokit.errors import ConfigError
+from demokit.views.frames import EpisodeFrames, frame_indices
 
 #: Most frames of one GIF (Pillow holds them all in memory before writing).
 MAX_GIF_FRAMES = 5000
@@ -231,7 +235,6 @@ class VideoConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
-        from demokit._paths import check_output_file
 
         out = check_output_file(check_video_path(self.out), "--out", self.force)
         object.__setattr__(self, "out", out)
@@ -258,7 +261,6 @@ def played_fps(target_fps: float | None, task_id: str) -> float:
     """The rate an episode was played at: its target fps, else the task's default."""
     if target_fps:
         return float(target_fps)
-    from demokit.envs import resolve_task
 
     return float(resolve_task(task_id).default_fps)
 
@@ -270,10 +272,6 @@ def video(config: VideoConfig, progress: Callable[[int, int], None] | None = Non
         DatasetError: The dataset cannot be read or has no such episode.
         ConfigError: On bad settings.
     """
-    from demokit.datasets import open_dataset
-    from demokit.datasets.core.episode_ids import load_named_episode
-    from demokit.views.frames import EpisodeFrames, frame_indices
-
     with open_dataset(config.dataset) as reader:
         episode = load_named_episode(reader, config.episode)
     fps = config.fps or played_fps(episode.metadata.target_fps, episode.metadata.task_id) / max(
