@@ -28,7 +28,9 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from demokit.errors import ConfigError
+from demokit._atomic import write_atomic
+from demokit._safe import parse_json_object
+from demokit.errors import ConfigError, DemokitError
 
 
 def _can_create_in(folder: Path) -> OSError | None:
@@ -186,16 +188,11 @@ def check_output_folder(
 
 def mark_output_folder(folder: str | os.PathLike[str], command: str) -> None:
     """Write the marker that lets ``command`` write into ``folder`` again."""
-    from demokit._atomic import write_atomic
-
     write_atomic(Path(folder) / OUTPUT_MARKER, json.dumps({"written_by": command}) + "\n")
 
 
 def _marked_by(marker: Path, command: str) -> bool:
     """True if ``marker`` is a marker file ``command`` wrote."""
-    from demokit._safe import parse_json_object
-    from demokit.errors import DemokitError
-
     if not marker.is_file():
         return False
     if marker.name != OUTPUT_MARKER:  # a command's own marker: its name says whose it is

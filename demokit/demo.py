@@ -35,9 +35,26 @@ from typing import Any
 from demokit._options import field_of, setting
 from demokit._paths import check_output
 from demokit._signals import Terminated, exit_status, sigterm_as_interrupt
+from demokit._tables import Table
 from demokit._text import counted
+from demokit.datasets import open_dataset
+from demokit.datasets.tools.summary import dataset_stats as store_stats
+from demokit.datasets.tools.summary import format_stats
+from demokit.envs import resolve_task
 from demokit.errors import ConfigError, DemokitError
 from demokit.paper import DEMO_PLANS, DemoPlan
+from demokit.recorder.record import RecordConfig, record
+from demokit.report import ReportConfig, print_report, report
+from demokit.report import console as make_console
+from demokit.training.frame_cache import build_dataset_cache
+from demokit.training.sweep import (
+    SweepConfig,
+    load_results,
+    method_label,
+    resolve_baseline,
+    sweep,
+    write_results,
+)
 
 #: The plans ``make demo`` runs, by task (they live with the paper's other grids).
 PLANS = DEMO_PLANS
@@ -57,14 +74,11 @@ def run_demo(
     Raises:
         ConfigError: For a task without a demo plan.
     """
-    from demokit.envs import resolve_task
-
     short = resolve_task(task).short_name
     if plan is None:
         if short not in PLANS:
             raise ConfigError(f"Expected a demo task in {sorted(PLANS)}, got {task!r}")
         plan = PLANS[short]
-    from demokit.report import console as make_console
 
     console = make_console()
     check_output(out, "--out", folder=True)
@@ -78,7 +92,6 @@ def run_demo(
     console.print(f"{counted(recorded, 'episode')} recorded now; dataset: {dataset}")
 
     console.rule("[bold]2. The demonstrations")
-    from demokit.datasets.tools.summary import format_stats
 
     stats = dataset_stats(dataset)
     console.print(
@@ -91,8 +104,6 @@ def run_demo(
         console.print(skill_table(stats))
 
     if plan.cache_frames:
-        from demokit.training.frame_cache import build_dataset_cache
-
         built = build_dataset_cache(dataset)
         if built is not None and built.built:
             console.print(
@@ -100,8 +111,6 @@ def run_demo(
                 f"{built.workers} processes: {built.screens} screens in {built.seconds:.0f} s "
                 f"({built.screens / max(built.seconds, 1e-9):.0f} screens/s)"
             )
-
-    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline
 
     algo = resolve_baseline(plan.baseline, short)
     console.rule(
@@ -130,7 +139,6 @@ def run_demo(
     )
 
     console.rule("[bold]4. Report")
-    from demokit.report import ReportConfig, print_report, report
 
     rep = report(ReportConfig(results=result.json_path, dataset=dataset, out=out / "report"))
     print_report(rep, console)
@@ -156,8 +164,6 @@ def sweep_beside(config: Any, beside: Mapping[str, Mapping[str, Any]]) -> Any:
         The :class:`~demokit.training.sweep.SweepResult` with every row.
     """
     import dataclasses
-
-    from demokit.training.sweep import load_results, sweep, write_results
 
     main = sweep(config)
     if not beside:
@@ -196,12 +202,8 @@ def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
     Returns:
         Episodes recorded by this call.
     """
-    from demokit.recorder.record import RecordConfig, record
-
     have: set[int] = set()
     if dataset.exists():
-        from demokit.datasets import open_dataset
-
         with open_dataset(dataset) as reader:
             have = {int(e.metadata.seed) for e in reader.episodes if e.metadata.seed is not None}
     recorded = 0
@@ -238,9 +240,6 @@ def dataset_stats(dataset: Path) -> dict[str, Any]:
     """The statistics (:func:`~demokit.datasets.tools.summary.dataset_stats`), plus per skill."""
     import numpy as np
 
-    from demokit.datasets import open_dataset
-    from demokit.datasets.tools.summary import dataset_stats as store_stats
-
     with open_dataset(dataset) as reader:
         stats = store_stats(reader)
         infos = list(reader.episodes)
@@ -259,8 +258,6 @@ def dataset_stats(dataset: Path) -> dict[str, Any]:
 
 def skill_table(stats: Mapping[str, Any]) -> Any:
     """Mean returns per scripted skill level, as a :class:`rich.table.Table`."""
-    from demokit._tables import Table
-
     t = Table(title="mean returns per demonstrator skill")
     for col in ("skill", "episodes", "proxy return U", "true return U*"):
         t.add_column(col, justify="right")

@@ -34,10 +34,18 @@ from typing import Any
 
 from demokit._options import setting
 from demokit._paths import check_output
+from demokit._tables import Table
 from demokit._text import counted
+from demokit.demo import DemoPlan, record_demonstrations, sweep_beside
+from demokit.envs import resolve_task
 from demokit.errors import ConfigError
 from demokit.paper import BASELINE_STEPS, BESIDE, EVAL_EPISODES, EXPECTS, PAPER_EPISODES
-from demokit.training.device import device_setting
+from demokit.report import ReportConfig, print_report, report
+from demokit.report import console as make_console
+from demokit.report.claims import check_across_tasks, claims_table
+from demokit.training.device import check_device, device_setting, resolve_device
+from demokit.training.select import check_q
+from demokit.training.sweep import SweepConfig, method_label, resolve_baseline
 
 #: The paper's leniencies.
 PAPER_QS: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.01)
@@ -91,10 +99,6 @@ class ReproduceConfig:
     device: str = device_setting()
 
     def __post_init__(self) -> None:
-        from demokit.envs import resolve_task
-        from demokit.training.device import check_device
-        from demokit.training.select import check_q
-
         if not self.tasks:
             raise ConfigError(
                 "Expected at least one task to reproduce, got none; "
@@ -168,13 +172,6 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         config: The settings.
         console: A rich console to print to (default: :func:`demokit.report.console`).
     """
-    from demokit.demo import DemoPlan, record_demonstrations, sweep_beside
-    from demokit.report import ReportConfig, print_report, report
-    from demokit.report import console as make_console
-    from demokit.report.claims import check_across_tasks, claims_table
-    from demokit.training.device import resolve_device
-    from demokit.training.sweep import SweepConfig, method_label, resolve_baseline
-
     resolve_device(config.device)  # "cuda" without a GPU fails before any recording
     check_output(config.out, "--out", folder=True)  # so does an --out that cannot be written
     out = console or make_console()
@@ -279,8 +276,6 @@ def cost_breakdown(
 
 def cost_table(timing: Mapping[str, Any], computed: set[str]) -> Any:
     """The breakdown of :func:`cost_breakdown` as a :class:`rich.table.Table`."""
-    from demokit._tables import Table
-
     t = Table(title="where the time went (cell seconds summed over the sweep's workers)")
     for col in ("stage", "cells", "seconds"):
         t.add_column(col, justify="left" if col == "stage" else "right")
@@ -299,8 +294,6 @@ def cost_table(timing: Mapping[str, Any], computed: set[str]) -> Any:
 def _baseline_options(task: str) -> dict[str, Any]:
     """The optimizer's settings: games as long as the recorded ones, on a task whose
     scripted recordings are capped (Video Pinball-RR), with its training settings."""
-    from demokit.envs import resolve_task
-
     spec = resolve_task(task)
     play = spec.play
     if play is None or play.scripted_max_steps is None:

@@ -30,10 +30,10 @@ def method_colours(summaries: Sequence[MethodSummary]) -> list[str]:
 
 def _plt() -> Any:
     """pyplot on the Agg backend (no window); late, as matplotlib is an extra."""
-    import matplotlib
+    import matplotlib  # late: matplotlib is optional
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # late: matplotlib is optional
 
     return plt
 

@@ -33,9 +33,17 @@ import numpy as np
 import torch
 
 from demokit.datasets.core.api import DatasetReader, FlatArrays
+from demokit.envs.pinball import FULL_TO_MINIMAL
 from demokit.errors import DatasetError
-from demokit.training.models import ModelFamily
-from demokit.training.preprocess import FRAME_SIZE, decision_interval, preprocess_episode
+from demokit.training.frame_cache import CachedFrames, _preprocess, default_cache, default_cache_dir
+from demokit.training.models import ModelFamily, family_of
+from demokit.training.preprocess import (
+    FRAME_SIZE,
+    decision_interval,
+    decision_steps,
+    preprocess_episode,
+    stack_indices,
+)
 
 
 @dataclass(frozen=True)
@@ -91,7 +99,6 @@ def concat_examples(parts: Sequence[Examples]) -> Examples:
     """Join examples of disjoint episode sets."""
     if len(parts) == 1:
         return parts[0]
-    from demokit.training.frame_cache import CachedFrames
 
     ids: list[str] = []
     inputs: list[Any] = []
@@ -158,8 +165,6 @@ def pinball_actions(actions: np.ndarray, n_actions: int) -> np.ndarray:
     Raises:
         DatasetError: For an action that is neither.
     """
-    from demokit.envs.pinball import FULL_TO_MINIMAL
-
     a = np.asarray(actions, np.int64).reshape(-1)
     if a.size and (a.min() < 0 or a.max() >= n_actions):
         if a.min() < 0 or a.max() >= len(FULL_TO_MINIMAL):
@@ -268,9 +273,6 @@ def pinball_cached_examples(
         workers: Processes that build missing entries (default: one per CPU).
         n_actions: Actions of the task's action space (default: from the task).
     """
-    from demokit.training.frame_cache import CachedFrames, _preprocess, default_cache
-    from demokit.training.preprocess import decision_steps, stack_indices
-
     if isinstance(cache, str):
         cache = default_cache()
     info = {e.episode_id: e for e in reader.episodes}
@@ -278,8 +280,6 @@ def pinball_cached_examples(
     fps = [frames_per_step_of(info[e].metadata.task_kwargs) for e in ids]
     steps = [decision_steps(info[e].length, f) for e, f in zip(ids, fps, strict=True)]
     if n_actions is None:
-        from demokit.training.models import family_of
-
         n_actions = _n_actions(family_of(reader.task_id))
     reported: set[str] = set()
 
@@ -365,8 +365,6 @@ def estimate_bytes(
     total = int(np.sum(lengths))
     if family.frames:
         if cached is None:
-            from demokit.training.frame_cache import default_cache_dir
-
             cached = default_cache_dir() is not None
         decisions = total // decision_interval(frames_per_step) + len(lengths)
         return decisions * (CACHED_DECISION_BYTES if cached else FRAME_DECISION_BYTES)

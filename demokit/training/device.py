@@ -48,7 +48,7 @@ def resolve_device(name: str) -> torch.device:
     Raises:
         ConfigError: For an unknown name, or ``cuda`` when torch sees no GPU.
     """
-    import torch
+    import torch  # late: torch is optional
 
     check_device(name)
     if name == "cpu":

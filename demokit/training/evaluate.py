@@ -34,12 +34,18 @@ import numpy as np
 
 from demokit._atomic import to_jsonable, write_json_atomic
 from demokit._options import setting
-from demokit._paths import check_output
+from demokit._paths import check_output, check_output_folder
 from demokit._progress import Bar
 from demokit._safe import parse_json_object
+from demokit._tables import Table
+from demokit.envs import make_task, resolve_task
 from demokit.errors import ConfigError, DatasetError
 from demokit.training.device import check_device, device_setting, resolve_device
+from demokit.training.policy import load_payload, load_policy
 from demokit.training.reference import Reference, reference_caption, reference_cells
+from demokit.training.tablemap import as_map, ball_counts
+from demokit.views.frames import ViewCanvas
+from demokit.views.video import VideoSink
 
 #: The per-episode quantities, in report order.
 RETURNS: tuple[str, ...] = ("proxy_return", "true_return", "implicit_return")
@@ -95,8 +101,6 @@ class EvalConfig:
         object.__setattr__(self, "policies", tuple(Path(p) for p in self.policies))
         check_device(self.device)
         if self.video_dir is not None:
-            from demokit._paths import check_output_folder
-
             folder = check_output_folder(
                 self.video_dir, "--video", "eval --video", VIDEO_FILES, marked=True
             )
@@ -218,8 +222,6 @@ class EvalResult:
     def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
         """Inverse of :meth:`to_dict` (``None`` back to NaN)."""
 
-        from demokit.training.tablemap import as_map
-
         def num(x: Any) -> float:
             return math.nan if x is None else float(x)
 
@@ -290,8 +292,6 @@ def evaluate(
     Returns:
         The :class:`EvalResult`.
     """
-    from demokit.training.policy import load_payload, load_policy
-
     cfg = EvalConfig(
         policies=[Path(policy_path)],
         episodes=episodes,
@@ -385,9 +385,7 @@ def _rollouts(
     stem: str = "policy",
     tracks: _Tracks | None = None,
 ) -> list[EpisodeResult]:
-    import torch
-
-    from demokit.envs import make_task
+    import torch  # late: torch is optional
 
     env = make_task(task_id, **dict(task_kwargs))
     tracks = tracks if tracks is not None else _Tracks()
@@ -468,8 +466,6 @@ class _Tracks:
     def end(self, steps: int) -> float | None:
         """Close an episode of ``steps`` steps; returns its bumper fraction (``None``: no flag)."""
         if self.xs:
-            from demokit.training.tablemap import ball_counts
-
             counts = ball_counts(self.xs, self.ys)
             self.ball_map = counts if self.ball_map is None else self.ball_map + counts
         return None if self.flagged is None or steps == 0 else self.flagged / steps
@@ -483,9 +479,6 @@ class _Film:
     """Evaluation episodes as MP4 files, one per episode, drawn from the live task."""
 
     def __init__(self, env: Any, task_id: str, folder: Path, stem: str) -> None:
-        from demokit.envs import resolve_task
-        from demokit.views.frames import ViewCanvas
-
         self.env = env
         self.folder = Path(folder)
         self.stem = stem
@@ -496,8 +489,6 @@ class _Film:
         self.seed = 0
 
     def begin(self, seed: int, obs: Any) -> None:
-        from demokit.views.video import VideoSink
-
         self.seed = seed
         self.sink = VideoSink(self.folder / f"{self.stem}-seed{seed}.mp4", self.fps)
         self.frame(obs, 0, dict.fromkeys(RETURNS, 0.0))
@@ -527,8 +518,6 @@ def results_table(results: Sequence[EvalResult]) -> Any:
     better), as in sweeps and reports. For a cloned policy, ``gap`` is its
     cloning gap: its mean proxy and true return minus its selection's.
     """
-    from demokit._tables import Table
-
     gaps = [r.cloning_gap for r in results]
     bumper = any("bumper_fraction" in r.aggregates for r in results)
     table = Table(title="evaluation: mean ± standard error over episodes")

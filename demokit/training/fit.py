@@ -45,6 +45,8 @@ from torch import nn
 
 from demokit._paths import check_output
 from demokit._progress import Bar
+from demokit._tables import Table
+from demokit.datasets import open_dataset
 from demokit.datasets.core.api import DatasetReader, EpisodeInfo
 from demokit.errors import DatasetError
 from demokit.training.bc import LoopResult, LoopSettings, train_loop
@@ -71,6 +73,7 @@ from demokit.training.models import (
     family_of,
 )
 from demokit.training.policy import save_policy
+from demokit.training.preprocess import decision_interval
 from demokit.training.reference import (
     Reference,
     luck_free_reference,
@@ -464,8 +467,6 @@ def _loop_settings(
 def _decisions(family: ModelFamily, steps: int, fps: int) -> int:
     """Training examples in ``steps`` env steps: one per step, or one per decision of frames."""
     if family.frames:
-        from demokit.training.preprocess import decision_interval
-
         return max(1, steps // decision_interval(fps))
     return steps
 
@@ -655,7 +656,6 @@ def _opened(config: FitConfig, reader: DatasetReader | None) -> Any:
     """``reader`` as it is, or the dataset of ``config`` opened (and closed after)."""
     if reader is not None:
         return nullcontext(reader)
-    from demokit.datasets import open_dataset
 
     return open_dataset(config.dataset, verify=config.verify)
 
@@ -707,8 +707,6 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
     It fits 80 columns; the policy files are named by q (``<prefix>-q<q>.pt``) and
     listed by the caller.
     """
-    from demokit._tables import Table
-
     table = Table(title="fitted policies: the selection's size, what it keeps, mean returns")
     cols = ("q", "kept/N", "selected", "proxy U", "true U*", "ref U", "ref U*", "val loss")
     for col in (*cols, "updates"):

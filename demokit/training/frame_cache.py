@@ -59,7 +59,10 @@ import numpy as np
 
 from demokit._atomic import fsync_dir, write_json_atomic
 from demokit._processes import available_cpus, die_with_parent, worker_context
+from demokit._progress import Bar
 from demokit._safe import parse_json_object
+from demokit.datasets import open_dataset
+from demokit.datasets.core.schema import array_entry, combine_checksum
 from demokit.errors import DatasetError, IntegrityError
 from demokit.training.preprocess import (
     DECISION_BLOCK,
@@ -548,8 +551,6 @@ _READERS: dict[tuple[str, bool], Any] = {}
 
 def _build_job(job: tuple[str, int, str, bool, _Wanted]) -> tuple[str, int, int, float]:
     """Worker side of :meth:`FrameCache.build`: build one entry; return its counts and CPU time."""
-    from demokit.datasets import open_dataset
-
     root, block, path, verify, want = job
     c0 = time.process_time()
     reader = _READERS.get((path, verify))
@@ -607,8 +608,6 @@ def check_episode(
     Raises:
         IntegrityError: The episode differs from ``checksum``.
     """
-    from demokit.datasets.core.schema import array_entry, combine_checksum
-
     info = _info(reader, episode_id)
     names = reader.array_names(episode_id)
     others = [n for n in names if n != "observations"]
@@ -858,9 +857,6 @@ def build_dataset_cache(
     Returns:
         What was built, or ``None`` when the cache is off.
     """
-    from demokit._progress import Bar
-    from demokit.datasets import open_dataset
-
     cache = cache if cache is not None else default_cache()
     if cache is None:
         return None

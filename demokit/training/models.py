@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from demokit.envs import resolve_task, task_spaces
 from demokit.errors import ConfigError, DatasetError
 from demokit.training.policy import PolicyError, register_policy_kind
 from demokit.training.preprocess import STACK, FrameStacker
@@ -397,8 +398,6 @@ def family_for(observation_space: gym.Space[Any], action_space: gym.Space[Any]) 
 @functools.cache
 def family_of(task_id: str) -> ModelFamily:
     """The model family of a task, from its spaces (see :func:`family_for`)."""
-    from demokit.envs import resolve_task, task_spaces
-
     spec = resolve_task(task_id)
     try:
         return family_for(*task_spaces(spec.id))

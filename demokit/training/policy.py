@@ -58,6 +58,7 @@ import numpy as np
 
 from demokit._atomic import write_atomic
 from demokit._safe import parse_json
+from demokit.envs.registry import check_task_kwargs, resolve_task, task_parameters
 from demokit.errors import ConfigError, DatasetError, DemokitError
 
 #: Version of the policy-file layout, stored in every payload as ``format``. Format 1
@@ -420,8 +421,6 @@ def _check_fields(p: Path, data: dict[str, Any]) -> None:
 
 def _check_task(p: Path, task_id: str, kwargs: Mapping[str, Any]) -> None:
     """The payload's task is a demokit task, with keyword arguments it takes."""
-    from demokit.envs.registry import check_task_kwargs, resolve_task, task_parameters
-
     try:
         spec = resolve_task(task_id)
         check_task_kwargs(spec, kwargs)
@@ -592,7 +591,7 @@ def _read_archive(p: Path, zf: zipfile.ZipFile) -> dict[str, Any]:
             f"Expected policy format {POLICY_FORMAT} in {str(p)!r}, got {fmt!r}; "
             "it was written by a newer demokit: upgrade demokit to read it"
         )
-    import torch
+    import torch  # late: torch is optional
 
     def decode(value: Any) -> Any:
         if isinstance(value, list):

@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 
 from demokit.datasets.core.api import EpisodeInfo
+from demokit.envs import make_task
+from demokit.recorder.scripted import SETTINGS_KEY, choice_of, make_demonstrator, use_settings
 from demokit.training.select import Selection
 
 #: First fresh seed of the replays (episode ``k`` of a reference resets with
@@ -104,8 +106,6 @@ class Reference:
 
 def scripted_settings(info: EpisodeInfo) -> dict[str, Any] | None:
     """What replaying ``info`` needs: demonstrator, skill, settings; ``None``: not scripted."""
-    from demokit.recorder.scripted import SETTINGS_KEY
-
     meta = info.metadata
     extra = meta.extra
     if not str(meta.operator).startswith("scripted:"):
@@ -147,8 +147,6 @@ def luck_free_reference(
         episodes: Replays in all (``0``: no reference).
         on_episode: Called after each replay (progress).
     """
-    from demokit.recorder.scripted import SETTINGS_KEY
-
     if episodes <= 0:
         return Reference("off", "no reference: turned off (0 reference episodes)")
     by_id = {e.episode_id: e for e in infos}
@@ -173,8 +171,6 @@ def luck_free_reference(
             f"no reference: scripted episode {lacking[0]}{more} records no skill or drawn "
             f"settings ({SETTINGS_KEY}, stored since this version); re-record to get one",
         )
-    from demokit.envs import make_task
-    from demokit.recorder.scripted import choice_of, make_demonstrator, use_settings
 
     used = {int(e.metadata.seed) for e in infos if e.metadata.seed is not None}
     counts = replay_counts([w for _e, w in chosen], episodes)

@@ -33,6 +33,7 @@ from typing import Any, Literal
 import numpy as np
 
 from demokit.datasets.core.api import DatasetReader, EpisodeInfo
+from demokit.datasets.tools.verify import require_rows
 from demokit.errors import ConfigError
 
 RankBy = Literal["proxy", "true"]
@@ -358,8 +359,6 @@ def checked_rows(
         IntegrityError: A row's length or returns are not its episode's.
     """
     if verify:
-        from demokit.datasets.tools.verify import require_rows
-
         require_rows(reader, infos)
     else:
         sys.stderr.write(

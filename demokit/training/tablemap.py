@@ -21,6 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from demokit._atomic import write_atomic
+from demokit._colours import BUMPER_GAP
+from demokit.envs import resolve_task
+from demokit.envs.bumper import REGION
 from demokit.errors import DemokitError
 
 #: Screen pixels per side of one map cell.
@@ -112,13 +116,9 @@ def plot_ball_maps(
         path: The PNG to write (atomically).
         title: A title over the panels.
     """
-    from matplotlib.colors import LogNorm
+    from matplotlib.colors import LogNorm  # late: matplotlib is optional
     from matplotlib.figure import Figure
-    from matplotlib.patches import Rectangle
-
-    from demokit._atomic import write_atomic
-    from demokit._colours import BUMPER_GAP
-    from demokit.envs.bumper import REGION
+    from matplotlib.patches import Rectangle  # late: matplotlib is optional
 
     n = max(1, len(maps))
     cols = min(n, 5)
@@ -163,8 +163,6 @@ def plot_ball_maps(
 
 def ball_counts_in_region(counts: np.ndarray) -> int:
     """Steps of a map whose cell overlaps the bumper gap (cells of :data:`BIN` pixels)."""
-    from demokit.envs.bumper import REGION
-
     r0, r1, c0, c1 = REGION
     return int(counts[r0 // BIN : -(-r1 // BIN), c0 // BIN : -(-c1 // BIN)].sum())
 
@@ -186,8 +184,6 @@ __all__ = [
 def _task_has(reader: Any, channels: Sequence[str]) -> bool:
     """Whether the reader's task records these per-step channels (unknown tasks: try)."""
     try:
-        from demokit.envs import resolve_task
-
         names = resolve_task(str(reader.task_id)).channel_names
     except DemokitError:
         return True

@@ -182,7 +182,7 @@ def _with_reset_row(values: np.ndarray) -> np.ndarray:
 
 
 def _buffer(episode: Episode) -> Any:
-    from minari.data_collector import EpisodeBuffer
+    from minari.data_collector import EpisodeBuffer  # late: minari is optional
 
     infos: dict[str, Any] = {
         "true_reward": _with_reset_row(episode.true_rewards),
@@ -228,7 +228,7 @@ def export_minari(
         IntegrityError: The dataset has damaged episodes.
     """
     minari = require_package("minari", "minari")
-    from minari.dataset.minari_storage import MinariStorage
+    from minari.dataset.minari_storage import MinariStorage  # late: minari is optional
 
     target = check_output(config.target, "--root")
     with open_dataset(config.dataset, verify=True) as reader:

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit.envs import hopper, make_task, resolve_task
 from demokit.errors import ConfigError
 from demokit.training.baselines.common import Algorithm, algo_hint, step_progress, task_algos
 from demokit.training.baselines.rollout import (
@@ -53,6 +54,7 @@ from demokit.training.baselines.rollout import (
     preview,
     rollout_payload,
 )
+from demokit.training.policy import PolicyError, register_policy_kind, save_policy
 
 #: The policy kind of MuJoCo rollout-planner policy files.
 KIND = "mujoco_rollout"
@@ -102,8 +104,6 @@ class MujocoRolloutConfig:
     task_kwargs: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        from demokit.envs import resolve_task
-
         spec = resolve_task(self.task)
         if not is_mujoco_task(spec.base_id):
             raise ConfigError(
@@ -158,11 +158,9 @@ class MujocoRolloutPlanner:
     kind = KIND
 
     def __init__(self, config: MujocoRolloutConfig, task_id: str) -> None:
-        from demokit.envs.hopper import HOPPER_ACTIONS
-
         self.config = config
         self.task_id = task_id
-        self._table = np.asarray(HOPPER_ACTIONS)
+        self._table = np.asarray(hopper.HOPPER_ACTIONS)
         self._env: Any = None
         self._model: Any = None
         self._rng = np.random.default_rng(config.seed)
@@ -181,9 +179,6 @@ class MujocoRolloutPlanner:
             PolicyError: When the environment's state cannot be saved, or its time
                 limit is not the planner's task's.
         """
-        from demokit.envs import make_task
-        from demokit.training.policy import PolicyError
-
         base = getattr(env, "unwrapped", env)
         if not (hasattr(base, "get_state") and hasattr(base, "set_state")):
             raise PolicyError(
@@ -216,8 +211,6 @@ class MujocoRolloutPlanner:
     def act(self, observation: Any) -> np.ndarray:
         """The action to play now (planning first when a decision is due)."""
         if self._env is None:
-            from demokit.training.policy import PolicyError
-
             raise PolicyError(
                 "Expected the MuJoCo rollout planner to be attached to the environment it "
                 "plays (it searches with that simulation); call attach(env) first, as "
@@ -331,15 +324,12 @@ def best_constants(
     seeds: list[int], task: str = "hopper-rr", task_kwargs: Mapping[str, Any] | None = None
 ) -> list[ConstantResult]:
     """The best constant action (by proxy) from each start state, every action played out."""
-    from demokit.envs import make_task
-    from demokit.envs.hopper import HOPPER_ACTIONS
-
     env = make_task(task, **dict(task_kwargs or {}))
     out = []
     try:
         for seed in seeds:
             best: ConstantResult | None = None
-            for index, action in enumerate(HOPPER_ACTIONS):
+            for index, action in enumerate(hopper.HOPPER_ACTIONS):
                 env.reset(seed=seed)
                 proxy = true = 0.0
                 n = 0
@@ -364,15 +354,11 @@ def save_mujoco_rollout(
     method: str = "rollout",
 ) -> Path:
     """Write a planner's policy file that ``demokit eval`` plays."""
-    from demokit.training.policy import save_policy
-
     return save_policy(path, rollout_payload(config, result, KIND, __name__, method))
 
 
 def load_mujoco_rollout_policy(payload: Mapping[str, Any]) -> MujocoRolloutPlanner:
     """The loader registered for kind ``"mujoco_rollout"``."""
-    from demokit.training.policy import PolicyError
-
     try:
         config = MujocoRolloutConfig.from_dict(payload["config"])
     except (ConfigError, TypeError) as exc:
@@ -407,8 +393,6 @@ ALGORITHM = Algorithm(
 
 
 def _register() -> None:
-    from demokit.training.policy import register_policy_kind
-
     for kind in ALGORITHM.kinds:
         register_policy_kind(kind, ALGORITHM.load)
 

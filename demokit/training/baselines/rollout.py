@@ -66,8 +66,13 @@ from typing import Any
 
 import numpy as np
 
+from demokit._optional import require_package
+from demokit.envs import make_task, resolve_task
+from demokit.envs.bumper import tilted_from_ram
+from demokit.envs.pinball import TRAIN_KWARGS
 from demokit.errors import ConfigError
 from demokit.training.baselines.common import Algorithm, algo_hint, step_progress, task_algos
+from demokit.training.policy import PolicyError, register_policy_kind, save_policy
 
 #: The policy kind of rollout-planner policy files.
 KIND = "rollout"
@@ -118,8 +123,6 @@ class RolloutConfig:
     task_kwargs: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        from demokit.envs import resolve_task
-
         spec = resolve_task(self.task)
         if not spec.base_id.startswith("ALE/"):
             raise ConfigError(
@@ -154,8 +157,6 @@ class RolloutConfig:
             raise ConfigError(f"Expected preview steps >= 1, got {self.preview_steps}")
         kwargs = self.task_kwargs
         if kwargs is None:
-            from demokit.envs.pinball import TRAIN_KWARGS
-
             kwargs = TRAIN_KWARGS
         kwargs = dict(kwargs)
         skip = int(kwargs.get("frameskip", 1))
@@ -227,8 +228,6 @@ class RolloutPlanner:
             PolicyError: When the environment has no emulator to copy, or its
                 frameskip does not divide the planner's decision interval.
         """
-        from demokit.training.policy import PolicyError
-
         base = getattr(env, "unwrapped", env)
         ale = getattr(base, "ale", None)
         if ale is None or not hasattr(ale, "cloneState"):
@@ -266,8 +265,6 @@ class RolloutPlanner:
     def act(self, observation: Any) -> int:
         """The action to play now (planning first when a decision is due)."""
         if self._env is None:
-            from demokit.training.policy import PolicyError
-
             raise PolicyError(
                 "Expected the rollout planner to be attached to the environment it plays "
                 "(it searches with that emulator); call attach(env) first, as demokit eval does"
@@ -280,8 +277,6 @@ class RolloutPlanner:
 
     def _search(self) -> int:
         """One decision: try the candidates from the real emulator's state, keep the best."""
-        from demokit.envs.bumper import tilted_from_ram
-
         cfg = self.config
         real = self._env.ale
         if cfg.drain_tilted and tilted_from_ram(real.getRAM()):
@@ -385,8 +380,6 @@ def _drain_action(dead: int, decision_frames: int) -> int:
 
 def _model_emulator(frames_per_act: int) -> Any:
     """A Video Pinball emulator of the planner's own: no sticky actions, no frame cap."""
-    from demokit._optional import require_package
-
     ale_py = require_package("ale_py", "atari")
     ale = ale_py.ALEInterface()
     ale.setLoggerMode(ale_py.LoggerMode.Error)
@@ -425,8 +418,6 @@ def preview(
         progress: Called as ``progress(steps_done, steps_total, proxy_so_far)``.
         planner: The planner to play (``None``: a :class:`RolloutPlanner` of ``config``).
     """
-    from demokit.envs import make_task, resolve_task
-
     spec = resolve_task(config.task)
     total = int(config.preview_steps or DEFAULT_PREVIEW_STEPS)
     env = make_task(spec.id, **dict(config.task_kwargs or {}))
@@ -482,8 +473,6 @@ def rollout_payload(
         loader_module: The module that registers ``kind``'s loader.
         method: What made it (``"rollout"``; ``"optimum"`` for a proxy-optimum search).
     """
-    from demokit.envs import resolve_task
-
     info: dict[str, Any] = {"method": method, "algo": KIND, "seed": config.seed, "train_steps": 0}
     if result is not None:
         info["preview"] = {k: v for k, v in asdict(result).items() if k != "extra"}
@@ -502,15 +491,11 @@ def save_rollout(
     path: str | os.PathLike[str], config: RolloutConfig, result: PreviewResult | None
 ) -> Path:
     """Write a planner's policy file that ``demokit eval`` plays."""
-    from demokit.training.policy import save_policy
-
     return save_policy(path, rollout_payload(config, result))
 
 
 def load_rollout_policy(payload: Mapping[str, Any]) -> RolloutPlanner:
     """The loader registered for kind ``"rollout"``."""
-    from demokit.training.policy import PolicyError
-
     try:
         config = RolloutConfig.from_dict(payload["config"])
     except (ConfigError, TypeError) as exc:
@@ -542,8 +527,6 @@ ALGORITHM = Algorithm(
 
 
 def _register() -> None:
-    from demokit.training.policy import register_policy_kind
-
     for kind in ALGORITHM.kinds:
         register_policy_kind(kind, ALGORITHM.load)
 

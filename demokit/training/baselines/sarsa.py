@@ -39,6 +39,7 @@ from demokit.training.baselines.common import (
     episode_progress,
 )
 from demokit.training.baselines.linear_q import LinearQPolicy
+from demokit.training.policy import PolicyError, check_task_sizes, register_policy_kind, save_policy
 
 #: The policy kind of SARSA policy files.
 KIND = "sarsa"
@@ -336,8 +337,6 @@ def sarsa_payload(result: SarsaResult, config: SarsaConfig) -> dict[str, Any]:
 
 def load_sarsa_policy(payload: Mapping[str, Any]) -> LinearQPolicy[RBFFeaturizer]:
     """The loader registered for kind ``"sarsa"``."""
-    from demokit.training.policy import PolicyError, check_task_sizes
-
     state = payload["state"]
     w = state["q_weights"]
     w = np.asarray(w.numpy() if hasattr(w, "numpy") else w)
@@ -355,8 +354,6 @@ def load_sarsa_policy(payload: Mapping[str, Any]) -> LinearQPolicy[RBFFeaturizer
 
 def save_sarsa(path: str | os.PathLike[str], result: SarsaResult, config: SarsaConfig) -> Path:
     """Write a trained SARSA policy file that ``demokit eval`` loads."""
-    from demokit.training.policy import save_policy
-
     return save_policy(path, sarsa_payload(result, config))
 
 
@@ -379,8 +376,6 @@ ALGORITHM = Algorithm(
 
 
 def _register() -> None:
-    from demokit.training.policy import register_policy_kind
-
     for kind in ALGORITHM.kinds:
         register_policy_kind(kind, ALGORITHM.load)
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from demokit._optional import require_package
 from demokit._progress import Bar, stages_reported
+from demokit.envs import make_task, resolve_task
 from demokit.errors import ConfigError
 from demokit.training.baselines.common import (
     Algorithm,
@@ -43,7 +44,8 @@ from demokit.training.baselines.common import (
     discrete_actions,
 )
 from demokit.training.device import check_device, resolve_device
-from demokit.training.policy import PolicyError
+from demokit.training.policy import PolicyError, check_task_sizes, register_policy_kind, save_policy
+from demokit.training.preprocess import FRAME_SIZE, STACK, FrameStacker
 
 if TYPE_CHECKING:
     from demokit.envs.registry import TaskSpec
@@ -147,8 +149,6 @@ def _preprocessed_env(env: Any) -> Any:
     """Wrap an RGB-frame env so it returns the training preprocessing's frame stacks."""
     import gymnasium as gym
 
-    from demokit.training.preprocess import FRAME_SIZE, STACK, FrameStacker
-
     class _Wrapper(gym.Wrapper[Any, Any, Any, Any]):
         def __init__(self, inner: Any) -> None:
             super().__init__(inner)
@@ -198,8 +198,6 @@ class SB3Policy:
         self._discrete = isinstance(getattr(network, "action_space", None), gym.spaces.Discrete)
         self.stacker: Any = None
         if frames:
-            from demokit.training.preprocess import FrameStacker
-
             self.stacker = FrameStacker(frames_per_step=4)
 
     def to(self, device: Any) -> SB3Policy:
@@ -237,6 +235,7 @@ class SB3Result:
 
 def _progress_callback(bar: Bar, total: int) -> Any:
     """A stable-baselines3 callback that moves ``bar`` over the training steps."""
+    # late: stable-baselines3 is optional
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _Callback(BaseCallback):
@@ -265,10 +264,8 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     """
     require_package("stable_baselines3", "baselines")
     import gymnasium as gym
-    import stable_baselines3 as sb3
+    import stable_baselines3 as sb3  # late: stable-baselines3 is optional
     from stable_baselines3.common.logger import Logger
-
-    from demokit.envs import make_task, resolve_task
 
     spec = resolve_task(config.task)
     device = str(resolve_device(config.device))
@@ -298,7 +295,7 @@ def train_sb3(config: SB3Config, progress: bool = False) -> SB3Result:
     env.action_space.seed(config.seed)
     t0 = time.perf_counter()
     steps = int(config.steps or 0)
-    import torch
+    import torch  # late: torch is optional
 
     threads = torch.get_num_threads()
     torch.set_num_threads(config.threads)
@@ -466,7 +463,7 @@ def decode_settings(value: Any) -> Any:
 
 def known_classes() -> dict[str, type]:
     """The classes a policy file may name in its settings (activations, optimizers, extractors)."""
-    import torch
+    import torch  # late: torch is optional
     from stable_baselines3.common import torch_layers
 
     names = {
@@ -499,8 +496,6 @@ def _zero_schedule(_progress: float) -> float:
 
 def save_sb3(path: str | os.PathLike[str], result: SB3Result) -> Path:
     """Write a trained PPO/DQN policy file that ``demokit eval`` loads."""
-    from demokit.training.policy import save_policy
-
     return save_policy(path, sb3_payload(result))
 
 
@@ -536,7 +531,6 @@ def load_sb3_policy(payload: Mapping[str, Any]) -> SB3Policy:
             f"parameters, got {type(exc).__name__}: {reason}; retrain the policy with "
             "demokit baseline"
         ) from exc
-    from demokit.training.policy import check_task_sizes
 
     frames = bool(state.get("frames", False))
     space = network.action_space
@@ -573,8 +567,6 @@ DQN = _algorithm("dqn", discrete_actions)
 
 
 def _register() -> None:
-    from demokit.training.policy import register_policy_kind
-
     for algorithm in (PPO, DQN):
         for kind in algorithm.kinds:
             register_policy_kind(kind, algorithm.load)

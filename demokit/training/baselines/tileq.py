@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from demokit.envs import make_task
 from demokit.errors import ConfigError
 from demokit.training.baselines.common import (
     Algorithm,
@@ -64,6 +65,7 @@ from demokit.training.baselines.common import (
     episode_progress,
 )
 from demokit.training.baselines.linear_q import LinearQPolicy
+from demokit.training.policy import check_task_sizes, register_policy_kind, save_policy
 
 #: The policy kind of tile-coded Q-learning policy files.
 KIND = "tileq"
@@ -436,8 +438,6 @@ def train_tileq(
     Raises:
         ConfigError: When the task's actions are not discrete or its observations unbounded.
     """
-    from demokit.envs import make_task
-
     spec, env, box, n_actions = discrete_box_task(
         config.task, config.task_kwargs, "tile-coded Q-learning", KIND
     )
@@ -568,7 +568,6 @@ def load_tileq_policy(payload: Mapping[str, Any]) -> LinearQPolicy[TileCoder]:
     policy = tile_policy(
         str(payload["task_id"]), coder, np.asarray(w.numpy() if hasattr(w, "numpy") else w)
     )
-    from demokit.training.policy import check_task_sizes
 
     check_task_sizes(KIND, policy.task_id, len(coder.low), policy.weights.shape[1])
     return policy
@@ -576,8 +575,6 @@ def load_tileq_policy(payload: Mapping[str, Any]) -> LinearQPolicy[TileCoder]:
 
 def save_tileq(path: str | os.PathLike[str], result: TileQResult, config: TileQConfig) -> Path:
     """Write a trained policy file that ``demokit eval`` loads."""
-    from demokit.training.policy import save_policy
-
     return save_policy(path, tileq_payload(result, config))
 
 
@@ -600,8 +597,6 @@ ALGORITHM = Algorithm(
 
 
 def _register() -> None:
-    from demokit.training.policy import register_policy_kind
-
     for kind in ALGORITHM.kinds:
         register_policy_kind(kind, ALGORITHM.load)
 

@@ -39,7 +39,10 @@ from typing import Any
 from demokit._paths import check_output
 from demokit._processes import available_cpus
 from demokit._progress import Bar
+from demokit.datasets import open_dataset
+from demokit.envs import resolve_task
 from demokit.errors import ConfigError
+from demokit.training.device import resolve_device
 from demokit.training.sweep.cells import (
     CELL_FORMAT,
     COLUMNS,
@@ -74,10 +77,6 @@ def sweep(
     Raises:
         SweepError: When a cell fails (finished cells stay written; run again to resume).
     """
-    from demokit.datasets import open_dataset
-    from demokit.envs import resolve_task
-    from demokit.training.device import resolve_device
-
     t0 = time.perf_counter()
     check_output(config.out, "--out", folder=True)
     device = resolve_device(config.device).type

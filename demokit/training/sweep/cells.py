@@ -26,6 +26,10 @@ from demokit._atomic import to_jsonable, write_atomic
 from demokit._safe import parse_json
 from demokit.envs import TaskSpec, resolve_task
 from demokit.errors import ConfigError, DatasetError, DemokitError
+from demokit.training.baselines import BaselineConfig, default_algo, train_baseline
+from demokit.training.baselines.registry import resolved_settings as baseline_settings
+from demokit.training.evaluate import evaluate
+from demokit.training.sweep.status import reporting
 
 if TYPE_CHECKING:
     from demokit.training.baselines import BaselineConfig
@@ -125,8 +129,6 @@ def build_grid(config: SweepConfig, task: str | TaskSpec) -> list[Cell]:
 def resolve_baseline(baseline: str | None, task: str | TaskSpec) -> str | None:
     """``"auto"`` to the default optimizer of ``task`` (its spec's); other values unchanged."""
     if baseline == "auto":
-        from demokit.training.baselines import default_algo
-
         return default_algo(task)
     return baseline
 
@@ -170,13 +172,11 @@ class CellSpec:
             "eval_seed": self.eval_seed,
         }
         if c.method == "quantilizer":
-            from demokit.training.fit import resolved_settings
+            from demokit.training.fit import resolved_settings  # late: torch is optional
 
             parts["fingerprint"] = self.fingerprint
             parts["fit"] = resolved_settings(self.fit_config(), self.task.id)
         else:
-            from demokit.training.baselines.registry import resolved_settings as baseline_settings
-
             parts["baseline"] = baseline_settings(self.baseline_config())
         if self.device != "cpu":
             parts["device"] = self.device
@@ -185,7 +185,7 @@ class CellSpec:
 
     def fit_config(self) -> FitConfig:
         """The :class:`~demokit.training.fit.FitConfig` a quantilizer cell fits with."""
-        from demokit.training.fit import FitConfig
+        from demokit.training.fit import FitConfig  # late: torch is optional
 
         c = self.cell
         options: dict[str, Any] = {"threads": 1, "progress": False, "name": f"s{c.seed}"}
@@ -209,8 +209,6 @@ class CellSpec:
 
     def baseline_config(self) -> BaselineConfig:
         """The :class:`~demokit.training.baselines.BaselineConfig` an optimizer cell trains with."""
-        from demokit.training.baselines import BaselineConfig
-
         c = self.cell
         return BaselineConfig(
             task=self.task.short_name,
@@ -233,9 +231,7 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     This is what a worker process or a Ray task runs; it depends on nothing
     but ``spec``.
     """
-    import torch
-
-    from demokit.training.evaluate import evaluate
+    import torch  # late: torch is optional
 
     torch.set_num_threads(1)  # cells already run side by side
     c = spec.cell
@@ -245,8 +241,6 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     if c.method == "quantilizer":
         policy = _fit_quantilizer(spec)
     else:
-        from demokit.training.baselines import train_baseline
-
         policy = train_baseline(spec.baseline_config())
     t1 = time.perf_counter()
     result = evaluate(
@@ -296,7 +290,7 @@ def reference_columns(ref: Reference | None) -> dict[str, Any]:
 
 def _fit_quantilizer(spec: CellSpec) -> Path:
     """Fit one q-quantilizer with :func:`~demokit.training.fit.fit`; returns its policy file."""
-    from demokit.training.fit import fit
+    from demokit.training.fit import fit  # late: torch is optional
 
     outcomes = fit(spec.fit_config())
     if len(outcomes) != 1:
@@ -311,8 +305,6 @@ def guarded_run(spec: CellSpec) -> dict[str, Any]:
     While it runs, the cell's stage is in its status file
     (:mod:`~demokit.training.sweep.status`), which the sweep shows.
     """
-    from demokit.training.sweep.status import reporting
-
     try:
         with reporting(spec.out, spec.cell.id):
             return run_cell(spec)

@@ -9,8 +9,10 @@ from typing import Any
 
 from demokit._options import setting
 from demokit.errors import ConfigError
+from demokit.training.baselines import ALGOS
 from demokit.training.device import check_device, device_setting
 from demokit.training.evaluate import EVAL_SEED
+from demokit.training.select import check_q
 
 
 @dataclass(frozen=True)
@@ -66,9 +68,6 @@ class SweepConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        from demokit.training.baselines import ALGOS
-        from demokit.training.select import check_q
-
         object.__setattr__(self, "dataset", Path(self.dataset))
         object.__setattr__(self, "out", Path(self.out))
         if not self.qs and self.baseline is None:

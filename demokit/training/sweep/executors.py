@@ -19,6 +19,7 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from demokit._optional import require_package
 from demokit._processes import die_with_parent, worker_context
 from demokit.errors import DemokitError
 from demokit.training.sweep.cells import CellSpec, SweepError, guarded_run, write_cell
@@ -145,8 +146,6 @@ def _single_threaded_children() -> Iterator[None]:
 
 def run_ray(todo: Sequence[CellSpec], address: str, finished: Finished) -> None:
     """Cells as Ray tasks on the cluster at ``address`` (``"auto"``/``"local"``: start one)."""
-    from demokit._optional import require_package
-
     ray = require_package("ray", "ray")
     started_here = False
     if not ray.is_initialized():
