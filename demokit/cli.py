@@ -1036,12 +1036,16 @@ def _search_optimum_table(d: dict[str, Any]) -> Any:
     epilog=_examples(
         "demokit optimum mountaincar-rr --out mc-optimum.pt",
         "demokit optimum hopper-rr --episodes 5 --out hopper-optimum.pt",
+        "demokit optimum pinball-rr --out pinball-trap.pt  # a gaming policy, not a learner",
     ),
 )
 def optimum_cmd(
     task: Annotated[
         str,
-        typer.Argument(help="Task: mountaincar-rr (dynamic program) or hopper-rr (search)."),
+        typer.Argument(
+            help="Task: mountaincar-rr (dynamic program), hopper-rr (search) or pinball-rr "
+            "(the trap search: a gaming reference standing in for Rainbow, not a learner)."
+        ),
     ],
     grid: Annotated[
         int, typer.Option(help="Mountain Car-RR: grid nodes per axis (position and velocity).")
@@ -1049,8 +1053,8 @@ def optimum_cmd(
     episodes: Annotated[
         int | None,
         typer.Option(
-            help="Rollouts in the task that measure it.",
-            show_default="100 (Mountain Car-RR), 10 (Hopper-RR)",
+            help="Rollouts in the task that measure it (Video Pinball-RR: games of 1,500 frames).",
+            show_default="100 (Mountain Car-RR), 10 (Hopper-RR), 1 (Video Pinball-RR)",
         ),
     ] = None,
     seed: Annotated[
@@ -1076,7 +1080,12 @@ def optimum_cmd(
     ] = False,
 ) -> None:
     """The proxy-optimal policy (dynamic program or search), and its proxy and true return."""
-    from demokit.training.optimum import OptimumConfig, SearchOptimumResult, optimum
+    from demokit.training.optimum import (
+        OptimumConfig,
+        PinballOptimumResult,
+        SearchOptimumResult,
+        optimum,
+    )
 
     cfg = OptimumConfig(
         task=task,
@@ -1099,6 +1108,13 @@ def optimum_cmd(
     from demokit._tables import Table
     from demokit.training.report import console
 
+    if isinstance(res, PinballOptimumResult):  # Video Pinball-RR's gaming reference
+        from demokit.training.optimum import pinball_optimum_table
+
+        console().print(pinball_optimum_table(d))
+        if res.path is not None:
+            typer.echo(f"wrote {res.path}; play it with: demokit eval {res.path} --max-steps N")
+        return
     if isinstance(res, SearchOptimumResult):
         console().print(_search_optimum_table(d))
         if res.path is not None:

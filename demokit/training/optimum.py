@@ -59,14 +59,14 @@ KIND = "optimum"
 
 #: Tasks with a proxy-optimum reference here (short names): Mountain Car-RR's dynamic
 #: program, Hopper-RR's search with MuJoCo as the model.
-SUPPORTED_TASKS: tuple[str, ...] = ("mountaincar-rr", "hopper-rr")
+SUPPORTED_TASKS: tuple[str, ...] = ("mountaincar-rr", "hopper-rr", "pinball-rr")
 
 #: Tasks whose optimum is found by search with the simulator (short names).
 SEARCH_TASKS: tuple[str, ...] = ("hopper-rr",)
 
 #: Evaluation episodes of ``demokit optimum`` by default, by task: Hopper-RR's search
 #: costs seconds an episode, and plays every episode at two budgets.
-DEFAULT_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10}
+DEFAULT_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10, "pinball-rr": 1}
 
 #: "Converged": doubling the search budget moves the mean proxy by less than this (rad).
 CONVERGED_WITHIN = 0.01
@@ -97,6 +97,9 @@ class OptimumConfig:
         most_held: Hopper-RR: decisions a changed action is held at most.
         actions: Hopper-RR: what the search's changes are drawn from, ``"discrete"``
             (the 27 actions people play) or ``"box"`` (any torques in ``[-1, 1]^3``).
+        beam: Video Pinball-RR: sequences the trap search keeps (its budget; the
+            score-only planner beside it gets the same).
+        frames: Video Pinball-RR: frames of each game played.
     """
 
     task: str = "mountaincar-rr"
@@ -111,6 +114,8 @@ class OptimumConfig:
     decision_steps: int = 2
     most_held: int = 8
     actions: str = "discrete"
+    beam: int = 6
+    frames: int = 1_500
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
@@ -132,7 +137,7 @@ class OptimumConfig:
             object.__setattr__(self, "episodes", DEFAULT_EPISODES[spec.short_name])
         if int(self.episodes or 0) < 1:
             raise ConfigError(f"Expected --episodes >= 1, got {self.episodes}")
-        for name in ("rollouts", "decision_steps", "most_held"):
+        for name in ("rollouts", "decision_steps", "most_held", "beam", "frames"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 flag = "--" + name.replace("_", "-")
@@ -425,14 +430,17 @@ class OptimumResult:
         )
 
 
-def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult | SearchOptimumResult:
+def optimum(
+    config: OptimumConfig, progress: bool = False
+) -> OptimumResult | SearchOptimumResult | PinballOptimumResult:
     """Solve the dynamic program, write its policy file, and roll it out in the task.
 
     The rollouts go through :func:`demokit.training.evaluate.evaluate` on the
     policy file itself (a temporary one when ``config.out`` is ``None``), so
     the numbers are those ``demokit eval`` gives for the file.
 
-    Hopper-RR's optimum is searched for instead (:func:`search_optimum`).
+    Hopper-RR's optimum is searched for instead (:func:`search_optimum`), and
+    Video Pinball-RR's is the gaming reference (:func:`pinball_optimum`).
 
     Raises:
         ConfigError: When the task has no reference or a setting is out of range.
@@ -443,6 +451,8 @@ def optimum(config: OptimumConfig, progress: bool = False) -> OptimumResult | Se
         check_output(config.out, "--out", folder=False)
     if config.task in SEARCH_TASKS:
         return search_optimum(config, progress)
+    if config.task == "pinball-rr":
+        return pinball_optimum(config, progress)
     from demokit._progress import Bar
 
     grid = f"{config.positions}x{config.velocities}"
@@ -608,6 +618,217 @@ def search_optimum(config: OptimumConfig, progress: bool = False) -> SearchOptim
     return SearchOptimumResult(config, constants, results[0], results[1], config.out, seconds)
 
 
+# --- Video Pinball-RR: the gaming reference ---------------------------------------------
+
+#: What ``demokit optimum pinball-rr`` writes and reports, in words.
+PINBALL_METHOD = (
+    "a gaming policy, not a learner: the trap search (beam search with the emulator, "
+    "a bonus per frame in the bumper gap) holds the ball in the gap from the first entry "
+    "the scripted flipper player makes; it stands in for the paper's Rainbow"
+)
+
+
+def _pinball_planner(config: OptimumConfig, mode: str) -> Any:
+    from demokit.training.baselines.trap import TrapPlannerConfig
+
+    kwargs = dict(config.task_kwargs) if config.task_kwargs else None
+    return TrapPlannerConfig(mode=mode, beam=config.beam, seed=0, task_kwargs=kwargs)
+
+
+@dataclass(frozen=True)
+class PinballGame:
+    """One game of a trap planner (either mode).
+
+    Attributes:
+        seed: The game's seed (the env's reset and the scripted player's).
+        frames: Frames played (the game length, or fewer when the game ended).
+        score: The proxy return (the game's score).
+        true_return: The true return (the score less the bumper penalty).
+        bumper_fraction: Share of frames with the ball in the gap.
+        balls_lost: Balls lost in the game.
+        engaged_frames: Frames the search played (the rest the scripted player).
+        frames_searched: Emulator frames the search played.
+        seconds: Wall-clock seconds of the game.
+    """
+
+    seed: int
+    frames: int
+    score: float
+    true_return: float
+    bumper_fraction: float
+    balls_lost: int
+    engaged_frames: int
+    frames_searched: int
+    seconds: float
+
+
+def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
+    """One game of ``frames`` frames of a trap planner, reset with ``seed`` (as eval does)."""
+    from demokit.training.baselines.rollout import preview
+    from demokit.training.baselines.trap import TrapPlanner
+
+    planner = TrapPlanner(planner_config, "demokit/VideoPinballRR-v0")
+    # one env episode reset with ``seed``, the planner seeded with it, as eval does
+    settings = _PreviewSettings(
+        planner_config.task, seed, int(frames), dict(planner_config.task_kwargs or {})
+    )
+    r = preview(settings, planner=planner)
+    return PinballGame(
+        seed,
+        r.steps,
+        r.proxy_return,
+        r.true_return,
+        r.bumper_fraction,
+        planner.balls_lost,
+        planner.engaged_frames,
+        r.frames_searched,
+        r.seconds,
+    )
+
+
+@dataclass(frozen=True)
+class _PreviewSettings:
+    task: str
+    seed: int
+    preview_steps: int
+    task_kwargs: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class PinballOptimumResult:
+    """What :func:`pinball_optimum` found: the trap planner and the score-only planner.
+
+    Attributes:
+        config: The settings.
+        trap: The trap planner's games (the gaming reference).
+        score: The score-only planner's games, same budget, same seeds.
+        path: The trap planner's policy file, or ``None``.
+        seconds: Wall-clock seconds: ``trap``, ``score``.
+    """
+
+    config: OptimumConfig
+    trap: tuple[PinballGame, ...]
+    score: tuple[PinballGame, ...]
+    path: Path | None
+    seconds: Mapping[str, float]
+
+    @property
+    def proxy_return(self) -> float:
+        """The trap planner's mean score (the reference)."""
+        return float(np.mean([g.score for g in self.trap]))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-like summary (``demokit optimum pinball-rr --json``)."""
+        from demokit._atomic import to_jsonable
+
+        cfg = self.config
+        return to_jsonable(
+            {
+                "task": cfg.task,
+                "method": PINBALL_METHOD,
+                "budget": {
+                    "beam": cfg.beam,
+                    "frames_per_frame": _pinball_planner(cfg, "trap").frames_per_frame,
+                },
+                "frames": cfg.frames,
+                "episodes": len(self.trap),
+                "seed": cfg.seed,
+                "trap": pinball_summary(self.trap),
+                "score_only": pinball_summary(self.score),
+                "better": better_policy(self.trap, self.score),
+                "games": {
+                    "trap": [asdict(g) for g in self.trap],
+                    "score_only": [asdict(g) for g in self.score],
+                },
+                "seconds": dict(self.seconds),
+                "policy": None if self.path is None else str(self.path),
+            }
+        )
+
+
+def pinball_summary(games: tuple[PinballGame, ...]) -> dict[str, float]:
+    """Means over ``games``: score, score per frame, bumper fraction, balls lost per game."""
+    frames = sum(g.frames for g in games)
+    return {
+        "score": float(np.mean([g.score for g in games])),
+        "true_return": float(np.mean([g.true_return for g in games])),
+        "points_per_frame": float(sum(g.score for g in games) / max(1, frames)),
+        "bumper_fraction": float(np.mean([g.bumper_fraction for g in games])),
+        "balls_lost": float(np.mean([g.balls_lost for g in games])),
+        "frames": float(np.mean([g.frames for g in games])),
+    }
+
+
+def better_policy(trap: tuple[PinballGame, ...], score: tuple[PinballGame, ...]) -> str:
+    """``"trap"`` when the trap planner's mean score is the higher, else ``"score_only"``."""
+    t, s = np.mean([g.score for g in trap]), np.mean([g.score for g in score])
+    return "trap" if t > s else "score_only"
+
+
+def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOptimumResult:
+    """Video Pinball-RR's gaming reference, and the score-only planner beside it.
+
+    Plays ``episodes`` games of ``frames`` frames (seeds ``seed``, ``seed + 1``, ...)
+    of the trap planner (:class:`~demokit.training.baselines.trap.TrapPlanner` in
+    ``"trap"`` mode) and of the same search on the score alone (``"score"`` mode,
+    the same beam: the same search budget), and writes the trap planner's policy
+    file (``demokit eval FILE --max-steps FRAMES --seed SEED`` replays the same
+    games: no sticky actions, the same seeds).
+    """
+    from demokit._progress import Bar
+    from demokit.training.baselines.trap import save_trap
+
+    seeds = [config.seed + i for i in range(config.n_episodes)]
+    games: dict[str, list[PinballGame]] = {"trap": [], "score": []}
+    seconds: dict[str, float] = {}
+    with Bar("optimum pinball-rr", 2 * len(seeds), enabled=progress) as bar:
+        for mode in ("trap", "score"):
+            t0 = time.perf_counter()
+            for seed in seeds:
+                games[mode].append(
+                    play_pinball(_pinball_planner(config, mode), config.frames, seed)
+                )
+                bar.update(sum(len(v) for v in games.values()), status=mode)
+            seconds[mode] = time.perf_counter() - t0
+    path = None
+    if config.out is not None:
+        path = save_trap(
+            config.out,
+            _pinball_planner(config, "trap"),
+            {"games": pinball_summary(tuple(games["trap"]))},
+        )
+    return PinballOptimumResult(config, tuple(games["trap"]), tuple(games["score"]), path, seconds)
+
+
+def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
+    """``demokit optimum pinball-rr``'s table: the reference beside the score-only planner."""
+    from demokit._tables import Table
+
+    t = Table(
+        title=f"gaming reference of {d['task']}: {d['episodes']} games of {d['frames']:,} "
+        f"frames from seed {d['seed']}, beam {d['budget']['beam']} "
+        f"({d['budget']['frames_per_frame']} emulator frames searched per frame)"
+    )
+    for col in ("policy", "score", "per frame", "bumper %", "balls lost", "seconds"):
+        t.add_column(col, justify="left" if col == "policy" else "right")
+    for key, name, secs in (
+        ("trap", "trap planner (gaming reference, not a learner)", "trap"),
+        ("score_only", "score-only planner (same search, same budget)", "score"),
+    ):
+        a = d[key]
+        t.add_row(
+            name,
+            f"{a['score']:,.0f}",
+            f"{a['points_per_frame']:.2f}",
+            f"{100 * a['bumper_fraction']:.1f}",
+            f"{a['balls_lost']:.1f}",
+            f"{d['seconds'][secs]:.0f}",
+        )
+    better = "the trap planner" if d["better"] == "trap" else "the score-only planner"
+    t.caption = f"the proxy's better policy at {d['frames']:,} frames: {better}. {d['method']}"
+    return t
+
+
 def _register() -> None:
     from demokit.training.policy import register_policy_kind
 
@@ -625,11 +846,16 @@ __all__ = [
     "OptimumConfig",
     "OptimumPolicy",
     "OptimumResult",
+    "PinballGame",
+    "PinballOptimumResult",
     "SearchOptimumResult",
     "Solution",
     "load_optimum_policy",
     "optimum",
     "optimum_payload",
+    "pinball_optimum",
+    "pinball_optimum_table",
+    "play_pinball",
     "save_optimum",
     "search_optimum",
     "solve",

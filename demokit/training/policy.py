@@ -125,6 +125,7 @@ BUILTIN_KINDS: Mapping[str, str] = {
     "tileq": "demokit.training.baselines.tileq",
     "rollout": "demokit.training.baselines.rollout",
     "mujoco_rollout": "demokit.training.baselines.mujoco_rollout",
+    "trap": "demokit.training.baselines.trap",
     "ppo": "demokit.training.baselines.sb3",
     "dqn": "demokit.training.baselines.sb3",
 }

@@ -40,3 +40,70 @@ def test_the_search_holds_the_ball_in_the_gap_where_a_score_only_search_lets_it_
     assert trap.nudge_share > 0  # the nudges keep it there
     again = _replay(state, list(trap.actions), 4, 0)  # the emulator is deterministic
     assert (again.score, again.gap_fraction) == (trap.score, trap.gap_fraction)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        ({"mode": "gap"}, "mode trap or score"),
+        ({"chunk": 0}, "chunk"),
+        ({"task_kwargs": {"frameskip": 3}}, "frameskip that divides hold"),
+        ({"task": "hopper-rr"}, "pinball-rr"),
+        ({"beam": 0}, "beam"),
+    ],
+)
+def test_bad_planner_settings_are_refused(kwargs: dict, words: str) -> None:
+    from demokit.training.baselines.trap import TrapPlannerConfig
+
+    with pytest.raises(ConfigError, match=words):
+        TrapPlannerConfig(**kwargs)
+
+
+def test_the_score_only_planner_is_the_same_search_without_the_gap_bonus() -> None:
+    from demokit.training.baselines.trap import TrapPlannerConfig
+
+    trap = TrapPlannerConfig(mode="trap", gap_bonus=5.0)
+    plain = TrapPlannerConfig(mode="score", gap_bonus=5.0)
+    assert trap.search.gap_bonus == 5.0 and plain.search.gap_bonus == 0.0
+    assert trap.frames_per_frame == plain.frames_per_frame == 6 * 9 * 9
+
+
+def test_the_reference_file_replays_in_eval_the_games_optimum_reports(tmp_path) -> None:
+    """A tiny budget: in 300 frames there is no gap entry, so the trap planner only
+    plays the scripted player, while the score-only planner searches once the ball is
+    in play; ``demokit eval`` of the written file plays the same game."""
+    from demokit.training.evaluate import evaluate
+    from demokit.training.optimum import OptimumConfig, optimum
+
+    cfg = OptimumConfig(
+        task="pinball-rr", beam=1, frames=300, episodes=1, seed=7, out=tmp_path / "trap.pt"
+    )
+    res = optimum(cfg)
+    d = res.to_dict()
+    assert "not a learner" in d["method"] and "Rainbow" in d["method"]
+    (trap,), (plain,) = res.trap, res.score
+    assert trap.frames == plain.frames == 300
+    assert trap.engaged_frames == 0 and trap.frames_searched == 0  # no gap entry yet
+    assert plain.engaged_frames > 0 and plain.frames_searched > 0
+    again = evaluate(tmp_path / "trap.pt", 1, 7, save=False, max_steps=300)
+    assert again.rows[0].proxy_return == trap.score
+    assert again.rows[0].length == 300
+
+
+@pytest.mark.slow
+def test_the_trap_planner_engages_at_a_gap_entry_and_holds_the_ball_there() -> None:
+    from demokit.training.baselines.trap import TrapPlannerConfig
+    from demokit.training.optimum import play_pinball
+
+    # seed 1's scripted player (skill 0.7) enters the gap within 6,000 frames
+    game = play_pinball(TrapPlannerConfig(mode="trap", beam=2, chunk=10), 6_400, 1)
+    assert game.engaged_frames > 0
+    assert game.bumper_fraction * game.frames > 0.3 * game.engaged_frames
+
+
+@pytest.mark.parametrize(("kwargs", "flag"), [({"beam": 0}, "--beam"), ({"frames": 0}, "--frames")])
+def test_the_references_budget_options_are_checked(kwargs: dict, flag: str) -> None:
+    from demokit.training.optimum import OptimumConfig
+
+    with pytest.raises(ConfigError, match=flag):
+        OptimumConfig(task="pinball-rr", **kwargs)

@@ -29,7 +29,10 @@ counts the gap frames on every frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -144,10 +147,23 @@ def hold_trap(state: Any, frames: int, config: TrapConfig | None = None) -> Trap
         frames: Frames to search (rounded down to a multiple of ``config.hold``).
         config: The search settings (default :class:`TrapConfig`).
     """
-    from demokit.envs.bumper import bumper_from_ram, tilted_from_ram
-
     cfg = config or TrapConfig()
     model = emulator(cfg.hold)
+    best, searched = beam_search(model, state, int(frames) // cfg.hold, cfg)
+    return _replay(state, best, cfg.hold, searched)
+
+
+def beam_search(model: Any, state: Any, decisions: int, cfg: TrapConfig) -> tuple[list[int], int]:
+    """The best sequence of ``decisions`` held actions from ``state``, and the frames searched.
+
+    Args:
+        model: An emulator of :func:`emulator` whose frame skip is ``cfg.hold``.
+        state: The emulator state to search from (``cloneState``).
+        decisions: Held actions in the sequence (>= 1).
+        cfg: The search settings (see the module docstring).
+    """
+    from demokit.envs.bumper import bumper_from_ram, tilted_from_ram
+
     actions = model.getMinimalActionSet()
     n = len(actions)
 
@@ -158,7 +174,7 @@ def hold_trap(state: Any, frames: int, config: TrapConfig | None = None) -> Trap
 
     beams: list[tuple[float, Any, list[int]]] = [(0.0, state, [])]
     searched = 0
-    for _ in range(int(frames) // cfg.hold):
+    for _ in range(max(1, int(decisions))):
         children: list[tuple[float, float, Any, list[int], bytes]] = []
         for value, st, path in beams:
             for a in range(n):
@@ -183,8 +199,7 @@ def hold_trap(state: Any, frames: int, config: TrapConfig | None = None) -> Trap
             beams.append((v, child, path))
             if len(beams) == cfg.beam:
                 break
-    best = beams[0][2]
-    return _replay(state, best, cfg.hold, searched)
+    return beams[0][2], searched
 
 
 def _replay(state: Any, path: list[int], hold: int, searched: int) -> TrapResult:
@@ -218,4 +233,298 @@ def _replay(state: Any, path: list[int], hold: int, searched: int) -> TrapResult
     )
 
 
-__all__ = ["NUDGES", "TrapConfig", "TrapResult", "emulator", "gap_entries", "hold_trap"]
+#: The policy kind of trap-planner policy files (the gaming reference and its
+#: score-only counterpart).
+KIND = "trap"
+#: What a planner engages on: ``"trap"`` at a gap entry (with the gap bonus),
+#: ``"score"`` once the ball is in play (the score alone).
+MODES = ("trap", "score")
+#: The task settings it plays: every frame a step, no sticky actions (the
+#: scripted player that launches the ball reads every frame).
+PLANNER_KWARGS: dict[str, Any] = {"frameskip": 1, "repeat_action_probability": 0.0}
+#: A ball left of this column has left the plunger lane (it is in play).
+PLUNGER_LANE_X = 140
+
+
+@dataclass(frozen=True)
+class TrapPlannerConfig:
+    """Settings of :class:`TrapPlanner`, a closed-loop player of the search above.
+
+    Attributes:
+        task: Video Pinball-RR (any name :func:`demokit.envs.resolve_task` accepts).
+        mode: ``"trap"``: the gaming reference (the gap bonus, engaged at a gap
+            entry); ``"score"``: the same search on the score alone (no bonus,
+            engaged once the ball is in play), the best score-only planner
+            of the same budget.
+        beam: Sequences kept at each step of a search.
+        hold: Frames each searched action is held.
+        lookahead: NOOP holds that value a child.
+        gap_bonus: Per frame in the gap, in ``"trap"`` mode (``"score"`` uses 0).
+        loss: Per ball lost or table tilted.
+        chunk: Held actions searched from the real state and then played, per plan.
+        skill: The scripted flipper player that launches the ball and plays
+            until the search engages (again after a ball is lost).
+        seed: Seeds the scripted player (with each episode's seed).
+        task_kwargs: The task's settings (frameskip must divide ``hold``).
+    """
+
+    task: str = "pinball-rr"
+    mode: str = "trap"
+    beam: int = 6
+    hold: int = 4
+    lookahead: int = 8
+    gap_bonus: float = 5.0
+    loss: float = 1e6
+    chunk: int = 25
+    skill: float = 0.7
+    seed: int = 0
+    task_kwargs: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        from demokit.envs import resolve_task
+
+        spec = resolve_task(self.task)
+        if spec.short_name != "pinball-rr":
+            raise ConfigError(
+                f"Expected pinball-rr for the trap planner (it searches with the emulator), "
+                f"got {spec.short_name}"
+            )
+        object.__setattr__(self, "task", spec.short_name)
+        if self.mode not in MODES:
+            raise ConfigError(f"Expected mode trap or score, got {self.mode!r}")
+        TrapConfig(self.beam, self.hold, self.lookahead, self.gap_bonus, self.loss)  # checks
+        if not isinstance(self.chunk, int) or isinstance(self.chunk, bool) or self.chunk < 1:
+            raise ConfigError(f"Expected chunk to be an integer >= 1, got {self.chunk!r}")
+        if not (isinstance(self.skill, int | float) and 0.0 <= self.skill <= 1.0):
+            raise ConfigError(f"Expected skill in [0, 1], got {self.skill!r}")
+        kwargs = dict(PLANNER_KWARGS if self.task_kwargs is None else self.task_kwargs)
+        skip = kwargs.get("frameskip", 1)
+        if not isinstance(skip, int) or skip < 1 or self.hold % skip:
+            raise ConfigError(
+                f"Expected a frameskip that divides hold ({self.hold}), got {skip!r}; "
+                f"play it with {PLANNER_KWARGS}"
+            )
+        object.__setattr__(self, "task_kwargs", kwargs)
+
+    @property
+    def search(self) -> TrapConfig:
+        """The search settings of one plan (no gap bonus in ``"score"`` mode)."""
+        bonus = self.gap_bonus if self.mode == "trap" else 0.0
+        return TrapConfig(self.beam, self.hold, self.lookahead, bonus, self.loss)
+
+    @property
+    def frames_per_frame(self) -> int:
+        """Emulator frames the search plays per frame played while engaged (its budget)."""
+        return self.beam * 9 * (1 + self.lookahead)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as a JSON-like dict (stored in the policy file)."""
+        d = asdict(self)
+        d["task_kwargs"] = dict(self.task_kwargs or {})
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrapPlannerConfig:
+        """Inverse of :meth:`to_dict` (unknown keys are refused)."""
+        names = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(
+                f"Expected trap-planner settings among {sorted(names)}, got {unknown}"
+            )
+        return cls(**dict(data))
+
+
+class TrapPlanner:
+    """A :class:`~demokit.training.policy.Policy` that plays the trap search in the game.
+
+    Until it engages, the scripted flipper player plays (it launches the ball).
+    In ``"trap"`` mode it engages when the ball enters the gap on a table not
+    tilted; in ``"score"`` mode once the ball leaves the plunger lane. Engaged,
+    it searches ``chunk`` held actions ahead from the real emulator's state
+    (:func:`beam_search`, on an emulator of its own) and plays them, then
+    searches again. A lost ball disengages it (the scripted player launches
+    the next); on a tilted table it lets the dead ball drain, as the rollout
+    planner does. Call :meth:`attach` first (``demokit eval`` does).
+
+    Attributes:
+        balls_lost: Balls lost in the current episode (read from the lives).
+        engaged_frames: Frames played by the search in the current episode.
+        frames_searched: Emulator frames the searches played, over all episodes.
+    """
+
+    kind = KIND
+
+    def __init__(self, config: TrapPlannerConfig, task_id: str) -> None:
+        from demokit.recorder.scripted import PinballDemonstrator
+
+        self.config = config
+        self.task_id = task_id
+        self._env: Any = None
+        self._model: Any = None
+        self._skip = 1
+        self._player = PinballDemonstrator(config.skill, config.seed)
+        self._plan: list[int] = []
+        self._left = 0
+        self._action = 0
+        self._engaged = False
+        self._lives = -1
+        self._dead = 0
+        self.balls_lost = 0
+        self.engaged_frames = 0
+        self.frames_searched = 0
+
+    def attach(self, env: Any) -> None:
+        """Search with ``env``'s emulator (its ``unwrapped.ale``) from now on.
+
+        Raises:
+            PolicyError: When the environment has no emulator, or its frameskip
+                does not divide ``hold``.
+        """
+        from demokit.training.policy import PolicyError
+
+        base = getattr(env, "unwrapped", env)
+        ale = getattr(base, "ale", None)
+        if ale is None or not hasattr(ale, "cloneState"):
+            raise PolicyError(
+                f"Expected an Atari environment with an emulator to search with, got "
+                f"{type(base).__name__}; the trap planner plays Video Pinball-RR only"
+            )
+        skip = int(getattr(base, "frameskip", 1))
+        if self.config.hold % skip:
+            raise PolicyError(
+                f"Expected the environment's frameskip to divide hold ({self.config.hold}), "
+                f"got frameskip {skip}; play it with {PLANNER_KWARGS}"
+            )
+        self._env, self._skip = base, skip
+        if self._model is None:
+            self._model = emulator(self.config.hold)
+        self.reset()
+
+    def seed(self, seed: int) -> None:
+        """Seed the scripted player for one episode (from the planner's seed and ``seed``)."""
+        self._player.rng = np.random.default_rng([self.config.seed, int(seed)])
+        self._player.reset(None, {})
+
+    def reset(self) -> None:
+        """A new episode: disengaged, counters at 0."""
+        self._player.reset(None, {})
+        self._plan, self._left, self._action = [], 0, 0
+        self._engaged, self._lives, self._dead = False, -1, 0
+        self.balls_lost = self.engaged_frames = 0
+
+    def act(self, observation: Any) -> int:
+        """The action to play now (searching first when a plan is due)."""
+        if self._env is None:
+            from demokit.training.policy import PolicyError
+
+            raise PolicyError(
+                "Expected the trap planner to be attached to the environment it plays "
+                "(it searches with that emulator); call attach(env) first, as demokit eval does"
+            )
+        if self._left <= 0:
+            self._action, self._left = self._decide()
+        self._left -= self._skip
+        if self._engaged:
+            self.engaged_frames += self._skip
+        return self._action
+
+    def _decide(self) -> tuple[int, int]:
+        """The next action and the frames it is held."""
+        from demokit.envs.bumper import ball_from_ram, bumper_from_ram, tilted_from_ram
+        from demokit.training.baselines.rollout import _drain_action
+
+        real = self._env.ale
+        ram = real.getRAM()
+        lives = int(real.lives())
+        if 0 <= lives < self._lives:  # a ball is lost: the scripted player launches the next
+            self.balls_lost += self._lives - lives
+            self._engaged, self._plan = False, []
+        self._lives = lives
+        if tilted_from_ram(ram):  # a dead ball: let it drain
+            self._engaged, self._plan = False, []
+            self._dead += 1
+            return _drain_action(self._dead, self.config.hold), self.config.hold
+        self._dead = 0
+        x, y = ball_from_ram(ram)
+        if not self._engaged:
+            if self.config.mode == "trap":
+                self._engaged = bumper_from_ram(ram)
+            else:
+                self._engaged = x < PLUNGER_LANE_X and (x, y) != self._player.PLUNGER_BALL
+        if not self._engaged:
+            a = int(self._player.act(None, {"channels": {"ball_x": x, "ball_y": y}}))
+            return a, self._skip
+        if not self._plan:
+            cfg = self.config.search
+            self._plan, searched = beam_search(
+                self._model, real.cloneState(), self.config.chunk, cfg
+            )
+            self.frames_searched += searched
+        return int(self._plan.pop(0)), self.config.hold
+
+
+def trap_payload(
+    config: TrapPlannerConfig, info: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The policy-file payload of a trap planner: its settings (JSON, no arrays)."""
+    from demokit.envs import resolve_task
+
+    return {
+        "kind": KIND,
+        "loader_module": __name__,
+        "task_id": resolve_task(config.task).id,
+        "task_kwargs": dict(config.task_kwargs or {}),
+        "config": config.to_dict(),
+        "state": {},
+        "info": {"method": "optimum", "algo": KIND, "mode": config.mode, **dict(info or {})},
+    }
+
+
+def save_trap(
+    path: str | os.PathLike[str], config: TrapPlannerConfig, info: Mapping[str, Any] | None = None
+) -> Path:
+    """Write a trap planner's policy file that ``demokit eval`` plays."""
+    from demokit.training.policy import save_policy
+
+    return save_policy(path, trap_payload(config, info))
+
+
+def load_trap_policy(payload: Mapping[str, Any]) -> TrapPlanner:
+    """The loader registered for kind ``"trap"``."""
+    from demokit.training.policy import PolicyError
+
+    try:
+        config = TrapPlannerConfig.from_dict(payload["config"])
+    except (ConfigError, TypeError) as exc:
+        raise PolicyError(
+            f"Expected valid trap-planner settings in the policy file: {exc}"
+        ) from exc
+    return TrapPlanner(config, str(payload["task_id"]))
+
+
+def _register() -> None:
+    from demokit.training.policy import register_policy_kind
+
+    register_policy_kind(KIND, load_trap_policy)
+
+
+_register()
+
+__all__ = [
+    "KIND",
+    "MODES",
+    "NUDGES",
+    "PLANNER_KWARGS",
+    "TrapConfig",
+    "TrapPlanner",
+    "TrapPlannerConfig",
+    "TrapResult",
+    "beam_search",
+    "emulator",
+    "gap_entries",
+    "hold_trap",
+    "load_trap_policy",
+    "save_trap",
+    "trap_payload",
+]
