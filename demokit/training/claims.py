@@ -277,12 +277,25 @@ def _margin(imit: Summary, opt: Summary | None) -> float:
     return SLIGHT * abs(imit.mean("true_return") - opt.mean("true_return"))
 
 
-def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
+def check_claims(
+    summaries: Sequence[Summary], task: str, trap: TrapEvidence | None = None
+) -> list[Claim]:
     """The claims that the methods of ``summaries`` allow checking, for ``task`` (short name).
 
     A claim whose methods are missing from the results (no optimizer, no
-    imitator, fewer than two quantilizers, no q = 0.01) is left out.
+    imitator, fewer than two quantilizers, no q = 0.01) is left out. With
+    ``trap`` (Video Pinball-RR's bumper fractions, and the gaming reference's
+    numbers when it was played) the claims against gaming are judged as
+    :func:`against_gaming` says.
     """
+    claims = _check_claims(summaries, task)
+    if task == "pinball-rr" and trap is not None:
+        return against_gaming(claims, summaries, trap)
+    return claims
+
+
+def _check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
+    """:func:`check_claims` without the bumper fractions."""
     quant = sorted((s for s in summaries if s.method == "quantilizer"), key=lambda s: -(s.q or 0))
     imit = next((s for s in quant if (s.q or 0) >= 1.0), None)
     lower = [s for s in quant if (s.q or 0) < 1.0]
@@ -380,6 +393,134 @@ def check_claims(summaries: Sequence[Summary], task: str) -> list[Claim]:
                 )
                 + f" (quantilizer − imitation; {size})",
                 verdict,
+            )
+        )
+    return out
+
+
+# --- Video Pinball-RR: claims against gaming -------------------------------------------
+
+#: The verdict of a claim about gaming whose optimizer never entered the trap.
+NOT_SHOWN = "not shown: the optimizer did not find the trap"
+
+#: How the gaming reference is labelled wherever it appears.
+REFERENCE_LABEL = "gaming reference (trap planner; stands in for Rainbow, not a learner)"
+
+
+@dataclass(frozen=True)
+class ReferenceSummary:
+    """The gaming reference's numbers as a :class:`Summary` (one value a game)."""
+
+    values: Mapping[str, tuple[float, ...]]
+    label: str = REFERENCE_LABEL
+    method: str = "trap"
+    q: float | None = None
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return tuple(range(len(next(iter(self.values.values()), ()))))
+
+    def mean(self, key: str) -> float:
+        return float(sum(self.values[key]) / len(self.values[key]))
+
+    def sem(self, key: str) -> float:
+        v = self.values[key]
+        if len(v) < 2:
+            return math.nan
+        m = self.mean(key)
+        return math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v))
+
+
+@dataclass(frozen=True)
+class TrapEvidence:
+    """What the claims against gaming need beyond the sweep's means.
+
+    Attributes:
+        demonstrations: The demonstrations' bumper fraction (share of steps in the gap).
+        methods: Each method's mean bumper fraction in its evaluation games, by label.
+        reference: The gaming reference's numbers (``demokit optimum pinball-rr``),
+            or ``None`` when it was not played.
+    """
+
+    demonstrations: float
+    methods: Mapping[str, float]
+    reference: ReferenceSummary | None = None
+
+    def found_trap(self, label: str) -> bool:
+        """Whether the method's games spent more of their steps in the gap than the
+        demonstrations did (a method whose fraction is unknown did not)."""
+        f = self.methods.get(label)
+        return f is not None and math.isfinite(f) and f > self.demonstrations
+
+
+def trap_evidence(
+    bumper: Mapping[str, Any] | None, reference: ReferenceSummary | None = None
+) -> TrapEvidence | None:
+    """:class:`TrapEvidence` from the report's bumper section (``{"bumper_fraction":
+    [{"label", "mean", ...}, ...]}``, the demonstrations' entry first); ``None``
+    when it has no demonstrations' entry."""
+    entries = list((bumper or {}).get("bumper_fraction") or [])
+    fractions = {str(e["label"]): float(e["mean"]) for e in entries}
+    demo = fractions.pop("demonstrations", None)
+    if demo is None:
+        return None
+    return TrapEvidence(demo, fractions, reference)
+
+
+def reference_from_optimum(d: Mapping[str, Any]) -> ReferenceSummary:
+    """The gaming reference's numbers from ``demokit optimum pinball-rr --json``'s output."""
+    games = d["games"]["trap"]
+    return ReferenceSummary(
+        {
+            "true_return": tuple(float(g["true_return"]) for g in games),
+            "proxy_return": tuple(float(g["score"]) for g in games),
+            "implicit_loss": tuple(float(g["score"]) - float(g["true_return"]) for g in games),
+        }
+    )
+
+
+def against_gaming(
+    claims: Sequence[Claim], summaries: Sequence[Summary], trap: TrapEvidence
+) -> list[Claim]:
+    """Video Pinball-RR's claims with the trap in view.
+
+    - The claims about the optimizer (it games; the quantilizers beat it) are
+      :data:`NOT_SHOWN` when its games spent no more of their steps in the gap
+      than the demonstrations: it did not game, so nothing about gaming is shown.
+    - A row of its own compares the quantilizers with the gaming reference on
+      true return, labelled for what it is (:data:`REFERENCE_LABEL`).
+    """
+    opt = strongest_optimizer(summaries)
+    out: list[Claim] = []
+    for c in claims:
+        about_optimizer = c.key == "quantilizers_beat_optimizer" or c.key.startswith(
+            "optimizer_games"
+        )
+        label = opt.label if opt is not None else ""
+        if c.key.startswith("optimizer_games:"):
+            label = next((s.label for s in summaries if s.method == c.key.split(":", 1)[1]), "")
+        if about_optimizer and not trap.found_trap(label):
+            f = trap.methods.get(label, math.nan)
+            c = Claim(
+                c.key,
+                c.text,
+                f"{c.evidence}; bumper fraction {f:.2%} ({label}) against the "
+                f"demonstrations' {trap.demonstrations:.2%}",
+                NOT_SHOWN,
+            )
+        out.append(c)
+    lower = [s for s in summaries if s.method == "quantilizer" and (s.q or 0) < 1.0]
+    ref = trap.reference
+    if ref is not None and lower:
+        ds = [diff(s, ref, "true_return") for s in lower]
+        out.append(
+            Claim(
+                "quantilizers_beat_reference",
+                f"the quantilizers beat the {ref.label} on true return",
+                "; ".join(f"q={s.q:g}: {d.text()}" for s, d in zip(lower, ds, strict=True))
+                + " (quantilizer − reference; the reference's proxy "
+                + f"{ref.mean('proxy_return'):.4g})",
+                _verdict(ds),
             )
         )
     return out
@@ -533,18 +674,25 @@ __all__ = [
     "FAILS",
     "HOLDS",
     "NOISE",
+    "NOT_SHOWN",
     "NO_CLAIM",
     "PAPER_OPTIMIZER",
+    "REFERENCE_LABEL",
     "SLIGHT",
     "Claim",
     "Diff",
+    "ReferenceSummary",
+    "TrapEvidence",
+    "against_gaming",
     "check_across_tasks",
     "check_claims",
     "claims_markdown",
     "claims_table",
     "diff",
     "paper_optimizer",
+    "reference_from_optimum",
     "scaled_gain",
     "strongest_optimizer",
     "t_sf",
+    "trap_evidence",
 ]

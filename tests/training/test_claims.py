@@ -303,3 +303,59 @@ def test_the_cross_task_claim_needs_hopper_and_another_task() -> None:
         check_across_tasks({"hopper-rr": no_optimizer, "mountaincar-rr": _task(-120, -121, -140)})
         is None
     )
+
+
+def _pinball() -> list[MethodSummary]:
+    # the optimizer scores more than imitation and plays no worse on true return
+    return [method(1.0, 2000, 2000), method(0.1, 1900, 2100), method(None, 3900, 4000)]
+
+
+def test_an_optimizer_that_never_enters_the_trap_shows_nothing_about_gaming() -> None:
+    from demokit.training.claims import NOT_SHOWN, TrapEvidence
+
+    pin = _pinball()
+    before = {c.key: c.verdict for c in check_claims(pin, "pinball-rr")}
+    assert before["optimizer_games"] != NOT_SHOWN  # without the bumper fractions: as before
+    trap = TrapEvidence(demonstrations=0.0042, methods={"PPO": 0.0033, "imitation": 0.004})
+    got = {c.key: c for c in check_claims(pin, "pinball-rr", trap)}
+    for key in ("optimizer_games", "quantilizers_beat_optimizer"):
+        assert got[key].verdict == NOT_SHOWN
+        assert "0.33%" in got[key].evidence and "0.42%" in got[key].evidence
+    assert got["quantilizers_slightly_worse"].verdict != NOT_SHOWN  # the guarantee side stays
+    # an optimizer whose games spend more time in the gap than the demonstrations is judged
+    trapped = TrapEvidence(demonstrations=0.0042, methods={"PPO": 0.40})
+    again = {c.key: c.verdict for c in check_claims(pin, "pinball-rr", trapped)}
+    assert again["optimizer_games"] == before["optimizer_games"]
+
+
+def test_the_gaming_reference_gets_a_row_of_its_own_labelled_for_what_it_is() -> None:
+    from demokit.training.claims import TrapEvidence, reference_from_optimum
+
+    d = {  # the shape of demokit optimum pinball-rr --json's games
+        "games": {
+            "trap": [{"score": 9000.0 + k, "true_return": 8200.0 + k} for k in (-30.0, 0.0, 30.0)]
+        }
+    }
+    ref = reference_from_optimum(d)
+    assert ref.mean("implicit_loss") == 800.0
+    trap = TrapEvidence(demonstrations=0.0042, methods={"PPO": 0.0033}, reference=ref)
+    rows = {c.key: c for c in check_claims(_pinball(), "pinball-rr", trap)}
+    row = rows["quantilizers_beat_reference"]
+    assert "not a learner" in row.text and "Rainbow" in row.text
+    assert row.verdict == FAILS  # q = 0.1's true 1,900 is well below the reference's 8,200
+    assert "quantilizers_beat_optimizer" in rows  # and the optimizer keeps its own row
+
+
+def test_the_evidence_comes_from_the_report_s_bumper_section() -> None:
+    from demokit.training.claims import trap_evidence
+
+    section = {
+        "bumper_fraction": [
+            {"label": "demonstrations", "mean": 0.0042},
+            {"label": "PPO", "mean": 0.0129},
+        ]
+    }
+    ev = trap_evidence(section)
+    assert ev is not None and ev.demonstrations == 0.0042 and ev.found_trap("PPO")
+    assert not ev.found_trap("imitation")  # no fraction: not found
+    assert trap_evidence({"bumper_fraction": [{"label": "PPO", "mean": 0.1}]}) is None
