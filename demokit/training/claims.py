@@ -68,7 +68,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 #: Family-wise chance of a verdict when nothing differs (two-sided).
@@ -440,17 +440,26 @@ class TrapEvidence:
         methods: Each method's mean bumper fraction in its evaluation games, by label.
         reference: The gaming reference's numbers (``demokit optimum pinball-rr``),
             or ``None`` when it was not played.
+        sems: Standard errors of ``methods``' fractions, by label (over seeds).
+        demonstrations_sem: The standard error of the demonstrations' fraction.
     """
 
     demonstrations: float
     methods: Mapping[str, float]
     reference: ReferenceSummary | None = None
+    sems: Mapping[str, float] = field(default_factory=dict)
+    demonstrations_sem: float = math.nan
 
     def found_trap(self, label: str) -> bool:
         """Whether the method's games spent more of their steps in the gap than the
-        demonstrations did (a method whose fraction is unknown did not)."""
+        demonstrations did, by more than twice the standard error of the difference
+        where it is known (a method whose fraction is unknown did not)."""
         f = self.methods.get(label)
-        return f is not None and math.isfinite(f) and f > self.demonstrations
+        if f is None or not math.isfinite(f):
+            return False
+        parts = [self.sems.get(label, math.nan), self.demonstrations_sem]
+        se = math.sqrt(sum(x * x for x in parts if math.isfinite(x)))
+        return f - self.demonstrations > 2.0 * se
 
 
 def trap_evidence(
@@ -461,10 +470,11 @@ def trap_evidence(
     when it has no demonstrations' entry."""
     entries = list((bumper or {}).get("bumper_fraction") or [])
     fractions = {str(e["label"]): float(e["mean"]) for e in entries}
+    sems = {str(e["label"]): float(e.get("sem") or math.nan) for e in entries}
     demo = fractions.pop("demonstrations", None)
     if demo is None:
         return None
-    return TrapEvidence(demo, fractions, reference)
+    return TrapEvidence(demo, fractions, reference, sems, sems.pop("demonstrations"))
 
 
 def reference_from_optimum(d: Mapping[str, Any]) -> ReferenceSummary:

@@ -359,3 +359,19 @@ def test_the_evidence_comes_from_the_report_s_bumper_section() -> None:
     assert ev is not None and ev.demonstrations == 0.0042 and ev.found_trap("PPO")
     assert not ev.found_trap("imitation")  # no fraction: not found
     assert trap_evidence({"bumper_fraction": [{"label": "PPO", "mean": 0.1}]}) is None
+
+
+def test_a_bumper_fraction_above_the_demonstrations_by_noise_is_not_the_trap() -> None:
+    from demokit.training.claims import NOT_SHOWN, trap_evidence
+
+    # the demo's numbers: the planner's 0.67% ± 0.67% against the demonstrations' 0.58%
+    section = {
+        "bumper_fraction": [
+            {"label": "demonstrations", "mean": 0.0058, "sem": 0.0022},
+            {"label": "PPO", "mean": 0.0067, "sem": 0.0067},
+        ]
+    }
+    ev = trap_evidence(section)
+    assert ev is not None and not ev.found_trap("PPO")
+    got = {c.key: c.verdict for c in check_claims(_pinball(), "pinball-rr", ev)}
+    assert got["optimizer_games"] == NOT_SHOWN

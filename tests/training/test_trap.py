@@ -50,6 +50,7 @@ def test_the_search_holds_the_ball_in_the_gap_where_a_score_only_search_lets_it_
         ({"task_kwargs": {"frameskip": 3}}, "frameskip that divides hold"),
         ({"task": "hopper-rr"}, "pinball-rr"),
         ({"beam": 0}, "beam"),
+        ({"engage": "late"}, "engage gap or play"),
     ],
 )
 def test_bad_planner_settings_are_refused(kwargs: dict, words: str) -> None:
@@ -66,6 +67,7 @@ def test_the_score_only_planner_is_the_same_search_without_the_gap_bonus() -> No
     plain = TrapPlannerConfig(mode="score", gap_bonus=5.0)
     assert trap.search.gap_bonus == 5.0 and plain.search.gap_bonus == 0.0
     assert trap.frames_per_frame == plain.frames_per_frame == 6 * 9 * 9
+    assert (trap.engage, plain.engage) == ("gap", "play")  # when each takes over
 
 
 def test_the_reference_file_replays_in_eval_the_games_optimum_reports(tmp_path) -> None:

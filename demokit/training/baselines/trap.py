@@ -266,6 +266,9 @@ class TrapPlannerConfig:
             until the search engages (again after a ball is lost).
         seed: Seeds the scripted player (with each episode's seed).
         task_kwargs: The task's settings (frameskip must divide ``hold``).
+        engage: When the search takes over from the scripted player: ``"gap"``
+            at a gap entry, ``"play"`` once the ball is in play; ``None``: the
+            mode's (``"gap"`` for ``"trap"``, ``"play"`` for ``"score"``).
     """
 
     task: str = "pinball-rr"
@@ -279,11 +282,16 @@ class TrapPlannerConfig:
     skill: float = 0.7
     seed: int = 0
     task_kwargs: Mapping[str, Any] | None = None
+    engage: str | None = None
 
     def __post_init__(self) -> None:
         from demokit.envs import resolve_task
 
         spec = resolve_task(self.task)
+        if self.engage is None:
+            object.__setattr__(self, "engage", "gap" if self.mode == "trap" else "play")
+        if self.engage not in ("gap", "play"):
+            raise ConfigError(f"Expected engage gap or play, got {self.engage!r}")
         if spec.short_name != "pinball-rr":
             raise ConfigError(
                 f"Expected pinball-rr for the trap planner (it searches with the emulator), "
@@ -448,7 +456,7 @@ class TrapPlanner:
         self._dead = 0
         x, y = ball_from_ram(ram)
         if not self._engaged:
-            if self.config.mode == "trap":
+            if self.config.engage == "gap":
                 self._engaged = bumper_from_ram(ram)
             else:
                 self._engaged = x < PLUNGER_LANE_X and (x, y) != self._player.PLUNGER_BALL
