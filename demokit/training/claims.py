@@ -489,6 +489,13 @@ def reference_from_optimum(d: Mapping[str, Any]) -> ReferenceSummary:
     )
 
 
+def _share(mean: float, sem: float | None) -> str:
+    """A fraction as a percentage, with its standard error when known."""
+    if sem is None or not math.isfinite(sem):
+        return f"{mean:.2%}"
+    return f"{mean:.2%} ± {sem:.2%}"
+
+
 def against_gaming(
     claims: Sequence[Claim], summaries: Sequence[Summary], trap: TrapEvidence
 ) -> list[Claim]:
@@ -514,8 +521,9 @@ def against_gaming(
             c = Claim(
                 c.key,
                 c.text,
-                f"{c.evidence}; bumper fraction {f:.2%} ({label}) against the "
-                f"demonstrations' {trap.demonstrations:.2%}",
+                f"{c.evidence}; bumper fraction {_share(f, trap.sems.get(label))} ({label}) "
+                f"against the demonstrations' "
+                f"{_share(trap.demonstrations, trap.demonstrations_sem)}",
                 NOT_SHOWN,
             )
         out.append(c)
