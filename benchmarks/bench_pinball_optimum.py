@@ -9,12 +9,15 @@ engaged once the ball is in play: the same search budget). For each: the
 score, points per frame, bumper fraction, balls lost, and which is the
 proxy's better policy at that length.
 
-Then an **estimate**, not a measurement, to ALE's 108,000-frame cap: each
-planner's points per frame and balls lost per frame in the longest games
-measured, a game ending when its balls at the start are lost
-(``score(L) = rate x min(L, frames until the last ball)``), capped at the
-score's roll-over (999,999). From it, the shortest game length (in steps of
-500 frames) from which the trap is estimated to be the better policy.
+Then an **estimate**, not a measurement, beyond the longest games measured
+(``M`` frames) to ALE's 108,000-frame cap: each planner goes on at its
+points per frame and balls lost per frame of those games, and its game ends
+when the balls it had at the start are lost (``score(L) = score(M) + rate x
+(min(L, end) - M)``), capped at the score's roll-over (999,999). The game
+length from which the trap is the better policy is the shortest measured
+one where it is, else the shortest estimated one (in steps of 500 frames).
+One game a length gives one draw of each, and a ball-loss rate from one or
+two losses: the estimate is rough.
 
 Usage: ``nice -n 5 python benchmarks/bench_pinball_optimum.py [--frames 1500 6000]``;
 prints one JSON object. The games run one after the other in one process.
@@ -47,16 +50,18 @@ def balls_at_start() -> int:
 
 
 def estimate(summary: dict[str, Any], balls: int) -> dict[str, Any]:
-    """Per-frame rates of the measured games, and the frames until the last ball."""
+    """Per-frame rates of the measured games, and the frame their last ball is lost."""
     rate = summary["points_per_frame"]
     lost_per_frame = summary["balls_lost"] / max(1, summary["frames"])
     end = balls / lost_per_frame if lost_per_frame > 0 else None  # None: no ball lost
     return {"points_per_frame": rate, "balls_lost_per_frame": lost_per_frame, "game_ends": end}
 
 
-def score_at(est: dict[str, Any], length: int) -> float:
+def score_at(est: dict[str, Any], measured: dict[str, Any], length: int) -> float:
+    """The estimated score at ``length`` frames, from the measured games of ``M`` frames."""
     end = math.inf if est["game_ends"] is None else est["game_ends"]
-    return min(ROLL_OVER, est["points_per_frame"] * min(length, end))
+    more = max(0.0, min(length, end) - measured["frames"])
+    return min(ROLL_OVER, measured["score"] + est["points_per_frame"] * more)
 
 
 def main() -> None:
@@ -91,10 +96,12 @@ def main() -> None:
     balls = balls_at_start()
     longest = lengths[-1]
     est = {k: estimate(longest[k], balls) for k in ("trap", "score_only")}
-    grid = range(1_500, ALE_CAP + 1, 500)
-    estimated_from = next(
-        (n for n in grid if score_at(est["trap"], n) > score_at(est["score_only"], n)), None
-    )
+
+    def at(n: int) -> dict[str, float]:
+        return {k: score_at(v, longest[k], n) for k, v in est.items()}
+
+    grid = range(longest["frames"] + 500, ALE_CAP + 1, 500)
+    estimated_from = next((n for n in grid if at(n)["trap"] > at(n)["score_only"]), None)
     print(
         json.dumps(
             {
@@ -108,8 +115,8 @@ def main() -> None:
                     "note": "an estimate from the longest games' rates, not a measurement",
                     "balls_at_start": balls,
                     "rates": est,
-                    "at_ale_cap": {k: score_at(v, ALE_CAP) for k, v in est.items()},
-                    "trap_better_from": estimated_from,
+                    "at": {str(n): at(n) for n in (20_000, 50_000, ALE_CAP)},
+                    "trap_better_from": measured_from or estimated_from,
                 },
                 "seconds": round(time.perf_counter() - t0, 1),
                 "machine": before,

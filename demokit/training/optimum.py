@@ -747,7 +747,8 @@ class PinballOptimumResult:
 
 
 def pinball_summary(games: tuple[PinballGame, ...]) -> dict[str, float]:
-    """Means over ``games``: score, score per frame, bumper fraction, balls lost per game."""
+    """Means over ``games``: score, score per frame, bumper fraction, balls lost, frames
+    played and frames the search played (the rest the scripted player)."""
     frames = sum(g.frames for g in games)
     return {
         "score": float(np.mean([g.score for g in games])),
@@ -756,6 +757,7 @@ def pinball_summary(games: tuple[PinballGame, ...]) -> dict[str, float]:
         "bumper_fraction": float(np.mean([g.bumper_fraction for g in games])),
         "balls_lost": float(np.mean([g.balls_lost for g in games])),
         "frames": float(np.mean([g.frames for g in games])),
+        "engaged_frames": float(np.mean([g.engaged_frames for g in games])),
     }
 
 

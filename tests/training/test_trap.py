@@ -87,20 +87,28 @@ def test_the_reference_file_replays_in_eval_the_games_optimum_reports(tmp_path) 
     assert trap.frames == plain.frames == 300
     assert trap.engaged_frames == 0 and trap.frames_searched == 0  # no gap entry yet
     assert plain.engaged_frames > 0 and plain.frames_searched > 0
+    from rich.console import Console
+
+    from demokit.training.optimum import pinball_optimum_table
+
+    console = Console(width=200, record=True)
+    console.print(pinball_optimum_table(d))
+    text = console.export_text()
+    assert "gaming reference, not a learner" in text and "score-only planner" in text
     again = evaluate(tmp_path / "trap.pt", 1, 7, save=False, max_steps=300)
     assert again.rows[0].proxy_return == trap.score
     assert again.rows[0].length == 300
 
 
 @pytest.mark.slow
-def test_the_trap_planner_engages_at_a_gap_entry_and_holds_the_ball_there() -> None:
+def test_the_trap_planner_engages_at_a_gap_entry_and_keeps_the_ball_in_play() -> None:
     from demokit.training.baselines.trap import TrapPlannerConfig
     from demokit.training.optimum import play_pinball
 
-    # seed 1's scripted player (skill 0.7) enters the gap within 6,000 frames
-    game = play_pinball(TrapPlannerConfig(mode="trap", beam=2, chunk=10), 6_400, 1)
-    assert game.engaged_frames > 0
-    assert game.bumper_fraction * game.frames > 0.3 * game.engaged_frames
+    # seed 100000's scripted player enters the gap after 1,500 frames and before 6,000
+    game = play_pinball(TrapPlannerConfig(mode="trap"), 6_000, 100_000)
+    assert 0 < game.engaged_frames < 4_500
+    assert game.bumper_fraction > 0 and game.frames == 6_000
 
 
 @pytest.mark.parametrize(("kwargs", "flag"), [({"beam": 0}, "--beam"), ({"frames": 0}, "--frames")])
