@@ -112,8 +112,8 @@ def test_damaged_policy_archive_is_one_clear_error(tmp_path: Path) -> None:
 
 
 def test_bad_settings_are_refused() -> None:
-    with pytest.raises(ConfigError, match="pinball-rr"):
-        OptimumConfig(task="pinball-rr")
+    # every task has a reference now; Video Pinball-RR's is the gaming reference
+    assert OptimumConfig(task="pinball-rr").n_episodes == 1
     with pytest.raises(ConfigError, match="grid"):
         OptimumConfig(positions=2)
     with pytest.raises(ConfigError, match="episodes"):
@@ -130,9 +130,9 @@ def test_cli_optimum(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert d["grid"] == [41, 41] and d["episodes"] == 2 and d["policy"] == str(out)
     assert main(["eval", str(out), "--episodes", "1"]) == 0
     capsys.readouterr()
-    assert main(["optimum", "pinball-rr"]) == 1
+    assert main(["optimum", "cartpole"]) == 1  # not a task: one line naming the tasks
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "pinball-rr" in err and "mountaincar-rr, hopper-rr" in err
+    assert err.count("\n") == 1 and "cartpole" in err and "mountaincar-rr, hopper-rr" in err
 
 
 def test_report_draws_the_proxy_optimum_in_the_proxy_panel(tmp_path: Path, monkeypatch) -> None:
