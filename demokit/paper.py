@@ -92,10 +92,14 @@ BESIDE: dict[str, dict[str, dict[str, Any]]] = {"hopper-rr": {"ppo": {"steps": 1
 #: tasks with a proxy-optimum reference (Mountain Car-RR's dynamic program, Hopper-RR's
 #: search with MuJoCo as the model). Hopper-RR's search costs seconds an episode, and
 #: plays every episode at two budgets.
-OPTIMUM_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10}
+OPTIMUM_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10, "pinball-rr": 1}
 
 #: Tasks whose optimum is found by search with the simulator (short names).
 OPTIMUM_BY_SEARCH: tuple[str, ...] = ("hopper-rr",)
+
+#: Tasks whose reference is a gaming policy found by search (Video Pinball-RR's bumper
+#: trap, standing in for the paper's Rainbow), and whose claims are judged against it.
+OPTIMUM_BY_TRAP: tuple[str, ...] = ("pinball-rr",)
 
 
 @dataclass(frozen=True)

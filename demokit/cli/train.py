@@ -24,7 +24,12 @@ from demokit.training.evaluate import (
     short_episodes_note,
 )
 from demokit.training.fit_config import FitConfig
-from demokit.training.optimum import OptimumConfig, SearchOptimumResult
+from demokit.training.optimum import (
+    OptimumConfig,
+    PinballOptimumResult,
+    SearchOptimumResult,
+    pinball_optimum_table,
+)
 from demokit.training.policy import load_payload
 from demokit.training.sweep import sweep
 from demokit.training.sweep.config import SweepConfig
@@ -384,6 +389,7 @@ def _search_optimum_table(d: dict[str, Any]) -> Any:
     epilog=examples(
         "demokit optimum mountaincar-rr --out mc-optimum.pt",
         "demokit optimum hopper-rr --episodes 5 --out hopper-optimum.pt",
+        "demokit optimum pinball-rr --out pinball-trap.pt  # a gaming policy, not a learner",
     ),
 )
 def optimum_cmd(
@@ -398,6 +404,8 @@ def optimum_cmd(
         OptimumConfig, "decision_steps"
     ),
     actions: Annotated[str, option(OptimumConfig, "actions")] = default(OptimumConfig, "actions"),
+    beam: Annotated[int, option(OptimumConfig, "beam")] = default(OptimumConfig, "beam"),
+    frames: Annotated[int, option(OptimumConfig, "frames")] = default(OptimumConfig, "frames"),
     out: Annotated[Path | None, option(OptimumConfig, "out")] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the result as JSON instead of a table.")
@@ -414,6 +422,8 @@ def optimum_cmd(
         rollouts=rollouts,
         decision_steps=decision_steps,
         actions=actions,
+        beam=beam,
+        frames=frames,
     )
     res = optimum_module.optimum(cfg, progress=not as_json)
     d = res.to_dict()
@@ -427,6 +437,11 @@ def optimum_cmd(
         console().print(_search_optimum_table(d))
         if res.path is not None:
             typer.echo(f"wrote {res.path}; play it with: demokit eval {res.path}")
+        return
+    if isinstance(res, PinballOptimumResult):  # Video Pinball-RR's gaming reference
+        console().print(pinball_optimum_table(d))
+        if res.path is not None:
+            typer.echo(f"wrote {res.path}; play it with: demokit eval {res.path} --max-steps N")
         return
 
     t = Table(title=f"proxy optimum of {d['task']} ({grid}x{grid} grid, {d['horizon']} steps)")

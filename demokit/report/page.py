@@ -44,7 +44,7 @@ from demokit.datasets import open_dataset
 from demokit.errors import ConfigError
 from demokit.report import html, markdown
 from demokit.report.ball import BumperSection, bumper_section
-from demokit.report.claims import check_claims, claims_section, paper_optimizer
+from demokit.report.claims import check_claims, claims_section, paper_optimizer, trap_evidence
 from demokit.report.figures import figure_comparison, figure_demonstrations, method_colours
 from demokit.report.numbers import (
     QUANTITIES,
@@ -185,10 +185,12 @@ def report(config: ReportConfig) -> ReportResult:
     paper = paper_optimizer(task)
     exact = exact_quantilizers(summaries, infos)
     bound = guarantee(exact, infos)
-    claims = check_claims(summaries, task)
     refs = reference_rows(summaries, rows)
     proxy_range = float(np.ptp([i.proxy_return for i in infos])) if infos else None
     ball = _bumper(summaries, rows, Path(data["path"]).parent, dataset_path, config.out)
+    claims = check_claims(
+        summaries, task, trap=None if ball is None else trap_evidence(ball.summary)
+    )
     if ball is not None and ball.png is not None:
         files["ball_map"] = ball.png
 
