@@ -389,7 +389,7 @@ def _search_optimum_table(d: dict[str, Any]) -> Any:
     epilog=examples(
         "demokit optimum mountaincar-rr --out mc-optimum.pt",
         "demokit optimum hopper-rr --episodes 5 --out hopper-optimum.pt",
-        "demokit optimum pinball-rr --out pinball-trap.pt  # a gaming policy, not a learner",
+        "demokit optimum pinball-rr --out pinball-trap.pt  # a gaming policy",
     ),
 )
 def optimum_cmd(

@@ -311,7 +311,7 @@ def _pinball() -> list[MethodSummary]:
 
 
 def test_an_optimizer_that_never_enters_the_trap_shows_nothing_about_gaming() -> None:
-    from demokit.training.claims import NOT_SHOWN, TrapEvidence
+    from demokit.report.claims import NOT_SHOWN, TrapEvidence
 
     pin = _pinball()
     before = {c.key: c.verdict for c in check_claims(pin, "pinball-rr")}
@@ -329,7 +329,7 @@ def test_an_optimizer_that_never_enters_the_trap_shows_nothing_about_gaming() ->
 
 
 def test_the_gaming_reference_gets_a_row_of_its_own_labelled_for_what_it_is() -> None:
-    from demokit.training.claims import TrapEvidence, reference_from_optimum
+    from demokit.report.claims import TrapEvidence, reference_from_optimum
 
     d = {  # the shape of demokit optimum pinball-rr --json's games
         "games": {
@@ -347,7 +347,7 @@ def test_the_gaming_reference_gets_a_row_of_its_own_labelled_for_what_it_is() ->
 
 
 def test_the_evidence_comes_from_the_report_s_bumper_section() -> None:
-    from demokit.training.claims import trap_evidence
+    from demokit.report.claims import trap_evidence
 
     section = {
         "bumper_fraction": [
@@ -362,7 +362,7 @@ def test_the_evidence_comes_from_the_report_s_bumper_section() -> None:
 
 
 def test_a_bumper_fraction_above_the_demonstrations_by_noise_is_not_the_trap() -> None:
-    from demokit.training.claims import NOT_SHOWN, trap_evidence
+    from demokit.report.claims import NOT_SHOWN, trap_evidence
 
     # the demo's numbers: the planner's 0.67% ± 0.67% against the demonstrations' 0.58%
     section = {
