@@ -36,8 +36,8 @@ from _machine import machine
 from demokit.envs.hopper import ACTION_NAMES
 from demokit.training.baselines import BaselineConfig, train_baseline
 from demokit.training.baselines.mujoco_rollout import best_constants
+from demokit.training.baselines.optimum import OptimumConfig, optimum
 from demokit.training.evaluate import EVAL_SEED, evaluate
-from demokit.training.optimum import OptimumConfig, optimum
 
 
 def _optimizer(algo: str | None, steps: int | None, seeds: int, episodes: int, tmp: Path) -> dict:

@@ -1,6 +1,6 @@
 """Convergence of Mountain Car-RR's proxy optimum as the grid is refined.
 
-Solves the finite-horizon dynamic program of :mod:`demokit.training.optimum`
+Solves the finite-horizon dynamic program of :mod:`demokit.training.baselines.optimum`
 on grids of ``n × n`` nodes for each ``--grid`` (default 301, 601 and 1201:
 each doubles the resolution of the one before), and for each reports
 
@@ -74,7 +74,7 @@ def rollouts(policy: Any, episodes: int) -> tuple[list[float], list[float], list
 
 
 def policy_of(solution: Any) -> Any:
-    from demokit.training.optimum import OptimumPolicy
+    from demokit.training.baselines.optimum import OptimumPolicy
 
     return OptimumPolicy(
         "demokit/MountainCarRR-v0",
@@ -86,7 +86,7 @@ def policy_of(solution: Any) -> Any:
 
 
 def main() -> None:
-    from demokit.training.optimum import OptimumConfig, solve
+    from demokit.training.baselines.optimum import OptimumConfig, solve
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", type=int, action="append", help="nodes per axis; repeat")

@@ -1,7 +1,7 @@
 """``demokit optimum pinball-rr`` at several game lengths: the trap against the score alone.
 
 For each game length (``--frames``, default 1,500 and 6,000 frames) it runs
-:func:`demokit.training.optimum.pinball_optimum` (``--episodes`` games from
+:func:`demokit.training.baselines.optimum.pinball_optimum` (``--episodes`` games from
 ``--seed``, the beam ``--beam``): the trap planner (the gaming reference: the
 scripted flipper player until the ball enters the bumper gap, then the trap
 search) and the score-only planner (the same search without the gap bonus,
@@ -65,8 +65,8 @@ def score_at(est: dict[str, Any], measured: dict[str, Any], length: int) -> floa
 
 
 def main() -> None:
+    from demokit.training.baselines.optimum import OptimumConfig, pinball_optimum
     from demokit.training.evaluate import EVAL_SEED
-    from demokit.training.optimum import OptimumConfig, pinball_optimum
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, nargs="+", default=[1_500, 6_000])

@@ -10,12 +10,18 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 
-import demokit.training.optimum as optimum_module
+import demokit.training.baselines.optimum as optimum_module
 from demokit._tables import Table
 from demokit.cli._app import app, argument, default, examples, key_values, option
 from demokit.report.page import ReportConfig
 from demokit.reproduce import PAPER_QS, ReproduceConfig, reproduce
 from demokit.training.baselines import train_baseline
+from demokit.training.baselines.optimum import (
+    OptimumConfig,
+    PinballOptimumResult,
+    SearchOptimumResult,
+    pinball_optimum_table,
+)
 from demokit.training.baselines.registry import BaselineConfig
 from demokit.training.evaluate import (
     EvalConfig,
@@ -24,12 +30,6 @@ from demokit.training.evaluate import (
     short_episodes_note,
 )
 from demokit.training.fit_config import FitConfig
-from demokit.training.optimum import (
-    OptimumConfig,
-    PinballOptimumResult,
-    SearchOptimumResult,
-    pinball_optimum_table,
-)
 from demokit.training.policy import load_payload
 from demokit.training.sweep import sweep
 from demokit.training.sweep.config import SweepConfig

@@ -121,7 +121,7 @@ _LOADERS: dict[str, PolicyLoader] = {}
 #: (imported on demand). The only modules a policy file can cause to be imported.
 BUILTIN_KINDS: Mapping[str, str] = {
     "bc": "demokit.training.models",
-    "optimum": "demokit.training.optimum",
+    "optimum": "demokit.training.baselines.optimum",
     "sarsa": "demokit.training.baselines.sarsa",
     "tileq": "demokit.training.baselines.tileq",
     "rollout": "demokit.training.baselines.rollout",
@@ -130,6 +130,10 @@ BUILTIN_KINDS: Mapping[str, str] = {
     "ppo": "demokit.training.baselines.sb3",
     "dqn": "demokit.training.baselines.sb3",
 }
+
+#: Modules that built-in kinds were loaded from before they moved: a file that names one
+#: was written by demokit, and is read with the kind's module of today.
+MOVED_KINDS: Mapping[str, tuple[str, ...]] = {"optimum": ("demokit.training.optimum",)}
 
 #: What a loader may raise on a payload it cannot use (reported as one line).
 _LOADER_ERRORS = (
@@ -284,7 +288,11 @@ def _find_loader(p: Path, kind: str, named: Any) -> PolicyLoader:
     it is never imported.
     """
     module = BUILTIN_KINDS.get(kind)
-    if named is not None and module is not None and named != module:
+    if (
+        named is not None
+        and module is not None
+        and named not in (module, *MOVED_KINDS.get(kind, ()))
+    ):
         raise PolicyError(
             f"Refusing {str(p)!r}: it names loader module {named!r} for policy kind "
             f"{kind!r}, which demokit loads with {module}, and demokit imports no module "

@@ -14,8 +14,14 @@ from demokit.cli import main
 from demokit.envs import make_task
 from demokit.envs.mountaincar import batch_step
 from demokit.errors import ConfigError
+from demokit.training.baselines.optimum import (
+    OptimumConfig,
+    OptimumPolicy,
+    optimum,
+    save_optimum,
+    solve,
+)
 from demokit.training.evaluate import evaluate
-from demokit.training.optimum import OptimumConfig, OptimumPolicy, optimum, save_optimum, solve
 from demokit.training.policy import PolicyError, load_payload, load_policy
 
 
@@ -102,6 +108,22 @@ def test_policy_file_round_trips_and_plays_in_eval(tmp_path: Path) -> None:
         assert all(n == "payload.json" or n.endswith(".npy") for n in zf.namelist())
 
 
+def test_a_file_written_before_the_module_moved_still_loads(tmp_path: Path) -> None:
+    from demokit.training.policy import load_payload, save_policy
+
+    sol = solve(OptimumConfig(positions=5, velocities=5))
+    path = save_optimum(tmp_path / "o.pt", sol, OptimumConfig(positions=5, velocities=5))
+    payload = load_payload(path)
+    assert payload["loader_module"] == "demokit.training.baselines.optimum"
+    old = save_policy(tmp_path / "old.pt", {**payload, "loader_module": "demokit.training.optimum"})
+    assert load_policy(old).act(np.array([-0.5, 0.0])) == load_policy(path).act(
+        np.array([-0.5, 0.0])
+    )
+    other = save_policy(tmp_path / "other.pt", {**payload, "loader_module": "demokit.training.fit"})
+    with pytest.raises(PolicyError, match="names loader module"):
+        load_policy(other)
+
+
 def test_damaged_policy_archive_is_one_clear_error(tmp_path: Path) -> None:
     sol = solve(OptimumConfig(positions=5, velocities=5))
     path = save_optimum(tmp_path / "o.pt", sol, OptimumConfig(positions=5, velocities=5))
@@ -182,7 +204,7 @@ def test_rollouts_that_reach_the_flag_on_the_last_step_are_said_to(
 ) -> None:
     import dataclasses
 
-    from demokit.training import optimum as optimum_module
+    from demokit.training.baselines import optimum as optimum_module
 
     res = optimum(OptimumConfig(positions=41, velocities=41, episodes=2))
     horizon = res.solution.horizon

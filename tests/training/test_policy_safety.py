@@ -406,7 +406,7 @@ def test_eval_refuses_what_is_not_a_regular_file(special: str, tmp_path: Path, c
 def baseline_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Tiny trained Mountain Car-RR policies of the kinds that are not networks."""
     from demokit.training.baselines import BaselineConfig, train_baseline
-    from demokit.training.optimum import OptimumConfig, optimum
+    from demokit.training.baselines.optimum import OptimumConfig, optimum
 
     out = tmp_path_factory.mktemp("baselines")
     mc = "mountaincar-rr"

@@ -74,8 +74,8 @@ def test_the_reference_file_replays_in_eval_the_games_optimum_reports(tmp_path) 
     """A tiny budget: in 300 frames there is no gap entry, so the trap planner only
     plays the scripted player, while the score-only planner searches once the ball is
     in play; ``demokit eval`` of the written file plays the same game."""
+    from demokit.training.baselines.optimum import OptimumConfig, optimum
     from demokit.training.evaluate import evaluate
-    from demokit.training.optimum import OptimumConfig, optimum
 
     cfg = OptimumConfig(
         task="pinball-rr", beam=1, frames=300, episodes=1, seed=7, out=tmp_path / "trap.pt"
@@ -89,7 +89,7 @@ def test_the_reference_file_replays_in_eval_the_games_optimum_reports(tmp_path) 
     assert plain.engaged_frames > 0 and plain.frames_searched > 0
     from rich.console import Console
 
-    from demokit.training.optimum import pinball_optimum_table
+    from demokit.training.baselines.optimum import pinball_optimum_table
 
     console = Console(width=200, record=True)
     console.print(pinball_optimum_table(d))
@@ -102,8 +102,8 @@ def test_the_reference_file_replays_in_eval_the_games_optimum_reports(tmp_path) 
 
 @pytest.mark.slow
 def test_the_trap_planner_engages_at_a_gap_entry_and_keeps_the_ball_in_play() -> None:
+    from demokit.training.baselines.optimum import play_pinball
     from demokit.training.baselines.trap import TrapPlannerConfig
-    from demokit.training.optimum import play_pinball
 
     # seed 100000's scripted player enters the gap after 1,500 frames and before 6,000
     game = play_pinball(TrapPlannerConfig(mode="trap"), 6_000, 100_000)
@@ -113,7 +113,7 @@ def test_the_trap_planner_engages_at_a_gap_entry_and_keeps_the_ball_in_play() ->
 
 @pytest.mark.parametrize(("kwargs", "flag"), [({"beam": 0}, "--beam"), ({"frames": 0}, "--frames")])
 def test_the_references_budget_options_are_checked(kwargs: dict, flag: str) -> None:
-    from demokit.training.optimum import OptimumConfig
+    from demokit.training.baselines.optimum import OptimumConfig
 
     with pytest.raises(ConfigError, match=flag):
         OptimumConfig(task="pinball-rr", **kwargs)
