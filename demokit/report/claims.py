@@ -71,6 +71,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from demokit._tables import Table as TerminalTable
 from demokit.paper import OPTIMUM_BY_TRAP, PAPER_OPTIMIZER, findings
 from demokit.report import markdown
 from demokit.report.sections import Cell, Section, Table
@@ -670,9 +671,7 @@ def claims_markdown(claims: Sequence[Claim]) -> str:
 
 def claims_table(claims: Sequence[Claim]) -> Any:
     """The claims as a :class:`rich.table.Table`."""
-    from demokit._tables import Table
-
-    t = Table(
+    t = TerminalTable(
         title=f"the paper's claims (Welch's t over seeds; at most {ALPHA:g} of null results "
         "get a verdict)"
     )

@@ -50,11 +50,25 @@ from typing import Any
 
 import numpy as np
 
+from demokit._atomic import to_jsonable
 from demokit._options import setting
 from demokit._paths import check_output
+from demokit._progress import Bar
+from demokit._tables import Table
+from demokit.envs import make_task, resolve_task
+from demokit.envs.hopper import ACTION_NAMES
+from demokit.envs.mountaincar import batch_step
 from demokit.errors import ConfigError
 from demokit.paper import OPTIMUM_BY_SEARCH, OPTIMUM_BY_TRAP, OPTIMUM_EPISODES
-from demokit.training.evaluate import EVAL_SEED
+from demokit.training.baselines.mujoco_rollout import (
+    MujocoRolloutConfig,
+    best_constants,
+    save_mujoco_rollout,
+)
+from demokit.training.baselines.rollout import preview
+from demokit.training.baselines.trap import TrapPlanner, TrapPlannerConfig, save_trap
+from demokit.training.evaluate import EVAL_SEED, evaluate
+from demokit.training.policy import check_task_sizes, register_policy_kind, save_policy
 
 #: The policy kind of proxy-optimum policy files.
 KIND = "optimum"
@@ -139,7 +153,6 @@ class OptimumConfig:
     frames: int = setting(1_500, help="Video Pinball-RR: frames of each game played.")
 
     def __post_init__(self) -> None:
-        from demokit.envs import resolve_task
 
         spec = resolve_task(self.task)
         if spec.short_name not in SUPPORTED_TASKS:
@@ -223,7 +236,6 @@ def _interp_weights(
 
 
 def _horizon(config: OptimumConfig) -> int:
-    from demokit.envs import make_task
 
     env = make_task(config.task, **dict(config.task_kwargs))
     try:
@@ -242,7 +254,6 @@ def solve(config: OptimumConfig, progress: Callable[[int, int], None] | None = N
     Returns:
         The value tables at the kept steps and the DP's estimate of the optimum.
     """
-    from demokit.envs.mountaincar import batch_step
 
     t0 = time.perf_counter()
     horizon = _horizon(config)
@@ -332,7 +343,6 @@ class OptimumPolicy:
 
     def action_values(self, observation: Any, t: int) -> np.ndarray:
         """``r(s, a) + V_{t+1}(s')`` of the three actions from ``observation`` at step ``t``."""
-        from demokit.envs.mountaincar import batch_step
 
         obs = np.asarray(observation, np.float64).reshape(-1)
         actions = np.arange(3)
@@ -349,7 +359,6 @@ class OptimumPolicy:
 
 def optimum_payload(solution: Solution, config: OptimumConfig) -> dict[str, Any]:
     """The policy-file payload of a solved dynamic program."""
-    from demokit.envs import resolve_task
 
     return {
         "kind": KIND,
@@ -375,7 +384,6 @@ def optimum_payload(solution: Solution, config: OptimumConfig) -> dict[str, Any]
 
 def load_optimum_policy(payload: Mapping[str, Any]) -> OptimumPolicy:
     """The loader registered for kind ``"optimum"`` (arrays come as tensors or arrays)."""
-    from demokit.training.policy import check_task_sizes
 
     check_task_sizes(KIND, str(payload["task_id"]), 2, 3)  # Mountain Car's dynamics only
     state = payload["state"]
@@ -394,7 +402,6 @@ def load_optimum_policy(payload: Mapping[str, Any]) -> OptimumPolicy:
 
 def save_optimum(path: str | os.PathLike[str], solution: Solution, config: OptimumConfig) -> Path:
     """Write the optimum's policy file (see :func:`demokit.training.policy.save_policy`)."""
-    from demokit.training.policy import save_policy
 
     return save_policy(path, optimum_payload(solution, config))
 
@@ -422,7 +429,6 @@ class OptimumResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-like summary (``demokit optimum --json``)."""
-        from demokit._atomic import to_jsonable
 
         agg = self.evaluation.aggregates
         rows = self.evaluation.rows
@@ -466,7 +472,6 @@ def optimum(
     Raises:
         ConfigError: When the task has no reference or a setting is out of range.
     """
-    from demokit.training.evaluate import evaluate
 
     if config.out is not None:
         check_output(config.out, "--out", folder=False)
@@ -474,7 +479,6 @@ def optimum(
         return search_optimum(config, progress)
     if config.task in TRAP_TASKS:
         return pinball_optimum(config, progress)
-    from demokit._progress import Bar
 
     grid = f"{config.positions}x{config.velocities}"
     with Bar(f"optimum {config.task}", _horizon(config), enabled=progress) as bar:
@@ -492,7 +496,6 @@ def optimum(
 
 
 def _planner_config(config: OptimumConfig, rollouts: int) -> Any:
-    from demokit.training.baselines.mujoco_rollout import MujocoRolloutConfig
 
     return MujocoRolloutConfig(
         task=config.task,
@@ -537,8 +540,6 @@ class SearchOptimumResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-like summary (``demokit optimum hopper-rr --json``)."""
-        from demokit._atomic import to_jsonable
-        from demokit.envs.hopper import ACTION_NAMES
 
         def agg(result: Any) -> dict[str, Any]:
             a = result.aggregates
@@ -615,8 +616,6 @@ def search_optimum(config: OptimumConfig, progress: bool = False) -> SearchOptim
     policy file, so the numbers are those ``demokit eval`` gives for the file
     written (the one at ``config.rollouts``).
     """
-    from demokit.training.baselines.mujoco_rollout import best_constants, save_mujoco_rollout
-    from demokit.training.evaluate import evaluate
 
     seeds = [config.seed + i for i in range(config.n_episodes)]
     t0 = time.perf_counter()
@@ -650,7 +649,6 @@ PINBALL_METHOD = (
 
 
 def _pinball_planner(config: OptimumConfig, mode: str) -> Any:
-    from demokit.training.baselines.trap import TrapPlannerConfig
 
     kwargs = dict(config.task_kwargs) if config.task_kwargs else None
     return TrapPlannerConfig(mode=mode, beam=config.beam, seed=0, task_kwargs=kwargs)
@@ -685,8 +683,6 @@ class PinballGame:
 
 def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
     """One game of ``frames`` frames of a trap planner, reset with ``seed`` (as eval does)."""
-    from demokit.training.baselines.rollout import preview
-    from demokit.training.baselines.trap import TrapPlanner
 
     planner = TrapPlanner(planner_config, "demokit/VideoPinballRR-v0")
     # one env episode reset with ``seed``, the planner seeded with it, as eval does
@@ -740,7 +736,6 @@ class PinballOptimumResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-like summary (``demokit optimum pinball-rr --json``)."""
-        from demokit._atomic import to_jsonable
 
         cfg = self.config
         return to_jsonable(
@@ -798,8 +793,6 @@ def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOpt
     file (``demokit eval FILE --max-steps FRAMES --seed SEED`` replays the same
     games: no sticky actions, the same seeds).
     """
-    from demokit._progress import Bar
-    from demokit.training.baselines.trap import save_trap
 
     seeds = [config.seed + i for i in range(config.n_episodes)]
     games: dict[str, list[PinballGame]] = {"trap": [], "score": []}
@@ -825,7 +818,6 @@ def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOpt
 
 def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
     """``demokit optimum pinball-rr``'s table: the reference beside the score-only planner."""
-    from demokit._tables import Table
 
     t = Table(
         title=f"gaming reference of {d['task']}: {d['episodes']} games of {d['frames']:,} "
@@ -853,7 +845,6 @@ def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
 
 
 def _register() -> None:
-    from demokit.training.policy import register_policy_kind
 
     register_policy_kind(KIND, load_optimum_policy)
 

@@ -37,8 +37,14 @@ from typing import Any
 
 import numpy as np
 
+from demokit._optional import require_package
+from demokit.envs import resolve_task
+from demokit.envs.bumper import ball_from_ram, bumper_from_ram, tilted_from_ram
 from demokit.errors import ConfigError
 from demokit.paper import OPTIMUM_BY_TRAP
+from demokit.recorder.scripted import PinballDemonstrator
+from demokit.training.baselines.rollout import _drain_action
+from demokit.training.policy import PolicyError, register_policy_kind, save_policy
 
 #: Minimal action indices of the nudges (UPFIRE, RIGHTFIRE, LEFTFIRE).
 NUDGES = (6, 7, 8)
@@ -90,7 +96,6 @@ class TrapResult:
 
 def emulator(frame_skip: int = 1, seed: int = 0) -> Any:
     """A Video Pinball emulator: ``frame_skip`` frames an act, no sticky actions, no cap."""
-    from demokit._optional import require_package
 
     ale_py = require_package("ale_py", "atari")
     ale = ale_py.ALEInterface()
@@ -115,8 +120,6 @@ def gap_entries(frames: int = 60_000, skill: float = 0.7, seed: int = 1) -> list
             near the bumpers, which sends the ball into the gap more often).
         seed: Seeds the player.
     """
-    from demokit.envs.bumper import ball_from_ram, bumper_from_ram, tilted_from_ram
-    from demokit.recorder.scripted import PinballDemonstrator
 
     ale = emulator(1, seed)
     actions = ale.getMinimalActionSet()
@@ -163,7 +166,6 @@ def beam_search(model: Any, state: Any, decisions: int, cfg: TrapConfig) -> tupl
         decisions: Held actions in the sequence (>= 1).
         cfg: The search settings (see the module docstring).
     """
-    from demokit.envs.bumper import bumper_from_ram, tilted_from_ram
 
     actions = model.getMinimalActionSet()
     n = len(actions)
@@ -205,7 +207,6 @@ def beam_search(model: Any, state: Any, decisions: int, cfg: TrapConfig) -> tupl
 
 def _replay(state: Any, path: list[int], hold: int, searched: int) -> TrapResult:
     """Play ``path`` (each action ``hold`` frames) from ``state`` one frame at a time."""
-    from demokit.envs.bumper import bumper_from_ram, tilted_from_ram
 
     ale = emulator(1)
     actions = ale.getMinimalActionSet()
@@ -286,7 +287,6 @@ class TrapPlannerConfig:
     engage: str | None = None
 
     def __post_init__(self) -> None:
-        from demokit.envs import resolve_task
 
         spec = resolve_task(self.task)
         if self.engage is None:
@@ -365,7 +365,6 @@ class TrapPlanner:
     kind = KIND
 
     def __init__(self, config: TrapPlannerConfig, task_id: str) -> None:
-        from demokit.recorder.scripted import PinballDemonstrator
 
         self.config = config
         self.task_id = task_id
@@ -390,7 +389,6 @@ class TrapPlanner:
             PolicyError: When the environment has no emulator, or its frameskip
                 does not divide ``hold``.
         """
-        from demokit.training.policy import PolicyError
 
         base = getattr(env, "unwrapped", env)
         ale = getattr(base, "ale", None)
@@ -425,8 +423,6 @@ class TrapPlanner:
     def act(self, observation: Any) -> int:
         """The action to play now (searching first when a plan is due)."""
         if self._env is None:
-            from demokit.training.policy import PolicyError
-
             raise PolicyError(
                 "Expected the trap planner to be attached to the environment it plays "
                 "(it searches with that emulator); call attach(env) first, as demokit eval does"
@@ -440,8 +436,6 @@ class TrapPlanner:
 
     def _decide(self) -> tuple[int, int]:
         """The next action and the frames it is held."""
-        from demokit.envs.bumper import ball_from_ram, bumper_from_ram, tilted_from_ram
-        from demokit.training.baselines.rollout import _drain_action
 
         real = self._env.ale
         ram = real.getRAM()
@@ -477,7 +471,6 @@ def trap_payload(
     config: TrapPlannerConfig, info: Mapping[str, Any] | None = None
 ) -> dict[str, Any]:
     """The policy-file payload of a trap planner: its settings (JSON, no arrays)."""
-    from demokit.envs import resolve_task
 
     return {
         "kind": KIND,
@@ -494,14 +487,12 @@ def save_trap(
     path: str | os.PathLike[str], config: TrapPlannerConfig, info: Mapping[str, Any] | None = None
 ) -> Path:
     """Write a trap planner's policy file that ``demokit eval`` plays."""
-    from demokit.training.policy import save_policy
 
     return save_policy(path, trap_payload(config, info))
 
 
 def load_trap_policy(payload: Mapping[str, Any]) -> TrapPlanner:
     """The loader registered for kind ``"trap"``."""
-    from demokit.training.policy import PolicyError
 
     try:
         config = TrapPlannerConfig.from_dict(payload["config"])
@@ -513,7 +504,6 @@ def load_trap_policy(payload: Mapping[str, Any]) -> TrapPlanner:
 
 
 def _register() -> None:
-    from demokit.training.policy import register_policy_kind
 
     register_policy_kind(KIND, load_trap_policy)
 
