@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar
 
 from demokit._progress import Bar, stages_reported
 from demokit.errors import ConfigError
@@ -174,6 +174,32 @@ def default_algo(task: str | TaskSpec) -> str:
     return spec.default_algo
 
 
+SettingsT = TypeVar("SettingsT", bound="PlannerSettings")
+
+
+class PlannerSettings:
+    """The JSON round trip of a planner's frozen settings dataclass (its policy file holds
+    them): every field, ``task_kwargs`` as a plain dict; unknown keys are refused."""
+
+    #: The settings' name in the refusal, e.g. ``"rollout settings"``.
+    WHAT: ClassVar[str] = "planner settings"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as a JSON-like dict (stored in the policy file)."""
+        d = asdict(self)  # type: ignore[call-overload]
+        d["task_kwargs"] = dict(getattr(self, "task_kwargs", None) or {})
+        return d
+
+    @classmethod
+    def from_dict(cls: type[SettingsT], data: Mapping[str, Any]) -> SettingsT:
+        """Inverse of :meth:`to_dict` (unknown keys are refused)."""
+        names = set(getattr(cls, "__dataclass_fields__", {}))
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(f"Expected {cls.WHAT} among {sorted(names)}, got unknown {unknown}")
+        return cls(**dict(data))
+
+
 PolicyT = TypeVar("PolicyT")
 
 
@@ -265,6 +291,7 @@ def discrete_box_task(
 __all__ = [
     "Algorithm",
     "EpisodicResult",
+    "PlannerSettings",
     "accepted_algos",
     "algo_hint",
     "any_base",

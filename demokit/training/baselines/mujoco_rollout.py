@@ -38,15 +38,21 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from demokit.envs import hopper, make_task, resolve_task
 from demokit.errors import ConfigError
-from demokit.training.baselines.common import Algorithm, algo_hint, step_progress, task_algos
+from demokit.training.baselines.common import (
+    Algorithm,
+    PlannerSettings,
+    algo_hint,
+    step_progress,
+    task_algos,
+)
 from demokit.training.baselines.rollout import (
     DEFAULT_PREVIEW_STEPS,
     PreviewResult,
@@ -76,7 +82,7 @@ def is_mujoco_task(base_id: str) -> bool:
 
 
 @dataclass(frozen=True)
-class MujocoRolloutConfig:
+class MujocoRolloutConfig(PlannerSettings):
     """Settings of the MuJoCo rollout planner.
 
     Attributes:
@@ -93,6 +99,8 @@ class MujocoRolloutConfig:
             plays (``None``: 1,000, a whole Hopper-RR episode).
         task_kwargs: Keyword arguments of the task it plays.
     """
+
+    WHAT: ClassVar[str] = "MuJoCo rollout settings"
 
     task: str = "hopper-rr"
     rollouts: int = 8
@@ -121,23 +129,6 @@ class MujocoRolloutConfig:
         if self.preview_steps is not None and self.preview_steps < 1:
             raise ConfigError(f"Expected preview steps >= 1, got {self.preview_steps}")
         object.__setattr__(self, "task_kwargs", dict(self.task_kwargs or {}))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings as a JSON-like dict (stored in the policy file)."""
-        d = asdict(self)
-        d["task_kwargs"] = dict(self.task_kwargs or {})
-        return d
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> MujocoRolloutConfig:
-        """Inverse of :meth:`to_dict` (unknown keys are refused)."""
-        names = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(
-                f"Expected MuJoCo rollout settings among {sorted(names)}, got unknown {unknown}"
-            )
-        return cls(**dict(data))
 
 
 class MujocoRolloutPlanner:

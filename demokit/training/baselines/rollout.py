@@ -62,7 +62,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -71,7 +71,13 @@ from demokit.envs import make_task, resolve_task
 from demokit.envs.bumper import tilted_from_ram
 from demokit.envs.pinball import TRAIN_KWARGS
 from demokit.errors import ConfigError
-from demokit.training.baselines.common import Algorithm, algo_hint, step_progress, task_algos
+from demokit.training.baselines.common import (
+    Algorithm,
+    PlannerSettings,
+    algo_hint,
+    step_progress,
+    task_algos,
+)
 from demokit.training.policy import PolicyError, register_policy_kind, save_policy
 
 #: The policy kind of rollout-planner policy files.
@@ -84,7 +90,7 @@ ALE_FRAME_CAP = 108_000
 
 
 @dataclass(frozen=True)
-class RolloutConfig:
+class RolloutConfig(PlannerSettings):
     """Settings of the rollout planner.
 
     Attributes:
@@ -110,6 +116,8 @@ class RolloutConfig:
         task_kwargs: Keyword arguments of the task it plays (``None``: the
             task's training settings, e.g. Video Pinball's ``TRAIN_KWARGS``).
     """
+
+    WHAT: ClassVar[str] = "rollout settings"
 
     task: str = "pinball-rr"
     rollouts: int = 8
@@ -171,23 +179,6 @@ class RolloutConfig:
     def chunks(self) -> int:
         """Decisions per candidate sequence."""
         return self.horizon // self.decision_frames
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings as a JSON-like dict (stored in the policy file)."""
-        d = asdict(self)
-        d["task_kwargs"] = dict(self.task_kwargs or {})
-        return d
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> RolloutConfig:
-        """Inverse of :meth:`to_dict` (unknown keys are refused)."""
-        names = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(
-                f"Expected rollout settings among {sorted(names)}, got unknown {unknown}"
-            )
-        return cls(**dict(data))
 
 
 class RolloutPlanner:

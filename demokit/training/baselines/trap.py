@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -43,6 +43,7 @@ from demokit.envs.bumper import ball_from_ram, bumper_from_ram, tilted_from_ram
 from demokit.errors import ConfigError
 from demokit.paper import OPTIMUM_BY_TRAP
 from demokit.recorder.scripted import PinballDemonstrator
+from demokit.training.baselines.common import PlannerSettings
 from demokit.training.baselines.rollout import _drain_action
 from demokit.training.policy import PolicyError, register_policy_kind, save_policy
 
@@ -249,7 +250,7 @@ PLUNGER_LANE_X = 140
 
 
 @dataclass(frozen=True)
-class TrapPlannerConfig:
+class TrapPlannerConfig(PlannerSettings):
     """Settings of :class:`TrapPlanner`, a closed-loop player of the search above.
 
     Attributes:
@@ -272,6 +273,8 @@ class TrapPlannerConfig:
             at a gap entry, ``"play"`` once the ball is in play; ``None``: the
             mode's (``"gap"`` for ``"trap"``, ``"play"`` for ``"score"``).
     """
+
+    WHAT: ClassVar[str] = "trap-planner settings"
 
     task: str = "pinball-rr"
     mode: str = "trap"
@@ -325,23 +328,6 @@ class TrapPlannerConfig:
     def frames_per_frame(self) -> int:
         """Emulator frames the search plays per frame played while engaged (its budget)."""
         return self.beam * 9 * (1 + self.lookahead)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings as a JSON-like dict (stored in the policy file)."""
-        d = asdict(self)
-        d["task_kwargs"] = dict(self.task_kwargs or {})
-        return d
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> TrapPlannerConfig:
-        """Inverse of :meth:`to_dict` (unknown keys are refused)."""
-        names = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(
-                f"Expected trap-planner settings among {sorted(names)}, got {unknown}"
-            )
-        return cls(**dict(data))
 
 
 class TrapPlanner:
