@@ -100,7 +100,9 @@ def test_replay_workers_die_with_the_command(tmp_path: Path, sig: str) -> None:
     import psutil
 
     base = rollout(MC, 3000, seed=0, time_limit=10_000)  # random play: no flag reached
-    copies = [base.with_metadata(episode_id=f"ep-{k:06d}") for k in range(30)]
+    # Enough replay work that the command is still running when the signal comes, even
+    # when its workers are slow to start on a loaded machine.
+    copies = [base.with_metadata(episode_id=f"ep-{k:06d}") for k in range(120)]
     path = _write(tmp_path / "mc.h5", MC, copies)
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     cmd = [sys.executable, "-m", "demokit", "verify", str(path), "--replay", "--workers", "2"]
@@ -120,6 +122,7 @@ def test_replay_workers_die_with_the_command(tmp_path: Path, sig: str) -> None:
         time.sleep(0.05)
     assert len(workers) >= 2, "the replay finished before its workers were seen"
     everyone = parent.children(recursive=True)
+    assert proc.poll() is None, "the replay finished before the signal could be sent"
     os.kill(proc.pid, getattr(signal, sig))
     proc.communicate(timeout=30)
     _, alive = psutil.wait_procs(everyone, timeout=15)
