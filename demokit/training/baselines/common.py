@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar
 
 from demokit._progress import Bar, stages_reported
 from demokit.errors import ConfigError
+from demokit.training.policy import PolicyError
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -198,6 +199,15 @@ class PlannerSettings:
         if unknown:
             raise ConfigError(f"Expected {cls.WHAT} among {sorted(names)}, got unknown {unknown}")
         return cls(**dict(data))
+
+    @classmethod
+    def from_payload(cls: type[SettingsT], payload: Mapping[str, Any], what: str) -> SettingsT:
+        """The settings a policy file holds under ``config``; bad ones are one
+        :class:`~demokit.training.policy.PolicyError` line naming ``what`` they are."""
+        try:
+            return cls.from_dict(payload["config"])
+        except (ConfigError, TypeError) as exc:
+            raise PolicyError(f"Expected valid {what} in the policy file: {exc}") from exc
 
 
 PolicyT = TypeVar("PolicyT")

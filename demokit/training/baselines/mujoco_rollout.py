@@ -350,12 +350,7 @@ def save_mujoco_rollout(
 
 def load_mujoco_rollout_policy(payload: Mapping[str, Any]) -> MujocoRolloutPlanner:
     """The loader registered for kind ``"mujoco_rollout"``."""
-    try:
-        config = MujocoRolloutConfig.from_dict(payload["config"])
-    except (ConfigError, TypeError) as exc:
-        raise PolicyError(
-            f"Expected valid MuJoCo rollout-planner settings in the policy file: {exc}"
-        ) from exc
+    config = MujocoRolloutConfig.from_payload(payload, "MuJoCo rollout-planner settings")
     return MujocoRolloutPlanner(config, str(payload["task_id"]))
 
 

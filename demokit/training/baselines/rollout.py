@@ -487,12 +487,7 @@ def save_rollout(
 
 def load_rollout_policy(payload: Mapping[str, Any]) -> RolloutPlanner:
     """The loader registered for kind ``"rollout"``."""
-    try:
-        config = RolloutConfig.from_dict(payload["config"])
-    except (ConfigError, TypeError) as exc:
-        raise PolicyError(
-            f"Expected valid rollout-planner settings in the policy file: {exc}"
-        ) from exc
+    config = RolloutConfig.from_payload(payload, "rollout-planner settings")
     return RolloutPlanner(config, str(payload["task_id"]))
 
 

@@ -479,13 +479,7 @@ def save_trap(
 
 def load_trap_policy(payload: Mapping[str, Any]) -> TrapPlanner:
     """The loader registered for kind ``"trap"``."""
-
-    try:
-        config = TrapPlannerConfig.from_dict(payload["config"])
-    except (ConfigError, TypeError) as exc:
-        raise PolicyError(
-            f"Expected valid trap-planner settings in the policy file: {exc}"
-        ) from exc
+    config = TrapPlannerConfig.from_payload(payload, "trap-planner settings")
     return TrapPlanner(config, str(payload["task_id"]))
 
 
