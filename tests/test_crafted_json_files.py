@@ -25,16 +25,6 @@ def test_a_crafted_results_file_is_one_line(tmp_path: Path, content: bytes) -> N
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 1
 
 
-@pytest.mark.parametrize("content", BAD, ids=["deep", "not-utf8", "list", "rows-7"])
-def test_a_crafted_evaluation_file_is_one_line(tmp_path: Path, content: bytes) -> None:
-    from demokit.training.evaluate import eval_path, load_eval
-
-    policy = tmp_path / "p.pt"
-    eval_path(policy).write_bytes(content)
-    with pytest.raises(ConfigError, match="unreadable"):
-        load_eval(policy)
-
-
 @pytest.mark.parametrize("content", BAD[:2], ids=["deep", "not-utf8"])
 def test_a_crafted_keymap_file_is_one_line(tmp_path: Path, content: bytes) -> None:
     from demokit.views.keymaps import load_keymap

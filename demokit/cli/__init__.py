@@ -10,7 +10,7 @@ why) only what is heavy or optional, such as torch for ``fit``, so ``demokit
 The package: :mod:`~demokit.cli._app` holds the app, its conventions and the
 option helpers that read each option's default and help from the config
 dataclass it fills; one module per group of commands registers them
-(:mod:`~demokit.cli.data`, :mod:`~demokit.cli.view`, :mod:`~demokit.cli.train`,
+(:mod:`~demokit.cli.datasets`, :mod:`~demokit.cli.view`, :mod:`~demokit.cli.train`,
 :mod:`~demokit.cli.demo`); this module runs them (:func:`main`).
 """
 
@@ -27,7 +27,7 @@ from typer.core import TyperCommand
 
 from demokit._optional import missing_extra
 from demokit._signals import EXIT_INTERRUPTED, Terminated, exit_status, sigterm_as_interrupt
-from demokit.cli import data, demo, train, view  # noqa: F401  (each registers its commands)
+from demokit.cli import datasets, demo, train, view  # noqa: F401  (each registers its commands)
 from demokit.cli._app import Command, app
 from demokit.errors import DemokitError
 

@@ -36,10 +36,9 @@ from demokit._atomic import to_jsonable, write_json_atomic
 from demokit._options import setting
 from demokit._paths import check_output, check_output_folder
 from demokit._progress import Bar
-from demokit._safe import parse_json_object
 from demokit._tables import Table
 from demokit.envs import make_task, resolve_task
-from demokit.errors import ConfigError, DatasetError
+from demokit.errors import ConfigError
 from demokit.training.device import check_device, device_setting, resolve_device
 from demokit.training.policy import load_payload, load_policy
 from demokit.training.reference import Reference, reference_caption, reference_cells
@@ -244,23 +243,6 @@ class EvalResult:
 def eval_path(policy_path: str | os.PathLike[str]) -> Path:
     """Where the evaluation of a policy is saved: ``dir/name.pt`` -> ``dir/name.eval.json``."""
     return Path(policy_path).with_suffix(".eval.json")
-
-
-def load_eval(policy_path: str | os.PathLike[str]) -> EvalResult:
-    """Read the saved evaluation of a policy (see :func:`eval_path`)."""
-    p = eval_path(policy_path)
-    if not p.is_file():
-        raise ConfigError(
-            f"Expected an evaluation file {str(p)!r}, which does not exist; "
-            f"run: demokit eval {policy_path}"
-        )
-    try:
-        return EvalResult.from_dict(parse_json_object(p.read_bytes(), str(p)))
-    except (OSError, DatasetError, KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(
-            f"Expected an evaluation file in {str(p)!r}, got an unreadable one ({exc}); "
-            f"run again: demokit eval {policy_path}"
-        ) from None
 
 
 def evaluate(

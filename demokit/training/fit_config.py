@@ -28,17 +28,15 @@ from demokit.training.select import RANK_BY, check_q
 #: 256, validation every epoch (250 to 1,000 updates), patience 5, up to 20
 #: epochs but at least 5,000 and at most 10,000 updates. ``discrete_mlp``:
 #: batches of 4,096 at lr 1e-2 (an update of this small network at 4,096 costs
-#: about 3 times one at 256, not 16 times: benchmarks/bench_training_fit.py,
-#: ``update_cost``), a budget of 5,000 updates, checks every 100, patience 10,
-#: no stop before 500; then ``refit``: a fresh network of the same seed trains
-#: on every selected step, the held-out ones included, for as many updates as
-#: that run took. Validation decides the length; the refit keeps the held-out
-#: blocks, which a small selection of hoverers cannot spare, in the policy.
-#: Chosen on benchmarks/bench_cloning_gap.py's ``hoverers`` dataset (3 seeds):
-#: every q >= 0.1 within 15% of the proxy range, against 7 of 12 cells with the
-#: previous fixed 500 updates (docs/training.md, "Cloning that follows the
-#: selection"). ``reference_episodes``: the luck-free reference's episodes
-#: (:mod:`~demokit.training.reference`), few for Pinball's slow scripted player.
+#: a few times one at 256, far less than 16 times), a budget of 5,000 updates, checks every
+#: 100, patience 10, no stop before 500; then ``refit``: a fresh network of the
+#: same seed trains on every selected step, the held-out ones included, for as
+#: many updates as that run took. Validation decides the length; the refit keeps
+#: the held-out blocks, which a small selection of hoverers cannot spare, in the
+#: policy. Why these values, and what they reach, is in docs/training.md
+#: ("Cloning that follows the selection"). ``reference_episodes``: the luck-free
+#: reference's episodes (:mod:`~demokit.training.reference`), few for Pinball's
+#: slow scripted player.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "discrete_mlp": {
         "lr": 1e-2,

@@ -4,16 +4,16 @@
 - :mod:`~demokit.datasets.agc.screens`: screen listing, checked PNG decoding, worker pipeline.
 - :mod:`~demokit.datasets.agc.palette`: javatari -> ALE colour mapping.
 - :mod:`~demokit.datasets.agc.games`: the five games, their task ids and action tables.
-- :mod:`~demokit.datasets.agc.config`: :class:`ImportConfig` and the :class:`ImportReport`.
+- :mod:`~demokit.datasets.agc.job`: :class:`ImportConfig` and the :class:`ImportReport`.
 - :mod:`~demokit.datasets.agc.scan`: finding, checking and filtering the trajectories.
 - :mod:`~demokit.datasets.agc.importer`: :func:`import_agc`, streaming screens into a dataset.
 """
 
 from __future__ import annotations
 
-from demokit.datasets.agc.config import ImportConfig, ImportReport, ReportRow
 from demokit.datasets.agc.games import GAME_INFO, GameInfo, action_table, full_to_minimal, game_info
 from demokit.datasets.agc.importer import import_agc
+from demokit.datasets.agc.job import ImportConfig, ImportReport, ReportRow
 from demokit.datasets.agc.palette import GAME_COLOURS, NTSC_PALETTE, ColourMatch, PaletteMap
 from demokit.datasets.agc.parse import (
     GAMES,

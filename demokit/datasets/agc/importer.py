@@ -35,7 +35,8 @@ import numpy as np
 from demokit._paths import check_output
 from demokit._version import __version__
 from demokit.datasets import EpisodeMetadata, open_dataset, open_writer
-from demokit.datasets.agc.config import (
+from demokit.datasets.agc.games import GameInfo, action_table, game_info
+from demokit.datasets.agc.job import (
     AGC_FPS,
     ROW_STATUSES,
     ImportConfig,
@@ -43,7 +44,6 @@ from demokit.datasets.agc.config import (
     ProgressFn,
     ReportRow,
 )
-from demokit.datasets.agc.games import GameInfo, action_table, game_info
 from demokit.datasets.agc.palette import PaletteMap, colour_of
 from demokit.datasets.agc.parse import AGCProblemError
 from demokit.datasets.agc.scan import (

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from demokit._atomic import to_jsonable
-from demokit.datasets.agc.config import ImportConfig, ImportReport, ReportRow
 from demokit.datasets.agc.games import SCORE_REWARD_VERSION, GameInfo, action_table
+from demokit.datasets.agc.job import ImportConfig, ImportReport, ReportRow
 from demokit.datasets.agc.parse import AGCProblemError, Trajectory, read_trajectory
 from demokit.datasets.agc.screens import list_screens
 from demokit.envs import resolve_task

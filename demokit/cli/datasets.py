@@ -14,7 +14,7 @@ from demokit._progress import make_progress, run_with_progress
 from demokit._text import counted
 from demokit.cli._app import Group, app, argument, default, examples, option
 from demokit.datasets.agc import import_agc
-from demokit.datasets.agc.config import ImportConfig
+from demokit.datasets.agc.job import ImportConfig
 from demokit.datasets.minari.format import (
     MinariExportConfig,
     MinariImportConfig,
