@@ -32,11 +32,22 @@ class Table(_rich_table.Table):
     >>> console.print(t)
     >>> "…" in console.file.getvalue()
     False
+
+    Strings are plain text, never rich markup: a title such as
+    ``E_Q[loss] <= E_D[loss] / q`` prints as typed.
     """
 
-    def add_column(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *headers: Any, **kwargs: Any) -> None:
+        for key in ("title", "caption"):
+            kwargs[key] = _plain(kwargs.get(key))
+        super().__init__(*headers, **kwargs)
+
+    def add_column(self, header: Any = "", *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("overflow", "fold")
-        super().add_column(*args, **kwargs)
+        super().add_column(_plain(header), *args, **kwargs)
+
+    def add_row(self, *cells: Any, **kwargs: Any) -> None:
+        super().add_row(*(_plain(c) for c in cells), **kwargs)
 
     def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
         longest = [
@@ -54,10 +65,15 @@ class Table(_rich_table.Table):
         yield from super().__rich_console__(console, options)
 
 
+def _plain(cell: Any) -> Any:
+    """A string as plain text: ``E_D[loss]`` or a file named ``run[2].pt`` is not markup."""
+    return Text(cell) if isinstance(cell, str) else cell
+
+
 def _width(cell: Any) -> int:
-    """The longest line of a cell as printed (markup removed); 1 for what is not text."""
+    """The longest line of a cell as printed; 1 for what is not text."""
     if isinstance(cell, str):
-        cell = Text.from_markup(cell)
+        cell = Text(cell)
     if isinstance(cell, Text):
         return max((line.cell_len for line in cell.split()), default=1)
     return 1

@@ -44,3 +44,20 @@ def test_every_table_demokit_prints_is_one_that_folds() -> None:
         if p.name != "_tables.py" and "rich.table import" in p.read_text()
     ]
     assert direct == []  # each goes through demokit._tables.Table
+
+
+def test_brackets_print_as_typed_in_titles_headers_and_cells() -> None:
+    t = Table("policy", title="E_Q[loss] <= E_D[loss] / q", caption="see [docs]")
+    t.add_column("E_D[loss]")
+    t.add_row("run[2].pt", "[bold]0.5")
+    console = Console(width=100, file=io.StringIO())
+    console.print(t)
+    out = " ".join(console.file.getvalue().split())  # the title wraps to the table's width
+    for typed in (
+        "E_Q[loss] <= E_D[loss] / q",
+        "see [docs]",
+        "E_D[loss]",
+        "run[2].pt",
+        "[bold]0.5",
+    ):
+        assert typed in out, typed

@@ -163,7 +163,7 @@ def test_report_draws_the_proxy_optimum_in_the_proxy_panel(tmp_path: Path, monke
 
     from demokit.report import ReportConfig, report
     from demokit.training.sweep import SweepConfig, write_results
-    from tests.training.test_report import synthetic_rows
+    from tests.report.test_report import synthetic_rows
     from tests.training.test_sweep import TASK, make_mc_dataset
 
     dataset = make_mc_dataset(tmp_path / "demos", 6, seed=1)

@@ -13,7 +13,7 @@ from demokit import __version__
 from demokit.datasets import open_dataset
 from demokit.report import ReportConfig, method_colours, report
 from demokit.training.sweep import SweepConfig, write_results
-from tests.training.test_report import synthetic_rows
+from tests.report.test_report import synthetic_rows
 from tests.training.test_sweep import TASK, make_mc_dataset
 from tests.viewer.chromium import Chromium, start_or_skip
 

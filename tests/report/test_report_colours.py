@@ -28,7 +28,7 @@ from demokit.report import ReportConfig, report
 from demokit.training.sweep import SweepConfig, write_results
 from demokit.viewer.browse import BrowseConfig, browse
 from demokit.viewer.stats import StatsConfig, collect_stats
-from tests.training.test_report import synthetic_rows
+from tests.report.test_report import synthetic_rows
 from tests.training.test_sweep import TASK, make_mc_dataset
 
 SIMULATE = {
