@@ -24,6 +24,7 @@ cut it).
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 import time
 from collections.abc import Iterator
@@ -148,7 +149,7 @@ class _Episode:
         self.writer: Any = None
         self.unmapped: set[int] = set()
         self.ambiguous: set[int] = set()
-        self.digests: list[str] = []
+        self.digest = hashlib.sha256()  # of the screens' own SHA-256s, in frame order
         kwargs, self.reward_version = task_settings(config, game)
         if game.is_task:
             self.task: Any = resolve_task(game.task_id)
@@ -248,12 +249,9 @@ class _Episode:
             )
 
     def finish(self) -> Any:
-        import hashlib
-
-        digest = hashlib.sha256("".join(self.digests).encode()).hexdigest()
         final = self.metadata(
             {
-                "screens_sha256": digest,
+                "screens_sha256": self.digest.hexdigest(),
                 "palette_unmapped": sorted(f"#{c:06x}" for c in self.unmapped),
                 "palette_ambiguous": sorted(f"#{c:06x}" for c in self.ambiguous),
             }
@@ -329,7 +327,7 @@ def _import_planned(
                 current = None
                 continue
             current.add_batch(dataset, batch.start, result.frames, result.bumper)
-            current.digests.append(result.sha256)
+            current.digest.update(result.digests)
             current.unmapped |= result.unmapped
             current.ambiguous |= result.ambiguous
             done += len(result.frames)

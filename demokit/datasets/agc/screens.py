@@ -114,12 +114,16 @@ class DecodeSpec:
 
 @dataclass
 class Batch:
-    """One decoded batch: frames, optional bumper flags, a digest, and the colours of its
-    screens that matched nothing or whose mapping is uncertain."""
+    """One decoded batch: frames, optional bumper flags, each screen file's digest, and the
+    colours of its screens that matched nothing or whose mapping is uncertain.
+
+    ``digests`` is the SHA-256 of each screen file, 32 bytes each, in frame order: an
+    episode's ``screens_sha256`` is the SHA-256 of all of them, whatever the batching.
+    """
 
     frames: np.ndarray
     bumper: np.ndarray | None
-    sha256: str
+    digests: bytes
     unmapped: frozenset[int] = frozenset()
     ambiguous: frozenset[int] = frozenset()
 
@@ -155,7 +159,7 @@ def decode_screens(
     pil = require_package("PIL.Image", "atari")
     if out is None:
         out = np.empty((len(paths), *SCREEN_SHAPE), np.uint8)
-    digest = hashlib.sha256()
+    digests = bytearray()
     pm = _palette(spec.palette_game, spec.max_distance) if spec.palette_game else None
     if pm is not None:
         pm.take_flagged()  # forget what an earlier (perhaps failed) batch left
@@ -172,7 +176,7 @@ def decode_screens(
                 None,
                 f"expected a screen of at most {_MAX_SCREEN_BYTES} bytes, got a larger file",
             )
-        digest.update(data)
+        digests += hashlib.sha256(data).digest()
         out[i] = _decode_png(pil, data, path, pm)
     unmapped, ambiguous = pm.take_flagged() if pm is not None else (frozenset(), frozenset())
     flags = None
@@ -181,7 +185,7 @@ def decode_screens(
     return Batch(
         frames=out,
         bumper=flags,
-        sha256=digest.hexdigest(),
+        digests=bytes(digests),
         unmapped=unmapped,
         ambiguous=ambiguous,
     )

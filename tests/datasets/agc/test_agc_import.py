@@ -101,6 +101,12 @@ def test_episodes_match_the_files(agc_tree: Tree, v2_import: tuple) -> None:
             src = agc_tree.v2 / "trajectories/pinball" / f"{exp.traj_id}.txt"
             assert m.extra["source_sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
             assert m.extra["palette_unmapped"] == []
+            screens = sorted(
+                (agc_tree.v2 / "screens/pinball" / str(exp.traj_id)).glob("*.png"),
+                key=lambda p: int(p.stem),
+            )[:n]
+            each = b"".join(hashlib.sha256(p.read_bytes()).digest() for p in screens)
+            assert m.extra["screens_sha256"] == hashlib.sha256(each).hexdigest()
     assert flagged > 0, "the fixture should put the ball between the bumpers sometimes"
 
 
@@ -211,15 +217,14 @@ def test_filters(agc_tree: Tree, tmp_path: Path) -> None:
 def test_parallel_decoding_gives_the_same_episodes(
     agc_tree: Tree, tmp_path: Path, backend: str
 ) -> None:
-    """1 and 2 workers store the same bytes: every array and its digest, the screens'
-    digest (a digest of the batches' digests: the same batch size), and a dataset that
-    verifies."""
+    """1 and 2 workers, and batches of 16 or 5 screens, store the same bytes: every array
+    and its digest, the screens' digest, and a dataset that verifies."""
     from demokit.datasets.core.schema import array_digest
 
     suffix = ".h5" if backend == "hdf5" else ""
     one, two = tmp_path / f"one{suffix}", tmp_path / f"two{suffix}"
     _import(agc_tree.v2, one, workers=1, batch_size=16, backend=backend)
-    _import(agc_tree.v2, two, workers=2, batch_size=16, backend=backend)
+    _import(agc_tree.v2, two, workers=2, batch_size=5, backend=backend)
     with open_dataset(one) as a, open_dataset(two) as b:
         assert a.episode_ids == b.episode_ids and a.episode_ids
         assert a.verify().ok and b.verify().ok

@@ -79,7 +79,7 @@ def test_without_pils_internal_decoder_the_public_api_decodes(
     general = decode_screens(paths)
     np.testing.assert_array_equal(general.frames, f)
     np.testing.assert_array_equal(fast.frames, f)
-    assert general.sha256 == fast.sha256
+    assert general.digests == fast.digests
 
 
 def test_decode_accepts_rgb_palette_and_opaque_rgba(tmp_path: Path) -> None:
@@ -91,7 +91,7 @@ def test_decode_accepts_rgb_palette_and_opaque_rgba(tmp_path: Path) -> None:
     batch = decode_screens(paths)
     np.testing.assert_array_equal(batch.frames[0], f[0])
     np.testing.assert_array_equal(batch.frames[2], f[2])
-    assert batch.frames.shape == (3, 210, 160, 3) and len(batch.sha256) == 64
+    assert batch.frames.shape == (3, 210, 160, 3) and len(batch.digests) == 3 * 32
 
 
 @pytest.mark.parametrize(
