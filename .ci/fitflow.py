@@ -13,7 +13,8 @@ The rule:
   frame (depth 0) down to it; frames of other code (numpy, torch, contextlib,
   dataclasses' generated methods) are transparent, so a demokit function that
   torch or contextlib calls counts at the depth of the demokit caller below it;
-- left out: the package's shared helper modules (``demokit/_*.py``: progress bars,
+- left out: property getters (they read as attributes: ``plan.refit``); the
+  package's shared helper modules (``demokit/_*.py``: progress bars,
   tables, paths, atomic writes), which every room uses as it uses the standard
   library; comprehensions, generator expressions and lambdas (``<...>`` frames),
   which belong to the function around them; a generator's resumptions (only its
@@ -39,6 +40,7 @@ Prints a small table (or ``--json``); ``--trace`` adds the visits in order.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -133,7 +135,7 @@ class Recorder:
         self.fit_code = fit_code
         self.depth = depth
         self.fit_frame: FrameType | None = None
-        self.files: list[str] = []
+        self.calls: list[Any] = []  # the code objects of the calls kept
         self._resumable: dict[int, FrameType] = {}
 
     def _ours(self, frame: FrameType) -> bool:
@@ -152,7 +154,7 @@ class Recorder:
         if self.fit_frame is None:
             if code is self.fit_code:
                 self.fit_frame = frame
-                self.files.append(code.co_filename)
+                self.calls.append(code)
             return
         if not self._ours(frame):
             return
@@ -169,7 +171,23 @@ class Recorder:
             f = f.f_back
         if f is None or depth > self.depth:
             return
-        self.files.append(code.co_filename)
+        self.calls.append(code)
+
+
+def property_getters() -> set[Any]:
+    """The code of every property getter of the package's classes loaded so far."""
+    getters = set()
+    for name, module in list(sys.modules.items()):
+        if name != "demokit" and not name.startswith("demokit."):
+            continue
+        for cls in vars(module).values():
+            if not isinstance(cls, type) or cls.__module__ != name:
+                continue
+            for attr in vars(cls).values():
+                fget = getattr(attr, "fget", None) or getattr(attr, "func", None)
+                if isinstance(attr, (property, functools.cached_property)) and fget:
+                    getters.add(getattr(fget, "__code__", None))
+    return getters
 
 
 def measure(demokit: Any, repo: Path, depth: int) -> dict[str, Any]:
@@ -194,7 +212,12 @@ def measure(demokit: Any, repo: Path, depth: int) -> dict[str, Any]:
         finally:
             sys.setprofile(None)
         assert outcome.path.is_file()
-    files = [str(Path(f).resolve().relative_to(package.parent)) for f in recorder.files]
+    getters = property_getters()
+    files = [
+        str(Path(code.co_filename).resolve().relative_to(package.parent))
+        for code in recorder.calls
+        if code not in getters
+    ]
     visits: list[str] = []
     for f in files:
         if not visits or visits[-1] != f:

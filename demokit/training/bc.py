@@ -23,20 +23,22 @@ import copy
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from demokit.training.data import Examples
-from demokit.training.models import per_sample_loss
+from demokit._progress import Bar
+from demokit.training.data import Examples, InMemorySampler, StreamingSampler, TrainingData
+from demokit.training.fit_plan import FitPlan, torch_settings
+from demokit.training.models import Standardize, build_model, per_sample_loss
 
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """What the loop needs (built by :class:`~demokit.training.fit.FitConfig`)."""
+    """What the loop needs (a fit's: :func:`loop_settings`)."""
 
     max_steps: int
     batch_size: int
@@ -211,11 +213,130 @@ def _device_of(model: nn.Module) -> torch.device:
     return next(model.parameters()).device
 
 
+# --- a fit's training step ------------------------------------------------------------
+
+
+@dataclass
+class Trained:
+    """One q's trained network and how its training went.
+
+    Attributes:
+        model: The network, holding its best weights (or the refit's), on the plan's device.
+        spec: Its model spec.
+        loop: The training record of the run on validation (``refit_updates`` set
+            when it refitted).
+        settings: The loop's settings.
+    """
+
+    model: nn.Module
+    spec: dict[str, Any]
+    loop: LoopResult
+    settings: LoopSettings
+
+
+def train(plan: FitPlan, data: TrainingData) -> Trained:
+    """Build the family's network (seeded), standardise its inputs, run the loop.
+
+    The loop trains until the validation loss stops improving (``patience``
+    checks without a better one), within the budget of ``max_steps`` updates
+    (:func:`loop_settings`). Families whose defaults say ``refit`` (Mountain
+    Car-RR's) then train a fresh network of the same seed on every selected
+    step, the held-out ones included, for as many updates as that run took:
+    validation picks the length, and no step of a small selection is left out
+    of the policy. Torch runs with the fit's thread count
+    (:func:`~demokit.training.fit_plan.torch_settings`).
+    """
+    with torch_settings(plan):
+        settings = loop_settings(plan, data.per_epoch)
+        spec = plan.family.spec(plan.hidden, data.frames_per_step)
+        model, loop = _run(
+            plan, data, spec, data.sampler, data.norm_inputs, settings, data.validation, "fit"
+        )
+        if data.refit is not None:
+            again = replace(settings, max_steps=loop.steps, min_steps=0)
+            model, refit = _run(
+                plan, data, spec, data.refit, data.refit_norm_inputs, again, None, "refit"
+            )
+            loop.refit_updates = refit.steps
+            loop.seconds += refit.seconds
+            loop.final_train_loss = refit.final_train_loss
+    return Trained(model, spec, loop, settings)
+
+
+def loop_settings(plan: FitPlan, per_epoch: int) -> LoopSettings:
+    """Updates, validation interval and patience: the config's, else the family's rules.
+
+    ``per_epoch`` is the number of batches in one pass over the selection's steps:
+    families that count in epochs (Hopper-RR's) train a number of passes within a
+    floor and a cap of updates, and validate every pass within bounds.
+    """
+    config, defaults = plan.config, plan.defaults
+    if config.steps is not None:
+        max_steps = int(config.steps)
+    elif config.epochs is not None:
+        max_steps = int(config.epochs) * per_epoch
+    elif "epochs" in defaults:
+        max_steps = int(defaults["epochs"]) * per_epoch
+        max_steps = min(max(max_steps, defaults["min_steps"]), defaults["max_steps"])
+    else:
+        max_steps = int(defaults["steps"])
+    return LoopSettings(
+        max_steps=max_steps,
+        batch_size=plan.batch_size,
+        lr=float(config.lr or defaults["lr"]),
+        eval_every=int(
+            config.eval_every
+            or defaults.get("eval_every")
+            or min(max(per_epoch, defaults.get("min_eval_every", 50)), 1000)
+        ),
+        patience=int(config.patience or defaults["patience"]),
+        min_steps=min(max_steps, int(defaults.get("min_steps", 0)))
+        if config.steps is None and config.epochs is None
+        else 0,
+    )
+
+
+def _run(
+    plan: FitPlan,
+    data: TrainingData,
+    spec: dict[str, Any],
+    sampler: InMemorySampler | StreamingSampler,
+    norm_inputs: np.ndarray | None,
+    settings: LoopSettings,
+    validation: tuple[Examples, np.ndarray] | None,
+    what: str,
+) -> tuple[nn.Module, LoopResult]:
+    """A fresh network of the fit's seed, standardised on ``norm_inputs``, trained by the loop."""
+    config = plan.config
+    batch_rng = np.random.default_rng([config.seed, 1])
+    torch.manual_seed(config.seed)
+    model = build_model(spec)
+    norm = getattr(model, "norm", None)
+    if isinstance(norm, Standardize) and norm_inputs is not None:
+        norm.fit(norm_inputs)
+    model.to(plan.device)
+    with Bar(
+        f"{what} q={data.q:g}", settings.max_steps, enabled=config.progress, stage="fit"
+    ) as bar:
+        loop = train_loop(
+            model,
+            sampler.batches(batch_rng, settings.batch_size),
+            settings,
+            validation,
+            on_step=bar.update,
+        )
+        bar.finish(loop.steps)
+    return model, loop
+
+
 __all__ = [
     "EVAL_BATCH",
     "FRAME_EVAL_BATCH",
     "LoopResult",
     "LoopSettings",
+    "Trained",
+    "loop_settings",
+    "train",
     "train_loop",
     "weighted_loss",
 ]

@@ -24,6 +24,7 @@ chosen by the task's spaces):
 from __future__ import annotations
 
 import hashlib
+import math
 import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -32,9 +33,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from demokit.datasets.core.api import DatasetReader, FlatArrays
+from demokit._progress import Bar
+from demokit.datasets.core.api import DatasetReader, EpisodeInfo, FlatArrays
 from demokit.envs.pinball import FULL_TO_MINIMAL
 from demokit.errors import DatasetError
+from demokit.training.fit_plan import FitPlan
 from demokit.training.frame_cache import CachedFrames, _preprocess, default_cache, default_cache_dir
 from demokit.training.models import ModelFamily, family_of
 from demokit.training.preprocess import (
@@ -44,6 +47,7 @@ from demokit.training.preprocess import (
     preprocess_episode,
     stack_indices,
 )
+from demokit.training.select import Selection, Selections
 
 
 @dataclass(frozen=True)
@@ -641,14 +645,229 @@ class StreamingSampler:
                 del sampler, it
 
 
+# --- a fit's loading step -------------------------------------------------------------
+
+#: Bytes in a MiB (``max_memory_mb`` is in MiB).
+MIB = 2**20
+
+#: Share of ``max_memory_mb`` a streamed fit holds as one chunk of training steps.
+STREAM_CHUNK_SHARE = 1 / 2
+
+#: Share of ``max_memory_mb`` a streamed fit holds for standardisation and validation.
+STREAM_HELD_SHARE = 1 / 4
+
+
+@dataclass(frozen=True)
+class SharedSteps:
+    """The steps of every selected episode, held in memory for all q.
+
+    Attributes:
+        examples: The steps.
+        held: Which of them validation holds out (the same in every q).
+    """
+
+    examples: Examples
+    held: np.ndarray
+
+
+@dataclass(frozen=True)
+class FitSteps:
+    """What a fit's loading step read, or will stream, for all its q.
+
+    Attributes:
+        selections: The episodes that take part and the selection of every q.
+        lengths: Steps of each episode that takes part, by episode id.
+        order: Each episode's rank in the seeded permutation that orders the steps.
+        union: The episodes of all selections, in ``order``.
+        frames_per_step: The emulator frameskip of frame episodes (else 1).
+        in_memory: The steps of every selection fit in ``max_memory_mb``.
+        shared: Those steps, read once for every q (``None`` when streamed).
+    """
+
+    selections: Selections
+    lengths: dict[str, int]
+    order: dict[str, int]
+    union: tuple[str, ...]
+    frames_per_step: int
+    in_memory: bool
+    shared: SharedSteps | None
+
+
+@dataclass
+class TrainingData:
+    """One q's steps: a sampler of weighted training batches, and validation steps.
+
+    Attributes:
+        q: The leniency.
+        selection: Its selection.
+        episode_ids: The selected episodes, in the loading order.
+        sampler: Draws the weighted training batches.
+        validation: Held-out steps and their weights, or ``None``.
+        norm_inputs: Training inputs to standardise vector inputs with (``None`` for frames).
+        train_steps: Steps (decisions) it trains on.
+        val_steps: Steps held out.
+        per_epoch: Batches in one pass over its steps.
+        frames_per_step: The emulator frameskip of frame episodes (else 1).
+        streamed: The sampler streams from the store.
+        refit: Draws batches of every selected step, held-out ones included, for
+            the refit (:func:`~demokit.training.bc.train`); ``None`` when the
+            family does not refit, or nothing is held out, or the steps are streamed.
+        refit_norm_inputs: The inputs the refit standardises with.
+    """
+
+    q: float
+    selection: Selection
+    episode_ids: list[str]
+    sampler: InMemorySampler | StreamingSampler
+    validation: tuple[Examples, np.ndarray] | None
+    norm_inputs: np.ndarray | None
+    train_steps: int
+    val_steps: int
+    per_epoch: int
+    frames_per_step: int
+    streamed: bool
+    refit: InMemorySampler | None = None
+    refit_norm_inputs: np.ndarray | None = None
+
+
+def load_steps(plan: FitPlan, selections: Selections) -> FitSteps:
+    """The steps of every selected episode, read once for all q, or planned for streaming.
+
+    The steps are ordered by a permutation seeded by the fit's seed; when those
+    of all selections fit in ``max_memory_mb`` they are read here (Pinball frames
+    through the frame cache, :func:`load_examples`) and validation holds out
+    blocks of steps of every selected episode (:func:`holdout_mask`), the same
+    blocks in every q; else each q streams them while it trains.
+    """
+    config, family = plan.config, plan.family
+    infos = selections.episodes
+    lengths = {e.episode_id: e.length for e in infos}
+    order = _split_order(infos, config.seed)
+    union = sorted(
+        {e for s in selections.by_q.values() for e in s.episode_ids}, key=order.__getitem__
+    )
+    fps = frames_per_step_of(selections.task_kwargs)
+    need = estimate_bytes(family, [lengths[e] for e in union], fps)
+    in_memory = need <= config.max_memory_mb * MIB
+    shared = None
+    if in_memory:
+        with Bar("load episodes", len(union), enabled=config.progress, stage="load") as bar:
+            ex = load_examples(plan.reader, family, union, on_episode=bar.advance)
+        shared = SharedSteps(ex, holdout_mask(ex, config.seed, config.val_fraction))
+    return FitSteps(selections, lengths, order, tuple(union), fps, in_memory, shared)
+
+
+def select_steps(plan: FitPlan, steps: FitSteps, q: float) -> TrainingData:
+    """One q's training and validation steps, from the shared steps or streamed from the store.
+
+    Every selected episode trains with its whole weight; validation holds out
+    blocks of steps of the same episodes (:func:`holdout_mask`).
+    """
+    config, family, shared = plan.config, plan.family, steps.shared
+    sel = steps.selections.by_q[q]
+    weights = sel.as_dict()
+    ids = sorted(sel.episode_ids, key=steps.order.__getitem__)
+    n_sel_steps = sum(steps.lengths[e] for e in ids)
+    per_epoch = max(
+        1, math.ceil(_decisions(family, n_sel_steps, steps.frames_per_step) / plan.batch_size)
+    )
+    validation = None
+    refit: InMemorySampler | None = None
+    refit_norm: np.ndarray | None = None
+    if shared is not None:
+        in_sel = shared.examples.step_weights(weights) > 0
+        train_ex = shared.examples.subset(np.flatnonzero(in_sel))
+        sel_held = shared.held[in_sel]
+        sampler: InMemorySampler | StreamingSampler = InMemorySampler(
+            train_ex, mass_preserving_weights(train_ex, weights, ~sel_held)
+        )
+        norm_inputs = None if family.frames else train_ex.inputs[~sel_held]
+        if sel_held.any():
+            val_w = mass_preserving_weights(train_ex, weights, sel_held)
+            validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
+            if plan.refit:
+                refit = InMemorySampler(train_ex, weights)
+                refit_norm = None if family.frames else train_ex.inputs
+    else:
+        budget = config.max_memory_mb * MIB
+        sampler = StreamingSampler(
+            plan.reader,
+            family,
+            weights,
+            steps.lengths,
+            int(budget * STREAM_CHUNK_SHARE),
+            per_epoch,
+            val_fraction=config.val_fraction,
+            seed=config.seed,
+            frames_per_step=steps.frames_per_step,
+        )
+        # Standardisation and validation use the selected episodes, in the loading
+        # order, whose steps fit in STREAM_HELD_SHARE of the budget.
+        held_ids = _fitting(ids, family, steps, budget * STREAM_HELD_SHARE)
+        capped = load_examples(plan.reader, family, held_ids)
+        cap_held = holdout_mask(capped, config.seed, config.val_fraction)
+        norm_inputs = None if family.frames else capped.inputs[~cap_held]
+        if cap_held.any():
+            val_w = mass_preserving_weights(capped, weights, cap_held)
+            validation = (capped.subset(np.flatnonzero(cap_held)), val_w[cap_held])
+    return TrainingData(
+        q=q,
+        selection=sel,
+        episode_ids=ids,
+        sampler=sampler,
+        validation=validation,
+        norm_inputs=norm_inputs,
+        train_steps=sampler.num_steps,
+        val_steps=0 if validation is None else len(validation[0]),
+        per_epoch=per_epoch,
+        frames_per_step=steps.frames_per_step,
+        streamed=shared is None,
+        refit=refit,
+        refit_norm_inputs=refit_norm,
+    )
+
+
+def _split_order(infos: Sequence[EpisodeInfo], seed: int) -> dict[str, int]:
+    """Rank of each episode in a seeded permutation (of sorted ids: input order is moot)."""
+    ids = sorted(e.episode_id for e in infos)
+    perm = np.random.default_rng([seed, 0]).permutation(len(ids))
+    return {ids[i]: r for r, i in enumerate(perm)}
+
+
+def _decisions(family: ModelFamily, steps: int, fps: int) -> int:
+    """Training examples in ``steps`` env steps: one per step, or one per decision of frames."""
+    if family.frames:
+        return max(1, steps // decision_interval(fps))
+    return steps
+
+
+def _fitting(ids: list[str], family: ModelFamily, steps: FitSteps, max_bytes: float) -> list[str]:
+    """The first episodes of ``ids`` whose steps fit in ``max_bytes`` (at least one)."""
+    out: list[str] = []
+    used = 0
+    for e in ids:
+        b = estimate_bytes(family, [steps.lengths[e]], steps.frames_per_step)
+        if out and used + b > max_bytes:
+            break
+        out.append(e)
+        used += b
+    return out
+
+
 __all__ = [
     "CACHED_DECISION_BYTES",
     "FRAME_DECISION_BYTES",
+    "MIB",
+    "STREAM_CHUNK_SHARE",
+    "STREAM_HELD_SHARE",
     "VAL_BLOCK",
     "VECTOR_STEP_BYTES",
     "Examples",
+    "FitSteps",
     "InMemorySampler",
+    "SharedSteps",
     "StreamingSampler",
+    "TrainingData",
     "WeightedIndex",
     "concat_examples",
     "estimate_bytes",
@@ -656,10 +875,12 @@ __all__ = [
     "held_blocks",
     "holdout_mask",
     "load_examples",
+    "load_steps",
     "mass_preserving_weights",
     "pinball_actions",
     "pinball_cached_examples",
     "pinball_examples",
+    "select_steps",
     "step_digests",
     "step_positions",
     "training_rows",

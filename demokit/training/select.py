@@ -34,7 +34,7 @@ import numpy as np
 
 from demokit.datasets.core.api import DatasetReader, EpisodeInfo
 from demokit.datasets.tools.verify import require_rows
-from demokit.errors import ConfigError
+from demokit.errors import ConfigError, DatasetError
 
 RankBy = Literal["proxy", "true"]
 RANK_BY: tuple[str, ...] = ("proxy", "true")
@@ -368,14 +368,67 @@ def checked_rows(
     return infos
 
 
+@dataclass(frozen=True)
+class Selections:
+    """The episodes a fit ranks, and the selection of every q.
+
+    Attributes:
+        episodes: The episodes that take part (at least one step, a status asked for).
+        by_q: The selection of each q.
+    """
+
+    episodes: tuple[EpisodeInfo, ...]
+    by_q: dict[float, Selection]
+
+    @property
+    def task_kwargs(self) -> dict[str, Any]:
+        """The task's keyword arguments (those of the first episode)."""
+        return dict(self.episodes[0].metadata.task_kwargs)
+
+
+def select_episodes(
+    reader: DatasetReader,
+    qs: Sequence[float],
+    rank_by: str,
+    statuses: Sequence[str],
+    verify: bool,
+    source: str,
+) -> Selections:
+    """The episodes of ``reader`` that take part, their rows checked, and the top q of each q.
+
+    Args:
+        reader: The open dataset.
+        qs: The leniencies.
+        rank_by: What ranks the episodes (:func:`quantilize`).
+        statuses: The episode statuses that take part.
+        verify: Check the rows' returns against their episodes (:func:`checked_rows`).
+        source: The dataset as the user named it, for the error.
+
+    Raises:
+        DatasetError: When no episode takes part.
+        IntegrityError: A row's length or returns are not its episode's.
+    """
+    infos = [e for e in reader.episodes if e.length > 0 and e.metadata.status in statuses]
+    if not infos:
+        raise DatasetError(
+            f"Expected episodes with at least one step and status in {list(statuses)} "
+            f"in {source!r}, got {len(reader.episodes)} episodes and none such; "
+            "record some first, or widen --status"
+        )
+    checked_rows(reader, infos, verify, "fit")  # what the selections rank
+    return Selections(tuple(infos), {q: quantilize(infos, q, rank_by) for q in qs})
+
+
 __all__ = [
     "RANK_BY",
     "RankBy",
     "Selection",
+    "Selections",
     "check_q",
     "checked_rows",
     "quantile_weights",
     "quantilize",
     "quantilize_scores",
     "rank_order",
+    "select_episodes",
 ]

@@ -231,19 +231,20 @@ def test_fit_refuses_a_row_whose_return_disagrees(
     tmp_path: Path, backend: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     pytest.importorskip("torch")
-    from demokit.training.fit import FitConfig, resolve
+    from demokit.training.fit import FitConfig
+    from demokit.training.select import select_episodes
 
     path = _data(tmp_path, backend)
     _edit(path, backend, 0, lambda text: _flip_digit(text, "proxy_return"))
     config = FitConfig(dataset=path, out=tmp_path / "out", qs=(0.5,), progress=False)
     with open_dataset(path) as ds, pytest.raises(IntegrityError, match="ep-0") as exc:
-        resolve(config, ds)
+        select_episodes(ds, config.qs, config.rank_by, config.statuses, config.verify, "d")
     assert "proxy_return" in str(exc.value) and "verify --repair" in str(exc.value)
     unchecked = FitConfig(
         dataset=path, out=tmp_path / "out", qs=(0.5,), progress=False, verify=False
     )
     with open_dataset(path) as ds:
-        resolve(unchecked, ds)
+        select_episodes(ds, unchecked.qs, unchecked.rank_by, unchecked.statuses, False, "d")
     err = capsys.readouterr().err
     assert "not checked" in err and len(err.strip().splitlines()) == 1
 

@@ -245,28 +245,31 @@ def test_fit_returns_the_policies_it_wrote(tmp_path: Path, mixed: MemoryReader) 
         assert load_payload(o.path)["training"]["device"] == "cpu"
 
 
-def test_the_four_steps_are_what_fit_runs(tmp_path: Path, mixed: MemoryReader) -> None:
-    from demokit.training.fit import (
-        _torch_settings,
-        load_steps,
-        resolve,
-        save,
-        select_steps,
-        train,
-    )
+def test_the_five_steps_are_what_fit_runs(tmp_path: Path, mixed: MemoryReader) -> None:
+    from demokit.training.bc import train
+    from demokit.training.data import load_steps, select_steps
+    from demokit.training.fit_plan import resolve
+    from demokit.training.fitted import save
+    from demokit.training.select import select_episodes
 
     cfg = _cfg(tmp_path, qs=[0.5], steps=40, out=tmp_path / "a")
     [whole] = fit(cfg, mixed)
-    plan = resolve(dataclasses.replace(cfg, out=tmp_path / "b"), mixed)
-    assert plan.family.name == "discrete_mlp" and plan.in_memory
-    data = select_steps(plan, 0.5, load_steps(plan))
-    # fit trains with a fixed thread count (a large batch's sums depend on it)
-    with _torch_settings(cfg.threads, plan.family, plan.device):
-        model, spec, loop = train(plan, data)
-    assert spec == {"family": "discrete_mlp", "in_dim": 2, "n_actions": 3, "hidden": [20, 20]}
-    stepwise = save(plan, data, model, spec, loop)
-    a, b = (load_payload(o.path)["state"] for o in (whole, stepwise))
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    stepwise_cfg = dataclasses.replace(cfg, out=tmp_path / "b")
+    plan = resolve(stepwise_cfg, mixed)
+    assert plan.family.name == "discrete_mlp" and plan.out_dir == tmp_path / "b"
+    chosen = select_episodes(mixed, cfg.qs, cfg.rank_by, cfg.statuses, cfg.verify, "mixed")
+    steps = load_steps(plan, chosen)
+    assert steps.in_memory and steps.shared is not None
+    data = select_steps(plan, steps, 0.5)
+    trained = train(plan, data)
+    spec = {"family": "discrete_mlp", "in_dim": 2, "n_actions": 3, "hidden": [20, 20]}
+    assert trained.spec == spec
+    stepwise = save(plan, steps, data, trained)
+    a, b = (load_payload(o.path) for o in (whole, stepwise))
+    assert a["state"].keys() == b["state"].keys()
+    assert all(torch.equal(a["state"][k], b["state"][k]) for k in a["state"])
+    assert a["training"]["settings"] == b["training"]["settings"]
+    assert a["selection"] == b["selection"]
 
 
 def test_every_family_fits_on_one_thread_by_default(monkeypatch: pytest.MonkeyPatch) -> None:

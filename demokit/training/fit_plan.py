@@ -1,0 +1,193 @@
+"""The first step of a fit: its settings resolved (:class:`FitPlan`).
+
+:func:`resolve` picks the model family from the task's spaces
+(:func:`~demokit.training.models.family_of`), the act mode, and the family's
+defaults (:data:`~demokit.training.fit_config.DEFAULTS`) where the config leaves
+a setting ``None``; :func:`torch_settings` fixes torch's thread count (and, for
+the conv net, deterministic algorithms) while a network trains.
+:func:`resolved_settings` is the same resolution as a dict, without a dataset:
+sweeps key their cells on it.
+
+The length of training and the validation interval depend on the selection's
+size; the family's rules for them are applied by the training step
+(:func:`~demokit.training.bc.loop_settings`).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from demokit.datasets.core.api import DatasetReader
+from demokit.training.fit_config import DEFAULTS, FitConfig
+from demokit.training.models import ModelFamily, check_act, family_of
+
+#: FitConfig fields that do not change a fit's numbers (where files go, what is shown;
+#: the dataset is identified by its fingerprint, not its path).
+_PRESENTATION_FIELDS = ("dataset", "out", "name", "progress", "verify")
+
+#: Settings whose default is one value of the family's (:data:`DEFAULTS`).
+_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience", "reference_episodes")
+
+
+@dataclass(frozen=True)
+class FitPlan:
+    """A fit's settings, resolved before any episode is read.
+
+    Attributes:
+        config: The settings as given.
+        reader: The open dataset.
+        family: The task's model family.
+        act: How the policies act.
+        device: Where training runs.
+        fingerprint: The dataset's fingerprint.
+        settings: The config as the policy files record it (:meth:`FitConfig.to_dict`).
+        out_dir: Where the policy files go.
+        prefix: Their names' prefix.
+    """
+
+    config: FitConfig
+    reader: DatasetReader
+    family: ModelFamily
+    act: str
+    device: torch.device
+    fingerprint: str
+    settings: dict[str, Any]
+    out_dir: Path
+    prefix: str
+
+    @property
+    def defaults(self) -> dict[str, Any]:
+        """The family's defaults (:data:`DEFAULTS`)."""
+        return DEFAULTS[self.family.name]
+
+    @property
+    def refit(self) -> bool:
+        """Whether each q refits on every selected step (the config's, else the family's)."""
+        if self.config.refit is not None:
+            return bool(self.config.refit)
+        return bool(self.defaults.get("refit", False))
+
+    @property
+    def batch_size(self) -> int:
+        """Steps per batch (the config's, else the family's)."""
+        return int(self.config.batch_size or self.defaults["batch_size"])
+
+    @property
+    def hidden(self) -> tuple[int, ...]:
+        """The network's hidden sizes (the config's, else the family's)."""
+        return tuple(self.config.hidden or self.defaults["hidden"])
+
+    @property
+    def reference_episodes(self) -> int:
+        """Episodes of the luck-free reference (the config's, else the family's)."""
+        n = self.config.reference_episodes
+        return int(self.defaults["reference_episodes"] if n is None else n)
+
+
+def resolve(
+    config: FitConfig, reader: DatasetReader, device: torch.device | None = None
+) -> FitPlan:
+    """The family, act mode, device and output files of a fit of ``config`` on ``reader``.
+
+    Raises:
+        ConfigError: For a task without a cloning model, or an act mode its family lacks.
+    """
+    family = family_of(reader.task_id)
+    return FitPlan(
+        config=config,
+        reader=reader,
+        family=family,
+        act=check_act(family, config.act),
+        device=torch.device("cpu") if device is None else device,
+        fingerprint=reader.fingerprint(),
+        settings=config.to_dict(),
+        out_dir=config.output_dir(),
+        prefix=config.prefix(),
+    )
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_family(task_id: str) -> ModelFamily:
+    """:func:`~demokit.training.models.family_of`, once per task (it makes the task's env)."""
+    return family_of(task_id)
+
+
+def resolved_settings(config: FitConfig, task_id: str) -> dict[str, Any]:
+    """What decides the policies a fit of ``config`` on ``task_id`` writes, defaults applied.
+
+    The config's own settings (without paths, names and progress bars) with
+    the family's defaults (:data:`DEFAULTS`) filled in where it leaves them
+    ``None``, the family's rules for the length and the validation interval
+    (its remaining defaults), and the act mode and torch thread count as
+    :func:`resolve` and :func:`torch_settings` resolve them. A change to any of
+    them, in the config or in demokit's defaults, changes this dict: sweeps key
+    their cells on it.
+
+    Raises:
+        ConfigError: For a task without a cloning model, or an act mode its family lacks.
+    """
+    family = _cached_family(task_id)
+    defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in DEFAULTS[family.name].items()}
+    settings = {k: v for k, v in config.to_dict().items() if k not in _PRESENTATION_FIELDS}
+    for name in _PLAIN_DEFAULTS:
+        if settings[name] is None:
+            settings[name] = defaults[name]
+        defaults.pop(name)
+    family_refit = bool(defaults.pop("refit", False))
+    settings["refit"] = family_refit if config.refit is None else bool(config.refit)
+    settings["act"] = check_act(family, config.act)
+    settings["threads"] = int(config.threads or default_threads(family))
+    # The length and the validation interval depend on the selection's size
+    # (epochs, floors, caps): the family's rules for them stay as they are.
+    return {"config": settings, "family": family.name, "defaults": defaults}
+
+
+def default_threads(family: ModelFamily) -> int:
+    """Torch threads of a fit that sets none: 1, for every family.
+
+    The small MLPs are fastest on one. For the conv net it was chosen by
+    measurement (benchmarks/bench_cnn_threads.py, docs/training.md): on two
+    cores shared with other work a second thread made an update at batch 512
+    about half as fast (and one at batch 32 a tenth), and gained about a
+    quarter when a core was nearly free; the count is part of what makes a fit
+    reproducible, so it does not follow the load. Pass ``threads=2``
+    (``--threads 2``) on cores of the fit's own.
+    """
+    del family
+    return 1
+
+
+@contextmanager
+def torch_settings(plan: FitPlan) -> Iterator[None]:
+    """A fixed thread count (and, for the conv net, deterministic algorithms) while it trains.
+
+    The small MLPs run fastest on one thread (a second one only adds
+    synchronisation, badly so on a busy machine) and are deterministic on the
+    CPU as they are; the conv net asks torch for deterministic algorithms (on a
+    GPU, cuBLAS needs a fixed workspace for that).
+    """
+    family = plan.family
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(int(plan.config.threads or default_threads(family)))
+    old_det = torch.are_deterministic_algorithms_enabled()
+    if family.frames:
+        if plan.device.type == "cuda":
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old_threads)
+        if family.frames:
+            torch.use_deterministic_algorithms(old_det)
+
+
+__all__ = ["FitPlan", "default_threads", "resolve", "resolved_settings", "torch_settings"]
