@@ -45,7 +45,6 @@ import json
 import os
 import sys
 import tempfile
-import threading
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -195,6 +194,7 @@ def measure(demokit: Any, repo: Path, depth: int) -> dict[str, Any]:
     from demokit.training import fit as fit_module
 
     package = (repo / "demokit").resolve()
+    cache_env = os.environ.get("DEMOKIT_CACHE_DIR")
     with tempfile.TemporaryDirectory(prefix="fitflow-") as tmp:
         os.environ["DEMOKIT_CACHE_DIR"] = str(Path(tmp) / "cache")
         path = Path(tmp) / "demos"
@@ -205,12 +205,15 @@ def measure(demokit: Any, repo: Path, depth: int) -> dict[str, Any]:
             path, qs=(0.5,), out=Path(tmp) / "out", steps=STEPS, seed=0, progress=False
         )
         recorder = Recorder(package, fit_module.fit.__code__, depth)
-        threading.setprofile(None)
         sys.setprofile(recorder)
         try:
             [outcome] = fit_module.fit(config)
         finally:
             sys.setprofile(None)
+            if cache_env is None:
+                os.environ.pop("DEMOKIT_CACHE_DIR", None)
+            else:
+                os.environ["DEMOKIT_CACHE_DIR"] = cache_env
         assert outcome.path.is_file()
     getters = property_getters()
     files = [

@@ -272,6 +272,24 @@ def test_the_five_steps_are_what_fit_runs(tmp_path: Path, mixed: MemoryReader) -
     assert a["selection"] == b["selection"]
 
 
+def test_fit_enters_each_steps_module_once() -> None:
+    # .ci/fitflow.py's measure at depth 1: the modules fit itself calls into, in order
+    import importlib.util
+
+    import demokit
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("fitflow", root / ".ci" / "fitflow.py")
+    assert spec is not None and spec.loader is not None
+    fitflow = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fitflow)
+    trace = fitflow.measure(demokit, Path(demokit.__file__).parents[1], 1)["trace"]
+    steps = [f"demokit/training/{m}.py" for m in ("fit_plan", "select", "data", "bc", "fitted")]
+    assert [f for f in trace if f in steps] == steps
+    assert trace[0] == "demokit/training/fit.py" and trace.count(trace[0]) == 1
+    assert "demokit/training/frame_cache.py" not in trace
+
+
 def test_every_family_fits_on_one_thread_by_default(monkeypatch: pytest.MonkeyPatch) -> None:
     # Chosen by measurement (benchmarks/bench_cnn_threads.py): a second thread slowed the
     # conv net's updates on two shared cores, so the default is 1 whatever the CPU count.
