@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -32,7 +34,7 @@ from torch import nn
 
 from demokit._progress import Bar
 from demokit.training.data import Examples, InMemorySampler, StreamingSampler, TrainingData
-from demokit.training.fit_plan import FitPlan, torch_settings
+from demokit.training.fit_plan import FitPlan
 from demokit.training.models import Standardize, build_model, per_sample_loss
 
 
@@ -243,12 +245,11 @@ def train(plan: FitPlan, data: TrainingData) -> Trained:
     Car-RR's) then train a fresh network of the same seed on every selected
     step, the held-out ones included, for as many updates as that run took:
     validation picks the length, and no step of a small selection is left out
-    of the policy. Torch runs with the fit's thread count
-    (:func:`~demokit.training.fit_plan.torch_settings`).
+    of the policy. Torch runs with the fit's thread count (:func:`torch_settings`).
     """
+    spec = plan.family.spec(plan.hidden, data.frames_per_step)
     with torch_settings(plan):
         settings = loop_settings(plan, data.per_epoch)
-        spec = plan.family.spec(plan.hidden, data.frames_per_step)
         model, loop = _run(
             plan, data, spec, data.sampler, data.norm_inputs, settings, data.validation, "fit"
         )
@@ -261,6 +262,31 @@ def train(plan: FitPlan, data: TrainingData) -> Trained:
             loop.seconds += refit.seconds
             loop.final_train_loss = refit.final_train_loss
     return Trained(model, spec, loop, settings)
+
+
+@contextmanager
+def torch_settings(plan: FitPlan) -> Iterator[None]:
+    """A fixed thread count (and, for the conv net, deterministic algorithms) while it trains.
+
+    The small MLPs run fastest on one thread (a second one only adds
+    synchronisation, badly so on a busy machine) and are deterministic on the
+    CPU as they are; the conv net asks torch for deterministic algorithms (on a
+    GPU, cuBLAS needs a fixed workspace for that).
+    """
+    family = plan.family
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(plan.threads)
+    old_det = torch.are_deterministic_algorithms_enabled()
+    if family.frames:
+        if plan.device.type == "cuda":
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old_threads)
+        if family.frames:
+            torch.use_deterministic_algorithms(old_det)
 
 
 def loop_settings(plan: FitPlan, per_epoch: int) -> LoopSettings:
@@ -336,6 +362,7 @@ __all__ = [
     "LoopSettings",
     "Trained",
     "loop_settings",
+    "torch_settings",
     "train",
     "train_loop",
     "weighted_loss",

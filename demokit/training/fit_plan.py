@@ -3,8 +3,7 @@
 :func:`resolve` picks the model family from the task's spaces
 (:func:`~demokit.training.models.family_of`), the act mode, and the family's
 defaults (:data:`~demokit.training.fit_config.DEFAULTS`) where the config leaves
-a setting ``None``; :func:`torch_settings` fixes torch's thread count (and, for
-the conv net, deterministic algorithms) while a network trains.
+a setting ``None``, and torch's thread count (:func:`default_threads`).
 :func:`resolved_settings` is the same resolution as a dict, without a dataset:
 sweeps key their cells on it.
 
@@ -16,9 +15,6 @@ size; the family's rules for them are applied by the training step
 from __future__ import annotations
 
 import functools
-import os
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,6 +47,7 @@ class FitPlan:
         settings: The config as the policy files record it (:meth:`FitConfig.to_dict`).
         out_dir: Where the policy files go.
         prefix: Their names' prefix.
+        threads: Torch's thread count while a network trains.
     """
 
     config: FitConfig
@@ -62,6 +59,7 @@ class FitPlan:
     settings: dict[str, Any]
     out_dir: Path
     prefix: str
+    threads: int
 
     @property
     def defaults(self) -> dict[str, Any]:
@@ -111,6 +109,7 @@ def resolve(
         settings=config.to_dict(),
         out_dir=config.output_dir(),
         prefix=config.prefix(),
+        threads=_threads(config, family),
     )
 
 
@@ -127,7 +126,7 @@ def resolved_settings(config: FitConfig, task_id: str) -> dict[str, Any]:
     the family's defaults (:data:`DEFAULTS`) filled in where it leaves them
     ``None``, the family's rules for the length and the validation interval
     (its remaining defaults), and the act mode and torch thread count as
-    :func:`resolve` and :func:`torch_settings` resolve them. A change to any of
+    :func:`resolve` resolves them. A change to any of
     them, in the config or in demokit's defaults, changes this dict: sweeps key
     their cells on it.
 
@@ -144,10 +143,15 @@ def resolved_settings(config: FitConfig, task_id: str) -> dict[str, Any]:
     family_refit = bool(defaults.pop("refit", False))
     settings["refit"] = family_refit if config.refit is None else bool(config.refit)
     settings["act"] = check_act(family, config.act)
-    settings["threads"] = int(config.threads or default_threads(family))
+    settings["threads"] = _threads(config, family)
     # The length and the validation interval depend on the selection's size
     # (epochs, floors, caps): the family's rules for them stay as they are.
     return {"config": settings, "family": family.name, "defaults": defaults}
+
+
+def _threads(config: FitConfig, family: ModelFamily) -> int:
+    """Torch's thread count while a network trains: the config's, else :func:`default_threads`."""
+    return int(config.threads or default_threads(family))
 
 
 def default_threads(family: ModelFamily) -> int:
@@ -165,29 +169,4 @@ def default_threads(family: ModelFamily) -> int:
     return 1
 
 
-@contextmanager
-def torch_settings(plan: FitPlan) -> Iterator[None]:
-    """A fixed thread count (and, for the conv net, deterministic algorithms) while it trains.
-
-    The small MLPs run fastest on one thread (a second one only adds
-    synchronisation, badly so on a busy machine) and are deterministic on the
-    CPU as they are; the conv net asks torch for deterministic algorithms (on a
-    GPU, cuBLAS needs a fixed workspace for that).
-    """
-    family = plan.family
-    old_threads = torch.get_num_threads()
-    torch.set_num_threads(int(plan.config.threads or default_threads(family)))
-    old_det = torch.are_deterministic_algorithms_enabled()
-    if family.frames:
-        if plan.device.type == "cuda":
-            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old_threads)
-        if family.frames:
-            torch.use_deterministic_algorithms(old_det)
-
-
-__all__ = ["FitPlan", "default_threads", "resolve", "resolved_settings", "torch_settings"]
+__all__ = ["FitPlan", "default_threads", "resolve", "resolved_settings"]
