@@ -70,6 +70,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def import_demokit(repo: Path) -> Any:
     """``demokit`` from ``repo``, refusing a copy found elsewhere on the path."""
     sys.path.insert(0, str(repo))
+    sys.dont_write_bytecode = True  # leave the measured checkout as it is
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
     import demokit  # after sys.path names the checkout to measure
