@@ -81,9 +81,9 @@ def fit(config: FitConfig, reader: DatasetReader | None = None) -> list[FitOutco
         selections = select_episodes(
             dataset,
             config.qs,
-            config.rank_by,
-            config.statuses,
-            config.verify,
+            rank_by=config.rank_by,
+            statuses=config.statuses,
+            verify=config.verify,
             source=str(config.dataset),
         )
         steps = load_steps(plan, selections)

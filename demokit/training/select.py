@@ -389,6 +389,7 @@ class Selections:
 def select_episodes(
     reader: DatasetReader,
     qs: Sequence[float],
+    *,
     rank_by: str,
     statuses: Sequence[str],
     verify: bool,

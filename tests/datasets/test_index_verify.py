@@ -238,13 +238,27 @@ def test_fit_refuses_a_row_whose_return_disagrees(
     _edit(path, backend, 0, lambda text: _flip_digit(text, "proxy_return"))
     config = FitConfig(dataset=path, out=tmp_path / "out", qs=(0.5,), progress=False)
     with open_dataset(path) as ds, pytest.raises(IntegrityError, match="ep-0") as exc:
-        select_episodes(ds, config.qs, config.rank_by, config.statuses, config.verify, "d")
+        select_episodes(
+            ds,
+            config.qs,
+            rank_by=config.rank_by,
+            statuses=config.statuses,
+            verify=config.verify,
+            source="d",
+        )
     assert "proxy_return" in str(exc.value) and "verify --repair" in str(exc.value)
     unchecked = FitConfig(
         dataset=path, out=tmp_path / "out", qs=(0.5,), progress=False, verify=False
     )
     with open_dataset(path) as ds:
-        select_episodes(ds, unchecked.qs, unchecked.rank_by, unchecked.statuses, False, "d")
+        select_episodes(
+            ds,
+            unchecked.qs,
+            rank_by=unchecked.rank_by,
+            statuses=unchecked.statuses,
+            verify=False,
+            source="d",
+        )
     err = capsys.readouterr().err
     assert "not checked" in err and len(err.strip().splitlines()) == 1
 

@@ -257,7 +257,9 @@ def test_the_five_steps_are_what_fit_runs(tmp_path: Path, mixed: MemoryReader) -
     stepwise_cfg = dataclasses.replace(cfg, out=tmp_path / "b")
     plan = resolve(stepwise_cfg, mixed)
     assert plan.family.name == "discrete_mlp" and plan.out_dir == tmp_path / "b"
-    chosen = select_episodes(mixed, cfg.qs, cfg.rank_by, cfg.statuses, cfg.verify, "mixed")
+    chosen = select_episodes(
+        mixed, cfg.qs, rank_by=cfg.rank_by, statuses=cfg.statuses, verify=cfg.verify, source="mixed"
+    )
     steps = load_steps(plan, chosen)
     assert steps.in_memory and steps.shared is not None
     data = select_steps(plan, steps, 0.5)
