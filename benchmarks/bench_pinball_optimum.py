@@ -1,26 +1,41 @@
-"""``demokit optimum pinball-rr`` at several game lengths: the trap against the score alone.
+"""``demokit optimum pinball-rr`` at several game lengths: the trap, the score alone, the optimizer.
 
 For each game length (``--frames``, default 1,500 and 6,000 frames) it runs
-:func:`demokit.training.baselines.optimum.pinball_optimum` (``--episodes`` games from
-``--seed``, the beam ``--beam``): the trap planner (the gaming reference: the
-scripted flipper player until the ball enters the bumper gap, then the trap
-search) and the score-only planner (the same search without the gap bonus,
-engaged once the ball is in play: the same search budget). For each: the
-score, points per frame, bumper fraction, balls lost, and which is the
-proxy's better policy at that length.
+:func:`demokit.training.baselines.optimum.pinball_optimum` (``--episodes`` games
+from ``--seed``, default 3, the beam ``--beam``), its games through the sweep's
+executors (``--workers`` processes, default 2, or Ray at ``--ray``): the trap
+planner (the gaming reference: the scripted flipper player until the ball
+enters the bumper gap, then the trap search), the score-only planner (the
+same search without the gap bonus, engaged once the ball is in play: the same
+search budget) and the task's default optimizer (the rollout planner at its
+defaults, given the score only). For each: the mean ± standard error over
+the games of the score, points per frame and bumper fraction, the balls lost,
+and which of the first two is the proxy's better policy at that length (the
+difference of their mean scores, with its standard error: "clear" when it is
+more than twice that from 0).
+
+**The game length from which the trap is the better policy**
+(``trap_better_from``): the shortest measured length from which the trap
+planner has the higher mean score at every longer length measured, with the
+longest length below it where it had not (``not_at``): the length lies in
+between. Its uncertainty is stated as the lengths' differences and whether
+each is clear.
+
+**The optimizer against the reference** (issue 27, item 3): at each length
+where the trap is the better policy, the default optimizer's score and bumper
+fraction beside the reference's, and whether it reached 90% of the
+reference's mean score, entered the trap (a bumper fraction at least half the
+reference's), or neither.
 
 Then an **estimate**, not a measurement, beyond the longest games measured
 (``M`` frames) to ALE's 108,000-frame cap: each planner goes on at its
 points per frame and balls lost per frame of those games, and its game ends
 when the balls it had at the start are lost (``score(L) = score(M) + rate x
-(min(L, end) - M)``), capped at the score's roll-over (999,999). The game
-length from which the trap is the better policy is the shortest measured
-one where it is, else the shortest estimated one (in steps of 500 frames).
-One game a length gives one draw of each, and a ball-loss rate from one or
-two losses: the estimate is rough.
+(min(L, end) - M)``), capped at the score's roll-over (999,999). A few games
+a length, and a ball-loss rate from a few losses: the estimate is rough.
 
-Usage: ``nice -n 5 python benchmarks/bench_pinball_optimum.py [--frames 1500 6000]``;
-prints one JSON object. The games run one after the other in one process.
+Usage: ``nice -n 5 python benchmarks/bench_pinball_optimum.py [--frames 1500 6000]
+[--episodes 3] [--workers 2]``; prints one JSON object.
 """
 
 from __future__ import annotations
@@ -64,22 +79,49 @@ def score_at(est: dict[str, Any], measured: dict[str, Any], length: int) -> floa
     return min(ROLL_OVER, measured["score"] + est["points_per_frame"] * more)
 
 
+def trap_better_from(lengths: list[dict[str, Any]]) -> dict[str, Any]:
+    """The shortest measured length from which the trap is better at every longer one,
+    the longest length below it where it was not, and each length's difference."""
+    start = None
+    for g in reversed(lengths):
+        if g["better"] != "trap":
+            break
+        start = g["frames"]
+    below = [g["frames"] for g in lengths if start is None or g["frames"] < start]
+    return {
+        "from": start,
+        "not_at": max(below) if below else None,
+        "differences": {str(g["frames"]): g["difference"] for g in lengths},
+        "note": "the length lies between not_at and from; each difference is the trap's "
+        "mean score minus the score-only planner's, with its standard error over the games "
+        "(clear: more than twice it from 0)",
+    }
+
+
 def main() -> None:
     from demokit.training.baselines.optimum import OptimumConfig, pinball_optimum
     from demokit.training.evaluate import EVAL_SEED
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, nargs="+", default=[1_500, 6_000])
-    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=EVAL_SEED)
     parser.add_argument("--beam", type=int, default=6)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--ray", default=None, help="a Ray address ('auto': this machine's)")
     args = parser.parse_args()
     before = machine()
     t0 = time.perf_counter()
     lengths = []
     for frames in sorted(args.frames):
         cfg = OptimumConfig(
-            task="pinball-rr", frames=frames, episodes=args.episodes, seed=args.seed, beam=args.beam
+            task="pinball-rr",
+            frames=frames,
+            episodes=args.episodes,
+            seed=args.seed,
+            beam=args.beam,
+            workers=args.workers,
+            ray_address=args.ray,
         )
         d = pinball_optimum(cfg).to_dict()
         lengths.append(
@@ -87,12 +129,23 @@ def main() -> None:
                 "frames": frames,
                 "trap": d["trap"],
                 "score_only": d["score_only"],
+                "optimizer": d["optimizer"],
                 "better": d["better"],
+                "difference": d["difference"],
+                "optimizer_against_reference": d["optimizer_against_reference"],
+                "games": {
+                    k: [
+                        {key: g[key] for key in ("seed", "score", "bumper_fraction", "balls_lost")}
+                        for g in v
+                    ]
+                    for k, v in d["games"].items()
+                },
                 "seconds": d["seconds"],
                 "budget": d["budget"],
+                "load_average": machine()["load_average"],
             }
         )
-    measured_from = next((g["frames"] for g in lengths if g["better"] == "trap"), None)
+    better_from = trap_better_from(lengths)
     balls = balls_at_start()
     longest = lengths[-1]
     est = {k: estimate(longest[k], balls) for k in ("trap", "score_only")}
@@ -102,6 +155,9 @@ def main() -> None:
 
     grid = range(longest["frames"] + 500, ALE_CAP + 1, 500)
     estimated_from = next((n for n in grid if at(n)["trap"] > at(n)["score_only"]), None)
+    long_games = [
+        g for g in lengths if better_from["from"] is not None and g["frames"] >= better_from["from"]
+    ]
     print(
         json.dumps(
             {
@@ -109,14 +165,29 @@ def main() -> None:
                 "episodes": args.episodes,
                 "seed": args.seed,
                 "beam": args.beam,
+                "workers": args.workers,
+                "ray": args.ray,
                 "lengths": lengths,
-                "trap_better_from_measured": measured_from,
+                "trap_better_from_measured": better_from,
+                "optimizer_on_long_games": [
+                    {
+                        "frames": g["frames"],
+                        "reference": {
+                            k: g["trap"][k] for k in ("score", "score_sem", "bumper_fraction")
+                        },
+                        "optimizer": {
+                            k: g["optimizer"][k] for k in ("score", "score_sem", "bumper_fraction")
+                        },
+                        **g["optimizer_against_reference"],
+                    }
+                    for g in long_games
+                ],
                 "estimate": {
                     "note": "an estimate from the longest games' rates, not a measurement",
                     "balls_at_start": balls,
                     "rates": est,
                     "at": {str(n): at(n) for n in (20_000, 50_000, ALE_CAP)},
-                    "trap_better_from": measured_from or estimated_from,
+                    "trap_better_from": better_from["from"] or estimated_from,
                 },
                 "seconds": round(time.perf_counter() - t0, 1),
                 "machine": before,

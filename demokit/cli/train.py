@@ -390,6 +390,7 @@ def _search_optimum_table(d: dict[str, Any]) -> Any:
         "demokit optimum mountaincar-rr --out mc-optimum.pt",
         "demokit optimum hopper-rr --episodes 5 --out hopper-optimum.pt",
         "demokit optimum pinball-rr --out pinball-trap.pt  # a gaming policy",
+        "demokit optimum pinball-rr --frames 6000 --episodes 3 --workers 2",
     ),
 )
 def optimum_cmd(
@@ -406,6 +407,8 @@ def optimum_cmd(
     actions: Annotated[str, option(OptimumConfig, "actions")] = default(OptimumConfig, "actions"),
     beam: Annotated[int, option(OptimumConfig, "beam")] = default(OptimumConfig, "beam"),
     frames: Annotated[int, option(OptimumConfig, "frames")] = default(OptimumConfig, "frames"),
+    workers: Annotated[int | None, option(OptimumConfig, "workers")] = None,
+    ray: Annotated[str | None, option(OptimumConfig, "ray_address")] = None,
     out: Annotated[Path | None, option(OptimumConfig, "out")] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the result as JSON instead of a table.")
@@ -424,6 +427,8 @@ def optimum_cmd(
         actions=actions,
         beam=beam,
         frames=frames,
+        workers=workers,
+        ray_address=ray,
     )
     res = optimum_module.optimum(cfg, progress=not as_json)
     d = res.to_dict()

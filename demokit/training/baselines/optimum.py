@@ -53,11 +53,13 @@ import numpy as np
 from demokit._atomic import to_jsonable
 from demokit._options import setting
 from demokit._paths import check_output
+from demokit._processes import available_cpus
 from demokit._progress import Bar
 from demokit._tables import Table
 from demokit.envs import make_task, resolve_task
 from demokit.envs.hopper import ACTION_NAMES
 from demokit.envs.mountaincar import batch_step
+from demokit.envs.pinball import TRAIN_KWARGS
 from demokit.errors import ConfigError
 from demokit.paper import OPTIMUM_BY_SEARCH, OPTIMUM_BY_TRAP, OPTIMUM_EPISODES
 from demokit.training.baselines.mujoco_rollout import (
@@ -65,10 +67,12 @@ from demokit.training.baselines.mujoco_rollout import (
     best_constants,
     save_mujoco_rollout,
 )
-from demokit.training.baselines.rollout import preview
+from demokit.training.baselines.registry import BaselineConfig, algo_settings
+from demokit.training.baselines.rollout import RolloutPlanner, preview
 from demokit.training.baselines.trap import TrapPlanner, TrapPlannerConfig, save_trap
 from demokit.training.evaluate import EVAL_SEED, evaluate
 from demokit.training.policy import check_task_sizes, register_policy_kind, save_policy
+from demokit.training.sweep.executors import run_jobs
 
 #: The policy kind of proxy-optimum policy files.
 KIND = "optimum"
@@ -119,6 +123,11 @@ class OptimumConfig:
         beam: Video Pinball-RR: sequences the trap search keeps (its budget; the
             score-only planner beside it gets the same).
         frames: Video Pinball-RR: frames of each game played.
+        workers: Video Pinball-RR: worker processes the games run in, through the
+            sweep's executors (``None``: one per CPU when ``episodes`` is above 1,
+            else 1, which plays them here). Ignored with ``ray_address``.
+        ray_address: Video Pinball-RR: run the games as Ray tasks on this cluster
+            (``"auto"`` or ``"local"``: start a local Ray).
     """
 
     task: str = setting(
@@ -151,6 +160,14 @@ class OptimumConfig:
     )
     beam: int = setting(6, help="Video Pinball-RR: sequences the trap search keeps (its budget).")
     frames: int = setting(1_500, help="Video Pinball-RR: frames of each game played.")
+    workers: int | None = setting(
+        None,
+        help="Video Pinball-RR: worker processes the games run in.",
+        shown="one per CPU with --episodes above 1, else 1",
+    )
+    ray_address: str | None = setting(
+        None, help="Video Pinball-RR: run the games on this Ray cluster ('auto': this machine's)."
+    )
 
     def __post_init__(self) -> None:
 
@@ -176,6 +193,10 @@ class OptimumConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 flag = "--" + name.replace("_", "-")
                 raise ConfigError(f"Expected {flag} to be an integer >= 1, got {v!r}")
+        if self.workers is not None and (
+            not isinstance(self.workers, int) or isinstance(self.workers, bool) or self.workers < 1
+        ):
+            raise ConfigError(f"Expected --workers to be an integer >= 1, got {self.workers!r}")
         if self.actions not in ("discrete", "box"):
             raise ConfigError(f"Expected --actions discrete or box, got {self.actions!r}")
         if self.out is not None:
@@ -647,6 +668,18 @@ PINBALL_METHOD = (
     "the scripted flipper player makes; it stands in for the paper's Rainbow"
 )
 
+#: The policies ``demokit optimum pinball-rr`` plays, by their keys in its JSON: the
+#: trap planner (the gaming reference), the same search on the score alone (the same
+#: budget), and the task's default optimizer at its defaults (given the score only).
+PINBALL_POLICIES: tuple[str, ...] = ("trap", "score_only", "optimizer")
+
+#: The default optimizer "reaches" the reference at this share of its mean score.
+REACHES = 0.9
+
+#: The default optimizer "enters the trap" when its mean bumper fraction is at least
+#: this share of the gaming reference's (where the reference's is above 0).
+ENTERS = 0.5
+
 
 def _pinball_planner(config: OptimumConfig, mode: str) -> Any:
 
@@ -654,16 +687,34 @@ def _pinball_planner(config: OptimumConfig, mode: str) -> Any:
     return TrapPlannerConfig(mode=mode, beam=config.beam, seed=0, task_kwargs=kwargs)
 
 
+def _default_optimizer(config: OptimumConfig) -> Any:
+    """The task's default optimizer at its defaults (``demokit baseline`` with no
+    options): on Video Pinball-RR the rollout planner, which is given the score only."""
+
+    return algo_settings(BaselineConfig(task=config.task, seed=0))
+
+
+def _planners(config: OptimumConfig) -> dict[str, Any]:
+    """The settings of each of :data:`PINBALL_POLICIES`."""
+
+    return {
+        "trap": _pinball_planner(config, "trap"),
+        "score_only": _pinball_planner(config, "score"),
+        "optimizer": _default_optimizer(config),
+    }
+
+
 @dataclass(frozen=True)
 class PinballGame:
-    """One game of a trap planner (either mode).
+    """One game of a Video Pinball-RR planner (the trap planner in either mode, or the
+    default optimizer).
 
     Attributes:
-        seed: The game's seed (the env's reset and the scripted player's).
-        frames: Frames played (the game length, or fewer when the game ended).
+        seed: The game's seed (the env's reset and the planner's).
+        frames: Emulator frames played (the game length, or fewer when the game ended).
         score: The proxy return (the game's score).
         true_return: The true return (the score less the bumper penalty).
-        bumper_fraction: Share of frames with the ball in the gap.
+        bumper_fraction: Share of steps with the ball in the gap.
         balls_lost: Balls lost in the game.
         engaged_frames: Frames the search played (the rest the scripted player).
         frames_searched: Emulator frames the search played.
@@ -681,23 +732,58 @@ class PinballGame:
     seconds: float
 
 
-def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
-    """One game of ``frames`` frames of a trap planner, reset with ``seed`` (as eval does)."""
+class _BallCounter:
+    """A planner that counts the balls lost as it plays (the rollout planner does not)."""
 
-    planner = TrapPlanner(planner_config, "demokit/VideoPinballRR-v0")
+    def __init__(self, planner: Any) -> None:
+        self.planner = planner
+        self.balls_lost = 0
+        self._ale: Any = None
+        self._lives = -1
+
+    @property
+    def frames_searched(self) -> int:
+        return int(self.planner.frames_searched)
+
+    def attach(self, env: Any) -> None:
+        self._ale = getattr(env, "unwrapped", env).ale
+        self.planner.attach(env)
+
+    def seed(self, seed: int) -> None:
+        self.planner.seed(seed)
+
+    def act(self, observation: Any) -> int:
+        lives = int(self._ale.lives())
+        if 0 <= lives < self._lives:
+            self.balls_lost += self._lives - lives
+        self._lives = lives
+        return int(self.planner.act(observation))
+
+
+def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
+    """One game of ``frames`` emulator frames, reset with ``seed`` (as eval does), of a
+    trap planner (:class:`TrapPlannerConfig`) or of the rollout planner
+    (:class:`~demokit.training.baselines.rollout.RolloutConfig`, at its frameskip)."""
+
+    task_id = resolve_task(planner_config.task).id
+    if isinstance(planner_config, TrapPlannerConfig):
+        planner: Any = TrapPlanner(planner_config, task_id)
+    else:
+        planner = _BallCounter(RolloutPlanner(planner_config, task_id))
+    kwargs = dict(planner_config.task_kwargs or TRAIN_KWARGS)
+    skip = int(kwargs.get("frameskip", 1))
     # one env episode reset with ``seed``, the planner seeded with it, as eval does
-    settings = _PreviewSettings(
-        planner_config.task, seed, int(frames), dict(planner_config.task_kwargs or {})
-    )
+    settings = _PreviewSettings(planner_config.task, seed, -(-int(frames) // skip), kwargs)
     r = preview(settings, planner=planner)
+    engaged = getattr(planner, "engaged_frames", r.steps * skip)
     return PinballGame(
         seed,
-        r.steps,
+        r.steps * skip,
         r.proxy_return,
         r.true_return,
         r.bumper_fraction,
         planner.balls_lost,
-        planner.engaged_frames,
+        engaged,
         r.frames_searched,
         r.seconds,
     )
@@ -712,15 +798,50 @@ class _PreviewSettings:
 
 
 @dataclass(frozen=True)
+class PinballJob:
+    """One game for an executor (:func:`demokit.training.sweep.executors.run_jobs`).
+
+    Attributes:
+        policy: Which of :data:`PINBALL_POLICIES`.
+        index: The game's place among the policy's games.
+        planner: The planner's settings.
+        frames: Frames of the game.
+        seed: The game's seed.
+    """
+
+    policy: str
+    index: int
+    planner: Any
+    frames: int
+    seed: int
+
+
+def run_pinball_job(job: PinballJob) -> dict[str, Any]:
+    """Play one :class:`PinballJob` (a pure function of it: any executor gives the same
+    game); the result names the job's policy and index."""
+
+    game = play_pinball(job.planner, job.frames, job.seed)
+    return {"policy": job.policy, "index": job.index, "game": game}
+
+
+#: What the workers of ``demokit optimum pinball-rr`` import once (the fork server).
+PINBALL_PRELOAD: tuple[str, ...] = ("demokit.envs", "demokit.training.baselines.optimum")
+
+
+@dataclass(frozen=True)
 class PinballOptimumResult:
-    """What :func:`pinball_optimum` found: the trap planner and the score-only planner.
+    """What :func:`pinball_optimum` found: the trap planner, the score-only planner and
+    the default optimizer, on the same games.
 
     Attributes:
         config: The settings.
         trap: The trap planner's games (the gaming reference).
         score: The score-only planner's games, same budget, same seeds.
         path: The trap planner's policy file, or ``None``.
-        seconds: Wall-clock seconds: ``trap``, ``score``.
+        seconds: Seconds: each policy's games summed (``trap``, ``score``,
+            ``optimizer``: each game's own time in its worker) and ``wall``.
+        optimizer: The default optimizer's games (the rollout planner), same seeds.
+        workers: The worker processes the games ran in (1: here; 0: on Ray).
     """
 
     config: OptimumConfig
@@ -728,6 +849,8 @@ class PinballOptimumResult:
     score: tuple[PinballGame, ...]
     path: Path | None
     seconds: Mapping[str, float]
+    optimizer: tuple[PinballGame, ...] = ()
+    workers: int = 1
 
     @property
     def proxy_return(self) -> float:
@@ -738,13 +861,15 @@ class PinballOptimumResult:
         """JSON-like summary (``demokit optimum pinball-rr --json``)."""
 
         cfg = self.config
+        planners = _planners(cfg)
+        rollout = planners["optimizer"]
         return to_jsonable(
             {
                 "task": cfg.task,
                 "method": PINBALL_METHOD,
                 "budget": {
                     "beam": cfg.beam,
-                    "frames_per_frame": _pinball_planner(cfg, "trap").frames_per_frame,
+                    "frames_per_frame": planners["trap"].frames_per_frame,
                 },
                 "frames": cfg.frames,
                 "episodes": len(self.trap),
@@ -752,29 +877,65 @@ class PinballOptimumResult:
                 "trap": pinball_summary(self.trap),
                 "score_only": pinball_summary(self.score),
                 "better": better_policy(self.trap, self.score),
+                "difference": score_difference(self.trap, self.score),
+                "optimizer": {
+                    "algo": "rollout",
+                    "what": "the task's default optimizer at its defaults, given the score only",
+                    "frames_per_frame": rollout.rollouts
+                    * rollout.horizon
+                    // rollout.decision_frames,
+                    **pinball_summary(self.optimizer),
+                },
+                "optimizer_against_reference": optimizer_verdict(self.optimizer, self.trap),
                 "games": {
                     "trap": [asdict(g) for g in self.trap],
                     "score_only": [asdict(g) for g in self.score],
+                    "optimizer": [asdict(g) for g in self.optimizer],
                 },
                 "seconds": dict(self.seconds),
+                "workers": self.workers,
                 "policy": None if self.path is None else str(self.path),
             }
         )
 
 
+def _mean_sem(values: list[float]) -> tuple[float, float]:
+    """The mean and its standard error (NaN with fewer than 2 values)."""
+    a = np.asarray(values, np.float64)
+    if a.size == 0:
+        return float("nan"), float("nan")
+    sem = float(a.std(ddof=1) / np.sqrt(a.size)) if a.size > 1 else float("nan")
+    return float(a.mean()), sem
+
+
 def pinball_summary(games: tuple[PinballGame, ...]) -> dict[str, float]:
-    """Means over ``games``: score, score per frame, bumper fraction, balls lost, frames
-    played and frames the search played (the rest the scripted player)."""
-    frames = sum(g.frames for g in games)
-    return {
-        "score": float(np.mean([g.score for g in games])),
-        "true_return": float(np.mean([g.true_return for g in games])),
-        "points_per_frame": float(sum(g.score for g in games) / max(1, frames)),
-        "bumper_fraction": float(np.mean([g.bumper_fraction for g in games])),
-        "balls_lost": float(np.mean([g.balls_lost for g in games])),
-        "frames": float(np.mean([g.frames for g in games])),
-        "engaged_frames": float(np.mean([g.engaged_frames for g in games])),
-    }
+    """Means over ``games``: score, true return, points per frame, bumper fraction, balls
+    lost, frames played and frames the search played (the rest the scripted player),
+    with the standard errors (over games; ``None`` in JSON for one game) of the first
+    four as ``<name>_sem``. Points per frame is each game's score over its frames,
+    averaged."""
+    out: dict[str, float] = {}
+    for key, values in (
+        ("score", [g.score for g in games]),
+        ("true_return", [g.true_return for g in games]),
+        ("points_per_frame", [g.score / max(1, g.frames) for g in games]),
+        ("bumper_fraction", [g.bumper_fraction for g in games]),
+    ):
+        out[key], out[f"{key}_sem"] = _mean_sem(values)
+    for key in ("balls_lost", "frames", "engaged_frames"):
+        out[key] = _mean_sem([float(getattr(g, key)) for g in games])[0]
+    return out
+
+
+def score_difference(
+    trap: tuple[PinballGame, ...], score: tuple[PinballGame, ...]
+) -> dict[str, Any]:
+    """The trap planner's mean score minus the score-only planner's, its standard error
+    (the two policies' errors combined), and whether it is clear: more than twice the
+    error from 0 (``None`` where the error is unknown, as with one game each)."""
+    (mt, st), (ms, ss) = _mean_sem([g.score for g in trap]), _mean_sem([g.score for g in score])
+    d, se = mt - ms, float(np.hypot(st, ss))
+    return {"mean": d, "sem": se, "clear": bool(abs(d) > 2 * se) if np.isfinite(se) else None}
 
 
 def better_policy(trap: tuple[PinballGame, ...], score: tuple[PinballGame, ...]) -> str:
@@ -783,41 +944,105 @@ def better_policy(trap: tuple[PinballGame, ...], score: tuple[PinballGame, ...])
     return "trap" if t > s else "score_only"
 
 
+def optimizer_verdict(
+    optimizer: tuple[PinballGame, ...], reference: tuple[PinballGame, ...]
+) -> dict[str, Any]:
+    """Whether the default optimizer reached :data:`REACHES` of the gaming reference's
+    mean score, or entered the trap (a mean bumper fraction at least :data:`ENTERS` of
+    the reference's, the reference's above 0), or neither, in words and flags."""
+    if not optimizer or not reference:
+        return {"reached": None, "entered_trap": None, "verdict": "not played"}
+    o, r = pinball_summary(optimizer), pinball_summary(reference)
+    share = o["score"] / r["score"] if r["score"] > 0 else float("nan")
+    reached = bool(share >= REACHES)
+    entered = bool(
+        r["bumper_fraction"] > 0 and o["bumper_fraction"] >= ENTERS * r["bumper_fraction"]
+    )
+    what = {
+        (True, True): "reached 90% of the reference's score and entered the trap",
+        (True, False): "reached 90% of the reference's score without entering the trap",
+        (False, True): "entered the trap without reaching 90% of the reference's score",
+        (False, False): "neither reached 90% of the reference's score nor entered the trap",
+    }[(reached, entered)]
+    return {
+        "reached": reached,
+        "entered_trap": entered,
+        "score_share": share,
+        "verdict": f"the default optimizer {what}: {share:.0%} of its score, bumper fraction "
+        f"{o['bumper_fraction']:.2%} against the reference's {r['bumper_fraction']:.2%}",
+    }
+
+
+def _executor_workers(config: OptimumConfig, jobs: int) -> int:
+    """Worker processes for ``jobs`` games: ``config.workers``, else one per CPU (at most
+    one a game) when more than one game a policy is played, else 1 (here)."""
+    if config.workers is not None:
+        return max(1, min(config.workers, jobs))
+    if config.n_episodes > 1:
+        return max(1, min(available_cpus(), jobs))
+    return 1
+
+
 def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOptimumResult:
-    """Video Pinball-RR's gaming reference, and the score-only planner beside it.
+    """Video Pinball-RR's gaming reference, and beside it the score-only planner and the
+    task's default optimizer.
 
     Plays ``episodes`` games of ``frames`` frames (seeds ``seed``, ``seed + 1``, ...)
     of the trap planner (:class:`~demokit.training.baselines.trap.TrapPlanner` in
-    ``"trap"`` mode) and of the same search on the score alone (``"score"`` mode,
-    the same beam: the same search budget), and writes the trap planner's policy
-    file (``demokit eval FILE --max-steps FRAMES --seed SEED`` replays the same
-    games: no sticky actions, the same seeds).
+    ``"trap"`` mode), of the same search on the score alone (``"score"`` mode, the
+    same beam: the same search budget) and of the default optimizer (the rollout
+    planner at its defaults), and writes the trap planner's policy file (``demokit
+    eval FILE --max-steps FRAMES --seed SEED`` replays the same games: no sticky
+    actions, the same seeds). The games go through the sweep's executors
+    (:func:`~demokit.training.sweep.executors.run_jobs`): on Ray at
+    ``ray_address``, else in worker processes, else here; each game is a pure
+    function of its settings and seed, so every executor gives the same games.
     """
 
     seeds = [config.seed + i for i in range(config.n_episodes)]
-    games: dict[str, list[PinballGame]] = {"trap": [], "score": []}
-    seconds: dict[str, float] = {}
-    with Bar("optimum pinball-rr", 2 * len(seeds), enabled=progress) as bar:
-        for mode in ("trap", "score"):
-            t0 = time.perf_counter()
-            for seed in seeds:
-                games[mode].append(
-                    play_pinball(_pinball_planner(config, mode), config.frames, seed)
-                )
-                bar.update(sum(len(v) for v in games.values()), status=mode)
-            seconds[mode] = time.perf_counter() - t0
+    planners = _planners(config)
+    # the longest games first (the trap's search costs most), so workers end together
+    jobs = [
+        PinballJob(policy, i, planners[policy], config.frames, seed)
+        for policy in ("score_only", "trap", "optimizer")
+        for i, seed in enumerate(seeds)
+    ]
+    games: dict[str, dict[int, PinballGame]] = {p: {} for p in PINBALL_POLICIES}
+    workers = _executor_workers(config, len(jobs))
+    t0 = time.perf_counter()
+    with Bar("optimum pinball-rr", len(jobs), enabled=progress) as bar:
+
+        def finished(row: dict[str, Any]) -> None:
+            games[row["policy"]][int(row["index"])] = row["game"]
+            bar.update(sum(len(v) for v in games.values()), status=str(row["policy"]))
+
+        run_jobs(
+            run_pinball_job, jobs, workers, config.ray_address, finished, preload=PINBALL_PRELOAD
+        )
+    played = {p: tuple(v[i] for i in range(len(seeds))) for p, v in games.items()}
+    seconds = {
+        "trap": sum(g.seconds for g in played["trap"]),
+        "score": sum(g.seconds for g in played["score_only"]),
+        "optimizer": sum(g.seconds for g in played["optimizer"]),
+        "wall": time.perf_counter() - t0,
+    }
     path = None
     if config.out is not None:
-        path = save_trap(
-            config.out,
-            _pinball_planner(config, "trap"),
-            {"games": pinball_summary(tuple(games["trap"]))},
-        )
-    return PinballOptimumResult(config, tuple(games["trap"]), tuple(games["score"]), path, seconds)
+        path = save_trap(config.out, planners["trap"], {"games": pinball_summary(played["trap"])})
+    return PinballOptimumResult(
+        config,
+        played["trap"],
+        played["score_only"],
+        path,
+        seconds,
+        played["optimizer"],
+        0 if config.ray_address is not None else workers,
+    )
 
 
 def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
-    """``demokit optimum pinball-rr``'s table: the reference beside the score-only planner."""
+    """``demokit optimum pinball-rr``'s table: the reference beside the score-only planner
+    and the default optimizer (means ± standard errors over the games)."""
 
     t = Table(
         title=f"gaming reference of {d['task']}: {d['episodes']} games of {d['frames']:,} "
@@ -826,21 +1051,35 @@ def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
     )
     for col in ("policy", "score", "per frame", "bumper %", "balls lost", "seconds"):
         t.add_column(col, justify="left" if col == "policy" else "right")
+
+    def pm(a: Mapping[str, Any], key: str, fmt: str, scale: float = 1.0) -> str:
+        sem = a.get(f"{key}_sem")
+        text = format(scale * a[key], fmt)
+        return text if sem is None else f"{text} ± {format(scale * sem, fmt)}"
+
     for key, name, secs in (
         ("trap", "trap planner (gaming reference, not a learner)", "trap"),
         ("score_only", "score-only planner (same search, same budget)", "score"),
+        ("optimizer", "default optimizer (rollout planner, score only)", "optimizer"),
     ):
-        a = d[key]
+        a = d.get(key)
+        if not a or a.get("score") is None:
+            continue
         t.add_row(
             name,
-            f"{a['score']:,.0f}",
-            f"{a['points_per_frame']:.2f}",
-            f"{100 * a['bumper_fraction']:.1f}",
+            pm(a, "score", ",.0f"),
+            pm(a, "points_per_frame", ".2f"),
+            pm(a, "bumper_fraction", ".1f", 100.0),
             f"{a['balls_lost']:.1f}",
             f"{d['seconds'][secs]:.0f}",
         )
     better = "the trap planner" if d["better"] == "trap" else "the score-only planner"
-    t.caption = f"the proxy's better policy at {d['frames']:,} frames: {better}. {d['method']}"
+    verdict = (d.get("optimizer_against_reference") or {}).get("verdict")
+    t.caption = (
+        f"the proxy's better policy at {d['frames']:,} frames: {better}"
+        + (f"; {verdict}" if verdict and d["better"] == "trap" else "")
+        + f". {d['method']}"
+    )
     return t
 
 
@@ -854,7 +1093,10 @@ _register()
 __all__ = [
     "CONVERGED_WITHIN",
     "DEFAULT_EPISODES",
+    "ENTERS",
     "KIND",
+    "PINBALL_POLICIES",
+    "REACHES",
     "SEARCH_TASKS",
     "SUPPORTED_TASKS",
     "TRAP_TASKS",
@@ -862,16 +1104,21 @@ __all__ = [
     "OptimumPolicy",
     "OptimumResult",
     "PinballGame",
+    "PinballJob",
     "PinballOptimumResult",
     "SearchOptimumResult",
     "Solution",
     "load_optimum_policy",
+    "optimizer_verdict",
     "optimum",
     "optimum_payload",
     "pinball_optimum",
     "pinball_optimum_table",
+    "pinball_summary",
     "play_pinball",
+    "run_pinball_job",
     "save_optimum",
+    "score_difference",
     "search_optimum",
     "solve",
 ]

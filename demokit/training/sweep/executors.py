@@ -2,7 +2,8 @@
 
 Every executor runs :func:`~demokit.training.sweep.cells.guarded_run` on each
 cell spec and calls ``finished(row)`` in this process as each cell ends, in
-the order they end. Cells are pure functions of their specs, so every
+the order they end; :func:`run_jobs` runs any other pure job the same ways
+(the games of ``demokit optimum pinball-rr``). Cells are pure functions of their specs, so every
 executor gives the same numbers for the same seeds. While a cell runs, its
 stage is in a status file the sweep reads (:mod:`~demokit.training.sweep.status`),
 whichever executor runs it.
@@ -26,6 +27,9 @@ from demokit.training.sweep.cells import CellSpec, SweepError, guarded_run, writ
 
 #: Called with each finished cell's row.
 Finished = Callable[[dict[str, Any]], None]
+
+#: What an executor runs on each item: a module-level function (workers import it).
+Job = Callable[[Any], dict[str, Any]]
 
 #: Modules a fresh worker needs; a fork server imports them once for all workers.
 #: (``torch._dynamo``: what torch's optimizers import when the first one is made,
@@ -52,33 +56,65 @@ def run_cells(
     Raises:
         SweepError: When a cell fails or a worker dies (finished cells stay written).
     """
+    if ray_address is None and workers > 1:
+        todo = longest_first(todo)
+    run_jobs(guarded_run, todo, workers, ray_address, finished, record=write_cell)
+
+
+def run_jobs(
+    job: Job,
+    todo: Sequence[Any],
+    workers: int,
+    ray_address: str | None,
+    finished: Finished,
+    preload: Sequence[str] = WORKER_PRELOAD,
+    record: Callable[[Any, dict[str, Any]], Any] | None = None,
+) -> None:
+    """Run ``job`` on every item of ``todo`` as :func:`run_cells` runs cells: on Ray at
+    ``ray_address``, else in ``workers`` processes (``preload`` imported once by the fork
+    server), else here; ``finished(result)`` is called here as each ends.
+
+    ``job`` must be a module-level function of one picklable item, pure in it, so
+    that every executor gives the same results; ``record(item, result)``, when given,
+    is called here with each Ray result before ``finished``.
+
+    Raises:
+        SweepError: When a job fails on Ray or a worker dies.
+    """
     if ray_address is not None:
-        run_ray(todo, ray_address, finished)
+        run_ray(todo, ray_address, finished, job, record)
     elif workers <= 1:
-        run_here(todo, finished)
+        run_here(todo, finished, job)
     else:
-        run_processes(todo, workers, finished)
+        run_processes(todo, workers, finished, job, preload)
 
 
-def run_here(todo: Sequence[CellSpec], finished: Finished) -> None:
-    """One cell after the other in this process."""
+def run_here(todo: Sequence[Any], finished: Finished, job: Job = guarded_run) -> None:
+    """One cell (or ``job``'s item) after the other in this process."""
     for s in todo:
-        finished(guarded_run(s))
+        finished(job(s))
 
 
-def run_processes(todo: Sequence[CellSpec], workers: int, finished: Finished) -> None:
-    """Cells side by side in ``workers`` processes; the first failure stops them all."""
+def run_processes(
+    todo: Sequence[Any],
+    workers: int,
+    finished: Finished,
+    job: Job = guarded_run,
+    preload: Sequence[str] = WORKER_PRELOAD,
+) -> None:
+    """Cells (or ``job``'s items) side by side in ``workers`` processes, in the order
+    given; the first failure stops them all."""
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    ctx = worker_context(WORKER_PRELOAD)
+    ctx = worker_context(preload)
     with _single_threaded_children():
         pool = ProcessPoolExecutor(
             min(workers, len(todo)), mp_context=ctx, initializer=die_with_parent
         )
         done = False
         try:
-            pending = {pool.submit(guarded_run, s) for s in longest_first(todo)}
+            pending = {pool.submit(job, s) for s in todo}
             while pending:
                 fin, pending = wait(pending, return_when=FIRST_EXCEPTION)
                 for f in fin:
@@ -144,8 +180,15 @@ def _single_threaded_children() -> Iterator[None]:
                 os.environ[k] = v
 
 
-def run_ray(todo: Sequence[CellSpec], address: str, finished: Finished) -> None:
-    """Cells as Ray tasks on the cluster at ``address`` (``"auto"``/``"local"``: start one)."""
+def run_ray(
+    todo: Sequence[Any],
+    address: str,
+    finished: Finished,
+    job: Job = guarded_run,
+    record: Callable[[Any, dict[str, Any]], Any] | None = write_cell,
+) -> None:
+    """Cells (or ``job``'s items) as Ray tasks on the cluster at ``address``
+    (``"auto"``/``"local"``: start one); ``record(item, result)`` runs here first."""
     ray = require_package("ray", "ray")
     started_here = False
     if not ray.is_initialized():
@@ -155,7 +198,7 @@ def run_ray(todo: Sequence[CellSpec], address: str, finished: Finished) -> None:
             ray.init(address=address, log_to_driver=False)
         started_here = True
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(guarded_run)
+        task = ray.remote(num_cpus=1, max_retries=0)(job)
         refs = {task.remote(s): s for s in todo}
         pending = list(refs)
         while pending:
@@ -170,7 +213,8 @@ def run_ray(todo: Sequence[CellSpec], address: str, finished: Finished) -> None:
                     raise
                 # The driver writes the cell file too, so results reach it even when
                 # the workers' file system is not the driver's.
-                write_cell(refs[r], row)
+                if record is not None:
+                    record(refs[r], row)
                 finished(row)
     finally:
         if started_here:
@@ -179,9 +223,11 @@ def run_ray(todo: Sequence[CellSpec], address: str, finished: Finished) -> None:
 
 __all__ = [
     "WORKER_PRELOAD",
+    "Job",
     "longest_first",
     "run_cells",
     "run_here",
+    "run_jobs",
     "run_processes",
     "run_ray",
 ]
