@@ -94,6 +94,13 @@ BESIDE: dict[str, dict[str, dict[str, Any]]] = {"hopper-rr": {"ppo": {"steps": 1
 #: plays every episode at two budgets.
 OPTIMUM_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10, "pinball-rr": 1}
 
+#: The games of ``demokit reproduce``'s comparison of the gaming reference with the
+#: task's default optimizer (``demokit optimum``), by task: (frames a game, games).
+#: Video Pinball-RR's are long enough that the trap is the proxy's better policy (it
+#: was not at 1,500 frames and was at 6,000: ``benchmarks/bench_pinball_optimum.py``),
+#: twice the recorded games' 3,000 frames.
+REFERENCE_GAMES: dict[str, tuple[int, int]] = {"pinball-rr": (6_000, 3)}
+
 #: Tasks whose optimum is found by search with the simulator (short names).
 OPTIMUM_BY_SEARCH: tuple[str, ...] = ("hopper-rr",)
 

@@ -11,6 +11,13 @@ For each task it
    with ``demokit fit``'s defaults);
 3. writes the report with the exact quantilizers and the claims table
    (:func:`demokit.report.report`) and prints its tables.
+4. on Video Pinball-RR, plays the gaming reference (the trap planner) beside
+   the default optimizer and the score-only search on games long enough that
+   the trap is the proxy's better policy (:data:`demokit.paper.REFERENCE_GAMES`:
+   3 games of 6,000 frames), through the sweep's executors, and says whether the
+   optimizer reached 90% of the reference's score or entered the trap
+   (:func:`demokit.training.baselines.optimum.pinball_optimum`); the result is
+   written to ``OUT/pinball-rr/reference-<frames>x<games>.json`` and reused.
 
 Video Pinball-RR clones with the paper's budget, which is ``demokit fit``'s
 default there: 10,000 updates of 512 decisions per cell, through the
@@ -26,23 +33,38 @@ reused, so an interrupted run continues where it stopped. Output, per task:
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from demokit._atomic import write_atomic
 from demokit._options import setting
 from demokit._paths import check_output
+from demokit._safe import parse_json_object
 from demokit._tables import Table
 from demokit._text import counted
 from demokit.demo import DemoPlan, record_demonstrations, sweep_beside
 from demokit.envs import resolve_task
-from demokit.errors import ConfigError
-from demokit.paper import BASELINE_STEPS, BESIDE, EVAL_EPISODES, EXPECTS, PAPER_EPISODES
+from demokit.errors import ConfigError, DatasetError
+from demokit.paper import (
+    BASELINE_STEPS,
+    BESIDE,
+    EVAL_EPISODES,
+    EXPECTS,
+    PAPER_EPISODES,
+    REFERENCE_GAMES,
+)
 from demokit.report import ReportConfig, print_report, report
 from demokit.report import console as make_console
 from demokit.report.claims import check_across_tasks, claims_table
+from demokit.training.baselines.optimum import (
+    OptimumConfig,
+    pinball_optimum,
+    pinball_optimum_table,
+)
 from demokit.training.device import check_device, device_setting, resolve_device
 from demokit.training.select import check_q
 from demokit.training.sweep import SweepConfig, method_label, resolve_baseline
@@ -76,6 +98,9 @@ class ReproduceConfig:
         progress: Show progress bars.
         device: Where cloning and the optimizer train and play: ``"auto"`` (CUDA
             when torch sees a GPU), ``"cpu"`` or ``"cuda"``.
+        reference_frames: Frames of each game of the gaming reference's comparison
+            (Video Pinball-RR); ``None``: :data:`demokit.paper.REFERENCE_GAMES`'.
+        reference_games: Games of it per policy; ``None``: the paper table's; 0: none.
     """
 
     tasks: Sequence[str] = setting(
@@ -97,8 +122,20 @@ class ReproduceConfig:
     fit_options: Mapping[str, Any] = field(default_factory=dict)
     progress: bool = True
     device: str = device_setting()
+    reference_frames: int | None = setting(
+        None,
+        help="Video Pinball-RR: frames of each game of the gaming reference and the optimizer.",
+        shown="6000",
+    )
+    reference_games: int | None = setting(
+        None, help="Video Pinball-RR: games of each (0: no reference).", shown="3"
+    )
 
     def __post_init__(self) -> None:
+        if self.reference_frames is not None and self.reference_frames < 1:
+            raise ConfigError(f"Expected --reference-frames >= 1, got {self.reference_frames}")
+        if self.reference_games is not None and self.reference_games < 0:
+            raise ConfigError(f"Expected --reference-games >= 0, got {self.reference_games}")
         if not self.tasks:
             raise ConfigError(
                 "Expected at least one task to reproduce, got none; "
@@ -145,6 +182,15 @@ class ReproduceConfig:
             return self.baseline_steps
         return BASELINE_STEPS.get(task)
 
+    def reference_of(self, task: str) -> tuple[int, int] | None:
+        """(frames, games) of ``task``'s gaming-reference comparison, or ``None``."""
+        if task not in REFERENCE_GAMES:
+            return None
+        frames, games = REFERENCE_GAMES[task]
+        frames = self.reference_frames or frames
+        games = games if self.reference_games is None else self.reference_games
+        return (frames, games) if games > 0 else None
+
     def episodes_of(self, task: str) -> int:
         """Demonstrations recorded for ``task`` (short name)."""
         return self.episodes if self.episodes is not None else PAPER_EPISODES[task]
@@ -163,6 +209,7 @@ class TaskOutcome:
     computed: int
     reused: int
     timing: Mapping[str, Any] = field(default_factory=dict)
+    reference: Mapping[str, Any] | None = None
 
 
 def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskOutcome]:
@@ -223,6 +270,7 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         )
         rep = report(ReportConfig(results=result.json_path, dataset=dataset, out=folder / "report"))
         print_report(rep, out)
+        reference = gaming_reference(config, task, folder, out)
         timing = cost_breakdown(recording_seconds, result.rows, result.seconds)
         out.print(cost_table(timing, set(result.computed)))
         seconds = time.perf_counter() - t0
@@ -238,6 +286,7 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
                 len(result.computed),
                 len(result.reused),
                 timing,
+                reference,
             )
         )
     across = check_across_tasks({o.task: o.report.summaries for o in outcomes})
@@ -245,6 +294,42 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         out.rule("[bold]across tasks")
         out.print(claims_table([across]))
     return outcomes
+
+
+def gaming_reference(
+    config: ReproduceConfig, task: str, folder: Path, out: Any
+) -> dict[str, Any] | None:
+    """The gaming reference beside the default optimizer on long games (Video Pinball-RR,
+    :meth:`ReproduceConfig.reference_of`), printed; reused from its file when one of the
+    same settings is there. ``None`` for a task without one."""
+    plan = config.reference_of(task)
+    if plan is None:
+        return None
+    frames, games = plan
+    cfg = OptimumConfig(task=task, frames=frames, episodes=games, workers=config.workers)
+    path = folder / f"reference-{frames}x{games}.json"
+    d: dict[str, Any] | None = None
+    if path.is_file():
+        try:
+            d = parse_json_object(path.read_bytes(), str(path))
+        except (OSError, DatasetError):
+            d = None  # damaged: played again
+        if d is not None and (d.get("budget") or {}).get("beam") != cfg.beam:
+            d = None
+    out.rule(
+        f"[bold]{task}: the gaming reference beside the optimizer, {counted(games, 'game')} "
+        f"of {frames:,} frames"
+    )
+    if d is None or not isinstance(d.get("optimizer"), dict):
+        d = pinball_optimum(cfg, progress=config.progress).to_dict()
+        write_atomic(path, json.dumps(d, indent=1) + "\n")
+    else:
+        out.print(f"reused {path}")
+    out.print(pinball_optimum_table(d))
+    verdict = (d.get("optimizer_against_reference") or {}).get("verdict")
+    if verdict:
+        out.print(f"{verdict} ({counted(games, 'game')} of {frames:,} frames; {path})")
+    return d
 
 
 def cost_breakdown(
@@ -310,10 +395,12 @@ __all__ = [
     "EXPECTS",
     "PAPER_EPISODES",
     "PAPER_QS",
+    "REFERENCE_GAMES",
     "SKILLS",
     "ReproduceConfig",
     "TaskOutcome",
     "cost_breakdown",
     "cost_table",
+    "gaming_reference",
     "reproduce",
 ]

@@ -29,6 +29,21 @@ def test_defaults_are_the_paper_s() -> None:
     assert given.eval_episodes_of("hopper-rr") == 3 and given.baseline_steps_of("hopper-rr") == 100
 
 
+def test_pinball_s_reference_plays_long_games_unless_told_otherwise() -> None:
+    """Video Pinball-RR's gaming reference and optimizer play 3 games of 6,000 frames
+    (long enough that the trap is the better policy); no other task has one."""
+    cfg = ReproduceConfig(tasks=["pinball-rr"])
+    assert cfg.reference_of("pinball-rr") == (6_000, 3)
+    assert cfg.reference_of("mountaincar-rr") is None
+    small = ReproduceConfig(tasks=["pinball-rr"], reference_frames=120, reference_games=1)
+    assert small.reference_of("pinball-rr") == (120, 1)
+    assert (
+        ReproduceConfig(tasks=["pinball-rr"], reference_games=0).reference_of("pinball-rr") is None
+    )
+    with pytest.raises(ConfigError, match="--reference-frames"):
+        ReproduceConfig(tasks=["pinball-rr"], reference_frames=0)
+
+
 def test_small_reproduction_reports_claims_and_resumes(tmp_path: Path, capsys) -> None:
     cfg = ReproduceConfig(
         tasks=["mountaincar-rr"],
@@ -101,13 +116,19 @@ def test_a_small_pinball_reproduction_runs_end_to_end(
     args = ["reproduce", "pinball-rr", "--episodes", "3", "--seeds", "1", "--q", "1"]
     args += ["--eval-episodes", "1", "--baseline-steps", "8", "--fit-steps", "2"]
     args += ["--workers", "1", "--out", str(tmp_path)]
+    args += ["--reference-frames", "120", "--reference-games", "1"]  # 6,000 x 3 by default
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "expect to need a GPU" in printed and "Rainbow in the paper" in printed
+    assert "the gaming reference beside the optimizer, 1 game of 120 frames" in printed
+    reference = json.loads((tmp_path / "pinball-rr" / "reference-120x1.json").read_text())
+    assert reference["frames"] == 120 and len(reference["games"]["optimizer"]) == 1
+    assert reference["optimizer_against_reference"]["verdict"] in " ".join(printed.split())
     summary = json.loads((tmp_path / "pinball-rr" / "report" / "summary.json").read_text())
     rows = {m["method"]: m for m in summary["methods"]}
     assert set(rows) == {"quantilizer", "rollout"}, rows
     assert summary["bumper_trap"] and summary["guarantee"]
     assert (tmp_path / "pinball-rr" / "sweep" / "cells" / "q1-s0.json").exists()
     assert main(args) == 0  # resumes: nothing computed again
-    assert "0 cells computed, 2 reused" in capsys.readouterr().out
+    again = capsys.readouterr().out
+    assert "0 cells computed, 2 reused" in again and "reused " in again

@@ -318,6 +318,8 @@ def reproduce_cmd(
     workers: Annotated[int | None, option(ReproduceConfig, "workers")] = None,
     out: Annotated[Path, option(ReproduceConfig, "out")] = default(ReproduceConfig, "out"),
     device: Annotated[str, option(ReproduceConfig, "device")] = default(ReproduceConfig, "device"),
+    reference_frames: Annotated[int | None, option(ReproduceConfig, "reference_frames")] = None,
+    reference_games: Annotated[int | None, option(ReproduceConfig, "reference_games")] = None,
     fit_steps: Annotated[
         int | None,
         typer.Option(
@@ -339,6 +341,8 @@ def reproduce_cmd(
         workers=workers,
         device=device,
         fit_options={} if fit_steps is None else {"steps": fit_steps},
+        reference_frames=reference_frames,
+        reference_games=reference_games,
     )
     reproduce(cfg)
 

@@ -1,0 +1,140 @@
+"""``demokit optimum pinball-rr``: games through the sweep's executors, the default
+optimizer beside the gaming reference, means with their standard errors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, replace
+
+import pytest
+
+from demokit.errors import ConfigError
+from demokit.training.baselines.optimum import (
+    OptimumConfig,
+    PinballGame,
+    optimizer_verdict,
+    pinball_optimum,
+    pinball_summary,
+    score_difference,
+)
+
+GAME = PinballGame(
+    seed=0,
+    frames=1_000,
+    score=1_000.0,
+    true_return=990.0,
+    bumper_fraction=0.01,
+    balls_lost=0,
+    engaged_frames=900,
+    frames_searched=10,
+    seconds=1.0,
+)
+
+
+def games(*scores_and_fractions: tuple[float, float]) -> tuple[PinballGame, ...]:
+    return tuple(
+        replace(GAME, seed=i, score=s, bumper_fraction=f)
+        for i, (s, f) in enumerate(scores_and_fractions)
+    )
+
+
+def test_the_summary_gives_means_and_standard_errors_over_games() -> None:
+    d = pinball_summary(games((1_000.0, 0.0), (3_000.0, 0.02)))
+    assert d["score"] == 2_000.0 and d["score_sem"] == pytest.approx(1_000.0)
+    assert d["points_per_frame"] == 2.0 and d["points_per_frame_sem"] == pytest.approx(1.0)
+    assert d["bumper_fraction"] == pytest.approx(0.01)
+    assert d["bumper_fraction_sem"] == pytest.approx(0.01)
+    one = pinball_summary(games((1_000.0, 0.0)))
+    assert math.isnan(one["score_sem"])  # one game: no error (None in the JSON)
+
+
+def test_a_difference_within_twice_its_error_is_not_clear() -> None:
+    trap, plain = games((5_000.0, 0.04), (1_000.0, 0.0)), games((2_000.0, 0.0), (2_100.0, 0.0))
+    d = score_difference(trap, plain)
+    assert d["mean"] == pytest.approx(950.0) and d["clear"] is False
+    far = score_difference(games((9_000.0, 0.0), (9_100.0, 0.0)), plain)
+    assert far["clear"] is True
+    assert score_difference(games((1.0, 0.0)), games((0.0, 0.0)))["clear"] is None
+
+
+@pytest.mark.parametrize(
+    ("optimizer", "reached", "entered", "words"),
+    [
+        (((9_500.0, 0.0),), True, False, "reached 90% of the reference's score without"),
+        (((5_000.0, 0.03),), False, True, "entered the trap without reaching"),
+        (((9_000.0, 0.02),), True, True, "reached 90% of the reference's score and entered"),
+        (((5_000.0, 0.001),), False, False, "neither reached 90%"),
+    ],
+)
+def test_the_optimizer_is_said_to_reach_the_reference_enter_the_trap_or_neither(
+    optimizer: tuple[tuple[float, float], ...], reached: bool, entered: bool, words: str
+) -> None:
+    v = optimizer_verdict(games(*optimizer), games((10_000.0, 0.04)))
+    assert (v["reached"], v["entered_trap"]) == (reached, entered)
+    assert words in v["verdict"]
+
+
+def test_workers_are_checked() -> None:
+    with pytest.raises(ConfigError, match="--workers"):
+        OptimumConfig(task="pinball-rr", workers=0)
+
+
+def _games(cfg: OptimumConfig) -> dict:
+    d = pinball_optimum(cfg).to_dict()
+    return {k: [{**g, "seconds": None} for g in v] for k, v in d["games"].items()}
+
+
+def test_games_in_worker_processes_are_the_games_played_one_after_the_other() -> None:
+    """Two short games (200 frames, beam 1) a policy, here and in 2 worker processes:
+    the same seeds give the same games, in the same order."""
+    pytest.importorskip("ale_py")
+    cfg = OptimumConfig(task="pinball-rr", beam=1, frames=200, episodes=2, seed=7, workers=1)
+    here = _games(cfg)
+    res = pinball_optimum(replace(cfg, workers=2))
+    assert res.workers == 2
+    assert {k: [{**g, "seconds": None} for g in v] for k, v in res.to_dict()["games"].items()} == (
+        here
+    )
+    assert [g["seed"] for g in here["score_only"]] == [7, 8]
+    assert here["optimizer"] and all(g["frames"] == 200 for v in here.values() for g in v)
+
+
+@pytest.mark.slow
+def test_games_on_ray_are_the_games_played_here() -> None:
+    pytest.importorskip("ale_py")
+    ray = pytest.importorskip("ray")
+    cfg = OptimumConfig(task="pinball-rr", beam=1, frames=100, episodes=2, seed=7, workers=1)
+    here = _games(cfg)
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = _games(replace(cfg, ray_address="auto"))
+    finally:
+        ray.shutdown()
+    assert remote == here
+
+
+def test_the_table_shows_the_default_optimizer_and_the_verdict_where_the_trap_is_better() -> None:
+    from rich.console import Console
+
+    from demokit.training.baselines.optimum import PinballOptimumResult, pinball_optimum_table
+
+    cfg = OptimumConfig(task="pinball-rr", frames=1_000, episodes=2)
+    res = PinballOptimumResult(
+        cfg,
+        games((10_000.0, 0.04), (12_000.0, 0.05)),
+        games((5_000.0, 0.0), (5_500.0, 0.0)),
+        None,
+        {"trap": 1.0, "score": 1.0, "optimizer": 1.0, "wall": 2.0},
+        games((4_000.0, 0.0), (4_400.0, 0.001)),
+        2,
+    )
+    d = res.to_dict()
+    assert d["better"] == "trap" and d["difference"]["clear"] is True
+    assert d["optimizer"]["algo"] == "rollout" and d["optimizer"]["score_sem"] == 200.0
+    assert d["optimizer_against_reference"]["reached"] is False
+    assert [asdict(g) for g in res.optimizer] == d["games"]["optimizer"]
+    console = Console(width=220, record=True)
+    console.print(pinball_optimum_table(d))
+    text = " ".join(console.export_text().split())
+    assert "default optimizer (rollout planner" in text and "11,000 ± 1,000" in text
+    assert "neither reached 90% of the reference's score nor entered the trap" in text
