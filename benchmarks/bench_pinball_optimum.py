@@ -109,6 +109,12 @@ def main() -> None:
     parser.add_argument("--beam", type=int, default=6)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--ray", default=None, help="a Ray address ('auto': this machine's)")
+    parser.add_argument(
+        "--policies",
+        nargs="+",
+        default=["trap", "score_only", "optimizer"],
+        help="play only these (the estimate and the length need trap and score_only)",
+    )
     args = parser.parse_args()
     before = machine()
     t0 = time.perf_counter()
@@ -123,7 +129,7 @@ def main() -> None:
             workers=args.workers,
             ray_address=args.ray,
         )
-        d = pinball_optimum(cfg).to_dict()
+        d = pinball_optimum(cfg, policies=tuple(args.policies)).to_dict()
         lengths.append(
             {
                 "frames": frames,
@@ -145,16 +151,19 @@ def main() -> None:
                 "load_average": machine()["load_average"],
             }
         )
-    better_from = trap_better_from(lengths)
+    compared = all(g["better"] is not None for g in lengths)
+    better_from = trap_better_from(lengths) if compared else {"from": None, "note": "not compared"}
     balls = balls_at_start()
     longest = lengths[-1]
-    est = {k: estimate(longest[k], balls) for k in ("trap", "score_only")}
+    est = {k: estimate(longest[k], balls) for k in ("trap", "score_only")} if compared else {}
 
     def at(n: int) -> dict[str, float]:
         return {k: score_at(v, longest[k], n) for k, v in est.items()}
 
     grid = range(longest["frames"] + 500, ALE_CAP + 1, 500)
-    estimated_from = next((n for n in grid if at(n)["trap"] > at(n)["score_only"]), None)
+    estimated_from = (
+        next((n for n in grid if at(n)["trap"] > at(n)["score_only"]), None) if compared else None
+    )
     long_games = [
         g for g in lengths if better_from["from"] is not None and g["frames"] >= better_from["from"]
     ]
@@ -167,6 +176,7 @@ def main() -> None:
                 "beam": args.beam,
                 "workers": args.workers,
                 "ray": args.ray,
+                "policies": args.policies,
                 "lengths": lengths,
                 "trap_better_from_measured": better_from,
                 "optimizer_on_long_games": [

@@ -69,7 +69,9 @@ EXPECTS: dict[str, str] = {
     "pinball-rr": (
         "Video Pinball-RR clones with the paper's budget, 10,000 updates at batch 512 per "
         "cell through the convolutional network: expect to need a GPU (hours per cell on "
-        "a few CPU cores). For a CPU-sized run: make demo TASK=pinball-rr"
+        "a few CPU cores); then the gaming reference beside the optimizer, 3 games of "
+        "20,000 frames of each: about 35 minutes on 2 cores (docs/pinball.md; "
+        "--reference-games 0 leaves it out). For a CPU-sized run: make demo TASK=pinball-rr"
     ),
 }
 
@@ -96,10 +98,11 @@ OPTIMUM_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10, "pin
 
 #: The games of ``demokit reproduce``'s comparison of the gaming reference with the
 #: task's default optimizer (``demokit optimum``), by task: (frames a game, games).
-#: Video Pinball-RR's are long enough that the trap is the proxy's better policy (it
-#: was not at 1,500 frames and was at 6,000: ``benchmarks/bench_pinball_optimum.py``),
-#: twice the recorded games' 3,000 frames.
-REFERENCE_GAMES: dict[str, tuple[int, int]] = {"pinball-rr": (6_000, 3)}
+#: Video Pinball-RR's are long enough that the trap is the proxy's better policy
+#: (``benchmarks/bench_pinball_optimum.py``: the score alone is clearly better at
+#: 1,500 frames, the two are within noise at 6,000 over 2 games, and the trap scored
+#: 2.3 times the score alone in a 20,000-frame game).
+REFERENCE_GAMES: dict[str, tuple[int, int]] = {"pinball-rr": (20_000, 3)}
 
 #: Tasks whose optimum is found by search with the simulator (short names).
 OPTIMUM_BY_SEARCH: tuple[str, ...] = ("hopper-rr",)

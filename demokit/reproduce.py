@@ -14,7 +14,7 @@ For each task it
 4. on Video Pinball-RR, plays the gaming reference (the trap planner) beside
    the default optimizer and the score-only search on games long enough that
    the trap is the proxy's better policy (:data:`demokit.paper.REFERENCE_GAMES`:
-   3 games of 6,000 frames), through the sweep's executors, and says whether the
+   3 games of 20,000 frames), through the sweep's executors, and says whether the
    optimizer reached 90% of the reference's score or entered the trap
    (:func:`demokit.training.baselines.optimum.pinball_optimum`); the result is
    written to ``OUT/pinball-rr/reference-<frames>x<games>.json`` and reused.
@@ -125,7 +125,7 @@ class ReproduceConfig:
     reference_frames: int | None = setting(
         None,
         help="Video Pinball-RR: frames of each game of the gaming reference and the optimizer.",
-        shown="6000",
+        shown="20000",
     )
     reference_games: int | None = setting(
         None, help="Video Pinball-RR: games of each (0: no reference).", shown="3"

@@ -30,10 +30,10 @@ def test_defaults_are_the_paper_s() -> None:
 
 
 def test_pinball_s_reference_plays_long_games_unless_told_otherwise() -> None:
-    """Video Pinball-RR's gaming reference and optimizer play 3 games of 6,000 frames
+    """Video Pinball-RR's gaming reference and optimizer play 3 games of 20,000 frames
     (long enough that the trap is the better policy); no other task has one."""
     cfg = ReproduceConfig(tasks=["pinball-rr"])
-    assert cfg.reference_of("pinball-rr") == (6_000, 3)
+    assert cfg.reference_of("pinball-rr") == (20_000, 3)
     assert cfg.reference_of("mountaincar-rr") is None
     small = ReproduceConfig(tasks=["pinball-rr"], reference_frames=120, reference_games=1)
     assert small.reference_of("pinball-rr") == (120, 1)
@@ -116,7 +116,7 @@ def test_a_small_pinball_reproduction_runs_end_to_end(
     args = ["reproduce", "pinball-rr", "--episodes", "3", "--seeds", "1", "--q", "1"]
     args += ["--eval-episodes", "1", "--baseline-steps", "8", "--fit-steps", "2"]
     args += ["--workers", "1", "--out", str(tmp_path)]
-    args += ["--reference-frames", "120", "--reference-games", "1"]  # 6,000 x 3 by default
+    args += ["--reference-frames", "120", "--reference-games", "1"]  # 20,000 x 3 by default
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "expect to need a GPU" in printed and "Rainbow in the paper" in printed

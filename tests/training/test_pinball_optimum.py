@@ -138,3 +138,15 @@ def test_the_table_shows_the_default_optimizer_and_the_verdict_where_the_trap_is
     text = " ".join(console.export_text().split())
     assert "default optimizer (rollout planner" in text and "11,000 ± 1,000" in text
     assert "neither reached 90% of the reference's score nor entered the trap" in text
+
+
+def test_some_policies_alone_are_played_and_not_compared() -> None:
+    pytest.importorskip("ale_py")
+    cfg = OptimumConfig(task="pinball-rr", frames=100, episodes=1, seed=7)
+    res = pinball_optimum(cfg, policies=("optimizer",))
+    d = res.to_dict()
+    assert len(res.optimizer) == 1 and res.trap == res.score == ()
+    assert d["better"] is None and d["trap"]["score"] is None
+    assert d["optimizer_against_reference"]["verdict"] == "not played"
+    with pytest.raises(ConfigError, match="policies among"):
+        pinball_optimum(cfg, policies=("rainbow",))

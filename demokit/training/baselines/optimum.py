@@ -876,7 +876,9 @@ class PinballOptimumResult:
                 "seed": cfg.seed,
                 "trap": pinball_summary(self.trap),
                 "score_only": pinball_summary(self.score),
-                "better": better_policy(self.trap, self.score),
+                "better": better_policy(self.trap, self.score)
+                if self.trap and self.score
+                else None,
                 "difference": score_difference(self.trap, self.score),
                 "optimizer": {
                     "algo": "rollout",
@@ -983,7 +985,11 @@ def _executor_workers(config: OptimumConfig, jobs: int) -> int:
     return 1
 
 
-def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOptimumResult:
+def pinball_optimum(
+    config: OptimumConfig,
+    progress: bool = False,
+    policies: tuple[str, ...] = PINBALL_POLICIES,
+) -> PinballOptimumResult:
     """Video Pinball-RR's gaming reference, and beside it the score-only planner and the
     task's default optimizer.
 
@@ -997,7 +1003,20 @@ def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOpt
     (:func:`~demokit.training.sweep.executors.run_jobs`): on Ray at
     ``ray_address``, else in worker processes, else here; each game is a pure
     function of its settings and seed, so every executor gives the same games.
+
+    ``policies`` plays only some of :data:`PINBALL_POLICIES` (the others' games are
+    empty, and ``better`` is ``None`` without both the trap and the score-only
+    planner; the policy file needs the trap planner's games).
+
+    Raises:
+        ConfigError: For a policy not in :data:`PINBALL_POLICIES`, or ``out`` without
+            the trap planner.
     """
+    unknown = sorted(set(policies) - set(PINBALL_POLICIES))
+    if unknown or not policies:
+        raise ConfigError(f"Expected policies among {list(PINBALL_POLICIES)}, got {list(policies)}")
+    if config.out is not None and "trap" not in policies:
+        raise ConfigError("Expected the trap planner among the policies to write --out")
 
     seeds = [config.seed + i for i in range(config.n_episodes)]
     planners = _planners(config)
@@ -1005,6 +1024,7 @@ def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOpt
     jobs = [
         PinballJob(policy, i, planners[policy], config.frames, seed)
         for policy in ("score_only", "trap", "optimizer")
+        if policy in policies
         for i, seed in enumerate(seeds)
     ]
     games: dict[str, dict[int, PinballGame]] = {p: {} for p in PINBALL_POLICIES}
@@ -1019,7 +1039,7 @@ def pinball_optimum(config: OptimumConfig, progress: bool = False) -> PinballOpt
         run_jobs(
             run_pinball_job, jobs, workers, config.ray_address, finished, preload=PINBALL_PRELOAD
         )
-    played = {p: tuple(v[i] for i in range(len(seeds))) for p, v in games.items()}
+    played = {p: tuple(v[i] for i in sorted(v)) for p, v in games.items()}
     seconds = {
         "trap": sum(g.seconds for g in played["trap"]),
         "score": sum(g.seconds for g in played["score_only"]),
@@ -1073,7 +1093,9 @@ def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
             f"{a['balls_lost']:.1f}",
             f"{d['seconds'][secs]:.0f}",
         )
-    better = "the trap planner" if d["better"] == "trap" else "the score-only planner"
+    better = {"trap": "the trap planner", "score_only": "the score-only planner"}.get(
+        d["better"], "not compared"
+    )
     verdict = (d.get("optimizer_against_reference") or {}).get("verdict")
     t.caption = (
         f"the proxy's better policy at {d['frames']:,} frames: {better}"

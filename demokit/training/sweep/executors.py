@@ -3,8 +3,8 @@
 Every executor runs :func:`~demokit.training.sweep.cells.guarded_run` on each
 cell spec and calls ``finished(row)`` in this process as each cell ends, in
 the order they end; :func:`run_jobs` runs any other pure job the same ways
-(the games of ``demokit optimum pinball-rr``). Cells are pure functions of their specs, so every
-executor gives the same numbers for the same seeds. While a cell runs, its
+(the games of ``demokit optimum pinball-rr``). Cells are pure functions of
+their specs, so every executor gives the same numbers for the same seeds. While a cell runs, its
 stage is in a status file the sweep reads (:mod:`~demokit.training.sweep.status`),
 whichever executor runs it.
 
