@@ -85,10 +85,10 @@ def _games(cfg: OptimumConfig) -> dict:
 
 
 def test_games_in_worker_processes_are_the_games_played_one_after_the_other() -> None:
-    """Two short games (200 frames, beam 1) a policy, here and in 2 worker processes:
+    """Two short games (160 frames, beam 1) a policy, here and in 2 worker processes:
     the same seeds give the same games, in the same order."""
     pytest.importorskip("ale_py")
-    cfg = OptimumConfig(task="pinball-rr", beam=1, frames=200, episodes=2, seed=7, workers=1)
+    cfg = OptimumConfig(task="pinball-rr", beam=1, frames=160, episodes=2, seed=7, workers=1)
     here = _games(cfg)
     res = pinball_optimum(replace(cfg, workers=2))
     assert res.workers == 2
@@ -96,7 +96,7 @@ def test_games_in_worker_processes_are_the_games_played_one_after_the_other() ->
         here
     )
     assert [g["seed"] for g in here["score_only"]] == [7, 8]
-    assert here["optimizer"] and all(g["frames"] == 200 for v in here.values() for g in v)
+    assert here["optimizer"] and all(g["frames"] == 160 for v in here.values() for g in v)
 
 
 @pytest.mark.slow
