@@ -314,13 +314,11 @@ def gaming_reference(
             d = parse_json_object(path.read_bytes(), str(path))
         except (OSError, DatasetError):
             d = None  # damaged: played again
-        if d is not None and (d.get("budget") or {}).get("beam") != cfg.beam:
-            d = None
     out.rule(
         f"[bold]{task}: the gaming reference beside the optimizer, {counted(games, 'game')} "
         f"of {frames:,} frames"
     )
-    if d is None or not isinstance(d.get("optimizer"), dict):
+    if d is None or not _reusable(d, cfg):
         d = pinball_optimum(cfg, progress=config.progress).to_dict()
         write_atomic(path, json.dumps(d, indent=1) + "\n")
     else:
@@ -330,6 +328,23 @@ def gaming_reference(
     if verdict:
         out.print(f"{verdict} ({counted(games, 'game')} of {frames:,} frames; {path})")
     return d
+
+
+def _reusable(d: Mapping[str, Any], cfg: OptimumConfig) -> bool:
+    """Whether a reference file holds the games ``cfg`` plays, whole: its settings match,
+    and its table and verdict can be shown (a damaged or other file is played again)."""
+    try:
+        same = (d["budget"]["beam"], d["frames"], d["episodes"], d["seed"]) == (
+            cfg.beam,
+            cfg.frames,
+            cfg.n_episodes,
+            cfg.seed,
+        )
+        pinball_optimum_table(d)
+        verdict = d["optimizer_against_reference"]["verdict"]
+        return same and isinstance(d["optimizer"], dict) and isinstance(verdict, str)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError):
+        return False
 
 
 def cost_breakdown(

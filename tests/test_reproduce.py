@@ -132,3 +132,33 @@ def test_a_small_pinball_reproduction_runs_end_to_end(
     assert main(args) == 0  # resumes: nothing computed again
     again = capsys.readouterr().out
     assert "0 cells computed, 2 reused" in again and "reused " in again
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        '{"budget": [6], "frames": 60}',
+        '{"budget": {"beam": 6}, "frames": 60, "episodes": 1, '
+        '"seed": 100000, "trap": "x", "optimizer": {}}',
+        "not json",
+        "[1, 2]",
+    ],
+)
+def test_a_damaged_reference_file_is_played_again(tmp_path: Path, content: str) -> None:
+    """A reference file that is not whole (crafted or cut short) is played again, with no
+    traceback; the file written then is reused."""
+    pytest.importorskip("ale_py")
+    from rich.console import Console
+
+    from demokit.reproduce import gaming_reference
+
+    cfg = ReproduceConfig(
+        tasks=["pinball-rr"], reference_frames=60, reference_games=1, progress=False
+    )
+    (tmp_path / "reference-60x1.json").write_text(content)
+    console = Console(width=200, record=True)
+    d = gaming_reference(cfg, "pinball-rr", tmp_path, console)
+    assert d is not None and d["frames"] == 60 and len(d["games"]["trap"]) == 1
+    assert "reused" not in console.export_text()
+    gaming_reference(cfg, "pinball-rr", tmp_path, console)
+    assert "reused" in console.export_text()
