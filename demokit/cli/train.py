@@ -318,6 +318,8 @@ def reproduce_cmd(
     workers: Annotated[int | None, option(ReproduceConfig, "workers")] = None,
     out: Annotated[Path, option(ReproduceConfig, "out")] = default(ReproduceConfig, "out"),
     device: Annotated[str, option(ReproduceConfig, "device")] = default(ReproduceConfig, "device"),
+    reference_frames: Annotated[int | None, option(ReproduceConfig, "reference_frames")] = None,
+    reference_games: Annotated[int | None, option(ReproduceConfig, "reference_games")] = None,
     fit_steps: Annotated[
         int | None,
         typer.Option(
@@ -339,6 +341,8 @@ def reproduce_cmd(
         workers=workers,
         device=device,
         fit_options={} if fit_steps is None else {"steps": fit_steps},
+        reference_frames=reference_frames,
+        reference_games=reference_games,
     )
     reproduce(cfg)
 
@@ -390,6 +394,7 @@ def _search_optimum_table(d: dict[str, Any]) -> Any:
         "demokit optimum mountaincar-rr --out mc-optimum.pt",
         "demokit optimum hopper-rr --episodes 5 --out hopper-optimum.pt",
         "demokit optimum pinball-rr --out pinball-trap.pt  # a gaming policy",
+        "demokit optimum pinball-rr --frames 6000 --episodes 3 --workers 2",
     ),
 )
 def optimum_cmd(
@@ -406,6 +411,8 @@ def optimum_cmd(
     actions: Annotated[str, option(OptimumConfig, "actions")] = default(OptimumConfig, "actions"),
     beam: Annotated[int, option(OptimumConfig, "beam")] = default(OptimumConfig, "beam"),
     frames: Annotated[int, option(OptimumConfig, "frames")] = default(OptimumConfig, "frames"),
+    workers: Annotated[int | None, option(OptimumConfig, "workers")] = None,
+    ray: Annotated[str | None, option(OptimumConfig, "ray_address")] = None,
     out: Annotated[Path | None, option(OptimumConfig, "out")] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the result as JSON instead of a table.")
@@ -424,6 +431,8 @@ def optimum_cmd(
         actions=actions,
         beam=beam,
         frames=frames,
+        workers=workers,
+        ray_address=ray,
     )
     res = optimum_module.optimum(cfg, progress=not as_json)
     d = res.to_dict()
