@@ -71,8 +71,8 @@ from demokit.training.baselines.registry import BaselineConfig, algo_settings
 from demokit.training.baselines.rollout import RolloutPlanner, preview
 from demokit.training.baselines.trap import TrapPlanner, TrapPlannerConfig, save_trap
 from demokit.training.evaluate import EVAL_SEED, evaluate
+from demokit.training.jobs import run_jobs
 from demokit.training.policy import check_task_sizes, register_policy_kind, save_policy
-from demokit.training.sweep.executors import run_jobs
 
 #: The policy kind of proxy-optimum policy files.
 KIND = "optimum"
@@ -124,7 +124,7 @@ class OptimumConfig:
             score-only planner beside it gets the same).
         frames: Video Pinball-RR: frames of each game played.
         workers: Video Pinball-RR: worker processes the games run in, through the
-            sweep's executors (``None``: one per CPU when ``episodes`` is above 1,
+            executors sweeps use (``None``: one per CPU when ``episodes`` is above 1,
             else 1, which plays them here). Ignored with ``ray_address``.
         ray_address: Video Pinball-RR: run the games as Ray tasks on this cluster
             (``"auto"`` or ``"local"``: start a local Ray).
@@ -799,7 +799,7 @@ class _PreviewSettings:
 
 @dataclass(frozen=True)
 class PinballJob:
-    """One game for an executor (:func:`demokit.training.sweep.executors.run_jobs`).
+    """One game for an executor (:func:`demokit.training.jobs.run_jobs`).
 
     Attributes:
         policy: Which of :data:`PINBALL_POLICIES`.
@@ -999,8 +999,8 @@ def pinball_optimum(
     same beam: the same search budget) and of the default optimizer (the rollout
     planner at its defaults), and writes the trap planner's policy file (``demokit
     eval FILE --max-steps FRAMES --seed SEED`` replays the same games: no sticky
-    actions, the same seeds). The games go through the sweep's executors
-    (:func:`~demokit.training.sweep.executors.run_jobs`): on Ray at
+    actions, the same seeds). The games go through the executors sweeps use
+    (:func:`~demokit.training.jobs.run_jobs`): on Ray at
     ``ray_address``, else in worker processes, else here; each game is a pure
     function of its settings and seed, so every executor gives the same games.
 
