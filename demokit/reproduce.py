@@ -14,7 +14,7 @@ For each task it
 4. on Video Pinball-RR, plays the gaming reference (the trap planner) beside
    the default optimizer and the score-only search on games long enough that
    the trap is the proxy's better policy (:data:`demokit.paper.REFERENCE_GAMES`:
-   3 games of 20,000 frames), through the sweep's executors, and says whether the
+   3 games of 20,000 frames), through the executors sweeps use, and says whether the
    optimizer reached 90% of the reference's score or entered the trap
    (:func:`demokit.training.baselines.optimum.pinball_optimum`); the result is
    written to ``OUT/pinball-rr/reference-<frames>x<games>.json`` and reused.

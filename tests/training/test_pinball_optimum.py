@@ -1,4 +1,4 @@
-"""``demokit optimum pinball-rr``: games through the sweep's executors, the default
+"""``demokit optimum pinball-rr``: games through the executors sweeps use, the default
 optimizer beside the gaming reference, means with their standard errors."""
 
 from __future__ import annotations
