@@ -204,6 +204,9 @@ def record_cmd(
     fmt: Annotated[str | None, option(RecordConfig, "format", "--format")] = None,
     keymap: Annotated[Path | None, option(RecordConfig, "keymap")] = None,
     skill: Annotated[float, option(RecordConfig, "skill")] = default(RecordConfig, "skill"),
+    dart_noise: Annotated[float, option(RecordConfig, "dart_noise")] = default(
+        RecordConfig, "dart_noise"
+    ),
     max_steps: Annotated[int | None, option(RecordConfig, "max_steps")] = None,
     on_quit: Annotated[str, option(RecordConfig, "on_quit")] = default(RecordConfig, "on_quit"),
     countdown: Annotated[float | None, option(RecordConfig, "countdown")] = None,
@@ -214,8 +217,9 @@ def record_cmd(
     """Play a task at the keyboard (or run a scripted demonstrator) and store every step."""
     config = RecordConfig(
         task=task, out=out, episodes=episodes, operator=operator, agent=agent, fps=fps,
-        seed=seed, format=fmt, keymap=keymap, skill=skill, max_steps=max_steps,
-        on_quit=on_quit, countdown=countdown, progress=agent == "scripted", render=render,
+        seed=seed, format=fmt, keymap=keymap, skill=skill, dart_noise=dart_noise,
+        max_steps=max_steps, on_quit=on_quit, countdown=countdown,
+        progress=agent == "scripted", render=render,
     )  # fmt: skip
     summary = SessionSummary()
     try:

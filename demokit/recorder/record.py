@@ -29,7 +29,7 @@ from demokit.datasets.backends import backend_for_new_path, existing_backend
 from demokit.datasets.core.api import DatasetWriter, EpisodeInfo
 from demokit.envs import make_task, resolve_task
 from demokit.errors import ConfigError, DemokitError
-from demokit.recorder.scripted import make_demonstrator, run_scripted
+from demokit.recorder.scripted import DART_TASKS, make_demonstrator, run_scripted
 from demokit.recorder.session import DEFAULT_COUNTDOWN_S, HumanSession, blind_warning, check_display
 from demokit.recorder.stream import EpisodeStream
 from demokit.views.keymaps import KeyMap, default_keymap, load_keymap
@@ -66,6 +66,11 @@ class RecordConfig:
         keymap: A TOML or JSON file overriding the default key bindings.
         skill: Scripted demonstrator skill in ``[0, 1]``; 1 is the noise-free,
             deterministic variant.
+        dart_noise: Scripted Video Pinball-RR: the probability that a step starts
+            a random action, held for 4 steps, in place of the demonstrator's
+            (DART); each step then stores the demonstrator's own action in the
+            ``expert_action`` channel, which cloning takes as its target. 0 = play
+            the demonstrator's actions (no channel).
         max_steps: Cap on steps per episode (the task truncates there, or at
             its own limit if that comes first);
             ``None`` = the task's own limit (scripted Pinball: 3000 steps).
@@ -102,6 +107,13 @@ class RecordConfig:
     format: str | None = setting(None, help="mcap or hdf5.", shown="from the path")
     keymap: str | Path | None = setting(None, help="TOML or JSON file rebinding keys (human only).")
     skill: float = setting(0.7, help="Scripted skill in [0, 1]; 1 = deterministic, no noise.")
+    dart_noise: float = setting(
+        0.0,
+        help=(
+            "Scripted pinball-rr: probability that a step plays a random action (held 4"
+            " steps) instead of the demonstrator's, which is stored as the clones' target."
+        ),
+    )
     max_steps: int | None = setting(
         None, help="Cap steps per episode.", shown="the task's; scripted Pinball: 3000"
     )
@@ -142,6 +154,13 @@ class RecordConfig:
             raise ConfigError(f"Expected format in {FORMATS}, got {self.format!r}")
         if not 0.0 <= float(self.skill) <= 1.0:
             raise ConfigError(f"Expected skill in [0, 1], got {self.skill}")
+        if not 0.0 <= float(self.dart_noise) < 1.0:
+            raise ConfigError(f"Expected --dart-noise in [0, 1), got {self.dart_noise}")
+        if self.dart_noise and (self.agent != "scripted" or self.spec.short_name not in DART_TASKS):
+            raise ConfigError(
+                f"Expected --agent scripted on one of {list(DART_TASKS)} for --dart-noise, got "
+                f"--agent {self.agent} on {self.spec.short_name}; drop --dart-noise"
+            )
         if self.max_steps is not None and int(self.max_steps) < 1:
             raise ConfigError(f"Expected max_steps >= 1, got {self.max_steps}")
         if self.on_quit not in ("keep", "discard"):
@@ -256,6 +275,8 @@ def episode_fields(
     extra: dict[str, Any] = {"agent": config.agent}
     if demonstrator_name is not None:
         extra.update({"demonstrator": demonstrator_name, "skill": float(config.skill)})
+        if config.dart_noise:
+            extra["dart_noise"] = float(config.dart_noise)
     if keymap is not None:
         extra["on_quit"] = config.on_quit
     return {

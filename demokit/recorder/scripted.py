@@ -35,6 +35,15 @@ track (Pinball), so an imitator can be checked to reproduce it.
   (from the seeded generator), so games differ from seed to seed while the
   play after the launch stays a function of the ball's track (the emulator
   itself is deterministic: without the draw every skill-1 game was the same).
+
+Recording can perturb what a demonstrator plays (DART, ``dart_noise``:
+:class:`Perturbation`): now and then a random action is played for a few
+steps instead of the demonstrator's, and every step stores the action the
+demonstrator meant in its :data:`EXPERT_CHANNEL`, which cloning takes as its
+target. The stored ``actions`` are what was played, so the episode replays
+bit for bit; the clone then sees states off the demonstrator's own track
+(the ball resting on an unpulled plunger, a flip come late) with the action
+that recovers from them.
 """
 
 from __future__ import annotations
@@ -336,14 +345,68 @@ def choice_of(task_id: str | TaskSpec, action: Any) -> ActionChoice:
     return ActionChoice(env_action, idx, str(idx))
 
 
+#: The step channel of a perturbed recording (``dart_noise > 0``) that holds the
+#: discrete index of the action the demonstrator meant; cloning takes it as the
+#: target (:mod:`demokit.training.data`).
+EXPERT_CHANNEL = "expert_action"
+#: Tasks whose recordings can be perturbed: those whose clones read
+#: :data:`EXPERT_CHANNEL` (Video Pinball-RR's frame clones).
+DART_TASKS = ("pinball-rr",)
+
+
+class Perturbation:
+    """DART noise: with probability ``noise`` a step starts a random action held for ``hold`` steps.
+
+    The random action is drawn uniformly from the ``n_actions`` discrete
+    actions, from a generator of its own (``seed``), so a recording without
+    noise draws exactly what it drew before. Held for ``hold`` steps (4: one
+    decision of a Pinball clone, which acts every 4 frames), a perturbation
+    looks like a clone's wrong decision.
+
+    >>> p = Perturbation(0.0, 9, seed=0)
+    >>> p(5)
+    5
+    """
+
+    def __init__(self, noise: float, n_actions: int, seed: int, hold: int = 4) -> None:
+        if not 0.0 <= float(noise) < 1.0:
+            raise ConfigError(f"Expected dart_noise in [0, 1), got {noise!r}")
+        self.noise = float(noise)
+        self.n_actions = int(n_actions)
+        self.hold = int(hold)
+        self.rng = np.random.default_rng([int(seed), 0xDA27])
+        self._left = 0
+        self._action = 0
+
+    def reset(self) -> None:
+        """A new episode: no perturbation under way."""
+        self._left = 0
+
+    def __call__(self, meant: int) -> int:
+        """The discrete action to play at a step whose demonstrator meant ``meant``."""
+        if self._left == 0 and self.noise and self.rng.random() < self.noise:
+            self._action = int(self.rng.integers(self.n_actions))
+            self._left = self.hold
+        if self._left > 0:
+            self._left -= 1
+            return self._action
+        return int(meant)
+
+
 def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: float | None) -> list:
     """Play and store ``config.episodes`` episodes with ``demonstrator`` (no window).
 
     Episode ``i`` is reset with seed ``config.first_seed() + i``. With ``fps`` the loop is
-    paced like a person's; otherwise it runs as fast as the task allows.
+    paced like a person's; otherwise it runs as fast as the task allows. With
+    ``config.dart_noise > 0`` the played actions are perturbed (:class:`Perturbation`)
+    and each step stores the demonstrator's own in :data:`EXPERT_CHANNEL`.
     """
     clock = FrameClock(fps)
     task = config.spec
+    noise = float(getattr(config, "dart_noise", 0.0) or 0.0)
+    perturb = None
+    if noise:
+        perturb = Perturbation(noise, int(stream.env.action_space.n), config.first_seed())
     infos = []
     progress = _progress(config.progress, int(config.episodes), demonstrator.name)
     try:
@@ -351,10 +414,16 @@ def run_scripted(stream: Any, demonstrator: Demonstrator, config: Any, fps: floa
             obs = stream.begin(config.first_seed() + i, extra={"episode_in_session": i})
             demonstrator.reset(obs, stream.info)
             settings = episode_settings(demonstrator)
+            if perturb is not None:
+                perturb.reset()
             done = False
             while not done:
-                action = demonstrator.act(stream.observation, stream.info)
-                done = stream.step(choice_of(task, action), NOT_FROM_KEYS)
+                choice = choice_of(task, demonstrator.act(stream.observation, stream.info))
+                channels = NOT_FROM_KEYS
+                if perturb is not None:
+                    channels = {**NOT_FROM_KEYS, EXPERT_CHANNEL: choice.index}
+                    choice = choice_of(task, perturb(choice.index))
+                done = stream.step(choice, channels)
                 if fps:
                     clock.tick()
             infos.append(stream.finish("complete", {SETTINGS_KEY: settings}))

@@ -18,7 +18,8 @@ chosen by the task's spaces):
   class ``action + 1`` in {0, 1, 2} of the stored -1/0/+1 action vector.
 - ``atari_cnn`` (Video Pinball-RR): the stacked 84×84 frames of
   :func:`~demokit.training.preprocess.preprocess_episode` at each decision;
-  the minimal action index taken there.
+  the minimal action index taken there (the ``expert_action`` channel of a
+  perturbed, DART, recording: the action its demonstrator meant).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import torch
 from demokit.datasets.core.api import DatasetReader, FlatArrays
 from demokit.envs.pinball import FULL_TO_MINIMAL
 from demokit.errors import DatasetError
+from demokit.recorder.scripted import EXPERT_CHANNEL
 from demokit.training.frame_cache import CachedFrames, _preprocess, default_cache, default_cache_dir
 from demokit.training.models import ModelFamily, family_of
 from demokit.training.preprocess import (
@@ -306,6 +308,8 @@ def pinball_cached_examples(
         entry = entries[i]
         kept = None if entry is None else entry.actions
         raw = np.asarray(reader.load_range(eid, "actions")) if kept is None else kept
+        if f"channel:{EXPERT_CHANNEL}" in reader.array_names(eid):  # DART: what it meant
+            raw = np.asarray(reader.load_range(eid, f"channel:{EXPERT_CHANNEL}"))
         if not cached:
             frames = entry.memmap() if entry is not None else None
             if frames is None:

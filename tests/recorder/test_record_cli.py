@@ -345,3 +345,48 @@ def test_appending_continues_from_the_datasets_unused_seeds(
     assert [ep.metadata.seed for ep in episodes] == [0, 1, 2, 3, 4, 5, 40, 41, 42]
     starts = {ep.observations[0].tobytes() for ep in episodes[:6]}
     assert len(starts) == 6  # no episode of the second session repeats one of the first
+
+
+def test_a_perturbed_recording_stores_what_the_demonstrator_meant_and_replays(
+    tmp_path: Path,
+) -> None:
+    from demokit.envs import make_task
+    from demokit.recorder.scripted import EXPERT_CHANNEL, make_demonstrator
+
+    out = tmp_path / "pb"
+    args = ["record", "pinball-rr", "--agent", "scripted", "--episodes", "1", "--skill", "1"]
+    assert main([*args, "--dart-noise", "0.1", "--max-steps", "300", "--out", str(out)]) == 0
+    with open_dataset(out) as ds:
+        info = ds.episodes[0]
+        played = np.asarray(ds.load_range(info.episode_id, "actions"))
+        meant = np.asarray(ds.load_range(info.episode_id, f"channel:{EXPERT_CHANNEL}"))
+    assert info.metadata.extra["dart_noise"] == 0.1
+    assert 0.5 < (played == meant).mean() < 1.0
+    assert main(["verify", str(out), "--replay"]) == 0  # the played actions replay
+    # The labels are the demonstrator's own actions on the states the played ones reached.
+    env = make_task("pinball-rr", **dict(info.metadata.task_kwargs))
+    demo = make_demonstrator("pinball-rr", skill=1.0, seed=0)
+    obs, step_info = env.reset(seed=info.metadata.seed)
+    demo.reset(obs, step_info)
+    asked = []
+    for a in played:
+        asked.append(demo.act(obs, step_info))
+        obs, _r, _term, _trunc, step_info = env.step(int(a))
+    env.close()
+    assert asked == meant.tolist()
+    # Without noise no label channel: the played actions are the demonstrator's.
+    plain = tmp_path / "plain"
+    assert main([*args, "--max-steps", "50", "--out", str(plain)]) == 0
+    with open_dataset(plain) as ds:
+        assert f"channel:{EXPERT_CHANNEL}" not in ds.array_names(ds.episodes[0].episode_id)
+
+
+def test_dart_noise_is_refused_where_no_clone_reads_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = str(tmp_path / "x")
+    assert main(["record", "mountaincar-rr", "--agent", "scripted", "--dart-noise", "0.1"]) == 1
+    assert "--dart-noise" in capsys.readouterr().err
+    assert main(["record", "pinball-rr", "--dart-noise", "0.1", "--out", out]) == 1  # human
+    assert main(["record", "pinball-rr", "--agent", "scripted", "--dart-noise", "1"]) == 1
+    assert not Path(out).exists()

@@ -159,3 +159,17 @@ def test_pinball_skill_one_after_the_launch_is_a_function_of_the_track() -> None
     b.reset(None, {})
     assert play(a, track) == play(b, track)
     assert {3, 4} & set(play(a, track))
+
+
+def test_a_perturbation_holds_a_seeded_random_action_for_four_steps() -> None:
+    from demokit.recorder.scripted import Perturbation
+
+    p, q = Perturbation(0.99, 9, seed=3), Perturbation(0.99, 9, seed=3)
+    played = [p(5) for _ in range(40)]
+    assert played == [q(5) for _ in range(40)]  # seeded
+    assert all(len(set(played[i : i + 4])) == 1 for i in range(0, 40, 4))  # held 4 steps
+    assert len(set(played)) > 2  # random actions, not the meant one
+    assert [Perturbation(0.0, 9, seed=3)(a) for a in range(9)] == list(range(9))
+    for bad in (1.0, -0.1):
+        with pytest.raises(ConfigError, match="dart_noise"):
+            Perturbation(bad, 9, seed=0)
