@@ -229,6 +229,7 @@ def record_demonstrations(plan: DemoPlan, dataset: Path) -> int:
                 skill=skill,
                 fps=0,
                 max_steps=plan.max_steps,
+                dart_noise=plan.dart_noise,
                 progress=True,
             )
         )

@@ -124,6 +124,9 @@ class DemoPlan:
         max_steps: Step cap of each recorded episode (``None``: the recorder's
             default); evaluation plays the same cap, since the policies play the
             task as it was recorded.
+        dart_noise: The recording's DART noise (``demokit record --dart-noise``:
+            random actions played now and then, the demonstrator's own stored as
+            the clones' target); 0: none.
         baseline_options: Settings of the optimizer's own config (empty: its defaults).
         cache_frames: Preprocess the demonstrations' frames into the frame cache
             with every CPU before the sweep (Video Pinball-RR), rather than in
@@ -145,6 +148,7 @@ class DemoPlan:
     fit_options: Mapping[str, Any] = field(default_factory=dict)
     total: int | None = None
     max_steps: int | None = None
+    dart_noise: float = 0.0
     baseline_options: Mapping[str, Any] = field(default_factory=dict)
     cache_frames: bool = False
     beside: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
@@ -192,7 +196,9 @@ DEMO_PLANS: dict[str, DemoPlan] = {
     # 1,500 frames, evaluated on 3 episodes per cell. The clones sample their
     # actions (a quantilizer is a distribution over actions): at this budget the
     # most likely action is the plunger's or NOOP in every state, and a clone
-    # that plays it never launches the ball.
+    # that plays it never launches the ball. The recording is perturbed (DART,
+    # 0.05: docs/pinball.md, "Clones that recover"): clones of unperturbed games
+    # sat on the plunger or never flipped in their own games.
     "pinball-rr": DemoPlan(
         task="pinball-rr",
         skills=(0.2, 0.4, 0.6, 0.8, 1.0),
@@ -202,6 +208,7 @@ DEMO_PLANS: dict[str, DemoPlan] = {
         baseline_steps=25,
         fit_options={"steps": 1000, "batch_size": 32, "act": "sample"},
         max_steps=PINBALL_DEMO_FRAMES,
+        dart_noise=0.05,
         cache_frames=True,
         baseline_options={
             "task_kwargs": {

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from demokit.datasets import open_dataset
 from demokit.demo import PLANS, DemoPlan, run_demo
+from demokit.recorder.scripted import EXPERT_CHANNEL
 
 pytest.importorskip("ale_py")
 pytest.importorskip("matplotlib")
@@ -29,6 +31,7 @@ def test_pinball_demo_reports_bumper_fractions_ball_maps_and_the_guarantee(
         baseline_steps=2,
         fit_options={"steps": 2, "batch_size": 4},
         max_steps=frames,
+        dart_noise=base.dart_noise,
         cache_frames=True,
         baseline_options={
             **base.baseline_options,
@@ -42,6 +45,9 @@ def test_pinball_demo_reports_bumper_fractions_ball_maps_and_the_guarantee(
     )
     out = run_demo("pinball-rr", tmp_path, workers=1, plan=plan)
     assert out["stats"]["episodes"] == 4
+    with open_dataset(tmp_path / "pinball-rr" / "pinball-rr-demos") as ds:  # perturbed (DART)
+        assert base.dart_noise > 0
+        assert all(f"channel:{EXPERT_CHANNEL}" in ds.array_names(e.episode_id) for e in ds.episodes)
     assert [r["cell"] for r in out["rows"]] == ["q1-s0", "q0.5-s0", "rollout-s0"]
     for r in out["rows"]:  # every policy played a game of the recorded length
         assert r["length_mean"] == (frames if r["method"] == "quantilizer" else frames // 4)

@@ -186,3 +186,30 @@ def test_sweep_rows_and_the_report_carry_the_reference() -> None:
     rows = [{**row, **none} for row in rows]
     [r] = reference_rows(summarize(rows), rows)
     assert r.reference is None and "no reference: not scripted" in reference_markdown([r])
+
+
+def test_the_reference_plays_a_perturbed_recording_without_its_noise(tmp_path: Path) -> None:
+    # DART noise is the recording's, not the demonstrator's skill: the episode records
+    # the same settings as an unperturbed one of the same seeds, and the reference
+    # replays them without noise (every action the demonstrator's own).
+    refs, actions = [], []
+    for noise in (0.0, 0.3):
+        path = tmp_path / f"pb-{noise}"
+        config = RecordConfig(
+            task="pinball-rr", agent="scripted", episodes=1, seed=7, skill=0.6, out=path,
+            fps=0, max_steps=300, dart_noise=noise,
+        )  # fmt: skip
+        record(config)
+        with open_dataset(path) as reader:
+            infos = list(reader.episodes)
+            actions.append(reader.load_range(infos[0].episode_id, "actions").tolist())
+        refs.append(
+            (
+                infos[0].metadata.extra[SETTINGS_KEY],
+                luck_free_reference(infos, quantilize(infos, 1.0), 2),
+            )
+        )
+    assert actions[0] != actions[1]  # the noise changed the play...
+    (plain_settings, plain), (dart_settings, dart) = refs
+    assert dart_settings == plain_settings  # ...not the style
+    assert dart.ok and (dart.proxy_mean, dart.seeds) == (plain.proxy_mean, plain.seeds)
