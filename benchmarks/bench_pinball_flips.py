@@ -19,6 +19,11 @@ For each policy file given (Video Pinball-RR clones), two measurements:
   games' scores, the games whose ball ever left the plunger, and the share of
   frames the ball rested there.
 
+Beside them, on the same games (the first policy's task settings): the
+skill-1 scripted player's mean score, and its score when it never flips
+(launch, then NOOP), to show how much of a game's score flipping earns at
+that length.
+
 Usage: ``nice -n 5 python benchmarks/bench_pinball_flips.py DATASET POLICY.pt [...]
 [--data-episodes 40] [--episodes 6] [--max-steps 1500]``; prints one JSON object.
 """
@@ -152,6 +157,31 @@ def own_games(policy: Any, env: Any, episodes: int, max_steps: int, seed: int) -
     }
 
 
+def scripted_scores(env: Any, episodes: int, max_steps: int, seed: int) -> dict[str, Any]:
+    """The skill-1 scripted player's mean score on the games, with and without its flips."""
+    from demokit.recorder.scripted import PinballDemonstrator
+
+    out: dict[str, Any] = {}
+    for name, flips in (("scripted", True), ("scripted_never_flips", False)):
+        scores = []
+        for i in range(episodes):
+            obs, info = env.reset(seed=seed + i)
+            player = PinballDemonstrator(skill=1.0, seed=seed + i)
+            player.reset(obs, info)
+            score = 0.0
+            for _t in range(max_steps):
+                action = int(player.act(obs, info))
+                if not flips and action in FLIPS:
+                    action = PinballDemonstrator.NOOP
+                obs, r, terminated, truncated, info = env.step(action)
+                score += float(r)
+                if terminated or truncated:
+                    break
+            scores.append(score)
+        out[name] = {"mean_score": round(float(np.mean(scores)), 1), "scores": scores}
+    return out
+
+
 def measure(path: Path, dataset: Path, args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
@@ -184,6 +214,15 @@ def main() -> None:
     args = parser.parse_args()
     before = machine()
     results = {str(p): measure(p, args.dataset, args) for p in args.policies}
+    from demokit.envs import make_task
+    from demokit.training.policy import load_payload
+
+    payload = load_payload(args.policies[0])
+    env = make_task(str(payload["task_id"]), **dict(payload.get("task_kwargs") or {}))
+    try:
+        scripted = scripted_scores(env, args.episodes, args.max_steps, args.seed)
+    finally:
+        env.close()
     print(
         json.dumps(
             {
@@ -194,6 +233,7 @@ def main() -> None:
                 "max_steps": args.max_steps,
                 "seed": args.seed,
                 "policies": results,
+                "scripted_same_games": scripted,
                 "machine": before,
                 "load_average_after": machine()["load_average"],
             },
