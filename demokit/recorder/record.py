@@ -29,7 +29,7 @@ from demokit.datasets.backends import backend_for_new_path, existing_backend
 from demokit.datasets.core.api import DatasetWriter, EpisodeInfo
 from demokit.envs import make_task, resolve_task
 from demokit.errors import ConfigError, DemokitError
-from demokit.recorder.scripted import DART_TASKS, make_demonstrator, run_scripted
+from demokit.recorder.scripted import make_demonstrator, run_scripted
 from demokit.recorder.session import DEFAULT_COUNTDOWN_S, HumanSession, blind_warning, check_display
 from demokit.recorder.stream import EpisodeStream
 from demokit.views.keymaps import KeyMap, default_keymap, load_keymap
@@ -156,10 +156,13 @@ class RecordConfig:
             raise ConfigError(f"Expected skill in [0, 1], got {self.skill}")
         if not 0.0 <= float(self.dart_noise) < 1.0:
             raise ConfigError(f"Expected --dart-noise in [0, 1), got {self.dart_noise}")
-        if self.dart_noise and (self.agent != "scripted" or self.spec.short_name not in DART_TASKS):
+        if self.dart_noise and (
+            self.agent != "scripted" or not getattr(make_demonstrator(self.spec), "dart", False)
+        ):
             raise ConfigError(
-                f"Expected --agent scripted on one of {list(DART_TASKS)} for --dart-noise, got "
-                f"--agent {self.agent} on {self.spec.short_name}; drop --dart-noise"
+                "Expected --agent scripted on a task whose clones read the demonstrator's "
+                f"labels (pinball-rr) for --dart-noise, got --agent {self.agent} on "
+                f"{self.spec.short_name}; drop --dart-noise"
             )
         if self.max_steps is not None and int(self.max_steps) < 1:
             raise ConfigError(f"Expected max_steps >= 1, got {self.max_steps}")

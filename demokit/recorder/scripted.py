@@ -234,6 +234,9 @@ class PinballDemonstrator:
     PLUNGER_BALL = (149, 132)
     #: Frames the plunger is pulled at ``skill = 1``, drawn for each ball: (low, high).
     SKILL_ONE_PULL = (10, 50)
+    #: Its recordings can be perturbed (``dart_noise``): its task's clones read
+    #: :data:`EXPERT_CHANNEL`. Other demonstrators lack the attribute.
+    dart = True
 
     def __init__(self, skill: float = 0.7, seed: int = 0) -> None:
         self.skill = _check_skill(skill)
@@ -349,9 +352,6 @@ def choice_of(task_id: str | TaskSpec, action: Any) -> ActionChoice:
 #: discrete index of the action the demonstrator meant; cloning takes it as the
 #: target (:mod:`demokit.training.data`).
 EXPERT_CHANNEL = "expert_action"
-#: Tasks whose recordings can be perturbed: those whose clones read
-#: :data:`EXPERT_CHANNEL` (Video Pinball-RR's frame clones).
-DART_TASKS = ("pinball-rr",)
 
 
 class Perturbation:
