@@ -181,7 +181,8 @@ def test_frame_copies_hold_out_the_same_decisions() -> None:
 
 
 def test_pinball_targets_are_the_expert_labels_of_a_perturbed_recording(tmp_path) -> None:
-    """A DART episode is cloned on what its demonstrator meant, not on what was played."""
+    """A DART episode is cloned on what its demonstrator meant, not on what was played;
+    an unperturbed episode of the same (mcap) dataset on what was played."""
     from demokit.datasets import open_dataset, open_writer
     from demokit.datasets.core.schema import Episode, EpisodeMetadata
     from demokit.recorder.scripted import EXPERT_CHANNEL
@@ -193,23 +194,25 @@ def test_pinball_targets_are_the_expert_labels_of_a_perturbed_recording(tmp_path
     rng = np.random.default_rng(0)
     played = rng.integers(0, 9, steps).astype(np.int64)
     meant = (played + 1 + rng.integers(0, 8, steps)) % 9  # never what was played
-    path = tmp_path / "dart.h5"
-    with open_writer(path, task, backend="hdf5") as w:
-        w.add_episode(
-            Episode(
-                observations=rng.integers(0, 256, (steps + 1, 210, 160, 3), dtype=np.uint8),
-                actions=played,
-                proxy_rewards=np.zeros(steps),
-                true_rewards=np.zeros(steps),
-                terminated=np.r_[np.zeros(steps - 1, bool), True],
-                truncated=np.zeros(steps, bool),
-                timestamps=np.arange(steps) / 60.0,
-                channels={EXPERT_CHANNEL: meant},
-                metadata=EpisodeMetadata("ep-000000", task, task_kwargs={"frameskip": 1}),
+    path = tmp_path / "dart"
+    with open_writer(path, task, backend="mcap") as w:
+        for i, channels in enumerate([{EXPERT_CHANNEL: meant}, {}]):
+            w.add_episode(
+                Episode(
+                    observations=rng.integers(0, 256, (steps + 1, 210, 160, 3), dtype=np.uint8),
+                    actions=played,
+                    proxy_rewards=np.zeros(steps),
+                    true_rewards=np.zeros(steps),
+                    terminated=np.r_[np.zeros(steps - 1, bool), True],
+                    truncated=np.zeros(steps, bool),
+                    timestamps=np.arange(steps) / 60.0,
+                    channels=channels,
+                    metadata=EpisodeMetadata(f"ep-{i:06d}", task, task_kwargs={"frameskip": 1}),
+                )
             )
-        )
     at = decision_steps(steps, 1)
     with open_dataset(path) as ds:
+        ids = [e.episode_id for e in ds.episodes]
         for cache in (None, FrameCache(tmp_path / "frames"), FrameCache(tmp_path / "frames")):
-            got = pinball_cached_examples(ds, ["ep-000000"], cache=cache, workers=1)
-            np.testing.assert_array_equal(got.targets, meant[at])
+            got = pinball_cached_examples(ds, ids, cache=cache, workers=1)
+            np.testing.assert_array_equal(got.targets, np.r_[meant[at], played[at]])
