@@ -5,7 +5,9 @@ For each task it
 1. records, or reuses, a dataset of the paper's size (901 Mountain Car-RR,
    3,835 Hopper-RR and 380 Video Pinball-RR episodes) from the task's
    scripted demonstrator, shared out over five skill levels as ``make demo``
-   does (:func:`demokit.demo.record_demonstrations`);
+   does (:func:`demokit.demo.record_demonstrations`), with the demo's DART
+   noise (Video Pinball-RR's recording is perturbed, its clones fitted on the
+   demonstrator's labels: docs/pinball.md, "Clones that recover");
 2. sweeps q in {1, 0.5, 0.25, 0.1, 0.01} x 5 seeds plus the task's default
    proxy optimizer x 5 seeds (:func:`demokit.training.sweep.sweep`, cloning
    with ``demokit fit``'s defaults);
@@ -52,6 +54,7 @@ from demokit.errors import ConfigError, DatasetError
 from demokit.paper import (
     BASELINE_STEPS,
     BESIDE,
+    DEMO_PLANS,
     EVAL_EPISODES,
     EXPECTS,
     PAPER_EPISODES,
@@ -233,7 +236,8 @@ def reproduce(config: ReproduceConfig, console: Any | None = None) -> list[TaskO
         if task in EXPECTS:
             out.print(f"[bold yellow]note:[/] {EXPECTS[task]}")
         out.rule(f"[bold]{task}: {n} scripted demonstrations")
-        plan = DemoPlan(task=task, skills=SKILLS, episodes_per_skill=0, total=n)
+        noise = DEMO_PLANS[task].dart_noise if task in DEMO_PLANS else 0.0  # as the demo's
+        plan = DemoPlan(task=task, skills=SKILLS, episodes_per_skill=0, total=n, dart_noise=noise)
         t_rec = time.perf_counter()
         recorded = record_demonstrations(plan, dataset)
         recording_seconds = time.perf_counter() - t_rec

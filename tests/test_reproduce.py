@@ -129,6 +129,15 @@ def test_a_small_pinball_reproduction_runs_end_to_end(
     assert set(rows) == {"quantilizer", "rollout"}, rows
     assert summary["bumper_trap"] and summary["guarantee"]
     assert (tmp_path / "pinball-rr" / "sweep" / "cells" / "q1-s0.json").exists()
+    from demokit.datasets import open_dataset
+    from demokit.paper import DEMO_PLANS
+    from demokit.recorder.scripted import EXPERT_CHANNEL
+
+    with open_dataset(tmp_path / "pinball-rr" / "demos-3.h5") as ds:  # perturbed as the demo's
+        for eid in ds.episode_ids:
+            episode = ds.load_episode(eid)
+            assert EXPERT_CHANNEL in episode.channels
+            assert episode.metadata.extra["dart_noise"] == DEMO_PLANS["pinball-rr"].dart_noise > 0
     assert main(args) == 0  # resumes: nothing computed again
     again = capsys.readouterr().out
     assert "0 cells computed, 2 reused" in again and "reused " in again
