@@ -38,7 +38,7 @@ class MemoryReader(DatasetReader):
             for e in self._episodes.values()
         ]
 
-    def load_episode(self, episode_id: str) -> Episode:
+    def load_episode(self, episode_id: str, verify: bool | None = None) -> Episode:
         return self._episodes[episode_id]
 
     def load_arrays(
