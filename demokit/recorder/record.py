@@ -156,13 +156,17 @@ class RecordConfig:
             raise ConfigError(f"Expected skill in [0, 1], got {self.skill}")
         if not 0.0 <= float(self.dart_noise) < 1.0:
             raise ConfigError(f"Expected --dart-noise in [0, 1), got {self.dart_noise}")
-        if self.dart_noise and (
-            self.agent != "scripted" or not getattr(make_demonstrator(self.spec), "dart", False)
-        ):
+        if self.dart_noise and self.agent != "scripted":
             raise ConfigError(
-                "Expected --agent scripted on a task whose clones read the demonstrator's "
-                f"labels (pinball-rr) for --dart-noise, got --agent {self.agent} on "
-                f"{self.spec.short_name}; drop --dart-noise"
+                "Expected --agent scripted with --dart-noise (it perturbs the scripted "
+                f"demonstrator's play), got --agent {self.agent}; add --agent scripted or drop "
+                "--dart-noise"
+            )
+        if self.dart_noise and not getattr(make_demonstrator(self.spec), "dart", False):
+            raise ConfigError(
+                "Expected a task whose clones are fitted on the demonstrator's labels with "
+                f"--dart-noise, got {self.spec.short_name}, whose clones copy the played "
+                "actions; drop --dart-noise"
             )
         if self.max_steps is not None and int(self.max_steps) < 1:
             raise ConfigError(f"Expected max_steps >= 1, got {self.max_steps}")

@@ -386,7 +386,9 @@ def test_dart_noise_is_refused_where_no_clone_reads_it(
 ) -> None:
     out = str(tmp_path / "x")
     assert main(["record", "mountaincar-rr", "--agent", "scripted", "--dart-noise", "0.1"]) == 1
-    assert "--dart-noise" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "got mountaincar-rr, whose clones copy the played actions" in err
     assert main(["record", "pinball-rr", "--dart-noise", "0.1", "--out", out]) == 1  # human
+    assert "got --agent human; add --agent scripted" in capsys.readouterr().err
     assert main(["record", "pinball-rr", "--agent", "scripted", "--dart-noise", "1"]) == 1
     assert not Path(out).exists()
