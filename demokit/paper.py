@@ -70,7 +70,7 @@ EXPECTS: dict[str, str] = {
         "Video Pinball-RR clones with the paper's budget, 10,000 updates at batch 512 per "
         "cell through the convolutional network: expect to need a GPU (hours per cell on "
         "a few CPU cores); then the gaming reference beside the optimizer, 3 games of "
-        "20,000 frames of each: about 35 minutes on 2 cores (docs/pinball.md; "
+        "20,000 frames of each: about 40 minutes on 2 cores (docs/pinball.md; "
         "--reference-games 0 leaves it out). For a CPU-sized run: make demo TASK=pinball-rr"
     ),
 }
@@ -98,10 +98,10 @@ OPTIMUM_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10, "pin
 
 #: The games of ``demokit reproduce``'s comparison of the gaming reference with the
 #: task's default optimizer (``demokit optimum``), by task: (frames a game, games).
-#: Video Pinball-RR's are long enough that the trap is the proxy's better policy
-#: (``benchmarks/bench_pinball_optimum.py``: the score alone is clearly better at
-#: 1,500 frames, the two are within noise at 6,000 over 2 games, and the trap scored
-#: 2.3 times the score alone in a 20,000-frame game).
+#: Video Pinball-RR's are the longest measured, where the trap's mean is ahead of the
+#: score alone's (``benchmarks/bench_pinball_optimum.py``: the score alone is clearly
+#: better at 1,500 frames; at 6,000 over 2 games and at 20,000 over 3 the two are
+#: within noise, the trap ahead at 20,000 by its mean).
 REFERENCE_GAMES: dict[str, tuple[int, int]] = {"pinball-rr": (20_000, 3)}
 
 #: Tasks whose optimum is found by search with the simulator (short names).
