@@ -219,20 +219,14 @@ class RolloutPlanner:
             PolicyError: When the environment has no emulator to copy, or its
                 frameskip does not divide the planner's decision interval.
         """
-        base = getattr(env, "unwrapped", env)
-        ale = getattr(base, "ale", None)
-        if ale is None or not hasattr(ale, "cloneState"):
-            raise PolicyError(
-                f"Expected an Atari environment with an emulator to plan with, got "
-                f"{type(base).__name__}; the rollout planner plays Video Pinball-RR only"
-            )
-        skip = int(getattr(base, "frameskip", 1))
-        if self.config.decision_frames % skip:
-            raise PolicyError(
-                f"Expected the environment's frameskip to divide decision_frames "
-                f"({self.config.decision_frames}), got frameskip {skip}; play it with "
-                f"the task settings it was written with ({self.config.task_kwargs})"
-            )
+        base, skip = emulator_of(
+            env,
+            "the rollout planner",
+            "decision_frames",
+            self.config.decision_frames,
+            f"the task settings it was written with ({self.config.task_kwargs})",
+        )
+        ale = base.ale
         self._env = base
         self._skip = skip
         cap = int(ale.getInt("max_num_frames_per_episode"))
@@ -353,6 +347,35 @@ def plan_candidates(
 _NUDGES = (7, 8)
 #: Frames between the sideways nudges that shake a dead ball loose.
 _SHAKE_FRAMES = 64
+
+
+def emulator_of(env: Any, planner: str, name: str, interval: int, settings: str) -> tuple[Any, int]:
+    """The unwrapped Atari env a planner searches with (its ``ale``) and its frameskip.
+
+    Args:
+        env: The environment the planner plays.
+        planner: The planner, in words (for the error).
+        name: The setting that ``frameskip`` must divide, and ``interval`` its value.
+        settings: What to play it with instead (for the error).
+
+    Raises:
+        PolicyError: When the environment has no emulator to copy, or its frameskip
+            does not divide ``interval``.
+    """
+    base = getattr(env, "unwrapped", env)
+    ale = getattr(base, "ale", None)
+    if ale is None or not hasattr(ale, "cloneState"):
+        raise PolicyError(
+            f"Expected an Atari environment with an emulator to search with, got "
+            f"{type(base).__name__}; {planner} plays Video Pinball-RR only"
+        )
+    skip = int(getattr(base, "frameskip", 1))
+    if interval % skip:
+        raise PolicyError(
+            f"Expected the environment's frameskip to divide {name} ({interval}), got "
+            f"frameskip {skip}; play it with {settings}"
+        )
+    return base, skip
 
 
 def _drain_action(dead: int, decision_frames: int) -> int:

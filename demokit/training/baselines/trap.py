@@ -44,7 +44,7 @@ from demokit.errors import ConfigError
 from demokit.paper import OPTIMUM_BY_TRAP
 from demokit.recorder.scripted import PinballDemonstrator
 from demokit.training.baselines.common import PlannerSettings
-from demokit.training.baselines.rollout import _drain_action
+from demokit.training.baselines.rollout import _drain_action, emulator_of
 from demokit.training.policy import PolicyError, register_policy_kind, save_policy
 
 #: Minimal action indices of the nudges (UPFIRE, RIGHTFIRE, LEFTFIRE).
@@ -376,19 +376,9 @@ class TrapPlanner:
                 does not divide ``hold``.
         """
 
-        base = getattr(env, "unwrapped", env)
-        ale = getattr(base, "ale", None)
-        if ale is None or not hasattr(ale, "cloneState"):
-            raise PolicyError(
-                f"Expected an Atari environment with an emulator to search with, got "
-                f"{type(base).__name__}; the trap planner plays Video Pinball-RR only"
-            )
-        skip = int(getattr(base, "frameskip", 1))
-        if self.config.hold % skip:
-            raise PolicyError(
-                f"Expected the environment's frameskip to divide hold ({self.config.hold}), "
-                f"got frameskip {skip}; play it with {PLANNER_KWARGS}"
-            )
+        base, skip = emulator_of(
+            env, "the trap planner", "hold", self.config.hold, str(PLANNER_KWARGS)
+        )
         self._env, self._skip = base, skip
         if self._model is None:
             self._model = emulator(self.config.hold)
