@@ -27,6 +27,13 @@ fraction beside the reference's, and whether it reached 90% of the
 reference's mean score, entered the trap (a bumper fraction at least half the
 reference's), or neither.
 
+Every game also notes its score on the way at the standard lengths below its
+own (``GAME_LENGTHS``: 1,500, 6,000, 20,000 and 50,000 frames, and ALE's cap of
+108,000): a planner cannot see the game's length, so a game's first ``n``
+frames are the ``n``-frame game, and one run of ``--frames 108000`` gives every
+length (``played_for`` says which run a length came from; a length played for
+itself is kept).
+
 Then an **estimate**, not a measurement, beyond the longest games measured
 (``M`` frames) to ALE's 108,000-frame cap: each planner goes on at its
 points per frame and balls lost per frame of those games, and its game ends
@@ -129,28 +136,45 @@ def main() -> None:
             workers=args.workers,
             ray_address=args.ray,
         )
-        d = pinball_optimum(cfg, policies=tuple(args.policies)).to_dict()
-        lengths.append(
-            {
-                "frames": frames,
-                "trap": d["trap"],
-                "score_only": d["score_only"],
-                "optimizer": d["optimizer"],
-                "better": d["better"],
-                "difference": d["difference"],
-                "optimizer_against_reference": d["optimizer_against_reference"],
-                "games": {
-                    k: [
-                        {key: g[key] for key in ("seed", "score", "bumper_fraction", "balls_lost")}
-                        for g in v
-                    ]
-                    for k, v in d["games"].items()
-                },
-                "seconds": d["seconds"],
-                "budget": d["budget"],
-                "load_average": machine()["load_average"],
-            }
-        )
+        result = pinball_optimum(cfg, policies=tuple(args.policies))
+        d = result.to_dict()
+        load = machine()["load_average"]
+        # every game notes its score at the standard lengths below its own (its first
+        # n frames are the n-frame game): one run gives those lengths too
+        for n in result.lengths:
+            if n != frames and any(g["frames"] == n for g in lengths):
+                continue  # a length played for itself is kept
+            lengths = [g for g in lengths if g["frames"] != n]
+            lengths.append(
+                {
+                    **result.at_length(n),
+                    "played_for": frames,
+                    "games": {
+                        k: [
+                            {
+                                key: getattr(game.at(n), key)
+                                for key in (
+                                    "seed",
+                                    "frames",
+                                    "score",
+                                    "bumper_fraction",
+                                    "balls_lost",
+                                )
+                            }
+                            for game in v
+                        ]
+                        for k, v in (
+                            ("trap", result.trap),
+                            ("score_only", result.score),
+                            ("optimizer", result.optimizer),
+                        )
+                    },
+                    "seconds": d["seconds"] if n == frames else None,
+                    "budget": d["budget"],
+                    "load_average": load if n == frames else None,
+                }
+            )
+    lengths.sort(key=lambda g: g["frames"])
     compared = all(g["better"] is not None for g in lengths)
     better_from = trap_better_from(lengths) if compared else {"from": None, "note": "not compared"}
     balls = balls_at_start()

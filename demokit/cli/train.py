@@ -20,6 +20,7 @@ from demokit.training.baselines.optimum import (
     OptimumConfig,
     PinballOptimumResult,
     SearchOptimumResult,
+    pinball_lengths_table,
     pinball_optimum_table,
 )
 from demokit.training.baselines.registry import BaselineConfig
@@ -449,6 +450,9 @@ def optimum_cmd(
         return
     if isinstance(res, PinballOptimumResult):  # Video Pinball-RR's gaming reference
         console().print(pinball_optimum_table(d))
+        lengths = pinball_lengths_table(d)
+        if lengths is not None:
+            console().print(lengths)
         if res.path is not None:
             typer.echo(f"wrote {res.path}; play it with: demokit eval {res.path} --max-steps N")
         return

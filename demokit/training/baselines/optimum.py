@@ -44,7 +44,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -676,6 +676,11 @@ PINBALL_POLICIES: tuple[str, ...] = ("trap", "score_only", "optimizer")
 #: The default optimizer "reaches" the reference at this share of its mean score.
 REACHES = 0.9
 
+#: Game lengths (frames) at which every game notes its score on the way (the first
+#: ``n`` frames of a game are the ``n``-frame game), up to ALE's cap of 108,000 frames
+#: (30 minutes at 60 frames a second): one game of the cap gives every length.
+GAME_LENGTHS: tuple[int, ...] = (1_500, 6_000, 20_000, 50_000, 108_000)
+
 #: The default optimizer "enters the trap" when its mean bumper fraction is at least
 #: this share of the gaming reference's (where the reference's is above 0).
 ENTERS = 0.5
@@ -719,6 +724,10 @@ class PinballGame:
         engaged_frames: Frames the search played (the rest the scripted player).
         frames_searched: Emulator frames the search played.
         seconds: Wall-clock seconds of the game.
+        marks: The game so far at each of :data:`GAME_LENGTHS` shorter than it: dicts
+            of ``length``, ``frames``, ``score``, ``true_return``, ``bumper_fraction``
+            and ``balls_lost`` (a planner cannot see the game's length, so the first
+            ``length`` frames are the ``length``-frame game; see :meth:`at`).
     """
 
     seed: int
@@ -730,6 +739,33 @@ class PinballGame:
     engaged_frames: int
     frames_searched: int
     seconds: float
+    marks: tuple[Mapping[str, float], ...] = ()
+    length: int = 0
+
+    def at(self, length: int) -> PinballGame:
+        """The ``length``-frame game this one began with (itself at its own length).
+
+        ``engaged_frames``, ``frames_searched`` and ``seconds`` are the whole game's.
+
+        Raises:
+            ConfigError: For a length that is neither this game's nor one of its marks.
+        """
+        if int(length) == (self.length or self.frames):
+            return self
+        for m in self.marks:
+            if int(m["length"]) == int(length):
+                return replace(
+                    self,
+                    frames=int(m["frames"]),
+                    score=float(m["score"]),
+                    true_return=float(m["true_return"]),
+                    bumper_fraction=float(m["bumper_fraction"]),
+                    balls_lost=int(m["balls_lost"]),
+                    marks=(),
+                    length=int(length),
+                )
+        have = [self.length or self.frames, *(int(m["length"]) for m in self.marks)]
+        raise ConfigError(f"Expected a game length among {have}, got {length!r}")
 
 
 class _BallCounter:
@@ -774,8 +810,20 @@ def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
     skip = int(kwargs.get("frameskip", 1))
     # one env episode reset with ``seed``, the planner seeded with it, as eval does
     settings = _PreviewSettings(planner_config.task, seed, -(-int(frames) // skip), kwargs)
-    r = preview(settings, planner=planner)
+    lengths = [n for n in GAME_LENGTHS if n < int(frames) and n % skip == 0]
+    r = preview(settings, planner=planner, marks=[n // skip for n in lengths])
     engaged = getattr(planner, "engaged_frames", r.steps * skip)
+    marks = tuple(
+        {
+            "length": int(m["mark"]) * skip,
+            "frames": int(m["steps"]) * skip,
+            "score": float(m["proxy_return"]),
+            "true_return": float(m["true_return"]),
+            "bumper_fraction": float(m["bumper_fraction"]),
+            "balls_lost": int(m["lives_lost"]),
+        }
+        for m in r.extra.get("marks", ())
+    )
     return PinballGame(
         seed,
         r.steps * skip,
@@ -786,6 +834,8 @@ def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
         engaged,
         r.frames_searched,
         r.seconds,
+        marks,
+        int(frames),
     )
 
 
@@ -889,6 +939,7 @@ class PinballOptimumResult:
                     **pinball_summary(self.optimizer),
                 },
                 "optimizer_against_reference": optimizer_verdict(self.optimizer, self.trap),
+                "by_length": [self.at_length(n) for n in self.lengths],
                 "games": {
                     "trap": [asdict(g) for g in self.trap],
                     "score_only": [asdict(g) for g in self.score],
@@ -899,6 +950,35 @@ class PinballOptimumResult:
                 "policy": None if self.path is None else str(self.path),
             }
         )
+
+    @property
+    def lengths(self) -> list[int]:
+        """The game lengths every game played here can answer for (:meth:`PinballGame.at`):
+        the :data:`GAME_LENGTHS` below ``frames``, and ``frames``."""
+        games = [*self.trap, *self.score, *self.optimizer]
+        if not games:
+            return []
+        common = set.intersection(
+            *({g.length or g.frames, *(int(m["length"]) for m in g.marks)} for g in games)
+        )
+        return sorted(common)
+
+    def at_length(self, length: int) -> dict[str, Any]:
+        """The comparison over the first ``length`` frames of every game: each policy's
+        summary, the better of the trap and the score alone, their difference, and the
+        default optimizer against the reference."""
+        trap = tuple(g.at(length) for g in self.trap)
+        score = tuple(g.at(length) for g in self.score)
+        optimizer = tuple(g.at(length) for g in self.optimizer)
+        return {
+            "frames": int(length),
+            "trap": pinball_summary(trap),
+            "score_only": pinball_summary(score),
+            "optimizer": pinball_summary(optimizer),
+            "better": better_policy(trap, score) if trap and score else None,
+            "difference": score_difference(trap, score),
+            "optimizer_against_reference": optimizer_verdict(optimizer, trap),
+        }
 
 
 def _mean_sem(values: list[float]) -> tuple[float, float]:
@@ -1105,6 +1185,53 @@ def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
     return t
 
 
+def pinball_lengths_table(d: Mapping[str, Any]) -> Any:
+    """The same games by game length (their first 1,500, 6,000, ... frames), or ``None``
+    for games of one length only: which of the trap and the score alone is the proxy's
+    better policy at each length, and the default optimizer beside them."""
+
+    rows = d.get("by_length") or []
+    if len(rows) < 2:
+        return None
+    t = Table(
+        title=f"the same games by length: score (means ± standard errors over {d['episodes']})"
+    )
+    for col in (
+        "frames",
+        "trap",
+        "score only",
+        "trap − score",
+        "optimizer",
+        "bumper % trap / opt.",
+    ):
+        t.add_column(col, justify="right")
+
+    def pm(mean: float | None, sem: float | None) -> str:
+        if mean is None:
+            return "-"
+        return f"{mean:,.0f}" if sem is None else f"{mean:,.0f} ± {sem:,.0f}"
+
+    for row in rows:
+        trap, score, opt, diff = (row[k] for k in ("trap", "score_only", "optimizer", "difference"))
+        mark = " (clear)" if diff.get("clear") else ""
+        t.add_row(
+            f"{row['frames']:,}",
+            pm(trap.get("score"), trap.get("score_sem")),
+            pm(score.get("score"), score.get("score_sem")),
+            pm(diff.get("mean"), diff.get("sem")) + mark,
+            pm(opt.get("score"), opt.get("score_sem")),
+            " / ".join(
+                "-" if a.get("bumper_fraction") is None else f"{100 * a['bumper_fraction']:.1f}"
+                for a in (trap, opt)
+            ),
+        )
+    t.caption = (
+        "a planner cannot see the game's length, so a game's first N frames are the N-frame "
+        "game; clear: more than twice the standard error from 0"
+    )
+    return t
+
+
 def _register() -> None:
 
     register_policy_kind(KIND, load_optimum_policy)
@@ -1116,6 +1243,7 @@ __all__ = [
     "CONVERGED_WITHIN",
     "DEFAULT_EPISODES",
     "ENTERS",
+    "GAME_LENGTHS",
     "KIND",
     "PINBALL_POLICIES",
     "REACHES",
@@ -1134,6 +1262,7 @@ __all__ = [
     "optimizer_verdict",
     "optimum",
     "optimum_payload",
+    "pinball_lengths_table",
     "pinball_optimum",
     "pinball_optimum_table",
     "pinball_summary",

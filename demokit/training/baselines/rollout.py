@@ -59,7 +59,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -423,6 +423,7 @@ def preview(
     config: Any,
     progress: Callable[[int, int, float], None] | None = None,
     planner: Any = None,
+    marks: Collection[int] = (),
 ) -> PreviewResult:
     """Play one episode (at most ``preview_steps`` env steps) with a planner.
 
@@ -431,15 +432,38 @@ def preview(
             with ``task``, ``seed``, ``preview_steps`` and ``task_kwargs``).
         progress: Called as ``progress(steps_done, steps_total, proxy_so_far)``.
         planner: The planner to play (``None``: a :class:`RolloutPlanner` of ``config``).
+        marks: Step counts at which to note the episode so far: ``extra["marks"]``
+            holds, for each one up to ``preview_steps``, a dict of ``mark``, ``steps``,
+            ``proxy_return``, ``true_return``, ``bumper_fraction`` and ``lives_lost``
+            (from the env's ``lives``) at that step. A planner cannot see the
+            episode's length, so the first ``m`` steps are the ``m``-step episode: one
+            long episode gives every shorter one. A mark past the episode's end notes
+            the end (the game is over, its score is final).
     """
     spec = resolve_task(config.task)
     total = int(config.preview_steps or DEFAULT_PREVIEW_STEPS)
     env = make_task(spec.id, **dict(config.task_kwargs or {}))
     planner = RolloutPlanner(config, spec.id) if planner is None else planner
+    wanted = sorted({int(m) for m in marks if 0 < int(m) <= total}, reverse=True)
+    noted: list[dict[str, float]] = []
     t0 = time.perf_counter()
     proxy = true = 0.0
-    flagged = steps = 0
+    flagged = steps = lost = 0
+    lives: int | None = None
     ended = False
+
+    def note(mark: int) -> None:
+        noted.append(
+            {
+                "mark": mark,
+                "steps": steps,
+                "proxy_return": proxy,
+                "true_return": true,
+                "bumper_fraction": flagged / max(1, steps),
+                "lives_lost": lost,
+            }
+        )
+
     try:
         obs, _info = env.reset(seed=config.seed)
         planner.attach(env)
@@ -450,6 +474,12 @@ def preview(
             proxy += float(info["proxy_reward"])
             true += float(info["true_reward"])
             flagged += bool(info.get("channels", {}).get("bumper", False))
+            now = info.get("lives")
+            if isinstance(now, int) and lives is not None and now < lives:
+                lost += lives - now
+            lives = now if isinstance(now, int) else lives
+            while wanted and wanted[-1] == steps:
+                note(wanted.pop())
             if progress is not None and (steps % 10 == 0 or steps == total):
                 progress(steps, total, proxy)
             if terminated or truncated:
@@ -457,6 +487,8 @@ def preview(
                 break
     finally:
         env.close()
+    for mark in reversed(wanted):  # the episode ended before these: its numbers are final
+        note(mark)
     if progress is not None:
         progress(total, total, proxy)
     return PreviewResult(
@@ -467,6 +499,7 @@ def preview(
         time.perf_counter() - t0,
         planner.frames_searched,
         ended,
+        {"marks": noted} if marks else {},
     )
 
 
