@@ -132,7 +132,7 @@ def test_the_table_shows_the_default_optimizer_and_the_verdict_where_the_trap_is
     assert d["better"] == "trap" and d["difference"]["clear"] is True
     assert d["optimizer"]["algo"] == "rollout" and d["optimizer"]["score_sem"] == 200.0
     assert d["optimizer_against_reference"]["reached"] is False
-    assert [asdict(g) for g in res.optimizer] == d["games"]["optimizer"]
+    assert [{**asdict(g), "marks": []} for g in res.optimizer] == d["games"]["optimizer"]
     console = Console(width=220, record=True)
     console.print(pinball_optimum_table(d))
     text = " ".join(console.export_text().split())
@@ -150,3 +150,70 @@ def test_some_policies_alone_are_played_and_not_compared() -> None:
     assert d["optimizer_against_reference"]["verdict"] == "not played"
     with pytest.raises(ConfigError, match="policies among"):
         pinball_optimum(cfg, policies=("rainbow",))
+
+
+def test_a_game_notes_each_shorter_length_and_its_first_frames_are_that_game() -> None:
+    """A planner cannot see the game's length, so the first 1,500 frames of a 1,600-frame
+    game are the 1,500-frame game: score, true return, bumper fraction and the ball it
+    loses (seed 1's scripted player, skill 0.3, loses one before frame 1,500)."""
+    pytest.importorskip("ale_py")
+    from demokit.training.baselines.optimum import play_pinball
+    from demokit.training.baselines.trap import TrapPlannerConfig
+
+    cfg = TrapPlannerConfig(mode="trap", beam=1, skill=0.3)
+    long, short = play_pinball(cfg, 1_600, 1), play_pinball(cfg, 1_500, 1)
+    assert [m["length"] for m in long.marks] == [1_500] and short.marks == ()
+    first = long.at(1_500)
+    fields = ("frames", "score", "true_return", "bumper_fraction", "balls_lost")
+    assert {k: getattr(first, k) for k in fields} == {k: getattr(short, k) for k in fields}
+    assert short.balls_lost == 1 and long.frames == 1_600
+    assert long.at(1_600) is long
+    with pytest.raises(ConfigError, match="game length among"):
+        long.at(1_234)
+
+
+def test_the_rollout_planners_marks_count_its_held_frames() -> None:
+    """The default optimizer plays 4 frames a step: a mark is noted in frames."""
+    pytest.importorskip("ale_py")
+    from demokit.training.baselines.optimum import _default_optimizer, play_pinball
+
+    cfg = replace(_default_optimizer(OptimumConfig(task="pinball-rr")), rollouts=2, horizon=32)
+    long, short = play_pinball(cfg, 1_520, 3), play_pinball(cfg, 1_500, 3)
+    assert long.at(1_500).frames == 1_500 and long.at(1_500).score == short.score
+    assert long.at(1_500).bumper_fraction == short.bumper_fraction
+
+
+def _marked(game: PinballGame, score_at_1500: float, fraction: float) -> PinballGame:
+    mark = {
+        "length": 1_500,
+        "frames": 1_500,
+        "score": score_at_1500,
+        "true_return": score_at_1500,
+        "bumper_fraction": fraction,
+        "balls_lost": 0,
+    }
+    return replace(game, frames=6_000, length=6_000, marks=(mark,))
+
+
+def test_the_result_and_its_table_compare_the_policies_at_each_length() -> None:
+    from rich.console import Console
+
+    from demokit.training.baselines.optimum import PinballOptimumResult, pinball_lengths_table
+
+    cfg = OptimumConfig(task="pinball-rr", frames=6_000, episodes=2)
+    trap = tuple(_marked(g, 500.0 + g.seed, 0.0) for g in games((40_000.0, 0.1), (44_000.0, 0.1)))
+    score = tuple(_marked(g, 5_000.0 + g.seed, 0.0) for g in games((20_000.0, 0), (21_000.0, 0)))
+    res = PinballOptimumResult(
+        cfg, trap, score, None, {"trap": 1, "score": 1, "optimizer": 0, "wall": 2}
+    )
+    assert res.lengths == [1_500, 6_000]
+    d = res.to_dict()
+    short, full = d["by_length"]
+    assert short["better"] == "score_only" and short["trap"]["score"] == 500.5
+    assert full["better"] == "trap" and full["difference"]["clear"] is True
+    assert full["trap"]["score"] == d["trap"]["score"]
+    console = Console(width=220, record=True)
+    console.print(pinball_lengths_table(d))
+    text = " ".join(console.export_text().split())
+    assert "1,500" in text and "6,000" in text and "(clear)" in text
+    assert pinball_lengths_table({**d, "by_length": d["by_length"][1:]}) is None

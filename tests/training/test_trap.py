@@ -101,14 +101,16 @@ def test_the_reference_file_replays_in_eval_the_games_optimum_reports(tmp_path) 
 
 
 @pytest.mark.slow
-def test_the_trap_planner_engages_at_a_gap_entry_and_keeps_the_ball_in_play() -> None:
+def test_the_trap_planner_engages_at_a_gap_entry_and_searches_from_there() -> None:
     from demokit.training.baselines.optimum import play_pinball
     from demokit.training.baselines.trap import TrapPlannerConfig
 
-    # seed 100000's scripted player enters the gap after 1,500 frames and before 6,000
-    game = play_pinball(TrapPlannerConfig(mode="trap"), 6_000, 100_000)
+    # seed 100000's scripted player enters the gap after 1,500 frames and before 6,000;
+    # a beam of 1 (a sixth of the reference's search) engages at the same entry
+    game = play_pinball(TrapPlannerConfig(mode="trap", beam=1), 6_000, 100_000)
     assert 0 < game.engaged_frames < 4_500
     assert game.bumper_fraction > 0 and game.frames == 6_000
+    assert game.frames_searched > 0 and game.at(1_500).bumper_fraction == 0
 
 
 @pytest.mark.parametrize(("kwargs", "flag"), [({"beam": 0}, "--beam"), ({"frames": 0}, "--frames")])
