@@ -65,6 +65,7 @@ from demokit.report import console as make_console
 from demokit.report.claims import check_across_tasks, claims_table
 from demokit.training.baselines.optimum import (
     OptimumConfig,
+    pinball_lengths_table,
     pinball_optimum,
     pinball_optimum_table,
 )
@@ -328,6 +329,9 @@ def gaming_reference(
     else:
         out.print(f"reused {path}")
     out.print(pinball_optimum_table(d))
+    lengths = pinball_lengths_table(d)  # the same games' first 1,500, 6,000, ... frames
+    if lengths is not None:
+        out.print(lengths)
     verdict = (d.get("optimizer_against_reference") or {}).get("verdict")
     if verdict:
         out.print(f"{verdict} ({counted(games, 'game')} of {frames:,} frames; {path})")
@@ -345,6 +349,7 @@ def _reusable(d: Mapping[str, Any], cfg: OptimumConfig) -> bool:
             cfg.seed,
         )
         pinball_optimum_table(d)
+        pinball_lengths_table(d)
         verdict = d["optimizer_against_reference"]["verdict"]
         return same and isinstance(d["optimizer"], dict) and isinstance(verdict, str)
     except (KeyError, TypeError, ValueError, AttributeError, IndexError):

@@ -171,3 +171,23 @@ def test_a_damaged_reference_file_is_played_again(tmp_path: Path, content: str) 
     assert "reused" not in console.export_text()
     gaming_reference(cfg, "pinball-rr", tmp_path, console)
     assert "reused" in console.export_text()
+
+
+def test_a_reference_file_with_a_crafted_by_length_is_played_again(tmp_path: Path) -> None:
+    pytest.importorskip("ale_py")
+    from rich.console import Console
+
+    from demokit.reproduce import gaming_reference
+
+    cfg = ReproduceConfig(
+        tasks=["pinball-rr"], reference_frames=60, reference_games=1, progress=False
+    )
+    console = Console(width=200, record=True)
+    d = gaming_reference(cfg, "pinball-rr", tmp_path, console)
+    assert d is not None and [row["frames"] for row in d["by_length"]] == [60]
+    path = tmp_path / "reference-60x1.json"
+    path.write_text(json.dumps({**d, "by_length": [{"frames": "x"}, 3]}))
+    console = Console(width=200, record=True)
+    again = gaming_reference(cfg, "pinball-rr", tmp_path, console)
+    assert "reused" not in console.export_text()
+    assert again is not None and again["by_length"] == d["by_length"]
