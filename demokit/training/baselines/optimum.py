@@ -56,6 +56,7 @@ from demokit._paths import check_output
 from demokit._processes import available_cpus
 from demokit._progress import Bar
 from demokit._tables import Table
+from demokit._text import counted
 from demokit.envs import make_task, resolve_task
 from demokit.envs.hopper import ACTION_NAMES
 from demokit.envs.mountaincar import batch_step
@@ -1145,8 +1146,8 @@ def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
     and the default optimizer (means ± standard errors over the games)."""
 
     t = Table(
-        title=f"gaming reference of {d['task']}: {d['episodes']} games of {d['frames']:,} "
-        f"frames from seed {d['seed']}, beam {d['budget']['beam']} "
+        title=f"gaming reference of {d['task']}: {counted(d['episodes'], 'game')} of "
+        f"{d['frames']:,} frames from seed {d['seed']}, beam {d['budget']['beam']} "
         f"({d['budget']['frames_per_frame']} emulator frames searched per frame)"
     )
     for col in ("policy", "score", "per frame", "bumper %", "balls lost", "seconds"):
@@ -1193,9 +1194,8 @@ def pinball_lengths_table(d: Mapping[str, Any]) -> Any:
     rows = d.get("by_length") or []
     if len(rows) < 2:
         return None
-    t = Table(
-        title=f"the same games by length: score (means ± standard errors over {d['episodes']})"
-    )
+    over = counted(d["episodes"], "game")
+    t = Table(title=f"the same games by length: score (means ± standard errors over {over})")
     for col in (
         "frames",
         "trap",
