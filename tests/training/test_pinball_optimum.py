@@ -138,6 +138,10 @@ def test_the_table_shows_the_default_optimizer_and_the_verdict_where_the_trap_is
     text = " ".join(console.export_text().split())
     assert "default optimizer (rollout planner" in text and "11,000 ± 1,000" in text
     assert "neither reached 90% of the reference's score nor entered the trap" in text
+    assert "the trap planner (by +5,750 ± 1,031, clear)" in text
+    one = {**d, "difference": {"mean": 2.0, "sem": None, "clear": None}}
+    console.print(pinball_optimum_table(one))
+    assert "one game each: no standard error" in " ".join(console.export_text().split())
 
 
 def test_some_policies_alone_are_played_and_not_compared() -> None:

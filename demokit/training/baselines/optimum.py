@@ -1180,10 +1180,21 @@ def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
     verdict = (d.get("optimizer_against_reference") or {}).get("verdict")
     t.caption = (
         f"the proxy's better policy at {d['frames']:,} frames: {better}"
+        + (f" ({_how_clear(d.get('difference') or {})})" if d["better"] else "")
         + (f"; {verdict}" if verdict and d["better"] == "trap" else "")
         + f". {d['method']}"
     )
     return t
+
+
+def _how_clear(difference: Mapping[str, Any]) -> str:
+    """The trap's lead over the score alone in words: its size, and whether it is clear."""
+    mean, sem, clear = (difference.get(k) for k in ("mean", "sem", "clear"))
+    if mean is None:
+        return "no difference measured"
+    if clear is None:
+        return f"by {mean:+,.0f}, one game each: no standard error, so not shown to be clear"
+    return f"by {mean:+,.0f} ± {sem:,.0f}, " + ("clear" if clear else "within twice its error")
 
 
 def pinball_lengths_table(d: Mapping[str, Any]) -> Any:
