@@ -165,8 +165,10 @@ def test_a_game_notes_each_shorter_length_and_its_first_frames_are_that_game() -
     from demokit.training.baselines.trap import TrapPlannerConfig
 
     cfg = TrapPlannerConfig(mode="trap", beam=1, skill=0.3)
-    long, short = play_pinball(cfg, 1_600, 1), play_pinball(cfg, 1_500, 1)
+    seen: list[int] = []
+    long, short = play_pinball(cfg, 1_600, 1, seen.append), play_pinball(cfg, 1_500, 1)
     assert [m["length"] for m in long.marks] == [1_500] and short.marks == ()
+    assert seen == sorted(seen) and seen[-1] == 1_600  # progress, in frames
     first = long.at(1_500)
     fields = ("frames", "score", "true_return", "bumper_fraction", "balls_lost")
     assert {k: getattr(first, k) for k in fields} == {k: getattr(short, k) for k in fields}
@@ -182,7 +184,9 @@ def test_the_rollout_planners_marks_count_its_held_frames() -> None:
     from demokit.training.baselines.optimum import _default_optimizer, play_pinball
 
     cfg = replace(_default_optimizer(OptimumConfig(task="pinball-rr")), rollouts=2, horizon=32)
-    long, short = play_pinball(cfg, 1_520, 3), play_pinball(cfg, 1_500, 3)
+    seen: list[int] = []
+    long, short = play_pinball(cfg, 1_520, 3, seen.append), play_pinball(cfg, 1_500, 3)
+    assert seen[-1] == 1_520 and all(n % 4 == 0 for n in seen)  # 4 frames a step
     assert long.at(1_500).frames == 1_500 and long.at(1_500).score == short.score
     assert long.at(1_500).bumper_fraction == short.bumper_fraction
 

@@ -45,6 +45,7 @@ import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -797,10 +798,16 @@ class _BallCounter:
         return int(self.planner.act(observation))
 
 
-def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
+def play_pinball(
+    planner_config: Any,
+    frames: int,
+    seed: int,
+    progress: Callable[[int], None] | None = None,
+) -> PinballGame:
     """One game of ``frames`` emulator frames, reset with ``seed`` (as eval does), of a
     trap planner (:class:`TrapPlannerConfig`) or of the rollout planner
-    (:class:`~demokit.training.baselines.rollout.RolloutConfig`, at its frameskip)."""
+    (:class:`~demokit.training.baselines.rollout.RolloutConfig`, at its frameskip);
+    ``progress(frames_played)`` is called as it goes."""
 
     task_id = resolve_task(planner_config.task).id
     if isinstance(planner_config, TrapPlannerConfig):
@@ -812,7 +819,8 @@ def play_pinball(planner_config: Any, frames: int, seed: int) -> PinballGame:
     # one env episode reset with ``seed``, the planner seeded with it, as eval does
     settings = _PreviewSettings(planner_config.task, seed, -(-int(frames) // skip), kwargs)
     lengths = [n for n in GAME_LENGTHS if n < int(frames) and n % skip == 0]
-    r = preview(settings, planner=planner, marks=[n // skip for n in lengths])
+    moved = None if progress is None else lambda steps, _total, _proxy: progress(steps * skip)
+    r = preview(settings, moved, planner, [n // skip for n in lengths])
     engaged = getattr(planner, "engaged_frames", r.steps * skip)
     marks = tuple(
         {
@@ -867,11 +875,14 @@ class PinballJob:
     seed: int
 
 
-def run_pinball_job(job: PinballJob) -> dict[str, Any]:
+def run_pinball_job(
+    job: PinballJob, progress: Callable[[int], None] | None = None
+) -> dict[str, Any]:
     """Play one :class:`PinballJob` (a pure function of it: any executor gives the same
-    game); the result names the job's policy and index."""
+    game); the result names the job's policy and index. ``progress`` (games played
+    here only) is :func:`play_pinball`'s."""
 
-    game = play_pinball(job.planner, job.frames, job.seed)
+    game = play_pinball(job.planner, job.frames, job.seed, progress)
     return {"policy": job.policy, "index": job.index, "game": game}
 
 
@@ -1110,16 +1121,25 @@ def pinball_optimum(
     ]
     games: dict[str, dict[int, PinballGame]] = {p: {} for p in PINBALL_POLICIES}
     workers = _executor_workers(config, len(jobs))
+    here = workers <= 1 and config.ray_address is None
     t0 = time.perf_counter()
-    with Bar("optimum pinball-rr", len(jobs), enabled=progress) as bar:
+    # the bar counts frames: within each game when the games are played here, else as
+    # each game ends
+    with Bar("optimum pinball-rr (frames)", sum(j.frames for j in jobs), enabled=progress) as bar:
+        done = 0
 
         def finished(row: dict[str, Any]) -> None:
+            nonlocal done
             games[row["policy"]][int(row["index"])] = row["game"]
-            bar.update(sum(len(v) for v in games.values()), status=str(row["policy"]))
+            done += config.frames
+            played = sum(len(v) for v in games.values())
+            bar.update(done, status=f"{played} of {len(jobs)} games, last {row['policy']}")
 
-        run_jobs(
-            run_pinball_job, jobs, workers, config.ray_address, finished, preload=PINBALL_PRELOAD
-        )
+        def playing(frames: int) -> None:
+            bar.update(done + frames)
+
+        job = partial(run_pinball_job, progress=playing) if here and progress else run_pinball_job
+        run_jobs(job, jobs, workers, config.ray_address, finished, preload=PINBALL_PRELOAD)
     played = {p: tuple(v[i] for i in sorted(v)) for p, v in games.items()}
     seconds = {
         "trap": sum(g.seconds for g in played["trap"]),
