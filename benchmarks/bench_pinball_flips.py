@@ -24,8 +24,12 @@ skill-1 scripted player's mean score, and its score when it never flips
 (launch, then NOOP), to show how much of a game's score flipping earns at
 that length.
 
+With ``--top`` the demonstrated decisions are those of the ``--data-episodes``
+games of the highest proxy return (a selection's: ``--data-episodes 4 --top``
+is what a clone of q = 0.1 of 40 games was trained on) instead of the first ones.
+
 Usage: ``nice -n 5 python benchmarks/bench_pinball_flips.py DATASET POLICY.pt [...]
-[--data-episodes 40] [--episodes 6] [--max-steps 1500]``; prints one JSON object.
+[--data-episodes 40] [--top] [--episodes 6] [--max-steps 1500]``; prints one JSON object.
 """
 
 from __future__ import annotations
@@ -51,8 +55,10 @@ def _mean(values: list[float]) -> float | None:
     return round(float(np.mean(values)), 3) if values else None
 
 
-def demonstrated(policy: Any, dataset: Path, episodes: int) -> dict[str, Any]:
-    """The clone's probabilities of the meant action at the dataset's decisions."""
+def demonstrated(policy: Any, dataset: Path, episodes: int, top: bool = False) -> dict[str, Any]:
+    """The clone's probabilities of the meant action at the dataset's decisions: of its
+    first ``episodes`` episodes, or with ``top`` of the ``episodes`` of the highest proxy
+    return (a selection's: a clone of q = 0.1 of 40 games trained on the top 4)."""
     from demokit.datasets import open_dataset
     from demokit.recorder.scripted import PinballDemonstrator
     from demokit.training.data import load_examples
@@ -60,7 +66,10 @@ def demonstrated(policy: Any, dataset: Path, episodes: int) -> dict[str, Any]:
     from demokit.training.preprocess import decision_steps
 
     with open_dataset(dataset) as reader:
-        infos = list(reader.episodes)[:episodes]
+        infos = list(reader.episodes)
+        if top:
+            infos.sort(key=lambda e: -e.proxy_return)
+        infos = infos[:episodes]
         ex = load_examples(reader, family_of(reader.task_id), [e.episode_id for e in infos])
         on_plunger = []
         for e in infos:
@@ -193,7 +202,7 @@ def measure(path: Path, dataset: Path, args: argparse.Namespace) -> dict[str, An
     payload = load_payload(path)
     policy = load_cloned_policy(payload, act="sample")
     t0 = time.perf_counter()
-    out = {"demonstrated": demonstrated(policy, dataset, args.data_episodes)}
+    out = {"demonstrated": demonstrated(policy, dataset, args.data_episodes, args.top)}
     env = make_task(str(payload["task_id"]), **dict(payload.get("task_kwargs") or {}))
     try:
         out["own_games"] = own_games(policy, env, args.episodes, args.max_steps, args.seed)
@@ -208,6 +217,12 @@ def main() -> None:
     parser.add_argument("dataset", type=Path)
     parser.add_argument("policies", nargs="+", type=Path)
     parser.add_argument("--data-episodes", type=int, default=40)
+    parser.add_argument(
+        "--top",
+        action="store_true",
+        help="the demonstrated decisions of the --data-episodes games of the highest proxy "
+        "return (a selection's), not of the first ones",
+    )
     parser.add_argument("--episodes", type=int, default=6)
     parser.add_argument("--max-steps", type=int, default=1500)
     parser.add_argument("--seed", type=int, default=100_000)
@@ -229,6 +244,7 @@ def main() -> None:
                 "benchmark": "pinball_flips",
                 "dataset": str(args.dataset),
                 "data_episodes": args.data_episodes,
+                "top": args.top,
                 "episodes": args.episodes,
                 "max_steps": args.max_steps,
                 "seed": args.seed,
