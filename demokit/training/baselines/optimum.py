@@ -1233,9 +1233,16 @@ def pinball_lengths_table(d: Mapping[str, Any]) -> Any:
         "score only",
         "trap − score",
         "optimizer",
-        "bumper % trap / opt.",
+        "per frame trap / score / opt.",
+        "bumper % trap / score / opt.",
+        "balls lost",
     ):
         t.add_column(col, justify="right")
+
+    def each(policies: tuple[Mapping[str, Any], ...], key: str, fmt: str, scale: float) -> str:
+        return " / ".join(
+            "-" if a.get(key) is None else format(scale * a[key], fmt) for a in policies
+        )
 
     def pm(mean: float | None, sem: float | None) -> str:
         if mean is None:
@@ -1251,10 +1258,9 @@ def pinball_lengths_table(d: Mapping[str, Any]) -> Any:
             pm(score.get("score"), score.get("score_sem")),
             pm(diff.get("mean"), diff.get("sem")) + mark,
             pm(opt.get("score"), opt.get("score_sem")),
-            " / ".join(
-                "-" if a.get("bumper_fraction") is None else f"{100 * a['bumper_fraction']:.1f}"
-                for a in (trap, opt)
-            ),
+            each((trap, score, opt), "points_per_frame", ".2f", 1.0),
+            each((trap, score, opt), "bumper_fraction", ".1f", 100.0),
+            each((trap, score, opt), "balls_lost", ".1f", 1.0),
         )
     t.caption = (
         "a planner cannot see the game's length, so a game's first N frames are the N-frame "
