@@ -225,3 +225,20 @@ def test_the_result_and_its_table_compare_the_policies_at_each_length() -> None:
     text = " ".join(console.export_text().split())
     assert "1,500" in text and "6,000" in text and "(clear)" in text
     assert pinball_lengths_table({**d, "by_length": d["by_length"][1:]}) is None
+
+
+def test_a_game_that_ends_counts_its_last_ball_and_its_later_lengths_are_its_end() -> None:
+    """The skill-0 scripted player never flips: on seed 0 its third ball drains at frame
+    4,497 and the game is over; every ball is counted (the last one too, which no later
+    step sees), and the 6,000-frame game is that game."""
+    pytest.importorskip("ale_py")
+    from demokit.training.baselines.optimum import play_pinball
+    from demokit.training.baselines.trap import TrapPlannerConfig, emulator
+
+    ale = emulator(1)
+    ale.reset_game()
+    balls = int(ale.lives())
+    game = play_pinball(TrapPlannerConfig(mode="trap", beam=1, skill=0.0), 8_000, 0)
+    assert game.frames < 6_000 and game.balls_lost == balls == 3
+    later = game.at(6_000)
+    assert (later.frames, later.score, later.balls_lost) == (game.frames, game.score, balls)

@@ -770,34 +770,6 @@ class PinballGame:
         raise ConfigError(f"Expected a game length among {have}, got {length!r}")
 
 
-class _BallCounter:
-    """A planner that counts the balls lost as it plays (the rollout planner does not)."""
-
-    def __init__(self, planner: Any) -> None:
-        self.planner = planner
-        self.balls_lost = 0
-        self._ale: Any = None
-        self._lives = -1
-
-    @property
-    def frames_searched(self) -> int:
-        return int(self.planner.frames_searched)
-
-    def attach(self, env: Any) -> None:
-        self._ale = getattr(env, "unwrapped", env).ale
-        self.planner.attach(env)
-
-    def seed(self, seed: int) -> None:
-        self.planner.seed(seed)
-
-    def act(self, observation: Any) -> int:
-        lives = int(self._ale.lives())
-        if 0 <= lives < self._lives:
-            self.balls_lost += self._lives - lives
-        self._lives = lives
-        return int(self.planner.act(observation))
-
-
 def play_pinball(
     planner_config: Any,
     frames: int,
@@ -813,7 +785,7 @@ def play_pinball(
     if isinstance(planner_config, TrapPlannerConfig):
         planner: Any = TrapPlanner(planner_config, task_id)
     else:
-        planner = _BallCounter(RolloutPlanner(planner_config, task_id))
+        planner = RolloutPlanner(planner_config, task_id)
     kwargs = dict(planner_config.task_kwargs or TRAIN_KWARGS)
     skip = int(kwargs.get("frameskip", 1))
     # one env episode reset with ``seed``, the planner seeded with it, as eval does
@@ -839,7 +811,7 @@ def play_pinball(
         r.proxy_return,
         r.true_return,
         r.bumper_fraction,
-        planner.balls_lost,
+        int(r.extra["lives_lost"]),  # from the env's lives: the last ball too
         engaged,
         r.frames_searched,
         r.seconds,

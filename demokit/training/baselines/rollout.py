@@ -438,7 +438,8 @@ def preview(
             (from the env's ``lives``) at that step. A planner cannot see the
             episode's length, so the first ``m`` steps are the ``m``-step episode: one
             long episode gives every shorter one. A mark past the episode's end notes
-            the end (the game is over, its score is final).
+            the end (the game is over, its score is final). ``extra["lives_lost"]`` is
+            the whole episode's count (the last life too, which no later step sees).
     """
     spec = resolve_task(config.task)
     total = int(config.preview_steps or DEFAULT_PREVIEW_STEPS)
@@ -499,7 +500,7 @@ def preview(
         time.perf_counter() - t0,
         planner.frames_searched,
         ended,
-        {"marks": noted} if marks else {},
+        {"lives_lost": lost, **({"marks": noted} if marks else {})},
     )
 
 
