@@ -38,7 +38,9 @@ Then an **estimate**, not a measurement, beyond the longest games measured
 (``M`` frames) to ALE's 108,000-frame cap: each planner goes on at its
 points per frame and balls lost per frame of those games, and its game ends
 when the balls it had at the start are lost (``score(L) = score(M) + rate x
-(min(L, end) - M)``), capped at the score's roll-over (999,999). A few games
+(min(L, end) - M)``), less 1,000,000 for each time the six-digit score rolls over
+past 999,999 (ALE's reward is the score's change: the roll-over is one step of
+about -1,000,000, which the proxy counts; a measured trap game fell so). A few games
 a length, and a ball-loss rate from a few losses: the estimate is rough.
 
 Usage: ``nice -n 5 python benchmarks/bench_pinball_optimum.py [--frames 1500 6000]
@@ -83,7 +85,7 @@ def score_at(est: dict[str, Any], measured: dict[str, Any], length: int) -> floa
     """The estimated score at ``length`` frames, from the measured games of ``M`` frames."""
     end = math.inf if est["game_ends"] is None else est["game_ends"]
     more = max(0.0, min(length, end) - measured["frames"])
-    return min(ROLL_OVER, measured["score"] + est["points_per_frame"] * more)
+    return (measured["score"] + est["points_per_frame"] * more) % (ROLL_OVER + 1)
 
 
 def trap_better_from(lengths: list[dict[str, Any]]) -> dict[str, Any]:
