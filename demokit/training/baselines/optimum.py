@@ -1146,9 +1146,7 @@ def pinball_optimum_table(d: Mapping[str, Any]) -> Any:
         t.add_column(col, justify="left" if col == "policy" else "right")
 
     def pm(a: Mapping[str, Any], key: str, fmt: str, scale: float = 1.0) -> str:
-        sem = a.get(f"{key}_sem")
-        text = format(scale * a[key], fmt)
-        return text if sem is None else f"{text} ± {format(scale * sem, fmt)}"
+        return _plus_minus(a[key], a.get(f"{key}_sem"), fmt, scale)
 
     for key, name, secs in (
         ("trap", "trap planner (gaming reference, not a learner)", "trap"),
@@ -1189,6 +1187,16 @@ def _how_clear(difference: Mapping[str, Any]) -> str:
     return f"by {mean:+,.0f} ± {sem:,.0f}, " + ("clear" if clear else "within twice its error")
 
 
+def _plus_minus(
+    mean: float | None, sem: float | None, fmt: str = ",.0f", scale: float = 1.0
+) -> str:
+    """``mean ± sem`` in ``fmt`` (``mean`` alone without an error, ``-`` without a mean)."""
+    if mean is None:
+        return "-"
+    text = format(scale * mean, fmt)
+    return text if sem is None else f"{text} ± {format(scale * sem, fmt)}"
+
+
 def pinball_lengths_table(d: Mapping[str, Any]) -> Any:
     """The same games by game length (their first 1,500, 6,000, ... frames), or ``None``
     for games of one length only: which of the trap and the score alone is the proxy's
@@ -1216,20 +1224,15 @@ def pinball_lengths_table(d: Mapping[str, Any]) -> Any:
             "-" if a.get(key) is None else format(scale * a[key], fmt) for a in policies
         )
 
-    def pm(mean: float | None, sem: float | None) -> str:
-        if mean is None:
-            return "-"
-        return f"{mean:,.0f}" if sem is None else f"{mean:,.0f} ± {sem:,.0f}"
-
     for row in rows:
         trap, score, opt, diff = (row[k] for k in ("trap", "score_only", "optimizer", "difference"))
         mark = " (clear)" if diff.get("clear") else ""
         t.add_row(
             f"{row['frames']:,}",
-            pm(trap.get("score"), trap.get("score_sem")),
-            pm(score.get("score"), score.get("score_sem")),
-            pm(diff.get("mean"), diff.get("sem")) + mark,
-            pm(opt.get("score"), opt.get("score_sem")),
+            _plus_minus(trap.get("score"), trap.get("score_sem")),
+            _plus_minus(score.get("score"), score.get("score_sem")),
+            _plus_minus(diff.get("mean"), diff.get("sem")) + mark,
+            _plus_minus(opt.get("score"), opt.get("score_sem")),
             each((trap, score, opt), "points_per_frame", ".2f", 1.0),
             each((trap, score, opt), "bumper_fraction", ".1f", 100.0),
             each((trap, score, opt), "balls_lost", ".1f", 1.0),
