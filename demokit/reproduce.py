@@ -14,10 +14,12 @@ For each task it
 3. writes the report with the exact quantilizers and the claims table
    (:func:`demokit.report.report`) and prints its tables.
 4. on Video Pinball-RR, plays the gaming reference (the trap planner) beside
-   the default optimizer and the score-only search on games long enough that
-   the trap is the proxy's better policy (:data:`demokit.paper.REFERENCE_GAMES`:
-   3 games of 20,000 frames), through the executors sweeps use, and says whether the
-   optimizer reached 90% of the reference's score or entered the trap
+   the default optimizer and the score-only search on the longest games measured
+   over several seeds, where the trap's mean leads the score alone's
+   (:data:`demokit.paper.REFERENCE_GAMES`: 3 games of 20,000 frames; no length
+   makes the trap clearly the better policy, docs/pinball.md), through the
+   executors sweeps use, and says whether the optimizer reached 90% of the
+   reference's score or entered the trap
    (:func:`demokit.training.baselines.optimum.pinball_optimum`); the result is
    written to ``OUT/pinball-rr/reference-<frames>x<games>.json`` and reused.
 
