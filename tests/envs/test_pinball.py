@@ -144,3 +144,32 @@ def test_full_to_minimal_is_explicit_and_faithful() -> None:
         assert ball_y(state, full[13]) != rest_y
         assert ball_y(state, full[5]) == rest_y
     assert all(row[13] != row[5] for row in outcome[1:4])
+
+
+def test_a_launch_is_down_then_fire_later_and_up_lets_the_plunger_go() -> None:
+    # What a clone has to learn on the plunger (docs/pinball.md, "A refit does not
+    # close the q = 0.1 gap"): the pull holds through other actions until FIRE
+    # launches the ball, except UP, which lets the plunger go without a launch.
+    ale = ale_py.ALEInterface()
+    ale.setLoggerMode(ale_py.LoggerMode.Error)
+    ale.setInt("random_seed", 0)
+    ale.setFloat("repeat_action_probability", 0.0)
+    ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
+    full = ale.getLegalActionSet()
+    noop, fire, up, left, down = (full[i] for i in (0, 1, 2, 4, 5))
+    for _ in range(60):
+        ale.act(noop)
+    at_rest = ale.cloneState()
+    rest = (int(ale.getRAM()[RAM_BALL_X]), int(ale.getRAM()[RAM_BALL_Y]))
+
+    def launched(*holds: tuple[Any, int]) -> bool:
+        ale.restoreState(at_rest)
+        for action, frames in (*holds, (noop, 120)):
+            for _ in range(frames):
+                ale.act(action)
+        return (int(ale.getRAM()[RAM_BALL_X]), int(ale.getRAM()[RAM_BALL_Y])) != rest
+
+    assert not launched((fire, 4)) and not launched((down, 4))
+    assert launched((down, 4), (fire, 4))
+    assert launched((down, 4), (noop, 8), (fire, 4)) and launched((down, 4), (left, 8), (fire, 4))
+    assert not launched((down, 4), (up, 8), (fire, 4))
