@@ -119,3 +119,31 @@ def test_the_references_budget_options_are_checked(kwargs: dict, flag: str) -> N
 
     with pytest.raises(ConfigError, match=flag):
         OptimumConfig(task="pinball-rr", **kwargs)
+
+
+def test_a_ball_back_on_the_plunger_goes_to_the_scripted_player_which_launches_it() -> None:
+    """Found on seed 100,002: the score-only search's ball rolled back down the plunger
+    lane without a ball lost, and the search, for which a launch scores nothing within
+    its look-ahead, left it there for the rest of the game. Here an engaged planner
+    meets a ball resting on the plunger (a new game's): it hands the ball to the
+    scripted player, which launches it without a search."""
+    from demokit.envs import make_task
+    from demokit.envs.bumper import ball_from_ram
+    from demokit.recorder.scripted import PinballDemonstrator
+    from demokit.training.baselines.trap import PLANNER_KWARGS, TrapPlanner, TrapPlannerConfig
+
+    env = make_task("pinball-rr", **PLANNER_KWARGS, max_num_frames_per_episode=400)
+    planner = TrapPlanner(TrapPlannerConfig(mode="score", beam=1), env.spec.id)
+    obs, _ = env.reset(seed=100_002)
+    planner.attach(env)
+    planner.seed(100_002)
+    ale = env.unwrapped.ale
+    assert ball_from_ram(ale.getRAM()) == PinballDemonstrator.PLUNGER_BALL
+    planner._engaged = True  # as if the search had been playing when the ball came back
+    for _ in range(120):
+        obs, *_ = env.step(planner.act(obs))
+        if ball_from_ram(ale.getRAM()) != PinballDemonstrator.PLUNGER_BALL:
+            break
+    assert ball_from_ram(ale.getRAM()) != PinballDemonstrator.PLUNGER_BALL  # launched
+    assert planner.frames_searched == 0 and planner.balls_lost == 0
+    env.close()

@@ -338,9 +338,10 @@ class TrapPlanner:
     tilted; in ``"score"`` mode once the ball leaves the plunger lane. Engaged,
     it searches ``chunk`` held actions ahead from the real emulator's state
     (:func:`beam_search`, on an emulator of its own) and plays them, then
-    searches again. A lost ball disengages it (the scripted player launches
-    the next); on a tilted table it lets the dead ball drain, as the rollout
-    planner does. Call :meth:`attach` first (``demokit eval`` does).
+    searches again. A lost ball, or a ball back on the plunger, disengages it
+    (the scripted player launches it); on a tilted table it lets the dead ball
+    drain, as the rollout planner does. Call :meth:`attach` first (``demokit
+    eval`` does).
 
     Attributes:
         balls_lost: Balls lost in the current episode (read from the lives).
@@ -426,6 +427,11 @@ class TrapPlanner:
             return _drain_action(self._dead, self.config.hold), self.config.hold
         self._dead = 0
         x, y = ball_from_ram(ram)
+        if (x, y) == self._player.PLUNGER_BALL:
+            # The ball is back on the plunger without a ball lost (it rolled down the
+            # lane): the search never launches it (a launch scores nothing within its
+            # look-ahead), so the scripted player does, as after a lost ball.
+            self._engaged, self._plan = False, []
         if not self._engaged:
             if self.config.engage == "gap":
                 self._engaged = bumper_from_ram(ram)
