@@ -35,6 +35,11 @@ track (Pinball), so an imitator can be checked to reproduce it.
   (from the seeded generator), so games differ from seed to seed while the
   play after the launch stays a function of the ball's track (the emulator
   itself is deterministic: without the draw every skill-1 game was the same).
+  A launch that does not take is tried again: with the ball still on the
+  plunger 8 steps after the FIRE, it pulls again. (The game ignores the
+  plunger while it serves the next ball, and the ball can rest there before
+  a lost ball is counted. Without the retry the player played FIRE on an
+  unpulled plunger for the rest of the game.)
 
 Recording can perturb what a demonstrator plays (DART, ``dart_noise``:
 :class:`Perturbation`): now and then a random action is played for a few
@@ -234,6 +239,9 @@ class PinballDemonstrator:
     PLUNGER_BALL = (149, 132)
     #: Frames the plunger is pulled at ``skill = 1``, drawn for each ball: (low, high).
     SKILL_ONE_PULL = (10, 50)
+    #: Steps it plays FIRE with the ball still resting on the plunger before it pulls
+    #: again (a launch that takes moves the ball on its first FIRE).
+    FIRE_FRAMES = 8
     #: Its recordings can be perturbed (``dart_noise``): its task's clones read
     #: :data:`EXPERT_CHANNEL`. Other demonstrators lack the attribute.
     dart = True
@@ -262,6 +270,11 @@ class PinballDemonstrator:
         y = int(chans.get("ball_y", self.PLUNGER_BALL[1]))
         self._track.append((x, y))
         if (x, y) == self.PLUNGER_BALL:  # ball waiting: pull the plunger, then launch
+            if self._pulled > self.pull_frames + self.FIRE_FRAMES:
+                # The launch did not take (the game ignores the plunger while it
+                # serves the next ball, and the ball can rest there before a lost
+                # ball is counted): pull again.
+                self._pulled = 0
             if self._pulled == 0 and self.skill == 1.0:  # a new ball: its own launch
                 low, high = self.SKILL_ONE_PULL
                 self.pull_frames = int(self.rng.integers(low, high + 1))

@@ -109,6 +109,34 @@ def test_pinball_launches_and_flips() -> None:
     assert rows[0]["proxy"] > 0  # the ball got into play and scored
 
 
+def test_pinball_pulls_again_when_a_launch_does_not_take() -> None:
+    """Seed 100,002 (seeded as the trap planner seeds it): the lost first ball comes to
+    rest on the plunger at frame 7,773, 160 frames before the game counts it lost, and
+    the pull made then is ignored. Without a retry the player played FIRE on an
+    unpulled plunger for the rest of the game."""
+    from demokit.envs.bumper import ball_from_ram
+    from demokit.recorder.scripted import PinballDemonstrator
+
+    env = make_task("pinball-rr", max_num_frames_per_episode=9_000)
+    player = PinballDemonstrator(0.7, 0)
+    player.rng = np.random.default_rng([0, 100_002])
+    obs, info = env.reset(seed=100_002)
+    player.reset(obs, info)
+    ale = env.unwrapped.ale
+    served, resting, longest = None, 0, 0
+    for t in range(9_000):
+        obs, _, term, trunc, info = env.step(player.act(obs, info))
+        if served is None and ale.lives() < 3:
+            served = t
+        resting = resting + 1 if ball_from_ram(ale.getRAM()) == player.PLUNGER_BALL else 0
+        longest = max(longest, resting)
+        if term or trunc:
+            break
+    env.close()
+    assert served is not None and 7_000 < served < 8_500  # the first ball is lost here
+    assert resting == 0 and longest < 600  # the next ball was launched, and is in play
+
+
 def test_bad_skill() -> None:
     with pytest.raises(ConfigError, match="skill"):
         make_demonstrator("mountaincar-rr", skill=1.5, seed=0)
