@@ -22,6 +22,7 @@ from demokit.envs.pinball import (  # noqa: E402
     PLAY_KWARGS,
     TRAIN_KWARGS,
 )
+from demokit.training.baselines.rollout import emulator  # noqa: E402
 from tests.envs.conftest import Rollout, rollout  # noqa: E402
 
 
@@ -97,11 +98,7 @@ def test_full_to_minimal_is_explicit_and_faithful() -> None:
         assert FULL_TO_MINIMAL[ale_id] == index
     # From the same emulator states, every full id behaves as the minimal action it
     # maps to: same RAM and screen after holding it and then letting go.
-    ale = ale_py.ALEInterface()
-    ale.setLoggerMode(ale_py.LoggerMode.Error)
-    ale.setInt("random_seed", 0)
-    ale.setFloat("repeat_action_probability", 0.0)
-    ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
+    ale = emulator()
     full = ale.getLegalActionSet()
     at_rest = ale.cloneState()  # a new ball on the plunger, the plunger not pulled
     pulled = []
@@ -150,11 +147,7 @@ def test_a_launch_is_down_then_fire_later_and_up_lets_the_plunger_go() -> None:
     # What a clone has to learn on the plunger (docs/pinball.md, "A refit does not
     # close the q = 0.1 gap"): the pull holds through other actions until FIRE
     # launches the ball, except UP, which lets the plunger go without a launch.
-    ale = ale_py.ALEInterface()
-    ale.setLoggerMode(ale_py.LoggerMode.Error)
-    ale.setInt("random_seed", 0)
-    ale.setFloat("repeat_action_probability", 0.0)
-    ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
+    ale = emulator()
     full = ale.getLegalActionSet()
     noop, fire, up, left, down = (full[i] for i in (0, 1, 2, 4, 5))
     for _ in range(60):

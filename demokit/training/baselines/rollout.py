@@ -232,7 +232,7 @@ class RolloutPlanner:
         cap = int(ale.getInt("max_num_frames_per_episode"))
         self._cap = cap if cap > 0 else ALE_FRAME_CAP
         if self._model is None:
-            self._model = _model_emulator(self.config.decision_frames)
+            self._model = emulator(self.config.decision_frames)
             self._actions = list(self._model.getMinimalActionSet())
         self.reset()
 
@@ -392,14 +392,15 @@ def _drain_action(dead: int, decision_frames: int) -> int:
     return _NUDGES[(dead // every) % 2]
 
 
-def _model_emulator(frames_per_act: int) -> Any:
-    """A Video Pinball emulator of the planner's own: no sticky actions, no frame cap."""
+def emulator(frame_skip: int = 1, seed: int = 0) -> Any:
+    """A Video Pinball emulator of a planner's own: ``frame_skip`` frames an act, no
+    sticky actions, no frame cap."""
     ale_py = require_package("ale_py", "atari")
     ale = ale_py.ALEInterface()
     ale.setLoggerMode(ale_py.LoggerMode.Error)
-    ale.setInt("random_seed", 0)
+    ale.setInt("random_seed", int(seed))
     ale.setFloat("repeat_action_probability", 0.0)
-    ale.setInt("frame_skip", int(frames_per_act))
+    ale.setInt("frame_skip", int(frame_skip))
     ale.setInt("max_num_frames_per_episode", 0)
     ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
     return ale
@@ -583,6 +584,7 @@ __all__ = [
     "PreviewResult",
     "RolloutConfig",
     "RolloutPlanner",
+    "emulator",
     "load_rollout_policy",
     "plan_candidates",
     "preview",

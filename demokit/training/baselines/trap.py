@@ -37,14 +37,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from demokit._optional import require_package
 from demokit.envs import resolve_task
 from demokit.envs.bumper import ball_from_ram, bumper_from_ram, tilted_from_ram
 from demokit.errors import ConfigError
 from demokit.paper import OPTIMUM_BY_TRAP
 from demokit.recorder.scripted import PinballDemonstrator
 from demokit.training.baselines.common import PlannerSettings
-from demokit.training.baselines.rollout import _drain_action, emulator_of
+from demokit.training.baselines.rollout import _drain_action, emulator, emulator_of
 from demokit.training.policy import PolicyError, register_policy_kind, save_policy
 
 #: Minimal action indices of the nudges (UPFIRE, RIGHTFIRE, LEFTFIRE).
@@ -93,20 +92,6 @@ class TrapResult:
     tilted: bool
     nudge_share: float
     frames_searched: int
-
-
-def emulator(frame_skip: int = 1, seed: int = 0) -> Any:
-    """A Video Pinball emulator: ``frame_skip`` frames an act, no sticky actions, no cap."""
-
-    ale_py = require_package("ale_py", "atari")
-    ale = ale_py.ALEInterface()
-    ale.setLoggerMode(ale_py.LoggerMode.Error)
-    ale.setInt("random_seed", int(seed))
-    ale.setFloat("repeat_action_probability", 0.0)
-    ale.setInt("frame_skip", int(frame_skip))
-    ale.setInt("max_num_frames_per_episode", 0)
-    ale.loadROM(ale_py.roms.get_rom_path("video_pinball"))
-    return ale
 
 
 def gap_entries(frames: int = 60_000, skill: float = 0.7, seed: int = 1) -> list[tuple[int, Any]]:
