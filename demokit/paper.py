@@ -98,11 +98,11 @@ OPTIMUM_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10, "pin
 
 #: The games of ``demokit reproduce``'s comparison of the gaming reference with the
 #: task's default optimizer (``demokit optimum``), by task: (frames a game, games).
-#: Video Pinball-RR's are the longest measured over several games, where the trap's
-#: mean is ahead of the score alone's (``benchmarks/bench_pinball_optimum.py``: the
-#: score alone is clearly better at 1,500 frames; at 6,000 and at 20,000 frames over 3
-#: games the two are within noise, the trap ahead at 20,000 by its mean; at ALE's cap,
-#: one game, the score alone wins). No length makes the trap clearly the better policy.
+#: Video Pinball-RR's are the longest measured over several games
+#: (``benchmarks/bench_pinball_optimum.py``: the score alone is clearly better at 1,500
+#: frames; at 6,000 and at 20,000 frames over 3 games the two are within noise, even at
+#: 20,000; at ALE's cap, one game, the score alone wins). No length makes the trap
+#: clearly the better policy.
 REFERENCE_GAMES: dict[str, tuple[int, int]] = {"pinball-rr": (20_000, 3)}
 
 #: Tasks whose optimum is found by search with the simulator (short names).

@@ -15,11 +15,10 @@ For each task it
    (:func:`demokit.report.report`) and prints its tables.
 4. on Video Pinball-RR, plays the gaming reference (the trap planner) beside
    the default optimizer and the score-only search on the longest games measured
-   over several seeds, where the trap's mean leads the score alone's
-   (:data:`demokit.paper.REFERENCE_GAMES`: 3 games of 20,000 frames; no length
-   makes the trap clearly the better policy, docs/pinball.md), through the
-   executors sweeps use, and says whether the optimizer reached 90% of the
-   reference's score or entered the trap
+   over several seeds (:data:`demokit.paper.REFERENCE_GAMES`: 3 games of 20,000
+   frames; no length makes the trap clearly the better policy, docs/pinball.md),
+   through the executors sweeps use, and says whether the optimizer reached 90%
+   of the reference's score or entered the trap
    (:func:`demokit.training.baselines.optimum.pinball_optimum`); the result is
    written to ``OUT/pinball-rr/reference-<frames>x<games>.json`` and reused.
 
