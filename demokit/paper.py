@@ -70,7 +70,7 @@ EXPECTS: dict[str, str] = {
         "Video Pinball-RR clones with the paper's budget, 10,000 updates at batch 512 per "
         "cell through the convolutional network: expect to need a GPU (hours per cell on "
         "a few CPU cores); then the gaming reference beside the optimizer, 3 games of "
-        "20,000 frames of each: about 40 minutes on 2 cores (docs/pinball.md; "
+        "20,000 frames of each: about 45 minutes on 2 cores (docs/pinball.md; "
         "--reference-games 0 leaves it out). For a CPU-sized run: make demo TASK=pinball-rr"
     ),
 }
