@@ -145,5 +145,5 @@ def test_a_ball_back_on_the_plunger_goes_to_the_scripted_player_which_launches_i
         if ball_from_ram(ale.getRAM()) != PinballDemonstrator.PLUNGER_BALL:
             break
     assert ball_from_ram(ale.getRAM()) != PinballDemonstrator.PLUNGER_BALL  # launched
-    assert planner.frames_searched == 0 and planner.balls_lost == 0
+    assert planner.frames_searched == 0 and ale.lives() == 3  # no search, no ball lost
     env.close()

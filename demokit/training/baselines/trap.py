@@ -329,7 +329,6 @@ class TrapPlanner:
     eval`` does).
 
     Attributes:
-        balls_lost: Balls lost in the current episode (read from the lives).
         engaged_frames: Frames played by the search in the current episode.
         frames_searched: Emulator frames the searches played, over all episodes.
     """
@@ -350,7 +349,6 @@ class TrapPlanner:
         self._engaged = False
         self._lives = -1
         self._dead = 0
-        self.balls_lost = 0
         self.engaged_frames = 0
         self.frames_searched = 0
 
@@ -380,7 +378,7 @@ class TrapPlanner:
         self._player.reset(None, {})
         self._plan, self._left, self._action = [], 0, 0
         self._engaged, self._lives, self._dead = False, -1, 0
-        self.balls_lost = self.engaged_frames = 0
+        self.engaged_frames = 0
 
     def act(self, observation: Any) -> int:
         """The action to play now (searching first when a plan is due)."""
@@ -403,7 +401,6 @@ class TrapPlanner:
         ram = real.getRAM()
         lives = int(real.lives())
         if 0 <= lives < self._lives:  # a ball is lost: the scripted player launches the next
-            self.balls_lost += self._lives - lives
             self._engaged, self._plan = False, []
         self._lives = lives
         if tilted_from_ram(ram):  # a dead ball: let it drain
