@@ -66,7 +66,7 @@ ROLL_OVER = 999_999
 
 
 def balls_at_start() -> int:
-    from demokit.training.baselines.trap import emulator
+    from demokit.training.baselines.rollout import emulator
 
     ale = emulator(1)
     ale.reset_game()

@@ -233,7 +233,8 @@ def test_a_game_that_ends_counts_its_last_ball_and_its_later_lengths_are_its_end
     step sees), and the 6,000-frame game is that game."""
     pytest.importorskip("ale_py")
     from demokit.training.baselines.optimum import play_pinball
-    from demokit.training.baselines.trap import TrapPlannerConfig, emulator
+    from demokit.training.baselines.rollout import emulator
+    from demokit.training.baselines.trap import TrapPlannerConfig
 
     ale = emulator(1)
     ale.reset_game()

@@ -478,7 +478,6 @@ __all__ = [
     "TrapPlannerConfig",
     "TrapResult",
     "beam_search",
-    "emulator",
     "gap_entries",
     "hold_trap",
     "load_trap_policy",
