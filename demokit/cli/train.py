@@ -67,6 +67,7 @@ def fit_cmd(
     patience: Annotated[int | None, option(FitConfig, "patience")] = None,
     refit: Annotated[bool | None, option(FitConfig, "refit", "--refit/--no-refit")] = None,
     reference_episodes: Annotated[int | None, option(FitConfig, "reference_episodes")] = None,
+    rare_weight: Annotated[float | None, option(FitConfig, "rare_weight")] = None,
     max_memory_mb: Annotated[float, option(FitConfig, "max_memory_mb")] = default(
         FitConfig, "max_memory_mb"
     ),
@@ -113,6 +114,7 @@ def fit_cmd(
         device=device,
         refit=refit,
         reference_episodes=reference_episodes,
+        rare_weight=rare_weight,
     )
     if status:
         cfg = dataclasses.replace(cfg, statuses=tuple(status))
@@ -230,6 +232,13 @@ def sweep_cmd(
             show_default="fit's",
         ),
     ] = None,
+    rare_weight: Annotated[
+        float | None,
+        typer.Option(
+            help="Weight of the steps the task marks rare when cloning (1: none).",
+            show_default="fit's",
+        ),
+    ] = None,
     workers: Annotated[int | None, option(SweepConfig, "workers")] = None,
     ray: Annotated[str | None, option(SweepConfig, "ray_address")] = None,
     out: Annotated[Path, option(SweepConfig, "out")] = default(SweepConfig, "out"),
@@ -239,13 +248,15 @@ def sweep_cmd(
     # late: the report's modules load only for the commands that print one
     from demokit.report import console, print_results
 
-    fit_options: dict[str, int] = {}
+    fit_options: dict[str, float] = {}
     if fit_epochs is not None:
         fit_options["epochs"] = fit_epochs
     if fit_steps is not None:
         fit_options["steps"] = fit_steps
     if reference_episodes is not None:
         fit_options["reference_episodes"] = reference_episodes
+    if rare_weight is not None:
+        fit_options["rare_weight"] = rare_weight
     cfg = SweepConfig(
         dataset=dataset,
         qs=tuple(q) if q else SweepConfig.qs,

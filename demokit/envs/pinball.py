@@ -122,6 +122,32 @@ DEFAULT_MAX_FRAMES = 108_000
 #: otherwise last for ALE's 108,000 frames).
 SCRIPTED_MAX_STEPS = 3000
 
+#: Where a ball waiting to be launched rests in the plunger lane (RAM x, y).
+PLUNGER_BALL = (149, 132)
+#: The channels :func:`rare_steps` reads.
+RARE_CHANNELS: tuple[str, ...] = ("ball_x", "ball_y")
+
+
+def rare_steps(channels: Mapping[str, np.ndarray]) -> np.ndarray:
+    """``(T,)`` bool: the steps whose action was chosen with the ball resting on the plunger.
+
+    A step's channels hold the state after it, so step ``t`` was chosen in the
+    state of step ``t - 1``, and the first step in the reset state (a ball on
+    the plunger). These are few (about 3% of a scripted game's decisions) and
+    decide whether a ball is launched at all: a clone that has not learnt
+    them never launches it, so cloning weighs them more
+    (:attr:`~demokit.training.fit_config.FitConfig.rare_weight`).
+
+    >>> rare_steps({"ball_x": np.array([149, 149, 140]), "ball_y": np.array([132, 132, 90])})
+    array([ True,  True,  True])
+    >>> rare_steps({"ball_x": np.array([140, 149]), "ball_y": np.array([90, 132])})
+    array([ True, False])
+    """
+    x = np.asarray(channels["ball_x"]).reshape(-1)
+    y = np.asarray(channels["ball_y"]).reshape(-1)
+    resting = (x == PLUNGER_BALL[0]) & (y == PLUNGER_BALL[1])
+    return np.concatenate([[True], resting[:-1]]) if len(resting) else resting
+
 
 def play_action(pressed: frozenset[str]) -> tuple[int, int, str]:
     """The minimal action of the joystick directions and button held (diagonals: none).

@@ -68,6 +68,11 @@ class TaskSpec:
             ``--algo`` is given (a name of the baselines' registry).
         demonstrator: ``"module:Class"`` of its scripted demonstrator (made with
             ``skill`` and ``seed``; see :meth:`make_demonstrator`), or ``None``.
+        rare_steps: The steps of an episode that cloning weighs more (few, and
+            decisive: Video Pinball-RR's ball resting on the plunger), one bool
+            per step from the stored channels :attr:`rare_channels`; ``None``:
+            the task marks none. See ``demokit fit --rare-weight``.
+        rare_channels: The channels :attr:`rare_steps` reads.
         _indexed: An action -> ``(env action, discrete index)``
             (:meth:`indexed_action`); ``None``: the action is its own index.
 
@@ -96,6 +101,10 @@ class TaskSpec:
     play: PlayProfile | None = field(default=None, repr=False, compare=False)
     default_algo: str | None = None
     demonstrator: str | None = None
+    rare_steps: Callable[[Mapping[str, np.ndarray]], np.ndarray] | None = field(
+        default=None, repr=False, compare=False
+    )
+    rare_channels: tuple[str, ...] = ()
     _indexed: Callable[[Any], tuple[Any, int]] | None = field(
         default=None, repr=False, compare=False
     )
@@ -316,6 +325,8 @@ PINBALL = TaskSpec(
     # the emulator (``--algo dqn`` keeps the learned stand-in).
     default_algo="rollout",
     demonstrator="demokit.recorder.scripted:PinballDemonstrator",
+    rare_steps=pinball.rare_steps,
+    rare_channels=pinball.RARE_CHANNELS,
 )
 
 #: All tasks, in order of increasing complexity.

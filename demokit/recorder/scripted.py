@@ -63,6 +63,7 @@ import numpy as np
 from demokit._progress import make_progress
 from demokit.envs import TaskSpec, resolve_task
 from demokit.envs.hopper import HOPPER_ACTIONS
+from demokit.envs.pinball import PLUNGER_BALL
 from demokit.errors import ConfigError
 from demokit.recorder.clock import FrameClock
 from demokit.views.keymaps import ActionChoice
@@ -236,7 +237,7 @@ class PinballDemonstrator:
     # minimal action indices
     NOOP, FIRE, UP, RIGHT, LEFT, DOWN, UPFIRE, RIGHTFIRE, LEFTFIRE = range(9)
     #: Where the ball rests in the plunger lane (RAM x, y).
-    PLUNGER_BALL = (149, 132)
+    PLUNGER_BALL = PLUNGER_BALL
     #: Frames the plunger is pulled at ``skill = 1``, drawn for each ball: (low, high).
     SKILL_ONE_PULL = (10, 50)
     #: Steps it plays FIRE with the ball still resting on the plunger before it pulls

@@ -36,6 +36,7 @@ import torch
 
 from demokit._progress import Bar
 from demokit.datasets.core.api import DatasetReader, EpisodeInfo, FlatArrays
+from demokit.envs import TaskSpec, resolve_task
 from demokit.envs.pinball import FULL_TO_MINIMAL
 from demokit.errors import DatasetError
 from demokit.recorder.scripted import EXPERT_CHANNEL
@@ -63,6 +64,9 @@ class Examples:
         episode: ``(n,)`` index of each step's episode in ``episode_ids``.
         episode_ids: The episodes, in the order their steps appear.
         stack_index: Pinball only: ``(n, 4)`` indices into ``inputs``.
+        rare: ``(n,)`` bool: the steps the task marks rare
+            (:attr:`~demokit.envs.registry.TaskSpec.rare_steps`), which cloning
+            weighs more; ``None`` when it marks none.
     """
 
     inputs: np.ndarray
@@ -70,6 +74,7 @@ class Examples:
     episode: np.ndarray
     episode_ids: tuple[str, ...]
     stack_index: np.ndarray | None = None
+    rare: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -84,10 +89,33 @@ class Examples:
         x = self.inputs[self.stack_index[idx]] if self.stack_index is not None else self.inputs[idx]
         return torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(self.targets[idx])
 
-    def step_weights(self, weights: Mapping[str, float]) -> np.ndarray:
-        """``(n,)``: each step gets its episode's weight (0 for an episode not in ``weights``)."""
+    def emphasis(self, rare_weight: float = 1.0) -> np.ndarray:
+        """``(n,)`` each step's weight relative to its episode's other steps.
+
+        ``rare_weight`` for a rare step, 1 for the others.
+        """
+        if self.rare is None or rare_weight == 1.0:
+            return np.ones(len(self.targets))
+        return np.where(self.rare, float(rare_weight), 1.0)
+
+    def step_weights(self, weights: Mapping[str, float], rare_weight: float = 1.0) -> np.ndarray:
+        """``(n,)``: each step gets its episode's weight (0 for an episode not in ``weights``).
+
+        With ``rare_weight``, a rare step weighs ``rare_weight`` times as much as
+        another step of its episode, and each episode's steps still sum to its
+        weight times their number: the selection weights its episodes as before.
+        """
         per_episode = np.array([weights.get(e, 0.0) for e in self.episode_ids], np.float64)
-        return per_episode[self.episode] if len(self.episode) else np.zeros(0)
+        if not len(self.episode):
+            return np.zeros(0)
+        out = per_episode[self.episode]
+        if self.rare is not None and rare_weight != 1.0:
+            ep = np.asarray(self.episode, np.int64)
+            emph = self.emphasis(rare_weight)
+            n = np.bincount(ep, minlength=len(self.episode_ids)).astype(np.float64)
+            e = np.bincount(ep, emph, minlength=len(self.episode_ids))
+            out = out * emph * np.divide(n, e, out=np.zeros_like(n), where=e > 0)[ep]
+        return out
 
     def subset(self, idx: np.ndarray) -> Examples:
         """The steps ``idx`` only (frames stay shared)."""
@@ -98,6 +126,7 @@ class Examples:
             self.episode[idx],
             self.episode_ids,
             si,
+            None if self.rare is None else self.rare[idx],
         )
 
 
@@ -131,6 +160,7 @@ def concat_examples(parts: Sequence[Examples]) -> Examples:
         np.concatenate(episode),
         tuple(ids),
         np.concatenate(stacks) if stacks else None,
+        _joined_rare([p.rare for p in parts], [p.targets for p in parts]),
     )
 
 
@@ -287,6 +317,7 @@ def pinball_cached_examples(
     steps = [decision_steps(info[e].length, f) for e, f in zip(ids, fps, strict=True)]
     if n_actions is None:
         n_actions = _n_actions(family_of(reader.task_id))
+    task = resolve_task(reader.task_id)
     reported: set[str] = set()
 
     def built(eid: str) -> None:
@@ -307,7 +338,7 @@ def pinball_cached_examples(
         inputs = CachedFrames([e for e in entries if e is not None])
     else:
         inputs = np.empty((int(offsets[-1]), FRAME_SIZE, FRAME_SIZE), np.uint8)
-    targets, episode, stacks = [], [], []
+    targets, episode, stacks, rare = [], [], [], []
     for i, (eid, f, s) in enumerate(zip(ids, fps, steps, strict=True)):
         entry = entries[i]
         kept = None if entry is None else entry.actions
@@ -323,6 +354,7 @@ def pinball_cached_examples(
         targets.append(pinball_actions(raw, n_actions)[s])
         episode.append(np.full(len(s), i, np.int32))
         stacks.append(stack_indices(len(s)) + offsets[i])
+        rare.append(_rare_decisions(reader, task, info[eid], s))
         if on_episode and eid not in reported:
             on_episode(1)
     return Examples(
@@ -331,7 +363,45 @@ def pinball_cached_examples(
         np.concatenate(episode),
         tuple(ids),
         np.concatenate(stacks),
+        _joined_rare(rare, steps),
     )
+
+
+def _joined_rare(
+    parts: Sequence[np.ndarray | None], steps: Sequence[np.ndarray]
+) -> np.ndarray | None:
+    """The episodes' rare marks as one array (an episode without them: none rare)."""
+    if all(p is None for p in parts):
+        return None
+    return np.concatenate(
+        [np.zeros(len(s), bool) if p is None else p for p, s in zip(parts, steps, strict=True)]
+    )
+
+
+def _rare_decisions(
+    reader: DatasetReader, task: TaskSpec, info: EpisodeInfo, decisions: np.ndarray
+) -> np.ndarray | None:
+    """Which ``decisions`` of an episode its task marks rare; ``None`` without the channels.
+
+    Raises:
+        DatasetError: For a channel whose length is not the episode's.
+    """
+    if task.rare_steps is None:
+        return None
+    names = reader.array_names(info.episode_id)
+    if not all(f"channel:{c}" in names for c in task.rare_channels):
+        return None  # imported games (the Atari Grand Challenge) store no ball position
+    chans = {
+        c: np.asarray(reader.load_range(info.episode_id, f"channel:{c}"))
+        for c in task.rare_channels
+    }
+    for c, v in chans.items():
+        if v.ndim != 1 or len(v) != info.length:
+            raise DatasetError(
+                f"Expected channel {c!r} of episode {info.episode_id} to hold {info.length} "
+                f"values (one a step), got shape {v.shape}; run demokit verify on the dataset"
+            )
+    return np.asarray(task.rare_steps(chans), bool)[decisions]
 
 
 def _n_actions(family: ModelFamily) -> int:
@@ -504,21 +574,24 @@ def training_rows(
 
 
 def mass_preserving_weights(
-    examples: Examples, weights: Mapping[str, float], keep: np.ndarray
+    examples: Examples, weights: Mapping[str, float], keep: np.ndarray, rare_weight: float = 1.0
 ) -> np.ndarray:
     """Step weights over the steps ``keep`` that give each episode its whole weight.
 
     A step of episode ``e`` gets ``w_e * n_e / k_e``, where ``n_e`` are the
     episode's steps here and ``k_e`` those of them kept, so the kept steps of
     ``e`` carry the mass ``w_e * n_e`` of all its steps: holding steps out for
-    validation takes no weight away from any episode of the selection.
+    validation takes no weight away from any episode of the selection. (With
+    ``rare_weight``, :meth:`Examples.step_weights`, ``n_e`` and ``k_e`` count
+    a rare step ``rare_weight`` times.)
     """
     ep = np.asarray(examples.episode, np.int64)
     n_ep = len(examples.episode_ids)
-    n = np.bincount(ep, minlength=n_ep).astype(np.float64)
-    k = np.bincount(ep[keep], minlength=n_ep).astype(np.float64)
+    emph = examples.emphasis(rare_weight)
+    n = np.bincount(ep, emph, minlength=n_ep)
+    k = np.bincount(ep[keep], emph[keep], minlength=n_ep)
     scale = np.divide(n, k, out=np.zeros(n_ep), where=k > 0)
-    out = examples.step_weights(weights) * scale[ep] if len(ep) else np.zeros(0)
+    out = examples.step_weights(weights, rare_weight) * scale[ep] if len(ep) else np.zeros(0)
     out[~keep] = 0.0
     return out
 
@@ -588,6 +661,8 @@ class StreamingSampler:
         seed: Seed of that hold-out.
         frames_per_step: The emulator frameskip of frame episodes (their examples
             are decisions, one every ``4 / frames_per_step`` steps).
+        rare_weight: A rare step's weight relative to its episode's other steps
+            (:meth:`Examples.step_weights`).
     """
 
     reader: DatasetReader
@@ -599,6 +674,7 @@ class StreamingSampler:
     val_fraction: float = 0.0
     seed: int = 0
     frames_per_step: int = 1
+    rare_weight: float = 1.0
     loaded_chunks: int = field(default=0, init=False)
 
     @property
@@ -641,7 +717,9 @@ class StreamingSampler:
                     continue
                 ex = load_examples(self.reader, self.family, chunk)
                 held = holdout_mask(ex, self.seed, self.val_fraction)
-                sampler = InMemorySampler(ex, mass_preserving_weights(ex, self.weights, ~held))
+                sampler = InMemorySampler(
+                    ex, mass_preserving_weights(ex, self.weights, ~held, self.rare_weight)
+                )
                 self.loaded_chunks += 1
                 it = sampler.batches(rng, batch_size)
                 for _ in range(n):
@@ -768,6 +846,7 @@ def select_steps(plan: FitPlan, steps: FitSteps, q: float) -> TrainingData:
     blocks of steps of the same episodes (:func:`holdout_mask`).
     """
     config, family, shared = plan.config, plan.family, steps.shared
+    rare_weight = plan.rare_weight
     sel = steps.selections.by_q[q]
     weights = sel.as_dict()
     ids = sorted(sel.episode_ids, key=steps.order.__getitem__)
@@ -783,14 +862,14 @@ def select_steps(plan: FitPlan, steps: FitSteps, q: float) -> TrainingData:
         train_ex = shared.examples.subset(np.flatnonzero(in_sel))
         sel_held = shared.held[in_sel]
         sampler: InMemorySampler | StreamingSampler = InMemorySampler(
-            train_ex, mass_preserving_weights(train_ex, weights, ~sel_held)
+            train_ex, mass_preserving_weights(train_ex, weights, ~sel_held, rare_weight)
         )
         norm_inputs = None if family.frames else train_ex.inputs[~sel_held]
         if sel_held.any():
-            val_w = mass_preserving_weights(train_ex, weights, sel_held)
+            val_w = mass_preserving_weights(train_ex, weights, sel_held, rare_weight)
             validation = (train_ex.subset(np.flatnonzero(sel_held)), val_w[sel_held])
             if plan.refit:
-                refit = InMemorySampler(train_ex, weights)
+                refit = InMemorySampler(train_ex, train_ex.step_weights(weights, rare_weight))
                 refit_norm = None if family.frames else train_ex.inputs
     else:
         budget = config.max_memory_mb * MIB
@@ -804,6 +883,7 @@ def select_steps(plan: FitPlan, steps: FitSteps, q: float) -> TrainingData:
             val_fraction=config.val_fraction,
             seed=config.seed,
             frames_per_step=steps.frames_per_step,
+            rare_weight=rare_weight,
         )
         # Standardisation and validation use the selected episodes, in the loading
         # order, whose steps fit in STREAM_HELD_SHARE of the budget.
@@ -812,7 +892,7 @@ def select_steps(plan: FitPlan, steps: FitSteps, q: float) -> TrainingData:
         cap_held = holdout_mask(capped, config.seed, config.val_fraction)
         norm_inputs = None if family.frames else capped.inputs[~cap_held]
         if cap_held.any():
-            val_w = mass_preserving_weights(capped, weights, cap_held)
+            val_w = mass_preserving_weights(capped, weights, cap_held, rare_weight)
             validation = (capped.subset(np.flatnonzero(cap_held)), val_w[cap_held])
     return TrainingData(
         q=q,

@@ -36,7 +36,10 @@ from demokit.training.select import RANK_BY, check_q
 #: policy. Why these values, and what they reach, is in docs/training.md
 #: ("Cloning that follows the selection"). ``reference_episodes``: the luck-free
 #: reference's episodes (:mod:`~demokit.training.reference`), few for Pinball's
-#: slow scripted player.
+#: slow scripted player. ``rare_weight``: the weight of the steps a task marks
+#: rare (Video Pinball-RR: the ball resting on the plunger) against the other
+#: steps of their episode; 10 for Pinball, whose clones of small selections
+#: otherwise never learn to launch the ball (docs/pinball.md, "Rare states").
 DEFAULTS: dict[str, dict[str, Any]] = {
     "discrete_mlp": {
         "lr": 1e-2,
@@ -48,6 +51,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "hidden": (20, 20),
         "refit": True,
         "reference_episodes": 100,
+        "rare_weight": 1.0,
     },
     "joint_mlp": {
         "lr": 1e-3,
@@ -59,6 +63,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "patience": 5,
         "hidden": (20, 20),
         "reference_episodes": 50,
+        "rare_weight": 1.0,
     },
     "atari_cnn": {
         "lr": 1e-3,
@@ -68,6 +73,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "hidden": (512,),
         "eval_every": 500,
         "reference_episodes": 4,
+        "rare_weight": 10.0,
     },
 }
 
@@ -111,6 +117,11 @@ class FitConfig:
         refit: After the run on validation, train a fresh network on every
             selected step for as many updates (default: the family's; Mountain
             Car-RR's does).
+        rare_weight: How much more than another step of its episode a step the
+            task marks rare weighs in the loss
+            (:attr:`~demokit.envs.registry.TaskSpec.rare_steps`; Video
+            Pinball-RR: the ball resting on the plunger). Each episode keeps its
+            selection weight. Default: 10 for Pinball, 1 (none) elsewhere.
     """
 
     dataset: Path = setting(help="The demonstrations (mcap folder or .h5 file).")
@@ -197,6 +208,14 @@ class FitConfig:
         ),
         shown="on for Mountain Car-RR",
     )
+    rare_weight: float | None = setting(
+        None,
+        help=(
+            "Weight of the steps the task marks rare (Pinball: the ball resting on the "
+            "plunger) against the other steps of their episode (1: none)."
+        ),
+        shown="10 for Pinball, 1 elsewhere",
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dataset", Path(self.dataset))
@@ -216,6 +235,13 @@ class FitConfig:
             raise ConfigError(
                 f"Expected reference_episodes >= 0, got {self.reference_episodes}; "
                 "pass 0 to skip the luck-free reference"
+            )
+        if self.rare_weight is not None and not (
+            math.isfinite(self.rare_weight) and self.rare_weight > 0
+        ):
+            raise ConfigError(
+                f"Expected a rare-step weight > 0, got {self.rare_weight}; pass 1 to weigh "
+                "every step alike"
             )
         if self.lr is not None and not (math.isfinite(self.lr) and self.lr > 0):
             raise ConfigError(f"Expected a learning rate > 0, got {self.lr}")

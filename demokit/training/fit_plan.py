@@ -22,6 +22,8 @@ from typing import Any
 import torch
 
 from demokit.datasets.core.api import DatasetReader
+from demokit.envs import TASKS, resolve_task
+from demokit.errors import ConfigError
 from demokit.training.fit_config import DEFAULTS, FitConfig
 from demokit.training.models import ModelFamily, check_act, family_of
 
@@ -30,7 +32,7 @@ from demokit.training.models import ModelFamily, check_act, family_of
 _PRESENTATION_FIELDS = ("dataset", "out", "name", "progress", "verify")
 
 #: Settings whose default is one value of the family's (:data:`DEFAULTS`).
-_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience", "reference_episodes")
+_PLAIN_DEFAULTS = ("lr", "batch_size", "hidden", "patience", "reference_episodes", "rare_weight")
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,12 @@ class FitPlan:
         n = self.config.reference_episodes
         return int(self.defaults["reference_episodes"] if n is None else n)
 
+    @property
+    def rare_weight(self) -> float:
+        """A rare step's weight against its episode's others (the config's, else the family's)."""
+        w = self.config.rare_weight
+        return float(self.defaults["rare_weight"] if w is None else w)
+
 
 def resolve(
     config: FitConfig, reader: DatasetReader, device: torch.device | None = None
@@ -99,6 +107,7 @@ def resolve(
         ConfigError: For a task without a cloning model, or an act mode its family lacks.
     """
     family = family_of(reader.task_id)
+    _check_rare_weight(config, reader.task_id)
     return FitPlan(
         config=config,
         reader=reader,
@@ -111,6 +120,21 @@ def resolve(
         prefix=config.prefix(),
         threads=_threads(config, family),
     )
+
+
+def _check_rare_weight(config: FitConfig, task_id: str) -> None:
+    """A rare-step weight other than 1 is for a task that marks rare steps.
+
+    Raises:
+        ConfigError: When the task marks none.
+    """
+    w = config.rare_weight
+    if w is not None and w != 1.0 and resolve_task(task_id).rare_steps is None:
+        marked = [t.short_name for t in TASKS if t.rare_steps is not None]
+        raise ConfigError(
+            f"Expected --rare-weight only for a task that marks rare steps ({', '.join(marked)}), "
+            f"got {w:g} for {resolve_task(task_id).short_name}; leave it out"
+        )
 
 
 @functools.lru_cache(maxsize=16)

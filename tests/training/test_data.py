@@ -216,3 +216,123 @@ def test_pinball_targets_are_the_expert_labels_of_a_perturbed_recording(tmp_path
         for cache in (None, FrameCache(tmp_path / "frames"), FrameCache(tmp_path / "frames")):
             got = pinball_cached_examples(ds, ids, cache=cache, workers=1)
             np.testing.assert_array_equal(got.targets, np.r_[meant[at], played[at]])
+
+
+def _pinball_dataset(path, episodes):
+    """A small mcap Pinball dataset: one episode per dict of channels (random screens)."""
+    from demokit.datasets import open_writer
+    from demokit.datasets.core.schema import Episode, EpisodeMetadata
+
+    task, rng = "demokit/VideoPinballRR-v0", np.random.default_rng(1)
+    with open_writer(path, task, backend="mcap") as w:
+        for i, channels in enumerate(episodes):
+            steps = len(next(iter(channels.values()))) if channels else 23
+            w.add_episode(
+                Episode(
+                    observations=rng.integers(0, 256, (steps + 1, 210, 160, 3), dtype=np.uint8),
+                    actions=rng.integers(0, 9, steps).astype(np.int64),
+                    proxy_rewards=np.zeros(steps),
+                    true_rewards=np.zeros(steps),
+                    terminated=np.r_[np.zeros(steps - 1, bool), True],
+                    truncated=np.zeros(steps, bool),
+                    timestamps=np.arange(steps) / 60.0,
+                    channels=channels,
+                    metadata=EpisodeMetadata(f"ep-{i:06d}", task, task_kwargs={"frameskip": 1}),
+                )
+            )
+    return path
+
+
+def test_pinball_rare_steps_are_the_decisions_taken_with_the_ball_on_the_plunger(
+    tmp_path,
+) -> None:
+    """A decision is rare when the ball rested on the plunger in the state it was taken in
+    (the previous step's channels; the first decision always); an episode without the
+    ball channels (an imported game) has none."""
+    from demokit.datasets import open_dataset
+    from demokit.envs.pinball import PLUNGER_BALL
+    from demokit.training.data import concat_examples, pinball_cached_examples
+    from demokit.training.frame_cache import FrameCache
+    from demokit.training.preprocess import decision_steps
+
+    steps = 41
+    x = np.full(steps, 120, np.int64)
+    y = np.full(steps, 80, np.int64)
+    resting = np.zeros(steps, bool)
+    resting[[0, 1, 2, 10, 11, 27, 39]] = True  # ball back on the plunger at these steps
+    x[resting], y[resting] = PLUNGER_BALL
+    y[5] = PLUNGER_BALL[1]  # the plunger's row, another column: in play
+    path = _pinball_dataset(tmp_path / "rare", [{"ball_x": x, "ball_y": y}, {}])
+    at = decision_steps(steps, 1)
+    expect = np.r_[True, resting[:-1]][at]
+    assert expect.any() and not expect.all()
+    with open_dataset(path) as ds:
+        ids = [e.episode_id for e in ds.episodes]
+        for cache in (None, FrameCache(tmp_path / "frames"), FrameCache(tmp_path / "frames")):
+            got = pinball_cached_examples(ds, ids, cache=cache, workers=1)
+            assert got.rare is not None
+            n0 = len(at)
+            np.testing.assert_array_equal(got.rare[:n0], expect)
+            assert not got.rare[n0:].any()  # the episode without ball channels
+            assert pinball_cached_examples(ds, ids[1:], cache=cache, workers=1).rare is None
+        one = pinball_cached_examples(ds, ids[:1], cache=None, workers=1)
+        two = pinball_cached_examples(ds, ids[1:], cache=None, workers=1)
+        np.testing.assert_array_equal(concat_examples([one, two]).rare, got.rare)
+        np.testing.assert_array_equal(got.subset(np.arange(3, 9)).rare, got.rare[3:9])
+
+
+def test_a_ball_channel_of_the_wrong_length_is_refused(tmp_path) -> None:
+    """A crafted dataset whose ball channel does not hold one value a step: a one-line
+    error naming the episode, not rare marks made up from the wrong steps."""
+    from demokit.datasets import open_dataset
+    from demokit.training.data import pinball_cached_examples
+
+    x = np.full(23, 149, np.int64)
+    path = _pinball_dataset(tmp_path / "bad", [{"ball_x": x, "ball_y": x}])
+
+    class Short:
+        def __init__(self, reader) -> None:
+            self.reader = reader
+
+        def __getattr__(self, name: str):
+            return getattr(self.reader, name)
+
+        def load_range(self, eid, name, start=0, stop=None):
+            out = self.reader.load_range(eid, name, start, stop)
+            return out[:-3] if name == "channel:ball_y" else out
+
+    with (
+        open_dataset(path) as ds,
+        pytest.raises(DatasetError, match=r"'ball_y' of episode ep-000000 to hold 23"),
+    ):
+        pinball_cached_examples(Short(ds), ["ep-000000"], cache=None, workers=1)
+
+
+def test_rare_steps_weigh_more_and_every_episode_keeps_its_weight() -> None:
+    """``rare_weight`` k: a rare step is drawn k times as often as another step of its
+    episode; each episode's steps still carry its selection weight times their number,
+    over all its steps and over the steps kept for training."""
+    from demokit.training.data import Examples, mass_preserving_weights
+
+    episode = np.r_[np.zeros(10, np.int32), np.ones(30, np.int32), np.full(5, 2, np.int32)]
+    rare = np.zeros(45, bool)
+    rare[[0, 1, 12, 40]] = True
+    ex = Examples(np.zeros((45, 2), np.float32), np.zeros(45, np.int64), episode, ("a", "b", "c"))
+    ex_rare = Examples(ex.inputs, ex.targets, episode, ex.episode_ids, rare=rare)
+    weights = {"a": 2.0, "b": 1.0, "c": 0.5}
+    plain = ex.step_weights(weights)
+    assert np.array_equal(ex_rare.step_weights(weights), plain)  # k = 1: as without marks
+    w = ex_rare.step_weights(weights, 4.0)
+    for e in range(3):
+        assert w[episode == e].sum() == pytest.approx(plain[episode == e].sum())
+    assert w[0] == pytest.approx(4 * w[2]) and w[12] == pytest.approx(4 * w[13])
+    keep = np.ones(45, bool)
+    keep[[1, 2, 20, 21, 41]] = False
+    kept = mass_preserving_weights(ex_rare, weights, keep, 4.0)
+    assert not kept[~keep].any()
+    for e in range(3):
+        assert kept[episode == e].sum() == pytest.approx(plain[episode == e].sum())
+    assert kept[0] == pytest.approx(4 * kept[3])
+    draws = InMemorySampler(ex_rare, w)._index.draw(np.random.default_rng(0), 200_000)
+    share = np.bincount(draws, minlength=45) / len(draws)
+    assert share[0] / share[2] == pytest.approx(4.0, rel=0.1)

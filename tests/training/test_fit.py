@@ -189,6 +189,9 @@ def test_config_validation(tmp_path: Path) -> None:
         _cfg(tmp_path, rank_by="both")
     with pytest.raises(ConfigError, match="learning rate"):
         _cfg(tmp_path, lr=-1.0)
+    for bad in (0.0, -2.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="rare-step weight > 0"):
+            _cfg(tmp_path, rare_weight=bad)
     assert _cfg(tmp_path, qs=[0.5, 0.5, 1]).qs == (0.5, 1.0)
 
 
@@ -386,3 +389,22 @@ def test_fit_shows_each_selections_reference_or_why_not(
     console = Console(record=True, width=200)
     console.print(summary_table([o]))
     assert "no reference: scripted episode" in console.export_text()
+
+
+def test_a_rare_weight_is_refused_for_a_task_that_marks_no_rare_steps(
+    tmp_path: Path, mixed: MemoryReader
+) -> None:
+    """Mountain Car-RR marks no rare steps: a weight other than 1 is one clear error
+    before anything is read or written; 1 is the same fit as none."""
+    with pytest.raises(
+        ConfigError, match=r"marks rare steps \(pinball-rr\), got 5 for mountaincar"
+    ):
+        fit(_cfg(tmp_path, qs=[1.0], steps=5, rare_weight=5.0), mixed)
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").glob("*.pt"))
+    [one] = fit(_cfg(tmp_path, qs=[1.0], steps=5, rare_weight=1.0, name="one"), mixed)
+    [none] = fit(_cfg(tmp_path, qs=[1.0], steps=5, name="none"), mixed)
+    a, b = load_policy(one.path), load_policy(none.path)
+    assert all(
+        torch.equal(x, y)
+        for x, y in zip(a.model.state_dict().values(), b.model.state_dict().values(), strict=True)
+    )
