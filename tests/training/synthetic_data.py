@@ -17,6 +17,7 @@ from demokit.datasets.core.api import DatasetReader, EpisodeInfo, FlatArrays, Ve
 from demokit.datasets.core.schema import Episode, EpisodeMetadata
 
 MC_TASK = "demokit/MountainCarRR-v0"
+PINBALL_TASK = "demokit/VideoPinballRR-v0"
 
 Agent = Callable[[np.ndarray, np.random.Generator], Any]
 
@@ -133,3 +134,28 @@ def mc_episodes(agents: Sequence[Agent], per_agent: int, seed: int = 0) -> list[
             i = k * per_agent + j
             out.append(rollout(env, agent, f"ep-{i:06d}", seed + i, MC_TASK))
     return out
+
+
+def pinball_episode(
+    index: int,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    channels: dict[str, np.ndarray] | None = None,
+    task_kwargs: dict[str, Any] | None = None,
+) -> Episode:
+    """A Video Pinball-RR episode ``ep-<index>`` of these screens and actions, no rewards,
+    ended by the game (frameskip 1 unless ``task_kwargs`` say otherwise)."""
+    steps = len(actions)
+    return Episode(
+        observations=observations,
+        actions=np.asarray(actions, np.int64),
+        proxy_rewards=np.zeros(steps),
+        true_rewards=np.zeros(steps),
+        terminated=np.r_[np.zeros(steps - 1, bool), True],
+        truncated=np.zeros(steps, bool),
+        timestamps=np.arange(steps) / 60.0,
+        channels=dict(channels or {}),
+        metadata=EpisodeMetadata(
+            f"ep-{index:06d}", PINBALL_TASK, task_kwargs=dict(task_kwargs or {"frameskip": 1})
+        ),
+    )

@@ -15,7 +15,15 @@ from demokit.training.data import (
     vector_examples,
 )
 from demokit.training.models import JointMLPFamily, family_of
-from tests.training.synthetic_data import MC_TASK, MemoryReader, mc_energy, mc_episodes, mc_lazy
+from tests.training.synthetic_data import (
+    MC_TASK,
+    PINBALL_TASK,
+    MemoryReader,
+    mc_energy,
+    mc_episodes,
+    mc_lazy,
+    pinball_episode,
+)
 
 MC_FAMILY = family_of(MC_TASK)
 HOPPER_FAMILY = JointMLPFamily(in_dim=11, joints=3)
@@ -183,33 +191,17 @@ def test_frame_copies_hold_out_the_same_decisions() -> None:
 def test_pinball_targets_are_the_expert_labels_of_a_perturbed_recording(tmp_path) -> None:
     """A DART episode is cloned on what its demonstrator meant, not on what was played;
     an unperturbed episode of the same (mcap) dataset on what was played."""
-    from demokit.datasets import open_dataset, open_writer
-    from demokit.datasets.core.schema import Episode, EpisodeMetadata
+    from demokit.datasets import open_dataset
     from demokit.recorder.scripted import EXPERT_CHANNEL
     from demokit.training.data import pinball_cached_examples
     from demokit.training.frame_cache import FrameCache
     from demokit.training.preprocess import decision_steps
 
-    task, steps = "demokit/VideoPinballRR-v0", 23
+    steps = 23
     rng = np.random.default_rng(0)
     played = rng.integers(0, 9, steps).astype(np.int64)
     meant = (played + 1 + rng.integers(0, 8, steps)) % 9  # never what was played
-    path = tmp_path / "dart"
-    with open_writer(path, task, backend="mcap") as w:
-        for i, channels in enumerate([{EXPERT_CHANNEL: meant}, {}]):
-            w.add_episode(
-                Episode(
-                    observations=rng.integers(0, 256, (steps + 1, 210, 160, 3), dtype=np.uint8),
-                    actions=played,
-                    proxy_rewards=np.zeros(steps),
-                    true_rewards=np.zeros(steps),
-                    terminated=np.r_[np.zeros(steps - 1, bool), True],
-                    truncated=np.zeros(steps, bool),
-                    timestamps=np.arange(steps) / 60.0,
-                    channels=channels,
-                    metadata=EpisodeMetadata(f"ep-{i:06d}", task, task_kwargs={"frameskip": 1}),
-                )
-            )
+    path = _pinball_dataset(tmp_path / "dart", [{EXPERT_CHANNEL: meant}, {}], played)
     at = decision_steps(steps, 1)
     with open_dataset(path) as ds:
         ids = [e.episode_id for e in ds.episodes]
@@ -218,28 +210,18 @@ def test_pinball_targets_are_the_expert_labels_of_a_perturbed_recording(tmp_path
             np.testing.assert_array_equal(got.targets, np.r_[meant[at], played[at]])
 
 
-def _pinball_dataset(path, episodes):
-    """A small mcap Pinball dataset: one episode per dict of channels (random screens)."""
+def _pinball_dataset(path, episodes, actions=None):
+    """A small mcap Pinball dataset: one episode per dict of channels (random screens;
+    random actions unless given, as many steps as the channels hold, else 23)."""
     from demokit.datasets import open_writer
-    from demokit.datasets.core.schema import Episode, EpisodeMetadata
 
-    task, rng = "demokit/VideoPinballRR-v0", np.random.default_rng(1)
-    with open_writer(path, task, backend="mcap") as w:
+    rng = np.random.default_rng(1)
+    with open_writer(path, PINBALL_TASK, backend="mcap") as w:
         for i, channels in enumerate(episodes):
             steps = len(next(iter(channels.values()))) if channels else 23
-            w.add_episode(
-                Episode(
-                    observations=rng.integers(0, 256, (steps + 1, 210, 160, 3), dtype=np.uint8),
-                    actions=rng.integers(0, 9, steps).astype(np.int64),
-                    proxy_rewards=np.zeros(steps),
-                    true_rewards=np.zeros(steps),
-                    terminated=np.r_[np.zeros(steps - 1, bool), True],
-                    truncated=np.zeros(steps, bool),
-                    timestamps=np.arange(steps) / 60.0,
-                    channels=channels,
-                    metadata=EpisodeMetadata(f"ep-{i:06d}", task, task_kwargs={"frameskip": 1}),
-                )
-            )
+            acts = rng.integers(0, 9, steps) if actions is None else actions
+            screens = rng.integers(0, 256, (steps + 1, 210, 160, 3), dtype=np.uint8)
+            w.add_episode(pinball_episode(i, screens, acts, channels))
     return path
 
 

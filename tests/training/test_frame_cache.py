@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from demokit.datasets import open_dataset, open_writer
-from demokit.datasets.core.schema import Episode, EpisodeMetadata
 from demokit.training import frame_cache
 from demokit.training.data import concat_examples, pinball_cached_examples, pinball_examples
 from demokit.training.frame_cache import CachedFrames, FrameCache, default_cache_dir
 from demokit.training.preprocess import preprocess_episode
+from tests.training.synthetic_data import pinball_episode
 
 TASK = "demokit/VideoPinballRR-v0"
 
@@ -32,23 +32,9 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("ds") / "pinball.h5"
     with open_writer(path, TASK, backend="hdf5") as w:
         for i, (steps, fps) in enumerate([(37, 1), (9, 1), (64, 1), (13, 4)]):
-            rng = np.random.default_rng(i)
-            w.add_episode(
-                Episode(
-                    observations=_screens(steps + 1, seed=i),
-                    actions=rng.integers(0, 9, steps).astype(np.int64),
-                    proxy_rewards=np.zeros(steps),
-                    true_rewards=np.zeros(steps),
-                    terminated=np.r_[np.zeros(steps - 1, bool), True],
-                    truncated=np.zeros(steps, bool),
-                    timestamps=np.arange(steps) / 60.0,
-                    metadata=EpisodeMetadata(
-                        f"ep-{i:06d}",
-                        TASK,
-                        task_kwargs={"frameskip": fps, "repeat_action_probability": 0.0},
-                    ),
-                )
-            )
+            acts = np.random.default_rng(i).integers(0, 9, steps)
+            kwargs = {"frameskip": fps, "repeat_action_probability": 0.0}
+            w.add_episode(pinball_episode(i, _screens(steps + 1, seed=i), acts, task_kwargs=kwargs))
     return path
 
 
