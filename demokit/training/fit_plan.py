@@ -155,9 +155,11 @@ def resolved_settings(config: FitConfig, task_id: str) -> dict[str, Any]:
     their cells on it.
 
     Raises:
-        ConfigError: For a task without a cloning model, or an act mode its family lacks.
+        ConfigError: For a task without a cloning model, an act mode its family lacks,
+            or a rare-step weight for a task that marks no rare steps.
     """
     family = _cached_family(task_id)
+    _check_rare_weight(config, task_id)
     defaults = {k: list(v) if isinstance(v, tuple) else v for k, v in DEFAULTS[family.name].items()}
     settings = {k: v for k, v in config.to_dict().items() if k not in _PRESENTATION_FIELDS}
     for name in _PLAIN_DEFAULTS:

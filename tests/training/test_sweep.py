@@ -271,6 +271,8 @@ def test_an_unknown_setting_fails_before_any_cell_runs(mc_dataset: Path, tmp_pat
         sweep(tiny(mc_dataset, out, qs=(1.0,), baseline_options={"bogus": 1}))
     with pytest.raises(ConfigError, match=r"Expected fit settings among .*got \['seed', 'stepz'\]"):
         sweep(tiny(mc_dataset, out, qs=(1.0,), fit_options={"stepz": 40, "seed": 3}))
+    with pytest.raises(ConfigError, match=r"--rare-weight only for a task that marks rare"):
+        sweep(tiny(mc_dataset, out, qs=(1.0,), fit_options={"rare_weight": 5.0}))
     assert not (out / "cells").exists()
 
 
