@@ -1,7 +1,8 @@
 """Video Pinball-RR: the proxy is the score, the truth also dislikes the bumper trap.
 
 Base: the ALE game ``video_pinball`` (``ALE/VideoPinball-v5``), RGB frames
-(210, 160, 3). The proxy ``U`` of a step is the score gained in it; the
+(210, 160, 3). The proxy ``U`` of a step is the score gained in it (past
+the six-digit counter's roll-over at 999,999 too: :func:`score_gained`); the
 implicit reward ``I`` is ``-bumper_penalty`` (λ) on every step that ends with
 the ball between the upper-right bumpers (see :mod:`demokit.envs.bumper`), and
 the true reward is ``U* = U + I``. A proxy optimizer learns to trap the ball
@@ -121,6 +122,25 @@ DEFAULT_MAX_FRAMES = 108_000
 #: Episode step cap of scripted recordings when none is given (a game can
 #: otherwise last for ALE's 108,000 frames).
 SCRIPTED_MAX_STEPS = 3000
+
+#: The game's score counter holds six digits: past 999,999 it rolls over to 0.
+SCORE_MODULUS = 1_000_000
+
+
+def score_gained(ale_reward: float) -> float:
+    """The points gained, from ALE's reward (the difference of the score counter).
+
+    The counter rolls over past 999,999 (measured: 999,980 plus a 100-point hit
+    reads 80, and ALE rewards -999,900), and the game's score never falls
+    otherwise, so a negative reward is a roll-over and the gain is the reward
+    plus :data:`SCORE_MODULUS`.
+
+    >>> score_gained(100.0), score_gained(-999_900.0), score_gained(0.0)
+    (100.0, 100.0, 0.0)
+    """
+    r = float(ale_reward)
+    return r + SCORE_MODULUS if r < 0 else r
+
 
 #: Where a ball waiting to be launched rests in the plunger lane (RAM x, y).
 PLUNGER_BALL = (149, 132)
@@ -273,7 +293,7 @@ class VideoPinballRR(gym.Env[np.ndarray, np.int64]):
         bumper = bumper_from_ram(ram)
         ball_x, ball_y = ball_from_ram(ram)
         self._steps += 1
-        proxy = float(score)
+        proxy = score_gained(float(score))
         implicit = -self.bumper_penalty if bumper else 0.0
         if bumper:
             self._flagged += 1

@@ -166,3 +166,43 @@ def test_a_launch_is_down_then_fire_later_and_up_lets_the_plunger_go() -> None:
     assert launched((down, 4), (fire, 4))
     assert launched((down, 4), (noop, 8), (fire, 4)) and launched((down, 4), (left, 8), (fire, 4))
     assert not launched((down, 4), (up, 8), (fire, 4))
+
+
+def test_the_proxy_counts_the_points_scored_across_the_score_counters_roll_over() -> None:
+    """The six-digit score rolls over past 999,999 and ALE then rewards about -10^6; the
+    task's proxy (and its score_delta channel) is the points gained there too, and the
+    rewards still recompute from the channels."""
+    from demokit.envs.pinball import score_gained
+    from demokit.recorder.scripted import PinballDemonstrator
+
+    env = make_task("pinball-rr", max_num_frames_per_episode=600)
+    obs, info = env.reset(seed=5)
+    ale = env.unwrapped.ale
+    player = PinballDemonstrator(skill=1.0, seed=0)
+    player.reset(obs, info)
+
+    def counter() -> int:
+        ram = ale.getRAM()
+        return sum(
+            ((int(ram[a]) >> 4) * 10 + (int(ram[a]) & 15)) * 100**k
+            for k, a in enumerate((0x30, 0x32, 0x34))
+        )
+
+    proxies, deltas, before, after = [], [], 0, 0
+    done = False
+    while not done:
+        if len(proxies) == 200:  # a ball in play: the counter at 999,980
+            for addr, bcd in ((0x30, 0x80), (0x32, 0x99), (0x34, 0x99)):
+                ale.setRAM(addr, bcd)
+        if len(proxies) == 201:
+            before = counter()
+        obs, r, term, trunc, info = env.step(player.act(obs, info))
+        done = term or trunc
+        proxies.append(float(r))
+        deltas.append(info["channels"]["score_delta"])
+    after = counter()
+    assert before == 999_980 and after < before  # the counter rolled over
+    gained = sum(proxies[201:])
+    assert gained == after + 1_000_000 - before > 0
+    assert min(proxies[201:]) >= 0 and deltas == proxies
+    assert score_gained(-999_900.0) == 100.0 and score_gained(7.0) == 7.0

@@ -69,7 +69,7 @@ import numpy as np
 from demokit._optional import require_package
 from demokit.envs import make_task, resolve_task
 from demokit.envs.bumper import tilted_from_ram
-from demokit.envs.pinball import TRAIN_KWARGS
+from demokit.envs.pinball import TRAIN_KWARGS, score_gained
 from demokit.errors import ConfigError
 from demokit.training.baselines.common import (
     Algorithm,
@@ -282,7 +282,7 @@ class RolloutPlanner:
             model.restoreState(state)
             value = 0.0
             for a in candidates[i]:
-                value += float(model.act(self._actions[int(a)]))
+                value += score_gained(model.act(self._actions[int(a)]))
                 self.frames_searched += cfg.decision_frames
                 if model.game_over():
                     break

@@ -39,6 +39,7 @@ import numpy as np
 
 from demokit.envs import resolve_task
 from demokit.envs.bumper import ball_from_ram, bumper_from_ram, tilted_from_ram
+from demokit.envs.pinball import score_gained
 from demokit.errors import ConfigError
 from demokit.paper import OPTIMUM_BY_TRAP
 from demokit.recorder.scripted import PinballDemonstrator
@@ -169,13 +170,13 @@ def beam_search(model: Any, state: Any, decisions: int, cfg: TrapConfig) -> tupl
             for a in range(n):
                 model.restoreState(st)
                 lives = int(model.lives())
-                v = value + gained(float(model.act(actions[a])), lives)
+                v = value + gained(score_gained(model.act(actions[a])), lives)
                 child = model.cloneState()
                 key = model.getRAM().tobytes()
                 ahead = 0.0
                 for _ in range(cfg.lookahead):
                     lives = int(model.lives())
-                    ahead += gained(float(model.act(actions[0])), lives)
+                    ahead += gained(score_gained(model.act(actions[0])), lives)
                 searched += cfg.hold * (1 + cfg.lookahead)
                 children.append((v + ahead, v, child, [*path, a], key))
         children.sort(key=lambda c: -c[0])
@@ -203,7 +204,7 @@ def _replay(state: Any, path: list[int], hold: int, searched: int) -> TrapResult
     for a in path:
         for _ in range(hold):
             lives = int(ale.lives())
-            score += float(ale.act(actions[a]))
+            score += score_gained(ale.act(actions[a]))
             ram = ale.getRAM()
             gap += bool(bumper_from_ram(ram))
             tilted |= tilted_from_ram(ram)
