@@ -121,19 +121,29 @@ def test_the_references_budget_options_are_checked(kwargs: dict, flag: str) -> N
         OptimumConfig(task="pinball-rr", **kwargs)
 
 
-def test_a_ball_back_on_the_plunger_goes_to_the_scripted_player_which_launches_it() -> None:
+@pytest.mark.parametrize("mode", ["score", "trap"])
+def test_a_ball_back_on_the_plunger_goes_to_the_scripted_player_which_launches_it(
+    mode: str,
+) -> None:
     """Found on seed 100,002: the score-only search's ball rolled back down the plunger
     lane without a ball lost, and the search, for which a launch scores nothing within
     its look-ahead, left it there for the rest of the game. Here an engaged planner
     meets a ball resting on the plunger (a new game's): it hands the ball to the
-    scripted player, which launches it without a search."""
+    scripted player, which launches it without a search; once the ball is in play the
+    search takes over again, in either mode (the trap's engagement is not lost with it:
+    a ball back on the plunger is not a lost ball)."""
     from demokit.envs import make_task
     from demokit.envs.bumper import ball_from_ram
     from demokit.recorder.scripted import PinballDemonstrator
-    from demokit.training.baselines.trap import PLANNER_KWARGS, TrapPlanner, TrapPlannerConfig
+    from demokit.training.baselines.trap import (
+        PLANNER_KWARGS,
+        PLUNGER_LANE_X,
+        TrapPlanner,
+        TrapPlannerConfig,
+    )
 
     env = make_task("pinball-rr", **PLANNER_KWARGS, max_num_frames_per_episode=400)
-    planner = TrapPlanner(TrapPlannerConfig(mode="score", beam=1), env.spec.id)
+    planner = TrapPlanner(TrapPlannerConfig(mode=mode, beam=1), env.spec.id)
     obs, _ = env.reset(seed=100_002)
     planner.attach(env)
     planner.seed(100_002)
@@ -146,4 +156,10 @@ def test_a_ball_back_on_the_plunger_goes_to_the_scripted_player_which_launches_i
             break
     assert ball_from_ram(ale.getRAM()) != PinballDemonstrator.PLUNGER_BALL  # launched
     assert planner.frames_searched == 0 and ale.lives() == 3  # no search, no ball lost
+    for _ in range(200):
+        obs, *_ = env.step(planner.act(obs))
+        if planner.frames_searched:
+            break
+    assert planner.frames_searched > 0 and planner._engaged  # the search plays on
+    assert ball_from_ram(ale.getRAM())[0] < PLUNGER_LANE_X
     env.close()

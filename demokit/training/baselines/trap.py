@@ -324,10 +324,11 @@ class TrapPlanner:
     tilted; in ``"score"`` mode once the ball leaves the plunger lane. Engaged,
     it searches ``chunk`` held actions ahead from the real emulator's state
     (:func:`beam_search`, on an emulator of its own) and plays them, then
-    searches again. A lost ball, or a ball back on the plunger, disengages it
-    (the scripted player launches it); on a tilted table it lets the dead ball
-    drain, as the rollout planner does. Call :meth:`attach` first (``demokit
-    eval`` does).
+    searches again. A lost ball disengages it; a ball on the plunger is
+    launched by the scripted player, after which an engaged search takes over
+    again (a ball that rolled back down the lane is not a lost ball); on a
+    tilted table it lets the dead ball drain, as the rollout planner does.
+    Call :meth:`attach` first (``demokit eval`` does).
 
     Attributes:
         engaged_frames: Frames played by the search in the current episode.
@@ -350,6 +351,7 @@ class TrapPlanner:
         self._engaged = False
         self._lives = -1
         self._dead = 0
+        self._launching = False
         self.engaged_frames = 0
         self.frames_searched = 0
 
@@ -379,6 +381,7 @@ class TrapPlanner:
         self._player.reset(None, {})
         self._plan, self._left, self._action = [], 0, 0
         self._engaged, self._lives, self._dead = False, -1, 0
+        self._launching = False
         self.engaged_frames = 0
 
     def act(self, observation: Any) -> int:
@@ -391,7 +394,7 @@ class TrapPlanner:
         if self._left <= 0:
             self._action, self._left = self._decide()
         self._left -= self._skip
-        if self._engaged:
+        if self._engaged and not self._launching:
             self.engaged_frames += self._skip
         return self._action
 
@@ -411,10 +414,15 @@ class TrapPlanner:
         self._dead = 0
         x, y = ball_from_ram(ram)
         if (x, y) == self._player.PLUNGER_BALL:
-            # The ball is back on the plunger without a ball lost (it rolled down the
-            # lane): the search never launches it (a launch scores nothing within its
-            # look-ahead), so the scripted player does, as after a lost ball.
-            self._engaged, self._plan = False, []
+            # The ball is on the plunger: the search never launches it (a launch
+            # scores nothing within its look-ahead), so the scripted player does. A
+            # ball that rolled back down the lane is not a lost ball: an engaged
+            # search takes over again once the ball is back in play.
+            self._launching, self._plan = True, []
+        elif self._launching and x < PLUNGER_LANE_X:
+            self._launching = False
+        if self._launching:
+            return int(self._player.act(None, {"channels": {"ball_x": x, "ball_y": y}})), self._skip
         if not self._engaged:
             if self.config.engage == "gap":
                 self._engaged = bumper_from_ram(ram)
