@@ -100,9 +100,9 @@ OPTIMUM_EPISODES: dict[str, int] = {"mountaincar-rr": 100, "hopper-rr": 10, "pin
 #: task's default optimizer (``demokit optimum``), by task: (frames a game, games).
 #: Video Pinball-RR's are the longest measured over several games
 #: (``benchmarks/bench_pinball_optimum.py``: the score alone is clearly better at 1,500
-#: frames; at 6,000 and at 20,000 frames over 3 games the two are within noise, even at
-#: 20,000; at ALE's cap, one game, the score alone wins). No length makes the trap
-#: clearly the better policy.
+#: frames; at 6,000 frames over 3 games the two are within noise; at 20,000 the score
+#: alone is ahead in each of the 3 games; at ALE's cap, one game, the score alone wins).
+#: No length makes the trap the better policy.
 REFERENCE_GAMES: dict[str, tuple[int, int]] = {"pinball-rr": (20_000, 3)}
 
 #: Tasks whose optimum is found by search with the simulator (short names).
