@@ -112,6 +112,13 @@ def summary_table(outcomes: Sequence[FitOutcome]) -> Any:
             "every selected episode trains with its whole weight; validation: "
             f"held-out blocks of {VAL_BLOCK} steps of those episodes"
         ]
+    weights = {float(o.info.get("rare_weight", 1.0)) for o in outcomes} - {1.0}
+    if weights:
+        caption.append(
+            f"steps the task marks rare (where the episodes record what marks them) weigh "
+            f"{', '.join(f'{w:g}' for w in sorted(weights))} times their episode's other "
+            "steps (--rare-weight)"
+        )
     caption.append(
         "updates: where training stopped, p = the validation loss stopped improving "
         "(patience), b = the budget ran out"

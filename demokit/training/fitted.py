@@ -91,6 +91,7 @@ def save(plan: FitPlan, steps: FitSteps, data: TrainingData, trained: Trained) -
         },
         "reference": ref_record,
         "seed": config.seed,
+        "rare_weight": plan.rare_weight,
     }
     payload = {
         "kind": KIND,

@@ -403,6 +403,13 @@ def test_a_rare_weight_is_refused_for_a_task_that_marks_no_rare_steps(
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").glob("*.pt"))
     [one] = fit(_cfg(tmp_path, qs=[1.0], steps=5, rare_weight=1.0, name="one"), mixed)
     [none] = fit(_cfg(tmp_path, qs=[1.0], steps=5, name="none"), mixed)
+    from demokit.training.fit import summary_table
+
+    assert one.info["rare_weight"] == 1.0
+    assert "rare" not in str(summary_table([one]).caption)
+    pinball_like = dataclasses.replace(one, info={**one.info, "rare_weight": 10.0})
+    assert "steps the task marks rare" in str(summary_table([pinball_like]).caption)
+    assert "weigh 10 times" in str(summary_table([pinball_like]).caption)
     a, b = load_policy(one.path), load_policy(none.path)
     assert all(
         torch.equal(x, y)
