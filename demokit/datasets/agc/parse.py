@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from demokit.envs.pinball import SCORE_MODULUS as PINBALL_SCORE_MODULUS
 from demokit.errors import AGCFormatError
 
 #: The game folders of the dataset, in the order the dataset lists them.
@@ -36,8 +37,9 @@ HEADER: tuple[str, ...] = ("frame", "reward", "score", "terminal", "action")
 #: release overwrote them with zeros. Their rewards are set to zero on import
 #: and the reward check starts after them.
 RESET_ROWS = 3
-#: Games whose score counter wraps, and the modulus (Space Invaders shows 4 digits).
-SCORE_MODULUS: dict[str, int] = {"spaceinvaders": 10_000}
+#: Games whose score counter wraps, and the modulus (Space Invaders shows 4 digits,
+#: Video Pinball 6: :data:`demokit.envs.pinball.SCORE_MODULUS`).
+SCORE_MODULUS: dict[str, int] = {"spaceinvaders": 10_000, "pinball": PINBALL_SCORE_MODULUS}
 #: Number of ALE actions in the full set; ids are 0..17.
 NUM_FULL_ACTIONS = 18
 

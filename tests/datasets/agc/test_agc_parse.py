@@ -107,13 +107,16 @@ def test_reset_rows_are_zeroed_and_not_checked() -> None:
     assert t.rewards[RESET_ROWS:].tolist() == REWARDS[RESET_ROWS:]
 
 
-def test_space_invaders_score_wrap_is_undone() -> None:
-    rewards = [0, 0, 0, 0, 9990, 0, 10, 0, 10]
-    scores = [s % 10_000 for s in np.cumsum(rewards).tolist()]  # 9990, 0, 10
+@pytest.mark.parametrize(("game", "modulus"), [("spaceinvaders", 10_000), ("pinball", 1_000_000)])
+def test_a_score_wrap_is_undone(game: str, modulus: int) -> None:
+    """Space Invaders' 4-digit counter wraps at 10,000, Video Pinball's 6-digit one at
+    1,000,000 (measured in the emulator: tests/envs/test_pinball.py)."""
+    rewards = [0, 0, 0, 0, modulus - 10, 0, 10, 0, 10]
+    scores = [s % modulus for s in np.cumsum(rewards).tolist()]  # modulus - 10, 0, 10
     written = list(rewards)
-    written[6] = scores[6] - scores[5]  # -9990, computed from the wrapped score
+    written[6] = scores[6] - scores[5]  # 10 - modulus, computed from the wrapped score
     rows = [(i, written[i], scores[i], 0, 0) for i in range(len(rewards))]
-    t = parse_trajectory_text(v2_text(rows), game="spaceinvaders")
+    t = parse_trajectory_text(v2_text(rows), game=game)
     assert t.rewards.tolist() == rewards and t.score_wraps == 1
     # Another game with the same jump is a reward error, not a wrap.
     with pytest.raises(AGCProblemError, match="score's change"):
