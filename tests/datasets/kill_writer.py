@@ -34,14 +34,14 @@ def main() -> None:
     _streaming.FLUSH_INTERVAL_S = 0.02
     writer = Hdf5DatasetWriter(path, TASK) if backend == "hdf5" else McapDatasetWriter(path, TASK)
     print("ready", flush=True)
-    k = len(writer.episode_ids())
     while True:
-        ep = episode(k, images)
+        # The writer's own next id: it skips a file an earlier kill left before the
+        # episode's first step (kept, since nothing proves it is demokit's).
+        ep = episode(int(writer.next_episode_id().split("-")[1]), images)
         stream_episode(writer, ep, pace=0.0005)
         if isinstance(writer, Hdf5DatasetWriter):
             writer.merge()  # kills land in merges too
         print(f"done {ep.episode_id}", flush=True)
-        k += 1
 
 
 if __name__ == "__main__":

@@ -111,6 +111,7 @@ def test_fits_table_says_what_each_selection_keeps() -> None:
             selection=quantilize_scores(IDS, scores, q),
             loop=SimpleNamespace(best_val_loss=0.5, steps=10, stop_reason="patience"),
             val_steps=1,
+            info={},
             reference=None,
         )
         for q in (0.3, 0.34)
