@@ -27,7 +27,7 @@ from __future__ import annotations
 import hashlib
 import math
 import zlib
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -343,7 +343,8 @@ def pinball_cached_examples(
         entry = entries[i]
         kept = None if entry is None else entry.actions
         raw = np.asarray(reader.load_range(eid, "actions")) if kept is None else kept
-        if f"channel:{EXPERT_CHANNEL}" in reader.array_names(eid):  # DART: what it meant
+        names = reader.array_names(eid)
+        if f"channel:{EXPERT_CHANNEL}" in names:  # DART: what it meant
             raw = np.asarray(reader.load_range(eid, f"channel:{EXPERT_CHANNEL}"))
         if not cached:
             frames = entry.memmap() if entry is not None else None
@@ -354,7 +355,7 @@ def pinball_cached_examples(
         targets.append(pinball_actions(raw, n_actions)[s])
         episode.append(np.full(len(s), i, np.int32))
         stacks.append(stack_indices(len(s)) + offsets[i])
-        rare.append(_rare_decisions(reader, task, info[eid], s))
+        rare.append(_rare_decisions(reader, task, info[eid], names, s))
         if on_episode and eid not in reported:
             on_episode(1)
     return Examples(
@@ -379,16 +380,20 @@ def _joined_rare(
 
 
 def _rare_decisions(
-    reader: DatasetReader, task: TaskSpec, info: EpisodeInfo, decisions: np.ndarray
+    reader: DatasetReader,
+    task: TaskSpec,
+    info: EpisodeInfo,
+    names: Collection[str],
+    decisions: np.ndarray,
 ) -> np.ndarray | None:
-    """Which ``decisions`` of an episode its task marks rare; ``None`` without the channels.
+    """Which ``decisions`` of an episode (its arrays: ``names``) its task marks rare;
+    ``None`` without the channels.
 
     Raises:
         DatasetError: For a channel whose length is not the episode's.
     """
     if task.rare_steps is None:
         return None
-    names = reader.array_names(info.episode_id)
     if not all(f"channel:{c}" in names for c in task.rare_channels):
         return None  # imported games (the Atari Grand Challenge) store no ball position
     chans = {

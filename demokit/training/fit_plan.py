@@ -128,12 +128,12 @@ def _check_rare_weight(config: FitConfig, task_id: str) -> None:
     Raises:
         ConfigError: When the task marks none.
     """
-    w = config.rare_weight
-    if w is not None and w != 1.0 and resolve_task(task_id).rare_steps is None:
+    w, task = config.rare_weight, resolve_task(task_id)
+    if w is not None and w != 1.0 and task.rare_steps is None:
         marked = [t.short_name for t in TASKS if t.rare_steps is not None]
         raise ConfigError(
             f"Expected --rare-weight only for a task that marks rare steps ({', '.join(marked)}), "
-            f"got {w:g} for {resolve_task(task_id).short_name}; leave it out"
+            f"got {w:g} for {task.short_name}; leave it out"
         )
 
 
